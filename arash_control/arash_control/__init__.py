@@ -1,0 +1,1 @@
+"""arash_control: controllers and trajectories of the console."""

@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>arash_control</name>
+  <version>0.1.0</version>
+  <description>Controllers (inverse dynamics, Slotine-Li) and trajectories of the ARASH:ASiST console.</description>
+  <maintainer email="arash-console@example.org">arash-console developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>arash_dynamics</exec_depend>
+  <exec_depend>arash_driver</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,1 @@
+"""arash_driver: board UDP protocol, driver node, emulated console."""

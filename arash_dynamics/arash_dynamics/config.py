@@ -1,0 +1,430 @@
+"""Configuration of the console: where `config/` is, and typed views of its YAML files.
+
+Every number of the mechanism lives in ``config/mechanism.yaml`` and every number of the drive
+train in ``config/console.yaml``; this module is the only reader of those files. No rclpy here.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import yaml
+
+JOINT_NAMES: tuple[str, str, str] = ("phi", "psi", "d")
+
+#: Body names in the authors' numbering 0..7 (shared/spec/mechanism.md, body table).
+BODY_NAMES: tuple[str, ...] = (
+    "counterweight_arm",
+    "yoke",
+    "parallelogram_link",
+    "parallelogram_link_2",
+    "coupler_a",
+    "coupler_b",
+    "tool_holder",
+    "insertion_carriage",
+)
+
+_CONFIG_ENV = "ARASH_CONFIG_DIR"
+
+
+class ConfigError(ValueError):
+    """A configuration file is missing, malformed, or holds an impossible value.
+
+    The message names the file and the offending field.
+    """
+
+
+class ParameterSetError(ConfigError):
+    """A rigid-body parameter set is unknown or malformed."""
+
+
+def config_dir() -> Path:
+    """Return the folder that holds the console's configuration files.
+
+    Search order: ``$ARASH_CONFIG_DIR``; the ``config/`` folder of the source tree this package
+    was imported from (editable install, the normal case here); the installed share folder of
+    the ``arash_dynamics`` ament package (a colcon build on a lab machine).
+
+    Raises:
+        ConfigError: no configuration folder is found.
+    """
+    env = os.environ.get(_CONFIG_ENV)
+    if env:
+        path = Path(env)
+        if not (path / "mechanism.yaml").is_file():
+            raise ConfigError(f"${_CONFIG_ENV}={env!r} holds no mechanism.yaml")
+        return path
+    source_tree = Path(__file__).resolve().parents[2] / "config"
+    if (source_tree / "mechanism.yaml").is_file():
+        return source_tree
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        share = Path(get_package_share_directory("arash_dynamics")) / "config"
+        if (share / "mechanism.yaml").is_file():
+            return share
+    except (ImportError, LookupError):
+        pass
+    raise ConfigError(
+        f"no config folder found: set ${_CONFIG_ENV} or run from the arash-console source tree"
+    )
+
+
+def load_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read one YAML mapping.
+
+    Raises:
+        ConfigError: the file is missing, unreadable, not YAML, or not a mapping.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read {path}: {exc.strerror or exc}") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path} is not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} must hold a YAML mapping at top level, not {type(data).__name__}")
+    return data
+
+
+def _field(mapping: Mapping[str, Any], key: str, where: str) -> Any:
+    if not isinstance(mapping, Mapping) or key not in mapping:
+        raise ConfigError(f"{where}: missing field '{key}'")
+    return mapping[key]
+
+
+def number(mapping: Mapping[str, Any], key: str, where: str, *, positive: bool = False) -> float:
+    """A finite float field of a mapping, optionally > 0."""
+    value = _field(mapping, key, where)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{where}: field '{key}' must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise ConfigError(f"{where}: field '{key}' must be > 0, got {value!r}")
+    return float(value)
+
+
+def vector(
+    mapping: Mapping[str, Any], key: str, where: str, length: int = 3, *, nonnegative: bool = False
+) -> np.ndarray:
+    """A finite float vector field of a mapping with a fixed length."""
+    value = _field(mapping, key, where)
+    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != length:
+        raise ConfigError(f"{where}: field '{key}' must be a list of {length} numbers, got {value!r}")
+    out = np.empty(length)
+    for i, item in enumerate(value):
+        if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
+            raise ConfigError(f"{where}: field '{key}'[{i}] must be a finite number, got {item!r}")
+        out[i] = float(item)
+    if nonnegative and np.any(out < 0):
+        raise ConfigError(f"{where}: field '{key}' must be >= 0, got {value!r}")
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Constant geometry of the mechanism [m, rad] (paper Table II, spec body table)."""
+
+    theta: float
+    alpha: float
+    l1: float
+    l2: float
+    l3: float
+    l4: float
+    l5: float
+    lx46: float
+    lz46: float
+
+    @property
+    def l1234(self) -> float:
+        """Distance from the base origin to the RCM along the mechanism's z axis [m]."""
+        return self.l1 + self.l2 + self.l3 + self.l4
+
+
+@dataclass(frozen=True)
+class JointLosses:
+    """Identified per-joint losses: ``tau_loss = viscous*qd + coulomb*sign(qd) + elasticity*q``."""
+
+    viscous: np.ndarray
+    coulomb: np.ndarray
+    elasticity: np.ndarray
+
+
+@dataclass(frozen=True)
+class Body:
+    """One rigid body: mass [kg], centre of mass in its frame [m], the six listed moments [kg m^2]."""
+
+    name: str
+    mass: float
+    com: np.ndarray
+    ixx: float
+    iyy: float
+    izz: float
+    ixy: float
+    ixz: float
+    iyz: float
+
+    def inertia_tensor(self) -> np.ndarray:
+        """Inertia about the centre of mass in the body frame; listed products enter negated."""
+        return np.array(
+            [
+                [self.ixx, -self.ixy, -self.ixz],
+                [-self.ixy, self.iyy, -self.iyz],
+                [-self.ixz, -self.iyz, self.izz],
+            ]
+        )
+
+
+@dataclass(frozen=True)
+class ParameterSet:
+    """A rigid-body parameter set: eight bodies and the counterweight offset ``psi0`` [rad]."""
+
+    name: str
+    description: str
+    psi0: float
+    bodies: tuple[Body, ...]
+    source: str
+
+    def masses(self) -> np.ndarray:
+        return np.array([body.mass for body in self.bodies])
+
+
+@dataclass(frozen=True)
+class MechanismConfig:
+    """Typed view of ``mechanism.yaml``."""
+
+    gravity: float
+    geometry: Geometry
+    workspace_lower: np.ndarray
+    workspace_upper: np.ndarray
+    rcm_tolerance: float
+    losses: JointLosses
+    parameter_sets: Mapping[str, Any]
+    source: str
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str] | None = None) -> "MechanismConfig":
+        """Load ``mechanism.yaml`` (default: the one in :func:`config_dir`).
+
+        Raises:
+            ConfigError: the file is missing or a field is malformed (the message names it).
+        """
+        path = Path(path) if path is not None else config_dir() / "mechanism.yaml"
+        raw = load_yaml(path)
+        where = str(path)
+        geo_raw = _field(raw, "geometry", where)
+        geo_where = f"{where}: geometry"
+        geometry = Geometry(
+            **{
+                key: number(geo_raw, key, geo_where, positive=key != "theta")
+                for key in ("theta", "alpha", "l1", "l2", "l3", "l4", "l5", "lx46", "lz46")
+            }
+        )
+        joints = _field(raw, "joints", where)
+        if list(joints) != list(JOINT_NAMES):
+            raise ConfigError(f"{where}: joints must be {list(JOINT_NAMES)}, got {joints!r}")
+        ws = _field(raw, "workspace", where)
+        lower = vector(ws, "lower", f"{where}: workspace")
+        upper = vector(ws, "upper", f"{where}: workspace")
+        if np.any(lower >= upper):
+            raise ConfigError(f"{where}: workspace lower {lower.tolist()} must be below upper {upper.tolist()}")
+        losses_raw = _field(raw, "joint_losses", where)
+        lw = f"{where}: joint_losses"
+        losses = JointLosses(
+            viscous=vector(losses_raw, "viscous", lw, nonnegative=True),
+            coulomb=vector(losses_raw, "coulomb", lw, nonnegative=True),
+            elasticity=vector(losses_raw, "elasticity", lw, nonnegative=True),
+        )
+        sets = _field(raw, "parameter_sets", where)
+        if not isinstance(sets, Mapping) or not sets:
+            raise ConfigError(f"{where}: parameter_sets must be a non-empty mapping")
+        return cls(
+            gravity=number(raw, "gravity", where, positive=True),
+            geometry=geometry,
+            workspace_lower=lower,
+            workspace_upper=upper,
+            rcm_tolerance=number(raw, "rcm_tolerance", where, positive=True),
+            losses=losses,
+            parameter_sets=sets,
+            source=where,
+        )
+
+    def parameter_set(self, params: str | os.PathLike[str]) -> ParameterSet:
+        """Resolve a parameter set by name (``cad``, ``identified``) or by the path of a file.
+
+        Raises:
+            ParameterSetError: unknown name, missing file, or malformed set.
+        """
+        key = os.fspath(params)
+        if key in self.parameter_sets:
+            return self._build_set(key, self.parameter_sets[key], f"{self.source}: parameter_sets.{key}", ())
+        path = Path(key)
+        if path.suffix in (".yaml", ".yml") or path.exists():
+            if not path.is_file():
+                raise ParameterSetError(f"parameter file {key!r} does not exist")
+            try:
+                raw = load_yaml(path)
+            except ConfigError as exc:
+                raise ParameterSetError(str(exc)) from exc
+            name = raw.get("name", path.stem)
+            return self._build_set(str(name), raw, str(path), ())
+        known = ", ".join(sorted(self.parameter_sets))
+        raise ParameterSetError(
+            f"unknown parameter set {key!r}: use one of {known}, or the path of a parameter file (.yaml)"
+        )
+
+    def _build_set(self, name: str, raw: Any, where: str, chain: tuple[str, ...]) -> ParameterSet:
+        if not isinstance(raw, Mapping):
+            raise ParameterSetError(f"{where}: a parameter set must be a mapping")
+        try:
+            if "inherits" in raw:
+                parent_name = raw["inherits"]
+                if parent_name in chain or parent_name == name:
+                    raise ParameterSetError(f"{where}: 'inherits' loops through {parent_name!r}")
+                if parent_name not in self.parameter_sets:
+                    raise ParameterSetError(f"{where}: inherits unknown parameter set {parent_name!r}")
+                parent = self._build_set(
+                    parent_name,
+                    self.parameter_sets[parent_name],
+                    f"{self.source}: parameter_sets.{parent_name}",
+                    chain + (name,),
+                )
+                bodies = parent.bodies
+                if "masses" in raw:
+                    masses = vector(raw, "masses", where, length=len(BODY_NAMES))
+                    bodies = tuple(
+                        Body(**{**body.__dict__, "mass": float(mass)}) for body, mass in zip(bodies, masses)
+                    )
+                psi0 = number(raw, "psi0", where) if "psi0" in raw else parent.psi0
+            else:
+                bodies = self._parse_bodies(_field(raw, "bodies", where), where)
+                psi0 = number(raw, "psi0", where)
+        except ParameterSetError:
+            raise
+        except ConfigError as exc:
+            raise ParameterSetError(str(exc)) from exc
+        for body in bodies:
+            if body.mass <= 0:
+                raise ParameterSetError(f"{where}: body {body.name} mass must be > 0, got {body.mass}")
+        return ParameterSet(
+            name=name,
+            description=str(raw.get("description", "")),
+            psi0=psi0,
+            bodies=bodies,
+            source=where,
+        )
+
+    @staticmethod
+    def _parse_bodies(raw_bodies: Any, where: str) -> tuple[Body, ...]:
+        if not isinstance(raw_bodies, Sequence) or len(raw_bodies) != len(BODY_NAMES):
+            raise ParameterSetError(f"{where}: 'bodies' must list the {len(BODY_NAMES)} bodies {list(BODY_NAMES)}")
+        bodies = []
+        for index, (entry, expected) in enumerate(zip(raw_bodies, BODY_NAMES)):
+            bw = f"{where}: bodies[{index}]"
+            if not isinstance(entry, Mapping):
+                raise ParameterSetError(f"{bw} must be a mapping")
+            if entry.get("name") != expected:
+                raise ParameterSetError(f"{bw}: name must be {expected!r} (authors' order), got {entry.get('name')!r}")
+            inertia_raw = _field(entry, "inertia", bw)
+            moments = {key: number(inertia_raw, key, f"{bw}.inertia") for key in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")}
+            body = Body(
+                name=expected,
+                mass=number(entry, "mass", bw, positive=True),
+                com=vector(entry, "com", bw),
+                **moments,
+            )
+            eigenvalues = np.linalg.eigvalsh(body.inertia_tensor())
+            if eigenvalues[0] <= 0:
+                raise ParameterSetError(f"{bw}: inertia tensor is not positive definite (eigenvalues {eigenvalues})")
+            bodies.append(body)
+        return tuple(bodies)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Drive-train calibration of ``console.yaml`` (counts, DAC, torque constants)."""
+
+    counts_per_motor_rev: np.ndarray
+    joint_per_motor_rev: np.ndarray
+    torque_constant: np.ndarray
+    full_scale_current: np.ndarray
+    dac_full_scale_code: int
+
+    @property
+    def joint_per_count(self) -> np.ndarray:
+        """Joint travel of one encoder count: rad (phi, psi), m (d)."""
+        return self.joint_per_motor_rev / self.counts_per_motor_rev
+
+    @property
+    def motor_torque_per_effort(self) -> np.ndarray:
+        """Motor torque [N m] per unit joint effort (N m for phi, psi; N for d).
+
+        A joint travel of ``j`` per motor revolution gives ``tau_motor = effort * j / (2 pi)``
+        (phi, psi: ``tau / n``; d: ``f_d * lead / (2 pi)``).
+        """
+        return self.joint_per_motor_rev / (2.0 * math.pi)
+
+    @property
+    def effort_per_dac_code(self) -> np.ndarray:
+        """Joint effort of one DAC code."""
+        current_per_code = self.full_scale_current / self.dac_full_scale_code
+        return current_per_code * self.torque_constant / self.motor_torque_per_effort
+
+
+@dataclass(frozen=True)
+class ConsoleConfig:
+    """Typed view of ``console.yaml``: calibration, rated limits, emulator settings (raw)."""
+
+    calibration: Calibration
+    effort_limit: np.ndarray
+    velocity_limit: np.ndarray
+    emulator: Mapping[str, Any]
+    source: str
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str] | None = None) -> "ConsoleConfig":
+        """Load ``console.yaml`` (default: the one in :func:`config_dir`).
+
+        Raises:
+            ConfigError: the file is missing or a field is malformed.
+        """
+        path = Path(path) if path is not None else config_dir() / "console.yaml"
+        raw = load_yaml(path)
+        where = str(path)
+        cal = _field(raw, "calibration", where)
+        cw = f"{where}: calibration"
+        code = _field(cal, "dac_full_scale_code", cw)
+        if not isinstance(code, int) or isinstance(code, bool) or not 0 < code <= 32767:
+            raise ConfigError(f"{cw}: dac_full_scale_code must be an integer in 1..32767, got {code!r}")
+        calibration = Calibration(
+            counts_per_motor_rev=vector(cal, "counts_per_motor_rev", cw, nonnegative=True),
+            joint_per_motor_rev=vector(cal, "joint_per_motor_rev", cw, nonnegative=True),
+            torque_constant=vector(cal, "torque_constant", cw, nonnegative=True),
+            full_scale_current=vector(cal, "full_scale_current", cw, nonnegative=True),
+            dac_full_scale_code=code,
+        )
+        for key in ("counts_per_motor_rev", "joint_per_motor_rev", "torque_constant", "full_scale_current"):
+            if np.any(getattr(calibration, key) <= 0):
+                raise ConfigError(f"{cw}: {key} must be > 0")
+        limits = _field(raw, "limits", where)
+        lw = f"{where}: limits"
+        effort = vector(limits, "effort", lw, nonnegative=True)
+        velocity = vector(limits, "velocity", lw, nonnegative=True)
+        emulator = raw.get("emulator", {})
+        if not isinstance(emulator, Mapping):
+            raise ConfigError(f"{where}: emulator must be a mapping")
+        return cls(
+            calibration=calibration,
+            effort_limit=effort,
+            velocity_limit=velocity,
+            emulator=emulator,
+            source=where,
+        )

@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# Build the project's environment: a virtual environment at .venv/ in the repository root with the
+# pinned packages of ros_ws/requirements.txt and the three arash_* packages installed editable.
+# Idempotent: it does nothing when .venv is up to date with requirements.txt (a stamp file says so).
+# Usage: ros_ws/setup.sh [--force]
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+venv="$repo/.venv"
+stamp="$venv/.arash-setup-stamp"
+want="$(cat "$repo/ros_ws/requirements.txt" "$repo"/arash_*/setup.py | sha256sum | cut -d' ' -f1)"
+
+if [[ "${1:-}" != "--force" && -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
+  exit 0
+fi
+
+# ROS 2 Jazzy's wheels are built for CPython 3.12 (Ubuntu 24.04's Python).
+find_python() {
+  local candidate
+  for candidate in "${ARASH_PYTHON:-}" python3.12 /root/.pyenv/versions/3.12*/bin/python3.12 \
+                   "$HOME"/.pyenv/versions/3.12*/bin/python3.12 /usr/bin/python3.12; do
+    [[ -n "$candidate" ]] || continue
+    if command -v "$candidate" >/dev/null 2>&1 &&
+       "$candidate" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 12))' 2>/dev/null; then
+      command -v "$candidate"
+      return 0
+    fi
+  done
+  return 1
+}
+
+if [[ ! -x "$venv/bin/python" ]]; then
+  python="$(find_python)" || {
+    echo "setup: no CPython 3.12 found (ROS 2 Jazzy wheels need it); set ARASH_PYTHON=/path/to/python3.12" >&2
+    exit 1
+  }
+  echo "setup: creating $venv with $python" >&2
+  "$python" -m venv "$venv"
+fi
+
+echo "setup: installing pinned packages (ros_ws/requirements.txt) into .venv" >&2
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$repo/ros_ws/requirements.txt"
+echo "setup: installing arash_dynamics, arash_driver, arash_control (editable)" >&2
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation --no-deps \
+  -e "$repo/arash_dynamics" -e "$repo/arash_driver" -e "$repo/arash_control"
+"$venv/bin/python" -c 'import rclpy, pinocchio, rosbags, arash_dynamics, arash_driver, arash_control' || {
+  echo "setup: the environment does not import; see the messages above" >&2
+  exit 1
+}
+echo "$want" > "$stamp"
+echo "setup: done ($venv)" >&2

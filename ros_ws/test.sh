@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Run the whole test suite (sets up .venv first if needed). Extra arguments go to pytest,
+# e.g. ros_ws/test.sh -k protocol -x
+# Each run gets its own ROS_DOMAIN_ID and localhost-only discovery, so parallel runs on one
+# machine do not talk to each other.
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+"$repo/ros_ws/setup.sh"
+# shellcheck source=ros_ws/env.sh
+source "$repo/ros_ws/env.sh"
+if [[ -z "${ROS_DOMAIN_ID:-}" ]]; then
+  # 1..101 (0 is the default everybody uses); from the PID so that parallel runs differ.
+  export ROS_DOMAIN_ID=$(( ($$ % 101) + 1 ))
+fi
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+export ROS_LOG_DIR="${ROS_LOG_DIR:-$(mktemp -d -t arash-roslog.XXXXXX)}"
+echo "test.sh: ROS_DOMAIN_ID=$ROS_DOMAIN_ID, discovery LOCALHOST, logs in $ROS_LOG_DIR" >&2
+cd "$repo"
+set +e
+python -m pytest test "$@"
+status=$?
+set -e
+if [[ $status -eq 5 ]]; then
+  # pytest: no tests were collected (e.g. a -k filter that matches nothing). Not a failure of the
+  # code, but say so loudly.
+  echo "test.sh: pytest collected no tests (exit code 5); treating as success" >&2
+  exit 0
+fi
+exit $status

@@ -1,0 +1,143 @@
+"""What every arash node shares on the ROS side: QoS profiles, topic names, JointState helpers.
+
+This is the thin-bridge side of the project (it imports ROS message types and rclpy.qos); the
+library core (kinematics, dynamics, control laws, protocol, emulator physics) does not import it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from .config import JOINT_NAMES
+
+#: 1 kHz streams (measured_js, servo_jf, setpoint_js, ...): reliable so that a recorder loses
+#: nothing, volatile (a late subscriber wants the next sample, not old ones), and a queue deep
+#: enough for 100 ms of samples when a subscriber is briefly late. `ros2 topic echo` and
+#: `ros2 bag record` adapt to what publishers offer, so they match it.
+STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Slow model outputs (gravity_js, mass_matrix, measured_cp, ... at 100 Hz by default).
+MODEL_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Latched state (operating_state, buttons, controller configuration): a late subscriber gets
+#: the last value at once.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+#: Events that must all reach a recorder (button changes): latched, with a small history.
+EVENT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=50,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+DEFAULT_NAMESPACE = "/arash"
+
+# CRTK names (https://crtk-robotics.readthedocs.io): measured_js, setpoint_js, servo_jf, servo_jp,
+# measured_cp, operating_state.
+TOPIC_MEASURED_JS = "measured_js"
+TOPIC_SETPOINT_JS = "setpoint_js"
+TOPIC_SERVO_JF = "servo_jf"
+TOPIC_SERVO_JP = "servo_jp"
+TOPIC_MEASURED_CP = "measured_cp"
+TOPIC_OPERATING_STATE = "operating_state"
+TOPIC_BUTTONS = "buttons"
+TOPIC_GRAVITY_JS = "gravity_js"
+TOPIC_MASS_MATRIX = "mass_matrix"
+TOPIC_CORIOLIS_MATRIX = "coriolis_matrix"
+TOPIC_JACOBIAN = "jacobian"
+TOPIC_DIAGNOSTICS = "/diagnostics"
+
+# Operating states (CRTK).
+STATE_DISABLED = "DISABLED"
+STATE_ENABLED = "ENABLED"
+STATE_FAULT = "FAULT"
+
+
+class JointStateError(ValueError):
+    """A JointState message is not a valid ``[phi, psi, d]`` state; the message says why."""
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """Nanoseconds of a ``builtin_interfaces/Time``."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def ns_to_stamp(ns: int) -> Time:
+    """A new ``builtin_interfaces/Time`` for nanoseconds (>= 0)."""
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def make_joint_state(
+    stamp_ns: int,
+    position=None,
+    velocity=None,
+    effort=None,
+    *,
+    frame_id: str = "",
+) -> JointState:
+    """A new JointState with names ``[phi, psi, d]`` (a fresh message object on every call)."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.name = list(JOINT_NAMES)
+    if position is not None:
+        msg.position = [float(v) for v in position]
+    if velocity is not None:
+        msg.velocity = [float(v) for v in velocity]
+    if effort is not None:
+        msg.effort = [float(v) for v in effort]
+    return msg
+
+
+def parse_joint_state(msg: JointState, require: tuple[str, ...] = ("position",)) -> dict[str, np.ndarray]:
+    """Validate a JointState of the console and return its fields in ``[phi, psi, d]`` order.
+
+    Names may come in any order but must be exactly ``phi, psi, d``; every field in ``require``
+    must have three finite entries; other non-empty fields must too.
+
+    Returns:
+        ``{"position": (3,), "velocity": (3,), "effort": (3,)}`` for the fields present.
+
+    Raises:
+        JointStateError: wrong or duplicate names, wrong lengths, missing field, NaN or inf.
+    """
+    names = list(msg.name)
+    if sorted(names) != sorted(JOINT_NAMES) or len(names) != len(JOINT_NAMES):
+        raise JointStateError(f"names must be {list(JOINT_NAMES)}, got {names}")
+    order = [names.index(joint) for joint in JOINT_NAMES]
+    out: dict[str, np.ndarray] = {}
+    for field in ("position", "velocity", "effort"):
+        values = getattr(msg, field)
+        if len(values) == 0:
+            if field in require:
+                raise JointStateError(f"{field} is required and empty")
+            continue
+        if len(values) != len(JOINT_NAMES):
+            raise JointStateError(f"{field} has {len(values)} entries, expected {len(JOINT_NAMES)}")
+        array = np.array([values[i] for i in order], dtype=float)
+        if not all(math.isfinite(v) for v in array):
+            raise JointStateError(f"{field} has a non-finite entry: {array.tolist()}")
+        out[field] = array
+    return out

@@ -1,0 +1,124 @@
+"""Shared test support: process management, `ros2 topic echo`-like QoS, waiting on DDS.
+
+Tests use real processes, real UDP on loopback and real DDS; ros_ws/test.sh gives every run its
+own ROS_DOMAIN_ID with localhost-only discovery. Everything started here is ended here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Iterator
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / "test" / "data"
+
+
+def python_module_cmd(module: str, *args: str) -> list[str]:
+    """Command line that runs ``python -m module args`` with this interpreter."""
+    return [sys.executable, "-m", module, *args]
+
+
+class ManagedProcess:
+    """A child process in its own process group, with its output in a log file."""
+
+    def __init__(self, cmd: list[str], log_path: Path, env: dict[str, str] | None = None):
+        self.cmd = cmd
+        self.log_path = log_path
+        self._log = open(log_path, "wb")
+        self.proc = subprocess.Popen(
+            cmd,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, **(env or {})},
+            start_new_session=True,
+        )
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            os.killpg(self.proc.pid, sig)
+
+    def stop(self, timeout: float = 10.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            if not self.alive():
+                break
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                self.proc.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+        try:
+            self.proc.wait(1.0)
+        except subprocess.TimeoutExpired:
+            pass
+        self._log.close()
+        return self.proc.returncode
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+
+@contextlib.contextmanager
+def managed(cmd: list[str], log_path: Path, env: dict[str, str] | None = None) -> Iterator[ManagedProcess]:
+    """Start a process for the duration of a ``with`` block; it is always ended."""
+    process = ManagedProcess(cmd, log_path, env)
+    try:
+        yield process
+    finally:
+        process.stop()
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float, poll: float = 0.01, spin: Callable[[], None] | None = None) -> bool:
+    """Poll ``predicate`` (spinning ``spin`` in between) until true or ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if spin is not None:
+            spin()
+        if predicate():
+            return True
+        if spin is None:
+            time.sleep(poll)
+    return predicate()
+
+
+def echo_qos(node, topic: str):
+    """The QoS `ros2 topic echo` (Jazzy, default arguments) would subscribe ``topic`` with.
+
+    ros2cli's echo starts from the ``sensor_data`` preset and adapts reliability and durability
+    to what the publishers offer: RELIABLE only if every publisher is reliable, TRANSIENT_LOCAL
+    only if every publisher is (ros2topic/api: choose_qos). Call after the publishers exist.
+    """
+    from rclpy.qos import DurabilityPolicy, QoSPresetProfiles, QoSProfile, ReliabilityPolicy
+
+    preset = QoSPresetProfiles.SENSOR_DATA.value  # a shared object: copy it, never modify it
+    profile = QoSProfile(
+        history=preset.history, depth=preset.depth, reliability=preset.reliability, durability=preset.durability
+    )
+    publishers = node.get_publishers_info_by_topic(topic)
+    if publishers:
+        reliable = sum(1 for p in publishers if p.qos_profile.reliability == ReliabilityPolicy.RELIABLE)
+        transient = sum(1 for p in publishers if p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL)
+        profile.reliability = (
+            ReliabilityPolicy.RELIABLE if reliable == len(publishers) else ReliabilityPolicy.BEST_EFFORT
+        )
+        profile.durability = (
+            DurabilityPolicy.TRANSIENT_LOCAL if transient == len(publishers) else DurabilityPolicy.VOLATILE
+        )
+    return profile

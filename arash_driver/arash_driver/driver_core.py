@@ -41,20 +41,20 @@ class VelocityFilter:
     ``beta = (1 - p1)(1 - p2)``. They are recomputed for the actual ``dt`` (a lost sample gives
     a longer step, and a long gap tends to ``alpha = beta = 1``: the mean velocity over the gap).
 
-    Properties (continuous approximation, ``zeta = 1``): the velocity estimate follows the true
-    velocity with ``V_hat/V = (2 zeta w s + w^2) / (s^2 + 2 zeta w s + w^2)``, so
+    Properties (``T`` the period, ``w`` as above):
 
-    * no steady-state error on a constant velocity nor on a constant acceleration (a type-2
-      loop), and a group delay of zero at low frequency (the phase lag grows like
-      ``2 zeta (f/f_n)^3`` rad);
-    * -3 dB at ``2.48 f_n`` for ``zeta = 1`` (peak +0.97 dB at ``f_n``);
+    * the velocity estimate is a 2nd-order low-pass of the true velocity,
+      ``V_hat/V ~ w^2 / (s^2 + 2 zeta w s + w^2)``: -3 dB at ``f_n`` for ``zeta = 1/sqrt(2)``;
+    * no steady-state error on a constant velocity; a constant acceleration ``a`` is followed
+      with the velocity error ``a * lag``, ``lag = T (alpha/beta - 1/2)`` (about ``2 zeta / w``),
+      i.e. the estimate is the true velocity delayed by ``lag`` (see :meth:`lag`);
     * quantisation noise: for white position noise of rms ``sigma`` the velocity noise is
-      ``sigma * noise_gain(dt)`` (see :meth:`noise_gain`); for floor quantisation
-      ``sigma = count / sqrt(12)``.
+      ``sigma * noise_gain(T)`` (see :meth:`noise_gain`); floor quantisation of a moving axis
+      gives ``sigma = count / sqrt(12)``.
 
-    The defaults in ``config/driver.yaml`` (``f_n = 40 Hz``, ``zeta = 1`` at 1 kHz) give a
-    velocity noise of about 0.011 rad/s (0.65 deg/s) on phi, psi and 28 um/s on d, against the
-    0.63 rad/s and 1.5 mm/s steps of a plain one-tick difference.
+    The defaults in ``config/driver.yaml`` (``f_n = 50 Hz``, ``zeta = 0.707`` at 1 kHz) give a
+    lag of 4.0 ms and a velocity noise of about 0.019 rad/s (1.1 deg/s) on phi, psi and 46 um/s
+    on d, against the 0.63 rad/s and 1.5 mm/s steps of a plain one-tick difference.
     """
 
     def __init__(self, *, frequency, damping: float = 1.0, nominal_period: float = 0.001):
@@ -113,6 +113,16 @@ class VelocityFilter:
         dt = self.nominal_period if dt is None else float(dt)
         alpha, beta = self.gains(dt)
         return np.sqrt(2.0 * beta * beta / (alpha * (4.0 - 2.0 * alpha - beta))) / dt
+
+    def lag(self, dt: float | None = None) -> np.ndarray:
+        """Delay [s] of the velocity estimate behind the true velocity, per axis.
+
+        Exact for the discrete filter under constant acceleration (steady state):
+        ``dt (alpha / beta - 1/2)``.
+        """
+        dt = self.nominal_period if dt is None else float(dt)
+        alpha, beta = self.gains(dt)
+        return dt * (alpha / beta - 0.5)
 
     @property
     def initialised(self) -> bool:

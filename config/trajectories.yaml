@@ -43,3 +43,19 @@ trajectories:
     harmonics: 5
     lower: [-0.7417649320975901, -0.4363323129985824, -0.027]    # -42.5 deg, -25 deg, -27 mm
     upper: [0.7417649320975901, 0.9599310885968813, 0.014]       #  42.5 deg,  55 deg,  14 mm
+    # Chosen by us (coefficients are not published): 5 harmonics per joint with sum_l a_il = 0,
+    # sum_l b_il/l = 0 and sum_l l b_il = 0, so q(0) = q0 at rest (zero velocity and acceleration);
+    # random search then hill climbing on the condition number of the stacked regressor (rigid
+    # body + friction + elasticity, rows weighted by the effort limits, identified model), each
+    # joint scaled to span the limits above less 5 % of the range on each side. Peak speeds
+    # 1.17, 0.74 rad/s, 35 mm/s; peak effort 27 % of the rated limits (identified model).
+    # Units: q0 rad, rad, m; a and b rad/s (phi, psi), m/s (d).
+    q0: [-0.070056937, 0.306899276, -0.00629313027]
+    a:
+      phi: [-0.043588166, 0.311182195, 0.230431619, 0.177040442, -0.675066091]
+      psi: [-0.00204561532, 0.129533212, -0.141181473, -0.0511071748, 0.0648010507]
+      d: [0.00119586892, 0.00245434506, 0.00131975973, -0.00149814099, -0.00347183273]
+    b:
+      phi: [-0.0224423762, -0.0370242956, 0.293492834, -0.283521327, 0.070019554]
+      psi: [0.132973551, -0.234698756, -0.154607123, 0.0433524609, 0.125367097]
+      d: [-0.000767076744, -0.00246319721, -0.00034139311, 0.0204863004, -0.0150455102]

@@ -10,12 +10,63 @@ microseconds of the board clock (``tick_us``).
 from __future__ import annotations
 
 import math
+import os
+from collections import Counter, OrderedDict, deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
+from arash_dynamics.config import (
+    JOINT_NAMES,
+    Calibration,
+    ConfigError,
+    ConsoleConfig,
+    MechanismConfig,
+    config_dir,
+    load_yaml,
+)
+
+from .calibration import DriveTrain
+from .protocol import (
+    FLAG_ENABLE,
+    FLAG_RESET_FAULT,
+    SEQ_MODULUS,
+    STATUS_ENABLED,
+    STATUS_ENCODER_FAULT,
+    STATUS_ESTOP,
+    STATUS_WATCHDOG,
+    Command,
+    ProtocolError,
+    State,
+    decode_state,
+    encode_command,
+    seq_newer,
+    seq_next,
+    seq_packets_between,
+)
+
+# Operating states (CRTK); the same strings as arash_dynamics.ros_common, which imports rclpy.
+STATE_DISABLED = "DISABLED"
+STATE_ENABLED = "ENABLED"
+STATE_FAULT = "FAULT"
+
 __all__ = [
+    "ClockMapper",
+    "DriverCore",
     "DriverCoreError",
+    "DriverSettings",
+    "LinkStats",
+    "MeasuredSample",
+    "OutgoingCommand",
+    "RollingWindow",
+    "SequenceTracker",
+    "ThrottledLog",
     "VelocityFilter",
+    "default_parameters",
+    "driver_parameters_path",
+    "load_parameters_file",
 ]
 
 
@@ -173,3 +224,1111 @@ class VelocityFilter:
         self._x = predicted + alpha * error
         self._v = self._v + (beta / dt) * error
         return self._v.copy()
+
+
+# ---------------------------------------------------------------------------- settings
+#: Driver parameters whose defaults come from config/console.yaml and config/mechanism.yaml.
+CALIBRATION_KEYS = ("counts_per_motor_rev", "joint_per_motor_rev", "torque_constant", "full_scale_current")
+
+
+def driver_parameters_path() -> Path:
+    """``config/driver.yaml`` of :func:`arash_dynamics.config.config_dir`."""
+    return config_dir() / "driver.yaml"
+
+
+def load_parameters_file(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The ``ros__parameters`` mapping of a ROS 2 ``--params-file`` (first node entry).
+
+    Raises:
+        ConfigError: unreadable file, or no ``<node>: {ros__parameters: {...}}`` entry.
+    """
+    raw = load_yaml(path)
+    for node_key, entry in raw.items():
+        if isinstance(entry, Mapping) and isinstance(entry.get("ros__parameters"), Mapping):
+            return dict(entry["ros__parameters"])
+        raise ConfigError(f"{path}: entry {node_key!r} has no 'ros__parameters' mapping")
+    raise ConfigError(f"{path}: no node entry with 'ros__parameters'")
+
+
+def default_parameters(
+    *,
+    console: ConsoleConfig | None = None,
+    mechanism: MechanismConfig | None = None,
+    path: str | os.PathLike[str] | None = None,
+) -> dict[str, Any]:
+    """Every driver parameter with its default: console calibration and rated limits from
+    ``console.yaml``, joint travel from the workspace of ``mechanism.yaml``, the rest (and any
+    override of those) from ``driver.yaml``.
+
+    Raises:
+        ConfigError: a configuration file is missing or malformed.
+    """
+    console = console or ConsoleConfig.load()
+    mechanism = mechanism or MechanismConfig.load()
+    cal = console.calibration
+    params: dict[str, Any] = {key: [float(v) for v in getattr(cal, key)] for key in CALIBRATION_KEYS}
+    params["dac_full_scale_code"] = int(cal.dac_full_scale_code)
+    params["effort_limit"] = [float(v) for v in console.effort_limit]
+    params["velocity_limit"] = [float(v) for v in console.velocity_limit]
+    params["joint_lower"] = [float(v) for v in mechanism.workspace_lower]
+    params["joint_upper"] = [float(v) for v in mechanism.workspace_upper]
+    params.update(load_parameters_file(path or driver_parameters_path()))
+    return params
+
+
+def _as_vector(params: Mapping[str, Any], key: str, *, positive: bool = False, nonnegative: bool = False) -> np.ndarray:
+    value = params[key]
+    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 3:
+        raise DriverCoreError(f"parameter {key} must be a list of 3 numbers [phi, psi, d], got {value!r}")
+    out = np.empty(3)
+    for i, item in enumerate(value):
+        if isinstance(item, bool) or not isinstance(item, (int, float, np.integer, np.floating)) or not math.isfinite(item):
+            raise DriverCoreError(f"parameter {key}[{i}] must be a finite number, got {item!r}")
+        out[i] = float(item)
+    if positive and np.any(out <= 0):
+        raise DriverCoreError(f"parameter {key} must be > 0, got {out.tolist()}")
+    if nonnegative and np.any(out < 0):
+        raise DriverCoreError(f"parameter {key} must be >= 0, got {out.tolist()}")
+    out.setflags(write=False)
+    return out
+
+
+def _as_number(params: Mapping[str, Any], key: str, *, positive: bool = False, nonnegative: bool = False) -> float:
+    value = params[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise DriverCoreError(f"parameter {key} must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise DriverCoreError(f"parameter {key} must be > 0, got {value!r}")
+    if nonnegative and value < 0:
+        raise DriverCoreError(f"parameter {key} must be >= 0, got {value!r}")
+    return float(value)
+
+
+def _as_int(params: Mapping[str, Any], key: str, lo: int, hi: int) -> int:
+    value = params[key]
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise DriverCoreError(f"parameter {key} must be an integer in {lo}..{hi}, got {value!r}")
+    return int(value)
+
+
+def _as_bool(params: Mapping[str, Any], key: str) -> bool:
+    value = params[key]
+    if not isinstance(value, bool):
+        raise DriverCoreError(f"parameter {key} must be true or false, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True, kw_only=True)
+class DriverSettings:
+    """Validated driver parameters (SI units; see ``config/driver.yaml`` for each one's meaning)."""
+
+    board_host: str
+    board_port: int
+    local_port: int
+    encoder_scale: int
+    calibration: Calibration        # with encoder_scale applied to counts_per_motor_rev
+    effort_limit: np.ndarray        # N m, N m, N
+    velocity_limit: np.ndarray      # rad/s, rad/s, m/s
+    joint_lower: np.ndarray         # rad, rad, m
+    joint_upper: np.ndarray
+    guard_margin: np.ndarray        # rad, rad, m
+    period: float                   # s, board tick
+    command_timeout: float          # s (lock-step: round(command_timeout / period) ticks)
+    max_command_age: int            # samples
+    link_timeout: float             # s
+    keepalive_period: float         # s
+    enable_timeout: float           # s (lock-step: ticks)
+    lockstep: bool
+    lockstep_wait: float            # s, wall
+    autostart: bool
+    velocity_filter_frequency: np.ndarray   # Hz
+    velocity_filter_damping: float
+    clock_window: float             # s of board time
+    stamp_history: int              # recent measured_js stamps kept for servo_jf -> seq
+    diagnostics_period: float       # s
+    log_throttle: float             # s
+
+    @property
+    def command_timeout_ticks(self) -> int:
+        return max(1, int(round(self.command_timeout / self.period)))
+
+    @property
+    def enable_timeout_ticks(self) -> int:
+        return max(1, int(round(self.enable_timeout / self.period)))
+
+    @classmethod
+    def from_parameters(
+        cls,
+        params: Mapping[str, Any] | None = None,
+        *,
+        console: ConsoleConfig | None = None,
+        mechanism: MechanismConfig | None = None,
+    ) -> "DriverSettings":
+        """Validate parameters; missing ones take :func:`default_parameters`.
+
+        Limits may be lowered, never raised above the rated ones of ``console.yaml`` nor the
+        workspace of ``mechanism.yaml``.
+
+        Raises:
+            DriverCoreError: an unknown parameter or a bad value (the message names it).
+            ConfigError: a configuration file is missing or malformed.
+        """
+        console = console or ConsoleConfig.load()
+        mechanism = mechanism or MechanismConfig.load()
+        merged = default_parameters(console=console, mechanism=mechanism)
+        unknown = sorted(set(params or {}) - set(merged))
+        if unknown:
+            raise DriverCoreError(f"unknown driver parameter(s) {unknown}; known: {sorted(merged)}")
+        merged.update(params or {})
+        host = merged["board_host"]
+        if not isinstance(host, str) or not host:
+            raise DriverCoreError(f"parameter board_host must be a host name or address, got {host!r}")
+        scale = _as_int(merged, "encoder_scale", 1, 1 << 16)
+        code = _as_int(merged, "dac_full_scale_code", 1, 32767)
+        calibration = Calibration(
+            counts_per_motor_rev=_as_vector(merged, "counts_per_motor_rev", positive=True) * scale,
+            joint_per_motor_rev=_as_vector(merged, "joint_per_motor_rev", positive=True),
+            torque_constant=_as_vector(merged, "torque_constant", positive=True),
+            full_scale_current=_as_vector(merged, "full_scale_current", positive=True),
+            dac_full_scale_code=code,
+        )
+        effort = _as_vector(merged, "effort_limit", nonnegative=True)
+        if np.any(effort > console.effort_limit):
+            raise DriverCoreError(
+                f"parameter effort_limit {effort.tolist()} exceeds the rated {console.effort_limit.tolist()} of {console.source}"
+            )
+        velocity = _as_vector(merged, "velocity_limit", positive=True)
+        if np.any(velocity > console.velocity_limit):
+            raise DriverCoreError(
+                f"parameter velocity_limit {velocity.tolist()} exceeds the rated {console.velocity_limit.tolist()} of {console.source}"
+            )
+        lower = _as_vector(merged, "joint_lower")
+        upper = _as_vector(merged, "joint_upper")
+        if np.any(lower < mechanism.workspace_lower) or np.any(upper > mechanism.workspace_upper) or np.any(lower >= upper):
+            raise DriverCoreError(
+                f"parameters joint_lower {lower.tolist()} / joint_upper {upper.tolist()} must lie inside the workspace "
+                f"{mechanism.workspace_lower.tolist()} .. {mechanism.workspace_upper.tolist()} of {mechanism.source}"
+            )
+        margin = _as_vector(merged, "guard_margin", nonnegative=True)
+        if np.any(2 * margin >= upper - lower):
+            raise DriverCoreError(f"parameter guard_margin {margin.tolist()} leaves no travel between the guards")
+        settings = cls(
+            board_host=host,
+            board_port=_as_int(merged, "board_port", 1, 65535),
+            local_port=_as_int(merged, "local_port", 0, 65535),
+            encoder_scale=scale,
+            calibration=calibration,
+            effort_limit=effort,
+            velocity_limit=velocity,
+            joint_lower=lower,
+            joint_upper=upper,
+            guard_margin=margin,
+            period=_as_number(merged, "period", positive=True),
+            command_timeout=_as_number(merged, "command_timeout", positive=True),
+            max_command_age=_as_int(merged, "max_command_age", 0, 1000),
+            link_timeout=_as_number(merged, "link_timeout", positive=True),
+            keepalive_period=_as_number(merged, "keepalive_period", positive=True),
+            enable_timeout=_as_number(merged, "enable_timeout", positive=True),
+            lockstep=_as_bool(merged, "lockstep"),
+            lockstep_wait=_as_number(merged, "lockstep_wait", positive=True),
+            autostart=_as_bool(merged, "autostart"),
+            velocity_filter_frequency=_as_vector(merged, "velocity_filter_frequency", positive=True),
+            velocity_filter_damping=_as_number(merged, "velocity_filter_damping", positive=True),
+            clock_window=_as_number(merged, "clock_window", positive=True),
+            stamp_history=_as_int(merged, "stamp_history", 1, 1 << 20),
+            diagnostics_period=_as_number(merged, "diagnostics_period", positive=True),
+            log_throttle=_as_number(merged, "log_throttle", nonnegative=True),
+        )
+        if settings.stamp_history <= settings.max_command_age:
+            raise DriverCoreError(
+                f"parameter stamp_history ({settings.stamp_history}) must exceed max_command_age ({settings.max_command_age})"
+            )
+        return settings
+
+
+# ---------------------------------------------------------------------------- sequence tracking
+class SeqVerdict(NamedTuple):
+    """How a STATE's seq relates to those before it."""
+
+    kind: str        # "new" (a measurement), "duplicate", "reordered" (late: dropped), "resync"
+    lost: int        # seqs skipped by this one (new), or -1 when a late one fills a gap
+
+
+class SequenceTracker:
+    """Classifies STATE seqs (modulo 2^32, wrap 2^32-1 -> 1) as new, duplicate or late.
+
+    * new: newer than every seq so far; the seqs skipped are counted as lost;
+    * duplicate: a seq already seen (within ``window``);
+    * reordered: older than the newest, not seen before (it arrives late: dropped, and it is
+      taken back out of the lost count);
+    * after ``resync_after`` consecutive seqs older than ``window`` (a rebooted board starting
+      again at 1), the tracker restarts from the newest of them ("resync").
+
+    Only "new" and "resync" STATEs may become measurements.
+    """
+
+    def __init__(self, *, window: int = 1024, resync_after: int = 8):
+        if window < 1 or resync_after < 1:
+            raise DriverCoreError("SequenceTracker: window and resync_after must be >= 1")
+        self.window = int(window)
+        self.resync_after = int(resync_after)
+        self.newest: int | None = None
+        self._first: int | None = None
+        self._seen: set[int] = set()
+        self._order: deque[int] = deque()
+        self._out_of_window = 0
+
+    def reset(self) -> None:
+        """Forget every seq (a new stream)."""
+        self.newest = self._first = None
+        self._seen.clear()
+        self._order.clear()
+        self._out_of_window = 0
+
+    def _remember(self, seq: int) -> None:
+        self._seen.add(seq)
+        self._order.append(seq)
+        while len(self._order) > self.window:
+            self._seen.discard(self._order.popleft())
+
+    def classify(self, seq: int) -> SeqVerdict:
+        """Classify (and remember) one seq.
+
+        Raises:
+            DriverCoreError: ``seq`` is 0 (never sent) or not a u32.
+        """
+        if not 0 < seq < SEQ_MODULUS:
+            raise DriverCoreError(f"STATE seq {seq} is not in 1..2^32-1")
+        if self.newest is None:
+            self.newest = self._first = seq
+            self._remember(seq)
+            return SeqVerdict("new", 0)
+        ahead = seq_packets_between(seq, self.newest)
+        if ahead > 0:
+            self._out_of_window = 0
+            self.newest = seq
+            self._remember(seq)
+            return SeqVerdict("new", ahead - 1)
+        if seq in self._seen:
+            self._out_of_window = 0
+            return SeqVerdict("duplicate", 0)
+        if -ahead <= self.window:
+            self._out_of_window = 0
+            self._remember(seq)
+            # A late seq newer than the stream's first one was skipped earlier: counted as lost.
+            filled = self._first is not None and seq_newer(seq, self._first)
+            return SeqVerdict("reordered", -1 if filled else 0)
+        self._out_of_window += 1
+        if self._out_of_window >= self.resync_after:
+            self.reset()
+            self.newest = self._first = seq
+            self._remember(seq)
+            return SeqVerdict("resync", 0)
+        return SeqVerdict("reordered", 0)
+
+
+# ---------------------------------------------------------------------------- clock mapping
+class ClockMapper:
+    """Board ``tick_us`` -> ROS time [ns].
+
+    ``stamp = tick_us * 1000 + offset`` with ``offset = min`` over a sliding window of
+    ``window`` seconds of board time of ``(receive time - tick time)``: the least-delayed sample
+    of the window sets it, so transport and scheduling jitter (which only ever adds delay) does
+    not enter, and a drift between the clocks is followed as the window slides. Stamps are made
+    strictly increasing (a new minimum cannot move a stamp back to or before the previous one).
+
+    With ``fixed=True`` (lock-step: the board's time is emulated and runs slower than the wall
+    clock) the offset is taken from the first sample and kept, so stamp differences equal tick
+    differences exactly.
+
+    A tick that goes backwards (a rebooted board) restarts the mapping.
+    """
+
+    def __init__(self, *, window: float = 1.0, fixed: bool = False):
+        if not (math.isfinite(window) and window > 0):
+            raise DriverCoreError(f"ClockMapper: window must be > 0 s, got {window!r}")
+        self.window_us = int(round(window * 1e6))
+        self.fixed = bool(fixed)
+        self._candidates: deque[tuple[int, int]] = deque()   # (tick_us, offset_ns), offsets increasing
+        self._last_tick: int | None = None
+        self._last_stamp: int | None = None
+        self.restarts = 0
+
+    def reset(self) -> None:
+        self._candidates.clear()
+        self._last_tick = None
+        self._last_stamp = None
+
+    @property
+    def offset_ns(self) -> int | None:
+        """The offset in use (None before the first sample)."""
+        return self._candidates[0][1] if self._candidates else None
+
+    def map(self, tick_us: int, receive_ns: int) -> int:
+        """Stamp [ns of ROS time] of a sample latched at ``tick_us``, received at ``receive_ns``."""
+        if self._last_tick is not None and tick_us < self._last_tick:
+            self.reset()
+            self.restarts += 1
+        offset = receive_ns - tick_us * 1000
+        if not self.fixed or not self._candidates:
+            while self._candidates and self._candidates[-1][1] >= offset:
+                self._candidates.pop()
+            self._candidates.append((tick_us, offset))
+            while self._candidates[0][0] < tick_us - self.window_us:
+                self._candidates.popleft()
+        stamp = tick_us * 1000 + self._candidates[0][1]
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            stamp = self._last_stamp + 1
+        self._last_tick = tick_us
+        self._last_stamp = stamp
+        return stamp
+
+
+# ---------------------------------------------------------------------------- statistics
+class RollingWindow:
+    """Values with their time [ns], keeping the last ``span`` seconds (p50/p99, count)."""
+
+    def __init__(self, span: float = 1.0, maxlen: int = 20000):
+        self.span_ns = int(span * 1e9)
+        self._items: deque[tuple[int, float]] = deque(maxlen=maxlen)
+
+    def add(self, now_ns: int, value: float) -> None:
+        self._items.append((now_ns, float(value)))
+
+    def values(self, now_ns: int) -> np.ndarray:
+        while self._items and self._items[0][0] < now_ns - self.span_ns:
+            self._items.popleft()
+        return np.fromiter((v for _t, v in self._items), dtype=float, count=len(self._items))
+
+    def percentiles(self, now_ns: int, q=(50, 99)) -> tuple[float, ...] | None:
+        """Percentiles of the window's values, None when it is empty."""
+        values = self.values(now_ns)
+        if values.size == 0:
+            return None
+        return tuple(float(v) for v in np.percentile(values, q))
+
+
+@dataclass
+class LinkStats:
+    """Cumulative counters of the driver (read them for tests and run summaries)."""
+
+    datagrams: int = 0             # every datagram received
+    states: int = 0                # valid new STATEs (each one a measurement)
+    lost: int = 0                  # STATE seqs never received
+    duplicated: int = 0
+    reordered: int = 0             # STATEs that came late (dropped)
+    resyncs: int = 0
+    invalid: Counter = field(default_factory=Counter)   # reason -> count (protocol.REASONS)
+    foreign: int = 0               # datagrams from another address or port than the board's
+    board_rx_errors: int = 0       # sum of the STATEs' rx_errors
+    watchdog_trips: int = 0        # rising edges of status bit 1
+    estop_presses: int = 0         # rising edges of status bit 2
+    encoder_faults: int = 0        # rising edges of status bit 3
+    commands_sent: Counter = field(default_factory=Counter)     # kind -> count
+    commands_dropped: Counter = field(default_factory=Counter)  # reason -> count
+    send_errors: int = 0
+    effort_clamped: list = field(default_factory=lambda: [0, 0, 0])   # per axis
+    joint_guard: list = field(default_factory=lambda: [0, 0, 0])      # per axis
+    speed_guard_trips: int = 0
+    command_timeouts: int = 0      # episodes: a commanding controller went silent while enabled
+    timeout_ticks: int = 0         # STATEs answered with zero current because of that
+    lockstep_timeouts: int = 0
+    faults: Counter = field(default_factory=Counter)            # reason key -> count
+    freshness: Counter = field(default_factory=Counter)         # STATE.seq - state_seq -> count
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            key: (dict(value) if isinstance(value, Counter) else list(value) if isinstance(value, list) else value)
+            for key, value in self.__dict__.items()
+        }
+
+
+class ThrottledLog:
+    """Per-key log throttle: at most one message per key every ``period`` s (counting the rest)."""
+
+    def __init__(self, period: float):
+        self.period_ns = int(period * 1e9)
+        self._last: dict[str, int] = {}
+        self._suppressed: Counter = Counter()
+        self.pending: list[tuple[str, str]] = []   # (level, text) for the node to log
+
+    def log(self, level: str, key: str, text: str, now_ns: int) -> None:
+        last = self._last.get(key)
+        if last is not None and now_ns - last < self.period_ns:
+            self._suppressed[key] += 1
+            return
+        self._last[key] = now_ns
+        skipped = self._suppressed.pop(key, 0)
+        self.pending.append((level, text + (f" ({skipped} more since the last report)" if skipped else "")))
+
+    def drain(self) -> list[tuple[str, str]]:
+        out, self.pending = self.pending, []
+        return out
+
+
+# ---------------------------------------------------------------------------- the driver core
+@dataclass(frozen=True)
+class MeasuredSample:
+    """One valid new STATE as a measurement (what ``measured_js`` and a controller get).
+
+    ``position`` [rad, rad, m] from counts, ``velocity`` [rad/s, rad/s, m/s] from the velocity
+    filter, ``effort`` [N m, N m, N] in force during the tick (after limits and DAC
+    quantisation; zero when the amplifiers are off), ``stamp_ns`` the board tick in ROS time.
+    """
+
+    seq: int
+    stamp_ns: int
+    tick_us: int
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+    operating_state: str
+    status: int
+    buttons: int
+
+
+@dataclass(frozen=True)
+class OutgoingCommand:
+    """A COMMAND built by the core, ready to send (``data`` are its bytes)."""
+
+    command: Command
+    data: bytes
+    kind: str              # control, zero, zero_rejected, zero_lockstep, keepalive, hello, stop
+    effort: np.ndarray     # joint effort the board applies for it (zero when ENABLE is clear)
+
+
+@dataclass(frozen=True)
+class _SentRecord:
+    state_seq: int
+    effort: np.ndarray
+
+
+class DriverCore:
+    """The driver's logic between UDP datagrams and ROS messages; no sockets, no rclpy, no clock.
+
+    Callers pass times in: ``receive_ns`` (ROS time of a datagram's arrival, for stamps) and
+    ``mono_ns`` (a monotonic clock, for timeouts and statistics). Not thread-safe: the node holds
+    one lock around every call.
+
+    Inputs and what they return:
+
+    * :meth:`on_datagram` (every datagram) -> a :class:`MeasuredSample` for a valid new STATE
+      from the board, else None (foreign, invalid, duplicate, late: counted in :attr:`stats`);
+    * :meth:`auto_command` (after each sample) -> the COMMAND the driver sends on its own for that
+      STATE (zero current while enabled and no controller commands, keepalive, lock-step answer);
+    * :meth:`command_from_effort` (a controller's efforts for a STATE named by seq or stamp) ->
+      the COMMAND after the safety path, or None when it is dropped (counted);
+    * :meth:`housekeeping` (a timer) -> hello while there is no stream; link-loss detection;
+    * :meth:`request_enable`, :meth:`request_disable`, :meth:`request_reset_fault` ->
+      ``(success, message)``;
+    * :meth:`stop_command` -> the final amplifiers-off COMMAND;
+    * :meth:`diagnostics` -> ``(level, message, [(key, value), ...])``.
+
+    Operating states (CRTK): DISABLED, ENABLED, FAULT. See README section ``driver`` for the
+    fault table.
+    """
+
+    _HISTORY = 4096   # sent commands and answered seqs remembered
+
+    def __init__(self, settings: DriverSettings, *, board_address: tuple[str, int] | None = None):
+        """
+        Args:
+            settings: validated parameters.
+            board_address: ``(ip, port)`` datagrams must come from (the resolved board_host);
+                default ``(settings.board_host, settings.board_port)``.
+        """
+        self.settings = settings
+        self.drive_train = DriveTrain(settings.calibration)
+        self.board_address = board_address or (settings.board_host, settings.board_port)
+        self.stats = LinkStats()
+        self.logs = ThrottledLog(settings.log_throttle)
+        self.tracker = SequenceTracker()
+        self.clock = ClockMapper(window=settings.clock_window, fixed=settings.lockstep)
+        self.velocity_filter = VelocityFilter(
+            frequency=settings.velocity_filter_frequency,
+            damping=settings.velocity_filter_damping,
+            nominal_period=settings.period,
+        )
+        self.operating_state = STATE_DISABLED
+        self.fault_reason = ""
+        self.active = False
+        self.latest: MeasuredSample | None = None
+        self.latency: dict[str, RollingWindow] = {
+            "receive_to_publish": RollingWindow(),
+            "servo_to_send": RollingWindow(),
+            "dds_to_send": RollingWindow(),
+        }
+        self._zero = np.zeros(3)
+        self._zero.setflags(write=False)
+        self._stamps: OrderedDict[int, int] = OrderedDict()   # stamp_ns -> seq
+        self._sent: OrderedDict[int, _SentRecord] = OrderedDict()
+        self._answered: set[int] = set()
+        self._answered_order: deque[int] = deque()
+        self._newest_answered: int | None = None
+        self._cmd_seq = 0
+        self._status = 0
+        self._acknowledged = 0
+        self._last_tick: int | None = None
+        self._last_state_mono: int | None = None
+        self._last_send_mono: int | None = None
+        self._link_lost = False
+        self._flags_dirty = False
+        self._reset_pulse = False
+        self._enable_confirmed = False
+        self._enable_ticks = 0
+        self._last_command_mono: int | None = None
+        self._ticks_since_command = 0
+        self._controller_was_active = False
+        self._force_zero = False
+        self._state_changed = True   # publish the initial state
+        self._arrivals = RollingWindow()
+        self._freshness = RollingWindow()
+
+    # ------------------------------------------------------------------ lifecycle
+    def set_active(self, active: bool) -> None:
+        """Streaming allowed (lifecycle active) or not. Activation starts a new stream."""
+        if active and not self.active:
+            self.tracker.reset()
+            self.clock.reset()
+            self.velocity_filter.reset()
+            self._stamps.clear()
+            self._last_tick = None
+            self._last_state_mono = None
+            self._link_lost = False
+            self.latest = None
+        if not active and self.operating_state == STATE_ENABLED:
+            self._set_state(STATE_DISABLED)
+        self.active = active
+
+    def take_state_change(self) -> str | None:
+        """The operating state if it changed since the last call (the first call always)."""
+        if not self._state_changed:
+            return None
+        self._state_changed = False
+        return self.operating_state
+
+    def drain_logs(self) -> list[tuple[str, str]]:
+        """Messages to log, ``(level, text)`` with level debug/info/warn/error (throttled)."""
+        return self.logs.drain()
+
+    def _log(self, level: str, key: str, text: str, mono_ns: int) -> None:
+        self.logs.log(level, key, text, mono_ns)
+
+    def _set_state(self, state: str) -> None:
+        if state != self.operating_state:
+            self.operating_state = state
+            self._state_changed = True
+            self._flags_dirty = True
+            if state != STATE_ENABLED:
+                self._enable_confirmed = False
+
+    def _fault(self, key: str, text: str, mono_ns: int) -> None:
+        if self.operating_state == STATE_FAULT:
+            return
+        self.stats.faults[key] += 1
+        self.fault_reason = text
+        self._set_state(STATE_FAULT)
+        self._log("error", f"fault:{key}", f"FAULT: {text}; amplifiers off, zero current", mono_ns)
+
+    # ------------------------------------------------------------------ STATEs
+    def on_datagram(self, data: bytes, source: tuple, receive_ns: int, mono_ns: int) -> MeasuredSample | None:
+        """Handle one received datagram; a :class:`MeasuredSample` for a valid new STATE.
+
+        Never raises for any ``data``: foreign, invalid, duplicated and late datagrams are
+        counted (and logged, throttled) and give None.
+        """
+        stats = self.stats
+        stats.datagrams += 1
+        if (source[0], source[1]) != self.board_address:
+            stats.foreign += 1
+            self._log("warn", "foreign", f"dropped a datagram from {source[0]}:{source[1]}: the board is "
+                      f"{self.board_address[0]}:{self.board_address[1]}", mono_ns)
+            return None
+        if not self.active:
+            stats.commands_dropped["datagram_while_inactive"] += 1
+            return None
+        try:
+            state = decode_state(data)
+        except ProtocolError as exc:
+            stats.invalid[exc.reason] += 1
+            self._log("warn", f"invalid:{exc.reason}", f"dropped an invalid STATE: {exc}", mono_ns)
+            return None
+        stats.board_rx_errors += state.rx_errors
+        if state.seq == 0:
+            stats.invalid["seq0"] += 1
+            self._log("warn", "invalid:seq0", "dropped a STATE with seq 0 (never sent)", mono_ns)
+            return None
+        verdict = self.tracker.classify(state.seq)
+        if verdict.kind == "duplicate":
+            stats.duplicated += 1
+            self._log("warn", "duplicate", f"dropped a duplicated STATE seq {state.seq}", mono_ns)
+            return None
+        if verdict.kind == "reordered":
+            stats.reordered += 1
+            stats.lost += verdict.lost   # -1: it had been counted as lost
+            self._log("warn", "reordered", f"dropped a late STATE seq {state.seq} (newest {self.tracker.newest})", mono_ns)
+            return None
+        if verdict.kind == "resync":
+            stats.resyncs += 1
+            self.clock.reset()
+            self.velocity_filter.reset()
+            self._stamps.clear()
+            self._last_tick = None
+            self._log("warn", "resync", f"STATE seq restarted at {state.seq}: a rebooted board? stream restarted", mono_ns)
+        elif verdict.lost:
+            stats.lost += verdict.lost
+            self._log("warn", "lost", f"{verdict.lost} STATE(s) lost before seq {state.seq}", mono_ns)
+        return self._accept(state, receive_ns, mono_ns)
+
+    def _accept(self, state: State, receive_ns: int, mono_ns: int) -> MeasuredSample:
+        settings = self.settings
+        self.stats.states += 1
+        self._arrivals.add(mono_ns, 1.0)
+        if self._link_lost:
+            self._link_lost = False
+            self._log("info", "link", f"link restored: STATE seq {state.seq}", mono_ns)
+        self._last_state_mono = mono_ns
+        stamp_ns = self.clock.map(state.tick_us, receive_ns)
+        dt = settings.period
+        if self._last_tick is not None and state.tick_us > self._last_tick:
+            dt = (state.tick_us - self._last_tick) * 1e-6
+        self._last_tick = state.tick_us
+        position = self.drive_train.counts_to_joint(state.counts)
+        velocity = self.velocity_filter.update(position, dt)
+        effort = self._effort_in_force(state, mono_ns)
+        self._stamps[stamp_ns] = state.seq
+        while len(self._stamps) > settings.stamp_history:
+            self._stamps.popitem(last=False)
+        self._ticks_since_command += 1
+        self._on_status(state, velocity, mono_ns)
+        for array in (position, velocity, effort):
+            array.setflags(write=False)
+        sample = MeasuredSample(
+            seq=state.seq,
+            stamp_ns=stamp_ns,
+            tick_us=state.tick_us,
+            position=position,
+            velocity=velocity,
+            effort=effort,
+            operating_state=self.operating_state,
+            status=state.status,
+            buttons=state.buttons,
+        )
+        self.latest = sample
+        return sample
+
+    def _effort_in_force(self, state: State, mono_ns: int) -> np.ndarray:
+        record = self._sent.get(state.cmd_seq) if state.cmd_seq else None
+        if record is not None and record.state_seq:
+            freshness = seq_packets_between(state.seq, record.state_seq)
+            self.stats.freshness[freshness] += 1
+            self._freshness.add(mono_ns, freshness)
+        if not state.status & STATUS_ENABLED or state.cmd_seq == 0:
+            return np.zeros(3)
+        if record is None:
+            self._log("warn", "unknown_cmd", f"STATE seq {state.seq} names COMMAND {state.cmd_seq}, not one of "
+                      "this driver's: effort in force unknown, reported as 0", mono_ns)
+            return np.zeros(3)
+        return record.effort.copy()
+
+    def _on_status(self, state: State, velocity: np.ndarray, mono_ns: int) -> None:
+        status = state.status
+        rising = status & ~self._status
+        self._status = status
+        self._acknowledged &= status   # a latch that cleared is no longer acknowledged
+        if rising & STATUS_WATCHDOG:
+            self.stats.watchdog_trips += 1
+        if rising & STATUS_ESTOP:
+            self.stats.estop_presses += 1
+        if rising & STATUS_ENCODER_FAULT:
+            self.stats.encoder_faults += 1
+        if status & STATUS_ESTOP:
+            self._fault("estop", "e-stop pressed (board status bit 2)", mono_ns)
+        elif status & STATUS_ENCODER_FAULT:
+            self._fault("encoder_fault", "encoder fault (board status bit 3)", mono_ns)
+        elif status & STATUS_WATCHDOG & ~self._acknowledged:
+            self._fault("watchdog", "board watchdog tripped (status bit 1): no COMMAND for 20 ticks", mono_ns)
+        if self.operating_state != STATE_ENABLED:
+            return
+        if status & STATUS_ENABLED:
+            self._enable_confirmed = True
+        elif self._enable_confirmed:
+            self._fault("amplifiers_off", f"the board turned the amplifiers off (status 0x{status:04x})", mono_ns)
+            return
+        else:
+            self._enable_ticks += 1
+            if self._enable_ticks > self.settings.enable_timeout_ticks:
+                self._fault("enable_timeout", f"the board did not enable the amplifiers within "
+                            f"{self.settings.enable_timeout_ticks} ticks (status 0x{status:04x})", mono_ns)
+                return
+        over = np.abs(velocity) > self.settings.velocity_limit
+        if np.any(over):
+            self.stats.speed_guard_trips += 1
+            axes = ", ".join(
+                f"|qd_{JOINT_NAMES[i]}| = {abs(velocity[i]):.4g} > {self.settings.velocity_limit[i]:.4g}"
+                for i in np.flatnonzero(over)
+            )
+            self._fault("speed", f"speed guard: {axes}", mono_ns)
+
+    # ------------------------------------------------------------------ commands
+    def answered(self, seq: int) -> bool:
+        """True once a COMMAND computed from STATE ``seq`` was built."""
+        return seq in self._answered
+
+    def _can_answer(self, seq: int) -> bool:
+        if seq in self._answered:
+            return False
+        return self._newest_answered is None or not seq_newer(self._newest_answered, seq)
+
+    def _mark_answered(self, seq: int) -> None:
+        self._answered.add(seq)
+        self._answered_order.append(seq)
+        while len(self._answered_order) > self._HISTORY:
+            self._answered.discard(self._answered_order.popleft())
+        if self._newest_answered is None or seq_newer(seq, self._newest_answered):
+            self._newest_answered = seq
+
+    def _build(self, state_seq: int, effort: np.ndarray, kind: str, mono_ns: int, *, hello: bool = False) -> OutgoingCommand:
+        if self.operating_state == STATE_ENABLED and not hello:
+            # RESET_FAULT + ENABLE until the board shows its amplifiers on: clears a latched
+            # watchdog trip or released e-stop that reset_fault acknowledged.
+            flags = FLAG_ENABLE | (0 if self._enable_confirmed else FLAG_RESET_FAULT)
+            dac = self.drive_train.effort_to_dac(effort)
+            applied = self.drive_train.dac_to_effort(dac)
+        else:
+            # A hello carries RESET_FAULT so that a restarted driver on a fixed local port is not
+            # locked out by the board's last accepted seq (protocol.md, board behaviour 2).
+            flags = FLAG_RESET_FAULT if (hello or self._reset_pulse) else 0
+            self._reset_pulse = False
+            dac = (0, 0, 0)
+            applied = np.zeros(3)
+        applied.setflags(write=False)
+        self._cmd_seq = seq_next(self._cmd_seq)
+        command = Command(seq=self._cmd_seq, state_seq=state_seq, dac=dac, flags=flags)
+        self._sent[command.seq] = _SentRecord(state_seq, applied)
+        while len(self._sent) > self._HISTORY:
+            self._sent.popitem(last=False)
+        if state_seq:
+            self._mark_answered(state_seq)
+        self._last_send_mono = mono_ns
+        self._flags_dirty = False
+        self.stats.commands_sent[kind] += 1
+        return OutgoingCommand(command, encode_command(command), kind, applied)
+
+    def controller_active(self, mono_ns: int) -> bool:
+        """A controller commanded within the command timeout (lock-step: counted in ticks)."""
+        if self._last_command_mono is None:
+            return False
+        if self.settings.lockstep:
+            return self._ticks_since_command <= self.settings.command_timeout_ticks
+        return mono_ns - self._last_command_mono <= self.settings.command_timeout * 1e9
+
+    def awaiting_controller(self, seq: int, mono_ns: int) -> bool:
+        """Lock-step: STATE ``seq`` is unanswered and a controller is expected to answer it."""
+        return self.settings.lockstep and self._can_answer(seq) and self.controller_active(mono_ns)
+
+    def auto_command(self, sample: MeasuredSample, mono_ns: int, *, controller_may_answer: bool = True) -> OutgoingCommand | None:
+        """The COMMAND the driver sends on its own for a new sample, or None.
+
+        * a rejected command is pending: zero current now;
+        * a controller is commanding (and may answer): nothing (lock-step: the node waits for
+          it up to ``lockstep_wait`` and then calls :meth:`lockstep_fallback`);
+        * enabled: zero current, every STATE (feeds the board's watchdog; counts a command
+          timeout when a controller stopped commanding);
+        * otherwise a keepalive (ENABLE clear) every STATE in lock-step, else when
+          ``keepalive_period`` passed or the flags changed.
+        """
+        seq = sample.seq
+        if not self._can_answer(seq):
+            return None
+        if self._force_zero:
+            self._force_zero = False
+            return self._build(seq, self._zero, "zero_rejected", mono_ns)
+        if controller_may_answer and self.controller_active(mono_ns):
+            return None
+        if self.operating_state == STATE_ENABLED:
+            if self._controller_was_active:
+                self._controller_was_active = False
+                self.stats.command_timeouts += 1
+                self._log("warn", "command_timeout", "command timeout: no servo_jf within "
+                          f"{self.settings.command_timeout * 1e3:.1f} ms while enabled: zero current", mono_ns)
+            if self._last_command_mono is not None:
+                self.stats.timeout_ticks += 1
+            return self._build(seq, self._zero, "zero", mono_ns)
+        self._controller_was_active = False
+        keepalive_due = (
+            self._last_send_mono is None
+            or mono_ns - self._last_send_mono >= self.settings.keepalive_period * 1e9
+        )
+        if self.settings.lockstep or self._flags_dirty or keepalive_due:
+            return self._build(seq, self._zero, "keepalive", mono_ns)
+        return None
+
+    def lockstep_fallback(self, seq: int, mono_ns: int) -> OutgoingCommand | None:
+        """Lock-step: no controller answer for ``seq`` within ``lockstep_wait``: zero current."""
+        if not self._can_answer(seq):
+            return None
+        self.stats.lockstep_timeouts += 1
+        self._log("warn", "lockstep_timeout", f"lock-step: no controller answer for STATE {seq} within "
+                  f"{self.settings.lockstep_wait:.3f} s: zero current", mono_ns)
+        return self._build(seq, self._zero, "zero_lockstep", mono_ns)
+
+    def seq_of_stamp(self, stamp_ns: int) -> int | None:
+        """The seq of the measured_js stamped ``stamp_ns`` (recent ones only)."""
+        return self._stamps.get(stamp_ns)
+
+    @staticmethod
+    def _effort_vector(effort: Any) -> tuple[np.ndarray | None, str]:
+        try:
+            array = np.asarray(effort, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            return None, f"effort is not numeric: {exc}"
+        if array.shape != (3,):
+            return None, f"effort has {array.size} entries, expected 3 [phi, psi, d]"
+        if not np.all(np.isfinite(array)):
+            return None, f"effort has a non-finite entry: {array.tolist()}"
+        return array.copy(), ""
+
+    def _safe_effort(self, effort: np.ndarray, mono_ns: int) -> np.ndarray:
+        """Effort limits (clamp) and joint-limit guard; zero unless ENABLED."""
+        if self.operating_state != STATE_ENABLED:
+            return np.zeros(3)
+        settings = self.settings
+        limit = settings.effort_limit
+        over = np.abs(effort) > limit
+        if np.any(over):
+            for i in np.flatnonzero(over):
+                self.stats.effort_clamped[i] += 1
+            self._log("warn", "clamp", f"effort {effort.tolist()} clamped to the limits {limit.tolist()}", mono_ns)
+            effort = np.clip(effort, -limit, limit)
+        if self.latest is not None:
+            q = self.latest.position
+            pushing_out = ((q >= settings.joint_upper - settings.guard_margin) & (effort > 0)) | (
+                (q <= settings.joint_lower + settings.guard_margin) & (effort < 0)
+            )
+            if np.any(pushing_out):
+                for i in np.flatnonzero(pushing_out):
+                    self.stats.joint_guard[i] += 1
+                names = ", ".join(JOINT_NAMES[i] for i in np.flatnonzero(pushing_out))
+                self._log("warn", "joint_guard", f"joint-limit guard: effort on {names} pushing out of the travel "
+                          f"at q = {q.tolist()} set to 0", mono_ns)
+                effort = np.where(pushing_out, 0.0, effort)
+        return effort
+
+    def command_from_effort(
+        self,
+        effort: Any,
+        mono_ns: int,
+        *,
+        stamp_ns: int | None = None,
+        seq: int | None = None,
+        error: str = "",
+        source: str = "servo_jf",
+    ) -> OutgoingCommand | None:
+        """A controller's joint efforts [N m, N m, N] for one STATE (``seq``, or the ``stamp_ns``
+        of its measured_js) through the safety path; the COMMAND to send, or None if dropped.
+
+        ``error`` (or an effort that is not 3 finite numbers) rejects it: counted, logged, and
+        zero current is sent at once (for that STATE if it can still be answered, else the
+        newest one, else the next).
+
+        Dropped and counted: an unknown stamp, older than ``max_command_age`` samples, a STATE
+        already answered (at most one COMMAND per STATE), or older than one already answered.
+        """
+        if seq is None and stamp_ns is not None:
+            seq = self._stamps.get(stamp_ns)
+        array = None
+        if not error:
+            array, error = self._effort_vector(effort)
+        if error:
+            self.stats.commands_dropped["invalid"] += 1
+            self._log("warn", f"invalid_command:{source}", f"rejected {source}: {error}; zero current", mono_ns)
+            target = seq if seq is not None and self._can_answer(seq) else None
+            if target is None and self.latest is not None and self._can_answer(self.latest.seq):
+                target = self.latest.seq
+            if target is None:
+                self._force_zero = True
+                return None
+            return self._build(target, self._zero, "zero_rejected", mono_ns)
+        assert array is not None
+        if seq is None:
+            self.stats.commands_dropped["unknown_stamp"] += 1
+            self._log("warn", "unknown_stamp", f"dropped {source}: stamp {stamp_ns} is not one of the last "
+                      f"{self.settings.stamp_history} measured_js stamps", mono_ns)
+            return None
+        if self.latest is not None:
+            age = seq_packets_between(self.latest.seq, seq)
+            if age > self.settings.max_command_age:
+                self.stats.commands_dropped["too_old"] += 1
+                self._log("warn", "too_old", f"dropped {source} for STATE {seq}: {age} samples old > "
+                          f"max_command_age {self.settings.max_command_age}", mono_ns)
+                return None
+        if seq in self._answered:
+            self.stats.commands_dropped["duplicate"] += 1
+            self._log("warn", "duplicate_command", f"dropped {source}: STATE {seq} already answered "
+                      "(at most one COMMAND per STATE)", mono_ns)
+            return None
+        if not self._can_answer(seq):
+            self.stats.commands_dropped["superseded"] += 1
+            self._log("warn", "superseded", f"dropped {source} for STATE {seq}: a newer STATE "
+                      f"({self._newest_answered}) was already answered", mono_ns)
+            return None
+        self._last_command_mono = mono_ns
+        self._ticks_since_command = 0
+        self._controller_was_active = True
+        self._force_zero = False
+        return self._build(seq, self._safe_effort(array, mono_ns), "control", mono_ns)
+
+    def command_from_consumer(self, sample: MeasuredSample, result: Any, mono_ns: int) -> OutgoingCommand | None:
+        """The in-process controller's answer for ``sample``: an effort array (safety path), None
+        (not commanding: what :meth:`auto_command` sends) or the exception it raised (zero)."""
+        if isinstance(result, BaseException):
+            return self.command_from_effort(None, mono_ns, seq=sample.seq, source="in-process controller",
+                                            error=f"on_sample raised {type(result).__name__}: {result}")
+        if result is None:
+            return self.auto_command(sample, mono_ns, controller_may_answer=False)
+        return self.command_from_effort(result, mono_ns, seq=sample.seq, source="in-process controller")
+
+    def count_ignored_servo(self) -> None:
+        """A servo_jf arrived while an in-process controller is attached: ignored, counted."""
+        self.stats.commands_dropped["ignored_attached"] += 1
+
+    # ------------------------------------------------------------------ timer, requests
+    def link_up(self, mono_ns: int) -> bool:
+        """A STATE arrived within ``link_timeout``."""
+        return self._last_state_mono is not None and mono_ns - self._last_state_mono <= self.settings.link_timeout * 1e9
+
+    def housekeeping(self, mono_ns: int) -> OutgoingCommand | None:
+        """Run from a timer (>= 10 Hz): link-loss FAULT; a hello (ENABLE clear, state_seq 0)
+        every ``keepalive_period`` while no STATEs arrive."""
+        if not self.active:
+            return None
+        if self._last_state_mono is not None and not self.link_up(mono_ns) and not self._link_lost:
+            self._link_lost = True
+            silent_ms = (mono_ns - self._last_state_mono) / 1e6
+            self._fault("link", f"link lost: no STATE for {silent_ms:.0f} ms (link_timeout "
+                        f"{self.settings.link_timeout * 1e3:.0f} ms)", mono_ns)
+        if self.link_up(mono_ns):
+            return None
+        if self._last_send_mono is None or mono_ns - self._last_send_mono >= self.settings.keepalive_period * 1e9:
+            return self._build(0, self._zero, "hello", mono_ns, hello=True)
+        return None
+
+    def request_enable(self, mono_ns: int) -> tuple[bool, str]:
+        """Enable the amplifiers (service ``enable``). Refused, saying why, when not possible."""
+        if not self.active:
+            return False, "driver is not active (lifecycle)"
+        if self.operating_state == STATE_FAULT:
+            return False, f"in FAULT ({self.fault_reason}): call reset_fault first"
+        if not self.link_up(mono_ns):
+            return False, "no STATE from the board within link_timeout: not connected"
+        if self._status & STATUS_ESTOP:
+            return False, "e-stop pressed"
+        if self._status & STATUS_ENCODER_FAULT:
+            return False, "encoder fault reported by the board"
+        if self.operating_state == STATE_ENABLED:
+            return True, "already enabled"
+        self._enable_ticks = 0
+        self._enable_confirmed = False
+        self._set_state(STATE_ENABLED)
+        self._log("info", "enable", "enabled on request: amplifiers on (RESET_FAULT+ENABLE until the board confirms)", mono_ns)
+        return True, "enabled: amplifiers on"
+
+    def request_disable(self, mono_ns: int) -> tuple[bool, str]:
+        """Disable the amplifiers (service ``disable``); always succeeds."""
+        if self.operating_state == STATE_ENABLED:
+            self._set_state(STATE_DISABLED)
+            self._log("info", "disable", "disabled on request: amplifiers off", mono_ns)
+            return True, "disabled: amplifiers off"
+        return True, f"amplifiers already off ({self.operating_state})"
+
+    def request_reset_fault(self, mono_ns: int) -> tuple[bool, str]:
+        """Leave FAULT for DISABLED (service ``reset_fault``) once its cause is gone.
+
+        Sends RESET_FAULT (ENABLE clear) with the next COMMAND; a latched board watchdog trip or
+        released e-stop is then acknowledged, and cleared on the board by the next ``enable``
+        (which sends RESET_FAULT+ENABLE until the board reports its amplifiers on).
+        """
+        if self.operating_state != STATE_FAULT:
+            return False, f"no fault to reset (operating_state {self.operating_state})"
+        if not self.link_up(mono_ns):
+            return False, f"cannot reset ({self.fault_reason}): no STATE from the board within link_timeout"
+        if self._status & STATUS_ESTOP:
+            return False, f"cannot reset ({self.fault_reason}): e-stop still pressed"
+        if self._status & STATUS_ENCODER_FAULT:
+            return False, f"cannot reset ({self.fault_reason}): encoder fault still reported"
+        was = self.fault_reason
+        self._acknowledged = self._status & STATUS_WATCHDOG
+        self.fault_reason = ""
+        self._reset_pulse = True
+        self._set_state(STATE_DISABLED)
+        self._log("info", "reset", f"fault reset ({was}): DISABLED", mono_ns)
+        return True, f"fault reset (was: {was}); DISABLED, call enable to turn the amplifiers on"
+
+    def stop_command(self, mono_ns: int) -> OutgoingCommand | None:
+        """Amplifiers off now (deactivate, shutdown): DISABLED (FAULT stays) and the COMMAND to
+        send, zero current with ENABLE clear (for the newest STATE if unanswered, else
+        ``state_seq = 0``: computed from no STATE). None if nothing was ever sent."""
+        self.request_disable(mono_ns)
+        if self._last_send_mono is None:
+            return None
+        seq = self.latest.seq if self.latest is not None and self._can_answer(self.latest.seq) else 0
+        return self._build(seq, self._zero, "stop", mono_ns)
+
+    # ------------------------------------------------------------------ diagnostics
+    def record_latency(self, name: str, mono_ns: int, latency_ns: int) -> None:
+        """Add one latency sample [ns] to ``latency[name]``."""
+        self.latency[name].add(mono_ns, latency_ns)
+
+    def diagnostics(self, mono_ns: int) -> tuple[int, str, list[tuple[str, str]]]:
+        """``(level, message, key/values)`` for a DiagnosticStatus: level 0 OK, 1 WARN, 2 ERROR."""
+        stats = self.stats
+        values: list[tuple[str, str]] = [
+            ("operating_state", self.operating_state),
+            ("fault_reason", self.fault_reason),
+            ("link_up", str(self.link_up(mono_ns))),
+            ("rate_hz", f"{self._arrivals.values(mono_ns).size / (self._arrivals.span_ns / 1e9):.1f}"),
+            ("states", str(stats.states)),
+            ("lost", str(stats.lost)),
+            ("duplicated", str(stats.duplicated)),
+            ("reordered", str(stats.reordered)),
+            ("resyncs", str(stats.resyncs)),
+            ("invalid", str(sum(stats.invalid.values()))),
+        ]
+        values += [(f"invalid_{reason}", str(count)) for reason, count in sorted(stats.invalid.items())]
+        values += [
+            ("foreign", str(stats.foreign)),
+            ("board_rx_errors", str(stats.board_rx_errors)),
+            ("board_status", f"0x{self._status:04x}"),
+            ("amplifiers_enabled", str(bool(self._status & STATUS_ENABLED))),
+            ("watchdog_tripped", str(bool(self._status & STATUS_WATCHDOG))),
+            ("estop_pressed", str(bool(self._status & STATUS_ESTOP))),
+            ("encoder_fault", str(bool(self._status & STATUS_ENCODER_FAULT))),
+            ("watchdog_trips", str(stats.watchdog_trips)),
+            ("estop_presses", str(stats.estop_presses)),
+            ("effort_clamped", str(stats.effort_clamped)),
+            ("joint_guard", str(stats.joint_guard)),
+            ("speed_guard_trips", str(stats.speed_guard_trips)),
+            ("command_timeouts", str(stats.command_timeouts)),
+            ("lockstep_timeouts", str(stats.lockstep_timeouts)),
+            ("send_errors", str(stats.send_errors)),
+        ]
+        values += [(f"sent_{kind}", str(count)) for kind, count in sorted(stats.commands_sent.items())]
+        values += [(f"dropped_{reason}", str(count)) for reason, count in sorted(stats.commands_dropped.items())]
+        for name, window in self.latency.items():
+            pct = window.percentiles(mono_ns)
+            values.append((f"{name}_p50_us", "" if pct is None else f"{pct[0] / 1e3:.1f}"))
+            values.append((f"{name}_p99_us", "" if pct is None else f"{pct[1] / 1e3:.1f}"))
+        fresh = self._freshness.values(mono_ns)
+        if fresh.size:
+            values.append(("freshness_p50", f"{np.percentile(fresh, 50):.0f}"))
+            values.append(("freshness_p99", f"{np.percentile(fresh, 99):.0f}"))
+            for k in (0, 1, 2, 3):
+                values.append((f"freshness_{k}_fraction", f"{np.mean(fresh == k):.4f}"))
+            values.append(("freshness_over_3_fraction", f"{np.mean(fresh > 3):.4f}"))
+        values.append(("freshness_histogram", str(dict(sorted(stats.freshness.items())))))
+        if self.operating_state == STATE_FAULT:
+            return 2, f"FAULT: {self.fault_reason}", values
+        if not self.link_up(mono_ns):
+            return 1, "no STATEs from the board", values
+        return 0, self.operating_state, values

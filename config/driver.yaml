@@ -1,0 +1,35 @@
+# Parameters of the console driver node (arash_driver.driver_node), a ROS 2 --params-file:
+#   python -m arash_driver.driver_node --ros-args -r __ns:=/arash --params-file config/driver.yaml
+# SI units; vectors are [phi, psi, d]. The driver reads this file for its defaults too
+# (arash_driver.driver_core.default_parameters). Not listed here, so that their defaults come
+# from the single sources (add them here, or -p on the command line, to override):
+#   counts_per_motor_rev, joint_per_motor_rev, torque_constant, full_scale_current,
+#   dac_full_scale_code, effort_limit, velocity_limit   <- config/console.yaml
+#   joint_lower, joint_upper                            <- workspace of config/mechanism.yaml
+# Limits may be set lower than those, never higher (the driver refuses to start).
+/**:
+  ros__parameters:
+    board_host: "127.0.0.1"      # the board's address; STATEs from any other address/port are dropped (foreign)
+    board_port: 7701             # the board's UDP port (protocol.md)
+    local_port: 0                # the driver's UDP port, 0 = any free port
+    encoder_scale: 1             # multiplies counts_per_motor_rev (pairs with the emulator's --encoder-scale)
+    period: 0.001                # s, the board's tick (1 kHz)
+    # Joint-limit guard: within this distance of joint_lower/joint_upper (or past it), effort
+    # pushing further out is set to zero on that joint.
+    guard_margin: [0.017453292519943295, 0.017453292519943295, 0.001]   # 1 deg, 1 deg, 1 mm
+    command_timeout: 0.010       # s: no servo_jf for this long while enabled -> zero current (lock-step: 10 ticks)
+    max_command_age: 3           # samples: a servo_jf computed from an older STATE is dropped
+    link_timeout: 0.1            # s without a STATE -> FAULT (link lost)
+    keepalive_period: 0.1        # s: hello/keepalive period (10 Hz) while nobody commands and disabled
+    enable_timeout: 0.05         # s (lock-step: 50 ticks): the board must show its amplifiers on after enable
+    lockstep: false              # answer every STATE (pairs with the emulator's --lockstep)
+    lockstep_wait: 0.5           # s (wall): lock-step wait for a commanding controller's answer, then zero
+    autostart: true              # configure and activate at start (there is no ros2 lifecycle CLI here)
+    # Velocity estimate: 2nd-order tracking observer (alpha-beta) with natural frequency f_n and
+    # damping zeta; at 1 kHz: -3 dB at 50 Hz, lag 4.0 ms, noise 0.019 rad/s (phi, psi), 46 um/s (d).
+    velocity_filter_frequency: [50.0, 50.0, 50.0]   # Hz
+    velocity_filter_damping: 0.7071067811865476
+    clock_window: 1.0            # s of board time: offset = min(receive - tick) over this window
+    stamp_history: 256           # recent measured_js stamps kept to map a servo_jf stamp to its STATE
+    diagnostics_period: 1.0      # s between /diagnostics and periodic buttons messages
+    log_throttle: 1.0            # s: at most one log line per reason in this time

@@ -31,3 +31,8 @@ emulator:
   end_stop_damping: [0.5, 0.5, 50.0]             # N m s/rad, N m s/rad, N s/m
   truth_params: identified                       # rigid-body truth of the emulated mechanism
   watchdog_ticks: 20                             # board: trip on the 20th tick without a new COMMAND
+  host: 127.0.0.1                                # UDP listen address of the emulated board
+  lockstep_timeout: 2.0                          # s of wall time a lock-step tick waits for its answer
+  truth_log_flush_period: 0.1                    # s of wall time between flushes of the truth log
+  progress_period: 5.0                           # s of wall time between progress lines on stderr
+  event_echo_period: 1.0                         # s: at most one stderr line per event name per period

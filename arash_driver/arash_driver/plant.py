@@ -1,0 +1,421 @@
+"""Physics of the emulated console: rigid bodies, joint losses, end stops, encoders, DAC. No rclpy.
+
+The plant integrates ``M(q) qdd + C(q, qd) qd + g(q) + tau_loss = tau_applied + tau_external``
+with ``tau_loss = Fv qd + Fc sign(qd) + Ke q`` (shared/spec/mechanism.md, joint losses) and, past
+the mechanical end stops, a spring-damper (shared/spec/console.md). The rigid-body truth is a
+:class:`~arash_dynamics.model.ConsoleModel` (by default the ``identified`` set: the controllers'
+nominal model is ``cad``, so the emulator is not a mirror of the controller).
+
+Integration, per sub-step of length ``h`` (semi-implicit Euler with a friction impulse):
+
+1. ``A = M + h D + h^2 K`` with ``D`` the viscous (and active end-stop) damping and ``K`` the
+   elasticity (and active end-stop) stiffness: those terms are implicit, so the stiff d axis
+   (mass ~0.04 kg against 8.6 N s/m and 5000 N/m) is stable at any sub-step.
+2. Free velocity ``v_free = A^-1 (M v + h (tau - C v - g - K (q - q_rest)))``.
+3. Coulomb friction as a velocity-level impulse ``lambda`` with ``|lambda_i| <= Fc_i h``:
+   projected Gauss-Seidel on ``W = A^-1``, then an exact solve on the joints that stick, so a
+   joint whose free velocity the impulse can cancel stops at exactly zero velocity (and stays
+   at exactly the same position).
+4. ``q += h v``.
+
+Effort is held constant over :meth:`ConsolePlant.step` (the zero-order hold of a 1 ms tick).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from arash_dynamics.config import ConsoleConfig, MechanismConfig, vector
+from arash_dynamics.model import ConsoleModel, joint_vector
+
+from .calibration import DriveTrain
+
+#: Projected Gauss-Seidel sweeps for the friction impulse: the 2x2 problem converges in a few;
+#: the exact active-set solve afterwards removes what is left on the sticking joints.
+_PGS_SWEEPS = 8
+_PGS_TOLERANCE = 1e-15
+
+
+def _inverse_symmetric_3x3(a: list[list[float]]) -> list[list[float]]:
+    """Inverse of a symmetric positive definite 3x3 matrix (cofactors; lists of floats)."""
+    c00 = a[1][1] * a[2][2] - a[1][2] * a[2][1]
+    c01 = a[1][2] * a[2][0] - a[1][0] * a[2][2]
+    c02 = a[1][0] * a[2][1] - a[1][1] * a[2][0]
+    inv_det = 1.0 / (a[0][0] * c00 + a[0][1] * c01 + a[0][2] * c02)
+    c11 = a[0][0] * a[2][2] - a[0][2] * a[2][0]
+    c12 = a[0][1] * a[2][0] - a[0][0] * a[2][1]
+    c22 = a[0][0] * a[1][1] - a[0][1] * a[1][0]
+    i00, i01, i02 = c00 * inv_det, c01 * inv_det, c02 * inv_det
+    i11, i12, i22 = c11 * inv_det, c12 * inv_det, c22 * inv_det
+    return [[i00, i01, i02], [i01, i11, i12], [i02, i12, i22]]
+
+
+class PlantError(ValueError):
+    """Bad plant input (options, pose, effort, time step) or a non-finite state; says which."""
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    """What the plant models. Every term is on by default (the faithful stand-in).
+
+    Attributes:
+        viscous, coulomb, elasticity: the three joint-loss terms of ``mechanism.yaml``.
+        end_stops: the spring-dampers past the mechanical stops of ``console.yaml``.
+        count_quantisation: False makes :meth:`ConsolePlant.measured_position` exact (the counts
+            themselves stay integers).
+        dac_quantisation: False applies fractional DAC codes as given (saturation stays).
+        substeps: integration sub-steps per :meth:`ConsolePlant.step` (the emulator uses >= 10).
+        truth_params: rigid-body parameter set, ``identified``, ``cad`` or a parameter file.
+        encoder_scale: integer K: the emulated encoder has K times the resolution,
+            ``counts = floor(K * motor position in counts)``.
+    """
+
+    viscous: bool = True
+    coulomb: bool = True
+    elasticity: bool = True
+    end_stops: bool = True
+    count_quantisation: bool = True
+    dac_quantisation: bool = True
+    substeps: int = 10
+    truth_params: str = "identified"
+    encoder_scale: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("substeps", "encoder_scale"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise PlantError(f"PlantOptions.{name} must be an integer >= 1, got {value!r}")
+
+
+@dataclass(frozen=True)
+class EndStops:
+    """Mechanical end stops: positions [rad, rad, m], stiffness and damping acting past them."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+
+    @classmethod
+    def from_config(cls, mechanism: MechanismConfig, console: ConsoleConfig) -> "EndStops":
+        """Workspace of ``mechanism.yaml`` widened by ``emulator.end_stop_margin`` of ``console.yaml``.
+
+        Raises:
+            ConfigError: an ``emulator.end_stop_*`` key is missing or malformed.
+        """
+        where = f"{console.source}: emulator"
+        margin = vector(console.emulator, "end_stop_margin", where, nonnegative=True)
+        return cls(
+            lower=mechanism.workspace_lower - margin,
+            upper=mechanism.workspace_upper + margin,
+            stiffness=vector(console.emulator, "end_stop_stiffness", where, nonnegative=True),
+            damping=vector(console.emulator, "end_stop_damping", where, nonnegative=True),
+        )
+
+    def penetration(self, q: np.ndarray) -> np.ndarray:
+        """How far each joint is past its stop (signed: negative below the lower stop), else 0."""
+        return q - np.clip(q, self.lower, self.upper)
+
+
+def initial_pose_from_config(console: ConsoleConfig) -> np.ndarray:
+    """``emulator.initial_pose`` of ``console.yaml`` [rad, rad, m].
+
+    Raises:
+        ConfigError: the key is missing or malformed.
+    """
+    return vector(console.emulator, "initial_pose", f"{console.source}: emulator").copy()
+
+
+class ConsolePlant:
+    """The emulated mechanism with its drive train: integrate, sense, actuate.
+
+    Not thread-safe (one Pinocchio data per instance). Typical use by a control test::
+
+        plant = ConsolePlant()
+        for _ in range(30000):
+            q_measured = plant.measured_position()
+            plant.step(plant.realised_effort(controller(q_measured)))
+    """
+
+    def __init__(
+        self,
+        options: PlantOptions = PlantOptions(),
+        *,
+        initial_pose=None,
+        model: ConsoleModel | None = None,
+        mechanism: MechanismConfig | None = None,
+        console: ConsoleConfig | None = None,
+    ):
+        """Build the plant at rest at ``initial_pose``.
+
+        Args:
+            options: what is modelled (:class:`PlantOptions`).
+            initial_pose: ``[phi, psi, d]`` [rad, rad, m]; default ``emulator.initial_pose``.
+            model: the rigid-body truth (default ``ConsoleModel.load(options.truth_params)``;
+                when given, ``options.truth_params`` is not used).
+            mechanism, console: already loaded configuration (default: load ``config/``).
+
+        Raises:
+            PlantError: the initial pose is malformed or past an end stop.
+            ConfigError, ParameterSetError: malformed configuration or unknown parameter set.
+        """
+        if not isinstance(options, PlantOptions):
+            raise PlantError(f"options must be PlantOptions, got {type(options).__name__}")
+        if mechanism is None:
+            mechanism = model.mechanism if model is not None else MechanismConfig.load()
+        console = console if console is not None else ConsoleConfig.load()
+        if model is None:
+            model = ConsoleModel.load(options.truth_params, mechanism=mechanism)
+        self.options = options
+        self.model = model
+        self.end_stops = EndStops.from_config(mechanism, console)
+        zeros = np.zeros(3)
+        losses = mechanism.losses
+        self._viscous = losses.viscous.copy() if options.viscous else zeros.copy()
+        self._coulomb = losses.coulomb.copy() if options.coulomb else zeros.copy()
+        self._elasticity = losses.elasticity.copy() if options.elasticity else zeros.copy()
+        self._friction_joints = tuple(int(i) for i in np.flatnonzero(self._coulomb > 0.0))
+        # Plain-float copies for the scalar inner loop.
+        self._viscous_list = self._viscous.tolist()
+        self._elasticity_list = self._elasticity.tolist()
+        self._coulomb_list = self._coulomb.tolist()
+        self._stop_lower = self.end_stops.lower.tolist()
+        self._stop_upper = self.end_stops.upper.tolist()
+        self._stop_stiffness = self.end_stops.stiffness.tolist()
+        self._stop_damping = self.end_stops.damping.tolist()
+        #: Drive train of the console (DAC codes <-> effort, counts <-> joint as the host sees them).
+        self.drive_train = DriveTrain(console.calibration)
+        scaled = dataclasses.replace(
+            console.calibration,
+            counts_per_motor_rev=console.calibration.counts_per_motor_rev * options.encoder_scale,
+        )
+        #: The emulated encoder: ``encoder_scale`` times the resolution of the real one.
+        self.encoder = DriveTrain(scaled)
+        # Lean path to Pinocchio (the step runs 10^4..10^6 times): the model's own expanded tree
+        # and map, our own data; test_plant checks it against ConsoleModel.mass_matrix & co.
+        self._pin_model = model.pinocchio_model
+        self._pin_data = self._pin_model.createData()
+        self._G = np.ascontiguousarray(model.tree_map)
+        self._GT = np.ascontiguousarray(self._G.T)
+        self._upper = np.triu(np.ones((self._G.shape[0],) * 2, dtype=bool))
+        pose = initial_pose_from_config(console) if initial_pose is None else initial_pose
+        self._q = np.zeros(3)
+        self._qd = np.zeros(3)
+        self.time = 0.0
+        self.reset(pose)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def q(self) -> np.ndarray:
+        """True joint positions [rad, rad, m] (a copy)."""
+        return self._q.copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        """True joint velocities [rad/s, rad/s, m/s] (a copy)."""
+        return self._qd.copy()
+
+    def reset(self, q, qd=None, *, time: float = 0.0) -> None:
+        """Put the plant at ``q`` with velocity ``qd`` (default at rest) and set its clock [s].
+
+        Raises:
+            PlantError: malformed ``q``/``qd``, or ``q`` past an end stop.
+        """
+        q = self._vector(q, "q")
+        qd = np.zeros(3) if qd is None else self._vector(qd, "qd")
+        if self.options.end_stops and np.any(self.end_stops.penetration(q) != 0.0):
+            raise PlantError(
+                f"pose {q.tolist()} lies past the end stops [{self.end_stops.lower.tolist()}, "
+                f"{self.end_stops.upper.tolist()}]"
+            )
+        self._q, self._qd, self.time = q, qd, float(time)
+
+    # ------------------------------------------------------------------ integration
+    def step(self, effort, dt: float = 0.001, *, external=None) -> None:
+        """Integrate ``dt`` seconds with ``effort`` held constant (zero-order hold).
+
+        Args:
+            effort: joint efforts the actuators apply [N m, N m, N] (already quantised and
+                saturated: see :meth:`applied_effort`, :meth:`realised_effort`).
+            dt: duration [s], split into ``options.substeps`` sub-steps.
+            external: further joint torques (3,), e.g. :meth:`tip_force_torque` of a hand force.
+
+        Raises:
+            PlantError (a ValueError): a NaN/inf or malformed input, a non-positive ``dt``, or a
+                state that became non-finite (the state is then left as it was before the step).
+        """
+        tau = self._vector(effort, "effort")
+        if external is not None:
+            tau = tau + self._vector(external, "external")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
+            raise PlantError(f"dt must be a finite time > 0 s, got {dt!r}")
+        h = float(dt) / self.options.substeps
+        tau = tau.tolist()
+        q, qd = self._q, self._qd
+        for _ in range(self.options.substeps):
+            q, qd = self._substep(q, qd, tau, h)
+        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+            raise PlantError(f"the state became non-finite (q={q.tolist()}, qd={qd.tolist()}) at t={self.time:.6f} s")
+        self._q, self._qd = q, qd
+        self.time += float(dt)
+
+    def _mass_and_bias(self, q: np.ndarray, qd: np.ndarray) -> tuple[list[list[float]], list[float]]:
+        """``M(q)`` and ``C(q, qd) qd + g(q)`` (as lists) on the expanded tree, as ConsoleModel
+        computes them: ``G^T M_tree G``, ``G^T nle_tree``."""
+        model, data, G, GT = self._pin_model, self._pin_data, self._G, self._GT
+        qt = G @ q
+        tree = pin.crba(model, data, qt)
+        tree = np.where(self._upper, tree, tree.T)  # crba fills (at least) the upper triangle
+        bias = GT @ pin.nonLinearEffects(model, data, qt, G @ qd)
+        return (GT @ tree @ G).tolist(), bias.tolist()
+
+    def _substep(self, q: np.ndarray, qd: np.ndarray, tau: list[float], h: float):
+        """One semi-implicit Euler sub-step (module docstring). Scalar Python on purpose: for
+        3x3 problems it is several times faster than numpy's per-call overhead."""
+        m, bias = self._mass_and_bias(q, qd)
+        qs = q.tolist()
+        vs = qd.tolist()
+        damping = list(self._viscous_list)
+        stiffness = list(self._elasticity_list)
+        force = [tau[i] - bias[i] - stiffness[i] * qs[i] for i in range(3)]
+        if self.options.end_stops:
+            for i in range(3):
+                past = qs[i] - self._stop_upper[i] if qs[i] > self._stop_upper[i] else (
+                    qs[i] - self._stop_lower[i] if qs[i] < self._stop_lower[i] else 0.0
+                )
+                if past != 0.0:
+                    damping[i] += self._stop_damping[i]
+                    stiffness[i] += self._stop_stiffness[i]
+                    force[i] -= self._stop_stiffness[i] * past
+        a = [row[:] for row in m]
+        for i in range(3):
+            a[i][i] += h * damping[i] + h * h * stiffness[i]
+        w = _inverse_symmetric_3x3(a)
+        rhs = [m[i][0] * vs[0] + m[i][1] * vs[1] + m[i][2] * vs[2] + h * force[i] for i in range(3)]
+        velocity = [w[i][0] * rhs[0] + w[i][1] * rhs[1] + w[i][2] * rhs[2] for i in range(3)]
+        if self._friction_joints:
+            velocity = self._friction_impulse(velocity, w, h)
+        return np.array([qs[i] + h * velocity[i] for i in range(3)]), np.array(velocity)
+
+    def _friction_impulse(self, v: list[float], W: list[list[float]], h: float) -> list[float]:
+        """Velocity after the Coulomb impulse: ``v = v_free + W lambda``, ``|lambda_i| <= Fc_i h``.
+
+        ``v`` is the free velocity (modified in place and returned), ``W = A^-1``.
+        """
+        joints = self._friction_joints
+        bound = [self._coulomb_list[i] * h for i in range(3)]
+        lam = [0.0, 0.0, 0.0]
+        for _ in range(_PGS_SWEEPS):
+            largest = 0.0
+            for i in joints:
+                new = min(bound[i], max(-bound[i], lam[i] - v[i] / W[i][i]))
+                change = new - lam[i]
+                if change != 0.0:
+                    lam[i] = new
+                    v[0] += W[0][i] * change
+                    v[1] += W[1][i] * change
+                    v[2] += W[2][i] * change
+                    largest = max(largest, abs(change))
+            if largest <= _PGS_TOLERANCE:
+                break
+        # Exact solve on the sticking joints (impulse inside its bound): their velocity is 0.
+        stuck = [i for i in joints if abs(lam[i]) < bound[i] * (1.0 - 1e-9)]
+        if len(stuck) == 1:
+            (i,) = stuck
+            change = [-v[i] / W[i][i]]
+        elif len(stuck) == 2:
+            i, j = stuck
+            det = W[i][i] * W[j][j] - W[i][j] * W[j][i]
+            change = [(-v[i] * W[j][j] + v[j] * W[i][j]) / det, (-v[j] * W[i][i] + v[i] * W[j][i]) / det]
+        elif stuck:
+            sub = np.array([[W[i][j] for j in stuck] for i in stuck])
+            change = np.linalg.solve(sub, -np.array([v[i] for i in stuck])).tolist()
+        else:
+            return v
+        if all(abs(lam[i] + c) <= bound[i] for i, c in zip(stuck, change)):
+            for i, c in zip(stuck, change):
+                v[0] += W[0][i] * c
+                v[1] += W[1][i] * c
+                v[2] += W[2][i] * c
+            for i in stuck:
+                v[i] = 0.0
+        return v
+
+    # ------------------------------------------------------------------ sensing and actuation
+    def counts(self) -> tuple[int, int, int]:
+        """Encoder counts of the true position: ``floor`` of the motor side, ``encoder_scale`` x."""
+        return self.encoder.joint_to_counts(self._q)
+
+    def measured_position(self) -> np.ndarray:
+        """Joint positions the counts stand for (exact when ``count_quantisation`` is off)."""
+        if not self.options.count_quantisation:
+            return self._q.copy()
+        return self.encoder.counts_to_joint(self.counts())
+
+    def applied_effort(self, dac) -> np.ndarray:
+        """Joint efforts [N m, N m, N] the amplifiers apply for DAC codes (3,).
+
+        Codes are rounded to integers (unless ``dac_quantisation`` is off) and saturated at
+        full scale (-32768 is applied as -32767).
+
+        Raises:
+            PlantError: malformed or non-finite codes.
+        """
+        codes = self._vector(dac, "dac")
+        if self.options.dac_quantisation:
+            codes = np.rint(codes)
+        return self.drive_train.dac_to_effort(codes)
+
+    def realised_effort(self, effort) -> np.ndarray:
+        """The effort the console applies when a host asks for ``effort`` (3,).
+
+        With DAC quantisation: through ``DriveTrain.effort_to_dac`` (round, saturate) and back;
+        without: only saturated at the DAC's full scale.
+
+        Raises:
+            PlantError: malformed or non-finite effort.
+        """
+        effort = self._vector(effort, "effort")
+        if self.options.dac_quantisation:
+            return self.drive_train.dac_to_effort(self.drive_train.effort_to_dac(effort))
+        limit = self.drive_train.max_effort
+        return np.clip(effort, -limit, limit)
+
+    def tip_force_torque(self, force) -> np.ndarray:
+        """Joint torques ``J_v(q)^T F`` of a force ``F`` [N] at the tip, in the base frame."""
+        return self.model.jacobian(self._q)[:3].T @ self._vector(force, "force")
+
+    # ------------------------------------------------------------------ energy and losses
+    def energy(self) -> float:
+        """Kinetic + gravitational + elastic energy [J] (elastic: the cables, and the end-stop
+        springs when compressed; each only when modelled)."""
+        q, qd = self._q, self._qd
+        mass, _bias = self._mass_and_bias(q, qd)
+        total = 0.5 * float(qd @ np.array(mass) @ qd) + self.model.potential_energy(q)
+        total += 0.5 * float(self._elasticity @ (q * q))
+        if self.options.end_stops:
+            past = self.end_stops.penetration(q)
+            total += 0.5 * float(self.end_stops.stiffness @ (past * past))
+        return total
+
+    def loss_torque(self, q, qd) -> np.ndarray:
+        """``Fv qd + Fc sign(qd) + Ke q`` with the terms switched on in the options (3,).
+
+        At ``qd_i = 0`` the Coulomb term is taken as 0 (in the plant it is then whatever holds
+        the joint, up to ``Fc_i``).
+        """
+        q = self._vector(q, "q")
+        qd = self._vector(qd, "qd")
+        return self._viscous * qd + self._coulomb * np.sign(qd) + self._elasticity * q
+
+    @staticmethod
+    def _vector(value, name: str) -> np.ndarray:
+        try:
+            return joint_vector(value, name)
+        except ValueError as exc:
+            raise PlantError(str(exc)) from exc

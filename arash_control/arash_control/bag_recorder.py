@@ -1,0 +1,468 @@
+"""Records a trainee session as a rosbag2 bag (mcap by default) without the C++ ``ros2 bag``.
+
+``ros_ws/record.sh [--output DIR] [--trainee ID] [--trainer ID] [--note TEXT]
+[--storage mcap|sqlite3] [--ns /arash] [--sessions-dir DIR] [TOPIC ...]``
+
+- Topics: the console's (``<ns>/measured_js``, ``setpoint_js``, ``servo_jf``, ``measured_cp``,
+  ``gravity_js``, ``operating_state``, ``buttons``) and ``/diagnostics`` by default; explicit
+  topics replace them (relative names are taken in the console namespace). Topics are
+  discovered every ``discovery_period`` s, so publishers may start after the recorder.
+- QoS as ``ros2 bag record`` chooses it: reliable if every publisher is, transient-local if every
+  publisher is, re-checked whenever the set of publishers changes (the subscription is then
+  re-created); a deep KEEP_LAST queue (``queue_depth``, 1000) for the 1 kHz streams.
+- Raw subscriptions (CDR bytes, never deserialised) stamped with the middleware's receive time,
+  handed to a writer thread through a queue (:class:`~arash_control.bagio.ThreadedBagWriter`).
+- The controller's parameters (``<ns>/controller``, ListParameters + GetParameters) go into the
+  custom data and, on every change seen on ``/parameter_events``, onto
+  ``<ns>/controller_config`` (``std_msgs/String``, YAML) in the bag.
+- SIGINT/SIGTERM close the bag (``metadata.yaml`` written); after SIGKILL at most
+  ``flush_period`` (0.5 s) is lost and ``ros_ws/recover_bag.sh DIR`` rebuilds the bag. A write
+  error (disk full) stops the recorder with exit code 1 and a message; what was written is kept.
+
+Prints ``RECORDER READY bag=<folder>`` on stdout once the bag is open.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import importlib
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterEvent
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_parameter_events,
+)
+from rclpy.task import Future
+
+from arash_dynamics.ros_common import (
+    DEFAULT_NAMESPACE,
+    LATCHED_QOS,
+    TOPIC_BUTTONS,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_GRAVITY_JS,
+    TOPIC_MEASURED_CP,
+    TOPIC_MEASURED_JS,
+    TOPIC_OPERATING_STATE,
+    TOPIC_SERVO_JF,
+    TOPIC_SETPOINT_JS,
+)
+
+from . import bagio
+
+#: The console topics recorded by default (relative to the console namespace), + /diagnostics.
+DEFAULT_TOPICS = (
+    TOPIC_MEASURED_JS,
+    TOPIC_SETPOINT_JS,
+    TOPIC_SERVO_JF,
+    TOPIC_MEASURED_CP,
+    TOPIC_GRAVITY_JS,
+    TOPIC_OPERATING_STATE,
+    TOPIC_BUTTONS,
+    TOPIC_DIAGNOSTICS,
+)
+CONTROLLER_NODE = "controller"
+READY_LINE = "RECORDER READY"
+EXIT_WRITE_ERROR = 1
+EXIT_BAD_SETUP = 2
+
+
+def resolve_topic(name: str, namespace: str) -> str:
+    """Absolute topic name: ``/x`` as is, ``x`` inside ``namespace``."""
+    if name.startswith("/"):
+        return name
+    return f"{namespace.rstrip('/')}/{name}"
+
+
+def message_class(msgtype: str) -> type:
+    """The rclpy message class of ``pkg/msg/Type``.
+
+    Raises:
+        ImportError: the package is not installed here.
+    """
+    package, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+def adapted_qos(publishers: Sequence[Any], depth: int) -> QoSProfile:
+    """The QoS ``ros2 bag record`` subscribes with for these publishers (rosbag2 adapt_request_to_offers).
+
+    Reliable only if every publisher is reliable, transient-local only if every one is; KEEP_LAST
+    ``depth``. No publishers: reliable, volatile.
+    """
+    reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers)
+    transient = bool(publishers) and all(
+        p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers
+    )
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE,
+    )
+
+
+def _plain(value: Any) -> Any:
+    """A parameter value as plain YAML-able data (arrays become lists)."""
+    if isinstance(value, (str, bool, int, float)) or value is None:
+        return value
+    if isinstance(value, (bytes, bytearray)):
+        return list(value)
+    return [_plain(v) for v in value]
+
+
+class BagRecorder(Node):
+    """The recorder node; see the module docstring. Call :meth:`start` after construction.
+
+    Parameters (all declared here; the CLI flags of :func:`main` set them): ``output`` (bag
+    folder; '' = a dated folder under ``sessions_dir``), ``sessions_dir``, ``trainee``,
+    ``trainer``, ``note``, ``storage`` (mcap|sqlite3), ``console_namespace``, ``topics`` (list;
+    empty = the defaults), ``queue_depth``, ``discovery_period`` [s], ``flush_period`` [s],
+    ``status_period`` [s], ``software_version``, ``use_receive_timestamp`` (middleware receive time
+    rather than the clock at the callback), ``test_fail_after_messages`` (test hook: -1 = off).
+    """
+
+    def __init__(self, *, parameter_overrides: list[Parameter] | None = None):
+        super().__init__("bag_recorder", parameter_overrides=parameter_overrides)
+        declare = self.declare_parameter
+        self._output = declare("output", "").value
+        self._sessions_dir = declare("sessions_dir", os.environ.get("ARASH_SESSIONS_DIR", "sessions")).value
+        self._trainee = declare("trainee", "anonymous").value
+        self._trainer = declare("trainer", "").value
+        self._note = declare("note", "").value
+        self._storage = declare("storage", bagio.DEFAULT_STORAGE).value
+        self._namespace = declare("console_namespace", DEFAULT_NAMESPACE).value
+        topics = declare("topics", Parameter.Type.STRING_ARRAY).value or []
+        self._depth = declare("queue_depth", 1000).value
+        self._discovery_period = declare("discovery_period", 0.5).value
+        self._flush_period = declare("flush_period", bagio.DEFAULT_FLUSH_PERIOD).value
+        self._status_period = declare("status_period", 10.0).value
+        self._software_version = declare("software_version", "").value
+        self._fail_after = declare("test_fail_after_messages", -1).value
+        self._namespace = "/" + self._namespace.strip("/")
+        requested = list(topics) if topics else list(DEFAULT_TOPICS)
+        self.topics = [resolve_topic(t, self._namespace) for t in requested]
+        self.config_topic = resolve_topic(bagio.CONTROLLER_CONFIG_TOPIC, self._namespace)
+        self.controller_name = resolve_topic(CONTROLLER_NODE, self._namespace)
+
+        self.start_ns = time.time_ns()
+        folder = Path(self._output) if self._output else (
+            Path(self._sessions_dir) / bagio.session_folder_name(self.start_ns, self._trainee)
+        )
+        self.bag_path = folder.resolve()
+        custom = {
+            "arash_format": bagio.ARASH_FORMAT,
+            "trainee": self._trainee,
+            "trainer": self._trainer,
+            "note": self._note,
+            "namespace": self._namespace,
+            "software_version": self._software_version or "unknown",
+            "start_time": bagio.utc_iso(self.start_ns),
+            "start_time_ns": str(self.start_ns),
+            "controller_config": "",
+            "topics_requested": bagio.to_yaml(self.topics).strip(),
+        }
+        self.writer = bagio.ThreadedBagWriter(
+            bagio.BagWriter(self.bag_path, storage=self._storage, custom_data=custom, flush_period=self._flush_period),
+            on_error=self._on_write_error,
+            fail_after_messages=self._fail_after if self._fail_after >= 0 else None,
+        )
+        #: Done when the recorder must stop on its own (write error); result = exit code.
+        self.finished = Future()
+        self.stop_reason = ""
+        self._recorded: dict[str, tuple[Any, QoSProfile, tuple]] = {}
+        self._declared_topics: set[str] = set()
+        self._last_sequence: dict[str, int] = {}
+        self._single_publisher: dict[str, bool] = {}
+        #: Messages missing between a topic's publisher and the recorder, from the publisher's
+        #: sequence numbers (topics with a single publisher only).
+        self.sequence_gaps: dict[str, int] = {}
+        self._warned: set[str] = set()
+        self._controller_config: dict[str, Any] | None = None
+        self._config_text = ""
+        self._config_request: Future | None = None
+        self._controller_seen = False
+        self._param_client = AsyncParameterClient(self, self.controller_name)
+        self._error_guard = self.create_guard_condition(self._report_write_error)
+        self._last_status = time.monotonic()
+        self._timer = None
+
+    # ------------------------------------------------------------------ start / stop
+    def start(self) -> None:
+        """Open the bag and start discovering topics.
+
+        Raises:
+            BagError: the bag cannot be created (folder exists, unwritable, bad storage).
+        """
+        self.writer.start()
+        self.create_subscription(
+            ParameterEvent, "/parameter_events", self._on_parameter_event, qos_profile_parameter_events
+        )
+        self._timer = self.create_timer(self._discovery_period, self._discover)
+        self.get_logger().info(
+            f"recording {len(self.topics)} topics into {self.bag_path} ({self._storage}); "
+            f"controller config from {self.controller_name}"
+        )
+        print(f"{READY_LINE} bag={self.bag_path}", flush=True)
+        self._discover()
+
+    def stop(self, reason: str) -> bagio.BagWriteError | None:
+        """Stop receiving, write what is queued, close the bag; returns a write error if any."""
+        for subscription, _, _ in self._recorded.values():
+            self.destroy_subscription(subscription)
+        self._recorded.clear()
+        if not self.stop_reason:
+            self.stop_reason = reason
+        if self.writer.accepting:
+            self.writer.set_custom_data("stop_reason", self.stop_reason)
+            self.writer.set_custom_data("end_time", bagio.utc_iso(time.time_ns()))
+            self.writer.set_custom_data("publisher_sequence_gaps", bagio.to_yaml(dict(self.sequence_gaps)).strip())
+        return self.writer.close()
+
+    def summary(self) -> str:
+        """One line per topic: received and written counts."""
+        stats = self.writer.stats
+        lines = [f"bag {self.bag_path}:"]
+        for topic in sorted(set(stats.submitted) | set(stats.written)):
+            lines.append(f"  {topic}: received {stats.submitted.get(topic, 0)}, written {stats.written.get(topic, 0)}")
+        lines.append(f"  queue high-water mark {stats.queue_high_water}, refused {stats.refused}")
+        gaps = sum(self.sequence_gaps.values())
+        lines.append(f"  publisher sequence gaps (lost before the recorder) {gaps}: {dict(sorted(self.sequence_gaps.items()))}")
+        return "\n".join(lines)
+
+    # ------------------------------------------------------------------ discovery
+    def _discover(self) -> None:
+        types = dict(self.get_topic_names_and_types())
+        for topic in self.topics:
+            if topic in types:
+                self._update_subscription(topic, types[topic])
+        self._check_controller()
+        now = time.monotonic()
+        if now - self._last_status >= self._status_period:
+            self._last_status = now
+            stats = self.writer.stats
+            self.get_logger().info(
+                f"{sum(stats.written.values())} messages written, queue {self.writer.queue_size()}"
+            )
+
+    def _update_subscription(self, topic: str, type_names: list[str]) -> None:
+        publishers = self.get_publishers_info_by_topic(topic)
+        if not publishers:
+            return
+        msgtype = type_names[0]
+        if len(type_names) > 1 and topic not in self._warned:
+            self._warned.add(topic)
+            self.get_logger().warning(f"{topic} has several types {type_names}: recording {msgtype}")
+        qos = adapted_qos(publishers, self._depth)
+        self._single_publisher[topic] = len(publishers) == 1
+        offered = tuple(sorted(str(p.qos_profile) for p in publishers))
+        current = self._recorded.get(topic)
+        if current is not None:
+            _, old_qos, old_offered = current
+            if (old_qos.reliability, old_qos.durability) == (qos.reliability, qos.durability):
+                return
+            if old_offered != offered:
+                self.get_logger().warning(
+                    f"{topic}: publishers changed, re-subscribing with reliability={qos.reliability.name}, "
+                    f"durability={qos.durability.name}"
+                )
+            self.destroy_subscription(current[0])
+            del self._recorded[topic]
+        try:
+            msg_class = message_class(msgtype)
+        except (ImportError, AttributeError, ValueError):
+            if topic not in self._warned:
+                self._warned.add(topic)
+                self.get_logger().error(f"{topic}: type {msgtype} is not installed here: not recorded")
+            return
+        if msgtype not in bagio.TYPESTORE.fielddefs:
+            if topic not in self._warned:
+                self._warned.add(topic)
+                self.get_logger().error(f"{topic}: type {msgtype} is not in the Jazzy typestore: not recorded")
+            return
+        if topic not in self._declared_topics:
+            self._declared_topics.add(topic)
+            self.writer.add_topic(topic, msgtype, [bagio.qos_from_profile(p.qos_profile) for p in publishers])
+        callback = functools.partial(self._on_message, topic)
+        subscription = self.create_subscription(msg_class, topic, callback, qos, raw=True)
+        self._recorded[topic] = (subscription, qos, offered)
+        self.get_logger().info(
+            f"subscribed {topic} ({msgtype}, {len(publishers)} publisher(s), "
+            f"{qos.reliability.name.lower()}, {qos.durability.name.lower()})"
+        )
+
+    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        stamp = info.get("received_timestamp") or time.time_ns()
+        self.writer.submit(topic, stamp, data)
+        # The publisher's sequence number shows messages lost before they reached us (meaningful
+        # with one publisher per topic: the number is per publisher).
+        sequence = info.get("publication_sequence_number")
+        if sequence:
+            last = self._last_sequence.get(topic)
+            if last is not None and sequence > last + 1 and self._single_publisher.get(topic, False):
+                self.sequence_gaps[topic] = self.sequence_gaps.get(topic, 0) + (sequence - last - 1)
+            self._last_sequence[topic] = sequence
+
+    # ------------------------------------------------------------------ controller configuration
+    def _check_controller(self) -> None:
+        present = self.controller_name in self.get_fully_qualified_node_names()
+        if not present:
+            if self._controller_seen:
+                self.get_logger().info(f"{self.controller_name} is gone; its configuration will be fetched again")
+            self._controller_seen = False
+            return
+        if self._controller_seen or self._config_request is not None:
+            return
+        if not self._param_client.services_are_ready():
+            return
+        self._config_request = self._param_client.list_parameters()
+        self._config_request.add_done_callback(self._on_parameter_list)
+
+    def _on_parameter_list(self, future: Future) -> None:
+        result = future.result()
+        if result is None:
+            self._config_request = None
+            return
+        names = list(result.result.names)
+        request = self._param_client.get_parameters(names)
+        request.add_done_callback(functools.partial(self._on_parameter_values, names))
+        self._config_request = request
+
+    def _on_parameter_values(self, names: list[str], future: Future) -> None:
+        self._config_request = None
+        result = future.result()
+        if result is None:
+            return
+        self._controller_seen = True
+        config = {name: _plain(parameter_value_to_python(value)) for name, value in zip(names, result.values)}
+        self._store_controller_config(dict(sorted(config.items())), "fetched")
+
+    def _on_parameter_event(self, event: ParameterEvent) -> None:
+        if event.node != self.controller_name:
+            return
+        config = dict(self._controller_config or {})
+        for parameter in list(event.new_parameters) + list(event.changed_parameters):
+            config[parameter.name] = _plain(parameter_value_to_python(parameter.value))
+        for parameter in event.deleted_parameters:
+            config.pop(parameter.name, None)
+        self._store_controller_config(dict(sorted(config.items())), "changed")
+
+    def _store_controller_config(self, config: dict[str, Any], how: str) -> None:
+        text = bagio.to_yaml(config)
+        if text == self._config_text:
+            return
+        first = self._controller_config is None
+        self._controller_config = config
+        self._config_text = text
+        if first:
+            self.writer.add_topic(self.config_topic, bagio.STRING_TYPE, [bagio.qos_from_profile(LATCHED_QOS)])
+            self.writer.set_custom_data("controller_config", text)
+        self.writer.submit(self.config_topic, time.time_ns(), bagio.serialize_string(text))
+        self.get_logger().info(
+            f"controller configuration {how}: mode={config.get('mode')!r}, control_law={config.get('control_law')!r}"
+        )
+
+    # ------------------------------------------------------------------ errors
+    def _on_write_error(self, error: bagio.BagWriteError) -> None:
+        # Writer thread: hand over to the executor thread.
+        self._error_guard.trigger()
+
+    def _report_write_error(self) -> None:
+        error = self.writer.error
+        self.get_logger().error(f"{error}")
+        self.stop_reason = str(error)
+        if not self.finished.done():
+            self.finished.set_result(EXIT_WRITE_ERROR)
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    """The CLI of ``ros_ws/record.sh`` (ROS arguments already removed)."""
+    parser = argparse.ArgumentParser(prog="record.sh", description="Record a trainee session as a rosbag2 bag.")
+    parser.add_argument("topics", nargs="*", metavar="TOPIC", help="topics to record (default: the console's + /diagnostics)")
+    parser.add_argument("--output", "-o", help="bag folder (default: a dated folder under --sessions-dir)")
+    parser.add_argument("--sessions-dir", help="where dated session folders go (default: $ARASH_SESSIONS_DIR or ./sessions)")
+    parser.add_argument("--trainee", help="trainee ID")
+    parser.add_argument("--trainer", help="trainer ID")
+    parser.add_argument("--note", help="free-text note")
+    parser.add_argument("--storage", choices=bagio.STORAGE_CHOICES, help="storage plugin (default mcap)")
+    parser.add_argument("--ns", help=f"console namespace (default {DEFAULT_NAMESPACE})")
+    parser.add_argument("--queue-depth", type=int, help="subscription queue depth (default 1000)")
+    parser.add_argument("--flush-period", type=float, help="longest time data stays in memory, s (default 0.5)")
+    parser.add_argument(
+        "--test-fail-after", type=int, metavar="N",
+        help="test hook: the writer thread fails with ENOSPC instead of writing message N+1",
+    )
+    return parser.parse_args(list(argv))
+
+
+def _overrides(args: argparse.Namespace) -> list[Parameter]:
+    pairs = {
+        "output": args.output,
+        "sessions_dir": args.sessions_dir,
+        "trainee": args.trainee,
+        "trainer": args.trainer,
+        "note": args.note,
+        "storage": args.storage,
+        "console_namespace": args.ns,
+        "queue_depth": args.queue_depth,
+        "flush_period": args.flush_period,
+        "test_fail_after_messages": args.test_fail_after,
+    }
+    out = [Parameter(name, value=value) for name, value in pairs.items() if value is not None]
+    if args.topics:
+        out.append(Parameter("topics", Parameter.Type.STRING_ARRAY, list(args.topics)))
+    out.append(Parameter("software_version", value=bagio.software_version()))
+    return out
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros_ws/record.sh``; returns the exit code (0, 1 write error, 2 setup)."""
+    argv = sys.argv if args is None else args
+    cli = parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    node = None
+    code = 0
+    try:
+        node = BagRecorder(parameter_overrides=_overrides(cli))
+        node.start()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin_until_future_complete(node.finished)
+        code = node.finished.result() or 0
+    except bagio.BagError as exc:
+        print(f"record: error: {exc}", file=sys.stderr)
+        code = EXIT_BAD_SETUP
+    except KeyboardInterrupt:
+        if node is not None:
+            node.stop_reason = "SIGINT"
+    except ExternalShutdownException:
+        if node is not None:
+            node.stop_reason = "shutdown (SIGINT or SIGTERM)"
+    finally:
+        if node is not None:
+            error = node.stop("stopped")
+            if error is not None:
+                print(f"record: error: {error}", file=sys.stderr)
+                code = EXIT_WRITE_ERROR
+            print(node.summary(), flush=True)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

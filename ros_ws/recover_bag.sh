@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# Rebuild a readable bag from a recording that was killed (no metadata.yaml, no mcap summary).
+# Usage: ros_ws/recover_bag.sh DIR
+# Keeps the original storage file in DIR as <name>.mcap.orig (or .db3.orig).
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+"$repo/ros_ws/setup.sh"
+# shellcheck source=ros_ws/env.sh
+source "$repo/ros_ws/env.sh"
+exec python -m arash_control.bagio "$@"

@@ -5,6 +5,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+# `python -m pytest` from the repository root puts the root on sys.path, where the project folders
+# (arash_dynamics/ holding the package arash_dynamics/arash_dynamics) shadow the installed packages
+# as empty namespace packages (`from arash_dynamics import ConsoleModel` then fails): drop it.
+_REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path[:] = [entry for entry in sys.path if Path(entry or ".").resolve() != _REPO_ROOT]
+
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "ros: uses real DDS (rclpy) with the run's own ROS_DOMAIN_ID")

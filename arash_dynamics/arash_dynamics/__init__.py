@@ -9,6 +9,7 @@ from .config import (
     ParameterSet,
     ParameterSetError,
     config_dir,
+    save_parameter_set,
 )
 from .model import ConsoleModel, ModelInputError, SingularityDistance, WorkspaceError, joint_vector
 
@@ -26,4 +27,5 @@ __all__ = [
     "WorkspaceError",
     "config_dir",
     "joint_vector",
+    "save_parameter_set",
 ]

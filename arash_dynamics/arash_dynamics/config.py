@@ -30,6 +30,7 @@ BODY_NAMES: tuple[str, ...] = (
 )
 
 _CONFIG_ENV = "ARASH_CONFIG_DIR"
+_MOMENTS = ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")
 
 
 class ConfigError(ValueError):
@@ -196,6 +197,47 @@ class ParameterSet:
     def masses(self) -> np.ndarray:
         return np.array([body.mass for body in self.bodies])
 
+    def to_mapping(self) -> dict[str, Any]:
+        """This set in the layout of one entry of ``parameter_sets`` (bodies written out, no
+        ``inherits``), with a top-level ``name``: plain YAML types, floats exact."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "psi0": float(self.psi0),
+            "bodies": [
+                {
+                    "name": body.name,
+                    "mass": float(body.mass),
+                    "com": [float(v) for v in body.com],
+                    "inertia": {key: float(getattr(body, key)) for key in _MOMENTS},
+                }
+                for body in self.bodies
+            ],
+        }
+
+
+def save_parameter_set(params: ParameterSet, path: str | os.PathLike[str]) -> Path:
+    """Write a parameter file that ``ConsoleModel.load(params=path)`` loads back unchanged.
+
+    The layout is that of one entry of ``parameter_sets`` in ``mechanism.yaml`` (see
+    :meth:`ParameterSet.to_mapping`); e.g. for a set produced by identification.
+
+    Raises:
+        ConfigError: the file cannot be written.
+    """
+    path = Path(path)
+    header = (
+        "# ARASH:ASiST rigid-body parameter set (layout of one entry of parameter_sets in\n"
+        "# config/mechanism.yaml). SI units: kg, m, kg m^2, rad. Load it with\n"
+        "# ConsoleModel.load(params=\"<this file>\").\n"
+    )
+    text = header + yaml.safe_dump(params.to_mapping(), sort_keys=False, default_flow_style=None, width=120)
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    return path
+
 
 @dataclass(frozen=True)
 class MechanismConfig:
@@ -334,7 +376,7 @@ class MechanismConfig:
             if entry.get("name") != expected:
                 raise ParameterSetError(f"{bw}: name must be {expected!r} (authors' order), got {entry.get('name')!r}")
             inertia_raw = _field(entry, "inertia", bw)
-            moments = {key: number(inertia_raw, key, f"{bw}.inertia") for key in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")}
+            moments = {key: number(inertia_raw, key, f"{bw}.inertia") for key in _MOMENTS}
             body = Body(
                 name=expected,
                 mass=number(entry, "mass", bw, positive=True),

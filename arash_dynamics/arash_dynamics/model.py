@@ -52,7 +52,9 @@ def joint_vector(value, name: str, length: int = 3) -> np.ndarray:
         raise ModelInputError(f"{name} must be a numeric vector of length {length}: {exc}") from exc
     if array.shape != (length,):
         raise ModelInputError(f"{name} must have shape ({length},), got {array.shape}")
-    if not np.isfinite(array).all():
+    # A finite sum proves every entry finite (cheaper than isfinite().all() on the hot path);
+    # an overflowing sum of finite entries falls through to the exact check.
+    if not math.isfinite(sum(array.tolist())) and not np.isfinite(array).all():
         raise ModelInputError(f"{name} has a non-finite entry: {array.tolist()}")
     return array
 
@@ -91,6 +93,7 @@ class ConsoleModel:
         self._tree = _TreeMap(self._tree_matrix(model))
         self._G = self._tree.matrix
         self._GT = np.ascontiguousarray(self._G.T)
+        self._mass_projection = _upper_projection(self._G)
         self._tip_id = model.getFrameId(TIP_FRAME)
         self._base_id = model.getFrameId(BASE_FRAME)
         self._rcm_id = model.getFrameId(RCM_FRAME)
@@ -157,10 +160,10 @@ class ConsoleModel:
     # ------------------------------------------------------------------ kinematics
     def forward_kinematics(self, q) -> tuple[np.ndarray, np.ndarray]:
         """Instrument-tip position [m] (3,) and orientation (3, 3) in the base frame (eqs. 1-4)."""
-        qt = self._G @ joint_vector(q, "q")
+        qt = self._G.dot(joint_vector(q, "q"))
         pin.forwardKinematics(self._model, self._data, qt)
         placement = pin.updateFramePlacement(self._model, self._data, self._tip_id)
-        return self._R_bw @ placement.translation, self._R_bw @ placement.rotation
+        return self._R_bw.dot(placement.translation), self._R_bw.dot(placement.rotation)
 
     def tip_position(self, q) -> np.ndarray:
         """Instrument-tip position [m] in the base frame."""
@@ -168,16 +171,17 @@ class ConsoleModel:
 
     def jacobian(self, q) -> np.ndarray:
         """Geometric Jacobian (6, 3) of the tip in the base frame, ``[Jv; Jw]`` (eq. 5)."""
-        qt = self._G @ joint_vector(q, "q")
+        qt = self._G.dot(joint_vector(q, "q"))
         jac = pin.computeFrameJacobian(self._model, self._data, qt, self._tip_id, pin.LOCAL_WORLD_ALIGNED)
-        return self._R_bw6 @ jac @ self._G
+        return self._R_bw6.dot(jac.dot(self._G))
 
     def forward_kinematics_and_jacobian(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tip position, orientation and Jacobian in one pass."""
-        qt = self._G @ joint_vector(q, "q")
+        qt = self._G.dot(joint_vector(q, "q"))
         jac = pin.computeFrameJacobian(self._model, self._data, qt, self._tip_id, pin.LOCAL_WORLD_ALIGNED)
         placement = pin.updateFramePlacement(self._model, self._data, self._tip_id)
-        return self._R_bw @ placement.translation, self._R_bw @ placement.rotation, self._R_bw6 @ jac @ self._G
+        R_bw = self._R_bw
+        return R_bw.dot(placement.translation), R_bw.dot(placement.rotation), self._R_bw6.dot(jac.dot(self._G))
 
     def tip_velocity(self, q, qd) -> np.ndarray:
         """Tip twist (6,) in the base frame: linear [m/s] then angular [rad/s]."""
@@ -246,58 +250,59 @@ class ConsoleModel:
         return SingularityDistance(rcm=abs(float(q[2])), parallelogram=abs(angle - math.pi * round(angle / math.pi)))
 
     # ------------------------------------------------------------------ dynamics
+    # Hot paths (the benchmark's figures): ndarray.dot instead of `@` and no np.triu, which cost
+    # more than the Pinocchio calls themselves on these 5x5 matrices.
     def _tree_state(self, q, qd):
-        return self._G @ joint_vector(q, "q"), self._G @ joint_vector(qd, "qd")
+        G = self._G
+        return G.dot(joint_vector(q, "q")), G.dot(joint_vector(qd, "qd"))
+
+    def _project_mass(self, tree_upper: np.ndarray) -> np.ndarray:
+        """``G^T M_tree G`` from the upper triangle of crba's result (its lower one is stale)."""
+        return self._mass_projection.dot(tree_upper.ravel()).reshape(3, 3)
 
     def mass_matrix(self, q) -> np.ndarray:
         """Joint-space inertia matrix M(q) (3, 3), symmetric positive definite."""
-        qt = self._G @ joint_vector(q, "q")
-        tree = pin.crba(self._model, self._data, qt)
-        tree = np.triu(tree) + np.triu(tree, 1).T  # crba fills the upper triangle only
-        return self._GT @ tree @ self._G
+        qt = self._G.dot(joint_vector(q, "q"))
+        return self._project_mass(pin.crba(self._model, self._data, qt))
 
     def coriolis_matrix(self, q, qd) -> np.ndarray:
         """Coriolis and centrifugal matrix C(q, qd) (3, 3), Christoffel-consistent (eq. 12b)."""
         qt, vt = self._tree_state(q, qd)
-        return self._GT @ pin.computeCoriolisMatrix(self._model, self._data, qt, vt) @ self._G
+        return self._GT.dot(pin.computeCoriolisMatrix(self._model, self._data, qt, vt)).dot(self._G)
 
     def gravity(self, q) -> np.ndarray:
         """Gravity torques g(q) (3,): [N m, N m, N] (eq. 12c)."""
-        qt = self._G @ joint_vector(q, "q")
-        return self._GT @ pin.computeGeneralizedGravity(self._model, self._data, qt)
+        qt = self._G.dot(joint_vector(q, "q"))
+        return self._GT.dot(pin.computeGeneralizedGravity(self._model, self._data, qt))
 
     def dynamics_terms(self, q, qd) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(M, C, g)`` at one state in one pass."""
         qt, vt = self._tree_state(q, qd)
         model, data, G, GT = self._model, self._data, self._G, self._GT
-        tree = pin.crba(model, data, qt)
-        tree = np.triu(tree) + np.triu(tree, 1).T
-        mass = GT @ tree @ G
-        coriolis = GT @ pin.computeCoriolisMatrix(model, data, qt, vt) @ G
-        gravity = GT @ pin.computeGeneralizedGravity(model, data, qt)
+        mass = self._project_mass(pin.crba(model, data, qt))
+        coriolis = GT.dot(pin.computeCoriolisMatrix(model, data, qt, vt)).dot(G)
+        gravity = GT.dot(pin.computeGeneralizedGravity(model, data, qt))
         return mass, coriolis, gravity
 
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
         """``tau = M qdd + C qd + g`` (3,) by recursive Newton-Euler on the tree."""
         qt, vt = self._tree_state(q, qd)
-        at = self._G @ joint_vector(qdd, "qdd")
-        return self._GT @ pin.rnea(self._model, self._data, qt, vt, at)
+        at = self._G.dot(joint_vector(qdd, "qdd"))
+        return self._GT.dot(pin.rnea(self._model, self._data, qt, vt, at))
 
     def nonlinear_effects(self, q, qd) -> np.ndarray:
         """``C(q, qd) qd + g(q)`` (3,)."""
         qt, vt = self._tree_state(q, qd)
-        return self._GT @ pin.nonLinearEffects(self._model, self._data, qt, vt)
+        return self._GT.dot(pin.nonLinearEffects(self._model, self._data, qt, vt))
 
     def forward_dynamics(self, q, qd, tau) -> np.ndarray:
         """Joint accelerations ``qdd = M^-1 (tau - C qd - g)`` (3,)."""
         tau = joint_vector(tau, "tau")
         qt, vt = self._tree_state(q, qd)
         model, data = self._model, self._data
-        tree = pin.crba(model, data, qt)
-        tree = np.triu(tree) + np.triu(tree, 1).T
-        mass = self._GT @ tree @ self._G
-        bias = self._GT @ pin.nonLinearEffects(model, data, qt, vt)
-        return np.linalg.solve(mass, tau - bias)
+        mass = self._project_mass(pin.crba(model, data, qt))
+        bias = self._GT.dot(pin.nonLinearEffects(model, data, qt, vt))
+        return _solve_spd3(mass, tau - bias)
 
     def kinetic_energy(self, q, qd) -> float:
         """``0.5 qd^T M qd`` [J]."""
@@ -306,11 +311,48 @@ class ConsoleModel:
 
     def potential_energy(self, q) -> float:
         """Gravitational potential energy [J] (zero at the base frame's origin height)."""
-        qt = self._G @ joint_vector(q, "q")
+        qt = self._G.dot(joint_vector(q, "q"))
         return float(pin.computePotentialEnergy(self._model, self._data, qt))
 
     def __repr__(self) -> str:
         return f"ConsoleModel(params={self.params.name!r})"
+
+
+def _upper_projection(G: np.ndarray) -> np.ndarray:
+    """``P`` (9, n*n) with ``(G^T S G).ravel() = P @ U.ravel()``, ``S`` the symmetric matrix whose
+    upper triangle is ``U``'s (entries below U's diagonal are not read)."""
+    n = G.shape[0]
+    projection = np.zeros((3, 3, n, n))
+    for a in range(n):
+        for b in range(a, n):
+            block = np.outer(G[a], G[b])
+            projection[:, :, a, b] = block if a == b else block + block.T
+    return projection.reshape(9, n * n)
+
+
+def _solve_spd3(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``matrix^-1 rhs`` for a symmetric positive definite 3x3 by LDL^T in scalars.
+
+    About 5x faster than ``np.linalg.solve`` at this size (its dispatch dominates) and stable for
+    SPD matrices; a pivot that is not positive falls back to ``np.linalg.solve``.
+    """
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = matrix.tolist()
+    b0, b1, b2 = rhs.tolist()
+    d0 = a00
+    if d0 > 0.0:
+        l10, l20 = a01 / d0, a02 / d0
+        d1 = a11 - l10 * a01
+        if d1 > 0.0:
+            l21 = (a12 - l20 * a01) / d1
+            d2 = a22 - l20 * a02 - l21 * l21 * d1
+            if d2 > 0.0:
+                y1 = b1 - l10 * b0
+                y2 = b2 - l20 * b0 - l21 * y1
+                x2 = y2 / d2
+                x1 = y1 / d1 - l21 * x2
+                x0 = b0 / d0 - l10 * x1 - l20 * x2
+                return np.array([x0, x1, x2])
+    return np.linalg.solve(matrix, rhs)
 
 
 def _ry(angle: float) -> np.ndarray:

@@ -297,7 +297,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     summary_path = args.out / "validation_summary.json"
     summary_path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    print(f"validation: wrote {args.out}/validation_torques_*.csv, *.png and {summary_path.name}", file=sys.stderr)
+    written = "*.csv" if args.no_plot else "*.csv, *.png"
+    print(f"validation: wrote {args.out}/validation_torques_{written} and {summary_path.name}", file=sys.stderr)
     return 0
 
 

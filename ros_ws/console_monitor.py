@@ -1,0 +1,111 @@
+"""The launcher's window on the console over ROS 2: operating state, diagnostics, enable/disable.
+
+Light on purpose (it shares the machine with the 1 kHz loop): it subscribes only to the latched
+``operating_state`` and the 1 Hz ``/diagnostics``, never to the 1 kHz streams.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Callable
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from arash_dynamics.ros_common import LATCHED_QOS, MODEL_QOS, TOPIC_DIAGNOSTICS, TOPIC_OPERATING_STATE
+
+
+class ConsoleMonitor:
+    """A small rclpy node in the launcher process (context manager: always shut down)."""
+
+    def __init__(self, namespace: str, *, log: Callable[[str], None]):
+        self.namespace = namespace.rstrip("/") or "/"
+        self._say = log
+        self.operating_state: str | None = None
+        self.state_history: list[tuple[float, str]] = []
+        self.diagnostics: dict[str, str] = {}
+        self.diagnostics_count = 0
+        self._context = rclpy.Context()
+        rclpy.init(context=self._context)
+        self.node = Node("launch_monitor", namespace=self.namespace, context=self._context)
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self.node)
+        self.node.create_subscription(String, TOPIC_OPERATING_STATE, self._on_state, LATCHED_QOS)
+        self.node.create_subscription(DiagnosticArray, TOPIC_DIAGNOSTICS, self._on_diagnostics, MODEL_QOS)
+        self._clients = {name: self.node.create_client(Trigger, name) for name in ("enable", "disable", "reset_fault")}
+
+    def __enter__(self) -> "ConsoleMonitor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        try:
+            self._executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self._context)
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_state(self, msg: String) -> None:
+        if msg.data != self.operating_state:
+            self._say(f"operating_state: {msg.data}")
+            self.state_history.append((time.time(), msg.data))
+        self.operating_state = msg.data
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        prefix = self.namespace.strip("/")
+        for status in msg.status:
+            if status.name.strip("/").startswith(prefix):
+                self.diagnostics_count += 1
+                self.diagnostics = {kv.key: kv.value for kv in status.values}
+                self.diagnostics["_level"] = str(int.from_bytes(status.level, "little") if isinstance(status.level, bytes) else status.level)
+                self.diagnostics["_message"] = status.message
+
+    # ------------------------------------------------------------------ use
+    def spin_once(self, timeout: float = 0.0) -> None:
+        self._executor.spin_once(timeout_sec=timeout)
+
+    def wait_operating_state(self, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while self.operating_state is None and time.monotonic() < deadline:
+            self.spin_once(0.05)
+        return self.operating_state is not None
+
+    def call_trigger(self, name: str, timeout: float = 5.0) -> tuple[bool, str]:
+        """Call ``<ns>/<name>`` (std_srvs/Trigger); (False, reason) if it does not answer."""
+        client = self._clients[name]
+        if not client.wait_for_service(timeout_sec=timeout):
+            return False, f"service {self.namespace}/{name} not available"
+        future = client.call_async(Trigger.Request())
+        deadline = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < deadline:
+            self.spin_once(0.05)
+        if not future.done():
+            return False, f"{name} did not answer within {timeout:.0f} s"
+        result = future.result()
+        return bool(result.success), result.message
+
+    def progress_line(self, elapsed: float, duration: float | None) -> str:
+        d = self.diagnostics
+        total = f"/{duration:.0f}" if duration else ""
+        parts = [f"t={elapsed:5.1f}{total} s", f"state={self.operating_state}"]
+        for key, label in (("rate_hz", "rate"), ("states", "states"), ("lost", "lost"),
+                           ("fresh_fraction", "fresh"), ("command_latency_p99_us", "cmd p99 us")):
+            if key in d:
+                parts.append(f"{label}={d[key]}")
+        return "  ".join(parts)
+
+    def write_summary(self, path: Path) -> None:
+        path.write_text(json.dumps({
+            "operating_states": self.state_history,
+            "last_diagnostics": self.diagnostics,
+            "diagnostics_messages": self.diagnostics_count,
+        }, indent=2))

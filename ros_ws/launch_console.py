@@ -1,0 +1,219 @@
+#!/usr/bin/env python3
+"""Start the whole console: emulator (unless a board is given), driver, dynamics node, controller,
+optionally the session recorder. This replaces `ros2 launch`; ``ros_ws/console.sh`` runs it.
+
+Every process writes to ``<run-dir>/<name>.log``. Ctrl-C or SIGTERM stops everything this
+script started (the amplifiers are disabled first, then driver, controller, dynamics node,
+recorder, emulator). A process that dies is reported at once and the rest are brought down the
+same safe way. Two consoles can run side by side in different namespaces (``--ns``) with
+different emulator ports.
+
+Arrangements (``--arrangement``): ``combined`` (default: driver and controller in one process,
+the 1 kHz path calls the control law directly; topics still published) or ``separate`` (driver
+and controller as two processes talking over ``measured_js``/``servo_jf``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+sys.path.insert(0, str(HERE))
+
+from supervisor import LaunchError, Supervisor  # noqa: E402
+
+PYTHON = sys.executable
+STOP_ORDER = ["console", "driver", "controller", "dynamics", "recorder", "emulator"]
+
+
+def _free_udp_port(preferred: int) -> int:
+    """``preferred`` if no one listens on it, else a free port chosen by the kernel."""
+    for port in (preferred, 0):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return probe.getsockname()[1]
+    raise LaunchError("no free UDP port for the emulator")
+
+
+def _parse_board(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"--board must be HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--ns", default="/arash", help="console namespace (default /arash)")
+    parser.add_argument("--board", type=_parse_board, default=None, metavar="HOST:PORT",
+                        help="a real board's address; default: start the emulated console")
+    parser.add_argument("--emulator-port", type=int, default=7701, help="UDP port of the emulator (default 7701, a free one if taken)")
+    parser.add_argument("--emulator-arg", action="append", default=[], metavar="ARG",
+                        help="extra argument for the emulator (repeatable), e.g. --emulator-arg=--no-friction")
+    parser.add_argument("--lockstep", action="store_true", help="lock-step emulator and driver (deterministic, not real time)")
+    parser.add_argument("--arrangement", choices=("combined", "separate"), default="combined")
+    parser.add_argument("--mode", default="track", help="controller mode at start (disabled, gravity, hold, track, follow)")
+    parser.add_argument("--trajectory", default="tracking", help="trajectory for mode track (default tracking)")
+    parser.add_argument("--control-law", default=None, help="idc or slotine_li (default: config/control.yaml)")
+    parser.add_argument("--model-params", default=None, help="controller model: cad, identified or a file")
+    parser.add_argument("--controller-param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="extra controller ROS parameter (repeatable)")
+    parser.add_argument("--driver-param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="extra driver ROS parameter (repeatable)")
+    parser.add_argument("--no-dynamics", action="store_true", help="do not start the dynamics node")
+    parser.add_argument("--record", action="store_true", help="record a session bag into the run folder")
+    parser.add_argument("--enable", action="store_true", help="enable the amplifiers once the driver is up")
+    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds of enabled running")
+    parser.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/<date>_<ns>)")
+    parser.add_argument("--startup-timeout", type=float, default=60.0, help="s to wait for each process to come up")
+    return parser
+
+
+def _ros_args(ns: str, params: list[str]) -> list[str]:
+    args = ["--ros-args", "-r", f"__ns:={ns}"]
+    for item in params:
+        args += ["-p", item]
+    return args
+
+
+class ConsoleLaunch:
+    """The console's processes for one namespace, and the monitor that enables and watches them."""
+
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        stamp = datetime.now().strftime("%Y-%m-%dT%H-%M-%S")
+        ns_tag = args.ns.strip("/").replace("/", "_") or "root"
+        self.run_dir = (args.run_dir or REPO / "runs" / f"{stamp}_{ns_tag}").resolve()
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.stop_requested = threading.Event()
+        self.stop_reason = ""
+
+    # ------------------------------------------------------------------ commands
+    def emulator_cmd(self, port: int) -> list[str]:
+        cmd = [PYTHON, "-m", "arash_driver.emulator", "--port", str(port),
+               "--truth-log", str(self.run_dir / "truth.csv"),
+               "--event-log", str(self.run_dir / "emulator_events.jsonl")]
+        if self.args.lockstep:
+            cmd.append("--lockstep")
+        return cmd + list(self.args.emulator_arg)
+
+    def driver_params(self, host: str, port: int) -> list[str]:
+        params = [f"board_host:={host}", f"board_port:={port}"]
+        if self.args.lockstep:
+            params.append("lockstep:=true")
+        return params + list(self.args.driver_param)
+
+    def controller_params(self) -> list[str]:
+        params = [f"mode:={self.args.mode}", f"trajectory:={self.args.trajectory}"]
+        if self.args.control_law:
+            params.append(f"control_law:={self.args.control_law}")
+        if self.args.model_params:
+            params.append(f"model_params:={self.args.model_params}")
+        return params + list(self.args.controller_param)
+
+    # ------------------------------------------------------------------ run
+    def request_stop(self, reason: str) -> None:
+        if not self.stop_requested.is_set():
+            self.stop_reason = reason
+            self.stop_requested.set()
+
+    def run(self) -> int:
+        args = self.args
+        with Supervisor(self.run_dir) as sup:
+            try:
+                self._start_all(sup)
+                from console_monitor import ConsoleMonitor  # rclpy only after the children are up
+
+                with ConsoleMonitor(args.ns, log=sup.say) as monitor:
+                    if not monitor.wait_operating_state(timeout=args.startup_timeout):
+                        raise LaunchError(f"no operating_state from the driver in {args.ns} within {args.startup_timeout:.0f} s")
+                    if args.enable:
+                        ok, message = monitor.call_trigger("enable")
+                        sup.say(f"enable: {'ok' if ok else 'REFUSED'} {message}")
+                        if not ok:
+                            raise LaunchError(f"the driver refused to enable: {message}")
+                    code = self._watch(sup, monitor)
+                    # Amplifiers off first, while everything still runs.
+                    ok, message = monitor.call_trigger("disable", timeout=3.0)
+                    sup.say(f"disable: {'ok' if ok else 'failed'} {message}")
+                    monitor.write_summary(self.run_dir / "monitor.json")
+            except LaunchError as exc:
+                sup.say(f"ERROR: {exc}")
+                code = 1
+            finally:
+                sup.stop_all(STOP_ORDER)
+        sup.say(f"run folder: {self.run_dir}")
+        return code
+
+    def _start_all(self, sup: Supervisor) -> None:
+        args = self.args
+        if args.board is None:
+            port = _free_udp_port(args.emulator_port)
+            sup.start("emulator", self.emulator_cmd(port))
+            sup.wait_for_log("emulator", "EMULATOR READY", args.startup_timeout)
+            host = "127.0.0.1"
+        else:
+            host, port = args.board
+        driver_params = self.driver_params(host, port)
+        if args.arrangement == "combined":
+            cmd = [PYTHON, "-m", "arash_control.console_node", *_ros_args(args.ns, [])]
+            for item in driver_params:
+                cmd += ["-p", f"driver.{item}"]
+            for item in self.controller_params():
+                cmd += ["-p", f"controller.{item}"]
+            sup.start("console", cmd)
+        else:
+            sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node", *_ros_args(args.ns, driver_params)])
+            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node", *_ros_args(args.ns, self.controller_params())])
+        if not args.no_dynamics:
+            sup.start("dynamics", [PYTHON, "-m", "arash_dynamics.dynamics_node", *_ros_args(args.ns, [])], critical=False)
+        if args.record:
+            sup.start("recorder", [PYTHON, "-m", "arash_control.bag_recorder", "--ns", args.ns,
+                                   "--output", str(self.run_dir / "session_bag")], critical=False)
+
+    def _watch(self, sup: Supervisor, monitor) -> int:
+        args = self.args
+        started = time.monotonic()
+        next_progress = started
+        code = 0
+        while not self.stop_requested.wait(0.1):
+            for child in sup.dead_children():
+                sup.say(f"PROCESS DIED: {child.name} exited with code {child.exit_code}; see {child.log_path}")
+                if child.critical:
+                    self.request_stop(f"{child.name} died")
+                    code = 1
+            monitor.spin_once()
+            now = time.monotonic()
+            if now >= next_progress:
+                sup.say(monitor.progress_line(now - started, args.duration))
+                next_progress = now + 1.0
+            if args.duration is not None and now - started >= args.duration:
+                self.request_stop(f"duration {args.duration:g} s reached")
+        sup.say(f"stopping: {self.stop_reason}")
+        return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    launch = ConsoleLaunch(args)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _frame: launch.request_stop(signal.Signals(signum).name))
+    (launch.run_dir / "launch.json").write_text(json.dumps({k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, indent=2))
+    return launch.run()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -25,6 +25,10 @@ from .config import JOINT_NAMES, ConsoleConfig, MechanismConfig, ParameterSet
 from .urdf import BASE_FRAME, RCM_FRAME, TIP_FRAME, generate_urdf
 
 
+#: Rounding allowance of the inverse kinematics' workspace check [rad, m] (not a physical limit).
+_ROUNDING_MARGIN = 1e-12
+
+
 class ModelInputError(ValueError):
     """An argument of a model function has the wrong shape or a non-finite value."""
 
@@ -201,6 +205,9 @@ class ConsoleModel:
         At the RCM (``|r|`` below ``rcm_tolerance`` of the config) phi and psi are free: the
         result is ``d = 0`` with ``(phi, psi) = reference`` (default ``(0, 0)``).
 
+        With ``check_workspace`` a solution within rounding (1e-12) of the workspace boundary is
+        clipped onto it, so ``inverse_kinematics(forward_kinematics(q))`` succeeds on the boundary.
+
         Raises:
             ModelInputError: ``p`` or ``reference`` malformed.
             WorkspaceError: the solution lies outside the workspace (when ``check_workspace``).
@@ -222,7 +229,10 @@ class ConsoleModel:
             psi_alpha = math.atan2(math.hypot(u[0], u[1]), u[2])
             q = np.array([phi, psi_alpha - self._alpha, d])
         if check_workspace:
-            self.check_workspace(q, what=f"inverse kinematics of p={p.tolist()}")
+            # A pose on the workspace boundary must come back inside it: allow the rounding of
+            # the round trip (~1e-17) and clip onto the boundary.
+            self.check_workspace(q, -_ROUNDING_MARGIN, what=f"inverse kinematics of p={p.tolist()}")
+            q = np.clip(q, self.workspace_lower, self.workspace_upper)
         return q
 
     # ------------------------------------------------------------------ workspace

@@ -1,0 +1,750 @@
+"""Controller core of the console: modes, bumpless transfer, start-up moves, limit checks. No rclpy.
+
+:class:`ControllerCore` turns one measured sample (stamp, position, velocity, operating state)
+into one joint effort (or ``None``: not commanding). The node (``controller_node``) and the
+closed-loop simulation (``simulate``) drive it the same way.
+
+Modes (:data:`MODES`):
+
+* ``disabled``: no commands;
+* ``gravity``: ``g(q)`` of the model plus (when the feed-forward is on) the joint-loss
+  feed-forward on the measured state (``friction_feedforward.gravity_mode`` of the config);
+* ``hold``: brake smoothly to rest from the state at entry and hold that pose;
+* ``track``: a quintic move from the console's state to the trajectory's start state, then the
+  trajectory (checked against the limits before it is accepted);
+* ``follow``: follow streamed setpoints (:meth:`ControllerCore.set_follow_target`) through a
+  rate-limited reference filter; a stale or missing stream holds (the reason is reported).
+
+Bumpless transfer: a change of mode, law, gain set, trajectory or feed-forward starts the new
+activity from the console's current state and cross-fades the efforts of the old and the new one
+over ``crossfade_time`` (``smoothstep``); starting to command (enable, after a bad sample) fades
+in from zero, ``disabled`` fades out to zero and then stops commanding.
+
+The console must be ``ENABLED`` (its operating state) for the core to command: before that
+nothing runs ahead (a trajectory starts when the console becomes enabled, from where it is).
+
+Every effort is clipped to the rated limits of ``config/console.yaml``.
+Errors: :class:`ControllerError` (bad request), :class:`TrajectoryRefused` (limits).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from arash_dynamics.config import ConfigError, ConsoleConfig, JOINT_NAMES, config_dir, load_yaml, number, vector
+from arash_dynamics.model import ConsoleModel
+
+from .laws import LAW_NAMES, ControlConfigError, ControlLaw, JointLossFeedForward, make_law
+from .trajectories import (
+    Sequence,
+    Trajectory,
+    TrajectoryError,
+    TrajectorySample,
+    load_trajectory,
+    plan_move,
+    stop_and_hold,
+)
+
+MODES: tuple[str, ...] = ("disabled", "gravity", "hold", "track", "follow")
+STATE_ENABLED = "ENABLED"  # the CRTK operating state in which the console takes commands
+
+#: ``report(level, key, text)``: level ``info``/``warn``/``error``; ``key`` groups repeats (throttling).
+Reporter = Callable[[str, str, str], None]
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One measurement as the controller sees it (the node and the simulation build these).
+
+    ``stamp_ns``: the measurement's time [ns]; ``position`` [rad, rad, m] and ``velocity``
+    [rad/s, rad/s, m/s], arrays (3,); ``operating_state``: the driver's (``ENABLED`` to command).
+    """
+
+    stamp_ns: int
+    position: np.ndarray
+    velocity: np.ndarray
+    operating_state: str
+
+
+class ControllerError(ValueError):
+    """A request to the controller is invalid (mode, law, gain set, trajectory name, sample)."""
+
+
+class TrajectoryRefused(ControllerError):
+    """A trajectory (or the move to its start) would leave the workspace, speed or effort limits."""
+
+
+def _section(raw: Mapping[str, Any], key: str, where: str) -> Mapping[str, Any]:
+    value = raw.get(key)
+    if not isinstance(value, Mapping):
+        raise ControlConfigError(f"{where}: missing mapping '{key}'")
+    return value
+
+
+def _choice(raw: Mapping[str, Any], key: str, choices, where: str) -> str:
+    value = raw.get(key)
+    if value not in choices:
+        raise ControlConfigError(f"{where}: '{key}' must be one of {list(choices)}, got {value!r}")
+    return str(value)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerSettings:
+    """Typed view of ``config/control.yaml`` (see the file for each entry's meaning)."""
+
+    laws: Mapping[str, Any]
+    default_mode: str
+    default_law: str
+    default_trajectory: str
+    feedforward_enabled: bool
+    feedforward: Mapping[str, Any]
+    gravity_feedforward: Mapping[str, Any]
+    crossfade_time: float
+    fallback_mode: str
+    max_sample_gap: float
+    move_velocity_fraction: float
+    move_acceleration: np.ndarray
+    move_min_duration: float
+    hold_deceleration: np.ndarray
+    hold_min_duration: float
+    follow_timeout: float
+    follow_frequency: float
+    follow_velocity_fraction: float
+    follow_acceleration: np.ndarray
+    follow_margin: np.ndarray
+    check_sample_period: float
+    check_max_horizon: float
+    check_margin: np.ndarray
+    check_velocity_fraction: float
+    check_effort_fraction: float
+    source: str
+
+    @classmethod
+    def load(cls, path=None) -> "ControllerSettings":
+        """Read ``config/control.yaml`` (default: the one of :func:`config_dir`).
+
+        Raises:
+            ControlConfigError: the file is missing or an entry is malformed (named).
+        """
+        path = Path(path) if path is not None else config_dir() / "control.yaml"
+        try:
+            raw = load_yaml(path)
+            where = str(path)
+            laws = _section(raw, "laws", where)
+            for law in LAW_NAMES:
+                make_law(law, None, laws_config=laws)  # every default gain set must load
+            ff = _section(raw, "friction_feedforward", where)
+            gravity_ff = _section(ff, "gravity_mode", f"{where}: friction_feedforward")
+            ctl = _section(raw, "controller", where)
+            cw = f"{where}: controller"
+            move = _section(ctl, "move", cw)
+            hold = _section(ctl, "hold", cw)
+            follow = _section(ctl, "follow", cw)
+            check = _section(raw, "trajectory_check", where)
+            kw = f"{where}: trajectory_check"
+            enabled = ff.get("enabled")
+            if not isinstance(enabled, bool):
+                raise ControlConfigError(f"{where}: friction_feedforward.enabled must be true or false")
+            settings = cls(
+                laws=laws,
+                default_mode=_choice(ctl, "default_mode", MODES, cw),
+                default_law=_choice(ctl, "default_law", LAW_NAMES, cw),
+                default_trajectory=str(ctl.get("default_trajectory", "")),
+                feedforward_enabled=enabled,
+                feedforward=ff,
+                gravity_feedforward=gravity_ff,
+                crossfade_time=number(ctl, "crossfade_time", cw, positive=True),
+                fallback_mode=_choice(ctl, "fallback_mode", ("disabled", "gravity", "hold"), cw),
+                max_sample_gap=number(ctl, "max_sample_gap", cw, positive=True),
+                move_velocity_fraction=number(move, "velocity_fraction", f"{cw}.move", positive=True),
+                move_acceleration=vector(move, "acceleration", f"{cw}.move", nonnegative=True),
+                move_min_duration=number(move, "min_duration", f"{cw}.move", positive=True),
+                hold_deceleration=vector(hold, "deceleration", f"{cw}.hold", nonnegative=True),
+                hold_min_duration=number(hold, "min_duration", f"{cw}.hold", positive=True),
+                follow_timeout=number(follow, "timeout", f"{cw}.follow", positive=True),
+                follow_frequency=number(follow, "frequency", f"{cw}.follow", positive=True),
+                follow_velocity_fraction=number(follow, "velocity_fraction", f"{cw}.follow", positive=True),
+                follow_acceleration=vector(follow, "acceleration", f"{cw}.follow", nonnegative=True),
+                follow_margin=vector(follow, "workspace_margin", f"{cw}.follow", nonnegative=True),
+                check_sample_period=number(check, "sample_period", kw, positive=True),
+                check_max_horizon=number(check, "max_horizon", kw, positive=True),
+                check_margin=vector(check, "workspace_margin", kw, nonnegative=True),
+                check_velocity_fraction=number(check, "velocity_fraction", kw, positive=True),
+                check_effort_fraction=number(check, "effort_fraction", kw, positive=True),
+                source=where,
+            )
+        except ControlConfigError:
+            raise
+        except ConfigError as exc:
+            raise ControlConfigError(str(exc)) from exc
+        for label, values in (("move.acceleration", settings.move_acceleration),
+                              ("hold.deceleration", settings.hold_deceleration),
+                              ("follow.acceleration", settings.follow_acceleration)):
+            if np.any(values <= 0):
+                raise ControlConfigError(f"{where}: controller.{label} must be > 0, got {values.tolist()}")
+        return settings
+
+    def joint_loss_feedforward(self, losses, *, gravity_mode: bool = False) -> JointLossFeedForward:
+        """The feed-forward of the config for the identified ``losses``.
+
+        Raises:
+            ControlConfigError: a malformed factor or epsilon.
+        """
+        entry = self.gravity_feedforward if gravity_mode else self.feedforward
+        where = f"{self.source}: friction_feedforward" + (".gravity_mode" if gravity_mode else "")
+        try:
+            return JointLossFeedForward.from_losses(
+                losses,
+                velocity_epsilon=vector(entry, "velocity_epsilon", where),
+                viscous=number(entry, "viscous", where),
+                coulomb=number(entry, "coulomb", where),
+                elasticity=number(entry, "elasticity", where),
+            )
+        except ConfigError as exc:
+            raise ControlConfigError(str(exc)) from exc
+
+
+@dataclass(frozen=True)
+class CheckReport:
+    """Peaks of a checked trajectory, as fractions of the limits it was checked against."""
+
+    horizon: float            #: s sampled
+    samples: int
+    peak_speed: np.ndarray    #: |qd| max per joint
+    peak_effort: np.ndarray   #: |tau| max per joint (inverse dynamics + joint losses)
+    q_min: np.ndarray
+    q_max: np.ndarray
+
+
+def check_trajectory(
+    traj: Trajectory,
+    *,
+    model: ConsoleModel,
+    losses: JointLossFeedForward,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    velocity_limit: np.ndarray,
+    effort_limit: np.ndarray,
+    sample_period: float,
+    max_horizon: float,
+    what: str | None = None,
+) -> CheckReport:
+    """Sample ``traj`` every ``sample_period`` s over its duration (a periodic one over one
+    period, an endless aperiodic one over ``max_horizon``) and check the workspace, the speed and
+    the effort ``inverse_dynamics(q, qd, qdd) + losses(q, qd)`` against the given bounds.
+
+    Raises:
+        TrajectoryRefused: naming the trajectory, the first joint and time that breaks each
+            limit, the value and the limit.
+    """
+    horizon = min(traj.duration, traj.period, max_horizon)
+    count = max(2, int(math.ceil(horizon / sample_period)) + 1)
+    times = np.linspace(0.0, horizon, count)
+    s = traj.sample_many(times)
+    label = what or f"trajectory {traj.name!r}"
+    problems: list[str] = []
+
+    def first_violation(values: np.ndarray, bound_low, bound_high, quantity: str, unit_of) -> None:
+        bad = (values < bound_low) | (values > bound_high)
+        if not bad.any():
+            return
+        index = int(np.argmax(bad.any(axis=1)))
+        joint = int(np.argmax(bad[index]))
+        worst = float(np.max(np.abs(values[:, joint])))
+        problems.append(
+            f"{quantity} of {JOINT_NAMES[joint]} = {values[index, joint]:.4g} {unit_of(joint)} at t = {times[index]:.3f} s "
+            f"is outside [{np.broadcast_to(bound_low, 3)[joint]:.4g}, {np.broadcast_to(bound_high, 3)[joint]:.4g}] "
+            f"(peak |value| {worst:.4g})"
+        )
+
+    def position_unit(j: int) -> str:
+        return "m" if j == 2 else "rad"
+
+    first_violation(s.q, lower, upper, "position", position_unit)
+    first_violation(s.qd, -velocity_limit, velocity_limit, "speed", lambda j: position_unit(j) + "/s")
+    efforts = np.array([model.inverse_dynamics(q, qd, qdd) for q, qd, qdd in zip(*s)]) + losses.effort(s.q, s.qd)
+    first_violation(efforts, -effort_limit, effort_limit, "effort", lambda j: "N" if j == 2 else "N m")
+    if problems:
+        raise TrajectoryRefused(f"{label} refused: " + "; ".join(problems))
+    return CheckReport(
+        horizon=float(horizon),
+        samples=count,
+        peak_speed=np.abs(s.qd).max(axis=0),
+        peak_effort=np.abs(efforts).max(axis=0),
+        q_min=s.q.min(axis=0),
+        q_max=s.q.max(axis=0),
+    )
+
+
+@dataclass(frozen=True)
+class PreparedTrajectory:
+    """A trajectory that passed :func:`check_trajectory`, with its name and parameters."""
+
+    name: str
+    omega: float | None
+    trajectory: Trajectory
+    report: CheckReport
+
+
+def _smoothstep(x: float) -> float:
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+class _Activity:
+    """One running mode: its reference, its law and its integral state."""
+
+    name = ""
+
+    def __init__(self, core: "ControllerCore", law: ControlLaw | None):
+        self.core = core
+        self.law = law
+        self.integral = np.zeros(3)
+        self.setpoint: TrajectorySample | None = None
+        self.segment = self.name   # what the reference is playing (e.g. "move", "tracking", "hold")
+
+    def reference(self, t: float, sample) -> TrajectorySample | None:
+        raise NotImplementedError
+
+    def effort(self, t: float, dt: float, sample, M, C, g) -> np.ndarray:
+        ref = self.reference(t, sample)
+        self.setpoint = ref
+        law = self.law
+        assert law is not None and ref is not None
+        if dt > 0.0 and law.ki.any():
+            self.integral = np.clip(self.integral + (ref.q - sample.position) * dt, -law.integral_limit, law.integral_limit)
+        tau = law.effort(M, C, g, sample.position, sample.velocity, ref, self.integral)
+        ff = self.core._feedforward
+        return tau if ff is None else tau + ff.effort(ref.q, ref.qd)
+
+
+class _Gravity(_Activity):
+    name = "gravity"
+
+    def __init__(self, core, law):
+        super().__init__(core, law)
+        self.segment = "gravity"
+
+    def effort(self, t, dt, sample, M, C, g) -> np.ndarray:
+        self.setpoint = None
+        ff = self.core._gravity_feedforward
+        return g if ff is None else g + ff.effort(sample.position, sample.velocity)
+
+
+class _Planned(_Activity):
+    """An activity that plays a trajectory from its entry time (hold, track)."""
+
+    def __init__(self, core, law, plan: Trajectory, name: str, t0: float):
+        super().__init__(core, law)
+        self.plan = plan
+        self.name = self.segment = name
+        self.t0 = t0
+
+    def reference(self, t, sample) -> TrajectorySample:
+        plan = self.plan
+        if isinstance(plan, Sequence):
+            index, local = plan.segment_at(t - self.t0)
+            self.segment = plan.segments[index].name
+            return plan.segments[index].sample(local)
+        return plan.sample(t - self.t0)
+
+
+class _Follow(_Activity):
+    """Rate-limited critically damped 2nd-order filter towards the streamed target; holds when stale."""
+
+    name = "follow"
+
+    def __init__(self, core, law, start: TrajectorySample, t0: float):
+        super().__init__(core, law)
+        self.r = start.q.copy()
+        self.rd = start.qd.copy()
+        self.last_t = t0
+        self.hold: Trajectory | None = None
+        self.hold_t0 = t0
+
+    def reference(self, t, sample) -> TrajectorySample:
+        core = self.core
+        dt = max(t - self.last_t, 0.0)
+        self.last_t = t
+        target = core._follow_target
+        stale = target is None or (sample.stamp_ns - target[2]) * 1e-9 > core.settings.follow_timeout
+        if stale:
+            if self.hold is None:
+                state = TrajectorySample(self.r, self.rd, np.zeros(3))
+                self.hold = stop_and_hold(state, deceleration=core.settings.hold_deceleration,
+                                          min_duration=core.settings.hold_min_duration)
+                self.hold_t0 = t
+                core._report("warn", "follow_stale", "follow: servo_jp stream " + (
+                    "missing" if target is None else f"stale ({(sample.stamp_ns - target[2]) * 1e-9:.3f} s old)"
+                ) + ": holding")
+            ref = self.hold.sample(t - self.hold_t0)
+            self.r, self.rd = ref.q, ref.qd
+            return ref
+        if self.hold is not None:
+            self.hold = None
+            core._report("info", "follow_resumed", "follow: servo_jp stream resumed")
+        goal = np.clip(target[0], core._follow_lower, core._follow_upper)
+        goal_v = target[1]
+        w = core._follow_omega
+        acc = np.clip(w * w * (goal - self.r) + 2.0 * w * (goal_v - self.rd), -core._follow_acc, core._follow_acc)
+        self.rd = np.clip(self.rd + acc * dt, -core._follow_speed, core._follow_speed)
+        self.r = self.r + self.rd * dt
+        return TrajectorySample(self.r.copy(), self.rd.copy(), acc)
+
+
+class _Blend:
+    """The efforts of ``old`` fading out and ``new`` fading in over ``duration`` from ``t0``.
+
+    ``old`` is None for a fade-in from zero; ``new`` is None for a fade-out to zero.
+    """
+
+    def __init__(self, old, new, t0: float, duration: float):
+        self.old, self.new, self.t0, self.duration = old, new, t0, duration
+
+    @property
+    def setpoint(self):
+        return None if self.new is None else self.new.setpoint
+
+    @property
+    def segment(self) -> str:
+        return "fade to zero" if self.new is None else self.new.segment
+
+    def done(self, t: float) -> bool:
+        return t - self.t0 >= self.duration
+
+    def effort(self, t, dt, sample, M, C, g) -> np.ndarray:
+        a = _smoothstep((t - self.t0) / self.duration)
+        new = self.new.effort(t, dt, sample, M, C, g) if self.new is not None else 0.0
+        old = self.old.effort(t, dt, sample, M, C, g) if self.old is not None else 0.0
+        return a * new + (1.0 - a) * old
+
+
+class ControllerCore:
+    """Modes, laws and trajectories of one console, one sample at a time (module docstring).
+
+    Not thread-safe: the node calls it under one lock. Construction loads and checks the
+    default trajectory (about 0.1 s of computation).
+
+    Args (keyword-only):
+        model: the controller's model (e.g. ``ConsoleModel.load("cad")``).
+        settings: ``config/control.yaml`` (default: load it).
+        console: ``config/console.yaml`` (default: load it): rated effort and speed limits.
+        mode, law, gain_set, trajectory, trajectory_omega, friction_feedforward: the initial
+            choices (default: the config's). An initial trajectory that is refused leaves the
+            core in the config's ``fallback_mode`` (reported), a track request then fails.
+        report: ``report(level, key, text)`` for events (default: discard).
+
+    Raises:
+        ControllerError: an unknown mode, law, gain set or trajectory name.
+        ControlConfigError: a malformed ``control.yaml``.
+    """
+
+    def __init__(
+        self,
+        *,
+        model: ConsoleModel,
+        settings: ControllerSettings | None = None,
+        console: ConsoleConfig | None = None,
+        mode: str | None = None,
+        law: str | None = None,
+        gain_set: str | None = None,
+        trajectory: str | None = None,
+        trajectory_omega: float | None = None,
+        friction_feedforward: bool | None = None,
+        report: Reporter | None = None,
+    ):
+        self.settings = settings or ControllerSettings.load()
+        self.console = console or ConsoleConfig.load()
+        self.model = model
+        self._report_fn = report
+        s = self.settings
+        self.effort_limit = self.console.effort_limit.copy()
+        self.velocity_limit = self.console.velocity_limit.copy()
+        self.lower = model.workspace_lower.copy()
+        self.upper = model.workspace_upper.copy()
+        losses = model.mechanism.losses
+        self._losses_full = JointLossFeedForward.from_losses(
+            losses, velocity_epsilon=vector(s.feedforward, "velocity_epsilon", s.source)
+        )
+        self._ff_config = s.joint_loss_feedforward(losses)
+        self._gravity_ff_config = s.joint_loss_feedforward(losses, gravity_mode=True)
+        self._follow_omega = 2.0 * math.pi * s.follow_frequency
+        self._follow_speed = s.follow_velocity_fraction * self.velocity_limit
+        self._follow_acc = s.follow_acceleration
+        self._follow_lower = self.lower + s.follow_margin
+        self._follow_upper = self.upper - s.follow_margin
+        self._follow_target: tuple[np.ndarray, np.ndarray, int] | None = None
+        self.law: ControlLaw = make_law(law or s.default_law, gain_set, laws_config=s.laws)
+        self.feedforward_enabled = s.feedforward_enabled if friction_feedforward is None else bool(friction_feedforward)
+        self._apply_feedforward_choice()
+        requested_mode = mode if mode is not None else s.default_mode
+        self._validate_mode(requested_mode)
+        self.mode = requested_mode
+        self.trajectory: PreparedTrajectory | None = None
+        self.trajectory_error: str | None = None
+        try:
+            self.trajectory = self.prepare_trajectory(trajectory or s.default_trajectory, trajectory_omega)
+        except TrajectoryRefused as exc:
+            self.trajectory_error = str(exc)
+            self._report("error", "refused", str(exc))
+            if self.mode == "track":
+                self._report("error", "refused", f"staying in {s.fallback_mode} mode instead of track")
+                self.mode = s.fallback_mode
+        self._active = None               # _Activity or _Blend
+        self._restart = True              # (re)enter the mode at the next good sample
+        self._last_stamp: int | None = None
+        self._epoch: int | None = None    # first stamp: times are kept relative to it (float precision)
+        self._last_sample = None
+        self.setpoint: TrajectorySample | None = None
+        self.segment = ""                 # what the reference plays now ("move", "tracking", ...)
+        self.commanding = False
+        self.status = "waiting for the first sample"
+        self.saturations = 0
+
+    # ---------------------------------------------------------------- requests
+    def _report(self, level: str, key: str, text: str) -> None:
+        if self._report_fn is not None:
+            self._report_fn(level, key, text)
+
+    @staticmethod
+    def _validate_mode(mode: str) -> None:
+        if mode not in MODES:
+            raise ControllerError(f"unknown mode {mode!r}: use one of {', '.join(MODES)}")
+
+    def _apply_feedforward_choice(self) -> None:
+        self._feedforward = self._ff_config if self.feedforward_enabled else None
+        self._gravity_feedforward = self._gravity_ff_config if self.feedforward_enabled else None
+
+    def prepare_trajectory(self, name: str, omega: float | None = None) -> PreparedTrajectory:
+        """Load a named trajectory and check it against the limits (no state change).
+
+        Raises:
+            ControllerError: unknown name or bad parameter.
+            TrajectoryRefused: it breaks a limit (the message says which, where and when).
+        """
+        try:
+            traj = load_trajectory(name, omega=omega)
+        except TrajectoryError as exc:
+            raise ControllerError(str(exc)) from exc
+        s = self.settings
+        report = check_trajectory(
+            traj,
+            model=self.model,
+            losses=self._losses_full,
+            lower=self.lower + s.check_margin,
+            upper=self.upper - s.check_margin,
+            velocity_limit=s.check_velocity_fraction * self.velocity_limit,
+            effort_limit=s.check_effort_fraction * self.effort_limit,
+            sample_period=s.check_sample_period,
+            max_horizon=s.check_max_horizon,
+            what=f"trajectory {name!r}" + (f" (omega {omega} rad/s)" if omega is not None else ""),
+        )
+        return PreparedTrajectory(name=name, omega=omega, trajectory=traj, report=report)
+
+    def set_trajectory(self, prepared: PreparedTrajectory) -> None:
+        """Use an already checked trajectory; in track mode it starts (bumpless) at the next sample."""
+        self.trajectory = prepared
+        self.trajectory_error = None
+        if self.mode == "track":
+            self._restart_from_current()
+
+    def set_mode(self, mode: str) -> None:
+        """Switch mode at the next sample (bumpless).
+
+        Raises:
+            ControllerError: unknown mode.
+            TrajectoryRefused: ``track`` with a refused trajectory, or a move from the last
+                measured state to its start that breaks a limit.
+        """
+        self._validate_mode(mode)
+        if mode == "track":
+            if self.trajectory is None:
+                raise TrajectoryRefused(self.trajectory_error or "no trajectory accepted: set one first")
+            if self._last_sample is not None:
+                self._plan_track(self._state_of(self._last_sample))  # raises if the move breaks a limit
+        if mode != self.mode:
+            self.mode = mode
+            self._restart_from_current()
+
+    def set_law(self, law: str, gain_set: str | None = None) -> None:
+        """Use another law and/or gain set from the next sample (bumpless).
+
+        Raises:
+            ControllerError: unknown law or gain set (ControlConfigError is not one: it is
+                converted).
+        """
+        try:
+            new = make_law(law, gain_set, laws_config=self.settings.laws)
+        except ControlConfigError as exc:
+            raise ControllerError(str(exc)) from exc
+        self.law = new
+        if self.mode in ("hold", "track", "follow"):
+            self._restart_from_current()
+
+    def set_friction_feedforward(self, enabled: bool) -> None:
+        """Switch the joint-loss feed-forward on or off (bumpless)."""
+        if bool(enabled) != self.feedforward_enabled:
+            self.feedforward_enabled = bool(enabled)
+            self._apply_feedforward_choice()
+            if self.mode != "disabled":
+                self._restart_from_current()
+
+    def set_follow_target(self, position, velocity, received_ns: int) -> None:
+        """Store the newest streamed setpoint (position, optional velocity) for ``follow``.
+
+        ``received_ns`` is the measured-sample clock at its arrival (its age is judged on that
+        clock). Raises ControllerError for a non-finite or malformed setpoint.
+        """
+        q = np.asarray(position, dtype=float)
+        v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=float)
+        if q.shape != (3,) or v.shape != (3,) or not (np.isfinite(q).all() and np.isfinite(v).all()):
+            raise ControllerError(f"follow setpoint must be 3 finite positions (and velocities), got {q!r}, {v!r}")
+        self._follow_target = (q.copy(), v.copy(), int(received_ns))
+
+    def stop(self, reason: str) -> None:
+        """Stop commanding now (e.g. a malformed measurement); restart from the state at the next good sample."""
+        self._active = None
+        self._restart = True
+        self.commanding = False
+        self.setpoint = None
+        self.status = f"not commanding: {reason}"
+
+    def _restart_from_current(self) -> None:
+        self._restart = True
+
+    # ---------------------------------------------------------------- activities
+    @staticmethod
+    def _state_of(sample) -> TrajectorySample:
+        return TrajectorySample(np.array(sample.position, dtype=float), np.array(sample.velocity, dtype=float), np.zeros(3))
+
+    def _plan_track(self, state: TrajectorySample) -> Trajectory:
+        """Move from ``state`` to the trajectory's start, then the trajectory (then brake, if it ends).
+
+        Raises:
+            TrajectoryRefused: the state is outside the workspace, or the move breaks a limit.
+        """
+        assert self.trajectory is not None
+        s = self.settings
+        traj = self.trajectory.trajectory
+        if np.any(state.q < self.lower) or np.any(state.q > self.upper):
+            raise TrajectoryRefused(
+                f"the console at q = {np.round(state.q, 5).tolist()} is outside the workspace "
+                f"[{self.lower.tolist()}, {self.upper.tolist()}]: no trajectory starts from there"
+            )
+        try:
+            move = plan_move(
+                state, traj.start,
+                velocity_limit=s.move_velocity_fraction * self.velocity_limit,
+                acceleration_limit=s.move_acceleration,
+                min_duration=s.move_min_duration,
+            )
+        except TrajectoryError as exc:
+            raise TrajectoryRefused(f"no start-up move to trajectory {self.trajectory.name!r}: {exc}") from exc
+        check_trajectory(
+            move,
+            model=self.model,
+            losses=self._losses_full,
+            lower=self.lower,
+            upper=self.upper,
+            velocity_limit=self.velocity_limit,
+            effort_limit=s.check_effort_fraction * self.effort_limit,
+            sample_period=move.duration / 24.0,
+            max_horizon=move.duration,
+            what=f"start-up move to trajectory {self.trajectory.name!r}",
+        )
+        segments: list[Trajectory] = [move, traj]
+        if math.isfinite(traj.duration):
+            segments.append(stop_and_hold(traj.end, deceleration=s.hold_deceleration, min_duration=s.hold_min_duration))
+        return Sequence(segments, tolerance=1e-7, name=f"move then {self.trajectory.name}")
+
+    def _enter(self, mode: str, sample, t: float):
+        """A new activity for ``mode`` starting from ``sample`` (None for disabled)."""
+        s = self.settings
+        if mode == "disabled":
+            return None
+        if mode == "gravity":
+            return _Gravity(self, None)
+        state = self._state_of(sample)
+        if mode == "track":
+            try:
+                return _Planned(self, self.law, self._plan_track(state), "track", t)
+            except TrajectoryRefused as exc:
+                self._report("error", "refused", f"{exc}; falling back to {s.fallback_mode}")
+                self.mode = s.fallback_mode
+                return self._enter(s.fallback_mode, sample, t)
+        if mode == "follow":
+            return _Follow(self, self.law, state, t)
+        plan = stop_and_hold(state, deceleration=s.hold_deceleration, min_duration=s.hold_min_duration)
+        return _Planned(self, self.law, plan, "hold", t)
+
+    # ---------------------------------------------------------------- the cycle
+    def step(self, sample) -> np.ndarray | None:
+        """One control cycle for ``sample`` (attributes ``stamp_ns``, ``position`` (3,),
+        ``velocity`` (3,), ``operating_state``); returns the effort (3,) or None (not commanding).
+
+        A sample that is not newer than the previous one, or has a NaN/inf, is not used (None);
+        a non-finite one also stops commanding until the next good sample (restart, fade-in).
+        """
+        stamp = int(sample.stamp_ns)
+        position = sample.position
+        velocity = sample.velocity
+        if len(position) != 3 or len(velocity) != 3 or not (np.isfinite(position).all() and np.isfinite(velocity).all()):
+            self.stop("non-finite or malformed measurement")
+            self._report("error", "bad_sample", f"measurement not usable (position {list(position)}, velocity {list(velocity)}): not commanding")
+            return None
+        last = self._last_stamp
+        if last is not None and stamp <= last:
+            self._report("warn", "stale_sample", f"measurement stamp {stamp} is not newer than {last}: skipped")
+            return None
+        dt = 0.0 if last is None else (stamp - last) * 1e-9
+        self._last_stamp = stamp
+        self._last_sample = sample
+        if self._epoch is None:
+            self._epoch = stamp
+        t = (stamp - self._epoch) * 1e-9
+        if sample.operating_state != STATE_ENABLED:
+            if self.commanding or self._active is not None:
+                self._report("info", "not_enabled", f"console {sample.operating_state}: not commanding")
+            self.stop(f"console {sample.operating_state}")
+            return None
+        if dt > self.settings.max_sample_gap:
+            self._report("warn", "gap", f"{dt:.3f} s without a measurement: restarting {self.mode} from the console's state")
+            self.stop("measurement gap")
+        if self._restart:
+            self._restart = False
+            new = self._enter(self.mode, sample, t)
+            old = self._active
+            if old is None and new is None:
+                self.commanding = False
+                self.setpoint = None
+                self.status = "disabled"
+                return None
+            self._active = _Blend(old, new, t, self.settings.crossfade_time)
+            self.status = f"{self.mode}: entering"
+            dt = 0.0
+        active = self._active
+        if active is None:
+            return None
+        M, C, g = self.model.dynamics_terms(position, velocity)
+        effort = active.effort(t, dt, sample, M, C, g)
+        if isinstance(active, _Blend) and active.done(t):
+            self._active = active.new
+            self.status = self.mode
+            if active.new is None:
+                self.commanding = False
+                self.setpoint = None
+                return None
+        self.setpoint = self._active.setpoint if self._active is not None else None
+        self.segment = self._active.segment if self._active is not None else ""
+        limit = self.effort_limit
+        if np.any(np.abs(effort) > limit):
+            self.saturations += 1
+            self._report("warn", "saturated", f"effort {np.round(effort, 4).tolist()} clipped to the limits {limit.tolist()}")
+            effort = np.clip(effort, -limit, limit)
+        self.commanding = True
+        return effort

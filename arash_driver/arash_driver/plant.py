@@ -8,10 +8,13 @@ nominal model is ``cad``, so the emulator is not a mirror of the controller).
 
 Integration, per sub-step of length ``h`` (semi-implicit Euler with a friction impulse):
 
-1. ``A = M + h D + h^2 K`` with ``D`` the viscous (and active end-stop) damping and ``K`` the
-   elasticity (and active end-stop) stiffness: those terms are implicit, so the stiff d axis
-   (mass ~0.04 kg against 8.6 N s/m and 5000 N/m) is stable at any sub-step.
-2. Free velocity ``v_free = A^-1 (M v + h (tau - C v - g - K (q - q_rest)))``.
+1. ``A = M + h D`` with ``D`` the viscous (and active end-stop) damping: damping is implicit,
+   so the stiff d axis (mass ~0.04 kg against 8.6 N s/m, 50 N s/m past a stop) is stable at
+   any sub-step.
+2. Free velocity ``v_free = A^-1 (M v + h (tau - C v - g - K q - K_stop penetration))``: the
+   springs stay explicit (symplectic Euler conserves their energy; ``omega h`` is 0.035 for the
+   d-axis end stop at 10 sub-steps, far inside the stability limit 2), where an implicit spring
+   would damp the cable elasticity's oscillation numerically.
 3. Coulomb friction as a velocity-level impulse ``lambda`` with ``|lambda_i| <= Fc_i h``:
    projected Gauss-Seidel on ``W = A^-1``, then an exact solve on the joints that stick, so a
    joint whose free velocity the impulse can cancel stops at exactly zero velocity (and stays
@@ -281,8 +284,8 @@ class ConsolePlant:
         qs = q.tolist()
         vs = qd.tolist()
         damping = list(self._viscous_list)
-        stiffness = list(self._elasticity_list)
-        force = [tau[i] - bias[i] - stiffness[i] * qs[i] for i in range(3)]
+        elasticity = self._elasticity_list
+        force = [tau[i] - bias[i] - elasticity[i] * qs[i] for i in range(3)]
         if self.options.end_stops:
             for i in range(3):
                 past = qs[i] - self._stop_upper[i] if qs[i] > self._stop_upper[i] else (
@@ -290,11 +293,10 @@ class ConsolePlant:
                 )
                 if past != 0.0:
                     damping[i] += self._stop_damping[i]
-                    stiffness[i] += self._stop_stiffness[i]
                     force[i] -= self._stop_stiffness[i] * past
         a = [row[:] for row in m]
         for i in range(3):
-            a[i][i] += h * damping[i] + h * h * stiffness[i]
+            a[i][i] += h * damping[i]
         w = _inverse_symmetric_3x3(a)
         rhs = [m[i][0] * vs[0] + m[i][1] * vs[1] + m[i][2] * vs[2] + h * force[i] for i in range(3)]
         velocity = [w[i][0] * rhs[0] + w[i][1] * rhs[1] + w[i][2] * rhs[2] for i in range(3)]

@@ -993,7 +993,7 @@ class DriverCore:
             # RESET_FAULT + ENABLE until the board shows its amplifiers on: clears a latched
             # watchdog trip or released e-stop that reset_fault acknowledged.
             flags = FLAG_ENABLE | (0 if self._enable_confirmed else FLAG_RESET_FAULT)
-            dac = self.drive_train.effort_to_dac(effort)
+            dac = self._dac_within_limits(effort)
             applied = self.drive_train.dac_to_effort(dac)
         else:
             # A hello carries RESET_FAULT so that a restarted driver on a fixed local port is not
@@ -1014,6 +1014,13 @@ class DriverCore:
         self._flags_dirty = False
         self.stats.commands_sent[kind] += 1
         return OutgoingCommand(command, encode_command(command), kind, applied)
+
+    def _dac_within_limits(self, effort: np.ndarray) -> tuple[int, int, int]:
+        """DAC codes of ``effort``, one code nearer zero where rounding would pass a limit."""
+        codes = np.array(self.drive_train.effort_to_dac(effort))
+        over = np.abs(codes * self.drive_train.effort_per_code) > self.settings.effort_limit
+        codes = np.where(over, codes - np.sign(codes), codes)
+        return (int(codes[0]), int(codes[1]), int(codes[2]))
 
     def controller_active(self, mono_ns: int) -> bool:
         """A controller commanded within the command timeout (lock-step: counted in ticks)."""

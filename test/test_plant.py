@@ -161,17 +161,17 @@ def test_phi_swings_as_a_damped_pendulum_to_zero(truth, spec):
 def test_coulomb_sticks_exactly_below_breakaway_and_slips_above(truth, spec):
     """At a pose inside the band, an effort that keeps ``|g + Ke q - tau| <= Fc`` leaves psi and
     d exactly where they are (bit for bit); 5 % past the breakaway they move."""
-    # A pose inside both bands (chosen with the spec's gravity).
-    q0 = np.array([0.0, 0.0, 0.0])
-    for psi in np.linspace(0.25, 0.5, 251):
-        for d in np.linspace(-0.02, -0.004, 81):
-            r = static_residual(spec, [0.0, psi, d])
-            if abs(r[1]) < 0.3 * LOSSES.coulomb[1] and abs(r[2]) < 0.3 * LOSSES.coulomb[2]:
-                q0 = np.array([0.0, psi, d])
-                break
-        if q0[1]:
-            break
-    assert q0[1], "no pose inside the band found"
+    # The pose where gravity and elasticity cancel on psi and d (the band's middle), by bisection
+    # on the spec's gravity: g_psi + Ke psi rises with psi, g_d + Ke d with d.
+    q0 = np.array([0.0, 0.3, -0.01])
+    for joint, (lo, hi) in ((1, (0.0, 1.0)), (2, (-0.027, 0.0)), (1, (0.0, 1.0))):
+        for _ in range(50):
+            q0[joint] = 0.5 * (lo + hi)
+            if static_residual(spec, q0)[joint] > 0.0:
+                hi = q0[joint]
+            else:
+                lo = q0[joint]
+    assert np.all(np.abs(static_residual(spec, q0)[1:]) < 0.01 * LOSSES.coulomb[1:])
     residual = static_residual(spec, q0)
     for factor, moves in ((0.95, False), (1.05, True)):
         plant = make_plant(truth, pose=q0)

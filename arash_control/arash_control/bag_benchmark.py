@@ -97,14 +97,14 @@ def benchmark(args: argparse.Namespace) -> int:
     env = dict(os.environ)
     recorder_log = (work / "recorder.log").open("wb")
     recorder = subprocess.Popen(
-        [sys.executable, "-m", "arash_control.bag_recorder", "--output", str(bag), "--storage", args.storage,
+        [sys.executable, "-P", "-m", "arash_control.bag_recorder", "--output", str(bag), "--storage", args.storage,
          "--ns", args.ns, *topics],
         stdout=recorder_log, stderr=subprocess.STDOUT, env=env, start_new_session=True,
     )
     publisher = None
     try:
         publisher = subprocess.run(
-            [sys.executable, "-m", "arash_control.bag_benchmark", "publish", "--ns", args.ns,
+            [sys.executable, "-P", "-m", "arash_control.bag_benchmark", "publish", "--ns", args.ns,
              "--rate", str(args.rate), "--count", str(count), "--topics", str(args.topics), "--linger", "2"],
             capture_output=True, text=True, env=env, timeout=args.duration * 3 + 120,
         )

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import importlib
 import os
 import sys
 import time
@@ -86,16 +85,6 @@ def resolve_topic(name: str, namespace: str) -> str:
     if name.startswith("/"):
         return name
     return f"{namespace.rstrip('/')}/{name}"
-
-
-def message_class(msgtype: str) -> type:
-    """The rclpy message class of ``pkg/msg/Type``.
-
-    Raises:
-        ImportError: the package is not installed here.
-    """
-    package, kind, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
 def adapted_qos(publishers: Sequence[Any], depth: int) -> QoSProfile:
@@ -283,7 +272,7 @@ class BagRecorder(Node):
             self.destroy_subscription(current[0])
             del self._recorded[topic]
         try:
-            msg_class = message_class(msgtype)
+            msg_class = bagio.ros_message_class(msgtype)
         except (ImportError, AttributeError, ValueError):
             if topic not in self._warned:
                 self._warned.add(topic)

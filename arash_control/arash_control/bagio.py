@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import errno
 import heapq
+import importlib
 import math
 import os
 import queue
@@ -140,6 +141,23 @@ def _duration_time(ns: int) -> QosTime:
     ns = _INFINITE_NS if ns >= _INFINITE_NS or ns < 0 else int(ns)
     sec, nsec = divmod(ns, 1_000_000_000)
     return QosTime(sec=sec, nsec=nsec)
+
+
+def ros_message_class(msgtype: str) -> type:
+    """The generated Python (rclpy) message class of ``pkg/msg/Type``.
+
+    Raises:
+        ImportError: the package is not installed here; ValueError: not ``pkg/msg/Type``.
+    """
+    parts = msgtype.split("/")
+    if len(parts) != 3:
+        raise ValueError(f"message type must be pkg/msg/Type, got {msgtype!r}")
+    package, kind, name = parts
+    module = importlib.import_module(f"{package}.{kind}")
+    try:
+        return getattr(module, name)
+    except AttributeError as exc:
+        raise ImportError(f"{package}.{kind} has no {name}") from exc
 
 
 def qos_from_profile(profile: Any) -> Qos:

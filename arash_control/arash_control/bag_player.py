@@ -1,0 +1,232 @@
+"""Replays a session bag like ``ros2 bag play``, without the C++ rosbag2.
+
+``ros_ws/play.sh BAG [--rate R] [--topics T ...] [--remap FROM:=TO ...] [--loop]
+[--order header|receive] [--delay S]``
+
+- Order and pace: messages in header-stamp order (``--order header``, the default: messages
+  without a header, or with a zero stamp, go by receive time) or in receive-time order, published
+  at the recorded pace times ``--rate`` (2 = twice as fast).
+- QoS per topic from the recording's offered profiles: reliable unless every recorded publisher
+  was best-effort, transient-local if every one was (latched topics such as ``operating_state``
+  stay latched); depth = the recorded depth, or 100 (1 for transient-local) when the recording
+  does not say (publishers seen in the graph report depth 0).
+- Messages that do not decode as their type (or whose type is not installed) are skipped and
+  counted; the counts are printed at the end.
+- ``--delay`` s (0.5) before the first message, so subscribers can be discovered.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+
+from . import bagio
+
+DEFAULT_DEPTH = 100
+
+
+class PlayerError(bagio.BagError):
+    """Bad player arguments (rate, remap, order, topics); the message names the argument."""
+
+
+def parse_remaps(items: Sequence[str]) -> dict[str, str]:
+    """``["FROM:=TO", ...]`` as ``{"/FROM": "/TO"}`` (names made absolute).
+
+    Raises:
+        PlayerError: an item without ``:=`` or with an empty side.
+    """
+    out: dict[str, str] = {}
+    for item in items:
+        source, sep, target = item.partition(":=")
+        if not sep or not source or not target:
+            raise PlayerError(f"remap must be FROM:=TO, got {item!r}")
+        out["/" + source.lstrip("/")] = "/" + target.lstrip("/")
+    return out
+
+
+def playback_qos(profiles: Sequence[bagio.Qos]) -> QoSProfile:
+    """The QoS to publish a recorded topic with (see the module docstring)."""
+    reliable = not profiles or any(p.reliability != bagio.QosReliability.BEST_EFFORT for p in profiles)
+    transient = bool(profiles) and all(p.durability == bagio.QosDurability.TRANSIENT_LOCAL for p in profiles)
+    depths = [p.depth for p in profiles if p.history == bagio.QosHistory.KEEP_LAST and p.depth > 0]
+    depth = max(depths) if depths else (1 if transient else DEFAULT_DEPTH)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE,
+    )
+
+
+@dataclass
+class PlaybackStats:
+    """What a playback did."""
+
+    published: dict[str, int] = field(default_factory=dict)
+    skipped: dict[str, int] = field(default_factory=dict)  # reason -> count
+    loops: int = 0
+    late_max_s: float = 0.0  # worst lateness of a publish behind its scheduled time
+
+    def skip(self, reason: str) -> None:
+        self.skipped[reason] = self.skipped.get(reason, 0) + 1
+
+    def summary(self) -> str:
+        lines = [f"published {sum(self.published.values())} messages ({self.loops} pass(es)):"]
+        lines += [f"  {topic}: {count}" for topic, count in sorted(self.published.items())]
+        lines.append(f"skipped {sum(self.skipped.values())} messages that could not be decoded")
+        lines += [f"  {reason}: {count}" for reason, count in sorted(self.skipped.items())]
+        lines.append(f"worst lateness behind schedule {self.late_max_s * 1e3:.1f} ms")
+        return "\n".join(lines)
+
+
+class BagPlayer(Node):
+    """Publishes a bag's messages; see the module docstring. Call :meth:`play` to run.
+
+    Parameters: ``bag`` (folder), ``rate`` (> 0), ``topics`` (list; empty = all), ``remap``
+    (list of ``FROM:=TO``), ``loop``, ``order`` (header|receive), ``delay`` [s].
+
+    Raises:
+        PlayerError, BagError: bad parameters, or the bag cannot be opened (at construction).
+    """
+
+    def __init__(self, *, parameter_overrides: list[Parameter] | None = None):
+        super().__init__("bag_player", parameter_overrides=parameter_overrides)
+        self._bag = self.declare_parameter("bag", "").value
+        self._rate = float(self.declare_parameter("rate", 1.0).value)
+        self._topics = list(self.declare_parameter("topics", Parameter.Type.STRING_ARRAY).value or [])
+        remaps = list(self.declare_parameter("remap", Parameter.Type.STRING_ARRAY).value or [])
+        self._loop = bool(self.declare_parameter("loop", False).value)
+        self._order = self.declare_parameter("order", "header").value
+        self._delay = float(self.declare_parameter("delay", 0.5).value)
+        if not self._bag:
+            raise PlayerError("no bag given")
+        if not self._rate > 0:
+            raise PlayerError(f"rate must be > 0, got {self._rate}")
+        if self._order not in ("header", "receive"):
+            raise PlayerError(f"order must be header or receive, got {self._order!r}")
+        self._remap = parse_remaps(remaps)
+        self.info = bagio.bag_info(self._bag)
+        unknown = [t for t in self._topics if t not in self.info.topics]
+        if unknown:
+            raise PlayerError(f"topics not in the bag {self._bag}: {unknown} (it has {sorted(self.info.topics)})")
+        self.stats = PlaybackStats()
+        self._stop = threading.Event()
+        self.context.on_shutdown(self._stop.set)
+        self._publishers = {}
+        self._classes: dict[str, type | None] = {}
+        for topic in self._topics or sorted(self.info.topics):
+            summary = self.info.topics[topic]
+            try:
+                cls = bagio.ros_message_class(summary.msgtype)
+            except (ImportError, ValueError):
+                cls = None
+                self.get_logger().warning(f"{topic}: type {summary.msgtype} is not installed: its messages are skipped")
+            self._classes[topic] = cls
+            if cls is not None:
+                out = self._remap.get(topic, topic)
+                self._publishers[topic] = self.create_publisher(cls, out, playback_qos(summary.qos_profiles))
+        self.get_logger().info(
+            f"playing {self._bag}: {len(self._publishers)} topics, {self.info.message_count} messages, "
+            f"{self.info.duration_ns / 1e9:.1f} s, rate {self._rate:g}, order {self._order}"
+        )
+
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    def play(self) -> PlaybackStats:
+        """Publish the bag (again and again with ``loop``) until done or stopped."""
+        if self._stop.wait(self._delay):
+            return self.stats
+        topics = list(self._classes)
+        while not self._stop.is_set():
+            self._play_once(topics)
+            self.stats.loops += 1
+            if not self._loop:
+                break
+        return self.stats
+
+    def _play_once(self, topics: list[str]) -> None:
+        start_wall = None
+        start_bag = 0
+        for message in bagio.ordered_messages(self._bag, order=self._order, topics=topics):
+            if start_wall is None:
+                start_wall, start_bag = time.monotonic(), message.order_time
+            target = start_wall + (message.order_time - start_bag) / 1e9 / self._rate
+            delay = target - time.monotonic()
+            if delay > 0 and self._stop.wait(delay):
+                return
+            if self._stop.is_set():
+                return
+            self.stats.late_max_s = max(self.stats.late_max_s, -delay)
+            cls = self._classes[message.topic]
+            if cls is None:
+                self.stats.skip(f"{message.topic}: type {message.msgtype} not installed")
+                continue
+            try:
+                deserialize_message(message.data, cls)
+            except Exception:  # noqa: BLE001 - rclpy raises assorted errors on bad CDR
+                self.stats.skip(f"{message.topic}: not a valid {message.msgtype}")
+                continue
+            self._publishers[message.topic].publish(message.data)
+            self.stats.published[message.topic] = self.stats.published.get(message.topic, 0) + 1
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    """The CLI of ``ros_ws/play.sh`` (ROS arguments already removed)."""
+    parser = argparse.ArgumentParser(prog="play.sh", description="Replay a session bag.")
+    parser.add_argument("bag", help="bag folder")
+    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
+    parser.add_argument("--topics", nargs="+", default=[], help="only these topics (names as in the bag)")
+    parser.add_argument("--remap", nargs="+", default=[], metavar="FROM:=TO", help="publish FROM on TO")
+    parser.add_argument("--loop", action="store_true", help="start again at the end")
+    parser.add_argument("--order", choices=("header", "receive"), default="header", help="message order (default header)")
+    parser.add_argument("--delay", type=float, default=0.5, help="s to wait before the first message (default 0.5)")
+    return parser.parse_args(list(argv))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros_ws/play.sh``; 0 when done, 2 on bad arguments or an unreadable bag."""
+    argv = sys.argv if args is None else args
+    cli = parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    node = None
+    code = 0
+    try:
+        node = BagPlayer(
+            parameter_overrides=[
+                Parameter("bag", value=cli.bag),
+                Parameter("rate", value=float(cli.rate)),
+                Parameter("topics", Parameter.Type.STRING_ARRAY, list(cli.topics)),
+                Parameter("remap", Parameter.Type.STRING_ARRAY, list(cli.remap)),
+                Parameter("loop", value=bool(cli.loop)),
+                Parameter("order", value=cli.order),
+                Parameter("delay", value=float(cli.delay)),
+            ]
+        )
+        node.play()
+    except bagio.BagError as exc:
+        print(f"play: error: {exc}", file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            print(node.stats.summary(), flush=True)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -36,7 +36,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence, TextIO
+from typing import Any, Callable, Sequence, TextIO
 
 import numpy as np
 
@@ -480,15 +480,14 @@ class Emulator:
 
     def _run_lockstep(self) -> None:
         # No world before the first COMMAND: lock-step time is the host's.
-        while not self._stop and self.board.pending_command is None:
-            self._wait_until(math.inf)
+        self._wait_until(math.inf, until=lambda: self.board.pending_command is not None)
         while not self._stop and not self._done():
             self._answered = False
             sent = self._tick(1000 * self.tick_index)
             if not sent:
                 continue
             give_up = time.monotonic() + self.lockstep_timeout
-            self._wait_until(give_up, until_answered=True)
+            self._wait_until(give_up, until=lambda: self._answered)
             if self._stop:
                 break
             if not self._answered:
@@ -565,15 +564,15 @@ class Emulator:
                 self.send_errors += 1
                 self._event("send_error", error=str(exc), destination=f"{destination[0]}:{destination[1]}")
 
-    def _wait_until(self, deadline: float, *, until_answered: bool = False) -> None:
+    def _wait_until(self, deadline: float, *, until: Callable[[], bool] | None = None) -> None:
         """Sleep in select until ``deadline`` (monotonic s), handing datagrams to the board and
-        sending delayed STATEs when due; returns early on a signal or (lock-step) the answer."""
+        sending delayed STATEs when due; returns early on a signal or once ``until()`` is true."""
         sock, wake = self._sock, self._wake_r
         assert sock is not None and wake is not None
         while not self._stop:
             now = time.monotonic()
             self._flush_outbox(now)
-            if now >= deadline or (until_answered and self._answered):
+            if now >= deadline or (until is not None and until()):
                 return
             wake_at = deadline if not self._outbox else min(deadline, self._outbox[0][0])
             timeout = None if math.isinf(wake_at) else max(0.0, wake_at - now)

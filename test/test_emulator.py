@@ -1,0 +1,483 @@
+"""The emulator process over real UDP on loopback, driven by a small raw host written here.
+
+Every check is by counts, seqs and logs (the truth CSV, the event JSONL), never by wall-clock
+timing; the only wall-clock figure used is a lower bound (a delay is at least what was asked).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import re
+import signal
+import socket
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import pytest
+from support import ManagedProcess, managed, python_module_cmd, wait_for
+
+from arash_driver import protocol as P
+from arash_driver.emulator import TRUTH_LOG_COLUMNS
+from arash_driver.plant import ConsolePlant, PlantOptions
+from arash_dynamics.config import ConsoleConfig
+
+READY = re.compile(r"^EMULATOR READY port=(\d+) mode=(realtime|lockstep)$", re.M)
+PER_COUNT = ConsoleConfig.load().calibration.joint_per_count
+ENABLE, RESET = P.FLAG_ENABLE, P.FLAG_RESET_FAULT
+
+
+# ---------------------------------------------------------------------- the raw host
+@dataclass
+class RawHost:
+    """A UDP host that speaks protocol v1 with the codec, and keeps everything it received."""
+
+    port: int
+    sock: socket.socket = field(init=False)
+    seq: int = 0
+    states: list[P.State] = field(default_factory=list)
+    invalid: list[tuple[str, int]] = field(default_factory=list)   # (reason, seq in the header)
+    arrivals: list[float] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+
+    def send(self, dac=(0, 0, 0), flags: int = 0, state_seq: int = 0) -> int:
+        self.seq = P.seq_next(self.seq)
+        self.sock.sendto(P.encode_command(P.Command(self.seq, state_seq, tuple(dac), flags)), ("127.0.0.1", self.port))
+        return self.seq
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendto(data, ("127.0.0.1", self.port))
+
+    def receive(self, timeout: float = 5.0) -> P.State | None:
+        """The next valid STATE (invalid datagrams are recorded and skipped), None on timeout."""
+        deadline = time.monotonic() + timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            self.sock.settimeout(remaining)
+            try:
+                data = self.sock.recv(2048)
+            except socket.timeout:
+                return None
+            self.arrivals.append(time.monotonic())
+            try:
+                state = P.decode_state(data)
+            except P.ProtocolError as exc:
+                header_seq = struct.unpack_from("<I", data, 4)[0] if len(data) >= 8 else -1
+                self.invalid.append((exc.reason, header_seq))
+                continue
+            self.states.append(state)
+            return state
+
+    def receive_n(self, count: int, timeout: float = 10.0) -> list[P.State]:
+        got = []
+        for _ in range(count):
+            state = self.receive(timeout)
+            assert state is not None, f"no STATE after {len(got)} of {count}"
+            got.append(state)
+        return got
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@dataclass
+class Run:
+    process: ManagedProcess
+    port: int
+    mode: str
+    truth_path: Path
+    events_path: Path
+
+    def stop(self) -> int | None:
+        return self.process.stop()
+
+    def events(self) -> list[dict]:
+        return [json.loads(line) for line in self.events_path.read_text().splitlines() if line.strip()]
+
+    def truth(self) -> list[dict]:
+        with open(self.truth_path, newline="") as handle:
+            return list(csv.DictReader(handle))
+
+
+@contextlib.contextmanager
+def emulator(tmp_path: Path, *args: str, name: str = "emulator") -> Iterator[Run]:
+    truth, events = tmp_path / f"{name}_truth.csv", tmp_path / f"{name}_events.jsonl"
+    cmd = python_module_cmd(
+        "arash_driver.emulator", "--port", "0", "--truth-log", str(truth), "--event-log", str(events), *args
+    )
+    with managed(cmd, tmp_path / f"{name}.log") as process:
+        assert wait_for(lambda: READY.search(process.output()) is not None or not process.alive(), 60), process.output()
+        match = READY.search(process.output())
+        assert match is not None, process.output()
+        yield Run(process, int(match.group(1)), match.group(2), truth, events)
+
+
+@pytest.fixture
+def host_factory():
+    hosts: list[RawHost] = []
+
+    def make(port: int) -> RawHost:
+        host = RawHost(port)
+        hosts.append(host)
+        return host
+
+    yield make
+    for host in hosts:
+        host.close()
+
+
+def by_seq(rows: list[dict]) -> dict[int, dict]:
+    return {int(row["seq"]): row for row in rows}
+
+
+def row_q(row: dict) -> np.ndarray:
+    return np.array([float(row["q_phi"]), float(row["q_psi"]), float(row["q_d"])])
+
+
+def row_counts(row: dict) -> tuple[int, int, int]:
+    return (int(row["counts_phi"]), int(row["counts_psi"]), int(row["counts_d"]))
+
+
+def assert_truth_matches_states(truth: list[dict], states: list[P.State], scale: int = 1) -> None:
+    rows = by_seq(truth)
+    for state in states:
+        row = rows[state.seq]
+        assert row_counts(row) == state.counts
+        assert (int(row["tick_us"]), int(row["cmd_seq"]), int(row["status"]), int(row["buttons"]), int(row["rx_errors"])) == (
+            state.tick_us, state.cmd_seq, state.status, state.buttons, state.rx_errors
+        )
+        if not state.encoder_fault:
+            expected = tuple(int(c) for c in np.floor(scale * row_q(row) / PER_COUNT))
+            assert state.counts == expected
+
+
+def answer_lockstep(host: RawHost, count: int, flags_of=lambda state: 0, dac_of=lambda state: (0, 0, 0)) -> list[P.State]:
+    """Answer every STATE (state_seq = its seq) ``count`` times."""
+    states = []
+    for _ in range(count):
+        state = host.receive(10.0)
+        assert state is not None, f"lock-step: no STATE after {len(states)}"
+        states.append(state)
+        host.send(dac_of(state), flags_of(state), state.seq)
+    return states
+
+
+# ---------------------------------------------------------------------- real-time mode
+def test_ready_nothing_before_the_first_command_then_one_state_per_tick(tmp_path, host_factory):
+    with emulator(tmp_path, "--quiet") as run:
+        assert run.mode == "realtime" and run.port > 0
+        host = host_factory(run.port)
+        assert host.receive(0.3) is None          # nobody has commanded: the board is silent
+        hello = host.send()
+        states = host.receive_n(600)
+        assert run.stop() == 0
+    assert [s.seq for s in states] == list(range(1, 601))
+    assert states[0].cmd_seq == hello and all(s.cmd_seq == hello for s in states)
+    assert all(s.status == 0 for s in states)
+    events = run.events()
+    assert [e["event"] for e in events if e["event"] != "stall"][0] == "first_command"
+    stall_after = {e["seq"]: e for e in events if e["event"] == "stall"}
+    for before, after in zip(states, states[1:]):
+        delta = after.tick_us - before.tick_us
+        # one tick per STATE; a longer gap only where a stall was logged after that STATE
+        assert delta == 1000 or (before.seq in stall_after and delta >= 1000), (before, after)
+    truth = run.truth()
+    assert truth[0]["seq"] == "1" and float(truth[0]["t"]) > 0.0   # the world ran before
+    assert list(truth[0].keys()) == TRUTH_LOG_COLUMNS
+    exit_event = events[-1]
+    assert exit_event["event"] == "exit" and exit_event["reason"] == "signal"
+    assert exit_event["states_sent"] == len(truth) >= 600
+    assert_truth_matches_states(truth, states)
+
+
+def test_watchdog_trips_on_the_20th_tick_after_the_last_command_realtime(tmp_path, host_factory):
+    with emulator(tmp_path, "--quiet") as run:
+        host = host_factory(run.port)
+        host.send()
+        for _ in range(150):   # enable and answer each STATE
+            state = host.receive()
+            host.send((0, 0, 0), ENABLE | (RESET if state.watchdog_tripped else 0), state.seq)
+        host.receive_n(100)    # then go silent and watch
+        assert run.stop() == 0
+    states = host.states
+    trips = [b for a, b in zip(states, states[1:]) if b.watchdog_tripped and not a.watchdog_tripped]
+    assert trips, "the watchdog never tripped"
+    index = {s.seq: s for s in states}
+    for trip in trips:
+        before = [index[trip.seq - k] for k in range(1, 21)]
+        applied = before[-1]                       # the STATE whose tick applied the last COMMAND
+        assert all(s.cmd_seq == applied.cmd_seq and s.enabled for s in before)
+        assert index[applied.seq - 1].cmd_seq != applied.cmd_seq
+        assert not trip.enabled and trip.cmd_seq == 0
+    logged = [e for e in run.events() if e["event"] == "watchdog_trip"]
+    assert len(logged) == len(trips)
+    assert all(e["ticks_since_command"] == 20 for e in logged)
+    assert [e["seq"] for e in logged] == [t.seq for t in trips]
+
+
+def test_wire_faults_are_what_the_host_sees(tmp_path, host_factory):
+    args = ("--quiet", "--seed", "7", "--loss", "0.03", "--duplicate", "0.03", "--reorder", "0.03", "--corrupt", "0.03")
+    with emulator(tmp_path, *args) as run:
+        host = host_factory(run.port)
+        host.send()
+        while len(host.states) < 1500:
+            assert host.receive(5.0) is not None
+        assert run.stop() == 0
+    horizon = max(s.seq for s in host.states) - 10     # the tail may still hold a reordered STATE
+    seen: dict[int, int] = {}
+    order = []
+    for state in host.states:
+        seen[state.seq] = seen.get(state.seq, 0) + 1
+        order.append(state.seq)
+    corrupted_seen = {seq for reason, seq in host.invalid}
+    assert {reason for reason, _ in host.invalid} == {"crc"}
+    for seq in corrupted_seen:
+        seen[seq] = seen.get(seq, 0) + sum(1 for _, s in host.invalid if s == seq)
+    events = run.events()
+
+    def logged(name: str) -> set[int]:
+        return {e["state_seq"] for e in events if e["event"] == name and e["state_seq"] < horizon}
+
+    lost = {seq for seq in range(1, horizon) if seq not in seen}
+    duplicated = {seq for seq, n in seen.items() if n > 1 and seq < horizon}
+    reordered = {b for a, b in zip(order, order[1:]) if b < a and b < horizon}
+    assert lost == logged("state_lost") and lost
+    assert duplicated == logged("state_duplicated") and duplicated
+    assert {s for s in corrupted_seen if s < horizon} == logged("state_corrupted") and corrupted_seen
+    # a reordered STATE arrives right after a later one (unless that one was itself corrupted)
+    assert reordered <= logged("state_reordered") and reordered
+    assert len(logged("state_reordered") - reordered) <= len(corrupted_seen)
+
+
+def test_delay_holds_every_state_back(tmp_path, host_factory):
+    with emulator(tmp_path, "--quiet", "--delay-ms", "150") as run:
+        host = host_factory(run.port)
+        sent_at = time.monotonic()
+        host.send()
+        states = host.receive_n(300)
+        assert run.stop() == 0
+    assert host.arrivals[0] - sent_at >= 0.15      # a lower bound: load only makes it later
+    assert [s.seq for s in states] == list(range(1, 301))
+
+
+def test_a_stall_pauses_the_world_without_a_burst(tmp_path, host_factory):
+    with emulator(tmp_path, "--quiet") as run:
+        host = host_factory(run.port)
+        host.send()
+        host.receive_n(300)
+        run.process.signal(signal.SIGSTOP)
+        time.sleep(0.2)
+        run.process.signal(signal.SIGCONT)
+        host.receive_n(300)
+        assert run.stop() == 0
+    states = host.states
+    assert [s.seq for s in states] == list(range(1, 601))      # seq: +1 per STATE sent
+    gaps = [(a, b) for a, b in zip(states, states[1:]) if b.tick_us - a.tick_us >= 190_000]
+    assert len(gaps) == 1, "the 200 ms stop must show as exactly one jump of tick_us"
+    before, after = gaps[0]
+    stalls = [e for e in run.events() if e["event"] == "stall"]
+    big = [e for e in stalls if e["missed_ms"] >= 190]
+    assert len(big) == 1 and big[0]["seq"] == before.seq
+    rows = by_seq(run.truth())
+    # The world paused: one tick (1 ms) of emulated time between the two STATEs.
+    assert float(rows[after.seq]["t"]) - float(rows[before.seq]["t"]) == pytest.approx(0.001, abs=1e-9)
+    # No burst of the missed ticks: the tick after the jump is 1000 us before the next one.
+    following = next(s for s in states if s.seq == after.seq + 1)
+    assert following.tick_us - after.tick_us == 1000 or any(e["seq"] == after.seq for e in stalls)
+
+
+def test_rx_errors_and_a_restarted_host_on_a_new_port(tmp_path, host_factory):
+    with emulator(tmp_path, "--quiet") as run:
+        first = host_factory(run.port)
+        first.send()
+        first.receive_n(20)
+        for junk in (b"", b"AR", bytes(24), P.encode_command(P.Command(9, 0, (0, 0, 0), 0))[:-1] + b"\x00"):
+            first.send_raw(junk)
+        reported = 0
+        for _ in range(100):
+            reported += first.receive().rx_errors
+        assert reported == 4
+        second = host_factory(run.port)      # a restarted host: new port, seq from 1 again
+        hello = second.send()
+        state = second.receive()
+        assert state is not None and state.cmd_seq == hello == 1
+        second.receive_n(50)
+        assert run.stop() == 0
+    assert [e for e in run.events() if e["event"] == "new_source"]
+    exit_event = run.events()[-1]
+    assert exit_event["rx_errors"] == 4 and exit_event["stale_dropped"] == 0
+
+
+def test_sigterm_also_exits_cleanly_with_flushed_logs(tmp_path, host_factory):
+    with emulator(tmp_path, "--quiet") as run:
+        host = host_factory(run.port)
+        host.send()
+        host.receive_n(200)
+        run.process.signal(signal.SIGTERM)
+        assert wait_for(lambda: not run.process.alive(), 20)
+        assert run.process.proc.returncode == 0
+    events = run.events()
+    assert events[-1]["event"] == "exit"
+    truth = run.truth()
+    assert len(truth) == events[-1]["states_sent"]
+    assert all(len(row) == len(TRUTH_LOG_COLUMNS) and None not in row.values() for row in truth)
+
+
+# ---------------------------------------------------------------------- lock-step mode
+def dac_pattern(seq: int) -> tuple[int, int, int]:
+    """The set-points a lock-step test host answers STATE ``seq`` with."""
+    return (200 * (seq % 7), -150 * (seq % 5), 30 * (seq % 11))
+
+
+def lockstep_session(tmp_path: Path, host_factory, name: str, count: int = 300):
+    with emulator(tmp_path, "--quiet", "--lockstep", name=name) as run:
+        assert run.mode == "lockstep"
+        host = host_factory(run.port)
+        host.send()
+        states = answer_lockstep(host, count, lambda state: ENABLE, lambda state: dac_pattern(state.seq))
+        assert run.stop() == 0
+    return run, states
+
+
+def test_lockstep_answers_exactly_and_is_deterministic(tmp_path, host_factory):
+    run, states = lockstep_session(tmp_path, host_factory, "first")
+    assert [s.seq for s in states] == list(range(1, 301))
+    assert [s.tick_us for s in states] == [1000 * k for k in range(300)]
+    # STATE k+1 is the first tick with the answer to STATE k in force (cmd_seq = host seq k+1).
+    assert [s.cmd_seq for s in states] == list(range(1, 301))
+    rows = by_seq(run.truth())
+    for state in states[1:]:
+        row = rows[state.seq]
+        assert int(row["cmd_state_seq"]) == state.seq - 1
+        assert (int(row["dac_phi"]), int(row["dac_psi"]), int(row["dac_d"])) == dac_pattern(state.seq - 1)
+        assert state.enabled
+    assert not [e for e in run.events() if e["event"] == "lockstep_timeout"]
+    assert_truth_matches_states(run.truth(), states)
+    again, states_again = lockstep_session(tmp_path, host_factory, "second")
+    first_rows, second_rows = run.truth(), again.truth()
+    assert [row_q(r).tolist() for r in first_rows[:300]] == [row_q(r).tolist() for r in second_rows[:300]]
+    assert [s.counts for s in states] == [s.counts for s in states_again]
+
+
+def test_lockstep_watchdog_trips_after_20_timeouts(tmp_path, host_factory):
+    with emulator(tmp_path, "--quiet", "--lockstep", "--lockstep-timeout", "0.05") as run:
+        host = host_factory(run.port)
+        host.send()
+        answer_lockstep(host, 50, flags_of=lambda s: ENABLE)
+        silent = host.receive_n(40, timeout=5.0)          # no answers: each tick waits 0.05 s
+        assert run.stop() == 0
+    trip = next(s for s in silent if s.watchdog_tripped)
+    applied = 51                                     # the answer to STATE 50 is in force at 51
+    assert trip.seq == applied + 20
+    assert all(s.enabled and s.cmd_seq == host.seq for s in silent if s.seq < trip.seq)
+    assert [s.tick_us for s in host.states] == [1000 * (s.seq - 1) for s in host.states]
+    events = run.events()
+    tripped = [e for e in events if e["event"] == "watchdog_trip"]
+    assert len(tripped) == 1 and tripped[0]["ticks_since_command"] == 20 and tripped[0]["seq"] == trip.seq
+    timeouts = [e["seq"] for e in events if e["event"] == "lockstep_timeout"]
+    assert [s for s in timeouts if s < trip.seq] == list(range(applied, trip.seq))
+
+
+def test_estop_press_release_needs_reset_and_enable(tmp_path, host_factory):
+    reset_sent_for = []
+
+    def flags_of(state: P.State) -> int:
+        tick = state.tick_us // 1000
+        if tick == 240 and not state.enabled:
+            reset_sent_for.append(state.seq)
+            return ENABLE | RESET
+        return ENABLE
+
+    with emulator(tmp_path, "--quiet", "--lockstep", "--estop", "0.1:0.2") as run:
+        host = host_factory(run.port)
+        host.send()
+        states = answer_lockstep(host, 300, flags_of, dac_of=lambda s: (1000, 1000, 1000))
+        assert run.stop() == 0
+    for state in states:
+        tick = state.tick_us // 1000
+        if tick == 0:       # the hello (flags 0) is in force
+            assert not state.enabled and not state.estop, state
+        elif tick < 100:
+            assert state.enabled and not state.estop, state
+        elif tick < 200:
+            assert state.estop and not state.enabled, state
+        elif tick <= 240:   # released; ENABLE alone does not re-enable; RESET+ENABLE answers 240
+            assert not state.estop and not state.enabled, state
+        else:
+            assert state.enabled and not state.estop, state
+    assert reset_sent_for == [241]
+    names = [e["event"] for e in run.events()]
+    assert names.count("estop_pressed") == 1 and names.count("estop_released") == 1 and "reset_fault" in names
+    rows = by_seq(run.truth())
+    assert all(float(rows[s.seq]["effort_phi"]) == 0.0 for s in states if not s.enabled)
+    assert all(float(rows[s.seq]["effort_phi"]) > 0.0 for s in states if s.enabled and s.seq > 1)
+
+
+def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory):
+    """Encoder fault, buttons, hand force, encoder scale; amplifiers off. The truth log equals an
+    in-process ConsolePlant run with the same hand force, to the last bit."""
+    force = (-3.0, 1.0, 0.5)
+    args = ("--lockstep", "--duration", "0.3", "--encoder-scale", "4", "--encoder-fault", "psi:0.05:0.15",
+            "--button-schedule", "handle:0.02:0.04,pedal:0.03:0.06",
+            "--hand-force", *map(str, force), "--hand-force-window", "0.1:0.25")
+    with emulator(tmp_path, "--quiet", *args) as run:
+        host = host_factory(run.port)
+        host.send()
+        states = answer_lockstep(host, 300)
+        assert wait_for(lambda: not run.process.alive(), 20), "--duration must end the run"
+        assert run.process.proc.returncode == 0
+    assert run.events()[-1]["reason"] == "duration" and run.events()[-1]["ticks"] == 300
+    frozen = None
+    for state in states:
+        tick = state.tick_us // 1000
+        assert state.encoder_fault == (50 <= tick < 150)
+        assert state.buttons == (P.BUTTON_HANDLE if 20 <= tick < 40 else 0) | (P.BUTTON_PEDAL if 30 <= tick < 60 else 0)
+        if tick == 50:
+            frozen = state.counts[1]
+        if 50 <= tick < 150:
+            assert state.counts[1] == frozen
+    truth = run.truth()
+    assert_truth_matches_states(truth, states, scale=4)
+    assert len({row_counts(r)[1] for r in truth[50:150]}) == 1
+    assert len({int(np.floor(4 * row_q(r)[1] / PER_COUNT[1])) for r in truth[50:150]}) > 1   # psi moved
+    plant = ConsolePlant(PlantOptions(encoder_scale=4))
+    for tick, row in enumerate(truth):
+        assert row_q(row).tolist() == plant.q.tolist(), tick
+        external = plant.tip_force_torque(force) if 100 <= tick < 250 else None
+        plant.step(np.zeros(3), external=external)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--loss", "1.5"), "--loss"),
+        (("--initial-pose", "0", "2", "0"), "end stops"),
+        (("--estop", "soon"), "--estop"),
+        (("--encoder-fault", "theta:1"), "--encoder-fault"),
+        (("--params", "no_such_set"), "no_such_set"),
+        (("--button-schedule", "knee:1:2"), "--button-schedule"),
+    ],
+)
+def test_bad_options_are_refused_naming_them(tmp_path, args, message):
+    with managed(python_module_cmd("arash_driver.emulator", "--port", "0", *args), tmp_path / "bad.log") as process:
+        assert wait_for(lambda: not process.alive(), 60)
+        assert process.proc.returncode == 2
+        assert message in process.output() and "EMULATOR READY" not in process.output()
+
+
+def test_emulator_sh_passes_arguments_through(tmp_path):
+    script = Path(__file__).resolve().parents[1] / "ros_ws" / "emulator.sh"
+    with managed([str(script), "--port", "0", "--lockstep", "--quiet"], tmp_path / "sh.log") as process:
+        assert wait_for(lambda: READY.search(process.output()) is not None, 60), process.output()
+        assert READY.search(process.output()).group(2) == "lockstep"
+        assert process.stop() == 0

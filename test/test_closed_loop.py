@@ -1,0 +1,192 @@
+"""Closed loop, deterministic and in-process: emulated plant + board timing + controller core.
+
+Real parts: the emulator's physics (arash_driver.plant, identified truth with friction and
+elasticity unless switched off), the driver's velocity filter, the controller core on the
+Pinocchio model. Figures of the CAD-vs-identified runs are a regression fixture
+(test/data/closed_loop_figures.json); regenerate it with ARASH_UPDATE_FIXTURES=1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+from support import DATA
+
+from arash_control.controller import ControllerCore, ControllerSettings, Sample, TrajectoryRefused
+from arash_control.simulate import ClosedLoop, run_case
+from arash_driver.plant import ConsolePlant, PlantOptions
+from arash_dynamics import ConsoleModel
+
+FIXTURE = DATA / "closed_loop_figures.json"
+UPDATE = os.environ.get("ARASH_UPDATE_FIXTURES") == "1"
+PERIOD_S = 4 * math.pi  # tracking at 0.5 rad/s
+
+#: Largest tick-to-tick effort change in the 0.3 s after a mode switch [N m, N m, N]: the stated
+#: bound for "bumpless" (with crossfade_time = 0.2 s; an instant switch breaks it by > 10x).
+BUMP_BOUND = np.array([0.01, 0.01, 0.01])
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {name: ConsoleModel.load(name) for name in ("cad", "identified")}
+
+
+def tracking_window(result):
+    mask = result.window("tracking")
+    assert mask.sum() * 1e-3 >= PERIOD_S, "the run must cover one full period of tracking"
+    return mask
+
+
+def test_effort_of_sample_k_is_in_force_from_tick_k_plus_1(models):
+    core = ControllerCore(model=models["cad"], mode="gravity")
+    plant = ConsolePlant(PlantOptions())
+    result = ClosedLoop(controller=core, plant=plant).run(0.05)
+    commanded = result.effort_command
+    assert np.isfinite(commanded).all()
+    assert not result.effort_applied[0].any(), "nothing is in force before the first command"
+    for k in range(len(commanded) - 1):
+        np.testing.assert_allclose(result.effort_applied[k + 1], plant.realised_effort(commanded[k]))
+    # the fade-in starts from zero: no step when the controller starts commanding
+    assert np.all(np.abs(commanded[0]) < 1e-9)
+
+
+def test_exact_model_without_friction_tracks_to_the_quantisation_floor():
+    """IDC, controller model = plant truth, no losses: < 12 um with counts and DAC quantised
+    (floor quantisation alone gives up to ~11 um), < 1 um with both off."""
+    result, core = run_case(law="idc", gains="tuned", controller_params="identified", losses=False)
+    peak, rms = result.tip_error(tracking_window(result))
+    assert peak < 12.0, f"max tip error {peak:.2f} um"
+    exact, _ = run_case(law="idc", gains="tuned", controller_params="identified", losses=False,
+                        count_quantisation=False, dac_quantisation=False)
+    peak_exact, rms_exact = exact.tip_error(tracking_window(exact))
+    assert peak_exact < 1.0, f"max tip error {peak_exact:.3f} um without quantisation"
+    print(f"exact model: {peak:.2f} um max, {rms:.2f} um rms quantised; {peak_exact:.3f} / {rms_exact:.3f} um unquantised")
+
+
+def test_paper_gains_leave_the_d_axis_unstable_without_friction():
+    """Kv_d = 0.125 against Kp_d = 325 with ~1.5 ms of delay (plus the velocity filter's lag):
+    the d loop has negative damping (Kv - Kp * delay < 0); only the end stops bound it."""
+    def d_error(result):
+        mask = result.window("tracking")   # after the start-up move (the fade-in lets a frictionless d axis drop)
+        assert mask.sum() > 1000
+        return np.abs(result.q_true[mask, 2] - result.q_desired[mask, 2])
+
+    paper, _ = run_case(law="idc", gains="paper", controller_params="identified", losses=False, duration=3.0)
+    assert np.max(d_error(paper)) > 5e-3, "the d axis should oscillate over millimetres"
+    stiff, _ = run_case(law="idc", gains="stiff_pd", controller_params="identified", losses=False, duration=3.0)
+    assert np.max(d_error(stiff)) < 2e-5
+
+
+CASES = [
+    ("idc", "paper", False),
+    ("idc", "tuned", True),
+    ("slotine_li", "paper", True),
+    ("slotine_li", "tuned", True),
+]
+
+
+@pytest.mark.parametrize("law, gains, feedforward", CASES)
+def test_cad_model_on_identified_console_with_friction_regression(law, gains, feedforward):
+    result, core = run_case(law=law, gains=gains, feedforward=feedforward)
+    peak, rms = result.tip_error(tracking_window(result))
+    key = f"{law}/{gains}/ff={'on' if feedforward else 'off'}"
+    print(f"{key}: max {peak:.2f} um, rms {rms:.2f} um, saturated {core.saturations}")
+    figures = json.loads(FIXTURE.read_text()) if FIXTURE.exists() else {}
+    if UPDATE:
+        figures[key] = {"max_um": round(peak, 3), "rms_um": round(rms, 3)}
+        FIXTURE.write_text(json.dumps(figures, indent=1, sort_keys=True) + "\n")
+    assert key in figures, f"no recorded figure for {key}: run with ARASH_UPDATE_FIXTURES=1"
+    expected = figures[key]
+    assert peak == pytest.approx(expected["max_um"], rel=0.1, abs=0.5)
+    assert rms == pytest.approx(expected["rms_um"], rel=0.1, abs=0.5)
+    if gains == "tuned":
+        assert peak <= 25.0, "the tuned gain sets must reach the 25 um target"
+
+
+def mode_sequence_steps(models, crossfade_time):
+    settings = dataclasses.replace(ControllerSettings.load(), crossfade_time=crossfade_time)
+    core = ControllerCore(model=models["cad"], settings=settings, mode="gravity", friction_feedforward=True)
+    loop = ClosedLoop(controller=core, plant=ConsolePlant(PlantOptions()))
+    steps = {}
+    for mode, duration in (("gravity", 1.0), ("hold", 1.0), ("track", 1.0), ("hold", 1.0), ("gravity", 1.0), ("disabled", 0.5)):
+        core.set_mode(mode)
+        result = loop.run(duration)
+        effort = np.nan_to_num(result.effort_command[:300], nan=0.0)
+        steps[f"{len(steps)}:{mode}"] = np.abs(np.diff(effort, axis=0)).max(axis=0)
+    return steps, core
+
+
+def test_mode_switches_are_bumpless(models):
+    steps, core = mode_sequence_steps(models, crossfade_time=0.2)
+    for name, step in steps.items():
+        assert np.all(step <= BUMP_BOUND), f"switch to {name}: effort step {step} exceeds {BUMP_BOUND}"
+    assert not core.commanding, "disabled ends commanding after its fade-out"
+    # the same sequence switched instantly does step: the test can tell
+    instant, _ = mode_sequence_steps(models, crossfade_time=0.001)
+    assert max(float((step / BUMP_BOUND).max()) for step in instant.values()) > 10.0
+
+
+def test_a_trajectory_beyond_the_limits_is_refused_and_the_console_holds(models):
+    reports = []
+    core = ControllerCore(model=models["cad"], mode="track", trajectory="validation",
+                          report=lambda level, key, text: reports.append((level, text)))
+    assert core.mode == "hold" and core.trajectory is None
+    assert "speed of phi" in core.trajectory_error and "effort" in core.trajectory_error
+    assert any(level == "error" and "refused" in text for level, text in reports)
+    plant = ConsolePlant(PlantOptions())
+    start_tip = plant.model.tip_position(plant.q)
+    ClosedLoop(controller=core, plant=plant).run(1.0)
+    assert np.linalg.norm(plant.model.tip_position(plant.q) - start_tip) < 100e-6
+    with pytest.raises(TrajectoryRefused, match="validation"):
+        core.set_mode("track")
+
+
+def test_a_start_outside_the_workspace_falls_back_to_hold(models):
+    reports = []
+    core = ControllerCore(model=models["cad"], mode="track", report=lambda level, key, text: reports.append(text))
+    plant = ConsolePlant(PlantOptions(), initial_pose=[0.0, math.radians(62.0), 0.0])  # psi past 60 deg
+    result = ClosedLoop(controller=core, plant=plant).run(0.5)
+    assert core.mode == "hold"
+    assert any("outside the workspace" in text for text in reports)
+    assert "move" not in result.segment
+
+
+def test_nan_and_stale_measurements_stop_commanding_and_resume_smoothly(models):
+    core = ControllerCore(model=models["cad"], mode="hold", friction_feedforward=True)
+    plant = ConsolePlant(PlantOptions())
+
+    def corrupt(k, sample):
+        if 1500 <= k < 1510:
+            return Sample(sample.stamp_ns, np.full(3, np.nan), sample.velocity, sample.operating_state)
+        if 2500 <= k < 2510:   # the stamp of tick 2499 again: not newer
+            return Sample(2499 * 1_000_000, sample.position, sample.velocity, sample.operating_state)
+        return sample
+
+    result = ClosedLoop(controller=core, plant=plant, sample_hook=corrupt).run(3.0)
+    commanded = np.isfinite(result.effort_command[:, 0])
+    assert commanded[1000:1500].all()
+    assert not commanded[1500:1510].any(), "a NaN measurement must not be commanded on"
+    assert not commanded[2500:2510].any(), "a stale measurement must not be commanded on"
+    assert commanded[2510:].all()
+    # zero torque while not commanding (the tick after), then a fade-in from zero
+    assert not result.effort_applied[1501:1511].any()
+    assert np.abs(result.effort_command[1510]).max() < 1e-9
+    tip_error = result.tip_error_um[1510:]
+    assert np.nanmax(tip_error) < 300.0
+
+
+def test_nothing_runs_ahead_before_the_console_is_enabled(models):
+    core = ControllerCore(model=models["cad"], mode="track")
+    plant = ConsolePlant(PlantOptions())
+    loop = ClosedLoop(controller=core, plant=plant, operating_state=lambda t: "ENABLED" if t >= 1.0 else "DISABLED")
+    result = loop.run(1.5)
+    enabled = int(np.argmax(result.time >= 1.0))
+    assert np.isnan(result.effort_command[:enabled]).all()
+    assert result.segment[enabled] == "move"
+    # the move starts where the console is (its measured position at enable)
+    np.testing.assert_allclose(result.q_desired[enabled], result.q_measured[enabled], atol=1e-12)

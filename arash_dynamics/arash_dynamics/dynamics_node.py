@@ -206,6 +206,12 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # A SIGINT shuts the context down from the signal handler; a take or publish in flight
+        # then fails inside rclpy (RuntimeError/RCLError, ros/joint_state_publisher#117). That is
+        # the shutdown, not a fault; anything while the context is still up is re-raised.
+        if node is None or node.context.ok():
+            raise
     except ConfigError as exc:
         print(f"dynamics_node: error: {exc}", file=sys.stderr)
         code = 2

@@ -55,6 +55,7 @@ def publish(args: argparse.Namespace) -> int:
                 return 1
             time.sleep(0.01)  # graph discovery has no event to wait on in rclpy
         time.sleep(args.settle)
+        print(f"PUBLISHING {len(publishers)} topics", flush=True)
         period = 1.0 / args.rate
         start = time.monotonic()
         for index in range(args.count):

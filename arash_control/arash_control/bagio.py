@@ -258,6 +258,11 @@ class BagWriter:
         """
         if self.path.exists():
             raise BagError(f"bag folder {self.path} exists already: choose another --output")
+        for ancestor in self.path.parents:
+            if ancestor.exists():
+                if not ancestor.is_dir():
+                    raise BagError(f"cannot create the bag {self.path}: {ancestor} is a file, not a folder")
+                break
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -512,12 +517,23 @@ class ThreadedBagWriter:
         self.error: BagWriteError | None = None
         self.close_error: BagWriteError | None = None
         self._written_total = 0
+        self._opened = threading.Event()
+        self._open_error: BagError | None = None
 
     def start(self) -> "ThreadedBagWriter":
-        """Open the bag (in the caller's thread, so that errors surface at once) and start."""
-        self.bag.open()
-        self._accepting = True
+        """Start the writer thread and open the bag there (sqlite3 connections belong to the
+        thread that made them); waits for the bag to be open.
+
+        Raises:
+            BagError: the bag cannot be created.
+        """
         self._thread.start()
+        self._opened.wait()
+        if self._open_error is not None:
+            self._thread.join()
+            raise self._open_error
+        with self._lock:
+            self._accepting = True
         return self
 
     def __enter__(self) -> "ThreadedBagWriter":
@@ -565,8 +581,8 @@ class ThreadedBagWriter:
             if was_accepting:
                 self._queue.put(self._STOP)
             self._thread.join(timeout)
-        elif self.bag.is_open:  # never started or already failed
-            self._finish()
+        elif self.bag.is_open:  # the thread ended without closing (cannot normally happen)
+            self.bag.abort()
         return self.error or self.close_error
 
     # -------------------------------------------------------------- thread
@@ -577,6 +593,13 @@ class ThreadedBagWriter:
         self._queue.put(item)
 
     def _run(self) -> None:
+        try:
+            self.bag.open()
+        except BagError as exc:
+            self._open_error = exc
+            return
+        finally:
+            self._opened.set()
         while True:
             try:
                 item = self._queue.get(timeout=max(0.001, self.bag.seconds_to_next_flush()))
@@ -596,9 +619,9 @@ class ThreadedBagWriter:
             except OSError as exc:
                 self._fail(exc)
                 return
-            except BagError as exc:
-                # A programming or configuration error on one item (unknown topic, type not in
-                # the typestore): fatal too, never silent.
+            except Exception as exc:  # noqa: BLE001 - whatever stops the writer must stop recording loudly
+                # BagError: an item the bag refuses (unknown topic, type not in the typestore);
+                # anything else is a bug: either way the recording stops with the reason.
                 self._fail(exc)
                 return
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
+import gc
 import csv
 import json
 import math
@@ -389,8 +390,12 @@ class Emulator:
         self._wake_r: socket.socket | None = None
         self._wake_w: socket.socket | None = None
         self._answered = False
-        self._boot = time.monotonic()
+        self._boot = time.monotonic()          # board clock zero; set again when run() starts
         self._last_progress = self._boot
+        self._last_tick_us = 0
+        # Timing figures for the exit event (bounded: the last 100 s of ticks).
+        self._compute_s: collections.deque[float] = collections.deque(maxlen=100_000)
+        self._late_s: collections.deque[float] = collections.deque(maxlen=100_000)
 
     # -------------------------------------------------------------- set-up and tear-down
     def open(self, host: str, port: int) -> int:
@@ -434,6 +439,7 @@ class Emulator:
     # -------------------------------------------------------------- main loops
     def run(self) -> None:
         """Run until a signal or the end of ``--duration``; then log the ``exit`` totals."""
+        self._boot = self._last_progress = time.monotonic()
         try:
             if self.lockstep:
                 self._run_lockstep()
@@ -456,6 +462,8 @@ class Emulator:
                 ticks=self.tick_index,
                 send_errors=self.send_errors,
                 reason="signal" if self._stop else "duration",
+                tick_compute_us=_percentiles(self._compute_s),
+                wake_late_us=_percentiles(self._late_s),
             )
             if self.truth_log is not None:
                 self.truth_log.close()
@@ -470,6 +478,7 @@ class Emulator:
                 break
             now = time.monotonic()
             late = now - deadline
+            self._late_s.append(late)
             if late >= period:
                 # The process did not run for a whole tick or more: the world paused with it.
                 self.stalls += 1
@@ -500,6 +509,8 @@ class Emulator:
     # -------------------------------------------------------------- one tick
     def _tick(self, tick_us: int) -> bool:
         """Latch, apply, send, integrate. Returns True if a STATE was sent."""
+        started = time.monotonic()
+        self._last_tick_us = tick_us
         tick, plant, board, scenario = self.tick_index, self.plant, self.board, self.scenario
         pressed = scenario.estop_pressed(tick)
         if pressed and not board.estop_pressed:
@@ -527,6 +538,7 @@ class Emulator:
         plant.step(effort, self.period, external=None if force is None else plant.tip_force_torque(force))
         self.tick_index += 1
         now = time.monotonic()
+        self._compute_s.append(now - started)
         if self.truth_log is not None:
             self.truth_log.maybe_flush(now)
         if not self.quiet and now - self._last_progress >= self.settings.progress_period:
@@ -605,9 +617,22 @@ class Emulator:
     def _event(self, name: str, **fields: Any) -> None:
         self.events.write(
             name,
-            {"seq": self.board.seq, "tick_us": self.board.last_state.tick_us if self.board.last_state else 0,
-             "t": round(self.tick_index * self.period, 6), **fields},
+            {"seq": self.board.seq, "tick_us": self._last_tick_us, "t": round(self.tick_index * self.period, 6),
+             **fields},
         )
+
+
+def _percentiles(samples: Sequence[float]) -> dict[str, float]:
+    """Median, 99th percentile and maximum of durations [s], in microseconds."""
+    if not samples:
+        return {}
+    values = np.asarray(samples) * 1e6
+    return {
+        "p50": round(float(np.percentile(values, 50)), 1),
+        "p99": round(float(np.percentile(values, 99)), 1),
+        "max": round(float(values.max()), 1),
+        "n": int(values.size),
+    }
 
 
 # ---------------------------------------------------------------------- command line
@@ -768,6 +793,8 @@ def main(args: Sequence[str] | None = None) -> int:
                 if options.encoder_scale != 1:
                     note(f"encoder scale {options.encoder_scale}: configure the driver with "
                          f"{options.encoder_scale} x counts_per_motor_rev")
+            gc.collect()
+            gc.freeze()   # start-up objects out of the collector's way: shorter pauses in the loop
             emulator.run()
     return 0
 

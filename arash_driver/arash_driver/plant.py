@@ -26,9 +26,13 @@ Effort is held constant over :meth:`ConsolePlant.step` (the zero-order hold of a
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
+import sys
+import time
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -206,6 +210,10 @@ class ConsolePlant:
         self._G = np.ascontiguousarray(model.tree_map)
         self._GT = np.ascontiguousarray(self._G.T)
         self._upper = np.triu(np.ones((self._G.shape[0],) * 2, dtype=bool))
+        # Each tree joint follows one console joint with a sign (G has one nonzero per row).
+        if not np.all(np.count_nonzero(self._G, axis=1) == 1):
+            raise PlantError("the model's tree map must have one nonzero entry per tree joint")
+        self._tree_rows = tuple((int(np.flatnonzero(row)[0]), float(row[np.flatnonzero(row)[0]])) for row in self._G)
         pose = initial_pose_from_config(console) if initial_pose is None else initial_pose
         self._q = np.zeros(3)
         self._qd = np.zeros(3)
@@ -259,30 +267,31 @@ class ConsolePlant:
             raise PlantError(f"dt must be a finite time > 0 s, got {dt!r}")
         h = float(dt) / self.options.substeps
         tau = tau.tolist()
-        q, qd = self._q, self._qd
+        qs, vs = self._q.tolist(), self._qd.tolist()
         for _ in range(self.options.substeps):
-            q, qd = self._substep(q, qd, tau, h)
+            qs, vs = self._substep(qs, vs, tau, h)
+        q, qd = np.array(qs), np.array(vs)
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
             raise PlantError(f"the state became non-finite (q={q.tolist()}, qd={qd.tolist()}) at t={self.time:.6f} s")
         self._q, self._qd = q, qd
         self.time += float(dt)
 
-    def _mass_and_bias(self, q: np.ndarray, qd: np.ndarray) -> tuple[list[list[float]], list[float]]:
+    def _mass_and_bias(self, q: Sequence[float], qd: Sequence[float]) -> tuple[list[list[float]], list[float]]:
         """``M(q)`` and ``C(q, qd) qd + g(q)`` (as lists) on the expanded tree, as ConsoleModel
         computes them: ``G^T M_tree G``, ``G^T nle_tree``."""
-        model, data, G, GT = self._pin_model, self._pin_data, self._G, self._GT
-        qt = G @ q
+        model, data, G, GT, rows = self._pin_model, self._pin_data, self._G, self._GT, self._tree_rows
+        qt = np.array([sign * q[joint] for joint, sign in rows])   # G q, cheaper on 5 floats
+        vt = np.array([sign * qd[joint] for joint, sign in rows])
         tree = pin.crba(model, data, qt)
         tree = np.where(self._upper, tree, tree.T)  # crba fills (at least) the upper triangle
-        bias = GT @ pin.nonLinearEffects(model, data, qt, G @ qd)
+        bias = GT @ pin.nonLinearEffects(model, data, qt, vt)
         return (GT @ tree @ G).tolist(), bias.tolist()
 
-    def _substep(self, q: np.ndarray, qd: np.ndarray, tau: list[float], h: float):
-        """One semi-implicit Euler sub-step (module docstring). Scalar Python on purpose: for
-        3x3 problems it is several times faster than numpy's per-call overhead."""
-        m, bias = self._mass_and_bias(q, qd)
-        qs = q.tolist()
-        vs = qd.tolist()
+    def _substep(self, qs: list[float], vs: list[float], tau: list[float], h: float):
+        """One semi-implicit Euler sub-step (module docstring) on lists ``q``, ``qd``. Scalar
+        Python on purpose: for 3x3 problems it is several times faster than numpy's per-call
+        overhead."""
+        m, bias = self._mass_and_bias(qs, vs)
         damping = list(self._viscous_list)
         elasticity = self._elasticity_list
         force = [tau[i] - bias[i] - elasticity[i] * qs[i] for i in range(3)]
@@ -302,7 +311,7 @@ class ConsolePlant:
         velocity = [w[i][0] * rhs[0] + w[i][1] * rhs[1] + w[i][2] * rhs[2] for i in range(3)]
         if self._friction_joints:
             velocity = self._friction_impulse(velocity, w, h)
-        return np.array([qs[i] + h * velocity[i] for i in range(3)]), np.array(velocity)
+        return [qs[0] + h * velocity[0], qs[1] + h * velocity[1], qs[2] + h * velocity[2]], velocity
 
     def _friction_impulse(self, v: list[float], W: list[list[float]], h: float) -> list[float]:
         """Velocity after the Coulomb impulse: ``v = v_free + W lambda``, ``|lambda_i| <= Fc_i h``.
@@ -397,7 +406,7 @@ class ConsolePlant:
         """Kinetic + gravitational + elastic energy [J] (elastic: the cables, and the end-stop
         springs when compressed; each only when modelled)."""
         q, qd = self._q, self._qd
-        mass, _bias = self._mass_and_bias(q, qd)
+        mass, _bias = self._mass_and_bias(q.tolist(), qd.tolist())
         total = 0.5 * float(qd @ np.array(mass) @ qd) + self.model.potential_energy(q)
         total += 0.5 * float(self._elasticity @ (q * q))
         if self.options.end_stops:
@@ -421,3 +430,44 @@ class ConsolePlant:
             return joint_vector(value, name)
         except ValueError as exc:
             raise PlantError(str(exc)) from exc
+
+
+# ---------------------------------------------------------------------- benchmark
+def benchmark(seconds: float = 30.0, *, substeps: int = 10, progress: bool = True) -> dict[str, float]:
+    """Time the plant as a control test uses it: ``seconds`` of emulated time at 1 kHz, a
+    gravity-compensating controller with a 0.5 Hz sine on top (the mechanism moves, friction
+    sticks and slips). Returns wall and CPU seconds and microseconds per tick."""
+    plant = ConsolePlant(PlantOptions(substeps=substeps))
+    model = plant.model
+    amplitude = np.array([0.05, 0.05, 0.5])
+    ticks = int(round(seconds * 1000))
+    wall, cpu = time.perf_counter(), time.process_time()
+    for tick in range(ticks):
+        wave = amplitude * math.sin(math.pi * tick * 1e-3)
+        plant.step(plant.realised_effort(model.gravity(plant.measured_position()) + wave))
+        if progress and tick and tick % 5000 == 0:
+            print(f"benchmark: {tick / 1000:.0f} of {seconds:.0f} s emulated", file=sys.stderr, flush=True)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    return {"emulated_s": seconds, "substeps": substeps, "wall_s": wall, "cpu_s": cpu,
+            "us_per_tick_wall": wall / ticks * 1e6, "us_per_tick_cpu": cpu / ticks * 1e6}
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """``python -m arash_driver.plant [--seconds 30] [--substeps 10]``: print the benchmark."""
+    parser = argparse.ArgumentParser(prog="python -m arash_driver.plant", description=benchmark.__doc__)
+    parser.add_argument("--seconds", type=float, default=30.0, help="emulated seconds (default %(default)s)")
+    parser.add_argument("--substeps", type=int, default=10, help="sub-steps per 1 ms tick (default %(default)s)")
+    options = parser.parse_args(args)
+    if not (options.seconds > 0 and options.substeps >= 1):
+        parser.error("--seconds must be > 0 and --substeps >= 1")
+    result = benchmark(options.seconds, substeps=options.substeps)
+    print(
+        f"plant: {result['emulated_s']:.0f} s emulated at 1 kHz x {result['substeps']} sub-steps in "
+        f"{result['wall_s']:.1f} s wall ({result['cpu_s']:.1f} s CPU): "
+        f"{result['us_per_tick_wall']:.0f} us/tick wall, {result['us_per_tick_cpu']:.0f} us/tick CPU"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

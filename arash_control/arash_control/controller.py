@@ -257,8 +257,8 @@ def check_trajectory(
         joint = int(np.argmax(bad[index]))
         worst = float(np.max(np.abs(values[:, joint])))
         problems.append(
-            f"{quantity} of {JOINT_NAMES[joint]} = {values[index, joint]:.4g} {unit_of(joint)} at t = {times[index]:.3f} s "
-            f"is outside [{np.broadcast_to(bound_low, 3)[joint]:.4g}, {np.broadcast_to(bound_high, 3)[joint]:.4g}] "
+            f"{quantity} of {JOINT_NAMES[joint]} = {values[index, joint]:.6g} {unit_of(joint)} at t = {times[index]:.3f} s "
+            f"is outside [{np.broadcast_to(bound_low, 3)[joint]:.6g}, {np.broadcast_to(bound_high, 3)[joint]:.6g}] "
             f"(peak |value| {worst:.4g})"
         )
 
@@ -461,6 +461,9 @@ class ControllerCore:
         self.settings = settings or ControllerSettings.load()
         self.console = console or ConsoleConfig.load()
         self.model = model
+        # prepare_trajectory may run on another thread than step (the node's parameter
+        # callback): it checks with its own copy of the model (Pinocchio data is not shared).
+        self._check_model = model.copy()
         self._report_fn = report
         s = self.settings
         self.effort_limit = self.console.effort_limit.copy()
@@ -479,7 +482,7 @@ class ControllerCore:
         self._follow_lower = self.lower + s.follow_margin
         self._follow_upper = self.upper - s.follow_margin
         self._follow_target: tuple[np.ndarray, np.ndarray, int] | None = None
-        self.law: ControlLaw = make_law(law or s.default_law, gain_set, laws_config=s.laws)
+        self.law: ControlLaw = self.check_law(law or s.default_law, gain_set)
         self.feedforward_enabled = s.feedforward_enabled if friction_feedforward is None else bool(friction_feedforward)
         self._apply_feedforward_choice()
         requested_mode = mode if mode is not None else s.default_mode
@@ -493,7 +496,7 @@ class ControllerCore:
             self.trajectory_error = str(exc)
             self._report("error", "refused", str(exc))
             if self.mode == "track":
-                self._report("error", "refused", f"staying in {s.fallback_mode} mode instead of track")
+                self._report("error", "refused_fallback", f"staying in {s.fallback_mode} mode instead of track")
                 self.mode = s.fallback_mode
         self._active = None               # _Activity or _Blend
         self._restart = True              # (re)enter the mode at the next good sample
@@ -523,6 +526,8 @@ class ControllerCore:
     def prepare_trajectory(self, name: str, omega: float | None = None) -> PreparedTrajectory:
         """Load a named trajectory and check it against the limits (no state change).
 
+        Thread-safe with respect to :meth:`step` (own model copy); about 0.1 s for a 12.6 s period.
+
         Raises:
             ControllerError: unknown name or bad parameter.
             TrajectoryRefused: it breaks a limit (the message says which, where and when).
@@ -534,7 +539,7 @@ class ControllerCore:
         s = self.settings
         report = check_trajectory(
             traj,
-            model=self.model,
+            model=self._check_model,
             losses=self._losses_full,
             lower=self.lower + s.check_margin,
             upper=self.upper - s.check_margin,
@@ -553,8 +558,9 @@ class ControllerCore:
         if self.mode == "track":
             self._restart_from_current()
 
-    def set_mode(self, mode: str) -> None:
-        """Switch mode at the next sample (bumpless).
+    def check_mode(self, mode: str, trajectory: PreparedTrajectory | None = None) -> None:
+        """Raise what :meth:`set_mode` would raise for ``mode`` (with ``trajectory`` instead of
+        the current one, if given); no state change.
 
         Raises:
             ControllerError: unknown mode.
@@ -562,27 +568,35 @@ class ControllerCore:
                 measured state to its start that breaks a limit.
         """
         self._validate_mode(mode)
-        if mode == "track":
-            if self.trajectory is None:
-                raise TrajectoryRefused(self.trajectory_error or "no trajectory accepted: set one first")
-            if self._last_sample is not None:
-                self._plan_track(self._state_of(self._last_sample))  # raises if the move breaks a limit
+        if mode != "track":
+            return
+        prepared = trajectory if trajectory is not None else self.trajectory
+        if prepared is None:
+            raise TrajectoryRefused(self.trajectory_error or "no trajectory accepted: set one first")
+        if self._last_sample is not None and self._last_sample.operating_state == STATE_ENABLED:
+            self._plan_track(self._state_of(self._last_sample), prepared)  # raises if the move breaks a limit
+
+    def set_mode(self, mode: str) -> None:
+        """Switch mode at the next sample (bumpless). Raises as :meth:`check_mode`."""
+        self.check_mode(mode)
         if mode != self.mode:
             self.mode = mode
             self._restart_from_current()
 
-    def set_law(self, law: str, gain_set: str | None = None) -> None:
-        """Use another law and/or gain set from the next sample (bumpless).
+    def check_law(self, law: str, gain_set: str | None = None) -> ControlLaw:
+        """The law ``law`` with ``gain_set`` (None/"": its default); no state change.
 
         Raises:
-            ControllerError: unknown law or gain set (ControlConfigError is not one: it is
-                converted).
+            ControllerError: unknown law or gain set, or a malformed gain.
         """
         try:
-            new = make_law(law, gain_set, laws_config=self.settings.laws)
+            return make_law(law, gain_set, laws_config=self.settings.laws)
         except ControlConfigError as exc:
             raise ControllerError(str(exc)) from exc
-        self.law = new
+
+    def set_law(self, law: str, gain_set: str | None = None) -> None:
+        """Use another law and/or gain set from the next sample (bumpless). Raises as :meth:`check_law`."""
+        self.law = self.check_law(law, gain_set)
         if self.mode in ("hold", "track", "follow"):
             self._restart_from_current()
 
@@ -622,15 +636,16 @@ class ControllerCore:
     def _state_of(sample) -> TrajectorySample:
         return TrajectorySample(np.array(sample.position, dtype=float), np.array(sample.velocity, dtype=float), np.zeros(3))
 
-    def _plan_track(self, state: TrajectorySample) -> Trajectory:
+    def _plan_track(self, state: TrajectorySample, prepared: PreparedTrajectory | None = None) -> Trajectory:
         """Move from ``state`` to the trajectory's start, then the trajectory (then brake, if it ends).
 
         Raises:
             TrajectoryRefused: the state is outside the workspace, or the move breaks a limit.
         """
-        assert self.trajectory is not None
+        prepared = prepared if prepared is not None else self.trajectory
+        assert prepared is not None
         s = self.settings
-        traj = self.trajectory.trajectory
+        traj = prepared.trajectory
         if np.any(state.q < self.lower) or np.any(state.q > self.upper):
             raise TrajectoryRefused(
                 f"the console at q = {np.round(state.q, 5).tolist()} is outside the workspace "
@@ -644,7 +659,7 @@ class ControllerCore:
                 min_duration=s.move_min_duration,
             )
         except TrajectoryError as exc:
-            raise TrajectoryRefused(f"no start-up move to trajectory {self.trajectory.name!r}: {exc}") from exc
+            raise TrajectoryRefused(f"no start-up move to trajectory {prepared.name!r}: {exc}") from exc
         check_trajectory(
             move,
             model=self.model,
@@ -655,12 +670,12 @@ class ControllerCore:
             effort_limit=s.check_effort_fraction * self.effort_limit,
             sample_period=move.duration / 24.0,
             max_horizon=move.duration,
-            what=f"start-up move to trajectory {self.trajectory.name!r}",
+            what=f"start-up move to trajectory {prepared.name!r}",
         )
         segments: list[Trajectory] = [move, traj]
         if math.isfinite(traj.duration):
             segments.append(stop_and_hold(traj.end, deceleration=s.hold_deceleration, min_duration=s.hold_min_duration))
-        return Sequence(segments, tolerance=1e-7, name=f"move then {self.trajectory.name}")
+        return Sequence(segments, tolerance=1e-7, name=f"move then {prepared.name}")
 
     def _enter(self, mode: str, sample, t: float):
         """A new activity for ``mode`` starting from ``sample`` (None for disabled)."""

@@ -32,7 +32,7 @@ from typing import Callable
 
 import numpy as np
 
-from arash_driver.driver_core import VelocityFilter
+from arash_driver.driver_core import VelocityFilter, default_parameters
 from arash_driver.plant import ConsolePlant, PlantOptions
 from arash_dynamics.model import ConsoleModel
 
@@ -45,19 +45,12 @@ class SimulationError(ValueError):
 
 
 def driver_velocity_filter(period: float = 0.001) -> VelocityFilter:
-    """The velocity filter with the driver's configured frequency and damping.
+    """The driver's velocity filter with its configured frequency and damping (``config/driver.yaml``).
 
     Raises:
         ConfigError: the driver's configuration is missing or malformed.
     """
-    from arash_driver.driver_core import default_parameters
-    from arash_dynamics.config import ConfigError
-
-    try:
-        params = default_parameters()
-    except (ConfigError, ImportError):
-        # Stand-in until config/driver.yaml lands: the defaults its docstring states.
-        params = {"velocity_filter_frequency": [50.0, 50.0, 50.0], "velocity_filter_damping": 0.707}
+    params = default_parameters()   # config/driver.yaml (+ console.yaml, mechanism.yaml)
     return VelocityFilter(
         frequency=params["velocity_filter_frequency"],
         damping=float(params["velocity_filter_damping"]),

@@ -1,0 +1,312 @@
+"""The controller node: measured_js in, servo_jf and setpoint_js out, one effort per sample.
+
+``python -m arash_control.controller_node --ros-args -r __ns:=/arash -p mode:=track
+-p trajectory:=tracking`` (entry point ``controller_node``; launcher ``ros_ws/controller_node.sh``).
+
+Topics (in the node's namespace; ``/arash`` when that is the root), all ``sensor_msgs/JointState``
+with names ``phi, psi, d`` unless said otherwise:
+
+- subscribes ``measured_js`` (``STREAM_QOS``; position and velocity required), unless the node is
+  built with ``subscribe_measured=False`` (in-process use: call :meth:`ControllerNode.on_sample`);
+- subscribes ``operating_state`` (``std_msgs/String``, ``LATCHED_QOS``): the controller commands
+  only while it reads ``ENABLED``;
+- subscribes ``servo_jp`` (``STREAM_QOS``; position, optional velocity): the stream ``follow``
+  tracks;
+- publishes ``servo_jf`` (``STREAM_QOS``): effort [N m, N m, N], ``header.stamp`` = the stamp of
+  the ``measured_js`` it was computed from; one per sample while commanding, none otherwise;
+- publishes ``setpoint_js`` (``STREAM_QOS``): desired position and velocity, ``header.stamp`` =
+  the sample time the setpoint is for (the same sample's stamp); the desired acceleration is not
+  published (JointState has no field for it). Not published in ``gravity`` mode (no setpoint).
+
+Parameters (``ros2 param set /arash/controller mode track``):
+
+- ``mode`` (``disabled``, ``gravity``, ``hold``, ``track``, ``follow``), ``trajectory``
+  (``tracking``, ``validation``, ``cross_validation``, ``excitation``), ``trajectory_omega``
+  (rad/s for the sinusoids with one frequency; 0 = the config's), ``control_law`` (``idc``,
+  ``slotine_li``), ``gain_set`` ("" = the law's default), ``friction_feedforward`` (bool): all
+  switchable at run time, bumpless; an invalid value or a trajectory beyond the limits is
+  rejected with the reason in the ``SetParametersResult``;
+- ``model_params`` (``cad``, ``identified`` or a file; read-only), ``subscribe_measured``
+  (read-only).
+
+At start-up a refused trajectory leaves the node running in the config's ``fallback_mode``
+(``hold``; the ``mode`` parameter then says so) with the reason logged; an unknown mode, law or
+gain set ends the node with exit code 2.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections import deque
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from arash_driver.driver_core import ThrottledLog
+from arash_dynamics.config import ConfigError
+from arash_dynamics.model import ConsoleModel
+from arash_dynamics.ros_common import (
+    DEFAULT_NAMESPACE,
+    LATCHED_QOS,
+    STATE_DISABLED,
+    STREAM_QOS,
+    TOPIC_MEASURED_JS,
+    TOPIC_OPERATING_STATE,
+    TOPIC_SERVO_JF,
+    TOPIC_SERVO_JP,
+    TOPIC_SETPOINT_JS,
+    JointStateError,
+    make_joint_state,
+    parse_joint_state,
+    stamp_to_ns,
+)
+
+from .controller import ControllerCore, ControllerError, ControllerSettings, Sample
+
+#: Seconds between two log lines of the same reason.
+LOG_THROTTLE_S = 1.0
+#: Control-step durations kept for the timing summary.
+TIMING_WINDOW = 20000
+
+
+class ControllerNode(Node):
+    """Thin ROS 2 shell around :class:`~arash_control.controller.ControllerCore` (module docstring)."""
+
+    def __init__(self, *, subscribe_measured: bool | None = None, node_name: str = "controller", **kwargs):
+        """Declare the parameters, build the model and the core, create the topics.
+
+        Args:
+            subscribe_measured: False for in-process use (the caller feeds :meth:`on_sample`);
+                None: the ``subscribe_measured`` parameter (default true).
+            node_name: the node's name; other keyword arguments go to ``rclpy.node.Node``.
+
+        Raises:
+            ConfigError: a malformed configuration or an unknown parameter set.
+            ControllerError: an unknown mode, law or gain set.
+        """
+        super().__init__(node_name, **kwargs)
+        settings = ControllerSettings.load()
+        self._settings = settings
+
+        def declare(name, default, description, **extra):
+            return self.declare_parameter(name, default, ParameterDescriptor(description=description, **extra)).value
+
+        mode = declare("mode", settings.default_mode, "disabled | gravity | hold | track | follow")
+        trajectory = declare("trajectory", settings.default_trajectory, "tracking | validation | cross_validation | excitation")
+        omega = declare("trajectory_omega", 0.0, "rad/s of a one-frequency sinusoid; 0 = the config's", dynamic_typing=True)
+        law = declare("control_law", settings.default_law, "idc | slotine_li")
+        gain_set = declare("gain_set", "", "gain set of config/control.yaml; empty = the law's default")
+        feedforward = declare("friction_feedforward", settings.feedforward_enabled, "joint-loss feed-forward on/off")
+        model_params = declare("model_params", "cad", "controller model: cad, identified or a parameter file", read_only=True)
+        subscribe = declare("subscribe_measured", True, "subscribe measured_js (false: in-process on_sample)", read_only=True)
+        if subscribe_measured is not None:
+            subscribe = bool(subscribe_measured)
+            self.set_parameters([Parameter("subscribe_measured", value=subscribe)])
+        self._throttle = ThrottledLog(LOG_THROTTLE_S)
+        self._lock = threading.Lock()
+        self.model = ConsoleModel.load(str(model_params))
+        self.core = ControllerCore(
+            model=self.model, settings=settings, mode=mode, law=law, gain_set=gain_set or None,
+            trajectory=trajectory, trajectory_omega=self._omega_value(omega), friction_feedforward=feedforward,
+            report=self._report,
+        )
+        if self.core.mode != mode:   # refused at start-up: the parameter tells the mode it runs
+            self.set_parameters([Parameter("mode", value=self.core.mode)])
+
+        namespace = self.get_namespace()
+        self.topic_namespace = DEFAULT_NAMESPACE if namespace == "/" else namespace
+        self._operating_state = STATE_DISABLED
+        self._last_stamp_ns = 0
+        self._last_sample_wall = None
+        self.samples = 0
+        self.commands = 0
+        self.skipped = 0
+        self.step_durations: deque[float] = deque(maxlen=TIMING_WINDOW)
+        control = MutuallyExclusiveCallbackGroup()   # the 1 kHz path, apart from parameter services
+        self._servo_jf_pub = self.create_publisher(JointState, self._topic(TOPIC_SERVO_JF), STREAM_QOS)
+        self._setpoint_pub = self.create_publisher(JointState, self._topic(TOPIC_SETPOINT_JS), STREAM_QOS)
+        self.create_subscription(String, self._topic(TOPIC_OPERATING_STATE), self._on_operating_state, LATCHED_QOS,
+                                 callback_group=control)
+        self.create_subscription(JointState, self._topic(TOPIC_SERVO_JP), self._on_servo_jp, STREAM_QOS,
+                                 callback_group=control)
+        self.subscribe_measured = bool(subscribe)
+        if self.subscribe_measured:
+            self.create_subscription(JointState, self._topic(TOPIC_MEASURED_JS), self._on_measured_js, STREAM_QOS,
+                                     callback_group=control)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_timer(0.1, self._on_timer)
+        source = self._topic(TOPIC_MEASURED_JS) if self.subscribe_measured else "on_sample() (in-process)"
+        self.get_logger().info(
+            f"controller on {source}: mode {self.core.mode}, law {self.core.law.name}/{self.core.law.gain_set}, "
+            f"trajectory {trajectory!r}, model {self.model.params.name!r}, friction feed-forward "
+            f"{'on' if self.core.feedforward_enabled else 'off'}; publishes {self._topic(TOPIC_SERVO_JF)}, "
+            f"{self._topic(TOPIC_SETPOINT_JS)}"
+        )
+        self._flush_log()
+
+    def _topic(self, name: str) -> str:
+        return f"{self.topic_namespace}/{name}"
+
+    @staticmethod
+    def _omega_value(value) -> float | None:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise ControllerError(f"parameter trajectory_omega must be a number >= 0 (0 = the config's), got {value!r}")
+        return float(value) if value > 0 else None
+
+    # ---------------------------------------------------------------- logging
+    def _report(self, level: str, key: str, text: str) -> None:
+        self._throttle.log(level, key, text, time.monotonic_ns())
+
+    def _flush_log(self) -> None:
+        logger = self.get_logger()
+        for level, text in self._throttle.drain():
+            {"error": logger.error, "warn": logger.warning}.get(level, logger.info)(text)
+
+    # ---------------------------------------------------------------- the control path
+    def on_sample(self, sample) -> np.ndarray | None:
+        """One control cycle: compute, publish ``servo_jf`` and ``setpoint_js``, return the effort.
+
+        ``sample`` has ``stamp_ns`` (int), ``position`` (3,), ``velocity`` (3,) and
+        ``operating_state`` (str). Returns the effort (3,) [N m, N m, N] or None (not commanding).
+        Thread-safe (one lock with the parameter changes).
+        """
+        started = time.perf_counter()
+        with self._lock:
+            effort = self.core.step(sample)
+            setpoint = self.core.setpoint
+        self.samples += 1
+        self._last_stamp_ns = int(sample.stamp_ns)
+        self._last_sample_wall = time.monotonic()
+        if effort is not None:
+            self._servo_jf_pub.publish(make_joint_state(sample.stamp_ns, effort=effort))
+            if setpoint is not None:
+                self._setpoint_pub.publish(make_joint_state(sample.stamp_ns, position=setpoint.q, velocity=setpoint.qd))
+            self.commands += 1
+        self.step_durations.append(time.perf_counter() - started)
+        if self._throttle.pending:
+            self._flush_log()
+        return effort
+
+    def _on_measured_js(self, msg: JointState) -> None:
+        try:
+            fields = parse_joint_state(msg, require=("position", "velocity"))
+        except JointStateError as exc:
+            self.skipped += 1
+            with self._lock:
+                self.core.stop(f"malformed {TOPIC_MEASURED_JS}")
+            self._report("error", "bad_measured_js", f"malformed {TOPIC_MEASURED_JS} ({self.skipped} so far): {exc}; not commanding")
+            self._flush_log()
+            return
+        self.on_sample(Sample(stamp_to_ns(msg.header.stamp), fields["position"], fields["velocity"], self._operating_state))
+
+    def _on_operating_state(self, msg: String) -> None:
+        if msg.data != self._operating_state:
+            self.get_logger().info(f"console {msg.data} (was {self._operating_state})")
+        self._operating_state = msg.data
+
+    def _on_servo_jp(self, msg: JointState) -> None:
+        try:
+            fields = parse_joint_state(msg, require=("position",))
+            with self._lock:
+                self.core.set_follow_target(fields["position"], fields.get("velocity"), self._last_stamp_ns)
+        except (JointStateError, ControllerError) as exc:
+            self._report("warn", "bad_servo_jp", f"malformed {TOPIC_SERVO_JP} ignored: {exc}")
+            self._flush_log()
+
+    def _on_timer(self) -> None:
+        gap = None if self._last_sample_wall is None else time.monotonic() - self._last_sample_wall
+        if gap is not None and gap > self._settings.max_sample_gap and self.core.commanding:
+            with self._lock:
+                self.core.stop(f"no measurement for {gap:.2f} s")
+            self._report("warn", "stale_measured", f"no {TOPIC_MEASURED_JS} for {gap:.2f} s: not commanding")
+        self._flush_log()
+
+    # ---------------------------------------------------------------- parameters
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        changes = {p.name: p.value for p in params}
+        core = self.core
+        try:
+            prepared = None
+            if "trajectory" in changes or "trajectory_omega" in changes:
+                name = str(changes.get("trajectory", self.get_parameter("trajectory").value))
+                omega = self._omega_value(changes.get("trajectory_omega", self.get_parameter("trajectory_omega").value))
+                prepared = core.prepare_trajectory(name, omega)   # the slow check, outside the lock
+            with self._lock:
+                law = None
+                if "control_law" in changes or "gain_set" in changes:
+                    law_name = str(changes.get("control_law", self.get_parameter("control_law").value))
+                    gains = str(changes.get("gain_set", self.get_parameter("gain_set").value)) or None
+                    law = core.check_law(law_name, gains)
+                mode = str(changes["mode"]) if "mode" in changes else None
+                if mode is not None:
+                    core.check_mode(mode, prepared)
+                elif prepared is not None and core.mode == "track":
+                    core.check_mode("track", prepared)
+                # everything is valid: apply
+                if prepared is not None:
+                    core.set_trajectory(prepared)
+                if law is not None:
+                    core.set_law(law.name, law.gain_set)
+                if "friction_feedforward" in changes:
+                    core.set_friction_feedforward(bool(changes["friction_feedforward"]))
+                if mode is not None:
+                    core.set_mode(mode)
+        except (ControllerError, ConfigError) as exc:
+            self.get_logger().warning(f"parameter change {sorted(changes)} rejected: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        if changes.keys() & {"mode", "trajectory", "trajectory_omega", "control_law", "gain_set", "friction_feedforward"}:
+            self.get_logger().info(f"parameters set: {changes}")
+        return SetParametersResult(successful=True)
+
+    # ---------------------------------------------------------------- summary
+    def timing(self) -> tuple[float, float] | None:
+        """(median, p99) of :meth:`on_sample` [s], or None before any sample."""
+        if not self.step_durations:
+            return None
+        values = np.fromiter(self.step_durations, dtype=float)
+        return float(np.median(values)), float(np.percentile(values, 99))
+
+    def summary(self) -> str:
+        timing = self.timing()
+        text = f"{self.samples} samples, {self.commands} commands, {self.skipped} malformed measured_js, {self.core.saturations} saturated"
+        if timing is not None:
+            text += f"; on_sample median {timing[0] * 1e6:.0f} us, p99 {timing[1] * 1e6:.0f} us"
+        return text
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point; returns the exit code (0, or 2 for a bad parameter or configuration)."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    executor = MultiThreadedExecutor(num_threads=2)
+    try:
+        node = ControllerNode()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ConfigError, ControllerError) as exc:
+        print(f"controller_node: error: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        executor.shutdown()
+        if node is not None:
+            print(f"controller_node: {node.summary()}", flush=True)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

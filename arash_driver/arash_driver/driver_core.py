@@ -771,6 +771,7 @@ class DriverCore:
         self._last_tick: int | None = None
         self._last_state_mono: int | None = None
         self._last_send_mono: int | None = None
+        self._last_answer_mono: int | None = None
         self._link_lost = False
         self._flags_dirty = False
         self._reset_pulse = False
@@ -794,6 +795,7 @@ class DriverCore:
             self._stamps.clear()
             self._last_tick = None
             self._last_state_mono = None
+            self._last_answer_mono = None
             self._link_lost = False
             self.latest = None
         if not active and self.operating_state == STATE_ENABLED:
@@ -1010,6 +1012,7 @@ class DriverCore:
             self._sent.popitem(last=False)
         if state_seq:
             self._mark_answered(state_seq)
+            self._last_answer_mono = mono_ns
         self._last_send_mono = mono_ns
         self._flags_dirty = False
         self.stats.commands_sent[kind] += 1
@@ -1141,6 +1144,8 @@ class DriverCore:
 
         Dropped and counted: an unknown stamp, older than ``max_command_age`` samples, a STATE
         already answered (at most one COMMAND per STATE), or older than one already answered.
+        A controller counts as commanding (see :meth:`controller_active`) from its accepted
+        commands; in lock-step from every well-formed one.
         """
         if seq is None and stamp_ns is not None:
             seq = self._stamps.get(stamp_ns)
@@ -1158,6 +1163,11 @@ class DriverCore:
                 return None
             return self._build(target, self._zero, "zero_rejected", mono_ns)
         assert array is not None
+        if self.settings.lockstep:
+            # Lock-step: any well-formed command means a controller is commanding, even one that
+            # is dropped below (late, duplicate): the driver then waits for its answers, which
+            # paces the board to the controller and lets a lagging one catch up.
+            self._note_controller(mono_ns)
         if seq is None:
             self.stats.commands_dropped["unknown_stamp"] += 1
             self._log("warn", "unknown_stamp", f"dropped {source}: stamp {stamp_ns} is not one of the last "
@@ -1180,11 +1190,14 @@ class DriverCore:
             self._log("warn", "superseded", f"dropped {source} for STATE {seq}: a newer STATE "
                       f"({self._newest_answered}) was already answered", mono_ns)
             return None
+        self._note_controller(mono_ns)
+        self._force_zero = False
+        return self._build(seq, self._safe_effort(array, mono_ns), "control", mono_ns)
+
+    def _note_controller(self, mono_ns: int) -> None:
         self._last_command_mono = mono_ns
         self._ticks_since_command = 0
         self._controller_was_active = True
-        self._force_zero = False
-        return self._build(seq, self._safe_effort(array, mono_ns), "control", mono_ns)
 
     def command_from_consumer(self, sample: MeasuredSample, result: Any, mono_ns: int) -> OutgoingCommand | None:
         """The in-process controller's answer for ``sample``: an effort array (safety path), None
@@ -1201,18 +1214,29 @@ class DriverCore:
         self.stats.commands_dropped["ignored_attached"] += 1
 
     # ------------------------------------------------------------------ timer, requests
+    def _link_reference(self) -> int | None:
+        # Lock-step: the board waits for the driver's answer, so the silence counts from the
+        # later of the last STATE and the last answer to one.
+        if self._last_state_mono is None:
+            return None
+        if self.settings.lockstep and self._last_answer_mono is not None:
+            return max(self._last_state_mono, self._last_answer_mono)
+        return self._last_state_mono
+
     def link_up(self, mono_ns: int) -> bool:
-        """A STATE arrived within ``link_timeout``."""
-        return self._last_state_mono is not None and mono_ns - self._last_state_mono <= self.settings.link_timeout * 1e9
+        """A STATE arrived within ``link_timeout`` (lock-step: of the last answer to one)."""
+        reference = self._link_reference()
+        return reference is not None and mono_ns - reference <= self.settings.link_timeout * 1e9
 
     def housekeeping(self, mono_ns: int) -> OutgoingCommand | None:
         """Run from a timer (>= 10 Hz): link-loss FAULT; a hello (ENABLE clear, state_seq 0)
         every ``keepalive_period`` while no STATEs arrive."""
         if not self.active:
             return None
-        if self._last_state_mono is not None and not self.link_up(mono_ns) and not self._link_lost:
+        reference = self._link_reference()
+        if reference is not None and not self.link_up(mono_ns) and not self._link_lost:
             self._link_lost = True
-            silent_ms = (mono_ns - self._last_state_mono) / 1e6
+            silent_ms = (mono_ns - reference) / 1e6
             self._fault("link", f"link lost: no STATE for {silent_ms:.0f} ms (link_timeout "
                         f"{self.settings.link_timeout * 1e3:.0f} ms)", mono_ns)
         if self.link_up(mono_ns):

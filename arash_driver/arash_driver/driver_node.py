@@ -76,8 +76,6 @@ _HOUSEKEEPING_PERIOD = 0.02  # s: hello and link-loss checks (50 Hz)
 _STOP_ANSWER_WAIT = 0.02     # s: on deactivate, how long the final COMMAND may wait for a STATE
 _TIMESPEC = struct.Struct("@ll")
 
-_LEVELS = {"debug": "debug", "info": "info", "warn": "warning", "error": "error"}
-
 
 class SampleConsumer(Protocol):
     """An in-process controller: joint efforts [N m, N m, N] for a sample, or None."""
@@ -281,12 +279,23 @@ class DriverNode(LifecycleNode):
         core = self._core
         if core is None:
             return
-        logger = self.get_logger()
         for level, text in core.drain_logs():
-            getattr(logger, _LEVELS.get(level, "info"))(text)
+            self._log(level, text)
         changed = core.take_state_change()
-        if changed is not None and self._pub_state is not None:
+        if changed is not None and self._pub_state is not None and self.context.ok():
             self._pub_state.publish(String(data=changed))
+
+    def _log(self, level: str, text: str) -> None:
+        # one call site per severity: rclpy refuses a severity change at one call site
+        logger = self.get_logger()
+        if level == "error":
+            logger.error(text)
+        elif level == "warn":
+            logger.warning(text)
+        elif level == "info":
+            logger.info(text)
+        else:
+            logger.debug(text)
 
     # ------------------------------------------------------------------ receive thread
     def _receive(self, sock: socket.socket) -> tuple[bytes, Any, int]:
@@ -354,7 +363,7 @@ class DriverNode(LifecycleNode):
 
     def _publish_sample(self, sample: MeasuredSample) -> None:
         publisher = self._pub_measured
-        if publisher is None:
+        if publisher is None or not self.context.ok():
             return
         publisher.publish(make_joint_state(sample.stamp_ns, sample.position, sample.velocity, sample.effort))
         if sample.buttons != self._last_buttons:
@@ -363,7 +372,7 @@ class DriverNode(LifecycleNode):
 
     def _publish_buttons(self, stamp_ns: int, buttons: int) -> None:
         publisher = self._pub_buttons
-        if publisher is None:
+        if publisher is None or not self.context.ok():
             return
         msg = Joy()
         msg.header.stamp = ns_to_stamp(stamp_ns)

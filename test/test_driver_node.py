@@ -1,0 +1,672 @@
+"""The driver node over real UDP (loopback) and real DDS.
+
+Part 1: against a small board written here with protocol.py (``Board``): lock-step or paced
+1 kHz, the board rules of protocol.md that the driver relies on (newest COMMAND, ENABLE,
+RESET_FAULT+ENABLE, 20-tick watchdog, e-stop latch), no physics. In the first test the
+counts encode the seq (``counts = (seq, -seq, 2 seq)``), so every measured_js names the STATE
+it came from; elsewhere the console rests inside the workspace.
+
+Part 2 (below): the driver against the emulator of arash_driver.emulator (processes).
+Checks are by counts and logs, never by wall-clock timing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import select
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import TransitionCallbackReturn
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState, Joy
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from arash_driver import protocol
+from arash_driver.calibration import DriveTrain
+from arash_driver.protocol import Command, ProtocolError, State, decode_command, encode_state
+from arash_dynamics.ros_common import (
+    EVENT_QOS,
+    LATCHED_QOS,
+    STREAM_QOS,
+    make_joint_state,
+    stamp_to_ns,
+)
+from support import echo_qos, managed, python_module_cmd, wait_for
+
+pytestmark = pytest.mark.ros
+
+NS = "/arash"
+DRIVE = DriveTrain.load()
+JPC = DRIVE.joint_per_count
+WATCHDOG_TICKS = 20
+
+
+def seq_counts(seq: int) -> tuple[int, int, int]:
+    return (seq % 100_000, -(seq % 100_000), 2 * (seq % 100_000))
+
+
+def rest_counts(seq: int) -> tuple[int, int, int]:
+    return (100, 400, -300)     # inside the workspace, away from the joint-limit guard
+
+
+def seq_of_position(position) -> int:
+    return int(round(position[0] / JPC[0]))
+
+
+# ------------------------------------------------------------------ a small board
+class Board:
+    """A board on a real UDP socket: STATEs from a thread, COMMANDs applied as protocol.md says.
+
+    ``lockstep=True``: after each STATE wait (up to ``answer_wait`` s) for the COMMAND answering
+    it. Otherwise one STATE every ``period`` s (paced with select, COMMANDs read in between).
+    """
+
+    def __init__(self, *, lockstep: bool = True, period: float = 0.001, answer_wait: float = 2.0):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.lockstep = lockstep
+        self.period = period
+        self.answer_wait = answer_wait
+        self.lock = threading.Lock()
+        self.host: tuple[str, int] | None = None
+        self.seq = 0
+        self.counts: Callable[[int], tuple[int, int, int]] = rest_counts
+        self.buttons = 0
+        self.estop = False
+        self.estop_latched = False
+        self.tripped = False
+        self.enabled = False
+        self.dac = (0, 0, 0)
+        self.in_force = 0            # cmd_seq
+        self.last_accepted: int | None = None
+        self.ticks_without_command = 0
+        self.new_command = False
+        self.commands: list[tuple[int, Command]] = []      # (STATE seq when received, COMMAND)
+        self.sent: list[State] = []
+        self.watchdog_trip_ticks: list[int] = []
+        self.inject: Callable[["Board", State, bytes], list[bytes]] | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # -- COMMANDs
+    def _receive(self, timeout: float) -> bool:
+        ready, _w, _x = select.select([self.sock], [], [], max(0.0, timeout))
+        if not ready:
+            return False
+        data, source = self.sock.recvfrom(2048)
+        try:
+            command = decode_command(data)
+        except ProtocolError:
+            return True
+        with self.lock:
+            if source != self.host or command.reset_fault:
+                self.last_accepted = None
+            self.host = source
+            self.commands.append((self.seq, command))
+            if self.last_accepted is not None and not protocol.seq_newer(command.seq, self.last_accepted):
+                return True
+            self.last_accepted = command.seq
+            if self.tripped or self.estop_latched:
+                if command.reset_fault and command.enable and not self.estop:
+                    self.tripped = self.estop_latched = False
+                else:
+                    return True
+            self.new_command = True
+            self.in_force = command.seq
+            self.enabled = command.enable and not self.estop
+            self.dac = command.dac
+        return True
+
+    def wait_hello(self, timeout: float = 20.0) -> Command:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self._receive(deadline - time.monotonic()) and self.commands:
+                return self.commands[-1][1]
+        raise AssertionError("no hello COMMAND from the driver")
+
+    # -- STATEs
+    def _tick(self) -> None:
+        with self.lock:
+            if self.estop:
+                self.enabled = False
+                self.estop_latched = True
+            if self.enabled:
+                self.ticks_without_command = 0 if self.new_command else self.ticks_without_command + 1
+                if self.ticks_without_command >= WATCHDOG_TICKS:
+                    self.enabled, self.tripped = False, True
+                    self.watchdog_trip_ticks.append(self.seq + 1)
+            self.new_command = False
+            self.seq = protocol.seq_next(self.seq)
+            status = (
+                (protocol.STATUS_ENABLED if self.enabled else 0)
+                | (protocol.STATUS_WATCHDOG if self.tripped else 0)
+                | (protocol.STATUS_ESTOP if self.estop else 0)
+            )
+            state = State(self.seq, 1000 * self.seq, self.counts(self.seq), self.in_force, status, self.buttons, 0)
+            self.sent.append(state)
+            host = self.host
+        data = encode_state(state)
+        datagrams = [data] if self.inject is None else self.inject(self, state, data)
+        for datagram in datagrams:
+            self.sock.sendto(datagram, host)
+
+    def _run(self) -> None:
+        next_tick = time.monotonic()
+        while not self._stop.is_set():
+            self._tick()
+            if self.lockstep:
+                seq = self.seq
+                deadline = time.monotonic() + self.answer_wait
+                while not self._stop.is_set() and time.monotonic() < deadline:
+                    self._receive(min(0.05, deadline - time.monotonic()))
+                    if any(cmd.state_seq == seq for _s, cmd in self.commands[-5:]):
+                        break
+            else:
+                next_tick += self.period
+                while not self._stop.is_set():
+                    remaining = next_tick - time.monotonic()
+                    if remaining <= 0 or not self._receive(remaining):
+                        break
+                if next_tick < time.monotonic() - 0.05:
+                    next_tick = time.monotonic()   # this process stalled: do not burst
+
+    def start(self) -> "Board":
+        self.wait_hello()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def pause(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        self._thread = None
+        self._stop.clear()
+
+    def resume(self) -> None:
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self.pause()
+        self.sock.close()
+
+    def commands_after(self, index: int) -> list[tuple[int, Command]]:
+        with self.lock:
+            return list(self.commands[index:])
+
+
+@contextlib.contextmanager
+def board(**kwargs) -> Iterator[Board]:
+    instance = Board(**kwargs)
+    try:
+        yield instance
+    finally:
+        instance.close()
+
+
+# ------------------------------------------------------------------ the ROS side of the test
+class Probe:
+    """A node of the test: subscribes to the driver's outputs, calls its services."""
+
+    def __init__(self, context, name: str = "driver_probe"):
+        self.node = rclpy.create_node(name, context=context)
+        self.lock = threading.Lock()
+        self.measured: list[JointState] = []
+        self.echoed = 0
+        self.states: list[str] = []
+        self.buttons: list[list[int]] = []
+        self.diagnostics: dict[str, str] = {}
+        self.diagnostic_name = ""
+        self.responder: Callable[[JointState], JointState | None] | None = None
+        self.servo = self.node.create_publisher(JointState, f"{NS}/servo_jf", STREAM_QOS)
+        self.node.create_subscription(String, f"{NS}/operating_state", self._on_state, LATCHED_QOS)
+        self.node.create_subscription(Joy, f"{NS}/buttons", self._on_buttons, EVENT_QOS)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
+        self._measured_sub = None
+        self.clients = {name: self.node.create_client(Trigger, f"{NS}/{name}") for name in ("enable", "disable", "reset_fault")}
+        self.lifecycle = self.node.create_client(ChangeState, f"{NS}/driver/change_state")
+
+    def subscribe_measured(self, timeout: float = 30.0) -> None:
+        """Subscribe measured_js twice once the driver publishes it: with STREAM_QOS (deep
+        queue: every message is kept for the checks) and with the QoS `ros2 topic echo` would
+        choose (its depth 5 may drop messages under load: only that it receives is checked)."""
+        topic = f"{NS}/measured_js"
+        assert wait_for(lambda: self.node.count_publishers(topic) > 0, timeout), "no measured_js publisher"
+        self._measured_sub = self.node.create_subscription(JointState, topic, self._on_measured, STREAM_QOS)
+        self._echo_sub = self.node.create_subscription(JointState, topic, self._on_echo, echo_qos(self.node, topic))
+
+    def _on_echo(self, msg: JointState) -> None:
+        with self.lock:
+            self.echoed += 1
+
+    def _on_measured(self, msg: JointState) -> None:
+        with self.lock:
+            self.measured.append(msg)
+        if self.responder is not None:
+            reply = self.responder(msg)
+            if reply is not None:
+                self.servo.publish(reply)
+
+    def _on_state(self, msg: String) -> None:
+        with self.lock:
+            self.states.append(msg.data)
+
+    def _on_buttons(self, msg: Joy) -> None:
+        with self.lock:
+            self.buttons.append(list(msg.buttons))
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == f"{NS}/driver":
+                with self.lock:
+                    self.diagnostic_name = status.name
+                    self.diagnostics = {kv.key: kv.value for kv in status.values}
+
+    def state(self) -> str | None:
+        with self.lock:
+            return self.states[-1] if self.states else None
+
+    def diag(self, key: str) -> str | None:
+        with self.lock:
+            return self.diagnostics.get(key)
+
+    def diag_int(self, key: str) -> int:
+        value = self.diag(key)
+        return int(value) if value not in (None, "") else -1
+
+    def call(self, name: str, timeout: float = 20.0) -> Trigger.Response:
+        client = self.clients[name]
+        assert client.wait_for_service(timeout_sec=timeout), f"service {name} not available"
+        future = client.call_async(Trigger.Request())
+        assert wait_for(future.done, timeout), f"service {name} did not answer"
+        return future.result()
+
+    def change_state(self, transition: int, timeout: float = 20.0) -> bool:
+        assert self.lifecycle.wait_for_service(timeout_sec=timeout)
+        future = self.lifecycle.call_async(ChangeState.Request(transition=Transition(id=transition)))
+        assert wait_for(future.done, timeout)
+        return future.result().success
+
+    def measured_snapshot(self) -> list[JointState]:
+        with self.lock:
+            return list(self.measured)
+
+
+@pytest.fixture
+def probe():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    instance = Probe(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(instance.node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        yield instance
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        instance.node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        thread.join(5.0)
+
+
+def driver_cmd(port: int, *params: str, executor: str = "single") -> list[str]:
+    args = ["--executor", executor, "--ros-args", "-r", f"__ns:={NS}", "-p", f"board_port:={port}"]
+    for param in params:
+        args += ["-p", param]
+    return python_module_cmd("arash_driver.driver_node", *args)
+
+
+def wait_state(probe: Probe, state: str, timeout: float = 20.0) -> bool:
+    return wait_for(lambda: probe.state() == state, timeout)
+
+
+def enable(probe: Probe, brd: Board, timeout: float = 20.0) -> None:
+    """Call enable until the driver accepts (it refuses until STATEs stream) and the board's
+    amplifiers are on."""
+    assert wait_for(lambda: probe.call("enable").success, timeout, poll=0.2), "enable refused"
+    assert wait_for(lambda: brd.enabled, timeout), "the board did not enable"
+
+
+# ------------------------------------------------------------------ part 1: the scripted board
+def test_measured_js_one_per_valid_state_and_faults_counted(probe, tmp_path):
+    """Lock-step driver; the board injects duplicates, reordering, corruption, losses and a
+    foreign sender. measured_js: one message per valid new STATE, in order, exact positions."""
+    foreign = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rng = np.random.default_rng(7)
+    kinds = ["dup", "late", "corrupt", "lost", "foreign", "short"]
+    missing_kinds = {"late", "corrupt", "lost"}     # the STATEs that never become a measurement
+    injected = dict.fromkeys(kinds, 0)
+    held: list[bytes] = []
+    missing: set[int] = set()
+    phase = {"inject": False}
+
+    def kind_of(seq: int) -> str | None:
+        return kinds[(seq // 10) % len(kinds)] if seq % 10 == 0 else None
+
+    def inject(board: Board, state: State, data: bytes) -> list[bytes]:
+        out = [held.pop()] if held else []          # a late STATE goes after the next one
+        kind = kind_of(state.seq) if phase["inject"] else None
+        if kind is None:
+            return [data] + out
+        injected[kind] += 1
+        if kind in missing_kinds:
+            missing.add(state.seq)
+        if kind == "dup":
+            return [data, data] + out
+        if kind == "late":
+            held.append(data)
+            return out
+        if kind == "corrupt":
+            bad = bytearray(data)
+            bad[int(rng.integers(8, 35))] ^= 0x10
+            return [bytes(bad)] + out
+        if kind == "lost":
+            return out
+        if kind == "short":
+            return [data[:6], data] + out
+        foreign.sendto(encode_state(State(state.seq, state.tick_us, (999_999, 0, 0))), board.host)
+        return [data] + out
+
+    with board(lockstep=True, answer_wait=0.2) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+        brd.counts = seq_counts
+        brd.inject = inject
+        hello = brd.wait_hello()
+        assert hello.state_seq == 0 and not hello.enable and hello.dac == (0, 0, 0)
+        brd.resume()
+        probe.subscribe_measured()
+        assert wait_for(lambda: len(probe.measured_snapshot()) > 20, 30), proc.output()
+        first_counted = brd.seq + 1
+        phase["inject"] = True
+        assert wait_for(lambda: brd.seq > first_counted + 600, 120), proc.output()
+        phase["inject"] = False
+        last = brd.seq + 5
+        assert wait_for(lambda: brd.seq > last + 5, 30)
+        brd.pause()
+        assert wait_for(lambda: any(seq_of_position(m.position) >= last for m in probe.measured_snapshot()), 20)
+        assert wait_for(lambda: probe.diag_int("states") >= last - 50, 10)
+        messages = probe.measured_snapshot()
+        output = proc.output()
+        proc.stop()
+    foreign.close()
+    seqs = [seq_of_position(m.position) for m in messages]
+    window = [s for s in seqs if first_counted <= s <= last]
+    assert len(missing) > 20
+    assert window == [s for s in range(first_counted, last + 1) if s not in missing]
+    assert 999_999 not in seqs
+    stamps = [stamp_to_ns(m.header.stamp) for m in messages]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    # lock-step: board time is the time base, stamps step exactly by the ticks
+    for (sa, ta), (sb, tb) in zip(zip(seqs, stamps), zip(seqs[1:], stamps[1:])):
+        assert tb - ta == (sb - sa) * 1_000_000
+    for m, s in zip(messages, seqs):
+        np.testing.assert_allclose(m.position, np.array(seq_counts(s)) * JPC, rtol=0, atol=1e-12)
+        assert list(m.name) == ["phi", "psi", "d"] and len(m.velocity) == 3 and list(m.effort) == [0, 0, 0]
+    assert probe.echoed > 0                      # `ros2 topic echo` (default QoS) can show it
+    assert probe.diagnostic_name == f"{NS}/driver"
+    assert probe.diag_int("duplicated") >= injected["dup"]
+    assert probe.diag_int("reordered") >= injected["late"]
+    assert probe.diag_int("invalid_crc") >= injected["corrupt"]
+    assert probe.diag_int("invalid_short") >= injected["short"]
+    assert probe.diag_int("foreign") >= injected["foreign"]
+    assert probe.diag_int("lost") >= injected["lost"]
+    assert "dropped a duplicated STATE" in output and "dropped a late STATE" in output
+    assert "dropped a datagram from 127.0.0.1" in output
+
+
+def test_services_enable_disable_reset_and_board_latches(probe, tmp_path):
+    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+        brd.start()
+        assert wait_state(probe, "DISABLED"), proc.output()
+        mark = len(brd.commands)
+        enable(probe, brd)
+        assert wait_state(probe, "ENABLED")
+        assert wait_for(lambda: brd.enabled, 10)
+        flags = [cmd.flags for _s, cmd in brd.commands_after(mark)]
+        first_enable = next(i for i, f in enumerate(flags) if f & protocol.FLAG_ENABLE)
+        assert flags[first_enable] == protocol.FLAG_ENABLE | protocol.FLAG_RESET_FAULT
+        assert wait_for(lambda: brd.commands[-1][1].flags == protocol.FLAG_ENABLE, 10)
+        # every STATE answered exactly once, zero current (no controller), state_seq = that STATE
+        mark = len(brd.commands)
+        assert wait_for(lambda: len(brd.commands) > mark + 50, 30)
+        answered = [cmd.state_seq for _s, cmd in brd.commands_after(mark)]
+        assert len(answered) == len(set(answered)) and all(b == a + 1 for a, b in zip(answered, answered[1:]))
+        assert all(cmd.dac == (0, 0, 0) for _s, cmd in brd.commands_after(mark))
+        assert probe.call("disable").success and wait_state(probe, "DISABLED")
+        assert wait_for(lambda: not brd.enabled, 10)
+        # a watchdog trip seen in the STATEs: FAULT; enable refused until reset_fault
+        assert probe.call("enable").success and wait_for(lambda: brd.enabled, 10)
+        with brd.lock:
+            brd.enabled, brd.tripped = False, True
+        assert wait_state(probe, "FAULT")
+        response = probe.call("enable")
+        assert not response.success and "reset_fault" in response.message
+        response = probe.call("reset_fault")
+        assert response.success, response.message
+        assert wait_state(probe, "DISABLED") and brd.tripped          # acknowledged, still latched
+        assert probe.call("enable").success
+        assert wait_for(lambda: brd.enabled and not brd.tripped, 10)  # RESET_FAULT+ENABLE cleared it
+        # e-stop: FAULT; reset refused while pressed; after release reset, then enable again
+        with brd.lock:
+            brd.estop = True
+        assert wait_state(probe, "FAULT")
+        response = probe.call("reset_fault")
+        assert not response.success and "pressed" in response.message
+        with brd.lock:
+            brd.estop = False
+        assert wait_for(lambda: probe.call("reset_fault").success, 10)
+        assert wait_state(probe, "DISABLED")
+        assert probe.call("enable").success and wait_for(lambda: brd.enabled, 10)
+        response = probe.call("reset_fault")
+        assert not response.success and "no fault" in response.message
+        output = proc.output()
+    assert probe.states[0] == "DISABLED"
+    assert "FAULT: board watchdog tripped" in output and "FAULT: e-stop pressed" in output
+
+
+def test_servo_jf_commands_clamp_bad_input_and_timeout(probe, tmp_path):
+    """servo_jf -> COMMAND (DAC from console.md, state_seq = the STATE of the stamp), effort
+    clamp, a bad servo_jf gives zero current and a log line, silence gives zero current."""
+    request = {"effort": [0.1, -0.2, 1.0], "bad": False}
+
+    def respond(msg: JointState) -> JointState | None:
+        if request["effort"] is None:
+            return None
+        reply = make_joint_state(stamp_to_ns(msg.header.stamp), effort=request["effort"])
+        if request["bad"]:
+            reply.effort = [float("nan"), 0.0, 0.0]
+        return reply
+
+    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+        brd.start()
+        probe.subscribe_measured()
+        enable(probe, brd)
+        probe.responder = respond
+        mark = len(brd.commands)
+        assert wait_for(lambda: len([c for _s, c in brd.commands_after(mark) if c.dac != (0, 0, 0)]) > 100, 60), proc.output()
+        control = [(s, c) for s, c in brd.commands_after(mark) if c.dac != (0, 0, 0)]
+        expected = DRIVE.effort_to_dac([0.1, -0.2, 1.0])
+        assert all(c.dac == expected and c.flags == protocol.FLAG_ENABLE for _s, c in control)
+        # computed from the STATE the board had just sent (lock-step: freshness 0 at receipt)
+        assert all(c.state_seq == s for s, c in control)
+        assert len({c.state_seq for _s, c in control}) == len(control)
+        # clamp
+        request["effort"] = [2.0, -0.2, -9.0]
+        mark = len(brd.commands)
+        assert wait_for(lambda: any(c.dac[0] > expected[0] for _s, c in brd.commands_after(mark)), 20)
+        clamped = DRIVE.dac_to_effort(brd.commands[-1][1].dac)
+        assert clamped[0] == pytest.approx(0.5, abs=DRIVE.effort_per_code[0]) and clamped[0] <= 0.5
+        assert clamped[2] == pytest.approx(-5.0, abs=DRIVE.effort_per_code[2]) and clamped[2] >= -5.0
+        # a bad servo_jf: zero current at once, and a log line (commands already in flight may
+        # still arrive first)
+        request["bad"] = True
+        mark = len(brd.commands)
+        assert wait_for(lambda: len(brd.commands_after(mark)) > 60, 20)
+        after = brd.commands_after(mark)
+        assert sum(c.dac != (0, 0, 0) for _s, c in after) <= 10
+        assert all(c.dac == (0, 0, 0) for _s, c in after[-30:])
+        request["bad"] = False
+        # silence: zero current (lock-step: after command_timeout ticks, then every STATE)
+        request["effort"] = None
+        mark = len(brd.commands)
+        assert wait_for(lambda: len(brd.commands_after(mark)) > 40, 30)
+        tail = brd.commands_after(mark + 15)
+        assert tail and all(c.dac == (0, 0, 0) and c.enable for _s, c in tail)
+        assert wait_for(lambda: probe.diag_int("command_timeouts") >= 1, 10)
+        assert wait_for(lambda: "rejected servo_jf" in proc.output(), 10)
+        output = proc.output()
+    assert "clamped to the limits" in output
+    assert "effort has a non-finite entry" in output
+    assert "command timeout" in output
+    # the effort in force during each tick is in measured_js (the clamped set-point, in N m / N)
+    efforts = [list(m.effort) for m in probe.measured_snapshot()]
+    assert any(e[0] == pytest.approx(0.5, abs=1e-3) for e in efforts)
+
+
+def test_realtime_keepalive_zero_current_and_command_timeout(probe, tmp_path):
+    """Paced 1 kHz board, realtime driver: keepalive at 10 Hz while disabled, a zero-current
+    COMMAND every STATE while enabled, and the board's watchdog never trips."""
+    with board(lockstep=False) as brd, managed(driver_cmd(brd.port), tmp_path / "driver.log") as proc:
+        brd.start()
+        assert wait_state(probe, "DISABLED"), proc.output()
+        assert wait_for(lambda: brd.seq > 100, 20)
+        mark, started = len(brd.commands), time.monotonic()
+        assert wait_for(lambda: time.monotonic() - started > 2.0 and brd.seq > 1000, 30)
+        keepalives, elapsed = brd.commands_after(mark), time.monotonic() - started
+        # 10 Hz keepalive while disabled (a rate of the driver's clock: loose bounds)
+        assert elapsed * 10 / 3 <= len(keepalives) <= elapsed * 10 + 2, (len(keepalives), elapsed)
+        assert all(not c.enable and c.state_seq > 0 for _s, c in keepalives)
+        enable(probe, brd)
+        mark_seq, mark = brd.seq, len(brd.commands)
+        assert wait_for(lambda: brd.seq > mark_seq + 500, 30)
+        answers = brd.commands_after(mark)
+        assert len(answers) >= 0.9 * (brd.seq - mark_seq)
+        assert all(c.enable and c.dac == (0, 0, 0) for _s, c in answers)
+        assert len({c.state_seq for _s, c in answers}) == len(answers)       # at most one per STATE
+        assert not brd.tripped and probe.state() == "ENABLED"
+        assert probe.call("disable").success
+        output = proc.output()
+    assert "FAULT:" not in output
+
+
+def test_lifecycle_deactivate_and_sigint_turn_amplifiers_off(probe, tmp_path):
+    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+        brd.start()
+        enable(probe, brd)
+        assert probe.change_state(Transition.TRANSITION_DEACTIVATE)
+        assert wait_for(lambda: not brd.enabled, 10)
+        assert wait_state(probe, "DISABLED")
+        response = probe.call("enable")
+        assert not response.success and "not active" in response.message
+        assert probe.change_state(Transition.TRANSITION_ACTIVATE)
+        assert wait_for(lambda: probe.call("enable").success, 20)
+        assert wait_for(lambda: brd.enabled, 10)
+        brd.pause()
+        mark = len(brd.commands)
+        brd.resume()
+        proc.signal(2)    # SIGINT: main's finally sends amplifiers off
+        assert wait_for(lambda: not proc.alive(), 20)
+        assert wait_for(lambda: not brd.enabled, 5)
+        last = brd.commands_after(mark)[-1][1]
+        assert not last.enable and last.dac == (0, 0, 0)
+        output = proc.output()
+    assert proc.proc.returncode == 0, output
+    assert "Traceback" not in output
+
+
+def test_buttons_on_change(probe, tmp_path):
+    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log"):
+        brd.start()
+        assert wait_for(lambda: probe.node.count_publishers(f"{NS}/buttons") > 0, 20)
+        for value in (protocol.BUTTON_HANDLE, protocol.BUTTON_HANDLE | protocol.BUTTON_PEDAL, 0):
+            with brd.lock:
+                brd.buttons = value
+            expected = [int(bool(value & protocol.BUTTON_HANDLE)), int(bool(value & protocol.BUTTON_PEDAL))]
+            assert wait_for(lambda: probe.buttons and probe.buttons[-1] == expected, 20), probe.buttons
+
+
+def test_bad_parameter_refuses_to_start(tmp_path):
+    with managed(driver_cmd(7701, "effort_limit:=[1.0, 0.5, 5.0]"), tmp_path / "driver.log") as proc:
+        assert wait_for(lambda: not proc.alive(), 60)
+        output = proc.output()
+    assert proc.proc.returncode != 0
+    assert "effort_limit" in output and "exceeds the rated" in output
+
+
+class RecordingController:
+    """An in-process controller for attach_controller: constant effort, records samples."""
+
+    def __init__(self, effort):
+        self.effort = np.asarray(effort, dtype=float)
+        self.samples = []
+        self.fail_at: int | None = None
+
+    def on_sample(self, sample):
+        self.samples.append(sample)
+        if self.fail_at is not None and sample.seq == self.fail_at:
+            raise RuntimeError("controller bug")
+        return self.effort
+
+
+def test_in_process_controller(probe, tmp_path):
+    from arash_driver.driver_node import DriverNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    with board(lockstep=True) as brd:
+        node = DriverNode(context=context, namespace=NS, parameter_overrides=[
+            Parameter("board_port", value=brd.port), Parameter("lockstep", value=True)])
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        thread = threading.Thread(target=executor.spin, daemon=True)
+        controller = RecordingController([0.05, 0.1, -0.5])
+        try:
+            node.attach_controller(controller)
+            assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+            assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+            thread.start()
+            brd.start()
+            enable(probe, brd)
+            mark = len(brd.commands)
+            assert wait_for(lambda: len(brd.commands_after(mark)) > 100, 30)
+            controller.fail_at = brd.seq + 5
+            assert wait_for(lambda: brd.seq > controller.fail_at + 20, 20)
+
+            def ignored() -> bool:   # a servo_jf while attached is ignored (publish until matched)
+                probe.servo.publish(make_joint_state(0, effort=[0.3, 0.3, 0.3]))
+                return node.core.stats.commands_dropped["ignored_attached"] >= 1
+
+            assert wait_for(ignored, 20, poll=0.1)
+            commands = brd.commands_after(mark)
+            stats = node.core.stats
+        finally:
+            node.safe_stop()
+            executor.shutdown(timeout_sec=2.0)
+            node.destroy_node()
+            rclpy.try_shutdown(context=context)
+            thread.join(5.0)
+    expected = DRIVE.effort_to_dac([0.05, 0.1, -0.5])
+    by_state = {c.state_seq: c for _s, c in commands}
+    for sample in controller.samples:
+        if sample.seq in by_state and sample.seq != controller.fail_at and sample.operating_state == "ENABLED":
+            assert by_state[sample.seq].dac == expected
+    assert by_state[controller.fail_at].dac == (0, 0, 0)           # the exception: zero current
+    assert stats.commands_dropped["invalid"] == 1
+    seqs = [s.seq for s in controller.samples]
+    assert all(b == a + 1 for a, b in zip(seqs, seqs[1:]))          # every STATE, in order
+    assert all(np.array_equal(s.position, np.array(rest_counts(s.seq)) * JPC) for s in controller.samples)

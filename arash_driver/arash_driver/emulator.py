@@ -440,11 +440,15 @@ class Emulator:
     def run(self) -> None:
         """Run until a signal or the end of ``--duration``; then log the ``exit`` totals."""
         self._boot = self._last_progress = time.monotonic()
+        failure = ""
         try:
             if self.lockstep:
                 self._run_lockstep()
             else:
                 self._run_realtime()
+        except Exception as exc:  # logged in the exit event, then re-raised
+            failure = f"{type(exc).__name__}: {exc}"
+            raise
         finally:
             self._flush_outbox(math.inf)
             counters = self.board.counters
@@ -461,7 +465,7 @@ class Emulator:
                 lockstep_timeouts=self.lockstep_timeouts,
                 ticks=self.tick_index,
                 send_errors=self.send_errors,
-                reason="signal" if self._stop else "duration",
+                reason="signal" if self._stop else ("error: " + failure if failure else "duration"),
                 tick_compute_us=_percentiles(self._compute_s),
                 wake_late_us=_percentiles(self._late_s),
             )
@@ -636,44 +640,25 @@ def _percentiles(samples: Sequence[float]) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------------- command line
-def _probability(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a probability") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"probability {text!r} must be in [0, 1]")
-    return value
+def _ranged(kind: type, low: float, high: float, what: str) -> Callable[[str], Any]:
+    """An argparse type: ``kind(text)`` within ``[low, high]``, else a message naming ``what``."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        if not (math.isfinite(value) and low <= value <= high):
+            raise argparse.ArgumentTypeError(f"{text!r}: {what} must be in [{low}, {high}]")
+        return value
+
+    return parse
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
-    return value
-
-
-def _nonnegative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value) or value < 0.0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be finite and >= 0")
-    return value
-
-
-def _port(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"port {text!r} must be in 0..65535 (0: any free port)")
-    return value
+_probability = _ranged(float, 0.0, 1.0, "a probability")
+_positive_int = _ranged(int, 1, math.inf, "an integer >= 1")
+_nonnegative_float = _ranged(float, 0.0, math.inf, "a number >= 0")
+_port = _ranged(int, 0, 65535, "a UDP port (0: any free one)")
 
 
 def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
@@ -742,7 +727,7 @@ def plant_options(args: argparse.Namespace, settings: EmulatorSettings) -> Plant
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point (``python -m arash_driver.emulator``, ``ros_ws/emulator.sh``). Exit codes:
     0 after a signal or ``--duration``; 2 for bad options or configuration; 1 if the port
-    cannot be bound."""
+    cannot be bound or the physics failed (a non-finite state)."""
     try:
         console = ConsoleConfig.load()
         mechanism = MechanismConfig.load()
@@ -795,7 +780,11 @@ def main(args: Sequence[str] | None = None) -> int:
                          f"{options.encoder_scale} x counts_per_motor_rev")
             gc.collect()
             gc.freeze()   # start-up objects out of the collector's way: shorter pauses in the loop
-            emulator.run()
+            try:
+                emulator.run()
+            except PlantError as exc:
+                print(f"emulator: the physics failed, stopping: {exc}", file=sys.stderr)
+                return 1
     return 0
 
 

@@ -208,12 +208,17 @@ class ConsolePlant:
         self._pin_model = model.pinocchio_model
         self._pin_data = self._pin_model.createData()
         self._G = np.ascontiguousarray(model.tree_map)
-        self._GT = np.ascontiguousarray(self._G.T)
-        self._upper = np.triu(np.ones((self._G.shape[0],) * 2, dtype=bool))
-        # Each tree joint follows one console joint with a sign (G has one nonzero per row).
+        # Each tree joint follows one console joint with a sign (G has one nonzero per row) ...
         if not np.all(np.count_nonzero(self._G, axis=1) == 1):
             raise PlantError("the model's tree map must have one nonzero entry per tree joint")
         self._tree_rows = tuple((int(np.flatnonzero(row)[0]), float(row[np.flatnonzero(row)[0]])) for row in self._G)
+        # ... so M[a][b] = sum of s_i s_j M_tree[i][j] over tree joints i of a, j of b (upper triangle).
+        self._mass_terms = tuple(
+            (a, b, tuple((min(i, j), max(i, j), si * sj)
+                         for i, (ja, si) in enumerate(self._tree_rows) if ja == a
+                         for j, (jb, sj) in enumerate(self._tree_rows) if jb == b))
+            for a in range(3) for b in range(a, 3)
+        )
         pose = initial_pose_from_config(console) if initial_pose is None else initial_pose
         self._q = np.zeros(3)
         self._qd = np.zeros(3)
@@ -278,14 +283,23 @@ class ConsolePlant:
 
     def _mass_and_bias(self, q: Sequence[float], qd: Sequence[float]) -> tuple[list[list[float]], list[float]]:
         """``M(q)`` and ``C(q, qd) qd + g(q)`` (as lists) on the expanded tree, as ConsoleModel
-        computes them: ``G^T M_tree G``, ``G^T nle_tree``."""
-        model, data, G, GT, rows = self._pin_model, self._pin_data, self._G, self._GT, self._tree_rows
-        qt = np.array([sign * q[joint] for joint, sign in rows])   # G q, cheaper on 5 floats
+        computes them: ``G^T M_tree G`` and ``G^T nle_tree``, summed over G's nonzero entries in
+        plain floats (numpy's per-call overhead on 5x5 matrices is most of the cost otherwise)."""
+        model, data, rows = self._pin_model, self._pin_data, self._tree_rows
+        qt = np.array([sign * q[joint] for joint, sign in rows])
         vt = np.array([sign * qd[joint] for joint, sign in rows])
-        tree = pin.crba(model, data, qt)
-        tree = np.where(self._upper, tree, tree.T)  # crba fills (at least) the upper triangle
-        bias = GT @ pin.nonLinearEffects(model, data, qt, vt)
-        return (GT @ tree @ G).tolist(), bias.tolist()
+        tree = pin.crba(model, data, qt).tolist()   # read as tree[min(i, j)][max(i, j)]: the upper triangle
+        tree_bias = pin.nonLinearEffects(model, data, qt, vt).tolist()
+        mass = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+        for a, b, terms in self._mass_terms:
+            value = 0.0
+            for i, j, coefficient in terms:
+                value += coefficient * tree[i][j]
+            mass[a][b] = mass[b][a] = value
+        bias = [0.0, 0.0, 0.0]
+        for i, (joint, sign) in enumerate(rows):
+            bias[joint] += sign * tree_bias[i]
+        return mass, bias
 
     def _substep(self, qs: list[float], vs: list[float], tau: list[float], h: float):
         """One semi-implicit Euler sub-step (module docstring) on lists ``q``, ``qd``. Scalar

@@ -257,7 +257,7 @@ def test_mimic_model_has_three_dofs_and_two_mimic_joints(mimic):
     assert sum(j.shortname() == "JointModelMimic" for j in mimic_model.joints) == 2
 
 
-def test_mimic_model_agrees_on_crba_rnea_nle_gravity_and_jacobians(mimic, states):
+def test_mimic_model_agrees_on_crba_rnea_nle_gravity_jacobians_and_com(mimic, states):
     """Findings with Pinocchio 4.1: these routines handle mimic joints correctly."""
     model, mimic_model, data = mimic
     frames = ["instrument_tip", "coupler_a", "coupler_b", "counterweight_arm", "insertion_carriage"]
@@ -274,6 +274,11 @@ def test_mimic_model_agrees_on_crba_rnea_nle_gravity_and_jacobians(mimic, states
             jac = pin.computeFrameJacobian(mimic_model, data, q, mimic_model.getFrameId(frame), pin.LOCAL_WORLD_ALIGNED)
             expanded = pin.computeFrameJacobian(tree, tree_data, G @ q, tree.getFrameId(frame), pin.LOCAL_WORLD_ALIGNED) @ G
             worst["jacobian"] = max(worst["jacobian"], np.abs(jac - expanded).max())
+        com = pin.centerOfMass(mimic_model, data, q)
+        worst["com"] = max(worst.get("com", 0.0), np.abs(com - pin.centerOfMass(tree, tree_data, G @ q)).max())
+        jac_com = pin.jacobianCenterOfMass(mimic_model, data, q)
+        expanded_com = pin.jacobianCenterOfMass(tree, tree_data, G @ q) @ G
+        worst["jacobian_com"] = max(worst.get("jacobian_com", 0.0), np.abs(jac_com - expanded_com).max())
     print("\nmimic model vs expanded tree, worst over 50 states:", {k: f"{v:.1e}" for k, v in worst.items()})
     assert max(worst.values()) < 1e-12, worst
 
@@ -318,7 +323,7 @@ def test_mimic_model_coriolis_error_sits_in_the_phi_psi_block(mimic):
 @pytest.mark.parametrize(
     "routine",
     ["aba", "computeMinverse", "computeKineticEnergy", "computePotentialEnergy", "computeAllTerms",
-     "computeRNEADerivatives"],
+     "computeRNEADerivatives", "forwardDynamics"],
 )
 def test_mimic_model_refuses_other_routines(mimic, routine):
     """Finding with Pinocchio 4.1: these raise 'does not support Joint Mimic' (no silent garbage)."""
@@ -327,6 +332,8 @@ def test_mimic_model_refuses_other_routines(mimic, routine):
     args = {
         "aba": (q, qd, np.zeros(3)), "computeMinverse": (q,), "computeKineticEnergy": (q, qd),
         "computePotentialEnergy": (q,), "computeAllTerms": (q, qd), "computeRNEADerivatives": (q, qd, np.zeros(3)),
+        # constrained forward dynamics with an empty constraint set
+        "forwardDynamics": (q, qd, np.zeros(3), np.zeros((0, 3)), np.zeros(0)),
     }[routine]
     with pytest.raises(RuntimeError, match="does not support Joint Mimic"):
         getattr(pin, routine)(mimic_model, data, *args)

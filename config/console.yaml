@@ -33,6 +33,6 @@ emulator:
   watchdog_ticks: 20                             # board: trip on the 20th tick without a new COMMAND
   host: 127.0.0.1                                # UDP listen address of the emulated board
   lockstep_timeout: 2.0                          # s of wall time a lock-step tick waits for its answer
-  truth_log_flush_period: 0.1                    # s of wall time between flushes of the truth log
+  log_flush_period: 0.1                          # s of wall time between flushes of the truth and event logs
   progress_period: 5.0                           # s of wall time between progress lines on stderr
   event_echo_period: 1.0                         # s: at most one stderr line per event name per period

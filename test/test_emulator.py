@@ -180,6 +180,8 @@ def test_ready_nothing_before_the_first_command_then_one_state_per_tick(tmp_path
         assert host.receive(0.3) is None          # nobody has commanded: the board is silent
         hello = host.send()
         states = host.receive_n(600)
+        # The truth log is flushed while the emulator runs (every 0.1 s), not only at exit.
+        assert wait_for(lambda: run.truth_path.read_text().count("\n") > 600, 10)
         assert run.stop() == 0
     assert [s.seq for s in states] == list(range(1, 601))
     assert states[0].cmd_seq == hello and all(s.cmd_seq == hello for s in states)

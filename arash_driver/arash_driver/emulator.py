@@ -76,7 +76,7 @@ class EmulatorSettings:
     truth_params: str
     watchdog_ticks: int
     lockstep_timeout: float
-    truth_log_flush_period: float
+    log_flush_period: float
     progress_period: float
     event_echo_period: float
 
@@ -103,7 +103,7 @@ class EmulatorSettings:
             truth_params=str(raw.get("truth_params", "identified")),
             watchdog_ticks=integer("watchdog_ticks", 1),
             lockstep_timeout=number(raw, "lockstep_timeout", where, positive=True),
-            truth_log_flush_period=number(raw, "truth_log_flush_period", where, positive=True),
+            log_flush_period=number(raw, "log_flush_period", where, positive=True),
             progress_period=number(raw, "progress_period", where, positive=True),
             event_echo_period=number(raw, "event_echo_period", where, positive=True),
         )
@@ -267,23 +267,19 @@ class WireFaults:
 
 # ---------------------------------------------------------------------- logs
 class TruthLog:
-    """Ground-truth CSV, one row per STATE the board sent; flushed every ``flush_period`` s."""
+    """Ground-truth CSV, one row per STATE the board sent (the emulator flushes it periodically)."""
 
-    def __init__(self, path: str | os.PathLike[str], *, flush_period: float):
+    def __init__(self, path: str | os.PathLike[str]):
         self._file: TextIO = open(path, "w", newline="", encoding="utf-8")
         self._writer = csv.writer(self._file)
         self._writer.writerow(TRUTH_LOG_COLUMNS)
         self._file.flush()
-        self._flush_period = flush_period
-        self._last_flush = time.monotonic()
 
     def write(self, row: Sequence[Any]) -> None:
         self._writer.writerow(row)
 
-    def maybe_flush(self, now: float) -> None:
-        if now - self._last_flush >= self._flush_period:
-            self._file.flush()
-            self._last_flush = now
+    def flush(self) -> None:
+        self._file.flush()
 
     def close(self) -> None:
         if not self._file.closed:
@@ -393,6 +389,7 @@ class Emulator:
         self._boot = time.monotonic()          # board clock zero; set again when run() starts
         self._last_progress = self._boot
         self._last_tick_us = 0
+        self._last_flush = self._boot
         # Timing figures for the exit event (bounded: the last 100 s of ticks).
         self._compute_s: collections.deque[float] = collections.deque(maxlen=100_000)
         self._late_s: collections.deque[float] = collections.deque(maxlen=100_000)
@@ -543,8 +540,11 @@ class Emulator:
         self.tick_index += 1
         now = time.monotonic()
         self._compute_s.append(now - started)
-        if self.truth_log is not None:
-            self.truth_log.maybe_flush(now)
+        if now - self._last_flush >= self.settings.log_flush_period:
+            self._last_flush = now
+            if self.truth_log is not None:
+                self.truth_log.flush()
+            self.events.flush()
         if not self.quiet and now - self._last_progress >= self.settings.progress_period:
             self._last_progress = now
             self._progress()
@@ -752,7 +752,7 @@ def main(args: Sequence[str] | None = None) -> int:
     try:
         events = EventLog(options.event_log, quiet=options.quiet, echo_period=settings.event_echo_period)
         if options.truth_log:
-            truth_log = TruthLog(options.truth_log, flush_period=settings.truth_log_flush_period)
+            truth_log = TruthLog(options.truth_log)
     except OSError as exc:
         parser.error(f"cannot open a log file: {exc}")
     with events, (truth_log or contextlib.nullcontext()):

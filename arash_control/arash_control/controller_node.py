@@ -108,10 +108,11 @@ class ControllerNode(Node):
         gain_set = declare("gain_set", "", "gain set of config/control.yaml; empty = the law's default")
         feedforward = declare("friction_feedforward", settings.feedforward_enabled, "joint-loss feed-forward on/off")
         model_params = declare("model_params", "cad", "controller model: cad, identified or a parameter file", read_only=True)
-        subscribe = declare("subscribe_measured", True, "subscribe measured_js (false: in-process on_sample)", read_only=True)
-        if subscribe_measured is not None:
+        subscribe = declare("subscribe_measured", True if subscribe_measured is None else bool(subscribe_measured),
+                            "subscribe measured_js (false: in-process on_sample)", read_only=True)
+        if subscribe_measured is not None and bool(subscribe) != bool(subscribe_measured):
+            self.get_logger().warning(f"subscribe_measured:={subscribe} overridden by the constructor: {subscribe_measured}")
             subscribe = bool(subscribe_measured)
-            self.set_parameters([Parameter("subscribe_measured", value=subscribe)])
         self._throttle = ThrottledLog(LOG_THROTTLE_S)
         self._lock = threading.Lock()
         self.model = ConsoleModel.load(str(model_params))
@@ -170,7 +171,13 @@ class ControllerNode(Node):
     def _flush_log(self) -> None:
         logger = self.get_logger()
         for level, text in self._throttle.drain():
-            {"error": logger.error, "warn": logger.warning}.get(level, logger.info)(text)
+            # one call site per severity: rclpy refuses a severity change at one call site
+            if level == "error":
+                logger.error(text)
+            elif level == "warn":
+                logger.warning(text)
+            else:
+                logger.info(text)
 
     # ---------------------------------------------------------------- the control path
     def on_sample(self, sample) -> np.ndarray | None:
@@ -224,11 +231,11 @@ class ControllerNode(Node):
             self._flush_log()
 
     def _on_timer(self) -> None:
+        # Only a report: a gap is handled on the samples' own clock by the core (a lock-step
+        # emulator pauses the wall clock's meaning), and the driver zeroes an uncommanded console.
         gap = None if self._last_sample_wall is None else time.monotonic() - self._last_sample_wall
         if gap is not None and gap > self._settings.max_sample_gap and self.core.commanding:
-            with self._lock:
-                self.core.stop(f"no measurement for {gap:.2f} s")
-            self._report("warn", "stale_measured", f"no {TOPIC_MEASURED_JS} for {gap:.2f} s: not commanding")
+            self._report("warn", "stale_measured", f"no {TOPIC_MEASURED_JS} for {gap:.2f} s (wall clock)")
         self._flush_log()
 
     # ---------------------------------------------------------------- parameters

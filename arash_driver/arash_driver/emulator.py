@@ -385,6 +385,7 @@ class Emulator:
         self._sock: socket.socket | None = None
         self._wake_r: socket.socket | None = None
         self._wake_w: socket.socket | None = None
+        self._previous_handlers: dict[int, Any] = {}
         self._answered = False
         self._boot = time.monotonic()          # board clock zero; set again when run() starts
         self._last_progress = self._boot
@@ -413,12 +414,15 @@ class Emulator:
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         signal.set_wakeup_fd(self._wake_w.fileno(), warn_on_full_buffer=False)
-        signal.signal(signal.SIGINT, self._on_signal)
-        signal.signal(signal.SIGTERM, self._on_signal)
+        self._previous_handlers = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         return sock.getsockname()[1]
 
     def close(self) -> None:
-        signal.set_wakeup_fd(-1)
+        if self._wake_w is not None:
+            signal.set_wakeup_fd(-1)
+        for sig, handler in self._previous_handlers.items():
+            signal.signal(sig, handler)
+        self._previous_handlers = {}
         for item in (self._sock, self._wake_r, self._wake_w):
             if item is not None:
                 item.close()
@@ -462,6 +466,7 @@ class Emulator:
                 lockstep_timeouts=self.lockstep_timeouts,
                 ticks=self.tick_index,
                 send_errors=self.send_errors,
+                datagrams_sent=self.datagrams_sent,
                 reason="signal" if self._stop else ("error: " + failure if failure else "duration"),
                 tick_compute_us=_percentiles(self._compute_s),
                 wake_late_us=_percentiles(self._late_s),

@@ -266,38 +266,46 @@ class WireFaults:
 
 
 # ---------------------------------------------------------------------- logs
-class TruthLog:
-    """Ground-truth CSV, one row per STATE the board sent (the emulator flushes it periodically)."""
+class _LogFile:
+    """A text log file (or none) that is flushed and closed exactly once; a context manager."""
 
-    def __init__(self, path: str | os.PathLike[str]):
-        self._file: TextIO = open(path, "w", newline="", encoding="utf-8")
-        self._writer = csv.writer(self._file)
-        self._writer.writerow(TRUTH_LOG_COLUMNS)
-        self._file.flush()
-
-    def write(self, row: Sequence[Any]) -> None:
-        self._writer.writerow(row)
+    def __init__(self, path: str | os.PathLike[str] | None, **open_args: Any):
+        self._file: TextIO | None = open(path, "w", encoding="utf-8", **open_args) if path else None
 
     def flush(self) -> None:
-        self._file.flush()
+        if self._file is not None and not self._file.closed:
+            self._file.flush()
 
     def close(self) -> None:
-        if not self._file.closed:
+        if self._file is not None and not self._file.closed:
             self._file.flush()
             self._file.close()
 
-    def __enter__(self) -> "TruthLog":
+    def __enter__(self):
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
 
-class EventLog:
+class TruthLog(_LogFile):
+    """Ground-truth CSV, one row per STATE the board sent (the emulator flushes it periodically)."""
+
+    def __init__(self, path: str | os.PathLike[str]):
+        super().__init__(path, newline="")
+        self._writer = csv.writer(self._file)
+        self._writer.writerow(TRUTH_LOG_COLUMNS)
+        self.flush()
+
+    def write(self, row: Sequence[Any]) -> None:
+        self._writer.writerow(row)
+
+
+class EventLog(_LogFile):
     """Events as JSON lines (file, optional) and as throttled lines on stderr (unless quiet)."""
 
     def __init__(self, path: str | os.PathLike[str] | None, *, quiet: bool, echo_period: float):
-        self._file: TextIO | None = open(path, "w", encoding="utf-8") if path else None
+        super().__init__(path)
         self._quiet = quiet
         self._echo_period = echo_period
         self._last_echo: dict[str, float] = {}
@@ -321,21 +329,6 @@ class EventLog:
         more = self._suppressed.pop(name, 0)
         details = " ".join(f"{key}={value}" for key, value in fields.items())
         note(f"event {name} {details}" + (f" (+{more} more since the last)" if more else ""))
-
-    def flush(self) -> None:
-        if self._file is not None:
-            self._file.flush()
-
-    def close(self) -> None:
-        if self._file is not None and not self._file.closed:
-            self._file.flush()
-            self._file.close()
-
-    def __enter__(self) -> "EventLog":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def note(text: str) -> None:

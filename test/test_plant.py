@@ -204,12 +204,14 @@ def test_gravity_applied_as_effort_holds_within_one_count(truth):
 # ---------------------------------------------------------------------- energy
 def test_energy_decreases_monotonically_with_friction(truth):
     """Amplifiers off, no external force, all losses: the energy never rises from one tick to
-    the next (also not through the end stop: phi starts moving towards it)."""
+    the next, also while phi bounces off its end stop (the stop spring's energy counts)."""
     plant = make_plant(truth, pose=(0.6, 0.9, 0.012))
-    plant.reset(plant.q, (3.0, -1.0, 0.05))
-    energy = run(plant, 6000, record=True)[:, -1]
+    plant.reset(plant.q, (4.0, -1.0, 0.3))
+    trace = run(plant, 6000, record=True)
+    energy = trace[:, -1]
+    assert max(STOPS.penetration(q)[0] for q in trace[:, :3]) > 0.005   # 5 mrad into the phi stop
     assert np.max(np.diff(energy)) <= 1e-12
-    assert energy[-1] < energy[0] - 0.02
+    assert energy[-1] < energy[0] - 0.05
 
 
 def test_energy_is_conserved_without_losses(truth):

@@ -23,7 +23,7 @@ import pytest
 from support import ManagedProcess, managed, python_module_cmd, wait_for
 
 from arash_driver import protocol as P
-from arash_driver.emulator import TRUTH_LOG_COLUMNS
+from arash_driver.emulator import TRUTH_LOG_COLUMNS, EmulatorSettings, Interval, build_parser, build_scenario, plant_options
 from arash_driver.plant import ConsolePlant, PlantOptions
 from arash_dynamics.config import ConsoleConfig
 
@@ -429,7 +429,9 @@ def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory
     """Encoder fault, buttons, hand force, encoder scale; amplifiers off. The truth log equals an
     in-process ConsolePlant run with the same hand force, to the last bit."""
     force = (-3.0, 1.0, 0.5)
+    pose = (0.2, 0.5, 0.004)
     args = ("--lockstep", "--duration", "0.3", "--encoder-scale", "4", "--encoder-fault", "psi:0.05:0.15",
+            "--initial-pose", *map(str, pose),
             "--button-schedule", "handle:0.02:0.04,pedal:0.03:0.06",
             "--hand-force", *map(str, force), "--hand-force-window", "0.1:0.25")
     with emulator(tmp_path, "--quiet", *args) as run:
@@ -452,7 +454,7 @@ def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory
     assert_truth_matches_states(truth, states, scale=4)
     assert len({row_counts(r)[1] for r in truth[50:150]}) == 1
     assert len({int(np.floor(4 * row_q(r)[1] / PER_COUNT[1])) for r in truth[50:150]}) > 1   # psi moved
-    plant = ConsolePlant(PlantOptions(encoder_scale=4))
+    plant = ConsolePlant(PlantOptions(encoder_scale=4), initial_pose=pose)
     for tick, row in enumerate(truth):
         assert row_q(row).tolist() == plant.q.tolist(), tick
         external = plant.tip_force_torque(force) if 100 <= tick < 250 else None
@@ -483,3 +485,28 @@ def test_emulator_sh_passes_arguments_through(tmp_path):
         assert wait_for(lambda: READY.search(process.output()) is not None, 60), process.output()
         assert READY.search(process.output()).group(2) == "lockstep"
         assert process.stop() == 0
+
+
+def test_command_line_maps_to_plant_options_and_scenario_ticks():
+    """No process: the flags' meaning (--no-friction, --no-losses, ...) and time -> tick."""
+    settings = EmulatorSettings.from_config(ConsoleConfig.load())
+    parser = build_parser(settings)
+
+    def options(*args: str) -> PlantOptions:
+        return plant_options(parser.parse_args(list(args)), settings)
+
+    assert options() == PlantOptions(substeps=settings.substeps, truth_params=settings.truth_params)
+    friction = options("--no-friction")
+    assert (friction.viscous, friction.coulomb, friction.elasticity) == (False, False, True)
+    losses = options("--no-losses")
+    assert (losses.viscous, losses.coulomb, losses.elasticity) == (False, False, False)
+    single = options("--no-elasticity", "--no-end-stops", "--no-dac-quantisation", "--encoder-scale", "8")
+    assert (single.viscous, single.elasticity, single.end_stops, single.dac_quantisation, single.encoder_scale) == (
+        True, False, False, False, 8)
+    scenario = build_scenario(parser.parse_args(
+        ["--estop", "1.0:2.5", "--estop", "3", "--encoder-fault", "d:0.0005:0.002", "--hand-force", "1", "2", "3"]),
+        settings.period)
+    assert scenario.estops == (Interval(1000, 2500), Interval(3000, None))
+    assert scenario.encoder_faults == ((2, Interval(1, 2)),)
+    assert scenario.estop_pressed(2499) and not scenario.estop_pressed(2500) and scenario.estop_pressed(10**9)
+    assert scenario.force_at(0).tolist() == [1.0, 2.0, 3.0]

@@ -13,7 +13,9 @@ Checks are by counts and logs, never by wall-clock timing.
 from __future__ import annotations
 
 import contextlib
-import math
+import csv
+import json
+import re
 import select
 import socket
 import threading
@@ -30,6 +32,7 @@ from lifecycle_msgs.srv import ChangeState
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, Joy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -47,6 +50,7 @@ from arash_dynamics.ros_common import (
 from support import echo_qos, managed, python_module_cmd, wait_for
 
 pytestmark = pytest.mark.ros
+DEEP_QOS = QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 NS = "/arash"
 DRIVE = DriveTrain.load()
@@ -242,12 +246,13 @@ class Probe:
         self.lifecycle = self.node.create_client(ChangeState, f"{NS}/driver/change_state")
 
     def subscribe_measured(self, timeout: float = 30.0) -> None:
-        """Subscribe measured_js twice once the driver publishes it: with STREAM_QOS (deep
-        queue: every message is kept for the checks) and with the QoS `ros2 topic echo` would
-        choose (its depth 5 may drop messages under load: only that it receives is checked)."""
+        """Subscribe measured_js twice once the driver publishes it: reliable with a very deep
+        reader queue (this Python process may fall behind the 1 kHz stream; nothing may be
+        dropped for the checks) and with the QoS `ros2 topic echo` would choose (its depth 5 may
+        drop messages under load: only that it receives them is checked)."""
         topic = f"{NS}/measured_js"
         assert wait_for(lambda: self.node.count_publishers(topic) > 0, timeout), "no measured_js publisher"
-        self._measured_sub = self.node.create_subscription(JointState, topic, self._on_measured, STREAM_QOS)
+        self._measured_sub = self.node.create_subscription(JointState, topic, self._on_measured, DEEP_QOS)
         self._echo_sub = self.node.create_subscription(JointState, topic, self._on_echo, echo_qos(self.node, topic))
 
     def _on_echo(self, msg: JointState) -> None:
@@ -670,3 +675,346 @@ def test_in_process_controller(probe, tmp_path):
     seqs = [s.seq for s in controller.samples]
     assert all(b == a + 1 for a, b in zip(seqs, seqs[1:]))          # every STATE, in order
     assert all(np.array_equal(s.position, np.array(rest_counts(s.seq)) * JPC) for s in controller.samples)
+
+
+# ------------------------------------------------------------------ part 2: driver + emulator
+READY_LINE = re.compile(r"^EMULATOR READY port=(\d+) mode=(realtime|lockstep)$", re.M)
+#: Without friction the emulated console swings for ever with the amplifiers off (psi and d
+#: oscillate on gravity and the cables' elasticity), so positions differ from tick to tick.
+MOTION = ("--no-friction",)
+
+
+class EmulatorRun:
+    """A running emulator process with its truth and event logs."""
+
+    def __init__(self, process, port: int, truth: Path, events: Path):
+        self.process, self.port, self.truth_path, self.events_path = process, port, truth, events
+
+    def events(self) -> list[dict]:
+        if not self.events_path.exists():
+            return []
+        lines = self.events_path.read_text().splitlines()
+        out = []
+        for line in lines:
+            with contextlib.suppress(json.JSONDecodeError):   # a line being written
+                out.append(json.loads(line))
+        return out
+
+    def event(self, name: str, after_seq: int = -1) -> dict | None:
+        return next((e for e in self.events() if e["event"] == name and e["seq"] > after_seq), None)
+
+    def truth(self) -> dict[int, dict]:
+        with open(self.truth_path, newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        return {int(r["seq"]): {k: float(v) if "." in v or "e" in v else int(v) for k, v in r.items()} for r in rows if r["seq"]}
+
+
+@contextlib.contextmanager
+def emulator(tmp_path: Path, *args: str, name: str = "emulator") -> Iterator[EmulatorRun]:
+    truth, events = tmp_path / f"{name}_truth.csv", tmp_path / f"{name}_events.jsonl"
+    cmd = python_module_cmd("arash_driver.emulator", "--port", "0", "--truth-log", str(truth),
+                            "--event-log", str(events), *args)
+    with managed(cmd, tmp_path / f"{name}.log") as process:
+        assert wait_for(lambda: READY_LINE.search(process.output()) is not None or not process.alive(), 60), process.output()
+        match = READY_LINE.search(process.output())
+        assert match is not None, process.output()
+        yield EmulatorRun(process, int(match.group(1)), truth, events)
+
+
+def truth_counts(row: dict) -> tuple[int, int, int]:
+    return (row["counts_phi"], row["counts_psi"], row["counts_d"])
+
+
+def truth_q(row: dict) -> np.ndarray:
+    return np.array([row["q_phi"], row["q_psi"], row["q_d"]])
+
+
+def message_counts(msg: JointState) -> tuple[int, ...]:
+    return tuple(int(round(p / j)) for p, j in zip(msg.position, JPC))
+
+
+def align(messages: list[JointState], expected: list[int], truth: dict[int, dict]) -> list[int]:
+    """The seqs of ``messages``: the offset into ``expected`` (the seqs the driver should have
+    measured, in order) at which every message's counts equal the truth's; it must be unique
+    once the console moves."""
+    counts = [message_counts(m) for m in messages]
+    matches = [
+        offset for offset in range(len(expected) - len(counts) + 1)
+        if all(counts[i] == truth_counts(truth[expected[offset + i]]) for i in range(len(counts)))
+    ]
+    assert matches, "measured_js does not match the truth log at any alignment"
+    assert len(matches) == 1, f"{len(matches)} alignments: the console did not move"
+    return expected[matches[0]: matches[0] + len(counts)]
+
+
+def check_measurements(messages: list[JointState], seqs: list[int], truth: dict[int, dict]) -> None:
+    stamps = [stamp_to_ns(m.header.stamp) for m in messages]
+    assert all(b > a for a, b in zip(stamps, stamps[1:])), "stamps not strictly increasing"
+    for msg, seq in zip(messages, seqs):
+        q = truth_q(truth[seq])
+        position = np.array(msg.position)
+        # floor quantisation: the measurement is at most one count below the truth
+        assert np.all(q - position >= -1e-12) and np.all(q - position < JPC + 1e-12), (seq, q, position)
+
+
+def test_emulator_lockstep_measured_js_equals_truth(probe, tmp_path):
+    with emulator(tmp_path, "--lockstep", *MOTION) as emu, \
+            managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver.log") as drv:
+        probe.subscribe_measured()
+        assert wait_for(lambda: len(probe.measured_snapshot()) > 2500, 180), drv.output()
+        emu.process.stop()
+        messages = probe.measured_snapshot()
+        drv.stop()
+    truth = emu.truth()
+    stamps = [stamp_to_ns(m.header.stamp) for m in messages]
+    # lock-step: stamps are the board's clock plus a fixed offset, so they name the seq exactly
+    ticks = [(s - stamps[0]) // 1000 for s in stamps]
+    assert all((s - stamps[0]) % 1_000_000 == 0 for s in stamps)
+    first = align(messages[:200], sorted(truth), truth)[0]
+    seqs = [first + (t - ticks[0]) // 1000 for t in ticks]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "not one measured_js per STATE"
+    assert all(truth[s]["tick_us"] - truth[seqs[0]]["tick_us"] == (s - seqs[0]) * 1000 for s in seqs)
+    for msg, seq in zip(messages, seqs):
+        assert message_counts(msg) == truth_counts(truth[seq])
+    check_measurements(messages, seqs, truth)
+    moving = [i for i, s in enumerate(seqs) if abs(truth[s]["qd_psi"]) > 0.2]
+    assert len(moving) > 100
+    velocity = np.array([messages[i].velocity[1] for i in moving])
+    true_velocity = np.array([truth[seqs[i]]["qd_psi"] for i in moving])
+    assert np.sqrt(np.mean((velocity - true_velocity) ** 2)) < 0.2 * np.sqrt(np.mean(true_velocity ** 2))
+
+
+def wire_expectation(truth: dict[int, dict], events: list[dict]):
+    """What the driver must see of the emulator's wire faults: replay the emulator's rule (a
+    held STATE goes right after the next one sent) and a plain newest-seq rule, independently
+    of driver_core."""
+    faults: dict[int, set[str]] = {}
+    for event in events:
+        if event["event"].startswith("state_") and "state_seq" in event:
+            faults.setdefault(event["state_seq"], set()).add(event["event"][len("state_"):])
+    wire, held = [], None
+    for seq in sorted(truth):
+        kinds = faults.get(seq, set())
+        if "lost" in kinds:
+            continue
+        datagram = (seq, "corrupted" not in kinds)
+        out = [datagram, datagram] if "duplicated" in kinds else [datagram]
+        if held is not None:
+            out.append(held)
+            held = None
+        elif "reordered" in kinds:
+            held = out.pop(0)
+        wire += out
+    measured, seen, newest = [], set(), 0
+    counts = {"duplicated": 0, "reordered": 0, "invalid": 0}
+    for seq, valid in wire:
+        if not valid:
+            counts["invalid"] += 1
+        elif seq in seen:
+            counts["duplicated"] += 1
+        elif seq < newest:
+            counts["reordered"] += 1
+            seen.add(seq)
+        else:
+            measured.append(seq)
+            seen.add(seq)
+            newest = seq
+    counts["lost"] = sum(1 for s in range(min(truth), newest + 1) if s not in seen)
+    return measured, counts, faults
+
+
+@pytest.mark.parametrize("faults", [
+    ("--loss", "0.03", "--duplicate", "0.03", "--reorder", "0.03", "--corrupt", "0.03", "--seed", "11"),
+    ("--delay-ms", "4"),
+], ids=["loss-dup-reorder-corrupt", "delay"])
+def test_emulator_wire_faults_counted_and_never_measured(probe, tmp_path, faults):
+    """Real-time: every injected fault is counted by the driver and no bad sample reaches
+    measured_js (stamps strictly increasing, positions equal to the truth at the right seq). A
+    foreign sender is ignored and counted."""
+    foreign = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    with emulator(tmp_path, *faults, *MOTION) as emu, \
+            managed(driver_cmd(emu.port), tmp_path / "driver.log") as drv:
+        probe.subscribe_measured()
+        assert wait_for(lambda: emu.event("first_command") is not None, 30)
+        host, port = emu.event("first_command")["source"].rsplit(":", 1)
+        for k in range(20):
+            foreign.sendto(encode_state(State(k + 1, 1000 * (k + 1), (777_777, 0, 0))), (host, int(port)))
+        assert wait_for(lambda: len(probe.measured_snapshot()) > 3000, 180), drv.output()
+        emu.process.stop()                       # the driver then sees no more STATEs
+        assert wait_for(lambda: probe.state() == "FAULT", 20)     # link lost
+        time.sleep(1.5)                          # one more /diagnostics after the last STATE
+        assert wait_for(lambda: probe.diag("link_up") == "False", 10)
+        diag = dict(probe.diagnostics)
+        messages = probe.measured_snapshot()
+        output = drv.output()
+        drv.stop()
+    foreign.close()
+    truth, events = emu.truth(), emu.events()
+    measured, expected, injected = wire_expectation(truth, events)
+    assert all(message_counts(m)[0] != 777_777 for m in messages)
+    assert int(diag["foreign"]) == 20
+    seqs = align(messages, measured, truth)
+    check_measurements(messages, seqs, truth)
+    if "--loss" in faults:
+        assert {k for kinds in injected.values() for k in kinds} == {"lost", "duplicated", "reordered", "corrupted"}
+        for key in ("duplicated", "reordered", "lost"):
+            assert int(diag[key]) == expected[key], (key, diag[key], expected[key])
+        assert int(diag["invalid"]) == expected["invalid"] == int(diag.get("invalid_crc", 0))
+        assert expected["lost"] > 20 and expected["invalid"] > 20
+        assert "STATE(s) lost before seq" in output and "dropped an invalid STATE" in output
+    else:
+        assert not injected
+        assert sum(int(diag[k]) for k in ("lost", "duplicated", "reordered", "invalid")) == 0
+        assert seqs == measured[-len(seqs):] and len(measured) == len(truth)
+    assert int(diag["states"]) == len(measured)
+
+
+def enable_emulated(probe: Probe, emu: EmulatorRun, after_seq: int = -1, timeout: float = 30.0) -> dict:
+    assert wait_for(lambda: probe.call("enable").success, timeout, poll=0.3), "enable refused"
+    assert wait_for(lambda: emu.event("enabled", after_seq) is not None, timeout), "the board did not enable"
+    return emu.event("enabled", after_seq)
+
+
+def assert_trip_on_20th_tick(emu: EmulatorRun, after_seq: int) -> dict:
+    assert wait_for(lambda: emu.event("watchdog_trip", after_seq) is not None, 30), "no watchdog trip"
+    trip = emu.event("watchdog_trip", after_seq)
+    assert trip["ticks_since_command"] == WATCHDOG_TICKS
+    truth = {}
+    assert wait_for(lambda: trip["seq"] in (truth := emu.truth()), 10)
+    applied = min(s for s, row in truth.items() if row["cmd_seq"] == trip["last_cmd_seq"])
+    assert trip["seq"] - applied == WATCHDOG_TICKS         # the 20th tick after the last COMMAND
+    assert truth[trip["seq"]]["status"] & protocol.STATUS_WATCHDOG
+    return trip
+
+
+def test_emulator_watchdog_on_sigkill_and_sigstop_and_restart(probe, tmp_path):
+    with emulator(tmp_path) as emu:
+        with managed(driver_cmd(emu.port), tmp_path / "driver_a.log") as drv:
+            enabled = enable_emulated(probe, emu)
+            time.sleep(0.5)
+            drv.signal(9)                                    # SIGKILL: no goodbye COMMAND
+            trip = assert_trip_on_20th_tick(emu, enabled["seq"])
+        first_source = emu.event("first_command")["source"]
+        with managed(driver_cmd(emu.port), tmp_path / "driver_b.log") as drv:
+            assert wait_for(lambda: emu.event("new_source", trip["seq"]) is not None, 60)
+            assert emu.event("new_source", trip["seq"])["source"] != first_source
+            assert wait_state(probe, "FAULT", 30), drv.output()        # the board shows the trip
+            response = probe.call("reset_fault")
+            assert response.success, response.message
+            assert wait_state(probe, "DISABLED")
+            enabled = enable_emulated(probe, emu, trip["seq"])
+            reset = emu.event("reset_fault", trip["seq"])
+            assert reset is not None and "watchdog" in reset["cleared"]
+            time.sleep(0.5)
+            drv.signal(19)                                   # SIGSTOP: the driver stalls
+            trip = assert_trip_on_20th_tick(emu, enabled["seq"])
+            drv.signal(18)                                   # SIGCONT
+            assert wait_state(probe, "FAULT", 30)
+            assert wait_for(lambda: probe.call("reset_fault").success, 20, poll=0.3)
+            enable_emulated(probe, emu, trip["seq"])
+            assert probe.call("disable").success
+            assert wait_for(lambda: emu.event("disabled", trip["seq"] + 1) is not None, 20)
+            output = drv.output()
+    assert "FAULT: board watchdog tripped" in output
+
+
+def test_emulator_estop_and_encoder_fault(probe, tmp_path):
+    with emulator(tmp_path, "--estop", "6:9", "--encoder-fault", "psi:14:15") as emu, \
+            managed(driver_cmd(emu.port), tmp_path / "driver.log") as drv:
+        assert wait_for(lambda: emu.event("estop_pressed") is not None, 60)
+        assert wait_state(probe, "FAULT", 30), drv.output()
+        if emu.event("estop_released") is None:
+            response = probe.call("reset_fault")
+            assert not response.success and "pressed" in response.message
+        assert wait_for(lambda: emu.event("estop_released") is not None, 60)
+        released = emu.event("estop_released")
+        assert wait_for(lambda: probe.call("reset_fault").success, 20, poll=0.3)
+        enabled = enable_emulated(probe, emu, released["seq"])
+        reset = emu.event("reset_fault", released["seq"])
+        assert reset is not None and "estop" in reset["cleared"] and reset["seq"] <= enabled["seq"]
+        assert wait_for(lambda: emu.event("encoder_fault_start") is not None, 60)
+        assert wait_state(probe, "FAULT", 30)
+        # the driver turned the amplifiers off (the board does not on an encoder fault)
+        assert wait_for(lambda: emu.event("disabled", emu.event("encoder_fault_start")["seq"]) is not None, 20)
+        assert wait_for(lambda: emu.event("encoder_fault_end") is not None, 60)
+        assert wait_for(lambda: probe.call("reset_fault").success, 20, poll=0.3)
+        output = drv.output()
+    assert "FAULT: e-stop pressed" in output and "FAULT: encoder fault" in output
+
+
+def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
+    """Lock-step: the truth log's effort shows the requested effort (DAC-quantised), the clamp,
+    the joint-limit guard on d, zero current for a bad servo_jf and after the controller stops."""
+    phase = {"effort": None, "bad": False}
+    phases: list[tuple[str, int]] = []      # (phase name, first measured seq of it) by stamp
+
+    def respond(msg: JointState) -> JointState | None:
+        if phase["effort"] is None:
+            return None
+        reply = make_joint_state(stamp_to_ns(msg.header.stamp), effort=phase["effort"])
+        if phase["bad"]:
+            reply.name = ["phi", "psi", "x"]
+        return reply
+
+    def run_phase(name: str, effort, ticks: int, bad: bool = False) -> tuple[int, int]:
+        start = len(probe.measured_snapshot())
+        phase["effort"], phase["bad"] = effort, bad
+        assert wait_for(lambda: len(probe.measured_snapshot()) > start + ticks, 120), name
+        stamps = [stamp_to_ns(m.header.stamp) for m in probe.measured_snapshot()]
+        return stamps[start], stamps[-1]
+
+    with emulator(tmp_path, "--lockstep") as emu, \
+            managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver.log") as drv:
+        probe.subscribe_measured()
+        enable_emulated(probe, emu)
+        probe.responder = respond
+        windows = {
+            "hold": run_phase("hold", [0.05, 0.02, 0.5], 300),
+            "clamp": run_phase("clamp", [0.9, 0.02, -8.0], 200),
+            "guard": run_phase("guard", [0.0, 0.0, 2.0], 600),
+            "bad": run_phase("bad", [0.05, 0.0, 0.0], 200, bad=True),
+            "silent": run_phase("silent", None, 200),
+        }
+        emu.process.stop()
+        messages = probe.measured_snapshot()
+        output = drv.output()
+        drv.stop()
+    truth = emu.truth()
+    stamps = np.array([stamp_to_ns(m.header.stamp) for m in messages])
+    # lock-step stamps: seq = seq0 + (stamp - stamp0) / 1 ms; seq0 from the counts at the start
+    offsets = [s for s in sorted(truth) if truth_counts(truth[s]) == message_counts(messages[0])]
+    seq0 = next(s for s in offsets if all(
+        truth_counts(truth[s + (stamps[i] - stamps[0]) // 1_000_000]) == message_counts(messages[i])
+        for i in range(0, len(messages), 50) if s + (stamps[i] - stamps[0]) // 1_000_000 in truth))
+
+    def rows(name: str, skip: int = 20) -> list[dict]:
+        lo, hi = windows[name]
+        a, b = seq0 + (lo - stamps[0]) // 1_000_000, seq0 + (hi - stamps[0]) // 1_000_000
+        return [truth[s] for s in range(a + skip, b) if s in truth]
+
+    def effort(row: dict) -> np.ndarray:
+        return np.array([row["effort_phi"], row["effort_psi"], row["effort_d"]])
+
+    hold = rows("hold")
+    assert all(row["status"] & protocol.STATUS_ENABLED for row in hold)
+    np.testing.assert_allclose(effort(hold[-1]), DRIVE.dac_to_effort(DRIVE.effort_to_dac([0.05, 0.02, 0.5])))
+    clamp = [effort(r) for r in rows("clamp")]
+    assert all(abs(e[0]) <= 0.5 + 1e-12 and abs(e[2]) <= 5.0 + 1e-12 for e in clamp)
+    assert clamp[-1][0] == pytest.approx(0.5, abs=DRIVE.effort_per_code[0])
+    assert clamp[-1][2] == pytest.approx(-5.0, abs=DRIVE.effort_per_code[2])
+    guard = rows("guard")
+    upper, margin = 0.016, 0.001
+    engaged = 0
+    for previous, row in zip(guard, guard[1:]):
+        # the COMMAND answering STATE k is in force from tick k+1
+        if previous["counts_d"] * JPC[2] >= upper - margin:
+            assert row["effort_d"] <= 0.0
+            engaged += 1
+    assert engaged > 10, "the joint-limit guard never engaged"
+    assert max(r["q_d"] for r in guard) < upper + 0.003     # never driven into the end stop
+    assert all(np.all(effort(r) == 0) for r in rows("bad"))
+    assert all(np.all(effort(r) == 0) for r in rows("silent", skip=WATCHDOG_TICKS // 2 + 2))
+    assert all(r["status"] & protocol.STATUS_ENABLED for r in rows("silent"))   # the watchdog stays fed
+    assert "rejected servo_jf: names must be" in output
+    assert "joint-limit guard" in output and "clamped to the limits" in output
+    assert "command timeout" in output or "lock-step: no controller answer" in output

@@ -890,7 +890,12 @@ class DriverCore:
             self._link_lost = False
             self._log("info", "link", f"link restored: STATE seq {state.seq}", mono_ns)
         self._last_state_mono = mono_ns
+        anchored = self.clock.offset_ns is None
         stamp_ns = self.clock.map(state.tick_us, receive_ns)
+        if anchored:
+            self._log("info", "clock", f"clock: STATE seq {state.seq} tick_us {state.tick_us} -> stamp {stamp_ns} ns "
+                      f"(offset {self.clock.offset_ns} ns, {'fixed (lock-step)' if self.clock.fixed else 'min over a window'})",
+                      mono_ns)
         dt = settings.period
         if self._last_tick is not None and state.tick_us > self._last_tick:
             dt = (state.tick_us - self._last_tick) * 1e-6

@@ -1,7 +1,7 @@
 """Replays a session bag like ``ros2 bag play``, without the C++ rosbag2.
 
 ``ros_ws/play.sh BAG [--rate R] [--topics T ...] [--remap FROM:=TO ...] [--loop]
-[--order header|receive] [--delay S]``
+[--order header|receive] [--delay S] [--wait-subscribers N]``
 
 - Order and pace: messages in header-stamp order (``--order header``, the default: messages
   without a header, or with a zero stamp, go by receive time) or in receive-time order, published
@@ -12,7 +12,8 @@
   does not say (publishers seen in the graph report depth 0).
 - Messages that do not decode as their type (or whose type is not installed) are skipped and
   counted; the counts are printed at the end.
-- ``--delay`` s (0.5) before the first message, so subscribers can be discovered.
+- ``--delay`` s (0.5) before the first message, so subscribers can be discovered;
+  ``--wait-subscribers N`` first waits until every played topic has N subscribers.
 """
 
 from __future__ import annotations
@@ -69,6 +70,11 @@ def playback_qos(profiles: Sequence[bagio.Qos]) -> QoSProfile:
     )
 
 
+def scheduled_time(start_wall: float, start_order_ns: int, order_ns: int, rate: float) -> float:
+    """Monotonic time [s] at which a message is due: the recorded offset divided by ``rate``."""
+    return start_wall + (order_ns - start_order_ns) / 1e9 / rate
+
+
 @dataclass
 class PlaybackStats:
     """What a playback did."""
@@ -94,7 +100,8 @@ class BagPlayer(Node):
     """Publishes a bag's messages; see the module docstring. Call :meth:`play` to run.
 
     Parameters: ``bag`` (folder), ``rate`` (> 0), ``topics`` (list; empty = all), ``remap``
-    (list of ``FROM:=TO``), ``loop``, ``order`` (header|receive), ``delay`` [s].
+    (list of ``FROM:=TO``), ``loop``, ``order`` (header|receive), ``delay`` [s],
+    ``wait_subscribers``, ``wait_timeout`` [s].
 
     Raises:
         PlayerError, BagError: bad parameters, or the bag cannot be opened (at construction).
@@ -109,6 +116,8 @@ class BagPlayer(Node):
         self._loop = bool(self.declare_parameter("loop", False).value)
         self._order = self.declare_parameter("order", "header").value
         self._delay = float(self.declare_parameter("delay", 0.5).value)
+        self._wait_subscribers = int(self.declare_parameter("wait_subscribers", 0).value)
+        self._wait_timeout = float(self.declare_parameter("wait_timeout", 30.0).value)
         if not self._bag:
             raise PlayerError("no bag given")
         if not self._rate > 0:
@@ -123,7 +132,7 @@ class BagPlayer(Node):
         self.stats = PlaybackStats()
         self._stop = threading.Event()
         self.context.on_shutdown(self._stop.set)
-        self._publishers = {}
+        self._players = {}
         self._classes: dict[str, type | None] = {}
         for topic in self._topics or sorted(self.info.topics):
             summary = self.info.topics[topic]
@@ -135,9 +144,9 @@ class BagPlayer(Node):
             self._classes[topic] = cls
             if cls is not None:
                 out = self._remap.get(topic, topic)
-                self._publishers[topic] = self.create_publisher(cls, out, playback_qos(summary.qos_profiles))
+                self._players[topic] = self.create_publisher(cls, out, playback_qos(summary.qos_profiles))
         self.get_logger().info(
-            f"playing {self._bag}: {len(self._publishers)} topics, {self.info.message_count} messages, "
+            f"playing {self._bag}: {len(self._players)} topics, {self.info.message_count} messages, "
             f"{self.info.duration_ns / 1e9:.1f} s, rate {self._rate:g}, order {self._order}"
         )
 
@@ -145,7 +154,18 @@ class BagPlayer(Node):
         self._stop.set()
 
     def play(self) -> PlaybackStats:
-        """Publish the bag (again and again with ``loop``) until done or stopped."""
+        """Publish the bag (again and again with ``loop``) until done or stopped.
+
+        Raises:
+            PlayerError: ``wait_subscribers`` were not matched within ``wait_timeout``.
+        """
+        if self._wait_subscribers > 0:
+            deadline = time.monotonic() + self._wait_timeout
+            while min((p.get_subscription_count() for p in self._players.values()), default=0) < self._wait_subscribers:
+                if time.monotonic() > deadline:
+                    raise PlayerError(f"fewer than {self._wait_subscribers} subscriber(s) after {self._wait_timeout:g} s")
+                if self._stop.wait(0.01):  # graph matching has no event to wait on in rclpy
+                    return self.stats
         if self._stop.wait(self._delay):
             return self.stats
         topics = list(self._classes)
@@ -162,7 +182,7 @@ class BagPlayer(Node):
         for message in bagio.ordered_messages(self._bag, order=self._order, topics=topics):
             if start_wall is None:
                 start_wall, start_bag = time.monotonic(), message.order_time
-            target = start_wall + (message.order_time - start_bag) / 1e9 / self._rate
+            target = scheduled_time(start_wall, start_bag, message.order_time, self._rate)
             delay = target - time.monotonic()
             if delay > 0 and self._stop.wait(delay):
                 return
@@ -178,7 +198,7 @@ class BagPlayer(Node):
             except Exception:  # noqa: BLE001 - rclpy raises assorted errors on bad CDR
                 self.stats.skip(f"{message.topic}: not a valid {message.msgtype}")
                 continue
-            self._publishers[message.topic].publish(message.data)
+            self._players[message.topic].publish(message.data)
             self.stats.published[message.topic] = self.stats.published.get(message.topic, 0) + 1
 
 
@@ -192,28 +212,36 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--loop", action="store_true", help="start again at the end")
     parser.add_argument("--order", choices=("header", "receive"), default="header", help="message order (default header)")
     parser.add_argument("--delay", type=float, default=0.5, help="s to wait before the first message (default 0.5)")
+    parser.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
+                        help="first wait until every topic has N subscribers (default 0: do not wait)")
+    parser.add_argument("--wait-timeout", type=float, default=30.0, help="s to wait for them (default 30)")
     return parser.parse_args(list(argv))
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros_ws/play.sh``; 0 when done, 2 on bad arguments or an unreadable bag."""
-    argv = sys.argv if args is None else args
-    cli = parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
+    argv = list(sys.argv if args is None else args)
+    # Split by hand: rcl would take the FROM:=TO of --remap for its own (deprecated) remap rules.
+    cut = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
+    cli = parse_args(argv[1:cut])
+    rclpy.init(args=argv[:1] + argv[cut:])
     node = None
     code = 0
     try:
-        node = BagPlayer(
-            parameter_overrides=[
-                Parameter("bag", value=cli.bag),
-                Parameter("rate", value=float(cli.rate)),
-                Parameter("topics", Parameter.Type.STRING_ARRAY, list(cli.topics)),
-                Parameter("remap", Parameter.Type.STRING_ARRAY, list(cli.remap)),
-                Parameter("loop", value=bool(cli.loop)),
-                Parameter("order", value=cli.order),
-                Parameter("delay", value=float(cli.delay)),
-            ]
-        )
+        overrides = [
+            Parameter("bag", value=cli.bag),
+            Parameter("rate", value=float(cli.rate)),
+            Parameter("loop", value=bool(cli.loop)),
+            Parameter("order", value=cli.order),
+            Parameter("delay", value=float(cli.delay)),
+            Parameter("wait_subscribers", value=int(cli.wait_subscribers)),
+            Parameter("wait_timeout", value=float(cli.wait_timeout)),
+        ]
+        # An empty list would become a BYTE_ARRAY parameter: leave the declared default then.
+        for name, values in (("topics", cli.topics), ("remap", cli.remap)):
+            if values:
+                overrides.append(Parameter(name, Parameter.Type.STRING_ARRAY, list(values)))
+        node = BagPlayer(parameter_overrides=overrides)
         node.play()
     except bagio.BagError as exc:
         print(f"play: error: {exc}", file=sys.stderr)

@@ -26,6 +26,7 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 
 from arash_dynamics.config import JOINT_NAMES, ConfigError, config_dir, load_yaml, number, vector
+from arash_dynamics.model import ModelInputError, joint_vector
 
 #: Names :func:`load_trajectory` knows (the entries of ``config/trajectories.yaml``).
 TRAJECTORY_NAMES: tuple[str, ...] = ("tracking", "validation", "cross_validation", "excitation")
@@ -45,14 +46,9 @@ class TrajectorySample(NamedTuple):
 
 def _vec(value: Any, name: str, length: int = 3) -> np.ndarray:
     try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TrajectoryError(f"{name} must be numeric: {exc}") from exc
-    if array.shape != (length,):
-        raise TrajectoryError(f"{name} must have shape ({length},), got {array.shape}")
-    if not np.isfinite(array).all():
-        raise TrajectoryError(f"{name} has a non-finite entry: {array.tolist()}")
-    return array
+        return joint_vector(value, name, length).copy()
+    except ModelInputError as exc:
+        raise TrajectoryError(str(exc)) from exc
 
 
 def _time(t: float) -> float:

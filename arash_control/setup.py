@@ -21,6 +21,7 @@ setup(
     entry_points={
         "console_scripts": [
             "controller_node = arash_control.controller_node:main",
+            "console_node = arash_control.console_node:main",
         ],
     },
 )

@@ -171,9 +171,9 @@ class ConsoleLaunch:
         if args.arrangement == "combined":
             cmd = [PYTHON, "-m", "arash_control.console_node", *_ros_args(args.ns, [])]
             for item in driver_params:
-                cmd += ["-p", f"driver.{item}"]
+                cmd += ["-p", f"driver:{item}"]
             for item in self.controller_params():
-                cmd += ["-p", f"controller.{item}"]
+                cmd += ["-p", f"controller:{item}"]
             sup.start("console", cmd)
         else:
             sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node", *_ros_args(args.ns, driver_params)])

@@ -7,7 +7,7 @@ set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="$repo/.venv"
 stamp="$venv/.arash-setup-stamp"
-want="$(cat "$repo/ros_ws/requirements.txt" "$repo"/arash_*/setup.py | sha256sum | cut -d' ' -f1)"
+want="$(cat "$repo/ros_ws/requirements.txt" "$repo/ros_ws/setup.sh" "$repo"/arash_*/setup.py | sha256sum | cut -d' ' -f1)"
 
 if [[ "${1:-}" != "--force" && -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
   exit 0
@@ -40,7 +40,7 @@ fi
 echo "setup: installing pinned packages (ros_ws/requirements.txt) into .venv" >&2
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$repo/ros_ws/requirements.txt"
 echo "setup: installing arash_dynamics, arash_driver, arash_control (editable)" >&2
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation --no-deps \
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation --no-deps --config-settings editable_mode=compat \
   -e "$repo/arash_dynamics" -e "$repo/arash_driver" -e "$repo/arash_control"
 "$venv/bin/python" -c 'import rclpy, pinocchio, rosbags, arash_dynamics, arash_driver, arash_control' || {
   echo "setup: the environment does not import; see the messages above" >&2

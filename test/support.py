@@ -71,7 +71,9 @@ class ManagedProcess:
         return self.proc.returncode
 
     def output(self) -> str:
-        self._log.flush()
+        """Everything the process has written so far (also after :meth:`stop`)."""
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(errors="replace")
 
 

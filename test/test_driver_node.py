@@ -879,23 +879,29 @@ def assert_trip_on_20th_tick(emu: EmulatorRun, after_seq: int) -> dict:
     assert wait_for(lambda: emu.event("watchdog_trip", after_seq) is not None, 30), "no watchdog trip"
     trip = emu.event("watchdog_trip", after_seq)
     assert trip["ticks_since_command"] == WATCHDOG_TICKS
-    truth = {}
-    assert wait_for(lambda: trip["seq"] in (truth := emu.truth()), 10)
+    assert wait_for(lambda: trip["seq"] in emu.truth(), 10)
+    truth = emu.truth()
     applied = min(s for s, row in truth.items() if row["cmd_seq"] == trip["last_cmd_seq"])
     assert trip["seq"] - applied == WATCHDOG_TICKS         # the 20th tick after the last COMMAND
     assert truth[trip["seq"]]["status"] & protocol.STATUS_WATCHDOG
     return trip
 
 
+#: Lock-step emulator that gives up waiting for an answer after 50 ms (of wall time): a dead or
+#: stopped driver then trips the watchdog after 20 such ticks, while a live one (which answers
+#: every STATE) cannot miss 20 in a row on a loaded machine as a real-time one can.
+LOCKSTEP_FAST = ("--lockstep", "--lockstep-timeout", "0.05")
+
+
 def test_emulator_watchdog_on_sigkill_and_sigstop_and_restart(probe, tmp_path):
-    with emulator(tmp_path) as emu:
-        with managed(driver_cmd(emu.port), tmp_path / "driver_a.log") as drv:
+    with emulator(tmp_path, *LOCKSTEP_FAST) as emu:
+        with managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver_a.log") as drv:
             enabled = enable_emulated(probe, emu)
-            time.sleep(0.5)
+            assert wait_for(lambda: max(emu.truth(), default=0) > enabled["seq"] + 100, 30)
             drv.signal(9)                                    # SIGKILL: no goodbye COMMAND
             trip = assert_trip_on_20th_tick(emu, enabled["seq"])
         first_source = emu.event("first_command")["source"]
-        with managed(driver_cmd(emu.port), tmp_path / "driver_b.log") as drv:
+        with managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver_b.log") as drv:
             assert wait_for(lambda: emu.event("new_source", trip["seq"]) is not None, 60)
             assert emu.event("new_source", trip["seq"])["source"] != first_source
             assert wait_state(probe, "FAULT", 30), drv.output()        # the board shows the trip
@@ -905,7 +911,7 @@ def test_emulator_watchdog_on_sigkill_and_sigstop_and_restart(probe, tmp_path):
             enabled = enable_emulated(probe, emu, trip["seq"])
             reset = emu.event("reset_fault", trip["seq"])
             assert reset is not None and "watchdog" in reset["cleared"]
-            time.sleep(0.5)
+            assert wait_for(lambda: max(emu.truth(), default=0) > enabled["seq"] + 100, 30)
             drv.signal(19)                                   # SIGSTOP: the driver stalls
             trip = assert_trip_on_20th_tick(emu, enabled["seq"])
             drv.signal(18)                                   # SIGCONT
@@ -919,8 +925,8 @@ def test_emulator_watchdog_on_sigkill_and_sigstop_and_restart(probe, tmp_path):
 
 
 def test_emulator_estop_and_encoder_fault(probe, tmp_path):
-    with emulator(tmp_path, "--estop", "6:9", "--encoder-fault", "psi:14:15") as emu, \
-            managed(driver_cmd(emu.port), tmp_path / "driver.log") as drv:
+    with emulator(tmp_path, *LOCKSTEP_FAST, "--estop", "6:9", "--encoder-fault", "psi:14:15") as emu, \
+            managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver.log") as drv:
         assert wait_for(lambda: emu.event("estop_pressed") is not None, 60)
         assert wait_state(probe, "FAULT", 30), drv.output()
         if emu.event("estop_released") is None:
@@ -963,16 +969,19 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
         stamps = [stamp_to_ns(m.header.stamp) for m in probe.measured_snapshot()]
         return stamps[start], stamps[-1]
 
+    # Lowered effort limits keep every joint below its speed limit: d settles where the cables
+    # hold 1.2 N (23 mm, past the guard at 15 mm); phi gets 0.05 N m for 0.1 s only.
+    limits = "effort_limit:=[0.05, 0.1, 1.2]"
     with emulator(tmp_path, "--lockstep") as emu, \
-            managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver.log") as drv:
+            managed(driver_cmd(emu.port, "lockstep:=true", limits), tmp_path / "driver.log") as drv:
         probe.subscribe_measured()
         enable_emulated(probe, emu)
         probe.responder = respond
         windows = {
-            "hold": run_phase("hold", [0.05, 0.02, 0.5], 300),
-            "clamp": run_phase("clamp", [0.9, 0.02, -8.0], 200),
-            "guard": run_phase("guard", [0.0, 0.0, 2.0], 600),
-            "bad": run_phase("bad", [0.05, 0.0, 0.0], 200, bad=True),
+            "hold": run_phase("hold", [0.0, -0.05, 0.5], 300),
+            "clamp": run_phase("clamp", [0.3, -0.05, 3.0], 100),
+            "guard": run_phase("guard", [0.0, -0.05, 3.0], 1200),
+            "bad": run_phase("bad", [0.0, 0.0, 0.0], 200, bad=True),
             "silent": run_phase("silent", None, 200),
         }
         emu.process.stop()
@@ -997,11 +1006,11 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
 
     hold = rows("hold")
     assert all(row["status"] & protocol.STATUS_ENABLED for row in hold)
-    np.testing.assert_allclose(effort(hold[-1]), DRIVE.dac_to_effort(DRIVE.effort_to_dac([0.05, 0.02, 0.5])))
-    clamp = [effort(r) for r in rows("clamp")]
-    assert all(abs(e[0]) <= 0.5 + 1e-12 and abs(e[2]) <= 5.0 + 1e-12 for e in clamp)
-    assert clamp[-1][0] == pytest.approx(0.5, abs=DRIVE.effort_per_code[0])
-    assert clamp[-1][2] == pytest.approx(-5.0, abs=DRIVE.effort_per_code[2])
+    np.testing.assert_allclose(effort(hold[-1]), DRIVE.dac_to_effort(DRIVE.effort_to_dac([0.0, -0.05, 0.5])))
+    clamp = [effort(r) for r in rows("clamp", skip=5)]
+    assert all(abs(e[0]) <= 0.05 + 1e-12 and abs(e[2]) <= 1.2 + 1e-12 for e in clamp)
+    assert clamp[-1][0] == pytest.approx(0.05, abs=DRIVE.effort_per_code[0])
+    assert clamp[0][2] == pytest.approx(1.2, abs=DRIVE.effort_per_code[2])
     guard = rows("guard")
     upper, margin = 0.016, 0.001
     engaged = 0
@@ -1011,7 +1020,8 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
             assert row["effort_d"] <= 0.0
             engaged += 1
     assert engaged > 10, "the joint-limit guard never engaged"
-    assert max(r["q_d"] for r in guard) < upper + 0.003     # never driven into the end stop
+    assert max(r["q_d"] for r in guard) < upper       # held inside the travel, short of the end stop
+    assert "FAULT:" not in output
     assert all(np.all(effort(r) == 0) for r in rows("bad"))
     assert all(np.all(effort(r) == 0) for r in rows("silent", skip=WATCHDOG_TICKS // 2 + 2))
     assert all(r["status"] & protocol.STATUS_ENABLED for r in rows("silent"))   # the watchdog stays fed

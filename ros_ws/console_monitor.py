@@ -32,7 +32,7 @@ class ConsoleMonitor:
         self.diagnostics: dict[str, str] = {}
         self.diagnostics_count = 0
         self._context = rclpy.Context()
-        rclpy.init(context=self._context)
+        rclpy.init(args=[], context=self._context)  # not sys.argv: those are the launcher's
         self.node = Node("launch_monitor", namespace=self.namespace, context=self._context)
         self._executor = SingleThreadedExecutor(context=self._context)
         self._executor.add_node(self.node)
@@ -78,6 +78,15 @@ class ConsoleMonitor:
         while self.operating_state is None and time.monotonic() < deadline:
             self.spin_once(0.05)
         return self.operating_state is not None
+
+    def enable(self, timeout: float) -> tuple[bool, str]:
+        """Call ``enable`` until the driver accepts (the link may still be coming up)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            ok, message = self.call_trigger("enable")
+            if ok or time.monotonic() > deadline:
+                return ok, message
+            self.spin_once(0.2)
 
     def call_trigger(self, name: str, timeout: float = 5.0) -> tuple[bool, str]:
         """Call ``<ns>/<name>`` (std_srvs/Trigger); (False, reason) if it does not answer."""

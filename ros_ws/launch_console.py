@@ -30,6 +30,7 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(HERE))
 
+import yaml  # noqa: E402
 from supervisor import LaunchError, Supervisor  # noqa: E402
 
 PYTHON = sys.executable
@@ -82,13 +83,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _ros_args(ns: str, params: list[str]) -> list[str]:
-    args = ["--ros-args", "-r", f"__ns:={ns}"]
-    for item in params:
-        args += ["-p", item]
-    return args
-
-
 class ConsoleLaunch:
     """The console's processes for one namespace, and the monitor that enables and watches them."""
 
@@ -124,6 +118,26 @@ class ConsoleLaunch:
             params.append(f"model_params:={self.args.model_params}")
         return params + list(self.args.controller_param)
 
+    def write_params_file(self, driver: list[str], controller: list[str]) -> Path:
+        """A ROS 2 params file for the driver and controller nodes of this namespace.
+
+        (``-p node:name:=value`` cannot name a node in a namespace; a params file keyed by the
+        fully qualified node name can.) Values are read as YAML, as ``ros2 param set`` does.
+        """
+        ns = self.args.ns.rstrip("/")
+        content = {}
+        for node, items in (("driver", driver), ("controller", controller)):
+            values = {}
+            for item in items:
+                name, sep, value = item.partition(":=")
+                if not sep or not name:
+                    raise LaunchError(f"parameter {item!r} must be NAME:=VALUE")
+                values[name] = yaml.safe_load(value)
+            content[f"{ns}/{node}"] = {"ros__parameters": values}
+        path = self.run_dir / "params.yaml"
+        path.write_text(yaml.safe_dump(content, sort_keys=False))
+        return path
+
     # ------------------------------------------------------------------ run
     def request_stop(self, reason: str) -> None:
         if not self.stop_requested.is_set():
@@ -141,7 +155,7 @@ class ConsoleLaunch:
                     if not monitor.wait_operating_state(timeout=args.startup_timeout):
                         raise LaunchError(f"no operating_state from the driver in {args.ns} within {args.startup_timeout:.0f} s")
                     if args.enable:
-                        ok, message = monitor.call_trigger("enable")
+                        ok, message = monitor.enable(timeout=10.0)
                         sup.say(f"enable: {'ok' if ok else 'REFUSED'} {message}")
                         if not ok:
                             raise LaunchError(f"the driver refused to enable: {message}")
@@ -167,19 +181,18 @@ class ConsoleLaunch:
             host = "127.0.0.1"
         else:
             host, port = args.board
-        driver_params = self.driver_params(host, port)
+        params_file = self.write_params_file(self.driver_params(host, port), self.controller_params())
+        ros_args = ["--ros-args", "-r", f"__ns:={args.ns}", "--params-file", str(params_file)]
         if args.arrangement == "combined":
-            cmd = [PYTHON, "-m", "arash_control.console_node", *_ros_args(args.ns, [])]
-            for item in driver_params:
-                cmd += ["-p", f"driver:{item}"]
-            for item in self.controller_params():
-                cmd += ["-p", f"controller:{item}"]
-            sup.start("console", cmd)
+            sup.start("console", [PYTHON, "-m", "arash_control.console_node",
+                                  "--sample-log", str(self.run_dir / "sample_log.csv"),
+                                  "--stats-out", str(self.run_dir / "stats.json"), *ros_args])
         else:
-            sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node", *_ros_args(args.ns, driver_params)])
-            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node", *_ros_args(args.ns, self.controller_params())])
+            sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node", *ros_args])
+            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node", *ros_args])
         if not args.no_dynamics:
-            sup.start("dynamics", [PYTHON, "-m", "arash_dynamics.dynamics_node", *_ros_args(args.ns, [])], critical=False)
+            sup.start("dynamics", [PYTHON, "-m", "arash_dynamics.dynamics_node", "--ros-args", "-r", f"__ns:={args.ns}"],
+                      critical=False)
         if args.record:
             sup.start("recorder", [PYTHON, "-m", "arash_control.bag_recorder", "--ns", args.ns,
                                    "--output", str(self.run_dir / "session_bag")], critical=False)

@@ -129,6 +129,8 @@ class ControllerNode(Node):
         self._operating_state = STATE_DISABLED
         self._last_stamp_ns = 0
         self._last_sample_wall = None
+        self.last_setpoint = None      # TrajectorySample of the last sample (None: no setpoint)
+        self.last_segment = ""
         self.samples = 0
         self.commands = 0
         self.skipped = 0
@@ -191,6 +193,8 @@ class ControllerNode(Node):
         with self._lock:
             effort = self.core.step(sample)
             setpoint = self.core.setpoint
+            self.last_segment = self.core.segment
+        self.last_setpoint = setpoint  # read by an in-process sample log (console_node)
         self.samples += 1
         self._last_stamp_ns = int(sample.stamp_ns)
         self._last_sample_wall = time.monotonic()

@@ -137,7 +137,7 @@ class BagRecorder(Node):
         self._namespace = declare("console_namespace", DEFAULT_NAMESPACE).value
         topics = declare("topics", Parameter.Type.STRING_ARRAY).value or []
         self._depth = declare("queue_depth", 1000).value
-        self._discovery_period = declare("discovery_period", 0.5).value
+        self._discovery_period = declare("discovery_period", 0.25).value
         self._flush_period = declare("flush_period", bagio.DEFAULT_FLUSH_PERIOD).value
         self._status_period = declare("status_period", 10.0).value
         self._software_version = declare("software_version", "").value
@@ -348,13 +348,18 @@ class BagRecorder(Node):
             config[parameter.name] = _plain(parameter_value_to_python(parameter.value))
         for parameter in event.deleted_parameters:
             config.pop(parameter.name, None)
+        if not self._controller_seen:
+            # The controller is starting (one event per declared parameter): collect, and write
+            # the complete set once the fetch has answered.
+            self._controller_config = config
+            return
         self._store_controller_config(dict(sorted(config.items())), "changed")
 
     def _store_controller_config(self, config: dict[str, Any], how: str) -> None:
         text = bagio.to_yaml(config)
         if text == self._config_text:
             return
-        first = self._controller_config is None
+        first = not self._config_text
         self._controller_config = config
         self._config_text = text
         if first:

@@ -7,7 +7,9 @@ by name): ``measured_js`` (tip from the joint positions with :class:`arash_dynam
 tip velocity ``Jv(q) qd`` from the recorded velocity, or by differences when there is none),
 ``setpoint_js`` (the desired tip), ``servo_jf`` (the commanded effort), ``buttons``
 (``sensor_msgs/Joy``, buttons = [handle, pedal]), ``operating_state`` (std_msgs/String) and
-``controller_config`` (the controller's parameters: mode changes). A bag without some of them
+``controller_config`` (the controller's parameters: mode changes; these and the operating state
+are placed on the samples' clock through the receive times of measured_js, which matters when the
+console ran lock-step). A bag without some of them
 gives the metrics it can, and ``missing_topics`` / ``unavailable`` say what was not there.
 
 Metrics (SI units unless the key says otherwise):
@@ -93,8 +95,11 @@ class SessionData:
     setpoint: Series | None = None          # q_d (n, 3)
     command: Series | None = None           # servo_jf effort (n, 3)
     buttons: Series | None = None           # (n, 2) 0/1
-    states: list[tuple[int, str]] = field(default_factory=list)          # (t_ns, state)
-    configs: list[tuple[int, dict[str, Any]]] = field(default_factory=list)  # (t_ns, parameters)
+    states: list[tuple[int, str]] = field(default_factory=list)          # (receive t_ns, state)
+    configs: list[tuple[int, dict[str, Any]]] = field(default_factory=list)  # (receive t_ns, parameters)
+    #: (receive time, header stamp) [ns] of every measured_js: maps a receive time onto the
+    #: samples' clock (they differ when the console runs lock-step or the recording lags).
+    clock_bridge: tuple[np.ndarray, np.ndarray] | None = None
     skipped: dict[str, int] = field(default_factory=dict)                # reason -> count
 
 
@@ -151,6 +156,7 @@ def load_session(
     wanted = {t for t in topic_of.values() if t in info.topics}
     data = SessionData(bag=bag, namespace=ns, custom=info.custom_data, topic_counts={t: s.count for t, s in info.topics.items()})
     rows: dict[str, list] = {"measured": [], "setpoint": [], "command": [], "buttons": []}
+    bridge: list[tuple[int, int]] = []
     total = max(1, sum(info.topics[t].count for t in wanted))
     done = 0
     last_report = time.monotonic()
@@ -175,6 +181,8 @@ def load_session(
                 skip(f"{raw.topic}: wrong names, lengths or non-finite values")
                 continue
             rows[kind_of[raw.topic]].append((_stamp(msg, raw.timestamp), fields))
+            if kind_of[raw.topic] == "measured":
+                bridge.append((raw.timestamp, rows["measured"][-1][0]))
         elif raw.topic == topic_of["buttons"] and raw.msgtype == JOY:
             pressed = [int(b) != 0 for b in list(msg.buttons)[: len(BUTTON_NAMES)]]
             pressed += [False] * (len(BUTTON_NAMES) - len(pressed))
@@ -200,6 +208,9 @@ def load_session(
         picked.sort(key=lambda item: item[0])
         return Series(np.array([t for t, _ in picked], dtype=np.int64), np.array([v for _, v in picked]))
 
+    if bridge:
+        bridge.sort()
+        data.clock_bridge = (np.array([r for r, _ in bridge], dtype=np.int64), np.array([s for _, s in bridge], dtype=np.int64))
     data.position = series(rows["measured"], "position")
     if data.position is not None:
         with_velocity = [(t, f) for t, f in rows["measured"] if "position" in f and "velocity" in f]
@@ -345,14 +356,23 @@ def compute_metrics(
         unavailable["buttons"] = "no buttons in the bag"
     else:
         metrics["buttons"] = _button_use(data, t0)
-    metrics["operating_states"] = [{"t_s": (t - t0) / 1e9, "state": s} for t, s in data.states]
+    metrics["operating_states"] = [{"t_s": (_on_sample_clock(data, t) - t0) / 1e9, "state": s} for t, s in data.states]
     metrics["controller_modes"] = _mode_changes(data, t0)
     return metrics, unavailable, arrays
 
 
+def _on_sample_clock(data: SessionData, receive_ns: int) -> int:
+    """A receive time [ns] as a time on the samples' clock: the stamp of the measured_js received
+    at that moment (interpolated; clamped to the first and last sample)."""
+    if data.clock_bridge is None:
+        return receive_ns
+    received, stamps = data.clock_bridge
+    return int(np.interp(receive_ns, received, stamps))
+
+
 def _session_start(data: SessionData) -> int:
     firsts = [s.t_ns[0] for s in (data.position, data.setpoint, data.command, data.buttons) if s is not None and len(s)]
-    firsts += [t for t, _ in data.states[:1]] + [t for t, _ in data.configs[:1]]
+    firsts += [_on_sample_clock(data, t) for t, _ in data.states[:1] + data.configs[:1]]
     return int(min(firsts)) if firsts else 0
 
 
@@ -422,7 +442,7 @@ def _mode_changes(data: SessionData, t0: int) -> list[dict[str, Any]]:
     for t, config in data.configs:
         key = (config.get("mode"), config.get("control_law"), config.get("trajectory"))
         if key != last:
-            out.append({"t_s": (t - t0) / 1e9, "mode": key[0], "control_law": key[1], "trajectory": key[2]})
+            out.append({"t_s": (_on_sample_clock(data, t) - t0) / 1e9, "mode": key[0], "control_law": key[1], "trajectory": key[2]})
             last = key
     return out
 

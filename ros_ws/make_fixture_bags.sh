@@ -1,0 +1,168 @@
+#!/usr/bin/env bash
+# Regenerate the fixture bags of test/data/bags/ by recording the console on the emulator.
+# Usage: ros_ws/make_fixture_bags.sh [--samples N] [--out DIR]     (default 1500, test/data/bags)
+#
+# It starts, as processes in one namespace (/arash) with their own ROS_DOMAIN_ID and localhost
+# discovery: the recorder, the controller (mode track, trajectory tracking, IDC, cad model) and
+# the dynamics node, then the emulator (lock-step, so that a loaded machine cannot break the link)
+# and the driver; waits for the graph, enables the console (driver's `enable` service), records
+# N measured_js samples enabled (N ms of emulated time: the size does not depend on the machine's
+# speed), disables, stops the nodes (controller, driver, dynamics, emulator) and
+# finally the recorder. The bag is written as test/data/bags/console_track/ (mcap); a previous
+# one is replaced only when the new recording succeeded. Logs go to a temporary folder (printed).
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+"$repo/ros_ws/setup.sh"
+# shellcheck source=ros_ws/env.sh
+source "$repo/ros_ws/env.sh"
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 101) + 110 ))}"
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+samples=1500
+out="$repo/test/data/bags"
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --samples) samples="${2:?--samples needs a number}"; shift 2 ;;
+    --out) out="${2:?--out needs a folder}"; shift 2 ;;
+    -h|--help) sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *) echo "make_fixture_bags.sh: unknown argument '$1'" >&2; exit 2 ;;
+  esac
+done
+cd "$repo/ros_ws"   # not the repository root: it would shadow the installed packages
+exec python -P - "$samples" "$out" <<'PY'
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import rclpy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from arash_control import bagio
+from arash_dynamics.ros_common import STREAM_QOS
+
+samples, out = int(sys.argv[1]), Path(sys.argv[2])
+NS = "/arash"
+work = Path(tempfile.mkdtemp(prefix="arash-fixture-"))
+bag = work / "console_track"
+py = [sys.executable, "-P", "-m"]
+ros = ["--ros-args", "-r", f"__ns:={NS}"]
+children: dict[str, subprocess.Popen] = {}
+
+
+def say(text: str) -> None:
+    print(f"make_fixture_bags: {text}", file=sys.stderr, flush=True)
+
+
+def start(name: str, cmd: list[str]) -> subprocess.Popen:
+    log = (work / f"{name}.log").open("wb")
+    children[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    return children[name]
+
+
+def text(name: str) -> str:
+    return (work / f"{name}.log").read_text(errors="replace")
+
+
+def wait_log(name: str, needle: str, timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        content = text(name)
+        if needle in content:
+            return content
+        if children[name].poll() is not None:
+            raise RuntimeError(f"{name} exited (code {children[name].returncode}):\n{content}")
+        time.sleep(0.05)
+    raise RuntimeError(f"{name}: no '{needle}' after {timeout} s:\n{text(name)}")
+
+
+def stop(name: str) -> int | None:
+    process = children[name]
+    for sig, wait in ((signal.SIGINT, 15.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        if process.poll() is not None:
+            break
+        os.killpg(process.pid, sig)
+        try:
+            process.wait(wait)
+        except subprocess.TimeoutExpired:
+            continue
+    return process.returncode
+
+
+def call(node, service: str) -> str:
+    client = node.create_client(Trigger, f"{NS}/{service}")
+    if not client.wait_for_service(timeout_sec=20.0):
+        raise RuntimeError(f"service {NS}/{service} not available")
+    future = client.call_async(Trigger.Request())
+    rclpy.spin_until_future_complete(node, future, timeout_sec=20.0)
+    if not future.done() or not future.result().success:
+        raise RuntimeError(f"{service} failed: {future.result().message if future.done() else 'timeout'}")
+    return future.result().message
+
+
+code = 0
+rclpy.init()
+node = rclpy.create_node("make_fixture_bags")
+try:
+    start("recorder", py + ["arash_control.bag_recorder", "--output", str(bag), "--ns", NS, "--trainee", "fixture",
+                            "--trainer", "make_fixture_bags.sh", "--note", f"emulated console (lock-step), track/tracking, {samples} samples enabled"])
+    wait_log("recorder", "RECORDER READY", 60)
+    # Controller and dynamics node first (slow to start; they wait for samples), the emulator and
+    # the driver then: few idle samples before the console is enabled.
+    start("controller", py + ["arash_control.controller_node"] + ros + ["-p", "mode:=track", "-p", "trajectory:=tracking"])
+    start("dynamics", py + ["arash_dynamics.dynamics_node"] + ros)
+    wait_log("recorder", "controller configuration fetched", 60)
+    # Lock-step: the emulated world waits for each answer, so a loaded machine cannot break the
+    # link and every sample gets its command (a deterministic fixture).
+    start("emulator", py + ["arash_driver.emulator", "--port", "0", "--lockstep"])
+    port = wait_log("emulator", "EMULATOR READY", 60).split("EMULATOR READY port=")[1].split()[0]
+    # link_timeout: the driver counts it in wall time; on a loaded machine a slow controller
+    # answer in lock-step can exceed the default 0.1 s and fault the link.
+    start("driver", py + ["arash_driver.driver_node"] + ros
+          + ["-p", f"board_port:={port}", "-p", "lockstep:=true", "-p", "link_timeout:=5.0"])
+    wait_log("recorder", f"subscribed {NS}/measured_js", 60)
+    wait_log("recorder", f"subscribed {NS}/operating_state", 60)
+    time.sleep(0.3)  # some disabled samples before enabling
+    say(f"enable: {call(node, 'enable')}")
+    wait_log("recorder", f"subscribed {NS}/servo_jf", 30)
+    seen = []
+    node.create_subscription(JointState, f"{NS}/measured_js", lambda msg: seen.append(1), STREAM_QOS)
+    deadline = time.monotonic() + 300
+    while len(seen) < samples and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.1)
+    if len(seen) < samples:
+        raise RuntimeError(f"only {len(seen)} of {samples} samples in 300 s")
+    say(f"disable: {call(node, 'disable')}")
+    time.sleep(0.2)
+except (RuntimeError, IndexError) as exc:
+    say(f"ERROR: {exc}")
+    code = 1
+finally:
+    node.destroy_node()
+    rclpy.try_shutdown()
+    for name in ("controller", "driver", "dynamics", "emulator", "recorder"):
+        if name in children:
+            say(f"{name} exited with {stop(name)}")
+if code == 0:
+    info = bagio.bag_info(bag)
+    say(f"recorded {info.message_count} messages, {info.duration_ns / 1e9:.2f} s: "
+        + ", ".join(f"{t} {s.count}" for t, s in sorted(info.topics.items())))
+    if info.topics.get(f"{NS}/servo_jf") is None:
+        say("ERROR: no servo_jf was recorded")
+        code = 1
+if code == 0:
+    target = out / bag.name
+    out.mkdir(parents=True, exist_ok=True)
+    if target.exists():
+        shutil.rmtree(target)
+    shutil.copytree(bag, target)
+    size = sum(f.stat().st_size for f in target.iterdir())
+    say(f"wrote {target} ({size / 1e6:.2f} MB); logs in {work}")
+else:
+    say(f"nothing replaced; logs in {work}")
+sys.exit(code)
+PY

@@ -167,7 +167,6 @@ class BagRecorder(Node):
         }
         self.writer = bagio.ThreadedBagWriter(
             bagio.BagWriter(self.bag_path, storage=self._storage, custom_data=custom, flush_period=self._flush_period),
-            on_error=self._on_write_error,
             fail_after_messages=self._fail_after if self._fail_after >= 0 else None,
         )
         #: Done when the recorder must stop on its own (write error); result = exit code.
@@ -186,7 +185,6 @@ class BagRecorder(Node):
         self._config_request: Future | None = None
         self._controller_seen = False
         self._param_client = AsyncParameterClient(self, self.controller_name)
-        self._error_guard = self.create_guard_condition(self._report_write_error)
         self._last_status = time.monotonic()
         self._timer = None
 
@@ -235,6 +233,11 @@ class BagRecorder(Node):
 
     # ------------------------------------------------------------------ discovery
     def _discover(self) -> None:
+        if self.writer.error is not None:
+            # The writer thread stopped on a write error (polled here, at the discovery period:
+            # simpler than a guard condition, and the writer keeps nothing more in the meantime).
+            self._report_write_error()
+            return
         types = dict(self.get_topic_names_and_types())
         for topic in self.topics:
             if topic in types:
@@ -371,16 +374,13 @@ class BagRecorder(Node):
         )
 
     # ------------------------------------------------------------------ errors
-    def _on_write_error(self, error: bagio.BagWriteError) -> None:
-        # Writer thread: hand over to the executor thread.
-        self._error_guard.trigger()
-
     def _report_write_error(self) -> None:
+        if self.finished.done():
+            return
         error = self.writer.error
         self.get_logger().error(f"{error}")
         self.stop_reason = str(error)
-        if not self.finished.done():
-            self.finished.set_result(EXIT_WRITE_ERROR)
+        self.finished.set_result(EXIT_WRITE_ERROR)
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
@@ -433,6 +433,8 @@ def main(args: list[str] | None = None) -> int:
     try:
         node = BagRecorder(parameter_overrides=_overrides(cli))
         node.start()
+        # SingleThreadedExecutor: rclpy 7.1's EventsExecutor passes no message info (receive time,
+        # publisher sequence number) and, with this node, spun at full CPU ignoring SIGINT.
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin_until_future_complete(node.finished)

@@ -557,12 +557,16 @@ class ThreadedBagWriter:
         self._put(("custom", key, value))
 
     def submit(self, topic: str, timestamp_ns: int, data: bytes) -> bool:
-        """Queue one message; False (and counted as refused) after an error or close."""
-        with self._lock:
-            if not self._accepting:
-                self.stats.refused += 1
-                return False
-            self.stats.submitted[topic] = self.stats.submitted.get(topic, 0) + 1
+        """Queue one message; False (and counted as refused) after an error or close.
+
+        Call it from one thread (the ROS callback thread): it takes no lock, on the hot path of a
+        kHz recorder; a message that races with :meth:`close` is still written (close drains).
+        """
+        if not self._accepting:
+            self.stats.refused += 1
+            return False
+        submitted = self.stats.submitted
+        submitted[topic] = submitted.get(topic, 0) + 1
         self._queue.put(("msg", topic, timestamp_ns, data))
         return True
 

@@ -134,7 +134,8 @@ class VelocityFilter:
         self.frequency = freq
         self.damping = float(damping)
         self.nominal_period = float(nominal_period)
-        self._nominal_gains = self.gains(self.nominal_period)
+        alpha, beta = self.gains(self.nominal_period)
+        self._nominal_gains = (alpha, beta / self.nominal_period)
         self._x: np.ndarray | None = None
         self._v: np.ndarray | None = None
 
@@ -208,7 +209,7 @@ class VelocityFilter:
                 another length than the first one, or a non-finite position.
         """
         y = np.asarray(position, dtype=float)
-        if not np.all(np.isfinite(y)):
+        if not np.isfinite(y).all():
             raise DriverCoreError(f"velocity filter: non-finite position {y.tolist()}")
         if self._x is None or self._v is None:
             self.reset(y)
@@ -216,13 +217,17 @@ class VelocityFilter:
             return self._v.copy()
         if y.shape != self._x.shape:
             raise DriverCoreError(f"velocity filter: position of shape {y.shape}, expected {self._x.shape}")
-        if not (math.isfinite(dt) and dt > 0):
+        if dt == self.nominal_period:
+            alpha, beta_per_dt = self._nominal_gains
+        elif math.isfinite(dt) and dt > 0:
+            alpha, beta = self.gains(dt)
+            beta_per_dt = beta / dt
+        else:
             raise DriverCoreError(f"velocity filter: dt must be finite and > 0, got {dt!r}")
-        alpha, beta = self._nominal_gains if dt == self.nominal_period else self.gains(dt)
         predicted = self._x + self._v * dt
         error = y - predicted
         self._x = predicted + alpha * error
-        self._v = self._v + (beta / dt) * error
+        self._v = self._v + beta_per_dt * error
         return self._v.copy()
 
 
@@ -347,6 +352,7 @@ class DriverSettings:
     stamp_history: int              # recent measured_js stamps kept for servo_jf -> seq
     diagnostics_period: float       # s
     log_throttle: float             # s
+    receive_thread_priority: int    # SCHED_FIFO priority of the receive thread, 0 = normal
 
     @property
     def command_timeout_ticks(self) -> int:
@@ -438,6 +444,7 @@ class DriverSettings:
             stamp_history=_as_int(merged, "stamp_history", 1, 1 << 20),
             diagnostics_period=_as_number(merged, "diagnostics_period", positive=True),
             log_throttle=_as_number(merged, "log_throttle", nonnegative=True),
+            receive_thread_priority=_as_int(merged, "receive_thread_priority", 0, 99),
         )
         if settings.stamp_history <= settings.max_command_age:
             raise DriverCoreError(
@@ -753,10 +760,11 @@ class DriverCore:
         self.fault_reason = ""
         self.active = False
         self.latest: MeasuredSample | None = None
+        # [ns]: kernel receive of a STATE -> measured_js published (= wakeup + process: the
+        # receive thread's wake-up from the kernel timestamp, then the driver's own work),
+        # servo_jf callback entry -> COMMAND sent, rmw reception of the servo_jf -> sent.
         self.latency: dict[str, RollingWindow] = {
-            "receive_to_publish": RollingWindow(),
-            "servo_to_send": RollingWindow(),
-            "dds_to_send": RollingWindow(),
+            name: RollingWindow() for name in ("receive_to_publish", "wakeup", "process", "servo_to_send", "dds_to_send")
         }
         self._zero = np.zeros(3)
         self._zero.setflags(write=False)

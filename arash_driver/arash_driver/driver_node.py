@@ -23,8 +23,11 @@ Services: ``enable``, ``disable``, ``reset_fault`` (std_srvs/Trigger).
 from __future__ import annotations
 
 import argparse
+import array
+import os
 import socket
 import struct
+import sys
 import threading
 import time
 from typing import Any, Callable, Protocol
@@ -86,8 +89,16 @@ class SampleConsumer(Protocol):
 class DriverNode(LifecycleNode):
     """Lifecycle node bridging the console board (UDP) to ROS 2; see the module docstring."""
 
-    def __init__(self, *, node_name: str = "driver", **kwargs: Any):
+    def __init__(self, *, node_name: str = "driver", message_info: bool = True, **kwargs: Any):
+        """
+        Args:
+            node_name: the node's name (``<ns>/driver`` names its diagnostics).
+            message_info: take ``servo_jf`` with its rmw MessageInfo, for the DDS-reception ->
+                send latency; False with this rclpy's EventsExecutor, which cannot deliver it.
+            kwargs: passed to :class:`rclpy.node.Node` (context, namespace, parameter_overrides).
+        """
         super().__init__(node_name, **kwargs)
+        self._message_info = message_info
         for name, value in default_parameters().items():
             self.declare_parameter(
                 name, value, ParameterDescriptor(dynamic_typing=isinstance(value, list), read_only=False)
@@ -180,7 +191,9 @@ class DriverNode(LifecycleNode):
             self._pub_state,
             self._pub_buttons,
             self._pub_diag,
-            self.create_subscription(JointState, TOPIC_SERVO_JF, self._on_servo_jf, STREAM_QOS),
+            self.create_subscription(
+                JointState, TOPIC_SERVO_JF, self._on_servo_jf_info if self._message_info else self._on_servo_jf, STREAM_QOS
+            ),
             self.create_service(Trigger, "enable", self._on_enable),
             self.create_service(Trigger, "disable", self._on_disable),
             self.create_service(Trigger, "reset_fault", self._on_reset_fault),
@@ -311,6 +324,13 @@ class DriverNode(LifecycleNode):
 
     def _receive_loop(self) -> None:
         sock = self._sock
+        priority = self._settings.receive_thread_priority if self._settings is not None else 0
+        if priority > 0:
+            try:   # Linux: pid 0 = this thread
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+                self.get_logger().info(f"receive thread: SCHED_FIFO priority {priority}")
+            except (OSError, AttributeError) as exc:
+                self.get_logger().warning(f"receive thread: SCHED_FIFO {priority} refused ({exc}); normal scheduling")
         while sock is not None and not self._stop.is_set():
             try:
                 data, source, receive_ns = self._receive(sock)
@@ -325,10 +345,13 @@ class DriverNode(LifecycleNode):
             try:
                 self._on_datagram(data, source, receive_ns)
             except Exception as exc:  # noqa: BLE001 - never let the receive thread die
+                if self._stop.is_set() or not self.context.ok():
+                    break    # shutting down: a publish may race the context's end
                 self.get_logger().error(f"receive thread: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0)
 
     def _on_datagram(self, data: bytes, source: Any, receive_ns: int) -> None:
         mono = time.monotonic_ns()
+        woken_ns = time.time_ns()
         with self._cond:
             core = self._core
             if core is None:
@@ -350,7 +373,10 @@ class DriverNode(LifecycleNode):
                 self._send(core.command_from_consumer(sample, result, time.monotonic_ns()))
                 self._flush()
         self._publish_sample(sample)
-        core.record_latency("receive_to_publish", time.monotonic_ns(), time.time_ns() - receive_ns)
+        published_ns, now = time.time_ns(), time.monotonic_ns()
+        core.record_latency("receive_to_publish", now, published_ns - receive_ns)
+        core.record_latency("wakeup", now, woken_ns - receive_ns)
+        core.record_latency("process", now, published_ns - woken_ns)
         if consumer is None and core.settings.lockstep:
             self._lockstep_answer(core, sample.seq)
 
@@ -365,7 +391,12 @@ class DriverNode(LifecycleNode):
         publisher = self._pub_measured
         if publisher is None or not self.context.ok():
             return
-        publisher.publish(make_joint_state(sample.stamp_ns, sample.position, sample.velocity, sample.effort))
+        msg = make_joint_state(sample.stamp_ns)
+        # array.array('d') fields skip rosidl's per-element checks of a list (20 % of the message)
+        msg.position = array.array("d", sample.position)
+        msg.velocity = array.array("d", sample.velocity)
+        msg.effort = array.array("d", sample.effort)
+        publisher.publish(msg)
         if sample.buttons != self._last_buttons:
             self._last_buttons = sample.buttons
             self._publish_buttons(sample.stamp_ns, sample.buttons)
@@ -380,7 +411,11 @@ class DriverNode(LifecycleNode):
         publisher.publish(msg)
 
     # ------------------------------------------------------------------ executor callbacks
-    def _on_servo_jf(self, msg: JointState, info: Any = None) -> None:
+    def _on_servo_jf_info(self, msg: JointState, info: Any) -> None:
+        received = info.get("received_timestamp") if isinstance(info, dict) else None
+        self._on_servo_jf(msg, received)
+
+    def _on_servo_jf(self, msg: JointState, received_ns: int | None = None) -> None:
         start = time.monotonic_ns()
         with self._cond:
             core = self._core
@@ -403,9 +438,8 @@ class DriverNode(LifecycleNode):
             if command is not None:
                 sent = time.monotonic_ns()
                 core.record_latency("servo_to_send", sent, sent - start)
-                received = info.get("received_timestamp") if isinstance(info, dict) else None
-                if received:
-                    core.record_latency("dds_to_send", sent, time.time_ns() - received)
+                if received_ns:
+                    core.record_latency("dds_to_send", sent, time.time_ns() - received_ns)
             self._flush()
             self._cond.notify_all()
 
@@ -456,6 +490,10 @@ class DriverNode(LifecycleNode):
             self._publish_buttons(latest.stamp_ns, latest.buttons)
 
 
+#: Chosen from the benchmark (README, section driver): the receive path does not depend on it; the
+#: EventsExecutor (C++ event queue) gave the freshest commands and the lowest servo_jf p99.
+DEFAULT_EXECUTOR = "events"
+
 _EXECUTORS = {
     "single": SingleThreadedExecutor,
     "multi": lambda: MultiThreadedExecutor(num_threads=2),
@@ -475,10 +513,21 @@ def main(args: list[str] | None = None) -> None:
     """Run the driver (``--executor`` picks the rclpy executor; see README for the numbers)."""
     rclpy.init(args=args)
     parser = argparse.ArgumentParser(prog="driver_node", description=__doc__.split("\n")[0])
-    parser.add_argument("--executor", choices=sorted(_EXECUTORS), default="single",
-                        help="rclpy executor for subscriptions, services and timers (default: single)")
+    parser.add_argument("--executor", choices=sorted(_EXECUTORS), default=DEFAULT_EXECUTOR,
+                        help=f"rclpy executor for subscriptions, services and timers (default: {DEFAULT_EXECUTOR})")
+    parser.add_argument("--switch-interval", type=float, default=None, metavar="S",
+                        help="sys.setswitchinterval of this process: how long the receive thread may wait "
+                             "for the GIL (default: Python's 0.005)")
     options = parser.parse_args(rclpy.utilities.remove_ros_args(args)[1:])
-    node = DriverNode()
+    if options.switch_interval is not None:
+        if not options.switch_interval > 0:
+            parser.error(f"--switch-interval must be > 0 s, got {options.switch_interval}")
+        sys.setswitchinterval(options.switch_interval)
+    try:
+        node = DriverNode(message_info=options.executor != "events")
+    except ConfigError as exc:
+        rclpy.try_shutdown()
+        raise SystemExit(f"driver_node: {exc}") from None
     executor = _make_executor(options.executor)
     try:
         if node.get_parameter("autostart").value:
@@ -487,7 +536,12 @@ def main(args: list[str] | None = None) -> None:
             if node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
                 raise SystemExit("driver_node: activate failed (see the log)")
         executor.add_node(node)
-        executor.spin()
+        if options.executor == "events":
+            # This rclpy's EventsExecutor.spin() runs no timers (spin_once does): loop on it.
+            while rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
+        else:
+            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -34,6 +34,6 @@
     diagnostics_period: 1.0      # s between /diagnostics and periodic buttons messages
     log_throttle: 1.0            # s: at most one log line per reason in this time
     # SCHED_FIFO priority (1..99) of the UDP receive thread, 0 = normal scheduling; it cuts the
-    # p99 of STATE -> measured_js 3-10x on a loaded machine (README). Without the privilege
+    # p99 of STATE -> measured_js 2.5-7x on a loaded machine (README). Without the privilege
     # (root, CAP_SYS_NICE or an rtprio limit) the driver logs a warning and runs normally.
     receive_thread_priority: 50

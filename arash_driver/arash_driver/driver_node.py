@@ -491,22 +491,21 @@ class DriverNode(LifecycleNode):
 
 
 #: Chosen from the benchmark (README, section driver): the receive path does not depend on it; the
-#: EventsExecutor (C++ event queue) gave the freshest commands and the lowest servo_jf p99.
+#: EventsExecutor (C++ event queue) gave the best servo_jf p50 and the freshest commands.
 DEFAULT_EXECUTOR = "events"
 
-_EXECUTORS = {
+
+def _events_executor():
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor()
+
+
+_EXECUTORS: dict[str, Callable[[], Any]] = {
     "single": SingleThreadedExecutor,
     "multi": lambda: MultiThreadedExecutor(num_threads=2),
-    "events": None,  # rclpy.experimental.EventsExecutor, imported on demand
+    "events": _events_executor,
 }
-
-
-def _make_executor(name: str):
-    if name == "events":
-        from rclpy.experimental import EventsExecutor
-
-        return EventsExecutor()
-    return _EXECUTORS[name]()
 
 
 def main(args: list[str] | None = None) -> None:
@@ -528,7 +527,7 @@ def main(args: list[str] | None = None) -> None:
     except ConfigError as exc:
         rclpy.try_shutdown()
         raise SystemExit(f"driver_node: {exc}") from None
-    executor = _make_executor(options.executor)
+    executor = _EXECUTORS[options.executor]()
     try:
         if node.get_parameter("autostart").value:
             if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:

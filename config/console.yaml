@@ -36,3 +36,7 @@ emulator:
   log_flush_period: 0.1                          # s of wall time between flushes of the truth and event logs
   progress_period: 5.0                           # s of wall time between progress lines on stderr
   event_echo_period: 1.0                         # s: at most one stderr line per event name per period
+  # SCHED_FIFO priority of the emulator process (it stands in for the dedicated board; without it a
+  # loaded machine stalls its ticks). 0 = normal scheduling; needs the privilege (root or
+  # CAP_SYS_NICE), else a warning and normal scheduling. Above the driver's receive thread (50).
+  priority: 60

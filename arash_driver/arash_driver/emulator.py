@@ -79,6 +79,7 @@ class EmulatorSettings:
     log_flush_period: float
     progress_period: float
     event_echo_period: float
+    priority: int
 
     @classmethod
     def from_config(cls, console: ConsoleConfig) -> "EmulatorSettings":
@@ -106,6 +107,7 @@ class EmulatorSettings:
             log_flush_period=number(raw, "log_flush_period", where, positive=True),
             progress_period=number(raw, "progress_period", where, positive=True),
             event_echo_period=number(raw, "event_echo_period", where, positive=True),
+            priority=integer("priority", 0) if "priority" in raw else 0,
         )
 
 
@@ -705,6 +707,9 @@ def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
     logs.add_argument("--truth-log", default=None, metavar="FILE.csv")
     logs.add_argument("--event-log", default=None, metavar="FILE.jsonl")
     logs.add_argument("--quiet", action="store_true", help="no progress or event lines on stderr")
+    parser.add_argument("--priority", type=int, default=settings.priority, metavar="N",
+                        help="SCHED_FIFO priority of the emulator (it stands in for a dedicated board); "
+                             "0 = normal scheduling (default: config, %(default)s)")
     return parser
 
 
@@ -720,6 +725,20 @@ def plant_options(args: argparse.Namespace, settings: EmulatorSettings) -> Plant
         truth_params=args.params,
         encoder_scale=args.encoder_scale,
     )
+
+
+def set_realtime_priority(priority: int, *, quiet: bool = False) -> None:
+    """SCHED_FIFO for this process (the emulated board is dedicated hardware on a real console:
+    a time-sharing slot would stall its ticks); a refusal (no privilege) only warns."""
+    if priority <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        note(f"SCHED_FIFO priority {priority} refused ({exc}); normal scheduling")
+        return
+    if not quiet:
+        note(f"SCHED_FIFO priority {priority}")
 
 
 def main(args: Sequence[str] | None = None) -> int:
@@ -776,6 +795,7 @@ def main(args: Sequence[str] | None = None) -> int:
                 if options.encoder_scale != 1:
                     note(f"encoder scale {options.encoder_scale}: configure the driver with "
                          f"{options.encoder_scale} x counts_per_motor_rev")
+            set_realtime_priority(options.priority, quiet=options.quiet)
             gc.collect()
             gc.freeze()   # start-up objects out of the collector's way: shorter pauses in the loop
             try:

@@ -29,10 +29,7 @@ while [[ $# -gt 0 ]]; do
 done
 cd "$repo/ros_ws"   # not the repository root: it would shadow the installed packages
 exec python -P - "$samples" "$out" <<'PY'
-import os
 import shutil
-import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -40,9 +37,9 @@ from pathlib import Path
 
 import rclpy
 from sensor_msgs.msg import JointState
-from std_srvs.srv import Trigger
 
 from arash_control import bagio
+from arash_control.bag_benchmark import Processes, call_trigger
 from arash_dynamics.ros_common import STREAM_QOS
 
 samples, out = int(sys.argv[1]), Path(sys.argv[2])
@@ -51,102 +48,58 @@ work = Path(tempfile.mkdtemp(prefix="arash-fixture-"))
 bag = work / "console_track"
 py = [sys.executable, "-P", "-m"]
 ros = ["--ros-args", "-r", f"__ns:={NS}"]
-children: dict[str, subprocess.Popen] = {}
 
 
 def say(text: str) -> None:
     print(f"make_fixture_bags: {text}", file=sys.stderr, flush=True)
 
 
-def start(name: str, cmd: list[str]) -> subprocess.Popen:
-    log = (work / f"{name}.log").open("wb")
-    children[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    return children[name]
-
-
-def text(name: str) -> str:
-    return (work / f"{name}.log").read_text(errors="replace")
-
-
-def wait_log(name: str, needle: str, timeout: float) -> str:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        content = text(name)
-        if needle in content:
-            return content
-        if children[name].poll() is not None:
-            raise RuntimeError(f"{name} exited (code {children[name].returncode}):\n{content}")
-        time.sleep(0.05)
-    raise RuntimeError(f"{name}: no '{needle}' after {timeout} s:\n{text(name)}")
-
-
-def stop(name: str) -> int | None:
-    process = children[name]
-    for sig, wait in ((signal.SIGINT, 15.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        if process.poll() is not None:
-            break
-        os.killpg(process.pid, sig)
-        try:
-            process.wait(wait)
-        except subprocess.TimeoutExpired:
-            continue
-    return process.returncode
-
-
-def call(node, service: str) -> str:
-    client = node.create_client(Trigger, f"{NS}/{service}")
-    if not client.wait_for_service(timeout_sec=20.0):
-        raise RuntimeError(f"service {NS}/{service} not available")
-    future = client.call_async(Trigger.Request())
-    rclpy.spin_until_future_complete(node, future, timeout_sec=20.0)
-    if not future.done() or not future.result().success:
-        raise RuntimeError(f"{service} failed: {future.result().message if future.done() else 'timeout'}")
-    return future.result().message
-
-
 code = 0
 rclpy.init()
 node = rclpy.create_node("make_fixture_bags")
-try:
-    start("recorder", py + ["arash_control.bag_recorder", "--output", str(bag), "--ns", NS, "--trainee", "fixture",
-                            "--trainer", "make_fixture_bags.sh", "--note", f"emulated console (lock-step), track/tracking, {samples} samples enabled"])
-    wait_log("recorder", "RECORDER READY", 60)
-    # Controller and dynamics node first (slow to start; they wait for samples), the emulator and
-    # the driver then: few idle samples before the console is enabled.
-    start("controller", py + ["arash_control.controller_node"] + ros + ["-p", "mode:=track", "-p", "trajectory:=tracking"])
-    start("dynamics", py + ["arash_dynamics.dynamics_node"] + ros)
-    wait_log("recorder", "controller configuration fetched", 60)
-    # Lock-step: the emulated world waits for each answer, so a loaded machine cannot break the
-    # link and every sample gets its command (a deterministic fixture).
-    start("emulator", py + ["arash_driver.emulator", "--port", "0", "--lockstep"])
-    port = wait_log("emulator", "EMULATOR READY", 60).split("EMULATOR READY port=")[1].split()[0]
-    # link_timeout: the driver counts it in wall time; on a loaded machine a slow controller
-    # answer in lock-step can exceed the default 0.1 s and fault the link.
-    start("driver", py + ["arash_driver.driver_node"] + ros
-          + ["-p", f"board_port:={port}", "-p", "lockstep:=true", "-p", "link_timeout:=5.0"])
-    wait_log("recorder", f"subscribed {NS}/measured_js", 60)
-    wait_log("recorder", f"subscribed {NS}/operating_state", 60)
-    time.sleep(0.3)  # some disabled samples before enabling
-    say(f"enable: {call(node, 'enable')}")
-    wait_log("recorder", f"subscribed {NS}/servo_jf", 30)
-    seen = []
-    node.create_subscription(JointState, f"{NS}/measured_js", lambda msg: seen.append(1), STREAM_QOS)
-    deadline = time.monotonic() + 300
-    while len(seen) < samples and time.monotonic() < deadline:
-        rclpy.spin_once(node, timeout_sec=0.1)
-    if len(seen) < samples:
-        raise RuntimeError(f"only {len(seen)} of {samples} samples in 300 s")
-    say(f"disable: {call(node, 'disable')}")
-    time.sleep(0.2)
-except (RuntimeError, IndexError) as exc:
-    say(f"ERROR: {exc}")
-    code = 1
-finally:
-    node.destroy_node()
-    rclpy.try_shutdown()
-    for name in ("controller", "driver", "dynamics", "emulator", "recorder"):
-        if name in children:
-            say(f"{name} exited with {stop(name)}")
+with Processes(work) as processes:
+    try:
+        processes.start("recorder", py + ["arash_control.bag_recorder", "--output", str(bag), "--ns", NS, "--trainee", "fixture",
+                                          "--trainer", "make_fixture_bags.sh",
+                                          "--note", f"emulated console (lock-step), track/tracking, {samples} samples enabled"])
+        processes.wait_log("recorder", "RECORDER READY", 60)
+        # Controller and dynamics node first (slow to start; they wait for samples), the emulator
+        # and the driver then: few idle samples before the console is enabled.
+        processes.start("controller", py + ["arash_control.controller_node"] + ros + ["-p", "mode:=track", "-p", "trajectory:=tracking"])
+        processes.start("dynamics", py + ["arash_dynamics.dynamics_node"] + ros)
+        processes.wait_log("recorder", "controller configuration fetched", 60)
+        # Lock-step: the emulated world waits for each answer, so a loaded machine cannot break
+        # the link and every sample gets its command (a deterministic fixture).
+        processes.start("emulator", py + ["arash_driver.emulator", "--port", "0", "--lockstep"])
+        port = processes.wait_log("emulator", "EMULATOR READY", 60).split("EMULATOR READY port=")[1].split()[0]
+        # link_timeout: the driver counts it in wall time; on a loaded machine a slow controller
+        # answer in lock-step can exceed the default 0.1 s and fault the link.
+        processes.start("driver", py + ["arash_driver.driver_node"] + ros
+                        + ["-p", f"board_port:={port}", "-p", "lockstep:=true", "-p", "link_timeout:=5.0"])
+        processes.wait_log("recorder", f"subscribed {NS}/measured_js", 60)
+        processes.wait_log("recorder", f"subscribed {NS}/operating_state", 60)
+        time.sleep(0.3)  # some disabled samples before enabling
+        say(f"enable: {call_trigger(node, f'{NS}/enable')}")
+        processes.wait_log("recorder", f"subscribed {NS}/servo_jf", 30)
+        seen = []
+        node.create_subscription(JointState, f"{NS}/measured_js", lambda msg: seen.append(1), STREAM_QOS)
+        deadline = time.monotonic() + 300
+        while len(seen) < samples and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        if len(seen) < samples:
+            raise RuntimeError(f"only {len(seen)} of {samples} samples in 300 s")
+        say(f"disable: {call_trigger(node, f'{NS}/disable')}")
+        time.sleep(0.2)
+    except (RuntimeError, IndexError) as exc:
+        say(f"ERROR: {exc}")
+        code = 1
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for name in ("controller", "driver", "dynamics", "emulator"):
+            if name in processes.children:
+                say(f"{name} exited with {processes.stop(name)}")
+        say(f"recorder exited with {processes.stop('recorder', 120.0)}")
 if code == 0:
     info = bagio.bag_info(bag)
     say(f"recorded {info.message_count} messages, {info.duration_ns / 1e9:.2f} s: "

@@ -15,7 +15,7 @@ from arash_control import bagio
 from arash_control.bag_player import PlayerError, parse_remaps, playback_qos, scheduled_time
 
 from support import ManagedProcess, wait_for
-from test_bag_recorder import log, module_cmd
+from test_bag_recorder import log, module_cmd, ros_node  # noqa: F401 - ros_node is a fixture
 from test_session_report import joint_state_cdr
 
 N = 200
@@ -53,24 +53,6 @@ def build_bag(path, ns: str, *, garbage: int = 0, uninstalled: int = 0) -> list[
             for i in range(uninstalled):
                 bag.write(f"{ns}/tf", base + i * 1_000_000, empty_tf)
     return stamps
-
-
-@pytest.fixture
-def ros_node():
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-
-    rclpy.init()
-    node = Node("bag_player_test")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        yield node, executor
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
 
 
 def _collect(node, topic: str, qos=None):

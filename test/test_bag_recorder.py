@@ -54,9 +54,13 @@ def numbers_per_topic(bag: Path, topics) -> dict[str, list[int]]:
 
 
 def publisher_cmd(ns: str, *, count: int, topics: int = 3, rate: float = 1000.0) -> list[str]:
+    """The load publisher at 1 kHz. Its history is 1000 deep (1 s) rather than STREAM_QOS's 100:
+    on this shared machine the recorder process is sometimes not scheduled for 100-300 ms, and
+    a reliable KEEP_LAST writer drops what it no longer holds. The recorder is what is tested
+    here; the README's benchmark gives the figures with STREAM_QOS."""
     return module_cmd(
         "arash_control.bag_benchmark", "publish", "--ns", ns, "--rate", str(rate), "--count", str(count),
-        "--topics", str(topics), "--wait-timeout", "60",
+        "--topics", str(topics), "--wait-timeout", "60", "--depth", "1000",
     )
 
 
@@ -142,7 +146,8 @@ def test_qos_follows_the_publishers_and_is_rechecked(tmp_path, ros_node):
         # A topic that appears after the recorder started.
         late = node.create_publisher(String, f"{ns}/late", best_effort)
         assert wait_for(lambda: late.get_subscription_count() == 1, 30, spin=spin), log(recorder)
-        assert f"subscribed {ns}/late (std_msgs/msg/String, 1 publisher(s), best_effort, volatile)" in log(recorder)
+        late_line = f"subscribed {ns}/late (std_msgs/msg/String, 1 publisher(s), best_effort, volatile)"
+        assert wait_for(lambda: late_line in log(recorder), 30, spin=spin), log(recorder)
         # Best effort on loopback: repeat until the recorder has them (counted in the bag below).
         for _ in range(20):
             mixed_be.publish(String(data="best effort"))

@@ -17,7 +17,7 @@ from arash_control import bagio
 from arash_dynamics import ConsoleModel
 
 from support import DATA, ManagedProcess, wait_for
-from test_bag_recorder import log, module_cmd
+from test_bag_recorder import log, module_cmd, ros_node  # noqa: F401 - ros_node is a fixture
 from test_session_report import build_known_bag
 
 FIXTURE = DATA / "bags" / "console_track"
@@ -121,24 +121,6 @@ def _bag_joint_states(bag: Path, topic: str) -> dict[int, dict[str, np.ndarray]]
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         out[stamp] = {"position": np.asarray(msg.position), "velocity": np.asarray(msg.velocity), "effort": np.asarray(msg.effort)}
     return out
-
-
-@pytest.fixture
-def ros_node():
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-
-    rclpy.init()
-    node = Node("bag_replay_test")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        yield node, executor
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
 
 
 @pytest.mark.ros

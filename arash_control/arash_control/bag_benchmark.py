@@ -16,12 +16,14 @@ messages per topic (``position[0]`` = the message's number, header stamp = the w
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from . import bagio
@@ -45,8 +47,15 @@ def publish(args: argparse.Namespace) -> int:
 
     rclpy.init()
     node = Node("bag_load_publisher")
-    publishers = [node.create_publisher(JointState, topic, STREAM_QOS) for topic in load_topics(args.ns, args.topics)]
+    qos = STREAM_QOS
+    if args.depth:
+        from rclpy.qos import QoSProfile
+
+        qos = QoSProfile(history=STREAM_QOS.history, depth=args.depth, reliability=STREAM_QOS.reliability,
+                         durability=STREAM_QOS.durability)
+    publishers = [node.create_publisher(JointState, topic, qos) for topic in load_topics(args.ns, args.topics)]
     sent = [0] * len(publishers)
+    gc.freeze()  # see bag_recorder.main: full collections would pause the 1 kHz loop
     try:
         deadline = time.monotonic() + args.wait_timeout
         while min(p.get_subscription_count() for p in publishers) < args.wait_subscribers:
@@ -89,62 +98,113 @@ def _process_cpu(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _start(work: Path, name: str, cmd: list[str], children: dict[str, subprocess.Popen]) -> subprocess.Popen:
-    log = (work / f"{name}.log").open("wb")
-    children[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    return children[name]
+class Processes:
+    """Child processes of a benchmark or fixture run: each in its own session, its output in
+    ``<work>/<name>.log``; :meth:`stop_all` (also on leaving a ``with`` block) ends them all."""
+
+    def __init__(self, work: Path):
+        self.work = work
+        self.children: dict[str, subprocess.Popen] = {}
+
+    def __enter__(self) -> "Processes":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.stop_all()
+
+    def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
+        with (self.work / f"{name}.log").open("wb") as log:
+            self.children[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        return self.children[name]
+
+    def log(self, name: str) -> str:
+        path = self.work / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def wait_log(self, name: str, needle: str, timeout: float) -> str:
+        """The log once it holds ``needle``.
+
+        Raises:
+            RuntimeError: the process ended, or ``timeout`` s passed, without it.
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            text = self.log(name)
+            if needle in text:
+                return text
+            if self.children[name].poll() is not None:
+                raise RuntimeError(f"{name} exited (code {self.children[name].returncode}):\n{text}")
+            time.sleep(0.05)  # a log file has no event to wait on
+        raise RuntimeError(f"{name}: no '{needle}' after {timeout} s:\n{self.log(name)}")
+
+    def stop(self, name: str, timeout: float = 20.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL to the process group; returns the exit code."""
+        process = self.children[name]
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+            if process.poll() is not None:
+                break
+            os.killpg(process.pid, sig)
+            try:
+                process.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+        return process.returncode
+
+    def stop_all(self, order: Sequence[str] = (), timeout: float = 20.0) -> dict[str, int | None]:
+        """Stop ``order`` first, in that order, then the rest (newest first)."""
+        names = [n for n in order if n in self.children] + [n for n in reversed(self.children) if n not in order]
+        return {name: self.stop(name, timeout) for name in names}
 
 
-def _stop(process: subprocess.Popen, timeout: float = 60.0) -> None:
-    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        if process.poll() is not None:
-            return
-        os.killpg(process.pid, sig)
-        try:
-            process.wait(wait)
-        except subprocess.TimeoutExpired:
-            continue
+def call_trigger(node, service: str, timeout: float = 20.0) -> str:
+    """Call a ``std_srvs/Trigger`` service; its message.
 
-
-def _wait_log(path: Path, needle: str, timeout: float) -> str:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        text = path.read_text(errors="replace") if path.exists() else ""
-        if needle in text:
-            return text
-        time.sleep(0.05)
-    raise RuntimeError(f"no '{needle}' in {path} after {timeout} s")
-
-
-def _start_console(work: Path, ns: str, children: dict[str, subprocess.Popen]) -> None:
-    """Emulator (real time), driver, dynamics node, controller (track) in ``ns``; enabled."""
-    py = [sys.executable, "-P", "-m"]
-    ros = ["--ros-args", "-r", f"__ns:={ns}"]
-    _start(work, "emulator", py + ["arash_driver.emulator", "--port", "0"], children)
-    port = _wait_log(work / "emulator.log", "EMULATOR READY", 60).split("EMULATOR READY port=")[1].split()[0]
-    _start(work, "driver", py + ["arash_driver.driver_node"] + ros + ["-p", f"board_port:={port}"], children)
-    _start(work, "dynamics", py + ["arash_dynamics.dynamics_node"] + ros, children)
-    _start(work, "controller", py + ["arash_control.controller_node"] + ros + ["-p", "mode:=track"], children)
-    _wait_log(work / "controller.log", "controller on", 120)
-
+    Raises:
+        RuntimeError: the service is not there, does not answer, or answers failure.
+    """
     import rclpy
     from std_srvs.srv import Trigger
 
+    client = node.create_client(Trigger, service)
+    try:
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise RuntimeError(f"service {service} not available")
+        future = client.call_async(Trigger.Request())
+        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+        if not future.done():
+            raise RuntimeError(f"{service}: no answer in {timeout} s")
+        if not future.result().success:
+            raise RuntimeError(f"{service} failed: {future.result().message}")
+        return future.result().message
+    finally:
+        node.destroy_client(client)
+
+
+def start_console(processes: Processes, ns: str) -> None:
+    """Emulator (real time), driver, dynamics node, controller (track) in ``ns``; enabled."""
+    import rclpy
+
+    py = [sys.executable, "-P", "-m"]
+    ros = ["--ros-args", "-r", f"__ns:={ns}"]
+    processes.start("emulator", py + ["arash_driver.emulator", "--port", "0"])
+    port = processes.wait_log("emulator", "EMULATOR READY", 60).split("EMULATOR READY port=")[1].split()[0]
+    processes.start("driver", py + ["arash_driver.driver_node"] + ros + ["-p", f"board_port:={port}"])
+    processes.start("dynamics", py + ["arash_dynamics.dynamics_node"] + ros)
+    processes.start("controller", py + ["arash_control.controller_node"] + ros + ["-p", "mode:=track"])
+    processes.wait_log("controller", "controller on", 120)
     rclpy.init()
     node = rclpy.create_node("bag_benchmark_enable")
     try:
-        client = node.create_client(Trigger, f"{ns}/enable")
         for _ in range(10):  # the link may need a moment (or a reset) on a loaded machine
-            if not client.wait_for_service(timeout_sec=30.0):
-                raise RuntimeError(f"{ns}/enable not available")
-            future = client.call_async(Trigger.Request())
-            rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
-            if future.done() and future.result().success:
-                print(f"bag_benchmark: console enabled: {future.result().message}", file=sys.stderr)
+            try:
+                print(f"bag_benchmark: console enabled: {call_trigger(node, f'{ns}/enable')}", file=sys.stderr)
                 return
-            reset = node.create_client(Trigger, f"{ns}/reset_fault")
-            if reset.wait_for_service(timeout_sec=5.0):
-                rclpy.spin_until_future_complete(node, reset.call_async(Trigger.Request()), timeout_sec=10.0)
+            except RuntimeError as exc:
+                print(f"bag_benchmark: {exc}; resetting", file=sys.stderr)
+                try:
+                    call_trigger(node, f"{ns}/reset_fault")
+                except RuntimeError:
+                    pass
             time.sleep(1.0)
         raise RuntimeError("the console could not be enabled")
     finally:
@@ -158,36 +218,37 @@ def benchmark(args: argparse.Namespace) -> int:
     bag = work / "bench"
     topics = load_topics(args.ns, args.topics)
     count = int(round(args.duration * args.rate))
-    children: dict[str, subprocess.Popen] = {}
     recorded = list(topics)
     if args.console:
         from .bag_recorder import DEFAULT_TOPICS, resolve_topic
 
         recorded += [resolve_topic(t, args.ns) for t in DEFAULT_TOPICS]
-    recorder = _start(
-        work, "recorder",
-        [sys.executable, "-P", "-m", "arash_control.bag_recorder", "--output", str(bag), "--storage", args.storage,
-         "--ns", args.ns, *recorded],
-        children,
-    )
     publisher = None
     recorder_cpu = float("nan")
-    try:
-        _wait_log(work / "recorder.log", "RECORDER READY", 60)
-        if args.console:
-            _start_console(work, args.ns, children)
-        print(f"bag_benchmark: publishing {args.topics} x {args.rate:g} Hz for {args.duration:g} s (logs in {work})", file=sys.stderr)
-        cpu_start = _process_cpu(recorder.pid)
-        publisher = subprocess.run(
-            [sys.executable, "-P", "-m", "arash_control.bag_benchmark", "publish", "--ns", args.ns,
-             "--rate", str(args.rate), "--count", str(count), "--topics", str(args.topics), "--linger", "2"],
-            capture_output=True, text=True, timeout=args.duration * 3 + 120,
+    with Processes(work) as processes:
+        recorder = processes.start(
+            "recorder",
+            [sys.executable, "-P", "-m", "arash_control.bag_recorder", "--output", str(bag), "--storage", args.storage,
+             "--ns", args.ns, *recorded],
         )
-        recorder_cpu = _process_cpu(recorder.pid) - cpu_start
-    finally:
-        for name in ("controller", "driver", "dynamics", "emulator", "recorder"):
-            if name in children:
-                _stop(children[name], 120.0 if name == "recorder" else 20.0)
+        try:
+            processes.wait_log("recorder", "RECORDER READY", 60)
+            if args.console:
+                start_console(processes, args.ns)
+            print(f"bag_benchmark: publishing {args.topics} x {args.rate:g} Hz for {args.duration:g} s (logs in {work})", file=sys.stderr)
+            cpu_start = _process_cpu(recorder.pid)
+            publisher = subprocess.run(
+                [sys.executable, "-P", "-m", "arash_control.bag_benchmark", "publish", "--ns", args.ns,
+                 "--rate", str(args.rate), "--count", str(count), "--topics", str(args.topics), "--linger", "2",
+             "--depth", str(args.publisher_depth)],
+                capture_output=True, text=True, timeout=args.duration * 3 + 120,
+            )
+            recorder_cpu = _process_cpu(recorder.pid) - cpu_start
+        finally:
+            for name in ("controller", "driver", "dynamics", "emulator"):
+                if name in processes.children:
+                    processes.stop(name)
+            processes.stop("recorder", 120.0)  # last, and with time to write what is queued
     print(publisher.stdout if publisher else "", end="")
     published = {}
     for line in (publisher.stdout if publisher else "").splitlines():
@@ -197,7 +258,8 @@ def benchmark(args: argparse.Namespace) -> int:
     seen: dict[str, list[int]] = {t: [] for t in topics}
     for msg in bagio.iter_raw(bag, topics):
         seen[msg.topic].append(int(bagio.deserialize(msg).position[0]))
-    print(f"\nrecorder benchmark: {args.topics} topics x {args.rate:g} Hz x {args.duration:g} s, storage {args.storage}"
+    print(f"\nrecorder benchmark: {args.topics} topics x {args.rate:g} Hz x {args.duration:g} s, storage {args.storage}, "
+          f"publisher depth {args.publisher_depth or 'STREAM_QOS (100)'}"
           + (", console running (emulator, driver, dynamics node, controller; recorded too)" if args.console else ""))
     print(f"{'topic':<32}{'published':>12}{'in bag':>12}{'missing':>10}{'duplicated':>12}")
     total_missing = 0
@@ -213,7 +275,7 @@ def benchmark(args: argparse.Namespace) -> int:
             if topic in info.topics:
                 print(f"{topic:<32}{'':>12}{info.topics[topic].count:>12}")
     log = (work / "recorder.log").read_text(errors="replace")
-    print("\n".join(line for line in log.splitlines() if "high-water" in line or "sequence gaps" in line))
+    print("\n".join(line for line in log.splitlines() if "high-water" in line or "sequence gaps" in line or "pauses" in line))
     print(f"recorder CPU {recorder_cpu:.1f} s over the {args.duration:g} s of publishing "
           f"({100 * recorder_cpu / args.duration:.0f} % of one core)")
     print(f"bag: {bag} ({sum(f.stat().st_size for f in bag.iterdir()) / 1e6:.1f} MB); logs in {work}")
@@ -233,6 +295,7 @@ def main(args: list[str] | None = None) -> int:
         parser.add_argument("--wait-timeout", type=float, default=30.0)
         parser.add_argument("--settle", type=float, default=0.5, help="s after the subscribers are matched")
         parser.add_argument("--linger", type=float, default=1.0)
+        parser.add_argument("--depth", type=int, default=0, help="publisher history depth (0: STREAM_QOS, 100)")
         return publish(parser.parse_args(argv[1:]))
     parser = argparse.ArgumentParser(prog="bag_benchmark", description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=600.0, help="s of publishing (default 600)")
@@ -240,6 +303,7 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument("--topics", type=int, default=3)
     parser.add_argument("--storage", choices=bagio.STORAGE_CHOICES, default=bagio.DEFAULT_STORAGE)
     parser.add_argument("--ns", default="/arash_bench")
+    parser.add_argument("--publisher-depth", type=int, default=0, help="the load publishers' history depth (0: STREAM_QOS, 100)")
     parser.add_argument("--console", action="store_true", help="also run the console (emulator, driver, dynamics, controller) and record it")
     return benchmark(parser.parse_args(argv))
 

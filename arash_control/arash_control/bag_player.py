@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 import threading
 import time
@@ -26,6 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -101,7 +103,8 @@ class BagPlayer(Node):
 
     Parameters: ``bag`` (folder), ``rate`` (> 0), ``topics`` (list; empty = all), ``remap``
     (list of ``FROM:=TO``), ``loop``, ``order`` (header|receive), ``delay`` [s],
-    ``wait_subscribers``, ``wait_timeout`` [s].
+    ``wait_subscribers``, ``wait_timeout`` [s], ``ack_timeout`` [s] (at the end, how long to wait
+    for reliable subscribers to acknowledge the last messages).
 
     Raises:
         PlayerError, BagError: bad parameters, or the bag cannot be opened (at construction).
@@ -118,6 +121,7 @@ class BagPlayer(Node):
         self._delay = float(self.declare_parameter("delay", 0.5).value)
         self._wait_subscribers = int(self.declare_parameter("wait_subscribers", 0).value)
         self._wait_timeout = float(self.declare_parameter("wait_timeout", 30.0).value)
+        self._ack_timeout = float(self.declare_parameter("ack_timeout", 5.0).value)
         if not self._bag:
             raise PlayerError("no bag given")
         if not self._rate > 0:
@@ -174,6 +178,10 @@ class BagPlayer(Node):
             self.stats.loops += 1
             if not self._loop:
                 break
+        # Reliable subscribers get the last messages too before the publishers go away.
+        for topic, publisher in self._players.items():
+            if not publisher.wait_for_all_acked(Duration(seconds=self._ack_timeout)):
+                self.get_logger().warning(f"{topic}: not every message was acknowledged within {self._ack_timeout:g} s")
         return self.stats
 
     def _play_once(self, topics: list[str]) -> None:
@@ -242,6 +250,7 @@ def main(args: list[str] | None = None) -> int:
             if values:
                 overrides.append(Parameter(name, Parameter.Type.STRING_ARRAY, list(values)))
         node = BagPlayer(parameter_overrides=overrides)
+        gc.freeze()  # no 100 ms full collections over the start-up objects while pacing messages
         node.play()
     except bagio.BagError as exc:
         print(f"play: error: {exc}", file=sys.stderr)

@@ -25,6 +25,7 @@ Prints ``RECORDER READY bag=<folder>`` on stdout once the bag is open.
 from __future__ import annotations
 
 import argparse
+import gc
 import functools
 import os
 import sys
@@ -35,10 +36,10 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterEvent
+from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
-from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -75,6 +76,10 @@ DEFAULT_TOPICS = (
     TOPIC_DIAGNOSTICS,
 )
 CONTROLLER_NODE = "controller"
+#: Most messages taken from one subscription per callback (fairness between topics).
+DRAIN_BATCH = 256
+#: A pause between two messages taken longer than this is counted (s).
+STALL_S = 0.05
 READY_LINE = "RECORDER READY"
 EXIT_WRITE_ERROR = 1
 EXIT_BAD_SETUP = 2
@@ -121,12 +126,17 @@ class BagRecorder(Node):
     folder; '' = a dated folder under ``sessions_dir``), ``sessions_dir``, ``trainee``,
     ``trainer``, ``note``, ``storage`` (mcap|sqlite3), ``console_namespace``, ``topics`` (list;
     empty = the defaults), ``queue_depth``, ``discovery_period`` [s], ``flush_period`` [s],
-    ``status_period`` [s], ``software_version``, ``use_receive_timestamp`` (middleware receive time
-    rather than the clock at the callback), ``test_fail_after_messages`` (test hook: -1 = off).
+    ``status_period`` [s], ``software_version``, ``test_fail_after_messages`` (test hook: -1 =
+    off). The node has no parameter services (set them at start-up) and no /rosout.
     """
 
     def __init__(self, *, parameter_overrides: list[Parameter] | None = None):
-        super().__init__("bag_recorder", parameter_overrides=parameter_overrides)
+        # No parameter services and no type-description service: every entity of the node costs
+        # time in each executor round, and the recorder takes thousands of rounds per second.
+        overrides = [Parameter("start_type_description_service", value=False)] + list(parameter_overrides or [])
+        super().__init__(
+            "bag_recorder", parameter_overrides=overrides, start_parameter_services=False, enable_rosout=False
+        )
         declare = self.declare_parameter
         self._output = declare("output", "").value
         self._sessions_dir = declare("sessions_dir", os.environ.get("ARASH_SESSIONS_DIR", "sessions")).value
@@ -179,12 +189,19 @@ class BagRecorder(Node):
         #: Messages missing between a topic's publisher and the recorder, from the publisher's
         #: sequence numbers (topics with a single publisher only).
         self.sequence_gaps: dict[str, int] = {}
+        #: Pauses longer than STALL_S between two messages taken (while messages flow: a pause
+        #: that is only a quiet topic counts too, so read it together with the gaps above).
+        self.stalls = 0
+        self.longest_stall = 0.0
+        self._last_take = 0.0
         self._warned: set[str] = set()
         self._controller_config: dict[str, Any] | None = None
         self._config_text = ""
         self._config_request: Future | None = None
         self._controller_seen = False
-        self._param_client = AsyncParameterClient(self, self.controller_name)
+        # Two clients rather than rclpy's AsyncParameterClient (six): see above.
+        self._list_client = self.create_client(ListParameters, f"{self.controller_name}/list_parameters")
+        self._get_client = self.create_client(GetParameters, f"{self.controller_name}/get_parameters")
         self._last_status = time.monotonic()
         self._timer = None
 
@@ -227,6 +244,7 @@ class BagRecorder(Node):
         for topic in sorted(set(stats.submitted) | set(stats.written)):
             lines.append(f"  {topic}: received {stats.submitted.get(topic, 0)}, written {stats.written.get(topic, 0)}")
         lines.append(f"  queue high-water mark {stats.queue_high_water}, refused {stats.refused}")
+        lines.append(f"  pauses between messages over {STALL_S * 1e3:.0f} ms: {self.stalls}, longest {self.longest_stall * 1e3:.0f} ms")
         gaps = sum(self.sequence_gaps.values())
         lines.append(f"  publisher sequence gaps (lost before the recorder) {gaps}: {dict(sorted(self.sequence_gaps.items()))}")
         return "\n".join(lines)
@@ -298,6 +316,25 @@ class BagRecorder(Node):
         )
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        self._accept(topic, data, info)
+        # Drain what else is waiting on this subscription here: one executor round per message
+        # costs ~200 us in rclpy 7.1 (the wait set is rebuilt each time), a direct take ~10 us.
+        # take_message is what the executor itself calls (rclpy 7.1 Subscription.handle).
+        subscription = self._recorded[topic][0]
+        handle = subscription.handle
+        for _ in range(DRAIN_BATCH):
+            with handle:
+                taken = handle.take_message(subscription.msg_type, True)
+            if taken is None:
+                break
+            self._accept(topic, taken[0], taken[1])
+
+    def _accept(self, topic: str, data: bytes, info: dict) -> None:
+        now = time.monotonic()
+        if now - self._last_take > STALL_S and self._last_take:
+            self.stalls += 1
+            self.longest_stall = max(self.longest_stall, now - self._last_take)
+        self._last_take = now
         stamp = info.get("received_timestamp") or time.time_ns()
         self.writer.submit(topic, stamp, data)
         # The publisher's sequence number shows messages lost before they reached us (meaningful
@@ -319,9 +356,9 @@ class BagRecorder(Node):
             return
         if self._controller_seen or self._config_request is not None:
             return
-        if not self._param_client.services_are_ready():
+        if not (self._list_client.service_is_ready() and self._get_client.service_is_ready()):
             return
-        self._config_request = self._param_client.list_parameters()
+        self._config_request = self._list_client.call_async(ListParameters.Request())
         self._config_request.add_done_callback(self._on_parameter_list)
 
     def _on_parameter_list(self, future: Future) -> None:
@@ -330,7 +367,7 @@ class BagRecorder(Node):
             self._config_request = None
             return
         names = list(result.result.names)
-        request = self._param_client.get_parameters(names)
+        request = self._get_client.call_async(GetParameters.Request(names=names))
         request.add_done_callback(functools.partial(self._on_parameter_values, names))
         self._config_request = request
 
@@ -433,6 +470,10 @@ def main(args: list[str] | None = None) -> int:
     try:
         node = BagRecorder(parameter_overrides=_overrides(cli))
         node.start()
+        # A full garbage collection over everything imported (rclpy, rosbags, numpy) takes
+        # 80-160 ms here: longer than a 1 kHz publisher's 100-sample history, so messages were
+        # lost during it. Freezing the start-up objects leaves the collector only the new ones.
+        gc.freeze()
         # SingleThreadedExecutor: rclpy 7.1's EventsExecutor passes no message info (receive time,
         # publisher sequence number) and, with this node, spun at full CPU ignoring SIGINT.
         executor = SingleThreadedExecutor()

@@ -716,6 +716,8 @@ class OrderedMessage(NamedTuple):
 
 @dataclass(frozen=True)
 class TopicSummary:
+    """One topic of a bag: name, type, message count, the offered QoS recorded."""
+
     name: str
     msgtype: str
     count: int

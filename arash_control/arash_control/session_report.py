@@ -6,9 +6,9 @@ What it reads (topics in the session's console namespace, from the bag's custom 
 by name): ``measured_js`` (tip from the joint positions with :class:`arash_dynamics.ConsoleModel`,
 tip velocity ``Jv(q) qd`` from the recorded velocity, or by differences when there is none),
 ``setpoint_js`` (the desired tip), ``servo_jf`` (the commanded effort), ``buttons``
-(``sensor_msgs/Joy``, buttons = [handle, pedal]), ``operating_state`` (std_msgs/String) and
-``controller_config`` (the controller's parameters: mode changes; these and the operating state
-are placed on the samples' clock through the receive times of measured_js, which matters when the
+(``sensor_msgs/Joy``, buttons = [handle, pedal]; by receive time), ``operating_state`` (std_msgs/String) and
+``controller_config`` (the controller's parameters: mode changes; these, the buttons and the
+operating state are placed on the samples' clock through the receive times of measured_js, which matters when the
 console ran lock-step). A bag without some of them
 gives the metrics it can, and ``missing_topics`` / ``unavailable`` say what was not there.
 
@@ -186,7 +186,7 @@ def load_session(
         elif raw.topic == topic_of["buttons"] and raw.msgtype == JOY:
             pressed = [int(b) != 0 for b in list(msg.buttons)[: len(BUTTON_NAMES)]]
             pressed += [False] * (len(BUTTON_NAMES) - len(pressed))
-            rows["buttons"].append((_stamp(msg, raw.timestamp), pressed))
+            rows["buttons"].append((raw.timestamp, pressed))  # receive time: see the clock bridge
         elif raw.topic == topic_of["operating_state"] and raw.msgtype == STRING:
             data.states.append((raw.timestamp, str(msg.data)))
         elif raw.topic == topic_of[bagio.CONTROLLER_CONFIG_TOPIC] and raw.msgtype == STRING:
@@ -222,7 +222,7 @@ def load_session(
     if rows["buttons"]:
         rows["buttons"].sort(key=lambda item: item[0])
         data.buttons = Series(
-            np.array([t for t, _ in rows["buttons"]], dtype=np.int64),
+            np.array([_on_sample_clock(data, t) for t, _ in rows["buttons"]], dtype=np.int64),
             np.array([b for _, b in rows["buttons"]], dtype=float),
         )
     return data
@@ -371,7 +371,9 @@ def _on_sample_clock(data: SessionData, receive_ns: int) -> int:
 
 
 def _session_start(data: SessionData) -> int:
-    firsts = [s.t_ns[0] for s in (data.position, data.setpoint, data.command, data.buttons) if s is not None and len(s)]
+    if data.position is not None and len(data.position):
+        return int(data.position.t_ns[0])  # t = 0 at the first measured sample
+    firsts = [s.t_ns[0] for s in (data.setpoint, data.command, data.buttons) if s is not None and len(s)]
     firsts += [_on_sample_clock(data, t) for t, _ in data.states[:1] + data.configs[:1]]
     return int(min(firsts)) if firsts else 0
 

@@ -58,6 +58,7 @@ controller:
   default_law: idc              # idc | slotine_li
   default_trajectory: tracking  # tracking | validation | cross_validation | excitation
   crossfade_time: 0.2           # s: a mode, law or trajectory change blends old and new efforts
+  enable_fade_time: 0.01        # s: fade-in from zero when commanding starts (enable, after a bad sample)
   fallback_mode: hold           # where a refused start (e.g. from outside the workspace) goes
   max_sample_gap: 0.1           # s: a longer gap between samples restarts the mode from the console's state
   move:                         # start-up move to a trajectory's start state (quintic)

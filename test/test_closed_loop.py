@@ -123,6 +123,13 @@ def mode_sequence_steps(models, crossfade_time):
 
 def test_mode_switches_are_bumpless(models):
     steps, core = mode_sequence_steps(models, crossfade_time=0.2)
+    # The first entry starts commanding from zero (the console just enabled): a short fade-in over
+    # enable_fade_time, so its per-tick step is at most the smoothstep's peak slope (1.5 / ticks)
+    # times the effort it reaches; every later switch is a cross-fade bounded by BUMP_BOUND.
+    first = steps.pop("0:gravity")
+    ticks = round(core.settings.enable_fade_time / 1e-3)
+    reached = np.abs(core.model.gravity(ConsolePlant(PlantOptions()).q)) + 0.3   # gravity + feed-forward
+    assert np.all(first <= 1.5 * reached / ticks), f"fade-in step {first}"
     for name, step in steps.items():
         assert np.all(step <= BUMP_BOUND), f"switch to {name}: effort step {step} exceeds {BUMP_BOUND}"
     assert not core.commanding, "disabled ends commanding after its fade-out"
@@ -157,7 +164,10 @@ def test_a_start_outside_the_workspace_falls_back_to_hold(models):
 
 
 def test_nan_and_stale_measurements_stop_commanding_and_resume_smoothly(models):
-    core = ControllerCore(model=models["cad"], mode="hold", friction_feedforward=True)
+    # Tuned gains: the paper's (Kp_d M_d ~ 22 N/m) cannot overcome the d axis' Coulomb friction
+    # (0.28 N) within a millimetre, so with them the error after the restart is wherever the
+    # friction happens to stick the instrument, not a property of the restart.
+    core = ControllerCore(model=models["cad"], mode="hold", friction_feedforward=True, gain_set="tuned")
     plant = ConsolePlant(PlantOptions())
 
     def corrupt(k, sample):

@@ -125,9 +125,11 @@ def test_gravity_mode_is_the_models_gravity_after_the_fade_in(model):
     efforts = run(core, 0, 400)
     assert np.all(np.abs(efforts[0]) < 1e-12), "fade-in starts at zero"
     np.testing.assert_allclose(efforts[-1], model.gravity(REST), atol=1e-12)
-    # the fade is monotonic (smoothstep) and over crossfade_time
-    d = np.array([e[2] for e in efforts[:250]])
-    assert np.all(np.diff(d[:200]) >= 0) and d[200] == pytest.approx(model.gravity(REST)[2])
+    # the fade-in is monotonic (smoothstep) and over enable_fade_time (ticks of 1 ms)
+    ticks = round(core.settings.enable_fade_time / 1e-3)
+    d = np.array([e[2] for e in efforts[:ticks + 50]])
+    assert np.all(np.diff(d[:ticks]) >= 0) and d[ticks] == pytest.approx(model.gravity(REST)[2])
+    assert abs(d[ticks // 2]) < abs(d[ticks]), "it is a fade, not a step"
     assert core.segment == "gravity" and core.setpoint is None
 
 

@@ -18,7 +18,8 @@ Modes (:data:`MODES`):
 Bumpless transfer: a change of mode, law, gain set, trajectory or feed-forward starts the new
 activity from the console's current state and cross-fades the efforts of the old and the new one
 over ``crossfade_time`` (``smoothstep``); starting to command (enable, after a bad sample) fades
-in from zero, ``disabled`` fades out to zero and then stops commanding.
+in from zero over the shorter ``enable_fade_time`` (so the instrument does not drop while the
+effort builds up), ``disabled`` fades out to zero and then stops commanding.
 
 The console must be ``ENABLED`` (its operating state) for the core to command: before that
 nothing runs ahead (a trajectory starts when the console becomes enabled, from where it is).
@@ -105,6 +106,7 @@ class ControllerSettings:
     feedforward: Mapping[str, Any]
     gravity_feedforward: Mapping[str, Any]
     crossfade_time: float
+    enable_fade_time: float
     fallback_mode: str
     max_sample_gap: float
     move_velocity_fraction: float
@@ -159,6 +161,7 @@ class ControllerSettings:
                 feedforward=ff,
                 gravity_feedforward=gravity_ff,
                 crossfade_time=number(ctl, "crossfade_time", cw, positive=True),
+                enable_fade_time=number(ctl, "enable_fade_time", cw, positive=True),
                 fallback_mode=_choice(ctl, "fallback_mode", ("disabled", "gravity", "hold"), cw),
                 max_sample_gap=number(ctl, "max_sample_gap", cw, positive=True),
                 move_velocity_fraction=number(move, "velocity_fraction", f"{cw}.move", positive=True),
@@ -739,7 +742,11 @@ class ControllerCore:
                 self.setpoint = None
                 self.status = "disabled"
                 return None
-            self._active = _Blend(old, new, t, self.settings.crossfade_time)
+            # From not commanding (enable, after a bad sample) the fade is short: with the
+            # amplifiers just on, a slow fade-in would let the instrument drop (a frictionless d
+            # axis reaches the speed limit in ~13 ms); between two commanding modes it is long.
+            fade = self.settings.crossfade_time if old is not None else self.settings.enable_fade_time
+            self._active = _Blend(old, new, t, fade)
             self.status = f"{self.mode}: entering"
             dt = 0.0
         active = self._active

@@ -46,7 +46,7 @@ from arash_dynamics.model import ConsoleModel
 
 from .board import AXES, Address, Board
 from .plant import ConsolePlant, PlantError, PlantOptions
-from .protocol import BUTTON_HANDLE, BUTTON_PEDAL, STATE_SIZE
+from .protocol import BUTTON_HANDLE, BUTTON_PEDAL, STATE_SIZE, STATUS_ENABLED
 
 TRUTH_LOG_COLUMNS = (
     "seq,tick_us,t,q_phi,q_psi,q_d,qd_phi,qd_psi,qd_d,counts_phi,counts_psi,counts_d,"
@@ -356,8 +356,12 @@ class Emulator:
         truth_log: TruthLog | None,
         events: EventLog,
         quiet: bool,
+        hold_until_enabled: bool = False,
     ):
         self.settings = settings
+        # A test option: the mechanism is held at rest (an operator's hand) until the amplifiers
+        # are first enabled, e.g. so that a frictionless console does not fall before control starts.
+        self.held = hold_until_enabled
         self.plant = plant
         self.scenario = scenario
         self.wire = wire
@@ -535,8 +539,12 @@ class Emulator:
                      state.buttons, state.rx_errors]
                 )
             self._send(data, destination, state.seq)
+        if self.held and board.status & STATUS_ENABLED:
+            self.held = False
+            self._event("released", reason="amplifiers enabled (--hold-until-enabled)")
         force = scenario.force_at(tick)
-        plant.step(effort, self.period, external=None if force is None else plant.tip_force_torque(force))
+        if not self.held:
+            plant.step(effort, self.period, external=None if force is None else plant.tip_force_torque(force))
         self.tick_index += 1
         now = time.monotonic()
         self._compute_s.append(now - started)
@@ -702,6 +710,8 @@ def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
     scen.add_argument("--hand-force", type=float, nargs=3, metavar=("FX", "FY", "FZ"), default=None,
                       help="force at the tip [N], base frame (X up)")
     scen.add_argument("--hand-force-window", default=None, metavar="START_S:END_S")
+    scen.add_argument("--hold-until-enabled", action="store_true",
+                      help="hold the mechanism at rest (no physics) until the amplifiers are first enabled")
     scen.add_argument("--button-schedule", default="", metavar="SPEC", help='e.g. "handle:1.0:2.0,pedal:3.0:3.5"')
     logs = parser.add_argument_group("logs")
     logs.add_argument("--truth-log", default=None, metavar="FILE.csv")
@@ -777,6 +787,7 @@ def main(args: Sequence[str] | None = None) -> int:
             settings=settings, plant=plant, scenario=scenario, wire=wire, lockstep=options.lockstep,
             lockstep_timeout=options.lockstep_timeout, delay=options.delay_ms * 1e-3,
             duration=options.duration, truth_log=truth_log, events=events, quiet=options.quiet,
+            hold_until_enabled=options.hold_until_enabled,
         )
         with emulator:
             try:

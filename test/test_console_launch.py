@@ -1,0 +1,166 @@
+"""The whole console through its launcher: emulator, driver + controller, dynamics node.
+
+Real processes, real UDP on loopback, real DDS (the run's own ROS_DOMAIN_ID). The lock-step run
+is deterministic (the emulator waits for each answer), so its tip-error figure can be asserted on a
+loaded machine; the real-time runs check what must hold whatever the load: the graph starts,
+commands, stops on request or when a process dies, and leaves no process behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from support import REPO
+
+from arash_control.run_summary import summarise
+
+LAUNCHER = REPO / "ros_ws" / "launch_console.py"
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def _launch(run_dir: Path, *extra: str, ns: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-P", str(LAUNCHER), "--ns", ns, "--run-dir", str(run_dir),
+           "--emulator-port", "0", *extra]
+    log = open(run_dir.parent / f"{run_dir.name}_launch.log", "wb")
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _launch_log(run_dir: Path) -> str:
+    return (run_dir.parent / f"{run_dir.name}_launch.log").read_text(errors="replace")
+
+
+def _child_pids(run_dir: Path) -> dict[str, int]:
+    return {name: int(pid) for name, pid in re.findall(r"started (\w+) \(pid (\d+)\)", _launch_log(run_dir))}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is not running
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def _wait(proc: subprocess.Popen, timeout: float) -> int:
+    try:
+        return proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(5)
+        raise
+
+
+def _wait_for(predicate, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return predicate()
+
+
+def test_lockstep_exact_model_tracks_to_the_quantisation_floor(tmp_path):
+    """IDC with the exact model (controller = truth = identified), no losses: < 12 um over UDP.
+
+    Every command in force must come from the previous tick's sample (lock-step guarantees it).
+    """
+    run_dir = tmp_path / "lockstep"
+    run_dir.mkdir()
+    proc = _launch(
+        run_dir, "--lockstep", "--enable", "--duration", "25", "--no-dynamics",
+        "--emulator-arg=--no-losses", "--emulator-arg=--hold-until-enabled", "--emulator-arg=--quiet",
+        "--mode", "track", "--trajectory", "tracking", "--model-params", "identified",
+        "--controller-param", "gain_set:=stiff_pd", "--controller-param", "friction_feedforward:=false",
+        ns="/arash_ls",
+    )
+    try:
+        code = _wait(proc, 240)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert code == 0, _launch_log(run_dir)
+    summary = summarise(run_dir, plots=False)
+    assert summary["tracked_duration_s"] > 5.0, summary
+    assert summary["tip_error_um"]["max"] < 12.0, summary
+    assert summary["fresh_fraction"] == 1.0, summary["freshness_histogram"]
+    assert summary["samples_lost_by_driver"] == 0
+    for pid in _child_pids(run_dir).values():
+        assert not _alive(pid)
+
+
+def test_realtime_run_starts_tracks_and_stops_cleanly(tmp_path):
+    """A few seconds in real time: the graph comes up, commands, stops on SIGINT, nothing left."""
+    run_dir = tmp_path / "realtime"
+    run_dir.mkdir()
+    proc = _launch(run_dir, "--enable", "--mode", "track", "--emulator-arg=--quiet", ns="/arash_rt")
+    try:
+        assert _wait_for(lambda: "enable: ok" in _launch_log(run_dir), 90), _launch_log(run_dir)
+        # Let it command for a while: the sample log must show commands on the start-up move.
+        assert _wait_for(lambda: (run_dir / "sample_log.csv").is_file()
+                         and (run_dir / "sample_log.csv").stat().st_size > 200_000, 60), _launch_log(run_dir)
+        pids = _child_pids(run_dir)
+        assert set(pids) == {"emulator", "console", "dynamics"}
+        assert all(_alive(pid) for pid in pids.values())
+        proc.send_signal(signal.SIGINT)
+        code = _wait(proc, 60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    log = _launch_log(run_dir)
+    assert code == 0, log
+    assert "disable: ok" in log
+    for name, pid in pids.items():
+        assert not _alive(pid), f"{name} (pid {pid}) survived the launcher"
+    rows = (run_dir / "sample_log.csv").read_text().splitlines()
+    commanded = [row for row in rows[1:] if ",ENABLED," in row and not row.split(",")[15] == "nan"]
+    assert len(commanded) > 100, "the controller never commanded"
+    stats = json.loads((run_dir / "stats.json").read_text())
+    assert stats["driver"]["states"] > 1000
+
+
+def test_a_dying_process_brings_the_console_down(tmp_path):
+    """SIGKILL of the driver+controller process: reported at once, everything else stopped."""
+    run_dir = tmp_path / "dies"
+    run_dir.mkdir()
+    proc = _launch(run_dir, "--mode", "hold", "--emulator-arg=--quiet", ns="/arash_die")
+    try:
+        assert _wait_for(lambda: "operating_state: DISABLED" in _launch_log(run_dir), 90), _launch_log(run_dir)
+        pids = _child_pids(run_dir)
+        os.kill(pids["console"], signal.SIGKILL)
+        code = _wait(proc, 60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    log = _launch_log(run_dir)
+    assert code == 1, log
+    assert "PROCESS DIED: console" in log
+    for name, pid in pids.items():
+        assert not _alive(pid), f"{name} (pid {pid}) survived"
+
+
+def test_sigkill_of_the_launcher_leaves_no_process(tmp_path):
+    """Even a SIGKILLed launcher takes its children with it (PR_SET_PDEATHSIG)."""
+    run_dir = tmp_path / "killed"
+    run_dir.mkdir()
+    proc = _launch(run_dir, "--mode", "disabled", "--emulator-arg=--quiet", ns="/arash_kill")
+    try:
+        assert _wait_for(lambda: len(_child_pids(run_dir)) == 3, 90), _launch_log(run_dir)
+        pids = _child_pids(run_dir)
+        proc.kill()
+        proc.wait(10)
+        assert _wait_for(lambda: not any(_alive(pid) for pid in pids.values()), 30), pids
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import rclpy
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
 from arash_control import bagio
 from arash_control.bag_benchmark import Processes, call_trigger
@@ -76,10 +77,14 @@ with Processes(work) as processes:
         # answer in lock-step can exceed the default 0.1 s and fault the link.
         processes.start("driver", py + ["arash_driver.driver_node"] + ros
                         + ["-p", f"board_port:={port}", "-p", "lockstep:=true", "-p", "link_timeout:=5.0"])
+        # Idle lock-step runs at several kHz: discover the enable service first, then enable as
+        # soon as the recorder hears the driver, so that the idle part of the bag stays short.
+        enable = node.create_client(Trigger, f"{NS}/enable")
+        if not enable.wait_for_service(timeout_sec=60.0):
+            raise RuntimeError(f"{NS}/enable not available")
         processes.wait_log("recorder", f"subscribed {NS}/measured_js", 60)
         processes.wait_log("recorder", f"subscribed {NS}/operating_state", 60)
-        time.sleep(0.3)  # some disabled samples before enabling
-        say(f"enable: {call_trigger(node, f'{NS}/enable')}")
+        say(f"enable: {call_trigger(node, f'{NS}/enable', client=enable)}")
         processes.wait_log("recorder", f"subscribed {NS}/servo_jf", 30)
         seen = []
         node.create_subscription(JointState, f"{NS}/measured_js", lambda msg: seen.append(1), STREAM_QOS)

@@ -126,10 +126,13 @@ def _bag_joint_states(bag: Path, topic: str) -> dict[int, dict[str, np.ndarray]]
 @pytest.mark.ros
 @pytest.mark.slow
 def test_replayed_measured_js_into_the_dynamics_node_gives_the_library(tmp_path, ros_node):
-    """The player feeds the bag's measured_js to the real dynamics node (every sample)."""
+    """The bag's measured_js into the real dynamics node (every sample), in lock-step: publish
+    one sample, wait for its gravity_js and measured_cp, compare with the library, next."""
     from geometry_msgs.msg import PoseStamped
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
+
+    from arash_dynamics.ros_common import STREAM_QOS, make_joint_state
 
     bag = _fixture_or_skip()
     node, executor = ros_node
@@ -141,33 +144,24 @@ def test_replayed_measured_js_into_the_dynamics_node_gives_the_library(tmp_path,
     def stamp(msg) -> int:
         return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
-    deep = QoSProfile(depth=5000)
-    node.create_subscription(JointState, f"{ns}/gravity_js", lambda m: gravity.__setitem__(stamp(m), m), deep)
-    node.create_subscription(PoseStamped, f"{ns}/measured_cp", lambda m: poses.__setitem__(stamp(m), m), deep)
+    node.create_subscription(JointState, f"{ns}/gravity_js", lambda m: gravity.__setitem__(stamp(m), m), QoSProfile(depth=100))
+    node.create_subscription(PoseStamped, f"{ns}/measured_cp", lambda m: poses.__setitem__(stamp(m), m), QoSProfile(depth=100))
+    publish = node.create_publisher(JointState, f"{ns}/measured_js", STREAM_QOS)
     dynamics = ManagedProcess(
         module_cmd("arash_dynamics.dynamics_node", "--ros-args", "-r", f"__ns:={ns}", "-p", "rate_hz:=0.0"),
         tmp_path / "dynamics.log",
     )
-    spin = lambda: executor.spin_once(timeout_sec=0.02)  # noqa: E731
+    spin = lambda: executor.spin_once(timeout_sec=0.005)  # noqa: E731
     try:
-        player = ManagedProcess(
-            module_cmd("arash_control.bag_player", str(bag), "--topics", f"{NS}/measured_js",
-                       "--remap", f"{NS}/measured_js:={ns}/measured_js", "--rate", "0.25", "--wait-subscribers", "1"),
-            tmp_path / "player.log",
-        )
-        try:
-            assert wait_for(lambda: not player.alive(), 240, spin=spin), log(player)
-            # Every sample should be answered; a loaded machine may make the node drop a few
-            # (reliable, depth 100): at least 95 % (checked below), all of them correct.
-            wait_for(lambda: len(gravity) >= len(measured) and len(poses) >= len(measured), 30, spin=spin)
-        finally:
-            assert player.stop() == 0, log(player)
-            spin()
+        assert wait_for(lambda: publish.get_subscription_count() >= 1, 60, spin=spin), log(dynamics)
+        for key in sorted(measured):
+            sample = measured[key]
+            publish.publish(make_joint_state(key, sample["position"], sample["velocity"], sample["effort"]))
+            assert wait_for(lambda: key in gravity and key in poses, 20, spin=spin), f"no answer for {key}: {log(dynamics)}"
     finally:
         dynamics.stop()
-    assert f"{NS}/measured_js: {len(measured)}" in log(player)
-    assert len(gravity) >= 0.95 * len(measured), f"{len(gravity)} of {len(measured)} answered: {log(dynamics)}"
-    assert len(poses) >= 0.95 * len(measured), f"{len(poses)} of {len(measured)} answered"
+    assert set(gravity) == set(measured) == set(poses)
+    assert f"{len(measured)} measured_js samples received, 0 skipped" in log(dynamics)
     model = ConsoleModel.load("cad")
     for key, msg in gravity.items():
         q = measured[key]["position"]
@@ -267,5 +261,5 @@ def test_report_of_the_fixture(tmp_path):
     assert content["missing_topics"] == []
     assert content["metrics"]["tip_error_um"]["samples"] > 100
     assert content["metrics"]["controller_modes"][0]["mode"] == "track"
-    assert [s["state"] for s in content["metrics"]["operating_states"]][:2] == ["DISABLED", "ENABLED"]
+    assert "ENABLED" in [s["state"] for s in content["metrics"]["operating_states"]]
     assert set(content["plots"]) >= {"tip_path.png", "joint_tracking.png", "tip_error.png", "control_effort.png", "events.png"}

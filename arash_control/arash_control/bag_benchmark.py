@@ -156,8 +156,9 @@ class Processes:
         return {name: self.stop(name, timeout) for name in names}
 
 
-def call_trigger(node, service: str, timeout: float = 20.0) -> str:
-    """Call a ``std_srvs/Trigger`` service; its message.
+def call_trigger(node, service: str, timeout: float = 20.0, *, client=None) -> str:
+    """Call a ``std_srvs/Trigger`` service; its message. ``client``: one made (and discovered)
+    beforehand, so that the call goes out at once; else a new one is made and destroyed.
 
     Raises:
         RuntimeError: the service is not there, does not answer, or answers failure.
@@ -165,7 +166,8 @@ def call_trigger(node, service: str, timeout: float = 20.0) -> str:
     import rclpy
     from std_srvs.srv import Trigger
 
-    client = node.create_client(Trigger, service)
+    own = client is None
+    client = node.create_client(Trigger, service) if own else client
     try:
         if not client.wait_for_service(timeout_sec=timeout):
             raise RuntimeError(f"service {service} not available")
@@ -177,7 +179,8 @@ def call_trigger(node, service: str, timeout: float = 20.0) -> str:
             raise RuntimeError(f"{service} failed: {future.result().message}")
         return future.result().message
     finally:
-        node.destroy_client(client)
+        if own:
+            node.destroy_client(client)
 
 
 def start_console(processes: Processes, ns: str) -> None:

@@ -40,3 +40,7 @@ emulator:
   # loaded machine stalls its ticks). 0 = normal scheduling; needs the privilege (root or
   # CAP_SYS_NICE), else a warning and normal scheduling. Above the driver's receive thread (50).
   priority: 60
+  # A tick that starts later than this fraction of the period is a stall: the tick timeline
+  # restarts from now instead of the next tick following at once (a catch-up burst would give the
+  # host far less than a tick to answer). 1.0 = only whole missed ticks.
+  resync_late: 0.25

@@ -56,6 +56,19 @@ def _parse_board(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def cpu_layout(mode: str) -> tuple[set[int] | None, set[int] | None]:
+    """CPUs for (the 1 kHz host processes, everything else: emulator, dynamics node, recorder).
+
+    ``auto`` (default): with 2 or more CPUs, the last one for the side processes and the others
+    for the driver/controller, so the 1 kHz path does not share a core with the emulated board's
+    physics (on a real console the board is separate hardware). ``none``: no pinning.
+    """
+    available = sorted(os.sched_getaffinity(0))
+    if mode == "none" or len(available) < 2:
+        return None, None
+    return set(available[:-1]), {available[-1]}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--ns", default="/arash", help="console namespace (default /arash)")
@@ -74,6 +87,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="extra controller ROS parameter (repeatable)")
     parser.add_argument("--driver-param", action="append", default=[], metavar="NAME:=VALUE",
                         help="extra driver ROS parameter (repeatable)")
+    parser.add_argument("--executor", choices=("single", "multi", "events"), default="single",
+                        help="rclpy executor of the combined driver+controller process (default single)")
+    parser.add_argument("--process-priority", type=int, default=0, metavar="N",
+                        help="SCHED_FIFO priority of every thread of the combined process (0 = normal)")
+    parser.add_argument("--cpus", choices=("auto", "none"), default="auto",
+                        help="CPU pinning: auto = emulator, dynamics node and recorder on the last CPU, "
+                             "the driver/controller on the others (default); none = no pinning")
     parser.add_argument("--no-dynamics", action="store_true", help="do not start the dynamics node")
     parser.add_argument("--record", action="store_true", help="record a session bag into the run folder")
     parser.add_argument("--enable", action="store_true", help="enable the amplifiers once the driver is up")
@@ -94,6 +114,7 @@ class ConsoleLaunch:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.stop_requested = threading.Event()
         self.stop_reason = ""
+        self.host_cpus, self.side_cpus = cpu_layout(args.cpus)
 
     # ------------------------------------------------------------------ commands
     def emulator_cmd(self, port: int) -> list[str]:
@@ -176,7 +197,7 @@ class ConsoleLaunch:
         args = self.args
         if args.board is None:
             port = _free_udp_port(args.emulator_port)
-            sup.start("emulator", self.emulator_cmd(port))
+            sup.start("emulator", self.emulator_cmd(port), cpus=self.side_cpus)
             sup.wait_for_log("emulator", "EMULATOR READY", args.startup_timeout)
             host = "127.0.0.1"
         else:
@@ -186,16 +207,18 @@ class ConsoleLaunch:
         if args.arrangement == "combined":
             sup.start("console", [PYTHON, "-m", "arash_control.console_node",
                                   "--sample-log", str(self.run_dir / "sample_log.csv"),
-                                  "--stats-out", str(self.run_dir / "stats.json"), *ros_args])
+                                  "--stats-out", str(self.run_dir / "stats.json"),
+                                  "--process-priority", str(args.process_priority),
+                                  "--executor", args.executor, *ros_args], cpus=self.host_cpus)
         else:
-            sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node", *ros_args])
-            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node", *ros_args])
+            sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node", *ros_args], cpus=self.host_cpus)
+            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node", *ros_args], cpus=self.host_cpus)
         if not args.no_dynamics:
             sup.start("dynamics", [PYTHON, "-m", "arash_dynamics.dynamics_node", "--ros-args", "-r", f"__ns:={args.ns}"],
-                      critical=False)
+                      critical=False, cpus=self.side_cpus)
         if args.record:
-            sup.start("recorder", [PYTHON, "-m", "arash_control.bag_recorder", "--ns", args.ns,
-                                   "--output", str(self.run_dir / "session_bag")], critical=False)
+            sup.start("recorder", [PYTHON, "-P", "-m", "arash_control.bag_recorder", "--ns", args.ns,
+                                   "--output", str(self.run_dir / "session_bag")], critical=False, cpus=self.side_cpus)
 
     def _watch(self, sup: Supervisor, monitor) -> int:
         args = self.args

@@ -29,6 +29,14 @@ def _die_with_parent() -> None:
         pass
 
 
+def _child_setup(cpus: set[int] | None) -> Callable[[], None]:
+    def setup() -> None:
+        _die_with_parent()
+        if cpus:
+            os.sched_setaffinity(0, cpus)   # inherited by every thread the child starts
+    return setup
+
+
 class LaunchError(RuntimeError):
     """A process could not be started, or it died while the console was running."""
 
@@ -73,8 +81,10 @@ class Supervisor:
     def say(self, text: str) -> None:
         self._log(f"[launch] {text}")
 
-    def start(self, name: str, cmd: list[str], *, critical: bool = True, stop_timeout: float = 10.0) -> Child:
-        """Start ``cmd`` as child ``name``; stdout and stderr go to ``<run_dir>/<name>.log``.
+    def start(self, name: str, cmd: list[str], *, critical: bool = True, stop_timeout: float = 10.0,
+              cpus: set[int] | None = None) -> Child:
+        """Start ``cmd`` as child ``name``; stdout and stderr go to ``<run_dir>/<name>.log``;
+        ``cpus``: pin it (and its threads) to these CPUs.
 
         Raises:
             LaunchError: the program cannot be started.
@@ -91,14 +101,15 @@ class Supervisor:
                 stderr=subprocess.STDOUT,
                 env=self.env,
                 start_new_session=True,   # Ctrl-C in the terminal reaches only the launcher
-                preexec_fn=_die_with_parent,
+                preexec_fn=_child_setup(cpus),
             )
         except OSError as exc:
             child._log.close()
             raise LaunchError(f"cannot start {name} ({cmd[0]}): {exc}") from exc
         child.started_at = time.monotonic()
         self.children[name] = child
-        self.say(f"started {name} (pid {child.proc.pid}), log {log_path}")
+        pinned = f", CPUs {sorted(cpus)}" if cpus else ""
+        self.say(f"started {name} (pid {child.proc.pid}{pinned}), log {log_path}")
         return child
 
     def wait_for_log(self, name: str, text: str, timeout: float) -> str:

@@ -39,7 +39,7 @@ def _launch_log(run_dir: Path) -> str:
 
 
 def _child_pids(run_dir: Path) -> dict[str, int]:
-    return {name: int(pid) for name, pid in re.findall(r"started (\w+) \(pid (\d+)\)", _launch_log(run_dir))}
+    return {name: int(pid) for name, pid in re.findall(r"started (\w+) \(pid (\d+)", _launch_log(run_dir))}
 
 
 def _alive(pid: int) -> bool:

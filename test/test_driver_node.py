@@ -667,11 +667,10 @@ def test_in_process_controller(probe, tmp_path):
             controller.fail_at = brd.seq + 5
             assert wait_for(lambda: brd.seq > controller.fail_at + 20, 20)
 
-            def ignored() -> bool:   # a servo_jf while attached is ignored (publish until matched)
-                probe.servo.publish(make_joint_state(0, effort=[0.3, 0.3, 0.3]))
-                return node.core.stats.commands_dropped["ignored_attached"] >= 1
-
-            assert wait_for(ignored, 20, poll=0.1)
+            # While attached the driver does not subscribe to servo_jf (its controller's own
+            # messages would come back through DDS at 1 kHz): the probe's publisher sees none.
+            assert node.count_subscribers(node.resolve_topic_name("servo_jf")) == 0
+            assert probe.servo.get_subscription_count() == 0
             commands = brd.commands_after(mark)
             stats = node.core.stats
         finally:

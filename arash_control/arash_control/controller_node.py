@@ -130,6 +130,7 @@ class ControllerNode(Node):
         self._last_stamp_ns = 0
         self._last_sample_wall = None
         self.last_setpoint = None      # TrajectorySample of the last sample (None: no setpoint)
+        self.last_effort = None        # effort of the last sample (None: not commanding)
         self.last_segment = ""
         self.samples = 0
         self.commands = 0
@@ -189,24 +190,39 @@ class ControllerNode(Node):
         ``operating_state`` (str). Returns the effort (3,) [N m, N m, N] or None (not commanding).
         Thread-safe (one lock with the parameter changes).
         """
+        effort = self.compute(sample)
+        self.publish_last(sample.stamp_ns)
+        return effort
+
+    def compute(self, sample) -> np.ndarray | None:
+        """The control law only (no publishing): the in-process 1 kHz path calls this, has the
+        driver send the COMMAND, and only then calls :meth:`publish_last` (off the critical path)."""
         started = time.perf_counter()
         with self._lock:
             effort = self.core.step(sample)
             setpoint = self.core.setpoint
             self.last_segment = self.core.segment
         self.last_setpoint = setpoint  # read by an in-process sample log (console_node)
+        self.last_effort = effort
         self.samples += 1
         self._last_stamp_ns = int(sample.stamp_ns)
         self._last_sample_wall = time.monotonic()
-        if effort is not None:
-            self._servo_jf_pub.publish(make_joint_state(sample.stamp_ns, effort=effort))
-            if setpoint is not None:
-                self._setpoint_pub.publish(make_joint_state(sample.stamp_ns, position=setpoint.q, velocity=setpoint.qd))
-            self.commands += 1
         self.step_durations.append(time.perf_counter() - started)
+        return effort
+
+    def publish_last(self, stamp_ns: int) -> None:
+        """Publish ``servo_jf`` and ``setpoint_js`` of the last :meth:`compute` (if it commanded)."""
+        self.publish_command(stamp_ns, self.last_effort, self.last_setpoint)
+
+    def publish_command(self, stamp_ns: int, effort, setpoint) -> None:
+        """Publish ``servo_jf`` (``effort``; nothing if None) and ``setpoint_js`` for a sample."""
+        if effort is not None:
+            self._servo_jf_pub.publish(make_joint_state(stamp_ns, effort=effort))
+            if setpoint is not None:
+                self._setpoint_pub.publish(make_joint_state(stamp_ns, position=setpoint.q, velocity=setpoint.qd))
+            self.commands += 1
         if self._throttle.pending:
             self._flush_log()
-        return effort
 
     def _on_measured_js(self, msg: JointState) -> None:
         try:

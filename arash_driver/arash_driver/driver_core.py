@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import copy
 from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,6 +69,9 @@ __all__ = [
     "driver_parameters_path",
     "load_parameters_file",
 ]
+
+#: Command latencies kept for a run's summary (about 17 minutes at 1 kHz).
+COMMAND_LATENCY_HISTORY = 1_000_000
 
 
 class DriverCoreError(ValueError):
@@ -600,12 +604,29 @@ class RollingWindow:
         self._items: deque[tuple[int, float]] = deque(maxlen=maxlen)
 
     def add(self, now_ns: int, value: float) -> None:
-        self._items.append((now_ns, float(value)))
+        items = self._items
+        items.append((now_ns, float(value)))
+        # Trim as values arrive (amortised one pop per add), so that a reader never has a
+        # second's worth of stale entries to drop while it holds the driver's lock.
+        limit = now_ns - self.span_ns
+        while items[0][0] < limit:
+            items.popleft()
 
-    def values(self, now_ns: int) -> np.ndarray:
+    def trim(self, now_ns: int) -> None:
+        """Forget the values older than ``span`` (incremental: cheap when called every second)."""
         while self._items and self._items[0][0] < now_ns - self.span_ns:
             self._items.popleft()
+
+    def values(self, now_ns: int) -> np.ndarray:
+        self.trim(now_ns)
         return np.fromiter((v for _t, v in self._items), dtype=float, count=len(self._items))
+
+    def copy(self) -> "RollingWindow":
+        """An independent copy (the deque is copied at C speed: cheap under a lock)."""
+        other = RollingWindow.__new__(RollingWindow)
+        other.span_ns = self.span_ns
+        other._items = self._items.copy()
+        return other
 
     def percentiles(self, now_ns: int, q=(50, 99)) -> tuple[float, ...] | None:
         """Percentiles of the window's values, None when it is empty."""
@@ -640,8 +661,16 @@ class LinkStats:
     command_timeouts: int = 0      # episodes: a commanding controller went silent while enabled
     timeout_ticks: int = 0         # STATEs answered with zero current because of that
     lockstep_timeouts: int = 0
+    backlog_skipped: int = 0       # STATEs published but not controlled: a newer one was already queued
     faults: Counter = field(default_factory=Counter)            # reason key -> count
     freshness: Counter = field(default_factory=Counter)         # STATE.seq - state_seq -> count
+
+    def copy(self) -> "LinkStats":
+        """An independent copy of the counters."""
+        return LinkStats(**{
+            key: (Counter(value) if isinstance(value, Counter) else list(value) if isinstance(value, list) else value)
+            for key, value in self.__dict__.items()
+        })
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -748,6 +777,8 @@ class DriverCore:
         self.drive_train = DriveTrain(settings.calibration)
         self.board_address = board_address or (settings.board_host, settings.board_port)
         self.stats = LinkStats()
+        #: in-process controller: STATE receive (kernel stamp) -> its COMMAND sent, ns, whole run
+        self.command_latency_ns: deque[int] = deque(maxlen=COMMAND_LATENCY_HISTORY)
         self.logs = ThrottledLog(settings.log_throttle)
         self.tracker = SequenceTracker()
         self.clock = ClockMapper(window=settings.clock_window, fixed=settings.lockstep)
@@ -1323,6 +1354,17 @@ class DriverCore:
     def record_latency(self, name: str, mono_ns: int, latency_ns: int) -> None:
         """Add one latency sample [ns] to ``latency[name]``."""
         self.latency[name].add(mono_ns, latency_ns)
+
+    def diagnostics_view(self) -> "DriverCore":
+        """A copy of what :meth:`diagnostics` reads, taken under the node's lock in well under a
+        tick, so that the percentiles and strings (milliseconds of work) are computed outside
+        it and the receive thread never waits for them."""
+        view = copy.copy(self)
+        view.stats = self.stats.copy()
+        view.latency = {name: window.copy() for name, window in self.latency.items()}
+        view._freshness = self._freshness.copy()
+        view._arrivals = self._arrivals.copy()
+        return view
 
     def diagnostics(self, mono_ns: int) -> tuple[int, str, list[tuple[str, str]]]:
         """``(level, message, key/values)`` for a DiagnosticStatus: level 0 OK, 1 WARN, 2 ERROR."""

@@ -23,6 +23,8 @@ Services: ``enable``, ``disable``, ``reset_fault`` (std_srvs/Trigger).
 from __future__ import annotations
 
 import argparse
+from collections import deque
+import select
 import array
 import os
 import socket
@@ -36,7 +38,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.publisher import Publisher
 from rclpy.service import Service
@@ -48,6 +50,9 @@ from std_srvs.srv import Trigger
 
 from arash_dynamics.config import ConfigError
 from arash_dynamics.ros_common import (
+    EXECUTOR_NAMES,
+    make_executor,
+    spin,
     EVENT_QOS,
     LATCHED_QOS,
     STREAM_QOS,
@@ -74,6 +79,7 @@ from .driver_core import (
 from .protocol import BUTTON_HANDLE, BUTTON_PEDAL
 
 _RECV_BUFFER = 2048
+_MAX_BATCH = 256             # datagrams taken from the socket at once when the thread fell behind
 _SOCKET_POLL = 0.05          # s: receive timeout, so the thread sees a stop request
 _HOUSEKEEPING_PERIOD = 0.02  # s: hello and link-loss checks (50 Hz)
 _STOP_ANSWER_WAIT = 0.02     # s: on deactivate, how long the final COMMAND may wait for a STATE
@@ -109,6 +115,9 @@ class DriverNode(LifecycleNode):
         self._sock: socket.socket | None = None
         self._board_address: tuple[str, int] | None = None
         self._thread: threading.Thread | None = None
+        self._publisher_thread: threading.Thread | None = None
+        self._outbox_samples: deque[tuple[MeasuredSample, int, int, Any]] = deque()
+        self._outbox_ready = threading.Event()
         self._stop = threading.Event()
         self._consumer: SampleConsumer | None = None
         self._kernel_stamps = False
@@ -130,7 +139,8 @@ class DriverNode(LifecycleNode):
     def attach_controller(self, consumer: SampleConsumer) -> None:
         """Run ``consumer.on_sample(sample)`` in the receive thread for every new STATE; its
         efforts go through the same safety path as a ``servo_jf`` and are sent before
-        ``measured_js`` is published. ``servo_jf`` messages are then ignored (counted)."""
+        ``measured_js`` is published; then ``consumer.after_command(sample)`` if it has one (its
+        own publishing, off the critical path). The node then does not subscribe to ``servo_jf``."""
         if not callable(getattr(consumer, "on_sample", None)):
             raise TypeError(f"{consumer!r} has no on_sample(sample) method")
         with self._cond:
@@ -174,6 +184,8 @@ class DriverNode(LifecycleNode):
         self._create_ros_entities(settings)
         self._stop.clear()
         self._thread = threading.Thread(target=self._receive_loop, name="arash-driver-udp", daemon=True)
+        self._publisher_thread = threading.Thread(target=self._publish_loop, name="arash-driver-pub", daemon=True)
+        self._publisher_thread.start()
         self._thread.start()
         self.get_logger().info(
             f"configured: board {board[0]}:{board[1]}, local UDP port {self.local_port}, "
@@ -191,15 +203,21 @@ class DriverNode(LifecycleNode):
             self._pub_state,
             self._pub_buttons,
             self._pub_diag,
-            self.create_subscription(
-                JointState, TOPIC_SERVO_JF, self._on_servo_jf_info if self._message_info else self._on_servo_jf, STREAM_QOS
-            ),
             self.create_service(Trigger, "enable", self._on_enable),
             self.create_service(Trigger, "disable", self._on_disable),
             self.create_service(Trigger, "reset_fault", self._on_reset_fault),
             self.create_timer(_HOUSEKEEPING_PERIOD, self._on_housekeeping),
             self.create_timer(settings.diagnostics_period, self._on_diagnostics),
         ]
+        if self._consumer is None:
+            self._entities.append(self.create_subscription(
+                JointState, TOPIC_SERVO_JF, self._on_servo_jf_info if self._message_info else self._on_servo_jf, STREAM_QOS
+            ))
+        else:
+            # In-process controller: its own servo_jf (published for monitoring) must not come
+            # back through DDS into this process's executor at 1 kHz (GIL time taken from the
+            # receive thread); another source of servo_jf is not listened to either.
+            self.get_logger().info(f"in-process controller attached: not subscribing to {TOPIC_SERVO_JF}")
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         with self._cond:
@@ -258,6 +276,10 @@ class DriverNode(LifecycleNode):
         thread, self._thread = self._thread, None
         if thread is not None and thread is not threading.current_thread():
             thread.join(2.0)
+        publisher, self._publisher_thread = self._publisher_thread, None
+        self._outbox_ready.set()
+        if publisher is not None and publisher is not threading.current_thread():
+            publisher.join(2.0)   # what was received is still published
         for entity in self._entities:
             self._destroy_entity(entity)
         self._entities = []
@@ -342,14 +364,26 @@ class DriverNode(LifecycleNode):
                 self.get_logger().error(f"UDP receive failed: {exc}", throttle_duration_sec=1.0)
                 time.sleep(_SOCKET_POLL)  # e.g. ICMP port unreachable surfacing: do not spin
                 continue
+            # If this thread fell behind (descheduled, the GIL), more datagrams wait in the
+            # socket: take them all now. Each STATE is still tracked and published, but only the
+            # newest is controlled, so a backlog never turns into commands from stale samples.
+            batch = [(data, source, receive_ns)]
+            # (select, not MSG_DONTWAIT: a socket with a timeout waits that long before any recv)
+            while len(batch) < _MAX_BATCH and select.select([sock], [], [], 0.0)[0]:
+                try:
+                    batch.append(self._receive(sock))
+                except OSError:
+                    break
             try:
-                self._on_datagram(data, source, receive_ns)
+                newest = len(batch) - 1
+                for index, (data, source, receive_ns) in enumerate(batch):
+                    self._on_datagram(data, source, receive_ns, control=index == newest)
             except Exception as exc:  # noqa: BLE001 - never let the receive thread die
                 if self._stop.is_set() or not self.context.ok():
                     break    # shutting down: a publish may race the context's end
                 self.get_logger().error(f"receive thread: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0)
 
-    def _on_datagram(self, data: bytes, source: Any, receive_ns: int) -> None:
+    def _on_datagram(self, data: bytes, source: Any, receive_ns: int, *, control: bool = True) -> None:
         mono = time.monotonic_ns()
         woken_ns = time.time_ns()
         with self._cond:
@@ -358,27 +392,55 @@ class DriverNode(LifecycleNode):
                 return
             sample = core.on_datagram(data, source, receive_ns, mono)
             consumer = self._consumer
-            if sample is not None and consumer is None:
+            if sample is not None and not control:
+                core.stats.backlog_skipped += 1   # a newer STATE is already queued: no command for this one
+            elif sample is not None and consumer is None:
                 self._send(core.auto_command(sample, mono))
             self._flush()
             self._cond.notify_all()
         if sample is None:
             return
-        if consumer is not None:
+        after = None
+        if control and consumer is not None:
             try:
                 result: Any = consumer.on_sample(sample)
             except Exception as exc:  # noqa: BLE001 - a controller bug means zero current, not a dead driver
                 result = exc
             with self._cond:
                 self._send(core.command_from_consumer(sample, result, time.monotonic_ns()))
+                core.command_latency_ns.append(time.time_ns() - receive_ns)
                 self._flush()
-        self._publish_sample(sample)
-        published_ns, now = time.time_ns(), time.monotonic_ns()
-        core.record_latency("receive_to_publish", now, published_ns - receive_ns)
-        core.record_latency("wakeup", now, woken_ns - receive_ns)
-        core.record_latency("process", now, published_ns - woken_ns)
-        if consumer is None and core.settings.lockstep:
+            after = getattr(consumer, "after_command", None)
+        # measured_js (and the consumer's servo_jf/setpoint_js) go out from the publisher thread:
+        # a publish costs 50-150 us of Python each, which must not delay the next STATE.
+        self._outbox_samples.append((sample, receive_ns, woken_ns, after))
+        self._outbox_ready.set()
+        if control and consumer is None and core.settings.lockstep:
             self._lockstep_answer(core, sample.seq)
+
+    def _publish_loop(self) -> None:
+        """Publisher thread: measured_js, buttons and the in-process controller's topics, in order."""
+        outbox, ready = self._outbox_samples, self._outbox_ready
+        while True:
+            ready.wait(_SOCKET_POLL)
+            ready.clear()
+            while outbox:
+                sample, receive_ns, woken_ns, after = outbox.popleft()
+                self._publish_sample(sample)
+                if after is not None:
+                    try:
+                        after(sample)
+                    except Exception as exc:  # noqa: BLE001 - monitoring must not stop the driver
+                        self.get_logger().error(f"controller after_command: {type(exc).__name__}: {exc}",
+                                                throttle_duration_sec=1.0)
+                core = self._core
+                if core is not None:
+                    published_ns, now = time.time_ns(), time.monotonic_ns()
+                    core.record_latency("receive_to_publish", now, published_ns - receive_ns)
+                    core.record_latency("wakeup", now, woken_ns - receive_ns)
+                    core.record_latency("process", now, published_ns - woken_ns)
+            if self._stop.is_set() and not outbox:
+                return
 
     def _lockstep_answer(self, core: DriverCore, seq: int) -> None:
         with self._cond:
@@ -473,8 +535,9 @@ class DriverNode(LifecycleNode):
             core = self._core
             if core is None or self._pub_diag is None:
                 return
-            level, message, values = core.diagnostics(time.monotonic_ns())
+            view = core.diagnostics_view()
             latest = core.latest
+        level, message, values = view.diagnostics(time.monotonic_ns())
         namespace = self.get_namespace().rstrip("/")
         status = DiagnosticStatus(
             level=bytes([level]),
@@ -495,24 +558,11 @@ class DriverNode(LifecycleNode):
 DEFAULT_EXECUTOR = "events"
 
 
-def _events_executor():
-    from rclpy.experimental import EventsExecutor
-
-    return EventsExecutor()
-
-
-_EXECUTORS: dict[str, Callable[[], Any]] = {
-    "single": SingleThreadedExecutor,
-    "multi": lambda: MultiThreadedExecutor(num_threads=2),
-    "events": _events_executor,
-}
-
-
 def main(args: list[str] | None = None) -> None:
     """Run the driver (``--executor`` picks the rclpy executor; see README for the numbers)."""
     rclpy.init(args=args)
     parser = argparse.ArgumentParser(prog="driver_node", description=__doc__.split("\n")[0])
-    parser.add_argument("--executor", choices=sorted(_EXECUTORS), default=DEFAULT_EXECUTOR,
+    parser.add_argument("--executor", choices=EXECUTOR_NAMES, default=DEFAULT_EXECUTOR,
                         help=f"rclpy executor for subscriptions, services and timers (default: {DEFAULT_EXECUTOR})")
     parser.add_argument("--switch-interval", type=float, default=None, metavar="S",
                         help="sys.setswitchinterval of this process: how long the receive thread may wait "
@@ -527,7 +577,7 @@ def main(args: list[str] | None = None) -> None:
     except ConfigError as exc:
         rclpy.try_shutdown()
         raise SystemExit(f"driver_node: {exc}") from None
-    executor = _EXECUTORS[options.executor]()
+    executor = make_executor(options.executor)
     try:
         if node.get_parameter("autostart").value:
             if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
@@ -535,12 +585,7 @@ def main(args: list[str] | None = None) -> None:
             if node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
                 raise SystemExit("driver_node: activate failed (see the log)")
         executor.add_node(node)
-        if options.executor == "events":
-            # This rclpy's EventsExecutor.spin() runs no timers (spin_once does): loop on it.
-            while rclpy.ok():
-                executor.spin_once(timeout_sec=0.1)
-        else:
-            executor.spin()
+        spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

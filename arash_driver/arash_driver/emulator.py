@@ -80,6 +80,7 @@ class EmulatorSettings:
     progress_period: float
     event_echo_period: float
     priority: int
+    resync_late: float
 
     @classmethod
     def from_config(cls, console: ConsoleConfig) -> "EmulatorSettings":
@@ -108,6 +109,7 @@ class EmulatorSettings:
             progress_period=number(raw, "progress_period", where, positive=True),
             event_echo_period=number(raw, "event_echo_period", where, positive=True),
             priority=integer("priority", 0) if "priority" in raw else 0,
+            resync_late=number(raw, "resync_late", where, positive=True) if "resync_late" in raw else 1.0,
         )
 
 
@@ -484,8 +486,11 @@ class Emulator:
             now = time.monotonic()
             late = now - deadline
             self._late_s.append(late)
-            if late >= period:
-                # The process did not run for a whole tick or more: the world paused with it.
+            if late >= self.settings.resync_late * period:
+                # The process did not run on time: the world paused with it (no physics for the
+                # missed time, tick_us shows the jump). A tick late by only part of a period is a
+                # (short) stall too: catching up with the next tick at once would be a burst that
+                # leaves the host far less than a tick to answer this STATE.
                 self.stalls += 1
                 self._event("stall", missed_ms=round(late * 1e3, 3), missed_ticks=int(late / period))
                 deadline = now

@@ -29,6 +29,8 @@ warning; the counts are logged at shutdown.
 
 from __future__ import annotations
 
+import argparse
+import gc
 import math
 import sys
 
@@ -45,6 +47,9 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from .config import ConfigError
 from .model import ConsoleModel
 from .ros_common import (
+    EXECUTOR_NAMES,
+    make_executor,
+    spin,
     DEFAULT_NAMESPACE,
     MODEL_QOS,
     STREAM_QOS,
@@ -199,11 +204,20 @@ class DynamicsNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0, or 2 for a bad parameter)."""
     rclpy.init(args=args)
+    parser = argparse.ArgumentParser(prog="dynamics_node", description="Serve the console's model over ROS 2.")
+    parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="events",
+                        help="rclpy executor (default events: a 1 kHz measured_js costs ~10x less Python time "
+                             "than with the wait-set executors; README)")
+    options = parser.parse_args(rclpy.utilities.remove_ros_args(args)[1:])
     node = None
     code = 0
     try:
         node = DynamicsNode()
-        rclpy.spin(node)
+        executor = make_executor(options.executor)
+        executor.add_node(node)
+        gc.collect()
+        gc.freeze()   # start-up objects out of the collector's way: no long pauses later
+        spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:

@@ -7,9 +7,12 @@ library core (kinematics, dynamics, control laws, protocol, emulator physics) do
 from __future__ import annotations
 
 import math
+from typing import Any, Callable
 
 import numpy as np
+import rclpy
 from builtin_interfaces.msg import Time
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
@@ -141,3 +144,35 @@ def parse_joint_state(msg: JointState, require: tuple[str, ...] = ("position",))
             raise JointStateError(f"{field} has a non-finite entry: {array.tolist()}")
         out[field] = array
     return out
+
+
+# ---------------------------------------------------------------------- executors
+def _events_executor() -> Any:
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor()
+
+
+_EXECUTORS: dict[str, Callable[[], Any]] = {
+    "single": SingleThreadedExecutor,
+    "multi": lambda: MultiThreadedExecutor(num_threads=2),
+    "events": _events_executor,
+}
+#: Executor names for ``--executor`` options. ``events`` (rclpy.experimental.EventsExecutor, a
+#: C++ event queue) costs far less Python time per message than the wait-set executors (README).
+EXECUTOR_NAMES = tuple(sorted(_EXECUTORS))
+
+
+def make_executor(name: str) -> Any:
+    """An rclpy executor by name (``single``, ``multi``, ``events``)."""
+    return _EXECUTORS[name]()
+
+
+def spin(executor: Any, name: str) -> None:
+    """Spin until shutdown. This rclpy's EventsExecutor.spin() runs no timers (spin_once does),
+    and its callbacks cannot take MessageInfo: with it, loop on spin_once."""
+    if name == "events":
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    else:
+        executor.spin()

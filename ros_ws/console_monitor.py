@@ -7,6 +7,7 @@ Light on purpose (it shares the machine with the 1 kHz loop): it subscribes only
 from __future__ import annotations
 
 import json
+import threading
 import time
 from pathlib import Path
 from typing import Callable
@@ -39,6 +40,16 @@ class ConsoleMonitor:
         self.node.create_subscription(String, TOPIC_OPERATING_STATE, self._on_state, LATCHED_QOS)
         self.node.create_subscription(DiagnosticArray, TOPIC_DIAGNOSTICS, self._on_diagnostics, MODEL_QOS)
         self._clients = {name: self.node.create_client(Trigger, name) for name in ("enable", "disable", "reset_fault")}
+        # The executor spins in its own thread; the launcher's loop only reads what it stored
+        # (a spin_once from that loop was seen to block for a minute in a long test run).
+        self._spinner = threading.Thread(target=self._spin, name="launch-monitor", daemon=True)
+        self._spinner.start()
+
+    def _spin(self) -> None:
+        try:
+            self._executor.spin()
+        except Exception:  # noqa: BLE001 - the context was shut down under it: the monitor ends
+            pass
 
     def __enter__(self) -> "ConsoleMonitor":
         return self
@@ -48,6 +59,8 @@ class ConsoleMonitor:
 
     def close(self) -> None:
         try:
+            rclpy.try_shutdown(context=self._context)   # ends the spinner's spin()
+            self._spinner.join(timeout=2.0)
             self._executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
         finally:
@@ -70,13 +83,10 @@ class ConsoleMonitor:
                 self.diagnostics["_message"] = status.message
 
     # ------------------------------------------------------------------ use
-    def spin_once(self, timeout: float = 0.0) -> None:
-        self._executor.spin_once(timeout_sec=timeout)
-
     def wait_operating_state(self, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
         while self.operating_state is None and time.monotonic() < deadline:
-            self.spin_once(0.05)
+            time.sleep(0.05)
         return self.operating_state is not None
 
     def enable(self, timeout: float) -> tuple[bool, str]:
@@ -86,7 +96,7 @@ class ConsoleMonitor:
             ok, message = self.call_trigger("enable")
             if ok or time.monotonic() > deadline:
                 return ok, message
-            self.spin_once(0.2)
+            time.sleep(0.2)
 
     def call_trigger(self, name: str, timeout: float = 5.0) -> tuple[bool, str]:
         """Call ``<ns>/<name>`` (std_srvs/Trigger); (False, reason) if it does not answer."""
@@ -96,7 +106,7 @@ class ConsoleMonitor:
         future = client.call_async(Trigger.Request())
         deadline = time.monotonic() + timeout
         while not future.done() and time.monotonic() < deadline:
-            self.spin_once(0.05)
+            time.sleep(0.02)
         if not future.done():
             return False, f"{name} did not answer within {timeout:.0f} s"
         result = future.result()

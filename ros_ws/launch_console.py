@@ -231,7 +231,6 @@ class ConsoleLaunch:
                 if child.critical:
                     self.request_stop(f"{child.name} died")
                     code = 1
-            monitor.spin_once()
             now = time.monotonic()
             if now >= next_progress:
                 sup.say(monitor.progress_line(now - started, args.duration))

@@ -1,23 +1,22 @@
 """Driver and controller in one process: the 1 kHz path calls the control law directly.
 
-``python -m arash_control.console_node --ros-args -r __ns:=/arash [-p driver:board_port:=7701]
-[-p controller:mode:=track] ...`` (entry point ``console_node``; ``ros_ws/console.sh`` starts it).
+``python -m arash_control.console_node [--sample-log F.csv] [--stats-out F.json] [--executor single]
+--ros-args -r __ns:=/arash --params-file P.yaml`` (entry point ``console_node``; ``ros_ws/console.sh``
+starts it and writes ``P.yaml`` keyed by ``/arash/driver`` and ``/arash/controller``: a ``-p``
+override cannot name a node inside a namespace).
 
-The driver's receive thread decodes each STATE, calls :meth:`ControllerNode.on_sample` with the
-measurement, sends the resulting COMMAND through the driver's safety path, and only then
-publishes ``measured_js``; the controller still publishes ``servo_jf`` and ``setpoint_js`` for
-monitoring and bags, and the driver ignores ``servo_jf`` from the topic while a controller is
-attached. No DDS hop lies between the sample and the command (README: both arrangements measured).
-
-Node-specific parameters use ROS 2's ``node_name:param:=value`` form (``driver:board_port:=7702``,
-``controller:mode:=hold``); ``--params-file`` works with the node names ``driver`` and
-``controller``.
+The driver's receive thread decodes each STATE, calls :meth:`ControllerNode.compute` with the
+measurement, sends the resulting COMMAND through the driver's safety path, and then hands
+``measured_js`` and the controller's ``servo_jf``/``setpoint_js`` to its publisher thread: every
+topic is still published for monitoring and bags, with no DDS hop between the sample and the
+command (README: both arrangements measured). The driver does not subscribe to ``servo_jf``.
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+from collections import deque
 import json
 import os
 import sys
@@ -29,6 +28,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import TransitionCallbackReturn
 
+from arash_driver.driver_core import COMMAND_LATENCY_HISTORY
 from arash_driver.driver_node import DriverNode
 from arash_dynamics.ros_common import EXECUTOR_NAMES, make_executor, spin
 
@@ -48,8 +48,8 @@ class LoggedController:
     def __init__(self, controller: ControllerNode, sample_log: SampleLog | None):
         self.controller = controller
         self.sample_log = sample_log
-        self.step_ns: list[int] = []
-        self._results: dict[int, tuple] = {}
+        self.step_ns: deque[int] = deque(maxlen=COMMAND_LATENCY_HISTORY)
+        self._results: dict[int, tuple] = {}   # seq -> (effort, setpoint, segment) until published
 
     def on_sample(self, sample):
         started = time.perf_counter_ns()
@@ -93,7 +93,7 @@ def _process_priority(argv: list[str]) -> None:
     for index, item in enumerate(argv):
         value = item.split("=", 1)[1] if item.startswith("--process-priority=") else (
             argv[index + 1] if item == "--process-priority" and index + 1 < len(argv) else None)
-        if value is not None and int(value) > 0:
+        if value is not None and value.isdigit() and int(value) > 0:
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(value)))
             except OSError as exc:

@@ -246,3 +246,26 @@ def test_control_config_errors_name_the_entry(tmp_path):
         ControllerSettings.load(broken)
     settings = dataclasses.replace(ControllerSettings.load(), crossfade_time=0.05)
     assert settings.crossfade_time == 0.05
+
+
+def test_trajectory_time_counts_board_ticks_where_the_sample_has_them(model):
+    """A driver sample's tick_time_ns drives the trajectory: across an emulator stall (stamp
+    jumps, world and tick count paused) the setpoint moves one tick, as if nothing happened; a
+    sample with only a stamp (measured_js over DDS) moves the setpoint with the stamp."""
+    from types import SimpleNamespace
+
+    def sample(stamp_ms, tick_ms):
+        return SimpleNamespace(stamp_ns=stamp_ms * MS, tick_time_ns=tick_ms * MS, position=REST.copy(),
+                               velocity=np.zeros(3), operating_state="ENABLED")
+
+    stalled, steady, stamped = (core_with(model, mode="track")[0] for _ in range(3))
+    for k in range(400):
+        for core in (stalled, steady):
+            core.step(sample(k, k))
+        stamped.step(at_rest(k))
+    stall_ms = 85
+    stalled.step(sample(400 + stall_ms, 400))
+    steady.step(sample(400, 400))
+    stamped.step(at_rest(400 + stall_ms))
+    np.testing.assert_allclose(stalled.setpoint.q, steady.setpoint.q, rtol=0, atol=1e-15)
+    assert np.max(np.abs(stamped.setpoint.q - steady.setpoint.q)) > 1e-4, "the stamp route moves on by 85 ms"

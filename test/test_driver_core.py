@@ -286,6 +286,7 @@ class Feed:
         self.counts = (0, 0, 0)
         self.status = 0
         self.last_cmd_seq = 0
+        self.tick_offset_us = 0   # an emulator stall: tick_us jumps by the real time, seq does not
 
     def state(self, *, seq=None, counts=None, status=None, cmd_seq=None, buttons=0, advance=True, rx_errors=0, source=BOARD):
         if advance:
@@ -296,7 +297,7 @@ class Feed:
             self.counts = counts
         if status is not None:
             self.status = status
-        packet = State(self.seq, 1000 * self.seq, self.counts, self.last_cmd_seq if cmd_seq is None else cmd_seq,
+        packet = State(self.seq, 1000 * self.seq + self.tick_offset_us, self.counts, self.last_cmd_seq if cmd_seq is None else cmd_seq,
                        self.status, buttons, rx_errors)
         return self.core.on_datagram(encode_state(packet), source, self.wall + 50_000, self.mono)
 
@@ -346,6 +347,32 @@ def test_measurement_from_counts_and_foreign_invalid_duplicate_late():
     assert (stats.foreign, stats.duplicated, stats.reordered, stats.lost, stats.states) == (1, 1, 1, 1, 4)
     assert stats.invalid == {"short": 1, "crc": 1}
     assert stats.board_rx_errors == 3
+
+
+def test_emulator_stall_pauses_tick_time_and_velocity_but_not_the_stamp():
+    """console.md: a stalled emulator pauses its world while tick_us jumps by the real time; the
+    velocity filter and tick_time_ns count ticks (seq), so neither sees the axes stop."""
+    feed = Feed()
+    step = np.array([3, -2, 5])                                   # counts per tick: a moving console
+    for k in range(200):
+        sample = feed.state(counts=tuple(int(x) for x in step * k))
+    before = sample
+    expected = step * feed.drive.joint_per_count / 1e-3
+    np.testing.assert_allclose(before.velocity, expected, rtol=1e-6)
+    stall_ms = 85
+    feed.tick_offset_us += stall_ms * 1000
+    feed.mono += stall_ms * MS
+    feed.wall += stall_ms * MS
+    after = feed.state(counts=tuple(int(x) for x in step * 200))  # one tick of motion after the pause
+    assert (after.stamp_ns - before.stamp_ns) == pytest.approx((stall_ms + 1) * MS, abs=0.1 * MS)
+    assert after.tick_time_ns - before.tick_time_ns == MS
+    np.testing.assert_allclose(after.velocity, expected, rtol=1e-6)
+    feed.mono += 2 * MS
+    feed.wall += 2 * MS
+    lost = feed.state(seq=feed.seq + 3, counts=tuple(int(x) for x in step * 203))   # 2 STATEs lost
+    assert lost.tick_time_ns - after.tick_time_ns == 3 * MS
+    assert lost.stamp_ns - after.stamp_ns == 3 * MS
+    np.testing.assert_allclose(lost.velocity, expected, rtol=1e-6)
 
 
 def test_effort_to_dac_follows_console_md():

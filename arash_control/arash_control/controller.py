@@ -504,7 +504,8 @@ class ControllerCore:
         self._active = None               # _Activity or _Blend
         self._restart = True              # (re)enter the mode at the next good sample
         self._last_stamp: int | None = None
-        self._epoch: int | None = None    # first stamp: times are kept relative to it (float precision)
+        self._epoch: int | None = None    # first clock value: times are kept relative to it (float precision)
+        self._last_clock: int | None = None   # trajectory clock of the previous sample [ns] (step)
         self._last_sample = None
         self.setpoint: TrajectorySample | None = None
         self.segment = ""                 # what the reference plays now ("move", "tracking", ...)
@@ -703,7 +704,9 @@ class ControllerCore:
     # ---------------------------------------------------------------- the cycle
     def step(self, sample) -> np.ndarray | None:
         """One control cycle for ``sample`` (attributes ``stamp_ns``, ``position`` (3,),
-        ``velocity`` (3,), ``operating_state``); returns the effort (3,) or None (not commanding).
+        ``velocity`` (3,), ``operating_state``, optionally ``tick_time_ns``, the driver's
+        tick-counted time, which then drives the trajectory; see ``MeasuredSample``); returns the
+        effort (3,) or None (not commanding).
 
         A sample that is not newer than the previous one, or has a NaN/inf, is not used (None);
         a non-finite one also stops commanding until the next good sample (restart, fade-in).
@@ -719,19 +722,25 @@ class ControllerCore:
         if last is not None and stamp <= last:
             self._report("warn", "stale_sample", f"measurement stamp {stamp} is not newer than {last}: skipped")
             return None
-        dt = 0.0 if last is None else (stamp - last) * 1e-9
+        gap = 0.0 if last is None else (stamp - last) * 1e-9
         self._last_stamp = stamp
         self._last_sample = sample
+        # Trajectory time: the board's tick count where the sample has one (in-process driver),
+        # else the stamp. They agree on a board; an emulator stall pauses only the former.
+        clock = getattr(sample, "tick_time_ns", None)
+        clock = stamp if clock is None else int(clock)
         if self._epoch is None:
-            self._epoch = stamp
-        t = (stamp - self._epoch) * 1e-9
+            self._epoch = clock
+        last_clock, self._last_clock = self._last_clock, clock
+        dt = 0.0 if last_clock is None else max(0.0, (clock - last_clock) * 1e-9)
+        t = (clock - self._epoch) * 1e-9
         if sample.operating_state != STATE_ENABLED:
             if self.commanding or self._active is not None:
                 self._report("info", "not_enabled", f"console {sample.operating_state}: not commanding")
             self.stop(f"console {sample.operating_state}")
             return None
-        if dt > self.settings.max_sample_gap:
-            self._report("warn", "gap", f"{dt:.3f} s without a measurement: restarting {self.mode} from the console's state")
+        if gap > self.settings.max_sample_gap:
+            self._report("warn", "gap", f"{gap:.3f} s without a measurement: restarting {self.mode} from the console's state")
             self.stop("measurement gap")
         if self._restart:
             self._restart = False

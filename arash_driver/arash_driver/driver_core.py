@@ -710,6 +710,10 @@ class MeasuredSample:
     ``position`` [rad, rad, m] from counts, ``velocity`` [rad/s, rad/s, m/s] from the velocity
     filter, ``effort`` [N m, N m, N] in force during the tick (after limits and DAC
     quantisation; zero when the amplifiers are off), ``stamp_ns`` the board tick in ROS time.
+    ``tick_time_ns`` [ns] counts board ticks (seq) since the stream's first sample, one period
+    each, from that sample's stamp: on a board it moves with ``stamp_ns``; across an emulator
+    stall (world paused, ``tick_us`` jumping) it advances one period, so an in-process
+    controller's trajectory pauses with the world instead of stepping ahead.
     """
 
     seq: int
@@ -721,6 +725,7 @@ class MeasuredSample:
     operating_state: str
     status: int
     buttons: int
+    tick_time_ns: int
 
 
 @dataclass(frozen=True)
@@ -807,7 +812,8 @@ class DriverCore:
         self._cmd_seq = 0
         self._status = 0
         self._acknowledged = 0
-        self._last_tick: int | None = None
+        self._last_seq: int | None = None   # previous accepted STATE: the velocity filter steps by ticks
+        self._tick_time_ns: int | None = None   # MeasuredSample.tick_time_ns of the previous one
         self._last_state_mono: int | None = None
         self._last_send_mono: int | None = None
         self._last_answer_mono: int | None = None
@@ -832,7 +838,8 @@ class DriverCore:
             self.clock.reset()
             self.velocity_filter.reset()
             self._stamps.clear()
-            self._last_tick = None
+            self._last_seq = None
+            self._tick_time_ns = None
             self._last_state_mono = None
             self._last_answer_mono = None
             self._link_lost = False
@@ -914,7 +921,7 @@ class DriverCore:
             self.clock.reset()
             self.velocity_filter.reset()
             self._stamps.clear()
-            self._last_tick = None
+            self._last_seq = None
             self._log("warn", "resync", f"STATE seq restarted at {state.seq}: a rebooted board? stream restarted", mono_ns)
         elif verdict.lost:
             stats.lost += verdict.lost
@@ -935,10 +942,17 @@ class DriverCore:
             self._log("info", "clock", f"clock: STATE seq {state.seq} tick_us {state.tick_us} -> stamp {stamp_ns} ns "
                       f"(offset {self.clock.offset_ns} ns, {'fixed (lock-step)' if self.clock.fixed else 'min over a window'})",
                       mono_ns)
-        dt = settings.period
-        if self._last_tick is not None and state.tick_us > self._last_tick:
-            dt = (state.tick_us - self._last_tick) * 1e-6
-        self._last_tick = state.tick_us
+        # The filter steps by board ticks (one STATE per tick: seq), not by tick_us: on a board
+        # they agree, but an emulator stall pauses the world while tick_us jumps, and a step over
+        # that jump would read as the axes having stopped.
+        ticks = 1
+        if self._last_seq is not None:
+            ticks = max(1, seq_packets_between(state.seq, self._last_seq))
+        self._last_seq = state.seq
+        dt = ticks * settings.period
+        # Never backwards, also across a resync (the controller's trajectory time).
+        tick_time_ns = stamp_ns if self._tick_time_ns is None else self._tick_time_ns + round(dt * 1e9)
+        self._tick_time_ns = tick_time_ns
         position = self.drive_train.counts_to_joint(state.counts)
         velocity = self.velocity_filter.update(position, dt)
         effort = self._effort_in_force(state, mono_ns)
@@ -959,6 +973,7 @@ class DriverCore:
             operating_state=self.operating_state,
             status=state.status,
             buttons=state.buttons,
+            tick_time_ns=tick_time_ns,
         )
         self.latest = sample
         return sample

@@ -426,7 +426,13 @@ class DriverNode(LifecycleNode):
             ready.clear()
             while outbox:
                 sample, receive_ns, woken_ns, after = outbox.popleft()
-                self._publish_sample(sample)
+                try:
+                    self._publish_sample(sample)
+                except Exception as exc:  # noqa: BLE001 - e.g. RCLError: context shut down under us
+                    if not self.context.ok():
+                        return  # SIGINT shut the context down between the check and the publish
+                    self.get_logger().error(f"measured_js publish: {type(exc).__name__}: {exc}",
+                                            throttle_duration_sec=1.0)
                 if after is not None:
                     try:
                         after(sample)

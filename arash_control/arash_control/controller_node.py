@@ -12,9 +12,9 @@ with names ``phi, psi, d`` unless said otherwise:
   only while it reads ``ENABLED``;
 - subscribes ``servo_jp`` (``STREAM_QOS``; position, optional velocity): the stream ``follow``
   tracks;
-- publishes ``servo_jf`` (``STREAM_QOS``): effort [N m, N m, N], ``header.stamp`` = the stamp of
+- publishes ``servo_jf`` (``STREAM_PUBLISHER_QOS``): effort [N m, N m, N], ``header.stamp`` = the stamp of
   the ``measured_js`` it was computed from; one per sample while commanding, none otherwise;
-- publishes ``setpoint_js`` (``STREAM_QOS``): desired position and velocity, ``header.stamp`` =
+- publishes ``setpoint_js`` (``STREAM_PUBLISHER_QOS``): desired position and velocity, ``header.stamp`` =
   the sample time the setpoint is for (the same sample's stamp); the desired acceleration is not
   published (JointState has no field for it). Not published in ``gravity`` mode (no setpoint).
 
@@ -59,6 +59,7 @@ from arash_dynamics.ros_common import (
     DEFAULT_NAMESPACE,
     LATCHED_QOS,
     STATE_DISABLED,
+    STREAM_PUBLISHER_QOS,
     STREAM_QOS,
     TOPIC_MEASURED_JS,
     TOPIC_OPERATING_STATE,
@@ -137,8 +138,8 @@ class ControllerNode(Node):
         self.skipped = 0
         self.step_durations: deque[float] = deque(maxlen=TIMING_WINDOW)
         control = MutuallyExclusiveCallbackGroup()   # the 1 kHz path, apart from parameter services
-        self._servo_jf_pub = self.create_publisher(JointState, self._topic(TOPIC_SERVO_JF), STREAM_QOS)
-        self._setpoint_pub = self.create_publisher(JointState, self._topic(TOPIC_SETPOINT_JS), STREAM_QOS)
+        self._servo_jf_pub = self.create_publisher(JointState, self._topic(TOPIC_SERVO_JF), STREAM_PUBLISHER_QOS)
+        self._setpoint_pub = self.create_publisher(JointState, self._topic(TOPIC_SETPOINT_JS), STREAM_PUBLISHER_QOS)
         self.create_subscription(String, self._topic(TOPIC_OPERATING_STATE), self._on_operating_state, LATCHED_QOS,
                                  callback_group=control)
         self.create_subscription(JointState, self._topic(TOPIC_SERVO_JP), self._on_servo_jp, STREAM_QOS,

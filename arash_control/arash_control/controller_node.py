@@ -36,6 +36,7 @@ gain set ends the node with exit code 2.
 
 from __future__ import annotations
 
+import argparse
 import math
 import sys
 import threading
@@ -46,7 +47,7 @@ import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -56,6 +57,9 @@ from arash_driver.driver_core import ThrottledLog
 from arash_dynamics.config import ConfigError
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.ros_common import (
+    EXECUTOR_NAMES,
+    make_executor,
+    spin,
     DEFAULT_NAMESPACE,
     LATCHED_QOS,
     STATE_DISABLED,
@@ -315,13 +319,18 @@ class ControllerNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0, or 2 for a bad parameter or configuration)."""
     rclpy.init(args=args)
+    parser = argparse.ArgumentParser(prog="controller_node", description="The console's controller over ROS 2.")
+    parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="single",
+                        help="rclpy executor (default single: with multi, a measured_js arriving while the "
+                             "control group is busy waits for the next wake-up, measured 32 ms median; README)")
+    options = parser.parse_args(rclpy.utilities.remove_ros_args(args)[1:])
     node = None
     code = 0
-    executor = MultiThreadedExecutor(num_threads=2)
+    executor = make_executor(options.executor)
     try:
         node = ControllerNode()
         executor.add_node(node)
-        executor.spin()
+        spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ConfigError, ControllerError) as exc:

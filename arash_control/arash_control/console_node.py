@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import argparse
 import gc
-from collections import deque
 import json
 import os
 import sys
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np

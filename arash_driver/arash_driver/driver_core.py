@@ -812,7 +812,6 @@ class DriverCore:
         self._cmd_seq = 0
         self._status = 0
         self._acknowledged = 0
-        self._last_seq: int | None = None   # previous accepted STATE: the velocity filter steps by ticks
         self._tick_time_ns: int | None = None   # MeasuredSample.tick_time_ns of the previous one
         self._last_state_mono: int | None = None
         self._last_send_mono: int | None = None
@@ -838,7 +837,6 @@ class DriverCore:
             self.clock.reset()
             self.velocity_filter.reset()
             self._stamps.clear()
-            self._last_seq = None
             self._tick_time_ns = None
             self._last_state_mono = None
             self._last_answer_mono = None
@@ -921,14 +919,14 @@ class DriverCore:
             self.clock.reset()
             self.velocity_filter.reset()
             self._stamps.clear()
-            self._last_seq = None
             self._log("warn", "resync", f"STATE seq restarted at {state.seq}: a rebooted board? stream restarted", mono_ns)
         elif verdict.lost:
             stats.lost += verdict.lost
             self._log("warn", "lost", f"{verdict.lost} STATE(s) lost before seq {state.seq}", mono_ns)
-        return self._accept(state, receive_ns, mono_ns)
+        # Board ticks since the previous accepted STATE: the tracker's count of the ones skipped.
+        return self._accept(state, receive_ns, mono_ns, ticks=1 + verdict.lost)
 
-    def _accept(self, state: State, receive_ns: int, mono_ns: int) -> MeasuredSample:
+    def _accept(self, state: State, receive_ns: int, mono_ns: int, *, ticks: int) -> MeasuredSample:
         settings = self.settings
         self.stats.states += 1
         self._arrivals.add(mono_ns, 1.0)
@@ -945,10 +943,6 @@ class DriverCore:
         # The filter steps by board ticks (one STATE per tick: seq), not by tick_us: on a board
         # they agree, but an emulator stall pauses the world while tick_us jumps, and a step over
         # that jump would read as the axes having stopped.
-        ticks = 1
-        if self._last_seq is not None:
-            ticks = max(1, seq_packets_between(state.seq, self._last_seq))
-        self._last_seq = state.seq
         dt = ticks * settings.period
         # Never backwards, also across a resync (the controller's trajectory time).
         tick_time_ns = stamp_ns if self._tick_time_ns is None else self._tick_time_ns + round(dt * 1e9)

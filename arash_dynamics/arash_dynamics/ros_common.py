@@ -31,9 +31,10 @@ STREAM_QOS = QoSProfile(
 
 #: What a 1 kHz publisher (measured_js, servo_jf, setpoint_js) offers: STREAM_QOS with a 1 s
 #: history. A reliable KEEP_LAST writer drops what it no longer holds before a late reader has
-#: it, and the driver's publisher thread publishes in bursts after it was held up (seen: two
-#: measured_js lost to a test's reader in a lock-step run with 100). Subscriptions keep
-#: STREAM_QOS: a controller should not work through a second of stale samples.
+#: it, and the driver's publisher thread publishes in bursts after it was held up. (Two
+#: measured_js missing at a test's reader in a lock-step run were seen with 100 and, less often,
+#: still with 1000: README, section bags.) Subscriptions keep STREAM_QOS: a controller should
+#: not work through a second of stale samples.
 STREAM_PUBLISHER_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1000,

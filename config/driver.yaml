@@ -31,6 +31,10 @@
     velocity_filter_damping: 0.7071067811865476
     clock_window: 1.0            # s of board time: offset = min(receive - tick) over this window
     stamp_history: 256           # recent measured_js stamps kept to map a servo_jf stamp to its STATE
+    # measured_js messages the (reliable, KEEP_LAST) publisher keeps for a reader that missed
+    # some: a reader further behind than this loses them for good. 1000 = 1 s at 1 kHz; lock-step
+    # runs as fast as the host answers (3-5 kHz here), so 1000 is only 0.2-0.3 s there.
+    measured_js_history: 1000
     diagnostics_period: 1.0      # s between /diagnostics and periodic buttons messages
     log_throttle: 1.0            # s: at most one log line per reason in this time
     # SCHED_FIFO priority (1..99) of the UDP receive thread, 0 = normal scheduling; it cuts the

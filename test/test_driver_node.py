@@ -57,6 +57,7 @@ NS = "/arash"
 DRIVE = DriveTrain.load()
 JPC = DRIVE.joint_per_count
 WATCHDOG_TICKS = 20
+LOCKSTEP_HISTORY = 50_000   # measured_js the driver keeps in lock-step tests: 10 s at 5 kHz
 
 
 def seq_counts(seq: int) -> tuple[int, int, int]:
@@ -234,6 +235,7 @@ class Probe:
         self.node = rclpy.create_node(name, context=context)
         self.lock = threading.Lock()
         self.measured: list[JointState] = []
+        self.publication_sequences: list[int] = []     # of each measured, from its MessageInfo
         self.echoed = 0
         self.states: list[str] = []
         self.buttons: list[list[int]] = []
@@ -262,9 +264,10 @@ class Probe:
         with self.lock:
             self.echoed += 1
 
-    def _on_measured(self, msg: JointState) -> None:
+    def _on_measured(self, msg: JointState, info: dict) -> None:
         with self.lock:
             self.measured.append(msg)
+            self.publication_sequences.append(info.get("publication_sequence_number", 0))
         if self.responder is not None:
             reply = self.responder(msg)
             if reply is not None:
@@ -314,6 +317,12 @@ class Probe:
         with self.lock:
             return list(self.measured)
 
+    def publication_snapshot(self) -> list[int]:
+        """The writer's sequence number of each measured_js received, in arrival order: a gap
+        means the driver published a message this reader never got."""
+        with self.lock:
+            return list(self.publication_sequences)
+
 
 @pytest.fixture
 def probe():
@@ -327,10 +336,12 @@ def probe():
     try:
         yield instance
     finally:
-        executor.shutdown(timeout_sec=2.0)
+        # The spinning thread must be out of the executor before the node goes: a probe that
+        # fell behind a lock-step stream still has callbacks to run when the test ends.
+        executor.shutdown(timeout_sec=10.0)
+        thread.join(10.0)
         instance.node.destroy_node()
         rclpy.try_shutdown(context=context)
-        thread.join(5.0)
 
 
 def driver_cmd(port: int, *params: str, executor: str = DEFAULT_EXECUTOR) -> list[str]:
@@ -675,10 +686,10 @@ def test_in_process_controller(probe, tmp_path):
             stats = node.core.stats
         finally:
             node.safe_stop()
-            executor.shutdown(timeout_sec=2.0)
+            executor.shutdown(timeout_sec=10.0)
+            thread.join(10.0)
             node.destroy_node()
             rclpy.try_shutdown(context=context)
-            thread.join(5.0)
     expected = DRIVE.effort_to_dac([0.05, 0.1, -0.5])
     by_state = {c.state_seq: c for _s, c in commands}
     for sample in controller.samples:
@@ -753,6 +764,18 @@ def lockstep_seqs(messages: list[JointState], driver_log: str, truth: dict[int, 
     return seqs
 
 
+def gap_report(seqs: list[int], publications: list[int]) -> str:
+    """Where a stream of seqs (arrival order) departs from one per STATE, and whether the writer's
+    sequence numbers have the same gap (published, not delivered) or not (never published)."""
+    for index in range(1, len(seqs)):
+        if seqs[index] != seqs[index - 1] + 1:
+            window = slice(max(0, index - 3), index + 3)
+            return (f"at arrival {index}: seqs {seqs[window]}, writer sequence numbers "
+                    f"{publications[window]}; arrived later: "
+                    f"{sorted(set(range(seqs[index - 1] + 1, seqs[index])) & set(seqs[index:]))}")
+    return "no gap"
+
+
 def truth_counts(row: dict) -> tuple[int, int, int]:
     return (row["counts_phi"], row["counts_psi"], row["counts_d"])
 
@@ -790,18 +813,29 @@ def check_measurements(messages: list[JointState], seqs: list[int], truth: dict[
 
 
 def test_emulator_lockstep_measured_js_equals_truth(probe, tmp_path):
+    # Lock-step runs as fast as the driver answers (3-5 kHz here) while this process's DDS reader
+    # may go unscheduled for a few hundred ms: the default 1000-message history would be gone
+    # before the reader asks for what its socket dropped meanwhile (seen: 2 of 8 runs under load).
+    history = f"measured_js_history:={LOCKSTEP_HISTORY}"
     with emulator(tmp_path, "--lockstep", *MOTION) as emu, \
-            managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver.log") as drv:
+            managed(driver_cmd(emu.port, "lockstep:=true", history), tmp_path / "driver.log") as drv:
         probe.subscribe_measured()
         assert wait_for(lambda: len(probe.measured_snapshot()) > 2500, 180), drv.output()
         emu.process.stop()
         messages = probe.measured_snapshot()
+        publications = probe.publication_snapshot()[:len(messages)]
         drv.stop()
         output = drv.output()
     truth = emu.truth()
     # lock-step: stamps are the board's clock plus a fixed offset, so they name the seq exactly
     seqs = lockstep_seqs(messages, output, truth)
-    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "not one measured_js per STATE"
+    # The writer numbers what the driver published: one per STATE, whatever DDS delivered...
+    assert all(publications), "no publication sequence numbers from the rmw"
+    assert {p - s for p, s in zip(publications, seqs)} == {publications[0] - seqs[0]}, \
+        f"the driver did not publish exactly one measured_js per STATE: {gap_report(seqs, publications)}"
+    # ...and with the history above DDS delivered every one of them.
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), \
+        f"not one measured_js per STATE at the reader: {gap_report(seqs, publications)}"
     assert align(messages, sorted(truth), truth) == seqs
     assert all(truth[s]["tick_us"] - truth[seqs[0]]["tick_us"] == (s - seqs[0]) * 1000 for s in seqs)
     for msg, seq in zip(messages, seqs):

@@ -354,6 +354,7 @@ class DriverSettings:
     velocity_filter_damping: float
     clock_window: float             # s of board time
     stamp_history: int              # recent measured_js stamps kept for servo_jf -> seq
+    measured_js_history: int        # messages the measured_js publisher keeps for a late reader
     diagnostics_period: float       # s
     log_throttle: float             # s
     receive_thread_priority: int    # SCHED_FIFO priority of the receive thread, 0 = normal
@@ -446,6 +447,7 @@ class DriverSettings:
             velocity_filter_damping=_as_number(merged, "velocity_filter_damping", positive=True),
             clock_window=_as_number(merged, "clock_window", positive=True),
             stamp_history=_as_int(merged, "stamp_history", 1, 1 << 20),
+            measured_js_history=_as_int(merged, "measured_js_history", 1, 1 << 20),
             diagnostics_period=_as_number(merged, "diagnostics_period", positive=True),
             log_throttle=_as_number(merged, "log_throttle", nonnegative=True),
             receive_thread_priority=_as_int(merged, "receive_thread_priority", 0, 99),

@@ -14,8 +14,8 @@ A thin bridge over :class:`arash_driver.driver_core.DriverCore` (all decisions a
 One lock (a condition variable) guards the core, so building and sending a COMMAND is atomic
 (COMMAND seqs reach the socket in order: the board drops a COMMAND whose seq is not newer).
 
-Topics (relative to the namespace): ``measured_js`` (JointState, STREAM_PUBLISHER_QOS), ``servo_jf``
-(JointState, efforts only, STREAM_QOS), ``operating_state`` (String, LATCHED_QOS),
+Topics (relative to the namespace): ``measured_js`` (JointState, STREAM_PUBLISHER_QOS with a
+history of ``measured_js_history``), ``servo_jf`` (JointState, efforts only, STREAM_QOS), ``operating_state`` (String, LATCHED_QOS),
 ``buttons`` (Joy, buttons = [handle, pedal], EVENT_QOS), ``/diagnostics``.
 Services: ``enable``, ``disable``, ``reset_fault`` (std_srvs/Trigger).
 """
@@ -55,7 +55,6 @@ from arash_dynamics.ros_common import (
     spin,
     EVENT_QOS,
     LATCHED_QOS,
-    STREAM_PUBLISHER_QOS,
     STREAM_QOS,
     TOPIC_BUTTONS,
     TOPIC_DIAGNOSTICS,
@@ -67,6 +66,7 @@ from arash_dynamics.ros_common import (
     ns_to_stamp,
     parse_joint_state,
     stamp_to_ns,
+    stream_publisher_qos,
 )
 
 from .driver_core import (
@@ -195,7 +195,8 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _create_ros_entities(self, settings: DriverSettings) -> None:
-        self._pub_measured = self.create_publisher(JointState, TOPIC_MEASURED_JS, STREAM_PUBLISHER_QOS)
+        self._pub_measured = self.create_publisher(
+            JointState, TOPIC_MEASURED_JS, stream_publisher_qos(settings.measured_js_history))
         self._pub_state = self.create_publisher(String, TOPIC_OPERATING_STATE, LATCHED_QOS)
         self._pub_buttons = self.create_publisher(Joy, TOPIC_BUTTONS, EVENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)

@@ -241,6 +241,7 @@ class Probe:
         self.buttons: list[list[int]] = []
         self.diagnostics: dict[str, str] = {}
         self.diagnostic_name = ""
+        self.diagnostics_received = 0
         self.responder: Callable[[JointState], JointState | None] | None = None
         self.servo = self.node.create_publisher(JointState, f"{NS}/servo_jf", STREAM_QOS)
         self.node.create_subscription(String, f"{NS}/operating_state", self._on_state, LATCHED_QOS)
@@ -287,6 +288,7 @@ class Probe:
                 with self.lock:
                     self.diagnostic_name = status.name
                     self.diagnostics = {kv.key: kv.value for kv in status.values}
+                    self.diagnostics_received += 1
 
     def state(self) -> str | None:
         with self.lock:
@@ -295,6 +297,13 @@ class Probe:
     def diag(self, key: str) -> str | None:
         with self.lock:
             return self.diagnostics.get(key)
+
+    def wait_diagnostics_after_now(self, timeout: float = 10.0) -> bool:
+        """Wait for a /diagnostics status the driver built after this call: the second one
+        received from now (the first may have been built before and still be in flight)."""
+        with self.lock:
+            mark = self.diagnostics_received
+        return wait_for(lambda: self.diagnostics_received >= mark + 2, timeout)
 
     def diag_int(self, key: str) -> int:
         value = self.diag(key)
@@ -423,7 +432,8 @@ def test_measured_js_one_per_valid_state_and_faults_counted(probe, tmp_path):
         assert wait_for(lambda: brd.seq > last + 5, 30)
         brd.pause()
         assert wait_for(lambda: any(seq_of_position(m.position) >= last for m in probe.measured_snapshot()), 20)
-        assert wait_for(lambda: probe.diag_int("states") >= last - 50, 10)
+        # the driver has handled every STATE (their measured_js arrived): counters are final
+        assert probe.wait_diagnostics_after_now()
         messages = probe.measured_snapshot()
         output = proc.output()
         proc.stop()
@@ -906,7 +916,7 @@ def test_emulator_wire_faults_counted_and_never_measured(probe, tmp_path, faults
         assert wait_for(lambda: len(probe.measured_snapshot()) > 3000, 180), drv.output()
         emu.process.stop()                       # the driver then sees no more STATEs
         assert wait_for(lambda: probe.state() == "FAULT", 20)     # link lost
-        time.sleep(1.5)                          # one more /diagnostics after the last STATE
+        # a status with the link down was built after the last STATE: its counters are final
         assert wait_for(lambda: probe.diag("link_up") == "False", 10)
         diag = dict(probe.diagnostics)
         messages = probe.measured_snapshot()

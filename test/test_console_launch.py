@@ -100,6 +100,15 @@ def test_lockstep_exact_model_tracks_to_the_quantisation_floor(tmp_path):
         assert not _alive(pid)
 
 
+def _rows(path: Path) -> int:
+    """Data rows of a CSV log that is being written (0 before it exists)."""
+    try:
+        with path.open("rb") as log:
+            return max(0, sum(1 for _line in log) - 1)
+    except FileNotFoundError:
+        return 0
+
+
 def test_realtime_run_starts_tracks_and_stops_cleanly(tmp_path):
     """A few seconds in real time: the graph comes up, commands, stops on SIGINT, nothing left."""
     run_dir = tmp_path / "realtime"
@@ -108,8 +117,9 @@ def test_realtime_run_starts_tracks_and_stops_cleanly(tmp_path):
     try:
         assert _wait_for(lambda: "enable: ok" in _launch_log(run_dir), 90), _launch_log(run_dir)
         # Let it command for a while: the sample log must show commands on the start-up move.
-        assert _wait_for(lambda: (run_dir / "sample_log.csv").is_file()
-                         and (run_dir / "sample_log.csv").stat().st_size > 200_000, 60), _launch_log(run_dir)
+        # (one row per sample: 1500 rows is more than the 1000 STATEs asserted below; a size
+        # threshold of 200 kB was sometimes fewer than 1000 rows)
+        assert _wait_for(lambda: _rows(run_dir / "sample_log.csv") > 1500, 60), _launch_log(run_dir)
         pids = _child_pids(run_dir)
         assert set(pids) == {"emulator", "console", "dynamics"}
         assert all(_alive(pid) for pid in pids.values())

@@ -87,6 +87,7 @@ def test_limits_may_be_lowered_never_raised():
         ({"lockstep": "yes"}, "lockstep"),
         ({"encoder_scale": 0}, "encoder_scale"),
         ({"stamp_history": 2}, "stamp_history"),
+        ({"measured_js_history": 0}, "measured_js_history"),
         ({"command_timeout": -1.0}, "command_timeout"),
         ({"velocity_filter_frequency": [50.0, 600.0, 50.0]}, "Nyquist"),
         ({"guard_margin": [1.0, 0.0, 0.0]}, "guard_margin"),

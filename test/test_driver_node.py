@@ -309,12 +309,21 @@ class Probe:
         value = self.diag(key)
         return int(value) if value not in (None, "") else -1
 
-    def call(self, name: str, timeout: float = 20.0) -> Trigger.Response:
+    def call(self, name: str, timeout: float = 20.0, attempt: float = 5.0) -> Trigger.Response:
+        """Call a Trigger service, again after ``attempt`` s without an answer. rmw_fastrtps
+        drops a response when the server has not yet matched this client's response reader
+        ("client will not receive response", seen once in a suite run just after the driver
+        started): the request was carried out, only its answer is lost. The driver's services
+        are idempotent, so asking again is what a user would do."""
         client = self.clients[name]
         assert client.wait_for_service(timeout_sec=timeout), f"service {name} not available"
-        future = client.call_async(Trigger.Request())
-        assert wait_for(future.done, timeout), f"service {name} did not answer"
-        return future.result()
+        deadline = time.monotonic() + timeout
+        while True:
+            future = client.call_async(Trigger.Request())
+            if wait_for(future.done, min(attempt, max(0.0, deadline - time.monotonic()))):
+                return future.result()
+            client.remove_pending_request(future)
+            assert time.monotonic() < deadline, f"service {name} did not answer within {timeout} s"
 
     def change_state(self, transition: int, timeout: float = 20.0) -> bool:
         assert self.lifecycle.wait_for_service(timeout_sec=timeout)

@@ -66,12 +66,15 @@ class Probe:
     def connect(self, subscribe_measured: bool = True) -> None:
         node = self.node
         expected_subs = 1 if subscribe_measured else 0
+        # every endpoint is discovered on its own: wait for all of them, measured_js included
+        # (asserting it right after the others failed once with 0 subscribers)
         assert self.wait(
             lambda: node.count_publishers(f"{NS}/servo_jf") == 1 and node.count_publishers(f"{NS}/setpoint_js") == 1
-            and node.count_subscribers(f"{NS}/operating_state") == 1 and node.count_subscribers(f"{NS}/servo_jp") == 1,
+            and node.count_subscribers(f"{NS}/operating_state") == 1 and node.count_subscribers(f"{NS}/servo_jp") == 1
+            and node.count_subscribers(f"{NS}/measured_js") == expected_subs,
             STARTUP_TIMEOUT,
-        ), "the controller node did not come up"
-        assert node.count_subscribers(f"{NS}/measured_js") == expected_subs
+        ), (f"the controller node did not come up (measured_js subscribers: "
+            f"{node.count_subscribers(f'{NS}/measured_js')}, expected {expected_subs})")
         for topic in ("servo_jf", "setpoint_js"):   # `ros2 topic echo` gets them reliably
             assert echo_qos(node, f"{NS}/{topic}").reliability == ReliabilityPolicy.RELIABLE
         node.create_subscription(JointState, f"{NS}/servo_jf", self.servo_jf.append, STREAM_QOS)

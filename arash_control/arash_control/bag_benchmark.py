@@ -23,7 +23,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from . import bagio
@@ -36,6 +36,19 @@ def load_topics(namespace: str, count: int) -> list[str]:
     return [f"{namespace.rstrip('/')}/{LOAD_TOPIC_PREFIX}{i}" for i in range(count)]
 
 
+def publish_paced(publish_one: Callable[[int], None], *, rate: float, count: int) -> float:
+    """Call ``publish_one(index)`` for index 0..count-1 at ``rate`` Hz of wall time (each call
+    on its slot, none skipped when late); returns the seconds it took."""
+    period = 1.0 / rate
+    start = time.monotonic()
+    for index in range(count):
+        delay = start + index * period - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        publish_one(index)
+    return time.monotonic() - start
+
+
 def publish(args: argparse.Namespace) -> int:
     """The load publisher (rclpy)."""
     import rclpy
@@ -43,16 +56,11 @@ def publish(args: argparse.Namespace) -> int:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from arash_dynamics.ros_common import STREAM_QOS, make_joint_state
+    from arash_dynamics.ros_common import STREAM_QOS, make_joint_state, qos_with_depth
 
     rclpy.init()
     node = Node("bag_load_publisher")
-    qos = STREAM_QOS
-    if args.depth:
-        from rclpy.qos import QoSProfile
-
-        qos = QoSProfile(history=STREAM_QOS.history, depth=args.depth, reliability=STREAM_QOS.reliability,
-                         durability=STREAM_QOS.durability)
+    qos = qos_with_depth(STREAM_QOS, args.depth) if args.depth else STREAM_QOS
     publishers = [node.create_publisher(JointState, topic, qos) for topic in load_topics(args.ns, args.topics)]
     sent = [0] * len(publishers)
     gc.freeze()  # see bag_recorder.main: full collections would pause the 1 kHz loop
@@ -65,18 +73,14 @@ def publish(args: argparse.Namespace) -> int:
             time.sleep(0.01)  # graph discovery has no event to wait on in rclpy
         time.sleep(args.settle)
         print(f"PUBLISHING {len(publishers)} topics", flush=True)
-        period = 1.0 / args.rate
-        start = time.monotonic()
-        for index in range(args.count):
-            target = start + index * period
-            delay = target - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+
+        def publish_all(index: int) -> None:
             now_ns = time.time_ns()
             for k, publisher in enumerate(publishers):
                 publisher.publish(make_joint_state(now_ns, position=(float(index), float(k), 0.0)))
                 sent[k] += 1
-        elapsed = time.monotonic() - start
+
+        elapsed = publish_paced(publish_all, rate=args.rate, count=args.count)
         for publisher, count in zip(publishers, sent):
             print(f"PUBLISHED {publisher.topic_name} {count}", flush=True)
         print(f"publish: {args.count} x {len(publishers)} messages in {elapsed:.3f} s", flush=True)

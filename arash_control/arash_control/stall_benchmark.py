@@ -34,7 +34,9 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from arash_dynamics.ros_common import make_joint_state, stream_publisher_qos
+from arash_dynamics.ros_common import STREAM_PUBLISHER_QOS, make_joint_state, qos_with_depth
+
+from .bag_benchmark import publish_paced
 
 TOPIC = "/arash_stall_benchmark/js"
 READER_QOS = QoSProfile(depth=1_000_000, reliability=ReliabilityPolicy.RELIABLE)
@@ -121,7 +123,7 @@ def main(args: list[str] | None = None) -> int:
     try:
         if reader.stdout is None or reader.stdout.readline().strip() != "READY":
             raise SystemExit("stall_benchmark: the reader did not start")
-        publisher = node.create_publisher(JointState, TOPIC, stream_publisher_qos(options.history))
+        publisher = node.create_publisher(JointState, TOPIC, qos_with_depth(STREAM_PUBLISHER_QOS, options.history))
         deadline = time.monotonic() + 30.0
         while publisher.get_subscription_count() < 1:
             if time.monotonic() > deadline:
@@ -130,17 +132,12 @@ def main(args: list[str] | None = None) -> int:
         time.sleep(0.5)     # the reader's side of the match
         staller = threading.Thread(target=_stall_loop, args=(reader.pid, options.stall, options.every, stop, stalls))
         staller.start()
-        start = time.monotonic()
-        for index in range(total):
-            msg = make_joint_state(time.time_ns())
-            msg.position = [float(index), 0.0, 0.0]
-            if index == total - 1:
-                msg.header.frame_id = END_FRAME
-            publisher.publish(msg)
-            pause = start + (index + 1) / options.rate - time.monotonic()
-            if pause > 0:
-                time.sleep(pause)
-        elapsed = time.monotonic() - start
+
+        def publish_one(index: int) -> None:
+            publisher.publish(make_joint_state(time.time_ns(), position=(float(index), 0.0, 0.0),
+                                               frame_id=END_FRAME if index == total - 1 else ""))
+
+        elapsed = publish_paced(publish_one, rate=options.rate, count=total)
         stop.set()
         staller.join()
         out, _ = reader.communicate(timeout=READER_IDLE_S + options.stall + 20.0)

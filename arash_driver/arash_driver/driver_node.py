@@ -15,8 +15,9 @@ One lock (a condition variable) guards the core, so building and sending a COMMA
 (COMMAND seqs reach the socket in order: the board drops a COMMAND whose seq is not newer).
 
 Topics (relative to the namespace): ``measured_js`` (JointState, STREAM_PUBLISHER_QOS with a
-history of ``measured_js_history``), ``servo_jf`` (JointState, efforts only, STREAM_QOS), ``operating_state`` (String, LATCHED_QOS),
-``buttons`` (Joy, buttons = [handle, pedal], EVENT_QOS), ``/diagnostics``.
+history of ``measured_js_history``), ``servo_jf`` (JointState, efforts only, STREAM_QOS),
+``operating_state`` (String, LATCHED_QOS), ``buttons`` (Joy, buttons = [handle, pedal],
+EVENT_QOS), ``/diagnostics``.
 Services: ``enable``, ``disable``, ``reset_fault`` (std_srvs/Trigger).
 """
 
@@ -55,6 +56,7 @@ from arash_dynamics.ros_common import (
     spin,
     EVENT_QOS,
     LATCHED_QOS,
+    STREAM_PUBLISHER_QOS,
     STREAM_QOS,
     TOPIC_BUTTONS,
     TOPIC_DIAGNOSTICS,
@@ -65,8 +67,8 @@ from arash_dynamics.ros_common import (
     make_joint_state,
     ns_to_stamp,
     parse_joint_state,
+    qos_with_depth,
     stamp_to_ns,
-    stream_publisher_qos,
 )
 
 from .driver_core import (
@@ -196,7 +198,7 @@ class DriverNode(LifecycleNode):
 
     def _create_ros_entities(self, settings: DriverSettings) -> None:
         self._pub_measured = self.create_publisher(
-            JointState, TOPIC_MEASURED_JS, stream_publisher_qos(settings.measured_js_history))
+            JointState, TOPIC_MEASURED_JS, qos_with_depth(STREAM_PUBLISHER_QOS, settings.measured_js_history))
         self._pub_state = self.create_publisher(String, TOPIC_OPERATING_STATE, LATCHED_QOS)
         self._pub_buttons = self.create_publisher(Joy, TOPIC_BUTTONS, EVENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)

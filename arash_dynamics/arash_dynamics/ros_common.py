@@ -29,30 +29,24 @@ STREAM_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
+def qos_with_depth(profile: QoSProfile, depth: int) -> QoSProfile:
+    """``profile`` (history kind, reliability, durability) with a history of ``depth`` messages:
+    the driver's ``measured_js_history``, the benchmarks' ``--depth``/``--history``."""
+    return QoSProfile(
+        history=profile.history,
+        depth=depth,
+        reliability=profile.reliability,
+        durability=profile.durability,
+    )
+
+
 #: What a 1 kHz publisher (measured_js, servo_jf, setpoint_js) offers: STREAM_QOS with a 1 s
 #: history. A reader's receive queue holds about 512 messages while its process is not
 #: scheduled; what overflows it is repaired by a reliable KEEP_LAST writer only while the writer
 #: still holds it, so a reader stalled longer than the history loses those for good (README,
 #: section bags). Subscriptions keep STREAM_QOS: a controller should not work through a second
 #: of stale samples.
-STREAM_PUBLISHER_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-
-
-def stream_publisher_qos(depth: int) -> QoSProfile:
-    """STREAM_PUBLISHER_QOS with a history of ``depth`` messages (the driver's
-    ``measured_js_history``)."""
-    return QoSProfile(
-        history=STREAM_PUBLISHER_QOS.history,
-        depth=depth,
-        reliability=STREAM_PUBLISHER_QOS.reliability,
-        durability=STREAM_PUBLISHER_QOS.durability,
-    )
-
+STREAM_PUBLISHER_QOS = qos_with_depth(STREAM_QOS, 1000)
 
 #: Slow model outputs (gravity_js, mass_matrix, measured_cp, ... at 100 Hz by default).
 MODEL_QOS = QoSProfile(

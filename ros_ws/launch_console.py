@@ -21,7 +21,6 @@ import os
 import signal
 import socket
 import sys
-import threading
 import time
 from datetime import datetime
 from pathlib import Path
@@ -112,7 +111,9 @@ class ConsoleLaunch:
         ns_tag = args.ns.strip("/").replace("/", "_") or "root"
         self.run_dir = (args.run_dir or REPO / "runs" / f"{stamp}_{ns_tag}").resolve()
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.stop_requested = threading.Event()
+        # A plain attribute, not a threading.Event: request_stop runs in the SIGINT/SIGTERM
+        # handler, and Event.set() there deadlocks when the signal lands while the main thread
+        # holds the Event's lock inside wait() (seen: the launcher ignored a SIGINT for 60 s).
         self.stop_reason = ""
         self.host_cpus, self.side_cpus = cpu_layout(args.cpus)
 
@@ -161,9 +162,10 @@ class ConsoleLaunch:
 
     # ------------------------------------------------------------------ run
     def request_stop(self, reason: str) -> None:
-        if not self.stop_requested.is_set():
+        """Stop the watch loop (within 0.1 s); the first reason wins. Safe in a signal handler:
+        it takes no lock."""
+        if not self.stop_reason:
             self.stop_reason = reason
-            self.stop_requested.set()
 
     def run(self) -> int:
         args = self.args
@@ -225,7 +227,8 @@ class ConsoleLaunch:
         started = time.monotonic()
         next_progress = started
         code = 0
-        while not self.stop_requested.wait(0.1):
+        while not self.stop_reason:
+            time.sleep(0.1)
             for child in sup.dead_children():
                 sup.say(f"PROCESS DIED: {child.name} exited with code {child.exit_code}; see {child.log_path}")
                 if child.critical:

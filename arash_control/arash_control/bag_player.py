@@ -34,6 +34,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
+from arash_dynamics.ros_common import shut_down_under_us
+
 from . import bagio
 
 DEFAULT_DEPTH = 100
@@ -257,6 +259,9 @@ def main(args: list[str] | None = None) -> int:
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        if not shut_down_under_us(node):   # a SIGINT during a publish: the shutdown, exit 0
+            raise
     finally:
         if node is not None:
             print(node.stats.summary(), flush=True)

@@ -49,6 +49,7 @@ from .model import ConsoleModel
 from .ros_common import (
     EXECUTOR_NAMES,
     make_executor,
+    shut_down_under_us,
     spin,
     DEFAULT_NAMESPACE,
     MODEL_QOS,
@@ -221,10 +222,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
-        # A SIGINT shuts the context down from the signal handler; a take or publish in flight
-        # then fails inside rclpy (RuntimeError/RCLError, ros/joint_state_publisher#117). That is
-        # the shutdown, not a fault; anything while the context is still up is re-raised.
-        if node is None or node.context.ok():
+        if not shut_down_under_us(node):
             raise
     except ConfigError as exc:
         print(f"dynamics_node: error: {exc}", file=sys.stderr)

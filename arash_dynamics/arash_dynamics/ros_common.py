@@ -187,6 +187,14 @@ def make_executor(name: str) -> Any:
     return _EXECUTORS[name]()
 
 
+def shut_down_under_us(node: Any) -> bool:
+    """Whether a RuntimeError (rclpy's RCLError) just caught in a node's main is the shutdown:
+    a SIGINT shuts the context down from the signal handler, and a take or publish in flight
+    then fails inside rclpy (ros/joint_state_publisher#117) before KeyboardInterrupt arrives.
+    False while the context is up (a real error: re-raise it) or before the node exists."""
+    return node is not None and not node.context.ok()
+
+
 def spin(executor: Any, name: str) -> None:
     """Spin until shutdown. This rclpy's EventsExecutor.spin() runs no timers (spin_once does),
     and its callbacks cannot take MessageInfo: with it, loop on spin_once."""

@@ -57,6 +57,7 @@ NS = "/arash"
 DRIVE = DriveTrain.load()
 JPC = DRIVE.joint_per_count
 WATCHDOG_TICKS = 20
+TEST_LINK_TIMEOUT = 5.0     # s: see driver_cmd
 LOCKSTEP_HISTORY = 50_000   # measured_js the driver keeps in lock-step tests: 10 s at 5 kHz
 
 
@@ -368,7 +369,7 @@ def driver_cmd(port: int, *params: str, executor: str = DEFAULT_EXECUTOR) -> lis
     tests check link loss only where they stop the board on purpose."""
     args = ["--executor", executor, "--ros-args", "-r", f"__ns:={NS}", "-p", f"board_port:={port}"]
     if not any(param.startswith("link_timeout:=") for param in params):
-        params = ("link_timeout:=5.0", *params)
+        params = (f"link_timeout:={TEST_LINK_TIMEOUT}", *params)
     for param in params:
         args += ["-p", param]
     return python_module_cmd("arash_driver.driver_node", *args)
@@ -679,8 +680,10 @@ def test_in_process_controller(probe, tmp_path):
     context = rclpy.Context()
     rclpy.init(context=context)
     with board(lockstep=True) as brd:
+        # the link timeout of driver_cmd: a 119 ms pause of this loaded process once FAULTed it
         node = DriverNode(context=context, namespace=NS, parameter_overrides=[
-            Parameter("board_port", value=brd.port), Parameter("lockstep", value=True)])
+            Parameter("board_port", value=brd.port), Parameter("lockstep", value=True),
+            Parameter("link_timeout", value=TEST_LINK_TIMEOUT)])
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         thread = threading.Thread(target=executor.spin, daemon=True)

@@ -7,7 +7,10 @@ set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="$repo/.venv"
 stamp="$venv/.arash-setup-stamp"
-want="$(cat "$repo/ros_ws/requirements.txt" "$repo/ros_ws/setup.sh" "$repo"/arash_*/setup.py | sha256sum | cut -d' ' -f1)"
+# The stamp covers what the environment is built from, the native core's sources included.
+want="$(cat "$repo/ros_ws/requirements.txt" "$repo/ros_ws/setup.sh" "$repo"/arash_dynamics/setup.py \
+  "$repo"/arash_control/setup.py "$repo"/arash_driver/pyproject.toml "$repo"/arash_driver/CMakeLists.txt \
+  $(find "$repo/arash_driver/native" -type f | LC_ALL=C sort) | sha256sum | cut -d' ' -f1)"
 
 if [[ "${1:-}" != "--force" && -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
   exit 0
@@ -37,12 +40,29 @@ if [[ ! -x "$venv/bin/python" ]]; then
   "$python" -m venv "$venv"
 fi
 
+# The native core (arash_driver/native) is C++17: a compiler and CMake must be there.
+missing=()
+command -v c++ >/dev/null 2>&1 || command -v g++ >/dev/null 2>&1 || missing+=("a C++17 compiler (g++ or clang++; Debian/Ubuntu: apt install g++)")
+command -v cmake >/dev/null 2>&1 || missing+=("CMake >= 3.18 (Debian/Ubuntu: apt install cmake, or pip install cmake)")
+if [[ ${#missing[@]} -gt 0 ]]; then
+  printf 'setup: cannot build the native core of arash_driver: missing %s\n' "${missing[@]}" >&2
+  exit 1
+fi
+
 echo "setup: installing pinned packages (ros_ws/requirements.txt) into .venv" >&2
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$repo/ros_ws/requirements.txt"
-echo "setup: installing arash_dynamics, arash_driver, arash_control (editable)" >&2
+echo "setup: installing arash_dynamics, arash_control (editable)" >&2
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation --no-deps --config-settings editable_mode=compat \
-  -e "$repo/arash_dynamics" -e "$repo/arash_driver" -e "$repo/arash_control"
-"$venv/bin/python" -c 'import rclpy, pinocchio, rosbags, arash_dynamics, arash_driver, arash_control' || {
+  -e "$repo/arash_dynamics" -e "$repo/arash_control"
+# scikit-build-core compiles the native core (about a minute the first time; later runs rebuild
+# only what changed, in arash_driver/build/).
+echo "setup: building and installing arash_driver with its native core (editable)" >&2
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation --no-deps \
+  -e "$repo/arash_driver" || {
+  echo "setup: building arash_driver's native core failed; see the compiler messages above" >&2
+  exit 1
+}
+"$venv/bin/python" -c 'import rclpy, pinocchio, rosbags, arash_dynamics, arash_driver, arash_driver._native, arash_control' || {
   echo "setup: the environment does not import; see the messages above" >&2
   exit 1
 }

@@ -1,0 +1,76 @@
+# arash_driver: the Python package plus its native real-time core (native/, C++17), compiled
+# into the extension module arash_driver._native with nanobind. Two ways in:
+#  * pip (scikit-build-core, pyproject.toml): what ros_ws/setup.sh does. Pinocchio's C++ headers
+#    and libraries come from the `pin` wheel's prefix (`python -m cmeel cmake`), nanobind from
+#    its wheel.
+#  * colcon on a lab machine with ROS 2 (package.xml, ament_cmake): Pinocchio from
+#    ros-jazzy-pinocchio, nanobind from pip or python3-nanobind-dev.
+cmake_minimum_required(VERSION 3.18)
+project(arash_driver LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+find_package(Python 3.10 COMPONENTS Interpreter Development.Module REQUIRED)
+
+# Prefixes of the pip-installed C++ dependencies (no-ops where the ROS install provides them).
+execute_process(COMMAND "${Python_EXECUTABLE}" -m cmeel cmake
+  OUTPUT_VARIABLE _cmeel_prefix OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET RESULT_VARIABLE _cmeel_rc)
+if(_cmeel_rc EQUAL 0 AND EXISTS "${_cmeel_prefix}")
+  list(PREPEND CMAKE_PREFIX_PATH "${_cmeel_prefix}")
+endif()
+execute_process(COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
+  OUTPUT_VARIABLE _nanobind_dir OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET RESULT_VARIABLE _nanobind_rc)
+if(_nanobind_rc EQUAL 0)
+  list(PREPEND CMAKE_PREFIX_PATH "${_nanobind_dir}")
+endif()
+
+find_package(nanobind CONFIG QUIET)
+if(NOT nanobind_FOUND)
+  message(FATAL_ERROR "arash_driver: nanobind not found. Install it (pip install nanobind) into "
+                      "the Python that builds this package: ${Python_EXECUTABLE}")
+endif()
+find_package(pinocchio CONFIG QUIET)
+if(NOT pinocchio_FOUND)
+  message(FATAL_ERROR "arash_driver: Pinocchio's C++ package not found. Install the pip wheels "
+                      "'pin', 'cmeel-eigen' and 'cmeel-urdfdom-headers' (ros_ws/requirements.txt), "
+                      "or ros-jazzy-pinocchio on a ROS 2 machine.")
+endif()
+find_package(Threads REQUIRED)
+
+# The core without Python: a static library the extension (and any C++ test) links.
+add_library(arash_native STATIC
+  native/protocol.cpp
+  native/model.cpp
+)
+target_include_directories(arash_native PUBLIC native)
+target_link_libraries(arash_native PUBLIC pinocchio::pinocchio Threads::Threads)
+set_target_properties(arash_native PROPERTIES POSITION_INDEPENDENT_CODE ON)
+target_compile_options(arash_native PRIVATE -Wall -Wextra -Wno-unused-parameter)
+
+nanobind_add_module(_native NB_STATIC native/module.cpp)
+target_link_libraries(_native PRIVATE arash_native)
+target_compile_options(_native PRIVATE -Wall -Wno-unused-parameter)
+
+# Find Pinocchio's shared libraries at run time where the build found them (the pin wheel's
+# prefix inside the same virtual environment, or /opt/ros/jazzy).
+get_target_property(_pinocchio_location pinocchio::pinocchio_default IMPORTED_LOCATION_RELEASE)
+if(_pinocchio_location)
+  get_filename_component(_pinocchio_libdir "${_pinocchio_location}" DIRECTORY)
+  set_target_properties(_native PROPERTIES INSTALL_RPATH "${_pinocchio_libdir}"
+                                           BUILD_WITH_INSTALL_RPATH OFF)
+endif()
+
+if(SKBUILD)
+  install(TARGETS _native LIBRARY DESTINATION arash_driver)
+else()
+  find_package(ament_cmake REQUIRED)
+  find_package(ament_cmake_python REQUIRED)
+  ament_python_install_package(${PROJECT_NAME})
+  install(TARGETS _native LIBRARY DESTINATION "${PYTHON_INSTALL_DIR}/${PROJECT_NAME}")
+  install(PROGRAMS scripts/driver_node scripts/emulator DESTINATION lib/${PROJECT_NAME})
+  ament_package()
+endif()

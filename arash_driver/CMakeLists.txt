@@ -42,16 +42,17 @@ endif()
 find_package(Threads REQUIRED)
 
 # The core without Python: a static library the extension (and any C++ test) links.
-add_library(arash_native STATIC
-  native/protocol.cpp
-  native/model.cpp
-)
+# Every native/*.cpp but the binding (module.cpp, bind_*.cpp) belongs to the library.
+file(GLOB _native_sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/native/*.cpp")
+file(GLOB _binding_sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/native/bind_*.cpp")
+list(REMOVE_ITEM _native_sources "${CMAKE_CURRENT_SOURCE_DIR}/native/module.cpp" ${_binding_sources})
+add_library(arash_native STATIC ${_native_sources})
 target_include_directories(arash_native PUBLIC native)
 target_link_libraries(arash_native PUBLIC pinocchio::pinocchio Threads::Threads)
 set_target_properties(arash_native PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_compile_options(arash_native PRIVATE -Wall -Wextra -Wno-unused-parameter)
 
-nanobind_add_module(_native NB_STATIC native/module.cpp)
+nanobind_add_module(_native NB_STATIC native/module.cpp ${_binding_sources})
 target_link_libraries(_native PRIVATE arash_native)
 target_compile_options(_native PRIVATE -Wall -Wno-unused-parameter)
 

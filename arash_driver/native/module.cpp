@@ -7,6 +7,7 @@
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
 
+#include "bindings.hpp"
 #include "model.hpp"
 #include "protocol.hpp"
 
@@ -113,4 +114,7 @@ NB_MODULE(_native, m) {
   m.doc() = "Native real-time core of the ARASH:ASiST console (C++17): protocol, model, core, emulator.";
   bind_protocol(m);
   bind_model(m);
+  arash::bind::core(m);
+  arash::bind::controller(m);
+  arash::bind::emulator(m);
 }

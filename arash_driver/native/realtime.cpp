@@ -1,0 +1,69 @@
+#include "realtime.hpp"
+
+#include <pthread.h>
+#include <sched.h>
+#include <sys/mman.h>
+
+#include <cerrno>
+#include <cstring>
+#include <ctime>
+
+namespace arash::rt {
+namespace {
+
+int64_t now_ns(clockid_t clock) {
+  timespec ts{};
+  clock_gettime(clock, &ts);
+  return int64_t(ts.tv_sec) * 1000000000 + ts.tv_nsec;
+}
+
+// Touch a stack area so the loop never takes a page fault growing its stack.
+void prefault_stack() {
+  constexpr size_t kBytes = 64 * 1024;
+  volatile unsigned char buffer[kBytes];
+  for (size_t i = 0; i < kBytes; i += 4096) buffer[i] = 0;
+}
+
+void append(std::string& out, const std::string& text) {
+  if (!out.empty()) out += "; ";
+  out += text;
+}
+
+}  // namespace
+
+std::string configure_this_thread(const ThreadSetup& setup) {
+  std::string refused;
+  if (setup.cpu >= 0) {
+    cpu_set_t set;
+    CPU_ZERO(&set);
+    CPU_SET(setup.cpu, &set);
+    const int rc = pthread_setaffinity_np(pthread_self(), sizeof set, &set);
+    if (rc != 0) append(refused, "CPU affinity " + std::to_string(setup.cpu) + " refused (" + std::strerror(rc) + ")");
+  }
+  if (setup.priority > 0) {
+    sched_param param{};
+    param.sched_priority = setup.priority;
+    const int rc = pthread_setschedparam(pthread_self(), SCHED_FIFO, &param);
+    if (rc != 0) append(refused, "SCHED_FIFO " + std::to_string(setup.priority) + " refused (" + std::strerror(rc) + ")");
+  }
+  if (setup.lock_memory) {
+    // MCL_CURRENT only: MCL_FUTURE would make every later allocation of the whole (Python)
+    // process fail once the memlock limit is reached.
+    if (mlockall(MCL_CURRENT) != 0) append(refused, std::string("mlockall refused (") + std::strerror(errno) + ")");
+    prefault_stack();
+  }
+  return refused;
+}
+
+int64_t monotonic_ns() { return now_ns(CLOCK_MONOTONIC); }
+int64_t realtime_ns() { return now_ns(CLOCK_REALTIME); }
+
+void sleep_until_ns(int64_t deadline_ns) {
+  timespec ts{};
+  ts.tv_sec = deadline_ns / 1000000000;
+  ts.tv_nsec = deadline_ns % 1000000000;
+  while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr) == EINTR) {
+  }
+}
+
+}  // namespace arash::rt

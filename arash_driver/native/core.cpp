@@ -1,0 +1,489 @@
+#include "core.hpp"
+
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <signal.h>
+#include <sys/eventfd.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
+#include <stdexcept>
+
+namespace arash::core {
+
+namespace {
+
+constexpr int kBatch = 64;         // datagrams taken from the socket at once
+constexpr size_t kDatagramBytes = 256;
+constexpr double kDeactivateWait = 0.02;  // s: let the next STATE be answered with ENABLE clear
+
+int make_eventfd() {
+  const int fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+  if (fd < 0) throw std::runtime_error(std::string("eventfd failed: ") + std::strerror(errno));
+  return fd;
+}
+
+void drain_fd(int fd) {
+  uint64_t value;
+  while (read(fd, &value, sizeof value) == static_cast<ssize_t>(sizeof value)) {
+  }
+}
+
+int64_t seconds_to_ns(double seconds) { return static_cast<int64_t>(seconds * 1e9); }
+
+}  // namespace
+
+Core::Core(const CoreConfig& config, std::unique_ptr<InCoreController> controller)
+    : config_(config),
+      logic_(config.driver),
+      controller_(std::move(controller)),
+      requests_(64),
+      replies_(64),
+      efforts_(1024),
+      follows_(256),
+      events_(config.event_capacity),
+      receive_to_send_us_(new std::atomic<uint64_t>[kLatencyBins]),
+      wakeup_us_(new std::atomic<uint64_t>[kLatencyBins]) {
+  for (int i = 0; i < kLatencyBins; ++i) {
+    receive_to_send_us_[i].store(0);
+    wakeup_us_[i].store(0);
+  }
+  in_addr board{};
+  if (inet_pton(AF_INET, config.board_host.c_str(), &board) != 1)
+    throw std::runtime_error("board_host '" + config.board_host + "' is not a numeric IPv4 address");
+  board_ip_ = board.s_addr;
+  board_port_ = htons(static_cast<uint16_t>(config.board_port));
+  in_addr local{};
+  if (inet_pton(AF_INET, config.local_host.c_str(), &local) != 1)
+    throw std::runtime_error("local_host '" + config.local_host + "' is not a numeric IPv4 address");
+
+  socket_ = ::socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+  if (socket_ < 0) throw std::runtime_error(std::string("socket failed: ") + std::strerror(errno));
+  const int buffer = 1 << 20;
+  setsockopt(socket_, SOL_SOCKET, SO_RCVBUF, &buffer, sizeof buffer);
+  const int on = 1;
+  setsockopt(socket_, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_addr = local;
+  address.sin_port = htons(static_cast<uint16_t>(config.local_port));
+  if (bind(socket_, reinterpret_cast<sockaddr*>(&address), sizeof address) != 0) {
+    const int error = errno;
+    ::close(socket_);
+    socket_ = -1;
+    throw std::runtime_error("cannot bind UDP " + config.local_host + ":" + std::to_string(config.local_port) + ": " +
+                             std::strerror(error));
+  }
+  socklen_t length = sizeof address;
+  getsockname(socket_, reinterpret_cast<sockaddr*>(&address), &length);
+  local_port_ = ntohs(address.sin_port);
+  wake_fd_ = make_eventfd();
+  reply_fd_ = make_eventfd();
+  event_fd_ = make_eventfd();
+}
+
+Core::~Core() {
+  stop();
+  for (int fd : sample_fds_) ::close(fd);
+  for (int fd : {wake_fd_, reply_fd_, event_fd_, socket_})
+    if (fd >= 0) ::close(fd);
+}
+
+int Core::add_sample_consumer(size_t capacity) {
+  if (running_.load()) throw std::runtime_error("add_sample_consumer must be called before start()");
+  sample_rings_.push_back(std::make_unique<SpscRing<SampleRecord>>(capacity));
+  sample_fds_.push_back(make_eventfd());
+  sample_consumers_.push_back(std::make_unique<std::mutex>());
+  return static_cast<int>(sample_rings_.size()) - 1;
+}
+
+void Core::start() {
+  if (running_.load()) return;
+  stop_.store(false);
+  running_.store(true);
+  // The loop thread blocks every signal: handlers run in Python's main thread.
+  sigset_t all, previous;
+  sigfillset(&all);
+  pthread_sigmask(SIG_BLOCK, &all, &previous);
+  thread_ = std::thread([this] { loop(); });
+  pthread_sigmask(SIG_SETMASK, &previous, nullptr);
+}
+
+void Core::stop() {
+  if (!thread_.joinable()) return;
+  stop_.store(true);
+  wake(wake_fd_);
+  thread_.join();
+  running_.store(false);
+}
+
+std::string Core::thread_setup_refusals() const {
+  std::lock_guard<std::mutex> lock(refusals_mutex_);
+  return refusals_;
+}
+
+std::string Core::fault_reason() const {
+  std::lock_guard<std::mutex> lock(fault_mutex_);
+  return published_fault_;
+}
+
+void Core::wake(int fd) {
+  const uint64_t one = 1;
+  ssize_t ignored = write(fd, &one, sizeof one);
+  (void)ignored;
+}
+
+bool Core::wait_fd(int fd, double timeout_s) {
+  pollfd entry{fd, POLLIN, 0};
+  const int timeout_ms = timeout_s <= 0 ? 0 : static_cast<int>(timeout_s * 1000.0 + 0.999);
+  const int rc = ::poll(&entry, 1, timeout_ms);
+  if (rc > 0) drain_fd(fd);
+  return rc > 0;
+}
+
+// ------------------------------------------------------------------ Python side
+Reply Core::call(RequestKind kind, const uint8_t* payload, size_t size, double timeout_s) {
+  std::lock_guard<std::mutex> lock(call_mutex_);
+  Reply reply;
+  if (!running_.load()) {
+    std::snprintf(reply.message, sizeof reply.message, "the real-time core is not running");
+    return reply;
+  }
+  Request request;
+  request.id = next_request_id_++;
+  request.kind = kind;
+  if (size > sizeof request.payload) {
+    std::snprintf(reply.message, sizeof reply.message, "request payload of %zu bytes is too large", size);
+    return reply;
+  }
+  if (size > 0) std::memcpy(request.payload, payload, size);
+  if (!requests_.push(request)) {
+    std::snprintf(reply.message, sizeof reply.message, "the real-time core's request queue is full");
+    return reply;
+  }
+  wake(wake_fd_);
+  const int64_t deadline = rt::monotonic_ns() + seconds_to_ns(timeout_s);
+  while (true) {
+    Reply candidate;
+    while (replies_.pop(candidate)) {
+      if (candidate.id == request.id) return candidate;  // earlier ids: callers that gave up
+    }
+    const int64_t left = deadline - rt::monotonic_ns();
+    if (left <= 0 || !running_.load()) break;
+    wait_fd(reply_fd_, static_cast<double>(left) / 1e9);
+  }
+  std::snprintf(reply.message, sizeof reply.message, "the real-time core did not answer within %.1f s", timeout_s);
+  return reply;
+}
+
+bool Core::submit_effort(const EffortRecord& record) {
+  const bool ok = efforts_.push(record);
+  if (ok) wake(wake_fd_);
+  return ok;
+}
+
+bool Core::submit_follow(const FollowRecord& record) {
+  const bool ok = follows_.push(record);
+  if (ok) wake(wake_fd_);
+  return ok;
+}
+
+size_t Core::take_samples(int consumer, SampleRecord* out, size_t max_count, double timeout_s) {
+  if (consumer < 0 || consumer >= static_cast<int>(sample_rings_.size())) return 0;
+  std::lock_guard<std::mutex> lock(*sample_consumers_[static_cast<size_t>(consumer)]);
+  auto& ring = *sample_rings_[static_cast<size_t>(consumer)];
+  size_t count = 0;
+  while (count < max_count && ring.pop(out[count])) ++count;
+  if (count == 0 && timeout_s > 0) {
+    wait_fd(sample_fds_[static_cast<size_t>(consumer)], timeout_s);
+    while (count < max_count && ring.pop(out[count])) ++count;
+  }
+  return count;
+}
+
+size_t Core::take_events(EventRecord* out, size_t max_count, double timeout_s) {
+  std::lock_guard<std::mutex> lock(events_consumer_);
+  size_t count = 0;
+  while (count < max_count && events_.pop(out[count])) ++count;
+  if (count == 0 && timeout_s > 0) {
+    wait_fd(event_fd_, timeout_s);
+    while (count < max_count && events_.pop(out[count])) ++count;
+  }
+  return count;
+}
+
+uint64_t Core::samples_dropped(int consumer) const {
+  if (consumer < 0 || consumer >= static_cast<int>(sample_rings_.size())) return 0;
+  return sample_rings_[static_cast<size_t>(consumer)]->dropped();
+}
+
+void Core::latency_histograms(std::vector<uint64_t>& receive_to_send, std::vector<uint64_t>& wakeup) const {
+  receive_to_send.resize(kLatencyBins);
+  wakeup.resize(kLatencyBins);
+  for (int i = 0; i < kLatencyBins; ++i) {
+    receive_to_send[static_cast<size_t>(i)] = receive_to_send_us_[i].load(std::memory_order_relaxed);
+    wakeup[static_cast<size_t>(i)] = wakeup_us_[i].load(std::memory_order_relaxed);
+  }
+}
+
+// ------------------------------------------------------------------ the loop
+void Core::push_event(const EventRecord& record) {
+  if (events_.push(record)) wake(event_fd_);
+}
+
+void Core::publish_events() {
+  EventRecord record;
+  driver::OpState state;
+  if (logic_.take_state_change(state)) {
+    record.kind = EventKind::StateChange;
+    record.op_state = state;
+    push_event(record);
+  }
+  record.kind = EventKind::Log;
+  while (logic_.pop_log(record.log)) push_event(record);
+  if (controller_ != nullptr) {
+    record.kind = EventKind::ControllerReport;
+    while (controller_->pop_report(record.log)) push_event(record);
+  }
+  published_state_.store(logic_.op_state(), std::memory_order_relaxed);
+  published_status_.store(logic_.board_status(), std::memory_order_relaxed);
+  const char* reason = logic_.fault_reason();
+  if (std::strncmp(reason, published_fault_, sizeof published_fault_) != 0) {
+    std::lock_guard<std::mutex> lock(fault_mutex_);
+    std::snprintf(published_fault_, sizeof published_fault_, "%s", reason);
+  }
+}
+
+void Core::send(const driver::Outgoing& out, int64_t mono_ns) {
+  sockaddr_in board{};
+  board.sin_family = AF_INET;
+  board.sin_addr.s_addr = board_ip_;
+  board.sin_port = board_port_;
+  if (sendto(socket_, out.bytes, sizeof out.bytes, 0, reinterpret_cast<sockaddr*>(&board), sizeof board) < 0)
+    logic_.note_send_error(mono_ns, errno);
+}
+
+void Core::finish_deactivate(int64_t mono_ns, bool answered) {
+  if (!answered) {
+    driver::Outgoing out;
+    if (logic_.stop_command(mono_ns, out)) send(out, mono_ns);
+  }
+  logic_.set_active(false, mono_ns);
+  deactivate_pending_ = false;
+  Reply reply;
+  reply.id = deactivate_request_;
+  reply.ok = true;
+  std::snprintf(reply.message, sizeof reply.message, "inactive: amplifiers off, streaming stopped");
+  if (replies_.push(reply)) wake(reply_fd_);
+}
+
+void Core::handle_requests(int64_t mono_ns) {
+  Request request;
+  while (requests_.pop(request)) {
+    Reply reply;
+    reply.id = request.id;
+    switch (request.kind) {
+      case RequestKind::Enable:
+        reply.ok = logic_.request_enable(mono_ns, reply.message, sizeof reply.message);
+        break;
+      case RequestKind::Disable:
+        reply.ok = logic_.request_disable(mono_ns, reply.message, sizeof reply.message);
+        break;
+      case RequestKind::ResetFault:
+        reply.ok = logic_.request_reset_fault(mono_ns, reply.message, sizeof reply.message);
+        break;
+      case RequestKind::Activate:
+        logic_.set_active(true, mono_ns);
+        reply.ok = true;
+        std::snprintf(reply.message, sizeof reply.message, "active: streaming");
+        break;
+      case RequestKind::Deactivate: {
+        char ignored[8];
+        logic_.request_disable(mono_ns, ignored, sizeof ignored);
+        if (!logic_.active()) {
+          reply.ok = true;
+          std::snprintf(reply.message, sizeof reply.message, "already inactive");
+          break;
+        }
+        deactivate_request_ = request.id;
+        if (logic_.has_latest() && !logic_.can_answer(logic_.latest().seq) && logic_.link_up(mono_ns)) {
+          // Let the loop answer the next STATE with ENABLE clear, so that the last COMMAND
+          // still answers exactly one STATE; bounded: a dead link must not hold it up.
+          deactivate_pending_ = true;
+          deactivate_deadline_ = mono_ns + seconds_to_ns(kDeactivateWait);
+        } else {
+          finish_deactivate(mono_ns, false);
+        }
+        continue;  // replied by finish_deactivate
+      }
+      case RequestKind::Stop:
+        stop_.store(true);
+        reply.ok = true;
+        std::snprintf(reply.message, sizeof reply.message, "stopping");
+        break;
+      default:
+        if (controller_ == nullptr) {
+          std::snprintf(reply.message, sizeof reply.message, "no in-core controller in this process");
+        } else {
+          reply.ok = controller_->apply(request, logic_.has_latest() ? &logic_.latest() : nullptr, reply.message,
+                                        sizeof reply.message);
+        }
+        break;
+    }
+    if (replies_.push(reply)) wake(reply_fd_);
+  }
+}
+
+void Core::drain_inputs(int64_t mono_ns) {
+  EffortRecord effort;
+  while (efforts_.pop(effort))
+    logic_.offer_effort(effort.stamp_ns, effort.effort, effort.error[0] ? effort.error : nullptr, mono_ns);
+  FollowRecord follow;
+  while (follows_.pop(follow)) {
+    if (controller_ != nullptr) controller_->follow(follow, logic_.has_latest() ? logic_.latest().stamp_ns : 0);
+  }
+}
+
+void Core::loop() {
+  const std::string refused = rt::configure_this_thread(config_.thread);
+  {
+    std::lock_guard<std::mutex> lock(refusals_mutex_);
+    refusals_ = refused;
+  }
+  // Everything the loop touches is allocated here, before the first STATE.
+  mmsghdr messages[kBatch];
+  iovec vectors[kBatch];
+  sockaddr_in sources[kBatch];
+  alignas(8) uint8_t buffers[kBatch][kDatagramBytes];
+  alignas(8) uint8_t controls[kBatch][CMSG_SPACE(sizeof(timespec))];
+  driver::Sample samples[kBatch];
+  SampleRecord records[kBatch];
+  const int64_t housekeeping_ns = seconds_to_ns(config_.housekeeping_period);
+  int64_t next_housekeeping = rt::monotonic_ns();
+
+  while (!stop_.load(std::memory_order_relaxed)) {
+    int64_t now = rt::monotonic_ns();
+    int64_t timeout_ns = next_housekeeping - now;
+    if (deactivate_pending_ && deactivate_deadline_ - now < timeout_ns) timeout_ns = deactivate_deadline_ - now;
+    pollfd fds[2] = {{socket_, POLLIN, 0}, {wake_fd_, POLLIN, 0}};
+    const int timeout_ms = timeout_ns <= 0 ? 0 : static_cast<int>((timeout_ns + 999999) / 1000000);
+    ::poll(fds, 2, timeout_ms);
+    const int64_t wake_realtime = rt::realtime_ns();
+    now = rt::monotonic_ns();
+    if (fds[1].revents & POLLIN) drain_fd(wake_fd_);
+    handle_requests(now);
+    drain_inputs(now);
+
+    // ---- every datagram queued: tracked and recorded; only the newest STATE is answered
+    for (int i = 0; i < kBatch; ++i) {
+      vectors[i] = {buffers[i], kDatagramBytes};
+      std::memset(&messages[i], 0, sizeof messages[i]);
+      messages[i].msg_hdr.msg_name = &sources[i];
+      messages[i].msg_hdr.msg_namelen = sizeof sources[i];
+      messages[i].msg_hdr.msg_iov = &vectors[i];
+      messages[i].msg_hdr.msg_iovlen = 1;
+      messages[i].msg_hdr.msg_control = controls[i];
+      messages[i].msg_hdr.msg_controllen = sizeof controls[i];
+    }
+    const int received = recvmmsg(socket_, messages, kBatch, MSG_DONTWAIT, nullptr);
+    int count = 0;
+    int newest = -1;
+    for (int i = 0; i < received; ++i) {
+      int64_t receive_ns = wake_realtime;
+      for (cmsghdr* c = CMSG_FIRSTHDR(&messages[i].msg_hdr); c != nullptr; c = CMSG_NXTHDR(&messages[i].msg_hdr, c)) {
+        if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SO_TIMESTAMPNS) {
+          timespec stamp;
+          std::memcpy(&stamp, CMSG_DATA(c), sizeof stamp);
+          receive_ns = int64_t(stamp.tv_sec) * 1000000000 + stamp.tv_nsec;
+        }
+      }
+      const bool from_board = sources[i].sin_addr.s_addr == board_ip_ && sources[i].sin_port == board_port_;
+      if (logic_.on_datagram(buffers[i], messages[i].msg_len, from_board, receive_ns, now, samples[count])) {
+        SampleRecord& record = records[count];
+        record = SampleRecord{};
+        record.sample = samples[count];
+        record.wake_ns = wake_realtime;
+        // A new STATE is newer than every one before it (a resync restarts the stream): the
+        // last one taken is the newest.
+        newest = count;
+        ++count;
+      }
+    }
+    if (newest >= 0) {
+      driver::Sample& sample = samples[newest];
+      SampleRecord& record = records[newest];
+      for (int i = 0; i < newest; ++i) logic_.stats().backlog_skipped.add();
+      bool lockstep_timeout = false;
+      if (controller_ == nullptr && logic_.awaiting_external(sample.seq, now)) {
+        // Lock-step: wait (bounded) for the commanding controller's answer to this STATE.
+        const int64_t give_up = now + seconds_to_ns(config_.lockstep_wait);
+        while (logic_.awaiting_external(sample.seq, rt::monotonic_ns()) && !stop_.load()) {
+          const int64_t left = give_up - rt::monotonic_ns();
+          if (left <= 0) {
+            lockstep_timeout = true;
+            break;
+          }
+          wait_fd(wake_fd_, static_cast<double>(left) / 1e9);
+          const int64_t t = rt::monotonic_ns();
+          handle_requests(t);
+          drain_inputs(t);
+        }
+        now = rt::monotonic_ns();
+      }
+      const double* in_core = nullptr;
+      if (controller_ != nullptr) {
+        controller_->step(sample, record.control);
+        if (record.control.commanding) in_core = record.control.effort;
+      }
+      driver::Outgoing out;
+      if (logic_.answer(sample, in_core, lockstep_timeout, now, out)) {
+        send(out, now);
+        record.sent_ns = rt::realtime_ns();
+        record.command_kind = out.kind;
+        record.command_state_seq = out.command.state_seq;
+        for (int a = 0; a < 3; ++a) record.command_effort[a] = out.effort[a];
+        const int64_t latency_us = (record.sent_ns - sample.receive_ns) / 1000;
+        const int64_t bin = latency_us < 0 ? 0 : (latency_us >= kLatencyBins - 1 ? kLatencyBins - 1 : latency_us);
+        receive_to_send_us_[bin].fetch_add(1, std::memory_order_relaxed);
+        if (deactivate_pending_) finish_deactivate(now, true);
+      }
+      const int64_t wake_us = (wake_realtime - sample.receive_ns) / 1000;
+      const int64_t wake_bin = wake_us < 0 ? 0 : (wake_us >= kLatencyBins - 1 ? kLatencyBins - 1 : wake_us);
+      wakeup_us_[wake_bin].fetch_add(1, std::memory_order_relaxed);
+    }
+    // Consumers get every STATE in order, after the COMMAND went out.
+    for (int i = 0; i < count; ++i) {
+      for (size_t c = 0; c < sample_rings_.size(); ++c) {
+        if (sample_rings_[c]->push(records[i])) wake(sample_fds_[c]);
+      }
+    }
+    now = rt::monotonic_ns();
+    if (deactivate_pending_ && now >= deactivate_deadline_) finish_deactivate(now, false);
+    if (now >= next_housekeeping) {
+      driver::Outgoing out;
+      if (logic_.housekeeping(now, out)) send(out, now);
+      next_housekeeping = now + housekeeping_ns;
+    }
+    published_link_up_.store(logic_.link_up(now), std::memory_order_relaxed);
+    publish_events();
+  }
+  // Amplifiers off, whatever ended the loop.
+  driver::Outgoing out;
+  const int64_t now = rt::monotonic_ns();
+  if (logic_.stop_command(now, out)) send(out, now);
+  publish_events();
+  Reply reply;
+  Request request;
+  while (requests_.pop(request)) {  // callers still waiting get an answer
+    reply.id = request.id;
+    std::snprintf(reply.message, sizeof reply.message, "the real-time core stopped");
+    replies_.push(reply);
+  }
+  wake(reply_fd_);
+  running_.store(false);
+}
+
+}  // namespace arash::core

@@ -1,0 +1,207 @@
+// The console's real-time core: one thread that owns the board's UDP socket and the whole
+// 1 kHz path (receive, decode, track, filter, safety, the in-core controller, encode, send)
+// and never takes the Python GIL. Python talks to it only through rings (ring.hpp):
+//   out: samples (one record per valid STATE, with the COMMAND that answered it and the
+//        controller's output; one ring per consumer: publisher, recorder, ...), events (log
+//        lines, operating-state changes, controller reports), replies;
+//   in:  requests (enable, disable, reset_fault, lifecycle, controller changes), external
+//        efforts (servo_jf), follow targets.
+// Python may stall for as long as a ring holds (seconds); the core keeps answering every STATE.
+#pragma once
+
+#include <atomic>
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "driver.hpp"
+#include "realtime.hpp"
+#include "ring.hpp"
+
+namespace arash::core {
+
+struct CoreConfig {
+  driver::DriverConfig driver;
+  std::string board_host = "127.0.0.1";  // numeric IPv4 (Python resolves names)
+  int board_port = 7701;
+  std::string local_host = "127.0.0.1";  // the interface that reaches the board
+  int local_port = 0;                    // 0: any
+  rt::ThreadSetup thread;                // SCHED_FIFO priority, CPU, mlock of the loop thread
+  double lockstep_wait = 0.5;            // s (wall): wait for a commanding external controller
+  double housekeeping_period = 0.02;     // s: hello and link-loss checks
+  size_t event_capacity = 4096;
+};
+
+// A request from Python; the reply says whether it was done and why not.
+enum class RequestKind : uint8_t {
+  Enable = 0, Disable, ResetFault, Activate, Deactivate, SetMode, SetGains, SetTrajectory, SetFeedforward, Stop,
+};
+
+struct Request {
+  uint64_t id = 0;
+  RequestKind kind = RequestKind::Enable;
+  // Controller requests carry their value in `payload` (an opaque, trivially copyable blob
+  // interpreted by the in-core controller adapter).
+  alignas(8) uint8_t payload[1536] = {0};
+};
+
+struct Reply {
+  uint64_t id = 0;
+  bool ok = false;
+  char message[240] = {0};
+};
+
+struct EffortRecord {
+  int64_t stamp_ns = 0;
+  double effort[3] = {0, 0, 0};
+  char error[96] = {0};  // non-empty: the message was rejected (reason)
+};
+
+struct FollowRecord {
+  double position[3] = {0, 0, 0};
+  double velocity[3] = {0, 0, 0};
+};
+
+// What the in-core controller produced for a sample (all false/zero without one).
+struct ControlOutput {
+  bool commanding = false;
+  double effort[3] = {0, 0, 0};  // requested (before the driver's safety path)
+  bool has_setpoint = false;
+  double setpoint_position[3] = {0, 0, 0};
+  double setpoint_velocity[3] = {0, 0, 0};
+  double setpoint_acceleration[3] = {0, 0, 0};
+  uint8_t segment = 0;
+  uint8_t mode = 0;
+};
+
+// One valid STATE, with how it was answered: what every Python consumer gets.
+struct SampleRecord {
+  driver::Sample sample;
+  driver::CommandKind command_kind = driver::CommandKind::None;  // None: not answered
+  uint32_t command_state_seq = 0;
+  double command_effort[3] = {0, 0, 0};  // what the board applies for that COMMAND
+  int64_t wake_ns = 0;   // CLOCK_REALTIME when the loop took the datagram
+  int64_t sent_ns = 0;   // CLOCK_REALTIME right after the COMMAND's sendto (0: none)
+  ControlOutput control;
+};
+
+enum class EventKind : uint8_t { Log = 0, StateChange, ControllerReport };
+
+struct EventRecord {
+  EventKind kind = EventKind::Log;
+  driver::OpState op_state = driver::OpState::Disabled;
+  driver::LogRecord log;
+};
+
+// The in-core controller as the loop sees it (implemented in core_controller.cpp over
+// arash::control::Controller): step once per answered STATE, apply requests, hand reports.
+class InCoreController {
+ public:
+  virtual ~InCoreController() = default;
+  virtual void step(const driver::Sample& sample, ControlOutput& out) = 0;
+  virtual bool apply(const Request& request, const driver::Sample* latest, char* message, size_t size) = 0;
+  virtual void follow(const FollowRecord& target, int64_t received_ns) = 0;
+  virtual bool pop_report(driver::LogRecord& record) = 0;
+};
+
+class Core {
+ public:
+  // Opens and binds the socket (throws std::runtime_error naming the address on failure).
+  Core(const CoreConfig& config, std::unique_ptr<InCoreController> controller = nullptr);
+  ~Core();  // stops the loop (amplifiers off first) if it still runs
+  Core(const Core&) = delete;
+  Core& operator=(const Core&) = delete;
+
+  // A sample ring for one consumer (call before start()); returns its index.
+  int add_sample_consumer(size_t capacity);
+  void start();
+  // Amplifiers off (a COMMAND with ENABLE clear), then the loop ends. Idempotent.
+  void stop();
+  bool running() const { return running_.load(); }
+  int local_port() const { return local_port_; }
+  const CoreConfig& config() const { return config_; }
+  // Refusals of the thread set-up ("" = all granted), known once the loop runs.
+  std::string thread_setup_refusals() const;
+  bool has_controller() const { return controller_ != nullptr; }
+
+  // ---- Python side (any thread)
+  // Sends a request and waits for its reply (the caller releases the GIL around it).
+  Reply call(RequestKind kind, const uint8_t* payload, size_t size, double timeout_s);
+  bool submit_effort(const EffortRecord& record);
+  bool submit_follow(const FollowRecord& record);
+  // Consumer side of a sample ring / the event ring: waits up to timeout_s for one.
+  size_t take_samples(int consumer, SampleRecord* out, size_t max_count, double timeout_s);
+  size_t take_events(EventRecord* out, size_t max_count, double timeout_s);
+  uint64_t samples_dropped(int consumer) const;
+  uint64_t events_dropped() const { return events_.dropped(); }
+
+  driver::Stats& stats() { return logic_.stats(); }
+  // Latest view for diagnostics (written by the loop, read racily but per-field atomically).
+  driver::OpState op_state() const { return published_state_.load(); }
+  uint16_t board_status() const { return published_status_.load(); }
+  bool link_up() const { return published_link_up_.load(); }
+  std::string fault_reason() const;
+  // Histograms of the loop's own timing [us buckets]: receive -> send, wake-up lateness.
+  void latency_histograms(std::vector<uint64_t>& receive_to_send, std::vector<uint64_t>& wakeup) const;
+
+ private:
+  void loop();
+  void handle_requests(int64_t mono_ns);
+  void drain_inputs(int64_t mono_ns);
+  void send(const driver::Outgoing& out, int64_t mono_ns);
+  void publish_events();
+  void push_event(const EventRecord& record);
+  void finish_deactivate(int64_t mono_ns, bool answered);
+  void wake(int fd);
+  static bool wait_fd(int fd, double timeout_s);
+
+  CoreConfig config_;
+  driver::DriverLogic logic_;
+  std::unique_ptr<InCoreController> controller_;
+  int socket_ = -1;
+  int local_port_ = 0;
+  uint32_t board_ip_ = 0;  // network order
+  uint16_t board_port_ = 0;  // network order
+
+  // rings and their wake-ups (eventfds)
+  MpscRing<Request> requests_;
+  SpscRing<Reply> replies_;
+  MpscRing<EffortRecord> efforts_;
+  MpscRing<FollowRecord> follows_;
+  SpscRing<EventRecord> events_;
+  std::vector<std::unique_ptr<SpscRing<SampleRecord>>> sample_rings_;
+  std::vector<int> sample_fds_;
+  int wake_fd_ = -1;    // Python -> loop
+  int reply_fd_ = -1;   // loop -> Python (replies)
+  int event_fd_ = -1;   // loop -> Python (events)
+  std::mutex call_mutex_;   // one request in flight (Python side only)
+  std::mutex events_consumer_;
+  std::vector<std::unique_ptr<std::mutex>> sample_consumers_;
+  uint64_t next_request_id_ = 1;
+
+  std::thread thread_;
+  std::atomic<bool> running_{false};
+  std::atomic<bool> stop_{false};
+  mutable std::mutex refusals_mutex_;
+  std::string refusals_;
+
+  // deactivation hand-shake (loop thread only)
+  bool deactivate_pending_ = false;
+  uint64_t deactivate_request_ = 0;
+  int64_t deactivate_deadline_ = 0;
+
+  // published for Python (atomics)
+  std::atomic<driver::OpState> published_state_{driver::OpState::Disabled};
+  std::atomic<uint16_t> published_status_{0};
+  std::atomic<bool> published_link_up_{false};
+  mutable std::mutex fault_mutex_;
+  char published_fault_[200] = {0};
+  static constexpr int kLatencyBins = 2001;  // 0..1999 us by 1 us, 2000 = 2 ms or more
+  std::unique_ptr<std::atomic<uint64_t>[]> receive_to_send_us_;
+  std::unique_ptr<std::atomic<uint64_t>[]> wakeup_us_;
+};
+
+}  // namespace arash::core

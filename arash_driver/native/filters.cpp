@@ -1,0 +1,169 @@
+#include "filters.hpp"
+
+#include <algorithm>
+
+namespace arash::driver {
+
+// ---------------------------------------------------------------- velocity filter
+VelocityFilter::VelocityFilter(const double frequency_hz[3], double damping, double nominal_period)
+    : damping_(damping), nominal_period_(nominal_period) {
+  constexpr double kTwoPi = 6.283185307179586;
+  for (int i = 0; i < 3; ++i) {
+    omega_[i] = kTwoPi * frequency_hz[i];
+    double alpha = 0, beta = 0;
+    gains(i, nominal_period, alpha, beta);
+    nominal_alpha_[i] = alpha;
+    nominal_beta_per_dt_[i] = beta / nominal_period;
+  }
+}
+
+void VelocityFilter::gains(int axis, double dt, double& alpha, double& beta) const {
+  const double w = omega_[axis];
+  const double zeta = damping_;
+  double product, total;
+  if (zeta >= 1.0) {
+    const double root = std::sqrt(zeta * zeta - 1.0);
+    const double p1 = std::exp((-zeta + root) * w * dt);
+    const double p2 = std::exp((-zeta - root) * w * dt);
+    product = p1 * p2;
+    total = p1 + p2;
+  } else {
+    const double radius = std::exp(-zeta * w * dt);
+    const double angle = std::sqrt(1.0 - zeta * zeta) * w * dt;
+    product = radius * radius;
+    total = 2.0 * radius * std::cos(angle);
+  }
+  alpha = 1.0 - product;
+  beta = 1.0 + product - total;
+}
+
+void VelocityFilter::update(const double position[3], double dt, double velocity[3]) {
+  if (!initialised_) {
+    for (int i = 0; i < 3; ++i) {
+      x_[i] = position[i];
+      v_[i] = 0.0;
+      velocity[i] = 0.0;
+    }
+    initialised_ = true;
+    return;
+  }
+  for (int i = 0; i < 3; ++i) {
+    double alpha, beta_per_dt;
+    if (dt == nominal_period_) {
+      alpha = nominal_alpha_[i];
+      beta_per_dt = nominal_beta_per_dt_[i];
+    } else {
+      double beta;
+      gains(i, dt, alpha, beta);
+      beta_per_dt = beta / dt;
+    }
+    const double predicted = x_[i] + v_[i] * dt;
+    const double error = position[i] - predicted;
+    x_[i] = predicted + alpha * error;
+    v_[i] = v_[i] + beta_per_dt * error;
+    velocity[i] = v_[i];
+  }
+}
+
+// ---------------------------------------------------------------- sequence tracking
+SequenceTracker::SequenceTracker(int window, int resync_after)
+    : window_(std::max(1, window)), resync_after_(std::max(1, resync_after)),
+      remembered_(static_cast<size_t>(std::max(1, window)), 0u) {}
+
+void SequenceTracker::reset() {
+  std::fill(remembered_.begin(), remembered_.end(), 0u);
+  next_slot_ = 0;
+  has_newest_ = false;
+  newest_ = first_ = 0;
+  out_of_window_ = 0;
+}
+
+bool SequenceTracker::seen(uint32_t seq) const {
+  // A linear scan of 1024 words (~0.3 us) runs only for a seq that is not newer than the newest.
+  for (uint32_t value : remembered_)
+    if (value == seq) return true;
+  return false;
+}
+
+void SequenceTracker::remember(uint32_t seq) {
+  remembered_[static_cast<size_t>(next_slot_)] = seq;
+  next_slot_ = (next_slot_ + 1) % window_;
+}
+
+SequenceTracker::Verdict SequenceTracker::classify(uint32_t seq) {
+  if (!has_newest_) {
+    has_newest_ = true;
+    newest_ = first_ = seq;
+    remember(seq);
+    return {Kind::New, 0};
+  }
+  const int64_t ahead = protocol::seq_packets_between(seq, newest_);
+  if (ahead > 0) {
+    out_of_window_ = 0;
+    newest_ = seq;
+    remember(seq);
+    return {Kind::New, ahead - 1};
+  }
+  if (seen(seq)) {
+    out_of_window_ = 0;
+    return {Kind::Duplicate, 0};
+  }
+  if (-ahead <= window_) {
+    out_of_window_ = 0;
+    remember(seq);
+    // A late seq newer than the stream's first one was skipped earlier: it was counted lost.
+    const bool filled = protocol::seq_newer(seq, first_);
+    return {Kind::Reordered, filled ? -1 : 0};
+  }
+  if (++out_of_window_ >= resync_after_) {
+    reset();
+    has_newest_ = true;
+    newest_ = first_ = seq;
+    remember(seq);
+    return {Kind::Resync, 0};
+  }
+  return {Kind::Reordered, 0};
+}
+
+// ---------------------------------------------------------------- clock mapping
+ClockMapper::ClockMapper(double window_s, bool fixed, int capacity)
+    : window_us_(static_cast<int64_t>(std::llround(window_s * 1e6))), fixed_(fixed),
+      candidates_(static_cast<size_t>(std::max(2, capacity))) {}
+
+void ClockMapper::reset() {
+  head_ = count_ = 0;
+  has_last_ = false;
+}
+
+int64_t ClockMapper::map(uint64_t tick_us_unsigned, int64_t receive_ns) {
+  const int64_t tick_us = static_cast<int64_t>(tick_us_unsigned);
+  if (has_last_ && tick_us < last_tick_) {
+    reset();
+    ++restarts_;
+  }
+  const int capacity = static_cast<int>(candidates_.size());
+  const int64_t offset = receive_ns - tick_us * 1000;
+  if (!fixed_ || count_ == 0) {
+    // Keep the candidates' offsets increasing: a new, smaller offset makes the larger ones
+    // after it useless (they would never be the window's minimum again).
+    while (count_ > 0 && candidates_[(head_ + count_ - 1) % capacity].offset >= offset) --count_;
+    if (count_ == capacity) {  // full (a window of more ticks than the capacity): drop the oldest
+      head_ = (head_ + 1) % capacity;
+      --count_;
+    }
+    candidates_[(head_ + count_) % capacity] = {tick_us, offset};
+    ++count_;
+    while (candidates_[head_].tick_us < tick_us - window_us_) {
+      head_ = (head_ + 1) % capacity;
+      --count_;
+    }
+  }
+  int64_t stamp = tick_us * 1000 + candidates_[head_].offset;
+  if (has_last_ && stamp <= last_stamp_) stamp = last_stamp_ + 1;
+  has_last_ = true;
+  last_tick_ = tick_us;
+  last_stamp_ = stamp;
+  return stamp;
+}
+
+}  // namespace arash::driver

@@ -11,6 +11,7 @@
   ros__parameters:
     board_host: "127.0.0.1"      # the board's address; STATEs from any other address/port are dropped (foreign)
     board_port: 7701             # the board's UDP port (protocol.md)
+    local_host: "127.0.0.1"      # the local interface that reaches the board (its IPv4 address or name)
     local_port: 0                # the driver's UDP port, 0 = any free port
     encoder_scale: 1             # multiplies counts_per_motor_rev (pairs with the emulator's --encoder-scale)
     period: 0.001                # s, the board's tick (1 kHz)
@@ -22,6 +23,7 @@
     link_timeout: 0.1            # s without a STATE -> FAULT (link lost)
     keepalive_period: 0.1        # s: hello/keepalive period (10 Hz) while nobody commands and disabled
     enable_timeout: 0.05         # s (lock-step: 50 ticks): the board must show its amplifiers on after enable
+    silence_disable: 1.0         # s: a controller that commanded and went silent this long -> DISABLED (enable again)
     lockstep: false              # answer every STATE (pairs with the emulator's --lockstep)
     lockstep_wait: 0.5           # s (wall): lock-step wait for a commanding controller's answer, then zero
     autostart: true              # configure and activate at start (there is no ros2 lifecycle CLI here)
@@ -37,7 +39,10 @@
     measured_js_history: 1000
     diagnostics_period: 1.0      # s between /diagnostics and periodic buttons messages
     log_throttle: 1.0            # s: at most one log line per reason in this time
-    # SCHED_FIFO priority (1..99) of the UDP receive thread, 0 = normal scheduling; it cuts the
-    # p99 of STATE -> measured_js 2.5-7x on a loaded machine (README). Without the privilege
-    # (root, CAP_SYS_NICE or an rtprio limit) the driver logs a warning and runs normally.
-    receive_thread_priority: 50
+    # The real-time core thread (the whole 1 kHz path, no Python): SCHED_FIFO priority 1..99
+    # (0 = normal scheduling), the CPU it is pinned to (-1 = none), and mlockall of the process's
+    # current memory. Without the privilege (root, CAP_SYS_NICE or an rtprio/memlock limit) the
+    # driver logs what was refused and runs with normal scheduling.
+    core_priority: 50
+    core_cpu: -1
+    lock_memory: true

@@ -201,6 +201,23 @@ void core(nb::module_& m) {
       .def_rw("stamp_history", &DriverConfig::stamp_history)
       .def_rw("log_throttle", &DriverConfig::log_throttle);
 
+  nb::class_<driver::VelocityFilter>(m, "VelocityFilter", "The driver's velocity observer (alpha-beta, 3 axes).")
+      .def("__init__", [](driver::VelocityFilter* self, const Vec& frequency, double damping, double period) {
+        new (self) driver::VelocityFilter(frequency.data(), damping, period);
+      }, "frequency_hz"_a, "damping"_a, "nominal_period"_a)
+      .def("gains", [](const driver::VelocityFilter& self, int axis, double dt) {
+        double alpha, beta;
+        self.gains(axis, dt, alpha, beta);
+        return std::make_pair(alpha, beta);
+      }, "axis"_a, "dt"_a)
+      .def("reset", &driver::VelocityFilter::reset)
+      .def_prop_ro("initialised", &driver::VelocityFilter::initialised)
+      .def("update", [](driver::VelocityFilter& self, const Vec& position, double dt) {
+        double velocity[3];
+        self.update(position.data(), dt, velocity);
+        return get3(velocity);
+      }, "position"_a, "dt"_a);
+
   nb::class_<DriverLogic>(m, "DriverLogic",
                           "The driver's decisions without sockets or clock (times passed in): for tests.")
       .def(nb::init<const DriverConfig&>(), "config"_a)

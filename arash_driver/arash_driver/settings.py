@@ -1,0 +1,340 @@
+"""The driver's parameters: defaults from config/, validation, and the native core's settings.
+
+``DriverSettings.from_parameters`` validates what a user gives (``--params-file``, ``-p``,
+``ros2 param set``) against the console's own configuration: calibration and rated limits of
+``config/console.yaml``, the workspace of ``config/mechanism.yaml``; limits may be lowered,
+never raised. :func:`core_config` turns validated settings into the native core's
+``CoreConfig``. No rclpy.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from arash_dynamics.config import Calibration, ConfigError, ConsoleConfig, MechanismConfig, config_dir, load_yaml
+
+from . import _native
+from .calibration import DriveTrain
+
+__all__ = [
+    "CALIBRATION_KEYS",
+    "DriverCoreError",
+    "DriverSettings",
+    "core_config",
+    "default_parameters",
+    "driver_parameters_path",
+    "load_parameters_file",
+    "rated_dac_limit",
+    "resolve_board",
+]
+
+
+class DriverCoreError(ValueError):
+    """A driver setting is invalid; the message names it."""
+
+
+#: Driver parameters whose defaults come from config/console.yaml and config/mechanism.yaml.
+CALIBRATION_KEYS = ("counts_per_motor_rev", "joint_per_motor_rev", "torque_constant", "full_scale_current")
+
+
+def driver_parameters_path() -> Path:
+    """``config/driver.yaml`` of :func:`arash_dynamics.config.config_dir`."""
+    return config_dir() / "driver.yaml"
+
+
+def load_parameters_file(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The ``ros__parameters`` mapping of a ROS 2 ``--params-file`` (first node entry).
+
+    Raises:
+        ConfigError: unreadable file, or no ``<node>: {ros__parameters: {...}}`` entry.
+    """
+    raw = load_yaml(path)
+    for node_key, entry in raw.items():
+        if isinstance(entry, Mapping) and isinstance(entry.get("ros__parameters"), Mapping):
+            return dict(entry["ros__parameters"])
+        raise ConfigError(f"{path}: entry {node_key!r} has no 'ros__parameters' mapping")
+    raise ConfigError(f"{path}: no node entry with 'ros__parameters'")
+
+
+def default_parameters(
+    *,
+    console: ConsoleConfig | None = None,
+    mechanism: MechanismConfig | None = None,
+    path: str | os.PathLike[str] | None = None,
+) -> dict[str, Any]:
+    """Every driver parameter with its default: console calibration and rated limits from
+    ``console.yaml``, joint travel from the workspace of ``mechanism.yaml``, the rest (and any
+    override of those) from ``driver.yaml``.
+
+    Raises:
+        ConfigError: a configuration file is missing or malformed.
+    """
+    console = console or ConsoleConfig.load()
+    mechanism = mechanism or MechanismConfig.load()
+    cal = console.calibration
+    params: dict[str, Any] = {key: [float(v) for v in getattr(cal, key)] for key in CALIBRATION_KEYS}
+    params["dac_full_scale_code"] = int(cal.dac_full_scale_code)
+    params["effort_limit"] = [float(v) for v in console.effort_limit]
+    params["velocity_limit"] = [float(v) for v in console.velocity_limit]
+    params["joint_lower"] = [float(v) for v in mechanism.workspace_lower]
+    params["joint_upper"] = [float(v) for v in mechanism.workspace_upper]
+    params.update(load_parameters_file(path or driver_parameters_path()))
+    return params
+
+
+def _as_vector(params: Mapping[str, Any], key: str, *, positive: bool = False, nonnegative: bool = False) -> np.ndarray:
+    value = params[key]
+    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 3:
+        raise DriverCoreError(f"parameter {key} must be a list of 3 numbers [phi, psi, d], got {value!r}")
+    out = np.empty(3)
+    for i, item in enumerate(value):
+        if isinstance(item, bool) or not isinstance(item, (int, float, np.integer, np.floating)) or not math.isfinite(item):
+            raise DriverCoreError(f"parameter {key}[{i}] must be a finite number, got {item!r}")
+        out[i] = float(item)
+    if positive and np.any(out <= 0):
+        raise DriverCoreError(f"parameter {key} must be > 0, got {out.tolist()}")
+    if nonnegative and np.any(out < 0):
+        raise DriverCoreError(f"parameter {key} must be >= 0, got {out.tolist()}")
+    out.setflags(write=False)
+    return out
+
+
+def _as_number(params: Mapping[str, Any], key: str, *, positive: bool = False, nonnegative: bool = False) -> float:
+    value = params[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise DriverCoreError(f"parameter {key} must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise DriverCoreError(f"parameter {key} must be > 0, got {value!r}")
+    if nonnegative and value < 0:
+        raise DriverCoreError(f"parameter {key} must be >= 0, got {value!r}")
+    return float(value)
+
+
+def _as_int(params: Mapping[str, Any], key: str, lo: int, hi: int) -> int:
+    value = params[key]
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise DriverCoreError(f"parameter {key} must be an integer in {lo}..{hi}, got {value!r}")
+    return int(value)
+
+
+def _as_host(params: Mapping[str, Any], key: str) -> str:
+    value = params[key]
+    if not isinstance(value, str) or not value or any(c.isspace() for c in value):
+        raise DriverCoreError(f"parameter {key} must be a host name or IPv4 address, got {value!r}")
+    return value
+
+
+def _as_bool(params: Mapping[str, Any], key: str) -> bool:
+    value = params[key]
+    if not isinstance(value, bool):
+        raise DriverCoreError(f"parameter {key} must be true or false, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True, kw_only=True)
+class DriverSettings:
+    """Validated driver parameters (SI units; see ``config/driver.yaml`` for each one's meaning)."""
+
+    board_host: str
+    board_port: int
+    local_port: int
+    encoder_scale: int
+    calibration: Calibration        # with encoder_scale applied to counts_per_motor_rev
+    effort_limit: np.ndarray        # N m, N m, N
+    velocity_limit: np.ndarray      # rad/s, rad/s, m/s
+    joint_lower: np.ndarray         # rad, rad, m
+    joint_upper: np.ndarray
+    guard_margin: np.ndarray        # rad, rad, m
+    period: float                   # s, board tick
+    command_timeout: float          # s (lock-step: round(command_timeout / period) ticks)
+    max_command_age: int            # samples
+    link_timeout: float             # s
+    keepalive_period: float         # s
+    enable_timeout: float           # s (lock-step: ticks)
+    lockstep: bool
+    lockstep_wait: float            # s, wall
+    autostart: bool
+    velocity_filter_frequency: np.ndarray   # Hz
+    velocity_filter_damping: float
+    clock_window: float             # s of board time
+    stamp_history: int              # recent measured_js stamps kept for servo_jf -> seq
+    measured_js_history: int        # messages the measured_js publisher keeps for a late reader
+    diagnostics_period: float       # s
+    log_throttle: float             # s
+    silence_disable: float          # s: a commanding controller silent this long -> DISABLED
+    local_host: str                 # address of the interface that reaches the board
+    core_priority: int              # SCHED_FIFO priority of the real-time core thread, 0 = normal
+    core_cpu: int                   # CPU the core thread is pinned to, -1 = no pinning
+    lock_memory: bool               # mlockall(MCL_CURRENT) from the core thread
+
+    @property
+    def command_timeout_ticks(self) -> int:
+        return max(1, int(round(self.command_timeout / self.period)))
+
+    @property
+    def enable_timeout_ticks(self) -> int:
+        return max(1, int(round(self.enable_timeout / self.period)))
+
+    @classmethod
+    def from_parameters(
+        cls,
+        params: Mapping[str, Any] | None = None,
+        *,
+        console: ConsoleConfig | None = None,
+        mechanism: MechanismConfig | None = None,
+    ) -> "DriverSettings":
+        """Validate parameters; missing ones take :func:`default_parameters`.
+
+        Limits may be lowered, never raised above the rated ones of ``console.yaml`` nor the
+        workspace of ``mechanism.yaml``.
+
+        Raises:
+            DriverCoreError: an unknown parameter or a bad value (the message names it).
+            ConfigError: a configuration file is missing or malformed.
+        """
+        console = console or ConsoleConfig.load()
+        mechanism = mechanism or MechanismConfig.load()
+        merged = default_parameters(console=console, mechanism=mechanism)
+        unknown = sorted(set(params or {}) - set(merged))
+        if unknown:
+            raise DriverCoreError(f"unknown driver parameter(s) {unknown}; known: {sorted(merged)}")
+        merged.update(params or {})
+        host = _as_host(merged, "board_host")
+        scale = _as_int(merged, "encoder_scale", 1, 1 << 16)
+        code = _as_int(merged, "dac_full_scale_code", 1, 32767)
+        calibration = Calibration(
+            counts_per_motor_rev=_as_vector(merged, "counts_per_motor_rev", positive=True) * scale,
+            joint_per_motor_rev=_as_vector(merged, "joint_per_motor_rev", positive=True),
+            torque_constant=_as_vector(merged, "torque_constant", positive=True),
+            full_scale_current=_as_vector(merged, "full_scale_current", positive=True),
+            dac_full_scale_code=code,
+        )
+        effort = _as_vector(merged, "effort_limit", nonnegative=True)
+        if np.any(effort > console.effort_limit):
+            raise DriverCoreError(
+                f"parameter effort_limit {effort.tolist()} exceeds the rated {console.effort_limit.tolist()} of {console.source}"
+            )
+        velocity = _as_vector(merged, "velocity_limit", positive=True)
+        if np.any(velocity > console.velocity_limit):
+            raise DriverCoreError(
+                f"parameter velocity_limit {velocity.tolist()} exceeds the rated {console.velocity_limit.tolist()} of {console.source}"
+            )
+        lower = _as_vector(merged, "joint_lower")
+        upper = _as_vector(merged, "joint_upper")
+        if np.any(lower < mechanism.workspace_lower) or np.any(upper > mechanism.workspace_upper) or np.any(lower >= upper):
+            raise DriverCoreError(
+                f"parameters joint_lower {lower.tolist()} / joint_upper {upper.tolist()} must lie inside the workspace "
+                f"{mechanism.workspace_lower.tolist()} .. {mechanism.workspace_upper.tolist()} of {mechanism.source}"
+            )
+        margin = _as_vector(merged, "guard_margin", nonnegative=True)
+        if np.any(2 * margin >= upper - lower):
+            raise DriverCoreError(f"parameter guard_margin {margin.tolist()} leaves no travel between the guards")
+        settings = cls(
+            board_host=host,
+            board_port=_as_int(merged, "board_port", 1, 65535),
+            local_port=_as_int(merged, "local_port", 0, 65535),
+            encoder_scale=scale,
+            calibration=calibration,
+            effort_limit=effort,
+            velocity_limit=velocity,
+            joint_lower=lower,
+            joint_upper=upper,
+            guard_margin=margin,
+            period=_as_number(merged, "period", positive=True),
+            command_timeout=_as_number(merged, "command_timeout", positive=True),
+            max_command_age=_as_int(merged, "max_command_age", 0, 1000),
+            link_timeout=_as_number(merged, "link_timeout", positive=True),
+            keepalive_period=_as_number(merged, "keepalive_period", positive=True),
+            enable_timeout=_as_number(merged, "enable_timeout", positive=True),
+            lockstep=_as_bool(merged, "lockstep"),
+            lockstep_wait=_as_number(merged, "lockstep_wait", positive=True),
+            autostart=_as_bool(merged, "autostart"),
+            velocity_filter_frequency=_as_vector(merged, "velocity_filter_frequency", positive=True),
+            velocity_filter_damping=_as_number(merged, "velocity_filter_damping", positive=True),
+            clock_window=_as_number(merged, "clock_window", positive=True),
+            stamp_history=_as_int(merged, "stamp_history", 1, 1 << 20),
+            measured_js_history=_as_int(merged, "measured_js_history", 1, 1 << 20),
+            diagnostics_period=_as_number(merged, "diagnostics_period", positive=True),
+            log_throttle=_as_number(merged, "log_throttle", nonnegative=True),
+            silence_disable=_as_number(merged, "silence_disable", positive=True),
+            local_host=_as_host(merged, "local_host"),
+            core_priority=_as_int(merged, "core_priority", 0, 99),
+            core_cpu=_as_int(merged, "core_cpu", -1, 4095),
+            lock_memory=_as_bool(merged, "lock_memory"),
+        )
+        if settings.stamp_history <= settings.max_command_age:
+            raise DriverCoreError(
+                f"parameter stamp_history ({settings.stamp_history}) must exceed max_command_age ({settings.max_command_age})"
+            )
+        return settings
+
+
+def rated_dac_limit(console: ConsoleConfig | None = None) -> tuple[int, int, int]:
+    """DAC codes of the rated efforts with the calibration of ``console.yaml`` (not of any
+    parameter): the cap the core applies to every code it sends, whatever the parameters say."""
+    console = console or ConsoleConfig.load()
+    per_code = DriveTrain(console.calibration).effort_per_code
+    codes = np.floor(np.asarray(console.effort_limit, dtype=float) / per_code + 1e-9)
+    codes = np.minimum(codes, console.calibration.dac_full_scale_code)
+    return (int(codes[0]), int(codes[1]), int(codes[2]))
+
+
+def resolve_board(settings: DriverSettings) -> tuple[str, str]:
+    """``(board IPv4, local IPv4)``: the board's address resolved, and the local one.
+
+    Raises:
+        DriverCoreError: a host that does not resolve to an IPv4 address.
+    """
+    addresses = []
+    for key in ("board_host", "local_host"):
+        host = getattr(settings, key)
+        try:
+            infos = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
+        except OSError as exc:
+            raise DriverCoreError(f"parameter {key} {host!r} does not resolve to an IPv4 address: {exc}") from exc
+        addresses.append(infos[0][4][0])
+    return addresses[0], addresses[1]
+
+
+def core_config(settings: DriverSettings, *, console: ConsoleConfig | None = None) -> "_native.CoreConfig":
+    """The native core's configuration for validated settings (host names resolved).
+
+    Raises:
+        DriverCoreError: a host name that does not resolve.
+    """
+    board_ip, local_ip = resolve_board(settings)
+    driver = _native.DriverConfig()
+    cal = settings.calibration
+    driver.counts_per_motor_rev = tuple(float(v) for v in cal.counts_per_motor_rev)
+    driver.joint_per_motor_rev = tuple(float(v) for v in cal.joint_per_motor_rev)
+    driver.torque_constant = tuple(float(v) for v in cal.torque_constant)
+    driver.full_scale_current = tuple(float(v) for v in cal.full_scale_current)
+    driver.dac_full_scale_code = int(cal.dac_full_scale_code)
+    driver.rated_dac_limit = rated_dac_limit(console)
+    for key in ("effort_limit", "velocity_limit", "joint_lower", "joint_upper", "guard_margin",
+                "velocity_filter_frequency"):
+        setattr(driver, key, tuple(float(v) for v in getattr(settings, key)))
+    for key in ("period", "command_timeout", "link_timeout", "keepalive_period", "enable_timeout",
+                "silence_disable", "velocity_filter_damping", "clock_window", "log_throttle"):
+        setattr(driver, key, float(getattr(settings, key)))
+    driver.max_command_age = int(settings.max_command_age)
+    driver.stamp_history = int(settings.stamp_history)
+    driver.lockstep = bool(settings.lockstep)
+    config = _native.CoreConfig()
+    config.driver = driver
+    config.board_host = board_ip
+    config.board_port = int(settings.board_port)
+    config.local_host = local_ip
+    config.local_port = int(settings.local_port)
+    config.priority = int(settings.core_priority)
+    config.cpu = int(settings.core_cpu)
+    config.lock_memory = bool(settings.lock_memory)
+    config.lockstep_wait = float(settings.lockstep_wait)
+    return config

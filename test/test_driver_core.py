@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from arash_driver import driver_core
+import driver_oracle as driver_core
 from arash_driver.calibration import DriveTrain
-from arash_driver.driver_core import (
+from arash_driver.settings import DriverSettings, default_parameters, load_parameters_file, driver_parameters_path
+from driver_oracle import (
     STATE_DISABLED,
     STATE_ENABLED,
     STATE_FAULT,
@@ -22,8 +23,6 @@ from arash_driver.driver_core import (
     SequenceTracker,
     ThrottledLog,
     VelocityFilter,
-    default_parameters,
-    load_parameters_file,
 )
 from arash_driver.protocol import (
     FLAG_ENABLE,
@@ -54,7 +53,7 @@ def test_defaults_come_from_console_and_mechanism_yaml():
     np.testing.assert_array_equal(settings.calibration.counts_per_motor_rev, console.calibration.counts_per_motor_rev)
     assert settings.command_timeout_ticks == 10
     # driver.yaml is a ROS 2 params file and does not repeat console.yaml's numbers
-    params = load_parameters_file(driver_core.driver_parameters_path())
+    params = load_parameters_file(driver_parameters_path())
     assert "effort_limit" not in params and "counts_per_motor_rev" not in params
     assert params["board_port"] == 7701 and params["autostart"] is True
     assert set(params) < set(default_parameters())

@@ -53,7 +53,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from arash_driver.driver_core import ThrottledLog
+
 from arash_dynamics.config import ConfigError
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.ros_common import (
@@ -71,6 +71,7 @@ from arash_dynamics.ros_common import (
     TOPIC_SERVO_JP,
     TOPIC_SETPOINT_JS,
     JointStateError,
+    ThrottledLog,
     make_joint_state,
     parse_joint_state,
     stamp_to_ns,

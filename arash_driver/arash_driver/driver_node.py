@@ -1,39 +1,36 @@
-"""ROS 2 lifecycle driver of the console board: UDP (protocol v1) <-> CRTK topics.
+"""ROS 2 lifecycle driver of the console board: the ROS face of the native real-time core.
 
     python -m arash_driver.driver_node [--executor single|multi|events] \
         --ros-args -r __ns:=/arash [-p board_host:=... -p board_port:=...] [--params-file config/driver.yaml]
 
-A thin bridge over :class:`arash_driver.driver_core.DriverCore` (all decisions are there):
+The 1 kHz path (UDP receive, decode, tracking, velocity filter, safety path, COMMAND) runs in
+the native core's own thread (``arash_driver._native.Core``), which never takes the GIL. This
+node only configures it and talks to it through its rings:
 
-* a dedicated receive thread blocks on the UDP socket, hands each datagram to the core, sends
-  the COMMAND the core builds for it, and publishes ``measured_js`` (and ``buttons`` on change);
-* the executor runs the ``servo_jf`` subscription (a COMMAND is sent from inside its callback),
-  the services ``enable``/``disable``/``reset_fault``, a housekeeping timer (hello, link loss)
-  and the ``/diagnostics`` timer.
-
-One lock (a condition variable) guards the core, so building and sending a COMMAND is atomic
-(COMMAND seqs reach the socket in order: the board drops a COMMAND whose seq is not newer).
+* a publisher thread takes the core's sample records and publishes ``measured_js`` (and, with
+  an in-core controller, its ``servo_jf`` and ``setpoint_js``) pre-serialised, plus ``buttons``
+  on change;
+* an event thread turns the core's log lines into ROS log messages and its operating-state
+  changes into ``operating_state``;
+* the executor runs the ``servo_jf`` subscription (each effort goes into the core's effort
+  ring; the core sends it with the next STATE it answers), the services ``enable`` / ``disable``
+  / ``reset_fault`` (requests with replies), and ``/diagnostics``.
 
 Topics (relative to the namespace): ``measured_js`` (JointState, STREAM_PUBLISHER_QOS with a
-history of ``measured_js_history``), ``servo_jf`` (JointState, efforts only, STREAM_QOS),
+history of ``measured_js_history``), ``servo_jf`` (in: JointState, efforts only, STREAM_QOS),
 ``operating_state`` (String, LATCHED_QOS), ``buttons`` (Joy, buttons = [handle, pedal],
-EVENT_QOS), ``/diagnostics``.
-Services: ``enable``, ``disable``, ``reset_fault`` (std_srvs/Trigger).
+EVENT_QOS), ``/diagnostics``. Services: ``enable``, ``disable``, ``reset_fault``
+(std_srvs/Trigger).
 """
 
 from __future__ import annotations
 
 import argparse
-from collections import deque
-import select
-import array
-import os
-import socket
-import struct
 import sys
 import threading
 import time
-from typing import Any, Callable, Protocol
+from collections import deque
+from typing import Any, Callable
 
 import numpy as np
 import rclpy
@@ -51,10 +48,8 @@ from std_srvs.srv import Trigger
 
 from arash_dynamics.config import ConfigError
 from arash_dynamics.ros_common import (
-    EXECUTOR_NAMES,
-    make_executor,
-    spin,
     EVENT_QOS,
+    EXECUTOR_NAMES,
     LATCHED_QOS,
     STREAM_PUBLISHER_QOS,
     STREAM_QOS,
@@ -63,142 +58,187 @@ from arash_dynamics.ros_common import (
     TOPIC_MEASURED_JS,
     TOPIC_OPERATING_STATE,
     TOPIC_SERVO_JF,
+    TOPIC_SETPOINT_JS,
     JointStateError,
-    make_joint_state,
+    make_executor,
     ns_to_stamp,
     parse_joint_state,
     qos_with_depth,
+    spin,
     stamp_to_ns,
 )
 
-from .driver_core import (
-    DriverCore,
-    DriverCoreError,
-    DriverSettings,
-    MeasuredSample,
-    OutgoingCommand,
-    default_parameters,
-)
+from . import _native
 from .protocol import BUTTON_HANDLE, BUTTON_PEDAL
+from .settings import DriverCoreError, DriverSettings, core_config, default_parameters
 
-_RECV_BUFFER = 2048
-_MAX_BATCH = 256             # datagrams taken from the socket at once when the thread fell behind
-_SOCKET_POLL = 0.05          # s: receive timeout, so the thread sees a stop request
-_HOUSEKEEPING_PERIOD = 0.02  # s: hello and link-loss checks (50 Hz)
-_STOP_ANSWER_WAIT = 0.02     # s: on deactivate, how long the final COMMAND may wait for a STATE
-_TIMESPEC = struct.Struct("@ll")
+#: Sample records a ring holds: 65 s at 1 kHz, longer than any Python stall worth surviving.
+SAMPLE_RING_CAPACITY = 1 << 16
+_BATCH = 1024                # records taken from a ring at once
+_POLL = 0.05                 # s: how long a consumer thread waits for records (sees a stop)
+_CALL_TIMEOUT = 2.0          # s: a request the core does not answer in this time fails
+_LATENCY_WINDOW = 4096       # recent samples kept for the latency and freshness percentiles
+COMMAND_KINDS = ("none", "control", "zero", "zero_rejected", "zero_lockstep", "keepalive", "hello", "stop")
+
+SampleConsumer = Callable[[Any], None]
 
 
-class SampleConsumer(Protocol):
-    """An in-process controller: joint efforts [N m, N m, N] for a sample, or None."""
+class _RecentValues:
+    """The last ``size`` values of a stream (numpy ring), for percentiles over recent samples."""
 
-    def on_sample(self, sample: MeasuredSample) -> np.ndarray | None: ...
+    def __init__(self, size: int):
+        self._values = np.zeros(size)
+        self._count = 0
+        self._next = 0
+        self._lock = threading.Lock()
+
+    def extend(self, values: np.ndarray) -> None:
+        size = self._values.size
+        values = np.asarray(values, dtype=float)[-size:]
+        count = values.size
+        with self._lock:
+            end = self._next + count
+            if end <= size:
+                self._values[self._next:end] = values
+            else:
+                first = size - self._next
+                self._values[self._next:] = values[:first]
+                self._values[: count - first] = values[first:]
+            self._next = end % size
+            self._count = min(size, self._count + count)
+
+    def values(self) -> np.ndarray:
+        with self._lock:
+            return self._values[: self._count].copy() if self._count < self._values.size else self._values.copy()
 
 
 class DriverNode(LifecycleNode):
-    """Lifecycle node bridging the console board (UDP) to ROS 2; see the module docstring."""
+    """Lifecycle node: the ROS face of the native real-time core (module docstring)."""
 
-    def __init__(self, *, node_name: str = "driver", message_info: bool = True, **kwargs: Any):
+    def __init__(self, *, node_name: str = "driver", **kwargs: Any):
         """
         Args:
             node_name: the node's name (``<ns>/driver`` names its diagnostics).
-            message_info: take ``servo_jf`` with its rmw MessageInfo, for the DDS-reception ->
-                send latency; False with this rclpy's EventsExecutor, which cannot deliver it.
             kwargs: passed to :class:`rclpy.node.Node` (context, namespace, parameter_overrides).
+
+        Raises:
+            ConfigError: the configuration files under ``config/`` are missing or malformed.
         """
         super().__init__(node_name, **kwargs)
-        self._message_info = message_info
         for name, value in default_parameters().items():
             self.declare_parameter(
                 name, value, ParameterDescriptor(dynamic_typing=isinstance(value, list), read_only=False)
             )
-        self._cond = threading.Condition(threading.Lock())
-        self._core: DriverCore | None = None
+        self._core: Any = None
         self._settings: DriverSettings | None = None
-        self._sock: socket.socket | None = None
-        self._board_address: tuple[str, int] | None = None
-        self._thread: threading.Thread | None = None
-        self._publisher_thread: threading.Thread | None = None
-        self._outbox_samples: deque[tuple[MeasuredSample, int, int, Any]] = deque()
-        self._outbox_ready = threading.Event()
+        self._controller_factory: Callable[[DriverSettings], Any] | None = None
+        self._consumers: list[tuple[str, SampleConsumer]] = []
+        self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
-        self._consumer: SampleConsumer | None = None
-        self._kernel_stamps = False
         self._last_buttons: int | None = None
+        self._latest: dict[str, Any] = {}
         self._pub_measured = self._pub_state = self._pub_buttons = self._pub_diag = None
+        self._pub_servo = self._pub_setpoint = None
         self._entities: list[Any] = []
+        self._recent = {name: _RecentValues(_LATENCY_WINDOW) for name in ("receive_to_send", "wakeup", "receive_to_publish", "freshness")}
+        self._arrivals: deque[tuple[float, int]] = deque(maxlen=64)
 
     # ------------------------------------------------------------------ public API
     @property
-    def core(self) -> DriverCore | None:
-        """The driver core (None before configure); lock-free reads of counters are fine."""
+    def core(self) -> Any:
+        """The native core (None before configure): ``stats()``, ``operating_state``, ..."""
         return self._core
+
+    @property
+    def settings(self) -> DriverSettings | None:
+        return self._settings
 
     @property
     def local_port(self) -> int | None:
         """The UDP port the driver sends from (after configure)."""
-        return None if self._sock is None else self._sock.getsockname()[1]
+        return None if self._core is None else self._core.local_port
 
-    def attach_controller(self, consumer: SampleConsumer) -> None:
-        """Run ``consumer.on_sample(sample)`` in the receive thread for every new STATE; its
-        efforts go through the same safety path as a ``servo_jf`` and are sent before
-        ``measured_js`` is published; then ``consumer.after_command(sample)`` if it has one (its
-        own publishing, off the critical path). The node then does not subscribe to ``servo_jf``."""
-        if not callable(getattr(consumer, "on_sample", None)):
-            raise TypeError(f"{consumer!r} has no on_sample(sample) method")
-        with self._cond:
-            self._consumer = consumer
+    def attach_controller(self, factory: Callable[[DriverSettings], Any]) -> None:
+        """Run a controller inside the core (the combined arrangement): at configure,
+        ``factory(settings)`` returns the native in-core controller the core is built with; its
+        efforts go through the same safety path as a ``servo_jf`` and the node publishes its
+        ``servo_jf`` and ``setpoint_js``. The node then does not subscribe to ``servo_jf``."""
+        if self._core is not None:
+            raise RuntimeError("attach_controller must be called before configure")
+        self._controller_factory = factory
 
-    def detach_controller(self) -> None:
-        with self._cond:
-            self._consumer = None
+    def add_sample_consumer(self, name: str, consumer: SampleConsumer) -> None:
+        """Before configure: ``consumer(batch)`` gets every sample record (a
+        ``_native.SampleBatch``, in order, none lost while its ring holds: 65 s) in a thread of
+        its own, e.g. a session recorder or a run log."""
+        if self._core is not None:
+            raise RuntimeError("add_sample_consumer must be called before configure")
+        self._consumers.append((name, consumer))
+
+    def request(self, kind: Any, payload: bytes = b"", timeout: float = _CALL_TIMEOUT) -> tuple[bool, str]:
+        """Send a request to the core and wait for its reply ``(success, message)``."""
+        core = self._core
+        if core is None:
+            return False, "driver is not configured"
+        return core.call(kind, payload, timeout)
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         params = {name: self.get_parameter(name).value for name in default_parameters()}
         try:
             settings = DriverSettings.from_parameters(params)
-            infos = socket.getaddrinfo(settings.board_host, settings.board_port, socket.AF_INET, socket.SOCK_DGRAM)
+            config = core_config(settings)
+            controller = self._controller_factory(settings) if self._controller_factory is not None else None
+            core = _native.Core(config) if controller is None else _native.Core(config, controller)
         except (DriverCoreError, ConfigError) as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
-        except OSError as exc:
-            self.get_logger().error(f"configure failed: cannot resolve board_host {settings.board_host!r}: {exc}")
+        except (RuntimeError, ValueError) as exc:   # the native core: socket, bind
+            self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
-        board = infos[0][4][:2]
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-            sock.bind(("0.0.0.0", settings.local_port))
-        except OSError as exc:
-            sock.close()
-            self.get_logger().error(f"configure failed: cannot bind UDP port {settings.local_port}: {exc}")
-            return TransitionCallbackReturn.FAILURE
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_TIMESTAMPNS, 1)
-            self._kernel_stamps = True
-        except (OSError, AttributeError):
-            self._kernel_stamps = False
-        sock.settimeout(_SOCKET_POLL)
         self._settings = settings
-        self._board_address = board
-        self._core = DriverCore(settings, board_address=board)
-        self._sock = sock
-        self._create_ros_entities(settings)
+        self._core = core
         self._stop.clear()
-        self._thread = threading.Thread(target=self._receive_loop, name="arash-driver-udp", daemon=True)
-        self._publisher_thread = threading.Thread(target=self._publish_loop, name="arash-driver-pub", daemon=True)
-        self._publisher_thread.start()
-        self._thread.start()
+        publisher_ring = core.add_sample_consumer(SAMPLE_RING_CAPACITY)
+        consumer_rings = [(name, fn, core.add_sample_consumer(SAMPLE_RING_CAPACITY)) for name, fn in self._consumers]
+        self._create_ros_entities(settings)
+        core.start()
+        self._threads = [
+            threading.Thread(target=self._publish_loop, args=(publisher_ring,), name="arash-driver-pub", daemon=True),
+            threading.Thread(target=self._event_loop, name="arash-driver-events", daemon=True),
+        ] + [
+            threading.Thread(target=self._consumer_loop, args=(ring, fn, name), name=f"arash-{name}", daemon=True)
+            for name, fn, ring in consumer_rings
+        ]
+        for thread in self._threads:
+            thread.start()
         self.get_logger().info(
-            f"configured: board {board[0]}:{board[1]}, local UDP port {self.local_port}, "
-            f"lockstep={settings.lockstep}, encoder_scale={settings.encoder_scale}"
+            f"configured: board {config.board_host}:{config.board_port}, local UDP {config.local_host}:{core.local_port}, "
+            f"lockstep={settings.lockstep}, encoder_scale={settings.encoder_scale}, "
+            f"in-core controller={'yes' if core.has_controller else 'no'}"
         )
+        self._report_thread_setup(settings)
         return TransitionCallbackReturn.SUCCESS
 
+    def _report_thread_setup(self, settings: DriverSettings) -> None:
+        # The loop applies its set-up as it starts: wait for it, briefly.
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline and self._core.running and not self._core.stats()["datagrams"]:
+            refused = self._core.thread_setup_refusals()
+            if refused:
+                break
+            time.sleep(0.01)
+        refused = self._core.thread_setup_refusals()
+        wanted = f"SCHED_FIFO {settings.core_priority}" if settings.core_priority else "normal scheduling"
+        if refused:
+            self.get_logger().warning(f"real-time core thread: {refused}; running with what was granted")
+        else:
+            self.get_logger().info(f"real-time core thread: {wanted}, cpu {settings.core_cpu if settings.core_cpu >= 0 else 'any'}, "
+                                   f"memory {'locked' if settings.lock_memory else 'not locked'}")
+
     def _create_ros_entities(self, settings: DriverSettings) -> None:
-        self._pub_measured = self.create_publisher(
-            JointState, TOPIC_MEASURED_JS, qos_with_depth(STREAM_PUBLISHER_QOS, settings.measured_js_history))
+        stream = qos_with_depth(STREAM_PUBLISHER_QOS, settings.measured_js_history)
+        self._pub_measured = self.create_publisher(JointState, TOPIC_MEASURED_JS, stream)
         self._pub_state = self.create_publisher(String, TOPIC_OPERATING_STATE, LATCHED_QOS)
         self._pub_buttons = self.create_publisher(Joy, TOPIC_BUTTONS, EVENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
@@ -210,25 +250,22 @@ class DriverNode(LifecycleNode):
             self.create_service(Trigger, "enable", self._on_enable),
             self.create_service(Trigger, "disable", self._on_disable),
             self.create_service(Trigger, "reset_fault", self._on_reset_fault),
-            self.create_timer(_HOUSEKEEPING_PERIOD, self._on_housekeeping),
             self.create_timer(settings.diagnostics_period, self._on_diagnostics),
         ]
-        if self._consumer is None:
-            self._entities.append(self.create_subscription(
-                JointState, TOPIC_SERVO_JF, self._on_servo_jf_info if self._message_info else self._on_servo_jf, STREAM_QOS
-            ))
+        if self._core.has_controller:
+            # The in-core controller's own commands, for monitoring and bags.
+            self._pub_servo = self.create_publisher(JointState, TOPIC_SERVO_JF, stream)
+            self._pub_setpoint = self.create_publisher(JointState, TOPIC_SETPOINT_JS, stream)
+            self._entities += [self._pub_servo, self._pub_setpoint]
+            self.get_logger().info(f"in-core controller: not subscribing to {TOPIC_SERVO_JF}")
         else:
-            # In-process controller: its own servo_jf (published for monitoring) must not come
-            # back through DDS into this process's executor at 1 kHz (GIL time taken from the
-            # receive thread); another source of servo_jf is not listened to either.
-            self.get_logger().info(f"in-process controller attached: not subscribing to {TOPIC_SERVO_JF}")
+            self._entities.append(self.create_subscription(JointState, TOPIC_SERVO_JF, self._on_servo_jf, STREAM_QOS))
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        with self._cond:
-            if self._core is None:
-                return TransitionCallbackReturn.FAILURE
-            self._core.set_active(True)
-            self._flush()
+        ok, message = self.request(_native.RequestKind.ACTIVATE)
+        if not ok:
+            self.get_logger().error(f"activate failed: {message}")
+            return TransitionCallbackReturn.FAILURE
         self.get_logger().info("active: streaming; amplifiers stay off until 'enable'")
         return TransitionCallbackReturn.SUCCESS
 
@@ -250,48 +287,34 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def safe_stop(self) -> None:
-        """Zero torque and amplifiers off, then close the socket; safe to call at any time and
-        more than once (``main``'s ``finally`` calls it)."""
+        """Zero torque and amplifiers off, then stop the core and close; safe at any time and
+        more than once (``main``'s ``finally`` calls it). The core itself also sends an
+        amplifiers-off COMMAND as its loop ends, whatever ended it."""
         self._amplifiers_off_and_stop_streaming()
         self._close()
 
     def _amplifiers_off_and_stop_streaming(self) -> None:
-        with self._cond:
-            core = self._core
-            if core is None or self._sock is None:
-                return
-            core.request_disable(time.monotonic_ns())
-            self._flush()
-            if core.active and core.latest is not None and core.answered(core.latest.seq) and core.link_up(time.monotonic_ns()):
-                # Let the receive thread answer the next STATE with ENABLE clear, so the last
-                # COMMAND still answers exactly one STATE; bounded: a dead link must not hold up
-                # the shutdown (then stop_command sends one with state_seq 0).
-                sent = sum(core.stats.commands_sent.values())
-                self._cond.wait_for(lambda: sum(core.stats.commands_sent.values()) > sent, _STOP_ANSWER_WAIT)
-                if sum(core.stats.commands_sent.values()) == sent:
-                    self._send(core.stop_command(time.monotonic_ns()))
-            else:
-                self._send(core.stop_command(time.monotonic_ns()))
-            core.set_active(False)
-            self._flush()
+        if self._core is None or not self._core.running:
+            return
+        ok, message = self.request(_native.RequestKind.DEACTIVATE)
+        if not ok:
+            self.get_logger().error(f"deactivate: {message}")
 
     def _close(self) -> None:
+        core = self._core
+        if core is not None:
+            core.stop()   # the loop's last act: a COMMAND with ENABLE clear
         self._stop.set()
-        thread, self._thread = self._thread, None
-        if thread is not None and thread is not threading.current_thread():
-            thread.join(2.0)
-        publisher, self._publisher_thread = self._publisher_thread, None
-        self._outbox_ready.set()
-        if publisher is not None and publisher is not threading.current_thread():
-            publisher.join(2.0)   # what was received is still published
+        for thread in self._threads:
+            if thread is not threading.current_thread():
+                thread.join(2.0)   # what was received is still published
+        self._threads = []
         for entity in self._entities:
             self._destroy_entity(entity)
         self._entities = []
         self._pub_measured = self._pub_state = self._pub_buttons = self._pub_diag = None
-        with self._cond:
-            sock, self._sock = self._sock, None
-        if sock is not None:
-            sock.close()
+        self._pub_servo = self._pub_setpoint = None
+        self._core = None
 
     def _destroy_entity(self, entity: Any) -> None:
         if isinstance(entity, Publisher):
@@ -303,26 +326,82 @@ class DriverNode(LifecycleNode):
         elif isinstance(entity, Timer):
             self.destroy_timer(entity)
 
-    # ------------------------------------------------------------------ helpers (lock held)
-    def _send(self, command: OutgoingCommand | None) -> None:
-        if command is None or self._sock is None or self._board_address is None or self._core is None:
-            return
-        try:
-            self._sock.sendto(command.data, self._board_address)
-        except OSError as exc:
-            self._core.stats.send_errors += 1
-            self._core.logs.log("error", "send", f"sending a COMMAND failed: {exc}", time.monotonic_ns())
-
-    def _flush(self) -> None:
-        """Log the core's pending messages, publish operating_state if it changed."""
+    # ------------------------------------------------------------------ consumer threads
+    def _publish_loop(self, ring: int) -> None:
+        """measured_js (and the in-core controller's topics) and buttons, in STATE order."""
         core = self._core
-        if core is None:
+        while True:
+            batch = core.take_samples(ring, _BATCH, _POLL)
+            count = len(batch)
+            if count == 0:
+                if self._stop.is_set():
+                    return
+                continue
+            try:
+                self._publish_batch(batch)
+            except Exception as exc:  # noqa: BLE001 - e.g. RCLError: the context shut down under us
+                if not self.context.ok():
+                    return
+                self.get_logger().error(f"measured_js publish: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0)
+
+    def _publish_batch(self, batch: Any) -> None:
+        publisher = self._pub_measured
+        if publisher is None or not self.context.ok():
             return
-        for level, text in core.drain_logs():
-            self._log(level, text)
-        changed = core.take_state_change()
-        if changed is not None and self._pub_state is not None and self.context.ok():
-            self._pub_state.publish(String(data=changed))
+        for data in batch.measured_js_cdr():
+            publisher.publish(data)
+        published_ns = time.time_ns()
+        if self._pub_servo is not None:
+            for servo, setpoint in zip(batch.servo_jf_cdr(), batch.setpoint_js_cdr()):
+                if servo is not None:
+                    self._pub_servo.publish(servo)
+                if setpoint is not None:
+                    self._pub_setpoint.publish(setpoint)
+        receive = batch.receive_ns
+        sent = batch.sent_ns
+        answered = sent > 0
+        self._recent["receive_to_send"].extend((sent[answered] - receive[answered]) * 1e-3)
+        self._recent["wakeup"].extend((batch.wake_ns - receive) * 1e-3)
+        self._recent["receive_to_publish"].extend((published_ns - receive) * 1e-3)
+        freshness = batch.freshness
+        self._recent["freshness"].extend(freshness[freshness >= 0])
+        self._arrivals.append((time.monotonic(), len(batch)))
+        buttons = batch.buttons
+        stamps = batch.stamp_ns
+        changes = np.flatnonzero(np.diff(np.concatenate(([-1 if self._last_buttons is None else self._last_buttons], buttons))))
+        for index in changes:
+            self._publish_buttons(int(stamps[index]), int(buttons[index]))
+        self._last_buttons = int(buttons[-1])
+        self._latest = {"stamp_ns": int(stamps[-1]), "buttons": int(buttons[-1])}
+
+    def _consumer_loop(self, ring: int, consumer: SampleConsumer, name: str) -> None:
+        core = self._core
+        while True:
+            batch = core.take_samples(ring, _BATCH, _POLL)
+            if len(batch) == 0:
+                if self._stop.is_set():
+                    return
+                continue
+            try:
+                consumer(batch)
+            except Exception as exc:  # noqa: BLE001 - a consumer's bug must not stop the others
+                self.get_logger().error(f"sample consumer {name}: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0)
+
+    def _event_loop(self) -> None:
+        """The core's log lines and operating-state changes."""
+        core = self._core
+        while True:
+            events = core.take_events(256, _POLL)
+            if not events:
+                if self._stop.is_set() and not core.running:
+                    return
+                continue
+            for kind, level, text in events:
+                if kind == "state":
+                    if self._pub_state is not None and self.context.ok():
+                        self._pub_state.publish(String(data=level))
+                else:
+                    self._log(level, text)
 
     def _log(self, level: str, text: str) -> None:
         # one call site per severity: rclpy refuses a severity change at one call site
@@ -336,143 +415,6 @@ class DriverNode(LifecycleNode):
         else:
             logger.debug(text)
 
-    # ------------------------------------------------------------------ receive thread
-    def _receive(self, sock: socket.socket) -> tuple[bytes, Any, int]:
-        if not self._kernel_stamps:
-            data, source = sock.recvfrom(_RECV_BUFFER)
-            return data, source, time.time_ns()
-        data, ancillary, _flags, source = sock.recvmsg(_RECV_BUFFER, socket.CMSG_SPACE(_TIMESPEC.size))
-        for level, kind, payload in ancillary:
-            if level == socket.SOL_SOCKET and kind == socket.SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
-                sec, nsec = _TIMESPEC.unpack_from(payload)
-                return data, source, sec * 1_000_000_000 + nsec
-        return data, source, time.time_ns()
-
-    def _receive_loop(self) -> None:
-        sock = self._sock
-        priority = self._settings.receive_thread_priority if self._settings is not None else 0
-        if priority > 0:
-            try:   # Linux: pid 0 = this thread
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-                self.get_logger().info(f"receive thread: SCHED_FIFO priority {priority}")
-            except (OSError, AttributeError) as exc:
-                self.get_logger().warning(f"receive thread: SCHED_FIFO {priority} refused ({exc}); normal scheduling")
-        while sock is not None and not self._stop.is_set():
-            try:
-                data, source, receive_ns = self._receive(sock)
-            except socket.timeout:
-                continue
-            except OSError as exc:
-                if self._stop.is_set():
-                    break
-                self.get_logger().error(f"UDP receive failed: {exc}", throttle_duration_sec=1.0)
-                time.sleep(_SOCKET_POLL)  # e.g. ICMP port unreachable surfacing: do not spin
-                continue
-            # If this thread fell behind (descheduled, the GIL), more datagrams wait in the
-            # socket: take them all now. Each STATE is still tracked and published, but only the
-            # newest is controlled, so a backlog never turns into commands from stale samples.
-            batch = [(data, source, receive_ns)]
-            # (select, not MSG_DONTWAIT: a socket with a timeout waits that long before any recv)
-            while len(batch) < _MAX_BATCH and select.select([sock], [], [], 0.0)[0]:
-                try:
-                    batch.append(self._receive(sock))
-                except OSError:
-                    break
-            try:
-                newest = len(batch) - 1
-                for index, (data, source, receive_ns) in enumerate(batch):
-                    self._on_datagram(data, source, receive_ns, control=index == newest)
-            except Exception as exc:  # noqa: BLE001 - never let the receive thread die
-                if self._stop.is_set() or not self.context.ok():
-                    break    # shutting down: a publish may race the context's end
-                self.get_logger().error(f"receive thread: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0)
-
-    def _on_datagram(self, data: bytes, source: Any, receive_ns: int, *, control: bool = True) -> None:
-        mono = time.monotonic_ns()
-        woken_ns = time.time_ns()
-        with self._cond:
-            core = self._core
-            if core is None:
-                return
-            sample = core.on_datagram(data, source, receive_ns, mono)
-            consumer = self._consumer
-            if sample is not None and not control:
-                core.stats.backlog_skipped += 1   # a newer STATE is already queued: no command for this one
-            elif sample is not None and consumer is None:
-                self._send(core.auto_command(sample, mono))
-            self._flush()
-            self._cond.notify_all()
-        if sample is None:
-            return
-        after = None
-        if control and consumer is not None:
-            try:
-                result: Any = consumer.on_sample(sample)
-            except Exception as exc:  # noqa: BLE001 - a controller bug means zero current, not a dead driver
-                result = exc
-            with self._cond:
-                self._send(core.command_from_consumer(sample, result, time.monotonic_ns()))
-                core.command_latency_ns.append(time.time_ns() - receive_ns)
-                self._flush()
-            after = getattr(consumer, "after_command", None)
-        # measured_js (and the consumer's servo_jf/setpoint_js) go out from the publisher thread:
-        # a publish costs 50-150 us of Python each, which must not delay the next STATE.
-        self._outbox_samples.append((sample, receive_ns, woken_ns, after))
-        self._outbox_ready.set()
-        if control and consumer is None and core.settings.lockstep:
-            self._lockstep_answer(core, sample.seq)
-
-    def _publish_loop(self) -> None:
-        """Publisher thread: measured_js, buttons and the in-process controller's topics, in order."""
-        outbox, ready = self._outbox_samples, self._outbox_ready
-        while True:
-            ready.wait(_SOCKET_POLL)
-            ready.clear()
-            while outbox:
-                sample, receive_ns, woken_ns, after = outbox.popleft()
-                try:
-                    self._publish_sample(sample)
-                except Exception as exc:  # noqa: BLE001 - e.g. RCLError: context shut down under us
-                    if not self.context.ok():
-                        return  # SIGINT shut the context down between the check and the publish
-                    self.get_logger().error(f"measured_js publish: {type(exc).__name__}: {exc}",
-                                            throttle_duration_sec=1.0)
-                if after is not None:
-                    try:
-                        after(sample)
-                    except Exception as exc:  # noqa: BLE001 - monitoring must not stop the driver
-                        self.get_logger().error(f"controller after_command: {type(exc).__name__}: {exc}",
-                                                throttle_duration_sec=1.0)
-                core = self._core
-                if core is not None:
-                    published_ns, now = time.time_ns(), time.monotonic_ns()
-                    core.record_latency("receive_to_publish", now, published_ns - receive_ns)
-                    core.record_latency("wakeup", now, woken_ns - receive_ns)
-                    core.record_latency("process", now, published_ns - woken_ns)
-            if self._stop.is_set() and not outbox:
-                return
-
-    def _lockstep_answer(self, core: DriverCore, seq: int) -> None:
-        with self._cond:
-            if core.awaiting_controller(seq, time.monotonic_ns()):
-                self._cond.wait_for(lambda: core.answered(seq) or self._stop.is_set(), core.settings.lockstep_wait)
-                self._send(core.lockstep_fallback(seq, time.monotonic_ns()))
-                self._flush()
-
-    def _publish_sample(self, sample: MeasuredSample) -> None:
-        publisher = self._pub_measured
-        if publisher is None or not self.context.ok():
-            return
-        msg = make_joint_state(sample.stamp_ns)
-        # array.array('d') fields skip rosidl's per-element checks of a list (20 % of the message)
-        msg.position = array.array("d", sample.position)
-        msg.velocity = array.array("d", sample.velocity)
-        msg.effort = array.array("d", sample.effort)
-        publisher.publish(msg)
-        if sample.buttons != self._last_buttons:
-            self._last_buttons = sample.buttons
-            self._publish_buttons(sample.stamp_ns, sample.buttons)
-
     def _publish_buttons(self, stamp_ns: int, buttons: int) -> None:
         publisher = self._pub_buttons
         if publisher is None or not self.context.ok():
@@ -483,107 +425,118 @@ class DriverNode(LifecycleNode):
         publisher.publish(msg)
 
     # ------------------------------------------------------------------ executor callbacks
-    def _on_servo_jf_info(self, msg: JointState, info: Any) -> None:
-        received = info.get("received_timestamp") if isinstance(info, dict) else None
-        self._on_servo_jf(msg, received)
-
-    def _on_servo_jf(self, msg: JointState, received_ns: int | None = None) -> None:
-        start = time.monotonic_ns()
-        with self._cond:
-            core = self._core
-            if core is None:
-                return
-            if not core.active:
-                core.stats.commands_dropped["servo_while_inactive"] += 1
-                return
-            if self._consumer is not None:
-                core.count_ignored_servo()
-                return
+    def _on_servo_jf(self, msg: JointState) -> None:
+        core = self._core
+        if core is None:
+            return
         try:
             effort, error = parse_joint_state(msg, require=("effort",))["effort"], ""
         except JointStateError as exc:
-            effort, error = None, str(exc)
-        stamp_ns = stamp_to_ns(msg.header.stamp)
-        with self._cond:
-            command = core.command_from_effort(effort, start, stamp_ns=stamp_ns, error=error)
-            self._send(command)
-            if command is not None:
-                sent = time.monotonic_ns()
-                core.record_latency("servo_to_send", sent, sent - start)
-                if received_ns:
-                    core.record_latency("dds_to_send", sent, time.time_ns() - received_ns)
-            self._flush()
-            self._cond.notify_all()
+            effort, error = np.zeros(3), str(exc)
+        if not core.submit_effort(stamp_to_ns(msg.header.stamp), tuple(float(v) for v in effort), error):
+            self.get_logger().error("servo_jf: the core's effort queue is full; effort dropped", throttle_duration_sec=1.0)
 
-    def _service(self, request: Callable[[int], tuple[bool, str]], response: Trigger.Response) -> Trigger.Response:
-        with self._cond:
-            if self._core is None:
-                response.success, response.message = False, "driver is not configured"
-                return response
-            response.success, response.message = request(time.monotonic_ns())
-            self._flush()
+    def _service(self, kind: Any, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self.request(kind)
         return response
 
     def _on_enable(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        return self._service(lambda now: self._core.request_enable(now), response)  # type: ignore[union-attr]
+        return self._service(_native.RequestKind.ENABLE, response)
 
     def _on_disable(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        return self._service(lambda now: self._core.request_disable(now), response)  # type: ignore[union-attr]
+        return self._service(_native.RequestKind.DISABLE, response)
 
     def _on_reset_fault(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        return self._service(lambda now: self._core.request_reset_fault(now), response)  # type: ignore[union-attr]
+        return self._service(_native.RequestKind.RESET_FAULT, response)
 
-    def _on_housekeeping(self) -> None:
-        with self._cond:
-            if self._core is None:
-                return
-            self._send(self._core.housekeeping(time.monotonic_ns()))
-            self._flush()
+    def diagnostics(self) -> tuple[int, str, list[tuple[str, str]]]:
+        """``(level, message, key/values)`` of the driver: level 0 OK, 1 WARN, 2 ERROR."""
+        core, settings = self._core, self._settings
+        if core is None or settings is None:
+            return 1, "not configured", []
+        stats = core.stats()
+        status = core.board_status
+        now = time.monotonic()
+        recent = sum(n for t, n in self._arrivals if now - t <= 1.0)
+        values: list[tuple[str, str]] = [
+            ("operating_state", core.operating_state),
+            ("fault_reason", core.fault_reason),
+            ("link_up", str(core.link_up)),
+            ("rate_hz", f"{recent:.1f}"),
+        ]
+        for key in ("states", "lost", "duplicated", "reordered", "resyncs"):
+            values.append((key, str(stats[key])))
+        values.append(("invalid", str(sum(stats["invalid"].values()))))
+        values += [(f"invalid_{reason}", str(count)) for reason, count in sorted(stats["invalid"].items())]
+        values += [
+            ("foreign", str(stats["foreign"])),
+            ("board_rx_errors", str(stats["board_rx_errors"])),
+            ("board_status", f"0x{status:04x}"),
+            ("amplifiers_enabled", str(bool(status & 1))),
+            ("watchdog_tripped", str(bool(status & 2))),
+            ("estop_pressed", str(bool(status & 4))),
+            ("encoder_fault", str(bool(status & 8))),
+        ]
+        for key in ("watchdog_trips", "estop_presses", "effort_clamped", "joint_guard", "rated_cap", "speed_guard_trips",
+                    "command_timeouts", "lockstep_timeouts", "silence_disables", "send_errors", "backlog_skipped",
+                    "external_reused"):
+            values.append((key, str(stats[key])))
+        values += [(f"sent_{kind}", str(count)) for kind, count in sorted(stats["commands_sent"].items())]
+        values += [(f"dropped_{reason}", str(count)) for reason, count in sorted(stats["commands_dropped"].items())]
+        for name in ("receive_to_send", "wakeup", "receive_to_publish"):
+            data = self._recent[name].values()
+            values.append((f"{name}_p50_us", f"{np.percentile(data, 50):.1f}" if data.size else ""))
+            values.append((f"{name}_p99_us", f"{np.percentile(data, 99):.1f}" if data.size else ""))
+        fresh = self._recent["freshness"].values()
+        if fresh.size:
+            values.append(("freshness_p50", f"{np.percentile(fresh, 50):.0f}"))
+            values.append(("freshness_p99", f"{np.percentile(fresh, 99):.0f}"))
+            for k in (0, 1, 2, 3):
+                values.append((f"freshness_{k}_fraction", f"{np.mean(fresh == k):.4f}"))
+            values.append(("freshness_over_3_fraction", f"{np.mean(fresh > 3):.4f}"))
+        values.append(("freshness_histogram", str(dict(sorted(stats["freshness"].items())))))
+        values.append(("samples_dropped_for_publishing", str(core.samples_dropped(0))))
+        if core.operating_state == "FAULT":
+            return 2, f"FAULT: {core.fault_reason}", values
+        if not core.link_up:
+            return 1, "no STATEs from the board", values
+        return 0, core.operating_state, values
 
     def _on_diagnostics(self) -> None:
-        with self._cond:
-            core = self._core
-            if core is None or self._pub_diag is None:
-                return
-            view = core.diagnostics_view()
-            latest = core.latest
-        level, message, values = view.diagnostics(time.monotonic_ns())
+        core, settings = self._core, self._settings
+        if core is None or settings is None or self._pub_diag is None:
+            return
+        level, message, values = self.diagnostics()
         namespace = self.get_namespace().rstrip("/")
         status = DiagnosticStatus(
             level=bytes([level]),
             name=f"{namespace}/driver",
             message=message,
-            hardware_id=f"{core.settings.board_host}:{core.settings.board_port}",
+            hardware_id=f"{settings.board_host}:{settings.board_port}",
             values=[KeyValue(key=key, value=value) for key, value in values],
         )
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self._pub_diag.publish(array)
-        if latest is not None and core.active:
-            self._publish_buttons(latest.stamp_ns, latest.buttons)
+        latest = self._latest
+        if latest and core.link_up:
+            self._publish_buttons(latest["stamp_ns"], latest["buttons"])
 
 
-#: Chosen from the benchmark (README, section driver): the receive path does not depend on it; the
-#: EventsExecutor (C++ event queue) gave the best servo_jf p50 and the freshest commands.
+#: The receive path does not depend on the executor (it is native); the executor serves
+#: servo_jf, services and timers.
 DEFAULT_EXECUTOR = "events"
 
 
 def main(args: list[str] | None = None) -> None:
-    """Run the driver (``--executor`` picks the rclpy executor; see README for the numbers)."""
+    """Run the driver (``--executor`` picks the rclpy executor)."""
     rclpy.init(args=args)
     parser = argparse.ArgumentParser(prog="driver_node", description=__doc__.split("\n")[0])
     parser.add_argument("--executor", choices=EXECUTOR_NAMES, default=DEFAULT_EXECUTOR,
                         help=f"rclpy executor for subscriptions, services and timers (default: {DEFAULT_EXECUTOR})")
-    parser.add_argument("--switch-interval", type=float, default=None, metavar="S",
-                        help="sys.setswitchinterval of this process: how long the receive thread may wait "
-                             "for the GIL (default: Python's 0.005)")
-    options = parser.parse_args(rclpy.utilities.remove_ros_args(args)[1:])
-    if options.switch_interval is not None:
-        if not options.switch_interval > 0:
-            parser.error(f"--switch-interval must be > 0 s, got {options.switch_interval}")
-        sys.setswitchinterval(options.switch_interval)
+    options = parser.parse_args(rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:])
     try:
-        node = DriverNode(message_info=options.executor != "events")
+        node = DriverNode()
     except ConfigError as exc:
         rclpy.try_shutdown()
         raise SystemExit(f"driver_node: {exc}") from None

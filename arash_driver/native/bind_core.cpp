@@ -223,13 +223,14 @@ void core(nb::module_& m) {
       .def(nb::init<const DriverConfig&>(), "config"_a)
       .def("set_active", &DriverLogic::set_active, "active"_a, "mono_ns"_a)
       .def("on_datagram",
-           [](DriverLogic& self, const nb::bytes& data, bool from_board, int64_t receive_ns, int64_t mono_ns) -> nb::object {
+           [](DriverLogic& self, const nb::bytes& data, bool from_board, int64_t receive_ns, int64_t mono_ns,
+              const std::string& source) -> nb::object {
              auto [ptr, size] = view(data);
              driver::Sample sample;
-             if (!self.on_datagram(ptr, size, from_board, receive_ns, mono_ns, sample)) return nb::none();
+             if (!self.on_datagram(ptr, size, from_board, source.c_str(), receive_ns, mono_ns, sample)) return nb::none();
              return sample_dict(sample);
            },
-           "data"_a, "from_board"_a, "receive_ns"_a, "mono_ns"_a)
+           "data"_a, "from_board"_a, "receive_ns"_a, "mono_ns"_a, "source"_a = "")
       .def("offer_effort",
            [](DriverLogic& self, int64_t stamp_ns, const Vec& effort, const std::string& error, int64_t mono_ns) {
              self.offer_effort(stamp_ns, effort.data(), error.empty() ? nullptr : error.c_str(), mono_ns);
@@ -308,31 +309,31 @@ void core(nb::module_& m) {
 
   nb::class_<SampleBatch>(m, "SampleBatch", "Sample records taken from the core, as numpy columns.")
       .def("__len__", [](const SampleBatch& b) { return b.records.size(); })
-      .def_prop_ro("seq", [](const SampleBatch& b) { return column<uint32_t>(b, [](const core::SampleRecord& r) { return r.sample.seq; }); })
-      .def_prop_ro("stamp_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.stamp_ns; }); })
-      .def_prop_ro("tick_us", [](const SampleBatch& b) { return column<uint64_t>(b, [](const core::SampleRecord& r) { return r.sample.tick_us; }); })
-      .def_prop_ro("tick_time_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.tick_time_ns; }); })
-      .def_prop_ro("receive_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.receive_ns; }); })
-      .def_prop_ro("wake_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.wake_ns; }); })
-      .def_prop_ro("sent_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sent_ns; }); })
-      .def_prop_ro("freshness", [](const SampleBatch& b) { return column<int32_t>(b, [](const core::SampleRecord& r) { return r.sample.freshness; }); })
-      .def_prop_ro("op_state", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return static_cast<uint8_t>(r.sample.op_state); }); })
-      .def_prop_ro("status", [](const SampleBatch& b) { return column<uint16_t>(b, [](const core::SampleRecord& r) { return r.sample.status; }); })
-      .def_prop_ro("buttons", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.sample.buttons; }); })
-      .def_prop_ro("command_kind", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return static_cast<uint8_t>(r.command_kind); }); })
-      .def_prop_ro("command_state_seq", [](const SampleBatch& b) { return column<uint32_t>(b, [](const core::SampleRecord& r) { return r.command_state_seq; }); })
-      .def_prop_ro("commanding", [](const SampleBatch& b) { return column<bool>(b, [](const core::SampleRecord& r) { return r.control.commanding; }); })
-      .def_prop_ro("has_setpoint", [](const SampleBatch& b) { return column<bool>(b, [](const core::SampleRecord& r) { return r.control.has_setpoint; }); })
-      .def_prop_ro("segment", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.control.segment; }); })
-      .def_prop_ro("mode", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.control.mode; }); })
-      .def_prop_ro("position", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.sample.position; }); })
-      .def_prop_ro("velocity", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.sample.velocity; }); })
-      .def_prop_ro("effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.sample.effort; }); })
-      .def_prop_ro("command_effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.command_effort; }); })
-      .def_prop_ro("requested_effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.effort; }); })
-      .def_prop_ro("setpoint_position", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_position; }); })
-      .def_prop_ro("setpoint_velocity", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_velocity; }); })
-      .def_prop_ro("setpoint_acceleration", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_acceleration; }); })
+      .def_prop_ro("seq", [](const SampleBatch& b) { return column<uint32_t>(b, [](const core::SampleRecord& r) { return r.sample.seq; }); }, nb::rv_policy::move)
+      .def_prop_ro("stamp_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.stamp_ns; }); }, nb::rv_policy::move)
+      .def_prop_ro("tick_us", [](const SampleBatch& b) { return column<uint64_t>(b, [](const core::SampleRecord& r) { return r.sample.tick_us; }); }, nb::rv_policy::move)
+      .def_prop_ro("tick_time_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.tick_time_ns; }); }, nb::rv_policy::move)
+      .def_prop_ro("receive_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.receive_ns; }); }, nb::rv_policy::move)
+      .def_prop_ro("wake_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.wake_ns; }); }, nb::rv_policy::move)
+      .def_prop_ro("sent_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sent_ns; }); }, nb::rv_policy::move)
+      .def_prop_ro("freshness", [](const SampleBatch& b) { return column<int32_t>(b, [](const core::SampleRecord& r) { return r.sample.freshness; }); }, nb::rv_policy::move)
+      .def_prop_ro("op_state", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return static_cast<uint8_t>(r.sample.op_state); }); }, nb::rv_policy::move)
+      .def_prop_ro("status", [](const SampleBatch& b) { return column<uint16_t>(b, [](const core::SampleRecord& r) { return r.sample.status; }); }, nb::rv_policy::move)
+      .def_prop_ro("buttons", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.sample.buttons; }); }, nb::rv_policy::move)
+      .def_prop_ro("command_kind", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return static_cast<uint8_t>(r.command_kind); }); }, nb::rv_policy::move)
+      .def_prop_ro("command_state_seq", [](const SampleBatch& b) { return column<uint32_t>(b, [](const core::SampleRecord& r) { return r.command_state_seq; }); }, nb::rv_policy::move)
+      .def_prop_ro("commanding", [](const SampleBatch& b) { return column<bool>(b, [](const core::SampleRecord& r) { return r.control.commanding; }); }, nb::rv_policy::move)
+      .def_prop_ro("has_setpoint", [](const SampleBatch& b) { return column<bool>(b, [](const core::SampleRecord& r) { return r.control.has_setpoint; }); }, nb::rv_policy::move)
+      .def_prop_ro("segment", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.control.segment; }); }, nb::rv_policy::move)
+      .def_prop_ro("mode", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.control.mode; }); }, nb::rv_policy::move)
+      .def_prop_ro("position", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.sample.position; }); }, nb::rv_policy::move)
+      .def_prop_ro("velocity", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.sample.velocity; }); }, nb::rv_policy::move)
+      .def_prop_ro("effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.sample.effort; }); }, nb::rv_policy::move)
+      .def_prop_ro("command_effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.command_effort; }); }, nb::rv_policy::move)
+      .def_prop_ro("requested_effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.effort; }); }, nb::rv_policy::move)
+      .def_prop_ro("setpoint_position", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_position; }); }, nb::rv_policy::move)
+      .def_prop_ro("setpoint_velocity", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_velocity; }); }, nb::rv_policy::move)
+      .def_prop_ro("setpoint_acceleration", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_acceleration; }); }, nb::rv_policy::move)
       // Pre-serialised sensor_msgs/JointState (CDR) for Publisher.publish(bytes) and bags.
       .def("measured_js_cdr", [](const SampleBatch& b, const std::string& frame_id) {
         nb::list out;

@@ -36,9 +36,16 @@ int64_t seconds_to_ns(double seconds) { return static_cast<int64_t>(seconds * 1e
 
 }  // namespace
 
+namespace {
+driver::DriverConfig named(driver::DriverConfig config, const std::string& host, int port) {
+  std::snprintf(config.board_name, sizeof config.board_name, "%s:%d", host.c_str(), port);
+  return config;
+}
+}  // namespace
+
 Core::Core(const CoreConfig& config, std::unique_ptr<InCoreController> controller)
     : config_(config),
-      logic_(config.driver),
+      logic_(named(config.driver, config.board_host, config.board_port)),
       controller_(std::move(controller)),
       requests_(64),
       replies_(64),
@@ -257,6 +264,14 @@ void Core::publish_events() {
   }
 }
 
+void Core::push_records(const SampleRecord* records, int count) {
+  for (size_t c = 0; c < sample_rings_.size(); ++c) {
+    bool pushed = false;
+    for (int i = 0; i < count; ++i) pushed |= sample_rings_[c]->push(records[i]);
+    if (pushed) wake(sample_fds_[c]);
+  }
+}
+
 void Core::send(const driver::Outgoing& out, int64_t mono_ns) {
   sockaddr_in board{};
   board.sin_family = AF_INET;
@@ -401,7 +416,13 @@ void Core::loop() {
         }
       }
       const bool from_board = sources[i].sin_addr.s_addr == board_ip_ && sources[i].sin_port == board_port_;
-      if (logic_.on_datagram(buffers[i], messages[i].msg_len, from_board, receive_ns, now, samples[count])) {
+      char source[64] = {0};
+      if (!from_board) {
+        char ip[INET_ADDRSTRLEN] = {0};
+        inet_ntop(AF_INET, &sources[i].sin_addr, ip, sizeof ip);
+        std::snprintf(source, sizeof source, "%s:%u", ip, ntohs(sources[i].sin_port));
+      }
+      if (logic_.on_datagram(buffers[i], messages[i].msg_len, from_board, source, receive_ns, now, samples[count])) {
         SampleRecord& record = records[count];
         record = SampleRecord{};
         record.sample = samples[count];
@@ -418,7 +439,11 @@ void Core::loop() {
       for (int i = 0; i < newest; ++i) logic_.stats().backlog_skipped.add();
       bool lockstep_timeout = false;
       if (controller_ == nullptr && logic_.awaiting_external(sample.seq, now)) {
-        // Lock-step: wait (bounded) for the commanding controller's answer to this STATE.
+        // Lock-step: wait (bounded) for the commanding controller's answer to this STATE. It
+        // computes it from this very sample: hand the batch to the consumers (the publisher)
+        // first; their records then carry no COMMAND (lock-step has no latency to report).
+        push_records(records, count);
+        count = 0;
         const int64_t give_up = now + seconds_to_ns(config_.lockstep_wait);
         while (logic_.awaiting_external(sample.seq, rt::monotonic_ns()) && !stop_.load()) {
           const int64_t left = give_up - rt::monotonic_ns();
@@ -455,11 +480,7 @@ void Core::loop() {
       wakeup_us_[wake_bin].fetch_add(1, std::memory_order_relaxed);
     }
     // Consumers get every STATE in order, after the COMMAND went out.
-    for (int i = 0; i < count; ++i) {
-      for (size_t c = 0; c < sample_rings_.size(); ++c) {
-        if (sample_rings_[c]->push(records[i])) wake(sample_fds_[c]);
-      }
-    }
+    push_records(records, count);
     now = rt::monotonic_ns();
     if (deactivate_pending_ && now >= deactivate_deadline_) finish_deactivate(now, false);
     if (now >= next_housekeeping) {

@@ -152,6 +152,7 @@ class Core {
   void handle_requests(int64_t mono_ns);
   void drain_inputs(int64_t mono_ns);
   void send(const driver::Outgoing& out, int64_t mono_ns);
+  void push_records(const SampleRecord* records, int count);
   void publish_events();
   void push_event(const EventRecord& record);
   void finish_deactivate(int64_t mono_ns, bool answered);

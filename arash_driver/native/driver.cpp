@@ -84,6 +84,7 @@ DriverLogic::DriverLogic(const DriverConfig& config)
       stamps_(static_cast<size_t>(config.stamp_history > 0 ? config.stamp_history : 1), 0),
       stamp_seqs_(stamps_.size(), 0u),
       sent_(kSentHistory) {
+  std::snprintf(board_name_, sizeof board_name_, "%s", config.board_name);
   command_timeout_ticks_ = ticks_of(config.command_timeout, config.period);
   enable_timeout_ticks_ = ticks_of(config.enable_timeout, config.period);
   period_ns_ = std::llround(config.period * 1e9);
@@ -184,12 +185,13 @@ void DriverLogic::set_active(bool active, int64_t mono_ns) {
 }
 
 // ------------------------------------------------------------------ STATEs
-bool DriverLogic::on_datagram(const uint8_t* data, size_t size, bool from_board, int64_t receive_ns,
-                              int64_t mono_ns, Sample& sample) {
+bool DriverLogic::on_datagram(const uint8_t* data, size_t size, bool from_board, const char* source,
+                              int64_t receive_ns, int64_t mono_ns, Sample& sample) {
   stats_.datagrams.add();
   if (!from_board) {
     stats_.foreign.add();
-    log(Level::Warn, "foreign", mono_ns, "dropped a datagram from another address than the board's");
+    log(Level::Warn, "foreign", mono_ns, "dropped a datagram from %s: the board is %s", source ? source : "?",
+        board_name_);
     return false;
   }
   if (!active_) {

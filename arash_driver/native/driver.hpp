@@ -71,6 +71,7 @@ struct DriverConfig {
   double clock_window = 1.0;        // s of board time
   int stamp_history = 256;          // recent stamps kept for external effort stamp -> seq
   double log_throttle = 1.0;        // s per log key
+  char board_name[64] = "board";    // "host:port" of the board, for log lines
 };
 
 // One valid new STATE as a measurement.
@@ -151,9 +152,10 @@ class DriverLogic {
   // Lifecycle: streaming allowed or not; activation starts a new stream.
   void set_active(bool active, int64_t mono_ns);
 
-  // One datagram. from_board: its source is the board's address. Returns true and fills
-  // `sample` for a valid new STATE; everything else is counted (never a measurement).
-  bool on_datagram(const uint8_t* data, size_t size, bool from_board, int64_t receive_ns,
+  // One datagram. from_board: its source is the board's address (else `source`, "host:port",
+  // names it in the log). Returns true and fills `sample` for a valid new STATE; everything
+  // else is counted (never a measurement).
+  bool on_datagram(const uint8_t* data, size_t size, bool from_board, const char* source, int64_t receive_ns,
                    int64_t mono_ns, Sample& sample);
 
   // An external controller's effort [N m, N m, N] computed from the measurement stamped
@@ -224,6 +226,7 @@ class DriverLogic {
   int64_t period_ns_ = 1000000;
 
   OpState op_state_ = OpState::Disabled;
+  char board_name_[64] = {0};
   char fault_reason_[200] = {0};
   bool active_ = false;
   bool has_latest_ = false;

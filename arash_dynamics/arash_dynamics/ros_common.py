@@ -7,6 +7,7 @@ library core (kinematics, dynamics, control laws, protocol, emulator physics) do
 from __future__ import annotations
 
 import math
+from collections import Counter
 from typing import Any, Callable
 
 import numpy as np
@@ -163,6 +164,30 @@ def parse_joint_state(msg: JointState, require: tuple[str, ...] = ("position",))
             raise JointStateError(f"{field} has a non-finite entry: {array.tolist()}")
         out[field] = array
     return out
+
+
+# ---------------------------------------------------------------------- logging
+class ThrottledLog:
+    """Per-key log throttle: at most one message per key every ``period`` s (counting the rest)."""
+
+    def __init__(self, period: float):
+        self.period_ns = int(period * 1e9)
+        self._last: dict[str, int] = {}
+        self._suppressed: Counter = Counter()
+        self.pending: list[tuple[str, str]] = []   # (level, text) for the node to log
+
+    def log(self, level: str, key: str, text: str, now_ns: int) -> None:
+        last = self._last.get(key)
+        if last is not None and now_ns - last < self.period_ns:
+            self._suppressed[key] += 1
+            return
+        self._last[key] = now_ns
+        skipped = self._suppressed.pop(key, 0)
+        self.pending.append((level, text + (f" ({skipped} more since the last report)" if skipped else "")))
+
+    def drain(self) -> list[tuple[str, str]]:
+        out, self.pending = self.pending, []
+        return out
 
 
 # ---------------------------------------------------------------------- executors

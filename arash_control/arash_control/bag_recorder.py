@@ -15,6 +15,11 @@
 - The controller's parameters (``<ns>/controller``, ListParameters + GetParameters) go into the
   custom data and, on every change seen on ``/parameter_events``, onto
   ``<ns>/controller_config`` (``std_msgs/String``, YAML) in the bag.
+- In the console process (``console_node --record``) the 1 kHz streams (``measured_js``,
+  ``servo_jf``, ``setpoint_js``) come straight from the real-time core's sample ring instead
+  (:meth:`BagRecorder.attach_core_stream`, :meth:`BagRecorder.record_batch`): every STATE the
+  core received is in the bag, in order, whatever DDS or this process's scheduling did; the
+  bag's ``core_stream`` custom data says so and gives the counts.
 - SIGINT/SIGTERM close the bag (``metadata.yaml`` written); after SIGKILL at most
   ``flush_period`` (0.5 s) is lost and ``ros_ws/recover_bag.sh DIR`` rebuilds the bag. A write
   error (disk full) stops the recorder with exit code 1 and a message; what was written is kept.
@@ -63,6 +68,10 @@ from arash_dynamics.ros_common import (
 )
 
 from . import bagio
+
+#: The core's streams a recorder in the console process takes from the sample ring.
+CORE_STREAM_TOPICS = (TOPIC_MEASURED_JS, TOPIC_SERVO_JF, TOPIC_SETPOINT_JS)
+JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 
 #: The console topics recorded by default (relative to the console namespace), + /diagnostics.
 DEFAULT_TOPICS = (
@@ -204,6 +213,47 @@ class BagRecorder(Node):
         self._get_client = self.create_client(GetParameters, f"{self.controller_name}/get_parameters")
         self._last_status = time.monotonic()
         self._timer = None
+        #: Topics written from the core's sample ring (not subscribed), and their counts.
+        self.core_topics: dict[str, str] = {}
+        self.core_counts: dict[str, int] = {}
+        self.core_samples = 0
+        self._core_qos: Any = None
+
+    def attach_core_stream(self, qos: Any) -> None:
+        """Before :meth:`start`: ``measured_js``, ``servo_jf`` and ``setpoint_js`` of this
+        console come from :meth:`record_batch` (the core's sample ring) instead of DDS.
+
+        Args:
+            qos: the rclpy QoSProfile their publishers offer (for the bag's metadata).
+        """
+        for name in CORE_STREAM_TOPICS:
+            topic = resolve_topic(name, self._namespace)
+            self.core_topics[name] = topic
+            self.core_counts[topic] = 0
+            if topic not in self.topics:
+                self.topics.append(topic)
+        self._core_qos = qos
+
+    def record_batch(self, batch: Any) -> None:
+        """Write one batch of the core's sample records (a ``_native.SampleBatch``): a
+        ``measured_js`` per record, and the in-core controller's ``servo_jf`` and
+        ``setpoint_js`` where it commanded. Log time = the sample's stamp. Called from one
+        thread (the driver's consumer thread for this recorder)."""
+        stamps = batch.stamp_ns.tolist()
+        counts = self.core_counts
+        submit = self.writer.submit
+        streams = (
+            (self.core_topics[TOPIC_MEASURED_JS], batch.measured_js_cdr()),
+            (self.core_topics[TOPIC_SERVO_JF], batch.servo_jf_cdr()),
+            (self.core_topics[TOPIC_SETPOINT_JS], batch.setpoint_js_cdr()),
+        )
+        for topic, messages in streams:
+            written = 0
+            for stamp, data in zip(stamps, messages):
+                if data is not None and submit(topic, stamp, data):
+                    written += 1
+            counts[topic] += written
+        self.core_samples += len(stamps)
 
     # ------------------------------------------------------------------ start / stop
     def start(self) -> None:
@@ -213,6 +263,15 @@ class BagRecorder(Node):
             BagError: the bag cannot be created (folder exists, unwritable, bad storage).
         """
         self.writer.start()
+        if self.core_topics:
+            qos = [bagio.qos_from_profile(self._core_qos)]
+            for topic in self.core_topics.values():
+                self._declared_topics.add(topic)
+                self.writer.add_topic(topic, JOINT_STATE_TYPE, qos)
+            self.writer.set_custom_data("core_stream", bagio.to_yaml({
+                "topics": sorted(self.core_topics.values()),
+                "source": "the real-time core's sample ring (every STATE received, in order)",
+            }).strip())
         self.create_subscription(
             ParameterEvent, "/parameter_events", self._on_parameter_event, qos_profile_parameter_events
         )
@@ -235,6 +294,9 @@ class BagRecorder(Node):
             self.writer.set_custom_data("stop_reason", self.stop_reason)
             self.writer.set_custom_data("end_time", bagio.utc_iso(time.time_ns()))
             self.writer.set_custom_data("publisher_sequence_gaps", bagio.to_yaml(dict(self.sequence_gaps)).strip())
+            if self.core_topics:
+                self.writer.set_custom_data("core_stream_counts", bagio.to_yaml(
+                    {"samples": self.core_samples, **dict(sorted(self.core_counts.items()))}).strip())
         return self.writer.close()
 
     def summary(self) -> str:
@@ -243,6 +305,8 @@ class BagRecorder(Node):
         lines = [f"bag {self.bag_path}:"]
         for topic in sorted(set(stats.submitted) | set(stats.written)):
             lines.append(f"  {topic}: received {stats.submitted.get(topic, 0)}, written {stats.written.get(topic, 0)}")
+        if self.core_topics:
+            lines.append(f"  from the core's ring: {self.core_samples} samples; {dict(sorted(self.core_counts.items()))}")
         lines.append(f"  queue high-water mark {stats.queue_high_water}, refused {stats.refused}")
         lines.append(f"  pauses between messages over {STALL_S * 1e3:.0f} ms: {self.stalls}, longest {self.longest_stall * 1e3:.0f} ms")
         gaps = sum(self.sequence_gaps.values())
@@ -257,8 +321,9 @@ class BagRecorder(Node):
             self._report_write_error()
             return
         types = dict(self.get_topic_names_and_types())
+        core = set(self.core_topics.values())
         for topic in self.topics:
-            if topic in types:
+            if topic in types and topic not in core:
                 self._update_subscription(topic, types[topic])
         self._check_controller()
         now = time.monotonic()

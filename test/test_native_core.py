@@ -1,0 +1,288 @@
+"""The native real-time core (arash_driver._native.Core) through its binding, over real UDP.
+
+No ROS here except rclpy's serializer as the oracle of the pre-serialised JointState: the core is
+driven by a raw board written in the test (one STATE at a time, or bursts), and by Python calls
+that stand in for the node's faces (requests, external efforts, sample consumers).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import math
+import socket
+import threading
+import time
+from typing import Iterator
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+
+from arash_driver import _native
+from arash_driver import protocol as P
+from arash_driver.calibration import DriveTrain
+from arash_driver.settings import DriverSettings, core_config
+from arash_dynamics.ros_common import make_joint_state
+from support import wait_for
+
+DRIVE = DriveTrain.load()
+REST = (100, 400, -300)   # counts inside the workspace
+Kind = _native.RequestKind
+
+
+class RawBoard:
+    """A board socket the test steps by hand: STATEs out, COMMANDs in (decoded)."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.host: tuple[str, int] | None = None
+        self.seq = 0
+        self.status = 0
+        self.in_force = 0
+
+    def wait_hello(self, timeout: float = 5.0) -> P.Command:
+        self.sock.settimeout(timeout)
+        data, self.host = self.sock.recvfrom(2048)
+        return P.decode_command(data)
+
+    def state_bytes(self, counts=REST, status: int | None = None) -> bytes:
+        self.seq = P.seq_next(self.seq)
+        return P.encode_state(P.State(self.seq, 1000 * self.seq, tuple(counts), self.in_force,
+                                      self.status if status is None else status, 0, 0))
+
+    def send(self, *datagrams: bytes) -> None:
+        assert self.host is not None
+        for data in datagrams:
+            self.sock.sendto(data, self.host)
+
+    def commands(self, timeout: float = 0.2) -> list[P.Command]:
+        """Every COMMAND that arrives within ``timeout`` s of the last one."""
+        out = []
+        self.sock.settimeout(timeout)
+        while True:
+            try:
+                data, _ = self.sock.recvfrom(2048)
+            except socket.timeout:
+                return out
+            command = P.decode_command(data)
+            out.append(command)
+            self.in_force = command.seq
+            self.status = P.STATUS_ENABLED if command.enable else 0
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@contextlib.contextmanager
+def running_core(board: RawBoard, *, consumers: int = 1, **params) -> Iterator[tuple]:
+    settings = DriverSettings.from_parameters({"board_port": board.port, "link_timeout": 5.0, "core_priority": 0,
+                                               "lock_memory": False, **params})
+    core = _native.Core(core_config(settings))
+    rings = [core.add_sample_consumer(1 << 14) for _ in range(consumers)]
+    core.start()
+    try:
+        yield core, rings
+    finally:
+        core.stop()
+
+
+def take_all(core, ring: int, count: int, timeout: float = 5.0) -> list:
+    batches, total = [], 0
+    deadline = time.monotonic() + timeout
+    while total < count and time.monotonic() < deadline:
+        batch = core.take_samples(ring, 1024, 0.05)
+        if len(batch):
+            batches.append(batch)
+            total += len(batch)
+    return batches
+
+
+# ------------------------------------------------------------------ CDR
+def test_pre_serialised_joint_state_deserialises_to_the_message():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        stamp = int(rng.integers(0, (2**31 - 1) * 10**9))   # builtin_interfaces/Time.sec is an int32
+        fields = [None if rng.random() < 0.3 else tuple(rng.normal(size=3) * 10.0 ** rng.integers(-6, 6)) for _ in range(3)]
+        frame = "" if rng.random() < 0.5 else "frame_" + "x" * int(rng.integers(0, 7))
+        data = _native.joint_state_cdr(stamp, frame, *fields)
+        message = deserialize_message(data, JointState)
+        assert message == make_joint_state(stamp, *fields, frame_id=frame)
+
+
+# ------------------------------------------------------------------ batches
+def test_a_burst_is_recorded_whole_and_only_its_newest_state_answered():
+    """Three STATEs and a junk datagram queued at once: all three are measurements, in order;
+    one COMMAND answers the newest STATE (not the last datagram, which is junk)."""
+    board = RawBoard()
+    with running_core(board) as (core, (ring,)):
+        assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
+        board.wait_hello()
+        board.send(board.state_bytes())
+        assert wait_for(lambda: core.stats()["states"] == 1, 5.0)
+        board.commands()
+        core.take_samples(ring, 1024, 0.5)
+        burst = [board.state_bytes() for _ in range(3)]
+        newest = board.seq
+        board.send(*burst, b"\x41\x52\x01junk")
+        commands = board.commands(0.3)
+        assert wait_for(lambda: core.stats()["states"] == 4, 5.0)
+        batches = take_all(core, ring, 3)
+        seqs = [int(s) for batch in batches for s in batch.seq]
+        assert seqs == [newest - 2, newest - 1, newest]
+        # disabled and idle: a keepalive at most, and never for an older STATE of the burst
+        assert all(c.state_seq in (0, newest) for c in commands)
+        stats = core.stats()
+        assert stats["backlog_skipped"] >= 2 and stats["invalid"].get("length", 0) + stats["invalid"].get("short", 0) == 1
+
+
+def test_every_sample_reaches_every_consumer_in_order():
+    board = RawBoard()
+    with running_core(board, consumers=2) as (core, rings):
+        assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
+        board.wait_hello()
+        for _ in range(500):
+            board.send(board.state_bytes())
+            board.commands(0.0005)
+        assert wait_for(lambda: core.stats()["states"] == 500, 10.0)
+        for ring in rings:
+            seqs = np.concatenate([b.seq for b in take_all(core, ring, 500)])
+            np.testing.assert_array_equal(seqs, np.arange(1, 501))
+            assert core.samples_dropped(ring) == 0
+
+
+# ------------------------------------------------------------------ answering while Python stalls
+def _hold_the_gil(seconds: float) -> None:
+    """Block inside a C call that keeps the GIL (ctypes.PyDLL does not release it)."""
+    libc = ctypes.PyDLL(None)
+    libc.usleep(int(seconds * 1e6))
+
+
+def test_core_answers_every_state_while_python_holds_the_gil():
+    """A board thread in another process would be the real test of timing; here the property is
+    structural: with the GIL held by this thread for 50 ms at a time, the core still answers each
+    STATE from its own thread. A board in this process cannot send while the GIL is held, so the
+    board runs in a child process (the native emulator's real-time loop would do; a plain Python
+    board process keeps the test independent of it)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    ready, done = ctx.Event(), ctx.Event()
+    port_queue = ctx.Queue()
+    result_queue = ctx.Queue()
+    proc = ctx.Process(target=_paced_board, args=(port_queue, ready, done, result_queue, 2.0), daemon=True)
+    proc.start()
+    try:
+        port = port_queue.get(timeout=30)
+        settings = DriverSettings.from_parameters({"board_port": port, "link_timeout": 5.0, "core_priority": 0,
+                                                   "lock_memory": False})
+        core = _native.Core(core_config(settings))
+        core.start()
+        try:
+            assert wait_for(lambda: core.call(Kind.ACTIVATE, b"", 2.0)[0], 10.0)
+            assert wait_for(lambda: core.call(Kind.ENABLE, b"", 2.0)[0], 10.0, poll=0.05)
+            ready.set()
+            started = core.stats()["commands_sent"].get("zero", 0)
+            for _ in range(10):
+                _hold_the_gil(0.05)
+                time.sleep(0.1)
+            done.set()
+            board = result_queue.get(timeout=30)
+            stats = core.stats()
+        finally:
+            core.stop()
+            latency, _wake = core.latency_histograms()
+    finally:
+        proc.join(10)
+        if proc.is_alive():
+            proc.kill()
+    assert board["watchdog_like_gaps"] == 0, board      # never 20 STATEs without a COMMAND
+    assert board["states"] > 1000
+    answered = stats["commands_sent"].get("zero", 0) - started
+    assert answered >= 0.98 * board["states_while_held"], (answered, board)
+    # Had the answers waited for the GIL, ~500 of them (every STATE in the ten holds) would be
+    # 25-50 ms late; the core's own histogram says how many were.
+    assert sum(latency[25_000 // 1000:]) < 10, f"{sum(latency[25:])} answers took >= 25 ms"
+
+
+def _paced_board(port_queue, ready, done, result_queue, seconds) -> None:
+    """A 1 kHz board (a separate process: its own GIL), counting COMMANDs per STATE."""
+    import select as _select
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    port_queue.put(sock.getsockname()[1])
+    _data, host = sock.recvfrom(2048)
+    seq, in_force, status, without, worst = 0, 0, 0, 0, 0
+    counting = False   # from the first COMMAND after `ready` (before it, keepalives are 100 ms apart)
+    states = held_states = 0
+    period = 0.001
+    deadline = time.monotonic()
+    while not done.is_set():
+        deadline += period
+        while True:
+            timeout = deadline - time.monotonic()
+            ready_list = _select.select([sock], [], [], max(0.0, timeout))[0]
+            if ready_list:
+                data, host = sock.recvfrom(2048)
+                try:
+                    command = P.decode_command(data)
+                except P.ProtocolError:
+                    continue
+                in_force = command.seq
+                status = P.STATUS_ENABLED if command.enable else 0
+                without = 0
+                counting = counting or ready.is_set()
+            if time.monotonic() >= deadline:
+                break
+        if time.monotonic() - deadline > 0.01:
+            deadline = time.monotonic()   # this process was not scheduled: no burst
+        seq += 1
+        without += 1
+        if counting:
+            worst = max(worst, without)
+        sock.sendto(P.encode_state(P.State(seq, 1000 * seq, REST, in_force, status, 0, 0)), host)
+        states += 1
+        if ready.is_set():
+            held_states += 1
+    result_queue.put({"states": states, "states_while_held": held_states,
+                      "watchdog_like_gaps": int(worst >= 20), "most_states_without_command": worst})
+    sock.close()
+
+
+# ------------------------------------------------------------------ an external controller
+def test_external_controller_that_pauses_or_starts_late_takes_over_again():
+    """servo_jf stand-in: efforts submitted for recent stamps. Silent past command_timeout ->
+    zero current (one timeout episode); a fresh effort -> control again (no lock-out)."""
+    board = RawBoard()
+    with running_core(board, command_timeout=0.01) as (core, (ring,)):
+        assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
+        board.wait_hello()
+        board.send(board.state_bytes())
+        assert wait_for(lambda: core.call(Kind.ENABLE, b"", 2.0)[0], 5.0)
+
+        def step(effort=None) -> list[P.Command]:
+            board.send(board.state_bytes())
+            batch = take_all(core, ring, 1, 2.0)
+            if effort is not None and batch:
+                core.submit_effort(int(batch[-1].stamp_ns[-1]), effort, "")
+            return board.commands(0.003)
+
+        expected = DRIVE.effort_to_dac([0.1, -0.1, 1.0])
+        for _ in range(40):                      # the controller starts late: zero current first
+            commands = step()
+        assert commands and all(c.dac == (0, 0, 0) and c.enable for c in commands)
+        got = [c for _ in range(40) for c in step((0.1, -0.1, 1.0))]
+        assert got[-1].dac == expected
+        # its effort goes out with the STATE after the one it was computed from
+        assert got[-1].state_seq == board.seq - 1
+        time.sleep(0.05)                          # the controller pauses (> command_timeout)
+        paused = [c for _ in range(20) for c in step()]
+        assert paused[-1].dac == (0, 0, 0)
+        resumed = [c for _ in range(40) for c in step((0.1, -0.1, 1.0))]
+        assert resumed[-1].dac == expected        # takes over again
+        stats = core.stats()
+        assert stats["command_timeouts"] >= 1 and stats["commands_dropped"].get("too_old", 0) == 0

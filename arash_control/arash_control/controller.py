@@ -294,6 +294,69 @@ class PreparedTrajectory:
     report: CheckReport
 
 
+def full_losses(settings: ControllerSettings, losses) -> JointLossFeedForward:
+    """The identified joint losses, unscaled, with the feed-forward's smooth sign: what the limit
+    checks add to the inverse dynamics.
+
+    Raises:
+        ControlConfigError: a malformed ``friction_feedforward.velocity_epsilon``.
+    """
+    try:
+        epsilon = vector(settings.feedforward, "velocity_epsilon", settings.source)
+    except ConfigError as exc:
+        raise ControlConfigError(str(exc)) from exc
+    return JointLossFeedForward.from_losses(losses, velocity_epsilon=epsilon)
+
+
+def law_from_config(settings: ControllerSettings, law: str, gain_set: str | None = None) -> ControlLaw:
+    """The law ``law`` with ``gain_set`` (None/"": its default) of ``config/control.yaml``.
+
+    Raises:
+        ControllerError: unknown law or gain set, or a malformed gain.
+    """
+    try:
+        return make_law(law, gain_set, laws_config=settings.laws)
+    except ControlConfigError as exc:
+        raise ControllerError(str(exc)) from exc
+
+
+def prepare_trajectory(
+    name: str,
+    omega: float | None = None,
+    *,
+    model: ConsoleModel,
+    settings: ControllerSettings,
+    losses: JointLossFeedForward,
+    effort_limit: np.ndarray,
+    velocity_limit: np.ndarray,
+) -> PreparedTrajectory:
+    """Load a named trajectory and check it against the limits (the non-real-time check every
+    controller uses before it accepts a trajectory; ``model`` is used as scratch).
+
+    Raises:
+        ControllerError: unknown name or bad parameter.
+        TrajectoryRefused: it breaks a limit (the message says which, where and when).
+    """
+    try:
+        traj = load_trajectory(name, omega=omega)
+    except TrajectoryError as exc:
+        raise ControllerError(str(exc)) from exc
+    s = settings
+    report = check_trajectory(
+        traj,
+        model=model,
+        losses=losses,
+        lower=model.workspace_lower + s.check_margin,
+        upper=model.workspace_upper - s.check_margin,
+        velocity_limit=s.check_velocity_fraction * velocity_limit,
+        effort_limit=s.check_effort_fraction * effort_limit,
+        sample_period=s.check_sample_period,
+        max_horizon=s.check_max_horizon,
+        what=f"trajectory {name!r}" + (f" (omega {omega} rad/s)" if omega is not None else ""),
+    )
+    return PreparedTrajectory(name=name, omega=omega, trajectory=traj, report=report)
+
+
 def _smoothstep(x: float) -> float:
     x = min(max(x, 0.0), 1.0)
     return x * x * (3.0 - 2.0 * x)
@@ -474,9 +537,7 @@ class ControllerCore:
         self.lower = model.workspace_lower.copy()
         self.upper = model.workspace_upper.copy()
         losses = model.mechanism.losses
-        self._losses_full = JointLossFeedForward.from_losses(
-            losses, velocity_epsilon=vector(s.feedforward, "velocity_epsilon", s.source)
-        )
+        self._losses_full = full_losses(s, losses)
         self._ff_config = s.joint_loss_feedforward(losses)
         self._gravity_ff_config = s.joint_loss_feedforward(losses, gravity_mode=True)
         self._follow_omega = 2.0 * math.pi * s.follow_frequency
@@ -536,24 +597,10 @@ class ControllerCore:
             ControllerError: unknown name or bad parameter.
             TrajectoryRefused: it breaks a limit (the message says which, where and when).
         """
-        try:
-            traj = load_trajectory(name, omega=omega)
-        except TrajectoryError as exc:
-            raise ControllerError(str(exc)) from exc
-        s = self.settings
-        report = check_trajectory(
-            traj,
-            model=self._check_model,
-            losses=self._losses_full,
-            lower=self.lower + s.check_margin,
-            upper=self.upper - s.check_margin,
-            velocity_limit=s.check_velocity_fraction * self.velocity_limit,
-            effort_limit=s.check_effort_fraction * self.effort_limit,
-            sample_period=s.check_sample_period,
-            max_horizon=s.check_max_horizon,
-            what=f"trajectory {name!r}" + (f" (omega {omega} rad/s)" if omega is not None else ""),
+        return prepare_trajectory(
+            name, omega, model=self._check_model, settings=self.settings, losses=self._losses_full,
+            effort_limit=self.effort_limit, velocity_limit=self.velocity_limit,
         )
-        return PreparedTrajectory(name=name, omega=omega, trajectory=traj, report=report)
 
     def set_trajectory(self, prepared: PreparedTrajectory) -> None:
         """Use an already checked trajectory; in track mode it starts (bumpless) at the next sample."""
@@ -593,10 +640,7 @@ class ControllerCore:
         Raises:
             ControllerError: unknown law or gain set, or a malformed gain.
         """
-        try:
-            return make_law(law, gain_set, laws_config=self.settings.laws)
-        except ControlConfigError as exc:
-            raise ControllerError(str(exc)) from exc
+        return law_from_config(self.settings, law, gain_set)
 
     def set_law(self, law: str, gain_set: str | None = None) -> None:
         """Use another law and/or gain set from the next sample (bumpless). Raises as :meth:`check_law`."""

@@ -1,5 +1,408 @@
+// Python binding of the controller (arash_driver._native.control): the value types the core's
+// rings carry (config, gains, feed-forward, trajectory, sample, result, report), the Controller,
+// the trajectory primitives for the tests, and two test probes (allocations, step timing).
+// Conversions and argument checks only; every rule lives in controller.cpp / trajectory.cpp.
+#include <dlfcn.h>
+#include <time.h>
+
+#include <nanobind/eigen/dense.h>
+#include <nanobind/nanobind.h>
+#include <nanobind/stl/array.h>
+#include <nanobind/stl/optional.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
+
+#include <cmath>
+#include <cstring>
+#include <string>
+#include <vector>
+
 #include "bindings.hpp"
+#include "controller.hpp"
+#include "model.hpp"
+
+namespace nb = nanobind;
+using namespace nb::literals;
 
 namespace arash::bind {
-void controller(nanobind::module_& m) {}
+namespace {
+
+using namespace arash::control;
+using Array3 = Eigen::Vector3d;
+
+template <size_t N>
+std::string get_text(const char (&buffer)[N]) {
+  return std::string(buffer, strnlen(buffer, N));
+}
+
+template <size_t N>
+void set_text(char (&buffer)[N], const std::string& value, const char* what) {
+  if (value.size() >= N)
+    throw nb::value_error((std::string(what) + " must be shorter than " + std::to_string(N) + " characters: " + value).c_str());
+  std::memset(buffer, 0, N);
+  std::memcpy(buffer, value.data(), value.size());
+}
+
+Array3 to_array(const Vec& v) { return Array3(v[0], v[1], v[2]); }
+Vec to_vec(const Array3& v) { return Vec{v[0], v[1], v[2]}; }
+
+nb::tuple point_tuple(const Point& p) { return nb::make_tuple(to_array(p.q), to_array(p.qd), to_array(p.qdd)); }
+
+Point make_point(const Array3& q, const Array3& qd, const Array3& qdd) {
+  Point p;
+  p.q = to_vec(q);
+  p.qd = to_vec(qd);
+  p.qdd = to_vec(qdd);
+  return p;
+}
+
+FourierSeries make_fourier(const std::vector<std::vector<double>>& a, const std::vector<std::vector<double>>& b,
+                           const Vec& q0, double period, double duration) {
+  if (a.size() != 3 || b.size() != 3) throw nb::value_error("Fourier coefficients a and b must have 3 rows (phi, psi, d)");
+  const size_t harmonics = a[0].size();
+  if (harmonics < 1 || harmonics > static_cast<size_t>(kMaxHarmonics))
+    throw nb::value_error(("a Fourier series has 1 to " + std::to_string(kMaxHarmonics) + " harmonics, got " +
+                           std::to_string(harmonics)).c_str());
+  FourierSeries f;
+  f.harmonics = static_cast<int>(harmonics);
+  for (int i = 0; i < 3; ++i) {
+    if (a[i].size() != harmonics || b[i].size() != harmonics)
+      throw nb::value_error("Fourier coefficients a and b must both have shape (3, harmonics)");
+    for (size_t l = 0; l < harmonics; ++l) {
+      if (!std::isfinite(a[i][l]) || !std::isfinite(b[i][l])) throw nb::value_error("Fourier coefficients must be finite");
+      f.a[i][l] = a[i][l];
+      f.b[i][l] = b[i][l];
+    }
+  }
+  if (!(std::isfinite(period) && period > 0.0)) throw nb::value_error("Fourier period must be a positive number");
+  if (!(duration > 0.0)) throw nb::value_error("duration must be > 0");
+  f.q0 = q0;
+  f.period = period;
+  f.duration = duration;
+  return f;
+}
+
+std::vector<std::vector<double>> coefficient_rows(const double (&c)[3][kMaxHarmonics], int harmonics) {
+  std::vector<std::vector<double>> rows(3);
+  for (int i = 0; i < 3; ++i) rows[i].assign(c[i], c[i] + harmonics);
+  return rows;
+}
+
+const char* plan_segment_name(const Plan& plan, int index) {
+  const SegmentCode code = plan.segments[index].code;
+  return code == SegmentCode::Trajectory ? plan.trajectory_name : segment_code_name(code);
+}
+
+// The allocation probe: a malloc shim preloaded by the test (LD_PRELOAD) exports this counter of
+// the calling thread's allocations; without the shim the probe answers -1.
+using AllocationCounter = long (*)();
+AllocationCounter allocation_counter() {
+  return reinterpret_cast<AllocationCounter>(dlsym(RTLD_DEFAULT, "arash_alloc_count"));
+}
+
+int64_t monotonic_ns() {
+  timespec ts{};
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return int64_t(ts.tv_sec) * 1000000000 + ts.tv_nsec;
+}
+
+}  // namespace
+
+void controller(nb::module_& m) {
+  nb::module_ c = m.def_submodule(
+      "control", "The console's controller on the 1 kHz path (C++ port of arash_control.controller.ControllerCore).");
+
+  nb::enum_<Mode>(c, "Mode")
+      .value("disabled", Mode::Disabled).value("gravity", Mode::Gravity).value("hold", Mode::Hold)
+      .value("track", Mode::Track).value("follow", Mode::Follow);
+  nb::enum_<Law>(c, "Law").value("idc", Law::Idc).value("slotine_li", Law::SlotineLi);
+  nb::enum_<OperatingState>(c, "OperatingState")
+      .value("DISABLED", OperatingState::Disabled).value("ENABLED", OperatingState::Enabled)
+      .value("FAULT", OperatingState::Fault).value("UNKNOWN", OperatingState::Unknown);
+  nb::enum_<ReportLevel>(c, "ReportLevel")
+      .value("info", ReportLevel::Info).value("warn", ReportLevel::Warn).value("error", ReportLevel::Error);
+  nb::enum_<SegmentCode>(c, "SegmentCode")
+      .value("none", SegmentCode::None).value("gravity", SegmentCode::Gravity).value("follow", SegmentCode::Follow)
+      .value("move", SegmentCode::Move).value("trajectory", SegmentCode::Trajectory)
+      .value("stop_then_hold", SegmentCode::StopThenHold).value("stop", SegmentCode::Stop)
+      .value("hold", SegmentCode::Hold).value("fade_to_zero", SegmentCode::FadeToZero);
+  nb::enum_<TrajectoryKind>(c, "TrajectoryKind")
+      .value("sinusoid", TrajectoryKind::Sinusoid).value("fourier", TrajectoryKind::Fourier);
+
+  nb::class_<Gains>(c, "Gains", "One gain set (IDC: kp, kv; Slotine-Li: kd, lambda_; both: ki, integral_limit).")
+      .def(nb::init<>())
+      .def_rw("law", &Gains::law)
+      .def_prop_rw("gain_set", [](const Gains& g) { return get_text(g.gain_set); },
+                   [](Gains& g, const std::string& v) { set_text(g.gain_set, v, "gain set name"); })
+      .def_rw("kp", &Gains::kp).def_rw("kv", &Gains::kv).def_rw("kd", &Gains::kd)
+      .def_rw("lambda_", &Gains::lambda).def_rw("ki", &Gains::ki).def_rw("integral_limit", &Gains::integral_limit);
+
+  nb::class_<LossFeedForward>(c, "LossFeedForward",
+                              "viscous * qd + coulomb * tanh(qd / velocity_epsilon) + elasticity * q (scaled).")
+      .def(nb::init<>())
+      .def_rw("viscous", &LossFeedForward::viscous).def_rw("coulomb", &LossFeedForward::coulomb)
+      .def_rw("elasticity", &LossFeedForward::elasticity).def_rw("velocity_epsilon", &LossFeedForward::velocity_epsilon)
+      .def("effort", [](const LossFeedForward& f, const Vec& q, const Vec& qd) { return to_array(loss_effort(f, q, qd)); },
+           "q"_a, "qd"_a);
+
+  nb::class_<Sinusoid>(c, "Sinusoid", "offset + amplitude sin(omega t + phase) per joint.")
+      .def("__init__", [](Sinusoid* s, const Vec& amplitude, const Vec& omega, const Vec& phase, const Vec& offset,
+                          double duration) {
+             if (!(duration > 0.0)) throw nb::value_error("duration must be > 0");
+             new (s) Sinusoid{amplitude, omega, phase, offset, duration};
+           }, "amplitude"_a, "omega"_a, "phase"_a, "offset"_a, "duration"_a = kInf)
+      .def_ro("amplitude", &Sinusoid::amplitude).def_ro("omega", &Sinusoid::omega).def_ro("phase", &Sinusoid::phase)
+      .def_ro("offset", &Sinusoid::offset).def_ro("duration", &Sinusoid::duration)
+      .def("sample", [](const Sinusoid& s, double t) { return point_tuple(sample(s, t)); }, "t"_a);
+
+  nb::class_<FourierSeries>(c, "FourierSeries", "The spec's finite Fourier series per joint (up to 8 harmonics).")
+      .def("__init__", [](FourierSeries* f, const std::vector<std::vector<double>>& a,
+                          const std::vector<std::vector<double>>& b, const Vec& q0, double period, double duration) {
+             new (f) FourierSeries(make_fourier(a, b, q0, period, duration));
+           }, "a"_a, "b"_a, "q0"_a, "period"_a, "duration"_a = kInf)
+      .def_ro("harmonics", &FourierSeries::harmonics).def_ro("q0", &FourierSeries::q0)
+      .def_ro("period", &FourierSeries::period).def_ro("duration", &FourierSeries::duration)
+      .def_prop_ro("a", [](const FourierSeries& f) { return coefficient_rows(f.a, f.harmonics); })
+      .def_prop_ro("b", [](const FourierSeries& f) { return coefficient_rows(f.b, f.harmonics); })
+      .def("sample", [](const FourierSeries& f, double t) { return point_tuple(sample(f, t)); }, "t"_a);
+
+  nb::class_<TrajectorySpec>(c, "TrajectorySpec", "A named, already checked reference trajectory.")
+      .def_static("from_sinusoid", [](const std::string& name, const Sinusoid& s, double period) {
+                    TrajectorySpec spec;
+                    spec.kind = TrajectoryKind::Sinusoid;
+                    set_text(spec.name, name, "trajectory name");
+                    spec.sinusoid = s;
+                    spec.period = period;
+                    return spec;
+                  }, "name"_a, "sinusoid"_a, "period"_a)
+      .def_static("from_fourier", [](const std::string& name, const FourierSeries& f) {
+                    TrajectorySpec spec;
+                    spec.kind = TrajectoryKind::Fourier;
+                    set_text(spec.name, name, "trajectory name");
+                    spec.fourier = f;
+                    spec.period = f.period;
+                    return spec;
+                  }, "name"_a, "fourier"_a)
+      .def_ro("kind", &TrajectorySpec::kind)
+      .def_prop_ro("name", [](const TrajectorySpec& s) { return get_text(s.name); })
+      .def_ro("sinusoid", &TrajectorySpec::sinusoid).def_ro("fourier", &TrajectorySpec::fourier)
+      .def_ro("period", &TrajectorySpec::period)
+      .def_prop_ro("duration", &TrajectorySpec::duration)
+      .def("sample", [](const TrajectorySpec& s, double t) { return point_tuple(sample(s, t)); }, "t"_a);
+
+  nb::class_<Quintic>(c, "Quintic", "Quintic per joint between two full states (boundary state outside [0, T]).")
+      .def("__init__", [](Quintic* self, const Array3& q0, const Array3& q1, double duration, const Array3& qd0,
+                          const Array3& qdd0, const Array3& qd1, const Array3& qdd1) {
+             Quintic move;
+             if (!make_quintic(make_point(q0, qd0, qdd0), make_point(q1, qd1, qdd1), duration, move))
+               throw nb::value_error("move duration must be a positive number");
+             new (self) Quintic(move);
+           }, "q0"_a, "q1"_a, "duration"_a, "qd0"_a = Array3::Zero(), "qdd0"_a = Array3::Zero(),
+           "qd1"_a = Array3::Zero(), "qdd1"_a = Array3::Zero())
+      .def_ro("duration", &Quintic::duration)
+      .def_prop_ro("coefficients", [](const Quintic& q) {
+        Eigen::Matrix<double, 6, 3> out;
+        for (int k = 0; k < 6; ++k)
+          for (int i = 0; i < 3; ++i) out(k, i) = q.coefficients[k][i];
+        return out;
+      })
+      .def("sample", [](const Quintic& q, double t) { return point_tuple(sample(q, t)); }, "t"_a);
+
+  nb::class_<Plan>(c, "Plan", "A sequence of segments (Python's Sequence) as the controller plays it.")
+      .def_ro("count", &Plan::count)
+      .def_prop_ro("starts", [](const Plan& p) { return std::vector<double>(p.starts, p.starts + p.count); })
+      .def_prop_ro("segment_names", [](const Plan& p) {
+        std::vector<std::string> names;
+        for (int i = 0; i < p.count; ++i) names.emplace_back(plan_segment_name(p, i));
+        return names;
+      })
+      .def_prop_ro("move", [](const Plan& p) -> std::optional<Quintic> {
+        if (p.count > 0 && p.segments[0].kind == SegmentKind::Quintic) return p.segments[0].quintic;
+        return std::nullopt;
+      }, "The first segment when it is a quintic (the start-up move of track, the stop of hold).")
+      .def("sample", [](const Plan& p, double t) {
+        int index = 0;
+        const Point point = p.sample(t, index);
+        return nb::make_tuple(std::string(plan_segment_name(p, index)), to_array(point.q), to_array(point.qd),
+                              to_array(point.qdd));
+      }, "t"_a, "(segment name, q, qd, qdd) at t [s] from the plan's start.");
+
+  c.def("plan_move", [](const Array3& start_q, const Array3& start_qd, const Array3& start_qdd, const Array3& target_q,
+                        const Array3& target_qd, const Array3& target_qdd, const Vec& velocity_limit,
+                        const Vec& acceleration_limit, double min_duration) {
+          Quintic move;
+          char error[kErrorSize];
+          if (!plan_move(make_point(start_q, start_qd, start_qdd), make_point(target_q, target_qd, target_qdd),
+                         velocity_limit, acceleration_limit, min_duration, move, error, sizeof error))
+            throw nb::value_error(error);
+          return move;
+        }, "start_q"_a, "start_qd"_a, "start_qdd"_a, "target_q"_a, "target_qd"_a, "target_qdd"_a, "velocity_limit"_a,
+        "acceleration_limit"_a, "min_duration"_a,
+        "The quickest quintic within the limits (Python's plan_move); ValueError with its reason.");
+  c.def("stop_and_hold", [](const Array3& q, const Array3& qd, const Array3& qdd, const Vec& deceleration,
+                            double min_duration) {
+          return hold_plan(stop_and_hold(make_point(q, qd, qdd), deceleration, min_duration));
+        }, "q"_a, "qd"_a, "qdd"_a, "deceleration"_a, "min_duration"_a,
+        "Brake to rest and hold (Python's stop_and_hold): a Plan of 'stop' then 'hold'.");
+  c.def("segment_code_name", [](SegmentCode code) { return std::string(segment_code_name(code)); }, "code"_a);
+
+  nb::class_<ControllerConfig>(c, "ControllerConfig", "What control.yaml, console.yaml and the workspace give the step.")
+      .def(nb::init<>())
+      .def_rw("effort_limit", &ControllerConfig::effort_limit)
+      .def_rw("velocity_limit", &ControllerConfig::velocity_limit)
+      .def_rw("lower", &ControllerConfig::lower).def_rw("upper", &ControllerConfig::upper)
+      .def_rw("crossfade_time", &ControllerConfig::crossfade_time)
+      .def_rw("enable_fade_time", &ControllerConfig::enable_fade_time)
+      .def_rw("fallback_mode", &ControllerConfig::fallback_mode)
+      .def_rw("max_sample_gap", &ControllerConfig::max_sample_gap)
+      .def_rw("move_velocity_fraction", &ControllerConfig::move_velocity_fraction)
+      .def_rw("move_acceleration", &ControllerConfig::move_acceleration)
+      .def_rw("move_min_duration", &ControllerConfig::move_min_duration)
+      .def_rw("hold_deceleration", &ControllerConfig::hold_deceleration)
+      .def_rw("hold_min_duration", &ControllerConfig::hold_min_duration)
+      .def_rw("follow_timeout", &ControllerConfig::follow_timeout)
+      .def_rw("follow_frequency", &ControllerConfig::follow_frequency)
+      .def_rw("follow_velocity_fraction", &ControllerConfig::follow_velocity_fraction)
+      .def_rw("follow_acceleration", &ControllerConfig::follow_acceleration)
+      .def_rw("follow_margin", &ControllerConfig::follow_margin)
+      .def_rw("check_effort_fraction", &ControllerConfig::check_effort_fraction)
+      .def_rw("full_losses", &ControllerConfig::full_losses)
+      .def_rw("track_feedforward", &ControllerConfig::track_feedforward)
+      .def_rw("gravity_feedforward", &ControllerConfig::gravity_feedforward);
+
+  nb::class_<Sample>(c, "Sample", "One measurement: stamps [ns], q, qd, the driver's operating state.")
+      .def("__init__", [](Sample* s, int64_t stamp_ns, int64_t tick_time_ns, const Vec& q, const Vec& qd,
+                          OperatingState state) { new (s) Sample{stamp_ns, tick_time_ns, q, qd, state}; },
+           "stamp_ns"_a, "tick_time_ns"_a, "q"_a, "qd"_a, "state"_a)
+      .def_rw("stamp_ns", &Sample::stamp_ns).def_rw("tick_time_ns", &Sample::tick_time_ns)
+      .def_rw("q", &Sample::q).def_rw("qd", &Sample::qd).def_rw("state", &Sample::state);
+
+  nb::class_<StepResult>(c, "StepResult", "One cycle's outcome: the effort (if commanding), setpoint and segment.")
+      .def_ro("commanding", &StepResult::commanding)
+      .def_prop_ro("effort", [](const StepResult& r) { return to_array(r.effort); })
+      .def_ro("has_setpoint", &StepResult::has_setpoint)
+      .def_prop_ro("setpoint_q", [](const StepResult& r) { return to_array(r.setpoint.q); })
+      .def_prop_ro("setpoint_qd", [](const StepResult& r) { return to_array(r.setpoint.qd); })
+      .def_prop_ro("setpoint_qdd", [](const StepResult& r) { return to_array(r.setpoint.qdd); })
+      .def_ro("segment", &StepResult::segment)
+      .def_prop_ro("segment_name", [](const StepResult& r) { return get_text(r.segment_name); });
+
+  nb::class_<Report>(c, "Report", "A report: level, key (groups repeats), text (at most 240 characters).")
+      .def_ro("level", &Report::level)
+      .def_prop_ro("key", [](const Report& r) { return get_text(r.key); })
+      .def_prop_ro("text", [](const Report& r) { return get_text(r.text); });
+
+  c.def("plan_track", [](Model& model, const ControllerConfig& config, const TrajectorySpec& trajectory,
+                         const Array3& q, const Array3& qd) {
+          Plan plan;
+          std::vector<char> error(kErrorSize);
+          Point state = make_point(q, qd, Array3::Zero());
+          const bool ok = plan_track(model, config, trajectory, state, plan, error.data(), error.size());
+          return ok ? nb::make_tuple(plan, nb::none()) : nb::make_tuple(nb::none(), std::string(error.data()));
+        }, "model"_a, "config"_a, "trajectory"_a, "q"_a, "qd"_a,
+        "The start-up move from (q, qd) to the trajectory and its checks: (Plan, None) or (None, reason).");
+
+  nb::class_<Controller>(c, "Controller", "The controller of the 1 kHz path (see controller.hpp).")
+      .def(nb::init<const Model&, const ControllerConfig&, Mode, const Gains&, bool, const TrajectorySpec*>(),
+           "model"_a, "config"_a, "mode"_a, "gains"_a, "feedforward_enabled"_a, "trajectory"_a.none())
+      .def("set_mode", &Controller::set_mode, "mode"_a)
+      .def("set_gains", &Controller::set_gains, "gains"_a)
+      .def("set_trajectory", &Controller::set_trajectory, "trajectory"_a)
+      .def("set_feedforward", &Controller::set_feedforward, "enabled"_a)
+      .def("set_follow_target", &Controller::set_follow_target, "q"_a, "qd"_a, "received_ns"_a)
+      .def("stop", [](Controller& self, const std::string& reason) { self.stop(reason.c_str()); }, "reason"_a)
+      .def("step", &Controller::step, "sample"_a)
+      .def("step_values", [](Controller& self, int64_t stamp_ns, int64_t tick_time_ns, const Array3& q,
+                             const Array3& qd, OperatingState state) {
+             return self.step(Sample{stamp_ns, tick_time_ns, to_vec(q), to_vec(qd), state});
+           }, "stamp_ns"_a, "tick_time_ns"_a, "q"_a, "qd"_a, "state"_a,
+           "step() without building a Sample object first (the wrapper's per-sample path).")
+      .def("pop_report", [](Controller& self) -> std::optional<Report> {
+        Report report;
+        if (self.pop_report(report)) return report;
+        return std::nullopt;
+      })
+      .def("pop_reports", [](Controller& self) {
+        std::vector<std::tuple<std::string, std::string, std::string>> out;
+        Report report;
+        while (self.pop_report(report))
+          out.emplace_back(report_level_name(report.level), get_text(report.key), get_text(report.text));
+        return out;
+      }, "Every waiting report as (level, key, text), oldest first.")
+      .def_prop_ro("mode", &Controller::mode)
+      .def_prop_ro("gains", &Controller::gains)
+      .def_prop_ro("feedforward_enabled", &Controller::feedforward_enabled)
+      .def_prop_ro("trajectory", [](const Controller& self) -> std::optional<TrajectorySpec> {
+        if (self.has_trajectory()) return self.trajectory();
+        return std::nullopt;
+      })
+      .def_prop_ro("config", &Controller::config)
+      .def_prop_ro("commanding", &Controller::commanding)
+      .def_prop_ro("status", [](const Controller& self) { return std::string(self.status()); })
+      .def_prop_ro("setpoint", [](const Controller& self) -> std::optional<nb::tuple> {
+        if (!self.has_setpoint()) return std::nullopt;
+        return point_tuple(self.setpoint());
+      })
+      .def_prop_ro("segment", &Controller::segment)
+      .def_prop_ro("segment_name", [](const Controller& self) { return std::string(self.segment_name()); })
+      .def_prop_ro("saturations", &Controller::saturations)
+      .def_prop_ro("reports_dropped", &Controller::reports_dropped)
+      .def_prop_ro("blend_depth", &Controller::blend_depth)
+      .def_prop_ro("last_sample", [](const Controller& self) -> std::optional<Sample> {
+        Sample s;
+        if (self.last_sample(s)) return s;
+        return std::nullopt;
+      });
+
+  // ---- test probes
+  c.def("_allocations_during_steps", [](Controller& self, const std::vector<Sample>& samples, bool self_test) -> long {
+          const AllocationCounter counter = allocation_counter();
+          if (counter == nullptr) return -1;
+          Report report;
+          const long before = counter();
+          for (const Sample& s : samples) {
+            self.step(s);
+            while (self.pop_report(report)) {
+            }
+          }
+          if (self_test) {
+            // The probe's own check: one allocation it must see.
+            volatile double* probe = new double[16];
+            probe[0] = 1.0;
+            delete[] probe;
+          }
+          return counter() - before;
+        }, "controller"_a, "samples"_a, "self_test"_a = false,
+        "Heap allocations counted by the preloaded test shim while stepping (-1: no shim).");
+  c.def("_allocations_during_requests", [](Controller& self, Mode mode, const Gains& gains,
+                                           std::optional<TrajectorySpec> trajectory, bool feedforward, const Vec& q,
+                                           const Vec& qd, int64_t received_ns) -> long {
+          const AllocationCounter counter = allocation_counter();
+          if (counter == nullptr) return -1;
+          const TrajectorySpec spec = trajectory.value_or(TrajectorySpec{});
+          const bool has_spec = trajectory.has_value();
+          const long before = counter();
+          if (has_spec) self.set_trajectory(spec);
+          self.set_gains(gains);
+          self.set_feedforward(feedforward);
+          self.set_follow_target(q, qd, received_ns);
+          self.set_mode(mode);
+          return counter() - before;
+        }, "controller"_a, "mode"_a, "gains"_a, "trajectory"_a.none(), "feedforward"_a, "q"_a, "qd"_a,
+        "received_ns"_a, "Heap allocations counted by the preloaded test shim in the setters (-1: no shim).");
+  c.def("_time_steps", [](Controller& self, const std::vector<Sample>& samples) {
+          std::vector<int64_t> durations(samples.size());
+          Report report;
+          for (size_t k = 0; k < samples.size(); ++k) {
+            const int64_t start = monotonic_ns();
+            self.step(samples[k]);
+            durations[k] = monotonic_ns() - start;
+            while (self.pop_report(report)) {
+            }
+          }
+          return durations;
+        }, "controller"_a, "samples"_a, "Wall time [ns] of each step() (reports drained outside the timing).");
+}
+
 }  // namespace arash::bind

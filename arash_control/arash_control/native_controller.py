@@ -1,0 +1,492 @@
+"""The native controller (C++, ``arash_driver._native.control``) behind ControllerCore's interface.
+
+:class:`NativeController` is what the console runs: every rule of the 1 kHz path (modes,
+cross-fades, the start-up move and its check, fallback, follow, laws, feed-forward, clipping)
+is the C++ ``arash::control::Controller`` (``arash_driver/native/controller.hpp``).
+:class:`~arash_control.controller.ControllerCore` stays as the independent oracle of the tests
+and as the non-real-time part both share: loading gain sets and checking whole trajectories
+(:func:`~arash_control.controller.prepare_trajectory`, about 0.1 s per trajectory).
+
+What this module adds is conversion: the configuration (``control.yaml``, ``console.yaml``,
+the model's workspace and losses) into a native :class:`ControllerConfig`, a law into native
+:class:`Gains`, a :class:`~arash_control.controller.PreparedTrajectory` into a native
+:class:`TrajectorySpec`, and reports from the native ring to the ``report(level, key, text)``
+callback. The native values are plain copies that the real-time core's binding also takes
+(:func:`native_config`, :func:`native_gains`, :func:`native_trajectory`, :func:`native_model`).
+
+Benchmark (native step vs the Python core, per mode)::
+
+    python -m arash_control.native_controller --benchmark [--samples 5000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any, Sequence
+
+import numpy as np
+
+from arash_driver._native import Model as NativeModel
+from arash_driver._native import control as _control
+from arash_dynamics.config import ConsoleConfig
+from arash_dynamics.model import ConsoleModel
+from arash_dynamics.urdf import BASE_FRAME, TIP_FRAME
+
+from .controller import (
+    MODES,
+    ControllerError,
+    ControllerSettings,
+    PreparedTrajectory,
+    Reporter,
+    TrajectoryRefused,
+    full_losses,
+    law_from_config,
+    prepare_trajectory,
+)
+from .laws import ControlLaw, InverseDynamicsControl, JointLossFeedForward, SlotineLi
+from .trajectories import FourierSeries, Sinusoid, TrajectorySample
+
+#: The native value types (constructible from Python; the real-time core's binding takes them).
+NativeControllerConfig = _control.ControllerConfig
+NativeGains = _control.Gains
+NativeLossFeedForward = _control.LossFeedForward
+NativeTrajectorySpec = _control.TrajectorySpec
+NativeSample = _control.Sample
+
+_OPERATING_STATES = {
+    "ENABLED": _control.OperatingState.ENABLED,
+    "DISABLED": _control.OperatingState.DISABLED,
+    "FAULT": _control.OperatingState.FAULT,
+}
+
+
+def native_mode(mode: str) -> Any:
+    """The native ``Mode`` of a mode name (:data:`~arash_control.controller.MODES`).
+
+    Raises:
+        ControllerError: unknown mode.
+    """
+    if mode not in MODES:
+        raise ControllerError(f"unknown mode {mode!r}: use one of {', '.join(MODES)}")
+    return getattr(_control.Mode, mode)
+
+
+def operating_state_code(state: str) -> Any:
+    """The native ``OperatingState`` of the driver's state name (anything else: ``UNKNOWN``)."""
+    return _OPERATING_STATES.get(state, _control.OperatingState.UNKNOWN)
+
+
+def native_model(model: ConsoleModel) -> NativeModel:
+    """The C++ Pinocchio model of the same URDF and gravity as ``model``."""
+    return NativeModel(model.urdf_xml, float(model.mechanism.gravity), TIP_FRAME, BASE_FRAME)
+
+
+def native_feedforward(feedforward: JointLossFeedForward) -> NativeLossFeedForward:
+    """A native copy of a (scaled) joint-loss feed-forward."""
+    out = NativeLossFeedForward()
+    out.viscous = feedforward.viscous.tolist()
+    out.coulomb = feedforward.coulomb.tolist()
+    out.elasticity = feedforward.elasticity.tolist()
+    out.velocity_epsilon = feedforward.velocity_epsilon.tolist()
+    return out
+
+
+def native_gains(law: ControlLaw) -> NativeGains:
+    """A native copy of a law with its gain set (from :func:`~arash_control.controller.law_from_config`).
+
+    Raises:
+        ControllerError: a law the native controller does not have.
+    """
+    gains = NativeGains()
+    gains.gain_set = law.gain_set
+    gains.ki = law.ki.tolist()
+    gains.integral_limit = law.integral_limit.tolist()
+    if isinstance(law, InverseDynamicsControl):
+        gains.law = _control.Law.idc
+        gains.kp = law.kp.tolist()
+        gains.kv = law.kv.tolist()
+    elif isinstance(law, SlotineLi):
+        gains.law = _control.Law.slotine_li
+        gains.kd = law.kd.tolist()
+        gains.lambda_ = law.lam.tolist()
+    else:
+        raise ControllerError(f"the native controller has no law {type(law).__name__}")
+    return gains
+
+
+def native_trajectory(prepared: PreparedTrajectory) -> NativeTrajectorySpec:
+    """A native copy of an already checked trajectory (sinusoid or Fourier series).
+
+    Raises:
+        ControllerError: a kind of trajectory or a size the native controller cannot play.
+    """
+    traj = prepared.trajectory
+    try:
+        if isinstance(traj, Sinusoid):
+            sinusoid = _control.Sinusoid(
+                amplitude=traj.amplitude.tolist(), omega=traj.omega.tolist(), phase=traj.phase.tolist(),
+                offset=traj.offset.tolist(), duration=traj.duration,
+            )
+            return NativeTrajectorySpec.from_sinusoid(traj.name, sinusoid, traj.period)
+        if isinstance(traj, FourierSeries):
+            fourier = _control.FourierSeries(
+                a=traj.a.tolist(), b=traj.b.tolist(), q0=traj.q0.tolist(), period=traj.period, duration=traj.duration,
+            )
+            return NativeTrajectorySpec.from_fourier(traj.name, fourier)
+    except ValueError as exc:
+        raise ControllerError(f"trajectory {prepared.name!r} cannot be played natively: {exc}") from exc
+    raise ControllerError(f"trajectory {prepared.name!r} is a {type(traj).__name__}: the native controller plays "
+                          "sinusoids and Fourier series")
+
+
+def native_config(settings: ControllerSettings, console: ConsoleConfig, model: ConsoleModel) -> NativeControllerConfig:
+    """Everything the native step needs of ``control.yaml``, ``console.yaml`` and the model
+    (workspace, identified losses), as one native :class:`ControllerConfig` value.
+
+    Raises:
+        ControlConfigError: a malformed feed-forward entry.
+    """
+    s = settings
+    losses = model.mechanism.losses
+    config = NativeControllerConfig()
+    config.effort_limit = console.effort_limit.tolist()
+    config.velocity_limit = console.velocity_limit.tolist()
+    config.lower = model.workspace_lower.tolist()
+    config.upper = model.workspace_upper.tolist()
+    config.crossfade_time = s.crossfade_time
+    config.enable_fade_time = s.enable_fade_time
+    config.fallback_mode = native_mode(s.fallback_mode)
+    config.max_sample_gap = s.max_sample_gap
+    config.move_velocity_fraction = s.move_velocity_fraction
+    config.move_acceleration = s.move_acceleration.tolist()
+    config.move_min_duration = s.move_min_duration
+    config.hold_deceleration = s.hold_deceleration.tolist()
+    config.hold_min_duration = s.hold_min_duration
+    config.follow_timeout = s.follow_timeout
+    config.follow_frequency = s.follow_frequency
+    config.follow_velocity_fraction = s.follow_velocity_fraction
+    config.follow_acceleration = s.follow_acceleration.tolist()
+    config.follow_margin = s.follow_margin.tolist()
+    config.check_effort_fraction = s.check_effort_fraction
+    config.full_losses = native_feedforward(full_losses(s, losses))
+    config.track_feedforward = native_feedforward(s.joint_loss_feedforward(losses))
+    config.gravity_feedforward = native_feedforward(s.joint_loss_feedforward(losses, gravity_mode=True))
+    return config
+
+
+class NativeController:
+    """ControllerCore's interface (``step``, requests, ``setpoint``, ``segment``, ``status``, ...)
+    on the native controller. Construction as :class:`~arash_control.controller.ControllerCore`.
+
+    Not thread-safe: one caller at a time (the node holds its lock). :meth:`prepare_trajectory`
+    may run on another thread (own model copy), as with ControllerCore.
+
+    Args (keyword-only):
+        model: the controller's model (e.g. ``ConsoleModel.load("cad")``); the native model is
+            built from its URDF.
+        settings, console, mode, law, gain_set, trajectory, trajectory_omega,
+        friction_feedforward, report: as ControllerCore (an initial trajectory that is refused
+            leaves the controller in the config's ``fallback_mode``, reported).
+
+    Raises:
+        ControllerError: an unknown mode, law, gain set or trajectory name.
+        ControlConfigError: a malformed ``control.yaml``.
+    """
+
+    def __init__(
+        self,
+        *,
+        model: ConsoleModel,
+        settings: ControllerSettings | None = None,
+        console: ConsoleConfig | None = None,
+        mode: str | None = None,
+        law: str | None = None,
+        gain_set: str | None = None,
+        trajectory: str | None = None,
+        trajectory_omega: float | None = None,
+        friction_feedforward: bool | None = None,
+        report: Reporter | None = None,
+    ):
+        self.settings = settings or ControllerSettings.load()
+        self.console = console or ConsoleConfig.load()
+        self.model = model
+        self._check_model = model.copy()   # prepare_trajectory's scratch (another thread may call it)
+        self._report_fn = report
+        s = self.settings
+        self.effort_limit = self.console.effort_limit.copy()
+        self.velocity_limit = self.console.velocity_limit.copy()
+        self.lower = model.workspace_lower.copy()
+        self.upper = model.workspace_upper.copy()
+        self._losses_full = full_losses(s, model.mechanism.losses)
+        self.law: ControlLaw = self.check_law(law or s.default_law, gain_set)
+        self.feedforward_enabled = s.feedforward_enabled if friction_feedforward is None else bool(friction_feedforward)
+        initial_mode = mode if mode is not None else s.default_mode
+        native_mode(initial_mode)
+        self.trajectory: PreparedTrajectory | None = None
+        self.trajectory_error: str | None = None
+        try:
+            self.trajectory = self.prepare_trajectory(trajectory or s.default_trajectory, trajectory_omega)
+        except TrajectoryRefused as exc:
+            self.trajectory_error = str(exc)
+            self._report("error", "refused", str(exc))
+            if initial_mode == "track":
+                self._report("error", "refused_fallback", f"staying in {s.fallback_mode} mode instead of track")
+                initial_mode = s.fallback_mode
+        #: The native configuration (a value the real-time core's binding takes as well).
+        self.native_config: NativeControllerConfig = native_config(s, self.console, model)
+        self._native_model = native_model(model)
+        self._checker = self._native_model.copy()   # check_mode's scratch model
+        #: The native controller itself.
+        self.native = _control.Controller(
+            self._native_model, self.native_config, native_mode(initial_mode), native_gains(self.law),
+            self.feedforward_enabled, None if self.trajectory is None else native_trajectory(self.trajectory),
+        )
+        self._setpoint_cache: TrajectorySample | None = None
+        self._setpoint_valid = False
+        self._drain_reports()
+
+    # ---------------------------------------------------------------- state
+    @property
+    def mode(self) -> str:
+        """The mode the controller runs (after a fallback: the fallback mode)."""
+        return self.native.mode.name
+
+    @property
+    def commanding(self) -> bool:
+        """Whether the last cycle commanded (False after a stop, a fade-out, before enabling)."""
+        return self.native.commanding
+
+    @property
+    def status(self) -> str:
+        """One line: ``waiting for the first sample``, ``<mode>: entering``, ``<mode>``,
+        ``disabled`` or ``not commanding: <reason>``."""
+        return self.native.status
+
+    @property
+    def segment(self) -> str:
+        """What the reference plays (``move``, the trajectory's name, ``hold``, ``follow``, ...)."""
+        return self.native.segment_name
+
+    @property
+    def saturations(self) -> int:
+        """Cycles whose effort was clipped to the rated limits."""
+        return self.native.saturations
+
+    @property
+    def setpoint(self) -> TrajectorySample | None:
+        """The desired state of the last cycle (None in gravity mode and when not commanding)."""
+        if not self._setpoint_valid:
+            point = self.native.setpoint
+            self._setpoint_cache = None if point is None else TrajectorySample(*point)
+            self._setpoint_valid = True
+        return self._setpoint_cache
+
+    # ---------------------------------------------------------------- requests
+    def _report(self, level: str, key: str, text: str) -> None:
+        if self._report_fn is not None:
+            self._report_fn(level, key, text)
+
+    def _drain_reports(self) -> None:
+        for level, key, text in self.native.pop_reports():
+            self._report(level, key, text)
+
+    def prepare_trajectory(self, name: str, omega: float | None = None) -> PreparedTrajectory:
+        """Load a named trajectory and check it against the limits (no state change; Python,
+        not real-time: about 0.1 s for a 12.6 s period).
+
+        Raises:
+            ControllerError: unknown name or bad parameter, or a trajectory the native
+                controller cannot play.
+            TrajectoryRefused: it breaks a limit (the message says which, where and when).
+        """
+        prepared = prepare_trajectory(
+            name, omega, model=self._check_model, settings=self.settings, losses=self._losses_full,
+            effort_limit=self.effort_limit, velocity_limit=self.velocity_limit,
+        )
+        native_trajectory(prepared)   # refuse here what the native controller could not play
+        return prepared
+
+    def set_trajectory(self, prepared: PreparedTrajectory) -> None:
+        """Use an already checked trajectory; in track mode it starts (bumpless) at the next sample.
+
+        Raises:
+            ControllerError: a trajectory the native controller cannot play.
+        """
+        spec = native_trajectory(prepared)
+        self.trajectory = prepared
+        self.trajectory_error = None
+        self.native.set_trajectory(spec)
+
+    def check_mode(self, mode: str, trajectory: PreparedTrajectory | None = None) -> None:
+        """Raise what :meth:`set_mode` would raise for ``mode`` (with ``trajectory`` instead of
+        the current one, if given); no state change. The start-up move is planned and checked
+        by the native code the step runs, on its own model copy.
+
+        Raises:
+            ControllerError: unknown mode.
+            TrajectoryRefused: ``track`` with a refused trajectory, or a move from the last
+                measured state to its start that breaks a limit.
+        """
+        native_mode(mode)
+        if mode != "track":
+            return
+        prepared = trajectory if trajectory is not None else self.trajectory
+        if prepared is None:
+            raise TrajectoryRefused(self.trajectory_error or "no trajectory accepted: set one first")
+        last = self.native.last_sample
+        if last is not None and last.state == _control.OperatingState.ENABLED:
+            _, reason = _control.plan_track(self._checker, self.native_config, native_trajectory(prepared), last.q, last.qd)
+            if reason is not None:
+                raise TrajectoryRefused(reason)
+
+    def set_mode(self, mode: str) -> None:
+        """Switch mode at the next sample (bumpless). Raises as :meth:`check_mode`."""
+        self.check_mode(mode)
+        if not self.native.set_mode(native_mode(mode)):
+            raise TrajectoryRefused(self.trajectory_error or "no trajectory accepted: set one first")
+
+    def check_law(self, law: str, gain_set: str | None = None) -> ControlLaw:
+        """The law ``law`` with ``gain_set`` (None/"": its default); no state change.
+
+        Raises:
+            ControllerError: unknown law or gain set, or a malformed gain.
+        """
+        return law_from_config(self.settings, law, gain_set)
+
+    def set_law(self, law: str, gain_set: str | None = None) -> None:
+        """Use another law and/or gain set from the next sample (bumpless). Raises as :meth:`check_law`."""
+        chosen = self.check_law(law, gain_set)
+        self.native.set_gains(native_gains(chosen))
+        self.law = chosen
+
+    def set_friction_feedforward(self, enabled: bool) -> None:
+        """Switch the joint-loss feed-forward on or off (bumpless)."""
+        self.feedforward_enabled = bool(enabled)
+        self.native.set_feedforward(self.feedforward_enabled)
+
+    def set_follow_target(self, position, velocity, received_ns: int) -> None:
+        """Store the newest streamed setpoint (position, optional velocity) for ``follow``;
+        ``received_ns`` is the measured-sample clock at its arrival.
+
+        Raises:
+            ControllerError: a non-finite or malformed setpoint.
+        """
+        q = np.asarray(position, dtype=float)
+        v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=float)
+        if q.shape != (3,) or v.shape != (3,) or not (np.isfinite(q).all() and np.isfinite(v).all()):
+            raise ControllerError(f"follow setpoint must be 3 finite positions (and velocities), got {q!r}, {v!r}")
+        self.native.set_follow_target(q, v, int(received_ns))
+
+    def stop(self, reason: str) -> None:
+        """Stop commanding now; restart from the state at the next good sample."""
+        self.native.stop(reason)
+        self._setpoint_valid = False
+
+    # ---------------------------------------------------------------- the cycle
+    def step(self, sample) -> np.ndarray | None:
+        """One control cycle (as ControllerCore.step): ``sample`` has ``stamp_ns``,
+        ``position`` (3,), ``velocity`` (3,), ``operating_state`` and optionally
+        ``tick_time_ns`` (then the trajectory clock); returns the effort (3,) or None.
+        """
+        position = np.asarray(sample.position, dtype=float)
+        velocity = np.asarray(sample.velocity, dtype=float)
+        self._setpoint_valid = False
+        if position.shape != (3,) or velocity.shape != (3,):
+            # The native sample holds exactly 3 + 3 values: a malformed one stops here.
+            self.stop("non-finite or malformed measurement")
+            self._report("error", "bad_sample", f"measurement not usable (position {position.tolist()}, velocity "
+                                                f"{velocity.tolist()}): not commanding")
+            return None
+        stamp = int(sample.stamp_ns)
+        clock = getattr(sample, "tick_time_ns", None)
+        result = self.native.step_values(stamp, stamp if clock is None else int(clock), position, velocity,
+                                         operating_state_code(sample.operating_state))
+        self._drain_reports()
+        return result.effort if result.commanding else None
+
+
+# -------------------------------------------------------------------------------- benchmark
+def _percentiles_us(values_ns: Sequence[float]) -> dict[str, float]:
+    values = np.asarray(values_ns, dtype=float) * 1e-3
+    p50, p99 = np.percentile(values, [50, 99])
+    return {"p50": float(p50), "p99": float(p99), "max": float(values.max())}
+
+
+def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
+    """Step times per mode: the native step alone (timed in C++), the wrapper's step from Python,
+    and the Python ControllerCore's step, on the same samples recorded from a closed loop on the
+    emulator's plant. Returns one row per case with p50/p99/max [us]."""
+    import time
+
+    from arash_driver.plant import ConsolePlant, PlantOptions
+
+    from .controller import ControllerCore, Sample
+    from .simulate import ClosedLoop
+
+    model = ConsoleModel.load("cad")
+    cases = [
+        ("gravity", dict(mode="gravity", friction_feedforward=True)),
+        ("hold idc/tuned", dict(mode="hold", law="idc", gain_set="tuned", friction_feedforward=True)),
+        ("track idc/tuned ff", dict(mode="track", law="idc", gain_set="tuned", friction_feedforward=True)),
+        ("track slotine_li/tuned ff", dict(mode="track", law="slotine_li", gain_set="tuned", friction_feedforward=True)),
+        ("follow idc/tuned", dict(mode="follow", law="idc", gain_set="tuned")),
+    ]
+    rows = []
+    for label, kwargs in cases:
+        recorded: list[Sample] = []
+
+        def keep(k: int, sample: Sample) -> Sample:
+            recorded.append(sample)
+            return sample
+
+        def fresh(cls):
+            core = cls(model=model, **kwargs)
+            if kwargs["mode"] == "follow":
+                # A target received at the run's end is fresh for the whole run (age < 0).
+                core.set_follow_target(follow_goal, None, samples * 1_000_000)
+            return core
+
+        plant = ConsolePlant(PlantOptions())
+        follow_goal = plant.q + np.array([0.05, -0.02, 0.002])
+        ClosedLoop(controller=fresh(NativeController), plant=plant, sample_hook=keep).run(samples * 1e-3)
+        natives = [NativeSample(s.stamp_ns, s.stamp_ns, s.position.tolist(), s.velocity.tolist(),
+                                operating_state_code(s.operating_state)) for s in recorded]
+        native_ns = _control._time_steps(fresh(NativeController).native, natives)
+        wrapper, python = fresh(NativeController), fresh(ControllerCore)
+        wrapper_ns, python_ns = [], []
+        for sample in recorded:
+            started = time.perf_counter_ns()
+            wrapper.step(sample)
+            wrapper_ns.append(time.perf_counter_ns() - started)
+            started = time.perf_counter_ns()
+            python.step(sample)
+            python_ns.append(time.perf_counter_ns() - started)
+        rows.append({"case": label, "samples": len(recorded), "native": _percentiles_us(native_ns),
+                     "wrapper": _percentiles_us(wrapper_ns), "python": _percentiles_us(python_ns)})
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="native_controller", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--benchmark", action="store_true", help="time the native and the Python step per mode")
+    parser.add_argument("--samples", type=int, default=5000, help="samples per mode (1 ms each)")
+    args = parser.parse_args(argv)
+    if not args.benchmark:
+        parser.print_help()
+        return 0
+    if args.samples < 100:
+        parser.error("--samples must be at least 100")
+    rows = benchmark(args.samples)
+    print("step time [us]: native = C++ step() timed inside C++; wrapper = NativeController.step from Python; "
+          "python = ControllerCore.step (the oracle)")
+    print("| case | samples | native p50 | p99 | max | wrapper p50 | p99 | max | python p50 | p99 | max |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for row in rows:
+        cells = [f"{row[k][q]:.1f}" for k in ("native", "wrapper", "python") for q in ("p50", "p99", "max")]
+        print(f"| {row['case']} | {row['samples']} | " + " | ".join(cells) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

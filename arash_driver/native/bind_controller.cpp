@@ -49,13 +49,15 @@ Vec to_vec(const Array3& v) { return Vec{v[0], v[1], v[2]}; }
 
 nb::tuple point_tuple(const Point& p) { return nb::make_tuple(to_array(p.q), to_array(p.qd), to_array(p.qdd)); }
 
-Point make_point(const Array3& q, const Array3& qd, const Array3& qdd) {
+Point make_point(const Vec& q, const Vec& qd, const Vec& qdd) {
   Point p;
-  p.q = to_vec(q);
-  p.qd = to_vec(qd);
-  p.qdd = to_vec(qdd);
+  p.q = q;
+  p.qd = qd;
+  p.qdd = qdd;
   return p;
 }
+
+constexpr Vec kZero{0.0, 0.0, 0.0};
 
 FourierSeries make_fourier(const std::vector<std::vector<double>>& a, const std::vector<std::vector<double>>& b,
                            const Vec& q0, double period, double duration) {
@@ -192,14 +194,13 @@ void controller(nb::module_& m) {
       .def("sample", [](const TrajectorySpec& s, double t) { return point_tuple(sample(s, t)); }, "t"_a);
 
   nb::class_<Quintic>(c, "Quintic", "Quintic per joint between two full states (boundary state outside [0, T]).")
-      .def("__init__", [](Quintic* self, const Array3& q0, const Array3& q1, double duration, const Array3& qd0,
-                          const Array3& qdd0, const Array3& qd1, const Array3& qdd1) {
+      .def("__init__", [](Quintic* self, const Vec& q0, const Vec& q1, double duration, const Vec& qd0,
+                          const Vec& qdd0, const Vec& qd1, const Vec& qdd1) {
              Quintic move;
              if (!make_quintic(make_point(q0, qd0, qdd0), make_point(q1, qd1, qdd1), duration, move))
                throw nb::value_error("move duration must be a positive number");
              new (self) Quintic(move);
-           }, "q0"_a, "q1"_a, "duration"_a, "qd0"_a = Array3::Zero(), "qdd0"_a = Array3::Zero(),
-           "qd1"_a = Array3::Zero(), "qdd1"_a = Array3::Zero())
+           }, "q0"_a, "q1"_a, "duration"_a, "qd0"_a = kZero, "qdd0"_a = kZero, "qd1"_a = kZero, "qdd1"_a = kZero)
       .def_ro("duration", &Quintic::duration)
       .def_prop_ro("coefficients", [](const Quintic& q) {
         Eigen::Matrix<double, 6, 3> out;
@@ -228,8 +229,8 @@ void controller(nb::module_& m) {
                               to_array(point.qdd));
       }, "t"_a, "(segment name, q, qd, qdd) at t [s] from the plan's start.");
 
-  c.def("plan_move", [](const Array3& start_q, const Array3& start_qd, const Array3& start_qdd, const Array3& target_q,
-                        const Array3& target_qd, const Array3& target_qdd, const Vec& velocity_limit,
+  c.def("plan_move", [](const Vec& start_q, const Vec& start_qd, const Vec& start_qdd, const Vec& target_q,
+                        const Vec& target_qd, const Vec& target_qdd, const Vec& velocity_limit,
                         const Vec& acceleration_limit, double min_duration) {
           Quintic move;
           char error[kErrorSize];
@@ -240,7 +241,7 @@ void controller(nb::module_& m) {
         }, "start_q"_a, "start_qd"_a, "start_qdd"_a, "target_q"_a, "target_qd"_a, "target_qdd"_a, "velocity_limit"_a,
         "acceleration_limit"_a, "min_duration"_a,
         "The quickest quintic within the limits (Python's plan_move); ValueError with its reason.");
-  c.def("stop_and_hold", [](const Array3& q, const Array3& qd, const Array3& qdd, const Vec& deceleration,
+  c.def("stop_and_hold", [](const Vec& q, const Vec& qd, const Vec& qdd, const Vec& deceleration,
                             double min_duration) {
           return hold_plan(stop_and_hold(make_point(q, qd, qdd), deceleration, min_duration));
         }, "q"_a, "qd"_a, "qdd"_a, "deceleration"_a, "min_duration"_a,
@@ -294,10 +295,10 @@ void controller(nb::module_& m) {
       .def_prop_ro("text", [](const Report& r) { return get_text(r.text); });
 
   c.def("plan_track", [](Model& model, const ControllerConfig& config, const TrajectorySpec& trajectory,
-                         const Array3& q, const Array3& qd) {
+                         const Vec& q, const Vec& qd) {
           Plan plan;
           std::vector<char> error(kErrorSize);
-          Point state = make_point(q, qd, Array3::Zero());
+          Point state = make_point(q, qd, kZero);
           const bool ok = plan_track(model, config, trajectory, state, plan, error.data(), error.size());
           return ok ? nb::make_tuple(plan, nb::none()) : nb::make_tuple(nb::none(), std::string(error.data()));
         }, "model"_a, "config"_a, "trajectory"_a, "q"_a, "qd"_a,

@@ -1,8 +1,9 @@
-"""Closed loop, deterministic and in-process: emulated plant + board timing + controller core.
+"""Closed loop, deterministic and in-process: emulated plant + board timing + controller.
 
 Real parts: the emulator's physics (arash_driver.plant, identified truth with friction and
-elasticity unless switched off), the driver's velocity filter, the controller core on the
-Pinocchio model. Figures of the CAD-vs-identified runs are a regression fixture
+elasticity unless switched off), the driver's velocity filter, the controller on the Pinocchio
+model: the native one (what the console runs; run_case's default) and, where a test builds the
+controller itself, also the Python ControllerCore (the oracle; fixture ``engine``). Figures of the CAD-vs-identified runs are a regression fixture
 (test/data/closed_loop_figures.json); regenerate it with ARASH_UPDATE_FIXTURES=1.
 """
 
@@ -17,7 +18,8 @@ import numpy as np
 import pytest
 from support import DATA
 
-from arash_control.controller import ControllerCore, ControllerSettings, Sample, TrajectoryRefused
+from arash_control.controller import ControllerSettings, Sample, TrajectoryRefused
+from arash_control.native_controller import ENGINES, make_controller
 from arash_control.simulate import ClosedLoop, run_case
 from arash_driver.plant import ConsolePlant, PlantOptions
 from arash_dynamics import ConsoleModel
@@ -36,14 +38,20 @@ def models():
     return {name: ConsoleModel.load(name) for name in ("cad", "identified")}
 
 
+@pytest.fixture(params=ENGINES)
+def engine(request):
+    """The controller implementation: native (the console's) and python (the oracle)."""
+    return request.param
+
+
 def tracking_window(result):
     mask = result.window("tracking")
     assert mask.sum() * 1e-3 >= PERIOD_S, "the run must cover one full period of tracking"
     return mask
 
 
-def test_effort_of_sample_k_is_in_force_from_tick_k_plus_1(models):
-    core = ControllerCore(model=models["cad"], mode="gravity")
+def test_effort_of_sample_k_is_in_force_from_tick_k_plus_1(models, engine):
+    core = make_controller(engine, model=models["cad"], mode="gravity")
     plant = ConsolePlant(PlantOptions())
     result = ClosedLoop(controller=core, plant=plant).run(0.05)
     commanded = result.effort_command
@@ -108,9 +116,9 @@ def test_cad_model_on_identified_console_with_friction_regression(law, gains, fe
         assert peak <= 25.0, "the tuned gain sets must reach the 25 um target"
 
 
-def mode_sequence_steps(models, crossfade_time):
+def mode_sequence_steps(models, crossfade_time, engine):
     settings = dataclasses.replace(ControllerSettings.load(), crossfade_time=crossfade_time)
-    core = ControllerCore(model=models["cad"], settings=settings, mode="gravity", friction_feedforward=True)
+    core = make_controller(engine, model=models["cad"], settings=settings, mode="gravity", friction_feedforward=True)
     loop = ClosedLoop(controller=core, plant=ConsolePlant(PlantOptions()))
     steps = {}
     for mode, duration in (("gravity", 1.0), ("hold", 1.0), ("track", 1.0), ("hold", 1.0), ("gravity", 1.0), ("disabled", 0.5)):
@@ -121,8 +129,8 @@ def mode_sequence_steps(models, crossfade_time):
     return steps, core
 
 
-def test_mode_switches_are_bumpless(models):
-    steps, core = mode_sequence_steps(models, crossfade_time=0.2)
+def test_mode_switches_are_bumpless(models, engine):
+    steps, core = mode_sequence_steps(models, crossfade_time=0.2, engine=engine)
     # The first entry starts commanding from zero (the console just enabled): a short fade-in over
     # enable_fade_time, so its per-tick step is at most the smoothstep's peak slope (1.5 / ticks)
     # times the effort it reaches; every later switch is a cross-fade bounded by BUMP_BOUND.
@@ -134,13 +142,13 @@ def test_mode_switches_are_bumpless(models):
         assert np.all(step <= BUMP_BOUND), f"switch to {name}: effort step {step} exceeds {BUMP_BOUND}"
     assert not core.commanding, "disabled ends commanding after its fade-out"
     # the same sequence switched instantly does step: the test can tell
-    instant, _ = mode_sequence_steps(models, crossfade_time=0.001)
+    instant, _ = mode_sequence_steps(models, crossfade_time=0.001, engine=engine)
     assert max(float((step / BUMP_BOUND).max()) for step in instant.values()) > 10.0
 
 
-def test_a_trajectory_beyond_the_limits_is_refused_and_the_console_holds(models):
+def test_a_trajectory_beyond_the_limits_is_refused_and_the_console_holds(models, engine):
     reports = []
-    core = ControllerCore(model=models["cad"], mode="track", trajectory="validation",
+    core = make_controller(engine, model=models["cad"], mode="track", trajectory="validation",
                           report=lambda level, key, text: reports.append((level, text)))
     assert core.mode == "hold" and core.trajectory is None
     assert "speed of phi" in core.trajectory_error and "effort" in core.trajectory_error
@@ -153,9 +161,9 @@ def test_a_trajectory_beyond_the_limits_is_refused_and_the_console_holds(models)
         core.set_mode("track")
 
 
-def test_a_start_outside_the_workspace_falls_back_to_hold(models):
+def test_a_start_outside_the_workspace_falls_back_to_hold(models, engine):
     reports = []
-    core = ControllerCore(model=models["cad"], mode="track", report=lambda level, key, text: reports.append(text))
+    core = make_controller(engine, model=models["cad"], mode="track", report=lambda level, key, text: reports.append(text))
     plant = ConsolePlant(PlantOptions(), initial_pose=[0.0, math.radians(62.0), 0.0])  # psi past 60 deg
     result = ClosedLoop(controller=core, plant=plant).run(0.5)
     assert core.mode == "hold"
@@ -163,11 +171,11 @@ def test_a_start_outside_the_workspace_falls_back_to_hold(models):
     assert "move" not in result.segment
 
 
-def test_nan_and_stale_measurements_stop_commanding_and_resume_smoothly(models):
+def test_nan_and_stale_measurements_stop_commanding_and_resume_smoothly(models, engine):
     # Tuned gains: the paper's (Kp_d M_d ~ 22 N/m) cannot overcome the d axis' Coulomb friction
     # (0.28 N) within a millimetre, so with them the error after the restart is wherever the
     # friction happens to stick the instrument, not a property of the restart.
-    core = ControllerCore(model=models["cad"], mode="hold", friction_feedforward=True, gain_set="tuned")
+    core = make_controller(engine, model=models["cad"], mode="hold", friction_feedforward=True, gain_set="tuned")
     plant = ConsolePlant(PlantOptions())
 
     def corrupt(k, sample):
@@ -190,8 +198,8 @@ def test_nan_and_stale_measurements_stop_commanding_and_resume_smoothly(models):
     assert np.nanmax(tip_error) < 300.0
 
 
-def test_nothing_runs_ahead_before_the_console_is_enabled(models):
-    core = ControllerCore(model=models["cad"], mode="track")
+def test_nothing_runs_ahead_before_the_console_is_enabled(models, engine):
+    core = make_controller(engine, model=models["cad"], mode="track")
     plant = ConsolePlant(PlantOptions())
     loop = ClosedLoop(controller=core, plant=plant, operating_state=lambda t: "ENABLED" if t >= 1.0 else "DISABLED")
     result = loop.run(1.5)
@@ -200,3 +208,15 @@ def test_nothing_runs_ahead_before_the_console_is_enabled(models):
     assert result.segment[enabled] == "move"
     # the move starts where the console is (its measured position at enable)
     np.testing.assert_allclose(result.q_desired[enabled], result.q_measured[enabled], atol=1e-12)
+
+
+def test_the_native_and_the_python_controller_close_the_same_loop():
+    """Each engine closing its own loop (no quantisation, so a last-bit difference cannot flip a
+    DAC code or an encoder count and grow): the same efforts and states to 1e-9 over the move and
+    a period of tracking (the step-by-step comparison is test_native_controller.py)."""
+    runs = {engine: run_case(law="idc", gains="tuned", feedforward=True, engine=engine, duration=3.0,
+                             count_quantisation=False, dac_quantisation=False)[0] for engine in ENGINES}
+    native, python = runs["native"], runs["python"]
+    assert native.segment == python.segment
+    np.testing.assert_allclose(native.effort_command, python.effort_command, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(native.q_true, python.q_true, rtol=0, atol=1e-9)

@@ -1,4 +1,8 @@
-"""Controller core on its own: modes, requests, refusals, limits, follow, samples (no plant)."""
+"""Controller core on its own: modes, requests, refusals, limits, follow, samples (no plant).
+
+Every test that builds a controller runs on both engines (fixture ``engine``): the Python
+ControllerCore (the oracle) and the native controller behind the same interface.
+"""
 
 from __future__ import annotations
 
@@ -18,6 +22,7 @@ from arash_control.controller import (
     check_trajectory,
 )
 from arash_control.laws import ControlConfigError
+from arash_control.native_controller import ENGINES, make_controller
 from arash_control.trajectories import Sinusoid
 from arash_dynamics import ConsoleModel
 
@@ -30,9 +35,14 @@ def model():
     return ConsoleModel.load("cad")
 
 
-def core_with(model, **kwargs):
+@pytest.fixture(params=ENGINES)
+def engine(request):
+    return request.param
+
+
+def core_with(model, engine, **kwargs):
     reports = []
-    core = ControllerCore(model=model, report=lambda level, key, text: reports.append((level, key, text)), **kwargs)
+    core = make_controller(engine, model=model, report=lambda level, key, text: reports.append((level, key, text)), **kwargs)
     return core, reports
 
 
@@ -44,9 +54,9 @@ def run(core, start, count, q=REST, state="ENABLED"):
     return [core.step(at_rest(k, q, state)) for k in range(start, start + count)]
 
 
-def test_defaults_come_from_the_config(model):
+def test_defaults_come_from_the_config(model, engine):
     settings = ControllerSettings.load()
-    core, _ = core_with(model)
+    core, _ = core_with(model, engine)
     assert core.mode == settings.default_mode == "disabled"
     assert core.law.name == "idc" and core.law.gain_set == "paper"
     assert core.trajectory.name == "tracking"
@@ -54,8 +64,8 @@ def test_defaults_come_from_the_config(model):
     assert run(core, 0, 5) == [None] * 5, "disabled publishes nothing"
 
 
-def test_tracking_check_report_matches_the_analytic_peaks(model):
-    core, _ = core_with(model)
+def test_tracking_check_report_matches_the_analytic_peaks(model, engine):
+    core, _ = core_with(model, engine)
     report = core.trajectory.report
     np.testing.assert_allclose(report.peak_speed, [math.radians(40) * 0.5, math.radians(40) * 0.5, 0.013 * 0.5], rtol=1e-4)
     np.testing.assert_allclose(report.q_max, [math.radians(40), math.radians(55), 0.013], rtol=1e-4)
@@ -63,8 +73,8 @@ def test_tracking_check_report_matches_the_analytic_peaks(model):
     assert np.all(report.peak_effort < 0.8 * core.effort_limit)
 
 
-def test_every_named_trajectory_but_validation_is_accepted(model):
-    core, _ = core_with(model)
+def test_every_named_trajectory_but_validation_is_accepted(model, engine):
+    core, _ = core_with(model, engine)
     for name in ("tracking", "cross_validation", "excitation"):
         core.prepare_trajectory(name)
     for w in (0.3, 0.9):
@@ -77,8 +87,8 @@ def test_every_named_trajectory_but_validation_is_accepted(model):
         core.prepare_trajectory("circle")
 
 
-def test_check_trajectory_names_each_broken_limit(model):
-    core, _ = core_with(model)
+def test_check_trajectory_names_each_broken_limit(model, engine):
+    core, _ = core_with(model, engine)
     common = dict(model=model, losses=core._losses_full, lower=core.lower, upper=core.upper,
                   velocity_limit=core.velocity_limit, effort_limit=core.effort_limit, sample_period=0.005, max_horizon=20.0)
     wide = Sinusoid(amplitude=[0.0, 0.0, 0.02], omega=[0, 0, 0.5], phase=[0, 0, 0], offset=[0, 0.3, 0.0], name="wide")
@@ -94,8 +104,8 @@ def test_check_trajectory_names_each_broken_limit(model):
     assert "speed" not in str(refused.value) and "position" not in str(refused.value)
 
 
-def test_refused_at_construction_falls_back_and_track_requests_fail(model):
-    core, reports = core_with(model, mode="track", trajectory="validation")
+def test_refused_at_construction_falls_back_and_track_requests_fail(model, engine):
+    core, reports = core_with(model, engine, mode="track", trajectory="validation")
     assert core.mode == "hold" and core.trajectory is None
     assert [key for level, key, _ in reports if level == "error"] == ["refused", "refused_fallback"]
     with pytest.raises(TrajectoryRefused, match="validation"):
@@ -105,8 +115,8 @@ def test_refused_at_construction_falls_back_and_track_requests_fail(model):
     assert core.mode == "track"
 
 
-def test_bad_requests_are_named(model):
-    core, _ = core_with(model)
+def test_bad_requests_are_named(model, engine):
+    core, _ = core_with(model, engine)
     with pytest.raises(ControllerError, match="unknown mode 'fly': use one of disabled, gravity, hold, track, follow"):
         core.set_mode("fly")
     with pytest.raises(ControllerError, match="unknown gain set 'zippy' for idc"):
@@ -114,14 +124,14 @@ def test_bad_requests_are_named(model):
     with pytest.raises(ControllerError, match="unknown control_law"):
         core.set_law("lqr")
     with pytest.raises(ControllerError, match="unknown mode"):
-        ControllerCore(model=model, mode="fly")
+        make_controller(engine, model=model, mode="fly")
     with pytest.raises(ControllerError, match="follow setpoint"):
         core.set_follow_target([0.0, math.nan, 0.0], None, 0)
     assert set(MODES) == {"disabled", "gravity", "hold", "track", "follow"}
 
 
-def test_gravity_mode_is_the_models_gravity_after_the_fade_in(model):
-    core, _ = core_with(model, mode="gravity")
+def test_gravity_mode_is_the_models_gravity_after_the_fade_in(model, engine):
+    core, _ = core_with(model, engine, mode="gravity")
     efforts = run(core, 0, 400)
     assert np.all(np.abs(efforts[0]) < 1e-12), "fade-in starts at zero"
     np.testing.assert_allclose(efforts[-1], model.gravity(REST), atol=1e-12)
@@ -133,8 +143,8 @@ def test_gravity_mode_is_the_models_gravity_after_the_fade_in(model):
     assert core.segment == "gravity" and core.setpoint is None
 
 
-def test_hold_holds_the_entry_pose_and_pushes_back(model):
-    core, _ = core_with(model, mode="hold")
+def test_hold_holds_the_entry_pose_and_pushes_back(model, engine):
+    core, _ = core_with(model, engine, mode="hold")
     run(core, 0, 300)
     assert core.setpoint.q.tolist() == REST.tolist()
     displaced = REST + [0.0, 0.0, 0.001]
@@ -142,8 +152,8 @@ def test_hold_holds_the_entry_pose_and_pushes_back(model):
     assert effort[2] < model.gravity(displaced)[2], "a displacement along +d is pushed back"
 
 
-def test_not_enabled_means_no_commands_and_no_progress(model):
-    core, _ = core_with(model, mode="track")
+def test_not_enabled_means_no_commands_and_no_progress(model, engine):
+    core, _ = core_with(model, engine, mode="track")
     assert run(core, 0, 50, state="DISABLED") == [None] * 50
     assert run(core, 50, 50, state="FAULT") == [None] * 50
     first = core.step(at_rest(100))
@@ -152,8 +162,8 @@ def test_not_enabled_means_no_commands_and_no_progress(model):
     assert np.all(np.abs(first) < 1e-12)
 
 
-def test_bad_samples_are_not_used(model):
-    core, reports = core_with(model, mode="gravity")
+def test_bad_samples_are_not_used(model, engine):
+    core, reports = core_with(model, engine, mode="gravity")
     run(core, 0, 300)
     assert core.step(Sample(300 * MS, np.array([0.0, np.nan, 0.0]), np.zeros(3), "ENABLED")) is None
     assert not core.commanding
@@ -166,16 +176,16 @@ def test_bad_samples_are_not_used(model):
     assert {"bad_sample", "stale_sample"} <= keys
 
 
-def test_a_long_gap_restarts_the_mode(model):
-    core, reports = core_with(model, mode="gravity")
+def test_a_long_gap_restarts_the_mode(model, engine):
+    core, reports = core_with(model, engine, mode="gravity")
     run(core, 0, 300)
     effort = core.step(at_rest(300 + 500))   # 0.5 s later
     assert np.all(np.abs(effort) < 1e-12)
     assert any(key == "gap" for _, key, _ in reports)
 
 
-def test_efforts_are_clipped_to_the_rated_limits(model):
-    core, reports = core_with(model, mode="hold", law="idc", gain_set="tuned")
+def test_efforts_are_clipped_to_the_rated_limits(model, engine):
+    core, reports = core_with(model, engine, mode="hold", law="idc", gain_set="tuned")
     run(core, 0, 300)
     far = REST + [0.2, 0.2, 0.01]
     effort = core.step(at_rest(300, far))
@@ -183,8 +193,8 @@ def test_efforts_are_clipped_to_the_rated_limits(model):
     assert core.saturations == 1 and any(key == "saturated" for _, key, _ in reports)
 
 
-def test_track_refuses_a_start_outside_the_workspace(model):
-    core, _ = core_with(model, mode="hold")
+def test_track_refuses_a_start_outside_the_workspace(model, engine):
+    core, _ = core_with(model, engine, mode="hold")
     outside = [0.0, math.radians(62), 0.0]
     run(core, 0, 10, q=outside)
     with pytest.raises(TrajectoryRefused, match="outside the workspace"):
@@ -192,8 +202,8 @@ def test_track_refuses_a_start_outside_the_workspace(model):
     assert core.mode == "hold"
 
 
-def test_follow_tracks_the_stream_and_holds_when_it_goes_stale(model):
-    core, reports = core_with(model, mode="follow", law="idc", gain_set="tuned")
+def test_follow_tracks_the_stream_and_holds_when_it_goes_stale(model, engine):
+    core, reports = core_with(model, engine, mode="follow", law="idc", gain_set="tuned")
     target = REST + [0.05, -0.02, 0.002]
     for k in range(1500):
         core.set_follow_target(target, None, k * MS)
@@ -213,8 +223,8 @@ def test_follow_tracks_the_stream_and_holds_when_it_goes_stale(model):
     assert any(key == "follow_resumed" for _, key, _ in reports)
 
 
-def test_follow_clamps_targets_into_the_workspace(model):
-    core, _ = core_with(model, mode="follow")
+def test_follow_clamps_targets_into_the_workspace(model, engine):
+    core, _ = core_with(model, engine, mode="follow")
     for k in range(6000):
         core.set_follow_target([0.0, math.radians(80), 0.05], None, k * MS)
         core.step(at_rest(k))
@@ -222,8 +232,8 @@ def test_follow_clamps_targets_into_the_workspace(model):
     assert core.setpoint.q[2] <= core.upper[2] - core.settings.follow_margin[2] + 1e-9
 
 
-def test_disabled_fades_out_then_stops_commanding(model):
-    core, _ = core_with(model, mode="gravity")
+def test_disabled_fades_out_then_stops_commanding(model, engine):
+    core, _ = core_with(model, engine, mode="gravity")
     run(core, 0, 300)
     core.set_mode("disabled")
     efforts = run(core, 300, 300)
@@ -248,7 +258,7 @@ def test_control_config_errors_name_the_entry(tmp_path):
     assert settings.crossfade_time == 0.05
 
 
-def test_trajectory_time_counts_board_ticks_where_the_sample_has_them(model):
+def test_trajectory_time_counts_board_ticks_where_the_sample_has_them(model, engine):
     """A driver sample's tick_time_ns drives the trajectory: across an emulator stall (stamp
     jumps, world and tick count paused) the setpoint moves one tick, as if nothing happened; a
     sample with only a stamp (measured_js over DDS) moves the setpoint with the stamp."""
@@ -258,7 +268,7 @@ def test_trajectory_time_counts_board_ticks_where_the_sample_has_them(model):
         return SimpleNamespace(stamp_ns=stamp_ms * MS, tick_time_ns=tick_ms * MS, position=REST.copy(),
                                velocity=np.zeros(3), operating_state="ENABLED")
 
-    stalled, steady, stamped = (core_with(model, mode="track")[0] for _ in range(3))
+    stalled, steady, stamped = (core_with(model, engine, mode="track")[0] for _ in range(3))
     for k in range(400):
         for core in (stalled, steady):
             core.step(sample(k, k))

@@ -27,7 +27,8 @@ Parameters (``ros2 param set /arash/controller mode track``):
   switchable at run time, bumpless; an invalid value or a trajectory beyond the limits is
   rejected with the reason in the ``SetParametersResult``;
 - ``model_params`` (``cad``, ``identified`` or a file; read-only), ``subscribe_measured``
-  (read-only).
+  (read-only), ``controller_engine`` (read-only): ``native`` (default: the C++ controller,
+  :mod:`arash_control.native_controller`) or ``python`` (the oracle, ControllerCore).
 
 At start-up a refused trajectory leaves the node running in the config's ``fallback_mode``
 (``hold``; the ``mode`` parameter then says so) with the reason logged; an unknown mode, law or
@@ -76,7 +77,8 @@ from arash_dynamics.ros_common import (
     stamp_to_ns,
 )
 
-from .controller import ControllerCore, ControllerError, ControllerSettings, Sample
+from .controller import ControllerError, ControllerSettings, Sample
+from .native_controller import ENGINES, make_controller
 
 #: Seconds between two log lines of the same reason.
 LOG_THROTTLE_S = 1.0
@@ -85,7 +87,7 @@ TIMING_WINDOW = 20000
 
 
 class ControllerNode(Node):
-    """Thin ROS 2 shell around :class:`~arash_control.controller.ControllerCore` (module docstring)."""
+    """Thin ROS 2 shell around the controller (native by default; module docstring)."""
 
     def __init__(self, *, subscribe_measured: bool | None = None, node_name: str = "controller", **kwargs):
         """Declare the parameters, build the model and the core, create the topics.
@@ -115,14 +117,15 @@ class ControllerNode(Node):
         model_params = declare("model_params", "cad", "controller model: cad, identified or a parameter file", read_only=True)
         subscribe = declare("subscribe_measured", True if subscribe_measured is None else bool(subscribe_measured),
                             "subscribe measured_js (false: in-process on_sample)", read_only=True)
+        engine = str(declare("controller_engine", "native", " | ".join(ENGINES) + " (python: the oracle)", read_only=True))
         if subscribe_measured is not None and bool(subscribe) != bool(subscribe_measured):
             self.get_logger().warning(f"subscribe_measured:={subscribe} overridden by the constructor: {subscribe_measured}")
             subscribe = bool(subscribe_measured)
         self._throttle = ThrottledLog(LOG_THROTTLE_S)
         self._lock = threading.Lock()
         self.model = ConsoleModel.load(str(model_params))
-        self.core = ControllerCore(
-            model=self.model, settings=settings, mode=mode, law=law, gain_set=gain_set or None,
+        self.core = make_controller(
+            engine, model=self.model, settings=settings, mode=mode, law=law, gain_set=gain_set or None,
             trajectory=trajectory, trajectory_omega=self._omega_value(omega), friction_feedforward=feedforward,
             report=self._report,
         )
@@ -156,7 +159,7 @@ class ControllerNode(Node):
         self.create_timer(0.1, self._on_timer)
         source = self._topic(TOPIC_MEASURED_JS) if self.subscribe_measured else "on_sample() (in-process)"
         self.get_logger().info(
-            f"controller on {source}: mode {self.core.mode}, law {self.core.law.name}/{self.core.law.gain_set}, "
+            f"{engine} controller on {source}: mode {self.core.mode}, law {self.core.law.name}/{self.core.law.gain_set}, "
             f"trajectory {trajectory!r}, model {self.model.params.name!r}, friction feed-forward "
             f"{'on' if self.core.feedforward_enabled else 'off'}; publishes {self._topic(TOPIC_SERVO_JF)}, "
             f"{self._topic(TOPIC_SETPOINT_JS)}"

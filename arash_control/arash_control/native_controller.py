@@ -35,6 +35,7 @@ from arash_dynamics.urdf import BASE_FRAME, TIP_FRAME
 
 from .controller import (
     MODES,
+    ControllerCore,
     ControllerError,
     ControllerSettings,
     PreparedTrajectory,
@@ -173,6 +174,24 @@ def native_config(settings: ControllerSettings, console: ConsoleConfig, model: C
     config.track_feedforward = native_feedforward(s.joint_loss_feedforward(losses))
     config.gravity_feedforward = native_feedforward(s.joint_loss_feedforward(losses, gravity_mode=True))
     return config
+
+
+#: Controller implementations that :func:`make_controller` builds: ``native`` (what the console
+#: runs) and ``python`` (ControllerCore, the oracle).
+ENGINES: tuple[str, ...] = ("native", "python")
+
+
+def make_controller(engine: str = "native", **kwargs: Any) -> "NativeController | ControllerCore":
+    """A controller of ``engine`` (:data:`ENGINES`) built with ControllerCore's keyword arguments.
+
+    Raises:
+        ControllerError: unknown engine (and what the constructors raise).
+    """
+    if engine == "native":
+        return NativeController(**kwargs)
+    if engine == "python":
+        return ControllerCore(**kwargs)
+    raise ControllerError(f"unknown controller engine {engine!r}: use one of {', '.join(ENGINES)}")
 
 
 class NativeController:
@@ -421,7 +440,7 @@ def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
 
     from arash_driver.plant import ConsolePlant, PlantOptions
 
-    from .controller import ControllerCore, Sample
+    from .controller import Sample
     from .simulate import ClosedLoop
 
     model = ConsoleModel.load("cad")

@@ -1,6 +1,9 @@
-"""Deterministic in-process closed loop: emulated plant + board timing + controller core.
+"""Deterministic in-process closed loop: emulated plant + board timing + controller.
 
-No sockets, no rclpy, no wall clock: tick ``k`` is at ``t_k = k * period``.
+No sockets, no rclpy, no wall clock: tick ``k`` is at ``t_k = k * period``. The controller is the
+native one (:class:`~arash_control.native_controller.NativeController`, what the console runs)
+unless ``engine="python"`` (``--engine python``) picks the Python oracle
+(:class:`~arash_control.controller.ControllerCore`); :class:`ClosedLoop` takes either.
 
 * Sensing: at tick ``k`` the sample is the plant's encoder reading at ``t_k``
   (``ConsolePlant.measured_position()``) and the velocity of the driver's own filter
@@ -18,6 +21,7 @@ Command line (figures and an optional PNG plot)::
 
     python -m arash_control.simulate --law idc --gains tuned --feedforward --duration 15 --plot out.png
     python -m arash_control.simulate --table        # tip errors per law, gain set, feed-forward
+    python -m arash_control.simulate --engine python  # the same with the Python oracle
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -36,12 +40,24 @@ from arash_driver.driver_core import VelocityFilter, default_parameters
 from arash_driver.plant import ConsolePlant, PlantOptions
 from arash_dynamics.model import ConsoleModel
 
-from .controller import STATE_ENABLED, ControllerCore, Sample
+from .controller import STATE_ENABLED, Sample
 from .laws import LAW_NAMES, gain_set_names
+from .native_controller import ENGINES, make_controller
+from .trajectories import TrajectorySample
 
 
 class SimulationError(ValueError):
     """Bad simulation arguments; the message names them."""
+
+
+class Controller(Protocol):
+    """What the closed loop needs of a controller (NativeController and ControllerCore both)."""
+
+    setpoint: TrajectorySample | None
+    segment: str
+
+    def step(self, sample) -> np.ndarray | None:
+        """The effort for ``sample``, or None (not commanding)."""
 
 
 def driver_velocity_filter(period: float = 0.001) -> VelocityFilter:
@@ -100,7 +116,7 @@ class ClosedLoop:
     """A controller core in closed loop with a plant (module docstring).
 
     Args (keyword-only):
-        controller: the core under test.
+        controller: the controller under test (native or the Python oracle).
         plant: the emulated console (its options decide quantisation and losses).
         velocity_filter: the driver's filter (default :func:`driver_velocity_filter`).
         period: tick [s].
@@ -112,7 +128,7 @@ class ClosedLoop:
     def __init__(
         self,
         *,
-        controller: ControllerCore,
+        controller: Controller,
         plant: ConsolePlant,
         velocity_filter: VelocityFilter | None = None,
         period: float = 0.001,
@@ -244,19 +260,26 @@ def run_case(
     dac_quantisation: bool = True,
     progress: Callable[[float], None] | None = None,
     timing: bool = False,
-) -> tuple[SimulationResult, ControllerCore]:
-    """One closed-loop run in track mode from the emulator's initial pose.
+    engine: str = "native",
+) -> tuple[SimulationResult, Controller]:
+    """One closed-loop run in track mode from the emulator's initial pose, with the controller
+    of ``engine`` (``native``, or ``python`` for the oracle).
 
     ``duration`` default: the start-up move plus one period of the trajectory (or its length).
+
+    Raises:
+        SimulationError: the trajectory is refused, or an unknown engine.
     """
+    if engine not in ENGINES:
+        raise SimulationError(f"unknown engine {engine!r}: use one of {', '.join(ENGINES)}")
     model = ConsoleModel.load(controller_params)
     options = PlantOptions(
         viscous=losses, coulomb=losses, elasticity=losses,
         count_quantisation=count_quantisation, dac_quantisation=dac_quantisation, truth_params=truth_params,
     )
     plant = ConsolePlant(options)
-    core = ControllerCore(model=model, mode="track", law=law, gain_set=gains, trajectory=trajectory,
-                          trajectory_omega=omega, friction_feedforward=feedforward)
+    core = make_controller(engine, model=model, mode="track", law=law, gain_set=gains, trajectory=trajectory,
+                           trajectory_omega=omega, friction_feedforward=feedforward)
     if core.mode != "track":
         raise SimulationError(f"trajectory {trajectory!r} refused: {core.trajectory_error}")
     if duration is None:
@@ -289,6 +312,8 @@ def main(argv=None) -> int:
     parser.add_argument("--plot", default=None, help="write a PNG plot here")
     parser.add_argument("--json", default=None, help="write the figures as JSON here")
     parser.add_argument("--table", action="store_true", help="tip errors of every law x gain set x feed-forward on tracking (cad controller, identified plant with losses)")
+    parser.add_argument("--engine", default="native", choices=ENGINES,
+                        help="controller: native (default, what the console runs) or python (the oracle)")
     args = parser.parse_args(argv)
     from .controller import ControllerSettings
 
@@ -300,7 +325,8 @@ def main(argv=None) -> int:
         for law in LAW_NAMES:
             for gains in gain_set_names(laws_config, law):
                 for ff in (False, True):
-                    result, core = run_case(law=law, gains=gains, feedforward=ff, progress=_progress(f"{law}/{gains}/ff={ff}"))
+                    result, core = run_case(law=law, gains=gains, feedforward=ff, engine=args.engine,
+                                            progress=_progress(f"{law}/{gains}/ff={ff}"))
                     peak, rms = result.tip_error(result.window("tracking"))
                     rows.append({"law": law, "gains": gains, "feedforward": ff, "max_um": peak, "rms_um": rms, "saturated": core.saturations})
                     print(f"| {law} | {gains} | {'on' if ff else 'off'} | {peak:.1f} | {rms:.1f} | {core.saturations} |", flush=True)
@@ -312,12 +338,13 @@ def main(argv=None) -> int:
         law=args.law, gains=args.gains, controller_params=args.model, truth_params=args.truth, losses=not args.no_losses,
         feedforward=args.feedforward, trajectory=args.trajectory, omega=args.omega, duration=args.duration,
         count_quantisation=not args.no_count_quantisation, dac_quantisation=not args.no_dac_quantisation,
-        progress=_progress("simulating"), timing=True,
+        progress=_progress("simulating"), timing=True, engine=args.engine,
     )
     peak, rms = result.tip_error(result.window(args.trajectory))
     steps = result.step_times * 1e6
     figures = {
-        "law": args.law, "gains": core.law.gain_set, "feedforward": args.feedforward, "trajectory": args.trajectory,
+        "engine": args.engine, "law": args.law, "gains": core.law.gain_set, "feedforward": args.feedforward,
+        "trajectory": args.trajectory,
         "max_tip_error_um": peak, "rms_tip_error_um": rms, "saturated_steps": core.saturations,
         "step_median_us": float(np.median(steps)), "step_p99_us": float(np.percentile(steps, 99)),
         "emulated_s": float(result.time[-1] + 1e-3), "wall_s": result.wall_time,

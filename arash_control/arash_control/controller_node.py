@@ -225,10 +225,12 @@ class ControllerNode(Node):
     def publish_command(self, stamp_ns: int, effort, setpoint) -> None:
         """Publish ``servo_jf`` (``effort``; nothing if None) and ``setpoint_js`` for a sample."""
         if effort is not None:
+            # Counted first: a SIGINT (KeyboardInterrupt) between a publish and the count would
+            # leave a published command uncounted in the exit summary.
+            self.commands += 1
             self._servo_jf_pub.publish(make_joint_state(stamp_ns, effort=effort))
             if setpoint is not None:
                 self._setpoint_pub.publish(make_joint_state(stamp_ns, position=setpoint.q, velocity=setpoint.qd))
-            self.commands += 1
         if self._throttle.pending:
             self._flush_log()
 

@@ -481,7 +481,8 @@ def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
             started = time.perf_counter_ns()
             python.step(sample)
             python_ns.append(time.perf_counter_ns() - started)
-        rows.append({"case": label, "samples": len(recorded), "native": _percentiles_us(native_ns),
+        rows.append({"case": label, "samples": len(recorded), "native_entry_us": native_ns[0] * 1e-3,
+                     "native": _percentiles_us(native_ns[1:]),
                      "wrapper": _percentiles_us(wrapper_ns), "python": _percentiles_us(python_ns)})
     return rows
 
@@ -497,13 +498,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.samples < 100:
         parser.error("--samples must be at least 100")
     rows = benchmark(args.samples)
-    print("step time [us]: native = C++ step() timed inside C++; wrapper = NativeController.step from Python; "
-          "python = ControllerCore.step (the oracle)")
-    print("| case | samples | native p50 | p99 | max | wrapper p50 | p99 | max | python p50 | p99 | max |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("step time [us]: native = C++ step() timed inside C++ (entry = the first sample, which enters the mode: "
+          "for track the start-up move is planned and checked there; p50/p99/max over the others); wrapper = "
+          "NativeController.step called from Python; python = ControllerCore.step (the oracle)")
+    print("| case | samples | native entry | native p50 | p99 | max | wrapper p50 | p99 | max | python p50 | p99 | max |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         cells = [f"{row[k][q]:.1f}" for k in ("native", "wrapper", "python") for q in ("p50", "p99", "max")]
-        print(f"| {row['case']} | {row['samples']} | " + " | ".join(cells) + " |")
+        print(f"| {row['case']} | {row['samples']} | {row['native_entry_us']:.1f} | " + " | ".join(cells) + " |")
     return 0
 
 

@@ -12,7 +12,9 @@ the model's workspace and losses) into a native :class:`ControllerConfig`, a law
 :class:`Gains`, a :class:`~arash_control.controller.PreparedTrajectory` into a native
 :class:`TrajectorySpec`, and reports from the native ring to the ``report(level, key, text)``
 callback. The native values are plain copies that the real-time core's binding also takes
-(:func:`native_config`, :func:`native_gains`, :func:`native_trajectory`, :func:`native_model`).
+(:func:`native_config`, :func:`native_gains`, :func:`native_trajectory`, :func:`native_model`;
+requests as :data:`NativeRequest` values, which the wrapper applies with ``Controller.apply`` as
+the core does between samples).
 
 Benchmark (native step vs the Python core, per mode)::
 
@@ -54,6 +56,7 @@ NativeGains = _control.Gains
 NativeLossFeedForward = _control.LossFeedForward
 NativeTrajectorySpec = _control.TrajectorySpec
 NativeSample = _control.Sample
+NativeRequest = _control.Request
 
 _OPERATING_STATES = {
     "ENABLED": _control.OperatingState.ENABLED,
@@ -335,7 +338,7 @@ class NativeController:
         spec = native_trajectory(prepared)
         self.trajectory = prepared
         self.trajectory_error = None
-        self.native.set_trajectory(spec)
+        self.native.apply(_control.Request.set_trajectory(spec))
 
     def check_mode(self, mode: str, trajectory: PreparedTrajectory | None = None) -> None:
         """Raise what :meth:`set_mode` would raise for ``mode`` (with ``trajectory`` instead of
@@ -362,7 +365,7 @@ class NativeController:
     def set_mode(self, mode: str) -> None:
         """Switch mode at the next sample (bumpless). Raises as :meth:`check_mode`."""
         self.check_mode(mode)
-        if not self.native.set_mode(native_mode(mode)):
+        if not self.native.apply(_control.Request.set_mode(native_mode(mode))):
             raise TrajectoryRefused(self.trajectory_error or "no trajectory accepted: set one first")
 
     def check_law(self, law: str, gain_set: str | None = None) -> ControlLaw:
@@ -376,13 +379,13 @@ class NativeController:
     def set_law(self, law: str, gain_set: str | None = None) -> None:
         """Use another law and/or gain set from the next sample (bumpless). Raises as :meth:`check_law`."""
         chosen = self.check_law(law, gain_set)
-        self.native.set_gains(native_gains(chosen))
+        self.native.apply(_control.Request.set_gains(native_gains(chosen)))
         self.law = chosen
 
     def set_friction_feedforward(self, enabled: bool) -> None:
         """Switch the joint-loss feed-forward on or off (bumpless)."""
         self.feedforward_enabled = bool(enabled)
-        self.native.set_feedforward(self.feedforward_enabled)
+        self.native.apply(_control.Request.set_feedforward(self.feedforward_enabled))
 
     def set_follow_target(self, position, velocity, received_ns: int) -> None:
         """Store the newest streamed setpoint (position, optional velocity) for ``follow``;
@@ -395,7 +398,7 @@ class NativeController:
         v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=float)
         if q.shape != (3,) or v.shape != (3,) or not (np.isfinite(q).all() and np.isfinite(v).all()):
             raise ControllerError(f"follow setpoint must be 3 finite positions (and velocities), got {q!r}, {v!r}")
-        self.native.set_follow_target(q, v, int(received_ns))
+        self.native.apply(_control.Request.set_follow_target(q.tolist(), v.tolist(), int(received_ns)))
 
     def stop(self, reason: str) -> None:
         """Stop commanding now; restart from the state at the next good sample."""

@@ -294,6 +294,48 @@ void controller(nb::module_& m) {
       .def_prop_ro("key", [](const Report& r) { return get_text(r.key); })
       .def_prop_ro("text", [](const Report& r) { return get_text(r.text); });
 
+  nb::enum_<RequestKind>(c, "RequestKind")
+      .value("set_mode", RequestKind::SetMode).value("set_gains", RequestKind::SetGains)
+      .value("set_trajectory", RequestKind::SetTrajectory).value("set_feedforward", RequestKind::SetFeedforward)
+      .value("set_follow_target", RequestKind::SetFollowTarget).value("stop", RequestKind::Stop);
+  nb::class_<Request>(c, "Request", "One request as a value (what a request ring carries); build it with the "
+                                    "static constructors.")
+      .def_static("set_mode", [](Mode mode) { Request r; r.kind = RequestKind::SetMode; r.mode = mode; return r; },
+                  "mode"_a)
+      .def_static("set_gains", [](const Gains& gains) {
+        Request r;
+        r.kind = RequestKind::SetGains;
+        r.gains = gains;
+        return r;
+      }, "gains"_a)
+      .def_static("set_trajectory", [](const TrajectorySpec& trajectory) {
+        Request r;
+        r.kind = RequestKind::SetTrajectory;
+        r.trajectory = trajectory;
+        return r;
+      }, "trajectory"_a)
+      .def_static("set_feedforward", [](bool enabled) {
+        Request r;
+        r.kind = RequestKind::SetFeedforward;
+        r.feedforward_enabled = enabled;
+        return r;
+      }, "enabled"_a)
+      .def_static("set_follow_target", [](const Vec& q, const Vec& qd, int64_t received_ns) {
+        Request r;
+        r.kind = RequestKind::SetFollowTarget;
+        r.follow_q = q;
+        r.follow_qd = qd;
+        r.follow_received_ns = received_ns;
+        return r;
+      }, "q"_a, "qd"_a, "received_ns"_a)
+      .def_static("stop", [](const std::string& reason) {
+        Request r;
+        r.kind = RequestKind::Stop;
+        std::strncpy(r.reason, reason.c_str(), kReasonSize);  // cut at 64 characters
+        return r;
+      }, "reason"_a)
+      .def_ro("kind", &Request::kind);
+
   c.def("plan_track", [](Model& model, const ControllerConfig& config, const TrajectorySpec& trajectory,
                          const Vec& q, const Vec& qd) {
           Plan plan;
@@ -313,6 +355,7 @@ void controller(nb::module_& m) {
       .def("set_feedforward", &Controller::set_feedforward, "enabled"_a)
       .def("set_follow_target", &Controller::set_follow_target, "q"_a, "qd"_a, "received_ns"_a)
       .def("stop", [](Controller& self, const std::string& reason) { self.stop(reason.c_str()); }, "reason"_a)
+      .def("apply", &Controller::apply, "request"_a, "The setter the request names (False where it is).")
       .def("step", &Controller::step, "sample"_a)
       .def("step_values", [](Controller& self, int64_t stamp_ns, int64_t tick_time_ns, const Array3& q,
                              const Array3& qd, OperatingState state) {
@@ -383,12 +426,21 @@ void controller(nb::module_& m) {
           if (counter == nullptr) return -1;
           const TrajectorySpec spec = trajectory.value_or(TrajectorySpec{});
           const bool has_spec = trajectory.has_value();
+          Request requests[5];
+          requests[0].kind = RequestKind::SetTrajectory;
+          requests[0].trajectory = spec;
+          requests[1].kind = RequestKind::SetGains;
+          requests[1].gains = gains;
+          requests[2].kind = RequestKind::SetFeedforward;
+          requests[2].feedforward_enabled = feedforward;
+          requests[3].kind = RequestKind::SetFollowTarget;
+          requests[3].follow_q = q;
+          requests[3].follow_qd = qd;
+          requests[3].follow_received_ns = received_ns;
+          requests[4].kind = RequestKind::SetMode;
+          requests[4].mode = mode;
           const long before = counter();
-          if (has_spec) self.set_trajectory(spec);
-          self.set_gains(gains);
-          self.set_feedforward(feedforward);
-          self.set_follow_target(q, qd, received_ns);
-          self.set_mode(mode);
+          for (int i = has_spec ? 0 : 1; i < 5; ++i) self.apply(requests[i]);
           return counter() - before;
         }, "controller"_a, "mode"_a, "gains"_a, "trajectory"_a.none(), "feedforward"_a, "q"_a, "qd"_a,
         "received_ns"_a, "Heap allocations counted by the preloaded test shim in the setters (-1: no shim).");

@@ -286,6 +286,25 @@ void Controller::stop(const char* reason) noexcept {
   set_status(status.c_str());
 }
 
+bool Controller::apply(const Request& request) noexcept {
+  switch (request.kind) {
+    case RequestKind::SetMode: return set_mode(request.mode);
+    case RequestKind::SetGains: set_gains(request.gains); return true;
+    case RequestKind::SetTrajectory: set_trajectory(request.trajectory); return true;
+    case RequestKind::SetFeedforward: set_feedforward(request.feedforward_enabled); return true;
+    case RequestKind::SetFollowTarget:
+      return set_follow_target(request.follow_q, request.follow_qd, request.follow_received_ns);
+    case RequestKind::Stop: {
+      char reason[kReasonSize + 1];
+      std::memcpy(reason, request.reason, kReasonSize);
+      reason[kReasonSize] = '\0';  // a reason that fills the field is still terminated
+      stop(reason);
+      return true;
+    }
+  }
+  return false;
+}
+
 bool Controller::last_sample(Sample& sample) const noexcept {
   if (!has_last_sample_) return false;
   sample = last_sample_;

@@ -107,6 +107,21 @@ struct Report {
   char text[kReportTextSize] = {};
 };
 
+// One request for the controller, as one value (a request ring carries these; the core applies
+// them between samples with Controller::apply). Only the fields of `kind` are read.
+enum class RequestKind : uint8_t { SetMode, SetGains, SetTrajectory, SetFeedforward, SetFollowTarget, Stop };
+constexpr size_t kReasonSize = 64;
+struct Request {
+  RequestKind kind = RequestKind::Stop;
+  Mode mode = Mode::Disabled;          // SetMode
+  Gains gains;                         // SetGains
+  TrajectorySpec trajectory;           // SetTrajectory
+  bool feedforward_enabled = false;    // SetFeedforward
+  Vec follow_q{}, follow_qd{};         // SetFollowTarget
+  int64_t follow_received_ns = 0;
+  char reason[kReasonSize] = {};       // Stop
+};
+
 constexpr size_t kStatusSize = 128;
 constexpr size_t kErrorSize = 1024;  // refusal reasons (a report keeps its first 240 characters)
 
@@ -117,6 +132,7 @@ static_assert(std::is_trivially_copyable<ControllerConfig>::value, "requests tra
 static_assert(std::is_trivially_copyable<Sample>::value, "samples travel through SpscRing");
 static_assert(std::is_trivially_copyable<StepResult>::value, "results travel through SpscRing");
 static_assert(std::is_trivially_copyable<Report>::value, "reports travel through SpscRing");
+static_assert(std::is_trivially_copyable<Request>::value, "requests travel through SpscRing");
 
 // Python's ControllerCore._plan_track: the start-up move from `state` to the trajectory's start
 // state (quintic, config.move_*), checked as Python's check_trajectory checks it (25 samples or
@@ -152,6 +168,8 @@ class Controller {
   bool set_follow_target(const Vec& q, const Vec& qd, int64_t received_ns) noexcept;
   // Stop commanding now; restart from the state at the next good sample.
   void stop(const char* reason) noexcept;
+  // The setter `request.kind` names; false where that setter is false.
+  bool apply(const Request& request) noexcept;
 
   // One control cycle (Python's ControllerCore.step).
   StepResult step(const Sample& sample) noexcept;

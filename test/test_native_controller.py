@@ -394,3 +394,27 @@ def test_sample_types_and_tick_time_are_read_as_the_oracle_reads_them(model):
     native = NativeController(model=model, mode="gravity", report=lambda *r: reports.append(r[1]))
     assert native.step(Sample(0, rest[:2], np.zeros(3), "ENABLED")) is None
     assert reports == ["bad_sample"] and native.status == "not commanding: non-finite or malformed measurement"
+
+
+def test_a_long_refusal_is_reported_cut_at_240_characters(model):
+    """Entering track near the top of psi, moving up: the move leaves the workspace and (with a
+    tight effort fraction) breaks the effort check: a reason of two problems, longer than a
+    report holds. The native report is the oracle's text cut at 240 characters with "..."."""
+    settings = dataclasses.replace(ControllerSettings.load(), check_effort_fraction=0.1)
+    tracking = ControllerCore(model=model, mode="disabled").trajectory
+    twin = Twin(model, settings=settings, mode="hold")
+    twin.request("set_trajectory", tracking)
+    start = np.array([0.0, 1.0, 0.0])
+    for k in range(5):
+        twin.step(Sample(k * MS, start + [0.0, 0.0008 * k, 0.0], np.array([0.0, 0.8, 0.0]), "DISABLED"))
+    twin.request("set_mode", "track")
+    twin.oracle_reports.clear()
+    twin.native_reports.clear()
+    moving = Sample(5 * MS, start + [0.0, 0.004, 0.0], np.array([0.0, 0.8, 0.0]), "ENABLED")
+    twin.oracle.step(moving)
+    twin.native.step(moving)
+    (level, key, text), = [r for r in twin.oracle_reports if r[1] == "refused"]
+    assert len(text) > REPORT_TEXT_LIMIT and "position of psi" in text and "effort of" in text
+    native = [r for r in twin.native_reports if r[1] == "refused"]
+    assert native == [(level, key, text[:REPORT_TEXT_LIMIT - 3] + "...")]
+    assert twin.native.mode == twin.oracle.mode == "hold"

@@ -88,8 +88,6 @@ def build_parser() -> argparse.ArgumentParser:
                         help="extra driver ROS parameter (repeatable)")
     parser.add_argument("--executor", choices=("single", "multi", "events"), default="single",
                         help="rclpy executor of the combined driver+controller process (default single)")
-    parser.add_argument("--process-priority", type=int, default=0, metavar="N",
-                        help="SCHED_FIFO priority of every thread of the combined process (0 = normal)")
     parser.add_argument("--cpus", choices=("auto", "none"), default="auto",
                         help="CPU pinning: auto = emulator, dynamics node and recorder on the last CPU, "
                              "the driver/controller on the others (default); none = no pinning")
@@ -128,6 +126,9 @@ class ConsoleLaunch:
 
     def driver_params(self, host: str, port: int) -> list[str]:
         params = [f"board_host:={host}", f"board_port:={port}"]
+        if self.host_cpus:
+            # the real-time core's thread on a host CPU of its own choosing (the first)
+            params.append(f"core_cpu:={min(self.host_cpus)}")
         if self.args.lockstep:
             params.append("lockstep:=true")
         return params + list(self.args.driver_param)
@@ -207,18 +208,19 @@ class ConsoleLaunch:
         params_file = self.write_params_file(self.driver_params(host, port), self.controller_params())
         ros_args = ["--ros-args", "-r", f"__ns:={args.ns}", "--params-file", str(params_file)]
         if args.arrangement == "combined":
+            record = ["--record-output", str(self.run_dir / "session_bag")] if args.record else []
             sup.start("console", [PYTHON, "-m", "arash_control.console_node",
                                   "--sample-log", str(self.run_dir / "sample_log.csv"),
                                   "--stats-out", str(self.run_dir / "stats.json"),
-                                  "--process-priority", str(args.process_priority),
-                                  "--executor", args.executor, *ros_args], cpus=self.host_cpus)
+                                  *record, "--executor", args.executor, *ros_args], cpus=self.host_cpus)
         else:
             sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node", *ros_args], cpus=self.host_cpus)
             sup.start("controller", [PYTHON, "-m", "arash_control.controller_node", *ros_args], cpus=self.host_cpus)
         if not args.no_dynamics:
             sup.start("dynamics", [PYTHON, "-m", "arash_dynamics.dynamics_node", "--ros-args", "-r", f"__ns:={args.ns}"],
                       critical=False, cpus=self.side_cpus)
-        if args.record:
+        if args.record and args.arrangement == "separate":
+            # (combined: the console process records, the 1 kHz streams from the core's ring)
             sup.start("recorder", [PYTHON, "-P", "-m", "arash_control.bag_recorder", "--ns", args.ns,
                                    "--output", str(self.run_dir / "session_bag")], critical=False, cpus=self.side_cpus)
 

@@ -1,15 +1,23 @@
-"""Driver and controller in one process: the 1 kHz path calls the control law directly.
+"""Driver and controller in one process: the controller runs inside the real-time core.
 
-``python -m arash_control.console_node [--sample-log F.csv] [--stats-out F.json] [--executor single]
---ros-args -r __ns:=/arash --params-file P.yaml`` (entry point ``console_node``; ``ros_ws/console.sh``
-starts it and writes ``P.yaml`` keyed by ``/arash/driver`` and ``/arash/controller``: a ``-p``
-override cannot name a node inside a namespace).
+``python -m arash_control.console_node [--sample-log F.csv] [--stats-out F.json]
+[--record-output DIR [--trainee ID] [--trainer ID] [--note TEXT] [--storage mcap|sqlite3]]
+[--executor single] --ros-args -r __ns:=/arash --params-file P.yaml`` (entry point
+``console_node``; ``ros_ws/console.sh`` starts it and writes ``P.yaml`` keyed by
+``/arash/driver`` and ``/arash/controller``: a ``-p`` override cannot name a node inside a
+namespace).
 
-The driver's receive thread decodes each STATE, calls :meth:`ControllerNode.compute` with the
-measurement, sends the resulting COMMAND through the driver's safety path, and then hands
-``measured_js`` and the controller's ``servo_jf``/``setpoint_js`` to its publisher thread: every
-topic is still published for monitoring and bags, with no DDS hop between the sample and the
-command (README: both arrangements measured). The driver does not subscribe to ``servo_jf``.
+The driver's native core owns the 1 kHz path: for each STATE its thread runs the controller
+(``arash::control::Controller``, the same code as the separate arrangement's controller node)
+and sends the COMMAND, without Python. This process's Python side is only faces:
+
+* the driver node (topics, services, diagnostics; it publishes the controller's ``servo_jf``
+  and ``setpoint_js`` from the core's sample records);
+* the controller node (its parameters: checked here, forwarded to the core, refused with the
+  core's reason; its ``servo_jp`` goes into the core's follow ring);
+* optionally the session recorder, which writes ``measured_js``, ``servo_jf`` and
+  ``setpoint_js`` from its own sample ring (every STATE, in order) and the other topics
+  through DDS; and the sample log of ``ros_ws/demo.sh``'s summary.
 """
 
 from __future__ import annotations
@@ -17,117 +25,99 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import os
 import sys
-import time
-from collections import deque
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import TransitionCallbackReturn
+from rclpy.parameter import Parameter
 
-from arash_driver.driver_core import COMMAND_LATENCY_HISTORY
 from arash_driver.driver_node import DriverNode
-from arash_dynamics.ros_common import EXECUTOR_NAMES, make_executor, spin
+from arash_dynamics.ros_common import EXECUTOR_NAMES, STREAM_PUBLISHER_QOS, make_executor, qos_with_depth, spin
 
+from . import bagio
+from .bag_recorder import BagRecorder
 from .controller_node import ControllerNode
 from .run_log import SampleLog
 
 
-class LoggedController:
-    """The in-process controller as the driver's consumer, plus a per-sample log and timing.
-
-    ``on_sample`` runs only the control law (the COMMAND goes out right after it); publishing
-    ``servo_jf``/``setpoint_js`` and logging happen in ``after_command``, which the driver's
-    publisher thread calls later (by then the receive thread may have computed newer samples,
-    so each sample's results are kept by seq until then).
-    """
-
-    def __init__(self, controller: ControllerNode, sample_log: SampleLog | None):
-        self.controller = controller
-        self.sample_log = sample_log
-        self.step_ns: deque[int] = deque(maxlen=COMMAND_LATENCY_HISTORY)
-        self._results: dict[int, tuple] = {}   # seq -> (effort, setpoint, segment) until published
-
-    def on_sample(self, sample):
-        started = time.perf_counter_ns()
-        controller = self.controller
-        effort = controller.compute(sample)
-        self.step_ns.append(time.perf_counter_ns() - started)
-        self._results[sample.seq] = (effort, controller.last_setpoint, controller.last_segment)
-        return effort
-
-    def after_command(self, sample) -> None:
-        result = self._results.pop(sample.seq, None)
-        if result is None:
-            return
-        effort, setpoint, segment = result
-        self.controller.publish_command(sample.stamp_ns, effort, setpoint)
-        if self.sample_log is not None:
-            self.sample_log.append(sample, setpoint, effort, segment)
-
-
-def _percentiles_us(values_ns) -> dict[str, float] | None:
-    if len(values_ns) == 0:
+def _histogram_percentiles_us(histogram: list[int]) -> dict[str, float] | None:
+    """p50/p99/max [us] of the core's 1 us latency histogram (the last bin is 2 ms or more)."""
+    counts = np.asarray(histogram, dtype=np.int64)
+    total = int(counts.sum())
+    if total == 0:
         return None
-    values = np.asarray(values_ns, dtype=float) * 1e-3
-    p50, p99 = np.percentile(values, [50, 99])
-    return {"p50": float(p50), "p99": float(p99), "max": float(values.max()), "n": int(values.size)}
+    cumulative = np.cumsum(counts)
+    p50 = int(np.searchsorted(cumulative, 0.5 * total))
+    p99 = int(np.searchsorted(cumulative, 0.99 * total))
+    return {"p50": float(p50), "p99": float(p99), "max": float(np.flatnonzero(counts)[-1]), "n": total,
+            "over_2ms": int(counts[-1])}
 
 
-def write_stats(path: Path, driver: DriverNode, consumer: LoggedController) -> None:
-    """Driver counters and timing of the run, for ros_ws/demo.sh's summary."""
-    core = driver.core
-    stats = {
-        "driver": None if core is None else core.stats.as_dict(),
-        "command_latency_us": None if core is None else _percentiles_us(core.command_latency_ns),
-        "controller_step_us": _percentiles_us(consumer.step_ns),
-    }
-    path.write_text(json.dumps(stats, indent=2, default=str))
+def write_stats(path: Path, driver: DriverNode, recorder: BagRecorder | None, stats: dict[str, Any] | None,
+                latency: tuple | None) -> None:
+    """Driver counters and the core's timing at exit, for ros_ws/demo.sh's summary."""
+    out: dict[str, Any] = {"driver": stats}
+    if latency is not None:
+        out["command_latency_us"] = _histogram_percentiles_us(latency[0])
+        out["wakeup_us"] = _histogram_percentiles_us(latency[1])
+    if recorder is not None:
+        out["recorder"] = {"core_samples": recorder.core_samples, "core_counts": dict(recorder.core_counts),
+                           "bag": str(recorder.bag_path)}
+    path.write_text(json.dumps(out, indent=2, default=str))
 
 
-def _process_priority(argv: list[str]) -> None:
-    """``--process-priority N`` (read before rclpy starts its threads, which inherit it)."""
-    for index, item in enumerate(argv):
-        value = item.split("=", 1)[1] if item.startswith("--process-priority=") else (
-            argv[index + 1] if item == "--process-priority" and index + 1 < len(argv) else None)
-        if value is not None and value.isdigit() and int(value) > 0:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(value)))
-            except OSError as exc:
-                print(f"console_node: SCHED_FIFO {value} refused ({exc}); normal scheduling", file=sys.stderr)
-            return
-
-
-def main(args: list[str] | None = None) -> int:
-    """Run driver and controller in one executor; 0 on a clean stop, 1 if start-up failed."""
-    _process_priority(list(sys.argv if args is None else args))
-    rclpy.init(args=args)
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="console_node", description=__doc__.split("\n")[0])
     parser.add_argument("--sample-log", type=Path, default=None, help="CSV of every sample (run_log.COLUMNS)")
     parser.add_argument("--stats-out", type=Path, default=None, help="JSON with the driver's counters at exit")
     parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="single",
-                        help="rclpy executor of both nodes' services, parameters and timers (default: single; "
-                             "README: the numbers)")
-    parser.add_argument("--process-priority", type=int, default=0, metavar="N",
-                        help="SCHED_FIFO priority of every thread of the process (DDS, executor), below the receive "
-                             "thread's: a GIL holder must not be starved by other processes (priority inversion)")
-    parser.add_argument("--gc-period", type=float, default=30.0, metavar="S",
-                        help="seconds between explicit garbage collections (automatic collection is off)")
-    parser.add_argument("--switch-interval", type=float, default=0.0005, metavar="S",
-                        help="sys.setswitchinterval: how long the 1 kHz thread may wait for the GIL (default 0.0005 s)")
-    options = parser.parse_args(rclpy.utilities.remove_ros_args(args)[1:])
-    driver = DriverNode(message_info=options.executor != "events")
-    controller = ControllerNode(subscribe_measured=False)
+                        help="rclpy executor of the faces' services, parameters and timers (default: single)")
+    parser.add_argument("--record-output", type=Path, default=None, metavar="DIR",
+                        help="record a session bag into DIR (the 1 kHz streams from the core's ring)")
+    parser.add_argument("--trainee", default=None, help="trainee ID (bag metadata)")
+    parser.add_argument("--trainer", default=None, help="trainer ID (bag metadata)")
+    parser.add_argument("--note", default=None, help="free-text note (bag metadata)")
+    parser.add_argument("--storage", choices=bagio.STORAGE_CHOICES, default=None, help="bag storage (default mcap)")
+    return parser
+
+
+def _recorder(options: argparse.Namespace, namespace: str) -> BagRecorder:
+    values = {"output": str(options.record_output), "console_namespace": namespace, "trainee": options.trainee,
+              "trainer": options.trainer, "note": options.note, "storage": options.storage,
+              "software_version": bagio.software_version()}
+    overrides = [Parameter(name, value=value) for name, value in values.items() if value is not None]
+    return BagRecorder(parameter_overrides=overrides)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run driver and controller (and the recorder) in one process; 0 on a clean stop, 1 if
+    start-up failed."""
+    argv = sys.argv if args is None else args
+    options = build_parser().parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    driver = DriverNode()
+    controller = ControllerNode(in_core=(lambda request, check_only: driver.control(request, check_only=check_only),
+                                         lambda q, qd: driver.core is not None and driver.core.submit_follow(q, qd)))
+    driver.attach_controller(controller.core.core_arguments)
+    driver.controller_report = controller.report_from_core
+    driver.add_sample_consumer("controller", controller.observe)
     sample_log = SampleLog(options.sample_log) if options.sample_log else None
-    consumer = LoggedController(controller, sample_log)
-    # The 1 kHz path runs on the driver's own receive thread, not in the executor; the executor
-    # has only services, parameters and slow timers.
+    if sample_log is not None:
+        driver.add_sample_consumer("sample-log", lambda batch: sample_log.append_batch(batch, controller.core.segment_name))
+    recorder = None
+    namespace = driver.get_namespace()
     executor = make_executor(options.executor)
     try:
-        driver.attach_controller(consumer)
+        if options.record_output is not None:
+            recorder = _recorder(options, namespace if namespace != "/" else "/arash")
+            history = driver.get_parameter("measured_js_history").value
+            recorder.attach_core_stream(qos_with_depth(STREAM_PUBLISHER_QOS, history))
+            driver.add_sample_consumer("recorder", recorder.record_batch)
+            recorder.start()
         if driver.get_parameter("autostart").value:
             if driver.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 driver.get_logger().error("configure failed (see above)")
@@ -137,33 +127,35 @@ def main(args: list[str] | None = None) -> int:
                 return 1
         executor.add_node(driver)
         executor.add_node(controller)
-        # The start-up objects (rclpy, Pinocchio, numpy) go out of the collector's way: a full
-        # collection over them holds the GIL for tens of ms, long enough for the board's
-        # 20-tick watchdog. A shorter GIL switch interval lets the receive thread (SCHED_FIFO)
-        # take the GIL from an executor thread sooner.
+        if recorder is not None:
+            executor.add_node(recorder)
+        # The 1 kHz path needs no Python; this only keeps the faces' own pauses short.
         gc.collect()
         gc.freeze()
-        # Automatic collections found nothing to collect here (the 1 kHz path's garbage has no
-        # cycles) yet each one held the GIL for up to 16 ms when its thread was preempted: off,
-        # with an explicit young-generation collection every gc_period s instead.
-        gc.disable()
-        driver.create_timer(options.gc_period, lambda: gc.collect(1))
-        sys.setswitchinterval(options.switch_interval)
         spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except bagio.BagError as exc:
+        driver.get_logger().error(f"recorder: {exc}")
+        return 1
     finally:
-        # Torque off first, whatever happened above.
+        # Torque off first, whatever happened above; then the core stops and the consumer
+        # threads finish (everything received is published, logged, recorded).
         driver.safe_stop()
-        driver.detach_controller()
         controller.get_logger().info(controller.summary())
+        if recorder is not None:
+            error = recorder.stop("console stopped")
+            if error is not None:
+                driver.get_logger().error(f"recorder: {error}")
+            print(recorder.summary(), flush=True)
         if sample_log is not None:
             sample_log.close()
         if options.stats_out is not None:
-            write_stats(options.stats_out, driver, consumer)
+            write_stats(options.stats_out, driver, recorder, driver.final_stats, driver.final_latency)
         executor.shutdown(timeout_sec=1.0)
-        controller.destroy_node()
-        driver.destroy_node()
+        for node in (recorder, controller, driver):
+            if node is not None:
+                node.destroy_node()
         rclpy.try_shutdown()
     return 0
 

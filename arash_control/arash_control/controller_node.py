@@ -43,6 +43,7 @@ import sys
 import threading
 import time
 from collections import deque
+from typing import Any, Callable
 
 import numpy as np
 import rclpy
@@ -75,11 +76,12 @@ from arash_dynamics.ros_common import (
     ThrottledLog,
     make_joint_state,
     parse_joint_state,
+    qos_with_depth,
     stamp_to_ns,
 )
 
 from .controller import ControllerError, ControllerSettings, Sample
-from .native_controller import ENGINES, make_controller
+from .native_controller import ENGINES, InCoreController, Sender, make_controller
 
 #: Seconds between two log lines of the same reason.
 LOG_THROTTLE_S = 1.0
@@ -90,13 +92,25 @@ TIMING_WINDOW = 20000
 class ControllerNode(Node):
     """Thin ROS 2 shell around the controller (native by default; module docstring)."""
 
-    def __init__(self, *, subscribe_measured: bool | None = None, node_name: str = "controller", **kwargs):
+    def __init__(
+        self,
+        *,
+        subscribe_measured: bool | None = None,
+        node_name: str = "controller",
+        in_core: tuple[Sender, Callable[[Any, Any], bool]] | None = None,
+        **kwargs,
+    ):
         """Declare the parameters, build the model and the core, create the topics.
 
         Args:
             subscribe_measured: False for in-process use (the caller feeds :meth:`on_sample`);
                 None: the ``subscribe_measured`` parameter (default true).
             node_name: the node's name; other keyword arguments go to ``rclpy.node.Node``.
+            in_core: ``(send, follow)``: the controller runs inside the driver's real-time core
+                (console_node): this node only checks and forwards requests
+                (:class:`~arash_control.native_controller.InCoreController`); the driver
+                publishes servo_jf and setpoint_js. ``send`` is ``DriverNode.control``,
+                ``follow`` the core's ``submit_follow``.
 
         Raises:
             ConfigError: a malformed configuration or an unknown parameter set.
@@ -125,11 +139,16 @@ class ControllerNode(Node):
         self._throttle = ThrottledLog(LOG_THROTTLE_S)
         self._lock = threading.Lock()
         self.model = ConsoleModel.load(str(model_params))
-        self.core = make_controller(
-            engine, model=self.model, settings=settings, mode=mode, law=law, gain_set=gain_set or None,
-            trajectory=trajectory, trajectory_omega=self._omega_value(omega), friction_feedforward=feedforward,
-            report=self._report,
-        )
+        choices = dict(model=self.model, settings=settings, mode=mode, law=law, gain_set=gain_set or None,
+                       trajectory=trajectory, trajectory_omega=self._omega_value(omega),
+                       friction_feedforward=feedforward, report=self._report)
+        self.in_core = in_core is not None
+        if in_core is not None:
+            engine = "in-core (native)"
+            subscribe = False
+            self.core = InCoreController(send=in_core[0], follow=in_core[1], **choices)
+        else:
+            self.core = make_controller(engine, **choices)
         if self.core.mode != mode:   # refused at start-up: the parameter tells the mode it runs
             self.set_parameters([Parameter("mode", value=self.core.mode)])
 
@@ -146,19 +165,24 @@ class ControllerNode(Node):
         self.skipped = 0
         self.step_durations: deque[float] = deque(maxlen=TIMING_WINDOW)
         control = MutuallyExclusiveCallbackGroup()   # the 1 kHz path, apart from parameter services
-        self._servo_jf_pub = self.create_publisher(JointState, self._topic(TOPIC_SERVO_JF), STREAM_PUBLISHER_QOS)
-        self._setpoint_pub = self.create_publisher(JointState, self._topic(TOPIC_SETPOINT_JS), STREAM_PUBLISHER_QOS)
+        if not self.in_core:   # in the core, the driver publishes them
+            self._servo_jf_pub = self.create_publisher(JointState, self._topic(TOPIC_SERVO_JF), STREAM_PUBLISHER_QOS)
+            self._setpoint_pub = self.create_publisher(JointState, self._topic(TOPIC_SETPOINT_JS), STREAM_PUBLISHER_QOS)
         self.create_subscription(String, self._topic(TOPIC_OPERATING_STATE), self._on_operating_state, LATCHED_QOS,
                                  callback_group=control)
         self.create_subscription(JointState, self._topic(TOPIC_SERVO_JP), self._on_servo_jp, STREAM_QOS,
                                  callback_group=control)
         self.subscribe_measured = bool(subscribe)
         if self.subscribe_measured:
-            self.create_subscription(JointState, self._topic(TOPIC_MEASURED_JS), self._on_measured_js, STREAM_QOS,
-                                     callback_group=control)
+            # The newest sample only: a controller that fell behind computes from the newest
+            # measurement and drops the backlog (the driver uses efforts at most
+            # max_command_age samples old).
+            self.create_subscription(JointState, self._topic(TOPIC_MEASURED_JS), self._on_measured_js,
+                                     qos_with_depth(STREAM_QOS, 1), callback_group=control)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_timer(0.1, self._on_timer)
-        source = self._topic(TOPIC_MEASURED_JS) if self.subscribe_measured else "on_sample() (in-process)"
+        source = (self._topic(TOPIC_MEASURED_JS) if self.subscribe_measured
+                  else "the driver's real-time core" if self.in_core else "on_sample() (in-process)")
         self.get_logger().info(
             f"{engine} controller on {source}: mode {self.core.mode}, law {self.core.law.name}/{self.core.law.gain_set}, "
             f"trajectory {trajectory!r}, model {self.model.params.name!r}, friction feed-forward "
@@ -219,6 +243,21 @@ class ControllerNode(Node):
         self.step_durations.append(time.perf_counter() - started)
         return effort
 
+    def observe(self, batch) -> None:
+        """In the core: follow the controller through the core's sample records (counts,
+        segment, the last stamp for follow targets)."""
+        count = len(batch)
+        if count == 0:
+            return
+        self.core.observe(batch)
+        self.samples += count
+        self.commands += int(np.count_nonzero(batch.commanding))
+        self._last_stamp_ns = int(batch.stamp_ns[-1])
+
+    def report_from_core(self, level: str, text: str) -> None:
+        """A report of the in-core controller (already throttled by the core)."""
+        self._report(level, text[:40], text)
+
     def publish_last(self, stamp_ns: int) -> None:
         """Publish ``servo_jf`` and ``setpoint_js`` of the last :meth:`compute` (if it commanded)."""
         self.publish_command(stamp_ns, self.last_effort, self.last_setpoint)
@@ -265,7 +304,7 @@ class ControllerNode(Node):
         # Only a report: a gap is handled on the samples' own clock by the core (a lock-step
         # emulator pauses the wall clock's meaning), and the driver zeroes an uncommanded console.
         gap = None if self._last_sample_wall is None else time.monotonic() - self._last_sample_wall
-        if gap is not None and gap > self._settings.max_sample_gap and self.core.commanding:
+        if not self.in_core and gap is not None and gap > self._settings.max_sample_gap and self.core.commanding:
             self._report("warn", "stale_measured", f"no {TOPIC_MEASURED_JS} for {gap:.2f} s (wall clock)")
         self._flush_log()
 

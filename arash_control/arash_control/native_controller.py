@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -426,6 +426,136 @@ class NativeController:
                                          operating_state_code(sample.operating_state))
         self._drain_reports()
         return result.effort if result.commanding else None
+
+
+# -------------------------------------------------------------------------------- in the core
+#: SegmentCode of the native StepResult (and of the core's sample records) -> Python's
+#: ``ControllerCore.segment`` (code 4 is the trajectory's own name).
+SEGMENT_NAMES: tuple[str, ...] = ("", "gravity", "follow", "move", "", "stop then hold", "stop", "hold", "fade to zero")
+SEGMENT_TRAJECTORY = 4
+
+#: ``send(request, check_only) -> (ok, message)``: a native controller request to the core.
+Sender = Callable[[Any, bool], "tuple[bool, str]"]
+
+
+class InCoreController:
+    """The controller that runs inside the driver's real-time core (the combined arrangement),
+    behind ControllerCore's request interface.
+
+    Requests are checked here as :class:`NativeController` checks them (mode names, gain sets,
+    whole trajectories: Python, not real-time), then sent to the core, which checks a start-up
+    move against its newest measurement and applies the request between two samples; its
+    refusal is raised here. The local :class:`NativeController` is never stepped: it gives the
+    initial values the core is built with (:meth:`core_arguments`) and does the checks.
+
+    Args (keyword-only):
+        send: ``send(request, check_only) -> (ok, message)``, e.g. ``DriverNode.control``.
+        follow: ``follow(position, velocity) -> bool``, the core's follow-target ring.
+        other arguments: as :class:`NativeController`.
+    """
+
+    def __init__(self, *, send: Sender, follow: Callable[[Any, Any], bool], **kwargs: Any):
+        self._local = NativeController(**kwargs)
+        self._send = send
+        self._follow = follow
+        self.mode = self._local.mode
+        self.law = self._local.law
+        self.feedforward_enabled = self._local.feedforward_enabled
+        self.trajectory = self._local.trajectory
+        self.trajectory_error = self._local.trajectory_error
+        self.model = self._local.model
+        self.settings = self._local.settings
+        #: Updated by :meth:`observe` from the core's sample records.
+        self.commanding = False
+        self.saturations = 0
+        self.segment = ""
+
+    def core_arguments(self, _settings: Any = None) -> tuple:
+        """``(model, controller_config, mode, gains, feedforward, trajectory)``: what
+        ``DriverNode.attach_controller``'s factory returns to build the core with."""
+        local = self._local
+        trajectory = None if self.trajectory is None else native_trajectory(self.trajectory)
+        return (local._native_model, local.native_config, native_mode(self.mode), native_gains(self.law),
+                self.feedforward_enabled, trajectory)
+
+    def segment_name(self, code: int) -> str:
+        """Python's segment string of a native SegmentCode."""
+        if code == SEGMENT_TRAJECTORY:
+            return "" if self.trajectory is None else self.trajectory.name
+        return SEGMENT_NAMES[code] if 0 <= code < len(SEGMENT_NAMES) else ""
+
+    def observe(self, batch: Any) -> None:
+        """Follow the core's controller through its sample records (a ``SampleBatch``)."""
+        if len(batch):
+            self.commanding = bool(batch.commanding[-1])
+            self.segment = self.segment_name(int(batch.segment[-1]))
+
+    def _request(self, request: Any, *, check_only: bool = False) -> None:
+        ok, message = self._send(request, check_only)
+        if not ok:
+            raise TrajectoryRefused(message)
+
+    # ---------------------------------------------------------------- the requests
+    def prepare_trajectory(self, name: str, omega: float | None = None) -> PreparedTrajectory:
+        """As :meth:`NativeController.prepare_trajectory` (no state change)."""
+        return self._local.prepare_trajectory(name, omega)
+
+    def check_law(self, law: str, gain_set: str | None = None) -> ControlLaw:
+        return self._local.check_law(law, gain_set)
+
+    def check_mode(self, mode: str, trajectory: PreparedTrajectory | None = None) -> None:
+        """Raise what :meth:`set_mode` would raise; the start-up move is checked by the core
+        from its newest measurement.
+
+        Raises:
+            ControllerError: unknown mode.
+            TrajectoryRefused: track with no trajectory, or a start-up move the core refuses.
+        """
+        native_mode(mode)
+        if mode != "track":
+            return
+        prepared = trajectory if trajectory is not None else self.trajectory
+        if prepared is None:
+            raise TrajectoryRefused(self.trajectory_error or "no trajectory accepted: set one first")
+        if trajectory is not None:
+            self._request(_control.Request.set_trajectory(native_trajectory(trajectory)), check_only=True)
+        else:
+            self._request(_control.Request.set_mode(native_mode("track")), check_only=True)
+
+    def set_mode(self, mode: str) -> None:
+        self.check_mode(mode)
+        self._request(_control.Request.set_mode(native_mode(mode)))
+        self.mode = mode
+
+    def set_trajectory(self, prepared: PreparedTrajectory) -> None:
+        self._request(_control.Request.set_trajectory(native_trajectory(prepared)))
+        self.trajectory = prepared
+        self.trajectory_error = None
+
+    def set_law(self, law: str, gain_set: str | None = None) -> None:
+        chosen = self.check_law(law, gain_set)
+        self._request(_control.Request.set_gains(native_gains(chosen)))
+        self.law = chosen
+
+    def set_friction_feedforward(self, enabled: bool) -> None:
+        self._request(_control.Request.set_feedforward(bool(enabled)))
+        self.feedforward_enabled = bool(enabled)
+
+    def set_follow_target(self, position, velocity, received_ns: int) -> None:
+        """The newest streamed setpoint for ``follow`` (the core stamps it with its clock).
+
+        Raises:
+            ControllerError: a non-finite or malformed setpoint, or a full follow ring.
+        """
+        q = np.asarray(position, dtype=float)
+        v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=float)
+        if q.shape != (3,) or v.shape != (3,) or not (np.isfinite(q).all() and np.isfinite(v).all()):
+            raise ControllerError(f"follow setpoint must be 3 finite positions (and velocities), got {q!r}, {v!r}")
+        if not self._follow(tuple(q.tolist()), tuple(v.tolist())):
+            raise ControllerError("the core's follow-target queue is full: setpoint dropped")
+
+    def stop(self, reason: str) -> None:
+        self._request(_control.Request.stop(reason[:63]))
 
 
 # -------------------------------------------------------------------------------- benchmark

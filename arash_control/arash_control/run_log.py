@@ -61,6 +61,25 @@ class SampleLog:
             sample.operating_state, segment,
         ))
 
+    def append_batch(self, batch, segment_name, operating_state_names=("DISABLED", "ENABLED", "FAULT")) -> None:
+        """Queue one row per record of a core ``SampleBatch`` (the in-core controller's
+        setpoint and requested effort where it commanded, NaN elsewhere); ``segment_name(code)``
+        names the records' segment codes."""
+        commanding = batch.commanding
+        has_setpoint = batch.has_setpoint & commanding
+        qdes = batch.setpoint_position
+        qddes = batch.setpoint_velocity
+        effort = batch.requested_effort
+        rows = zip(batch.seq.tolist(), batch.tick_us.tolist(), batch.stamp_ns.tolist(), batch.position.tolist(),
+                   batch.velocity.tolist(), qdes.tolist(), qddes.tolist(), effort.tolist(), has_setpoint.tolist(),
+                   commanding.tolist(), batch.op_state.tolist(), batch.segment.tolist())
+        for seq, tick, stamp, q, qd, qd_pos, qd_vel, tau, has_sp, cmd, state, segment in rows:
+            self._rows.append((
+                seq, tick, stamp, tuple(q), tuple(qd),
+                tuple(qd_pos) if has_sp else _NAN3, tuple(qd_vel) if has_sp else _NAN3,
+                tuple(tau) if cmd else _NAN3, operating_state_names[state], segment_name(segment),
+            ))
+
     def _drain(self) -> None:
         lines = []
         while self._rows:

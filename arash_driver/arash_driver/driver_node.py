@@ -131,7 +131,9 @@ class DriverNode(LifecycleNode):
             )
         self._core: Any = None
         self._settings: DriverSettings | None = None
-        self._controller_factory: Callable[[DriverSettings], Any] | None = None
+        self._controller_factory: Callable[[DriverSettings], tuple] | None = None
+        #: ``callback(level, text)`` for the in-core controller's reports (default: this node's log).
+        self.controller_report: Callable[[str, str], None] | None = None
         self._consumers: list[tuple[str, SampleConsumer]] = []
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
@@ -140,6 +142,9 @@ class DriverNode(LifecycleNode):
         self._pub_measured = self._pub_state = self._pub_buttons = self._pub_diag = None
         self._pub_servo = self._pub_setpoint = None
         self._entities: list[Any] = []
+        #: The core's counters and latency histograms when it stopped (None before).
+        self.final_stats: dict[str, Any] | None = None
+        self.final_latency: tuple | None = None
         self._recent = {name: _RecentValues(_LATENCY_WINDOW) for name in ("receive_to_send", "wakeup", "receive_to_publish", "freshness")}
         self._arrivals: deque[tuple[float, int]] = deque(maxlen=64)
 
@@ -158,11 +163,13 @@ class DriverNode(LifecycleNode):
         """The UDP port the driver sends from (after configure)."""
         return None if self._core is None else self._core.local_port
 
-    def attach_controller(self, factory: Callable[[DriverSettings], Any]) -> None:
+    def attach_controller(self, factory: Callable[[DriverSettings], tuple]) -> None:
         """Run a controller inside the core (the combined arrangement): at configure,
-        ``factory(settings)`` returns the native in-core controller the core is built with; its
-        efforts go through the same safety path as a ``servo_jf`` and the node publishes its
-        ``servo_jf`` and ``setpoint_js``. The node then does not subscribe to ``servo_jf``."""
+        ``factory(settings)`` returns the in-core controller's construction values ``(model,
+        controller_config, mode, gains, feedforward, trajectory_or_None)`` (native values, see
+        ``arash_control.native_controller``); its efforts go through the same safety path as a
+        ``servo_jf`` and the node publishes its ``servo_jf`` and ``setpoint_js``. The node then
+        does not subscribe to ``servo_jf``."""
         if self._core is not None:
             raise RuntimeError("attach_controller must be called before configure")
         self._controller_factory = factory
@@ -174,6 +181,14 @@ class DriverNode(LifecycleNode):
         if self._core is not None:
             raise RuntimeError("add_sample_consumer must be called before configure")
         self._consumers.append((name, consumer))
+
+    def control(self, request: Any, *, check_only: bool = False, timeout: float = _CALL_TIMEOUT) -> tuple[bool, str]:
+        """Send an in-core controller request (a ``_native.control.Request``) and wait for its
+        reply; ``check_only``: checked against the newest measurement, not applied."""
+        core = self._core
+        if core is None:
+            return False, "driver is not configured"
+        return core.control(request, check_only, timeout)
 
     def request(self, kind: Any, payload: bytes = b"", timeout: float = _CALL_TIMEOUT) -> tuple[bool, str]:
         """Send a request to the core and wait for its reply ``(success, message)``."""
@@ -189,7 +204,7 @@ class DriverNode(LifecycleNode):
             settings = DriverSettings.from_parameters(params)
             config = core_config(settings)
             controller = self._controller_factory(settings) if self._controller_factory is not None else None
-            core = _native.Core(config) if controller is None else _native.Core(config, controller)
+            core = _native.Core(config) if controller is None else _native.Core(config, *controller)
         except (DriverCoreError, ConfigError) as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
@@ -304,6 +319,8 @@ class DriverNode(LifecycleNode):
         core = self._core
         if core is not None:
             core.stop()   # the loop's last act: a COMMAND with ENABLE clear
+            self.final_stats = core.stats()
+            self.final_latency = core.latency_histograms()
         self._stop.set()
         for thread in self._threads:
             if thread is not threading.current_thread():
@@ -400,6 +417,8 @@ class DriverNode(LifecycleNode):
                 if kind == "state":
                     if self._pub_state is not None and self.context.ok():
                         self._pub_state.publish(String(data=level))
+                elif kind == "controller" and self.controller_report is not None:
+                    self.controller_report(level, text)
                 else:
                     self._log(level, text)
 

@@ -19,6 +19,8 @@
 #include "bindings.hpp"
 #include "cdr.hpp"
 #include "core.hpp"
+#include "core_controller.hpp"
+#include "model.hpp"
 #include "driver.hpp"
 
 namespace nb = nanobind;
@@ -386,14 +388,31 @@ void core(nb::module_& m) {
       .value("RESET_FAULT", core::RequestKind::ResetFault)
       .value("ACTIVATE", core::RequestKind::Activate)
       .value("DEACTIVATE", core::RequestKind::Deactivate)
-      .value("SET_MODE", core::RequestKind::SetMode)
-      .value("SET_GAINS", core::RequestKind::SetGains)
-      .value("SET_TRAJECTORY", core::RequestKind::SetTrajectory)
-      .value("SET_FEEDFORWARD", core::RequestKind::SetFeedforward)
       .value("STOP", core::RequestKind::Stop);
 
   nb::class_<core::Core>(m, "Core", "The console's real-time core: a thread that owns the 1 kHz path.")
       .def(nb::new_([](const core::CoreConfig& config) { return std::make_unique<core::Core>(config); }), "config"_a)
+      // With the in-core controller (the combined arrangement): built from these values.
+      .def(nb::new_([](const core::CoreConfig& config, const Model& model, const control::ControllerConfig& controller,
+                       control::Mode mode, const control::Gains& gains, bool feedforward,
+                       std::optional<control::TrajectorySpec> trajectory) {
+             return std::make_unique<core::Core>(
+                 config, core::make_in_core_controller(model, controller, mode, gains, feedforward,
+                                                       trajectory ? &*trajectory : nullptr));
+           }),
+           "config"_a, "model"_a, "controller"_a, "mode"_a, "gains"_a, "feedforward"_a, "trajectory"_a.none())
+      // A controller request (a control.Request value): applied, or only checked, between samples.
+      .def("control", [](core::Core& self, const control::Request& request, bool check_only, double timeout_s) {
+        uint8_t payload[sizeof(control::Request)];
+        std::memcpy(payload, &request, sizeof request);
+        core::Reply reply;
+        {
+          nb::gil_scoped_release release;
+          reply = self.call(check_only ? core::RequestKind::ControllerCheck : core::RequestKind::Controller, payload,
+                            sizeof payload, timeout_s);
+        }
+        return std::make_pair(reply.ok, std::string(reply.message));
+      }, "request"_a, "check_only"_a = false, "timeout_s"_a = 2.0)
       .def("add_sample_consumer", &core::Core::add_sample_consumer, "capacity"_a)
       .def("start", &core::Core::start)
       .def("stop", &core::Core::stop, nb::call_guard<nb::gil_scoped_release>())

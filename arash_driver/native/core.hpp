@@ -37,7 +37,9 @@ struct CoreConfig {
 
 // A request from Python; the reply says whether it was done and why not.
 enum class RequestKind : uint8_t {
-  Enable = 0, Disable, ResetFault, Activate, Deactivate, SetMode, SetGains, SetTrajectory, SetFeedforward, Stop,
+  Enable = 0, Disable, ResetFault, Activate, Deactivate, Stop,
+  Controller,       // payload: a control::Request, applied between samples
+  ControllerCheck,  // payload: a control::Request, checked (not applied)
 };
 
 struct Request {

@@ -40,9 +40,10 @@
     diagnostics_period: 1.0      # s between /diagnostics and periodic buttons messages
     log_throttle: 1.0            # s: at most one log line per reason in this time
     # The real-time core thread (the whole 1 kHz path, no Python): SCHED_FIFO priority 1..99
-    # (0 = normal scheduling), the CPU it is pinned to (-1 = none), and mlockall of the process's
+    # (0 = normal scheduling; 80: above any emulated board's tick thread, which may share its
+    # CPU in tests, and below the kernel's own migration threads), the CPU it is pinned to (-1 = none), and mlockall of the process's
     # current memory. Without the privilege (root, CAP_SYS_NICE or an rtprio/memlock limit) the
     # driver logs what was refused and runs with normal scheduling.
-    core_priority: 50
+    core_priority: 80
     core_cpu: -1
     lock_memory: true

@@ -8,6 +8,7 @@ commands, stops on request or when a process dies, and leaves no process behind.
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import re
@@ -21,6 +22,7 @@ import pytest
 
 from support import REPO
 
+from arash_control import bagio
 from arash_control.run_summary import summarise
 
 LAUNCHER = REPO / "ros_ws" / "launch_console.py"
@@ -98,6 +100,74 @@ def test_lockstep_exact_model_tracks_to_the_quantisation_floor(tmp_path):
     assert summary["samples_lost_by_driver"] == 0
     for pid in _child_pids(run_dir).values():
         assert not _alive(pid)
+
+
+def _exit_event(run_dir: Path) -> dict:
+    events = [json.loads(line) for line in (run_dir / "emulator_events.jsonl").read_text().splitlines() if line]
+    return [e for e in events if e["event"] == "exit"][-1]
+
+
+def test_lockstep_session_bag_holds_every_state_of_the_core(tmp_path):
+    """Combined arrangement with --record: the bag's measured_js are the core's own stream, one
+    per STATE the driver took, in order (written from the core's ring, not through DDS), and
+    the in-core controller's servo_jf and setpoint_js are there too."""
+    run_dir = tmp_path / "recorded"
+    run_dir.mkdir()
+    proc = _launch(
+        run_dir, "--lockstep", "--enable", "--duration", "6", "--no-dynamics", "--record",
+        "--emulator-arg=--quiet", "--mode", "track", "--trajectory", "tracking",
+        "--controller-param", "gain_set:=stiff_pd", ns="/arash_rec",
+    )
+    try:
+        code = _wait(proc, 240)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert code == 0, _launch_log(run_dir)
+    stats = json.loads((run_dir / "stats.json").read_text())
+    states = stats["driver"]["states"]
+    info = bagio.bag_info(run_dir / "session_bag")
+    assert states > 2000
+    assert info.topics["/arash_rec/measured_js"].count == states == stats["recorder"]["core_samples"]
+    assert stats["driver"]["lost"] == 0 and _exit_event(run_dir)["states_sent"] >= states
+    commanded = info.topics["/arash_rec/servo_jf"].count
+    assert 0.5 * states < commanded <= states
+    assert 0 < info.topics["/arash_rec/setpoint_js"].count <= commanded
+    assert "/arash_rec/operating_state" in info.topics      # the other topics: through DDS
+    assert "core_stream" in info.custom_data
+    stamps = [m.timestamp for m in bagio.iter_raw(run_dir / "session_bag", topics=["/arash_rec/measured_js"])]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+
+
+def test_lockstep_separate_arrangement_controls_every_state(tmp_path):
+    """Driver and controller as two processes over DDS, lock-step: once the controller commands,
+    every STATE waits for its answer, computed from that very STATE (the controller takes the
+    newest sample; the driver sends the newest effort): it tracks, and the board sees every
+    command in force computed from the previous STATE."""
+    run_dir = tmp_path / "separate"
+    run_dir.mkdir()
+    proc = _launch(
+        run_dir, "--lockstep", "--arrangement", "separate", "--enable", "--duration", "12", "--no-dynamics",
+        "--emulator-arg=--quiet", "--mode", "track", "--trajectory", "tracking", "--model-params", "identified",
+        "--controller-param", "gain_set:=tuned", "--controller-param", "friction_feedforward:=true",
+        ns="/arash_sep",
+    )
+    try:
+        code = _wait(proc, 300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert code == 0, _launch_log(run_dir)
+    driver_log = (run_dir / "driver.log").read_text()
+    assert "FAULT:" not in driver_log, driver_log[-3000:]
+    with (run_dir / "truth.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    commanded = [r for r in rows if int(r["status"]) & 1 and float(r["effort_psi"]) != 0.0]
+    assert len(commanded) > 3000, len(commanded)
+    fresh = sum(1 for r in commanded if int(r["seq"]) - int(r["cmd_state_seq"]) == 1)
+    assert fresh == len(commanded), f"{len(commanded) - fresh} of {len(commanded)} not from the previous STATE"
+    psi = [float(r["q_psi"]) for r in commanded]
+    assert max(psi) - min(psi) > 0.3, "the console did not follow the trajectory"   # 40 deg amplitude
 
 
 def _rows(path: Path) -> int:

@@ -40,6 +40,12 @@ emulator:
   # loaded machine stalls its ticks). 0 = normal scheduling; needs the privilege (root or
   # CAP_SYS_NICE), else a warning and normal scheduling. Above the driver's receive thread (50).
   priority: 60
+  # CPU the emulator's native tick thread is pinned to; -1 = not pinned. Real-time figures need
+  # the tick thread on a CPU of its own (shared/spec/console.md): set it where one is free.
+  cpu: -1
+  # Real-time figures (freshness, latency, trips) hold only for runs in which the emulator stalled
+  # on at most this fraction of its ticks (console.md: 0.1 %); the exit line flags runs above it.
+  max_stalled_fraction: 0.001
   # A tick that starts later than this fraction of the period is a stall: the tick timeline
   # restarts from now instead of the next tick following at once (a catch-up burst would give the
   # host far less than a tick to answer). 1.0 = only whole missed ticks.

@@ -1,9 +1,12 @@
-"""The console board's behaviour (shared/spec/protocol.md, "Board behaviour" 1-6) as a library.
+"""The console board's behaviour (shared/spec/protocol.md, "Board behaviour" 1-7) as a library.
 
 No sockets, no clock, no rclpy: the emulator feeds datagrams to :meth:`Board.receive` and calls
 :meth:`Board.tick` once per 1 ms tick with the latched encoder counts; the board answers with the
 STATE to send and where to send it. Everything the rules decide is here, so that
-``test/test_board.py`` can test each rule without a network.
+``test/test_board.py`` can test each rule without a network. The emulator runs the native port of
+this class (``native/board.cpp``); this one is its independent oracle in the tests (each rule test
+runs against both, and a randomized differential test compares them byte for byte) and a library
+for in-process simulations.
 
 Decisions where protocol.md leaves room (stated in the README too):
 
@@ -13,10 +16,19 @@ Decisions where protocol.md leaves room (stated in the README too):
 * While the watchdog is tripped no COMMAND's set-points are in force: ``cmd_seq`` is 0.
 * During an e-stop (pressed, or released but not yet reset) COMMANDs are applied as usual
   (``cmd_seq`` names them) but the amplifiers stay off.
-* RESET_FAULT without ENABLE clears nothing (rules 4 and 5 require both); it still makes the
-  board forget its last accepted seq (rule 2).
+* RESET_FAULT without ENABLE clears nothing (rules 4 and 5 require both); while no host holds
+  the board it still makes the board forget its last accepted seq (rule 2).
 * An encoder fault only freezes that axis's count and sets status bit 3; the board does not
   disable the amplifiers (protocol.md gives it no such rule: the host must react).
+* Rule 7: the holder is taken when a COMMAND is applied (at the tick), not when it is received:
+  of two hosts whose ENABLE COMMANDs arrive within one tick, the one whose COMMAND the board
+  applies (rule 2's newest; a new source makes the board forget the other's seq) holds it. The
+  holder exists exactly while the amplifiers are on. A dropped foreign COMMAND counts in
+  ``rx_errors`` (reason ``foreign`` in the totals), changes nothing else and is not stale.
+* Freshness at the board (the project's figure, not a protocol field): for every STATE sent, the
+  age ``seq - state_seq`` of the COMMAND in force in packets (1 = computed from the previous
+  STATE), in :attr:`BoardCounters.state_age`; a COMMAND with ``state_seq`` 0 (a hello) or none
+  in force counts as ``state_age_none``, one naming a STATE not yet sent as ``state_age_invalid``.
 """
 
 from __future__ import annotations
@@ -37,6 +49,7 @@ from .protocol import (
     encode_state,
     seq_newer,
     seq_next,
+    seq_packets_between,
 )
 
 Address = tuple[str, int]
@@ -63,6 +76,12 @@ class BoardCounters:
     rx_error_reasons: dict[str, int] = field(default_factory=dict)
     states_sent: int = 0
     watchdog_trips: int = 0
+    foreign_dropped: int = 0
+    holders: int = 0
+    #: age (packets) -> STATEs sent with the COMMAND in force computed from that many STATEs back
+    state_age: dict[int, int] = field(default_factory=dict)
+    state_age_none: int = 0
+    state_age_invalid: int = 0
 
 
 class Board:
@@ -79,8 +98,11 @@ class Board:
       estop);
     * ``watchdog_trip``: ``ticks_since_command``, ``last_cmd_seq``;
     * ``reset_fault``: ``cleared`` (list of ``watchdog``, ``estop``), ``cmd_seq``;
-    * ``estop_pressed``, ``estop_released``; ``encoder_fault_start`` (``axis``, ``count``),
-      ``encoder_fault_end`` (``axis``).
+    * ``estop_pressed``, ``estop_released``; ``encoder_fault_start``, ``encoder_fault_end``
+      (``axis``);
+    * rule 7: ``foreign_command``: ``source``, ``holder``, ``cmd_seq`` (a dropped COMMAND of
+      another host); ``holder_acquired``: ``source``, ``cmd_seq`` (right after ``enabled``);
+      ``holder_released``: ``source``, ``reason`` (right after ``disabled``).
     """
 
     def __init__(self, *, watchdog_ticks: int = 20, on_event: EventCallback | None = None):
@@ -100,7 +122,9 @@ class Board:
         self._source: Address | None = None          # source of the last valid COMMAND
         self._last_seq: int | None = None            # last accepted seq (None: forgotten)
         self._destination: Address | None = None     # where STATEs go
+        self._holder: Address | None = None          # rule 7: the host that has the amplifiers on
         self._pending: Command | None = None         # newest accepted COMMAND since the last tick
+        self._pending_source: Address | None = None
         self._in_force: Command | None = None        # set-points in force (None: none)
         self._enabled = False
         self._tripped = False
@@ -132,6 +156,11 @@ class Board:
     def destination(self) -> Address | None:
         """Where STATEs go: the source of the most recent valid, non-stale COMMAND."""
         return self._destination
+
+    @property
+    def holder(self) -> Address | None:
+        """The host that holds the board (rule 7): set exactly while the amplifiers are on."""
+        return self._holder
 
     @property
     def pending_command(self) -> Command | None:
@@ -182,7 +211,7 @@ class Board:
 
     # ------------------------------------------------------------------ inputs
     def receive(self, data: bytes, source: Address) -> None:
-        """One datagram from ``source``: validate, drop stale, keep the newest (rule 2).
+        """One datagram from ``source``: validate, rule 7, drop stale, keep the newest (rule 2).
 
         Never raises for any bytes: an invalid datagram is counted in ``rx_errors``.
         """
@@ -196,14 +225,24 @@ class Board:
             self._emit("rx_error", reason=exc.reason)
             return
         source = (str(source[0]), int(source[1]))
+        if self._holder is not None and source != self._holder:
+            # Rule 7: while a host holds the board, a COMMAND from anyone else changes nothing.
+            self._rx_errors += 1
+            self.counters.rx_errors += 1
+            self.counters.foreign_dropped += 1
+            reasons = self.counters.rx_error_reasons
+            reasons["foreign"] = reasons.get("foreign", 0) + 1
+            self._emit("foreign_command", source=_format_address(source), holder=_format_address(self._holder),
+                       cmd_seq=command.seq)
+            return
         if self._source is None:
             self._emit("first_command", source=_format_address(source), cmd_seq=command.seq)
         elif source != self._source:
             self._emit("new_source", source=_format_address(source), cmd_seq=command.seq,
                        previous=_format_address(self._source))
-            self._last_seq = None
+            self._last_seq = None   # rule 2: a restarted host is never locked out (no holder here)
         self._source = source
-        if command.reset_fault:
+        if command.reset_fault and self._holder is None:
             self._last_seq = None
         if self._last_seq is not None and not seq_newer(command.seq, self._last_seq):
             self.counters.stale_dropped += 1
@@ -212,6 +251,7 @@ class Board:
         self._last_seq = command.seq
         self._destination = source
         self._pending = command
+        self._pending_source = source
         self.counters.commands_accepted += 1
 
     def press_estop(self) -> None:
@@ -274,7 +314,7 @@ class Board:
         command, self._pending = self._pending, None
         if command is not None:
             self._ticks_since_command = 0
-            self._apply(command, next_seq)
+            self._apply(command, self._pending_source, next_seq)
         else:
             self._ticks_since_command += 1
             if self._enabled and self._ticks_since_command >= self.watchdog_ticks:
@@ -294,10 +334,22 @@ class Board:
         self._seq = next_seq
         self._last_state = state
         self.counters.states_sent += 1
+        self._count_age(next_seq)
         return encode_state(state), self._destination
 
     # ------------------------------------------------------------------ internals
-    def _apply(self, command: Command, seq: int) -> None:
+    def _count_age(self, seq: int) -> None:
+        counters = self.counters
+        if self._in_force is None or self._in_force.state_seq == 0:
+            counters.state_age_none += 1
+            return
+        age = seq_packets_between(seq, self._in_force.state_seq)
+        if age <= 0:
+            counters.state_age_invalid += 1
+        else:
+            counters.state_age[age] = counters.state_age.get(age, 0) + 1
+
+    def _apply(self, command: Command, source: Address | None, seq: int) -> None:
         reset = command.reset_fault and command.enable
         if self._tripped and not reset:
             self.counters.ignored_while_tripped += 1
@@ -314,7 +366,8 @@ class Board:
         self._in_force = command
         self.counters.commands_applied += 1
         allowed = not (self._tripped or self._estop_pressed or self._estop_latched)
-        self._set_enabled(command.enable and allowed, reason="command", seq=seq, cmd_seq=command.seq)
+        self._set_enabled(command.enable and allowed, reason="command", seq=seq, cmd_seq=command.seq,
+                          source=source)
 
     def _trip(self, seq: int) -> None:
         self._tripped = True
@@ -324,14 +377,23 @@ class Board:
         self._in_force = None
         self._set_enabled(False, reason="watchdog", seq=seq, cmd_seq=last)
 
-    def _set_enabled(self, enabled: bool, *, reason: str, seq: int | None = None, cmd_seq: int = 0) -> None:
+    def _set_enabled(self, enabled: bool, *, reason: str, seq: int | None = None, cmd_seq: int = 0,
+                     source: Address | None = None) -> None:
         if enabled == self._enabled:
             return
         self._enabled = enabled
         if enabled:
             self._emit("enabled", seq=seq, cmd_seq=cmd_seq)
-        else:
-            self._emit("disabled", seq=seq, cmd_seq=cmd_seq, reason=reason)
+            # Rule 7: the COMMAND that turned the amplifiers on makes its source the holder.
+            assert source is not None, "only a COMMAND enables"
+            self._holder = source
+            self.counters.holders += 1
+            self._emit("holder_acquired", seq=seq, source=_format_address(source), cmd_seq=cmd_seq)
+            return
+        self._emit("disabled", seq=seq, cmd_seq=cmd_seq, reason=reason)
+        if self._holder is not None:   # rule 7: amplifiers off releases the board
+            holder, self._holder = self._holder, None
+            self._emit("holder_released", seq=seq, source=_format_address(holder), reason=reason)
 
     def _emit(self, name: str, seq: int | None = None, **fields: Any) -> None:
         self._on_event(name, {"seq": self._seq if seq is None else seq, "tick_us": self._tick_us, **fields})

@@ -1,22 +1,27 @@
-"""The emulated console as a process: a UDP board (board.py) in front of the physics (plant.py).
+"""The emulated console as a process: the native board and plant (``arash_driver._native``) in a
+tick thread of their own, and this thin Python face.
 
-    python -m arash_driver.emulator [--port 7701] [--lockstep] [...]      (ros_ws/emulator.sh)
+    python -m arash_driver.emulator [--port 7701] [--lockstep] [--cpu N] [...]   (ros_ws/emulator.sh)
 
-Real-time mode: one tick per 1 ms on an absolute monotonic timeline. Between ticks the process
-sleeps in ``select`` on the socket (no busy-wait) and hands every datagram to the board; at the
-deadline it latches the counts, applies the newest COMMAND, sends the STATE, then integrates the
-plant over the tick with the effort now in force. A tick that is a whole period or more late is a
-stall: the world pauses (no physics for the missed time), the timeline resynchronises to now (no
-burst of missed ticks), ``tick_us`` jumps by the real time, and a ``stall`` event is logged.
+The tick loop is C++ (``native/emulator.cpp``, ``board.cpp``, ``plant.cpp``): one tick per 1 ms
+on absolute CLOCK_MONOTONIC deadlines, in a thread with SCHED_FIFO (``emulator.priority`` of
+console.yaml, ``--priority``), pinned with ``--cpu``, memory locked; it never takes the GIL. Each
+tick: scenario, latch the counts, board rules 1-7, STATE through the wire faults, integrate the
+plant. A tick late by ``resync_late`` x period or more is a stall: the world pauses (no physics
+for the missed time), the timeline resynchronises to now, ``tick_us`` jumps by the real time,
+and a ``stall`` event is logged. Lock-step mode (``--lockstep``) waits for the COMMAND that
+answers each STATE (``state_seq`` = its seq), at most ``--lockstep-timeout`` s of wall time.
 
-Lock-step mode (``--lockstep``): after each STATE the emulator waits for the COMMAND that answers
-it (``state_seq`` = that STATE's seq) and only then runs the next tick; ``tick_us`` advances by
-exactly 1000 per tick. It gives up after ``--lockstep-timeout`` s of wall time and runs the tick
-anyway, so a dead host still trips the watchdog (20 ticks, i.e. 20 timeouts).
+This module builds the native emulator from the configuration and the command line, prints
+exactly one ``EMULATOR READY port=<port> mode=<realtime|lockstep>`` line on stdout once the
+socket is bound, and drains the native rings (truth rows, events) into the truth CSV and the
+event JSONL, with progress and events on stderr. SIGINT/SIGTERM/SIGHUP/SIGQUIT end the run
+cleanly (logs flushed and closed, exit code 0). At exit one stderr line gives the stalled
+fraction and flags a run whose real-time figures are not valid (above
+``emulator.max_stalled_fraction``, 0.1 %). No rclpy here: the driver node is the ROS side.
 
-Stdout carries exactly one line, ``EMULATOR READY port=<port> mode=<realtime|lockstep>``, once the
-socket is bound; progress, stalls and events go to stderr. SIGINT/SIGTERM end the run cleanly
-(logs flushed and closed, exit code 0). No rclpy here: the driver node is the ROS side.
+The Python :class:`~arash_driver.board.Board` and :class:`~arash_driver.plant.ConsolePlant` are
+not used here: they are the tests' independent oracles and libraries for in-process simulation.
 """
 
 from __future__ import annotations
@@ -24,18 +29,14 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
-import gc
 import csv
 import json
 import math
 import os
-import random
-import select
 import signal
-import socket
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence, TextIO
 
@@ -44,9 +45,10 @@ import numpy as np
 from arash_dynamics.config import ConfigError, ConsoleConfig, MechanismConfig, number
 from arash_dynamics.model import ConsoleModel
 
-from .board import AXES, Address, Board
-from .plant import ConsolePlant, PlantError, PlantOptions
-from .protocol import BUTTON_HANDLE, BUTTON_PEDAL, STATE_SIZE, STATUS_ENABLED
+from . import _native
+from .board import AXES
+from .plant import PlantError, PlantOptions, native_plant
+from .protocol import BUTTON_HANDLE, BUTTON_PEDAL
 
 TRUTH_LOG_COLUMNS = (
     "seq,tick_us,t,q_phi,q_psi,q_d,qd_phi,qd_psi,qd_d,counts_phi,counts_psi,counts_d,"
@@ -56,8 +58,11 @@ TRUTH_LOG_COLUMNS = (
 _BUTTON_BITS = {"handle": BUTTON_HANDLE, "pedal": BUTTON_PEDAL}
 #: Board events that are frequent by nature: logged in the event log, not echoed on stderr.
 _QUIET_EVENTS = frozenset({"rx_error", "stale_command", "state_lost", "state_duplicated", "state_reordered",
-                           "state_corrupted", "send_error"})
+                           "state_corrupted", "send_error", "foreign_command"})
 _MIN_SUBSTEPS = 10
+#: Wall-time period of the Python drain loop [s]: the rings hold > 60 s, so this is only latency.
+_DRAIN_PERIOD = 0.01
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
 
 
 class EmulatorError(ValueError):
@@ -81,6 +86,8 @@ class EmulatorSettings:
     event_echo_period: float
     priority: int
     resync_late: float
+    cpu: int
+    max_stalled_fraction: float
 
     @classmethod
     def from_config(cls, console: ConsoleConfig) -> "EmulatorSettings":
@@ -97,6 +104,7 @@ class EmulatorSettings:
         port = raw.get("port")
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise ConfigError(f"{where}: 'port' must be an integer in 0..65535, got {port!r}")
+        fraction = number(raw, "max_stalled_fraction", where, positive=True) if "max_stalled_fraction" in raw else 0.001
         return cls(
             host=str(raw.get("host", "127.0.0.1")),
             port=port,
@@ -110,8 +118,9 @@ class EmulatorSettings:
             event_echo_period=number(raw, "event_echo_period", where, positive=True),
             priority=integer("priority", 0) if "priority" in raw else 0,
             resync_late=number(raw, "resync_late", where, positive=True) if "resync_late" in raw else 1.0,
+            cpu=integer("cpu", -1) if "cpu" in raw else -1,
+            max_stalled_fraction=fraction,
         )
-
 
 # ---------------------------------------------------------------------- scenario (emulated time)
 @dataclass(frozen=True)
@@ -216,59 +225,6 @@ def build_scenario(args: argparse.Namespace, period: float) -> Scenario:
     return Scenario(tuple(estops), tuple(faults), tuple(buttons), force, window)
 
 
-# ---------------------------------------------------------------------- the wire (faults on STATEs)
-@dataclass
-class WireFaults:
-    """Seeded faults on the STATEs sent: loss, duplication, reordering, corruption.
-
-    :meth:`outgoing` takes one STATE and returns the datagrams to put on the wire now, in order,
-    with what was done to it (for the event log). Reordering holds a STATE back and sends it
-    right after the next one that is sent. Corruption flips one random bit in bytes 8..39 (so the
-    header stays valid and the receiver rejects it by ``crc``).
-    """
-
-    loss: float = 0.0
-    duplicate: float = 0.0
-    reorder: float = 0.0
-    corrupt: float = 0.0
-    rng: random.Random = field(default_factory=lambda: random.Random(0))
-    _held: bytes | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("loss", "duplicate", "reorder", "corrupt"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
-                raise EmulatorError(f"--{name}: probability must be in [0, 1], got {value!r}")
-
-    @property
-    def active(self) -> bool:
-        return any((self.loss, self.duplicate, self.reorder, self.corrupt))
-
-    def outgoing(self, data: bytes) -> tuple[list[bytes], list[str]]:
-        """Datagrams to send now for the STATE ``data`` and the faults applied to it."""
-        if not self.active:
-            return [data], []
-        faults: list[str] = []
-        if self.rng.random() < self.loss:
-            return [], ["lost"]
-        if self.rng.random() < self.corrupt:
-            corrupted = bytearray(data)
-            corrupted[self.rng.randrange(8, STATE_SIZE)] ^= 1 << self.rng.randrange(8)
-            data = bytes(corrupted)
-            faults.append("corrupted")
-        out = [data]
-        if self.rng.random() < self.duplicate:
-            out.append(data)
-            faults.append("duplicated")
-        if self._held is not None:
-            out.append(self._held)
-            self._held = None
-        elif self.rng.random() < self.reorder:
-            self._held = out.pop(0)
-            faults.append("reordered")
-        return out, faults
-
-
 # ---------------------------------------------------------------------- logs
 class _LogFile:
     """A text log file (or none) that is flushed and closed exactly once; a context manager."""
@@ -340,316 +296,185 @@ def note(text: str) -> None:
     print(f"emulator: {text}", file=sys.stderr, flush=True)
 
 
-# ---------------------------------------------------------------------- the process
-class Emulator:
-    """Board + plant + UDP socket + logs for one run (use as a context manager)."""
+# ---------------------------------------------------------------------- the native emulator
+def native_options(args: argparse.Namespace, settings: EmulatorSettings, scenario: Scenario, *, truth_rows: bool):
+    """``arash_driver._native.emulator.EmulatorOptions`` of the command line and configuration."""
+    options = _native.emulator.EmulatorOptions()
+    options.host = args.host
+    options.port = args.port
+    options.period_s = settings.period
+    options.watchdog_ticks = settings.watchdog_ticks
+    options.resync_late = settings.resync_late
+    options.lockstep = args.lockstep
+    options.lockstep_timeout_s = args.lockstep_timeout
+    options.max_ticks = -1 if args.duration is None else int(math.ceil(args.duration / settings.period - 1e-9))
+    options.priority = args.priority
+    options.cpu = args.cpu
+    options.loss, options.duplicate, options.reorder, options.corrupt = args.loss, args.duplicate, args.reorder, args.corrupt
+    options.seed = args.seed & 0xFFFFFFFFFFFFFFFF
+    options.delay_s = args.delay_ms * 1e-3
+    options.truth_rows = truth_rows
+    options.hold_until_enabled = args.hold_until_enabled
 
-    def __init__(
-        self,
-        *,
-        settings: EmulatorSettings,
-        plant: ConsolePlant,
-        scenario: Scenario,
-        wire: WireFaults,
-        lockstep: bool,
-        lockstep_timeout: float,
-        delay: float,
-        duration: float | None,
-        truth_log: TruthLog | None,
-        events: EventLog,
-        quiet: bool,
-        hold_until_enabled: bool = False,
-    ):
+    def end(window: Interval) -> int:
+        return -1 if window.end is None else window.end
+
+    for window in scenario.estops:
+        options.add_estop(window.start, end(window))
+    for axis, window in scenario.encoder_faults:
+        options.add_encoder_fault(axis, window.start, end(window))
+    for bit, window in scenario.buttons:
+        options.add_button(bit, window.start, end(window))
+    if scenario.hand_force is not None:
+        window = scenario.hand_force_window
+        options.set_hand_force(scenario.hand_force, window.start, end(window))
+    return options
+
+
+def _fresh_fraction(counters: dict[str, Any]) -> float | None:
+    """Share of the STATEs sent whose COMMAND in force was computed from the previous STATE."""
+    sent = counters["states_sent"]
+    return counters["state_age"].get(1, 0) / sent if sent else None
+
+
+class _Face:
+    """The Python side of one run: drains the native rings into the logs, progress on stderr."""
+
+    def __init__(self, emulator, *, settings: EmulatorSettings, truth_log: TruthLog | None, events: EventLog,
+                 quiet: bool):
+        self.emulator = emulator
         self.settings = settings
-        # A test option: the mechanism is held at rest (an operator's hand) until the amplifiers
-        # are first enabled, e.g. so that a frictionless console does not fall before control starts.
-        self.held = hold_until_enabled
-        self.plant = plant
-        self.scenario = scenario
-        self.wire = wire
-        self.lockstep = lockstep
-        self.lockstep_timeout = lockstep_timeout
-        self.delay = delay
-        self.period = settings.period
-        self.max_ticks = None if duration is None else int(math.ceil(duration / settings.period - 1e-9))
         self.truth_log = truth_log
         self.events = events
         self.quiet = quiet
-        self.board = Board(watchdog_ticks=settings.watchdog_ticks, on_event=self._board_event)
-        self.tick_index = 0              # ticks run (emulated time = tick_index * period)
-        self.stalls = 0
-        self.lockstep_timeouts = 0
-        self.send_errors = 0
-        self.datagrams_sent = 0
-        self._stop = False
-        self._outbox: collections.deque[tuple[float, bytes, Address]] = collections.deque()
-        self._sock: socket.socket | None = None
-        self._wake_r: socket.socket | None = None
-        self._wake_w: socket.socket | None = None
-        self._previous_handlers: dict[int, Any] = {}
-        self._answered = False
-        self._boot = time.monotonic()          # board clock zero; set again when run() starts
-        self._last_progress = self._boot
-        self._last_tick_us = 0
-        self._last_flush = self._boot
-        # Timing figures for the exit event (bounded: the last 100 s of ticks).
-        self._compute_s: collections.deque[float] = collections.deque(maxlen=100_000)
-        self._late_s: collections.deque[float] = collections.deque(maxlen=100_000)
+        self.stop_signal: int | None = None
+        self._period = settings.period
 
-    # -------------------------------------------------------------- set-up and tear-down
-    def open(self, host: str, port: int) -> int:
-        """Bind the UDP socket; install the SIGINT/SIGTERM handlers. Returns the bound port.
+    def on_signal(self, signum: int, _frame: object) -> None:
+        """SIGINT/SIGTERM/SIGHUP/SIGQUIT: end the run (the tick thread stops within a tick)."""
+        self.stop_signal = signum
+        self.emulator.request_stop()
 
-        Raises:
-            OSError: the address cannot be bound (e.g. the port is in use).
-        """
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.bind((host, port))
-        except OSError:
-            sock.close()
-            raise
-        sock.setblocking(False)
-        self._sock = sock
-        self._wake_r, self._wake_w = socket.socketpair()
-        self._wake_r.setblocking(False)
-        self._wake_w.setblocking(False)
-        signal.set_wakeup_fd(self._wake_w.fileno(), warn_on_full_buffer=False)
-        self._previous_handlers = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-        return sock.getsockname()[1]
-
-    def close(self) -> None:
-        if self._wake_w is not None:
-            signal.set_wakeup_fd(-1)
-        for sig, handler in self._previous_handlers.items():
-            signal.signal(sig, handler)
-        self._previous_handlers = {}
-        for item in (self._sock, self._wake_r, self._wake_w):
-            if item is not None:
-                item.close()
-        self._sock = self._wake_r = self._wake_w = None
-
-    def __enter__(self) -> "Emulator":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def _on_signal(self, signum: int, _frame: object) -> None:
-        self._stop = True
-
-    # -------------------------------------------------------------- main loops
-    def run(self) -> None:
-        """Run until a signal or the end of ``--duration``; then log the ``exit`` totals."""
-        self._boot = self._last_progress = time.monotonic()
-        failure = ""
-        try:
-            if self.lockstep:
-                self._run_lockstep()
-            else:
-                self._run_realtime()
-        except Exception as exc:  # logged in the exit event, then re-raised
-            failure = f"{type(exc).__name__}: {exc}"
-            raise
-        finally:
-            self._flush_outbox(math.inf)
-            counters = self.board.counters
-            self._event(
-                "exit",
-                states_sent=counters.states_sent,
-                commands_accepted=counters.commands_accepted,
-                commands_applied=counters.commands_applied,
-                stale_dropped=counters.stale_dropped,
-                rx_errors=counters.rx_errors,
-                rx_error_reasons=dict(counters.rx_error_reasons),
-                watchdog_trips=counters.watchdog_trips,
-                stalls=self.stalls,
-                lockstep_timeouts=self.lockstep_timeouts,
-                ticks=self.tick_index,
-                send_errors=self.send_errors,
-                datagrams_sent=self.datagrams_sent,
-                reason="signal" if self._stop else ("error: " + failure if failure else "duration"),
-                tick_compute_us=_percentiles(self._compute_s),
-                wake_late_us=_percentiles(self._late_s),
-            )
-            if self.truth_log is not None:
-                self.truth_log.close()
-            self.events.flush()
-
-    def _run_realtime(self) -> None:
-        period = self.period
-        deadline = self._boot
-        while not self._stop and not self._done():
-            self._wait_until(deadline)
-            if self._stop:
-                break
-            now = time.monotonic()
-            late = now - deadline
-            self._late_s.append(late)
-            if late >= self.settings.resync_late * period:
-                # The process did not run on time: the world paused with it (no physics for the
-                # missed time, tick_us shows the jump). A tick late by only part of a period is a
-                # (short) stall too: catching up with the next tick at once would be a burst that
-                # leaves the host far less than a tick to answer this STATE.
-                self.stalls += 1
-                self._event("stall", missed_ms=round(late * 1e3, 3), missed_ticks=int(late / period))
-                deadline = now
-            self._tick(int(round((deadline - self._boot) * 1e6)))
-            deadline += period
-
-    def _run_lockstep(self) -> None:
-        # No world before the first COMMAND: lock-step time is the host's.
-        self._wait_until(math.inf, until=lambda: self.board.pending_command is not None)
-        while not self._stop and not self._done():
-            self._answered = False
-            sent = self._tick(1000 * self.tick_index)
-            if not sent:
-                continue
-            give_up = time.monotonic() + self.lockstep_timeout
-            self._wait_until(give_up, until=lambda: self._answered)
-            if self._stop:
-                break
-            if not self._answered:
-                self.lockstep_timeouts += 1
-                self._event("lockstep_timeout", timeout_s=self.lockstep_timeout)
-
-    def _done(self) -> bool:
-        return self.max_ticks is not None and self.tick_index >= self.max_ticks
-
-    # -------------------------------------------------------------- one tick
-    def _tick(self, tick_us: int) -> bool:
-        """Latch, apply, send, integrate. Returns True if a STATE was sent."""
-        started = time.monotonic()
-        self._last_tick_us = tick_us
-        tick, plant, board, scenario = self.tick_index, self.plant, self.board, self.scenario
-        pressed = scenario.estop_pressed(tick)
-        if pressed and not board.estop_pressed:
-            board.press_estop()
-        elif not pressed and board.estop_pressed:
-            board.release_estop()
-        board.set_encoder_fault(scenario.encoder_fault_axis(tick))
-        buttons = scenario.button_bits(tick)
-        q, qd = plant.q, plant.qd
-        data, destination = board.tick(plant.counts(), buttons, tick_us)
-        dac = board.applied_dac
-        effort = plant.applied_effort(dac)
-        if data is not None and destination is not None:
-            state = board.last_state
-            if self.truth_log is not None:
-                command = board.command_in_force
-                self.truth_log.write(
-                    [state.seq, state.tick_us, f"{tick * self.period:.6f}", *(repr(float(x)) for x in q),
-                     *(repr(float(x)) for x in qd), *state.counts, *(repr(float(x)) for x in effort), *dac,
-                     state.cmd_seq, command.state_seq if command is not None else 0, state.status,
-                     state.buttons, state.rx_errors]
-                )
-            self._send(data, destination, state.seq)
-        if self.held and board.status & STATUS_ENABLED:
-            self.held = False
-            self._event("released", reason="amplifiers enabled (--hold-until-enabled)")
-        force = scenario.force_at(tick)
-        if not self.held:
-            plant.step(effort, self.period, external=None if force is None else plant.tip_force_torque(force))
-        self.tick_index += 1
-        now = time.monotonic()
-        self._compute_s.append(now - started)
-        if now - self._last_flush >= self.settings.log_flush_period:
-            self._last_flush = now
-            if self.truth_log is not None:
-                self.truth_log.flush()
-            self.events.flush()
-        if not self.quiet and now - self._last_progress >= self.settings.progress_period:
-            self._last_progress = now
-            self._progress()
-        return data is not None
-
-    def _progress(self) -> None:
-        counters = self.board.counters
-        q = self.plant.q
-        note(
-            f"t={self.tick_index * self.period:.3f} s states={counters.states_sent} "
-            f"commands={counters.commands_accepted} stalls={self.stalls} rx_errors={counters.rx_errors} "
-            f"status=0x{self.board.status:x} q=[{q[0]:.4f} rad, {q[1]:.4f} rad, {q[2] * 1e3:.3f} mm]"
-        )
-
-    # -------------------------------------------------------------- network
-    def _send(self, data: bytes, destination: Address, seq: int) -> None:
-        datagrams, faults = self.wire.outgoing(data)
-        for fault in faults:
-            self._event(f"state_{fault}", state_seq=seq)
-        release = time.monotonic() + self.delay
-        for datagram in datagrams:
-            self._outbox.append((release, datagram, destination))
-        if self.delay <= 0.0:
-            self._flush_outbox(release)
-
-    def _flush_outbox(self, now: float) -> None:
-        while self._outbox and self._outbox[0][0] <= now and self._sock is not None:
-            _release, datagram, destination = self._outbox.popleft()
-            try:
-                self._sock.sendto(datagram, destination)
-                self.datagrams_sent += 1
-            except OSError as exc:  # e.g. ICMP port unreachable from a host that went away
-                self.send_errors += 1
-                self._event("send_error", error=str(exc), destination=f"{destination[0]}:{destination[1]}")
-
-    def _wait_until(self, deadline: float, *, until: Callable[[], bool] | None = None) -> None:
-        """Sleep in select until ``deadline`` (monotonic s), handing datagrams to the board and
-        sending delayed STATEs when due; returns early on a signal or once ``until()`` is true."""
-        sock, wake = self._sock, self._wake_r
-        assert sock is not None and wake is not None
-        while not self._stop:
-            now = time.monotonic()
-            self._flush_outbox(now)
-            if now >= deadline or (until is not None and until()):
-                return
-            wake_at = deadline if not self._outbox else min(deadline, self._outbox[0][0])
-            timeout = None if math.isinf(wake_at) else max(0.0, wake_at - now)
-            readable, _, _ = select.select([sock, wake], [], [], timeout)
-            if wake in readable:
-                try:
-                    wake.recv(64)
-                except BlockingIOError:
-                    pass
-            if sock in readable:
-                self._drain(sock)
-
-    def _drain(self, sock: socket.socket) -> None:
+    def drain(self) -> int:
+        """Move everything waiting in the rings into the logs; returns the records moved."""
+        moved = 0
         while True:
-            try:
-                data, source = sock.recvfrom(2048)
-            except BlockingIOError:
-                return
-            except ConnectionRefusedError:
-                continue  # an ICMP error for an earlier send: nothing to read
-            self.board.receive(data, source)
-            pending = self.board.pending_command
-            if pending is not None and pending.state_seq == self.board.seq and self.board.seq != 0:
-                self._answered = True
+            rows = self.emulator.pop_truth(4096)
+            if self.truth_log is not None:
+                period = self._period
+                for r in rows:
+                    self.truth_log.write(
+                        [r[0], r[1], f"{r[2] * period:.6f}", *(repr(x) for x in r[3:9]), r[9], r[10], r[11],
+                         *(repr(x) for x in r[12:15]), *r[15:]]
+                    )
+            events = self.emulator.pop_events(4096)
+            for name, fields in events:
+                self.events.write(name, fields)
+            moved += len(rows) + len(events)
+            if len(rows) < 4096 and len(events) < 4096:
+                return moved
 
-    # -------------------------------------------------------------- events
-    def _board_event(self, name: str, fields: dict[str, Any]) -> None:
-        self.events.write(name, {**fields, "t": round(self.tick_index * self.period, 6)})
+    def flush(self) -> None:
+        if self.truth_log is not None:
+            self.truth_log.flush()
+        self.events.flush()
 
-    def _event(self, name: str, **fields: Any) -> None:
-        self.events.write(
-            name,
-            {"seq": self.board.seq, "tick_us": self._last_tick_us, "t": round(self.tick_index * self.period, 6),
-             **fields},
+    def progress(self) -> None:
+        p = self.emulator.progress()
+        q = p["q"]
+        note(
+            f"t={p['ticks'] * self._period:.3f} s states={p['states_sent']} commands={p['commands_accepted']} "
+            f"stalls={p['stalls']} rx_errors={p['rx_errors']} status=0x{p['status']:x} "
+            f"q=[{q[0]:.4f} rad, {q[1]:.4f} rad, {q[2] * 1e3:.3f} mm]"
         )
 
+    def run(self) -> None:
+        """Start the tick thread and serve it until it finishes (signal, --duration, failure)."""
+        emulator = self.emulator
+        emulator.start()
+        while not emulator.started and not emulator.finished:
+            time.sleep(0.001)
+        refused = emulator.setup_refused
+        if refused:
+            note(f"real-time set-up of the tick thread refused: {refused}; it runs with what was granted")
+        last_flush = last_progress = time.monotonic()
+        while not emulator.finished:
+            time.sleep(_DRAIN_PERIOD)
+            self.drain()
+            now = time.monotonic()
+            if now - last_flush >= self.settings.log_flush_period:
+                last_flush = now
+                self.flush()
+            if not self.quiet and now - last_progress >= self.settings.progress_period:
+                last_progress = now
+                self.progress()
+        emulator.join()
+        self.drain()
 
-def _percentiles(samples: Sequence[float]) -> dict[str, float]:
-    """Median, 99th percentile and maximum of durations [s], in microseconds."""
-    if not samples:
-        return {}
-    values = np.asarray(samples) * 1e6
-    return {
-        "p50": round(float(np.percentile(values, 50)), 1),
-        "p99": round(float(np.percentile(values, 99)), 1),
-        "max": round(float(values.max()), 1),
-        "n": int(values.size),
-    }
+    def exit_event(self, stats: dict[str, Any], mode: str) -> dict[str, Any]:
+        """The ``exit`` event: board totals, loop totals, timing, freshness at the board."""
+        board = stats["board"]
+        ticks = stats["ticks"]
+        if stats["end"] == "error":
+            reason = "error: " + stats["failure"]
+        else:
+            reason = "signal" if self.stop_signal is not None or stats["end"] == "signal" else "duration"
+        age = board["state_age"]
+        fields = {
+            "seq": stats["last_seq"],
+            "tick_us": stats["last_tick_us"],
+            "t": round(ticks * self._period, 6),
+            "states_sent": board["states_sent"],
+            "commands_accepted": board["commands_accepted"],
+            "commands_applied": board["commands_applied"],
+            "stale_dropped": board["stale_dropped"],
+            "rx_errors": board["rx_errors"],
+            "rx_error_reasons": board["rx_error_reasons"],
+            "foreign_dropped": board["foreign_dropped"],
+            "holders": board["holders"],
+            "watchdog_trips": board["watchdog_trips"],
+            "stalls": stats["stalls"],
+            "missed_ticks": stats["missed_ticks"],
+            "stalled_fraction": stats["stalls"] / ticks if ticks else 0.0,
+            "lockstep_timeouts": stats["lockstep_timeouts"],
+            "ticks": ticks,
+            "send_errors": stats["send_errors"],
+            "datagrams_sent": stats["datagrams_sent"],
+            "reason": reason,
+            "mode": mode,
+            "tick_compute_us": stats["tick_compute_us"],
+            "wake_late_us": stats["wake_late_us"],
+            # Freshness counted at the board: for each STATE sent, seq - state_seq of the COMMAND
+            # in force ("1": computed from the previous STATE; the last bin holds that age or older).
+            "state_age": {str(k): v for k, v in sorted(age.items())},
+            "state_age_none": board["state_age_none"],
+            "state_age_invalid": board["state_age_invalid"],
+            "fresh_fraction": _fresh_fraction(board),
+            "ticks_with_new_command": board["commands_applied"],
+            "truth_rows_dropped": stats["truth_rows_dropped"],
+            "events_dropped": stats["events_dropped"],
+            "outbox_overflows": stats["outbox_overflows"],
+        }
+        return fields
+
+    def summary(self, fields: dict[str, Any], mode: str) -> str:
+        """The one stderr line at exit: stalls and, in real time, whether the figures are valid."""
+        fraction = fields["stalled_fraction"]
+        fresh = fields["fresh_fraction"]
+        fresh_text = "no STATE sent" if fresh is None else f"{100.0 * fresh:.2f} % of STATEs commanded from the previous STATE"
+        line = (f"summary: {fields['ticks']} ticks, {fields['stalls']} stalls ({100.0 * fraction:.3f} % of ticks), "
+                f"watchdog trips {fields['watchdog_trips']}, freshness at the board {fresh_text}")
+        if mode == "lockstep":
+            return line + " (lock-step: no real-time figures)"
+        if fraction > self.settings.max_stalled_fraction:
+            return (line + f"; STALLS ABOVE {100.0 * self.settings.max_stalled_fraction:.1f} %: real-time figures of "
+                    "this run are not valid")
+        return line + f"; stalls within {100.0 * self.settings.max_stalled_fraction:.1f} %: real-time figures valid"
+
+    def warn_drops(self, fields: dict[str, Any]) -> None:
+        for key, what in (("truth_rows_dropped", "truth rows"), ("events_dropped", "events")):
+            if fields[key]:
+                note(f"WARNING: {fields[key]} {what} were dropped (the log writer fell more than 60 s behind)")
 
 
 # ---------------------------------------------------------------------- command line
@@ -722,9 +547,13 @@ def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
     logs.add_argument("--truth-log", default=None, metavar="FILE.csv")
     logs.add_argument("--event-log", default=None, metavar="FILE.jsonl")
     logs.add_argument("--quiet", action="store_true", help="no progress or event lines on stderr")
-    parser.add_argument("--priority", type=int, default=settings.priority, metavar="N",
-                        help="SCHED_FIFO priority of the emulator (it stands in for a dedicated board); "
-                             "0 = normal scheduling (default: config, %(default)s)")
+    parser.add_argument("--priority", type=_ranged(int, 0, 99, "a SCHED_FIFO priority (0: normal scheduling)"),
+                        default=settings.priority, metavar="N",
+                        help="SCHED_FIFO priority of the native tick thread (it stands in for a dedicated "
+                             "board); 0 = normal scheduling (default: config, %(default)s)")
+    parser.add_argument("--cpu", type=_ranged(int, -1, 4095, "a CPU number (-1: not pinned)"), default=settings.cpu,
+                        metavar="N", help="pin the native tick thread to this CPU; -1: not pinned (default: config, "
+                                          "%(default)s). Give it a CPU of its own for valid real-time figures")
     return parser
 
 
@@ -742,20 +571,6 @@ def plant_options(args: argparse.Namespace, settings: EmulatorSettings) -> Plant
     )
 
 
-def set_realtime_priority(priority: int, *, quiet: bool = False) -> None:
-    """SCHED_FIFO for this process (the emulated board is dedicated hardware on a real console:
-    a time-sharing slot would stall its ticks); a refusal (no privilege) only warns."""
-    if priority <= 0:
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as exc:
-        note(f"SCHED_FIFO priority {priority} refused ({exc}); normal scheduling")
-        return
-    if not quiet:
-        note(f"SCHED_FIFO priority {priority}")
-
-
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point (``python -m arash_driver.emulator``, ``ros_ws/emulator.sh``). Exit codes:
     0 after a signal or ``--duration``; 2 for bad options or configuration; 1 if the port
@@ -771,12 +586,12 @@ def main(args: Sequence[str] | None = None) -> int:
     options = parser.parse_args(args)
     try:
         scenario = build_scenario(options, settings.period)
-        wire = WireFaults(options.loss, options.duplicate, options.reorder, options.corrupt,
-                          rng=random.Random(options.seed))
         plant_opts = plant_options(options, settings)
         model = ConsoleModel.load(plant_opts.truth_params, mechanism=mechanism)
-        plant = ConsolePlant(plant_opts, initial_pose=options.initial_pose, model=model,
-                             mechanism=mechanism, console=console)
+        plant = native_plant(plant_opts, initial_pose=options.initial_pose, model=model, mechanism=mechanism,
+                             console=console)
+        if options.cpu >= (os.cpu_count() or 1):
+            raise EmulatorError(f"--cpu: CPU {options.cpu} does not exist (this machine has {os.cpu_count()})")
     except (EmulatorError, PlantError, ConfigError) as exc:
         parser.error(str(exc))
     mode = "lockstep" if options.lockstep else "realtime"
@@ -788,37 +603,50 @@ def main(args: Sequence[str] | None = None) -> int:
     except OSError as exc:
         parser.error(f"cannot open a log file: {exc}")
     with events, (truth_log or contextlib.nullcontext()):
-        emulator = Emulator(
-            settings=settings, plant=plant, scenario=scenario, wire=wire, lockstep=options.lockstep,
-            lockstep_timeout=options.lockstep_timeout, delay=options.delay_ms * 1e-3,
-            duration=options.duration, truth_log=truth_log, events=events, quiet=options.quiet,
-            hold_until_enabled=options.hold_until_enabled,
-        )
-        with emulator:
-            try:
-                port = emulator.open(options.host, options.port)
-            except OSError as exc:
-                print(f"emulator: cannot bind UDP {options.host}:{options.port}: {exc}", file=sys.stderr)
-                return 1
+        try:
+            emulator = _native.emulator.Emulator(
+                native_options(options, settings, scenario, truth_rows=truth_log is not None), plant)
+        except ValueError as exc:
+            parser.error(str(exc))
+        try:
+            port = emulator.bind()
+        except OSError as exc:
+            print(f"emulator: cannot bind UDP {options.host}:{options.port}: {exc}", file=sys.stderr)
+            return 1
+        face = _Face(emulator, settings=settings, truth_log=truth_log, events=events, quiet=options.quiet)
+        previous = {sig: signal.signal(sig, face.on_signal) for sig in _STOP_SIGNALS}
+        try:
             print(f"EMULATOR READY port={port} mode={mode}", flush=True)
             if not options.quiet:
+                q = plant.q
                 note(
                     f"listening on {options.host}:{port}, mode {mode}, truth {plant_opts.truth_params}, "
-                    f"pose {plant.q.tolist()}, encoder scale {plant_opts.encoder_scale}"
+                    f"pose {q.tolist()}, encoder scale {plant_opts.encoder_scale}; native tick thread "
+                    f"SCHED_FIFO {options.priority}" + (f" on CPU {options.cpu}" if options.cpu >= 0 else " (not pinned)")
                 )
                 if options.no_dac_quantisation:
                     note("--no-dac-quantisation: DAC codes are integers over UDP; each code's effort is applied exactly")
                 if options.encoder_scale != 1:
                     note(f"encoder scale {options.encoder_scale}: configure the driver with "
                          f"{options.encoder_scale} x counts_per_motor_rev")
-            set_realtime_priority(options.priority, quiet=options.quiet)
-            gc.collect()
-            gc.freeze()   # start-up objects out of the collector's way: shorter pauses in the loop
-            try:
-                emulator.run()
-            except PlantError as exc:
-                print(f"emulator: the physics failed, stopping: {exc}", file=sys.stderr)
-                return 1
+            face.run()
+        finally:
+            emulator.request_stop()
+            emulator.join()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+        stats = emulator.stats()
+        fields = face.exit_event(stats, mode)
+        name_fields = dict(fields)
+        events.write("exit", name_fields)
+        face.warn_drops(fields)
+        note(face.summary(fields, mode))
+        if truth_log is not None:
+            truth_log.close()
+        events.flush()
+    if stats["end"] == "error":
+        print(f"emulator: the physics failed, stopping: {stats['failure']}", file=sys.stderr)
+        return 1
     return 0
 
 

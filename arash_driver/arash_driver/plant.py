@@ -446,6 +446,64 @@ class ConsolePlant:
             raise PlantError(str(exc)) from exc
 
 
+# ---------------------------------------------------------------------- the native port
+def native_plant(
+    options: PlantOptions = PlantOptions(),
+    *,
+    initial_pose=None,
+    model: ConsoleModel | None = None,
+    mechanism: MechanismConfig | None = None,
+    console: ConsoleConfig | None = None,
+):
+    """The native port of :class:`ConsolePlant` (``arash_driver._native.emulator.Plant``, the
+    emulator's physics) for the same arguments: same configuration, same options, same truth.
+
+    Its methods are :class:`ConsolePlant`'s (``step``, ``q``, ``qd``, ``time``, ``counts``,
+    ``measured_position``, ``applied_effort``, ``realised_effort``, ``tip_force_torque``,
+    ``energy``, ``loss_torque``, ``reset``); bad input raises ``ValueError``.
+
+    Raises:
+        PlantError: the initial pose is malformed or past an end stop.
+        ConfigError, ParameterSetError: malformed configuration or unknown parameter set.
+    """
+    from arash_dynamics.urdf import BASE_FRAME, TIP_FRAME
+
+    from . import _native
+
+    if not isinstance(options, PlantOptions):
+        raise PlantError(f"options must be PlantOptions, got {type(options).__name__}")
+    if mechanism is None:
+        mechanism = model.mechanism if model is not None else MechanismConfig.load()
+    console = console if console is not None else ConsoleConfig.load()
+    if model is None:
+        model = ConsoleModel.load(options.truth_params, mechanism=mechanism)
+    native = _native.emulator
+    truth = _native.Model(model.urdf_xml, mechanism.gravity, TIP_FRAME, BASE_FRAME)
+    stops = EndStops.from_config(mechanism, console)
+    params = native.PlantParams()
+    params.viscous = mechanism.losses.viscous
+    params.coulomb = mechanism.losses.coulomb
+    params.elasticity = mechanism.losses.elasticity
+    params.stop_lower, params.stop_upper = stops.lower, stops.upper
+    params.stop_stiffness, params.stop_damping = stops.stiffness, stops.damping
+    flags = native.PlantOptions()
+    for name in ("viscous", "coulomb", "elasticity", "end_stops", "count_quantisation", "dac_quantisation",
+                 "substeps", "encoder_scale"):
+        setattr(flags, name, getattr(options, name))
+    cal = console.calibration
+    calibration = native.Calibration(
+        tuple(float(x) for x in cal.counts_per_motor_rev), tuple(float(x) for x in cal.joint_per_motor_rev),
+        tuple(float(x) for x in cal.torque_constant), tuple(float(x) for x in cal.full_scale_current),
+        int(cal.dac_full_scale_code),
+    )
+    pose = initial_pose_from_config(console) if initial_pose is None else initial_pose
+    try:
+        pose = joint_vector(pose, "initial_pose")
+        return native.Plant(truth, params, flags, calibration, pose)
+    except ValueError as exc:
+        raise PlantError(str(exc)) from exc
+
+
 # ---------------------------------------------------------------------- benchmark
 def benchmark(seconds: float = 30.0, *, substeps: int = 10, progress: bool = True) -> dict[str, float]:
     """Time the plant as a control test uses it: ``seconds`` of emulated time at 1 kHz, a

@@ -230,7 +230,12 @@ const char* end_name(emu::EndReason reason) {
 
 void bind_board(nb::module_& m) {
   nb::class_<PyBoard>(m, "Board", "The board's rules 1-7 (native port of arash_driver.board.Board).")
-      .def(nb::init<int>(), "watchdog_ticks"_a = 20)
+      .def("__init__",
+           [](PyBoard* self, int watchdog_ticks) {
+             if (watchdog_ticks < 1) throw nb::value_error("watchdog_ticks must be an integer >= 1");
+             new (self) PyBoard(watchdog_ticks);
+           },
+           "watchdog_ticks"_a = 20)
       .def("receive",
            [](PyBoard& self, const nb::bytes& data, const PyAddress& source) {
              self.board.receive(reinterpret_cast<const uint8_t*>(data.c_str()), data.size(), to_address(source));

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from spec_dynamics import SpecDynamics
 
-from arash_driver.plant import ConsolePlant, EndStops, PlantError, PlantOptions
+from arash_driver.plant import ConsolePlant, EndStops, PlantError, PlantOptions, native_plant
 from arash_dynamics.config import ConsoleConfig, MechanismConfig
 from arash_dynamics.model import ConsoleModel
 
@@ -33,8 +33,17 @@ def spec() -> SpecDynamics:
     return SpecDynamics.load("identified")
 
 
-def make_plant(truth: ConsoleModel, pose=(0.0, 0.2617993877991494, 0.0), **options) -> ConsolePlant:
-    return ConsolePlant(PlantOptions(**options), initial_pose=pose, model=truth, mechanism=MECHANISM, console=CONSOLE)
+PLANTS = {"python": ConsolePlant, "native": native_plant}
+
+
+@pytest.fixture(params=sorted(PLANTS))
+def kind(request) -> str:
+    """Which plant a physics test runs on: plant.py's ConsolePlant or its native port."""
+    return request.param
+
+
+def make_plant(truth: ConsoleModel, kind: str = "python", pose=(0.0, 0.2617993877991494, 0.0), **options):
+    return PLANTS[kind](PlantOptions(**options), initial_pose=pose, model=truth, mechanism=MECHANISM, console=CONSOLE)
 
 
 def run(plant: ConsolePlant, ticks: int, effort=(0.0, 0.0, 0.0), record: bool = False):
@@ -60,10 +69,10 @@ def static_residual(spec: SpecDynamics, q) -> np.ndarray:
         ((0.7, -0.4, 0.012), (-2.0, 1.5, -0.08), (-0.3, 0.4, -2.0)),
     ],
 )
-def test_one_tiny_step_is_the_spec_forward_dynamics(truth, spec, q, qd, tau):
+def test_one_tiny_step_is_the_spec_forward_dynamics(truth, spec, q, qd, tau, kind):
     """Losses and stops off, one sub-step: ``(v+ - v)/h = M^-1 (tau - C v - g)`` of eqs. 12a-12c
     (independent code), and ``q+ = q + h v+`` (semi-implicit Euler)."""
-    plant = make_plant(truth, pose=q, end_stops=False, substeps=1, **NO_LOSSES)
+    plant = make_plant(truth, kind, pose=q, end_stops=False, substeps=1, **NO_LOSSES)
     plant.reset(q, qd)
     h = 1e-7
     plant.step(tau, h)
@@ -73,11 +82,11 @@ def test_one_tiny_step_is_the_spec_forward_dynamics(truth, spec, q, qd, tau):
     assert plant.time == pytest.approx(h)
 
 
-def test_viscous_friction_is_implicit_and_coulomb_opposes_sliding(truth, spec):
+def test_viscous_friction_is_implicit_and_coulomb_opposes_sliding(truth, spec, kind):
     """One sub-step with all losses, joints sliding fast: ``(M + h Fv) v+ = M v + h (tau - C v - g
     - Ke q - Fc sign(v))`` (no joint can stick: the impulse bound is far below its momentum)."""
     q, qd = np.array([0.2, 0.5, -0.01]), np.array([0.8, -1.1, 0.06])
-    plant = make_plant(truth, pose=q, end_stops=False, substeps=1)
+    plant = make_plant(truth, kind, pose=q, end_stops=False, substeps=1)
     plant.reset(q, qd)
     h = 1e-5
     plant.step(np.zeros(3), h)
@@ -88,17 +97,17 @@ def test_viscous_friction_is_implicit_and_coulomb_opposes_sliding(truth, spec):
     np.testing.assert_allclose(plant.loss_torque(q, qd), LOSSES.viscous * qd + LOSSES.coulomb * np.sign(qd) + LOSSES.elasticity * q)
 
 
-def test_loss_terms_switch_off_separately(truth):
+def test_loss_terms_switch_off_separately(truth, kind):
     q, qd = np.array([0.1, 0.2, 0.003]), np.array([0.3, -0.2, 0.01])
     for flag, term in (("viscous", LOSSES.viscous * qd), ("coulomb", LOSSES.coulomb * np.sign(qd)), ("elasticity", LOSSES.elasticity * q)):
-        full = make_plant(truth).loss_torque(q, qd)
-        without = make_plant(truth, **{flag: False}).loss_torque(q, qd)
+        full = make_plant(truth, kind).loss_torque(q, qd)
+        without = make_plant(truth, kind, **{flag: False}).loss_torque(q, qd)
         np.testing.assert_allclose(full - without, term, atol=1e-15)
-    np.testing.assert_array_equal(make_plant(truth, **NO_LOSSES).loss_torque(q, qd), np.zeros(3))
+    np.testing.assert_array_equal(make_plant(truth, kind, **NO_LOSSES).loss_torque(q, qd), np.zeros(3))
 
 
 # ---------------------------------------------------------------------- statics, stick-slip
-def test_amplifiers_off_it_settles_in_the_coulomb_band_predicted_statically(truth, spec):
+def test_amplifiers_off_it_settles_in_the_coulomb_band_predicted_statically(truth, spec, kind):
     """From the default pose (0, 15 deg, 0) with zero effort: psi and d slide until gravity plus
     elasticity lie inside the Coulomb band, computed here from the spec's gravity; phi (no
     Coulomb, no spring) has its equilibrium where g_phi = 0, which by the y-symmetry of the
@@ -108,7 +117,7 @@ def test_amplifiers_off_it_settles_in_the_coulomb_band_predicted_statically(trut
     # Independent prediction: both joints start outside the band (they must move) ...
     residual0 = static_residual(spec, start)
     assert abs(residual0[1]) > LOSSES.coulomb[1] and abs(residual0[2]) > LOSSES.coulomb[2]
-    plant = make_plant(truth, pose=start)
+    plant = make_plant(truth, kind, pose=start)
     run(plant, 8000)
     q, qd = plant.q, plant.qd
     residual = static_residual(spec, q)
@@ -132,14 +141,14 @@ def test_amplifiers_off_it_settles_in_the_coulomb_band_predicted_statically(trut
     assert abs(q[0]) < 1e-6
     assert abs(spec.gravity(q)[0]) < 1e-6
     assert (spec.gravity(q + [1e-4, 0, 0])[0] - spec.gravity(q - [1e-4, 0, 0])[0]) > 0  # restoring
-    assert plant.model.in_workspace(q)
+    assert truth.in_workspace(q)
     assert np.all(STOPS.penetration(q) == 0.0)
 
 
-def test_phi_swings_as_a_damped_pendulum_to_zero(truth, spec):
+def test_phi_swings_as_a_damped_pendulum_to_zero(truth, spec, kind):
     """phi = 0.3 rad, amplifiers off: phi oscillates about 0 with the damped period and decay of
     ``M_phiphi phi'' + Fv phi' + k phi = 0`` (k = dg_phi/dphi from the spec's gravity)."""
-    plant = make_plant(truth, pose=(0.3, math.radians(15.0), 0.0))
+    plant = make_plant(truth, kind, pose=(0.3, math.radians(15.0), 0.0))
     trace = run(plant, 10000, record=True)
     phi = trace[:, 0]
     crossings = np.flatnonzero(np.diff(np.sign(phi)) != 0)
@@ -158,7 +167,7 @@ def test_phi_swings_as_a_damped_pendulum_to_zero(truth, spec):
     assert abs(phi[-1]) < 1e-3
 
 
-def test_coulomb_sticks_exactly_below_breakaway_and_slips_above(truth, spec):
+def test_coulomb_sticks_exactly_below_breakaway_and_slips_above(truth, spec, kind):
     """At a pose inside the band, an effort that keeps ``|g + Ke q - tau| <= Fc`` leaves psi and
     d exactly where they are (bit for bit); 5 % past the breakaway they move."""
     # The pose where gravity and elasticity cancel on psi and d (the band's middle), by bisection
@@ -174,7 +183,7 @@ def test_coulomb_sticks_exactly_below_breakaway_and_slips_above(truth, spec):
     assert np.all(np.abs(static_residual(spec, q0)[1:]) < 0.01 * LOSSES.coulomb[1:])
     residual = static_residual(spec, q0)
     for factor, moves in ((0.95, False), (1.05, True)):
-        plant = make_plant(truth, pose=q0)
+        plant = make_plant(truth, kind, pose=q0)
         effort = np.array([0.0, residual[1] + factor * LOSSES.coulomb[1], residual[2] - factor * LOSSES.coulomb[2]])
         run(plant, 500, effort)
         if moves:
@@ -184,7 +193,7 @@ def test_coulomb_sticks_exactly_below_breakaway_and_slips_above(truth, spec):
             assert plant.qd[1] == 0.0 and plant.qd[2] == 0.0
 
 
-def test_gravity_applied_as_effort_holds_within_one_count(truth):
+def test_gravity_applied_as_effort_holds_within_one_count(truth, kind):
     """Quantisation, friction and elasticity off, the identified gravity of the measured pose
     applied every tick: the counts stay within one of where they started for 1 s. The nominal
     (cad) gravity does not hold: the test can fail."""
@@ -192,7 +201,7 @@ def test_gravity_applied_as_effort_holds_within_one_count(truth):
     options = dict(count_quantisation=False, dac_quantisation=False, **NO_LOSSES)
     for pose in ((0.0, 0.2617993877991494, 0.0), (0.5, -0.3, 0.01), (-0.6, 0.9, -0.02)):
         for model, holds in ((truth, True), (nominal, False)):
-            plant = make_plant(truth, pose=pose, **options)
+            plant = make_plant(truth, kind, pose=pose, **options)
             start = np.array(plant.counts())
             worst = 0
             for _ in range(1000):
@@ -202,10 +211,10 @@ def test_gravity_applied_as_effort_holds_within_one_count(truth):
 
 
 # ---------------------------------------------------------------------- energy
-def test_energy_decreases_monotonically_with_friction(truth):
+def test_energy_decreases_monotonically_with_friction(truth, kind):
     """Amplifiers off, no external force, all losses: the energy never rises from one tick to
     the next, also while phi bounces off its end stop (the stop spring's energy counts)."""
-    plant = make_plant(truth, pose=(0.6, 0.9, 0.012))
+    plant = make_plant(truth, kind, pose=(0.6, 0.9, 0.012))
     plant.reset(plant.q, (4.0, -1.0, 0.3))
     trace = run(plant, 6000, record=True)
     energy = trace[:, -1]
@@ -214,13 +223,13 @@ def test_energy_decreases_monotonically_with_friction(truth):
     assert energy[-1] < energy[0] - 0.05
 
 
-def test_energy_is_conserved_without_losses(truth):
+def test_energy_is_conserved_without_losses(truth, kind):
     """Friction off, cables on (a conservative spring), end stops off: the energy stays within
     1e-5 J of its start over 5 s while ~0.4 J is exchanged; the error is the integrator's
     (first order: it halves with twice the sub-steps)."""
     errors = []
     for substeps in (10, 20):
-        plant = make_plant(truth, pose=(0.3, 0.26, 0.0), viscous=False, coulomb=False, end_stops=False, substeps=substeps)
+        plant = make_plant(truth, kind, pose=(0.3, 0.26, 0.0), viscous=False, coulomb=False, end_stops=False, substeps=substeps)
         plant.reset((0.3, 0.26, 0.0), (0.5, -0.5, 0.02))
         start = plant.energy()
         trace = run(plant, 5000, record=True)
@@ -232,12 +241,12 @@ def test_energy_is_conserved_without_losses(truth):
 
 
 # ---------------------------------------------------------------------- end stops
-def test_end_stops_push_back(truth, spec):
+def test_end_stops_push_back(truth, spec, kind):
     """psi pushed up with 0.3 N m and d down with 3 N: each rests past its stop by what the
     stop spring must hold, within the Coulomb band; without end stops they go on; with the
     effort removed, they come back inside the stops."""
     stiffness = STOPS.stiffness
-    plant = make_plant(truth, pose=(0.0, 1.0, -0.02))
+    plant = make_plant(truth, kind, pose=(0.0, 1.0, -0.02))
     effort = np.array([0.0, 0.3, -3.0])
     run(plant, 3000, effort)
     q = plant.q
@@ -249,7 +258,7 @@ def test_end_stops_push_back(truth, spec):
         hi = (abs(net[joint]) + LOSSES.coulomb[joint]) / stiffness[joint]
         assert lo - 1e-9 <= abs(past[joint]) <= hi + 1e-9
     assert np.all(np.abs(plant.qd) < 1e-3)
-    free = make_plant(truth, pose=(0.0, 1.0, -0.02), end_stops=False)
+    free = make_plant(truth, kind, pose=(0.0, 1.0, -0.02), end_stops=False)
     run(free, 3000, effort)
     assert free.q[1] > STOPS.upper[1] + 0.05 and free.q[2] < STOPS.lower[2] - 0.01
     run(plant, 3000)
@@ -257,28 +266,28 @@ def test_end_stops_push_back(truth, spec):
 
 
 # ---------------------------------------------------------------------- sensing, actuation
-def test_counts_are_the_floor_of_the_motor_side_position(truth):
+def test_counts_are_the_floor_of_the_motor_side_position(truth, kind):
     per_count = CONSOLE.calibration.joint_per_count
-    plant = make_plant(truth, pose=(0.0, 0.0, 0.0))
+    plant = make_plant(truth, kind, pose=(0.0, 0.0, 0.0))
     assert plant.counts() == (0, 0, 0)  # homed pose (protocol.md rule 6)
     q = np.array([-1e-9, 0.123456, -0.0101])
     for scale in (1, 4):
-        plant = make_plant(truth, pose=q, encoder_scale=scale)
+        plant = make_plant(truth, kind, pose=q, encoder_scale=scale)
         expected = tuple(int(math.floor(scale * q[i] / per_count[i])) for i in range(3))
         assert plant.counts() == expected
         np.testing.assert_allclose(plant.measured_position(), np.array(expected) * per_count / scale)
         assert np.all(np.abs(plant.measured_position() - q) < per_count / scale)
-    exact = make_plant(truth, pose=q, count_quantisation=False)
+    exact = make_plant(truth, kind, pose=q, count_quantisation=False)
     np.testing.assert_array_equal(exact.measured_position(), q)
     assert exact.counts()[0] == -1
 
 
-def test_dac_quantisation_and_saturation(truth):
+def test_dac_quantisation_and_saturation(truth, kind):
     per_code = CONSOLE.calibration.effort_per_dac_code
-    plant = make_plant(truth)
+    plant = make_plant(truth, kind)
     np.testing.assert_allclose(plant.applied_effort((32767, 0, -32768)), [32767 * per_code[0], 0.0, -32767 * per_code[2]])
     np.testing.assert_allclose(plant.applied_effort((100.4, -7.6, 0)), [100 * per_code[0], -8 * per_code[1], 0.0])
-    smooth = make_plant(truth, dac_quantisation=False)
+    smooth = make_plant(truth, kind, dac_quantisation=False)
     np.testing.assert_allclose(smooth.applied_effort((100.4, -7.6, 1e6)), [100.4 * per_code[0], -7.6 * per_code[1], 32767 * per_code[2]])
     wanted = np.array([0.123456, -0.0654321, 2.5])
     realised = plant.realised_effort(wanted)
@@ -287,9 +296,9 @@ def test_dac_quantisation_and_saturation(truth):
     np.testing.assert_allclose(smooth.realised_effort([10.0, -10.0, 1000.0]), 32767 * per_code * [1, -1, 1])
 
 
-def test_hand_force_torque_is_the_virtual_work_of_the_force(truth):
+def test_hand_force_torque_is_the_virtual_work_of_the_force(truth, kind):
     q = np.array([0.3, 0.4, 0.01])
-    plant = make_plant(truth, pose=q)
+    plant = make_plant(truth, kind, pose=q)
     force = np.array([1.0, -2.0, 0.5])
     torque = plant.tip_force_torque(force)
     for joint in range(3):
@@ -298,7 +307,7 @@ def test_hand_force_torque_is_the_virtual_work_of_the_force(truth):
         work = force @ (truth.tip_position(q + step) - truth.tip_position(q - step)) / 2e-7
         assert torque[joint] == pytest.approx(work, rel=1e-6, abs=1e-9)
     # A downward force (-X is down) makes the free instrument go down faster than without it.
-    pushed, free = make_plant(truth, pose=q), make_plant(truth, pose=q)
+    pushed, free = make_plant(truth, kind, pose=q), make_plant(truth, kind, pose=q)
     for _ in range(200):
         pushed.step(np.zeros(3), external=pushed.tip_force_torque([-2.0, 0.0, 0.0]))
         free.step(np.zeros(3))
@@ -334,3 +343,90 @@ def test_state_properties_are_copies(truth):
     plant.q[1] = 99.0
     plant.qd[0] = 99.0
     assert plant.q[1] != 99.0 and plant.qd[0] == 0.0
+
+
+# ---------------------------------------------------------------------- the native port
+#: Native plant vs plant.py on the same inputs, every tick for 3 s. The two differ only in how
+#: Pinocchio's terms are reached (C++ API vs Python bindings: rounding in the last bits), which
+#: measured here stays below 1e-13 rad or m; the bound leaves two orders of margin.
+Q_TOLERANCE = 1e-11       # rad, rad, m
+QD_TOLERANCE = 1e-9       # rad/s, rad/s, m/s
+_WAVE = np.array([0.02, 0.06, 0.5])
+
+
+def _gravity_loop(truth):
+    """A controller in the loop: gravity of the measured pose plus a slow wave, through the DAC."""
+    return lambda tick, plant: plant.realised_effort(truth.gravity(plant.measured_position())
+                                                     + _WAVE * math.sin(tick * 1.3e-3))
+
+
+DIFFERENTIAL_CASES = {
+    # name: (options, pose, effort(tick, plant), hand force [N] or None)
+    "stick_slip_settling": ({}, (0.0, 0.2617993877991494, 0.0), lambda t, p: np.zeros(3), None),
+    "breakaway_back_and_forth": ({}, (0.1, 0.4, -0.005),
+                                 lambda t, p: _WAVE * np.sin(np.array([2e-3, 3e-3, 2.5e-3]) * t), None),
+    "end_stops_pushed_then_released": ({}, (0.0, 1.0, -0.02),
+                                       lambda t, p: np.array([0.0, 0.3, -3.0]) if t < 1500 else np.zeros(3), None),
+    "phi_into_its_stop": ({}, (0.6, 0.9, 0.012), lambda t, p: np.array([0.4, 0.0, 0.0]), None),
+    "hand_force": ({}, (0.3, 0.4, 0.01), lambda t, p: np.zeros(3), (-2.0, 1.0, 0.5)),
+    "no_viscous": ({"viscous": False}, (0.2, 0.5, 0.004), lambda t, p: np.zeros(3), None),
+    "no_coulomb": ({"coulomb": False}, (0.2, 0.5, 0.004), lambda t, p: np.zeros(3), None),
+    "no_elasticity": ({"elasticity": False}, (0.2, 0.5, 0.004), lambda t, p: np.zeros(3), None),
+    "no_end_stops": ({"end_stops": False}, (0.0, 1.0, -0.02), lambda t, p: np.array([0.0, 0.3, -3.0]), None),
+    "no_losses": ({"viscous": False, "coulomb": False, "elasticity": False}, (0.3, 0.26, 0.0),
+                  lambda t, p: np.zeros(3), None),
+    "substeps_20": ({"substeps": 20}, (0.1, 0.4, -0.005), lambda t, p: _WAVE * math.sin(t * 2e-3), None),
+    "encoder_scale_4": ({"encoder_scale": 4}, (0.2, 0.5, 0.004), "gravity_loop", None),
+    "no_count_quantisation": ({"count_quantisation": False}, (0.2, 0.5, 0.004), "gravity_loop", None),
+    "no_dac_quantisation": ({"dac_quantisation": False}, (0.2, 0.5, 0.004), "gravity_loop", None),
+}
+
+
+@pytest.mark.parametrize("case", sorted(DIFFERENTIAL_CASES))
+def test_native_plant_follows_the_python_plant(truth, case):
+    """Same effort sequence (or the same controller in the loop), same hand force: the native
+    plant's state stays within Q_TOLERANCE / QD_TOLERANCE of plant.py's every tick, its counts
+    are the same integers, joints stick at exactly zero velocity in both at the same ticks."""
+    options, pose, effort_of, force = DIFFERENTIAL_CASES[case]
+    if effort_of == "gravity_loop":
+        effort_of = _gravity_loop(truth)
+    python, native = make_plant(truth, "python", pose, **options), make_plant(truth, "native", pose, **options)
+    stuck_ticks = 0
+    for tick in range(3000):
+        for plant in (python, native):
+            external = None if force is None else plant.tip_force_torque(force)
+            plant.step(effort_of(tick, plant), external=external)
+        assert np.abs(native.q - python.q).max() <= Q_TOLERANCE, (case, tick, native.q, python.q)
+        assert np.abs(native.qd - python.qd).max() <= QD_TOLERANCE, (case, tick, native.qd, python.qd)
+        assert native.counts() == python.counts(), (case, tick)
+        np.testing.assert_array_equal(native.qd == 0.0, python.qd == 0.0)
+        stuck_ticks += int(np.any(python.qd == 0.0))
+    assert native.time == pytest.approx(python.time)
+    np.testing.assert_allclose(native.measured_position(), python.measured_position(), rtol=0, atol=Q_TOLERANCE)
+    assert native.energy() == pytest.approx(python.energy(), rel=1e-9, abs=1e-12)
+    if options.get("coulomb", True):
+        assert stuck_ticks > 0, "the case must exercise sticking"
+
+
+def test_native_plant_refuses_bad_input_and_loses_nothing(truth):
+    plant = make_plant(truth, "native")
+    q, qd = plant.q, plant.qd
+    for bad in ([math.nan, 0.0, 0.0], [0.0, math.inf, 0.0]):
+        with pytest.raises(ValueError, match="effort"):
+            plant.step(bad)
+    with pytest.raises(ValueError, match="external"):
+        plant.step([0.0, 0.0, 0.0], external=[0.0, math.inf, 0.0])
+    with pytest.raises(ValueError, match="dt"):
+        plant.step([0.0, 0.0, 0.0], 0.0)
+    with pytest.raises(TypeError):
+        plant.step([0.0, 0.0])
+    np.testing.assert_array_equal(plant.q, q)
+    np.testing.assert_array_equal(plant.qd, qd)
+    assert plant.time == 0.0
+    with pytest.raises(PlantError, match="end stops"):
+        make_plant(truth, "native", pose=(0.0, 2.0, 0.0))
+    assert make_plant(truth, "native", pose=(0.0, 2.0, 0.0), end_stops=False).q[1] == 2.0
+    with pytest.raises(ValueError, match="end stops"):
+        plant.reset((0.0, 2.0, 0.0))
+    plant.q[1] = 99.0
+    assert plant.q[1] != 99.0

@@ -7,6 +7,7 @@
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/pair.h>
 #include <nanobind/stl/string.h>
+#include <nanobind/stl/array.h>
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
@@ -154,6 +155,9 @@ std::optional<proto::Command> maybe(bool present, const proto::Command& command)
 }
 
 Vec3 vec3(const std::tuple<double, double, double>& v) { return Vec3(std::get<0>(v), std::get<1>(v), std::get<2>(v)); }
+// Plant arguments as any sequence of three numbers (list, tuple, numpy array), as plant.py takes.
+using Triple = std::array<double, 3>;
+Vec3 vec3(const Triple& v) { return Vec3(v[0], v[1], v[2]); }
 
 // The native board with its events collected for Python (the tests' adapter reads them).
 struct PyBoard : emu::BoardEventSink {
@@ -348,16 +352,21 @@ void bind_plant(nb::module_& m) {
       .def_prop_ro("qd", [](const emu::Plant& self) { return Vec3(self.qd()); })
       .def_prop_ro("time", &emu::Plant::time)
       .def("reset",
-           [](emu::Plant& self, const Vec3& q, std::optional<Vec3> qd, double time) {
-             self.reset(q, qd ? *qd : Vec3::Zero(), time);
+           [](emu::Plant& self, const Triple& q, std::optional<Triple> qd, double time) {
+             self.reset(vec3(q), qd ? vec3(*qd) : Vec3::Zero(), time);
            },
            "q"_a, "qd"_a = nb::none(), "time"_a = 0.0)
       .def("step",
-           [finite_or_raise](emu::Plant& self, const Vec3& effort, double dt, std::optional<Vec3> external) {
-             finite_or_raise(effort, "effort");
-             if (external) finite_or_raise(*external, "external");
+           [finite_or_raise](emu::Plant& self, const Triple& effort, double dt, std::optional<Triple> external) {
+             const Vec3 tau = vec3(effort);
+             finite_or_raise(tau, "effort");
+             Vec3 outside = Vec3::Zero();
+             if (external) {
+               outside = vec3(*external);
+               finite_or_raise(outside, "external");
+             }
              if (!(std::isfinite(dt) && dt > 0.0)) throw nb::value_error("dt must be a finite time > 0 s");
-             if (!self.step(effort, dt, external ? &*external : nullptr))
+             if (!self.step(tau, dt, external ? &outside : nullptr))
                throw nb::value_error("the state became non-finite (left as it was)");
            },
            "effort"_a, "dt"_a = 0.001, "external"_a = nb::none())
@@ -368,12 +377,17 @@ void bind_plant(nb::module_& m) {
              return std::make_tuple(c[0], c[1], c[2]);
            })
       .def("measured_position", &emu::Plant::measured_position)
-      .def("applied_effort", &emu::Plant::applied_effort, "dac"_a)
-      .def("realised_effort", &emu::Plant::realised_effort, "effort"_a)
-      .def("tip_force_torque", &emu::Plant::tip_force_torque, "force"_a)
+      .def("applied_effort", [](const emu::Plant& self, const Triple& dac) { return self.applied_effort(vec3(dac)); },
+           "dac"_a)
+      .def("realised_effort",
+           [](const emu::Plant& self, const Triple& effort) { return self.realised_effort(vec3(effort)); }, "effort"_a)
+      .def("tip_force_torque", [](emu::Plant& self, const Triple& force) { return self.tip_force_torque(vec3(force)); },
+           "force"_a)
       .def("energy", &emu::Plant::energy)
-      .def("loss_torque", &emu::Plant::loss_torque, "q"_a, "qd"_a)
-      .def("penetration", &emu::Plant::penetration, "q"_a);
+      .def("loss_torque",
+           [](const emu::Plant& self, const Triple& q, const Triple& qd) { return self.loss_torque(vec3(q), vec3(qd)); },
+           "q"_a, "qd"_a)
+      .def("penetration", [](const emu::Plant& self, const Triple& q) { return self.penetration(vec3(q)); }, "q"_a);
 }
 
 void bind_loop(nb::module_& m) {

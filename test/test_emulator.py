@@ -1,4 +1,5 @@
-"""The emulator process over real UDP on loopback, driven by a small raw host written here.
+"""The emulator process (the native board, plant and tick thread behind arash_driver.emulator) over
+real UDP on loopback, driven by a small raw host written here.
 
 Every check is by counts, seqs and logs (the truth CSV, the event JSONL), never by wall-clock
 timing; the only wall-clock figure used is a lower bound (a delay is at least what was asked).
@@ -24,7 +25,7 @@ from support import ManagedProcess, managed, python_module_cmd, wait_for
 
 from arash_driver import protocol as P
 from arash_driver.emulator import TRUTH_LOG_COLUMNS, EmulatorSettings, Interval, build_parser, build_scenario, plant_options
-from arash_driver.plant import ConsolePlant, PlantOptions
+from arash_driver.plant import ConsolePlant, PlantOptions, native_plant
 from arash_dynamics.config import ConsoleConfig
 
 READY = re.compile(r"^EMULATOR READY port=(\d+) mode=(realtime|lockstep)$", re.M)
@@ -320,12 +321,13 @@ def test_rx_errors_and_a_restarted_host_on_a_new_port(tmp_path, host_factory):
     assert exit_event["rx_errors"] == 4 and exit_event["stale_dropped"] == 0
 
 
-def test_sigterm_also_exits_cleanly_with_flushed_logs(tmp_path, host_factory):
+@pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT], ids=lambda s: s.name)
+def test_sigterm_sighup_sigquit_also_exit_cleanly_with_flushed_logs(tmp_path, host_factory, stop_signal):
     with emulator(tmp_path, "--quiet") as run:
         host = host_factory(run.port)
         host.send()
         host.receive_n(200)
-        run.process.signal(signal.SIGTERM)
+        run.process.signal(stop_signal)
         assert wait_for(lambda: not run.process.alive(), 20)
         assert run.process.proc.returncode == 0
     events = run.events()
@@ -427,7 +429,8 @@ def test_estop_press_release_needs_reset_and_enable(tmp_path, host_factory):
 
 def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory):
     """Encoder fault, buttons, hand force, encoder scale; amplifiers off. The truth log equals an
-    in-process ConsolePlant run with the same hand force, to the last bit."""
+    in-process run of the native plant with the same hand force to the last bit, and plant.py's
+    ConsolePlant within test_plant's tolerance (1e-11)."""
     force = (-3.0, 1.0, 0.5)
     pose = (0.2, 0.5, 0.004)
     args = ("--lockstep", "--duration", "0.3", "--encoder-scale", "4", "--encoder-fault", "psi:0.05:0.15",
@@ -454,11 +457,15 @@ def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory
     assert_truth_matches_states(truth, states, scale=4)
     assert len({row_counts(r)[1] for r in truth[50:150]}) == 1
     assert len({int(np.floor(4 * row_q(r)[1] / PER_COUNT[1])) for r in truth[50:150]}) > 1   # psi moved
-    plant = ConsolePlant(PlantOptions(encoder_scale=4), initial_pose=pose)
+    native, python = native_plant(PlantOptions(encoder_scale=4), initial_pose=pose), ConsolePlant(
+        PlantOptions(encoder_scale=4), initial_pose=pose)
     for tick, row in enumerate(truth):
-        assert row_q(row).tolist() == plant.q.tolist(), tick
-        external = plant.tip_force_torque(force) if 100 <= tick < 250 else None
-        plant.step(np.zeros(3), external=external)
+        assert float(row["t"]) == pytest.approx(tick * 1e-3)
+        assert row_q(row).tolist() == native.q.tolist(), tick
+        assert np.abs(row_q(row) - python.q).max() <= 1e-11, tick
+        for plant in (native, python):
+            external = plant.tip_force_torque(force) if 100 <= tick < 250 else None
+            plant.step(np.zeros(3), external=external)
 
 
 @pytest.mark.parametrize(
@@ -510,3 +517,154 @@ def test_command_line_maps_to_plant_options_and_scenario_ticks():
     assert scenario.encoder_faults == ((2, Interval(1, 2)),)
     assert scenario.estop_pressed(2499) and not scenario.estop_pressed(2500) and scenario.estop_pressed(10**9)
     assert scenario.force_at(0).tolist() == [1.0, 2.0, 3.0]
+
+
+def test_priority_and_cpu_are_checked_and_a_used_port_exits_1(tmp_path):
+    for args, message in ((("--cpu", "4096"), "--cpu"), (("--cpu", "999"), "--cpu"), (("--priority", "150"), "--priority")):
+        with managed(python_module_cmd("arash_driver.emulator", "--port", "0", *args), tmp_path / "bad.log") as process:
+            assert wait_for(lambda: not process.alive(), 60)
+            assert process.proc.returncode == 2 and message in process.output(), process.output()
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    try:
+        cmd = python_module_cmd("arash_driver.emulator", "--port", str(taken.getsockname()[1]))
+        with managed(cmd, tmp_path / "taken.log") as process:
+            assert wait_for(lambda: not process.alive(), 60)
+            assert process.proc.returncode == 1 and "cannot bind" in process.output()
+            assert "EMULATOR READY" not in process.output()
+    finally:
+        taken.close()
+
+
+# ---------------------------------------------------------------------- rule 7 over UDP
+def test_rule7_a_second_host_cannot_drive_the_motors_until_the_holder_disables(tmp_path, host_factory):
+    """Lock-step, so that every count is exact. A enables and holds the board; B's ENABLE COMMANDs
+    (one per STATE, full-scale current) are dropped and counted in the next STATE's rx_errors;
+    nothing of B's is ever in force and B receives no STATE. After A disables, B takes over; then
+    A's COMMANDs are the foreign ones."""
+    with emulator(tmp_path, "--quiet", "--lockstep", "--lockstep-timeout", "0.2") as run:
+        a, b = host_factory(run.port), host_factory(run.port)
+        a.send()
+        first = a.receive(10.0)
+        a.send((100, 100, 100), ENABLE, first.seq)             # applied at STATE 2: A holds the board
+        b_sent = 0
+        states = [first]
+        for _ in range(99):
+            state = a.receive(10.0)
+            assert state is not None and state.enabled
+            states.append(state)
+            b.send((32767, 32767, 32767), ENABLE, state.seq)   # B first: it must not win the race
+            b_sent += 1
+            a.send((100, 100, 100), ENABLE, state.seq)
+        # A's answer to the 100th STATE disables; its next STATE shows it, then A goes silent.
+        state = a.receive(10.0)
+        a.send((0, 0, 0), 0, state.seq)
+        released = a.receive(10.0)
+        assert not released.enabled and released.rx_errors == 0
+        assert b.receive(0.3) is None                          # B never got a STATE so far
+        b.send()                                               # hello: accepted, STATEs go to B now
+        taken = answer_lockstep(b, 50, flags_of=lambda s: ENABLE, dac_of=lambda s: (200, 200, 200))
+        b_last_answer = b.seq
+        a_after = 0
+        for _ in range(30):                                    # A tries again: now A is foreign
+            state = b.receive(10.0)
+            a.send((32767, 32767, 32767), ENABLE, state.seq)
+            a_after += 1
+            b.send((200, 200, 200), ENABLE, state.seq)
+        last = b.receive(10.0)
+        assert run.stop() == 0
+    assert [s.cmd_seq for s in states] == list(range(1, 101))   # A's COMMANDs, one per STATE
+    assert all(s.rx_errors == 1 for s in states[2:]) and states[1].rx_errors == 0
+    assert all(s.enabled for s in taken[2:]) and taken[-1].cmd_seq == b_last_answer - 1
+    assert last.rx_errors == 1 and last.enabled
+    events = run.events()
+    foreign = [e for e in events if e["event"] == "foreign_command"]
+    assert len(foreign) == b_sent + a_after
+    b_address, a_address = (f"127.0.0.1:{host.sock.getsockname()[1]}" for host in (b, a))
+    assert {(e["source"], e["holder"]) for e in foreign} == {(b_address, a_address), (a_address, b_address)}
+    holders = [(e["event"], e["source"]) for e in events if e["event"].startswith("holder_")]
+    assert holders == [("holder_acquired", a_address), ("holder_released", a_address), ("holder_acquired", b_address)]
+    exit_event = events[-1]
+    assert exit_event["foreign_dropped"] == b_sent + a_after == exit_event["rx_error_reasons"]["foreign"]
+    assert exit_event["holders"] == 2
+    rows = run.truth()
+    assert all(int(r["dac_phi"]) in (0, 100, 200) for r in rows)        # B's 32767 was never applied
+
+
+# ---------------------------------------------------------------------- freshness at the board
+def test_freshness_counted_at_the_board_is_what_the_host_sent(tmp_path, host_factory):
+    """Lock-step: the host answers every STATE with state_seq = its seq, except that it skips a
+    few (the tick runs after the lock-step timeout with the older COMMAND still in force). The
+    exit event's histogram of seq - state_seq of the COMMAND in force per STATE equals the one
+    computed here from what the host sent and the cmd_seq of each STATE."""
+    skips = {40, 41, 90, 150, 151, 152, 200}
+    with emulator(tmp_path, "--quiet", "--lockstep", "--lockstep-timeout", "0.05") as run:
+        host = host_factory(run.port)
+        sent_for: dict[int, int] = {host.send(): 0}          # COMMAND seq -> its state_seq
+        states = []
+        for _ in range(260):
+            state = host.receive(10.0)
+            assert state is not None
+            states.append(state)
+            if state.seq not in skips:
+                sent_for[host.send((0, 0, 0), ENABLE, state.seq)] = state.seq
+        assert run.stop() == 0
+    expected: dict[str, int] = {}
+    none = 0
+    for state in states:
+        state_seq = sent_for[state.cmd_seq]
+        if state_seq == 0:
+            none += 1
+        else:
+            key = str(state.seq - state_seq)
+            expected[key] = expected.get(key, 0) + 1
+    # The skips as the board must see them: one skip gives age 2 on the next STATE, a run of k
+    # skips ages 2..k+1; STATE 1 carries the hello (state_seq 0).
+    assert none == 1 and expected == {"1": 252, "2": 4, "3": 2, "4": 1}
+    exit_event = run.events()[-1]
+    sent = exit_event["states_sent"]
+    # The answer to the last STATE received may have been applied in one more STATE before the
+    # stop (age 1): the board counted it, the host never saw it.
+    extra = sent - len(states)
+    assert extra in (0, 1)
+    board = dict(exit_event["state_age"])
+    board["1"] -= extra
+    assert board == expected and exit_event["state_age_none"] == none and exit_event["state_age_invalid"] == 0
+    assert exit_event["ticks_with_new_command"] == len(sent_for) - 1 + extra
+    assert exit_event["fresh_fraction"] == pytest.approx(exit_event["state_age"]["1"] / sent)
+
+
+# ---------------------------------------------------------------------- stall accounting
+def test_stalls_are_counted_and_a_run_above_the_threshold_is_flagged(tmp_path, host_factory):
+    """A 0.2 s SIGSTOP in a short run: the exit event's stall totals equal the stall events, the
+    stalled fraction is stalls / ticks, and the exit line on stderr flags the run (at least one
+    stall in at most ~1000 ticks is above 0.1 %)."""
+    with emulator(tmp_path) as run:
+        host = host_factory(run.port)
+        host.send()
+        host.receive_n(300)
+        run.process.signal(signal.SIGSTOP)
+        time.sleep(0.2)
+        run.process.signal(signal.SIGCONT)
+        host.receive_n(100)
+        assert run.stop() == 0
+    events = run.events()
+    stalls = [e for e in events if e["event"] == "stall"]
+    exit_event = events[-1]
+    assert exit_event["stalls"] == len(stalls) >= 1
+    assert exit_event["missed_ticks"] == sum(e["missed_ticks"] for e in stalls) >= 190
+    assert exit_event["stalled_fraction"] == pytest.approx(len(stalls) / exit_event["ticks"])
+    assert exit_event["tick_compute_us"]["n"] == exit_event["ticks"]
+    assert exit_event["wake_late_us"]["max"] >= 190_000
+    summary = [line for line in run.process.output().splitlines() if "emulator: summary:" in line]
+    assert len(summary) == 1 and f"{exit_event['stalls']} stalls" in summary[0]
+    assert "STALLS ABOVE 0.1 %: real-time figures of this run are not valid" in summary[0]
+
+
+def test_lockstep_exit_line_says_there_are_no_real_time_figures(tmp_path, host_factory):
+    run, _states = lockstep_session(tmp_path, host_factory, "summary", count=50)
+    summary = [line for line in run.process.output().splitlines() if "emulator: summary:" in line]
+    assert len(summary) == 1 and "lock-step: no real-time figures" in summary[0] and "0 stalls" in summary[0]
+    exit_event = run.events()[-1]
+    assert exit_event["mode"] == "lockstep" and exit_event["stalls"] == 0
+    assert exit_event["state_age"]["1"] >= 49 and exit_event["fresh_fraction"] > 0.9

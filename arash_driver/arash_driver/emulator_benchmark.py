@@ -1,11 +1,12 @@
 """How well the emulated board keeps its clock: a benchmark (prints, asserts nothing).
 
-    python -m arash_driver.emulator_benchmark [--seconds 30] [--cpu 1] [--host-cpu 0] [--burn 0]
+    python -m arash_driver.emulator_benchmark [--seconds 30] [--cpu 1] [--host-cpu 0] [--host-priority 0] [--burn 0]
 
 Starts the emulator process (``python -m arash_driver.emulator``, its native tick thread pinned
 to ``--cpu`` with SCHED_FIFO ``--priority``) for ``--seconds`` of emulated time, and answers
 every STATE from a plain Python raw host in this process (pinned to ``--host-cpu``): an ENABLE
-COMMAND with zero current and ``state_seq`` = that STATE's seq, RESET_FAULT after a trip.
+COMMAND with zero current and ``state_seq`` = that STATE's seq, RESET_FAULT after a trip
+(``--host-priority``: SCHED_FIFO for it, below the board's).
 ``--burn N`` adds N CPU-burning processes at normal priority for the run. Then it prints what
 the emulator's ``exit`` event says: ticks, stalls and the stalled fraction, tick compute and
 wake-up lateness (p50/p99/max), and the freshness counted at the board, with the validity flag
@@ -66,7 +67,23 @@ def _answer_states(port: int, stop_after_s: float) -> dict[str, int]:
     return counts
 
 
-def run(seconds: float, *, cpu: int, host_cpu: int, priority: int, burn: int, workdir: Path) -> dict[str, Any]:
+def cpu_times(cpu: int) -> dict[str, int] | None:
+    """Jiffies of one CPU from /proc/stat (user .. steal), None if unreadable or cpu < 0."""
+    if cpu < 0:
+        return None
+    names = ("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal")
+    try:
+        for line in Path("/proc/stat").read_text().splitlines():
+            fields = line.split()
+            if fields and fields[0] == f"cpu{cpu}":
+                return dict(zip(names, (int(x) for x in fields[1:9])))
+    except OSError:
+        return None
+    return None
+
+
+def run(seconds: float, *, cpu: int, host_cpu: int, priority: int, host_priority: int, burn: int,
+        workdir: Path) -> dict[str, Any]:
     """One benchmark run; returns the emulator's exit event and the host's counts."""
     events = workdir / "emulator_events.jsonl"
     cmd = [sys.executable, "-m", "arash_driver.emulator", "--port", "0", "--quiet", "--duration", str(seconds),
@@ -77,12 +94,16 @@ def run(seconds: float, *, cpu: int, host_cpu: int, priority: int, burn: int, wo
     try:
         if host_cpu >= 0:
             os.sched_setaffinity(0, {host_cpu})
+        if host_priority > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(host_priority))
         assert emulator.stdout is not None
         line = emulator.stdout.readline()
         match = _READY.search(line)
         if match is None:
             raise RuntimeError(f"the emulator did not start: {line!r}; see {workdir / 'emulator.log'}")
+        before = cpu_times(cpu)
         host = _answer_states(int(match.group(1)), seconds * 10 + 30)
+        after = cpu_times(cpu)
         emulator.wait(60)
     finally:
         for process in [emulator, *burners]:
@@ -97,7 +118,8 @@ def run(seconds: float, *, cpu: int, host_cpu: int, priority: int, burn: int, wo
     lines = [json.loads(text) for text in events.read_text().splitlines() if text.strip()]
     exit_event = next(e for e in reversed(lines) if e["event"] == "exit")
     summary = next((text for text in (workdir / "emulator.log").read_text().splitlines() if "summary:" in text), "")
-    return {"exit": exit_event, "host": host, "summary": summary}
+    spent = None if before is None or after is None else {k: after[k] - before[k] for k in before}
+    return {"exit": exit_event, "host": host, "summary": summary, "cpu_jiffies": spent}
 
 
 def report(result: dict[str, Any], *, max_stalled_fraction: float, args: argparse.Namespace) -> str:
@@ -111,7 +133,9 @@ def report(result: dict[str, Any], *, max_stalled_fraction: float, args: argpars
     valid = fraction <= max_stalled_fraction
     lines = [
         f"emulator benchmark: {args.seconds:g} s emulated, tick thread on CPU {args.cpu} SCHED_FIFO {args.priority}, "
-        f"Python raw host on CPU {args.host_cpu}, {args.burn} CPU burners",
+        f"Python raw host on CPU {args.host_cpu} "
+        f"({'SCHED_FIFO %d' % args.host_priority if args.host_priority > 0 else 'normal scheduling'}), "
+        f"{args.burn} CPU burners",
         f"  ticks {e['ticks']}, stalls {e['stalls']} ({100 * fraction:.4f} % of ticks, {e['missed_ticks']} ticks "
         f"missed), watchdog trips {e['watchdog_trips']}",
         f"  tick compute [us]: p50 {compute.get('p50')}, p99 {compute.get('p99')}, max {compute.get('max')}",
@@ -119,9 +143,16 @@ def report(result: dict[str, Any], *, max_stalled_fraction: float, args: argpars
         f"  freshness at the board: {sent} STATEs, commanded from the previous STATE {ages.get('1', 0)} "
         f"({100 * ages.get('1', 0) / max(sent, 1):.2f} %), from the one before {ages.get('2', 0)}, older {older}, "
         f"none {e['state_age_none']}; host answered {host['commands'] - 1} of {host['states']} STATEs received",
-        ("  VALID: " if valid else "  NOT VALID: ")
-        + f"stalled fraction {100 * fraction:.4f} % vs the {100 * max_stalled_fraction:.1f} % limit",
     ]
+    spent = result.get("cpu_jiffies")
+    if spent:
+        total = max(sum(spent.values()), 1)
+        lines.append(f"  CPU {args.cpu} during the run: steal {100 * spent['steal'] / total:.2f} % (time the hypervisor "
+                     f"did not run this vCPU), irq+softirq {100 * (spent['irq'] + spent['softirq']) / total:.2f} %, "
+                     f"idle {100 * spent['idle'] / total:.1f} %")
+    lines.append(
+        ("  VALID: " if valid else "  NOT VALID: ")
+        + f"stalled fraction {100 * fraction:.4f} % vs the {100 * max_stalled_fraction:.1f} % limit")
     return "\n".join(lines)
 
 
@@ -136,15 +167,18 @@ def main(args: Sequence[str] | None = None) -> int:
                         help="CPU of the raw host; -1: not pinned (default %(default)s)")
     parser.add_argument("--priority", type=int, default=settings.priority,
                         help="SCHED_FIFO priority of the tick thread (default: config, %(default)s)")
+    parser.add_argument("--host-priority", type=int, default=0,
+                        help="SCHED_FIFO priority of the raw host; 0: normal scheduling (default %(default)s)")
     parser.add_argument("--burn", type=int, default=0, help="CPU-burning processes beside it (default %(default)s)")
     options = parser.parse_args(args)
     if not (0 < options.seconds <= 600 and 0 <= options.burn <= 16 and -1 <= options.cpu < cpus
-            and -1 <= options.host_cpu < cpus):
-        parser.error(f"need 0 < --seconds <= 600, 0 <= --burn <= 16, --cpu/--host-cpu in -1..{cpus - 1}")
+            and -1 <= options.host_cpu < cpus and 0 <= options.priority <= 99 and 0 <= options.host_priority <= 99):
+        parser.error(f"need 0 < --seconds <= 600, 0 <= --burn <= 16, --cpu/--host-cpu in -1..{cpus - 1}, "
+                     "priorities in 0..99")
     with tempfile.TemporaryDirectory(prefix="arash-emulator-benchmark-") as folder:
         try:
             result = run(options.seconds, cpu=options.cpu, host_cpu=options.host_cpu, priority=options.priority,
-                         burn=options.burn, workdir=Path(folder))
+                         host_priority=options.host_priority, burn=options.burn, workdir=Path(folder))
         except (RuntimeError, StopIteration, OSError, subprocess.TimeoutExpired) as exc:
             print(f"emulator_benchmark: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 1

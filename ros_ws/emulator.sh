@@ -2,7 +2,7 @@
 # The emulated console: python -m arash_driver.emulator with every argument passed through, e.g.
 #   ros_ws/emulator.sh --port 7701 --lockstep --truth-log /tmp/truth.csv --event-log /tmp/events.jsonl
 # It prints "EMULATOR READY port=<port> mode=<realtime|lockstep>" on stdout once the socket is bound;
-# SIGINT/SIGTERM end it cleanly (exit code 0). --help lists the options.
+# SIGINT/SIGTERM/SIGHUP/SIGQUIT end it cleanly (exit code 0). --help lists the options.
 # Interpreter: $ARASH_PYTHON, else .venv/bin/python (built by ros_ws/setup.sh if missing), else python3.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

@@ -180,6 +180,7 @@ void Emulator::run() {
   // Wake exactly at the deadlines (the default 50 us timer slack of normal threads would be
   // wake-up lateness; SCHED_FIFO threads have none anyway).
   prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL);
+  pthread_setname_np(pthread_self(), "arash-emu-tick");  // for ps -L / top -H
   started_.store(true, std::memory_order_release);
   if (options_.lockstep)
     run_lockstep();

@@ -37,7 +37,6 @@ import signal
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable, Sequence, TextIO
 
 import numpy as np
@@ -297,7 +296,8 @@ def note(text: str) -> None:
 
 
 # ---------------------------------------------------------------------- the native emulator
-def native_options(args: argparse.Namespace, settings: EmulatorSettings, scenario: Scenario, *, truth_rows: bool):
+def native_options(args: argparse.Namespace, settings: EmulatorSettings, scenario: Scenario, *,
+                   truth_rows: bool) -> "_native.emulator.EmulatorOptions":
     """``arash_driver._native.emulator.EmulatorOptions`` of the command line and configuration."""
     options = _native.emulator.EmulatorOptions()
     options.host = args.host
@@ -340,8 +340,8 @@ def _fresh_fraction(counters: dict[str, Any]) -> float | None:
 class _Face:
     """The Python side of one run: drains the native rings into the logs, progress on stderr."""
 
-    def __init__(self, emulator, *, settings: EmulatorSettings, truth_log: TruthLog | None, events: EventLog,
-                 quiet: bool):
+    def __init__(self, emulator: "_native.emulator.Emulator", *, settings: EmulatorSettings,
+                 truth_log: TruthLog | None, events: EventLog, quiet: bool):
         self.emulator = emulator
         self.settings = settings
         self.truth_log = truth_log
@@ -375,11 +375,13 @@ class _Face:
                 return moved
 
     def flush(self) -> None:
+        """Flush both logs (every ``emulator.log_flush_period`` of wall time)."""
         if self.truth_log is not None:
             self.truth_log.flush()
         self.events.flush()
 
     def progress(self) -> None:
+        """One progress line on stderr from the tick thread's live counters."""
         p = self.emulator.progress()
         q = p["q"]
         note(
@@ -472,6 +474,7 @@ class _Face:
         return line + f"; stalls within {100.0 * self.settings.max_stalled_fraction:.1f} %: real-time figures valid"
 
     def warn_drops(self, fields: dict[str, Any]) -> None:
+        """A warning on stderr for every record the rings had to drop."""
         for key, what in (("truth_rows_dropped", "truth rows"), ("events_dropped", "events")):
             if fields[key]:
                 note(f"WARNING: {fields[key]} {what} were dropped (the log writer fell more than 60 s behind)")
@@ -637,8 +640,7 @@ def main(args: Sequence[str] | None = None) -> int:
                 signal.signal(sig, handler)
         stats = emulator.stats()
         fields = face.exit_event(stats, mode)
-        name_fields = dict(fields)
-        events.write("exit", name_fields)
+        events.write("exit", fields)
         face.warn_drops(fields)
         note(face.summary(fields, mode))
         if truth_log is not None:

@@ -152,6 +152,10 @@ def summarise(run_dir: Path, *, model: ConsoleModel | None = None, plots: bool =
                 continue
             if event.get("event") == "exit":
                 stalls = int(event.get("stalls", stalls))
+                # The native emulator's figures (absent in logs of older runs).
+                for key in ("stalled_fraction", "fresh_fraction", "state_age", "watchdog_trips", "mode"):
+                    if key in event:
+                        summary[f"emulator_{key}"] = event[key]
         summary["emulator_stalls"] = stalls
     if plots:
         effort = _joints(log, "effort")[rows]
@@ -223,7 +227,23 @@ def format_table(summary: dict[str, Any]) -> str:
         lines.append(row("command latency p50 / p99 (receive -> send)", f"{lat.get('p50', float('nan')):.0f} / {lat.get('p99', float('nan')):.0f} us"))
     if "emulator_stalls" in summary:
         lines.append(row("emulator stalls (late ticks resynchronised)", str(summary["emulator_stalls"])))
+    if summary.get("emulator_fresh_fraction") is not None:
+        lines.append(row("freshness counted at the board",
+                         f"{100 * summary['emulator_fresh_fraction']:.3f} % of STATEs commanded from the previous STATE"))
+    if "emulator_stalled_fraction" in summary and summary.get("emulator_mode") != "lockstep":
+        fraction = summary["emulator_stalled_fraction"]
+        limit = _max_stalled_fraction()
+        verdict = ("real-time figures valid" if fraction <= limit else
+                   f"STALLS ABOVE {100 * limit:.1f} %: real-time figures of this run are not valid")
+        lines.append(row("emulator stalled fraction", f"{100 * fraction:.3f} % of ticks: {verdict}"))
     return "\n".join(lines)
+
+
+def _max_stalled_fraction() -> float:
+    """``emulator.max_stalled_fraction`` of console.yaml (console.md: 0.1 %)."""
+    from arash_dynamics.config import ConsoleConfig
+
+    return float(ConsoleConfig.load().emulator.get("max_stalled_fraction", 0.001))
 
 
 def main(argv: list[str] | None = None) -> int:

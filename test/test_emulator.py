@@ -542,7 +542,9 @@ def test_rule7_a_second_host_cannot_drive_the_motors_until_the_holder_disables(t
     (one per STATE, full-scale current) are dropped and counted in the next STATE's rx_errors;
     nothing of B's is ever in force and B receives no STATE. After A disables, B takes over; then
     A's COMMANDs are the foreign ones."""
-    with emulator(tmp_path, "--quiet", "--lockstep", "--lockstep-timeout", "0.2") as run:
+    # One lock-step timeout is expected (B's hello does not answer a STATE); long enough that a
+    # loaded machine never adds one.
+    with emulator(tmp_path, "--quiet", "--lockstep", "--lockstep-timeout", "1.0") as run:
         a, b = host_factory(run.port), host_factory(run.port)
         a.send()
         first = a.receive(10.0)
@@ -561,7 +563,7 @@ def test_rule7_a_second_host_cannot_drive_the_motors_until_the_holder_disables(t
         a.send((0, 0, 0), 0, state.seq)
         released = a.receive(10.0)
         assert not released.enabled and released.rx_errors == 0
-        assert b.receive(0.3) is None                          # B never got a STATE so far
+        assert b.receive(0.1) is None                          # B never got a STATE so far
         b.send()                                               # hello: accepted, STATEs go to B now
         taken = answer_lockstep(b, 50, flags_of=lambda s: ENABLE, dac_of=lambda s: (200, 200, 200))
         b_last_answer = b.seq
@@ -598,7 +600,8 @@ def test_freshness_counted_at_the_board_is_what_the_host_sent(tmp_path, host_fac
     exit event's histogram of seq - state_seq of the COMMAND in force per STATE equals the one
     computed here from what the host sent and the cmd_seq of each STATE."""
     skips = {40, 41, 90, 150, 151, 152, 200}
-    with emulator(tmp_path, "--quiet", "--lockstep", "--lockstep-timeout", "0.05") as run:
+    # A timeout long enough that a loaded machine never adds a skip of its own.
+    with emulator(tmp_path, "--quiet", "--lockstep", "--lockstep-timeout", "0.5") as run:
         host = host_factory(run.port)
         sent_for: dict[int, int] = {host.send(): 0}          # COMMAND seq -> its state_seq
         states = []

@@ -178,6 +178,7 @@ void DriverLogic::set_active(bool active, int64_t mono_ns) {
     link_lost_ = false;
     has_latest_ = false;
     external_valid_ = false;
+    has_answered_ = false;  // a new stream: its seqs may start anywhere (a restarted board)
   }
   if (!active && op_state_ == OpState::Enabled) set_state(OpState::Disabled);
   active_ = active;
@@ -228,6 +229,7 @@ bool DriverLogic::on_datagram(const uint8_t* data, size_t size, bool from_board,
       clock_.reset();
       velocity_filter_.reset();
       std::fill(stamps_.begin(), stamps_.end(), 0);
+      std::fill(stamp_seqs_.begin(), stamp_seqs_.end(), 0u);
       external_valid_ = false;
       has_answered_ = false;
       log(Level::Warn, "resync", mono_ns, "STATE seq restarted at %u: a rebooted board? stream restarted", state.seq);
@@ -489,7 +491,9 @@ void DriverLogic::offer_effort(int64_t stamp_ns, const double effort[3], const c
     return;
   }
   if (has_latest_) {
-    const int64_t age = proto::seq_packets_between(latest_.seq, seq);
+    // Its age when it can first be sent: at the newest STATE if that is still unanswered
+    // (lock-step waits for it), else at the next one.
+    const int64_t age = proto::seq_packets_between(latest_.seq, seq) + (can_answer(latest_.seq) ? 0 : 1);
     if (age > config_.max_command_age) {
       stats_.commands_dropped[static_cast<int>(Drop::TooOld)].add();
       log(Level::Warn, "too_old", mono_ns, "dropped servo_jf for STATE %u: %lld samples old > max_command_age %d", seq,
@@ -526,6 +530,7 @@ bool DriverLogic::external_usable(uint32_t seq, int64_t mono_ns) const {
 bool DriverLogic::awaiting_external(uint32_t seq, int64_t mono_ns) const {
   if (!config_.lockstep || !has_command_ || !can_answer(seq)) return false;
   if (external_valid_ && external_seq_ == seq) return false;  // its answer is here
+  if (force_zero_) return false;  // a rejected effort: its answer is zero current
   return ticks_since_command_ <= command_timeout_ticks_;
 }
 

@@ -1267,3 +1267,506 @@ def test_stamp_of_a_resynced_stream_is_unknown():
     assert feed.stats()["resyncs"] == 1
     feed.logic.offer_effort(0, (0.1, 0, 0), "", feed.mono)
     assert feed.stats()["commands_dropped"] == {"unknown_stamp": 1} and feed.logic.external_seq == 0
+
+
+# ------------------------------------------------------------------ differential: native vs oracle
+import driver_oracle  # noqa: E402  (test/ is on sys.path: conftest.py)
+from arash_driver.protocol import seq_newer, seq_packets_between  # noqa: E402
+
+
+class NewRuleOracle(driver_oracle.DriverCore):
+    """The Python DriverCore with issue 10's answering rule, written from native/driver.hpp's
+    contract (not from driver.cpp). Everything else (tracking, clock, filter, effort in force,
+    status latches, state machine, safety path, DAC codes, hello, link) is the oracle's own.
+
+    What differs from the old oracle, on purpose:
+    * offer_effort keeps the newest valid external effort (no COMMAND by itself); answer()
+      answers a STATE with in-core effort, else the kept effort while usable, else zero/keepalive;
+    * the rated DAC cap, silence_disable and external_reused (new in issue 10);
+    * request_enable forgets a silence that began before it;
+    * a resync or an activation forgets the answered seqs (the old oracle kept them: after a
+      board reboot it never answered again; the native logic had the same bug on activation);
+    * a servo_jf whose age at the next STATE it can answer exceeds max_command_age is too old.
+    """
+
+    def __init__(self, settings: DriverSettings, rated: tuple[int, int, int]):
+        super().__init__(settings, board_address=BOARD)
+        self.rated = np.asarray(rated)
+        self.rated_cap = [0, 0, 0]
+        self.silence_disables = 0
+        self.external_reused = 0
+        self._external: tuple[int, np.ndarray] | None = None
+        self._external_sent_for: int | None = None
+        self._silence_since: int | None = None
+
+    def _forget_answered(self) -> None:
+        self._answered.clear()
+        self._answered_order.clear()
+        self._newest_answered = None
+
+    def set_active(self, active: bool, mono_ns: int) -> None:
+        starting = active and not self.active
+        super().set_active(active)
+        if starting:
+            self._external = None
+            self._forget_answered()
+
+    def on_datagram(self, data, from_board, receive_ns, mono_ns):
+        resyncs = self.stats.resyncs
+        sample = super().on_datagram(data, BOARD if from_board else FOREIGN, receive_ns, mono_ns)
+        if self.stats.resyncs != resyncs:
+            self._external = None
+            self._forget_answered()
+        return sample
+
+    def _dac_within_limits(self, effort):
+        codes = list(super()._dac_within_limits(effort))
+        for i, code in enumerate(codes):
+            if abs(code) > self.rated[i]:
+                self.rated_cap[i] += 1
+                codes[i] = int(math.copysign(self.rated[i], code))
+        return tuple(codes)
+
+    def request_enable(self, mono_ns):
+        was = self.operating_state
+        ok, message = super().request_enable(mono_ns)
+        if ok and was != driver_oracle.STATE_ENABLED:
+            self._controller_was_active = False
+            self._silence_since = None
+        return ok, message
+
+    def offer_effort(self, stamp_ns, effort, error, mono_ns):
+        if not self.active:
+            self.stats.commands_dropped["servo_while_inactive"] += 1
+            return
+        if error or not all(math.isfinite(e) for e in effort):
+            self.stats.commands_dropped["invalid"] += 1
+            self._force_zero = True
+            self._external = None
+            return
+        if self.settings.lockstep:
+            self._note_controller(mono_ns)
+        seq = self._stamps.get(stamp_ns)
+        if seq is None:
+            self.stats.commands_dropped["unknown_stamp"] += 1
+            return
+        if self.latest is not None:
+            age = seq_packets_between(self.latest.seq, seq) + (0 if self._can_answer(self.latest.seq) else 1)
+            if age > self.settings.max_command_age:
+                self.stats.commands_dropped["too_old"] += 1
+                return
+        if self._external is not None and seq == self._external[0]:
+            self.stats.commands_dropped["duplicate"] += 1
+            return
+        if self._external is not None and not seq_newer(seq, self._external[0]):
+            self.stats.commands_dropped["superseded"] += 1
+            return
+        self._external = (seq, np.array(effort, dtype=float))
+        self._note_controller(mono_ns)
+        self._silence_since = None
+        self._force_zero = False
+
+    def _external_usable(self, seq, mono_ns):
+        if self._external is None or self._last_command_mono is None:
+            return False
+        age = seq_packets_between(seq, self._external[0])
+        if age < 0 or age > self.settings.max_command_age:
+            return False
+        if self.settings.lockstep:
+            return self._ticks_since_command <= self.settings.command_timeout_ticks
+        return mono_ns - self._last_command_mono <= self.settings.command_timeout * 1e9
+
+    def awaiting_external(self, seq, mono_ns):
+        if not self.settings.lockstep or self._last_command_mono is None or not self._can_answer(seq):
+            return False
+        if self._external is not None and self._external[0] == seq:
+            return False
+        if self._force_zero:
+            return False
+        return self._ticks_since_command <= self.settings.command_timeout_ticks
+
+    def _send(self, seq, state_seq, effort, kind, mono_ns):
+        self._mark_answered(seq)
+        return self._build(state_seq, effort, kind, mono_ns)
+
+    def answer(self, sample, in_core, lockstep_timeout, mono_ns):
+        seq = sample.seq
+        if not self._can_answer(seq):
+            return None
+        if self._force_zero:
+            self._force_zero = False
+            return self._send(seq, seq, self._zero, "zero_rejected", mono_ns)
+        if in_core is not None:
+            if not all(math.isfinite(e) for e in in_core):
+                self.stats.commands_dropped["invalid"] += 1
+                return self._send(seq, seq, self._zero, "zero_rejected", mono_ns)
+            return self._send(seq, seq, self._safe_effort(np.array(in_core, dtype=float), mono_ns), "control", mono_ns)
+        if lockstep_timeout:
+            self.stats.lockstep_timeouts += 1
+            return self._send(seq, seq, self._zero, "zero_lockstep", mono_ns)
+        if self._external_usable(seq, mono_ns):
+            effort = self._safe_effort(self._external[1], mono_ns)
+            if self._external_sent_for == self._external[0]:
+                self.external_reused += 1
+            self._external_sent_for = self._external[0]
+            return self._send(seq, self._external[0], effort, "control", mono_ns)
+        if self.operating_state == driver_oracle.STATE_ENABLED:
+            if self._controller_was_active:
+                self._controller_was_active = False
+                self.stats.command_timeouts += 1
+                self._silence_since = mono_ns
+            if self._last_command_mono is not None:
+                self.stats.timeout_ticks += 1
+            if self._silence_since is not None and mono_ns - self._silence_since >= self.settings.silence_disable * 1e9:
+                self._silence_since = None
+                self.silence_disables += 1
+                self._set_state(driver_oracle.STATE_DISABLED)
+                return self._send(seq, seq, self._zero, "keepalive", mono_ns)
+            return self._send(seq, seq, self._zero, "zero", mono_ns)
+        self._controller_was_active = False
+        self._silence_since = None
+        due = self._last_send_mono is None or mono_ns - self._last_send_mono >= self.settings.keepalive_period * 1e9
+        if self.settings.lockstep or self._flags_dirty or due:
+            return self._send(seq, seq, self._zero, "keepalive", mono_ns)
+        return None
+
+    def stats_dict(self) -> dict:
+        """The counters in the native stats() layout (freshness in its 64 bins)."""
+        s = self.stats
+        freshness = Counter()
+        for k, n in s.freshness.items():
+            freshness[min(max(k, 0), 63)] += n
+        return {
+            "datagrams": s.datagrams, "states": s.states, "lost": s.lost, "duplicated": s.duplicated,
+            "reordered": s.reordered, "resyncs": s.resyncs, "foreign": s.foreign,
+            "board_rx_errors": s.board_rx_errors, "invalid": dict(s.invalid),
+            "watchdog_trips": s.watchdog_trips, "estop_presses": s.estop_presses,
+            "encoder_faults": s.encoder_faults, "commands_sent": dict(s.commands_sent),
+            "commands_dropped": dict(s.commands_dropped), "send_errors": s.send_errors,
+            "effort_clamped": list(s.effort_clamped), "joint_guard": list(s.joint_guard),
+            "rated_cap": list(self.rated_cap), "speed_guard_trips": s.speed_guard_trips,
+            "command_timeouts": s.command_timeouts, "timeout_ticks": s.timeout_ticks,
+            "lockstep_timeouts": s.lockstep_timeouts, "silence_disables": self.silence_disables,
+            "backlog_skipped": 0,           # the core loop's counter, not the logic's
+            "external_reused": self.external_reused, "faults": dict(s.faults),
+            "freshness": dict(freshness),
+        }
+
+
+class RandomBoard:
+    """A board as protocol.md describes it (watchdog, e-stop latch, amplifier enable, cmd_seq),
+    driven by the commands the driver sends, with random events: e-stop presses, encoder faults,
+    reserved status bits, buttons, rx_errors, emulator stalls (tick_us jumps), reboots (seq and
+    tick_us start again), motion that reaches the joint guards and, rarely, the speed guard."""
+
+    def __init__(self, rng: random.Random, jpc: np.ndarray, lower: np.ndarray, upper: np.ndarray):
+        self.rng = rng
+        self.seq = U32 - rng.randint(300, 1500)           # wraps 2^32-1 -> 1 early in the run
+        self.tick_us = rng.randint(10**6, 10**9)
+        self.lower = np.floor(lower / jpc).astype(int)
+        self.upper = np.ceil(upper / jpc).astype(int)
+        self.counts = np.zeros(3, dtype=int)
+        self.target = np.zeros(3, dtype=int)
+        self.max_step = np.array([3, 3, 40])              # counts per tick, below the speed limit
+        self.cmd_seq = 0
+        self.last_accepted = 0
+        self.enabled = False
+        self.tripped = False
+        self.estop = 0                                    # ticks left pressed
+        self.estop_latched = False
+        self.encoder_fault = 0
+        self.quiet = 0
+        self.wrapped = False
+        self.reboots = 0
+        self.inbox: list[Command] = []
+
+    def receive(self, command: Command) -> None:
+        self.inbox.append(command)
+
+    def tick(self, reboot: bool = False) -> bytes:
+        rng = self.rng
+        fresh = False
+        for command in self.inbox:
+            if self.last_accepted and not seq_newer(command.seq, self.last_accepted) and not command.flags & FLAG_RESET_FAULT:
+                continue                                  # stale
+            reset_enable = command.flags & FLAG_RESET_FAULT and command.flags & FLAG_ENABLE
+            if self.tripped and not reset_enable:
+                continue
+            self.last_accepted = command.seq
+            self.cmd_seq = command.seq
+            fresh = True
+            if reset_enable:
+                self.tripped = False
+                if not self.estop:
+                    self.estop_latched = False
+            self.enabled = bool(command.flags & FLAG_ENABLE) and not self.estop and not self.estop_latched
+        self.inbox.clear()
+        if fresh:
+            self.quiet = 0
+        else:
+            self.quiet += 1
+            if self.enabled and self.quiet >= 20:
+                self.enabled = False
+                self.tripped = True
+        if self.estop == 0 and rng.random() < 0.001:
+            self.estop = rng.randint(5, 100)
+        if self.estop:
+            self.estop -= 1
+            self.enabled = False
+            self.estop_latched = True
+        if self.encoder_fault == 0 and rng.random() < 0.0007:
+            self.encoder_fault = rng.randint(5, 60)
+        self.encoder_fault = max(0, self.encoder_fault - 1)
+        # motion: toward a random target (sometimes past the joint guards), rarely a jump
+        if rng.random() < 0.004:
+            self.target = np.array([rng.choice((rng.randint(lo, hi), lo + rng.randint(-20, 30), hi + rng.randint(-30, 20)))
+                                    for lo, hi in zip(self.lower, self.upper)])
+        self.counts = self.counts + np.clip(self.target - self.counts, -self.max_step, self.max_step)
+        if rng.random() < 0.0015:
+            self.counts[rng.randrange(3)] += rng.choice((-1, 1)) * 400      # speed guard
+        # the board's clock and seq
+        if self.wrapped and (reboot or rng.random() < 0.0002):
+            # a rebooted board: seq starts again, far behind the newest (out of the tracker's
+            # window: a resync after 8 STATEs), and so does tick_us
+            self.reboots += 1
+            self.seq = (self.seq - rng.randint(3000, 1 << 30)) % U32 or 1
+            self.tick_us = rng.randint(1000, 10**5)
+            self.last_accepted = self.cmd_seq = 0
+            self.enabled = self.tripped = self.estop_latched = False
+        else:
+            nxt = seq_next(self.seq)
+            self.wrapped |= nxt < self.seq
+            self.seq = nxt
+            self.tick_us += 1000 + (rng.randint(5_000, 80_000) if rng.random() < 0.002 else 0)   # a stall
+        status = (STATUS_ENABLED if self.enabled else 0) | (STATUS_WATCHDOG if self.tripped else 0)
+        status |= (STATUS_ESTOP if self.estop else 0) | (STATUS_ENCODER_FAULT if self.encoder_fault else 0)
+        if rng.random() < 0.01:
+            status |= rng.randrange(16, 1 << 16) & ~0xF    # reserved bits: ignored
+        rx_errors = rng.choice((0, 0, 0, 1, 3, 255)) if rng.random() < 0.02 else 0
+        return encode_state(State(self.seq, self.tick_us, tuple(int(c) for c in self.counts), self.cmd_seq, status,
+                                  rng.randrange(4), rx_errors))
+
+
+def corrupt(rng: random.Random, data: bytes) -> bytes:
+    """One of the protocol's rejection reasons, or a valid STATE with seq 0."""
+    kind = rng.randrange(7)
+    if kind == 0:
+        return data[: rng.randrange(8)]                                   # short
+    if kind == 1:
+        return bytes([data[0] ^ 0x01]) + data[1:]                         # magic
+    if kind == 2:
+        return data[:2] + bytes([rng.choice((0, 2, 9))]) + data[3:]       # version
+    if kind == 3:
+        return data[:3] + bytes([rng.choice((0, 2, 7))]) + data[4:]       # type
+    if kind == 4:
+        return data + bytes(rng.randrange(1, 4)) if rng.random() < 0.5 else data[:-rng.randrange(1, 20)] if False else data + b"\x00"
+    if kind == 5:
+        i = rng.randrange(8, 36)
+        return data[:i] + bytes([data[i] ^ (1 << rng.randrange(8))]) + data[i + 1:]   # crc
+    body = data[:4] + (0).to_bytes(4, "little") + data[8:36]                          # seq 0
+    return body + zlib.crc32(body).to_bytes(4, "little")
+
+
+def assert_same_sample(native: dict | None, oracle, where: str) -> None:
+    if oracle is None:
+        assert native is None, where
+        return
+    assert native is not None, where
+    assert (native["seq"], native["stamp_ns"], native["tick_us"], native["tick_time_ns"]) == (
+        oracle.seq, oracle.stamp_ns, oracle.tick_us, oracle.tick_time_ns), where
+    # counts x joint_per_count (the same IEEE product) and code x effort_per_code: exact
+    assert native["position"] == oracle.position.tolist(), where
+    assert native["effort"] == oracle.effort.tolist(), where
+    # the velocity filter: the same arithmetic, but its gains come from glibc's exp/cos in C++
+    # and numpy's in the oracle, which may differ in the last bit; the observer is stable, so
+    # such a difference stays at rounding level (observed: 0 or a few ulp). 1e-9 relative to
+    # the speed limits' scale is far below one count per tick (0.63 rad/s, 1.5 mm/s).
+    np.testing.assert_allclose(native["velocity"], oracle.velocity, rtol=1e-9, atol=1e-12, err_msg=where)
+    assert (native["operating_state"], native["status"], native["buttons"]) == (
+        oracle.operating_state, oracle.status, oracle.buttons), where
+
+
+def assert_same_command(native: dict | None, oracle, where: str) -> None:
+    if oracle is None:
+        assert native is None, where
+        return
+    assert native is not None, f"{where}: oracle sent {oracle.kind}"
+    got = (native["kind"], native["seq"], native["state_seq"], tuple(native["dac"]), native["flags"])
+    assert got == (oracle.kind, oracle.command.seq, oracle.command.state_seq, tuple(oracle.command.dac),
+                   oracle.command.flags), where
+    assert native["data"] == oracle.data and native["effort"] == oracle.effort.tolist(), where
+
+
+def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomBoard]:
+    """Drive the native logic and the oracle with the same random stream; compare after every
+    call. Returns the native counters and the board (for coverage checks)."""
+    rng = random.Random(seed)
+    settings, config = driver_config(params)
+    native = _native.DriverLogic(config)
+    oracle = NewRuleOracle(settings, tuple(config.rated_dac_limit))
+    jpc = DriveTrain(settings.calibration).joint_per_count
+    board = RandomBoard(rng, jpc, settings.joint_lower, settings.joint_upper)
+    lockstep = settings.lockstep
+    mono = 10**12
+    wall = 1_700_000_000 * 10**9
+    in_flight: list[tuple[int, bytes, bool]] = []   # (tick due, datagram, from the board)
+    recent = []                                      # the last accepted samples (oracle's)
+    mode, mode_left, lag = "idle", 0, 0
+    active = True
+    native.set_active(True, mono)
+    oracle.set_active(True, mono)
+    rejected_or_broken = 0
+
+    def send_to_board(out_native, out_oracle, where):
+        assert_same_command(out_native, out_oracle, where)
+        if out_native is not None and rng.random() > 0.005:             # a COMMAND lost on the way
+            board.receive(decode_command(out_native["data"]))
+
+    def check(where):
+        assert native.operating_state == oracle.operating_state, where
+        assert native.fault_reason == oracle.fault_reason, where
+        assert native.board_status == oracle._status, where
+        assert native.link_up(mono) == oracle.link_up(mono), where
+        assert native.take_state_change() == oracle.take_state_change(), where
+        assert native.stats() == oracle.stats_dict(), where
+
+    for tick in range(ticks):
+        where = f"seed {seed} tick {tick}"
+        # ---- time: 1 ms per tick with jitter; now and then the host stalls (link timeout)
+        step = MS + rng.randint(-200_000, 200_000)
+        if rng.random() < 0.0015:
+            step += rng.randint(100, 400) * MS
+        mono += step
+        wall += step
+        # ---- the board's tick and the network
+        if 700 <= tick % 1500 < 725:                       # no COMMAND reaches the board: watchdog
+            board.inbox.clear()
+        data = board.tick(reboot=tick == ticks // 2)
+        outage = 1200 <= tick % 2500 < 1200 + 250 + (seed % 100)    # no STATE reaches the host: link
+        if not outage and rng.random() >= 0.03:             # lost
+            due = tick + (rng.randint(1, 6) if rng.random() < 0.03 else 0)     # reordered
+            in_flight.append((due, corrupt(rng, data) if rng.random() < 0.02 else data, True))
+        if rng.random() < 0.02:
+            in_flight.append((tick + rng.randint(0, 3), data, True))          # duplicated
+        if rng.random() < 0.01:
+            in_flight.append((tick, data, False))                            # foreign
+        batch = [item for item in in_flight if item[0] <= tick]
+        in_flight = [item for item in in_flight if item[0] > tick]
+        newest_native = newest_oracle = None
+        for _due, datagram, from_board in batch:
+            receive_ns = wall + int(rng.expovariate(1 / 60_000)) + (rng.randint(1, 3) * MS if rng.random() < 0.01 else 0)
+            sample_native = native.on_datagram(datagram, from_board, receive_ns, mono)
+            sample_oracle = oracle.on_datagram(datagram, from_board, receive_ns, mono)
+            assert_same_sample(sample_native, sample_oracle, where)
+            if sample_oracle is not None:
+                newest_native, newest_oracle = sample_native, sample_oracle
+                recent = (recent + [sample_oracle])[-12:]
+        # ---- the controller's mode: idle, in-core, external (some lag), external that breaks
+        if mode_left <= 0:
+            mode = rng.choice(("idle", "incore", "external", "external", "lagging", "broken"))
+            mode_left, lag = rng.randint(30, 600), rng.randint(0, 5)
+        mode_left -= 1
+        # ---- answer the newest STATE of the batch (the core loop's rule)
+        if newest_oracle is not None:
+            seq = newest_oracle.seq
+            timed_out = False
+            awaiting = native.awaiting_external(seq, mono)
+            assert awaiting == oracle.awaiting_external(seq, mono), where
+            if awaiting:
+                # the loop waits for the controller: it answers this STATE, or times out
+                if mode in ("external", "broken") and rng.random() < 0.8:
+                    effort = tuple(rng.uniform(-1.3, 1.3) * limit for limit in settings.effort_limit)
+                    native.offer_effort(newest_oracle.stamp_ns, effort, "", mono)
+                    oracle.offer_effort(newest_oracle.stamp_ns, effort, "", mono)
+                    awaiting = native.awaiting_external(seq, mono)
+                    assert awaiting == oracle.awaiting_external(seq, mono), where
+                timed_out = awaiting
+            in_core = None
+            if mode == "incore" and rng.random() < 0.95:
+                in_core = tuple(rng.uniform(-1.3, 1.3) * limit for limit in settings.effort_limit)
+                if rng.random() < 0.03:
+                    in_core = (float("nan"), 0.0, 0.0)
+                    rejected_or_broken += 1
+            out_native = native.answer(newest_native["seq"], in_core, timed_out, mono)
+            out_oracle = oracle.answer(newest_oracle, in_core, timed_out, mono)
+            send_to_board(out_native, out_oracle, where)
+        # ---- external controller: efforts for recent samples, after the answer (within the tick)
+        if mode in ("external", "lagging", "broken") and recent and rng.random() < 0.9:
+            index = max(0, len(recent) - 1 - (lag if mode == "lagging" else rng.choice((0, 0, 0, 1))))
+            target = recent[index]
+            stamp = target.stamp_ns if rng.random() > 0.01 else target.stamp_ns + 1        # unknown stamp
+            effort = tuple(rng.uniform(-1.3, 1.3) * limit for limit in settings.effort_limit)
+            error = ""
+            if mode == "broken" and rng.random() < 0.1:
+                rejected_or_broken += 1
+                if rng.random() < 0.5:
+                    error = "effort has 2 entries, expected 3 [phi, psi, d]"
+                else:
+                    effort = (0.0, float(rng.choice(("nan", "inf", "-inf"))), 0.0)
+            repeats = 2 if rng.random() < 0.03 else 1                                     # duplicate
+            for _ in range(repeats):
+                native.offer_effort(stamp, effort, error, mono)
+                oracle.offer_effort(stamp, effort, error, mono)
+            if rng.random() < 0.02 and len(recent) > 2:                                   # superseded
+                native.offer_effort(recent[-3].stamp_ns, effort, "", mono)
+                oracle.offer_effort(recent[-3].stamp_ns, effort, "", mono)
+        # ---- requests, housekeeping, lifecycle
+        request = None
+        if rng.random() < 0.03:
+            request = {"FAULT": "request_reset_fault", "DISABLED": "request_enable"}.get(oracle.operating_state)
+        elif rng.random() < 0.004:
+            request = rng.choice(("request_enable", "request_reset_fault", "request_disable"))
+        if request is not None:
+            assert getattr(native, request)(mono) == getattr(oracle, request)(mono), where
+        if tick % 10 == 0:
+            send_to_board(native.housekeeping(mono), oracle.housekeeping(mono), where)
+        if rng.random() < 0.0008:
+            send_to_board(native.stop_command(mono), oracle.stop_command(mono), where)
+        if rng.random() < 0.0005 or (not active and rng.random() < 0.05):
+            active = not active
+            native.set_active(active, mono)
+            oracle.set_active(active, mono)
+        check(where)
+    return native.stats(), board
+
+
+def settings_age(params: dict) -> int:
+    return DriverSettings.from_parameters(params).max_command_age
+
+
+DIFFERENTIAL_CASES = {
+    # name: (params, ticks); the seeds are fixed: a failure is reproducible by its seed and tick
+    "realtime": ({"silence_disable": 0.15}, 12_000),
+    "realtime_age1_short_timeout": ({"max_command_age": 1, "command_timeout": 0.004, "silence_disable": 0.05,
+                                     "keepalive_period": 0.03, "enable_timeout": 0.01}, 8_000),
+    "lockstep": ({"lockstep": True, "command_timeout": 0.006, "silence_disable": 0.1}, 10_000),
+    # a calibration override the rated cap must correct (5 N needs twice the rated code)
+    "rated_cap": ({"torque_constant": [0.0085, 0.0255, 0.0095], "silence_disable": 0.3}, 8_000),
+}
+
+
+@pytest.mark.parametrize("case", sorted(DIFFERENTIAL_CASES))
+@pytest.mark.parametrize("seed", [1, 2])
+def test_native_logic_matches_the_oracle_on_random_streams(case, seed):
+    params, ticks = DIFFERENTIAL_CASES[case]
+    stats, board = run_differential(seed * 1000 + sorted(DIFFERENTIAL_CASES).index(case), ticks, params)
+    # coverage: the stream exercised what it is meant to (else the comparison proves little)
+    assert board.wrapped and board.reboots >= 1
+    for key in ("lost", "duplicated", "reordered", "resyncs", "foreign", "board_rx_errors", "watchdog_trips",
+                "estop_presses", "encoder_faults", "command_timeouts", "timeout_ticks"):
+        assert stats[key] > 0, key
+    assert set(stats["invalid"]) == {"short", "magic", "version", "type", "length", "crc", "seq0"}
+    assert {"control", "zero", "zero_rejected", "keepalive", "hello"} <= set(stats["commands_sent"])
+    assert {"invalid", "unknown_stamp", "too_old", "duplicate"} <= set(stats["commands_dropped"])
+    assert {"estop", "encoder_fault", "link", "speed", "watchdog"} <= set(stats["faults"])
+    assert sum(stats["effort_clamped"]) > 0 and sum(stats["joint_guard"]) > 0
+    assert len(stats["freshness"]) >= 3
+    if params.get("lockstep"):
+        # the loop waits for the answer to each STATE, so a kept effort is never re-sent
+        assert stats["lockstep_timeouts"] > 0 and "zero_lockstep" in stats["commands_sent"]
+    elif settings_age(params) >= 2:
+        # an effort answering the next STATE is 1 old there: with max_command_age 1 it is never
+        # re-sent, and one older than the kept effort is already too old
+        assert stats["external_reused"] > 0 and "superseded" in stats["commands_dropped"]
+    if case == "rated_cap":
+        assert stats["rated_cap"][0] > 0 and stats["rated_cap"][2] > 0

@@ -339,6 +339,16 @@ def test_sequence_resync_after_board_reboot():
     assert feed.latest["tick_time_ns"] > before["tick_time_ns"]
 
 
+def test_sequence_window_boundary():
+    """A late seq up to 1024 (the native window) behind the newest is reordered and taken off
+    lost; one further behind is out of the window (it stays lost; 8 in a row would resync)."""
+    feed = Feed()
+    assert classify(feed, [1, 2000]) == ["new", "new"] and feed.stats()["lost"] == 1998
+    assert classify(feed, [2000 - 1024]) == ["reordered"] and feed.stats()["lost"] == 1997
+    assert classify(feed, [2000 - 1025]) == ["reordered"] and feed.stats()["lost"] == 1997
+    assert classify(feed, [2000 - 1024]) == ["duplicate"]
+
+
 def test_late_seq_older_than_the_stream_start_is_not_taken_off_lost():
     feed = Feed()
     assert classify(feed, [100, 99]) == ["new", "reordered"]
@@ -806,7 +816,8 @@ def test_keepalive_zero_and_command_timeout_cadence():
     command_timeout, waiting for the controller)."""
     feed = Feed(keepalive_period=0.1, command_timeout=0.01)
     kinds = kinds_of(feed.step()[1] for _ in range(250))
-    assert kinds.count("keepalive") == 3                    # 10 Hz while disabled and idle
+    # 10 Hz while disabled and idle: the first STATE, then each 100 ms (100 STATEs) after a send
+    assert [i for i, kind in enumerate(kinds) if kind] == [0, 100, 200] and set(kinds) == {None, "keepalive"}
     feed.enable()
     assert feed.step()[1]["kind"] == "zero"                 # enabled, nobody commands: every STATE
     feed.offer([0.1, 0, 0])
@@ -919,12 +930,14 @@ def test_state_machine_enable_disable_watchdog_reset():
     feed.state(status=STATUS_WATCHDOG)
     assert feed.logic.operating_state == "FAULT" and feed.stats()["watchdog_trips"] == 2
     assert feed.logic.request_reset_fault(feed.mono)[0]
-    # enabling without the board confirming: FAULT after enable_timeout ticks
+    # enabling without the board confirming: FAULT on the STATE after enable_timeout (5) ticks
     feed.status = 0
     feed.logic.request_enable(feed.mono)
+    states = []
     for _ in range(7):
-        feed.step()
-    assert feed.logic.operating_state == "FAULT" and "did not enable" in feed.logic.fault_reason
+        states.append(feed.step()[0]["operating_state"])
+    assert states == ["ENABLED"] * 5 + ["FAULT"] * 2
+    assert "did not enable the amplifiers within 5 ticks" in feed.logic.fault_reason
     assert feed.stats()["faults"] == {"watchdog": 2, "enable_timeout": 1}
 
 
@@ -1108,6 +1121,12 @@ def test_rated_dac_cap_holds_whatever_the_calibration_parameters_say():
     _s, out = feed.step(in_core=[0.5, -0.3, -5.0])
     assert list(out["dac"]) == [cap[0], wanted[1], -cap[2]]
     assert feed.stats()["rated_cap"] == [1, 0, 1] and feed.stats()["effort_clamped"] == [0, 0, 0]
+    # at the boundary: the rated code itself passes, one more is capped
+    epc_param = console_md_effort_per_code(low_kt)
+    _s, out = feed.step(in_core=[cap[0] * epc_param[0], 0, cap[2] * epc_param[2]])
+    assert list(out["dac"]) == [cap[0], 0, cap[2]] and feed.stats()["rated_cap"] == [1, 0, 1]
+    _s, out = feed.step(in_core=[(cap[0] + 1) * epc_param[0], 0, -(cap[2] + 1) * epc_param[2]])
+    assert list(out["dac"]) == [cap[0], 0, -cap[2]] and feed.stats()["rated_cap"] == [2, 0, 2]
     # the real console (console.yaml's k_t) gets at most its rated effort
     assert np.all(np.abs(np.array(out["dac"])) * console_md_effort_per_code() <= RATED_EFFORT)
     # what the driver reports in force is that code in the driver's (overridden) calibration
@@ -1117,7 +1136,7 @@ def test_rated_dac_cap_holds_whatever_the_calibration_parameters_say():
     feed.offer([0.45, 0, 4.9])
     outs = [feed.step()[1] for _ in range(2)]
     assert all(o["dac"][0] == cap[0] and o["dac"][2] == cap[2] for o in outs)
-    assert feed.stats()["rated_cap"] == [3, 0, 3]
+    assert feed.stats()["rated_cap"] == [4, 0, 4]
     # at console.yaml's own calibration the effort limit is the tighter one: the cap never acts
     feed = Feed()
     feed.enable()

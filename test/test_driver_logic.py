@@ -349,6 +349,44 @@ def test_sequence_window_boundary():
     assert classify(feed, [2000 - 1024]) == ["duplicate"]
 
 
+def test_duplicate_after_many_late_seqs_is_a_duplicate():
+    """Regression (native/filters.cpp): "seen" meant "among the last 1024 seqs remembered", and
+    late arrivals are remembered too; after 500 late ones, seqs still inside the window had been
+    pushed out, so a duplicate of one counted as a late one taken off lost: lost went below
+    zero and the unsigned counter wrapped to 2^64 - 1. (The oracle's tracker has the same flaw:
+    it gives -1.)"""
+    feed = Feed()
+    order = list(range(1, 101)) + list(range(601, 1101)) + list(range(101, 601)) + list(range(1101, 1601))
+    assert classify(feed, order).count("new") == 1100
+    assert feed.stats()["lost"] == 0 and feed.stats()["reordered"] == 500
+    assert classify(feed, [800, 1200, 700]) == ["duplicate"] * 3
+    assert feed.stats()["lost"] == 0 and feed.stats()["duplicated"] == 3
+
+
+def test_sequence_window_is_exact_across_the_wrap():
+    """Every seq of the window, across 2^32-1 -> 1, has its own memory: all received ones are
+    duplicates, the skipped ones late, the one just out of the window out of it."""
+    feed = Feed()
+    start = U32 - 600
+    seqs = [start]
+    while len(seqs) < 1101:
+        seqs.append(seq_next(seqs[-1]))                                 # start .. 2^32-1, 1 .. 501
+    assert seqs[599] == U32 - 1 and seqs[600] == 1
+    received = [s for i, s in enumerate(seqs) if i % 7 != 3]          # some lost
+    assert classify(feed, received).count("new") == len(received)
+    lost = len(seqs) - len(received)
+    assert feed.stats()["lost"] == lost
+    newest = seqs[-1]
+    window = seqs[-1025:]                                              # newest and the 1024 before it
+    kinds = classify(feed, window)
+    expected = ["duplicate" if i % 7 != 3 else "reordered" for i in range(len(seqs) - 1025, len(seqs))]
+    assert kinds == expected
+    assert feed.stats()["lost"] == lost - expected.count("reordered")
+    assert feed.latest["seq"] == newest
+    assert classify(feed, [seqs[-1026]]) == ["reordered"]              # out of the window
+    assert feed.stats()["lost"] == lost - expected.count("reordered")  # not taken off lost
+
+
 def test_late_seq_older_than_the_stream_start_is_not_taken_off_lost():
     feed = Feed()
     assert classify(feed, [100, 99]) == ["new", "reordered"]

@@ -66,29 +66,28 @@ void VelocityFilter::update(const double position[3], double dt, double velocity
 }
 
 // ---------------------------------------------------------------- sequence tracking
+namespace {
+size_t slots_for(int window) {  // a power of two >= window + 2
+  size_t size = 2;
+  while (size < static_cast<size_t>(window) + 2) size <<= 1;
+  return size;
+}
+}  // namespace
+
 SequenceTracker::SequenceTracker(int window, int resync_after)
     : window_(std::max(1, window)), resync_after_(std::max(1, resync_after)),
-      remembered_(static_cast<size_t>(std::max(1, window)), 0u) {}
+      remembered_(slots_for(std::max(1, window)), 0u) {}
 
 void SequenceTracker::reset() {
   std::fill(remembered_.begin(), remembered_.end(), 0u);
-  next_slot_ = 0;
   has_newest_ = false;
   newest_ = first_ = 0;
   out_of_window_ = 0;
 }
 
-bool SequenceTracker::seen(uint32_t seq) const {
-  // A linear scan of 1024 words (~0.3 us) runs only for a seq that is not newer than the newest.
-  for (uint32_t value : remembered_)
-    if (value == seq) return true;
-  return false;
-}
+bool SequenceTracker::seen(uint32_t seq) const { return remembered_[seq & (remembered_.size() - 1)] == seq; }
 
-void SequenceTracker::remember(uint32_t seq) {
-  remembered_[static_cast<size_t>(next_slot_)] = seq;
-  next_slot_ = (next_slot_ + 1) % window_;
-}
+void SequenceTracker::remember(uint32_t seq) { remembered_[seq & (remembered_.size() - 1)] = seq; }
 
 SequenceTracker::Verdict SequenceTracker::classify(uint32_t seq) {
   if (!has_newest_) {
@@ -104,12 +103,12 @@ SequenceTracker::Verdict SequenceTracker::classify(uint32_t seq) {
     remember(seq);
     return {Kind::New, ahead - 1};
   }
-  if (seen(seq)) {
-    out_of_window_ = 0;
-    return {Kind::Duplicate, 0};
-  }
   if (-ahead <= window_) {
     out_of_window_ = 0;
+    // Seen: by seq, not among the last `window` arrivals (late arrivals pushed seqs still within
+    // the window out of that, and a duplicate of one then counted as a late one, taking it off
+    // lost: below zero, the unsigned counter wrapped).
+    if (seen(seq)) return {Kind::Duplicate, 0};
     remember(seq);
     // A late seq newer than the stream's first one was skipped earlier: it was counted lost.
     const bool filled = protocol::seq_newer(seq, first_);

@@ -60,8 +60,10 @@ class SequenceTracker {
 
   int window_;
   int resync_after_;
-  std::vector<uint32_t> remembered_;  // ring of the last `window_` remembered seqs (0 = empty)
-  int next_slot_ = 0;
+  // By slot seq & (size - 1) the seq last remembered there (0 = empty). The size is a power of
+  // two >= window + 2: the seqs within the window (window + 2 values across a wrap, 0 skipped)
+  // each have their own slot, so seen() is exact there.
+  std::vector<uint32_t> remembered_;
   bool has_newest_ = false;
   uint32_t newest_ = 0;
   uint32_t first_ = 0;

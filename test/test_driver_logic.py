@@ -1634,10 +1634,13 @@ def assert_same_sample(native: dict | None, oracle, where: str) -> None:
     # counts x joint_per_count (the same IEEE product) and code x effort_per_code: exact
     assert native["position"] == oracle.position.tolist(), where
     assert native["effort"] == oracle.effort.tolist(), where
-    # the velocity filter: the same arithmetic, but its gains come from glibc's exp/cos in C++
-    # and numpy's in the oracle, which may differ in the last bit; the observer is stable, so
-    # such a difference stays at rounding level (observed: 0 or a few ulp). 1e-9 relative to
-    # the speed limits' scale is far below one count per tick (0.63 rad/s, 1.5 mm/s).
+    # the velocity filter: the same arithmetic, but its gains for a step of k ticks come from
+    # glibc's exp/cos in C++ and numpy's (AVX-512 here) in the oracle, which differ in the last
+    # bit for some k (alpha for 2 ticks at the default damping, 1 ulp). The observer is stable,
+    # so the difference stays at rounding level: over these streams 85 % of the samples are
+    # bit-identical, the largest difference is 7e-14 (rad/s or m/s), 4e-12 relative where
+    # |v| > 1e-3. The tolerance (1e-9 relative + 1e-12) is far below one count per tick
+    # (0.63 rad/s, 1.5 mm/s) and below anything a guard decision could hinge on.
     np.testing.assert_allclose(native["velocity"], oracle.velocity, rtol=1e-9, atol=1e-12, err_msg=where)
     assert (native["operating_state"], native["status"], native["buttons"]) == (
         oracle.operating_state, oracle.status, oracle.buttons), where

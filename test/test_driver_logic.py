@@ -49,7 +49,9 @@ from arash_driver.protocol import (
     State,
     decode_command,
     encode_state,
+    seq_newer,
     seq_next,
+    seq_packets_between,
 )
 from arash_driver.settings import (
     DriverCoreError,
@@ -62,6 +64,8 @@ from arash_driver.settings import (
 )
 from arash_driver.velocity import VelocityFilter
 from arash_dynamics.config import ConsoleConfig, MechanismConfig
+
+import driver_oracle  # test/driver_oracle.py (test/ is on sys.path: conftest.py)
 
 U32 = 1 << 32
 MS = 1_000_000
@@ -558,21 +562,30 @@ def test_velocity_filter_gap_and_bad_input():
         VelocityFilter(frequency=600.0)
 
 
-def test_driver_velocity_is_the_filter_of_its_positions_stepped_by_seq():
-    """The logic's velocity is the filter run on its own positions with dt = ticks (seq) x period."""
+def test_driver_velocity_is_the_observer_of_its_positions_stepped_by_seq():
+    """The logic's velocity is the alpha-beta observer run on its own positions with
+    dt = ticks (seq) x period, here written out with the independent gains."""
     rng = np.random.default_rng(11)
     feed = Feed()
-    filt = VelocityFilter(frequency=feed.settings.velocity_filter_frequency,
-                          damping=feed.settings.velocity_filter_damping)
+    freq, zeta = feed.settings.velocity_filter_frequency[0], feed.settings.velocity_filter_damping
     counts = np.zeros(3, dtype=int)
     seq = 0
+    x = v = None
     for _ in range(400):
         step = 1 + int(rng.random() < 0.1) * int(rng.integers(1, 5))   # some STATEs lost
         seq += step
         counts = counts + rng.integers(-3, 4, size=3)
         sample = feed.state(seq=seq, counts=tuple(int(c) for c in counts))
-        expected = filt.update(sample["position"], step * 0.001)
-        np.testing.assert_allclose(sample["velocity"], expected, rtol=1e-12, atol=1e-12)
+        y = np.array(sample["position"])
+        if x is None:
+            x, v = y, np.zeros(3)
+        else:
+            dt = step * 0.001
+            alpha, beta = independent_gains(freq, zeta, dt)
+            predicted = x + v * dt
+            error = y - predicted
+            x, v = predicted + alpha * error, v + beta / dt * error
+        np.testing.assert_allclose(sample["velocity"], v, rtol=1e-9, atol=1e-12)
 
 
 # ------------------------------------------------------------------ measurement
@@ -1327,10 +1340,6 @@ def test_stamp_of_a_resynced_stream_is_unknown():
 
 
 # ------------------------------------------------------------------ differential: native vs oracle
-import driver_oracle  # noqa: E402  (test/ is on sys.path: conftest.py)
-from arash_driver.protocol import seq_newer, seq_packets_between  # noqa: E402
-
-
 class NewRuleOracle(driver_oracle.DriverCore):
     """The Python DriverCore with issue 10's answering rule, written from native/driver.hpp's
     contract (not from driver.cpp). Everything else (tracking, clock, filter, effort in force,
@@ -1616,7 +1625,7 @@ def corrupt(rng: random.Random, data: bytes) -> bytes:
     if kind == 3:
         return data[:3] + bytes([rng.choice((0, 2, 7))]) + data[4:]       # type
     if kind == 4:
-        return data + bytes(rng.randrange(1, 4)) if rng.random() < 0.5 else data[:-rng.randrange(1, 20)] if False else data + b"\x00"
+        return data + bytes(rng.randrange(1, 4)) if rng.random() < 0.5 else data[:rng.randrange(8, 40)]   # length
     if kind == 5:
         i = rng.randrange(8, 36)
         return data[:i] + bytes([data[i] ^ (1 << rng.randrange(8))]) + data[i + 1:]   # crc

@@ -173,13 +173,7 @@ def test_limits_may_be_lowered_never_raised():
         ({"measured_js_history": 0}, "measured_js_history"),
         ({"command_timeout": -1.0}, "command_timeout"),
         ({"silence_disable": 0.0}, "silence_disable"),
-        pytest.param(
-            {"velocity_filter_frequency": [50.0, 600.0, 50.0]}, "Nyquist",
-            # The old DriverCore refused this in its Python VelocityFilter; settings.py does not
-            # check it, and the native filter takes any frequency (an unstable observer at
-            # 600 Hz / 1 kHz). Strict: passes once settings.py validates it again.
-            marks=pytest.mark.xfail(strict=True, reason="settings.py lost the Nyquist check of the old DriverCore"),
-        ),
+        ({"velocity_filter_frequency": [50.0, 600.0, 50.0]}, "Nyquist"),   # an unstable observer at 1 kHz
         ({"guard_margin": [1.0, 0.0, 0.0]}, "guard_margin"),
     ],
 )
@@ -197,6 +191,9 @@ def test_operating_state_names_match_ros_common():
     assert feed.logic.operating_state == ros_common.STATE_ENABLED
     feed.state(status=STATUS_ESTOP)
     assert feed.logic.operating_state == ros_common.STATE_FAULT
+
+
+FOREIGN_SOURCE = "10.0.0.9:5000"   # a foreign datagram's source, as the loop names it
 
 
 # ------------------------------------------------------------------ the logic, fed datagrams
@@ -221,7 +218,7 @@ class Feed:
 
     def datagram(self, data: bytes, *, from_board: bool = True, receive_ns: int | None = None):
         sample = self.logic.on_datagram(data, from_board, self.wall + 50_000 if receive_ns is None else receive_ns,
-                                        self.mono)
+                                        self.mono, "" if from_board else FOREIGN_SOURCE)
         if sample is not None:
             self.latest = sample
         return sample
@@ -1062,7 +1059,7 @@ def test_logs_are_throttled_per_key():
     logs = [(key, text) for _level, key, text in feed.logic.drain_logs() if key in ("duplicate", "foreign")]
     assert logs == [
         ("duplicate", "dropped a duplicated STATE seq 10"),
-        ("foreign", "dropped a datagram from another address than the board's"),
+        ("foreign", f"dropped a datagram from {FOREIGN_SOURCE}: the board is 127.0.0.1:7701"),
         ("duplicate", "dropped a duplicated STATE seq 10 (4 more since the last report)"),
     ]
     assert feed.logic.drain_logs() == []

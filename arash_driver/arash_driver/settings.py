@@ -269,6 +269,12 @@ class DriverSettings:
             core_cpu=_as_int(merged, "core_cpu", -1, 4095),
             lock_memory=_as_bool(merged, "lock_memory"),
         )
+        nyquist = 0.5 / settings.period
+        if np.any(settings.velocity_filter_frequency >= nyquist):
+            raise DriverCoreError(
+                f"parameter velocity_filter_frequency {settings.velocity_filter_frequency.tolist()} Hz must be below the "
+                f"Nyquist frequency {nyquist:g} Hz of the period {settings.period} s"
+            )
         if settings.stamp_history <= settings.max_command_age:
             raise DriverCoreError(
                 f"parameter stamp_history ({settings.stamp_history}) must exceed max_command_age ({settings.max_command_age})"
@@ -327,6 +333,7 @@ def core_config(settings: DriverSettings, *, console: ConsoleConfig | None = Non
     driver.max_command_age = int(settings.max_command_age)
     driver.stamp_history = int(settings.stamp_history)
     driver.lockstep = bool(settings.lockstep)
+    driver.board_name = f"{settings.board_host}:{settings.board_port}"
     config = _native.CoreConfig()
     config.driver = driver
     config.board_host = board_ip

@@ -201,7 +201,9 @@ void core(nb::module_& m) {
       .def_rw("velocity_filter_damping", &DriverConfig::velocity_filter_damping)
       .def_rw("clock_window", &DriverConfig::clock_window)
       .def_rw("stamp_history", &DriverConfig::stamp_history)
-      .def_rw("log_throttle", &DriverConfig::log_throttle);
+      .def_rw("log_throttle", &DriverConfig::log_throttle)
+      .def_prop_rw("board_name", [](const DriverConfig& c) { return std::string(c.board_name); },
+                   [](DriverConfig& c, const std::string& v) { std::snprintf(c.board_name, sizeof c.board_name, "%s", v.c_str()); });
 
   nb::class_<driver::VelocityFilter>(m, "VelocityFilter", "The driver's velocity observer (alpha-beta, 3 axes).")
       .def("__init__", [](driver::VelocityFilter* self, const Vec& frequency, double damping, double period) {

@@ -36,16 +36,9 @@ int64_t seconds_to_ns(double seconds) { return static_cast<int64_t>(seconds * 1e
 
 }  // namespace
 
-namespace {
-driver::DriverConfig named(driver::DriverConfig config, const std::string& host, int port) {
-  std::snprintf(config.board_name, sizeof config.board_name, "%s:%d", host.c_str(), port);
-  return config;
-}
-}  // namespace
-
 Core::Core(const CoreConfig& config, std::unique_ptr<InCoreController> controller)
     : config_(config),
-      logic_(named(config.driver, config.board_host, config.board_port)),
+      logic_(config.driver),
       controller_(std::move(controller)),
       requests_(64),
       replies_(64),

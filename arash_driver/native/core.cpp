@@ -231,6 +231,10 @@ void Core::latency_histograms(std::vector<uint64_t>& receive_to_send, std::vecto
 
 // ------------------------------------------------------------------ the loop
 void Core::push_event(const EventRecord& record) {
+  while (config_.driver.lockstep && events_.full() && !stop_.load(std::memory_order_relaxed)) {
+    wake(event_fd_);
+    rt::sleep_until_ns(rt::monotonic_ns() + 200000);
+  }
   if (events_.push(record)) wake(event_fd_);
 }
 
@@ -258,9 +262,19 @@ void Core::publish_events() {
 }
 
 void Core::push_records(const SampleRecord* records, int count) {
+  const bool lockstep = config_.driver.lockstep;
   for (size_t c = 0; c < sample_rings_.size(); ++c) {
+    auto& ring = *sample_rings_[c];
     bool pushed = false;
-    for (int i = 0; i < count; ++i) pushed |= sample_rings_[c]->push(records[i]);
+    for (int i = 0; i < count; ++i) {
+      // Lock-step has no deadline and promises every sample to every consumer: wait for room
+      // (the board waits for us). In real time a full ring drops the record (counted).
+      while (lockstep && ring.full() && !stop_.load(std::memory_order_relaxed)) {
+        wake(sample_fds_[c]);
+        rt::sleep_until_ns(rt::monotonic_ns() + 200000);
+      }
+      pushed |= ring.push(records[i]);
+    }
     if (pushed) wake(sample_fds_[c]);
   }
 }

@@ -328,7 +328,7 @@ bool Emulator::tick(uint64_t tick_us) {
       row.status = state.status;
       row.buttons = state.buttons;
       row.rx_errors = state.rx_errors;
-      truth_.push(row);
+      push_waiting_in_lockstep(truth_, row);
     }
     send_state(state_bytes, destination, state.seq);
   }
@@ -486,14 +486,14 @@ void Emulator::board_event(const BoardEvent& event) {
   record.kind = EmulatorEventKind::Board;
   record.board = event;
   record.tick_index = tick_index_;
-  events_.push(record);
+  push_waiting_in_lockstep(events_, record);
 }
 
 void Emulator::emulator_event(EmulatorEvent event) {
   event.tick_index = tick_index_;
   event.seq = board_.seq();
   event.tick_us = last_tick_us_;
-  events_.push(event);
+  push_waiting_in_lockstep(events_, event);
 }
 
 }  // namespace arash::emu

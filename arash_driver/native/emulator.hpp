@@ -247,6 +247,15 @@ class Emulator : private BoardEventSink {
   int socket_ = -1;
   int stop_fd_ = -1;
   std::thread thread_;
+  // Lock-step has no deadline and promises every truth row and event to Python: a full ring
+  // makes the tick thread wait for room; in real time a full ring drops (counted).
+  template <typename T>
+  void push_waiting_in_lockstep(SpscRing<T>& ring, const T& record) {
+    while (options_.lockstep && ring.full() && !stop_.load(std::memory_order_relaxed))
+      rt::sleep_until_ns(rt::monotonic_ns() + 200000);
+    ring.push(record);
+  }
+
   std::atomic<bool> stop_{false};
   std::atomic<bool> started_{false};
   std::atomic<bool> finished_{false};

@@ -55,6 +55,11 @@ class SpscRing {
     return true;
   }
 
+  // Producer side: no room for another record (a lock-step producer waits instead of dropping).
+  bool full() const {
+    return head_.load(std::memory_order_relaxed) - tail_.load(std::memory_order_acquire) > mask_;
+  }
+
   // Records waiting (a snapshot; exact only from the consumer's thread).
   size_t size() const {
     return static_cast<size_t>(head_.load(std::memory_order_acquire) - tail_.load(std::memory_order_acquire));

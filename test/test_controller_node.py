@@ -181,12 +181,14 @@ def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(prob
         assert ok_law.successful and ok_gains.successful
         probe.exchange(321)
 
-        # a NaN measurement: no servo_jf for it, logged; the next good one is answered
+        # a NaN measurement: no servo_jf for it, logged; the next good one is answered. (The
+        # node takes the newest sample only: the next one is sent after the log line, or it
+        # could replace the bad one in the node's depth-1 queue.)
         bad = make_joint_state(322 * MS, position=[0.0, math.nan, 0.0], velocity=[0.0, 0.0, 0.0])
         probe.measured.publish(bad)
+        wait_log(probe, process, "malformed measured_js")
         probe.exchange(323)
         assert 322 * MS not in probe.stamps(probe.servo_jf)
-        wait_log(probe, process, "malformed measured_js")
 
         # follow: servo_jp drives the setpoint
         (ok,) = probe.set_params(mode="follow")

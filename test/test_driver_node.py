@@ -659,69 +659,60 @@ def test_bad_parameter_refuses_to_start(tmp_path):
     assert "effort_limit" in output and "exceeds the rated" in output
 
 
-class RecordingController:
-    """An in-process controller for attach_controller: constant effort, records samples."""
-
-    def __init__(self, effort):
-        self.effort = np.asarray(effort, dtype=float)
-        self.samples = []
-        self.fail_at: int | None = None
-
-    def on_sample(self, sample):
-        self.samples.append(sample)
-        if self.fail_at is not None and sample.seq == self.fail_at:
-            raise RuntimeError("controller bug")
-        return self.effort
-
-
-def test_in_process_controller(probe, tmp_path):
+def test_in_core_controller(probe, tmp_path):
+    """The combined arrangement's shape in this process: the driver's core runs the native
+    controller (gravity mode) for every STATE; the board gets g(q) of the model through the DAC
+    for each STATE, computed from that STATE; the driver publishes the controller's servo_jf
+    and does not subscribe to servo_jf."""
+    from arash_control.native_controller import InCoreController
     from arash_driver.driver_node import DriverNode
+    from arash_dynamics.model import ConsoleModel
 
     context = rclpy.Context()
     rclpy.init(context=context)
+    model = ConsoleModel.load("cad")
     with board(lockstep=True) as brd:
         # the link timeout of driver_cmd: a 119 ms pause of this loaded process once FAULTed it
         node = DriverNode(context=context, namespace=NS, parameter_overrides=[
             Parameter("board_port", value=brd.port), Parameter("lockstep", value=True),
             Parameter("link_timeout", value=TEST_LINK_TIMEOUT)])
+        controller = InCoreController(send=lambda request, check: node.control(request, check_only=check),
+                                      follow=lambda q, qd: node.core.submit_follow(q, qd),
+                                      model=model, mode="gravity", friction_feedforward=False)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         thread = threading.Thread(target=executor.spin, daemon=True)
-        controller = RecordingController([0.05, 0.1, -0.5])
+        servo: list[JointState] = []
+        probe.node.create_subscription(JointState, f"{NS}/servo_jf", servo.append, DEEP_QOS)
         try:
-            node.attach_controller(controller)
+            node.attach_controller(controller.core_arguments)
             assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
             assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
             thread.start()
             brd.start()
             enable(probe, brd)
             mark = len(brd.commands)
-            assert wait_for(lambda: len(brd.commands_after(mark)) > 100, 30)
-            controller.fail_at = brd.seq + 5
-            assert wait_for(lambda: brd.seq > controller.fail_at + 20, 20)
-
-            # While attached the driver does not subscribe to servo_jf (its controller's own
-            # messages would come back through DDS at 1 kHz): the probe's publisher sees none.
-            assert node.count_subscribers(node.resolve_topic_name("servo_jf")) == 0
-            assert probe.servo.get_subscription_count() == 0
+            assert wait_for(lambda: len(brd.commands_after(mark)) > 300, 30)
+            assert wait_for(lambda: len(servo) > 300, 30)
+            assert not [sub for sub in node.subscriptions if sub.topic_name.endswith("/servo_jf")]
             commands = brd.commands_after(mark)
-            stats = node.core.stats
+            sent = [s.seq for s in brd.sent]
+            stats = node.core.stats()
         finally:
             node.safe_stop()
             executor.shutdown(timeout_sec=10.0)
             thread.join(10.0)
             node.destroy_node()
             rclpy.try_shutdown(context=context)
-    expected = DRIVE.effort_to_dac([0.05, 0.1, -0.5])
-    by_state = {c.state_seq: c for _s, c in commands}
-    for sample in controller.samples:
-        if sample.seq in by_state and sample.seq != controller.fail_at and sample.operating_state == "ENABLED":
-            assert by_state[sample.seq].dac == expected
-    assert by_state[controller.fail_at].dac == (0, 0, 0)           # the exception: zero current
-    assert stats.commands_dropped["invalid"] == 1
-    seqs = [s.seq for s in controller.samples]
-    assert all(b == a + 1 for a, b in zip(seqs, seqs[1:]))          # every STATE, in order
-    assert all(np.array_equal(s.position, np.array(rest_counts(s.seq)) * JPC) for s in controller.samples)
+    # after the 0.2 s fade-in: the model's gravity at the resting counts, on every STATE
+    expected = DRIVE.effort_to_dac(model.gravity(np.array(rest_counts(0)) * JPC))
+    steady = [(s, c) for s, c in commands[250:]]
+    assert steady and all(c.dac == expected and c.state_seq == s for s, c in steady)
+    assert [c.state_seq for _s, c in commands] == sorted({c.state_seq for _s, c in commands})
+    assert stats["commands_sent"]["control"] >= len(commands) - 1 and stats["backlog_skipped"] == 0
+    # servo_jf: the effort the controller asked for, stamped like the measured_js of its STATE
+    np.testing.assert_allclose(servo[-1].effort, model.gravity(np.array(rest_counts(0)) * JPC), atol=1e-12)
+    assert len(sent) > 300
 
 
 # ------------------------------------------------------------------ part 2: driver + emulator

@@ -33,7 +33,8 @@ import yaml  # noqa: E402
 from supervisor import LaunchError, Supervisor  # noqa: E402
 
 PYTHON = sys.executable
-STOP_ORDER = ["console", "driver", "controller", "dynamics", "recorder", "emulator"]
+STOP_ORDER = ["console", "driver", "controller", "dynamics", "recorder", "echo", "emulator"]
+BURNER = "while True: pass"
 
 
 def _free_udp_port(preferred: int) -> int:
@@ -93,6 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "the driver/controller on the others (default); none = no pinning")
     parser.add_argument("--no-dynamics", action="store_true", help="do not start the dynamics node")
     parser.add_argument("--record", action="store_true", help="record a session bag into the run folder")
+    parser.add_argument("--echo", action="store_true",
+                        help="run a `ros2 topic echo`-like subscriber of measured_js beside the console (load)")
+    parser.add_argument("--burners", type=int, default=0, metavar="N",
+                        help="run N CPU-burning processes at normal priority beside the console (load)")
     parser.add_argument("--enable", action="store_true", help="enable the amplifiers once the driver is up")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds of enabled running")
     parser.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/<date>_<ns>)")
@@ -214,11 +219,20 @@ class ConsoleLaunch:
                                   "--stats-out", str(self.run_dir / "stats.json"),
                                   *record, "--executor", args.executor, *ros_args], cpus=self.host_cpus)
         else:
-            sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node", *ros_args], cpus=self.host_cpus)
-            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node", *ros_args], cpus=self.host_cpus)
+            sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node",
+                                 "--sample-log", str(self.run_dir / "sample_log.csv"), *ros_args], cpus=self.host_cpus)
+            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node",
+                                     "--sample-log", str(self.run_dir / "controller_log.csv"), *ros_args],
+                      cpus=self.host_cpus)
         if not args.no_dynamics:
             sup.start("dynamics", [PYTHON, "-m", "arash_dynamics.dynamics_node", "--ros-args", "-r", f"__ns:={args.ns}"],
                       critical=False, cpus=self.side_cpus)
+        if args.echo:
+            topic = f"{args.ns.rstrip('/')}/measured_js"
+            sup.start("echo", [PYTHON, "-m", "arash_control.topic_echo", topic, "--output",
+                               str(self.run_dir / "echo.yaml")], critical=False, cpus=self.host_cpus)
+        for index in range(args.burners):
+            sup.start(f"burner{index}", [PYTHON, "-c", BURNER], critical=False)
         if args.record and args.arrangement == "separate":
             # (combined: the console process records, the 1 kHz streams from the core's ring)
             sup.start("recorder", [PYTHON, "-P", "-m", "arash_control.bag_recorder", "--ns", args.ns,

@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 from typing import Callable, Iterator
 
+from arash_dynamics.ros_common import echo_qos  # noqa: F401 - the tests import it from here
+
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "test" / "data"
 
@@ -98,29 +100,3 @@ def wait_for(predicate: Callable[[], bool], timeout: float, poll: float = 0.01, 
         if spin is None:
             time.sleep(poll)
     return predicate()
-
-
-def echo_qos(node, topic: str):
-    """The QoS `ros2 topic echo` (Jazzy, default arguments) would subscribe ``topic`` with.
-
-    ros2cli's echo starts from the ``sensor_data`` preset and adapts reliability and durability
-    to what the publishers offer: RELIABLE only if every publisher is reliable, TRANSIENT_LOCAL
-    only if every publisher is (ros2topic/api: choose_qos). Call after the publishers exist.
-    """
-    from rclpy.qos import DurabilityPolicy, QoSPresetProfiles, QoSProfile, ReliabilityPolicy
-
-    preset = QoSPresetProfiles.SENSOR_DATA.value  # a shared object: copy it, never modify it
-    profile = QoSProfile(
-        history=preset.history, depth=preset.depth, reliability=preset.reliability, durability=preset.durability
-    )
-    publishers = node.get_publishers_info_by_topic(topic)
-    if publishers:
-        reliable = sum(1 for p in publishers if p.qos_profile.reliability == ReliabilityPolicy.RELIABLE)
-        transient = sum(1 for p in publishers if p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL)
-        profile.reliability = (
-            ReliabilityPolicy.RELIABLE if reliable == len(publishers) else ReliabilityPolicy.BEST_EFFORT
-        )
-        profile.durability = (
-            DurabilityPolicy.TRANSIENT_LOCAL if transient == len(publishers) else DurabilityPolicy.VOLATILE
-        )
-    return profile

@@ -1003,24 +1003,27 @@ def test_emulator_watchdog_on_sigkill_and_sigstop_and_restart(probe, tmp_path):
 
 
 def test_emulator_estop_and_encoder_fault(probe, tmp_path):
-    with emulator(tmp_path, *LOCKSTEP_FAST, "--estop", "6:9", "--encoder-fault", "psi:14:15") as emu, \
+    # Emulated time: lock-step with the native core runs at tens of kHz, so the encoder fault
+    # comes long after the e-stop (the test enables the console in between: ~1 s of wall time).
+    with emulator(tmp_path, *LOCKSTEP_FAST, "--estop", "6:200", "--encoder-fault", "psi:600:601") as emu, \
             managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver.log") as drv:
         assert wait_for(lambda: emu.event("estop_pressed") is not None, 60)
         assert wait_state(probe, "FAULT", 30), drv.output()
         if emu.event("estop_released") is None:
             response = probe.call("reset_fault")
             assert not response.success and "pressed" in response.message
-        assert wait_for(lambda: emu.event("estop_released") is not None, 60)
+        assert wait_for(lambda: emu.event("estop_released") is not None, 180)
         released = emu.event("estop_released")
         assert wait_for(lambda: probe.call("reset_fault").success, 20, poll=0.3)
         enabled = enable_emulated(probe, emu, released["seq"])
         reset = emu.event("reset_fault", released["seq"])
         assert reset is not None and "estop" in reset["cleared"] and reset["seq"] <= enabled["seq"]
-        assert wait_for(lambda: emu.event("encoder_fault_start") is not None, 60)
+        assert emu.event("encoder_fault_start") is None, "the encoder fault came before the console was enabled"
+        assert wait_for(lambda: emu.event("encoder_fault_start") is not None, 180)
         assert wait_state(probe, "FAULT", 30)
         # the driver turned the amplifiers off (the board does not on an encoder fault)
         assert wait_for(lambda: emu.event("disabled", emu.event("encoder_fault_start")["seq"]) is not None, 20)
-        assert wait_for(lambda: emu.event("encoder_fault_end") is not None, 60)
+        assert wait_for(lambda: emu.event("encoder_fault_end") is not None, 120)
         assert wait_for(lambda: probe.call("reset_fault").success, 20, poll=0.3)
         output = drv.output()
     assert "FAULT: e-stop pressed" in output and "FAULT: encoder fault" in output

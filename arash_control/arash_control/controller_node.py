@@ -82,6 +82,7 @@ from arash_dynamics.ros_common import (
 
 from .controller import ControllerError, ControllerSettings, Sample
 from .native_controller import ENGINES, InCoreController, Sender, make_controller
+from .run_log import ControllerLog
 
 #: Seconds between two log lines of the same reason.
 LOG_THROTTLE_S = 1.0
@@ -143,6 +144,8 @@ class ControllerNode(Node):
                        trajectory=trajectory, trajectory_omega=self._omega_value(omega),
                        friction_feedforward=feedforward, report=self._report)
         self.in_core = in_core is not None
+        #: A :class:`~arash_control.run_log.ControllerLog` of every sample (main's --sample-log).
+        self.controller_log: ControllerLog | None = None
         if in_core is not None:
             engine = "in-core (native)"
             subscribe = False
@@ -225,6 +228,8 @@ class ControllerNode(Node):
         """
         effort = self.compute(sample)
         self.publish_last(sample.stamp_ns)
+        if self.controller_log is not None:
+            self.controller_log.append(sample.stamp_ns, self.last_setpoint, effort, self.last_segment)
         return effort
 
     def compute(self, sample) -> np.ndarray | None:
@@ -368,12 +373,17 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="single",
                         help="rclpy executor (default single: with multi, a measured_js arriving while the "
                              "control group is busy waits for the next wake-up, measured 32 ms median; README)")
-    options = parser.parse_args(rclpy.utilities.remove_ros_args(args)[1:])
+    parser.add_argument("--sample-log", default=None, metavar="FILE.csv",
+                        help="CSV of every sample computed from: stamp, setpoint, effort, segment "
+                             "(run_log.CONTROLLER_COLUMNS; the run summary joins it with the driver's)")
+    options = parser.parse_args(rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:])
     node = None
     code = 0
     executor = make_executor(options.executor)
+    controller_log = ControllerLog(options.sample_log) if options.sample_log else None
     try:
         node = ControllerNode()
+        node.controller_log = controller_log
         executor.add_node(node)
         spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -386,6 +396,8 @@ def main(args: list[str] | None = None) -> int:
         if node is not None:
             print(f"controller_node: {node.summary()}", flush=True)
             node.destroy_node()
+        if controller_log is not None:
+            controller_log.close()
         rclpy.try_shutdown()
     return code
 

@@ -49,9 +49,13 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
     columns: dict[str, np.ndarray] = {}
     for index, name in enumerate(header):
         values = [row[index] for row in rows]
-        try:
-            columns[name] = np.array(values, dtype=float)
-        except ValueError:
+        for kind in (np.int64, float):   # integers exact (stamps in ns exceed float's 53 bits)
+            try:
+                columns[name] = np.array(values, dtype=kind)
+                break
+            except ValueError:
+                continue
+        else:
             columns[name] = np.array(values, dtype=object)
     return columns
 
@@ -67,6 +71,24 @@ def _percentiles(values: np.ndarray) -> dict[str, float] | None:
     return {"p50": float(p50), "p99": float(p99), "max": float(values.max()), "n": int(values.size)}
 
 
+def _join_controller_log(log: dict[str, np.ndarray], controller: dict[str, np.ndarray]) -> None:
+    """The separate arrangement: the driver's sample log has no controller columns; take them
+    from the controller node's log, by the sample stamp both carry (in place)."""
+    if controller["stamp_ns"].size == 0:
+        return
+    by_stamp = {int(stamp): i for i, stamp in enumerate(controller["stamp_ns"])}
+    index = np.array([by_stamp.get(int(stamp), -1) for stamp in log["stamp_ns"]])
+    found = index >= 0
+    for name in ("qdes_phi", "qdes_psi", "qdes_d", "qddes_phi", "qddes_psi", "qddes_d",
+                 "effort_phi", "effort_psi", "effort_d"):
+        column = np.full(index.size, np.nan)
+        column[found] = controller[name].astype(float)[index[found]]
+        log[name] = column
+    segment = np.array([""] * index.size, dtype=object)
+    segment[found] = controller["segment"][index[found]]
+    log["segment"] = segment
+
+
 def summarise(run_dir: Path, *, model: ConsoleModel | None = None, plots: bool = True) -> dict[str, Any]:
     """Compute the summary of one run folder (and write its plots if ``plots``).
 
@@ -78,6 +100,9 @@ def summarise(run_dir: Path, *, model: ConsoleModel | None = None, plots: bool =
         if not path.is_file():
             raise SummaryError(f"{path} is missing (was the run made by ros_ws/console.sh on the emulator?)")
     log = _read_csv(sample_path)
+    controller_path = run_dir / "controller_log.csv"
+    if controller_path.is_file():
+        _join_controller_log(log, _read_csv(controller_path))
     truth = _read_csv(truth_path)
     model = model or ConsoleModel.load("cad")   # geometry only: the tip position does not depend on masses
 

@@ -553,12 +553,20 @@ def main(args: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="driver_node", description=__doc__.split("\n")[0])
     parser.add_argument("--executor", choices=EXECUTOR_NAMES, default=DEFAULT_EXECUTOR,
                         help=f"rclpy executor for subscriptions, services and timers (default: {DEFAULT_EXECUTOR})")
+    parser.add_argument("--sample-log", default=None, metavar="FILE.csv",
+                        help="CSV of every STATE taken (arash_control's run_log columns; no controller columns)")
     options = parser.parse_args(rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:])
     try:
         node = DriverNode()
     except ConfigError as exc:
         rclpy.try_shutdown()
         raise SystemExit(f"driver_node: {exc}") from None
+    sample_log = None
+    if options.sample_log:
+        from arash_control.run_log import SampleLog   # the run log's format lives with the run summary
+
+        sample_log = SampleLog(options.sample_log)
+        node.add_sample_consumer("sample-log", lambda batch: sample_log.append_batch(batch, lambda _code: ""))
     executor = make_executor(options.executor)
     try:
         if node.get_parameter("autostart").value:
@@ -572,6 +580,8 @@ def main(args: list[str] | None = None) -> None:
         pass
     finally:
         node.safe_stop()
+        if sample_log is not None:
+            sample_log.close()
         node.destroy_node()
         rclpy.try_shutdown()
 

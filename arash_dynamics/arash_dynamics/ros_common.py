@@ -14,7 +14,7 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPresetProfiles, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from .config import JOINT_NAMES
@@ -95,6 +95,30 @@ TOPIC_DIAGNOSTICS = "/diagnostics"
 STATE_DISABLED = "DISABLED"
 STATE_ENABLED = "ENABLED"
 STATE_FAULT = "FAULT"
+
+
+def echo_qos(node, topic: str):
+    """The QoS `ros2 topic echo` (Jazzy, default arguments) would subscribe ``topic`` with.
+
+    ros2cli's echo starts from the ``sensor_data`` preset and adapts reliability and durability
+    to what the publishers offer: RELIABLE only if every publisher is reliable, TRANSIENT_LOCAL
+    only if every publisher is (ros2topic/api: choose_qos). Call after the publishers exist.
+    """
+    preset = QoSPresetProfiles.SENSOR_DATA.value  # a shared object: copy it, never modify it
+    profile = QoSProfile(
+        history=preset.history, depth=preset.depth, reliability=preset.reliability, durability=preset.durability
+    )
+    publishers = node.get_publishers_info_by_topic(topic)
+    if publishers:
+        reliable = sum(1 for p in publishers if p.qos_profile.reliability == ReliabilityPolicy.RELIABLE)
+        transient = sum(1 for p in publishers if p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL)
+        profile.reliability = (
+            ReliabilityPolicy.RELIABLE if reliable == len(publishers) else ReliabilityPolicy.BEST_EFFORT
+        )
+        profile.durability = (
+            DurabilityPolicy.TRANSIENT_LOCAL if transient == len(publishers) else DurabilityPolicy.VOLATILE
+        )
+    return profile
 
 
 class JointStateError(ValueError):

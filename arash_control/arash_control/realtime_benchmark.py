@@ -1,0 +1,159 @@
+"""The 1 kHz path judged the way the board sees it: a console run on the emulated board with the
+recorder, a ``ros2 topic echo``-like subscriber and optional CPU burners beside it.
+
+``ros_ws/benchmark_realtime.sh [--seconds 600] [--arrangement combined|separate] [--burners N]
+[--no-record] [--no-echo] [--run-dir DIR] [launcher options ...]``
+
+The emulated board's tick thread runs on a CPU of its own at SCHED_FIFO (console.yaml), as a
+real board is separate hardware; its own stalls are counted and a run in which it stalled on
+more than 0.1 % of its ticks is flagged as not valid (console.md). Figures, from the run folder:
+
+* freshness counted at the board: the share of STATEs whose COMMAND in force was computed
+  from the previous STATE (the emulator's ``exit`` event), and its watchdog trips;
+* the instrument-tip error on the trajectory (run summary);
+* inside the core: STATE received (kernel stamp) to COMMAND sent, p50/p99/max (its histogram);
+* the bag: measured_js messages against the STATEs the driver took (combined: from the core's
+  ring; separate: through DDS).
+
+Prints a table with the issue's targets and writes ``benchmark.json`` into the run folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from . import bagio
+from .run_summary import SummaryError, summarise
+
+REPO = Path(__file__).resolve().parents[2]
+LAUNCHER = REPO / "ros_ws" / "launch_console.py"
+#: Issue 10's targets (printed beside the figures; a benchmark, not a test, judges them).
+TARGETS = {
+    "combined": {"fresh_fraction": 0.999, "watchdog_trips": 0, "tip_error_max_um": 25.0},
+    "combined+burners": {"fresh_fraction": 0.995, "watchdog_trips": 0},
+    "separate": {"watchdog_trips": 0, "tip_error_max_um": 100.0},
+    "core": {"p99_us": 100.0, "max_us": 500.0},
+}
+MAX_STALLED_FRACTION = 0.001
+
+
+def _exit_event(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / "emulator_events.jsonl"
+    for line in reversed(path.read_text().splitlines()):
+        try:
+            event = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if event.get("event") == "exit":
+            return event
+    raise SummaryError(f"{path} has no exit event: did the emulator end cleanly?")
+
+
+def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
+    """The figures of one finished run folder (see the module docstring)."""
+    exit_event = _exit_event(run_dir)
+    stats = json.loads((run_dir / "stats.json").read_text()) if (run_dir / "stats.json").is_file() else {}
+    figures: dict[str, Any] = {
+        "arrangement": arrangement,
+        "burners": burners,
+        "board_fresh_fraction": exit_event.get("fresh_fraction"),
+        "board_state_age": exit_event.get("state_age"),
+        "watchdog_trips": exit_event.get("watchdog_trips"),
+        "emulator_stalled_fraction": exit_event.get("stalled_fraction"),
+        "emulator_ticks": exit_event.get("ticks"),
+        "states_sent": exit_event.get("states_sent"),
+        "core_latency_us": stats.get("command_latency_us"),
+    }
+    figures["valid"] = (figures["emulator_stalled_fraction"] or 0.0) <= MAX_STALLED_FRACTION
+    try:
+        summary = summarise(run_dir, plots=True)
+        figures["tip_error_um"] = summary["tip_error_um"]
+        figures["tracked_duration_s"] = summary["tracked_duration_s"]
+    except SummaryError as exc:
+        figures["tip_error_um"] = None
+        figures["summary_error"] = str(exc)
+    driver = stats.get("driver") or {}
+    figures["driver_states"] = driver.get("states")
+    bag = run_dir / "session_bag"
+    if bag.exists():
+        info = bagio.bag_info(bag)
+        counts = {name.rsplit("/", 1)[-1]: topic.count for name, topic in info.topics.items()}
+        figures["bag_counts"] = counts
+        figures["bag_measured_js_equals_states"] = (
+            figures["driver_states"] is not None and counts.get("measured_js") == figures["driver_states"])
+    return figures
+
+
+def format_table(figures: dict[str, Any]) -> str:
+    key = figures["arrangement"] + ("+burners" if figures["burners"] and figures["arrangement"] == "combined" else "")
+    target = TARGETS.get(key, {})
+    core = TARGETS["core"]
+    lines = [f"real-time benchmark: {figures['arrangement']} arrangement, {figures['burners']} CPU burner(s)"]
+
+    def row(name: str, value: str, goal: str = "") -> None:
+        lines.append(f"  {name:<46} {value:<28} {goal}")
+
+    fresh = figures["board_fresh_fraction"]
+    row("ticks commanded from the previous STATE (board)", "n/a" if fresh is None else f"{100 * fresh:.3f} %",
+        f"target >= {100 * target['fresh_fraction']:.1f} %" if "fresh_fraction" in target else "")
+    row("watchdog trips (board)", str(figures["watchdog_trips"]), "target 0")
+    tip = figures.get("tip_error_um")
+    row("max / RMS tip error on the trajectory", "n/a" if tip is None else f"{tip['max']:.1f} / {tip['rms']:.1f} um",
+        f"target <= {target['tip_error_max_um']:.0f} um" if "tip_error_max_um" in target else "")
+    latency = figures.get("core_latency_us")
+    if latency:
+        row("core: STATE in -> COMMAND out p50 / p99 / max",
+            f"{latency['p50']:.0f} / {latency['p99']:.0f} / {latency['max']:.0f} us",
+            f"target p99 <= {core['p99_us']:.0f}, max <= {core['max_us']:.0f} us")
+    if "bag_counts" in figures:
+        row("bag measured_js / STATEs taken by the driver",
+            f"{figures['bag_counts'].get('measured_js')} / {figures['driver_states']}",
+            "equal" if figures.get("bag_measured_js_equals_states") else "NOT EQUAL")
+    stalled = figures["emulator_stalled_fraction"]
+    row("emulated board stalled", "n/a" if stalled is None else f"{100 * stalled:.4f} % of {figures['emulator_ticks']} ticks",
+        "valid (<= 0.1 %)" if figures["valid"] else "NOT VALID: the board stalled on more than 0.1 % of its ticks")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="benchmark_realtime.sh", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=600.0, help="tracking time after the start-up move (default 600)")
+    parser.add_argument("--arrangement", choices=("combined", "separate"), default="combined")
+    parser.add_argument("--burners", type=int, default=0, help="CPU-burning processes at normal priority")
+    parser.add_argument("--no-record", action="store_true", help="no session recorder")
+    parser.add_argument("--no-echo", action="store_true", help="no topic-echo subscriber")
+    parser.add_argument("--run-dir", type=Path, default=None)
+    options, launcher_args = parser.parse_known_args(argv)
+    if not options.seconds > 0 or options.burners < 0:
+        parser.error("--seconds must be > 0 and --burners >= 0")
+    run_dir = (options.run_dir or REPO / "runs" / f"benchmark_{datetime.now():%Y-%m-%dT%H-%M-%S}").resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, str(LAUNCHER), "--enable", "--duration", str(options.seconds + 6.0), "--run-dir", str(run_dir),
+           "--arrangement", options.arrangement, "--mode", "track", "--trajectory", "tracking",
+           "--controller-param", "gain_set:=tuned", "--controller-param", "friction_feedforward:=true",
+           "--burners", str(options.burners), *launcher_args]
+    if not options.no_record:
+        cmd.append("--record")
+    if not options.no_echo:
+        cmd.append("--echo")
+    print(f"benchmark: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
+    started = time.monotonic()
+    code = subprocess.call(cmd)
+    figures = collect(run_dir, arrangement=options.arrangement, burners=options.burners)
+    figures["launcher_exit_code"] = code
+    figures["wall_s"] = round(time.monotonic() - started, 1)
+    (run_dir / "benchmark.json").write_text(json.dumps(figures, indent=2, default=str))
+    print(format_table(figures))
+    print(f"  run folder {run_dir}")
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

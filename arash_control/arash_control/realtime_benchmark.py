@@ -8,8 +8,9 @@ The emulated board's tick thread runs on a CPU of its own at SCHED_FIFO (console
 real board is separate hardware; its own stalls are counted and a run in which it stalled on
 more than 0.1 % of its ticks is flagged as not valid (console.md). Figures, from the run folder:
 
-* freshness counted at the board: the share of STATEs whose COMMAND in force was computed
-  from the previous STATE (the emulator's ``exit`` event), and its watchdog trips;
+* freshness counted at the board: the share of the ticks with the amplifiers on whose COMMAND
+  in force was computed from the previous STATE (the board's truth log), and its watchdog trips
+  (its ``exit`` event);
 * the instrument-tip error on the trajectory (run summary);
 * inside the core: STATE received (kernel stamp) to COMMAND sent, p50/p99/max (its histogram);
 * the bag: measured_js messages against the STATEs the driver took (combined: from the core's
@@ -21,6 +22,7 @@ Prints a table with the issue's targets and writes ``benchmark.json`` into the r
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import subprocess
 import sys
@@ -56,6 +58,26 @@ def _exit_event(run_dir: Path) -> dict[str, Any]:
     raise SummaryError(f"{path} has no exit event: did the emulator end cleanly?")
 
 
+def board_freshness(truth_path: Path) -> dict[str, Any]:
+    """Freshness counted at the board over the ticks with the amplifiers on (the truth log is the
+    board's record of each STATE: the COMMAND in force and the STATE it was computed from)."""
+    enabled = fresh = 0
+    ages: dict[int, int] = {}
+    with truth_path.open(newline="", encoding="utf-8") as handle:
+        reader = csv.reader(handle)
+        header = next(reader)
+        seq_i, cmd_i, status_i = header.index("seq"), header.index("cmd_state_seq"), header.index("status")
+        for row in reader:
+            if len(row) != len(header) or not int(row[status_i]) & 1:
+                continue
+            enabled += 1
+            age = int(row[seq_i]) - int(row[cmd_i])
+            ages[age] = ages.get(age, 0) + 1
+            fresh += age == 1
+    return {"enabled_ticks": enabled, "fresh_fraction": fresh / enabled if enabled else None,
+            "age_histogram": dict(sorted(ages.items()))}
+
+
 def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
     """The figures of one finished run folder (see the module docstring)."""
     exit_event = _exit_event(run_dir)
@@ -63,14 +85,17 @@ def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
     figures: dict[str, Any] = {
         "arrangement": arrangement,
         "burners": burners,
-        "board_fresh_fraction": exit_event.get("fresh_fraction"),
-        "board_state_age": exit_event.get("state_age"),
+        "board_fresh_fraction_all_states": exit_event.get("fresh_fraction"),
         "watchdog_trips": exit_event.get("watchdog_trips"),
         "emulator_stalled_fraction": exit_event.get("stalled_fraction"),
         "emulator_ticks": exit_event.get("ticks"),
         "states_sent": exit_event.get("states_sent"),
         "core_latency_us": stats.get("command_latency_us"),
     }
+    board = board_freshness(run_dir / "truth.csv")
+    figures["board_fresh_fraction"] = board["fresh_fraction"]
+    figures["board_enabled_ticks"] = board["enabled_ticks"]
+    figures["board_age_histogram"] = board["age_histogram"]
     figures["valid"] = (figures["emulator_stalled_fraction"] or 0.0) <= MAX_STALLED_FRACTION
     try:
         summary = summarise(run_dir, plots=True)
@@ -101,7 +126,8 @@ def format_table(figures: dict[str, Any]) -> str:
         lines.append(f"  {name:<46} {value:<28} {goal}")
 
     fresh = figures["board_fresh_fraction"]
-    row("ticks commanded from the previous STATE (board)", "n/a" if fresh is None else f"{100 * fresh:.3f} %",
+    row("enabled ticks commanded from the previous STATE", "n/a" if fresh is None else
+        f"{100 * fresh:.3f} % of {figures['board_enabled_ticks']}",
         f"target >= {100 * target['fresh_fraction']:.1f} %" if "fresh_fraction" in target else "")
     row("watchdog trips (board)", str(figures["watchdog_trips"]), "target 0")
     tip = figures.get("tip_error_um")

@@ -220,7 +220,8 @@ class ConsoleLaunch:
                                   *record, "--executor", args.executor, *ros_args], cpus=self.host_cpus)
         else:
             sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node",
-                                 "--sample-log", str(self.run_dir / "sample_log.csv"), *ros_args], cpus=self.host_cpus)
+                                 "--sample-log", str(self.run_dir / "sample_log.csv"),
+                                 "--stats-out", str(self.run_dir / "stats.json"), *ros_args], cpus=self.host_cpus)
             sup.start("controller", [PYTHON, "-m", "arash_control.controller_node",
                                      "--sample-log", str(self.run_dir / "controller_log.csv"), *ros_args],
                       cpus=self.host_cpus)

@@ -24,50 +24,21 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import sys
 from pathlib import Path
-from typing import Any
 
-import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 
-from arash_driver.driver_node import DriverNode
+from arash_driver.driver_node import DriverNode, write_stats
+from arash_driver.run_log import SampleLog
 from arash_dynamics.ros_common import EXECUTOR_NAMES, STREAM_PUBLISHER_QOS, make_executor, qos_with_depth, spin
 
 from . import bagio
 from .bag_recorder import BagRecorder
 from .controller_node import ControllerNode
-from .run_log import SampleLog
-
-
-def _histogram_percentiles_us(histogram: list[int]) -> dict[str, float] | None:
-    """p50/p99/max [us] of the core's 1 us latency histogram (the last bin is 2 ms or more)."""
-    counts = np.asarray(histogram, dtype=np.int64)
-    total = int(counts.sum())
-    if total == 0:
-        return None
-    cumulative = np.cumsum(counts)
-    p50 = int(np.searchsorted(cumulative, 0.5 * total))
-    p99 = int(np.searchsorted(cumulative, 0.99 * total))
-    return {"p50": float(p50), "p99": float(p99), "max": float(np.flatnonzero(counts)[-1]), "n": total,
-            "over_2ms": int(counts[-1])}
-
-
-def write_stats(path: Path, driver: DriverNode, recorder: BagRecorder | None, stats: dict[str, Any] | None,
-                latency: tuple | None) -> None:
-    """Driver counters and the core's timing at exit, for ros_ws/demo.sh's summary."""
-    out: dict[str, Any] = {"driver": stats}
-    if latency is not None:
-        out["command_latency_us"] = _histogram_percentiles_us(latency[0])
-        out["wakeup_us"] = _histogram_percentiles_us(latency[1])
-    if recorder is not None:
-        out["recorder"] = {"core_samples": recorder.core_samples, "core_counts": dict(recorder.core_counts),
-                           "bag": str(recorder.bag_path)}
-    path.write_text(json.dumps(out, indent=2, default=str))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -151,7 +122,10 @@ def main(args: list[str] | None = None) -> int:
         if sample_log is not None:
             sample_log.close()
         if options.stats_out is not None:
-            write_stats(options.stats_out, driver, recorder, driver.final_stats, driver.final_latency)
+            extra = None if recorder is None else {"recorder": {
+                "core_samples": recorder.core_samples, "core_counts": dict(recorder.core_counts),
+                "bag": str(recorder.bag_path)}}
+            write_stats(str(options.stats_out), driver, extra)
         executor.shutdown(timeout_sec=1.0)
         for node in (recorder, controller, driver):
             if node is not None:

@@ -82,7 +82,7 @@ from arash_dynamics.ros_common import (
 
 from .controller import ControllerError, ControllerSettings, Sample
 from .native_controller import ENGINES, InCoreController, Sender, make_controller
-from .run_log import ControllerLog
+from arash_driver.run_log import ControllerLog
 
 #: Seconds between two log lines of the same reason.
 LOG_THROTTLE_S = 1.0

@@ -26,6 +26,7 @@ EVENT_QOS), ``/diagnostics``. Services: ``enable``, ``disable``, ``reset_fault``
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import threading
 import time
@@ -70,6 +71,7 @@ from arash_dynamics.ros_common import (
 
 from . import _native
 from .protocol import BUTTON_HANDLE, BUTTON_PEDAL
+from .run_log import SampleLog
 from .settings import DriverCoreError, DriverSettings, core_config, default_parameters
 
 #: Sample records a ring holds: 65 s at 1 kHz, longer than any Python stall worth surviving.
@@ -542,6 +544,31 @@ class DriverNode(LifecycleNode):
             self._publish_buttons(latest["stamp_ns"], latest["buttons"])
 
 
+def _histogram_percentiles_us(histogram: list[int]) -> dict[str, float] | None:
+    """p50/p99/max [us] of the core's 1 us latency histogram (the last bin is 2 ms or more)."""
+    counts = np.asarray(histogram, dtype=np.int64)
+    total = int(counts.sum())
+    if total == 0:
+        return None
+    cumulative = np.cumsum(counts)
+    p50 = int(np.searchsorted(cumulative, 0.5 * total))
+    p99 = int(np.searchsorted(cumulative, 0.99 * total))
+    return {"p50": float(p50), "p99": float(p99), "max": float(np.flatnonzero(counts)[-1]), "n": total,
+            "over_2ms": int(counts[-1])}
+
+
+def write_stats(path: str, node: DriverNode, extra: dict[str, Any] | None = None) -> None:
+    """The core's counters and timing when it stopped (``DriverNode.final_stats``), as JSON:
+    what ros_ws/demo.sh's summary and the real-time benchmark read."""
+    out: dict[str, Any] = {"driver": node.final_stats}
+    if node.final_latency is not None:
+        out["command_latency_us"] = _histogram_percentiles_us(node.final_latency[0])
+        out["wakeup_us"] = _histogram_percentiles_us(node.final_latency[1])
+    out.update(extra or {})
+    with open(path, "w", encoding="utf-8") as handle:
+        json.dump(out, handle, indent=2, default=str)
+
+
 #: The receive path does not depend on the executor (it is native); the executor serves
 #: servo_jf, services and timers.
 DEFAULT_EXECUTOR = "events"
@@ -554,7 +581,9 @@ def main(args: list[str] | None = None) -> None:
     parser.add_argument("--executor", choices=EXECUTOR_NAMES, default=DEFAULT_EXECUTOR,
                         help=f"rclpy executor for subscriptions, services and timers (default: {DEFAULT_EXECUTOR})")
     parser.add_argument("--sample-log", default=None, metavar="FILE.csv",
-                        help="CSV of every STATE taken (arash_control's run_log columns; no controller columns)")
+                        help="CSV of every STATE taken (run_log.COLUMNS; the controller columns empty)")
+    parser.add_argument("--stats-out", default=None, metavar="FILE.json",
+                        help="JSON with the core's counters and latency figures at exit")
     options = parser.parse_args(rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:])
     try:
         node = DriverNode()
@@ -563,8 +592,6 @@ def main(args: list[str] | None = None) -> None:
         raise SystemExit(f"driver_node: {exc}") from None
     sample_log = None
     if options.sample_log:
-        from arash_control.run_log import SampleLog   # the run log's format lives with the run summary
-
         sample_log = SampleLog(options.sample_log)
         node.add_sample_consumer("sample-log", lambda batch: sample_log.append_batch(batch, lambda _code: ""))
     executor = make_executor(options.executor)
@@ -582,6 +609,8 @@ def main(args: list[str] | None = None) -> None:
         node.safe_stop()
         if sample_log is not None:
             sample_log.close()
+        if options.stats_out:
+            write_stats(options.stats_out, node)
         node.destroy_node()
         rclpy.try_shutdown()
 

@@ -245,3 +245,81 @@ def test_decoded_fields_are_plain_ints():
     packet = decode(VALID[1])
     assert all(isinstance(v, int) for v in (packet.seq, packet.tick_us, *packet.counts))
     assert np.array(packet.counts).dtype.kind == "i"
+
+
+# ------------------------------------------------------------------ the native codec (1 kHz path)
+from arash_driver import _native  # noqa: E402
+
+NATIVE = _native.protocol
+
+
+def _native_decode(data: bytes):
+    """The native receiver for the datagram's own type: a host decodes STATEs, a board COMMANDs
+    (a datagram too short to have a type goes to the host's)."""
+    if len(data) >= 4 and data[3] == protocol.TYPE_COMMAND:
+        return NATIVE.decode_command(data)
+    return NATIVE.decode_state(data)
+
+
+def _native_packet(fields: dict):
+    if fields["type"] == "state":
+        packet = NATIVE.State()
+        packet.tick_us, packet.counts, packet.cmd_seq = fields["tick_us"], tuple(fields["counts"]), fields["cmd_seq"]
+        packet.status, packet.buttons, packet.rx_errors = fields["status"], fields["buttons"], fields["rx_errors"]
+    else:
+        packet = NATIVE.Command()
+        packet.state_seq, packet.dac, packet.flags = fields["state_seq"], tuple(fields["dac"]), fields["flags"]
+    packet.seq = fields["seq"]
+    return packet
+
+
+@pytest.mark.parametrize("vector", VECTORS["valid"], ids=lambda v: f"{v['kind']}-{v['fields']['seq']}")
+def test_native_codec_round_trips_every_valid_vector(vector):
+    data = bytes.fromhex(vector["hex"])
+    reason, packet = _native_decode(data)
+    assert reason == "ok"
+    encoder = NATIVE.encode_state if vector["kind"] == "state" else NATIVE.encode_command
+    assert encoder(packet) == data
+    assert encoder(_native_packet(vector["fields"])) == data
+    assert NATIVE.crc32(data[:-4]) == crc32_iso_hdlc(data[:-4])
+    python = decode(data)
+    for name, value in vector["fields"].items():
+        if name != "type":
+            assert getattr(packet, name) == (tuple(value) if isinstance(value, list) else value) == (
+                tuple(getattr(python, name)) if isinstance(value, list) else getattr(python, name))
+
+
+@pytest.mark.parametrize("vector", VECTORS["invalid"], ids=lambda v: f"{v['why']}-{len(v['hex']) // 2}")
+def test_native_codec_rejects_every_invalid_vector_with_its_reason(vector):
+    reason, packet = _native_decode(bytes.fromhex(vector["hex"]))
+    assert (reason, packet) == (vector["why"], None)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.binary(min_size=0, max_size=64))
+def test_native_and_python_codecs_agree_on_any_bytes(data):
+    """The Python codec is the oracle of the native one: same verdict, same fields."""
+    for native_decode, python_decode in ((NATIVE.decode_state, decode_state), (NATIVE.decode_command, decode_command)):
+        reason, packet = native_decode(data)
+        try:
+            expected = python_decode(data)
+        except ProtocolError as exc:
+            assert (reason, packet) == (exc.reason, None)
+            continue
+        assert reason == "ok" and packet.seq == expected.seq
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.integers(1, U32 - 1), st.integers(1, U32 - 1))
+def test_native_seq_arithmetic_matches_python(a, b):
+    assert NATIVE.seq_next(a) == seq_next(a)
+    assert NATIVE.seq_newer(a, b) == seq_newer(a, b)
+    assert NATIVE.seq_packets_between(a, b) == seq_packets_between(a, b)
+
+
+def test_the_vectors_are_the_specs():
+    """The project's copy of the vectors is the one of shared/spec (the contract)."""
+    spec = DATA.parents[2] / "shared" / "spec" / "protocol_vectors.json"
+    if not spec.is_file():
+        pytest.skip(f"{spec} is not here (a clone without the shared folder)")
+    assert json.loads(spec.read_text()) == VECTORS

@@ -30,7 +30,6 @@ import json
 import sys
 import threading
 import time
-from collections import deque
 from typing import Any, Callable
 
 import numpy as np
@@ -148,7 +147,7 @@ class DriverNode(LifecycleNode):
         self.final_stats: dict[str, Any] | None = None
         self.final_latency: tuple | None = None
         self._recent = {name: _RecentValues(_LATENCY_WINDOW) for name in ("receive_to_send", "wakeup", "receive_to_publish", "freshness")}
-        self._arrivals: deque[tuple[float, int]] = deque(maxlen=64)
+        self._rate_mark: tuple[float, int] = (time.monotonic(), 0)
 
     # ------------------------------------------------------------------ public API
     @property
@@ -384,7 +383,6 @@ class DriverNode(LifecycleNode):
         self._recent["receive_to_publish"].extend((published_ns - receive) * 1e-3)
         freshness = batch.freshness
         self._recent["freshness"].extend(freshness[freshness >= 0])
-        self._arrivals.append((time.monotonic(), len(batch)))
         buttons = batch.buttons
         stamps = batch.stamp_ns
         changes = np.flatnonzero(np.diff(np.concatenate(([-1 if self._last_buttons is None else self._last_buttons], buttons))))
@@ -478,12 +476,15 @@ class DriverNode(LifecycleNode):
         stats = core.stats()
         status = core.board_status
         now = time.monotonic()
-        recent = sum(n for t, n in self._arrivals if now - t <= 1.0)
+        # STATEs per second since the previous diagnostics (the core's own count)
+        last_time, last_states = self._rate_mark
+        rate = (stats["states"] - last_states) / (now - last_time) if now > last_time else 0.0
+        self._rate_mark = (now, stats["states"])
         values: list[tuple[str, str]] = [
             ("operating_state", core.operating_state),
             ("fault_reason", core.fault_reason),
             ("link_up", str(core.link_up)),
-            ("rate_hz", f"{recent:.1f}"),
+            ("rate_hz", f"{rate:.1f}"),
         ]
         for key in ("states", "lost", "duplicated", "reordered", "resyncs"):
             values.append((key, str(stats[key])))

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 import subprocess
 import sys
 import time
@@ -104,6 +105,10 @@ def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
     except SummaryError as exc:
         figures["tip_error_um"] = None
         figures["summary_error"] = str(exc)
+    echo_log = run_dir / "echo.log"
+    if echo_log.is_file():
+        found = re.search(r"ECHO \S+: (\d+) messages in ([0-9.]+) s", echo_log.read_text(errors="replace"))
+        figures["echo_messages"] = int(found.group(1)) if found else None   # None: the echo died
     driver = stats.get("driver") or {}
     figures["driver_states"] = driver.get("states")
     bag = run_dir / "session_bag"
@@ -142,6 +147,9 @@ def format_table(figures: dict[str, Any]) -> str:
         row("bag measured_js / STATEs taken by the driver",
             f"{figures['bag_counts'].get('measured_js')} / {figures['driver_states']}",
             "equal" if figures.get("bag_measured_js_equals_states") else "NOT EQUAL")
+    if "echo_messages" in figures:
+        row("topic-echo subscriber beside it", "DIED (see echo.log)" if figures["echo_messages"] is None
+            else f"{figures['echo_messages']} measured_js printed")
     stalled = figures["emulator_stalled_fraction"]
     row("emulated board stalled", "n/a" if stalled is None else f"{100 * stalled:.4f} % of {figures['emulator_ticks']} ticks",
         "valid (<= 0.1 %)" if figures["valid"] else "NOT VALID: the board stalled on more than 0.1 % of its ticks")

@@ -19,10 +19,36 @@ from typing import Any, TextIO
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rosidl_runtime_py import message_to_yaml
-from rosidl_runtime_py.utilities import get_message
-
 from arash_dynamics.ros_common import echo_qos
+
+from . import bagio
+
+
+def message_to_yaml(msg: Any, indent: int = 0) -> str:
+    """A message as the YAML ``ros2 topic echo`` prints (rosidl_runtime_py's message_to_yaml,
+    which no wheel here provides): nested messages indented, sequences one item per line."""
+    pad = " " * indent
+    lines = []
+    for field in msg.get_fields_and_field_types():
+        value = getattr(msg, field)
+        if hasattr(value, "get_fields_and_field_types"):
+            lines.append(f"{pad}{field}:\n{message_to_yaml(value, indent + 2)}")
+        elif isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
+            items = value.tolist() if hasattr(value, "tolist") else list(value)
+            if not items:
+                lines.append(f"{pad}{field}: []\n")
+            elif hasattr(items[0], "get_fields_and_field_types"):
+                lines.append(f"{pad}{field}:\n" + "".join(
+                    f"{pad}- " + message_to_yaml(item, indent + 2).lstrip() for item in items))
+            else:
+                lines.append(f"{pad}{field}:\n" + "".join(f"{pad}- {_scalar(item)}\n" for item in items))
+        else:
+            lines.append(f"{pad}{field}: {_scalar(value)}\n")
+    return "".join(lines)
+
+
+def _scalar(value: Any) -> str:
+    return f"'{value}'" if isinstance(value, str) else str(value)
 
 
 class TopicEcho(Node):
@@ -43,7 +69,7 @@ class TopicEcho(Node):
         types = dict(self.get_topic_names_and_types()).get(self.topic)
         if not types:
             return
-        self._subscription = self.create_subscription(get_message(types[0]), self.topic, self._on_message,
+        self._subscription = self.create_subscription(bagio.ros_message_class(types[0]), self.topic, self._on_message,
                                                       echo_qos(self, self.topic))
         self.get_logger().info(f"echoing {self.topic} ({types[0]})")
         self.started = time.monotonic()

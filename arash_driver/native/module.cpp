@@ -111,6 +111,9 @@ void bind_model(nb::module_& m) {
 }  // namespace
 
 NB_MODULE(_native, m) {
+  // Nodes keep native objects until the interpreter ends; nanobind's leak report at exit would
+  // list them (they are freed with the process) and bury the node's own last log lines.
+  nb::set_leak_warnings(false);
   m.doc() = "Native real-time core of the ARASH:ASiST console (C++17): protocol, model, core, emulator.";
   bind_protocol(m);
   bind_model(m);

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import os
-import copy
 from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any, Mapping, NamedTuple, Sequence
 import numpy as np
 
 from arash_dynamics.config import JOINT_NAMES
+from arash_dynamics.ros_common import ThrottledLog
 
 from arash_driver.calibration import DriveTrain
 from arash_driver.settings import DriverCoreError, DriverSettings
@@ -56,15 +56,10 @@ __all__ = [
     "LinkStats",
     "MeasuredSample",
     "OutgoingCommand",
-    "RollingWindow",
     "SequenceTracker",
     "ThrottledLog",
     "VelocityFilter",
 ]
-
-#: Command latencies kept for a run's summary (about 17 minutes at 1 kHz).
-COMMAND_LATENCY_HISTORY = 1_000_000
-
 
 # ---------------------------------------------------------------------------- velocity filter
 class VelocityFilter:
@@ -362,46 +357,6 @@ class ClockMapper:
 
 
 # ---------------------------------------------------------------------------- statistics
-class RollingWindow:
-    """Values with their time [ns], keeping the last ``span`` seconds (p50/p99, count)."""
-
-    def __init__(self, span: float = 1.0, maxlen: int = 20000):
-        self.span_ns = int(span * 1e9)
-        self._items: deque[tuple[int, float]] = deque(maxlen=maxlen)
-
-    def add(self, now_ns: int, value: float) -> None:
-        items = self._items
-        items.append((now_ns, float(value)))
-        # Trim as values arrive (amortised one pop per add), so that a reader never has a
-        # second's worth of stale entries to drop while it holds the driver's lock.
-        limit = now_ns - self.span_ns
-        while items[0][0] < limit:
-            items.popleft()
-
-    def trim(self, now_ns: int) -> None:
-        """Forget the values older than ``span`` (incremental: cheap when called every second)."""
-        while self._items and self._items[0][0] < now_ns - self.span_ns:
-            self._items.popleft()
-
-    def values(self, now_ns: int) -> np.ndarray:
-        self.trim(now_ns)
-        return np.fromiter((v for _t, v in self._items), dtype=float, count=len(self._items))
-
-    def copy(self) -> "RollingWindow":
-        """An independent copy (the deque is copied at C speed: cheap under a lock)."""
-        other = RollingWindow.__new__(RollingWindow)
-        other.span_ns = self.span_ns
-        other._items = self._items.copy()
-        return other
-
-    def percentiles(self, now_ns: int, q=(50, 99)) -> tuple[float, ...] | None:
-        """Percentiles of the window's values, None when it is empty."""
-        values = self.values(now_ns)
-        if values.size == 0:
-            return None
-        return tuple(float(v) for v in np.percentile(values, q))
-
-
 @dataclass
 class LinkStats:
     """Cumulative counters of the driver (read them for tests and run summaries)."""
@@ -443,29 +398,6 @@ class LinkStats:
             key: (dict(value) if isinstance(value, Counter) else list(value) if isinstance(value, list) else value)
             for key, value in self.__dict__.items()
         }
-
-
-class ThrottledLog:
-    """Per-key log throttle: at most one message per key every ``period`` s (counting the rest)."""
-
-    def __init__(self, period: float):
-        self.period_ns = int(period * 1e9)
-        self._last: dict[str, int] = {}
-        self._suppressed: Counter = Counter()
-        self.pending: list[tuple[str, str]] = []   # (level, text) for the node to log
-
-    def log(self, level: str, key: str, text: str, now_ns: int) -> None:
-        last = self._last.get(key)
-        if last is not None and now_ns - last < self.period_ns:
-            self._suppressed[key] += 1
-            return
-        self._last[key] = now_ns
-        skipped = self._suppressed.pop(key, 0)
-        self.pending.append((level, text + (f" ({skipped} more since the last report)" if skipped else "")))
-
-    def drain(self) -> list[tuple[str, str]]:
-        out, self.pending = self.pending, []
-        return out
 
 
 # ---------------------------------------------------------------------------- the driver core
@@ -548,8 +480,6 @@ class DriverCore:
         self.drive_train = DriveTrain(settings.calibration)
         self.board_address = board_address or (settings.board_host, settings.board_port)
         self.stats = LinkStats()
-        #: in-process controller: STATE receive (kernel stamp) -> its COMMAND sent, ns, whole run
-        self.command_latency_ns: deque[int] = deque(maxlen=COMMAND_LATENCY_HISTORY)
         self.logs = ThrottledLog(settings.log_throttle)
         self.tracker = SequenceTracker()
         self.clock = ClockMapper(window=settings.clock_window, fixed=settings.lockstep)
@@ -562,12 +492,6 @@ class DriverCore:
         self.fault_reason = ""
         self.active = False
         self.latest: MeasuredSample | None = None
-        # [ns]: kernel receive of a STATE -> measured_js published (= wakeup + process: the
-        # receive thread's wake-up from the kernel timestamp, then the driver's own work),
-        # servo_jf callback entry -> COMMAND sent, rmw reception of the servo_jf -> sent.
-        self.latency: dict[str, RollingWindow] = {
-            name: RollingWindow() for name in ("receive_to_publish", "wakeup", "process", "servo_to_send", "dds_to_send")
-        }
         self._zero = np.zeros(3)
         self._zero.setflags(write=False)
         self._stamps: OrderedDict[int, int] = OrderedDict()   # stamp_ns -> seq
@@ -592,8 +516,6 @@ class DriverCore:
         self._controller_was_active = False
         self._force_zero = False
         self._state_changed = True   # publish the initial state
-        self._arrivals = RollingWindow()
-        self._freshness = RollingWindow()
 
     # ------------------------------------------------------------------ lifecycle
     def set_active(self, active: bool) -> None:
@@ -695,7 +617,6 @@ class DriverCore:
     def _accept(self, state: State, receive_ns: int, mono_ns: int, *, ticks: int) -> MeasuredSample:
         settings = self.settings
         self.stats.states += 1
-        self._arrivals.add(mono_ns, 1.0)
         if self._link_lost:
             self._link_lost = False
             self._log("info", "link", f"link restored: STATE seq {state.seq}", mono_ns)
@@ -743,7 +664,6 @@ class DriverCore:
         if record is not None and record.state_seq:
             freshness = seq_packets_between(state.seq, record.state_seq)
             self.stats.freshness[freshness] += 1
-            self._freshness.add(mono_ns, freshness)
         if not state.status & STATUS_ENABLED or state.cmd_seq == 0:
             return np.zeros(3)
         if record is None:
@@ -1124,72 +1044,3 @@ class DriverCore:
             return None
         seq = self.latest.seq if self.latest is not None and self._can_answer(self.latest.seq) else 0
         return self._build(seq, self._zero, "stop", mono_ns)
-
-    # ------------------------------------------------------------------ diagnostics
-    def record_latency(self, name: str, mono_ns: int, latency_ns: int) -> None:
-        """Add one latency sample [ns] to ``latency[name]``."""
-        self.latency[name].add(mono_ns, latency_ns)
-
-    def diagnostics_view(self) -> "DriverCore":
-        """A copy of what :meth:`diagnostics` reads, taken under the node's lock in well under a
-        tick, so that the percentiles and strings (milliseconds of work) are computed outside
-        it and the receive thread never waits for them."""
-        view = copy.copy(self)
-        view.stats = self.stats.copy()
-        view.latency = {name: window.copy() for name, window in self.latency.items()}
-        view._freshness = self._freshness.copy()
-        view._arrivals = self._arrivals.copy()
-        return view
-
-    def diagnostics(self, mono_ns: int) -> tuple[int, str, list[tuple[str, str]]]:
-        """``(level, message, key/values)`` for a DiagnosticStatus: level 0 OK, 1 WARN, 2 ERROR."""
-        stats = self.stats
-        values: list[tuple[str, str]] = [
-            ("operating_state", self.operating_state),
-            ("fault_reason", self.fault_reason),
-            ("link_up", str(self.link_up(mono_ns))),
-            ("rate_hz", f"{self._arrivals.values(mono_ns).size / (self._arrivals.span_ns / 1e9):.1f}"),
-            ("states", str(stats.states)),
-            ("lost", str(stats.lost)),
-            ("duplicated", str(stats.duplicated)),
-            ("reordered", str(stats.reordered)),
-            ("resyncs", str(stats.resyncs)),
-            ("invalid", str(sum(stats.invalid.values()))),
-        ]
-        values += [(f"invalid_{reason}", str(count)) for reason, count in sorted(stats.invalid.items())]
-        values += [
-            ("foreign", str(stats.foreign)),
-            ("board_rx_errors", str(stats.board_rx_errors)),
-            ("board_status", f"0x{self._status:04x}"),
-            ("amplifiers_enabled", str(bool(self._status & STATUS_ENABLED))),
-            ("watchdog_tripped", str(bool(self._status & STATUS_WATCHDOG))),
-            ("estop_pressed", str(bool(self._status & STATUS_ESTOP))),
-            ("encoder_fault", str(bool(self._status & STATUS_ENCODER_FAULT))),
-            ("watchdog_trips", str(stats.watchdog_trips)),
-            ("estop_presses", str(stats.estop_presses)),
-            ("effort_clamped", str(stats.effort_clamped)),
-            ("joint_guard", str(stats.joint_guard)),
-            ("speed_guard_trips", str(stats.speed_guard_trips)),
-            ("command_timeouts", str(stats.command_timeouts)),
-            ("lockstep_timeouts", str(stats.lockstep_timeouts)),
-            ("send_errors", str(stats.send_errors)),
-        ]
-        values += [(f"sent_{kind}", str(count)) for kind, count in sorted(stats.commands_sent.items())]
-        values += [(f"dropped_{reason}", str(count)) for reason, count in sorted(stats.commands_dropped.items())]
-        for name, window in self.latency.items():
-            pct = window.percentiles(mono_ns)
-            values.append((f"{name}_p50_us", "" if pct is None else f"{pct[0] / 1e3:.1f}"))
-            values.append((f"{name}_p99_us", "" if pct is None else f"{pct[1] / 1e3:.1f}"))
-        fresh = self._freshness.values(mono_ns)
-        if fresh.size:
-            values.append(("freshness_p50", f"{np.percentile(fresh, 50):.0f}"))
-            values.append(("freshness_p99", f"{np.percentile(fresh, 99):.0f}"))
-            for k in (0, 1, 2, 3):
-                values.append((f"freshness_{k}_fraction", f"{np.mean(fresh == k):.4f}"))
-            values.append(("freshness_over_3_fraction", f"{np.mean(fresh > 3):.4f}"))
-        values.append(("freshness_histogram", str(dict(sorted(stats.freshness.items())))))
-        if self.operating_state == STATE_FAULT:
-            return 2, f"FAULT: {self.fault_reason}", values
-        if not self.link_up(mono_ns):
-            return 1, "no STATEs from the board", values
-        return 0, self.operating_state, values

@@ -55,6 +55,17 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _run(run_dir: Path, *extra: str, ns: str, timeout: float) -> None:
+    """Launch, wait for the launcher to end (killed if it outlives ``timeout``), require exit 0."""
+    proc = _launch(run_dir, *extra, ns=ns)
+    try:
+        code = _wait(proc, timeout)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert code == 0, _launch_log(run_dir)
+
+
 def _wait(proc: subprocess.Popen, timeout: float) -> int:
     try:
         return proc.wait(timeout)
@@ -80,19 +91,13 @@ def test_lockstep_exact_model_tracks_to_the_quantisation_floor(tmp_path):
     """
     run_dir = tmp_path / "lockstep"
     run_dir.mkdir()
-    proc = _launch(
+    _run(
         run_dir, "--lockstep", "--enable", "--duration", "25", "--no-dynamics",
         "--emulator-arg=--no-losses", "--emulator-arg=--hold-until-enabled", "--emulator-arg=--quiet",
         "--mode", "track", "--trajectory", "tracking", "--model-params", "identified",
         "--controller-param", "gain_set:=stiff_pd", "--controller-param", "friction_feedforward:=false",
-        ns="/arash_ls",
+        timeout=240, ns="/arash_ls",
     )
-    try:
-        code = _wait(proc, 240)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert code == 0, _launch_log(run_dir)
     summary = summarise(run_dir, plots=False)
     assert summary["tracked_duration_s"] > 5.0, summary
     assert summary["tip_error_um"]["max"] < 12.0, summary
@@ -113,17 +118,11 @@ def test_lockstep_session_bag_holds_every_state_of_the_core(tmp_path):
     the in-core controller's servo_jf and setpoint_js are there too."""
     run_dir = tmp_path / "recorded"
     run_dir.mkdir()
-    proc = _launch(
+    _run(
         run_dir, "--lockstep", "--enable", "--duration", "6", "--no-dynamics", "--record",
         "--emulator-arg=--quiet", "--mode", "track", "--trajectory", "tracking",
-        "--controller-param", "gain_set:=stiff_pd", ns="/arash_rec",
+        "--controller-param", "gain_set:=stiff_pd", timeout=240, ns="/arash_rec",
     )
-    try:
-        code = _wait(proc, 240)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert code == 0, _launch_log(run_dir)
     stats = json.loads((run_dir / "stats.json").read_text())
     states = stats["driver"]["states"]
     info = bagio.bag_info(run_dir / "session_bag")
@@ -146,18 +145,12 @@ def test_lockstep_separate_arrangement_controls_every_state(tmp_path):
     command in force computed from the previous STATE."""
     run_dir = tmp_path / "separate"
     run_dir.mkdir()
-    proc = _launch(
+    _run(
         run_dir, "--lockstep", "--arrangement", "separate", "--enable", "--duration", "12", "--no-dynamics",
         "--emulator-arg=--quiet", "--mode", "track", "--trajectory", "tracking", "--model-params", "identified",
         "--controller-param", "gain_set:=tuned", "--controller-param", "friction_feedforward:=true",
-        ns="/arash_sep",
+        timeout=300, ns="/arash_sep",
     )
-    try:
-        code = _wait(proc, 300)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert code == 0, _launch_log(run_dir)
     driver_log = (run_dir / "driver.log").read_text()
     assert "FAULT:" not in driver_log, driver_log[-3000:]
     with (run_dir / "truth.csv").open() as handle:

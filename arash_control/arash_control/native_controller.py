@@ -179,6 +179,19 @@ def native_config(settings: ControllerSettings, console: ConsoleConfig, model: C
     return config
 
 
+def follow_vectors(position, velocity) -> tuple[np.ndarray, np.ndarray]:
+    """A follow setpoint as two arrays (3,): position, velocity (None: zero).
+
+    Raises:
+        ControllerError: a non-finite or malformed setpoint.
+    """
+    q = np.asarray(position, dtype=float)
+    v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=float)
+    if q.shape != (3,) or v.shape != (3,) or not (np.isfinite(q).all() and np.isfinite(v).all()):
+        raise ControllerError(f"follow setpoint must be 3 finite positions (and velocities), got {q!r}, {v!r}")
+    return q, v
+
+
 #: Controller implementations that :func:`make_controller` builds: ``native`` (what the console
 #: runs) and ``python`` (ControllerCore, the oracle).
 ENGINES: tuple[str, ...] = ("native", "python")
@@ -394,10 +407,7 @@ class NativeController:
         Raises:
             ControllerError: a non-finite or malformed setpoint.
         """
-        q = np.asarray(position, dtype=float)
-        v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=float)
-        if q.shape != (3,) or v.shape != (3,) or not (np.isfinite(q).all() and np.isfinite(v).all()):
-            raise ControllerError(f"follow setpoint must be 3 finite positions (and velocities), got {q!r}, {v!r}")
+        q, v = follow_vectors(position, velocity)
         self.native.apply(_control.Request.set_follow_target(q.tolist(), v.tolist(), int(received_ns)))
 
     def stop(self, reason: str) -> None:
@@ -547,10 +557,7 @@ class InCoreController:
         Raises:
             ControllerError: a non-finite or malformed setpoint, or a full follow ring.
         """
-        q = np.asarray(position, dtype=float)
-        v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=float)
-        if q.shape != (3,) or v.shape != (3,) or not (np.isfinite(q).all() and np.isfinite(v).all()):
-            raise ControllerError(f"follow setpoint must be 3 finite positions (and velocities), got {q!r}, {v!r}")
+        q, v = follow_vectors(position, velocity)
         if not self._follow(tuple(q.tolist()), tuple(v.tolist())):
             raise ControllerError("the core's follow-target queue is full: setpoint dropped")
 

@@ -48,7 +48,7 @@ file(GLOB _binding_sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/native
 list(REMOVE_ITEM _native_sources "${CMAKE_CURRENT_SOURCE_DIR}/native/module.cpp" ${_binding_sources})
 add_library(arash_native STATIC ${_native_sources})
 target_include_directories(arash_native PUBLIC native)
-target_link_libraries(arash_native PUBLIC pinocchio::pinocchio Threads::Threads)
+target_link_libraries(arash_native PUBLIC pinocchio::pinocchio Threads::Threads ${CMAKE_DL_LIBS})
 set_target_properties(arash_native PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_compile_options(arash_native PRIVATE -Wall -Wextra -Wno-unused-parameter)
 

@@ -83,9 +83,11 @@ class ConsoleMonitor:
                 self.diagnostics["_message"] = status.message
 
     # ------------------------------------------------------------------ use
-    def wait_operating_state(self, timeout: float) -> bool:
+    def wait_operating_state(self, timeout: float, *, abandon: Callable[[], bool] = lambda: False) -> bool:
+        """Wait for the driver's first operating_state; False after ``timeout`` s or as soon as
+        ``abandon()`` is true (e.g. a process died during start-up)."""
         deadline = time.monotonic() + timeout
-        while self.operating_state is None and time.monotonic() < deadline:
+        while self.operating_state is None and time.monotonic() < deadline and not abandon():
             time.sleep(0.05)
         return self.operating_state is not None
 

@@ -181,7 +181,17 @@ class ConsoleLaunch:
                 from console_monitor import ConsoleMonitor  # rclpy only after the children are up
 
                 with ConsoleMonitor(args.ns, log=sup.say) as monitor:
-                    if not monitor.wait_operating_state(timeout=args.startup_timeout):
+                    dead: list = []
+
+                    def died() -> bool:
+                        dead.extend(child for child in sup.dead_children() if child.critical)
+                        return bool(dead)
+
+                    if not monitor.wait_operating_state(timeout=args.startup_timeout, abandon=died):
+                        if dead:
+                            child = dead[0]
+                            raise LaunchError(f"{child.name} exited with code {child.exit_code} during start-up; "
+                                              f"see {child.log_path}")
                         raise LaunchError(f"no operating_state from the driver in {args.ns} within {args.startup_timeout:.0f} s")
                     if args.enable:
                         ok, message = monitor.enable(timeout=10.0)

@@ -1,6 +1,6 @@
 """Real-time rules of the native controller: no heap allocation in step() or the setters.
 
-A counting malloc (a C shim compiled here, preloaded with LD_PRELOAD into a fresh interpreter)
+A counting malloc (test/alloc_shim.py, preloaded with LD_PRELOAD into a fresh interpreter)
 counts the calling thread's malloc/calloc/realloc/memalign calls. The native probes
 (_allocations_during_steps/_requests) read that counter around C++ loops that run step() and
 the setters with no Python in between, over every path: entering each mode (the start-up move
@@ -13,38 +13,12 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
 
 import pytest
-
-SHIM = r"""
-#define _GNU_SOURCE
-#include <stddef.h>
-#include <errno.h>
-extern void *__libc_malloc(size_t);
-extern void *__libc_calloc(size_t, size_t);
-extern void *__libc_realloc(void *, size_t);
-extern void __libc_free(void *);
-extern void *__libc_memalign(size_t, size_t);
-static __thread long count __attribute__((tls_model("initial-exec")));
-long arash_alloc_count(void) { return count; }
-void *malloc(size_t n) { ++count; return __libc_malloc(n); }
-void *calloc(size_t a, size_t b) { ++count; return __libc_calloc(a, b); }
-void *realloc(void *p, size_t n) { ++count; return __libc_realloc(p, n); }
-void free(void *p) { __libc_free(p); }
-void *memalign(size_t a, size_t n) { ++count; return __libc_memalign(a, n); }
-void *aligned_alloc(size_t a, size_t n) { ++count; return __libc_memalign(a, n); }
-int posix_memalign(void **out, size_t a, size_t n) {
-  ++count;
-  void *p = __libc_memalign(a, n);
-  if (p == NULL) return ENOMEM;
-  *out = p;
-  return 0;
-}
-"""
+from alloc_shim import build_shim
 
 SCENARIO = textwrap.dedent(r"""
     import json, math
@@ -117,12 +91,7 @@ SCENARIO = textwrap.dedent(r"""
 
 
 def test_step_and_setters_never_allocate(tmp_path):
-    compiler = shutil.which("cc") or shutil.which("gcc")
-    assert compiler is not None, "a C compiler is needed (ros_ws/setup.sh requires one for the native core)"
-    shim = tmp_path / "count_malloc.so"
-    source = tmp_path / "count_malloc.c"
-    source.write_text(SHIM)
-    subprocess.run([compiler, "-O2", "-shared", "-fPIC", "-o", str(shim), str(source)], check=True)
+    shim = build_shim(tmp_path)
     script = tmp_path / "scenario.py"
     script.write_text(SCENARIO)
     env = {**os.environ, "LD_PRELOAD": str(shim)}

@@ -168,6 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     if not options.seconds > 0 or options.burners < 0:
         parser.error("--seconds must be > 0 and --burners >= 0")
     run_dir = (options.run_dir or REPO / "runs" / f"benchmark_{datetime.now():%Y-%m-%dT%H-%M-%S}").resolve()
+    if run_dir.exists() and any(run_dir.iterdir()):
+        parser.error(f"--run-dir {run_dir} is not empty: a benchmark needs a fresh folder (its bag, logs)")
     run_dir.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, str(LAUNCHER), "--enable", "--duration", str(options.seconds + 6.0), "--run-dir", str(run_dir),
            "--arrangement", options.arrangement, "--mode", "track", "--trajectory", "tracking",

@@ -475,6 +475,8 @@ void core(nb::module_& m) {
         return out;
       }, "max_count"_a = 256, "timeout_s"_a = 0.05)
       .def("samples_dropped", &core::Core::samples_dropped, "consumer"_a)
+      .def_prop_ro("loop_allocations", &core::Core::loop_allocations,
+                   "heap allocations of the loop thread after its set-up (test shim; -1 without it)")
       .def("events_dropped", &core::Core::events_dropped)
       .def("stats", [](core::Core& self) { return stats_dict(self.stats()); })
       .def_prop_ro("operating_state", [](const core::Core& self) { return std::string(driver::op_state_name(self.op_state())); })

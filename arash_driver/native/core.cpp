@@ -1,6 +1,7 @@
 #include "core.hpp"
 
 #include <arpa/inet.h>
+#include <dlfcn.h>
 #include <netinet/in.h>
 #include <poll.h>
 #include <signal.h>
@@ -385,6 +386,10 @@ void Core::loop() {
   SampleRecord records[kBatch];
   const int64_t housekeeping_ns = seconds_to_ns(config_.housekeeping_period);
   int64_t next_housekeeping = rt::monotonic_ns();
+  // Test hook: the allocation counter of a preloaded shim (none in production: a null pointer).
+  using AllocationCounter = long (*)();
+  const auto counter = reinterpret_cast<AllocationCounter>(dlsym(RTLD_DEFAULT, "arash_alloc_count"));
+  const long allocations_at_start = counter != nullptr ? counter() : 0;
 
   while (!stop_.load(std::memory_order_relaxed)) {
     int64_t now = rt::monotonic_ns();
@@ -497,6 +502,7 @@ void Core::loop() {
     }
     published_link_up_.store(logic_.link_up(now), std::memory_order_relaxed);
     publish_events();
+    if (counter != nullptr) loop_allocations_.store(counter() - allocations_at_start, std::memory_order_relaxed);
   }
   // Amplifiers off, whatever ended the loop.
   driver::Outgoing out;

@@ -146,6 +146,9 @@ class Core {
   uint16_t board_status() const { return published_status_.load(); }
   bool link_up() const { return published_link_up_.load(); }
   std::string fault_reason() const;
+  // Heap allocations the loop thread made after its set-up, as counted by a preloaded test
+  // shim (symbol arash_alloc_count, test_native_core_realtime.py); -1 without the shim.
+  int64_t loop_allocations() const { return loop_allocations_.load(); }
   // Histograms of the loop's own timing [us buckets]: receive -> send, wake-up lateness.
   void latency_histograms(std::vector<uint64_t>& receive_to_send, std::vector<uint64_t>& wakeup) const;
 
@@ -200,6 +203,7 @@ class Core {
   std::atomic<driver::OpState> published_state_{driver::OpState::Disabled};
   std::atomic<uint16_t> published_status_{0};
   std::atomic<bool> published_link_up_{false};
+  std::atomic<int64_t> loop_allocations_{-1};
   mutable std::mutex fault_mutex_;
   char published_fault_[200] = {0};
   static constexpr int kLatencyBins = 2001;  // 0..1999 us by 1 us, 2000 = 2 ms or more

@@ -130,7 +130,7 @@ def test_defaults_come_from_console_and_mechanism_yaml():
     assert config.joint_upper == mechanism.workspace_upper.tolist()
     assert config.counts_per_motor_rev == CPR.tolist()
     assert config.torque_constant == KT.tolist() and config.full_scale_current == FULL_SCALE.tolist()
-    assert (config.command_timeout, config.max_command_age, config.period) == (0.010, 3, 0.001)
+    assert (config.command_timeout, config.max_command_age, config.period) == (0.010, 5, 0.001)
     assert config.silence_disable == settings.silence_disable == 1.0
     # the rated cap: the largest code whose effort (console.md) is within the rated effort
     expected_cap = np.floor(RATED_EFFORT / console_md_effort_per_code() + 1e-9).astype(int)
@@ -862,7 +862,7 @@ def test_keepalive_zero_and_command_timeout_cadence():
     """New rule: the kept external effort is sent with every STATE while it is <= max_command_age
     samples old and within command_timeout, then zero current (the old driver sent nothing for
     command_timeout, waiting for the controller)."""
-    feed = Feed(keepalive_period=0.1, command_timeout=0.01)
+    feed = Feed(keepalive_period=0.1, command_timeout=0.01, max_command_age=3)
     kinds = kinds_of(feed.step()[1] for _ in range(250))
     # 10 Hz while disabled and idle: the first STATE, then each 100 ms (100 STATEs) after a send
     assert [i for i, kind in enumerate(kinds) if kind] == [0, 100, 200] and set(kinds) == {None, "keepalive"}
@@ -1139,7 +1139,7 @@ def test_controller_exactly_max_command_age_behind_is_too_old_not_a_timeout_per_
 def test_late_or_pausing_controller_takes_over_at_once():
     """No lock-out: a controller that starts late, or pauses past the command timeout, is
     used again from its first fresh effort."""
-    feed = Feed()
+    feed = Feed(max_command_age=3)
     feed.enable()
     assert set(kinds_of(feed.step()[1] for _ in range(100))) == {"zero"}
     assert feed.stats()["command_timeouts"] == 0            # nobody had commanded: no timeout
@@ -1198,7 +1198,7 @@ def test_rated_dac_cap_holds_whatever_the_calibration_parameters_say():
 
 
 def test_silence_disable_after_the_configured_time_and_enable_works_again():
-    feed = Feed(silence_disable=0.05, command_timeout=0.01)
+    feed = Feed(silence_disable=0.05, command_timeout=0.01, max_command_age=3)
     feed.enable()
     feed.take = feed.logic.take_state_change()
     feed.offer([0.1, 0, 0])

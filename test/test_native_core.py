@@ -204,8 +204,9 @@ def test_core_answers_every_state_while_python_holds_the_gil():
     answered = stats["commands_sent"].get("zero", 0) - started
     assert answered >= 0.98 * board["states_while_held"], (answered, board)
     # Had the answers waited for the GIL, ~500 of them (every STATE in the ten holds) would be
-    # 25-50 ms late; the core's own histogram says how many were.
-    assert sum(latency[25_000 // 1000:]) < 10, f"{sum(latency[25:])} answers took >= 25 ms"
+    # up to 50 ms late; the core's own histogram (1 us bins, the last one: 2 ms or more) says
+    # how many took 2 ms or more.
+    assert latency[-1] < 10, f"{latency[-1]} answers took >= 2 ms"
 
 
 def _paced_board(port_queue, ready, done, result_queue, seconds) -> None:

@@ -237,20 +237,14 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _report_thread_setup(self, settings: DriverSettings) -> None:
-        # The loop applies its set-up as it starts: wait for it, briefly.
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline and self._core.running and not self._core.stats()["datagrams"]:
-            refused = self._core.thread_setup_refusals()
-            if refused:
-                break
-            time.sleep(0.01)
-        refused = self._core.thread_setup_refusals()
+        refused = self._core.thread_setup_refusals()   # known once start() returned
         wanted = f"SCHED_FIFO {settings.core_priority}" if settings.core_priority else "normal scheduling"
         if refused:
             self.get_logger().warning(f"real-time core thread: {refused}; running with what was granted")
         else:
-            self.get_logger().info(f"real-time core thread: {wanted}, cpu {settings.core_cpu if settings.core_cpu >= 0 else 'any'}, "
-                                   f"memory {'locked' if settings.lock_memory else 'not locked'}")
+            cpu = settings.core_cpu if settings.core_cpu >= 0 else "any"
+            memory = "locked" if settings.lock_memory else "not locked"
+            self.get_logger().info(f"real-time core thread: {wanted}, cpu {cpu}, memory {memory}")
 
     def _create_ros_entities(self, settings: DriverSettings) -> None:
         stream = qos_with_depth(STREAM_PUBLISHER_QOS, settings.measured_js_history)

@@ -111,6 +111,11 @@ void Core::start() {
   pthread_sigmask(SIG_BLOCK, &all, &previous);
   thread_ = std::thread([this] { loop(); });
   pthread_sigmask(SIG_SETMASK, &previous, nullptr);
+  // Back once the loop applied its thread set-up, so that its refusals are known (bounded:
+  // mlockall of a large process takes a while).
+  const int64_t give_up = rt::monotonic_ns() + 5000000000LL;
+  while (!setup_done_.load() && running_.load() && rt::monotonic_ns() < give_up)
+    rt::sleep_until_ns(rt::monotonic_ns() + 1000000);
 }
 
 void Core::stop() {
@@ -376,6 +381,7 @@ void Core::loop() {
     std::lock_guard<std::mutex> lock(refusals_mutex_);
     refusals_ = refused;
   }
+  setup_done_.store(true);
   // Everything the loop touches is allocated here, before the first STATE.
   mmsghdr messages[kBatch];
   iovec vectors[kBatch];

@@ -125,7 +125,7 @@ class Core {
   bool running() const { return running_.load(); }
   int local_port() const { return local_port_; }
   const CoreConfig& config() const { return config_; }
-  // Refusals of the thread set-up ("" = all granted), known once the loop runs.
+  // Refusals of the thread set-up ("" = all granted), known when start() returns.
   std::string thread_setup_refusals() const;
   bool has_controller() const { return controller_ != nullptr; }
 
@@ -191,6 +191,7 @@ class Core {
   std::thread thread_;
   std::atomic<bool> running_{false};
   std::atomic<bool> stop_{false};
+  std::atomic<bool> setup_done_{false};
   mutable std::mutex refusals_mutex_;
   std::string refusals_;
 

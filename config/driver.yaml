@@ -19,7 +19,7 @@
     # pushing further out is set to zero on that joint.
     guard_margin: [0.017453292519943295, 0.017453292519943295, 0.001]   # 1 deg, 1 deg, 1 mm
     command_timeout: 0.010       # s: no servo_jf for this long while enabled -> zero current (lock-step: 10 ticks)
-    max_command_age: 5           # samples: a servo_jf is used while computed from a STATE at most this old
+    max_command_age: 3           # samples: a servo_jf is used while computed from a STATE at most this old
     link_timeout: 0.1            # s without a STATE -> FAULT (link lost)
     keepalive_period: 0.1        # s: hello/keepalive period (10 Hz) while nobody commands and disabled
     enable_timeout: 0.05         # s (lock-step: 50 ticks): the board must show its amplifiers on after enable
@@ -47,3 +47,6 @@
     core_priority: 80
     core_cpu: -1
     lock_memory: true
+    # SCHED_FIFO priority of the thread that takes servo_jf (an external controller's efforts),
+    # below the core's; 0 = normal scheduling.
+    servo_priority: 40

@@ -130,7 +130,7 @@ def test_defaults_come_from_console_and_mechanism_yaml():
     assert config.joint_upper == mechanism.workspace_upper.tolist()
     assert config.counts_per_motor_rev == CPR.tolist()
     assert config.torque_constant == KT.tolist() and config.full_scale_current == FULL_SCALE.tolist()
-    assert (config.command_timeout, config.max_command_age, config.period) == (0.010, 5, 0.001)
+    assert (config.command_timeout, config.max_command_age, config.period) == (0.010, 3, 0.001)
     assert config.silence_disable == settings.silence_disable == 1.0
     # the rated cap: the largest code whose effort (console.md) is within the rated effort
     expected_cap = np.floor(RATED_EFFORT / console_md_effort_per_code() + 1e-9).astype(int)

@@ -38,6 +38,7 @@ gain set ends the node with exit code 2.
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import sys
 import threading
@@ -77,6 +78,7 @@ from arash_dynamics.ros_common import (
     make_joint_state,
     parse_joint_state,
     qos_with_depth,
+    set_thread_priority,
     stamp_to_ns,
 )
 
@@ -373,6 +375,9 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="single",
                         help="rclpy executor (default single: with multi, a measured_js arriving while the "
                              "control group is busy waits for the next wake-up, measured 32 ms median; README)")
+    parser.add_argument("--priority", type=int, default=0, metavar="N",
+                        help="SCHED_FIFO priority of the thread that spins the node (the 1 kHz callbacks); "
+                             "0 = normal scheduling (the launcher's separate arrangement: 40)")
     parser.add_argument("--sample-log", default=None, metavar="FILE.csv",
                         help="CSV of every sample computed from: stamp, setpoint, effort, segment "
                              "(run_log.CONTROLLER_COLUMNS; the run summary joins it with the driver's)")
@@ -385,6 +390,14 @@ def main(args: list[str] | None = None) -> int:
         node = ControllerNode()
         node.controller_log = controller_log
         executor.add_node(node)
+        refused = set_thread_priority(options.priority)
+        if refused:
+            node.get_logger().warning(f"controller thread: {refused}; normal scheduling")
+        # The start-up objects (rclpy, Pinocchio, numpy) out of the collector's way: a full
+        # collection over them holds this thread for milliseconds, long enough for the
+        # driver to find the effort too old.
+        gc.collect()
+        gc.freeze()
         spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -12,9 +12,11 @@ node only configures it and talks to it through its rings:
   on change;
 * an event thread turns the core's log lines into ROS log messages and its operating-state
   changes into ``operating_state``;
-* the executor runs the ``servo_jf`` subscription (each effort goes into the core's effort
-  ring; the core sends it with the next STATE it answers), the services ``enable`` / ``disable``
-  / ``reset_fault`` (requests with replies), and ``/diagnostics``.
+* a thread of its own spins the ``servo_jf`` subscription (a hidden node ``_driver_servo_jf``):
+  each effort goes into the core's effort ring; the core sends it with the next STATE it
+  answers;
+* the executor runs the services ``enable`` / ``disable`` / ``reset_fault`` (requests with
+  replies) and ``/diagnostics``.
 
 Topics (relative to the namespace): ``measured_js`` (JointState, STREAM_PUBLISHER_QOS with a
 history of ``measured_js_history``), ``servo_jf`` (in: JointState, efforts only, STREAM_QOS),
@@ -36,7 +38,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.publisher import Publisher
 from rclpy.service import Service
@@ -64,6 +66,7 @@ from arash_dynamics.ros_common import (
     ns_to_stamp,
     parse_joint_state,
     qos_with_depth,
+    set_thread_priority,
     spin,
     stamp_to_ns,
 )
@@ -143,6 +146,7 @@ class DriverNode(LifecycleNode):
         self._pub_measured = self._pub_state = self._pub_buttons = self._pub_diag = None
         self._pub_servo = self._pub_setpoint = None
         self._entities: list[Any] = []
+        self._servo: tuple[Any, Any, threading.Thread] | None = None
         #: The core's counters and latency histograms when it stopped (None before).
         self.final_stats: dict[str, Any] | None = None
         self.final_latency: tuple | None = None
@@ -269,7 +273,40 @@ class DriverNode(LifecycleNode):
             self._entities += [self._pub_servo, self._pub_setpoint]
             self.get_logger().info(f"in-core controller: not subscribing to {TOPIC_SERVO_JF}")
         else:
-            self._entities.append(self.create_subscription(JointState, TOPIC_SERVO_JF, self._on_servo_jf, STREAM_QOS))
+            self._start_servo_input(settings)
+
+    def _start_servo_input(self, settings: DriverSettings) -> None:
+        """``servo_jf`` in a hidden node of its own, spun by a thread of its own
+        (``servo_priority``): an effort waits neither for this node's timers and services
+        (diagnostics take milliseconds of Python every second) nor for the executor's wake-ups."""
+        node = rclpy.create_node(f"_{self.get_name()}_servo_jf", namespace=self.get_namespace(), context=self.context,
+                                 start_parameter_services=False, enable_rosout=False)
+        node.create_subscription(JointState, TOPIC_SERVO_JF, self._on_servo_jf, STREAM_QOS)
+        executor = SingleThreadedExecutor(context=self.context)
+        executor.add_node(node)
+
+        def spin_servo() -> None:
+            refused = set_thread_priority(settings.servo_priority)
+            if refused:
+                self.get_logger().warning(f"servo_jf thread: {refused}; normal scheduling")
+            try:
+                executor.spin()
+            except (ExternalShutdownException, RuntimeError):
+                pass   # the context ended under it: the driver is shutting down
+
+        thread = threading.Thread(target=spin_servo, name="arash-driver-servo", daemon=True)
+        thread.start()
+        self._servo = (node, executor, thread)
+
+    def _stop_servo_input(self) -> None:
+        if self._servo is None:
+            return
+        node, executor, thread = self._servo
+        self._servo = None
+        executor.shutdown(timeout_sec=2.0)
+        if thread is not threading.current_thread():
+            thread.join(2.0)
+        node.destroy_node()
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         ok, message = self.request(_native.RequestKind.ACTIVATE)
@@ -321,6 +358,7 @@ class DriverNode(LifecycleNode):
             if thread is not threading.current_thread():
                 thread.join(2.0)   # what was received is still published
         self._threads = []
+        self._stop_servo_input()
         for entity in self._entities:
             self._destroy_entity(entity)
         self._entities = []
@@ -580,6 +618,9 @@ def main(args: list[str] | None = None) -> None:
     parser.add_argument("--stats-out", default=None, metavar="FILE.json",
                         help="JSON with the core's counters and latency figures at exit")
     options = parser.parse_args(rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:])
+    # Python threads hand the GIL over every 0.5 ms instead of 5: the servo_jf thread takes an
+    # effort sooner when the publisher thread is busy.
+    sys.setswitchinterval(0.0005)
     try:
         node = DriverNode()
     except ConfigError as exc:

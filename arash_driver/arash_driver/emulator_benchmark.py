@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from arash_dynamics.config import ConsoleConfig
+from arash_dynamics.ros_common import set_thread_priority
 
 from . import protocol as P
 from .emulator import EmulatorSettings
@@ -94,8 +95,9 @@ def run(seconds: float, *, cpu: int, host_cpu: int, priority: int, host_priority
     try:
         if host_cpu >= 0:
             os.sched_setaffinity(0, {host_cpu})
-        if host_priority > 0:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(host_priority))
+        refused = set_thread_priority(host_priority)
+        if refused:
+            print(f"emulator benchmark: host {refused}; normal scheduling", file=sys.stderr)
         assert emulator.stdout is not None
         line = emulator.stdout.readline()
         match = _READY.search(line)

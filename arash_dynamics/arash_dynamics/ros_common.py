@@ -7,6 +7,7 @@ library core (kinematics, dynamics, control laws, protocol, emulator physics) do
 from __future__ import annotations
 
 import math
+import os
 from collections import Counter
 from typing import Any, Callable
 
@@ -212,6 +213,20 @@ class ThrottledLog:
     def drain(self) -> list[tuple[str, str]]:
         out, self.pending = self.pending, []
         return out
+
+
+# ---------------------------------------------------------------------- real-time priority
+def set_thread_priority(priority: int) -> str:
+    """SCHED_FIFO ``priority`` for the calling thread (0: leave it normal). Returns "" when
+    granted, else the refusal with its reason (the caller logs it and runs on): without the
+    privilege (root, CAP_SYS_NICE or an rtprio limit) a node still works, less promptly."""
+    if priority <= 0:
+        return ""
+    try:   # Linux: pid 0 is the calling thread
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return f"SCHED_FIFO {priority} refused ({exc})"
+    return ""
 
 
 # ---------------------------------------------------------------------- executors

@@ -47,6 +47,3 @@
     core_priority: 80
     core_cpu: -1
     lock_memory: true
-    # SCHED_FIFO priority of the thread that takes servo_jf (an external controller's efforts),
-    # below the core's; 0 = normal scheduling.
-    servo_priority: 40

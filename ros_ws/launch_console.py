@@ -232,7 +232,7 @@ class ConsoleLaunch:
             sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node",
                                  "--sample-log", str(self.run_dir / "sample_log.csv"),
                                  "--stats-out", str(self.run_dir / "stats.json"), *ros_args], cpus=self.host_cpus)
-            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node", "--priority", "40",
+            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node",
                                      "--sample-log", str(self.run_dir / "controller_log.csv"), *ros_args],
                       cpus=self.host_cpus)
         if not args.no_dynamics:

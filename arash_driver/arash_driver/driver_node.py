@@ -12,11 +12,11 @@ node only configures it and talks to it through its rings:
   on change;
 * an event thread turns the core's log lines into ROS log messages and its operating-state
   changes into ``operating_state``;
-* a thread of its own spins the ``servo_jf`` subscription (a hidden node ``_driver_servo_jf``):
-  each effort goes into the core's effort ring; the core sends it with the next STATE it
-  answers;
-* the executor runs the services ``enable`` / ``disable`` / ``reset_fault`` (requests with
-  replies) and ``/diagnostics``.
+* the executor runs the ``servo_jf`` subscription (each effort goes into the core's effort
+  ring; the core sends it with the next STATE it answers) and the services ``enable`` /
+  ``disable`` / ``reset_fault`` (requests with replies);
+* a diagnostics thread builds and publishes ``/diagnostics`` (milliseconds of Python each
+  second that must not delay a ``servo_jf`` waiting in the executor).
 
 Topics (relative to the namespace): ``measured_js`` (JointState, STREAM_PUBLISHER_QOS with a
 history of ``measured_js_history``), ``servo_jf`` (in: JointState, efforts only, STREAM_QOS),
@@ -38,7 +38,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.publisher import Publisher
 from rclpy.service import Service
@@ -66,7 +66,6 @@ from arash_dynamics.ros_common import (
     ns_to_stamp,
     parse_joint_state,
     qos_with_depth,
-    set_thread_priority,
     spin,
     stamp_to_ns,
 )
@@ -146,7 +145,6 @@ class DriverNode(LifecycleNode):
         self._pub_measured = self._pub_state = self._pub_buttons = self._pub_diag = None
         self._pub_servo = self._pub_setpoint = None
         self._entities: list[Any] = []
-        self._servo: tuple[Any, Any, threading.Thread] | None = None
         #: The core's counters and latency histograms when it stopped (None before).
         self.final_stats: dict[str, Any] | None = None
         self.final_latency: tuple | None = None
@@ -226,6 +224,8 @@ class DriverNode(LifecycleNode):
         self._threads = [
             threading.Thread(target=self._publish_loop, args=(publisher_ring,), name="arash-driver-pub", daemon=True),
             threading.Thread(target=self._event_loop, name="arash-driver-events", daemon=True),
+            threading.Thread(target=self._diagnostics_loop, args=(settings.diagnostics_period,),
+                             name="arash-driver-diagnostics", daemon=True),
         ] + [
             threading.Thread(target=self._consumer_loop, args=(ring, fn, name), name=f"arash-{name}", daemon=True)
             for name, fn, ring in consumer_rings
@@ -264,7 +264,6 @@ class DriverNode(LifecycleNode):
             self.create_service(Trigger, "enable", self._on_enable),
             self.create_service(Trigger, "disable", self._on_disable),
             self.create_service(Trigger, "reset_fault", self._on_reset_fault),
-            self.create_timer(settings.diagnostics_period, self._on_diagnostics),
         ]
         if self._core.has_controller:
             # The in-core controller's own commands, for monitoring and bags.
@@ -273,40 +272,7 @@ class DriverNode(LifecycleNode):
             self._entities += [self._pub_servo, self._pub_setpoint]
             self.get_logger().info(f"in-core controller: not subscribing to {TOPIC_SERVO_JF}")
         else:
-            self._start_servo_input(settings)
-
-    def _start_servo_input(self, settings: DriverSettings) -> None:
-        """``servo_jf`` in a hidden node of its own, spun by a thread of its own
-        (``servo_priority``): an effort waits neither for this node's timers and services
-        (diagnostics take milliseconds of Python every second) nor for the executor's wake-ups."""
-        node = rclpy.create_node(f"_{self.get_name()}_servo_jf", namespace=self.get_namespace(), context=self.context,
-                                 start_parameter_services=False, enable_rosout=False)
-        node.create_subscription(JointState, TOPIC_SERVO_JF, self._on_servo_jf, STREAM_QOS)
-        executor = SingleThreadedExecutor(context=self.context)
-        executor.add_node(node)
-
-        def spin_servo() -> None:
-            refused = set_thread_priority(settings.servo_priority)
-            if refused:
-                self.get_logger().warning(f"servo_jf thread: {refused}; normal scheduling")
-            try:
-                executor.spin()
-            except (ExternalShutdownException, RuntimeError):
-                pass   # the context ended under it: the driver is shutting down
-
-        thread = threading.Thread(target=spin_servo, name="arash-driver-servo", daemon=True)
-        thread.start()
-        self._servo = (node, executor, thread)
-
-    def _stop_servo_input(self) -> None:
-        if self._servo is None:
-            return
-        node, executor, thread = self._servo
-        self._servo = None
-        executor.shutdown(timeout_sec=2.0)
-        if thread is not threading.current_thread():
-            thread.join(2.0)
-        node.destroy_node()
+            self._entities.append(self.create_subscription(JointState, TOPIC_SERVO_JF, self._on_servo_jf, STREAM_QOS))
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         ok, message = self.request(_native.RequestKind.ACTIVATE)
@@ -358,7 +324,6 @@ class DriverNode(LifecycleNode):
             if thread is not threading.current_thread():
                 thread.join(2.0)   # what was received is still published
         self._threads = []
-        self._stop_servo_input()
         for entity in self._entities:
             self._destroy_entity(entity)
         self._entities = []
@@ -555,6 +520,15 @@ class DriverNode(LifecycleNode):
         if not core.link_up:
             return 1, "no STATEs from the board", values
         return 0, core.operating_state, values
+
+    def _diagnostics_loop(self, period: float) -> None:
+        while not self._stop.wait(period):
+            try:
+                self._on_diagnostics()
+            except Exception as exc:  # noqa: BLE001 - e.g. RCLError: the context shut down under us
+                if not self.context.ok():
+                    return
+                self.get_logger().error(f"diagnostics: {type(exc).__name__}: {exc}", throttle_duration_sec=10.0)
 
     def _on_diagnostics(self) -> None:
         core, settings = self._core, self._settings

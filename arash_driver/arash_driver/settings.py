@@ -172,7 +172,6 @@ class DriverSettings:
     local_host: str                 # address of the interface that reaches the board
     core_priority: int              # SCHED_FIFO priority of the real-time core thread, 0 = normal
     core_cpu: int                   # CPU the core thread is pinned to, -1 = no pinning
-    servo_priority: int             # SCHED_FIFO priority of the servo_jf thread, 0 = normal
     lock_memory: bool               # mlockall(MCL_CURRENT) from the core thread
 
     @property
@@ -268,7 +267,6 @@ class DriverSettings:
             local_host=_as_host(merged, "local_host"),
             core_priority=_as_int(merged, "core_priority", 0, 99),
             core_cpu=_as_int(merged, "core_cpu", -1, 4095),
-            servo_priority=_as_int(merged, "servo_priority", 0, 99),
             lock_memory=_as_bool(merged, "lock_memory"),
         )
         nyquist = 0.5 / settings.period

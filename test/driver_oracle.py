@@ -991,7 +991,9 @@ class DriverCore:
         if self.operating_state == STATE_FAULT:
             return False, f"in FAULT ({self.fault_reason}): call reset_fault first"
         if not self.link_up(mono_ns):
-            return False, "no STATE from the board within link_timeout: not connected"
+            return False, (f"no STATE from the board {self.settings.board_host}:{self.settings.board_port} within "
+                           "link_timeout: not connected (the board is off or unreachable, or another host holds it: "
+                           "protocol.md rule 7, one host at a time)")
         if self._status & STATUS_ESTOP:
             return False, "e-stop pressed"
         if self._status & STATUS_ENCODER_FAULT:

@@ -28,6 +28,7 @@ the new one and a comment says so.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import zlib
@@ -98,9 +99,20 @@ def console_md_effort_per_code(torque_constant=KT) -> np.ndarray:
     return np.array([torque[0] * 5, torque[1] * 5, torque[2] * 2 * math.pi / 0.00314159])
 
 
+CALIBRATION = ("counts_per_motor_rev", "joint_per_motor_rev", "torque_constant", "full_scale_current")
+
+
 def driver_config(params: dict | None = None):
-    """(settings, DriverConfig) as the driver node builds them: settings.core_config()."""
-    settings = DriverSettings.from_parameters(params or {})
+    """(settings, DriverConfig) as the driver node builds them: settings.core_config().
+
+    A calibration in ``params`` (which the settings refuse: the calibration is console.yaml's)
+    is put into the settings and the core's configuration directly: the rated cap's defence in
+    depth is tested against a wrong calibration that reached the core anyway."""
+    params = dict(params or {})
+    wrong = {key: np.asarray(params.pop(key), dtype=float) for key in CALIBRATION if key in params}
+    settings = DriverSettings.from_parameters(params)
+    if wrong:
+        settings = dataclasses.replace(settings, calibration=dataclasses.replace(settings.calibration, **wrong))
     return settings, core_config(settings).driver
 
 
@@ -175,6 +187,10 @@ def test_limits_may_be_lowered_never_raised():
         ({"silence_disable": 0.0}, "silence_disable"),
         ({"velocity_filter_frequency": [50.0, 600.0, 50.0]}, "Nyquist"),   # an unstable observer at 1 kHz
         ({"guard_margin": [1.0, 0.0, 0.0]}, "guard_margin"),
+        # the calibration is console.yaml's (issue 11): an override is refused, naming the file
+        ({"torque_constant": [0.0255, 0.0255, 0.00125]}, "torque_constant.*console.yaml"),
+        ({"counts_per_motor_rev": [2000, 2000, 4096]}, "counts_per_motor_rev"),
+        ({"dac_full_scale_code": 16000}, "dac_full_scale_code"),
     ],
 )
 def test_bad_parameters_are_named(params, word):
@@ -1797,7 +1813,7 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
 
 
 def settings_age(params: dict) -> int:
-    return DriverSettings.from_parameters(params).max_command_age
+    return driver_config(params)[0].max_command_age
 
 
 DIFFERENTIAL_CASES = {

@@ -17,6 +17,7 @@ import csv
 import json
 import re
 import select
+import signal
 import socket
 import threading
 import time
@@ -640,6 +641,102 @@ def test_lifecycle_deactivate_and_sigint_turn_amplifiers_off(probe, tmp_path):
     assert "Traceback" not in output
 
 
+@pytest.mark.parametrize("signum", [signal.SIGHUP, signal.SIGQUIT, signal.SIGTERM])
+def test_hangup_quit_and_term_stop_safely(probe, tmp_path, signum):
+    """Issue 11: SIGHUP ended the driver with no safe stop (only the board's watchdog cut the
+    current). Every stopping signal now ends with a COMMAND with ENABLE clear, exit code 0."""
+    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+        brd.start()
+        enable(probe, brd)
+        mark = len(brd.commands)
+        proc.proc.send_signal(signum)   # the driver process itself, not its group
+        assert wait_for(lambda: not proc.alive(), 20), proc.output()
+        assert wait_for(lambda: not brd.enabled, 5)
+        after = brd.commands_after(mark)
+        output = proc.output()
+    assert after and not after[-1][1].enable and after[-1][1].dac == (0, 0, 0)
+    assert not brd.tripped and not brd.watchdog_trip_ticks      # the driver stopped it, not the watchdog
+    assert proc.proc.returncode == 0, output
+
+
+def test_lifecycle_shutdown_ends_the_process(probe, tmp_path):
+    """Issue 11: after a lifecycle shutdown the process ends (the launcher sees it gone)."""
+    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+        brd.start()
+        enable(probe, brd)
+        assert probe.change_state(Transition.TRANSITION_ACTIVE_SHUTDOWN)
+        assert wait_for(lambda: not proc.alive(), 20), proc.output()
+        assert not brd.enabled and not brd.tripped
+        output = proc.output()
+    assert proc.proc.returncode == 0, output
+
+
+def test_parameters_are_read_only_and_described(probe, tmp_path):
+    """Issue 11: run-time sets that returned success and were not in force. A parameter is read
+    at configure, so each one is read-only (refused with the reason) and described for
+    `ros2 param describe`; the socket is bound to local_host, not to every interface."""
+    from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
+
+    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log"):
+        brd.start()
+        node = probe.node
+        clients = {name: node.create_client(kind, f"{NS}/driver/{name}") for name, kind in (
+            ("set_parameters", SetParameters), ("describe_parameters", DescribeParameters),
+            ("list_parameters", ListParameters))}
+        for client in clients.values():
+            assert client.wait_for_service(timeout_sec=20)
+
+        def call(name, request):
+            future = clients[name].call_async(request)
+            assert wait_for(future.done, 20)
+            return future.result()
+
+        bad = {"link_timeout": float("nan"), "command_timeout": -1.0, "effort_limit": "abc", "board_port": 70000,
+               "velocity_limit": [10.0, 10.0, 1.0]}
+        request = SetParameters.Request()
+        request.parameters = [Parameter(name, value=value).to_parameter_msg() for name, value in bad.items()]
+        results = call("set_parameters", request).results
+        assert results and all(not r.successful and "read-only" in r.reason for r in results), results
+        names = call("list_parameters", ListParameters.Request()).result.names
+        request = DescribeParameters.Request()
+        request.names = [n for n in names if n not in ("use_sim_time", "start_type_description_service")]
+        descriptors = call("describe_parameters", request).descriptors
+        assert len(descriptors) >= 30 and all(d.description and d.read_only for d in descriptors), \
+            [d.name for d in descriptors if not d.description]
+        # the socket: bound to 127.0.0.1 (local_host), not 0.0.0.0
+        port = brd.host[1]
+        bound = [line.split()[1] for line in Path("/proc/net/udp").read_text().splitlines()[1:]
+                 if line.split()[1].endswith(f":{port:04X}")]
+        assert bound == [f"0100007F:{port:04X}"], bound
+
+
+def test_a_controller_that_dies_leaves_the_amplifiers_off_after_silence_disable(probe, tmp_path):
+    """Issue 11: after the controller died the driver sent zero current with ENABLE for ever.
+    Now: zero current at once, then DISABLED after silence_disable, logged; enable again only
+    through enable."""
+    request = {"answer": True}
+
+    def respond(msg: JointState) -> JointState | None:
+        return make_joint_state(stamp_to_ns(msg.header.stamp), effort=[0.05, 0.0, 0.2]) if request["answer"] else None
+
+    with board(lockstep=False) as brd, managed(driver_cmd(brd.port, "silence_disable:=0.5"),
+                                                tmp_path / "driver.log") as proc:
+        brd.start()
+        probe.subscribe_measured()
+        enable(probe, brd)
+        probe.responder = respond
+        assert wait_for(lambda: any(c.dac != (0, 0, 0) for _s, c in brd.commands[-50:]), 30)
+        request["answer"] = False                       # the controller dies
+        assert wait_state(probe, "DISABLED", 20), proc.output()
+        assert wait_for(lambda: not brd.enabled, 5)
+        assert wait_for(lambda: "silent for" in proc.output(), 10)
+        request["answer"] = True                        # a controller again: no torque without enable
+        time.sleep(0.5)
+        assert not brd.enabled and probe.state() == "DISABLED"
+        enable(probe, brd)
+        assert wait_for(lambda: any(c.dac != (0, 0, 0) for _s, c in brd.commands[-50:]), 30)
+
+
 def test_buttons_on_change(probe, tmp_path):
     with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log"):
         brd.start()
@@ -651,12 +748,17 @@ def test_buttons_on_change(probe, tmp_path):
             assert wait_for(lambda: probe.buttons and probe.buttons[-1] == expected, 20), probe.buttons
 
 
-def test_bad_parameter_refuses_to_start(tmp_path):
-    with managed(driver_cmd(7701, "effort_limit:=[1.0, 0.5, 5.0]"), tmp_path / "driver.log") as proc:
+@pytest.mark.parametrize("param, words", [
+    ("effort_limit:=[1.0, 0.5, 5.0]", ("effort_limit", "exceeds the rated")),
+    # issue 11: a calibration override raised the force (5 N asked, 76 N on the d axis)
+    ("torque_constant:=[0.0255, 0.0255, 0.00125]", ("torque_constant", "the calibration is the console's")),
+])
+def test_bad_parameter_refuses_to_start(tmp_path, param, words):
+    with managed(driver_cmd(7701, param), tmp_path / "driver.log") as proc:
         assert wait_for(lambda: not proc.alive(), 60)
         output = proc.output()
     assert proc.proc.returncode != 0
-    assert "effort_limit" in output and "exceeds the rated" in output
+    assert all(word in output for word in words), output
 
 
 def test_in_core_controller(probe, tmp_path):
@@ -1111,3 +1213,34 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
     assert "rejected servo_jf: names must be" in output
     assert "joint-limit guard" in output and "clamped to the limits" in output
     assert "command timeout" in output or "lock-step: no controller answer" in output
+
+
+def test_a_second_driver_on_the_same_board_is_refused_and_disturbs_nothing(probe, tmp_path):
+    """Issue 11, board rule 7: while the first driver holds the board, a second one started by
+    mistake gets no STATEs (the board drops its COMMANDs, naming the holder in its events), its
+    enable is refused with the reason, and the first keeps commanding."""
+    second_ns = "/arash_second"
+    second_cmd = python_module_cmd(
+        "arash_driver.driver_node", "--ros-args", "-r", f"__ns:={second_ns}", "-p", "board_port:=0",
+        "-p", f"link_timeout:={TEST_LINK_TIMEOUT}")
+    with emulator(tmp_path, "--quiet") as emu, managed(driver_cmd(emu.port), tmp_path / "driver.log") as first:
+        enabled = enable_emulated(probe, emu)
+        holder = next(e for e in emu.events() if e["event"] == "holder_acquired")["source"]
+        second_cmd[second_cmd.index("board_port:=0")] = f"board_port:={emu.port}"
+        with managed(second_cmd, tmp_path / "second.log") as second:
+            client = probe.node.create_client(Trigger, f"{second_ns}/enable")
+            assert client.wait_for_service(timeout_sec=30)
+            assert wait_for(lambda: emu.event("foreign_command", enabled["seq"]) is not None, 30), second.output()
+            future = client.call_async(Trigger.Request())
+            assert wait_for(future.done, 20)
+            response = future.result()
+            foreign = emu.event("foreign_command", enabled["seq"])
+            disturbed = [e["event"] for e in emu.events() if e["seq"] > enabled["seq"]
+                         and e["event"] in ("holder_released", "watchdog_trip", "disabled", "new_source")]
+            second_output = second.output()
+        assert probe.state() == "ENABLED"
+        first_output = first.output()
+    assert not response.success and "another host holds it" in response.message, response.message
+    assert foreign["holder"] == holder and foreign["source"] != holder
+    assert disturbed == [], disturbed
+    assert "FAULT:" not in first_output and "Traceback" not in second_output

@@ -34,7 +34,14 @@ from rclpy.parameter import Parameter
 
 from arash_driver.driver_node import DriverNode, write_stats
 from arash_driver.run_log import SampleLog
-from arash_dynamics.ros_common import EXECUTOR_NAMES, STREAM_PUBLISHER_QOS, make_executor, qos_with_depth, spin
+from arash_dynamics.ros_common import (
+    EXECUTOR_NAMES,
+    STREAM_PUBLISHER_QOS,
+    make_executor,
+    qos_with_depth,
+    spin,
+    stop_on_hangup_and_quit,
+)
 
 from . import bagio
 from .bag_recorder import BagRecorder
@@ -70,6 +77,7 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     options = build_parser().parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
     rclpy.init(args=argv)
+    stop_on_hangup_and_quit()
     driver = DriverNode()
     controller = ControllerNode(in_core=(lambda request, check_only: driver.control(request, check_only=check_only),
                                          lambda q, qd: driver.core is not None and driver.core.submit_follow(q, qd)))

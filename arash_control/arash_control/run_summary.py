@@ -244,7 +244,7 @@ def format_table(summary: dict[str, Any]) -> str:
         row("max tip error", f"{summary['tip_error_um']['max']:.1f} um"),
         row("RMS tip error", f"{summary['tip_error_um']['rms']:.1f} um"),
         row("max joint errors phi, psi, d", f"{jd['phi_deg']:.4f} deg, {jd['psi_deg']:.4f} deg, {jd['d_um']:.1f} um"),
-        row("commands from the previous tick's sample", f"{100 * summary['fresh_fraction']:.3f} % of {summary['commanded_ticks']} ticks"),
+        row("ticks commanded from the previous STATE", f"{100 * summary['fresh_fraction']:.3f} % of {summary['commanded_ticks']} ticks (board's truth log)"),
         row("missed deadlines", f"{summary['missed_deadlines']}  (freshness histogram {summary['freshness_histogram']})"),
         row("samples not seen by the controller", str(summary["samples_lost_by_driver"])),
     ]
@@ -253,7 +253,7 @@ def format_table(summary: dict[str, Any]) -> str:
     if "emulator_stalls" in summary:
         lines.append(row("emulator stalls (late ticks resynchronised)", str(summary["emulator_stalls"])))
     if summary.get("emulator_fresh_fraction") is not None:
-        lines.append(row("freshness counted at the board",
+        lines.append(row("the whole run at the board (before enable too)",
                          f"{100 * summary['emulator_fresh_fraction']:.3f} % of STATEs commanded from the previous STATE"))
     if "emulator_stalled_fraction" in summary and summary.get("emulator_mode") != "lockstep":
         fraction = summary["emulator_stalled_fraction"]

@@ -68,12 +68,13 @@ from arash_dynamics.ros_common import (
     qos_with_depth,
     spin,
     stamp_to_ns,
+    stop_on_hangup_and_quit,
 )
 
 from . import _native
 from .protocol import BUTTON_HANDLE, BUTTON_PEDAL
 from .run_log import SampleLog
-from .settings import DriverCoreError, DriverSettings, core_config, default_parameters
+from .settings import PARAMETER_DESCRIPTIONS, DriverCoreError, DriverSettings, core_config, default_parameters
 
 #: Sample records a ring holds: 65 s at 1 kHz, longer than any Python stall worth surviving.
 SAMPLE_RING_CAPACITY = 1 << 16
@@ -128,10 +129,13 @@ class DriverNode(LifecycleNode):
             ConfigError: the configuration files under ``config/`` are missing or malformed.
         """
         super().__init__(node_name, **kwargs)
+        # Read-only: a value that reads back is the value in force (the core is configured once;
+        # a change means a restart, or deactivate/cleanup/configure with a new params file).
+        # Every value is checked at configure, which refuses a bad one naming it.
         for name, value in default_parameters().items():
-            self.declare_parameter(
-                name, value, ParameterDescriptor(dynamic_typing=isinstance(value, list), read_only=False)
-            )
+            self.declare_parameter(name, value, ParameterDescriptor(
+                description=PARAMETER_DESCRIPTIONS.get(name, ""), read_only=True,
+                dynamic_typing=isinstance(value, list)))
         self._core: Any = None
         self._settings: DriverSettings | None = None
         self._controller_factory: Callable[[DriverSettings], tuple] | None = None
@@ -293,6 +297,10 @@ class DriverNode(LifecycleNode):
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.safe_stop()
+        # A shut-down driver has nothing left to do: the process ends (the launcher sees it
+        # gone), once this transition's answer is out.
+        threading.Timer(0.2, lambda: self.context.try_shutdown()).start()
+        self.get_logger().info("shut down: amplifiers off; the process ends")
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -592,9 +600,10 @@ def main(args: list[str] | None = None) -> None:
     parser.add_argument("--stats-out", default=None, metavar="FILE.json",
                         help="JSON with the core's counters and latency figures at exit")
     options = parser.parse_args(rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:])
-    # Python threads hand the GIL over every 0.5 ms instead of 5: the servo_jf thread takes an
-    # effort sooner when the publisher thread is busy.
+    # Python threads hand the GIL over every 0.5 ms instead of 5: the executor takes a
+    # servo_jf sooner when the publisher thread is busy.
     sys.setswitchinterval(0.0005)
+    stop_on_hangup_and_quit()
     try:
         node = DriverNode()
     except ConfigError as exc:

@@ -25,6 +25,7 @@ from .calibration import DriveTrain
 
 __all__ = [
     "CALIBRATION_KEYS",
+    "PARAMETER_DESCRIPTIONS",
     "DriverCoreError",
     "DriverSettings",
     "core_config",
@@ -124,6 +125,27 @@ def _as_int(params: Mapping[str, Any], key: str, lo: int, hi: int) -> int:
     return int(value)
 
 
+def _refuse_calibration_overrides(params: Mapping[str, Any], console: ConsoleConfig) -> None:
+    """The calibration is the console's (``config/console.yaml``), not a run-time setting: a
+    parameter that differs from it is refused, naming the file (a wrong torque constant maps
+    efforts to the wrong currents: 5 N asked, 76 N applied on the d axis)."""
+    cal = console.calibration
+    own = {key: np.asarray(getattr(cal, key), dtype=float) for key in CALIBRATION_KEYS}
+    own["dac_full_scale_code"] = np.asarray(cal.dac_full_scale_code, dtype=float)
+    for key, value in own.items():
+        given = params.get(key)
+        try:
+            same = np.shape(given) == value.shape and np.array_equal(np.asarray(given, dtype=float), value)
+        except (TypeError, ValueError):
+            same = False
+        if not same:
+            raise DriverCoreError(
+                f"parameter {key} {given!r} differs from the console's calibration {value.tolist()} in "
+                f"{console.source}: the calibration is the console's, not a parameter; put a real console's "
+                f"datasheet values into that file"
+            )
+
+
 def _as_host(params: Mapping[str, Any], key: str) -> str:
     value = params[key]
     if not isinstance(value, str) or not value or any(c.isspace() for c in value):
@@ -206,6 +228,7 @@ class DriverSettings:
         if unknown:
             raise DriverCoreError(f"unknown driver parameter(s) {unknown}; known: {sorted(merged)}")
         merged.update(params or {})
+        _refuse_calibration_overrides(merged, console)
         host = _as_host(merged, "board_host")
         scale = _as_int(merged, "encoder_scale", 1, 1 << 16)
         code = _as_int(merged, "dac_full_scale_code", 1, 32767)
@@ -280,6 +303,46 @@ class DriverSettings:
                 f"parameter stamp_history ({settings.stamp_history}) must exceed max_command_age ({settings.max_command_age})"
             )
         return settings
+
+
+#: What each parameter means, for ``ros2 param describe`` (units; vectors are [phi, psi, d]).
+PARAMETER_DESCRIPTIONS: dict[str, str] = {
+    "board_host": "the board's address (host name or IPv4); datagrams from any other source are dropped",
+    "board_port": "the board's UDP port",
+    "local_host": "the local address the driver's socket is bound to: the interface that reaches the board",
+    "local_port": "the driver's UDP port (0: any free port)",
+    "encoder_scale": "multiplies counts_per_motor_rev (pairs with the emulator's --encoder-scale)",
+    "counts_per_motor_rev": "encoder counts per motor revolution: config/console.yaml's, not settable",
+    "joint_per_motor_rev": "joint travel per motor revolution [rad, rad, m]: config/console.yaml's, not settable",
+    "torque_constant": "motor torque constants [N m/A]: config/console.yaml's, not settable",
+    "full_scale_current": "current at the full-scale DAC code [A]: config/console.yaml's, not settable",
+    "dac_full_scale_code": "the full-scale DAC code: config/console.yaml's, not settable",
+    "effort_limit": "effort clamp [N m, N m, N]; at most the rating of config/console.yaml",
+    "velocity_limit": "speed guard: FAULT above it while enabled [rad/s, rad/s, m/s]; at most the rating",
+    "joint_lower": "lower joint-limit guard [rad, rad, m]; inside the workspace of config/mechanism.yaml",
+    "joint_upper": "upper joint-limit guard [rad, rad, m]; inside the workspace of config/mechanism.yaml",
+    "guard_margin": "distance from a joint limit where effort pushing out is set to zero [rad, rad, m]",
+    "period": "the board's tick [s]",
+    "command_timeout": "an external effort older than this is not used: zero current [s] (lock-step: ticks)",
+    "max_command_age": "an external effort computed from a STATE older than this is not used [samples]",
+    "silence_disable": "a controller that commanded and went silent this long: DISABLED [s]",
+    "link_timeout": "no STATE for this long: FAULT [s]",
+    "keepalive_period": "hello and keepalive period while nobody commands [s]",
+    "enable_timeout": "the board must show its amplifiers on this soon after enable [s]",
+    "lockstep": "answer every STATE (pairs with the emulator's --lockstep)",
+    "lockstep_wait": "lock-step: how long to wait for a commanding controller's answer [s, wall]",
+    "autostart": "configure and activate at start",
+    "velocity_filter_frequency": "natural frequency of the velocity observer [Hz], below Nyquist",
+    "velocity_filter_damping": "damping of the velocity observer",
+    "clock_window": "clock mapping: offset = min(receive - tick) over this much board time [s]",
+    "stamp_history": "recent measured_js stamps kept to map a servo_jf to its STATE",
+    "measured_js_history": "measured_js messages the publisher keeps for a reliable reader that missed some",
+    "diagnostics_period": "period of /diagnostics [s]",
+    "log_throttle": "at most one log line per reason in this time [s]",
+    "core_priority": "SCHED_FIFO priority of the real-time core thread (0: normal scheduling)",
+    "core_cpu": "CPU the real-time core thread is pinned to (-1: any)",
+    "lock_memory": "mlockall(MCL_CURRENT) from the core thread",
+}
 
 
 def rated_dac_limit(console: ConsoleConfig | None = None) -> tuple[int, int, int]:

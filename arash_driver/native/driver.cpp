@@ -672,7 +672,10 @@ bool DriverLogic::request_enable(int64_t mono_ns, char* message, size_t size) {
     return false;
   }
   if (!link_up(mono_ns)) {
-    copy_text(message, size, "no STATE from the board within link_timeout: not connected");
+    std::snprintf(message, size,
+                  "no STATE from the board %s within link_timeout: not connected (the board is off or "
+                  "unreachable, or another host holds it: protocol.md rule 7, one host at a time)",
+                  board_name_);
     return false;
   }
   if (status_ & proto::kStatusEstop) {

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 from collections import Counter
 from typing import Any, Callable
 
@@ -227,6 +228,19 @@ def set_thread_priority(priority: int) -> str:
     except (OSError, AttributeError) as exc:
         return f"SCHED_FIFO {priority} refused ({exc})"
     return ""
+
+
+def stop_on_hangup_and_quit() -> None:
+    """SIGHUP and SIGQUIT stop the process the way SIGINT does (KeyboardInterrupt in the main
+    thread, so ``main``'s ``finally`` turns the amplifiers off): by default Python dies on them
+    at once and only the board's watchdog would cut the current, 20 ms later. (rclpy handles
+    SIGINT and SIGTERM itself.)"""
+
+    def interrupt(signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    for sig in (signal.SIGHUP, signal.SIGQUIT):
+        signal.signal(sig, interrupt)
 
 
 # ---------------------------------------------------------------------- executors

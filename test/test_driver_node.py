@@ -864,6 +864,14 @@ def emulator(tmp_path: Path, *args: str, name: str = "emulator") -> Iterator[Emu
 CLOCK_LINE = re.compile(r"clock: STATE seq (\d+) tick_us (\d+) -> stamp (\d+) ns")
 
 
+def stamp_of_seq(seq: int, driver_log: str, truth: dict[int, dict]) -> int:
+    """The measured_js stamp [ns] of lock-step STATE ``seq`` (the inverse of lockstep_seqs)."""
+    anchors = CLOCK_LINE.findall(driver_log)
+    assert len(anchors) == 1, anchors
+    _seq, tick_us, stamp = (int(v) for v in anchors[0])
+    return stamp + (truth[seq]["tick_us"] - tick_us) * 1000
+
+
 def lockstep_seqs(messages: list[JointState], driver_log: str, truth: dict[int, dict]) -> list[int]:
     """Seqs of lock-step measured_js from their stamps: the driver logs its clock anchor, and in
     lock-step stamp = tick_us * 1000 + a fixed offset."""
@@ -1134,11 +1142,12 @@ def test_emulator_estop_and_encoder_fault(probe, tmp_path):
 def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
     """Lock-step: the truth log's effort shows the requested effort (DAC-quantised), the clamp,
     the joint-limit guard on d, zero current for a bad servo_jf and after the controller stops."""
-    phase = {"name": "", "effort": None, "bad": False}
+    phase = {"name": "", "effort": None, "bad": False, "last": 0}
     first_stamp: dict[str, int] = {}    # phase -> stamp of the first STATE the responder answered in it
 
     def respond(msg: JointState) -> JointState | None:
         stamp = stamp_to_ns(msg.header.stamp)
+        phase["last"] = stamp
         first_stamp.setdefault(phase["name"], stamp)
         if phase["effort"] is None:
             return None
@@ -1164,6 +1173,12 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
         phase.update(name="pre", effort=[0.0, 0.0, 0.0])
         probe.responder = respond
         enabled = enable_emulated(probe, emu)
+        # Samples published before the answers began pile up in the deep reader queue, and a
+        # loaded machine may take longer to drain them than a phase lasts: start the phases
+        # once this process answers STATEs from after the enable.
+        assert wait_for(lambda: enabled["seq"] in emu.truth(), 30)
+        enabled_stamp = stamp_of_seq(enabled["seq"], drv.output(), emu.truth())
+        assert wait_for(lambda: phase["last"] >= enabled_stamp, 120), "the backlog was not drained"
         run_phase("hold", [0.0, -0.05, 0.5], 300)
         run_phase("clamp", [0.3, -0.05, 3.0], 100)
         run_phase("guard", [0.0, -0.05, 3.0], 1200)

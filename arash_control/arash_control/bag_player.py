@@ -206,6 +206,10 @@ class BagPlayer(Node):
             try:
                 deserialize_message(message.data, cls)
             except Exception:  # noqa: BLE001 - rclpy raises assorted errors on bad CDR
+                # A SIGINT inside the conversion surfaces as a TypeError (pybind11 eats the
+                # KeyboardInterrupt): with the context down it is the shutdown, not a bad message.
+                if not self.context.ok():
+                    return
                 self.stats.skip(f"{message.topic}: not a valid {message.msgtype}")
                 continue
             self._players[message.topic].publish(message.data)

@@ -114,7 +114,7 @@ nb::dict sample_dict(const driver::Sample& s) {
   d["velocity"] = get3(s.velocity);
   d["effort"] = get3(s.effort);
   d["freshness"] = s.freshness;
-  d["operating_state"] = std::string(driver::op_state_name(s.op_state));
+  d["operating_state"] = std::string(operating_state_name(s.op_state));
   d["status"] = s.status;
   d["buttons"] = s.buttons;
   return d;
@@ -275,9 +275,9 @@ void core(nb::module_& m) {
         return std::make_pair(ok, std::string(message)); }, "mono_ns"_a)
       .def("link_up", &DriverLogic::link_up, "mono_ns"_a)
       .def("take_state_change", [](DriverLogic& self) -> nb::object {
-        driver::OpState state;
+        OperatingState state;
         if (!self.take_state_change(state)) return nb::none();
-        return nb::str(driver::op_state_name(state));
+        return nb::str(operating_state_name(state));
       })
       .def("drain_logs", [](DriverLogic& self) {
         nb::list out;
@@ -286,7 +286,7 @@ void core(nb::module_& m) {
         return out;
       })
       .def("stats", [](DriverLogic& self) { return stats_dict(self.stats()); })
-      .def_prop_ro("operating_state", [](const DriverLogic& self) { return std::string(driver::op_state_name(self.op_state())); })
+      .def_prop_ro("operating_state", [](const DriverLogic& self) { return std::string(operating_state_name(self.op_state())); })
       .def_prop_ro("fault_reason", [](const DriverLogic& self) { return std::string(self.fault_reason()); })
       .def_prop_ro("board_status", &DriverLogic::board_status)
       .def_prop_ro("active", &DriverLogic::active)
@@ -466,7 +466,7 @@ void core(nb::module_& m) {
         for (size_t i = 0; i < count; ++i) {
           const auto& r = records[i];
           if (r.kind == core::EventKind::StateChange) {
-            out.append(nb::make_tuple("state", std::string(driver::op_state_name(r.op_state)), ""));
+            out.append(nb::make_tuple("state", std::string(operating_state_name(r.op_state)), ""));
           } else {
             nb::tuple log = log_tuple(r.log);
             out.append(nb::make_tuple(r.kind == core::EventKind::Log ? "log" : "controller", log[0], log[2]));
@@ -479,7 +479,7 @@ void core(nb::module_& m) {
                    "heap allocations of the loop thread after its set-up (test shim; -1 without it)")
       .def("events_dropped", &core::Core::events_dropped)
       .def("stats", [](core::Core& self) { return stats_dict(self.stats()); })
-      .def_prop_ro("operating_state", [](const core::Core& self) { return std::string(driver::op_state_name(self.op_state())); })
+      .def_prop_ro("operating_state", [](const core::Core& self) { return std::string(operating_state_name(self.op_state())); })
       .def_prop_ro("board_status", &core::Core::board_status)
       .def_prop_ro("link_up", &core::Core::link_up)
       .def_prop_ro("fault_reason", &core::Core::fault_reason)

@@ -106,16 +106,6 @@ const char* mode_name(Mode mode) {
 
 const char* law_name(Law law) { return law == Law::Idc ? "idc" : "slotine_li"; }
 
-const char* operating_state_name(OperatingState state) {
-  switch (state) {
-    case OperatingState::Disabled: return "DISABLED";
-    case OperatingState::Enabled: return "ENABLED";
-    case OperatingState::Fault: return "FAULT";
-    case OperatingState::Unknown: return "UNKNOWN";
-  }
-  return "UNKNOWN";
-}
-
 const char* report_level_name(ReportLevel level) {
   switch (level) {
     case ReportLevel::Info: return "info";

@@ -19,6 +19,7 @@
 #include <type_traits>
 
 #include "model.hpp"
+#include "operating_state.hpp"
 #include "ring.hpp"
 #include "trajectory.hpp"
 
@@ -29,10 +30,6 @@ const char* mode_name(Mode mode);  // "disabled", "gravity", "hold", "track", "f
 
 enum class Law : uint8_t { Idc, SlotineLi };
 const char* law_name(Law law);  // "idc", "slotine_li"
-
-// The driver's operating state (CRTK); the controller commands only while Enabled.
-enum class OperatingState : uint8_t { Disabled, Enabled, Fault, Unknown };
-const char* operating_state_name(OperatingState state);  // "DISABLED", "ENABLED", "FAULT", "UNKNOWN"
 
 // One gain set of config/control.yaml (laws.<law>.gain_sets.<name>). IDC uses kp, kv; Slotine-Li
 // kd, lambda; both ki and integral_limit (|z| bound) [SI units of control.yaml].

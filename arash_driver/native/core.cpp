@@ -246,7 +246,7 @@ void Core::push_event(const EventRecord& record) {
 
 void Core::publish_events() {
   EventRecord record;
-  driver::OpState state;
+  OperatingState state;
   if (logic_.take_state_change(state)) {
     record.kind = EventKind::StateChange;
     record.op_state = state;

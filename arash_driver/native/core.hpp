@@ -94,7 +94,7 @@ enum class EventKind : uint8_t { Log = 0, StateChange, ControllerReport };
 
 struct EventRecord {
   EventKind kind = EventKind::Log;
-  driver::OpState op_state = driver::OpState::Disabled;
+  OperatingState op_state = OperatingState::Disabled;
   driver::LogRecord log;
 };
 
@@ -142,7 +142,7 @@ class Core {
 
   driver::Stats& stats() { return logic_.stats(); }
   // Latest view for diagnostics (written by the loop, read racily but per-field atomically).
-  driver::OpState op_state() const { return published_state_.load(); }
+  OperatingState op_state() const { return published_state_.load(); }
   uint16_t board_status() const { return published_status_.load(); }
   bool link_up() const { return published_link_up_.load(); }
   std::string fault_reason() const;
@@ -201,7 +201,7 @@ class Core {
   int64_t deactivate_deadline_ = 0;
 
   // published for Python (atomics)
-  std::atomic<driver::OpState> published_state_{driver::OpState::Disabled};
+  std::atomic<OperatingState> published_state_{OperatingState::Disabled};
   std::atomic<uint16_t> published_status_{0};
   std::atomic<bool> published_link_up_{false};
   std::atomic<int64_t> loop_allocations_{-1};

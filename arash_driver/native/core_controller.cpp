@@ -6,15 +6,6 @@
 namespace arash::core {
 namespace {
 
-control::OperatingState operating_state(driver::OpState state) {
-  switch (state) {
-    case driver::OpState::Disabled: return control::OperatingState::Disabled;
-    case driver::OpState::Enabled: return control::OperatingState::Enabled;
-    case driver::OpState::Fault: return control::OperatingState::Fault;
-  }
-  return control::OperatingState::Unknown;
-}
-
 class ControllerAdapter final : public InCoreController {
  public:
   ControllerAdapter(const Model& model, const control::ControllerConfig& config, control::Mode mode,
@@ -29,7 +20,7 @@ class ControllerAdapter final : public InCoreController {
       in.q[i] = sample.position[i];
       in.qd[i] = sample.velocity[i];
     }
-    in.state = operating_state(sample.op_state);
+    in.state = sample.op_state;
     const control::StepResult result = controller_.step(in);
     out.commanding = result.commanding;
     out.has_setpoint = result.has_setpoint;
@@ -96,7 +87,7 @@ class ControllerAdapter final : public InCoreController {
                (check_only || controller_.mode() == control::Mode::Track)) {
       trajectory = &value.trajectory;
     }
-    if (trajectory == nullptr || latest == nullptr || latest->op_state != driver::OpState::Enabled) return true;
+    if (trajectory == nullptr || latest == nullptr || latest->op_state != OperatingState::Enabled) return true;
     control::Point state;
     for (int i = 0; i < 3; ++i) {
       state.q[i] = latest->position[i];

@@ -24,15 +24,6 @@ void copy_text(char* out, size_t size, const char* text) {
 }
 }  // namespace
 
-const char* op_state_name(OpState state) {
-  switch (state) {
-    case OpState::Disabled: return "DISABLED";
-    case OpState::Enabled: return "ENABLED";
-    case OpState::Fault: return "FAULT";
-  }
-  return "UNKNOWN";
-}
-
 const char* command_kind_name(CommandKind kind) {
   switch (kind) {
     case CommandKind::None: return "none";
@@ -137,15 +128,15 @@ bool DriverLogic::pop_log(LogRecord& record) {
   return true;
 }
 
-void DriverLogic::set_state(OpState state) {
+void DriverLogic::set_state(OperatingState state) {
   if (state == op_state_) return;
   op_state_ = state;
   state_changed_ = true;
   flags_dirty_ = true;
-  if (state != OpState::Enabled) enable_confirmed_ = false;
+  if (state != OperatingState::Enabled) enable_confirmed_ = false;
 }
 
-bool DriverLogic::take_state_change(OpState& state) {
+bool DriverLogic::take_state_change(OperatingState& state) {
   if (!state_changed_) return false;
   state_changed_ = false;
   state = op_state_;
@@ -153,13 +144,13 @@ bool DriverLogic::take_state_change(OpState& state) {
 }
 
 void DriverLogic::fault(Fault reason, int64_t mono_ns, const char* format, ...) {
-  if (op_state_ == OpState::Fault) return;
+  if (op_state_ == OperatingState::Fault) return;
   stats_.faults[static_cast<int>(reason)].add();
   va_list args;
   va_start(args, format);
   std::vsnprintf(fault_reason_, sizeof fault_reason_, format, args);
   va_end(args);
-  set_state(OpState::Fault);
+  set_state(OperatingState::Fault);
   char key[24];
   std::snprintf(key, sizeof key, "fault:%s", fault_name(reason));
   log(Level::Error, key, mono_ns, "FAULT: %s; amplifiers off, zero current", fault_reason_);
@@ -181,7 +172,7 @@ void DriverLogic::set_active(bool active, int64_t mono_ns) {
     external_valid_ = false;
     has_answered_ = false;  // a new stream: its seqs may start anywhere (a restarted board)
   }
-  if (!active && op_state_ == OpState::Enabled) set_state(OpState::Disabled);
+  if (!active && op_state_ == OperatingState::Enabled) set_state(OperatingState::Disabled);
   active_ = active;
 }
 
@@ -324,7 +315,7 @@ void DriverLogic::on_status(const proto::State& state, const double velocity[3],
   } else if (status & proto::kStatusWatchdog & ~acknowledged_) {
     fault(Fault::Watchdog, mono_ns, "board watchdog tripped (status bit 1): no COMMAND for 20 ticks");
   }
-  if (op_state_ != OpState::Enabled) return;
+  if (op_state_ != OperatingState::Enabled) return;
   if (status & proto::kStatusEnabled) {
     enable_confirmed_ = true;
   } else if (enable_confirmed_) {
@@ -365,7 +356,7 @@ void DriverLogic::mark_answered(uint32_t seq, int64_t mono_ns) {
 void DriverLogic::build(uint32_t state_seq, const double effort[3], CommandKind kind, int64_t mono_ns, bool hello,
                         Outgoing& out) {
   proto::Command& command = out.command;
-  if (op_state_ == OpState::Enabled && !hello) {
+  if (op_state_ == OperatingState::Enabled && !hello) {
     // RESET_FAULT + ENABLE until the board shows its amplifiers on: clears a latched watchdog
     // trip or released e-stop that reset_fault acknowledged.
     command.flags = static_cast<uint16_t>(proto::kFlagEnable | (enable_confirmed_ ? 0 : proto::kFlagResetFault));
@@ -408,7 +399,7 @@ void DriverLogic::build(uint32_t state_seq, const double effort[3], CommandKind 
 }
 
 void DriverLogic::safe_effort(const double requested[3], int64_t mono_ns, double out[3]) {
-  if (op_state_ != OpState::Enabled) {
+  if (op_state_ != OperatingState::Enabled) {
     for (int i = 0; i < 3; ++i) out[i] = 0.0;
     return;
   }
@@ -577,7 +568,7 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
     build(external_seq_, safe, CommandKind::Control, mono_ns, false, out);
     return true;
   }
-  if (op_state_ == OpState::Enabled) {
+  if (op_state_ == OperatingState::Enabled) {
     if (controller_was_active_) {
       controller_was_active_ = false;
       stats_.command_timeouts.add();
@@ -591,7 +582,7 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
     if (silence_pending_ && static_cast<double>(mono_ns - silence_since_mono_) >= config_.silence_disable * 1e9) {
       silence_pending_ = false;
       stats_.silence_disables.add();
-      set_state(OpState::Disabled);
+      set_state(OperatingState::Disabled);
       log(Level::Warn, "silence_disable", mono_ns,
           "DISABLED: the controller has been silent for %.3f s (silence_disable): amplifiers off; call enable to "
           "turn them on again", config_.silence_disable);
@@ -667,7 +658,7 @@ bool DriverLogic::request_enable(int64_t mono_ns, char* message, size_t size) {
     copy_text(message, size, "driver is not active (lifecycle)");
     return false;
   }
-  if (op_state_ == OpState::Fault) {
+  if (op_state_ == OperatingState::Fault) {
     std::snprintf(message, size, "in FAULT (%s): call reset_fault first", fault_reason_);
     return false;
   }
@@ -686,7 +677,7 @@ bool DriverLogic::request_enable(int64_t mono_ns, char* message, size_t size) {
     copy_text(message, size, "encoder fault reported by the board");
     return false;
   }
-  if (op_state_ == OpState::Enabled) {
+  if (op_state_ == OperatingState::Enabled) {
     copy_text(message, size, "already enabled");
     return true;
   }
@@ -695,26 +686,26 @@ bool DriverLogic::request_enable(int64_t mono_ns, char* message, size_t size) {
   // A controller silent since before this enable is not "going silent" now.
   controller_was_active_ = false;
   silence_pending_ = false;
-  set_state(OpState::Enabled);
+  set_state(OperatingState::Enabled);
   log(Level::Info, "enable", mono_ns, "enabled on request: amplifiers on (RESET_FAULT+ENABLE until the board confirms)");
   copy_text(message, size, "enabled: amplifiers on");
   return true;
 }
 
 bool DriverLogic::request_disable(int64_t mono_ns, char* message, size_t size) {
-  if (op_state_ == OpState::Enabled) {
-    set_state(OpState::Disabled);
+  if (op_state_ == OperatingState::Enabled) {
+    set_state(OperatingState::Disabled);
     log(Level::Info, "disable", mono_ns, "disabled on request: amplifiers off");
     copy_text(message, size, "disabled: amplifiers off");
     return true;
   }
-  std::snprintf(message, size, "amplifiers already off (%s)", op_state_name(op_state_));
+  std::snprintf(message, size, "amplifiers already off (%s)", operating_state_name(op_state_));
   return true;
 }
 
 bool DriverLogic::request_reset_fault(int64_t mono_ns, char* message, size_t size) {
-  if (op_state_ != OpState::Fault) {
-    std::snprintf(message, size, "no fault to reset (operating_state %s)", op_state_name(op_state_));
+  if (op_state_ != OperatingState::Fault) {
+    std::snprintf(message, size, "no fault to reset (operating_state %s)", operating_state_name(op_state_));
     return false;
   }
   if (!link_up(mono_ns)) {
@@ -734,7 +725,7 @@ bool DriverLogic::request_reset_fault(int64_t mono_ns, char* message, size_t siz
   acknowledged_ = status_ & proto::kStatusWatchdog;
   fault_reason_[0] = 0;
   reset_pulse_ = true;
-  set_state(OpState::Disabled);
+  set_state(OperatingState::Disabled);
   log(Level::Info, "reset", mono_ns, "fault reset (%s): DISABLED", was);
   std::snprintf(message, size, "fault reset (was: %s); DISABLED, call enable to turn the amplifiers on", was);
   return true;

@@ -18,12 +18,10 @@
 
 #include "drivetrain.hpp"
 #include "filters.hpp"
+#include "operating_state.hpp"
 #include "protocol.hpp"
 
 namespace arash::driver {
-
-enum class OpState : uint8_t { Disabled = 0, Enabled = 1, Fault = 2 };
-const char* op_state_name(OpState state);  // the CRTK strings DISABLED, ENABLED, FAULT
 
 enum class CommandKind : uint8_t {
   None = 0,      // no COMMAND for this STATE
@@ -85,7 +83,7 @@ struct Sample {
   double velocity[3] = {0, 0, 0};
   double effort[3] = {0, 0, 0};  // in force during this tick (named by cmd_seq; 0 when off)
   int32_t freshness = -1;     // seq - state_seq of the COMMAND in force (-1: none of ours)
-  OpState op_state = OpState::Disabled;
+  OperatingState op_state = OperatingState::Disabled;
   uint16_t status = 0;
   uint8_t buttons = 0;
 };
@@ -142,7 +140,7 @@ class DriverLogic {
   const DriverConfig& config() const { return config_; }
   const DriveTrain& drive_train() const { return drive_train_; }
   Stats& stats() { return stats_; }
-  OpState op_state() const { return op_state_; }
+  OperatingState op_state() const { return op_state_; }
   const char* fault_reason() const { return fault_reason_; }
   uint16_t board_status() const { return status_; }
   bool active() const { return active_; }
@@ -188,7 +186,7 @@ class DriverLogic {
 
   bool link_up(int64_t mono_ns) const;
   // The operating state if it changed since the last call.
-  bool take_state_change(OpState& state);
+  bool take_state_change(OperatingState& state);
   bool pop_log(LogRecord& record);
   // A COMMAND that could not be sent (the loop's sendto failed).
   void note_send_error(int64_t mono_ns, int error_number);
@@ -202,7 +200,7 @@ class DriverLogic {
 
   void log(Level level, const char* key, int64_t mono_ns, const char* format, ...)
       __attribute__((format(printf, 5, 6)));
-  void set_state(OpState state);
+  void set_state(OperatingState state);
   void fault(Fault reason, int64_t mono_ns, const char* format, ...) __attribute__((format(printf, 4, 5)));
   void on_status(const protocol::State& state, const double velocity[3], int64_t mono_ns);
   void effort_in_force(const protocol::State& state, int64_t mono_ns, Sample& sample);
@@ -225,7 +223,7 @@ class DriverLogic {
   int enable_timeout_ticks_ = 50;
   int64_t period_ns_ = 1000000;
 
-  OpState op_state_ = OpState::Disabled;
+  OperatingState op_state_ = OperatingState::Disabled;
   char board_name_[64] = {0};
   char fault_reason_[200] = {0};
   bool active_ = false;

@@ -60,6 +60,7 @@ from std_msgs.msg import String
 from arash_dynamics.config import ConfigError
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.ros_common import (
+    hand_over_gil_often,
     EXECUTOR_NAMES,
     make_executor,
     spin,
@@ -398,6 +399,7 @@ def main(args: list[str] | None = None) -> int:
         # driver to find the effort too old.
         gc.collect()
         gc.freeze()
+        hand_over_gil_often()   # a measured_js is not kept waiting by the sample-log writer
         spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -50,6 +50,7 @@ from std_srvs.srv import Trigger
 
 from arash_dynamics.config import ConfigError
 from arash_dynamics.ros_common import (
+    hand_over_gil_often,
     EVENT_QOS,
     EXECUTOR_NAMES,
     LATCHED_QOS,
@@ -600,9 +601,7 @@ def main(args: list[str] | None = None) -> None:
     parser.add_argument("--stats-out", default=None, metavar="FILE.json",
                         help="JSON with the core's counters and latency figures at exit")
     options = parser.parse_args(rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:])
-    # Python threads hand the GIL over every 0.5 ms instead of 5: the executor takes a
-    # servo_jf sooner when the publisher thread is busy.
-    sys.setswitchinterval(0.0005)
+    hand_over_gil_often()   # the executor takes a servo_jf sooner when the publisher is busy
     stop_on_hangup_and_quit()
     try:
         node = DriverNode()

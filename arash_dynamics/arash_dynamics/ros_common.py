@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import sys
 from collections import Counter
 from typing import Any, Callable
 
@@ -228,6 +229,17 @@ def set_thread_priority(priority: int) -> str:
     except (OSError, AttributeError) as exc:
         return f"SCHED_FIFO {priority} refused ({exc})"
     return ""
+
+
+#: s: how long a Python thread keeps the GIL while another waits (CPython's default is 5 ms).
+#: A node whose executor must take a 1 kHz message while a log writer or publisher thread is
+#: busy hands it over every 0.5 ms instead.
+GIL_SWITCH_INTERVAL = 0.0005
+
+
+def hand_over_gil_often() -> None:
+    """Set the interpreter's switch interval to :data:`GIL_SWITCH_INTERVAL`."""
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL)
 
 
 def stop_on_hangup_and_quit() -> None:

@@ -25,6 +25,7 @@
     enable_timeout: 0.05         # s (lock-step: 50 ticks): the board must show its amplifiers on after enable
     silence_disable: 1.0         # s: a controller that commanded and went silent this long -> DISABLED (enable again)
     lockstep: false              # answer every STATE (pairs with the emulator's --lockstep)
+    external_wait: 0.0005        # s (wall): real time, wait this long after a STATE for the external controller's effort computed from it
     lockstep_wait: 0.5           # s (wall): lock-step wait for a commanding controller's answer, then zero
     autostart: true              # configure and activate at start (there is no ros2 lifecycle CLI here)
     # Velocity estimate: 2nd-order tracking observer (alpha-beta) with natural frequency f_n and

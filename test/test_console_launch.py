@@ -130,7 +130,12 @@ def test_lockstep_session_bag_holds_every_state_of_the_core(tmp_path):
     assert info.topics["/arash_rec/measured_js"].count == states == stats["recorder"]["core_samples"]
     assert stats["driver"]["lost"] == 0 and _exit_event(run_dir)["states_sent"] >= states
     commanded = info.topics["/arash_rec/servo_jf"].count
-    assert 0.5 * states < commanded <= states
+    # The in-core controller commands every sample while the amplifiers are on. Count those at
+    # the board: on a loaded machine the enable may come late in the run's wall time.
+    with (run_dir / "truth.csv").open() as handle:
+        enabled = sum(1 for r in csv.DictReader(handle) if int(r["status"]) & 1)
+    assert enabled > 1000
+    assert 0.95 * enabled < commanded <= states
     assert 0 < info.topics["/arash_rec/setpoint_js"].count <= commanded
     assert "/arash_rec/operating_state" in info.topics      # the other topics: through DDS
     assert "core_stream" in info.custom_data

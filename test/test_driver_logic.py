@@ -1300,6 +1300,40 @@ def test_lockstep_awaits_the_external_controller():
     assert feed.logic.awaiting_external(feed.state(advance=False)["seq"], feed.mono)
 
 
+def test_real_time_awaits_a_commanding_external_controller_only_with_external_wait():
+    """Real time (issue 10, separate arrangement): with external_wait the loop waits for the
+    effort computed from this STATE, but only while a controller commands the amplifiers now;
+    without it (0) it never waits."""
+    for wait in (0.0, 0.0005):
+        feed = Feed(external_wait=wait, command_timeout=0.005)
+        sample = feed.state(advance=False)
+        feed.offer([0.1, 0, 0], sample)
+        feed.answer(sample)
+        # disabled: nothing to wait for, whatever the controller sends
+        assert not feed.logic.awaiting_external(feed.state(advance=False)["seq"], feed.mono)
+        feed.enable()
+        for _ in range(10):
+            sample = feed.state()
+        assert not feed.logic.awaiting_external(sample["seq"], feed.mono)   # silent for 10 ms
+        feed.offer([0.1, 0, 0], sample)
+        assert feed.answer(sample)["kind"] == "control"
+        sample = feed.state()                                               # 1 ms later
+        assert feed.logic.awaiting_external(sample["seq"], feed.mono) == (wait > 0)
+        feed.offer([0.1, 0, 0], sample)                                     # its answer is here
+        assert not feed.logic.awaiting_external(sample["seq"], feed.mono)
+        out = feed.answer(sample)
+        assert out["kind"] == "control" and out["state_seq"] == sample["seq"]
+        # a controller silent for longer than command_timeout is not waited for
+        for _ in range(6):
+            sample = feed.state()
+        assert not feed.logic.awaiting_external(sample["seq"], feed.mono)
+
+
+def test_external_wait_must_leave_time_before_the_next_tick():
+    with pytest.raises(DriverCoreError, match="external_wait"):
+        Feed(external_wait=0.0009)
+
+
 def test_lockstep_rejected_effort_is_an_answer_not_awaited():
     """Regression (native/driver.cpp): a rejected effort (error, non-finite) for the awaited
     STATE is the controller's answer (zero current); awaiting_external stayed True, so the loop
@@ -1362,6 +1396,7 @@ class NewRuleOracle(driver_oracle.DriverCore):
     * offer_effort keeps the newest valid external effort (no COMMAND by itself); answer()
       answers a STATE with in-core effort, else the kept effort while usable, else zero/keepalive;
     * the rated DAC cap, silence_disable and external_reused (new in issue 10);
+    * awaiting_external in real time with external_wait (the separate arrangement);
     * request_enable forgets a silence that began before it;
     * a resync or an activation forgets the answered seqs (the old oracle kept them: after a
       board reboot it never answered again; the native logic had the same bug on activation);
@@ -1456,13 +1491,17 @@ class NewRuleOracle(driver_oracle.DriverCore):
         return mono_ns - self._last_command_mono <= self.settings.command_timeout * 1e9
 
     def awaiting_external(self, seq, mono_ns):
-        if not self.settings.lockstep or self._last_command_mono is None or not self._can_answer(seq):
+        if self._last_command_mono is None or not self._can_answer(seq):
             return False
         if self._external is not None and self._external[0] == seq:
             return False
         if self._force_zero:
             return False
-        return self._ticks_since_command <= self.settings.command_timeout_ticks
+        if self.settings.lockstep:
+            return self._ticks_since_command <= self.settings.command_timeout_ticks
+        # real time (external_wait): only a controller commanding the amplifiers now
+        return (self.settings.external_wait > 0 and self.operating_state == driver_oracle.STATE_ENABLED
+                and mono_ns - self._last_command_mono <= self.settings.command_timeout * 1e9)
 
     def _send(self, seq, state_seq, effort, kind, mono_ns):
         self._mark_answered(seq)
@@ -1526,7 +1565,8 @@ class NewRuleOracle(driver_oracle.DriverCore):
             "rated_cap": list(self.rated_cap), "speed_guard_trips": s.speed_guard_trips,
             "command_timeouts": s.command_timeouts, "timeout_ticks": s.timeout_ticks,
             "lockstep_timeouts": s.lockstep_timeouts, "silence_disables": self.silence_disables,
-            "backlog_skipped": 0,           # the core loop's counter, not the logic's
+            "backlog_skipped": 0,           # the core loop's counters, not the logic's
+            "external_waits": 0, "external_wait_timeouts": 0,
             "external_reused": self.external_reused, "faults": dict(s.faults),
             "freshness": dict(freshness),
         }
@@ -1762,7 +1802,7 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
                     oracle.offer_effort(newest_oracle.stamp_ns, effort, "", mono)
                     awaiting = native.awaiting_external(seq, mono)
                     assert awaiting == oracle.awaiting_external(seq, mono), where
-                timed_out = awaiting
+                timed_out = awaiting and lockstep   # real time: the newest effort as usual
             in_core = None
             if mode == "incore" and rng.random() < 0.95:
                 in_core = tuple(rng.uniform(-1.3, 1.3) * limit for limit in settings.effort_limit)
@@ -1819,11 +1859,12 @@ def settings_age(params: dict) -> int:
 DIFFERENTIAL_CASES = {
     # name: (params, ticks); the seeds are fixed: a failure is reproducible by its seed and tick
     "realtime": ({"silence_disable": 0.15}, 12_000),
+    "realtime_no_wait": ({"silence_disable": 0.15, "external_wait": 0.0}, 12_000),
     "realtime_age1_short_timeout": ({"max_command_age": 1, "command_timeout": 0.004, "silence_disable": 0.05,
                                      "keepalive_period": 0.03, "enable_timeout": 0.01}, 8_000),
     "lockstep": ({"lockstep": True, "command_timeout": 0.006, "silence_disable": 0.1}, 10_000),
     # a calibration override the rated cap must correct (5 N needs twice the rated code)
-    "rated_cap": ({"torque_constant": [0.0085, 0.0255, 0.0095], "silence_disable": 0.3}, 8_000),
+    "rated_cap": ({"torque_constant": [0.0085, 0.0255, 0.0095], "silence_disable": 0.3}, 10_000),
 }
 
 

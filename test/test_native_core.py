@@ -78,11 +78,11 @@ class RawBoard:
 
 
 @contextlib.contextmanager
-def running_core(board: RawBoard, *, consumers: int = 1, **params) -> Iterator[tuple]:
+def running_core(board: RawBoard, *, consumers: int = 1, before_command: bool = False, **params) -> Iterator[tuple]:
     settings = DriverSettings.from_parameters({"board_port": board.port, "link_timeout": 5.0, "core_priority": 0,
                                                "lock_memory": False, **params})
     core = _native.Core(core_config(settings))
-    rings = [core.add_sample_consumer(1 << 14) for _ in range(consumers)]
+    rings = [core.add_sample_consumer(1 << 14, before_command=before_command) for _ in range(consumers)]
     core.start()
     try:
         yield core, rings
@@ -287,3 +287,37 @@ def test_external_controller_that_pauses_or_starts_late_takes_over_again():
         assert resumed[-1].dac == expected        # takes over again
         stats = core.stats()
         assert stats["command_timeouts"] >= 1 and stats["commands_dropped"].get("too_old", 0) == 0
+
+
+@pytest.mark.parametrize("external_wait", [0.0, 0.0008])
+def test_external_wait_lets_the_controller_answer_the_state_it_computed_from(external_wait):
+    """Real time, separate arrangement: with external_wait the publisher's ring gets the sample
+    before the COMMAND goes out, and the core waits for the effort computed from it, so the
+    COMMAND can name the very STATE it answers. Without it the sample reaches the controller only
+    after the COMMAND went out, so no COMMAND can (that half is exact)."""
+    board = RawBoard()
+    with running_core(board, before_command=True, command_timeout=0.01, external_wait=external_wait) as (core, (ring,)):
+        assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
+        board.wait_hello()
+        board.send(board.state_bytes())
+        assert wait_for(lambda: core.call(Kind.ENABLE, b"", 2.0)[0], 5.0)
+        core.take_samples(ring, 1024, 0.1)
+        fresh = answered = 0
+        for _ in range(300):
+            board.send(board.state_bytes())
+            sent = board.seq
+            batch = take_all(core, ring, 1, 2.0)
+            if batch:
+                core.submit_effort(int(batch[-1].stamp_ns[-1]), (0.1, -0.1, 1.0), "")
+            for command in board.commands(0.003):
+                if command.dac != (0, 0, 0):
+                    answered += 1
+                    fresh += command.state_seq == sent
+        stats = core.stats()
+    assert answered > 250
+    if external_wait == 0.0:
+        assert fresh == 0 and stats["external_waits"] == 0
+    else:
+        # the controller is a Python thread: most answers come within 0.8 ms, not every one
+        assert fresh > 0 and stats["external_waits"] >= fresh
+        assert stats["external_waits"] - stats["external_wait_timeouts"] >= fresh

@@ -222,7 +222,8 @@ class DriverNode(LifecycleNode):
         self._settings = settings
         self._core = core
         self._stop.clear()
-        publisher_ring = core.add_sample_consumer(SAMPLE_RING_CAPACITY)
+        # before_command: an external controller computes from what this publishes
+        publisher_ring = core.add_sample_consumer(SAMPLE_RING_CAPACITY, before_command=True)
         consumer_rings = [(name, fn, core.add_sample_consumer(SAMPLE_RING_CAPACITY)) for name, fn in self._consumers]
         self._create_ros_entities(settings)
         core.start()
@@ -507,7 +508,7 @@ class DriverNode(LifecycleNode):
         ]
         for key in ("watchdog_trips", "estop_presses", "effort_clamped", "joint_guard", "rated_cap", "speed_guard_trips",
                     "command_timeouts", "lockstep_timeouts", "silence_disables", "send_errors", "backlog_skipped",
-                    "external_reused"):
+                    "external_reused", "external_waits", "external_wait_timeouts"):
             values.append((key, str(stats[key])))
         values += [(f"sent_{kind}", str(count)) for kind, count in sorted(stats["commands_sent"].items())]
         values += [(f"dropped_{reason}", str(count)) for reason, count in sorted(stats["commands_dropped"].items())]

@@ -182,6 +182,7 @@ class DriverSettings:
     enable_timeout: float           # s (lock-step: ticks)
     lockstep: bool
     lockstep_wait: float            # s, wall
+    external_wait: float            # s, wall: real time, after a STATE, for the effort computed from it
     autostart: bool
     velocity_filter_frequency: np.ndarray   # Hz
     velocity_filter_damping: float
@@ -278,6 +279,7 @@ class DriverSettings:
             enable_timeout=_as_number(merged, "enable_timeout", positive=True),
             lockstep=_as_bool(merged, "lockstep"),
             lockstep_wait=_as_number(merged, "lockstep_wait", positive=True),
+            external_wait=_as_number(merged, "external_wait", nonnegative=True),
             autostart=_as_bool(merged, "autostart"),
             velocity_filter_frequency=_as_vector(merged, "velocity_filter_frequency", positive=True),
             velocity_filter_damping=_as_number(merged, "velocity_filter_damping", positive=True),
@@ -292,6 +294,12 @@ class DriverSettings:
             core_cpu=_as_int(merged, "core_cpu", -1, 4095),
             lock_memory=_as_bool(merged, "lock_memory"),
         )
+        # The COMMAND sent after the wait must still reach the board before its next tick.
+        if settings.external_wait > 0.8 * settings.period:
+            raise DriverCoreError(
+                f"parameter external_wait {settings.external_wait} s must be at most 80 % of the period "
+                f"{settings.period} s: the COMMAND must reach the board before its next tick"
+            )
         nyquist = 0.5 / settings.period
         if np.any(settings.velocity_filter_frequency >= nyquist):
             raise DriverCoreError(
@@ -331,6 +339,8 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "enable_timeout": "the board must show its amplifiers on this soon after enable [s]",
     "lockstep": "answer every STATE (pairs with the emulator's --lockstep)",
     "lockstep_wait": "lock-step: how long to wait for a commanding controller's answer [s, wall]",
+    "external_wait": "real time: how long after a STATE to wait for an external controller's effort computed "
+                     "from it before answering with the newest one (0: answer at once; at most 80 % of the period) [s]",
     "autostart": "configure and activate at start",
     "velocity_filter_frequency": "natural frequency of the velocity observer [Hz], below Nyquist",
     "velocity_filter_damping": "damping of the velocity observer",
@@ -396,6 +406,7 @@ def core_config(settings: DriverSettings, *, console: ConsoleConfig | None = Non
     driver.max_command_age = int(settings.max_command_age)
     driver.stamp_history = int(settings.stamp_history)
     driver.lockstep = bool(settings.lockstep)
+    driver.external_wait = float(settings.external_wait)
     driver.board_name = f"{settings.board_host}:{settings.board_port}"
     config = _native.CoreConfig()
     config.driver = driver

@@ -86,6 +86,8 @@ nb::dict stats_dict(driver::Stats& s) {
   d["silence_disables"] = s.silence_disables.get();
   d["backlog_skipped"] = s.backlog_skipped.get();
   d["external_reused"] = s.external_reused.get();
+  d["external_waits"] = s.external_waits.get();
+  d["external_wait_timeouts"] = s.external_wait_timeouts.get();
   nb::dict faults;
   for (int k = 0; k < driver::kFaultReasons; ++k)
     if (s.faults[k].get()) faults[driver::fault_name(static_cast<driver::Fault>(k))] = s.faults[k].get();
@@ -198,6 +200,7 @@ void core(nb::module_& m) {
       .def_rw("enable_timeout", &DriverConfig::enable_timeout)
       .def_rw("silence_disable", &DriverConfig::silence_disable)
       .def_rw("lockstep", &DriverConfig::lockstep)
+      .def_rw("external_wait", &DriverConfig::external_wait)
       .def_rw("velocity_filter_damping", &DriverConfig::velocity_filter_damping)
       .def_rw("clock_window", &DriverConfig::clock_window)
       .def_rw("stamp_history", &DriverConfig::stamp_history)
@@ -415,7 +418,7 @@ void core(nb::module_& m) {
         }
         return std::make_pair(reply.ok, std::string(reply.message));
       }, "request"_a, "check_only"_a = false, "timeout_s"_a = 2.0)
-      .def("add_sample_consumer", &core::Core::add_sample_consumer, "capacity"_a)
+      .def("add_sample_consumer", &core::Core::add_sample_consumer, "capacity"_a, "before_command"_a = false)
       .def("start", &core::Core::start)
       .def("stop", &core::Core::stop, nb::call_guard<nb::gil_scoped_release>())
       .def_prop_ro("running", &core::Core::running)

@@ -93,9 +93,10 @@ Core::~Core() {
     if (fd >= 0) ::close(fd);
 }
 
-int Core::add_sample_consumer(size_t capacity) {
+int Core::add_sample_consumer(size_t capacity, bool before_command) {
   if (running_.load()) throw std::runtime_error("add_sample_consumer must be called before start()");
   sample_rings_.push_back(std::make_unique<SpscRing<SampleRecord>>(capacity));
+  sample_before_command_.push_back(before_command ? 1 : 0);
   sample_fds_.push_back(make_eventfd());
   sample_consumers_.push_back(std::make_unique<std::mutex>());
   return static_cast<int>(sample_rings_.size()) - 1;
@@ -267,9 +268,10 @@ void Core::publish_events() {
   }
 }
 
-void Core::push_records(const SampleRecord* records, int count) {
+void Core::push_records(const SampleRecord* records, int count, Rings rings) {
   const bool lockstep = config_.driver.lockstep;
   for (size_t c = 0; c < sample_rings_.size(); ++c) {
+    if (rings != Rings::All && (sample_before_command_[c] != 0) != (rings == Rings::BeforeCommand)) continue;
     auto& ring = *sample_rings_[c];
     bool pushed = false;
     for (int i = 0; i < count; ++i) {
@@ -424,6 +426,7 @@ void Core::loop() {
     const int received = recvmmsg(socket_, messages, kBatch, MSG_DONTWAIT, nullptr);
     int count = 0;
     int newest = -1;
+    bool waited = false;   // the batch went to the before_command rings already
     for (int i = 0; i < received; ++i) {
       int64_t receive_ns = wake_realtime;
       for (cmsghdr* c = CMSG_FIRSTHDR(&messages[i].msg_hdr); c != nullptr; c = CMSG_NXTHDR(&messages[i].msg_hdr, c)) {
@@ -456,17 +459,24 @@ void Core::loop() {
       SampleRecord& record = records[newest];
       for (int i = 0; i < newest; ++i) logic_.stats().backlog_skipped.add();
       bool lockstep_timeout = false;
+      int64_t waited_ns = 0;
       if (controller_ == nullptr && logic_.awaiting_external(sample.seq, now)) {
-        // Lock-step: wait (bounded) for the commanding controller's answer to this STATE. It
-        // computes it from this very sample: hand the batch to the consumers (the publisher)
-        // first; their records then carry no COMMAND (lock-step has no latency to report).
-        push_records(records, count);
-        count = 0;
-        const int64_t give_up = now + seconds_to_ns(config_.lockstep_wait);
+        // Wait (bounded) for the commanding controller's answer to this STATE. It computes it
+        // from this very sample: hand the batch to the publisher first. Lock-step waits up to
+        // lockstep_wait, then zero current; real time until external_wait after the STATE
+        // arrived, then the newest effort as usual (the COMMAND still beats the next tick).
+        push_records(records, count, Rings::BeforeCommand);
+        waited = true;
+        const int64_t wait_start = now;
+        const int64_t give_up =
+            config_.driver.lockstep
+                ? now + seconds_to_ns(config_.lockstep_wait)
+                : now + seconds_to_ns(config_.driver.external_wait) - (rt::realtime_ns() - sample.receive_ns);
         while (logic_.awaiting_external(sample.seq, rt::monotonic_ns()) && !stop_.load()) {
           const int64_t left = give_up - rt::monotonic_ns();
           if (left <= 0) {
-            lockstep_timeout = true;
+            if (config_.driver.lockstep) lockstep_timeout = true;
+            else logic_.stats().external_wait_timeouts.add();
             break;
           }
           wait_fd(wake_fd_, static_cast<double>(left) / 1e9);
@@ -475,6 +485,8 @@ void Core::loop() {
           drain_inputs(t);
         }
         now = rt::monotonic_ns();
+        waited_ns = now - wait_start;
+        if (!config_.driver.lockstep) logic_.stats().external_waits.add();
       }
       const double* in_core = nullptr;
       if (controller_ != nullptr) {
@@ -488,7 +500,8 @@ void Core::loop() {
         record.command_kind = out.kind;
         record.command_state_seq = out.command.state_seq;
         for (int a = 0; a < 3; ++a) record.command_effort[a] = out.effort[a];
-        const int64_t latency_us = (record.sent_ns - sample.receive_ns) / 1000;
+        // the core's own time: the wait for an external controller's answer is not the core's
+        const int64_t latency_us = (record.sent_ns - sample.receive_ns - waited_ns) / 1000;
         const int64_t bin = latency_us < 0 ? 0 : (latency_us >= kLatencyBins - 1 ? kLatencyBins - 1 : latency_us);
         receive_to_send_us_[bin].fetch_add(1, std::memory_order_relaxed);
         if (deactivate_pending_) finish_deactivate(now, true);
@@ -498,7 +511,7 @@ void Core::loop() {
       wakeup_us_[wake_bin].fetch_add(1, std::memory_order_relaxed);
     }
     // Consumers get every STATE in order, after the COMMAND went out.
-    push_records(records, count);
+    push_records(records, count, waited ? Rings::AfterCommand : Rings::All);
     now = rt::monotonic_ns();
     if (deactivate_pending_ && now >= deactivate_deadline_) finish_deactivate(now, false);
     if (now >= next_housekeeping) {

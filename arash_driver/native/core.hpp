@@ -117,8 +117,11 @@ class Core {
   Core(const Core&) = delete;
   Core& operator=(const Core&) = delete;
 
-  // A sample ring for one consumer (call before start()); returns its index.
-  int add_sample_consumer(size_t capacity);
+  // A sample ring for one consumer (call before start()); returns its index. A consumer
+  // before_command (the measured_js publisher: an external controller computes from what it
+  // publishes) gets each batch before the core waits for that controller's answer; the others
+  // get it after the COMMAND went out, with the COMMAND in the record.
+  int add_sample_consumer(size_t capacity, bool before_command = false);
   void start();
   // Amplifiers off (a COMMAND with ENABLE clear), then the loop ends. Idempotent.
   void stop();
@@ -157,7 +160,9 @@ class Core {
   void handle_requests(int64_t mono_ns);
   void drain_inputs(int64_t mono_ns);
   void send(const driver::Outgoing& out, int64_t mono_ns);
-  void push_records(const SampleRecord* records, int count);
+  // To the rings fed before the wait for an external answer (before_command), after it, or all.
+  enum class Rings : uint8_t { All, BeforeCommand, AfterCommand };
+  void push_records(const SampleRecord* records, int count, Rings rings);
   void publish_events();
   void push_event(const EventRecord& record);
   void finish_deactivate(int64_t mono_ns, bool answered);
@@ -180,6 +185,7 @@ class Core {
   SpscRing<EventRecord> events_;
   std::vector<std::unique_ptr<SpscRing<SampleRecord>>> sample_rings_;
   std::vector<int> sample_fds_;
+  std::vector<char> sample_before_command_;   // per ring: fed before the wait (see add_sample_consumer)
   int wake_fd_ = -1;    // Python -> loop
   int reply_fd_ = -1;   // loop -> Python (replies)
   int event_fd_ = -1;   // loop -> Python (events)

@@ -521,10 +521,13 @@ bool DriverLogic::external_usable(uint32_t seq, int64_t mono_ns) const {
 }
 
 bool DriverLogic::awaiting_external(uint32_t seq, int64_t mono_ns) const {
-  if (!config_.lockstep || !has_command_ || !can_answer(seq)) return false;
+  if (!has_command_ || !can_answer(seq)) return false;
   if (external_valid_ && external_seq_ == seq) return false;  // its answer is here
   if (force_zero_) return false;  // a rejected effort: its answer is zero current
-  return ticks_since_command_ <= command_timeout_ticks_;
+  if (config_.lockstep) return ticks_since_command_ <= command_timeout_ticks_;
+  // Real time: only a controller that commands the amplifiers now is worth waiting for.
+  return config_.external_wait > 0.0 && op_state_ == OperatingState::Enabled &&
+         static_cast<double>(mono_ns - last_command_mono_) <= config_.command_timeout * 1e9;
 }
 
 bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, bool lockstep_timeout, int64_t mono_ns,

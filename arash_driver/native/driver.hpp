@@ -64,6 +64,10 @@ struct DriverConfig {
   double enable_timeout = 0.05;     // s (counted in STATEs)
   double silence_disable = 1.0;     // s after a commanding controller went silent: DISABLED
   bool lockstep = false;
+  // s (real time): after a STATE, how long to wait for the commanding external controller's
+  // effort computed from it before answering with the newest one (0: answer at once). The
+  // COMMAND must still reach the board before its next tick.
+  double external_wait = 0.0;
   double velocity_filter_frequency[3] = {50, 50, 50};  // Hz
   double velocity_filter_damping = 0.7071067811865476;
   double clock_window = 1.0;        // s of board time
@@ -119,6 +123,8 @@ struct Stats {
   Counter speed_guard_trips, command_timeouts, timeout_ticks, lockstep_timeouts, silence_disables;
   Counter backlog_skipped;   // new STATEs not answered: a newer one was in the same batch
   Counter external_reused;   // STATEs answered with an external effort already sent once
+  Counter external_waits;    // real time: STATEs whose answer waited for the external effort
+  Counter external_wait_timeouts;  // ... and it did not come within external_wait
   Counter faults[kFaultReasons];
   Counter freshness[kFreshnessBins];  // host view: STATE.seq - state_seq of the COMMAND in force
 };
@@ -163,7 +169,8 @@ class DriverLogic {
   void offer_effort(int64_t stamp_ns, const double effort[3], const char* error, int64_t mono_ns);
   // The seq of the newest external effort kept (0: none).
   uint32_t external_seq() const { return external_valid_ ? external_seq_ : 0; }
-  // Lock-step: a commanding external controller is expected to answer STATE seq.
+  // A commanding external controller is expected to answer STATE seq: in lock-step, and in
+  // real time with external_wait while the amplifiers are on.
   bool awaiting_external(uint32_t seq, int64_t mono_ns) const;
   bool can_answer(uint32_t seq) const;
 

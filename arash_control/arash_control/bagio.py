@@ -1371,6 +1371,37 @@ def _parse_chunk(buf: Any, pos: int, end: int, number: int) -> tuple[_Chunk, dic
     return chunk, schemas, channels
 
 
+def _plausibly_torn(buf: Any, pos: int, size: int, expected_index: dict[int, list[tuple[int, int]]] | None) -> bool:
+    """Whether the record at ``pos`` that runs past the end of the file is one a writer began
+    (its fields that are on disk agree with its length), not one whose length was corrupted."""
+    if size - pos < 9:
+        return True
+    op, length = buf[pos], _u64(buf, pos + 1)
+    if op == 0x06 and size - pos >= 9 + 36:
+        clen = _u32(buf, pos + 9 + 28)
+        if clen > 16:
+            return False
+        if size - pos >= 9 + 40 + clen:
+            usize, csize = _u64(buf, pos + 9 + 16), _u64(buf, pos + 9 + 32 + clen)
+            compression = bytes(buf[pos + 9 + 32 : pos + 9 + 32 + clen])
+            return length == 40 + clen + csize and (compression != b"" or csize == usize)
+    if op == 0x07 and size - pos >= 9 + 6:
+        cid, entries = _u16(buf, pos + 9), _u32(buf, pos + 11)
+        if length != 6 + entries or entries % 16:
+            return False
+        if expected_index is not None:
+            return 16 * len(expected_index.get(cid, ())) == entries
+    return True
+
+
+def _is_chunk_body(buf: Any, pos: int, end: int) -> bool:
+    try:
+        _parse_chunk(buf, pos, end, 0)
+    except _Damaged:
+        return False
+    return True
+
+
 def _valid_chunk_at(buf: Any, pos: int, size: int) -> bool:
     try:
         op, end = _record_bounds(buf, pos, size)
@@ -1504,12 +1535,22 @@ def _scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> _McapScan:
             if nxt is None:
                 # Only an incomplete last record (or the zeros a power cut can leave) is what an
                 # interrupted write leaves; a complete record that is wrong is corruption.
-                torn = exc.incomplete or not any(bytes(buf[pos:size]))
+                torn = (exc.incomplete and _plausibly_torn(buf, pos, size, expected_index if owner else None)) or not any(bytes(buf[pos:size]))
                 scan.damage.append(Damage(pos, size, exc.reason, chunk_number, time_range_ns=time_range, truncation=torn and not finished))
                 break
-            scan.damage.append(Damage(pos, nxt, exc.reason, chunk_number, time_range_ns=time_range))
+            reason = exc.reason
+            if chunk_number is None and nxt == exc.end and _is_chunk_body(buf, pos, nxt):
+                # A chunk whose opcode was damaged (its body checks): name it as the chunk it was,
+                # so that the chunk numbers after it stay right. Its messages are not trusted.
+                scan.chunk_count += 1
+                chunk_number = scan.chunk_count
+                time_range = struct.unpack_from("<QQ", buf, pos + 9)
+                reason += " (the record is a chunk with an intact body: its opcode was damaged)"
+            scan.damage.append(Damage(pos, nxt, reason, chunk_number, time_range_ns=time_range))
             if exc.end is None or nxt != exc.end or chunk_number is None:
                 owner = None  # the index records that follow (if any) are not this chunk's
+            else:
+                owner, expected_index = chunk_number, None
             pos = nxt
     scan.damage.sort(key=lambda d: d.start)
     if finished and scan.data_end is None and not any(d.end >= size for d in scan.damage):

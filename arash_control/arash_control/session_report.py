@@ -595,13 +595,23 @@ def write_report(
     settings: ReportSettings = ReportSettings(),
     progress: Callable[[str], None] | None = None,
 ) -> Report:
-    """Read a bag, compute the metrics, write ``report.json`` and the plots into ``out``.
+    """Check the bag's storage file, read it, compute the metrics, write ``report.json`` and the
+    plots into ``out``.
 
     Raises:
+        BagCorruptError: the storage file is damaged (a chunk CRC that does not match, a broken
+            record; the message names each damaged part); nothing is written.
         BagError: the bag cannot be read; ReportError: the output folder cannot be written.
     """
     bag = Path(bag)
     out = Path(out) if out is not None else bag / "report"
+    bagio.bag_info(bag)  # first: not a bag, or an unrecovered one, is said as such
+    if progress is not None:
+        progress(f"checking {bag.name}")
+    check = bagio.check_bag(bag)
+    if not check.ok:
+        # Figures from damaged data would look like a trainee's: refuse, name the damage.
+        raise bagio.BagCorruptError(check)
     data = load_session(bag, settings=settings, progress=progress)  # first: a bad bag creates nothing
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -617,8 +627,19 @@ def write_report(
         progress("plotting")
     plots = make_plots(data, metrics, arrays, out, model=model)
     session_keys = ("trainee", "trainer", "note", "namespace", "software_version", "start_time", "stop_reason")
+    recovery_damage = yaml.safe_load(data.custom.get("recovery_damage", "")) or []
     content = {
         "bag": str(bag),
+        "integrity": {
+            "storage": check.storage,
+            "intact": True,
+            "checked": ("chunk, data and summary CRCs" if check.crc_checked else "structure only (no CRCs in this bag)")
+            if check.storage == "mcap" else "sqlite3 quick_check (no checksums of the data)",
+            "chunks": check.chunks,
+            "messages": check.messages,
+            # A bag rebuilt by recover_bag from damaged parts: what was skipped then.
+            "recovery_damage": recovery_damage,
+        },
         "session": {k: data.custom.get(k) for k in session_keys if k in data.custom},
         "topics": data.topic_counts,
         "missing_topics": missing,
@@ -647,6 +668,11 @@ def summary_text(report: Report) -> str:
     """The few lines printed at the end of ``report.sh``."""
     m = report.content["metrics"]
     lines = [f"report in {report.out}: report.json + {', '.join(report.plots) or 'no plots'}"]
+    integrity = report.content.get("integrity", {})
+    if integrity:
+        lines.append(f"  storage file intact ({integrity['checked']})")
+    for damage in integrity.get("recovery_damage", []):
+        lines.append(f"  RECOVERED WITH LOSSES: {damage}")
     if "duration_s" in m:
         lines.append(f"  duration {m['duration_s']:.1f} s, tip path {m['tip_path_length_m'] * 1e3:.1f} mm, "
                      f"tip speed mean {m['tip_speed_m_s']['mean'] * 1e3:.1f} mm/s peak {m['tip_speed_m_s']['peak'] * 1e3:.1f} mm/s")
@@ -665,13 +691,17 @@ def summary_text(report: Report) -> str:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """CLI of ``ros_ws/report.sh``: 0 on success, 1 when the bag cannot be read."""
+    """CLI of ``ros_ws/report.sh``: 0 on success, 1 when the bag cannot be read, 3 when its
+    storage file is damaged (each damaged part named; no report written)."""
     parser = argparse.ArgumentParser(prog="report.sh", description="Session report (plots + report.json) of a bag.")
     parser.add_argument("bag", help="bag folder")
     parser.add_argument("--out", help="output folder (default BAG/report)")
     cli = parser.parse_args(args)
     try:
         report = write_report(cli.bag, cli.out, progress=lambda text: print(f"report: {text}", file=sys.stderr, flush=True))
+    except bagio.BagCorruptError as exc:
+        print(f"report: error: {exc}", file=sys.stderr)
+        return 3
     except bagio.BagError as exc:
         print(f"report: error: {exc}", file=sys.stderr)
         return 1

@@ -187,14 +187,15 @@ def test_report_refuses_a_damaged_bag_naming_the_chunk_and_recovery_rebuilds_it(
     middle = (ranges[2][0] + ranges[2][1]) // 2
     flip(complete, folder, 8 * middle + 3, extra=(root / "complete" / "metadata.yaml",))
     # The flip changes a message's text but not its length: it still decodes (what went unseen).
-    with pytest.raises(bagio.BagCorruptError, match=r"chunk 3 at bytes") as caught:
+    with pytest.raises(bagio.BagError, match=r"chunk 3 at bytes") as caught:
         write_report(folder, root / "report_bad")
+    assert isinstance(caught.value, bagio.BagCorruptError)
     assert "100 message(s) lost" in str(caught.value) and "recover_bag.sh" in str(caught.value)
     assert not (root / "report_bad").exists()
     assert report_main([str(folder), "--out", str(root / "report_bad")]) == 3
     assert "chunk 3 at bytes" in capsys.readouterr().err
     # A complete bag that checks damaged can be rebuilt from its intact chunks.
-    assert bagio.main_recover([str(folder)]) == bagio.EXIT_CORRUPT
+    assert bagio.main_recover([str(folder)]) == 3
     out = capsys.readouterr().out
     assert "CORRUPT: chunk 3 at bytes" in out and "1 damaged part(s) skipped, 100 message(s) lost" in out
     assert numbers(folder) == sorted(set(range(N_MESSAGES)) - in_chunk(3))
@@ -217,6 +218,7 @@ def test_recovery_resynchronises_after_each_random_flip_of_a_killed_bag(bags):
         flip(killed, folder, bit)
         report = bagio.recover_bag(folder)
         got = set(numbers(folder))
+        assert len(got) >= N_MESSAGES - PER_CHUNK, f"flip {k} (byte {offset}): more than one chunk lost"
         named = {d.chunk for d in report.corrupt if d.chunk is not None}
         # Every message of every chunk not named damaged is there; nothing else is missing.
         expected = set(range(N_MESSAGES)) - set().union(*(in_chunk(c) for c in named))
@@ -234,6 +236,8 @@ def test_recovery_resynchronises_after_each_random_flip_of_a_killed_bag(bags):
             # Only bytes that hold no message may change unseen (the writer's name in the header).
             assert got == set(range(N_MESSAGES)) and offset < ranges[0][0]
             outcomes["nothing lost"] += 1
+    # Measured with this seed: 32 flips cost their chunk (named, 100 messages lost each), 16 hit
+    # a message index record (named, nothing lost).
     assert outcomes["chunk lost and named"] >= 30, outcomes
 
 
@@ -241,7 +245,7 @@ def test_a_flipped_opcode_in_chunk_2_is_corruption_not_truncation(bags, capsys):
     root, killed, _, ranges = bags
     folder = root / "killed_opcode"
     flip(killed, folder, 8 * ranges[1][0] + 2)  # opcode 0x06 of chunk 2 becomes 0x02 (a footer)
-    assert bagio.main_recover([str(folder)]) == bagio.EXIT_CORRUPT
+    assert bagio.main_recover([str(folder)]) == 3
     out = capsys.readouterr().out
     # Named a chunk by the message index records after it; they also say how many it held.
     assert f"CORRUPT: chunk 2 at bytes {ranges[1][0]}-{ranges[1][1]}" in out and "100 message(s) lost" in out
@@ -255,7 +259,7 @@ def test_a_torn_last_chunk_is_truncation_and_exits_0(bags, capsys):
     folder.mkdir()
     # What a kill in the middle of writing chunk 6 leaves: the file ends inside that chunk.
     (folder / "killed.mcap").write_bytes(killed.read_bytes()[: (ranges[5][0] + ranges[5][1]) // 2])
-    assert bagio.main_recover([str(folder)]) == bagio.EXIT_RECOVERED
+    assert bagio.main_recover([str(folder)]) == 0
     out = capsys.readouterr().out
     assert "CORRUPT" not in out and f"incomplete record at bytes {ranges[5][0]}-" in out and "as expected after a kill" in out
     assert numbers(folder) == list(range(5 * PER_CHUNK))
@@ -318,7 +322,7 @@ def test_recovery_on_a_full_disk_leaves_nothing_behind(bags, tmp_path):
          str(limit), str(folder)],
         capture_output=True, text=True, timeout=120,
     )
-    assert done.returncode == bagio.EXIT_ERROR, done.stderr
+    assert done.returncode == 1, done.stderr
     assert "recover_bag: error: cannot write the recovered bag" in done.stderr and "File too large" in done.stderr
     assert f"nothing in {folder} was changed" in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / ".killed.recovering").exists()

@@ -435,6 +435,7 @@ class BagWriter:
         self.storage_error: OSError | None = None
         self._last_flush = time.monotonic()
         self._dirty = False
+        self._chunks_seen = 0  # mcap chunks written when the counts were last taken
 
     # -------------------------------------------------------------- life cycle
     def open(self) -> "BagWriter":
@@ -619,8 +620,8 @@ class BagWriter:
             self.storage_error = exc
             raise
         self.pending[topic] += 1
-        if self.storage == "mcap":
-            self._sync_mcap_counts(writer.storage)
+        if self.storage == "mcap" and len(writer.storage.chunks) != self._chunks_seen:
+            self._sync_mcap_counts(writer.storage)  # rosbags closed a chunk at 1 MiB
         self.maybe_flush()
 
     def maybe_flush(self, now: float | None = None) -> bool:
@@ -695,6 +696,7 @@ class BagWriter:
         # The mcap storage counts per channel what reached the file (chunk by chunk).
         if not isinstance(storage, _CheckedMcapWriter):
             return
+        self._chunks_seen = len(storage.chunks)
         for topic, connection in self._connections.items():
             kept = storage.kept.get(connection.id, 0)
             self.pending[topic] += self.counts[topic] - kept
@@ -1082,7 +1084,8 @@ def iter_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
             for connection, timestamp, data in reader.messages(connections=connections):
                 yield RawMessage(connection.topic, connection.msgtype, timestamp, bytes(data))
         except (ReaderError, OSError, sqlite3.Error, struct.error) as exc:
-            raise BagError(f"error reading {path}: {exc}") from exc
+            hint = f"; ros_ws/recover_bag.sh {path} rebuilds it from its intact chunks" if isinstance(exc, ReaderError) else ""
+            raise BagError(f"error reading {path}: {exc}{hint}") from exc
     finally:
         reader.close()
 

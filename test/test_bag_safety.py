@@ -148,6 +148,11 @@ def test_bags_carry_crcs_and_stay_readable(bags):
         assert sum(1 for _ in reader.iter_messages()) == N_MESSAGES
         assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
         assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+    with complete.open("rb") as stream:  # decoded from the ros2msg schemas, as ros2 tools do
+        from mcap_ros2.decoder import DecoderFactory
+
+        decoded = [m.decoded_message.data for m in make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+        assert sorted(int(text.split()[0]) for text in decoded) == list(range(N_MESSAGES))
     raw = complete.read_bytes()
     # Chunk CRC (after 9 + 24 bytes of each chunk record), DataEnd and summary CRCs: all set.
     for start, _ in chunk_ranges(complete):
@@ -241,13 +246,16 @@ def test_recovery_resynchronises_after_each_random_flip_of_a_killed_bag(bags):
     assert outcomes["chunk lost and named"] >= 30, outcomes
 
 
-def test_a_flipped_opcode_in_chunk_2_is_corruption_not_truncation(bags, capsys):
+@pytest.mark.parametrize("bit", range(8))
+def test_a_flipped_opcode_in_chunk_2_is_corruption_not_truncation(bags, capsys, bit):
+    """The issue's case: any bit of chunk 2's opcode (0x06 becomes 0x07, 0x04, 0x02 (a footer),
+    0x0e, 0x16, ... not an opcode at all)."""
     root, killed, _, ranges = bags
-    folder = root / "killed_opcode"
-    flip(killed, folder, 8 * ranges[1][0] + 2)  # opcode 0x06 of chunk 2 becomes 0x02 (a footer)
+    folder = root / f"killed_opcode{bit}"
+    flip(killed, folder, 8 * ranges[1][0] + bit)
     assert bagio.main_recover([str(folder)]) == 3
     out = capsys.readouterr().out
-    # Named a chunk by the message index records after it; they also say how many it held.
+    # Named chunk 2 (its body checks); its message index records say how many it held.
     assert f"CORRUPT: chunk 2 at bytes {ranges[1][0]}-{ranges[1][1]}" in out and "100 message(s) lost" in out
     assert "as expected after a kill" not in out
     assert numbers(folder) == sorted(set(range(N_MESSAGES)) - in_chunk(2))
@@ -263,6 +271,34 @@ def test_a_torn_last_chunk_is_truncation_and_exits_0(bags, capsys):
     out = capsys.readouterr().out
     assert "CORRUPT" not in out and f"incomplete record at bytes {ranges[5][0]}-" in out and "as expected after a kill" in out
     assert numbers(folder) == list(range(5 * PER_CHUNK))
+
+
+def test_bursts_of_garbage_never_cost_an_untouched_chunk(bags):
+    """Seeded bursts (1 byte to 9 kB of random bytes or zeros, some with the file cut short
+    after them) over the killed bag: recovery raises nothing but BagError, invents nothing,
+    keeps every chunk the burst did not touch, and never loses a message without saying so."""
+    root, killed, _, ranges = bags
+    rng = random.Random(3)
+    data = killed.read_bytes()
+    for k in range(40):
+        a = rng.randrange(len(data))
+        b = min(len(data), a + rng.choice([1, 8, 100, 3000, 9000]))
+        damaged = bytearray(data)
+        damaged[a:b] = rng.randbytes(b - a) if rng.random() < 0.7 else bytes(b - a)
+        cut = rng.randrange(b, len(data) + 1) if rng.random() < 0.2 else len(data)
+        folder = root / f"killed_burst{k}"
+        folder.mkdir()
+        (folder / killed.name).write_bytes(bytes(damaged[:cut]))
+        try:
+            report = bagio.recover_bag(folder)
+        except bagio.BagError as exc:
+            assert "no complete message" in str(exc), exc
+            continue
+        got = set(numbers(folder))
+        untouched = {c + 1 for c, (x, y) in enumerate(ranges) if (y <= a or x >= b) and y <= cut}
+        assert set().union(*(in_chunk(c) for c in untouched)) <= got <= set(range(N_MESSAGES)), f"burst {k}"
+        if got != set(range(N_MESSAGES)):
+            assert report.damage, f"burst {k}: messages lost without a word"
 
 
 # ------------------------------------------------------------------------------------ item 9

@@ -1177,6 +1177,8 @@ class _Damaged(Exception):
         self.reason = reason
         self.incomplete = incomplete
         self.end = end
+        self.chunk: int | None = None  # set by the scanner for a chunk record
+        self.time_range: tuple[int, int] | None = None  # the chunk header's, when readable
 
 
 @dataclass(frozen=True)
@@ -1273,9 +1275,10 @@ def _record_bounds(buf: Any, pos: int, size: int) -> tuple[int, int]:
     if size - pos < 9:
         raise _Damaged(f"{size - pos} byte(s) where a record needs at least 9", incomplete=True)
     op = buf[pos]
-    if op not in _MCAP_OPCODES:
-        raise _Damaged(f"byte 0x{op:02x} is not an mcap record opcode")
     end = pos + 9 + _u64(buf, pos + 1)
+    if op not in _MCAP_OPCODES:
+        # The length after it may still be right (a damaged opcode): say where it would end.
+        raise _Damaged(f"byte 0x{op:02x} is not an mcap record opcode", end=end if end <= size else None)
     if end > size:
         raise _Damaged(f"a record (opcode 0x{op:02x}) of {end - pos - 9} bytes runs past the end of the file", incomplete=True)
     return op, end
@@ -1454,8 +1457,10 @@ def _scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> _McapScan:
     owner: int | None = None
     expected_index: dict[int, list[tuple[int, int]]] | None = None
     while pos < size:
+        bounds_end: int | None = None  # where the record ends by its length field
         try:
             op, end = _record_bounds(buf, pos, size)
+            bounds_end = end
             if op == 0x0F:
                 scan.data_end = pos
                 break
@@ -1483,9 +1488,9 @@ def _scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> _McapScan:
                 try:
                     chunk, schemas, channels = _parse_chunk(buf, pos, end, scan.chunk_count)
                 except _Damaged as exc:
-                    exc.chunk = scan.chunk_count  # type: ignore[attr-defined]
+                    exc.chunk = scan.chunk_count
                     if end - pos - 9 >= 16:
-                        exc.time_range = struct.unpack_from("<QQ", buf, pos + 9)  # type: ignore[attr-defined]
+                        exc.time_range = struct.unpack_from("<QQ", buf, pos + 9)
                     raise
                 for kind, defined, known in ((0x03, schemas, scan.schemas), (0x04, channels, scan.channels)):
                     for key, value in defined.items():
@@ -1509,8 +1514,8 @@ def _scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> _McapScan:
                 if owner is not None:
                     listed = [struct.unpack_from("<QQ", buf, pos + 15 + 16 * k) for k in range(entries // 16)]
                     if expected_index is not None and expected_index.pop(cid, None) != listed:
-                        owner = None
-                        raise _Damaged(f"the message index of chunk {scan.chunk_count} (channel {cid}) disagrees with the chunk", end=end)
+                        number, owner = owner, None
+                        raise _Damaged(f"the message index of chunk {number} (channel {cid}) disagrees with the chunk", end=end)
                     scan.index_counts[owner] = scan.index_counts.get(owner, 0) + len(listed)
             elif op == 0x05:
                 raise _Damaged("a message record outside a chunk (this writer puts every message in a chunk)", end=end)
@@ -1521,8 +1526,9 @@ def _scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> _McapScan:
                 owner = None
             pos = end
         except _Damaged as exc:
-            chunk_number = getattr(exc, "chunk", None)
-            time_range = getattr(exc, "time_range", None)
+            chunk_number, time_range = exc.chunk, exc.time_range
+            if exc.end is None and not exc.incomplete:
+                exc.end = bounds_end
             # Where to go on: after the record by its own length if what follows is intact (a
             # bad CRC, a bad index), else the next intact chunk.
             nxt: int | None = None
@@ -1594,6 +1600,8 @@ def _count_losses(scan: _McapScan) -> None:
         for chunk in scan.chunks[before:]:
             for cid, seq, _, _ in chunk.messages:
                 first.setdefault(cid, seq)
+        if not first:
+            continue  # nothing intact after it: how much it held is unknown
         gap = sum(first[cid] - last.get(cid, 0) - 1 for cid in first)
         unknown = any(cid not in first for cid in scan.channels)
         rest = [k for k in members if scan.damage[k].lost is None]

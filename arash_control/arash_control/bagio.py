@@ -12,6 +12,13 @@ pending chunk is closed and written, rosbags would otherwise hold up to 1 MiB in
 the transaction is committed, rosbags would otherwise commit only at close), and keeps a sidecar
 file with the session's custom data while the bag is open. After a SIGKILL (no ``metadata.yaml``,
 no mcap summary) :func:`recover_bag` rebuilds a complete bag from the chunks/rows on disk.
+:attr:`BagWriter.counts` counts a message only once its chunk is in the file (mcap) or its
+transaction committed (sqlite3): after a write error it is what recovery finds.
+
+Damage: the mcap files carry chunk, data-section and summary CRCs and per-topic sequence numbers
+(:class:`_CheckedMcapWriter`; rosbags writes zeros). :func:`check_bag` finds and places damage;
+:func:`recover_bag` skips a damaged chunk and resynchronises on the next intact one, and tells
+the truncated tail a kill leaves from corruption (:class:`Damage`).
 
 Custom data (``metadata.yaml`` ``custom_data``, strings only): see :data:`CUSTOM_DATA_KEYS`.
 """
@@ -749,9 +756,11 @@ class ThreadedBagWriter:
 
     :meth:`submit` never blocks and never touches the disk, so it can be called from a ROS
     callback at kHz rates. On a write error (``OSError``, e.g. ENOSPC or EFBIG) the thread stops
-    writing, keeps what was written (it tries to finish the bag; if that fails too the bag is left
-    for :func:`recover_bag`), stores the error in :attr:`error` and calls ``on_error(error)``
-    from the writer thread.
+    writing, keeps what was written (it tries to finish the bag; after a failed mcap write, or if
+    finishing fails too, the bag is left for :func:`recover_bag`), stores the error in
+    :attr:`error` and calls ``on_error(error)`` from the writer thread. ``stats.written`` and the
+    error's ``written`` count what is on disk (:attr:`BagWriter.counts`), not what was handed
+    to the storage.
 
     Test hook: ``fail_after_messages=N`` makes the writer thread raise
     ``OSError(ENOSPC)`` instead of writing message N+1 (a disk-full simulation without root).

@@ -19,6 +19,7 @@ from arash_dynamics.ros_common import echo_qos  # noqa: F401 - the tests import 
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "test" / "data"
+SPEC = REPO / "docs" / "spec"     # the project's copy of the hardware spec
 
 
 def python_module_cmd(module: str, *args: str) -> list[str]:

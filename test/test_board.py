@@ -4,7 +4,7 @@ boards: arash_driver.board.Board (Python, the oracle) and the native board of th
 compares the two STATE byte for STATE byte and event for event.
 
 No network here: datagrams are bytes built with the project's codec (and the invalid vectors of
-test/data/protocol_vectors.json), sources are (host, port) tuples.
+docs/spec/protocol_vectors.json), sources are (host, port) tuples.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import random
 
 import pytest
 from board_adapter import NativeBoard
-from support import DATA
+from support import SPEC
 
 from arash_driver import protocol as P
 from arash_driver.board import Board, BoardCounters, BoardError
@@ -119,7 +119,7 @@ def test_rule1_counts_buttons_and_clock_are_latched_as_given(make_board):
 
 # ---------------------------------------------------------------------- rule 2
 def test_rule2_invalid_datagrams_are_counted_in_rx_errors_by_reason(make_board):
-    vectors = json.loads((DATA / "protocol_vectors.json").read_text())
+    vectors = json.loads((SPEC / "protocol_vectors.json").read_text())
     board = make_board()
     board.receive(command(1), HOST_A)
     tick(board)

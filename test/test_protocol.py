@@ -1,6 +1,6 @@
 """Tests of the protocol v1 codec (arash_driver.protocol) against shared/spec/protocol.md.
 
-The vectors of test/data/protocol_vectors.json, an independent bitwise CRC-32/ISO-HDLC and
+The vectors of docs/spec/protocol_vectors.json, an independent bitwise CRC-32/ISO-HDLC and
 struct layout written here from the spec tables, modulo-2^32 seq arithmetic, and hypothesis
 fuzzing (random bytes, mutated valid datagrams).
 """
@@ -32,9 +32,9 @@ from arash_driver.protocol import (
     seq_next,
     seq_packets_between,
 )
-from support import DATA
+from support import SPEC
 
-VECTORS = json.loads((DATA / "protocol_vectors.json").read_text())
+VECTORS = json.loads((SPEC / "protocol_vectors.json").read_text())
 U32 = 1 << 32
 
 
@@ -317,9 +317,13 @@ def test_native_seq_arithmetic_matches_python(a, b):
     assert NATIVE.seq_packets_between(a, b) == seq_packets_between(a, b)
 
 
-def test_the_vectors_are_the_specs():
-    """The project's copy of the vectors is the one of shared/spec (the contract)."""
-    spec = DATA.parents[2] / "shared" / "spec" / "protocol_vectors.json"
-    if not spec.is_file():
-        pytest.skip(f"{spec} is not here (a clone without the shared folder)")
-    assert json.loads(spec.read_text()) == VECTORS
+def test_the_project_spec_is_the_shared_spec():
+    """docs/spec is the project's copy of shared/spec (the contract): when the lab's spec
+    changes, the copy follows."""
+    shared = SPEC.parents[2] / "shared" / "spec"
+    if not shared.is_dir():
+        pytest.skip(f"{shared} is not here (a clone without the shared folder)")
+    names = sorted(p.name for p in shared.iterdir() if p.is_file())
+    assert names and set(names) <= {p.name for p in SPEC.iterdir()}, names
+    for name in names:
+        assert (SPEC / name).read_bytes() == (shared / name).read_bytes(), f"docs/spec/{name} differs from {shared / name}"

@@ -974,7 +974,7 @@ def test_emulator_lockstep_measured_js_equals_truth(probe, tmp_path):
 def wire_expectation(truth: dict[int, dict], events: list[dict]):
     """What the driver must see of the emulator's wire faults: replay the emulator's rule (a
     held STATE goes right after the next one sent) and a plain newest-seq rule, independently
-    of driver_core."""
+    of the driver."""
     faults: dict[int, set[str]] = {}
     for event in events:
         if event["event"].startswith("state_") and "state_seq" in event:

@@ -7,7 +7,7 @@ unless ``engine="python"`` (``--engine python``) picks the Python oracle
 
 * Sensing: at tick ``k`` the sample is the plant's encoder reading at ``t_k``
   (``ConsolePlant.measured_position()``) and the velocity of the driver's own filter
-  (``arash_driver.driver_core.VelocityFilter``, with the driver's configured frequency and
+  (``arash_driver.velocity.VelocityFilter``, with the driver's configured frequency and
   damping unless given).
 * Actuation: the effort computed from sample ``k`` is in force from tick ``k+1`` for one tick
   (one full tick of delay, as on the board), DAC-quantised and saturated by the plant
@@ -36,7 +36,8 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from arash_driver.driver_core import VelocityFilter, default_parameters
+from arash_driver.settings import default_parameters
+from arash_driver.velocity import VelocityFilter
 from arash_driver.plant import ConsolePlant, PlantOptions
 from arash_dynamics.model import ConsoleModel
 

@@ -536,7 +536,7 @@ class ControllerCore:
         self.velocity_limit = self.console.velocity_limit.copy()
         self.lower = model.workspace_lower.copy()
         self.upper = model.workspace_upper.copy()
-        losses = model.mechanism.losses
+        losses = model.joint_losses
         self._losses_full = full_losses(s, losses)
         self._ff_config = s.joint_loss_feedforward(losses)
         self._gravity_ff_config = s.joint_loss_feedforward(losses, gravity_mode=True)

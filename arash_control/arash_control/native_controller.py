@@ -152,7 +152,7 @@ def native_config(settings: ControllerSettings, console: ConsoleConfig, model: C
         ControlConfigError: a malformed feed-forward entry.
     """
     s = settings
-    losses = model.mechanism.losses
+    losses = model.joint_losses
     config = NativeControllerConfig()
     config.effort_limit = console.effort_limit.tolist()
     config.velocity_limit = console.velocity_limit.tolist()
@@ -253,7 +253,7 @@ class NativeController:
         self.velocity_limit = self.console.velocity_limit.copy()
         self.lower = model.workspace_lower.copy()
         self.upper = model.workspace_upper.copy()
-        self._losses_full = full_losses(s, model.mechanism.losses)
+        self._losses_full = full_losses(s, model.joint_losses)
         self.law: ControlLaw = self.check_law(law or s.default_law, gain_set)
         self.feedforward_enabled = s.feedforward_enabled if friction_feedforward is None else bool(friction_feedforward)
         initial_mode = mode if mode is not None else s.default_mode

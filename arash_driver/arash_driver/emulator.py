@@ -525,6 +525,11 @@ def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
     phys.add_argument("--no-friction", action="store_true", help="= --no-viscous --no-coulomb")
     phys.add_argument("--no-losses", action="store_true", help="= --no-viscous --no-coulomb --no-elasticity")
     phys.add_argument("--no-end-stops", action="store_true")
+    for term, what in (("viscous", "Fv"), ("coulomb", "Fc"), ("elasticity", "Ke")):
+        phys.add_argument(f"--{term}-scale", type=float, nargs="+", default=None, metavar="K",
+                          help=f"truth's {what} times K (one factor, or three: phi psi d); default 1")
+    phys.add_argument("--friction-scale", type=float, nargs="+", default=None, metavar="K",
+                      help="= --viscous-scale K --coulomb-scale K (unless those are given)")
     phys.add_argument("--encoder-scale", type=_positive_int, default=1,
                       help="K: counts = floor(K x motor counts); configure the driver with K x counts_per_motor_rev")
     phys.add_argument("--no-dac-quantisation", action="store_true",
@@ -560,8 +565,29 @@ def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
     return parser
 
 
+def _loss_scale(args: argparse.Namespace, term: str) -> tuple[float, float, float]:
+    """The per-joint scale of one loss term from ``--<term>-scale`` (or ``--friction-scale``).
+
+    Raises:
+        EmulatorError: not one or three finite numbers >= 0.
+    """
+    values = getattr(args, f"{term}_scale")
+    option = f"--{term}-scale"
+    if values is None and term in ("viscous", "coulomb"):
+        values, option = args.friction_scale, "--friction-scale"
+    if values is None:
+        return (1.0, 1.0, 1.0)
+    if len(values) not in (1, 3) or not all(math.isfinite(v) and v >= 0.0 for v in values):
+        raise EmulatorError(f"{option}: one or three finite factors >= 0, got {values}")
+    return tuple(values * 3) if len(values) == 1 else tuple(values)
+
+
 def plant_options(args: argparse.Namespace, settings: EmulatorSettings) -> PlantOptions:
-    """PlantOptions of the command line."""
+    """PlantOptions of the command line.
+
+    Raises:
+        EmulatorError: a malformed loss scale.
+    """
     return PlantOptions(
         viscous=not (args.no_viscous or args.no_friction or args.no_losses),
         coulomb=not (args.no_coulomb or args.no_friction or args.no_losses),
@@ -571,6 +597,9 @@ def plant_options(args: argparse.Namespace, settings: EmulatorSettings) -> Plant
         substeps=settings.substeps,
         truth_params=args.params,
         encoder_scale=args.encoder_scale,
+        viscous_scale=_loss_scale(args, "viscous"),
+        coulomb_scale=_loss_scale(args, "coulomb"),
+        elasticity_scale=_loss_scale(args, "elasticity"),
     )
 
 
@@ -627,6 +656,9 @@ def main(args: Sequence[str] | None = None) -> int:
                     f"pose {q.tolist()}, encoder scale {plant_opts.encoder_scale}; native tick thread "
                     f"SCHED_FIFO {options.priority}" + (f" on CPU {options.cpu}" if options.cpu >= 0 else " (not pinned)")
                 )
+                scales = {term: getattr(plant_opts, f"{term}_scale") for term in ("viscous", "coulomb", "elasticity")}
+                if any(scale != (1.0, 1.0, 1.0) for scale in scales.values()):
+                    note("truth's joint losses scaled: " + ", ".join(f"{k} {list(v)}" for k, v in scales.items()))
                 if options.no_dac_quantisation:
                     note("--no-dac-quantisation: DAC codes are integers over UDP; each code's effort is applied exactly")
                 if options.encoder_scale != 1:

@@ -37,7 +37,7 @@ from typing import Sequence
 import numpy as np
 import pinocchio as pin
 
-from arash_dynamics.config import ConsoleConfig, MechanismConfig, vector
+from arash_dynamics.config import ConsoleConfig, JointLosses, MechanismConfig, vector
 from arash_dynamics.model import ConsoleModel, joint_vector
 
 from .calibration import DriveTrain
@@ -80,6 +80,9 @@ class PlantOptions:
         truth_params: rigid-body parameter set, ``identified``, ``cad`` or a parameter file.
         encoder_scale: integer K: the emulated encoder has K times the resolution,
             ``counts = floor(K * motor position in counts)``.
+        viscous_scale, coulomb_scale, elasticity_scale: per-joint factors (3 numbers >= 0) on the
+            truth's joint losses (the truth file's own ``joint_losses``, else ``mechanism.yaml``'s):
+            a perturbed console that no controller knows.
     """
 
     viscous: bool = True
@@ -91,12 +94,33 @@ class PlantOptions:
     substeps: int = 10
     truth_params: str = "identified"
     encoder_scale: int = 1
+    viscous_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    coulomb_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    elasticity_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
         for name in ("substeps", "encoder_scale"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise PlantError(f"PlantOptions.{name} must be an integer >= 1, got {value!r}")
+        for name in ("viscous_scale", "coulomb_scale", "elasticity_scale"):
+            value = getattr(self, name)
+            try:
+                scale = tuple(float(v) for v in value)
+            except (TypeError, ValueError) as exc:
+                raise PlantError(f"PlantOptions.{name} must be 3 numbers >= 0, got {value!r}") from exc
+            if len(scale) != 3 or not all(math.isfinite(v) and v >= 0.0 for v in scale):
+                raise PlantError(f"PlantOptions.{name} must be 3 finite numbers >= 0, got {value!r}")
+            object.__setattr__(self, name, scale)
+
+    def truth_losses(self, losses: JointLosses) -> JointLosses:
+        """The truth's joint losses: ``losses`` times the scales, zero where a term is off."""
+        zeros = np.zeros(3)
+        return JointLosses(
+            viscous=losses.viscous * np.array(self.viscous_scale) if self.viscous else zeros,
+            coulomb=losses.coulomb * np.array(self.coulomb_scale) if self.coulomb else zeros.copy(),
+            elasticity=losses.elasticity * np.array(self.elasticity_scale) if self.elasticity else zeros.copy(),
+        )
 
 
 @dataclass(frozen=True)
@@ -181,11 +205,10 @@ class ConsolePlant:
         self.options = options
         self.model = model
         self.end_stops = EndStops.from_config(mechanism, console)
-        zeros = np.zeros(3)
-        losses = mechanism.losses
-        self._viscous = losses.viscous.copy() if options.viscous else zeros.copy()
-        self._coulomb = losses.coulomb.copy() if options.coulomb else zeros.copy()
-        self._elasticity = losses.elasticity.copy() if options.elasticity else zeros.copy()
+        losses = options.truth_losses(model.joint_losses)
+        self._viscous = np.array(losses.viscous, dtype=float)
+        self._coulomb = np.array(losses.coulomb, dtype=float)
+        self._elasticity = np.array(losses.elasticity, dtype=float)
         self._friction_joints = tuple(int(i) for i in np.flatnonzero(self._coulomb > 0.0))
         # Plain-float copies for the scalar inner loop.
         self._viscous_list = self._viscous.tolist()
@@ -481,9 +504,10 @@ def native_plant(
     truth = _native.Model(model.urdf_xml, mechanism.gravity, TIP_FRAME, BASE_FRAME)
     stops = EndStops.from_config(mechanism, console)
     params = native.PlantParams()
-    params.viscous = mechanism.losses.viscous
-    params.coulomb = mechanism.losses.coulomb
-    params.elasticity = mechanism.losses.elasticity
+    losses = options.truth_losses(model.joint_losses)
+    params.viscous = np.array(losses.viscous, dtype=float)
+    params.coulomb = np.array(losses.coulomb, dtype=float)
+    params.elasticity = np.array(losses.elasticity, dtype=float)
     params.stop_lower, params.stop_upper = stops.lower, stops.upper
     params.stop_stiffness, params.stop_damping = stops.stiffness, stops.damping
     flags = native.PlantOptions()

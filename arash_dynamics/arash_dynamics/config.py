@@ -159,6 +159,21 @@ class JointLosses:
     elasticity: np.ndarray
 
 
+def parse_joint_losses(raw: Any, where: str) -> JointLosses:
+    """A ``joint_losses`` mapping (``viscous``, ``coulomb``, ``elasticity``: 3 numbers >= 0 each).
+
+    Raises:
+        ConfigError: naming ``where`` and the field.
+    """
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{where} must be a mapping with viscous, coulomb, elasticity")
+    return JointLosses(
+        viscous=vector(raw, "viscous", where, nonnegative=True),
+        coulomb=vector(raw, "coulomb", where, nonnegative=True),
+        elasticity=vector(raw, "elasticity", where, nonnegative=True),
+    )
+
+
 @dataclass(frozen=True)
 class Body:
     """One rigid body: mass [kg], centre of mass in its frame [m], the six listed moments [kg m^2]."""
@@ -186,13 +201,19 @@ class Body:
 
 @dataclass(frozen=True)
 class ParameterSet:
-    """A rigid-body parameter set: eight bodies and the counterweight offset ``psi0`` [rad]."""
+    """A rigid-body parameter set: eight bodies and the counterweight offset ``psi0`` [rad].
+
+    ``losses``: the joint losses that belong to this set (a parameter file written by
+    identification carries its own ``joint_losses``); None means the ``joint_losses`` of
+    ``mechanism.yaml`` (:meth:`ConsoleModel.joint_losses` resolves it).
+    """
 
     name: str
     description: str
     psi0: float
     bodies: tuple[Body, ...]
     source: str
+    losses: JointLosses | None = None
 
     def masses(self) -> np.ndarray:
         return np.array([body.mass for body in self.bodies])
@@ -213,6 +234,16 @@ class ParameterSet:
                 }
                 for body in self.bodies
             ],
+            **(
+                {}
+                if self.losses is None
+                else {
+                    "joint_losses": {
+                        key: [float(v) for v in getattr(self.losses, key)]
+                        for key in ("viscous", "coulomb", "elasticity")
+                    }
+                }
+            ),
         }
 
 
@@ -278,13 +309,7 @@ class MechanismConfig:
         upper = vector(ws, "upper", f"{where}: workspace")
         if np.any(lower >= upper):
             raise ConfigError(f"{where}: workspace lower {lower.tolist()} must be below upper {upper.tolist()}")
-        losses_raw = _field(raw, "joint_losses", where)
-        lw = f"{where}: joint_losses"
-        losses = JointLosses(
-            viscous=vector(losses_raw, "viscous", lw, nonnegative=True),
-            coulomb=vector(losses_raw, "coulomb", lw, nonnegative=True),
-            elasticity=vector(losses_raw, "elasticity", lw, nonnegative=True),
-        )
+        losses = parse_joint_losses(_field(raw, "joint_losses", where), f"{where}: joint_losses")
         sets = _field(raw, "parameter_sets", where)
         if not isinstance(sets, Mapping) or not sets:
             raise ConfigError(f"{where}: parameter_sets must be a non-empty mapping")
@@ -349,6 +374,9 @@ class MechanismConfig:
             else:
                 bodies = self._parse_bodies(_field(raw, "bodies", where), where)
                 psi0 = number(raw, "psi0", where)
+            losses = (
+                parse_joint_losses(raw["joint_losses"], f"{where}: joint_losses") if "joint_losses" in raw else None
+            )
         except ParameterSetError:
             raise
         except ConfigError as exc:
@@ -362,6 +390,7 @@ class MechanismConfig:
             psi0=psi0,
             bodies=bodies,
             source=where,
+            losses=losses,
         )
 
     @staticmethod

@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from .config import JOINT_NAMES, ConsoleConfig, MechanismConfig, ParameterSet
+from .config import JOINT_NAMES, ConsoleConfig, JointLosses, MechanismConfig, ParameterSet
 from .urdf import BASE_FRAME, RCM_FRAME, TIP_FRAME, generate_urdf
 
 
@@ -155,6 +155,12 @@ class ConsoleModel:
     def pinocchio_model(self) -> pin.Model:
         """The expanded-tree Pinocchio model (read it; do not modify it)."""
         return self._model
+
+    @property
+    def joint_losses(self) -> JointLosses:
+        """The joint losses of this model: the parameter file's own ``joint_losses`` (e.g. an
+        identified file), else those of ``mechanism.yaml``."""
+        return self.params.losses if self.params.losses is not None else self.mechanism.losses
 
     @property
     def tree_map(self) -> np.ndarray:

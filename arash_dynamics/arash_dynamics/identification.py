@@ -753,11 +753,14 @@ def identify(
             f"too few rows: {int(use.sum())} usable rows (joints moving faster than min_speed) for {n_par} parameters; "
             f"record a longer or faster excitation ({', '.join(d.source for d in data)})"
         )
-    names = base.labels() + list(LOSS_PARAMETER_NAMES)
+    names = [f"base[{base.names[i]}]" for i in base.independent] + list(LOSS_PARAMETER_NAMES)
     free = np.ones(n_par, dtype=bool)
     fixed: list[str] = []
-    tau_rms = np.array([np.sqrt(np.mean(tau_all[use & (joints == j)] ** 2)) for j in range(3)])
-    sigma_floor = settings.sigma_floor * np.maximum(tau_rms, np.finfo(float).tiny)
+    tau_rms = np.array([
+        float(np.sqrt(np.mean(tau_all[use & (joints == j)] ** 2))) if np.any(use & (joints == j)) else 0.0
+        for j in range(3)
+    ])
+    sigma_floor = settings.sigma_floor * np.maximum(tau_rms, 1e-12)
 
     def solve(rows: np.ndarray, weights: np.ndarray) -> np.ndarray:
         a = a_all[rows][:, free] * weights[rows][:, None]
@@ -784,7 +787,9 @@ def identify(
             negative = [k for k in range(loss_offset, n_par) if free[k] and params[k] < 0.0]
         residual = tau_all - a_all @ params
         new_sigma = np.array([
-            max(float(np.sqrt(np.mean(residual[rows & (joints == j)] ** 2))), sigma_floor[j]) for j in range(3)
+            max(float(np.sqrt(np.mean(residual[rows & (joints == j)] ** 2))) if np.any(rows & (joints == j)) else 0.0,
+                sigma_floor[j])
+            for j in range(3)
         ])
         new_rejected = rejected
         if reject_outliers:
@@ -800,7 +805,10 @@ def identify(
     col_norm = np.linalg.norm(a_w, axis=0)
     if np.any(col_norm == 0.0):
         dead = [names[k] for k, c in zip(np.flatnonzero(free), col_norm) if c == 0.0]
-        raise IdentificationError(f"no excitation of {', '.join(dead)}: its regressor column is zero in the data")
+        raise IdentificationError(
+            f"no excitation of {', '.join(dead)}: their regressor columns are zero in the data "
+            f"({', '.join(d.source for d in data)})"
+        )
     singular = np.linalg.svd(a_w / col_norm, compute_uv=False)
     condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
     if condition > settings.max_condition:

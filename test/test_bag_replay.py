@@ -106,7 +106,7 @@ def test_fixture_is_a_console_session():
     for name in ("measured_js", "setpoint_js", "servo_jf", "measured_cp", "gravity_js", "operating_state", "buttons", "controller_config"):
         assert info.topics[f"{NS}/{name}"].count > 0, name
     assert info.topics["/diagnostics"].count > 0
-    size = sum(f.stat().st_size for f in (DATA / "bags").rglob("*") if f.is_file())
+    size = sum(f.stat().st_size for f in bag.rglob("*") if f.is_file())
     assert size < 2_000_000
     config = yaml.safe_load(info.custom_data["controller_config"])
     assert config["mode"] == "track" and config["trajectory"] == "tracking"

@@ -978,6 +978,39 @@ def _constrained(k: np.ndarray, beta: np.ndarray, beta_cov: np.ndarray, theta0: 
     return x * scale
 
 
+# ---------------------------------------------------------------------------------- truths
+def perturbed_parameter_set(
+    params: ParameterSet,
+    losses: JointLosses,
+    seed: int,
+    *,
+    mass_fraction: float = 0.10,
+    loss_fraction: float = 0.25,
+    name: str | None = None,
+) -> ParameterSet:
+    """A seeded console that differs from ``params``: every body's mass times a factor uniform in
+    ``1 +- mass_fraction`` (centres of mass and inertias about them scaled with the mass, i.e. the
+    same shape made denser), every joint-loss coefficient times one in ``1 +- loss_fraction``.
+    The result carries its losses (``ParameterSet.losses``): written with ``save_parameter_set``
+    it is a truth file for the emulator's ``--params``."""
+    rng = np.random.default_rng(seed)
+    factors = rng.uniform(1.0 - mass_fraction, 1.0 + mass_fraction, len(params.bodies))
+    bodies = tuple(
+        Body(name=b.name, mass=b.mass * f, com=np.array(b.com), ixx=b.ixx * f, iyy=b.iyy * f, izz=b.izz * f,
+             ixy=b.ixy * f, ixz=b.ixz * f, iyz=b.iyz * f)
+        for b, f in zip(params.bodies, factors)
+    )
+    scale = rng.uniform(1.0 - loss_fraction, 1.0 + loss_fraction, (3, 3))
+    perturbed = JointLosses(viscous=losses.viscous * scale[0], coulomb=losses.coulomb * scale[1],
+                            elasticity=losses.elasticity * scale[2])
+    return ParameterSet(
+        name=name or f"{params.name}_perturbed_{seed}",
+        description=(f"{params.name} with masses (and inertias) x U(1 +- {mass_fraction:g}) and joint losses x "
+                     f"U(1 +- {loss_fraction:g}), seed {seed}"),
+        psi0=params.psi0, bodies=bodies, source=f"perturbed_parameter_set(seed={seed})", losses=perturbed,
+    )
+
+
 # ---------------------------------------------------------------------------------- validation
 def predict(result: IdentificationResult, data: SessionSamples) -> np.ndarray:
     """Torques (N, 3) of the identified base parameters and losses on ``data``'s states."""

@@ -1,0 +1,190 @@
+"""An emulated excitation session written as a session bag, in-process and deterministic. No rclpy.
+
+The console (native controller in track mode, IDC ``tuned`` with the joint-loss feed-forward,
+its model ``cad``) runs the ``excitation`` trajectory on the emulator's native plant, whose truth
+is a seeded perturbation of the ``identified`` set (masses +-10 %, joint losses +-25 %:
+:func:`arash_dynamics.identification.perturbed_parameter_set`), with the board's timing (the
+effort computed from sample k in force during tick k+1), the encoder's floor quantisation and
+the DAC. The bag holds what the console's recorder writes for these topics, one message per
+tick: ``<ns>/measured_js`` (position from the counts, the driver's filtered velocity, the effort
+in force during that tick, stamp = the tick's time), ``<ns>/operating_state`` (``ENABLED``) and,
+with ``--all-topics``, ``setpoint_js`` and ``servo_jf``. The truth is written beside it
+(``--truth-output``) so that a test can compare what identification finds.
+
+::
+
+    python -m arash_control.excitation_bag --output DIR [--seed 1] [--trajectory excitation]
+        [--truth-output FILE.yaml] [--seconds S] [--all-topics]
+
+``ros_ws/make_excitation_bag.sh`` regenerates the fixture ``test/data/bags/excitation_seed1``.
+A real console records the same session with
+``ros_ws/console.sh --enable --mode track --trajectory excitation --record``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from arash_driver.plant import PlantOptions, native_plant
+from arash_dynamics.config import JOINT_NAMES, ParameterSet, save_parameter_set
+from arash_dynamics.identification import perturbed_parameter_set
+from arash_dynamics.model import ConsoleModel
+
+from . import bagio
+from .native_controller import make_controller
+from .simulate import ClosedLoop, SimulationError, SimulationResult
+
+#: First stamp of a generated bag [ns] (fixed: the same arguments give the same bag).
+T0_NS = 1_800_000_000_000_000_000
+NAMESPACE = "/arash"
+
+
+class _PlantWithModel:
+    """The native plant with the ``model`` attribute :class:`ClosedLoop` reads for tip errors."""
+
+    def __init__(self, plant, model: ConsoleModel):
+        self._plant = plant
+        self.model = model
+
+    def __getattr__(self, name: str):
+        return getattr(self._plant, name)
+
+
+def truth_set(seed: int) -> ParameterSet:
+    """The seeded perturbed console of the fixture (from ``identified`` and its joint losses)."""
+    base = ConsoleModel.load("identified")
+    return perturbed_parameter_set(base.params, base.joint_losses, seed, name=f"truth_seed{seed}")
+
+
+def run_session(
+    truth: ParameterSet,
+    *,
+    trajectory: str = "excitation",
+    omega: float | None = None,
+    seconds: float | None = None,
+    controller_params: str = "cad",
+    law: str = "idc",
+    gains: str = "tuned",
+    feedforward: bool = True,
+) -> SimulationResult:
+    """Closed loop on a plant whose truth is ``truth`` (its losses included).
+
+    ``seconds`` default: the start-up move, one period of the trajectory and 0.25 s.
+
+    Raises:
+        SimulationError: the trajectory is refused.
+    """
+    from arash_dynamics.config import MechanismConfig
+    from arash_dynamics.urdf import generate_urdf
+
+    mechanism = MechanismConfig.load()
+    truth_model = ConsoleModel(mechanism, truth, generate_urdf(mechanism, truth))
+    plant = _PlantWithModel(native_plant(PlantOptions(), model=truth_model, mechanism=mechanism), truth_model)
+    core = make_controller("native", model=ConsoleModel.load(controller_params), mode="track", law=law,
+                           gain_set=gains, trajectory=trajectory, trajectory_omega=omega, friction_feedforward=feedforward)
+    if core.mode != "track":
+        raise SimulationError(f"trajectory {trajectory!r} refused: {core.trajectory_error}")
+    if seconds is None:
+        traj = core.trajectory.trajectory
+        length = traj.period if math.isfinite(traj.period) else traj.duration
+        seconds = core.settings.move_min_duration + 0.5 + min(length, 60.0) + 0.25
+    return ClosedLoop(controller=core, plant=plant).run(seconds)
+
+
+def joint_state_cdr(stamp_ns: int, position=None, velocity=None, effort=None) -> bytes:
+    """A ``sensor_msgs/JointState`` of the three joints as CDR (the recorder stores CDR)."""
+    ts = bagio.TYPESTORE
+
+    def arr(values) -> np.ndarray:
+        return np.asarray(values if values is not None else [], dtype=np.float64)
+
+    stamp = ts.types["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+    msg = ts.types["sensor_msgs/msg/JointState"](
+        header=ts.types["std_msgs/msg/Header"](stamp=stamp, frame_id=""), name=list(JOINT_NAMES),
+        position=arr(position), velocity=arr(velocity), effort=arr(effort),
+    )
+    return bytes(ts.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+
+
+@dataclass(frozen=True)
+class WrittenSession:
+    path: Path
+    samples: int
+    seconds: float
+    max_tip_error_um: float
+
+
+def write_session_bag(result: SimulationResult, path: Path, *, note: str, all_topics: bool = False) -> WrittenSession:
+    """Write the run as a bag (module docstring).
+
+    Raises:
+        BagError: the folder exists or cannot be written.
+    """
+    period_ns = 1_000_000
+    custom = {"trainee": "excitation", "namespace": NAMESPACE, "note": note,
+              "start_time": bagio.utc_iso(T0_NS), "start_time_ns": str(T0_NS), "arash_format": "1"}
+    with bagio.BagWriter(path, custom_data=custom) as bag:
+        stream = [bagio.make_qos(depth=1000)]
+        bag.add_topic(f"{NAMESPACE}/measured_js", "sensor_msgs/msg/JointState", stream)
+        bag.add_topic(f"{NAMESPACE}/operating_state", "std_msgs/msg/String", [bagio.make_qos(transient_local=True, depth=1)])
+        if all_topics:
+            bag.add_topic(f"{NAMESPACE}/setpoint_js", "sensor_msgs/msg/JointState", stream)
+            bag.add_topic(f"{NAMESPACE}/servo_jf", "sensor_msgs/msg/JointState", stream)
+        bag.write(f"{NAMESPACE}/operating_state", T0_NS, bagio.serialize_string("ENABLED"))
+        for k in range(len(result.time)):
+            stamp = T0_NS + k * period_ns
+            bag.write(f"{NAMESPACE}/measured_js", stamp + 20_000, joint_state_cdr(
+                stamp, result.q_measured[k], result.qd_measured[k], result.effort_applied[k]))
+            if all_topics and np.isfinite(result.q_desired[k, 0]):
+                bag.write(f"{NAMESPACE}/setpoint_js", stamp + 30_000,
+                          joint_state_cdr(stamp, result.q_desired[k], result.qd_desired[k]))
+            if all_topics and np.isfinite(result.effort_command[k, 0]):
+                bag.write(f"{NAMESPACE}/servo_jf", stamp + 30_000, joint_state_cdr(stamp, effort=result.effort_command[k]))
+            bag.maybe_flush()
+    tip = result.tip_error_um[np.isfinite(result.tip_error_um)]
+    return WrittenSession(path, len(result.time), float(result.time[-1] + 0.001),
+                          float(tip.max()) if tip.size else float("nan"))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m arash_control.excitation_bag", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--output", required=True, type=Path, metavar="DIR", help="bag folder to create")
+    parser.add_argument("--seed", type=int, default=1, help="seed of the perturbed truth (default %(default)s)")
+    parser.add_argument("--truth-params", default=None, metavar="FILE",
+                        help="use this truth file instead of the seeded perturbation")
+    parser.add_argument("--truth-output", type=Path, default=None, metavar="FILE.yaml", help="write the truth here")
+    parser.add_argument("--trajectory", default="excitation")
+    parser.add_argument("--omega", type=float, default=None, help="trajectory_omega (cross_validation)")
+    parser.add_argument("--seconds", type=float, default=None, help="emulated seconds (default: move + one period)")
+    parser.add_argument("--all-topics", action="store_true", help="also setpoint_js and servo_jf")
+    args = parser.parse_args(argv)
+    started = time.perf_counter()
+    try:
+        if args.truth_params:
+            truth = ConsoleModel.load(args.truth_params).params
+        else:
+            truth = truth_set(args.seed)
+        result = run_session(truth, trajectory=args.trajectory, omega=args.omega, seconds=args.seconds)
+        if args.truth_output is not None:
+            save_parameter_set(truth, args.truth_output)
+        note = (f"in-process emulated session (arash_control.excitation_bag): trajectory {args.trajectory}, "
+                f"truth {truth.name}: {truth.description}")
+        written = write_session_bag(result, args.output, note=note, all_topics=args.all_topics)
+    except (SimulationError, bagio.BagError, ValueError) as exc:
+        print(f"excitation_bag: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {written.path}: {written.samples} samples ({written.seconds:.3f} s), max tip error "
+          f"{written.max_tip_error_um:.1f} um, truth {truth.name} ({time.perf_counter() - started:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

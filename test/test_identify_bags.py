@@ -1,0 +1,254 @@
+"""Identification from session bags (arash_control.identify, ros_ws/identify.sh), the fixture
+excitation bag, and the emulator's perturbed truths (loss scales, truth files with losses)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from arash_control import bagio
+from arash_control.excitation_bag import joint_state_cdr, run_session, truth_set, write_session_bag
+from arash_control.identify import enabled_window, main as identify_main, read_session, session_samples
+from arash_control.trajectories import load_trajectory
+from arash_driver import emulator
+from arash_driver.plant import ConsolePlant, PlantOptions, native_plant
+from arash_dynamics import ConsoleModel
+from arash_dynamics.config import ConsoleConfig
+from arash_dynamics.identification import IdentificationError, IdentificationSettings, model_torques
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / "test" / "data"
+FIXTURE = DATA / "bags" / "excitation_seed1"
+TRUTH = DATA / "excitation_truth_seed1.yaml"
+NS = "/arash"
+
+
+def loss_vector(losses) -> np.ndarray:
+    return np.concatenate([losses.viscous, losses.coulomb, losses.elasticity])
+
+
+@pytest.fixture(scope="module")
+def settings():
+    return IdentificationSettings.load()
+
+
+@pytest.fixture(scope="module")
+def identified_file(tmp_path_factory) -> Path:
+    """The fixture bag through the launcher script, as a user runs it."""
+    out = tmp_path_factory.mktemp("ident") / "identified.yaml"
+    proc = subprocess.run([str(REPO / "ros_ws" / "identify.sh"), str(FIXTURE), "--output", str(out)],
+                          capture_output=True, text=True, timeout=300, cwd=REPO / "ros_ws")
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    assert "identified 16 base parameters + 9 joint losses" in proc.stdout
+    return out
+
+
+# ------------------------------------------------------------------------------ the fixture
+def test_fixture_bag_is_small_and_reproducible(tmp_path):
+    """The fixture is what the generator writes today (regenerate with
+    ros_ws/make_excitation_bag.sh when the controller or the plant changes on purpose)."""
+    size = sum(f.stat().st_size for f in FIXTURE.rglob("*") if f.is_file())
+    assert size < 3_200_000
+    info = bagio.bag_info(FIXTURE)
+    assert info.topics[f"{NS}/measured_js"].count == 16750
+    truth = truth_set(1)
+    fresh = tmp_path / "fresh"
+    write_session_bag(run_session(truth), fresh, note="test")
+    old = [m.data for m in bagio.iter_raw(FIXTURE, [f"{NS}/measured_js"])]
+    new = [m.data for m in bagio.iter_raw(fresh, [f"{NS}/measured_js"])]
+    assert len(old) == len(new) and old == new
+    on_disk = ConsoleModel.load(str(TRUTH))
+    assert np.array_equal(on_disk.params.masses(), truth.masses())
+    assert np.array_equal(loss_vector(on_disk.joint_losses), loss_vector(truth.losses))
+
+
+def test_identify_script_turns_the_fixture_into_a_loadable_file(identified_file):
+    """The issue's figures on the fixture's perturbed console (masses +-10 %, losses +-25 %): the
+    identified file reproduces the truth's torques on the validation trajectories within 5 %
+    relative RMS (measured: <= 0.1 %), every nonzero loss within 10 % (measured: <= 0.1 %)."""
+    text = identified_file.read_text()
+    assert "from: " + str(FIXTURE) in text.splitlines()[1]
+    raw = yaml.safe_load(text)
+    assert raw["identification"]["sources"] == [str(FIXTURE)]
+    identified = ConsoleModel.load(params=str(identified_file))
+    truth = ConsoleModel.load(str(TRUTH))
+    for name in ("cross_validation", "tracking"):
+        traj = load_trajectory(name)
+        s = traj.sample_many(np.arange(0.0, traj.period, 0.01))
+        a = model_torques(truth, truth.joint_losses, s.q, s.qd, s.qdd)
+        b = model_torques(identified, identified.joint_losses, s.q, s.qd, s.qdd)
+        rel = np.sqrt(np.mean((a - b) ** 2, axis=0) / np.mean(a ** 2, axis=0))
+        assert np.all(rel < 0.05), (name, rel)
+        assert np.all(rel < 0.005), (name, rel)   # what it does today: a tighter guard
+    got, want = loss_vector(identified.joint_losses), loss_vector(truth.joint_losses)
+    nonzero = want > 0
+    assert np.all(np.abs(got[nonzero] - want[nonzero]) < 0.10 * want[nonzero])
+    assert np.all(np.abs(got[nonzero] - want[nonzero]) < 0.01 * want[nonzero])
+    assert np.all(got[~nonzero] < 1e-3)
+    # the nominal sets are far off on the same console: the test can fail
+    cad = ConsoleModel.load("cad")
+    traj = load_trajectory("cross_validation")
+    s = traj.sample_many(np.arange(0.0, traj.period, 0.01))
+    a = model_torques(truth, truth.joint_losses, s.q, s.qd, s.qdd)
+    c = model_torques(cad, cad.joint_losses, s.q, s.qd, s.qdd)
+    assert np.all(np.sqrt(np.mean((a - c) ** 2, axis=0) / np.mean(a ** 2, axis=0)) > 0.05)
+
+
+def test_validate_on_a_second_bag(tmp_path, capsys):
+    truth = truth_set(1)
+    cv = tmp_path / "cv"
+    write_session_bag(run_session(truth, trajectory="cross_validation", omega=0.5), cv, note="cv")
+    out = tmp_path / "x.yaml"
+    assert identify_main([str(FIXTURE), "--output", str(out), "--validate", str(cv)]) == 0
+    printed = capsys.readouterr().out
+    assert f"validation on {cv}" in printed
+    figures = yaml.safe_load(out.read_text())["identification"]["validation"][str(cv)]
+    assert min(figures["fit_percent"].values()) > 98.0
+    assert figures["relative_residual"] < 0.02
+
+
+def test_window_and_enabled_run(settings):
+    session = read_session(FIXTURE)
+    # sample 0: nothing in force yet; sample 1: the first effort, faded in from zero (DAC code 0)
+    assert enabled_window(session) == slice(2, 16750)
+    data = session_samples(FIXTURE, settings, window=(0.0, 14.0))
+    assert data.time[-1] < 14.0 - 1.0
+    with pytest.raises(IdentificationError, match="no sample in the window"):
+        session_samples(FIXTURE, settings, window=(100.0, 200.0))
+
+
+# ------------------------------------------------------------------------------ bad bags
+def _copy_measured(tmp_path: Path, name: str, *, keep=None, transform=None, msgtype="sensor_msgs/msg/JointState",
+                   topic=f"{NS}/measured_js") -> Path:
+    """A bag holding the fixture's measured_js, filtered (``keep(k)``) or rewritten."""
+    path = tmp_path / name
+    with bagio.BagWriter(path) as bag:
+        bag.add_topic(topic, msgtype, [bagio.make_qos()])
+        for k, raw in enumerate(bagio.iter_raw(FIXTURE, [f"{NS}/measured_js"])):
+            if keep is not None and not keep(k):
+                continue
+            data = raw.data
+            if transform is not None:
+                data = transform(k, bagio.deserialize(raw), raw.timestamp)
+            bag.write(topic, raw.timestamp, data)
+    return path
+
+
+def test_bad_bags_raise_clear_errors(tmp_path, settings):
+    # wrong topics
+    wrong = tmp_path / "wrong"
+    with bagio.BagWriter(wrong) as bag:
+        bag.add_topic(f"{NS}/operating_state", "std_msgs/msg/String", [bagio.make_qos()])
+        bag.write(f"{NS}/operating_state", 1, bagio.serialize_string("ENABLED"))
+    with pytest.raises(IdentificationError, match=r"no measured_js topic .*the bag has: /arash/operating_state"):
+        read_session(wrong)
+    typed = tmp_path / "typed"
+    with bagio.BagWriter(typed) as bag:
+        bag.add_topic(f"{NS}/measured_js", "std_msgs/msg/String", [bagio.make_qos()])
+        bag.write(f"{NS}/measured_js", 1, bagio.serialize_string("x"))
+    with pytest.raises(IdentificationError, match="is a std_msgs/msg/String, not a sensor_msgs/msg/JointState"):
+        read_session(typed)
+    with pytest.raises(IdentificationError, match="is not a bag folder"):
+        read_session(tmp_path / "nothing")
+    # too short: the console fixture (1.5 s of tracking)
+    with pytest.raises(IdentificationError, match="too short"):
+        session_samples(DATA / "bags" / "console_track", settings)
+    # gaps: 5 samples lost in the middle
+    gappy = _copy_measured(tmp_path, "gappy", keep=lambda k: not 8000 <= k < 8005)
+    with pytest.raises(IdentificationError, match=r"gap in the data: 6 ms \(5 samples lost\)"):
+        session_samples(gappy, settings)
+    # no excitation: the console holding its first pose, efforts as recorded
+    first = next(bagio.iter_raw(FIXTURE, [f"{NS}/measured_js"]))
+    q0 = np.array(bagio.deserialize(first).position)
+
+    def still(k, msg, stamp):
+        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        return joint_state_cdr(ns, q0, np.zeros(3), msg.effort)
+
+    held = _copy_measured(tmp_path, "held", transform=still)
+    with pytest.raises(IdentificationError, match="no excitation: joint phi moves over 0"):
+        session_samples(held, settings)
+    # no effort column
+    def no_effort(k, msg, stamp):
+        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        return joint_state_cdr(ns, msg.position, msg.velocity)
+
+    bare = _copy_measured(tmp_path, "bare", keep=lambda k: k < 50, transform=no_effort)
+    with pytest.raises(IdentificationError, match="0 efforts for 3 joints"):
+        read_session(bare)
+
+
+def test_cli_exit_code_and_message(tmp_path, capsys):
+    assert identify_main([str(DATA / "bags" / "console_track"), "--output", str(tmp_path / "x.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("identify: error: ") and "too short" in err
+    assert not (tmp_path / "x.yaml").exists()
+
+
+# ------------------------------------------------------------------------------ truths
+def test_plant_loss_scales_native_and_python_agree():
+    options = PlantOptions(viscous_scale=(1.2, 0.8, 1.1), coulomb_scale=(1.0, 0.75, 1.25), elasticity_scale=(1, 1.2, 0.9))
+    python_plant = ConsolePlant(options)
+    nominal = ConsoleModel.load("identified").joint_losses
+    q, qd = np.array([0.1, 0.3, 0.004]), np.array([0.2, -0.1, 0.01])
+    expected = (nominal.viscous * options.viscous_scale * qd + nominal.coulomb * options.coulomb_scale * np.sign(qd)
+                + nominal.elasticity * options.elasticity_scale * q)
+    assert np.allclose(python_plant.loss_torque(q, qd), expected, rtol=1e-15, atol=0)
+    fast = native_plant(options)
+    assert np.allclose(fast.loss_torque(q, qd), expected, rtol=1e-15, atol=0)
+    effort = np.array([0.05, 0.12, -0.4])
+    for _ in range(300):
+        python_plant.step(effort)
+        fast.step(effort)
+    assert np.abs(python_plant.q - fast.q).max() < 1e-11
+    nominal_plant = native_plant(PlantOptions())
+    for _ in range(300):
+        nominal_plant.step(effort)
+    assert np.abs(nominal_plant.q - fast.q).max() > 1e-6      # the scales do change the physics
+    with pytest.raises(ValueError, match="coulomb_scale"):
+        PlantOptions(coulomb_scale=(1.0, -1.0, 1.0))
+
+
+def test_truth_file_losses_reach_the_plant():
+    truth = ConsoleModel.load(str(TRUTH))
+    plant = native_plant(PlantOptions(truth_params=str(TRUTH)))
+    q, qd = np.array([0.1, 0.3, 0.004]), np.array([0.2, -0.1, 0.01])
+    losses = truth.joint_losses
+    expected = losses.viscous * qd + losses.coulomb * np.sign(qd) + losses.elasticity * q
+    assert np.allclose(plant.loss_torque(q, qd), expected, rtol=1e-15, atol=0)
+
+
+def test_emulator_scale_options():
+    settings = emulator.EmulatorSettings.from_config(ConsoleConfig.load())
+    parser = emulator.build_parser(settings)
+    args = parser.parse_args(["--friction-scale", "1.1", "--coulomb-scale", "0.8", "0.9", "1.0",
+                              "--elasticity-scale", "1.25", "--params", str(TRUTH)])
+    options = emulator.plant_options(args, settings)
+    assert options.viscous_scale == (1.1, 1.1, 1.1)
+    assert options.coulomb_scale == (0.8, 0.9, 1.0)
+    assert options.elasticity_scale == (1.25, 1.25, 1.25)
+    assert options.truth_params == str(TRUTH)
+    bad = parser.parse_args(["--viscous-scale", "1", "2"])
+    with pytest.raises(emulator.EmulatorError, match="--viscous-scale: one or three"):
+        emulator.plant_options(bad, settings)
+    proc = subprocess.run([sys.executable, "-P", "-m", "arash_driver.emulator", "--elasticity-scale", "-1",
+                           "--duration", "0"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--elasticity-scale" in proc.stderr
+
+
+def test_controller_takes_the_files_losses(identified_file):
+    """The controller's feed-forward uses the identified file's joint losses."""
+    from arash_control.native_controller import NativeController, native_config
+    from arash_control.controller import ControllerSettings
+
+    model = ConsoleModel.load(params=str(identified_file))
+    config = native_config(ControllerSettings.load(), ConsoleConfig.load(), model)
+    assert np.allclose(np.array(config.full_losses.viscous), model.joint_losses.viscous)
+    assert np.allclose(np.array(config.track_feedforward.elasticity), model.joint_losses.elasticity)
+    assert not np.allclose(model.joint_losses.viscous, model.mechanism.losses.viscous)
+    assert NativeController is not None

@@ -116,7 +116,7 @@ def test_window_and_enabled_run(settings):
     session = read_session(FIXTURE)
     # sample 0: nothing in force yet; sample 1: the first effort, faded in from zero (DAC code 0)
     assert enabled_window(session) == slice(2, 16750)
-    data = session_samples(FIXTURE, settings, window=(0.0, 14.0))
+    (data,) = session_samples(FIXTURE, settings, window=(0.0, 14.0))
     assert data.time[-1] < 14.0 - 1.0
     with pytest.raises(IdentificationError, match="no sample in the window"):
         session_samples(FIXTURE, settings, window=(100.0, 200.0))
@@ -159,9 +159,15 @@ def test_bad_bags_raise_clear_errors(tmp_path, settings):
     with pytest.raises(IdentificationError, match="too short"):
         session_samples(DATA / "bags" / "console_track", settings)
     # gaps: 5 samples lost in the middle
-    gappy = _copy_measured(tmp_path, "gappy", keep=lambda k: not 8000 <= k < 8005)
-    with pytest.raises(IdentificationError, match=r"gap in the data: 6 ms \(5 samples lost\)"):
+    gappy = _copy_measured(tmp_path, "gappy", keep=lambda k: not 12000 <= k < 12005)
+    with pytest.raises(IdentificationError, match=r"gap in the data: 6 ms \(5 samples lost\).*--split-at-gaps"):
         session_samples(gappy, settings)
+    # ... which can be cut at the gap: runs of 12 s (used) and 4.7 s (too short for the filter)
+    runs = session_samples(gappy, settings, split_at_gaps=True)
+    assert len(runs) == 1 and runs[0].source.endswith("[0.002, 11.999] s")
+    short_gappy = _copy_measured(tmp_path, "short_gappy", keep=lambda k: not (5000 <= k < 5005 or 11000 <= k < 11005))
+    with pytest.raises(IdentificationError, match="2 gaps cut the recording into runs that are all too short"):
+        session_samples(short_gappy, settings, split_at_gaps=True)
     # no excitation: the console holding its first pose, efforts as recorded
     first = next(bagio.iter_raw(FIXTURE, [f"{NS}/measured_js"]))
     q0 = np.array(bagio.deserialize(first).position)

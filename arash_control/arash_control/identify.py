@@ -163,11 +163,17 @@ def _parse_window(text: str | None) -> tuple[float, float] | None:
 
 
 def session_samples(path: str | Path, settings: IdentificationSettings, *, topic: str | None = None,
-                    window: tuple[float, float] | None = None) -> SessionSamples:
+                    window: tuple[float, float] | None = None, split_at_gaps: bool = False) -> list[SessionSamples]:
     """Read a bag and prepare its samples (enabled window, or ``window`` seconds from its start).
 
+    With ``split_at_gaps`` a recording with gaps (lost samples; on the emulator also a stall of
+    its tick thread, which pauses the world while the stamps jump) is cut at each gap into
+    unbroken runs, and every run long enough for the filter and ``min_duration`` is used on its
+    own; shorter runs are left out. Without it a gap is an error.
+
     Raises:
-        IdentificationError: see :func:`read_session` and ``prepare_session``.
+        IdentificationError: see :func:`read_session` and ``prepare_session``; with
+            ``split_at_gaps``, no run long enough.
     """
     session = read_session(path, topic=topic)
     if window is None:
@@ -177,8 +183,32 @@ def session_samples(path: str | Path, settings: IdentificationSettings, *, topic
         if inside.size == 0:
             raise IdentificationError(f"{path}: no sample in the window {window[0]}:{window[1]} s")
         span = slice(int(inside[0]), int(inside[-1]) + 1)
-    return prepare_session(session.time[span], session.position[span], session.effort[span], settings,
-                           source=session.source)
+    t, q, e = session.time[span], session.position[span], session.effort[span]
+    if not split_at_gaps or len(t) < 3:
+        try:
+            return [prepare_session(t, q, e, settings, source=session.source)]
+        except IdentificationError as exc:
+            if "gap in the data" in str(exc):
+                raise IdentificationError(f"{exc} (or cut it at its gaps: --split-at-gaps)") from exc
+            raise
+    steps = np.diff(t)
+    period = float(np.median(steps))
+    cuts = np.flatnonzero(steps > settings.max_gap_periods * period) + 1
+    bounds = np.concatenate([[0], cuts, [len(t)]])
+    runs: list[SessionSamples] = []
+    for k, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+        try:
+            runs.append(prepare_session(t[a:b], q[a:b], e[a:b], settings,
+                                        source=f"{session.source} [{t[a]:.3f}, {t[b - 1]:.3f}] s"))
+        except IdentificationError as exc:
+            if "too short" not in str(exc):
+                raise
+    if not runs:
+        raise IdentificationError(
+            f"{path}: {len(cuts)} gaps cut the recording into runs that are all too short "
+            f"(the longest {np.max(np.diff(bounds)) * period:.3f} s)"
+        )
+    return runs
 
 
 def describe(result: IdentificationResult, validation: dict[str, object]) -> str:
@@ -220,6 +250,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--topic", default=None, help="the JointState topic (default: the bag's */measured_js)")
     parser.add_argument("--window", default=None, metavar="START:END",
                         help="seconds from the bag's first sample (default: the longest enabled run)")
+    parser.add_argument("--split-at-gaps", action="store_true",
+                        help="cut a recording with gaps (lost samples, emulator stalls) into unbroken runs and use "
+                             "those long enough (default: a gap is an error)")
     parser.add_argument("--settings", default=None, metavar="FILE", help="identification settings (default config/identification.yaml)")
     parser.add_argument("--report", default=None, type=Path, metavar="DIR", help="also write plots and report.json there")
     return parser
@@ -233,10 +266,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         window = _parse_window(args.window)
         settings = IdentificationSettings.load(args.settings)
         model = ConsoleModel.load(settings.prior)
-        data = [session_samples(bag, settings, topic=args.topic, window=window) for bag in args.bags]
+        def read(bag: str) -> list[SessionSamples]:
+            return session_samples(bag, settings, topic=args.topic, window=window, split_at_gaps=args.split_at_gaps)
+
+        data = [run for bag in args.bags for run in read(bag)]
         result = identify(data, model=model, settings=settings)
-        checks = {bag: session_samples(bag, settings, topic=args.topic, window=window) for bag in args.validate}
-        validation = {bag: validate(result, samples) for bag, samples in checks.items()}
+        checks = {run.source: run for bag in args.validate for run in read(bag)}
+        validation = {name: validate(result, samples) for name, samples in checks.items()}
         path = write_parameter_file(result, args.output, validation=validation, created=datetime.now(timezone.utc))
         ConsoleModel.load(params=str(path))   # the file must load as the controller will load it
     except (IdentificationError, ConfigError, argparse.ArgumentTypeError) as exc:

@@ -355,3 +355,23 @@ def test_excitation_condition_number(cad, settings):
     tracking = excitation_condition(load_trajectory("tracking"), cad, settings)
     assert cond < 2e4
     assert tracking > 10 * cond     # the tracking sinusoid excites far less
+
+
+def test_published_set_expressed_in_the_cad_frames(regressor, base, cad, settings):
+    """The published set turns the counterweight arm (psi0 differs): expressed in the cad
+    model's frames it gives its own torques, and noise-free identification recovers its base
+    parameters exactly."""
+    published = ConsoleModel.load("identified")
+    theta = regressor.standard_parameters(published.params)
+    q, qd, qdd = random_states(cad, 40, 8, settings.base_acceleration)
+    worst = max(np.abs(regressor.rigid_body(a, b, c) @ theta - published.inverse_dynamics(a, b, c)).max()
+                for a, b, c in zip(q, qd, qdd))
+    assert worst < 1e-12
+    naive = np.concatenate([body_standard_parameters(b) for b in published.params.bodies])
+    assert max(np.abs(regressor.rigid_body(a, b, c) @ naive - published.inverse_dynamics(a, b, c)).max()
+               for a, b, c in zip(q, qd, qdd)) > 1e-4     # without the turn it would be wrong
+    times, s = excitation_states(15.0, 0.02)
+    result = identify([exact_samples(published, published.joint_losses, times, s.q, s.qd, s.qdd)], model=cad,
+                      settings=settings, base=base)
+    beta = base.from_standard(theta)
+    assert np.abs(result.beta - beta).max() < 1e-9 * np.abs(beta).max()

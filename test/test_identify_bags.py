@@ -258,3 +258,16 @@ def test_controller_takes_the_files_losses(identified_file):
     assert np.allclose(np.array(config.track_feedforward.elasticity), model.joint_losses.elasticity)
     assert not np.allclose(model.joint_losses.viscous, model.mechanism.losses.viscous)
     assert NativeController is not None
+
+
+def test_report_plots(tmp_path, capsys):
+    out = tmp_path / "ident.yaml"
+    assert identify_main([str(FIXTURE), "--output", str(out), "--report", str(tmp_path / "report")]) == 0
+    report = tmp_path / "report"
+    for name in ("torques.png", "residual_spectrum.png", "parameters.png", "report.json"):
+        assert (report / name).stat().st_size > 1000, name
+    figures = yaml.safe_load((report / "report.json").read_text())
+    assert len(figures["base_parameters"]) == 16
+    entry = next(iter(figures["base_parameters"].values()))
+    assert set(entry) == {"identified", "std", "cad set", "identified set"}
+    assert figures["joint_losses"]["viscous_d"]["published"] == pytest.approx(8.6235)

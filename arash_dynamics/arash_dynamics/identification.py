@@ -291,8 +291,20 @@ class ClosedChainRegressor:
         return self.body_map.shape[1]
 
     def standard_parameters(self, params: ParameterSet) -> np.ndarray:
-        """The 80 standard parameters of a parameter set (bodies in their own frames)."""
-        return np.concatenate([body_standard_parameters(body) for body in params.bodies])
+        """The 80 standard parameters of a parameter set, each body in the frame it has in this
+        regressor's model. A set whose ``psi0`` differs (the published ``identified`` set) has
+        its counterweight arm turned: its parameters are moved into this model's frame of that
+        body (exact: the same physical body, expressed in another frame)."""
+        parts = []
+        own_psi0 = self.model.params.psi0
+        for body in params.bodies:
+            theta = body_standard_parameters(body)
+            if body.name == "counterweight_arm" and params.psi0 != own_psi0:
+                c, s_ = math.cos(params.psi0 - own_psi0), math.sin(params.psi0 - own_psi0)
+                turn = np.array([[c, 0.0, s_], [0.0, 1.0, 0.0], [-s_, 0.0, c]])
+                theta = transform_body_parameters(theta, turn, np.zeros(3))
+            parts.append(theta)
+        return np.concatenate(parts)
 
     def tree_parameters(self, theta: np.ndarray) -> np.ndarray:
         """The 50 lumped parameters of the expanded tree's joints for the body parameters ``theta``."""

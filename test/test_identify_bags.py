@@ -271,3 +271,20 @@ def test_report_plots(tmp_path, capsys):
     entry = next(iter(figures["base_parameters"].values()))
     assert set(entry) == {"identified", "std", "cad set", "identified set"}
     assert figures["joint_losses"]["viscous_d"]["published"] == pytest.approx(8.6235)
+
+
+def test_excitation_condition_cli(capsys):
+    from arash_control.excitation_condition import main as condition_main
+
+    assert condition_main(["excitation", "tracking", "validation"]) == 1   # validation is refused
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("excitation: condition number ") and "accepted" in out[0]
+    cond = float(out[0].split("condition number ")[1].split(";")[0])
+    assert 1e3 < cond < 2e4
+    assert out[2].startswith("validation: trajectory 'validation' refused")
+
+
+def test_demo_model_params_needs_a_file(tmp_path):
+    proc = subprocess.run([str(REPO / "ros_ws" / "demo.sh"), "--model-params", str(tmp_path / "none.yaml"),
+                           "--run-dir", str(tmp_path / "run")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "--model-params: no file" in proc.stderr

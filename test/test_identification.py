@@ -124,14 +124,15 @@ def test_body_lumping_matches_pinocchio(regressor, cad):
 
 
 def test_transform_matches_pinocchio_se3_action():
+    """Our parallel-axis move of a body's 10 parameters equals Pinocchio's SE3 action on it."""
     rng = np.random.default_rng(4)
     for _ in range(20):
-        inertia = pin.Inertia.Random()
-        placement = pin.SE3.Random()
+        a = rng.normal(size=(3, 3))
+        inertia = pin.Inertia(rng.uniform(0.1, 2.0), rng.normal(size=3) * 0.1, a @ a.T + 0.1 * np.eye(3))
+        placement = pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(size=3) * 0.2)
         ours = transform_body_parameters(inertia.toDynamicParameters(), placement.rotation, placement.translation)
         theirs = placement.act(inertia).toDynamicParameters()
         assert np.abs(ours - theirs).max() < 1e-12 * max(1.0, np.abs(theirs).max())
-    assert rng is not None
 
 
 def test_body_parameter_round_trip(cad):

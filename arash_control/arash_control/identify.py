@@ -22,12 +22,13 @@ import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from arash_dynamics.config import JOINT_NAMES, ConfigError
 from arash_dynamics.identification import (
+    Fit,
     IdentificationError,
     IdentificationResult,
     IdentificationSettings,
@@ -211,7 +212,7 @@ def session_samples(path: str | Path, settings: IdentificationSettings, *, topic
     return runs
 
 
-def describe(result: IdentificationResult, validation: dict[str, object]) -> str:
+def describe(result: IdentificationResult, validation: Mapping[str, Fit]) -> str:
     """The figures as printed by the CLI."""
     fit = result.fit
     lines = [

@@ -931,7 +931,7 @@ def _constrained(k: np.ndarray, beta: np.ndarray, beta_cov: np.ndarray, theta0: 
     n_bodies = len(BODY_NAMES)
     # Work in x = theta / scale.
     ks = k * scale
-    info = np.linalg.pinv(beta_cov + np.eye(len(beta)) * 1e-30)
+    info = np.linalg.pinv(beta_cov)
     info = 0.5 * (info + info.T)
     quad = ks.T @ info @ ks
     norm = max(float(np.trace(quad)) / quad.shape[0], 1e-300)

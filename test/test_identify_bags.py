@@ -288,3 +288,17 @@ def test_demo_model_params_needs_a_file(tmp_path):
     proc = subprocess.run([str(REPO / "ros_ws" / "demo.sh"), "--model-params", str(tmp_path / "none.yaml"),
                            "--run-dir", str(tmp_path / "run")], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "--model-params: no file" in proc.stderr
+
+
+def test_identification_benchmark_smoke(tmp_path, capsys):
+    """The whole chain in process, short closed loops (the README's figures use 600 s)."""
+    from arash_control.identification_benchmark import main as benchmark_main
+
+    assert benchmark_main(["--seed", "2", "--seconds", "3", "--out", str(tmp_path)]) == 0
+    figures = yaml.safe_load((tmp_path / "benchmark.json").read_text())
+    assert max(max(v) for v in figures["torque_relative_rms"].values()) < 0.05
+    errors = [abs(e) for values in figures["loss_relative_error"].values() for e in values if e is not None]
+    assert max(errors) < 0.10
+    assert 0 < figures["tracking_identified"]["max_um"] < 100 and 0 < figures["tracking_nominal"]["max_um"] < 200
+    assert set(figures["wall_time_s"]) == {"record", "identify", "control_nominal", "control_identified"}
+    assert ConsoleModel.load(str(tmp_path / "identified.yaml")).params.losses is not None

@@ -376,3 +376,20 @@ def test_published_set_expressed_in_the_cad_frames(regressor, base, cad, setting
                       settings=settings, base=base)
     beta = base.from_standard(theta)
     assert np.abs(result.beta - beta).max() < 1e-9 * np.abs(beta).max()
+
+
+def test_fill_short_gaps():
+    from arash_dynamics.identification import fill_short_gaps
+
+    t = np.arange(0.0, 1.0, PERIOD)
+    q = np.column_stack([t, 2 * t, -t])
+    e = np.column_stack([3 * t, t * t, np.ones_like(t)])
+    keep = np.ones(len(t), bool)
+    keep[100:103] = False            # 3 lost
+    keep[500:510] = False            # 10 lost: too long for max_lost 5
+    t2, q2, e2, filled = fill_short_gaps(t[keep], q[keep], e[keep], 5, 1.5)
+    assert filled == 3 and len(t2) == keep.sum() + 3
+    assert np.allclose(t2[100:103], t[100:103], atol=1e-12)
+    assert np.allclose(q2[100:103], q[100:103], atol=1e-12)          # linear data: exact
+    assert np.allclose(e2[:400, 0], e[:400, 0], atol=1e-12)
+    assert np.max(np.diff(t2)) > 0.01                                # the long gap is left

@@ -165,6 +165,13 @@ def test_bad_bags_raise_clear_errors(tmp_path, settings):
     # ... which can be cut at the gap: runs of 12 s (used) and 4.7 s (too short for the filter)
     runs = session_samples(gappy, settings, split_at_gaps=True)
     assert len(runs) == 1 and runs[0].source.endswith("[0.002, 11.999] s")
+    # ... or filled by interpolation (5 samples of 1 ms): the losses come out as without the gap
+    (filled,) = session_samples(gappy, settings, fill_gaps=5)
+    (whole,) = session_samples(FIXTURE, settings)
+    assert len(filled.time) == len(whole.time)
+    assert np.abs(filled.tau - whole.tau).max() < 1e-3 * np.abs(whole.tau).max()
+    with pytest.raises(IdentificationError, match="gap in the data"):
+        session_samples(gappy, settings, fill_gaps=4)
     short_gappy = _copy_measured(tmp_path, "short_gappy", keep=lambda k: not (5000 <= k < 5005 or 11000 <= k < 11005))
     with pytest.raises(IdentificationError, match="2 gaps cut the recording into runs that are all too short"):
         session_samples(short_gappy, settings, split_at_gaps=True)

@@ -33,6 +33,7 @@ from arash_dynamics.identification import (
     IdentificationResult,
     IdentificationSettings,
     SessionSamples,
+    fill_short_gaps,
     identify,
     prepare_session,
     validate,
@@ -164,13 +165,15 @@ def _parse_window(text: str | None) -> tuple[float, float] | None:
 
 
 def session_samples(path: str | Path, settings: IdentificationSettings, *, topic: str | None = None,
-                    window: tuple[float, float] | None = None, split_at_gaps: bool = False) -> list[SessionSamples]:
+                    window: tuple[float, float] | None = None, split_at_gaps: bool = False,
+                    fill_gaps: int = 0) -> list[SessionSamples]:
     """Read a bag and prepare its samples (enabled window, or ``window`` seconds from its start).
 
     With ``split_at_gaps`` a recording with gaps (lost samples; on the emulator also a stall of
     its tick thread, which pauses the world while the stamps jump) is cut at each gap into
     unbroken runs, and every run long enough for the filter and ``min_duration`` is used on its
-    own; shorter runs are left out. Without it a gap is an error.
+    own; shorter runs are left out. Without it a gap is an error. ``fill_gaps`` N > 0 first
+    fills gaps of at most N lost samples by interpolation (``fill_short_gaps``).
 
     Raises:
         IdentificationError: see :func:`read_session` and ``prepare_session``; with
@@ -185,12 +188,16 @@ def session_samples(path: str | Path, settings: IdentificationSettings, *, topic
             raise IdentificationError(f"{path}: no sample in the window {window[0]}:{window[1]} s")
         span = slice(int(inside[0]), int(inside[-1]) + 1)
     t, q, e = session.time[span], session.position[span], session.effort[span]
+    if fill_gaps > 0:
+        t, q, e, _ = fill_short_gaps(t, q, e, fill_gaps, settings.max_gap_periods)
     if not split_at_gaps or len(t) < 3:
         try:
             return [prepare_session(t, q, e, settings, source=session.source)]
         except IdentificationError as exc:
             if "gap in the data" in str(exc):
-                raise IdentificationError(f"{exc} (or cut it at its gaps: --split-at-gaps)") from exc
+                raise IdentificationError(
+                    f"{exc} (fill short gaps by interpolation: --fill-gaps N; or cut it at its gaps: --split-at-gaps)"
+                ) from exc
             raise
     steps = np.diff(t)
     period = float(np.median(steps))
@@ -254,6 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--split-at-gaps", action="store_true",
                         help="cut a recording with gaps (lost samples, emulator stalls) into unbroken runs and use "
                              "those long enough (default: a gap is an error)")
+    parser.add_argument("--fill-gaps", type=int, default=0, metavar="N",
+                        help="fill gaps of at most N lost samples by linear interpolation first (e.g. a bag "
+                             "recorded through DDS; default 0: none)")
     parser.add_argument("--settings", default=None, metavar="FILE", help="identification settings (default config/identification.yaml)")
     parser.add_argument("--report", default=None, type=Path, metavar="DIR", help="also write plots and report.json there")
     return parser
@@ -268,7 +278,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         settings = IdentificationSettings.load(args.settings)
         model = ConsoleModel.load(settings.prior)
         def read(bag: str) -> list[SessionSamples]:
-            return session_samples(bag, settings, topic=args.topic, window=window, split_at_gaps=args.split_at_gaps)
+            return session_samples(bag, settings, topic=args.topic, window=window, split_at_gaps=args.split_at_gaps,
+                                   fill_gaps=args.fill_gaps)
 
         data = [run for bag in args.bags for run in read(bag)]
         result = identify(data, model=model, settings=settings)

@@ -598,6 +598,49 @@ def prepare_session(
     )
 
 
+def fill_short_gaps(
+    time: np.ndarray, position: np.ndarray, effort: np.ndarray, max_lost: int, max_gap_periods: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Fill gaps of at most ``max_lost`` lost samples by linear interpolation (times on the
+    nominal period, positions and efforts linear between the samples either side).
+
+    For samples lost on the way to the bag (DDS): the positions are smooth over a few
+    milliseconds, and an effort lost is interpolated between its neighbours. Longer gaps are
+    left as they are (``prepare_session`` then refuses them).
+
+    Returns:
+        ``(time, position, effort, filled)``: the arrays with the inserted samples, and how many
+        samples were inserted.
+    """
+    t = np.asarray(time, dtype=float)
+    q = np.asarray(position, dtype=float)
+    e = np.asarray(effort, dtype=float)
+    if len(t) < 3 or max_lost < 1:
+        return t, q, e, 0
+    steps = np.diff(t)
+    period = float(np.median(steps))
+    lost = np.rint(steps / period).astype(int) - 1
+    fill = np.flatnonzero((steps > max_gap_periods * period) & (lost <= max_lost) & (lost >= 1))
+    if fill.size == 0:
+        return t, q, e, 0
+    pieces_t, pieces_q, pieces_e = [], [], []
+    start = 0
+    for k in fill:
+        pieces_t.append(t[start:k + 1])
+        pieces_q.append(q[start:k + 1])
+        pieces_e.append(e[start:k + 1])
+        n = int(lost[k])
+        fractions = np.arange(1, n + 1) / (n + 1)
+        pieces_t.append(t[k] + fractions * (t[k + 1] - t[k]))
+        pieces_q.append(q[k] + fractions[:, None] * (q[k + 1] - q[k]))
+        pieces_e.append(e[k] + fractions[:, None] * (e[k + 1] - e[k]))
+        start = k + 1
+    pieces_t.append(t[start:])
+    pieces_q.append(q[start:])
+    pieces_e.append(e[start:])
+    return (np.concatenate(pieces_t), np.vstack(pieces_q), np.vstack(pieces_e), int(lost[fill].sum()))
+
+
 def exact_samples(model: ConsoleModel, losses: JointLosses, time: np.ndarray, q: np.ndarray, qd: np.ndarray,
                   qdd: np.ndarray, *, source: str = "synthetic") -> SessionSamples:
     """Noise-free samples of known states: ``tau`` = the model's inverse dynamics plus ``losses``

@@ -393,3 +393,19 @@ def test_fill_short_gaps():
     assert np.allclose(q2[100:103], q[100:103], atol=1e-12)          # linear data: exact
     assert np.allclose(e2[:400, 0], e[:400, 0], atol=1e-12)
     assert np.max(np.diff(t2)) > 0.01                                # the long gap is left
+
+
+def test_parameter_file_with_losses_round_trip(tmp_path, cad):
+    from arash_dynamics.config import save_parameter_set
+
+    truth, losses = perturbed_truth(3, cad)
+    path = save_parameter_set(truth.params, tmp_path / "truth.yaml")
+    loaded = ConsoleModel.load(str(path))
+    assert np.array_equal(loss_vector(loaded.joint_losses), loss_vector(losses))
+    text = path.read_text().replace("joint_losses:\n  viscous: [", "joint_losses:\n  viscous: [-1.0, ")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    from arash_dynamics.config import ParameterSetError
+
+    with pytest.raises(ParameterSetError, match="joint_losses: field 'viscous'"):
+        ConsoleModel.load(str(bad))

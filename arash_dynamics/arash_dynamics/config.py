@@ -220,7 +220,8 @@ class ParameterSet:
 
     def to_mapping(self) -> dict[str, Any]:
         """This set in the layout of one entry of ``parameter_sets`` (bodies written out, no
-        ``inherits``), with a top-level ``name``: plain YAML types, floats exact."""
+        ``inherits``), with a top-level ``name`` and, if the set has its own, ``joint_losses``:
+        plain YAML types, floats exact."""
         return {
             "name": self.name,
             "description": self.description,

@@ -309,3 +309,25 @@ def test_identification_benchmark_smoke(tmp_path, capsys):
     assert 0 < figures["tracking_identified"]["max_um"] < 100 and 0 < figures["tracking_nominal"]["max_um"] < 200
     assert set(figures["wall_time_s"]) == {"record", "identify", "control_nominal", "control_identified"}
     assert ConsoleModel.load(str(tmp_path / "identified.yaml")).params.losses is not None
+
+
+def test_excitation_design():
+    from arash_control.excitation_design import DesignSettings, ExcitationDesigner
+    from arash_dynamics.identification import excitation_condition
+
+    designer = ExcitationDesigner()
+    configured = load_trajectory("excitation")
+    assert designer.cost(configured, 0.05) == pytest.approx(excitation_condition(configured), rel=1e-9)
+    rng = np.random.default_rng(0)
+    traj = designer.build(rng.normal(size=(3, 10)))
+    start = traj.sample(0.0)
+    assert np.allclose(start.q, traj.q0, atol=1e-12)
+    assert np.allclose(start.qd, 0.0, atol=1e-12) and np.allclose(start.qdd, 0.0, atol=1e-12)
+    q = traj.sample_many(np.arange(0.0, traj.period, 0.01)).q
+    span = designer.upper - designer.lower
+    assert np.allclose(q.min(axis=0), designer.lower + 0.05 * span, atol=1e-9)
+    assert np.allclose(q.max(axis=0), designer.upper - 0.05 * span, atol=1e-9)
+    x, cost = designer.search(seed=3, candidates=20, iterations=40)
+    assert np.isfinite(cost) and cost == pytest.approx(designer.cost(designer.build(x)))
+    slow = ExcitationDesigner(settings=DesignSettings(speed_fraction=0.01))
+    assert slow.cost(configured) == float("inf")

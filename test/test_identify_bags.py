@@ -56,6 +56,8 @@ def test_fixture_bag_is_small_and_reproducible(tmp_path):
     assert size < 3_200_000
     info = bagio.bag_info(FIXTURE)
     assert info.topics[f"{NS}/measured_js"].count == 16750
+    check = bagio.check_bag(FIXTURE)    # written with chunk CRCs, as every bag now is
+    assert check.crc_checked and not check.damage
     truth = truth_set(1)
     fresh = tmp_path / "fresh"
     write_session_bag(run_session(truth), fresh, note="test")

@@ -21,9 +21,10 @@
     command_timeout: 0.010       # s: no servo_jf for this long while enabled -> zero current (lock-step: 10 ticks)
     max_command_age: 3           # samples: a servo_jf is used while computed from a STATE at most this old
     link_timeout: 0.1            # s without a STATE -> FAULT (link lost)
+    lockstep_link_timeout: 5.0   # s (wall), lock-step: the board waits for the host, so a host pause is no link loss
     keepalive_period: 0.1        # s: hello/keepalive period (10 Hz) while nobody commands and disabled
     enable_timeout: 0.05         # s (lock-step: 50 ticks): the board must show its amplifiers on after enable
-    silence_disable: 1.0         # s: a controller that commanded and went silent this long -> DISABLED (enable again)
+    silence_disable: 1.0         # s (lock-step: ticks): a controller that commanded and went silent this long -> DISABLED (enable again)
     lockstep: false              # answer every STATE (pairs with the emulator's --lockstep)
     external_wait: 0.0005        # s (wall): real time, wait this long after a STATE for the external controller's effort computed from it
     lockstep_wait: 0.5           # s (wall): lock-step wait for a commanding controller's answer, then zero

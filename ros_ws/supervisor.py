@@ -21,7 +21,7 @@ from typing import Callable
 _PR_SET_PDEATHSIG = 1
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """preexec_fn: ask the kernel to SIGTERM this child when the launcher dies."""
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
@@ -31,7 +31,7 @@ def _die_with_parent() -> None:
 
 def _child_setup(cpus: set[int] | None) -> Callable[[], None]:
     def setup() -> None:
-        _die_with_parent()
+        die_with_parent()
         if cpus:
             os.sched_setaffinity(0, cpus)   # inherited by every thread the child starts
     return setup

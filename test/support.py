@@ -21,6 +21,9 @@ REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "test" / "data"
 SPEC = REPO / "docs" / "spec"     # the project's copy of the hardware spec
 
+sys.path.insert(0, str(REPO / "ros_ws"))   # the launchers' process supervisor
+from supervisor import die_with_parent  # noqa: E402
+
 
 def python_module_cmd(module: str, *args: str) -> list[str]:
     """Command line that runs ``python -m module args`` with this interpreter."""
@@ -40,6 +43,9 @@ class ManagedProcess:
             stderr=subprocess.STDOUT,
             env={**os.environ, **(env or {})},
             start_new_session=True,
+            # SIGTERM when this test process dies, however it dies (an OOM kill of pytest left
+            # a lock-step emulator and driver running for half an hour, writing 18 GB of truth)
+            preexec_fn=die_with_parent,
         )
 
     @property

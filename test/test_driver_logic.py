@@ -1241,6 +1241,24 @@ def test_silence_disable_after_the_configured_time_and_enable_works_again():
     assert feed.step()[1]["kind"] == "control"
 
 
+def test_lockstep_counts_silence_disable_in_ticks_not_wall_time():
+    """Lock-step: however long the wall time between STATEs (a loaded machine), the amplifiers
+    go off after silence_disable worth of ticks of silence, not before."""
+    feed = Feed(lockstep=True, silence_disable=0.05, command_timeout=0.01, max_command_age=3)
+    feed.enable()
+    sample = feed.state(advance=False)
+    feed.offer([0.1, 0, 0], sample)
+    feed.answer(sample)
+    for tick in range(200):
+        feed.mono += 10**9                     # a second of wall time between STATEs
+        out = feed.step()[1]
+        if feed.logic.operating_state != "ENABLED":
+            break
+    # the effort is too old after max_command_age (3) ticks, then 50 ticks of silence
+    assert feed.logic.operating_state == "DISABLED" and tick == 3 + 50, tick
+    assert out["kind"] == "keepalive" and feed.stats()["silence_disables"] == 1
+
+
 def test_silence_disable_needs_a_controller_that_went_silent():
     # never commanded: zero current for ever, no DISABLED
     feed = Feed(silence_disable=0.05)
@@ -1334,6 +1352,18 @@ def test_external_wait_must_leave_time_before_the_next_tick():
         Feed(external_wait=0.0009)
 
 
+def test_lockstep_judges_the_link_by_lockstep_link_timeout():
+    """Lock-step: the board waits for the host, so a pause of a loaded machine must not read as
+    a link loss: the core's link timeout is lockstep_link_timeout there, link_timeout otherwise."""
+    params = {"link_timeout": 0.1, "lockstep_link_timeout": 5.0}
+    assert core_config(DriverSettings.from_parameters(params)).driver.link_timeout == 0.1
+    assert core_config(DriverSettings.from_parameters({**params, "lockstep": True})).driver.link_timeout == 5.0
+    feed = Feed(lockstep=True, **params)
+    feed.step()
+    assert feed.logic.link_up(feed.mono + 4_000_000_000)
+    assert not feed.logic.link_up(feed.mono + 5_100_000_000)
+
+
 def test_lockstep_rejected_effort_is_an_answer_not_awaited():
     """Regression (native/driver.cpp): a rejected effort (error, non-finite) for the awaited
     STATE is the controller's answer (zero current); awaiting_external stayed True, so the loop
@@ -1397,6 +1427,7 @@ class NewRuleOracle(driver_oracle.DriverCore):
       answers a STATE with in-core effort, else the kept effort while usable, else zero/keepalive;
     * the rated DAC cap, silence_disable and external_reused (new in issue 10);
     * awaiting_external in real time with external_wait (the separate arrangement);
+    * lock-step counts silence_disable in ticks (``_silence_since`` is then a tick count);
     * request_enable forgets a silence that began before it;
     * a resync or an activation forgets the answered seqs (the old oracle kept them: after a
       board reboot it never answered again; the native logic had the same bug on activation);
@@ -1532,10 +1563,16 @@ class NewRuleOracle(driver_oracle.DriverCore):
             if self._controller_was_active:
                 self._controller_was_active = False
                 self.stats.command_timeouts += 1
-                self._silence_since = mono_ns
+                self._silence_since = self._ticks_since_command if self.settings.lockstep else mono_ns
             if self._last_command_mono is not None:
                 self.stats.timeout_ticks += 1
-            if self._silence_since is not None and mono_ns - self._silence_since >= self.settings.silence_disable * 1e9:
+            if self.settings.lockstep:
+                silent_long_enough = (self._silence_since is not None and
+                                      self._ticks_since_command - self._silence_since >= self.settings.silence_disable_ticks)
+            else:
+                silent_long_enough = (self._silence_since is not None and
+                                      mono_ns - self._silence_since >= self.settings.silence_disable * 1e9)
+            if silent_long_enough:
                 self._silence_since = None
                 self.silence_disables += 1
                 self._set_state(driver_oracle.STATE_DISABLED)
@@ -1862,7 +1899,10 @@ DIFFERENTIAL_CASES = {
     "realtime_no_wait": ({"silence_disable": 0.15, "external_wait": 0.0}, 12_000),
     "realtime_age1_short_timeout": ({"max_command_age": 1, "command_timeout": 0.004, "silence_disable": 0.05,
                                      "keepalive_period": 0.03, "enable_timeout": 0.01}, 8_000),
-    "lockstep": ({"lockstep": True, "command_timeout": 0.006, "silence_disable": 0.1}, 10_000),
+    # (the link judged as in real time, so that the random stream loses it: the oracle knows no
+    # lockstep_link_timeout)
+    "lockstep": ({"lockstep": True, "lockstep_link_timeout": 0.1, "command_timeout": 0.006, "silence_disable": 0.1},
+                 10_000),
     # a calibration override the rated cap must correct (5 N needs twice the rated code)
     "rated_cap": ({"torque_constant": [0.0085, 0.0255, 0.0095], "silence_disable": 0.3}, 10_000),
 }

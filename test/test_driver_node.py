@@ -13,7 +13,7 @@ Checks are by counts and logs, never by wall-clock timing.
 from __future__ import annotations
 
 import contextlib
-import csv
+import io
 import json
 import re
 import select
@@ -22,6 +22,7 @@ import socket
 import threading
 import time
 from pathlib import Path
+from collections.abc import Mapping
 from typing import Callable, Iterator
 
 import numpy as np
@@ -47,6 +48,7 @@ from arash_dynamics.ros_common import (
     LATCHED_QOS,
     STREAM_QOS,
     make_joint_state,
+    qos_with_depth,
     stamp_to_ns,
 )
 from support import echo_qos, managed, python_module_cmd, wait_for
@@ -262,6 +264,11 @@ class Probe:
         assert wait_for(lambda: self.node.count_publishers(topic) > 0, timeout), "no measured_js publisher"
         self._measured_sub = self.node.create_subscription(JointState, topic, self._on_measured, DEEP_QOS)
         self._echo_sub = self.node.create_subscription(JointState, topic, self._on_echo, echo_qos(self.node, topic))
+        # The responder answers the newest sample, as the controller node does (depth 1): a
+        # backlog (lock-step runs at tens of kHz until someone commands) is skipped, not
+        # answered sample by sample with efforts the driver must drop as too old.
+        self._responder_sub = self.node.create_subscription(JointState, topic, self._on_newest,
+                                                            qos_with_depth(STREAM_QOS, 1))
 
     def _on_echo(self, msg: JointState) -> None:
         with self.lock:
@@ -271,6 +278,8 @@ class Probe:
         with self.lock:
             self.measured.append(msg)
             self.publication_sequences.append(info.get("publication_sequence_number", 0))
+
+    def _on_newest(self, msg: JointState) -> None:
         if self.responder is not None:
             reply = self.responder(msg)
             if reply is not None:
@@ -824,11 +833,79 @@ READY_LINE = re.compile(r"^EMULATOR READY port=(\d+) mode=(realtime|lockstep)$",
 MOTION = ("--no-friction",)
 
 
+class TruthRows(Mapping):
+    """The truth log up to some row, as ``seq -> row`` (a dict of the columns; ints but for the
+    ``t``, ``q_*``, ``qd_*`` and ``effort_*`` floats). Rows are kept as float64 arrays (exact for
+    these integers): a lock-step run writes tens of thousands of rows a second, and one dict
+    per row took this test process to 23 GB (OOM-killed) under two CPU burners."""
+
+    def __init__(self, columns: list[str], chunks: tuple[np.ndarray, ...]):
+        self.columns = columns
+        self._rows = np.concatenate(chunks) if chunks else np.empty((0, len(columns)))
+        self.seqs = self._rows[:, 0].astype(np.int64) if len(self._rows) else np.empty(0, np.int64)
+        self._floats = {i for i, name in enumerate(columns) if name == "t" or name.startswith(("q_", "qd_", "effort_"))}
+
+    def _index(self, seq: int) -> int:
+        i = int(np.searchsorted(self.seqs, seq))
+        return i if i < len(self.seqs) and self.seqs[i] == seq else -1
+
+    def __contains__(self, seq: object) -> bool:
+        return isinstance(seq, (int, np.integer)) and self._index(int(seq)) >= 0
+
+    def __getitem__(self, seq: int) -> dict:
+        i = self._index(int(seq))
+        if i < 0:
+            raise KeyError(seq)
+        return {name: float(v) if k in self._floats else int(v) for k, (name, v) in enumerate(zip(self.columns, self._rows[i]))}
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self.seqs.tolist())
+
+    def __len__(self) -> int:
+        return len(self.seqs)
+
+    @property
+    def last_seq(self) -> int:
+        return int(self.seqs[-1]) if len(self.seqs) else 0
+
+    def column(self, name: str) -> np.ndarray:
+        return self._rows[:, self.columns.index(name)]
+
+
+class TruthLog:
+    """The emulator's truth CSV, read as it grows: each line is parsed once."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._offset = 0
+        self._columns: list[str] = []
+        self._chunks: list[np.ndarray] = []
+
+    def rows(self) -> TruthRows:
+        if self.path.exists():
+            with open(self.path, "rb") as handle:
+                handle.seek(self._offset)
+                data = handle.read()
+            data = data[: data.rfind(b"\n") + 1]   # whole lines only (the writer may be mid-line)
+            self._offset += len(data)
+            if not self._columns and data:
+                header, _, data = data.partition(b"\n")
+                self._columns = header.decode().split(",")
+            if data:
+                chunk = np.loadtxt(io.BytesIO(data), delimiter=",", dtype=np.float64, ndmin=2)
+                if self._chunks:
+                    assert chunk[0, 0] > self._chunks[-1][-1, 0], "truth seqs must increase"
+                assert np.all(np.diff(chunk[:, 0]) > 0), "truth seqs must increase"
+                self._chunks.append(chunk)
+        return TruthRows(self._columns, tuple(self._chunks))
+
+
 class EmulatorRun:
     """A running emulator process with its truth and event logs."""
 
     def __init__(self, process, port: int, truth: Path, events: Path):
         self.process, self.port, self.truth_path, self.events_path = process, port, truth, events
+        self._truth = TruthLog(truth)
 
     def events(self) -> list[dict]:
         if not self.events_path.exists():
@@ -843,10 +920,8 @@ class EmulatorRun:
     def event(self, name: str, after_seq: int = -1) -> dict | None:
         return next((e for e in self.events() if e["event"] == name and e["seq"] > after_seq), None)
 
-    def truth(self) -> dict[int, dict]:
-        with open(self.truth_path, newline="") as handle:
-            rows = list(csv.DictReader(handle))
-        return {int(r["seq"]): {k: float(v) if "." in v or "e" in v else int(v) for k, v in r.items()} for r in rows if r["seq"]}
+    def truth(self) -> TruthRows:
+        return self._truth.rows()
 
 
 @contextlib.contextmanager
@@ -864,7 +939,7 @@ def emulator(tmp_path: Path, *args: str, name: str = "emulator") -> Iterator[Emu
 CLOCK_LINE = re.compile(r"clock: STATE seq (\d+) tick_us (\d+) -> stamp (\d+) ns")
 
 
-def stamp_of_seq(seq: int, driver_log: str, truth: dict[int, dict]) -> int:
+def stamp_of_seq(seq: int, driver_log: str, truth: TruthRows) -> int:
     """The measured_js stamp [ns] of lock-step STATE ``seq`` (the inverse of lockstep_seqs)."""
     anchors = CLOCK_LINE.findall(driver_log)
     assert len(anchors) == 1, anchors
@@ -872,19 +947,26 @@ def stamp_of_seq(seq: int, driver_log: str, truth: dict[int, dict]) -> int:
     return stamp + (truth[seq]["tick_us"] - tick_us) * 1000
 
 
-def lockstep_seqs(messages: list[JointState], driver_log: str, truth: dict[int, dict]) -> list[int]:
-    """Seqs of lock-step measured_js from their stamps: the driver logs its clock anchor, and in
+def lockstep_seqs_of_stamps(stamps: list[int], driver_log: str, truth: TruthRows) -> list[int]:
+    """Seqs of lock-step measured_js stamps [ns]: the driver logs its clock anchor, and in
     lock-step stamp = tick_us * 1000 + a fixed offset."""
     anchors = CLOCK_LINE.findall(driver_log)
     assert len(anchors) == 1, anchors
-    _seq, tick_us, stamp = (int(v) for v in anchors[0])
-    by_tick = {row["tick_us"]: seq for seq, row in truth.items()}
+    _seq, tick_us, anchor = (int(v) for v in anchors[0])
+    ticks = truth.column("tick_us").astype(np.int64)
     seqs = []
-    for msg in messages:
-        delta = stamp_to_ns(msg.header.stamp) - stamp
+    for stamp in stamps:
+        delta = stamp - anchor
         assert delta % 1000 == 0
-        seqs.append(by_tick[tick_us + delta // 1000])
+        i = int(np.searchsorted(ticks, tick_us + delta // 1000))
+        assert ticks[i] == tick_us + delta // 1000
+        seqs.append(int(truth.seqs[i]))
     return seqs
+
+
+def lockstep_seqs(messages: list[JointState], driver_log: str, truth: TruthRows) -> list[int]:
+    """Seqs of lock-step measured_js messages (see lockstep_seqs_of_stamps)."""
+    return lockstep_seqs_of_stamps([stamp_to_ns(m.header.stamp) for m in messages], driver_log, truth)
 
 
 def gap_report(seqs: list[int], publications: list[int]) -> str:
@@ -911,7 +993,7 @@ def message_counts(msg: JointState) -> tuple[int, ...]:
     return tuple(int(round(p / j)) for p, j in zip(msg.position, JPC))
 
 
-def align(messages: list[JointState], expected: list[int], truth: dict[int, dict]) -> list[int]:
+def align(messages: list[JointState], expected: list[int], truth: TruthRows) -> list[int]:
     """The seqs of ``messages``: the offset into ``expected`` (the seqs the driver should have
     measured, in order) at which every message's counts equal the truth's; it must be unique
     once the console moves."""
@@ -925,7 +1007,7 @@ def align(messages: list[JointState], expected: list[int], truth: dict[int, dict
     return expected[matches[0]: matches[0] + len(counts)]
 
 
-def check_measurements(messages: list[JointState], seqs: list[int], truth: dict[int, dict]) -> None:
+def check_measurements(messages: list[JointState], seqs: list[int], truth: TruthRows) -> None:
     stamps = [stamp_to_ns(m.header.stamp) for m in messages]
     assert all(b > a for a, b in zip(stamps, stamps[1:])), "stamps not strictly increasing"
     for msg, seq in zip(messages, seqs):
@@ -971,7 +1053,7 @@ def test_emulator_lockstep_measured_js_equals_truth(probe, tmp_path):
     assert np.sqrt(np.mean((velocity - true_velocity) ** 2)) < 0.2 * np.sqrt(np.mean(true_velocity ** 2))
 
 
-def wire_expectation(truth: dict[int, dict], events: list[dict]):
+def wire_expectation(truth: TruthRows, events: list[dict]):
     """What the driver must see of the emulator's wire faults: replay the emulator's rule (a
     held STATE goes right after the next one sent) and a plain newest-seq rule, independently
     of the driver."""
@@ -1069,7 +1151,7 @@ def assert_trip_on_20th_tick(emu: EmulatorRun, after_seq: int) -> dict:
     assert wait_for(lambda: trip["seq"] in emu.truth(), 10)
     truth = emu.truth()
     # (a restarted driver numbers its COMMANDs from 1 again: look after after_seq only)
-    applied = min(s for s, row in truth.items() if s > after_seq and row["cmd_seq"] == trip["last_cmd_seq"])
+    applied = int(truth.seqs[(truth.seqs > after_seq) & (truth.column("cmd_seq") == trip["last_cmd_seq"])].min())
     assert trip["seq"] - applied == WATCHDOG_TICKS         # the 20th tick after the last COMMAND
     assert truth[trip["seq"]]["status"] & protocol.STATUS_WATCHDOG
     return trip
@@ -1085,7 +1167,7 @@ def test_emulator_watchdog_on_sigkill_and_sigstop_and_restart(probe, tmp_path):
     with emulator(tmp_path, *LOCKSTEP_FAST) as emu:
         with managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver_a.log") as drv:
             enabled = enable_emulated(probe, emu)
-            assert wait_for(lambda: max(emu.truth(), default=0) > enabled["seq"] + 100, 30)
+            assert wait_for(lambda: emu.truth().last_seq > enabled["seq"] + 100, 30)
             drv.signal(9)                                    # SIGKILL: no goodbye COMMAND
             trip = assert_trip_on_20th_tick(emu, enabled["seq"])
         first_source = emu.event("first_command")["source"]
@@ -1099,7 +1181,7 @@ def test_emulator_watchdog_on_sigkill_and_sigstop_and_restart(probe, tmp_path):
             enabled = enable_emulated(probe, emu, trip["seq"])
             reset = emu.event("reset_fault", trip["seq"])
             assert reset is not None and "watchdog" in reset["cleared"]
-            assert wait_for(lambda: max(emu.truth(), default=0) > enabled["seq"] + 100, 30)
+            assert wait_for(lambda: emu.truth().last_seq > enabled["seq"] + 100, 30)
             drv.signal(19)                                   # SIGSTOP: the driver stalls
             trip = assert_trip_on_20th_tick(emu, enabled["seq"])
             drv.signal(18)                                   # SIGCONT
@@ -1187,11 +1269,12 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
         phase.update(name="end")
         assert wait_for(lambda: "end" in first_stamp, 60)
         emu.process.stop()
-        messages = probe.measured_snapshot()
         output = drv.output()
         drv.stop()
     truth = emu.truth()
-    seq_of = dict(zip((stamp_to_ns(m.header.stamp) for m in messages), lockstep_seqs(messages, output, truth)))
+    # (from the stamps the responder answered: the deep reader of this process may not have
+    # received the last of them yet)
+    seq_of = dict(zip(first_stamp.values(), lockstep_seqs_of_stamps(list(first_stamp.values()), output, truth)))
 
     order = ["hold", "clamp", "guard", "bad", "silent", "end"]
 
@@ -1224,7 +1307,10 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
     assert "FAULT:" not in output
     assert all(np.all(effort(r) == 0) for r in rows("bad"))
     assert all(np.all(effort(r) == 0) for r in rows("silent", skip=WATCHDOG_TICKS // 2 + 2))
-    assert all(r["status"] & protocol.STATUS_ENABLED for r in rows("silent"))   # the watchdog stays fed
+    # The watchdog stays fed. A rejected effort is no usable command either, so silence_disable
+    # (1000 ticks) counts from the bad phase; lock-step may run past it before this process has
+    # seen its 200 samples, and then the driver disables (tested in test_driver_logic).
+    assert all(r["status"] & protocol.STATUS_ENABLED for r in (rows("bad") + rows("silent"))[:900])
     assert "rejected servo_jf: names must be" in output
     assert "joint-limit guard" in output and "clamped to the limits" in output
     assert "command timeout" in output or "lock-step: no controller answer" in output

@@ -308,7 +308,9 @@ def native_options(args: argparse.Namespace, settings: EmulatorSettings, scenari
     options.lockstep = args.lockstep
     options.lockstep_timeout_s = args.lockstep_timeout
     options.max_ticks = -1 if args.duration is None else int(math.ceil(args.duration / settings.period - 1e-9))
-    options.priority = args.priority
+    # Lock-step is not real time: at SCHED_FIFO the board and the host's core ping-pong on both
+    # CPUs and starve every other process (the controller it waits for among them).
+    options.priority = 0 if args.lockstep else args.priority
     options.cpu = args.cpu
     options.loss, options.duplicate, options.reorder, options.corrupt = args.loss, args.duplicate, args.reorder, args.corrupt
     options.seed = args.seed & 0xFFFFFFFFFFFFFFFF
@@ -654,7 +656,8 @@ def main(args: Sequence[str] | None = None) -> int:
                 note(
                     f"listening on {options.host}:{port}, mode {mode}, truth {plant_opts.truth_params}, "
                     f"pose {q.tolist()}, encoder scale {plant_opts.encoder_scale}; native tick thread "
-                    f"SCHED_FIFO {options.priority}" + (f" on CPU {options.cpu}" if options.cpu >= 0 else " (not pinned)")
+                    + (f"SCHED_FIFO {options.priority}" if options.priority > 0 and not options.lockstep else "normal scheduling")
+                    + (f" on CPU {options.cpu}" if options.cpu >= 0 else " (not pinned)")
                 )
                 scales = {term: getattr(plant_opts, f"{term}_scale") for term in ("viscous", "coulomb", "elasticity")}
                 if any(scale != (1.0, 1.0, 1.0) for scale in scales.values()):

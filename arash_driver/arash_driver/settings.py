@@ -178,6 +178,7 @@ class DriverSettings:
     command_timeout: float          # s (lock-step: round(command_timeout / period) ticks)
     max_command_age: int            # samples
     link_timeout: float             # s
+    lockstep_link_timeout: float    # s, wall: the link timeout in lock-step
     keepalive_period: float         # s
     enable_timeout: float           # s (lock-step: ticks)
     lockstep: bool
@@ -200,6 +201,11 @@ class DriverSettings:
     @property
     def command_timeout_ticks(self) -> int:
         return max(1, int(round(self.command_timeout / self.period)))
+
+    @property
+    def silence_disable_ticks(self) -> int:
+        """Lock-step counts silence_disable in ticks, as it does command_timeout."""
+        return max(1, int(round(self.silence_disable / self.period)))
 
     @property
     def enable_timeout_ticks(self) -> int:
@@ -275,6 +281,7 @@ class DriverSettings:
             command_timeout=_as_number(merged, "command_timeout", positive=True),
             max_command_age=_as_int(merged, "max_command_age", 0, 1000),
             link_timeout=_as_number(merged, "link_timeout", positive=True),
+            lockstep_link_timeout=_as_number(merged, "lockstep_link_timeout", positive=True),
             keepalive_period=_as_number(merged, "keepalive_period", positive=True),
             enable_timeout=_as_number(merged, "enable_timeout", positive=True),
             lockstep=_as_bool(merged, "lockstep"),
@@ -333,8 +340,10 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "period": "the board's tick [s]",
     "command_timeout": "an external effort older than this is not used: zero current [s] (lock-step: ticks)",
     "max_command_age": "an external effort computed from a STATE older than this is not used [samples]",
-    "silence_disable": "a controller that commanded and went silent this long: DISABLED [s]",
+    "silence_disable": "a controller that commanded and went silent this long (lock-step: as many ticks): DISABLED [s]",
     "link_timeout": "no STATE for this long: FAULT [s]",
+    "lockstep_link_timeout": "lock-step: no STATE for this long (wall time): FAULT; the lock-step board waits "
+                             "for the host, so a pause of the host is not a link loss [s]",
     "keepalive_period": "hello and keepalive period while nobody commands [s]",
     "enable_timeout": "the board must show its amplifiers on this soon after enable [s]",
     "lockstep": "answer every STATE (pairs with the emulator's --lockstep)",
@@ -406,6 +415,8 @@ def core_config(settings: DriverSettings, *, console: ConsoleConfig | None = Non
     driver.max_command_age = int(settings.max_command_age)
     driver.stamp_history = int(settings.stamp_history)
     driver.lockstep = bool(settings.lockstep)
+    if settings.lockstep:
+        driver.link_timeout = float(settings.lockstep_link_timeout)
     driver.external_wait = float(settings.external_wait)
     driver.board_name = f"{settings.board_host}:{settings.board_port}"
     config = _native.CoreConfig()
@@ -414,7 +425,9 @@ def core_config(settings: DriverSettings, *, console: ConsoleConfig | None = Non
     config.board_port = int(settings.board_port)
     config.local_host = local_ip
     config.local_port = int(settings.local_port)
-    config.priority = int(settings.core_priority)
+    # Lock-step is not real time: the core and the lock-step board would ping-pong at SCHED_FIFO
+    # on both CPUs and starve every other process (the tests' controller, the publishers).
+    config.priority = 0 if settings.lockstep else int(settings.core_priority)
     config.cpu = int(settings.core_cpu)
     config.lock_memory = bool(settings.lock_memory)
     config.lockstep_wait = float(settings.lockstep_wait)

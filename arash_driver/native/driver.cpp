@@ -78,6 +78,7 @@ DriverLogic::DriverLogic(const DriverConfig& config)
   std::snprintf(board_name_, sizeof board_name_, "%s", config.board_name);
   command_timeout_ticks_ = ticks_of(config.command_timeout, config.period);
   enable_timeout_ticks_ = ticks_of(config.enable_timeout, config.period);
+  silence_disable_ticks_ = ticks_of(config.silence_disable, config.period);
   period_ns_ = std::llround(config.period * 1e9);
 }
 
@@ -577,12 +578,18 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
       stats_.command_timeouts.add();
       silence_pending_ = true;
       silence_since_mono_ = mono_ns;
+      silence_since_ticks_ = ticks_since_command_;
       log(Level::Warn, "command_timeout", mono_ns,
           "command timeout: no usable servo_jf within %.1f ms (max_command_age %d samples) while enabled: zero current",
           config_.command_timeout * 1e3, config_.max_command_age);
     }
     if (has_command_) stats_.timeout_ticks.add();
-    if (silence_pending_ && static_cast<double>(mono_ns - silence_since_mono_) >= config_.silence_disable * 1e9) {
+    // Lock-step counts the silence in ticks, as command_timeout: a loaded machine's wall time
+    // must not decide a lock-step run.
+    const bool silent_long_enough =
+        config_.lockstep ? ticks_since_command_ - silence_since_ticks_ >= silence_disable_ticks_
+                         : static_cast<double>(mono_ns - silence_since_mono_) >= config_.silence_disable * 1e9;
+    if (silence_pending_ && silent_long_enough) {
       silence_pending_ = false;
       stats_.silence_disables.add();
       set_state(OperatingState::Disabled);

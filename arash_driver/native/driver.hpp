@@ -269,6 +269,8 @@ class DriverLogic {
   bool controller_was_active_ = false;
   bool silence_pending_ = false;  // a command timeout began; silence_disable counts from it
   int64_t silence_since_mono_ = 0;
+  int64_t silence_since_ticks_ = 0;   // lock-step: ticks_since_command_ when it began
+  int64_t silence_disable_ticks_ = 1000;
   bool force_zero_ = false;
   bool external_valid_ = false;
   uint32_t external_seq_ = 0;

@@ -24,7 +24,6 @@ A real console records the same session with
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from dataclasses import dataclass
@@ -40,7 +39,7 @@ from arash_dynamics.model import ConsoleModel
 
 from . import bagio
 from .native_controller import make_controller
-from .simulate import ClosedLoop, SimulationError, SimulationResult
+from .simulate import ClosedLoop, SimulationError, SimulationResult, tracking_seconds
 
 #: First stamp of a generated bag [ns] (fixed: the same arguments give the same bag).
 T0_NS = 1_800_000_000_000_000_000
@@ -90,12 +89,9 @@ def run_session(
     plant = _PlantWithModel(native_plant(PlantOptions(), model=truth_model, mechanism=mechanism), truth_model)
     core = make_controller("native", model=ConsoleModel.load(controller_params), mode="track", law=law,
                            gain_set=gains, trajectory=trajectory, trajectory_omega=omega, friction_feedforward=feedforward)
-    if core.mode != "track":
-        raise SimulationError(f"trajectory {trajectory!r} refused: {core.trajectory_error}")
+    default_seconds = tracking_seconds(core, trajectory)
     if seconds is None:
-        traj = core.trajectory.trajectory
-        length = traj.period if math.isfinite(traj.period) else traj.duration
-        seconds = core.settings.move_min_duration + 0.5 + min(length, 60.0) + 0.25
+        seconds = default_seconds
     return ClosedLoop(controller=core, plant=plant).run(seconds)
 
 

@@ -32,7 +32,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -246,6 +246,20 @@ def plot_result(result: SimulationResult, path, *, title: str = "") -> None:
     plt.close(fig)
 
 
+def tracking_seconds(core: Any, trajectory: str) -> float:
+    """Emulated seconds that cover a track start of ``core``: the start-up move, half a second,
+    the trajectory (one period, at most 60 s) and a margin.
+
+    Raises:
+        SimulationError: the core refused the trajectory (it is not tracking).
+    """
+    if core.mode != "track":
+        raise SimulationError(f"trajectory {trajectory!r} refused: {core.trajectory_error}")
+    traj = core.trajectory.trajectory
+    length = traj.period if math.isfinite(traj.period) else traj.duration
+    return core.settings.move_min_duration + 0.5 + min(length, 60.0) + 0.25
+
+
 def run_case(
     *,
     law: str,
@@ -281,12 +295,9 @@ def run_case(
     plant = ConsolePlant(options)
     core = make_controller(engine, model=model, mode="track", law=law, gain_set=gains, trajectory=trajectory,
                            trajectory_omega=omega, friction_feedforward=feedforward)
-    if core.mode != "track":
-        raise SimulationError(f"trajectory {trajectory!r} refused: {core.trajectory_error}")
+    default_duration = tracking_seconds(core, trajectory)
     if duration is None:
-        traj = core.trajectory.trajectory
-        length = traj.period if math.isfinite(traj.period) else traj.duration
-        duration = core.settings.move_min_duration + 0.5 + min(length, 60.0) + 0.25
+        duration = default_duration
     loop = ClosedLoop(controller=core, plant=plant)
     return loop.run(duration, progress=progress, timing=timing), core
 

@@ -41,6 +41,40 @@ if(NOT pinocchio_FOUND)
 endif()
 find_package(Threads REQUIRED)
 
+# rcl, for the 1 kHz topics published and taken from native threads (dds.cpp): the ros-jazzy-*
+# wheels install their headers (include/<package>/<package>/...) and libraries into the venv's
+# prefix; a ROS install has the same layout under each AMENT_PREFIX_PATH entry.
+execute_process(COMMAND "${Python_EXECUTABLE}" -c "import sys; print(sys.prefix)"
+  OUTPUT_VARIABLE _python_prefix OUTPUT_STRIP_TRAILING_WHITESPACE)
+set(_ros_prefixes "${_python_prefix}")
+if(DEFINED ENV{AMENT_PREFIX_PATH})
+  string(REPLACE ":" ";" _ament_prefixes "$ENV{AMENT_PREFIX_PATH}")
+  list(APPEND _ros_prefixes ${_ament_prefixes})
+endif()
+list(APPEND _ros_prefixes /opt/ros/jazzy)
+set(_rcl_prefix "")
+foreach(_prefix IN LISTS _ros_prefixes)
+  if(NOT _rcl_prefix AND EXISTS "${_prefix}/include/rcl/rcl/rcl.h")
+    set(_rcl_prefix "${_prefix}")
+  endif()
+endforeach()
+if(NOT _rcl_prefix)
+  message(FATAL_ERROR "arash_driver: rcl's headers (include/rcl/rcl/rcl.h) not found under ${_ros_prefixes}. "
+                      "Install the ROS 2 Jazzy wheels (ros_ws/requirements.txt: ros-jazzy-rclpy, "
+                      "ros-jazzy-common-interfaces) or source a ROS 2 Jazzy install.")
+endif()
+file(GLOB _ros_include_dirs LIST_DIRECTORIES true "${_rcl_prefix}/include/*")
+list(FILTER _ros_include_dirs EXCLUDE REGEX "/python[0-9.]*$")
+set(_ros_libraries "")
+foreach(_library rcl rcutils rmw rosidl_runtime_c sensor_msgs__rosidl_typesupport_c)
+  find_library(_found_${_library} NAMES ${_library} PATHS "${_rcl_prefix}/lib" NO_DEFAULT_PATH)
+  if(NOT _found_${_library})
+    message(FATAL_ERROR "arash_driver: lib${_library}.so not found in ${_rcl_prefix}/lib")
+  endif()
+  list(APPEND _ros_libraries "${_found_${_library}}")
+endforeach()
+message(STATUS "arash_driver: rcl from ${_rcl_prefix}")
+
 # The core without Python: a static library the extension (and any C++ test) links.
 # Every native/*.cpp but the binding (module.cpp, bind_*.cpp) belongs to the library.
 file(GLOB _native_sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/native/*.cpp")
@@ -48,7 +82,8 @@ file(GLOB _binding_sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/native
 list(REMOVE_ITEM _native_sources "${CMAKE_CURRENT_SOURCE_DIR}/native/module.cpp" ${_binding_sources})
 add_library(arash_native STATIC ${_native_sources})
 target_include_directories(arash_native PUBLIC native)
-target_link_libraries(arash_native PUBLIC pinocchio::pinocchio Threads::Threads ${CMAKE_DL_LIBS})
+target_include_directories(arash_native SYSTEM PUBLIC ${_ros_include_dirs})
+target_link_libraries(arash_native PUBLIC pinocchio::pinocchio Threads::Threads ${CMAKE_DL_LIBS} ${_ros_libraries})
 set_target_properties(arash_native PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_compile_options(arash_native PRIVATE -Wall -Wextra -Wno-unused-parameter)
 
@@ -61,7 +96,7 @@ target_compile_options(_native PRIVATE -Wall -Wno-unused-parameter)
 get_target_property(_pinocchio_location pinocchio::pinocchio_default IMPORTED_LOCATION_RELEASE)
 if(_pinocchio_location)
   get_filename_component(_pinocchio_libdir "${_pinocchio_location}" DIRECTORY)
-  set_target_properties(_native PROPERTIES INSTALL_RPATH "${_pinocchio_libdir}"
+  set_target_properties(_native PROPERTIES INSTALL_RPATH "${_pinocchio_libdir};${_rcl_prefix}/lib"
                                            BUILD_WITH_INSTALL_RPATH OFF)
 endif()
 

@@ -28,7 +28,10 @@ Parameters (``ros2 param set /arash/controller mode track``):
   rejected with the reason in the ``SetParametersResult``;
 - ``model_params`` (``cad``, ``identified`` or a file; read-only), ``subscribe_measured``
   (read-only), ``controller_engine`` (read-only): ``native`` (default: the C++ controller,
-  :mod:`arash_control.native_controller`) or ``python`` (the oracle, ControllerCore).
+  :mod:`arash_control.native_controller`) or ``python`` (the oracle, ControllerCore);
+  ``native_loop`` (read-only, default true): with the native engine, measured_js is taken,
+  stepped and answered with servo_jf/setpoint_js by a native thread over rcl
+  (``_native.dds.ControllerLoop``) that never takes the GIL; false: by the rclpy executor.
 
 At start-up a refused trajectory leaves the node running in the config's ``fallback_mode``
 (``hold``; the ``mode`` parameter then says so) with the reason logged; an unknown mode, law or
@@ -60,6 +63,8 @@ from std_msgs.msg import String
 from arash_dynamics.config import ConfigError
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.ros_common import (
+    histogram_percentiles_us,
+    raise_dds_threads,
     hand_over_gil_often,
     EXECUTOR_NAMES,
     make_executor,
@@ -83,7 +88,10 @@ from arash_dynamics.ros_common import (
     stamp_to_ns,
 )
 
+from arash_driver import _native
+
 from .controller import ControllerError, ControllerSettings, Sample
+from .trajectories import TrajectorySample
 from .native_controller import ENGINES, InCoreController, Sender, make_controller
 from arash_driver.run_log import ControllerLog
 
@@ -102,6 +110,7 @@ class ControllerNode(Node):
         subscribe_measured: bool | None = None,
         node_name: str = "controller",
         in_core: tuple[Sender, Callable[[Any, Any], bool]] | None = None,
+        loop_priority: int = 0,
         **kwargs,
     ):
         """Declare the parameters, build the model and the core, create the topics.
@@ -115,12 +124,15 @@ class ControllerNode(Node):
                 (:class:`~arash_control.native_controller.InCoreController`); the driver
                 publishes servo_jf and setpoint_js. ``send`` is ``DriverNode.control``,
                 ``follow`` the core's ``submit_follow``.
+            loop_priority: SCHED_FIFO priority of the native loop's thread (0: normal; a
+                refusal is logged and the loop runs on).
 
         Raises:
             ConfigError: a malformed configuration or an unknown parameter set.
             ControllerError: an unknown mode, law or gain set.
         """
         super().__init__(node_name, **kwargs)
+        self._loop_priority = int(loop_priority)
         settings = ControllerSettings.load()
         self._settings = settings
 
@@ -137,6 +149,8 @@ class ControllerNode(Node):
         subscribe = declare("subscribe_measured", True if subscribe_measured is None else bool(subscribe_measured),
                             "subscribe measured_js (false: in-process on_sample)", read_only=True)
         engine = str(declare("controller_engine", "native", " | ".join(ENGINES) + " (python: the oracle)", read_only=True))
+        native_loop = bool(declare("native_loop", True, "measured_js -> servo_jf in a native thread (rcl, no GIL); "
+                                   "false: in the rclpy executor (needs controller_engine native)", read_only=True))
         if subscribe_measured is not None and bool(subscribe) != bool(subscribe_measured):
             self.get_logger().warning(f"subscribe_measured:={subscribe} overridden by the constructor: {subscribe_measured}")
             subscribe = bool(subscribe_measured)
@@ -149,10 +163,15 @@ class ControllerNode(Node):
         self.in_core = in_core is not None
         #: A :class:`~arash_control.run_log.ControllerLog` of every sample (main's --sample-log).
         self.controller_log: ControllerLog | None = None
+        #: The native measured_js -> servo_jf thread (``_native.dds.ControllerLoop``), or None.
+        self.loop: Any = None
         if in_core is not None:
             engine = "in-core (native)"
             subscribe = False
             self.core = InCoreController(send=in_core[0], follow=in_core[1], **choices)
+        elif native_loop and bool(subscribe) and engine == "native":
+            engine = "native loop"
+            self.core = InCoreController(send=self._loop_control, follow=self._loop_follow, **choices)
         else:
             self.core = make_controller(engine, **choices)
         if self.core.mode != mode:   # refused at start-up: the parameter tells the mode it runs
@@ -171,7 +190,9 @@ class ControllerNode(Node):
         self.skipped = 0
         self.step_durations: deque[float] = deque(maxlen=TIMING_WINDOW)
         control = MutuallyExclusiveCallbackGroup()   # the 1 kHz path, apart from parameter services
-        if not self.in_core:   # in the core, the driver publishes them
+        if engine == "native loop":
+            self.loop = self._start_loop()
+        elif not self.in_core:   # in the core, the driver publishes them
             self._servo_jf_pub = self.create_publisher(JointState, self._topic(TOPIC_SERVO_JF), STREAM_PUBLISHER_QOS)
             self._setpoint_pub = self.create_publisher(JointState, self._topic(TOPIC_SETPOINT_JS), STREAM_PUBLISHER_QOS)
         self.create_subscription(String, self._topic(TOPIC_OPERATING_STATE), self._on_operating_state, LATCHED_QOS,
@@ -179,7 +200,7 @@ class ControllerNode(Node):
         self.create_subscription(JointState, self._topic(TOPIC_SERVO_JP), self._on_servo_jp, STREAM_QOS,
                                  callback_group=control)
         self.subscribe_measured = bool(subscribe)
-        if self.subscribe_measured:
+        if self.subscribe_measured and self.loop is None:
             # The newest sample only: a controller that fell behind computes from the newest
             # measurement and drops the backlog (the driver uses efforts at most
             # max_command_age samples old).
@@ -199,6 +220,62 @@ class ControllerNode(Node):
 
     def _topic(self, name: str) -> str:
         return f"{self.topic_namespace}/{name}"
+
+    # ---------------------------------------------------------------- the native loop
+    def _start_loop(self) -> Any:
+        """The measured_js -> servo_jf thread on this node's rcl handle (same topics and QoS)."""
+        config = _native.dds.ControllerLoopConfig()
+        config.node = self.handle.pointer
+        config.context = self.context.handle.pointer
+        config.measured_topic = self._topic(TOPIC_MEASURED_JS)
+        config.servo_topic = self._topic(TOPIC_SERVO_JF)
+        config.setpoint_topic = self._topic(TOPIC_SETPOINT_JS)
+        config.history = STREAM_PUBLISHER_QOS.depth
+        config.measured_depth = 1   # the newest sample only, as the executor path subscribes
+        config.priority = self._loop_priority
+        loop = _native.dds.ControllerLoop(config, *self.core.core_arguments())
+        loop.keep_steps(True)
+        loop.start()   # returns once the thread's set-up is known
+        refused = loop.thread_setup_refusals()
+        if refused:
+            self.get_logger().warning(f"controller loop thread: {refused}; running with what was granted")
+        self._loop_samples = (0, time.monotonic())
+        return loop
+
+    def _loop_control(self, request: Any, check_only: bool) -> tuple[bool, str]:
+        if self.loop is None:
+            return False, "the controller loop is not running"
+        return self.loop.control(request, check_only, 2.0)
+
+    def _loop_follow(self, position, velocity) -> bool:
+        return self.loop is not None and self.loop.submit_follow(position, velocity)
+
+    def _poll_loop(self) -> None:
+        """Counters, reports and controller-log rows of the native loop (the 10 Hz timer)."""
+        loop = self.loop
+        for level, key, text in loop.take_reports():
+            self._report(level, key, text)
+        if self.controller_log is not None:
+            for stamp, commanding, has_setpoint, segment, effort, position, velocity in loop.take_steps():
+                setpoint = TrajectorySample(np.array(position), np.array(velocity), np.zeros(3)) if has_setpoint else None
+                self.controller_log.append(stamp, setpoint, effort if commanding else None,
+                                           self.core.segment_name(segment))
+        stats = loop.stats()
+        self.samples, self.commands, self.skipped = stats["samples"], stats["commands"], stats["malformed"]
+        self._last_stamp_ns = stats["last_stamp_ns"]
+        self.core.commanding = stats["commanding"]
+        self.core.segment = self.core.segment_name(stats["segment"])
+        count, since = self._loop_samples
+        if self.samples != count:
+            self._loop_samples = (self.samples, time.monotonic())
+        elif self.core.commanding and time.monotonic() - since > self._settings.max_sample_gap:
+            self._report("warn", "stale_measured", f"no {TOPIC_MEASURED_JS} for {time.monotonic() - since:.2f} s (wall clock)")
+
+    def destroy_node(self) -> None:
+        """The native loop's rcl entities go first: they live on this node."""
+        if self.loop is not None:
+            self.loop.close()
+        super().destroy_node()
 
     @staticmethod
     def _omega_value(value) -> float | None:
@@ -295,6 +372,8 @@ class ControllerNode(Node):
         self.on_sample(Sample(stamp_to_ns(msg.header.stamp), fields["position"], fields["velocity"], self._operating_state))
 
     def _on_operating_state(self, msg: String) -> None:
+        if self.loop is not None:
+            self.loop.set_operating_state(msg.data)
         if msg.data != self._operating_state:
             self.get_logger().info(f"console {msg.data} (was {self._operating_state})")
         self._operating_state = msg.data
@@ -309,6 +388,10 @@ class ControllerNode(Node):
             self._flush_log()
 
     def _on_timer(self) -> None:
+        if self.loop is not None:
+            self._poll_loop()
+            self._flush_log()
+            return
         # Only a report: a gap is handled on the samples' own clock by the core (a lock-step
         # emulator pauses the wall clock's meaning), and the driver zeroes an uncommanded console.
         gap = None if self._last_sample_wall is None else time.monotonic() - self._last_sample_wall
@@ -355,7 +438,11 @@ class ControllerNode(Node):
 
     # ---------------------------------------------------------------- summary
     def timing(self) -> tuple[float, float] | None:
-        """(median, p99) of :meth:`on_sample` [s], or None before any sample."""
+        """(median, p99) of :meth:`on_sample` [s] (the native loop: measured_js received to
+        servo_jf published), or None before any sample."""
+        if self.loop is not None:
+            answer = histogram_percentiles_us(self.loop.histograms()["answer_time"])
+            return None if answer is None else (answer["p50"] * 1e-6, answer["p99"] * 1e-6)
         if not self.step_durations:
             return None
         values = np.fromiter(self.step_durations, dtype=float)
@@ -366,6 +453,12 @@ class ControllerNode(Node):
         text = f"{self.samples} samples, {self.commands} commands, {self.skipped} malformed measured_js, {self.core.saturations} saturated"
         if timing is not None:
             text += f"; on_sample median {timing[0] * 1e6:.0f} us, p99 {timing[1] * 1e6:.0f} us"
+        if self.loop is not None:
+            for name, counts in self.loop.histograms().items():
+                figures = histogram_percentiles_us(counts)
+                if figures is not None:
+                    text += (f"; {name} p50/p99/max {figures['p50']:.0f}/{figures['p99']:.0f}/{figures['max']:.0f} us"
+                             f" ({figures['over_2ms']} over 2 ms)")
         return text
 
 
@@ -377,8 +470,9 @@ def main(args: list[str] | None = None) -> int:
                         help="rclpy executor (default single: with multi, a measured_js arriving while the "
                              "control group is busy waits for the next wake-up, measured 32 ms median; README)")
     parser.add_argument("--priority", type=int, default=0, metavar="N",
-                        help="SCHED_FIFO priority of the thread that spins the node (the 1 kHz callbacks); "
-                             "0 = normal scheduling (the launcher's separate arrangement: 40)")
+                        help="SCHED_FIFO priority of the 1 kHz path: the native loop's thread, or (native_loop "
+                             "false) the thread that spins the node; 0 = normal scheduling (the launcher's "
+                             "separate arrangement: 40)")
     parser.add_argument("--sample-log", default=None, metavar="FILE.csv",
                         help="CSV of every sample computed from: stamp, setpoint, effort, segment "
                              "(run_log.CONTROLLER_COLUMNS; the run summary joins it with the driver's)")
@@ -388,10 +482,12 @@ def main(args: list[str] | None = None) -> int:
     executor = make_executor(options.executor)
     controller_log = ControllerLog(options.sample_log) if options.sample_log else None
     try:
-        node = ControllerNode()
+        node = ControllerNode(loop_priority=options.priority)
         node.controller_log = controller_log
         executor.add_node(node)
-        refused = set_thread_priority(options.priority)
+        # With the native loop the 1 kHz path is its thread (given --priority at start); the
+        # executor then serves parameters and slow topics and must not preempt it.
+        refused = set_thread_priority(options.priority) if node.loop is None else raise_dds_threads(options.priority)
         if refused:
             node.get_logger().warning(f"controller thread: {refused}; normal scheduling")
         # The start-up objects (rclpy, Pinocchio, numpy) out of the collector's way: a full

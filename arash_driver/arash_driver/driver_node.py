@@ -50,6 +50,8 @@ from std_srvs.srv import Trigger
 
 from arash_dynamics.config import ConfigError
 from arash_dynamics.ros_common import (
+    histogram_percentiles_us,
+    raise_dds_threads,
     hand_over_gil_often,
     EVENT_QOS,
     EXECUTOR_NAMES,
@@ -150,6 +152,7 @@ class DriverNode(LifecycleNode):
         self._pub_measured = self._pub_state = self._pub_buttons = self._pub_diag = None
         self._pub_servo = self._pub_setpoint = None
         self._entities: list[Any] = []
+        self._dds: Any = None   # _native.dds.DriverDds with native_dds
         #: The core's counters and latency histograms when it stopped (None before).
         self.final_stats: dict[str, Any] | None = None
         self.final_latency: tuple | None = None
@@ -224,11 +227,26 @@ class DriverNode(LifecycleNode):
         self._stop.clear()
         # before_command: an external controller computes from what this publishes
         publisher_ring = core.add_sample_consumer(SAMPLE_RING_CAPACITY, before_command=True)
+        # With native DDS the publisher ring is the native thread's; Python's publish loop (buttons,
+        # latency figures) takes a ring of its own, after the COMMAND.
+        python_ring = core.add_sample_consumer(SAMPLE_RING_CAPACITY) if settings.native_dds else publisher_ring
         consumer_rings = [(name, fn, core.add_sample_consumer(SAMPLE_RING_CAPACITY)) for name, fn in self._consumers]
         self._create_ros_entities(settings)
+        if settings.native_dds:
+            try:
+                self._dds = self._native_dds(core, settings, publisher_ring)
+            except RuntimeError as exc:   # rcl refused an entity: nothing runs yet
+                self.get_logger().error(f"configure failed: native DDS: {exc}")
+                self._close()
+                return TransitionCallbackReturn.FAILURE
         core.start()
+        if self._dds is not None:
+            self._dds.start()
+            refused = raise_dds_threads(settings.dds_priority)
+            if refused:
+                self.get_logger().warning(f"{refused}; running with what was granted")
         self._threads = [
-            threading.Thread(target=self._publish_loop, args=(publisher_ring,), name="arash-driver-pub", daemon=True),
+            threading.Thread(target=self._publish_loop, args=(python_ring,), name="arash-driver-pub", daemon=True),
             threading.Thread(target=self._event_loop, name="arash-driver-events", daemon=True),
             threading.Thread(target=self._diagnostics_loop, args=(settings.diagnostics_period,),
                              name="arash-driver-diagnostics", daemon=True),
@@ -256,14 +274,31 @@ class DriverNode(LifecycleNode):
             memory = "locked" if settings.lock_memory else "not locked"
             self.get_logger().info(f"real-time core thread: {wanted}, cpu {cpu}, memory {memory}")
 
+    def _native_dds(self, core: Any, settings: DriverSettings, ring: int) -> Any:
+        """The native measured_js publisher (and servo_jf subscriber, or the in-core
+        controller's publishers) on this node's rcl handle: the topics and QoS of the rclpy path."""
+        config = _native.dds.DriverDdsConfig()
+        config.node = self.handle.pointer
+        config.context = self.context.handle.pointer
+        config.measured_topic = TOPIC_MEASURED_JS
+        config.servo_topic = TOPIC_SERVO_JF
+        config.setpoint_topic = TOPIC_SETPOINT_JS
+        config.history = settings.measured_js_history
+        config.servo_depth = STREAM_QOS.depth
+        config.sample_consumer = ring
+        config.subscribe_servo = not core.has_controller
+        config.publish_controller = core.has_controller
+        config.priority = settings.dds_priority
+        return _native.dds.DriverDds(core, config)
+
     def _create_ros_entities(self, settings: DriverSettings) -> None:
         stream = qos_with_depth(STREAM_PUBLISHER_QOS, settings.measured_js_history)
-        self._pub_measured = self.create_publisher(JointState, TOPIC_MEASURED_JS, stream)
+        native = settings.native_dds   # then the native threads own the three 1 kHz topics
+        self._pub_measured = None if native else self.create_publisher(JointState, TOPIC_MEASURED_JS, stream)
         self._pub_state = self.create_publisher(String, TOPIC_OPERATING_STATE, LATCHED_QOS)
         self._pub_buttons = self.create_publisher(Joy, TOPIC_BUTTONS, EVENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
-        self._entities = [
-            self._pub_measured,
+        self._entities = [entity for entity in (self._pub_measured,) if entity is not None] + [
             self._pub_state,
             self._pub_buttons,
             self._pub_diag,
@@ -272,12 +307,14 @@ class DriverNode(LifecycleNode):
             self.create_service(Trigger, "reset_fault", self._on_reset_fault),
         ]
         if self._core.has_controller:
+            self.get_logger().info(f"in-core controller: not subscribing to {TOPIC_SERVO_JF}")
+            if native:
+                return
             # The in-core controller's own commands, for monitoring and bags.
             self._pub_servo = self.create_publisher(JointState, TOPIC_SERVO_JF, stream)
             self._pub_setpoint = self.create_publisher(JointState, TOPIC_SETPOINT_JS, stream)
             self._entities += [self._pub_servo, self._pub_setpoint]
-            self.get_logger().info(f"in-core controller: not subscribing to {TOPIC_SERVO_JF}")
-        else:
+        elif not native:
             self._entities.append(self.create_subscription(JointState, TOPIC_SERVO_JF, self._on_servo_jf, STREAM_QOS))
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -329,6 +366,13 @@ class DriverNode(LifecycleNode):
             core.stop()   # the loop's last act: a COMMAND with ENABLE clear
             self.final_stats = core.stats()
             self.final_latency = core.latency_histograms()
+        if self._dds is not None:
+            self._dds.close()   # its rcl entities live on this node: before rclpy destroys it
+            if self.final_stats is not None:
+                self.final_stats["native_dds"] = self._dds.stats()
+                self.final_stats["native_dds_us"] = {
+                    name: histogram_percentiles_us(counts) for name, counts in self._dds.histograms().items()}
+            self._dds = None
         self._stop.set()
         for thread in self._threads:
             if thread is not threading.current_thread():
@@ -370,11 +414,12 @@ class DriverNode(LifecycleNode):
                 self.get_logger().error(f"measured_js publish: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0)
 
     def _publish_batch(self, batch: Any) -> None:
-        publisher = self._pub_measured
-        if publisher is None or not self.context.ok():
+        if not self.context.ok():
             return
-        for data in batch.measured_js_cdr():
-            publisher.publish(data)
+        publisher = self._pub_measured
+        if publisher is not None:   # None: the native thread publishes measured_js
+            for data in batch.measured_js_cdr():
+                publisher.publish(data)
         published_ns = time.time_ns()
         if self._pub_servo is not None:
             for servo, setpoint in zip(batch.servo_jf_cdr(), batch.setpoint_js_cdr()):
@@ -561,26 +606,13 @@ class DriverNode(LifecycleNode):
             self._publish_buttons(latest["stamp_ns"], latest["buttons"])
 
 
-def _histogram_percentiles_us(histogram: list[int]) -> dict[str, float] | None:
-    """p50/p99/max [us] of the core's 1 us latency histogram (the last bin is 2 ms or more)."""
-    counts = np.asarray(histogram, dtype=np.int64)
-    total = int(counts.sum())
-    if total == 0:
-        return None
-    cumulative = np.cumsum(counts)
-    p50 = int(np.searchsorted(cumulative, 0.5 * total))
-    p99 = int(np.searchsorted(cumulative, 0.99 * total))
-    return {"p50": float(p50), "p99": float(p99), "max": float(np.flatnonzero(counts)[-1]), "n": total,
-            "over_2ms": int(counts[-1])}
-
-
 def write_stats(path: str, node: DriverNode, extra: dict[str, Any] | None = None) -> None:
     """The core's counters and timing when it stopped (``DriverNode.final_stats``), as JSON:
     what ros_ws/demo.sh's summary and the real-time benchmark read."""
     out: dict[str, Any] = {"driver": node.final_stats}
     if node.final_latency is not None:
-        out["command_latency_us"] = _histogram_percentiles_us(node.final_latency[0])
-        out["wakeup_us"] = _histogram_percentiles_us(node.final_latency[1])
+        out["command_latency_us"] = histogram_percentiles_us(node.final_latency[0])
+        out["wakeup_us"] = histogram_percentiles_us(node.final_latency[1])
     out.update(extra or {})
     with open(path, "w", encoding="utf-8") as handle:
         json.dump(out, handle, indent=2, default=str)

@@ -197,6 +197,8 @@ class DriverSettings:
     core_priority: int              # SCHED_FIFO priority of the real-time core thread, 0 = normal
     core_cpu: int                   # CPU the core thread is pinned to, -1 = no pinning
     lock_memory: bool               # mlockall(MCL_CURRENT) from the core thread
+    native_dds: bool                # measured_js/servo_jf by native rcl threads (False: rclpy)
+    dds_priority: int               # SCHED_FIFO of those threads and Fast DDS's own, 0 = normal
 
     @property
     def command_timeout_ticks(self) -> int:
@@ -300,6 +302,8 @@ class DriverSettings:
             core_priority=_as_int(merged, "core_priority", 0, 99),
             core_cpu=_as_int(merged, "core_cpu", -1, 4095),
             lock_memory=_as_bool(merged, "lock_memory"),
+            native_dds=_as_bool(merged, "native_dds"),
+            dds_priority=_as_int(merged, "dds_priority", 0, 99),
         )
         # The COMMAND sent after the wait must still reach the board before its next tick.
         if settings.external_wait > 0.8 * settings.period:
@@ -361,6 +365,10 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "core_priority": "SCHED_FIFO priority of the real-time core thread (0: normal scheduling)",
     "core_cpu": "CPU the real-time core thread is pinned to (-1: any)",
     "lock_memory": "mlockall(MCL_CURRENT) from the core thread",
+    "native_dds": "measured_js (and an in-core controller's servo_jf, setpoint_js) published and servo_jf taken "
+                  "by native threads over rcl, without the GIL (false: by rclpy in Python threads)",
+    "dds_priority": "SCHED_FIFO priority of the native DDS threads and of Fast DDS's reception threads "
+                    "(0: normal scheduling); below core_priority",
 }
 
 

@@ -120,4 +120,5 @@ NB_MODULE(_native, m) {
   arash::bind::core(m);
   arash::bind::controller(m);
   arash::bind::emulator(m);
+  arash::bind::dds(m);
 }

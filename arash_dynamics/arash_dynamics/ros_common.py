@@ -11,7 +11,7 @@ import os
 import signal
 import sys
 from collections import Counter
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import rclpy
@@ -217,6 +217,21 @@ class ThrottledLog:
         return out
 
 
+# ---------------------------------------------------------------------- latency histograms
+def histogram_percentiles_us(histogram: Sequence[int]) -> dict[str, float] | None:
+    """p50/p99/max [us] of a native 1 us latency histogram (the last bin: 2 ms or more), with
+    the count ``n`` and ``over_2ms``; None when empty."""
+    counts = np.asarray(histogram, dtype=np.int64)
+    total = int(counts.sum())
+    if total == 0:
+        return None
+    cumulative = np.cumsum(counts)
+    p50 = int(np.searchsorted(cumulative, 0.5 * total))
+    p99 = int(np.searchsorted(cumulative, 0.99 * total))
+    return {"p50": float(p50), "p99": float(p99), "max": float(np.flatnonzero(counts)[-1]), "n": total,
+            "over_2ms": int(counts[-1])}
+
+
 # ---------------------------------------------------------------------- real-time priority
 def set_thread_priority(priority: int) -> str:
     """SCHED_FIFO ``priority`` for the calling thread (0: leave it normal). Returns "" when
@@ -229,6 +244,39 @@ def set_thread_priority(priority: int) -> str:
     except (OSError, AttributeError) as exc:
         return f"SCHED_FIFO {priority} refused ({exc})"
     return ""
+
+
+#: Name prefix of Fast DDS's own threads (reception per transport port: ``dds.shm.N``,
+#: ``dds.udp.N``; events ``dds.ev.N``; the SHM watchdog), as Fast DDS 2.13+ names them.
+DDS_THREAD_PREFIX = "dds."
+
+
+def raise_dds_threads(priority: int) -> str:
+    """SCHED_FIFO ``priority`` for this process's Fast DDS threads, so that a 1 kHz message is
+    delivered to a real-time reader (a native loop waiting in rcl) without waiting behind
+    normal-priority work on a busy CPU (measured: 10 ms gaps without it). Threads the
+    participant creates later keep normal scheduling. Returns "" when granted (or priority 0),
+    else the refusals (the caller logs them and runs on)."""
+    if priority <= 0:
+        return ""
+    refused: list[str] = []
+    raised = 0
+    for tid in sorted(os.listdir("/proc/self/task")):
+        try:
+            with open(f"/proc/self/task/{tid}/comm", encoding="ascii", errors="replace") as comm:
+                name = comm.read().strip()
+        except OSError:   # the thread ended meanwhile
+            continue
+        if not name.startswith(DDS_THREAD_PREFIX):
+            continue
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+            raised += 1
+        except (OSError, AttributeError) as exc:
+            refused.append(f"{name}: {exc}")
+    if refused:
+        return f"SCHED_FIFO {priority} for DDS threads refused ({'; '.join(refused[:3])})"
+    return "" if raised else f"SCHED_FIFO {priority} for DDS threads: no thread named {DDS_THREAD_PREFIX}* found"
 
 
 #: s: how long a Python thread keeps the GIL while another waits (CPython's default is 5 ms).

@@ -1,0 +1,123 @@
+#include "dds_bridge.hpp"
+
+#include <cstdio>
+#include <cstring>
+#include <vector>
+
+#include "cdr.hpp"
+#include "realtime.hpp"
+
+namespace arash::core {
+
+DriverDds::DriverDds(Core& core, const DriverDdsConfig& config) : core_(core), config_(config) {
+  const dds::StreamQos history{config.history};
+  measured_ = std::make_unique<dds::Publisher>(config.node, config.measured_topic, history);
+  if (config.publish_controller) {
+    servo_out_ = std::make_unique<dds::Publisher>(config.node, config.servo_topic, history);
+    setpoint_out_ = std::make_unique<dds::Publisher>(config.node, config.setpoint_topic, history);
+  }
+  if (config.subscribe_servo) {
+    servo_in_ = std::make_unique<dds::Subscription>(config.node, config.servo_topic,
+                                                   dds::StreamQos{config.servo_depth, config.servo_reliable});
+    waiter_ = std::make_unique<dds::Waiter>(config.context, servo_in_.get());
+  }
+}
+
+DriverDds::~DriverDds() { close(); }
+
+void DriverDds::start() {
+  if (closed_ || publisher_thread_.joinable()) return;
+  stop_.store(false);
+  publisher_thread_ = std::thread([this] { publish_loop(); });
+  if (servo_in_) subscriber_thread_ = std::thread([this] { servo_loop(); });
+}
+
+void DriverDds::close() {
+  if (closed_) return;
+  stop_.store(true);
+  if (waiter_) waiter_->wake();
+  if (publisher_thread_.joinable()) publisher_thread_.join();
+  if (subscriber_thread_.joinable()) subscriber_thread_.join();
+  waiter_.reset();
+  servo_in_.reset();
+  setpoint_out_.reset();
+  servo_out_.reset();
+  measured_.reset();
+  closed_ = true;
+}
+
+uint64_t DriverDds::measured_published() const { return measured_ ? measured_->published() : 0; }
+
+uint64_t DriverDds::publish_errors() const {
+  return (measured_ ? measured_->errors() : 0) + (servo_out_ ? servo_out_->errors() : 0) +
+         (setpoint_out_ ? setpoint_out_->errors() : 0);
+}
+
+void DriverDds::set_up_thread() {
+  const std::string refused = rt::configure_this_thread(rt::ThreadSetup{config_.priority, -1, false});
+  if (refused.empty()) return;
+  std::lock_guard<std::mutex> lock(refusals_mutex_);
+  refusals_ = refused;
+}
+
+std::string DriverDds::thread_setup_refusals() const {
+  std::lock_guard<std::mutex> lock(refusals_mutex_);
+  return refusals_;
+}
+
+void DriverDds::publish_loop() {
+  set_up_thread();
+  constexpr size_t kBatch = 64;
+  std::vector<SampleRecord> records(kBatch);
+  std::string buffer;
+  buffer.reserve(512);
+  const char* frame = config_.frame_id.c_str();
+  while (true) {
+    const size_t count = core_.take_samples(config_.sample_consumer, records.data(), kBatch, 0.05);
+    if (count == 0) {
+      if (stop_.load()) return;
+      continue;
+    }
+    for (size_t i = 0; i < count; ++i) {
+      const SampleRecord& r = records[i];
+      cdr::joint_state(buffer, r.sample.stamp_ns, frame, r.sample.position, r.sample.velocity, r.sample.effort);
+      measured_->publish(buffer);
+      measured_delay_.add_ns(rt::realtime_ns() - r.sample.receive_ns);
+      if (servo_out_ && r.control.commanding) {
+        cdr::joint_state(buffer, r.sample.stamp_ns, "", nullptr, nullptr, r.control.effort);
+        servo_out_->publish(buffer);
+        if (r.control.has_setpoint) {
+          cdr::joint_state(buffer, r.sample.stamp_ns, "", r.control.setpoint_position, r.control.setpoint_velocity,
+                           nullptr);
+          setpoint_out_->publish(buffer);
+        }
+      }
+    }
+  }
+}
+
+void DriverDds::servo_loop() {
+  set_up_thread();
+  std::vector<uint8_t> buffer(1024);
+  while (!stop_.load()) {
+    if (!waiter_->wait(0.1)) continue;
+    size_t size = 0;
+    int64_t source_ns = 0, received_ns = 0;
+    while (!stop_.load() && servo_in_->take(buffer, size, source_ns, received_ns)) {
+      servo_taken_.fetch_add(1, std::memory_order_relaxed);
+      if (source_ns > 0 && received_ns > 0) servo_delay_.add_ns(received_ns - source_ns);
+      dds::JointStateFields fields;
+      EffortRecord record;
+      if (!dds::decode_joint_state(buffer.data(), size, dds::kEffort, fields, record.error, sizeof record.error)) {
+        servo_rejected_.fetch_add(1, std::memory_order_relaxed);
+        for (double& value : record.effort) value = 0.0;
+      } else {
+        std::memcpy(record.effort, fields.effort, sizeof record.effort);
+      }
+      record.stamp_ns = fields.stamp_ns;
+      if (!core_.submit_effort(record)) effort_queue_full_.fetch_add(1, std::memory_order_relaxed);
+    }
+  }
+}
+
+}  // namespace arash::core

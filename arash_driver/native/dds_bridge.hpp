@@ -1,0 +1,77 @@
+// The driver's 1 kHz topics without Python (the separate arrangement's path): a publisher
+// thread that takes the core's before_command sample ring and publishes measured_js (and, with
+// an in-core controller, its servo_jf and setpoint_js), and a subscriber thread that takes
+// servo_jf, validates it and puts it into the core's effort ring. Neither takes the GIL, so a
+// stalled Python (GC, a slow callback) no longer delays the external controller's answer.
+// The entities live on the driver's rclpy node (its rcl_node_t): remapping and namespaces are
+// the node's, and `ros2 topic info` shows them as the node's own.
+#pragma once
+
+#include <atomic>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+
+#include "core.hpp"
+#include "dds.hpp"
+
+namespace arash::core {
+
+struct DriverDdsConfig {
+  uintptr_t node = 0;     // rcl_node_t* (rclpy: node.handle.pointer)
+  uintptr_t context = 0;  // rcl_context_t* (rclpy: node.context.handle.pointer)
+  std::string measured_topic = "measured_js";
+  std::string servo_topic = "servo_jf";
+  std::string setpoint_topic = "setpoint_js";
+  std::string frame_id;
+  size_t history = 1000;       // publishers' KEEP_LAST depth (STREAM_PUBLISHER_QOS)
+  size_t servo_depth = 100;    // servo_jf subscription depth (STREAM_QOS)
+  bool servo_reliable = false;  // servo_jf reader: BEST_EFFORT (dds.hpp, StreamQos)
+  int sample_consumer = -1;    // the core's before_command sample ring
+  bool subscribe_servo = true;      // false with an in-core controller
+  bool publish_controller = false;  // the in-core controller's servo_jf and setpoint_js
+  int priority = 0;                 // SCHED_FIFO of both threads (0: normal)
+};
+
+class DriverDds {
+ public:
+  // Creates the entities (throws std::runtime_error naming the topic); start() runs the threads.
+  DriverDds(Core& core, const DriverDdsConfig& config);
+  ~DriverDds();
+  DriverDds(const DriverDds&) = delete;
+  DriverDds& operator=(const DriverDds&) = delete;
+  void start();
+  // Joins the threads and finalises the entities (idempotent): call before rclpy destroys the node.
+  void close();
+
+  uint64_t measured_published() const;
+  uint64_t publish_errors() const;
+  uint64_t servo_taken() const { return servo_taken_.load(std::memory_order_relaxed); }
+  uint64_t servo_rejected() const { return servo_rejected_.load(std::memory_order_relaxed); }
+  uint64_t effort_queue_full() const { return effort_queue_full_.load(std::memory_order_relaxed); }
+  // servo_jf: DDS source -> received [us bins]; measured_js: STATE received -> published.
+  const dds::Histogram& servo_delay() const { return servo_delay_; }
+  const dds::Histogram& measured_delay() const { return measured_delay_; }
+  std::string thread_setup_refusals() const;
+
+ private:
+  void publish_loop();
+  void servo_loop();
+
+  Core& core_;
+  DriverDdsConfig config_;
+  std::unique_ptr<dds::Publisher> measured_, servo_out_, setpoint_out_;
+  std::unique_ptr<dds::Subscription> servo_in_;
+  std::unique_ptr<dds::Waiter> waiter_;
+  std::thread publisher_thread_, subscriber_thread_;
+  std::atomic<bool> stop_{false};
+  bool closed_ = false;
+  std::atomic<uint64_t> servo_taken_{0}, servo_rejected_{0}, effort_queue_full_{0};
+  dds::Histogram servo_delay_, measured_delay_;
+  void set_up_thread();
+  mutable std::mutex refusals_mutex_;
+  std::string refusals_;
+};
+
+}  // namespace arash::core

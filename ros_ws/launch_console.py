@@ -144,6 +144,8 @@ class ConsoleLaunch:
             params.append(f"control_law:={self.args.control_law}")
         if self.args.model_params:
             params.append(f"model_params:={self.args.model_params}")
+        if self.args.lockstep:   # every sample must be answered: no best-effort skip
+            params.append("measured_best_effort:=false")
         return params + list(self.args.controller_param)
 
     def write_params_file(self, driver: list[str], controller: list[str]) -> Path:
@@ -232,7 +234,9 @@ class ConsoleLaunch:
             sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node",
                                  "--sample-log", str(self.run_dir / "sample_log.csv"),
                                  "--stats-out", str(self.run_dir / "stats.json"), *ros_args], cpus=self.host_cpus)
-            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node",
+            # Lock-step is not real time: normal scheduling, as for the driver's core.
+            priority = ["--priority", "0"] if args.lockstep else []
+            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node", *priority,
                                      "--sample-log", str(self.run_dir / "controller_log.csv"), *ros_args],
                       cpus=self.host_cpus)
         if not args.no_dynamics:

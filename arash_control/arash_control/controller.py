@@ -37,7 +37,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from arash_dynamics.config import ConfigError, ConsoleConfig, JOINT_NAMES, config_dir, load_yaml, number, vector
+from arash_dynamics.config import ConfigError, ConsoleConfig, JOINT_NAMES, config_dir, integer, load_yaml, number, vector
 from arash_dynamics.model import ConsoleModel
 
 from .laws import LAW_NAMES, ControlConfigError, ControlLaw, JointLossFeedForward, make_law
@@ -109,6 +109,7 @@ class ControllerSettings:
     enable_fade_time: float
     fallback_mode: str
     max_sample_gap: float
+    loop_priority: int
     move_velocity_fraction: float
     move_acceleration: np.ndarray
     move_min_duration: float
@@ -164,6 +165,7 @@ class ControllerSettings:
                 enable_fade_time=number(ctl, "enable_fade_time", cw, positive=True),
                 fallback_mode=_choice(ctl, "fallback_mode", ("disabled", "gravity", "hold"), cw),
                 max_sample_gap=number(ctl, "max_sample_gap", cw, positive=True),
+                loop_priority=integer(ctl, "loop_priority", cw, 0, 99),
                 move_velocity_fraction=number(move, "velocity_fraction", f"{cw}.move", positive=True),
                 move_acceleration=vector(move, "acceleration", f"{cw}.move", nonnegative=True),
                 move_min_duration=number(move, "min_duration", f"{cw}.move", positive=True),

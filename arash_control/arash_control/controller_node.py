@@ -31,7 +31,9 @@ Parameters (``ros2 param set /arash/controller mode track``):
   :mod:`arash_control.native_controller`) or ``python`` (the oracle, ControllerCore);
   ``native_loop`` (read-only, default true): with the native engine, measured_js is taken,
   stepped and answered with servo_jf/setpoint_js by a native thread over rcl
-  (``_native.dds.ControllerLoop``) that never takes the GIL; false: by the rclpy executor.
+  (``_native.dds.ControllerLoop``) that never takes the GIL; false: by the rclpy executor;
+  ``measured_best_effort`` (read-only, default true): that thread's measured_js reader is
+  BEST_EFFORT, so a lost sample is skipped, not waited for (false: RELIABLE, for lock-step).
 
 At start-up a refused trajectory leaves the node running in the config's ``fallback_mode``
 (``hold``; the ``mode`` parameter then says so) with the reason logged; an unknown mode, law or
@@ -110,7 +112,7 @@ class ControllerNode(Node):
         subscribe_measured: bool | None = None,
         node_name: str = "controller",
         in_core: tuple[Sender, Callable[[Any, Any], bool]] | None = None,
-        loop_priority: int = 0,
+        loop_priority: int | None = None,
         **kwargs,
     ):
         """Declare the parameters, build the model and the core, create the topics.
@@ -124,16 +126,17 @@ class ControllerNode(Node):
                 (:class:`~arash_control.native_controller.InCoreController`); the driver
                 publishes servo_jf and setpoint_js. ``send`` is ``DriverNode.control``,
                 ``follow`` the core's ``submit_follow``.
-            loop_priority: SCHED_FIFO priority of the native loop's thread (0: normal; a
-                refusal is logged and the loop runs on).
+            loop_priority: SCHED_FIFO priority of the native loop's thread (0: normal; None:
+                control.yaml's ``loop_priority``; a refusal is logged and the loop runs on).
 
         Raises:
             ConfigError: a malformed configuration or an unknown parameter set.
             ControllerError: an unknown mode, law or gain set.
         """
         super().__init__(node_name, **kwargs)
-        self._loop_priority = int(loop_priority)
         settings = ControllerSettings.load()
+        #: SCHED_FIFO priority of the native loop (and main's DDS threads).
+        self.loop_priority = settings.loop_priority if loop_priority is None else int(loop_priority)
         self._settings = settings
 
         def declare(name, default, description, **extra):
@@ -151,6 +154,9 @@ class ControllerNode(Node):
         engine = str(declare("controller_engine", "native", " | ".join(ENGINES) + " (python: the oracle)", read_only=True))
         native_loop = bool(declare("native_loop", True, "measured_js -> servo_jf in a native thread (rcl, no GIL); "
                                    "false: in the rclpy executor (needs controller_engine native)", read_only=True))
+        self._measured_best_effort = bool(declare(
+            "measured_best_effort", True, "native loop: a BEST_EFFORT measured_js reader (no wait for a repair of a "
+            "lost sample); false: RELIABLE, for lock-step runs where every sample must be answered", read_only=True))
         if subscribe_measured is not None and bool(subscribe) != bool(subscribe_measured):
             self.get_logger().warning(f"subscribe_measured:={subscribe} overridden by the constructor: {subscribe_measured}")
             subscribe = bool(subscribe_measured)
@@ -232,7 +238,8 @@ class ControllerNode(Node):
         config.setpoint_topic = self._topic(TOPIC_SETPOINT_JS)
         config.history = STREAM_PUBLISHER_QOS.depth
         config.measured_depth = 1   # the newest sample only, as the executor path subscribes
-        config.priority = self._loop_priority
+        config.measured_reliable = not self._measured_best_effort
+        config.priority = self.loop_priority
         loop = _native.dds.ControllerLoop(config, *self.core.core_arguments())
         loop.keep_steps(True)
         loop.start()   # returns once the thread's set-up is known
@@ -469,10 +476,10 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="single",
                         help="rclpy executor (default single: with multi, a measured_js arriving while the "
                              "control group is busy waits for the next wake-up, measured 32 ms median; README)")
-    parser.add_argument("--priority", type=int, default=0, metavar="N",
-                        help="SCHED_FIFO priority of the 1 kHz path: the native loop's thread, or (native_loop "
-                             "false) the thread that spins the node; 0 = normal scheduling (the launcher's "
-                             "separate arrangement: 40)")
+    parser.add_argument("--priority", type=int, default=None, metavar="N",
+                        help="SCHED_FIFO priority of the 1 kHz path: the native loop's thread and this "
+                             "process's DDS threads (default: control.yaml's loop_priority), or (native_loop "
+                             "false) the thread that spins the node (default 0 = normal scheduling)")
     parser.add_argument("--sample-log", default=None, metavar="FILE.csv",
                         help="CSV of every sample computed from: stamp, setpoint, effort, segment "
                              "(run_log.CONTROLLER_COLUMNS; the run summary joins it with the driver's)")
@@ -482,12 +489,13 @@ def main(args: list[str] | None = None) -> int:
     executor = make_executor(options.executor)
     controller_log = ControllerLog(options.sample_log) if options.sample_log else None
     try:
-        node = ControllerNode(loop_priority=options.priority)
+        node = ControllerNode(loop_priority=options.priority)   # None: the config's
         node.controller_log = controller_log
         executor.add_node(node)
         # With the native loop the 1 kHz path is its thread (given --priority at start); the
         # executor then serves parameters and slow topics and must not preempt it.
-        refused = set_thread_priority(options.priority) if node.loop is None else raise_dds_threads(options.priority)
+        refused = (set_thread_priority(options.priority or 0) if node.loop is None
+                   else raise_dds_threads(node.loop_priority))
         if refused:
             node.get_logger().warning(f"controller thread: {refused}; normal scheduling")
         # The start-up objects (rclpy, Pinocchio, numpy) out of the collector's way: a full

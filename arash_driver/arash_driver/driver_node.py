@@ -242,7 +242,7 @@ class DriverNode(LifecycleNode):
         core.start()
         if self._dds is not None:
             self._dds.start()
-            refused = raise_dds_threads(settings.dds_priority)
+            refused = raise_dds_threads(0 if settings.lockstep else settings.dds_priority)
             if refused:
                 self.get_logger().warning(f"{refused}; running with what was granted")
         self._threads = [
@@ -288,7 +288,10 @@ class DriverNode(LifecycleNode):
         config.sample_consumer = ring
         config.subscribe_servo = not core.has_controller
         config.publish_controller = core.has_controller
-        config.priority = settings.dds_priority
+        config.priority = 0 if settings.lockstep else settings.dds_priority
+        # Real time: a BEST_EFFORT reader skips a lost servo_jf instead of holding the next back
+        # for a repair; lock-step answers every STATE, so every servo_jf must arrive.
+        config.servo_reliable = settings.lockstep
         return _native.dds.DriverDds(core, config)
 
     def _create_ros_entities(self, settings: DriverSettings) -> None:

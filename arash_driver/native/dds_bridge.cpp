@@ -38,6 +38,8 @@ void DriverDds::close() {
   if (waiter_) waiter_->wake();
   if (publisher_thread_.joinable()) publisher_thread_.join();
   if (subscriber_thread_.joinable()) subscriber_thread_.join();
+  published_at_close_ = measured_published();
+  errors_at_close_ = publish_errors();
   waiter_.reset();
   servo_in_.reset();
   setpoint_out_.reset();
@@ -46,9 +48,10 @@ void DriverDds::close() {
   closed_ = true;
 }
 
-uint64_t DriverDds::measured_published() const { return measured_ ? measured_->published() : 0; }
+uint64_t DriverDds::measured_published() const { return measured_ ? measured_->published() : published_at_close_; }
 
 uint64_t DriverDds::publish_errors() const {
+  if (closed_) return errors_at_close_;
   return (measured_ ? measured_->errors() : 0) + (servo_out_ ? servo_out_->errors() : 0) +
          (setpoint_out_ ? setpoint_out_->errors() : 0);
 }

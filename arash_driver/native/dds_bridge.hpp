@@ -67,6 +67,7 @@ class DriverDds {
   std::thread publisher_thread_, subscriber_thread_;
   std::atomic<bool> stop_{false};
   bool closed_ = false;
+  uint64_t published_at_close_ = 0, errors_at_close_ = 0;
   std::atomic<uint64_t> servo_taken_{0}, servo_rejected_{0}, effort_queue_full_{0};
   dds::Histogram servo_delay_, measured_delay_;
   void set_up_thread();

@@ -112,6 +112,14 @@ def number(mapping: Mapping[str, Any], key: str, where: str, *, positive: bool =
     return float(value)
 
 
+def integer(mapping: Mapping[str, Any], key: str, where: str, lo: int, hi: int) -> int:
+    """An integer field of a mapping within [lo, hi]."""
+    value = _field(mapping, key, where)
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ConfigError(f"{where}: field '{key}' must be an integer in [{lo}, {hi}], got {value!r}")
+    return value
+
+
 def vector(
     mapping: Mapping[str, Any], key: str, where: str, length: int = 3, *, nonnegative: bool = False
 ) -> np.ndarray:

@@ -456,6 +456,9 @@ class ControllerNode(Node):
         return float(np.median(values)), float(np.percentile(values, 99))
 
     def summary(self) -> str:
+        if self.loop is not None:   # the newest counts, not the last timer's
+            stats = self.loop.stats()
+            self.samples, self.commands, self.skipped = stats["samples"], stats["commands"], stats["malformed"]
         timing = self.timing()
         text = f"{self.samples} samples, {self.commands} commands, {self.skipped} malformed measured_js, {self.core.saturations} saturated"
         if timing is not None:

@@ -126,13 +126,16 @@ void ControllerLoop::handle(const uint8_t* data, size_t size, int64_t received_n
     stop.kind = RequestKind::Controller;
     control::Request value;
     value.kind = control::RequestKind::Stop;
-    std::snprintf(value.reason, sizeof value.reason, "malformed %s", config_.measured_topic.c_str());
+    // The topic's own name, as the Python node words it (test_controller_node.py reads the log).
+    const std::string& topic = config_.measured_topic;
+    const char* name = topic.c_str() + (topic.rfind('/') == std::string::npos ? 0 : topic.rfind('/') + 1);
+    std::snprintf(value.reason, sizeof value.reason, "malformed %s", name);
     std::memcpy(stop.payload, &value, sizeof value);
     char ignored[64];
     controller_->apply(stop, nullptr, ignored, sizeof ignored);
     char text[232];
-    std::snprintf(text, sizeof text, "malformed %s: %s; not commanding (%llu so far)", config_.measured_topic.c_str(),
-                  error, static_cast<unsigned long long>(count));
+    std::snprintf(text, sizeof text, "malformed %s (%llu so far): %s; not commanding", name,
+                  static_cast<unsigned long long>(count), error);
     report(driver::Level::Error, "bad_measured_js", text);
     commanding_.store(false, std::memory_order_relaxed);
     return;

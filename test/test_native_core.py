@@ -133,10 +133,16 @@ def test_a_burst_is_recorded_whole_and_only_its_newest_state_answered():
         batches = take_all(core, ring, 3)
         seqs = [int(s) for batch in batches for s in batch.seq]
         assert seqs == [newest - 2, newest - 1, newest]
-        # disabled and idle: a keepalive at most, and never for an older STATE of the burst
-        assert all(c.state_seq in (0, newest) for c in commands)
+        # Disabled and idle: a keepalive at most, and never for an older STATE of what one wake-up
+        # took. (The board's three sendto calls are not atomic: on a loaded machine the core may
+        # wake for the first STATE alone, and then that one is the newest it has.)
+        wakes = [int(w) for batch in batches for w in batch.wake_ns]
+        newest_of_wake = {wake: seq for seq, wake in zip(seqs, wakes)}   # the last seq of each wake-up
+        answerable = {0, *newest_of_wake.values()}
+        assert all(c.state_seq in answerable for c in commands), ([c.state_seq for c in commands], seqs, wakes)
         stats = core.stats()
-        assert stats["backlog_skipped"] >= 2 and stats["invalid"].get("length", 0) + stats["invalid"].get("short", 0) == 1
+        skipped = len(seqs) - len(set(wakes))   # the older STATEs of each wake-up
+        assert stats["backlog_skipped"] >= skipped and stats["invalid"].get("length", 0) + stats["invalid"].get("short", 0) == 1
 
 
 def test_every_sample_reaches_every_consumer_in_order():

@@ -153,6 +153,7 @@ class DriverNode(LifecycleNode):
         self._pub_servo = self._pub_setpoint = None
         self._entities: list[Any] = []
         self._dds: Any = None   # _native.dds.DriverDds with native_dds
+        self._effort_queue_full = 0   # efforts the native servo_jf thread could not queue (reported)
         #: The core's counters and latency histograms when it stopped (None before).
         self.final_stats: dict[str, Any] | None = None
         self.final_latency: tuple | None = None
@@ -273,6 +274,9 @@ class DriverNode(LifecycleNode):
             cpu = settings.core_cpu if settings.core_cpu >= 0 else "any"
             memory = "locked" if settings.lock_memory else "not locked"
             self.get_logger().info(f"real-time core thread: {wanted}, cpu {cpu}, memory {memory}")
+        if self._dds is not None and self._dds.thread_setup_refusals():   # known once start() returned
+            self.get_logger().warning(f"native DDS threads: {self._dds.thread_setup_refusals()}; "
+                                      "running with what was granted")
 
     def _native_dds(self, core: Any, settings: DriverSettings, ring: int) -> Any:
         """The native measured_js publisher (and servo_jf subscriber, or the in-core
@@ -558,6 +562,14 @@ class DriverNode(LifecycleNode):
                     "command_timeouts", "lockstep_timeouts", "silence_disables", "send_errors", "backlog_skipped",
                     "external_reused", "external_waits", "external_wait_timeouts"):
             values.append((key, str(stats[key])))
+        dds = self._dds
+        if dds is not None:
+            dds_stats = dds.stats()
+            values += [(f"native_dds_{key}", str(value)) for key, value in dds_stats.items()]
+            if dds_stats["effort_queue_full"] > self._effort_queue_full:
+                self._effort_queue_full = dds_stats["effort_queue_full"]
+                self.get_logger().error(f"servo_jf: the core's effort queue is full; {self._effort_queue_full} "
+                                        "effort(s) dropped so far")
         values += [(f"sent_{kind}", str(count)) for kind, count in sorted(stats["commands_sent"].items())]
         values += [(f"dropped_{reason}", str(count)) for reason, count in sorted(stats["commands_dropped"].items())]
         for name in ("receive_to_send", "wakeup", "receive_to_publish"):

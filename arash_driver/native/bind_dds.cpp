@@ -79,7 +79,7 @@ void dds(nb::module_& m) {
              return std::make_unique<core::DriverDds>(core, config);
            }),
            "core"_a, "config"_a, nb::keep_alive<1, 2>())
-      .def("start", &core::DriverDds::start)
+      .def("start", &core::DriverDds::start, nb::call_guard<nb::gil_scoped_release>())
       .def("thread_setup_refusals", &core::DriverDds::thread_setup_refusals)
       .def("close", &core::DriverDds::close, nb::call_guard<nb::gil_scoped_release>())
       .def("stats", [](const core::DriverDds& self) {

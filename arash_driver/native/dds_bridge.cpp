@@ -28,8 +28,13 @@ DriverDds::~DriverDds() { close(); }
 void DriverDds::start() {
   if (closed_ || publisher_thread_.joinable()) return;
   stop_.store(false);
+  const int threads = servo_in_ ? 2 : 1;
   publisher_thread_ = std::thread([this] { publish_loop(); });
   if (servo_in_) subscriber_thread_ = std::thread([this] { servo_loop(); });
+  // Known when start() returns: what the threads' set-up was refused.
+  const int64_t give_up = rt::monotonic_ns() + 5000000000LL;
+  while (threads_set_up_.load() < threads && rt::monotonic_ns() < give_up)
+    rt::sleep_until_ns(rt::monotonic_ns() + 1000000);
 }
 
 void DriverDds::close() {
@@ -58,9 +63,11 @@ uint64_t DriverDds::publish_errors() const {
 
 void DriverDds::set_up_thread() {
   const std::string refused = rt::configure_this_thread(rt::ThreadSetup{config_.priority, -1, false});
-  if (refused.empty()) return;
-  std::lock_guard<std::mutex> lock(refusals_mutex_);
-  refusals_ = refused;
+  if (!refused.empty()) {
+    std::lock_guard<std::mutex> lock(refusals_mutex_);
+    refusals_ = refused;
+  }
+  threads_set_up_.fetch_add(1);
 }
 
 std::string DriverDds::thread_setup_refusals() const {

@@ -66,6 +66,7 @@ class DriverDds {
   std::unique_ptr<dds::Waiter> waiter_;
   std::thread publisher_thread_, subscriber_thread_;
   std::atomic<bool> stop_{false};
+  std::atomic<int> threads_set_up_{0};
   bool closed_ = false;
   uint64_t published_at_close_ = 0, errors_at_close_ = 0;
   std::atomic<uint64_t> servo_taken_{0}, servo_rejected_{0}, effort_queue_full_{0};

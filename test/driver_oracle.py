@@ -43,10 +43,8 @@ from arash_driver.protocol import (
     seq_packets_between,
 )
 
-# Operating states (CRTK); the same strings as arash_dynamics.ros_common, which imports rclpy.
-STATE_DISABLED = "DISABLED"
-STATE_ENABLED = "ENABLED"
-STATE_FAULT = "FAULT"
+# Operating states (CRTK), from their one home.
+from arash_dynamics.operating_state import STATE_DISABLED, STATE_ENABLED, STATE_FAULT
 
 __all__ = [
     "ClockMapper",

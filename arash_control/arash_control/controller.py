@@ -39,6 +39,7 @@ import numpy as np
 
 from arash_dynamics.config import ConfigError, ConsoleConfig, JOINT_NAMES, config_dir, integer, load_yaml, number, vector
 from arash_dynamics.model import ConsoleModel
+from arash_dynamics.operating_state import STATE_ENABLED
 
 from .laws import LAW_NAMES, ControlConfigError, ControlLaw, JointLossFeedForward, make_law
 from .trajectories import (
@@ -52,7 +53,6 @@ from .trajectories import (
 )
 
 MODES: tuple[str, ...] = ("disabled", "gravity", "hold", "track", "follow")
-STATE_ENABLED = "ENABLED"  # the CRTK operating state in which the console takes commands
 
 #: ``report(level, key, text)``: level ``info``/``warn``/``error``; ``key`` groups repeats (throttling).
 Reporter = Callable[[str, str, str], None]

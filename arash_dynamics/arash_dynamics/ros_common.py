@@ -21,6 +21,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPresetProfiles, QoSPro
 from sensor_msgs.msg import JointState
 
 from .config import JOINT_NAMES
+from .operating_state import STATE_DISABLED, STATE_ENABLED, STATE_FAULT  # noqa: F401 (re-exported)
 
 #: 1 kHz streams (measured_js, servo_jf, setpoint_js, ...): reliable so that a recorder loses
 #: nothing, volatile (a late subscriber wants the next sample, not old ones), and a queue deep
@@ -94,10 +95,6 @@ TOPIC_CORIOLIS_MATRIX = "coriolis_matrix"
 TOPIC_JACOBIAN = "jacobian"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 
-# Operating states (CRTK).
-STATE_DISABLED = "DISABLED"
-STATE_ENABLED = "ENABLED"
-STATE_FAULT = "FAULT"
 
 
 def echo_qos(node, topic: str):

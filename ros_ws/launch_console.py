@@ -250,7 +250,7 @@ class ConsoleLaunch:
             sup.start(f"burner{index}", [PYTHON, "-c", BURNER], critical=False)
         if args.record and args.arrangement == "separate":
             # (combined: the console process records, the 1 kHz streams from the core's ring)
-            sup.start("recorder", [PYTHON, "-P", "-m", "arash_control.bag_recorder", "--ns", args.ns,
+            sup.start("recorder", [PYTHON, "-P", "-m", "arash_control.session.bag_recorder", "--ns", args.ns,
                                    "--output", str(self.run_dir / "session_bag")], critical=False, cpus=self.side_cpus)
 
     def _watch(self, sup: Supervisor, monitor) -> int:

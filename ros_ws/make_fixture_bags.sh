@@ -40,7 +40,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from arash_control import bagio
-from arash_control.bag_benchmark import Processes, call_trigger
+from arash_control.session.tools.bag_benchmark import Processes, call_trigger
 from arash_dynamics.ros_common import STREAM_QOS
 
 samples, out = int(sys.argv[1]), Path(sys.argv[2])
@@ -60,7 +60,7 @@ rclpy.init()
 node = rclpy.create_node("make_fixture_bags")
 with Processes(work) as processes:
     try:
-        processes.start("recorder", py + ["arash_control.bag_recorder", "--output", str(bag), "--ns", NS, "--trainee", "fixture",
+        processes.start("recorder", py + ["arash_control.session.bag_recorder", "--output", str(bag), "--ns", NS, "--trainee", "fixture",
                                           "--trainer", "make_fixture_bags.sh",
                                           "--note", f"emulated console (lock-step), track/tracking, {samples} samples enabled"])
         processes.wait_log("recorder", "RECORDER READY", 60)

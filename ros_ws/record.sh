@@ -10,4 +10,4 @@ repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 # shellcheck source=ros_ws/env.sh
 source "$repo/ros_ws/env.sh"
 export ARASH_SESSIONS_DIR="${ARASH_SESSIONS_DIR:-$repo/sessions}"
-exec python -P -m arash_control.bag_recorder "$@"
+exec python -P -m arash_control.session.bag_recorder "$@"

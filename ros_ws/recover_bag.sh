@@ -10,4 +10,4 @@ repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$repo/ros_ws/setup.sh"
 # shellcheck source=ros_ws/env.sh
 source "$repo/ros_ws/env.sh"
-exec python -P -m arash_control.bagio "$@"
+exec python -P -m arash_control.session.bag_recovery "$@"

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from arash_control import bagio
-from arash_control.bag_player import PlayerError, parse_remaps, playback_qos, scheduled_time
+from arash_control.session.bag_player import PlayerError, parse_remaps, playback_qos, scheduled_time
 
 from support import ManagedProcess, wait_for
 from test_bag_recorder import log, module_cmd, ros_node  # noqa: F401 - ros_node is a fixture
@@ -78,7 +78,7 @@ def test_order_remap_and_topic_filter(tmp_path, ros_node, order):
     remapped = _collect(node, f"{ns}/replayed_js")
     other = _collect(node, f"{ns}/other")
     player = ManagedProcess(
-        module_cmd("arash_control.bag_player", str(bag), "--order", order, "--rate", "4", "--delay", "0.2",
+        module_cmd("arash_control.session.bag_player", str(bag), "--order", order, "--rate", "4", "--delay", "0.2",
                    "--topics", f"{ns}/measured_js", f"{ns}/tf", "--remap", f"{ns}/measured_js:={ns}/replayed_js",
                    "--wait-subscribers", "1"),
         tmp_path / "player.log",
@@ -110,7 +110,7 @@ def test_latched_topics_stay_latched_and_loop_repeats(tmp_path, ros_node):
     build_bag(bag, ns)
     measured = _collect(node, f"{ns}/measured_js")
     player = ManagedProcess(
-        module_cmd("arash_control.bag_player", str(bag), "--loop", "--rate", "4", "--delay", "0", "--wait-subscribers", "0"),
+        module_cmd("arash_control.session.bag_player", str(bag), "--loop", "--rate", "4", "--delay", "0", "--wait-subscribers", "0"),
         tmp_path / "player.log",
     )
     spin = lambda: executor.spin_once(timeout_sec=0.02)  # noqa: E731
@@ -145,11 +145,11 @@ def test_bad_arguments_are_clear_errors(tmp_path):
         (["--remap", "nocolon"], "remap must be FROM:=TO"),
     ]
     for extra, message in cases:
-        process = ManagedProcess(module_cmd("arash_control.bag_player", str(bag), *extra), tmp_path / "bad.log")
+        process = ManagedProcess(module_cmd("arash_control.session.bag_player", str(bag), *extra), tmp_path / "bad.log")
         assert wait_for(lambda: not process.alive(), 60)
         assert process.stop() == 2, log(process)
         assert message in log(process) and "Traceback" not in log(process)
-    process = ManagedProcess(module_cmd("arash_control.bag_player", str(tmp_path / "missing")), tmp_path / "missing.log")
+    process = ManagedProcess(module_cmd("arash_control.session.bag_player", str(tmp_path / "missing")), tmp_path / "missing.log")
     assert wait_for(lambda: not process.alive(), 60)
     assert process.stop() == 2 and "is not a bag folder" in log(process)
 

@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from arash_control import bagio
-from arash_control.bag_benchmark import load_topics
+from arash_control.session.tools.bag_benchmark import load_topics
 
 from support import ManagedProcess, managed, wait_for
 
@@ -38,7 +38,7 @@ def unique_ns(tag: str) -> str:
 
 
 def start_recorder(tmp_path: Path, name: str, *args: str, prefix: list[str] | None = None) -> ManagedProcess:
-    cmd = (prefix or []) + module_cmd("arash_control.bag_recorder", *args)
+    cmd = (prefix or []) + module_cmd("arash_control.session.bag_recorder", *args)
     process = ManagedProcess(cmd, tmp_path / f"{name}.log")
     if not wait_for(lambda: "RECORDER READY" in log(process) or not process.alive(), 60):
         process.stop()
@@ -59,7 +59,7 @@ def publisher_cmd(ns: str, *, count: int, topics: int = 3, rate: float = 1000.0)
     a reliable KEEP_LAST writer drops what it no longer holds. The recorder is what is tested
     here; the README's benchmark gives the figures with STREAM_QOS."""
     return module_cmd(
-        "arash_control.bag_benchmark", "publish", "--ns", ns, "--rate", str(rate), "--count", str(count),
+        "arash_control.session.tools.bag_benchmark", "publish", "--ns", ns, "--rate", str(rate), "--count", str(count),
         "--topics", str(topics), "--wait-timeout", "60", "--depth", "1000",
     )
 
@@ -261,7 +261,7 @@ def test_unwritable_output_is_a_clear_error(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
     for output, reason in ((blocker / "sub" / "bag", "is a file, not a folder"), (tmp_path, "exists already")):
-        with managed(module_cmd("arash_control.bag_recorder", "--output", str(output), "--ns", unique_ns("rw")), tmp_path / "rw.log") as process:
+        with managed(module_cmd("arash_control.session.bag_recorder", "--output", str(output), "--ns", unique_ns("rw")), tmp_path / "rw.log") as process:
             assert wait_for(lambda: not process.alive(), 60)
         assert process.proc.returncode == 2, log(process)
         assert "record: error:" in log(process) and reason in log(process)
@@ -273,7 +273,7 @@ def test_read_only_folder_is_a_clear_error(tmp_path):
     folder = tmp_path / "ro"
     folder.mkdir()
     folder.chmod(0o555)
-    with managed(module_cmd("arash_control.bag_recorder", "--output", str(folder / "bag")), tmp_path / "ro.log") as process:
+    with managed(module_cmd("arash_control.session.bag_recorder", "--output", str(folder / "bag")), tmp_path / "ro.log") as process:
         assert wait_for(lambda: not process.alive(), 60)
     assert process.proc.returncode == 2 and "permission denied" in log(process).lower()
 

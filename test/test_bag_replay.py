@@ -253,7 +253,7 @@ def test_controller_rebuilt_from_the_bag_reproduces_servo_jf_in_lock_step(tmp_pa
 
 
 def test_report_of_the_fixture(tmp_path):
-    from arash_control.session_report import write_report
+    from arash_control.session.session_report import write_report
 
     bag = _fixture_or_skip()
     report = write_report(bag, tmp_path / "report")

@@ -22,8 +22,8 @@ import pytest
 from mcap.reader import make_reader
 
 from arash_control import bagio
-from arash_control.session_report import main as report_main
-from arash_control.session_report import write_report
+from arash_control.session.session_report import main as report_main
+from arash_control.session.session_report import write_report
 
 N_MESSAGES = 600
 PER_CHUNK = 100

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from arash_control import bagio
-from arash_control.session_report import ReportSettings, summary_text, write_report
+from arash_control.session.session_report import ReportSettings, summary_text, write_report
 from arash_dynamics import ConsoleModel
 
 from support import REPO
@@ -217,7 +217,7 @@ def test_cli_prints_missing_and_fails_cleanly_on_a_non_bag(tmp_path):
     assert "report: reading cli: 100 %" in done.stderr
     bad = subprocess.run(
         # -P: the repository root (the working directory) must not shadow the installed packages.
-        [sys.executable, "-P", "-m", "arash_control.session_report", str(tmp_path / "nothing")],
+        [sys.executable, "-P", "-m", "arash_control.session.session_report", str(tmp_path / "nothing")],
         capture_output=True, text=True, timeout=120,
     )
     assert bad.returncode == 1 and "is not a bag folder" in bad.stderr

@@ -1,6 +1,6 @@
 """The stall benchmark's loss count (the benchmark itself prints figures and is run by hand)."""
 
-from arash_control.stall_benchmark import losses
+from arash_control.session.tools.stall_benchmark import losses
 
 
 def test_losses_counts_gaps_from_the_first_received_to_the_last_published():

@@ -43,9 +43,9 @@ from arash_dynamics.ros_common import (
     stop_on_hangup_and_quit,
 )
 
-from . import bagio
-from .bag_recorder import BagRecorder
 from .controller_node import ControllerNode
+from .session.bag_metadata import STORAGE_CHOICES, BagError, software_version
+from .session.bag_recorder import BagRecorder
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,14 +59,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--trainee", default=None, help="trainee ID (bag metadata)")
     parser.add_argument("--trainer", default=None, help="trainer ID (bag metadata)")
     parser.add_argument("--note", default=None, help="free-text note (bag metadata)")
-    parser.add_argument("--storage", choices=bagio.STORAGE_CHOICES, default=None, help="bag storage (default mcap)")
+    parser.add_argument("--storage", choices=STORAGE_CHOICES, default=None, help="bag storage (default mcap)")
     return parser
 
 
 def _recorder(options: argparse.Namespace, namespace: str) -> BagRecorder:
     values = {"output": str(options.record_output), "console_namespace": namespace, "trainee": options.trainee,
               "trainer": options.trainer, "note": options.note, "storage": options.storage,
-              "software_version": bagio.software_version()}
+              "software_version": software_version()}
     overrides = [Parameter(name, value=value) for name, value in values.items() if value is not None]
     return BagRecorder(parameter_overrides=overrides)
 
@@ -114,7 +114,7 @@ def main(args: list[str] | None = None) -> int:
         spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except bagio.BagError as exc:
+    except BagError as exc:
         driver.get_logger().error(f"recorder: {exc}")
         return 1
     finally:

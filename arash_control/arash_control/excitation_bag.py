@@ -37,8 +37,9 @@ from arash_dynamics.config import JOINT_NAMES, ParameterSet, save_parameter_set
 from arash_dynamics.identification import perturbed_parameter_set
 from arash_dynamics.model import ConsoleModel
 
-from . import bagio
 from .native_controller import make_controller
+from .session.bag_metadata import TYPESTORE, BagError, make_qos, serialize_string, utc_iso
+from .session.bag_writer import BagWriter
 from .simulate import ClosedLoop, SimulationError, SimulationResult, tracking_seconds
 
 #: First stamp of a generated bag [ns] (fixed: the same arguments give the same bag).
@@ -97,7 +98,7 @@ def run_session(
 
 def joint_state_cdr(stamp_ns: int, position=None, velocity=None, effort=None) -> bytes:
     """A ``sensor_msgs/JointState`` of the three joints as CDR (the recorder stores CDR)."""
-    ts = bagio.TYPESTORE
+    ts = TYPESTORE
 
     def arr(values) -> np.ndarray:
         return np.asarray(values if values is not None else [], dtype=np.float64)
@@ -126,15 +127,15 @@ def write_session_bag(result: SimulationResult, path: Path, *, note: str, all_to
     """
     period_ns = 1_000_000
     custom = {"trainee": "excitation", "namespace": NAMESPACE, "note": note,
-              "start_time": bagio.utc_iso(T0_NS), "start_time_ns": str(T0_NS), "arash_format": "1"}
-    with bagio.BagWriter(path, custom_data=custom) as bag:
-        stream = [bagio.make_qos(depth=1000)]
+              "start_time": utc_iso(T0_NS), "start_time_ns": str(T0_NS), "arash_format": "1"}
+    with BagWriter(path, custom_data=custom) as bag:
+        stream = [make_qos(depth=1000)]
         bag.add_topic(f"{NAMESPACE}/measured_js", "sensor_msgs/msg/JointState", stream)
-        bag.add_topic(f"{NAMESPACE}/operating_state", "std_msgs/msg/String", [bagio.make_qos(transient_local=True, depth=1)])
+        bag.add_topic(f"{NAMESPACE}/operating_state", "std_msgs/msg/String", [make_qos(transient_local=True, depth=1)])
         if all_topics:
             bag.add_topic(f"{NAMESPACE}/setpoint_js", "sensor_msgs/msg/JointState", stream)
             bag.add_topic(f"{NAMESPACE}/servo_jf", "sensor_msgs/msg/JointState", stream)
-        bag.write(f"{NAMESPACE}/operating_state", T0_NS, bagio.serialize_string("ENABLED"))
+        bag.write(f"{NAMESPACE}/operating_state", T0_NS, serialize_string("ENABLED"))
         for k in range(len(result.time)):
             stamp = T0_NS + k * period_ns
             bag.write(f"{NAMESPACE}/measured_js", stamp + 20_000, joint_state_cdr(
@@ -174,7 +175,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         note = (f"in-process emulated session (arash_control.excitation_bag): trajectory {args.trajectory}, "
                 f"truth {truth.name}: {truth.description}")
         written = write_session_bag(result, args.output, note=note, all_topics=args.all_topics)
-    except (SimulationError, bagio.BagError, ValueError) as exc:
+    except (SimulationError, BagError, ValueError) as exc:
         print(f"excitation_bag: error: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {written.path}: {written.samples} samples ({written.seconds:.3f} s), max tip error "

@@ -41,7 +41,8 @@ from arash_dynamics.identification import (
 )
 from arash_dynamics.model import ConsoleModel
 
-from .bagio import BagError, bag_info, deserialize, ordered_messages
+from .session.bag_metadata import BagError
+from .session.bag_reader import bag_info, deserialize, ordered_messages
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 MEASURED_TOPIC = "measured_js"

@@ -32,8 +32,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from . import bagio
 from .run_summary import SummaryError, summarise
+from .session.bag_reader import bag_info
 
 REPO = Path(__file__).resolve().parents[2]
 LAUNCHER = REPO / "ros_ws" / "launch_console.py"
@@ -113,7 +113,7 @@ def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
     figures["driver_states"] = driver.get("states")
     bag = run_dir / "session_bag"
     if bag.exists():
-        info = bagio.bag_info(bag)
+        info = bag_info(bag)
         counts = {name.rsplit("/", 1)[-1]: topic.count for name, topic in info.topics.items()}
         figures["bag_counts"] = counts
         figures["bag_measured_js_equals_states"] = (

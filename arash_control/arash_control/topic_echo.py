@@ -21,7 +21,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from arash_dynamics.ros_common import echo_qos
 
-from . import bagio
+from .session.bag_metadata import ros_message_class
 
 
 def message_to_yaml(msg: Any, indent: int = 0) -> str:
@@ -69,7 +69,7 @@ class TopicEcho(Node):
         types = dict(self.get_topic_names_and_types()).get(self.topic)
         if not types:
             return
-        self._subscription = self.create_subscription(bagio.ros_message_class(types[0]), self.topic, self._on_message,
+        self._subscription = self.create_subscription(ros_message_class(types[0]), self.topic, self._on_message,
                                                       echo_qos(self, self.topic))
         self.get_logger().info(f"echoing {self.topic} ({types[0]})")
         self.started = time.monotonic()

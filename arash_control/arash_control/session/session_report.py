@@ -43,18 +43,20 @@ import yaml
 
 from arash_dynamics import JOINT_NAMES, ConsoleConfig, ConsoleModel
 
-from . import bagio
+from .bag_metadata import CONTROLLER_CONFIG_TOPIC, BagError
+from .bag_reader import BagInfo, bag_info, deserialize, iter_raw
+from .bag_recovery import BagCorruptError, check_bag
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 JOY = "sensor_msgs/msg/Joy"
 STRING = "std_msgs/msg/String"
 BUTTON_NAMES = ("handle", "pedal")
 #: Console topics the report uses (relative to the namespace).
-REPORT_TOPICS = ("measured_js", "setpoint_js", "servo_jf", "buttons", "operating_state", bagio.CONTROLLER_CONFIG_TOPIC)
+REPORT_TOPICS = ("measured_js", "setpoint_js", "servo_jf", "buttons", "operating_state", CONTROLLER_CONFIG_TOPIC)
 JOINT_UNITS = ("rad", "rad", "m")
 
 
-class ReportError(bagio.BagError):
+class ReportError(BagError):
     """The bag cannot give a report (no console data at all, unreadable); says why."""
 
 
@@ -104,7 +106,7 @@ class SessionData:
 
 
 # -------------------------------------------------------------------------------------- reading
-def console_namespace(info: bagio.BagInfo) -> str:
+def console_namespace(info: BagInfo) -> str:
     """The console namespace of a bag: its custom data, else the prefix of ``*/measured_js``."""
     ns = info.custom_data.get("namespace")
     if ns:
@@ -150,7 +152,7 @@ def load_session(
         BagError: the bag cannot be read.
     """
     bag = Path(bag)
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     ns = console_namespace(info)
     topic_of = {name: f"{ns.rstrip('/')}/{name}" for name in REPORT_TOPICS}
     wanted = {t for t in topic_of.values() if t in info.topics}
@@ -165,14 +167,14 @@ def load_session(
     def skip(reason: str) -> None:
         data.skipped[reason] = data.skipped.get(reason, 0) + 1
 
-    for raw in bagio.iter_raw(bag, wanted):
+    for raw in iter_raw(bag, wanted):
         done += 1
         if progress is not None and time.monotonic() - last_report >= settings.progress_period_s:
             last_report = time.monotonic()
             progress(f"reading {bag.name}: {100.0 * done / total:.0f} % ({done}/{total} messages)")
         try:
-            msg = bagio.deserialize(raw)
-        except bagio.BagError:
+            msg = deserialize(raw)
+        except BagError:
             skip(f"{raw.topic}: undecodable")
             continue
         if raw.topic in kind_of and raw.msgtype == JOINT_STATE:
@@ -189,7 +191,7 @@ def load_session(
             rows["buttons"].append((raw.timestamp, pressed))  # receive time: see the clock bridge
         elif raw.topic == topic_of["operating_state"] and raw.msgtype == STRING:
             data.states.append((raw.timestamp, str(msg.data)))
-        elif raw.topic == topic_of[bagio.CONTROLLER_CONFIG_TOPIC] and raw.msgtype == STRING:
+        elif raw.topic == topic_of[CONTROLLER_CONFIG_TOPIC] and raw.msgtype == STRING:
             try:
                 config = yaml.safe_load(msg.data) or {}
             except yaml.YAMLError:
@@ -605,13 +607,13 @@ def write_report(
     """
     bag = Path(bag)
     out = Path(out) if out is not None else bag / "report"
-    bagio.bag_info(bag)  # first: not a bag, or an unrecovered one, is said as such
+    bag_info(bag)  # first: not a bag, or an unrecovered one, is said as such
     if progress is not None:
         progress(f"checking {bag.name}")
-    check = bagio.check_bag(bag)
+    check = check_bag(bag)
     if not check.ok:
         # Figures from damaged data would look like a trainee's: refuse, name the damage.
-        raise bagio.BagCorruptError(check)
+        raise BagCorruptError(check)
     data = load_session(bag, settings=settings, progress=progress)  # first: a bad bag creates nothing
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -699,10 +701,10 @@ def main(args: Sequence[str] | None = None) -> int:
     cli = parser.parse_args(args)
     try:
         report = write_report(cli.bag, cli.out, progress=lambda text: print(f"report: {text}", file=sys.stderr, flush=True))
-    except bagio.BagCorruptError as exc:
+    except BagCorruptError as exc:
         print(f"report: error: {exc}", file=sys.stderr)
         return 3
-    except bagio.BagError as exc:
+    except BagError as exc:
         print(f"report: error: {exc}", file=sys.stderr)
         return 1
     print(summary_text(report))

@@ -1,6 +1,6 @@
 """How many messages a stalled reliable reader loses, and why (a benchmark: prints, asserts nothing).
 
-    python -m arash_control.stall_benchmark [--rate 1000] [--history 1000] [--stall 0.5]
+    python -m arash_control.session.tools.stall_benchmark [--rate 1000] [--history 1000] [--stall 0.5]
         [--every 2.0] [--duration 10]
 
 One process publishes ``sensor_msgs/JointState`` at ``--rate`` Hz with STREAM_PUBLISHER_QOS and a
@@ -115,7 +115,7 @@ def main(args: list[str] | None = None) -> int:
     if not (options.rate > 0 and options.history > 0 and 0 < options.stall < options.every and options.duration > 0):
         parser.error("need --rate > 0, --history > 0, 0 < --stall < --every, --duration > 0")
     total = int(options.rate * options.duration)
-    reader = subprocess.Popen([sys.executable, "-m", "arash_control.stall_benchmark", "--reader"],
+    reader = subprocess.Popen([sys.executable, "-m", "arash_control.session.tools.stall_benchmark", "--reader"],
                               stdout=subprocess.PIPE, text=True)
     stop, stalls = threading.Event(), [0]
     rclpy.init()

@@ -1,13 +1,13 @@
 """Recorder load benchmark, and the load publisher the recorder tests use.
 
-``python -m arash_control.bag_benchmark [--duration 600] [--rate 1000] [--topics 3] [--storage mcap]
+``python -m arash_control.session.tools.bag_benchmark [--duration 600] [--rate 1000] [--topics 3] [--storage mcap]
 [--console]`` starts a recorder process and a load publisher process (``--topics`` JointState topics at
 ``--rate`` Hz each, ``STREAM_QOS``, every message numbered; with ``--console`` also the console on
 the emulator, enabled, tracking, whose topics are recorded too), stops the recorder with SIGINT, reads
 the bag back and prints, per topic, messages published, in the bag, missing, duplicated, and the
 recorder's CPU time and queue high-water mark. Not a test: the figures depend on the machine.
 
-``python -m arash_control.bag_benchmark publish --ns NS --rate HZ --count N --topics K`` is the
+``python -m arash_control.session.tools.bag_benchmark publish --ns NS --rate HZ --count N --topics K`` is the
 publisher alone: it waits until each topic has ``--wait-subscribers`` subscribers, publishes N
 messages per topic (``position[0]`` = the message's number, header stamp = the wall clock), prints
 ``PUBLISHED <topic> <count>`` per topic and lingers ``--linger`` s so reliable delivery can finish.
@@ -26,7 +26,8 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from . import bagio
+from ..bag_metadata import DEFAULT_STORAGE, STORAGE_CHOICES
+from ..bag_reader import bag_info, deserialize, iter_raw
 
 LOAD_TOPIC_PREFIX = "load_js_"
 
@@ -227,7 +228,7 @@ def benchmark(args: argparse.Namespace) -> int:
     count = int(round(args.duration * args.rate))
     recorded = list(topics)
     if args.console:
-        from .bag_recorder import DEFAULT_TOPICS, resolve_topic
+        from ..bag_recorder import DEFAULT_TOPICS, resolve_topic
 
         recorded += [resolve_topic(t, args.ns) for t in DEFAULT_TOPICS]
     publisher = None
@@ -235,7 +236,7 @@ def benchmark(args: argparse.Namespace) -> int:
     with Processes(work) as processes:
         recorder = processes.start(
             "recorder",
-            [sys.executable, "-P", "-m", "arash_control.bag_recorder", "--output", str(bag), "--storage", args.storage,
+            [sys.executable, "-P", "-m", "arash_control.session.bag_recorder", "--output", str(bag), "--storage", args.storage,
              "--ns", args.ns, *recorded],
         )
         try:
@@ -245,7 +246,7 @@ def benchmark(args: argparse.Namespace) -> int:
             print(f"bag_benchmark: publishing {args.topics} x {args.rate:g} Hz for {args.duration:g} s (logs in {work})", file=sys.stderr)
             cpu_start = _process_cpu(recorder.pid)
             publisher = subprocess.run(
-                [sys.executable, "-P", "-m", "arash_control.bag_benchmark", "publish", "--ns", args.ns,
+                [sys.executable, "-P", "-m", "arash_control.session.tools.bag_benchmark", "publish", "--ns", args.ns,
                  "--rate", str(args.rate), "--count", str(count), "--topics", str(args.topics), "--linger", "2",
              "--depth", str(args.publisher_depth)],
                 capture_output=True, text=True, timeout=args.duration * 3 + 120,
@@ -263,8 +264,8 @@ def benchmark(args: argparse.Namespace) -> int:
             _, topic, n = line.split()
             published[topic] = int(n)
     seen: dict[str, list[int]] = {t: [] for t in topics}
-    for msg in bagio.iter_raw(bag, topics):
-        seen[msg.topic].append(int(bagio.deserialize(msg).position[0]))
+    for msg in iter_raw(bag, topics):
+        seen[msg.topic].append(int(deserialize(msg).position[0]))
     print(f"\nrecorder benchmark: {args.topics} topics x {args.rate:g} Hz x {args.duration:g} s, storage {args.storage}, "
           f"publisher depth {args.publisher_depth or 'STREAM_QOS (100)'}"
           + (", console running (emulator, driver, dynamics node, controller; recorded too)" if args.console else ""))
@@ -276,7 +277,7 @@ def benchmark(args: argparse.Namespace) -> int:
         missing = published.get(topic, 0) - len(unique)
         total_missing += missing
         print(f"{topic:<32}{published.get(topic, 0):>12}{len(numbers):>12}{missing:>10}{len(numbers) - len(unique):>12}")
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     if args.console:
         for topic in sorted(set(recorded) - set(topics)):
             if topic in info.topics:
@@ -308,7 +309,7 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=600.0, help="s of publishing (default 600)")
     parser.add_argument("--rate", type=float, default=1000.0, help="Hz per topic (default 1000)")
     parser.add_argument("--topics", type=int, default=3)
-    parser.add_argument("--storage", choices=bagio.STORAGE_CHOICES, default=bagio.DEFAULT_STORAGE)
+    parser.add_argument("--storage", choices=STORAGE_CHOICES, default=DEFAULT_STORAGE)
     parser.add_argument("--ns", default="/arash_bench")
     parser.add_argument("--publisher-depth", type=int, default=0, help="the load publishers' history depth (0: STREAM_QOS, 100)")
     parser.add_argument("--console", action="store_true", help="also run the console (emulator, driver, dynamics, controller) and record it")

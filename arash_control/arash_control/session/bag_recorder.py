@@ -11,7 +11,7 @@
   publisher is, re-checked whenever the set of publishers changes (the subscription is then
   re-created); a deep KEEP_LAST queue (``queue_depth``, 1000) for the 1 kHz streams.
 - Raw subscriptions (CDR bytes, never deserialised) stamped with the middleware's receive time,
-  handed to a writer thread through a queue (:class:`~arash_control.bagio.ThreadedBagWriter`).
+  handed to a writer thread through a queue (:class:`~arash_control.session.threaded_writer.ThreadedBagWriter`).
 - The controller's parameters (``<ns>/controller``, ListParameters + GetParameters) go into the
   custom data and, on every change seen on ``/parameter_events``, onto
   ``<ns>/controller_config`` (``std_msgs/String``, YAML) in the bag.
@@ -67,7 +67,26 @@ from arash_dynamics.ros_common import (
     TOPIC_SETPOINT_JS,
 )
 
-from . import bagio
+from .bag_metadata import (
+    ARASH_FORMAT,
+    CONTROLLER_CONFIG_TOPIC,
+    DEFAULT_FLUSH_PERIOD,
+    DEFAULT_STORAGE,
+    STORAGE_CHOICES,
+    STRING_TYPE,
+    TYPESTORE,
+    BagError,
+    BagWriteError,
+    qos_from_profile,
+    ros_message_class,
+    serialize_string,
+    session_folder_name,
+    software_version,
+    to_yaml,
+    utc_iso,
+)
+from .bag_writer import BagWriter
+from .threaded_writer import ThreadedBagWriter
 
 #: The core's streams a recorder in the console process takes from the sample ring.
 CORE_STREAM_TOPICS = (TOPIC_MEASURED_JS, TOPIC_SERVO_JF, TOPIC_SETPOINT_JS)
@@ -152,40 +171,40 @@ class BagRecorder(Node):
         self._trainee = declare("trainee", "anonymous").value
         self._trainer = declare("trainer", "").value
         self._note = declare("note", "").value
-        self._storage = declare("storage", bagio.DEFAULT_STORAGE).value
+        self._storage = declare("storage", DEFAULT_STORAGE).value
         self._namespace = declare("console_namespace", DEFAULT_NAMESPACE).value
         topics = declare("topics", Parameter.Type.STRING_ARRAY).value or []
         self._depth = declare("queue_depth", 1000).value
         self._discovery_period = declare("discovery_period", 0.25).value
-        self._flush_period = declare("flush_period", bagio.DEFAULT_FLUSH_PERIOD).value
+        self._flush_period = declare("flush_period", DEFAULT_FLUSH_PERIOD).value
         self._status_period = declare("status_period", 10.0).value
         self._software_version = declare("software_version", "").value
         self._fail_after = declare("test_fail_after_messages", -1).value
         self._namespace = "/" + self._namespace.strip("/")
         requested = list(topics) if topics else list(DEFAULT_TOPICS)
         self.topics = [resolve_topic(t, self._namespace) for t in requested]
-        self.config_topic = resolve_topic(bagio.CONTROLLER_CONFIG_TOPIC, self._namespace)
+        self.config_topic = resolve_topic(CONTROLLER_CONFIG_TOPIC, self._namespace)
         self.controller_name = resolve_topic(CONTROLLER_NODE, self._namespace)
 
         self.start_ns = time.time_ns()
         folder = Path(self._output) if self._output else (
-            Path(self._sessions_dir) / bagio.session_folder_name(self.start_ns, self._trainee)
+            Path(self._sessions_dir) / session_folder_name(self.start_ns, self._trainee)
         )
         self.bag_path = folder.resolve()
         custom = {
-            "arash_format": bagio.ARASH_FORMAT,
+            "arash_format": ARASH_FORMAT,
             "trainee": self._trainee,
             "trainer": self._trainer,
             "note": self._note,
             "namespace": self._namespace,
             "software_version": self._software_version or "unknown",
-            "start_time": bagio.utc_iso(self.start_ns),
+            "start_time": utc_iso(self.start_ns),
             "start_time_ns": str(self.start_ns),
             "controller_config": "",
-            "topics_requested": bagio.to_yaml(self.topics).strip(),
+            "topics_requested": to_yaml(self.topics).strip(),
         }
-        self.writer = bagio.ThreadedBagWriter(
-            bagio.BagWriter(self.bag_path, storage=self._storage, custom_data=custom, flush_period=self._flush_period),
+        self.writer = ThreadedBagWriter(
+            BagWriter(self.bag_path, storage=self._storage, custom_data=custom, flush_period=self._flush_period),
             fail_after_messages=self._fail_after if self._fail_after >= 0 else None,
         )
         #: Done when the recorder must stop on its own (write error); result = exit code.
@@ -264,11 +283,11 @@ class BagRecorder(Node):
         """
         self.writer.start()
         if self.core_topics:
-            qos = [bagio.qos_from_profile(self._core_qos)]
+            qos = [qos_from_profile(self._core_qos)]
             for topic in self.core_topics.values():
                 self._declared_topics.add(topic)
                 self.writer.add_topic(topic, JOINT_STATE_TYPE, qos)
-            self.writer.set_custom_data("core_stream", bagio.to_yaml({
+            self.writer.set_custom_data("core_stream", to_yaml({
                 "topics": sorted(self.core_topics.values()),
                 "source": "the real-time core's sample ring (every STATE received, in order)",
             }).strip())
@@ -283,7 +302,7 @@ class BagRecorder(Node):
         print(f"{READY_LINE} bag={self.bag_path}", flush=True)
         self._discover()
 
-    def stop(self, reason: str) -> bagio.BagWriteError | None:
+    def stop(self, reason: str) -> BagWriteError | None:
         """Stop receiving, write what is queued, close the bag; returns a write error if any."""
         for subscription, _, _ in self._recorded.values():
             self.destroy_subscription(subscription)
@@ -292,10 +311,10 @@ class BagRecorder(Node):
             self.stop_reason = reason
         if self.writer.accepting:
             self.writer.set_custom_data("stop_reason", self.stop_reason)
-            self.writer.set_custom_data("end_time", bagio.utc_iso(time.time_ns()))
-            self.writer.set_custom_data("publisher_sequence_gaps", bagio.to_yaml(dict(self.sequence_gaps)).strip())
+            self.writer.set_custom_data("end_time", utc_iso(time.time_ns()))
+            self.writer.set_custom_data("publisher_sequence_gaps", to_yaml(dict(self.sequence_gaps)).strip())
             if self.core_topics:
-                self.writer.set_custom_data("core_stream_counts", bagio.to_yaml(
+                self.writer.set_custom_data("core_stream_counts", to_yaml(
                     {"samples": self.core_samples, **dict(sorted(self.core_counts.items()))}).strip())
         return self.writer.close()
 
@@ -358,20 +377,20 @@ class BagRecorder(Node):
             self.destroy_subscription(current[0])
             del self._recorded[topic]
         try:
-            msg_class = bagio.ros_message_class(msgtype)
+            msg_class = ros_message_class(msgtype)
         except (ImportError, AttributeError, ValueError):
             if topic not in self._warned:
                 self._warned.add(topic)
                 self.get_logger().error(f"{topic}: type {msgtype} is not installed here: not recorded")
             return
-        if msgtype not in bagio.TYPESTORE.fielddefs:
+        if msgtype not in TYPESTORE.fielddefs:
             if topic not in self._warned:
                 self._warned.add(topic)
                 self.get_logger().error(f"{topic}: type {msgtype} is not in the Jazzy typestore: not recorded")
             return
         if topic not in self._declared_topics:
             self._declared_topics.add(topic)
-            self.writer.add_topic(topic, msgtype, [bagio.qos_from_profile(p.qos_profile) for p in publishers])
+            self.writer.add_topic(topic, msgtype, [qos_from_profile(p.qos_profile) for p in publishers])
         callback = functools.partial(self._on_message, topic)
         subscription = self.create_subscription(msg_class, topic, callback, qos, raw=True)
         self._recorded[topic] = (subscription, qos, offered)
@@ -461,16 +480,16 @@ class BagRecorder(Node):
         self._store_controller_config(dict(sorted(config.items())), "changed")
 
     def _store_controller_config(self, config: dict[str, Any], how: str) -> None:
-        text = bagio.to_yaml(config)
+        text = to_yaml(config)
         if text == self._config_text:
             return
         first = not self._config_text
         self._controller_config = config
         self._config_text = text
         if first:
-            self.writer.add_topic(self.config_topic, bagio.STRING_TYPE, [bagio.qos_from_profile(LATCHED_QOS)])
+            self.writer.add_topic(self.config_topic, STRING_TYPE, [qos_from_profile(LATCHED_QOS)])
             self.writer.set_custom_data("controller_config", text)
-        self.writer.submit(self.config_topic, time.time_ns(), bagio.serialize_string(text))
+        self.writer.submit(self.config_topic, time.time_ns(), serialize_string(text))
         self.get_logger().info(
             f"controller configuration {how}: mode={config.get('mode')!r}, control_law={config.get('control_law')!r}"
         )
@@ -494,7 +513,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--trainee", help="trainee ID")
     parser.add_argument("--trainer", help="trainer ID")
     parser.add_argument("--note", help="free-text note")
-    parser.add_argument("--storage", choices=bagio.STORAGE_CHOICES, help="storage plugin (default mcap)")
+    parser.add_argument("--storage", choices=STORAGE_CHOICES, help="storage plugin (default mcap)")
     parser.add_argument("--ns", help=f"console namespace (default {DEFAULT_NAMESPACE})")
     parser.add_argument("--queue-depth", type=int, help="subscription queue depth (default 1000)")
     parser.add_argument("--flush-period", type=float, help="longest time data stays in memory, s (default 0.5)")
@@ -521,7 +540,7 @@ def _overrides(args: argparse.Namespace) -> list[Parameter]:
     out = [Parameter(name, value=value) for name, value in pairs.items() if value is not None]
     if args.topics:
         out.append(Parameter("topics", Parameter.Type.STRING_ARRAY, list(args.topics)))
-    out.append(Parameter("software_version", value=bagio.software_version()))
+    out.append(Parameter("software_version", value=software_version()))
     return out
 
 
@@ -545,7 +564,7 @@ def main(args: list[str] | None = None) -> int:
         executor.add_node(node)
         executor.spin_until_future_complete(node.finished)
         code = node.finished.result() or 0
-    except bagio.BagError as exc:
+    except BagError as exc:
         print(f"record: error: {exc}", file=sys.stderr)
         code = EXIT_BAD_SETUP
     except KeyboardInterrupt:

@@ -33,15 +33,17 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosReliability
 
 from arash_dynamics.ros_common import shut_down_under_us
 
-from . import bagio
+from .bag_metadata import BagError, ros_message_class
+from .bag_reader import bag_info, ordered_messages
 
 DEFAULT_DEPTH = 100
 
 
-class PlayerError(bagio.BagError):
+class PlayerError(BagError):
     """Bad player arguments (rate, remap, order, topics); the message names the argument."""
 
 
@@ -60,11 +62,11 @@ def parse_remaps(items: Sequence[str]) -> dict[str, str]:
     return out
 
 
-def playback_qos(profiles: Sequence[bagio.Qos]) -> QoSProfile:
+def playback_qos(profiles: Sequence[Qos]) -> QoSProfile:
     """The QoS to publish a recorded topic with (see the module docstring)."""
-    reliable = not profiles or any(p.reliability != bagio.QosReliability.BEST_EFFORT for p in profiles)
-    transient = bool(profiles) and all(p.durability == bagio.QosDurability.TRANSIENT_LOCAL for p in profiles)
-    depths = [p.depth for p in profiles if p.history == bagio.QosHistory.KEEP_LAST and p.depth > 0]
+    reliable = not profiles or any(p.reliability != QosReliability.BEST_EFFORT for p in profiles)
+    transient = bool(profiles) and all(p.durability == QosDurability.TRANSIENT_LOCAL for p in profiles)
+    depths = [p.depth for p in profiles if p.history == QosHistory.KEEP_LAST and p.depth > 0]
     depth = max(depths) if depths else (1 if transient else DEFAULT_DEPTH)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
@@ -131,7 +133,7 @@ class BagPlayer(Node):
         if self._order not in ("header", "receive"):
             raise PlayerError(f"order must be header or receive, got {self._order!r}")
         self._remap = parse_remaps(remaps)
-        self.info = bagio.bag_info(self._bag)
+        self.info = bag_info(self._bag)
         unknown = [t for t in self._topics if t not in self.info.topics]
         if unknown:
             raise PlayerError(f"topics not in the bag {self._bag}: {unknown} (it has {sorted(self.info.topics)})")
@@ -143,7 +145,7 @@ class BagPlayer(Node):
         for topic in self._topics or sorted(self.info.topics):
             summary = self.info.topics[topic]
             try:
-                cls = bagio.ros_message_class(summary.msgtype)
+                cls = ros_message_class(summary.msgtype)
             except (ImportError, ValueError):
                 cls = None
                 self.get_logger().warning(f"{topic}: type {summary.msgtype} is not installed: its messages are skipped")
@@ -189,7 +191,7 @@ class BagPlayer(Node):
     def _play_once(self, topics: list[str]) -> None:
         start_wall = None
         start_bag = 0
-        for message in bagio.ordered_messages(self._bag, order=self._order, topics=topics):
+        for message in ordered_messages(self._bag, order=self._order, topics=topics):
             if start_wall is None:
                 start_wall, start_bag = time.monotonic(), message.order_time
             target = scheduled_time(start_wall, start_bag, message.order_time, self._rate)
@@ -258,7 +260,7 @@ def main(args: list[str] | None = None) -> int:
         node = BagPlayer(parameter_overrides=overrides)
         gc.freeze()  # no 100 ms full collections over the start-up objects while pacing messages
         node.play()
-    except bagio.BagError as exc:
+    except BagError as exc:
         print(f"play: error: {exc}", file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):

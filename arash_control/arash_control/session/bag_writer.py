@@ -1,0 +1,563 @@
+"""Writing a session bag: :class:`BagWriter` and the CRC-checked mcap storage under it. No rclpy.
+
+Crash safety: :class:`BagWriter` flushes at least every ``flush_period`` seconds (mcap: the
+pending chunk is closed and written, rosbags would otherwise hold up to 1 MiB in memory; sqlite3:
+the transaction is committed, rosbags would otherwise commit only at close), and keeps a sidecar
+file with the session's custom data while the bag is open. After a SIGKILL (no ``metadata.yaml``,
+no mcap summary) :func:`~arash_control.session.bag_recovery.recover_bag` rebuilds a complete bag
+from the chunks/rows on disk. :attr:`BagWriter.counts` counts a message only once its chunk is in
+the file (mcap) or its transaction committed (sqlite3): after a write error it is what recovery
+finds.
+
+Damage: the mcap files carry chunk, data-section and summary CRCs and per-topic sequence numbers
+(:class:`_CheckedMcapWriter`; rosbags writes zeros), which
+:mod:`~arash_control.session.mcap_scan` checks.
+"""
+
+from __future__ import annotations
+
+import errno
+import math
+import os
+import re
+import sqlite3
+import struct
+import time
+import zlib
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from contextlib import suppress
+from io import BytesIO
+from pathlib import Path
+from typing import Any
+
+from rosbags.interfaces import Connection, Qos
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.errors import WriterError
+from rosbags.rosbag2.storage_mcap import (
+    McapWriter,
+    PendingChunk,
+    write_channel,
+    write_record,
+    write_schema,
+    write_uint16,
+    write_uint32,
+    write_uint64,
+)
+
+from .bag_metadata import (
+    BAG_FORMAT_VERSION,
+    DEFAULT_FLUSH_PERIOD,
+    DEFAULT_STORAGE,
+    ROS_DISTRO,
+    SIDECAR_NAME,
+    STORAGE_CHOICES,
+    TYPESTORE,
+    BagError,
+    BagWriteError,
+    to_yaml,
+)
+
+
+class _CrcFile:
+    """The storage file of :class:`_CheckedMcapWriter`: passes writes on, keeps a running CRC-32.
+
+    ``crc_at[offset]`` is the CRC of every byte before ``offset`` for each offset where a
+    one-byte write (a record's opcode) began: the data-section CRC is the entry of DataEnd.
+    """
+
+    def __init__(self, raw: Any, crc: int):
+        self._raw = raw
+        self.crc = crc
+        self.crc_at: dict[int, int] = {}
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        if len(data) == 1:
+            self.crc_at[self._raw.tell()] = self.crc
+        written = self._raw.write(data)
+        self.crc = zlib.crc32(data, self.crc)
+        return written
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def flush(self) -> None:
+        self._raw.flush()
+
+    def fileno(self) -> int:
+        return self._raw.fileno()
+
+    def close(self) -> None:
+        self._raw.close()
+
+
+class _CheckedMcapWriter(McapWriter):
+    """rosbags' mcap writer, with what makes damage detectable and recovery resynchronisable.
+
+    rosbags 0.11 writes CRCs of 0 (none) and sequence numbers of 0. This one writes the chunk
+    CRC (CRC-32 of the uncompressed chunk records), the data-section and summary CRCs, a
+    sequence number per channel (1, 2, ...: a gap tells how many messages a damaged chunk took
+    with it), and every schema and channel record also outside the chunks (a damaged first
+    chunk then does not take the topics of all later chunks with it). Each chunk is flushed to
+    the file as soon as it is written; :attr:`kept` counts its messages only after that.
+    The file layout stays rosbag2's (ros2msg schemas, cdr channels, ``rosbag2`` metadata record),
+    so ``ros2 bag`` and rosbags read it as before.
+    """
+
+    def __init__(self, path: Path, compression: Any) -> None:
+        super().__init__(path, compression)
+        self.bio.flush()
+        self.bio = _CrcFile(self.bio, zlib.crc32(self.path.read_bytes()))  # type: ignore[assignment]
+        self.sequences: dict[int, int] = {}
+        #: Messages per channel id in chunks written to the file successfully.
+        self.kept: dict[int, int] = {}
+
+    def add_msgtype(self, connection: Connection) -> None:
+        super().add_msgtype(connection)
+        write_schema(self.bio, self.schemas[-1])
+
+    def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
+        super().add_connection(connection, offered_qos_profiles)
+        self.kept[connection.id] = 0
+        write_channel(self.bio, self.channels[-1], self.schemas)
+
+    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
+        # rosbags' McapWriter.write with a sequence number instead of 0.
+        cid = connection.id
+        sequence = self.sequences.get(cid, 0) + 1
+        self.sequences[cid] = sequence
+        self.message_start_time = min(timestamp, self.message_start_time)
+        self.message_end_time = max(timestamp, self.message_end_time)
+        self.channel_stats[cid] += 1
+        self.chunk.message_start_time = min(timestamp, self.chunk.message_start_time)
+        self.chunk.message_end_time = max(timestamp, self.chunk.message_end_time)
+        self.chunk.msgs[cid].append((timestamp, self.chunk.bio.tell()))
+        rec = BytesIO()
+        write_uint16(rec, cid)
+        write_uint32(rec, sequence & 0xFFFFFFFF)
+        write_uint64(rec, timestamp)
+        write_uint64(rec, timestamp)
+        rec.write(data)
+        write_record(self.chunk.bio, 0x05, rec)
+        if self.chunk.bio.tell() > 2**20:
+            self.close_chunk()
+
+    def close_chunk(self) -> None:
+        # rosbags' McapWriter.close_chunk with the CRC, then a flush to the file.
+        raw = self.chunk.bio.getvalue()
+        rec = BytesIO()
+        write_uint64(rec, self.chunk.message_start_time)
+        write_uint64(rec, self.chunk.message_end_time)
+        write_uint64(rec, len(raw))
+        write_uint32(rec, zlib.crc32(raw))
+        compressed = self.compressor(raw)
+        write_uint32(rec, len(self.compression.encode()))
+        rec.write(self.compression.encode())
+        write_uint64(rec, len(compressed))
+        rec.write(compressed)
+        chunk_start = self.bio.tell()
+        write_record(self.bio, 0x06, rec)
+        chunk_end = self.bio.tell()
+        offsets: list[tuple[int, int]] = []
+        for cid, msgs in self.chunk.msgs.items():
+            offsets.append((cid, self.bio.tell()))
+            rec = BytesIO()
+            write_uint16(rec, cid)
+            write_uint32(rec, len(msgs) * 16)
+            for ts, offset in msgs:
+                write_uint64(rec, ts)
+                write_uint64(rec, offset)
+            write_record(self.bio, 0x07, rec)
+        rec = BytesIO()
+        write_uint64(rec, self.chunk.message_start_time)
+        write_uint64(rec, self.chunk.message_end_time)
+        write_uint64(rec, chunk_start)
+        write_uint64(rec, chunk_end - chunk_start)
+        write_uint32(rec, len(offsets) * 10)
+        for cid, offset in offsets:
+            write_uint16(rec, cid)
+            write_uint64(rec, offset)
+        write_uint64(rec, self.bio.tell() - chunk_end)
+        write_uint32(rec, len(self.compression.encode()))
+        rec.write(self.compression.encode())
+        write_uint64(rec, len(compressed))
+        write_uint64(rec, len(raw))
+        # Counted as kept only once the chunk and its index are in the file (an OSError here
+        # leaves them uncounted, and the chunk pending).
+        self.bio.flush()
+        self.chunks.append(rec)
+        for cid, msgs in self.chunk.msgs.items():
+            self.kept[cid] = self.kept.get(cid, 0) + len(msgs)
+        self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
+
+    def close(self, version: int, metadata: str) -> None:
+        """Finish the file (rosbags' summary), then fill in the data-section and summary CRCs.
+
+        Raises:
+            OSError: a write failed.
+        """
+        crcs = self.bio
+        super().close(version, metadata)
+        with self.path.open("r+b") as stream:
+            size = stream.seek(0, os.SEEK_END)
+            stream.seek(size - 37)
+            footer = stream.read(29)
+            summary_start = struct.unpack_from("<Q", footer, 9)[0]
+            data_end = summary_start - 13
+            stream.seek(data_end + 9)
+            stream.write(struct.pack("<I", crcs.crc_at[data_end]))
+            stream.seek(summary_start)
+            summary = stream.read(size - 12 - summary_start)
+            stream.seek(size - 12)
+            stream.write(struct.pack("<I", zlib.crc32(summary)))
+            stream.flush()
+            os.fsync(stream.fileno())
+
+
+class _Rosbag2Writer(Writer):
+    """rosbags' rosbag2 writer with :class:`_CheckedMcapWriter` for mcap."""
+
+    STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _CheckedMcapWriter}
+
+
+# --------------------------------------------------------------------------------------- writer
+class BagWriter:
+    """A rosbag2 bag being written, with periodic flushes and a recovery sidecar.
+
+    Not thread-safe: one thread owns it (see :class:`ThreadedBagWriter`). Use as a context
+    manager or call :meth:`open` and :meth:`close`.
+
+    Args:
+        path: the bag folder to create (must not exist; its parent is created).
+        storage: ``"mcap"`` (default) or ``"sqlite3"``.
+        custom_data: initial session metadata (string values).
+        flush_period: longest time [s] written messages may stay in memory (> 0).
+
+    Raises:
+        BagError: bad storage name, the folder exists, or it cannot be created (the OS reason).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        storage: str = DEFAULT_STORAGE,
+        custom_data: Mapping[str, str] | None = None,
+        flush_period: float = DEFAULT_FLUSH_PERIOD,
+    ):
+        if storage not in STORAGE_CHOICES:
+            raise BagError(f"storage must be one of {STORAGE_CHOICES}, got {storage!r}")
+        if not (flush_period > 0 and math.isfinite(flush_period)):
+            raise BagError(f"flush_period must be a positive number of seconds, got {flush_period!r}")
+        self.path = Path(path)
+        self.storage = storage
+        self.flush_period = float(flush_period)
+        self._custom: dict[str, str] = {}
+        for key, value in (custom_data or {}).items():
+            self.set_custom_data(key, value)
+        self._writer: Writer | None = None
+        self._connections: dict[str, Connection] = {}
+        #: Messages per topic known to be in the storage file: in an mcap chunk written to the
+        #: file, in a committed sqlite3 transaction (what a crash or a write error keeps).
+        self.counts: dict[str, int] = {}
+        #: Messages per topic handed to the storage and not yet in ``counts``.
+        self.pending: dict[str, int] = {}
+        #: The storage write that failed (the bag is not finished after it: see :meth:`close`).
+        self.storage_error: OSError | None = None
+        self._last_flush = time.monotonic()
+        self._dirty = False
+        self._chunks_seen = 0  # mcap chunks written when the counts were last taken
+
+    # -------------------------------------------------------------- life cycle
+    def open(self) -> "BagWriter":
+        """Create the folder and the storage file, write the sidecar.
+
+        Raises:
+            BagError: the folder exists or cannot be created/written.
+        """
+        if self.path.exists():
+            raise BagError(f"bag folder {self.path} exists already: choose another --output")
+        for ancestor in self.path.parents:
+            if ancestor.exists():
+                if not ancestor.is_dir():
+                    raise BagError(f"cannot create the bag {self.path}: {ancestor} is a file, not a folder")
+                break
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BagError(f"cannot create the folder {self.path.parent}: {exc.strerror or exc}") from exc
+        if not os.access(self.path.parent, os.W_OK):
+            raise BagError(f"cannot write in {self.path.parent}: permission denied")
+        plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3
+        writer = _Rosbag2Writer(self.path, version=BAG_FORMAT_VERSION, storage_plugin=plugin)
+        try:
+            writer.open()
+        except (OSError, WriterError, sqlite3.Error) as exc:
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            raise BagError(f"cannot create the bag {self.path}: {reason}") from exc
+        self._writer = writer
+        try:
+            self._write_sidecar()
+        except OSError as exc:
+            self.abort()
+            raise BagError(f"cannot write in the bag folder {self.path}: {exc.strerror or exc}") from exc
+        self._last_flush = time.monotonic()
+        return self
+
+    def __enter__(self) -> "BagWriter":
+        return self.open()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    @property
+    def is_open(self) -> bool:
+        return self._writer is not None
+
+    def close(self) -> None:
+        """Write the rest, the mcap summary and ``metadata.yaml``; remove the sidecar.
+
+        After a storage write error (:attr:`storage_error`) an mcap file may end in a torn
+        record, so it is not finished: the bag is left for :func:`recover_bag`. A sqlite3 bag is
+        rolled back to its last commit and finished with the counts of what was committed.
+        On success every message written is in :attr:`counts`.
+
+        Raises:
+            BagWriteError: the storage could not be finished, or was not after a write error
+                (what is on disk can be recovered with :func:`recover_bag`; the sidecar, with
+                ``messages_written`` set to :attr:`counts`, is kept for that).
+        """
+        writer = self._writer
+        if writer is None:
+            return
+        if self.storage_error is not None and self.storage == "mcap":
+            self.abort()
+            self._save_sidecar_after_error()
+            raise BagWriteError(
+                f"the bag {self.path} was not finished after the write error ({self.storage_error}); "
+                f"run ros_ws/recover_bag.sh {self.path}",
+                written=sum(self.counts.values()),
+                cause=self.storage_error,
+            )
+        self._writer = None
+        if self.storage_error is not None:
+            # sqlite3: what the failed transaction held is not in the database; the metadata
+            # must not count it either (rosbags counts every message handed to it).
+            with suppress(sqlite3.Error):
+                writer.storage.conn.rollback()
+            for topic, connection in self._connections.items():
+                writer.counts[connection.id] = self.counts[topic]
+            self.pending = dict.fromkeys(self.pending, 0)
+        for key, value in self._custom.items():
+            writer.set_custom_data(key, value)
+        storage = writer.storage
+        try:
+            writer.close()
+        except (OSError, sqlite3.Error, WriterError) as exc:
+            with suppress(Exception):
+                writer.abort()
+            self._sync_mcap_counts(storage)
+            self._save_sidecar_after_error()
+            raise BagWriteError(
+                f"cannot finish the bag {self.path}: {exc}; run ros_ws/recover_bag.sh {self.path}",
+                written=sum(self.counts.values()),
+                cause=exc,
+            ) from exc
+        self._promote_pending()
+        _patch_metadata(self.path)
+        with suppress(OSError):
+            (self.path / SIDECAR_NAME).unlink()
+
+    def abort(self) -> None:
+        """Close the storage file without a summary (keeps what is on disk and the sidecar)."""
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            storage = writer.storage
+            # After a write error the file may end in a torn record: appending to it could put a
+            # valid-looking chunk after garbage, so nothing more is written.
+            if self.storage_error is None:
+                with suppress(Exception):  # abort is the last resort: it must not raise
+                    self._flush_storage(writer)
+                    if self.storage == "sqlite3":
+                        self._promote_pending()
+            with suppress(Exception):
+                writer.abort()
+            self._sync_mcap_counts(storage)
+
+    # -------------------------------------------------------------- content
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Set one custom-data entry (string); the sidecar follows at the next flush."""
+        if not isinstance(key, str) or not key:
+            raise BagError(f"custom data key must be a non-empty string, got {key!r}")
+        if not isinstance(value, str):
+            raise BagError(f"custom data {key!r} must be a string, got {type(value).__name__}")
+        self._custom[key] = value
+        self._dirty = True
+
+    @property
+    def custom_data(self) -> dict[str, str]:
+        return dict(self._custom)
+
+    def has_topic(self, topic: str) -> bool:
+        return topic in self._connections
+
+    def add_topic(self, topic: str, msgtype: str, qos_profiles: Sequence[Qos] = ()) -> None:
+        """Declare a topic (once per topic; a second call with the same type is a no-op).
+
+        Raises:
+            BagError: the bag is not open, the type is not in the Jazzy typestore, or the topic
+                was declared with another type.
+        """
+        writer = self._require_open()
+        known = self._connections.get(topic)
+        if known is not None:
+            if known.msgtype != msgtype:
+                raise BagError(f"topic {topic} is recorded as {known.msgtype}, cannot add it as {msgtype}")
+            return
+        if msgtype not in TYPESTORE.fielddefs:
+            raise BagError(f"topic {topic}: message type {msgtype} is not in the ROS 2 Jazzy typestore")
+        try:
+            connection = writer.add_connection(
+                topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=list(qos_profiles)
+            )
+        except WriterError as exc:
+            raise BagError(f"cannot add topic {topic} to {self.path}: {exc}") from exc
+        self._connections[topic] = connection
+        self.counts[topic] = 0
+        self.pending[topic] = 0
+
+    def write(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
+        """Write one serialized (CDR) message with its receive time [ns]; flush if due.
+
+        Raises:
+            BagError: topic not declared, bag not open.
+            OSError: the storage write failed (disk full, I/O error); nothing is retried.
+        """
+        writer = self._require_open()
+        connection = self._connections.get(topic)
+        if connection is None:
+            raise BagError(f"topic {topic} was not added to the bag {self.path}")
+        if self.storage_error is not None:
+            raise OSError(self.storage_error.errno, f"the bag storage failed before: {self.storage_error}")
+        try:
+            writer.write(connection, int(timestamp_ns), data)
+        except sqlite3.OperationalError as exc:  # sqlite reports ENOSPC/EIO as OperationalError
+            self.storage_error = OSError(errno.EIO, f"sqlite3: {exc}")
+            raise self.storage_error from exc
+        except OSError as exc:  # mcap: a chunk rosbags closed at 1 MiB failed to reach the file
+            self.storage_error = exc
+            raise
+        self.pending[topic] += 1
+        if self.storage == "mcap" and len(writer.storage.chunks) != self._chunks_seen:
+            self._sync_mcap_counts(writer.storage)  # rosbags closed a chunk at 1 MiB
+        self.maybe_flush()
+
+    def maybe_flush(self, now: float | None = None) -> bool:
+        """Flush if ``flush_period`` has passed since the last flush; True if it flushed."""
+        now = time.monotonic() if now is None else now
+        if now - self._last_flush < self.flush_period:
+            return False
+        self.flush()
+        return True
+
+    def seconds_to_next_flush(self) -> float:
+        return max(0.0, self.flush_period - (time.monotonic() - self._last_flush))
+
+    def flush(self) -> None:
+        """Put everything written so far on disk (mcap: chunk closed, written and fsync'd;
+        sqlite3: committed); then it counts in :attr:`counts`.
+
+        Raises:
+            OSError: the write failed (:attr:`storage_error` is set, the messages since the last
+                flush are not counted).
+        """
+        writer = self._require_open()
+        self._last_flush = time.monotonic()
+        if self.storage_error is not None:
+            raise OSError(self.storage_error.errno, f"the bag storage failed before: {self.storage_error}")
+        try:
+            self._flush_storage(writer)
+        except OSError as exc:
+            self.storage_error = exc
+            if self.storage == "mcap":
+                self._sync_mcap_counts(writer.storage)
+            raise
+        if self.storage == "mcap":
+            self._sync_mcap_counts(writer.storage)
+        else:
+            self._promote_pending()
+        if self._dirty:
+            self._write_sidecar()
+
+    # -------------------------------------------------------------- internals
+    def _require_open(self) -> Writer:
+        if self._writer is None:
+            raise BagError(f"the bag {self.path} is not open")
+        return self._writer
+
+    @staticmethod
+    def _flush_storage(writer: Writer) -> None:
+        # rosbags 0.11 keeps an mcap chunk in memory until it reaches 1 MiB and commits sqlite3 only
+        # at close; both are too late for crash safety, so reach into its storage objects.
+        storage = writer.storage
+        if storage is None:
+            return
+        if hasattr(storage, "close_chunk"):
+            if storage.chunk.msgs:
+                storage.close_chunk()
+            storage.bio.flush()
+            os.fsync(storage.bio.fileno())
+        elif hasattr(storage, "conn"):
+            try:
+                storage.conn.commit()
+            except sqlite3.OperationalError as exc:
+                raise OSError(errno.EIO, f"sqlite3: {exc}") from exc
+        else:  # pragma: no cover - a rosbags version with another layout
+            raise BagError("unsupported rosbags storage writer: cannot flush (pin rosbags 0.11)")
+
+    def _promote_pending(self) -> None:
+        for topic, count in self.pending.items():
+            self.counts[topic] += count
+            self.pending[topic] = 0
+
+    def _sync_mcap_counts(self, storage: Any) -> None:
+        # The mcap storage counts per channel what reached the file (chunk by chunk).
+        if not isinstance(storage, _CheckedMcapWriter):
+            return
+        self._chunks_seen = len(storage.chunks)
+        for topic, connection in self._connections.items():
+            kept = storage.kept.get(connection.id, 0)
+            self.pending[topic] += self.counts[topic] - kept
+            self.counts[topic] = kept
+
+    def _save_sidecar_after_error(self) -> None:
+        # The sidecar is what recovery reads: it says what was really kept. Best effort (the disk
+        # may be full); the log has the same numbers.
+        self._custom["messages_written"] = to_yaml(dict(self.counts)).strip()
+        with suppress(OSError):
+            self._write_sidecar()
+
+    def _write_sidecar(self) -> None:
+        content = {"storage": self.storage, "custom_data": dict(self._custom)}
+        tmp = self.path / (SIDECAR_NAME + ".tmp")
+        tmp.write_text(to_yaml(content), encoding="utf-8")
+        tmp.replace(self.path / SIDECAR_NAME)
+        self._dirty = False
+
+
+def _patch_metadata(path: Path) -> None:
+    """rosbags writes ``ros_distro: rosbags``; the bag's definitions are Jazzy's: say so.
+
+    A line edit, so that the rest of rosbags' ``metadata.yaml`` stays byte for byte; an empty
+    ``custom_data`` becomes ``{}`` rather than null.
+    """
+    meta = path / "metadata.yaml"
+    text = meta.read_text(encoding="utf-8")
+    text = re.sub(r"(?m)^(\s*ros_distro:) rosbags$", rf"\1 {ROS_DISTRO}", text)
+    text = re.sub(r"(?m)^(\s*custom_data:) null$", r"\1 {}", text)
+    tmp = meta.with_suffix(".yaml.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(meta)

@@ -7,13 +7,19 @@
   <maintainer email="arash-console@example.org">arash-console developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every package the Python code imports (test/test_package_dependencies.py checks it). -->
   <exec_depend>arash_dynamics</exec_depend>
   <exec_depend>arash_driver</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- pip: rosbags (0.11, pinned in ros_ws/requirements.txt; the session bags: arash_control.session)
+       is not declared as an exec_depend: no rosdep key for it is relied on here. -->
 
   <test_depend>python3-pytest</test_depend>
 

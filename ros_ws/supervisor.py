@@ -8,9 +8,7 @@ SIGKILL of the launcher.
 
 from __future__ import annotations
 
-import ctypes
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -18,16 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-_PR_SET_PDEATHSIG = 1
-
-
-def die_with_parent() -> None:
-    """preexec_fn: ask the kernel to SIGTERM this child when the launcher dies."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
-
+from arash_dynamics.processes import die_with_parent, stop_process_group
 
 def _child_setup(cpus: set[int] | None) -> Callable[[], None]:
     def setup() -> None:
@@ -143,24 +132,8 @@ class Supervisor:
         child = self.children.get(name)
         if child is None or child.proc is None:
             return None
-        for sig, wait in ((signal.SIGINT, child.stop_timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-            if child.proc.poll() is not None:
-                break
-            try:
-                os.killpg(child.proc.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                child.proc.wait(wait)
-            except subprocess.TimeoutExpired:
-                self.say(f"{name} still running {wait:.0f} s after {signal.Signals(sig).name}")
-        if child.proc.poll() is None:
-            child.proc.wait(1.0)
-        # A process group may hold grandchildren: make sure none survives.
-        try:
-            os.killpg(child.proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
+        stop_process_group(child.proc, child.stop_timeout,
+                           on_late=lambda sig, wait: self.say(f"{name} still running {wait:.0f} s after {sig.name}"))
         if child._log is not None:
             child._log.close()
             child._log = None

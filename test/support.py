@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -21,8 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "test" / "data"
 SPEC = REPO / "docs" / "spec"     # the project's copy of the hardware spec
 
-sys.path.insert(0, str(REPO / "ros_ws"))   # the launchers' process supervisor
-from supervisor import die_with_parent  # noqa: E402
+from arash_dynamics.processes import die_with_parent, stop_process_group  # noqa: E402
 
 
 def python_module_cmd(module: str, *args: str) -> list[str]:
@@ -61,21 +59,7 @@ class ManagedProcess:
 
     def stop(self, timeout: float = 10.0) -> int | None:
         """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
-        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-            if not self.alive():
-                break
-            try:
-                os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                self.proc.wait(wait)
-            except subprocess.TimeoutExpired:
-                continue
-        try:
-            self.proc.wait(1.0)
-        except subprocess.TimeoutExpired:
-            pass
+        stop_process_group(self.proc, timeout)
         self._log.close()
         return self.proc.returncode
 

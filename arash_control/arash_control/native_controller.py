@@ -33,6 +33,7 @@ from arash_driver._native import Model as NativeModel
 from arash_driver._native import control as _control
 from arash_dynamics.config import ConsoleConfig
 from arash_dynamics.model import ConsoleModel
+from arash_dynamics.percentiles import percentiles
 from arash_dynamics.urdf import BASE_FRAME, TIP_FRAME
 
 from .controller import (
@@ -566,12 +567,6 @@ class InCoreController:
 
 
 # -------------------------------------------------------------------------------- benchmark
-def _percentiles_us(values_ns: Sequence[float]) -> dict[str, float]:
-    values = np.asarray(values_ns, dtype=float) * 1e-3
-    p50, p99 = np.percentile(values, [50, 99])
-    return {"p50": float(p50), "p99": float(p99), "max": float(values.max())}
-
-
 def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
     """Step times per mode: the native step alone (timed in C++), the wrapper's step from Python,
     and the Python ControllerCore's step, on the same samples recorded from a closed loop on the
@@ -622,8 +617,8 @@ def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
             python.step(sample)
             python_ns.append(time.perf_counter_ns() - started)
         rows.append({"case": label, "samples": len(recorded), "native_entry_us": native_ns[0] * 1e-3,
-                     "native": _percentiles_us(native_ns[1:]),
-                     "wrapper": _percentiles_us(wrapper_ns), "python": _percentiles_us(python_ns)})
+                     "native": percentiles(native_ns[1:], scale=1e-3),
+                     "wrapper": percentiles(wrapper_ns, scale=1e-3), "python": percentiles(python_ns, scale=1e-3)})
     return rows
 
 

@@ -64,13 +64,6 @@ def _joints(columns: dict[str, np.ndarray], prefix: str) -> np.ndarray:
     return np.column_stack([columns[f"{prefix}_{j}"] for j in ("phi", "psi", "d")])
 
 
-def _percentiles(values: np.ndarray) -> dict[str, float] | None:
-    if values.size == 0:
-        return None
-    p50, p99 = np.percentile(values, [50, 99])
-    return {"p50": float(p50), "p99": float(p99), "max": float(values.max()), "n": int(values.size)}
-
-
 def _join_controller_log(log: dict[str, np.ndarray], controller: dict[str, np.ndarray]) -> None:
     """The separate arrangement: the driver's sample log has no controller columns; take them
     from the controller node's log, by the sample stamp both carry (in place)."""

@@ -22,6 +22,7 @@ from sensor_msgs.msg import JointState
 
 from .config import JOINT_NAMES
 from .operating_state import STATE_DISABLED, STATE_ENABLED, STATE_FAULT  # noqa: F401 (re-exported)
+from .percentiles import histogram_percentiles_us  # noqa: F401 (re-exported)
 
 #: 1 kHz streams (measured_js, servo_jf, setpoint_js, ...): reliable so that a recorder loses
 #: nothing, volatile (a late subscriber wants the next sample, not old ones), and a queue deep
@@ -212,21 +213,6 @@ class ThrottledLog:
     def drain(self) -> list[tuple[str, str]]:
         out, self.pending = self.pending, []
         return out
-
-
-# ---------------------------------------------------------------------- latency histograms
-def histogram_percentiles_us(histogram: Sequence[int]) -> dict[str, float] | None:
-    """p50/p99/max [us] of a native 1 us latency histogram (the last bin: 2 ms or more), with
-    the count ``n`` and ``over_2ms``; None when empty."""
-    counts = np.asarray(histogram, dtype=np.int64)
-    total = int(counts.sum())
-    if total == 0:
-        return None
-    cumulative = np.cumsum(counts)
-    p50 = int(np.searchsorted(cumulative, 0.5 * total))
-    p99 = int(np.searchsorted(cumulative, 0.99 * total))
-    return {"p50": float(p50), "p99": float(p99), "max": float(np.flatnonzero(counts)[-1]), "n": total,
-            "over_2ms": int(counts[-1])}
 
 
 # ---------------------------------------------------------------------- real-time priority

@@ -18,13 +18,14 @@ from __future__ import annotations
 import argparse
 import gc
 import os
-import signal
 import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+from arash_dynamics.processes import die_with_parent, stop_process_group
 
 from ..bag_metadata import DEFAULT_STORAGE, STORAGE_CHOICES
 from ..bag_reader import bag_info, deserialize, iter_raw
@@ -119,7 +120,8 @@ class Processes:
 
     def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
         with (self.work / f"{name}.log").open("wb") as log:
-            self.children[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            self.children[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                                   preexec_fn=die_with_parent)
         return self.children[name]
 
     def log(self, name: str) -> str:
@@ -144,16 +146,7 @@ class Processes:
 
     def stop(self, name: str, timeout: float = 20.0) -> int | None:
         """SIGINT, then SIGTERM, then SIGKILL to the process group; returns the exit code."""
-        process = self.children[name]
-        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-            if process.poll() is not None:
-                break
-            os.killpg(process.pid, sig)
-            try:
-                process.wait(wait)
-            except subprocess.TimeoutExpired:
-                continue
-        return process.returncode
+        return stop_process_group(self.children[name], timeout, term_wait=5.0, kill_wait=5.0)
 
     def stop_all(self, order: Sequence[str] = (), timeout: float = 20.0) -> dict[str, int | None]:
         """Stop ``order`` first, in that order, then the rest (newest first)."""

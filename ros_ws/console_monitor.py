@@ -19,7 +19,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from arash_dynamics.ros_common import LATCHED_QOS, MODEL_QOS, TOPIC_DIAGNOSTICS, TOPIC_OPERATING_STATE
+from arash_dynamics.ros_common import LATCHED_QOS, MODEL_QOS, TOPIC_DIAGNOSTICS, TOPIC_OPERATING_STATE, call_trigger
 
 
 class ConsoleMonitor:
@@ -102,17 +102,7 @@ class ConsoleMonitor:
 
     def call_trigger(self, name: str, timeout: float = 5.0) -> tuple[bool, str]:
         """Call ``<ns>/<name>`` (std_srvs/Trigger); (False, reason) if it does not answer."""
-        client = self._clients[name]
-        if not client.wait_for_service(timeout_sec=timeout):
-            return False, f"service {self.namespace}/{name} not available"
-        future = client.call_async(Trigger.Request())
-        deadline = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < deadline:
-            time.sleep(0.02)
-        if not future.done():
-            return False, f"{name} did not answer within {timeout:.0f} s"
-        result = future.result()
-        return bool(result.success), result.message
+        return call_trigger(self._clients[name], timeout)   # this node is spun by its own executor
 
     def progress_line(self, elapsed: float, duration: float | None) -> str:
         d = self.diagnostics

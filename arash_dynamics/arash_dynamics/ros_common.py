@@ -10,8 +10,9 @@ import math
 import os
 import signal
 import sys
+import threading
 from collections import Counter
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 import rclpy
@@ -213,6 +214,29 @@ class ThrottledLog:
     def drain(self) -> list[tuple[str, str]]:
         out, self.pending = self.pending, []
         return out
+
+
+# ---------------------------------------------------------------------- services
+def call_trigger(client: Any, timeout: float, *, node: Any = None) -> tuple[bool, str]:
+    """Call a ``std_srvs/Trigger`` client (``enable``, ``disable``, ``reset_fault``):
+    ``(success, message)``, or ``(False, why)`` when the service is not there or does not answer
+    within ``timeout`` [s]. With ``node``, spins it while waiting (a node nobody else spins);
+    without, waits for the executor that spins the client's node."""
+    from std_srvs.srv import Trigger
+
+    if not client.wait_for_service(timeout_sec=timeout):
+        return False, f"service {client.srv_name} not available"
+    future = client.call_async(Trigger.Request())
+    if node is not None:
+        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+    else:
+        answered = threading.Event()
+        future.add_done_callback(lambda _future: answered.set())
+        answered.wait(timeout)
+    if not future.done():
+        return False, f"{client.srv_name} did not answer within {timeout:.0f} s"
+    result = future.result()
+    return bool(result.success), result.message
 
 
 # ---------------------------------------------------------------------- real-time priority

@@ -161,21 +161,17 @@ def call_trigger(node, service: str, timeout: float = 20.0, *, client=None) -> s
     Raises:
         RuntimeError: the service is not there, does not answer, or answers failure.
     """
-    import rclpy
     from std_srvs.srv import Trigger
+
+    from arash_dynamics.ros_common import call_trigger as call
 
     own = client is None
     client = node.create_client(Trigger, service) if own else client
     try:
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise RuntimeError(f"service {service} not available")
-        future = client.call_async(Trigger.Request())
-        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
-        if not future.done():
-            raise RuntimeError(f"{service}: no answer in {timeout} s")
-        if not future.result().success:
-            raise RuntimeError(f"{service} failed: {future.result().message}")
-        return future.result().message
+        ok, message = call(client, timeout, node=node)
+        if not ok:
+            raise RuntimeError(f"{service} failed: {message}")
+        return message
     finally:
         if own:
             node.destroy_client(client)

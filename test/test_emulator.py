@@ -24,7 +24,9 @@ import pytest
 from support import ManagedProcess, managed, python_module_cmd, wait_for
 
 from arash_driver import protocol as P
-from arash_driver.emulator import TRUTH_LOG_COLUMNS, EmulatorSettings, Interval, build_parser, build_scenario, plant_options
+from arash_driver.emulator import EmulatorSettings, build_parser, plant_options
+from arash_driver.emulator_faults import Interval, build_scenario
+from arash_driver.emulator_logs import TRUTH_LOG_COLUMNS
 from arash_driver.plant import ConsolePlant, PlantOptions, native_plant
 from arash_dynamics.config import ConsoleConfig
 

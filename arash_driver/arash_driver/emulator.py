@@ -19,6 +19,8 @@ event JSONL, with progress and events on stderr. SIGINT/SIGTERM/SIGHUP/SIGQUIT e
 cleanly (logs flushed and closed, exit code 0). At exit one stderr line gives the stalled
 fraction and flags a run whose real-time figures are not valid (above
 ``emulator.max_stalled_fraction``, 0.1 %). No rclpy here: the driver node is the ROS side.
+The scenario and the wire faults are built in :mod:`arash_driver.emulator_faults`, the log
+writers are in :mod:`arash_driver.emulator_logs` (their public names are re-exported here).
 
 The Python :class:`~arash_driver.board.Board` and :class:`~arash_driver.plant.ConsolePlant` are
 not used here: they are the tests' independent oracles and libraries for in-process simulation.
@@ -27,45 +29,27 @@ not used here: they are the tests' independent oracles and libraries for in-proc
 from __future__ import annotations
 
 import argparse
-import collections
 import contextlib
-import csv
-import json
 import math
 import os
 import signal
 import sys
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence, TextIO
-
-import numpy as np
+from typing import Any, Callable, Sequence
 
 from arash_dynamics.config import ConfigError, ConsoleConfig, MechanismConfig, number
 from arash_dynamics.model import ConsoleModel
 
 from . import _native
-from .board import AXES
+from .emulator_faults import EmulatorError, Interval, Scenario, add_native_faults, build_scenario  # noqa: F401 - re-exported: public API
+from .emulator_logs import TRUTH_LOG_COLUMNS, EventLog, TruthLog, note  # noqa: F401 - re-exported: public API
 from .plant import PlantError, PlantOptions, native_plant
-from .protocol import BUTTON_HANDLE, BUTTON_PEDAL
 
-TRUTH_LOG_COLUMNS = (
-    "seq,tick_us,t,q_phi,q_psi,q_d,qd_phi,qd_psi,qd_d,counts_phi,counts_psi,counts_d,"
-    "effort_phi,effort_psi,effort_d,dac_phi,dac_psi,dac_d,cmd_seq,cmd_state_seq,status,buttons,rx_errors"
-).split(",")
-
-_BUTTON_BITS = {"handle": BUTTON_HANDLE, "pedal": BUTTON_PEDAL}
-#: Board events that are frequent by nature: logged in the event log, not echoed on stderr.
-_QUIET_EVENTS = frozenset({"rx_error", "stale_command", "state_lost", "state_duplicated", "state_reordered",
-                           "state_corrupted", "send_error", "foreign_command"})
 _MIN_SUBSTEPS = 10
 #: Wall-time period of the Python drain loop [s]: the rings hold > 60 s, so this is only latency.
 _DRAIN_PERIOD = 0.01
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
-
-
-class EmulatorError(ValueError):
-    """Bad emulator settings or command-line values; the message names the option."""
 
 
 # ---------------------------------------------------------------------- settings
@@ -121,179 +105,6 @@ class EmulatorSettings:
             max_stalled_fraction=fraction,
         )
 
-# ---------------------------------------------------------------------- scenario (emulated time)
-@dataclass(frozen=True)
-class Interval:
-    """Ticks ``[start, end)`` of emulated time (``end`` None: to the end of the run)."""
-
-    start: int
-    end: int | None = None
-
-    def contains(self, tick: int) -> bool:
-        return self.start <= tick and (self.end is None or tick < self.end)
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """What happens to the console at given emulated times (converted to tick numbers)."""
-
-    estops: tuple[Interval, ...] = ()
-    encoder_faults: tuple[tuple[int, Interval], ...] = ()
-    buttons: tuple[tuple[int, Interval], ...] = ()
-    hand_force: np.ndarray | None = None
-    hand_force_window: Interval = Interval(0)
-
-    def estop_pressed(self, tick: int) -> bool:
-        return any(window.contains(tick) for window in self.estops)
-
-    def encoder_fault_axis(self, tick: int) -> int | None:
-        axis = None
-        for index, window in self.encoder_faults:
-            if window.contains(tick):
-                axis = index
-        return axis
-
-    def button_bits(self, tick: int) -> int:
-        bits = 0
-        for bit, window in self.buttons:
-            if window.contains(tick):
-                bits |= bit
-        return bits
-
-    def force_at(self, tick: int) -> np.ndarray | None:
-        if self.hand_force is None or not self.hand_force_window.contains(tick):
-            return None
-        return self.hand_force
-
-
-def _seconds(text: str, option: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise EmulatorError(f"{option}: {text!r} is not a time in seconds") from None
-    if not math.isfinite(value) or value < 0.0:
-        raise EmulatorError(f"{option}: time {text!r} must be finite and >= 0 s")
-    return value
-
-
-def _window(text: str, option: str, period: float, *, need_start: bool = True) -> Interval:
-    """``START[:END]`` [s] -> ticks (the first tick at or after each time)."""
-    parts = text.split(":")
-    if len(parts) not in (1, 2) or (need_start and not parts[0]):
-        raise EmulatorError(f"{option}: {text!r} must be START_S[:END_S]")
-    start = _seconds(parts[0], option)
-    end = _seconds(parts[1], option) if len(parts) == 2 and parts[1] else None
-    if end is not None and end <= start:
-        raise EmulatorError(f"{option}: end {end} s must be after start {start} s in {text!r}")
-    to_tick = lambda s: int(math.ceil(s / period - 1e-9))  # noqa: E731
-    return Interval(to_tick(start), None if end is None else to_tick(end))
-
-
-def build_scenario(args: argparse.Namespace, period: float) -> Scenario:
-    """Scenario of the command line (--estop, --encoder-fault, --button-schedule, --hand-force).
-
-    Raises:
-        EmulatorError: a malformed value, naming the option.
-    """
-    estops = tuple(_window(text, "--estop", period) for text in args.estop)
-    faults = []
-    for text in args.encoder_fault:
-        axis, _, window = text.partition(":")
-        if axis not in AXES and axis not in ("0", "1", "2"):
-            raise EmulatorError(f"--encoder-fault: axis {axis!r} in {text!r} must be one of {list(AXES)} or 0..2")
-        if not window:
-            raise EmulatorError(f"--encoder-fault: {text!r} must be AXIS:START_S[:END_S]")
-        faults.append((AXES.index(axis) if axis in AXES else int(axis), _window(window, "--encoder-fault", period)))
-    buttons = []
-    if args.button_schedule:
-        for item in args.button_schedule.split(","):
-            name, _, window = item.strip().partition(":")
-            if name not in _BUTTON_BITS or not window:
-                raise EmulatorError(
-                    f"--button-schedule: {item!r} must be NAME:START_S:END_S with NAME in {sorted(_BUTTON_BITS)}"
-                )
-            buttons.append((_BUTTON_BITS[name], _window(window, "--button-schedule", period)))
-    force = None
-    if args.hand_force is not None:
-        force = np.array(args.hand_force, dtype=float)
-        if not np.isfinite(force).all():
-            raise EmulatorError(f"--hand-force: {args.hand_force} must be finite (N)")
-    elif args.hand_force_window is not None:
-        raise EmulatorError("--hand-force-window needs --hand-force FX FY FZ")
-    window = _window(args.hand_force_window, "--hand-force-window", period) if args.hand_force_window else Interval(0)
-    return Scenario(tuple(estops), tuple(faults), tuple(buttons), force, window)
-
-
-# ---------------------------------------------------------------------- logs
-class _LogFile:
-    """A text log file (or none) that is flushed and closed exactly once; a context manager."""
-
-    def __init__(self, path: str | os.PathLike[str] | None, **open_args: Any):
-        self._file: TextIO | None = open(path, "w", encoding="utf-8", **open_args) if path else None
-
-    def flush(self) -> None:
-        if self._file is not None and not self._file.closed:
-            self._file.flush()
-
-    def close(self) -> None:
-        if self._file is not None and not self._file.closed:
-            self._file.flush()
-            self._file.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-class TruthLog(_LogFile):
-    """Ground-truth CSV, one row per STATE the board sent (the emulator flushes it periodically)."""
-
-    def __init__(self, path: str | os.PathLike[str]):
-        super().__init__(path, newline="")
-        self._writer = csv.writer(self._file)
-        self._writer.writerow(TRUTH_LOG_COLUMNS)
-        self.flush()
-
-    def write(self, row: Sequence[Any]) -> None:
-        self._writer.writerow(row)
-
-
-class EventLog(_LogFile):
-    """Events as JSON lines (file, optional) and as throttled lines on stderr (unless quiet)."""
-
-    def __init__(self, path: str | os.PathLike[str] | None, *, quiet: bool, echo_period: float):
-        super().__init__(path)
-        self._quiet = quiet
-        self._echo_period = echo_period
-        self._last_echo: dict[str, float] = {}
-        self._suppressed: collections.Counter[str] = collections.Counter()
-        self.counts: collections.Counter[str] = collections.Counter()
-
-    def write(self, name: str, fields: dict[str, Any]) -> None:
-        self.counts[name] += 1
-        record = {"event": name, **fields}
-        if self._file is not None:
-            self._file.write(json.dumps(record, separators=(",", ":")) + "\n")
-            if name not in _QUIET_EVENTS:
-                self._file.flush()
-        if self._quiet or name in _QUIET_EVENTS:
-            return
-        now = time.monotonic()
-        if now - self._last_echo.get(name, -math.inf) < self._echo_period:
-            self._suppressed[name] += 1
-            return
-        self._last_echo[name] = now
-        more = self._suppressed.pop(name, 0)
-        details = " ".join(f"{key}={value}" for key, value in fields.items())
-        note(f"event {name} {details}" + (f" (+{more} more since the last)" if more else ""))
-
-
-def note(text: str) -> None:
-    """One line on stderr (progress, stalls, events)."""
-    print(f"emulator: {text}", file=sys.stderr, flush=True)
-
 
 # ---------------------------------------------------------------------- the native emulator
 def native_options(args: argparse.Namespace, settings: EmulatorSettings, scenario: Scenario, *,
@@ -312,24 +123,9 @@ def native_options(args: argparse.Namespace, settings: EmulatorSettings, scenari
     # CPUs and starve every other process (the controller it waits for among them).
     options.priority = 0 if args.lockstep else args.priority
     options.cpu = args.cpu
-    options.loss, options.duplicate, options.reorder, options.corrupt = args.loss, args.duplicate, args.reorder, args.corrupt
-    options.seed = args.seed & 0xFFFFFFFFFFFFFFFF
-    options.delay_s = args.delay_ms * 1e-3
     options.truth_rows = truth_rows
     options.hold_until_enabled = args.hold_until_enabled
-
-    def end(window: Interval) -> int:
-        return -1 if window.end is None else window.end
-
-    for window in scenario.estops:
-        options.add_estop(window.start, end(window))
-    for axis, window in scenario.encoder_faults:
-        options.add_encoder_fault(axis, window.start, end(window))
-    for bit, window in scenario.buttons:
-        options.add_button(bit, window.start, end(window))
-    if scenario.hand_force is not None:
-        window = scenario.hand_force_window
-        options.set_hand_force(scenario.hand_force, window.start, end(window))
+    add_native_faults(options, args, scenario)
     return options
 
 

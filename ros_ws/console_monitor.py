@@ -19,7 +19,13 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from arash_dynamics.ros_common import LATCHED_QOS, MODEL_QOS, TOPIC_DIAGNOSTICS, TOPIC_OPERATING_STATE, call_trigger
+from arash_dynamics.ros_common import (
+    LATCHED_QOS,
+    MODEL_QOS,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_OPERATING_STATE,
+    call_trigger,
+)
 
 
 class ConsoleMonitor:
@@ -38,8 +44,13 @@ class ConsoleMonitor:
         self._executor = SingleThreadedExecutor(context=self._context)
         self._executor.add_node(self.node)
         self.node.create_subscription(String, TOPIC_OPERATING_STATE, self._on_state, LATCHED_QOS)
-        self.node.create_subscription(DiagnosticArray, TOPIC_DIAGNOSTICS, self._on_diagnostics, MODEL_QOS)
-        self._clients = {name: self.node.create_client(Trigger, name) for name in ("enable", "disable", "reset_fault")}
+        self.node.create_subscription(
+            DiagnosticArray, TOPIC_DIAGNOSTICS, self._on_diagnostics, MODEL_QOS
+        )
+        self._clients = {
+            name: self.node.create_client(Trigger, name)
+            for name in ("enable", "disable", "reset_fault")
+        }
         # The executor spins in its own thread; the launcher's loop only reads what it stored
         # (a spin_once from that loop was seen to block for a minute in a long test run).
         self._spinner = threading.Thread(target=self._spin, name="launch-monitor", daemon=True)
@@ -59,7 +70,7 @@ class ConsoleMonitor:
 
     def close(self) -> None:
         try:
-            rclpy.try_shutdown(context=self._context)   # ends the spinner's spin()
+            rclpy.try_shutdown(context=self._context)  # ends the spinner's spin()
             self._spinner.join(timeout=2.0)
             self._executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
@@ -79,11 +90,17 @@ class ConsoleMonitor:
             if status.name.strip("/").startswith(prefix):
                 self.diagnostics_count += 1
                 self.diagnostics = {kv.key: kv.value for kv in status.values}
-                self.diagnostics["_level"] = str(int.from_bytes(status.level, "little") if isinstance(status.level, bytes) else status.level)
+                self.diagnostics["_level"] = str(
+                    int.from_bytes(status.level, "little")
+                    if isinstance(status.level, bytes)
+                    else status.level
+                )
                 self.diagnostics["_message"] = status.message
 
     # ------------------------------------------------------------------ use
-    def wait_operating_state(self, timeout: float, *, abandon: Callable[[], bool] = lambda: False) -> bool:
+    def wait_operating_state(
+        self, timeout: float, *, abandon: Callable[[], bool] = lambda: False
+    ) -> bool:
         """Wait for the driver's first operating_state; False after ``timeout`` s or as soon as
         ``abandon()`` is true (e.g. a process died during start-up)."""
         deadline = time.monotonic() + timeout
@@ -102,21 +119,31 @@ class ConsoleMonitor:
 
     def call_trigger(self, name: str, timeout: float = 5.0) -> tuple[bool, str]:
         """Call ``<ns>/<name>`` (std_srvs/Trigger); (False, reason) if it does not answer."""
-        return call_trigger(self._clients[name], timeout)   # this node is spun by its own executor
+        return call_trigger(self._clients[name], timeout)  # this node is spun by its own executor
 
     def progress_line(self, elapsed: float, duration: float | None) -> str:
         d = self.diagnostics
         total = f"/{duration:.0f}" if duration else ""
         parts = [f"t={elapsed:5.1f}{total} s", f"state={self.operating_state}"]
-        for key, label in (("rate_hz", "rate"), ("states", "states"), ("lost", "lost"),
-                           ("fresh_fraction", "fresh"), ("command_latency_p99_us", "cmd p99 us")):
+        for key, label in (
+            ("rate_hz", "rate"),
+            ("states", "states"),
+            ("lost", "lost"),
+            ("fresh_fraction", "fresh"),
+            ("command_latency_p99_us", "cmd p99 us"),
+        ):
             if key in d:
                 parts.append(f"{label}={d[key]}")
         return "  ".join(parts)
 
     def write_summary(self, path: Path) -> None:
-        path.write_text(json.dumps({
-            "operating_states": self.state_history,
-            "last_diagnostics": self.diagnostics,
-            "diagnostics_messages": self.diagnostics_count,
-        }, indent=2))
+        path.write_text(
+            json.dumps(
+                {
+                    "operating_states": self.state_history,
+                    "last_diagnostics": self.diagnostics,
+                    "diagnostics_messages": self.diagnostics_count,
+                },
+                indent=2,
+            )
+        )

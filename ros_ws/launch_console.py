@@ -70,38 +70,110 @@ def cpu_layout(mode: str) -> tuple[set[int] | None, set[int] | None]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--ns", default="/arash", help="console namespace (default /arash)")
-    parser.add_argument("--board", type=_parse_board, default=None, metavar="HOST:PORT",
-                        help="a real board's address; default: start the emulated console")
-    parser.add_argument("--emulator-port", type=int, default=7701, help="UDP port of the emulator (default 7701, a free one if taken)")
-    parser.add_argument("--emulator-arg", action="append", default=[], metavar="ARG",
-                        help="extra argument for the emulator (repeatable), e.g. --emulator-arg=--no-friction")
-    parser.add_argument("--lockstep", action="store_true", help="lock-step emulator and driver (deterministic, not real time)")
+    parser.add_argument(
+        "--board",
+        type=_parse_board,
+        default=None,
+        metavar="HOST:PORT",
+        help="a real board's address; default: start the emulated console",
+    )
+    parser.add_argument(
+        "--emulator-port",
+        type=int,
+        default=7701,
+        help="UDP port of the emulator (default 7701, a free one if taken)",
+    )
+    parser.add_argument(
+        "--emulator-arg",
+        action="append",
+        default=[],
+        metavar="ARG",
+        help="extra argument for the emulator (repeatable), e.g. --emulator-arg=--no-friction",
+    )
+    parser.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="lock-step emulator and driver (deterministic, not real time)",
+    )
     parser.add_argument("--arrangement", choices=("combined", "separate"), default="combined")
-    parser.add_argument("--mode", default="track", help="controller mode at start (disabled, gravity, hold, track, follow)")
-    parser.add_argument("--trajectory", default="tracking", help="trajectory for mode track (default tracking)")
-    parser.add_argument("--control-law", default=None, help="idc or slotine_li (default: config/control.yaml)")
-    parser.add_argument("--model-params", default=None, help="controller model: cad, identified or a file")
-    parser.add_argument("--controller-param", action="append", default=[], metavar="NAME:=VALUE",
-                        help="extra controller ROS parameter (repeatable)")
-    parser.add_argument("--driver-param", action="append", default=[], metavar="NAME:=VALUE",
-                        help="extra driver ROS parameter (repeatable)")
-    parser.add_argument("--executor", choices=("single", "multi", "events"), default="single",
-                        help="rclpy executor of the combined driver+controller process (default single)")
-    parser.add_argument("--cpus", choices=("auto", "none"), default="auto",
-                        help="CPU pinning: auto = emulator, dynamics node and recorder on the last CPU, "
-                             "the driver/controller on the others (default); none = no pinning")
-    parser.add_argument("--no-dynamics", action="store_true", help="do not start the dynamics node")
-    parser.add_argument("--record", action="store_true", help="record a session bag into the run folder")
-    parser.add_argument("--echo", action="store_true",
-                        help="run a `ros2 topic echo`-like subscriber of measured_js beside the console (load)")
-    parser.add_argument("--burners", type=int, default=0, metavar="N",
-                        help="run N CPU-burning processes at normal priority beside the console (load)")
-    parser.add_argument("--enable", action="store_true", help="enable the amplifiers once the driver is up")
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds of enabled running")
-    parser.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/<date>_<ns>)")
-    parser.add_argument("--startup-timeout", type=float, default=60.0, help="s to wait for each process to come up")
+    parser.add_argument(
+        "--mode",
+        default="track",
+        help="controller mode at start (disabled, gravity, hold, track, follow)",
+    )
+    parser.add_argument(
+        "--trajectory", default="tracking", help="trajectory for mode track (default tracking)"
+    )
+    parser.add_argument(
+        "--control-law", default=None, help="idc or slotine_li (default: config/control.yaml)"
+    )
+    parser.add_argument(
+        "--model-params", default=None, help="controller model: cad, identified or a file"
+    )
+    parser.add_argument(
+        "--controller-param",
+        action="append",
+        default=[],
+        metavar="NAME:=VALUE",
+        help="extra controller ROS parameter (repeatable)",
+    )
+    parser.add_argument(
+        "--driver-param",
+        action="append",
+        default=[],
+        metavar="NAME:=VALUE",
+        help="extra driver ROS parameter (repeatable)",
+    )
+    parser.add_argument(
+        "--executor",
+        choices=("single", "multi", "events"),
+        default="single",
+        help="rclpy executor of the combined driver+controller process (default single)",
+    )
+    parser.add_argument(
+        "--cpus",
+        choices=("auto", "none"),
+        default="auto",
+        help="CPU pinning: auto = emulator, dynamics node and recorder on the last CPU, "
+        "the driver/controller on the others (default); none = no pinning",
+    )
+    parser.add_argument(
+        "--no-dynamics", action="store_true", help="do not start the dynamics node"
+    )
+    parser.add_argument(
+        "--record", action="store_true", help="record a session bag into the run folder"
+    )
+    parser.add_argument(
+        "--echo",
+        action="store_true",
+        help="run a `ros2 topic echo`-like subscriber of measured_js beside the console (load)",
+    )
+    parser.add_argument(
+        "--burners",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run N CPU-burning processes at normal priority beside the console (load)",
+    )
+    parser.add_argument(
+        "--enable", action="store_true", help="enable the amplifiers once the driver is up"
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="stop after this many seconds of enabled running",
+    )
+    parser.add_argument(
+        "--run-dir", type=Path, default=None, help="run folder (default runs/<date>_<ns>)"
+    )
+    parser.add_argument(
+        "--startup-timeout", type=float, default=60.0, help="s to wait for each process to come up"
+    )
     return parser
 
 
@@ -122,9 +194,17 @@ class ConsoleLaunch:
 
     # ------------------------------------------------------------------ commands
     def emulator_cmd(self, port: int) -> list[str]:
-        cmd = [PYTHON, "-m", "arash_driver.emulator", "--port", str(port),
-               "--truth-log", str(self.run_dir / "truth.csv"),
-               "--event-log", str(self.run_dir / "emulator_events.jsonl")]
+        cmd = [
+            PYTHON,
+            "-m",
+            "arash_driver.emulator",
+            "--port",
+            str(port),
+            "--truth-log",
+            str(self.run_dir / "truth.csv"),
+            "--event-log",
+            str(self.run_dir / "emulator_events.jsonl"),
+        ]
         if self.args.lockstep:
             cmd.append("--lockstep")
         return cmd + list(self.args.emulator_arg)
@@ -144,7 +224,7 @@ class ConsoleLaunch:
             params.append(f"control_law:={self.args.control_law}")
         if self.args.model_params:
             params.append(f"model_params:={self.args.model_params}")
-        if self.args.lockstep:   # every sample must be answered: no best-effort skip
+        if self.args.lockstep:  # every sample must be answered: no best-effort skip
             params.append("measured_best_effort:=false")
         return params + list(self.args.controller_param)
 
@@ -189,12 +269,18 @@ class ConsoleLaunch:
                         dead.extend(child for child in sup.dead_children() if child.critical)
                         return bool(dead)
 
-                    if not monitor.wait_operating_state(timeout=args.startup_timeout, abandon=died):
+                    if not monitor.wait_operating_state(
+                        timeout=args.startup_timeout, abandon=died
+                    ):
                         if dead:
                             child = dead[0]
-                            raise LaunchError(f"{child.name} exited with code {child.exit_code} during start-up; "
-                                              f"see {child.log_path}")
-                        raise LaunchError(f"no operating_state from the driver in {args.ns} within {args.startup_timeout:.0f} s")
+                            raise LaunchError(
+                                f"{child.name} exited with code {child.exit_code} during start-up; "
+                                f"see {child.log_path}"
+                            )
+                        raise LaunchError(
+                            f"no operating_state from the driver in {args.ns} within {args.startup_timeout:.0f} s"
+                        )
                     if args.enable:
                         ok, message = monitor.enable(timeout=10.0)
                         sup.say(f"enable: {'ok' if ok else 'REFUSED'} {message}")
@@ -222,36 +308,107 @@ class ConsoleLaunch:
             host = "127.0.0.1"
         else:
             host, port = args.board
-        params_file = self.write_params_file(self.driver_params(host, port), self.controller_params())
+        params_file = self.write_params_file(
+            self.driver_params(host, port), self.controller_params()
+        )
         ros_args = ["--ros-args", "-r", f"__ns:={args.ns}", "--params-file", str(params_file)]
         if args.arrangement == "combined":
             record = ["--record-output", str(self.run_dir / "session_bag")] if args.record else []
-            sup.start("console", [PYTHON, "-m", "arash_control.console_node",
-                                  "--sample-log", str(self.run_dir / "sample_log.csv"),
-                                  "--stats-out", str(self.run_dir / "stats.json"),
-                                  *record, "--executor", args.executor, *ros_args], cpus=self.host_cpus)
+            sup.start(
+                "console",
+                [
+                    PYTHON,
+                    "-m",
+                    "arash_control.console_node",
+                    "--sample-log",
+                    str(self.run_dir / "sample_log.csv"),
+                    "--stats-out",
+                    str(self.run_dir / "stats.json"),
+                    *record,
+                    "--executor",
+                    args.executor,
+                    *ros_args,
+                ],
+                cpus=self.host_cpus,
+            )
         else:
-            sup.start("driver", [PYTHON, "-m", "arash_driver.driver_node",
-                                 "--sample-log", str(self.run_dir / "sample_log.csv"),
-                                 "--stats-out", str(self.run_dir / "stats.json"), *ros_args], cpus=self.host_cpus)
+            sup.start(
+                "driver",
+                [
+                    PYTHON,
+                    "-m",
+                    "arash_driver.driver_node",
+                    "--sample-log",
+                    str(self.run_dir / "sample_log.csv"),
+                    "--stats-out",
+                    str(self.run_dir / "stats.json"),
+                    *ros_args,
+                ],
+                cpus=self.host_cpus,
+            )
             # Lock-step is not real time: normal scheduling, as for the driver's core.
             priority = ["--priority", "0"] if args.lockstep else []
-            sup.start("controller", [PYTHON, "-m", "arash_control.controller_node", *priority,
-                                     "--sample-log", str(self.run_dir / "controller_log.csv"), *ros_args],
-                      cpus=self.host_cpus)
+            sup.start(
+                "controller",
+                [
+                    PYTHON,
+                    "-m",
+                    "arash_control.controller_node",
+                    *priority,
+                    "--sample-log",
+                    str(self.run_dir / "controller_log.csv"),
+                    *ros_args,
+                ],
+                cpus=self.host_cpus,
+            )
         if not args.no_dynamics:
-            sup.start("dynamics", [PYTHON, "-m", "arash_dynamics.dynamics_node", "--ros-args", "-r", f"__ns:={args.ns}"],
-                      critical=False, cpus=self.side_cpus)
+            sup.start(
+                "dynamics",
+                [
+                    PYTHON,
+                    "-m",
+                    "arash_dynamics.dynamics_node",
+                    "--ros-args",
+                    "-r",
+                    f"__ns:={args.ns}",
+                ],
+                critical=False,
+                cpus=self.side_cpus,
+            )
         if args.echo:
             topic = f"{args.ns.rstrip('/')}/measured_js"
-            sup.start("echo", [PYTHON, "-m", "arash_control.topic_echo", topic, "--output",
-                               str(self.run_dir / "echo.yaml")], critical=False, cpus=self.host_cpus)
+            sup.start(
+                "echo",
+                [
+                    PYTHON,
+                    "-m",
+                    "arash_control.topic_echo",
+                    topic,
+                    "--output",
+                    str(self.run_dir / "echo.yaml"),
+                ],
+                critical=False,
+                cpus=self.host_cpus,
+            )
         for index in range(args.burners):
             sup.start(f"burner{index}", [PYTHON, "-c", BURNER], critical=False)
         if args.record and args.arrangement == "separate":
             # (combined: the console process records, the 1 kHz streams from the core's ring)
-            sup.start("recorder", [PYTHON, "-P", "-m", "arash_control.session.bag_recorder", "--ns", args.ns,
-                                   "--output", str(self.run_dir / "session_bag")], critical=False, cpus=self.side_cpus)
+            sup.start(
+                "recorder",
+                [
+                    PYTHON,
+                    "-P",
+                    "-m",
+                    "arash_control.session.bag_recorder",
+                    "--ns",
+                    args.ns,
+                    "--output",
+                    str(self.run_dir / "session_bag"),
+                ],
+                critical=False,
+                cpus=self.side_cpus,
+            )
 
     def _watch(self, sup: Supervisor, monitor) -> int:
         args = self.args
@@ -261,7 +418,9 @@ class ConsoleLaunch:
         while not self.stop_reason:
             time.sleep(0.1)
             for child in sup.dead_children():
-                sup.say(f"PROCESS DIED: {child.name} exited with code {child.exit_code}; see {child.log_path}")
+                sup.say(
+                    f"PROCESS DIED: {child.name} exited with code {child.exit_code}; see {child.log_path}"
+                )
                 if child.critical:
                     self.request_stop(f"{child.name} died")
                     code = 1
@@ -280,7 +439,11 @@ def main(argv: list[str] | None = None) -> int:
     launch = ConsoleLaunch(args)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _frame: launch.request_stop(signal.Signals(signum).name))
-    (launch.run_dir / "launch.json").write_text(json.dumps({k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, indent=2))
+    (launch.run_dir / "launch.json").write_text(
+        json.dumps(
+            {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, indent=2
+        )
+    )
     return launch.run()
 
 

@@ -18,11 +18,13 @@ from typing import Callable
 
 from arash_dynamics.processes import die_with_parent, stop_process_group
 
+
 def _child_setup(cpus: set[int] | None) -> Callable[[], None]:
     def setup() -> None:
         die_with_parent()
         if cpus:
-            os.sched_setaffinity(0, cpus)   # inherited by every thread the child starts
+            os.sched_setaffinity(0, cpus)  # inherited by every thread the child starts
+
     return setup
 
 
@@ -38,7 +40,7 @@ class Child:
     cmd: list[str]
     log_path: Path
     stop_timeout: float = 10.0
-    critical: bool = True           # its death brings the console down
+    critical: bool = True  # its death brings the console down
     proc: subprocess.Popen | None = None
     started_at: float = 0.0
     exit_code: int | None = None
@@ -55,7 +57,13 @@ class Supervisor:
     happened inside.
     """
 
-    def __init__(self, run_dir: Path, *, env: dict[str, str] | None = None, log: Callable[[str], None] | None = None):
+    def __init__(
+        self,
+        run_dir: Path,
+        *,
+        env: dict[str, str] | None = None,
+        log: Callable[[str], None] | None = None,
+    ):
         self.run_dir = run_dir
         self.env = {**os.environ, **(env or {})}
         self.children: dict[str, Child] = {}
@@ -70,8 +78,15 @@ class Supervisor:
     def say(self, text: str) -> None:
         self._log(f"[launch] {text}")
 
-    def start(self, name: str, cmd: list[str], *, critical: bool = True, stop_timeout: float = 10.0,
-              cpus: set[int] | None = None) -> Child:
+    def start(
+        self,
+        name: str,
+        cmd: list[str],
+        *,
+        critical: bool = True,
+        stop_timeout: float = 10.0,
+        cpus: set[int] | None = None,
+    ) -> Child:
         """Start ``cmd`` as child ``name``; stdout and stderr go to ``<run_dir>/<name>.log``;
         ``cpus``: pin it (and its threads) to these CPUs.
 
@@ -79,7 +94,9 @@ class Supervisor:
             LaunchError: the program cannot be started.
         """
         log_path = self.run_dir / f"{name}.log"
-        child = Child(name=name, cmd=cmd, log_path=log_path, critical=critical, stop_timeout=stop_timeout)
+        child = Child(
+            name=name, cmd=cmd, log_path=log_path, critical=critical, stop_timeout=stop_timeout
+        )
         child._log = open(log_path, "ab", buffering=0)
         child._log.write(f"# {' '.join(cmd)}\n".encode())
         try:
@@ -89,7 +106,7 @@ class Supervisor:
                 stdout=child._log,
                 stderr=subprocess.STDOUT,
                 env=self.env,
-                start_new_session=True,   # Ctrl-C in the terminal reaches only the launcher
+                start_new_session=True,  # Ctrl-C in the terminal reaches only the launcher
                 preexec_fn=_child_setup(cpus),
             )
         except OSError as exc:
@@ -114,15 +131,23 @@ class Supervisor:
                 if text in line:
                     return line
             if not child.alive():
-                raise LaunchError(f"{name} exited with code {child.proc.returncode} before '{text}'; see {child.log_path}")
+                raise LaunchError(
+                    f"{name} exited with code {child.proc.returncode} before '{text}'; see {child.log_path}"
+                )
             time.sleep(0.05)
-        raise LaunchError(f"{name} did not print '{text}' within {timeout:.0f} s; see {child.log_path}")
+        raise LaunchError(
+            f"{name} did not print '{text}' within {timeout:.0f} s; see {child.log_path}"
+        )
 
     def dead_children(self) -> list[Child]:
         """Children that have exited since the last call (each reported once)."""
         dead = []
         for child in self.children.values():
-            if child.exit_code is None and child.proc is not None and child.proc.poll() is not None:
+            if (
+                child.exit_code is None
+                and child.proc is not None
+                and child.proc.poll() is not None
+            ):
                 child.exit_code = child.proc.returncode
                 dead.append(child)
         return dead
@@ -132,8 +157,13 @@ class Supervisor:
         child = self.children.get(name)
         if child is None or child.proc is None:
             return None
-        stop_process_group(child.proc, child.stop_timeout,
-                           on_late=lambda sig, wait: self.say(f"{name} still running {wait:.0f} s after {sig.name}"))
+        stop_process_group(
+            child.proc,
+            child.stop_timeout,
+            on_late=lambda sig, wait: self.say(
+                f"{name} still running {wait:.0f} s after {sig.name}"
+            ),
+        )
         if child._log is not None:
             child._log.close()
             child._log = None

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Run the whole test suite (sets up .venv first if needed). Extra arguments go to pytest,
+# The lint gate, then the whole test suite (sets up .venv first if needed). Extra arguments go to pytest,
 # e.g. ros_ws/test.sh -k protocol -x
 # Each run gets its own ROS_DOMAIN_ID and localhost-only discovery, so parallel runs on one
 # machine do not talk to each other.
@@ -16,6 +16,11 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export ROS_LOG_DIR="${ROS_LOG_DIR:-$(mktemp -d -t arash-roslog.XXXXXX)}"
 echo "test.sh: ROS_DOMAIN_ID=$ROS_DOMAIN_ID, discovery LOCALHOST, logs in $ROS_LOG_DIR" >&2
 cd "$repo"
+# The lint gate (ruff.toml): the code must be formatted and pass `ruff check` before any test runs.
+if ! ruff check --quiet . || ! ruff format --check --quiet .; then
+  echo "test.sh: lint failed (above). Fix it with: source ros_ws/env.sh && ruff format . && ruff check --fix ." >&2
+  exit 1
+fi
 set +e
 python -m pytest test "$@"
 status=$?

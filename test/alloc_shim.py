@@ -39,7 +39,9 @@ int posix_memalign(void **out, size_t a, size_t n) {
 def build_shim(folder: Path) -> Path:
     """Compile the shim into ``folder``; its path, for LD_PRELOAD."""
     compiler = shutil.which("cc") or shutil.which("gcc")
-    assert compiler is not None, "a C compiler is needed (ros_ws/setup.sh requires one for the native core)"
+    assert compiler is not None, (
+        "a C compiler is needed (ros_ws/setup.sh requires one for the native core)"
+    )
     shim = folder / "count_malloc.so"
     source = folder / "count_malloc.c"
     source.write_text(SHIM)

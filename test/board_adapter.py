@@ -48,7 +48,9 @@ class NativeBoard:
         self._collect()
 
     def tick(self, counts, buttons: int, now_us: int) -> tuple[bytes | None, Address | None]:
-        data, destination = self._board.tick(tuple(int(c) for c in counts), int(buttons), int(now_us))
+        data, destination = self._board.tick(
+            tuple(int(c) for c in counts), int(buttons), int(now_us)
+        )
         self._collect()
         if data is not None:
             self._last_state = P.decode_state(data)

@@ -12,6 +12,13 @@ _REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path[:] = [entry for entry in sys.path if Path(entry or ".").resolve() != _REPO_ROOT]
 
 
+# The fixtures several test modules share (pytest finds them through this conftest).
+from fixtures.probe import probe  # noqa: E402,F401
+from fixtures.ros_node import ros_node  # noqa: E402,F401
+
+
 def pytest_configure(config):
-    config.addinivalue_line("markers", "ros: uses real DDS (rclpy) with the run's own ROS_DOMAIN_ID")
+    config.addinivalue_line(
+        "markers", "ros: uses real DDS (rclpy) with the run's own ROS_DOMAIN_ID"
+    )
     config.addinivalue_line("markers", "slow: takes more than a few seconds")

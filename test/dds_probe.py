@@ -18,7 +18,13 @@ from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from arash_dynamics.ros_common import LATCHED_QOS, STREAM_PUBLISHER_QOS, STREAM_QOS, make_joint_state, stamp_to_ns
+from arash_dynamics.ros_common import (
+    LATCHED_QOS,
+    STREAM_PUBLISHER_QOS,
+    STREAM_QOS,
+    make_joint_state,
+    stamp_to_ns,
+)
 
 
 def main() -> int:
@@ -32,24 +38,32 @@ def main() -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     answered: list[int] = []
-    node.create_subscription(JointState, f"{options.ns}/servo_jf", lambda m: answered.append(stamp_to_ns(m.header.stamp)),
-                             STREAM_QOS)
+    node.create_subscription(
+        JointState,
+        f"{options.ns}/servo_jf",
+        lambda m: answered.append(stamp_to_ns(m.header.stamp)),
+        STREAM_QOS,
+    )
     measured = node.create_publisher(JointState, f"{options.ns}/measured_js", STREAM_PUBLISHER_QOS)
     state = node.create_publisher(String, f"{options.ns}/operating_state", LATCHED_QOS)
     state.publish(String(data="ENABLED"))
     deadline = time.monotonic() + options.connect_timeout
-    while (measured.get_subscription_count() == 0 or node.count_publishers(f"{options.ns}/servo_jf") == 0) \
-            and time.monotonic() < deadline:
+    while (
+        measured.get_subscription_count() == 0
+        or node.count_publishers(f"{options.ns}/servo_jf") == 0
+    ) and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.05)
     print(json.dumps({"ready": True}), flush=True)
     sent: list[int] = []
     next_at = time.monotonic()
     for _ in range(options.samples):
         stamp = time.time_ns()
-        measured.publish(make_joint_state(stamp, position=[0.0, 0.26, 0.0], velocity=[0.0, 0.0, 0.0]))
+        measured.publish(
+            make_joint_state(stamp, position=[0.0, 0.26, 0.0], velocity=[0.0, 0.0, 0.0])
+        )
         sent.append(stamp)
         next_at += 0.001
-        while True:   # answers are taken between samples; never a busy wait
+        while True:  # answers are taken between samples; never a busy wait
             left = next_at - time.monotonic()
             if left <= 0:
                 break

@@ -12,11 +12,9 @@ microseconds of the board clock (``tick_us``).
 from __future__ import annotations
 
 import math
-import os
 from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Mapping, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -58,6 +56,7 @@ __all__ = [
     "ThrottledLog",
     "VelocityFilter",
 ]
+
 
 # ---------------------------------------------------------------------------- velocity filter
 class VelocityFilter:
@@ -106,11 +105,17 @@ class VelocityFilter:
         """
         freq = np.atleast_1d(np.asarray(frequency, dtype=float)).copy()
         if freq.ndim != 1 or not np.all(np.isfinite(freq)) or np.any(freq <= 0):
-            raise DriverCoreError(f"velocity filter frequency must be finite and > 0, got {frequency!r}")
+            raise DriverCoreError(
+                f"velocity filter frequency must be finite and > 0, got {frequency!r}"
+            )
         if not (math.isfinite(damping) and damping > 0):
-            raise DriverCoreError(f"velocity filter damping must be finite and > 0, got {damping!r}")
+            raise DriverCoreError(
+                f"velocity filter damping must be finite and > 0, got {damping!r}"
+            )
         if not (math.isfinite(nominal_period) and nominal_period > 0):
-            raise DriverCoreError(f"velocity filter nominal_period must be > 0, got {nominal_period!r}")
+            raise DriverCoreError(
+                f"velocity filter nominal_period must be > 0, got {nominal_period!r}"
+            )
         if np.any(freq * nominal_period >= 0.5):
             raise DriverCoreError(
                 f"velocity filter frequency {freq.tolist()} Hz is not below the Nyquist frequency "
@@ -182,7 +187,9 @@ class VelocityFilter:
             return
         x = np.asarray(position, dtype=float).copy()
         self._x = x
-        self._v = np.zeros_like(x) if velocity is None else np.asarray(velocity, dtype=float).copy()
+        self._v = (
+            np.zeros_like(x) if velocity is None else np.asarray(velocity, dtype=float).copy()
+        )
 
     def update(self, position, dt: float) -> np.ndarray:
         """Feed one measured position taken ``dt`` s after the previous one; returns the velocity.
@@ -201,7 +208,9 @@ class VelocityFilter:
             assert self._v is not None
             return self._v.copy()
         if y.shape != self._x.shape:
-            raise DriverCoreError(f"velocity filter: position of shape {y.shape}, expected {self._x.shape}")
+            raise DriverCoreError(
+                f"velocity filter: position of shape {y.shape}, expected {self._x.shape}"
+            )
         if dt == self.nominal_period:
             alpha, beta_per_dt = self._nominal_gains
         elif math.isfinite(dt) and dt > 0:
@@ -220,8 +229,8 @@ class VelocityFilter:
 class SeqVerdict(NamedTuple):
     """How a STATE's seq relates to those before it."""
 
-    kind: str        # "new" (a measurement), "duplicate", "reordered" (late: dropped), "resync"
-    lost: int        # seqs skipped by this one (new), or -1 when a late one fills a gap
+    kind: str  # "new" (a measurement), "duplicate", "reordered" (late: dropped), "resync"
+    lost: int  # seqs skipped by this one (new), or -1 when a late one fills a gap
 
 
 class SequenceTracker:
@@ -319,7 +328,9 @@ class ClockMapper:
             raise DriverCoreError(f"ClockMapper: window must be > 0 s, got {window!r}")
         self.window_us = int(round(window * 1e6))
         self.fixed = bool(fixed)
-        self._candidates: deque[tuple[int, int]] = deque()   # (tick_us, offset_ns), offsets increasing
+        self._candidates: deque[tuple[int, int]] = (
+            deque()
+        )  # (tick_us, offset_ns), offsets increasing
         self._last_tick: int | None = None
         self._last_stamp: int | None = None
         self.restarts = 0
@@ -359,41 +370,55 @@ class ClockMapper:
 class LinkStats:
     """Cumulative counters of the driver (read them for tests and run summaries)."""
 
-    datagrams: int = 0             # every datagram received
-    states: int = 0                # valid new STATEs (each one a measurement)
-    lost: int = 0                  # STATE seqs never received
+    datagrams: int = 0  # every datagram received
+    states: int = 0  # valid new STATEs (each one a measurement)
+    lost: int = 0  # STATE seqs never received
     duplicated: int = 0
-    reordered: int = 0             # STATEs that came late (dropped)
+    reordered: int = 0  # STATEs that came late (dropped)
     resyncs: int = 0
-    invalid: Counter = field(default_factory=Counter)   # reason -> count (protocol.REASONS)
-    foreign: int = 0               # datagrams from another address or port than the board's
-    board_rx_errors: int = 0       # sum of the STATEs' rx_errors
-    watchdog_trips: int = 0        # rising edges of status bit 1
-    estop_presses: int = 0         # rising edges of status bit 2
-    encoder_faults: int = 0        # rising edges of status bit 3
-    commands_sent: Counter = field(default_factory=Counter)     # kind -> count
+    invalid: Counter = field(default_factory=Counter)  # reason -> count (protocol.REASONS)
+    foreign: int = 0  # datagrams from another address or port than the board's
+    board_rx_errors: int = 0  # sum of the STATEs' rx_errors
+    watchdog_trips: int = 0  # rising edges of status bit 1
+    estop_presses: int = 0  # rising edges of status bit 2
+    encoder_faults: int = 0  # rising edges of status bit 3
+    commands_sent: Counter = field(default_factory=Counter)  # kind -> count
     commands_dropped: Counter = field(default_factory=Counter)  # reason -> count
     send_errors: int = 0
-    effort_clamped: list = field(default_factory=lambda: [0, 0, 0])   # per axis
-    joint_guard: list = field(default_factory=lambda: [0, 0, 0])      # per axis
+    effort_clamped: list = field(default_factory=lambda: [0, 0, 0])  # per axis
+    joint_guard: list = field(default_factory=lambda: [0, 0, 0])  # per axis
     speed_guard_trips: int = 0
-    command_timeouts: int = 0      # episodes: a commanding controller went silent while enabled
-    timeout_ticks: int = 0         # STATEs answered with zero current because of that
+    command_timeouts: int = 0  # episodes: a commanding controller went silent while enabled
+    timeout_ticks: int = 0  # STATEs answered with zero current because of that
     lockstep_timeouts: int = 0
-    backlog_skipped: int = 0       # STATEs published but not controlled: a newer one was already queued
-    faults: Counter = field(default_factory=Counter)            # reason key -> count
-    freshness: Counter = field(default_factory=Counter)         # STATE.seq - state_seq -> count
+    backlog_skipped: int = 0  # STATEs published but not controlled: a newer one was already queued
+    faults: Counter = field(default_factory=Counter)  # reason key -> count
+    freshness: Counter = field(default_factory=Counter)  # STATE.seq - state_seq -> count
 
     def copy(self) -> "LinkStats":
         """An independent copy of the counters."""
-        return LinkStats(**{
-            key: (Counter(value) if isinstance(value, Counter) else list(value) if isinstance(value, list) else value)
-            for key, value in self.__dict__.items()
-        })
+        return LinkStats(
+            **{
+                key: (
+                    Counter(value)
+                    if isinstance(value, Counter)
+                    else list(value)
+                    if isinstance(value, list)
+                    else value
+                )
+                for key, value in self.__dict__.items()
+            }
+        )
 
     def as_dict(self) -> dict[str, Any]:
         return {
-            key: (dict(value) if isinstance(value, Counter) else list(value) if isinstance(value, list) else value)
+            key: (
+                dict(value)
+                if isinstance(value, Counter)
+                else list(value)
+                if isinstance(value, list)
+                else value
+            )
             for key, value in self.__dict__.items()
         }
 
@@ -430,8 +455,8 @@ class OutgoingCommand:
 
     command: Command
     data: bytes
-    kind: str              # control, zero, zero_rejected, zero_lockstep, keepalive, hello, stop
-    effort: np.ndarray     # joint effort the board applies for it (zero when ENABLE is clear)
+    kind: str  # control, zero, zero_rejected, zero_lockstep, keepalive, hello, stop
+    effort: np.ndarray  # joint effort the board applies for it (zero when ENABLE is clear)
 
 
 @dataclass(frozen=True)
@@ -465,7 +490,7 @@ class DriverCore:
     fault table.
     """
 
-    _HISTORY = 4096   # sent commands and answered seqs remembered
+    _HISTORY = 4096  # sent commands and answered seqs remembered
 
     def __init__(self, settings: DriverSettings, *, board_address: tuple[str, int] | None = None):
         """
@@ -492,7 +517,7 @@ class DriverCore:
         self.latest: MeasuredSample | None = None
         self._zero = np.zeros(3)
         self._zero.setflags(write=False)
-        self._stamps: OrderedDict[int, int] = OrderedDict()   # stamp_ns -> seq
+        self._stamps: OrderedDict[int, int] = OrderedDict()  # stamp_ns -> seq
         self._sent: OrderedDict[int, _SentRecord] = OrderedDict()
         self._answered: set[int] = set()
         self._answered_order: deque[int] = deque()
@@ -500,7 +525,7 @@ class DriverCore:
         self._cmd_seq = 0
         self._status = 0
         self._acknowledged = 0
-        self._tick_time_ns: int | None = None   # MeasuredSample.tick_time_ns of the previous one
+        self._tick_time_ns: int | None = None  # MeasuredSample.tick_time_ns of the previous one
         self._last_state_mono: int | None = None
         self._last_send_mono: int | None = None
         self._last_answer_mono: int | None = None
@@ -513,7 +538,7 @@ class DriverCore:
         self._ticks_since_command = 0
         self._controller_was_active = False
         self._force_zero = False
-        self._state_changed = True   # publish the initial state
+        self._state_changed = True  # publish the initial state
 
     # ------------------------------------------------------------------ lifecycle
     def set_active(self, active: bool) -> None:
@@ -563,7 +588,9 @@ class DriverCore:
         self._log("error", f"fault:{key}", f"FAULT: {text}; amplifiers off, zero current", mono_ns)
 
     # ------------------------------------------------------------------ STATEs
-    def on_datagram(self, data: bytes, source: tuple, receive_ns: int, mono_ns: int) -> MeasuredSample | None:
+    def on_datagram(
+        self, data: bytes, source: tuple, receive_ns: int, mono_ns: int
+    ) -> MeasuredSample | None:
         """Handle one received datagram; a :class:`MeasuredSample` for a valid new STATE.
 
         Never raises for any ``data``: foreign, invalid, duplicated and late datagrams are
@@ -573,8 +600,13 @@ class DriverCore:
         stats.datagrams += 1
         if (source[0], source[1]) != self.board_address:
             stats.foreign += 1
-            self._log("warn", "foreign", f"dropped a datagram from {source[0]}:{source[1]}: the board is "
-                      f"{self.board_address[0]}:{self.board_address[1]}", mono_ns)
+            self._log(
+                "warn",
+                "foreign",
+                f"dropped a datagram from {source[0]}:{source[1]}: the board is "
+                f"{self.board_address[0]}:{self.board_address[1]}",
+                mono_ns,
+            )
             return None
         if not self.active:
             stats.commands_dropped["datagram_while_inactive"] += 1
@@ -597,22 +629,36 @@ class DriverCore:
             return None
         if verdict.kind == "reordered":
             stats.reordered += 1
-            stats.lost += verdict.lost   # -1: it had been counted as lost
-            self._log("warn", "reordered", f"dropped a late STATE seq {state.seq} (newest {self.tracker.newest})", mono_ns)
+            stats.lost += verdict.lost  # -1: it had been counted as lost
+            self._log(
+                "warn",
+                "reordered",
+                f"dropped a late STATE seq {state.seq} (newest {self.tracker.newest})",
+                mono_ns,
+            )
             return None
         if verdict.kind == "resync":
             stats.resyncs += 1
             self.clock.reset()
             self.velocity_filter.reset()
             self._stamps.clear()
-            self._log("warn", "resync", f"STATE seq restarted at {state.seq}: a rebooted board? stream restarted", mono_ns)
+            self._log(
+                "warn",
+                "resync",
+                f"STATE seq restarted at {state.seq}: a rebooted board? stream restarted",
+                mono_ns,
+            )
         elif verdict.lost:
             stats.lost += verdict.lost
-            self._log("warn", "lost", f"{verdict.lost} STATE(s) lost before seq {state.seq}", mono_ns)
+            self._log(
+                "warn", "lost", f"{verdict.lost} STATE(s) lost before seq {state.seq}", mono_ns
+            )
         # Board ticks since the previous accepted STATE: the tracker's count of the ones skipped.
         return self._accept(state, receive_ns, mono_ns, ticks=1 + verdict.lost)
 
-    def _accept(self, state: State, receive_ns: int, mono_ns: int, *, ticks: int) -> MeasuredSample:
+    def _accept(
+        self, state: State, receive_ns: int, mono_ns: int, *, ticks: int
+    ) -> MeasuredSample:
         settings = self.settings
         self.stats.states += 1
         if self._link_lost:
@@ -622,15 +668,21 @@ class DriverCore:
         anchored = self.clock.offset_ns is None
         stamp_ns = self.clock.map(state.tick_us, receive_ns)
         if anchored:
-            self._log("info", "clock", f"clock: STATE seq {state.seq} tick_us {state.tick_us} -> stamp {stamp_ns} ns "
-                      f"(offset {self.clock.offset_ns} ns, {'fixed (lock-step)' if self.clock.fixed else 'min over a window'})",
-                      mono_ns)
+            self._log(
+                "info",
+                "clock",
+                f"clock: STATE seq {state.seq} tick_us {state.tick_us} -> stamp {stamp_ns} ns "
+                f"(offset {self.clock.offset_ns} ns, {'fixed (lock-step)' if self.clock.fixed else 'min over a window'})",
+                mono_ns,
+            )
         # The filter steps by board ticks (one STATE per tick: seq), not by tick_us: on a board
         # they agree, but an emulator stall pauses the world while tick_us jumps, and a step over
         # that jump would read as the axes having stopped.
         dt = ticks * settings.period
         # Never backwards, also across a resync (the controller's trajectory time).
-        tick_time_ns = stamp_ns if self._tick_time_ns is None else self._tick_time_ns + round(dt * 1e9)
+        tick_time_ns = (
+            stamp_ns if self._tick_time_ns is None else self._tick_time_ns + round(dt * 1e9)
+        )
         self._tick_time_ns = tick_time_ns
         position = self.drive_train.counts_to_joint(state.counts)
         velocity = self.velocity_filter.update(position, dt)
@@ -665,8 +717,13 @@ class DriverCore:
         if not state.status & STATUS_ENABLED or state.cmd_seq == 0:
             return np.zeros(3)
         if record is None:
-            self._log("warn", "unknown_cmd", f"STATE seq {state.seq} names COMMAND {state.cmd_seq}, not one of "
-                      "this driver's: effort in force unknown, reported as 0", mono_ns)
+            self._log(
+                "warn",
+                "unknown_cmd",
+                f"STATE seq {state.seq} names COMMAND {state.cmd_seq}, not one of "
+                "this driver's: effort in force unknown, reported as 0",
+                mono_ns,
+            )
             return np.zeros(3)
         return record.effort.copy()
 
@@ -674,7 +731,7 @@ class DriverCore:
         status = state.status
         rising = status & ~self._status
         self._status = status
-        self._acknowledged &= status   # a latch that cleared is no longer acknowledged
+        self._acknowledged &= status  # a latch that cleared is no longer acknowledged
         if rising & STATUS_WATCHDOG:
             self.stats.watchdog_trips += 1
         if rising & STATUS_ESTOP:
@@ -686,19 +743,31 @@ class DriverCore:
         elif status & STATUS_ENCODER_FAULT:
             self._fault("encoder_fault", "encoder fault (board status bit 3)", mono_ns)
         elif status & STATUS_WATCHDOG & ~self._acknowledged:
-            self._fault("watchdog", "board watchdog tripped (status bit 1): no COMMAND for 20 ticks", mono_ns)
+            self._fault(
+                "watchdog",
+                "board watchdog tripped (status bit 1): no COMMAND for 20 ticks",
+                mono_ns,
+            )
         if self.operating_state != STATE_ENABLED:
             return
         if status & STATUS_ENABLED:
             self._enable_confirmed = True
         elif self._enable_confirmed:
-            self._fault("amplifiers_off", f"the board turned the amplifiers off (status 0x{status:04x})", mono_ns)
+            self._fault(
+                "amplifiers_off",
+                f"the board turned the amplifiers off (status 0x{status:04x})",
+                mono_ns,
+            )
             return
         else:
             self._enable_ticks += 1
             if self._enable_ticks > self.settings.enable_timeout_ticks:
-                self._fault("enable_timeout", f"the board did not enable the amplifiers within "
-                            f"{self.settings.enable_timeout_ticks} ticks (status 0x{status:04x})", mono_ns)
+                self._fault(
+                    "enable_timeout",
+                    f"the board did not enable the amplifiers within "
+                    f"{self.settings.enable_timeout_ticks} ticks (status 0x{status:04x})",
+                    mono_ns,
+                )
                 return
         over = np.abs(velocity) > self.settings.velocity_limit
         if np.any(over):
@@ -727,7 +796,9 @@ class DriverCore:
         if self._newest_answered is None or seq_newer(seq, self._newest_answered):
             self._newest_answered = seq
 
-    def _build(self, state_seq: int, effort: np.ndarray, kind: str, mono_ns: int, *, hello: bool = False) -> OutgoingCommand:
+    def _build(
+        self, state_seq: int, effort: np.ndarray, kind: str, mono_ns: int, *, hello: bool = False
+    ) -> OutgoingCommand:
         if self.operating_state == STATE_ENABLED and not hello:
             # RESET_FAULT + ENABLE until the board shows its amplifiers on: clears a latched
             # watchdog trip or released e-stop that reset_fault acknowledged.
@@ -774,7 +845,9 @@ class DriverCore:
         """Lock-step: STATE ``seq`` is unanswered and a controller is expected to answer it."""
         return self.settings.lockstep and self._can_answer(seq) and self.controller_active(mono_ns)
 
-    def auto_command(self, sample: MeasuredSample, mono_ns: int, *, controller_may_answer: bool = True) -> OutgoingCommand | None:
+    def auto_command(
+        self, sample: MeasuredSample, mono_ns: int, *, controller_may_answer: bool = True
+    ) -> OutgoingCommand | None:
         """The COMMAND the driver sends on its own for a new sample, or None.
 
         * a rejected command is pending: zero current now;
@@ -797,8 +870,13 @@ class DriverCore:
             if self._controller_was_active:
                 self._controller_was_active = False
                 self.stats.command_timeouts += 1
-                self._log("warn", "command_timeout", "command timeout: no servo_jf within "
-                          f"{self.settings.command_timeout * 1e3:.1f} ms while enabled: zero current", mono_ns)
+                self._log(
+                    "warn",
+                    "command_timeout",
+                    "command timeout: no servo_jf within "
+                    f"{self.settings.command_timeout * 1e3:.1f} ms while enabled: zero current",
+                    mono_ns,
+                )
             if self._last_command_mono is not None:
                 self.stats.timeout_ticks += 1
             return self._build(seq, self._zero, "zero", mono_ns)
@@ -816,8 +894,13 @@ class DriverCore:
         if not self._can_answer(seq):
             return None
         self.stats.lockstep_timeouts += 1
-        self._log("warn", "lockstep_timeout", f"lock-step: no controller answer for STATE {seq} within "
-                  f"{self.settings.lockstep_wait:.3f} s: zero current", mono_ns)
+        self._log(
+            "warn",
+            "lockstep_timeout",
+            f"lock-step: no controller answer for STATE {seq} within "
+            f"{self.settings.lockstep_wait:.3f} s: zero current",
+            mono_ns,
+        )
         return self._build(seq, self._zero, "zero_lockstep", mono_ns)
 
     def seq_of_stamp(self, stamp_ns: int) -> int | None:
@@ -846,7 +929,12 @@ class DriverCore:
         if np.any(over):
             for i in np.flatnonzero(over):
                 self.stats.effort_clamped[i] += 1
-            self._log("warn", "clamp", f"effort {effort.tolist()} clamped to the limits {limit.tolist()}", mono_ns)
+            self._log(
+                "warn",
+                "clamp",
+                f"effort {effort.tolist()} clamped to the limits {limit.tolist()}",
+                mono_ns,
+            )
             effort = np.clip(effort, -limit, limit)
         if self.latest is not None:
             q = self.latest.position
@@ -857,8 +945,13 @@ class DriverCore:
                 for i in np.flatnonzero(pushing_out):
                     self.stats.joint_guard[i] += 1
                 names = ", ".join(JOINT_NAMES[i] for i in np.flatnonzero(pushing_out))
-                self._log("warn", "joint_guard", f"joint-limit guard: effort on {names} pushing out of the travel "
-                          f"at q = {q.tolist()} set to 0", mono_ns)
+                self._log(
+                    "warn",
+                    "joint_guard",
+                    f"joint-limit guard: effort on {names} pushing out of the travel "
+                    f"at q = {q.tolist()} set to 0",
+                    mono_ns,
+                )
                 effort = np.where(pushing_out, 0.0, effort)
         return effort
 
@@ -891,7 +984,12 @@ class DriverCore:
             array, error = self._effort_vector(effort)
         if error:
             self.stats.commands_dropped["invalid"] += 1
-            self._log("warn", f"invalid_command:{source}", f"rejected {source}: {error}; zero current", mono_ns)
+            self._log(
+                "warn",
+                f"invalid_command:{source}",
+                f"rejected {source}: {error}; zero current",
+                mono_ns,
+            )
             target = seq if seq is not None and self._can_answer(seq) else None
             if target is None and self.latest is not None and self._can_answer(self.latest.seq):
                 target = self.latest.seq
@@ -907,25 +1005,44 @@ class DriverCore:
             self._note_controller(mono_ns)
         if seq is None:
             self.stats.commands_dropped["unknown_stamp"] += 1
-            self._log("warn", "unknown_stamp", f"dropped {source}: stamp {stamp_ns} is not one of the last "
-                      f"{self.settings.stamp_history} measured_js stamps", mono_ns)
+            self._log(
+                "warn",
+                "unknown_stamp",
+                f"dropped {source}: stamp {stamp_ns} is not one of the last "
+                f"{self.settings.stamp_history} measured_js stamps",
+                mono_ns,
+            )
             return None
         if self.latest is not None:
             age = seq_packets_between(self.latest.seq, seq)
             if age > self.settings.max_command_age:
                 self.stats.commands_dropped["too_old"] += 1
-                self._log("warn", "too_old", f"dropped {source} for STATE {seq}: {age} samples old > "
-                          f"max_command_age {self.settings.max_command_age}", mono_ns)
+                self._log(
+                    "warn",
+                    "too_old",
+                    f"dropped {source} for STATE {seq}: {age} samples old > "
+                    f"max_command_age {self.settings.max_command_age}",
+                    mono_ns,
+                )
                 return None
         if seq in self._answered:
             self.stats.commands_dropped["duplicate"] += 1
-            self._log("warn", "duplicate_command", f"dropped {source}: STATE {seq} already answered "
-                      "(at most one COMMAND per STATE)", mono_ns)
+            self._log(
+                "warn",
+                "duplicate_command",
+                f"dropped {source}: STATE {seq} already answered (at most one COMMAND per STATE)",
+                mono_ns,
+            )
             return None
         if not self._can_answer(seq):
             self.stats.commands_dropped["superseded"] += 1
-            self._log("warn", "superseded", f"dropped {source} for STATE {seq}: a newer STATE "
-                      f"({self._newest_answered}) was already answered", mono_ns)
+            self._log(
+                "warn",
+                "superseded",
+                f"dropped {source} for STATE {seq}: a newer STATE "
+                f"({self._newest_answered}) was already answered",
+                mono_ns,
+            )
             return None
         self._note_controller(mono_ns)
         self._force_zero = False
@@ -936,15 +1053,24 @@ class DriverCore:
         self._ticks_since_command = 0
         self._controller_was_active = True
 
-    def command_from_consumer(self, sample: MeasuredSample, result: Any, mono_ns: int) -> OutgoingCommand | None:
+    def command_from_consumer(
+        self, sample: MeasuredSample, result: Any, mono_ns: int
+    ) -> OutgoingCommand | None:
         """The in-process controller's answer for ``sample``: an effort array (safety path), None
         (not commanding: what :meth:`auto_command` sends) or the exception it raised (zero)."""
         if isinstance(result, BaseException):
-            return self.command_from_effort(None, mono_ns, seq=sample.seq, source="in-process controller",
-                                            error=f"on_sample raised {type(result).__name__}: {result}")
+            return self.command_from_effort(
+                None,
+                mono_ns,
+                seq=sample.seq,
+                source="in-process controller",
+                error=f"on_sample raised {type(result).__name__}: {result}",
+            )
         if result is None:
             return self.auto_command(sample, mono_ns, controller_may_answer=False)
-        return self.command_from_effort(result, mono_ns, seq=sample.seq, source="in-process controller")
+        return self.command_from_effort(
+            result, mono_ns, seq=sample.seq, source="in-process controller"
+        )
 
     def count_ignored_servo(self) -> None:
         """A servo_jf arrived while an in-process controller is attached: ignored, counted."""
@@ -974,11 +1100,18 @@ class DriverCore:
         if reference is not None and not self.link_up(mono_ns) and not self._link_lost:
             self._link_lost = True
             silent_ms = (mono_ns - reference) / 1e6
-            self._fault("link", f"link lost: no STATE for {silent_ms:.0f} ms (link_timeout "
-                        f"{self.settings.link_timeout * 1e3:.0f} ms)", mono_ns)
+            self._fault(
+                "link",
+                f"link lost: no STATE for {silent_ms:.0f} ms (link_timeout "
+                f"{self.settings.link_timeout * 1e3:.0f} ms)",
+                mono_ns,
+            )
         if self.link_up(mono_ns):
             return None
-        if self._last_send_mono is None or mono_ns - self._last_send_mono >= self.settings.keepalive_period * 1e9:
+        if (
+            self._last_send_mono is None
+            or mono_ns - self._last_send_mono >= self.settings.keepalive_period * 1e9
+        ):
             return self._build(0, self._zero, "hello", mono_ns, hello=True)
         return None
 
@@ -989,9 +1122,11 @@ class DriverCore:
         if self.operating_state == STATE_FAULT:
             return False, f"in FAULT ({self.fault_reason}): call reset_fault first"
         if not self.link_up(mono_ns):
-            return False, (f"no STATE from the board {self.settings.board_host}:{self.settings.board_port} within "
-                           "link_timeout: not connected (the board is off or unreachable, or another host holds it: "
-                           "protocol.md rule 7, one host at a time)")
+            return False, (
+                f"no STATE from the board {self.settings.board_host}:{self.settings.board_port} within "
+                "link_timeout: not connected (the board is off or unreachable, or another host holds it: "
+                "protocol.md rule 7, one host at a time)"
+            )
         if self._status & STATUS_ESTOP:
             return False, "e-stop pressed"
         if self._status & STATUS_ENCODER_FAULT:
@@ -1001,7 +1136,12 @@ class DriverCore:
         self._enable_ticks = 0
         self._enable_confirmed = False
         self._set_state(STATE_ENABLED)
-        self._log("info", "enable", "enabled on request: amplifiers on (RESET_FAULT+ENABLE until the board confirms)", mono_ns)
+        self._log(
+            "info",
+            "enable",
+            "enabled on request: amplifiers on (RESET_FAULT+ENABLE until the board confirms)",
+            mono_ns,
+        )
         return True, "enabled: amplifiers on"
 
     def request_disable(self, mono_ns: int) -> tuple[bool, str]:
@@ -1022,7 +1162,10 @@ class DriverCore:
         if self.operating_state != STATE_FAULT:
             return False, f"no fault to reset (operating_state {self.operating_state})"
         if not self.link_up(mono_ns):
-            return False, f"cannot reset ({self.fault_reason}): no STATE from the board within link_timeout"
+            return (
+                False,
+                f"cannot reset ({self.fault_reason}): no STATE from the board within link_timeout",
+            )
         if self._status & STATUS_ESTOP:
             return False, f"cannot reset ({self.fault_reason}): e-stop still pressed"
         if self._status & STATUS_ENCODER_FAULT:
@@ -1042,5 +1185,7 @@ class DriverCore:
         self.request_disable(mono_ns)
         if self._last_send_mono is None:
             return None
-        seq = self.latest.seq if self.latest is not None and self._can_answer(self.latest.seq) else 0
+        seq = (
+            self.latest.seq if self.latest is not None and self._can_answer(self.latest.seq) else 0
+        )
         return self._build(seq, self._zero, "stop", mono_ns)

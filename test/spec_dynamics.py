@@ -84,14 +84,20 @@ class SpecDynamics:
         x5 = np.array([l5, 0.0, 0.0])
         # (turns, beta, a, b, slides): the spec's table, body by body.
         table = [
-            (True, psi0, rho[0], zero, False),                       # 0: R = Rz Ry(psi+psi0), c = R rho0
-            (False, 0.0, zero, rho[1], False),                       # 1: R = Rz, c = R rho1
-            (True, 0.0, rho[2], zero, False),                        # 2: R = Rz Ry(psi), c = R rho2
-            (True, 0.0, rho[3], zero, False),                        # 3: same
-            (False, 0.0, x5, rho[4], False),                         # 4: c = Rz (Ry(psi) [l5,0,0] + rho4)
-            (False, 0.0, np.array([lx46, 0.0, lz46]), rho[5], False),  # 5: c = Rz (Ry(psi) [lx46,0,lz46] + rho5)
-            (True, 0.0, x5 + rho[6], zero, False),                   # 6: c = R ([l5,0,0] + rho6)
-            (True, 0.0, x5 + rho[7], zero, True),                    # 7: c = R ([l5,0,0] + rho7) + d u
+            (True, psi0, rho[0], zero, False),  # 0: R = Rz Ry(psi+psi0), c = R rho0
+            (False, 0.0, zero, rho[1], False),  # 1: R = Rz, c = R rho1
+            (True, 0.0, rho[2], zero, False),  # 2: R = Rz Ry(psi), c = R rho2
+            (True, 0.0, rho[3], zero, False),  # 3: same
+            (False, 0.0, x5, rho[4], False),  # 4: c = Rz (Ry(psi) [l5,0,0] + rho4)
+            (
+                False,
+                0.0,
+                np.array([lx46, 0.0, lz46]),
+                rho[5],
+                False,
+            ),  # 5: c = Rz (Ry(psi) [lx46,0,lz46] + rho5)
+            (True, 0.0, x5 + rho[6], zero, False),  # 6: c = R ([l5,0,0] + rho6)
+            (True, 0.0, x5 + rho[7], zero, True),  # 7: c = R ([l5,0,0] + rho7) + d u
         ]
         self.bodies = tuple(
             SpecBody(
@@ -108,11 +114,17 @@ class SpecDynamics:
         )
 
     @classmethod
-    def load(cls, params: str = "cad", mechanism_path: str | Path = MECHANISM_YAML) -> "SpecDynamics":
+    def load(
+        cls, params: str = "cad", mechanism_path: str | Path = MECHANISM_YAML
+    ) -> "SpecDynamics":
         """A set of ``mechanism.yaml`` by name, or a parameter file by path (same layout)."""
         mechanism_raw = yaml.safe_load(Path(mechanism_path).read_text(encoding="utf-8"))
         sets = mechanism_raw["parameter_sets"]
-        params_raw = sets[params] if params in sets else yaml.safe_load(Path(params).read_text(encoding="utf-8"))
+        params_raw = (
+            sets[params]
+            if params in sets
+            else yaml.safe_load(Path(params).read_text(encoding="utf-8"))
+        )
         return cls(mechanism_raw, params_raw)
 
     # ------------------------------------------------------------------ per-body kinematics
@@ -194,7 +206,11 @@ class SpecDynamics:
         """``tau = M qdd + C qd + g`` (eq. 11)."""
         q = np.asarray(q, dtype=float)
         qd = np.asarray(qd, dtype=float)
-        return self.mass_matrix(q) @ np.asarray(qdd, dtype=float) + self.coriolis_matrix(q, qd) @ qd + self.gravity(q)
+        return (
+            self.mass_matrix(q) @ np.asarray(qdd, dtype=float)
+            + self.coriolis_matrix(q, qd) @ qd
+            + self.gravity(q)
+        )
 
     def dynamics_terms(self, q, qd):
         """``(M, C, g)``."""
@@ -204,7 +220,9 @@ class SpecDynamics:
     def forward_dynamics(self, q, qd, tau) -> np.ndarray:
         """``qdd = M^-1 (tau - C qd - g)``."""
         mass, coriolis, gravity = self.dynamics_terms(q, qd)
-        return np.linalg.solve(mass, np.asarray(tau, dtype=float) - coriolis @ np.asarray(qd, dtype=float) - gravity)
+        return np.linalg.solve(
+            mass, np.asarray(tau, dtype=float) - coriolis @ np.asarray(qd, dtype=float) - gravity
+        )
 
 
 def _tensor(moments: dict) -> np.ndarray:
@@ -217,10 +235,13 @@ def _tensor(moments: dict) -> np.ndarray:
 def _resolve(mechanism_raw: dict, params_raw: dict) -> tuple[list[dict], float]:
     """Bodies and psi0 of a set, following ``inherits`` (mass and psi0 overrides)."""
     if "inherits" in params_raw:
-        parent_bodies, parent_psi0 = _resolve(mechanism_raw, mechanism_raw["parameter_sets"][params_raw["inherits"]])
+        parent_bodies, parent_psi0 = _resolve(
+            mechanism_raw, mechanism_raw["parameter_sets"][params_raw["inherits"]]
+        )
         masses = params_raw.get("masses")
         bodies = [
-            {**body, "mass": masses[i]} if masses is not None else dict(body) for i, body in enumerate(parent_bodies)
+            {**body, "mass": masses[i]} if masses is not None else dict(body)
+            for i, body in enumerate(parent_bodies)
         ]
         return bodies, float(params_raw.get("psi0", parent_psi0))
     return list(params_raw["bodies"]), float(params_raw["psi0"])

@@ -18,7 +18,7 @@ from arash_dynamics.ros_common import echo_qos  # noqa: F401 - the tests import 
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "test" / "data"
-SPEC = REPO / "docs" / "spec"     # the project's copy of the hardware spec
+SPEC = REPO / "docs" / "spec"  # the project's copy of the hardware spec
 
 from arash_dynamics.processes import die_with_parent, stop_process_group  # noqa: E402
 
@@ -71,7 +71,9 @@ class ManagedProcess:
 
 
 @contextlib.contextmanager
-def managed(cmd: list[str], log_path: Path, env: dict[str, str] | None = None) -> Iterator[ManagedProcess]:
+def managed(
+    cmd: list[str], log_path: Path, env: dict[str, str] | None = None
+) -> Iterator[ManagedProcess]:
     """Start a process for the duration of a ``with`` block; it is always ended."""
     process = ManagedProcess(cmd, log_path, env)
     try:
@@ -80,7 +82,12 @@ def managed(cmd: list[str], log_path: Path, env: dict[str, str] | None = None) -
         process.stop()
 
 
-def wait_for(predicate: Callable[[], bool], timeout: float, poll: float = 0.01, spin: Callable[[], None] | None = None) -> bool:
+def wait_for(
+    predicate: Callable[[], bool],
+    timeout: float,
+    poll: float = 0.01,
+    spin: Callable[[], None] | None = None,
+) -> bool:
     """Poll ``predicate`` (spinning ``spin`` in between) until true or ``timeout`` s."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -12,10 +12,15 @@ import numpy as np
 import pytest
 
 from arash_control import bagio
-from arash_control.session.bag_player import PlayerError, parse_remaps, playback_qos, scheduled_time
+from arash_control.session.bag_player import (
+    PlayerError,
+    parse_remaps,
+    playback_qos,
+    scheduled_time,
+)
 
 from support import ManagedProcess, wait_for
-from test_bag_recorder import log, module_cmd, ros_node  # noqa: F401 - ros_node is a fixture
+from test_bag_recorder import log, module_cmd
 from test_session_report import joint_state_cdr
 
 N = 200
@@ -33,23 +38,42 @@ def build_bag(path, ns: str, *, garbage: int = 0, uninstalled: int = 0) -> list[
     for k in range(0, N, 2):
         receive_order += [k + 1, k]
     with bagio.BagWriter(path) as bag:
-        bag.add_topic(f"{ns}/measured_js", "sensor_msgs/msg/JointState", [bagio.make_qos(depth=1000)])
+        bag.add_topic(
+            f"{ns}/measured_js", "sensor_msgs/msg/JointState", [bagio.make_qos(depth=1000)]
+        )
         bag.add_topic(f"{ns}/other", "sensor_msgs/msg/JointState", [bagio.make_qos(depth=1000)])
-        bag.add_topic(f"{ns}/operating_state", "std_msgs/msg/String", [bagio.make_qos(transient_local=True, depth=1)])
+        bag.add_topic(
+            f"{ns}/operating_state",
+            "std_msgs/msg/String",
+            [bagio.make_qos(transient_local=True, depth=1)],
+        )
         bag.write(f"{ns}/operating_state", base, bagio.serialize_string("ENABLED"))
         stamps = []
         for slot, k in enumerate(receive_order):
             stamp = base + k * 1_000_000
-            bag.write(f"{ns}/measured_js", base + slot * 1_000_000 + 300_000, joint_state_cdr(stamp, (float(k), 0.0, 0.0)))
+            bag.write(
+                f"{ns}/measured_js",
+                base + slot * 1_000_000 + 300_000,
+                joint_state_cdr(stamp, (float(k), 0.0, 0.0)),
+            )
             stamps.append(stamp)
             if slot % 4 == 0:
-                bag.write(f"{ns}/other", base + slot * 1_000_000 + 400_000, joint_state_cdr(stamp, (0.0, 0.0, 0.0)))
+                bag.write(
+                    f"{ns}/other",
+                    base + slot * 1_000_000 + 400_000,
+                    joint_state_cdr(stamp, (0.0, 0.0, 0.0)),
+                )
         good = joint_state_cdr(base, (0.0, 0.0, 0.0))
         for i in range(garbage):
             bag.write(f"{ns}/measured_js", base + N * 1_000_000 + i, good[: len(good) // 2])
         if uninstalled:
             bag.add_topic(f"{ns}/tf", "tf2_msgs/msg/TFMessage", [bagio.make_qos()])
-            empty_tf = bytes(bagio.TYPESTORE.serialize_cdr(bagio.TYPESTORE.types["tf2_msgs/msg/TFMessage"](transforms=[]), "tf2_msgs/msg/TFMessage"))
+            empty_tf = bytes(
+                bagio.TYPESTORE.serialize_cdr(
+                    bagio.TYPESTORE.types["tf2_msgs/msg/TFMessage"](transforms=[]),
+                    "tf2_msgs/msg/TFMessage",
+                )
+            )
             for i in range(uninstalled):
                 bag.write(f"{ns}/tf", base + i * 1_000_000, empty_tf)
     return stamps
@@ -78,13 +102,31 @@ def test_order_remap_and_topic_filter(tmp_path, ros_node, order):
     remapped = _collect(node, f"{ns}/replayed_js")
     other = _collect(node, f"{ns}/other")
     player = ManagedProcess(
-        module_cmd("arash_control.session.bag_player", str(bag), "--order", order, "--rate", "4", "--delay", "0.2",
-                   "--topics", f"{ns}/measured_js", f"{ns}/tf", "--remap", f"{ns}/measured_js:={ns}/replayed_js",
-                   "--wait-subscribers", "1"),
+        module_cmd(
+            "arash_control.session.bag_player",
+            str(bag),
+            "--order",
+            order,
+            "--rate",
+            "4",
+            "--delay",
+            "0.2",
+            "--topics",
+            f"{ns}/measured_js",
+            f"{ns}/tf",
+            "--remap",
+            f"{ns}/measured_js:={ns}/replayed_js",
+            "--wait-subscribers",
+            "1",
+        ),
         tmp_path / "player.log",
     )
     try:
-        assert wait_for(lambda: len(remapped) >= N or not player.alive(), 120, spin=lambda: executor.spin_once(timeout_sec=0.02))
+        assert wait_for(
+            lambda: len(remapped) >= N or not player.alive(),
+            120,
+            spin=lambda: executor.spin_once(timeout_sec=0.02),
+        )
         assert wait_for(lambda: not player.alive(), 60), log(player)
     finally:
         assert player.stop() == 0, log(player)
@@ -110,16 +152,34 @@ def test_latched_topics_stay_latched_and_loop_repeats(tmp_path, ros_node):
     build_bag(bag, ns)
     measured = _collect(node, f"{ns}/measured_js")
     player = ManagedProcess(
-        module_cmd("arash_control.session.bag_player", str(bag), "--loop", "--rate", "4", "--delay", "0", "--wait-subscribers", "0"),
+        module_cmd(
+            "arash_control.session.bag_player",
+            str(bag),
+            "--loop",
+            "--rate",
+            "4",
+            "--delay",
+            "0",
+            "--wait-subscribers",
+            "0",
+        ),
         tmp_path / "player.log",
     )
     spin = lambda: executor.spin_once(timeout_sec=0.02)  # noqa: E731
     try:
         assert wait_for(lambda: len(measured) >= 2 * N + 10, 120, spin=spin), log(player)
-        infos = {t: node.get_publishers_info_by_topic(t) for t in (f"{ns}/operating_state", f"{ns}/measured_js")}
-        assert infos[f"{ns}/operating_state"][0].qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        infos = {
+            t: node.get_publishers_info_by_topic(t)
+            for t in (f"{ns}/operating_state", f"{ns}/measured_js")
+        }
+        assert (
+            infos[f"{ns}/operating_state"][0].qos_profile.durability
+            == DurabilityPolicy.TRANSIENT_LOCAL
+        )
         assert infos[f"{ns}/measured_js"][0].qos_profile.durability == DurabilityPolicy.VOLATILE
-        assert all(i[0].qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos.values())
+        assert all(
+            i[0].qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos.values()
+        )
         # A late subscriber of the latched topic gets the last value at once.
         late: list = []
         latched_qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -145,11 +205,16 @@ def test_bad_arguments_are_clear_errors(tmp_path):
         (["--remap", "nocolon"], "remap must be FROM:=TO"),
     ]
     for extra, message in cases:
-        process = ManagedProcess(module_cmd("arash_control.session.bag_player", str(bag), *extra), tmp_path / "bad.log")
+        process = ManagedProcess(
+            module_cmd("arash_control.session.bag_player", str(bag), *extra), tmp_path / "bad.log"
+        )
         assert wait_for(lambda: not process.alive(), 60)
         assert process.stop() == 2, log(process)
         assert message in log(process) and "Traceback" not in log(process)
-    process = ManagedProcess(module_cmd("arash_control.session.bag_player", str(tmp_path / "missing")), tmp_path / "missing.log")
+    process = ManagedProcess(
+        module_cmd("arash_control.session.bag_player", str(tmp_path / "missing")),
+        tmp_path / "missing.log",
+    )
     assert wait_for(lambda: not process.alive(), 60)
     assert process.stop() == 2 and "is not a bag folder" in log(process)
 
@@ -164,8 +229,13 @@ def test_library_pieces():
     assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL and latched.depth == 1
     best_effort = playback_qos([bagio.make_qos(reliable=False)])
     assert best_effort.reliability == ReliabilityPolicy.BEST_EFFORT
-    mixed = playback_qos([bagio.make_qos(reliable=False), bagio.make_qos(reliable=True, transient_local=True)])
-    assert mixed.reliability == ReliabilityPolicy.RELIABLE and mixed.durability == DurabilityPolicy.VOLATILE
+    mixed = playback_qos(
+        [bagio.make_qos(reliable=False), bagio.make_qos(reliable=True, transient_local=True)]
+    )
+    assert (
+        mixed.reliability == ReliabilityPolicy.RELIABLE
+        and mixed.durability == DurabilityPolicy.VOLATILE
+    )
     unknown = playback_qos([])
     assert unknown.reliability == ReliabilityPolicy.RELIABLE and unknown.depth == 100
     assert scheduled_time(10.0, 1_000_000_000, 3_000_000_000, 2.0) == pytest.approx(11.0)
@@ -175,8 +245,16 @@ def test_library_pieces():
 def test_header_order_with_a_reorder_window(tmp_path):
     bag = tmp_path / "bag"
     stamps = build_bag(bag, "/w")
-    got = [m.order_time for m in bagio.ordered_messages(bag, order="header", topics=["/w/measured_js"])]
+    got = [
+        m.order_time
+        for m in bagio.ordered_messages(bag, order="header", topics=["/w/measured_js"])
+    ]
     assert got == sorted(stamps)
-    got = [bagio.header_stamp_ns(m.msgtype, m.data) for m in bagio.ordered_messages(bag, order="receive", topics=["/w/measured_js"])]
+    got = [
+        bagio.header_stamp_ns(m.msgtype, m.data)
+        for m in bagio.ordered_messages(bag, order="receive", topics=["/w/measured_js"])
+    ]
     assert got == stamps
-    assert np.all(np.diff([m.timestamp for m in bagio.ordered_messages(bag, order="receive")]) >= 0)
+    assert np.all(
+        np.diff([m.timestamp for m in bagio.ordered_messages(bag, order="receive")]) >= 0
+    )

@@ -37,7 +37,9 @@ def unique_ns(tag: str) -> str:
     return f"/bagtest_{tag}_{os.getpid()}"
 
 
-def start_recorder(tmp_path: Path, name: str, *args: str, prefix: list[str] | None = None) -> ManagedProcess:
+def start_recorder(
+    tmp_path: Path, name: str, *args: str, prefix: list[str] | None = None
+) -> ManagedProcess:
     cmd = (prefix or []) + module_cmd("arash_control.session.bag_recorder", *args)
     process = ManagedProcess(cmd, tmp_path / f"{name}.log")
     if not wait_for(lambda: "RECORDER READY" in log(process) or not process.alive(), 60):
@@ -59,8 +61,20 @@ def publisher_cmd(ns: str, *, count: int, topics: int = 3, rate: float = 1000.0)
     a reliable KEEP_LAST writer drops what it no longer holds. The recorder is what is tested
     here; the README's benchmark gives the figures with STREAM_QOS."""
     return module_cmd(
-        "arash_control.session.tools.bag_benchmark", "publish", "--ns", ns, "--rate", str(rate), "--count", str(count),
-        "--topics", str(topics), "--wait-timeout", "60", "--depth", "1000",
+        "arash_control.session.tools.bag_benchmark",
+        "publish",
+        "--ns",
+        ns,
+        "--rate",
+        str(rate),
+        "--count",
+        str(count),
+        "--topics",
+        str(topics),
+        "--wait-timeout",
+        "60",
+        "--depth",
+        "1000",
     )
 
 
@@ -70,8 +84,19 @@ def test_three_1khz_topics_every_message_in_the_bag(tmp_path):
     topics = load_topics(ns, 3)
     count = 3000  # 3 s at 1 kHz on each of three topics
     recorder = start_recorder(
-        tmp_path, "recorder", "--output", str(bag), "--ns", ns, "--trainee", "T-17", "--trainer", "dr. who",
-        "--note", "load test", *topics,
+        tmp_path,
+        "recorder",
+        "--output",
+        str(bag),
+        "--ns",
+        ns,
+        "--trainee",
+        "T-17",
+        "--trainer",
+        "dr. who",
+        "--note",
+        "load test",
+        *topics,
     )
     try:
         with managed(publisher_cmd(ns, count=count), tmp_path / "publisher.log") as publisher:
@@ -82,38 +107,25 @@ def test_three_1khz_topics_every_message_in_the_bag(tmp_path):
         assert recorder.stop() == 0, log(recorder)
     numbers = numbers_per_topic(bag, topics)
     for topic in topics:
-        assert sorted(numbers[topic]) == list(range(count)), f"{topic}: {len(numbers[topic])} of {count}"
+        assert sorted(numbers[topic]) == list(range(count)), (
+            f"{topic}: {len(numbers[topic])} of {count}"
+        )
     info = bagio.bag_info(bag)
     assert info.version == 8 and info.storage == "mcap" and info.ros_distro == "jazzy"
     assert info.message_count == 3 * count
     assert info.custom_data["trainee"] == "T-17" and info.custom_data["trainer"] == "dr. who"
     assert info.custom_data["note"] == "load test" and info.custom_data["namespace"] == ns
     assert info.custom_data["software_version"] not in ("", "unknown")
-    assert info.custom_data["stop_reason"].startswith("shutdown") or info.custom_data["stop_reason"] == "SIGINT"
+    assert (
+        info.custom_data["stop_reason"].startswith("shutdown")
+        or info.custom_data["stop_reason"] == "SIGINT"
+    )
     assert yaml.safe_load(info.custom_data["messages_written"]) == {t: count for t in topics}
     assert yaml.safe_load(info.custom_data["publisher_sequence_gaps"]) in ({}, None)
     qos = info.topics[topics[0]].qos_profiles
     assert len(qos) == 1 and qos[0].reliability == bagio.QosReliability.RELIABLE
     assert not (bag / bagio.SIDECAR_NAME).exists()
     assert "received 3000, written 3000" in log(recorder)
-
-
-@pytest.fixture
-def ros_node():
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-
-    rclpy.init()
-    node = Node("bag_recorder_test")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        yield node, executor
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
 
 
 def test_qos_follows_the_publishers_and_is_rechecked(tmp_path, ros_node):
@@ -127,26 +139,57 @@ def test_qos_follows_the_publishers_and_is_rechecked(tmp_path, ros_node):
     bag = tmp_path / "qos"
     latched = node.create_publisher(String, f"{ns}/latched", LATCHED_QOS)
     latched.publish(String(data="published before the recorder started"))
-    best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+    best_effort = QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE
+    )
     mixed_reliable = node.create_publisher(String, f"{ns}/mixed", QoSProfile(depth=10))
     recorder = start_recorder(
-        tmp_path, "recorder", "--output", str(bag), "--ns", ns, "latched", "mixed", "late", "--storage", "sqlite3"
+        tmp_path,
+        "recorder",
+        "--output",
+        str(bag),
+        "--ns",
+        ns,
+        "latched",
+        "mixed",
+        "late",
+        "--storage",
+        "sqlite3",
     )
     try:
         spin = lambda: executor.spin_once(timeout_sec=0.02)  # noqa: E731
-        assert wait_for(lambda: f"subscribed {ns}/mixed" in log(recorder), 30, spin=spin), log(recorder)
-        assert f"subscribed {ns}/latched (std_msgs/msg/String, 1 publisher(s), reliable, transient_local)" in log(recorder)
-        assert f"subscribed {ns}/mixed (std_msgs/msg/String, 1 publisher(s), reliable, volatile)" in log(recorder)
+        assert wait_for(lambda: f"subscribed {ns}/mixed" in log(recorder), 30, spin=spin), log(
+            recorder
+        )
+        assert (
+            f"subscribed {ns}/latched (std_msgs/msg/String, 1 publisher(s), reliable, transient_local)"
+            in log(recorder)
+        )
+        assert (
+            f"subscribed {ns}/mixed (std_msgs/msg/String, 1 publisher(s), reliable, volatile)"
+            in log(recorder)
+        )
         assert wait_for(lambda: mixed_reliable.get_subscription_count() == 1, 30, spin=spin)
         mixed_reliable.publish(String(data="reliable 1"))
         # A best-effort publisher joins: the recorder must fall back to best effort to hear it.
         mixed_be = node.create_publisher(String, f"{ns}/mixed", best_effort)
-        assert wait_for(lambda: "re-subscribing with reliability=BEST_EFFORT" in log(recorder), 30, spin=spin), log(recorder)
-        assert wait_for(lambda: mixed_be.get_subscription_count() == 1 and mixed_reliable.get_subscription_count() == 1, 30, spin=spin)
+        assert wait_for(
+            lambda: "re-subscribing with reliability=BEST_EFFORT" in log(recorder), 30, spin=spin
+        ), log(recorder)
+        assert wait_for(
+            lambda: (
+                mixed_be.get_subscription_count() == 1
+                and mixed_reliable.get_subscription_count() == 1
+            ),
+            30,
+            spin=spin,
+        )
         # A topic that appears after the recorder started.
         late = node.create_publisher(String, f"{ns}/late", best_effort)
         assert wait_for(lambda: late.get_subscription_count() == 1, 30, spin=spin), log(recorder)
-        late_line = f"subscribed {ns}/late (std_msgs/msg/String, 1 publisher(s), best_effort, volatile)"
+        late_line = (
+            f"subscribed {ns}/late (std_msgs/msg/String, 1 publisher(s), best_effort, volatile)"
+        )
         assert wait_for(lambda: late_line in log(recorder), 30, spin=spin), log(recorder)
         # Best effort on loopback: repeat until the recorder has them (counted in the bag below).
         for _ in range(20):
@@ -164,7 +207,10 @@ def test_qos_follows_the_publishers_and_is_rechecked(tmp_path, ros_node):
     assert "reliable 2" in texts[f"{ns}/mixed"] and "late" in texts[f"{ns}/late"]
     info = bagio.bag_info(bag)
     assert info.storage == "sqlite3"
-    assert info.topics[f"{ns}/latched"].qos_profiles[0].durability == bagio.QosDurability.TRANSIENT_LOCAL
+    assert (
+        info.topics[f"{ns}/latched"].qos_profiles[0].durability
+        == bagio.QosDurability.TRANSIENT_LOCAL
+    )
 
 
 def test_controller_configuration_in_custom_data_and_on_its_topic(tmp_path, ros_node):
@@ -183,13 +229,23 @@ def test_controller_configuration_in_custom_data_and_on_its_topic(tmp_path, ros_
         controller.declare_parameter("model_params", "cad")
         controller.declare_parameter("trajectory", "tracking")
         controller.declare_parameter("gains.kp", [500.0, 750.0, 325.0])
-        recorder = start_recorder(tmp_path, "recorder", "--output", str(bag), "--ns", ns, "measured_js")
+        recorder = start_recorder(
+            tmp_path, "recorder", "--output", str(bag), "--ns", ns, "measured_js"
+        )
         try:
             spin = lambda: executor.spin_once(timeout_sec=0.02)  # noqa: E731
-            assert wait_for(lambda: "controller configuration fetched: mode='gravity'" in log(recorder), 30, spin=spin), log(recorder)
+            assert wait_for(
+                lambda: "controller configuration fetched: mode='gravity'" in log(recorder),
+                30,
+                spin=spin,
+            ), log(recorder)
             result = controller.set_parameters([Parameter("mode", value="track")])
             assert result[0].successful
-            assert wait_for(lambda: "controller configuration changed: mode='track'" in log(recorder), 30, spin=spin), log(recorder)
+            assert wait_for(
+                lambda: "controller configuration changed: mode='track'" in log(recorder),
+                30,
+                spin=spin,
+            ), log(recorder)
         finally:
             assert recorder.stop() == 0, log(recorder)
     finally:
@@ -199,8 +255,15 @@ def test_controller_configuration_in_custom_data_and_on_its_topic(tmp_path, ros_
     info = bagio.bag_info(bag)
     first = yaml.safe_load(info.custom_data["controller_config"])
     assert first["mode"] == "gravity" and first["gains.kp"] == [500.0, 750.0, 325.0]
-    assert first["control_law"] == "idc" and first["trajectory"] == "tracking" and first["model_params"] == "cad"
-    configs = [yaml.safe_load(bagio.deserialize(m).data) for m in bagio.iter_raw(bag, [f"{ns}/controller_config"])]
+    assert (
+        first["control_law"] == "idc"
+        and first["trajectory"] == "tracking"
+        and first["model_params"] == "cad"
+    )
+    configs = [
+        yaml.safe_load(bagio.deserialize(m).data)
+        for m in bagio.iter_raw(bag, [f"{ns}/controller_config"])
+    ]
     assert [c["mode"] for c in configs] == ["gravity", "track"]
     assert configs[1]["gains.kp"] == [500.0, 750.0, 325.0]
     assert info.topics[f"{ns}/controller_config"].msgtype == "std_msgs/msg/String"
@@ -225,8 +288,12 @@ def test_sigkill_loses_at_most_the_last_second_and_recovers(tmp_path, storage):
     ns = unique_ns(f"kill_{storage}")
     bag = tmp_path / "killed"
     topics = load_topics(ns, 3)
-    recorder = start_recorder(tmp_path, "recorder", "--output", str(bag), "--ns", ns, "--storage", storage, *topics)
-    with managed(publisher_cmd(ns, count=20_000, topics=3), tmp_path / "publisher.log") as publisher:
+    recorder = start_recorder(
+        tmp_path, "recorder", "--output", str(bag), "--ns", ns, "--storage", storage, *topics
+    )
+    with managed(
+        publisher_cmd(ns, count=20_000, topics=3), tmp_path / "publisher.log"
+    ) as publisher:
         assert wait_for(lambda: "PUBLISHING" in log(publisher), 60), log(publisher)
         time.sleep(3.0)  # let it record a few seconds; not a timing check
         killed_at_ns = time.time_ns()
@@ -237,7 +304,10 @@ def test_sigkill_loses_at_most_the_last_second_and_recovers(tmp_path, storage):
     assert (bag / bagio.SIDECAR_NAME).exists()
     with pytest.raises(bagio.BagError, match="recover_bag"):
         bagio.bag_info(bag)
-    done = ManagedProcess([str(Path(__file__).resolve().parents[1] / "ros_ws" / "recover_bag.sh"), str(bag)], tmp_path / "recover.log")
+    done = ManagedProcess(
+        [str(Path(__file__).resolve().parents[1] / "ros_ws" / "recover_bag.sh"), str(bag)],
+        tmp_path / "recover.log",
+    )
     assert wait_for(lambda: not done.alive(), 120)
     assert done.stop() == 0, log(done)
     info = bagio.bag_info(bag)
@@ -253,15 +323,29 @@ def test_sigkill_loses_at_most_the_last_second_and_recovers(tmp_path, storage):
         assert got == list(range(len(got))), f"{topic}: a gap in the recovered messages"
         assert len(got) > 1000
         # Everything published more than a second before the kill is in the bag.
-        assert newest[topic] >= killed_at_ns - 1_000_000_000, f"{topic}: {(killed_at_ns - newest[topic]) / 1e9:.2f} s lost"
+        assert newest[topic] >= killed_at_ns - 1_000_000_000, (
+            f"{topic}: {(killed_at_ns - newest[topic]) / 1e9:.2f} s lost"
+        )
     assert (bag / f"killed.{'mcap' if storage == 'mcap' else 'db3'}.orig").is_file()
 
 
 def test_unwritable_output_is_a_clear_error(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
-    for output, reason in ((blocker / "sub" / "bag", "is a file, not a folder"), (tmp_path, "exists already")):
-        with managed(module_cmd("arash_control.session.bag_recorder", "--output", str(output), "--ns", unique_ns("rw")), tmp_path / "rw.log") as process:
+    for output, reason in (
+        (blocker / "sub" / "bag", "is a file, not a folder"),
+        (tmp_path, "exists already"),
+    ):
+        with managed(
+            module_cmd(
+                "arash_control.session.bag_recorder",
+                "--output",
+                str(output),
+                "--ns",
+                unique_ns("rw"),
+            ),
+            tmp_path / "rw.log",
+        ) as process:
             assert wait_for(lambda: not process.alive(), 60)
         assert process.proc.returncode == 2, log(process)
         assert "record: error:" in log(process) and reason in log(process)
@@ -273,7 +357,10 @@ def test_read_only_folder_is_a_clear_error(tmp_path):
     folder = tmp_path / "ro"
     folder.mkdir()
     folder.chmod(0o555)
-    with managed(module_cmd("arash_control.session.bag_recorder", "--output", str(folder / "bag")), tmp_path / "ro.log") as process:
+    with managed(
+        module_cmd("arash_control.session.bag_recorder", "--output", str(folder / "bag")),
+        tmp_path / "ro.log",
+    ) as process:
         assert wait_for(lambda: not process.alive(), 60)
     assert process.proc.returncode == 2 and "permission denied" in log(process).lower()
 
@@ -282,7 +369,9 @@ def test_injected_disk_full_stops_the_recorder_and_keeps_what_was_written(tmp_pa
     ns = unique_ns("enospc")
     bag = tmp_path / "full"
     topics = load_topics(ns, 1)
-    recorder = start_recorder(tmp_path, "recorder", "--output", str(bag), "--ns", ns, "--test-fail-after", "700", *topics)
+    recorder = start_recorder(
+        tmp_path, "recorder", "--output", str(bag), "--ns", ns, "--test-fail-after", "700", *topics
+    )
     with managed(publisher_cmd(ns, count=2000, topics=1), tmp_path / "publisher.log"):
         assert wait_for(lambda: not recorder.alive(), 120), log(recorder)
     assert recorder.stop() == 1, log(recorder)
@@ -303,7 +392,8 @@ def test_real_write_error_file_size_limit_then_recover(tmp_path):
     topics = load_topics(ns, 3)
     limit = 400_000
     wrapper = [
-        sys.executable, "-c",
+        sys.executable,
+        "-c",
         "import os, resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]),) * 2); "
         "os.execv(sys.argv[2], sys.argv[2:])",
         str(limit),
@@ -331,6 +421,12 @@ def test_real_write_error_file_size_limit_then_recover(tmp_path):
     for topic in topics:
         got = sorted(numbers[topic])
         assert len(set(got)) == len(got) and got[0] == 0, topic
-        assert (got[-1] + 1 - len(got)) <= gaps.get(topic, 0), f"{topic}: missing beyond the publisher gaps"
-    storage_bytes = (bag / "limited.mcap.orig").stat().st_size if (bag / "limited.mcap.orig").exists() else limit
+        assert (got[-1] + 1 - len(got)) <= gaps.get(topic, 0), (
+            f"{topic}: missing beyond the publisher gaps"
+        )
+    storage_bytes = (
+        (bag / "limited.mcap.orig").stat().st_size
+        if (bag / "limited.mcap.orig").exists()
+        else limit
+    )
     assert storage_bytes <= limit

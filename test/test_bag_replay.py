@@ -17,7 +17,7 @@ from arash_control import bagio
 from arash_dynamics import ConsoleModel
 
 from support import DATA, ManagedProcess, wait_for
-from test_bag_recorder import log, module_cmd, ros_node  # noqa: F401 - ros_node is a fixture
+from test_bag_recorder import log, module_cmd
 from test_session_report import build_known_bag
 
 FIXTURE = DATA / "bags" / "console_track"
@@ -52,7 +52,9 @@ def _read_with_mcap(bag: Path):
         summary = reader.get_summary()
         messages = [
             (channel.topic, message.log_time, plain(decoded), schema, channel)
-            for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True)
+            for schema, channel, message, decoded in reader.iter_decoded_messages(
+                log_time_order=True
+            )
         ]
     return header, summary, messages
 
@@ -87,12 +89,21 @@ def test_rosbags_and_an_independent_mcap_reader_agree(tmp_path, which):
         assert schema.data.decode() == bagio.TYPESTORE.generate_msgdef(msgtype, ros_version=2)[0]
         assert channel.message_encoding == "cdr"
         offered = yaml.safe_load(channel.metadata["offered_qos_profiles"])
-        assert isinstance(offered, list) and {"reliability", "durability", "history", "depth"} <= set(offered[0])
+        assert isinstance(offered, list) and {
+            "reliability",
+            "durability",
+            "history",
+            "depth",
+        } <= set(offered[0])
     assert counts == {t: s.count for t, s in info.topics.items()}
     assert summary.statistics.message_count == info.message_count
     # metadata.yaml as Jazzy's rosbag2 reads it: version 8, QoS as a YAML string, type hashes.
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    assert meta["version"] == 8 and meta["storage_identifier"] == "mcap" and meta["ros_distro"] == "jazzy"
+    assert (
+        meta["version"] == 8
+        and meta["storage_identifier"] == "mcap"
+        and meta["ros_distro"] == "jazzy"
+    )
     for entry in meta["topics_with_message_count"]:
         topic = entry["topic_metadata"]
         assert isinstance(topic["offered_qos_profiles"], str)
@@ -103,7 +114,16 @@ def test_rosbags_and_an_independent_mcap_reader_agree(tmp_path, which):
 def test_fixture_is_a_console_session():
     bag = _fixture_or_skip()
     info = bagio.bag_info(bag)
-    for name in ("measured_js", "setpoint_js", "servo_jf", "measured_cp", "gravity_js", "operating_state", "buttons", "controller_config"):
+    for name in (
+        "measured_js",
+        "setpoint_js",
+        "servo_jf",
+        "measured_cp",
+        "gravity_js",
+        "operating_state",
+        "buttons",
+        "controller_config",
+    ):
         assert info.topics[f"{NS}/{name}"].count > 0, name
     assert info.topics["/diagnostics"].count > 0
     size = sum(f.stat().st_size for f in bag.rglob("*") if f.is_file())
@@ -119,7 +139,11 @@ def _bag_joint_states(bag: Path, topic: str) -> dict[int, dict[str, np.ndarray]]
     for raw in bagio.iter_raw(bag, [topic]):
         msg = bagio.deserialize(raw)
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        out[stamp] = {"position": np.asarray(msg.position), "velocity": np.asarray(msg.velocity), "effort": np.asarray(msg.effort)}
+        out[stamp] = {
+            "position": np.asarray(msg.position),
+            "velocity": np.asarray(msg.velocity),
+            "effort": np.asarray(msg.effort),
+        }
     return out
 
 
@@ -144,20 +168,38 @@ def test_replayed_measured_js_into_the_dynamics_node_gives_the_library(tmp_path,
     def stamp(msg) -> int:
         return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
-    node.create_subscription(JointState, f"{ns}/gravity_js", lambda m: gravity.__setitem__(stamp(m), m), QoSProfile(depth=100))
-    node.create_subscription(PoseStamped, f"{ns}/measured_cp", lambda m: poses.__setitem__(stamp(m), m), QoSProfile(depth=100))
+    node.create_subscription(
+        JointState,
+        f"{ns}/gravity_js",
+        lambda m: gravity.__setitem__(stamp(m), m),
+        QoSProfile(depth=100),
+    )
+    node.create_subscription(
+        PoseStamped,
+        f"{ns}/measured_cp",
+        lambda m: poses.__setitem__(stamp(m), m),
+        QoSProfile(depth=100),
+    )
     publish = node.create_publisher(JointState, f"{ns}/measured_js", STREAM_QOS)
     dynamics = ManagedProcess(
-        module_cmd("arash_dynamics.dynamics_node", "--ros-args", "-r", f"__ns:={ns}", "-p", "rate_hz:=0.0"),
+        module_cmd(
+            "arash_dynamics.dynamics_node", "--ros-args", "-r", f"__ns:={ns}", "-p", "rate_hz:=0.0"
+        ),
         tmp_path / "dynamics.log",
     )
     spin = lambda: executor.spin_once(timeout_sec=0.005)  # noqa: E731
     try:
-        assert wait_for(lambda: publish.get_subscription_count() >= 1, 60, spin=spin), log(dynamics)
+        assert wait_for(lambda: publish.get_subscription_count() >= 1, 60, spin=spin), log(
+            dynamics
+        )
         for key in sorted(measured):
             sample = measured[key]
-            publish.publish(make_joint_state(key, sample["position"], sample["velocity"], sample["effort"]))
-            assert wait_for(lambda: key in gravity and key in poses, 20, spin=spin), f"no answer for {key}: {log(dynamics)}"
+            publish.publish(
+                make_joint_state(key, sample["position"], sample["velocity"], sample["effort"])
+            )
+            assert wait_for(lambda: key in gravity and key in poses, 20, spin=spin), (
+                f"no answer for {key}: {log(dynamics)}"
+            )
     finally:
         dynamics.stop()
     assert set(gravity) == set(measured) == set(poses)
@@ -166,18 +208,22 @@ def test_replayed_measured_js_into_the_dynamics_node_gives_the_library(tmp_path,
     for key, msg in gravity.items():
         q = measured[key]["position"]
         np.testing.assert_allclose(np.asarray(msg.position), q, rtol=0, atol=0)
-        np.testing.assert_allclose(np.asarray(msg.effort), model.gravity(q), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(msg.effort), model.gravity(q), rtol=1e-12, atol=1e-12
+        )
     for key, msg in poses.items():
         position, rotation = model.forward_kinematics(measured[key]["position"])
         p = msg.pose.position
         np.testing.assert_allclose([p.x, p.y, p.z], position, atol=1e-12)
         o = msg.pose.orientation
         w, x, y, z = o.w, o.x, o.y, o.z
-        from_quaternion = np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ])
+        from_quaternion = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
         np.testing.assert_allclose(from_quaternion, rotation, atol=1e-9)
 
 
@@ -207,10 +253,15 @@ def test_controller_rebuilt_from_the_bag_reproduces_servo_jf_in_lock_step(tmp_pa
     bag = _fixture_or_skip()
     node, executor = ros_node
     info = bagio.bag_info(bag)
-    configs = [yaml.safe_load(bagio.deserialize(m).data) for m in bagio.iter_raw(bag, [f"{NS}/{bagio.CONTROLLER_CONFIG_TOPIC}"])]
+    configs = [
+        yaml.safe_load(bagio.deserialize(m).data)
+        for m in bagio.iter_raw(bag, [f"{NS}/{bagio.CONTROLLER_CONFIG_TOPIC}"])
+    ]
     recorded_config = yaml.safe_load(info.custom_data["controller_config"])
     assert configs and configs[0] == recorded_config
-    assert all(c == configs[0] for c in configs), "the fixture has a mid-session change: replay it in segments"
+    assert all(c == configs[0] for c in configs), (
+        "the fixture has a mid-session change: replay it in segments"
+    )
     measured = _bag_joint_states(bag, f"{NS}/measured_js")
     commanded = _bag_joint_states(bag, f"{NS}/servo_jf")
     assert len(commanded) > 100
@@ -221,27 +272,50 @@ def test_controller_rebuilt_from_the_bag_reproduces_servo_jf_in_lock_step(tmp_pa
     params.write_text(yaml.safe_dump({"/**": {"ros__parameters": _nested(recorded_config)}}))
     answers: dict[int, np.ndarray] = {}
     node.create_subscription(
-        JointState, f"{ns}/servo_jf",
-        lambda m: answers.__setitem__(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, np.asarray(m.effort)),
+        JointState,
+        f"{ns}/servo_jf",
+        lambda m: answers.__setitem__(
+            m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, np.asarray(m.effort)
+        ),
         QoSProfile(depth=1000),
     )
     publish_measured = node.create_publisher(JointState, f"{ns}/measured_js", STREAM_QOS)
     publish_state = node.create_publisher(String, f"{ns}/operating_state", LATCHED_QOS)
     controller = ManagedProcess(
-        module_cmd("arash_control.controller_node", "--ros-args", "-r", f"__ns:={ns}", "--params-file", str(params)),
+        module_cmd(
+            "arash_control.controller_node",
+            "--ros-args",
+            "-r",
+            f"__ns:={ns}",
+            "--params-file",
+            str(params),
+        ),
         tmp_path / "controller.log",
     )
     spin = lambda: executor.spin_once(timeout_sec=0.005)  # noqa: E731
     try:
         assert wait_for(lambda: "controller on" in log(controller), 60, spin=spin), log(controller)
         assert "mode track" in log(controller), log(controller)
-        assert wait_for(lambda: publish_measured.get_subscription_count() >= 1 and publish_state.get_subscription_count() >= 1, 60, spin=spin), log(controller)
+        assert wait_for(
+            lambda: (
+                publish_measured.get_subscription_count() >= 1
+                and publish_state.get_subscription_count() >= 1
+            ),
+            60,
+            spin=spin,
+        ), log(controller)
         publish_state.publish(String(data="ENABLED"))
-        assert wait_for(lambda: "console ENABLED" in log(controller), 30, spin=spin), log(controller)
+        assert wait_for(lambda: "console ENABLED" in log(controller), 30, spin=spin), log(
+            controller
+        )
         for stamp in samples:
             sample = measured[stamp]
-            publish_measured.publish(make_joint_state(stamp, sample["position"], sample["velocity"], sample["effort"]))
-            assert wait_for(lambda: stamp in answers, 20, spin=spin), f"no servo_jf for sample {stamp}: {log(controller)}"
+            publish_measured.publish(
+                make_joint_state(stamp, sample["position"], sample["velocity"], sample["effort"])
+            )
+            assert wait_for(lambda: stamp in answers, 20, spin=spin), (
+                f"no servo_jf for sample {stamp}: {log(controller)}"
+            )
     finally:
         controller.stop()
     compared = [s for s in samples if s in commanded]
@@ -262,4 +336,10 @@ def test_report_of_the_fixture(tmp_path):
     assert content["metrics"]["tip_error_um"]["samples"] > 100
     assert content["metrics"]["controller_modes"][0]["mode"] == "track"
     assert "ENABLED" in [s["state"] for s in content["metrics"]["operating_states"]]
-    assert set(content["plots"]) >= {"tip_path.png", "joint_tracking.png", "tip_error.png", "control_effort.png", "events.png"}
+    assert set(content["plots"]) >= {
+        "tip_path.png",
+        "joint_tracking.png",
+        "tip_error.png",
+        "control_effort.png",
+        "events.png",
+    }

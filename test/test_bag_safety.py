@@ -79,10 +79,31 @@ print(json.dumps({"error": str(error) if error else None, "close_error": str(clo
 """
 
 
-def run_writer(bag: Path, mode: str, *, storage: str = "mcap", limit: int = 0, size: int = 0, count: int = N_MESSAGES) -> dict | None:
+def run_writer(
+    bag: Path,
+    mode: str,
+    *,
+    storage: str = "mcap",
+    limit: int = 0,
+    size: int = 0,
+    count: int = N_MESSAGES,
+) -> dict | None:
     done = subprocess.run(
-        [sys.executable, "-P", "-c", WRITER, str(bag), storage, mode, str(limit), str(size), str(count)],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-P",
+            "-c",
+            WRITER,
+            str(bag),
+            storage,
+            mode,
+            str(limit),
+            str(size),
+            str(count),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     if mode == "kill":
         assert done.returncode == -9, done.stderr
@@ -96,7 +117,10 @@ def chunk_ranges(mcap_file: Path) -> list[tuple[int, int]]:
     with mcap_file.open("rb") as stream:
         summary = make_reader(stream).get_summary()
     assert summary is not None
-    return sorted((c.chunk_start_offset, c.chunk_start_offset + c.chunk_length) for c in summary.chunk_indexes)
+    return sorted(
+        (c.chunk_start_offset, c.chunk_start_offset + c.chunk_length)
+        for c in summary.chunk_indexes
+    )
 
 
 def numbers(bag: Path) -> list[int]:
@@ -125,7 +149,10 @@ def bags(tmp_path_factory):
     ranges = chunk_ranges(complete)
     assert len(ranges) == N_MESSAGES // PER_CHUNK
     # Same writer, same messages: the killed file is the complete one up to its last chunk's index.
-    assert complete.read_bytes().startswith(killed.read_bytes()) and killed.stat().st_size > ranges[-1][1]
+    assert (
+        complete.read_bytes().startswith(killed.read_bytes())
+        and killed.stat().st_size > ranges[-1][1]
+    )
     return root, killed, complete, ranges
 
 
@@ -151,7 +178,12 @@ def test_bags_carry_crcs_and_stay_readable(bags):
     with complete.open("rb") as stream:  # decoded from the ros2msg schemas, as ros2 tools do
         from mcap_ros2.decoder import DecoderFactory
 
-        decoded = [m.decoded_message.data for m in make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+        decoded = [
+            m.decoded_message.data
+            for m in make_reader(
+                stream, decoder_factories=[DecoderFactory()]
+            ).iter_decoded_messages()
+        ]
         assert sorted(int(text.split()[0]) for text in decoded) == list(range(N_MESSAGES))
     raw = complete.read_bytes()
     # Chunk CRC (after 9 + 24 bytes of each chunk record), DataEnd and summary CRCs: all set.
@@ -178,11 +210,15 @@ def test_every_single_bit_flip_of_a_complete_bag_is_found_and_placed(bags):
         check = bagio.check_bag(folder)
         assert not check.ok, f"flip of bit {bit} (byte {offset}) not detected"
         where = [d for d in check.damage if d.start <= offset < d.end]
-        assert where, f"byte {offset}: damage named elsewhere: {[d.describe() for d in check.damage]}"
+        assert where, (
+            f"byte {offset}: damage named elsewhere: {[d.describe() for d in check.damage]}"
+        )
         number = chunk_of(offset, ranges)
         if number is not None:
             in_chunks += 1
-            assert any(d.chunk == number for d in where), f"byte {offset} is in chunk {number}: {[d.describe() for d in where]}"
+            assert any(d.chunk == number for d in where), (
+                f"byte {offset} is in chunk {number}: {[d.describe() for d in where]}"
+            )
     assert in_chunks >= 40  # most of the file is chunks: the test exercised them
 
 
@@ -202,11 +238,17 @@ def test_report_refuses_a_damaged_bag_naming_the_chunk_and_recovery_rebuilds_it(
     # A complete bag that checks damaged can be rebuilt from its intact chunks.
     assert bagio.main_recover([str(folder)]) == 3
     out = capsys.readouterr().out
-    assert "CORRUPT: chunk 3 at bytes" in out and "1 damaged part(s) skipped, 100 message(s) lost" in out
+    assert (
+        "CORRUPT: chunk 3 at bytes" in out
+        and "1 damaged part(s) skipped, 100 message(s) lost" in out
+    )
     assert numbers(folder) == sorted(set(range(N_MESSAGES)) - in_chunk(3))
     assert (folder / "metadata.yaml.orig").is_file() and (folder / "complete.mcap.orig").is_file()
     report = write_report(folder, root / "report_rebuilt")
-    assert report.content["integrity"]["intact"] and len(report.content["integrity"]["recovery_damage"]) == 1
+    assert (
+        report.content["integrity"]["intact"]
+        and len(report.content["integrity"]["recovery_damage"]) == 1
+    )
     assert "chunk 3" in report.content["integrity"]["recovery_damage"][0]
 
 
@@ -223,11 +265,15 @@ def test_recovery_resynchronises_after_each_random_flip_of_a_killed_bag(bags):
         flip(killed, folder, bit)
         report = bagio.recover_bag(folder)
         got = set(numbers(folder))
-        assert len(got) >= N_MESSAGES - PER_CHUNK, f"flip {k} (byte {offset}): more than one chunk lost"
+        assert len(got) >= N_MESSAGES - PER_CHUNK, (
+            f"flip {k} (byte {offset}): more than one chunk lost"
+        )
         named = {d.chunk for d in report.corrupt if d.chunk is not None}
         # Every message of every chunk not named damaged is there; nothing else is missing.
         expected = set(range(N_MESSAGES)) - set().union(*(in_chunk(c) for c in named))
-        assert got == expected, f"flip {k} (byte {offset}): {len(got)} recovered, damage {[d.describe() for d in report.damage]}"
+        assert got == expected, (
+            f"flip {k} (byte {offset}): {len(got)} recovered, damage {[d.describe() for d in report.damage]}"
+        )
         assert sum(d.lost or 0 for d in report.corrupt) == N_MESSAGES - len(got)
         assert not report.truncated  # the kill came after a flush: no incomplete record
         number = chunk_of(offset, ranges)
@@ -256,7 +302,10 @@ def test_a_flipped_opcode_in_chunk_2_is_corruption_not_truncation(bags, capsys, 
     assert bagio.main_recover([str(folder)]) == 3
     out = capsys.readouterr().out
     # Named chunk 2 (its body checks); its message index records say how many it held.
-    assert f"CORRUPT: chunk 2 at bytes {ranges[1][0]}-{ranges[1][1]}" in out and "100 message(s) lost" in out
+    assert (
+        f"CORRUPT: chunk 2 at bytes {ranges[1][0]}-{ranges[1][1]}" in out
+        and "100 message(s) lost" in out
+    )
     assert "as expected after a kill" not in out
     assert numbers(folder) == sorted(set(range(N_MESSAGES)) - in_chunk(2))
 
@@ -269,7 +318,11 @@ def test_a_torn_last_chunk_is_truncation_and_exits_0(bags, capsys):
     (folder / "killed.mcap").write_bytes(killed.read_bytes()[: (ranges[5][0] + ranges[5][1]) // 2])
     assert bagio.main_recover([str(folder)]) == 0
     out = capsys.readouterr().out
-    assert "CORRUPT" not in out and f"incomplete record at bytes {ranges[5][0]}-" in out and "as expected after a kill" in out
+    assert (
+        "CORRUPT" not in out
+        and f"incomplete record at bytes {ranges[5][0]}-" in out
+        and "as expected after a kill" in out
+    )
     assert numbers(folder) == list(range(5 * PER_CHUNK))
 
 
@@ -296,7 +349,9 @@ def test_bursts_of_garbage_never_cost_an_untouched_chunk(bags):
             continue
         got = set(numbers(folder))
         untouched = {c + 1 for c, (x, y) in enumerate(ranges) if (y <= a or x >= b) and y <= cut}
-        assert set().union(*(in_chunk(c) for c in untouched)) <= got <= set(range(N_MESSAGES)), f"burst {k}"
+        assert set().union(*(in_chunk(c) for c in untouched)) <= got <= set(range(N_MESSAGES)), (
+            f"burst {k}"
+        )
         if got != set(range(N_MESSAGES)):
             assert report.damage, f"burst {k}: messages lost without a word"
 
@@ -311,7 +366,11 @@ def test_disk_full_counts_only_what_reached_the_file_mcap(tmp_path):
     limit = (ranges[2][0] + ranges[2][1]) // 2
     bag = tmp_path / "full"
     result = run_writer(bag, "threaded", limit=limit, size=10_000, count=1000)
-    assert result["error"] is not None and "EFBIG" in result["error"] and "recover_bag.sh" in result["error"]
+    assert (
+        result["error"] is not None
+        and "EFBIG" in result["error"]
+        and "recover_bag.sh" in result["error"]
+    )
     assert not (bag / "metadata.yaml").exists()
     report = bagio.recover_bag(bag)
     assert report.messages == result["written"] == sum(result["stats"].values())
@@ -319,9 +378,11 @@ def test_disk_full_counts_only_what_reached_the_file_mcap(tmp_path):
     assert report.truncated and not report.corrupt
     # The messages of chunks 1 and 2, and not one more: chunk 3 never reached the file whole.
     with (reference / "reference.mcap").open("rb") as stream:
-        second = sorted(make_reader(stream).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)[1]
+        second = sorted(
+            make_reader(stream).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
+        )[1]
     assert numbers(bag) == list(range((second.message_end_time - T0_NS) // 1_000_000 + 1))
-    sidecar = (bag / bagio.SIDECAR_NAME)
+    sidecar = bag / bagio.SIDECAR_NAME
     assert not sidecar.exists()  # recovery removed it; the recovered bag says what was kept
     assert bagio.bag_info(bag).message_count == report.messages
 
@@ -329,7 +390,9 @@ def test_disk_full_counts_only_what_reached_the_file_mcap(tmp_path):
 def test_disk_full_sqlite_metadata_and_counts_match_the_rows(tmp_path):
     bag = tmp_path / "full"
     # 10 kB messages, a commit every 100 (1 MB): the limit falls inside the third transaction.
-    result = run_writer(bag, "flushed", storage="sqlite3", limit=2_500_000, size=10_000, count=1000)
+    result = run_writer(
+        bag, "flushed", storage="sqlite3", limit=2_500_000, size=10_000, count=1000
+    )
     assert result["error"] is not None
     import sqlite3
 
@@ -352,14 +415,24 @@ def test_recovery_on_a_full_disk_leaves_nothing_behind(bags, tmp_path):
     # The recovered file needs about as many bytes as the original: half of it does not fit.
     limit = killed.stat().st_size // 2
     done = subprocess.run(
-        [sys.executable, "-P", "-c",
-         "import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]),) * 2); "
-         "from arash_control import bagio; sys.exit(bagio.main_recover(sys.argv[2:]))",
-         str(limit), str(folder)],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-P",
+            "-c",
+            "import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]),) * 2); "
+            "from arash_control import bagio; sys.exit(bagio.main_recover(sys.argv[2:]))",
+            str(limit),
+            str(folder),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert done.returncode == 1, done.stderr
-    assert "recover_bag: error: cannot write the recovered bag" in done.stderr and "File too large" in done.stderr
+    assert (
+        "recover_bag: error: cannot write the recovered bag" in done.stderr
+        and "File too large" in done.stderr
+    )
     assert f"nothing in {folder} was changed" in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / ".killed.recovering").exists()
     assert sorted(p.name for p in folder.iterdir()) == before

@@ -21,8 +21,8 @@ from arash_driver import protocol as P
 from arash_driver.board import Board, BoardCounters, BoardError
 
 HOST_A = ("127.0.0.1", 40001)
-HOST_B = ("127.0.0.1", 40002)   # same machine, another port: a restarted host
-HOST_C = ("10.1.2.3", 40001)    # another machine, same port
+HOST_B = ("127.0.0.1", 40002)  # same machine, another port: a restarted host
+HOST_C = ("10.1.2.3", 40001)  # another machine, same port
 COUNTS = (10, -20, 30)
 ENABLE = P.FLAG_ENABLE
 RESET = P.FLAG_RESET_FAULT
@@ -83,11 +83,11 @@ def test_states_go_to_the_source_of_the_latest_valid_non_stale_command(make_boar
     board = make_board()
     board.receive(command(5), HOST_A)
     assert tick(board).cmd_seq == 5 and board.destination == HOST_A
-    board.receive(command(1), HOST_B)      # a new source: its seq 1 is accepted (rule 2)
+    board.receive(command(1), HOST_B)  # a new source: its seq 1 is accepted (rule 2)
     assert board.destination == HOST_B
     assert tick(board).cmd_seq == 1
-    board.receive(command(1), HOST_B)      # stale (same seq, same source): changes nothing
-    board.receive(command(2), HOST_A)      # back to A: accepted, A gets the STATEs
+    board.receive(command(1), HOST_B)  # stale (same seq, same source): changes nothing
+    board.receive(command(2), HOST_A)  # back to A: accepted, A gets the STATEs
     assert board.destination == HOST_A
 
 
@@ -141,7 +141,7 @@ def test_rule2_invalid_datagrams_are_counted_in_rx_errors_by_reason(make_board):
     assert state.rx_errors == sum(expected.values())
     assert board.counters.rx_error_reasons == expected
     assert tick(board).rx_errors == 0  # counted since the previous STATE only
-    assert state.cmd_seq == 1          # invalid datagrams change nothing else
+    assert state.cmd_seq == 1  # invalid datagrams change nothing else
 
 
 def test_rule2_rx_errors_saturate_at_255(make_board):
@@ -157,7 +157,7 @@ def test_rule2_stale_commands_are_dropped_not_counted(make_board):
     board = make_board()
     board.receive(command(10, (1, 1, 1), ENABLE), HOST_A)
     tick(board)
-    for stale in (10, 9, 1, 10 + 2**31):   # equal, older, much older, exactly half a turn ahead
+    for stale in (10, 9, 1, 10 + 2**31):  # equal, older, much older, exactly half a turn ahead
         board.receive(command(stale, (9, 9, 9), ENABLE), HOST_A)
     state = tick(board)
     assert state.rx_errors == 0 and state.cmd_seq == 10 and board.applied_dac == (1, 1, 1)
@@ -173,7 +173,7 @@ def test_rule2_seq_wraps_from_2_32_minus_1_to_1(make_board):
     tick(board)
     board.receive(command(2**32 - 1, (2, 0, 0), ENABLE), HOST_A)
     assert tick(board).cmd_seq == 2**32 - 1
-    board.receive(command(1, (3, 0, 0), ENABLE), HOST_A)   # the wrap skips 0
+    board.receive(command(1, (3, 0, 0), ENABLE), HOST_A)  # the wrap skips 0
     assert tick(board).cmd_seq == 1 and board.applied_dac == (3, 0, 0)
     board.receive(command(2**32 - 1, (4, 0, 0), ENABLE), HOST_A)  # now stale
     assert tick(board).cmd_seq == 1 and board.counters.stale_dropped == 1
@@ -182,16 +182,16 @@ def test_rule2_seq_wraps_from_2_32_minus_1_to_1(make_board):
 def test_board_state_seq_wraps_from_2_32_minus_1_to_1(make_board):
     board = make_board()
     board.receive(command(1), HOST_A)
-    board._seq = 2**32 - 2   # white-box: fast-forward the STATE counter
+    board._seq = 2**32 - 2  # white-box: fast-forward the STATE counter
     assert [tick(board).seq for _ in range(3)] == [2**32 - 1, 1, 2]
 
 
 def test_rule2_a_restarted_host_on_a_new_port_is_accepted(make_board):
     """A host that restarts (new port, seq from 1) while the board is free is accepted at once."""
     board = make_board()
-    board.receive(command(5000, (1, 1, 1)), HOST_A)            # keepalive: nobody holds the board
+    board.receive(command(5000, (1, 1, 1)), HOST_A)  # keepalive: nobody holds the board
     tick(board)
-    board.receive(command(1, (2, 2, 2), ENABLE), HOST_B)      # fresh seq from a new port
+    board.receive(command(1, (2, 2, 2), ENABLE), HOST_B)  # fresh seq from a new port
     state = tick(board)
     assert state.cmd_seq == 1 and board.applied_dac == (2, 2, 2) and board.destination == HOST_B
     assert event(board, "new_source")["source"] == "127.0.0.1:40002"
@@ -212,11 +212,16 @@ def test_rule2_a_host_restarted_while_holding_gets_the_board_after_the_watchdog(
         assert state.enabled and state.cmd_seq == 5000 and board.destination == HOST_A
     seq += 1
     board.receive(command(seq, (2, 2, 2), ENABLE), HOST_B)
-    state = tick(board)                                       # the 20th tick without A: trip
+    state = tick(board)  # the 20th tick without A: trip
     assert state.watchdog_tripped and not state.enabled and board.holder is None
     board.receive(command(seq + 1, (2, 2, 2), ENABLE | RESET), HOST_B)
     state = tick(board)
-    assert state.enabled and state.cmd_seq == seq + 1 and board.holder == HOST_B and board.destination == HOST_B
+    assert (
+        state.enabled
+        and state.cmd_seq == seq + 1
+        and board.holder == HOST_B
+        and board.destination == HOST_B
+    )
     assert board.counters.foreign_dropped == 20 and board.counters.stale_dropped == 0
 
 
@@ -224,8 +229,8 @@ def test_rule2_reset_fault_makes_the_board_forget_the_last_seq(make_board):
     board = make_board()
     board.receive(command(5000, (1, 1, 1)), HOST_A)
     tick(board)
-    board.receive(command(3, (2, 2, 2), ENABLE), HOST_A)            # stale
-    board.receive(command(4, (3, 3, 3), ENABLE | RESET), HOST_A)    # same source, RESET_FAULT
+    board.receive(command(3, (2, 2, 2), ENABLE), HOST_A)  # stale
+    board.receive(command(4, (3, 3, 3), ENABLE | RESET), HOST_A)  # same source, RESET_FAULT
     assert tick(board).cmd_seq == 4 and board.applied_dac == (3, 3, 3)
     assert board.counters.stale_dropped == 1
 
@@ -234,9 +239,13 @@ def test_rule2_reset_fault_does_not_forget_the_seq_while_a_host_holds_the_board(
     board = make_board()
     board.receive(command(5000, (1, 1, 1), ENABLE), HOST_A)
     tick(board)
-    board.receive(command(4, (3, 3, 3), ENABLE | RESET), HOST_A)    # held: still stale
+    board.receive(command(4, (3, 3, 3), ENABLE | RESET), HOST_A)  # held: still stale
     state = tick(board)
-    assert state.cmd_seq == 5000 and board.applied_dac == (1, 1, 1) and board.counters.stale_dropped == 1
+    assert (
+        state.cmd_seq == 5000
+        and board.applied_dac == (1, 1, 1)
+        and board.counters.stale_dropped == 1
+    )
 
 
 # ---------------------------------------------------------------------- rule 3
@@ -257,12 +266,12 @@ def test_dac_minus_32768_is_applied_as_minus_32767(make_board):
 
 # ---------------------------------------------------------------------- rule 4
 def test_rule4_watchdog_trips_on_the_20th_tick_without_a_command(make_board):
-    board = enabled_board(make_board)     # the COMMAND was applied at tick 0 (STATE seq 1)
+    board = enabled_board(make_board)  # the COMMAND was applied at tick 0 (STATE seq 1)
     for missed in range(1, 20):
         state = tick(board)
         assert state.enabled and not state.watchdog_tripped, missed
         assert board.applied_dac != (0, 0, 0)
-    state = tick(board)          # the 20th consecutive tick without a new COMMAND
+    state = tick(board)  # the 20th consecutive tick without a new COMMAND
     assert state.seq == 21 and state.watchdog_tripped and not state.enabled
     assert board.applied_dac == (0, 0, 0) and state.cmd_seq == 0
     trip = event(board, "watchdog_trip")
@@ -297,9 +306,9 @@ def test_rule4_tripped_board_ignores_commands_until_reset_and_enable(make_board)
     board.receive(command(2, (7, 7, 7), ENABLE), HOST_A)
     state = tick(board)
     assert state.watchdog_tripped and not state.enabled and state.cmd_seq == 0
-    board.receive(command(3, (7, 7, 7), RESET), HOST_A)            # RESET_FAULT alone: not enough
+    board.receive(command(3, (7, 7, 7), RESET), HOST_A)  # RESET_FAULT alone: not enough
     assert tick(board).watchdog_tripped
-    board.receive(command(1, (7, 7, 7), ENABLE), HOST_B)           # a new host, ENABLE alone
+    board.receive(command(1, (7, 7, 7), ENABLE), HOST_B)  # a new host, ENABLE alone
     state = tick(board)
     assert state.watchdog_tripped and board.destination == HOST_B  # it still gets the STATEs
     assert board.counters.ignored_while_tripped == 3
@@ -312,7 +321,7 @@ def test_rule4_tripped_board_ignores_commands_until_reset_and_enable(make_board)
 def test_rule4_stale_commands_do_not_feed_the_watchdog(make_board):
     board = enabled_board(make_board)
     for _ in range(19):
-        board.receive(command(1, (1, 1, 1), ENABLE), HOST_A)       # repeats of seq 1: stale
+        board.receive(command(1, (1, 1, 1), ENABLE), HOST_A)  # repeats of seq 1: stale
         tick(board)
     board.receive(command(1, (1, 1, 1), ENABLE), HOST_A)
     assert tick(board).watchdog_tripped
@@ -325,15 +334,15 @@ def test_rule5_estop_latches_until_reset_and_enable_after_release(make_board):
     board.receive(command(2, (1, 1, 1), ENABLE), HOST_A)
     state = tick(board)
     assert state.estop and not state.enabled and board.applied_dac == (0, 0, 0)
-    assert state.cmd_seq == 2   # commands are applied; only the amplifiers stay off
-    board.receive(command(3, (1, 1, 1), ENABLE | RESET), HOST_A)   # reset while pressed: no
+    assert state.cmd_seq == 2  # commands are applied; only the amplifiers stay off
+    board.receive(command(3, (1, 1, 1), ENABLE | RESET), HOST_A)  # reset while pressed: no
     assert not tick(board).enabled
     board.release_estop()
     state = tick(board)
-    assert not state.estop and not state.enabled                     # bit 2 clears, still off
+    assert not state.estop and not state.enabled  # bit 2 clears, still off
     board.receive(command(4, (1, 1, 1), ENABLE), HOST_A)
-    assert not tick(board).enabled                                   # ENABLE alone: still off
-    for _ in range(40):   # disabled: no watchdog trip while the host only keeps alive
+    assert not tick(board).enabled  # ENABLE alone: still off
+    for _ in range(40):  # disabled: no watchdog trip while the host only keeps alive
         tick(board)
     assert not board.watchdog_tripped
     board.receive(command(5, (2, 2, 2), ENABLE | RESET), HOST_A)
@@ -361,7 +370,7 @@ def test_rule6_counts_are_kept_across_host_reconnects(make_board):
     board.receive(command(100), HOST_A)
     assert tick(board, counts=(1, 2, 3)).counts == (1, 2, 3)
     board.receive(command(1), HOST_B)
-    assert tick(board, counts=(1, 2, 3)).counts == (1, 2, 3)   # nothing re-zeroed on reconnect
+    assert tick(board, counts=(1, 2, 3)).counts == (1, 2, 3)  # nothing re-zeroed on reconnect
 
 
 def test_encoder_fault_freezes_the_channel_and_sets_bit_3(make_board):
@@ -372,11 +381,14 @@ def test_encoder_fault_freezes_the_channel_and_sets_bit_3(make_board):
     state = tick(board, counts=(1, 50, 3))
     assert state.encoder_fault and state.counts == (1, 50, 3)
     state = tick(board, counts=(2, 60, 4))
-    assert state.encoder_fault and state.counts == (2, 50, 4)    # psi stuck, the others live
+    assert state.encoder_fault and state.counts == (2, 50, 4)  # psi stuck, the others live
     board.set_encoder_fault(None)
     state = tick(board, counts=(2, 61, 4))
     assert not state.encoder_fault and state.counts == (2, 61, 4)
-    assert names(board).count("encoder_fault_start") == 1 and names(board).count("encoder_fault_end") == 1
+    assert (
+        names(board).count("encoder_fault_start") == 1
+        and names(board).count("encoder_fault_end") == 1
+    )
     with pytest.raises(BoardError, match="axis"):
         board.set_encoder_fault("theta")
 
@@ -396,22 +408,26 @@ def test_events_carry_seq_and_tick_us_and_go_to_a_callback(make_board):
 
 # ---------------------------------------------------------------------- rule 7
 def test_rule7_the_enabling_host_holds_the_board_and_others_are_dropped_and_counted(make_board):
-    board = enabled_board(make_board)                  # A's COMMAND 1 enabled: A holds the board
+    board = enabled_board(make_board)  # A's COMMAND 1 enabled: A holds the board
     assert board.holder == HOST_A
     board.receive(command(1, (9, 9, 9), ENABLE), HOST_B)
     board.receive(command(77, (9, 9, 9), ENABLE | RESET), HOST_B)
-    board.receive(command(2, (9, 9, 9), 0), HOST_C)                 # a disable from another host: no
-    board.receive(b"junk", HOST_B)                                  # invalid: counted by its reason
+    board.receive(command(2, (9, 9, 9), 0), HOST_C)  # a disable from another host: no
+    board.receive(b"junk", HOST_B)  # invalid: counted by its reason
     state = tick(board)
     assert state.enabled and state.cmd_seq == 1 and board.applied_dac == (1000, -2000, 3000)
     assert state.rx_errors == 4 and board.destination == HOST_A
     counters = board.counters
-    assert counters.foreign_dropped == 3 and counters.rx_errors == 4 and counters.stale_dropped == 0
+    assert (
+        counters.foreign_dropped == 3 and counters.rx_errors == 4 and counters.stale_dropped == 0
+    )
     assert counters.rx_error_reasons == {"foreign": 3, "short": 1}
     foreign = [fields for name, fields in board.events if name == "foreign_command"]
     assert [(f["source"], f["holder"], f["cmd_seq"]) for f in foreign] == [
-        ("127.0.0.1:40002", "127.0.0.1:40001", 1), ("127.0.0.1:40002", "127.0.0.1:40001", 77),
-        ("10.1.2.3:40001", "127.0.0.1:40001", 2)]
+        ("127.0.0.1:40002", "127.0.0.1:40001", 1),
+        ("127.0.0.1:40002", "127.0.0.1:40001", 77),
+        ("10.1.2.3:40001", "127.0.0.1:40001", 2),
+    ]
     assert "new_source" not in names(board)
     # The holder's last accepted seq did not move: its next COMMAND is taken, an old one is stale.
     board.receive(command(1, (5, 5, 5), ENABLE), HOST_A)
@@ -429,21 +445,30 @@ def test_rule7_foreign_commands_do_not_feed_the_watchdog(make_board):
     state = tick(board)
     assert state.watchdog_tripped and state.seq == 21 and board.holder is None
     assert names(board)[-2:] == ["disabled", "holder_released"]
-    assert event(board, "holder_released") == {"seq": 21, "tick_us": 21000, "source": "127.0.0.1:40001",
-                                               "reason": "watchdog"}
+    assert event(board, "holder_released") == {
+        "seq": 21,
+        "tick_us": 21000,
+        "source": "127.0.0.1:40001",
+        "reason": "watchdog",
+    }
 
 
 def test_rule7_the_holder_disabling_releases_the_board_for_another_host(make_board):
     board = enabled_board(make_board)
-    board.receive(command(2, (0, 0, 0), 0), HOST_A)                 # A: amplifiers off
+    board.receive(command(2, (0, 0, 0), 0), HOST_A)  # A: amplifiers off
     state = tick(board)
     assert not state.enabled and board.holder is None
     assert event(board, "holder_released")["reason"] == "command"
-    board.receive(command(1, (4, 4, 4), ENABLE), HOST_B)            # B takes over
+    board.receive(command(1, (4, 4, 4), ENABLE), HOST_B)  # B takes over
     state = tick(board)
-    assert state.enabled and state.cmd_seq == 1 and board.holder == HOST_B and board.destination == HOST_B
+    assert (
+        state.enabled
+        and state.cmd_seq == 1
+        and board.holder == HOST_B
+        and board.destination == HOST_B
+    )
     assert event(board, "new_source")["previous"] == "127.0.0.1:40001"
-    board.receive(command(3, (7, 7, 7), ENABLE), HOST_A)            # now A is the foreign one
+    board.receive(command(3, (7, 7, 7), ENABLE), HOST_A)  # now A is the foreign one
     state = tick(board)
     assert state.rx_errors == 1 and state.cmd_seq == 1 and board.applied_dac == (4, 4, 4)
     assert board.counters.holders == 2
@@ -453,7 +478,7 @@ def test_rule7_an_estop_press_releases_the_board(make_board):
     board = enabled_board(make_board)
     board.press_estop()
     assert board.holder is None and event(board, "holder_released")["reason"] == "estop"
-    board.receive(command(1, (2, 2, 2), ENABLE), HOST_B)            # accepted: nobody holds it
+    board.receive(command(1, (2, 2, 2), ENABLE), HOST_B)  # accepted: nobody holds it
     state = tick(board)
     assert state.cmd_seq == 1 and board.destination == HOST_B and not state.enabled
     board.release_estop()
@@ -477,25 +502,29 @@ def test_rule7_of_two_enables_in_one_tick_the_applied_one_holds(make_board):
 # ---------------------------------------------------------------------- freshness at the board
 def test_freshness_is_the_age_of_the_command_in_force_per_state(make_board):
     board = make_board()
-    board.receive(command(1, (0, 0, 0), ENABLE), HOST_A)            # a hello: state_seq 0
-    tick(board)                                                     # STATE 1: none
+    board.receive(command(1, (0, 0, 0), ENABLE), HOST_A)  # a hello: state_seq 0
+    tick(board)  # STATE 1: none
     seq = 1
-    for _ in range(5):                                              # answers to the previous STATE
+    for _ in range(5):  # answers to the previous STATE
         seq += 1
         board.receive(command(seq, (0, 0, 0), ENABLE, state_seq=board.seq), HOST_A)
-        tick(board)                                                 # age 1
-    tick(board)                                                     # nothing new: the same, age 2
-    tick(board)                                                     # age 3
+        tick(board)  # age 1
+    tick(board)  # nothing new: the same, age 2
+    tick(board)  # age 3
     seq += 1
     board.receive(command(seq, (0, 0, 0), ENABLE, state_seq=board.seq - 1), HOST_A)
-    tick(board)                                                     # computed two STATEs back: 2
+    tick(board)  # computed two STATEs back: 2
     seq += 1
     board.receive(command(seq, (0, 0, 0), ENABLE, state_seq=board.seq + 5), HOST_A)
-    tick(board)                                                     # names a future STATE
+    tick(board)  # names a future STATE
     counters = board.counters
     assert counters.state_age == {1: 5, 2: 2, 3: 1}
-    assert (counters.state_age_none, counters.state_age_invalid, counters.states_sent) == (1, 1, 10)
-    assert counters.commands_applied == 8                           # ticks with a new COMMAND
+    assert (counters.state_age_none, counters.state_age_invalid, counters.states_sent) == (
+        1,
+        1,
+        10,
+    )
+    assert counters.commands_applied == 8  # ticks with a new COMMAND
 
 
 # ---------------------------------------------------------------------- differential
@@ -516,7 +545,7 @@ class _ScriptedHost:
     def datagram(self, board_seq: int) -> bytes:
         rng = self.rng
         roll = rng.random()
-        if roll < 0.06:                                   # invalid: a random way to fail
+        if roll < 0.06:  # invalid: a random way to fail
             good = bytearray(command(self.seq + 1))
             kind = rng.randrange(5)
             if kind == 0:
@@ -527,20 +556,35 @@ class _ScriptedHost:
             if kind == 2:
                 return bytes(good) + b"\x00"
             if kind == 3:
-                return P.encode_state(P.State(seq=7, tick_us=1, counts=(1, 2, 3), cmd_seq=0, status=0, buttons=0,
-                                              rx_errors=0))
+                return P.encode_state(
+                    P.State(
+                        seq=7,
+                        tick_us=1,
+                        counts=(1, 2, 3),
+                        cmd_seq=0,
+                        status=0,
+                        buttons=0,
+                        rx_errors=0,
+                    )
+                )
             return bytes(rng.randrange(256) for _ in range(24))
-        if roll < 0.10 and self.seq > 3:                  # stale: an old or repeated seq
+        if roll < 0.10 and self.seq > 3:  # stale: an old or repeated seq
             seq = self.seq - rng.randrange(0, 3)
-        elif roll < 0.12:                                 # a jump, up to half a turn (mod 2^32)
+        elif roll < 0.12:  # a jump, up to half a turn (mod 2^32)
             seq = P.seq_next((self.seq + rng.choice((5, 1000, 2**31 - 1, 2**31))) % 2**32)
         else:
             self.seq = P.seq_next(self.seq)
             seq = self.seq
-        flags = rng.choices((0, P.FLAG_ENABLE, P.FLAG_ENABLE | P.FLAG_RESET_FAULT, P.FLAG_RESET_FAULT, 0xFFFC | 1),
-                            (3, 10, 2, 1, 1))[0]
+        flags = rng.choices(
+            (0, P.FLAG_ENABLE, P.FLAG_ENABLE | P.FLAG_RESET_FAULT, P.FLAG_RESET_FAULT, 0xFFFC | 1),
+            (3, 10, 2, 1, 1),
+        )[0]
         dac = tuple(rng.choice((rng.randrange(-32768, 32768), -32768, 32767, 0)) for _ in range(3))
-        state_seq = max(0, board_seq - rng.choice((0, 0, 0, 1, 2, 40, 100))) if rng.random() < 0.95 else board_seq + 3
+        state_seq = (
+            max(0, board_seq - rng.choice((0, 0, 0, 1, 2, 40, 100)))
+            if rng.random() < 0.95
+            else board_seq + 3
+        )
         return command(seq, dac, flags, state_seq % 2**32)
 
     def restart(self) -> None:
@@ -556,8 +600,11 @@ def test_native_board_equals_the_python_board_on_random_scripts(seed):
     tick, and ends with the same counters."""
     rng = random.Random(seed)
     python_board, native_board = Board(watchdog_ticks=20), NativeBoard(watchdog_ticks=20)
-    hosts = [_ScriptedHost(rng, ("127.0.0.1", 41000)), _ScriptedHost(rng, ("127.0.0.1", 42000)),
-             _ScriptedHost(rng, ("10.0.0.9", 41000))]
+    hosts = [
+        _ScriptedHost(rng, ("127.0.0.1", 41000)),
+        _ScriptedHost(rng, ("127.0.0.1", 42000)),
+        _ScriptedHost(rng, ("10.0.0.9", 41000)),
+    ]
     seen: set[str] = set()
     mode, mode_left = "busy", 0
     counts = [0, 0, 0]
@@ -594,7 +641,21 @@ def test_native_board_equals_the_python_board_on_random_scripts(seed):
         native_board.events.clear()
     assert native_board.counters == _fold_ages(python_board.counters)
     # The script reached every rule: every kind of event happened.
-    assert seen >= {"first_command", "new_source", "stale_command", "rx_error", "enabled", "disabled",
-                    "watchdog_trip", "reset_fault", "estop_pressed", "estop_released", "encoder_fault_start",
-                    "encoder_fault_end", "foreign_command", "holder_acquired", "holder_released"}, seen
+    assert seen >= {
+        "first_command",
+        "new_source",
+        "stale_command",
+        "rx_error",
+        "enabled",
+        "disabled",
+        "watchdog_trip",
+        "reset_fault",
+        "estop_pressed",
+        "estop_released",
+        "encoder_fault_start",
+        "encoder_fault_end",
+        "foreign_command",
+        "holder_acquired",
+        "holder_released",
+    }, seen
     assert python_board.counters.watchdog_trips > 0 and python_board.counters.foreign_dropped > 0

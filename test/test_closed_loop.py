@@ -58,7 +58,9 @@ def test_effort_of_sample_k_is_in_force_from_tick_k_plus_1(models, engine):
     assert np.isfinite(commanded).all()
     assert not result.effort_applied[0].any(), "nothing is in force before the first command"
     for k in range(len(commanded) - 1):
-        np.testing.assert_allclose(result.effort_applied[k + 1], plant.realised_effort(commanded[k]))
+        np.testing.assert_allclose(
+            result.effort_applied[k + 1], plant.realised_effort(commanded[k])
+        )
     # the fade-in starts from zero: no step when the controller starts commanding
     assert np.all(np.abs(commanded[0]) < 1e-9)
 
@@ -69,24 +71,39 @@ def test_exact_model_without_friction_tracks_to_the_quantisation_floor():
     result, core = run_case(law="idc", gains="tuned", controller_params="identified", losses=False)
     peak, rms = result.tip_error(tracking_window(result))
     assert peak < 12.0, f"max tip error {peak:.2f} um"
-    exact, _ = run_case(law="idc", gains="tuned", controller_params="identified", losses=False,
-                        count_quantisation=False, dac_quantisation=False)
+    exact, _ = run_case(
+        law="idc",
+        gains="tuned",
+        controller_params="identified",
+        losses=False,
+        count_quantisation=False,
+        dac_quantisation=False,
+    )
     peak_exact, rms_exact = exact.tip_error(tracking_window(exact))
     assert peak_exact < 1.0, f"max tip error {peak_exact:.3f} um without quantisation"
-    print(f"exact model: {peak:.2f} um max, {rms:.2f} um rms quantised; {peak_exact:.3f} / {rms_exact:.3f} um unquantised")
+    print(
+        f"exact model: {peak:.2f} um max, {rms:.2f} um rms quantised; {peak_exact:.3f} / {rms_exact:.3f} um unquantised"
+    )
 
 
 def test_paper_gains_leave_the_d_axis_unstable_without_friction():
     """Kv_d = 0.125 against Kp_d = 325 with ~1.5 ms of delay (plus the velocity filter's lag):
     the d loop has negative damping (Kv - Kp * delay < 0); only the end stops bound it."""
+
     def d_error(result):
-        mask = result.window("tracking")   # after the start-up move (the fade-in lets a frictionless d axis drop)
+        mask = result.window(
+            "tracking"
+        )  # after the start-up move (the fade-in lets a frictionless d axis drop)
         assert mask.sum() > 1000
         return np.abs(result.q_true[mask, 2] - result.q_desired[mask, 2])
 
-    paper, _ = run_case(law="idc", gains="paper", controller_params="identified", losses=False, duration=3.0)
+    paper, _ = run_case(
+        law="idc", gains="paper", controller_params="identified", losses=False, duration=3.0
+    )
     assert np.max(d_error(paper)) > 5e-3, "the d axis should oscillate over millimetres"
-    stiff, _ = run_case(law="idc", gains="stiff_pd", controller_params="identified", losses=False, duration=3.0)
+    stiff, _ = run_case(
+        law="idc", gains="stiff_pd", controller_params="identified", losses=False, duration=3.0
+    )
     assert np.max(d_error(stiff)) < 2e-5
 
 
@@ -118,10 +135,19 @@ def test_cad_model_on_identified_console_with_friction_regression(law, gains, fe
 
 def mode_sequence_steps(models, crossfade_time, engine):
     settings = dataclasses.replace(ControllerSettings.load(), crossfade_time=crossfade_time)
-    core = make_controller(engine, model=models["cad"], settings=settings, mode="gravity", friction_feedforward=True)
+    core = make_controller(
+        engine, model=models["cad"], settings=settings, mode="gravity", friction_feedforward=True
+    )
     loop = ClosedLoop(controller=core, plant=ConsolePlant(PlantOptions()))
     steps = {}
-    for mode, duration in (("gravity", 1.0), ("hold", 1.0), ("track", 1.0), ("hold", 1.0), ("gravity", 1.0), ("disabled", 0.5)):
+    for mode, duration in (
+        ("gravity", 1.0),
+        ("hold", 1.0),
+        ("track", 1.0),
+        ("hold", 1.0),
+        ("gravity", 1.0),
+        ("disabled", 0.5),
+    ):
         core.set_mode(mode)
         result = loop.run(duration)
         effort = np.nan_to_num(result.effort_command[:300], nan=0.0)
@@ -136,10 +162,14 @@ def test_mode_switches_are_bumpless(models, engine):
     # times the effort it reaches; every later switch is a cross-fade bounded by BUMP_BOUND.
     first = steps.pop("0:gravity")
     ticks = round(core.settings.enable_fade_time / 1e-3)
-    reached = np.abs(core.model.gravity(ConsolePlant(PlantOptions()).q)) + 0.3   # gravity + feed-forward
+    reached = (
+        np.abs(core.model.gravity(ConsolePlant(PlantOptions()).q)) + 0.3
+    )  # gravity + feed-forward
     assert np.all(first <= 1.5 * reached / ticks), f"fade-in step {first}"
     for name, step in steps.items():
-        assert np.all(step <= BUMP_BOUND), f"switch to {name}: effort step {step} exceeds {BUMP_BOUND}"
+        assert np.all(step <= BUMP_BOUND), (
+            f"switch to {name}: effort step {step} exceeds {BUMP_BOUND}"
+        )
     assert not core.commanding, "disabled ends commanding after its fade-out"
     # the same sequence switched instantly does step: the test can tell
     instant, _ = mode_sequence_steps(models, crossfade_time=0.001, engine=engine)
@@ -148,8 +178,13 @@ def test_mode_switches_are_bumpless(models, engine):
 
 def test_a_trajectory_beyond_the_limits_is_refused_and_the_console_holds(models, engine):
     reports = []
-    core = make_controller(engine, model=models["cad"], mode="track", trajectory="validation",
-                          report=lambda level, key, text: reports.append((level, text)))
+    core = make_controller(
+        engine,
+        model=models["cad"],
+        mode="track",
+        trajectory="validation",
+        report=lambda level, key, text: reports.append((level, text)),
+    )
     assert core.mode == "hold" and core.trajectory is None
     assert "speed of phi" in core.trajectory_error and "effort" in core.trajectory_error
     assert any(level == "error" and "refused" in text for level, text in reports)
@@ -163,8 +198,15 @@ def test_a_trajectory_beyond_the_limits_is_refused_and_the_console_holds(models,
 
 def test_a_start_outside_the_workspace_falls_back_to_hold(models, engine):
     reports = []
-    core = make_controller(engine, model=models["cad"], mode="track", report=lambda level, key, text: reports.append(text))
-    plant = ConsolePlant(PlantOptions(), initial_pose=[0.0, math.radians(62.0), 0.0])  # psi past 60 deg
+    core = make_controller(
+        engine,
+        model=models["cad"],
+        mode="track",
+        report=lambda level, key, text: reports.append(text),
+    )
+    plant = ConsolePlant(
+        PlantOptions(), initial_pose=[0.0, math.radians(62.0), 0.0]
+    )  # psi past 60 deg
     result = ClosedLoop(controller=core, plant=plant).run(0.5)
     assert core.mode == "hold"
     assert any("outside the workspace" in text for text in reports)
@@ -175,14 +217,20 @@ def test_nan_and_stale_measurements_stop_commanding_and_resume_smoothly(models, 
     # Tuned gains: the paper's (Kp_d M_d ~ 22 N/m) cannot overcome the d axis' Coulomb friction
     # (0.28 N) within a millimetre, so with them the error after the restart is wherever the
     # friction happens to stick the instrument, not a property of the restart.
-    core = make_controller(engine, model=models["cad"], mode="hold", friction_feedforward=True, gain_set="tuned")
+    core = make_controller(
+        engine, model=models["cad"], mode="hold", friction_feedforward=True, gain_set="tuned"
+    )
     plant = ConsolePlant(PlantOptions())
 
     def corrupt(k, sample):
         if 1500 <= k < 1510:
-            return Sample(sample.stamp_ns, np.full(3, np.nan), sample.velocity, sample.operating_state)
-        if 2500 <= k < 2510:   # the stamp of tick 2499 again: not newer
-            return Sample(2499 * 1_000_000, sample.position, sample.velocity, sample.operating_state)
+            return Sample(
+                sample.stamp_ns, np.full(3, np.nan), sample.velocity, sample.operating_state
+            )
+        if 2500 <= k < 2510:  # the stamp of tick 2499 again: not newer
+            return Sample(
+                2499 * 1_000_000, sample.position, sample.velocity, sample.operating_state
+            )
         return sample
 
     result = ClosedLoop(controller=core, plant=plant, sample_hook=corrupt).run(3.0)
@@ -201,7 +249,11 @@ def test_nan_and_stale_measurements_stop_commanding_and_resume_smoothly(models, 
 def test_nothing_runs_ahead_before_the_console_is_enabled(models, engine):
     core = make_controller(engine, model=models["cad"], mode="track")
     plant = ConsolePlant(PlantOptions())
-    loop = ClosedLoop(controller=core, plant=plant, operating_state=lambda t: "ENABLED" if t >= 1.0 else "DISABLED")
+    loop = ClosedLoop(
+        controller=core,
+        plant=plant,
+        operating_state=lambda t: "ENABLED" if t >= 1.0 else "DISABLED",
+    )
     result = loop.run(1.5)
     enabled = int(np.argmax(result.time >= 1.0))
     assert np.isnan(result.effort_command[:enabled]).all()
@@ -214,8 +266,18 @@ def test_the_native_and_the_python_controller_close_the_same_loop():
     """Each engine closing its own loop (no quantisation, so a last-bit difference cannot flip a
     DAC code or an encoder count and grow): the same efforts and states to 1e-9 over the move and
     a period of tracking (the step-by-step comparison is test_native_controller.py)."""
-    runs = {engine: run_case(law="idc", gains="tuned", feedforward=True, engine=engine, duration=3.0,
-                             count_quantisation=False, dac_quantisation=False)[0] for engine in ENGINES}
+    runs = {
+        engine: run_case(
+            law="idc",
+            gains="tuned",
+            feedforward=True,
+            engine=engine,
+            duration=3.0,
+            count_quantisation=False,
+            dac_quantisation=False,
+        )[0]
+        for engine in ENGINES
+    }
     native, python = runs["native"], runs["python"]
     assert native.segment == python.segment
     np.testing.assert_allclose(native.effort_command, python.effort_command, rtol=0, atol=1e-9)

@@ -56,7 +56,9 @@ def test_shipped_config_loads_with_the_spec_values(mechanism):
     assert np.degrees(geo.theta) == pytest.approx(42.0, abs=1e-9)
     assert np.degrees(geo.alpha) == pytest.approx(50.0, abs=1e-9)
     assert mechanism.gravity == 9.80665
-    np.testing.assert_allclose(np.degrees(mechanism.workspace_lower[:2]), [-45.0, -30.0], atol=1e-9)
+    np.testing.assert_allclose(
+        np.degrees(mechanism.workspace_lower[:2]), [-45.0, -30.0], atol=1e-9
+    )
     np.testing.assert_allclose(np.degrees(mechanism.workspace_upper[:2]), [45.0, 60.0], atol=1e-9)
     np.testing.assert_allclose(mechanism.workspace_lower[2], -0.027)
     np.testing.assert_allclose(mechanism.workspace_upper[2], 0.016)
@@ -65,7 +67,8 @@ def test_shipped_config_loads_with_the_spec_values(mechanism):
     assert [b.name for b in cad.bodies] == list(BODY_NAMES)
     assert cad.psi0 == -0.34906585 and identified.psi0 == -0.44673
     np.testing.assert_array_equal(
-        identified.masses(), [0.78122, 0.52964, 0.050925, 0.032443, 0.018415, 0.012418, 0.26115, 0.039638]
+        identified.masses(),
+        [0.78122, 0.52964, 0.050925, 0.032443, 0.018415, 0.012418, 0.26115, 0.039638],
     )
     # identified inherits centres of mass and inertias from cad
     for a, b in zip(cad.bodies, identified.bodies):
@@ -96,7 +99,9 @@ def test_config_dir_defaults_to_the_source_tree(monkeypatch):
 
 
 def test_config_dir_honours_the_environment(monkeypatch, tmp_path):
-    (tmp_path / "mechanism.yaml").write_text((CONFIG / "mechanism.yaml").read_text(encoding="utf-8"))
+    (tmp_path / "mechanism.yaml").write_text(
+        (CONFIG / "mechanism.yaml").read_text(encoding="utf-8")
+    )
     monkeypatch.setenv("ARASH_CONFIG_DIR", str(tmp_path))
     assert config_dir() == tmp_path
     assert MechanismConfig.load().source == str(tmp_path / "mechanism.yaml")
@@ -116,7 +121,9 @@ def test_unknown_parameter_set_names_the_input_and_the_choices(mechanism, loader
             mechanism.parameter_set("cda")
         else:
             ConsoleModel.load(params="cda")
-    assert "'cda'" in str(info.value) and "cad" in str(info.value) and "identified" in str(info.value)
+    assert (
+        "'cda'" in str(info.value) and "cad" in str(info.value) and "identified" in str(info.value)
+    )
 
 
 def test_missing_parameter_file_names_the_path(mechanism, tmp_path):
@@ -194,7 +201,10 @@ MALFORMED = {
     "wrong body order": (_swap_bodies, r"bodies\[4\]: name must be 'coupler_a'"),
     "non-PD inertia": (_non_pd_inertia, r"bodies\[2\]: inertia tensor is not positive definite"),
     "negative moment": (_negative_moment, r"bodies\[6\]: inertia tensor is not positive definite"),
-    "non-numeric mass": (_text_mass, r"bodies\[0\]: field 'mass' must be a finite number, got 'heavy'"),
+    "non-numeric mass": (
+        _text_mass,
+        r"bodies\[0\]: field 'mass' must be a finite number, got 'heavy'",
+    ),
     "NaN in com": (_nan_com, r"bodies\[7\]: field 'com'\[1\] must be a finite number"),
     "com of length 2": (_short_com, r"bodies\[1\]: field 'com' must be a list of 3 numbers"),
     "seven bodies": (_seven_bodies, r"'bodies' must list the 8 bodies"),
@@ -203,13 +213,18 @@ MALFORMED = {
     "zero mass": (_zero_mass, r"bodies\[5\]: field 'mass' must be > 0"),
     "inherits unknown set": (_inherits_unknown, r"inherits unknown parameter set 'cadd'"),
     "inherits, 7 masses": (_inherits_bad_masses, r"field 'masses' must be a list of 8 numbers"),
-    "inherits, negative mass": (_inherits_negative_mass, r"body insertion_carriage mass must be > 0"),
+    "inherits, negative mass": (
+        _inherits_negative_mass,
+        r"body insertion_carriage mass must be > 0",
+    ),
     "boolean moment": (_bool_inertia, r"field 'ixx' must be a finite number, got True"),
 }
 
 
 @pytest.mark.parametrize("case", list(MALFORMED))
-def test_malformed_parameter_file_is_rejected_naming_the_field(case, mechanism, raw_mechanism, tmp_path):
+def test_malformed_parameter_file_is_rejected_naming_the_field(
+    case, mechanism, raw_mechanism, tmp_path
+):
     mutate, pattern = MALFORMED[case]
     entry = cad_entry(raw_mechanism)
     mutate(entry)
@@ -235,7 +250,9 @@ def test_parameter_file_that_is_not_a_mapping_is_rejected(text, pattern, mechani
 
 
 # ---------------------------------------------------------------------------- parameter files by path
-def test_a_file_with_the_layout_of_an_entry_loads_like_the_entry(mechanism, raw_mechanism, tmp_path):
+def test_a_file_with_the_layout_of_an_entry_loads_like_the_entry(
+    mechanism, raw_mechanism, tmp_path
+):
     """A copy of the cad entry saved to a file gives the same model as the name 'cad'."""
     path = write_yaml(tmp_path / "cad_copy.yaml", cad_entry(raw_mechanism))
     by_path, by_name = ConsoleModel.load(params=path), ConsoleModel.load(params="cad")
@@ -263,15 +280,29 @@ def test_a_saved_set_loads_back_the_same_way(mechanism, tmp_path):
     base = mechanism.parameter_set("identified")
     rng = np.random.default_rng(7)
     bodies = tuple(
-        type(body)(**{**body.__dict__, "mass": float(body.mass * rng.uniform(0.8, 1.2))}) for body in base.bodies
+        type(body)(**{**body.__dict__, "mass": float(body.mass * rng.uniform(0.8, 1.2))})
+        for body in base.bodies
     )
-    perturbed = type(base)(name="identified_2027", description="re-identified", psi0=-0.45, bodies=bodies, source="")
+    perturbed = type(base)(
+        name="identified_2027", description="re-identified", psi0=-0.45, bodies=bodies, source=""
+    )
     path = save_parameter_set(perturbed, tmp_path / "identified_2027.yaml")
     loaded = mechanism.parameter_set(path)
-    assert loaded.name == "identified_2027" and loaded.description == "re-identified" and loaded.psi0 == -0.45
+    assert (
+        loaded.name == "identified_2027"
+        and loaded.description == "re-identified"
+        and loaded.psi0 == -0.45
+    )
     for a, b in zip(loaded.bodies, perturbed.bodies):
         assert (a.name, a.mass, a.ixx, a.iyy, a.izz, a.ixy, a.ixz, a.iyz) == (
-            b.name, b.mass, b.ixx, b.iyy, b.izz, b.ixy, b.ixz, b.iyz
+            b.name,
+            b.mass,
+            b.ixx,
+            b.iyy,
+            b.izz,
+            b.ixy,
+            b.ixz,
+            b.iyz,
         )
         np.testing.assert_array_equal(a.com, b.com)
     model = ConsoleModel.load(params=str(path))
@@ -348,9 +379,18 @@ def test_missing_mechanism_yaml_names_the_path(tmp_path):
 @pytest.mark.parametrize(
     "mutate, pattern",
     [
-        (lambda raw: raw["calibration"].update(dac_full_scale_code=40000), "dac_full_scale_code must be an integer"),
-        (lambda raw: raw["calibration"].update(torque_constant=[0.0255, 0.0, 0.019]), "torque_constant must be > 0"),
-        (lambda raw: raw["limits"].update(effort=[0.5, 0.5]), "field 'effort' must be a list of 3 numbers"),
+        (
+            lambda raw: raw["calibration"].update(dac_full_scale_code=40000),
+            "dac_full_scale_code must be an integer",
+        ),
+        (
+            lambda raw: raw["calibration"].update(torque_constant=[0.0255, 0.0, 0.019]),
+            "torque_constant must be > 0",
+        ),
+        (
+            lambda raw: raw["limits"].update(effort=[0.5, 0.5]),
+            "field 'effort' must be a list of 3 numbers",
+        ),
         (lambda raw: raw.pop("limits"), "missing field 'limits'"),
     ],
 )

@@ -30,8 +30,18 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def _launch(run_dir: Path, *extra: str, ns: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-P", str(LAUNCHER), "--ns", ns, "--run-dir", str(run_dir),
-           "--emulator-port", "0", *extra]
+    cmd = [
+        sys.executable,
+        "-P",
+        str(LAUNCHER),
+        "--ns",
+        ns,
+        "--run-dir",
+        str(run_dir),
+        "--emulator-port",
+        "0",
+        *extra,
+    ]
     log = open(run_dir.parent / f"{run_dir.name}_launch.log", "wb")
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
 
@@ -41,7 +51,10 @@ def _launch_log(run_dir: Path) -> str:
 
 
 def _child_pids(run_dir: Path) -> dict[str, int]:
-    return {name: int(pid) for name, pid in re.findall(r"started (\w+) \(pid (\d+)", _launch_log(run_dir))}
+    return {
+        name: int(pid)
+        for name, pid in re.findall(r"started (\w+) \(pid (\d+)", _launch_log(run_dir))
+    }
 
 
 def _alive(pid: int) -> bool:
@@ -92,11 +105,27 @@ def test_lockstep_exact_model_tracks_to_the_quantisation_floor(tmp_path):
     run_dir = tmp_path / "lockstep"
     run_dir.mkdir()
     _run(
-        run_dir, "--lockstep", "--enable", "--duration", "25", "--no-dynamics",
-        "--emulator-arg=--no-losses", "--emulator-arg=--hold-until-enabled", "--emulator-arg=--quiet",
-        "--mode", "track", "--trajectory", "tracking", "--model-params", "identified",
-        "--controller-param", "gain_set:=stiff_pd", "--controller-param", "friction_feedforward:=false",
-        timeout=240, ns="/arash_ls",
+        run_dir,
+        "--lockstep",
+        "--enable",
+        "--duration",
+        "25",
+        "--no-dynamics",
+        "--emulator-arg=--no-losses",
+        "--emulator-arg=--hold-until-enabled",
+        "--emulator-arg=--quiet",
+        "--mode",
+        "track",
+        "--trajectory",
+        "tracking",
+        "--model-params",
+        "identified",
+        "--controller-param",
+        "gain_set:=stiff_pd",
+        "--controller-param",
+        "friction_feedforward:=false",
+        timeout=240,
+        ns="/arash_ls",
     )
     summary = summarise(run_dir, plots=False)
     assert summary["tracked_duration_s"] > 5.0, summary
@@ -108,7 +137,11 @@ def test_lockstep_exact_model_tracks_to_the_quantisation_floor(tmp_path):
 
 
 def _exit_event(run_dir: Path) -> dict:
-    events = [json.loads(line) for line in (run_dir / "emulator_events.jsonl").read_text().splitlines() if line]
+    events = [
+        json.loads(line)
+        for line in (run_dir / "emulator_events.jsonl").read_text().splitlines()
+        if line
+    ]
     return [e for e in events if e["event"] == "exit"][-1]
 
 
@@ -119,15 +152,30 @@ def test_lockstep_session_bag_holds_every_state_of_the_core(tmp_path):
     run_dir = tmp_path / "recorded"
     run_dir.mkdir()
     _run(
-        run_dir, "--lockstep", "--enable", "--duration", "6", "--no-dynamics", "--record",
-        "--emulator-arg=--quiet", "--mode", "track", "--trajectory", "tracking",
-        "--controller-param", "gain_set:=stiff_pd", timeout=240, ns="/arash_rec",
+        run_dir,
+        "--lockstep",
+        "--enable",
+        "--duration",
+        "6",
+        "--no-dynamics",
+        "--record",
+        "--emulator-arg=--quiet",
+        "--mode",
+        "track",
+        "--trajectory",
+        "tracking",
+        "--controller-param",
+        "gain_set:=stiff_pd",
+        timeout=240,
+        ns="/arash_rec",
     )
     stats = json.loads((run_dir / "stats.json").read_text())
     states = stats["driver"]["states"]
     info = bagio.bag_info(run_dir / "session_bag")
     assert states > 2000
-    assert info.topics["/arash_rec/measured_js"].count == states == stats["recorder"]["core_samples"]
+    assert (
+        info.topics["/arash_rec/measured_js"].count == states == stats["recorder"]["core_samples"]
+    )
     assert stats["driver"]["lost"] == 0 and _exit_event(run_dir)["states_sent"] >= states
     commanded = info.topics["/arash_rec/servo_jf"].count
     # The in-core controller commands every sample while the amplifiers are on. Count those at
@@ -137,9 +185,12 @@ def test_lockstep_session_bag_holds_every_state_of_the_core(tmp_path):
     assert enabled > 1000
     assert 0.95 * enabled < commanded <= states
     assert 0 < info.topics["/arash_rec/setpoint_js"].count <= commanded
-    assert "/arash_rec/operating_state" in info.topics      # the other topics: through DDS
+    assert "/arash_rec/operating_state" in info.topics  # the other topics: through DDS
     assert "core_stream" in info.custom_data
-    stamps = [m.timestamp for m in bagio.iter_raw(run_dir / "session_bag", topics=["/arash_rec/measured_js"])]
+    stamps = [
+        m.timestamp
+        for m in bagio.iter_raw(run_dir / "session_bag", topics=["/arash_rec/measured_js"])
+    ]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
 
 
@@ -151,10 +202,27 @@ def test_lockstep_separate_arrangement_controls_every_state(tmp_path):
     run_dir = tmp_path / "separate"
     run_dir.mkdir()
     _run(
-        run_dir, "--lockstep", "--arrangement", "separate", "--enable", "--duration", "12", "--no-dynamics",
-        "--emulator-arg=--quiet", "--mode", "track", "--trajectory", "tracking", "--model-params", "identified",
-        "--controller-param", "gain_set:=tuned", "--controller-param", "friction_feedforward:=true",
-        timeout=300, ns="/arash_sep",
+        run_dir,
+        "--lockstep",
+        "--arrangement",
+        "separate",
+        "--enable",
+        "--duration",
+        "12",
+        "--no-dynamics",
+        "--emulator-arg=--quiet",
+        "--mode",
+        "track",
+        "--trajectory",
+        "tracking",
+        "--model-params",
+        "identified",
+        "--controller-param",
+        "gain_set:=tuned",
+        "--controller-param",
+        "friction_feedforward:=true",
+        timeout=300,
+        ns="/arash_sep",
     )
     driver_log = (run_dir / "driver.log").read_text()
     assert "FAULT:" not in driver_log, driver_log[-3000:]
@@ -163,9 +231,13 @@ def test_lockstep_separate_arrangement_controls_every_state(tmp_path):
     commanded = [r for r in rows if int(r["status"]) & 1 and float(r["effort_psi"]) != 0.0]
     assert len(commanded) > 3000, len(commanded)
     fresh = sum(1 for r in commanded if int(r["seq"]) - int(r["cmd_state_seq"]) == 1)
-    assert fresh == len(commanded), f"{len(commanded) - fresh} of {len(commanded)} not from the previous STATE"
+    assert fresh == len(commanded), (
+        f"{len(commanded) - fresh} of {len(commanded)} not from the previous STATE"
+    )
     psi = [float(r["q_psi"]) for r in commanded]
-    assert max(psi) - min(psi) > 0.3, "the console did not follow the trajectory"   # 40 deg amplitude
+    assert max(psi) - min(psi) > 0.3, (
+        "the console did not follow the trajectory"
+    )  # 40 deg amplitude
 
 
 def _rows(path: Path) -> int:
@@ -181,13 +253,17 @@ def test_realtime_run_starts_tracks_and_stops_cleanly(tmp_path):
     """A few seconds in real time: the graph comes up, commands, stops on SIGINT, nothing left."""
     run_dir = tmp_path / "realtime"
     run_dir.mkdir()
-    proc = _launch(run_dir, "--enable", "--mode", "track", "--emulator-arg=--quiet", ns="/arash_rt")
+    proc = _launch(
+        run_dir, "--enable", "--mode", "track", "--emulator-arg=--quiet", ns="/arash_rt"
+    )
     try:
         assert _wait_for(lambda: "enable: ok" in _launch_log(run_dir), 90), _launch_log(run_dir)
         # Let it command for a while: the sample log must show commands on the start-up move.
         # (one row per sample: 1500 rows is more than the 1000 STATEs asserted below; a size
         # threshold of 200 kB was sometimes fewer than 1000 rows)
-        assert _wait_for(lambda: _rows(run_dir / "sample_log.csv") > 1500, 60), _launch_log(run_dir)
+        assert _wait_for(lambda: _rows(run_dir / "sample_log.csv") > 1500, 60), _launch_log(
+            run_dir
+        )
         pids = _child_pids(run_dir)
         assert set(pids) == {"emulator", "console", "dynamics"}
         assert all(_alive(pid) for pid in pids.values())
@@ -214,7 +290,9 @@ def test_a_dying_process_brings_the_console_down(tmp_path):
     run_dir.mkdir()
     proc = _launch(run_dir, "--mode", "hold", "--emulator-arg=--quiet", ns="/arash_die")
     try:
-        assert _wait_for(lambda: "operating_state: DISABLED" in _launch_log(run_dir), 90), _launch_log(run_dir)
+        assert _wait_for(lambda: "operating_state: DISABLED" in _launch_log(run_dir), 90), (
+            _launch_log(run_dir)
+        )
         pids = _child_pids(run_dir)
         os.kill(pids["console"], signal.SIGKILL)
         code = _wait(proc, 60)

@@ -14,7 +14,6 @@ import pytest
 
 from arash_control.controller import (
     MODES,
-    ControllerCore,
     ControllerError,
     ControllerSettings,
     Sample,
@@ -42,7 +41,12 @@ def engine(request):
 
 def core_with(model, engine, **kwargs):
     reports = []
-    core = make_controller(engine, model=model, report=lambda level, key, text: reports.append((level, key, text)), **kwargs)
+    core = make_controller(
+        engine,
+        model=model,
+        report=lambda level, key, text: reports.append((level, key, text)),
+        **kwargs,
+    )
     return core, reports
 
 
@@ -67,8 +71,12 @@ def test_defaults_come_from_the_config(model, engine):
 def test_tracking_check_report_matches_the_analytic_peaks(model, engine):
     core, _ = core_with(model, engine)
     report = core.trajectory.report
-    np.testing.assert_allclose(report.peak_speed, [math.radians(40) * 0.5, math.radians(40) * 0.5, 0.013 * 0.5], rtol=1e-4)
-    np.testing.assert_allclose(report.q_max, [math.radians(40), math.radians(55), 0.013], rtol=1e-4)
+    np.testing.assert_allclose(
+        report.peak_speed, [math.radians(40) * 0.5, math.radians(40) * 0.5, 0.013 * 0.5], rtol=1e-4
+    )
+    np.testing.assert_allclose(
+        report.q_max, [math.radians(40), math.radians(55), 0.013], rtol=1e-4
+    )
     assert report.horizon == pytest.approx(4 * math.pi)
     assert np.all(report.peak_effort < 0.8 * core.effort_limit)
 
@@ -79,9 +87,13 @@ def test_every_named_trajectory_but_validation_is_accepted(model, engine):
         core.prepare_trajectory(name)
     for w in (0.3, 0.9):
         core.prepare_trajectory("cross_validation", w)
-    with pytest.raises(TrajectoryRefused, match="trajectory 'validation' refused: .*speed of phi = 9.8696"):
+    with pytest.raises(
+        TrajectoryRefused, match="trajectory 'validation' refused: .*speed of phi = 9.8696"
+    ):
         core.prepare_trajectory("validation")
-    with pytest.raises(TrajectoryRefused, match=r"speed of phi .* \(omega 12.0 rad/s\)|omega 12.0"):
+    with pytest.raises(
+        TrajectoryRefused, match=r"speed of phi .* \(omega 12.0 rad/s\)|omega 12.0"
+    ):
         core.prepare_trajectory("cross_validation", 12.0)
     with pytest.raises(ControllerError, match="unknown trajectory 'circle'"):
         core.prepare_trajectory("circle")
@@ -89,16 +101,42 @@ def test_every_named_trajectory_but_validation_is_accepted(model, engine):
 
 def test_check_trajectory_names_each_broken_limit(model, engine):
     core, _ = core_with(model, engine)
-    common = dict(model=model, losses=core._losses_full, lower=core.lower, upper=core.upper,
-                  velocity_limit=core.velocity_limit, effort_limit=core.effort_limit, sample_period=0.005, max_horizon=20.0)
-    wide = Sinusoid(amplitude=[0.0, 0.0, 0.02], omega=[0, 0, 0.5], phase=[0, 0, 0], offset=[0, 0.3, 0.0], name="wide")
+    common = dict(
+        model=model,
+        losses=core._losses_full,
+        lower=core.lower,
+        upper=core.upper,
+        velocity_limit=core.velocity_limit,
+        effort_limit=core.effort_limit,
+        sample_period=0.005,
+        max_horizon=20.0,
+    )
+    wide = Sinusoid(
+        amplitude=[0.0, 0.0, 0.02],
+        omega=[0, 0, 0.5],
+        phase=[0, 0, 0],
+        offset=[0, 0.3, 0.0],
+        name="wide",
+    )
     with pytest.raises(TrajectoryRefused, match="position of d = 0.0160"):
         check_trajectory(wide, **common)
-    fast = Sinusoid(amplitude=[0.5, 0.0, 0.0], omega=[8.0, 0, 0], phase=[0, 0, 0], offset=[0, 0.3, 0.0], name="fast")
+    fast = Sinusoid(
+        amplitude=[0.5, 0.0, 0.0],
+        omega=[8.0, 0, 0],
+        phase=[0, 0, 0],
+        offset=[0, 0.3, 0.0],
+        name="fast",
+    )
     with pytest.raises(TrajectoryRefused, match="speed of phi = 4"):
         check_trajectory(fast, **common)
     # 3.2 rad/s (inside the speed limit) but 128 rad/s^2: about 0.64 N m on phi
-    heavy = Sinusoid(amplitude=[0.08, 0.0, 0.0], omega=[40.0, 0, 0], phase=[0, 0, 0], offset=[0, 0.3, 0.0], name="heavy")
+    heavy = Sinusoid(
+        amplitude=[0.08, 0.0, 0.0],
+        omega=[40.0, 0, 0],
+        phase=[0, 0, 0],
+        offset=[0, 0.3, 0.0],
+        name="heavy",
+    )
     with pytest.raises(TrajectoryRefused, match="refused: effort of phi") as refused:
         check_trajectory(heavy, **{**common, "sample_period": 0.001})
     assert "speed" not in str(refused.value) and "position" not in str(refused.value)
@@ -107,7 +145,10 @@ def test_check_trajectory_names_each_broken_limit(model, engine):
 def test_refused_at_construction_falls_back_and_track_requests_fail(model, engine):
     core, reports = core_with(model, engine, mode="track", trajectory="validation")
     assert core.mode == "hold" and core.trajectory is None
-    assert [key for level, key, _ in reports if level == "error"] == ["refused", "refused_fallback"]
+    assert [key for level, key, _ in reports if level == "error"] == [
+        "refused",
+        "refused_fallback",
+    ]
     with pytest.raises(TrajectoryRefused, match="validation"):
         core.set_mode("track")
     core.set_trajectory(core.prepare_trajectory("tracking"))
@@ -117,7 +158,10 @@ def test_refused_at_construction_falls_back_and_track_requests_fail(model, engin
 
 def test_bad_requests_are_named(model, engine):
     core, _ = core_with(model, engine)
-    with pytest.raises(ControllerError, match="unknown mode 'fly': use one of disabled, gravity, hold, track, follow"):
+    with pytest.raises(
+        ControllerError,
+        match="unknown mode 'fly': use one of disabled, gravity, hold, track, follow",
+    ):
         core.set_mode("fly")
     with pytest.raises(ControllerError, match="unknown gain set 'zippy' for idc"):
         core.set_law("idc", "zippy")
@@ -137,7 +181,7 @@ def test_gravity_mode_is_the_models_gravity_after_the_fade_in(model, engine):
     np.testing.assert_allclose(efforts[-1], model.gravity(REST), atol=1e-12)
     # the fade-in is monotonic (smoothstep) and over enable_fade_time (ticks of 1 ms)
     ticks = round(core.settings.enable_fade_time / 1e-3)
-    d = np.array([e[2] for e in efforts[:ticks + 50]])
+    d = np.array([e[2] for e in efforts[: ticks + 50]])
     assert np.all(np.diff(d[:ticks]) >= 0) and d[ticks] == pytest.approx(model.gravity(REST)[2])
     assert abs(d[ticks // 2]) < abs(d[ticks]), "it is a fade, not a step"
     assert core.segment == "gravity" and core.setpoint is None
@@ -165,7 +209,9 @@ def test_not_enabled_means_no_commands_and_no_progress(model, engine):
 def test_bad_samples_are_not_used(model, engine):
     core, reports = core_with(model, engine, mode="gravity")
     run(core, 0, 300)
-    assert core.step(Sample(300 * MS, np.array([0.0, np.nan, 0.0]), np.zeros(3), "ENABLED")) is None
+    assert (
+        core.step(Sample(300 * MS, np.array([0.0, np.nan, 0.0]), np.zeros(3), "ENABLED")) is None
+    )
     assert not core.commanding
     assert core.step(Sample(301 * MS, REST, np.array([np.inf, 0, 0]), "ENABLED")) is None
     restarted = core.step(at_rest(302))
@@ -179,7 +225,7 @@ def test_bad_samples_are_not_used(model, engine):
 def test_a_long_gap_restarts_the_mode(model, engine):
     core, reports = core_with(model, engine, mode="gravity")
     run(core, 0, 300)
-    effort = core.step(at_rest(300 + 500))   # 0.5 s later
+    effort = core.step(at_rest(300 + 500))  # 0.5 s later
     assert np.all(np.abs(effort) < 1e-12)
     assert any(key == "gap" for _, key, _ in reports)
 
@@ -210,9 +256,11 @@ def test_follow_tracks_the_stream_and_holds_when_it_goes_stale(model, engine):
         core.step(at_rest(k))
     np.testing.assert_allclose(core.setpoint.q, target, atol=1e-6)
     # rate limited: never faster than the configured fraction of the rated speed
-    assert np.all(np.abs(core.setpoint.qd) <= core.settings.follow_velocity_fraction * core.velocity_limit)
+    assert np.all(
+        np.abs(core.setpoint.qd) <= core.settings.follow_velocity_fraction * core.velocity_limit
+    )
     held = core.setpoint.q.copy()
-    for k in range(1500, 1700):   # no new setpoint for 0.2 s (timeout 0.05 s)
+    for k in range(1500, 1700):  # no new setpoint for 0.2 s (timeout 0.05 s)
         core.step(at_rest(k))
     assert any(key == "follow_stale" for _, key, _ in reports)
     np.testing.assert_allclose(core.setpoint.q, held, atol=1e-6)
@@ -265,8 +313,13 @@ def test_trajectory_time_counts_board_ticks_where_the_sample_has_them(model, eng
     from types import SimpleNamespace
 
     def sample(stamp_ms, tick_ms):
-        return SimpleNamespace(stamp_ns=stamp_ms * MS, tick_time_ns=tick_ms * MS, position=REST.copy(),
-                               velocity=np.zeros(3), operating_state="ENABLED")
+        return SimpleNamespace(
+            stamp_ns=stamp_ms * MS,
+            tick_time_ns=tick_ms * MS,
+            position=REST.copy(),
+            velocity=np.zeros(3),
+            operating_state="ENABLED",
+        )
 
     stalled, steady, stamped = (core_with(model, engine, mode="track")[0] for _ in range(3))
     for k in range(400):
@@ -278,4 +331,6 @@ def test_trajectory_time_counts_board_ticks_where_the_sample_has_them(model, eng
     steady.step(sample(400, 400))
     stamped.step(at_rest(400 + stall_ms))
     np.testing.assert_allclose(stalled.setpoint.q, steady.setpoint.q, rtol=0, atol=1e-15)
-    assert np.max(np.abs(stamped.setpoint.q - steady.setpoint.q)) > 1e-4, "the stamp route moves on by 85 ms"
+    assert np.max(np.abs(stamped.setpoint.q - steady.setpoint.q)) > 1e-4, (
+        "the stamp route moves on by 85 ms"
+    )

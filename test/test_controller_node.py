@@ -35,7 +35,10 @@ from support import REPO, echo_qos, managed, wait_for  # noqa: E402
 
 pytestmark = [
     pytest.mark.ros,
-    pytest.mark.skipif("ROS_DOMAIN_ID" not in os.environ, reason="DDS tests run through ros_ws/test.sh (own ROS_DOMAIN_ID)"),
+    pytest.mark.skipif(
+        "ROS_DOMAIN_ID" not in os.environ,
+        reason="DDS tests run through ros_ws/test.sh (own ROS_DOMAIN_ID)",
+    ),
 ]
 
 STARTUP_TIMEOUT = 60.0
@@ -47,7 +50,16 @@ MS = 1_000_000
 
 def node_cmd(*ros_args: str) -> list[str]:
     # -P: the repository root (the tests' cwd) must not shadow the installed packages.
-    return [sys.executable, "-P", "-m", "arash_control.controller_node", "--ros-args", "-r", f"__ns:={NS}", *ros_args]
+    return [
+        sys.executable,
+        "-P",
+        "-m",
+        "arash_control.controller_node",
+        "--ros-args",
+        "-r",
+        f"__ns:={NS}",
+        *ros_args,
+    ]
 
 
 @dataclass
@@ -69,22 +81,32 @@ class Probe:
         # every endpoint is discovered on its own: wait for all of them, measured_js included
         # (asserting it right after the others failed once with 0 subscribers)
         assert self.wait(
-            lambda: node.count_publishers(f"{NS}/servo_jf") == 1 and node.count_publishers(f"{NS}/setpoint_js") == 1
-            and node.count_subscribers(f"{NS}/operating_state") == 1 and node.count_subscribers(f"{NS}/servo_jp") == 1
-            and node.count_subscribers(f"{NS}/measured_js") == expected_subs,
+            lambda: (
+                node.count_publishers(f"{NS}/servo_jf") == 1
+                and node.count_publishers(f"{NS}/setpoint_js") == 1
+                and node.count_subscribers(f"{NS}/operating_state") == 1
+                and node.count_subscribers(f"{NS}/servo_jp") == 1
+                and node.count_subscribers(f"{NS}/measured_js") == expected_subs
+            ),
             STARTUP_TIMEOUT,
-        ), (f"the controller node did not come up (measured_js subscribers: "
-            f"{node.count_subscribers(f'{NS}/measured_js')}, expected {expected_subs})")
-        for topic in ("servo_jf", "setpoint_js"):   # `ros2 topic echo` gets them reliably
+        ), (
+            f"the controller node did not come up (measured_js subscribers: "
+            f"{node.count_subscribers(f'{NS}/measured_js')}, expected {expected_subs})"
+        )
+        for topic in ("servo_jf", "setpoint_js"):  # `ros2 topic echo` gets them reliably
             assert echo_qos(node, f"{NS}/{topic}").reliability == ReliabilityPolicy.RELIABLE
         node.create_subscription(JointState, f"{NS}/servo_jf", self.servo_jf.append, STREAM_QOS)
-        node.create_subscription(JointState, f"{NS}/setpoint_js", self.setpoint_js.append, STREAM_QOS)
+        node.create_subscription(
+            JointState, f"{NS}/setpoint_js", self.setpoint_js.append, STREAM_QOS
+        )
         self.measured = node.create_publisher(JointState, f"{NS}/measured_js", STREAM_QOS)
         self.state = node.create_publisher(String, f"{NS}/operating_state", LATCHED_QOS)
         self.servo_jp = node.create_publisher(JointState, f"{NS}/servo_jp", STREAM_QOS)
         self.set_client = node.create_client(SetParameters, f"{NS}/controller/set_parameters")
         self.get_client = node.create_client(GetParameters, f"{NS}/controller/get_parameters")
-        assert self.wait(lambda: self.set_client.service_is_ready() and self.get_client.service_is_ready())
+        assert self.wait(
+            lambda: self.set_client.service_is_ready() and self.get_client.service_is_ready()
+        )
         if subscribe_measured:
             assert self.wait(lambda: self.measured.get_subscription_count() == 1)
 
@@ -94,12 +116,16 @@ class Probe:
     def exchange(self, k: int, q=REST, qd=(0.0, 0.0, 0.0)) -> JointState:
         """Publish sample k and wait for the servo_jf computed from it."""
         self.measured.publish(make_joint_state(k * MS, position=q, velocity=qd))
-        assert self.wait(lambda: self.servo_jf and stamp_to_ns(self.servo_jf[-1].header.stamp) == k * MS), f"no servo_jf for sample {k}"
+        assert self.wait(
+            lambda: self.servo_jf and stamp_to_ns(self.servo_jf[-1].header.stamp) == k * MS
+        ), f"no servo_jf for sample {k}"
         return self.servo_jf[-1]
 
     def wait_setpoint(self, k: int) -> JointState:
         """Wait for the setpoint_js of sample k (another topic: it may come after servo_jf)."""
-        assert self.wait(lambda: self.setpoint_js and stamp_to_ns(self.setpoint_js[-1].header.stamp) == k * MS), f"no setpoint_js for sample {k}"
+        assert self.wait(
+            lambda: self.setpoint_js and stamp_to_ns(self.setpoint_js[-1].header.stamp) == k * MS
+        ), f"no setpoint_js for sample {k}"
         return self.setpoint_js[-1]
 
     def call(self, client, request):
@@ -109,7 +135,9 @@ class Probe:
 
     def set_params(self, **values):
         request = SetParameters.Request()
-        request.parameters = [Parameter(name, value=value).to_parameter_msg() for name, value in values.items()]
+        request.parameters = [
+            Parameter(name, value=value).to_parameter_msg() for name, value in values.items()
+        ]
         return self.call(self.set_client, request).results
 
     def get_param(self, name: str):
@@ -134,7 +162,9 @@ def probe():
 
 
 def wait_log(probe, process, text: str) -> None:
-    assert probe.wait(lambda: text in process.output(), STARTUP_TIMEOUT), f"the node never logged {text!r}:\n{process.output()}"
+    assert probe.wait(lambda: text in process.output(), STARTUP_TIMEOUT), (
+        f"the node never logged {text!r}:\n{process.output()}"
+    )
 
 
 def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(probe, tmp_path):
@@ -156,7 +186,11 @@ def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(prob
         (bad_mode,) = probe.set_params(mode="fly")
         assert not bad_mode.successful and "unknown mode 'fly'" in bad_mode.reason
         (refused,) = probe.set_params(trajectory="validation")
-        assert not refused.successful and "refused" in refused.reason and "speed of phi" in refused.reason
+        assert (
+            not refused.successful
+            and "refused" in refused.reason
+            and "speed of phi" in refused.reason
+        )
         (bad_gains,) = probe.set_params(gain_set="zippy")
         assert not bad_gains.successful and "unknown gain set 'zippy'" in bad_gains.reason
         (read_only,) = probe.set_params(model_params="identified")
@@ -203,7 +237,9 @@ def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(prob
         probe.state.publish(String(data="DISABLED"))
         wait_log(probe, process, "console DISABLED")
         probe.measured.publish(make_joint_state(700 * MS, position=REST, velocity=[0, 0, 0]))
-        wait_log(probe, process, "console DISABLED: not commanding")   # sample 700 seen, not commanded
+        wait_log(
+            probe, process, "console DISABLED: not commanding"
+        )  # sample 700 seen, not commanded
         probe.state.publish(String(data="ENABLED"))
         wait_log(probe, process, "console ENABLED (was DISABLED)")
         probe.exchange(701)
@@ -212,14 +248,23 @@ def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(prob
         process.signal(signal.SIGINT)
         assert probe.wait(lambda: not process.alive(), MESSAGE_TIMEOUT)
         code = process.stop()
-    output = process.log_path.read_text()   # (ManagedProcess.output() needs the log still open)
+    output = process.log_path.read_text()  # (ManagedProcess.output() needs the log still open)
     assert code == 0, output
-    assert "controller_node: 700 samples, 699 commands, 1 malformed measured_js" in output and "on_sample median" in output
+    assert (
+        "controller_node: 700 samples, 699 commands, 1 malformed measured_js" in output
+        and "on_sample median" in output
+    )
     print([line for line in output.splitlines() if "controller_node:" in line])
 
 
 def test_launcher_refused_trajectory_at_start_up_stays_in_hold(probe, tmp_path):
-    cmd = [str(REPO / "ros_ws" / "controller_node.sh"), "--mode", "track", "--trajectory", "validation"]
+    cmd = [
+        str(REPO / "ros_ws" / "controller_node.sh"),
+        "--mode",
+        "track",
+        "--trajectory",
+        "validation",
+    ]
     with managed(cmd, tmp_path / "launcher.log") as process:
         probe.connect()
         wait_log(probe, process, "trajectory 'validation' refused")
@@ -250,23 +295,33 @@ def test_in_process_on_sample_publishes_and_returns_the_effort(probe):
     from arash_control.controller_node import ControllerNode
 
     context = probe.node.context
-    node = ControllerNode(subscribe_measured=False, context=context, namespace=NS,
-                          parameter_overrides=[Parameter("mode", value="hold")])
+    node = ControllerNode(
+        subscribe_measured=False,
+        context=context,
+        namespace=NS,
+        parameter_overrides=[Parameter("mode", value="hold")],
+    )
     probe.executor.add_node(node)
     try:
         probe.connect(subscribe_measured=False)
         assert node.get_parameter("subscribe_measured").value is False
         efforts = []
-        for chunk in range(20):   # 50 at a time: the probe's queues hold 100
-            efforts += [node.on_sample(Sample(k * MS, REST.copy(), np.zeros(3), "ENABLED"))
-                        for k in range(1 + 50 * chunk, 51 + 50 * chunk)]
-            assert probe.wait(lambda: len(probe.servo_jf) == len(probe.setpoint_js) == len(efforts))
+        for chunk in range(20):  # 50 at a time: the probe's queues hold 100
+            efforts += [
+                node.on_sample(Sample(k * MS, REST.copy(), np.zeros(3), "ENABLED"))
+                for k in range(1 + 50 * chunk, 51 + 50 * chunk)
+            ]
+            assert probe.wait(
+                lambda: len(probe.servo_jf) == len(probe.setpoint_js) == len(efforts)
+            )
         assert all(e is not None for e in efforts)
         np.testing.assert_allclose(probe.servo_jf[-1].effort, efforts[-1], atol=0)
         assert probe.stamps(probe.servo_jf) == [k * MS for k in range(1, 1001)]
         assert node.on_sample(Sample(1001 * MS, REST.copy(), np.zeros(3), "DISABLED")) is None
         median, p99 = node.timing()
-        print(f"on_sample (in-process, with publishing): median {median * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us")
+        print(
+            f"on_sample (in-process, with publishing): median {median * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us"
+        )
     finally:
         probe.executor.remove_node(node)
         node.destroy_node()

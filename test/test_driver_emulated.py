@@ -26,11 +26,11 @@ from arash_driver import protocol
 from arash_driver.protocol import State, encode_state
 from arash_dynamics.ros_common import make_joint_state, stamp_to_ns
 from fixtures.driver import DRIVE, JPC, TEST_LINK_TIMEOUT, WATCHDOG_TICKS, driver_cmd
-from fixtures.probe import Probe, probe, wait_state  # noqa: F401 - probe is a fixture
+from fixtures.probe import Probe, wait_state
 from support import managed, python_module_cmd, wait_for
 
 pytestmark = pytest.mark.ros
-LOCKSTEP_HISTORY = 50_000   # measured_js the driver keeps in lock-step tests: 10 s at 5 kHz
+LOCKSTEP_HISTORY = 50_000  # measured_js the driver keeps in lock-step tests: 10 s at 5 kHz
 
 
 # ------------------------------------------------------------------ the driver against the emulator
@@ -50,7 +50,11 @@ class TruthRows(Mapping):
         self.columns = columns
         self._rows = np.concatenate(chunks) if chunks else np.empty((0, len(columns)))
         self.seqs = self._rows[:, 0].astype(np.int64) if len(self._rows) else np.empty(0, np.int64)
-        self._floats = {i for i, name in enumerate(columns) if name == "t" or name.startswith(("q_", "qd_", "effort_"))}
+        self._floats = {
+            i
+            for i, name in enumerate(columns)
+            if name == "t" or name.startswith(("q_", "qd_", "effort_"))
+        }
 
     def _index(self, seq: int) -> int:
         i = int(np.searchsorted(self.seqs, seq))
@@ -63,7 +67,10 @@ class TruthRows(Mapping):
         i = self._index(int(seq))
         if i < 0:
             raise KeyError(seq)
-        return {name: float(v) if k in self._floats else int(v) for k, (name, v) in enumerate(zip(self.columns, self._rows[i]))}
+        return {
+            name: float(v) if k in self._floats else int(v)
+            for k, (name, v) in enumerate(zip(self.columns, self._rows[i]))
+        }
 
     def __iter__(self) -> Iterator[int]:
         return iter(self.seqs.tolist())
@@ -93,7 +100,7 @@ class TruthLog:
             with open(self.path, "rb") as handle:
                 handle.seek(self._offset)
                 data = handle.read()
-            data = data[: data.rfind(b"\n") + 1]   # whole lines only (the writer may be mid-line)
+            data = data[: data.rfind(b"\n") + 1]  # whole lines only (the writer may be mid-line)
             self._offset += len(data)
             if not self._columns and data:
                 header, _, data = data.partition(b"\n")
@@ -120,12 +127,14 @@ class EmulatorRun:
         lines = self.events_path.read_text().splitlines()
         out = []
         for line in lines:
-            with contextlib.suppress(json.JSONDecodeError):   # a line being written
+            with contextlib.suppress(json.JSONDecodeError):  # a line being written
                 out.append(json.loads(line))
         return out
 
     def event(self, name: str, after_seq: int = -1) -> dict | None:
-        return next((e for e in self.events() if e["event"] == name and e["seq"] > after_seq), None)
+        return next(
+            (e for e in self.events() if e["event"] == name and e["seq"] > after_seq), None
+        )
 
     def truth(self) -> TruthRows:
         return self._truth.rows()
@@ -134,10 +143,20 @@ class EmulatorRun:
 @contextlib.contextmanager
 def emulator(tmp_path: Path, *args: str, name: str = "emulator") -> Iterator[EmulatorRun]:
     truth, events = tmp_path / f"{name}_truth.csv", tmp_path / f"{name}_events.jsonl"
-    cmd = python_module_cmd("arash_driver.emulator", "--port", "0", "--truth-log", str(truth),
-                            "--event-log", str(events), *args)
+    cmd = python_module_cmd(
+        "arash_driver.emulator",
+        "--port",
+        "0",
+        "--truth-log",
+        str(truth),
+        "--event-log",
+        str(events),
+        *args,
+    )
     with managed(cmd, tmp_path / f"{name}.log") as process:
-        assert wait_for(lambda: READY_LINE.search(process.output()) is not None or not process.alive(), 60), process.output()
+        assert wait_for(
+            lambda: READY_LINE.search(process.output()) is not None or not process.alive(), 60
+        ), process.output()
         match = READY_LINE.search(process.output())
         assert match is not None, process.output()
         yield EmulatorRun(process, int(match.group(1)), truth, events)
@@ -173,7 +192,9 @@ def lockstep_seqs_of_stamps(stamps: list[int], driver_log: str, truth: TruthRows
 
 def lockstep_seqs(messages: list[JointState], driver_log: str, truth: TruthRows) -> list[int]:
     """Seqs of lock-step measured_js messages (see lockstep_seqs_of_stamps)."""
-    return lockstep_seqs_of_stamps([stamp_to_ns(m.header.stamp) for m in messages], driver_log, truth)
+    return lockstep_seqs_of_stamps(
+        [stamp_to_ns(m.header.stamp) for m in messages], driver_log, truth
+    )
 
 
 def gap_report(seqs: list[int], publications: list[int]) -> str:
@@ -182,9 +203,11 @@ def gap_report(seqs: list[int], publications: list[int]) -> str:
     for index in range(1, len(seqs)):
         if seqs[index] != seqs[index - 1] + 1:
             window = slice(max(0, index - 3), index + 3)
-            return (f"at arrival {index}: seqs {seqs[window]}, writer sequence numbers "
-                    f"{publications[window]}; arrived later: "
-                    f"{sorted(set(range(seqs[index - 1] + 1, seqs[index])) & set(seqs[index:]))}")
+            return (
+                f"at arrival {index}: seqs {seqs[window]}, writer sequence numbers "
+                f"{publications[window]}; arrived later: "
+                f"{sorted(set(range(seqs[index - 1] + 1, seqs[index])) & set(seqs[index:]))}"
+            )
     return "no gap"
 
 
@@ -206,12 +229,13 @@ def align(messages: list[JointState], expected: list[int], truth: TruthRows) -> 
     once the console moves."""
     counts = [message_counts(m) for m in messages]
     matches = [
-        offset for offset in range(len(expected) - len(counts) + 1)
+        offset
+        for offset in range(len(expected) - len(counts) + 1)
         if all(counts[i] == truth_counts(truth[expected[offset + i]]) for i in range(len(counts)))
     ]
     assert matches, "measured_js does not match the truth log at any alignment"
     assert len(matches) == 1, f"{len(matches)} alignments: the console did not move"
-    return expected[matches[0]: matches[0] + len(counts)]
+    return expected[matches[0] : matches[0] + len(counts)]
 
 
 def check_measurements(messages: list[JointState], seqs: list[int], truth: TruthRows) -> None:
@@ -221,7 +245,11 @@ def check_measurements(messages: list[JointState], seqs: list[int], truth: Truth
         q = truth_q(truth[seq])
         position = np.array(msg.position)
         # floor quantisation: the measurement is at most one count below the truth
-        assert np.all(q - position >= -1e-12) and np.all(q - position < JPC + 1e-12), (seq, q, position)
+        assert np.all(q - position >= -1e-12) and np.all(q - position < JPC + 1e-12), (
+            seq,
+            q,
+            position,
+        )
 
 
 def test_emulator_lockstep_measured_js_equals_truth(probe, tmp_path):
@@ -229,13 +257,15 @@ def test_emulator_lockstep_measured_js_equals_truth(probe, tmp_path):
     # may go unscheduled for a few hundred ms: the default 1000-message history would be gone
     # before the reader asks for what its socket dropped meanwhile (seen: 2 of 8 runs under load).
     history = f"measured_js_history:={LOCKSTEP_HISTORY}"
-    with emulator(tmp_path, "--lockstep", *MOTION) as emu, \
-            managed(driver_cmd(emu.port, "lockstep:=true", history), tmp_path / "driver.log") as drv:
+    with (
+        emulator(tmp_path, "--lockstep", *MOTION) as emu,
+        managed(driver_cmd(emu.port, "lockstep:=true", history), tmp_path / "driver.log") as drv,
+    ):
         probe.subscribe_measured()
         assert wait_for(lambda: len(probe.measured_snapshot()) > 2500, 180), drv.output()
         emu.process.stop()
         messages = probe.measured_snapshot()
-        publications = probe.publication_snapshot()[:len(messages)]
+        publications = probe.publication_snapshot()[: len(messages)]
         drv.stop()
         output = drv.output()
     truth = emu.truth()
@@ -243,13 +273,17 @@ def test_emulator_lockstep_measured_js_equals_truth(probe, tmp_path):
     seqs = lockstep_seqs(messages, output, truth)
     # The writer numbers what the driver published: one per STATE, whatever DDS delivered...
     assert all(publications), "no publication sequence numbers from the rmw"
-    assert {p - s for p, s in zip(publications, seqs)} == {publications[0] - seqs[0]}, \
+    assert {p - s for p, s in zip(publications, seqs)} == {publications[0] - seqs[0]}, (
         f"the driver did not publish exactly one measured_js per STATE: {gap_report(seqs, publications)}"
+    )
     # ...and with the history above DDS delivered every one of them.
-    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), \
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), (
         f"not one measured_js per STATE at the reader: {gap_report(seqs, publications)}"
+    )
     assert align(messages, sorted(truth), truth) == seqs
-    assert all(truth[s]["tick_us"] - truth[seqs[0]]["tick_us"] == (s - seqs[0]) * 1000 for s in seqs)
+    assert all(
+        truth[s]["tick_us"] - truth[seqs[0]]["tick_us"] == (s - seqs[0]) * 1000 for s in seqs
+    )
     for msg, seq in zip(messages, seqs):
         assert message_counts(msg) == truth_counts(truth[seq])
     check_measurements(messages, seqs, truth)
@@ -257,7 +291,9 @@ def test_emulator_lockstep_measured_js_equals_truth(probe, tmp_path):
     assert len(moving) > 100
     velocity = np.array([messages[i].velocity[1] for i in moving])
     true_velocity = np.array([truth[seqs[i]]["qd_psi"] for i in moving])
-    assert np.sqrt(np.mean((velocity - true_velocity) ** 2)) < 0.2 * np.sqrt(np.mean(true_velocity ** 2))
+    assert np.sqrt(np.mean((velocity - true_velocity) ** 2)) < 0.2 * np.sqrt(
+        np.mean(true_velocity**2)
+    )
 
 
 def wire_expectation(truth: TruthRows, events: list[dict]):
@@ -267,7 +303,7 @@ def wire_expectation(truth: TruthRows, events: list[dict]):
     faults: dict[int, set[str]] = {}
     for event in events:
         if event["event"].startswith("state_") and "state_seq" in event:
-            faults.setdefault(event["state_seq"], set()).add(event["event"][len("state_"):])
+            faults.setdefault(event["state_seq"], set()).add(event["event"][len("state_") :])
     wire, held = [], None
     for seq in sorted(truth):
         kinds = faults.get(seq, set())
@@ -299,25 +335,44 @@ def wire_expectation(truth: TruthRows, events: list[dict]):
     return measured, counts, faults
 
 
-@pytest.mark.parametrize("faults", [
-    ("--loss", "0.03", "--duplicate", "0.03", "--reorder", "0.03", "--corrupt", "0.03", "--seed", "11"),
-    ("--delay-ms", "4"),
-], ids=["loss-dup-reorder-corrupt", "delay"])
+@pytest.mark.parametrize(
+    "faults",
+    [
+        (
+            "--loss",
+            "0.03",
+            "--duplicate",
+            "0.03",
+            "--reorder",
+            "0.03",
+            "--corrupt",
+            "0.03",
+            "--seed",
+            "11",
+        ),
+        ("--delay-ms", "4"),
+    ],
+    ids=["loss-dup-reorder-corrupt", "delay"],
+)
 def test_emulator_wire_faults_counted_and_never_measured(probe, tmp_path, faults):
     """Real-time: every injected fault is counted by the driver and no bad sample reaches
     measured_js (stamps strictly increasing, positions equal to the truth at the right seq). A
     foreign sender is ignored and counted."""
     foreign = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    with emulator(tmp_path, *faults, *MOTION) as emu, \
-            managed(driver_cmd(emu.port), tmp_path / "driver.log") as drv:
+    with (
+        emulator(tmp_path, *faults, *MOTION) as emu,
+        managed(driver_cmd(emu.port), tmp_path / "driver.log") as drv,
+    ):
         probe.subscribe_measured()
         assert wait_for(lambda: emu.event("first_command") is not None, 30)
         host, port = emu.event("first_command")["source"].rsplit(":", 1)
         for k in range(20):
-            foreign.sendto(encode_state(State(k + 1, 1000 * (k + 1), (777_777, 0, 0))), (host, int(port)))
+            foreign.sendto(
+                encode_state(State(k + 1, 1000 * (k + 1), (777_777, 0, 0))), (host, int(port))
+            )
         assert wait_for(lambda: len(probe.measured_snapshot()) > 3000, 180), drv.output()
-        emu.process.stop()                       # the driver then sees no more STATEs
-        assert wait_for(lambda: probe.state() == "FAULT", 20)     # link lost
+        emu.process.stop()  # the driver then sees no more STATEs
+        assert wait_for(lambda: probe.state() == "FAULT", 20)  # link lost
         # a status with the link down was built after the last STATE: its counters are final
         assert wait_for(lambda: probe.diag("link_up") == "False", 10)
         diag = dict(probe.diagnostics)
@@ -332,7 +387,12 @@ def test_emulator_wire_faults_counted_and_never_measured(probe, tmp_path, faults
     seqs = align(messages, measured, truth)
     check_measurements(messages, seqs, truth)
     if "--loss" in faults:
-        assert {k for kinds in injected.values() for k in kinds} == {"lost", "duplicated", "reordered", "corrupted"}
+        assert {k for kinds in injected.values() for k in kinds} == {
+            "lost",
+            "duplicated",
+            "reordered",
+            "corrupted",
+        }
         for key in ("duplicated", "reordered", "lost"):
             assert int(diag[key]) == expected[key], (key, diag[key], expected[key])
         assert int(diag["invalid"]) == expected["invalid"] == int(diag.get("invalid_crc", 0))
@@ -341,25 +401,35 @@ def test_emulator_wire_faults_counted_and_never_measured(probe, tmp_path, faults
     else:
         assert not injected
         assert sum(int(diag[k]) for k in ("lost", "duplicated", "reordered", "invalid")) == 0
-        assert seqs == measured[-len(seqs):] and len(measured) == len(truth)
+        assert seqs == measured[-len(seqs) :] and len(measured) == len(truth)
     assert int(diag["states"]) == len(measured)
 
 
-def enable_emulated(probe: Probe, emu: EmulatorRun, after_seq: int = -1, timeout: float = 30.0) -> dict:
+def enable_emulated(
+    probe: Probe, emu: EmulatorRun, after_seq: int = -1, timeout: float = 30.0
+) -> dict:
     assert wait_for(lambda: probe.call("enable").success, timeout, poll=0.3), "enable refused"
-    assert wait_for(lambda: emu.event("enabled", after_seq) is not None, timeout), "the board did not enable"
+    assert wait_for(lambda: emu.event("enabled", after_seq) is not None, timeout), (
+        "the board did not enable"
+    )
     return emu.event("enabled", after_seq)
 
 
 def assert_trip_on_20th_tick(emu: EmulatorRun, after_seq: int) -> dict:
-    assert wait_for(lambda: emu.event("watchdog_trip", after_seq) is not None, 30), "no watchdog trip"
+    assert wait_for(lambda: emu.event("watchdog_trip", after_seq) is not None, 30), (
+        "no watchdog trip"
+    )
     trip = emu.event("watchdog_trip", after_seq)
     assert trip["ticks_since_command"] == WATCHDOG_TICKS
     assert wait_for(lambda: trip["seq"] in emu.truth(), 10)
     truth = emu.truth()
     # (a restarted driver numbers its COMMANDs from 1 again: look after after_seq only)
-    applied = int(truth.seqs[(truth.seqs > after_seq) & (truth.column("cmd_seq") == trip["last_cmd_seq"])].min())
-    assert trip["seq"] - applied == WATCHDOG_TICKS         # the 20th tick after the last COMMAND
+    applied = int(
+        truth.seqs[
+            (truth.seqs > after_seq) & (truth.column("cmd_seq") == trip["last_cmd_seq"])
+        ].min()
+    )
+    assert trip["seq"] - applied == WATCHDOG_TICKS  # the 20th tick after the last COMMAND
     assert truth[trip["seq"]]["status"] & protocol.STATUS_WATCHDOG
     return trip
 
@@ -375,13 +445,13 @@ def test_emulator_watchdog_on_sigkill_and_sigstop_and_restart(probe, tmp_path):
         with managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver_a.log") as drv:
             enabled = enable_emulated(probe, emu)
             assert wait_for(lambda: emu.truth().last_seq > enabled["seq"] + 100, 30)
-            drv.signal(9)                                    # SIGKILL: no goodbye COMMAND
+            drv.signal(9)  # SIGKILL: no goodbye COMMAND
             trip = assert_trip_on_20th_tick(emu, enabled["seq"])
         first_source = emu.event("first_command")["source"]
         with managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver_b.log") as drv:
             assert wait_for(lambda: emu.event("new_source", trip["seq"]) is not None, 60)
             assert emu.event("new_source", trip["seq"])["source"] != first_source
-            assert wait_state(probe, "FAULT", 30), drv.output()        # the board shows the trip
+            assert wait_state(probe, "FAULT", 30), drv.output()  # the board shows the trip
             response = probe.call("reset_fault")
             assert response.success, response.message
             assert wait_state(probe, "DISABLED")
@@ -389,9 +459,9 @@ def test_emulator_watchdog_on_sigkill_and_sigstop_and_restart(probe, tmp_path):
             reset = emu.event("reset_fault", trip["seq"])
             assert reset is not None and "watchdog" in reset["cleared"]
             assert wait_for(lambda: emu.truth().last_seq > enabled["seq"] + 100, 30)
-            drv.signal(19)                                   # SIGSTOP: the driver stalls
+            drv.signal(19)  # SIGSTOP: the driver stalls
             trip = assert_trip_on_20th_tick(emu, enabled["seq"])
-            drv.signal(18)                                   # SIGCONT
+            drv.signal(18)  # SIGCONT
             assert wait_state(probe, "FAULT", 30)
             assert wait_for(lambda: probe.call("reset_fault").success, 20, poll=0.3)
             enable_emulated(probe, emu, trip["seq"])
@@ -404,8 +474,12 @@ def test_emulator_watchdog_on_sigkill_and_sigstop_and_restart(probe, tmp_path):
 def test_emulator_estop_and_encoder_fault(probe, tmp_path):
     # Emulated time: lock-step with the native core runs at tens of kHz, so the encoder fault
     # comes long after the e-stop (the test enables the console in between: ~1 s of wall time).
-    with emulator(tmp_path, *LOCKSTEP_FAST, "--estop", "6:200", "--encoder-fault", "psi:600:601") as emu, \
-            managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver.log") as drv:
+    with (
+        emulator(
+            tmp_path, *LOCKSTEP_FAST, "--estop", "6:200", "--encoder-fault", "psi:600:601"
+        ) as emu,
+        managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver.log") as drv,
+    ):
         assert wait_for(lambda: emu.event("estop_pressed") is not None, 60)
         assert wait_state(probe, "FAULT", 30), drv.output()
         if emu.event("estop_released") is None:
@@ -417,11 +491,15 @@ def test_emulator_estop_and_encoder_fault(probe, tmp_path):
         enabled = enable_emulated(probe, emu, released["seq"])
         reset = emu.event("reset_fault", released["seq"])
         assert reset is not None and "estop" in reset["cleared"] and reset["seq"] <= enabled["seq"]
-        assert emu.event("encoder_fault_start") is None, "the encoder fault came before the console was enabled"
+        assert emu.event("encoder_fault_start") is None, (
+            "the encoder fault came before the console was enabled"
+        )
         assert wait_for(lambda: emu.event("encoder_fault_start") is not None, 180)
         assert wait_state(probe, "FAULT", 30)
         # the driver turned the amplifiers off (the board does not on an encoder fault)
-        assert wait_for(lambda: emu.event("disabled", emu.event("encoder_fault_start")["seq"]) is not None, 20)
+        assert wait_for(
+            lambda: emu.event("disabled", emu.event("encoder_fault_start")["seq"]) is not None, 20
+        )
         assert wait_for(lambda: emu.event("encoder_fault_end") is not None, 120)
         assert wait_for(lambda: probe.call("reset_fault").success, 20, poll=0.3)
         output = drv.output()
@@ -432,7 +510,9 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
     """Lock-step: the truth log's effort shows the requested effort (DAC-quantised), the clamp,
     the joint-limit guard on d, zero current for a bad servo_jf and after the controller stops."""
     phase = {"name": "", "effort": None, "bad": False, "last": 0}
-    first_stamp: dict[str, int] = {}    # phase -> stamp of the first STATE the responder answered in it
+    first_stamp: dict[
+        str, int
+    ] = {}  # phase -> stamp of the first STATE the responder answered in it
 
     def respond(msg: JointState) -> JointState | None:
         stamp = stamp_to_ns(msg.header.stamp)
@@ -454,8 +534,10 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
     # Lowered effort limits keep every joint below its speed limit: d settles where the cables
     # hold 1.2 N (23 mm, past the guard at 15 mm); phi gets 0.05 N m for 0.1 s only.
     limits = "effort_limit:=[0.05, 0.1, 1.2]"
-    with emulator(tmp_path, "--lockstep") as emu, \
-            managed(driver_cmd(emu.port, "lockstep:=true", limits), tmp_path / "driver.log") as drv:
+    with (
+        emulator(tmp_path, "--lockstep") as emu,
+        managed(driver_cmd(emu.port, "lockstep:=true", limits), tmp_path / "driver.log") as drv,
+    ):
         probe.subscribe_measured()
         # answer from the start (zero effort while disabled): lock-step then paces the emulator to
         # this test's controller, so no backlog of old samples builds up in this process
@@ -481,14 +563,19 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
     truth = emu.truth()
     # (from the stamps the responder answered: the deep reader of this process may not have
     # received the last of them yet)
-    seq_of = dict(zip(first_stamp.values(), lockstep_seqs_of_stamps(list(first_stamp.values()), output, truth)))
+    seq_of = dict(
+        zip(
+            first_stamp.values(),
+            lockstep_seqs_of_stamps(list(first_stamp.values()), output, truth),
+        )
+    )
 
     order = ["hold", "clamp", "guard", "bad", "silent", "end"]
 
     def rows(name: str, skip: int = 2) -> list[dict]:
         # the COMMAND answering STATE k is in force from tick k + 1
         lo, hi = first_stamp[name], first_stamp[order[order.index(name) + 1]]
-        start = max(seq_of[lo], enabled["seq"])     # a backlog of old samples may be answered first
+        start = max(seq_of[lo], enabled["seq"])  # a backlog of old samples may be answered first
         return [truth[s] for s in range(start + skip, seq_of[hi] + 1) if s in truth]
 
     def effort(row: dict) -> np.ndarray:
@@ -496,7 +583,9 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
 
     hold = rows("hold")
     assert all(row["status"] & protocol.STATUS_ENABLED for row in hold)
-    np.testing.assert_allclose(effort(hold[-1]), DRIVE.dac_to_effort(DRIVE.effort_to_dac([0.0, -0.05, 0.5])))
+    np.testing.assert_allclose(
+        effort(hold[-1]), DRIVE.dac_to_effort(DRIVE.effort_to_dac([0.0, -0.05, 0.5]))
+    )
     clamp = [effort(r) for r in rows("clamp")]
     assert all(abs(e[0]) <= 0.05 + 1e-12 and abs(e[2]) <= 1.2 + 1e-12 for e in clamp)
     assert clamp[-1][0] == pytest.approx(0.05, abs=DRIVE.effort_per_code[0])
@@ -510,7 +599,7 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
             assert row["effort_d"] <= 0.0
             engaged += 1
     assert engaged > 10, "the joint-limit guard never engaged"
-    assert max(r["q_d"] for r in guard) < upper       # held inside the travel, short of the end stop
+    assert max(r["q_d"] for r in guard) < upper  # held inside the travel, short of the end stop
     assert "FAULT:" not in output
     assert all(np.all(effort(r) == 0) for r in rows("bad"))
     assert all(np.all(effort(r) == 0) for r in rows("silent", skip=WATCHDOG_TICKS // 2 + 2))
@@ -529,22 +618,38 @@ def test_a_second_driver_on_the_same_board_is_refused_and_disturbs_nothing(probe
     enable is refused with the reason, and the first keeps commanding."""
     second_ns = "/arash_second"
     second_cmd = python_module_cmd(
-        "arash_driver.driver_node", "--ros-args", "-r", f"__ns:={second_ns}", "-p", "board_port:=0",
-        "-p", f"link_timeout:={TEST_LINK_TIMEOUT}")
-    with emulator(tmp_path, "--quiet") as emu, managed(driver_cmd(emu.port), tmp_path / "driver.log") as first:
+        "arash_driver.driver_node",
+        "--ros-args",
+        "-r",
+        f"__ns:={second_ns}",
+        "-p",
+        "board_port:=0",
+        "-p",
+        f"link_timeout:={TEST_LINK_TIMEOUT}",
+    )
+    with (
+        emulator(tmp_path, "--quiet") as emu,
+        managed(driver_cmd(emu.port), tmp_path / "driver.log") as first,
+    ):
         enabled = enable_emulated(probe, emu)
         holder = next(e for e in emu.events() if e["event"] == "holder_acquired")["source"]
         second_cmd[second_cmd.index("board_port:=0")] = f"board_port:={emu.port}"
         with managed(second_cmd, tmp_path / "second.log") as second:
             client = probe.node.create_client(Trigger, f"{second_ns}/enable")
             assert client.wait_for_service(timeout_sec=30)
-            assert wait_for(lambda: emu.event("foreign_command", enabled["seq"]) is not None, 30), second.output()
+            assert wait_for(
+                lambda: emu.event("foreign_command", enabled["seq"]) is not None, 30
+            ), second.output()
             future = client.call_async(Trigger.Request())
             assert wait_for(future.done, 20)
             response = future.result()
             foreign = emu.event("foreign_command", enabled["seq"])
-            disturbed = [e["event"] for e in emu.events() if e["seq"] > enabled["seq"]
-                         and e["event"] in ("holder_released", "watchdog_trip", "disabled", "new_source")]
+            disturbed = [
+                e["event"]
+                for e in emu.events()
+                if e["seq"] > enabled["seq"]
+                and e["event"] in ("holder_released", "watchdog_trip", "disabled", "new_source")
+            ]
             second_output = second.output()
         assert probe.state() == "ENABLED"
         first_output = first.output()

@@ -99,7 +99,12 @@ def console_md_effort_per_code(torque_constant=KT) -> np.ndarray:
     return np.array([torque[0] * 5, torque[1] * 5, torque[2] * 2 * math.pi / 0.00314159])
 
 
-CALIBRATION = ("counts_per_motor_rev", "joint_per_motor_rev", "torque_constant", "full_scale_current")
+CALIBRATION = (
+    "counts_per_motor_rev",
+    "joint_per_motor_rev",
+    "torque_constant",
+    "full_scale_current",
+)
 
 
 def driver_config(params: dict | None = None):
@@ -112,7 +117,9 @@ def driver_config(params: dict | None = None):
     wrong = {key: np.asarray(params.pop(key), dtype=float) for key in CALIBRATION if key in params}
     settings = DriverSettings.from_parameters(params)
     if wrong:
-        settings = dataclasses.replace(settings, calibration=dataclasses.replace(settings.calibration, **wrong))
+        settings = dataclasses.replace(
+            settings, calibration=dataclasses.replace(settings.calibration, **wrong)
+        )
     return settings, core_config(settings).driver
 
 
@@ -128,7 +135,9 @@ def test_defaults_come_from_console_and_mechanism_yaml():
     np.testing.assert_array_equal(settings.velocity_limit, console.velocity_limit)
     np.testing.assert_array_equal(settings.joint_lower, mechanism.workspace_lower)
     np.testing.assert_array_equal(settings.joint_upper, mechanism.workspace_upper)
-    np.testing.assert_array_equal(settings.calibration.counts_per_motor_rev, console.calibration.counts_per_motor_rev)
+    np.testing.assert_array_equal(
+        settings.calibration.counts_per_motor_rev, console.calibration.counts_per_motor_rev
+    )
     assert settings.command_timeout_ticks == 10
     # driver.yaml is a ROS 2 params file and does not repeat console.yaml's numbers
     params = load_parameters_file(driver_parameters_path())
@@ -141,7 +150,9 @@ def test_defaults_come_from_console_and_mechanism_yaml():
     assert config.joint_lower == mechanism.workspace_lower.tolist()
     assert config.joint_upper == mechanism.workspace_upper.tolist()
     assert config.counts_per_motor_rev == CPR.tolist()
-    assert config.torque_constant == KT.tolist() and config.full_scale_current == FULL_SCALE.tolist()
+    assert (
+        config.torque_constant == KT.tolist() and config.full_scale_current == FULL_SCALE.tolist()
+    )
     assert (config.command_timeout, config.max_command_age, config.period) == (0.010, 3, 0.001)
     assert config.silence_disable == settings.silence_disable == 1.0
     # the rated cap: the largest code whose effort (console.md) is within the rated effort
@@ -161,7 +172,9 @@ def test_encoder_scale_multiplies_counts_per_rev():
 
 
 def test_limits_may_be_lowered_never_raised():
-    lowered = DriverSettings.from_parameters({"effort_limit": [0.2, 0.2, 2.0], "joint_upper": [0.5, 0.5, 0.01]})
+    lowered = DriverSettings.from_parameters(
+        {"effort_limit": [0.2, 0.2, 2.0], "joint_upper": [0.5, 0.5, 0.01]}
+    )
     assert lowered.effort_limit.tolist() == [0.2, 0.2, 2.0]
     assert core_config(lowered).driver.effort_limit == [0.2, 0.2, 2.0]
     with pytest.raises(DriverCoreError, match="effort_limit"):
@@ -185,7 +198,10 @@ def test_limits_may_be_lowered_never_raised():
         ({"measured_js_history": 0}, "measured_js_history"),
         ({"command_timeout": -1.0}, "command_timeout"),
         ({"silence_disable": 0.0}, "silence_disable"),
-        ({"velocity_filter_frequency": [50.0, 600.0, 50.0]}, "Nyquist"),   # an unstable observer at 1 kHz
+        (
+            {"velocity_filter_frequency": [50.0, 600.0, 50.0]},
+            "Nyquist",
+        ),  # an unstable observer at 1 kHz
         ({"guard_margin": [1.0, 0.0, 0.0]}, "guard_margin"),
         # the calibration is console.yaml's (issue 11): an override is refused, naming the file
         ({"torque_constant": [0.0255, 0.0255, 0.00125]}, "torque_constant.*console.yaml"),
@@ -209,7 +225,7 @@ def test_operating_state_names_match_ros_common():
     assert feed.logic.operating_state == ros_common.STATE_FAULT
 
 
-FOREIGN_SOURCE = "10.0.0.9:5000"   # a foreign datagram's source, as the loop names it
+FOREIGN_SOURCE = "10.0.0.9:5000"  # a foreign datagram's source, as the loop names it
 
 
 # ------------------------------------------------------------------ the logic, fed datagrams
@@ -228,26 +244,50 @@ class Feed:
         self.counts = ZERO
         self.status = 0
         self.last_cmd_seq = 0
-        self.tick_offset_us = 0   # an emulator stall: tick_us jumps by the real time, seq does not
+        self.tick_offset_us = 0  # an emulator stall: tick_us jumps by the real time, seq does not
         self.latest = None
         self.logic.set_active(True, self.mono)
 
     def datagram(self, data: bytes, *, from_board: bool = True, receive_ns: int | None = None):
-        sample = self.logic.on_datagram(data, from_board, self.wall + 50_000 if receive_ns is None else receive_ns,
-                                        self.mono, "" if from_board else FOREIGN_SOURCE)
+        sample = self.logic.on_datagram(
+            data,
+            from_board,
+            self.wall + 50_000 if receive_ns is None else receive_ns,
+            self.mono,
+            "" if from_board else FOREIGN_SOURCE,
+        )
         if sample is not None:
             self.latest = sample
         return sample
 
-    def packet(self, *, seq=None, counts=None, status=None, cmd_seq=None, buttons=0, rx_errors=0, tick_us=None) -> bytes:
+    def packet(
+        self,
+        *,
+        seq=None,
+        counts=None,
+        status=None,
+        cmd_seq=None,
+        buttons=0,
+        rx_errors=0,
+        tick_us=None,
+    ) -> bytes:
         self.seq = self.seq + 1 if seq is None else seq
         if counts is not None:
             self.counts = counts
         if status is not None:
             self.status = status
         tick = 1000 * self.seq + self.tick_offset_us if tick_us is None else tick_us
-        return encode_state(State(self.seq, tick, self.counts, self.last_cmd_seq if cmd_seq is None else cmd_seq,
-                                  self.status, buttons, rx_errors))
+        return encode_state(
+            State(
+                self.seq,
+                tick,
+                self.counts,
+                self.last_cmd_seq if cmd_seq is None else cmd_seq,
+                self.status,
+                buttons,
+                rx_errors,
+            )
+        )
 
     def state(self, *, advance=True, from_board=True, receive_ns=None, **fields):
         if advance:
@@ -257,7 +297,9 @@ class Feed:
 
     def answer(self, sample=None, in_core=None, lockstep_timeout=False):
         sample = sample or self.latest
-        out = self.logic.answer(sample["seq"], None if in_core is None else tuple(in_core), lockstep_timeout, self.mono)
+        out = self.logic.answer(
+            sample["seq"], None if in_core is None else tuple(in_core), lockstep_timeout, self.mono
+        )
         if out is not None:
             self.last_cmd_seq = out["seq"]
         return out
@@ -271,7 +313,9 @@ class Feed:
     def offer(self, effort, sample=None, error=""):
         """An external controller's servo_jf for ``sample`` (default: the newest)."""
         sample = sample or self.latest
-        self.logic.offer_effort(sample["stamp_ns"], tuple(float(e) for e in effort), error, self.mono)
+        self.logic.offer_effort(
+            sample["stamp_ns"], tuple(float(e) for e in effort), error, self.mono
+        )
 
     def enable(self):
         if not self.logic.link_up(self.mono):
@@ -314,22 +358,24 @@ def classify(feed: Feed, seqs) -> list[str]:
 def test_sequence_new_lost_duplicate_reordered():
     feed = Feed()
     assert classify(feed, [10, 11, 14]) == ["new"] * 3
-    assert feed.stats()["lost"] == 2                    # 12 and 13 skipped
+    assert feed.stats()["lost"] == 2  # 12 and 13 skipped
     assert classify(feed, [14, 12, 11, 15]) == ["duplicate", "reordered", "duplicate", "new"]
     stats = feed.stats()
-    assert stats["lost"] == 1                           # 12 came late: no longer lost
+    assert stats["lost"] == 1  # 12 came late: no longer lost
     assert (stats["duplicated"], stats["reordered"], stats["states"]) == (2, 1, 4)
     assert feed.latest["seq"] == 15
 
 
 def test_sequence_wrap_is_not_a_loss():
     feed = Feed()
-    assert classify(feed, [U32 - 2, U32 - 1, 1]) == ["new"] * 3      # 0 is never sent
+    assert classify(feed, [U32 - 2, U32 - 1, 1]) == ["new"] * 3  # 0 is never sent
     assert feed.stats()["lost"] == 0
-    assert classify(feed, [3]) == ["new"] and feed.stats()["lost"] == 1   # 2 lost
+    assert classify(feed, [3]) == ["new"] and feed.stats()["lost"] == 1  # 2 lost
     feed2 = Feed()
     classify(feed2, [U32 - 2])
-    assert classify(feed2, [2]) == ["new"] and feed2.stats()["lost"] == 2  # 2^32-1 and 1 lost across the wrap
+    assert (
+        classify(feed2, [2]) == ["new"] and feed2.stats()["lost"] == 2
+    )  # 2^32-1 and 1 lost across the wrap
     assert classify(feed2, [U32 - 1]) == ["reordered"] and feed2.stats()["lost"] == 1
     # seq 0 (never sent) is counted invalid, never a measurement (the oracle raised)
     assert feed2.state(seq=0) is None
@@ -373,7 +419,12 @@ def test_duplicate_after_many_late_seqs_is_a_duplicate():
     zero and the unsigned counter wrapped to 2^64 - 1. (The oracle's tracker has the same flaw:
     it gives -1.)"""
     feed = Feed()
-    order = list(range(1, 101)) + list(range(601, 1101)) + list(range(101, 601)) + list(range(1101, 1601))
+    order = (
+        list(range(1, 101))
+        + list(range(601, 1101))
+        + list(range(101, 601))
+        + list(range(1101, 1601))
+    )
     assert classify(feed, order).count("new") == 1100
     assert feed.stats()["lost"] == 0 and feed.stats()["reordered"] == 500
     assert classify(feed, [800, 1200, 700]) == ["duplicate"] * 3
@@ -387,27 +438,29 @@ def test_sequence_window_is_exact_across_the_wrap():
     start = U32 - 600
     seqs = [start]
     while len(seqs) < 1101:
-        seqs.append(seq_next(seqs[-1]))                                 # start .. 2^32-1, 1 .. 501
+        seqs.append(seq_next(seqs[-1]))  # start .. 2^32-1, 1 .. 501
     assert seqs[599] == U32 - 1 and seqs[600] == 1
-    received = [s for i, s in enumerate(seqs) if i % 7 != 3]          # some lost
+    received = [s for i, s in enumerate(seqs) if i % 7 != 3]  # some lost
     assert classify(feed, received).count("new") == len(received)
     lost = len(seqs) - len(received)
     assert feed.stats()["lost"] == lost
     newest = seqs[-1]
-    window = seqs[-1025:]                                              # newest and the 1024 before it
+    window = seqs[-1025:]  # newest and the 1024 before it
     kinds = classify(feed, window)
-    expected = ["duplicate" if i % 7 != 3 else "reordered" for i in range(len(seqs) - 1025, len(seqs))]
+    expected = [
+        "duplicate" if i % 7 != 3 else "reordered" for i in range(len(seqs) - 1025, len(seqs))
+    ]
     assert kinds == expected
     assert feed.stats()["lost"] == lost - expected.count("reordered")
     assert feed.latest["seq"] == newest
-    assert classify(feed, [seqs[-1026]]) == ["reordered"]              # out of the window
+    assert classify(feed, [seqs[-1026]]) == ["reordered"]  # out of the window
     assert feed.stats()["lost"] == lost - expected.count("reordered")  # not taken off lost
 
 
 def test_late_seq_older_than_the_stream_start_is_not_taken_off_lost():
     feed = Feed()
     assert classify(feed, [100, 99]) == ["new", "reordered"]
-    assert feed.stats()["lost"] == 0          # an unsigned counter: it must not go below zero
+    assert feed.stats()["lost"] == 0  # an unsigned counter: it must not go below zero
 
 
 # ------------------------------------------------------------------ clock mapping
@@ -415,13 +468,15 @@ def test_clock_mapping_ignores_jitter_and_follows_drift():
     rng = np.random.default_rng(3)
     feed = Feed()
     base = 1_700_000_000 * 10**9
-    drift = 100e-6              # board clock 100 ppm slow
+    drift = 100e-6  # board clock 100 ppm slow
     errors, stamps = [], []
     for k in range(1, 10_000):
         tick_us = 1000 * k
-        true_ns = base + int(tick_us * 1000 * (1 + drift))      # when the encoders were latched
+        true_ns = base + int(tick_us * 1000 * (1 + drift))  # when the encoders were latched
         jitter = int(rng.exponential(200e3)) + (int(rng.uniform(1, 3) * MS) if k % 97 == 0 else 0)
-        sample = feed.state(seq=k, receive_ns=true_ns + 30_000 + jitter)   # 30 us fixed transport delay
+        sample = feed.state(
+            seq=k, receive_ns=true_ns + 30_000 + jitter
+        )  # 30 us fixed transport delay
         stamps.append(sample["stamp_ns"])
         if k > 1000:
             errors.append(sample["stamp_ns"] - true_ns)
@@ -431,7 +486,7 @@ def test_clock_mapping_ignores_jitter_and_follows_drift():
     # a fixed offset would be 1 ms off after these 10 s of 100 ppm drift
     assert errors.min() >= 30_000 - drift * 1e9 - 1_000
     assert errors.max() < 30_000 + 20_000, errors.max()
-    assert errors.std() < 40_000          # the jitter itself is ~200 us rms, with 1-3 ms outliers
+    assert errors.std() < 40_000  # the jitter itself is ~200 us rms, with 1-3 ms outliers
 
 
 def test_clock_mapping_fixed_in_lockstep_and_restart():
@@ -439,24 +494,26 @@ def test_clock_mapping_fixed_in_lockstep_and_restart():
     first = feed.state(seq=1, receive_ns=5 * MS + 1000 * 1000)["stamp_ns"]
     # wall time runs 3x slower than the board's: stamps still step by exactly one tick
     for k in range(2, 50):
-        assert feed.state(seq=k, receive_ns=5 * MS + 3 * k * MS)["stamp_ns"] == first + (k - 1) * MS
+        assert (
+            feed.state(seq=k, receive_ns=5 * MS + 3 * k * MS)["stamp_ns"] == first + (k - 1) * MS
+        )
     # window mode: a tick that goes back (seq going on: a restarted board clock) restarts the
     # mapping from that sample: its stamp is its receive time, not the old offset's
     restarted = Feed()
     a = restarted.state(seq=1, tick_us=10_000, receive_ns=50 * MS)
     assert a["stamp_ns"] == 50 * MS
-    b = restarted.state(seq=2, tick_us=11_000, receive_ns=70 * MS)      # 19 ms late: the offset stays
+    b = restarted.state(seq=2, tick_us=11_000, receive_ns=70 * MS)  # 19 ms late: the offset stays
     assert b["stamp_ns"] == 51 * MS
-    c = restarted.state(seq=3, tick_us=1_000, receive_ns=80 * MS)       # tick went back
+    c = restarted.state(seq=3, tick_us=1_000, receive_ns=80 * MS)  # tick went back
     assert c["stamp_ns"] == 80 * MS
     d = restarted.state(seq=4, tick_us=2_000, receive_ns=95 * MS)
-    assert d["stamp_ns"] == 81 * MS                                     # the new offset (80 ms - 1 ms)
+    assert d["stamp_ns"] == 81 * MS  # the new offset (80 ms - 1 ms)
 
 
 def test_clock_stamps_strictly_increase_when_a_new_minimum_arrives():
     feed = Feed()
-    a = feed.state(seq=1, receive_ns=1000 * 1000 + 5 * MS)   # first sample 5 ms late
-    b = feed.state(seq=2, receive_ns=2000 * 1000 + 0)        # on time: the offset drops by 5 ms
+    a = feed.state(seq=1, receive_ns=1000 * 1000 + 5 * MS)  # first sample 5 ms late
+    b = feed.state(seq=2, receive_ns=2000 * 1000 + 0)  # on time: the offset drops by 5 ms
     assert b["stamp_ns"] > a["stamp_ns"]
     assert b["stamp_ns"] == a["stamp_ns"] + 1
 
@@ -490,12 +547,16 @@ def test_velocity_filter_poles_are_the_discretised_continuous_ones(freq, zeta):
         a, _ = filter_matrices(alpha, beta, 0.001)
         w = 2 * math.pi * freq
         expected = np.sort_complex(np.exp(np.roots([1, 2 * zeta * w, w * w]) * 0.001))
-        np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(a).astype(complex)), expected, atol=1e-9)
+        np.testing.assert_allclose(
+            np.sort_complex(np.linalg.eigvals(a).astype(complex)), expected, atol=1e-9
+        )
         np.testing.assert_allclose((alpha, beta), independent_gains(freq, zeta, 0.001), rtol=1e-12)
     # and per axis: the three axes have their own frequency
     filt = _native.VelocityFilter((20.0, 50.0, 80.0), zeta, 0.001)
     for axis, f in enumerate((20.0, 50.0, 80.0)):
-        np.testing.assert_allclose(filt.gains(axis, 0.001), independent_gains(f, zeta, 0.001), rtol=1e-12)
+        np.testing.assert_allclose(
+            filt.gains(axis, 0.001), independent_gains(f, zeta, 0.001), rtol=1e-12
+        )
 
 
 def test_velocity_filter_frequency_response_matches_transfer_function():
@@ -507,8 +568,8 @@ def test_velocity_filter_frequency_response_matches_transfer_function():
     filt = VelocityFilter(frequency=50.0, damping=1 / math.sqrt(2))
     for f in (2.0, 20.0, 50.0):
         z = np.exp(1j * 2 * math.pi * f * dt)
-        h = (np.linalg.solve(np.eye(2) - a / z, gain))[1]        # V/Y at frequency f
-        expected_amplitude = abs(h) / (2 * math.pi * f)           # per unit of true velocity
+        h = (np.linalg.solve(np.eye(2) - a / z, gain))[1]  # V/Y at frequency f
+        expected_amplitude = abs(h) / (2 * math.pi * f)  # per unit of true velocity
         filt.reset()
         t = np.arange(0, 2.0, dt)
         y = np.sin(2 * math.pi * f * t)
@@ -516,7 +577,7 @@ def test_velocity_filter_frequency_response_matches_transfer_function():
         tail = slice(len(t) // 2, None)
         amplitude = np.sqrt(2) * np.std(v[tail, 0]) / (2 * math.pi * f)
         assert amplitude == pytest.approx(expected_amplitude, rel=0.01)
-        np.testing.assert_allclose(v[:, 2], -v[:, 0], atol=1e-12)   # axes independent and linear
+        np.testing.assert_allclose(v[:, 2], -v[:, 0], atol=1e-12)  # axes independent and linear
         assert np.all(v[:, 1] == 0.0)
     # a 2nd-order low-pass of the velocity: -3 dB at f_n for zeta = 1/sqrt(2)
     z = np.exp(1j * 2 * math.pi * 50.0 * dt)
@@ -528,25 +589,27 @@ def test_velocity_filter_ramp_with_quantisation_and_lag():
     dt = 0.001
     filt = VelocityFilter(frequency=50.0, damping=1 / math.sqrt(2))
     alpha, beta = independent_gains(50.0, 1 / math.sqrt(2), dt)
-    count = 2 * math.pi / 10000      # phi: 0.628 mrad per count
-    speed = 0.7345                   # rad/s, not a rational number of counts per tick
+    count = 2 * math.pi / 10000  # phi: 0.628 mrad per count
+    speed = 0.7345  # rad/s, not a rational number of counts per tick
     t = np.arange(0, 4.0, dt)
     counts = np.floor(speed * t / count)
     v = np.array([filt.update([c * count, 0, 0], dt)[0] for c in counts])
     tail = v[1000:]
-    assert abs(tail.mean() - speed) < 2e-3                  # no bias on a constant velocity
+    assert abs(tail.mean() - speed) < 2e-3  # no bias on a constant velocity
     # the alpha-beta filter's classic noise result: sigma_v / sigma = sqrt(2 beta^2 /
     # (alpha (4 - 2 alpha - beta))) / dt, floor quantisation sigma = count / sqrt(12)
     noise_gain = math.sqrt(2 * beta * beta / (alpha * (4 - 2 * alpha - beta))) / dt
     predicted_noise = count / math.sqrt(12) * noise_gain
     assert 0.3 * predicted_noise < tail.std() < 1.5 * predicted_noise
     naive = np.diff(counts * count) / dt
-    assert tail.std() < naive[1000:].std() / 10            # far quieter than a one-tick difference
+    assert tail.std() < naive[1000:].std() / 10  # far quieter than a one-tick difference
     # constant acceleration: the estimate is the true velocity delayed by the lag,
     # dt (alpha / beta - 1/2) for the discrete filter in steady state
     filt.reset()
     accel = 3.0
-    v = np.array([filt.update([c * count, 0, 0], dt)[0] for c in np.floor(0.5 * accel * t**2 / count)])
+    v = np.array(
+        [filt.update([c * count, 0, 0], dt)[0] for c in np.floor(0.5 * accel * t**2 / count)]
+    )
     lag = dt * (alpha / beta - 0.5)
     assert 0.003 < lag < 0.0045
     error = accel * t[1000:] - v[1000:]
@@ -558,11 +621,13 @@ def test_velocity_filter_gap_and_bad_input():
     filt.update([0.0, 0.0, 0.0], 0.001)
     for k in range(1, 300):
         filt.update([0.001 * k, 0.0, -0.0005 * k], 0.001)
-    v = filt.update([0.001 * 310, 0.0, -0.0005 * 310], 0.011)    # 10 samples lost
+    v = filt.update([0.001 * 310, 0.0, -0.0005 * 310], 0.011)  # 10 samples lost
     np.testing.assert_allclose(v, [1.0, 0.0, -0.5], atol=0.02)
-    alpha, beta = native_filter(50.0, 1.0).gains(0, 10.0)        # a long gap: the mean velocity
+    alpha, beta = native_filter(50.0, 1.0).gains(0, 10.0)  # a long gap: the mean velocity
     np.testing.assert_allclose([alpha, beta], [1.0, 1.0], atol=1e-9)
-    np.testing.assert_allclose(native_filter(50.0, 1.0).gains(0, 0.011), independent_gains(50.0, 1.0, 0.011), rtol=1e-12)
+    np.testing.assert_allclose(
+        native_filter(50.0, 1.0).gains(0, 0.011), independent_gains(50.0, 1.0, 0.011), rtol=1e-12
+    )
     with pytest.raises(DriverCoreError):
         filt.update([0.0, 0.0], 0.001)
     with pytest.raises(DriverCoreError):
@@ -585,7 +650,7 @@ def test_driver_velocity_is_the_observer_of_its_positions_stepped_by_seq():
     seq = 0
     x = v = None
     for _ in range(400):
-        step = 1 + int(rng.random() < 0.1) * int(rng.integers(1, 5))   # some STATEs lost
+        step = 1 + int(rng.random() < 0.1) * int(rng.integers(1, 5))  # some STATEs lost
         seq += step
         counts = counts + rng.integers(-3, 4, size=3)
         sample = feed.state(seq=seq, counts=tuple(int(c) for c in counts))
@@ -605,33 +670,44 @@ def test_driver_velocity_is_the_observer_of_its_positions_stepped_by_seq():
 def test_measurement_from_counts_and_foreign_invalid_duplicate_late():
     feed = Feed()
     sample = feed.state(counts=(1389, -2500, 40961))
-    np.testing.assert_allclose(sample["position"], np.array([1389, -2500, 40961]) * JOINT_PER_REV / CPR, rtol=1e-15)
+    np.testing.assert_allclose(
+        sample["position"], np.array([1389, -2500, 40961]) * JOINT_PER_REV / CPR, rtol=1e-15
+    )
     assert sample["position"][0] == pytest.approx(1389 * 2 * math.pi / (2000 * 5))
     assert sample["position"][2] == pytest.approx(40961 * 0.00314159 / 2048)
-    assert feed.state(from_board=False) is None                       # foreign
-    assert feed.datagram(b"\x41\x52\x01") is None                     # short
+    assert feed.state(from_board=False) is None  # foreign
+    assert feed.datagram(b"\x41\x52\x01") is None  # short
     good = encode_state(State(feed.seq + 1, 1000 * (feed.seq + 1), ZERO))
-    assert feed.datagram(good[:-1] + bytes([good[-1] ^ 1])) is None   # crc
+    assert feed.datagram(good[:-1] + bytes([good[-1] ^ 1])) is None  # crc
     assert feed.state(seq=2) is not None
-    assert feed.state(seq=2) is None                        # duplicate
-    assert feed.state(seq=5) is not None                    # 3, 4 lost
-    assert feed.state(seq=4) is None                        # late
+    assert feed.state(seq=2) is None  # duplicate
+    assert feed.state(seq=5) is not None  # 3, 4 lost
+    assert feed.state(seq=4) is None  # late
     assert feed.state(seq=6, rx_errors=3) is not None
     stats = feed.stats()
-    assert (stats["foreign"], stats["duplicated"], stats["reordered"], stats["lost"], stats["states"]) == (1, 1, 1, 1, 4)
+    assert (
+        stats["foreign"],
+        stats["duplicated"],
+        stats["reordered"],
+        stats["lost"],
+        stats["states"],
+    ) == (1, 1, 1, 1, 4)
     assert stats["invalid"] == {"short": 1, "crc": 1}
     assert stats["board_rx_errors"] == 3
     assert stats["datagrams"] == 9
 
 
-@pytest.mark.parametrize("reason, mutate", [
-    ("short", lambda b: b[:7]),
-    ("magic", lambda b: b"\x42" + b[1:]),
-    ("version", lambda b: b[:2] + b"\x02" + b[3:]),
-    ("type", lambda b: b[:3] + b"\x02" + b[4:]),      # a COMMAND type: not one a driver receives
-    ("length", lambda b: b + b"\x00"),
-    ("crc", lambda b: b[:20] + bytes([b[20] ^ 0x10]) + b[21:]),
-])
+@pytest.mark.parametrize(
+    "reason, mutate",
+    [
+        ("short", lambda b: b[:7]),
+        ("magic", lambda b: b"\x42" + b[1:]),
+        ("version", lambda b: b[:2] + b"\x02" + b[3:]),
+        ("type", lambda b: b[:3] + b"\x02" + b[4:]),  # a COMMAND type: not one a driver receives
+        ("length", lambda b: b + b"\x00"),
+        ("crc", lambda b: b[:20] + bytes([b[20] ^ 0x10]) + b[21:]),
+    ],
+)
 def test_invalid_datagrams_are_counted_by_reason_never_measured(reason, mutate):
     feed = Feed()
     feed.state()
@@ -655,7 +731,7 @@ def test_emulator_stall_pauses_tick_time_and_velocity_but_not_the_stamp():
     """console.md: a stalled emulator pauses its world while tick_us jumps by the real time; the
     velocity filter and tick_time_ns count ticks (seq), so neither sees the axes stop."""
     feed = Feed()
-    step = np.array([3, -2, 5])                                   # counts per tick: a moving console
+    step = np.array([3, -2, 5])  # counts per tick: a moving console
     for k in range(200):
         sample = feed.state(counts=tuple(int(x) for x in step * k))
     before = sample
@@ -665,13 +741,17 @@ def test_emulator_stall_pauses_tick_time_and_velocity_but_not_the_stamp():
     feed.tick_offset_us += stall_ms * 1000
     feed.mono += stall_ms * MS
     feed.wall += stall_ms * MS
-    after = feed.state(counts=tuple(int(x) for x in step * 200))  # one tick of motion after the pause
-    assert (after["stamp_ns"] - before["stamp_ns"]) == pytest.approx((stall_ms + 1) * MS, abs=0.1 * MS)
+    after = feed.state(
+        counts=tuple(int(x) for x in step * 200)
+    )  # one tick of motion after the pause
+    assert (after["stamp_ns"] - before["stamp_ns"]) == pytest.approx(
+        (stall_ms + 1) * MS, abs=0.1 * MS
+    )
     assert after["tick_time_ns"] - before["tick_time_ns"] == MS
     np.testing.assert_allclose(after["velocity"], expected, rtol=1e-6)
     feed.mono += 2 * MS
     feed.wall += 2 * MS
-    lost = feed.state(seq=feed.seq + 3, counts=tuple(int(x) for x in step * 203))   # 2 STATEs lost
+    lost = feed.state(seq=feed.seq + 3, counts=tuple(int(x) for x in step * 203))  # 2 STATEs lost
     assert lost["tick_time_ns"] - after["tick_time_ns"] == 3 * MS
     assert lost["stamp_ns"] - after["stamp_ns"] == 3 * MS
     np.testing.assert_allclose(lost["velocity"], expected, rtol=1e-6)
@@ -690,17 +770,25 @@ def test_effort_to_dac_follows_console_md():
     assert out["state_seq"] == computed_from["seq"]
     expected = console_md_dac(effort)
     assert list(out["dac"]) == expected.tolist()
-    assert decode_command(out["data"]) == Command(out["seq"], out["state_seq"], tuple(expected.tolist()), FLAG_ENABLE)
+    assert decode_command(out["data"]) == Command(
+        out["seq"], out["state_seq"], tuple(expected.tolist()), FLAG_ENABLE
+    )
     np.testing.assert_allclose(out["effort"], expected * console_md_effort_per_code(), rtol=1e-12)
     # the effort in force reported with the next STATE is that set-point, DAC-quantised
     sample = feed.state()
-    np.testing.assert_allclose(sample["effort"], expected * console_md_effort_per_code(), rtol=1e-12)
+    np.testing.assert_allclose(
+        sample["effort"], expected * console_md_effort_per_code(), rtol=1e-12
+    )
     np.testing.assert_allclose(sample["effort"], effort, atol=2e-4)
     assert feed.logic.effort_to_dac(2, 1.7) == expected[2]
     # the in-core controller's effort goes out with the answer to its own STATE
     sample = feed.state()
     out = feed.answer(sample, in_core=effort)
-    assert out["kind"] == "control" and out["state_seq"] == sample["seq"] and list(out["dac"]) == expected.tolist()
+    assert (
+        out["kind"] == "control"
+        and out["state_seq"] == sample["seq"]
+        and list(out["dac"]) == expected.tolist()
+    )
 
 
 def test_effort_in_force_is_zero_when_the_board_is_off_or_the_command_unknown():
@@ -708,11 +796,11 @@ def test_effort_in_force_is_zero_when_the_board_is_off_or_the_command_unknown():
     feed.enable()
     feed.step(in_core=(0.2, 0, 0))
     assert feed.state()["effort"][0] > 0.19
-    assert feed.state(status=0)["effort"] == [0.0, 0.0, 0.0]          # amplifiers off: zero
+    assert feed.state(status=0)["effort"] == [0.0, 0.0, 0.0]  # amplifiers off: zero
     feed = Feed()
     feed.enable()
     feed.step(in_core=(0.2, 0, 0))
-    sample = feed.state(cmd_seq=feed.last_cmd_seq + 100)             # not one of ours
+    sample = feed.state(cmd_seq=feed.last_cmd_seq + 100)  # not one of ours
     assert sample["effort"] == [0.0, 0.0, 0.0] and sample["freshness"] == -1
     assert any("not one of this driver's" in text for text in feed.texts())
 
@@ -722,7 +810,7 @@ def test_effort_clamp_and_joint_limit_guard():
     feed.enable()
     _sample, out = feed.step(in_core=[1.0, -0.7, 6.0])
     np.testing.assert_allclose(out["effort"], [0.5, -0.5, 5.0], atol=3e-3)
-    assert np.all(np.abs(out["effort"]) <= [0.5, 0.5, 5.0])     # DAC rounding never exceeds a limit
+    assert np.all(np.abs(out["effort"]) <= [0.5, 0.5, 5.0])  # DAC rounding never exceeds a limit
     assert feed.stats()["effort_clamped"] == [1, 1, 1]
     # an external effort is clamped each time it is sent (re-sent for later STATEs: counted
     # per COMMAND, a change from the old one-COMMAND-per-servo_jf rule)
@@ -748,7 +836,7 @@ def test_effort_clamp_and_joint_limit_guard():
     feed.offer([0.3, 0.0, 0.0])
     _sample, out = feed.step()
     assert abs(out["effort"][0]) <= half_code[0]
-    for k in range(1, 9):                    # 3 counts per tick back inside (below the speed guard)
+    for k in range(1, 9):  # 3 counts per tick back inside (below the speed guard)
         feed.offer([0.3, 0.0, 0.0])
         _sample, out = feed.step(counts=(near[0] - 3 * k, near[1], near[2]))
     assert feed.logic.operating_state == "ENABLED"
@@ -758,7 +846,7 @@ def test_effort_clamp_and_joint_limit_guard():
 def test_speed_guard_faults_while_enabled():
     feed = Feed()
     feed.enable()
-    step = 8   # counts per tick on phi: 5.0 rad/s > 3.49
+    step = 8  # counts per tick on phi: 5.0 rad/s > 3.49
     for k in range(1, 40):
         feed.step(counts=(step * k, 0, 0))
         if feed.logic.operating_state == "FAULT":
@@ -784,23 +872,30 @@ def test_stamp_to_seq_and_command_drops():
     feed = Feed(max_command_age=2)
     feed.enable()
     samples = [feed.step()[0] for _ in range(5)]
-    feed.offer([0.1, 0, 0], samples[0])                   # 4 samples old
+    feed.offer([0.1, 0, 0], samples[0])  # 4 samples old
     assert feed.stats()["commands_dropped"] == {"too_old": 1} and feed.logic.external_seq == 0
     feed.logic.offer_effort(123, (0.1, 0, 0), "", feed.mono)
     assert feed.stats()["commands_dropped"]["unknown_stamp"] == 1
-    feed.offer([0.1, 0, 0], samples[3])                   # stamp -> seq: kept
+    feed.offer([0.1, 0, 0], samples[3])  # stamp -> seq: kept
     assert feed.logic.external_seq == samples[3]["seq"]
-    feed.offer([0.2, 0, 0], samples[3])                   # a second one for that STATE
+    feed.offer([0.2, 0, 0], samples[3])  # a second one for that STATE
     assert feed.stats()["commands_dropped"]["duplicate"] == 1
-    feed.offer([0.1, 0, 0], samples[4])                   # newer: replaces it
+    feed.offer([0.1, 0, 0], samples[4])  # newer: replaces it
     assert feed.logic.external_seq == samples[4]["seq"]
-    feed.offer([0.1, 0, 0], samples[3])                   # older than the one kept
+    feed.offer([0.1, 0, 0], samples[3])  # older than the one kept
     assert feed.stats()["commands_dropped"]["superseded"] == 1
     # samples[2]: 2 behind the newest, which is answered: 3 old at the next STATE > 2
     feed.offer([0.1, 0, 0], samples[2])
-    assert feed.stats()["commands_dropped"] == {"too_old": 2, "unknown_stamp": 1, "duplicate": 1, "superseded": 1}
+    assert feed.stats()["commands_dropped"] == {
+        "too_old": 2,
+        "unknown_stamp": 1,
+        "duplicate": 1,
+        "superseded": 1,
+    }
     _sample, out = feed.step()
-    assert out["state_seq"] == samples[4]["seq"] and out["dac"][0] == console_md_dac([0.1, 0, 0])[0]
+    assert (
+        out["state_seq"] == samples[4]["seq"] and out["dac"][0] == console_md_dac([0.1, 0, 0])[0]
+    )
 
 
 def test_rejected_command_gives_zero_current_from_the_next_state():
@@ -813,8 +908,10 @@ def test_rejected_command_gives_zero_current_from_the_next_state():
     assert out["kind"] == "control"
     feed.offer(ZERO, error="effort has a non-finite entry")
     sample, out = feed.step()
-    assert out["kind"] == "zero_rejected" and out["dac"] == ZERO and out["state_seq"] == sample["seq"]
-    assert feed.logic.external_seq == 0                   # the kept effort is gone: no control after
+    assert (
+        out["kind"] == "zero_rejected" and out["dac"] == ZERO and out["state_seq"] == sample["seq"]
+    )
+    assert feed.logic.external_seq == 0  # the kept effort is gone: no control after
     _sample, out = feed.step()
     assert out["kind"] == "zero"
     feed.offer([float("inf"), 0, 0])
@@ -843,7 +940,7 @@ def test_in_core_controller_results():
     assert feed.step(in_core=[1.0, float("nan"), 0.0])[1]["kind"] == "zero_rejected"
     assert feed.step()[1]["kind"] == "zero"
     feed.offer([0.2, 0, 0])
-    _sample, out = feed.step(in_core=[0.1, 0.0, 0.0])             # in-core first
+    _sample, out = feed.step(in_core=[0.1, 0.0, 0.0])  # in-core first
     assert out["dac"][0] == console_md_dac([0.1, 0, 0])[0]
     assert feed.stats()["commands_dropped"] == {"invalid": 1}
 
@@ -858,7 +955,7 @@ def test_freshness_from_cmd_seq():
     for _ in range(10):
         feed.step(in_core=[0.05, 0, 0])
     for _ in range(3):
-        feed.state()                                 # no new command: the same one stays in force
+        feed.state()  # no new command: the same one stays in force
     fresh = Counter(feed.stats()["freshness"]) - before
     # the first STATE of the loop has enable()'s zero COMMAND in force (answering the STATE
     # before: 1 old); the last command stays in force for the three STATEs after the loop
@@ -868,9 +965,9 @@ def test_freshness_from_cmd_seq():
     before = Counter(feed.stats()["freshness"])
     for _ in range(10):
         sample, _out = feed.step()
-        feed.offer([0.05, 0, 0], sample)             # the external answer, within the tick
+        feed.offer([0.05, 0, 0], sample)  # the external answer, within the tick
     fresh = Counter(feed.stats()["freshness"]) - before
-    assert fresh == {1: 2, 2: 8}                     # two zero commands in force, then external
+    assert fresh == {1: 2, 2: 8}  # two zero commands in force, then external
     assert feed.latest["freshness"] == 2
 
 
@@ -881,9 +978,12 @@ def test_keepalive_zero_and_command_timeout_cadence():
     feed = Feed(keepalive_period=0.1, command_timeout=0.01, max_command_age=3)
     kinds = kinds_of(feed.step()[1] for _ in range(250))
     # 10 Hz while disabled and idle: the first STATE, then each 100 ms (100 STATEs) after a send
-    assert [i for i, kind in enumerate(kinds) if kind] == [0, 100, 200] and set(kinds) == {None, "keepalive"}
+    assert [i for i, kind in enumerate(kinds) if kind] == [0, 100, 200] and set(kinds) == {
+        None,
+        "keepalive",
+    }
     feed.enable()
-    assert feed.step()[1]["kind"] == "zero"                 # enabled, nobody commands: every STATE
+    assert feed.step()[1]["kind"] == "zero"  # enabled, nobody commands: every STATE
     feed.offer([0.1, 0, 0])
     answers = kinds_of(feed.step()[1] for _ in range(20))
     # max_command_age 3 ends it before command_timeout: 3 STATEs with the effort, then zero
@@ -902,13 +1002,13 @@ def test_keepalive_zero_and_command_timeout_cadence():
 def test_lockstep_counts_ticks_and_answers_every_state():
     feed = Feed(lockstep=True, command_timeout=0.005)
     for _ in range(5):
-        assert feed.step()[1]["kind"] == "keepalive"      # lock-step: every STATE while disabled
+        assert feed.step()[1]["kind"] == "keepalive"  # lock-step: every STATE while disabled
     feed.enable()
     sample, _out = feed.step()
     feed.offer([0.1, 0, 0], sample)
     waited = []
     for _ in range(8):
-        sample = feed.state(advance=False)   # wall time does not matter in lock-step
+        sample = feed.state(advance=False)  # wall time does not matter in lock-step
         waited.append(feed.logic.awaiting_external(sample["seq"], feed.mono))
         if waited[-1]:
             # the loop waits (lockstep_wait) and then answers with lockstep_timeout
@@ -927,8 +1027,11 @@ def test_hello_before_the_first_state_and_link_loss():
         out = feed.logic.housekeeping(feed.mono)
         if out is not None:
             hellos.append(out)
-    assert len(hellos) == 5                           # 10 Hz for 0.5 s
-    assert all(h["state_seq"] == 0 and h["flags"] == FLAG_RESET_FAULT and h["kind"] == "hello" for h in hellos)
+    assert len(hellos) == 5  # 10 Hz for 0.5 s
+    assert all(
+        h["state_seq"] == 0 and h["flags"] == FLAG_RESET_FAULT and h["kind"] == "hello"
+        for h in hellos
+    )
     assert [h["seq"] for h in hellos] == [1, 2, 3, 4, 5]
     feed.state()
     assert feed.logic.housekeeping(feed.mono) is None and feed.logic.link_up(feed.mono)
@@ -949,10 +1052,10 @@ def test_lockstep_link_counts_from_the_last_answer():
     the last STATE and the last answer to one."""
     feed = Feed(lockstep=True, link_timeout=0.1)
     sample = feed.state()
-    feed.mono += 90 * MS                      # the host took 90 ms to answer
+    feed.mono += 90 * MS  # the host took 90 ms to answer
     feed.answer(sample)
     feed.mono += 90 * MS
-    assert feed.logic.link_up(feed.mono)      # 180 ms after the STATE, 90 after the answer
+    assert feed.logic.link_up(feed.mono)  # 180 ms after the STATE, 90 after the answer
     assert feed.logic.housekeeping(feed.mono) is None
 
 
@@ -961,12 +1064,12 @@ def test_state_machine_enable_disable_watchdog_reset():
     assert feed.logic.take_state_change() == "DISABLED"
     assert feed.logic.take_state_change() is None
     ok, message = feed.logic.request_enable(feed.mono)
-    assert not ok and "board" in message                   # no STATE yet
+    assert not ok and "board" in message  # no STATE yet
     feed.state()
     sample = feed.enable()
     assert feed.logic.operating_state == "ENABLED" == sample["operating_state"]
     assert feed.logic.take_state_change() == "ENABLED"
-    assert feed.step()[1]["flags"] == FLAG_ENABLE          # confirmed: no RESET_FAULT any more
+    assert feed.step()[1]["flags"] == FLAG_ENABLE  # confirmed: no RESET_FAULT any more
     assert feed.logic.request_enable(feed.mono) == (True, "already enabled")
     # the board's watchdog trips
     feed.state(status=STATUS_WATCHDOG)
@@ -978,14 +1081,14 @@ def test_state_machine_enable_disable_watchdog_reset():
     assert not ok and "reset_fault" in message
     ok, message = feed.logic.request_reset_fault(feed.mono)
     assert ok and feed.logic.operating_state == "DISABLED"
-    out = feed.step()[1]               # RESET_FAULT goes out once, ENABLE clear
+    out = feed.step()[1]  # RESET_FAULT goes out once, ENABLE clear
     assert out["flags"] == FLAG_RESET_FAULT
     for _ in range(5):
-        feed.step()                    # the latched bit stays: acknowledged, no new FAULT
+        feed.step()  # the latched bit stays: acknowledged, no new FAULT
     assert feed.logic.operating_state == "DISABLED"
     assert feed.logic.request_enable(feed.mono)[0]
     out = feed.step()[1]
-    assert out["flags"] == FLAG_RESET_FAULT | FLAG_ENABLE   # clears the board's trip
+    assert out["flags"] == FLAG_RESET_FAULT | FLAG_ENABLE  # clears the board's trip
     feed.state(status=STATUS_ENABLED)
     assert feed.logic.request_disable(feed.mono)[0] and feed.logic.operating_state == "DISABLED"
     assert feed.logic.request_reset_fault(feed.mono)[0] is False
@@ -1021,8 +1124,11 @@ def test_estop_and_encoder_fault_and_amplifiers_off():
     feed.state(status=0)
     assert feed.logic.request_reset_fault(feed.mono)[0]
     feed.enable()
-    feed.state(status=0)       # amplifiers off without a reason bit
-    assert feed.logic.operating_state == "FAULT" and "turned the amplifiers off" in feed.logic.fault_reason
+    feed.state(status=0)  # amplifiers off without a reason bit
+    assert (
+        feed.logic.operating_state == "FAULT"
+        and "turned the amplifiers off" in feed.logic.fault_reason
+    )
     stats = feed.stats()
     assert stats["faults"] == {"estop": 1, "encoder_fault": 1, "amplifiers_off": 1}
     assert (stats["estop_presses"], stats["encoder_faults"]) == (1, 1)
@@ -1031,31 +1137,51 @@ def test_estop_and_encoder_fault_and_amplifiers_off():
     feed.state(status=STATUS_ESTOP)
     assert feed.logic.operating_state == "FAULT"
     feed.state(status=0)
-    assert feed.logic.request_enable(feed.mono) == (False, "in FAULT (e-stop pressed (board status bit 2)): call reset_fault first")
+    assert feed.logic.request_enable(feed.mono) == (
+        False,
+        "in FAULT (e-stop pressed (board status bit 2)): call reset_fault first",
+    )
 
 
 def test_stop_command():
     feed = Feed()
-    assert feed.logic.stop_command(feed.mono) is None          # nothing sent yet: nothing to stop
+    assert feed.logic.stop_command(feed.mono) is None  # nothing sent yet: nothing to stop
     feed.enable()
     feed.offer([0.2, 0, 0])
-    sample = feed.state()                                       # not answered yet
+    sample = feed.state()  # not answered yet
     out = feed.logic.stop_command(feed.mono)
     assert out["kind"] == "stop" and out["flags"] == 0 and out["dac"] == ZERO
-    assert out["state_seq"] == sample["seq"]                    # the newest STATE, unanswered
+    assert out["state_seq"] == sample["seq"]  # the newest STATE, unanswered
     assert feed.logic.operating_state == "DISABLED"
-    assert feed.logic.answer(sample["seq"], None, False, feed.mono) is None   # answered by the stop
+    assert feed.logic.answer(sample["seq"], None, False, feed.mono) is None  # answered by the stop
     out = feed.logic.stop_command(feed.mono)
-    assert out["state_seq"] == 0                                # nothing left to answer
+    assert out["state_seq"] == 0  # nothing left to answer
     # FAULT stays FAULT
     feed = Feed()
     feed.enable()
     feed.state(status=STATUS_ESTOP)
-    assert feed.logic.stop_command(feed.mono)["flags"] == 0 and feed.logic.operating_state == "FAULT"
+    assert (
+        feed.logic.stop_command(feed.mono)["flags"] == 0 and feed.logic.operating_state == "FAULT"
+    )
     # the counters the node's diagnostics read are all there
-    for key in ("lost", "duplicated", "reordered", "invalid", "foreign", "board_rx_errors", "watchdog_trips",
-                "estop_presses", "freshness", "commands_sent", "commands_dropped", "rated_cap",
-                "silence_disables", "external_reused", "command_timeouts", "timeout_ticks"):
+    for key in (
+        "lost",
+        "duplicated",
+        "reordered",
+        "invalid",
+        "foreign",
+        "board_rx_errors",
+        "watchdog_trips",
+        "estop_presses",
+        "freshness",
+        "commands_sent",
+        "commands_dropped",
+        "rated_cap",
+        "silence_disables",
+        "external_reused",
+        "command_timeouts",
+        "timeout_ticks",
+    ):
         assert key in feed.stats()
 
 
@@ -1068,18 +1194,22 @@ def test_logs_are_throttled_per_key():
     feed.state(seq=10)
     for k in range(5):
         feed.mono += 100 * MS
-        feed.state(seq=10, advance=False)                       # duplicates
-    feed.state(seq=10, advance=False, from_board=False)         # another key
+        feed.state(seq=10, advance=False)  # duplicates
+    feed.state(seq=10, advance=False, from_board=False)  # another key
     feed.mono += 1200 * MS
     feed.state(seq=10, advance=False)
-    logs = [(key, text) for _level, key, text in feed.logic.drain_logs() if key in ("duplicate", "foreign")]
+    logs = [
+        (key, text)
+        for _level, key, text in feed.logic.drain_logs()
+        if key in ("duplicate", "foreign")
+    ]
     assert logs == [
         ("duplicate", "dropped a duplicated STATE seq 10"),
         ("foreign", f"dropped a datagram from {FOREIGN_SOURCE}: the board is 127.0.0.1:7701"),
         ("duplicate", "dropped a duplicated STATE seq 10 (4 more since the last report)"),
     ]
     assert feed.logic.drain_logs() == []
-    assert feed.stats()["duplicated"] == 6                      # counting is never throttled
+    assert feed.stats()["duplicated"] == 6  # counting is never throttled
 
 
 # ------------------------------------------------------------------ issue 10's answering rule
@@ -1091,9 +1221,14 @@ def test_newest_external_effort_is_resent_while_at_most_max_command_age_old():
     outs = [feed.step()[1] for _ in range(4)]
     # ages 1, 2, 3: the same COMMAND content, state_seq that of the STATE it was computed from
     assert kinds_of(outs) == ["control"] * 3 + ["zero"]
-    assert [o["state_seq"] for o in outs[:3]] == [a["seq"]] * 3 and outs[3]["state_seq"] == feed.latest["seq"]
-    assert len({o["dac"] for o in outs[:3]}) == 1 and outs[0]["dac"][0] == console_md_dac([0.1, 0, 0])[0]
-    assert len({o["seq"] for o in outs}) == 4                   # one COMMAND per STATE, each its own seq
+    assert [o["state_seq"] for o in outs[:3]] == [a["seq"]] * 3 and outs[3][
+        "state_seq"
+    ] == feed.latest["seq"]
+    assert (
+        len({o["dac"] for o in outs[:3]}) == 1
+        and outs[0]["dac"][0] == console_md_dac([0.1, 0, 0])[0]
+    )
+    assert len({o["seq"] for o in outs}) == 4  # one COMMAND per STATE, each its own seq
     assert feed.stats()["external_reused"] == 2
     # the newest effort wins; an older one offered after it is superseded
     b, _ = feed.step()
@@ -1119,7 +1254,7 @@ def test_too_old_external_effort_gives_zero_and_one_timeout_per_episode():
         assert outs == ["control"] * 2 + ["zero"] * 10
         assert feed.stats()["command_timeouts"] == episode
         assert feed.stats()["timeout_ticks"] == 10 * episode
-    assert feed.logic.operating_state == "ENABLED"           # 1 s silence_disable not reached
+    assert feed.logic.operating_state == "ENABLED"  # 1 s silence_disable not reached
 
 
 def test_controller_exactly_max_command_age_behind_is_too_old_not_a_timeout_per_state():
@@ -1135,7 +1270,7 @@ def test_controller_exactly_max_command_age_behind_is_too_old_not_a_timeout_per_
         sample, out = feed.step()
         kinds.append(out["kind"])
         samples.append(sample)
-        feed.offer([0.1, 0, 0], samples[-4])                  # 3 behind the answered newest
+        feed.offer([0.1, 0, 0], samples[-4])  # 3 behind the answered newest
     stats = feed.stats()
     assert "control" not in kinds
     assert stats["command_timeouts"] <= 1
@@ -1149,7 +1284,9 @@ def test_controller_exactly_max_command_age_behind_is_too_old_not_a_timeout_per_
         samples.append(sample)
         feed.offer([0.1, 0, 0], samples[-3])
     assert out["kind"] == "control" and out["state_seq"] == samples[-4]["seq"]
-    assert feed.stats()["command_timeouts"] == 0 and "too_old" not in feed.stats()["commands_dropped"]
+    assert (
+        feed.stats()["command_timeouts"] == 0 and "too_old" not in feed.stats()["commands_dropped"]
+    )
 
 
 def test_late_or_pausing_controller_takes_over_at_once():
@@ -1158,7 +1295,7 @@ def test_late_or_pausing_controller_takes_over_at_once():
     feed = Feed(max_command_age=3)
     feed.enable()
     assert set(kinds_of(feed.step()[1] for _ in range(100))) == {"zero"}
-    assert feed.stats()["command_timeouts"] == 0            # nobody had commanded: no timeout
+    assert feed.stats()["command_timeouts"] == 0  # nobody had commanded: no timeout
     for round_ in range(1, 4):
         sample, _out = feed.step()
         feed.offer([0.1 * round_, 0, 0], sample)
@@ -1195,7 +1332,9 @@ def test_rated_dac_cap_holds_whatever_the_calibration_parameters_say():
     assert np.all(np.abs(np.array(out["dac"])) * console_md_effort_per_code() <= RATED_EFFORT)
     # what the driver reports in force is that code in the driver's (overridden) calibration
     sample = feed.state()
-    np.testing.assert_allclose(sample["effort"], np.array(out["dac"]) * console_md_effort_per_code(low_kt), rtol=1e-12)
+    np.testing.assert_allclose(
+        sample["effort"], np.array(out["dac"]) * console_md_effort_per_code(low_kt), rtol=1e-12
+    )
     # an external effort is capped too, each time it is sent
     feed.offer([0.45, 0, 4.9])
     outs = [feed.step()[1] for _ in range(2)]
@@ -1223,17 +1362,22 @@ def test_silence_disable_after_the_configured_time_and_enable_works_again():
         kinds.append(feed.step()[1]["kind"])
     # 3 STATEs with the effort, then zero current; DISABLED 50 ms after the command timeout
     assert kinds == ["control"] * 3 + ["zero"] * 50 + ["keepalive"]
-    assert feed.logic.operating_state == "DISABLED" and feed.logic.take_state_change() == "DISABLED"
+    assert (
+        feed.logic.operating_state == "DISABLED" and feed.logic.take_state_change() == "DISABLED"
+    )
     stats = feed.stats()
     assert (stats["silence_disables"], stats["command_timeouts"]) == (1, 1)
     assert feed.logic.fault_reason == ""
     texts = feed.texts()
-    assert any("DISABLED: the controller has been silent for 0.050 s (silence_disable)" in t for t in texts)
+    assert any(
+        "DISABLED: the controller has been silent for 0.050 s (silence_disable)" in t
+        for t in texts
+    )
     # the last COMMAND turned the amplifiers off: ENABLE clear, zero codes
     feed.status = 0
     sample, out = feed.step()
     assert out is None or (out["flags"] & FLAG_ENABLE) == 0
-    assert feed.logic.operating_state == "DISABLED"           # the board going off is not a FAULT
+    assert feed.logic.operating_state == "DISABLED"  # the board going off is not a FAULT
     # enable works again, and the controller takes over again
     feed.enable()
     assert feed.logic.operating_state == "ENABLED"
@@ -1250,7 +1394,7 @@ def test_lockstep_counts_silence_disable_in_ticks_not_wall_time():
     feed.offer([0.1, 0, 0], sample)
     feed.answer(sample)
     for tick in range(200):
-        feed.mono += 10**9                     # a second of wall time between STATEs
+        feed.mono += 10**9  # a second of wall time between STATEs
         out = feed.step()[1]
         if feed.logic.operating_state != "ENABLED":
             break
@@ -1270,14 +1414,14 @@ def test_silence_disable_needs_a_controller_that_went_silent():
     feed.enable()
     for _ in range(5):
         feed.offer([0.1, 0, 0])
-        for _ in range(40):                                   # 3 control + 37 zero: 37 ms < 50 ms
+        for _ in range(40):  # 3 control + 37 zero: 37 ms < 50 ms
             feed.step()
     assert feed.logic.operating_state == "ENABLED" and feed.stats()["silence_disables"] == 0
     assert feed.stats()["command_timeouts"] == 5
     # silent since before a disable/enable: not "going silent" after the new enable
     feed.logic.request_disable(feed.mono)
     feed.step()
-    feed.status = 0                                           # the board turned them off
+    feed.status = 0  # the board turned them off
     feed.enable()
     for _ in range(100):
         feed.step()
@@ -1288,8 +1432,8 @@ def test_lockstep_awaits_the_external_controller():
     feed = Feed(lockstep=True, command_timeout=0.005)
     feed.enable()
     sample = feed.state(advance=False)
-    assert not feed.logic.awaiting_external(sample["seq"], feed.mono)   # nobody has commanded
-    feed.offer([0.1, 0, 0], sample)                                     # the controller starts
+    assert not feed.logic.awaiting_external(sample["seq"], feed.mono)  # nobody has commanded
+    feed.offer([0.1, 0, 0], sample)  # the controller starts
     assert feed.answer(sample)["kind"] == "control"
     for _ in range(3):
         # the controller answers each STATE while the loop waits for it
@@ -1301,8 +1445,10 @@ def test_lockstep_awaits_the_external_controller():
         assert out["kind"] == "control" and out["state_seq"] == sample["seq"]
     sample = feed.state(advance=False)
     assert feed.logic.awaiting_external(sample["seq"], feed.mono)
-    out = feed.answer(sample, lockstep_timeout=True)                    # it did not answer in time
-    assert out["kind"] == "zero_lockstep" and out["dac"] == ZERO and out["state_seq"] == sample["seq"]
+    out = feed.answer(sample, lockstep_timeout=True)  # it did not answer in time
+    assert (
+        out["kind"] == "zero_lockstep" and out["dac"] == ZERO and out["state_seq"] == sample["seq"]
+    )
     assert feed.stats()["lockstep_timeouts"] == 1
     assert any("lock-step: no controller answer" in t for t in feed.texts())
     # answered STATEs are not awaited
@@ -1332,12 +1478,12 @@ def test_real_time_awaits_a_commanding_external_controller_only_with_external_wa
         feed.enable()
         for _ in range(10):
             sample = feed.state()
-        assert not feed.logic.awaiting_external(sample["seq"], feed.mono)   # silent for 10 ms
+        assert not feed.logic.awaiting_external(sample["seq"], feed.mono)  # silent for 10 ms
         feed.offer([0.1, 0, 0], sample)
         assert feed.answer(sample)["kind"] == "control"
-        sample = feed.state()                                               # 1 ms later
+        sample = feed.state()  # 1 ms later
         assert feed.logic.awaiting_external(sample["seq"], feed.mono) == (wait > 0)
-        feed.offer([0.1, 0, 0], sample)                                     # its answer is here
+        feed.offer([0.1, 0, 0], sample)  # its answer is here
         assert not feed.logic.awaiting_external(sample["seq"], feed.mono)
         out = feed.answer(sample)
         assert out["kind"] == "control" and out["state_seq"] == sample["seq"]
@@ -1357,7 +1503,12 @@ def test_lockstep_judges_the_link_by_lockstep_link_timeout():
     a link loss: the core's link timeout is lockstep_link_timeout there, link_timeout otherwise."""
     params = {"link_timeout": 0.1, "lockstep_link_timeout": 5.0}
     assert core_config(DriverSettings.from_parameters(params)).driver.link_timeout == 0.1
-    assert core_config(DriverSettings.from_parameters({**params, "lockstep": True})).driver.link_timeout == 5.0
+    assert (
+        core_config(
+            DriverSettings.from_parameters({**params, "lockstep": True})
+        ).driver.link_timeout
+        == 5.0
+    )
     feed = Feed(lockstep=True, **params)
     feed.step()
     assert feed.logic.link_up(feed.mono + 4_000_000_000)
@@ -1413,7 +1564,9 @@ def test_stamp_of_a_resynced_stream_is_unknown():
         feed.state(seq=seq)
     assert feed.stats()["resyncs"] == 1
     feed.logic.offer_effort(0, (0.1, 0, 0), "", feed.mono)
-    assert feed.stats()["commands_dropped"] == {"unknown_stamp": 1} and feed.logic.external_seq == 0
+    assert (
+        feed.stats()["commands_dropped"] == {"unknown_stamp": 1} and feed.logic.external_seq == 0
+    )
 
 
 # ------------------------------------------------------------------ differential: native vs oracle
@@ -1496,7 +1649,9 @@ class NewRuleOracle(driver_oracle.DriverCore):
             self.stats.commands_dropped["unknown_stamp"] += 1
             return
         if self.latest is not None:
-            age = seq_packets_between(self.latest.seq, seq) + (0 if self._can_answer(self.latest.seq) else 1)
+            age = seq_packets_between(self.latest.seq, seq) + (
+                0 if self._can_answer(self.latest.seq) else 1
+            )
             if age > self.settings.max_command_age:
                 self.stats.commands_dropped["too_old"] += 1
                 return
@@ -1531,8 +1686,11 @@ class NewRuleOracle(driver_oracle.DriverCore):
         if self.settings.lockstep:
             return self._ticks_since_command <= self.settings.command_timeout_ticks
         # real time (external_wait): only a controller commanding the amplifiers now
-        return (self.settings.external_wait > 0 and self.operating_state == driver_oracle.STATE_ENABLED
-                and mono_ns - self._last_command_mono <= self.settings.command_timeout * 1e9)
+        return (
+            self.settings.external_wait > 0
+            and self.operating_state == driver_oracle.STATE_ENABLED
+            and mono_ns - self._last_command_mono <= self.settings.command_timeout * 1e9
+        )
 
     def _send(self, seq, state_seq, effort, kind, mono_ns):
         self._mark_answered(seq)
@@ -1549,7 +1707,13 @@ class NewRuleOracle(driver_oracle.DriverCore):
             if not all(math.isfinite(e) for e in in_core):
                 self.stats.commands_dropped["invalid"] += 1
                 return self._send(seq, seq, self._zero, "zero_rejected", mono_ns)
-            return self._send(seq, seq, self._safe_effort(np.array(in_core, dtype=float), mono_ns), "control", mono_ns)
+            return self._send(
+                seq,
+                seq,
+                self._safe_effort(np.array(in_core, dtype=float), mono_ns),
+                "control",
+                mono_ns,
+            )
         if lockstep_timeout:
             self.stats.lockstep_timeouts += 1
             return self._send(seq, seq, self._zero, "zero_lockstep", mono_ns)
@@ -1563,15 +1727,22 @@ class NewRuleOracle(driver_oracle.DriverCore):
             if self._controller_was_active:
                 self._controller_was_active = False
                 self.stats.command_timeouts += 1
-                self._silence_since = self._ticks_since_command if self.settings.lockstep else mono_ns
+                self._silence_since = (
+                    self._ticks_since_command if self.settings.lockstep else mono_ns
+                )
             if self._last_command_mono is not None:
                 self.stats.timeout_ticks += 1
             if self.settings.lockstep:
-                silent_long_enough = (self._silence_since is not None and
-                                      self._ticks_since_command - self._silence_since >= self.settings.silence_disable_ticks)
+                silent_long_enough = (
+                    self._silence_since is not None
+                    and self._ticks_since_command - self._silence_since
+                    >= self.settings.silence_disable_ticks
+                )
             else:
-                silent_long_enough = (self._silence_since is not None and
-                                      mono_ns - self._silence_since >= self.settings.silence_disable * 1e9)
+                silent_long_enough = (
+                    self._silence_since is not None
+                    and mono_ns - self._silence_since >= self.settings.silence_disable * 1e9
+                )
             if silent_long_enough:
                 self._silence_since = None
                 self.silence_disables += 1
@@ -1580,7 +1751,10 @@ class NewRuleOracle(driver_oracle.DriverCore):
             return self._send(seq, seq, self._zero, "zero", mono_ns)
         self._controller_was_active = False
         self._silence_since = None
-        due = self._last_send_mono is None or mono_ns - self._last_send_mono >= self.settings.keepalive_period * 1e9
+        due = (
+            self._last_send_mono is None
+            or mono_ns - self._last_send_mono >= self.settings.keepalive_period * 1e9
+        )
         if self.settings.lockstep or self._flags_dirty or due:
             return self._send(seq, seq, self._zero, "keepalive", mono_ns)
         return None
@@ -1592,19 +1766,34 @@ class NewRuleOracle(driver_oracle.DriverCore):
         for k, n in s.freshness.items():
             freshness[min(max(k, 0), 63)] += n
         return {
-            "datagrams": s.datagrams, "states": s.states, "lost": s.lost, "duplicated": s.duplicated,
-            "reordered": s.reordered, "resyncs": s.resyncs, "foreign": s.foreign,
-            "board_rx_errors": s.board_rx_errors, "invalid": dict(s.invalid),
-            "watchdog_trips": s.watchdog_trips, "estop_presses": s.estop_presses,
-            "encoder_faults": s.encoder_faults, "commands_sent": dict(s.commands_sent),
-            "commands_dropped": dict(s.commands_dropped), "send_errors": s.send_errors,
-            "effort_clamped": list(s.effort_clamped), "joint_guard": list(s.joint_guard),
-            "rated_cap": list(self.rated_cap), "speed_guard_trips": s.speed_guard_trips,
-            "command_timeouts": s.command_timeouts, "timeout_ticks": s.timeout_ticks,
-            "lockstep_timeouts": s.lockstep_timeouts, "silence_disables": self.silence_disables,
-            "backlog_skipped": 0,           # the core loop's counters, not the logic's
-            "external_waits": 0, "external_wait_timeouts": 0,
-            "external_reused": self.external_reused, "faults": dict(s.faults),
+            "datagrams": s.datagrams,
+            "states": s.states,
+            "lost": s.lost,
+            "duplicated": s.duplicated,
+            "reordered": s.reordered,
+            "resyncs": s.resyncs,
+            "foreign": s.foreign,
+            "board_rx_errors": s.board_rx_errors,
+            "invalid": dict(s.invalid),
+            "watchdog_trips": s.watchdog_trips,
+            "estop_presses": s.estop_presses,
+            "encoder_faults": s.encoder_faults,
+            "commands_sent": dict(s.commands_sent),
+            "commands_dropped": dict(s.commands_dropped),
+            "send_errors": s.send_errors,
+            "effort_clamped": list(s.effort_clamped),
+            "joint_guard": list(s.joint_guard),
+            "rated_cap": list(self.rated_cap),
+            "speed_guard_trips": s.speed_guard_trips,
+            "command_timeouts": s.command_timeouts,
+            "timeout_ticks": s.timeout_ticks,
+            "lockstep_timeouts": s.lockstep_timeouts,
+            "silence_disables": self.silence_disables,
+            "backlog_skipped": 0,  # the core loop's counters, not the logic's
+            "external_waits": 0,
+            "external_wait_timeouts": 0,
+            "external_reused": self.external_reused,
+            "faults": dict(s.faults),
             "freshness": dict(freshness),
         }
 
@@ -1617,18 +1806,18 @@ class RandomBoard:
 
     def __init__(self, rng: random.Random, jpc: np.ndarray, lower: np.ndarray, upper: np.ndarray):
         self.rng = rng
-        self.seq = U32 - rng.randint(300, 1500)           # wraps 2^32-1 -> 1 early in the run
+        self.seq = U32 - rng.randint(300, 1500)  # wraps 2^32-1 -> 1 early in the run
         self.tick_us = rng.randint(10**6, 10**9)
         self.lower = np.floor(lower / jpc).astype(int)
         self.upper = np.ceil(upper / jpc).astype(int)
         self.counts = np.zeros(3, dtype=int)
         self.target = np.zeros(3, dtype=int)
-        self.max_step = np.array([3, 3, 40])              # counts per tick, below the speed limit
+        self.max_step = np.array([3, 3, 40])  # counts per tick, below the speed limit
         self.cmd_seq = 0
         self.last_accepted = 0
         self.enabled = False
         self.tripped = False
-        self.estop = 0                                    # ticks left pressed
+        self.estop = 0  # ticks left pressed
         self.estop_latched = False
         self.encoder_fault = 0
         self.quiet = 0
@@ -1643,8 +1832,12 @@ class RandomBoard:
         rng = self.rng
         fresh = False
         for command in self.inbox:
-            if self.last_accepted and not seq_newer(command.seq, self.last_accepted) and not command.flags & FLAG_RESET_FAULT:
-                continue                                  # stale
+            if (
+                self.last_accepted
+                and not seq_newer(command.seq, self.last_accepted)
+                and not command.flags & FLAG_RESET_FAULT
+            ):
+                continue  # stale
             reset_enable = command.flags & FLAG_RESET_FAULT and command.flags & FLAG_ENABLE
             if self.tripped and not reset_enable:
                 continue
@@ -1655,7 +1848,9 @@ class RandomBoard:
                 self.tripped = False
                 if not self.estop:
                     self.estop_latched = False
-            self.enabled = bool(command.flags & FLAG_ENABLE) and not self.estop and not self.estop_latched
+            self.enabled = (
+                bool(command.flags & FLAG_ENABLE) and not self.estop and not self.estop_latched
+            )
         self.inbox.clear()
         if fresh:
             self.quiet = 0
@@ -1675,11 +1870,19 @@ class RandomBoard:
         self.encoder_fault = max(0, self.encoder_fault - 1)
         # motion: toward a random target (sometimes past the joint guards), rarely a jump
         if rng.random() < 0.004:
-            self.target = np.array([rng.choice((rng.randint(lo, hi), lo + rng.randint(-20, 30), hi + rng.randint(-30, 20)))
-                                    for lo, hi in zip(self.lower, self.upper)])
-        self.counts = self.counts + np.clip(self.target - self.counts, -self.max_step, self.max_step)
+            self.target = np.array(
+                [
+                    rng.choice(
+                        (rng.randint(lo, hi), lo + rng.randint(-20, 30), hi + rng.randint(-30, 20))
+                    )
+                    for lo, hi in zip(self.lower, self.upper)
+                ]
+            )
+        self.counts = self.counts + np.clip(
+            self.target - self.counts, -self.max_step, self.max_step
+        )
         if rng.random() < 0.0015:
-            self.counts[rng.randrange(3)] += rng.choice((-1, 1)) * 400      # speed guard
+            self.counts[rng.randrange(3)] += rng.choice((-1, 1)) * 400  # speed guard
         # the board's clock and seq
         if self.wrapped and (reboot or rng.random() < 0.0002):
             # a rebooted board: seq starts again, far behind the newest (out of the tracker's
@@ -1693,33 +1896,50 @@ class RandomBoard:
             nxt = seq_next(self.seq)
             self.wrapped |= nxt < self.seq
             self.seq = nxt
-            self.tick_us += 1000 + (rng.randint(5_000, 80_000) if rng.random() < 0.002 else 0)   # a stall
+            self.tick_us += 1000 + (
+                rng.randint(5_000, 80_000) if rng.random() < 0.002 else 0
+            )  # a stall
         status = (STATUS_ENABLED if self.enabled else 0) | (STATUS_WATCHDOG if self.tripped else 0)
-        status |= (STATUS_ESTOP if self.estop else 0) | (STATUS_ENCODER_FAULT if self.encoder_fault else 0)
+        status |= (STATUS_ESTOP if self.estop else 0) | (
+            STATUS_ENCODER_FAULT if self.encoder_fault else 0
+        )
         if rng.random() < 0.01:
-            status |= rng.randrange(16, 1 << 16) & ~0xF    # reserved bits: ignored
+            status |= rng.randrange(16, 1 << 16) & ~0xF  # reserved bits: ignored
         rx_errors = rng.choice((0, 0, 0, 1, 3, 255)) if rng.random() < 0.02 else 0
-        return encode_state(State(self.seq, self.tick_us, tuple(int(c) for c in self.counts), self.cmd_seq, status,
-                                  rng.randrange(4), rx_errors))
+        return encode_state(
+            State(
+                self.seq,
+                self.tick_us,
+                tuple(int(c) for c in self.counts),
+                self.cmd_seq,
+                status,
+                rng.randrange(4),
+                rx_errors,
+            )
+        )
 
 
 def corrupt(rng: random.Random, data: bytes) -> bytes:
     """One of the protocol's rejection reasons, or a valid STATE with seq 0."""
     kind = rng.randrange(7)
     if kind == 0:
-        return data[: rng.randrange(8)]                                   # short
+        return data[: rng.randrange(8)]  # short
     if kind == 1:
-        return bytes([data[0] ^ 0x01]) + data[1:]                         # magic
+        return bytes([data[0] ^ 0x01]) + data[1:]  # magic
     if kind == 2:
-        return data[:2] + bytes([rng.choice((0, 2, 9))]) + data[3:]       # version
+        return data[:2] + bytes([rng.choice((0, 2, 9))]) + data[3:]  # version
     if kind == 3:
-        return data[:3] + bytes([rng.choice((0, 2, 7))]) + data[4:]       # type
+        return data[:3] + bytes([rng.choice((0, 2, 7))]) + data[4:]  # type
     if kind == 4:
-        return data + bytes(rng.randrange(1, 4)) if rng.random() < 0.5 else data[:rng.randrange(8, 40)]   # length
+        return (
+            data + bytes(rng.randrange(1, 4))
+            if rng.random() < 0.5
+            else data[: rng.randrange(8, 40)]
+        )  # length
     if kind == 5:
         i = rng.randrange(8, 36)
-        return data[:i] + bytes([data[i] ^ (1 << rng.randrange(8))]) + data[i + 1:]   # crc
-    body = data[:4] + (0).to_bytes(4, "little") + data[8:36]                          # seq 0
+        return data[:i] + bytes([data[i] ^ (1 << rng.randrange(8))]) + data[i + 1 :]  # crc
+    body = data[:4] + (0).to_bytes(4, "little") + data[8:36]  # seq 0
     return body + zlib.crc32(body).to_bytes(4, "little")
 
 
@@ -1729,7 +1949,11 @@ def assert_same_sample(native: dict | None, oracle, where: str) -> None:
         return
     assert native is not None, where
     assert (native["seq"], native["stamp_ns"], native["tick_us"], native["tick_time_ns"]) == (
-        oracle.seq, oracle.stamp_ns, oracle.tick_us, oracle.tick_time_ns), where
+        oracle.seq,
+        oracle.stamp_ns,
+        oracle.tick_us,
+        oracle.tick_time_ns,
+    ), where
     # counts x joint_per_count (the same IEEE product) and code x effort_per_code: exact
     assert native["position"] == oracle.position.tolist(), where
     assert native["effort"] == oracle.effort.tolist(), where
@@ -1740,9 +1964,14 @@ def assert_same_sample(native: dict | None, oracle, where: str) -> None:
     # bit-identical, the largest difference is 7e-14 (rad/s or m/s), 4e-12 relative where
     # |v| > 1e-3. The tolerance (1e-9 relative + 1e-12) is far below one count per tick
     # (0.63 rad/s, 1.5 mm/s) and below anything a guard decision could hinge on.
-    np.testing.assert_allclose(native["velocity"], oracle.velocity, rtol=1e-9, atol=1e-12, err_msg=where)
+    np.testing.assert_allclose(
+        native["velocity"], oracle.velocity, rtol=1e-9, atol=1e-12, err_msg=where
+    )
     assert (native["operating_state"], native["status"], native["buttons"]) == (
-        oracle.operating_state, oracle.status, oracle.buttons), where
+        oracle.operating_state,
+        oracle.status,
+        oracle.buttons,
+    ), where
 
 
 def assert_same_command(native: dict | None, oracle, where: str) -> None:
@@ -1750,9 +1979,20 @@ def assert_same_command(native: dict | None, oracle, where: str) -> None:
         assert native is None, where
         return
     assert native is not None, f"{where}: oracle sent {oracle.kind}"
-    got = (native["kind"], native["seq"], native["state_seq"], tuple(native["dac"]), native["flags"])
-    assert got == (oracle.kind, oracle.command.seq, oracle.command.state_seq, tuple(oracle.command.dac),
-                   oracle.command.flags), where
+    got = (
+        native["kind"],
+        native["seq"],
+        native["state_seq"],
+        tuple(native["dac"]),
+        native["flags"],
+    )
+    assert got == (
+        oracle.kind,
+        oracle.command.seq,
+        oracle.command.state_seq,
+        tuple(oracle.command.dac),
+        oracle.command.flags,
+    ), where
     assert native["data"] == oracle.data and native["effort"] == oracle.effort.tolist(), where
 
 
@@ -1768,8 +2008,8 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
     lockstep = settings.lockstep
     mono = 10**12
     wall = 1_700_000_000 * 10**9
-    in_flight: list[tuple[int, bytes, bool]] = []   # (tick due, datagram, from the board)
-    recent = []                                      # the last accepted samples (oracle's)
+    in_flight: list[tuple[int, bytes, bool]] = []  # (tick due, datagram, from the board)
+    recent = []  # the last accepted samples (oracle's)
     mode, mode_left, lag = "idle", 0, 0
     active = True
     native.set_active(True, mono)
@@ -1778,7 +2018,7 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
 
     def send_to_board(out_native, out_oracle, where):
         assert_same_command(out_native, out_oracle, where)
-        if out_native is not None and rng.random() > 0.005:             # a COMMAND lost on the way
+        if out_native is not None and rng.random() > 0.005:  # a COMMAND lost on the way
             board.receive(decode_command(out_native["data"]))
 
     def check(where):
@@ -1798,22 +2038,26 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
         mono += step
         wall += step
         # ---- the board's tick and the network
-        if 700 <= tick % 1500 < 725:                       # no COMMAND reaches the board: watchdog
+        if 700 <= tick % 1500 < 725:  # no COMMAND reaches the board: watchdog
             board.inbox.clear()
         data = board.tick(reboot=tick == ticks // 2)
-        outage = 1200 <= tick % 2500 < 1200 + 250 + (seed % 100)    # no STATE reaches the host: link
-        if not outage and rng.random() >= 0.03:             # lost
-            due = tick + (rng.randint(1, 6) if rng.random() < 0.03 else 0)     # reordered
+        outage = 1200 <= tick % 2500 < 1200 + 250 + (seed % 100)  # no STATE reaches the host: link
+        if not outage and rng.random() >= 0.03:  # lost
+            due = tick + (rng.randint(1, 6) if rng.random() < 0.03 else 0)  # reordered
             in_flight.append((due, corrupt(rng, data) if rng.random() < 0.02 else data, True))
         if rng.random() < 0.02:
-            in_flight.append((tick + rng.randint(0, 3), data, True))          # duplicated
+            in_flight.append((tick + rng.randint(0, 3), data, True))  # duplicated
         if rng.random() < 0.01:
-            in_flight.append((tick, data, False))                            # foreign
+            in_flight.append((tick, data, False))  # foreign
         batch = [item for item in in_flight if item[0] <= tick]
         in_flight = [item for item in in_flight if item[0] > tick]
         newest_native = newest_oracle = None
         for _due, datagram, from_board in batch:
-            receive_ns = wall + int(rng.expovariate(1 / 60_000)) + (rng.randint(1, 3) * MS if rng.random() < 0.01 else 0)
+            receive_ns = (
+                wall
+                + int(rng.expovariate(1 / 60_000))
+                + (rng.randint(1, 3) * MS if rng.random() < 0.01 else 0)
+            )
             sample_native = native.on_datagram(datagram, from_board, receive_ns, mono)
             sample_oracle = oracle.on_datagram(datagram, from_board, receive_ns, mono)
             assert_same_sample(sample_native, sample_oracle, where)
@@ -1834,12 +2078,14 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
             if awaiting:
                 # the loop waits for the controller: it answers this STATE, or times out
                 if mode in ("external", "broken") and rng.random() < 0.8:
-                    effort = tuple(rng.uniform(-1.3, 1.3) * limit for limit in settings.effort_limit)
+                    effort = tuple(
+                        rng.uniform(-1.3, 1.3) * limit for limit in settings.effort_limit
+                    )
                     native.offer_effort(newest_oracle.stamp_ns, effort, "", mono)
                     oracle.offer_effort(newest_oracle.stamp_ns, effort, "", mono)
                     awaiting = native.awaiting_external(seq, mono)
                     assert awaiting == oracle.awaiting_external(seq, mono), where
-                timed_out = awaiting and lockstep   # real time: the newest effort as usual
+                timed_out = awaiting and lockstep  # real time: the newest effort as usual
             in_core = None
             if mode == "incore" and rng.random() < 0.95:
                 in_core = tuple(rng.uniform(-1.3, 1.3) * limit for limit in settings.effort_limit)
@@ -1851,9 +2097,13 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
             send_to_board(out_native, out_oracle, where)
         # ---- external controller: efforts for recent samples, after the answer (within the tick)
         if mode in ("external", "lagging", "broken") and recent and rng.random() < 0.9:
-            index = max(0, len(recent) - 1 - (lag if mode == "lagging" else rng.choice((0, 0, 0, 1))))
+            index = max(
+                0, len(recent) - 1 - (lag if mode == "lagging" else rng.choice((0, 0, 0, 1)))
+            )
             target = recent[index]
-            stamp = target.stamp_ns if rng.random() > 0.01 else target.stamp_ns + 1        # unknown stamp
+            stamp = (
+                target.stamp_ns if rng.random() > 0.01 else target.stamp_ns + 1
+            )  # unknown stamp
             effort = tuple(rng.uniform(-1.3, 1.3) * limit for limit in settings.effort_limit)
             error = ""
             if mode == "broken" and rng.random() < 0.1:
@@ -1862,17 +2112,19 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
                     error = "effort has 2 entries, expected 3 [phi, psi, d]"
                 else:
                     effort = (0.0, float(rng.choice(("nan", "inf", "-inf"))), 0.0)
-            repeats = 2 if rng.random() < 0.03 else 1                                     # duplicate
+            repeats = 2 if rng.random() < 0.03 else 1  # duplicate
             for _ in range(repeats):
                 native.offer_effort(stamp, effort, error, mono)
                 oracle.offer_effort(stamp, effort, error, mono)
-            if rng.random() < 0.02 and len(recent) > 2:                                   # superseded
+            if rng.random() < 0.02 and len(recent) > 2:  # superseded
                 native.offer_effort(recent[-3].stamp_ns, effort, "", mono)
                 oracle.offer_effort(recent[-3].stamp_ns, effort, "", mono)
         # ---- requests, housekeeping, lifecycle
         request = None
         if rng.random() < 0.03:
-            request = {"FAULT": "request_reset_fault", "DISABLED": "request_enable"}.get(oracle.operating_state)
+            request = {"FAULT": "request_reset_fault", "DISABLED": "request_enable"}.get(
+                oracle.operating_state
+            )
         elif rng.random() < 0.004:
             request = rng.choice(("request_enable", "request_reset_fault", "request_disable"))
         if request is not None:
@@ -1897,12 +2149,27 @@ DIFFERENTIAL_CASES = {
     # name: (params, ticks); the seeds are fixed: a failure is reproducible by its seed and tick
     "realtime": ({"silence_disable": 0.15}, 12_000),
     "realtime_no_wait": ({"silence_disable": 0.15, "external_wait": 0.0}, 12_000),
-    "realtime_age1_short_timeout": ({"max_command_age": 1, "command_timeout": 0.004, "silence_disable": 0.05,
-                                     "keepalive_period": 0.03, "enable_timeout": 0.01}, 8_000),
+    "realtime_age1_short_timeout": (
+        {
+            "max_command_age": 1,
+            "command_timeout": 0.004,
+            "silence_disable": 0.05,
+            "keepalive_period": 0.03,
+            "enable_timeout": 0.01,
+        },
+        8_000,
+    ),
     # (the link judged as in real time, so that the random stream loses it: the oracle knows no
     # lockstep_link_timeout)
-    "lockstep": ({"lockstep": True, "lockstep_link_timeout": 0.1, "command_timeout": 0.006, "silence_disable": 0.1},
-                 10_000),
+    "lockstep": (
+        {
+            "lockstep": True,
+            "lockstep_link_timeout": 0.1,
+            "command_timeout": 0.006,
+            "silence_disable": 0.1,
+        },
+        10_000,
+    ),
     # a calibration override the rated cap must correct (5 N needs twice the rated code)
     "rated_cap": ({"torque_constant": [0.0085, 0.0255, 0.0095], "silence_disable": 0.3}, 10_000),
 }
@@ -1912,14 +2179,29 @@ DIFFERENTIAL_CASES = {
 @pytest.mark.parametrize("seed", [1, 2])
 def test_native_logic_matches_the_oracle_on_random_streams(case, seed):
     params, ticks = DIFFERENTIAL_CASES[case]
-    stats, board = run_differential(seed * 1000 + sorted(DIFFERENTIAL_CASES).index(case), ticks, params)
+    stats, board = run_differential(
+        seed * 1000 + sorted(DIFFERENTIAL_CASES).index(case), ticks, params
+    )
     # coverage: the stream exercised what it is meant to (else the comparison proves little)
     assert board.wrapped and board.reboots >= 1
-    for key in ("lost", "duplicated", "reordered", "resyncs", "foreign", "board_rx_errors", "watchdog_trips",
-                "estop_presses", "encoder_faults", "command_timeouts", "timeout_ticks"):
+    for key in (
+        "lost",
+        "duplicated",
+        "reordered",
+        "resyncs",
+        "foreign",
+        "board_rx_errors",
+        "watchdog_trips",
+        "estop_presses",
+        "encoder_faults",
+        "command_timeouts",
+        "timeout_ticks",
+    ):
         assert stats[key] > 0, key
     assert set(stats["invalid"]) == {"short", "magic", "version", "type", "length", "crc", "seq0"}
-    assert {"control", "zero", "zero_rejected", "keepalive", "hello"} <= set(stats["commands_sent"])
+    assert {"control", "zero", "zero_rejected", "keepalive", "hello"} <= set(
+        stats["commands_sent"]
+    )
     assert {"invalid", "unknown_stamp", "too_old", "duplicate"} <= set(stats["commands_dropped"])
     assert {"estop", "encoder_fault", "link", "speed", "watchdog"} <= set(stats["faults"])
     assert sum(stats["effort_clamped"]) > 0 and sum(stats["joint_guard"]) > 0

@@ -30,7 +30,7 @@ from arash_driver import protocol
 from arash_driver.protocol import State, encode_state
 from arash_dynamics.ros_common import make_joint_state, stamp_to_ns
 from fixtures.driver import DRIVE, JPC, NS, TEST_LINK_TIMEOUT, driver_cmd
-from fixtures.probe import DEEP_QOS, probe, wait_state  # noqa: F401 - probe is a fixture
+from fixtures.probe import DEEP_QOS, wait_state
 from fixtures.scripted_board import Board, board, enable, rest_counts, seq_counts, seq_of_position
 from support import managed, wait_for
 
@@ -44,7 +44,7 @@ def test_measured_js_one_per_valid_state_and_faults_counted(probe, tmp_path):
     foreign = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rng = np.random.default_rng(7)
     kinds = ["dup", "late", "corrupt", "lost", "foreign", "short"]
-    missing_kinds = {"late", "corrupt", "lost"}     # the STATEs that never become a measurement
+    missing_kinds = {"late", "corrupt", "lost"}  # the STATEs that never become a measurement
     injected = dict.fromkeys(kinds, 0)
     held: list[bytes] = []
     missing: set[int] = set()
@@ -54,7 +54,7 @@ def test_measured_js_one_per_valid_state_and_faults_counted(probe, tmp_path):
         return kinds[(seq // 10) % len(kinds)] if seq % 10 == 0 else None
 
     def inject(board: Board, state: State, data: bytes) -> list[bytes]:
-        out = [held.pop()] if held else []          # a late STATE goes after the next one
+        out = [held.pop()] if held else []  # a late STATE goes after the next one
         kind = kind_of(state.seq) if phase["inject"] else None
         if kind is None:
             return [data] + out
@@ -77,7 +77,10 @@ def test_measured_js_one_per_valid_state_and_faults_counted(probe, tmp_path):
         foreign.sendto(encode_state(State(state.seq, state.tick_us, (999_999, 0, 0))), board.host)
         return [data] + out
 
-    with board(lockstep=True, answer_wait=0.2) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+    with (
+        board(lockstep=True, answer_wait=0.2) as brd,
+        managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc,
+    ):
         brd.counts = seq_counts
         brd.inject = inject
         hello = brd.wait_hello()
@@ -92,7 +95,9 @@ def test_measured_js_one_per_valid_state_and_faults_counted(probe, tmp_path):
         last = brd.seq + 5
         assert wait_for(lambda: brd.seq > last + 5, 30)
         brd.pause()
-        assert wait_for(lambda: any(seq_of_position(m.position) >= last for m in probe.measured_snapshot()), 20)
+        assert wait_for(
+            lambda: any(seq_of_position(m.position) >= last for m in probe.measured_snapshot()), 20
+        )
         # the driver has handled every STATE (their measured_js arrived): counters are final
         assert probe.wait_diagnostics_after_now()
         messages = probe.measured_snapshot()
@@ -111,8 +116,12 @@ def test_measured_js_one_per_valid_state_and_faults_counted(probe, tmp_path):
         assert tb - ta == (sb - sa) * 1_000_000
     for m, s in zip(messages, seqs):
         np.testing.assert_allclose(m.position, np.array(seq_counts(s)) * JPC, rtol=0, atol=1e-12)
-        assert list(m.name) == ["phi", "psi", "d"] and len(m.velocity) == 3 and list(m.effort) == [0, 0, 0]
-    assert probe.echoed > 0                      # `ros2 topic echo` (default QoS) can show it
+        assert (
+            list(m.name) == ["phi", "psi", "d"]
+            and len(m.velocity) == 3
+            and list(m.effort) == [0, 0, 0]
+        )
+    assert probe.echoed > 0  # `ros2 topic echo` (default QoS) can show it
     assert probe.diagnostic_name == f"{NS}/driver"
     assert probe.diag_int("duplicated") >= injected["dup"]
     assert probe.diag_int("reordered") >= injected["late"]
@@ -125,7 +134,10 @@ def test_measured_js_one_per_valid_state_and_faults_counted(probe, tmp_path):
 
 
 def test_services_enable_disable_reset_and_board_latches(probe, tmp_path):
-    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+    with (
+        board(lockstep=True) as brd,
+        managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc,
+    ):
         brd.start()
         assert wait_state(probe, "DISABLED"), proc.output()
         mark = len(brd.commands)
@@ -140,7 +152,9 @@ def test_services_enable_disable_reset_and_board_latches(probe, tmp_path):
         mark = len(brd.commands)
         assert wait_for(lambda: len(brd.commands) > mark + 50, 30)
         answered = [cmd.state_seq for _s, cmd in brd.commands_after(mark)]
-        assert len(answered) == len(set(answered)) and all(b == a + 1 for a, b in zip(answered, answered[1:]))
+        assert len(answered) == len(set(answered)) and all(
+            b == a + 1 for a, b in zip(answered, answered[1:])
+        )
         assert all(cmd.dac == (0, 0, 0) for _s, cmd in brd.commands_after(mark))
         assert probe.call("disable").success and wait_state(probe, "DISABLED")
         assert wait_for(lambda: not brd.enabled, 10)
@@ -153,9 +167,11 @@ def test_services_enable_disable_reset_and_board_latches(probe, tmp_path):
         assert not response.success and "reset_fault" in response.message
         response = probe.call("reset_fault")
         assert response.success, response.message
-        assert wait_state(probe, "DISABLED") and brd.tripped          # acknowledged, still latched
+        assert wait_state(probe, "DISABLED") and brd.tripped  # acknowledged, still latched
         assert probe.call("enable").success
-        assert wait_for(lambda: brd.enabled and not brd.tripped, 10)  # RESET_FAULT+ENABLE cleared it
+        assert wait_for(
+            lambda: brd.enabled and not brd.tripped, 10
+        )  # RESET_FAULT+ENABLE cleared it
         # e-stop: FAULT; reset refused while pressed; after release reset, then enable again
         with brd.lock:
             brd.estop = True
@@ -187,13 +203,18 @@ def test_servo_jf_commands_clamp_bad_input_and_timeout(probe, tmp_path):
             reply.effort = [float("nan"), 0.0, 0.0]
         return reply
 
-    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+    with (
+        board(lockstep=True) as brd,
+        managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc,
+    ):
         brd.start()
         probe.subscribe_measured()
         enable(probe, brd)
         probe.responder = respond
         mark = len(brd.commands)
-        assert wait_for(lambda: len([c for _s, c in brd.commands_after(mark) if c.dac != (0, 0, 0)]) > 100, 60), proc.output()
+        assert wait_for(
+            lambda: len([c for _s, c in brd.commands_after(mark) if c.dac != (0, 0, 0)]) > 100, 60
+        ), proc.output()
         control = [(s, c) for s, c in brd.commands_after(mark) if c.dac != (0, 0, 0)]
         expected = DRIVE.effort_to_dac([0.1, -0.2, 1.0])
         assert all(c.dac == expected and c.flags == protocol.FLAG_ENABLE for _s, c in control)
@@ -203,10 +224,14 @@ def test_servo_jf_commands_clamp_bad_input_and_timeout(probe, tmp_path):
         # clamp
         request["effort"] = [2.0, -0.2, -9.0]
         mark = len(brd.commands)
-        assert wait_for(lambda: any(c.dac[0] > expected[0] for _s, c in brd.commands_after(mark)), 20)
+        assert wait_for(
+            lambda: any(c.dac[0] > expected[0] for _s, c in brd.commands_after(mark)), 20
+        )
         clamped = DRIVE.dac_to_effort(brd.commands[-1][1].dac)
         assert clamped[0] == pytest.approx(0.5, abs=DRIVE.effort_per_code[0]) and clamped[0] <= 0.5
-        assert clamped[2] == pytest.approx(-5.0, abs=DRIVE.effort_per_code[2]) and clamped[2] >= -5.0
+        assert (
+            clamped[2] == pytest.approx(-5.0, abs=DRIVE.effort_per_code[2]) and clamped[2] >= -5.0
+        )
         # a bad servo_jf: zero current at once, and a log line (commands already in flight may
         # still arrive first)
         request["bad"] = True
@@ -236,7 +261,10 @@ def test_servo_jf_commands_clamp_bad_input_and_timeout(probe, tmp_path):
 def test_realtime_keepalive_zero_current_and_command_timeout(probe, tmp_path):
     """Paced 1 kHz board, realtime driver: keepalive at 10 Hz while disabled, a zero-current
     COMMAND every STATE while enabled, and the board's watchdog never trips."""
-    with board(lockstep=False) as brd, managed(driver_cmd(brd.port), tmp_path / "driver.log") as proc:
+    with (
+        board(lockstep=False) as brd,
+        managed(driver_cmd(brd.port), tmp_path / "driver.log") as proc,
+    ):
         brd.start()
         assert wait_state(probe, "DISABLED"), proc.output()
         assert wait_for(lambda: brd.seq > 100, 20)
@@ -260,14 +288,17 @@ def test_realtime_keepalive_zero_current_and_command_timeout(probe, tmp_path):
         assert not brd.tripped and probe.state() == "ENABLED", "the board tripped in 3 attempts"
         assert len(answers) >= 0.9 * (brd.seq - mark_seq)
         assert all(c.enable and c.dac == (0, 0, 0) for _s, c in answers)
-        assert len({c.state_seq for _s, c in answers}) == len(answers)       # at most one per STATE
+        assert len({c.state_seq for _s, c in answers}) == len(answers)  # at most one per STATE
         assert probe.call("disable").success
         output = proc.output()
     assert "FAULT:" not in output or "FAULT: board watchdog tripped" in output
 
 
 def test_lifecycle_deactivate_and_sigint_turn_amplifiers_off(probe, tmp_path):
-    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+    with (
+        board(lockstep=True) as brd,
+        managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc,
+    ):
         brd.start()
         enable(probe, brd)
         assert probe.change_state(Transition.TRANSITION_DEACTIVATE)
@@ -281,7 +312,7 @@ def test_lifecycle_deactivate_and_sigint_turn_amplifiers_off(probe, tmp_path):
         brd.pause()
         mark = len(brd.commands)
         brd.resume()
-        proc.signal(2)    # SIGINT: main's finally sends amplifiers off
+        proc.signal(2)  # SIGINT: main's finally sends amplifiers off
         assert wait_for(lambda: not proc.alive(), 20)
         assert wait_for(lambda: not brd.enabled, 5)
         last = brd.commands_after(mark)[-1][1]
@@ -295,23 +326,31 @@ def test_lifecycle_deactivate_and_sigint_turn_amplifiers_off(probe, tmp_path):
 def test_hangup_quit_and_term_stop_safely(probe, tmp_path, signum):
     """Issue 11: SIGHUP ended the driver with no safe stop (only the board's watchdog cut the
     current). Every stopping signal now ends with a COMMAND with ENABLE clear, exit code 0."""
-    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+    with (
+        board(lockstep=True) as brd,
+        managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc,
+    ):
         brd.start()
         enable(probe, brd)
         mark = len(brd.commands)
-        proc.proc.send_signal(signum)   # the driver process itself, not its group
+        proc.proc.send_signal(signum)  # the driver process itself, not its group
         assert wait_for(lambda: not proc.alive(), 20), proc.output()
         assert wait_for(lambda: not brd.enabled, 5)
         after = brd.commands_after(mark)
         output = proc.output()
     assert after and not after[-1][1].enable and after[-1][1].dac == (0, 0, 0)
-    assert not brd.tripped and not brd.watchdog_trip_ticks      # the driver stopped it, not the watchdog
+    assert (
+        not brd.tripped and not brd.watchdog_trip_ticks
+    )  # the driver stopped it, not the watchdog
     assert proc.proc.returncode == 0, output
 
 
 def test_lifecycle_shutdown_ends_the_process(probe, tmp_path):
     """Issue 11: after a lifecycle shutdown the process ends (the launcher sees it gone)."""
-    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc:
+    with (
+        board(lockstep=True) as brd,
+        managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc,
+    ):
         brd.start()
         enable(probe, brd)
         assert probe.change_state(Transition.TRANSITION_ACTIVE_SHUTDOWN)
@@ -327,12 +366,20 @@ def test_parameters_are_read_only_and_described(probe, tmp_path):
     `ros2 param describe`; the socket is bound to local_host, not to every interface."""
     from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
 
-    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log"):
+    with (
+        board(lockstep=True) as brd,
+        managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log"),
+    ):
         brd.start()
         node = probe.node
-        clients = {name: node.create_client(kind, f"{NS}/driver/{name}") for name, kind in (
-            ("set_parameters", SetParameters), ("describe_parameters", DescribeParameters),
-            ("list_parameters", ListParameters))}
+        clients = {
+            name: node.create_client(kind, f"{NS}/driver/{name}")
+            for name, kind in (
+                ("set_parameters", SetParameters),
+                ("describe_parameters", DescribeParameters),
+                ("list_parameters", ListParameters),
+            )
+        }
         for client in clients.values():
             assert client.wait_for_service(timeout_sec=20)
 
@@ -341,22 +388,37 @@ def test_parameters_are_read_only_and_described(probe, tmp_path):
             assert wait_for(future.done, 20)
             return future.result()
 
-        bad = {"link_timeout": float("nan"), "command_timeout": -1.0, "effort_limit": "abc", "board_port": 70000,
-               "velocity_limit": [10.0, 10.0, 1.0]}
+        bad = {
+            "link_timeout": float("nan"),
+            "command_timeout": -1.0,
+            "effort_limit": "abc",
+            "board_port": 70000,
+            "velocity_limit": [10.0, 10.0, 1.0],
+        }
         request = SetParameters.Request()
-        request.parameters = [Parameter(name, value=value).to_parameter_msg() for name, value in bad.items()]
+        request.parameters = [
+            Parameter(name, value=value).to_parameter_msg() for name, value in bad.items()
+        ]
         results = call("set_parameters", request).results
-        assert results and all(not r.successful and "read-only" in r.reason for r in results), results
+        assert results and all(not r.successful and "read-only" in r.reason for r in results), (
+            results
+        )
         names = call("list_parameters", ListParameters.Request()).result.names
         request = DescribeParameters.Request()
-        request.names = [n for n in names if n not in ("use_sim_time", "start_type_description_service")]
+        request.names = [
+            n for n in names if n not in ("use_sim_time", "start_type_description_service")
+        ]
         descriptors = call("describe_parameters", request).descriptors
-        assert len(descriptors) >= 30 and all(d.description and d.read_only for d in descriptors), \
-            [d.name for d in descriptors if not d.description]
+        assert len(descriptors) >= 30 and all(
+            d.description and d.read_only for d in descriptors
+        ), [d.name for d in descriptors if not d.description]
         # the socket: bound to 127.0.0.1 (local_host), not 0.0.0.0
         port = brd.host[1]
-        bound = [line.split()[1] for line in Path("/proc/net/udp").read_text().splitlines()[1:]
-                 if line.split()[1].endswith(f":{port:04X}")]
+        bound = [
+            line.split()[1]
+            for line in Path("/proc/net/udp").read_text().splitlines()[1:]
+            if line.split()[1].endswith(f":{port:04X}")
+        ]
         assert bound == [f"0100007F:{port:04X}"], bound
 
 
@@ -367,20 +429,26 @@ def test_a_controller_that_dies_leaves_the_amplifiers_off_after_silence_disable(
     request = {"answer": True}
 
     def respond(msg: JointState) -> JointState | None:
-        return make_joint_state(stamp_to_ns(msg.header.stamp), effort=[0.05, 0.0, 0.2]) if request["answer"] else None
+        return (
+            make_joint_state(stamp_to_ns(msg.header.stamp), effort=[0.05, 0.0, 0.2])
+            if request["answer"]
+            else None
+        )
 
-    with board(lockstep=False) as brd, managed(driver_cmd(brd.port, "silence_disable:=0.5"),
-                                                tmp_path / "driver.log") as proc:
+    with (
+        board(lockstep=False) as brd,
+        managed(driver_cmd(brd.port, "silence_disable:=0.5"), tmp_path / "driver.log") as proc,
+    ):
         brd.start()
         probe.subscribe_measured()
         enable(probe, brd)
         probe.responder = respond
         assert wait_for(lambda: any(c.dac != (0, 0, 0) for _s, c in brd.commands[-50:]), 30)
-        request["answer"] = False                       # the controller dies
+        request["answer"] = False  # the controller dies
         assert wait_state(probe, "DISABLED", 20), proc.output()
         assert wait_for(lambda: not brd.enabled, 5)
         assert wait_for(lambda: "silent for" in proc.output(), 10)
-        request["answer"] = True                        # a controller again: no torque without enable
+        request["answer"] = True  # a controller again: no torque without enable
         time.sleep(0.5)
         assert not brd.enabled and probe.state() == "DISABLED"
         enable(probe, brd)
@@ -388,21 +456,35 @@ def test_a_controller_that_dies_leaves_the_amplifiers_off_after_silence_disable(
 
 
 def test_buttons_on_change(probe, tmp_path):
-    with board(lockstep=True) as brd, managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log"):
+    with (
+        board(lockstep=True) as brd,
+        managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log"),
+    ):
         brd.start()
         assert wait_for(lambda: probe.node.count_publishers(f"{NS}/buttons") > 0, 20)
         for value in (protocol.BUTTON_HANDLE, protocol.BUTTON_HANDLE | protocol.BUTTON_PEDAL, 0):
             with brd.lock:
                 brd.buttons = value
-            expected = [int(bool(value & protocol.BUTTON_HANDLE)), int(bool(value & protocol.BUTTON_PEDAL))]
-            assert wait_for(lambda: probe.buttons and probe.buttons[-1] == expected, 20), probe.buttons
+            expected = [
+                int(bool(value & protocol.BUTTON_HANDLE)),
+                int(bool(value & protocol.BUTTON_PEDAL)),
+            ]
+            assert wait_for(lambda: probe.buttons and probe.buttons[-1] == expected, 20), (
+                probe.buttons
+            )
 
 
-@pytest.mark.parametrize("param, words", [
-    ("effort_limit:=[1.0, 0.5, 5.0]", ("effort_limit", "exceeds the rated")),
-    # issue 11: a calibration override raised the force (5 N asked, 76 N on the d axis)
-    ("torque_constant:=[0.0255, 0.0255, 0.00125]", ("torque_constant", "the calibration is the console's")),
-])
+@pytest.mark.parametrize(
+    "param, words",
+    [
+        ("effort_limit:=[1.0, 0.5, 5.0]", ("effort_limit", "exceeds the rated")),
+        # issue 11: a calibration override raised the force (5 N asked, 76 N on the d axis)
+        (
+            "torque_constant:=[0.0255, 0.0255, 0.00125]",
+            ("torque_constant", "the calibration is the console's"),
+        ),
+    ],
+)
 def test_bad_parameter_refuses_to_start(tmp_path, param, words):
     with managed(driver_cmd(7701, param), tmp_path / "driver.log") as proc:
         assert wait_for(lambda: not proc.alive(), 60)
@@ -425,12 +507,22 @@ def test_in_core_controller(probe, tmp_path):
     model = ConsoleModel.load("cad")
     with board(lockstep=True) as brd:
         # the link timeout of driver_cmd: a 119 ms pause of this loaded process once FAULTed it
-        node = DriverNode(context=context, namespace=NS, parameter_overrides=[
-            Parameter("board_port", value=brd.port), Parameter("lockstep", value=True),
-            Parameter("link_timeout", value=TEST_LINK_TIMEOUT)])
-        controller = InCoreController(send=lambda request, check: node.control(request, check_only=check),
-                                      follow=lambda q, qd: node.core.submit_follow(q, qd),
-                                      model=model, mode="gravity", friction_feedforward=False)
+        node = DriverNode(
+            context=context,
+            namespace=NS,
+            parameter_overrides=[
+                Parameter("board_port", value=brd.port),
+                Parameter("lockstep", value=True),
+                Parameter("link_timeout", value=TEST_LINK_TIMEOUT),
+            ],
+        )
+        controller = InCoreController(
+            send=lambda request, check: node.control(request, check_only=check),
+            follow=lambda q, qd: node.core.submit_follow(q, qd),
+            model=model,
+            mode="gravity",
+            friction_feedforward=False,
+        )
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         thread = threading.Thread(target=executor.spin, daemon=True)
@@ -463,5 +555,7 @@ def test_in_core_controller(probe, tmp_path):
     assert [c.state_seq for _s, c in commands] == sorted({c.state_seq for _s, c in commands})
     assert stats["commands_sent"]["control"] >= len(commands) - 1 and stats["backlog_skipped"] == 0
     # servo_jf: the effort the controller asked for, stamped like the measured_js of its STATE
-    np.testing.assert_allclose(servo[-1].effort, model.gravity(np.array(rest_counts(0)) * JPC), atol=1e-12)
+    np.testing.assert_allclose(
+        servo[-1].effort, model.gravity(np.array(rest_counts(0)) * JPC), atol=1e-12
+    )
     assert len(sent) > 300

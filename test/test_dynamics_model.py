@@ -27,9 +27,9 @@ QDD_SCALE = np.array([100.0, 100.0, 3.0])
 
 # Tolerances of the model against the independent implementation (both are exact formulas; the
 # measured worst cases are ~2e-16 relative for M, ~5e-17 N m s for C, ~2e-16 N m for g).
-TOL_M_REL = 1e-12   # of max |M|
-TOL_C_ABS = 1e-13   # N m s (|C| up to ~3e-2 at these speeds)
-TOL_G_ABS = 1e-13   # N m, N (|g| up to ~0.4)
+TOL_M_REL = 1e-12  # of max |M|
+TOL_C_ABS = 1e-13  # N m s (|C| up to ~3e-2 at these speeds)
+TOL_G_ABS = 1e-13  # N m, N (|g| up to ~0.4)
 
 
 @pytest.fixture(scope="module", params=SETS)
@@ -58,8 +58,10 @@ def test_mass_coriolis_gravity_match_the_independent_implementation(pair, states
         worst["M"] = max(worst["M"], np.abs(mass - spec.mass_matrix(q)).max() / np.abs(mass).max())
         worst["C"] = max(worst["C"], np.abs(coriolis - spec.coriolis_matrix(q, qd)).max())
         worst["g"] = max(worst["g"], np.abs(gravity - spec.gravity(q)).max())
-    print(f"\n{model.params.name}: worst over {N_STATES} states: M {worst['M']:.2e} (relative), "
-          f"C {worst['C']:.2e} N m s, g {worst['g']:.2e} N m")
+    print(
+        f"\n{model.params.name}: worst over {N_STATES} states: M {worst['M']:.2e} (relative), "
+        f"C {worst['C']:.2e} N m s, g {worst['g']:.2e} N m"
+    )
     assert worst["M"] < TOL_M_REL and worst["C"] < TOL_C_ABS and worst["g"] < TOL_G_ABS, worst
 
 
@@ -77,7 +79,10 @@ def test_the_parameter_sets_really_differ(states):
     q, qd, qdd = (s[0] for s in states)
     cad, identified = ConsoleModel.load("cad"), ConsoleModel.load("identified")
     assert np.abs(cad.gravity(q) - identified.gravity(q)).max() > 1e-2
-    assert np.abs(cad.inverse_dynamics(q, qd, qdd) - identified.inverse_dynamics(q, qd, qdd)).max() > 1e-2
+    assert (
+        np.abs(cad.inverse_dynamics(q, qd, qdd) - identified.inverse_dynamics(q, qd, qdd)).max()
+        > 1e-2
+    )
 
 
 def test_gravity_is_the_gradient_of_the_potential_energy(pair, states):
@@ -85,8 +90,13 @@ def test_gravity_is_the_gradient_of_the_potential_energy(pair, states):
     model, spec = pair
     step = 1e-6
     for q in states[0][:30]:
-        fd = np.array([(model.potential_energy(q + step * e) - model.potential_energy(q - step * e)) / (2 * step)
-                       for e in np.eye(3)])
+        fd = np.array(
+            [
+                (model.potential_energy(q + step * e) - model.potential_energy(q - step * e))
+                / (2 * step)
+                for e in np.eye(3)
+            ]
+        )
         np.testing.assert_allclose(model.gravity(q), fd, atol=1e-9)
         cs = np.array([spec.potential_energy(q + 1e-30j * e).imag / 1e-30 for e in np.eye(3)])
         np.testing.assert_allclose(spec.gravity(q), cs, atol=1e-14)
@@ -101,7 +111,9 @@ def test_equation_of_motion_equals_rnea(pair, states):
         mass, coriolis, gravity = model.dynamics_terms(q, qd)
         tau = model.inverse_dynamics(q, qd, qdd)
         worst = max(worst, np.abs(mass @ qdd + coriolis @ qd + gravity - tau).max())
-        np.testing.assert_allclose(model.nonlinear_effects(q, qd), coriolis @ qd + gravity, atol=1e-14)
+        np.testing.assert_allclose(
+            model.nonlinear_effects(q, qd), coriolis @ qd + gravity, atol=1e-14
+        )
     assert worst < 1e-12, worst
 
 
@@ -114,9 +126,13 @@ def test_dm_dt_minus_2c_is_skew_symmetric(pair, states):
         dm_dt = (model.mass_matrix(q + step * qd) - model.mass_matrix(q - step * qd)) / (2 * step)
         n = dm_dt - 2.0 * model.coriolis_matrix(q, qd)
         worst_fd = max(worst_fd, np.abs(n + n.T).max())
-        exact = np.tensordot(qd, spec.mass_matrix_derivatives(q), axes=1) - 2.0 * model.coriolis_matrix(q, qd)
+        exact = np.tensordot(
+            qd, spec.mass_matrix_derivatives(q), axes=1
+        ) - 2.0 * model.coriolis_matrix(q, qd)
         worst_exact = max(worst_exact, np.abs(exact + exact.T).max())
-    print(f"\n{model.params.name}: max |N + N^T|: {worst_fd:.1e} (finite differences), {worst_exact:.1e} (exact dM/dq)")
+    print(
+        f"\n{model.params.name}: max |N + N^T|: {worst_fd:.1e} (finite differences), {worst_exact:.1e} (exact dM/dq)"
+    )
     assert worst_fd < 1e-9 and worst_exact < 1e-14, (worst_fd, worst_exact)
 
 
@@ -125,7 +141,9 @@ def test_coriolis_matrix_is_christoffel_consistent_not_just_c_qd(pair, states):
     model, _ = pair
     q, qd = states[0][0], states[1][0]
     coriolis = model.coriolis_matrix(q, qd)
-    other = coriolis + np.outer(np.array([1.0, -2.0, 0.5]), np.array([qd[1], -qd[0], 0.0])) * 1e-3  # same C qd
+    other = (
+        coriolis + np.outer(np.array([1.0, -2.0, 0.5]), np.array([qd[1], -qd[0], 0.0])) * 1e-3
+    )  # same C qd
     np.testing.assert_allclose(other @ qd, coriolis @ qd, atol=1e-15)
     step = 1e-6
     dm_dt = (model.mass_matrix(q + step * qd) - model.mass_matrix(q - step * qd)) / (2 * step)
@@ -136,7 +154,9 @@ def test_coriolis_matrix_is_christoffel_consistent_not_just_c_qd(pair, states):
 def test_mass_matrix_is_symmetric_positive_definite_over_the_workspace(pair, states):
     model, _ = pair
     lower, upper = model.workspace_lower, model.workspace_upper
-    grid = np.stack(np.meshgrid(*[np.linspace(lo, hi, 7) for lo, hi in zip(lower, upper)]), -1).reshape(-1, 3)
+    grid = np.stack(
+        np.meshgrid(*[np.linspace(lo, hi, 7) for lo, hi in zip(lower, upper)]), -1
+    ).reshape(-1, 3)
     smallest = math.inf
     for q in np.vstack([states[0], grid]):
         mass = model.mass_matrix(q)
@@ -160,10 +180,14 @@ def test_forward_dynamics_inverts_inverse_dynamics(pair, states):
     worst = 0.0
     for q, qd, qdd in zip(*states):
         tau = model.inverse_dynamics(q, qd, qdd)
-        worst = max(worst, np.abs(model.forward_dynamics(q, qd, tau) - qdd).max() / np.abs(qdd).max())
+        worst = max(
+            worst, np.abs(model.forward_dynamics(q, qd, tau) - qdd).max() / np.abs(qdd).max()
+        )
     assert worst < 1e-12, worst
     q, qd, tau = states[0][3], states[1][3], np.array([0.1, -0.2, 0.5])
-    np.testing.assert_allclose(model.forward_dynamics(q, qd, tau), spec.forward_dynamics(q, qd, tau), rtol=1e-11)
+    np.testing.assert_allclose(
+        model.forward_dynamics(q, qd, tau), spec.forward_dynamics(q, qd, tau), rtol=1e-11
+    )
 
 
 def _rk4_free_fall(model: ConsoleModel, q0, qd0, dt: float, duration: float):
@@ -196,16 +220,25 @@ def test_energy_is_conserved_in_frictionless_free_fall(pair):
     drift = drift_spec = swing = 0.0
     for q, qd in _rk4_free_fall(model, q0, qd0, dt=1e-3, duration=0.5):
         drift = max(drift, abs(model.kinetic_energy(q, qd) + model.potential_energy(q) - e0))
-        drift_spec = max(drift_spec, abs(0.5 * qd @ spec.mass_matrix(q) @ qd + spec.potential_energy(q) - s0))
+        drift_spec = max(
+            drift_spec, abs(0.5 * qd @ spec.mass_matrix(q) @ qd + spec.potential_energy(q) - s0)
+        )
         swing = max(swing, model.kinetic_energy(q, qd))
-    print(f"\n{model.params.name}: free fall 0.5 s, RK4 1 ms: energy drift {drift:.1e} J (model), "
-          f"{drift_spec:.1e} J (independent), peak kinetic energy {swing:.3f} J")
+    print(
+        f"\n{model.params.name}: free fall 0.5 s, RK4 1 ms: energy drift {drift:.1e} J (model), "
+        f"{drift_spec:.1e} J (independent), peak kinetic energy {swing:.3f} J"
+    )
     assert swing > 0.05  # it really moved
     assert drift < 1e-9 and drift_spec < 1e-9, (drift, drift_spec)
 
 
 # ---------------------------------------------------------------------------- bad input
-BAD = {"short": [0.0, 0.1], "NaN": [0.0, float("nan"), 0.0], "inf": [0.0, 0.0, -float("inf")], "text": "abc"}
+BAD = {
+    "short": [0.0, 0.1],
+    "NaN": [0.0, float("nan"), 0.0],
+    "inf": [0.0, 0.0, -float("inf")],
+    "text": "abc",
+}
 GOOD = np.array([0.1, 0.2, 0.003])
 
 
@@ -213,19 +246,34 @@ GOOD = np.array([0.1, 0.2, 0.003])
 @pytest.mark.parametrize(
     "call, argument",
     [
-        ("mass_matrix", "q"), ("gravity", "q"), ("potential_energy", "q"),
-        ("coriolis_matrix", "q"), ("coriolis_matrix", "qd"), ("dynamics_terms", "qd"),
-        ("nonlinear_effects", "qd"), ("kinetic_energy", "qd"),
-        ("inverse_dynamics", "q"), ("inverse_dynamics", "qd"), ("inverse_dynamics", "qdd"),
-        ("forward_dynamics", "q"), ("forward_dynamics", "qd"), ("forward_dynamics", "tau"),
+        ("mass_matrix", "q"),
+        ("gravity", "q"),
+        ("potential_energy", "q"),
+        ("coriolis_matrix", "q"),
+        ("coriolis_matrix", "qd"),
+        ("dynamics_terms", "qd"),
+        ("nonlinear_effects", "qd"),
+        ("kinetic_energy", "qd"),
+        ("inverse_dynamics", "q"),
+        ("inverse_dynamics", "qd"),
+        ("inverse_dynamics", "qdd"),
+        ("forward_dynamics", "q"),
+        ("forward_dynamics", "qd"),
+        ("forward_dynamics", "tau"),
     ],
 )
 def test_dynamics_reject_bad_input_naming_it(call, argument, case):
     model = ConsoleModel.load("cad")
     names = {
-        "mass_matrix": ["q"], "gravity": ["q"], "potential_energy": ["q"], "coriolis_matrix": ["q", "qd"],
-        "dynamics_terms": ["q", "qd"], "nonlinear_effects": ["q", "qd"], "kinetic_energy": ["q", "qd"],
-        "inverse_dynamics": ["q", "qd", "qdd"], "forward_dynamics": ["q", "qd", "tau"],
+        "mass_matrix": ["q"],
+        "gravity": ["q"],
+        "potential_energy": ["q"],
+        "coriolis_matrix": ["q", "qd"],
+        "dynamics_terms": ["q", "qd"],
+        "nonlinear_effects": ["q", "qd"],
+        "kinetic_energy": ["q", "qd"],
+        "inverse_dynamics": ["q", "qd", "qdd"],
+        "forward_dynamics": ["q", "qd", "tau"],
     }[call]
     args = [BAD[case] if name == argument else GOOD for name in names]
     with pytest.raises(ModelInputError, match=rf"^{argument} "):
@@ -260,26 +308,63 @@ def test_mimic_model_has_three_dofs_and_two_mimic_joints(mimic):
 def test_mimic_model_agrees_on_crba_rnea_nle_gravity_jacobians_and_com(mimic, states):
     """Findings with Pinocchio 4.1: these routines handle mimic joints correctly."""
     model, mimic_model, data = mimic
-    frames = ["instrument_tip", "coupler_a", "coupler_b", "counterweight_arm", "insertion_carriage"]
+    frames = [
+        "instrument_tip",
+        "coupler_a",
+        "coupler_b",
+        "counterweight_arm",
+        "insertion_carriage",
+    ]
     worst = {"crba": 0.0, "rnea": 0.0, "nle": 0.0, "gravity": 0.0, "jacobian": 0.0}
     for q, qd, qdd in zip(*(s[:50] for s in states)):
         mass = pin.crba(mimic_model, data, q)
         mass = np.triu(mass) + np.triu(mass, 1).T
         worst["crba"] = max(worst["crba"], np.abs(mass - model.mass_matrix(q)).max())
-        worst["rnea"] = max(worst["rnea"], np.abs(pin.rnea(mimic_model, data, q, qd, qdd) - model.inverse_dynamics(q, qd, qdd)).max())
-        worst["nle"] = max(worst["nle"], np.abs(pin.nonLinearEffects(mimic_model, data, q, qd) - model.nonlinear_effects(q, qd)).max())
-        worst["gravity"] = max(worst["gravity"], np.abs(pin.computeGeneralizedGravity(mimic_model, data, q) - model.gravity(q)).max())
-        tree, tree_data, G = model.pinocchio_model, model.pinocchio_model.createData(), model.tree_map
+        worst["rnea"] = max(
+            worst["rnea"],
+            np.abs(
+                pin.rnea(mimic_model, data, q, qd, qdd) - model.inverse_dynamics(q, qd, qdd)
+            ).max(),
+        )
+        worst["nle"] = max(
+            worst["nle"],
+            np.abs(
+                pin.nonLinearEffects(mimic_model, data, q, qd) - model.nonlinear_effects(q, qd)
+            ).max(),
+        )
+        worst["gravity"] = max(
+            worst["gravity"],
+            np.abs(pin.computeGeneralizedGravity(mimic_model, data, q) - model.gravity(q)).max(),
+        )
+        tree, tree_data, G = (
+            model.pinocchio_model,
+            model.pinocchio_model.createData(),
+            model.tree_map,
+        )
         for frame in frames:
-            jac = pin.computeFrameJacobian(mimic_model, data, q, mimic_model.getFrameId(frame), pin.LOCAL_WORLD_ALIGNED)
-            expanded = pin.computeFrameJacobian(tree, tree_data, G @ q, tree.getFrameId(frame), pin.LOCAL_WORLD_ALIGNED) @ G
+            jac = pin.computeFrameJacobian(
+                mimic_model, data, q, mimic_model.getFrameId(frame), pin.LOCAL_WORLD_ALIGNED
+            )
+            expanded = (
+                pin.computeFrameJacobian(
+                    tree, tree_data, G @ q, tree.getFrameId(frame), pin.LOCAL_WORLD_ALIGNED
+                )
+                @ G
+            )
             worst["jacobian"] = max(worst["jacobian"], np.abs(jac - expanded).max())
         com = pin.centerOfMass(mimic_model, data, q)
-        worst["com"] = max(worst.get("com", 0.0), np.abs(com - pin.centerOfMass(tree, tree_data, G @ q)).max())
+        worst["com"] = max(
+            worst.get("com", 0.0), np.abs(com - pin.centerOfMass(tree, tree_data, G @ q)).max()
+        )
         jac_com = pin.jacobianCenterOfMass(mimic_model, data, q)
         expanded_com = pin.jacobianCenterOfMass(tree, tree_data, G @ q) @ G
-        worst["jacobian_com"] = max(worst.get("jacobian_com", 0.0), np.abs(jac_com - expanded_com).max())
-    print("\nmimic model vs expanded tree, worst over 50 states:", {k: f"{v:.1e}" for k, v in worst.items()})
+        worst["jacobian_com"] = max(
+            worst.get("jacobian_com", 0.0), np.abs(jac_com - expanded_com).max()
+        )
+    print(
+        "\nmimic model vs expanded tree, worst over 50 states:",
+        {k: f"{v:.1e}" for k, v in worst.items()},
+    )
     assert max(worst.values()) < 1e-12, worst
 
 
@@ -297,12 +382,17 @@ def test_mimic_model_coriolis_matrix_is_wrong(mimic, states):
         mimic_c = pin.computeCoriolisMatrix(mimic_model, data, q, qd)
         worst_c = max(worst_c, np.abs(mimic_c - coriolis).max())
         largest = max(largest, np.abs(coriolis).max())
-        worst_cqd = max(worst_cqd, np.abs(mimic_c @ qd - (model.nonlinear_effects(q, qd) - model.gravity(q))).max())
+        worst_cqd = max(
+            worst_cqd,
+            np.abs(mimic_c @ qd - (model.nonlinear_effects(q, qd) - model.gravity(q))).max(),
+        )
         dm_dt = (model.mass_matrix(q + step * qd) - model.mass_matrix(q - step * qd)) / (2 * step)
         n = dm_dt - 2.0 * mimic_c
         worst_skew = max(worst_skew, np.abs(n + n.T).max())
-    print(f"\nmimic computeCoriolisMatrix: max |C_mimic - C| = {worst_c:.2e} (max |C| = {largest:.2e}), "
-          f"max |C_mimic qd - (nle - g)| = {worst_cqd:.2e}, max |N + N^T| = {worst_skew:.2e}")
+    print(
+        f"\nmimic computeCoriolisMatrix: max |C_mimic - C| = {worst_c:.2e} (max |C| = {largest:.2e}), "
+        f"max |C_mimic qd - (nle - g)| = {worst_cqd:.2e}, max |N + N^T| = {worst_skew:.2e}"
+    )
     assert worst_c > 0.05 * largest
     assert worst_cqd > 1e-4
     assert worst_skew > 1e-4
@@ -322,16 +412,27 @@ def test_mimic_model_coriolis_error_sits_in_the_phi_psi_block(mimic):
 
 @pytest.mark.parametrize(
     "routine",
-    ["aba", "computeMinverse", "computeKineticEnergy", "computePotentialEnergy", "computeAllTerms",
-     "computeRNEADerivatives", "forwardDynamics"],
+    [
+        "aba",
+        "computeMinverse",
+        "computeKineticEnergy",
+        "computePotentialEnergy",
+        "computeAllTerms",
+        "computeRNEADerivatives",
+        "forwardDynamics",
+    ],
 )
 def test_mimic_model_refuses_other_routines(mimic, routine):
     """Finding with Pinocchio 4.1: these raise 'does not support Joint Mimic' (no silent garbage)."""
     _, mimic_model, data = mimic
     q, qd = np.array([0.1, 0.2, 0.003]), np.array([0.3, 0.1, 0.01])
     args = {
-        "aba": (q, qd, np.zeros(3)), "computeMinverse": (q,), "computeKineticEnergy": (q, qd),
-        "computePotentialEnergy": (q,), "computeAllTerms": (q, qd), "computeRNEADerivatives": (q, qd, np.zeros(3)),
+        "aba": (q, qd, np.zeros(3)),
+        "computeMinverse": (q,),
+        "computeKineticEnergy": (q, qd),
+        "computePotentialEnergy": (q,),
+        "computeAllTerms": (q, qd),
+        "computeRNEADerivatives": (q, qd, np.zeros(3)),
         # constrained forward dynamics with an empty constraint set
         "forwardDynamics": (q, qd, np.zeros(3), np.zeros((0, 3)), np.zeros(0)),
     }[routine]
@@ -360,8 +461,10 @@ def test_validation_torques_match_the_regression_fixture(params):
     tau = np.array([model.inverse_dynamics(*state) for state in zip(q, qd, qdd)])
     stored = np.column_stack([fixture[n] for n in validation.TORQUE_NAMES])
     reference = np.column_stack([fixture[f"ref_{n}"] for n in validation.TORQUE_NAMES])
-    np.testing.assert_allclose(tau, stored, atol=1e-9)        # N m, N: regression
-    np.testing.assert_allclose(stored, reference, atol=1e-12)  # the two routes agreed when it was written
+    np.testing.assert_allclose(tau, stored, atol=1e-9)  # N m, N: regression
+    np.testing.assert_allclose(
+        stored, reference, atol=1e-12
+    )  # the two routes agreed when it was written
 
 
 def test_validation_torques_peak_where_the_paper_figure_does():
@@ -382,7 +485,9 @@ def test_validation_report_writes_csv_png_and_summary(tmp_path):
         assert figures["max_abs_difference_rnea_vs_mcg"] < 1e-12
         assert figures["exceeds_velocity_limit"] == [True, True, True]
         csv = validation.read_csv(out / f"validation_torques_{params}.csv")
-        np.testing.assert_allclose(figures["max_abs_tau"], [np.abs(csv[n]).max() for n in validation.TORQUE_NAMES])
+        np.testing.assert_allclose(
+            figures["max_abs_tau"], [np.abs(csv[n]).max() for n in validation.TORQUE_NAMES]
+        )
         png = (out / f"validation_torques_{params}.png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
 
@@ -406,7 +511,12 @@ def test_read_csv_rejects_a_foreign_file(tmp_path):
 
 def test_benchmark_runs_and_prints_every_operation(capsys):
     """A smoke test of the benchmark script (tiny counts): it prints, it asserts no timing."""
-    assert benchmark.main(["--calls", "20", "--reference-calls", "2", "--states", "5", "--rounds", "2"]) == 0
+    assert (
+        benchmark.main(
+            ["--calls", "20", "--reference-calls", "2", "--states", "5", "--rounds", "2"]
+        )
+        == 0
+    )
     table = capsys.readouterr().out
     for name in benchmark.TARGETS_US:
         assert name in table

@@ -34,12 +34,13 @@ from support import REPO, managed, python_module_cmd, wait_for  # noqa: E402
 pytestmark = [
     pytest.mark.ros,
     pytest.mark.skipif(
-        "ROS_DOMAIN_ID" not in os.environ, reason="DDS tests run through ros_ws/test.sh (own ROS_DOMAIN_ID)"
+        "ROS_DOMAIN_ID" not in os.environ,
+        reason="DDS tests run through ros_ws/test.sh (own ROS_DOMAIN_ID)",
     ),
 ]
 
-STARTUP_TIMEOUT = 60.0   # s: a loaded 2-core machine, a cold import of rclpy and Pinocchio
-MESSAGE_TIMEOUT = 20.0   # s
+STARTUP_TIMEOUT = 60.0  # s: a loaded 2-core machine, a cold import of rclpy and Pinocchio
+MESSAGE_TIMEOUT = 20.0  # s
 OUTPUTS = {
     "gravity_js": JointState,
     "mass_matrix": Float64MultiArray,
@@ -72,8 +73,10 @@ class Probe:
         from support import echo_qos
 
         assert self.wait(
-            lambda: all(self.node.count_publishers(self.topic(name)) == 1 for name in OUTPUTS)
-            and self.node.count_subscribers(self.topic("measured_js")) == 1,
+            lambda: (
+                all(self.node.count_publishers(self.topic(name)) == 1 for name in OUTPUTS)
+                and self.node.count_subscribers(self.topic("measured_js")) == 1
+            ),
             STARTUP_TIMEOUT,
         ), "the dynamics node did not come up"
         self.subscriptions = []
@@ -81,9 +84,13 @@ class Probe:
             qos = echo_qos(self.node, self.topic(name))
             assert qos.reliability == ReliabilityPolicy.RELIABLE  # the node offers reliable
             self.subscriptions.append(
-                self.node.create_subscription(msg_type, self.topic(name), self.received[name].append, qos)
+                self.node.create_subscription(
+                    msg_type, self.topic(name), self.received[name].append, qos
+                )
             )
-        self.publisher = self.node.create_publisher(JointState, self.topic("measured_js"), STREAM_QOS)
+        self.publisher = self.node.create_publisher(
+            JointState, self.topic("measured_js"), STREAM_QOS
+        )
         assert self.wait(lambda: self.publisher.get_subscription_count() == 1)
 
     def count(self) -> int:
@@ -107,10 +114,13 @@ class Probe:
             def current() -> bool:
                 if any(not values for values in self.received.values()):
                     return False
-                stamped = all(stamp_to_ns(self.received[n][-1].header.stamp) == attempt
-                              for n in ("gravity_js", "measured_cp"))
+                stamped = all(
+                    stamp_to_ns(self.received[n][-1].header.stamp) == attempt
+                    for n in ("gravity_js", "measured_cp")
+                )
                 return stamped and all(
-                    np.array_equal(matrix_from_message(self.received[n][-1]), value) for n, value in expected.items()
+                    np.array_equal(matrix_from_message(self.received[n][-1]), value)
+                    for n, value in expected.items()
                 )
 
             self.publisher.publish(make_joint_state(attempt, position=q, velocity=qd))
@@ -144,19 +154,28 @@ def probe_factory():
         rclpy.try_shutdown(context=context)
 
 
-def check_outputs(probe: Probe, model: ConsoleModel, index: int, stamp_ns: int, q, qd, frame_id="arash_base"):
+def check_outputs(
+    probe: Probe, model: ConsoleModel, index: int, stamp_ns: int, q, qd, frame_id="arash_base"
+):
     """The index-th set of outputs against the library."""
     gravity = probe.received["gravity_js"][index]
     assert list(gravity.name) == ["phi", "psi", "d"]
     assert stamp_to_ns(gravity.header.stamp) == stamp_ns
     np.testing.assert_allclose(gravity.position, q, atol=0, rtol=0)
     np.testing.assert_allclose(gravity.effort, model.gravity(q), atol=1e-14)
-    np.testing.assert_allclose(matrix_from_message(probe.received["mass_matrix"][index]), model.mass_matrix(q), atol=1e-15)
     np.testing.assert_allclose(
-        matrix_from_message(probe.received["coriolis_matrix"][index]), model.coriolis_matrix(q, qd), atol=1e-15
+        matrix_from_message(probe.received["mass_matrix"][index]), model.mass_matrix(q), atol=1e-15
+    )
+    np.testing.assert_allclose(
+        matrix_from_message(probe.received["coriolis_matrix"][index]),
+        model.coriolis_matrix(q, qd),
+        atol=1e-15,
     )
     jacobian = probe.received["jacobian"][index]
-    assert [(d.label, d.size, d.stride) for d in jacobian.layout.dim] == [("rows", 6, 18), ("cols", 3, 3)]
+    assert [(d.label, d.size, d.stride) for d in jacobian.layout.dim] == [
+        ("rows", 6, 18),
+        ("cols", 3, 3),
+    ]
     np.testing.assert_allclose(matrix_from_message(jacobian), model.jacobian(q), atol=1e-15)
     pose = probe.received["measured_cp"][index]
     assert pose.header.frame_id == frame_id
@@ -165,7 +184,9 @@ def check_outputs(probe: Probe, model: ConsoleModel, index: int, stamp_ns: int, 
     p = pose.pose.position
     np.testing.assert_allclose([p.x, p.y, p.z], position, atol=1e-15)
     o = pose.pose.orientation
-    np.testing.assert_allclose(pin.Quaternion(o.w, o.x, o.y, o.z).toRotationMatrix(), rotation, atol=1e-12)
+    np.testing.assert_allclose(
+        pin.Quaternion(o.w, o.x, o.y, o.z).toRotationMatrix(), rotation, atol=1e-12
+    )
 
 
 def test_node_serves_the_model_skips_malformed_samples_and_ends_on_sigint(probe_factory, tmp_path):
@@ -173,7 +194,9 @@ def test_node_serves_the_model_skips_malformed_samples_and_ends_on_sigint(probe_
     model = ConsoleModel.load("cad")
     rng = np.random.default_rng(5)
     log = tmp_path / "dynamics_node.log"
-    with managed(python_module_cmd("arash_dynamics.dynamics_node", "--ros-args", "-p", "rate_hz:=0"), log) as node:
+    with managed(
+        python_module_cmd("arash_dynamics.dynamics_node", "--ros-args", "-p", "rate_hz:=0"), log
+    ) as node:
         probe = probe_factory("/arash")
         probe.connect()
         probe.handshake(model)
@@ -199,10 +222,10 @@ def test_node_serves_the_model_skips_malformed_samples_and_ends_on_sigint(probe_
 
         # malformed samples: skipped, counted, the node stays alive and serves the next valid one
         bad = [
-            make_joint_state(1, position=[0.1, 0.2]),                          # wrong length
-            make_joint_state(2, position=[0.1, float("nan"), 0.0]),            # NaN
-            make_joint_state(3, position=[0.1, 0.2, 0.0], velocity=[1.0]),     # wrong velocity length
-            make_joint_state(4),                                               # no position
+            make_joint_state(1, position=[0.1, 0.2]),  # wrong length
+            make_joint_state(2, position=[0.1, float("nan"), 0.0]),  # NaN
+            make_joint_state(3, position=[0.1, 0.2, 0.0], velocity=[1.0]),  # wrong velocity length
+            make_joint_state(4),  # no position
         ]
         wrong_names = make_joint_state(5, position=[0.1, 0.2, 0.0])
         wrong_names.name = ["phi", "psi", "insertion"]
@@ -213,7 +236,10 @@ def test_node_serves_the_model_skips_malformed_samples_and_ends_on_sigint(probe_
         probe.publisher.publish(make_joint_state(99, position=q_last))
         assert probe.wait(lambda: probe.count() == len(samples) + 1)
         probe.wait(lambda: False, timeout=0.5)  # a grace period: nothing else may arrive
-        assert probe.count() == len(samples) + 1 and max(len(v) for v in probe.received.values()) == len(samples) + 1
+        assert (
+            probe.count() == len(samples) + 1
+            and max(len(v) for v in probe.received.values()) == len(samples) + 1
+        )
         check_outputs(probe, model, len(samples), 99, q_last, np.zeros(3))
         assert node.alive()
 
@@ -223,12 +249,16 @@ def test_node_serves_the_model_skips_malformed_samples_and_ends_on_sigint(probe_
     assert "serving /arash/{gravity_js" in output
     assert "skipped a malformed measured_js" in output
     expected_samples = len(samples) + len(bad) + 1
-    summary = re.search(r"(\d+) measured_js samples received, (\d+) skipped \(malformed\), (\d+) published", output)
+    summary = re.search(
+        r"(\d+) measured_js samples received, (\d+) skipped \(malformed\), (\d+) published", output
+    )
     assert summary is not None, output
     received, skipped, published = map(int, summary.groups())
     assert skipped == len(bad)
-    assert received - published == len(bad)          # every valid sample was published (rate 0)
-    assert published >= len(samples) + 1 and received >= expected_samples  # plus the handshake samples
+    assert received - published == len(bad)  # every valid sample was published (rate 0)
+    assert (
+        published >= len(samples) + 1 and received >= expected_samples
+    )  # plus the handshake samples
     assert "Traceback" not in output
 
 
@@ -237,7 +267,15 @@ def test_launcher_with_namespace_parameter_set_and_rate(probe_factory, tmp_path)
     sample, in order, and the latest sample is always served."""
     model = ConsoleModel.load("identified")
     log = tmp_path / "dynamics_node.log"
-    cmd = [str(REPO / "ros_ws" / "dynamics_node.sh"), "--ns", "/console_b", "--params", "identified", "--rate", "50"]
+    cmd = [
+        str(REPO / "ros_ws" / "dynamics_node.sh"),
+        "--ns",
+        "/console_b",
+        "--params",
+        "identified",
+        "--rate",
+        "50",
+    ]
     with managed(cmd, log) as node:
         probe = probe_factory("/console_b")
         probe.connect()
@@ -248,9 +286,15 @@ def test_launcher_with_namespace_parameter_set_and_rate(probe_factory, tmp_path)
         for index in range(30):  # a burst, faster than the node publishes
             q = rng.uniform(model.workspace_lower, model.workspace_upper)
             burst.append((10_000 + index, q))
-            probe.publisher.publish(make_joint_state(10_000 + index, position=q, velocity=[0.1, -0.1, 0.0]))
-        assert probe.wait(lambda: probe.received["gravity_js"]
-                          and stamp_to_ns(probe.received["gravity_js"][-1].header.stamp) == burst[-1][0])
+            probe.publisher.publish(
+                make_joint_state(10_000 + index, position=q, velocity=[0.1, -0.1, 0.0])
+            )
+        assert probe.wait(
+            lambda: (
+                probe.received["gravity_js"]
+                and stamp_to_ns(probe.received["gravity_js"][-1].header.stamp) == burst[-1][0]
+            )
+        )
         assert probe.wait(lambda: probe.count() == len(probe.received["gravity_js"]))
         stamps = [stamp_to_ns(m.header.stamp) for m in probe.received["gravity_js"]]
         assert stamps == sorted(set(stamps)), "each sample is published at most once, in order"
@@ -258,18 +302,25 @@ def test_launcher_with_namespace_parameter_set_and_rate(probe_factory, tmp_path)
         index = len(stamps) - 1
         check_outputs(probe, model, index, burst[-1][0], burst[-1][1], np.array([0.1, -0.1, 0.0]))
         probe.wait(lambda: False, timeout=0.3)
-        assert len(probe.received["gravity_js"]) == len(stamps), "no republication of a stale sample"
+        assert len(probe.received["gravity_js"]) == len(stamps), (
+            "no republication of a stale sample"
+        )
         node.signal(signal.SIGINT)
         assert node.proc.wait(30.0) == 0, log.read_text(errors="replace")
     output = log.read_text(errors="replace")
-    assert "serving /console_b/{gravity_js" in output and "parameter set 'identified', 50 Hz" in output
+    assert (
+        "serving /console_b/{gravity_js" in output
+        and "parameter set 'identified', 50 Hz" in output
+    )
 
 
 def test_root_namespace_falls_back_to_arash(probe_factory, tmp_path):
     """An explicit __ns:=/ (e.g. from a launch file without namespace) still serves /arash/..."""
     model = ConsoleModel.load("cad")
     log = tmp_path / "dynamics_node.log"
-    cmd = python_module_cmd("arash_dynamics.dynamics_node", "--ros-args", "-r", "__ns:=/", "-p", "frame_id:=world")
+    cmd = python_module_cmd(
+        "arash_dynamics.dynamics_node", "--ros-args", "-r", "__ns:=/", "-p", "frame_id:=world"
+    )
     with managed(cmd, log) as node:
         probe = probe_factory("/arash")
         probe.connect()
@@ -291,7 +342,9 @@ def test_root_namespace_falls_back_to_arash(probe_factory, tmp_path):
 )
 def test_bad_parameters_end_the_node_with_a_clear_error(tmp_path, ros_args, message):
     log = tmp_path / "dynamics_node.log"
-    with managed(python_module_cmd("arash_dynamics.dynamics_node", "--ros-args", *ros_args), log) as node:
+    with managed(
+        python_module_cmd("arash_dynamics.dynamics_node", "--ros-args", *ros_args), log
+    ) as node:
         assert node.proc.wait(STARTUP_TIMEOUT) == 2
     output = log.read_text(errors="replace")
     assert message in output and "Traceback" not in output

@@ -44,7 +44,7 @@ class RawHost:
     sock: socket.socket = field(init=False)
     seq: int = 0
     states: list[P.State] = field(default_factory=list)
-    invalid: list[tuple[str, int]] = field(default_factory=list)   # (reason, seq in the header)
+    invalid: list[tuple[str, int]] = field(default_factory=list)  # (reason, seq in the header)
     arrivals: list[float] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -53,7 +53,10 @@ class RawHost:
 
     def send(self, dac=(0, 0, 0), flags: int = 0, state_seq: int = 0) -> int:
         self.seq = P.seq_next(self.seq)
-        self.sock.sendto(P.encode_command(P.Command(self.seq, state_seq, tuple(dac), flags)), ("127.0.0.1", self.port))
+        self.sock.sendto(
+            P.encode_command(P.Command(self.seq, state_seq, tuple(dac), flags)),
+            ("127.0.0.1", self.port),
+        )
         return self.seq
 
     def send_raw(self, data: bytes) -> None:
@@ -105,7 +108,9 @@ class Run:
         return self.process.stop()
 
     def events(self) -> list[dict]:
-        return [json.loads(line) for line in self.events_path.read_text().splitlines() if line.strip()]
+        return [
+            json.loads(line) for line in self.events_path.read_text().splitlines() if line.strip()
+        ]
 
     def truth(self) -> list[dict]:
         with open(self.truth_path, newline="") as handle:
@@ -116,10 +121,19 @@ class Run:
 def emulator(tmp_path: Path, *args: str, name: str = "emulator") -> Iterator[Run]:
     truth, events = tmp_path / f"{name}_truth.csv", tmp_path / f"{name}_events.jsonl"
     cmd = python_module_cmd(
-        "arash_driver.emulator", "--port", "0", "--truth-log", str(truth), "--event-log", str(events), *args
+        "arash_driver.emulator",
+        "--port",
+        "0",
+        "--truth-log",
+        str(truth),
+        "--event-log",
+        str(events),
+        *args,
     )
     with managed(cmd, tmp_path / f"{name}.log") as process:
-        assert wait_for(lambda: READY.search(process.output()) is not None or not process.alive(), 60), process.output()
+        assert wait_for(
+            lambda: READY.search(process.output()) is not None or not process.alive(), 60
+        ), process.output()
         match = READY.search(process.output())
         assert match is not None, process.output()
         yield Run(process, int(match.group(1)), match.group(2), truth, events)
@@ -156,15 +170,21 @@ def assert_truth_matches_states(truth: list[dict], states: list[P.State], scale:
     for state in states:
         row = rows[state.seq]
         assert row_counts(row) == state.counts
-        assert (int(row["tick_us"]), int(row["cmd_seq"]), int(row["status"]), int(row["buttons"]), int(row["rx_errors"])) == (
-            state.tick_us, state.cmd_seq, state.status, state.buttons, state.rx_errors
-        )
+        assert (
+            int(row["tick_us"]),
+            int(row["cmd_seq"]),
+            int(row["status"]),
+            int(row["buttons"]),
+            int(row["rx_errors"]),
+        ) == (state.tick_us, state.cmd_seq, state.status, state.buttons, state.rx_errors)
         if not state.encoder_fault:
             expected = tuple(int(c) for c in np.floor(scale * row_q(row) / PER_COUNT))
             assert state.counts == expected
 
 
-def answer_lockstep(host: RawHost, count: int, flags_of=lambda state: 0, dac_of=lambda state: (0, 0, 0)) -> list[P.State]:
+def answer_lockstep(
+    host: RawHost, count: int, flags_of=lambda state: 0, dac_of=lambda state: (0, 0, 0)
+) -> list[P.State]:
     """Answer every STATE (state_seq = its seq) ``count`` times."""
     states = []
     for _ in range(count):
@@ -180,7 +200,7 @@ def test_ready_nothing_before_the_first_command_then_one_state_per_tick(tmp_path
     with emulator(tmp_path, "--quiet") as run:
         assert run.mode == "realtime" and run.port > 0
         host = host_factory(run.port)
-        assert host.receive(0.3) is None          # nobody has commanded: the board is silent
+        assert host.receive(0.3) is None  # nobody has commanded: the board is silent
         hello = host.send()
         states = host.receive_n(600)
         # The truth log is flushed while the emulator runs (every 0.1 s), not only at exit.
@@ -197,7 +217,7 @@ def test_ready_nothing_before_the_first_command_then_one_state_per_tick(tmp_path
         # one tick per STATE; a longer gap only where a stall was logged after that STATE
         assert delta == 1000 or (before.seq in stall_after and delta >= 1000), (before, after)
     truth = run.truth()
-    assert truth[0]["seq"] == "1" and float(truth[0]["t"]) > 0.0   # the world ran before
+    assert truth[0]["seq"] == "1" and float(truth[0]["t"]) > 0.0  # the world ran before
     assert list(truth[0].keys()) == TRUTH_LOG_COLUMNS
     exit_event = events[-1]
     assert exit_event["event"] == "exit" and exit_event["reason"] == "signal"
@@ -209,18 +229,20 @@ def test_watchdog_trips_on_the_20th_tick_after_the_last_command_realtime(tmp_pat
     with emulator(tmp_path, "--quiet") as run:
         host = host_factory(run.port)
         host.send()
-        for _ in range(150):   # enable and answer each STATE
+        for _ in range(150):  # enable and answer each STATE
             state = host.receive()
             host.send((0, 0, 0), ENABLE | (RESET if state.watchdog_tripped else 0), state.seq)
-        host.receive_n(100)    # then go silent and watch
+        host.receive_n(100)  # then go silent and watch
         assert run.stop() == 0
     states = host.states
-    trips = [b for a, b in zip(states, states[1:]) if b.watchdog_tripped and not a.watchdog_tripped]
+    trips = [
+        b for a, b in zip(states, states[1:]) if b.watchdog_tripped and not a.watchdog_tripped
+    ]
     assert trips, "the watchdog never tripped"
     index = {s.seq: s for s in states}
     for trip in trips:
         before = [index[trip.seq - k] for k in range(1, 21)]
-        applied = before[-1]                       # the STATE whose tick applied the last COMMAND
+        applied = before[-1]  # the STATE whose tick applied the last COMMAND
         assert all(s.cmd_seq == applied.cmd_seq and s.enabled for s in before)
         assert index[applied.seq - 1].cmd_seq != applied.cmd_seq
         assert not trip.enabled and trip.cmd_seq == 0
@@ -231,14 +253,26 @@ def test_watchdog_trips_on_the_20th_tick_after_the_last_command_realtime(tmp_pat
 
 
 def test_wire_faults_are_what_the_host_sees(tmp_path, host_factory):
-    args = ("--quiet", "--seed", "7", "--loss", "0.03", "--duplicate", "0.03", "--reorder", "0.03", "--corrupt", "0.03")
+    args = (
+        "--quiet",
+        "--seed",
+        "7",
+        "--loss",
+        "0.03",
+        "--duplicate",
+        "0.03",
+        "--reorder",
+        "0.03",
+        "--corrupt",
+        "0.03",
+    )
     with emulator(tmp_path, *args) as run:
         host = host_factory(run.port)
         host.send()
         while len(host.states) < 1500:
             assert host.receive(5.0) is not None
         assert run.stop() == 0
-    horizon = max(s.seq for s in host.states) - 10     # the tail may still hold a reordered STATE
+    horizon = max(s.seq for s in host.states) - 10  # the tail may still hold a reordered STATE
     seen: dict[int, int] = {}
     order = []
     for state in host.states:
@@ -258,7 +292,9 @@ def test_wire_faults_are_what_the_host_sees(tmp_path, host_factory):
     reordered = {b for a, b in zip(order, order[1:]) if b < a and b < horizon}
     assert lost == logged("state_lost") and lost
     assert duplicated == logged("state_duplicated") and duplicated
-    assert {s for s in corrupted_seen if s < horizon} == logged("state_corrupted") and corrupted_seen
+    assert {s for s in corrupted_seen if s < horizon} == logged(
+        "state_corrupted"
+    ) and corrupted_seen
     # a reordered STATE arrives right after a later one (unless that one was itself corrupted)
     assert reordered <= logged("state_reordered") and reordered
     assert len(logged("state_reordered") - reordered) <= len(corrupted_seen)
@@ -271,7 +307,7 @@ def test_delay_holds_every_state_back(tmp_path, host_factory):
         host.send()
         states = host.receive_n(300)
         assert run.stop() == 0
-    assert host.arrivals[0] - sent_at >= 0.15      # a lower bound: load only makes it later
+    assert host.arrivals[0] - sent_at >= 0.15  # a lower bound: load only makes it later
     assert [s.seq for s in states] == list(range(1, 301))
 
 
@@ -286,7 +322,7 @@ def test_a_stall_pauses_the_world_without_a_burst(tmp_path, host_factory):
         host.receive_n(300)
         assert run.stop() == 0
     states = host.states
-    assert [s.seq for s in states] == list(range(1, 601))      # seq: +1 per STATE sent
+    assert [s.seq for s in states] == list(range(1, 601))  # seq: +1 per STATE sent
     gaps = [(a, b) for a, b in zip(states, states[1:]) if b.tick_us - a.tick_us >= 190_000]
     assert len(gaps) == 1, "the 200 ms stop must show as exactly one jump of tick_us"
     before, after = gaps[0]
@@ -295,7 +331,9 @@ def test_a_stall_pauses_the_world_without_a_burst(tmp_path, host_factory):
     assert len(big) == 1 and big[0]["seq"] == before.seq
     rows = by_seq(run.truth())
     # The world paused: one tick (1 ms) of emulated time between the two STATEs.
-    assert float(rows[after.seq]["t"]) - float(rows[before.seq]["t"]) == pytest.approx(0.001, abs=1e-9)
+    assert float(rows[after.seq]["t"]) - float(rows[before.seq]["t"]) == pytest.approx(
+        0.001, abs=1e-9
+    )
     # No burst of the missed ticks: the tick after the jump is 1000 us before the next one.
     following = next(s for s in states if s.seq == after.seq + 1)
     assert following.tick_us - after.tick_us == 1000 or any(e["seq"] == after.seq for e in stalls)
@@ -306,13 +344,18 @@ def test_rx_errors_and_a_restarted_host_on_a_new_port(tmp_path, host_factory):
         first = host_factory(run.port)
         first.send()
         first.receive_n(20)
-        for junk in (b"", b"AR", bytes(24), P.encode_command(P.Command(9, 0, (0, 0, 0), 0))[:-1] + b"\x00"):
+        for junk in (
+            b"",
+            b"AR",
+            bytes(24),
+            P.encode_command(P.Command(9, 0, (0, 0, 0), 0))[:-1] + b"\x00",
+        ):
             first.send_raw(junk)
         reported = 0
         for _ in range(100):
             reported += first.receive().rx_errors
         assert reported == 4
-        second = host_factory(run.port)      # a restarted host: new port, seq from 1 again
+        second = host_factory(run.port)  # a restarted host: new port, seq from 1 again
         hello = second.send()
         state = second.receive()
         assert state is not None and state.cmd_seq == hello == 1
@@ -323,8 +366,12 @@ def test_rx_errors_and_a_restarted_host_on_a_new_port(tmp_path, host_factory):
     assert exit_event["rx_errors"] == 4 and exit_event["stale_dropped"] == 0
 
 
-@pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT], ids=lambda s: s.name)
-def test_sigterm_sighup_sigquit_also_exit_cleanly_with_flushed_logs(tmp_path, host_factory, stop_signal):
+@pytest.mark.parametrize(
+    "stop_signal", [signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT], ids=lambda s: s.name
+)
+def test_sigterm_sighup_sigquit_also_exit_cleanly_with_flushed_logs(
+    tmp_path, host_factory, stop_signal
+):
     with emulator(tmp_path, "--quiet") as run:
         host = host_factory(run.port)
         host.send()
@@ -350,7 +397,9 @@ def lockstep_session(tmp_path: Path, host_factory, name: str, count: int = 300):
         assert run.mode == "lockstep"
         host = host_factory(run.port)
         host.send()
-        states = answer_lockstep(host, count, lambda state: ENABLE, lambda state: dac_pattern(state.seq))
+        states = answer_lockstep(
+            host, count, lambda state: ENABLE, lambda state: dac_pattern(state.seq)
+        )
         assert run.stop() == 0
     return run, states
 
@@ -365,13 +414,17 @@ def test_lockstep_answers_exactly_and_is_deterministic(tmp_path, host_factory):
     for state in states[1:]:
         row = rows[state.seq]
         assert int(row["cmd_state_seq"]) == state.seq - 1
-        assert (int(row["dac_phi"]), int(row["dac_psi"]), int(row["dac_d"])) == dac_pattern(state.seq - 1)
+        assert (int(row["dac_phi"]), int(row["dac_psi"]), int(row["dac_d"])) == dac_pattern(
+            state.seq - 1
+        )
         assert state.enabled
     assert not [e for e in run.events() if e["event"] == "lockstep_timeout"]
     assert_truth_matches_states(run.truth(), states)
     again, states_again = lockstep_session(tmp_path, host_factory, "second")
     first_rows, second_rows = run.truth(), again.truth()
-    assert [row_q(r).tolist() for r in first_rows[:300]] == [row_q(r).tolist() for r in second_rows[:300]]
+    assert [row_q(r).tolist() for r in first_rows[:300]] == [
+        row_q(r).tolist() for r in second_rows[:300]
+    ]
     assert [s.counts for s in states] == [s.counts for s in states_again]
 
 
@@ -380,16 +433,20 @@ def test_lockstep_watchdog_trips_after_20_timeouts(tmp_path, host_factory):
         host = host_factory(run.port)
         host.send()
         answer_lockstep(host, 50, flags_of=lambda s: ENABLE)
-        silent = host.receive_n(40, timeout=5.0)          # no answers: each tick waits 0.05 s
+        silent = host.receive_n(40, timeout=5.0)  # no answers: each tick waits 0.05 s
         assert run.stop() == 0
     trip = next(s for s in silent if s.watchdog_tripped)
-    applied = 51                                     # the answer to STATE 50 is in force at 51
+    applied = 51  # the answer to STATE 50 is in force at 51
     assert trip.seq == applied + 20
     assert all(s.enabled and s.cmd_seq == host.seq for s in silent if s.seq < trip.seq)
     assert [s.tick_us for s in host.states] == [1000 * (s.seq - 1) for s in host.states]
     events = run.events()
     tripped = [e for e in events if e["event"] == "watchdog_trip"]
-    assert len(tripped) == 1 and tripped[0]["ticks_since_command"] == 20 and tripped[0]["seq"] == trip.seq
+    assert (
+        len(tripped) == 1
+        and tripped[0]["ticks_since_command"] == 20
+        and tripped[0]["seq"] == trip.seq
+    )
     timeouts = [e["seq"] for e in events if e["event"] == "lockstep_timeout"]
     assert [s for s in timeouts if s < trip.seq] == list(range(applied, trip.seq))
 
@@ -411,19 +468,23 @@ def test_estop_press_release_needs_reset_and_enable(tmp_path, host_factory):
         assert run.stop() == 0
     for state in states:
         tick = state.tick_us // 1000
-        if tick == 0:       # the hello (flags 0) is in force
+        if tick == 0:  # the hello (flags 0) is in force
             assert not state.enabled and not state.estop, state
         elif tick < 100:
             assert state.enabled and not state.estop, state
         elif tick < 200:
             assert state.estop and not state.enabled, state
-        elif tick <= 240:   # released; ENABLE alone does not re-enable; RESET+ENABLE answers 240
+        elif tick <= 240:  # released; ENABLE alone does not re-enable; RESET+ENABLE answers 240
             assert not state.estop and not state.enabled, state
         else:
             assert state.enabled and not state.estop, state
     assert reset_sent_for == [241]
     names = [e["event"] for e in run.events()]
-    assert names.count("estop_pressed") == 1 and names.count("estop_released") == 1 and "reset_fault" in names
+    assert (
+        names.count("estop_pressed") == 1
+        and names.count("estop_released") == 1
+        and "reset_fault" in names
+    )
     rows = by_seq(run.truth())
     assert all(float(rows[s.seq]["effort_phi"]) == 0.0 for s in states if not s.enabled)
     assert all(float(rows[s.seq]["effort_phi"]) > 0.0 for s in states if s.enabled and s.seq > 1)
@@ -435,10 +496,23 @@ def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory
     ConsolePlant within test_plant's tolerance (1e-11)."""
     force = (-3.0, 1.0, 0.5)
     pose = (0.2, 0.5, 0.004)
-    args = ("--lockstep", "--duration", "0.3", "--encoder-scale", "4", "--encoder-fault", "psi:0.05:0.15",
-            "--initial-pose", *map(str, pose),
-            "--button-schedule", "handle:0.02:0.04,pedal:0.03:0.06",
-            "--hand-force", *map(str, force), "--hand-force-window", "0.1:0.25")
+    args = (
+        "--lockstep",
+        "--duration",
+        "0.3",
+        "--encoder-scale",
+        "4",
+        "--encoder-fault",
+        "psi:0.05:0.15",
+        "--initial-pose",
+        *map(str, pose),
+        "--button-schedule",
+        "handle:0.02:0.04,pedal:0.03:0.06",
+        "--hand-force",
+        *map(str, force),
+        "--hand-force-window",
+        "0.1:0.25",
+    )
     with emulator(tmp_path, "--quiet", *args) as run:
         host = host_factory(run.port)
         host.send()
@@ -450,7 +524,9 @@ def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory
     for state in states:
         tick = state.tick_us // 1000
         assert state.encoder_fault == (50 <= tick < 150)
-        assert state.buttons == (P.BUTTON_HANDLE if 20 <= tick < 40 else 0) | (P.BUTTON_PEDAL if 30 <= tick < 60 else 0)
+        assert state.buttons == (P.BUTTON_HANDLE if 20 <= tick < 40 else 0) | (
+            P.BUTTON_PEDAL if 30 <= tick < 60 else 0
+        )
         if tick == 50:
             frozen = state.counts[1]
         if 50 <= tick < 150:
@@ -458,9 +534,13 @@ def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory
     truth = run.truth()
     assert_truth_matches_states(truth, states, scale=4)
     assert len({row_counts(r)[1] for r in truth[50:150]}) == 1
-    assert len({int(np.floor(4 * row_q(r)[1] / PER_COUNT[1])) for r in truth[50:150]}) > 1   # psi moved
-    native, python = native_plant(PlantOptions(encoder_scale=4), initial_pose=pose), ConsolePlant(
-        PlantOptions(encoder_scale=4), initial_pose=pose)
+    assert (
+        len({int(np.floor(4 * row_q(r)[1] / PER_COUNT[1])) for r in truth[50:150]}) > 1
+    )  # psi moved
+    native, python = (
+        native_plant(PlantOptions(encoder_scale=4), initial_pose=pose),
+        ConsolePlant(PlantOptions(encoder_scale=4), initial_pose=pose),
+    )
     for tick, row in enumerate(truth):
         assert float(row["t"]) == pytest.approx(tick * 1e-3)
         assert row_q(row).tolist() == native.q.tolist(), tick
@@ -482,7 +562,9 @@ def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory
     ],
 )
 def test_bad_options_are_refused_naming_them(tmp_path, args, message):
-    with managed(python_module_cmd("arash_driver.emulator", "--port", "0", *args), tmp_path / "bad.log") as process:
+    with managed(
+        python_module_cmd("arash_driver.emulator", "--port", "0", *args), tmp_path / "bad.log"
+    ) as process:
         assert wait_for(lambda: not process.alive(), 60)
         assert process.proc.returncode == 2
         assert message in process.output() and "EMULATOR READY" not in process.output()
@@ -490,7 +572,9 @@ def test_bad_options_are_refused_naming_them(tmp_path, args, message):
 
 def test_emulator_sh_passes_arguments_through(tmp_path):
     script = Path(__file__).resolve().parents[1] / "ros_ws" / "emulator.sh"
-    with managed([str(script), "--port", "0", "--lockstep", "--quiet"], tmp_path / "sh.log") as process:
+    with managed(
+        [str(script), "--port", "0", "--lockstep", "--quiet"], tmp_path / "sh.log"
+    ) as process:
         assert wait_for(lambda: READY.search(process.output()) is not None, 60), process.output()
         assert READY.search(process.output()).group(2) == "lockstep"
         assert process.stop() == 0
@@ -504,26 +588,59 @@ def test_command_line_maps_to_plant_options_and_scenario_ticks():
     def options(*args: str) -> PlantOptions:
         return plant_options(parser.parse_args(list(args)), settings)
 
-    assert options() == PlantOptions(substeps=settings.substeps, truth_params=settings.truth_params)
+    assert options() == PlantOptions(
+        substeps=settings.substeps, truth_params=settings.truth_params
+    )
     friction = options("--no-friction")
     assert (friction.viscous, friction.coulomb, friction.elasticity) == (False, False, True)
     losses = options("--no-losses")
     assert (losses.viscous, losses.coulomb, losses.elasticity) == (False, False, False)
-    single = options("--no-elasticity", "--no-end-stops", "--no-dac-quantisation", "--encoder-scale", "8")
-    assert (single.viscous, single.elasticity, single.end_stops, single.dac_quantisation, single.encoder_scale) == (
-        True, False, False, False, 8)
-    scenario = build_scenario(parser.parse_args(
-        ["--estop", "1.0:2.5", "--estop", "3", "--encoder-fault", "d:0.0005:0.002", "--hand-force", "1", "2", "3"]),
-        settings.period)
+    single = options(
+        "--no-elasticity", "--no-end-stops", "--no-dac-quantisation", "--encoder-scale", "8"
+    )
+    assert (
+        single.viscous,
+        single.elasticity,
+        single.end_stops,
+        single.dac_quantisation,
+        single.encoder_scale,
+    ) == (True, False, False, False, 8)
+    scenario = build_scenario(
+        parser.parse_args(
+            [
+                "--estop",
+                "1.0:2.5",
+                "--estop",
+                "3",
+                "--encoder-fault",
+                "d:0.0005:0.002",
+                "--hand-force",
+                "1",
+                "2",
+                "3",
+            ]
+        ),
+        settings.period,
+    )
     assert scenario.estops == (Interval(1000, 2500), Interval(3000, None))
     assert scenario.encoder_faults == ((2, Interval(1, 2)),)
-    assert scenario.estop_pressed(2499) and not scenario.estop_pressed(2500) and scenario.estop_pressed(10**9)
+    assert (
+        scenario.estop_pressed(2499)
+        and not scenario.estop_pressed(2500)
+        and scenario.estop_pressed(10**9)
+    )
     assert scenario.force_at(0).tolist() == [1.0, 2.0, 3.0]
 
 
 def test_priority_and_cpu_are_checked_and_a_used_port_exits_1(tmp_path):
-    for args, message in ((("--cpu", "4096"), "--cpu"), (("--cpu", "999"), "--cpu"), (("--priority", "150"), "--priority")):
-        with managed(python_module_cmd("arash_driver.emulator", "--port", "0", *args), tmp_path / "bad.log") as process:
+    for args, message in (
+        (("--cpu", "4096"), "--cpu"),
+        (("--cpu", "999"), "--cpu"),
+        (("--priority", "150"), "--priority"),
+    ):
+        with managed(
+            python_module_cmd("arash_driver.emulator", "--port", "0", *args), tmp_path / "bad.log"
+        ) as process:
             assert wait_for(lambda: not process.alive(), 60)
             assert process.proc.returncode == 2 and message in process.output(), process.output()
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -539,7 +656,9 @@ def test_priority_and_cpu_are_checked_and_a_used_port_exits_1(tmp_path):
 
 
 # ---------------------------------------------------------------------- rule 7 over UDP
-def test_rule7_a_second_host_cannot_drive_the_motors_until_the_holder_disables(tmp_path, host_factory):
+def test_rule7_a_second_host_cannot_drive_the_motors_until_the_holder_disables(
+    tmp_path, host_factory
+):
     """Lock-step, so that every count is exact. A enables and holds the board; B's ENABLE COMMANDs
     (one per STATE, full-scale current) are dropped and counted in the next STATE's rx_errors;
     nothing of B's is ever in force and B receives no STATE. After A disables, B takes over; then
@@ -550,14 +669,14 @@ def test_rule7_a_second_host_cannot_drive_the_motors_until_the_holder_disables(t
         a, b = host_factory(run.port), host_factory(run.port)
         a.send()
         first = a.receive(10.0)
-        a.send((100, 100, 100), ENABLE, first.seq)             # applied at STATE 2: A holds the board
+        a.send((100, 100, 100), ENABLE, first.seq)  # applied at STATE 2: A holds the board
         b_sent = 0
         states = [first]
         for _ in range(99):
             state = a.receive(10.0)
             assert state is not None and state.enabled
             states.append(state)
-            b.send((32767, 32767, 32767), ENABLE, state.seq)   # B first: it must not win the race
+            b.send((32767, 32767, 32767), ENABLE, state.seq)  # B first: it must not win the race
             b_sent += 1
             a.send((100, 100, 100), ENABLE, state.seq)
         # A's answer to the 100th STATE disables; its next STATE shows it, then A goes silent.
@@ -565,19 +684,19 @@ def test_rule7_a_second_host_cannot_drive_the_motors_until_the_holder_disables(t
         a.send((0, 0, 0), 0, state.seq)
         released = a.receive(10.0)
         assert not released.enabled and released.rx_errors == 0
-        assert b.receive(0.1) is None                          # B never got a STATE so far
-        b.send()                                               # hello: accepted, STATEs go to B now
+        assert b.receive(0.1) is None  # B never got a STATE so far
+        b.send()  # hello: accepted, STATEs go to B now
         taken = answer_lockstep(b, 50, flags_of=lambda s: ENABLE, dac_of=lambda s: (200, 200, 200))
         b_last_answer = b.seq
         a_after = 0
-        for _ in range(30):                                    # A tries again: now A is foreign
+        for _ in range(30):  # A tries again: now A is foreign
             state = b.receive(10.0)
             a.send((32767, 32767, 32767), ENABLE, state.seq)
             a_after += 1
             b.send((200, 200, 200), ENABLE, state.seq)
         last = b.receive(10.0)
         assert run.stop() == 0
-    assert [s.cmd_seq for s in states] == list(range(1, 101))   # A's COMMANDs, one per STATE
+    assert [s.cmd_seq for s in states] == list(range(1, 101))  # A's COMMANDs, one per STATE
     assert all(s.rx_errors == 1 for s in states[2:]) and states[1].rx_errors == 0
     assert all(s.enabled for s in taken[2:]) and taken[-1].cmd_seq == b_last_answer - 1
     assert last.rx_errors == 1 and last.enabled
@@ -585,14 +704,25 @@ def test_rule7_a_second_host_cannot_drive_the_motors_until_the_holder_disables(t
     foreign = [e for e in events if e["event"] == "foreign_command"]
     assert len(foreign) == b_sent + a_after
     b_address, a_address = (f"127.0.0.1:{host.sock.getsockname()[1]}" for host in (b, a))
-    assert {(e["source"], e["holder"]) for e in foreign} == {(b_address, a_address), (a_address, b_address)}
+    assert {(e["source"], e["holder"]) for e in foreign} == {
+        (b_address, a_address),
+        (a_address, b_address),
+    }
     holders = [(e["event"], e["source"]) for e in events if e["event"].startswith("holder_")]
-    assert holders == [("holder_acquired", a_address), ("holder_released", a_address), ("holder_acquired", b_address)]
+    assert holders == [
+        ("holder_acquired", a_address),
+        ("holder_released", a_address),
+        ("holder_acquired", b_address),
+    ]
     exit_event = events[-1]
-    assert exit_event["foreign_dropped"] == b_sent + a_after == exit_event["rx_error_reasons"]["foreign"]
+    assert (
+        exit_event["foreign_dropped"]
+        == b_sent + a_after
+        == exit_event["rx_error_reasons"]["foreign"]
+    )
     assert exit_event["holders"] == 2
     rows = run.truth()
-    assert all(int(r["dac_phi"]) in (0, 100, 200) for r in rows)        # B's 32767 was never applied
+    assert all(int(r["dac_phi"]) in (0, 100, 200) for r in rows)  # B's 32767 was never applied
 
 
 # ---------------------------------------------------------------------- freshness at the board
@@ -605,7 +735,7 @@ def test_freshness_counted_at_the_board_is_what_the_host_sent(tmp_path, host_fac
     # A timeout long enough that a loaded machine never adds a skip of its own.
     with emulator(tmp_path, "--quiet", "--lockstep", "--lockstep-timeout", "0.5") as run:
         host = host_factory(run.port)
-        sent_for: dict[int, int] = {host.send(): 0}          # COMMAND seq -> its state_seq
+        sent_for: dict[int, int] = {host.send(): 0}  # COMMAND seq -> its state_seq
         states = []
         for _ in range(260):
             state = host.receive(10.0)
@@ -634,7 +764,11 @@ def test_freshness_counted_at_the_board_is_what_the_host_sent(tmp_path, host_fac
     assert extra in (0, 1)
     board = dict(exit_event["state_age"])
     board["1"] -= extra
-    assert board == expected and exit_event["state_age_none"] == none and exit_event["state_age_invalid"] == 0
+    assert (
+        board == expected
+        and exit_event["state_age_none"] == none
+        and exit_event["state_age_invalid"] == 0
+    )
     assert exit_event["ticks_with_new_command"] == len(sent_for) - 1 + extra
     assert exit_event["fresh_fraction"] == pytest.approx(exit_event["state_age"]["1"] / sent)
 
@@ -669,7 +803,11 @@ def test_stalls_are_counted_and_a_run_above_the_threshold_is_flagged(tmp_path, h
 def test_lockstep_exit_line_says_there_are_no_real_time_figures(tmp_path, host_factory):
     run, _states = lockstep_session(tmp_path, host_factory, "summary", count=50)
     summary = [line for line in run.process.output().splitlines() if "emulator: summary:" in line]
-    assert len(summary) == 1 and "lock-step: no real-time figures" in summary[0] and "0 stalls" in summary[0]
+    assert (
+        len(summary) == 1
+        and "lock-step: no real-time figures" in summary[0]
+        and "0 stalls" in summary[0]
+    )
     exit_event = run.events()[-1]
     assert exit_event["mode"] == "lockstep" and exit_event["stalls"] == 0
     assert exit_event["state_age"]["1"] >= 49 and exit_event["fresh_fraction"] > 0.9

@@ -110,7 +110,10 @@ def test_regressor_fails_for_a_wrong_parameter_vector(regressor, cad, settings):
     theta = regressor.standard_parameters(cad.params)
     theta[10 * BODY_NAMES.index("tool_holder")] *= 1.01
     q, qd, qdd = random_states(cad, 5, 3, settings.base_acceleration)
-    errors = [np.abs(regressor.rigid_body(a, b, c) @ theta - cad.inverse_dynamics(a, b, c)).max() for a, b, c in zip(q, qd, qdd)]
+    errors = [
+        np.abs(regressor.rigid_body(a, b, c) @ theta - cad.inverse_dynamics(a, b, c)).max()
+        for a, b, c in zip(q, qd, qdd)
+    ]
     assert max(errors) > 1e-5
 
 
@@ -128,9 +131,13 @@ def test_transform_matches_pinocchio_se3_action():
     rng = np.random.default_rng(4)
     for _ in range(20):
         a = rng.normal(size=(3, 3))
-        inertia = pin.Inertia(rng.uniform(0.1, 2.0), rng.normal(size=3) * 0.1, a @ a.T + 0.1 * np.eye(3))
+        inertia = pin.Inertia(
+            rng.uniform(0.1, 2.0), rng.normal(size=3) * 0.1, a @ a.T + 0.1 * np.eye(3)
+        )
         placement = pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(size=3) * 0.2)
-        ours = transform_body_parameters(inertia.toDynamicParameters(), placement.rotation, placement.translation)
+        ours = transform_body_parameters(
+            inertia.toDynamicParameters(), placement.rotation, placement.translation
+        )
         theirs = placement.act(inertia).toDynamicParameters()
         assert np.abs(ours - theirs).max() < 1e-12 * max(1.0, np.abs(theirs).max())
 
@@ -147,7 +154,7 @@ def test_body_parameter_round_trip(cad):
 def test_pivoted_qr():
     rng = np.random.default_rng(2)
     a = rng.normal(size=(40, 6))
-    a[:, 4] = a[:, 0] - 2 * a[:, 1]            # rank 5
+    a[:, 4] = a[:, 0] - 2 * a[:, 1]  # rank 5
     r, perm = pivoted_qr(a)
     assert np.allclose(r.T @ r, a[:, perm].T @ a[:, perm], atol=1e-10)
     diag = np.abs(np.diag(r))
@@ -161,7 +168,7 @@ def test_base_parameters(base, regressor, cad, settings):
     assert base.rank == 16
     independent_pivots = base.pivots[: base.rank]
     assert independent_pivots.min() > 1e3 * settings.qr_tolerance
-    assert np.all(base.pivots[base.rank:] < settings.qr_tolerance)
+    assert np.all(base.pivots[base.rank :] < settings.qr_tolerance)
     theta = regressor.standard_parameters(cad.params)
     beta = base.from_standard(theta)
     assert np.allclose(base.matrix() @ theta, beta, rtol=0, atol=1e-15)
@@ -182,7 +189,12 @@ def test_noise_free_identification_is_exact(cad, base, settings):
     other states come back to rounding."""
     truth, losses = perturbed_truth(7, cad)
     times, s = excitation_states(15.0, 0.02)
-    result = identify([exact_samples(truth, losses, times, s.q, s.qd, s.qdd)], model=cad, settings=settings, base=base)
+    result = identify(
+        [exact_samples(truth, losses, times, s.q, s.qd, s.qdd)],
+        model=cad,
+        settings=settings,
+        base=base,
+    )
     reg = ClosedChainRegressor(cad)
     beta_truth = base.from_standard(reg.standard_parameters(truth.params))
     assert np.abs(result.beta - beta_truth).max() < 1e-9 * np.abs(beta_truth).max()
@@ -191,9 +203,13 @@ def test_noise_free_identification_is_exact(cad, base, settings):
     assert result.consistency.physical and result.consistency.method == "closest to prior"
     identified = model_of(result.parameter_set)
     q, qd, qdd = random_states(cad, 50, 5, settings.base_acceleration)
-    assert np.abs(
-        model_torques(identified, identified.joint_losses, q, qd, qdd) - model_torques(truth, losses, q, qd, qdd)
-    ).max() < 1e-9
+    assert (
+        np.abs(
+            model_torques(identified, identified.joint_losses, q, qd, qdd)
+            - model_torques(truth, losses, q, qd, qdd)
+        ).max()
+        < 1e-9
+    )
 
 
 def recorded_session(truth, losses, duration, *, quantise, noise=0.0, seed=0):
@@ -205,7 +221,9 @@ def recorded_session(truth, losses, duration, *, quantise, noise=0.0, seed=0):
     q = np.floor(s.q / RESOLUTION) * RESOLUTION if quantise else s.q
     effort = model_torques(truth, losses, mid.q, mid.qd, mid.qdd)
     if noise:
-        effort = effort + np.random.default_rng(seed).normal(size=effort.shape) * noise * np.array([0.5, 0.5, 5.0])
+        effort = effort + np.random.default_rng(seed).normal(size=effort.shape) * noise * np.array(
+            [0.5, 0.5, 5.0]
+        )
     return times, q, effort
 
 
@@ -214,19 +232,24 @@ def torque_rel_rms(model_a, losses_a, model_b, losses_b, trajectory: str) -> np.
     s = traj.sample_many(np.arange(0.0, traj.period, 0.01))
     a = model_torques(model_a, losses_a, s.q, s.qd, s.qdd)
     b = model_torques(model_b, losses_b, s.q, s.qd, s.qdd)
-    return np.sqrt(np.mean((a - b) ** 2, axis=0) / np.mean(a ** 2, axis=0))
+    return np.sqrt(np.mean((a - b) ** 2, axis=0) / np.mean(a**2, axis=0))
 
 
 def test_filtered_noise_free_session(cad, base, settings):
     """Through the filter (exact positions at 1 kHz): losses within 1e-3, the torques of the
     cross-validation trajectory within 1e-4 relative RMS."""
     truth, losses = perturbed_truth(8, cad)
-    data = prepare_session(*recorded_session(truth, losses, 30.0, quantise=False), settings, source="exact")
+    data = prepare_session(
+        *recorded_session(truth, losses, 30.0, quantise=False), settings, source="exact"
+    )
     result = identify([data], model=cad, settings=settings, base=base)
     truth_losses = loss_vector(losses)
     assert np.all(np.abs(result.losses - truth_losses) <= 1e-3 * np.maximum(truth_losses, 1e-3))
     identified = model_of(result.parameter_set)
-    assert np.all(torque_rel_rms(truth, losses, identified, identified.joint_losses, "cross_validation") < 1e-4)
+    assert np.all(
+        torque_rel_rms(truth, losses, identified, identified.joint_losses, "cross_validation")
+        < 1e-4
+    )
 
 
 def test_noisy_session_within_bounds(cad, base, settings):
@@ -235,15 +258,25 @@ def test_noisy_session_within_bounds(cad, base, settings):
     standard deviations of the losses cover the error (|error| < 4 std)."""
     truth, losses = perturbed_truth(9, cad)
     t, q, e = recorded_session(truth, losses, 30.0, quantise=True, noise=0.01, seed=3)
-    result = identify([prepare_session(t, q, e, settings, source="noisy")], model=cad, settings=settings, base=base)
+    result = identify(
+        [prepare_session(t, q, e, settings, source="noisy")],
+        model=cad,
+        settings=settings,
+        base=base,
+    )
     truth_losses = loss_vector(losses)
     nonzero = truth_losses > 0
     error = result.losses - truth_losses
-    assert np.all(np.abs(error[nonzero]) < 0.03 * truth_losses[nonzero]), error / np.maximum(truth_losses, 1e-9)
+    assert np.all(np.abs(error[nonzero]) < 0.03 * truth_losses[nonzero]), error / np.maximum(
+        truth_losses, 1e-9
+    )
     assert np.all(np.abs(error[nonzero]) < 4 * result.losses_std[nonzero] + 1e-12)
     identified = model_of(result.parameter_set)
     assert result.consistency.physical
-    assert np.all(torque_rel_rms(truth, losses, identified, identified.joint_losses, "cross_validation") < 0.01)
+    assert np.all(
+        torque_rel_rms(truth, losses, identified, identified.joint_losses, "cross_validation")
+        < 0.01
+    )
     # cross-validation on a second noisy session of the same console
     t2, q2, e2 = recorded_session(truth, losses, 20.0, quantise=True, noise=0.01, seed=4)
     fit = validate(result, prepare_session(t2, q2, e2, settings, source="second"))
@@ -276,13 +309,13 @@ def test_constrained_consistency(regressor, base, cad, settings):
     labels = base.labels()
     k = next(i for i, label in enumerate(labels) if label.startswith("coupler_a.mx"))
     beta = beta.copy()
-    beta[k] += 0.05   # 5 cm kg of first moment on a 37 g coupler: its centre of mass 1.4 m away
+    beta[k] += 0.05  # 5 cm kg of first moment on a 37 g coupler: its centre of mass 1.4 m away
     cov = np.diag((0.01 * np.abs(beta) + 1e-6) ** 2)
-    cov[k, k] = 0.1 ** 2
+    cov[k, k] = 0.1**2
     out, consistency = consistent_parameters(regressor, base, beta, cov, cad.params, settings)
     assert "coupler_a" in consistency.unconstrained_violations
     assert consistency.method == "constrained" and consistency.physical
-    assert all(body_consistency(out[10 * i:10 * i + 10])[0] for i in range(len(BODY_NAMES)))
+    assert all(body_consistency(out[10 * i : 10 * i + 10])[0] for i in range(len(BODY_NAMES)))
 
 
 # ------------------------------------------------------------------------------ bad input
@@ -293,7 +326,13 @@ def test_bad_sessions_raise(settings, cad):
         prepare_session(t[:3000], q[:3000], e[:3000], settings, source="short")
     gap_t = np.concatenate([t[:5000], t[5010:]])
     with pytest.raises(IdentificationError, match=r"gap in the data: 11 ms \(10 samples lost\)"):
-        prepare_session(gap_t, np.vstack([q[:5000], q[5010:]]), np.vstack([e[:5000], e[5010:]]), settings, source="gappy")
+        prepare_session(
+            gap_t,
+            np.vstack([q[:5000], q[5010:]]),
+            np.vstack([e[:5000], e[5010:]]),
+            settings,
+            source="gappy",
+        )
     still = np.tile(q[0], (len(t), 1))
     with pytest.raises(IdentificationError, match="no excitation: joint phi"):
         prepare_session(t, still, e, settings, source="still")
@@ -319,7 +358,9 @@ def test_one_joint_moving_is_not_enough_excitation(cad, base, settings):
     qd[:, 1] = 0.5 * w * np.cos(w * times)
     qdd[:, 1] = -0.5 * w * w * np.sin(w * times)
     data = exact_samples(cad, cad.joint_losses, times, q, qd, qdd, source="psi only")
-    with pytest.raises(IdentificationError, match="too few rows|not enough excitation|no excitation"):
+    with pytest.raises(
+        IdentificationError, match="too few rows|not enough excitation|no excitation"
+    ):
         identify([data], model=cad, settings=settings, base=base)
 
 
@@ -327,8 +368,12 @@ def test_one_joint_moving_is_not_enough_excitation(cad, base, settings):
 def test_parameter_file_loads(tmp_path, cad, base, settings):
     truth, losses = perturbed_truth(12, cad)
     times, s = excitation_states(15.0, 0.02)
-    result = identify([exact_samples(truth, losses, times, s.q, s.qd, s.qdd, source="bagX")], model=cad,
-                      settings=settings, base=base)
+    result = identify(
+        [exact_samples(truth, losses, times, s.q, s.qd, s.qdd, source="bagX")],
+        model=cad,
+        settings=settings,
+        base=base,
+    )
     path = write_parameter_file(result, tmp_path / "ident.yaml", validation={"bagY": result.fit})
     text = path.read_text()
     assert text.startswith("# ARASH:ASiST parameter set identified")
@@ -339,9 +384,13 @@ def test_parameter_file_loads(tmp_path, cad, base, settings):
     loaded = ConsoleModel.load(params=str(path))
     assert np.allclose(loss_vector(loaded.joint_losses), result.losses, rtol=0, atol=0)
     q, qd, qdd = random_states(cad, 20, 6, settings.base_acceleration)
-    assert np.abs(
-        model_torques(loaded, loaded.joint_losses, q, qd, qdd) - model_torques(truth, losses, q, qd, qdd)
-    ).max() < 1e-9
+    assert (
+        np.abs(
+            model_torques(loaded, loaded.joint_losses, q, qd, qdd)
+            - model_torques(truth, losses, q, qd, qdd)
+        ).max()
+        < 1e-9
+    )
     with pytest.raises(IdentificationError, match="cannot write"):
         write_parameter_file(result, tmp_path / "missing" / "x.yaml")
 
@@ -355,7 +404,7 @@ def test_excitation_condition_number(cad, settings):
     cond = excitation_condition(load_trajectory("excitation"), cad, settings)
     tracking = excitation_condition(load_trajectory("tracking"), cad, settings)
     assert cond < 2e4
-    assert tracking > 10 * cond     # the tracking sinusoid excites far less
+    assert tracking > 10 * cond  # the tracking sinusoid excites far less
 
 
 def test_published_set_expressed_in_the_cad_frames(regressor, base, cad, settings):
@@ -365,15 +414,28 @@ def test_published_set_expressed_in_the_cad_frames(regressor, base, cad, setting
     published = ConsoleModel.load("identified")
     theta = regressor.standard_parameters(published.params)
     q, qd, qdd = random_states(cad, 40, 8, settings.base_acceleration)
-    worst = max(np.abs(regressor.rigid_body(a, b, c) @ theta - published.inverse_dynamics(a, b, c)).max()
-                for a, b, c in zip(q, qd, qdd))
+    worst = max(
+        np.abs(regressor.rigid_body(a, b, c) @ theta - published.inverse_dynamics(a, b, c)).max()
+        for a, b, c in zip(q, qd, qdd)
+    )
     assert worst < 1e-12
     naive = np.concatenate([body_standard_parameters(b) for b in published.params.bodies])
-    assert max(np.abs(regressor.rigid_body(a, b, c) @ naive - published.inverse_dynamics(a, b, c)).max()
-               for a, b, c in zip(q, qd, qdd)) > 1e-4     # without the turn it would be wrong
+    assert (
+        max(
+            np.abs(
+                regressor.rigid_body(a, b, c) @ naive - published.inverse_dynamics(a, b, c)
+            ).max()
+            for a, b, c in zip(q, qd, qdd)
+        )
+        > 1e-4
+    )  # without the turn it would be wrong
     times, s = excitation_states(15.0, 0.02)
-    result = identify([exact_samples(published, published.joint_losses, times, s.q, s.qd, s.qdd)], model=cad,
-                      settings=settings, base=base)
+    result = identify(
+        [exact_samples(published, published.joint_losses, times, s.q, s.qd, s.qdd)],
+        model=cad,
+        settings=settings,
+        base=base,
+    )
     beta = base.from_standard(theta)
     assert np.abs(result.beta - beta).max() < 1e-9 * np.abs(beta).max()
 
@@ -385,14 +447,14 @@ def test_fill_short_gaps():
     q = np.column_stack([t, 2 * t, -t])
     e = np.column_stack([3 * t, t * t, np.ones_like(t)])
     keep = np.ones(len(t), bool)
-    keep[100:103] = False            # 3 lost
-    keep[500:510] = False            # 10 lost: too long for max_lost 5
+    keep[100:103] = False  # 3 lost
+    keep[500:510] = False  # 10 lost: too long for max_lost 5
     t2, q2, e2, filled = fill_short_gaps(t[keep], q[keep], e[keep], 5, 1.5)
     assert filled == 3 and len(t2) == keep.sum() + 3
     assert np.allclose(t2[100:103], t[100:103], atol=1e-12)
-    assert np.allclose(q2[100:103], q[100:103], atol=1e-12)          # linear data: exact
+    assert np.allclose(q2[100:103], q[100:103], atol=1e-12)  # linear data: exact
     assert np.allclose(e2[:400, 0], e[:400, 0], atol=1e-12)
-    assert np.max(np.diff(t2)) > 0.01                                # the long gap is left
+    assert np.max(np.diff(t2)) > 0.01  # the long gap is left
 
 
 def test_parameter_file_with_losses_round_trip(tmp_path, cad):
@@ -402,7 +464,9 @@ def test_parameter_file_with_losses_round_trip(tmp_path, cad):
     path = save_parameter_set(truth.params, tmp_path / "truth.yaml")
     loaded = ConsoleModel.load(str(path))
     assert np.array_equal(loss_vector(loaded.joint_losses), loss_vector(losses))
-    text = path.read_text().replace("joint_losses:\n  viscous: [", "joint_losses:\n  viscous: [-1.0, ")
+    text = path.read_text().replace(
+        "joint_losses:\n  viscous: [", "joint_losses:\n  viscous: [-1.0, "
+    )
     bad = tmp_path / "bad.yaml"
     bad.write_text(text)
     from arash_dynamics.config import ParameterSetError

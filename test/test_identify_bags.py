@@ -13,13 +13,22 @@ import yaml
 
 from arash_control import bagio
 from arash_control.excitation_bag import joint_state_cdr, run_session, truth_set, write_session_bag
-from arash_control.identify import enabled_window, main as identify_main, read_session, session_samples
+from arash_control.identify import (
+    enabled_window,
+    main as identify_main,
+    read_session,
+    session_samples,
+)
 from arash_control.trajectories import load_trajectory
 from arash_driver import emulator
 from arash_driver.plant import ConsolePlant, PlantOptions, native_plant
 from arash_dynamics import ConsoleModel
 from arash_dynamics.config import ConsoleConfig
-from arash_dynamics.identification import IdentificationError, IdentificationSettings, model_torques
+from arash_dynamics.identification import (
+    IdentificationError,
+    IdentificationSettings,
+    model_torques,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "test" / "data"
@@ -41,8 +50,13 @@ def settings():
 def identified_file(tmp_path_factory) -> Path:
     """The fixture bag through the launcher script, as a user runs it."""
     out = tmp_path_factory.mktemp("ident") / "identified.yaml"
-    proc = subprocess.run([str(REPO / "ros_ws" / "identify.sh"), str(FIXTURE), "--output", str(out)],
-                          capture_output=True, text=True, timeout=300, cwd=REPO / "ros_ws")
+    proc = subprocess.run(
+        [str(REPO / "ros_ws" / "identify.sh"), str(FIXTURE), "--output", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=REPO / "ros_ws",
+    )
     assert proc.returncode == 0, proc.stderr + proc.stdout
     assert "identified 16 base parameters + 9 joint losses" in proc.stdout
     return out
@@ -56,7 +70,7 @@ def test_fixture_bag_is_small_and_reproducible(tmp_path):
     assert size < 3_200_000
     info = bagio.bag_info(FIXTURE)
     assert info.topics[f"{NS}/measured_js"].count == 16750
-    check = bagio.check_bag(FIXTURE)    # written with chunk CRCs, as every bag now is
+    check = bagio.check_bag(FIXTURE)  # written with chunk CRCs, as every bag now is
     assert check.crc_checked and not check.damage
     truth = truth_set(1)
     fresh = tmp_path / "fresh"
@@ -84,9 +98,9 @@ def test_identify_script_turns_the_fixture_into_a_loadable_file(identified_file)
         s = traj.sample_many(np.arange(0.0, traj.period, 0.01))
         a = model_torques(truth, truth.joint_losses, s.q, s.qd, s.qdd)
         b = model_torques(identified, identified.joint_losses, s.q, s.qd, s.qdd)
-        rel = np.sqrt(np.mean((a - b) ** 2, axis=0) / np.mean(a ** 2, axis=0))
+        rel = np.sqrt(np.mean((a - b) ** 2, axis=0) / np.mean(a**2, axis=0))
         assert np.all(rel < 0.05), (name, rel)
-        assert np.all(rel < 0.005), (name, rel)   # what it does today: a tighter guard
+        assert np.all(rel < 0.005), (name, rel)  # what it does today: a tighter guard
     got, want = loss_vector(identified.joint_losses), loss_vector(truth.joint_losses)
     nonzero = want > 0
     assert np.all(np.abs(got[nonzero] - want[nonzero]) < 0.10 * want[nonzero])
@@ -98,7 +112,7 @@ def test_identify_script_turns_the_fixture_into_a_loadable_file(identified_file)
     s = traj.sample_many(np.arange(0.0, traj.period, 0.01))
     a = model_torques(truth, truth.joint_losses, s.q, s.qd, s.qdd)
     c = model_torques(cad, cad.joint_losses, s.q, s.qd, s.qdd)
-    assert np.all(np.sqrt(np.mean((a - c) ** 2, axis=0) / np.mean(a ** 2, axis=0)) > 0.05)
+    assert np.all(np.sqrt(np.mean((a - c) ** 2, axis=0) / np.mean(a**2, axis=0)) > 0.05)
 
 
 def test_validate_on_a_second_bag(tmp_path, capsys):
@@ -125,8 +139,15 @@ def test_window_and_enabled_run(settings):
 
 
 # ------------------------------------------------------------------------------ bad bags
-def _copy_measured(tmp_path: Path, name: str, *, keep=None, transform=None, msgtype="sensor_msgs/msg/JointState",
-                   topic=f"{NS}/measured_js") -> Path:
+def _copy_measured(
+    tmp_path: Path,
+    name: str,
+    *,
+    keep=None,
+    transform=None,
+    msgtype="sensor_msgs/msg/JointState",
+    topic=f"{NS}/measured_js",
+) -> Path:
     """A bag holding the fixture's measured_js, filtered (``keep(k)``) or rewritten."""
     path = tmp_path / name
     with bagio.BagWriter(path) as bag:
@@ -147,13 +168,17 @@ def test_bad_bags_raise_clear_errors(tmp_path, settings):
     with bagio.BagWriter(wrong) as bag:
         bag.add_topic(f"{NS}/operating_state", "std_msgs/msg/String", [bagio.make_qos()])
         bag.write(f"{NS}/operating_state", 1, bagio.serialize_string("ENABLED"))
-    with pytest.raises(IdentificationError, match=r"no measured_js topic .*the bag has: /arash/operating_state"):
+    with pytest.raises(
+        IdentificationError, match=r"no measured_js topic .*the bag has: /arash/operating_state"
+    ):
         read_session(wrong)
     typed = tmp_path / "typed"
     with bagio.BagWriter(typed) as bag:
         bag.add_topic(f"{NS}/measured_js", "std_msgs/msg/String", [bagio.make_qos()])
         bag.write(f"{NS}/measured_js", 1, bagio.serialize_string("x"))
-    with pytest.raises(IdentificationError, match="is a std_msgs/msg/String, not a sensor_msgs/msg/JointState"):
+    with pytest.raises(
+        IdentificationError, match="is a std_msgs/msg/String, not a sensor_msgs/msg/JointState"
+    ):
         read_session(typed)
     with pytest.raises(IdentificationError, match="is not a bag folder"):
         read_session(tmp_path / "nothing")
@@ -162,7 +187,9 @@ def test_bad_bags_raise_clear_errors(tmp_path, settings):
         session_samples(DATA / "bags" / "console_track", settings)
     # gaps: 5 samples lost in the middle
     gappy = _copy_measured(tmp_path, "gappy", keep=lambda k: not 12000 <= k < 12005)
-    with pytest.raises(IdentificationError, match=r"gap in the data: 6 ms \(5 samples lost\).*--split-at-gaps"):
+    with pytest.raises(
+        IdentificationError, match=r"gap in the data: 6 ms \(5 samples lost\).*--split-at-gaps"
+    ):
         session_samples(gappy, settings)
     # ... which can be cut at the gap: runs of 12 s (used) and 4.7 s (too short for the filter)
     runs = session_samples(gappy, settings, split_at_gaps=True)
@@ -174,8 +201,12 @@ def test_bad_bags_raise_clear_errors(tmp_path, settings):
     assert np.abs(filled.tau - whole.tau).max() < 1e-3 * np.abs(whole.tau).max()
     with pytest.raises(IdentificationError, match="gap in the data"):
         session_samples(gappy, settings, fill_gaps=4)
-    short_gappy = _copy_measured(tmp_path, "short_gappy", keep=lambda k: not (5000 <= k < 5005 or 11000 <= k < 11005))
-    with pytest.raises(IdentificationError, match="2 gaps cut the recording into runs that are all too short"):
+    short_gappy = _copy_measured(
+        tmp_path, "short_gappy", keep=lambda k: not (5000 <= k < 5005 or 11000 <= k < 11005)
+    )
+    with pytest.raises(
+        IdentificationError, match="2 gaps cut the recording into runs that are all too short"
+    ):
         session_samples(short_gappy, settings, split_at_gaps=True)
     # no excitation: the console holding its first pose, efforts as recorded
     first = next(bagio.iter_raw(FIXTURE, [f"{NS}/measured_js"]))
@@ -188,6 +219,7 @@ def test_bad_bags_raise_clear_errors(tmp_path, settings):
     held = _copy_measured(tmp_path, "held", transform=still)
     with pytest.raises(IdentificationError, match="no excitation: joint phi moves over 0"):
         session_samples(held, settings)
+
     # no effort column
     def no_effort(k, msg, stamp):
         ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -199,7 +231,10 @@ def test_bad_bags_raise_clear_errors(tmp_path, settings):
 
 
 def test_cli_exit_code_and_message(tmp_path, capsys):
-    assert identify_main([str(DATA / "bags" / "console_track"), "--output", str(tmp_path / "x.yaml")]) == 2
+    assert (
+        identify_main([str(DATA / "bags" / "console_track"), "--output", str(tmp_path / "x.yaml")])
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.startswith("identify: error: ") and "too short" in err
     assert not (tmp_path / "x.yaml").exists()
@@ -207,12 +242,19 @@ def test_cli_exit_code_and_message(tmp_path, capsys):
 
 # ------------------------------------------------------------------------------ truths
 def test_plant_loss_scales_native_and_python_agree():
-    options = PlantOptions(viscous_scale=(1.2, 0.8, 1.1), coulomb_scale=(1.0, 0.75, 1.25), elasticity_scale=(1, 1.2, 0.9))
+    options = PlantOptions(
+        viscous_scale=(1.2, 0.8, 1.1),
+        coulomb_scale=(1.0, 0.75, 1.25),
+        elasticity_scale=(1, 1.2, 0.9),
+    )
     python_plant = ConsolePlant(options)
     nominal = ConsoleModel.load("identified").joint_losses
     q, qd = np.array([0.1, 0.3, 0.004]), np.array([0.2, -0.1, 0.01])
-    expected = (nominal.viscous * options.viscous_scale * qd + nominal.coulomb * options.coulomb_scale * np.sign(qd)
-                + nominal.elasticity * options.elasticity_scale * q)
+    expected = (
+        nominal.viscous * options.viscous_scale * qd
+        + nominal.coulomb * options.coulomb_scale * np.sign(qd)
+        + nominal.elasticity * options.elasticity_scale * q
+    )
     assert np.allclose(python_plant.loss_torque(q, qd), expected, rtol=1e-15, atol=0)
     fast = native_plant(options)
     assert np.allclose(fast.loss_torque(q, qd), expected, rtol=1e-15, atol=0)
@@ -224,7 +266,7 @@ def test_plant_loss_scales_native_and_python_agree():
     nominal_plant = native_plant(PlantOptions())
     for _ in range(300):
         nominal_plant.step(effort)
-    assert np.abs(nominal_plant.q - fast.q).max() > 1e-6      # the scales do change the physics
+    assert np.abs(nominal_plant.q - fast.q).max() > 1e-6  # the scales do change the physics
     with pytest.raises(ValueError, match="coulomb_scale"):
         PlantOptions(coulomb_scale=(1.0, -1.0, 1.0))
 
@@ -241,8 +283,20 @@ def test_truth_file_losses_reach_the_plant():
 def test_emulator_scale_options():
     settings = emulator.EmulatorSettings.from_config(ConsoleConfig.load())
     parser = emulator.build_parser(settings)
-    args = parser.parse_args(["--friction-scale", "1.1", "--coulomb-scale", "0.8", "0.9", "1.0",
-                              "--elasticity-scale", "1.25", "--params", str(TRUTH)])
+    args = parser.parse_args(
+        [
+            "--friction-scale",
+            "1.1",
+            "--coulomb-scale",
+            "0.8",
+            "0.9",
+            "1.0",
+            "--elasticity-scale",
+            "1.25",
+            "--params",
+            str(TRUTH),
+        ]
+    )
     options = emulator.plant_options(args, settings)
     assert options.viscous_scale == (1.1, 1.1, 1.1)
     assert options.coulomb_scale == (0.8, 0.9, 1.0)
@@ -251,8 +305,21 @@ def test_emulator_scale_options():
     bad = parser.parse_args(["--viscous-scale", "1", "2"])
     with pytest.raises(emulator.EmulatorError, match="--viscous-scale: one or three"):
         emulator.plant_options(bad, settings)
-    proc = subprocess.run([sys.executable, "-P", "-m", "arash_driver.emulator", "--elasticity-scale", "-1",
-                           "--duration", "0"], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-P",
+            "-m",
+            "arash_driver.emulator",
+            "--elasticity-scale",
+            "-1",
+            "--duration",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2 and "--elasticity-scale" in proc.stderr
 
 
@@ -264,14 +331,19 @@ def test_controller_takes_the_files_losses(identified_file):
     model = ConsoleModel.load(params=str(identified_file))
     config = native_config(ControllerSettings.load(), ConsoleConfig.load(), model)
     assert np.allclose(np.array(config.full_losses.viscous), model.joint_losses.viscous)
-    assert np.allclose(np.array(config.track_feedforward.elasticity), model.joint_losses.elasticity)
+    assert np.allclose(
+        np.array(config.track_feedforward.elasticity), model.joint_losses.elasticity
+    )
     assert not np.allclose(model.joint_losses.viscous, model.mechanism.losses.viscous)
     assert NativeController is not None
 
 
 def test_report_plots(tmp_path, capsys):
     out = tmp_path / "ident.yaml"
-    assert identify_main([str(FIXTURE), "--output", str(out), "--report", str(tmp_path / "report")]) == 0
+    assert (
+        identify_main([str(FIXTURE), "--output", str(out), "--report", str(tmp_path / "report")])
+        == 0
+    )
     report = tmp_path / "report"
     for name in ("torques.png", "residual_spectrum.png", "parameters.png", "report.json"):
         assert (report / name).stat().st_size > 1000, name
@@ -285,7 +357,7 @@ def test_report_plots(tmp_path, capsys):
 def test_excitation_condition_cli(capsys):
     from arash_control.excitation_condition import main as condition_main
 
-    assert condition_main(["excitation", "tracking", "validation"]) == 1   # validation is refused
+    assert condition_main(["excitation", "tracking", "validation"]) == 1  # validation is refused
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("excitation: condition number ") and "accepted" in out[0]
     cond = float(out[0].split("condition number ")[1].split(";")[0])
@@ -294,8 +366,18 @@ def test_excitation_condition_cli(capsys):
 
 
 def test_demo_model_params_needs_a_file(tmp_path):
-    proc = subprocess.run([str(REPO / "ros_ws" / "demo.sh"), "--model-params", str(tmp_path / "none.yaml"),
-                           "--run-dir", str(tmp_path / "run")], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [
+            str(REPO / "ros_ws" / "demo.sh"),
+            "--model-params",
+            str(tmp_path / "none.yaml"),
+            "--run-dir",
+            str(tmp_path / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 2 and "--model-params: no file" in proc.stderr
 
 
@@ -306,10 +388,23 @@ def test_identification_benchmark_smoke(tmp_path, capsys):
     assert benchmark_main(["--seed", "2", "--seconds", "3", "--out", str(tmp_path)]) == 0
     figures = yaml.safe_load((tmp_path / "benchmark.json").read_text())
     assert max(max(v) for v in figures["torque_relative_rms"].values()) < 0.05
-    errors = [abs(e) for values in figures["loss_relative_error"].values() for e in values if e is not None]
+    errors = [
+        abs(e)
+        for values in figures["loss_relative_error"].values()
+        for e in values
+        if e is not None
+    ]
     assert max(errors) < 0.10
-    assert 0 < figures["tracking_identified"]["max_um"] < 100 and 0 < figures["tracking_nominal"]["max_um"] < 200
-    assert set(figures["wall_time_s"]) == {"record", "identify", "control_nominal", "control_identified"}
+    assert (
+        0 < figures["tracking_identified"]["max_um"] < 100
+        and 0 < figures["tracking_nominal"]["max_um"] < 200
+    )
+    assert set(figures["wall_time_s"]) == {
+        "record",
+        "identify",
+        "control_nominal",
+        "control_identified",
+    }
     assert ConsoleModel.load(str(tmp_path / "identified.yaml")).params.losses is not None
 
 
@@ -319,7 +414,9 @@ def test_excitation_design():
 
     designer = ExcitationDesigner()
     configured = load_trajectory("excitation")
-    assert designer.cost(configured, 0.05) == pytest.approx(excitation_condition(configured), rel=1e-9)
+    assert designer.cost(configured, 0.05) == pytest.approx(
+        excitation_condition(configured), rel=1e-9
+    )
     rng = np.random.default_rng(0)
     traj = designer.build(rng.normal(size=(3, 10)))
     start = traj.sample(0.0)

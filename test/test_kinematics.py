@@ -36,45 +36,55 @@ def eq3_position(q) -> np.ndarray:
     phi, psi, d = q
     st, ct, sp, cp = math.sin(TH), math.cos(TH), math.sin(phi), math.cos(phi)
     spa, cpa = math.sin(psi + AL), math.cos(psi + AL)
-    return np.array([
-        d * (ct * cp * spa + st * cpa) + L1234 * st,
-        d * sp * spa,
-        d * (-st * cp * spa + ct * cpa) + L1234 * ct,
-    ])
+    return np.array(
+        [
+            d * (ct * cp * spa + st * cpa) + L1234 * st,
+            d * sp * spa,
+            d * (-st * cp * spa + ct * cpa) + L1234 * ct,
+        ]
+    )
 
 
 def eq4_rotation(q) -> np.ndarray:
     phi, psi, _ = q
     st, ct, sp, cp = math.sin(TH), math.cos(TH), math.sin(phi), math.cos(phi)
     spa, cpa = math.sin(psi + AL), math.cos(psi + AL)
-    return np.array([
-        [ct * cp * cpa - st * spa, -ct * sp, ct * cp * spa + st * cpa],
-        [sp * cpa, cp, sp * spa],
-        [-st * cp * cpa - ct * spa, st * sp, -st * cp * spa + ct * cpa],
-    ])
+    return np.array(
+        [
+            [ct * cp * cpa - st * spa, -ct * sp, ct * cp * spa + st * cpa],
+            [sp * cpa, cp, sp * spa],
+            [-st * cp * cpa - ct * spa, st * sp, -st * cp * spa + ct * cpa],
+        ]
+    )
 
 
 def eq5_jacobian(q) -> np.ndarray:
     phi, psi, d = q
     st, ct, sp, cp = math.sin(TH), math.cos(TH), math.sin(phi), math.cos(phi)
     spa, cpa = math.sin(psi + AL), math.cos(psi + AL)
-    return np.array([
-        [-d * ct * sp * spa, -d * (-ct * cp * cpa + st * spa), ct * cp * spa + st * cpa],
-        [d * cp * spa, d * sp * cpa, sp * spa],
-        [d * st * sp * spa, -d * (st * cp * cpa + ct * spa), -st * cp * spa + ct * cpa],
-        [st, -ct * sp, 0.0],
-        [0.0, cp, 0.0],
-        [ct, st * sp, 0.0],
-    ])
+    return np.array(
+        [
+            [-d * ct * sp * spa, -d * (-ct * cp * cpa + st * spa), ct * cp * spa + st * cpa],
+            [d * cp * spa, d * sp * cpa, sp * spa],
+            [d * st * sp * spa, -d * (st * cp * cpa + ct * spa), -st * cp * spa + ct * cpa],
+            [st, -ct * sp, 0.0],
+            [0.0, cp, 0.0],
+            [ct, st * sp, 0.0],
+        ]
+    )
 
 
 def central_difference(function, q, step):
     """d function / dq (columns), central differences."""
-    return np.column_stack([(function(q + step * e) - function(q - step * e)) / (2 * step) for e in np.eye(3)])
+    return np.column_stack(
+        [(function(q + step * e) - function(q - step * e)) / (2 * step) for e in np.eye(3)]
+    )
 
 
 def unskew(matrix) -> np.ndarray:
-    return 0.5 * np.array([matrix[2, 1] - matrix[1, 2], matrix[0, 2] - matrix[2, 0], matrix[1, 0] - matrix[0, 1]])
+    return 0.5 * np.array(
+        [matrix[2, 1] - matrix[1, 2], matrix[0, 2] - matrix[2, 0], matrix[1, 0] - matrix[0, 1]]
+    )
 
 
 # ---------------------------------------------------------------------------- forward kinematics
@@ -124,13 +134,19 @@ def test_jacobian_matches_finite_differences_of_the_forward_kinematics(model, st
     for q in states[:50]:
         jac = model.jacobian(q)
         jv = central_difference(model.tip_position, q, step)
-        jw = np.column_stack([
-            unskew(
-                (model.forward_kinematics(q + step * e)[1] - model.forward_kinematics(q - step * e)[1]) / (2 * step)
-                @ model.forward_kinematics(q)[1].T
-            )
-            for e in np.eye(3)
-        ])
+        jw = np.column_stack(
+            [
+                unskew(
+                    (
+                        model.forward_kinematics(q + step * e)[1]
+                        - model.forward_kinematics(q - step * e)[1]
+                    )
+                    / (2 * step)
+                    @ model.forward_kinematics(q)[1].T
+                )
+                for e in np.eye(3)
+            ]
+        )
         worst_v = max(worst_v, np.abs(jac[:3] - jv).max())
         worst_w = max(worst_w, np.abs(jac[3:] - jw).max())
     assert worst_v < 1e-9 and worst_w < 1e-9, (worst_v, worst_w)
@@ -147,7 +163,7 @@ def test_forward_kinematics_and_jacobian_agree_with_the_separate_calls(model, st
 
 def test_determinant_of_jv_is_eq_6(model, states):
     for q in states:
-        expected = -q[2] ** 2 * math.sin(q[1] + AL)
+        expected = -(q[2] ** 2) * math.sin(q[1] + AL)
         assert np.linalg.det(model.jacobian(q)[:3]) == pytest.approx(expected, rel=1e-9, abs=1e-18)
 
 
@@ -162,10 +178,10 @@ def test_rcm_singularity_phi_and_psi_do_not_move_the_tip(model):
     "q, rcm, parallelogram",
     [
         ([0.0, 0.0, 0.0], 0.0, AL),
-        ([0.1, -AL, -0.01], 0.01, 0.0),                   # psi + alpha = 0
-        ([0.1, math.pi - AL, 0.005], 0.005, 0.0),          # psi + alpha = pi
+        ([0.1, -AL, -0.01], 0.01, 0.0),  # psi + alpha = 0
+        ([0.1, math.pi - AL, 0.005], 0.005, 0.0),  # psi + alpha = pi
         ([0.0, math.pi / 2 - AL, 0.016], 0.016, math.pi / 2),  # farthest possible
-        ([0.0, -0.5236, -0.027], 0.027, AL - 0.5236),     # workspace corner
+        ([0.0, -0.5236, -0.027], 0.027, AL - 0.5236),  # workspace corner
         ([0.0, 2.5, 0.0], 0.0, math.pi - 2.5 - AL),
     ],
 )
@@ -188,13 +204,20 @@ def test_tip_velocity_is_the_derivative_of_the_pose_along_a_motion(model, states
         qd = rng.uniform(-1.0, 1.0, 3) * np.array([2.0, 2.0, 0.05])
         twist = model.tip_velocity(q, qd)
         v = (model.tip_position(q + step * qd) - model.tip_position(q - step * qd)) / (2 * step)
-        rdot = (model.forward_kinematics(q + step * qd)[1] - model.forward_kinematics(q - step * qd)[1]) / (2 * step)
+        rdot = (
+            model.forward_kinematics(q + step * qd)[1] - model.forward_kinematics(q - step * qd)[1]
+        ) / (2 * step)
         w = unskew(rdot @ model.forward_kinematics(q)[1].T)
         np.testing.assert_allclose(twist[:3], v, atol=1e-9)
         np.testing.assert_allclose(twist[3:], w, atol=1e-9)
         # the spec's angular velocity: w = Ry(theta) ([0, 0, phi_dot] + Rz(phi) [0, psi_dot, 0])
-        ry = np.array([[math.cos(TH), 0, math.sin(TH)], [0, 1, 0], [-math.sin(TH), 0, math.cos(TH)]])
-        w_spec = ry @ (np.array([0, 0, qd[0]]) + np.array([-math.sin(q[0]) * qd[1], math.cos(q[0]) * qd[1], 0]))
+        ry = np.array(
+            [[math.cos(TH), 0, math.sin(TH)], [0, 1, 0], [-math.sin(TH), 0, math.cos(TH)]]
+        )
+        w_spec = ry @ (
+            np.array([0, 0, qd[0]])
+            + np.array([-math.sin(q[0]) * qd[1], math.cos(q[0]) * qd[1], 0])
+        )
         np.testing.assert_allclose(twist[3:], w_spec, atol=1e-14)
 
 
@@ -210,7 +233,9 @@ def ik_grid(model, rcm_band: float):
     """A 9 x 9 x 12 grid of the workspace, |d| >= rcm_band."""
     lower, upper = model.workspace_lower, model.workspace_upper
     ds = [d for d in np.linspace(lower[2], upper[2], 14) if abs(d) >= rcm_band]
-    return itertools.product(np.linspace(lower[0], upper[0], 9), np.linspace(lower[1], upper[1], 9), ds)
+    return itertools.product(
+        np.linspace(lower[0], upper[0], 9), np.linspace(lower[1], upper[1], 9), ds
+    )
 
 
 def test_inverse_kinematics_round_trip_over_the_workspace(model):
@@ -249,10 +274,10 @@ def test_inverse_kinematics_rejects_a_bad_reference(model):
 @pytest.mark.parametrize(
     "q, joint",
     [
-        ([0.0, 0.3, 0.020], "d"),     # deeper than 16 mm
-        ([0.0, 0.3, -0.030], "d"),    # beyond -27 mm
-        ([1.0, 0.3, 0.010], "phi"),   # 57 deg
-        ([0.0, 1.2, 0.010], "psi"),   # 69 deg
+        ([0.0, 0.3, 0.020], "d"),  # deeper than 16 mm
+        ([0.0, 0.3, -0.030], "d"),  # beyond -27 mm
+        ([1.0, 0.3, 0.010], "phi"),  # 57 deg
+        ([0.0, 1.2, 0.010], "psi"),  # 69 deg
         ([0.0, -0.7, -0.010], "psi"),  # -40 deg
     ],
 )
@@ -284,7 +309,9 @@ BAD_VECTORS = {
 
 
 @pytest.mark.parametrize("case", list(BAD_VECTORS))
-@pytest.mark.parametrize("call", ["forward_kinematics", "jacobian", "forward_kinematics_and_jacobian", "tip_position"])
+@pytest.mark.parametrize(
+    "call", ["forward_kinematics", "jacobian", "forward_kinematics_and_jacobian", "tip_position"]
+)
 def test_kinematics_reject_bad_q_naming_it(model, call, case):
     with pytest.raises(ModelInputError, match=r"^q "):
         getattr(model, call)(BAD_VECTORS[case])

@@ -40,7 +40,11 @@ def random_state():
 
 
 def random_reference(q, qd):
-    return TrajectorySample(q + RNG.normal(size=3) * [0.01, 0.01, 0.001], qd + RNG.normal(size=3) * 0.05, RNG.normal(size=3))
+    return TrajectorySample(
+        q + RNG.normal(size=3) * [0.01, 0.01, 0.001],
+        qd + RNG.normal(size=3) * 0.05,
+        RNG.normal(size=3),
+    )
 
 
 def christoffel_coriolis(model, q, qd, h=1e-6):
@@ -53,15 +57,23 @@ def christoffel_coriolis(model, q, qd, h=1e-6):
     C = np.zeros((3, 3))
     for i in range(3):
         for j in range(3):
-            C[i, j] = sum(0.5 * (dM[k][i, j] + dM[j][i, k] - dM[i][j, k]) * qd[k] for k in range(3))
+            C[i, j] = sum(
+                0.5 * (dM[k][i, j] + dM[j][i, k] - dM[i][j, k]) * qd[k] for k in range(3)
+            )
     return C
 
 
 def test_paper_gains_are_the_papers(laws_config):
     idc = make_law("idc", "paper", laws_config=laws_config)
-    assert idc.kp.tolist() == [500, 750, 325] and idc.kv.tolist() == [3, 2, 0.125] and not idc.ki.any()
+    assert (
+        idc.kp.tolist() == [500, 750, 325]
+        and idc.kv.tolist() == [3, 2, 0.125]
+        and not idc.ki.any()
+    )
     sl = make_law("slotine_li", "paper", laws_config=laws_config)
-    assert sl.kd.tolist() == [0.4, 0.4, 10] and sl.lam.tolist() == [10, 10, 220] and not sl.ki.any()
+    assert (
+        sl.kd.tolist() == [0.4, 0.4, 10] and sl.lam.tolist() == [10, 10, 220] and not sl.ki.any()
+    )
     assert make_law("idc", None, laws_config=laws_config).gain_set == "paper"
     assert {"paper", "tuned"} <= set(gain_set_names(laws_config, "idc"))
     assert {"paper", "tuned"} <= set(gain_set_names(laws_config, "slotine_li"))
@@ -90,14 +102,29 @@ def test_slotine_li_matches_an_independent_christoffel_coriolis(model, laws_conf
         qd_r = ref.qd - law.lam * e
         qdd_r = ref.qdd - law.lam * e_dot
         s = e_dot + law.lam * e
-        expected = model.mass_matrix(q) @ qdd_r + christoffel_coriolis(model, q, qd) @ qd_r + model.gravity(q) - law.kd * s
+        expected = (
+            model.mass_matrix(q) @ qdd_r
+            + christoffel_coriolis(model, q, qd) @ qd_r
+            + model.gravity(q)
+            - law.kd * s
+        )
         M, C, g = model.dynamics_terms(q, qd)
-        np.testing.assert_allclose(law.effort(M, C, g, q, qd, ref, np.zeros(3)), expected, atol=1e-7)
+        np.testing.assert_allclose(
+            law.effort(M, C, g, q, qd, ref, np.zeros(3)), expected, atol=1e-7
+        )
         # on the reference both laws are the inverse dynamics of the desired acceleration
         on_ref = TrajectorySample(q, qd, ref.qdd)
         idc = make_law("idc", "paper", laws_config=laws_config)
-        np.testing.assert_allclose(law.effort(M, C, g, q, qd, on_ref, np.zeros(3)), model.inverse_dynamics(q, qd, ref.qdd), atol=1e-10)
-        np.testing.assert_allclose(idc.effort(M, C, g, q, qd, on_ref, np.zeros(3)), model.inverse_dynamics(q, qd, ref.qdd), atol=1e-10)
+        np.testing.assert_allclose(
+            law.effort(M, C, g, q, qd, on_ref, np.zeros(3)),
+            model.inverse_dynamics(q, qd, ref.qdd),
+            atol=1e-10,
+        )
+        np.testing.assert_allclose(
+            idc.effort(M, C, g, q, qd, on_ref, np.zeros(3)),
+            model.inverse_dynamics(q, qd, ref.qdd),
+            atol=1e-10,
+        )
 
 
 def rk4(f, x, h):
@@ -110,8 +137,12 @@ def rk4(f, x, h):
 
 def test_idc_with_an_exact_model_gives_the_linear_error_dynamics(model):
     """Without delay, e'' + Kv e' + Kp e = 0 per joint: compare with the analytic solution."""
-    law = InverseDynamicsControl(kp=np.array([400.0, 900.0, 2500.0]), kv=np.array([30.0, 40.0, 60.0]),
-                                 ki=np.zeros(3), integral_limit=np.zeros(3))
+    law = InverseDynamicsControl(
+        kp=np.array([400.0, 900.0, 2500.0]),
+        kv=np.array([30.0, 40.0, 60.0]),
+        ki=np.zeros(3),
+        integral_limit=np.zeros(3),
+    )
     q_d = np.array([0.1, 0.3, 0.005])
     ref = TrajectorySample(q_d, np.zeros(3), np.zeros(3))
     e0 = np.array([0.02, -0.03, 0.002])
@@ -119,7 +150,9 @@ def test_idc_with_an_exact_model_gives_the_linear_error_dynamics(model):
     def f(x):
         q, qd = x[:3], x[3:]
         M, C, g = model.dynamics_terms(q, qd)
-        return np.concatenate([qd, model.forward_dynamics(q, qd, law.effort(M, C, g, q, qd, ref, np.zeros(3)))])
+        return np.concatenate(
+            [qd, model.forward_dynamics(q, qd, law.effort(M, C, g, q, qd, ref, np.zeros(3)))]
+        )
 
     x = np.concatenate([q_d - e0, np.zeros(3)])
     h, t_end = 5e-4, 0.3
@@ -136,13 +169,26 @@ def test_idc_with_an_exact_model_gives_the_linear_error_dynamics(model):
 
 def test_slotine_li_lyapunov_function_decreases_with_an_exact_model(model):
     """V = s^T M s / 2 has dV/dt = -s^T Kd s (skew symmetry of dM/dt - 2C): check along a run."""
-    law = SlotineLi(kd=np.array([0.4, 0.4, 10.0]), lam=np.array([10.0, 10.0, 220.0]), ki=np.zeros(3), integral_limit=np.zeros(3))
+    law = SlotineLi(
+        kd=np.array([0.4, 0.4, 10.0]),
+        lam=np.array([10.0, 10.0, 220.0]),
+        ki=np.zeros(3),
+        integral_limit=np.zeros(3),
+    )
     omega = 1.5
 
     def ref_at(t):
-        return TrajectorySample(np.array([0.3 * math.sin(omega * t), 0.2 + 0.3 * math.sin(omega * t), 0.01 * math.sin(omega * t)]),
-                                np.array([0.3, 0.3, 0.01]) * omega * math.cos(omega * t),
-                                -np.array([0.3, 0.3, 0.01]) * omega**2 * math.sin(omega * t))
+        return TrajectorySample(
+            np.array(
+                [
+                    0.3 * math.sin(omega * t),
+                    0.2 + 0.3 * math.sin(omega * t),
+                    0.01 * math.sin(omega * t),
+                ]
+            ),
+            np.array([0.3, 0.3, 0.01]) * omega * math.cos(omega * t),
+            -np.array([0.3, 0.3, 0.01]) * omega**2 * math.sin(omega * t),
+        )
 
     def f(x):
         t, q, qd = x[0], x[1:4], x[4:]
@@ -166,20 +212,34 @@ def test_slotine_li_lyapunov_function_decreases_with_an_exact_model(model):
         expected = -0.5 * h * (s_prev @ (law.kd * s_prev) + s_new @ (law.kd * s_new))
         assert v_new - v_prev == pytest.approx(expected, rel=2e-3, abs=1e-12)
         x, v_prev, s_prev = x_new, v_new, s_new
-    assert v_prev < 1e-3 * lyapunov(np.concatenate([[0.0], [0.05, 0.1, 0.004], [0.2, -0.1, 0.01]]))[0]
+    assert (
+        v_prev < 1e-3 * lyapunov(np.concatenate([[0.0], [0.05, 0.1, 0.004], [0.2, -0.1, 0.01]]))[0]
+    )
 
 
 def test_joint_loss_feedforward_is_the_identified_losses_with_a_smooth_sign():
     losses = MechanismConfig.load().losses
     ff = JointLossFeedForward.from_losses(losses, velocity_epsilon=[0.01, 0.01, 0.001])
     q = np.array([0.2, -0.3, 0.01])
-    fast = np.array([1.0, -1.0, 0.1])       # far above epsilon: tanh = sign
-    np.testing.assert_allclose(ff.effort(q, fast), losses.viscous * fast + losses.coulomb * np.sign(fast) + losses.elasticity * q, atol=1e-12)
-    np.testing.assert_allclose(ff.effort(q, np.zeros(3)), losses.elasticity * q)           # smooth through zero
-    at_eps = ff.effort(np.zeros(3), np.array([0.01, 0.01, 0.001])) - losses.viscous * [0.01, 0.01, 0.001]
+    fast = np.array([1.0, -1.0, 0.1])  # far above epsilon: tanh = sign
+    np.testing.assert_allclose(
+        ff.effort(q, fast),
+        losses.viscous * fast + losses.coulomb * np.sign(fast) + losses.elasticity * q,
+        atol=1e-12,
+    )
+    np.testing.assert_allclose(
+        ff.effort(q, np.zeros(3)), losses.elasticity * q
+    )  # smooth through zero
+    at_eps = ff.effort(np.zeros(3), np.array([0.01, 0.01, 0.001])) - losses.viscous * [
+        0.01,
+        0.01,
+        0.001,
+    ]
     np.testing.assert_allclose(at_eps, losses.coulomb * math.tanh(1.0))
-    np.testing.assert_allclose(ff.effort(-q, -fast), -ff.effort(q, fast))                   # odd
-    off = JointLossFeedForward.from_losses(losses, velocity_epsilon=[1, 1, 1], viscous=0.0, coulomb=0.0, elasticity=0.0)
+    np.testing.assert_allclose(ff.effort(-q, -fast), -ff.effort(q, fast))  # odd
+    off = JointLossFeedForward.from_losses(
+        losses, velocity_epsilon=[1, 1, 1], viscous=0.0, coulomb=0.0, elasticity=0.0
+    )
     assert not off.effort(q, fast).any()
     with pytest.raises(ControlConfigError, match="velocity_epsilon"):
         JointLossFeedForward.from_losses(losses, velocity_epsilon=[0.0, 1, 1])
@@ -192,10 +252,17 @@ def test_bad_law_choices_are_named(laws_config):
         make_law("pid", None, laws_config=laws_config)
     with pytest.raises(ControlConfigError, match="unknown gain set 'fast' for idc"):
         make_law("idc", "fast", laws_config=laws_config)
-    bad = {"idc": {"default_gain_set": "x", "gain_sets": {"x": {"kp": [1, 2, -3], "kv": [1, 1, 1]}}}}
+    bad = {
+        "idc": {"default_gain_set": "x", "gain_sets": {"x": {"kp": [1, 2, -3], "kv": [1, 1, 1]}}}
+    }
     with pytest.raises(ControlConfigError, match="kp"):
         make_law("idc", None, laws_config=bad)
-    bad = {"idc": {"default_gain_set": "x", "gain_sets": {"x": {"kp": [1, 2, 3], "kv": [1, 1, 1], "ki": [1, 0, 0]}}}}
+    bad = {
+        "idc": {
+            "default_gain_set": "x",
+            "gain_sets": {"x": {"kp": [1, 2, 3], "kv": [1, 1, 1], "ki": [1, 0, 0]}},
+        }
+    }
     with pytest.raises(ControlConfigError, match="integral_limit"):
         make_law("idc", None, laws_config=bad)
     with pytest.raises(ControlConfigError, match="gain_sets is missing"):

@@ -32,7 +32,6 @@ from arash_control.controller import (
     ControllerSettings,
     PreparedTrajectory,
     Sample,
-    TrajectoryRefused,
 )
 from arash_control.native_controller import NativeController
 from arash_control.simulate import ClosedLoop
@@ -42,7 +41,7 @@ from arash_dynamics import ConsoleModel
 
 TOL = 1e-9
 MS = 1_000_000
-REPORT_TEXT_LIMIT = 240   # the native Report keeps 240 characters, a longer text ends in "..."
+REPORT_TEXT_LIMIT = 240  # the native Report keeps 240 characters, a longer text ends in "..."
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +54,7 @@ def normalised(text: str) -> str:
     ``list(array)`` as ``np.float64(x)`` (the bad_sample text), the native one as ``x``; long texts
     are cut at 240 characters."""
     text = re.sub(r"np\.float64\(([^()]*)\)", r"\1", text)
-    return text if len(text) <= REPORT_TEXT_LIMIT else text[:REPORT_TEXT_LIMIT - 3] + "..."
+    return text if len(text) <= REPORT_TEXT_LIMIT else text[: REPORT_TEXT_LIMIT - 3] + "..."
 
 
 class Twin:
@@ -65,11 +64,15 @@ class Twin:
     def __init__(self, model, *, drive: str = "oracle", native_settings=None, **kwargs):
         self.oracle_reports: list[tuple[str, str, str]] = []
         self.native_reports: list[tuple[str, str, str]] = []
-        self.oracle = ControllerCore(model=model, report=lambda *r: self.oracle_reports.append(r), **kwargs)
+        self.oracle = ControllerCore(
+            model=model, report=lambda *r: self.oracle_reports.append(r), **kwargs
+        )
         native_kwargs = dict(kwargs)
         if native_settings is not None:
             native_kwargs["settings"] = native_settings
-        self.native = NativeController(model=model, report=lambda *r: self.native_reports.append(r), **native_kwargs)
+        self.native = NativeController(
+            model=model, report=lambda *r: self.native_reports.append(r), **native_kwargs
+        )
         self.drive = drive
         self.steps = 0
         self.commanded = 0
@@ -94,16 +97,33 @@ class Twin:
 
     def compare(self, where: str) -> None:
         o, n = self.oracle, self.native
-        for name in ("mode", "commanding", "status", "segment", "saturations", "feedforward_enabled", "trajectory_error"):
-            assert getattr(n, name) == getattr(o, name), f"{where}: {name} native {getattr(n, name)!r} != oracle {getattr(o, name)!r}"
+        for name in (
+            "mode",
+            "commanding",
+            "status",
+            "segment",
+            "saturations",
+            "feedforward_enabled",
+            "trajectory_error",
+        ):
+            assert getattr(n, name) == getattr(o, name), (
+                f"{where}: {name} native {getattr(n, name)!r} != oracle {getattr(o, name)!r}"
+            )
         assert (n.law.name, n.law.gain_set) == (o.law.name, o.law.gain_set), where
         assert (n.trajectory is None) == (o.trajectory is None), where
         if o.setpoint is None or n.setpoint is None:
-            assert o.setpoint is None and n.setpoint is None, f"{where}: setpoint {n.setpoint} vs oracle {o.setpoint}"
+            assert o.setpoint is None and n.setpoint is None, (
+                f"{where}: setpoint {n.setpoint} vs oracle {o.setpoint}"
+            )
         else:
-            diff = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(n.setpoint, o.setpoint))
+            diff = max(
+                float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
+                for a, b in zip(n.setpoint, o.setpoint)
+            )
             self.worst_setpoint = max(self.worst_setpoint, diff)
-            assert diff <= TOL, f"{where}: setpoint differs by {diff:.3g}: native {n.setpoint} oracle {o.setpoint}"
+            assert diff <= TOL, (
+                f"{where}: setpoint differs by {diff:.3g}: native {n.setpoint} oracle {o.setpoint}"
+            )
         expected = [(level, key, normalised(text)) for level, key, text in self.oracle_reports]
         assert self.native_reports == expected, f"{where}: reports differ"
         self.report_keys.update(key for _, key, _ in expected)
@@ -120,7 +140,9 @@ class Twin:
                 outcomes.append(None)
             except ControllerError as exc:
                 outcomes.append((type(exc).__name__, str(exc)))
-        assert outcomes[0] == outcomes[1], f"{method}{args}: oracle {outcomes[0]} native {outcomes[1]}"
+        assert outcomes[0] == outcomes[1], (
+            f"{method}{args}: oracle {outcomes[0]} native {outcomes[1]}"
+        )
         assert (outcomes[0] is not None) == refused, f"{method}{args}: {outcomes[0]}"
         self.compare(f"after {method}{args}")
         return outcomes[0]
@@ -137,7 +159,9 @@ class Twin:
         if expected is not None:
             diff = float(np.max(np.abs(got - expected)))
             self.worst_effort = max(self.worst_effort, diff)
-            assert diff <= TOL, f"{where}: effort differs by {diff:.3g}: native {got} oracle {expected}"
+            assert diff <= TOL, (
+                f"{where}: effort differs by {diff:.3g}: native {got} oracle {expected}"
+            )
             self.commanded += 1
         self.compare(where)
         self.segments[self.oracle.segment] += 1
@@ -145,16 +169,23 @@ class Twin:
         return expected if self.drive == "oracle" else got
 
     def summary(self) -> str:
-        return (f"{self.steps} samples ({self.commanded} commanded), max |effort diff| {self.worst_effort:.2e}, "
-                f"max |setpoint diff| {self.worst_setpoint:.2e}; segments {dict(self.segments)}; "
-                f"reports {dict(self.report_keys)}")
+        return (
+            f"{self.steps} samples ({self.commanded} commanded), max |effort diff| {self.worst_effort:.2e}, "
+            f"max |setpoint diff| {self.worst_setpoint:.2e}; segments {dict(self.segments)}; "
+            f"reports {dict(self.report_keys)}"
+        )
 
 
 class Stream:
     """A follow stream that the sample hook feeds while it is on."""
 
     def __init__(self, twin: Twin, target, velocity=None):
-        self.twin, self.target, self.velocity, self.on = twin, np.asarray(target, dtype=float), velocity, False
+        self.twin, self.target, self.velocity, self.on = (
+            twin,
+            np.asarray(target, dtype=float),
+            velocity,
+            False,
+        )
 
     def __call__(self, k: int, sample):
         if self.on:
@@ -163,8 +194,11 @@ class Stream:
 
 
 def loop_for(twin: Twin, **kwargs) -> ClosedLoop:
-    return ClosedLoop(controller=twin, plant=ConsolePlant(kwargs.pop("options", PlantOptions()), **kwargs.pop("plant", {})),
-                      **kwargs)
+    return ClosedLoop(
+        controller=twin,
+        plant=ConsolePlant(kwargs.pop("options", PlantOptions()), **kwargs.pop("plant", {})),
+        **kwargs,
+    )
 
 
 @pytest.mark.parametrize("drive", ["oracle", "native"])
@@ -172,7 +206,9 @@ def test_mode_tour_with_switches_mid_run_agrees(model, drive):
     """Every mode, law and trajectory switch mid-run (cross-fades, nested ones), the Fourier
     series, feed-forward on/off, follow with a stream that goes stale and resumes, disabled's
     fade to zero and a restart; either controller closing the loop."""
-    twin = Twin(model, drive=drive, mode="gravity", law="idc", gain_set="tuned", friction_feedforward=True)
+    twin = Twin(
+        model, drive=drive, mode="gravity", law="idc", gain_set="tuned", friction_feedforward=True
+    )
     stream = Stream(twin, ConsolePlant(PlantOptions()).q + [0.05, -0.03, 0.002])
     # CAD truth: gravity mode then holds the console roughly still (with the identified masses
     # it falls, and the move to the trajectory is rightly refused by both).
@@ -186,7 +222,7 @@ def test_mode_tour_with_switches_mid_run_agrees(model, drive):
     loop.run(0.5)
     twin.set_trajectory("excitation")
     loop.run(1.4)
-    twin.request("set_friction_feedforward", False)   # three fades nested within 0.2 s
+    twin.request("set_friction_feedforward", False)  # three fades nested within 0.2 s
     loop.run(0.05)
     twin.request("set_law", "idc", "paper")
     loop.run(0.05)
@@ -196,10 +232,10 @@ def test_mode_tour_with_switches_mid_run_agrees(model, drive):
     twin.request("set_mode", "follow")
     stream.on = True
     loop.run(0.6)
-    stream.on = False                                  # stale after 50 ms: hold
+    stream.on = False  # stale after 50 ms: hold
     loop.run(0.3)
     stream.target = stream.target + [-0.02, 0.01, -0.001]
-    stream.on = True                                   # resumed
+    stream.on = True  # resumed
     loop.run(0.4)
     twin.request("set_mode", "gravity")
     loop.run(0.3)
@@ -209,7 +245,17 @@ def test_mode_tour_with_switches_mid_run_agrees(model, drive):
     twin.request("set_mode", "gravity")
     loop.run(0.2)
     print(twin.summary())
-    for segment in ("gravity", "stop", "hold", "move", "tracking", "excitation", "cross_validation", "follow", "fade to zero"):
+    for segment in (
+        "gravity",
+        "stop",
+        "hold",
+        "move",
+        "tracking",
+        "excitation",
+        "cross_validation",
+        "follow",
+        "fade to zero",
+    ):
         assert twin.segments[segment] > 0, f"the tour never played {segment!r}"
     assert {"follow_stale", "follow_resumed"} <= set(twin.report_keys)
 
@@ -219,8 +265,15 @@ def test_every_gain_set_with_and_without_feedforward_in_every_law_mode(model):
     stream = Stream(twin, ConsolePlant(PlantOptions()).q + [0.03, 0.02, -0.001])
     loop = loop_for(twin, sample_hook=stream)
     loop.run(1.2)
-    combos = [(law, gains, ff) for law, sets in (("idc", ("paper", "stiff_pd", "tuned")), ("slotine_li", ("paper", "tuned")))
-              for gains in sets for ff in (False, True)]
+    combos = [
+        (law, gains, ff)
+        for law, sets in (
+            ("idc", ("paper", "stiff_pd", "tuned")),
+            ("slotine_li", ("paper", "tuned")),
+        )
+        for gains in sets
+        for ff in (False, True)
+    ]
     for mode in ("track", "follow", "hold"):
         twin.request("set_mode", mode)
         stream.on = mode == "follow"
@@ -240,15 +293,15 @@ def test_bad_stale_gapped_and_disabled_samples_agree(model):
 
     def corrupt(k, sample):
         stamp = sample.stamp_ns + offset["ns"]
-        tick = k * MS   # the driver's tick-counted time
+        tick = k * MS  # the driver's tick-counted time
         if k == 800:
-            offset["ns"] += 150 * MS                     # a 0.15 s gap (> max_sample_gap)
+            offset["ns"] += 150 * MS  # a 0.15 s gap (> max_sample_gap)
             stamp += 150 * MS
             tick += 150 * MS
         if k >= 800:
             tick += 150 * MS
         if k == 2300:
-            offset["ns"] += 85 * MS                      # a stall: the stamp jumps, the tick count does not
+            offset["ns"] += 85 * MS  # a stall: the stamp jumps, the tick count does not
             stamp += 85 * MS
         position = sample.position
         if 300 <= k < 305:
@@ -257,9 +310,14 @@ def test_bad_stale_gapped_and_disabled_samples_agree(model):
             position = np.array([np.inf, 0.0, 0.0])
         velocity = sample.velocity if k != 320 else np.array([0.0, 0.0, -np.inf])
         if 500 <= k < 505:
-            stamp = 499 * MS                             # not newer than the previous
-        return SimpleNamespace(stamp_ns=stamp, tick_time_ns=tick, position=position, velocity=velocity,
-                               operating_state=sample.operating_state)
+            stamp = 499 * MS  # not newer than the previous
+        return SimpleNamespace(
+            stamp_ns=stamp,
+            tick_time_ns=tick,
+            position=position,
+            velocity=velocity,
+            operating_state=sample.operating_state,
+        )
 
     def state(t):
         if 1.0 <= t < 1.1:
@@ -296,8 +354,11 @@ def test_refused_start_up_moves_fall_back_alike(model):
 
     # 2. moving fast when the console becomes enabled (pushed while the amplifiers are off)
     twin = Twin(model, mode="track", law="idc", gain_set="tuned")
-    loop = loop_for(twin, operating_state=lambda t: "ENABLED" if t >= 0.3 else "DISABLED",
-                    external=lambda t: np.array([0.06, 0.0, 0.0]) if t < 0.3 else np.zeros(3))
+    loop = loop_for(
+        twin,
+        operating_state=lambda t: "ENABLED" if t >= 0.3 else "DISABLED",
+        external=lambda t: np.array([0.06, 0.0, 0.0]) if t < 0.3 else np.zeros(3),
+    )
     loop.run(0.8)
     assert twin.oracle.mode == "hold"
     refusals = twin.report_keys["refused"]
@@ -306,12 +367,14 @@ def test_refused_start_up_moves_fall_back_alike(model):
     # 3. a move whose effort breaks the check (a tight effort fraction; the trajectory itself is
     #    given already checked), refused at entry after enabling, and refused on request
     settings = dataclasses.replace(ControllerSettings.load(), check_effort_fraction=0.1)
-    twin = Twin(model, settings=settings, mode="disabled")   # the default trajectory is refused at construction
+    twin = Twin(
+        model, settings=settings, mode="disabled"
+    )  # the default trajectory is refused at construction
     assert twin.oracle.trajectory is None and twin.report_keys["refused"] == 1
     tracking = ControllerCore(model=model, mode="disabled").trajectory
     twin.request("set_trajectory", tracking)
     loop = loop_for(twin, operating_state=lambda t: "ENABLED" if t >= 0.2 else "DISABLED")
-    twin.request("set_mode", "track")                      # not enabled yet: no move to check
+    twin.request("set_mode", "track")  # not enabled yet: no move to check
     loop.run(0.5)
     assert twin.oracle.mode == "hold" and twin.report_keys["refused"] == 2
     outcome = twin.request("set_mode", "track", refused=True)
@@ -320,8 +383,14 @@ def test_refused_start_up_moves_fall_back_alike(model):
 
 
 def test_a_trajectory_that_ends_stops_and_holds_alike(model):
-    short = Sinusoid(amplitude=[0.1, 0.05, 0.002], omega=[1.0, 2.0, 1.5], phase=[0.3, 0.0, 1.0],
-                     offset=[0.0, 0.3, 0.001], duration=1.3, name="short")
+    short = Sinusoid(
+        amplitude=[0.1, 0.05, 0.002],
+        omega=[1.0, 2.0, 1.5],
+        phase=[0.3, 0.0, 1.0],
+        offset=[0.0, 0.3, 0.001],
+        duration=1.3,
+        name="short",
+    )
     prepared = PreparedTrajectory(name="short", omega=None, trajectory=short, report=None)
     twin = Twin(model, mode="hold", law="slotine_li", gain_set="tuned", friction_feedforward=True)
     loop = loop_for(twin)
@@ -346,7 +415,13 @@ def test_nested_cross_fades_agree_up_to_the_native_depth(model):
         loop.run(0.001)
     loop.run(0.3)
     assert "blend_depth" not in twin.report_keys
-    native = NativeController(model=model, mode="hold", law="idc", gain_set="tuned", report=lambda *r: reports.append(r[1]))
+    native = NativeController(
+        model=model,
+        mode="hold",
+        law="idc",
+        gain_set="tuned",
+        report=lambda *r: reports.append(r[1]),
+    )
     reports: list[str] = []
     native_loop = ClosedLoop(controller=native, plant=ConsolePlant(PlantOptions()))
     native_loop.run(0.3)
@@ -361,10 +436,26 @@ def test_nested_cross_fades_agree_up_to_the_native_depth(model):
 def test_the_comparison_detects_a_different_controller(model):
     """The harness can fail: a native controller with one gain 1 % off is caught at once."""
     settings = ControllerSettings.load()
-    laws = {**settings.laws, "idc": {**settings.laws["idc"], "gain_sets": {
-        **settings.laws["idc"]["gain_sets"], "tuned": {**settings.laws["idc"]["gain_sets"]["tuned"],
-                                                        "kp": [5050.0, 5000.0, 10000.0]}}}}
-    twin = Twin(model, mode="hold", law="idc", gain_set="tuned", native_settings=dataclasses.replace(settings, laws=laws))
+    laws = {
+        **settings.laws,
+        "idc": {
+            **settings.laws["idc"],
+            "gain_sets": {
+                **settings.laws["idc"]["gain_sets"],
+                "tuned": {
+                    **settings.laws["idc"]["gain_sets"]["tuned"],
+                    "kp": [5050.0, 5000.0, 10000.0],
+                },
+            },
+        },
+    }
+    twin = Twin(
+        model,
+        mode="hold",
+        law="idc",
+        gain_set="tuned",
+        native_settings=dataclasses.replace(settings, laws=laws),
+    )
     with pytest.raises(AssertionError, match="effort differs by"):
         loop_for(twin, plant={"initial_pose": [0.01, 0.3, 0.0]}).run(0.5)
 
@@ -375,8 +466,15 @@ def test_sample_types_and_tick_time_are_read_as_the_oracle_reads_them(model):
     twin = Twin(model, mode="track")
     rest = np.array([0.0, math.radians(15.0), 0.0])
     for k in range(300):
-        twin.step(SimpleNamespace(stamp_ns=k * MS, tick_time_ns=3 * k * MS // 2, position=rest, velocity=np.zeros(3),
-                                  operating_state="ENABLED"))
+        twin.step(
+            SimpleNamespace(
+                stamp_ns=k * MS,
+                tick_time_ns=3 * k * MS // 2,
+                position=rest,
+                velocity=np.zeros(3),
+                operating_state="ENABLED",
+            )
+        )
     for k in range(300, 350):
         twin.step(Sample(k * MS, rest, np.zeros(3), "ENABLED"))
     odd = Sample(350 * MS, rest, np.zeros(3), "ENABLED_ISH")
@@ -384,7 +482,11 @@ def test_sample_types_and_tick_time_are_read_as_the_oracle_reads_them(model):
     # The native sample carries a state code: a name it does not know reads UNKNOWN.
     assert twin.oracle.status == "not commanding: console ENABLED_ISH"
     assert twin.native.status == "not commanding: console UNKNOWN"
-    assert [r[1] for r in twin.native_reports] == [r[1] for r in twin.oracle_reports] == ["not_enabled"]
+    assert (
+        [r[1] for r in twin.native_reports]
+        == [r[1] for r in twin.oracle_reports]
+        == ["not_enabled"]
+    )
     twin.oracle_reports.clear()
     twin.native_reports.clear()
     for k in range(351, 400):
@@ -393,7 +495,10 @@ def test_sample_types_and_tick_time_are_read_as_the_oracle_reads_them(model):
     reports = []
     native = NativeController(model=model, mode="gravity", report=lambda *r: reports.append(r[1]))
     assert native.step(Sample(0, rest[:2], np.zeros(3), "ENABLED")) is None
-    assert reports == ["bad_sample"] and native.status == "not commanding: non-finite or malformed measurement"
+    assert (
+        reports == ["bad_sample"]
+        and native.status == "not commanding: non-finite or malformed measurement"
+    )
 
 
 def test_a_long_refusal_is_reported_cut_at_240_characters(model):
@@ -406,15 +511,17 @@ def test_a_long_refusal_is_reported_cut_at_240_characters(model):
     twin.request("set_trajectory", tracking)
     start = np.array([0.0, 1.0, 0.0])
     for k in range(5):
-        twin.step(Sample(k * MS, start + [0.0, 0.0008 * k, 0.0], np.array([0.0, 0.8, 0.0]), "DISABLED"))
+        twin.step(
+            Sample(k * MS, start + [0.0, 0.0008 * k, 0.0], np.array([0.0, 0.8, 0.0]), "DISABLED")
+        )
     twin.request("set_mode", "track")
     twin.oracle_reports.clear()
     twin.native_reports.clear()
     moving = Sample(5 * MS, start + [0.0, 0.004, 0.0], np.array([0.0, 0.8, 0.0]), "ENABLED")
     twin.oracle.step(moving)
     twin.native.step(moving)
-    (level, key, text), = [r for r in twin.oracle_reports if r[1] == "refused"]
+    ((level, key, text),) = [r for r in twin.oracle_reports if r[1] == "refused"]
     assert len(text) > REPORT_TEXT_LIMIT and "position of psi" in text and "effort of" in text
     native = [r for r in twin.native_reports if r[1] == "refused"]
-    assert native == [(level, key, text[:REPORT_TEXT_LIMIT - 3] + "...")]
+    assert native == [(level, key, text[: REPORT_TEXT_LIMIT - 3] + "...")]
     assert twin.native.mode == twin.oracle.mode == "hold"

@@ -95,12 +95,18 @@ def test_step_and_setters_never_allocate(tmp_path):
     script = tmp_path / "scenario.py"
     script.write_text(SCENARIO)
     env = {**os.environ, "LD_PRELOAD": str(shim)}
-    done = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stderr
     outcome = json.loads(done.stdout.strip().splitlines()[-1])
     print(outcome)
     counts = outcome["counts"]
-    assert outcome["reached"] == {"tracking": "tracking", "follow": "follow", "disabled": [False, "disabled"]}
+    assert outcome["reached"] == {
+        "tracking": "tracking",
+        "follow": "follow",
+        "disabled": [False, "disabled"],
+    }
     assert outcome["saturated"] >= 10
     assert counts.pop("probe self-test") >= 1, "the probe must see an allocation it makes"
     assert counts.pop("mode at the end") == "hold", "the refused starts fell back to hold"

@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import math
 import socket
-import threading
 import time
 from typing import Iterator
 
@@ -28,7 +26,7 @@ from arash_dynamics.ros_common import make_joint_state
 from support import wait_for
 
 DRIVE = DriveTrain.load()
-REST = (100, 400, -300)   # counts inside the workspace
+REST = (100, 400, -300)  # counts inside the workspace
 Kind = _native.RequestKind
 
 
@@ -51,8 +49,17 @@ class RawBoard:
 
     def state_bytes(self, counts=REST, status: int | None = None) -> bytes:
         self.seq = P.seq_next(self.seq)
-        return P.encode_state(P.State(self.seq, 1000 * self.seq, tuple(counts), self.in_force,
-                                      self.status if status is None else status, 0, 0))
+        return P.encode_state(
+            P.State(
+                self.seq,
+                1000 * self.seq,
+                tuple(counts),
+                self.in_force,
+                self.status if status is None else status,
+                0,
+                0,
+            )
+        )
 
     def send(self, *datagrams: bytes) -> None:
         assert self.host is not None
@@ -78,11 +85,22 @@ class RawBoard:
 
 
 @contextlib.contextmanager
-def running_core(board: RawBoard, *, consumers: int = 1, before_command: bool = False, **params) -> Iterator[tuple]:
-    settings = DriverSettings.from_parameters({"board_port": board.port, "link_timeout": 5.0, "core_priority": 0,
-                                               "lock_memory": False, **params})
+def running_core(
+    board: RawBoard, *, consumers: int = 1, before_command: bool = False, **params
+) -> Iterator[tuple]:
+    settings = DriverSettings.from_parameters(
+        {
+            "board_port": board.port,
+            "link_timeout": 5.0,
+            "core_priority": 0,
+            "lock_memory": False,
+            **params,
+        }
+    )
     core = _native.Core(core_config(settings))
-    rings = [core.add_sample_consumer(1 << 14, before_command=before_command) for _ in range(consumers)]
+    rings = [
+        core.add_sample_consumer(1 << 14, before_command=before_command) for _ in range(consumers)
+    ]
     core.start()
     try:
         yield core, rings
@@ -105,8 +123,13 @@ def take_all(core, ring: int, count: int, timeout: float = 5.0) -> list:
 def test_pre_serialised_joint_state_deserialises_to_the_message():
     rng = np.random.default_rng(3)
     for _ in range(200):
-        stamp = int(rng.integers(0, (2**31 - 1) * 10**9))   # builtin_interfaces/Time.sec is an int32
-        fields = [None if rng.random() < 0.3 else tuple(rng.normal(size=3) * 10.0 ** rng.integers(-6, 6)) for _ in range(3)]
+        stamp = int(
+            rng.integers(0, (2**31 - 1) * 10**9)
+        )  # builtin_interfaces/Time.sec is an int32
+        fields = [
+            None if rng.random() < 0.3 else tuple(rng.normal(size=3) * 10.0 ** rng.integers(-6, 6))
+            for _ in range(3)
+        ]
         frame = "" if rng.random() < 0.5 else "frame_" + "x" * int(rng.integers(0, 7))
         data = _native.joint_state_cdr(stamp, frame, *fields)
         message = deserialize_message(data, JointState)
@@ -137,12 +160,21 @@ def test_a_burst_is_recorded_whole_and_only_its_newest_state_answered():
         # took. (The board's three sendto calls are not atomic: on a loaded machine the core may
         # wake for the first STATE alone, and then that one is the newest it has.)
         wakes = [int(w) for batch in batches for w in batch.wake_ns]
-        newest_of_wake = {wake: seq for seq, wake in zip(seqs, wakes)}   # the last seq of each wake-up
+        newest_of_wake = {
+            wake: seq for seq, wake in zip(seqs, wakes)
+        }  # the last seq of each wake-up
         answerable = {0, *newest_of_wake.values()}
-        assert all(c.state_seq in answerable for c in commands), ([c.state_seq for c in commands], seqs, wakes)
+        assert all(c.state_seq in answerable for c in commands), (
+            [c.state_seq for c in commands],
+            seqs,
+            wakes,
+        )
         stats = core.stats()
-        skipped = len(seqs) - len(set(wakes))   # the older STATEs of each wake-up
-        assert stats["backlog_skipped"] >= skipped and stats["invalid"].get("length", 0) + stats["invalid"].get("short", 0) == 1
+        skipped = len(seqs) - len(set(wakes))  # the older STATEs of each wake-up
+        assert (
+            stats["backlog_skipped"] >= skipped
+            and stats["invalid"].get("length", 0) + stats["invalid"].get("short", 0) == 1
+        )
 
 
 def test_every_sample_reaches_every_consumer_in_order():
@@ -179,12 +211,15 @@ def test_core_answers_every_state_while_python_holds_the_gil():
     ready, done = ctx.Event(), ctx.Event()
     port_queue = ctx.Queue()
     result_queue = ctx.Queue()
-    proc = ctx.Process(target=_paced_board, args=(port_queue, ready, done, result_queue, 2.0), daemon=True)
+    proc = ctx.Process(
+        target=_paced_board, args=(port_queue, ready, done, result_queue, 2.0), daemon=True
+    )
     proc.start()
     try:
         port = port_queue.get(timeout=30)
-        settings = DriverSettings.from_parameters({"board_port": port, "link_timeout": 5.0, "core_priority": 0,
-                                                   "lock_memory": False})
+        settings = DriverSettings.from_parameters(
+            {"board_port": port, "link_timeout": 5.0, "core_priority": 0, "lock_memory": False}
+        )
         core = _native.Core(core_config(settings))
         core.start()
         try:
@@ -205,7 +240,7 @@ def test_core_answers_every_state_while_python_holds_the_gil():
         proc.join(10)
         if proc.is_alive():
             proc.kill()
-    assert board["watchdog_like_gaps"] == 0, board      # never 20 STATEs without a COMMAND
+    assert board["watchdog_like_gaps"] == 0, board  # never 20 STATEs without a COMMAND
     assert board["states"] > 1000
     answered = stats["commands_sent"].get("zero", 0) - started
     assert answered >= 0.98 * board["states_while_held"], (answered, board)
@@ -224,7 +259,9 @@ def _paced_board(port_queue, ready, done, result_queue, seconds) -> None:
     port_queue.put(sock.getsockname()[1])
     _data, host = sock.recvfrom(2048)
     seq, in_force, status, without, worst = 0, 0, 0, 0, 0
-    counting = False   # from the first COMMAND after `ready` (before it, keepalives are 100 ms apart)
+    counting = (
+        False  # from the first COMMAND after `ready` (before it, keepalives are 100 ms apart)
+    )
     states = held_states = 0
     period = 0.001
     deadline = time.monotonic()
@@ -246,7 +283,7 @@ def _paced_board(port_queue, ready, done, result_queue, seconds) -> None:
             if time.monotonic() >= deadline:
                 break
         if time.monotonic() - deadline > 0.01:
-            deadline = time.monotonic()   # this process was not scheduled: no burst
+            deadline = time.monotonic()  # this process was not scheduled: no burst
         seq += 1
         without += 1
         if counting:
@@ -255,8 +292,14 @@ def _paced_board(port_queue, ready, done, result_queue, seconds) -> None:
         states += 1
         if ready.is_set():
             held_states += 1
-    result_queue.put({"states": states, "states_while_held": held_states,
-                      "watchdog_like_gaps": int(worst >= 20), "most_states_without_command": worst})
+    result_queue.put(
+        {
+            "states": states,
+            "states_while_held": held_states,
+            "watchdog_like_gaps": int(worst >= 20),
+            "most_states_without_command": worst,
+        }
+    )
     sock.close()
 
 
@@ -279,18 +322,18 @@ def test_external_controller_that_pauses_or_starts_late_takes_over_again():
             return board.commands(0.003)
 
         expected = DRIVE.effort_to_dac([0.1, -0.1, 1.0])
-        for _ in range(40):                      # the controller starts late: zero current first
+        for _ in range(40):  # the controller starts late: zero current first
             commands = step()
         assert commands and all(c.dac == (0, 0, 0) and c.enable for c in commands)
         got = [c for _ in range(40) for c in step((0.1, -0.1, 1.0))]
         assert got[-1].dac == expected
         # its effort goes out with the STATE after the one it was computed from
         assert got[-1].state_seq == board.seq - 1
-        time.sleep(0.05)                          # the controller pauses (> command_timeout)
+        time.sleep(0.05)  # the controller pauses (> command_timeout)
         paused = [c for _ in range(20) for c in step()]
         assert paused[-1].dac == (0, 0, 0)
         resumed = [c for _ in range(40) for c in step((0.1, -0.1, 1.0))]
-        assert resumed[-1].dac == expected        # takes over again
+        assert resumed[-1].dac == expected  # takes over again
         stats = core.stats()
         assert stats["command_timeouts"] >= 1 and stats["commands_dropped"].get("too_old", 0) == 0
 
@@ -302,7 +345,9 @@ def test_external_wait_lets_the_controller_answer_the_state_it_computed_from(ext
     COMMAND can name the very STATE it answers. Without it the sample reaches the controller only
     after the COMMAND went out, so no COMMAND can (that half is exact)."""
     board = RawBoard()
-    with running_core(board, before_command=True, command_timeout=0.01, external_wait=external_wait) as (core, (ring,)):
+    with running_core(
+        board, before_command=True, command_timeout=0.01, external_wait=external_wait
+    ) as (core, (ring,)):
         assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
         board.wait_hello()
         board.send(board.state_bytes())

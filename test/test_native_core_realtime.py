@@ -144,7 +144,9 @@ def test_the_core_loop_never_allocates_after_its_set_up(tmp_path):
     script = tmp_path / "scenario.py"
     script.write_text(SCENARIO)
     env = {**os.environ, "LD_PRELOAD": str(shim)}
-    done = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stderr[-4000:]
     outcome = json.loads(done.stdout.strip().splitlines()[-1])
     print(outcome)
@@ -162,7 +164,9 @@ def test_without_the_shim_the_count_says_so():
 
     if "count_malloc" in os.environ.get("LD_PRELOAD", ""):
         return
-    core = _native.Core(core_config(DriverSettings.from_parameters({"core_priority": 0, "lock_memory": False})))
+    core = _native.Core(
+        core_config(DriverSettings.from_parameters({"core_priority": 0, "lock_memory": False}))
+    )
     core.start()
     try:
         core.call(_native.RequestKind.ACTIVATE, b"", 2.0)

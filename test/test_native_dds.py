@@ -34,7 +34,11 @@ from support import REPO, managed, wait_for  # noqa: E402
 
 NAMES = ("phi", "psi", "d")
 FIELDS = ("position", "velocity", "effort")
-FLAGS = {"position": _native.dds.POSITION, "velocity": _native.dds.VELOCITY, "effort": _native.dds.EFFORT}
+FLAGS = {
+    "position": _native.dds.POSITION,
+    "velocity": _native.dds.VELOCITY,
+    "effort": _native.dds.EFFORT,
+}
 
 
 def random_joint_state(rng: np.random.Generator) -> JointState:
@@ -57,7 +61,9 @@ def random_joint_state(rng: np.random.Generator) -> JointState:
         length = int(rng.choice([0, 3, 3, 3, 3, 2, 4]))
         values = rng.normal(size=length)
         if length and rng.random() < 0.05:
-            values[int(rng.integers(0, length))] = float(rng.choice([math.nan, math.inf, -math.inf]))
+            values[int(rng.integers(0, length))] = float(
+                rng.choice([math.nan, math.inf, -math.inf])
+            )
         setattr(msg, field, values.tolist())
     return msg
 
@@ -85,7 +91,7 @@ def test_native_decoder_agrees_with_parse_joint_state():
             assert (name in fields) == (name in expected), name
             if name in expected:
                 np.testing.assert_array_equal(fields[name], expected[name])
-    assert min(verdicts.values()) > 300, verdicts   # both branches exercised
+    assert min(verdicts.values()) > 300, verdicts  # both branches exercised
 
 
 def test_native_decoder_refuses_undecodable_bytes():
@@ -97,7 +103,7 @@ def test_native_decoder_refuses_undecodable_bytes():
 
 # ------------------------------------------------------------------------------ over DDS
 NS = "/gilprobe"
-HOLDS = 12          # GIL holds of HOLD_S each, one every 150 ms
+HOLDS = 12  # GIL holds of HOLD_S each, one every 150 ms
 HOLD_S = 0.05
 EDGE_NS = 5_000_000  # the first and last 5 ms of a hold are not counted (thread hand-over)
 
@@ -118,8 +124,11 @@ def answered_inside_holds(engine_params: list, tmp_path) -> tuple[float, int, fl
     tmp_path.mkdir(parents=True, exist_ok=True)
     context = Context()
     rclpy.init(context=context)
-    node = ControllerNode(context=context, namespace=NS, parameter_overrides=[Parameter("mode", value="gravity"),
-                                                                             *engine_params])
+    node = ControllerNode(
+        context=context,
+        namespace=NS,
+        parameter_overrides=[Parameter("mode", value="gravity"), *engine_params],
+    )
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -127,19 +136,29 @@ def answered_inside_holds(engine_params: list, tmp_path) -> tuple[float, int, fl
     holds: list[tuple[int, int]] = []
     old_interval = sys.getswitchinterval()
     try:
-        cmd = [sys.executable, "-P", str(REPO / "test" / "dds_probe.py"), "--ns", NS, "--samples", "2500"]
+        cmd = [
+            sys.executable,
+            "-P",
+            str(REPO / "test" / "dds_probe.py"),
+            "--ns",
+            NS,
+            "--samples",
+            "2500",
+        ]
         with managed(cmd, tmp_path / "probe.log") as probe:
             assert wait_for(lambda: '"ready"' in probe.output(), 60.0), probe.output()
-            time.sleep(0.3)   # the probe is publishing now
-            sys.setswitchinterval(1.0)   # the executor thread must not take the GIL mid-hold
+            time.sleep(0.3)  # the probe is publishing now
+            sys.setswitchinterval(1.0)  # the executor thread must not take the GIL mid-hold
             for _ in range(HOLDS):
                 start = time.time_ns()
                 hold_the_gil(HOLD_S)
                 holds.append((start, time.time_ns()))
                 time.sleep(0.1)
             sys.setswitchinterval(old_interval)
-            assert wait_for(lambda: '"sent"' in probe.output() or not probe.alive(), 60.0), probe.output()
-            line = [l for l in probe.output().splitlines() if l.startswith('{"sent"')]
+            assert wait_for(lambda: '"sent"' in probe.output() or not probe.alive(), 60.0), (
+                probe.output()
+            )
+            line = [text for text in probe.output().splitlines() if text.startswith('{"sent"')]
             assert line, probe.output()
             result = json.loads(line[0])
     finally:
@@ -157,12 +176,21 @@ def answered_inside_holds(engine_params: list, tmp_path) -> tuple[float, int, fl
 
 
 @pytest.mark.ros
-@pytest.mark.skipif("ROS_DOMAIN_ID" not in os.environ, reason="DDS tests run through ros_ws/test.sh (own ROS_DOMAIN_ID)")
+@pytest.mark.skipif(
+    "ROS_DOMAIN_ID" not in os.environ,
+    reason="DDS tests run through ros_ws/test.sh (own ROS_DOMAIN_ID)",
+)
 def test_the_native_loop_answers_while_python_holds_the_gil(tmp_path):
     native_inside, count, native_all = answered_inside_holds([], tmp_path / "native")
-    executor_inside, _, executor_all = answered_inside_holds([Parameter("native_loop", value=False)], tmp_path / "rclpy")
-    print(f"answered inside {HOLDS} GIL holds of {HOLD_S * 1e3:.0f} ms ({count} samples): native loop "
-          f"{native_inside:.1%}, rclpy executor {executor_inside:.1%}; overall {native_all:.1%} / {executor_all:.1%}")
+    executor_inside, _, executor_all = answered_inside_holds(
+        [Parameter("native_loop", value=False)], tmp_path / "rclpy"
+    )
+    print(
+        f"answered inside {HOLDS} GIL holds of {HOLD_S * 1e3:.0f} ms ({count} samples): native loop "
+        f"{native_inside:.1%}, rclpy executor {executor_inside:.1%}; overall {native_all:.1%} / {executor_all:.1%}"
+    )
     assert count > HOLDS * 20
-    assert executor_inside < 0.5, "the rclpy path answered through the GIL holds: the test would not show a difference"
+    assert executor_inside < 0.5, (
+        "the rclpy path answered through the GIL holds: the test would not show a difference"
+    )
     assert native_inside >= 0.8

@@ -15,7 +15,12 @@ import numpy as np
 import pytest
 
 from arash_control.controller import ControllerCore, TrajectoryRefused
-from arash_control.native_controller import NativeController, native_config, native_model, native_trajectory
+from arash_control.native_controller import (
+    NativeController,
+    native_config,
+    native_model,
+    native_trajectory,
+)
 from arash_control.trajectories import (
     TRAJECTORY_NAMES,
     FourierSeries,
@@ -42,7 +47,9 @@ def spec_of(name, omega=None):
     from arash_control.controller import PreparedTrajectory
 
     traj = load_trajectory(name, omega=omega)
-    return traj, native_trajectory(PreparedTrajectory(name=name, omega=omega, trajectory=traj, report=None))
+    return traj, native_trajectory(
+        PreparedTrajectory(name=name, omega=omega, trajectory=traj, report=None)
+    )
 
 
 def assert_point(native, python, tol=TOL):
@@ -68,7 +75,7 @@ def finite_difference_check(sample, times, h=1e-5):
 def test_named_trajectories_sample_as_python_and_have_consistent_derivatives(name):
     traj, spec = spec_of(name)
     horizon = traj.duration if math.isfinite(traj.duration) else traj.period
-    times = np.linspace(0.0, horizon * 1.2, 301)   # past the end of a finite one too
+    times = np.linspace(0.0, horizon * 1.2, 301)  # past the end of a finite one too
     for t in times:
         assert_point(spec.sample(t), traj.sample(t))
     finite_difference_check(spec.sample, np.linspace(0.01, min(horizon, 20.0) - 0.01, 97))
@@ -79,12 +86,16 @@ def test_named_trajectories_sample_as_python_and_have_consistent_derivatives(nam
 def test_a_fourier_series_of_eight_harmonics_sums_as_numpy_and_nine_are_refused():
     a, b = RNG.normal(size=(3, 8)) * 0.05, RNG.normal(size=(3, 8)) * 0.05
     python = FourierSeries(a=a, b=b, q0=[0.1, 0.2, 0.003], period=7.0, duration=20.0)
-    native = control.FourierSeries(a=a.tolist(), b=b.tolist(), q0=[0.1, 0.2, 0.003], period=7.0, duration=20.0)
+    native = control.FourierSeries(
+        a=a.tolist(), b=b.tolist(), q0=[0.1, 0.2, 0.003], period=7.0, duration=20.0
+    )
     for t in np.linspace(0.0, 25.0, 777):
         assert_point(native.sample(t), python.sample(t), tol=1e-15)
     finite_difference_check(native.sample, np.linspace(0.1, 19.9, 51))
     with pytest.raises(ValueError, match="1 to 8 harmonics"):
-        control.FourierSeries(a=np.zeros((3, 9)).tolist(), b=np.zeros((3, 9)).tolist(), q0=[0, 0, 0], period=1.0)
+        control.FourierSeries(
+            a=np.zeros((3, 9)).tolist(), b=np.zeros((3, 9)).tolist(), q0=[0, 0, 0], period=1.0
+        )
 
 
 def test_quintic_coefficients_boundaries_and_derivatives_match_python():
@@ -93,7 +104,15 @@ def test_quintic_coefficients_boundaries_and_derivatives_match_python():
         qd0, qdd0, qd1, qdd1 = (RNG.normal(size=3) for _ in range(4))
         duration = float(RNG.uniform(0.05, 5.0))
         python = Quintic(q0, q1, duration, qd0=qd0, qdd0=qdd0, qd1=qd1, qdd1=qdd1)
-        native = control.Quintic(q0.tolist(), q1.tolist(), duration, qd0.tolist(), qdd0.tolist(), qd1.tolist(), qdd1.tolist())
+        native = control.Quintic(
+            q0.tolist(),
+            q1.tolist(),
+            duration,
+            qd0.tolist(),
+            qdd0.tolist(),
+            qd1.tolist(),
+            qdd1.tolist(),
+        )
         np.testing.assert_array_equal(native.coefficients, python.coefficients)
         for t in np.linspace(-0.5, duration + 0.5, 41):
             assert_point(native.sample(t), python.sample(t))
@@ -106,8 +125,11 @@ def test_quintic_coefficients_boundaries_and_derivatives_match_python():
 
 def random_state(scale_v=0.1, scale_a=0.2):
     q = RNG.uniform([-0.6, -0.4, -0.02], [0.6, 0.9, 0.012])
-    return TrajectorySample(q, RNG.normal(size=3) * scale_v * np.array([1, 1, 0.02]),
-                            RNG.normal(size=3) * scale_a * np.array([1, 1, 0.02]))
+    return TrajectorySample(
+        q,
+        RNG.normal(size=3) * scale_v * np.array([1, 1, 0.02]),
+        RNG.normal(size=3) * scale_a * np.array([1, 1, 0.02]),
+    )
 
 
 def test_plan_move_picks_the_same_duration_and_refuses_with_the_same_reason():
@@ -117,7 +139,9 @@ def test_plan_move_picks_the_same_duration_and_refuses_with_the_same_reason():
         start, target = random_state(scale_v=0.1 if k % 2 else 0.6), random_state()
         args = (*start, *target, vmax, amax, 1.0)
         try:
-            python = plan_move(start, target, velocity_limit=vmax, acceleration_limit=amax, min_duration=1.0)
+            python = plan_move(
+                start, target, velocity_limit=vmax, acceleration_limit=amax, min_duration=1.0
+            )
         except TrajectoryError as exc:
             with pytest.raises(ValueError) as refused:
                 control.plan_move(*(np.asarray(x).tolist() for x in args[:6]), vmax, amax, 1.0)
@@ -142,11 +166,20 @@ def test_plan_move_picks_the_same_duration_and_refuses_with_the_same_reason():
     with pytest.raises(TrajectoryError) as python_refusal:
         plan_move(fast, fast, velocity_limit=vmax, acceleration_limit=amax, min_duration=1.0)
     with pytest.raises(ValueError) as native_refusal:
-        control.plan_move([0, 0, 0], [1.0, 0, 0], [0, 0, 0], [0, 0, 0], [1.0, 0, 0], [0, 0, 0], vmax, amax, 1.0)
-    assert str(native_refusal.value) == str(python_refusal.value) == (
-        "the move's start state already exceeds the limits: qd=[1.0, 0.0, 0.0], qdd=[0.0, 0.0, 0.0]")
+        control.plan_move(
+            [0, 0, 0], [1.0, 0, 0], [0, 0, 0], [0, 0, 0], [1.0, 0, 0], [0, 0, 0], vmax, amax, 1.0
+        )
+    assert (
+        str(native_refusal.value)
+        == str(python_refusal.value)
+        == (
+            "the move's start state already exceeds the limits: qd=[1.0, 0.0, 0.0], qdd=[0.0, 0.0, 0.0]"
+        )
+    )
     with pytest.raises(ValueError, match="must be > 0"):
-        control.plan_move([0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 1, 1], amax, 1.0)
+        control.plan_move(
+            [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 1, 1], amax, 1.0
+        )
 
 
 def test_stop_and_hold_brakes_and_holds_as_python():
@@ -162,7 +195,9 @@ def test_stop_and_hold_brakes_and_holds_as_python():
             index, _ = python.segment_at(t)
             assert name == python.segments[index].name
             assert_point(point, python.sample(t))
-        finite_difference_check(lambda t: native.sample(t)[1:], np.linspace(0.01, stop_time - 0.01, 23))
+        finite_difference_check(
+            lambda t: native.sample(t)[1:], np.linspace(0.01, stop_time - 0.01, 23)
+        )
 
 
 def test_plan_track_is_pythons_move_then_trajectory_and_refuses_alike(model):
@@ -178,10 +213,14 @@ def test_plan_track_is_pythons_move_then_trajectory_and_refuses_alike(model):
             try:
                 python = core._plan_track(state, prepared)
             except TrajectoryRefused as exc:
-                plan, reason = control.plan_track(checker, config, spec, state.q.tolist(), state.qd.tolist())
+                plan, reason = control.plan_track(
+                    checker, config, spec, state.q.tolist(), state.qd.tolist()
+                )
                 assert plan is None and reason == str(exc)
                 continue
-            plan, reason = control.plan_track(checker, config, spec, state.q.tolist(), state.qd.tolist())
+            plan, reason = control.plan_track(
+                checker, config, spec, state.q.tolist(), state.qd.tolist()
+            )
             assert reason is None and plan.segment_names == ["move", name]
             assert plan.starts == python.starts.tolist()
             for t in np.linspace(0.0, plan.starts[1] + 3.0, 157):
@@ -194,17 +233,23 @@ def test_plan_track_is_pythons_move_then_trajectory_and_refuses_alike(model):
     outside = TrajectorySample(np.array([0.0, math.radians(62.0), 0.0]), np.zeros(3), np.zeros(3))
     with pytest.raises(TrajectoryRefused) as refusal:
         core._plan_track(outside, prepared)
-    assert control.plan_track(checker, config, native_trajectory(prepared), outside.q.tolist(), [0, 0, 0]) == (
-        None, str(refusal.value))
+    assert control.plan_track(
+        checker, config, native_trajectory(prepared), outside.q.tolist(), [0, 0, 0]
+    ) == (None, str(refusal.value))
     config.check_effort_fraction = 0.1
     import dataclasses
-    tight = ControllerCore(model=model, mode="disabled",
-                           settings=dataclasses.replace(core.settings, check_effort_fraction=0.1))
+
+    tight = ControllerCore(
+        model=model,
+        mode="disabled",
+        settings=dataclasses.replace(core.settings, check_effort_fraction=0.1),
+    )
     rest = TrajectorySample(np.array([0.0, 0.26, 0.0]), np.zeros(3), np.zeros(3))
     with pytest.raises(TrajectoryRefused, match="effort of d") as refusal:
         tight._plan_track(rest, prepared)
-    assert control.plan_track(checker, config, native_trajectory(prepared), rest.q.tolist(), [0, 0, 0]) == (
-        None, str(refusal.value))
+    assert control.plan_track(
+        checker, config, native_trajectory(prepared), rest.q.tolist(), [0, 0, 0]
+    ) == (None, str(refusal.value))
 
 
 def test_a_trajectory_that_ends_gets_stop_then_hold(model):
@@ -212,13 +257,24 @@ def test_a_trajectory_that_ends_gets_stop_then_hold(model):
     from arash_control.trajectories import Sinusoid
 
     core = ControllerCore(model=model, mode="disabled")
-    short = Sinusoid(amplitude=[0.1, 0.05, 0.002], omega=[1.0, 2.0, 1.5], phase=[0.3, 0.0, 1.0],
-                     offset=[0.0, 0.3, 0.001], duration=1.3, name="short")
+    short = Sinusoid(
+        amplitude=[0.1, 0.05, 0.002],
+        omega=[1.0, 2.0, 1.5],
+        phase=[0.3, 0.0, 1.0],
+        offset=[0.0, 0.3, 0.001],
+        duration=1.3,
+        name="short",
+    )
     prepared = PreparedTrajectory(name="short", omega=None, trajectory=short, report=None)
     state = TrajectorySample(np.array([0.0, 0.26, 0.0]), np.zeros(3), np.zeros(3))
     python = core._plan_track(state, prepared)
-    plan, reason = control.plan_track(native_model(model), native_config(core.settings, core.console, model),
-                                      native_trajectory(prepared), state.q.tolist(), [0, 0, 0])
+    plan, reason = control.plan_track(
+        native_model(model),
+        native_config(core.settings, core.console, model),
+        native_trajectory(prepared),
+        state.q.tolist(),
+        [0, 0, 0],
+    )
     assert reason is None and plan.segment_names == ["move", "short", "stop then hold"]
     assert plan.segment_names == [s.name for s in python.segments]
     for t in np.linspace(0.0, plan.starts[2] + 2.0, 301):
@@ -227,17 +283,49 @@ def test_a_trajectory_that_ends_gets_stop_then_hold(model):
         assert_point(point, python.sample(t))
 
 
-@pytest.mark.parametrize("value", [0.0, -0.0, 1.0, 0.1, -0.027, 1e-5, 1.5e-5, 0.0001, 123456.789, 1e16, 1.2345678901234567e15,
-                                   9.999999999999999e15, 2.5e-300, -1e300, 5e-324, math.pi, 1 / 3])
+@pytest.mark.parametrize(
+    "value",
+    [
+        0.0,
+        -0.0,
+        1.0,
+        0.1,
+        -0.027,
+        1e-5,
+        1.5e-5,
+        0.0001,
+        123456.789,
+        1e16,
+        1.2345678901234567e15,
+        9.999999999999999e15,
+        2.5e-300,
+        -1e300,
+        5e-324,
+        math.pi,
+        1 / 3,
+    ],
+)
 def test_report_numbers_are_written_as_pythons_repr(model, value):
     """The native report texts print floats as Python's repr does (the bad_sample text shows
     the measurement as it came)."""
     reports = []
     native = NativeController(model=model, mode="gravity", report=lambda *r: reports.append(r))
-    native.step(type("S", (), dict(stamp_ns=0, position=np.array([value, math.nan, -value]),
-                                   velocity=np.array([0.0, value, 2.0]), operating_state="ENABLED"))())
-    assert reports[-1][2] == (f"measurement not usable (position [{value!r}, nan, {-value!r}], velocity "
-                              f"[0.0, {value!r}, 2.0]): not commanding")
+    native.step(
+        type(
+            "S",
+            (),
+            dict(
+                stamp_ns=0,
+                position=np.array([value, math.nan, -value]),
+                velocity=np.array([0.0, value, 2.0]),
+                operating_state="ENABLED",
+            ),
+        )()
+    )
+    assert reports[-1][2] == (
+        f"measurement not usable (position [{value!r}, nan, {-value!r}], velocity "
+        f"[0.0, {value!r}, 2.0]): not commanding"
+    )
 
 
 def test_random_floats_are_written_as_pythons_repr(model):
@@ -245,8 +333,20 @@ def test_random_floats_are_written_as_pythons_repr(model):
     native = NativeController(model=model, mode="gravity", report=lambda *r: reports.append(r))
     values = RNG.normal(size=600) * 10.0 ** RNG.integers(-20, 20, size=600)
     for k in range(0, 600, 2):
-        native.step(type("S", (), dict(stamp_ns=k, position=np.array([values[k], math.inf, values[k + 1]]),
-                                       velocity=np.zeros(3), operating_state="ENABLED"))())
-        expected = (f"measurement not usable (position [{float(values[k])!r}, inf, {float(values[k + 1])!r}], "
-                    "velocity [0.0, 0.0, 0.0]): not commanding")
+        native.step(
+            type(
+                "S",
+                (),
+                dict(
+                    stamp_ns=k,
+                    position=np.array([values[k], math.inf, values[k + 1]]),
+                    velocity=np.zeros(3),
+                    operating_state="ENABLED",
+                ),
+            )()
+        )
+        expected = (
+            f"measurement not usable (position [{float(values[k])!r}, inf, {float(values[k + 1])!r}], "
+            "velocity [0.0, 0.0, 0.0]): not commanding"
+        )
         assert reports[-1][2] == expected

@@ -79,7 +79,11 @@ def undeclared(package_root: Path) -> dict[str, str]:
     name = (ET.parse(package_xml).getroot().findtext("name") or "").strip()
     keys = declared(package_xml)
     imports = imported_modules(package_root / name, name)
-    return {module: ROSDEP_KEYS.get(module, module) for module in imports if ROSDEP_KEYS.get(module, module) not in keys}
+    return {
+        module: ROSDEP_KEYS.get(module, module)
+        for module in imports
+        if ROSDEP_KEYS.get(module, module) not in keys
+    }
 
 
 @pytest.mark.parametrize("package", PACKAGES)
@@ -87,14 +91,25 @@ def test_package_xml_declares_every_import(package: str) -> None:
     root = REPO / package
     missing = undeclared(root)
     imports = imported_modules(root / package, package)
-    detail = "; ".join(f"{key} (import {module} in {', '.join(sorted(imports[module]))})" for module, key in sorted(missing.items()))
+    detail = "; ".join(
+        f"{key} (import {module} in {', '.join(sorted(imports[module]))})"
+        for module, key in sorted(missing.items())
+    )
     assert not missing, f"{package}/package.xml does not declare: {detail}"
 
 
 def test_the_scan_sees_the_imports() -> None:
     # Not vacuous: what arash_control is known to import is found, and nothing of the stdlib.
     imports = imported_modules(REPO / "arash_control" / "arash_control", "arash_control")
-    assert {"rclpy", "rosbags", "yaml", "numpy", "matplotlib", "std_srvs", "arash_dynamics"} <= set(imports)
+    assert {
+        "rclpy",
+        "rosbags",
+        "yaml",
+        "numpy",
+        "matplotlib",
+        "std_srvs",
+        "arash_dynamics",
+    } <= set(imports)
     assert "session/bag_metadata.py" in imports["rosbags"]
     assert not {"os", "sys", "json", "__future__", "arash_control"} & set(imports)
 
@@ -108,18 +123,27 @@ def test_an_undeclared_import_is_found(tmp_path: Path) -> None:
         "  <!-- pip: rosbags -->\n</package>\n",
         encoding="utf-8",
     )
-    (root / "demo_pkg" / "__init__.py").write_text("import os\nfrom . import sub\nfrom demo_pkg.sub import mod\n", encoding="utf-8")
+    (root / "demo_pkg" / "__init__.py").write_text(
+        "import os\nfrom . import sub\nfrom demo_pkg.sub import mod\n", encoding="utf-8"
+    )
     (root / "demo_pkg" / "sub" / "mod.py").write_text(
         "import rclpy.node\nfrom rosbags.typesys import Stores\n\n"
         "def plot():\n    import yaml\n    import numpy as np\n    from std_srvs.srv import Trigger\n",
         encoding="utf-8",
     )
     # numpy is only a build_depend: not there at run time.
-    assert undeclared(root) == {"yaml": "python3-yaml", "numpy": "python3-numpy", "std_srvs": "std_srvs"}
+    assert undeclared(root) == {
+        "yaml": "python3-yaml",
+        "numpy": "python3-numpy",
+        "std_srvs": "std_srvs",
+    }
     text = (root / "package.xml").read_text(encoding="utf-8")
     (root / "package.xml").write_text(
-        text.replace("</package>", "  <exec_depend>python3-yaml</exec_depend>\n  <depend>python3-numpy</depend>\n"
-                     "  <exec_depend>std_srvs</exec_depend>\n</package>"),
+        text.replace(
+            "</package>",
+            "  <exec_depend>python3-yaml</exec_depend>\n  <depend>python3-numpy</depend>\n"
+            "  <exec_depend>std_srvs</exec_depend>\n</package>",
+        ),
         encoding="utf-8",
     )
     assert undeclared(root) == {}

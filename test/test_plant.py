@@ -42,8 +42,16 @@ def kind(request) -> str:
     return request.param
 
 
-def make_plant(truth: ConsoleModel, kind: str = "python", pose=(0.0, 0.2617993877991494, 0.0), **options):
-    return PLANTS[kind](PlantOptions(**options), initial_pose=pose, model=truth, mechanism=MECHANISM, console=CONSOLE)
+def make_plant(
+    truth: ConsoleModel, kind: str = "python", pose=(0.0, 0.2617993877991494, 0.0), **options
+):
+    return PLANTS[kind](
+        PlantOptions(**options),
+        initial_pose=pose,
+        model=truth,
+        mechanism=MECHANISM,
+        console=CONSOLE,
+    )
 
 
 def run(plant: ConsolePlant, ticks: int, effort=(0.0, 0.0, 0.0), record: bool = False):
@@ -57,7 +65,9 @@ def run(plant: ConsolePlant, ticks: int, effort=(0.0, 0.0, 0.0), record: bool = 
 
 def static_residual(spec: SpecDynamics, q) -> np.ndarray:
     """``g(q) + Ke q``: what friction must hold at rest with the amplifiers off."""
-    return spec.gravity(np.asarray(q, dtype=float)) + LOSSES.elasticity * np.asarray(q, dtype=float)
+    return spec.gravity(np.asarray(q, dtype=float)) + LOSSES.elasticity * np.asarray(
+        q, dtype=float
+    )
 
 
 # ---------------------------------------------------------------------- the integrator itself
@@ -91,19 +101,30 @@ def test_viscous_friction_is_implicit_and_coulomb_opposes_sliding(truth, spec, k
     h = 1e-5
     plant.step(np.zeros(3), h)
     mass, coriolis, gravity = spec.dynamics_terms(q, qd)
-    rhs = mass @ qd + h * (-coriolis @ qd - gravity - LOSSES.elasticity * q - LOSSES.coulomb * np.sign(qd))
+    rhs = mass @ qd + h * (
+        -coriolis @ qd - gravity - LOSSES.elasticity * q - LOSSES.coulomb * np.sign(qd)
+    )
     expected = np.linalg.solve(mass + h * np.diag(LOSSES.viscous), rhs)
     np.testing.assert_allclose(plant.qd, expected, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(plant.loss_torque(q, qd), LOSSES.viscous * qd + LOSSES.coulomb * np.sign(qd) + LOSSES.elasticity * q)
+    np.testing.assert_allclose(
+        plant.loss_torque(q, qd),
+        LOSSES.viscous * qd + LOSSES.coulomb * np.sign(qd) + LOSSES.elasticity * q,
+    )
 
 
 def test_loss_terms_switch_off_separately(truth, kind):
     q, qd = np.array([0.1, 0.2, 0.003]), np.array([0.3, -0.2, 0.01])
-    for flag, term in (("viscous", LOSSES.viscous * qd), ("coulomb", LOSSES.coulomb * np.sign(qd)), ("elasticity", LOSSES.elasticity * q)):
+    for flag, term in (
+        ("viscous", LOSSES.viscous * qd),
+        ("coulomb", LOSSES.coulomb * np.sign(qd)),
+        ("elasticity", LOSSES.elasticity * q),
+    ):
         full = make_plant(truth, kind).loss_torque(q, qd)
         without = make_plant(truth, kind, **{flag: False}).loss_torque(q, qd)
         np.testing.assert_allclose(full - without, term, atol=1e-15)
-    np.testing.assert_array_equal(make_plant(truth, kind, **NO_LOSSES).loss_torque(q, qd), np.zeros(3))
+    np.testing.assert_array_equal(
+        make_plant(truth, kind, **NO_LOSSES).loss_torque(q, qd), np.zeros(3)
+    )
 
 
 # ---------------------------------------------------------------------- statics, stick-slip
@@ -184,7 +205,13 @@ def test_coulomb_sticks_exactly_below_breakaway_and_slips_above(truth, spec, kin
     residual = static_residual(spec, q0)
     for factor, moves in ((0.95, False), (1.05, True)):
         plant = make_plant(truth, kind, pose=q0)
-        effort = np.array([0.0, residual[1] + factor * LOSSES.coulomb[1], residual[2] - factor * LOSSES.coulomb[2]])
+        effort = np.array(
+            [
+                0.0,
+                residual[1] + factor * LOSSES.coulomb[1],
+                residual[2] - factor * LOSSES.coulomb[2],
+            ]
+        )
         run(plant, 500, effort)
         if moves:
             assert plant.q[1] > q0[1] + 1e-4 and plant.q[2] < q0[2] - 1e-5
@@ -218,7 +245,7 @@ def test_energy_decreases_monotonically_with_friction(truth, kind):
     plant.reset(plant.q, (4.0, -1.0, 0.3))
     trace = run(plant, 6000, record=True)
     energy = trace[:, -1]
-    assert max(STOPS.penetration(q)[0] for q in trace[:, :3]) > 0.005   # 5 mrad into the phi stop
+    assert max(STOPS.penetration(q)[0] for q in trace[:, :3]) > 0.005  # 5 mrad into the phi stop
     assert np.max(np.diff(energy)) <= 1e-12
     assert energy[-1] < energy[0] - 0.05
 
@@ -229,11 +256,22 @@ def test_energy_is_conserved_without_losses(truth, kind):
     (first order: it halves with twice the sub-steps)."""
     errors = []
     for substeps in (10, 20):
-        plant = make_plant(truth, kind, pose=(0.3, 0.26, 0.0), viscous=False, coulomb=False, end_stops=False, substeps=substeps)
+        plant = make_plant(
+            truth,
+            kind,
+            pose=(0.3, 0.26, 0.0),
+            viscous=False,
+            coulomb=False,
+            end_stops=False,
+            substeps=substeps,
+        )
         plant.reset((0.3, 0.26, 0.0), (0.5, -0.5, 0.02))
         start = plant.energy()
         trace = run(plant, 5000, record=True)
-        kinetic = [0.5 * qd @ truth.mass_matrix(q) @ qd for q, qd in zip(trace[::10, :3], trace[::10, 3:6])]
+        kinetic = [
+            0.5 * qd @ truth.mass_matrix(q) @ qd
+            for q, qd in zip(trace[::10, :3], trace[::10, 3:6])
+        ]
         assert max(kinetic) > 0.003  # it really moves: energy goes back and forth
         errors.append(np.abs(trace[:, -1] - start).max())
     assert errors[0] < 1e-5
@@ -275,7 +313,9 @@ def test_counts_are_the_floor_of_the_motor_side_position(truth, kind):
         plant = make_plant(truth, kind, pose=q, encoder_scale=scale)
         expected = tuple(int(math.floor(scale * q[i] / per_count[i])) for i in range(3))
         assert plant.counts() == expected
-        np.testing.assert_allclose(plant.measured_position(), np.array(expected) * per_count / scale)
+        np.testing.assert_allclose(
+            plant.measured_position(), np.array(expected) * per_count / scale
+        )
         assert np.all(np.abs(plant.measured_position() - q) < per_count / scale)
     exact = make_plant(truth, kind, pose=q, count_quantisation=False)
     np.testing.assert_array_equal(exact.measured_position(), q)
@@ -285,15 +325,24 @@ def test_counts_are_the_floor_of_the_motor_side_position(truth, kind):
 def test_dac_quantisation_and_saturation(truth, kind):
     per_code = CONSOLE.calibration.effort_per_dac_code
     plant = make_plant(truth, kind)
-    np.testing.assert_allclose(plant.applied_effort((32767, 0, -32768)), [32767 * per_code[0], 0.0, -32767 * per_code[2]])
-    np.testing.assert_allclose(plant.applied_effort((100.4, -7.6, 0)), [100 * per_code[0], -8 * per_code[1], 0.0])
+    np.testing.assert_allclose(
+        plant.applied_effort((32767, 0, -32768)), [32767 * per_code[0], 0.0, -32767 * per_code[2]]
+    )
+    np.testing.assert_allclose(
+        plant.applied_effort((100.4, -7.6, 0)), [100 * per_code[0], -8 * per_code[1], 0.0]
+    )
     smooth = make_plant(truth, kind, dac_quantisation=False)
-    np.testing.assert_allclose(smooth.applied_effort((100.4, -7.6, 1e6)), [100.4 * per_code[0], -7.6 * per_code[1], 32767 * per_code[2]])
+    np.testing.assert_allclose(
+        smooth.applied_effort((100.4, -7.6, 1e6)),
+        [100.4 * per_code[0], -7.6 * per_code[1], 32767 * per_code[2]],
+    )
     wanted = np.array([0.123456, -0.0654321, 2.5])
     realised = plant.realised_effort(wanted)
     assert np.all(np.abs(realised - wanted) <= per_code / 2 + 1e-15) and np.any(realised != wanted)
     np.testing.assert_array_equal(smooth.realised_effort(wanted), wanted)
-    np.testing.assert_allclose(smooth.realised_effort([10.0, -10.0, 1000.0]), 32767 * per_code * [1, -1, 1])
+    np.testing.assert_allclose(
+        smooth.realised_effort([10.0, -10.0, 1000.0]), 32767 * per_code * [1, -1, 1]
+    )
 
 
 def test_hand_force_torque_is_the_virtual_work_of_the_force(truth, kind):
@@ -349,35 +398,63 @@ def test_state_properties_are_copies(truth):
 #: Native plant vs plant.py on the same inputs, every tick for 3 s. The two differ only in how
 #: Pinocchio's terms are reached (C++ API vs Python bindings: rounding in the last bits), which
 #: measured here stays below 1e-13 rad or m; the bound leaves two orders of margin.
-Q_TOLERANCE = 1e-11       # rad, rad, m
-QD_TOLERANCE = 1e-9       # rad/s, rad/s, m/s
+Q_TOLERANCE = 1e-11  # rad, rad, m
+QD_TOLERANCE = 1e-9  # rad/s, rad/s, m/s
 _WAVE = np.array([0.02, 0.06, 0.5])
 
 
 def _gravity_loop(truth):
     """A controller in the loop: gravity of the measured pose plus a slow wave, through the DAC."""
-    return lambda tick, plant: plant.realised_effort(truth.gravity(plant.measured_position())
-                                                     + _WAVE * math.sin(tick * 1.3e-3))
+    return lambda tick, plant: plant.realised_effort(
+        truth.gravity(plant.measured_position()) + _WAVE * math.sin(tick * 1.3e-3)
+    )
 
 
 DIFFERENTIAL_CASES = {
     # name: (options, pose, effort(tick, plant), hand force [N] or None)
     "stick_slip_settling": ({}, (0.0, 0.2617993877991494, 0.0), lambda t, p: np.zeros(3), None),
-    "breakaway_back_and_forth": ({}, (0.1, 0.4, -0.005),
-                                 lambda t, p: _WAVE * np.sin(np.array([2e-3, 3e-3, 2.5e-3]) * t), None),
-    "end_stops_pushed_then_released": ({}, (0.0, 1.0, -0.02),
-                                       lambda t, p: np.array([0.0, 0.3, -3.0]) if t < 1500 else np.zeros(3), None),
+    "breakaway_back_and_forth": (
+        {},
+        (0.1, 0.4, -0.005),
+        lambda t, p: _WAVE * np.sin(np.array([2e-3, 3e-3, 2.5e-3]) * t),
+        None,
+    ),
+    "end_stops_pushed_then_released": (
+        {},
+        (0.0, 1.0, -0.02),
+        lambda t, p: np.array([0.0, 0.3, -3.0]) if t < 1500 else np.zeros(3),
+        None,
+    ),
     "phi_into_its_stop": ({}, (0.6, 0.9, 0.012), lambda t, p: np.array([0.4, 0.0, 0.0]), None),
     "hand_force": ({}, (0.3, 0.4, 0.01), lambda t, p: np.zeros(3), (-2.0, 1.0, 0.5)),
     "no_viscous": ({"viscous": False}, (0.2, 0.5, 0.004), lambda t, p: np.zeros(3), None),
     "no_coulomb": ({"coulomb": False}, (0.2, 0.5, 0.004), lambda t, p: np.zeros(3), None),
     "no_elasticity": ({"elasticity": False}, (0.2, 0.5, 0.004), lambda t, p: np.zeros(3), None),
-    "no_end_stops": ({"end_stops": False}, (0.0, 1.0, -0.02), lambda t, p: np.array([0.0, 0.3, -3.0]), None),
-    "no_losses": ({"viscous": False, "coulomb": False, "elasticity": False}, (0.3, 0.26, 0.0),
-                  lambda t, p: np.zeros(3), None),
-    "substeps_20": ({"substeps": 20}, (0.1, 0.4, -0.005), lambda t, p: _WAVE * math.sin(t * 2e-3), None),
+    "no_end_stops": (
+        {"end_stops": False},
+        (0.0, 1.0, -0.02),
+        lambda t, p: np.array([0.0, 0.3, -3.0]),
+        None,
+    ),
+    "no_losses": (
+        {"viscous": False, "coulomb": False, "elasticity": False},
+        (0.3, 0.26, 0.0),
+        lambda t, p: np.zeros(3),
+        None,
+    ),
+    "substeps_20": (
+        {"substeps": 20},
+        (0.1, 0.4, -0.005),
+        lambda t, p: _WAVE * math.sin(t * 2e-3),
+        None,
+    ),
     "encoder_scale_4": ({"encoder_scale": 4}, (0.2, 0.5, 0.004), "gravity_loop", None),
-    "no_count_quantisation": ({"count_quantisation": False}, (0.2, 0.5, 0.004), "gravity_loop", None),
+    "no_count_quantisation": (
+        {"count_quantisation": False},
+        (0.2, 0.5, 0.004),
+        "gravity_loop",
+        None,
+    ),
     "no_dac_quantisation": ({"dac_quantisation": False}, (0.2, 0.5, 0.004), "gravity_loop", None),
 }
 
@@ -390,19 +467,29 @@ def test_native_plant_follows_the_python_plant(truth, case):
     options, pose, effort_of, force = DIFFERENTIAL_CASES[case]
     if effort_of == "gravity_loop":
         effort_of = _gravity_loop(truth)
-    python, native = make_plant(truth, "python", pose, **options), make_plant(truth, "native", pose, **options)
+    python, native = (
+        make_plant(truth, "python", pose, **options),
+        make_plant(truth, "native", pose, **options),
+    )
     stuck_ticks = 0
     for tick in range(3000):
         for plant in (python, native):
             external = None if force is None else plant.tip_force_torque(force)
             plant.step(effort_of(tick, plant), external=external)
         assert np.abs(native.q - python.q).max() <= Q_TOLERANCE, (case, tick, native.q, python.q)
-        assert np.abs(native.qd - python.qd).max() <= QD_TOLERANCE, (case, tick, native.qd, python.qd)
+        assert np.abs(native.qd - python.qd).max() <= QD_TOLERANCE, (
+            case,
+            tick,
+            native.qd,
+            python.qd,
+        )
         assert native.counts() == python.counts(), (case, tick)
         np.testing.assert_array_equal(native.qd == 0.0, python.qd == 0.0)
         stuck_ticks += int(np.any(python.qd == 0.0))
     assert native.time == pytest.approx(python.time)
-    np.testing.assert_allclose(native.measured_position(), python.measured_position(), rtol=0, atol=Q_TOLERANCE)
+    np.testing.assert_allclose(
+        native.measured_position(), python.measured_position(), rtol=0, atol=Q_TOLERANCE
+    )
     assert native.energy() == pytest.approx(python.energy(), rel=1e-9, abs=1e-12)
     if options.get("coulomb", True):
         assert stuck_ticks > 0, "the case must exercise sticking"

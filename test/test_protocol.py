@@ -50,8 +50,15 @@ def crc32_iso_hdlc(data: bytes) -> int:
 
 def packet_of(fields: dict):
     if fields["type"] == "state":
-        return State(fields["seq"], fields["tick_us"], tuple(fields["counts"]), fields["cmd_seq"],
-                     fields["status"], fields["buttons"], fields["rx_errors"])
+        return State(
+            fields["seq"],
+            fields["tick_us"],
+            tuple(fields["counts"]),
+            fields["cmd_seq"],
+            fields["status"],
+            fields["buttons"],
+            fields["rx_errors"],
+        )
     return Command(fields["seq"], fields["state_seq"], tuple(fields["dac"]), fields["flags"])
 
 
@@ -59,7 +66,9 @@ def test_crc_reference_check_value():
     assert crc32_iso_hdlc(b"123456789") == 0xCBF43926
 
 
-@pytest.mark.parametrize("vector", VECTORS["valid"], ids=lambda v: f"{v['kind']}-{v['fields']['seq']}")
+@pytest.mark.parametrize(
+    "vector", VECTORS["valid"], ids=lambda v: f"{v['kind']}-{v['fields']['seq']}"
+)
 def test_valid_vector_round_trips(vector):
     data = bytes.fromhex(vector["hex"])
     packet = decode(data)
@@ -74,7 +83,13 @@ def test_valid_vector_round_trips(vector):
         assert len(data) == 40 and data[3] == 1
         tick, c0, c1, c2, cmd_seq, status, buttons, rx = struct.unpack_from("<QiiiIHBB", data, 8)
         assert (tick, [c0, c1, c2], cmd_seq, status, buttons, rx) == (
-            packet.tick_us, list(packet.counts), packet.cmd_seq, packet.status, packet.buttons, packet.rx_errors)
+            packet.tick_us,
+            list(packet.counts),
+            packet.cmd_seq,
+            packet.status,
+            packet.buttons,
+            packet.rx_errors,
+        )
         assert decode_state(data) == packet
         with pytest.raises(ProtocolError) as err:
             decode_command(data)
@@ -82,11 +97,17 @@ def test_valid_vector_round_trips(vector):
     else:
         assert len(data) == 24 and data[3] == 2
         state_seq, d0, d1, d2, flags = struct.unpack_from("<IhhhH", data, 8)
-        assert (state_seq, [d0, d1, d2], flags) == (packet.state_seq, list(packet.dac), packet.flags)
+        assert (state_seq, [d0, d1, d2], flags) == (
+            packet.state_seq,
+            list(packet.dac),
+            packet.flags,
+        )
         assert decode_command(data) == packet
 
 
-@pytest.mark.parametrize("vector", VECTORS["invalid"], ids=lambda v: f"{v['why']}-{len(v['hex']) // 2}")
+@pytest.mark.parametrize(
+    "vector", VECTORS["invalid"], ids=lambda v: f"{v['why']}-{len(v['hex']) // 2}"
+)
 def test_invalid_vector_rejected_with_its_reason(vector):
     data = bytes.fromhex(vector["hex"])
     with pytest.raises(ProtocolError) as err:
@@ -160,13 +181,13 @@ def test_seq_newer_rule_and_half_range_boundary():
     for base in (1, 1000, U32 - 1, (1 << 31) + 5):
         assert not seq_newer(base, base)
         assert seq_newer((base + 1) % U32, base)
-        assert seq_newer((base + (1 << 31) - 1) % U32, base)     # just inside the half range
-        assert not seq_newer((base + (1 << 31)) % U32, base)     # exactly half: not newer
-        assert not seq_newer(base, (base + (1 << 31)) % U32)     # ... either way
+        assert seq_newer((base + (1 << 31) - 1) % U32, base)  # just inside the half range
+        assert not seq_newer((base + (1 << 31)) % U32, base)  # exactly half: not newer
+        assert not seq_newer(base, (base + (1 << 31)) % U32)  # ... either way
         assert not seq_newer(base, (base + 1) % U32)
-    assert seq_newer(1, U32 - 1)        # across the wrap
-    assert seq_delta(1, U32 - 1) == 2   # modular distance counts the skipped 0 ...
-    assert seq_packets_between(1, U32 - 1) == 1   # ... the packet count does not
+    assert seq_newer(1, U32 - 1)  # across the wrap
+    assert seq_delta(1, U32 - 1) == 2  # modular distance counts the skipped 0 ...
+    assert seq_packets_between(1, U32 - 1) == 1  # ... the packet count does not
     assert seq_packets_between(U32 - 1, 1) == -1
     assert seq_packets_between(10, 7) == 3
     assert seq_delta(7, 10) == -3
@@ -201,7 +222,7 @@ def test_random_bytes_only_raise_protocol_error(data):
 @given(st.binary(min_size=40, max_size=40), st.sampled_from([1, 2]))
 def test_random_bodies_with_a_valid_header_and_crc_decode_and_reencode(body, kind):
     size = 40 if kind == 1 else 24
-    head = struct.pack("<HBB", 0x5241, 1, kind) + body[4:size - 4]
+    head = struct.pack("<HBB", 0x5241, 1, kind) + body[4 : size - 4]
     data = head + struct.pack("<I", crc32_iso_hdlc(head))
     packet = decode(data)
     assert encode(packet) == data
@@ -227,7 +248,7 @@ def test_mutated_valid_datagrams(data, mutation, where, extra):
     elif mutation == "extend":
         mutated += extra
     else:
-        pos = 4 + where % (len(data) - 8)   # a field after magic/version/type, before the crc
+        pos = 4 + where % (len(data) - 8)  # a field after magic/version/type, before the crc
         mutated[pos] = (mutated[pos] + 1 + extra[0] % 255) % 256
         if mutation == "field_crc":
             struct.pack_into("<I", mutated, len(mutated) - 4, crc32_iso_hdlc(bytes(mutated[:-4])))
@@ -264,16 +285,30 @@ def _native_decode(data: bytes):
 def _native_packet(fields: dict):
     if fields["type"] == "state":
         packet = NATIVE.State()
-        packet.tick_us, packet.counts, packet.cmd_seq = fields["tick_us"], tuple(fields["counts"]), fields["cmd_seq"]
-        packet.status, packet.buttons, packet.rx_errors = fields["status"], fields["buttons"], fields["rx_errors"]
+        packet.tick_us, packet.counts, packet.cmd_seq = (
+            fields["tick_us"],
+            tuple(fields["counts"]),
+            fields["cmd_seq"],
+        )
+        packet.status, packet.buttons, packet.rx_errors = (
+            fields["status"],
+            fields["buttons"],
+            fields["rx_errors"],
+        )
     else:
         packet = NATIVE.Command()
-        packet.state_seq, packet.dac, packet.flags = fields["state_seq"], tuple(fields["dac"]), fields["flags"]
+        packet.state_seq, packet.dac, packet.flags = (
+            fields["state_seq"],
+            tuple(fields["dac"]),
+            fields["flags"],
+        )
     packet.seq = fields["seq"]
     return packet
 
 
-@pytest.mark.parametrize("vector", VECTORS["valid"], ids=lambda v: f"{v['kind']}-{v['fields']['seq']}")
+@pytest.mark.parametrize(
+    "vector", VECTORS["valid"], ids=lambda v: f"{v['kind']}-{v['fields']['seq']}"
+)
 def test_native_codec_round_trips_every_valid_vector(vector):
     data = bytes.fromhex(vector["hex"])
     reason, packet = _native_decode(data)
@@ -285,11 +320,20 @@ def test_native_codec_round_trips_every_valid_vector(vector):
     python = decode(data)
     for name, value in vector["fields"].items():
         if name != "type":
-            assert getattr(packet, name) == (tuple(value) if isinstance(value, list) else value) == (
-                tuple(getattr(python, name)) if isinstance(value, list) else getattr(python, name))
+            assert (
+                getattr(packet, name)
+                == (tuple(value) if isinstance(value, list) else value)
+                == (
+                    tuple(getattr(python, name))
+                    if isinstance(value, list)
+                    else getattr(python, name)
+                )
+            )
 
 
-@pytest.mark.parametrize("vector", VECTORS["invalid"], ids=lambda v: f"{v['why']}-{len(v['hex']) // 2}")
+@pytest.mark.parametrize(
+    "vector", VECTORS["invalid"], ids=lambda v: f"{v['why']}-{len(v['hex']) // 2}"
+)
 def test_native_codec_rejects_every_invalid_vector_with_its_reason(vector):
     reason, packet = _native_decode(bytes.fromhex(vector["hex"]))
     assert (reason, packet) == (vector["why"], None)
@@ -299,7 +343,10 @@ def test_native_codec_rejects_every_invalid_vector_with_its_reason(vector):
 @given(st.binary(min_size=0, max_size=64))
 def test_native_and_python_codecs_agree_on_any_bytes(data):
     """The Python codec is the oracle of the native one: same verdict, same fields."""
-    for native_decode, python_decode in ((NATIVE.decode_state, decode_state), (NATIVE.decode_command, decode_command)):
+    for native_decode, python_decode in (
+        (NATIVE.decode_state, decode_state),
+        (NATIVE.decode_command, decode_command),
+    ):
         reason, packet = native_decode(data)
         try:
             expected = python_decode(data)
@@ -326,4 +373,6 @@ def test_the_project_spec_is_the_shared_spec():
     names = sorted(p.name for p in shared.iterdir() if p.is_file())
     assert names and set(names) <= {p.name for p in SPEC.iterdir()}, names
     for name in names:
-        assert (SPEC / name).read_bytes() == (shared / name).read_bytes(), f"docs/spec/{name} differs from {shared / name}"
+        assert (SPEC / name).read_bytes() == (shared / name).read_bytes(), (
+            f"docs/spec/{name} differs from {shared / name}"
+        )

@@ -19,7 +19,6 @@ import pytest
 
 from arash_control import bagio
 from arash_control.session.session_report import ReportSettings, summary_text, write_report
-from arash_dynamics import ConsoleModel
 
 from support import REPO
 
@@ -36,26 +35,36 @@ EFFORT_AMPLITUDE = np.array([0.1, 0.2, 1.0])
 
 
 def _time(ns: int):
-    return TS.types["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return TS.types["builtin_interfaces/msg/Time"](
+        sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000
+    )
 
 
 def _header(ns: int):
     return TS.types["std_msgs/msg/Header"](stamp=_time(ns), frame_id="")
 
 
-def joint_state_cdr(ns: int, position=None, velocity=None, effort=None, names=("phi", "psi", "d")) -> bytes:
+def joint_state_cdr(
+    ns: int, position=None, velocity=None, effort=None, names=("phi", "psi", "d")
+) -> bytes:
     def arr(values):
         return np.asarray(values if values is not None else [], dtype=np.float64)
 
     msg = TS.types["sensor_msgs/msg/JointState"](
-        header=_header(ns), name=list(names), position=arr(position), velocity=arr(velocity), effort=arr(effort)
+        header=_header(ns),
+        name=list(names),
+        position=arr(position),
+        velocity=arr(velocity),
+        effort=arr(effort),
     )
     return bytes(TS.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
 
 
 def joy_cdr(ns: int, buttons) -> bytes:
     msg = TS.types["sensor_msgs/msg/Joy"](
-        header=_header(ns), axes=np.array([], dtype=np.float32), buttons=np.asarray(buttons, dtype=np.int32)
+        header=_header(ns),
+        axes=np.array([], dtype=np.float32),
+        buttons=np.asarray(buttons, dtype=np.int32),
     )
     return bytes(TS.serialize_cdr(msg, "sensor_msgs/msg/Joy"))
 
@@ -76,13 +85,16 @@ def _pressed(t: float, intervals) -> int:
     return int(any(a <= t < b for a, b in intervals))
 
 
-def build_known_bag(path, *, with_velocity: bool = True, storage: str = "mcap", topics=None) -> None:
+def build_known_bag(
+    path, *, with_velocity: bool = True, storage: str = "mcap", topics=None
+) -> None:
     """Write the known-answer bag (see the module docstring); ``topics`` limits what is written."""
     keep = set(topics) if topics is not None else None
     t = np.arange(N) / FS
     d, dd = tremor_d(t), tremor_dd(t)
     custom = {"trainee": "known-answers", "namespace": NS}
     with bagio.BagWriter(path, storage=storage, custom_data=custom) as bag:
+
         def add(name, msgtype, latched=False):
             if keep is None or name in keep:
                 bag.add_topic(f"{NS}/{name}", msgtype, [bagio.make_qos(transient_local=latched)])
@@ -99,7 +111,11 @@ def build_known_bag(path, *, with_velocity: bool = True, storage: str = "mcap", 
                 bag.write(f"{NS}/{name}", ns, data)
 
         write("operating_state", T0_NS, bagio.serialize_string("DISABLED"))
-        write("controller_config", T0_NS, bagio.serialize_string(bagio.to_yaml({"mode": "gravity", "control_law": "idc"})))
+        write(
+            "controller_config",
+            T0_NS,
+            bagio.serialize_string(bagio.to_yaml({"mode": "gravity", "control_law": "idc"})),
+        )
         last_buttons = None
         for k in range(N):
             ns = T0_NS + k * 1_000_000
@@ -107,15 +123,29 @@ def build_known_bag(path, *, with_velocity: bool = True, storage: str = "mcap", 
             if k == 500:
                 write("operating_state", ns, bagio.serialize_string("ENABLED"))
             if k == 1000:
-                write("controller_config", ns, bagio.serialize_string(bagio.to_yaml({"mode": "track", "control_law": "idc", "trajectory": "tracking"})))
+                write(
+                    "controller_config",
+                    ns,
+                    bagio.serialize_string(
+                        bagio.to_yaml(
+                            {"mode": "track", "control_law": "idc", "trajectory": "tracking"}
+                        )
+                    ),
+                )
             q = (PHI0, PSI0, d[k])
             qd = (0.0, 0.0, dd[k]) if with_velocity else None
             effort = EFFORT_AMPLITUDE * math.sin(2 * math.pi * 0.5 * tk)
             write("measured_js", ns + 1000, joint_state_cdr(ns, q, qd, effort))
-            write("setpoint_js", ns + 2000, joint_state_cdr(ns, (PHI0, PSI0, d[k] + setpoint_offset(tk)), (0.0, 0.0, dd[k])))
+            write(
+                "setpoint_js",
+                ns + 2000,
+                joint_state_cdr(ns, (PHI0, PSI0, d[k] + setpoint_offset(tk)), (0.0, 0.0, dd[k])),
+            )
             write("servo_jf", ns + 3000, joint_state_cdr(ns, effort=effort))
             buttons = (_pressed(tk, HANDLE_PRESSES), _pressed(tk, PEDAL_PRESSES))
-            if buttons != last_buttons or k % 1000 == 0:  # on change and at 1 Hz, as the driver does
+            if (
+                buttons != last_buttons or k % 1000 == 0
+            ):  # on change and at 1 Hz, as the driver does
                 write("buttons", ns + 500, joy_cdr(ns, buttons))
                 last_buttons = buttons
 
@@ -126,7 +156,9 @@ def known_report(tmp_path_factory):
     bag = root / "known"
     build_known_bag(bag)
     lines: list[str] = []
-    report = write_report(bag, root / "out", settings=ReportSettings(progress_period_s=0.0), progress=lines.append)
+    report = write_report(
+        bag, root / "out", settings=ReportSettings(progress_period_s=0.0), progress=lines.append
+    )
     return report, lines
 
 
@@ -140,7 +172,9 @@ def test_known_answers(known_report):
     assert m["tip_path_length_m"] == pytest.approx(tremor_d(t[-1]) - tremor_d(t[0]), rel=1e-6)
     # 90 whole tremor periods in 10 s: the mean speed is the constant speed.
     assert m["tip_speed_m_s"]["mean"] == pytest.approx(SPEED, rel=1e-3)
-    assert m["tip_speed_m_s"]["peak"] == pytest.approx(SPEED + 2 * math.pi * TREMOR_HZ * TREMOR_AMPLITUDE, rel=1e-6)
+    assert m["tip_speed_m_s"]["peak"] == pytest.approx(
+        SPEED + 2 * math.pi * TREMOR_HZ * TREMOR_AMPLITUDE, rel=1e-6
+    )
     tremor_power = (2 * math.pi * TREMOR_HZ * TREMOR_AMPLITUDE) ** 2 / 2
     expected_index = tremor_power / (SPEED**2 + tremor_power)
     assert m["tremor_index"] == pytest.approx(expected_index, rel=0.02)
@@ -152,7 +186,9 @@ def test_known_answers(known_report):
     assert 0.4 < m["time_near_limits_s"] < 0.6
     # Setpoint 100 um ahead for 5 s, then 200 um.
     assert m["tip_error_um"]["max"] == pytest.approx(200.0, rel=1e-6)
-    assert m["tip_error_um"]["rms"] == pytest.approx(math.sqrt((100.0**2 + 200.0**2) / 2), rel=1e-4)
+    assert m["tip_error_um"]["rms"] == pytest.approx(
+        math.sqrt((100.0**2 + 200.0**2) / 2), rel=1e-4
+    )
     assert m["tip_error_um"]["samples"] == N
     assert m["joint_error"]["d"]["max"] == pytest.approx(200e-6, rel=1e-6)
     assert m["joint_error"]["phi"]["max"] == pytest.approx(0.0, abs=1e-12)
@@ -162,7 +198,9 @@ def test_known_answers(known_report):
     assert pedal["presses"] == 1 and pedal["held_s"] == pytest.approx(3.0, abs=2e-3)
     for i, name in enumerate(("phi", "psi", "d")):
         # RMS of A sin(2 pi 0.5 t) over 5 whole periods is A / sqrt(2).
-        assert m["effort"][name]["rms"] == pytest.approx(EFFORT_AMPLITUDE[i] / math.sqrt(2), rel=1e-3)
+        assert m["effort"][name]["rms"] == pytest.approx(
+            EFFORT_AMPLITUDE[i] / math.sqrt(2), rel=1e-3
+        )
     assert [s["state"] for s in m["operating_states"]] == ["DISABLED", "ENABLED"]
     assert [c["mode"] for c in m["controller_modes"]] == ["gravity", "track"]
     assert m["controller_modes"][1]["t_s"] == pytest.approx(1.0, abs=1e-3)
@@ -175,7 +213,14 @@ def test_report_files_and_progress(known_report):
     on_disk = json.loads((report.out / "report.json").read_text())
     assert on_disk["metrics"]["tip_error_um"]["max"] == pytest.approx(200.0, rel=1e-6)
     assert on_disk["session"]["trainee"] == "known-answers"
-    for name in ("tip_path.png", "joint_tracking.png", "tip_error.png", "control_effort.png", "events.png", "tremor_spectrum.png"):
+    for name in (
+        "tip_path.png",
+        "joint_tracking.png",
+        "tip_error.png",
+        "control_effort.png",
+        "events.png",
+        "tremor_spectrum.png",
+    ):
         png = report.out / name
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         assert name in on_disk["plots"]
@@ -200,7 +245,9 @@ def test_bag_without_some_topics_says_what_is_missing(tmp_path):
     build_known_bag(bag, topics=["measured_js", "operating_state"], storage="sqlite3")
     report = write_report(bag, tmp_path / "out")
     content = report.content
-    assert set(content["missing_topics"]) == {f"{NS}/{t}" for t in ("setpoint_js", "servo_jf", "buttons", "controller_config")}
+    assert set(content["missing_topics"]) == {
+        f"{NS}/{t}" for t in ("setpoint_js", "servo_jf", "buttons", "controller_config")
+    }
     assert "setpoint_js" in content["unavailable"]["tip_error_um"]
     assert "buttons" in content["unavailable"] and "effort" in content["unavailable"]
     assert content["metrics"]["tip_path_length_m"] > 0
@@ -211,13 +258,23 @@ def test_bag_without_some_topics_says_what_is_missing(tmp_path):
 def test_cli_prints_missing_and_fails_cleanly_on_a_non_bag(tmp_path):
     bag = tmp_path / "cli"
     build_known_bag(bag, topics=["measured_js"])
-    done = subprocess.run([str(REPO / "ros_ws" / "report.sh"), str(bag)], capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [str(REPO / "ros_ws" / "report.sh"), str(bag)], capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stderr
     assert "missing topics" in done.stdout and (bag / "report" / "report.json").is_file()
     assert "report: reading cli: 100 %" in done.stderr
     bad = subprocess.run(
         # -P: the repository root (the working directory) must not shadow the installed packages.
-        [sys.executable, "-P", "-m", "arash_control.session.session_report", str(tmp_path / "nothing")],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-P",
+            "-m",
+            "arash_control.session.session_report",
+            str(tmp_path / "nothing"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert bad.returncode == 1 and "is not a bag folder" in bad.stderr

@@ -56,10 +56,24 @@ def test_tracking_is_the_papers_sinusoid():
     for t in (0.0, 0.7, 3.3, 11.0):
         q, qd, qdd = traj.sample(t)
         w = 0.5
-        expected = [40 * DEG * math.sin(w * t), 40 * DEG * math.sin(w * t) + 15 * DEG, 0.013 * math.sin(w * t)]
+        expected = [
+            40 * DEG * math.sin(w * t),
+            40 * DEG * math.sin(w * t) + 15 * DEG,
+            0.013 * math.sin(w * t),
+        ]
         np.testing.assert_allclose(q, expected, atol=1e-12)
-        np.testing.assert_allclose(qd, [40 * DEG * w * math.cos(w * t), 40 * DEG * w * math.cos(w * t), 0.013 * w * math.cos(w * t)], atol=1e-12)
-        np.testing.assert_allclose(qdd, -w * w * (np.array(expected) - [0, 15 * DEG, 0]), atol=1e-12)
+        np.testing.assert_allclose(
+            qd,
+            [
+                40 * DEG * w * math.cos(w * t),
+                40 * DEG * w * math.cos(w * t),
+                0.013 * w * math.cos(w * t),
+            ],
+            atol=1e-12,
+        )
+        np.testing.assert_allclose(
+            qdd, -w * w * (np.array(expected) - [0, 15 * DEG, 0]), atol=1e-12
+        )
     assert traj.period == pytest.approx(4 * math.pi)
     assert traj.duration == math.inf
 
@@ -71,7 +85,11 @@ def test_validation_and_cross_validation_match_the_spec():
     t = 0.37
     np.testing.assert_allclose(
         val.sample(t).q,
-        [45 * DEG * math.sin(4 * math.pi * t), 45 * DEG * math.sin(3 * math.pi * t) + 15 * DEG, 0.015 * math.sin(4 * math.pi * t)],
+        [
+            45 * DEG * math.sin(4 * math.pi * t),
+            45 * DEG * math.sin(3 * math.pi * t) + 15 * DEG,
+            0.015 * math.sin(4 * math.pi * t),
+        ],
         atol=1e-12,
     )
     # past its end a finite trajectory reports its final state
@@ -81,7 +99,11 @@ def test_validation_and_cross_validation_match_the_spec():
         assert cross.period == pytest.approx(2 * math.pi / w)
         np.testing.assert_allclose(
             cross.sample(t).q,
-            [35 * DEG * math.sin(w * t), 40 * DEG * math.cos(w * t) + 15 * DEG, -0.018 * math.sin(w * t) - 0.004],
+            [
+                35 * DEG * math.sin(w * t),
+                40 * DEG * math.cos(w * t) + 15 * DEG,
+                -0.018 * math.sin(w * t) - 0.004,
+            ],
             atol=1e-12,
         )
     default = load_trajectory("cross_validation")
@@ -109,7 +131,9 @@ def test_excitation_starts_at_rest_stays_inside_limits_and_excites_every_joint()
     assert np.all(np.count_nonzero(np.abs(traj.a) + np.abs(traj.b) > 1e-6, axis=1) >= 3)
     # periodic
     later = traj.sample_many(np.linspace(0.0, 15.0, 101) + 15.0)
-    np.testing.assert_allclose(later.q, traj.sample_many(np.linspace(0.0, 15.0, 101)).q, atol=1e-12)
+    np.testing.assert_allclose(
+        later.q, traj.sample_many(np.linspace(0.0, 15.0, 101)).q, atol=1e-12
+    )
 
 
 def test_fourier_series_matches_its_formula():
@@ -119,7 +143,9 @@ def test_fourier_series_matches_its_formula():
     wf = 2 * math.pi / 4.0
     t = 1.3
     expected = [0.1, 0.2, 0.3] + sum(
-        (a[:, l - 1] / (l * wf)) * math.sin(l * wf * t) - (b[:, l - 1] / (l * wf)) * math.cos(l * wf * t) for l in (1, 2)
+        (a[:, l - 1] / (l * wf)) * math.sin(l * wf * t)
+        - (b[:, l - 1] / (l * wf)) * math.cos(l * wf * t)
+        for l in (1, 2)  # noqa: E741 - l: the harmonic index, as in the paper
     )
     np.testing.assert_allclose(f.sample(t).q, expected, atol=1e-14)
     assert_derivatives(f, np.linspace(0, 4, 41))
@@ -136,13 +162,18 @@ def test_quintic_meets_its_boundary_states(values, duration):
     start, end = move.start, move.end
     for got, want in zip((*start, *end), (v[0], v[2], v[3], v[1], v[4], v[5])):
         np.testing.assert_allclose(got, want, atol=1e-9 * max(1.0, 1 / duration**2))
-    assert_derivatives(move, np.linspace(0.01, duration - 0.01, 23) if duration > 0.05 else np.array([duration / 2]))
+    assert_derivatives(
+        move,
+        np.linspace(0.01, duration - 0.01, 23) if duration > 0.05 else np.array([duration / 2]),
+    )
 
 
 def test_quintic_rest_to_rest_peak_speed_and_hold():
     move = Quintic([0, 0, 0], [1.0, -2.0, 0.01], 2.0)
     s = move.sample_many(np.linspace(0, 2, 2001))
-    np.testing.assert_allclose(np.abs(s.qd).max(0), 1.875 * np.array([1.0, 2.0, 0.01]) / 2.0, rtol=1e-5)
+    np.testing.assert_allclose(
+        np.abs(s.qd).max(0), 1.875 * np.array([1.0, 2.0, 0.01]) / 2.0, rtol=1e-5
+    )
     # monotonic: never leaves the segment between its ends
     assert np.all(np.diff(s.q[:, 0]) >= -1e-15) and np.all(np.diff(s.q[:, 1]) <= 1e-15)
     hold = Hold([0.1, 0.2, 0.003])
@@ -157,18 +188,30 @@ def test_plan_move_respects_limits_and_reaches_the_start_state_of_tracking():
     here = TrajectorySample(np.array([0.3, -0.2, -0.01]), np.zeros(3), np.zeros(3))
     vmax = np.array([0.5, 0.5, 0.02])
     amax = np.array([1.0, 1.0, 0.05])
-    move = plan_move(here, track.start, velocity_limit=vmax, acceleration_limit=amax, min_duration=0.5)
+    move = plan_move(
+        here, track.start, velocity_limit=vmax, acceleration_limit=amax, min_duration=0.5
+    )
     s = move.sample_many(np.linspace(0, move.duration, 4001))
     assert np.all(np.abs(s.qd) <= vmax + 1e-12) and np.all(np.abs(s.qdd) <= amax + 1e-12)
-    seq = Sequence([move, track])          # raises if there were a step
+    seq = Sequence([move, track])  # raises if there were a step
     np.testing.assert_allclose(seq.sample(move.duration + 1.0).q, track.sample(1.0).q)
     assert seq.segment_at(move.duration + 0.5)[0] == 1
     # the quickest grid duration: 10 % shorter would break a limit
     shorter = Quintic(here.q, track.start.q, move.duration / 1.1, qd1=track.start.qd)
     s2 = shorter.sample_many(np.linspace(0, shorter.duration, 4001))
-    assert np.any(np.abs(s2.qd) > vmax) or np.any(np.abs(s2.qdd) > amax) or move.duration == pytest.approx(0.5)
+    assert (
+        np.any(np.abs(s2.qd) > vmax)
+        or np.any(np.abs(s2.qdd) > amax)
+        or move.duration == pytest.approx(0.5)
+    )
     with pytest.raises(TrajectoryError, match="already exceeds"):
-        plan_move(here, load_trajectory("validation").start, velocity_limit=vmax, acceleration_limit=amax, min_duration=0.5)
+        plan_move(
+            here,
+            load_trajectory("validation").start,
+            velocity_limit=vmax,
+            acceleration_limit=amax,
+            min_duration=0.5,
+        )
 
 
 def test_stop_and_hold_brakes_without_steps():
@@ -188,8 +231,14 @@ def test_sequence_refuses_steps_and_endless_segments():
     with pytest.raises(TrajectoryError, match="step of .* in q"):
         Sequence([Quintic([0, 0, 0], [1, 0, 0], 1.0), Hold([0, 0, 0])])
     with pytest.raises(TrajectoryError, match="step of .* in qd"):
-        Sequence([Quintic([0, 0, 0], [0, 0, 0], 1.0), load_trajectory("tracking").__class__(
-            amplitude=[1, 0, 0], omega=[1, 0, 0], phase=[0, 0, 0], offset=[0, 0, 0])])
+        Sequence(
+            [
+                Quintic([0, 0, 0], [0, 0, 0], 1.0),
+                load_trajectory("tracking").__class__(
+                    amplitude=[1, 0, 0], omega=[1, 0, 0], phase=[0, 0, 0], offset=[0, 0, 0]
+                ),
+            ]
+        )
     with pytest.raises(TrajectoryError, match="never ends"):
         Sequence([Hold([0, 0, 0]), Hold([0, 0, 0])])
     with pytest.raises(TrajectoryError):
@@ -205,7 +254,11 @@ def test_shifted_starts_later():
 
 
 def test_sample_many_equals_sample():
-    for traj in (load_trajectory("tracking"), load_trajectory("excitation"), Quintic([0, 0, 0], [1, 2, 3], 2.0)):
+    for traj in (
+        load_trajectory("tracking"),
+        load_trajectory("excitation"),
+        Quintic([0, 0, 0], [1, 2, 3], 2.0),
+    ):
         times = np.array([0.0, 0.3, 1.7, 2.5])
         many = traj.sample_many(times)
         for i, t in enumerate(times):
@@ -232,7 +285,16 @@ def test_bad_inputs_are_named():
         Quintic([0, 0, 0], [1, 1, 1], 0.0)
     with pytest.raises(TrajectoryError, match="shape"):
         FourierSeries(a=np.zeros((3, 2)), b=np.zeros((3, 3)), q0=[0, 0, 0], period=1.0)
-    broken = {"excitation": {"kind": "fourier", "period": 15.0, "harmonics": 5, "q0": [0, 0, 0], "a": {"phi": [0] * 5}, "b": {}}}
+    broken = {
+        "excitation": {
+            "kind": "fourier",
+            "period": 15.0,
+            "harmonics": 5,
+            "q0": [0, 0, 0],
+            "a": {"phi": [0] * 5},
+            "b": {},
+        }
+    }
     with pytest.raises(TrajectoryError, match="'a' must map"):
         load_trajectory("excitation", config=broken)
     with pytest.raises(TrajectoryError, match="unknown kind"):

@@ -50,24 +50,47 @@ from .session.bag_recorder import BagRecorder
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="console_node", description=__doc__.split("\n")[0])
-    parser.add_argument("--sample-log", type=Path, default=None, help="CSV of every sample (run_log.COLUMNS)")
-    parser.add_argument("--stats-out", type=Path, default=None, help="JSON with the driver's counters at exit")
-    parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="single",
-                        help="rclpy executor of the faces' services, parameters and timers (default: single)")
-    parser.add_argument("--record-output", type=Path, default=None, metavar="DIR",
-                        help="record a session bag into DIR (the 1 kHz streams from the core's ring)")
+    parser.add_argument(
+        "--sample-log", type=Path, default=None, help="CSV of every sample (run_log.COLUMNS)"
+    )
+    parser.add_argument(
+        "--stats-out", type=Path, default=None, help="JSON with the driver's counters at exit"
+    )
+    parser.add_argument(
+        "--executor",
+        choices=EXECUTOR_NAMES,
+        default="single",
+        help="rclpy executor of the faces' services, parameters and timers (default: single)",
+    )
+    parser.add_argument(
+        "--record-output",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="record a session bag into DIR (the 1 kHz streams from the core's ring)",
+    )
     parser.add_argument("--trainee", default=None, help="trainee ID (bag metadata)")
     parser.add_argument("--trainer", default=None, help="trainer ID (bag metadata)")
     parser.add_argument("--note", default=None, help="free-text note (bag metadata)")
-    parser.add_argument("--storage", choices=STORAGE_CHOICES, default=None, help="bag storage (default mcap)")
+    parser.add_argument(
+        "--storage", choices=STORAGE_CHOICES, default=None, help="bag storage (default mcap)"
+    )
     return parser
 
 
 def _recorder(options: argparse.Namespace, namespace: str) -> BagRecorder:
-    values = {"output": str(options.record_output), "console_namespace": namespace, "trainee": options.trainee,
-              "trainer": options.trainer, "note": options.note, "storage": options.storage,
-              "software_version": software_version()}
-    overrides = [Parameter(name, value=value) for name, value in values.items() if value is not None]
+    values = {
+        "output": str(options.record_output),
+        "console_namespace": namespace,
+        "trainee": options.trainee,
+        "trainer": options.trainer,
+        "note": options.note,
+        "storage": options.storage,
+        "software_version": software_version(),
+    }
+    overrides = [
+        Parameter(name, value=value) for name, value in values.items() if value is not None
+    ]
     return BagRecorder(parameter_overrides=overrides)
 
 
@@ -79,14 +102,21 @@ def main(args: list[str] | None = None) -> int:
     rclpy.init(args=argv)
     stop_on_hangup_and_quit()
     driver = DriverNode()
-    controller = ControllerNode(in_core=(lambda request, check_only: driver.control(request, check_only=check_only),
-                                         lambda q, qd: driver.core is not None and driver.core.submit_follow(q, qd)))
+    controller = ControllerNode(
+        in_core=(
+            lambda request, check_only: driver.control(request, check_only=check_only),
+            lambda q, qd: driver.core is not None and driver.core.submit_follow(q, qd),
+        )
+    )
     driver.attach_controller(controller.core.core_arguments)
     driver.controller_report = controller.report_from_core
     driver.add_sample_consumer("controller", controller.observe)
     sample_log = SampleLog(options.sample_log) if options.sample_log else None
     if sample_log is not None:
-        driver.add_sample_consumer("sample-log", lambda batch: sample_log.append_batch(batch, controller.core.segment_name))
+        driver.add_sample_consumer(
+            "sample-log",
+            lambda batch: sample_log.append_batch(batch, controller.core.segment_name),
+        )
     recorder = None
     namespace = driver.get_namespace()
     executor = make_executor(options.executor)
@@ -130,9 +160,17 @@ def main(args: list[str] | None = None) -> int:
         if sample_log is not None:
             sample_log.close()
         if options.stats_out is not None:
-            extra = None if recorder is None else {"recorder": {
-                "core_samples": recorder.core_samples, "core_counts": dict(recorder.core_counts),
-                "bag": str(recorder.bag_path)}}
+            extra = (
+                None
+                if recorder is None
+                else {
+                    "recorder": {
+                        "core_samples": recorder.core_samples,
+                        "core_counts": dict(recorder.core_counts),
+                        "bag": str(recorder.bag_path),
+                    }
+                }
+            )
             write_stats(str(options.stats_out), driver, extra)
         executor.shutdown(timeout_sec=1.0)
         for node in (recorder, controller, driver):

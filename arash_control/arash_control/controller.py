@@ -37,7 +37,16 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from arash_dynamics.config import ConfigError, ConsoleConfig, JOINT_NAMES, config_dir, integer, load_yaml, number, vector
+from arash_dynamics.config import (
+    ConfigError,
+    ConsoleConfig,
+    JOINT_NAMES,
+    config_dir,
+    integer,
+    load_yaml,
+    number,
+    vector,
+)
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.operating_state import STATE_ENABLED
 
@@ -152,7 +161,9 @@ class ControllerSettings:
             kw = f"{where}: trajectory_check"
             enabled = ff.get("enabled")
             if not isinstance(enabled, bool):
-                raise ControlConfigError(f"{where}: friction_feedforward.enabled must be true or false")
+                raise ControlConfigError(
+                    f"{where}: friction_feedforward.enabled must be true or false"
+                )
             settings = cls(
                 laws=laws,
                 default_mode=_choice(ctl, "default_mode", MODES, cw),
@@ -166,15 +177,21 @@ class ControllerSettings:
                 fallback_mode=_choice(ctl, "fallback_mode", ("disabled", "gravity", "hold"), cw),
                 max_sample_gap=number(ctl, "max_sample_gap", cw, positive=True),
                 loop_priority=integer(ctl, "loop_priority", cw, 0, 99),
-                move_velocity_fraction=number(move, "velocity_fraction", f"{cw}.move", positive=True),
+                move_velocity_fraction=number(
+                    move, "velocity_fraction", f"{cw}.move", positive=True
+                ),
                 move_acceleration=vector(move, "acceleration", f"{cw}.move", nonnegative=True),
                 move_min_duration=number(move, "min_duration", f"{cw}.move", positive=True),
                 hold_deceleration=vector(hold, "deceleration", f"{cw}.hold", nonnegative=True),
                 hold_min_duration=number(hold, "min_duration", f"{cw}.hold", positive=True),
                 follow_timeout=number(follow, "timeout", f"{cw}.follow", positive=True),
                 follow_frequency=number(follow, "frequency", f"{cw}.follow", positive=True),
-                follow_velocity_fraction=number(follow, "velocity_fraction", f"{cw}.follow", positive=True),
-                follow_acceleration=vector(follow, "acceleration", f"{cw}.follow", nonnegative=True),
+                follow_velocity_fraction=number(
+                    follow, "velocity_fraction", f"{cw}.follow", positive=True
+                ),
+                follow_acceleration=vector(
+                    follow, "acceleration", f"{cw}.follow", nonnegative=True
+                ),
                 follow_margin=vector(follow, "workspace_margin", f"{cw}.follow", nonnegative=True),
                 check_sample_period=number(check, "sample_period", kw, positive=True),
                 check_max_horizon=number(check, "max_horizon", kw, positive=True),
@@ -187,14 +204,20 @@ class ControllerSettings:
             raise
         except ConfigError as exc:
             raise ControlConfigError(str(exc)) from exc
-        for label, values in (("move.acceleration", settings.move_acceleration),
-                              ("hold.deceleration", settings.hold_deceleration),
-                              ("follow.acceleration", settings.follow_acceleration)):
+        for label, values in (
+            ("move.acceleration", settings.move_acceleration),
+            ("hold.deceleration", settings.hold_deceleration),
+            ("follow.acceleration", settings.follow_acceleration),
+        ):
             if np.any(values <= 0):
-                raise ControlConfigError(f"{where}: controller.{label} must be > 0, got {values.tolist()}")
+                raise ControlConfigError(
+                    f"{where}: controller.{label} must be > 0, got {values.tolist()}"
+                )
         return settings
 
-    def joint_loss_feedforward(self, losses, *, gravity_mode: bool = False) -> JointLossFeedForward:
+    def joint_loss_feedforward(
+        self, losses, *, gravity_mode: bool = False
+    ) -> JointLossFeedForward:
         """The feed-forward of the config for the identified ``losses``.
 
         Raises:
@@ -218,10 +241,10 @@ class ControllerSettings:
 class CheckReport:
     """Peaks of a checked trajectory, as fractions of the limits it was checked against."""
 
-    horizon: float            #: s sampled
+    horizon: float  #: s sampled
     samples: int
-    peak_speed: np.ndarray    #: |qd| max per joint
-    peak_effort: np.ndarray   #: |tau| max per joint (inverse dynamics + joint losses)
+    peak_speed: np.ndarray  #: |qd| max per joint
+    peak_effort: np.ndarray  #: |tau| max per joint (inverse dynamics + joint losses)
     q_min: np.ndarray
     q_max: np.ndarray
 
@@ -271,9 +294,15 @@ def check_trajectory(
         return "m" if j == 2 else "rad"
 
     first_violation(s.q, lower, upper, "position", position_unit)
-    first_violation(s.qd, -velocity_limit, velocity_limit, "speed", lambda j: position_unit(j) + "/s")
-    efforts = np.array([model.inverse_dynamics(q, qd, qdd) for q, qd, qdd in zip(*s)]) + losses.effort(s.q, s.qd)
-    first_violation(efforts, -effort_limit, effort_limit, "effort", lambda j: "N" if j == 2 else "N m")
+    first_violation(
+        s.qd, -velocity_limit, velocity_limit, "speed", lambda j: position_unit(j) + "/s"
+    )
+    efforts = np.array(
+        [model.inverse_dynamics(q, qd, qdd) for q, qd, qdd in zip(*s)]
+    ) + losses.effort(s.q, s.qd)
+    first_violation(
+        efforts, -effort_limit, effort_limit, "effort", lambda j: "N" if j == 2 else "N m"
+    )
     if problems:
         raise TrajectoryRefused(f"{label} refused: " + "; ".join(problems))
     return CheckReport(
@@ -310,7 +339,9 @@ def full_losses(settings: ControllerSettings, losses) -> JointLossFeedForward:
     return JointLossFeedForward.from_losses(losses, velocity_epsilon=epsilon)
 
 
-def law_from_config(settings: ControllerSettings, law: str, gain_set: str | None = None) -> ControlLaw:
+def law_from_config(
+    settings: ControllerSettings, law: str, gain_set: str | None = None
+) -> ControlLaw:
     """The law ``law`` with ``gain_set`` (None/"": its default) of ``config/control.yaml``.
 
     Raises:
@@ -374,7 +405,7 @@ class _Activity:
         self.law = law
         self.integral = np.zeros(3)
         self.setpoint: TrajectorySample | None = None
-        self.segment = self.name   # what the reference is playing (e.g. "move", "tracking", "hold")
+        self.segment = self.name  # what the reference is playing (e.g. "move", "tracking", "hold")
 
     def reference(self, t: float, sample) -> TrajectorySample | None:
         raise NotImplementedError
@@ -385,7 +416,11 @@ class _Activity:
         law = self.law
         assert law is not None and ref is not None
         if dt > 0.0 and law.ki.any():
-            self.integral = np.clip(self.integral + (ref.q - sample.position) * dt, -law.integral_limit, law.integral_limit)
+            self.integral = np.clip(
+                self.integral + (ref.q - sample.position) * dt,
+                -law.integral_limit,
+                law.integral_limit,
+            )
         tau = law.effort(M, C, g, sample.position, sample.velocity, ref, self.integral)
         ff = self.core._feedforward
         return tau if ff is None else tau + ff.effort(ref.q, ref.qd)
@@ -440,16 +475,29 @@ class _Follow(_Activity):
         dt = max(t - self.last_t, 0.0)
         self.last_t = t
         target = core._follow_target
-        stale = target is None or (sample.stamp_ns - target[2]) * 1e-9 > core.settings.follow_timeout
+        stale = (
+            target is None or (sample.stamp_ns - target[2]) * 1e-9 > core.settings.follow_timeout
+        )
         if stale:
             if self.hold is None:
                 state = TrajectorySample(self.r, self.rd, np.zeros(3))
-                self.hold = stop_and_hold(state, deceleration=core.settings.hold_deceleration,
-                                          min_duration=core.settings.hold_min_duration)
+                self.hold = stop_and_hold(
+                    state,
+                    deceleration=core.settings.hold_deceleration,
+                    min_duration=core.settings.hold_min_duration,
+                )
                 self.hold_t0 = t
-                core._report("warn", "follow_stale", "follow: servo_jp stream " + (
-                    "missing" if target is None else f"stale ({(sample.stamp_ns - target[2]) * 1e-9:.3f} s old)"
-                ) + ": holding")
+                core._report(
+                    "warn",
+                    "follow_stale",
+                    "follow: servo_jp stream "
+                    + (
+                        "missing"
+                        if target is None
+                        else f"stale ({(sample.stamp_ns - target[2]) * 1e-9:.3f} s old)"
+                    )
+                    + ": holding",
+                )
             ref = self.hold.sample(t - self.hold_t0)
             self.r, self.rd = ref.q, ref.qd
             return ref
@@ -459,7 +507,11 @@ class _Follow(_Activity):
         goal = np.clip(target[0], core._follow_lower, core._follow_upper)
         goal_v = target[1]
         w = core._follow_omega
-        acc = np.clip(w * w * (goal - self.r) + 2.0 * w * (goal_v - self.rd), -core._follow_acc, core._follow_acc)
+        acc = np.clip(
+            w * w * (goal - self.r) + 2.0 * w * (goal_v - self.rd),
+            -core._follow_acc,
+            core._follow_acc,
+        )
         self.rd = np.clip(self.rd + acc * dt, -core._follow_speed, core._follow_speed)
         self.r = self.r + self.rd * dt
         return TrajectorySample(self.r.copy(), self.rd.copy(), acc)
@@ -549,7 +601,9 @@ class ControllerCore:
         self._follow_upper = self.upper - s.follow_margin
         self._follow_target: tuple[np.ndarray, np.ndarray, int] | None = None
         self.law: ControlLaw = self.check_law(law or s.default_law, gain_set)
-        self.feedforward_enabled = s.feedforward_enabled if friction_feedforward is None else bool(friction_feedforward)
+        self.feedforward_enabled = (
+            s.feedforward_enabled if friction_feedforward is None else bool(friction_feedforward)
+        )
         self._apply_feedforward_choice()
         requested_mode = mode if mode is not None else s.default_mode
         self._validate_mode(requested_mode)
@@ -557,21 +611,29 @@ class ControllerCore:
         self.trajectory: PreparedTrajectory | None = None
         self.trajectory_error: str | None = None
         try:
-            self.trajectory = self.prepare_trajectory(trajectory or s.default_trajectory, trajectory_omega)
+            self.trajectory = self.prepare_trajectory(
+                trajectory or s.default_trajectory, trajectory_omega
+            )
         except TrajectoryRefused as exc:
             self.trajectory_error = str(exc)
             self._report("error", "refused", str(exc))
             if self.mode == "track":
-                self._report("error", "refused_fallback", f"staying in {s.fallback_mode} mode instead of track")
+                self._report(
+                    "error",
+                    "refused_fallback",
+                    f"staying in {s.fallback_mode} mode instead of track",
+                )
                 self.mode = s.fallback_mode
-        self._active = None               # _Activity or _Blend
-        self._restart = True              # (re)enter the mode at the next good sample
+        self._active = None  # _Activity or _Blend
+        self._restart = True  # (re)enter the mode at the next good sample
         self._last_stamp: int | None = None
-        self._epoch: int | None = None    # first clock value: times are kept relative to it (float precision)
-        self._last_clock: int | None = None   # trajectory clock of the previous sample [ns] (step)
+        self._epoch: int | None = (
+            None  # first clock value: times are kept relative to it (float precision)
+        )
+        self._last_clock: int | None = None  # trajectory clock of the previous sample [ns] (step)
         self._last_sample = None
         self.setpoint: TrajectorySample | None = None
-        self.segment = ""                 # what the reference plays now ("move", "tracking", ...)
+        self.segment = ""  # what the reference plays now ("move", "tracking", ...)
         self.commanding = False
         self.status = "waiting for the first sample"
         self.saturations = 0
@@ -600,8 +662,13 @@ class ControllerCore:
             TrajectoryRefused: it breaks a limit (the message says which, where and when).
         """
         return prepare_trajectory(
-            name, omega, model=self._check_model, settings=self.settings, losses=self._losses_full,
-            effort_limit=self.effort_limit, velocity_limit=self.velocity_limit,
+            name,
+            omega,
+            model=self._check_model,
+            settings=self.settings,
+            losses=self._losses_full,
+            effort_limit=self.effort_limit,
+            velocity_limit=self.velocity_limit,
         )
 
     def set_trajectory(self, prepared: PreparedTrajectory) -> None:
@@ -625,9 +692,13 @@ class ControllerCore:
             return
         prepared = trajectory if trajectory is not None else self.trajectory
         if prepared is None:
-            raise TrajectoryRefused(self.trajectory_error or "no trajectory accepted: set one first")
+            raise TrajectoryRefused(
+                self.trajectory_error or "no trajectory accepted: set one first"
+            )
         if self._last_sample is not None and self._last_sample.operating_state == STATE_ENABLED:
-            self._plan_track(self._state_of(self._last_sample), prepared)  # raises if the move breaks a limit
+            self._plan_track(
+                self._state_of(self._last_sample), prepared
+            )  # raises if the move breaks a limit
 
     def set_mode(self, mode: str) -> None:
         """Switch mode at the next sample (bumpless). Raises as :meth:`check_mode`."""
@@ -666,8 +737,14 @@ class ControllerCore:
         """
         q = np.asarray(position, dtype=float)
         v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=float)
-        if q.shape != (3,) or v.shape != (3,) or not (np.isfinite(q).all() and np.isfinite(v).all()):
-            raise ControllerError(f"follow setpoint must be 3 finite positions (and velocities), got {q!r}, {v!r}")
+        if (
+            q.shape != (3,)
+            or v.shape != (3,)
+            or not (np.isfinite(q).all() and np.isfinite(v).all())
+        ):
+            raise ControllerError(
+                f"follow setpoint must be 3 finite positions (and velocities), got {q!r}, {v!r}"
+            )
         self._follow_target = (q.copy(), v.copy(), int(received_ns))
 
     def stop(self, reason: str) -> None:
@@ -684,9 +761,15 @@ class ControllerCore:
     # ---------------------------------------------------------------- activities
     @staticmethod
     def _state_of(sample) -> TrajectorySample:
-        return TrajectorySample(np.array(sample.position, dtype=float), np.array(sample.velocity, dtype=float), np.zeros(3))
+        return TrajectorySample(
+            np.array(sample.position, dtype=float),
+            np.array(sample.velocity, dtype=float),
+            np.zeros(3),
+        )
 
-    def _plan_track(self, state: TrajectorySample, prepared: PreparedTrajectory | None = None) -> Trajectory:
+    def _plan_track(
+        self, state: TrajectorySample, prepared: PreparedTrajectory | None = None
+    ) -> Trajectory:
         """Move from ``state`` to the trajectory's start, then the trajectory (then brake, if it ends).
 
         Raises:
@@ -703,13 +786,16 @@ class ControllerCore:
             )
         try:
             move = plan_move(
-                state, traj.start,
+                state,
+                traj.start,
                 velocity_limit=s.move_velocity_fraction * self.velocity_limit,
                 acceleration_limit=s.move_acceleration,
                 min_duration=s.move_min_duration,
             )
         except TrajectoryError as exc:
-            raise TrajectoryRefused(f"no start-up move to trajectory {prepared.name!r}: {exc}") from exc
+            raise TrajectoryRefused(
+                f"no start-up move to trajectory {prepared.name!r}: {exc}"
+            ) from exc
         check_trajectory(
             move,
             model=self.model,
@@ -724,7 +810,11 @@ class ControllerCore:
         )
         segments: list[Trajectory] = [move, traj]
         if math.isfinite(traj.duration):
-            segments.append(stop_and_hold(traj.end, deceleration=s.hold_deceleration, min_duration=s.hold_min_duration))
+            segments.append(
+                stop_and_hold(
+                    traj.end, deceleration=s.hold_deceleration, min_duration=s.hold_min_duration
+                )
+            )
         return Sequence(segments, tolerance=1e-7, name=f"move then {prepared.name}")
 
     def _enter(self, mode: str, sample, t: float):
@@ -744,7 +834,9 @@ class ControllerCore:
                 return self._enter(s.fallback_mode, sample, t)
         if mode == "follow":
             return _Follow(self, self.law, state, t)
-        plan = stop_and_hold(state, deceleration=s.hold_deceleration, min_duration=s.hold_min_duration)
+        plan = stop_and_hold(
+            state, deceleration=s.hold_deceleration, min_duration=s.hold_min_duration
+        )
         return _Planned(self, self.law, plan, "hold", t)
 
     # ---------------------------------------------------------------- the cycle
@@ -760,13 +852,25 @@ class ControllerCore:
         stamp = int(sample.stamp_ns)
         position = sample.position
         velocity = sample.velocity
-        if len(position) != 3 or len(velocity) != 3 or not (np.isfinite(position).all() and np.isfinite(velocity).all()):
+        if (
+            len(position) != 3
+            or len(velocity) != 3
+            or not (np.isfinite(position).all() and np.isfinite(velocity).all())
+        ):
             self.stop("non-finite or malformed measurement")
-            self._report("error", "bad_sample", f"measurement not usable (position {list(position)}, velocity {list(velocity)}): not commanding")
+            self._report(
+                "error",
+                "bad_sample",
+                f"measurement not usable (position {list(position)}, velocity {list(velocity)}): not commanding",
+            )
             return None
         last = self._last_stamp
         if last is not None and stamp <= last:
-            self._report("warn", "stale_sample", f"measurement stamp {stamp} is not newer than {last}: skipped")
+            self._report(
+                "warn",
+                "stale_sample",
+                f"measurement stamp {stamp} is not newer than {last}: skipped",
+            )
             return None
         gap = 0.0 if last is None else (stamp - last) * 1e-9
         self._last_stamp = stamp
@@ -782,11 +886,17 @@ class ControllerCore:
         t = (clock - self._epoch) * 1e-9
         if sample.operating_state != STATE_ENABLED:
             if self.commanding or self._active is not None:
-                self._report("info", "not_enabled", f"console {sample.operating_state}: not commanding")
+                self._report(
+                    "info", "not_enabled", f"console {sample.operating_state}: not commanding"
+                )
             self.stop(f"console {sample.operating_state}")
             return None
         if gap > self.settings.max_sample_gap:
-            self._report("warn", "gap", f"{gap:.3f} s without a measurement: restarting {self.mode} from the console's state")
+            self._report(
+                "warn",
+                "gap",
+                f"{gap:.3f} s without a measurement: restarting {self.mode} from the console's state",
+            )
             self.stop("measurement gap")
         if self._restart:
             self._restart = False
@@ -800,7 +910,9 @@ class ControllerCore:
             # From not commanding (enable, after a bad sample) the fade is short: with the
             # amplifiers just on, a slow fade-in would let the instrument drop (a frictionless d
             # axis reaches the speed limit in ~13 ms); between two commanding modes it is long.
-            fade = self.settings.crossfade_time if old is not None else self.settings.enable_fade_time
+            fade = (
+                self.settings.crossfade_time if old is not None else self.settings.enable_fade_time
+            )
             self._active = _Blend(old, new, t, fade)
             self.status = f"{self.mode}: entering"
             dt = 0.0
@@ -821,7 +933,11 @@ class ControllerCore:
         limit = self.effort_limit
         if np.any(np.abs(effort) > limit):
             self.saturations += 1
-            self._report("warn", "saturated", f"effort {np.round(effort, 4).tolist()} clipped to the limits {limit.tolist()}")
+            self._report(
+                "warn",
+                "saturated",
+                f"effort {np.round(effort, 4).tolist()} clipped to the limits {limit.tolist()}",
+            )
             effort = np.clip(effort, -limit, limit)
         self.commanding = True
         return effort

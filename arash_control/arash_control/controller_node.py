@@ -136,36 +136,92 @@ class ControllerNode(Node):
         super().__init__(node_name, **kwargs)
         settings = ControllerSettings.load()
         #: SCHED_FIFO priority of the native loop (and main's DDS threads).
-        self.loop_priority = settings.loop_priority if loop_priority is None else int(loop_priority)
+        self.loop_priority = (
+            settings.loop_priority if loop_priority is None else int(loop_priority)
+        )
         self._settings = settings
 
         def declare(name, default, description, **extra):
-            return self.declare_parameter(name, default, ParameterDescriptor(description=description, **extra)).value
+            return self.declare_parameter(
+                name, default, ParameterDescriptor(description=description, **extra)
+            ).value
 
         mode = declare("mode", settings.default_mode, "disabled | gravity | hold | track | follow")
-        trajectory = declare("trajectory", settings.default_trajectory, "tracking | validation | cross_validation | excitation")
-        omega = declare("trajectory_omega", 0.0, "rad/s of a one-frequency sinusoid; 0 = the config's", dynamic_typing=True)
+        trajectory = declare(
+            "trajectory",
+            settings.default_trajectory,
+            "tracking | validation | cross_validation | excitation",
+        )
+        omega = declare(
+            "trajectory_omega",
+            0.0,
+            "rad/s of a one-frequency sinusoid; 0 = the config's",
+            dynamic_typing=True,
+        )
         law = declare("control_law", settings.default_law, "idc | slotine_li")
-        gain_set = declare("gain_set", "", "gain set of config/control.yaml; empty = the law's default")
-        feedforward = declare("friction_feedforward", settings.feedforward_enabled, "joint-loss feed-forward on/off")
-        model_params = declare("model_params", "cad", "controller model: cad, identified or a parameter file", read_only=True)
-        subscribe = declare("subscribe_measured", True if subscribe_measured is None else bool(subscribe_measured),
-                            "subscribe measured_js (false: in-process on_sample)", read_only=True)
-        engine = str(declare("controller_engine", "native", " | ".join(ENGINES) + " (python: the oracle)", read_only=True))
-        native_loop = bool(declare("native_loop", True, "measured_js -> servo_jf in a native thread (rcl, no GIL); "
-                                   "false: in the rclpy executor (needs controller_engine native)", read_only=True))
-        self._measured_best_effort = bool(declare(
-            "measured_best_effort", True, "native loop: a BEST_EFFORT measured_js reader (no wait for a repair of a "
-            "lost sample); false: RELIABLE, for lock-step runs where every sample must be answered", read_only=True))
+        gain_set = declare(
+            "gain_set", "", "gain set of config/control.yaml; empty = the law's default"
+        )
+        feedforward = declare(
+            "friction_feedforward", settings.feedforward_enabled, "joint-loss feed-forward on/off"
+        )
+        model_params = declare(
+            "model_params",
+            "cad",
+            "controller model: cad, identified or a parameter file",
+            read_only=True,
+        )
+        subscribe = declare(
+            "subscribe_measured",
+            True if subscribe_measured is None else bool(subscribe_measured),
+            "subscribe measured_js (false: in-process on_sample)",
+            read_only=True,
+        )
+        engine = str(
+            declare(
+                "controller_engine",
+                "native",
+                " | ".join(ENGINES) + " (python: the oracle)",
+                read_only=True,
+            )
+        )
+        native_loop = bool(
+            declare(
+                "native_loop",
+                True,
+                "measured_js -> servo_jf in a native thread (rcl, no GIL); "
+                "false: in the rclpy executor (needs controller_engine native)",
+                read_only=True,
+            )
+        )
+        self._measured_best_effort = bool(
+            declare(
+                "measured_best_effort",
+                True,
+                "native loop: a BEST_EFFORT measured_js reader (no wait for a repair of a "
+                "lost sample); false: RELIABLE, for lock-step runs where every sample must be answered",
+                read_only=True,
+            )
+        )
         if subscribe_measured is not None and bool(subscribe) != bool(subscribe_measured):
-            self.get_logger().warning(f"subscribe_measured:={subscribe} overridden by the constructor: {subscribe_measured}")
+            self.get_logger().warning(
+                f"subscribe_measured:={subscribe} overridden by the constructor: {subscribe_measured}"
+            )
             subscribe = bool(subscribe_measured)
         self._throttle = ThrottledLog(LOG_THROTTLE_S)
         self._lock = threading.Lock()
         self.model = ConsoleModel.load(str(model_params))
-        choices = dict(model=self.model, settings=settings, mode=mode, law=law, gain_set=gain_set or None,
-                       trajectory=trajectory, trajectory_omega=self._omega_value(omega),
-                       friction_feedforward=feedforward, report=self._report)
+        choices = dict(
+            model=self.model,
+            settings=settings,
+            mode=mode,
+            law=law,
+            gain_set=gain_set or None,
+            trajectory=trajectory,
+            trajectory_omega=self._omega_value(omega),
+            friction_feedforward=feedforward,
+            report=self._report,
+        )
         self.in_core = in_core is not None
         #: A :class:`~arash_control.run_log.ControllerLog` of every sample (main's --sample-log).
         self.controller_log: ControllerLog | None = None
@@ -177,10 +233,12 @@ class ControllerNode(Node):
             self.core = InCoreController(send=in_core[0], follow=in_core[1], **choices)
         elif native_loop and bool(subscribe) and engine == "native":
             engine = "native loop"
-            self.core = InCoreController(send=self._loop_control, follow=self._loop_follow, **choices)
+            self.core = InCoreController(
+                send=self._loop_control, follow=self._loop_follow, **choices
+            )
         else:
             self.core = make_controller(engine, **choices)
-        if self.core.mode != mode:   # refused at start-up: the parameter tells the mode it runs
+        if self.core.mode != mode:  # refused at start-up: the parameter tells the mode it runs
             self.set_parameters([Parameter("mode", value=self.core.mode)])
 
         namespace = self.get_namespace()
@@ -188,34 +246,58 @@ class ControllerNode(Node):
         self._operating_state = STATE_DISABLED
         self._last_stamp_ns = 0
         self._last_sample_wall = None
-        self.last_setpoint = None      # TrajectorySample of the last sample (None: no setpoint)
-        self.last_effort = None        # effort of the last sample (None: not commanding)
+        self.last_setpoint = None  # TrajectorySample of the last sample (None: no setpoint)
+        self.last_effort = None  # effort of the last sample (None: not commanding)
         self.last_segment = ""
         self.samples = 0
         self.commands = 0
         self.skipped = 0
         self.step_durations: deque[float] = deque(maxlen=TIMING_WINDOW)
-        control = MutuallyExclusiveCallbackGroup()   # the 1 kHz path, apart from parameter services
+        control = MutuallyExclusiveCallbackGroup()  # the 1 kHz path, apart from parameter services
         if engine == "native loop":
             self.loop = self._start_loop()
-        elif not self.in_core:   # in the core, the driver publishes them
-            self._servo_jf_pub = self.create_publisher(JointState, self._topic(TOPIC_SERVO_JF), STREAM_PUBLISHER_QOS)
-            self._setpoint_pub = self.create_publisher(JointState, self._topic(TOPIC_SETPOINT_JS), STREAM_PUBLISHER_QOS)
-        self.create_subscription(String, self._topic(TOPIC_OPERATING_STATE), self._on_operating_state, LATCHED_QOS,
-                                 callback_group=control)
-        self.create_subscription(JointState, self._topic(TOPIC_SERVO_JP), self._on_servo_jp, STREAM_QOS,
-                                 callback_group=control)
+        elif not self.in_core:  # in the core, the driver publishes them
+            self._servo_jf_pub = self.create_publisher(
+                JointState, self._topic(TOPIC_SERVO_JF), STREAM_PUBLISHER_QOS
+            )
+            self._setpoint_pub = self.create_publisher(
+                JointState, self._topic(TOPIC_SETPOINT_JS), STREAM_PUBLISHER_QOS
+            )
+        self.create_subscription(
+            String,
+            self._topic(TOPIC_OPERATING_STATE),
+            self._on_operating_state,
+            LATCHED_QOS,
+            callback_group=control,
+        )
+        self.create_subscription(
+            JointState,
+            self._topic(TOPIC_SERVO_JP),
+            self._on_servo_jp,
+            STREAM_QOS,
+            callback_group=control,
+        )
         self.subscribe_measured = bool(subscribe)
         if self.subscribe_measured and self.loop is None:
             # The newest sample only: a controller that fell behind computes from the newest
             # measurement and drops the backlog (the driver uses efforts at most
             # max_command_age samples old).
-            self.create_subscription(JointState, self._topic(TOPIC_MEASURED_JS), self._on_measured_js,
-                                     qos_with_depth(STREAM_QOS, 1), callback_group=control)
+            self.create_subscription(
+                JointState,
+                self._topic(TOPIC_MEASURED_JS),
+                self._on_measured_js,
+                qos_with_depth(STREAM_QOS, 1),
+                callback_group=control,
+            )
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_timer(0.1, self._on_timer)
-        source = (self._topic(TOPIC_MEASURED_JS) if self.subscribe_measured
-                  else "the driver's real-time core" if self.in_core else "on_sample() (in-process)")
+        source = (
+            self._topic(TOPIC_MEASURED_JS)
+            if self.subscribe_measured
+            else "the driver's real-time core"
+            if self.in_core
+            else "on_sample() (in-process)"
+        )
         self.get_logger().info(
             f"{engine} controller on {source}: mode {self.core.mode}, law {self.core.law.name}/{self.core.law.gain_set}, "
             f"trajectory {trajectory!r}, model {self.model.params.name!r}, friction feed-forward "
@@ -237,15 +319,17 @@ class ControllerNode(Node):
         config.servo_topic = self._topic(TOPIC_SERVO_JF)
         config.setpoint_topic = self._topic(TOPIC_SETPOINT_JS)
         config.history = STREAM_PUBLISHER_QOS.depth
-        config.measured_depth = 1   # the newest sample only, as the executor path subscribes
+        config.measured_depth = 1  # the newest sample only, as the executor path subscribes
         config.measured_reliable = not self._measured_best_effort
         config.priority = self.loop_priority
         loop = _native.dds.ControllerLoop(config, *self.core.core_arguments())
         loop.keep_steps(True)
-        loop.start()   # returns once the thread's set-up is known
+        loop.start()  # returns once the thread's set-up is known
         refused = loop.thread_setup_refusals()
         if refused:
-            self.get_logger().warning(f"controller loop thread: {refused}; running with what was granted")
+            self.get_logger().warning(
+                f"controller loop thread: {refused}; running with what was granted"
+            )
         self._loop_samples = (0, time.monotonic())
         return loop
 
@@ -263,12 +347,32 @@ class ControllerNode(Node):
         for level, key, text in loop.take_reports():
             self._report(level, key, text)
         if self.controller_log is not None:
-            for stamp, commanding, has_setpoint, segment, effort, position, velocity in loop.take_steps():
-                setpoint = TrajectorySample(np.array(position), np.array(velocity), np.zeros(3)) if has_setpoint else None
-                self.controller_log.append(stamp, setpoint, effort if commanding else None,
-                                           self.core.segment_name(segment))
+            for (
+                stamp,
+                commanding,
+                has_setpoint,
+                segment,
+                effort,
+                position,
+                velocity,
+            ) in loop.take_steps():
+                setpoint = (
+                    TrajectorySample(np.array(position), np.array(velocity), np.zeros(3))
+                    if has_setpoint
+                    else None
+                )
+                self.controller_log.append(
+                    stamp,
+                    setpoint,
+                    effort if commanding else None,
+                    self.core.segment_name(segment),
+                )
         stats = loop.stats()
-        self.samples, self.commands, self.skipped = stats["samples"], stats["commands"], stats["malformed"]
+        self.samples, self.commands, self.skipped = (
+            stats["samples"],
+            stats["commands"],
+            stats["malformed"],
+        )
         self._last_stamp_ns = stats["last_stamp_ns"]
         self.core.commanding = stats["commanding"]
         self.core.segment = self.core.segment_name(stats["segment"])
@@ -276,7 +380,11 @@ class ControllerNode(Node):
         if self.samples != count:
             self._loop_samples = (self.samples, time.monotonic())
         elif self.core.commanding and time.monotonic() - since > self._settings.max_sample_gap:
-            self._report("warn", "stale_measured", f"no {TOPIC_MEASURED_JS} for {time.monotonic() - since:.2f} s (wall clock)")
+            self._report(
+                "warn",
+                "stale_measured",
+                f"no {TOPIC_MEASURED_JS} for {time.monotonic() - since:.2f} s (wall clock)",
+            )
 
     def destroy_node(self) -> None:
         """The native loop's rcl entities go first: they live on this node."""
@@ -286,8 +394,15 @@ class ControllerNode(Node):
 
     @staticmethod
     def _omega_value(value) -> float | None:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-            raise ControllerError(f"parameter trajectory_omega must be a number >= 0 (0 = the config's), got {value!r}")
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+            or value < 0
+        ):
+            raise ControllerError(
+                f"parameter trajectory_omega must be a number >= 0 (0 = the config's), got {value!r}"
+            )
         return float(value) if value > 0 else None
 
     # ---------------------------------------------------------------- logging
@@ -316,7 +431,9 @@ class ControllerNode(Node):
         effort = self.compute(sample)
         self.publish_last(sample.stamp_ns)
         if self.controller_log is not None:
-            self.controller_log.append(sample.stamp_ns, self.last_setpoint, effort, self.last_segment)
+            self.controller_log.append(
+                sample.stamp_ns, self.last_setpoint, effort, self.last_segment
+            )
         return effort
 
     def compute(self, sample) -> np.ndarray | None:
@@ -362,7 +479,9 @@ class ControllerNode(Node):
             self.commands += 1
             self._servo_jf_pub.publish(make_joint_state(stamp_ns, effort=effort))
             if setpoint is not None:
-                self._setpoint_pub.publish(make_joint_state(stamp_ns, position=setpoint.q, velocity=setpoint.qd))
+                self._setpoint_pub.publish(
+                    make_joint_state(stamp_ns, position=setpoint.q, velocity=setpoint.qd)
+                )
         if self._throttle.pending:
             self._flush_log()
 
@@ -373,10 +492,21 @@ class ControllerNode(Node):
             self.skipped += 1
             with self._lock:
                 self.core.stop(f"malformed {TOPIC_MEASURED_JS}")
-            self._report("error", "bad_measured_js", f"malformed {TOPIC_MEASURED_JS} ({self.skipped} so far): {exc}; not commanding")
+            self._report(
+                "error",
+                "bad_measured_js",
+                f"malformed {TOPIC_MEASURED_JS} ({self.skipped} so far): {exc}; not commanding",
+            )
             self._flush_log()
             return
-        self.on_sample(Sample(stamp_to_ns(msg.header.stamp), fields["position"], fields["velocity"], self._operating_state))
+        self.on_sample(
+            Sample(
+                stamp_to_ns(msg.header.stamp),
+                fields["position"],
+                fields["velocity"],
+                self._operating_state,
+            )
+        )
 
     def _on_operating_state(self, msg: String) -> None:
         if self.loop is not None:
@@ -389,7 +519,9 @@ class ControllerNode(Node):
         try:
             fields = parse_joint_state(msg, require=("position",))
             with self._lock:
-                self.core.set_follow_target(fields["position"], fields.get("velocity"), self._last_stamp_ns)
+                self.core.set_follow_target(
+                    fields["position"], fields.get("velocity"), self._last_stamp_ns
+                )
         except (JointStateError, ControllerError) as exc:
             self._report("warn", "bad_servo_jp", f"malformed {TOPIC_SERVO_JP} ignored: {exc}")
             self._flush_log()
@@ -402,8 +534,15 @@ class ControllerNode(Node):
         # Only a report: a gap is handled on the samples' own clock by the core (a lock-step
         # emulator pauses the wall clock's meaning), and the driver zeroes an uncommanded console.
         gap = None if self._last_sample_wall is None else time.monotonic() - self._last_sample_wall
-        if not self.in_core and gap is not None and gap > self._settings.max_sample_gap and self.core.commanding:
-            self._report("warn", "stale_measured", f"no {TOPIC_MEASURED_JS} for {gap:.2f} s (wall clock)")
+        if (
+            not self.in_core
+            and gap is not None
+            and gap > self._settings.max_sample_gap
+            and self.core.commanding
+        ):
+            self._report(
+                "warn", "stale_measured", f"no {TOPIC_MEASURED_JS} for {gap:.2f} s (wall clock)"
+            )
         self._flush_log()
 
     # ---------------------------------------------------------------- parameters
@@ -414,13 +553,19 @@ class ControllerNode(Node):
             prepared = None
             if "trajectory" in changes or "trajectory_omega" in changes:
                 name = str(changes.get("trajectory", self.get_parameter("trajectory").value))
-                omega = self._omega_value(changes.get("trajectory_omega", self.get_parameter("trajectory_omega").value))
-                prepared = core.prepare_trajectory(name, omega)   # the slow check, outside the lock
+                omega = self._omega_value(
+                    changes.get("trajectory_omega", self.get_parameter("trajectory_omega").value)
+                )
+                prepared = core.prepare_trajectory(name, omega)  # the slow check, outside the lock
             with self._lock:
                 law = None
                 if "control_law" in changes or "gain_set" in changes:
-                    law_name = str(changes.get("control_law", self.get_parameter("control_law").value))
-                    gains = str(changes.get("gain_set", self.get_parameter("gain_set").value)) or None
+                    law_name = str(
+                        changes.get("control_law", self.get_parameter("control_law").value)
+                    )
+                    gains = (
+                        str(changes.get("gain_set", self.get_parameter("gain_set").value)) or None
+                    )
                     law = core.check_law(law_name, gains)
                 mode = str(changes["mode"]) if "mode" in changes else None
                 if mode is not None:
@@ -439,7 +584,14 @@ class ControllerNode(Node):
         except (ControllerError, ConfigError) as exc:
             self.get_logger().warning(f"parameter change {sorted(changes)} rejected: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
-        if changes.keys() & {"mode", "trajectory", "trajectory_omega", "control_law", "gain_set", "friction_feedforward"}:
+        if changes.keys() & {
+            "mode",
+            "trajectory",
+            "trajectory_omega",
+            "control_law",
+            "gain_set",
+            "friction_feedforward",
+        }:
             self.get_logger().info(f"parameters set: {changes}")
         return SetParametersResult(successful=True)
 
@@ -456,9 +608,13 @@ class ControllerNode(Node):
         return float(np.median(values)), float(np.percentile(values, 99))
 
     def summary(self) -> str:
-        if self.loop is not None:   # the newest counts, not the last timer's
+        if self.loop is not None:  # the newest counts, not the last timer's
             stats = self.loop.stats()
-            self.samples, self.commands, self.skipped = stats["samples"], stats["commands"], stats["malformed"]
+            self.samples, self.commands, self.skipped = (
+                stats["samples"],
+                stats["commands"],
+                stats["malformed"],
+            )
         timing = self.timing()
         text = f"{self.samples} samples, {self.commands} commands, {self.skipped} malformed measured_js, {self.core.saturations} saturated"
         if timing is not None:
@@ -467,38 +623,60 @@ class ControllerNode(Node):
             for name, counts in self.loop.histograms().items():
                 figures = histogram_percentiles_us(counts)
                 if figures is not None:
-                    text += (f"; {name} p50/p99/max {figures['p50']:.0f}/{figures['p99']:.0f}/{figures['max']:.0f} us"
-                             f" ({figures['over_2ms']} over 2 ms)")
+                    text += (
+                        f"; {name} p50/p99/max {figures['p50']:.0f}/{figures['p99']:.0f}/{figures['max']:.0f} us"
+                        f" ({figures['over_2ms']} over 2 ms)"
+                    )
         return text
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0, or 2 for a bad parameter or configuration)."""
     rclpy.init(args=args)
-    parser = argparse.ArgumentParser(prog="controller_node", description="The console's controller over ROS 2.")
-    parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="single",
-                        help="rclpy executor (default single: with multi, a measured_js arriving while the "
-                             "control group is busy waits for the next wake-up, measured 32 ms median; README)")
-    parser.add_argument("--priority", type=int, default=None, metavar="N",
-                        help="SCHED_FIFO priority of the 1 kHz path: the native loop's thread and this "
-                             "process's DDS threads (default: control.yaml's loop_priority), or (native_loop "
-                             "false) the thread that spins the node (default 0 = normal scheduling)")
-    parser.add_argument("--sample-log", default=None, metavar="FILE.csv",
-                        help="CSV of every sample computed from: stamp, setpoint, effort, segment "
-                             "(run_log.CONTROLLER_COLUMNS; the run summary joins it with the driver's)")
-    options = parser.parse_args(rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:])
+    parser = argparse.ArgumentParser(
+        prog="controller_node", description="The console's controller over ROS 2."
+    )
+    parser.add_argument(
+        "--executor",
+        choices=EXECUTOR_NAMES,
+        default="single",
+        help="rclpy executor (default single: with multi, a measured_js arriving while the "
+        "control group is busy waits for the next wake-up, measured 32 ms median; README)",
+    )
+    parser.add_argument(
+        "--priority",
+        type=int,
+        default=None,
+        metavar="N",
+        help="SCHED_FIFO priority of the 1 kHz path: the native loop's thread and this "
+        "process's DDS threads (default: control.yaml's loop_priority), or (native_loop "
+        "false) the thread that spins the node (default 0 = normal scheduling)",
+    )
+    parser.add_argument(
+        "--sample-log",
+        default=None,
+        metavar="FILE.csv",
+        help="CSV of every sample computed from: stamp, setpoint, effort, segment "
+        "(run_log.CONTROLLER_COLUMNS; the run summary joins it with the driver's)",
+    )
+    options = parser.parse_args(
+        rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:]
+    )
     node = None
     code = 0
     executor = make_executor(options.executor)
     controller_log = ControllerLog(options.sample_log) if options.sample_log else None
     try:
-        node = ControllerNode(loop_priority=options.priority)   # None: the config's
+        node = ControllerNode(loop_priority=options.priority)  # None: the config's
         node.controller_log = controller_log
         executor.add_node(node)
         # With the native loop the 1 kHz path is its thread (given --priority at start); the
         # executor then serves parameters and slow topics and must not preempt it.
-        refused = (set_thread_priority(options.priority or 0) if node.loop is None
-                   else raise_dds_threads(node.loop_priority))
+        refused = (
+            set_thread_priority(options.priority or 0)
+            if node.loop is None
+            else raise_dds_threads(node.loop_priority)
+        )
         if refused:
             node.get_logger().warning(f"controller thread: {refused}; normal scheduling")
         # The start-up objects (rclpy, Pinocchio, numpy) out of the collector's way: a full
@@ -506,7 +684,7 @@ def main(args: list[str] | None = None) -> int:
         # driver to find the effort too old.
         gc.collect()
         gc.freeze()
-        hand_over_gil_often()   # a measured_js is not kept waiting by the sample-log writer
+        hand_over_gil_often()  # a measured_js is not kept waiting by the sample-log writer
         spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

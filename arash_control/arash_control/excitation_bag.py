@@ -87,9 +87,19 @@ def run_session(
 
     mechanism = MechanismConfig.load()
     truth_model = ConsoleModel(mechanism, truth, generate_urdf(mechanism, truth))
-    plant = _PlantWithModel(native_plant(PlantOptions(), model=truth_model, mechanism=mechanism), truth_model)
-    core = make_controller("native", model=ConsoleModel.load(controller_params), mode="track", law=law,
-                           gain_set=gains, trajectory=trajectory, trajectory_omega=omega, friction_feedforward=feedforward)
+    plant = _PlantWithModel(
+        native_plant(PlantOptions(), model=truth_model, mechanism=mechanism), truth_model
+    )
+    core = make_controller(
+        "native",
+        model=ConsoleModel.load(controller_params),
+        mode="track",
+        law=law,
+        gain_set=gains,
+        trajectory=trajectory,
+        trajectory_omega=omega,
+        friction_feedforward=feedforward,
+    )
     default_seconds = tracking_seconds(core, trajectory)
     if seconds is None:
         seconds = default_seconds
@@ -103,10 +113,15 @@ def joint_state_cdr(stamp_ns: int, position=None, velocity=None, effort=None) ->
     def arr(values) -> np.ndarray:
         return np.asarray(values if values is not None else [], dtype=np.float64)
 
-    stamp = ts.types["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+    stamp = ts.types["builtin_interfaces/msg/Time"](
+        sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000
+    )
     msg = ts.types["sensor_msgs/msg/JointState"](
-        header=ts.types["std_msgs/msg/Header"](stamp=stamp, frame_id=""), name=list(JOINT_NAMES),
-        position=arr(position), velocity=arr(velocity), effort=arr(effort),
+        header=ts.types["std_msgs/msg/Header"](stamp=stamp, frame_id=""),
+        name=list(JOINT_NAMES),
+        position=arr(position),
+        velocity=arr(velocity),
+        effort=arr(effort),
     )
     return bytes(ts.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
 
@@ -119,48 +134,92 @@ class WrittenSession:
     max_tip_error_um: float
 
 
-def write_session_bag(result: SimulationResult, path: Path, *, note: str, all_topics: bool = False) -> WrittenSession:
+def write_session_bag(
+    result: SimulationResult, path: Path, *, note: str, all_topics: bool = False
+) -> WrittenSession:
     """Write the run as a bag (module docstring).
 
     Raises:
         BagError: the folder exists or cannot be written.
     """
     period_ns = 1_000_000
-    custom = {"trainee": "excitation", "namespace": NAMESPACE, "note": note,
-              "start_time": utc_iso(T0_NS), "start_time_ns": str(T0_NS), "arash_format": "1"}
+    custom = {
+        "trainee": "excitation",
+        "namespace": NAMESPACE,
+        "note": note,
+        "start_time": utc_iso(T0_NS),
+        "start_time_ns": str(T0_NS),
+        "arash_format": "1",
+    }
     with BagWriter(path, custom_data=custom) as bag:
         stream = [make_qos(depth=1000)]
         bag.add_topic(f"{NAMESPACE}/measured_js", "sensor_msgs/msg/JointState", stream)
-        bag.add_topic(f"{NAMESPACE}/operating_state", "std_msgs/msg/String", [make_qos(transient_local=True, depth=1)])
+        bag.add_topic(
+            f"{NAMESPACE}/operating_state",
+            "std_msgs/msg/String",
+            [make_qos(transient_local=True, depth=1)],
+        )
         if all_topics:
             bag.add_topic(f"{NAMESPACE}/setpoint_js", "sensor_msgs/msg/JointState", stream)
             bag.add_topic(f"{NAMESPACE}/servo_jf", "sensor_msgs/msg/JointState", stream)
         bag.write(f"{NAMESPACE}/operating_state", T0_NS, serialize_string("ENABLED"))
         for k in range(len(result.time)):
             stamp = T0_NS + k * period_ns
-            bag.write(f"{NAMESPACE}/measured_js", stamp + 20_000, joint_state_cdr(
-                stamp, result.q_measured[k], result.qd_measured[k], result.effort_applied[k]))
+            bag.write(
+                f"{NAMESPACE}/measured_js",
+                stamp + 20_000,
+                joint_state_cdr(
+                    stamp, result.q_measured[k], result.qd_measured[k], result.effort_applied[k]
+                ),
+            )
             if all_topics and np.isfinite(result.q_desired[k, 0]):
-                bag.write(f"{NAMESPACE}/setpoint_js", stamp + 30_000,
-                          joint_state_cdr(stamp, result.q_desired[k], result.qd_desired[k]))
+                bag.write(
+                    f"{NAMESPACE}/setpoint_js",
+                    stamp + 30_000,
+                    joint_state_cdr(stamp, result.q_desired[k], result.qd_desired[k]),
+                )
             if all_topics and np.isfinite(result.effort_command[k, 0]):
-                bag.write(f"{NAMESPACE}/servo_jf", stamp + 30_000, joint_state_cdr(stamp, effort=result.effort_command[k]))
+                bag.write(
+                    f"{NAMESPACE}/servo_jf",
+                    stamp + 30_000,
+                    joint_state_cdr(stamp, effort=result.effort_command[k]),
+                )
             bag.maybe_flush()
     tip = result.tip_error_um[np.isfinite(result.tip_error_um)]
-    return WrittenSession(path, len(result.time), float(result.time[-1] + 0.001),
-                          float(tip.max()) if tip.size else float("nan"))
+    return WrittenSession(
+        path,
+        len(result.time),
+        float(result.time[-1] + 0.001),
+        float(tip.max()) if tip.size else float("nan"),
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m arash_control.excitation_bag", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--output", required=True, type=Path, metavar="DIR", help="bag folder to create")
-    parser.add_argument("--seed", type=int, default=1, help="seed of the perturbed truth (default %(default)s)")
-    parser.add_argument("--truth-params", default=None, metavar="FILE",
-                        help="use this truth file instead of the seeded perturbation")
-    parser.add_argument("--truth-output", type=Path, default=None, metavar="FILE.yaml", help="write the truth here")
+    parser = argparse.ArgumentParser(
+        prog="python -m arash_control.excitation_bag", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument(
+        "--output", required=True, type=Path, metavar="DIR", help="bag folder to create"
+    )
+    parser.add_argument(
+        "--seed", type=int, default=1, help="seed of the perturbed truth (default %(default)s)"
+    )
+    parser.add_argument(
+        "--truth-params",
+        default=None,
+        metavar="FILE",
+        help="use this truth file instead of the seeded perturbation",
+    )
+    parser.add_argument(
+        "--truth-output", type=Path, default=None, metavar="FILE.yaml", help="write the truth here"
+    )
     parser.add_argument("--trajectory", default="excitation")
-    parser.add_argument("--omega", type=float, default=None, help="trajectory_omega (cross_validation)")
-    parser.add_argument("--seconds", type=float, default=None, help="emulated seconds (default: move + one period)")
+    parser.add_argument(
+        "--omega", type=float, default=None, help="trajectory_omega (cross_validation)"
+    )
+    parser.add_argument(
+        "--seconds", type=float, default=None, help="emulated seconds (default: move + one period)"
+    )
     parser.add_argument("--all-topics", action="store_true", help="also setpoint_js and servo_jf")
     args = parser.parse_args(argv)
     started = time.perf_counter()
@@ -169,17 +228,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             truth = ConsoleModel.load(args.truth_params).params
         else:
             truth = truth_set(args.seed)
-        result = run_session(truth, trajectory=args.trajectory, omega=args.omega, seconds=args.seconds)
+        result = run_session(
+            truth, trajectory=args.trajectory, omega=args.omega, seconds=args.seconds
+        )
         if args.truth_output is not None:
             save_parameter_set(truth, args.truth_output)
-        note = (f"in-process emulated session (arash_control.excitation_bag): trajectory {args.trajectory}, "
-                f"truth {truth.name}: {truth.description}")
+        note = (
+            f"in-process emulated session (arash_control.excitation_bag): trajectory {args.trajectory}, "
+            f"truth {truth.name}: {truth.description}"
+        )
         written = write_session_bag(result, args.output, note=note, all_topics=args.all_topics)
     except (SimulationError, BagError, ValueError) as exc:
         print(f"excitation_bag: error: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {written.path}: {written.samples} samples ({written.seconds:.3f} s), max tip error "
-          f"{written.max_tip_error_um:.1f} um, truth {truth.name} ({time.perf_counter() - started:.1f} s)")
+    print(
+        f"wrote {written.path}: {written.samples} samples ({written.seconds:.3f} s), max tip error "
+        f"{written.max_tip_error_um:.1f} um, truth {truth.name} ({time.perf_counter() - started:.1f} s)"
+    )
     return 0
 
 

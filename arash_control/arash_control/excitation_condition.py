@@ -21,13 +21,25 @@ from arash_dynamics.config import JOINT_NAMES, ConsoleConfig
 from arash_dynamics.identification import IdentificationSettings, excitation_condition
 from arash_dynamics.model import ConsoleModel
 
-from .controller import ControllerError, ControllerSettings, TrajectoryRefused, full_losses, prepare_trajectory
+from .controller import (
+    ControllerError,
+    ControllerSettings,
+    TrajectoryRefused,
+    full_losses,
+    prepare_trajectory,
+)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m arash_control.excitation_condition", description=__doc__.split("\n\n")[0])
-    parser.add_argument("trajectories", nargs="*", default=["excitation", "tracking", "cross_validation"])
-    parser.add_argument("--params", default="cad", help="model of the check and the regressor (default cad)")
+    parser = argparse.ArgumentParser(
+        prog="python -m arash_control.excitation_condition", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument(
+        "trajectories", nargs="*", default=["excitation", "tracking", "cross_validation"]
+    )
+    parser.add_argument(
+        "--params", default="cad", help="model of the check and the regressor (default cad)"
+    )
     args = parser.parse_args(argv)
     model = ConsoleModel.load(args.params)
     console = ConsoleConfig.load()
@@ -36,9 +48,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     status = 0
     for name in args.trajectories:
         try:
-            prepared = prepare_trajectory(name, model=model.copy(), settings=settings,
-                                          losses=full_losses(settings, model.joint_losses),
-                                          effort_limit=console.effort_limit, velocity_limit=console.velocity_limit)
+            prepared = prepare_trajectory(
+                name,
+                model=model.copy(),
+                settings=settings,
+                losses=full_losses(settings, model.joint_losses),
+                effort_limit=console.effort_limit,
+                velocity_limit=console.velocity_limit,
+            )
         except (ControllerError, TrajectoryRefused) as exc:
             print(f"{name}: {exc}")
             status = 1
@@ -47,9 +64,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         cond = excitation_condition(prepared.trajectory, model, ident)
         speed = 100 * report.peak_speed / console.velocity_limit
         effort = 100 * report.peak_effort / console.effort_limit
-        print(f"{name}: condition number {cond:.4g}; accepted; peak speed "
-              + ", ".join(f"{j} {v:.0f} %" for j, v in zip(JOINT_NAMES, speed)) + "; peak effort "
-              + ", ".join(f"{j} {v:.0f} %" for j, v in zip(JOINT_NAMES, effort)) + " of the rated limits")
+        print(
+            f"{name}: condition number {cond:.4g}; accepted; peak speed "
+            + ", ".join(f"{j} {v:.0f} %" for j, v in zip(JOINT_NAMES, speed))
+            + "; peak effort "
+            + ", ".join(f"{j} {v:.0f} %" for j, v in zip(JOINT_NAMES, effort))
+            + " of the rated limits"
+        )
     return status
 
 

@@ -55,26 +55,32 @@ from .trajectories import FourierSeries, load_trajectory, load_trajectory_config
 class DesignSettings:
     """What the search may do (defaults: the existing excitation's rules)."""
 
-    margin: float = 0.05            #: of each joint's range, kept free on each side
-    speed_fraction: float = 0.9     #: of the rated speed, at most
-    effort_fraction: float = 0.7    #: of the rated effort, at most (the acceptance check allows 0.8)
-    sample_period: float = 0.1      #: s, sampling of the cost during the search
+    margin: float = 0.05  #: of each joint's range, kept free on each side
+    speed_fraction: float = 0.9  #: of the rated speed, at most
+    effort_fraction: float = 0.7  #: of the rated effort, at most (the acceptance check allows 0.8)
+    sample_period: float = 0.1  #: s, sampling of the cost during the search
 
 
 def _constraint_projection(harmonics: int) -> np.ndarray:
     """Projection (2L, 2L) of ``[a, b]`` onto ``sum a = 0, sum b/l = 0, sum l b = 0``."""
-    l = np.arange(1, harmonics + 1, dtype=float)
+    l = np.arange(1, harmonics + 1, dtype=float)  # noqa: E741 - l: the harmonic index, as in the paper
     zeros = np.zeros(harmonics)
-    c = np.array([np.concatenate([np.ones(harmonics), zeros]),
-                  np.concatenate([zeros, 1.0 / l]),
-                  np.concatenate([zeros, l])])
+    c = np.array(
+        [
+            np.concatenate([np.ones(harmonics), zeros]),
+            np.concatenate([zeros, 1.0 / l]),
+            np.concatenate([zeros, l]),
+        ]
+    )
     return np.eye(2 * harmonics) - c.T @ np.linalg.solve(c @ c.T, c)
 
 
 class ExcitationDesigner:
     """Builds, scores and searches Fourier excitations (module docstring)."""
 
-    def __init__(self, *, model: ConsoleModel | None = None, settings: DesignSettings | None = None):
+    def __init__(
+        self, *, model: ConsoleModel | None = None, settings: DesignSettings | None = None
+    ):
         entry = load_trajectory_config()["excitation"]
         self.period = float(entry["period"])
         self.harmonics = int(entry["harmonics"])
@@ -96,7 +102,7 @@ class ExcitationDesigner:
         """The trajectory of raw coefficients ``x`` (3, 2L): projected onto the start-at-rest
         constraints, then scaled and offset to span the limits less the margin."""
         x = np.asarray(x, dtype=float).reshape(3, 2 * self.harmonics) @ self.projection.T
-        a, b = x[:, : self.harmonics], x[:, self.harmonics:]
+        a, b = x[:, : self.harmonics], x[:, self.harmonics :]
         probe = FourierSeries(a=a, b=b, q0=np.zeros(3), period=self.period)
         q = probe.sample_many(np.arange(0.0, self.period, 0.01)).q
         span = self.upper - self.lower
@@ -104,14 +110,22 @@ class ExcitationDesigner:
         extent = np.maximum(q.max(axis=0) - q.min(axis=0), 1e-12)
         scale = (hi - lo) / extent
         q0 = lo - scale * q.min(axis=0)
-        return FourierSeries(a=a * scale[:, None], b=b * scale[:, None], q0=q0, period=self.period, name="excitation")
+        return FourierSeries(
+            a=a * scale[:, None],
+            b=b * scale[:, None],
+            q0=q0,
+            period=self.period,
+            name="excitation",
+        )
 
     def cost(self, traj: FourierSeries, sample_period: float | None = None) -> float:
         """Condition number of the weighted, column-normalised base + loss regressor; inf if the
         trajectory breaks the speed or effort bound of the settings."""
         step = sample_period if sample_period is not None else self.settings.sample_period
         fine = traj.sample_many(np.arange(0.0, self.period, 0.01))
-        if np.any(np.abs(fine.qd).max(axis=0) > self.settings.speed_fraction * self.velocity_limit):
+        if np.any(
+            np.abs(fine.qd).max(axis=0) > self.settings.speed_fraction * self.velocity_limit
+        ):
             return float("inf")
         s = traj.sample_many(np.arange(0.0, self.period, step))
         tau = model_torques(self.model, self.losses, s.q, s.qd, s.qdd)
@@ -126,11 +140,14 @@ class ExcitationDesigner:
         singular = np.linalg.svd(a / norms, compute_uv=False)
         return float(singular[0] / singular[-1])
 
-    def search(self, *, seed: int, candidates: int, iterations: int,
-               start: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    def search(
+        self, *, seed: int, candidates: int, iterations: int, start: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float]:
         """Seeded random search then hill climbing; returns ``(x, cost)`` of the best found."""
         rng = np.random.default_rng(seed)
-        best_x, best = (start, self.cost(self.build(start))) if start is not None else (None, float("inf"))
+        best_x, best = (
+            (start, self.cost(self.build(start))) if start is not None else (None, float("inf"))
+        )
         for _ in range(candidates):
             x = rng.normal(size=(3, 2 * self.harmonics))
             c = self.cost(self.build(x))
@@ -162,7 +179,9 @@ def trajectory_entry(traj: FourierSeries, period: float) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m arash_control.excitation_design", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m arash_control.excitation_design", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--candidates", type=int, default=300)
     parser.add_argument("--iterations", type=int, default=600)
@@ -175,22 +194,39 @@ def main(argv: Sequence[str] | None = None) -> int:
     settings = ControllerSettings.load()
     try:
         report = check_trajectory(
-            design, model=designer.model.copy(), losses=full_losses(settings, designer.losses),
+            design,
+            model=designer.model.copy(),
+            losses=full_losses(settings, designer.losses),
             lower=designer.model.workspace_lower + settings.check_margin,
             upper=designer.model.workspace_upper - settings.check_margin,
             velocity_limit=settings.check_velocity_fraction * designer.velocity_limit,
             effort_limit=settings.check_effort_fraction * designer.effort_limit,
-            sample_period=settings.check_sample_period, max_horizon=settings.check_max_horizon,
+            sample_period=settings.check_sample_period,
+            max_horizon=settings.check_max_horizon,
         )
     except TrajectoryRefused as exc:
         print(f"design refused by the acceptance check: {exc}")
         return 1
-    print(f"design (seed {args.seed}): condition number {designer.cost(design, 0.05):.4g}; peak speed "
-          + ", ".join(f"{j} {100 * v:.0f} %" for j, v in zip(JOINT_NAMES, report.peak_speed / designer.velocity_limit))
-          + "; peak effort "
-          + ", ".join(f"{j} {100 * v:.0f} %" for j, v in zip(JOINT_NAMES, report.peak_effort / designer.effort_limit)))
-    print(yaml.safe_dump({"excitation": trajectory_entry(design, designer.period)}, sort_keys=False,
-                         default_flow_style=None, width=120))
+    print(
+        f"design (seed {args.seed}): condition number {designer.cost(design, 0.05):.4g}; peak speed "
+        + ", ".join(
+            f"{j} {100 * v:.0f} %"
+            for j, v in zip(JOINT_NAMES, report.peak_speed / designer.velocity_limit)
+        )
+        + "; peak effort "
+        + ", ".join(
+            f"{j} {100 * v:.0f} %"
+            for j, v in zip(JOINT_NAMES, report.peak_effort / designer.effort_limit)
+        )
+    )
+    print(
+        yaml.safe_dump(
+            {"excitation": trajectory_entry(design, designer.period)},
+            sort_keys=False,
+            default_flow_style=None,
+            width=120,
+        )
+    )
     return 0
 
 

@@ -28,7 +28,12 @@ from typing import Sequence
 import numpy as np
 
 from arash_dynamics.config import JOINT_NAMES, save_parameter_set
-from arash_dynamics.identification import IdentificationSettings, identify, model_torques, write_parameter_file
+from arash_dynamics.identification import (
+    IdentificationSettings,
+    identify,
+    model_torques,
+    write_parameter_file,
+)
 from arash_dynamics.model import ConsoleModel
 
 from .excitation_bag import run_session, truth_set, write_session_bag
@@ -38,7 +43,9 @@ from .trajectories import load_trajectory
 LOSS_TERMS = ("viscous", "coulomb", "elasticity")
 
 
-def torque_figures(truth: ConsoleModel, model: ConsoleModel, trajectories: Sequence[str]) -> dict[str, list[float]]:
+def torque_figures(
+    truth: ConsoleModel, model: ConsoleModel, trajectories: Sequence[str]
+) -> dict[str, list[float]]:
     """Per trajectory, per joint: RMS(tau_model - tau_truth) / RMS(tau_truth) over one period."""
     out = {}
     for name in trajectories:
@@ -46,7 +53,7 @@ def torque_figures(truth: ConsoleModel, model: ConsoleModel, trajectories: Seque
         s = traj.sample_many(np.arange(0.0, traj.period, 0.005))
         a = model_torques(truth, truth.joint_losses, s.q, s.qd, s.qdd)
         b = model_torques(model, model.joint_losses, s.q, s.qd, s.qdd)
-        out[name] = np.sqrt(np.mean((a - b) ** 2, axis=0) / np.mean(a ** 2, axis=0)).tolist()
+        out[name] = np.sqrt(np.mean((a - b) ** 2, axis=0) / np.mean(a**2, axis=0)).tolist()
     return out
 
 
@@ -60,18 +67,26 @@ def loss_errors(truth: ConsoleModel, model: ConsoleModel) -> dict[str, list[floa
 
 
 def tracking_error(truth, controller_params: str, seconds: float) -> dict[str, float]:
-    result = run_session(truth, trajectory="tracking", seconds=seconds, controller_params=controller_params)
+    result = run_session(
+        truth, trajectory="tracking", seconds=seconds, controller_params=controller_params
+    )
     mask = np.array([segment == "tracking" for segment in result.segment])
     peak, rms = result.tip_error(mask)
     return {"max_um": peak, "rms_um": rms, "seconds_on_trajectory": float(mask.sum() * 1e-3)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m arash_control.identification_benchmark",
-                                     description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m arash_control.identification_benchmark",
+        description=__doc__.split("\n\n")[0],
+    )
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--seconds", type=float, default=600.0, help="closed-loop seconds per model (default 600)")
-    parser.add_argument("--out", type=Path, default=None, help="folder for the bag, files and benchmark.json")
+    parser.add_argument(
+        "--seconds", type=float, default=600.0, help="closed-loop seconds per model (default 600)"
+    )
+    parser.add_argument(
+        "--out", type=Path, default=None, help="folder for the bag, files and benchmark.json"
+    )
     args = parser.parse_args(argv)
     out = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="ident_benchmark_"))
     out.mkdir(parents=True, exist_ok=True)
@@ -81,7 +96,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     truth = truth_set(args.seed)
     truth_path = save_parameter_set(truth, out / f"truth_seed{args.seed}.yaml")
     bag = out / f"excitation_seed{args.seed}"
-    write_session_bag(run_session(truth), bag, note=f"identification benchmark, truth seed {args.seed}")
+    write_session_bag(
+        run_session(truth), bag, note=f"identification benchmark, truth seed {args.seed}"
+    )
     walls["record"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -93,8 +110,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     truth_model = ConsoleModel.load(str(truth_path))
     figures = {
-        "torque_relative_rms": torque_figures(truth_model, identified, ("tracking", "cross_validation")),
-        "torque_relative_rms_nominal": torque_figures(truth_model, ConsoleModel.load("cad"), ("tracking", "cross_validation")),
+        "torque_relative_rms": torque_figures(
+            truth_model, identified, ("tracking", "cross_validation")
+        ),
+        "torque_relative_rms_nominal": torque_figures(
+            truth_model, ConsoleModel.load("cad"), ("tracking", "cross_validation")
+        ),
         "loss_relative_error": loss_errors(truth_model, identified),
         "fit": result.fit.as_mapping(),
         "condition_number": result.condition_number,
@@ -112,16 +133,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"truth: {truth.description}")
     for name, values in figures["torque_relative_rms"].items():
         nominal = figures["torque_relative_rms_nominal"][name]
-        print(f"torque rel. RMS on {name}: identified "
-              + ", ".join(f"{j} {100 * v:.3f} %" for j, v in zip(JOINT_NAMES, values))
-              + "; cad " + ", ".join(f"{j} {100 * v:.1f} %" for j, v in zip(JOINT_NAMES, nominal)))
+        print(
+            f"torque rel. RMS on {name}: identified "
+            + ", ".join(f"{j} {100 * v:.3f} %" for j, v in zip(JOINT_NAMES, values))
+            + "; cad "
+            + ", ".join(f"{j} {100 * v:.1f} %" for j, v in zip(JOINT_NAMES, nominal))
+        )
     for term, values in figures["loss_relative_error"].items():
-        print(f"{term:10s} error: " + ", ".join(
-            f"{j} {'(truth 0)' if v is None else f'{100 * v:+.3f} %'}" for j, v in zip(JOINT_NAMES, values)))
+        print(
+            f"{term:10s} error: "
+            + ", ".join(
+                f"{j} {'(truth 0)' if v is None else f'{100 * v:+.3f} %'}"
+                for j, v in zip(JOINT_NAMES, values)
+            )
+        )
     for key in ("tracking_nominal", "tracking_identified"):
         f = figures[key]
-        print(f"{key}: max {f['max_um']:.2f} um, RMS {f['rms_um']:.2f} um over {f['seconds_on_trajectory']:.0f} s")
-    print("wall time: " + ", ".join(f"{k} {v:.1f} s" for k, v in walls.items()) + f"; files in {out}")
+        print(
+            f"{key}: max {f['max_um']:.2f} um, RMS {f['rms_um']:.2f} um over {f['seconds_on_trajectory']:.0f} s"
+        )
+    print(
+        "wall time: " + ", ".join(f"{k} {v:.1f} s" for k, v in walls.items()) + f"; files in {out}"
+    )
     return 0
 
 

@@ -34,7 +34,9 @@ from arash_dynamics.model import ConsoleModel
 UNITS = ("N m", "N m", "N")
 
 
-def _plot_torques(path: Path, data: Sequence[SessionSamples], predicted: Sequence[np.ndarray], title: str) -> None:
+def _plot_torques(
+    path: Path, data: Sequence[SessionSamples], predicted: Sequence[np.ndarray], title: str
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -45,8 +47,21 @@ def _plot_torques(path: Path, data: Sequence[SessionSamples], predicted: Sequenc
     for d, p in zip(data, predicted):
         t = d.time - d.time[0] + offset
         for j in range(3):
-            axes[2 * j].plot(t, d.tau[:, j], color="C0", lw=1.0, label="measured (filtered)" if offset == 0 else None)
-            axes[2 * j].plot(t, p[:, j], color="C1", lw=0.8, ls="--", label="identified model" if offset == 0 else None)
+            axes[2 * j].plot(
+                t,
+                d.tau[:, j],
+                color="C0",
+                lw=1.0,
+                label="measured (filtered)" if offset == 0 else None,
+            )
+            axes[2 * j].plot(
+                t,
+                p[:, j],
+                color="C1",
+                lw=0.8,
+                ls="--",
+                label="identified model" if offset == 0 else None,
+            )
             axes[2 * j + 1].plot(t, d.tau[:, j] - p[:, j], color="C3", lw=0.8)
         offset = t[-1] + 1.0
     for j, name in enumerate(JOINT_NAMES):
@@ -88,8 +103,12 @@ def _plot_spectra(path: Path, sets: Mapping[str, tuple[SessionSamples, np.ndarra
     plt.close(fig)
 
 
-def _plot_parameters(path: Path, result: IdentificationResult, others: Mapping[str, np.ndarray],
-                     published_losses: np.ndarray) -> None:
+def _plot_parameters(
+    path: Path,
+    result: IdentificationResult,
+    others: Mapping[str, np.ndarray],
+    published_losses: np.ndarray,
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -102,7 +121,14 @@ def _plot_parameters(path: Path, result: IdentificationResult, others: Mapping[s
     x = np.arange(len(names))
     width = 0.27
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(13, 10))
-    ax.bar(x - width, result.beta / scale, width, yerr=2 * result.beta_std / scale, capsize=2, label="identified (+- 2 std)")
+    ax.bar(
+        x - width,
+        result.beta / scale,
+        width,
+        yerr=2 * result.beta_std / scale,
+        capsize=2,
+        label="identified (+- 2 std)",
+    )
     for k, (label, beta) in enumerate(others.items()):
         ax.bar(x + k * width, beta / scale, width, label=label)
     ax.set_xticks(x, [f"base[{n}]" for n in names], rotation=60, ha="right", fontsize=7)
@@ -114,7 +140,14 @@ def _plot_parameters(path: Path, result: IdentificationResult, others: Mapping[s
     lscale = np.maximum(np.abs(result.losses), np.abs(published_losses))
     lscale[lscale == 0] = 1.0
     x2 = np.arange(9)
-    ax2.bar(x2 - 0.2, result.losses / lscale, 0.4, yerr=2 * result.losses_std / lscale, capsize=2, label="identified (+- 2 std)")
+    ax2.bar(
+        x2 - 0.2,
+        result.losses / lscale,
+        0.4,
+        yerr=2 * result.losses_std / lscale,
+        capsize=2,
+        label="identified (+- 2 std)",
+    )
     ax2.bar(x2 + 0.2, published_losses / lscale, 0.4, label="published (mechanism.yaml)")
     ax2.set_xticks(x2, loss_names)
     ax2.set_ylabel("value / max |value|")
@@ -125,13 +158,19 @@ def _plot_parameters(path: Path, result: IdentificationResult, others: Mapping[s
     plt.close(fig)
 
 
-def write_report(result: IdentificationResult, data: Sequence[SessionSamples],
-                 validation: Mapping[str, SessionSamples], out: Path) -> Path:
+def write_report(
+    result: IdentificationResult,
+    data: Sequence[SessionSamples],
+    validation: Mapping[str, SessionSamples],
+    out: Path,
+) -> Path:
     """Write the plots and ``report.json`` (module docstring) into ``out``; returns ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     predicted = [predict(result, d) for d in data]
-    _plot_torques(out / "torques.png", data, predicted, "identification data: measured vs identified model")
+    _plot_torques(
+        out / "torques.png", data, predicted, "identification data: measured vs identified model"
+    )
     sets = {f"fit: {d.source}": (d, p) for d, p in zip(data, predicted)}
     figures = {}
     for k, (name, d) in enumerate(validation.items()):
@@ -144,7 +183,9 @@ def write_report(result: IdentificationResult, data: Sequence[SessionSamples],
     others = {}
     for name in ("cad", "identified"):
         model = ConsoleModel.load(name)
-        others[f"{name} set"] = result.base.from_standard(regressor.standard_parameters(model.params))
+        others[f"{name} set"] = result.base.from_standard(
+            regressor.standard_parameters(model.params)
+        )
     losses = regressor.model.mechanism.losses
     published = np.concatenate([losses.viscous, losses.coulomb, losses.elasticity])
     _plot_parameters(out / "parameters.png", result, others, published)
@@ -155,7 +196,8 @@ def write_report(result: IdentificationResult, data: Sequence[SessionSamples],
         "condition_number": result.condition_number,
         "base_parameters": {
             f"base[{result.base.names[i]}]": {
-                "identified": float(result.beta[k]), "std": float(result.beta_std[k]),
+                "identified": float(result.beta[k]),
+                "std": float(result.beta_std[k]),
                 **{label: float(beta[k]) for label, beta in others.items()},
             }
             for k, i in enumerate(result.base.independent)
@@ -164,7 +206,10 @@ def write_report(result: IdentificationResult, data: Sequence[SessionSamples],
             name: {"identified": float(v), "std": float(s), "published": float(p)}
             for name, v, s, p in zip(
                 [f"{t}_{j}" for t in ("viscous", "coulomb", "elasticity") for j in JOINT_NAMES],
-                result.losses, result.losses_std, published)
+                result.losses,
+                result.losses_std,
+                published,
+            )
         },
         "consistency": result.consistency.method,
     }

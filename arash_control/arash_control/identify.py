@@ -72,14 +72,18 @@ def measured_topic(path: Path, topic: str | None = None) -> str:
         info = bag_info(path)
     except BagError as exc:
         raise IdentificationError(str(exc)) from exc
-    listing = ", ".join(f"{name} ({t.msgtype})" for name, t in sorted(info.topics.items())) or "none"
+    listing = (
+        ", ".join(f"{name} ({t.msgtype})" for name, t in sorted(info.topics.items())) or "none"
+    )
     if topic is not None:
         found = info.topics.get(topic)
         if found is None:
             raise IdentificationError(f"{path}: no topic {topic}; the bag has: {listing}")
         candidates = [found]
     else:
-        candidates = [t for name, t in info.topics.items() if name.rsplit("/", 1)[-1] == MEASURED_TOPIC]
+        candidates = [
+            t for name, t in info.topics.items() if name.rsplit("/", 1)[-1] == MEASURED_TOPIC
+        ]
         if not candidates:
             raise IdentificationError(
                 f"{path}: no {MEASURED_TOPIC} topic (the console's JointState of positions and efforts); "
@@ -91,7 +95,9 @@ def measured_topic(path: Path, topic: str | None = None) -> str:
             )
     chosen = candidates[0]
     if chosen.msgtype != JOINT_STATE:
-        raise IdentificationError(f"{path}: {chosen.name} is a {chosen.msgtype}, not a {JOINT_STATE}")
+        raise IdentificationError(
+            f"{path}: {chosen.name} is a {chosen.msgtype}, not a {JOINT_STATE}"
+        )
     if chosen.count == 0:
         raise IdentificationError(f"{path}: {chosen.name} holds no messages")
     return chosen.name
@@ -161,13 +167,21 @@ def _parse_window(text: str | None) -> tuple[float, float] | None:
     try:
         start, end = (float(v) if v else None for v in text.split(":"))
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"--window must be START:END in seconds, got {text!r}") from exc
+        raise argparse.ArgumentTypeError(
+            f"--window must be START:END in seconds, got {text!r}"
+        ) from exc
     return (start or 0.0, end if end is not None else float("inf"))
 
 
-def session_samples(path: str | Path, settings: IdentificationSettings, *, topic: str | None = None,
-                    window: tuple[float, float] | None = None, split_at_gaps: bool = False,
-                    fill_gaps: int = 0) -> list[SessionSamples]:
+def session_samples(
+    path: str | Path,
+    settings: IdentificationSettings,
+    *,
+    topic: str | None = None,
+    window: tuple[float, float] | None = None,
+    split_at_gaps: bool = False,
+    fill_gaps: int = 0,
+) -> list[SessionSamples]:
     """Read a bag and prepare its samples (enabled window, or ``window`` seconds from its start).
 
     With ``split_at_gaps`` a recording with gaps (lost samples; on the emulator also a stall of
@@ -207,8 +221,15 @@ def session_samples(path: str | Path, settings: IdentificationSettings, *, topic
     runs: list[SessionSamples] = []
     for k, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
         try:
-            runs.append(prepare_session(t[a:b], q[a:b], e[a:b], settings,
-                                        source=f"{session.source} [{t[a]:.3f}, {t[b - 1]:.3f}] s"))
+            runs.append(
+                prepare_session(
+                    t[a:b],
+                    q[a:b],
+                    e[a:b],
+                    settings,
+                    source=f"{session.source} [{t[a]:.3f}, {t[b - 1]:.3f}] s",
+                )
+            )
         except IdentificationError as exc:
             if "too short" not in str(exc):
                 raise
@@ -236,37 +257,85 @@ def describe(result: IdentificationResult, validation: Mapping[str, Fit]) -> str
             + ", ".join(f"{n} {v:.2f}" for n, v in zip(JOINT_NAMES, vfit.fit_percent))
         )
     for i, term in enumerate(("viscous", "coulomb", "elasticity")):
-        values = result.losses[3 * i:3 * i + 3]
-        stds = result.losses_std[3 * i:3 * i + 3]
-        lines.append(f"  {term:10s} " + ", ".join(f"{n} {v:.5g} +- {s:.2g}" for n, v, s in zip(JOINT_NAMES, values, stds)))
+        values = result.losses[3 * i : 3 * i + 3]
+        stds = result.losses_std[3 * i : 3 * i + 3]
+        lines.append(
+            f"  {term:10s} "
+            + ", ".join(f"{n} {v:.5g} +- {s:.2g}" for n, v, s in zip(JOINT_NAMES, values, stds))
+        )
     if result.fixed_at_zero:
-        lines.append(f"  fixed at 0 (the LS made them negative): {', '.join(result.fixed_at_zero)}")
+        lines.append(
+            f"  fixed at 0 (the LS made them negative): {', '.join(result.fixed_at_zero)}"
+        )
     c = result.consistency
     lines.append(
         f"  consistency: {c.method}; physical: {c.physical}"
-        + (f" (not physical before: {', '.join(c.unconstrained_violations)}; base moved by up to "
-           f"{c.base_shift_sigma:.2g} std)" if c.unconstrained_violations else "")
+        + (
+            f" (not physical before: {', '.join(c.unconstrained_violations)}; base moved by up to "
+            f"{c.base_shift_sigma:.2g} std)"
+            if c.unconstrained_violations
+            else ""
+        )
     )
     return "\n".join(lines)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ros_ws/identify.sh", description=__doc__.split("\n\n")[0])
-    parser.add_argument("bags", nargs="+", metavar="BAG", help="session bags (excitation sessions) to identify from")
-    parser.add_argument("--output", required=True, type=Path, metavar="FILE.yaml", help="parameter file to write")
-    parser.add_argument("--validate", action="append", default=[], metavar="BAG",
-                        help="a bag for the cross-validation figures (repeatable), not used in the fit")
-    parser.add_argument("--topic", default=None, help="the JointState topic (default: the bag's */measured_js)")
-    parser.add_argument("--window", default=None, metavar="START:END",
-                        help="seconds from the bag's first sample (default: the longest enabled run)")
-    parser.add_argument("--split-at-gaps", action="store_true",
-                        help="cut a recording with gaps (lost samples, emulator stalls) into unbroken runs and use "
-                             "those long enough (default: a gap is an error)")
-    parser.add_argument("--fill-gaps", type=int, default=0, metavar="N",
-                        help="fill gaps of at most N lost samples by linear interpolation first (e.g. a bag "
-                             "recorded through DDS; default 0: none)")
-    parser.add_argument("--settings", default=None, metavar="FILE", help="identification settings (default config/identification.yaml)")
-    parser.add_argument("--report", default=None, type=Path, metavar="DIR", help="also write plots and report.json there")
+    parser = argparse.ArgumentParser(
+        prog="ros_ws/identify.sh", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument(
+        "bags",
+        nargs="+",
+        metavar="BAG",
+        help="session bags (excitation sessions) to identify from",
+    )
+    parser.add_argument(
+        "--output", required=True, type=Path, metavar="FILE.yaml", help="parameter file to write"
+    )
+    parser.add_argument(
+        "--validate",
+        action="append",
+        default=[],
+        metavar="BAG",
+        help="a bag for the cross-validation figures (repeatable), not used in the fit",
+    )
+    parser.add_argument(
+        "--topic", default=None, help="the JointState topic (default: the bag's */measured_js)"
+    )
+    parser.add_argument(
+        "--window",
+        default=None,
+        metavar="START:END",
+        help="seconds from the bag's first sample (default: the longest enabled run)",
+    )
+    parser.add_argument(
+        "--split-at-gaps",
+        action="store_true",
+        help="cut a recording with gaps (lost samples, emulator stalls) into unbroken runs and use "
+        "those long enough (default: a gap is an error)",
+    )
+    parser.add_argument(
+        "--fill-gaps",
+        type=int,
+        default=0,
+        metavar="N",
+        help="fill gaps of at most N lost samples by linear interpolation first (e.g. a bag "
+        "recorded through DDS; default 0: none)",
+    )
+    parser.add_argument(
+        "--settings",
+        default=None,
+        metavar="FILE",
+        help="identification settings (default config/identification.yaml)",
+    )
+    parser.add_argument(
+        "--report",
+        default=None,
+        type=Path,
+        metavar="DIR",
+        help="also write plots and report.json there",
+    )
     return parser
 
 
@@ -278,16 +347,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         window = _parse_window(args.window)
         settings = IdentificationSettings.load(args.settings)
         model = ConsoleModel.load(settings.prior)
+
         def read(bag: str) -> list[SessionSamples]:
-            return session_samples(bag, settings, topic=args.topic, window=window, split_at_gaps=args.split_at_gaps,
-                                   fill_gaps=args.fill_gaps)
+            return session_samples(
+                bag,
+                settings,
+                topic=args.topic,
+                window=window,
+                split_at_gaps=args.split_at_gaps,
+                fill_gaps=args.fill_gaps,
+            )
 
         data = [run for bag in args.bags for run in read(bag)]
         result = identify(data, model=model, settings=settings)
         checks = {run.source: run for bag in args.validate for run in read(bag)}
         validation = {name: validate(result, samples) for name, samples in checks.items()}
-        path = write_parameter_file(result, args.output, validation=validation, created=datetime.now(timezone.utc))
-        ConsoleModel.load(params=str(path))   # the file must load as the controller will load it
+        path = write_parameter_file(
+            result, args.output, validation=validation, created=datetime.now(timezone.utc)
+        )
+        ConsoleModel.load(params=str(path))  # the file must load as the controller will load it
     except (IdentificationError, ConfigError, argparse.ArgumentTypeError) as exc:
         print(f"identify: error: {exc}", file=sys.stderr)
         return 2

@@ -54,8 +54,16 @@ class ControlLaw(Protocol):
     ki: np.ndarray
     integral_limit: np.ndarray
 
-    def effort(self, M: np.ndarray, C: np.ndarray, g: np.ndarray, q: np.ndarray, qd: np.ndarray,
-               ref: TrajectorySample, integral: np.ndarray) -> np.ndarray:
+    def effort(
+        self,
+        M: np.ndarray,
+        C: np.ndarray,
+        g: np.ndarray,
+        q: np.ndarray,
+        qd: np.ndarray,
+        ref: TrajectorySample,
+        integral: np.ndarray,
+    ) -> np.ndarray:
         """Joint effort (3,) for the measured state and the desired one."""
 
 
@@ -125,10 +133,18 @@ class JointLossFeedForward:
         """
         eps = np.asarray(velocity_epsilon, dtype=float)
         if eps.shape != (3,) or not np.all(np.isfinite(eps)) or np.any(eps <= 0):
-            raise ControlConfigError(f"velocity_epsilon must be 3 numbers > 0, got {velocity_epsilon!r}")
-        for label, factor in (("viscous", viscous), ("coulomb", coulomb), ("elasticity", elasticity)):
+            raise ControlConfigError(
+                f"velocity_epsilon must be 3 numbers > 0, got {velocity_epsilon!r}"
+            )
+        for label, factor in (
+            ("viscous", viscous),
+            ("coulomb", coulomb),
+            ("elasticity", elasticity),
+        ):
             if not (math.isfinite(factor) and factor >= 0):
-                raise ControlConfigError(f"feed-forward factor {label} must be a number >= 0, got {factor!r}")
+                raise ControlConfigError(
+                    f"feed-forward factor {label} must be a number >= 0, got {factor!r}"
+                )
         return cls(
             viscous=losses.viscous * viscous,
             coulomb=losses.coulomb * coulomb,
@@ -137,10 +153,16 @@ class JointLossFeedForward:
         )
 
     def effort(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        return self.viscous * qd + self.coulomb * np.tanh(qd / self.velocity_epsilon) + self.elasticity * q
+        return (
+            self.viscous * qd
+            + self.coulomb * np.tanh(qd / self.velocity_epsilon)
+            + self.elasticity * q
+        )
 
 
-def _gain_vector(entry: Mapping[str, Any], key: str, where: str, *, default: float | None = None) -> np.ndarray:
+def _gain_vector(
+    entry: Mapping[str, Any], key: str, where: str, *, default: float | None = None
+) -> np.ndarray:
     if key not in entry and default is not None:
         return np.full(3, default)
     try:
@@ -189,10 +211,16 @@ def make_law(law: str, gain_set: str | None, *, laws_config: Mapping[str, Any]) 
         raise ControlConfigError(f"{where}: integral_limit must be > 0 on the axes with ki > 0")
     if law == "idc":
         return InverseDynamicsControl(
-            kp=_gain_vector(gains, "kp", where), kv=_gain_vector(gains, "kv", where), ki=ki,
-            integral_limit=limit, gain_set=str(chosen),
+            kp=_gain_vector(gains, "kp", where),
+            kv=_gain_vector(gains, "kv", where),
+            ki=ki,
+            integral_limit=limit,
+            gain_set=str(chosen),
         )
     return SlotineLi(
-        kd=_gain_vector(gains, "kd", where), lam=_gain_vector(gains, "lambda", where), ki=ki,
-        integral_limit=limit, gain_set=str(chosen),
+        kd=_gain_vector(gains, "kd", where),
+        lam=_gain_vector(gains, "lambda", where),
+        ki=ki,
+        integral_limit=limit,
+        gain_set=str(chosen),
     )

@@ -130,22 +130,35 @@ def native_trajectory(prepared: PreparedTrajectory) -> NativeTrajectorySpec:
     try:
         if isinstance(traj, Sinusoid):
             sinusoid = _control.Sinusoid(
-                amplitude=traj.amplitude.tolist(), omega=traj.omega.tolist(), phase=traj.phase.tolist(),
-                offset=traj.offset.tolist(), duration=traj.duration,
+                amplitude=traj.amplitude.tolist(),
+                omega=traj.omega.tolist(),
+                phase=traj.phase.tolist(),
+                offset=traj.offset.tolist(),
+                duration=traj.duration,
             )
             return NativeTrajectorySpec.from_sinusoid(traj.name, sinusoid, traj.period)
         if isinstance(traj, FourierSeries):
             fourier = _control.FourierSeries(
-                a=traj.a.tolist(), b=traj.b.tolist(), q0=traj.q0.tolist(), period=traj.period, duration=traj.duration,
+                a=traj.a.tolist(),
+                b=traj.b.tolist(),
+                q0=traj.q0.tolist(),
+                period=traj.period,
+                duration=traj.duration,
             )
             return NativeTrajectorySpec.from_fourier(traj.name, fourier)
     except ValueError as exc:
-        raise ControllerError(f"trajectory {prepared.name!r} cannot be played natively: {exc}") from exc
-    raise ControllerError(f"trajectory {prepared.name!r} is a {type(traj).__name__}: the native controller plays "
-                          "sinusoids and Fourier series")
+        raise ControllerError(
+            f"trajectory {prepared.name!r} cannot be played natively: {exc}"
+        ) from exc
+    raise ControllerError(
+        f"trajectory {prepared.name!r} is a {type(traj).__name__}: the native controller plays "
+        "sinusoids and Fourier series"
+    )
 
 
-def native_config(settings: ControllerSettings, console: ConsoleConfig, model: ConsoleModel) -> NativeControllerConfig:
+def native_config(
+    settings: ControllerSettings, console: ConsoleConfig, model: ConsoleModel
+) -> NativeControllerConfig:
     """Everything the native step needs of ``control.yaml``, ``console.yaml`` and the model
     (workspace, identified losses), as one native :class:`ControllerConfig` value.
 
@@ -176,7 +189,9 @@ def native_config(settings: ControllerSettings, console: ConsoleConfig, model: C
     config.check_effort_fraction = s.check_effort_fraction
     config.full_losses = native_feedforward(full_losses(s, losses))
     config.track_feedforward = native_feedforward(s.joint_loss_feedforward(losses))
-    config.gravity_feedforward = native_feedforward(s.joint_loss_feedforward(losses, gravity_mode=True))
+    config.gravity_feedforward = native_feedforward(
+        s.joint_loss_feedforward(losses, gravity_mode=True)
+    )
     return config
 
 
@@ -189,7 +204,9 @@ def follow_vectors(position, velocity) -> tuple[np.ndarray, np.ndarray]:
     q = np.asarray(position, dtype=float)
     v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=float)
     if q.shape != (3,) or v.shape != (3,) or not (np.isfinite(q).all() and np.isfinite(v).all()):
-        raise ControllerError(f"follow setpoint must be 3 finite positions (and velocities), got {q!r}, {v!r}")
+        raise ControllerError(
+            f"follow setpoint must be 3 finite positions (and velocities), got {q!r}, {v!r}"
+        )
     return q, v
 
 
@@ -247,7 +264,9 @@ class NativeController:
         self.settings = settings or ControllerSettings.load()
         self.console = console or ConsoleConfig.load()
         self.model = model
-        self._check_model = model.copy()   # prepare_trajectory's scratch (another thread may call it)
+        self._check_model = (
+            model.copy()
+        )  # prepare_trajectory's scratch (another thread may call it)
         self._report_fn = report
         s = self.settings
         self.effort_limit = self.console.effort_limit.copy()
@@ -256,27 +275,39 @@ class NativeController:
         self.upper = model.workspace_upper.copy()
         self._losses_full = full_losses(s, model.joint_losses)
         self.law: ControlLaw = self.check_law(law or s.default_law, gain_set)
-        self.feedforward_enabled = s.feedforward_enabled if friction_feedforward is None else bool(friction_feedforward)
+        self.feedforward_enabled = (
+            s.feedforward_enabled if friction_feedforward is None else bool(friction_feedforward)
+        )
         initial_mode = mode if mode is not None else s.default_mode
         native_mode(initial_mode)
         self.trajectory: PreparedTrajectory | None = None
         self.trajectory_error: str | None = None
         try:
-            self.trajectory = self.prepare_trajectory(trajectory or s.default_trajectory, trajectory_omega)
+            self.trajectory = self.prepare_trajectory(
+                trajectory or s.default_trajectory, trajectory_omega
+            )
         except TrajectoryRefused as exc:
             self.trajectory_error = str(exc)
             self._report("error", "refused", str(exc))
             if initial_mode == "track":
-                self._report("error", "refused_fallback", f"staying in {s.fallback_mode} mode instead of track")
+                self._report(
+                    "error",
+                    "refused_fallback",
+                    f"staying in {s.fallback_mode} mode instead of track",
+                )
                 initial_mode = s.fallback_mode
         #: The native configuration (a value the real-time core's binding takes as well).
         self.native_config: NativeControllerConfig = native_config(s, self.console, model)
         self._native_model = native_model(model)
-        self._checker = self._native_model.copy()   # check_mode's scratch model
+        self._checker = self._native_model.copy()  # check_mode's scratch model
         #: The native controller itself.
         self.native = _control.Controller(
-            self._native_model, self.native_config, native_mode(initial_mode), native_gains(self.law),
-            self.feedforward_enabled, None if self.trajectory is None else native_trajectory(self.trajectory),
+            self._native_model,
+            self.native_config,
+            native_mode(initial_mode),
+            native_gains(self.law),
+            self.feedforward_enabled,
+            None if self.trajectory is None else native_trajectory(self.trajectory),
         )
         self._setpoint_cache: TrajectorySample | None = None
         self._setpoint_valid = False
@@ -337,10 +368,15 @@ class NativeController:
             TrajectoryRefused: it breaks a limit (the message says which, where and when).
         """
         prepared = prepare_trajectory(
-            name, omega, model=self._check_model, settings=self.settings, losses=self._losses_full,
-            effort_limit=self.effort_limit, velocity_limit=self.velocity_limit,
+            name,
+            omega,
+            model=self._check_model,
+            settings=self.settings,
+            losses=self._losses_full,
+            effort_limit=self.effort_limit,
+            velocity_limit=self.velocity_limit,
         )
-        native_trajectory(prepared)   # refuse here what the native controller could not play
+        native_trajectory(prepared)  # refuse here what the native controller could not play
         return prepared
 
     def set_trajectory(self, prepared: PreparedTrajectory) -> None:
@@ -369,10 +405,14 @@ class NativeController:
             return
         prepared = trajectory if trajectory is not None else self.trajectory
         if prepared is None:
-            raise TrajectoryRefused(self.trajectory_error or "no trajectory accepted: set one first")
+            raise TrajectoryRefused(
+                self.trajectory_error or "no trajectory accepted: set one first"
+            )
         last = self.native.last_sample
         if last is not None and last.state == _control.OperatingState.ENABLED:
-            _, reason = _control.plan_track(self._checker, self.native_config, native_trajectory(prepared), last.q, last.qd)
+            _, reason = _control.plan_track(
+                self._checker, self.native_config, native_trajectory(prepared), last.q, last.qd
+            )
             if reason is not None:
                 raise TrajectoryRefused(reason)
 
@@ -380,7 +420,9 @@ class NativeController:
         """Switch mode at the next sample (bumpless). Raises as :meth:`check_mode`."""
         self.check_mode(mode)
         if not self.native.apply(_control.Request.set_mode(native_mode(mode))):
-            raise TrajectoryRefused(self.trajectory_error or "no trajectory accepted: set one first")
+            raise TrajectoryRefused(
+                self.trajectory_error or "no trajectory accepted: set one first"
+            )
 
     def check_law(self, law: str, gain_set: str | None = None) -> ControlLaw:
         """The law ``law`` with ``gain_set`` (None/"": its default); no state change.
@@ -409,7 +451,9 @@ class NativeController:
             ControllerError: a non-finite or malformed setpoint.
         """
         q, v = follow_vectors(position, velocity)
-        self.native.apply(_control.Request.set_follow_target(q.tolist(), v.tolist(), int(received_ns)))
+        self.native.apply(
+            _control.Request.set_follow_target(q.tolist(), v.tolist(), int(received_ns))
+        )
 
     def stop(self, reason: str) -> None:
         """Stop commanding now; restart from the state at the next good sample."""
@@ -428,13 +472,22 @@ class NativeController:
         if position.shape != (3,) or velocity.shape != (3,):
             # The native sample holds exactly 3 + 3 values: a malformed one stops here.
             self.stop("non-finite or malformed measurement")
-            self._report("error", "bad_sample", f"measurement not usable (position {position.tolist()}, velocity "
-                                                f"{velocity.tolist()}): not commanding")
+            self._report(
+                "error",
+                "bad_sample",
+                f"measurement not usable (position {position.tolist()}, velocity "
+                f"{velocity.tolist()}): not commanding",
+            )
             return None
         stamp = int(sample.stamp_ns)
         clock = getattr(sample, "tick_time_ns", None)
-        result = self.native.step_values(stamp, stamp if clock is None else int(clock), position, velocity,
-                                         operating_state_code(sample.operating_state))
+        result = self.native.step_values(
+            stamp,
+            stamp if clock is None else int(clock),
+            position,
+            velocity,
+            operating_state_code(sample.operating_state),
+        )
         self._drain_reports()
         return result.effort if result.commanding else None
 
@@ -442,7 +495,17 @@ class NativeController:
 # -------------------------------------------------------------------------------- in the core
 #: SegmentCode of the native StepResult (and of the core's sample records) -> Python's
 #: ``ControllerCore.segment`` (code 4 is the trajectory's own name).
-SEGMENT_NAMES: tuple[str, ...] = ("", "gravity", "follow", "move", "", "stop then hold", "stop", "hold", "fade to zero")
+SEGMENT_NAMES: tuple[str, ...] = (
+    "",
+    "gravity",
+    "follow",
+    "move",
+    "",
+    "stop then hold",
+    "stop",
+    "hold",
+    "fade to zero",
+)
 SEGMENT_TRAJECTORY = 4
 
 #: ``send(request, check_only) -> (ok, message)``: a native controller request to the core.
@@ -486,8 +549,14 @@ class InCoreController:
         ``DriverNode.attach_controller``'s factory returns to build the core with."""
         local = self._local
         trajectory = None if self.trajectory is None else native_trajectory(self.trajectory)
-        return (local._native_model, local.native_config, native_mode(self.mode), native_gains(self.law),
-                self.feedforward_enabled, trajectory)
+        return (
+            local._native_model,
+            local.native_config,
+            native_mode(self.mode),
+            native_gains(self.law),
+            self.feedforward_enabled,
+            trajectory,
+        )
 
     def segment_name(self, code: int) -> str:
         """Python's segment string of a native SegmentCode."""
@@ -527,9 +596,13 @@ class InCoreController:
             return
         prepared = trajectory if trajectory is not None else self.trajectory
         if prepared is None:
-            raise TrajectoryRefused(self.trajectory_error or "no trajectory accepted: set one first")
+            raise TrajectoryRefused(
+                self.trajectory_error or "no trajectory accepted: set one first"
+            )
         if trajectory is not None:
-            self._request(_control.Request.set_trajectory(native_trajectory(trajectory)), check_only=True)
+            self._request(
+                _control.Request.set_trajectory(native_trajectory(trajectory)), check_only=True
+            )
         else:
             self._request(_control.Request.set_mode(native_mode("track")), check_only=True)
 
@@ -581,9 +654,18 @@ def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
     model = ConsoleModel.load("cad")
     cases = [
         ("gravity", dict(mode="gravity", friction_feedforward=True)),
-        ("hold idc/tuned", dict(mode="hold", law="idc", gain_set="tuned", friction_feedforward=True)),
-        ("track idc/tuned ff", dict(mode="track", law="idc", gain_set="tuned", friction_feedforward=True)),
-        ("track slotine_li/tuned ff", dict(mode="track", law="slotine_li", gain_set="tuned", friction_feedforward=True)),
+        (
+            "hold idc/tuned",
+            dict(mode="hold", law="idc", gain_set="tuned", friction_feedforward=True),
+        ),
+        (
+            "track idc/tuned ff",
+            dict(mode="track", law="idc", gain_set="tuned", friction_feedforward=True),
+        ),
+        (
+            "track slotine_li/tuned ff",
+            dict(mode="track", law="slotine_li", gain_set="tuned", friction_feedforward=True),
+        ),
         ("follow idc/tuned", dict(mode="follow", law="idc", gain_set="tuned")),
     ]
     rows = []
@@ -603,9 +685,19 @@ def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
 
         plant = ConsolePlant(PlantOptions())
         follow_goal = plant.q + np.array([0.05, -0.02, 0.002])
-        ClosedLoop(controller=fresh(NativeController), plant=plant, sample_hook=keep).run(samples * 1e-3)
-        natives = [NativeSample(s.stamp_ns, s.stamp_ns, s.position.tolist(), s.velocity.tolist(),
-                                operating_state_code(s.operating_state)) for s in recorded]
+        ClosedLoop(controller=fresh(NativeController), plant=plant, sample_hook=keep).run(
+            samples * 1e-3
+        )
+        natives = [
+            NativeSample(
+                s.stamp_ns,
+                s.stamp_ns,
+                s.position.tolist(),
+                s.velocity.tolist(),
+                operating_state_code(s.operating_state),
+            )
+            for s in recorded
+        ]
         native_ns = _control._time_steps(fresh(NativeController).native, natives)
         wrapper, python = fresh(NativeController), fresh(ControllerCore)
         wrapper_ns, python_ns = [], []
@@ -616,15 +708,26 @@ def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
             started = time.perf_counter_ns()
             python.step(sample)
             python_ns.append(time.perf_counter_ns() - started)
-        rows.append({"case": label, "samples": len(recorded), "native_entry_us": native_ns[0] * 1e-3,
-                     "native": percentiles(native_ns[1:], scale=1e-3),
-                     "wrapper": percentiles(wrapper_ns, scale=1e-3), "python": percentiles(python_ns, scale=1e-3)})
+        rows.append(
+            {
+                "case": label,
+                "samples": len(recorded),
+                "native_entry_us": native_ns[0] * 1e-3,
+                "native": percentiles(native_ns[1:], scale=1e-3),
+                "wrapper": percentiles(wrapper_ns, scale=1e-3),
+                "python": percentiles(python_ns, scale=1e-3),
+            }
+        )
     return rows
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="native_controller", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--benchmark", action="store_true", help="time the native and the Python step per mode")
+    parser = argparse.ArgumentParser(
+        prog="native_controller", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument(
+        "--benchmark", action="store_true", help="time the native and the Python step per mode"
+    )
     parser.add_argument("--samples", type=int, default=5000, help="samples per mode (1 ms each)")
     args = parser.parse_args(argv)
     if not args.benchmark:
@@ -633,14 +736,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.samples < 100:
         parser.error("--samples must be at least 100")
     rows = benchmark(args.samples)
-    print("step time [us]: native = C++ step() timed inside C++ (entry = the first sample, which enters the mode: "
-          "for track the start-up move is planned and checked there; p50/p99/max over the others); wrapper = "
-          "NativeController.step called from Python; python = ControllerCore.step (the oracle)")
-    print("| case | samples | native entry | native p50 | p99 | max | wrapper p50 | p99 | max | python p50 | p99 | max |")
+    print(
+        "step time [us]: native = C++ step() timed inside C++ (entry = the first sample, which enters the mode: "
+        "for track the start-up move is planned and checked there; p50/p99/max over the others); wrapper = "
+        "NativeController.step called from Python; python = ControllerCore.step (the oracle)"
+    )
+    print(
+        "| case | samples | native entry | native p50 | p99 | max | wrapper p50 | p99 | max | python p50 | p99 | max |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rows:
-        cells = [f"{row[k][q]:.1f}" for k in ("native", "wrapper", "python") for q in ("p50", "p99", "max")]
-        print(f"| {row['case']} | {row['samples']} | {row['native_entry_us']:.1f} | " + " | ".join(cells) + " |")
+        cells = [
+            f"{row[k][q]:.1f}"
+            for k in ("native", "wrapper", "python")
+            for q in ("p50", "p99", "max")
+        ]
+        print(
+            f"| {row['case']} | {row['samples']} | {row['native_entry_us']:.1f} | "
+            + " | ".join(cells)
+            + " |"
+        )
     return 0
 
 

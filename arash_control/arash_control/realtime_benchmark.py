@@ -67,7 +67,11 @@ def board_freshness(truth_path: Path) -> dict[str, Any]:
     with truth_path.open(newline="", encoding="utf-8") as handle:
         reader = csv.reader(handle)
         header = next(reader)
-        seq_i, cmd_i, status_i = header.index("seq"), header.index("cmd_state_seq"), header.index("status")
+        seq_i, cmd_i, status_i = (
+            header.index("seq"),
+            header.index("cmd_state_seq"),
+            header.index("status"),
+        )
         for row in reader:
             if len(row) != len(header) or not int(row[status_i]) & 1:
                 continue
@@ -75,14 +79,21 @@ def board_freshness(truth_path: Path) -> dict[str, Any]:
             age = int(row[seq_i]) - int(row[cmd_i])
             ages[age] = ages.get(age, 0) + 1
             fresh += age == 1
-    return {"enabled_ticks": enabled, "fresh_fraction": fresh / enabled if enabled else None,
-            "age_histogram": dict(sorted(ages.items()))}
+    return {
+        "enabled_ticks": enabled,
+        "fresh_fraction": fresh / enabled if enabled else None,
+        "age_histogram": dict(sorted(ages.items())),
+    }
 
 
 def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
     """The figures of one finished run folder (see the module docstring)."""
     exit_event = _exit_event(run_dir)
-    stats = json.loads((run_dir / "stats.json").read_text()) if (run_dir / "stats.json").is_file() else {}
+    stats = (
+        json.loads((run_dir / "stats.json").read_text())
+        if (run_dir / "stats.json").is_file()
+        else {}
+    )
     figures: dict[str, Any] = {
         "arrangement": arrangement,
         "burners": burners,
@@ -107,8 +118,10 @@ def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
         figures["summary_error"] = str(exc)
     echo_log = run_dir / "echo.log"
     if echo_log.is_file():
-        found = re.search(r"ECHO \S+: (\d+) messages in ([0-9.]+) s", echo_log.read_text(errors="replace"))
-        figures["echo_messages"] = int(found.group(1)) if found else None   # None: the echo died
+        found = re.search(
+            r"ECHO \S+: (\d+) messages in ([0-9.]+) s", echo_log.read_text(errors="replace")
+        )
+        figures["echo_messages"] = int(found.group(1)) if found else None  # None: the echo died
     driver = stats.get("driver") or {}
     figures["driver_states"] = driver.get("states")
     bag = run_dir / "session_bag"
@@ -117,64 +130,121 @@ def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
         counts = {name.rsplit("/", 1)[-1]: topic.count for name, topic in info.topics.items()}
         figures["bag_counts"] = counts
         figures["bag_measured_js_equals_states"] = (
-            figures["driver_states"] is not None and counts.get("measured_js") == figures["driver_states"])
+            figures["driver_states"] is not None
+            and counts.get("measured_js") == figures["driver_states"]
+        )
     return figures
 
 
 def format_table(figures: dict[str, Any]) -> str:
-    key = figures["arrangement"] + ("+burners" if figures["burners"] and figures["arrangement"] == "combined" else "")
+    key = figures["arrangement"] + (
+        "+burners" if figures["burners"] and figures["arrangement"] == "combined" else ""
+    )
     target = TARGETS.get(key, {})
     core = TARGETS["core"]
-    lines = [f"real-time benchmark: {figures['arrangement']} arrangement, {figures['burners']} CPU burner(s)"]
+    lines = [
+        f"real-time benchmark: {figures['arrangement']} arrangement, {figures['burners']} CPU burner(s)"
+    ]
 
     def row(name: str, value: str, goal: str = "") -> None:
         lines.append(f"  {name:<46} {value:<28} {goal}")
 
     fresh = figures["board_fresh_fraction"]
-    row("enabled ticks commanded from the previous STATE", "n/a" if fresh is None else
-        f"{100 * fresh:.3f} % of {figures['board_enabled_ticks']}",
-        f"target >= {100 * target['fresh_fraction']:.1f} %" if "fresh_fraction" in target else "")
+    row(
+        "enabled ticks commanded from the previous STATE",
+        "n/a" if fresh is None else f"{100 * fresh:.3f} % of {figures['board_enabled_ticks']}",
+        f"target >= {100 * target['fresh_fraction']:.1f} %" if "fresh_fraction" in target else "",
+    )
     row("watchdog trips (board)", str(figures["watchdog_trips"]), "target 0")
     tip = figures.get("tip_error_um")
-    row("max / RMS tip error on the trajectory", "n/a" if tip is None else f"{tip['max']:.1f} / {tip['rms']:.1f} um",
-        f"target <= {target['tip_error_max_um']:.0f} um" if "tip_error_max_um" in target else "")
+    row(
+        "max / RMS tip error on the trajectory",
+        "n/a" if tip is None else f"{tip['max']:.1f} / {tip['rms']:.1f} um",
+        f"target <= {target['tip_error_max_um']:.0f} um" if "tip_error_max_um" in target else "",
+    )
     latency = figures.get("core_latency_us")
     if latency:
-        row("core: STATE in -> COMMAND out p50 / p99 / max",
+        row(
+            "core: STATE in -> COMMAND out p50 / p99 / max",
             f"{latency['p50']:.0f} / {latency['p99']:.0f} / {latency['max']:.0f} us",
-            f"target p99 <= {core['p99_us']:.0f}, max <= {core['max_us']:.0f} us")
+            f"target p99 <= {core['p99_us']:.0f}, max <= {core['max_us']:.0f} us",
+        )
     if "bag_counts" in figures:
-        row("bag measured_js / STATEs taken by the driver",
+        row(
+            "bag measured_js / STATEs taken by the driver",
             f"{figures['bag_counts'].get('measured_js')} / {figures['driver_states']}",
-            "equal" if figures.get("bag_measured_js_equals_states") else "NOT EQUAL")
+            "equal" if figures.get("bag_measured_js_equals_states") else "NOT EQUAL",
+        )
     if "echo_messages" in figures:
-        row("topic-echo subscriber beside it", "DIED (see echo.log)" if figures["echo_messages"] is None
-            else f"{figures['echo_messages']} measured_js printed")
+        row(
+            "topic-echo subscriber beside it",
+            "DIED (see echo.log)"
+            if figures["echo_messages"] is None
+            else f"{figures['echo_messages']} measured_js printed",
+        )
     stalled = figures["emulator_stalled_fraction"]
-    row("emulated board stalled", "n/a" if stalled is None else f"{100 * stalled:.4f} % of {figures['emulator_ticks']} ticks",
-        "valid (<= 0.1 %)" if figures["valid"] else "NOT VALID: the board stalled on more than 0.1 % of its ticks")
+    row(
+        "emulated board stalled",
+        "n/a"
+        if stalled is None
+        else f"{100 * stalled:.4f} % of {figures['emulator_ticks']} ticks",
+        "valid (<= 0.1 %)"
+        if figures["valid"]
+        else "NOT VALID: the board stalled on more than 0.1 % of its ticks",
+    )
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="benchmark_realtime.sh", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=600.0, help="tracking time after the start-up move (default 600)")
+    parser = argparse.ArgumentParser(
+        prog="benchmark_realtime.sh", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument(
+        "--seconds",
+        type=float,
+        default=600.0,
+        help="tracking time after the start-up move (default 600)",
+    )
     parser.add_argument("--arrangement", choices=("combined", "separate"), default="combined")
-    parser.add_argument("--burners", type=int, default=0, help="CPU-burning processes at normal priority")
+    parser.add_argument(
+        "--burners", type=int, default=0, help="CPU-burning processes at normal priority"
+    )
     parser.add_argument("--no-record", action="store_true", help="no session recorder")
     parser.add_argument("--no-echo", action="store_true", help="no topic-echo subscriber")
     parser.add_argument("--run-dir", type=Path, default=None)
     options, launcher_args = parser.parse_known_args(argv)
     if not options.seconds > 0 or options.burners < 0:
         parser.error("--seconds must be > 0 and --burners >= 0")
-    run_dir = (options.run_dir or REPO / "runs" / f"benchmark_{datetime.now():%Y-%m-%dT%H-%M-%S}").resolve()
+    run_dir = (
+        options.run_dir or REPO / "runs" / f"benchmark_{datetime.now():%Y-%m-%dT%H-%M-%S}"
+    ).resolve()
     if run_dir.exists() and any(run_dir.iterdir()):
-        parser.error(f"--run-dir {run_dir} is not empty: a benchmark needs a fresh folder (its bag, logs)")
+        parser.error(
+            f"--run-dir {run_dir} is not empty: a benchmark needs a fresh folder (its bag, logs)"
+        )
     run_dir.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, str(LAUNCHER), "--enable", "--duration", str(options.seconds + 6.0), "--run-dir", str(run_dir),
-           "--arrangement", options.arrangement, "--mode", "track", "--trajectory", "tracking",
-           "--controller-param", "gain_set:=tuned", "--controller-param", "friction_feedforward:=true",
-           "--burners", str(options.burners), *launcher_args]
+    cmd = [
+        sys.executable,
+        str(LAUNCHER),
+        "--enable",
+        "--duration",
+        str(options.seconds + 6.0),
+        "--run-dir",
+        str(run_dir),
+        "--arrangement",
+        options.arrangement,
+        "--mode",
+        "track",
+        "--trajectory",
+        "tracking",
+        "--controller-param",
+        "gain_set:=tuned",
+        "--controller-param",
+        "friction_feedforward:=true",
+        "--burners",
+        str(options.burners),
+        *launcher_args,
+    ]
     if not options.no_record:
         cmd.append("--record")
     if not options.no_echo:

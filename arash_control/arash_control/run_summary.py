@@ -31,7 +31,7 @@ import numpy as np
 from arash_dynamics import ConsoleModel
 
 JOINT_LABELS = ("phi [deg]", "psi [deg]", "d [mm]")
-JOINT_SCALE = np.array([180.0 / math.pi, 180.0 / math.pi, 1000.0])   # SI -> plotted units
+JOINT_SCALE = np.array([180.0 / math.pi, 180.0 / math.pi, 1000.0])  # SI -> plotted units
 NOT_TRAJECTORY = ("", "move", "hold", "gravity", "fade to zero", "disabled", "stop")
 
 
@@ -49,7 +49,7 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
     columns: dict[str, np.ndarray] = {}
     for index, name in enumerate(header):
         values = [row[index] for row in rows]
-        for kind in (np.int64, float):   # integers exact (stamps in ns exceed float's 53 bits)
+        for kind in (np.int64, float):  # integers exact (stamps in ns exceed float's 53 bits)
             try:
                 columns[name] = np.array(values, dtype=kind)
                 break
@@ -72,8 +72,17 @@ def _join_controller_log(log: dict[str, np.ndarray], controller: dict[str, np.nd
     by_stamp = {int(stamp): i for i, stamp in enumerate(controller["stamp_ns"])}
     index = np.array([by_stamp.get(int(stamp), -1) for stamp in log["stamp_ns"]])
     found = index >= 0
-    for name in ("qdes_phi", "qdes_psi", "qdes_d", "qddes_phi", "qddes_psi", "qddes_d",
-                 "effort_phi", "effort_psi", "effort_d"):
+    for name in (
+        "qdes_phi",
+        "qdes_psi",
+        "qdes_d",
+        "qddes_phi",
+        "qddes_psi",
+        "qddes_d",
+        "effort_phi",
+        "effort_psi",
+        "effort_d",
+    ):
         column = np.full(index.size, np.nan)
         column[found] = controller[name].astype(float)[index[found]]
         log[name] = column
@@ -82,7 +91,9 @@ def _join_controller_log(log: dict[str, np.ndarray], controller: dict[str, np.nd
     log["segment"] = segment
 
 
-def summarise(run_dir: Path, *, model: ConsoleModel | None = None, plots: bool = True) -> dict[str, Any]:
+def summarise(
+    run_dir: Path, *, model: ConsoleModel | None = None, plots: bool = True
+) -> dict[str, Any]:
     """Compute the summary of one run folder (and write its plots if ``plots``).
 
     Raises:
@@ -91,13 +102,17 @@ def summarise(run_dir: Path, *, model: ConsoleModel | None = None, plots: bool =
     sample_path, truth_path = run_dir / "sample_log.csv", run_dir / "truth.csv"
     for path in (sample_path, truth_path):
         if not path.is_file():
-            raise SummaryError(f"{path} is missing (was the run made by ros_ws/console.sh on the emulator?)")
+            raise SummaryError(
+                f"{path} is missing (was the run made by ros_ws/console.sh on the emulator?)"
+            )
     log = _read_csv(sample_path)
     controller_path = run_dir / "controller_log.csv"
     if controller_path.is_file():
         _join_controller_log(log, _read_csv(controller_path))
     truth = _read_csv(truth_path)
-    model = model or ConsoleModel.load("cad")   # geometry only: the tip position does not depend on masses
+    model = model or ConsoleModel.load(
+        "cad"
+    )  # geometry only: the tip position does not depend on masses
 
     truth_index = {int(seq): i for i, seq in enumerate(truth["seq"])}
     seqs = log["seq"].astype(np.int64)
@@ -107,22 +122,30 @@ def summarise(run_dir: Path, *, model: ConsoleModel | None = None, plots: bool =
     in_truth = np.array([int(s) in truth_index for s in seqs], dtype=bool)
     rows = np.flatnonzero(tracked & in_truth)
     if rows.size == 0:
-        raise SummaryError(f"{sample_path}: no sample on the trajectory (after the start-up move) with ground truth")
+        raise SummaryError(
+            f"{sample_path}: no sample on the trajectory (after the start-up move) with ground truth"
+        )
 
     truth_rows = np.array([truth_index[int(s)] for s in seqs[rows]])
     q_true = _joints(truth, "q")[truth_rows]
     q_des = _joints(log, "qdes")[rows]
     q_meas = _joints(log, "q")[rows]
     t = (log["tick_us"][rows] - log["tick_us"][rows[0]]) * 1e-6
-    tip_error = np.array([
-        np.linalg.norm(model.tip_position(a) - model.tip_position(b)) for a, b in zip(q_true, q_des)
-    ]) * 1e6
+    tip_error = (
+        np.array(
+            [
+                np.linalg.norm(model.tip_position(a) - model.tip_position(b))
+                for a, b in zip(q_true, q_des)
+            ]
+        )
+        * 1e6
+    )
     joint_error = q_true - q_des
 
     # Command freshness over every commanded tick of the tracked window (truth log: what the board applied).
     first, last = truth_rows[0], truth_rows[-1]
-    cmd_state_seq = truth["cmd_state_seq"][first:last + 1].astype(np.int64)
-    tick_seq = truth["seq"][first:last + 1].astype(np.int64)
+    cmd_state_seq = truth["cmd_state_seq"][first : last + 1].astype(np.int64)
+    tick_seq = truth["seq"][first : last + 1].astype(np.int64)
     freshness = tick_seq - cmd_state_seq
     commanded = cmd_state_seq > 0
     fresh = int(np.count_nonzero(freshness[commanded] == 1))
@@ -135,7 +158,10 @@ def summarise(run_dir: Path, *, model: ConsoleModel | None = None, plots: bool =
         "trajectory": sorted({str(s) for s in segment[rows]}),
         "tracked_duration_s": float(t[-1]),
         "tracked_samples": int(rows.size),
-        "tip_error_um": {"max": float(tip_error.max()), "rms": float(np.sqrt(np.mean(tip_error ** 2)))},
+        "tip_error_um": {
+            "max": float(tip_error.max()),
+            "rms": float(np.sqrt(np.mean(tip_error**2))),
+        },
         "joint_error_max": {
             "phi_rad": float(np.abs(joint_error[:, 0]).max()),
             "psi_rad": float(np.abs(joint_error[:, 1]).max()),
@@ -171,7 +197,13 @@ def summarise(run_dir: Path, *, model: ConsoleModel | None = None, plots: bool =
             if event.get("event") == "exit":
                 stalls = int(event.get("stalls", stalls))
                 # The native emulator's figures (absent in logs of older runs).
-                for key in ("stalled_fraction", "fresh_fraction", "state_age", "watchdog_trips", "mode"):
+                for key in (
+                    "stalled_fraction",
+                    "fresh_fraction",
+                    "state_age",
+                    "watchdog_trips",
+                    "mode",
+                ):
                     if key in event:
                         summary[f"emulator_{key}"] = event[key]
         summary["emulator_stalls"] = stalls
@@ -205,8 +237,10 @@ def _plot(run_dir: Path, t, q_true, q_des, q_meas, tip_error, effort) -> None:
     ax.plot(t, tip_error, "C3", lw=0.8)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("tip error [um]")
-    ax.set_title(f"Instrument-tip error (cf. paper Fig. 9): max {tip_error.max():.1f} um, "
-                 f"RMS {np.sqrt(np.mean(tip_error ** 2)):.1f} um")
+    ax.set_title(
+        f"Instrument-tip error (cf. paper Fig. 9): max {tip_error.max():.1f} um, "
+        f"RMS {np.sqrt(np.mean(tip_error**2)):.1f} um"
+    )
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(run_dir / "tip_error.png", dpi=110)
@@ -226,6 +260,7 @@ def _plot(run_dir: Path, t, q_true, q_des, q_meas, tip_error, effort) -> None:
 
 def format_table(summary: dict[str, Any]) -> str:
     """A human-readable table of the summary."""
+
     def row(name: str, value: str) -> str:
         return f"  {name:<44} {value}"
 
@@ -233,27 +268,55 @@ def format_table(summary: dict[str, Any]) -> str:
     jd = summary["joint_error_max_display"]
     lines = [
         "run summary " + summary["run_dir"],
-        row("trajectory (after the start-up move)", f"{', '.join(summary['trajectory'])}, {summary['tracked_duration_s']:.1f} s"),
+        row(
+            "trajectory (after the start-up move)",
+            f"{', '.join(summary['trajectory'])}, {summary['tracked_duration_s']:.1f} s",
+        ),
         row("max tip error", f"{summary['tip_error_um']['max']:.1f} um"),
         row("RMS tip error", f"{summary['tip_error_um']['rms']:.1f} um"),
-        row("max joint errors phi, psi, d", f"{jd['phi_deg']:.4f} deg, {jd['psi_deg']:.4f} deg, {jd['d_um']:.1f} um"),
-        row("ticks commanded from the previous STATE", f"{100 * summary['fresh_fraction']:.3f} % of {summary['commanded_ticks']} ticks (board's truth log)"),
-        row("missed deadlines", f"{summary['missed_deadlines']}  (freshness histogram {summary['freshness_histogram']})"),
+        row(
+            "max joint errors phi, psi, d",
+            f"{jd['phi_deg']:.4f} deg, {jd['psi_deg']:.4f} deg, {jd['d_um']:.1f} um",
+        ),
+        row(
+            "ticks commanded from the previous STATE",
+            f"{100 * summary['fresh_fraction']:.3f} % of {summary['commanded_ticks']} ticks (board's truth log)",
+        ),
+        row(
+            "missed deadlines",
+            f"{summary['missed_deadlines']}  (freshness histogram {summary['freshness_histogram']})",
+        ),
         row("samples not seen by the controller", str(summary["samples_lost_by_driver"])),
     ]
     if lat:
-        lines.append(row("command latency p50 / p99 (receive -> send)", f"{lat.get('p50', float('nan')):.0f} / {lat.get('p99', float('nan')):.0f} us"))
+        lines.append(
+            row(
+                "command latency p50 / p99 (receive -> send)",
+                f"{lat.get('p50', float('nan')):.0f} / {lat.get('p99', float('nan')):.0f} us",
+            )
+        )
     if "emulator_stalls" in summary:
-        lines.append(row("emulator stalls (late ticks resynchronised)", str(summary["emulator_stalls"])))
+        lines.append(
+            row("emulator stalls (late ticks resynchronised)", str(summary["emulator_stalls"]))
+        )
     if summary.get("emulator_fresh_fraction") is not None:
-        lines.append(row("the whole run at the board (before enable too)",
-                         f"{100 * summary['emulator_fresh_fraction']:.3f} % of STATEs commanded from the previous STATE"))
+        lines.append(
+            row(
+                "the whole run at the board (before enable too)",
+                f"{100 * summary['emulator_fresh_fraction']:.3f} % of STATEs commanded from the previous STATE",
+            )
+        )
     if "emulator_stalled_fraction" in summary and summary.get("emulator_mode") != "lockstep":
         fraction = summary["emulator_stalled_fraction"]
         limit = _max_stalled_fraction()
-        verdict = ("real-time figures valid" if fraction <= limit else
-                   f"STALLS ABOVE {100 * limit:.1f} %: real-time figures of this run are not valid")
-        lines.append(row("emulator stalled fraction", f"{100 * fraction:.3f} % of ticks: {verdict}"))
+        verdict = (
+            "real-time figures valid"
+            if fraction <= limit
+            else f"STALLS ABOVE {100 * limit:.1f} %: real-time figures of this run are not valid"
+        )
+        lines.append(
+            row("emulator stalled fraction", f"{100 * fraction:.3f} % of ticks: {verdict}")
+        )
     return "\n".join(lines)
 
 
@@ -265,7 +328,9 @@ def _max_stalled_fraction() -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Summarise a console run folder (summary.json, plots, table).")
+    parser = argparse.ArgumentParser(
+        description="Summarise a console run folder (summary.json, plots, table)."
+    )
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--no-plots", action="store_true")
     args = parser.parse_args(argv)

@@ -67,7 +67,7 @@ def driver_velocity_filter(period: float = 0.001) -> VelocityFilter:
     Raises:
         ConfigError: the driver's configuration is missing or malformed.
     """
-    params = default_parameters()   # config/driver.yaml (+ console.yaml, mechanism.yaml)
+    params = default_parameters()  # config/driver.yaml (+ console.yaml, mechanism.yaml)
     return VelocityFilter(
         frequency=params["velocity_filter_frequency"],
         damping=float(params["velocity_filter_damping"]),
@@ -141,7 +141,9 @@ class ClosedLoop:
             raise SimulationError(f"period must be > 0 s, got {period!r}")
         self.controller = controller
         self.plant = plant
-        self.filter = velocity_filter if velocity_filter is not None else driver_velocity_filter(period)
+        self.filter = (
+            velocity_filter if velocity_filter is not None else driver_velocity_filter(period)
+        )
         self.period = float(period)
         self.period_ns = int(round(period * 1e9))
         self.operating_state = operating_state
@@ -153,7 +155,13 @@ class ClosedLoop:
     def _state_at(self, t: float) -> str:
         return self.operating_state(t) if callable(self.operating_state) else self.operating_state
 
-    def run(self, duration: float, *, progress: Callable[[float], None] | None = None, timing: bool = False) -> SimulationResult:
+    def run(
+        self,
+        duration: float,
+        *,
+        progress: Callable[[float], None] | None = None,
+        timing: bool = False,
+    ) -> SimulationResult:
         """Run ``duration`` seconds of emulated time from the current tick.
 
         ``progress(fraction)`` is called about every 10 %; ``timing`` records the wall time of
@@ -167,8 +175,19 @@ class ClosedLoop:
             raise SimulationError(f"duration must be > 0 s, got {duration!r}")
         n = int(round(duration / self.period))
         plant, core, period = self.plant, self.controller, self.period
-        rec = {key: np.full((n, 3), np.nan) for key in (
-            "q_true", "qd_true", "q_measured", "qd_measured", "q_desired", "qd_desired", "effort_command", "effort_applied")}
+        rec = {
+            key: np.full((n, 3), np.nan)
+            for key in (
+                "q_true",
+                "qd_true",
+                "q_measured",
+                "qd_measured",
+                "q_desired",
+                "qd_desired",
+                "effort_command",
+                "effort_applied",
+            )
+        }
         times = np.empty(n)
         segments: list[str] = []
         step_times = np.empty(n) if timing else np.zeros(0)
@@ -212,8 +231,19 @@ class ClosedLoop:
         tip = np.full(n, np.nan)
         model = plant.model
         for i in np.flatnonzero(np.isfinite(rec["q_desired"][:, 0])):
-            tip[i] = 1e6 * float(np.linalg.norm(model.tip_position(rec["q_true"][i]) - model.tip_position(rec["q_desired"][i])))
-        return SimulationResult(time=times, tip_error_um=tip, segment=segments, wall_time=wall, step_times=step_times, **rec)
+            tip[i] = 1e6 * float(
+                np.linalg.norm(
+                    model.tip_position(rec["q_true"][i]) - model.tip_position(rec["q_desired"][i])
+                )
+            )
+        return SimulationResult(
+            time=times,
+            tip_error_um=tip,
+            segment=segments,
+            wall_time=wall,
+            step_times=step_times,
+            **rec,
+        )
 
 
 def plot_result(result: SimulationResult, path, *, title: str = "") -> None:
@@ -289,12 +319,24 @@ def run_case(
         raise SimulationError(f"unknown engine {engine!r}: use one of {', '.join(ENGINES)}")
     model = ConsoleModel.load(controller_params)
     options = PlantOptions(
-        viscous=losses, coulomb=losses, elasticity=losses,
-        count_quantisation=count_quantisation, dac_quantisation=dac_quantisation, truth_params=truth_params,
+        viscous=losses,
+        coulomb=losses,
+        elasticity=losses,
+        count_quantisation=count_quantisation,
+        dac_quantisation=dac_quantisation,
+        truth_params=truth_params,
     )
     plant = ConsolePlant(options)
-    core = make_controller(engine, model=model, mode="track", law=law, gain_set=gains, trajectory=trajectory,
-                           trajectory_omega=omega, friction_feedforward=feedforward)
+    core = make_controller(
+        engine,
+        model=model,
+        mode="track",
+        law=law,
+        gain_set=gains,
+        trajectory=trajectory,
+        trajectory_omega=omega,
+        friction_feedforward=feedforward,
+    )
     default_duration = tracking_seconds(core, trajectory)
     if duration is None:
         duration = default_duration
@@ -304,67 +346,134 @@ def run_case(
 
 def _progress(label: str) -> Callable[[float], None]:
     def show(fraction: float) -> None:
-        print(f"\r{label}: {100 * fraction:3.0f} %", end="" if fraction < 1 else "\n", file=sys.stderr, flush=True)
+        print(
+            f"\r{label}: {100 * fraction:3.0f} %",
+            end="" if fraction < 1 else "\n",
+            file=sys.stderr,
+            flush=True,
+        )
+
     return show
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--law", default="idc", choices=LAW_NAMES)
-    parser.add_argument("--gains", default=None, help="gain set of config/control.yaml (default: the law's default)")
-    parser.add_argument("--model", default="cad", help="controller's parameter set (cad, identified, a path)")
+    parser.add_argument(
+        "--gains",
+        default=None,
+        help="gain set of config/control.yaml (default: the law's default)",
+    )
+    parser.add_argument(
+        "--model", default="cad", help="controller's parameter set (cad, identified, a path)"
+    )
     parser.add_argument("--truth", default="identified", help="plant's parameter set")
-    parser.add_argument("--no-losses", action="store_true", help="plant without friction and elasticity")
+    parser.add_argument(
+        "--no-losses", action="store_true", help="plant without friction and elasticity"
+    )
     parser.add_argument("--feedforward", action="store_true", help="joint-loss feed-forward on")
     parser.add_argument("--trajectory", default="tracking")
     parser.add_argument("--omega", type=float, default=None)
-    parser.add_argument("--duration", type=float, default=None, help="s of emulated time (default: move + one period)")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="s of emulated time (default: move + one period)",
+    )
     parser.add_argument("--no-count-quantisation", action="store_true")
     parser.add_argument("--no-dac-quantisation", action="store_true")
     parser.add_argument("--plot", default=None, help="write a PNG plot here")
     parser.add_argument("--json", default=None, help="write the figures as JSON here")
-    parser.add_argument("--table", action="store_true", help="tip errors of every law x gain set x feed-forward on tracking (cad controller, identified plant with losses)")
-    parser.add_argument("--engine", default="native", choices=ENGINES,
-                        help="controller: native (default, what the console runs) or python (the oracle)")
+    parser.add_argument(
+        "--table",
+        action="store_true",
+        help="tip errors of every law x gain set x feed-forward on tracking (cad controller, identified plant with losses)",
+    )
+    parser.add_argument(
+        "--engine",
+        default="native",
+        choices=ENGINES,
+        help="controller: native (default, what the console runs) or python (the oracle)",
+    )
     args = parser.parse_args(argv)
     from .controller import ControllerSettings
 
     if args.table:
         laws_config = ControllerSettings.load().laws
         rows = []
-        print("| law | gain set | feed-forward | max tip error [um] | RMS [um] | saturated steps |")
+        print(
+            "| law | gain set | feed-forward | max tip error [um] | RMS [um] | saturated steps |"
+        )
         print("|---|---|---|---|---|---|")
         for law in LAW_NAMES:
             for gains in gain_set_names(laws_config, law):
                 for ff in (False, True):
-                    result, core = run_case(law=law, gains=gains, feedforward=ff, engine=args.engine,
-                                            progress=_progress(f"{law}/{gains}/ff={ff}"))
+                    result, core = run_case(
+                        law=law,
+                        gains=gains,
+                        feedforward=ff,
+                        engine=args.engine,
+                        progress=_progress(f"{law}/{gains}/ff={ff}"),
+                    )
                     peak, rms = result.tip_error(result.window("tracking"))
-                    rows.append({"law": law, "gains": gains, "feedforward": ff, "max_um": peak, "rms_um": rms, "saturated": core.saturations})
-                    print(f"| {law} | {gains} | {'on' if ff else 'off'} | {peak:.1f} | {rms:.1f} | {core.saturations} |", flush=True)
+                    rows.append(
+                        {
+                            "law": law,
+                            "gains": gains,
+                            "feedforward": ff,
+                            "max_um": peak,
+                            "rms_um": rms,
+                            "saturated": core.saturations,
+                        }
+                    )
+                    print(
+                        f"| {law} | {gains} | {'on' if ff else 'off'} | {peak:.1f} | {rms:.1f} | {core.saturations} |",
+                        flush=True,
+                    )
         if args.json:
             with open(args.json, "w", encoding="utf-8") as handle:
                 json.dump(rows, handle, indent=1)
         return 0
     result, core = run_case(
-        law=args.law, gains=args.gains, controller_params=args.model, truth_params=args.truth, losses=not args.no_losses,
-        feedforward=args.feedforward, trajectory=args.trajectory, omega=args.omega, duration=args.duration,
-        count_quantisation=not args.no_count_quantisation, dac_quantisation=not args.no_dac_quantisation,
-        progress=_progress("simulating"), timing=True, engine=args.engine,
+        law=args.law,
+        gains=args.gains,
+        controller_params=args.model,
+        truth_params=args.truth,
+        losses=not args.no_losses,
+        feedforward=args.feedforward,
+        trajectory=args.trajectory,
+        omega=args.omega,
+        duration=args.duration,
+        count_quantisation=not args.no_count_quantisation,
+        dac_quantisation=not args.no_dac_quantisation,
+        progress=_progress("simulating"),
+        timing=True,
+        engine=args.engine,
     )
     peak, rms = result.tip_error(result.window(args.trajectory))
     steps = result.step_times * 1e6
     figures = {
-        "engine": args.engine, "law": args.law, "gains": core.law.gain_set, "feedforward": args.feedforward,
+        "engine": args.engine,
+        "law": args.law,
+        "gains": core.law.gain_set,
+        "feedforward": args.feedforward,
         "trajectory": args.trajectory,
-        "max_tip_error_um": peak, "rms_tip_error_um": rms, "saturated_steps": core.saturations,
-        "step_median_us": float(np.median(steps)), "step_p99_us": float(np.percentile(steps, 99)),
-        "emulated_s": float(result.time[-1] + 1e-3), "wall_s": result.wall_time,
+        "max_tip_error_um": peak,
+        "rms_tip_error_um": rms,
+        "saturated_steps": core.saturations,
+        "step_median_us": float(np.median(steps)),
+        "step_p99_us": float(np.percentile(steps, 99)),
+        "emulated_s": float(result.time[-1] + 1e-3),
+        "wall_s": result.wall_time,
     }
     for key, value in figures.items():
         print(f"{key}: {value:.4g}" if isinstance(value, float) else f"{key}: {value}")
     if args.plot:
-        plot_result(result, args.plot, title=f"{args.law}/{core.law.gain_set} ff={args.feedforward} on {args.trajectory}")
+        plot_result(
+            result,
+            args.plot,
+            title=f"{args.law}/{core.law.gain_set} ff={args.feedforward} on {args.trajectory}",
+        )
         print(f"plot: {args.plot}")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as handle:

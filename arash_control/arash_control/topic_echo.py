@@ -38,10 +38,16 @@ def message_to_yaml(msg: Any, indent: int = 0) -> str:
             if not items:
                 lines.append(f"{pad}{field}: []\n")
             elif hasattr(items[0], "get_fields_and_field_types"):
-                lines.append(f"{pad}{field}:\n" + "".join(
-                    f"{pad}- " + message_to_yaml(item, indent + 2).lstrip() for item in items))
+                lines.append(
+                    f"{pad}{field}:\n"
+                    + "".join(
+                        f"{pad}- " + message_to_yaml(item, indent + 2).lstrip() for item in items
+                    )
+                )
             else:
-                lines.append(f"{pad}{field}:\n" + "".join(f"{pad}- {_scalar(item)}\n" for item in items))
+                lines.append(
+                    f"{pad}{field}:\n" + "".join(f"{pad}- {_scalar(item)}\n" for item in items)
+                )
         else:
             lines.append(f"{pad}{field}: {_scalar(value)}\n")
     return "".join(lines)
@@ -69,8 +75,9 @@ class TopicEcho(Node):
         types = dict(self.get_topic_names_and_types()).get(self.topic)
         if not types:
             return
-        self._subscription = self.create_subscription(ros_message_class(types[0]), self.topic, self._on_message,
-                                                      echo_qos(self, self.topic))
+        self._subscription = self.create_subscription(
+            ros_message_class(types[0]), self.topic, self._on_message, echo_qos(self, self.topic)
+        )
         self.get_logger().info(f"echoing {self.topic} ({types[0]})")
         self.started = time.monotonic()
 
@@ -93,7 +100,11 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument("--quiet", action="store_true", help="count only")
     options = parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
     rclpy.init(args=argv)
-    output = None if options.quiet else (open(options.output, "w", encoding="utf-8") if options.output else sys.stdout)
+    output = (
+        None
+        if options.quiet
+        else (open(options.output, "w", encoding="utf-8") if options.output else sys.stdout)
+    )
     node = TopicEcho(options.topic, output=output)
     executor = SingleThreadedExecutor()
     executor.add_node(node)

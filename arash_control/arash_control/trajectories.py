@@ -81,7 +81,9 @@ class Trajectory(abc.ABC):
     def sample_many(self, times) -> TrajectorySample:
         """Desired states at many times: arrays (N, 3). The default loops over :meth:`sample`."""
         samples = [self.sample(t) for t in np.asarray(times, dtype=float)]
-        return TrajectorySample(*(np.array([s[i] for s in samples]).reshape(-1, 3) for i in range(3)))
+        return TrajectorySample(
+            *(np.array([s[i] for s in samples]).reshape(-1, 3) for i in range(3))
+        )
 
     @property
     def start(self) -> TrajectorySample:
@@ -96,7 +98,9 @@ class Trajectory(abc.ABC):
             TrajectoryError: the trajectory never ends.
         """
         if not math.isfinite(self.duration):
-            raise TrajectoryError(f"trajectory {self.name or type(self).__name__} has no end (duration inf)")
+            raise TrajectoryError(
+                f"trajectory {self.name or type(self).__name__} has no end (duration inf)"
+            )
         return self.sample(self.duration)
 
     def __repr__(self) -> str:
@@ -127,7 +131,16 @@ class Sinusoid(Trajectory):
         TrajectoryError: a malformed vector, a negative omega, or a non-positive duration.
     """
 
-    def __init__(self, *, amplitude, omega, phase, offset, duration: float = math.inf, name: str = "sinusoid"):
+    def __init__(
+        self,
+        *,
+        amplitude,
+        omega,
+        phase,
+        offset,
+        duration: float = math.inf,
+        name: str = "sinusoid",
+    ):
         self.amplitude = _vec(amplitude, "amplitude")
         self.omega = _vec(omega, "omega")
         self.phase = _vec(phase, "phase")
@@ -145,14 +158,18 @@ class Sinusoid(Trajectory):
         angle = self.omega * t + self.phase
         s = np.sin(angle)
         aw = self.amplitude * self.omega
-        return TrajectorySample(self.offset + self.amplitude * s, aw * np.cos(angle), -aw * self.omega * s)
+        return TrajectorySample(
+            self.offset + self.amplitude * s, aw * np.cos(angle), -aw * self.omega * s
+        )
 
     def sample_many(self, times) -> TrajectorySample:
         t = np.minimum(np.asarray(times, dtype=float).reshape(-1, 1), self.duration)
         angle = self.omega * t + self.phase
         s = np.sin(angle)
         aw = self.amplitude * self.omega
-        return TrajectorySample(self.offset + self.amplitude * s, aw * np.cos(angle), -aw * self.omega * s)
+        return TrajectorySample(
+            self.offset + self.amplitude * s, aw * np.cos(angle), -aw * self.omega * s
+        )
 
 
 class FourierSeries(Trajectory):
@@ -167,14 +184,23 @@ class FourierSeries(Trajectory):
         TrajectoryError: shapes differ, a non-finite coefficient, a non-positive period.
     """
 
-    def __init__(self, *, a, b, q0, period: float, duration: float = math.inf, name: str = "fourier"):
+    def __init__(
+        self, *, a, b, q0, period: float, duration: float = math.inf, name: str = "fourier"
+    ):
         try:
             self.a = np.array(a, dtype=float)
             self.b = np.array(b, dtype=float)
         except (TypeError, ValueError) as exc:
             raise TrajectoryError(f"Fourier coefficients must be numeric: {exc}") from exc
-        if self.a.ndim != 2 or self.a.shape[0] != 3 or self.a.shape != self.b.shape or self.a.shape[1] < 1:
-            raise TrajectoryError(f"a and b must both have shape (3, L), got {self.a.shape} and {self.b.shape}")
+        if (
+            self.a.ndim != 2
+            or self.a.shape[0] != 3
+            or self.a.shape != self.b.shape
+            or self.a.shape[1] < 1
+        ):
+            raise TrajectoryError(
+                f"a and b must both have shape (3, L), got {self.a.shape} and {self.b.shape}"
+            )
         if not (np.isfinite(self.a).all() and np.isfinite(self.b).all()):
             raise TrajectoryError("Fourier coefficients must be finite")
         self.q0 = _vec(q0, "q0")
@@ -193,8 +219,8 @@ class FourierSeries(Trajectory):
 
     def sample_many(self, times) -> TrajectorySample:
         t = np.minimum(np.asarray(times, dtype=float).reshape(-1, 1, 1), self.duration)
-        lw = self.harmonics * self.wf                  # (L,)
-        angle = lw * t                                 # (N, 1, L)
+        lw = self.harmonics * self.wf  # (L,)
+        angle = lw * t  # (N, 1, L)
         s, c = np.sin(angle), np.cos(angle)
         q = self.q0 + np.sum((self.a * s - self.b * c) / lw, axis=2)
         qd = np.sum(self.a * c + self.b * s, axis=2)
@@ -225,7 +251,18 @@ class Quintic(Trajectory):
         TrajectoryError: a malformed state or a non-positive duration.
     """
 
-    def __init__(self, q0, q1, duration: float, *, qd0=None, qdd0=None, qd1=None, qdd1=None, name: str = "move"):
+    def __init__(
+        self,
+        q0,
+        q1,
+        duration: float,
+        *,
+        qd0=None,
+        qdd0=None,
+        qd1=None,
+        qdd1=None,
+        name: str = "move",
+    ):
         zero = np.zeros(3)
         q0, q1 = _vec(q0, "q0"), _vec(q1, "q1")
         qd0 = zero if qd0 is None else _vec(qd0, "qd0")
@@ -244,7 +281,7 @@ class Quintic(Trajectory):
         c3 = (10.0 * h - 4.0 * v * T + 0.5 * a * T**2) / T**3
         c4 = (-15.0 * h + 7.0 * v * T - a * T**2) / T**4
         c5 = (6.0 * h - 3.0 * v * T + 0.5 * a * T**2) / T**5
-        self.coefficients = np.array([q0, qd0, 0.5 * qdd0, c3, c4, c5])   # (6, 3)
+        self.coefficients = np.array([q0, qd0, 0.5 * qdd0, c3, c4, c5])  # (6, 3)
 
     def sample(self, t: float) -> TrajectorySample:
         t = min(max(_time(t), 0.0), self.duration)
@@ -299,7 +336,9 @@ class Sequence(Trajectory):
             raise TrajectoryError("a sequence needs at least one segment")
         for index, segment in enumerate(segments[:-1]):
             if not math.isfinite(segment.duration):
-                raise TrajectoryError(f"segment {index} ({segment.name}) never ends: only the last may")
+                raise TrajectoryError(
+                    f"segment {index} ({segment.name}) never ends: only the last may"
+                )
             end, start = segment.end, segments[index + 1].start
             for field, a, b in zip(TrajectorySample._fields, end, start):
                 gap = float(np.max(np.abs(a - b)))
@@ -364,7 +403,13 @@ def plan_move(
     ratio = np.linspace(0.0, 1.0, samples)
     for _ in range(max_iterations):
         move = Quintic(
-            start.q, target.q, duration, qd0=start.qd, qdd0=start.qdd, qd1=target.qd, qdd1=target.qdd
+            start.q,
+            target.q,
+            duration,
+            qd0=start.qd,
+            qdd0=start.qdd,
+            qd1=target.qd,
+            qdd1=target.qdd,
         )
         sampled = move.sample_many(ratio * duration)
         if np.all(np.abs(sampled.qd) <= vmax) and np.all(np.abs(sampled.qdd) <= amax):
@@ -413,7 +458,9 @@ def load_trajectory_config(path=None) -> dict[str, Mapping[str, Any]]:
     return dict(entries)
 
 
-def load_trajectory(name: str, *, omega: float | None = None, config: Mapping[str, Any] | None = None) -> Trajectory:
+def load_trajectory(
+    name: str, *, omega: float | None = None, config: Mapping[str, Any] | None = None
+) -> Trajectory:
     """Build one of the spec's trajectories by name (:data:`TRAJECTORY_NAMES`).
 
     Args:
@@ -430,7 +477,9 @@ def load_trajectory(name: str, *, omega: float | None = None, config: Mapping[st
     """
     entries = config if config is not None else load_trajectory_config()
     if name not in entries:
-        raise TrajectoryError(f"unknown trajectory {name!r}: use one of {', '.join(sorted(entries))}")
+        raise TrajectoryError(
+            f"unknown trajectory {name!r}: use one of {', '.join(sorted(entries))}"
+        )
     entry = entries[name]
     where = f"trajectories.yaml: {name}"
     try:
@@ -438,14 +487,24 @@ def load_trajectory(name: str, *, omega: float | None = None, config: Mapping[st
         if kind == "sinusoid":
             omegas = vector(entry, "omega", where)
             if omega is not None:
-                if isinstance(omega, bool) or not isinstance(omega, (int, float)) or not (math.isfinite(omega) and omega > 0):
-                    raise TrajectoryError(f"trajectory {name}: omega must be a positive number, got {omega!r}")
+                if (
+                    isinstance(omega, bool)
+                    or not isinstance(omega, (int, float))
+                    or not (math.isfinite(omega) and omega > 0)
+                ):
+                    raise TrajectoryError(
+                        f"trajectory {name}: omega must be a positive number, got {omega!r}"
+                    )
                 if np.ptp(omegas) != 0.0:
                     raise TrajectoryError(
                         f"trajectory {name} has per-joint frequencies {omegas.tolist()}: omega cannot be overridden"
                     )
                 omegas = np.full(3, float(omega))
-            duration = number(entry, "duration", where, positive=True) if "duration" in entry else math.inf
+            duration = (
+                number(entry, "duration", where, positive=True)
+                if "duration" in entry
+                else math.inf
+            )
             return Sinusoid(
                 amplitude=vector(entry, "amplitude", where),
                 omega=omegas,
@@ -456,14 +515,20 @@ def load_trajectory(name: str, *, omega: float | None = None, config: Mapping[st
             )
         if kind == "fourier":
             if omega is not None:
-                raise TrajectoryError(f"trajectory {name} is a Fourier series: omega does not apply")
+                raise TrajectoryError(
+                    f"trajectory {name} is a Fourier series: omega does not apply"
+                )
             harmonics = int(number(entry, "harmonics", where, positive=True))
             coefficients = []
             for key in ("a", "b"):
                 rows = entry.get(key)
                 if not isinstance(rows, Mapping) or set(rows) != set(JOINT_NAMES):
-                    raise TrajectoryError(f"{where}: '{key}' must map each of {list(JOINT_NAMES)} to {harmonics} numbers")
-                coefficients.append([vector(rows, joint, f"{where}: {key}", harmonics) for joint in JOINT_NAMES])
+                    raise TrajectoryError(
+                        f"{where}: '{key}' must map each of {list(JOINT_NAMES)} to {harmonics} numbers"
+                    )
+                coefficients.append(
+                    [vector(rows, joint, f"{where}: {key}", harmonics) for joint in JOINT_NAMES]
+                )
             return FourierSeries(
                 a=coefficients[0],
                 b=coefficients[1],
@@ -473,4 +538,6 @@ def load_trajectory(name: str, *, omega: float | None = None, config: Mapping[st
             )
     except ConfigError as exc:
         raise TrajectoryError(str(exc)) from exc
-    raise TrajectoryError(f"{where}: unknown kind {entry.get('kind') if isinstance(entry, Mapping) else entry!r}")
+    raise TrajectoryError(
+        f"{where}: unknown kind {entry.get('kind') if isinstance(entry, Mapping) else entry!r}"
+    )

@@ -113,28 +113,32 @@ class Board:
         Raises:
             BoardError: ``watchdog_ticks`` is not an integer >= 1.
         """
-        if isinstance(watchdog_ticks, bool) or not isinstance(watchdog_ticks, int) or watchdog_ticks < 1:
+        if (
+            isinstance(watchdog_ticks, bool)
+            or not isinstance(watchdog_ticks, int)
+            or watchdog_ticks < 1
+        ):
             raise BoardError(f"watchdog_ticks must be an integer >= 1, got {watchdog_ticks!r}")
         self.watchdog_ticks = watchdog_ticks
         self.events: list[tuple[str, dict[str, Any]]] = []
         self._on_event = on_event if on_event is not None else self._append_event
         self.counters = BoardCounters()
-        self._source: Address | None = None          # source of the last valid COMMAND
-        self._last_seq: int | None = None            # last accepted seq (None: forgotten)
-        self._destination: Address | None = None     # where STATEs go
-        self._holder: Address | None = None          # rule 7: the host that has the amplifiers on
-        self._pending: Command | None = None         # newest accepted COMMAND since the last tick
+        self._source: Address | None = None  # source of the last valid COMMAND
+        self._last_seq: int | None = None  # last accepted seq (None: forgotten)
+        self._destination: Address | None = None  # where STATEs go
+        self._holder: Address | None = None  # rule 7: the host that has the amplifiers on
+        self._pending: Command | None = None  # newest accepted COMMAND since the last tick
         self._pending_source: Address | None = None
-        self._in_force: Command | None = None        # set-points in force (None: none)
+        self._in_force: Command | None = None  # set-points in force (None: none)
         self._enabled = False
         self._tripped = False
         self._estop_pressed = False
-        self._estop_latched = False                  # pressed at some time, not yet reset
+        self._estop_latched = False  # pressed at some time, not yet reset
         self._ticks_since_command = 0
-        self._rx_errors = 0                          # since the previous STATE
+        self._rx_errors = 0  # since the previous STATE
         self._fault_axis: int | None = None
         self._fault_count: int | None = None
-        self._seq = 0                                # last STATE seq sent (0: none yet)
+        self._seq = 0  # last STATE seq sent (0: none yet)
         self._tick_us = 0
         self._last_state: State | None = None
 
@@ -232,15 +236,23 @@ class Board:
             self.counters.foreign_dropped += 1
             reasons = self.counters.rx_error_reasons
             reasons["foreign"] = reasons.get("foreign", 0) + 1
-            self._emit("foreign_command", source=_format_address(source), holder=_format_address(self._holder),
-                       cmd_seq=command.seq)
+            self._emit(
+                "foreign_command",
+                source=_format_address(source),
+                holder=_format_address(self._holder),
+                cmd_seq=command.seq,
+            )
             return
         if self._source is None:
             self._emit("first_command", source=_format_address(source), cmd_seq=command.seq)
         elif source != self._source:
-            self._emit("new_source", source=_format_address(source), cmd_seq=command.seq,
-                       previous=_format_address(self._source))
-            self._last_seq = None   # rule 2: a restarted host is never locked out (no holder here)
+            self._emit(
+                "new_source",
+                source=_format_address(source),
+                cmd_seq=command.seq,
+                previous=_format_address(self._source),
+            )
+            self._last_seq = None  # rule 2: a restarted host is never locked out (no holder here)
         self._source = source
         if command.reset_fault and self._holder is None:
             self._last_seq = None
@@ -287,7 +299,7 @@ class Board:
             self.set_encoder_fault(None)
         if self._fault_axis is None:
             self._fault_axis = index
-            self._fault_count = None   # frozen at the next latch
+            self._fault_count = None  # frozen at the next latch
             self._emit("encoder_fault_start", axis=AXES[index])
 
     # ------------------------------------------------------------------ the tick
@@ -366,19 +378,36 @@ class Board:
         self._in_force = command
         self.counters.commands_applied += 1
         allowed = not (self._tripped or self._estop_pressed or self._estop_latched)
-        self._set_enabled(command.enable and allowed, reason="command", seq=seq, cmd_seq=command.seq,
-                          source=source)
+        self._set_enabled(
+            command.enable and allowed,
+            reason="command",
+            seq=seq,
+            cmd_seq=command.seq,
+            source=source,
+        )
 
     def _trip(self, seq: int) -> None:
         self._tripped = True
         self.counters.watchdog_trips += 1
         last = self._in_force.seq if self._in_force is not None else 0
-        self._emit("watchdog_trip", seq=seq, ticks_since_command=self._ticks_since_command, last_cmd_seq=last)
+        self._emit(
+            "watchdog_trip",
+            seq=seq,
+            ticks_since_command=self._ticks_since_command,
+            last_cmd_seq=last,
+        )
         self._in_force = None
         self._set_enabled(False, reason="watchdog", seq=seq, cmd_seq=last)
 
-    def _set_enabled(self, enabled: bool, *, reason: str, seq: int | None = None, cmd_seq: int = 0,
-                     source: Address | None = None) -> None:
+    def _set_enabled(
+        self,
+        enabled: bool,
+        *,
+        reason: str,
+        seq: int | None = None,
+        cmd_seq: int = 0,
+        source: Address | None = None,
+    ) -> None:
         if enabled == self._enabled:
             return
         self._enabled = enabled
@@ -391,12 +420,14 @@ class Board:
             self._emit("holder_acquired", seq=seq, source=_format_address(source), cmd_seq=cmd_seq)
             return
         self._emit("disabled", seq=seq, cmd_seq=cmd_seq, reason=reason)
-        if self._holder is not None:   # rule 7: amplifiers off releases the board
+        if self._holder is not None:  # rule 7: amplifiers off releases the board
             holder, self._holder = self._holder, None
             self._emit("holder_released", seq=seq, source=_format_address(holder), reason=reason)
 
     def _emit(self, name: str, seq: int | None = None, **fields: Any) -> None:
-        self._on_event(name, {"seq": self._seq if seq is None else seq, "tick_us": self._tick_us, **fields})
+        self._on_event(
+            name, {"seq": self._seq if seq is None else seq, "tick_us": self._tick_us, **fields}
+        )
 
     def _append_event(self, name: str, fields: dict[str, Any]) -> None:
         self.events.append((name, fields))

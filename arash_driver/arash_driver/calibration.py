@@ -49,10 +49,16 @@ class DriveTrain:
 
     def effort_to_dac(self, effort) -> tuple[int, int, int]:
         """DAC codes of joint efforts (3,), rounded and saturated to +-dac_full_scale_code."""
-        codes = np.clip(np.rint(np.asarray(effort, dtype=float) / self.effort_per_code), -self.dac_max, self.dac_max)
+        codes = np.clip(
+            np.rint(np.asarray(effort, dtype=float) / self.effort_per_code),
+            -self.dac_max,
+            self.dac_max,
+        )
         return (int(codes[0]), int(codes[1]), int(codes[2]))
 
     def dac_to_effort(self, dac) -> np.ndarray:
         """Joint efforts a board applies for DAC codes (-32768 is applied as -32767)."""
-        codes = np.clip(np.asarray(dac, dtype=float), -min(self.dac_max, DAC_MAX), min(self.dac_max, DAC_MAX))
+        codes = np.clip(
+            np.asarray(dac, dtype=float), -min(self.dac_max, DAC_MAX), min(self.dac_max, DAC_MAX)
+        )
         return codes * self.effort_per_code

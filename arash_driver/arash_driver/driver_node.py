@@ -77,15 +77,30 @@ from arash_dynamics.ros_common import (
 from . import _native
 from .protocol import BUTTON_HANDLE, BUTTON_PEDAL
 from .run_log import SampleLog
-from .settings import PARAMETER_DESCRIPTIONS, DriverCoreError, DriverSettings, core_config, default_parameters
+from .settings import (
+    PARAMETER_DESCRIPTIONS,
+    DriverCoreError,
+    DriverSettings,
+    core_config,
+    default_parameters,
+)
 
 #: Sample records a ring holds: 65 s at 1 kHz, longer than any Python stall worth surviving.
 SAMPLE_RING_CAPACITY = 1 << 16
-_BATCH = 1024                # records taken from a ring at once
-_POLL = 0.05                 # s: how long a consumer thread waits for records (sees a stop)
-_CALL_TIMEOUT = 2.0          # s: a request the core does not answer in this time fails
-_LATENCY_WINDOW = 4096       # recent samples kept for the latency and freshness percentiles
-COMMAND_KINDS = ("none", "control", "zero", "zero_rejected", "zero_lockstep", "keepalive", "hello", "stop")
+_BATCH = 1024  # records taken from a ring at once
+_POLL = 0.05  # s: how long a consumer thread waits for records (sees a stop)
+_CALL_TIMEOUT = 2.0  # s: a request the core does not answer in this time fails
+_LATENCY_WINDOW = 4096  # recent samples kept for the latency and freshness percentiles
+COMMAND_KINDS = (
+    "none",
+    "control",
+    "zero",
+    "zero_rejected",
+    "zero_lockstep",
+    "keepalive",
+    "hello",
+    "stop",
+)
 
 SampleConsumer = Callable[[Any], None]
 
@@ -106,17 +121,21 @@ class _RecentValues:
         with self._lock:
             end = self._next + count
             if end <= size:
-                self._values[self._next:end] = values
+                self._values[self._next : end] = values
             else:
                 first = size - self._next
-                self._values[self._next:] = values[:first]
+                self._values[self._next :] = values[:first]
                 self._values[: count - first] = values[first:]
             self._next = end % size
             self._count = min(size, self._count + count)
 
     def values(self) -> np.ndarray:
         with self._lock:
-            return self._values[: self._count].copy() if self._count < self._values.size else self._values.copy()
+            return (
+                self._values[: self._count].copy()
+                if self._count < self._values.size
+                else self._values.copy()
+            )
 
 
 class DriverNode(LifecycleNode):
@@ -136,9 +155,15 @@ class DriverNode(LifecycleNode):
         # a change means a restart, or deactivate/cleanup/configure with a new params file).
         # Every value is checked at configure, which refuses a bad one naming it.
         for name, value in default_parameters().items():
-            self.declare_parameter(name, value, ParameterDescriptor(
-                description=PARAMETER_DESCRIPTIONS.get(name, ""), read_only=True,
-                dynamic_typing=isinstance(value, list)))
+            self.declare_parameter(
+                name,
+                value,
+                ParameterDescriptor(
+                    description=PARAMETER_DESCRIPTIONS.get(name, ""),
+                    read_only=True,
+                    dynamic_typing=isinstance(value, list),
+                ),
+            )
         self._core: Any = None
         self._settings: DriverSettings | None = None
         self._controller_factory: Callable[[DriverSettings], tuple] | None = None
@@ -152,12 +177,17 @@ class DriverNode(LifecycleNode):
         self._pub_measured = self._pub_state = self._pub_buttons = self._pub_diag = None
         self._pub_servo = self._pub_setpoint = None
         self._entities: list[Any] = []
-        self._dds: Any = None   # _native.dds.DriverDds with native_dds
-        self._effort_queue_full = 0   # efforts the native servo_jf thread could not queue (reported)
+        self._dds: Any = None  # _native.dds.DriverDds with native_dds
+        self._effort_queue_full = (
+            0  # efforts the native servo_jf thread could not queue (reported)
+        )
         #: The core's counters and latency histograms when it stopped (None before).
         self.final_stats: dict[str, Any] | None = None
         self.final_latency: tuple | None = None
-        self._recent = {name: _RecentValues(_LATENCY_WINDOW) for name in ("receive_to_send", "wakeup", "receive_to_publish", "freshness")}
+        self._recent = {
+            name: _RecentValues(_LATENCY_WINDOW)
+            for name in ("receive_to_send", "wakeup", "receive_to_publish", "freshness")
+        }
         self._rate_mark: tuple[float, int] = (time.monotonic(), 0)
 
     # ------------------------------------------------------------------ public API
@@ -194,7 +224,9 @@ class DriverNode(LifecycleNode):
             raise RuntimeError("add_sample_consumer must be called before configure")
         self._consumers.append((name, consumer))
 
-    def control(self, request: Any, *, check_only: bool = False, timeout: float = _CALL_TIMEOUT) -> tuple[bool, str]:
+    def control(
+        self, request: Any, *, check_only: bool = False, timeout: float = _CALL_TIMEOUT
+    ) -> tuple[bool, str]:
         """Send an in-core controller request (a ``_native.control.Request``) and wait for its
         reply; ``check_only``: checked against the newest measurement, not applied."""
         core = self._core
@@ -202,7 +234,9 @@ class DriverNode(LifecycleNode):
             return False, "driver is not configured"
         return core.control(request, check_only, timeout)
 
-    def request(self, kind: Any, payload: bytes = b"", timeout: float = _CALL_TIMEOUT) -> tuple[bool, str]:
+    def request(
+        self, kind: Any, payload: bytes = b"", timeout: float = _CALL_TIMEOUT
+    ) -> tuple[bool, str]:
         """Send a request to the core and wait for its reply ``(success, message)``."""
         core = self._core
         if core is None:
@@ -215,12 +249,18 @@ class DriverNode(LifecycleNode):
         try:
             settings = DriverSettings.from_parameters(params)
             config = core_config(settings)
-            controller = self._controller_factory(settings) if self._controller_factory is not None else None
-            core = _native.Core(config) if controller is None else _native.Core(config, *controller)
+            controller = (
+                self._controller_factory(settings)
+                if self._controller_factory is not None
+                else None
+            )
+            core = (
+                _native.Core(config) if controller is None else _native.Core(config, *controller)
+            )
         except (DriverCoreError, ConfigError) as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
-        except (RuntimeError, ValueError) as exc:   # the native core: socket, bind
+        except (RuntimeError, ValueError) as exc:  # the native core: socket, bind
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
         self._settings = settings
@@ -230,13 +270,20 @@ class DriverNode(LifecycleNode):
         publisher_ring = core.add_sample_consumer(SAMPLE_RING_CAPACITY, before_command=True)
         # With native DDS the publisher ring is the native thread's; Python's publish loop (buttons,
         # latency figures) takes a ring of its own, after the COMMAND.
-        python_ring = core.add_sample_consumer(SAMPLE_RING_CAPACITY) if settings.native_dds else publisher_ring
-        consumer_rings = [(name, fn, core.add_sample_consumer(SAMPLE_RING_CAPACITY)) for name, fn in self._consumers]
+        python_ring = (
+            core.add_sample_consumer(SAMPLE_RING_CAPACITY)
+            if settings.native_dds
+            else publisher_ring
+        )
+        consumer_rings = [
+            (name, fn, core.add_sample_consumer(SAMPLE_RING_CAPACITY))
+            for name, fn in self._consumers
+        ]
         self._create_ros_entities(settings)
         if settings.native_dds:
             try:
                 self._dds = self._native_dds(core, settings, publisher_ring)
-            except RuntimeError as exc:   # rcl refused an entity: nothing runs yet
+            except RuntimeError as exc:  # rcl refused an entity: nothing runs yet
                 self.get_logger().error(f"configure failed: native DDS: {exc}")
                 self._close()
                 return TransitionCallbackReturn.FAILURE
@@ -247,12 +294,26 @@ class DriverNode(LifecycleNode):
             if refused:
                 self.get_logger().warning(f"{refused}; running with what was granted")
         self._threads = [
-            threading.Thread(target=self._publish_loop, args=(python_ring,), name="arash-driver-pub", daemon=True),
+            threading.Thread(
+                target=self._publish_loop,
+                args=(python_ring,),
+                name="arash-driver-pub",
+                daemon=True,
+            ),
             threading.Thread(target=self._event_loop, name="arash-driver-events", daemon=True),
-            threading.Thread(target=self._diagnostics_loop, args=(settings.diagnostics_period,),
-                             name="arash-driver-diagnostics", daemon=True),
+            threading.Thread(
+                target=self._diagnostics_loop,
+                args=(settings.diagnostics_period,),
+                name="arash-driver-diagnostics",
+                daemon=True,
+            ),
         ] + [
-            threading.Thread(target=self._consumer_loop, args=(ring, fn, name), name=f"arash-{name}", daemon=True)
+            threading.Thread(
+                target=self._consumer_loop,
+                args=(ring, fn, name),
+                name=f"arash-{name}",
+                daemon=True,
+            )
             for name, fn, ring in consumer_rings
         ]
         for thread in self._threads:
@@ -266,17 +327,27 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _report_thread_setup(self, settings: DriverSettings) -> None:
-        refused = self._core.thread_setup_refusals()   # known once start() returned
-        wanted = f"SCHED_FIFO {settings.core_priority}" if settings.core_priority else "normal scheduling"
+        refused = self._core.thread_setup_refusals()  # known once start() returned
+        wanted = (
+            f"SCHED_FIFO {settings.core_priority}"
+            if settings.core_priority
+            else "normal scheduling"
+        )
         if refused:
-            self.get_logger().warning(f"real-time core thread: {refused}; running with what was granted")
+            self.get_logger().warning(
+                f"real-time core thread: {refused}; running with what was granted"
+            )
         else:
             cpu = settings.core_cpu if settings.core_cpu >= 0 else "any"
             memory = "locked" if settings.lock_memory else "not locked"
             self.get_logger().info(f"real-time core thread: {wanted}, cpu {cpu}, memory {memory}")
-        if self._dds is not None and self._dds.thread_setup_refusals():   # known once start() returned
-            self.get_logger().warning(f"native DDS threads: {self._dds.thread_setup_refusals()}; "
-                                      "running with what was granted")
+        if (
+            self._dds is not None and self._dds.thread_setup_refusals()
+        ):  # known once start() returned
+            self.get_logger().warning(
+                f"native DDS threads: {self._dds.thread_setup_refusals()}; "
+                "running with what was granted"
+            )
 
     def _native_dds(self, core: Any, settings: DriverSettings, ring: int) -> Any:
         """The native measured_js publisher (and servo_jf subscriber, or the in-core
@@ -300,8 +371,10 @@ class DriverNode(LifecycleNode):
 
     def _create_ros_entities(self, settings: DriverSettings) -> None:
         stream = qos_with_depth(STREAM_PUBLISHER_QOS, settings.measured_js_history)
-        native = settings.native_dds   # then the native threads own the three 1 kHz topics
-        self._pub_measured = None if native else self.create_publisher(JointState, TOPIC_MEASURED_JS, stream)
+        native = settings.native_dds  # then the native threads own the three 1 kHz topics
+        self._pub_measured = (
+            None if native else self.create_publisher(JointState, TOPIC_MEASURED_JS, stream)
+        )
         self._pub_state = self.create_publisher(String, TOPIC_OPERATING_STATE, LATCHED_QOS)
         self._pub_buttons = self.create_publisher(Joy, TOPIC_BUTTONS, EVENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
@@ -322,7 +395,9 @@ class DriverNode(LifecycleNode):
             self._pub_setpoint = self.create_publisher(JointState, TOPIC_SETPOINT_JS, stream)
             self._entities += [self._pub_servo, self._pub_setpoint]
         elif not native:
-            self._entities.append(self.create_subscription(JointState, TOPIC_SERVO_JF, self._on_servo_jf, STREAM_QOS))
+            self._entities.append(
+                self.create_subscription(JointState, TOPIC_SERVO_JF, self._on_servo_jf, STREAM_QOS)
+            )
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         ok, message = self.request(_native.RequestKind.ACTIVATE)
@@ -370,20 +445,22 @@ class DriverNode(LifecycleNode):
     def _close(self) -> None:
         core = self._core
         if core is not None:
-            core.stop()   # the loop's last act: a COMMAND with ENABLE clear
+            core.stop()  # the loop's last act: a COMMAND with ENABLE clear
             self.final_stats = core.stats()
             self.final_latency = core.latency_histograms()
         if self._dds is not None:
-            self._dds.close()   # its rcl entities live on this node: before rclpy destroys it
+            self._dds.close()  # its rcl entities live on this node: before rclpy destroys it
             if self.final_stats is not None:
                 self.final_stats["native_dds"] = self._dds.stats()
                 self.final_stats["native_dds_us"] = {
-                    name: histogram_percentiles_us(counts) for name, counts in self._dds.histograms().items()}
+                    name: histogram_percentiles_us(counts)
+                    for name, counts in self._dds.histograms().items()
+                }
             self._dds = None
         self._stop.set()
         for thread in self._threads:
             if thread is not threading.current_thread():
-                thread.join(2.0)   # what was received is still published
+                thread.join(2.0)  # what was received is still published
         self._threads = []
         for entity in self._entities:
             self._destroy_entity(entity)
@@ -418,13 +495,15 @@ class DriverNode(LifecycleNode):
             except Exception as exc:  # noqa: BLE001 - e.g. RCLError: the context shut down under us
                 if not self.context.ok():
                     return
-                self.get_logger().error(f"measured_js publish: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0)
+                self.get_logger().error(
+                    f"measured_js publish: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0
+                )
 
     def _publish_batch(self, batch: Any) -> None:
         if not self.context.ok():
             return
         publisher = self._pub_measured
-        if publisher is not None:   # None: the native thread publishes measured_js
+        if publisher is not None:  # None: the native thread publishes measured_js
             for data in batch.measured_js_cdr():
                 publisher.publish(data)
         published_ns = time.time_ns()
@@ -444,7 +523,13 @@ class DriverNode(LifecycleNode):
         self._recent["freshness"].extend(freshness[freshness >= 0])
         buttons = batch.buttons
         stamps = batch.stamp_ns
-        changes = np.flatnonzero(np.diff(np.concatenate(([-1 if self._last_buttons is None else self._last_buttons], buttons))))
+        changes = np.flatnonzero(
+            np.diff(
+                np.concatenate(
+                    ([-1 if self._last_buttons is None else self._last_buttons], buttons)
+                )
+            )
+        )
         for index in changes:
             self._publish_buttons(int(stamps[index]), int(buttons[index]))
         self._last_buttons = int(buttons[-1])
@@ -461,7 +546,10 @@ class DriverNode(LifecycleNode):
             try:
                 consumer(batch)
             except Exception as exc:  # noqa: BLE001 - a consumer's bug must not stop the others
-                self.get_logger().error(f"sample consumer {name}: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0)
+                self.get_logger().error(
+                    f"sample consumer {name}: {type(exc).__name__}: {exc}",
+                    throttle_duration_sec=1.0,
+                )
 
     def _event_loop(self) -> None:
         """The core's log lines and operating-state changes."""
@@ -511,20 +599,31 @@ class DriverNode(LifecycleNode):
             effort, error = parse_joint_state(msg, require=("effort",))["effort"], ""
         except JointStateError as exc:
             effort, error = np.zeros(3), str(exc)
-        if not core.submit_effort(stamp_to_ns(msg.header.stamp), tuple(float(v) for v in effort), error):
-            self.get_logger().error("servo_jf: the core's effort queue is full; effort dropped", throttle_duration_sec=1.0)
+        if not core.submit_effort(
+            stamp_to_ns(msg.header.stamp), tuple(float(v) for v in effort), error
+        ):
+            self.get_logger().error(
+                "servo_jf: the core's effort queue is full; effort dropped",
+                throttle_duration_sec=1.0,
+            )
 
     def _service(self, kind: Any, response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = self.request(kind)
         return response
 
-    def _on_enable(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+    def _on_enable(
+        self, _request: Trigger.Request, response: Trigger.Response
+    ) -> Trigger.Response:
         return self._service(_native.RequestKind.ENABLE, response)
 
-    def _on_disable(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+    def _on_disable(
+        self, _request: Trigger.Request, response: Trigger.Response
+    ) -> Trigger.Response:
         return self._service(_native.RequestKind.DISABLE, response)
 
-    def _on_reset_fault(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+    def _on_reset_fault(
+        self, _request: Trigger.Request, response: Trigger.Response
+    ) -> Trigger.Response:
         return self._service(_native.RequestKind.RESET_FAULT, response)
 
     def diagnostics(self) -> tuple[int, str, list[tuple[str, str]]]:
@@ -548,7 +647,9 @@ class DriverNode(LifecycleNode):
         for key in ("states", "lost", "duplicated", "reordered", "resyncs"):
             values.append((key, str(stats[key])))
         values.append(("invalid", str(sum(stats["invalid"].values()))))
-        values += [(f"invalid_{reason}", str(count)) for reason, count in sorted(stats["invalid"].items())]
+        values += [
+            (f"invalid_{reason}", str(count)) for reason, count in sorted(stats["invalid"].items())
+        ]
         values += [
             ("foreign", str(stats["foreign"])),
             ("board_rx_errors", str(stats["board_rx_errors"])),
@@ -558,9 +659,22 @@ class DriverNode(LifecycleNode):
             ("estop_pressed", str(bool(status & 4))),
             ("encoder_fault", str(bool(status & 8))),
         ]
-        for key in ("watchdog_trips", "estop_presses", "effort_clamped", "joint_guard", "rated_cap", "speed_guard_trips",
-                    "command_timeouts", "lockstep_timeouts", "silence_disables", "send_errors", "backlog_skipped",
-                    "external_reused", "external_waits", "external_wait_timeouts"):
+        for key in (
+            "watchdog_trips",
+            "estop_presses",
+            "effort_clamped",
+            "joint_guard",
+            "rated_cap",
+            "speed_guard_trips",
+            "command_timeouts",
+            "lockstep_timeouts",
+            "silence_disables",
+            "send_errors",
+            "backlog_skipped",
+            "external_reused",
+            "external_waits",
+            "external_wait_timeouts",
+        ):
             values.append((key, str(stats[key])))
         dds = self._dds
         if dds is not None:
@@ -568,14 +682,25 @@ class DriverNode(LifecycleNode):
             values += [(f"native_dds_{key}", str(value)) for key, value in dds_stats.items()]
             if dds_stats["effort_queue_full"] > self._effort_queue_full:
                 self._effort_queue_full = dds_stats["effort_queue_full"]
-                self.get_logger().error(f"servo_jf: the core's effort queue is full; {self._effort_queue_full} "
-                                        "effort(s) dropped so far")
-        values += [(f"sent_{kind}", str(count)) for kind, count in sorted(stats["commands_sent"].items())]
-        values += [(f"dropped_{reason}", str(count)) for reason, count in sorted(stats["commands_dropped"].items())]
+                self.get_logger().error(
+                    f"servo_jf: the core's effort queue is full; {self._effort_queue_full} "
+                    "effort(s) dropped so far"
+                )
+        values += [
+            (f"sent_{kind}", str(count)) for kind, count in sorted(stats["commands_sent"].items())
+        ]
+        values += [
+            (f"dropped_{reason}", str(count))
+            for reason, count in sorted(stats["commands_dropped"].items())
+        ]
         for name in ("receive_to_send", "wakeup", "receive_to_publish"):
             data = self._recent[name].values()
-            values.append((f"{name}_p50_us", f"{np.percentile(data, 50):.1f}" if data.size else ""))
-            values.append((f"{name}_p99_us", f"{np.percentile(data, 99):.1f}" if data.size else ""))
+            values.append(
+                (f"{name}_p50_us", f"{np.percentile(data, 50):.1f}" if data.size else "")
+            )
+            values.append(
+                (f"{name}_p99_us", f"{np.percentile(data, 99):.1f}" if data.size else "")
+            )
         fresh = self._recent["freshness"].values()
         if fresh.size:
             values.append(("freshness_p50", f"{np.percentile(fresh, 50):.0f}"))
@@ -598,7 +723,9 @@ class DriverNode(LifecycleNode):
             except Exception as exc:  # noqa: BLE001 - e.g. RCLError: the context shut down under us
                 if not self.context.ok():
                     return
-                self.get_logger().error(f"diagnostics: {type(exc).__name__}: {exc}", throttle_duration_sec=10.0)
+                self.get_logger().error(
+                    f"diagnostics: {type(exc).__name__}: {exc}", throttle_duration_sec=10.0
+                )
 
     def _on_diagnostics(self) -> None:
         core, settings = self._core, self._settings
@@ -642,14 +769,28 @@ def main(args: list[str] | None = None) -> None:
     """Run the driver (``--executor`` picks the rclpy executor)."""
     rclpy.init(args=args)
     parser = argparse.ArgumentParser(prog="driver_node", description=__doc__.split("\n")[0])
-    parser.add_argument("--executor", choices=EXECUTOR_NAMES, default=DEFAULT_EXECUTOR,
-                        help=f"rclpy executor for subscriptions, services and timers (default: {DEFAULT_EXECUTOR})")
-    parser.add_argument("--sample-log", default=None, metavar="FILE.csv",
-                        help="CSV of every STATE taken (run_log.COLUMNS; the controller columns empty)")
-    parser.add_argument("--stats-out", default=None, metavar="FILE.json",
-                        help="JSON with the core's counters and latency figures at exit")
-    options = parser.parse_args(rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:])
-    hand_over_gil_often()   # the executor takes a servo_jf sooner when the publisher is busy
+    parser.add_argument(
+        "--executor",
+        choices=EXECUTOR_NAMES,
+        default=DEFAULT_EXECUTOR,
+        help=f"rclpy executor for subscriptions, services and timers (default: {DEFAULT_EXECUTOR})",
+    )
+    parser.add_argument(
+        "--sample-log",
+        default=None,
+        metavar="FILE.csv",
+        help="CSV of every STATE taken (run_log.COLUMNS; the controller columns empty)",
+    )
+    parser.add_argument(
+        "--stats-out",
+        default=None,
+        metavar="FILE.json",
+        help="JSON with the core's counters and latency figures at exit",
+    )
+    options = parser.parse_args(
+        rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:]
+    )
+    hand_over_gil_often()  # the executor takes a servo_jf sooner when the publisher is busy
     stop_on_hangup_and_quit()
     try:
         node = DriverNode()
@@ -659,7 +800,9 @@ def main(args: list[str] | None = None) -> None:
     sample_log = None
     if options.sample_log:
         sample_log = SampleLog(options.sample_log)
-        node.add_sample_consumer("sample-log", lambda batch: sample_log.append_batch(batch, lambda _code: ""))
+        node.add_sample_consumer(
+            "sample-log", lambda batch: sample_log.append_batch(batch, lambda _code: "")
+        )
     executor = make_executor(options.executor)
     try:
         if node.get_parameter("autostart").value:

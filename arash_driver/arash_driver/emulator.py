@@ -87,7 +87,11 @@ class EmulatorSettings:
         port = raw.get("port")
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise ConfigError(f"{where}: 'port' must be an integer in 0..65535, got {port!r}")
-        fraction = number(raw, "max_stalled_fraction", where, positive=True) if "max_stalled_fraction" in raw else 0.001
+        fraction = (
+            number(raw, "max_stalled_fraction", where, positive=True)
+            if "max_stalled_fraction" in raw
+            else 0.001
+        )
         return cls(
             host=str(raw.get("host", "127.0.0.1")),
             port=port,
@@ -100,15 +104,18 @@ class EmulatorSettings:
             progress_period=number(raw, "progress_period", where, positive=True),
             event_echo_period=number(raw, "event_echo_period", where, positive=True),
             priority=integer("priority", 0) if "priority" in raw else 0,
-            resync_late=number(raw, "resync_late", where, positive=True) if "resync_late" in raw else 1.0,
+            resync_late=number(raw, "resync_late", where, positive=True)
+            if "resync_late" in raw
+            else 1.0,
             cpu=integer("cpu", -1) if "cpu" in raw else -1,
             max_stalled_fraction=fraction,
         )
 
 
 # ---------------------------------------------------------------------- the native emulator
-def native_options(args: argparse.Namespace, settings: EmulatorSettings, scenario: Scenario, *,
-                   truth_rows: bool) -> "_native.emulator.EmulatorOptions":
+def native_options(
+    args: argparse.Namespace, settings: EmulatorSettings, scenario: Scenario, *, truth_rows: bool
+) -> "_native.emulator.EmulatorOptions":
     """``arash_driver._native.emulator.EmulatorOptions`` of the command line and configuration."""
     options = _native.emulator.EmulatorOptions()
     options.host = args.host
@@ -118,7 +125,9 @@ def native_options(args: argparse.Namespace, settings: EmulatorSettings, scenari
     options.resync_late = settings.resync_late
     options.lockstep = args.lockstep
     options.lockstep_timeout_s = args.lockstep_timeout
-    options.max_ticks = -1 if args.duration is None else int(math.ceil(args.duration / settings.period - 1e-9))
+    options.max_ticks = (
+        -1 if args.duration is None else int(math.ceil(args.duration / settings.period - 1e-9))
+    )
     # Lock-step is not real time: at SCHED_FIFO the board and the host's core ping-pong on both
     # CPUs and starve every other process (the controller it waits for among them).
     options.priority = 0 if args.lockstep else args.priority
@@ -138,8 +147,15 @@ def _fresh_fraction(counters: dict[str, Any]) -> float | None:
 class _Face:
     """The Python side of one run: drains the native rings into the logs, progress on stderr."""
 
-    def __init__(self, emulator: "_native.emulator.Emulator", *, settings: EmulatorSettings,
-                 truth_log: TruthLog | None, events: EventLog, quiet: bool):
+    def __init__(
+        self,
+        emulator: "_native.emulator.Emulator",
+        *,
+        settings: EmulatorSettings,
+        truth_log: TruthLog | None,
+        events: EventLog,
+        quiet: bool,
+    ):
         self.emulator = emulator
         self.settings = settings
         self.truth_log = truth_log
@@ -162,8 +178,17 @@ class _Face:
                 period = self._period
                 for r in rows:
                     self.truth_log.write(
-                        [r[0], r[1], f"{r[2] * period:.6f}", *(repr(x) for x in r[3:9]), r[9], r[10], r[11],
-                         *(repr(x) for x in r[12:15]), *r[15:]]
+                        [
+                            r[0],
+                            r[1],
+                            f"{r[2] * period:.6f}",
+                            *(repr(x) for x in r[3:9]),
+                            r[9],
+                            r[10],
+                            r[11],
+                            *(repr(x) for x in r[12:15]),
+                            *r[15:],
+                        ]
                     )
             events = self.emulator.pop_events(4096)
             for name, fields in events:
@@ -196,7 +221,9 @@ class _Face:
             time.sleep(0.001)
         refused = emulator.setup_refused
         if refused:
-            note(f"real-time set-up of the tick thread refused: {refused}; it runs with what was granted")
+            note(
+                f"real-time set-up of the tick thread refused: {refused}; it runs with what was granted"
+            )
         last_flush = last_progress = time.monotonic()
         while not emulator.finished:
             time.sleep(_DRAIN_PERIOD)
@@ -218,7 +245,11 @@ class _Face:
         if stats["end"] == "error":
             reason = "error: " + stats["failure"]
         else:
-            reason = "signal" if self.stop_signal is not None or stats["end"] == "signal" else "duration"
+            reason = (
+                "signal"
+                if self.stop_signal is not None or stats["end"] == "signal"
+                else "duration"
+            )
         age = board["state_age"]
         fields = {
             "seq": stats["last_seq"],
@@ -261,21 +292,35 @@ class _Face:
         """The one stderr line at exit: stalls and, in real time, whether the figures are valid."""
         fraction = fields["stalled_fraction"]
         fresh = fields["fresh_fraction"]
-        fresh_text = "no STATE sent" if fresh is None else f"{100.0 * fresh:.2f} % of STATEs commanded from the previous STATE"
-        line = (f"summary: {fields['ticks']} ticks, {fields['stalls']} stalls ({100.0 * fraction:.3f} % of ticks), "
-                f"watchdog trips {fields['watchdog_trips']}, freshness at the board {fresh_text}")
+        fresh_text = (
+            "no STATE sent"
+            if fresh is None
+            else f"{100.0 * fresh:.2f} % of STATEs commanded from the previous STATE"
+        )
+        line = (
+            f"summary: {fields['ticks']} ticks, {fields['stalls']} stalls ({100.0 * fraction:.3f} % of ticks), "
+            f"watchdog trips {fields['watchdog_trips']}, freshness at the board {fresh_text}"
+        )
         if mode == "lockstep":
             return line + " (lock-step: no real-time figures)"
         if fraction > self.settings.max_stalled_fraction:
-            return (line + f"; STALLS ABOVE {100.0 * self.settings.max_stalled_fraction:.1f} %: real-time figures of "
-                    "this run are not valid")
-        return line + f"; stalls within {100.0 * self.settings.max_stalled_fraction:.1f} %: real-time figures valid"
+            return (
+                line
+                + f"; STALLS ABOVE {100.0 * self.settings.max_stalled_fraction:.1f} %: real-time figures of "
+                "this run are not valid"
+            )
+        return (
+            line
+            + f"; stalls within {100.0 * self.settings.max_stalled_fraction:.1f} %: real-time figures valid"
+        )
 
     def warn_drops(self, fields: dict[str, Any]) -> None:
         """A warning on stderr for every record the rings had to drop."""
         for key, what in (("truth_rows_dropped", "truth rows"), ("events_dropped", "events")):
             if fields[key]:
-                note(f"WARNING: {fields[key]} {what} were dropped (the log writer fell more than 60 s behind)")
+                note(
+                    f"WARNING: {fields[key]} {what} were dropped (the log writer fell more than 60 s behind)"
+                )
 
 
 # ---------------------------------------------------------------------- command line
@@ -306,60 +351,139 @@ def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
         description="The emulated ARASH:ASiST console: protocol v1 board over UDP in front of the physics.",
     )
     net = parser.add_argument_group("network and timing")
-    net.add_argument("--host", default=settings.host, help="UDP listen address (default %(default)s)")
-    net.add_argument("--port", type=_port, default=settings.port, help="UDP listen port; 0: any free one (default %(default)s)")
-    net.add_argument("--lockstep", action="store_true", help="wait for the answer to each STATE before the next tick")
-    net.add_argument("--lockstep-timeout", type=_nonnegative_float, default=settings.lockstep_timeout,
-                     help="wall-time seconds a lock-step tick waits for its answer (default %(default)s)")
-    net.add_argument("--duration", type=_nonnegative_float, default=None, help="emulated seconds to run (default: forever)")
+    net.add_argument(
+        "--host", default=settings.host, help="UDP listen address (default %(default)s)"
+    )
+    net.add_argument(
+        "--port",
+        type=_port,
+        default=settings.port,
+        help="UDP listen port; 0: any free one (default %(default)s)",
+    )
+    net.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="wait for the answer to each STATE before the next tick",
+    )
+    net.add_argument(
+        "--lockstep-timeout",
+        type=_nonnegative_float,
+        default=settings.lockstep_timeout,
+        help="wall-time seconds a lock-step tick waits for its answer (default %(default)s)",
+    )
+    net.add_argument(
+        "--duration",
+        type=_nonnegative_float,
+        default=None,
+        help="emulated seconds to run (default: forever)",
+    )
     phys = parser.add_argument_group("physics")
-    phys.add_argument("--initial-pose", type=float, nargs=3, metavar=("PHI", "PSI", "D"), default=None,
-                      help="start at rest here [rad, rad, m] (default: emulator.initial_pose of console.yaml)")
-    phys.add_argument("--params", default=settings.truth_params,
-                      help="rigid-body truth: identified, cad or a parameter file (default %(default)s)")
+    phys.add_argument(
+        "--initial-pose",
+        type=float,
+        nargs=3,
+        metavar=("PHI", "PSI", "D"),
+        default=None,
+        help="start at rest here [rad, rad, m] (default: emulator.initial_pose of console.yaml)",
+    )
+    phys.add_argument(
+        "--params",
+        default=settings.truth_params,
+        help="rigid-body truth: identified, cad or a parameter file (default %(default)s)",
+    )
     phys.add_argument("--no-viscous", action="store_true")
     phys.add_argument("--no-coulomb", action="store_true")
     phys.add_argument("--no-elasticity", action="store_true")
     phys.add_argument("--no-friction", action="store_true", help="= --no-viscous --no-coulomb")
-    phys.add_argument("--no-losses", action="store_true", help="= --no-viscous --no-coulomb --no-elasticity")
+    phys.add_argument(
+        "--no-losses", action="store_true", help="= --no-viscous --no-coulomb --no-elasticity"
+    )
     phys.add_argument("--no-end-stops", action="store_true")
     for term, what in (("viscous", "Fv"), ("coulomb", "Fc"), ("elasticity", "Ke")):
-        phys.add_argument(f"--{term}-scale", type=float, nargs="+", default=None, metavar="K",
-                          help=f"truth's {what} times K (one factor, or three: phi psi d); default 1")
-    phys.add_argument("--friction-scale", type=float, nargs="+", default=None, metavar="K",
-                      help="= --viscous-scale K --coulomb-scale K (unless those are given)")
-    phys.add_argument("--encoder-scale", type=_positive_int, default=1,
-                      help="K: counts = floor(K x motor counts); configure the driver with K x counts_per_motor_rev")
-    phys.add_argument("--no-dac-quantisation", action="store_true",
-                      help="accepted for symmetry: over UDP the DAC code is the resolution, so it changes nothing")
+        phys.add_argument(
+            f"--{term}-scale",
+            type=float,
+            nargs="+",
+            default=None,
+            metavar="K",
+            help=f"truth's {what} times K (one factor, or three: phi psi d); default 1",
+        )
+    phys.add_argument(
+        "--friction-scale",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="K",
+        help="= --viscous-scale K --coulomb-scale K (unless those are given)",
+    )
+    phys.add_argument(
+        "--encoder-scale",
+        type=_positive_int,
+        default=1,
+        help="K: counts = floor(K x motor counts); configure the driver with K x counts_per_motor_rev",
+    )
+    phys.add_argument(
+        "--no-dac-quantisation",
+        action="store_true",
+        help="accepted for symmetry: over UDP the DAC code is the resolution, so it changes nothing",
+    )
     wire = parser.add_argument_group("faults on the STATEs sent")
-    wire.add_argument("--seed", type=int, default=0, help="seed of every random choice (default %(default)s)")
+    wire.add_argument(
+        "--seed", type=int, default=0, help="seed of every random choice (default %(default)s)"
+    )
     wire.add_argument("--loss", type=_probability, default=0.0)
     wire.add_argument("--duplicate", type=_probability, default=0.0)
     wire.add_argument("--reorder", type=_probability, default=0.0)
     wire.add_argument("--corrupt", type=_probability, default=0.0)
-    wire.add_argument("--delay-ms", type=_nonnegative_float, default=0.0, help="wall-time delay of every STATE")
+    wire.add_argument(
+        "--delay-ms", type=_nonnegative_float, default=0.0, help="wall-time delay of every STATE"
+    )
     scen = parser.add_argument_group("scenario (emulated time, seconds)")
     scen.add_argument("--estop", action="append", default=[], metavar="PRESS_S[:RELEASE_S]")
-    scen.add_argument("--encoder-fault", action="append", default=[], metavar="AXIS:START_S[:END_S]",
-                      help="stuck channel: the axis's count freezes, status bit 3 (AXIS phi, psi, d or 0..2)")
-    scen.add_argument("--hand-force", type=float, nargs=3, metavar=("FX", "FY", "FZ"), default=None,
-                      help="force at the tip [N], base frame (X up)")
+    scen.add_argument(
+        "--encoder-fault",
+        action="append",
+        default=[],
+        metavar="AXIS:START_S[:END_S]",
+        help="stuck channel: the axis's count freezes, status bit 3 (AXIS phi, psi, d or 0..2)",
+    )
+    scen.add_argument(
+        "--hand-force",
+        type=float,
+        nargs=3,
+        metavar=("FX", "FY", "FZ"),
+        default=None,
+        help="force at the tip [N], base frame (X up)",
+    )
     scen.add_argument("--hand-force-window", default=None, metavar="START_S:END_S")
-    scen.add_argument("--hold-until-enabled", action="store_true",
-                      help="hold the mechanism at rest (no physics) until the amplifiers are first enabled")
-    scen.add_argument("--button-schedule", default="", metavar="SPEC", help='e.g. "handle:1.0:2.0,pedal:3.0:3.5"')
+    scen.add_argument(
+        "--hold-until-enabled",
+        action="store_true",
+        help="hold the mechanism at rest (no physics) until the amplifiers are first enabled",
+    )
+    scen.add_argument(
+        "--button-schedule", default="", metavar="SPEC", help='e.g. "handle:1.0:2.0,pedal:3.0:3.5"'
+    )
     logs = parser.add_argument_group("logs")
     logs.add_argument("--truth-log", default=None, metavar="FILE.csv")
     logs.add_argument("--event-log", default=None, metavar="FILE.jsonl")
     logs.add_argument("--quiet", action="store_true", help="no progress or event lines on stderr")
-    parser.add_argument("--priority", type=_ranged(int, 0, 99, "a SCHED_FIFO priority (0: normal scheduling)"),
-                        default=settings.priority, metavar="N",
-                        help="SCHED_FIFO priority of the native tick thread (it stands in for a dedicated "
-                             "board); 0 = normal scheduling (default: config, %(default)s)")
-    parser.add_argument("--cpu", type=_ranged(int, -1, 4095, "a CPU number (-1: not pinned)"), default=settings.cpu,
-                        metavar="N", help="pin the native tick thread to this CPU; -1: not pinned (default: config, "
-                                          "%(default)s). Give it a CPU of its own for valid real-time figures")
+    parser.add_argument(
+        "--priority",
+        type=_ranged(int, 0, 99, "a SCHED_FIFO priority (0: normal scheduling)"),
+        default=settings.priority,
+        metavar="N",
+        help="SCHED_FIFO priority of the native tick thread (it stands in for a dedicated "
+        "board); 0 = normal scheduling (default: config, %(default)s)",
+    )
+    parser.add_argument(
+        "--cpu",
+        type=_ranged(int, -1, 4095, "a CPU number (-1: not pinned)"),
+        default=settings.cpu,
+        metavar="N",
+        help="pin the native tick thread to this CPU; -1: not pinned (default: config, "
+        "%(default)s). Give it a CPU of its own for valid real-time figures",
+    )
     return parser
 
 
@@ -418,32 +542,47 @@ def main(args: Sequence[str] | None = None) -> int:
         scenario = build_scenario(options, settings.period)
         plant_opts = plant_options(options, settings)
         model = ConsoleModel.load(plant_opts.truth_params, mechanism=mechanism)
-        plant = native_plant(plant_opts, initial_pose=options.initial_pose, model=model, mechanism=mechanism,
-                             console=console)
+        plant = native_plant(
+            plant_opts,
+            initial_pose=options.initial_pose,
+            model=model,
+            mechanism=mechanism,
+            console=console,
+        )
         if options.cpu >= (os.cpu_count() or 1):
-            raise EmulatorError(f"--cpu: CPU {options.cpu} does not exist (this machine has {os.cpu_count()})")
+            raise EmulatorError(
+                f"--cpu: CPU {options.cpu} does not exist (this machine has {os.cpu_count()})"
+            )
     except (EmulatorError, PlantError, ConfigError) as exc:
         parser.error(str(exc))
     mode = "lockstep" if options.lockstep else "realtime"
     truth_log = None
     try:
-        events = EventLog(options.event_log, quiet=options.quiet, echo_period=settings.event_echo_period)
+        events = EventLog(
+            options.event_log, quiet=options.quiet, echo_period=settings.event_echo_period
+        )
         if options.truth_log:
             truth_log = TruthLog(options.truth_log)
     except OSError as exc:
         parser.error(f"cannot open a log file: {exc}")
-    with events, (truth_log or contextlib.nullcontext()):
+    with events, truth_log or contextlib.nullcontext():
         try:
             emulator = _native.emulator.Emulator(
-                native_options(options, settings, scenario, truth_rows=truth_log is not None), plant)
+                native_options(options, settings, scenario, truth_rows=truth_log is not None),
+                plant,
+            )
         except ValueError as exc:
             parser.error(str(exc))
         try:
             port = emulator.bind()
         except OSError as exc:
-            print(f"emulator: cannot bind UDP {options.host}:{options.port}: {exc}", file=sys.stderr)
+            print(
+                f"emulator: cannot bind UDP {options.host}:{options.port}: {exc}", file=sys.stderr
+            )
             return 1
-        face = _Face(emulator, settings=settings, truth_log=truth_log, events=events, quiet=options.quiet)
+        face = _Face(
+            emulator, settings=settings, truth_log=truth_log, events=events, quiet=options.quiet
+        )
         previous = {sig: signal.signal(sig, face.on_signal) for sig in _STOP_SIGNALS}
         try:
             print(f"EMULATOR READY port={port} mode={mode}", flush=True)
@@ -452,17 +591,31 @@ def main(args: Sequence[str] | None = None) -> int:
                 note(
                     f"listening on {options.host}:{port}, mode {mode}, truth {plant_opts.truth_params}, "
                     f"pose {q.tolist()}, encoder scale {plant_opts.encoder_scale}; native tick thread "
-                    + (f"SCHED_FIFO {options.priority}" if options.priority > 0 and not options.lockstep else "normal scheduling")
+                    + (
+                        f"SCHED_FIFO {options.priority}"
+                        if options.priority > 0 and not options.lockstep
+                        else "normal scheduling"
+                    )
                     + (f" on CPU {options.cpu}" if options.cpu >= 0 else " (not pinned)")
                 )
-                scales = {term: getattr(plant_opts, f"{term}_scale") for term in ("viscous", "coulomb", "elasticity")}
+                scales = {
+                    term: getattr(plant_opts, f"{term}_scale")
+                    for term in ("viscous", "coulomb", "elasticity")
+                }
                 if any(scale != (1.0, 1.0, 1.0) for scale in scales.values()):
-                    note("truth's joint losses scaled: " + ", ".join(f"{k} {list(v)}" for k, v in scales.items()))
+                    note(
+                        "truth's joint losses scaled: "
+                        + ", ".join(f"{k} {list(v)}" for k, v in scales.items())
+                    )
                 if options.no_dac_quantisation:
-                    note("--no-dac-quantisation: DAC codes are integers over UDP; each code's effort is applied exactly")
+                    note(
+                        "--no-dac-quantisation: DAC codes are integers over UDP; each code's effort is applied exactly"
+                    )
                 if options.encoder_scale != 1:
-                    note(f"encoder scale {options.encoder_scale}: configure the driver with "
-                         f"{options.encoder_scale} x counts_per_motor_rev")
+                    note(
+                        f"encoder scale {options.encoder_scale}: configure the driver with "
+                        f"{options.encoder_scale} x counts_per_motor_rev"
+                    )
             face.run()
         finally:
             emulator.request_stop()

@@ -44,7 +44,7 @@ def _answer_states(port: int, stop_after_s: float) -> dict[str, int]:
     seq = 1
     sock.sendto(P.encode_command(P.Command(seq, 0, (0, 0, 0), 0)), board)
     counts = {"states": 0, "invalid": 0, "commands": 1}
-    sock.settimeout(5.0)   # the first STATE follows the hello at once; later a silence is the end
+    sock.settimeout(5.0)  # the first STATE follows the hello at once; later a silence is the end
     deadline = time.monotonic() + stop_after_s
     try:
         while time.monotonic() < deadline:
@@ -83,12 +83,34 @@ def cpu_times(cpu: int) -> dict[str, int] | None:
     return None
 
 
-def run(seconds: float, *, cpu: int, host_cpu: int, priority: int, host_priority: int, burn: int,
-        workdir: Path) -> dict[str, Any]:
+def run(
+    seconds: float,
+    *,
+    cpu: int,
+    host_cpu: int,
+    priority: int,
+    host_priority: int,
+    burn: int,
+    workdir: Path,
+) -> dict[str, Any]:
     """One benchmark run; returns the emulator's exit event and the host's counts."""
     events = workdir / "emulator_events.jsonl"
-    cmd = [sys.executable, "-m", "arash_driver.emulator", "--port", "0", "--quiet", "--duration", str(seconds),
-           "--cpu", str(cpu), "--priority", str(priority), "--event-log", str(events)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "arash_driver.emulator",
+        "--port",
+        "0",
+        "--quiet",
+        "--duration",
+        str(seconds),
+        "--cpu",
+        str(cpu),
+        "--priority",
+        str(priority),
+        "--event-log",
+        str(events),
+    ]
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(burn)]
     log = open(workdir / "emulator.log", "w+", encoding="utf-8")
     emulator = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True)
@@ -102,7 +124,9 @@ def run(seconds: float, *, cpu: int, host_cpu: int, priority: int, host_priority
         line = emulator.stdout.readline()
         match = _READY.search(line)
         if match is None:
-            raise RuntimeError(f"the emulator did not start: {line!r}; see {workdir / 'emulator.log'}")
+            raise RuntimeError(
+                f"the emulator did not start: {line!r}; see {workdir / 'emulator.log'}"
+            )
         before = cpu_times(cpu)
         host = _answer_states(int(match.group(1)), seconds * 10 + 30)
         after = cpu_times(cpu)
@@ -119,12 +143,21 @@ def run(seconds: float, *, cpu: int, host_cpu: int, priority: int, host_priority
         log.close()
     lines = [json.loads(text) for text in events.read_text().splitlines() if text.strip()]
     exit_event = next(e for e in reversed(lines) if e["event"] == "exit")
-    summary = next((text for text in (workdir / "emulator.log").read_text().splitlines() if "summary:" in text), "")
+    summary = next(
+        (
+            text
+            for text in (workdir / "emulator.log").read_text().splitlines()
+            if "summary:" in text
+        ),
+        "",
+    )
     spent = None if before is None or after is None else {k: after[k] - before[k] for k in before}
     return {"exit": exit_event, "host": host, "summary": summary, "cpu_jiffies": spent}
 
 
-def report(result: dict[str, Any], *, max_stalled_fraction: float, args: argparse.Namespace) -> str:
+def report(
+    result: dict[str, Any], *, max_stalled_fraction: float, args: argparse.Namespace
+) -> str:
     """The benchmark's printout."""
     e, host = result["exit"], result["host"]
     compute, late = e["tick_compute_us"], e["wake_late_us"]
@@ -149,12 +182,15 @@ def report(result: dict[str, Any], *, max_stalled_fraction: float, args: argpars
     spent = result.get("cpu_jiffies")
     if spent:
         total = max(sum(spent.values()), 1)
-        lines.append(f"  CPU {args.cpu} during the run: steal {100 * spent['steal'] / total:.2f} % (time the hypervisor "
-                     f"did not run this vCPU), irq+softirq {100 * (spent['irq'] + spent['softirq']) / total:.2f} %, "
-                     f"idle {100 * spent['idle'] / total:.1f} %")
+        lines.append(
+            f"  CPU {args.cpu} during the run: steal {100 * spent['steal'] / total:.2f} % (time the hypervisor "
+            f"did not run this vCPU), irq+softirq {100 * (spent['irq'] + spent['softirq']) / total:.2f} %, "
+            f"idle {100 * spent['idle'] / total:.1f} %"
+        )
     lines.append(
         ("  VALID: " if valid else "  NOT VALID: ")
-        + f"stalled fraction {100 * fraction:.4f} % vs the {100 * max_stalled_fraction:.1f} % limit")
+        + f"stalled fraction {100 * fraction:.4f} % vs the {100 * max_stalled_fraction:.1f} % limit"
+    )
     return "\n".join(lines)
 
 
@@ -162,25 +198,63 @@ def main(args: Sequence[str] | None = None) -> int:
     """Entry point: run, print; exit code 0 (1 if the emulator did not run)."""
     settings = EmulatorSettings.from_config(ConsoleConfig.load())
     cpus = os.cpu_count() or 1
-    parser = argparse.ArgumentParser(prog="python -m arash_driver.emulator_benchmark", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=30.0, help="emulated seconds (default %(default)s)")
-    parser.add_argument("--cpu", type=int, default=cpus - 1, help="CPU of the tick thread (default: the last, %(default)s)")
-    parser.add_argument("--host-cpu", type=int, default=0 if cpus > 1 else -1,
-                        help="CPU of the raw host; -1: not pinned (default %(default)s)")
-    parser.add_argument("--priority", type=int, default=settings.priority,
-                        help="SCHED_FIFO priority of the tick thread (default: config, %(default)s)")
-    parser.add_argument("--host-priority", type=int, default=0,
-                        help="SCHED_FIFO priority of the raw host; 0: normal scheduling (default %(default)s)")
-    parser.add_argument("--burn", type=int, default=0, help="CPU-burning processes beside it (default %(default)s)")
+    parser = argparse.ArgumentParser(
+        prog="python -m arash_driver.emulator_benchmark", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument(
+        "--seconds", type=float, default=30.0, help="emulated seconds (default %(default)s)"
+    )
+    parser.add_argument(
+        "--cpu",
+        type=int,
+        default=cpus - 1,
+        help="CPU of the tick thread (default: the last, %(default)s)",
+    )
+    parser.add_argument(
+        "--host-cpu",
+        type=int,
+        default=0 if cpus > 1 else -1,
+        help="CPU of the raw host; -1: not pinned (default %(default)s)",
+    )
+    parser.add_argument(
+        "--priority",
+        type=int,
+        default=settings.priority,
+        help="SCHED_FIFO priority of the tick thread (default: config, %(default)s)",
+    )
+    parser.add_argument(
+        "--host-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the raw host; 0: normal scheduling (default %(default)s)",
+    )
+    parser.add_argument(
+        "--burn", type=int, default=0, help="CPU-burning processes beside it (default %(default)s)"
+    )
     options = parser.parse_args(args)
-    if not (0 < options.seconds <= 600 and 0 <= options.burn <= 16 and -1 <= options.cpu < cpus
-            and -1 <= options.host_cpu < cpus and 0 <= options.priority <= 99 and 0 <= options.host_priority <= 99):
-        parser.error(f"need 0 < --seconds <= 600, 0 <= --burn <= 16, --cpu/--host-cpu in -1..{cpus - 1}, "
-                     "priorities in 0..99")
+    if not (
+        0 < options.seconds <= 600
+        and 0 <= options.burn <= 16
+        and -1 <= options.cpu < cpus
+        and -1 <= options.host_cpu < cpus
+        and 0 <= options.priority <= 99
+        and 0 <= options.host_priority <= 99
+    ):
+        parser.error(
+            f"need 0 < --seconds <= 600, 0 <= --burn <= 16, --cpu/--host-cpu in -1..{cpus - 1}, "
+            "priorities in 0..99"
+        )
     with tempfile.TemporaryDirectory(prefix="arash-emulator-benchmark-") as folder:
         try:
-            result = run(options.seconds, cpu=options.cpu, host_cpu=options.host_cpu, priority=options.priority,
-                         host_priority=options.host_priority, burn=options.burn, workdir=Path(folder))
+            result = run(
+                options.seconds,
+                cpu=options.cpu,
+                host_cpu=options.host_cpu,
+                priority=options.priority,
+                host_priority=options.host_priority,
+                burn=options.burn,
+                workdir=Path(folder),
+            )
         except (RuntimeError, StopIteration, OSError, subprocess.TimeoutExpired) as exc:
             print(f"emulator_benchmark: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 1

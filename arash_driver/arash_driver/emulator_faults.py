@@ -115,10 +115,17 @@ def build_scenario(args: argparse.Namespace, period: float) -> Scenario:
     for text in args.encoder_fault:
         axis, _, window = text.partition(":")
         if axis not in AXES and axis not in ("0", "1", "2"):
-            raise EmulatorError(f"--encoder-fault: axis {axis!r} in {text!r} must be one of {list(AXES)} or 0..2")
+            raise EmulatorError(
+                f"--encoder-fault: axis {axis!r} in {text!r} must be one of {list(AXES)} or 0..2"
+            )
         if not window:
             raise EmulatorError(f"--encoder-fault: {text!r} must be AXIS:START_S[:END_S]")
-        faults.append((AXES.index(axis) if axis in AXES else int(axis), _window(window, "--encoder-fault", period)))
+        faults.append(
+            (
+                AXES.index(axis) if axis in AXES else int(axis),
+                _window(window, "--encoder-fault", period),
+            )
+        )
     buttons = []
     if args.button_schedule:
         for item in args.button_schedule.split(","):
@@ -135,16 +142,26 @@ def build_scenario(args: argparse.Namespace, period: float) -> Scenario:
             raise EmulatorError(f"--hand-force: {args.hand_force} must be finite (N)")
     elif args.hand_force_window is not None:
         raise EmulatorError("--hand-force-window needs --hand-force FX FY FZ")
-    window = _window(args.hand_force_window, "--hand-force-window", period) if args.hand_force_window else Interval(0)
+    window = (
+        _window(args.hand_force_window, "--hand-force-window", period)
+        if args.hand_force_window
+        else Interval(0)
+    )
     return Scenario(tuple(estops), tuple(faults), tuple(buttons), force, window)
 
 
 # ---------------------------------------------------------------------- to the native emulator
-def add_native_faults(options: "_native.emulator.EmulatorOptions", args: argparse.Namespace,
-                      scenario: Scenario) -> None:
+def add_native_faults(
+    options: "_native.emulator.EmulatorOptions", args: argparse.Namespace, scenario: Scenario
+) -> None:
     """Set the wire faults of the command line and the scenario's windows on ``options``
     (``arash_driver._native.emulator.EmulatorOptions``; an open end is -1)."""
-    options.loss, options.duplicate, options.reorder, options.corrupt = args.loss, args.duplicate, args.reorder, args.corrupt
+    options.loss, options.duplicate, options.reorder, options.corrupt = (
+        args.loss,
+        args.duplicate,
+        args.reorder,
+        args.corrupt,
+    )
     options.seed = args.seed & 0xFFFFFFFFFFFFFFFF
     options.delay_s = args.delay_ms * 1e-3
 

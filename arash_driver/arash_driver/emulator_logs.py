@@ -30,15 +30,27 @@ TRUTH_LOG_COLUMNS = (
 ).split(",")
 
 #: Board events that are frequent by nature: logged in the event log, not echoed on stderr.
-_QUIET_EVENTS = frozenset({"rx_error", "stale_command", "state_lost", "state_duplicated", "state_reordered",
-                           "state_corrupted", "send_error", "foreign_command"})
+_QUIET_EVENTS = frozenset(
+    {
+        "rx_error",
+        "stale_command",
+        "state_lost",
+        "state_duplicated",
+        "state_reordered",
+        "state_corrupted",
+        "send_error",
+        "foreign_command",
+    }
+)
 
 
 class _LogFile:
     """A text log file (or none) that is flushed and closed exactly once; a context manager."""
 
     def __init__(self, path: str | os.PathLike[str] | None, **open_args: Any):
-        self._file: TextIO | None = open(path, "w", encoding="utf-8", **open_args) if path else None
+        self._file: TextIO | None = (
+            open(path, "w", encoding="utf-8", **open_args) if path else None
+        )
 
     def flush(self) -> None:
         if self._file is not None and not self._file.closed:

@@ -108,9 +108,13 @@ class PlantOptions:
             try:
                 scale = tuple(float(v) for v in value)
             except (TypeError, ValueError) as exc:
-                raise PlantError(f"PlantOptions.{name} must be 3 numbers >= 0, got {value!r}") from exc
+                raise PlantError(
+                    f"PlantOptions.{name} must be 3 numbers >= 0, got {value!r}"
+                ) from exc
             if len(scale) != 3 or not all(math.isfinite(v) and v >= 0.0 for v in scale):
-                raise PlantError(f"PlantOptions.{name} must be 3 finite numbers >= 0, got {value!r}")
+                raise PlantError(
+                    f"PlantOptions.{name} must be 3 finite numbers >= 0, got {value!r}"
+                )
             object.__setattr__(self, name, scale)
 
     def truth_losses(self, losses: JointLosses) -> JointLosses:
@@ -118,8 +122,12 @@ class PlantOptions:
         zeros = np.zeros(3)
         return JointLosses(
             viscous=losses.viscous * np.array(self.viscous_scale) if self.viscous else zeros,
-            coulomb=losses.coulomb * np.array(self.coulomb_scale) if self.coulomb else zeros.copy(),
-            elasticity=losses.elasticity * np.array(self.elasticity_scale) if self.elasticity else zeros.copy(),
+            coulomb=losses.coulomb * np.array(self.coulomb_scale)
+            if self.coulomb
+            else zeros.copy(),
+            elasticity=losses.elasticity * np.array(self.elasticity_scale)
+            if self.elasticity
+            else zeros.copy(),
         )
 
 
@@ -234,13 +242,24 @@ class ConsolePlant:
         # Each tree joint follows one console joint with a sign (G has one nonzero per row) ...
         if not np.all(np.count_nonzero(self._G, axis=1) == 1):
             raise PlantError("the model's tree map must have one nonzero entry per tree joint")
-        self._tree_rows = tuple((int(np.flatnonzero(row)[0]), float(row[np.flatnonzero(row)[0]])) for row in self._G)
+        self._tree_rows = tuple(
+            (int(np.flatnonzero(row)[0]), float(row[np.flatnonzero(row)[0]])) for row in self._G
+        )
         # ... so M[a][b] = sum of s_i s_j M_tree[i][j] over tree joints i of a, j of b (upper triangle).
         self._mass_terms = tuple(
-            (a, b, tuple((min(i, j), max(i, j), si * sj)
-                         for i, (ja, si) in enumerate(self._tree_rows) if ja == a
-                         for j, (jb, sj) in enumerate(self._tree_rows) if jb == b))
-            for a in range(3) for b in range(a, 3)
+            (
+                a,
+                b,
+                tuple(
+                    (min(i, j), max(i, j), si * sj)
+                    for i, (ja, si) in enumerate(self._tree_rows)
+                    if ja == a
+                    for j, (jb, sj) in enumerate(self._tree_rows)
+                    if jb == b
+                ),
+            )
+            for a in range(3)
+            for b in range(a, 3)
         )
         pose = initial_pose_from_config(console) if initial_pose is None else initial_pose
         self._q = np.zeros(3)
@@ -300,18 +319,24 @@ class ConsolePlant:
             qs, vs = self._substep(qs, vs, tau, h)
         q, qd = np.array(qs), np.array(vs)
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
-            raise PlantError(f"the state became non-finite (q={q.tolist()}, qd={qd.tolist()}) at t={self.time:.6f} s")
+            raise PlantError(
+                f"the state became non-finite (q={q.tolist()}, qd={qd.tolist()}) at t={self.time:.6f} s"
+            )
         self._q, self._qd = q, qd
         self.time += float(dt)
 
-    def _mass_and_bias(self, q: Sequence[float], qd: Sequence[float]) -> tuple[list[list[float]], list[float]]:
+    def _mass_and_bias(
+        self, q: Sequence[float], qd: Sequence[float]
+    ) -> tuple[list[list[float]], list[float]]:
         """``M(q)`` and ``C(q, qd) qd + g(q)`` (as lists) on the expanded tree, as ConsoleModel
         computes them: ``G^T M_tree G`` and ``G^T nle_tree``, summed over G's nonzero entries in
         plain floats (numpy's per-call overhead on 5x5 matrices is most of the cost otherwise)."""
         model, data, rows = self._pin_model, self._pin_data, self._tree_rows
         qt = np.array([sign * q[joint] for joint, sign in rows])
         vt = np.array([sign * qd[joint] for joint, sign in rows])
-        tree = pin.crba(model, data, qt).tolist()   # read as tree[min(i, j)][max(i, j)]: the upper triangle
+        tree = pin.crba(
+            model, data, qt
+        ).tolist()  # read as tree[min(i, j)][max(i, j)]: the upper triangle
         tree_bias = pin.nonLinearEffects(model, data, qt, vt).tolist()
         mass = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
         for a, b, terms in self._mass_terms:
@@ -334,8 +359,10 @@ class ConsolePlant:
         force = [tau[i] - bias[i] - elasticity[i] * qs[i] for i in range(3)]
         if self.options.end_stops:
             for i in range(3):
-                past = qs[i] - self._stop_upper[i] if qs[i] > self._stop_upper[i] else (
-                    qs[i] - self._stop_lower[i] if qs[i] < self._stop_lower[i] else 0.0
+                past = (
+                    qs[i] - self._stop_upper[i]
+                    if qs[i] > self._stop_upper[i]
+                    else (qs[i] - self._stop_lower[i] if qs[i] < self._stop_lower[i] else 0.0)
                 )
                 if past != 0.0:
                     damping[i] += self._stop_damping[i]
@@ -344,11 +371,17 @@ class ConsolePlant:
         for i in range(3):
             a[i][i] += h * damping[i]
         w = _inverse_symmetric_3x3(a)
-        rhs = [m[i][0] * vs[0] + m[i][1] * vs[1] + m[i][2] * vs[2] + h * force[i] for i in range(3)]
+        rhs = [
+            m[i][0] * vs[0] + m[i][1] * vs[1] + m[i][2] * vs[2] + h * force[i] for i in range(3)
+        ]
         velocity = [w[i][0] * rhs[0] + w[i][1] * rhs[1] + w[i][2] * rhs[2] for i in range(3)]
         if self._friction_joints:
             velocity = self._friction_impulse(velocity, w, h)
-        return [qs[0] + h * velocity[0], qs[1] + h * velocity[1], qs[2] + h * velocity[2]], velocity
+        return [
+            qs[0] + h * velocity[0],
+            qs[1] + h * velocity[1],
+            qs[2] + h * velocity[2],
+        ], velocity
 
     def _friction_impulse(self, v: list[float], W: list[list[float]], h: float) -> list[float]:
         """Velocity after the Coulomb impulse: ``v = v_free + W lambda``, ``|lambda_i| <= Fc_i h``.
@@ -379,7 +412,10 @@ class ConsolePlant:
         elif len(stuck) == 2:
             i, j = stuck
             det = W[i][i] * W[j][j] - W[i][j] * W[j][i]
-            change = [(-v[i] * W[j][j] + v[j] * W[i][j]) / det, (-v[j] * W[i][i] + v[i] * W[j][i]) / det]
+            change = [
+                (-v[i] * W[j][j] + v[j] * W[i][j]) / det,
+                (-v[j] * W[i][i] + v[i] * W[j][i]) / det,
+            ]
         elif stuck:
             sub = np.array([[W[i][j] for j in stuck] for i in stuck])
             change = np.linalg.solve(sub, -np.array([v[i] for i in stuck])).tolist()
@@ -511,13 +547,23 @@ def native_plant(
     params.stop_lower, params.stop_upper = stops.lower, stops.upper
     params.stop_stiffness, params.stop_damping = stops.stiffness, stops.damping
     flags = native.PlantOptions()
-    for name in ("viscous", "coulomb", "elasticity", "end_stops", "count_quantisation", "dac_quantisation",
-                 "substeps", "encoder_scale"):
+    for name in (
+        "viscous",
+        "coulomb",
+        "elasticity",
+        "end_stops",
+        "count_quantisation",
+        "dac_quantisation",
+        "substeps",
+        "encoder_scale",
+    ):
         setattr(flags, name, getattr(options, name))
     cal = console.calibration
     calibration = native.Calibration(
-        tuple(float(x) for x in cal.counts_per_motor_rev), tuple(float(x) for x in cal.joint_per_motor_rev),
-        tuple(float(x) for x in cal.torque_constant), tuple(float(x) for x in cal.full_scale_current),
+        tuple(float(x) for x in cal.counts_per_motor_rev),
+        tuple(float(x) for x in cal.joint_per_motor_rev),
+        tuple(float(x) for x in cal.torque_constant),
+        tuple(float(x) for x in cal.full_scale_current),
         int(cal.dac_full_scale_code),
     )
     pose = initial_pose_from_config(console) if initial_pose is None else initial_pose
@@ -529,7 +575,9 @@ def native_plant(
 
 
 # ---------------------------------------------------------------------- benchmark
-def benchmark(seconds: float = 30.0, *, substeps: int = 10, progress: bool = True) -> dict[str, float]:
+def benchmark(
+    seconds: float = 30.0, *, substeps: int = 10, progress: bool = True
+) -> dict[str, float]:
     """Time the plant as a control test uses it: ``seconds`` of emulated time at 1 kHz, a
     gravity-compensating controller with a 0.5 Hz sine on top (the mechanism moves, friction
     sticks and slips). Returns wall and CPU seconds and microseconds per tick."""
@@ -542,17 +590,33 @@ def benchmark(seconds: float = 30.0, *, substeps: int = 10, progress: bool = Tru
         wave = amplitude * math.sin(math.pi * tick * 1e-3)
         plant.step(plant.realised_effort(model.gravity(plant.measured_position()) + wave))
         if progress and tick and tick % 5000 == 0:
-            print(f"benchmark: {tick / 1000:.0f} of {seconds:.0f} s emulated", file=sys.stderr, flush=True)
+            print(
+                f"benchmark: {tick / 1000:.0f} of {seconds:.0f} s emulated",
+                file=sys.stderr,
+                flush=True,
+            )
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    return {"emulated_s": seconds, "substeps": substeps, "wall_s": wall, "cpu_s": cpu,
-            "us_per_tick_wall": wall / ticks * 1e6, "us_per_tick_cpu": cpu / ticks * 1e6}
+    return {
+        "emulated_s": seconds,
+        "substeps": substeps,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "us_per_tick_wall": wall / ticks * 1e6,
+        "us_per_tick_cpu": cpu / ticks * 1e6,
+    }
 
 
 def main(args: Sequence[str] | None = None) -> int:
     """``python -m arash_driver.plant [--seconds 30] [--substeps 10]``: print the benchmark."""
-    parser = argparse.ArgumentParser(prog="python -m arash_driver.plant", description=benchmark.__doc__)
-    parser.add_argument("--seconds", type=float, default=30.0, help="emulated seconds (default %(default)s)")
-    parser.add_argument("--substeps", type=int, default=10, help="sub-steps per 1 ms tick (default %(default)s)")
+    parser = argparse.ArgumentParser(
+        prog="python -m arash_driver.plant", description=benchmark.__doc__
+    )
+    parser.add_argument(
+        "--seconds", type=float, default=30.0, help="emulated seconds (default %(default)s)"
+    )
+    parser.add_argument(
+        "--substeps", type=int, default=10, help="sub-steps per 1 ms tick (default %(default)s)"
+    )
     options = parser.parse_args(args)
     if not (options.seconds > 0 and options.substeps >= 1):
         parser.error("--seconds must be > 0 and --substeps >= 1")

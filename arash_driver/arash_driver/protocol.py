@@ -46,7 +46,7 @@ FLAG_RESET_FAULT = 1 << 1
 DAC_MAX = 32767
 
 _HEADER = struct.Struct("<HBBI")
-_STATE_BODY = struct.Struct("<HBBIQiiiIHBB")   # everything before the crc
+_STATE_BODY = struct.Struct("<HBBIQiiiIHBB")  # everything before the crc
 _COMMAND_BODY = struct.Struct("<HBBIIhhhH")
 _CRC = struct.Struct("<I")
 _SIZES = {TYPE_STATE: STATE_SIZE, TYPE_COMMAND: COMMAND_SIZE}
@@ -126,8 +126,16 @@ def encode_state(state: State) -> bytes:
     """
     try:
         body = _STATE_BODY.pack(
-            MAGIC, VERSION, TYPE_STATE, state.seq, state.tick_us, *state.counts,
-            state.cmd_seq, state.status, state.buttons, state.rx_errors,
+            MAGIC,
+            VERSION,
+            TYPE_STATE,
+            state.seq,
+            state.tick_us,
+            *state.counts,
+            state.cmd_seq,
+            state.status,
+            state.buttons,
+            state.rx_errors,
         )
     except struct.error as exc:
         raise ValueError(f"cannot encode {state}: {exc}") from exc
@@ -142,7 +150,13 @@ def encode_command(command: Command) -> bytes:
     """
     try:
         body = _COMMAND_BODY.pack(
-            MAGIC, VERSION, TYPE_COMMAND, command.seq, command.state_seq, *command.dac, command.flags
+            MAGIC,
+            VERSION,
+            TYPE_COMMAND,
+            command.seq,
+            command.state_seq,
+            *command.dac,
+            command.flags,
         )
     except struct.error as exc:
         raise ValueError(f"cannot encode {command}: {exc}") from exc
@@ -186,7 +200,9 @@ def decode(data: bytes, accept: tuple[int, ...] = (TYPE_STATE, TYPE_COMMAND)) ->
     if crc != zlib.crc32(memoryview(data)[: size - 4]):
         raise ProtocolError("crc")
     if kind == TYPE_STATE:
-        _m, _v, _t, seq, tick_us, c0, c1, c2, cmd_seq, status, buttons, rx_errors = _STATE_BODY.unpack_from(data)
+        _m, _v, _t, seq, tick_us, c0, c1, c2, cmd_seq, status, buttons, rx_errors = (
+            _STATE_BODY.unpack_from(data)
+        )
         return State(seq, tick_us, (c0, c1, c2), cmd_seq, status, buttons, rx_errors)
     _m, _v, _t, seq, state_seq, d0, d1, d2, flags = _COMMAND_BODY.unpack_from(data)
     return Command(seq, state_seq, (d0, d1, d2), flags)
@@ -233,8 +249,8 @@ def seq_packets_between(newer: int, older: int) -> int:
     the skipped 0 is not a packet. Negative if ``newer`` is in fact older.
     """
     delta = seq_delta(newer, older)
-    if delta > 0 and newer < older:      # wrapped forward across 0
+    if delta > 0 and newer < older:  # wrapped forward across 0
         return delta - 1
-    if delta < 0 and newer > older:      # wrapped backward across 0
+    if delta < 0 and newer > older:  # wrapped backward across 0
         return delta + 1
     return delta

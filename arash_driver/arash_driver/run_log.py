@@ -14,11 +14,26 @@ from collections import deque
 from pathlib import Path
 
 COLUMNS = (
-    "seq", "tick_us", "stamp_ns",
-    "q_phi", "q_psi", "q_d", "qd_phi", "qd_psi", "qd_d",
-    "qdes_phi", "qdes_psi", "qdes_d", "qddes_phi", "qddes_psi", "qddes_d",
-    "effort_phi", "effort_psi", "effort_d",
-    "operating_state", "segment",
+    "seq",
+    "tick_us",
+    "stamp_ns",
+    "q_phi",
+    "q_psi",
+    "q_d",
+    "qd_phi",
+    "qd_psi",
+    "qd_d",
+    "qdes_phi",
+    "qdes_psi",
+    "qdes_d",
+    "qddes_phi",
+    "qddes_psi",
+    "qddes_d",
+    "effort_phi",
+    "effort_psi",
+    "effort_d",
+    "operating_state",
+    "segment",
 )
 
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -98,31 +113,58 @@ class SampleLog(_BackgroundCsv):
 
     def append(self, sample, setpoint, effort, segment: str) -> None:
         """Queue one row (cheap: called on a busy thread). ``setpoint``/``effort`` may be None."""
-        self._rows.append((
-            sample.seq, sample.tick_us, sample.stamp_ns,
-            tuple(sample.position), tuple(sample.velocity),
-            _NAN3 if setpoint is None else tuple(setpoint.q),
-            _NAN3 if setpoint is None else tuple(setpoint.qd),
-            _NAN3 if effort is None else tuple(effort),
-            sample.operating_state, segment,
-        ))
+        self._rows.append(
+            (
+                sample.seq,
+                sample.tick_us,
+                sample.stamp_ns,
+                tuple(sample.position),
+                tuple(sample.velocity),
+                _NAN3 if setpoint is None else tuple(setpoint.q),
+                _NAN3 if setpoint is None else tuple(setpoint.qd),
+                _NAN3 if effort is None else tuple(effort),
+                sample.operating_state,
+                segment,
+            )
+        )
 
-    def append_batch(self, batch, segment_name, operating_state_names=("DISABLED", "ENABLED", "FAULT")) -> None:
+    def append_batch(
+        self, batch, segment_name, operating_state_names=("DISABLED", "ENABLED", "FAULT")
+    ) -> None:
         """Queue one row per record of a core ``SampleBatch`` (the in-core controller's
         setpoint and requested effort where it commanded, NaN elsewhere); ``segment_name(code)``
         names the records' segment codes."""
         commanding = batch.commanding
         has_setpoint = batch.has_setpoint & commanding
-        rows = zip(batch.seq.tolist(), batch.tick_us.tolist(), batch.stamp_ns.tolist(), batch.position.tolist(),
-                   batch.velocity.tolist(), batch.setpoint_position.tolist(), batch.setpoint_velocity.tolist(),
-                   batch.requested_effort.tolist(), has_setpoint.tolist(), commanding.tolist(),
-                   batch.op_state.tolist(), batch.segment.tolist())
+        rows = zip(
+            batch.seq.tolist(),
+            batch.tick_us.tolist(),
+            batch.stamp_ns.tolist(),
+            batch.position.tolist(),
+            batch.velocity.tolist(),
+            batch.setpoint_position.tolist(),
+            batch.setpoint_velocity.tolist(),
+            batch.requested_effort.tolist(),
+            has_setpoint.tolist(),
+            commanding.tolist(),
+            batch.op_state.tolist(),
+            batch.segment.tolist(),
+        )
         for seq, tick, stamp, q, qd, q_des, qd_des, tau, has_sp, cmd, state, segment in rows:
-            self._rows.append((
-                seq, tick, stamp, tuple(q), tuple(qd),
-                tuple(q_des) if has_sp else _NAN3, tuple(qd_des) if has_sp else _NAN3,
-                tuple(tau) if cmd else _NAN3, operating_state_names[state], segment_name(segment),
-            ))
+            self._rows.append(
+                (
+                    seq,
+                    tick,
+                    stamp,
+                    tuple(q),
+                    tuple(qd),
+                    tuple(q_des) if has_sp else _NAN3,
+                    tuple(qd_des) if has_sp else _NAN3,
+                    tuple(tau) if cmd else _NAN3,
+                    operating_state_names[state],
+                    segment_name(segment),
+                )
+            )
 
     def _format(self, row: tuple) -> str:
         seq, tick, stamp, q, qd, qdes, qddes, effort, state, segment = row
@@ -132,8 +174,16 @@ class SampleLog(_BackgroundCsv):
 
 CONTROLLER_COLUMNS = (
     "stamp_ns",
-    "qdes_phi", "qdes_psi", "qdes_d", "qddes_phi", "qddes_psi", "qddes_d",
-    "effort_phi", "effort_psi", "effort_d", "segment",
+    "qdes_phi",
+    "qdes_psi",
+    "qdes_d",
+    "qddes_phi",
+    "qddes_psi",
+    "qddes_d",
+    "effort_phi",
+    "effort_psi",
+    "effort_d",
+    "segment",
 )
 
 
@@ -148,9 +198,15 @@ class ControllerLog(_BackgroundCsv):
 
     def append(self, stamp_ns: int, setpoint, effort, segment: str) -> None:
         """Queue one row (``setpoint``/``effort`` may be None)."""
-        self._rows.append((int(stamp_ns), _NAN3 if setpoint is None else tuple(setpoint.q),
-                           _NAN3 if setpoint is None else tuple(setpoint.qd),
-                           _NAN3 if effort is None else tuple(effort), segment))
+        self._rows.append(
+            (
+                int(stamp_ns),
+                _NAN3 if setpoint is None else tuple(setpoint.q),
+                _NAN3 if setpoint is None else tuple(setpoint.qd),
+                _NAN3 if effort is None else tuple(effort),
+                segment,
+            )
+        )
 
     def _format(self, row: tuple) -> str:
         stamp, qdes, qddes, effort, segment = row

@@ -18,7 +18,14 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from arash_dynamics.config import Calibration, ConfigError, ConsoleConfig, MechanismConfig, config_dir, load_yaml
+from arash_dynamics.config import (
+    Calibration,
+    ConfigError,
+    ConsoleConfig,
+    MechanismConfig,
+    config_dir,
+    load_yaml,
+)
 
 from . import _native
 from .calibration import DriveTrain
@@ -42,7 +49,12 @@ class DriverCoreError(ValueError):
 
 
 #: Driver parameters whose defaults come from config/console.yaml and config/mechanism.yaml.
-CALIBRATION_KEYS = ("counts_per_motor_rev", "joint_per_motor_rev", "torque_constant", "full_scale_current")
+CALIBRATION_KEYS = (
+    "counts_per_motor_rev",
+    "joint_per_motor_rev",
+    "torque_constant",
+    "full_scale_current",
+)
 
 
 def driver_parameters_path() -> Path:
@@ -80,7 +92,9 @@ def default_parameters(
     console = console or ConsoleConfig.load()
     mechanism = mechanism or MechanismConfig.load()
     cal = console.calibration
-    params: dict[str, Any] = {key: [float(v) for v in getattr(cal, key)] for key in CALIBRATION_KEYS}
+    params: dict[str, Any] = {
+        key: [float(v) for v in getattr(cal, key)] for key in CALIBRATION_KEYS
+    }
     params["dac_full_scale_code"] = int(cal.dac_full_scale_code)
     params["effort_limit"] = [float(v) for v in console.effort_limit]
     params["velocity_limit"] = [float(v) for v in console.velocity_limit]
@@ -90,13 +104,25 @@ def default_parameters(
     return params
 
 
-def _as_vector(params: Mapping[str, Any], key: str, *, positive: bool = False, nonnegative: bool = False) -> np.ndarray:
+def _as_vector(
+    params: Mapping[str, Any], key: str, *, positive: bool = False, nonnegative: bool = False
+) -> np.ndarray:
     value = params[key]
-    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 3:
-        raise DriverCoreError(f"parameter {key} must be a list of 3 numbers [phi, psi, d], got {value!r}")
+    if (
+        isinstance(value, (str, bytes))
+        or not isinstance(value, (Sequence, np.ndarray))
+        or len(value) != 3
+    ):
+        raise DriverCoreError(
+            f"parameter {key} must be a list of 3 numbers [phi, psi, d], got {value!r}"
+        )
     out = np.empty(3)
     for i, item in enumerate(value):
-        if isinstance(item, bool) or not isinstance(item, (int, float, np.integer, np.floating)) or not math.isfinite(item):
+        if (
+            isinstance(item, bool)
+            or not isinstance(item, (int, float, np.integer, np.floating))
+            or not math.isfinite(item)
+        ):
             raise DriverCoreError(f"parameter {key}[{i}] must be a finite number, got {item!r}")
         out[i] = float(item)
     if positive and np.any(out <= 0):
@@ -107,7 +133,9 @@ def _as_vector(params: Mapping[str, Any], key: str, *, positive: bool = False, n
     return out
 
 
-def _as_number(params: Mapping[str, Any], key: str, *, positive: bool = False, nonnegative: bool = False) -> float:
+def _as_number(
+    params: Mapping[str, Any], key: str, *, positive: bool = False, nonnegative: bool = False
+) -> float:
     value = params[key]
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise DriverCoreError(f"parameter {key} must be a finite number, got {value!r}")
@@ -135,7 +163,9 @@ def _refuse_calibration_overrides(params: Mapping[str, Any], console: ConsoleCon
     for key, value in own.items():
         given = params.get(key)
         try:
-            same = np.shape(given) == value.shape and np.array_equal(np.asarray(given, dtype=float), value)
+            same = np.shape(given) == value.shape and np.array_equal(
+                np.asarray(given, dtype=float), value
+            )
         except (TypeError, ValueError):
             same = False
         if not same:
@@ -149,7 +179,9 @@ def _refuse_calibration_overrides(params: Mapping[str, Any], console: ConsoleCon
 def _as_host(params: Mapping[str, Any], key: str) -> str:
     value = params[key]
     if not isinstance(value, str) or not value or any(c.isspace() for c in value):
-        raise DriverCoreError(f"parameter {key} must be a host name or IPv4 address, got {value!r}")
+        raise DriverCoreError(
+            f"parameter {key} must be a host name or IPv4 address, got {value!r}"
+        )
     return value
 
 
@@ -168,37 +200,37 @@ class DriverSettings:
     board_port: int
     local_port: int
     encoder_scale: int
-    calibration: Calibration        # with encoder_scale applied to counts_per_motor_rev
-    effort_limit: np.ndarray        # N m, N m, N
-    velocity_limit: np.ndarray      # rad/s, rad/s, m/s
-    joint_lower: np.ndarray         # rad, rad, m
+    calibration: Calibration  # with encoder_scale applied to counts_per_motor_rev
+    effort_limit: np.ndarray  # N m, N m, N
+    velocity_limit: np.ndarray  # rad/s, rad/s, m/s
+    joint_lower: np.ndarray  # rad, rad, m
     joint_upper: np.ndarray
-    guard_margin: np.ndarray        # rad, rad, m
-    period: float                   # s, board tick
-    command_timeout: float          # s (lock-step: round(command_timeout / period) ticks)
-    max_command_age: int            # samples
-    link_timeout: float             # s
-    lockstep_link_timeout: float    # s, wall: the link timeout in lock-step
-    keepalive_period: float         # s
-    enable_timeout: float           # s (lock-step: ticks)
+    guard_margin: np.ndarray  # rad, rad, m
+    period: float  # s, board tick
+    command_timeout: float  # s (lock-step: round(command_timeout / period) ticks)
+    max_command_age: int  # samples
+    link_timeout: float  # s
+    lockstep_link_timeout: float  # s, wall: the link timeout in lock-step
+    keepalive_period: float  # s
+    enable_timeout: float  # s (lock-step: ticks)
     lockstep: bool
-    lockstep_wait: float            # s, wall
-    external_wait: float            # s, wall: real time, after a STATE, for the effort computed from it
+    lockstep_wait: float  # s, wall
+    external_wait: float  # s, wall: real time, after a STATE, for the effort computed from it
     autostart: bool
-    velocity_filter_frequency: np.ndarray   # Hz
+    velocity_filter_frequency: np.ndarray  # Hz
     velocity_filter_damping: float
-    clock_window: float             # s of board time
-    stamp_history: int              # recent measured_js stamps kept for servo_jf -> seq
-    measured_js_history: int        # messages the measured_js publisher keeps for a late reader
-    diagnostics_period: float       # s
-    log_throttle: float             # s
-    silence_disable: float          # s: a commanding controller silent this long -> DISABLED
-    local_host: str                 # address of the interface that reaches the board
-    core_priority: int              # SCHED_FIFO priority of the real-time core thread, 0 = normal
-    core_cpu: int                   # CPU the core thread is pinned to, -1 = no pinning
-    lock_memory: bool               # mlockall(MCL_CURRENT) from the core thread
-    native_dds: bool                # measured_js/servo_jf by native rcl threads (False: rclpy)
-    dds_priority: int               # SCHED_FIFO of those threads and Fast DDS's own, 0 = normal
+    clock_window: float  # s of board time
+    stamp_history: int  # recent measured_js stamps kept for servo_jf -> seq
+    measured_js_history: int  # messages the measured_js publisher keeps for a late reader
+    diagnostics_period: float  # s
+    log_throttle: float  # s
+    silence_disable: float  # s: a commanding controller silent this long -> DISABLED
+    local_host: str  # address of the interface that reaches the board
+    core_priority: int  # SCHED_FIFO priority of the real-time core thread, 0 = normal
+    core_cpu: int  # CPU the core thread is pinned to, -1 = no pinning
+    lock_memory: bool  # mlockall(MCL_CURRENT) from the core thread
+    native_dds: bool  # measured_js/servo_jf by native rcl threads (False: rclpy)
+    dds_priority: int  # SCHED_FIFO of those threads and Fast DDS's own, 0 = normal
 
     @property
     def command_timeout_ticks(self) -> int:
@@ -235,7 +267,9 @@ class DriverSettings:
         merged = default_parameters(console=console, mechanism=mechanism)
         unknown = sorted(set(params or {}) - set(merged))
         if unknown:
-            raise DriverCoreError(f"unknown driver parameter(s) {unknown}; known: {sorted(merged)}")
+            raise DriverCoreError(
+                f"unknown driver parameter(s) {unknown}; known: {sorted(merged)}"
+            )
         merged.update(params or {})
         _refuse_calibration_overrides(merged, console)
         host = _as_host(merged, "board_host")
@@ -260,14 +294,20 @@ class DriverSettings:
             )
         lower = _as_vector(merged, "joint_lower")
         upper = _as_vector(merged, "joint_upper")
-        if np.any(lower < mechanism.workspace_lower) or np.any(upper > mechanism.workspace_upper) or np.any(lower >= upper):
+        if (
+            np.any(lower < mechanism.workspace_lower)
+            or np.any(upper > mechanism.workspace_upper)
+            or np.any(lower >= upper)
+        ):
             raise DriverCoreError(
                 f"parameters joint_lower {lower.tolist()} / joint_upper {upper.tolist()} must lie inside the workspace "
                 f"{mechanism.workspace_lower.tolist()} .. {mechanism.workspace_upper.tolist()} of {mechanism.source}"
             )
         margin = _as_vector(merged, "guard_margin", nonnegative=True)
         if np.any(2 * margin >= upper - lower):
-            raise DriverCoreError(f"parameter guard_margin {margin.tolist()} leaves no travel between the guards")
+            raise DriverCoreError(
+                f"parameter guard_margin {margin.tolist()} leaves no travel between the guards"
+            )
         settings = cls(
             board_host=host,
             board_port=_as_int(merged, "board_port", 1, 65535),
@@ -290,7 +330,9 @@ class DriverSettings:
             lockstep_wait=_as_number(merged, "lockstep_wait", positive=True),
             external_wait=_as_number(merged, "external_wait", nonnegative=True),
             autostart=_as_bool(merged, "autostart"),
-            velocity_filter_frequency=_as_vector(merged, "velocity_filter_frequency", positive=True),
+            velocity_filter_frequency=_as_vector(
+                merged, "velocity_filter_frequency", positive=True
+            ),
             velocity_filter_damping=_as_number(merged, "velocity_filter_damping", positive=True),
             clock_window=_as_number(merged, "clock_window", positive=True),
             stamp_history=_as_int(merged, "stamp_history", 1, 1 << 20),
@@ -347,13 +389,13 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "silence_disable": "a controller that commanded and went silent this long (lock-step: as many ticks): DISABLED [s]",
     "link_timeout": "no STATE for this long: FAULT [s]",
     "lockstep_link_timeout": "lock-step: no STATE for this long (wall time): FAULT; the lock-step board waits "
-                             "for the host, so a pause of the host is not a link loss [s]",
+    "for the host, so a pause of the host is not a link loss [s]",
     "keepalive_period": "hello and keepalive period while nobody commands [s]",
     "enable_timeout": "the board must show its amplifiers on this soon after enable [s]",
     "lockstep": "answer every STATE (pairs with the emulator's --lockstep)",
     "lockstep_wait": "lock-step: how long to wait for a commanding controller's answer [s, wall]",
     "external_wait": "real time: how long after a STATE to wait for an external controller's effort computed "
-                     "from it before answering with the newest one (0: answer at once; at most 80 % of the period) [s]",
+    "from it before answering with the newest one (0: answer at once; at most 80 % of the period) [s]",
     "autostart": "configure and activate at start",
     "velocity_filter_frequency": "natural frequency of the velocity observer [Hz], below Nyquist",
     "velocity_filter_damping": "damping of the velocity observer",
@@ -366,9 +408,9 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "core_cpu": "CPU the real-time core thread is pinned to (-1: any)",
     "lock_memory": "mlockall(MCL_CURRENT) from the core thread",
     "native_dds": "measured_js (and an in-core controller's servo_jf, setpoint_js) published and servo_jf taken "
-                  "by native threads over rcl, without the GIL (false: by rclpy in Python threads)",
+    "by native threads over rcl, without the GIL (false: by rclpy in Python threads)",
     "dds_priority": "SCHED_FIFO priority of the native DDS threads and of Fast DDS's reception threads "
-                    "(0: normal scheduling); below core_priority",
+    "(0: normal scheduling); below core_priority",
 }
 
 
@@ -394,12 +436,16 @@ def resolve_board(settings: DriverSettings) -> tuple[str, str]:
         try:
             infos = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
         except OSError as exc:
-            raise DriverCoreError(f"parameter {key} {host!r} does not resolve to an IPv4 address: {exc}") from exc
+            raise DriverCoreError(
+                f"parameter {key} {host!r} does not resolve to an IPv4 address: {exc}"
+            ) from exc
         addresses.append(infos[0][4][0])
     return addresses[0], addresses[1]
 
 
-def core_config(settings: DriverSettings, *, console: ConsoleConfig | None = None) -> "_native.CoreConfig":
+def core_config(
+    settings: DriverSettings, *, console: ConsoleConfig | None = None
+) -> "_native.CoreConfig":
     """The native core's configuration for validated settings (host names resolved).
 
     Raises:
@@ -414,11 +460,26 @@ def core_config(settings: DriverSettings, *, console: ConsoleConfig | None = Non
     driver.full_scale_current = tuple(float(v) for v in cal.full_scale_current)
     driver.dac_full_scale_code = int(cal.dac_full_scale_code)
     driver.rated_dac_limit = rated_dac_limit(console)
-    for key in ("effort_limit", "velocity_limit", "joint_lower", "joint_upper", "guard_margin",
-                "velocity_filter_frequency"):
+    for key in (
+        "effort_limit",
+        "velocity_limit",
+        "joint_lower",
+        "joint_upper",
+        "guard_margin",
+        "velocity_filter_frequency",
+    ):
         setattr(driver, key, tuple(float(v) for v in getattr(settings, key)))
-    for key in ("period", "command_timeout", "link_timeout", "keepalive_period", "enable_timeout",
-                "silence_disable", "velocity_filter_damping", "clock_window", "log_throttle"):
+    for key in (
+        "period",
+        "command_timeout",
+        "link_timeout",
+        "keepalive_period",
+        "enable_timeout",
+        "silence_disable",
+        "velocity_filter_damping",
+        "clock_window",
+        "log_throttle",
+    ):
         setattr(driver, key, float(getattr(settings, key)))
     driver.max_command_age = int(settings.max_command_age)
     driver.stamp_history = int(settings.stamp_history)

@@ -32,18 +32,28 @@ class VelocityFilter:
         """
         freq = np.broadcast_to(np.asarray(frequency, dtype=float), (3,)).copy()
         if not np.all(np.isfinite(freq)) or np.any(freq <= 0):
-            raise DriverCoreError(f"velocity filter frequency must be finite and > 0, got {frequency!r}")
+            raise DriverCoreError(
+                f"velocity filter frequency must be finite and > 0, got {frequency!r}"
+            )
         if not (math.isfinite(damping) and damping > 0):
-            raise DriverCoreError(f"velocity filter damping must be finite and > 0, got {damping!r}")
+            raise DriverCoreError(
+                f"velocity filter damping must be finite and > 0, got {damping!r}"
+            )
         if not (math.isfinite(nominal_period) and nominal_period > 0):
-            raise DriverCoreError(f"velocity filter nominal_period must be > 0, got {nominal_period!r}")
+            raise DriverCoreError(
+                f"velocity filter nominal_period must be > 0, got {nominal_period!r}"
+            )
         if np.any(freq * nominal_period >= 0.5):
-            raise DriverCoreError(f"velocity filter frequency {freq.tolist()} Hz is not below the Nyquist frequency "
-                                  f"{0.5 / nominal_period} Hz of the period {nominal_period} s")
+            raise DriverCoreError(
+                f"velocity filter frequency {freq.tolist()} Hz is not below the Nyquist frequency "
+                f"{0.5 / nominal_period} Hz of the period {nominal_period} s"
+            )
         self.frequency = freq
         self.damping = float(damping)
         self.nominal_period = float(nominal_period)
-        self._filter = _native.VelocityFilter(tuple(freq.tolist()), self.damping, self.nominal_period)
+        self._filter = _native.VelocityFilter(
+            tuple(freq.tolist()), self.damping, self.nominal_period
+        )
 
     @property
     def initialised(self) -> bool:
@@ -61,7 +71,9 @@ class VelocityFilter:
         """
         y = np.asarray(position, dtype=float)
         if y.shape != (3,) or not np.isfinite(y).all():
-            raise DriverCoreError(f"velocity filter: position must be 3 finite numbers, got {y.tolist()}")
+            raise DriverCoreError(
+                f"velocity filter: position must be 3 finite numbers, got {y.tolist()}"
+            )
         if self._filter.initialised and not (math.isfinite(dt) and dt > 0):
             raise DriverCoreError(f"velocity filter: dt must be finite and > 0, got {dt!r}")
         return np.array(self._filter.update(tuple(y.tolist()), float(dt)))

@@ -44,7 +44,9 @@ def _timer_overhead_ns(samples: int = 2000) -> float:
     return float(np.median(deltas))
 
 
-def time_calls(call: Callable[[int], object], calls: int, states: int, overhead_ns: float, start: int = 0) -> np.ndarray:
+def time_calls(
+    call: Callable[[int], object], calls: int, states: int, overhead_ns: float, start: int = 0
+) -> np.ndarray:
     """Per-call durations [us] of ``call(state_index)``, cycling through the states."""
     clock = time.perf_counter_ns
     out = np.empty(calls)
@@ -57,7 +59,12 @@ def time_calls(call: Callable[[int], object], calls: int, states: int, overhead_
 
 
 def time_operations(
-    operations: dict[str, Callable[[int], object]], calls: int, states: int, rounds: int, overhead_ns: float, label: str
+    operations: dict[str, Callable[[int], object]],
+    calls: int,
+    states: int,
+    rounds: int,
+    overhead_ns: float,
+    label: str,
 ) -> dict[str, dict[str, float]]:
     """Median, p90 (all calls) and best-round median [us] per operation.
 
@@ -71,7 +78,9 @@ def time_operations(
     for round_index in range(rounds):
         print(f"  {label}: round {round_index + 1}/{rounds}", file=sys.stderr)
         for name, call in operations.items():
-            samples[name].append(time_calls(call, per_round, states, overhead_ns, start=round_index * per_round))
+            samples[name].append(
+                time_calls(call, per_round, states, overhead_ns, start=round_index * per_round)
+            )
     figures = {}
     for name, rounds_us in samples.items():
         every = np.concatenate(rounds_us)
@@ -83,7 +92,9 @@ def time_operations(
     return figures
 
 
-def _operations(model, q: list, qd: list, qdd: list, tau: list) -> dict[str, Callable[[int], object]]:
+def _operations(
+    model, q: list, qd: list, qdd: list, tau: list
+) -> dict[str, Callable[[int], object]]:
     fkj = getattr(model, "forward_kinematics_and_jacobian", None)
     ops: dict[str, Callable[[int], object]] = {
         "dynamics_terms (M + C + g)": lambda i: model.dynamics_terms(q[i], qd[i]),
@@ -96,7 +107,13 @@ def _operations(model, q: list, qd: list, qdd: list, tau: list) -> dict[str, Cal
 
 
 def run(
-    params: str, calls: int, reference_calls: int, states: int, seed: int, reference: Path | None, rounds: int = 5
+    params: str,
+    calls: int,
+    reference_calls: int,
+    states: int,
+    seed: int,
+    reference: Path | None,
+    rounds: int = 5,
 ) -> dict:
     """Time every operation; return the figures (also printed)."""
     model = ConsoleModel.load(params)
@@ -120,13 +137,22 @@ def run(
         "model": {},
         "reference": {},
     }
-    print(f"benchmark: parameter set {params}, {calls} calls per operation over {states} states in {rounds} "
-          f"rounds (timer overhead {overhead:.0f} ns subtracted)", file=sys.stderr)
-    results["model"] = time_operations(_operations(model, q, qd, qdd, tau), calls, states, rounds, overhead, "model")
+    print(
+        f"benchmark: parameter set {params}, {calls} calls per operation over {states} states in {rounds} "
+        f"rounds (timer overhead {overhead:.0f} ns subtracted)",
+        file=sys.stderr,
+    )
+    results["model"] = time_operations(
+        _operations(model, q, qd, qdd, tau), calls, states, rounds, overhead, "model"
+    )
     if reference is not None:
         spec = load_reference(reference).SpecDynamics.load(params)
         results["reference"] = time_operations(
-            _operations(spec, q, qd, qdd, tau), reference_calls, states, min(rounds, reference_calls), overhead,
+            _operations(spec, q, qd, qdd, tau),
+            reference_calls,
+            states,
+            min(rounds, reference_calls),
+            overhead,
             "reference (test/spec_dynamics.py)",
         )
     return results
@@ -153,24 +179,51 @@ def format_table(results: dict) -> str:
             f"{name:34s} {figures['median_us']:8.2f} {figures['p90_us']:8.2f} {figures['best_round_median_us']:8.2f} "
             f"{target_text:>8s} {met:>4s}   {ref_text}"
         )
-    lines.append("median, p90: over all calls; best: the least disturbed round's median; target: met by the median")
+    lines.append(
+        "median, p90: over all calls; best: the least disturbed round's median; target: met by the median"
+    )
     lines.append("ratio = reference (test/spec_dynamics.py) median / model median")
     return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Time the console model's hot paths (prints figures).")
-    parser.add_argument("--params", default="cad", help="parameter set name or file (default: cad)")
-    parser.add_argument("--calls", type=int, default=5000, help="timed calls per model operation (default 5000)")
-    parser.add_argument("--reference-calls", type=int, default=300,
-                        help="timed calls per reference operation (default 300)")
-    parser.add_argument("--rounds", type=int, default=5, help="interleaved timing rounds (default 5)")
-    parser.add_argument("--states", type=int, default=200, help="random workspace states cycled through (default 200)")
+    parser = argparse.ArgumentParser(
+        description="Time the console model's hot paths (prints figures)."
+    )
+    parser.add_argument(
+        "--params", default="cad", help="parameter set name or file (default: cad)"
+    )
+    parser.add_argument(
+        "--calls", type=int, default=5000, help="timed calls per model operation (default 5000)"
+    )
+    parser.add_argument(
+        "--reference-calls",
+        type=int,
+        default=300,
+        help="timed calls per reference operation (default 300)",
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=5, help="interleaved timing rounds (default 5)"
+    )
+    parser.add_argument(
+        "--states",
+        type=int,
+        default=200,
+        help="random workspace states cycled through (default 200)",
+    )
     parser.add_argument("--seed", type=int, default=2, help="seed of the states (default 2)")
-    parser.add_argument("--reference", type=Path, default=None,
-                        help="path of spec_dynamics.py (default: test/spec_dynamics.py of the source tree)")
-    parser.add_argument("--no-reference", action="store_true", help="do not time the reference implementation")
-    parser.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file")
+    parser.add_argument(
+        "--reference",
+        type=Path,
+        default=None,
+        help="path of spec_dynamics.py (default: test/spec_dynamics.py of the source tree)",
+    )
+    parser.add_argument(
+        "--no-reference", action="store_true", help="do not time the reference implementation"
+    )
+    parser.add_argument(
+        "--json", type=Path, default=None, help="also write the figures to this JSON file"
+    )
     args = parser.parse_args(argv)
     for flag in ("calls", "reference_calls", "states", "rounds"):
         if getattr(args, flag) < 1:
@@ -181,9 +234,19 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         reference = reference_path(args.reference)
         if reference is None:
-            print("benchmark: test/spec_dynamics.py not found: reference not timed (use --reference PATH)",
-                  file=sys.stderr)
-    results = run(args.params, args.calls, args.reference_calls, args.states, args.seed, reference, args.rounds)
+            print(
+                "benchmark: test/spec_dynamics.py not found: reference not timed (use --reference PATH)",
+                file=sys.stderr,
+            )
+    results = run(
+        args.params,
+        args.calls,
+        args.reference_calls,
+        args.states,
+        args.seed,
+        reference,
+        args.rounds,
+    )
     print(format_table(results))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

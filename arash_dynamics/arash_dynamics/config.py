@@ -92,7 +92,9 @@ def load_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path} is not valid YAML: {exc}") from exc
     if not isinstance(data, dict):
-        raise ConfigError(f"{path} must hold a YAML mapping at top level, not {type(data).__name__}")
+        raise ConfigError(
+            f"{path} must hold a YAML mapping at top level, not {type(data).__name__}"
+        )
     return data
 
 
@@ -116,7 +118,9 @@ def integer(mapping: Mapping[str, Any], key: str, where: str, lo: int, hi: int) 
     """An integer field of a mapping within [lo, hi]."""
     value = _field(mapping, key, where)
     if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ConfigError(f"{where}: field '{key}' must be an integer in [{lo}, {hi}], got {value!r}")
+        raise ConfigError(
+            f"{where}: field '{key}' must be an integer in [{lo}, {hi}], got {value!r}"
+        )
     return value
 
 
@@ -126,7 +130,9 @@ def vector(
     """A finite float vector field of a mapping with a fixed length."""
     value = _field(mapping, key, where)
     if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != length:
-        raise ConfigError(f"{where}: field '{key}' must be a list of {length} numbers, got {value!r}")
+        raise ConfigError(
+            f"{where}: field '{key}' must be a list of {length} numbers, got {value!r}"
+        )
     out = np.empty(length)
     for i, item in enumerate(value):
         if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
@@ -269,9 +275,11 @@ def save_parameter_set(params: ParameterSet, path: str | os.PathLike[str]) -> Pa
     header = (
         "# ARASH:ASiST rigid-body parameter set (layout of one entry of parameter_sets in\n"
         "# config/mechanism.yaml). SI units: kg, m, kg m^2, rad. Load it with\n"
-        "# ConsoleModel.load(params=\"<this file>\").\n"
+        '# ConsoleModel.load(params="<this file>").\n'
     )
-    text = header + yaml.safe_dump(params.to_mapping(), sort_keys=False, default_flow_style=None, width=120)
+    text = header + yaml.safe_dump(
+        params.to_mapping(), sort_keys=False, default_flow_style=None, width=120
+    )
     try:
         path.write_text(text, encoding="utf-8")
     except OSError as exc:
@@ -317,7 +325,9 @@ class MechanismConfig:
         lower = vector(ws, "lower", f"{where}: workspace")
         upper = vector(ws, "upper", f"{where}: workspace")
         if np.any(lower >= upper):
-            raise ConfigError(f"{where}: workspace lower {lower.tolist()} must be below upper {upper.tolist()}")
+            raise ConfigError(
+                f"{where}: workspace lower {lower.tolist()} must be below upper {upper.tolist()}"
+            )
         losses = parse_joint_losses(_field(raw, "joint_losses", where), f"{where}: joint_losses")
         sets = _field(raw, "parameter_sets", where)
         if not isinstance(sets, Mapping) or not sets:
@@ -341,7 +351,9 @@ class MechanismConfig:
         """
         key = os.fspath(params)
         if key in self.parameter_sets:
-            return self._build_set(key, self.parameter_sets[key], f"{self.source}: parameter_sets.{key}", ())
+            return self._build_set(
+                key, self.parameter_sets[key], f"{self.source}: parameter_sets.{key}", ()
+            )
         path = Path(key)
         if path.suffix in (".yaml", ".yml") or path.exists():
             if not path.is_file():
@@ -366,7 +378,9 @@ class MechanismConfig:
                 if parent_name in chain or parent_name == name:
                     raise ParameterSetError(f"{where}: 'inherits' loops through {parent_name!r}")
                 if parent_name not in self.parameter_sets:
-                    raise ParameterSetError(f"{where}: inherits unknown parameter set {parent_name!r}")
+                    raise ParameterSetError(
+                        f"{where}: inherits unknown parameter set {parent_name!r}"
+                    )
                 parent = self._build_set(
                     parent_name,
                     self.parameter_sets[parent_name],
@@ -377,14 +391,17 @@ class MechanismConfig:
                 if "masses" in raw:
                     masses = vector(raw, "masses", where, length=len(BODY_NAMES))
                     bodies = tuple(
-                        Body(**{**body.__dict__, "mass": float(mass)}) for body, mass in zip(bodies, masses)
+                        Body(**{**body.__dict__, "mass": float(mass)})
+                        for body, mass in zip(bodies, masses)
                     )
                 psi0 = number(raw, "psi0", where) if "psi0" in raw else parent.psi0
             else:
                 bodies = self._parse_bodies(_field(raw, "bodies", where), where)
                 psi0 = number(raw, "psi0", where)
             losses = (
-                parse_joint_losses(raw["joint_losses"], f"{where}: joint_losses") if "joint_losses" in raw else None
+                parse_joint_losses(raw["joint_losses"], f"{where}: joint_losses")
+                if "joint_losses" in raw
+                else None
             )
         except ParameterSetError:
             raise
@@ -392,7 +409,9 @@ class MechanismConfig:
             raise ParameterSetError(str(exc)) from exc
         for body in bodies:
             if body.mass <= 0:
-                raise ParameterSetError(f"{where}: body {body.name} mass must be > 0, got {body.mass}")
+                raise ParameterSetError(
+                    f"{where}: body {body.name} mass must be > 0, got {body.mass}"
+                )
         return ParameterSet(
             name=name,
             description=str(raw.get("description", "")),
@@ -405,14 +424,18 @@ class MechanismConfig:
     @staticmethod
     def _parse_bodies(raw_bodies: Any, where: str) -> tuple[Body, ...]:
         if not isinstance(raw_bodies, Sequence) or len(raw_bodies) != len(BODY_NAMES):
-            raise ParameterSetError(f"{where}: 'bodies' must list the {len(BODY_NAMES)} bodies {list(BODY_NAMES)}")
+            raise ParameterSetError(
+                f"{where}: 'bodies' must list the {len(BODY_NAMES)} bodies {list(BODY_NAMES)}"
+            )
         bodies = []
         for index, (entry, expected) in enumerate(zip(raw_bodies, BODY_NAMES)):
             bw = f"{where}: bodies[{index}]"
             if not isinstance(entry, Mapping):
                 raise ParameterSetError(f"{bw} must be a mapping")
             if entry.get("name") != expected:
-                raise ParameterSetError(f"{bw}: name must be {expected!r} (authors' order), got {entry.get('name')!r}")
+                raise ParameterSetError(
+                    f"{bw}: name must be {expected!r} (authors' order), got {entry.get('name')!r}"
+                )
             inertia_raw = _field(entry, "inertia", bw)
             moments = {key: number(inertia_raw, key, f"{bw}.inertia") for key in _MOMENTS}
             body = Body(
@@ -423,7 +446,9 @@ class MechanismConfig:
             )
             eigenvalues = np.linalg.eigvalsh(body.inertia_tensor())
             if eigenvalues[0] <= 0:
-                raise ParameterSetError(f"{bw}: inertia tensor is not positive definite (eigenvalues {eigenvalues})")
+                raise ParameterSetError(
+                    f"{bw}: inertia tensor is not positive definite (eigenvalues {eigenvalues})"
+                )
             bodies.append(body)
         return tuple(bodies)
 
@@ -483,7 +508,9 @@ class ConsoleConfig:
         cw = f"{where}: calibration"
         code = _field(cal, "dac_full_scale_code", cw)
         if not isinstance(code, int) or isinstance(code, bool) or not 0 < code <= 32767:
-            raise ConfigError(f"{cw}: dac_full_scale_code must be an integer in 1..32767, got {code!r}")
+            raise ConfigError(
+                f"{cw}: dac_full_scale_code must be an integer in 1..32767, got {code!r}"
+            )
         calibration = Calibration(
             counts_per_motor_rev=vector(cal, "counts_per_motor_rev", cw, nonnegative=True),
             joint_per_motor_rev=vector(cal, "joint_per_motor_rev", cw, nonnegative=True),
@@ -491,7 +518,12 @@ class ConsoleConfig:
             full_scale_current=vector(cal, "full_scale_current", cw, nonnegative=True),
             dac_full_scale_code=code,
         )
-        for key in ("counts_per_motor_rev", "joint_per_motor_rev", "torque_constant", "full_scale_current"):
+        for key in (
+            "counts_per_motor_rev",
+            "joint_per_motor_rev",
+            "torque_constant",
+            "full_scale_current",
+        ):
             if np.any(getattr(calibration, key) <= 0):
                 raise ConfigError(f"{cw}: {key} must be > 0")
         limits = _field(raw, "limits", where)

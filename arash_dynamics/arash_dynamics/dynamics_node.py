@@ -96,7 +96,9 @@ def matrix_from_message(msg: Float64MultiArray) -> np.ndarray:
         raise ValueError(f"layout dims must be labelled rows, cols; got {[d.label for d in dims]}")
     rows, cols = dims[0].size, dims[1].size
     if len(msg.data) != rows * cols or dims[0].stride != rows * cols or dims[1].stride != cols:
-        raise ValueError(f"layout {rows}x{cols} does not match {len(msg.data)} values or its strides")
+        raise ValueError(
+            f"layout {rows}x{cols} does not match {len(msg.data)} values or its strides"
+        )
     return np.asarray(msg.data, dtype=float).reshape(rows, cols)
 
 
@@ -111,37 +113,68 @@ class DynamicsNode(Node):
         """
         super().__init__("dynamics_node", **kwargs)
         params = self.declare_parameter(
-            "params", "cad",
-            ParameterDescriptor(description="parameter set name (cad, identified) or file path", read_only=True),
-        ).value
-        rate = self.declare_parameter(
-            "rate_hz", 100.0,
+            "params",
+            "cad",
             ParameterDescriptor(
-                description="publication rate [Hz]; 0 = once per measured_js sample", read_only=True, dynamic_typing=True
+                description="parameter set name (cad, identified) or file path", read_only=True
             ),
         ).value
-        self.frame_id = str(self.declare_parameter(
-            "frame_id", BASE_FRAME, ParameterDescriptor(description="frame of measured_cp and jacobian", read_only=True)
-        ).value)
-        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate < 0:
-            raise ConfigError(f"parameter rate_hz must be a number >= 0 (0 = every sample), got {rate!r}")
+        rate = self.declare_parameter(
+            "rate_hz",
+            100.0,
+            ParameterDescriptor(
+                description="publication rate [Hz]; 0 = once per measured_js sample",
+                read_only=True,
+                dynamic_typing=True,
+            ),
+        ).value
+        self.frame_id = str(
+            self.declare_parameter(
+                "frame_id",
+                BASE_FRAME,
+                ParameterDescriptor(
+                    description="frame of measured_cp and jacobian", read_only=True
+                ),
+            ).value
+        )
+        if (
+            isinstance(rate, bool)
+            or not isinstance(rate, (int, float))
+            or not math.isfinite(rate)
+            or rate < 0
+        ):
+            raise ConfigError(
+                f"parameter rate_hz must be a number >= 0 (0 = every sample), got {rate!r}"
+            )
         self.rate_hz = float(rate)
         self.model = ConsoleModel.load(str(params))
 
         namespace = self.get_namespace()
         self.topic_namespace = DEFAULT_NAMESPACE if namespace == "/" else namespace
-        self._gravity_pub = self.create_publisher(JointState, self._topic(TOPIC_GRAVITY_JS), MODEL_QOS)
-        self._mass_pub = self.create_publisher(Float64MultiArray, self._topic(TOPIC_MASS_MATRIX), MODEL_QOS)
-        self._coriolis_pub = self.create_publisher(Float64MultiArray, self._topic(TOPIC_CORIOLIS_MATRIX), MODEL_QOS)
-        self._jacobian_pub = self.create_publisher(Float64MultiArray, self._topic(TOPIC_JACOBIAN), MODEL_QOS)
-        self._pose_pub = self.create_publisher(PoseStamped, self._topic(TOPIC_MEASURED_CP), MODEL_QOS)
+        self._gravity_pub = self.create_publisher(
+            JointState, self._topic(TOPIC_GRAVITY_JS), MODEL_QOS
+        )
+        self._mass_pub = self.create_publisher(
+            Float64MultiArray, self._topic(TOPIC_MASS_MATRIX), MODEL_QOS
+        )
+        self._coriolis_pub = self.create_publisher(
+            Float64MultiArray, self._topic(TOPIC_CORIOLIS_MATRIX), MODEL_QOS
+        )
+        self._jacobian_pub = self.create_publisher(
+            Float64MultiArray, self._topic(TOPIC_JACOBIAN), MODEL_QOS
+        )
+        self._pose_pub = self.create_publisher(
+            PoseStamped, self._topic(TOPIC_MEASURED_CP), MODEL_QOS
+        )
 
         self.samples_received = 0
         self.samples_skipped = 0
         self.samples_published = 0
         self._latest: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp ns, q, qd)
         self._fresh = False
-        self.create_subscription(JointState, self._topic(TOPIC_MEASURED_JS), self._on_measured_js, STREAM_QOS)
+        self.create_subscription(
+            JointState, self._topic(TOPIC_MEASURED_JS), self._on_measured_js, STREAM_QOS
+        )
         if self.rate_hz > 0.0:
             self.create_timer(1.0 / self.rate_hz, self._on_timer)
         rate_text = f"{self.rate_hz:g} Hz" if self.rate_hz > 0.0 else "every sample"
@@ -166,7 +199,11 @@ class DynamicsNode(Node):
             )
             return
         velocity = fields.get("velocity")
-        self._latest = (stamp_to_ns(msg.header.stamp), fields["position"], velocity if velocity is not None else np.zeros(3))
+        self._latest = (
+            stamp_to_ns(msg.header.stamp),
+            fields["position"],
+            velocity if velocity is not None else np.zeros(3),
+        )
         self._fresh = True
         if self.rate_hz == 0.0:
             self._publish_latest()
@@ -188,9 +225,13 @@ class DynamicsNode(Node):
         pose = PoseStamped()
         pose.header.stamp = ns_to_stamp(stamp_ns)
         pose.header.frame_id = self.frame_id
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (float(v) for v in position)
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (
+            float(v) for v in position
+        )
         orientation = pose.pose.orientation
-        orientation.x, orientation.y, orientation.z, orientation.w = pin.Quaternion(rotation).coeffs().tolist()
+        orientation.x, orientation.y, orientation.z, orientation.w = (
+            pin.Quaternion(rotation).coeffs().tolist()
+        )
         self._pose_pub.publish(pose)
         self.samples_published += 1
 
@@ -205,10 +246,16 @@ class DynamicsNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0, or 2 for a bad parameter)."""
     rclpy.init(args=args)
-    parser = argparse.ArgumentParser(prog="dynamics_node", description="Serve the console's model over ROS 2.")
-    parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="events",
-                        help="rclpy executor (default events: a 1 kHz measured_js costs ~10x less Python time "
-                             "than with the wait-set executors; README)")
+    parser = argparse.ArgumentParser(
+        prog="dynamics_node", description="Serve the console's model over ROS 2."
+    )
+    parser.add_argument(
+        "--executor",
+        choices=EXECUTOR_NAMES,
+        default="events",
+        help="rclpy executor (default events: a 1 kHz measured_js costs ~10x less Python time "
+        "than with the wait-set executors; README)",
+    )
     options = parser.parse_args(rclpy.utilities.remove_ros_args(args)[1:])
     node = None
     code = 0
@@ -217,7 +264,7 @@ def main(args: list[str] | None = None) -> int:
         executor = make_executor(options.executor)
         executor.add_node(node)
         gc.collect()
-        gc.freeze()   # start-up objects out of the collector's way: no long pauses later
+        gc.freeze()  # start-up objects out of the collector's way: no long pauses later
         spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

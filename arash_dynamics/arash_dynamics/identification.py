@@ -65,7 +65,18 @@ from .config import (
 from .model import ConsoleModel
 
 #: Standard parameters of one body, in Pinocchio's ``toDynamicParameters`` order.
-BODY_PARAMETER_NAMES: tuple[str, ...] = ("m", "mx", "my", "mz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
+BODY_PARAMETER_NAMES: tuple[str, ...] = (
+    "m",
+    "mx",
+    "my",
+    "mz",
+    "Ixx",
+    "Ixy",
+    "Iyy",
+    "Ixz",
+    "Iyz",
+    "Izz",
+)
 PARAMETERS_PER_BODY = len(BODY_PARAMETER_NAMES)
 #: Joint-loss parameters, in the order of the loss columns of the regressor.
 LOSS_PARAMETER_NAMES: tuple[str, ...] = tuple(
@@ -132,21 +143,29 @@ class IdentificationSettings:
         def integer(mapping: Mapping[str, Any], key: str, sec: str, minimum: int) -> int:
             value = mapping.get(key)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-                raise ConfigError(f"{where}: {sec}.{key} must be an integer >= {minimum}, got {value!r}")
+                raise ConfigError(
+                    f"{where}: {sec}.{key} must be an integer >= {minimum}, got {value!r}"
+                )
             return value
 
         taps = integer(filt, "taps", "filter", 3)
         if taps % 2 == 0:
-            raise ConfigError(f"{where}: filter.taps must be odd (a symmetric, zero-phase FIR), got {taps}")
+            raise ConfigError(
+                f"{where}: filter.taps must be odd (a symmetric, zero-phase FIR), got {taps}"
+            )
         prior = cons.get("prior")
         if not isinstance(prior, str) or not prior:
             raise ConfigError(f"{where}: consistency.prior must be a parameter set name or file")
         return cls(
             base_samples=integer(base, "samples", "base_parameters", 30),
             base_seed=integer(base, "seed", "base_parameters", 0),
-            base_acceleration=vector(base, "acceleration", f"{where}: base_parameters", nonnegative=True),
+            base_acceleration=vector(
+                base, "acceleration", f"{where}: base_parameters", nonnegative=True
+            ),
             qr_tolerance=number(base, "qr_tolerance", f"{where}: base_parameters", positive=True),
-            column_tolerance=number(base, "column_tolerance", f"{where}: base_parameters", positive=True),
+            column_tolerance=number(
+                base, "column_tolerance", f"{where}: base_parameters", positive=True
+            ),
             filter_cutoff=number(filt, "cutoff", f"{where}: filter", positive=True),
             filter_taps=taps,
             decimation=integer(filt, "decimation", "filter", 1),
@@ -165,7 +184,9 @@ class IdentificationSettings:
             barrier_end=number(cons, "barrier_end", f"{where}: consistency", positive=True),
             barrier_factor=number(cons, "barrier_factor", f"{where}: consistency", positive=True),
             prior_weight=number(cons, "prior_weight", f"{where}: consistency", positive=True),
-            excitation_sample_period=number(exc, "sample_period", f"{where}: excitation_report", positive=True),
+            excitation_sample_period=number(
+                exc, "sample_period", f"{where}: excitation_report", positive=True
+            ),
             source=where,
         )
 
@@ -183,11 +204,22 @@ def _inertia_from_vector(theta: np.ndarray) -> np.ndarray:
 
 def _vector_from_parts(mass: float, first_moment: np.ndarray, inertia: np.ndarray) -> np.ndarray:
     return np.array(
-        [mass, *first_moment, inertia[0, 0], inertia[0, 1], inertia[1, 1], inertia[0, 2], inertia[1, 2], inertia[2, 2]]
+        [
+            mass,
+            *first_moment,
+            inertia[0, 0],
+            inertia[0, 1],
+            inertia[1, 1],
+            inertia[0, 2],
+            inertia[1, 2],
+            inertia[2, 2],
+        ]
     )
 
 
-def transform_body_parameters(theta: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+def transform_body_parameters(
+    theta: np.ndarray, rotation: np.ndarray, translation: np.ndarray
+) -> np.ndarray:
     """A body's 10 standard parameters moved from its frame ``b`` into a frame ``j`` where ``b``
     sits at ``(rotation, translation)``: ``m' = m``, ``h' = R h + m p``,
     ``I'_o = R I_o R^T - [p][R h] - [R h][p] - m [p][p]`` (``[.]`` the cross-product matrix).
@@ -221,9 +253,15 @@ def body_from_standard_parameters(name: str, theta: np.ndarray) -> Body:
     com = np.asarray(theta[1:4], dtype=float) / mass
     tensor = _inertia_from_vector(theta) + mass * _skew(com) @ _skew(com)
     return Body(
-        name=name, mass=mass, com=com,
-        ixx=float(tensor[0, 0]), iyy=float(tensor[1, 1]), izz=float(tensor[2, 2]),
-        ixy=float(-tensor[0, 1]), ixz=float(-tensor[0, 2]), iyz=float(-tensor[1, 2]),
+        name=name,
+        mass=mass,
+        com=com,
+        ixx=float(tensor[0, 0]),
+        iyy=float(tensor[1, 1]),
+        izz=float(tensor[2, 2]),
+        ixy=float(-tensor[0, 1]),
+        ixz=float(-tensor[0, 2]),
+        iyz=float(-tensor[1, 2]),
     )
 
 
@@ -266,7 +304,9 @@ class ClosedChainRegressor:
         self._G = model.tree_map
         self._GT = np.ascontiguousarray(self._G.T)
         n_tree = self._pin.njoints - 1
-        self.body_map = np.zeros((PARAMETERS_PER_BODY * n_tree, PARAMETERS_PER_BODY * len(BODY_NAMES)))
+        self.body_map = np.zeros(
+            (PARAMETERS_PER_BODY * n_tree, PARAMETERS_PER_BODY * len(BODY_NAMES))
+        )
         basis = np.eye(PARAMETERS_PER_BODY)
         for index, name in enumerate(BODY_NAMES):
             frame_id = self._pin.getFrameId(name, pin.FrameType.BODY)
@@ -277,7 +317,9 @@ class ClosedChainRegressor:
             if not 1 <= joint <= n_tree:
                 raise RuntimeError(f"body {name!r} hangs on joint {joint}, not a moving joint")
             rotation, translation = frame.placement.rotation, frame.placement.translation
-            block = np.column_stack([transform_body_parameters(unit, rotation, translation) for unit in basis])
+            block = np.column_stack(
+                [transform_body_parameters(unit, rotation, translation) for unit in basis]
+            )
             rows = slice(PARAMETERS_PER_BODY * (joint - 1), PARAMETERS_PER_BODY * joint)
             cols = slice(PARAMETERS_PER_BODY * index, PARAMETERS_PER_BODY * (index + 1))
             self.body_map[rows, cols] = block
@@ -314,7 +356,11 @@ class ClosedChainRegressor:
         """``Y`` (3, 80) with ``Y theta = M(q) qdd + C(q, qd) qd + g(q)`` [N m, N m, N]."""
         G = self._G
         y_tree = pin.computeJointTorqueRegressor(
-            self._pin, self._data, G.dot(np.asarray(q, float)), G.dot(np.asarray(qd, float)), G.dot(np.asarray(qdd, float))
+            self._pin,
+            self._data,
+            G.dot(np.asarray(q, float)),
+            G.dot(np.asarray(qd, float)),
+            G.dot(np.asarray(qdd, float)),
         )
         return self._GT.dot(y_tree).dot(self.body_map)
 
@@ -323,11 +369,13 @@ class ClosedChainRegressor:
         n = len(q)
         out = np.empty((3 * n, self.n_parameters))
         for k in range(n):
-            out[3 * k:3 * k + 3] = self.rigid_body(q[k], qd[k], qdd[k])
+            out[3 * k : 3 * k + 3] = self.rigid_body(q[k], qd[k], qdd[k])
         return out
 
     @staticmethod
-    def losses_many(q: np.ndarray, qd: np.ndarray, coulomb: np.ndarray | None = None) -> np.ndarray:
+    def losses_many(
+        q: np.ndarray, qd: np.ndarray, coulomb: np.ndarray | None = None
+    ) -> np.ndarray:
         """Loss columns (3N, 9) in the order of :data:`LOSS_PARAMETER_NAMES`:
         ``Fv_j qd_j``, ``Fc_j sign(qd_j)``, ``Ke_j q_j`` on the rows of joint ``j`` (``coulomb``
         replaces ``sign(qd)`` where given: the filtered sign of recorded data)."""
@@ -418,7 +466,9 @@ class BaseParameters:
         return out
 
 
-def random_states(model: ConsoleModel, count: int, seed: int, acceleration: np.ndarray) -> tuple[np.ndarray, ...]:
+def random_states(
+    model: ConsoleModel, count: int, seed: int, acceleration: np.ndarray
+) -> tuple[np.ndarray, ...]:
     """``count`` seeded random states: q uniform in the workspace, qd within the rated speeds of
     ``console.yaml``, qdd within ``acceleration``."""
     rng = np.random.default_rng(seed)
@@ -429,10 +479,14 @@ def random_states(model: ConsoleModel, count: int, seed: int, acceleration: np.n
     return q, qd, qdd
 
 
-def base_parameters(regressor: ClosedChainRegressor, settings: IdentificationSettings) -> BaseParameters:
+def base_parameters(
+    regressor: ClosedChainRegressor, settings: IdentificationSettings
+) -> BaseParameters:
     """The base parameters from a QR with column pivoting of ``Y`` stacked over random states
     (``base_parameters`` of the settings), columns scaled to unit norm first."""
-    q, qd, qdd = random_states(regressor.model, settings.base_samples, settings.base_seed, settings.base_acceleration)
+    q, qd, qdd = random_states(
+        regressor.model, settings.base_samples, settings.base_seed, settings.base_acceleration
+    )
     stacked = regressor.rigid_body_many(q, qd, qdd)
     scale = np.linalg.norm(stacked, axis=0)
     # Columns of rounding noise only (parameters that do not act at all) are zero columns.
@@ -448,7 +502,14 @@ def base_parameters(regressor: ClosedChainRegressor, settings: IdentificationSet
     r11, r12 = r_matrix[:rank, :rank], r_matrix[:rank, rank:]
     # Scaled: Y_s2 = Y_s1 R11^-1 R12; unscaled: beta = theta_1 + D1^-1 R11^-1 R12 D2 theta_2.
     combination = (np.linalg.solve(r11, r12) * scale[dependent]) / scale[independent][:, None]
-    return BaseParameters(independent, dependent, combination, pivots, settings.qr_tolerance, regressor.parameter_names)
+    return BaseParameters(
+        independent,
+        dependent,
+        combination,
+        pivots,
+        settings.qr_tolerance,
+        regressor.parameter_names,
+    )
 
 
 # ---------------------------------------------------------------------------------- data
@@ -487,7 +548,9 @@ def lowpass_kernel(cutoff: float, period: float, taps: int) -> np.ndarray:
     """
     nyquist = 0.5 / period
     if not 0.0 < cutoff < nyquist:
-        raise IdentificationError(f"filter cutoff {cutoff} Hz must lie in (0, {nyquist:g}) Hz for a {period * 1e3:g} ms period")
+        raise IdentificationError(
+            f"filter cutoff {cutoff} Hz must lie in (0, {nyquist:g}) Hz for a {period * 1e3:g} ms period"
+        )
     n = np.arange(taps) - (taps - 1) / 2
     kernel = np.sinc(2.0 * cutoff * period * n) * np.blackman(taps)
     return kernel / kernel.sum()
@@ -498,8 +561,10 @@ def _convolve_valid(x: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     n, taps = len(x), len(kernel)
     size = 1 << int(math.ceil(math.log2(n + taps - 1)))
     spectrum = np.fft.rfft(kernel, size)
-    full = np.fft.irfft(np.fft.rfft(x, size, axis=0) * spectrum[:, None], size, axis=0)[: n + taps - 1]
-    return full[taps - 1: n]
+    full = np.fft.irfft(np.fft.rfft(x, size, axis=0) * spectrum[:, None], size, axis=0)[
+        : n + taps - 1
+    ]
+    return full[taps - 1 : n]
 
 
 def prepare_session(
@@ -545,7 +610,9 @@ def prepare_session(
     steps = np.diff(t)
     if np.any(steps <= 0.0):
         k = int(np.flatnonzero(steps <= 0.0)[0])
-        raise IdentificationError(f"{source}: time does not increase at sample {k + 1} (t = {t[k + 1]:.6f} s)")
+        raise IdentificationError(
+            f"{source}: time does not increase at sample {k + 1} (t = {t[k + 1]:.6f} s)"
+        )
     period = float(np.median(steps))
     gaps = np.flatnonzero(steps > settings.max_gap_periods * period)
     if gaps.size:
@@ -581,25 +648,35 @@ def prepare_session(
     kernel = lowpass_kernel(settings.filter_cutoff, period, taps)
     h = (taps - 1) // 2
     n = len(t)
-    qf = _convolve_valid(q, kernel)                     # samples [h, n - h)
-    qd = (qf[2:] - qf[:-2]) / (2.0 * period)            # samples [h + 1, n - h - 1)
+    qf = _convolve_valid(q, kernel)  # samples [h, n - h)
+    qd = (qf[2:] - qf[:-2]) / (2.0 * period)  # samples [h + 1, n - h - 1)
     qdd = (qf[2:] - 2.0 * qf[1:-1] + qf[:-2]) / (period * period)
     # The Coulomb column goes through the same filter as the efforts (parallel filtering: a
     # filtered step of the effort at a reversal against a sharp sign would be a model error).
-    coulomb = _convolve_valid(np.sign(qd), kernel)      # samples [2h + 1, n - 2h - 1)
-    tau = _convolve_valid(e_at, kernel)                 # samples [h, n - h)
+    coulomb = _convolve_valid(np.sign(qd), kernel)  # samples [2h + 1, n - 2h - 1)
+    tau = _convolve_valid(e_at, kernel)  # samples [h, n - h)
     first, last = 2 * h + 1, n - 2 * h - 1
     pick = slice(first - (h + 1), last - (h + 1), settings.decimation)
     keep = slice(0, None, settings.decimation)
     return SessionSamples(
-        time=t[first:last][keep], q=qf[first - h:last - h][keep], qd=qd[pick], qdd=qdd[pick],
-        tau=tau[first - h:last - h][keep], source=source, period=period, duration=float(t[last - 1] - t[first]),
+        time=t[first:last][keep],
+        q=qf[first - h : last - h][keep],
+        qd=qd[pick],
+        qdd=qdd[pick],
+        tau=tau[first - h : last - h][keep],
+        source=source,
+        period=period,
+        duration=float(t[last - 1] - t[first]),
         coulomb=coulomb[keep],
     )
 
 
 def fill_short_gaps(
-    time: np.ndarray, position: np.ndarray, effort: np.ndarray, max_lost: int, max_gap_periods: float
+    time: np.ndarray,
+    position: np.ndarray,
+    effort: np.ndarray,
+    max_lost: int,
+    max_gap_periods: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Fill gaps of at most ``max_lost`` lost samples by linear interpolation (times on the
     nominal period, positions and efforts linear between the samples either side).
@@ -626,9 +703,9 @@ def fill_short_gaps(
     pieces_t, pieces_q, pieces_e = [], [], []
     start = 0
     for k in fill:
-        pieces_t.append(t[start:k + 1])
-        pieces_q.append(q[start:k + 1])
-        pieces_e.append(e[start:k + 1])
+        pieces_t.append(t[start : k + 1])
+        pieces_q.append(q[start : k + 1])
+        pieces_e.append(e[start : k + 1])
         n = int(lost[k])
         fractions = np.arange(1, n + 1) / (n + 1)
         pieces_t.append(t[k] + fractions * (t[k + 1] - t[k]))
@@ -638,18 +715,39 @@ def fill_short_gaps(
     pieces_t.append(t[start:])
     pieces_q.append(q[start:])
     pieces_e.append(e[start:])
-    return (np.concatenate(pieces_t), np.vstack(pieces_q), np.vstack(pieces_e), int(lost[fill].sum()))
+    return (
+        np.concatenate(pieces_t),
+        np.vstack(pieces_q),
+        np.vstack(pieces_e),
+        int(lost[fill].sum()),
+    )
 
 
-def exact_samples(model: ConsoleModel, losses: JointLosses, time: np.ndarray, q: np.ndarray, qd: np.ndarray,
-                  qdd: np.ndarray, *, source: str = "synthetic") -> SessionSamples:
+def exact_samples(
+    model: ConsoleModel,
+    losses: JointLosses,
+    time: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    qdd: np.ndarray,
+    *,
+    source: str = "synthetic",
+) -> SessionSamples:
     """Noise-free samples of known states: ``tau`` = the model's inverse dynamics plus ``losses``
     (for tests and for the torque figures of a known truth)."""
     tau = np.array([model.inverse_dynamics(a, b, c) for a, b, c in zip(q, qd, qdd)])
     tau += losses.viscous * qd + losses.coulomb * np.sign(qd) + losses.elasticity * q
     period = float(np.median(np.diff(time))) if len(time) > 1 else 0.0
-    return SessionSamples(np.asarray(time, float), np.asarray(q, float), np.asarray(qd, float), np.asarray(qdd, float),
-                          tau, source, period, float(time[-1] - time[0]) if len(time) else 0.0)
+    return SessionSamples(
+        np.asarray(time, float),
+        np.asarray(q, float),
+        np.asarray(qd, float),
+        np.asarray(qdd, float),
+        tau,
+        source,
+        period,
+        float(time[-1] - time[0]) if len(time) else 0.0,
+    )
 
 
 # ---------------------------------------------------------------------------------- least squares
@@ -677,9 +775,11 @@ class Consistency:
 class Fit:
     """Figures of a fit or a validation on one data set (torques [N m, N m, N])."""
 
-    relative_residual: float       #: ||tau - tau_hat|| / ||tau|| over the rows used
-    relative_rms: tuple[float, float, float]    #: per joint RMS(tau - tau_hat) / RMS(tau)
-    fit_percent: tuple[float, float, float]     #: per joint 100 (1 - ||tau - tau_hat|| / ||tau - mean tau||)
+    relative_residual: float  #: ||tau - tau_hat|| / ||tau|| over the rows used
+    relative_rms: tuple[float, float, float]  #: per joint RMS(tau - tau_hat) / RMS(tau)
+    fit_percent: tuple[
+        float, float, float
+    ]  #: per joint 100 (1 - ||tau - tau_hat|| / ||tau - mean tau||)
     rows: int
     samples: int
 
@@ -728,14 +828,21 @@ class IdentificationResult:
     settings: IdentificationSettings = field(repr=False)
 
     def joint_losses(self) -> JointLosses:
-        return JointLosses(viscous=self.losses[0:3].copy(), coulomb=self.losses[3:6].copy(),
-                           elasticity=self.losses[6:9].copy())
+        return JointLosses(
+            viscous=self.losses[0:3].copy(),
+            coulomb=self.losses[3:6].copy(),
+            elasticity=self.losses[6:9].copy(),
+        )
 
 
-def _design(regressor: ClosedChainRegressor, base: BaseParameters, data: SessionSamples) -> tuple[np.ndarray, np.ndarray]:
+def _design(
+    regressor: ClosedChainRegressor, base: BaseParameters, data: SessionSamples
+) -> tuple[np.ndarray, np.ndarray]:
     """(rows (3N, r + 9), tau (3N,)) of one data set."""
     rigid = regressor.rigid_body_many(data.q, data.qd, data.qdd)[:, base.independent]
-    return np.hstack([rigid, regressor.losses_many(data.q, data.qd, data.coulomb_column())]), data.tau.reshape(-1)
+    return np.hstack(
+        [rigid, regressor.losses_many(data.q, data.qd, data.coulomb_column())]
+    ), data.tau.reshape(-1)
 
 
 def _fit_figures(tau: np.ndarray, predicted: np.ndarray, joints: np.ndarray, samples: int) -> Fit:
@@ -745,12 +852,19 @@ def _fit_figures(tau: np.ndarray, predicted: np.ndarray, joints: np.ndarray, sam
         err = tau[sel] - predicted[sel]
         ref = tau[sel]
         rms_ref = float(np.sqrt(np.mean(ref * ref))) if ref.size else float("nan")
-        rel_rms.append(float(np.sqrt(np.mean(err * err))) / rms_ref if rms_ref > 0 else float("nan"))
+        rel_rms.append(
+            float(np.sqrt(np.mean(err * err))) / rms_ref if rms_ref > 0 else float("nan")
+        )
         spread = float(np.linalg.norm(ref - ref.mean())) if ref.size else float("nan")
-        fp.append(100.0 * (1.0 - float(np.linalg.norm(err)) / spread) if spread > 0 else float("nan"))
+        fp.append(
+            100.0 * (1.0 - float(np.linalg.norm(err)) / spread) if spread > 0 else float("nan")
+        )
     return Fit(
         relative_residual=float(np.linalg.norm(tau - predicted) / np.linalg.norm(tau)),
-        relative_rms=tuple(rel_rms), fit_percent=tuple(fp), rows=int(tau.size), samples=int(samples),
+        relative_rms=tuple(rel_rms),
+        fit_percent=tuple(fp),
+        rows=int(tau.size),
+        samples=int(samples),
     )
 
 
@@ -811,10 +925,14 @@ def identify(
     names = [f"base[{base.names[i]}]" for i in base.independent] + list(LOSS_PARAMETER_NAMES)
     free = np.ones(n_par, dtype=bool)
     fixed: list[str] = []
-    tau_rms = np.array([
-        float(np.sqrt(np.mean(tau_all[use & (joints == j)] ** 2))) if np.any(use & (joints == j)) else 0.0
-        for j in range(3)
-    ])
+    tau_rms = np.array(
+        [
+            float(np.sqrt(np.mean(tau_all[use & (joints == j)] ** 2)))
+            if np.any(use & (joints == j))
+            else 0.0
+            for j in range(3)
+        ]
+    )
     sigma_floor = settings.sigma_floor * np.maximum(tau_rms, 1e-12)
 
     def solve(rows: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -841,15 +959,23 @@ def identify(
             params = solve(rows, weights)
             negative = [k for k in range(loss_offset, n_par) if free[k] and params[k] < 0.0]
         residual = tau_all - a_all @ params
-        new_sigma = np.array([
-            max(float(np.sqrt(np.mean(residual[rows & (joints == j)] ** 2))) if np.any(rows & (joints == j)) else 0.0,
-                sigma_floor[j])
-            for j in range(3)
-        ])
+        new_sigma = np.array(
+            [
+                max(
+                    float(np.sqrt(np.mean(residual[rows & (joints == j)] ** 2)))
+                    if np.any(rows & (joints == j))
+                    else 0.0,
+                    sigma_floor[j],
+                )
+                for j in range(3)
+            ]
+        )
         new_rejected = rejected
         if reject_outliers:
             new_rejected = use & (np.abs(residual) > settings.outlier_sigma * new_sigma[joints])
-        converged = np.array_equal(new_rejected, rejected) and np.allclose(new_sigma, sigma, rtol=1e-3)
+        converged = np.array_equal(new_rejected, rejected) and np.allclose(
+            new_sigma, sigma, rtol=1e-3
+        )
         sigma, rejected = new_sigma, new_rejected
         if converged:
             break
@@ -879,30 +1005,60 @@ def identify(
     n_rows, n_free = int(rows.sum()), int(free.sum())
     chi2 = float(residual_w @ residual_w) / max(n_rows - n_free, 1)
     # Rows are interleaved by joint; the correlation in time is within each joint's rows.
-    inflation = float(np.mean([
-        residual_w[joints[rows] == j].size / max(_effective_samples(residual_w[joints[rows] == j]), 1.0)
-        for j in range(3)
-    ]))
+    inflation = float(
+        np.mean(
+            [
+                residual_w[joints[rows] == j].size
+                / max(_effective_samples(residual_w[joints[rows] == j]), 1.0)
+                for j in range(3)
+            ]
+        )
+    )
     cov = np.zeros((n_par, n_par))
     cov[np.ix_(free, free)] = np.linalg.inv(a_w.T @ a_w) * chi2 * inflation
     std = np.sqrt(np.diag(cov))
     beta, losses = params[:loss_offset], params[loss_offset:]
     prior = model.params
-    theta, consistency = consistent_parameters(regressor, base, beta, cov[:loss_offset, :loss_offset], prior, settings)
-    losses_obj = JointLosses(viscous=losses[0:3].copy(), coulomb=losses[3:6].copy(), elasticity=losses[6:9].copy())
-    bodies = tuple(body_from_standard_parameters(name, theta[10 * i:10 * i + 10]) for i, name in enumerate(BODY_NAMES))
+    theta, consistency = consistent_parameters(
+        regressor, base, beta, cov[:loss_offset, :loss_offset], prior, settings
+    )
+    losses_obj = JointLosses(
+        viscous=losses[0:3].copy(), coulomb=losses[3:6].copy(), elasticity=losses[6:9].copy()
+    )
+    bodies = tuple(
+        body_from_standard_parameters(name, theta[10 * i : 10 * i + 10])
+        for i, name in enumerate(BODY_NAMES)
+    )
     parameter_set = ParameterSet(
         name="identified_from_bags",
         description="identified from session bags: " + ", ".join(d.source for d in data),
-        psi0=prior.psi0, bodies=bodies, source="identification", losses=losses_obj,
+        psi0=prior.psi0,
+        bodies=bodies,
+        source="identification",
+        losses=losses_obj,
     )
     predicted = a_all @ params
-    fit = _fit_figures(tau_all[rows], predicted[rows], joints[rows], sum(len(d.time) for d in data))
+    fit = _fit_figures(
+        tau_all[rows], predicted[rows], joints[rows], sum(len(d.time) for d in data)
+    )
     return IdentificationResult(
-        base=base, beta=beta, beta_std=std[:loss_offset], losses=losses, losses_std=std[loss_offset:], theta=theta,
-        parameter_set=parameter_set, consistency=consistency, fit=fit, sigma=sigma, rejected=int(rejected.sum()),
-        slow_rows=int(slow.sum()), fixed_at_zero=tuple(fixed), condition_number=condition,
-        sources=tuple(d.source for d in data), prior=prior, settings=settings,
+        base=base,
+        beta=beta,
+        beta_std=std[:loss_offset],
+        losses=losses,
+        losses_std=std[loss_offset:],
+        theta=theta,
+        parameter_set=parameter_set,
+        consistency=consistency,
+        fit=fit,
+        sigma=sigma,
+        rejected=int(rejected.sum()),
+        slow_rows=int(slow.sum()),
+        fixed_at_zero=tuple(fixed),
+        condition_number=condition,
+        sources=tuple(d.source for d in data),
+        prior=prior,
+        settings=settings,
     )
 
 
@@ -913,8 +1069,8 @@ def _prior_scale(prior_theta: np.ndarray, length: float) -> np.ndarray:
     for i in range(len(BODY_NAMES)):
         m = max(abs(prior_theta[10 * i]), 1e-6)
         scale[10 * i] = m
-        scale[10 * i + 1:10 * i + 4] = m * length
-        scale[10 * i + 4:10 * i + 10] = m * length * length
+        scale[10 * i + 1 : 10 * i + 4] = m * length
+        scale[10 * i + 4 : 10 * i + 10] = m * length * length
     return scale
 
 
@@ -950,7 +1106,9 @@ def consistent_parameters(
     kw = k * w_inv
     theta = theta0 + w_inv * (k.T @ np.linalg.solve(kw @ k.T, beta - k @ theta0))
     violations = tuple(
-        name for i, name in enumerate(BODY_NAMES) if not body_consistency(theta[10 * i:10 * i + 10])[0]
+        name
+        for i, name in enumerate(BODY_NAMES)
+        if not body_consistency(theta[10 * i : 10 * i + 10])[0]
     )
     method, shift = "closest to prior", 0.0
     if violations:
@@ -961,14 +1119,20 @@ def consistent_parameters(
     bodies = []
     physical = True
     for i, name in enumerate(BODY_NAMES):
-        ok, mass, eig = body_consistency(theta[10 * i:10 * i + 10])
+        ok, mass, eig = body_consistency(theta[10 * i : 10 * i + 10])
         physical &= ok
         bodies.append((name, float(mass), float(eig[0])))
     return theta, Consistency(method, bool(physical), tuple(bodies), violations, shift)
 
 
-def _constrained(k: np.ndarray, beta: np.ndarray, beta_cov: np.ndarray, theta0: np.ndarray, scale: np.ndarray,
-                 settings: IdentificationSettings) -> np.ndarray:
+def _constrained(
+    k: np.ndarray,
+    beta: np.ndarray,
+    beta_cov: np.ndarray,
+    theta0: np.ndarray,
+    scale: np.ndarray,
+    settings: IdentificationSettings,
+) -> np.ndarray:
     """Log-det barrier Newton method for :func:`consistent_parameters` (variables scaled by ``scale``)."""
     basis = _barrier_basis()
     n_bodies = len(BODY_NAMES)
@@ -982,10 +1146,10 @@ def _constrained(k: np.ndarray, beta: np.ndarray, beta_cov: np.ndarray, theta0: 
     lin = ks.T @ info @ beta / norm
     x0 = theta0 / scale
     prior_w = settings.prior_weight
-    bases = [basis * scale[10 * i:10 * i + 10][:, None, None] for i in range(n_bodies)]
+    bases = [basis * scale[10 * i : 10 * i + 10][:, None, None] for i in range(n_bodies)]
 
     def spatial(x: np.ndarray, i: int) -> np.ndarray:
-        return np.tensordot(x[10 * i:10 * i + 10], bases[i], axes=1)
+        return np.tensordot(x[10 * i : 10 * i + 10], bases[i], axes=1)
 
     def feasible(x: np.ndarray) -> bool:
         for i in range(n_bodies):
@@ -1002,7 +1166,9 @@ def _constrained(k: np.ndarray, beta: np.ndarray, beta_cov: np.ndarray, theta0: 
         return value
 
     if not feasible(x0):
-        raise IdentificationError(f"the prior {settings.prior!r} is itself not physical: cannot constrain")
+        raise IdentificationError(
+            f"the prior {settings.prior!r} is itself not physical: cannot constrain"
+        )
     x = x0.copy()
     mu = settings.barrier_start
     while mu >= settings.barrier_end:
@@ -1051,18 +1217,35 @@ def perturbed_parameter_set(
     rng = np.random.default_rng(seed)
     factors = rng.uniform(1.0 - mass_fraction, 1.0 + mass_fraction, len(params.bodies))
     bodies = tuple(
-        Body(name=b.name, mass=b.mass * f, com=np.array(b.com), ixx=b.ixx * f, iyy=b.iyy * f, izz=b.izz * f,
-             ixy=b.ixy * f, ixz=b.ixz * f, iyz=b.iyz * f)
+        Body(
+            name=b.name,
+            mass=b.mass * f,
+            com=np.array(b.com),
+            ixx=b.ixx * f,
+            iyy=b.iyy * f,
+            izz=b.izz * f,
+            ixy=b.ixy * f,
+            ixz=b.ixz * f,
+            iyz=b.iyz * f,
+        )
         for b, f in zip(params.bodies, factors)
     )
     scale = rng.uniform(1.0 - loss_fraction, 1.0 + loss_fraction, (3, 3))
-    perturbed = JointLosses(viscous=losses.viscous * scale[0], coulomb=losses.coulomb * scale[1],
-                            elasticity=losses.elasticity * scale[2])
+    perturbed = JointLosses(
+        viscous=losses.viscous * scale[0],
+        coulomb=losses.coulomb * scale[1],
+        elasticity=losses.elasticity * scale[2],
+    )
     return ParameterSet(
         name=name or f"{params.name}_perturbed_{seed}",
-        description=(f"{params.name} with masses (and inertias) x U(1 +- {mass_fraction:g}) and joint losses x "
-                     f"U(1 +- {loss_fraction:g}), seed {seed}"),
-        psi0=params.psi0, bodies=bodies, source=f"perturbed_parameter_set(seed={seed})", losses=perturbed,
+        description=(
+            f"{params.name} with masses (and inertias) x U(1 +- {mass_fraction:g}) and joint losses x "
+            f"U(1 +- {loss_fraction:g}), seed {seed}"
+        ),
+        psi0=params.psi0,
+        bodies=bodies,
+        source=f"perturbed_parameter_set(seed={seed})",
+        losses=perturbed,
     )
 
 
@@ -1084,14 +1267,21 @@ def validate(result: IdentificationResult, data: SessionSamples) -> Fit:
     return _fit_figures(tau[use], predicted[use], joints[use], len(data.time))
 
 
-def model_torques(model: ConsoleModel, losses: JointLosses, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+def model_torques(
+    model: ConsoleModel, losses: JointLosses, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
+) -> np.ndarray:
     """``inverse_dynamics + Fv qd + Fc sign(qd) + Ke q`` (N, 3) of a model and losses."""
     tau = np.array([model.inverse_dynamics(a, b, c) for a, b, c in zip(q, qd, qdd)])
     return tau + losses.viscous * qd + losses.coulomb * np.sign(qd) + losses.elasticity * q
 
 
-def excitation_condition(trajectory, model: ConsoleModel | None = None, settings: IdentificationSettings | None = None,
-                         *, weights: np.ndarray | None = None) -> float:
+def excitation_condition(
+    trajectory,
+    model: ConsoleModel | None = None,
+    settings: IdentificationSettings | None = None,
+    *,
+    weights: np.ndarray | None = None,
+) -> float:
     """Condition number of the base regressor (with the loss columns) stacked over one period of
     ``trajectory`` (an ``arash_control.trajectories`` object with ``sample_many`` and ``period``),
     rows weighted by ``weights`` (default: 1 / the rated efforts), columns normalised."""
@@ -1152,7 +1342,7 @@ def write_parameter_file(
             "base_shift_sigma": float(result.consistency.base_shift_sigma),
         },
         "joint_losses_std": {
-            term: [float(v) for v in result.losses_std[3 * i:3 * i + 3]]
+            term: [float(v) for v in result.losses_std[3 * i : 3 * i + 3]]
             for i, term in enumerate(("viscous", "coulomb", "elasticity"))
         },
         "base_parameters": [
@@ -1177,10 +1367,20 @@ def write_parameter_file(
             f"# Validation on {name}: relative residual {f.relative_residual:.4g}; FP % "
             + ", ".join(f"{n} {v:.2f}" for n, v in zip(JOINT_NAMES, f.fit_percent))
         )
-    lines.append(f"# Consistency: {result.consistency.method}; physical: {result.consistency.physical}.")
-    lines.append('# Layout of one entry of parameter_sets in config/mechanism.yaml plus joint_losses; load it with')
-    lines.append('# ConsoleModel.load(params="<this file>") or the controller parameter model_params:=<this file>.')
-    text = "\n".join(lines) + "\n" + yaml.safe_dump(mapping, sort_keys=False, default_flow_style=None, width=120)
+    lines.append(
+        f"# Consistency: {result.consistency.method}; physical: {result.consistency.physical}."
+    )
+    lines.append(
+        "# Layout of one entry of parameter_sets in config/mechanism.yaml plus joint_losses; load it with"
+    )
+    lines.append(
+        '# ConsoleModel.load(params="<this file>") or the controller parameter model_params:=<this file>.'
+    )
+    text = (
+        "\n".join(lines)
+        + "\n"
+        + yaml.safe_dump(mapping, sort_keys=False, default_flow_style=None, width=120)
+    )
     try:
         path.write_text(text, encoding="utf-8")
     except OSError as exc:

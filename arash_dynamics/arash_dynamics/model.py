@@ -40,7 +40,7 @@ class WorkspaceError(ValueError):
 class SingularityDistance(NamedTuple):
     """Distance to the singularities of eq. 6 (``det Jv = -d^2 sin(psi+alpha)``)."""
 
-    rcm: float            #: |d| [m]: the RCM singularity is d = 0
+    rcm: float  #: |d| [m]: the RCM singularity is d = 0
     parallelogram: float  #: min_k |psi + alpha - k pi| [rad]
 
 
@@ -53,7 +53,9 @@ def joint_vector(value, name: str, length: int = 3) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ModelInputError(f"{name} must be a numeric vector of length {length}: {exc}") from exc
+        raise ModelInputError(
+            f"{name} must be a numeric vector of length {length}: {exc}"
+        ) from exc
     if array.shape != (length,):
         raise ModelInputError(f"{name} must have shape ({length},), got {array.shape}")
     # A finite sum proves every entry finite (cheaper than isfinite().all() on the hot path);
@@ -131,7 +133,10 @@ class ConsoleModel:
         parameter_set = mechanism.parameter_set(params)
         console = ConsoleConfig.load()
         xml = generate_urdf(
-            mechanism, parameter_set, effort_limit=console.effort_limit, velocity_limit=console.velocity_limit
+            mechanism,
+            parameter_set,
+            effort_limit=console.effort_limit,
+            velocity_limit=console.velocity_limit,
         )
         return cls(mechanism, parameter_set, xml)
 
@@ -143,7 +148,13 @@ class ConsoleModel:
     def _tree_matrix(model: pin.Model) -> np.ndarray:
         if model.nq != model.nv:
             raise RuntimeError("the console's tree must have only 1-dof joints")
-        mapping = {"phi": (0, 1.0), "psi": (1, 1.0), "coupler_a_joint": (1, -1.0), "coupler_b_joint": (1, -1.0), "d": (2, 1.0)}
+        mapping = {
+            "phi": (0, 1.0),
+            "psi": (1, 1.0),
+            "coupler_a_joint": (1, -1.0),
+            "coupler_b_joint": (1, -1.0),
+            "d": (2, 1.0),
+        }
         matrix = np.zeros((model.nv, 3))
         for joint_id in range(1, model.njoints):
             name = model.names[joint_id]
@@ -182,16 +193,24 @@ class ConsoleModel:
     def jacobian(self, q) -> np.ndarray:
         """Geometric Jacobian (6, 3) of the tip in the base frame, ``[Jv; Jw]`` (eq. 5)."""
         qt = self._G.dot(joint_vector(q, "q"))
-        jac = pin.computeFrameJacobian(self._model, self._data, qt, self._tip_id, pin.LOCAL_WORLD_ALIGNED)
+        jac = pin.computeFrameJacobian(
+            self._model, self._data, qt, self._tip_id, pin.LOCAL_WORLD_ALIGNED
+        )
         return self._R_bw6.dot(jac.dot(self._G))
 
     def forward_kinematics_and_jacobian(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tip position, orientation and Jacobian in one pass."""
         qt = self._G.dot(joint_vector(q, "q"))
-        jac = pin.computeFrameJacobian(self._model, self._data, qt, self._tip_id, pin.LOCAL_WORLD_ALIGNED)
+        jac = pin.computeFrameJacobian(
+            self._model, self._data, qt, self._tip_id, pin.LOCAL_WORLD_ALIGNED
+        )
         placement = pin.updateFramePlacement(self._model, self._data, self._tip_id)
         R_bw = self._R_bw
-        return R_bw.dot(placement.translation), R_bw.dot(placement.rotation), self._R_bw6.dot(jac.dot(self._G))
+        return (
+            R_bw.dot(placement.translation),
+            R_bw.dot(placement.rotation),
+            self._R_bw6.dot(jac.dot(self._G)),
+        )
 
     def tip_velocity(self, q, qd) -> np.ndarray:
         """Tip twist (6,) in the base frame: linear [m/s] then angular [rad/s]."""
@@ -228,7 +247,9 @@ class ConsoleModel:
             # Choose the sign of d so that the tool axis points with r for d > 0; |phi| < pi/2.
             sign = 1.0 if r[0] >= 0.0 else -1.0
             if abs(r[0]) < 1e-15 and abs(r[1]) < 1e-15:
-                raise WorkspaceError(f"p={p.tolist()} lies on the parallelogram singularity (psi + alpha = k pi)")
+                raise WorkspaceError(
+                    f"p={p.tolist()} lies on the parallelogram singularity (psi + alpha = k pi)"
+                )
             d = sign * radius
             u = r / d
             phi = math.atan2(u[1], u[0])
@@ -237,7 +258,9 @@ class ConsoleModel:
         if check_workspace:
             # A pose on the workspace boundary must come back inside it: allow the rounding of
             # the round trip (~1e-17) and clip onto the boundary.
-            self.check_workspace(q, -_ROUNDING_MARGIN, what=f"inverse kinematics of p={p.tolist()}")
+            self.check_workspace(
+                q, -_ROUNDING_MARGIN, what=f"inverse kinematics of p={p.tolist()}"
+            )
             q = np.clip(q, self.workspace_lower, self.workspace_upper)
         return q
 
@@ -245,7 +268,10 @@ class ConsoleModel:
     def in_workspace(self, q, margin=0.0) -> bool:
         """True if ``lower + margin <= q <= upper - margin`` for every joint."""
         q = joint_vector(q, "q")
-        return bool(np.all(q >= self.workspace_lower + margin) and np.all(q <= self.workspace_upper - margin))
+        return bool(
+            np.all(q >= self.workspace_lower + margin)
+            and np.all(q <= self.workspace_upper - margin)
+        )
 
     def check_workspace(self, q, margin=0.0, *, what: str = "q") -> None:
         """Raise :class:`WorkspaceError` naming the joint if ``q`` is outside the workspace."""
@@ -263,7 +289,9 @@ class ConsoleModel:
         """Distances to the RCM singularity (``|d|``) and the parallelogram one (eq. 6)."""
         q = joint_vector(q, "q")
         angle = q[1] + self._alpha
-        return SingularityDistance(rcm=abs(float(q[2])), parallelogram=abs(angle - math.pi * round(angle / math.pi)))
+        return SingularityDistance(
+            rcm=abs(float(q[2])), parallelogram=abs(angle - math.pi * round(angle / math.pi))
+        )
 
     # ------------------------------------------------------------------ dynamics
     # Hot paths (the benchmark's figures): ndarray.dot instead of `@` and no np.triu, which cost
@@ -284,7 +312,9 @@ class ConsoleModel:
     def coriolis_matrix(self, q, qd) -> np.ndarray:
         """Coriolis and centrifugal matrix C(q, qd) (3, 3), Christoffel-consistent (eq. 12b)."""
         qt, vt = self._tree_state(q, qd)
-        return self._GT.dot(pin.computeCoriolisMatrix(self._model, self._data, qt, vt)).dot(self._G)
+        return self._GT.dot(pin.computeCoriolisMatrix(self._model, self._data, qt, vt)).dot(
+            self._G
+        )
 
     def gravity(self, q) -> np.ndarray:
         """Gravity torques g(q) (3,): [N m, N m, N] (eq. 12c)."""

@@ -8,7 +8,9 @@ from typing import Sequence
 import numpy as np
 
 
-def percentiles(values: Sequence[float] | np.ndarray, *, scale: float = 1.0) -> dict[str, float] | None:
+def percentiles(
+    values: Sequence[float] | np.ndarray, *, scale: float = 1.0
+) -> dict[str, float] | None:
     """``{"p50", "p99", "max", "n"}`` of ``values`` times ``scale`` (e.g. 1e-3: ns to us);
     None when there are none."""
     array = np.asarray(values, dtype=float) * scale
@@ -28,5 +30,10 @@ def histogram_percentiles_us(histogram: Sequence[int]) -> dict[str, float] | Non
     cumulative = np.cumsum(counts)
     p50 = int(np.searchsorted(cumulative, 0.5 * total))
     p99 = int(np.searchsorted(cumulative, 0.99 * total))
-    return {"p50": float(p50), "p99": float(p99), "max": float(np.flatnonzero(counts)[-1]), "n": total,
-            "over_2ms": int(counts[-1])}
+    return {
+        "p50": float(p50),
+        "p99": float(p99),
+        "max": float(np.flatnonzero(counts)[-1]),
+        "n": total,
+        "over_2ms": int(counts[-1]),
+    }

@@ -42,7 +42,11 @@ def stop_process_group(
     SIGINT, then SIGTERM, then SIGKILL, each followed by a wait [s]; then SIGKILL to the group
     so that no grandchild survives. ``on_late(signal, waited)`` is told of each signal the
     process outlived. Returns the exit code (None if it could not be reaped)."""
-    for sig, wait in ((signal.SIGINT, interrupt_wait), (signal.SIGTERM, term_wait), (signal.SIGKILL, kill_wait)):
+    for sig, wait in (
+        (signal.SIGINT, interrupt_wait),
+        (signal.SIGTERM, term_wait),
+        (signal.SIGKILL, kill_wait),
+    ):
         if process.poll() is not None:
             break
         try:
@@ -58,7 +62,7 @@ def stop_process_group(
         process.wait(1.0)
     except subprocess.TimeoutExpired:
         pass
-    try:   # a process group may hold grandchildren
+    try:  # a process group may hold grandchildren
         os.killpg(process.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
         pass

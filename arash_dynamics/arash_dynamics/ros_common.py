@@ -18,7 +18,13 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPresetProfiles, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSPresetProfiles,
+    QoSProfile,
+    ReliabilityPolicy,
+)
 from sensor_msgs.msg import JointState
 
 from .config import JOINT_NAMES
@@ -35,6 +41,7 @@ STREAM_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+
 
 def qos_with_depth(profile: QoSProfile, depth: int) -> QoSProfile:
     """``profile`` (history kind, reliability, durability) with a history of ``depth`` messages:
@@ -98,7 +105,6 @@ TOPIC_JACOBIAN = "jacobian"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 
 
-
 def echo_qos(node, topic: str):
     """The QoS `ros2 topic echo` (Jazzy, default arguments) would subscribe ``topic`` with.
 
@@ -108,17 +114,28 @@ def echo_qos(node, topic: str):
     """
     preset = QoSPresetProfiles.SENSOR_DATA.value  # a shared object: copy it, never modify it
     profile = QoSProfile(
-        history=preset.history, depth=preset.depth, reliability=preset.reliability, durability=preset.durability
+        history=preset.history,
+        depth=preset.depth,
+        reliability=preset.reliability,
+        durability=preset.durability,
     )
     publishers = node.get_publishers_info_by_topic(topic)
     if publishers:
-        reliable = sum(1 for p in publishers if p.qos_profile.reliability == ReliabilityPolicy.RELIABLE)
-        transient = sum(1 for p in publishers if p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL)
+        reliable = sum(
+            1 for p in publishers if p.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+        )
+        transient = sum(
+            1 for p in publishers if p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        )
         profile.reliability = (
-            ReliabilityPolicy.RELIABLE if reliable == len(publishers) else ReliabilityPolicy.BEST_EFFORT
+            ReliabilityPolicy.RELIABLE
+            if reliable == len(publishers)
+            else ReliabilityPolicy.BEST_EFFORT
         )
         profile.durability = (
-            DurabilityPolicy.TRANSIENT_LOCAL if transient == len(publishers) else DurabilityPolicy.VOLATILE
+            DurabilityPolicy.TRANSIENT_LOCAL
+            if transient == len(publishers)
+            else DurabilityPolicy.VOLATILE
         )
     return profile
 
@@ -160,7 +177,9 @@ def make_joint_state(
     return msg
 
 
-def parse_joint_state(msg: JointState, require: tuple[str, ...] = ("position",)) -> dict[str, np.ndarray]:
+def parse_joint_state(
+    msg: JointState, require: tuple[str, ...] = ("position",)
+) -> dict[str, np.ndarray]:
     """Validate a JointState of the console and return its fields in ``[phi, psi, d]`` order.
 
     Names may come in any order but must be exactly ``phi, psi, d``; every field in ``require``
@@ -184,7 +203,9 @@ def parse_joint_state(msg: JointState, require: tuple[str, ...] = ("position",))
                 raise JointStateError(f"{field} is required and empty")
             continue
         if len(values) != len(JOINT_NAMES):
-            raise JointStateError(f"{field} has {len(values)} entries, expected {len(JOINT_NAMES)}")
+            raise JointStateError(
+                f"{field} has {len(values)} entries, expected {len(JOINT_NAMES)}"
+            )
         array = np.array([values[i] for i in order], dtype=float)
         if not all(math.isfinite(v) for v in array):
             raise JointStateError(f"{field} has a non-finite entry: {array.tolist()}")
@@ -200,7 +221,7 @@ class ThrottledLog:
         self.period_ns = int(period * 1e9)
         self._last: dict[str, int] = {}
         self._suppressed: Counter = Counter()
-        self.pending: list[tuple[str, str]] = []   # (level, text) for the node to log
+        self.pending: list[tuple[str, str]] = []  # (level, text) for the node to log
 
     def log(self, level: str, key: str, text: str, now_ns: int) -> None:
         last = self._last.get(key)
@@ -209,7 +230,9 @@ class ThrottledLog:
             return
         self._last[key] = now_ns
         skipped = self._suppressed.pop(key, 0)
-        self.pending.append((level, text + (f" ({skipped} more since the last report)" if skipped else "")))
+        self.pending.append(
+            (level, text + (f" ({skipped} more since the last report)" if skipped else ""))
+        )
 
     def drain(self) -> list[tuple[str, str]]:
         out, self.pending = self.pending, []
@@ -246,7 +269,7 @@ def set_thread_priority(priority: int) -> str:
     privilege (root, CAP_SYS_NICE or an rtprio limit) a node still works, less promptly."""
     if priority <= 0:
         return ""
-    try:   # Linux: pid 0 is the calling thread
+    try:  # Linux: pid 0 is the calling thread
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (OSError, AttributeError) as exc:
         return f"SCHED_FIFO {priority} refused ({exc})"
@@ -272,7 +295,7 @@ def raise_dds_threads(priority: int) -> str:
         try:
             with open(f"/proc/self/task/{tid}/comm", encoding="ascii", errors="replace") as comm:
                 name = comm.read().strip()
-        except OSError:   # the thread ended meanwhile
+        except OSError:  # the thread ended meanwhile
             continue
         if not name.startswith(DDS_THREAD_PREFIX):
             continue
@@ -283,7 +306,11 @@ def raise_dds_threads(priority: int) -> str:
             refused.append(f"{name}: {exc}")
     if refused:
         return f"SCHED_FIFO {priority} for DDS threads refused ({'; '.join(refused[:3])})"
-    return "" if raised else f"SCHED_FIFO {priority} for DDS threads: no thread named {DDS_THREAD_PREFIX}* found"
+    return (
+        ""
+        if raised
+        else f"SCHED_FIFO {priority} for DDS threads: no thread named {DDS_THREAD_PREFIX}* found"
+    )
 
 
 #: s: how long a Python thread keeps the GIL while another waits (CPython's default is 5 ms).

@@ -79,7 +79,9 @@ def generate_urdf(
             return f"  <link name={quoteattr(name)}/>\n"
         return f"  <link name={quoteattr(name)}>\n{_inertial(inertial_body, '    ')}  </link>\n"
 
-    def joint(name, kind, parent, child, xyz=(0, 0, 0), rpy=(0, 0, 0), axis=None, limit=None, mimic=None):
+    def joint(
+        name, kind, parent, child, xyz=(0, 0, 0), rpy=(0, 0, 0), axis=None, limit=None, mimic=None
+    ):
         text = f"  <joint name={quoteattr(name)} type={quoteattr(kind)}>\n"
         text += f'    <parent link="{parent}"/>\n    <child link="{child}"/>\n'
         text += f'    <origin xyz="{_vec(xyz)}" rpy="{_vec(rpy)}"/>\n'
@@ -87,9 +89,7 @@ def generate_urdf(
             text += f'    <axis xyz="{_vec(axis)}"/>\n'
         if limit is not None:
             lo, hi, effort, velocity = limit
-            text += (
-                f'    <limit lower="{_f(lo)}" upper="{_f(hi)}" effort="{_f(effort)}" velocity="{_f(velocity)}"/>\n'
-            )
+            text += f'    <limit lower="{_f(lo)}" upper="{_f(hi)}" effort="{_f(effort)}" velocity="{_f(velocity)}"/>\n'
         if mimic is not None:
             text += f'    <mimic joint="{mimic}" multiplier="-1" offset="0"/>\n'
         return text + "  </joint>\n"
@@ -118,38 +118,93 @@ def generate_urdf(
         link("insertion_carriage", body["insertion_carriage"]),
         link(TIP_FRAME),
         joint("world_to_arash_base", "fixed", WORLD_FRAME, BASE_FRAME, rpy=WORLD_TO_BASE_RPY),
-        joint("base_to_mechanism", "fixed", BASE_FRAME, "mechanism_base", rpy=(0.0, geo.theta, 0.0)),
         joint(
-            "phi", "revolute", "mechanism_base", "yoke", axis=(0, 0, 1),
+            "base_to_mechanism", "fixed", BASE_FRAME, "mechanism_base", rpy=(0.0, geo.theta, 0.0)
+        ),
+        joint(
+            "phi",
+            "revolute",
+            "mechanism_base",
+            "yoke",
+            axis=(0, 0, 1),
             limit=(lower[0], upper[0], effort_limit[0], velocity_limit[0]),
         ),
         joint("yoke_to_rcm", "fixed", "yoke", RCM_FRAME, xyz=(0.0, 0.0, geo.l1234)),
-        joint("psi", "revolute", "yoke", "parallelogram_link", xyz=(0.0, 0.0, geo.l1234), axis=(0, 1, 0), limit=psi_limit),
-        joint("counterweight_fixed", "fixed", "parallelogram_link", "counterweight_arm", rpy=(0.0, params.psi0, 0.0)),
+        joint(
+            "psi",
+            "revolute",
+            "yoke",
+            "parallelogram_link",
+            xyz=(0.0, 0.0, geo.l1234),
+            axis=(0, 1, 0),
+            limit=psi_limit,
+        ),
+        joint(
+            "counterweight_fixed",
+            "fixed",
+            "parallelogram_link",
+            "counterweight_arm",
+            rpy=(0.0, params.psi0, 0.0),
+        ),
         joint("parallelogram_link_2_fixed", "fixed", "parallelogram_link", "parallelogram_link_2"),
-        joint("tool_holder_fixed", "fixed", "parallelogram_link", "tool_holder", xyz=(geo.l5, 0.0, 0.0)),
         joint(
-            "coupler_a_joint", "revolute", "parallelogram_link", "coupler_a", xyz=(geo.l5, 0.0, 0.0),
-            axis=(0, 1, 0), limit=coupler_limit, mimic="psi",
+            "tool_holder_fixed",
+            "fixed",
+            "parallelogram_link",
+            "tool_holder",
+            xyz=(geo.l5, 0.0, 0.0),
         ),
         joint(
-            "coupler_b_joint", "revolute", "parallelogram_link", "coupler_b", xyz=(geo.lx46, 0.0, geo.lz46),
-            axis=(0, 1, 0), limit=coupler_limit, mimic="psi",
+            "coupler_a_joint",
+            "revolute",
+            "parallelogram_link",
+            "coupler_a",
+            xyz=(geo.l5, 0.0, 0.0),
+            axis=(0, 1, 0),
+            limit=coupler_limit,
+            mimic="psi",
         ),
         joint(
-            "d", "prismatic", "tool_holder", "insertion_carriage", axis=axis_d,
+            "coupler_b_joint",
+            "revolute",
+            "parallelogram_link",
+            "coupler_b",
+            xyz=(geo.lx46, 0.0, geo.lz46),
+            axis=(0, 1, 0),
+            limit=coupler_limit,
+            mimic="psi",
+        ),
+        joint(
+            "d",
+            "prismatic",
+            "tool_holder",
+            "insertion_carriage",
+            axis=axis_d,
             limit=(lower[2], upper[2], effort_limit[2], velocity_limit[2]),
         ),
-        joint("tip_fixed", "fixed", "insertion_carriage", TIP_FRAME, xyz=(-geo.l5, 0.0, 0.0), rpy=(0.0, geo.alpha, 0.0)),
+        joint(
+            "tip_fixed",
+            "fixed",
+            "insertion_carriage",
+            TIP_FRAME,
+            xyz=(-geo.l5, 0.0, 0.0),
+            rpy=(0.0, geo.alpha, 0.0),
+        ),
         "</robot>\n",
     ]
     return "".join(parts)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Write the console's URDF from config/mechanism.yaml.")
-    parser.add_argument("--params", default="cad", help="parameter set name or file (default: cad)")
-    parser.add_argument("--output", default=None, help="output file (default: stdout; '-' also means stdout)")
+    parser = argparse.ArgumentParser(
+        description="Write the console's URDF from config/mechanism.yaml."
+    )
+    parser.add_argument(
+        "--params", default="cad", help="parameter set name or file (default: cad)"
+    )
+    parser.add_argument(
+        "--output", default=None, help="output file (default: stdout; '-' also means stdout)"
+    )
     args = parser.parse_args(argv)
     mechanism = MechanismConfig.load()
     text = generate_urdf(mechanism, mechanism.parameter_set(args.params))
@@ -158,7 +213,10 @@ def main(argv: list[str] | None = None) -> int:
     else:
         with open(args.output, "w", encoding="utf-8") as handle:
             handle.write(text)
-        print(f"wrote {args.output} (parameter set {args.params}) from {config_dir() / 'mechanism.yaml'}", file=sys.stderr)
+        print(
+            f"wrote {args.output} (parameter set {args.params}) from {config_dir() / 'mechanism.yaml'}",
+            file=sys.stderr,
+        )
     return 0
 
 

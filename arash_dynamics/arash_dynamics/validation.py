@@ -83,7 +83,9 @@ class Sinusoid:
         return q, qd, qdd
 
 
-def load_validation_trajectory(path: str | os.PathLike[str] | None = None, name: str = "validation") -> Sinusoid:
+def load_validation_trajectory(
+    path: str | os.PathLike[str] | None = None, name: str = "validation"
+) -> Sinusoid:
     """The sinusoid ``name`` of ``trajectories.yaml`` (default: the one in :func:`config_dir`).
 
     Raises:
@@ -147,7 +149,9 @@ class ValidationResult:
     tau_mcg: np.ndarray
 
 
-def compute(params: str, trajectory: Sinusoid, samples: int, reference: ModuleType) -> ValidationResult:
+def compute(
+    params: str, trajectory: Sinusoid, samples: int, reference: ModuleType
+) -> ValidationResult:
     """Sample the trajectory at ``samples`` evenly spaced times and compute the torques.
 
     Raises:
@@ -173,7 +177,9 @@ def compute(params: str, trajectory: Sinusoid, samples: int, reference: ModuleTy
 
 def write_csv(result: ValidationResult, path: Path) -> None:
     """One row per sample, columns :data:`CSV_COLUMNS`, full float precision."""
-    table = np.column_stack([result.t, result.q, result.qd, result.qdd, result.tau_model, result.tau_reference])
+    table = np.column_stack(
+        [result.t, result.q, result.qd, result.qdd, result.tau_model, result.tau_reference]
+    )
     with open(path, "w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
         writer.writerow(CSV_COLUMNS)
@@ -235,15 +241,24 @@ def plot(result: ValidationResult, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(
-        2, 3, figsize=(13, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]}, constrained_layout=True
+        2,
+        3,
+        figsize=(13, 6),
+        sharex=True,
+        gridspec_kw={"height_ratios": [3, 1]},
+        constrained_layout=True,
     )
     for j, (name, unit) in enumerate(zip(TORQUE_NAMES, TORQUE_UNITS)):
         top, bottom = axes[0, j], axes[1, j]
         top.plot(result.t, result.tau_model[:, j], lw=2.0, label="model (Pinocchio RNEA)")
-        top.plot(result.t, result.tau_reference[:, j], "--", lw=1.2, label="eqs. 12a-12c (independent)")
+        top.plot(
+            result.t, result.tau_reference[:, j], "--", lw=1.2, label="eqs. 12a-12c (independent)"
+        )
         top.set_title(f"{name} [{unit}]")
         top.grid(True, alpha=0.3)
-        bottom.plot(result.t, result.tau_model[:, j] - result.tau_reference[:, j], color="tab:red", lw=1.0)
+        bottom.plot(
+            result.t, result.tau_model[:, j] - result.tau_reference[:, j], color="tab:red", lw=1.0
+        )
         bottom.set_ylabel(f"difference [{unit}]")
         bottom.set_xlabel("t [s]")
         bottom.grid(True, alpha=0.3)
@@ -255,16 +270,36 @@ def plot(result: ValidationResult, path: Path) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Torques of the model on the paper's validation trajectory.")
-    parser.add_argument("--out", type=Path, default=Path("runs/validation"),
-                        help="output folder (default runs/validation)")
-    parser.add_argument("--params", nargs="+", default=["cad", "identified"],
-                        help="parameter sets (names or files; default: cad identified)")
-    parser.add_argument("--samples", type=int, default=1001, help="samples over the trajectory (default 1001)")
-    parser.add_argument("--trajectories", type=Path, default=None,
-                        help="trajectories file (default: config/trajectories.yaml)")
-    parser.add_argument("--reference", type=Path, default=None,
-                        help="path of spec_dynamics.py (default: test/spec_dynamics.py of the source tree)")
+    parser = argparse.ArgumentParser(
+        description="Torques of the model on the paper's validation trajectory."
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("runs/validation"),
+        help="output folder (default runs/validation)",
+    )
+    parser.add_argument(
+        "--params",
+        nargs="+",
+        default=["cad", "identified"],
+        help="parameter sets (names or files; default: cad identified)",
+    )
+    parser.add_argument(
+        "--samples", type=int, default=1001, help="samples over the trajectory (default 1001)"
+    )
+    parser.add_argument(
+        "--trajectories",
+        type=Path,
+        default=None,
+        help="trajectories file (default: config/trajectories.yaml)",
+    )
+    parser.add_argument(
+        "--reference",
+        type=Path,
+        default=None,
+        help="path of spec_dynamics.py (default: test/spec_dynamics.py of the source tree)",
+    )
     parser.add_argument("--no-plot", action="store_true", help="write CSV and JSON only")
     args = parser.parse_args(argv)
     if args.samples < 2:
@@ -298,7 +333,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary_path = args.out / "validation_summary.json"
     summary_path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     written = "*.csv" if args.no_plot else "*.csv, *.png"
-    print(f"validation: wrote {args.out}/validation_torques_{written} and {summary_path.name}", file=sys.stderr)
+    print(
+        f"validation: wrote {args.out}/validation_torques_{written} and {summary_path.name}",
+        file=sys.stderr,
+    )
     return 0
 
 

@@ -51,22 +51,22 @@ STRING_TYPE = "std_msgs/msg/String"
 
 #: Keys of the session metadata in ``custom_data`` (all values are strings).
 CUSTOM_DATA_KEYS = (
-    "arash_format",       # version of this custom-data layout ("1")
-    "trainee",            # trainee ID
-    "trainer",            # trainer ID
-    "note",               # free text
-    "namespace",          # console namespace, e.g. /arash
-    "software_version",   # git describe of the recording software
-    "start_time",         # ISO 8601 UTC of the recorder start
-    "start_time_ns",      # same, ns since the epoch
+    "arash_format",  # version of this custom-data layout ("1")
+    "trainee",  # trainee ID
+    "trainer",  # trainer ID
+    "note",  # free text
+    "namespace",  # console namespace, e.g. /arash
+    "software_version",  # git describe of the recording software
+    "start_time",  # ISO 8601 UTC of the recorder start
+    "start_time_ns",  # same, ns since the epoch
     "controller_config",  # YAML mapping of every parameter of <ns>/controller (first fetched)
-    "topics_requested",   # YAML list
-    "end_time",           # ISO 8601 UTC, written at close
-    "stop_reason",        # why the recording ended (signal, write error, ...)
+    "topics_requested",  # YAML list
+    "end_time",  # ISO 8601 UTC, written at close
+    "stop_reason",  # why the recording ended (signal, write error, ...)
     "messages_received",  # YAML mapping topic -> count handed to the writer
-    "messages_written",   # YAML mapping topic -> count written
+    "messages_written",  # YAML mapping topic -> count written
     "publisher_sequence_gaps",  # YAML mapping topic -> messages lost before the recorder
-    "recovery_damage",    # YAML list: corrupted parts recover_bag skipped (only when there were)
+    "recovery_damage",  # YAML list: corrupted parts recover_bag skipped (only when there were)
 )
 ARASH_FORMAT = "1"
 

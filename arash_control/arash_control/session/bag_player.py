@@ -65,7 +65,9 @@ def parse_remaps(items: Sequence[str]) -> dict[str, str]:
 def playback_qos(profiles: Sequence[Qos]) -> QoSProfile:
     """The QoS to publish a recorded topic with (see the module docstring)."""
     reliable = not profiles or any(p.reliability != QosReliability.BEST_EFFORT for p in profiles)
-    transient = bool(profiles) and all(p.durability == QosDurability.TRANSIENT_LOCAL for p in profiles)
+    transient = bool(profiles) and all(
+        p.durability == QosDurability.TRANSIENT_LOCAL for p in profiles
+    )
     depths = [p.depth for p in profiles if p.history == QosHistory.KEEP_LAST and p.depth > 0]
     depth = max(depths) if depths else (1 if transient else DEFAULT_DEPTH)
     return QoSProfile(
@@ -118,7 +120,9 @@ class BagPlayer(Node):
         super().__init__("bag_player", parameter_overrides=parameter_overrides)
         self._bag = self.declare_parameter("bag", "").value
         self._rate = float(self.declare_parameter("rate", 1.0).value)
-        self._topics = list(self.declare_parameter("topics", Parameter.Type.STRING_ARRAY).value or [])
+        self._topics = list(
+            self.declare_parameter("topics", Parameter.Type.STRING_ARRAY).value or []
+        )
         remaps = list(self.declare_parameter("remap", Parameter.Type.STRING_ARRAY).value or [])
         self._loop = bool(self.declare_parameter("loop", False).value)
         self._order = self.declare_parameter("order", "header").value
@@ -136,7 +140,9 @@ class BagPlayer(Node):
         self.info = bag_info(self._bag)
         unknown = [t for t in self._topics if t not in self.info.topics]
         if unknown:
-            raise PlayerError(f"topics not in the bag {self._bag}: {unknown} (it has {sorted(self.info.topics)})")
+            raise PlayerError(
+                f"topics not in the bag {self._bag}: {unknown} (it has {sorted(self.info.topics)})"
+            )
         self.stats = PlaybackStats()
         self._stop = threading.Event()
         self.context.on_shutdown(self._stop.set)
@@ -148,11 +154,15 @@ class BagPlayer(Node):
                 cls = ros_message_class(summary.msgtype)
             except (ImportError, ValueError):
                 cls = None
-                self.get_logger().warning(f"{topic}: type {summary.msgtype} is not installed: its messages are skipped")
+                self.get_logger().warning(
+                    f"{topic}: type {summary.msgtype} is not installed: its messages are skipped"
+                )
             self._classes[topic] = cls
             if cls is not None:
                 out = self._remap.get(topic, topic)
-                self._players[topic] = self.create_publisher(cls, out, playback_qos(summary.qos_profiles))
+                self._players[topic] = self.create_publisher(
+                    cls, out, playback_qos(summary.qos_profiles)
+                )
         self.get_logger().info(
             f"playing {self._bag}: {len(self._players)} topics, {self.info.message_count} messages, "
             f"{self.info.duration_ns / 1e9:.1f} s, rate {self._rate:g}, order {self._order}"
@@ -169,9 +179,14 @@ class BagPlayer(Node):
         """
         if self._wait_subscribers > 0:
             deadline = time.monotonic() + self._wait_timeout
-            while min((p.get_subscription_count() for p in self._players.values()), default=0) < self._wait_subscribers:
+            while (
+                min((p.get_subscription_count() for p in self._players.values()), default=0)
+                < self._wait_subscribers
+            ):
                 if time.monotonic() > deadline:
-                    raise PlayerError(f"fewer than {self._wait_subscribers} subscriber(s) after {self._wait_timeout:g} s")
+                    raise PlayerError(
+                        f"fewer than {self._wait_subscribers} subscriber(s) after {self._wait_timeout:g} s"
+                    )
                 if self._stop.wait(0.01):  # graph matching has no event to wait on in rclpy
                     return self.stats
         if self._stop.wait(self._delay):
@@ -185,7 +200,9 @@ class BagPlayer(Node):
         # Reliable subscribers get the last messages too before the publishers go away.
         for topic, publisher in self._players.items():
             if not publisher.wait_for_all_acked(Duration(seconds=self._ack_timeout)):
-                self.get_logger().warning(f"{topic}: not every message was acknowledged within {self._ack_timeout:g} s")
+                self.get_logger().warning(
+                    f"{topic}: not every message was acknowledged within {self._ack_timeout:g} s"
+                )
         return self.stats
 
     def _play_once(self, topics: list[str]) -> None:
@@ -222,15 +239,35 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     """The CLI of ``ros_ws/play.sh`` (ROS arguments already removed)."""
     parser = argparse.ArgumentParser(prog="play.sh", description="Replay a session bag.")
     parser.add_argument("bag", help="bag folder")
-    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
-    parser.add_argument("--topics", nargs="+", default=[], help="only these topics (names as in the bag)")
-    parser.add_argument("--remap", nargs="+", default=[], metavar="FROM:=TO", help="publish FROM on TO")
+    parser.add_argument(
+        "--rate", type=float, default=1.0, help="playback speed factor (default 1)"
+    )
+    parser.add_argument(
+        "--topics", nargs="+", default=[], help="only these topics (names as in the bag)"
+    )
+    parser.add_argument(
+        "--remap", nargs="+", default=[], metavar="FROM:=TO", help="publish FROM on TO"
+    )
     parser.add_argument("--loop", action="store_true", help="start again at the end")
-    parser.add_argument("--order", choices=("header", "receive"), default="header", help="message order (default header)")
-    parser.add_argument("--delay", type=float, default=0.5, help="s to wait before the first message (default 0.5)")
-    parser.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
-                        help="first wait until every topic has N subscribers (default 0: do not wait)")
-    parser.add_argument("--wait-timeout", type=float, default=30.0, help="s to wait for them (default 30)")
+    parser.add_argument(
+        "--order",
+        choices=("header", "receive"),
+        default="header",
+        help="message order (default header)",
+    )
+    parser.add_argument(
+        "--delay", type=float, default=0.5, help="s to wait before the first message (default 0.5)"
+    )
+    parser.add_argument(
+        "--wait-subscribers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="first wait until every topic has N subscribers (default 0: do not wait)",
+    )
+    parser.add_argument(
+        "--wait-timeout", type=float, default=30.0, help="s to wait for them (default 30)"
+    )
     return parser.parse_args(list(argv))
 
 
@@ -266,7 +303,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
-        if not shut_down_under_us(node):   # a SIGINT during a publish: the shutdown, exit 0
+        if not shut_down_under_us(node):  # a SIGINT during a publish: the shutdown, exit 0
             raise
     finally:
         if node is not None:

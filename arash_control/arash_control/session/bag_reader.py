@@ -30,7 +30,7 @@ class RawMessage(NamedTuple):
     topic: str
     msgtype: str
     timestamp: int  # receive time [ns] (the bag's timestamp)
-    data: bytes     # CDR
+    data: bytes  # CDR
 
 
 class OrderedMessage(NamedTuple):
@@ -72,7 +72,11 @@ def _open_reader(path: Path) -> Reader:
     if not path.is_dir():
         raise BagError(f"{path} is not a bag folder")
     if not (path / "metadata.yaml").is_file():
-        hint = " (it was not closed cleanly: run ros_ws/recover_bag.sh first)" if (path / SIDECAR_NAME).exists() else ""
+        hint = (
+            " (it was not closed cleanly: run ros_ws/recover_bag.sh first)"
+            if (path / SIDECAR_NAME).exists()
+            else ""
+        )
         raise BagError(f"{path} has no metadata.yaml{hint}")
     reader = Reader(path)
     try:
@@ -91,13 +95,17 @@ def bag_info(path: str | os.PathLike[str]) -> BagInfo:
     path = Path(path)
     reader = _open_reader(path)
     try:
-        meta = yaml.safe_load((path / "metadata.yaml").read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+        meta = yaml.safe_load((path / "metadata.yaml").read_text(encoding="utf-8"))[
+            "rosbag2_bagfile_information"
+        ]
         topics = {
             conn.topic: TopicSummary(
                 conn.topic,
                 conn.msgtype,
                 conn.msgcount,
-                tuple(conn.ext.offered_qos_profiles) if isinstance(conn.ext, ConnectionExtRosbag2) else (),
+                tuple(conn.ext.offered_qos_profiles)
+                if isinstance(conn.ext, ConnectionExtRosbag2)
+                else (),
             )
             for conn in reader.connections
         }
@@ -118,7 +126,9 @@ def bag_info(path: str | os.PathLike[str]) -> BagInfo:
         reader.close()
 
 
-def iter_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+def iter_raw(
+    path: str | os.PathLike[str], topics: Iterable[str] | None = None
+) -> Iterator[RawMessage]:
     """Messages of a bag in receive-time order, as stored (optionally only ``topics``).
 
     Raises:
@@ -135,7 +145,11 @@ def iter_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
             for connection, timestamp, data in reader.messages(connections=connections):
                 yield RawMessage(connection.topic, connection.msgtype, timestamp, bytes(data))
         except (ReaderError, OSError, sqlite3.Error, struct.error) as exc:
-            hint = f"; ros_ws/recover_bag.sh {path} rebuilds it from its intact chunks" if isinstance(exc, ReaderError) else ""
+            hint = (
+                f"; ros_ws/recover_bag.sh {path} rebuilds it from its intact chunks"
+                if isinstance(exc, ReaderError)
+                else ""
+            )
             raise BagError(f"error reading {path}: {exc}{hint}") from exc
     finally:
         reader.close()
@@ -150,7 +164,9 @@ def deserialize(message: RawMessage | OrderedMessage) -> Any:
     try:
         return TYPESTORE.deserialize_cdr(message.data, message.msgtype)
     except Exception as exc:  # noqa: BLE001 - rosbags raises assorted errors on bad CDR
-        raise BagError(f"cannot decode a {message.msgtype} message on {message.topic}: {exc}") from exc
+        raise BagError(
+            f"cannot decode a {message.msgtype} message on {message.topic}: {exc}"
+        ) from exc
 
 
 def has_header(msgtype: str) -> bool:
@@ -202,7 +218,10 @@ def ordered_messages(
     for msg in iter_raw(path, topics):
         stamp = header_stamp_ns(msg.msgtype, msg.data)
         key = stamp if stamp else msg.timestamp
-        heapq.heappush(pending, (key, counter, OrderedMessage(key, msg.topic, msg.msgtype, msg.timestamp, msg.data)))
+        heapq.heappush(
+            pending,
+            (key, counter, OrderedMessage(key, msg.topic, msg.msgtype, msg.timestamp, msg.data)),
+        )
         counter += 1
         while pending and pending[0][0] <= msg.timestamp - window_ns:
             yield heapq.heappop(pending)[2]

@@ -161,13 +161,20 @@ class BagRecorder(Node):
     def __init__(self, *, parameter_overrides: list[Parameter] | None = None):
         # No parameter services and no type-description service: every entity of the node costs
         # time in each executor round, and the recorder takes thousands of rounds per second.
-        overrides = [Parameter("start_type_description_service", value=False)] + list(parameter_overrides or [])
+        overrides = [Parameter("start_type_description_service", value=False)] + list(
+            parameter_overrides or []
+        )
         super().__init__(
-            "bag_recorder", parameter_overrides=overrides, start_parameter_services=False, enable_rosout=False
+            "bag_recorder",
+            parameter_overrides=overrides,
+            start_parameter_services=False,
+            enable_rosout=False,
         )
         declare = self.declare_parameter
         self._output = declare("output", "").value
-        self._sessions_dir = declare("sessions_dir", os.environ.get("ARASH_SESSIONS_DIR", "sessions")).value
+        self._sessions_dir = declare(
+            "sessions_dir", os.environ.get("ARASH_SESSIONS_DIR", "sessions")
+        ).value
         self._trainee = declare("trainee", "anonymous").value
         self._trainer = declare("trainer", "").value
         self._note = declare("note", "").value
@@ -187,8 +194,10 @@ class BagRecorder(Node):
         self.controller_name = resolve_topic(CONTROLLER_NODE, self._namespace)
 
         self.start_ns = time.time_ns()
-        folder = Path(self._output) if self._output else (
-            Path(self._sessions_dir) / session_folder_name(self.start_ns, self._trainee)
+        folder = (
+            Path(self._output)
+            if self._output
+            else (Path(self._sessions_dir) / session_folder_name(self.start_ns, self._trainee))
         )
         self.bag_path = folder.resolve()
         custom = {
@@ -204,7 +213,12 @@ class BagRecorder(Node):
             "topics_requested": to_yaml(self.topics).strip(),
         }
         self.writer = ThreadedBagWriter(
-            BagWriter(self.bag_path, storage=self._storage, custom_data=custom, flush_period=self._flush_period),
+            BagWriter(
+                self.bag_path,
+                storage=self._storage,
+                custom_data=custom,
+                flush_period=self._flush_period,
+            ),
             fail_after_messages=self._fail_after if self._fail_after >= 0 else None,
         )
         #: Done when the recorder must stop on its own (write error); result = exit code.
@@ -228,8 +242,12 @@ class BagRecorder(Node):
         self._config_request: Future | None = None
         self._controller_seen = False
         # Two clients rather than rclpy's AsyncParameterClient (six): see above.
-        self._list_client = self.create_client(ListParameters, f"{self.controller_name}/list_parameters")
-        self._get_client = self.create_client(GetParameters, f"{self.controller_name}/get_parameters")
+        self._list_client = self.create_client(
+            ListParameters, f"{self.controller_name}/list_parameters"
+        )
+        self._get_client = self.create_client(
+            GetParameters, f"{self.controller_name}/get_parameters"
+        )
         self._last_status = time.monotonic()
         self._timer = None
         #: Topics written from the core's sample ring (not subscribed), and their counts.
@@ -287,12 +305,20 @@ class BagRecorder(Node):
             for topic in self.core_topics.values():
                 self._declared_topics.add(topic)
                 self.writer.add_topic(topic, JOINT_STATE_TYPE, qos)
-            self.writer.set_custom_data("core_stream", to_yaml({
-                "topics": sorted(self.core_topics.values()),
-                "source": "the real-time core's sample ring (every STATE received, in order)",
-            }).strip())
+            self.writer.set_custom_data(
+                "core_stream",
+                to_yaml(
+                    {
+                        "topics": sorted(self.core_topics.values()),
+                        "source": "the real-time core's sample ring (every STATE received, in order)",
+                    }
+                ).strip(),
+            )
         self.create_subscription(
-            ParameterEvent, "/parameter_events", self._on_parameter_event, qos_profile_parameter_events
+            ParameterEvent,
+            "/parameter_events",
+            self._on_parameter_event,
+            qos_profile_parameter_events,
         )
         self._timer = self.create_timer(self._discovery_period, self._discover)
         self.get_logger().info(
@@ -312,10 +338,16 @@ class BagRecorder(Node):
         if self.writer.accepting:
             self.writer.set_custom_data("stop_reason", self.stop_reason)
             self.writer.set_custom_data("end_time", utc_iso(time.time_ns()))
-            self.writer.set_custom_data("publisher_sequence_gaps", to_yaml(dict(self.sequence_gaps)).strip())
+            self.writer.set_custom_data(
+                "publisher_sequence_gaps", to_yaml(dict(self.sequence_gaps)).strip()
+            )
             if self.core_topics:
-                self.writer.set_custom_data("core_stream_counts", to_yaml(
-                    {"samples": self.core_samples, **dict(sorted(self.core_counts.items()))}).strip())
+                self.writer.set_custom_data(
+                    "core_stream_counts",
+                    to_yaml(
+                        {"samples": self.core_samples, **dict(sorted(self.core_counts.items()))}
+                    ).strip(),
+                )
         return self.writer.close()
 
     def summary(self) -> str:
@@ -323,13 +355,21 @@ class BagRecorder(Node):
         stats = self.writer.stats
         lines = [f"bag {self.bag_path}:"]
         for topic in sorted(set(stats.submitted) | set(stats.written)):
-            lines.append(f"  {topic}: received {stats.submitted.get(topic, 0)}, written {stats.written.get(topic, 0)}")
+            lines.append(
+                f"  {topic}: received {stats.submitted.get(topic, 0)}, written {stats.written.get(topic, 0)}"
+            )
         if self.core_topics:
-            lines.append(f"  from the core's ring: {self.core_samples} samples; {dict(sorted(self.core_counts.items()))}")
+            lines.append(
+                f"  from the core's ring: {self.core_samples} samples; {dict(sorted(self.core_counts.items()))}"
+            )
         lines.append(f"  queue high-water mark {stats.queue_high_water}, refused {stats.refused}")
-        lines.append(f"  pauses between messages over {STALL_S * 1e3:.0f} ms: {self.stalls}, longest {self.longest_stall * 1e3:.0f} ms")
+        lines.append(
+            f"  pauses between messages over {STALL_S * 1e3:.0f} ms: {self.stalls}, longest {self.longest_stall * 1e3:.0f} ms"
+        )
         gaps = sum(self.sequence_gaps.values())
-        lines.append(f"  publisher sequence gaps (lost before the recorder) {gaps}: {dict(sorted(self.sequence_gaps.items()))}")
+        lines.append(
+            f"  publisher sequence gaps (lost before the recorder) {gaps}: {dict(sorted(self.sequence_gaps.items()))}"
+        )
         return "\n".join(lines)
 
     # ------------------------------------------------------------------ discovery
@@ -360,7 +400,9 @@ class BagRecorder(Node):
         msgtype = type_names[0]
         if len(type_names) > 1 and topic not in self._warned:
             self._warned.add(topic)
-            self.get_logger().warning(f"{topic} has several types {type_names}: recording {msgtype}")
+            self.get_logger().warning(
+                f"{topic} has several types {type_names}: recording {msgtype}"
+            )
         qos = adapted_qos(publishers, self._depth)
         self._single_publisher[topic] = len(publishers) == 1
         offered = tuple(sorted(str(p.qos_profile) for p in publishers))
@@ -381,16 +423,22 @@ class BagRecorder(Node):
         except (ImportError, AttributeError, ValueError):
             if topic not in self._warned:
                 self._warned.add(topic)
-                self.get_logger().error(f"{topic}: type {msgtype} is not installed here: not recorded")
+                self.get_logger().error(
+                    f"{topic}: type {msgtype} is not installed here: not recorded"
+                )
             return
         if msgtype not in TYPESTORE.fielddefs:
             if topic not in self._warned:
                 self._warned.add(topic)
-                self.get_logger().error(f"{topic}: type {msgtype} is not in the Jazzy typestore: not recorded")
+                self.get_logger().error(
+                    f"{topic}: type {msgtype} is not in the Jazzy typestore: not recorded"
+                )
             return
         if topic not in self._declared_topics:
             self._declared_topics.add(topic)
-            self.writer.add_topic(topic, msgtype, [qos_from_profile(p.qos_profile) for p in publishers])
+            self.writer.add_topic(
+                topic, msgtype, [qos_from_profile(p.qos_profile) for p in publishers]
+            )
         callback = functools.partial(self._on_message, topic)
         subscription = self.create_subscription(msg_class, topic, callback, qos, raw=True)
         self._recorded[topic] = (subscription, qos, offered)
@@ -426,8 +474,14 @@ class BagRecorder(Node):
         sequence = info.get("publication_sequence_number")
         if sequence:
             last = self._last_sequence.get(topic)
-            if last is not None and sequence > last + 1 and self._single_publisher.get(topic, False):
-                self.sequence_gaps[topic] = self.sequence_gaps.get(topic, 0) + (sequence - last - 1)
+            if (
+                last is not None
+                and sequence > last + 1
+                and self._single_publisher.get(topic, False)
+            ):
+                self.sequence_gaps[topic] = self.sequence_gaps.get(topic, 0) + (
+                    sequence - last - 1
+                )
             self._last_sequence[topic] = sequence
 
     # ------------------------------------------------------------------ controller configuration
@@ -435,7 +489,9 @@ class BagRecorder(Node):
         present = self.controller_name in self.get_fully_qualified_node_names()
         if not present:
             if self._controller_seen:
-                self.get_logger().info(f"{self.controller_name} is gone; its configuration will be fetched again")
+                self.get_logger().info(
+                    f"{self.controller_name} is gone; its configuration will be fetched again"
+                )
             self._controller_seen = False
             return
         if self._controller_seen or self._config_request is not None:
@@ -461,7 +517,10 @@ class BagRecorder(Node):
         if result is None:
             return
         self._controller_seen = True
-        config = {name: _plain(parameter_value_to_python(value)) for name, value in zip(names, result.values)}
+        config = {
+            name: _plain(parameter_value_to_python(value))
+            for name, value in zip(names, result.values)
+        }
         self._store_controller_config(dict(sorted(config.items())), "fetched")
 
     def _on_parameter_event(self, event: ParameterEvent) -> None:
@@ -506,19 +565,35 @@ class BagRecorder(Node):
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     """The CLI of ``ros_ws/record.sh`` (ROS arguments already removed)."""
-    parser = argparse.ArgumentParser(prog="record.sh", description="Record a trainee session as a rosbag2 bag.")
-    parser.add_argument("topics", nargs="*", metavar="TOPIC", help="topics to record (default: the console's + /diagnostics)")
-    parser.add_argument("--output", "-o", help="bag folder (default: a dated folder under --sessions-dir)")
-    parser.add_argument("--sessions-dir", help="where dated session folders go (default: $ARASH_SESSIONS_DIR or ./sessions)")
+    parser = argparse.ArgumentParser(
+        prog="record.sh", description="Record a trainee session as a rosbag2 bag."
+    )
+    parser.add_argument(
+        "topics",
+        nargs="*",
+        metavar="TOPIC",
+        help="topics to record (default: the console's + /diagnostics)",
+    )
+    parser.add_argument(
+        "--output", "-o", help="bag folder (default: a dated folder under --sessions-dir)"
+    )
+    parser.add_argument(
+        "--sessions-dir",
+        help="where dated session folders go (default: $ARASH_SESSIONS_DIR or ./sessions)",
+    )
     parser.add_argument("--trainee", help="trainee ID")
     parser.add_argument("--trainer", help="trainer ID")
     parser.add_argument("--note", help="free-text note")
     parser.add_argument("--storage", choices=STORAGE_CHOICES, help="storage plugin (default mcap)")
     parser.add_argument("--ns", help=f"console namespace (default {DEFAULT_NAMESPACE})")
     parser.add_argument("--queue-depth", type=int, help="subscription queue depth (default 1000)")
-    parser.add_argument("--flush-period", type=float, help="longest time data stays in memory, s (default 0.5)")
     parser.add_argument(
-        "--test-fail-after", type=int, metavar="N",
+        "--flush-period", type=float, help="longest time data stays in memory, s (default 0.5)"
+    )
+    parser.add_argument(
+        "--test-fail-after",
+        type=int,
+        metavar="N",
         help="test hook: the writer thread fails with ENOSPC instead of writing message N+1",
     )
     return parser.parse_args(list(argv))

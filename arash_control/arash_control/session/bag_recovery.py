@@ -23,7 +23,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 
 from .bag_metadata import SIDECAR_NAME, BagError, to_yaml, utc_iso
 from .bag_writer import BagWriter
@@ -37,8 +44,8 @@ class BagCheck:
     path: Path
     storage: str
     crc_checked: bool  # the file carries CRCs (mcap written here); False: structure only
-    chunks: int        # mcap chunk records found (0 for sqlite3)
-    messages: int      # messages in intact chunks (mcap) or rows (sqlite3)
+    chunks: int  # mcap chunk records found (0 for sqlite3)
+    messages: int  # messages in intact chunks (mcap) or rows (sqlite3)
     damage: tuple[Damage, ...]
 
     @property
@@ -48,8 +55,16 @@ class BagCheck:
     def describe(self) -> str:
         """A paragraph: intact, or what is damaged where and what to do."""
         if self.ok:
-            how = "chunk, data and summary CRCs" if self.crc_checked else "structure only, the file has no CRCs"
-            return f"{self.path}: intact ({self.chunks} chunks, {self.messages} messages; checked: {how})" if self.storage == "mcap" else f"{self.path}: intact (sqlite3 integrity check)"
+            how = (
+                "chunk, data and summary CRCs"
+                if self.crc_checked
+                else "structure only, the file has no CRCs"
+            )
+            return (
+                f"{self.path}: intact ({self.chunks} chunks, {self.messages} messages; checked: {how})"
+                if self.storage == "mcap"
+                else f"{self.path}: intact (sqlite3 integrity check)"
+            )
         lines = [f"{self.path}: DAMAGED, {len(self.damage)} damaged part(s) of the storage file:"]
         lines += [f"  {d.describe()}" for d in self.damage]
         lines.append(f"  rebuild it from the intact parts with: ros_ws/recover_bag.sh {self.path}")
@@ -82,8 +97,23 @@ def check_bag(path: str | os.PathLike[str]) -> BagCheck:
                 result = [row[0] for row in conn.execute("PRAGMA quick_check")]
                 rows = conn.execute("SELECT COUNT(*) FROM messages").fetchone()[0]
         except sqlite3.DatabaseError as exc:
-            return BagCheck(path, storage, False, 0, 0, (Damage(0, file.stat().st_size, f"sqlite3 cannot read it: {exc}"),))
-        damage = () if result == ["ok"] else (Damage(0, file.stat().st_size, "sqlite3 integrity check: " + "; ".join(result[:5])),)
+            return BagCheck(
+                path,
+                storage,
+                False,
+                0,
+                0,
+                (Damage(0, file.stat().st_size, f"sqlite3 cannot read it: {exc}"),),
+            )
+        damage = (
+            ()
+            if result == ["ok"]
+            else (
+                Damage(
+                    0, file.stat().st_size, "sqlite3 integrity check: " + "; ".join(result[:5])
+                ),
+            )
+        )
         return BagCheck(path, storage, False, 0, int(rows), damage)
     with mapped_file(file) as buf:
         scan, crc_checked = check_finished_mcap(buf, len(buf))
@@ -103,7 +133,7 @@ class RecoveryReport:
     kept_original: Path
     truncated: bool  # the original ended in an incomplete record (expected after SIGKILL)
     damage: tuple[Damage, ...] = ()  # every damaged part, the truncated tail included
-    crc_checked: bool = False        # the chunks carried CRCs that were checked
+    crc_checked: bool = False  # the chunks carried CRCs that were checked
 
     @property
     def corrupt(self) -> tuple[Damage, ...]:
@@ -116,12 +146,16 @@ def _storage_file(path: Path) -> tuple[Path, str]:
     if not candidates:
         raise BagError(f"no .mcap or .db3 storage file in {path}")
     if len(candidates) > 1:
-        raise BagError(f"several storage files in {path}: {[c.name for c in candidates]}; recover one bag at a time")
+        raise BagError(
+            f"several storage files in {path}: {[c.name for c in candidates]}; recover one bag at a time"
+        )
     file = candidates[0]
     return file, "mcap" if file.suffix == ".mcap" else "sqlite3"
 
 
-def _scan_mcap(file: Path, *, finished: bool = False) -> tuple[list[tuple[str, str, str, int, bytes]], McapScan, bool]:
+def _scan_mcap(
+    file: Path, *, finished: bool = False
+) -> tuple[list[tuple[str, str, str, int, bytes]], McapScan, bool]:
     """Messages of the intact chunks of an mcap file: (topic, type, qos_yaml, time, data), the
     scan (damage), and whether CRCs were checked. ``finished``: the file has a footer (a
     complete bag being rebuilt), else it is what a kill or a write error left."""
@@ -141,9 +175,24 @@ def _scan_mcap(file: Path, *, finished: bool = False) -> tuple[list[tuple[str, s
                 continue
             topic, sid, _, metadata = channel
             schema = scan.schemas.get(sid)
-            messages.append((topic, schema[0] if schema else "", metadata.get("offered_qos_profiles", ""), log_time, data))
+            messages.append(
+                (
+                    topic,
+                    schema[0] if schema else "",
+                    metadata.get("offered_qos_profiles", ""),
+                    log_time,
+                    data,
+                )
+            )
     if orphans:
-        scan.damage.append(Damage(0, 0, f"{orphans} message(s) of intact chunks are on channels whose definition was lost", lost=orphans))
+        scan.damage.append(
+            Damage(
+                0,
+                0,
+                f"{orphans} message(s) of intact chunks are on channels whose definition was lost",
+                lost=orphans,
+            )
+        )
     return messages, scan, crc_checked
 
 
@@ -156,10 +205,16 @@ def _scan_sqlite(file: Path) -> tuple[list[tuple[str, str, str, int, bytes]], bo
                 row[0]: (row[1], row[2], row[3])
                 for row in conn.execute("SELECT id, name, type, offered_qos_profiles FROM topics")
             }
-            rows = conn.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id").fetchall()
+            rows = conn.execute(
+                "SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id"
+            ).fetchall()
     except sqlite3.Error as exc:
         raise BagError(f"cannot read {file}: {exc}") from exc
-    return [(topics[t][0], topics[t][1], topics[t][2], ts, bytes(data)) for t, ts, data in rows if t in topics], False
+    return [
+        (topics[t][0], topics[t][1], topics[t][2], ts, bytes(data))
+        for t, ts, data in rows
+        if t in topics
+    ], False
 
 
 def _parse_qos_yaml(text: str) -> list[Qos]:
@@ -183,7 +238,9 @@ def _parse_qos_yaml(text: str) -> list[Qos]:
     return out
 
 
-def recover_bag(path: str | os.PathLike[str], *, progress: Callable[[str], None] | None = None) -> RecoveryReport:
+def recover_bag(
+    path: str | os.PathLike[str], *, progress: Callable[[str], None] | None = None
+) -> RecoveryReport:
     """Rebuild a readable bag from what an interrupted recorder left on disk, or from the
     intact parts of a complete bag that :func:`check_bag` finds damaged.
 
@@ -214,7 +271,9 @@ def recover_bag(path: str | os.PathLike[str], *, progress: Callable[[str], None]
     if meta.exists():
         check = check_bag(path)
         if check.ok:
-            raise BagError(f"{path} has a metadata.yaml and its storage file checks intact: nothing to recover")
+            raise BagError(
+                f"{path} has a metadata.yaml and its storage file checks intact: nothing to recover"
+            )
         if storage != "mcap":
             raise BagError(f"{check.describe()}\n  a complete sqlite3 bag cannot be rebuilt here")
         with suppress(yaml.YAMLError, OSError, AttributeError, TypeError, KeyError):
@@ -225,7 +284,12 @@ def recover_bag(path: str | os.PathLike[str], *, progress: Callable[[str], None]
         sidecar = path / SIDECAR_NAME
         if sidecar.is_file():
             with suppress(yaml.YAMLError, OSError, AttributeError, TypeError):
-                custom = {str(k): str(v) for k, v in (yaml.safe_load(sidecar.read_text(encoding="utf-8")) or {}).get("custom_data", {}).items()}
+                custom = {
+                    str(k): str(v)
+                    for k, v in (yaml.safe_load(sidecar.read_text(encoding="utf-8")) or {})
+                    .get("custom_data", {})
+                    .items()
+                }
         origin = "an interrupted recording"
     say(f"reading {file.name} ({file.stat().st_size} bytes, {storage})")
     damage: tuple[Damage, ...] = ()
@@ -241,9 +305,14 @@ def recover_bag(path: str | os.PathLike[str], *, progress: Callable[[str], None]
         detail = "".join(f"; {d.describe()}" for d in damage)
         raise BagError(f"no complete message found in {file}{detail}")
     custom["stop_reason"] = (
-        custom.get("stop_reason", "") + ("; " if custom.get("stop_reason") else "")
+        custom.get("stop_reason", "")
+        + ("; " if custom.get("stop_reason") else "")
         + f"recovered by recover_bag at {utc_iso(time.time_ns())} from {origin}"
-        + (f"; CORRUPTION: {len(corrupt)} damaged part(s) skipped (see recovery_damage)" if corrupt else "")
+        + (
+            f"; CORRUPTION: {len(corrupt)} damaged part(s) skipped (see recovery_damage)"
+            if corrupt
+            else ""
+        )
     )
     if corrupt:
         custom["recovery_damage"] = to_yaml([d.describe() for d in corrupt]).strip()
@@ -264,7 +333,9 @@ def recover_bag(path: str | os.PathLike[str], *, progress: Callable[[str], None]
     except (OSError, BagError) as exc:  # BagWriteError from close, BagError from open: a full disk
         shutil.rmtree(staging_root, ignore_errors=True)
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        raise BagError(f"cannot write the recovered bag next to {path}: {reason}; nothing in {path} was changed") from exc
+        raise BagError(
+            f"cannot write the recovered bag next to {path}: {reason}; nothing in {path} was changed"
+        ) from exc
     original = file.with_name(file.name + ".orig")
     file.rename(original)
     if meta.exists():
@@ -276,13 +347,15 @@ def recover_bag(path: str | os.PathLike[str], *, progress: Callable[[str], None]
     with suppress(OSError):
         (path / SIDECAR_NAME).unlink()
     say(f"recovered {len(messages)} messages on {len(counts)} topics into {path}")
-    return RecoveryReport(path, storage, len(messages), counts, original, truncated, damage, crc_checked)
+    return RecoveryReport(
+        path, storage, len(messages), counts, original, truncated, damage, crc_checked
+    )
 
 
 #: Exit codes of ``recover_bag.sh``.
-EXIT_RECOVERED = 0        # recovered; at most a truncated tail (expected after a kill)
-EXIT_ERROR = 1            # nothing written (not a bag, nothing recoverable, disk full)
-EXIT_CORRUPT = 3          # recovered, but corrupted parts were skipped: messages were lost
+EXIT_RECOVERED = 0  # recovered; at most a truncated tail (expected after a kill)
+EXIT_ERROR = 1  # nothing written (not a bag, nothing recoverable, disk full)
+EXIT_CORRUPT = 3  # recovered, but corrupted parts were skipped: messages were lost
 
 
 def main_recover(argv: Sequence[str] | None = None) -> int:
@@ -299,10 +372,14 @@ def main_recover(argv: Sequence[str] | None = None) -> int:
         epilog="exit codes: 0 recovered (at most an incomplete last record, as a kill leaves); "
         "3 recovered, but corrupted parts were skipped; 1 error, nothing changed",
     )
-    parser.add_argument("bag", help="bag folder left by a killed recorder (no metadata.yaml), or a damaged bag")
+    parser.add_argument(
+        "bag", help="bag folder left by a killed recorder (no metadata.yaml), or a damaged bag"
+    )
     args = parser.parse_args(argv)
     try:
-        report = recover_bag(args.bag, progress=lambda text: print(f"recover_bag: {text}", file=sys.stderr))
+        report = recover_bag(
+            args.bag, progress=lambda text: print(f"recover_bag: {text}", file=sys.stderr)
+        )
     except BagError as exc:
         print(f"recover_bag: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
@@ -314,7 +391,11 @@ def main_recover(argv: Sequence[str] | None = None) -> int:
     print(
         f"recover_bag: {report.messages} messages in {report.path} ({report.storage}); "
         f"original kept as {report.kept_original.name}"
-        + (f" (it ended in an incomplete record at bytes {tail.start}-{tail.end}, as expected after a kill)" if tail else "")
+        + (
+            f" (it ended in an incomplete record at bytes {tail.start}-{tail.end}, as expected after a kill)"
+            if tail
+            else ""
+        )
     )
     if report.corrupt:
         lost = [d.lost for d in report.corrupt]
@@ -325,7 +406,9 @@ def main_recover(argv: Sequence[str] | None = None) -> int:
         )
         return EXIT_CORRUPT
     if report.storage == "mcap" and not report.crc_checked:
-        print("recover_bag: note: the chunks carry no CRCs (an older bag): corruption inside them cannot be detected")
+        print(
+            "recover_bag: note: the chunks carry no CRCs (an older bag): corruption inside them cannot be detected"
+        )
     return EXIT_RECOVERED
 
 

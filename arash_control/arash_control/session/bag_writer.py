@@ -248,7 +248,9 @@ class BagWriter:
         if storage not in STORAGE_CHOICES:
             raise BagError(f"storage must be one of {STORAGE_CHOICES}, got {storage!r}")
         if not (flush_period > 0 and math.isfinite(flush_period)):
-            raise BagError(f"flush_period must be a positive number of seconds, got {flush_period!r}")
+            raise BagError(
+                f"flush_period must be a positive number of seconds, got {flush_period!r}"
+            )
         self.path = Path(path)
         self.storage = storage
         self.flush_period = float(flush_period)
@@ -280,12 +282,16 @@ class BagWriter:
         for ancestor in self.path.parents:
             if ancestor.exists():
                 if not ancestor.is_dir():
-                    raise BagError(f"cannot create the bag {self.path}: {ancestor} is a file, not a folder")
+                    raise BagError(
+                        f"cannot create the bag {self.path}: {ancestor} is a file, not a folder"
+                    )
                 break
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise BagError(f"cannot create the folder {self.path.parent}: {exc.strerror or exc}") from exc
+            raise BagError(
+                f"cannot create the folder {self.path.parent}: {exc.strerror or exc}"
+            ) from exc
         if not os.access(self.path.parent, os.W_OK):
             raise BagError(f"cannot write in {self.path.parent}: permission denied")
         plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3
@@ -300,7 +306,9 @@ class BagWriter:
             self._write_sidecar()
         except OSError as exc:
             self.abort()
-            raise BagError(f"cannot write in the bag folder {self.path}: {exc.strerror or exc}") from exc
+            raise BagError(
+                f"cannot write in the bag folder {self.path}: {exc.strerror or exc}"
+            ) from exc
         self._last_flush = time.monotonic()
         return self
 
@@ -415,10 +423,14 @@ class BagWriter:
         known = self._connections.get(topic)
         if known is not None:
             if known.msgtype != msgtype:
-                raise BagError(f"topic {topic} is recorded as {known.msgtype}, cannot add it as {msgtype}")
+                raise BagError(
+                    f"topic {topic} is recorded as {known.msgtype}, cannot add it as {msgtype}"
+                )
             return
         if msgtype not in TYPESTORE.fielddefs:
-            raise BagError(f"topic {topic}: message type {msgtype} is not in the ROS 2 Jazzy typestore")
+            raise BagError(
+                f"topic {topic}: message type {msgtype} is not in the ROS 2 Jazzy typestore"
+            )
         try:
             connection = writer.add_connection(
                 topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=list(qos_profiles)
@@ -441,7 +453,9 @@ class BagWriter:
         if connection is None:
             raise BagError(f"topic {topic} was not added to the bag {self.path}")
         if self.storage_error is not None:
-            raise OSError(self.storage_error.errno, f"the bag storage failed before: {self.storage_error}")
+            raise OSError(
+                self.storage_error.errno, f"the bag storage failed before: {self.storage_error}"
+            )
         try:
             writer.write(connection, int(timestamp_ns), data)
         except sqlite3.OperationalError as exc:  # sqlite reports ENOSPC/EIO as OperationalError
@@ -477,7 +491,9 @@ class BagWriter:
         writer = self._require_open()
         self._last_flush = time.monotonic()
         if self.storage_error is not None:
-            raise OSError(self.storage_error.errno, f"the bag storage failed before: {self.storage_error}")
+            raise OSError(
+                self.storage_error.errno, f"the bag storage failed before: {self.storage_error}"
+            )
         try:
             self._flush_storage(writer)
         except OSError as exc:

@@ -90,7 +90,7 @@ class _Chunk:
     end: int
     time_range: tuple[int, int]
     messages: list[tuple[int, int, int, bytes]]  # (channel id, sequence, log time [ns], data)
-    index: dict[int, list[tuple[int, int]]]       # expected message index: cid -> (time, offset)
+    index: dict[int, list[tuple[int, int]]]  # expected message index: cid -> (time, offset)
     crc_checked: bool
 
 
@@ -98,14 +98,18 @@ class _Chunk:
 class McapScan:
     """What :func:`scan_mcap_bytes` found in a data section."""
 
-    schemas: dict[int, tuple[str, str, bytes]] = field(default_factory=dict)      # id -> name, encoding, data
+    schemas: dict[int, tuple[str, str, bytes]] = field(
+        default_factory=dict
+    )  # id -> name, encoding, data
     channels: dict[int, tuple[str, int, str, dict[str, str]]] = field(default_factory=dict)
     chunks: list[_Chunk] = field(default_factory=list)
     damage: list[Damage] = field(default_factory=list)
-    index_counts: dict[int, int] = field(default_factory=dict)  # chunk number -> messages in its index
+    index_counts: dict[int, int] = field(
+        default_factory=dict
+    )  # chunk number -> messages in its index
     data_end: int | None = None  # offset of the DataEnd record (a finished file)
     chunk_count: int = 0
-    unchecked_chunks: int = 0    # chunks with a CRC of 0 (written by rosbags itself, before CRCs)
+    unchecked_chunks: int = 0  # chunks with a CRC of 0 (written by rosbags itself, before CRCs)
 
 
 def _u16(buf: Any, at: int) -> int:
@@ -144,9 +148,14 @@ def _record_bounds(buf: Any, pos: int, size: int) -> tuple[int, int]:
     end = pos + 9 + _u64(buf, pos + 1)
     if op not in _MCAP_OPCODES:
         # The length after it may still be right (a damaged opcode): say where it would end.
-        raise _Damaged(f"byte 0x{op:02x} is not an mcap record opcode", end=end if end <= size else None)
+        raise _Damaged(
+            f"byte 0x{op:02x} is not an mcap record opcode", end=end if end <= size else None
+        )
     if end > size:
-        raise _Damaged(f"a record (opcode 0x{op:02x}) of {end - pos - 9} bytes runs past the end of the file", incomplete=True)
+        raise _Damaged(
+            f"a record (opcode 0x{op:02x}) of {end - pos - 9} bytes runs past the end of the file",
+            incomplete=True,
+        )
     return op, end
 
 
@@ -161,7 +170,9 @@ def _parse_schema(buf: Any, at: int, end: int) -> tuple[int, tuple[str, str, byt
     return sid, (name, encoding, bytes(buf[at + 4 : end]))
 
 
-def _parse_channel(buf: Any, at: int, end: int) -> tuple[int, tuple[str, int, str, dict[str, str]]]:
+def _parse_channel(
+    buf: Any, at: int, end: int
+) -> tuple[int, tuple[str, int, str, dict[str, str]]]:
     if at + 4 > end:
         raise _Damaged("a channel record is too short")
     cid, sid = _u16(buf, at), _u16(buf, at + 2)
@@ -243,7 +254,9 @@ def _parse_chunk(buf: Any, pos: int, end: int, number: int) -> tuple[_Chunk, dic
     return chunk, schemas, channels
 
 
-def _plausibly_torn(buf: Any, pos: int, size: int, expected_index: dict[int, list[tuple[int, int]]] | None) -> bool:
+def _plausibly_torn(
+    buf: Any, pos: int, size: int, expected_index: dict[int, list[tuple[int, int]]] | None
+) -> bool:
     """Whether the record at ``pos`` that runs past the end of the file is one a writer began
     (its fields that are on disk agree with its length), not one whose length was corrupted."""
     if size - pos < 9:
@@ -314,7 +327,11 @@ def scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> McapScan:
     pos = 8
     if size < 8 or bytes(buf[:8]) != MCAP_MAGIC:
         nxt = _resync(buf, 0, size, finished=finished)
-        scan.damage.append(Damage(0, nxt if nxt is not None else size, "the file does not start with the mcap magic"))
+        scan.damage.append(
+            Damage(
+                0, nxt if nxt is not None else size, "the file does not start with the mcap magic"
+            )
+        )
         if nxt is None:
             return scan
         pos = nxt
@@ -335,7 +352,9 @@ def scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> McapScan:
             if op == 0x01:
                 profile, _ = _text(buf, pos + 9, end)
                 if profile != "ros2":
-                    raise _Damaged(f"the file header's profile is {profile!r}, not 'ros2'", end=end)
+                    raise _Damaged(
+                        f"the file header's profile is {profile!r}, not 'ros2'", end=end
+                    )
             elif op == 0x03:
                 sid, schema = _parse_schema(buf, pos + 9, end)
                 if scan.schemas.get(sid, schema) != schema:
@@ -358,7 +377,10 @@ def scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> McapScan:
                     if end - pos - 9 >= 16:
                         exc.time_range = struct.unpack_from("<QQ", buf, pos + 9)
                     raise
-                for kind, defined, known in ((0x03, schemas, scan.schemas), (0x04, channels, scan.channels)):
+                for kind, defined, known in (
+                    (0x03, schemas, scan.schemas),
+                    (0x04, channels, scan.channels),
+                ):
                     for key, value in defined.items():
                         if known.setdefault(key, value) == value:
                             continue
@@ -367,7 +389,13 @@ def scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> McapScan:
                         if where is None or not chunk.crc_checked:
                             raise _Damaged(f"{name} {key} is defined twice, differently", end=end)
                         known[key] = value
-                        scan.damage.append(Damage(*where, f"{name} record {key} disagrees with its CRC-checked copy in chunk {chunk.number}: corrupted (the copy is used)", lost=0))
+                        scan.damage.append(
+                            Damage(
+                                *where,
+                                f"{name} record {key} disagrees with its CRC-checked copy in chunk {chunk.number}: corrupted (the copy is used)",
+                                lost=0,
+                            )
+                        )
                 scan.chunks.append(chunk)
                 scan.unchecked_chunks += 0 if chunk.crc_checked else 1
                 expected_index = dict(chunk.index)
@@ -378,15 +406,26 @@ def scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> McapScan:
                 if entries % 16 or 6 + entries != end - pos - 9:
                     raise _Damaged("a message index record's lengths disagree", end=end)
                 if owner is not None:
-                    listed = [struct.unpack_from("<QQ", buf, pos + 15 + 16 * k) for k in range(entries // 16)]
+                    listed = [
+                        struct.unpack_from("<QQ", buf, pos + 15 + 16 * k)
+                        for k in range(entries // 16)
+                    ]
                     if expected_index is not None and expected_index.pop(cid, None) != listed:
                         number, owner = owner, None
-                        raise _Damaged(f"the message index of chunk {number} (channel {cid}) disagrees with the chunk", end=end)
+                        raise _Damaged(
+                            f"the message index of chunk {number} (channel {cid}) disagrees with the chunk",
+                            end=end,
+                        )
                     scan.index_counts[owner] = scan.index_counts.get(owner, 0) + len(listed)
             elif op == 0x05:
-                raise _Damaged("a message record outside a chunk (this writer puts every message in a chunk)", end=end)
+                raise _Damaged(
+                    "a message record outside a chunk (this writer puts every message in a chunk)",
+                    end=end,
+                )
             elif op in (0x02, 0x08, 0x0A, 0x0B, 0x0D, 0x0E):
-                raise _Damaged(f"a summary record (opcode 0x{op:02x}) in the data section", end=end)
+                raise _Damaged(
+                    f"a summary record (opcode 0x{op:02x}) in the data section", end=end
+                )
             # 0x09 attachment, 0x0C metadata (rosbags' rosbag2 metadata): kept as they are.
             if op not in (0x06, 0x07):
                 owner = None
@@ -410,8 +449,20 @@ def scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> McapScan:
             if nxt is None:
                 # Only an incomplete last record (or the zeros a power cut can leave) is what an
                 # interrupted write leaves; a complete record that is wrong is corruption.
-                torn = (exc.incomplete and _plausibly_torn(buf, pos, size, expected_index if owner else None)) or not any(bytes(buf[pos:size]))
-                scan.damage.append(Damage(pos, size, exc.reason, chunk_number, time_range_ns=time_range, truncation=torn and not finished))
+                torn = (
+                    exc.incomplete
+                    and _plausibly_torn(buf, pos, size, expected_index if owner else None)
+                ) or not any(bytes(buf[pos:size]))
+                scan.damage.append(
+                    Damage(
+                        pos,
+                        size,
+                        exc.reason,
+                        chunk_number,
+                        time_range_ns=time_range,
+                        truncation=torn and not finished,
+                    )
+                )
                 break
             reason = exc.reason
             if chunk_number is None and nxt == exc.end and _is_chunk_body(buf, pos, nxt):
@@ -443,7 +494,9 @@ def _count_losses(scan: McapScan) -> None:
     chunk whose message index was read is given that count; the rest of the gap goes to the
     first damage of the group.
     """
-    with_sequences = bool(scan.chunks) and all(seq > 0 for chunk in scan.chunks for _, seq, _, _ in chunk.messages)
+    with_sequences = bool(scan.chunks) and all(
+        seq > 0 for chunk in scan.chunks for _, seq, _, _ in chunk.messages
+    )
     groups: dict[int, list[int]] = {}
     for k, damage in enumerate(scan.damage):
         if not damage.truncation:
@@ -506,7 +559,12 @@ def check_finished_mcap(buf: Any, size: int) -> tuple[McapScan, bool]:
     """Scan a finished mcap file (one with a footer) and check its data-section and summary
     CRCs; returns the scan and whether any CRC was there to check."""
     limit, summary_start = size, 0
-    footer = size >= 8 + 37 and bytes(buf[size - 8 : size]) == MCAP_MAGIC and buf[size - 37] == 0x02 and _u64(buf, size - 36) == 20
+    footer = (
+        size >= 8 + 37
+        and bytes(buf[size - 8 : size]) == MCAP_MAGIC
+        and buf[size - 37] == 0x02
+        and _u64(buf, size - 36) == 20
+    )
     if footer:
         summary_start = _u64(buf, size - 28)
         footer = 8 + 13 <= summary_start <= size - 37
@@ -515,16 +573,42 @@ def check_finished_mcap(buf: Any, size: int) -> tuple[McapScan, bool]:
     scan = scan_mcap_bytes(buf, limit, finished=True)
     crc_checked = scan.chunk_count > scan.unchecked_chunks
     if not footer:
-        scan.damage.append(Damage(max(0, size - 37), size, "the footer at the end of the file is damaged: the summary cannot be checked"))
+        scan.damage.append(
+            Damage(
+                max(0, size - 37),
+                size,
+                "the footer at the end of the file is damaged: the summary cannot be checked",
+            )
+        )
         return scan, crc_checked
     data_crc, summary_crc = _u32(buf, summary_start - 4), _u32(buf, size - 12)
-    if data_crc and not scan.damage and bytes(buf[summary_start - 13 : summary_start - 4]) == _DATA_END_RECORD:
+    if (
+        data_crc
+        and not scan.damage
+        and bytes(buf[summary_start - 13 : summary_start - 4]) == _DATA_END_RECORD
+    ):
         if _crc(buf, 0, summary_start - 13) != data_crc:
-            scan.damage.append(Damage(0, summary_start, (
-                "the data section's CRC does not match although every chunk checks: a record outside the "
-                "chunks (file header, metadata) or the CRC itself is corrupted; no message is affected"), lost=0))
+            scan.damage.append(
+                Damage(
+                    0,
+                    summary_start,
+                    (
+                        "the data section's CRC does not match although every chunk checks: a record outside the "
+                        "chunks (file header, metadata) or the CRC itself is corrupted; no message is affected"
+                    ),
+                    lost=0,
+                )
+            )
     if summary_crc and _crc(buf, summary_start, size - 12) != summary_crc:
-        scan.damage.append(Damage(summary_start, size, (
-            "the summary's CRC does not match: the index at the end of the file is corrupted (the chunks "
-            "are intact, but readers that use the index may miss or misplace messages)"), lost=0))
+        scan.damage.append(
+            Damage(
+                summary_start,
+                size,
+                (
+                    "the summary's CRC does not match: the index at the end of the file is corrupted (the chunks "
+                    "are intact, but readers that use the index may miss or misplace messages)"
+                ),
+                lost=0,
+            )
+        )
     return scan, crc_checked or bool(data_crc or summary_crc)

@@ -52,7 +52,14 @@ JOY = "sensor_msgs/msg/Joy"
 STRING = "std_msgs/msg/String"
 BUTTON_NAMES = ("handle", "pedal")
 #: Console topics the report uses (relative to the namespace).
-REPORT_TOPICS = ("measured_js", "setpoint_js", "servo_jf", "buttons", "operating_state", CONTROLLER_CONFIG_TOPIC)
+REPORT_TOPICS = (
+    "measured_js",
+    "setpoint_js",
+    "servo_jf",
+    "buttons",
+    "operating_state",
+    CONTROLLER_CONFIG_TOPIC,
+)
 JOINT_UNITS = ("rad", "rad", "m")
 
 
@@ -91,18 +98,20 @@ class SessionData:
     namespace: str
     custom: dict[str, str]
     topic_counts: dict[str, int]
-    position: Series | None = None          # measured q (n, 3)
-    velocity: Series | None = None          # measured qd (n, 3), same stamps as position
-    measured_effort: Series | None = None   # effort in force (n, 3)
-    setpoint: Series | None = None          # q_d (n, 3)
-    command: Series | None = None           # servo_jf effort (n, 3)
-    buttons: Series | None = None           # (n, 2) 0/1
-    states: list[tuple[int, str]] = field(default_factory=list)          # (receive t_ns, state)
-    configs: list[tuple[int, dict[str, Any]]] = field(default_factory=list)  # (receive t_ns, parameters)
+    position: Series | None = None  # measured q (n, 3)
+    velocity: Series | None = None  # measured qd (n, 3), same stamps as position
+    measured_effort: Series | None = None  # effort in force (n, 3)
+    setpoint: Series | None = None  # q_d (n, 3)
+    command: Series | None = None  # servo_jf effort (n, 3)
+    buttons: Series | None = None  # (n, 2) 0/1
+    states: list[tuple[int, str]] = field(default_factory=list)  # (receive t_ns, state)
+    configs: list[tuple[int, dict[str, Any]]] = field(
+        default_factory=list
+    )  # (receive t_ns, parameters)
     #: (receive time, header stamp) [ns] of every measured_js: maps a receive time onto the
     #: samples' clock (they differ when the console runs lock-step or the recording lags).
     clock_bridge: tuple[np.ndarray, np.ndarray] | None = None
-    skipped: dict[str, int] = field(default_factory=dict)                # reason -> count
+    skipped: dict[str, int] = field(default_factory=dict)  # reason -> count
 
 
 # -------------------------------------------------------------------------------------- reading
@@ -156,13 +165,22 @@ def load_session(
     ns = console_namespace(info)
     topic_of = {name: f"{ns.rstrip('/')}/{name}" for name in REPORT_TOPICS}
     wanted = {t for t in topic_of.values() if t in info.topics}
-    data = SessionData(bag=bag, namespace=ns, custom=info.custom_data, topic_counts={t: s.count for t, s in info.topics.items()})
+    data = SessionData(
+        bag=bag,
+        namespace=ns,
+        custom=info.custom_data,
+        topic_counts={t: s.count for t, s in info.topics.items()},
+    )
     rows: dict[str, list] = {"measured": [], "setpoint": [], "command": [], "buttons": []}
     bridge: list[tuple[int, int]] = []
     total = max(1, sum(info.topics[t].count for t in wanted))
     done = 0
     last_report = time.monotonic()
-    kind_of = {topic_of["measured_js"]: "measured", topic_of["setpoint_js"]: "setpoint", topic_of["servo_jf"]: "command"}
+    kind_of = {
+        topic_of["measured_js"]: "measured",
+        topic_of["setpoint_js"]: "setpoint",
+        topic_of["servo_jf"]: "command",
+    }
 
     def skip(reason: str) -> None:
         data.skipped[reason] = data.skipped.get(reason, 0) + 1
@@ -208,14 +226,21 @@ def load_session(
         if not picked:
             return None
         picked.sort(key=lambda item: item[0])
-        return Series(np.array([t for t, _ in picked], dtype=np.int64), np.array([v for _, v in picked]))
+        return Series(
+            np.array([t for t, _ in picked], dtype=np.int64), np.array([v for _, v in picked])
+        )
 
     if bridge:
         bridge.sort()
-        data.clock_bridge = (np.array([r for r, _ in bridge], dtype=np.int64), np.array([s for _, s in bridge], dtype=np.int64))
+        data.clock_bridge = (
+            np.array([r for r, _ in bridge], dtype=np.int64),
+            np.array([s for _, s in bridge], dtype=np.int64),
+        )
     data.position = series(rows["measured"], "position")
     if data.position is not None:
-        with_velocity = [(t, f) for t, f in rows["measured"] if "position" in f and "velocity" in f]
+        with_velocity = [
+            (t, f) for t, f in rows["measured"] if "position" in f and "velocity" in f
+        ]
         if len(with_velocity) == len(data.position):
             data.velocity = series(with_velocity, "velocity")
     data.measured_effort = series(rows["measured"], "effort")
@@ -286,7 +311,15 @@ def compute_metrics(
     t0 = _session_start(data)
     arrays["t0_ns"] = np.array([t0])
     if data.position is None or len(data.position) < 2:
-        for key in ("duration_s", "tip_path_length_m", "tip_speed_m_s", "time_near_limits_s", "tremor_index", "tip_error_um", "joint_error"):
+        for key in (
+            "duration_s",
+            "tip_path_length_m",
+            "tip_speed_m_s",
+            "time_near_limits_s",
+            "tremor_index",
+            "tip_error_um",
+            "joint_error",
+        ):
             unavailable[key] = "no measured_js positions in the bag"
     else:
         q = data.position.values
@@ -300,18 +333,27 @@ def compute_metrics(
         metrics["sample_rate_hz"] = float(1.0 / np.median(np.diff(t))) if len(t) > 1 else None
         metrics["tip_path_length_m"] = float(np.sum(np.linalg.norm(np.diff(tip, axis=0), axis=1)))
         if data.velocity is not None:
-            tip_velocity = np.array([model.jacobian(qi)[:3] @ qdi for qi, qdi in zip(q, data.velocity.values)])
+            tip_velocity = np.array(
+                [model.jacobian(qi)[:3] @ qdi for qi, qdi in zip(q, data.velocity.values)]
+            )
             metrics["tip_velocity_source"] = "Jv(q) qd from measured_js velocity"
         else:
             tip_velocity = np.gradient(tip, t, axis=0)
-            metrics["tip_velocity_source"] = "differences of the tip positions (measured_js has no velocity)"
+            metrics["tip_velocity_source"] = (
+                "differences of the tip positions (measured_js has no velocity)"
+            )
         arrays["tip_velocity"] = tip_velocity
         speed = np.linalg.norm(tip_velocity, axis=1)
         arrays["speed"] = speed
         dt = sample_intervals(t)
-        metrics["tip_speed_m_s"] = {"mean": float(np.sum(speed * dt) / np.sum(dt)), "peak": float(np.max(speed))}
+        metrics["tip_speed_m_s"] = {
+            "mean": float(np.sum(speed * dt) / np.sum(dt)),
+            "peak": float(np.max(speed)),
+        }
         margin = np.asarray(settings.limit_margin)
-        near = np.any((q <= model.workspace_lower + margin) | (q >= model.workspace_upper - margin), axis=1)
+        near = np.any(
+            (q <= model.workspace_lower + margin) | (q >= model.workspace_upper - margin), axis=1
+        )
         arrays["near_limit"] = near
         metrics["time_near_limits_s"] = float(np.sum(dt[near]))
         metrics["limit_margin"] = {name: float(m) for name, m in zip(JOINT_NAMES, margin)}
@@ -341,7 +383,11 @@ def compute_metrics(
                 joint_error = q[ok] - q_d
                 arrays["joint_error"] = joint_error
                 metrics["joint_error"] = {
-                    name: {"max": float(np.max(np.abs(joint_error[:, i]))), "rms": float(np.sqrt(np.mean(joint_error[:, i] ** 2))), "unit": unit}
+                    name: {
+                        "max": float(np.max(np.abs(joint_error[:, i]))),
+                        "rms": float(np.sqrt(np.mean(joint_error[:, i] ** 2))),
+                        "unit": unit,
+                    }
                     for i, (name, unit) in enumerate(zip(JOINT_NAMES, JOINT_UNITS))
                 }
     if data.command is None:
@@ -351,14 +397,20 @@ def compute_metrics(
         arrays["t_command"] = (data.command.t_ns - t0) / 1e9
         arrays["command"] = effort
         metrics["effort"] = {
-            name: {"rms": float(np.sqrt(np.mean(effort[:, i] ** 2))), "peak": float(np.max(np.abs(effort[:, i]))), "unit": unit}
+            name: {
+                "rms": float(np.sqrt(np.mean(effort[:, i] ** 2))),
+                "peak": float(np.max(np.abs(effort[:, i]))),
+                "unit": unit,
+            }
             for i, (name, unit) in enumerate(zip(JOINT_NAMES, ("N m", "N m", "N")))
         }
     if data.buttons is None:
         unavailable["buttons"] = "no buttons in the bag"
     else:
         metrics["buttons"] = _button_use(data, t0)
-    metrics["operating_states"] = [{"t_s": (_on_sample_clock(data, t) - t0) / 1e9, "state": s} for t, s in data.states]
+    metrics["operating_states"] = [
+        {"t_s": (_on_sample_clock(data, t) - t0) / 1e9, "state": s} for t, s in data.states
+    ]
     metrics["controller_modes"] = _mode_changes(data, t0)
     return metrics, unavailable, arrays
 
@@ -375,7 +427,9 @@ def _on_sample_clock(data: SessionData, receive_ns: int) -> int:
 def _session_start(data: SessionData) -> int:
     if data.position is not None and len(data.position):
         return int(data.position.t_ns[0])  # t = 0 at the first measured sample
-    firsts = [s.t_ns[0] for s in (data.setpoint, data.command, data.buttons) if s is not None and len(s)]
+    firsts = [
+        s.t_ns[0] for s in (data.setpoint, data.command, data.buttons) if s is not None and len(s)
+    ]
     firsts += [_on_sample_clock(data, t) for t, _ in data.states[:1] + data.configs[:1]]
     return int(min(firsts)) if firsts else 0
 
@@ -386,7 +440,11 @@ def _match(t_ref: np.ndarray, t_other: np.ndarray) -> np.ndarray:
     if len(t_other) == 0:
         return np.full(len(t_ref), -1)
     period = float(np.median(np.diff(t_ref))) if len(t_ref) > 1 else 1e6
-    pos = np.clip(np.searchsorted(t_other, t_ref), 1, len(t_other) - 1) if len(t_other) > 1 else np.zeros(len(t_ref), dtype=int)
+    pos = (
+        np.clip(np.searchsorted(t_other, t_ref), 1, len(t_other) - 1)
+        if len(t_other) > 1
+        else np.zeros(len(t_ref), dtype=int)
+    )
     if len(t_other) > 1:
         left = pos - 1
         pick = np.where(np.abs(t_other[left] - t_ref) <= np.abs(t_other[pos] - t_ref), left, pos)
@@ -402,12 +460,16 @@ def _tremor(t, tip_velocity, settings, unavailable, arrays) -> dict[str, Any]:
         return {}
     fs = 1.0 / float(np.median(np.diff(t)))
     if fs < 2.0 * high:
-        unavailable["tremor_index"] = f"sample rate {fs:.1f} Hz is below twice the band's upper edge {high} Hz"
+        unavailable["tremor_index"] = (
+            f"sample rate {fs:.1f} Hz is below twice the band's upper edge {high} Hz"
+        )
         return {}
     segment = int(round(settings.welch_segment_s * fs))
     uniform_t = np.arange(t[0], t[-1], 1.0 / fs)
     if len(uniform_t) < segment:
-        unavailable["tremor_index"] = f"session shorter than one analysis window ({settings.welch_segment_s} s)"
+        unavailable["tremor_index"] = (
+            f"session shorter than one analysis window ({settings.welch_segment_s} s)"
+        )
         return {}
     resampled = np.column_stack([np.interp(uniform_t, t, tip_velocity[:, k]) for k in range(3)])
     freqs, psd = welch_psd(resampled, fs, segment)
@@ -435,7 +497,11 @@ def _button_use(data: SessionData, t0: int) -> dict[str, Any]:
         out[name] = {
             "presses": _edges(pressed),
             "held_s": float(np.sum((held_until - t)[pressed > 0.5])),
-            "press_times_s": [float(t[k]) for k in range(len(t)) if pressed[k] > 0.5 and (k == 0 or pressed[k - 1] <= 0.5)],
+            "press_times_s": [
+                float(t[k])
+                for k in range(len(t))
+                if pressed[k] > 0.5 and (k == 0 or pressed[k - 1] <= 0.5)
+            ],
         }
     return out
 
@@ -446,13 +512,27 @@ def _mode_changes(data: SessionData, t0: int) -> list[dict[str, Any]]:
     for t, config in data.configs:
         key = (config.get("mode"), config.get("control_law"), config.get("trajectory"))
         if key != last:
-            out.append({"t_s": (_on_sample_clock(data, t) - t0) / 1e9, "mode": key[0], "control_law": key[1], "trajectory": key[2]})
+            out.append(
+                {
+                    "t_s": (_on_sample_clock(data, t) - t0) / 1e9,
+                    "mode": key[0],
+                    "control_law": key[1],
+                    "trajectory": key[2],
+                }
+            )
             last = key
     return out
 
 
 # ---------------------------------------------------------------------------------------- plots
-def make_plots(data: SessionData, metrics: dict[str, Any], arrays: dict[str, np.ndarray], out: Path, *, model: ConsoleModel) -> list[str]:
+def make_plots(
+    data: SessionData,
+    metrics: dict[str, Any],
+    arrays: dict[str, np.ndarray],
+    out: Path,
+    *,
+    model: ConsoleModel,
+) -> list[str]:
     """Write the PNG plots that the data allows; returns their file names."""
     import matplotlib
 
@@ -476,7 +556,15 @@ def make_plots(data: SessionData, metrics: dict[str, Any], arrays: dict[str, np.
         ax.plot(tip[:, 0], tip[:, 1], tip[:, 2], lw=0.8, label="tip (measured)")
         if "tip_desired" in arrays:
             desired = arrays["tip_desired"] * 1e3
-            ax.plot(desired[:, 0], desired[:, 1], desired[:, 2], "--", lw=0.6, color="gray", label="tip (setpoint)")
+            ax.plot(
+                desired[:, 0],
+                desired[:, 1],
+                desired[:, 2],
+                "--",
+                lw=0.6,
+                color="gray",
+                label="tip (setpoint)",
+            )
         ax.scatter(*rcm, color="red", marker="*", s=120, label="RCM")
         ax.scatter(*tip[0], color="green", s=25, label="start")
         ax.scatter(*tip[-1], color="black", s=25, label="end")
@@ -492,14 +580,27 @@ def make_plots(data: SessionData, metrics: dict[str, Any], arrays: dict[str, np.
         scale = (180.0 / math.pi, 180.0 / math.pi, 1e3)
         units = ("deg", "deg", "mm")
         columns = 2 if "q_desired" in arrays else 1
-        fig, axes = plt.subplots(3, columns, figsize=(10 if columns == 2 else 7, 7), sharex=True, squeeze=False)
+        fig, axes = plt.subplots(
+            3, columns, figsize=(10 if columns == 2 else 7, 7), sharex=True, squeeze=False
+        )
         for i, name in enumerate(JOINT_NAMES):
             ax = axes[i, 0]
             ax.plot(t, q[:, i] * scale[i], lw=0.8, label="measured")
             if "q_desired" in arrays:
-                ax.plot(arrays["t_error"], arrays["q_desired"][:, i] * scale[i], "--", lw=0.8, label="setpoint")
+                ax.plot(
+                    arrays["t_error"],
+                    arrays["q_desired"][:, i] * scale[i],
+                    "--",
+                    lw=0.8,
+                    label="setpoint",
+                )
                 err_ax = axes[i, 1]
-                err_ax.plot(arrays["t_error"], arrays["joint_error"][:, i] * scale[i] * (1e3 if i == 2 else 1.0), lw=0.8, color="C3")
+                err_ax.plot(
+                    arrays["t_error"],
+                    arrays["joint_error"][:, i] * scale[i] * (1e3 if i == 2 else 1.0),
+                    lw=0.8,
+                    color="C3",
+                )
                 err_ax.set_ylabel(f"error {name} [{'um' if i == 2 else 'deg'}]")
             ax.axhline(model.workspace_lower[i] * scale[i], color="k", lw=0.5, ls=":")
             ax.axhline(model.workspace_upper[i] * scale[i], color="k", lw=0.5, ls=":")
@@ -530,7 +631,13 @@ def make_plots(data: SessionData, metrics: dict[str, Any], arrays: dict[str, np.
         for i, (name, unit) in enumerate(zip(JOINT_NAMES, ("N m", "N m", "N"))):
             axes[i].plot(arrays["t_command"], arrays["command"][:, i], lw=0.8, label="servo_jf")
             if data.measured_effort is not None:
-                axes[i].plot((data.measured_effort.t_ns - arrays["t0_ns"][0]) / 1e9, data.measured_effort.values[:, i], lw=0.6, alpha=0.7, label="applied")
+                axes[i].plot(
+                    (data.measured_effort.t_ns - arrays["t0_ns"][0]) / 1e9,
+                    data.measured_effort.values[:, i],
+                    lw=0.6,
+                    alpha=0.7,
+                    label="applied",
+                )
             for sign in (-1, 1):
                 axes[i].axhline(sign * limits[i], color="r", lw=0.6, ls=":")
             axes[i].set_ylabel(f"{name} [{unit}]")
@@ -543,7 +650,13 @@ def make_plots(data: SessionData, metrics: dict[str, Any], arrays: dict[str, np.
         low, high = metrics["tremor_band_hz"]
         fig, ax = plt.subplots(figsize=(7, 3.5))
         ax.semilogy(arrays["psd_f"][1:], arrays["psd"][1:] + 1e-30, lw=0.8)
-        ax.axvspan(low, high, color="C1", alpha=0.2, label=f"tremor band, index {metrics['tremor_index']:.3f}")
+        ax.axvspan(
+            low,
+            high,
+            color="C1",
+            alpha=0.2,
+            label=f"tremor band, index {metrics['tremor_index']:.3f}",
+        )
         ax.set_xlim(0, min(50.0, arrays["psd_f"][-1]))
         ax.set_xlabel("f [Hz]")
         ax.set_ylabel("tip-velocity PSD [m^2/s^2/Hz]")
@@ -557,7 +670,12 @@ def make_plots(data: SessionData, metrics: dict[str, Any], arrays: dict[str, np.
             tb = (data.buttons.t_ns - arrays["t0_ns"][0]) / 1e9
             end = arrays["t"][-1] if "t" in arrays else tb[-1]
             for i, name in enumerate(BUTTON_NAMES):
-                ax.step(np.append(tb, end), np.append(data.buttons.values[:, i], data.buttons.values[-1, i]) * 0.8 + 2 * i, where="post", label=name)
+                ax.step(
+                    np.append(tb, end),
+                    np.append(data.buttons.values[:, i], data.buttons.values[-1, i]) * 0.8 + 2 * i,
+                    where="post",
+                    label=name,
+                )
             ax.set_yticks([0.4, 2.4], list(BUTTON_NAMES))
         _draw_events(ax, t_events, annotate=True)
         ax.set_xlabel("t [s]")
@@ -614,7 +732,9 @@ def write_report(
     if not check.ok:
         # Figures from damaged data would look like a trainee's: refuse, name the damage.
         raise BagCorruptError(check)
-    data = load_session(bag, settings=settings, progress=progress)  # first: a bad bag creates nothing
+    data = load_session(
+        bag, settings=settings, progress=progress
+    )  # first: a bad bag creates nothing
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -628,15 +748,28 @@ def write_report(
     if progress is not None:
         progress("plotting")
     plots = make_plots(data, metrics, arrays, out, model=model)
-    session_keys = ("trainee", "trainer", "note", "namespace", "software_version", "start_time", "stop_reason")
+    session_keys = (
+        "trainee",
+        "trainer",
+        "note",
+        "namespace",
+        "software_version",
+        "start_time",
+        "stop_reason",
+    )
     recovery_damage = yaml.safe_load(data.custom.get("recovery_damage", "")) or []
     content = {
         "bag": str(bag),
         "integrity": {
             "storage": check.storage,
             "intact": True,
-            "checked": ("chunk, data and summary CRCs" if check.crc_checked else "structure only (no CRCs in this bag)")
-            if check.storage == "mcap" else "sqlite3 quick_check (no checksums of the data)",
+            "checked": (
+                "chunk, data and summary CRCs"
+                if check.crc_checked
+                else "structure only (no CRCs in this bag)"
+            )
+            if check.storage == "mcap"
+            else "sqlite3 quick_check (no checksums of the data)",
             "chunks": check.chunks,
             "messages": check.messages,
             # A bag rebuilt by recover_bag from damaged parts: what was skipped then.
@@ -652,7 +785,9 @@ def write_report(
         "settings": asdict(settings),
     }
     try:
-        (out / "report.json").write_text(json.dumps(content, indent=2, default=_json_default) + "\n", encoding="utf-8")
+        (out / "report.json").write_text(
+            json.dumps(content, indent=2, default=_json_default) + "\n", encoding="utf-8"
+        )
     except OSError as exc:
         raise ReportError(f"cannot write {out / 'report.json'}: {exc.strerror or exc}") from exc
     return Report(out, content, plots)
@@ -676,13 +811,19 @@ def summary_text(report: Report) -> str:
     for damage in integrity.get("recovery_damage", []):
         lines.append(f"  RECOVERED WITH LOSSES: {damage}")
     if "duration_s" in m:
-        lines.append(f"  duration {m['duration_s']:.1f} s, tip path {m['tip_path_length_m'] * 1e3:.1f} mm, "
-                     f"tip speed mean {m['tip_speed_m_s']['mean'] * 1e3:.1f} mm/s peak {m['tip_speed_m_s']['peak'] * 1e3:.1f} mm/s")
+        lines.append(
+            f"  duration {m['duration_s']:.1f} s, tip path {m['tip_path_length_m'] * 1e3:.1f} mm, "
+            f"tip speed mean {m['tip_speed_m_s']['mean'] * 1e3:.1f} mm/s peak {m['tip_speed_m_s']['peak'] * 1e3:.1f} mm/s"
+        )
         lines.append(f"  time near workspace limits {m['time_near_limits_s']:.2f} s")
     if "tip_error_um" in m:
-        lines.append(f"  tip error max {m['tip_error_um']['max']:.1f} um, RMS {m['tip_error_um']['rms']:.1f} um")
+        lines.append(
+            f"  tip error max {m['tip_error_um']['max']:.1f} um, RMS {m['tip_error_um']['rms']:.1f} um"
+        )
     if "tremor_index" in m:
-        lines.append(f"  tremor index ({m['tremor_band_hz'][0]:g}-{m['tremor_band_hz'][1]:g} Hz) {m['tremor_index']:.3f}")
+        lines.append(
+            f"  tremor index ({m['tremor_band_hz'][0]:g}-{m['tremor_band_hz'][1]:g} Hz) {m['tremor_index']:.3f}"
+        )
     for name, use in m.get("buttons", {}).items():
         lines.append(f"  {name}: {use['presses']} presses, held {use['held_s']:.2f} s")
     if report.content["missing_topics"]:
@@ -695,12 +836,18 @@ def summary_text(report: Report) -> str:
 def main(args: Sequence[str] | None = None) -> int:
     """CLI of ``ros_ws/report.sh``: 0 on success, 1 when the bag cannot be read, 3 when its
     storage file is damaged (each damaged part named; no report written)."""
-    parser = argparse.ArgumentParser(prog="report.sh", description="Session report (plots + report.json) of a bag.")
+    parser = argparse.ArgumentParser(
+        prog="report.sh", description="Session report (plots + report.json) of a bag."
+    )
     parser.add_argument("bag", help="bag folder")
     parser.add_argument("--out", help="output folder (default BAG/report)")
     cli = parser.parse_args(args)
     try:
-        report = write_report(cli.bag, cli.out, progress=lambda text: print(f"report: {text}", file=sys.stderr, flush=True))
+        report = write_report(
+            cli.bag,
+            cli.out,
+            progress=lambda text: print(f"report: {text}", file=sys.stderr, flush=True),
+        )
     except BagCorruptError as exc:
         print(f"report: error: {exc}", file=sys.stderr)
         return 3

@@ -25,7 +25,7 @@ class WriterStats:
 
     submitted: dict[str, int] = field(default_factory=dict)
     written: dict[str, int] = field(default_factory=dict)  # on disk (BagWriter.counts)
-    refused: int = 0           # submitted after a write error or after close: not in the bag
+    refused: int = 0  # submitted after a write error or after close: not in the bag
     queue_high_water: int = 0  # deepest the queue got (messages)
     flushes: int = 0
 
@@ -191,7 +191,10 @@ class ThreadedBagWriter:
         if kind == "msg":
             _, topic, timestamp_ns, data = item
             if self._fail_after is not None and self._written_total >= self._fail_after:
-                raise OSError(errno.ENOSPC, "No space left on device (injected by the fail_after_messages test hook)")
+                raise OSError(
+                    errno.ENOSPC,
+                    "No space left on device (injected by the fail_after_messages test hook)",
+                )
             self.bag.write(topic, timestamp_ns, data)
             self._written_total += 1
             # Replaced, not updated: other threads read it; a message counts once on disk.
@@ -226,9 +229,13 @@ class ThreadedBagWriter:
     def _record_counts(self) -> None:
         # Written into the metadata by close, so: what close keeps if it succeeds (everything
         # handed to the storage); if it fails, BagWriter puts what is on disk in the sidecar.
-        handed = {t: self.bag.counts.get(t, 0) + self.bag.pending.get(t, 0) for t in self.bag.counts}
+        handed = {
+            t: self.bag.counts.get(t, 0) + self.bag.pending.get(t, 0) for t in self.bag.counts
+        }
         with suppress(BagError):
-            self.bag.set_custom_data("messages_received", to_yaml(dict(self.stats.submitted)).strip())
+            self.bag.set_custom_data(
+                "messages_received", to_yaml(dict(self.stats.submitted)).strip()
+            )
             self.bag.set_custom_data("messages_written", to_yaml(handed).strip())
 
     def _fail(self, exc: BaseException) -> None:

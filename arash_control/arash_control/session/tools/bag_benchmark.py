@@ -63,7 +63,10 @@ def publish(args: argparse.Namespace) -> int:
     rclpy.init()
     node = Node("bag_load_publisher")
     qos = qos_with_depth(STREAM_QOS, args.depth) if args.depth else STREAM_QOS
-    publishers = [node.create_publisher(JointState, topic, qos) for topic in load_topics(args.ns, args.topics)]
+    publishers = [
+        node.create_publisher(JointState, topic, qos)
+        for topic in load_topics(args.ns, args.topics)
+    ]
     sent = [0] * len(publishers)
     gc.freeze()  # see bag_recorder.main: full collections would pause the 1 kHz loop
     try:
@@ -120,8 +123,13 @@ class Processes:
 
     def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
         with (self.work / f"{name}.log").open("wb") as log:
-            self.children[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                                                   preexec_fn=die_with_parent)
+            self.children[name] = subprocess.Popen(
+                cmd,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                preexec_fn=die_with_parent,
+            )
         return self.children[name]
 
     def log(self, name: str) -> str:
@@ -140,7 +148,9 @@ class Processes:
             if needle in text:
                 return text
             if self.children[name].poll() is not None:
-                raise RuntimeError(f"{name} exited (code {self.children[name].returncode}):\n{text}")
+                raise RuntimeError(
+                    f"{name} exited (code {self.children[name].returncode}):\n{text}"
+                )
             time.sleep(0.05)  # a log file has no event to wait on
         raise RuntimeError(f"{name}: no '{needle}' after {timeout} s:\n{self.log(name)}")
 
@@ -150,7 +160,9 @@ class Processes:
 
     def stop_all(self, order: Sequence[str] = (), timeout: float = 20.0) -> dict[str, int | None]:
         """Stop ``order`` first, in that order, then the rest (newest first)."""
-        names = [n for n in order if n in self.children] + [n for n in reversed(self.children) if n not in order]
+        names = [n for n in order if n in self.children] + [
+            n for n in reversed(self.children) if n not in order
+        ]
         return {name: self.stop(name, timeout) for name in names}
 
 
@@ -184,17 +196,28 @@ def start_console(processes: Processes, ns: str) -> None:
     py = [sys.executable, "-P", "-m"]
     ros = ["--ros-args", "-r", f"__ns:={ns}"]
     processes.start("emulator", py + ["arash_driver.emulator", "--port", "0"])
-    port = processes.wait_log("emulator", "EMULATOR READY", 60).split("EMULATOR READY port=")[1].split()[0]
-    processes.start("driver", py + ["arash_driver.driver_node"] + ros + ["-p", f"board_port:={port}"])
+    port = (
+        processes.wait_log("emulator", "EMULATOR READY", 60)
+        .split("EMULATOR READY port=")[1]
+        .split()[0]
+    )
+    processes.start(
+        "driver", py + ["arash_driver.driver_node"] + ros + ["-p", f"board_port:={port}"]
+    )
     processes.start("dynamics", py + ["arash_dynamics.dynamics_node"] + ros)
-    processes.start("controller", py + ["arash_control.controller_node"] + ros + ["-p", "mode:=track"])
+    processes.start(
+        "controller", py + ["arash_control.controller_node"] + ros + ["-p", "mode:=track"]
+    )
     processes.wait_log("controller", "controller on", 120)
     rclpy.init()
     node = rclpy.create_node("bag_benchmark_enable")
     try:
         for _ in range(10):  # the link may need a moment (or a reset) on a loaded machine
             try:
-                print(f"bag_benchmark: console enabled: {call_trigger(node, f'{ns}/enable')}", file=sys.stderr)
+                print(
+                    f"bag_benchmark: console enabled: {call_trigger(node, f'{ns}/enable')}",
+                    file=sys.stderr,
+                )
                 return
             except RuntimeError as exc:
                 print(f"bag_benchmark: {exc}; resetting", file=sys.stderr)
@@ -225,20 +248,52 @@ def benchmark(args: argparse.Namespace) -> int:
     with Processes(work) as processes:
         recorder = processes.start(
             "recorder",
-            [sys.executable, "-P", "-m", "arash_control.session.bag_recorder", "--output", str(bag), "--storage", args.storage,
-             "--ns", args.ns, *recorded],
+            [
+                sys.executable,
+                "-P",
+                "-m",
+                "arash_control.session.bag_recorder",
+                "--output",
+                str(bag),
+                "--storage",
+                args.storage,
+                "--ns",
+                args.ns,
+                *recorded,
+            ],
         )
         try:
             processes.wait_log("recorder", "RECORDER READY", 60)
             if args.console:
                 start_console(processes, args.ns)
-            print(f"bag_benchmark: publishing {args.topics} x {args.rate:g} Hz for {args.duration:g} s (logs in {work})", file=sys.stderr)
+            print(
+                f"bag_benchmark: publishing {args.topics} x {args.rate:g} Hz for {args.duration:g} s (logs in {work})",
+                file=sys.stderr,
+            )
             cpu_start = _process_cpu(recorder.pid)
             publisher = subprocess.run(
-                [sys.executable, "-P", "-m", "arash_control.session.tools.bag_benchmark", "publish", "--ns", args.ns,
-                 "--rate", str(args.rate), "--count", str(count), "--topics", str(args.topics), "--linger", "2",
-             "--depth", str(args.publisher_depth)],
-                capture_output=True, text=True, timeout=args.duration * 3 + 120,
+                [
+                    sys.executable,
+                    "-P",
+                    "-m",
+                    "arash_control.session.tools.bag_benchmark",
+                    "publish",
+                    "--ns",
+                    args.ns,
+                    "--rate",
+                    str(args.rate),
+                    "--count",
+                    str(count),
+                    "--topics",
+                    str(args.topics),
+                    "--linger",
+                    "2",
+                    "--depth",
+                    str(args.publisher_depth),
+                ],
+                capture_output=True,
+                text=True,
+                timeout=args.duration * 3 + 120,
             )
             recorder_cpu = _process_cpu(recorder.pid) - cpu_start
         finally:
@@ -255,9 +310,15 @@ def benchmark(args: argparse.Namespace) -> int:
     seen: dict[str, list[int]] = {t: [] for t in topics}
     for msg in iter_raw(bag, topics):
         seen[msg.topic].append(int(deserialize(msg).position[0]))
-    print(f"\nrecorder benchmark: {args.topics} topics x {args.rate:g} Hz x {args.duration:g} s, storage {args.storage}, "
-          f"publisher depth {args.publisher_depth or 'STREAM_QOS (100)'}"
-          + (", console running (emulator, driver, dynamics node, controller; recorded too)" if args.console else ""))
+    print(
+        f"\nrecorder benchmark: {args.topics} topics x {args.rate:g} Hz x {args.duration:g} s, storage {args.storage}, "
+        f"publisher depth {args.publisher_depth or 'STREAM_QOS (100)'}"
+        + (
+            ", console running (emulator, driver, dynamics node, controller; recorded too)"
+            if args.console
+            else ""
+        )
+    )
     print(f"{'topic':<32}{'published':>12}{'in bag':>12}{'missing':>10}{'duplicated':>12}")
     total_missing = 0
     for topic in topics:
@@ -265,17 +326,29 @@ def benchmark(args: argparse.Namespace) -> int:
         unique = set(numbers)
         missing = published.get(topic, 0) - len(unique)
         total_missing += missing
-        print(f"{topic:<32}{published.get(topic, 0):>12}{len(numbers):>12}{missing:>10}{len(numbers) - len(unique):>12}")
+        print(
+            f"{topic:<32}{published.get(topic, 0):>12}{len(numbers):>12}{missing:>10}{len(numbers) - len(unique):>12}"
+        )
     info = bag_info(bag)
     if args.console:
         for topic in sorted(set(recorded) - set(topics)):
             if topic in info.topics:
                 print(f"{topic:<32}{'':>12}{info.topics[topic].count:>12}")
     log = (work / "recorder.log").read_text(errors="replace")
-    print("\n".join(line for line in log.splitlines() if "high-water" in line or "sequence gaps" in line or "pauses" in line))
-    print(f"recorder CPU {recorder_cpu:.1f} s over the {args.duration:g} s of publishing "
-          f"({100 * recorder_cpu / args.duration:.0f} % of one core)")
-    print(f"bag: {bag} ({sum(f.stat().st_size for f in bag.iterdir()) / 1e6:.1f} MB); logs in {work}")
+    print(
+        "\n".join(
+            line
+            for line in log.splitlines()
+            if "high-water" in line or "sequence gaps" in line or "pauses" in line
+        )
+    )
+    print(
+        f"recorder CPU {recorder_cpu:.1f} s over the {args.duration:g} s of publishing "
+        f"({100 * recorder_cpu / args.duration:.0f} % of one core)"
+    )
+    print(
+        f"bag: {bag} ({sum(f.stat().st_size for f in bag.iterdir()) / 1e6:.1f} MB); logs in {work}"
+    )
     print(f"LOSS total_missing={total_missing} of {sum(published.values())}")
     return 0 if total_missing == 0 and published else 1
 
@@ -290,18 +363,33 @@ def main(args: list[str] | None = None) -> int:
         parser.add_argument("--topics", type=int, default=3)
         parser.add_argument("--wait-subscribers", type=int, default=1)
         parser.add_argument("--wait-timeout", type=float, default=30.0)
-        parser.add_argument("--settle", type=float, default=0.5, help="s after the subscribers are matched")
+        parser.add_argument(
+            "--settle", type=float, default=0.5, help="s after the subscribers are matched"
+        )
         parser.add_argument("--linger", type=float, default=1.0)
-        parser.add_argument("--depth", type=int, default=0, help="publisher history depth (0: STREAM_QOS, 100)")
+        parser.add_argument(
+            "--depth", type=int, default=0, help="publisher history depth (0: STREAM_QOS, 100)"
+        )
         return publish(parser.parse_args(argv[1:]))
     parser = argparse.ArgumentParser(prog="bag_benchmark", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--duration", type=float, default=600.0, help="s of publishing (default 600)")
+    parser.add_argument(
+        "--duration", type=float, default=600.0, help="s of publishing (default 600)"
+    )
     parser.add_argument("--rate", type=float, default=1000.0, help="Hz per topic (default 1000)")
     parser.add_argument("--topics", type=int, default=3)
     parser.add_argument("--storage", choices=STORAGE_CHOICES, default=DEFAULT_STORAGE)
     parser.add_argument("--ns", default="/arash_bench")
-    parser.add_argument("--publisher-depth", type=int, default=0, help="the load publishers' history depth (0: STREAM_QOS, 100)")
-    parser.add_argument("--console", action="store_true", help="also run the console (emulator, driver, dynamics, controller) and record it")
+    parser.add_argument(
+        "--publisher-depth",
+        type=int,
+        default=0,
+        help="the load publishers' history depth (0: STREAM_QOS, 100)",
+    )
+    parser.add_argument(
+        "--console",
+        action="store_true",
+        help="also run the console (emulator, driver, dynamics, controller) and record it",
+    )
     return benchmark(parser.parse_args(argv))
 
 

@@ -40,8 +40,8 @@ from .bag_benchmark import publish_paced
 
 TOPIC = "/arash_stall_benchmark/js"
 READER_QOS = QoSProfile(depth=1_000_000, reliability=ReliabilityPolicy.RELIABLE)
-END_FRAME = "end"       # frame_id of the last message: the reader stops when it has it
-READER_IDLE_S = 10.0    # the reader gives up this long after its last message
+END_FRAME = "end"  # frame_id of the last message: the reader stops when it has it
+READER_IDLE_S = 10.0  # the reader gives up this long after its last message
 
 
 def _reader() -> int:
@@ -76,7 +76,9 @@ def _reader() -> int:
     return 0
 
 
-def _stall_loop(pid: int, stall: float, every: float, stop: threading.Event, count: list[int]) -> None:
+def _stall_loop(
+    pid: int, stall: float, every: float, stop: threading.Event, count: list[int]
+) -> None:
     """SIGSTOP the reader for ``stall`` s every ``every`` s until ``stop``; always resumes it."""
     while not stop.wait(every - stall):
         os.kill(pid, signal.SIGSTOP)
@@ -103,39 +105,69 @@ def losses(sequences: list[int], published: int) -> tuple[int, int]:
 
 def main(args: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rate", type=float, default=1000.0, help="messages per second (default %(default)s)")
-    parser.add_argument("--history", type=int, default=1000, help="publisher history depth (default %(default)s)")
-    parser.add_argument("--stall", type=float, default=0.5, help="s the reader is stopped each time (default %(default)s)")
-    parser.add_argument("--every", type=float, default=2.0, help="s between stalls (default %(default)s)")
-    parser.add_argument("--duration", type=float, default=10.0, help="s of publishing (default %(default)s)")
+    parser.add_argument(
+        "--rate", type=float, default=1000.0, help="messages per second (default %(default)s)"
+    )
+    parser.add_argument(
+        "--history", type=int, default=1000, help="publisher history depth (default %(default)s)"
+    )
+    parser.add_argument(
+        "--stall",
+        type=float,
+        default=0.5,
+        help="s the reader is stopped each time (default %(default)s)",
+    )
+    parser.add_argument(
+        "--every", type=float, default=2.0, help="s between stalls (default %(default)s)"
+    )
+    parser.add_argument(
+        "--duration", type=float, default=10.0, help="s of publishing (default %(default)s)"
+    )
     parser.add_argument("--reader", action="store_true", help=argparse.SUPPRESS)
     options = parser.parse_args(args)
     if options.reader:
         return _reader()
-    if not (options.rate > 0 and options.history > 0 and 0 < options.stall < options.every and options.duration > 0):
+    if not (
+        options.rate > 0
+        and options.history > 0
+        and 0 < options.stall < options.every
+        and options.duration > 0
+    ):
         parser.error("need --rate > 0, --history > 0, 0 < --stall < --every, --duration > 0")
     total = int(options.rate * options.duration)
-    reader = subprocess.Popen([sys.executable, "-m", "arash_control.session.tools.stall_benchmark", "--reader"],
-                              stdout=subprocess.PIPE, text=True)
+    reader = subprocess.Popen(
+        [sys.executable, "-m", "arash_control.session.tools.stall_benchmark", "--reader"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     stop, stalls = threading.Event(), [0]
     rclpy.init()
     node = rclpy.create_node("stall_benchmark_writer")
     try:
         if reader.stdout is None or reader.stdout.readline().strip() != "READY":
             raise SystemExit("stall_benchmark: the reader did not start")
-        publisher = node.create_publisher(JointState, TOPIC, qos_with_depth(STREAM_PUBLISHER_QOS, options.history))
+        publisher = node.create_publisher(
+            JointState, TOPIC, qos_with_depth(STREAM_PUBLISHER_QOS, options.history)
+        )
         deadline = time.monotonic() + 30.0
         while publisher.get_subscription_count() < 1:
             if time.monotonic() > deadline:
                 raise SystemExit("stall_benchmark: the reader did not match within 30 s")
             time.sleep(0.05)
-        time.sleep(0.5)     # the reader's side of the match
-        staller = threading.Thread(target=_stall_loop, args=(reader.pid, options.stall, options.every, stop, stalls))
+        time.sleep(0.5)  # the reader's side of the match
+        staller = threading.Thread(
+            target=_stall_loop, args=(reader.pid, options.stall, options.every, stop, stalls)
+        )
         staller.start()
 
         def publish_one(index: int) -> None:
-            publisher.publish(make_joint_state(time.time_ns(), position=(float(index), 0.0, 0.0),
-                                               frame_id=END_FRAME if index == total - 1 else ""))
+            publisher.publish(
+                make_joint_state(
+                    time.time_ns(),
+                    position=(float(index), 0.0, 0.0),
+                    frame_id=END_FRAME if index == total - 1 else "",
+                )
+            )
 
         elapsed = publish_paced(publish_one, rate=options.rate, count=total)
         stop.set()
@@ -153,10 +185,12 @@ def main(args: list[str] | None = None) -> int:
     lost, longest = losses(result["sequences"], total)
     first = min(result["sequences"], default=0)
     span = total - first + 1 if first else total
-    print(f"rate {options.rate:.0f} Hz (achieved {total / elapsed:.0f}), history {options.history}, "
-          f"{stalls[0]} stalls of {options.stall} s: reader got {len(result['sequences'])} of {span} "
-          f"published after it matched; lost {lost} ({100.0 * lost / span:.2f} %), "
-          f"longest run lost {longest}{'' if result['complete'] else ', reader gave up before the end'}")
+    print(
+        f"rate {options.rate:.0f} Hz (achieved {total / elapsed:.0f}), history {options.history}, "
+        f"{stalls[0]} stalls of {options.stall} s: reader got {len(result['sequences'])} of {span} "
+        f"published after it matched; lost {lost} ({100.0 * lost / span:.2f} %), "
+        f"longest run lost {longest}{'' if result['complete'] else ', reader gave up before the end'}"
+    )
     return 0
 
 

@@ -9,12 +9,11 @@ never raised. :func:`core_config` turns validated settings into the native core'
 
 from __future__ import annotations
 
-import math
 import os
 import socket
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -23,6 +22,9 @@ from arash_dynamics.config import (
     ConfigError,
     ConsoleConfig,
     MechanismConfig,
+    check_integer,
+    check_number,
+    check_vector,
     config_dir,
     load_yaml,
 )
@@ -107,50 +109,30 @@ def default_parameters(
 def _as_vector(
     params: Mapping[str, Any], key: str, *, positive: bool = False, nonnegative: bool = False
 ) -> np.ndarray:
-    value = params[key]
-    if (
-        isinstance(value, (str, bytes))
-        or not isinstance(value, (Sequence, np.ndarray))
-        or len(value) != 3
-    ):
-        raise DriverCoreError(
-            f"parameter {key} must be a list of 3 numbers [phi, psi, d], got {value!r}"
-        )
-    out = np.empty(3)
-    for i, item in enumerate(value):
-        if (
-            isinstance(item, bool)
-            or not isinstance(item, (int, float, np.integer, np.floating))
-            or not math.isfinite(item)
-        ):
-            raise DriverCoreError(f"parameter {key}[{i}] must be a finite number, got {item!r}")
-        out[i] = float(item)
-    if positive and np.any(out <= 0):
-        raise DriverCoreError(f"parameter {key} must be > 0, got {out.tolist()}")
-    if nonnegative and np.any(out < 0):
-        raise DriverCoreError(f"parameter {key} must be >= 0, got {out.tolist()}")
-    out.setflags(write=False)
-    return out
+    return check_vector(
+        params[key],
+        f"parameter {key}",
+        positive=positive,
+        nonnegative=nonnegative,
+        error=DriverCoreError,
+        shape_hint=" [phi, psi, d]",
+    )
 
 
 def _as_number(
     params: Mapping[str, Any], key: str, *, positive: bool = False, nonnegative: bool = False
 ) -> float:
-    value = params[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise DriverCoreError(f"parameter {key} must be a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise DriverCoreError(f"parameter {key} must be > 0, got {value!r}")
-    if nonnegative and value < 0:
-        raise DriverCoreError(f"parameter {key} must be >= 0, got {value!r}")
-    return float(value)
+    return check_number(
+        params[key],
+        f"parameter {key}",
+        positive=positive,
+        nonnegative=nonnegative,
+        error=DriverCoreError,
+    )
 
 
 def _as_int(params: Mapping[str, Any], key: str, lo: int, hi: int) -> int:
-    value = params[key]
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise DriverCoreError(f"parameter {key} must be an integer in {lo}..{hi}, got {value!r}")
-    return int(value)
+    return check_integer(params[key], f"parameter {key}", lo, hi, error=DriverCoreError)
 
 
 def _refuse_calibration_overrides(params: Mapping[str, Any], console: ConsoleConfig) -> None:

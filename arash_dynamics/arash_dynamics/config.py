@@ -104,44 +104,102 @@ def _field(mapping: Mapping[str, Any], key: str, where: str) -> Any:
     return mapping[key]
 
 
+# ---------------------------------------------------------------------- value checks
+# One home for checking a configured value: the config files' fields (number, integer, vector
+# below) and the driver's ROS parameters (arash_driver.settings) both use these. ``what`` names
+# the value in the message ("config/x.yaml: field 'mass'", "parameter period"); ``error`` is the
+# caller's domain exception.
+def check_number(
+    value: Any,
+    what: str,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+    error: type[Exception] = ConfigError,
+) -> float:
+    """A finite number (optionally > 0 or >= 0) as a float.
+
+    Raises:
+        error: not a finite number (a bool is not a number), or out of range.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise error(f"{what} must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise error(f"{what} must be > 0, got {value!r}")
+    if nonnegative and value < 0:
+        raise error(f"{what} must be >= 0, got {value!r}")
+    return float(value)
+
+
+def check_integer(
+    value: Any, what: str, lo: int, hi: int, *, error: type[Exception] = ConfigError
+) -> int:
+    """An integer in lo..hi (both included).
+
+    Raises:
+        error: not an integer (a bool is not one), or outside lo..hi.
+    """
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise error(f"{what} must be an integer in {lo}..{hi}, got {value!r}")
+    return int(value)
+
+
+def check_vector(
+    value: Any,
+    what: str,
+    length: int = 3,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+    error: type[Exception] = ConfigError,
+    shape_hint: str = "",
+) -> np.ndarray:
+    """A read-only float vector of ``length`` finite entries (optionally all > 0 or >= 0);
+    ``shape_hint`` follows "numbers" in the message (e.g. " [phi, psi, d]").
+
+    Raises:
+        error: not a list of that length, a non-finite entry, or out of range.
+    """
+    if (
+        isinstance(value, (str, bytes))
+        or not isinstance(value, (Sequence, np.ndarray))
+        or len(value) != length
+    ):
+        raise error(f"{what} must be a list of {length} numbers{shape_hint}, got {value!r}")
+    out = np.empty(length)
+    for i, item in enumerate(value):
+        if (
+            isinstance(item, bool)
+            or not isinstance(item, (int, float, np.integer, np.floating))
+            or not math.isfinite(item)
+        ):
+            raise error(f"{what}[{i}] must be a finite number, got {item!r}")
+        out[i] = float(item)
+    if positive and np.any(out <= 0):
+        raise error(f"{what} must be > 0, got {out.tolist()}")
+    if nonnegative and np.any(out < 0):
+        raise error(f"{what} must be >= 0, got {out.tolist()}")
+    out.setflags(write=False)
+    return out
+
+
 def number(mapping: Mapping[str, Any], key: str, where: str, *, positive: bool = False) -> float:
     """A finite float field of a mapping, optionally > 0."""
-    value = _field(mapping, key, where)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{where}: field '{key}' must be a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise ConfigError(f"{where}: field '{key}' must be > 0, got {value!r}")
-    return float(value)
+    return check_number(_field(mapping, key, where), f"{where}: field '{key}'", positive=positive)
 
 
 def integer(mapping: Mapping[str, Any], key: str, where: str, lo: int, hi: int) -> int:
     """An integer field of a mapping within [lo, hi]."""
-    value = _field(mapping, key, where)
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ConfigError(
-            f"{where}: field '{key}' must be an integer in [{lo}, {hi}], got {value!r}"
-        )
-    return value
+    return check_integer(_field(mapping, key, where), f"{where}: field '{key}'", lo, hi)
 
 
 def vector(
     mapping: Mapping[str, Any], key: str, where: str, length: int = 3, *, nonnegative: bool = False
 ) -> np.ndarray:
     """A finite float vector field of a mapping with a fixed length."""
-    value = _field(mapping, key, where)
-    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != length:
-        raise ConfigError(
-            f"{where}: field '{key}' must be a list of {length} numbers, got {value!r}"
-        )
-    out = np.empty(length)
-    for i, item in enumerate(value):
-        if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
-            raise ConfigError(f"{where}: field '{key}'[{i}] must be a finite number, got {item!r}")
-        out[i] = float(item)
-    if nonnegative and np.any(out < 0):
-        raise ConfigError(f"{where}: field '{key}' must be >= 0, got {value!r}")
-    out.setflags(write=False)
-    return out
+    return check_vector(
+        _field(mapping, key, where), f"{where}: field '{key}'", length, nonnegative=nonnegative
+    )
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,7 @@ controller:
   enable_fade_time: 0.01        # s: fade-in from zero when commanding starts (enable, after a bad sample)
   fallback_mode: hold           # where a refused start (e.g. from outside the workspace) goes
   max_sample_gap: 0.1           # s: a longer gap between samples restarts the mode from the console's state
-  loop_priority: 50             # SCHED_FIFO of the controller node's native loop and its DDS threads (0: normal); below the driver's
+  loop_priority: 0              # SCHED_FIFO of the controller node's native loop and its DDS threads (0: normal; docs/design/realtime.md)
   move:                         # start-up move to a trajectory's start state (quintic)
     velocity_fraction: 0.25     # of the rated joint speed of config/console.yaml
     acceleration: [2.0, 2.0, 0.1]   # rad/s^2, rad/s^2, m/s^2

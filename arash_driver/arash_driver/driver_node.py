@@ -178,9 +178,8 @@ class DriverNode(LifecycleNode):
         self._pub_servo = self._pub_setpoint = None
         self._entities: list[Any] = []
         self._dds: Any = None  # _native.dds.DriverDds with native_dds
-        self._effort_queue_full = (
-            0  # efforts the native servo_jf thread could not queue (reported)
-        )
+        # efforts the native servo_jf thread could not queue (reported)
+        self._effort_queue_full = 0
         #: The core's counters and latency histograms when it stopped (None before).
         self.final_stats: dict[str, Any] | None = None
         self.final_latency: tuple | None = None

@@ -372,3 +372,15 @@ def test_external_wait_lets_the_controller_answer_the_state_it_computed_from(ext
         # the controller is a Python thread: most answers come within 0.8 ms, not every one
         assert fresh > 0 and stats["external_waits"] >= fresh
         assert stats["external_waits"] - stats["external_wait_timeouts"] >= fresh
+
+
+def test_a_wall_clock_step_never_stretches_the_external_wait():
+    """The STATE's age comes from the wall clock (its kernel receive stamp): a clock stepped
+    back (age < 0) must not let the core wait longer than external_wait, nor a step forward
+    make the budget negative."""
+    wait = 500_000
+    assert _native.external_wait_budget_ns(wait, 100_000) == 400_000
+    assert _native.external_wait_budget_ns(wait, 0) == wait
+    assert _native.external_wait_budget_ns(wait, -25_000_000) == wait  # clock stepped back 25 ms
+    assert _native.external_wait_budget_ns(wait, 3_000_000) == 0  # older than the wait
+    assert _native.external_wait_budget_ns(0, -1) == 0

@@ -379,6 +379,10 @@ void core(nb::module_& m) {
         return out;
       });
 
+  m.def("external_wait_budget_ns", &driver::external_wait_budget_ns, "wait_ns"_a, "age_ns"_a,
+        "How long the core may still wait for an external answer [ns]: wait less the STATE's age "
+        "clamped to [0, wait] (a wall-clock step never stretches the wait).");
+
   m.def("joint_state_cdr", [](int64_t stamp_ns, const std::string& frame_id, std::optional<Vec> position,
                               std::optional<Vec> velocity, std::optional<Vec> effort) {
     std::string buffer;

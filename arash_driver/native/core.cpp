@@ -471,7 +471,8 @@ void Core::loop() {
         const int64_t give_up =
             config_.driver.lockstep
                 ? now + seconds_to_ns(config_.lockstep_wait)
-                : now + seconds_to_ns(config_.driver.external_wait) - (rt::realtime_ns() - sample.receive_ns);
+                : now + driver::external_wait_budget_ns(seconds_to_ns(config_.driver.external_wait),
+                                                        rt::realtime_ns() - sample.receive_ns);
         while (logic_.awaiting_external(sample.seq, rt::monotonic_ns()) && !stop_.load()) {
           const int64_t left = give_up - rt::monotonic_ns();
           if (left <= 0) {

@@ -139,6 +139,16 @@ struct LogRecord {
   char text[232] = {0};
 };
 
+// How long the real-time core may still wait for the external controller's answer to a STATE
+// [ns]: external_wait less the STATE's age. The age comes from the wall clock (the kernel's
+// receive stamp is CLOCK_REALTIME), so it is clamped to [0, wait]: a step of the wall clock
+// (NTP, a virtual machine's clock sync) must never stretch the wait beyond external_wait,
+// which would hold the COMMAND back and trip the board's watchdog.
+inline int64_t external_wait_budget_ns(int64_t wait_ns, int64_t age_ns) {
+  const int64_t age = age_ns < 0 ? 0 : (age_ns > wait_ns ? wait_ns : age_ns);
+  return wait_ns - age;
+}
+
 class DriverLogic {
  public:
   explicit DriverLogic(const DriverConfig& config);

@@ -411,17 +411,7 @@ void core(nb::module_& m) {
            }),
            "config"_a, "model"_a, "controller"_a, "mode"_a, "gains"_a, "feedforward"_a, "trajectory"_a.none())
       // A controller request (a control.Request value): applied, or only checked, between samples.
-      .def("control", [](core::Core& self, const control::Request& request, bool check_only, double timeout_s) {
-        uint8_t payload[sizeof(control::Request)];
-        std::memcpy(payload, &request, sizeof request);
-        core::Reply reply;
-        {
-          nb::gil_scoped_release release;
-          reply = self.call(check_only ? core::RequestKind::ControllerCheck : core::RequestKind::Controller, payload,
-                            sizeof payload, timeout_s);
-        }
-        return std::make_pair(reply.ok, std::string(reply.message));
-      }, "request"_a, "check_only"_a = false, "timeout_s"_a = 2.0)
+      .def("control", &control_request<core::Core>, "request"_a, "check_only"_a = false, "timeout_s"_a = 2.0)
       .def("add_sample_consumer", &core::Core::add_sample_consumer, "capacity"_a, "before_command"_a = false)
       .def("start", &core::Core::start)
       .def("stop", &core::Core::stop, nb::call_guard<nb::gil_scoped_release>())

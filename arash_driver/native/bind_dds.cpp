@@ -125,17 +125,7 @@ void dds(nb::module_& m) {
       .def("start", &core::ControllerLoop::start, nb::call_guard<nb::gil_scoped_release>())
       .def("close", &core::ControllerLoop::close, nb::call_guard<nb::gil_scoped_release>())
       .def_prop_ro("running", &core::ControllerLoop::running)
-      .def("control", [](core::ControllerLoop& self, const control::Request& request, bool check_only, double timeout_s) {
-        uint8_t payload[sizeof(control::Request)];
-        std::memcpy(payload, &request, sizeof request);
-        core::Reply reply;
-        {
-          nb::gil_scoped_release release;
-          reply = self.call(check_only ? core::RequestKind::ControllerCheck : core::RequestKind::Controller, payload,
-                            sizeof payload, timeout_s);
-        }
-        return std::make_pair(reply.ok, std::string(reply.message));
-      }, "request"_a, "check_only"_a = false, "timeout_s"_a = 2.0)
+      .def("control", &control_request<core::ControllerLoop>, "request"_a, "check_only"_a = false, "timeout_s"_a = 2.0)
       .def("submit_follow", [](core::ControllerLoop& self, const Vec& position, const Vec& velocity) {
         core::FollowRecord record;
         for (int i = 0; i < 3; ++i) {

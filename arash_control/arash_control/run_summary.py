@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from arash_dynamics import ConsoleModel
+from arash_driver.run_log import CONTROLLER_COLUMNS
 
 JOINT_LABELS = ("phi [deg]", "psi [deg]", "d [mm]")
 JOINT_SCALE = np.array([180.0 / math.pi, 180.0 / math.pi, 1000.0])  # SI -> plotted units
@@ -64,6 +65,10 @@ def _joints(columns: dict[str, np.ndarray], prefix: str) -> np.ndarray:
     return np.column_stack([columns[f"{prefix}_{j}"] for j in ("phi", "psi", "d")])
 
 
+#: The controller log's value columns (all but the stamp it is joined by and the segment).
+CONTROLLER_VALUE_COLUMNS = tuple(c for c in CONTROLLER_COLUMNS if c not in ("stamp_ns", "segment"))
+
+
 def _join_controller_log(log: dict[str, np.ndarray], controller: dict[str, np.ndarray]) -> None:
     """The separate arrangement: the driver's sample log has no controller columns; take them
     from the controller node's log, by the sample stamp both carry (in place)."""
@@ -72,17 +77,7 @@ def _join_controller_log(log: dict[str, np.ndarray], controller: dict[str, np.nd
     by_stamp = {int(stamp): i for i, stamp in enumerate(controller["stamp_ns"])}
     index = np.array([by_stamp.get(int(stamp), -1) for stamp in log["stamp_ns"]])
     found = index >= 0
-    for name in (
-        "qdes_phi",
-        "qdes_psi",
-        "qdes_d",
-        "qddes_phi",
-        "qddes_psi",
-        "qddes_d",
-        "effort_phi",
-        "effort_psi",
-        "effort_d",
-    ):
+    for name in CONTROLLER_VALUE_COLUMNS:
         column = np.full(index.size, np.nan)
         column[found] = controller[name].astype(float)[index[found]]
         log[name] = column

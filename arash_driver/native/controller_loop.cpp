@@ -65,13 +65,7 @@ Reply ControllerLoop::call(RequestKind kind, const uint8_t* payload, size_t size
     return reply;
   }
   Request request;
-  request.id = next_request_id_++;
-  request.kind = kind;
-  if (size > sizeof request.payload) {
-    std::snprintf(reply.message, sizeof reply.message, "request payload of %zu bytes is too large", size);
-    return reply;
-  }
-  if (size > 0) std::memcpy(request.payload, payload, size);
+  if (!make_request(next_request_id_++, kind, payload, size, request, reply)) return reply;
   if (!requests_.push(request)) {
     std::snprintf(reply.message, sizeof reply.message, "the controller loop's request queue is full");
     return reply;

@@ -152,6 +152,18 @@ bool Core::wait_fd(int fd, double timeout_s) {
 }
 
 // ------------------------------------------------------------------ Python side
+bool make_request(uint64_t id, RequestKind kind, const uint8_t* payload, size_t size, Request& request,
+                  Reply& reply) {
+  request.id = id;
+  request.kind = kind;
+  if (size > sizeof request.payload) {
+    std::snprintf(reply.message, sizeof reply.message, "request payload of %zu bytes is too large", size);
+    return false;
+  }
+  if (size > 0) std::memcpy(request.payload, payload, size);
+  return true;
+}
+
 Reply Core::call(RequestKind kind, const uint8_t* payload, size_t size, double timeout_s) {
   std::lock_guard<std::mutex> lock(call_mutex_);
   Reply reply;
@@ -160,13 +172,7 @@ Reply Core::call(RequestKind kind, const uint8_t* payload, size_t size, double t
     return reply;
   }
   Request request;
-  request.id = next_request_id_++;
-  request.kind = kind;
-  if (size > sizeof request.payload) {
-    std::snprintf(reply.message, sizeof reply.message, "request payload of %zu bytes is too large", size);
-    return reply;
-  }
-  if (size > 0) std::memcpy(request.payload, payload, size);
+  if (!make_request(next_request_id_++, kind, payload, size, request, reply)) return reply;
   if (!requests_.push(request)) {
     std::snprintf(reply.message, sizeof reply.message, "the real-time core's request queue is full");
     return reply;

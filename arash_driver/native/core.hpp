@@ -56,6 +56,11 @@ struct Reply {
   char message[240] = {0};
 };
 
+// Fills `request` (id, kind, payload) for Core::call and ControllerLoop::call; false, with the
+// reason in `reply`, when the payload does not fit.
+bool make_request(uint64_t id, RequestKind kind, const uint8_t* payload, size_t size, Request& request,
+                  Reply& reply);
+
 struct EffortRecord {
   int64_t stamp_ns = 0;
   double effort[3] = {0, 0, 0};

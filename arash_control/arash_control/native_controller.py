@@ -66,15 +66,50 @@ _OPERATING_STATES = {
 }
 
 
+#: The native controller's modes: the oracle's (:data:`~arash_control.controller.MODES`) and
+#: ``couple``, dual-user training's coupling to the peer console (docs/training.md), which only
+#: the native controller has (its oracle is :mod:`arash_control.training.coupling`).
+NATIVE_MODES: tuple[str, ...] = MODES + ("couple",)
+
+#: Coupling roles of a console in dual-user training.
+ROLES: tuple[str, ...] = ("none", "trainer", "trainee")
+
+
 def native_mode(mode: str) -> Any:
-    """The native ``Mode`` of a mode name (:data:`~arash_control.controller.MODES`).
+    """The native ``Mode`` of a mode name (:data:`NATIVE_MODES`).
 
     Raises:
         ControllerError: unknown mode.
     """
-    if mode not in MODES:
-        raise ControllerError(f"unknown mode {mode!r}: use one of {', '.join(MODES)}")
+    if mode not in NATIVE_MODES:
+        raise ControllerError(f"unknown mode {mode!r}: use one of {', '.join(NATIVE_MODES)}")
     return getattr(_control.Mode, mode)
+
+
+def native_coupling(role: str, losses: Any, coupling: Any = None) -> Any:
+    """The native ``CouplingConfig`` of a console with ``role`` (:data:`ROLES`): the coupling
+    of :class:`arash_control.training.settings.CouplingSettings` (None: loaded from
+    ``config/training.yaml``), its loss feed-forward scaled from the identified ``losses``.
+
+    Raises:
+        ControllerError: unknown role.
+        ConfigError: a malformed ``config/training.yaml``.
+    """
+    if role not in ROLES:
+        raise ControllerError(f"unknown coupling role {role!r}: use one of {', '.join(ROLES)}")
+    from .training.settings import CouplingSettings
+
+    c = CouplingSettings.load() if coupling is None else coupling
+    out = _control.CouplingConfig()
+    out.role = getattr(_control.Role, role)
+    out.stiffness = c.stiffness.tolist()
+    out.damping = c.damping.tolist()
+    out.force_limit = c.force_limit.tolist()
+    out.peer_timeout = c.peer_timeout
+    out.authority = c.authority_initial
+    out.ramp_time = c.ramp_time
+    out.feedforward = native_feedforward(c.feedforward(losses))
+    return out
 
 
 def operating_state_code(state: str) -> Any:
@@ -260,6 +295,7 @@ class NativeController:
         trajectory_omega: float | None = None,
         friction_feedforward: bool | None = None,
         report: Reporter | None = None,
+        coupling_role: str = "none",
     ):
         self.settings = settings or ControllerSettings.load()
         self.console = console or ConsoleConfig.load()
@@ -298,6 +334,9 @@ class NativeController:
                 initial_mode = s.fallback_mode
         #: The native configuration (a value the real-time core's binding takes as well).
         self.native_config: NativeControllerConfig = native_config(s, self.console, model)
+        self.coupling_role = coupling_role
+        if coupling_role != "none" or initial_mode == "couple":
+            self.native_config.coupling = native_coupling(coupling_role, model.joint_losses)
         self._native_model = native_model(model)
         self._checker = self._native_model.copy()  # check_mode's scratch model
         #: The native controller itself.
@@ -401,6 +440,10 @@ class NativeController:
                 measured state to its start that breaks a limit.
         """
         native_mode(mode)
+        if mode == "couple" and self.coupling_role == "none":
+            raise ControllerError(
+                "couple mode needs a coupling role (trainer or trainee): this console has none"
+            )
         if mode != "track":
             return
         prepared = trajectory if trajectory is not None else self.trajectory
@@ -423,6 +466,22 @@ class NativeController:
             raise TrajectoryRefused(
                 self.trajectory_error or "no trajectory accepted: set one first"
             )
+
+    def set_authority(self, authority: float, ramp_time: float = -1.0) -> None:
+        """Ramp the coupling authority (as :meth:`InCoreController.set_authority`).
+
+        Raises:
+            ControllerError: out of [0, 1] or a bad ramp.
+        """
+        if not self.native.set_authority(float(authority), float(ramp_time)):
+            raise ControllerError(
+                f"authority {authority!r} refused: it must be in [0, 1], with a ramp of 0..600 s ({ramp_time!r} s asked)"
+            )
+
+    def set_peer(self, position, velocity, peer_stamp_ns: int) -> None:
+        """The peer console's newest measured state (couple mode; the core does this itself)."""
+        q, v = follow_vectors(position, velocity)
+        self.native.set_peer(q.tolist(), v.tolist(), int(peer_stamp_ns))
 
     def check_law(self, law: str, gain_set: str | None = None) -> ControlLaw:
         """The law ``law`` with ``gain_set`` (None/"": its default); no state change.
@@ -530,6 +589,7 @@ class InCoreController:
 
     def __init__(self, *, send: Sender, follow: Callable[[Any, Any], bool], **kwargs: Any):
         self._local = NativeController(**kwargs)
+        self.coupling_role = self._local.coupling_role
         self._send = send
         self._follow = follow
         self.mode = self._local.mode
@@ -591,7 +651,7 @@ class InCoreController:
             ControllerError: unknown mode.
             TrajectoryRefused: track with no trajectory, or a start-up move the core refuses.
         """
-        native_mode(mode)
+        self._local.check_mode(mode) if mode == "couple" else native_mode(mode)
         if mode != "track":
             return
         prepared = trajectory if trajectory is not None else self.trajectory
@@ -634,6 +694,15 @@ class InCoreController:
         q, v = follow_vectors(position, velocity)
         if not self._follow(tuple(q.tolist()), tuple(v.tolist())):
             raise ControllerError("the core's follow-target queue is full: setpoint dropped")
+
+    def set_authority(self, authority: float, ramp_time: float = -1.0) -> None:
+        """Ramp the coupling authority to ``authority`` over ``ramp_time`` s (< 0: the
+        configured ramp).
+
+        Raises:
+            TrajectoryRefused: the core refused it (out of [0, 1], a bad ramp), with its reason.
+        """
+        self._request(_control.Request.set_authority(float(authority), float(ramp_time)))
 
     def stop(self, reason: str) -> None:
         self._request(_control.Request.stop(reason[:63]))

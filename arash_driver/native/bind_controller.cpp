@@ -117,7 +117,8 @@ void controller(nb::module_& m) {
 
   nb::enum_<Mode>(c, "Mode")
       .value("disabled", Mode::Disabled).value("gravity", Mode::Gravity).value("hold", Mode::Hold)
-      .value("track", Mode::Track).value("follow", Mode::Follow);
+      .value("track", Mode::Track).value("follow", Mode::Follow).value("couple", Mode::Couple);
+  nb::enum_<Role>(c, "Role").value("none", Role::None).value("trainer", Role::Trainer).value("trainee", Role::Trainee);
   nb::enum_<Law>(c, "Law").value("idc", Law::Idc).value("slotine_li", Law::SlotineLi);
   nb::enum_<OperatingState>(c, "OperatingState")
       .value("DISABLED", OperatingState::Disabled).value("ENABLED", OperatingState::Enabled)
@@ -128,7 +129,8 @@ void controller(nb::module_& m) {
       .value("none", SegmentCode::None).value("gravity", SegmentCode::Gravity).value("follow", SegmentCode::Follow)
       .value("move", SegmentCode::Move).value("trajectory", SegmentCode::Trajectory)
       .value("stop_then_hold", SegmentCode::StopThenHold).value("stop", SegmentCode::Stop)
-      .value("hold", SegmentCode::Hold).value("fade_to_zero", SegmentCode::FadeToZero);
+      .value("hold", SegmentCode::Hold).value("fade_to_zero", SegmentCode::FadeToZero)
+      .value("couple", SegmentCode::Couple);
   nb::enum_<TrajectoryKind>(c, "TrajectoryKind")
       .value("sinusoid", TrajectoryKind::Sinusoid).value("fourier", TrajectoryKind::Fourier);
 
@@ -248,6 +250,14 @@ void controller(nb::module_& m) {
         "Brake to rest and hold (Python's stop_and_hold): a Plan of 'stop' then 'hold'.");
   c.def("segment_code_name", [](SegmentCode code) { return std::string(segment_code_name(code)); }, "code"_a);
 
+  nb::class_<CouplingConfig>(c, "CouplingConfig", "Dual-user coupling (config/training.yaml `coupling`, `authority`).")
+      .def(nb::init<>())
+      .def_rw("role", &CouplingConfig::role)
+      .def_rw("stiffness", &CouplingConfig::stiffness).def_rw("damping", &CouplingConfig::damping)
+      .def_rw("force_limit", &CouplingConfig::force_limit).def_rw("peer_timeout", &CouplingConfig::peer_timeout)
+      .def_rw("authority", &CouplingConfig::authority).def_rw("ramp_time", &CouplingConfig::ramp_time)
+      .def_rw("feedforward", &CouplingConfig::feedforward);
+
   nb::class_<ControllerConfig>(c, "ControllerConfig", "What control.yaml, console.yaml and the workspace give the step.")
       .def(nb::init<>())
       .def_rw("effort_limit", &ControllerConfig::effort_limit)
@@ -270,7 +280,8 @@ void controller(nb::module_& m) {
       .def_rw("check_effort_fraction", &ControllerConfig::check_effort_fraction)
       .def_rw("full_losses", &ControllerConfig::full_losses)
       .def_rw("track_feedforward", &ControllerConfig::track_feedforward)
-      .def_rw("gravity_feedforward", &ControllerConfig::gravity_feedforward);
+      .def_rw("gravity_feedforward", &ControllerConfig::gravity_feedforward)
+      .def_rw("coupling", &ControllerConfig::coupling);
 
   nb::class_<Sample>(c, "Sample", "One measurement: stamps [ns], q, qd, the driver's operating state.")
       .def("__init__", [](Sample* s, int64_t stamp_ns, int64_t tick_time_ns, const Vec& q, const Vec& qd,
@@ -287,7 +298,10 @@ void controller(nb::module_& m) {
       .def_prop_ro("setpoint_qd", [](const StepResult& r) { return to_array(r.setpoint.qd); })
       .def_prop_ro("setpoint_qdd", [](const StepResult& r) { return to_array(r.setpoint.qdd); })
       .def_ro("segment", &StepResult::segment)
-      .def_prop_ro("segment_name", [](const StepResult& r) { return get_text(r.segment_name); });
+      .def_prop_ro("segment_name", [](const StepResult& r) { return get_text(r.segment_name); })
+      .def_ro("authority", &StepResult::authority)
+      .def_prop_ro("coupling_effort", [](const StepResult& r) { return to_array(r.coupling_effort); })
+      .def_ro("peer_age", &StepResult::peer_age);
 
   nb::class_<Report>(c, "Report", "A report: level, key (groups repeats), text (at most 240 characters).")
       .def_ro("level", &Report::level)
@@ -297,7 +311,8 @@ void controller(nb::module_& m) {
   nb::enum_<RequestKind>(c, "RequestKind")
       .value("set_mode", RequestKind::SetMode).value("set_gains", RequestKind::SetGains)
       .value("set_trajectory", RequestKind::SetTrajectory).value("set_feedforward", RequestKind::SetFeedforward)
-      .value("set_follow_target", RequestKind::SetFollowTarget).value("stop", RequestKind::Stop);
+      .value("set_follow_target", RequestKind::SetFollowTarget).value("stop", RequestKind::Stop)
+      .value("set_authority", RequestKind::SetAuthority);
   nb::class_<Request>(c, "Request", "One request as a value (what a request ring carries); build it with the "
                                     "static constructors.")
       .def_static("set_mode", [](Mode mode) { Request r; r.kind = RequestKind::SetMode; r.mode = mode; return r; },
@@ -328,6 +343,14 @@ void controller(nb::module_& m) {
         r.follow_received_ns = received_ns;
         return r;
       }, "q"_a, "qd"_a, "received_ns"_a)
+      .def_static("set_authority", [](double authority, double ramp_time) {
+        Request r;
+        r.kind = RequestKind::SetAuthority;
+        r.authority = authority;
+        r.ramp_time = ramp_time;
+        return r;
+      }, "authority"_a, "ramp_time"_a = -1.0,
+      "Ramp the authority to `authority` over `ramp_time` s (< 0: the configured ramp_time).")
       .def_static("stop", [](const std::string& reason) {
         Request r;
         r.kind = RequestKind::Stop;
@@ -354,6 +377,10 @@ void controller(nb::module_& m) {
       .def("set_trajectory", &Controller::set_trajectory, "trajectory"_a)
       .def("set_feedforward", &Controller::set_feedforward, "enabled"_a)
       .def("set_follow_target", &Controller::set_follow_target, "q"_a, "qd"_a, "received_ns"_a)
+      .def("set_peer", &Controller::set_peer, "q"_a, "qd"_a, "peer_stamp_ns"_a)
+      .def("set_authority", &Controller::set_authority, "target"_a, "ramp_time"_a = -1.0)
+      .def_prop_ro("authority", &Controller::authority)
+      .def_prop_ro("authority_target", &Controller::authority_target)
       .def("stop", [](Controller& self, const std::string& reason) { self.stop(reason.c_str()); }, "reason"_a)
       .def("apply", &Controller::apply, "request"_a, "The setter the request names (False where it is).")
       .def("step", &Controller::step, "sample"_a)

@@ -6,6 +6,7 @@
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/unique_ptr.h>
 #include <nanobind/stl/pair.h>
+#include <nanobind/stl/shared_ptr.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
@@ -341,6 +342,10 @@ void core(nb::module_& m) {
       .def_prop_ro("setpoint_position", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_position; }); }, nb::rv_policy::move)
       .def_prop_ro("setpoint_velocity", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_velocity; }); }, nb::rv_policy::move)
       .def_prop_ro("setpoint_acceleration", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_acceleration; }); }, nb::rv_policy::move)
+      .def_prop_ro("coupled", [](const SampleBatch& b) { return column<bool>(b, [](const core::SampleRecord& r) { return r.control.coupled; }); }, nb::rv_policy::move)
+      .def_prop_ro("authority", [](const SampleBatch& b) { return column<double>(b, [](const core::SampleRecord& r) { return r.control.authority; }); }, nb::rv_policy::move)
+      .def_prop_ro("coupling_effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.coupling_effort; }); }, nb::rv_policy::move)
+      .def_prop_ro("peer_age", [](const SampleBatch& b) { return column<double>(b, [](const core::SampleRecord& r) { return r.control.peer_age; }); }, nb::rv_policy::move)
       // Pre-serialised sensor_msgs/JointState (CDR) for Publisher.publish(bytes) and bags.
       .def("measured_js_cdr", [](const SampleBatch& b, const std::string& frame_id) {
         nb::list out;
@@ -373,7 +378,9 @@ void core(nb::module_& m) {
             out.append(nb::none());
             continue;
           }
-          cdr::joint_state(buffer, r.sample.stamp_ns, "", r.control.setpoint_position, r.control.setpoint_velocity, nullptr);
+          // coupled: the virtual instrument, and the coupling effort applied on this console
+          cdr::joint_state(buffer, r.sample.stamp_ns, "", r.control.setpoint_position, r.control.setpoint_velocity,
+                           r.control.coupled ? r.control.coupling_effort : nullptr);
           out.append(to_bytes(buffer.data(), buffer.size()));
         }
         return out;
@@ -399,6 +406,24 @@ void core(nb::module_& m) {
       .value("DEACTIVATE", core::RequestKind::Deactivate)
       .value("STOP", core::RequestKind::Stop);
 
+  nb::class_<core::PeerMailbox>(m, "PeerMailbox",
+                                 "The newest measured state of one console for the other's coupling (lock-free).")
+      .def(nb::new_([]() { return std::make_shared<core::PeerMailbox>(); }))
+      .def("write", [](core::PeerMailbox& self, int64_t stamp_ns, const Vec& position, const Vec& velocity) {
+        core::PeerState state;
+        state.stamp_ns = stamp_ns;
+        set3(state.position, position);
+        set3(state.velocity, velocity);
+        self.write(state);
+      }, "stamp_ns"_a, "position"_a, "velocity"_a)
+      .def("read", [](const core::PeerMailbox& self) -> std::optional<nb::tuple> {
+        core::PeerState state;
+        const uint64_t version = self.read(state);
+        if (version == 0) return std::nullopt;
+        return nb::make_tuple(version, state.stamp_ns, Vec{state.position[0], state.position[1], state.position[2]},
+                              Vec{state.velocity[0], state.velocity[1], state.velocity[2]});
+      }, "(version, stamp_ns, position, velocity) of the newest state, or None before the first.");
+
   nb::class_<core::Core>(m, "Core", "The console's real-time core: a thread that owns the 1 kHz path.")
       .def(nb::new_([](const core::CoreConfig& config) { return std::make_unique<core::Core>(config); }), "config"_a)
       // With the in-core controller (the combined arrangement): built from these values.
@@ -418,6 +443,8 @@ void core(nb::module_& m) {
       .def_prop_ro("running", &core::Core::running)
       .def_prop_ro("local_port", &core::Core::local_port)
       .def_prop_ro("has_controller", &core::Core::has_controller)
+      .def("set_peer_mailboxes", &core::Core::set_peer_mailboxes, "out"_a.none(), "in_"_a.none(),
+           "Dual-user training, before start(): write each sample's state into `out`, couple to `in_`.")
       .def("thread_setup_refusals", &core::Core::thread_setup_refusals)
       .def("call", [](core::Core& self, core::RequestKind kind, const nb::bytes& payload, double timeout_s) {
         std::string copy(payload.c_str(), payload.size());

@@ -100,8 +100,18 @@ const char* mode_name(Mode mode) {
     case Mode::Hold: return "hold";
     case Mode::Track: return "track";
     case Mode::Follow: return "follow";
+    case Mode::Couple: return "couple";
   }
   return "disabled";
+}
+
+const char* role_name(Role role) {
+  switch (role) {
+    case Role::None: return "none";
+    case Role::Trainer: return "trainer";
+    case Role::Trainee: return "trainee";
+  }
+  return "none";
 }
 
 const char* law_name(Law law) { return law == Law::Idc ? "idc" : "slotine_li"; }
@@ -202,6 +212,7 @@ Controller::Controller(const Model& model, const ControllerConfig& config, Mode 
     follow_lower_[i] = config_.lower[i] + config_.follow_margin[i];
     follow_upper_[i] = config_.upper[i] - config_.follow_margin[i];
   }
+  authority_ = authority_target_ = clip(config_.coupling.authority, 0.0, 1.0);
   if (trajectory != nullptr) {
     trajectory_ = *trajectory;
     has_trajectory_ = true;
@@ -229,6 +240,7 @@ void Controller::set_status(const char* text) noexcept { text::copy_truncated(st
 
 bool Controller::set_mode(Mode mode) noexcept {
   if (mode == Mode::Track && !has_trajectory_) return false;
+  if (mode == Mode::Couple && config_.coupling.role == Role::None) return false;
   if (mode != mode_) {
     mode_ = mode;
     restart();
@@ -263,6 +275,39 @@ bool Controller::set_follow_target(const Vec& q, const Vec& qd, int64_t received
   return true;
 }
 
+bool Controller::set_peer(const Vec& q, const Vec& qd, int64_t peer_stamp_ns) noexcept {
+  if (!all_finite(q) || !all_finite(qd)) return false;
+  peer_q_ = q;
+  peer_qd_ = qd;
+  peer_stamp_ns_ = peer_stamp_ns;
+  has_peer_ = true;
+  return true;
+}
+
+bool Controller::set_authority(double target, double ramp_time) noexcept {
+  if (!std::isfinite(target) || target < 0.0 || target > 1.0) return false;
+  if (ramp_time < 0.0) ramp_time = config_.coupling.ramp_time;
+  if (!std::isfinite(ramp_time) || ramp_time > 600.0) return false;
+  authority_target_ = target;
+  if (ramp_time <= 0.0) {
+    authority_ = target;
+    authority_rate_ = 0.0;
+  } else {
+    authority_rate_ = std::fabs(target - authority_) / ramp_time;
+  }
+  return true;
+}
+
+void Controller::advance_authority(double dt) noexcept {
+  if (authority_ == authority_target_) return;
+  const double step = authority_rate_ * dt;
+  if (std::fabs(authority_target_ - authority_) <= step) {
+    authority_ = authority_target_;
+  } else {
+    authority_ += authority_target_ > authority_ ? step : -step;
+  }
+}
+
 void Controller::stop(const char* reason) noexcept {
   has_active_ = false;
   base_present_ = false;
@@ -284,6 +329,7 @@ bool Controller::apply(const Request& request) noexcept {
     case RequestKind::SetFeedforward: set_feedforward(request.feedforward_enabled); return true;
     case RequestKind::SetFollowTarget:
       return set_follow_target(request.follow_q, request.follow_qd, request.follow_received_ns);
+    case RequestKind::SetAuthority: return set_authority(request.authority, request.ramp_time);
     case RequestKind::Stop: {
       char reason[kReasonSize + 1];
       std::memcpy(reason, request.reason, kReasonSize);
@@ -332,6 +378,11 @@ bool Controller::enter(Mode mode, const Sample& sample, double t, Activity& out)
     report(ReportLevel::Error, "refused", message.c_str());
     mode_ = config_.fallback_mode;
     return enter(mode_, sample, t, out);
+  }
+  if (mode == Mode::Couple) {
+    out.kind = ActivityKind::Couple;
+    out.segment = SegmentCode::Couple;
+    return true;
   }
   if (mode == Mode::Follow) {
     out.kind = ActivityKind::Follow;
@@ -440,7 +491,57 @@ Point Controller::follow_reference(Activity& a, double t, const Sample& sample) 
   return ref;
 }
 
+Vec Controller::couple_effort(Activity& a, const Sample& sample) noexcept {
+  const CouplingConfig& c = config_.coupling;
+  const bool trainer = c.role == Role::Trainer;
+  const double w = trainer ? 1.0 - authority_ : authority_;
+  bool stale = !has_peer_;
+  peer_age_ = -1.0;
+  if (has_peer_) {
+    // A peer sample stamped after ours (the other console ticked first) is fresh, not negative.
+    peer_age_ = std::max(0.0, static_cast<double>(sample.stamp_ns - peer_stamp_ns_) * 1e-9);
+    stale = peer_age_ > c.peer_timeout;
+  }
+  if (stale && !peer_stale_reported_) {
+    peer_stale_reported_ = true;
+    char buffer[kReportTextSize];
+    text::Text message(buffer, sizeof buffer);
+    if (has_peer_)
+      message.appendf("couple: the peer console's state is %.1f ms old (limit %.1f ms): coupling off, gravity only",
+                      peer_age_ * 1e3, c.peer_timeout * 1e3);
+    else
+      message.append("couple: no state of the peer console yet: coupling off, gravity only");
+    report(ReportLevel::Warn, "peer_stale", message.c_str());
+  } else if (!stale && peer_stale_reported_) {
+    peer_stale_reported_ = false;
+    report(ReportLevel::Info, "peer_resumed", "couple: the peer console's state is fresh again: coupling on");
+  }
+  Vec term{}, q_v = sample.q, qd_v = sample.qd;
+  if (!stale) {
+    // The virtual instrument x_v = a x_trainer + (1 - a) x_trainee.
+    const double own = trainer ? authority_ : 1.0 - authority_;
+    for (int i = 0; i < 3; ++i) {
+      const double spring = c.stiffness[i] * (peer_q_[i] - sample.q[i]) + c.damping[i] * (peer_qd_[i] - sample.qd[i]);
+      term[i] = w * clip(spring, -c.force_limit[i], c.force_limit[i]);
+      q_v[i] = own * sample.q[i] + (1.0 - own) * peer_q_[i];
+      qd_v[i] = own * sample.qd[i] + (1.0 - own) * peer_qd_[i];
+    }
+  }
+  coupling_effort_ = term;
+  a.has_setpoint = true;
+  a.setpoint.q = q_v;
+  a.setpoint.qd = qd_v;
+  a.setpoint.qdd = Vec{0.0, 0.0, 0.0};
+  Vec tau{};
+  for (int i = 0; i < 3; ++i) tau[i] = gravity_[i] + term[i];
+  if (!feedforward_enabled_) return tau;
+  const Vec ff = loss_effort(c.feedforward, sample.q, qd_v);
+  for (int i = 0; i < 3; ++i) tau[i] += ff[i];
+  return tau;
+}
+
 Vec Controller::activity_effort(Activity& a, double t, double dt, const Sample& sample) noexcept {
+  if (a.kind == ActivityKind::Couple) return couple_effort(a, sample);
   if (a.kind == ActivityKind::Gravity) {
     a.has_setpoint = false;
     if (!feedforward_enabled_) return gravity_;
@@ -471,6 +572,9 @@ StepResult Controller::step(const Sample& sample) noexcept {
     if (has_setpoint_) result.setpoint = setpoint_;
     result.segment = segment_;
     std::memcpy(result.segment_name, segment_name_, sizeof result.segment_name);
+    result.authority = authority_;
+    result.coupling_effort = coupling_effort_;
+    result.peer_age = peer_age_;
     return result;
   };
   if (!all_finite(sample.q) || !all_finite(sample.qd)) {
@@ -504,6 +608,9 @@ StepResult Controller::step(const Sample& sample) noexcept {
   double dt = has_last_clock_ ? std::max(0.0, static_cast<double>(clock - last_clock_) * 1e-9) : 0.0;
   last_clock_ = clock;
   has_last_clock_ = true;
+  advance_authority(dt);  // on the tick clock, in every state: both consoles ramp alike
+  coupling_effort_ = Vec{0.0, 0.0, 0.0};
+  peer_age_ = -1.0;
   const double t = static_cast<double>(clock - epoch_) * 1e-9;
   if (sample.state != OperatingState::Enabled) {
     char buffer[kReportTextSize];

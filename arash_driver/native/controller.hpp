@@ -25,8 +25,9 @@
 
 namespace arash::control {
 
-enum class Mode : uint8_t { Disabled, Gravity, Hold, Track, Follow };
-const char* mode_name(Mode mode);  // "disabled", "gravity", "hold", "track", "follow"
+enum class Mode : uint8_t { Disabled, Gravity, Hold, Track, Follow, Couple };
+// "disabled", "gravity", "hold", "track", "follow", "couple"
+const char* mode_name(Mode mode);
 
 enum class Law : uint8_t { Idc, SlotineLi };
 const char* law_name(Law law);  // "idc", "slotine_li"
@@ -46,6 +47,24 @@ struct LossFeedForward {
   Vec velocity_epsilon{1.0, 1.0, 1.0};
 };
 Vec loss_effort(const LossFeedForward& losses, const Vec& q, const Vec& qd);
+
+// Dual-user training (config/training.yaml `coupling`): which console this is, and the coupling
+// toward the peer console's latest measured state (docs/training.md):
+//   tau = g(q) + losses(q, qd_v) + w * clip(K (q_peer - q) + B (qd_peer - qd), +-force_limit)
+//   w = 1 - a on the trainer, a on the trainee; qd_v = a qd_trainer + (1 - a) qd_trainee.
+enum class Role : uint8_t { None, Trainer, Trainee };
+const char* role_name(Role role);  // "none", "trainer", "trainee"
+
+struct CouplingConfig {
+  Role role = Role::None;      // None: couple mode is refused
+  Vec stiffness{};             // K [N m/rad, N m/rad, N/m]
+  Vec damping{};               // B [N m s/rad, N m s/rad, N s/m]
+  Vec force_limit{};           // |K e + B e_dot| bound [N m, N m, N]
+  double peer_timeout = 0.02;  // s of sample time: an older peer state drops the coupling term
+  double authority = 1.0;      // a at construction
+  double ramp_time = 1.0;      // s: default ramp of an authority change
+  LossFeedForward feedforward; // on (q, qd_v), with the feed-forward switch of the other modes
+};
 
 // Everything ControllerSettings (control.yaml), ConsoleConfig (console.yaml) and the model's
 // workspace (mechanism.yaml) give the step. Derived values (follow speed, clamped targets, the
@@ -72,6 +91,7 @@ struct ControllerConfig {
   LossFeedForward full_losses;          // the identified losses (move check)
   LossFeedForward track_feedforward;    // on the desired state (hold, track, follow)
   LossFeedForward gravity_feedforward;  // on the measured state (gravity mode)
+  CouplingConfig coupling;
 };
 
 // One measurement (Python's Sample): tick_time_ns drives the trajectory clock (the driver's
@@ -90,6 +110,11 @@ struct StepResult {
   Point setpoint;           // desired state of the sample (Python's ControllerCore.setpoint)
   SegmentCode segment = SegmentCode::None;
   char segment_name[kNameSize] = {};  // Python's ControllerCore.segment after the step
+  // Couple mode: the authority in force and the weighted coupling term in `effort` (zero in
+  // other modes); peer_age: sample time since the peer state used [s] (-1: none).
+  double authority = 1.0;
+  Vec coupling_effort{};
+  double peer_age = -1.0;
 };
 
 enum class ReportLevel : uint8_t { Info, Warn, Error };
@@ -106,7 +131,7 @@ struct Report {
 
 // One request for the controller, as one value (a request ring carries these; the core applies
 // them between samples with Controller::apply). Only the fields of `kind` are read.
-enum class RequestKind : uint8_t { SetMode, SetGains, SetTrajectory, SetFeedforward, SetFollowTarget, Stop };
+enum class RequestKind : uint8_t { SetMode, SetGains, SetTrajectory, SetFeedforward, SetFollowTarget, Stop, SetAuthority };
 constexpr size_t kReasonSize = 64;
 struct Request {
   RequestKind kind = RequestKind::Stop;
@@ -117,6 +142,8 @@ struct Request {
   Vec follow_q{}, follow_qd{};         // SetFollowTarget
   int64_t follow_received_ns = 0;
   char reason[kReasonSize] = {};       // Stop
+  double authority = 1.0;              // SetAuthority: target in [0, 1]
+  double ramp_time = -1.0;             // SetAuthority: s (< 0: the configured ramp_time)
 };
 
 constexpr size_t kStatusSize = 128;
@@ -163,6 +190,13 @@ class Controller {
   void set_trajectory(const TrajectorySpec& trajectory) noexcept;
   void set_feedforward(bool enabled) noexcept;
   bool set_follow_target(const Vec& q, const Vec& qd, int64_t received_ns) noexcept;
+  // The peer console's latest measured state, stamped with its sample time (the same clock as
+  // Sample::stamp_ns); false (ignored) for a non-finite state.
+  bool set_peer(const Vec& q, const Vec& qd, int64_t peer_stamp_ns) noexcept;
+  // A linear ramp of the authority from its value now to `target` over `ramp_time` s (< 0: the
+  // configured one; 0: a step). False, changing nothing, for a target outside [0, 1] or a
+  // non-finite or too long ramp (> 600 s).
+  bool set_authority(double target, double ramp_time) noexcept;
   // Stop commanding now; restart from the state at the next good sample.
   void stop(const char* reason) noexcept;
   // The setter `request.kind` names; false where that setter is false.
@@ -188,12 +222,14 @@ class Controller {
   SegmentCode segment() const noexcept { return segment_; }
   const char* segment_name() const noexcept { return segment_name_; }
   uint64_t saturations() const noexcept { return saturations_; }
+  double authority() const noexcept { return authority_; }
+  double authority_target() const noexcept { return authority_target_; }
   // The last sample step() used (finite, newer than the one before); false before any.
   bool last_sample(Sample& sample) const noexcept;
   int blend_depth() const noexcept { return has_active_ ? levels_ : 0; }
 
  private:
-  enum class ActivityKind : uint8_t { Gravity, Planned, Follow };
+  enum class ActivityKind : uint8_t { Gravity, Planned, Follow, Couple };
   // One running mode: its reference, its law and its integral state (Python's _Activity).
   struct Activity {
     ActivityKind kind = ActivityKind::Gravity;
@@ -228,6 +264,8 @@ class Controller {
   Vec activity_effort(Activity& activity, double t, double dt, const Sample& sample) noexcept;
   Point reference(Activity& activity, double t, const Sample& sample) noexcept;
   Point follow_reference(Activity& activity, double t, const Sample& sample) noexcept;
+  Vec couple_effort(Activity& activity, const Sample& sample) noexcept;
+  void advance_authority(double dt) noexcept;
 
   Model model_;
   ControllerConfig config_;
@@ -248,6 +286,14 @@ class Controller {
   bool has_follow_target_ = false;
   Vec follow_q_{}, follow_qd_{};
   int64_t follow_received_ns_ = 0;
+  // Couple mode: the peer's state, the authority ramp, the stale-peer report latch.
+  bool has_peer_ = false;
+  Vec peer_q_{}, peer_qd_{};
+  int64_t peer_stamp_ns_ = 0;
+  double authority_ = 1.0, authority_target_ = 1.0, authority_rate_ = 0.0;  // rate: per s
+  bool peer_stale_reported_ = false;
+  Vec coupling_effort_{};
+  double peer_age_ = -1.0;
 
   // The active chain: slots_[0] is the base (absent: fading in from zero), slots_[k] the
   // activity level k fades into (levels_[k].present false: fading to zero). Python's nested

@@ -102,6 +102,39 @@ int Core::add_sample_consumer(size_t capacity, bool before_command) {
   return static_cast<int>(sample_rings_.size()) - 1;
 }
 
+void PeerMailbox::write(const PeerState& state) noexcept {
+  const uint64_t start = sequence_.load(std::memory_order_relaxed);
+  sequence_.store(start + 1, std::memory_order_relaxed);  // odd: a write is in progress
+  std::atomic_thread_fence(std::memory_order_release);
+  stamp_ns_.store(state.stamp_ns, std::memory_order_relaxed);
+  for (int a = 0; a < 3; ++a) {
+    values_[a].store(state.position[a], std::memory_order_relaxed);
+    values_[3 + a].store(state.velocity[a], std::memory_order_relaxed);
+  }
+  sequence_.store(start + 2, std::memory_order_release);
+}
+
+uint64_t PeerMailbox::read(PeerState& state) const noexcept {
+  for (;;) {
+    const uint64_t before = sequence_.load(std::memory_order_acquire);
+    if (before == 0) return 0;
+    if (before & 1u) continue;  // a write is in progress: it is a few stores long
+    state.stamp_ns = stamp_ns_.load(std::memory_order_relaxed);
+    for (int a = 0; a < 3; ++a) {
+      state.position[a] = values_[a].load(std::memory_order_relaxed);
+      state.velocity[a] = values_[3 + a].load(std::memory_order_relaxed);
+    }
+    std::atomic_thread_fence(std::memory_order_acquire);
+    if (sequence_.load(std::memory_order_relaxed) == before) return before / 2;
+  }
+}
+
+void Core::set_peer_mailboxes(std::shared_ptr<PeerMailbox> out, std::shared_ptr<PeerMailbox> in) {
+  if (running_.load()) throw std::runtime_error("set_peer_mailboxes must be called before start()");
+  peer_out_ = std::move(out);
+  peer_in_ = std::move(in);
+}
+
 void Core::start() {
   if (running_.load()) return;
   stop_.store(false);
@@ -496,6 +529,23 @@ void Core::loop() {
         if (!config_.driver.lockstep) logic_.stats().external_waits.add();
       }
       const double* in_core = nullptr;
+      if (peer_out_ != nullptr) {
+        PeerState own;
+        own.stamp_ns = sample.stamp_ns;
+        for (int a = 0; a < 3; ++a) {
+          own.position[a] = sample.position[a];
+          own.velocity[a] = sample.velocity[a];
+        }
+        peer_out_->write(own);
+      }
+      if (peer_in_ != nullptr && controller_ != nullptr) {
+        PeerState peer;
+        const uint64_t version = peer_in_->read(peer);
+        if (version != 0 && version != peer_version_) {
+          peer_version_ = version;
+          controller_->peer(peer);
+        }
+      }
       if (controller_ != nullptr) {
         controller_->step(sample, record.control);
         if (record.control.commanding) in_core = record.control.effort;

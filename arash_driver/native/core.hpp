@@ -82,6 +82,34 @@ struct ControlOutput {
   double setpoint_acceleration[3] = {0, 0, 0};
   uint8_t segment = 0;
   uint8_t mode = 0;
+  // Couple mode (dual-user training): the authority in force, the weighted coupling term
+  // inside `effort` (setpoint_js carries it as its effort), the age of the peer state used [s]
+  // (-1: none).
+  bool coupled = false;
+  double authority = 1.0;
+  double coupling_effort[3] = {0, 0, 0};
+  double peer_age = -1.0;
+};
+
+// The newest measured state of one console, for the other console's coupling: one writer (that
+// console's core thread, or the DDS thread that receives it from another process), any number
+// of readers; a seqlock of atomics, so neither side ever waits or allocates.
+struct PeerState {
+  int64_t stamp_ns = 0;  // the sample's time (driver::Sample::stamp_ns, ROS time)
+  double position[3] = {0, 0, 0};
+  double velocity[3] = {0, 0, 0};
+};
+
+class PeerMailbox {
+ public:
+  void write(const PeerState& state) noexcept;
+  // The newest state and its version (0: none written yet; it grows with every write).
+  uint64_t read(PeerState& state) const noexcept;
+
+ private:
+  std::atomic<uint64_t> sequence_{0};  // odd while a write is in progress
+  std::atomic<int64_t> stamp_ns_{0};
+  std::atomic<double> values_[6] = {};
 };
 
 // One valid STATE, with how it was answered: what every Python consumer gets.
@@ -111,6 +139,7 @@ class InCoreController {
   virtual void step(const driver::Sample& sample, ControlOutput& out) = 0;
   virtual bool apply(const Request& request, const driver::Sample* latest, char* message, size_t size) = 0;
   virtual void follow(const FollowRecord& target, int64_t received_ns) = 0;
+  virtual void peer(const PeerState& state) = 0;
   virtual bool pop_report(driver::LogRecord& record) = 0;
 };
 
@@ -136,6 +165,9 @@ class Core {
   // Refusals of the thread set-up ("" = all granted), known when start() returns.
   std::string thread_setup_refusals() const;
   bool has_controller() const { return controller_ != nullptr; }
+  // Dual-user training (before start()): the core writes each sample's state into `out` and
+  // hands the newest state of `in` to its controller before each step (either may be null).
+  void set_peer_mailboxes(std::shared_ptr<PeerMailbox> out, std::shared_ptr<PeerMailbox> in);
 
   // ---- Python side (any thread)
   // Sends a request and waits for its reply (the caller releases the GIL around it).
@@ -177,6 +209,8 @@ class Core {
   CoreConfig config_;
   driver::DriverLogic logic_;
   std::unique_ptr<InCoreController> controller_;
+  std::shared_ptr<PeerMailbox> peer_out_, peer_in_;
+  uint64_t peer_version_ = 0;
   int socket_ = -1;
   int local_port_ = 0;
   uint32_t board_ip_ = 0;  // network order

@@ -32,6 +32,10 @@ class ControllerAdapter final : public InCoreController {
     }
     out.segment = static_cast<uint8_t>(result.segment);
     out.mode = static_cast<uint8_t>(controller_.mode());
+    out.coupled = result.segment == control::SegmentCode::Couple;
+    out.authority = result.authority;
+    out.peer_age = result.peer_age;
+    for (int i = 0; i < 3; ++i) out.coupling_effort[i] = result.coupling_effort[i];
   }
 
   bool apply(const Request& request, const driver::Sample* latest, char* message, size_t size) override {
@@ -44,9 +48,15 @@ class ControllerAdapter final : public InCoreController {
       return true;
     }
     if (!controller_.apply(value)) {
-      std::snprintf(message, size, "%s", value.kind == control::RequestKind::SetMode
-                                             ? "no trajectory accepted: set one first"
-                                             : "request refused (non-finite value)");
+      if (value.kind == control::RequestKind::SetMode && value.mode == control::Mode::Couple)
+        std::snprintf(message, size, "couple mode needs a coupling role (trainer or trainee): this console has none");
+      else if (value.kind == control::RequestKind::SetMode)
+        std::snprintf(message, size, "no trajectory accepted: set one first");
+      else if (value.kind == control::RequestKind::SetAuthority)
+        std::snprintf(message, size, "authority %g refused: it must be in [0, 1], with a ramp of 0..600 s (%g s asked)",
+                      value.authority, value.ramp_time);
+      else
+        std::snprintf(message, size, "request refused (non-finite value)");
       return false;
     }
     std::snprintf(message, size, "applied");
@@ -57,6 +67,12 @@ class ControllerAdapter final : public InCoreController {
     control::Vec q{target.position[0], target.position[1], target.position[2]};
     control::Vec qd{target.velocity[0], target.velocity[1], target.velocity[2]};
     controller_.set_follow_target(q, qd, received_ns);
+  }
+
+  void peer(const PeerState& state) override {
+    control::Vec q{state.position[0], state.position[1], state.position[2]};
+    control::Vec qd{state.velocity[0], state.velocity[1], state.velocity[2]};
+    controller_.set_peer(q, qd, state.stamp_ns);
   }
 
   bool pop_report(driver::LogRecord& record) override {
@@ -76,6 +92,17 @@ class ControllerAdapter final : public InCoreController {
   // enabled must plan and pass the limit check.
   bool start_allowed(const control::Request& value, const driver::Sample* latest, bool check_only, char* message,
                      size_t size) {
+    if (value.kind == control::RequestKind::SetMode && value.mode == control::Mode::Couple &&
+        controller_.config().coupling.role == control::Role::None) {
+      std::snprintf(message, size, "couple mode needs a coupling role (trainer or trainee): this console has none");
+      return false;
+    }
+    if (value.kind == control::RequestKind::SetAuthority &&
+        !(value.authority >= 0.0 && value.authority <= 1.0 && value.ramp_time <= 600.0)) {
+      std::snprintf(message, size, "authority %g refused: it must be in [0, 1], with a ramp of 0..600 s (%g s asked)",
+                    value.authority, value.ramp_time);
+      return false;
+    }
     const control::TrajectorySpec* trajectory = nullptr;
     if (value.kind == control::RequestKind::SetMode && value.mode == control::Mode::Track) {
       if (!controller_.has_trajectory()) {

@@ -98,7 +98,7 @@ void DriverDds::publish_loop() {
         servo_out_->publish(buffer);
         if (r.control.has_setpoint) {
           cdr::joint_state(buffer, r.sample.stamp_ns, "", r.control.setpoint_position, r.control.setpoint_velocity,
-                           nullptr);
+                           r.control.coupled ? r.control.coupling_effort : nullptr);
           setpoint_out_->publish(buffer);
         }
       }

@@ -131,6 +131,7 @@ const char* segment_code_name(SegmentCode code) {
     case SegmentCode::Stop: return "stop";
     case SegmentCode::Hold: return "hold";
     case SegmentCode::FadeToZero: return "fade to zero";
+    case SegmentCode::Couple: return "couple";
   }
   return "";
 }

@@ -78,6 +78,7 @@ enum class SegmentCode : uint8_t {
   Stop,          // "stop"        (hold: braking)
   Hold,          // "hold"        (hold: holding)
   FadeToZero,    // "fade to zero" (disabled: fading out)
+  Couple,        // "couple"      (dual-user training)
 };
 // The fixed names; "" for None and for Trajectory (whose name the plan carries).
 const char* segment_code_name(SegmentCode code);

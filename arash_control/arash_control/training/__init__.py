@@ -1,0 +1,1 @@
+"""Dual-user training: two consoles coupled with an authority factor (docs/training.md)."""

@@ -7,13 +7,16 @@ format_version: 1
 
 # ---------------------------------------------------------------- coupling (in each console's core)
 # Console i with peer j (the other console's latest measured state):
-#   tau_i = g(q_i) + losses(q_i, qd_v) + w_i * clip(K (q_j - q_i) + B (qd_j - qd_i), +-force_limit)
+#   tau_i = g(q_i) + losses(q_i, qd_v) + w_i * clip(K (r_i - q_i) + B (rd_i - qd_i), +-force_limit)
+#   r_i: the anchor, q_j reached at no more than catch_up_speed (rd_i its velocity: qd_j once
+#   caught up); in steady following r_i = q_j
 #   w_trainer = 1 - a, w_trainee = a, qd_v = a qd_trainer + (1 - a) qd_trainee
 # (the dominance-factor scheme: both consoles are drawn toward x_v = a x_trainer + (1 - a) x_trainee).
 coupling:
   stiffness: [25.0, 20.0, 400.0]     # K: N m/rad, N m/rad, N/m
   damping: [0.5, 0.4, 4.0]           # B: N m s/rad, N m s/rad, N s/m
   force_limit: [0.3, 0.3, 3.0]       # |K e + B e_dot| bound per joint: N m, N m, N
+  catch_up_speed: [0.5, 0.5, 0.02]   # rad/s, rad/s, m/s: a large disagreement closes this fast (engage, a peer back)
   peer_timeout: 0.02                 # s: an older peer state drops the coupling term (gravity only)
   feedforward:                       # joint losses compensated on qd_v (elasticity on q_i)
     velocity_epsilon: [0.05, 0.05, 0.002]

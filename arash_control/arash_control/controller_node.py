@@ -62,7 +62,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 
-from arash_dynamics.config import ConfigError
+from arash_dynamics.config import ConfigError, check_number
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.ros_common import (
     histogram_percentiles_us,
@@ -95,6 +95,7 @@ from arash_driver import _native
 from .controller import ControllerError, ControllerSettings, Sample
 from .trajectories import TrajectorySample
 from .native_controller import ENGINES, InCoreController, Sender, make_controller
+from .training.settings import CouplingSettings
 from arash_driver.run_log import ControllerLog
 
 #: Seconds between two log lines of the same reason.
@@ -146,7 +147,28 @@ class ControllerNode(Node):
                 name, default, ParameterDescriptor(description=description, **extra)
             ).value
 
-        mode = declare("mode", settings.default_mode, "disabled | gravity | hold | track | follow")
+        mode = declare(
+            "mode", settings.default_mode, "disabled | gravity | hold | track | follow | couple"
+        )
+        coupling_role = str(
+            declare(
+                "coupling_role",
+                "none",
+                "dual-user training: none | trainer | trainee (couple mode needs one)",
+                read_only=True,
+            )
+        )
+        coupling = CouplingSettings.load() if coupling_role != "none" else None
+        declare(
+            "authority",
+            1.0 if coupling is None else coupling.authority_initial,
+            "couple mode: the trainer's authority a in [0, 1] (1: the trainer leads), ramped",
+        )
+        declare(
+            "authority_ramp_time",
+            1.0 if coupling is None else coupling.ramp_time,
+            "s: an authority change ramps linearly over this long",
+        )
         trajectory = declare(
             "trajectory",
             settings.default_trajectory,
@@ -222,6 +244,8 @@ class ControllerNode(Node):
             friction_feedforward=feedforward,
             report=self._report,
         )
+        if coupling_role != "none":
+            choices["coupling_role"] = coupling_role
         self.in_core = in_core is not None
         #: A :class:`~arash_control.run_log.ControllerLog` of every sample (main's --sample-log).
         self.controller_log: ControllerLog | None = None
@@ -579,6 +603,14 @@ class ControllerNode(Node):
                     core.set_law(law.name, law.gain_set)
                 if "friction_feedforward" in changes:
                     core.set_friction_feedforward(bool(changes["friction_feedforward"]))
+                if "authority" in changes or "authority_ramp_time" in changes:
+                    ramp = changes.get(
+                        "authority_ramp_time", self.get_parameter("authority_ramp_time").value
+                    )
+                    core.set_authority(
+                        check_number(changes.get("authority", self.get_parameter("authority").value), "authority"),
+                        check_number(ramp, "authority_ramp_time", nonnegative=True),
+                    )
                 if mode is not None:
                     core.set_mode(mode)
         except (ControllerError, ConfigError) as exc:
@@ -591,6 +623,7 @@ class ControllerNode(Node):
             "control_law",
             "gain_set",
             "friction_feedforward",
+            "authority",
         }:
             self.get_logger().info(f"parameters set: {changes}")
         return SetParametersResult(successful=True)

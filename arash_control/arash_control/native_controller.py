@@ -105,6 +105,7 @@ def native_coupling(role: str, losses: Any, coupling: Any = None) -> Any:
     out.stiffness = c.stiffness.tolist()
     out.damping = c.damping.tolist()
     out.force_limit = c.force_limit.tolist()
+    out.catch_up_speed = c.catch_up_speed.tolist()
     out.peer_timeout = c.peer_timeout
     out.authority = c.authority_initial
     out.ramp_time = c.ramp_time
@@ -259,6 +260,8 @@ def make_controller(engine: str = "native", **kwargs: Any) -> "NativeController 
     if engine == "native":
         return NativeController(**kwargs)
     if engine == "python":
+        if kwargs.pop("coupling_role", "none") != "none":
+            raise ControllerError("dual-user coupling runs only in the native controller (engine native)")
         return ControllerCore(**kwargs)
     raise ControllerError(f"unknown controller engine {engine!r}: use one of {', '.join(ENGINES)}")
 

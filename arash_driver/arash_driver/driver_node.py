@@ -167,6 +167,7 @@ class DriverNode(LifecycleNode):
         self._core: Any = None
         self._settings: DriverSettings | None = None
         self._controller_factory: Callable[[DriverSettings], tuple] | None = None
+        self._peer_mailboxes: tuple[Any, Any] | None = None
         #: ``callback(level, text)`` for the in-core controller's reports (default: this node's log).
         self.controller_report: Callable[[str, str], None] | None = None
         self._consumers: list[tuple[str, SampleConsumer]] = []
@@ -215,6 +216,14 @@ class DriverNode(LifecycleNode):
             raise RuntimeError("attach_controller must be called before configure")
         self._controller_factory = factory
 
+    def set_peer_mailboxes(self, out: Any, in_: Any) -> None:
+        """Dual-user training in one process, before configure: the core writes each sample's
+        state into ``out`` (a ``_native.PeerMailbox``) and couples its controller to the
+        newest state in ``in_`` (the other console's ``out``)."""
+        if self._core is not None:
+            raise RuntimeError("set_peer_mailboxes must be called before configure")
+        self._peer_mailboxes = (out, in_)
+
     def add_sample_consumer(self, name: str, consumer: SampleConsumer) -> None:
         """Before configure: ``consumer(batch)`` gets every sample record (a
         ``_native.SampleBatch``, in order, none lost while its ring holds: 65 s) in a thread of
@@ -262,6 +271,8 @@ class DriverNode(LifecycleNode):
         except (RuntimeError, ValueError) as exc:  # the native core: socket, bind
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
+        if self._peer_mailboxes is not None:
+            core.set_peer_mailboxes(*self._peer_mailboxes)
         self._settings = settings
         self._core = core
         self._stop.clear()

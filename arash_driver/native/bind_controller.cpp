@@ -255,6 +255,7 @@ void controller(nb::module_& m) {
       .def_rw("role", &CouplingConfig::role)
       .def_rw("stiffness", &CouplingConfig::stiffness).def_rw("damping", &CouplingConfig::damping)
       .def_rw("force_limit", &CouplingConfig::force_limit).def_rw("peer_timeout", &CouplingConfig::peer_timeout)
+      .def_rw("catch_up_speed", &CouplingConfig::catch_up_speed)
       .def_rw("authority", &CouplingConfig::authority).def_rw("ramp_time", &CouplingConfig::ramp_time)
       .def_rw("feedforward", &CouplingConfig::feedforward);
 

@@ -382,6 +382,8 @@ bool Controller::enter(Mode mode, const Sample& sample, double t, Activity& out)
   if (mode == Mode::Couple) {
     out.kind = ActivityKind::Couple;
     out.segment = SegmentCode::Couple;
+    out.r = state.q;  // the anchor starts here: engaging the coupling exerts no force
+    out.holding = false;
     return true;
   }
   if (mode == Mode::Follow) {
@@ -491,7 +493,7 @@ Point Controller::follow_reference(Activity& a, double t, const Sample& sample) 
   return ref;
 }
 
-Vec Controller::couple_effort(Activity& a, const Sample& sample) noexcept {
+Vec Controller::couple_effort(Activity& a, double dt, const Sample& sample) noexcept {
   const CouplingConfig& c = config_.coupling;
   const bool trainer = c.role == Role::Trainer;
   const double w = trainer ? 1.0 - authority_ : authority_;
@@ -517,12 +519,29 @@ Vec Controller::couple_effort(Activity& a, const Sample& sample) noexcept {
     report(ReportLevel::Info, "peer_resumed", "couple: the peer console's state is fresh again: coupling on");
   }
   Vec term{}, q_v = sample.q, qd_v = sample.qd;
-  if (!stale) {
-    // The virtual instrument x_v = a x_trainer + (1 - a) x_trainee.
+  if (stale) {
+    a.holding = true;  // the anchor restarts from this console's own state when the peer is back
+  } else {
+    if (a.holding) {
+      a.r = sample.q;
+      a.holding = false;
+    }
+    // The spring's anchor is the peer's state, reached at no more than catch_up_speed: a large
+    // disagreement (engaging, a peer back after a gap) closes at that speed instead of a yank.
     const double own = trainer ? authority_ : 1.0 - authority_;
     for (int i = 0; i < 3; ++i) {
-      const double spring = c.stiffness[i] * (peer_q_[i] - sample.q[i]) + c.damping[i] * (peer_qd_[i] - sample.qd[i]);
+      const double gap = peer_q_[i] - a.r[i];
+      const double reach = c.catch_up_speed[i] * dt;
+      double anchor_velocity = peer_qd_[i];
+      if (std::fabs(gap) <= reach) {
+        a.r[i] = peer_q_[i];
+      } else {
+        a.r[i] += gap > 0.0 ? reach : -reach;
+        anchor_velocity = gap > 0.0 ? c.catch_up_speed[i] : -c.catch_up_speed[i];
+      }
+      const double spring = c.stiffness[i] * (a.r[i] - sample.q[i]) + c.damping[i] * (anchor_velocity - sample.qd[i]);
       term[i] = w * clip(spring, -c.force_limit[i], c.force_limit[i]);
+      // The virtual instrument x_v = a x_trainer + (1 - a) x_trainee.
       q_v[i] = own * sample.q[i] + (1.0 - own) * peer_q_[i];
       qd_v[i] = own * sample.qd[i] + (1.0 - own) * peer_qd_[i];
     }
@@ -541,7 +560,7 @@ Vec Controller::couple_effort(Activity& a, const Sample& sample) noexcept {
 }
 
 Vec Controller::activity_effort(Activity& a, double t, double dt, const Sample& sample) noexcept {
-  if (a.kind == ActivityKind::Couple) return couple_effort(a, sample);
+  if (a.kind == ActivityKind::Couple) return couple_effort(a, dt, sample);
   if (a.kind == ActivityKind::Gravity) {
     a.has_setpoint = false;
     if (!feedforward_enabled_) return gravity_;

@@ -50,7 +50,9 @@ Vec loss_effort(const LossFeedForward& losses, const Vec& q, const Vec& qd);
 
 // Dual-user training (config/training.yaml `coupling`): which console this is, and the coupling
 // toward the peer console's latest measured state (docs/training.md):
-//   tau = g(q) + losses(q, qd_v) + w * clip(K (q_peer - q) + B (qd_peer - qd), +-force_limit)
+//   tau = g(q) + losses(q, qd_v) + w * clip(K (r - q) + B (rd - qd), +-force_limit)
+//   r: the anchor, the peer's q reached at no more than catch_up_speed (rd: its velocity,
+//   the peer's qd once caught up)
 //   w = 1 - a on the trainer, a on the trainee; qd_v = a qd_trainer + (1 - a) qd_trainee.
 enum class Role : uint8_t { None, Trainer, Trainee };
 const char* role_name(Role role);  // "none", "trainer", "trainee"
@@ -60,6 +62,7 @@ struct CouplingConfig {
   Vec stiffness{};             // K [N m/rad, N m/rad, N/m]
   Vec damping{};               // B [N m s/rad, N m s/rad, N s/m]
   Vec force_limit{};           // |K e + B e_dot| bound [N m, N m, N]
+  Vec catch_up_speed{};        // the anchor's speed limit toward the peer [rad/s, rad/s, m/s]
   double peer_timeout = 0.02;  // s of sample time: an older peer state drops the coupling term
   double authority = 1.0;      // a at construction
   double ramp_time = 1.0;      // s: default ramp of an authority change
@@ -264,7 +267,7 @@ class Controller {
   Vec activity_effort(Activity& activity, double t, double dt, const Sample& sample) noexcept;
   Point reference(Activity& activity, double t, const Sample& sample) noexcept;
   Point follow_reference(Activity& activity, double t, const Sample& sample) noexcept;
-  Vec couple_effort(Activity& activity, const Sample& sample) noexcept;
+  Vec couple_effort(Activity& activity, double dt, const Sample& sample) noexcept;
   void advance_authority(double dt) noexcept;
 
   Model model_;

@@ -53,6 +53,7 @@ class CouplingSettings:
     stiffness: np.ndarray  # K [N m/rad, N m/rad, N/m]
     damping: np.ndarray  # B [N m s/rad, N m s/rad, N s/m]
     force_limit: np.ndarray  # |K e + B e_dot| bound [N m, N m, N]
+    catch_up_speed: np.ndarray  # the anchor's speed toward the peer [rad/s, rad/s, m/s]
     peer_timeout: float  # s
     feedforward_epsilon: np.ndarray  # rad/s, rad/s, m/s
     feedforward_viscous: float
@@ -100,6 +101,7 @@ class CouplingSettings:
             stiffness=vector(coupling, "stiffness", where, nonnegative=True),
             damping=vector(coupling, "damping", where, nonnegative=True),
             force_limit=vector(coupling, "force_limit", where, nonnegative=True),
+            catch_up_speed=vector(coupling, "catch_up_speed", where, nonnegative=True),
             peer_timeout=check_number(
                 coupling.get("peer_timeout"), f"{where}.peer_timeout", positive=True
             ),

@@ -1,0 +1,305 @@
+"""The training coupling's ROS face: the authority, and what people watch (docs/training.md).
+
+The coupling itself runs in the two consoles' real-time cores (couple mode of the native
+controller). This node only
+
+* holds ``authority`` (a in [0, 1], a parameter: ``ros2 param set /training/coupling authority
+  0.5``) and forwards each change, with ``authority_ramp_time``, to both controllers' own
+  ``authority`` parameters, where the cores ramp it on their tick clocks (no step in force);
+* plays a scenario's authority schedule, and in ``automatic`` mode raises a from the
+  trainer-trainee tip distance (the seed paper's ref. 14: a trainee who strays hands over);
+* publishes at ``publish_rate`` (100 Hz), from the cores' newest sample records:
+  ``/training/authority`` (std_msgs/Float64, the a in force in the trainer's core),
+  ``/training/tip_distance`` (std_msgs/Float64, um), ``/training/trainer_force`` and
+  ``/training/trainee_force`` (geometry_msgs/WrenchStamped, N, base frame: the coupling force
+  each console applies at its tip, J_v^-T tau_coupling: what each hand feels of the other);
+* counts the peer-state age each core saw (the delay the coupling sees) for the summary.
+
+The records come from :meth:`CouplingNode.observe` (the training process's sample consumers).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64
+
+from arash_dynamics.model import ConsoleModel
+from arash_dynamics.ros_common import MODEL_QOS
+
+from .settings import CouplingSettings
+
+ROLES = ("trainer", "trainee")
+TOPIC_AUTHORITY = "/training/authority"
+TOPIC_TIP_DISTANCE = "/training/tip_distance"
+TOPIC_FORCE = "/training/{role}_force"
+#: Peer-state age histogram: 10 us bins up to 100 ms (the last bin: 100 ms or more).
+AGE_BIN_S = 1e-5
+AGE_BINS = 10001
+
+#: ``apply(authority, ramp_time) -> error or None``: forwards an authority change to one console.
+AuthorityTarget = Callable[[float, float], "str | None"]
+
+
+def parameter_target(node: Node) -> AuthorityTarget:
+    """An :data:`AuthorityTarget` that sets a controller node's ``authority`` and
+    ``authority_ramp_time`` parameters atomically (the node is in this process)."""
+
+    def apply(authority: float, ramp_time: float) -> str | None:
+        result = node.set_parameters_atomically(
+            [
+                Parameter("authority_ramp_time", value=float(ramp_time)),
+                Parameter("authority", value=float(authority)),
+            ]
+        )
+        return None if result.successful else result.reason
+
+    return apply
+
+
+def automatic_authority(distance_m: float, start_m: float, full_m: float) -> float:
+    """The automatic mode's authority for a tip distance: 0 below ``start_m``, 1 from
+    ``full_m``, linear between [m]."""
+    return float(np.clip((distance_m - start_m) / (full_m - start_m), 0.0, 1.0))
+
+
+class _Latest:
+    """The newest record of one console (written by its consumer thread, read by the timer)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.stamp_ns = 0
+        self.position: np.ndarray | None = None
+        self.coupling_effort = np.zeros(3)
+        self.authority = math.nan
+        self.coupled = False
+        self.ages = np.zeros(AGE_BINS, dtype=np.int64)
+
+
+class CouplingNode(Node):
+    """``/training/coupling``: authority, scenario schedule, topics for people (module docstring)."""
+
+    def __init__(
+        self,
+        *,
+        targets: dict[str, AuthorityTarget],
+        model: ConsoleModel | None = None,
+        schedule: Sequence[tuple[float, float]] = (),
+        epoch_monotonic_ns: int | None = None,
+        node_name: str = "coupling",
+        namespace: str = "/training",
+        **kwargs: Any,
+    ):
+        """
+        Args:
+            targets: per role, how an authority change reaches that console's controller.
+            model: the kinematics for the tips (default: the identified model).
+            schedule: (t [s], a) steps of a scenario, t from ``epoch_monotonic_ns``.
+            epoch_monotonic_ns: the scenario's t = 0 on CLOCK_MONOTONIC (default: when both
+                consoles are first coupled; the emulated hands start at their enable).
+
+        Raises:
+            ConfigError: a malformed config/training.yaml.
+        """
+        super().__init__(node_name, namespace=namespace, **kwargs)
+        self.settings = CouplingSettings.load()
+        self._targets = dict(targets)
+        self._model = model or ConsoleModel.load("identified")
+        self._latest = {role: _Latest() for role in ROLES}
+        self._schedule = sorted((float(t), float(a)) for t, a in schedule)
+        self._next_step = 0
+        self._epoch_ns = epoch_monotonic_ns  # None: set when both consoles are first coupled
+        self._sent = math.nan
+        self._last_auto = 0.0
+        #: (time since epoch [s], authority sent) of every change forwarded, for the bag/report.
+        self.authority_log: list[tuple[float, float]] = []
+
+        def declare(name: str, default: Any, description: str) -> Any:
+            return self.declare_parameter(
+                name, default, ParameterDescriptor(description=description)
+            ).value
+
+        declare(
+            "authority",
+            self.settings.authority_initial,
+            "a in [0, 1]: 1 the trainer leads, 0 the trainee leads; ramped",
+        )
+        declare(
+            "authority_ramp_time",
+            self.settings.ramp_time,
+            "s: each authority change ramps linearly this long",
+        )
+        declare(
+            "automatic",
+            self.settings.automatic.enabled,
+            "raise the authority from the trainer-trainee tip distance",
+        )
+        rate = float(declare("publish_rate", 100.0, "Hz of the /training topics"))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._pub_authority = self.create_publisher(Float64, TOPIC_AUTHORITY, MODEL_QOS)
+        self._pub_distance = self.create_publisher(Float64, TOPIC_TIP_DISTANCE, MODEL_QOS)
+        self._pub_force = {
+            role: self.create_publisher(WrenchStamped, TOPIC_FORCE.format(role=role), MODEL_QOS)
+            for role in ROLES
+        }
+        self._timer = self.create_timer(1.0 / rate, self._on_timer)
+        # The controllers start with the configured authority (their own parameters).
+        self._sent = float(self.get_parameter("authority").value)
+
+    # ---------------------------------------------------------------- inputs
+    def observe(self, role: str, batch: Any) -> None:
+        """A console's sample records (a ``_native.SampleBatch``), from its consumer thread."""
+        if not len(batch):
+            return
+        latest = self._latest[role]
+        ages = np.asarray(batch.peer_age)
+        ages = ages[ages >= 0.0]
+        bins = np.minimum((ages / AGE_BIN_S).astype(np.int64), AGE_BINS - 1)
+        with latest.lock:
+            latest.stamp_ns = int(batch.stamp_ns[-1])
+            latest.position = np.array(batch.position[-1])
+            latest.coupling_effort = np.array(batch.coupling_effort[-1])
+            latest.authority = float(batch.authority[-1])
+            latest.coupled = bool(batch.coupled[-1])
+            if bins.size:
+                latest.ages += np.bincount(bins, minlength=AGE_BINS)
+
+    # ---------------------------------------------------------------- authority
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        for param in params:
+            if param.name == "authority":
+                value = param.value
+                if (
+                    isinstance(value, bool)
+                    or not isinstance(value, (int, float))
+                    or not 0.0 <= value <= 1.0
+                ):
+                    return SetParametersResult(
+                        successful=False, reason=f"authority must be a number in [0, 1], got {value!r}"
+                    )
+            if param.name == "authority_ramp_time":
+                value = param.value
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 600.0:
+                    return SetParametersResult(
+                        successful=False,
+                        reason=f"authority_ramp_time must be in [0, 600] s, got {value!r}",
+                    )
+        for param in params:
+            if param.name == "authority":
+                self._forward(float(param.value))
+        return SetParametersResult(successful=True)
+
+    def _forward(self, authority: float, ramp_time: float | None = None) -> None:
+        ramp = (
+            float(self.get_parameter("authority_ramp_time").value)
+            if ramp_time is None
+            else ramp_time
+        )
+        for role, target in self._targets.items():
+            error = target(authority, ramp)
+            if error:  # one console's refusal must not keep the other from the change
+                self.get_logger().error(f"authority {authority:.3f} not applied on the {role}: {error}")
+        self._sent = authority
+        since = 0.0 if self._epoch_ns is None else (time.monotonic_ns() - self._epoch_ns) * 1e-9
+        self.authority_log.append((since, authority))
+        self.get_logger().info(f"authority -> {authority:.3f} (ramp {ramp:.2f} s)")
+
+    def _play_schedule(self) -> None:
+        if self._epoch_ns is None:
+            return
+        t = (time.monotonic_ns() - self._epoch_ns) * 1e-9
+        while self._next_step < len(self._schedule) and self._schedule[self._next_step][0] <= t:
+            _, authority = self._schedule[self._next_step]
+            self._next_step += 1
+            self.set_parameters([Parameter("authority", value=authority)])
+
+    def _automatic(self, distance_m: float) -> None:
+        auto = self.settings.automatic
+        now = time.monotonic()
+        if now - self._last_auto < auto.period:
+            return
+        self._last_auto = now
+        wanted = max(
+            float(self.get_parameter("authority").value),
+            automatic_authority(distance_m, auto.deviation_start, auto.deviation_full),
+        )
+        if abs(wanted - self._sent) > 0.01:
+            # The same rate as a full manual ramp: a takeover as fast as the trainer's own.
+            self._forward(wanted, self.settings.ramp_time * abs(wanted - self._sent))
+
+    # ---------------------------------------------------------------- topics
+    def _on_timer(self) -> None:
+        self._play_schedule()
+        snapshot = {}
+        coupled = []
+        for role, latest in self._latest.items():
+            with latest.lock:
+                if latest.position is None:
+                    return
+                snapshot[role] = (
+                    latest.stamp_ns,
+                    latest.position.copy(),
+                    latest.coupling_effort.copy(),
+                    latest.authority,
+                )
+                coupled.append(latest.coupled)
+        if all(coupled) and self._epoch_ns is None:
+            self._epoch_ns = time.monotonic_ns()  # the scenario's t = 0
+            self.get_logger().info("both consoles coupled: the scenario's clock starts")
+        tips = {role: self._model.tip_position(values[1]) for role, values in snapshot.items()}
+        distance = float(np.linalg.norm(tips["trainer"] - tips["trainee"]))
+        if self.get_parameter("automatic").value:
+            self._automatic(distance)
+        self._pub_authority.publish(Float64(data=snapshot["trainer"][3]))
+        self._pub_distance.publish(Float64(data=distance * 1e6))
+        for role, (stamp_ns, q, tau, _) in snapshot.items():
+            msg = WrenchStamped()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+            msg.header.frame_id = "base"
+            jv = self._model.jacobian(q)[:3]
+            try:
+                force = np.linalg.solve(jv.T, tau)  # J_v^T F = tau
+            except np.linalg.LinAlgError:
+                continue  # at a singularity the tip force is not defined: skip this one
+            msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = (float(v) for v in force)
+            self._pub_force[role].publish(msg)
+
+    # ---------------------------------------------------------------- summary
+    def peer_age_figures(self) -> dict[str, dict[str, float]]:
+        """Per role: p50/p99/max of the peer-state age its core coupled to [ms], and the count."""
+        out = {}
+        for role, latest in self._latest.items():
+            with latest.lock:
+                counts = latest.ages.copy()
+            total = int(counts.sum())
+            if total == 0:
+                continue
+            cumulative = np.cumsum(counts)
+
+            def quantile(fraction: float) -> float:
+                return float(np.searchsorted(cumulative, fraction * total) * AGE_BIN_S * 1e3)
+
+            out[role] = {
+                "p50_ms": quantile(0.5),
+                "p99_ms": quantile(0.99),
+                "max_ms": float(np.flatnonzero(counts)[-1] * AGE_BIN_S * 1e3),
+                "samples": total,
+            }
+        return out
+
+    def summary(self) -> str:
+        parts = [
+            f"{role}: peer state age p50/p99/max {f['p50_ms']:.2f}/{f['p99_ms']:.2f}/{f['max_ms']:.2f} ms"
+            f" over {f['samples']} samples"
+            for role, f in self.peer_age_figures().items()
+        ]
+        return "; ".join(parts) or "no coupled samples"

@@ -1,0 +1,154 @@
+"""Dual-user training in one process: the trainer's and the trainee's consoles and their coupling.
+
+``python -m arash_control.training.training_node [--stats-dir DIR] [--schedule T:A,...]
+[--epoch-ns NS] [--executor single] --ros-args --params-file P.yaml`` (``ros_ws/training.sh``
+starts it and writes ``P.yaml`` keyed by ``/trainer/driver``, ``/trainer/controller``,
+``/trainee/driver``, ``/trainee/controller``).
+
+Each console is what ``console_node`` runs (a driver whose native core hosts the controller)
+in its namespace, ``/trainer`` and ``/trainee``. The two cores are linked through two
+lock-free mailboxes (``_native.PeerMailbox``): each core writes every sample's state into its
+own and couples its controller (couple mode, ``coupling_role``) to the newest state in the
+other's, on the 1 kHz path, without Python. ``/training/coupling``
+(:class:`~arash_control.training.coupling_node.CouplingNode`) holds the authority and publishes
+the topics for people. At exit the amplifiers of both consoles go off first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import gc
+import json
+import sys
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.lifecycle import TransitionCallbackReturn
+
+from arash_driver import _native
+from arash_driver.driver_node import DriverNode, write_stats
+from arash_dynamics.ros_common import EXECUTOR_NAMES, make_executor, spin, stop_on_hangup_and_quit
+
+from ..controller_node import ControllerNode
+from .coupling_node import ROLES, CouplingNode, parameter_target
+
+
+def parse_schedule(text: str) -> list[tuple[float, float]]:
+    """``"0:1,10:0.5"`` -> [(0.0, 1.0), (10.0, 0.5)]: (t [s], authority) steps.
+
+    Raises:
+        ValueError: a malformed step, a negative time or an authority outside [0, 1].
+    """
+    steps = []
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        t_text, sep, a_text = item.partition(":")
+        try:
+            t, a = float(t_text), float(a_text)
+        except ValueError:
+            raise ValueError(f"schedule step {item!r} must be T:A (seconds:authority)") from None
+        if not sep or t < 0 or not 0.0 <= a <= 1.0:
+            raise ValueError(f"schedule step {item!r}: need T >= 0 s and A in [0, 1]")
+        steps.append((t, a))
+    return steps
+
+
+def _console(role: str, mailboxes: dict) -> tuple[DriverNode, ControllerNode]:
+    """One console as console_node builds it, in ``/<role>``, its core linked to the other's."""
+    namespace = f"/{role}"
+    driver = DriverNode(namespace=namespace)
+    controller = ControllerNode(
+        namespace=namespace,
+        in_core=(
+            lambda request, check_only: driver.control(request, check_only=check_only),
+            lambda q, qd: driver.core is not None and driver.core.submit_follow(q, qd),
+        ),
+    )
+    driver.attach_controller(controller.core.core_arguments)
+    driver.controller_report = controller.report_from_core
+    driver.add_sample_consumer("controller", controller.observe)
+    peer = ROLES[1 - ROLES.index(role)]
+    driver.set_peer_mailboxes(mailboxes[role], mailboxes[peer])
+    return driver, controller
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="training_node", description=__doc__.split("\n")[0])
+    parser.add_argument("--stats-dir", type=Path, default=None, help="write per-console stats and coupling.json here at exit")
+    parser.add_argument("--schedule", default="", metavar="T:A,...", help="authority steps (s:authority), each ramped")
+    parser.add_argument("--epoch-ns", type=int, default=None, help="CLOCK_MONOTONIC ns of the schedule's t = 0 (default: start)")
+    parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="single", help="rclpy executor of the faces (default: single)")
+    return parser
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run both consoles and the coupling; 0 on a clean stop, 1 if start-up failed, 2 for a bad
+    argument."""
+    argv = sys.argv if args is None else args
+    parser = build_parser()
+    options = parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    try:
+        schedule = parse_schedule(options.schedule)
+    except ValueError as exc:
+        parser.error(str(exc))
+    rclpy.init(args=argv)
+    stop_on_hangup_and_quit()
+    mailboxes = {role: _native.PeerMailbox() for role in ROLES}
+    drivers: dict[str, DriverNode] = {}
+    controllers: dict[str, ControllerNode] = {}
+    for role in ROLES:
+        drivers[role], controllers[role] = _console(role, mailboxes)
+    coupling = CouplingNode(
+        targets={role: parameter_target(controllers[role]) for role in ROLES},
+        schedule=schedule,
+        epoch_monotonic_ns=options.epoch_ns,
+    )
+    for role in ROLES:
+        drivers[role].add_sample_consumer(f"coupling-{role}", functools.partial(coupling.observe, role))
+    executor = make_executor(options.executor)
+    try:
+        for role in ROLES:
+            driver = drivers[role]
+            if driver.get_parameter("autostart").value:
+                for step in (driver.trigger_configure, driver.trigger_activate):
+                    if step() != TransitionCallbackReturn.SUCCESS:
+                        driver.get_logger().error(f"{role}: start-up failed (see above)")
+                        return 1
+        for node in (*drivers.values(), *controllers.values(), coupling):
+            executor.add_node(node)
+        gc.collect()
+        gc.freeze()  # the 1 kHz paths need no Python; this keeps the faces' pauses short
+        spin(executor, options.executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        # Torque off on both consoles first, whatever happened above.
+        for driver in drivers.values():
+            driver.safe_stop()
+        coupling.get_logger().info(coupling.summary())
+        for role, controller in controllers.items():
+            controller.get_logger().info(f"{role}: {controller.summary()}")
+        if options.stats_dir is not None:
+            options.stats_dir.mkdir(parents=True, exist_ok=True)
+            for role, driver in drivers.items():
+                write_stats(str(options.stats_dir / f"{role}_stats.json"), driver)
+            (options.stats_dir / "coupling.json").write_text(
+                json.dumps(
+                    {
+                        "arrangement": "one_process",
+                        "peer_age": coupling.peer_age_figures(),
+                        "authority_log": coupling.authority_log,
+                    },
+                    indent=1,
+                )
+            )
+        executor.shutdown(timeout_sec=1.0)
+        for node in (coupling, *controllers.values(), *drivers.values()):
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,310 @@
+#!/usr/bin/env python3
+"""Start dual-user training: two consoles, /trainer and /trainee, coupled with an authority.
+
+Without ``--trainer-board`` / ``--trainee-board`` each console is an emulator on its own UDP
+port, with an emulated operator's hand when a scenario gives one. The two consoles and the
+coupling run in one process (``arash_control.training.training_node``: the cores are linked
+through lock-free mailboxes). ``ros_ws/training.sh`` runs this; ``--help`` lists the options.
+
+Every process writes ``<run-dir>/<name>.log``. Ctrl-C or SIGTERM stops everything this script
+started, both consoles' amplifiers first. ``<run-dir>/training.json`` gets the figures: the
+delay each coupling saw, both consoles' freshness at the board, the hands' forces.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+sys.path.insert(0, str(HERE))
+
+import yaml  # noqa: E402
+from launch_console import PYTHON, _free_udp_port, _parse_board, cpu_layout  # noqa: E402
+from supervisor import LaunchError, Supervisor  # noqa: E402
+
+ROLES = ("trainer", "trainee")
+STOP_ORDER = ["training", "recorder", "emulator_trainer", "emulator_trainee"]
+#: The training topics of the session bag (besides each console's own).
+TRAINING_TOPICS = (
+    "/training/authority",
+    "/training/tip_distance",
+    "/training/trainer_force",
+    "/training/trainee_force",
+)
+CONSOLE_TOPICS = ("measured_js", "servo_jf", "setpoint_js", "operating_state", "buttons")
+
+
+def _authority(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"--authority must be in [0, 1], got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    for role in ROLES:
+        parser.add_argument(
+            f"--{role}-board",
+            type=_parse_board,
+            default=None,
+            metavar="HOST:PORT",
+            help=f"the {role}'s real board; default: an emulated console",
+        )
+        parser.add_argument(
+            f"--{role}-emulator-arg",
+            action="append",
+            default=[],
+            metavar="ARG",
+            help=f"extra argument for the {role}'s emulator (repeatable)",
+        )
+    parser.add_argument(
+        "--authority",
+        type=_authority,
+        default=None,
+        help="initial authority a in [0, 1] (1: the trainer leads; default: config/training.yaml)",
+    )
+    parser.add_argument(
+        "--schedule",
+        default="",
+        metavar="T:A,...",
+        help="authority steps (seconds after enable : authority), each ramped, e.g. 10:0.5,20:0",
+    )
+    parser.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME|FILE.yaml",
+        help="a scenario of config/training.yaml (or a file): both hands and the authority schedule",
+    )
+    parser.add_argument("--trainer", default="trainer", help="the trainer's name or ID (bag metadata)")
+    parser.add_argument("--trainee", default="trainee", help="the trainee's name or ID (bag metadata)")
+    parser.add_argument("--seconds", type=float, default=None, help="stop after this many seconds enabled")
+    parser.add_argument("--record", action="store_true", help="record one session bag of both consoles")
+    parser.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/<date>_training)")
+    parser.add_argument("--no-enable", action="store_true", help="do not enable the amplifiers")
+    parser.add_argument(
+        "--cpus", choices=("auto", "none"), default="auto", help="CPU pinning as ros_ws/console.sh"
+    )
+    parser.add_argument("--startup-timeout", type=float, default=60.0, help="s for each process to come up")
+    return parser
+
+
+class TrainingLaunch:
+    """The training session's processes and the monitors that enable and watch both consoles."""
+
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        stamp = datetime.now().strftime("%Y-%m-%dT%H-%M-%S")
+        self.run_dir = (args.run_dir or REPO / "runs" / f"{stamp}_training").resolve()
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.stop_reason = ""  # set from a signal handler: no lock (see launch_console.py)
+        self.host_cpus, self.side_cpus = cpu_layout(args.cpus)
+        self.scenario = None
+        self.schedule = args.schedule
+
+    def request_stop(self, reason: str) -> None:
+        if not self.stop_reason:
+            self.stop_reason = reason
+
+    # ------------------------------------------------------------------ pieces
+    def _scenario(self) -> None:
+        """Load the scenario (if any): its authority schedule, unless --schedule gives one."""
+        if self.args.scenario is None:
+            return
+        from arash_control.training.scenario import load_scenario
+
+        self.scenario = load_scenario(self.args.scenario)
+        if not self.schedule:
+            self.schedule = ",".join(f"{t:g}:{a:g}" for t, a in self.scenario.authority)
+
+    def _hand_args(self, role: str) -> list[str]:
+        """The emulator's hand options for ``role`` (a table built from the scenario)."""
+        if self.scenario is None:
+            return []
+        from arash_control.training.hands import emulator_arguments
+
+        return emulator_arguments(self.scenario, role, self.run_dir / f"{role}_hand.npy")
+
+    def write_params_file(self, boards: dict[str, tuple[str, int]]) -> Path:
+        content = {}
+        for role in ROLES:
+            host, port = boards[role]
+            driver = {"board_host": host, "board_port": port}
+            if self.host_cpus:
+                driver["core_cpu"] = min(self.host_cpus)
+            controller = {
+                "mode": "couple",
+                "coupling_role": role,
+                "friction_feedforward": True,
+                "model_params": "identified",
+            }
+            if self.args.authority is not None:
+                controller["authority"] = self.args.authority
+            content[f"/{role}/driver"] = {"ros__parameters": driver}
+            content[f"/{role}/controller"] = {"ros__parameters": controller}
+        if self.args.authority is not None:
+            content["/training/coupling"] = {"ros__parameters": {"authority": self.args.authority}}
+        path = self.run_dir / "params.yaml"
+        path.write_text(yaml.safe_dump(content, sort_keys=False))
+        return path
+
+    def _metadata(self) -> str:
+        from arash_control.training.settings import CouplingSettings  # noqa: F401 - config checked
+
+        raw = yaml.safe_load((REPO / "config" / "training.yaml").read_text())
+        return json.dumps(
+            {
+                "trainer": self.args.trainer,
+                "trainee": self.args.trainee,
+                "arrangement": "one_process",
+                "authority_initial": self.args.authority,
+                "authority_schedule": [
+                    [float(t), float(a)]
+                    for t, a in (step.split(":") for step in filter(None, self.schedule.split(",")))
+                ],
+                "scenario": None if self.scenario is None else self.scenario.as_dict(),
+                "coupling": raw.get("coupling"),
+            }
+        )
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> int:
+        with Supervisor(self.run_dir) as sup:
+            try:
+                self._scenario()
+                self._start_all(sup)
+                from console_monitor import ConsoleMonitor  # rclpy only after the children are up
+
+                monitors = {role: ConsoleMonitor(f"/{role}", log=lambda text, r=role: sup.say(f"{r}: {text}")) for role in ROLES}
+                try:
+                    code = self._enable_and_watch(sup, monitors)
+                    for role, monitor in monitors.items():
+                        ok, message = monitor.call_trigger("disable", timeout=3.0)
+                        sup.say(f"{role}: disable: {'ok' if ok else 'failed'} {message}")
+                        monitor.write_summary(self.run_dir / f"{role}_monitor.json")
+                finally:
+                    for monitor in monitors.values():
+                        monitor.close()
+            except LaunchError as exc:
+                sup.say(f"ERROR: {exc}")
+                code = 1
+            finally:
+                sup.stop_all(STOP_ORDER)
+        self._summary(sup)
+        sup.say(f"run folder: {self.run_dir}")
+        return code
+
+    def _start_all(self, sup: Supervisor) -> None:
+        args = self.args
+        boards: dict[str, tuple[str, int]] = {}
+        preferred = 7711
+        for role in ROLES:
+            board = getattr(args, f"{role}_board")
+            if board is not None:
+                boards[role] = board
+                continue
+            port = _free_udp_port(preferred)
+            preferred = port + 1
+            cmd = [
+                PYTHON, "-m", "arash_driver.emulator", "--port", str(port),
+                "--truth-log", str(self.run_dir / f"{role}_truth.csv"),
+                "--event-log", str(self.run_dir / f"{role}_emulator_events.jsonl"),
+                "--hold-until-enabled",
+                *self._hand_args(role),
+                *getattr(args, f"{role}_emulator_arg"),
+            ]  # fmt: skip
+            sup.start(f"emulator_{role}", cmd, cpus=self.side_cpus)
+            sup.wait_for_log(f"emulator_{role}", "EMULATOR READY", args.startup_timeout)
+            boards[role] = ("127.0.0.1", port)
+        params = self.write_params_file(boards)
+        sup.start(
+            "training",
+            [
+                PYTHON, "-m", "arash_control.training.training_node",
+                "--stats-dir", str(self.run_dir),
+                "--schedule", self.schedule,
+                "--ros-args", "--params-file", str(params),
+            ],  # fmt: skip
+            cpus=self.host_cpus,
+        )
+        if args.record:
+            topics = [f"/{role}/{topic}" for role in ROLES for topic in CONSOLE_TOPICS]
+            sup.start(
+                "recorder",
+                [
+                    PYTHON, "-P", "-m", "arash_control.session.bag_recorder",
+                    "--ns", "/trainee",
+                    "--output", str(self.run_dir / "session_bag"),
+                    "--trainee", args.trainee, "--trainer", args.trainer,
+                    "--training-metadata", self._metadata(),
+                    *topics, *TRAINING_TOPICS,
+                ],  # fmt: skip
+                critical=False,
+                cpus=self.side_cpus,
+            )
+
+    def _enable_and_watch(self, sup: Supervisor, monitors: dict) -> int:
+        args = self.args
+        for role, monitor in monitors.items():
+            if not monitor.wait_operating_state(timeout=args.startup_timeout, abandon=lambda: bool(sup.dead_children())):
+                raise LaunchError(f"no operating_state from /{role}/driver within {args.startup_timeout:.0f} s")
+        if not args.no_enable:
+            for role, monitor in monitors.items():
+                ok, message = monitor.enable(timeout=10.0)
+                sup.say(f"{role}: enable: {'ok' if ok else 'REFUSED'} {message}")
+                if not ok:
+                    raise LaunchError(f"the {role}'s driver refused to enable: {message}")
+        started = time.monotonic()
+        next_progress = started
+        code = 0
+        while not self.stop_reason:
+            time.sleep(0.1)
+            for child in sup.dead_children():
+                sup.say(f"PROCESS DIED: {child.name} exited with code {child.exit_code}; see {child.log_path}")
+                if child.critical:
+                    self.request_stop(f"{child.name} died")
+                    code = 1
+            now = time.monotonic()
+            if now >= next_progress:
+                sup.say("  |  ".join(f"{role}: {m.progress_line(now - started, args.seconds)}" for role, m in monitors.items()))
+                next_progress = now + 1.0
+            if args.seconds is not None and now - started >= args.seconds:
+                self.request_stop(f"{args.seconds:g} s reached")
+        sup.say(f"stopping: {self.stop_reason}")
+        return code
+
+    def _summary(self, sup: Supervisor) -> None:
+        path = self.run_dir / "coupling.json"
+        figures: dict = {"run_dir": str(self.run_dir)}
+        if path.exists():
+            figures["coupling"] = json.loads(path.read_text())
+            for role, f in figures["coupling"].get("peer_age", {}).items():
+                sup.say(
+                    f"{role}: the coupling saw the peer's state {f['p50_ms']:.2f} ms old (p50), "
+                    f"{f['p99_ms']:.2f} ms (p99), {f['max_ms']:.2f} ms (max) over {f['samples']} samples"
+                )
+        (self.run_dir / "training.json").write_text(json.dumps(figures, indent=1))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    launch = TrainingLaunch(args)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _frame: launch.request_stop(signal.Signals(signum).name))
+    (launch.run_dir / "launch.json").write_text(
+        json.dumps({k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, indent=2)
+    )
+    return launch.run()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -13,8 +13,8 @@ format_version: 1
 #   w_trainer = 1 - a, w_trainee = a, qd_v = a qd_trainer + (1 - a) qd_trainee
 # (the dominance-factor scheme: both consoles are drawn toward x_v = a x_trainer + (1 - a) x_trainee).
 coupling:
-  stiffness: [25.0, 20.0, 400.0]     # K: N m/rad, N m/rad, N/m
-  damping: [0.5, 0.4, 4.0]           # B: N m s/rad, N m s/rad, N s/m
+  stiffness: [10.0, 10.0, 1500.0]   # K: N m/rad, N m/rad, N/m
+  damping: [0.1, 0.1, 10.0]          # B: N m s/rad, N m s/rad, N s/m (phi, psi: more damping pumps the encoder's quantisation noise)
   force_limit: [0.3, 0.3, 3.0]       # |K e + B e_dot| bound per joint: N m, N m, N
   catch_up_speed: [0.5, 0.5, 0.02]   # rad/s, rad/s, m/s: a large disagreement closes this fast (engage, a peer back)
   peer_timeout: 0.02                 # s: an older peer state drops the coupling term (gravity only)

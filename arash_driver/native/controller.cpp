@@ -537,7 +537,8 @@ Vec Controller::couple_effort(Activity& a, double dt, const Sample& sample) noex
         a.r[i] = peer_q_[i];
       } else {
         a.r[i] += gap > 0.0 ? reach : -reach;
-        anchor_velocity = gap > 0.0 ? c.catch_up_speed[i] : -c.catch_up_speed[i];
+        // (no motion on the entry sample, dt = 0: no damping push either)
+        anchor_velocity = dt > 0.0 ? (gap > 0.0 ? c.catch_up_speed[i] : -c.catch_up_speed[i]) : 0.0;
       }
       const double spring = c.stiffness[i] * (a.r[i] - sample.q[i]) + c.damping[i] * (anchor_velocity - sample.qd[i]);
       term[i] = w * clip(spring, -c.force_limit[i], c.force_limit[i]);

@@ -1,0 +1,261 @@
+"""The native couple mode (dual-user training) on its own: the law, the authority ramp, the
+limits, and two emulated consoles coupled through it in closed loop.
+
+The expected values are derived here from config/training.yaml's law (docs/training.md), not
+read back from the implementation; the closed loop uses the emulator's native physics and the
+driver's velocity filter, with the peer state one tick late as in one process.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from arash_control.native_controller import NativeController
+from arash_control.simulate import driver_velocity_filter
+from arash_control.training.settings import CouplingSettings
+from arash_driver import _native
+from arash_driver.plant import PlantOptions, native_plant
+from arash_dynamics.config import ConsoleConfig
+from arash_dynamics.model import ConsoleModel
+
+ENABLED = _native.control.OperatingState.ENABLED
+PERIOD_NS = 1_000_000
+HOME = np.array([0.0, 0.2617993877991494, 0.0])
+ZERO = np.zeros(3)
+
+
+@pytest.fixture(scope="module")
+def model() -> ConsoleModel:
+    return ConsoleModel.load("identified")
+
+
+@pytest.fixture(scope="module")
+def coupling() -> CouplingSettings:
+    return CouplingSettings.load()
+
+
+def make(model, role: str, *, feedforward: bool = False) -> NativeController:
+    return NativeController(
+        model=model, mode="couple", coupling_role=role, friction_feedforward=feedforward
+    )
+
+
+def step(controller: NativeController, k: int, q, qd, peer_q=None, peer_qd=None, peer_k=None):
+    stamp = (k + 1) * PERIOD_NS
+    if peer_q is not None:
+        controller.set_peer(peer_q, peer_qd, (peer_k if peer_k is not None else k) * PERIOD_NS + PERIOD_NS)
+    return controller.native.step_values(stamp, stamp, np.asarray(q, float), np.asarray(qd, float), ENABLED)
+
+
+def settle(controller, q, qd, peer_q, peer_qd, ticks=400):
+    """Run long enough for the fade-in and the anchor to reach the peer."""
+    result = None
+    for k in range(ticks):
+        result = step(controller, k, q, qd, peer_q, peer_qd)
+    return result
+
+
+# ----------------------------------------------------------------------------- the law
+@pytest.mark.parametrize("authority", [0.0, 0.25, 0.5, 1.0])
+def test_weights_and_virtual_instrument(model, coupling, authority):
+    """w_trainer = 1 - a, w_trainee = a; both setpoints are the same x_v = a x_r + (1 - a) x_e."""
+    q_r = HOME + np.array([0.004, -0.003, 0.0002])
+    q_e = HOME
+    qd_r = np.array([0.01, 0.0, 0.001])
+    qd_e = np.array([0.0, 0.02, 0.0])
+    results = {}
+    for role, (q, qd, qp, qdp) in {
+        "trainer": (q_r, qd_r, q_e, qd_e),
+        "trainee": (q_e, qd_e, q_r, qd_r),
+    }.items():
+        controller = make(model, role)
+        controller.set_authority(authority, 0.0)
+        results[role] = settle(controller, q, qd, qp, qdp)
+    spring = coupling.stiffness * (q_e - q_r) + coupling.damping * (qd_e - qd_r)
+    expected_trainer = (1 - authority) * np.clip(spring, -coupling.force_limit, coupling.force_limit)
+    expected_trainee = authority * np.clip(-spring, -coupling.force_limit, coupling.force_limit)
+    np.testing.assert_allclose(results["trainer"].coupling_effort, expected_trainer, atol=1e-12)
+    np.testing.assert_allclose(results["trainee"].coupling_effort, expected_trainee, atol=1e-12)
+    x_v = authority * q_r + (1 - authority) * q_e
+    for role in ("trainer", "trainee"):
+        np.testing.assert_allclose(results[role].setpoint_q, x_v, atol=1e-15)
+        # no feed-forward: the effort is gravity plus the coupling term
+        q = q_r if role == "trainer" else q_e
+        np.testing.assert_allclose(
+            results[role].effort, model.gravity(q) + results[role].coupling_effort, atol=1e-9
+        )
+
+
+def test_the_term_is_clipped_per_joint_then_weighted(model, coupling):
+    controller = make(model, "trainee")
+    controller.set_authority(0.5, 0.0)
+    far = HOME + np.array([0.2, -0.2, 0.01])  # far beyond every joint's force limit
+    # the anchor must catch up first: let it run long enough
+    ticks = int(np.max(np.abs(far - HOME) / coupling.catch_up_speed) * 1000) + 50
+    result = settle(controller, HOME, ZERO, far, ZERO, ticks=ticks)
+    np.testing.assert_allclose(
+        result.coupling_effort, 0.5 * coupling.force_limit * np.sign(far - HOME), atol=1e-12
+    )
+
+
+def test_the_anchor_closes_a_disagreement_at_catch_up_speed(model, coupling):
+    """Engaging with the peer far away exerts no force at first, then at most K * v * t."""
+    controller = make(model, "trainee")
+    far = HOME + np.array([0.05, 0.0, 0.005])
+    efforts = np.array([step(controller, k, HOME, ZERO, far, ZERO).coupling_effort for k in range(200)])
+    assert np.allclose(efforts[0], 0.0)
+    t = (np.arange(200))[:, None] * 1e-3
+    bound = coupling.stiffness * coupling.catch_up_speed * t + coupling.damping * coupling.catch_up_speed
+    assert np.all(np.abs(efforts) <= bound + 1e-12)
+    assert np.all(np.diff(np.abs(efforts[:, 0])) >= -1e-12)  # grows, never jumps back
+
+
+# ----------------------------------------------------------------------------- authority
+def test_authority_ramps_linearly_and_retargets_mid_ramp(model):
+    controller = make(model, "trainer")
+    values = []
+    controller.set_authority(0.0, 0.5)
+    for k in range(600):
+        if k == 250:  # half-way (a = 0.5): back up to 0.8 over 0.3 s
+            controller.set_authority(0.8, 0.3)
+        values.append(step(controller, k, HOME, ZERO, HOME, ZERO).authority)
+    values = np.array(values)
+    np.testing.assert_allclose(values[100], 1.0 - 100 * 1e-3 / 0.5, atol=1e-9)
+    # no step in force: per tick at most the ramp's rate
+    assert np.max(np.abs(np.diff(values[:250]))) <= 1e-3 / 0.5 + 1e-12
+    rate_after = abs(0.8 - values[249]) / 0.3
+    assert np.max(np.abs(np.diff(values[251:]))) <= rate_after * 1e-3 + 1e-12
+    assert values[-1] == pytest.approx(0.8)
+
+
+@pytest.mark.parametrize("target, ramp", [(1.5, 1.0), (-0.1, 1.0), (float("nan"), 1.0), (0.5, 601.0)])
+def test_bad_authority_is_refused_with_its_value(model, target, ramp):
+    controller = make(model, "trainee")
+    with pytest.raises(Exception, match="authority"):
+        controller.set_authority(target, ramp)
+    assert controller.native.authority_target == pytest.approx(CouplingSettings.load().authority_initial)
+
+
+def test_couple_mode_needs_a_role(model):
+    controller = NativeController(model=model, mode="gravity")
+    with pytest.raises(Exception, match="coupling role"):
+        controller.set_mode("couple")
+    assert controller.mode == "gravity"
+
+
+# ----------------------------------------------------------------------------- the peer
+def test_a_stale_peer_drops_the_coupling_and_resumes_without_a_yank(model, coupling):
+    controller = make(model, "trainee")
+    peer = HOME + np.array([0.002, 0.0, 0.0])
+    settle(controller, HOME, ZERO, peer, ZERO)
+    last_peer_tick = 399
+    timeout_ticks = int(coupling.peer_timeout * 1000)
+    result = None
+    for k in range(400, 400 + timeout_ticks + 5):  # no new peer state
+        result = step(controller, k, HOME, ZERO)
+    assert np.allclose(result.coupling_effort, 0.0)
+    assert result.peer_age > coupling.peer_timeout
+    reports = [key for _, key, _ in controller.native.pop_reports()]
+    assert "peer_stale" in reports
+    # back, far away now: the anchor restarts from this console's own state
+    moved = HOME + np.array([0.05, 0.0, 0.0])
+    k = 400 + timeout_ticks + 5
+    result = step(controller, k, HOME, ZERO, moved, ZERO)
+    assert np.all(np.abs(result.coupling_effort) <= coupling.stiffness * coupling.catch_up_speed * 1e-3 + coupling.damping * coupling.catch_up_speed + 1e-12)
+    assert "peer_resumed" in [key for _, key, _ in controller.native.pop_reports()]
+    assert last_peer_tick < k
+
+
+# ----------------------------------------------------------------------------- closed loop
+def joint_target(t: float) -> tuple[np.ndarray, np.ndarray]:
+    """The leading hand's target: a slow sinusoid inside the workspace (the paper's tracking
+    trajectory's shape, smaller)."""
+    amplitude = np.array([0.2, 0.2, 0.005])
+    omega = 1.0
+    return HOME + amplitude * np.sin(omega * t), amplitude * omega * np.cos(omega * t)
+
+
+def coupled_run(model, *, seconds: float, authority, leader: str, hand_stiffness=None, delay_ticks=1):
+    """Two emulated consoles (native physics, the driver's velocity filter) coupled in couple
+    mode; the leader's hand is a joint-space spring-damper to :func:`joint_target` (stopping
+    at 70 % of the run), the other hand a light damper. ``authority(t)`` may change in motion."""
+    hand_k = np.array([2.0, 2.0, 200.0]) if hand_stiffness is None else hand_stiffness
+    hand_b = np.array([0.05, 0.05, 5.0])
+    passive_b = np.array([0.05, 0.05, 5.0])  # a hand resting on the instrument
+    plants = {role: native_plant(PlantOptions()) for role in ("trainer", "trainee")}
+    filters = {role: driver_velocity_filter() for role in plants}
+    controllers = {role: make(model, role, feedforward=True) for role in plants}
+    history = {role: [] for role in plants}
+    log = {"q": {r: [] for r in plants}, "qd": {r: [] for r in plants}, "effort": {r: [] for r in plants}}
+    current = None
+    ticks = int(seconds * 1000)
+    for k in range(ticks):
+        t = k * 1e-3
+        a = authority(t)
+        if a != current:
+            for controller in controllers.values():
+                controller.set_authority(a, 0.5 if current is not None else 0.0)
+            current = a
+        measured = {}
+        for role, plant in plants.items():
+            q = np.asarray(plant.measured_position())
+            qd = filters[role].update(q, 1e-3)
+            measured[role] = (q, qd)
+            history[role].append((k, q, qd))
+        for role, controller in controllers.items():
+            peer = "trainee" if role == "trainer" else "trainer"
+            peer_k, peer_q, peer_qd = history[peer][max(0, k - delay_ticks)]
+            result = step(controller, k, *measured[role], peer_q, peer_qd, peer_k)
+            effort = np.asarray(result.effort) if result.commanding else ZERO
+            q, qd = np.asarray(plants[role].q), np.asarray(plants[role].qd)
+            if role == leader and t < 0.7 * seconds:
+                target, target_velocity = joint_target(t)
+                hand = hand_k * (target - q) + hand_b * (target_velocity - qd)
+            elif role == leader:
+                target, _ = joint_target(0.7 * seconds)
+                hand = hand_k * (target - q) - hand_b * qd
+            else:
+                hand = -passive_b * qd
+            plants[role].step(effort.tolist(), 1e-3, hand.tolist())
+            log["q"][role].append(q)
+            log["qd"][role].append(qd)
+            log["effort"][role].append(effort)
+    return {key: {r: np.array(v) for r, v in value.items()} for key, value in log.items()}
+
+
+def tip_distance(model, log, start: int, stop: int | None = None) -> np.ndarray:
+    q_r, q_e = log["q"]["trainer"][start:stop:10], log["q"]["trainee"][start:stop:10]
+    return np.array([np.linalg.norm(model.tip_position(a) - model.tip_position(b)) for a, b in zip(q_r, q_e)])
+
+
+@pytest.mark.parametrize(
+    "name, authority, leader",
+    [
+        ("trainer leads (a = 1)", lambda t: 1.0, "trainer"),
+        ("trainee leads (a = 0)", lambda t: 0.0, "trainee"),
+        ("shared (a = 0.5)", lambda t: 0.5, "trainer"),
+        ("hand-over in motion (1 -> 0)", lambda t: 1.0 if t < 2.0 else 0.0, "trainer"),
+    ],
+)
+def test_two_coupled_consoles_follow_and_settle(model, name, authority, leader):
+    seconds = 6.0
+    log = coupled_run(model, seconds=seconds, authority=authority, leader=leader)
+    console = ConsoleConfig.load()
+    for role in ("trainer", "trainee"):
+        efforts = log["effort"][role]
+        assert np.all(np.abs(efforts) <= console.effort_limit + 1e-9), name
+        # the driver's speed guard would have tripped on more than the rated speed
+        assert np.all(np.abs(log["qd"][role]) < console.velocity_limit), name
+    moving = tip_distance(model, log, 500, int(0.7 * seconds * 1000))
+    if name.startswith(("trainer leads", "trainee leads")):
+        # the follower's tip stays on the leader's (a = 1 figure: <= 100 um RMS)
+        assert np.sqrt(np.mean(moving**2)) < 300e-6, name
+    # No limit cycle: once the hand holds still, both consoles come to rest (the encoder's
+    # quantisation leaves a hunting of a count or two) and their disagreement stays small.
+    counts = console.calibration.joint_per_motor_rev / console.calibration.counts_per_motor_rev
+    relative = log["q"]["trainer"] - log["q"]["trainee"]
+    assert np.all(np.ptp(relative[-1000:], axis=0) <= 3 * counts), name
+    for role in ("trainer", "trainee"):
+        late_speed = np.sqrt(np.mean(log["qd"][role][-1000:] ** 2, axis=0))
+        assert np.all(late_speed < 0.01 * console.velocity_limit), (name, role, late_speed)

@@ -30,7 +30,9 @@ from launch_console import PYTHON, _free_udp_port, _parse_board, cpu_layout  # n
 from supervisor import LaunchError, Supervisor  # noqa: E402
 
 ROLES = ("trainer", "trainee")
-STOP_ORDER = ["training", "recorder", "emulator_trainer", "emulator_trainee"]
+STOP_ORDER = [
+    "training", "training_trainer", "training_trainee", "recorder", "emulator_trainer", "emulator_trainee",
+]  # fmt: skip
 #: The training topics of the session bag (besides each console's own).
 TRAINING_TOPICS = (
     "/training/authority",
@@ -67,6 +69,13 @@ def build_parser() -> argparse.ArgumentParser:
             metavar="ARG",
             help=f"extra argument for the {role}'s emulator (repeatable)",
         )
+    parser.add_argument(
+        "--arrangement",
+        choices=("one_process", "two_process"),
+        default="one_process",
+        help="one_process (default): both consoles in one process, the cores linked directly; "
+        "two_process: a process per console (as on two hosts), the cores coupled over DDS",
+    )
     parser.add_argument(
         "--authority",
         type=_authority,
@@ -139,6 +148,9 @@ class TrainingLaunch:
         for role in ROLES:
             host, port = boards[role]
             driver = {"board_host": host, "board_port": port}
+            if self.args.arrangement == "two_process":
+                peer = ROLES[1 - ROLES.index(role)]
+                driver["peer_topic"] = f"/{peer}/measured_js"
             if self.host_cpus:
                 driver["core_cpu"] = min(self.host_cpus)
             controller = {
@@ -165,7 +177,7 @@ class TrainingLaunch:
             {
                 "trainer": self.args.trainer,
                 "trainee": self.args.trainee,
-                "arrangement": "one_process",
+                "arrangement": self.args.arrangement,
                 "authority_initial": self.args.authority,
                 "authority_schedule": [
                     [float(t), float(a)]
@@ -226,16 +238,21 @@ class TrainingLaunch:
             sup.wait_for_log(f"emulator_{role}", "EMULATOR READY", args.startup_timeout)
             boards[role] = ("127.0.0.1", port)
         params = self.write_params_file(boards)
-        sup.start(
-            "training",
-            [
-                PYTHON, "-m", "arash_control.training.training_node",
-                "--stats-dir", str(self.run_dir),
-                "--schedule", self.schedule,
-                "--ros-args", "--params-file", str(params),
-            ],  # fmt: skip
-            cpus=self.host_cpus,
-        )
+        node = [PYTHON, "-m", "arash_control.training.training_node", "--stats-dir", str(self.run_dir)]
+        ros_args = ["--ros-args", "--params-file", str(params)]
+        if args.arrangement == "one_process":
+            sup.start("training", [*node, "--schedule", self.schedule, *ros_args], cpus=self.host_cpus)
+        else:
+            sup.start(
+                "training_trainer",
+                [*node, "--consoles", "trainer", "--schedule", self.schedule, *ros_args],
+                cpus=self.host_cpus,
+            )
+            sup.start(
+                "training_trainee",
+                [*node, "--consoles", "trainee", "--no-coupling-node", *ros_args],
+                cpus=self.host_cpus,
+            )
         if args.record:
             topics = [f"/{role}/{topic}" for role in ROLES for topic in CONSOLE_TOPICS]
             sup.start(
@@ -283,15 +300,21 @@ class TrainingLaunch:
         return code
 
     def _summary(self, sup: Supervisor) -> None:
-        path = self.run_dir / "coupling.json"
-        figures: dict = {"run_dir": str(self.run_dir)}
-        if path.exists():
-            figures["coupling"] = json.loads(path.read_text())
-            for role, f in figures["coupling"].get("peer_age", {}).items():
+        figures: dict = {"run_dir": str(self.run_dir), "arrangement": self.args.arrangement}
+        for path in sorted(self.run_dir.glob("coupling_*.json")):
+            part = json.loads(path.read_text())
+            figures[path.stem] = part
+            for role, f in part.get("peer_age", {}).items():
                 sup.say(
                     f"{role}: the coupling saw the peer's state {f['p50_ms']:.2f} ms old (p50), "
                     f"{f['p99_ms']:.2f} ms (p99), {f['max_ms']:.2f} ms (max) over {f['samples']} samples"
                 )
+            for role, f in (part.get("peer_transport") or {}).items():
+                if f:
+                    sup.say(
+                        f"{role}: the peer's measured_js took {f['p50']:.0f} / {f['p99']:.0f} / {f['max']:.0f} us "
+                        "(p50/p99/max) from its publisher to this core's DDS thread"
+                    )
         (self.run_dir / "training.json").write_text(json.dumps(figures, indent=1))
 
 

@@ -224,6 +224,17 @@ class DriverNode(LifecycleNode):
             raise RuntimeError("set_peer_mailboxes must be called before configure")
         self._peer_mailboxes = (out, in_)
 
+    def peer_transport(self) -> dict[str, float] | None:
+        """Dual-user training over DDS: the peer's measured_js, DDS source -> received
+        (p50/p99/max [us], count), or None without a peer topic."""
+        if not self._settings or not self._settings.peer_topic:
+            return None
+        if self._dds is not None:
+            return histogram_percentiles_us(self._dds.histograms()["peer_delay"])
+        if self.final_stats is not None and "native_dds_us" in self.final_stats:
+            return self.final_stats["native_dds_us"].get("peer_delay")  # after the stop
+        return None
+
     def add_sample_consumer(self, name: str, consumer: SampleConsumer) -> None:
         """Before configure: ``consumer(batch)`` gets every sample record (a
         ``_native.SampleBatch``, in order, none lost while its ring holds: 65 s) in a thread of
@@ -271,6 +282,9 @@ class DriverNode(LifecycleNode):
         except (RuntimeError, ValueError) as exc:  # the native core: socket, bind
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
+        if self._peer_mailboxes is None and settings.peer_topic:
+            # the peer in another process: its measured_js, taken by the native DDS thread
+            self._peer_mailboxes = (None, _native.PeerMailbox())
         if self._peer_mailboxes is not None:
             core.set_peer_mailboxes(*self._peer_mailboxes)
         self._settings = settings
@@ -370,6 +384,9 @@ class DriverNode(LifecycleNode):
         config.setpoint_topic = TOPIC_SETPOINT_JS
         config.history = settings.measured_js_history
         config.servo_depth = STREAM_QOS.depth
+        if settings.peer_topic:
+            config.peer_topic = settings.peer_topic
+            config.peer_mailbox = self._peer_mailboxes[1]
         config.sample_consumer = ring
         config.subscribe_servo = not core.has_controller
         config.publish_controller = core.has_controller

@@ -167,6 +167,13 @@ def _as_host(params: Mapping[str, Any], key: str) -> str:
     return value
 
 
+def _as_topic(params: Mapping[str, Any], key: str) -> str:
+    value = params[key]
+    if not isinstance(value, str) or any(c.isspace() for c in value):
+        raise DriverCoreError(f"parameter {key} must be a topic name or empty, got {value!r}")
+    return value
+
+
 def _as_bool(params: Mapping[str, Any], key: str) -> bool:
     value = params[key]
     if not isinstance(value, bool):
@@ -213,6 +220,7 @@ class DriverSettings:
     lock_memory: bool  # mlockall(MCL_CURRENT) from the core thread
     native_dds: bool  # measured_js/servo_jf by native rcl threads (False: rclpy)
     dds_priority: int  # SCHED_FIFO of those threads and Fast DDS's own, 0 = normal
+    peer_topic: str  # dual-user training: the peer console's measured_js ("" = none)
 
     @property
     def command_timeout_ticks(self) -> int:
@@ -328,7 +336,12 @@ class DriverSettings:
             lock_memory=_as_bool(merged, "lock_memory"),
             native_dds=_as_bool(merged, "native_dds"),
             dds_priority=_as_int(merged, "dds_priority", 0, 99),
+            peer_topic=_as_topic(merged, "peer_topic"),
         )
+        if settings.peer_topic and not settings.native_dds:
+            raise DriverCoreError(
+                f"parameter peer_topic {settings.peer_topic!r} needs native_dds true (the peer's state is taken natively)"
+            )
         # The COMMAND sent after the wait must still reach the board before its next tick.
         if settings.external_wait > 0.8 * settings.period:
             raise DriverCoreError(
@@ -393,6 +406,8 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "by native threads over rcl, without the GIL (false: by rclpy in Python threads)",
     "dds_priority": "SCHED_FIFO priority of the native DDS threads and of Fast DDS's reception threads "
     "(0: normal scheduling); below core_priority",
+    "peer_topic": "dual-user training across processes: the peer console's measured_js, which the in-core "
+    "coupling follows (empty: none)",
 }
 
 

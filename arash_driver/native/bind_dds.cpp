@@ -3,6 +3,7 @@
 // thread), plus the JointState decoder for tests. Handles come from rclpy:
 // node.handle.pointer and node.context.handle.pointer.
 #include <nanobind/nanobind.h>
+#include <nanobind/stl/shared_ptr.h>
 #include <nanobind/stl/array.h>
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/pair.h>
@@ -72,7 +73,9 @@ void dds(nb::module_& m) {
       .def_rw("sample_consumer", &core::DriverDdsConfig::sample_consumer)
       .def_rw("subscribe_servo", &core::DriverDdsConfig::subscribe_servo)
       .def_rw("publish_controller", &core::DriverDdsConfig::publish_controller)
-      .def_rw("priority", &core::DriverDdsConfig::priority);
+      .def_rw("priority", &core::DriverDdsConfig::priority)
+      .def_rw("peer_topic", &core::DriverDdsConfig::peer_topic)
+      .def_rw("peer_mailbox", &core::DriverDdsConfig::peer_mailbox);
 
   nb::class_<core::DriverDds>(d, "DriverDds", "The driver's measured_js publisher and servo_jf subscriber threads.")
       .def(nb::new_([](core::Core& core, const core::DriverDdsConfig& config) {
@@ -89,12 +92,15 @@ void dds(nb::module_& m) {
         out["servo_taken"] = self.servo_taken();
         out["servo_rejected"] = self.servo_rejected();
         out["effort_queue_full"] = self.effort_queue_full();
+        out["peer_taken"] = self.peer_taken();
+        out["peer_rejected"] = self.peer_rejected();
         return out;
       })
       .def("histograms", [](const core::DriverDds& self) {
         const std::pair<const char*, const dds::Histogram*> items[] = {{"servo_delay", &self.servo_delay()},
-                                                                       {"measured_delay", &self.measured_delay()}};
-        return histograms(items, 2);
+                                                                       {"measured_delay", &self.measured_delay()},
+                                                                       {"peer_delay", &self.peer_delay()}};
+        return histograms(items, 3);
       });
 
   nb::class_<core::ControllerLoopConfig>(d, "ControllerLoopConfig")

@@ -21,6 +21,12 @@ DriverDds::DriverDds(Core& core, const DriverDdsConfig& config) : core_(core), c
                                                    dds::StreamQos{config.servo_depth, config.servo_reliable});
     waiter_ = std::make_unique<dds::Waiter>(config.context, servo_in_.get());
   }
+  if (!config.peer_topic.empty()) {
+    if (!config.peer_mailbox) throw std::runtime_error("peer_topic " + config.peer_topic + " needs a peer_mailbox");
+    // Only the newest state counts for the coupling: depth 1, no wait for a repair.
+    peer_in_ = std::make_unique<dds::Subscription>(config.node, config.peer_topic, dds::StreamQos{1, false});
+    peer_waiter_ = std::make_unique<dds::Waiter>(config.context, peer_in_.get());
+  }
 }
 
 DriverDds::~DriverDds() { close(); }
@@ -28,9 +34,10 @@ DriverDds::~DriverDds() { close(); }
 void DriverDds::start() {
   if (closed_ || publisher_thread_.joinable()) return;
   stop_.store(false);
-  const int threads = servo_in_ ? 2 : 1;
+  const int threads = 1 + (servo_in_ ? 1 : 0) + (peer_in_ ? 1 : 0);
   publisher_thread_ = std::thread([this] { publish_loop(); });
   if (servo_in_) subscriber_thread_ = std::thread([this] { servo_loop(); });
+  if (peer_in_) peer_thread_ = std::thread([this] { peer_loop(); });
   // Known when start() returns: what the threads' set-up was refused.
   const int64_t give_up = rt::monotonic_ns() + 5000000000LL;
   while (threads_set_up_.load() < threads && rt::monotonic_ns() < give_up)
@@ -41,8 +48,12 @@ void DriverDds::close() {
   if (closed_) return;
   stop_.store(true);
   if (waiter_) waiter_->wake();
+  if (peer_waiter_) peer_waiter_->wake();
   if (publisher_thread_.joinable()) publisher_thread_.join();
   if (subscriber_thread_.joinable()) subscriber_thread_.join();
+  if (peer_thread_.joinable()) peer_thread_.join();
+  peer_waiter_.reset();
+  peer_in_.reset();
   published_at_close_ = measured_published();
   errors_at_close_ = publish_errors();
   waiter_.reset();
@@ -126,6 +137,31 @@ void DriverDds::servo_loop() {
       }
       record.stamp_ns = fields.stamp_ns;
       if (!core_.submit_effort(record)) effort_queue_full_.fetch_add(1, std::memory_order_relaxed);
+    }
+  }
+}
+
+void DriverDds::peer_loop() {
+  set_up_thread();
+  std::vector<uint8_t> buffer(1024);
+  char error[96];
+  while (!stop_.load()) {
+    if (!peer_waiter_->wait(0.1)) continue;
+    size_t size = 0;
+    int64_t source_ns = 0, received_ns = 0;
+    while (!stop_.load() && peer_in_->take(buffer, size, source_ns, received_ns)) {
+      peer_taken_.fetch_add(1, std::memory_order_relaxed);
+      if (source_ns > 0 && received_ns > 0) peer_delay_.add_ns(received_ns - source_ns);
+      dds::JointStateFields fields;
+      if (!dds::decode_joint_state(buffer.data(), size, dds::kPosition | dds::kVelocity, fields, error, sizeof error)) {
+        peer_rejected_.fetch_add(1, std::memory_order_relaxed);  // not a console's state: ignored
+        continue;
+      }
+      PeerState state;
+      state.stamp_ns = fields.stamp_ns;
+      std::memcpy(state.position, fields.position, sizeof state.position);
+      std::memcpy(state.velocity, fields.velocity, sizeof state.velocity);
+      config_.peer_mailbox->write(state);
     }
   }
 }

@@ -32,6 +32,11 @@ struct DriverDdsConfig {
   bool subscribe_servo = true;      // false with an in-core controller
   bool publish_controller = false;  // the in-core controller's servo_jf and setpoint_js
   int priority = 0;                 // SCHED_FIFO of both threads (0: normal)
+  // Dual-user training across processes: the peer console's measured_js (e.g.
+  // "/trainee/measured_js"; "" = none), newest sample only, BEST_EFFORT, written into
+  // `peer_mailbox` (the core couples its controller to it).
+  std::string peer_topic;
+  std::shared_ptr<PeerMailbox> peer_mailbox;
 };
 
 class DriverDds {
@@ -50,6 +55,11 @@ class DriverDds {
   uint64_t servo_taken() const { return servo_taken_.load(std::memory_order_relaxed); }
   uint64_t servo_rejected() const { return servo_rejected_.load(std::memory_order_relaxed); }
   uint64_t effort_queue_full() const { return effort_queue_full_.load(std::memory_order_relaxed); }
+  uint64_t peer_taken() const { return peer_taken_.load(std::memory_order_relaxed); }
+  uint64_t peer_rejected() const { return peer_rejected_.load(std::memory_order_relaxed); }
+  // The peer's measured_js: DDS source -> received [us bins] (the transport's share of the
+  // delay the coupling sees).
+  const dds::Histogram& peer_delay() const { return peer_delay_; }
   // servo_jf: DDS source -> received [us bins]; measured_js: STATE received -> published.
   const dds::Histogram& servo_delay() const { return servo_delay_; }
   const dds::Histogram& measured_delay() const { return measured_delay_; }
@@ -58,19 +68,23 @@ class DriverDds {
  private:
   void publish_loop();
   void servo_loop();
+  void peer_loop();
 
   Core& core_;
   DriverDdsConfig config_;
   std::unique_ptr<dds::Publisher> measured_, servo_out_, setpoint_out_;
   std::unique_ptr<dds::Subscription> servo_in_;
   std::unique_ptr<dds::Waiter> waiter_;
-  std::thread publisher_thread_, subscriber_thread_;
+  std::unique_ptr<dds::Subscription> peer_in_;
+  std::unique_ptr<dds::Waiter> peer_waiter_;
+  std::thread publisher_thread_, subscriber_thread_, peer_thread_;
   std::atomic<bool> stop_{false};
   std::atomic<int> threads_set_up_{0};
   bool closed_ = false;
   uint64_t published_at_close_ = 0, errors_at_close_ = 0;
   std::atomic<uint64_t> servo_taken_{0}, servo_rejected_{0}, effort_queue_full_{0};
-  dds::Histogram servo_delay_, measured_delay_;
+  std::atomic<uint64_t> peer_taken_{0}, peer_rejected_{0};
+  dds::Histogram servo_delay_, measured_delay_, peer_delay_;
   void set_up_thread();
   mutable std::mutex refusals_mutex_;
   std::string refusals_;

@@ -31,6 +31,9 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from arash_dynamics.model import ConsoleModel
@@ -62,6 +65,32 @@ def parameter_target(node: Node) -> AuthorityTarget:
             ]
         )
         return None if result.successful else result.reason
+
+    return apply
+
+
+def remote_parameter_target(node: Node, controller: str) -> AuthorityTarget:
+    """An :data:`AuthorityTarget` for a controller in another process (``/trainee/controller``):
+    an asynchronous SetParameters call; a refusal is logged when its answer arrives."""
+    client = AsyncParameterClient(node, controller)
+
+    def done(future: Any) -> None:
+        response = future.result()
+        for result in [] if response is None else response.results:
+            if not result.successful:
+                node.get_logger().error(f"{controller} refused the authority: {result.reason}")
+
+    def apply(authority: float, ramp_time: float) -> str | None:
+        if not client.services_are_ready():
+            return f"{controller} parameter services are not ready"
+        future = client.set_parameters_atomically(
+            [
+                Parameter("authority_ramp_time", value=float(ramp_time)),
+                Parameter("authority", value=float(authority)),
+            ]
+        )
+        future.add_done_callback(done)
+        return None
 
     return apply
 
@@ -152,8 +181,13 @@ class CouplingNode(Node):
             for role in ROLES
         }
         self._timer = self.create_timer(1.0 / rate, self._on_timer)
+        self._remote: dict[str, dict[str, Any]] = {}
         # The controllers start with the configured authority (their own parameters).
         self._sent = float(self.get_parameter("authority").value)
+
+    def add_target(self, role: str, target: AuthorityTarget) -> None:
+        """How authority changes reach ``role``'s controller (before spinning)."""
+        self._targets[role] = target
 
     # ---------------------------------------------------------------- inputs
     def observe(self, role: str, batch: Any) -> None:
@@ -172,6 +206,30 @@ class CouplingNode(Node):
             latest.coupled = bool(batch.coupled[-1])
             if bins.size:
                 latest.ages += np.bincount(bins, minlength=AGE_BINS)
+
+    def observe_remote(self, role: str, namespace: str) -> None:
+        """Take ``role``'s newest state over DDS (the console runs in another process): its
+        ``measured_js`` (position) and ``setpoint_js`` (the coupling effort in its effort field;
+        no authority or peer age: those are counted in that process)."""
+        latest = self._latest[role]
+        newest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+        def on_measured(msg: JointState) -> None:
+            if len(msg.position) == 3:
+                with latest.lock:
+                    latest.position = np.array(msg.position)
+                    latest.stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+        def on_setpoint(msg: JointState) -> None:
+            with latest.lock:
+                latest.coupled = len(msg.effort) == 3
+                if latest.coupled:
+                    latest.coupling_effort = np.array(msg.effort)
+
+        self._remote[role] = {
+            "measured": self.create_subscription(JointState, f"{namespace}/measured_js", on_measured, newest),
+            "setpoint": self.create_subscription(JointState, f"{namespace}/setpoint_js", on_setpoint, newest),
+        }
 
     # ---------------------------------------------------------------- authority
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
@@ -259,7 +317,8 @@ class CouplingNode(Node):
         distance = float(np.linalg.norm(tips["trainer"] - tips["trainee"]))
         if self.get_parameter("automatic").value:
             self._automatic(distance)
-        self._pub_authority.publish(Float64(data=snapshot["trainer"][3]))
+        authority = next((v[3] for v in snapshot.values() if not math.isnan(v[3])), self._sent)
+        self._pub_authority.publish(Float64(data=float(authority)))
         self._pub_distance.publish(Float64(data=distance * 1e6))
         for role, (stamp_ns, q, tau, _) in snapshot.items():
             msg = WrenchStamped()

@@ -32,7 +32,7 @@ from arash_driver.driver_node import DriverNode, write_stats
 from arash_dynamics.ros_common import EXECUTOR_NAMES, make_executor, spin, stop_on_hangup_and_quit
 
 from ..controller_node import ControllerNode
-from .coupling_node import ROLES, CouplingNode, parameter_target
+from .coupling_node import ROLES, CouplingNode, parameter_target, remote_parameter_target
 
 
 def parse_schedule(text: str) -> list[tuple[float, float]]:
@@ -54,7 +54,7 @@ def parse_schedule(text: str) -> list[tuple[float, float]]:
     return steps
 
 
-def _console(role: str, mailboxes: dict) -> tuple[DriverNode, ControllerNode]:
+def _console(role: str, mailboxes: dict | None) -> tuple[DriverNode, ControllerNode]:
     """One console as console_node builds it, in ``/<role>``, its core linked to the other's."""
     namespace = f"/{role}"
     driver = DriverNode(namespace=namespace)
@@ -68,8 +68,9 @@ def _console(role: str, mailboxes: dict) -> tuple[DriverNode, ControllerNode]:
     driver.attach_controller(controller.core.core_arguments)
     driver.controller_report = controller.report_from_core
     driver.add_sample_consumer("controller", controller.observe)
-    peer = ROLES[1 - ROLES.index(role)]
-    driver.set_peer_mailboxes(mailboxes[role], mailboxes[peer])
+    if mailboxes is not None:
+        peer = ROLES[1 - ROLES.index(role)]
+        driver.set_peer_mailboxes(mailboxes[role], mailboxes[peer])
     return driver, controller
 
 
@@ -78,6 +79,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--stats-dir", type=Path, default=None, help="write per-console stats and coupling.json here at exit")
     parser.add_argument("--schedule", default="", metavar="T:A,...", help="authority steps (s:authority), each ramped")
     parser.add_argument("--epoch-ns", type=int, default=None, help="CLOCK_MONOTONIC ns of the schedule's t = 0 (default: start)")
+    parser.add_argument(
+        "--consoles",
+        default="trainer,trainee",
+        help="the consoles this process runs (default both: one process, cores linked by mailboxes); "
+        "one of them: the other runs in another process and the cores couple over DDS (driver peer_topic)",
+    )
+    parser.add_argument("--no-coupling-node", action="store_true", help="do not run /training/coupling here")
     parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="single", help="rclpy executor of the faces (default: single)")
     return parser
 
@@ -92,31 +100,38 @@ def main(args: list[str] | None = None) -> int:
         schedule = parse_schedule(options.schedule)
     except ValueError as exc:
         parser.error(str(exc))
+    local = [role for role in ROLES if role in options.consoles.split(",")]
+    if not local:
+        parser.error(f"--consoles must name trainer and/or trainee, got {options.consoles!r}")
     rclpy.init(args=argv)
     stop_on_hangup_and_quit()
-    mailboxes = {role: _native.PeerMailbox() for role in ROLES}
+    # Both here: the cores are linked directly; one here: its driver takes the peer over DDS.
+    mailboxes = {role: _native.PeerMailbox() for role in ROLES} if len(local) == 2 else None
     drivers: dict[str, DriverNode] = {}
     controllers: dict[str, ControllerNode] = {}
-    for role in ROLES:
+    for role in local:
         drivers[role], controllers[role] = _console(role, mailboxes)
-    coupling = CouplingNode(
-        targets={role: parameter_target(controllers[role]) for role in ROLES},
-        schedule=schedule,
-        epoch_monotonic_ns=options.epoch_ns,
-    )
-    for role in ROLES:
-        drivers[role].add_sample_consumer(f"coupling-{role}", functools.partial(coupling.observe, role))
+    coupling = None
+    if not options.no_coupling_node:
+        coupling = CouplingNode(targets={}, schedule=schedule, epoch_monotonic_ns=options.epoch_ns)
+        for role in ROLES:
+            if role in local:
+                coupling.add_target(role, parameter_target(controllers[role]))
+                drivers[role].add_sample_consumer(f"coupling-{role}", functools.partial(coupling.observe, role))
+            else:
+                coupling.add_target(role, remote_parameter_target(coupling, f"/{role}/controller"))
+                coupling.observe_remote(role, f"/{role}")
     executor = make_executor(options.executor)
     try:
-        for role in ROLES:
-            driver = drivers[role]
+        for role, driver in drivers.items():
             if driver.get_parameter("autostart").value:
                 for step in (driver.trigger_configure, driver.trigger_activate):
                     if step() != TransitionCallbackReturn.SUCCESS:
                         driver.get_logger().error(f"{role}: start-up failed (see above)")
                         return 1
         for node in (*drivers.values(), *controllers.values(), coupling):
-            executor.add_node(node)
+            if node is not None:
+                executor.add_node(node)
         gc.collect()
         gc.freeze()  # the 1 kHz paths need no Python; this keeps the faces' pauses short
         spin(executor, options.executor)
@@ -126,26 +141,33 @@ def main(args: list[str] | None = None) -> int:
         # Torque off on both consoles first, whatever happened above.
         for driver in drivers.values():
             driver.safe_stop()
-        coupling.get_logger().info(coupling.summary())
+        if coupling is not None:
+            coupling.get_logger().info(coupling.summary())
         for role, controller in controllers.items():
             controller.get_logger().info(f"{role}: {controller.summary()}")
         if options.stats_dir is not None:
             options.stats_dir.mkdir(parents=True, exist_ok=True)
             for role, driver in drivers.items():
                 write_stats(str(options.stats_dir / f"{role}_stats.json"), driver)
-            (options.stats_dir / "coupling.json").write_text(
+            tag = "_".join(local)
+            (options.stats_dir / f"coupling_{tag}.json").write_text(
                 json.dumps(
                     {
-                        "arrangement": "one_process",
-                        "peer_age": coupling.peer_age_figures(),
-                        "authority_log": coupling.authority_log,
+                        "arrangement": "one_process" if len(local) == 2 else "two_process",
+                        "consoles": local,
+                        "peer_age": coupling.peer_age_figures() if coupling is not None else {},
+                        "peer_transport": {
+                            role: driver.peer_transport() for role, driver in drivers.items()
+                        },
+                        "authority_log": coupling.authority_log if coupling is not None else [],
                     },
                     indent=1,
                 )
             )
         executor.shutdown(timeout_sec=1.0)
         for node in (coupling, *controllers.values(), *drivers.values()):
-            node.destroy_node()
+            if node is not None:
+                node.destroy_node()
         rclpy.try_shutdown()
     return 0
 

@@ -113,6 +113,12 @@ def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
         summary = summarise(run_dir, plots=True)
         figures["tip_error_um"] = summary["tip_error_um"]
         figures["tracked_duration_s"] = summary["tracked_duration_s"]
+        enabled_s = (board["enabled_ticks"] or 0) * 1e-3
+        # The tip error covers only the time on the trajectory: a controller that fell back to
+        # hold after a gap would otherwise leave a fine figure for a run that did not track.
+        figures["tracked_fraction"] = (
+            summary["tracked_duration_s"] / enabled_s if enabled_s > 0 else None
+        )
     except SummaryError as exc:
         figures["tip_error_um"] = None
         figures["summary_error"] = str(exc)
@@ -134,6 +140,11 @@ def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
             and counts.get("measured_js") == figures["driver_states"]
         )
     return figures
+
+
+#: The tip-error figure is judged only when the console tracked this much of the enabled time
+#: (the rest: the start-up move and the fade-in).
+MIN_TRACKED_FRACTION = 0.95
 
 
 def format_table(figures: dict[str, Any]) -> str:
@@ -162,6 +173,15 @@ def format_table(figures: dict[str, Any]) -> str:
         "n/a" if tip is None else f"{tip['max']:.1f} / {tip['rms']:.1f} um",
         f"target <= {target['tip_error_max_um']:.0f} um" if "tip_error_max_um" in target else "",
     )
+    tracked = figures.get("tracked_fraction")
+    if tracked is not None:
+        row(
+            "time on the trajectory (the tip error's span)",
+            f"{figures['tracked_duration_s']:.1f} s, {100 * tracked:.1f} % of the enabled time",
+            "judged"
+            if tracked >= MIN_TRACKED_FRACTION
+            else "NOT JUDGED: the controller left the trajectory (controller.log says why)",
+        )
     latency = figures.get("core_latency_us")
     if latency:
         row(

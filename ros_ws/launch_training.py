@@ -169,17 +169,23 @@ class TrainingLaunch:
         path.write_text(yaml.safe_dump(content, sort_keys=False))
         return path
 
-    def _metadata(self) -> str:
-        from arash_control.training.settings import CouplingSettings  # noqa: F401 - config checked
+    def _initial_authority(self) -> float:
+        if self.args.authority is not None:
+            return float(self.args.authority)
+        from arash_control.training.settings import CouplingSettings
 
+        return CouplingSettings.load().authority_initial
+
+    def _metadata(self) -> str:
         raw = yaml.safe_load((REPO / "config" / "training.yaml").read_text())
         return json.dumps(
             {
                 "trainer": self.args.trainer,
                 "trainee": self.args.trainee,
                 "arrangement": self.args.arrangement,
-                "authority_initial": self.args.authority,
-                "authority_schedule": [
+                # the authority at t = 0 (--authority or config), then the schedule's steps
+                "authority_schedule": [[0.0, self._initial_authority()]]
+                + [
                     [float(t), float(a)]
                     for t, a in (step.split(":") for step in filter(None, self.schedule.split(",")))
                 ],

@@ -77,6 +77,7 @@ from arash_dynamics.ros_common import (
     STREAM_PUBLISHER_QOS,
     STREAM_QOS,
     TOPIC_MEASURED_JS,
+    TOPIC_MEASURED_JS_CONTROL,
     TOPIC_OPERATING_STATE,
     TOPIC_SERVO_JF,
     TOPIC_SERVO_JP,
@@ -216,6 +217,15 @@ class ControllerNode(Node):
                 read_only=True,
             )
         )
+        self._control_stream = bool(
+            declare(
+                "control_stream",
+                True,
+                "native loop: take the driver's control/measured_js (a writer no other reader "
+                "joins) instead of measured_js; the driver's control_stream must match",
+                read_only=True,
+            )
+        )
         self._measured_best_effort = bool(
             declare(
                 "measured_best_effort",
@@ -339,7 +349,9 @@ class ControllerNode(Node):
         config = _native.dds.ControllerLoopConfig()
         config.node = self.handle.pointer
         config.context = self.context.handle.pointer
-        config.measured_topic = self._topic(TOPIC_MEASURED_JS)
+        config.measured_topic = self._topic(
+            TOPIC_MEASURED_JS_CONTROL if self._control_stream else TOPIC_MEASURED_JS
+        )
         config.servo_topic = self._topic(TOPIC_SERVO_JF)
         config.setpoint_topic = self._topic(TOPIC_SETPOINT_JS)
         config.history = STREAM_PUBLISHER_QOS.depth

@@ -61,6 +61,7 @@ from arash_dynamics.ros_common import (
     TOPIC_BUTTONS,
     TOPIC_DIAGNOSTICS,
     TOPIC_MEASURED_JS,
+    TOPIC_MEASURED_JS_CONTROL,
     TOPIC_OPERATING_STATE,
     TOPIC_SERVO_JF,
     TOPIC_SETPOINT_JS,
@@ -299,6 +300,11 @@ class DriverNode(LifecycleNode):
             if settings.native_dds
             else publisher_ring
         )
+        control_ring = (
+            core.add_sample_consumer(SAMPLE_RING_CAPACITY, before_command=True)
+            if settings.native_dds and settings.control_stream and not core.has_controller
+            else -1
+        )
         consumer_rings = [
             (name, fn, core.add_sample_consumer(SAMPLE_RING_CAPACITY))
             for name, fn in self._consumers
@@ -306,7 +312,7 @@ class DriverNode(LifecycleNode):
         self._create_ros_entities(settings)
         if settings.native_dds:
             try:
-                self._dds = self._native_dds(core, settings, publisher_ring)
+                self._dds = self._native_dds(core, settings, publisher_ring, control_ring)
             except RuntimeError as exc:  # rcl refused an entity: nothing runs yet
                 self.get_logger().error(f"configure failed: native DDS: {exc}")
                 self._close()
@@ -373,7 +379,7 @@ class DriverNode(LifecycleNode):
                 "running with what was granted"
             )
 
-    def _native_dds(self, core: Any, settings: DriverSettings, ring: int) -> Any:
+    def _native_dds(self, core: Any, settings: DriverSettings, ring: int, control_ring: int = -1) -> Any:
         """The native measured_js publisher (and servo_jf subscriber, or the in-core
         controller's publishers) on this node's rcl handle: the topics and QoS of the rclpy path."""
         config = _native.dds.DriverDdsConfig()
@@ -388,6 +394,9 @@ class DriverNode(LifecycleNode):
             config.peer_topic = settings.peer_topic
             config.peer_mailbox = self._peer_mailboxes[1]
         config.sample_consumer = ring
+        if control_ring >= 0:
+            config.control_topic = TOPIC_MEASURED_JS_CONTROL
+            config.control_consumer = control_ring
         config.subscribe_servo = not core.has_controller
         config.publish_controller = core.has_controller
         config.priority = 0 if settings.lockstep else settings.dds_priority

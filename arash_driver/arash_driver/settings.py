@@ -221,6 +221,7 @@ class DriverSettings:
     native_dds: bool  # measured_js/servo_jf by native rcl threads (False: rclpy)
     dds_priority: int  # SCHED_FIFO of those threads and Fast DDS's own, 0 = normal
     peer_topic: str  # dual-user training: the peer console's measured_js ("" = none)
+    control_stream: bool  # measured_js also on control/measured_js for an external controller
 
     @property
     def command_timeout_ticks(self) -> int:
@@ -337,6 +338,7 @@ class DriverSettings:
             native_dds=_as_bool(merged, "native_dds"),
             dds_priority=_as_int(merged, "dds_priority", 0, 99),
             peer_topic=_as_topic(merged, "peer_topic"),
+            control_stream=_as_bool(merged, "control_stream"),
         )
         if settings.peer_topic and not settings.native_dds:
             raise DriverCoreError(
@@ -406,6 +408,8 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "by native threads over rcl, without the GIL (false: by rclpy in Python threads)",
     "dds_priority": "SCHED_FIFO priority of the native DDS threads and of Fast DDS's reception threads "
     "(0: normal scheduling); below core_priority",
+    "control_stream": "with native_dds and an external controller: measured_js also on control/measured_js, "
+    "a writer of its own that no other reader joins (a joining reader blocks a writer)",
     "peer_topic": "dual-user training across processes: the peer console's measured_js, which the in-core "
     "coupling follows (empty: none)",
 }

@@ -75,7 +75,9 @@ void dds(nb::module_& m) {
       .def_rw("publish_controller", &core::DriverDdsConfig::publish_controller)
       .def_rw("priority", &core::DriverDdsConfig::priority)
       .def_rw("peer_topic", &core::DriverDdsConfig::peer_topic)
-      .def_rw("peer_mailbox", &core::DriverDdsConfig::peer_mailbox);
+      .def_rw("peer_mailbox", &core::DriverDdsConfig::peer_mailbox)
+      .def_rw("control_topic", &core::DriverDdsConfig::control_topic)
+      .def_rw("control_consumer", &core::DriverDdsConfig::control_consumer);
 
   nb::class_<core::DriverDds>(d, "DriverDds", "The driver's measured_js publisher and servo_jf subscriber threads.")
       .def(nb::new_([](core::Core& core, const core::DriverDdsConfig& config) {

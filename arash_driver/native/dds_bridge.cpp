@@ -21,6 +21,10 @@ DriverDds::DriverDds(Core& core, const DriverDdsConfig& config) : core_(core), c
                                                    dds::StreamQos{config.servo_depth, config.servo_reliable});
     waiter_ = std::make_unique<dds::Waiter>(config.context, servo_in_.get());
   }
+  if (!config.control_topic.empty()) {
+    if (config.control_consumer < 0) throw std::runtime_error("control_topic " + config.control_topic + " needs a sample ring");
+    control_ = std::make_unique<dds::Publisher>(config.node, config.control_topic, dds::StreamQos{100});
+  }
   if (!config.peer_topic.empty()) {
     if (!config.peer_mailbox) throw std::runtime_error("peer_topic " + config.peer_topic + " needs a peer_mailbox");
     // Only the newest state counts for the coupling: depth 1, no wait for a repair.
@@ -34,10 +38,11 @@ DriverDds::~DriverDds() { close(); }
 void DriverDds::start() {
   if (closed_ || publisher_thread_.joinable()) return;
   stop_.store(false);
-  const int threads = 1 + (servo_in_ ? 1 : 0) + (peer_in_ ? 1 : 0);
+  const int threads = 1 + (servo_in_ ? 1 : 0) + (peer_in_ ? 1 : 0) + (control_ ? 1 : 0);
   publisher_thread_ = std::thread([this] { publish_loop(); });
   if (servo_in_) subscriber_thread_ = std::thread([this] { servo_loop(); });
   if (peer_in_) peer_thread_ = std::thread([this] { peer_loop(); });
+  if (control_) control_thread_ = std::thread([this] { control_loop(); });
   // Known when start() returns: what the threads' set-up was refused.
   const int64_t give_up = rt::monotonic_ns() + 5000000000LL;
   while (threads_set_up_.load() < threads && rt::monotonic_ns() < give_up)
@@ -52,6 +57,8 @@ void DriverDds::close() {
   if (publisher_thread_.joinable()) publisher_thread_.join();
   if (subscriber_thread_.joinable()) subscriber_thread_.join();
   if (peer_thread_.joinable()) peer_thread_.join();
+  if (control_thread_.joinable()) control_thread_.join();
+  control_.reset();
   peer_waiter_.reset();
   peer_in_.reset();
   published_at_close_ = measured_published();
@@ -163,6 +170,26 @@ void DriverDds::peer_loop() {
       std::memcpy(state.velocity, fields.velocity, sizeof state.velocity);
       config_.peer_mailbox->write(state);
     }
+  }
+}
+
+void DriverDds::control_loop() {
+  set_up_thread();
+  constexpr size_t kBatch = 64;
+  std::vector<SampleRecord> records(kBatch);
+  std::string buffer;
+  buffer.reserve(512);
+  const char* frame = config_.frame_id.c_str();
+  while (true) {
+    const size_t count = core_.take_samples(config_.control_consumer, records.data(), kBatch, 0.05);
+    if (count == 0) {
+      if (stop_.load()) return;
+      continue;
+    }
+    // Only the newest counts for control: a backlog (this thread was late) is skipped.
+    const SampleRecord& r = records[count - 1];
+    cdr::joint_state(buffer, r.sample.stamp_ns, frame, r.sample.position, r.sample.velocity, r.sample.effort);
+    control_->publish(buffer);
   }
 }
 

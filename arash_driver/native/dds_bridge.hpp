@@ -37,6 +37,13 @@ struct DriverDdsConfig {
   // `peer_mailbox` (the core couples its controller to it).
   std::string peer_topic;
   std::shared_ptr<PeerMailbox> peer_mailbox;
+  // The external controller's own copy of measured_js (e.g. "control/measured_js"; "" = none):
+  // a writer of its own in a thread of its own, fed by `control_consumer` (a before_command
+  // ring). A DDS writer blocks while a new reader joins it (tens to hundreds of ms, Fast DDS);
+  // readers join measured_js at any time (`ros2 topic echo`, a recorder), the control stream
+  // has the controller alone.
+  std::string control_topic;
+  int control_consumer = -1;
 };
 
 class DriverDds {
@@ -69,6 +76,7 @@ class DriverDds {
   void publish_loop();
   void servo_loop();
   void peer_loop();
+  void control_loop();
 
   Core& core_;
   DriverDdsConfig config_;
@@ -77,7 +85,8 @@ class DriverDds {
   std::unique_ptr<dds::Waiter> waiter_;
   std::unique_ptr<dds::Subscription> peer_in_;
   std::unique_ptr<dds::Waiter> peer_waiter_;
-  std::thread publisher_thread_, subscriber_thread_, peer_thread_;
+  std::unique_ptr<dds::Publisher> control_;
+  std::thread publisher_thread_, subscriber_thread_, peer_thread_, control_thread_;
   std::atomic<bool> stop_{false};
   std::atomic<int> threads_set_up_{0};
   bool closed_ = false;

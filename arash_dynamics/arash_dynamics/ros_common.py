@@ -92,6 +92,9 @@ DEFAULT_NAMESPACE = "/arash"
 # CRTK names (https://crtk-robotics.readthedocs.io): measured_js, setpoint_js, servo_jf, servo_jp,
 # measured_cp, operating_state.
 TOPIC_MEASURED_JS = "measured_js"
+#: The external controller's own copy of measured_js (same messages; a writer no other reader
+#: joins, so `ros2 topic echo measured_js` starting never blocks the control path).
+TOPIC_MEASURED_JS_CONTROL = "control/measured_js"
 TOPIC_SETPOINT_JS = "setpoint_js"
 TOPIC_SERVO_JF = "servo_jf"
 TOPIC_SERVO_JP = "servo_jp"

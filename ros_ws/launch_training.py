@@ -94,16 +94,28 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME|FILE.yaml",
         help="a scenario of config/training.yaml (or a file): both hands and the authority schedule",
     )
-    parser.add_argument("--trainer", default="trainer", help="the trainer's name or ID (bag metadata)")
-    parser.add_argument("--trainee", default="trainee", help="the trainee's name or ID (bag metadata)")
-    parser.add_argument("--seconds", type=float, default=None, help="stop after this many seconds enabled")
-    parser.add_argument("--record", action="store_true", help="record one session bag of both consoles")
-    parser.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/<date>_training)")
+    parser.add_argument(
+        "--trainer", default="trainer", help="the trainer's name or ID (bag metadata)"
+    )
+    parser.add_argument(
+        "--trainee", default="trainee", help="the trainee's name or ID (bag metadata)"
+    )
+    parser.add_argument(
+        "--seconds", type=float, default=None, help="stop after this many seconds enabled"
+    )
+    parser.add_argument(
+        "--record", action="store_true", help="record one session bag of both consoles"
+    )
+    parser.add_argument(
+        "--run-dir", type=Path, default=None, help="run folder (default runs/<date>_training)"
+    )
     parser.add_argument("--no-enable", action="store_true", help="do not enable the amplifiers")
     parser.add_argument(
         "--cpus", choices=("auto", "none"), default="auto", help="CPU pinning as ros_ws/console.sh"
     )
-    parser.add_argument("--startup-timeout", type=float, default=60.0, help="s for each process to come up")
+    parser.add_argument(
+        "--startup-timeout", type=float, default=60.0, help="s for each process to come up"
+    )
     return parser
 
 
@@ -187,7 +199,9 @@ class TrainingLaunch:
                 "authority_schedule": [[0.0, self._initial_authority()]]
                 + [
                     [float(t), float(a)]
-                    for t, a in (step.split(":") for step in filter(None, self.schedule.split(",")))
+                    for t, a in (
+                        step.split(":") for step in filter(None, self.schedule.split(","))
+                    )
                 ],
                 "scenario": None if self.scenario is None else self.scenario.as_dict(),
                 "coupling": raw.get("coupling"),
@@ -202,7 +216,12 @@ class TrainingLaunch:
                 self._start_all(sup)
                 from console_monitor import ConsoleMonitor  # rclpy only after the children are up
 
-                monitors = {role: ConsoleMonitor(f"/{role}", log=lambda text, r=role: sup.say(f"{r}: {text}")) for role in ROLES}
+                monitors = {
+                    role: ConsoleMonitor(
+                        f"/{role}", log=lambda text, r=role: sup.say(f"{r}: {text}")
+                    )
+                    for role in ROLES
+                }
                 try:
                     code = self._enable_and_watch(sup, monitors)
                     for role, monitor in monitors.items():
@@ -244,10 +263,18 @@ class TrainingLaunch:
             sup.wait_for_log(f"emulator_{role}", "EMULATOR READY", args.startup_timeout)
             boards[role] = ("127.0.0.1", port)
         params = self.write_params_file(boards)
-        node = [PYTHON, "-m", "arash_control.training.training_node", "--stats-dir", str(self.run_dir)]
+        node = [
+            PYTHON,
+            "-m",
+            "arash_control.training.training_node",
+            "--stats-dir",
+            str(self.run_dir),
+        ]
         ros_args = ["--ros-args", "--params-file", str(params)]
         if args.arrangement == "one_process":
-            sup.start("training", [*node, "--schedule", self.schedule, *ros_args], cpus=self.host_cpus)
+            sup.start(
+                "training", [*node, "--schedule", self.schedule, *ros_args], cpus=self.host_cpus
+            )
         else:
             sup.start(
                 "training_trainer",
@@ -264,12 +291,22 @@ class TrainingLaunch:
             sup.start(
                 "recorder",
                 [
-                    PYTHON, "-P", "-m", "arash_control.session.bag_recorder",
-                    "--ns", "/trainee",
-                    "--output", str(self.run_dir / "session_bag"),
-                    "--trainee", args.trainee, "--trainer", args.trainer,
-                    "--training-metadata", self._metadata(),
-                    *topics, *TRAINING_TOPICS,
+                    PYTHON,
+                    "-P",
+                    "-m",
+                    "arash_control.session.bag_recorder",
+                    "--ns",
+                    "/trainee",
+                    "--output",
+                    str(self.run_dir / "session_bag"),
+                    "--trainee",
+                    args.trainee,
+                    "--trainer",
+                    args.trainer,
+                    "--training-metadata",
+                    self._metadata(),
+                    *topics,
+                    *TRAINING_TOPICS,
                 ],  # fmt: skip
                 critical=False,
                 cpus=self.side_cpus,
@@ -278,8 +315,12 @@ class TrainingLaunch:
     def _enable_and_watch(self, sup: Supervisor, monitors: dict) -> int:
         args = self.args
         for role, monitor in monitors.items():
-            if not monitor.wait_operating_state(timeout=args.startup_timeout, abandon=lambda: bool(sup.dead_children())):
-                raise LaunchError(f"no operating_state from /{role}/driver within {args.startup_timeout:.0f} s")
+            if not monitor.wait_operating_state(
+                timeout=args.startup_timeout, abandon=lambda: bool(sup.dead_children())
+            ):
+                raise LaunchError(
+                    f"no operating_state from /{role}/driver within {args.startup_timeout:.0f} s"
+                )
         if not args.no_enable:
             for role, monitor in monitors.items():
                 ok, message = monitor.enable(timeout=10.0)
@@ -292,13 +333,20 @@ class TrainingLaunch:
         while not self.stop_reason:
             time.sleep(0.1)
             for child in sup.dead_children():
-                sup.say(f"PROCESS DIED: {child.name} exited with code {child.exit_code}; see {child.log_path}")
+                sup.say(
+                    f"PROCESS DIED: {child.name} exited with code {child.exit_code}; see {child.log_path}"
+                )
                 if child.critical:
                     self.request_stop(f"{child.name} died")
                     code = 1
             now = time.monotonic()
             if now >= next_progress:
-                sup.say("  |  ".join(f"{role}: {m.progress_line(now - started, args.seconds)}" for role, m in monitors.items()))
+                sup.say(
+                    "  |  ".join(
+                        f"{role}: {m.progress_line(now - started, args.seconds)}"
+                        for role, m in monitors.items()
+                    )
+                )
                 next_progress = now + 1.0
             if args.seconds is not None and now - started >= args.seconds:
                 self.request_stop(f"{args.seconds:g} s reached")
@@ -330,7 +378,9 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _frame: launch.request_stop(signal.Signals(signum).name))
     (launch.run_dir / "launch.json").write_text(
-        json.dumps({k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, indent=2)
+        json.dumps(
+            {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, indent=2
+        )
     )
     return launch.run()
 

@@ -44,8 +44,12 @@ def make(model, role: str, *, feedforward: bool = False) -> NativeController:
 def step(controller: NativeController, k: int, q, qd, peer_q=None, peer_qd=None, peer_k=None):
     stamp = (k + 1) * PERIOD_NS
     if peer_q is not None:
-        controller.set_peer(peer_q, peer_qd, (peer_k if peer_k is not None else k) * PERIOD_NS + PERIOD_NS)
-    return controller.native.step_values(stamp, stamp, np.asarray(q, float), np.asarray(qd, float), ENABLED)
+        controller.set_peer(
+            peer_q, peer_qd, (peer_k if peer_k is not None else k) * PERIOD_NS + PERIOD_NS
+        )
+    return controller.native.step_values(
+        stamp, stamp, np.asarray(q, float), np.asarray(qd, float), ENABLED
+    )
 
 
 def settle(controller, q, qd, peer_q, peer_qd, ticks=400):
@@ -73,7 +77,9 @@ def test_weights_and_virtual_instrument(model, coupling, authority):
         controller.set_authority(authority, 0.0)
         results[role] = settle(controller, q, qd, qp, qdp)
     spring = coupling.stiffness * (q_e - q_r) + coupling.damping * (qd_e - qd_r)
-    expected_trainer = (1 - authority) * np.clip(spring, -coupling.force_limit, coupling.force_limit)
+    expected_trainer = (1 - authority) * np.clip(
+        spring, -coupling.force_limit, coupling.force_limit
+    )
     expected_trainee = authority * np.clip(-spring, -coupling.force_limit, coupling.force_limit)
     np.testing.assert_allclose(results["trainer"].coupling_effort, expected_trainer, atol=1e-12)
     np.testing.assert_allclose(results["trainee"].coupling_effort, expected_trainee, atol=1e-12)
@@ -103,10 +109,15 @@ def test_the_anchor_closes_a_disagreement_at_catch_up_speed(model, coupling):
     """Engaging with the peer far away exerts no force at first, then at most K * v * t."""
     controller = make(model, "trainee")
     far = HOME + np.array([0.05, 0.0, 0.005])
-    efforts = np.array([step(controller, k, HOME, ZERO, far, ZERO).coupling_effort for k in range(200)])
+    efforts = np.array(
+        [step(controller, k, HOME, ZERO, far, ZERO).coupling_effort for k in range(200)]
+    )
     assert np.allclose(efforts[0], 0.0)
     t = (np.arange(200))[:, None] * 1e-3
-    bound = coupling.stiffness * coupling.catch_up_speed * t + coupling.damping * coupling.catch_up_speed
+    bound = (
+        coupling.stiffness * coupling.catch_up_speed * t
+        + coupling.damping * coupling.catch_up_speed
+    )
     assert np.all(np.abs(efforts) <= bound + 1e-12)
     assert np.all(np.diff(np.abs(efforts[:, 0])) >= -1e-12)  # grows, never jumps back
 
@@ -129,12 +140,16 @@ def test_authority_ramps_linearly_and_retargets_mid_ramp(model):
     assert values[-1] == pytest.approx(0.8)
 
 
-@pytest.mark.parametrize("target, ramp", [(1.5, 1.0), (-0.1, 1.0), (float("nan"), 1.0), (0.5, 601.0)])
+@pytest.mark.parametrize(
+    "target, ramp", [(1.5, 1.0), (-0.1, 1.0), (float("nan"), 1.0), (0.5, 601.0)]
+)
 def test_bad_authority_is_refused_with_its_value(model, target, ramp):
     controller = make(model, "trainee")
     with pytest.raises(Exception, match="authority"):
         controller.set_authority(target, ramp)
-    assert controller.native.authority_target == pytest.approx(CouplingSettings.load().authority_initial)
+    assert controller.native.authority_target == pytest.approx(
+        CouplingSettings.load().authority_initial
+    )
 
 
 def test_couple_mode_needs_a_role(model):
@@ -162,7 +177,12 @@ def test_a_stale_peer_drops_the_coupling_and_resumes_without_a_yank(model, coupl
     moved = HOME + np.array([0.05, 0.0, 0.0])
     k = 400 + timeout_ticks + 5
     result = step(controller, k, HOME, ZERO, moved, ZERO)
-    assert np.all(np.abs(result.coupling_effort) <= coupling.stiffness * coupling.catch_up_speed * 1e-3 + coupling.damping * coupling.catch_up_speed + 1e-12)
+    assert np.all(
+        np.abs(result.coupling_effort)
+        <= coupling.stiffness * coupling.catch_up_speed * 1e-3
+        + coupling.damping * coupling.catch_up_speed
+        + 1e-12
+    )
     assert "peer_resumed" in [key for _, key, _ in controller.native.pop_reports()]
     assert last_peer_tick < k
 
@@ -176,7 +196,9 @@ def joint_target(t: float) -> tuple[np.ndarray, np.ndarray]:
     return HOME + amplitude * np.sin(omega * t), amplitude * omega * np.cos(omega * t)
 
 
-def coupled_run(model, *, seconds: float, authority, leader: str, hand_stiffness=None, delay_ticks=1):
+def coupled_run(
+    model, *, seconds: float, authority, leader: str, hand_stiffness=None, delay_ticks=1
+):
     """Two emulated consoles (native physics, the driver's velocity filter) coupled in couple
     mode; the leader's hand is a joint-space spring-damper to :func:`joint_target` (stopping
     at 70 % of the run), the other hand a light damper. ``authority(t)`` may change in motion."""
@@ -187,7 +209,11 @@ def coupled_run(model, *, seconds: float, authority, leader: str, hand_stiffness
     filters = {role: driver_velocity_filter() for role in plants}
     controllers = {role: make(model, role, feedforward=True) for role in plants}
     history = {role: [] for role in plants}
-    log = {"q": {r: [] for r in plants}, "qd": {r: [] for r in plants}, "effort": {r: [] for r in plants}}
+    log = {
+        "q": {r: [] for r in plants},
+        "qd": {r: [] for r in plants},
+        "effort": {r: [] for r in plants},
+    }
     current = None
     ticks = int(seconds * 1000)
     for k in range(ticks):
@@ -226,7 +252,9 @@ def coupled_run(model, *, seconds: float, authority, leader: str, hand_stiffness
 
 def tip_distance(model, log, start: int, stop: int | None = None) -> np.ndarray:
     q_r, q_e = log["q"]["trainer"][start:stop:10], log["q"]["trainee"][start:stop:10]
-    return np.array([np.linalg.norm(model.tip_position(a) - model.tip_position(b)) for a, b in zip(q_r, q_e)])
+    return np.array(
+        [np.linalg.norm(model.tip_position(a) - model.tip_position(b)) for a, b in zip(q_r, q_e)]
+    )
 
 
 @pytest.mark.parametrize(

@@ -39,7 +39,17 @@ def hand_push(role: str, force=(0.0, 0.15, 0.3), window="1:4") -> list[str]:
 
 def run_training(run_dir: Path, *extra: str, seconds: float = 7.0) -> dict:
     """Run the launcher to the end; the run's figures (training.json) and what the bag holds."""
-    cmd = [sys.executable, "-P", str(LAUNCHER), "--run-dir", str(run_dir), "--seconds", str(seconds), "--record", *extra]
+    cmd = [
+        sys.executable,
+        "-P",
+        str(LAUNCHER),
+        "--run-dir",
+        str(run_dir),
+        "--seconds",
+        str(seconds),
+        "--record",
+        *extra,
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
     log = done.stdout + done.stderr
     assert done.returncode == 0, log[-4000:]
@@ -56,7 +66,9 @@ def read_bag(path: Path) -> dict[str, list]:
 
 
 def stamps(messages) -> np.ndarray:
-    return np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in messages])
+    return np.array(
+        [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in messages]
+    )
 
 
 def tips_aligned(bag: dict, model: ConsoleModel) -> tuple[np.ndarray, np.ndarray]:
@@ -84,13 +96,22 @@ def model() -> ConsoleModel:
 
 @pytest.mark.parametrize(
     "authority, pushed, arrangement",
-    [(1.0, "trainer", "one_process"), (0.0, "trainee", "one_process"), (1.0, "trainer", "two_process")],
+    [
+        (1.0, "trainer", "one_process"),
+        (0.0, "trainee", "one_process"),
+        (1.0, "trainer", "two_process"),
+    ],
 )
 def test_the_led_console_follows_the_leader(tmp_path, model, authority, pushed, arrangement):
     """a = 1: the trainer's hand moves its console and the trainee's follows; a = 0: the other
     way round; the same across two processes over DDS."""
     run = run_training(
-        tmp_path / "run", "--authority", str(authority), "--arrangement", arrangement, *hand_push(pushed)
+        tmp_path / "run",
+        "--authority",
+        str(authority),
+        "--arrangement",
+        arrangement,
+        *hand_push(pushed),
     )
     assert_no_fault(run)
     tip_r, tip_e = tips_aligned(run["bag"], model)
@@ -114,7 +135,14 @@ def test_the_led_console_follows_the_leader(tmp_path, model, authority, pushed, 
 def test_authority_switched_in_motion_ramps_without_a_fault(tmp_path, model):
     """1 -> 0 two seconds into a push: the authority the core applies ramps (no step), both
     consoles stay enabled, and afterwards the trainer's console is the one that yields."""
-    run = run_training(tmp_path / "run", "--authority", "1.0", "--schedule", "2:0", *hand_push("trainer", window="1:6"))
+    run = run_training(
+        tmp_path / "run",
+        "--authority",
+        "1.0",
+        "--schedule",
+        "2:0",
+        *hand_push("trainer", window="1:6"),
+    )
     assert_no_fault(run)
     values = np.array([m.data for m in run["bag"]["/training/authority"]])
     assert values[0] == pytest.approx(1.0) and values[-1] == pytest.approx(0.0)

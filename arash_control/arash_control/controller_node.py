@@ -620,7 +620,10 @@ class ControllerNode(Node):
                         "authority_ramp_time", self.get_parameter("authority_ramp_time").value
                     )
                     core.set_authority(
-                        check_number(changes.get("authority", self.get_parameter("authority").value), "authority"),
+                        check_number(
+                            changes.get("authority", self.get_parameter("authority").value),
+                            "authority",
+                        ),
                         check_number(ramp, "authority_ramp_time", nonnegative=True),
                     )
                 if mode is not None:

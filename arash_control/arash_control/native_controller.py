@@ -261,7 +261,9 @@ def make_controller(engine: str = "native", **kwargs: Any) -> "NativeController 
         return NativeController(**kwargs)
     if engine == "python":
         if kwargs.pop("coupling_role", "none") != "none":
-            raise ControllerError("dual-user coupling runs only in the native controller (engine native)")
+            raise ControllerError(
+                "dual-user coupling runs only in the native controller (engine native)"
+            )
         return ControllerCore(**kwargs)
     raise ControllerError(f"unknown controller engine {engine!r}: use one of {', '.join(ENGINES)}")
 

@@ -379,7 +379,9 @@ class DriverNode(LifecycleNode):
                 "running with what was granted"
             )
 
-    def _native_dds(self, core: Any, settings: DriverSettings, ring: int, control_ring: int = -1) -> Any:
+    def _native_dds(
+        self, core: Any, settings: DriverSettings, ring: int, control_ring: int = -1
+    ) -> Any:
         """The native measured_js publisher (and servo_jf subscriber, or the in-core
         controller's publishers) on this node's rcl handle: the topics and QoS of the rclpy path."""
         config = _native.dds.DriverDdsConfig()

@@ -218,7 +218,9 @@ class CouplingNode(Node):
             if len(msg.position) == 3:
                 with latest.lock:
                     latest.position = np.array(msg.position)
-                    latest.stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                    latest.stamp_ns = (
+                        msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                    )
 
         def on_setpoint(msg: JointState) -> None:
             with latest.lock:
@@ -227,8 +229,12 @@ class CouplingNode(Node):
                     latest.coupling_effort = np.array(msg.effort)
 
         self._remote[role] = {
-            "measured": self.create_subscription(JointState, f"{namespace}/measured_js", on_measured, newest),
-            "setpoint": self.create_subscription(JointState, f"{namespace}/setpoint_js", on_setpoint, newest),
+            "measured": self.create_subscription(
+                JointState, f"{namespace}/measured_js", on_measured, newest
+            ),
+            "setpoint": self.create_subscription(
+                JointState, f"{namespace}/setpoint_js", on_setpoint, newest
+            ),
         }
 
     # ---------------------------------------------------------------- authority
@@ -242,11 +248,16 @@ class CouplingNode(Node):
                     or not 0.0 <= value <= 1.0
                 ):
                     return SetParametersResult(
-                        successful=False, reason=f"authority must be a number in [0, 1], got {value!r}"
+                        successful=False,
+                        reason=f"authority must be a number in [0, 1], got {value!r}",
                     )
             if param.name == "authority_ramp_time":
                 value = param.value
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 600.0:
+                if (
+                    isinstance(value, bool)
+                    or not isinstance(value, (int, float))
+                    or not 0.0 <= value <= 600.0
+                ):
                     return SetParametersResult(
                         successful=False,
                         reason=f"authority_ramp_time must be in [0, 600] s, got {value!r}",
@@ -265,7 +276,9 @@ class CouplingNode(Node):
         for role, target in self._targets.items():
             error = target(authority, ramp)
             if error:  # one console's refusal must not keep the other from the change
-                self.get_logger().error(f"authority {authority:.3f} not applied on the {role}: {error}")
+                self.get_logger().error(
+                    f"authority {authority:.3f} not applied on the {role}: {error}"
+                )
         self._sent = authority
         since = 0.0 if self._epoch_ns is None else (time.monotonic_ns() - self._epoch_ns) * 1e-9
         self.authority_log.append((since, authority))

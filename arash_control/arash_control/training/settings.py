@@ -96,7 +96,9 @@ class CouplingSettings:
             )
         epsilon = vector(ff, "velocity_epsilon", f"{where}.feedforward")
         if np.any(epsilon <= 0):
-            raise ConfigError(f"{where}.feedforward: velocity_epsilon must be > 0, got {epsilon.tolist()}")
+            raise ConfigError(
+                f"{where}.feedforward: velocity_epsilon must be > 0, got {epsilon.tolist()}"
+            )
         return cls(
             stiffness=vector(coupling, "stiffness", where, nonnegative=True),
             damping=vector(coupling, "damping", where, nonnegative=True),
@@ -106,8 +108,12 @@ class CouplingSettings:
                 coupling.get("peer_timeout"), f"{where}.peer_timeout", positive=True
             ),
             feedforward_epsilon=epsilon,
-            feedforward_viscous=check_number(ff.get("viscous"), f"{where}.feedforward.viscous", nonnegative=True),
-            feedforward_coulomb=check_number(ff.get("coulomb"), f"{where}.feedforward.coulomb", nonnegative=True),
+            feedforward_viscous=check_number(
+                ff.get("viscous"), f"{where}.feedforward.viscous", nonnegative=True
+            ),
+            feedforward_coulomb=check_number(
+                ff.get("coulomb"), f"{where}.feedforward.coulomb", nonnegative=True
+            ),
             feedforward_elasticity=check_number(
                 ff.get("elasticity"), f"{where}.feedforward.elasticity", nonnegative=True
             ),
@@ -120,7 +126,9 @@ class CouplingSettings:
                 deviation_start=start,
                 deviation_full=full,
                 period=check_number(
-                    automatic.get("period"), f"{file.name}: authority.automatic.period", positive=True
+                    automatic.get("period"),
+                    f"{file.name}: authority.automatic.period",
+                    positive=True,
                 ),
             ),
         )

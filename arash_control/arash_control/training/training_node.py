@@ -76,17 +76,39 @@ def _console(role: str, mailboxes: dict | None) -> tuple[DriverNode, ControllerN
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="training_node", description=__doc__.split("\n")[0])
-    parser.add_argument("--stats-dir", type=Path, default=None, help="write per-console stats and coupling.json here at exit")
-    parser.add_argument("--schedule", default="", metavar="T:A,...", help="authority steps (s:authority), each ramped")
-    parser.add_argument("--epoch-ns", type=int, default=None, help="CLOCK_MONOTONIC ns of the schedule's t = 0 (default: start)")
+    parser.add_argument(
+        "--stats-dir",
+        type=Path,
+        default=None,
+        help="write per-console stats and coupling.json here at exit",
+    )
+    parser.add_argument(
+        "--schedule",
+        default="",
+        metavar="T:A,...",
+        help="authority steps (s:authority), each ramped",
+    )
+    parser.add_argument(
+        "--epoch-ns",
+        type=int,
+        default=None,
+        help="CLOCK_MONOTONIC ns of the schedule's t = 0 (default: start)",
+    )
     parser.add_argument(
         "--consoles",
         default="trainer,trainee",
         help="the consoles this process runs (default both: one process, cores linked by mailboxes); "
         "one of them: the other runs in another process and the cores couple over DDS (driver peer_topic)",
     )
-    parser.add_argument("--no-coupling-node", action="store_true", help="do not run /training/coupling here")
-    parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="single", help="rclpy executor of the faces (default: single)")
+    parser.add_argument(
+        "--no-coupling-node", action="store_true", help="do not run /training/coupling here"
+    )
+    parser.add_argument(
+        "--executor",
+        choices=EXECUTOR_NAMES,
+        default="single",
+        help="rclpy executor of the faces (default: single)",
+    )
     return parser
 
 
@@ -117,7 +139,9 @@ def main(args: list[str] | None = None) -> int:
         for role in ROLES:
             if role in local:
                 coupling.add_target(role, parameter_target(controllers[role]))
-                drivers[role].add_sample_consumer(f"coupling-{role}", functools.partial(coupling.observe, role))
+                drivers[role].add_sample_consumer(
+                    f"coupling-{role}", functools.partial(coupling.observe, role)
+                )
             else:
                 coupling.add_target(role, remote_parameter_target(coupling, f"/{role}/controller"))
                 coupling.observe_remote(role, f"/{role}")

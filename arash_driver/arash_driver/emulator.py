@@ -43,6 +43,7 @@ from arash_dynamics.model import ConsoleModel
 
 from . import _native
 from .emulator_faults import EmulatorError, Interval, Scenario, add_native_faults, build_scenario  # noqa: F401 - re-exported: public API
+from .emulator_faults import HandTable, add_hand_arguments, add_native_hand, load_hand
 from .emulator_logs import TRUTH_LOG_COLUMNS, EventLog, TruthLog, note  # noqa: F401 - re-exported: public API
 from .plant import PlantError, PlantOptions, native_plant
 
@@ -114,7 +115,12 @@ class EmulatorSettings:
 
 # ---------------------------------------------------------------------- the native emulator
 def native_options(
-    args: argparse.Namespace, settings: EmulatorSettings, scenario: Scenario, *, truth_rows: bool
+    args: argparse.Namespace,
+    settings: EmulatorSettings,
+    scenario: Scenario,
+    *,
+    truth_rows: bool,
+    hand: HandTable | None = None,
 ) -> "_native.emulator.EmulatorOptions":
     """``arash_driver._native.emulator.EmulatorOptions`` of the command line and configuration."""
     options = _native.emulator.EmulatorOptions()
@@ -135,6 +141,8 @@ def native_options(
     options.truth_rows = truth_rows
     options.hold_until_enabled = args.hold_until_enabled
     add_native_faults(options, args, scenario)
+    if hand is not None:
+        add_native_hand(options, hand)
     return options
 
 
@@ -155,8 +163,10 @@ class _Face:
         truth_log: TruthLog | None,
         events: EventLog,
         quiet: bool,
+        hand: bool = False,
     ):
         self.emulator = emulator
+        self.hand = hand
         self.settings = settings
         self.truth_log = truth_log
         self.events = events
@@ -187,7 +197,8 @@ class _Face:
                             r[10],
                             r[11],
                             *(repr(x) for x in r[12:15]),
-                            *r[15:],
+                            *r[15:23],
+                            *(repr(x) for x in r[23:29]),
                         ]
                     )
             events = self.emulator.pop_events(4096)
@@ -285,6 +296,8 @@ class _Face:
             "truth_rows_dropped": stats["truth_rows_dropped"],
             "events_dropped": stats["events_dropped"],
             "outbox_overflows": stats["outbox_overflows"],
+            # The emulated hand (--hand-table): ticks it acted, max and RMS of |F| [N].
+            "hand": stats["hand"] if self.hand else None,
         }
         return fields
 
@@ -301,6 +314,12 @@ class _Face:
             f"summary: {fields['ticks']} ticks, {fields['stalls']} stalls ({100.0 * fraction:.3f} % of ticks), "
             f"watchdog trips {fields['watchdog_trips']}, freshness at the board {fresh_text}"
         )
+        hand = fields["hand"]
+        if hand is not None:
+            line += (
+                f", hand |F| max {hand['max_n']:.3f} N RMS {hand['rms_n']:.3f} N "
+                f"over {hand['ticks']} ticks"
+            )
         if mode == "lockstep":
             return line + " (lock-step: no real-time figures)"
         if fraction > self.settings.max_stalled_fraction:
@@ -464,6 +483,7 @@ def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
     scen.add_argument(
         "--button-schedule", default="", metavar="SPEC", help='e.g. "handle:1.0:2.0,pedal:3.0:3.5"'
     )
+    add_hand_arguments(parser)
     logs = parser.add_argument_group("logs")
     logs.add_argument("--truth-log", default=None, metavar="FILE.csv")
     logs.add_argument("--event-log", default=None, metavar="FILE.jsonl")
@@ -540,6 +560,7 @@ def main(args: Sequence[str] | None = None) -> int:
     options = parser.parse_args(args)
     try:
         scenario = build_scenario(options, settings.period)
+        hand = load_hand(options)
         plant_opts = plant_options(options, settings)
         model = ConsoleModel.load(plant_opts.truth_params, mechanism=mechanism)
         plant = native_plant(
@@ -568,7 +589,9 @@ def main(args: Sequence[str] | None = None) -> int:
     with events, truth_log or contextlib.nullcontext():
         try:
             emulator = _native.emulator.Emulator(
-                native_options(options, settings, scenario, truth_rows=truth_log is not None),
+                native_options(
+                    options, settings, scenario, truth_rows=truth_log is not None, hand=hand
+                ),
                 plant,
             )
         except ValueError as exc:
@@ -581,7 +604,12 @@ def main(args: Sequence[str] | None = None) -> int:
             )
             return 1
         face = _Face(
-            emulator, settings=settings, truth_log=truth_log, events=events, quiet=options.quiet
+            emulator,
+            settings=settings,
+            truth_log=truth_log,
+            events=events,
+            quiet=options.quiet,
+            hand=hand is not None,
         )
         previous = {sig: signal.signal(sig, face.on_signal) for sig in _STOP_SIGNALS}
         try:
@@ -611,6 +639,8 @@ def main(args: Sequence[str] | None = None) -> int:
                     note(
                         "--no-dac-quantisation: DAC codes are integers over UDP; each code's effort is applied exactly"
                     )
+                if hand is not None:
+                    note(hand.describe())
                 if options.encoder_scale != 1:
                     note(
                         f"encoder scale {options.encoder_scale}: configure the driver with "

@@ -7,9 +7,13 @@ here from the command line of ``python -m arash_driver.emulator``:
   ``--estop``, ``--encoder-fault``, ``--button-schedule``, ``--hand-force``/``--hand-force-window``:
   :func:`build_scenario`);
 - the wire faults on the STATEs sent (``--loss``, ``--duplicate``, ``--reorder``, ``--corrupt``
-  with ``--seed``, ``--delay-ms``).
+  with ``--seed``, ``--delay-ms``);
+- the operator's hand (``--hand-table FILE.npy`` and its sidecar ``FILE.json``, ``--hand-period``,
+  ``--hand-stiffness``, ``--hand-damping``, ``--hand-epoch-ns``): a spring-damper between the tip
+  and a target that plays the table (:func:`load_hand`, :func:`write_hand_table`; the paths
+  themselves are built by ``arash_control.training.hands``).
 
-:func:`add_native_faults` hands both to the native ``EmulatorOptions``. Times on the command line
+:func:`add_native_faults` and :func:`add_native_hand` hand them to the native ``EmulatorOptions``. Times on the command line
 are seconds; a window starts at the first tick at or after its start time. Malformed values raise
 :class:`EmulatorError` naming the option.
 """
@@ -17,11 +21,16 @@ are seconds; a window starts at the first tick at or after its start time. Malfo
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
+
+from arash_dynamics.config import ConfigError, check_number, config_dir, load_yaml
 
 from .board import AXES
 from .protocol import BUTTON_HANDLE, BUTTON_PEDAL
@@ -177,3 +186,226 @@ def add_native_faults(
     if scenario.hand_force is not None:
         window = scenario.hand_force_window
         options.set_hand_force(scenario.hand_force, window.start, end(window))
+
+
+# ---------------------------------------------------------------------- the operator's hand
+#: The sidecar of a hand table ``FILE.npy`` is ``FILE.json`` (:func:`write_hand_table`).
+HAND_TABLE_FORMAT = "arash-hand-table"
+HAND_TABLE_VERSION = 1
+
+
+def hand_sidecar(path: str | os.PathLike[str]) -> Path:
+    """The sidecar ``FILE.json`` of the hand table ``FILE.npy``."""
+    return Path(path).with_suffix(".json")
+
+
+def write_hand_table(
+    path: str | os.PathLike[str],
+    targets: np.ndarray,
+    *,
+    period: float,
+    stiffness: float,
+    damping: float,
+    **meta: Any,
+) -> Path:
+    """Write a hand table: ``path`` (.npy, N x 3 float64 tip targets [m, base frame], one row
+    every ``period`` s) and its sidecar ``path`` with ``.json`` (format, version, period [s],
+    stiffness [N/m], damping [N s/m], rows, and ``meta``: role, scenario, the hand's spec...).
+    Returns the sidecar's path.
+
+    Raises:
+        EmulatorError: ``targets`` not N x 3 finite (N >= 1), or a bad period, stiffness, damping.
+        OSError: the files cannot be written.
+    """
+    table = np.ascontiguousarray(targets, dtype=np.float64)
+    if table.ndim != 2 or table.shape[1] != 3 or table.shape[0] < 1:
+        raise EmulatorError(f"a hand table must be N x 3 (N >= 1), got shape {table.shape}")
+    if not np.isfinite(table).all():
+        raise EmulatorError("a hand table must hold finite tip positions [m]")
+    period = check_number(period, "hand table period [s]", positive=True, error=EmulatorError)
+    stiffness = check_number(stiffness, "hand stiffness [N/m]", nonnegative=True, error=EmulatorError)
+    damping = check_number(damping, "hand damping [N s/m]", nonnegative=True, error=EmulatorError)
+    path = Path(path)
+    if path.suffix != ".npy":
+        raise EmulatorError(f"a hand table is a .npy file, got {str(path)!r}")
+    np.save(path, table, allow_pickle=False)
+    sidecar = hand_sidecar(path)
+    header = {
+        "format": HAND_TABLE_FORMAT,
+        "version": HAND_TABLE_VERSION,
+        "period": period,
+        "stiffness": stiffness,
+        "damping": damping,
+        "rows": int(table.shape[0]),
+        **meta,
+    }
+    sidecar.write_text(json.dumps(header, indent=2) + "\n", encoding="utf-8")
+    return sidecar
+
+
+@dataclass(frozen=True)
+class HandTable:
+    """The hand one emulator plays: targets (N x 3) [m], period [s], K [N/m], B [N s/m], epoch
+    [ns] (0: hand time from the first enabled tick), and where each value came from."""
+
+    path: Path
+    targets: np.ndarray
+    period: float
+    stiffness: float
+    damping: float
+    epoch_ns: int
+    sources: Mapping[str, str]
+
+    def describe(self) -> str:
+        """One line for stderr: the table and its parameters."""
+        clock = f"epoch {self.epoch_ns} ns" if self.epoch_ns else "from the first enabled tick"
+        return (
+            f"hand {self.path.name}: {len(self.targets)} rows every {self.period} s "
+            f"({(len(self.targets) - 1) * self.period:.3f} s), K {self.stiffness} N/m "
+            f"({self.sources['stiffness']}), B {self.damping} N s/m ({self.sources['damping']}), "
+            f"hand time {clock}"
+        )
+
+
+def _training_hands() -> Mapping[str, Any]:
+    """The ``hands:`` block of ``config/training.yaml`` (the emulator's defaults).
+
+    Raises:
+        ConfigError: the file or the block is missing or malformed.
+    """
+    path = config_dir() / "training.yaml"
+    hands = load_yaml(path).get("hands")
+    if not isinstance(hands, Mapping):
+        raise ConfigError(f"{path}: 'hands' must be a mapping")
+    return hands
+
+
+def add_hand_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``hand`` option group of ``python -m arash_driver.emulator``."""
+    group = parser.add_argument_group(
+        "operator's hand (a spring-damper between the tip and a scripted target)"
+    )
+    group.add_argument(
+        "--hand-table",
+        default=None,
+        metavar="FILE.npy",
+        help="N x 3 float64 tip targets [m, base frame] (python -m arash_control.training.hands "
+        "writes one, with its sidecar FILE.json: period, stiffness, damping)",
+    )
+    group.add_argument(
+        "--hand-period",
+        type=float,
+        default=None,
+        metavar="S",
+        help="seconds between rows (default: the sidecar's, else hands.table_period of training.yaml)",
+    )
+    group.add_argument(
+        "--hand-stiffness",
+        type=float,
+        default=None,
+        metavar="N_PER_M",
+        help="K [N/m], 0: a passive damper (default: the sidecar's, else hands.trainer of training.yaml)",
+    )
+    group.add_argument(
+        "--hand-damping",
+        type=float,
+        default=None,
+        metavar="NS_PER_M",
+        help="B [N s/m] (default: the sidecar's, else hands.trainer of training.yaml)",
+    )
+    group.add_argument(
+        "--hand-epoch-ns",
+        type=int,
+        default=0,
+        metavar="NS",
+        help="hand time = CLOCK_MONOTONIC - NS (give two emulators one epoch: one clock for both "
+        "hands); 0 (default): from the first tick with the amplifiers enabled",
+    )
+
+
+def load_hand(args: argparse.Namespace) -> HandTable | None:
+    """The hand of the command line (None without ``--hand-table``). Each of period, stiffness,
+    damping comes from its option, else the table's sidecar, else ``config/training.yaml``
+    (``hands.table_period``, ``hands.trainer.stiffness``/``damping``).
+
+    Raises:
+        EmulatorError: a hand option without ``--hand-table``; a table that cannot be read or is
+            not N x 3 finite; a malformed sidecar; a bad value, naming the option.
+        ConfigError: the configuration is needed and malformed.
+    """
+    given = {
+        "--hand-period": args.hand_period,
+        "--hand-stiffness": args.hand_stiffness,
+        "--hand-damping": args.hand_damping,
+    }
+    if args.hand_table is None:
+        extra = [name for name, value in given.items() if value is not None]
+        if args.hand_epoch_ns:
+            extra.append("--hand-epoch-ns")
+        if extra:
+            raise EmulatorError(f"{', '.join(extra)} needs --hand-table FILE.npy")
+        return None
+    path = Path(args.hand_table)
+    try:
+        table = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise EmulatorError(f"--hand-table: cannot read {str(path)!r}: {exc}") from None
+    if table.ndim != 2 or table.shape[1] != 3 or table.shape[0] < 1:
+        raise EmulatorError(
+            f"--hand-table: {str(path)!r} must hold an N x 3 array (N >= 1), got shape {table.shape}"
+        )
+    if not np.issubdtype(table.dtype, np.floating) or not np.isfinite(table).all():
+        raise EmulatorError(f"--hand-table: {str(path)!r} must hold finite float tip positions [m]")
+    sidecar: dict[str, Any] = {}
+    side_path = hand_sidecar(path)
+    if side_path.is_file():
+        try:
+            sidecar = json.loads(side_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise EmulatorError(f"--hand-table: cannot read the sidecar {side_path}: {exc}") from None
+        if not isinstance(sidecar, dict) or sidecar.get("format") != HAND_TABLE_FORMAT:
+            raise EmulatorError(
+                f"--hand-table: {side_path} is not a hand table sidecar (format {HAND_TABLE_FORMAT!r})"
+            )
+    config: Mapping[str, Any] | None = None
+
+    def value(key: str, option: str, config_key: tuple[str, ...], **check: bool) -> tuple[float, str]:
+        nonlocal config
+        if given[option] is not None:
+            raw, source = given[option], option
+        elif key in sidecar:
+            raw, source = sidecar[key], side_path.name
+        else:
+            if config is None:
+                config = _training_hands()
+            raw = config
+            for part in config_key:
+                raw = raw.get(part) if isinstance(raw, Mapping) else None
+            source = "training.yaml hands." + ".".join(config_key)
+        return check_number(raw, f"{option} ({source})", error=EmulatorError, **check), source
+
+    period, period_from = value("period", "--hand-period", ("table_period",), positive=True)
+    stiffness, stiffness_from = value(
+        "stiffness", "--hand-stiffness", ("trainer", "stiffness"), nonnegative=True
+    )
+    damping, damping_from = value(
+        "damping", "--hand-damping", ("trainer", "damping"), nonnegative=True
+    )
+    if args.hand_epoch_ns < 0:
+        raise EmulatorError(f"--hand-epoch-ns: {args.hand_epoch_ns} must be >= 0 (0: none)")
+    targets = np.ascontiguousarray(table, dtype=np.float64)
+    targets.setflags(write=False)
+    return HandTable(
+        path=path,
+        targets=targets,
+        period=period,
+        stiffness=stiffness,
+        damping=damping,
+        epoch_ns=int(args.hand_epoch_ns),
+        sources={"period": period_from, "stiffness": stiffness_from, "damping": damping_from},
+    )
+
+
+def add_native_hand(options: "_native.emulator.EmulatorOptions", hand: HandTable) -> None:
+    """Give ``options`` (``arash_driver._native.emulator.EmulatorOptions``) the hand."""
+    options.set_hand(hand.stiffness, hand.damping, hand.targets, hand.period, hand.epoch_ns)

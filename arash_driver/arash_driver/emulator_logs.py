@@ -26,7 +26,8 @@ from typing import Any, Self, Sequence, TextIO
 
 TRUTH_LOG_COLUMNS = (
     "seq,tick_us,t,q_phi,q_psi,q_d,qd_phi,qd_psi,qd_d,counts_phi,counts_psi,counts_d,"
-    "effort_phi,effort_psi,effort_d,dac_phi,dac_psi,dac_d,cmd_seq,cmd_state_seq,status,buttons,rx_errors"
+    "effort_phi,effort_psi,effort_d,dac_phi,dac_psi,dac_d,cmd_seq,cmd_state_seq,status,buttons,rx_errors,"
+    "hand_fx,hand_fy,hand_fz,hand_target_x,hand_target_y,hand_target_z"
 ).split(",")
 
 #: Board events that are frequent by nature: logged in the event log, not echoed on stderr.

@@ -4,6 +4,7 @@
 #include <arpa/inet.h>
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/pair.h>
 #include <nanobind/stl/string.h>
@@ -447,7 +448,42 @@ void bind_loop(nb::module_& m) {
              o.scenario.hand_force = force;
              o.scenario.hand_force_window = emu::Interval{start, end};
            },
-           "force"_a, "start_tick"_a = 0, "end_tick"_a = -1);
+           "force"_a, "start_tick"_a = 0, "end_tick"_a = -1)
+      .def("set_hand",
+           [](Options& o, double stiffness, double damping,
+              nb::ndarray<const double, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu> targets,
+              double sample_period_s, int64_t epoch_ns) {
+             if (!(std::isfinite(stiffness) && stiffness >= 0.0))
+               throw nb::value_error("hand stiffness must be a finite number >= 0 N/m");
+             if (!(std::isfinite(damping) && damping >= 0.0))
+               throw nb::value_error("hand damping must be a finite number >= 0 N s/m");
+             if (!(std::isfinite(sample_period_s) && sample_period_s > 0.0))
+               throw nb::value_error("hand table period must be a finite time > 0 s");
+             if (targets.shape(0) == 0) throw nb::value_error("hand table must have at least one row");
+             if (epoch_ns < 0) throw nb::value_error("hand epoch must be >= 0 ns (0: none)");
+             emu::Hand hand;
+             hand.on = true;
+             hand.stiffness = stiffness;
+             hand.damping = damping;
+             hand.sample_period_s = sample_period_s;
+             hand.epoch_ns = epoch_ns;
+             const size_t rows = targets.shape(0);
+             const double* data = targets.data();
+             hand.targets.reserve(rows);
+             for (size_t i = 0; i < rows; ++i) {
+               const Vec3 row(data[3 * i], data[3 * i + 1], data[3 * i + 2]);
+               if (!row.allFinite())
+                 throw nb::value_error(("hand table row " + std::to_string(i) + " is not finite").c_str());
+               hand.targets.push_back(row);
+             }
+             o.hand = std::move(hand);
+           },
+           "stiffness"_a, "damping"_a, "targets"_a, "sample_period_s"_a, "epoch_ns"_a = 0,
+           "The operator's hand: K [N/m], B [N s/m], an N x 3 table of tip targets [m, base frame] "
+           "every sample_period_s, epoch_ns > 0: hand time from CLOCK_MONOTONIC - epoch_ns, else "
+           "from the first enabled tick. ValueError for a bad value.")
+      .def_prop_ro("hand_on", [](const Options& o) { return o.hand.on; })
+      .def_prop_ro("hand_rows", [](const Options& o) { return o.hand.targets.size(); });
 
   nb::class_<emu::Emulator>(m, "Emulator", "The emulated console's tick thread (see emulator.hpp).")
       .def(nb::init<const Options&, const emu::Plant&>(), "options"_a, "plant"_a)
@@ -466,12 +502,13 @@ void bind_loop(nb::module_& m) {
                out.append(nb::make_tuple(r.seq, r.tick_us, r.tick_index, r.q[0], r.q[1], r.q[2], r.qd[0], r.qd[1],
                                          r.qd[2], r.counts[0], r.counts[1], r.counts[2], r.effort[0], r.effort[1],
                                          r.effort[2], r.dac[0], r.dac[1], r.dac[2], r.cmd_seq, r.cmd_state_seq,
-                                         r.status, r.buttons, r.rx_errors));
+                                         r.status, r.buttons, r.rx_errors, r.hand_force[0], r.hand_force[1],
+                                         r.hand_force[2], r.hand_target[0], r.hand_target[1], r.hand_target[2]));
              return out;
            },
            "max_rows"_a = 4096,
            "Truth rows (seq, tick_us, tick_index, q x3, qd x3, counts x3, effort x3, dac x3, cmd_seq, "
-           "cmd_state_seq, status, buttons, rx_errors), oldest first.")
+           "cmd_state_seq, status, buttons, rx_errors, hand_force x3, hand_target x3), oldest first.")
       .def("pop_events",
            [](emu::Emulator& self, size_t max_events) {
              nb::list out;
@@ -508,6 +545,12 @@ void bind_loop(nb::module_& m) {
              out["outbox_overflows"] = s.outbox_overflows;
              out["truth_rows_dropped"] = s.truth_rows_dropped;
              out["events_dropped"] = s.events_dropped;
+             nb::dict hand;
+             hand["ticks"] = s.hand_ticks;
+             hand["max_n"] = s.hand_force_max;
+             hand["rms_n"] = s.hand_ticks ? std::sqrt(s.hand_force_sum_sq / static_cast<double>(s.hand_ticks)) : 0.0;
+             out["hand"] = hand;
+             out["loop_allocations"] = s.loop_allocations;
              out["board"] = counters_dict(s.board);
              out["end"] = end_name(s.end);
              out["failure"] = s.failure;

@@ -1,6 +1,7 @@
 #include "emulator.hpp"
 
 #include <arpa/inet.h>
+#include <dlfcn.h>
 #include <netdb.h>
 #include <netinet/in.h>
 #include <poll.h>
@@ -40,6 +41,29 @@ uint8_t Scenario::button_bits(int64_t tick) const {
   for (const auto& [bit, window] : buttons)
     if (window.contains(tick)) bits |= bit;
   return bits;
+}
+
+void Hand::target(double t, Vec3& position, Vec3& velocity) const {
+  velocity.setZero();
+  const size_t rows = targets.size();
+  if (rows == 0) {
+    position.setZero();
+    return;
+  }
+  const double s = t / sample_period_s;
+  if (!(s > 0.0)) {  // before the start (or a NaN time): the first row
+    position = targets.front();
+    return;
+  }
+  if (s >= static_cast<double>(rows - 1)) {
+    position = targets.back();
+    return;
+  }
+  const size_t k = static_cast<size_t>(s);
+  const double fraction = s - static_cast<double>(k);
+  const Vec3 step = targets[k + 1] - targets[k];
+  position = targets[k] + fraction * step;
+  velocity = step / sample_period_s;
 }
 
 void Histogram::add(int64_t ns) {
@@ -100,6 +124,20 @@ Emulator::Emulator(const EmulatorOptions& options, const Plant& plant)
       !probability(wire.corrupt))
     throw std::invalid_argument("wire fault probabilities must be in [0, 1]");
   if (!(std::isfinite(wire.delay_s) && wire.delay_s >= 0.0)) throw std::invalid_argument("delay must be >= 0 s");
+  const Hand& hand = options.hand;
+  if (hand.on) {
+    if (!(std::isfinite(hand.stiffness) && hand.stiffness >= 0.0))
+      throw std::invalid_argument("hand stiffness must be a finite number >= 0 N/m");
+    if (!(std::isfinite(hand.damping) && hand.damping >= 0.0))
+      throw std::invalid_argument("hand damping must be a finite number >= 0 N s/m");
+    if (!(std::isfinite(hand.sample_period_s) && hand.sample_period_s > 0.0))
+      throw std::invalid_argument("hand table period must be a finite time > 0 s");
+    if (hand.targets.empty()) throw std::invalid_argument("hand table must have at least one row");
+    if (hand.epoch_ns < 0) throw std::invalid_argument("hand epoch must be >= 0 ns (0: none)");
+    for (size_t i = 0; i < hand.targets.size(); ++i)
+      if (!hand.targets[i].allFinite())
+        throw std::invalid_argument("hand table row " + std::to_string(i) + " is not finite");
+  }
   board_.set_sink(this);
   wire_active_ = wire.loss > 0.0 || wire.duplicate > 0.0 || wire.reorder > 0.0 || wire.corrupt > 0.0;
   delay_ns_ = static_cast<int64_t>(std::llround(wire.delay_s * 1e9));
@@ -182,10 +220,15 @@ void Emulator::run() {
   prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL);
   pthread_setname_np(pthread_self(), "arash-emu-tick");  // for ps -L / top -H
   started_.store(true, std::memory_order_release);
+  // Test hook: the allocation counter of a preloaded shim (none in production: a null pointer).
+  using AllocationCounter = long (*)();
+  const auto counter = reinterpret_cast<AllocationCounter>(dlsym(RTLD_DEFAULT, "arash_alloc_count"));
+  const long allocations_at_start = counter != nullptr ? counter() : 0;
   if (options_.lockstep)
     run_lockstep();
   else
     run_realtime();
+  if (counter != nullptr) stats_.loop_allocations = counter() - allocations_at_start;
   flush_outbox(INT64_MAX);
   if (stats_.end == EndReason::Running) stats_.end = stop_.load() ? EndReason::Stopped : EndReason::Duration;
   stats_.board = board_.counters();
@@ -309,6 +352,14 @@ bool Emulator::tick(uint64_t tick_us) {
   int32_t dac[3];
   board_.applied_dac(dac);
   const Vec3 effort = plant_.applied_effort(Vec3(dac[0], dac[1], dac[2]));
+  if (held_at_rest_ && board_.enabled()) {
+    held_at_rest_ = false;
+    EmulatorEvent event;
+    event.kind = EmulatorEventKind::Released;
+    emulator_event(event);
+  }
+  Vec3 hand = Vec3::Zero(), hand_target = Vec3::Zero();
+  if (options_.hand.on) hand_force(tick, hand, hand_target);
   if (sent) {
     const proto::State& state = board_.last_state();
     if (options_.truth_rows) {
@@ -324,6 +375,8 @@ bool Emulator::tick(uint64_t tick_us) {
         row.q[i] = q[i];
         row.qd[i] = qd[i];
         row.effort[i] = effort[i];
+        row.hand_force[i] = hand[i];
+        row.hand_target[i] = hand_target[i];
       }
       row.status = state.status;
       row.buttons = state.buttons;
@@ -332,16 +385,13 @@ bool Emulator::tick(uint64_t tick_us) {
     }
     send_state(state_bytes, destination, state.seq);
   }
-  if (held_at_rest_ && board_.enabled()) {
-    held_at_rest_ = false;
-    EmulatorEvent event;
-    event.kind = EmulatorEventKind::Released;
-    emulator_event(event);
-  }
   if (!held_at_rest_) {
     bool ok;
-    if (scenario.hand_force_on && scenario.hand_force_window.contains(tick)) {
-      const Vec3 external = plant_.tip_force_torque(scenario.hand_force);
+    const bool constant = scenario.hand_force_on && scenario.hand_force_window.contains(tick);
+    if (constant || options_.hand.on) {
+      // Both act at the tip: one J_v^T of their sum.
+      const Vec3 force = constant ? Vec3(scenario.hand_force + hand) : hand;
+      const Vec3 external = plant_.tip_force_torque(force);
       ok = plant_.step(effort, options_.period_s, &external);
     } else {
       ok = plant_.step(effort, options_.period_s, nullptr);
@@ -365,6 +415,29 @@ bool Emulator::tick(uint64_t tick_us) {
   const Vec3& now_q = plant_.q();
   for (int i = 0; i < 3; ++i) progress_.q[i].store(now_q[i], std::memory_order_relaxed);
   return sent;
+}
+
+void Emulator::hand_force(int64_t tick, Vec3& force, Vec3& target) {
+  const Hand& hand = options_.hand;
+  if (hand_start_tick_ < 0 && board_.enabled()) hand_start_tick_ = tick;
+  double t;
+  if (hand.epoch_ns > 0)
+    t = static_cast<double>(rt::monotonic_ns() - hand.epoch_ns) * 1e-9;
+  else
+    t = hand_start_tick_ < 0 ? -1.0 : static_cast<double>(tick - hand_start_tick_) * options_.period_s;
+  Vec3 target_velocity;
+  hand.target(t, target, target_velocity);
+  if (held_at_rest_) {  // the mechanism is held: the hand does not act on it yet
+    force.setZero();
+    return;
+  }
+  const Vec3 tip = plant_.tip_position();
+  const Vec3 tip_velocity = plant_.tip_velocity();
+  force = hand.stiffness * (target - tip) + hand.damping * (target_velocity - tip_velocity);
+  const double magnitude = force.norm();
+  ++stats_.hand_ticks;
+  stats_.hand_force_sum_sq += magnitude * magnitude;
+  if (magnitude > stats_.hand_force_max) stats_.hand_force_max = magnitude;
 }
 
 // ---------------------------------------------------------------------- the wire

@@ -58,6 +58,26 @@ struct Scenario {
   uint8_t button_bits(int64_t tick) const;
 };
 
+// The operator's hand: a spring-damper between the instrument tip and a target that plays a table
+// (the paths are built in Python: arash_control.training.hands). Each tick, with x, xd the tip's
+// position and velocity (J_v qd): F = K (x_target - x) + B (xd_target - xd), applied as J_v^T F
+// on top of the constant hand force. K = 0: a passive damper resting on the instrument.
+struct Hand {
+  bool on = false;
+  double stiffness = 0.0;         // K [N/m], isotropic
+  double damping = 0.0;           // B [N s/m], isotropic
+  std::vector<Vec3> targets;      // target tip positions [m, base frame], one per sample period
+  double sample_period_s = 0.001; // [s] between rows
+  // > 0: hand time t = CLOCK_MONOTONIC now - epoch_ns (two emulators given one epoch share one
+  // clock); else t = (ticks since the amplifiers were first enabled) x period.
+  int64_t epoch_ns = 0;
+
+  // Target position [m] and velocity [m/s] at hand time t [s]: linear between rows (velocity:
+  // the row difference / sample period); before t = 0 and past the last row it holds the
+  // first / last row at rest.
+  void target(double t, Vec3& position, Vec3& velocity) const;
+};
+
 // Seeded faults on the STATEs sent (probabilities in [0, 1]) and a wall-time delay.
 struct WireOptions {
   double loss = 0.0;
@@ -81,6 +101,7 @@ struct EmulatorOptions {
   rt::ThreadSetup thread{};          // SCHED_FIFO priority, CPU, mlockall of the tick thread
   WireOptions wire{};
   Scenario scenario{};
+  Hand hand{};
   bool truth_rows = false;           // push a TruthRow per STATE (only when a truth log is kept)
   size_t truth_ring_capacity = 1u << 16;  // 65 s of Python stalls at 1 kHz
   size_t event_ring_capacity = 1u << 16;
@@ -101,6 +122,8 @@ struct TruthRow {
   double q[3];
   double qd[3];
   double effort[3];
+  double hand_force[3];   // [N] the hand's spring-damper force this tick (0 with no hand or held)
+  double hand_target[3];  // [m] its target (0 with no hand)
 };
 
 enum class EmulatorEventKind : uint8_t {
@@ -156,6 +179,12 @@ struct EmulatorStats {
   uint64_t outbox_overflows = 0;    // delayed STATEs sent at once because the outbox was full
   uint64_t truth_rows_dropped = 0;  // the rings were full (Python did not drain them)
   uint64_t events_dropped = 0;
+  uint64_t hand_ticks = 0;          // ticks the hand acted on the plant
+  double hand_force_max = 0.0;      // max |F| of the hand [N]
+  double hand_force_sum_sq = 0.0;   // sum of |F|^2 over hand_ticks [N^2]
+  // Heap allocations of the tick thread after its set-up, counted by a preloaded test shim
+  // (test/alloc_shim.py); -1 without one.
+  long loop_allocations = -1;
   BoardCounters board{};
   EndReason end = EndReason::Running;
   std::string failure;              // EndReason::Error: what failed
@@ -222,6 +251,8 @@ class Emulator : private BoardEventSink {
   void wait_until(int64_t deadline_ns, WaitFor what);
   void drain_socket();
   bool tick(uint64_t tick_us);  // true if a STATE was sent
+  // The hand's force [N] on the current state (zero when it does not act), its target [m].
+  void hand_force(int64_t tick, Vec3& force, Vec3& target);
   void send_state(const uint8_t* data, const Address& destination, uint32_t seq);
   void put_on_wire(const uint8_t* data, const Address& destination, int64_t release_ns);
   void flush_outbox(int64_t now_ns);
@@ -263,6 +294,7 @@ class Emulator : private BoardEventSink {
   uint64_t tick_index_ = 0;
   uint64_t last_tick_us_ = 0;
   bool held_at_rest_ = false;            // hold_until_enabled, still holding
+  int64_t hand_start_tick_ = -1;         // first tick with the amplifiers enabled (hand time 0)
   bool answered_ = false;                // lock-step: the answer to the last STATE arrived
   bool wire_active_ = false;
   int64_t delay_ns_ = 0;

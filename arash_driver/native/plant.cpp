@@ -215,6 +215,16 @@ Vec3 Plant::realised_effort(const Vec3& effort) const {
 
 Vec3 Plant::tip_force_torque(const Vec3& force) { return model_.tip_force_torque(q_, force); }
 
+Vec3 Plant::tip_position() { return model_.tip_position(q_); }
+
+Vec3 Plant::tip_velocity() {
+  // Row k of J_v is (J_v^T e_k)^T: three transposed products give J_v qd exactly, with the
+  // model's preallocated buffers (no allocation, no change to Model's interface).
+  Vec3 out;
+  for (int k = 0; k < 3; ++k) out[k] = model_.tip_force_torque(q_, Vec3::Unit(k)).dot(qd_);
+  return out;
+}
+
 double Plant::energy() {
   const Mat3 m = model_.mass_matrix(q_);
   double total = 0.5 * qd_.dot(m * qd_) + model_.potential_energy(q_);

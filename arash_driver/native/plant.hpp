@@ -81,6 +81,10 @@ class Plant {
   Vec3 realised_effort(const Vec3& effort) const;
   // J_v(q)^T F of a force F [N] at the tip, in the base frame.
   Vec3 tip_force_torque(const Vec3& force);
+  // Tip position [m] and velocity J_v(q) qd [m/s] of the current state, in the base frame
+  // (the emulated hand's spring-damper acts between the tip and its target).
+  Vec3 tip_position();
+  Vec3 tip_velocity();
   // Kinetic + gravitational + elastic (cables, compressed end-stop springs) energy [J].
   double energy();
   Vec3 loss_torque(const Vec3& q, const Vec3& qd) const;

@@ -31,7 +31,102 @@ authority:
     period: 0.02                     # s between adjustments
 
 # ---------------------------------------------------------------- emulated operators' hands
-hands: {}
+# Each emulator's hand is a spring-damper between the instrument tip and a target that follows a
+# scripted path: F = K (x_target - x_tip) + B (xd_target - xd_tip), applied through J_v^T
+# (arash_control.training.hands builds the target table; the emulator plays it). A hand entry:
+#   stiffness [N/m], damping [N s/m] (isotropic; stiffness 0: a passive damper on the instrument)
+#   path: tracking | tasks | passive
+#   lag [s], offset_um [x, y, z um, base frame], tremor_band [low, high Hz],
+#   tremor_amplitude_um [um: per axis, the amplitude of one sinusoid of the same power],
+#   skill in [0, 1]: lag, offset and tremor are scaled by (1 - skill); seed: the tremor's.
+hands:
+  table_period: 0.001          # s between the rows of a hand table (the emulator interpolates)
+  approach_time: 2.0           # s: minimum-jerk approach from the initial tip to the path's start
+  tremor_components: 3         # sinusoids per axis (seeded frequencies in the band, seeded phases)
+  trainer:
+    stiffness: 300.0           # N/m: a relaxed human grip, a few hundred N/m
+    damping: 3.0               # N s/m
+    path: tracking
+    lag: 0.0
+    offset_um: [0.0, 0.0, 0.0]
+    tremor_band: [8.0, 12.0]
+    tremor_amplitude_um: 0.0
+    skill: 1.0
+    seed: 1
+  trainee:
+    stiffness: 300.0
+    damping: 3.0
+    path: tracking
+    lag: 0.2                   # s at skill 0 (0.1 s at the default skill 0.5)
+    offset_um: [300.0, -200.0, 200.0]
+    tremor_band: [8.0, 12.0]   # Hz: physiological tremor
+    tremor_amplitude_um: 50.0
+    skill: 0.5
+    seed: 2
+  passive:                     # a hand resting on the instrument: no spring, only damping
+    stiffness: 0.0
+    damping: 3.0
+    path: passive
+    lag: 0.0
+    offset_um: [0.0, 0.0, 0.0]
+    tremor_band: [8.0, 12.0]
+    tremor_amplitude_um: 0.0
+    skill: 1.0
+    seed: 3
+
+# ---------------------------------------------------------------- surgical-like tasks
+# The `tasks` path: segments one after the other, from the end of the approach. Points are joint
+# vectors [phi rad, psi rad, d m]: the tip's spherical coordinates about the RCM (d: its distance
+# from the RCM along the instrument), all inside the workspace.
+#   reach:  {kind: reach, to: [phi, psi, d], duration: s}   minimum-jerk straight line of the tip
+#   hold:   {kind: hold, duration: s}                       stay at the current point
+#   circle: {kind: circle, axis: [phi, psi], turns: n, duration: s}
+#           the tip turns about the axis through the RCM along the instrument direction
+#           (phi, psi), at its current distance from the RCM; the angle follows a minimum-jerk
+#           profile (starts and ends at rest)
+tasks:
+  - {kind: reach, to: [0.0, 0.2617993877991494, 0.010], duration: 2.0}     # insert 10 mm
+  - {kind: hold, duration: 1.0}
+  - {kind: reach, to: [0.25, 0.40, 0.012], duration: 2.5}                  # a point off-axis
+  - {kind: hold, duration: 1.5}
+  - {kind: reach, to: [-0.25, 0.15, 0.008], duration: 3.0}                 # across the RCM axis
+  - {kind: hold, duration: 1.0}
+  - {kind: reach, to: [0.0, 0.50, 0.010], duration: 2.0}
+  - {kind: circle, axis: [0.0, 0.2617993877991494], turns: 1.0, duration: 8.0}   # slow circle
+  - {kind: hold, duration: 1.0}
+  - {kind: reach, to: [0.0, 0.2617993877991494, 0.0], duration: 2.0}       # back to the RCM
 
 # ---------------------------------------------------------------- scenarios
-scenarios: {}
+# A scenario scripts both hands and the authority over time (arash_control.training.scenario):
+#   duration [s]
+#   trainer, trainee: a hand name of `hands:` (e.g. passive), or a mapping of overrides of the
+#     role's hand (`hands.trainer` / `hands.trainee`; `hand: NAME` starts from another entry)
+#   authority: [{t: s, a: value}, ...], t from 0 and increasing, a in [0, 1]; the coupling node
+#     applies each with the configured ramp (authority.ramp_time)
+# A YAML file with one such mapping (and an optional `name:`) is a scenario too.
+scenarios:
+  follow_trainer:              # the trainer leads, the trainee's hand rests on its console
+    duration: 30.0
+    trainer: {path: tracking}
+    trainee: passive
+    authority: [{t: 0.0, a: 1.0}]
+  follow_trainee:              # the trainee leads with its impairments, the trainer feels it
+    duration: 30.0
+    trainer: passive
+    trainee: {path: tracking}
+    authority: [{t: 0.0, a: 0.0}]
+  shared:
+    duration: 30.0
+    trainer: {path: tracking}
+    trainee: {path: tracking}
+    authority: [{t: 0.0, a: 0.5}]
+  handover:                    # authority passes from trainer to trainee during motion
+    duration: 30.0
+    trainer: {path: tracking}
+    trainee: {path: tracking}
+    authority: [{t: 0.0, a: 1.0}, {t: 10.0, a: 0.5}, {t: 20.0, a: 0.0}]
+  tasks:
+    duration: 30.0
+    trainer: {path: tasks}
+    trainee: {path: tasks}
+    authority: [{t: 0.0, a: 1.0}, {t: 15.0, a: 0.5}]

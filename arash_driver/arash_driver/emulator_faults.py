@@ -223,7 +223,9 @@ def write_hand_table(
     if not np.isfinite(table).all():
         raise EmulatorError("a hand table must hold finite tip positions [m]")
     period = check_number(period, "hand table period [s]", positive=True, error=EmulatorError)
-    stiffness = check_number(stiffness, "hand stiffness [N/m]", nonnegative=True, error=EmulatorError)
+    stiffness = check_number(
+        stiffness, "hand stiffness [N/m]", nonnegative=True, error=EmulatorError
+    )
     damping = check_number(damping, "hand damping [N s/m]", nonnegative=True, error=EmulatorError)
     path = Path(path)
     if path.suffix != ".npy":
@@ -355,21 +357,27 @@ def load_hand(args: argparse.Namespace) -> HandTable | None:
             f"--hand-table: {str(path)!r} must hold an N x 3 array (N >= 1), got shape {table.shape}"
         )
     if not np.issubdtype(table.dtype, np.floating) or not np.isfinite(table).all():
-        raise EmulatorError(f"--hand-table: {str(path)!r} must hold finite float tip positions [m]")
+        raise EmulatorError(
+            f"--hand-table: {str(path)!r} must hold finite float tip positions [m]"
+        )
     sidecar: dict[str, Any] = {}
     side_path = hand_sidecar(path)
     if side_path.is_file():
         try:
             sidecar = json.loads(side_path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
-            raise EmulatorError(f"--hand-table: cannot read the sidecar {side_path}: {exc}") from None
+            raise EmulatorError(
+                f"--hand-table: cannot read the sidecar {side_path}: {exc}"
+            ) from None
         if not isinstance(sidecar, dict) or sidecar.get("format") != HAND_TABLE_FORMAT:
             raise EmulatorError(
                 f"--hand-table: {side_path} is not a hand table sidecar (format {HAND_TABLE_FORMAT!r})"
             )
     config: Mapping[str, Any] | None = None
 
-    def value(key: str, option: str, config_key: tuple[str, ...], **check: bool) -> tuple[float, str]:
+    def value(
+        key: str, option: str, config_key: tuple[str, ...], **check: bool
+    ) -> tuple[float, str]:
         nonlocal config
         if given[option] is not None:
             raw, source = given[option], option

@@ -51,7 +51,7 @@ void Hand::target(double t, Vec3& position, Vec3& velocity) const {
     return;
   }
   const double s = t / sample_period_s;
-  if (!(s > 0.0)) {  // before the start (or a NaN time): the first row
+  if (!(s >= 0.0)) {  // before the start (or a NaN time): the first row, at rest
     position = targets.front();
     return;
   }

@@ -73,8 +73,8 @@ struct Hand {
   int64_t epoch_ns = 0;
 
   // Target position [m] and velocity [m/s] at hand time t [s]: linear between rows (velocity:
-  // the row difference / sample period); before t = 0 and past the last row it holds the
-  // first / last row at rest.
+  // the row difference / sample period, from t = 0); before t = 0 and from the last row on it
+  // holds the first / last row at rest.
   void target(double t, Vec3& position, Vec3& velocity) const;
 };
 

@@ -31,18 +31,21 @@ authority:
     period: 0.02                     # s between adjustments
 
 # ---------------------------------------------------------------- emulated operators' hands
-# Each emulator's hand is a spring-damper between the instrument tip and a target that follows a
-# scripted path: F = K (x_target - x_tip) + B (xd_target - xd_tip), applied through J_v^T
-# (arash_control.training.hands builds the target table; the emulator plays it). A hand entry:
+# Each emulator's hand is a spring-damper between the instrument, where the hand holds it, and a
+# target that follows a scripted path: F = K (x_target - x) + B (xd_target - xd), applied through
+# the grip point's Jacobian (arash_control.training.hands builds the target table; the emulator
+# plays it). The grip point is `grip` m back from the tip along the instrument, outside the RCM
+# (0: the tip itself, whose lever about the RCM is only |d|). A hand entry:
 #   stiffness [N/m], damping [N s/m] (isotropic; stiffness 0: a passive damper on the instrument)
 #   path: tracking | tasks | passive
-#   lag [s], offset_um [x, y, z um, base frame], tremor_band [low, high Hz],
-#   tremor_amplitude_um [um: per axis, the amplitude of one sinusoid of the same power],
+#   lag [s], offset_um [x, y, z um, base frame, of the hand], tremor_band [low, high Hz],
+#   tremor_amplitude_um [um, of the hand: per axis the amplitude of one sinusoid of equal power],
 #   skill in [0, 1]: lag, offset and tremor are scaled by (1 - skill); seed: the tremor's.
 hands:
   table_period: 0.001          # s between the rows of a hand table (the emulator interpolates)
   approach_time: 2.0           # s: minimum-jerk approach from the initial tip to the path's start
   tremor_components: 3         # sinusoids per axis (seeded frequencies in the band, seeded phases)
+  grip: 0.1                    # m from the tip back along the instrument to the hand (the handle)
   trainer:
     stiffness: 300.0           # N/m: a relaxed human grip, a few hundred N/m
     damping: 3.0               # N s/m
@@ -78,12 +81,12 @@ hands:
 # The `tasks` path: segments one after the other, from the end of the approach. Points are joint
 # vectors [phi rad, psi rad, d m]: the tip's spherical coordinates about the RCM (d: its distance
 # from the RCM along the instrument), all inside the workspace.
-#   reach:  {kind: reach, to: [phi, psi, d], duration: s}   minimum-jerk straight line of the tip
+#   reach:  {kind: reach, to: [phi, psi, d], duration: s}   minimum-jerk move in joint space
 #   hold:   {kind: hold, duration: s}                       stay at the current point
 #   circle: {kind: circle, axis: [phi, psi], turns: n, duration: s}
-#           the tip turns about the axis through the RCM along the instrument direction
-#           (phi, psi), at its current distance from the RCM; the angle follows a minimum-jerk
-#           profile (starts and ends at rest)
+#           the instrument turns about the axis through the RCM along the instrument direction
+#           (phi, psi), at its current depth d: the tip circles the axis; the angle follows a
+#           minimum-jerk profile (starts and ends at rest)
 tasks:
   - {kind: reach, to: [0.0, 0.2617993877991494, 0.010], duration: 2.0}     # insert 10 mm
   - {kind: hold, duration: 1.0}

@@ -4,8 +4,8 @@ UDP in lock-step with a gravity-compensating host written here.
 
 The hand's force in the truth log is recomputed from the logged joint state with the Python
 model's forward kinematics and Jacobian (an independent path: pinocchio's Python bindings, not
-the native core's C++). The tables are checked against direct evaluations of their definition.
-No timing assertions.
+the native core's C++). The tables are checked against direct evaluations of their definition,
+and turned back into joint vectors by the model's inverse kinematics. No timing assertions.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from arash_control.training.hands import (
     HandSpec,
     TaskSegment,
     build_table,
+    grip_point,
     initial_pose,
     minimum_jerk,
 )
@@ -43,7 +44,9 @@ from arash_dynamics.model import ConsoleModel, WorkspaceError
 CONFIG = HandConfig.load()
 MODEL = ConsoleModel.load("cad")
 POSE = initial_pose()
-TIP0 = MODEL.tip_position(POSE)
+GRIP = CONFIG.grip
+HAND0 = grip_point(MODEL, POSE, GRIP)[0]  # where the hand holds the instrument at rest
+RCM = MODEL.rcm_position()
 PERIOD = CONFIG.table_period
 APPROACH = CONFIG.approach_time
 CALIBRATION = ConsoleConfig.load().calibration
@@ -56,9 +59,33 @@ def plain(path: str = "tracking", **fields) -> HandSpec:
     return HandSpec(stiffness=300.0, damping=3.0, path=path, skill=0.0, **fields)
 
 
-def tracking_tip(t: float) -> np.ndarray:
-    """The tracking path's tip at table time t past the approach, by its definition."""
-    return MODEL.tip_position(load_trajectory("tracking").sample(t - APPROACH).q)
+def hand_point(q, grip: float = GRIP) -> np.ndarray:
+    """The instrument's point ``grip`` m back from the tip: rcm + (d - grip) u(phi, psi)."""
+    q = np.asarray(q, dtype=float)
+    u = (MODEL.tip_position([q[0], q[1], 0.01]) - RCM) / 0.01
+    return RCM + (q[2] - grip) * u
+
+
+def joints_of(point: np.ndarray, grip: float = GRIP) -> np.ndarray:
+    """The joint vector whose hand point is ``point`` (grip > max d: it lies beyond the RCM)."""
+    r = point - RCM
+    distance = float(np.linalg.norm(r))
+    direction = -r / distance
+    angles = MODEL.inverse_kinematics(RCM + 0.01 * direction, check_workspace=False)[:2]
+    return np.array([*angles, grip - distance])
+
+
+def tracking_hand(t: float) -> np.ndarray:
+    """The tracking path's hand point at table time t past the approach, by its definition."""
+    return hand_point(load_trajectory("tracking").sample(t - APPROACH).q)
+
+
+def test_the_hand_point_is_on_the_instrument_beyond_the_rcm():
+    for q in ([0.0, 0.26, 0.0], [0.3, 0.5, 0.012], [-0.6, -0.3, -0.02]):
+        assert np.linalg.norm(grip_point(MODEL, q, GRIP)[0] - hand_point(q)) < 1e-15
+        assert np.allclose(joints_of(hand_point(q)), q, atol=1e-12)
+        # grip 0: the tip itself
+        assert np.array_equal(grip_point(MODEL, q, 0.0)[0], MODEL.tip_position(q))
 
 
 # ---------------------------------------------------------------------- tables
@@ -69,11 +96,11 @@ def test_lag_shifts_the_path_by_exactly_lag_times_one_minus_skill():
     lagged = build_table(lagged_spec, 6.0, config=CONFIG, model=MODEL)
     shift = 100  # 0.1 s of 1 ms rows
     assert np.abs(lagged[shift:] - base[:-shift]).max() < 1e-12
-    assert np.abs(lagged[:shift] - TIP0).max() < 1e-12
+    assert np.abs(lagged[:shift] - HAND0).max() < 1e-12
     # A lag that is no multiple of the period: the path itself, evaluated late.
     odd = build_table(plain(lag=0.1234), 6.0, config=CONFIG, model=MODEL)
     for k in (2500, 3333, 4999, 6000):
-        expected = tracking_tip(k * PERIOD - 0.1234)
+        expected = tracking_hand(k * PERIOD - 0.1234)
         assert np.abs(odd[k] - expected).max() < 1e-12, k
 
 
@@ -88,7 +115,7 @@ def test_tremor_spectrum_peaks_in_its_band_at_the_set_amplitude():
     )
     amplitude = 25e-6  # 50 um x (1 - 0.5)
     table = build_table(spec, 22.0, config=CONFIG, model=MODEL)
-    tremor = table[int(APPROACH / PERIOD) :] - TIP0
+    tremor = table[int(APPROACH / PERIOD) :] - HAND0
     frequencies = np.fft.rfftfreq(len(tremor), PERIOD)
     for axis in range(3):
         signal = tremor[:, axis]
@@ -121,15 +148,15 @@ def test_skill_one_removes_every_impairment_and_offset_is_exact():
     expected = np.array([400.0, -300.0, 200.0]) * 1e-6 * 0.75
     after = int(APPROACH / PERIOD)
     assert np.abs(offset[after:] - base[after:] - expected).max() < 1e-15
-    assert np.array_equal(offset[0], TIP0)  # it fades in with the approach
+    assert np.array_equal(offset[0], HAND0)  # it fades in with the approach
 
 
-def test_the_approach_starts_at_the_initial_tip_and_is_continuous():
+def test_the_approach_starts_at_the_initial_pose_and_is_continuous():
     pose = np.array([0.2, 0.5, 0.006])
     spec = replace(plain(offset_um=(200.0, 0.0, 0.0), tremor_amplitude_um=50.0), skill=0.5)
     table = build_table(spec, 4.0, config=CONFIG, model=MODEL, pose=pose)
-    assert np.array_equal(table[0], MODEL.tip_position(pose))
-    start = tracking_tip(APPROACH)
+    assert np.linalg.norm(table[0] - hand_point(pose)) < 1e-15
+    start = tracking_hand(APPROACH)
     assert np.linalg.norm(start - table[0]) > 5e-3  # a real approach: several mm
     # the path's start at the approach's end (offset included, tremor within its bound)
     k = int(round(APPROACH / PERIOD))
@@ -137,20 +164,20 @@ def test_the_approach_starts_at_the_initial_tip_and_is_continuous():
     # minimum jerk: at rest at the start, the steps grow smoothly, no jump anywhere
     steps = np.linalg.norm(np.diff(table, axis=0), axis=1)
     assert steps[0] < 1e-8
-    assert steps.max() < 20e-6  # < 20 mm/s everywhere
-    expected_mid = table[0] + minimum_jerk(np.array([0.5]))[0] * (start - table[0])
-    mid = MODEL.tip_position(pose) + 0.5 * (start - MODEL.tip_position(pose))
-    assert np.allclose(expected_mid, mid)  # the profile's midpoint is the line's
+    assert steps.max() < 100e-6  # < 0.1 m/s at the hand everywhere
+    # in joint space: halfway in time, halfway from the pose to the path's start
+    assert minimum_jerk(np.array([0.5]))[0] == 0.5
+    q_start = load_trajectory("tracking").sample(0.0).q
     nominal = build_table(plain(), 4.0, config=CONFIG, model=MODEL, pose=pose)
-    assert np.linalg.norm(nominal[k // 2] - mid) < 1e-12
+    assert np.linalg.norm(nominal[k // 2] - hand_point(pose + 0.5 * (q_start - pose))) < 1e-12
 
 
 @pytest.mark.parametrize("path", ["tracking", "tasks"])
 def test_the_paths_stay_in_the_workspace(path):
     trainer = build_table(plain(path), 30.0, config=CONFIG, model=MODEL)
     for point in trainer[::10]:
-        q = MODEL.inverse_kinematics(point, check_workspace=False)
-        assert MODEL.in_workspace(q, -1e-12), (point, q)
+        q = joints_of(point)
+        assert MODEL.in_workspace(q, -1e-9), (point, q)
     # the trainee's impairments move the target by at most their bound from the lagged path
     trainee = CONFIG.hands["trainee"]
     spec = replace(trainee, path=path)
@@ -163,28 +190,29 @@ def test_the_paths_stay_in_the_workspace(path):
 def test_the_tasks_reach_hold_and_circle_as_configured():
     table = build_table(plain("tasks"), 30.0, config=CONFIG, model=MODEL)
     t = APPROACH
-    point = TIP0
-    rcm = MODEL.rcm_position()
+    q = POSE
     for segment in CONFIG.tasks:
         k0, k1 = int(round(t / PERIOD)), int(round((t + segment.duration) / PERIOD))
         rows = table[k0 : k1 + 1]
-        assert np.linalg.norm(rows[0] - point) < 1e-12
+        joints = np.array([joints_of(row) for row in rows])
+        assert np.linalg.norm(rows[0] - hand_point(q)) < 1e-12
         if segment.kind == "reach":
-            point = MODEL.tip_position(segment.to)
-            assert np.linalg.norm(rows[-1] - point) < 1e-12
-            # a straight line
-            direction = (point - rows[0]) / np.linalg.norm(point - rows[0])
-            off = rows - rows[0] - np.outer((rows - rows[0]) @ direction, direction)
-            assert np.abs(off).max() < 1e-12
+            goal = np.array(segment.to)
+            assert np.linalg.norm(rows[-1] - hand_point(goal)) < 1e-12
+            # minimum jerk in joint space: halfway in time, halfway in every joint
+            assert np.allclose(joints[len(rows) // 2], q + 0.5 * (goal - q), atol=1e-9)
+            q = goal
         elif segment.kind == "hold":
-            assert np.abs(rows - point).max() < 1e-15
+            assert np.abs(rows - hand_point(q)).max() < 1e-15
         else:
-            radius = np.linalg.norm(rows - rcm, axis=1)
-            assert np.ptp(radius) < 1e-12  # at one distance from the RCM
-            assert np.linalg.norm(rows[len(rows) // 2] - point) > 1e-3  # it went round
-            assert np.linalg.norm(rows[-1] - point) < 1e-12  # one full turn
+            axis = hand_point([*segment.axis, 0.0], grip=-1.0) - RCM  # unit: d - grip = 1 m
+            directions = (rows - RCM) / np.linalg.norm(rows - RCM, axis=1)[:, None]
+            assert np.ptp(joints[:, 2]) < 1e-12  # at one depth
+            assert np.ptp(directions @ axis) < 1e-12  # on a cone about the axis: a circle
+            assert np.linalg.norm(rows[len(rows) // 2] - rows[0]) > 5e-3  # it went round
+            assert np.linalg.norm(rows[-1] - rows[0]) < 1e-12  # one full turn
         t += segment.duration
-    assert np.abs(table[int(round(t / PERIOD)) :] - point).max() < 1e-15
+    assert np.abs(table[int(round(t / PERIOD)) :] - hand_point(q)).max() < 1e-15
 
 
 def test_a_task_outside_the_workspace_is_refused_naming_the_time():
@@ -397,11 +425,13 @@ def test_the_hand_draws_the_tip_to_its_target_with_the_force_it_logs(tmp_path, h
     moves 4 mm in 0.5 s and then holds; every logged force is K (x_t - x) + B (xd_t - J qd)
     recomputed here from the logged state; the exit summary is those forces' max and RMS."""
     pose = np.array([0.0, 0.3, 0.004])
-    start, goal = MODEL.tip_position(pose), MODEL.tip_position([0.02, 0.32, 0.008])
+    start, goal = hand_point(pose), hand_point([0.02, 0.32, 0.008])
     moving = start + minimum_jerk(np.linspace(0.0, 1.0, 501))[:, None] * (goal - start)
     table_path = tmp_path / "hand.npy"
     stiffness, damping = 400.0, 4.0
-    write_hand_table(table_path, moving, period=PERIOD, stiffness=stiffness, damping=damping)
+    write_hand_table(
+        table_path, moving, period=PERIOD, stiffness=stiffness, damping=damping, grip=GRIP
+    )
     ticks = 1500
     args = (
         "--quiet",
@@ -426,16 +456,17 @@ def test_the_hand_draws_the_tip_to_its_target_with_the_force_it_logs(tmp_path, h
     for k in range(ticks):
         j = min(max(k - first_enabled, 0), len(moving) - 1)
         assert np.array_equal(target[k], moving[j]), k
-        x, rotation, jacobian = MODEL.forward_kinematics_and_jacobian(q[k])
+        x, _, jacobian = MODEL.forward_kinematics_and_jacobian(q[k] - [0.0, 0.0, GRIP])
         moving_now = 0 <= k - first_enabled < len(moving) - 1
         xd_target = (moving[j + 1] - moving[j]) / PERIOD if moving_now else np.zeros(3)
         expected = stiffness * (target[k] - x) + damping * (xd_target - jacobian[:3] @ qd[k])
         assert np.abs(force[k] - expected).max() < 1e-9, (k, force[k], expected)
-    tips = np.array([MODEL.tip_position(row) for row in q])
-    error = np.linalg.norm(tips - target, axis=1)
-    assert error[0] < 1e-9 and np.linalg.norm(goal - start) > 3.9e-3
-    assert error[-1] < 0.1 * np.linalg.norm(goal - start), error[-1]  # drawn to the target
-    assert np.linalg.norm(tips[-1] - goal) < 0.1 * np.linalg.norm(goal - start)
+    held = np.array([hand_point(row) for row in q])
+    error = np.linalg.norm(held - target, axis=1)
+    travel = np.linalg.norm(goal - start)
+    assert error[0] < 1e-9 and travel > 3.9e-3
+    assert error[-1] < 0.05 * travel, error[-1]  # drawn to the target
+    assert np.linalg.norm(q[-1] - [0.02, 0.32, 0.008]) < 0.05 * np.linalg.norm([0.02, 0.02, 0.004])
     exit_event = run.events()[-1]
     magnitude = np.linalg.norm(force, axis=1)
     assert exit_event["hand"]["ticks"] >= ticks
@@ -448,7 +479,9 @@ def test_a_passive_hand_only_damps_and_a_held_mechanism_feels_no_hand(tmp_path, 
     until the amplifiers are enabled."""
     pose = np.array([0.05, 0.4, 0.006])
     table_path = tmp_path / "passive.npy"
-    write_hand_table(table_path, TIP0[None, :], period=PERIOD, stiffness=0.0, damping=5.0)
+    write_hand_table(
+        table_path, HAND0[None, :], period=PERIOD, stiffness=0.0, damping=5.0, grip=GRIP
+    )
     args = (
         "--quiet",
         "--lockstep",
@@ -470,9 +503,9 @@ def test_a_passive_hand_only_damps_and_a_held_mechanism_feels_no_hand(tmp_path, 
     first = enabled.index(True)
     assert first > 10
     assert np.abs(force[:first]).max() == 0.0 and np.abs(qd[:first]).max() == 0.0
-    assert np.abs(target - TIP0).max() == 0.0
+    assert np.abs(target - HAND0).max() == 0.0
     for k in range(first, len(rows)):
-        jacobian = MODEL.jacobian(q[k])[:3]
+        jacobian = MODEL.jacobian(q[k] - [0.0, 0.0, GRIP])[:3]
         assert np.abs(force[k] + 5.0 * jacobian @ qd[k]).max() < 1e-12, k
     assert np.abs(force[first + 100 :]).max() > 1e-4  # it fell under gravity: the damper pushed
 
@@ -483,7 +516,7 @@ def test_hand_options_are_checked_naming_them(tmp_path):
     nan_table = tmp_path / "nan.npy"
     np.save(nan_table, np.full((3, 3), np.nan))
     good = tmp_path / "good.npy"
-    write_hand_table(good, TIP0[None, :], period=PERIOD, stiffness=100.0, damping=1.0)
+    write_hand_table(good, HAND0[None, :], period=PERIOD, stiffness=100.0, damping=1.0)
     cases = [
         (("--hand-stiffness", "10"), "--hand-stiffness needs --hand-table"),
         (("--hand-table", str(bad_table)), "N x 3"),
@@ -491,6 +524,7 @@ def test_hand_options_are_checked_naming_them(tmp_path):
         (("--hand-table", str(tmp_path / "none.npy")), "cannot read"),
         (("--hand-table", str(good), "--hand-damping", "-1"), "--hand-damping"),
         (("--hand-table", str(good), "--hand-period", "0"), "--hand-period"),
+        (("--hand-table", str(good), "--hand-grip", "-0.1"), "--hand-grip"),
     ]
     for args, message in cases:
         done = subprocess.run(
@@ -516,7 +550,7 @@ ALLOCATIONS = textwrap.dedent(r"""
         options.truth_rows = True
         options.hold_until_enabled = hold
         table = np.array(sys.argv[1:4], dtype=float) + np.linspace(0, 2e-3, 700)[:, None]
-        options.set_hand(300.0, 3.0, table, 0.001, epoch_ns)
+        options.set_hand(300.0, 3.0, table, 0.001, epoch_ns, 0.1)
         options.set_hand_force(np.array([0.2, 0.0, -0.1]), 300, 900)
         plant = native_plant(PlantOptions(), initial_pose=[0.0, 0.3, 0.004])
         emulator = _native.emulator.Emulator(options, plant)
@@ -551,7 +585,7 @@ def test_the_tick_loop_with_a_hand_never_allocates(tmp_path):
     script = tmp_path / "hand_allocations.py"
     script.write_text(ALLOCATIONS)
     done = subprocess.run(
-        [sys.executable, str(script), *map(str, TIP0)],
+        [sys.executable, str(script), *map(str, HAND0)],
         env={**os.environ, "LD_PRELOAD": str(shim)},
         capture_output=True,
         text=True,
@@ -564,7 +598,10 @@ def test_the_tick_loop_with_a_hand_never_allocates(tmp_path):
         assert run["allocations"] == 0, (name, run)
     # without the shim the loop says it did not count
     plain_run = subprocess.run(
-        [sys.executable, str(script), *map(str, TIP0)], capture_output=True, text=True, timeout=300
+        [sys.executable, str(script), *map(str, HAND0)],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert plain_run.returncode == 0, plain_run.stderr
     counted = json.loads(plain_run.stdout.strip().splitlines()[-1])

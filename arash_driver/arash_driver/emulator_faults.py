@@ -9,8 +9,9 @@ here from the command line of ``python -m arash_driver.emulator``:
 - the wire faults on the STATEs sent (``--loss``, ``--duplicate``, ``--reorder``, ``--corrupt``
   with ``--seed``, ``--delay-ms``);
 - the operator's hand (``--hand-table FILE.npy`` and its sidecar ``FILE.json``, ``--hand-period``,
-  ``--hand-stiffness``, ``--hand-damping``, ``--hand-epoch-ns``): a spring-damper between the tip
-  and a target that plays the table (:func:`load_hand`, :func:`write_hand_table`; the paths
+  ``--hand-stiffness``, ``--hand-damping``, ``--hand-grip``, ``--hand-epoch-ns``): a
+  spring-damper between the instrument where the hand holds it (``grip`` m back from the tip
+  along the instrument, 0: the tip) and a target that plays the table (:func:`load_hand`, :func:`write_hand_table`; the paths
   themselves are built by ``arash_control.training.hands``).
 
 :func:`add_native_faults` and :func:`add_native_hand` hand them to the native ``EmulatorOptions``. Times on the command line
@@ -206,12 +207,13 @@ def write_hand_table(
     period: float,
     stiffness: float,
     damping: float,
+    grip: float = 0.0,
     **meta: Any,
 ) -> Path:
-    """Write a hand table: ``path`` (.npy, N x 3 float64 tip targets [m, base frame], one row
-    every ``period`` s) and its sidecar ``path`` with ``.json`` (format, version, period [s],
-    stiffness [N/m], damping [N s/m], rows, and ``meta``: role, scenario, the hand's spec...).
-    Returns the sidecar's path.
+    """Write a hand table: ``path`` (.npy, N x 3 float64 targets [m, base frame] of the
+    instrument's point ``grip`` m back from the tip, one row every ``period`` s) and its sidecar
+    ``path`` with ``.json`` (format, version, period [s], stiffness [N/m], damping [N s/m], grip
+    [m], rows, and ``meta``: role, scenario, the hand's spec...). Returns the sidecar's path.
 
     Raises:
         EmulatorError: ``targets`` not N x 3 finite (N >= 1), or a bad period, stiffness, damping.
@@ -227,6 +229,7 @@ def write_hand_table(
         stiffness, "hand stiffness [N/m]", nonnegative=True, error=EmulatorError
     )
     damping = check_number(damping, "hand damping [N s/m]", nonnegative=True, error=EmulatorError)
+    grip = check_number(grip, "hand grip [m]", nonnegative=True, error=EmulatorError)
     path = Path(path)
     if path.suffix != ".npy":
         raise EmulatorError(f"a hand table is a .npy file, got {str(path)!r}")
@@ -238,6 +241,7 @@ def write_hand_table(
         "period": period,
         "stiffness": stiffness,
         "damping": damping,
+        "grip": grip,
         "rows": int(table.shape[0]),
         **meta,
     }
@@ -247,14 +251,15 @@ def write_hand_table(
 
 @dataclass(frozen=True)
 class HandTable:
-    """The hand one emulator plays: targets (N x 3) [m], period [s], K [N/m], B [N s/m], epoch
-    [ns] (0: hand time from the first enabled tick), and where each value came from."""
+    """The hand one emulator plays: targets (N x 3) [m], period [s], K [N/m], B [N s/m], grip
+    [m], epoch [ns] (0: hand time from the first enabled tick), and where each value came from."""
 
     path: Path
     targets: np.ndarray
     period: float
     stiffness: float
     damping: float
+    grip: float
     epoch_ns: int
     sources: Mapping[str, str]
 
@@ -265,7 +270,7 @@ class HandTable:
             f"hand {self.path.name}: {len(self.targets)} rows every {self.period} s "
             f"({(len(self.targets) - 1) * self.period:.3f} s), K {self.stiffness} N/m "
             f"({self.sources['stiffness']}), B {self.damping} N s/m ({self.sources['damping']}), "
-            f"hand time {clock}"
+            f"grip {self.grip} m from the tip ({self.sources['grip']}), hand time {clock}"
         )
 
 
@@ -316,6 +321,14 @@ def add_hand_arguments(parser: argparse.ArgumentParser) -> None:
         help="B [N s/m] (default: the sidecar's, else hands.trainer of training.yaml)",
     )
     group.add_argument(
+        "--hand-grip",
+        type=float,
+        default=None,
+        metavar="M",
+        help="where the hand holds the instrument: m back from the tip along it, 0: the tip "
+        "(default: the sidecar's, else hands.grip of training.yaml)",
+    )
+    group.add_argument(
         "--hand-epoch-ns",
         type=int,
         default=0,
@@ -327,8 +340,8 @@ def add_hand_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_hand(args: argparse.Namespace) -> HandTable | None:
     """The hand of the command line (None without ``--hand-table``). Each of period, stiffness,
-    damping comes from its option, else the table's sidecar, else ``config/training.yaml``
-    (``hands.table_period``, ``hands.trainer.stiffness``/``damping``).
+    damping, grip comes from its option, else the table's sidecar, else ``config/training.yaml``
+    (``hands.table_period``, ``hands.trainer.stiffness``/``damping``, ``hands.grip``).
 
     Raises:
         EmulatorError: a hand option without ``--hand-table``; a table that cannot be read or is
@@ -339,6 +352,7 @@ def load_hand(args: argparse.Namespace) -> HandTable | None:
         "--hand-period": args.hand_period,
         "--hand-stiffness": args.hand_stiffness,
         "--hand-damping": args.hand_damping,
+        "--hand-grip": args.hand_grip,
     }
     if args.hand_table is None:
         extra = [name for name, value in given.items() if value is not None]
@@ -399,6 +413,7 @@ def load_hand(args: argparse.Namespace) -> HandTable | None:
     damping, damping_from = value(
         "damping", "--hand-damping", ("trainer", "damping"), nonnegative=True
     )
+    grip, grip_from = value("grip", "--hand-grip", ("grip",), nonnegative=True)
     if args.hand_epoch_ns < 0:
         raise EmulatorError(f"--hand-epoch-ns: {args.hand_epoch_ns} must be >= 0 (0: none)")
     targets = np.ascontiguousarray(table, dtype=np.float64)
@@ -409,11 +424,19 @@ def load_hand(args: argparse.Namespace) -> HandTable | None:
         period=period,
         stiffness=stiffness,
         damping=damping,
+        grip=grip,
         epoch_ns=int(args.hand_epoch_ns),
-        sources={"period": period_from, "stiffness": stiffness_from, "damping": damping_from},
+        sources={
+            "period": period_from,
+            "stiffness": stiffness_from,
+            "damping": damping_from,
+            "grip": grip_from,
+        },
     )
 
 
 def add_native_hand(options: "_native.emulator.EmulatorOptions", hand: HandTable) -> None:
     """Give ``options`` (``arash_driver._native.emulator.EmulatorOptions``) the hand."""
-    options.set_hand(hand.stiffness, hand.damping, hand.targets, hand.period, hand.epoch_ns)
+    options.set_hand(
+        hand.stiffness, hand.damping, hand.targets, hand.period, hand.epoch_ns, hand.grip
+    )

@@ -452,7 +452,7 @@ void bind_loop(nb::module_& m) {
       .def("set_hand",
            [](Options& o, double stiffness, double damping,
               nb::ndarray<const double, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu> targets,
-              double sample_period_s, int64_t epoch_ns) {
+              double sample_period_s, int64_t epoch_ns, double grip) {
              if (!(std::isfinite(stiffness) && stiffness >= 0.0))
                throw nb::value_error("hand stiffness must be a finite number >= 0 N/m");
              if (!(std::isfinite(damping) && damping >= 0.0))
@@ -461,7 +461,10 @@ void bind_loop(nb::module_& m) {
                throw nb::value_error("hand table period must be a finite time > 0 s");
              if (targets.shape(0) == 0) throw nb::value_error("hand table must have at least one row");
              if (epoch_ns < 0) throw nb::value_error("hand epoch must be >= 0 ns (0: none)");
+             if (!(std::isfinite(grip) && grip >= 0.0))
+               throw nb::value_error("hand grip must be a finite distance >= 0 m");
              emu::Hand hand;
+             hand.grip = grip;
              hand.on = true;
              hand.stiffness = stiffness;
              hand.damping = damping;
@@ -478,10 +481,11 @@ void bind_loop(nb::module_& m) {
              }
              o.hand = std::move(hand);
            },
-           "stiffness"_a, "damping"_a, "targets"_a, "sample_period_s"_a, "epoch_ns"_a = 0,
-           "The operator's hand: K [N/m], B [N s/m], an N x 3 table of tip targets [m, base frame] "
-           "every sample_period_s, epoch_ns > 0: hand time from CLOCK_MONOTONIC - epoch_ns, else "
-           "from the first enabled tick. ValueError for a bad value.")
+           "stiffness"_a, "damping"_a, "targets"_a, "sample_period_s"_a, "epoch_ns"_a = 0, "grip"_a = 0.0,
+           "The operator's hand: K [N/m], B [N s/m], an N x 3 table of targets [m, base frame] of the "
+           "instrument's point grip m back from the tip (0: the tip) every sample_period_s; "
+           "epoch_ns > 0: hand time from CLOCK_MONOTONIC - epoch_ns, else from the first enabled "
+           "tick. ValueError for a bad value.")
       .def_prop_ro("hand_on", [](const Options& o) { return o.hand.on; })
       .def_prop_ro("hand_rows", [](const Options& o) { return o.hand.targets.size(); });
 

@@ -130,6 +130,8 @@ Emulator::Emulator(const EmulatorOptions& options, const Plant& plant)
       throw std::invalid_argument("hand stiffness must be a finite number >= 0 N/m");
     if (!(std::isfinite(hand.damping) && hand.damping >= 0.0))
       throw std::invalid_argument("hand damping must be a finite number >= 0 N s/m");
+    if (!(std::isfinite(hand.grip) && hand.grip >= 0.0))
+      throw std::invalid_argument("hand grip must be a finite distance >= 0 m");
     if (!(std::isfinite(hand.sample_period_s) && hand.sample_period_s > 0.0))
       throw std::invalid_argument("hand table period must be a finite time > 0 s");
     if (hand.targets.empty()) throw std::invalid_argument("hand table must have at least one row");
@@ -389,9 +391,9 @@ bool Emulator::tick(uint64_t tick_us) {
     bool ok;
     const bool constant = scenario.hand_force_on && scenario.hand_force_window.contains(tick);
     if (constant || options_.hand.on) {
-      // Both act at the tip: one J_v^T of their sum.
-      const Vec3 force = constant ? Vec3(scenario.hand_force + hand) : hand;
-      const Vec3 external = plant_.tip_force_torque(force);
+      Vec3 external = Vec3::Zero();
+      if (constant) external += plant_.tip_force_torque(scenario.hand_force);
+      if (options_.hand.on) external += plant_.instrument_point_force_torque(options_.hand.grip, hand);
       ok = plant_.step(effort, options_.period_s, &external);
     } else {
       ok = plant_.step(effort, options_.period_s, nullptr);
@@ -431,9 +433,9 @@ void Emulator::hand_force(int64_t tick, Vec3& force, Vec3& target) {
     force.setZero();
     return;
   }
-  const Vec3 tip = plant_.tip_position();
-  const Vec3 tip_velocity = plant_.tip_velocity();
-  force = hand.stiffness * (target - tip) + hand.damping * (target_velocity - tip_velocity);
+  const Vec3 point = plant_.instrument_point(hand.grip);
+  const Vec3 point_velocity = plant_.instrument_point_velocity(hand.grip);
+  force = hand.stiffness * (target - point) + hand.damping * (target_velocity - point_velocity);
   const double magnitude = force.norm();
   ++stats_.hand_ticks;
   stats_.hand_force_sum_sq += magnitude * magnitude;

@@ -58,14 +58,17 @@ struct Scenario {
   uint8_t button_bits(int64_t tick) const;
 };
 
-// The operator's hand: a spring-damper between the instrument tip and a target that plays a table
-// (the paths are built in Python: arash_control.training.hands). Each tick, with x, xd the tip's
-// position and velocity (J_v qd): F = K (x_target - x) + B (xd_target - xd), applied as J_v^T F
-// on top of the constant hand force. K = 0: a passive damper resting on the instrument.
+// The operator's hand: a spring-damper between the instrument, where the hand holds it (`grip` m
+// back from the tip along the instrument's axis, outside the RCM; 0: the tip), and a target that
+// plays a table (the paths are built in Python: arash_control.training.hands). Each tick, with
+// x, xd that point's position and velocity (J_p qd): F = K (x_target - x) + B (xd_target - xd),
+// applied as J_p^T F on top of the constant hand force (at the tip). K = 0: a passive damper
+// resting on the instrument.
 struct Hand {
   bool on = false;
   double stiffness = 0.0;         // K [N/m], isotropic
   double damping = 0.0;           // B [N s/m], isotropic
+  double grip = 0.0;              // [m] from the tip back along the instrument (0: the tip)
   std::vector<Vec3> targets;      // target tip positions [m, base frame], one per sample period
   double sample_period_s = 0.001; // [s] between rows
   // > 0: hand time t = CLOCK_MONOTONIC now - epoch_ns (two emulators given one epoch share one
@@ -123,6 +126,7 @@ struct TruthRow {
   double qd[3];
   double effort[3];
   double hand_force[3];   // [N] the hand's spring-damper force this tick (0 with no hand or held)
+                          // at the grip point
   double hand_target[3];  // [m] its target (0 with no hand)
 };
 

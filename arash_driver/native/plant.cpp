@@ -215,14 +215,19 @@ Vec3 Plant::realised_effort(const Vec3& effort) const {
 
 Vec3 Plant::tip_force_torque(const Vec3& force) { return model_.tip_force_torque(q_, force); }
 
-Vec3 Plant::tip_position() { return model_.tip_position(q_); }
+Vec3 Plant::instrument_point(double back) { return model_.tip_position(q_ - back * Vec3::UnitZ()); }
 
-Vec3 Plant::tip_velocity() {
-  // Row k of J_v is (J_v^T e_k)^T: three transposed products give J_v qd exactly, with the
+Vec3 Plant::instrument_point_velocity(double back) {
+  // Row k of J_p is (J_p^T e_k)^T: three transposed products give J_p qd exactly, with the
   // model's preallocated buffers (no allocation, no change to Model's interface).
+  const Vec3 shifted = q_ - back * Vec3::UnitZ();
   Vec3 out;
-  for (int k = 0; k < 3; ++k) out[k] = model_.tip_force_torque(q_, Vec3::Unit(k)).dot(qd_);
+  for (int k = 0; k < 3; ++k) out[k] = model_.tip_force_torque(shifted, Vec3::Unit(k)).dot(qd_);
   return out;
+}
+
+Vec3 Plant::instrument_point_force_torque(double back, const Vec3& force) {
+  return model_.tip_force_torque(q_ - back * Vec3::UnitZ(), force);
 }
 
 double Plant::energy() {

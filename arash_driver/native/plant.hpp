@@ -81,10 +81,14 @@ class Plant {
   Vec3 realised_effort(const Vec3& effort) const;
   // J_v(q)^T F of a force F [N] at the tip, in the base frame.
   Vec3 tip_force_torque(const Vec3& force);
-  // Tip position [m] and velocity J_v(q) qd [m/s] of the current state, in the base frame
-  // (the emulated hand's spring-damper acts between the tip and its target).
-  Vec3 tip_position();
-  Vec3 tip_velocity();
+  // A point of the instrument `back` m from the tip along its axis, away from the tip (0: the
+  // tip; the emulated hand holds the instrument there): its position [m], its velocity
+  // J_p(q) qd [m/s] and the joint torques J_p(q)^T F of a force F [N] there, in the base frame.
+  // The tip sits at d along the axis from the RCM, so the point is the tip of
+  // q - back e_d, and J_p(q) = J_v(q - back e_d).
+  Vec3 instrument_point(double back);
+  Vec3 instrument_point_velocity(double back);
+  Vec3 instrument_point_force_torque(double back, const Vec3& force);
   // Kinetic + gravitational + elastic (cables, compressed end-stop springs) energy [J].
   double energy();
   Vec3 loss_torque(const Vec3& q, const Vec3& qd) const;

@@ -1,20 +1,25 @@
 """The emulated operators' hands: the target tables each emulator's hand plays. No rclpy.
 
-A hand is a spring-damper between the instrument tip and a target (the emulator applies
-``F = K (x_target - x_tip) + B (xd_target - xd_tip)`` through ``J_v^T``: ``--hand-table``). This
-module builds the target, a table of tip positions [m, base frame] every ``table_period`` s:
+A hand is a spring-damper between the instrument, where the hand holds it, and a target: the
+emulator applies ``F = K (x_target - x) + B (xd_target - xd)`` at the grip point, ``hands.grip``
+m back from the tip along the instrument (outside the RCM; 0: the tip), through its Jacobian
+(``--hand-table``). Held at the tip, a hand would turn the instrument about the RCM with a lever
+of only |d| <= 27 mm (an angular stiffness K d^2: 0.05 N m/rad at 300 N/m and 13 mm, less than
+psi's Coulomb friction needs); at the grip the lever is ``grip - d``, as for a surgeon's hand on
+the handle. This module builds the target, a table of grip-point positions [m, base frame] every
+``hands.table_period`` s:
 
-* the path (``HandSpec.path``): ``tracking`` (``config/trajectories.yaml``'s ``tracking``, joint
-  space, to the tip by forward kinematics), ``tasks`` (the reach / hold / circle segments of
-  ``config/training.yaml``'s ``tasks:``) or ``passive`` (the hand rests: stiffness 0, only
-  damping, so the table does not matter). Every path starts with a minimum-jerk approach from the
-  tip at the emulator's initial pose (``config/console.yaml`` ``emulator.initial_pose``) to the
-  path's start, ``hands.approach_time`` s long;
+* the nominal path (``HandSpec.path``), in joint space: ``tracking`` (``config/trajectories.yaml``'s
+  ``tracking``), ``tasks`` (the reach / hold / circle segments of ``config/training.yaml``'s
+  ``tasks:``) or ``passive`` (the hand rests: stiffness 0, only damping, so the table does not
+  matter). Every path starts with a minimum-jerk approach (joint space) from the emulator's
+  initial pose (``config/console.yaml`` ``emulator.initial_pose``) to the path's start,
+  ``hands.approach_time`` s long; the table holds the grip point of each joint vector;
 * the impairments, scaled by ``1 - skill``: a lag (the path is played late by exactly
-  ``lag (1 - skill)``), a constant offset and a tremor (a sum of ``hands.tremor_components``
-  sinusoids per axis, seeded frequencies in the band and seeded phases). Offset and tremor fade
-  in with the approach's minimum-jerk profile, so every table starts at the initial tip at rest
-  and is continuous.
+  ``lag (1 - skill)``), a constant offset and a tremor of the hand (a sum of
+  ``hands.tremor_components`` sinusoids per axis, seeded frequencies in the band and seeded
+  phases). Offset and tremor fade in with the approach's minimum-jerk profile, so every table
+  starts at the initial grip point at rest and is continuous.
 
 ``build_table(spec, duration, period)`` returns the table (N x 3, m); the command line
 ``python -m arash_control.training.hands --role trainer|trainee --scenario NAME_OR_FILE --out
@@ -251,6 +256,7 @@ class HandConfig:
     table_period: float
     approach_time: float
     tremor_components: int
+    grip: float
     hands: Mapping[str, HandSpec]
     tasks: tuple[TaskSegment, ...]
     source: str = "training.yaml"
@@ -261,7 +267,7 @@ class HandConfig:
 
         Raises:
             ConfigError: the file, ``hands`` (``table_period``, ``approach_time``,
-                ``tremor_components``, ``trainer``, ``trainee``, ``passive``) or ``tasks`` is
+                ``tremor_components``, ``grip``, ``trainer``, ``trainee``, ``passive``) or ``tasks`` is
                 missing or malformed, naming the key.
         """
         path = Path(path) if path is not None else training_path()
@@ -275,7 +281,8 @@ class HandConfig:
         if not isinstance(hands, Mapping):
             raise ConfigError(f"{where}: 'hands' must be a mapping")
         at = f"{where}: hands"
-        for key in ("table_period", "approach_time", "tremor_components"):
+        globals_ = ("table_period", "approach_time", "tremor_components", "grip")
+        for key in globals_:
             if key not in hands:
                 raise ConfigError(f"{at}: missing field '{key}'")
         period = check_number(hands["table_period"], f"{at}: field 'table_period'", positive=True)
@@ -287,7 +294,7 @@ class HandConfig:
         )
         specs = {}
         for name, entry in hands.items():
-            if name in ("table_period", "approach_time", "tremor_components"):
+            if name in globals_:
                 continue
             specs[str(name)] = HandSpec.from_mapping(entry, f"{at}.{name}")
         for name in (*ROLES, "passive"):
@@ -297,6 +304,7 @@ class HandConfig:
             table_period=period,
             approach_time=approach,
             tremor_components=components,
+            grip=check_number(hands["grip"], f"{at}: field 'grip'", nonnegative=True),
             hands=specs,
             tasks=parse_tasks(raw.get("tasks"), where),
             source=where,
@@ -313,24 +321,24 @@ def initial_pose() -> np.ndarray:
 
 
 class _Paths:
-    """Nominal (unimpaired) tip paths [m] at times [s] from the table's start: the approach
-    from the initial tip, then the path itself."""
+    """Nominal (unimpaired) joint paths [rad, rad, m] at times [s] from the table's start: the
+    approach from the initial pose, then the path itself."""
 
     def __init__(self, config: HandConfig, model: ConsoleModel, pose: np.ndarray):
         self.config = config
         self.model = model
-        self.tip0 = model.tip_position(pose)
+        self.pose = np.array(pose, dtype=float)
         self.rcm = model.rcm_position()
 
     def __call__(self, path: str, times: np.ndarray) -> np.ndarray:
         approach = self.config.approach_time
         times = np.asarray(times, dtype=float)
         if path == "passive":
-            return np.tile(self.tip0, (times.size, 1))
+            return np.tile(self.pose, (times.size, 1))
         inner = self._tracking if path == "tracking" else self._tasks
         start = inner(np.zeros(1))[0]
         ramp = minimum_jerk(times / approach)[:, None]
-        out = self.tip0 + ramp * (start - self.tip0)
+        out = self.pose + ramp * (start - self.pose)
         after = times > approach
         if after.any():
             out[after] = inner(times[after] - approach)
@@ -341,17 +349,21 @@ class _Paths:
             trajectory = load_trajectory("tracking")
         except TrajectoryError as exc:
             raise ConfigError(str(exc)) from exc
-        q = trajectory.sample_many(t).q
-        return np.array([self.model.tip_position(row) for row in q]).reshape(-1, 3)
+        return trajectory.sample_many(t).q.reshape(-1, 3)
 
-    def _direction(self, phi: float, psi: float) -> np.ndarray:
-        """The unit instrument direction at (phi, psi): the tip moves along it with d."""
+    def direction(self, phi: float, psi: float) -> np.ndarray:
+        """The unit instrument direction at (phi, psi): the tip is at rcm + d direction."""
         reach = 0.01
         return (self.model.tip_position([phi, psi, reach]) - self.rcm) / reach
 
+    def angles(self, direction: np.ndarray) -> np.ndarray:
+        """(phi, psi) of a unit instrument direction (inverse kinematics of a point on it)."""
+        q = self.model.inverse_kinematics(self.rcm + 0.01 * direction, check_workspace=False)
+        return q[:2]
+
     def _tasks(self, t: np.ndarray) -> np.ndarray:
         out = np.empty((t.size, 3))
-        point = self.tip0.copy()  # the tasks start where the approach ends: the initial tip
+        q = self.pose.copy()  # the tasks start where the approach ends: the initial pose
         start = 0.0
         done = np.zeros(t.size, dtype=bool)
         for segment in self.config.tasks:
@@ -359,21 +371,24 @@ class _Paths:
             inside = (~done) & (t <= end)
             tau = (t[inside] - start) / segment.duration
             if segment.kind == "reach":
-                goal = self.model.tip_position(segment.to)
-                out[inside] = point + minimum_jerk(tau)[:, None] * (goal - point)
-                point = goal
+                goal = np.array(segment.to)
+                out[inside] = q + minimum_jerk(tau)[:, None] * (goal - q)
+                q = goal
             elif segment.kind == "hold":
-                out[inside] = point
+                out[inside] = q
             else:
-                axis = self._direction(*segment.axis)
+                # The instrument's direction turns about the axis; d (the depth) stays.
+                axis = self.direction(*segment.axis)
+                here = self.direction(q[0], q[1])
                 angle = 2.0 * math.pi * segment.turns * minimum_jerk(tau)
-                out[inside] = self.rcm + _rotate(point - self.rcm, axis, angle)
-                point = (
-                    self.rcm + _rotate(point - self.rcm, axis, 2.0 * math.pi * segment.turns)[0]
+                turned = _rotate(here, axis, angle)
+                out[inside] = np.array([[*self.angles(u), q[2]] for u in turned]).reshape(-1, 3)
+                q = np.array(
+                    [*self.angles(_rotate(here, axis, 2.0 * math.pi * segment.turns)[0]), q[2]]
                 )
             done |= inside
             start = end
-        out[~done] = point  # after the last segment: hold its end
+        out[~done] = q  # after the last segment: hold its end
         return out
 
 
@@ -383,6 +398,13 @@ def _rotate(vector: np.ndarray, axis: np.ndarray, angle) -> np.ndarray:
     cross = np.cross(axis, vector)
     along = axis * float(np.dot(axis, vector))
     return vector * np.cos(angle) + cross * np.sin(angle) + along * (1.0 - np.cos(angle))
+
+
+def grip_point(model: ConsoleModel, q: np.ndarray, grip: float) -> np.ndarray:
+    """Where the hand holds the instrument [m] (N, 3) at joint vectors ``q`` (N, 3): ``grip`` m
+    back from the tip along the instrument, i.e. the tip of ``q - grip e_d``."""
+    shifted = np.array(q, dtype=float).reshape(-1, 3) - [0.0, 0.0, grip]
+    return np.array([model.tip_position(row) for row in shifted]).reshape(-1, 3)
 
 
 def tremor(spec: HandSpec, times: np.ndarray, components: int) -> np.ndarray:
@@ -398,21 +420,34 @@ def tremor(spec: HandSpec, times: np.ndarray, components: int) -> np.ndarray:
     return amplitude * np.sin(2.0 * math.pi * frequencies * t + phases).sum(axis=2)
 
 
-def check_path_in_workspace(
-    model: ConsoleModel, path: np.ndarray, period: float, what: str
-) -> None:
-    """Every row's inverse kinematics lies in the workspace.
+def check_path_in_workspace(model: ConsoleModel, q: np.ndarray, period: float, what: str) -> None:
+    """Every joint vector of ``q`` (N, 3) lies in the workspace.
 
     Raises:
         WorkspaceError: naming the first row outside and its time.
     """
-    for index, point in enumerate(path):
+    inside = np.all((q >= model.workspace_lower) & (q <= model.workspace_upper), axis=1)
+    if not inside.all():
+        index = int(np.argmin(inside))
         try:
-            model.inverse_kinematics(point)
+            model.check_workspace(q[index])
         except WorkspaceError as exc:
             raise WorkspaceError(
                 f"{what} leaves the workspace at t = {index * period:.3f} s: {exc}"
             ) from None
+
+
+def nominal_joints(
+    spec: HandSpec,
+    times: np.ndarray,
+    *,
+    config: HandConfig,
+    model: ConsoleModel,
+    pose: Sequence[float],
+) -> np.ndarray:
+    """The hand's nominal joint path [rad, rad, m] (N, 3) at ``times`` [s] (approach included,
+    no impairments): what its target table is the grip point of."""
+    return _Paths(config, model, np.asarray(pose, dtype=float))(spec.path, times)
 
 
 def build_table(
@@ -423,14 +458,14 @@ def build_table(
     config: HandConfig | None = None,
     model: ConsoleModel | None = None,
     pose: Sequence[float] | None = None,
-    check_workspace: bool = True,
 ) -> np.ndarray:
-    """The hand's target table: tip positions [m, base frame] (N x 3) at ``k period`` s,
-    ``k = 0 .. round(duration / period)``.
+    """The hand's target table: positions [m, base frame] (N x 3) of the instrument's grip point
+    (``hands.grip`` m back from the tip) at ``k period`` s, ``k = 0 .. round(duration / period)``.
 
-    Row k is ``path(t_k - lag') + m(t_k) (offset' + tremor'(t_k))`` with the primed impairments
-    scaled by ``1 - skill``, ``path`` the nominal path (approach included; its start before
-    t = 0) and ``m`` the approach's minimum-jerk ramp (0 at t = 0, 1 from ``approach_time``).
+    Row k is ``P(path(t_k - lag')) + m(t_k) (offset' + tremor'(t_k))``: ``path`` the nominal
+    joint path (approach included; its start before t = 0), ``P`` the grip point of a joint
+    vector, the primed impairments scaled by ``1 - skill`` and ``m`` the approach's minimum-jerk
+    ramp (0 at t = 0, 1 from ``approach_time``).
 
     Args:
         spec: the hand.
@@ -440,12 +475,10 @@ def build_table(
         model: for forward and inverse kinematics (default: the ``cad`` model; kinematics do not
             depend on the parameter set).
         pose: the emulator's initial pose [rad, rad, m] (default: ``emulator.initial_pose``).
-        check_workspace: check the nominal path (without offset and tremor) by inverse
-            kinematics.
 
     Raises:
         ConfigError: a bad duration, period or configuration.
-        WorkspaceError: the nominal path leaves the workspace (naming the time).
+        WorkspaceError: the nominal joint path leaves the workspace (naming the time).
     """
     config = config if config is not None else HandConfig.load()
     model = model if model is not None else ConsoleModel.load("cad")
@@ -459,10 +492,9 @@ def build_table(
     rows = int(round(duration / period)) + 1
     times = np.arange(rows) * period
     paths = _Paths(config, model, pose)
-    if check_workspace:
-        check_path_in_workspace(model, paths(spec.path, times), period, f"the {spec.path} path")
+    check_path_in_workspace(model, paths(spec.path, times), period, f"the {spec.path} path")
     lagged = np.maximum(times - spec.effective_lag, 0.0)
-    table = paths(spec.path, lagged)
+    table = grip_point(model, paths(spec.path, lagged), config.grip)
     ramp = minimum_jerk(times / config.approach_time)[:, None]
     table += ramp * (spec.effective_offset + tremor(spec, times, config.tremor_components))
     return table
@@ -472,7 +504,7 @@ def build_table(
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m arash_control.training.hands",
-        description="Write one operator's hand table (.npy, N x 3 tip targets [m]) and its sidecar "
+        description="Write one operator's hand table (.npy, N x 3 grip-point targets [m]) and its sidecar "
         "(.json) for python -m arash_driver.emulator --hand-table.",
     )
     parser.add_argument("--role", choices=ROLES, required=True)
@@ -562,6 +594,7 @@ def main(args: Sequence[str] | None = None) -> int:
             period=period,
             stiffness=spec.stiffness,
             damping=spec.damping,
+            grip=config.grip,
             role=options.role,
             scenario=scenario.name,
             duration=float(duration),

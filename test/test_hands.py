@@ -16,6 +16,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -38,6 +39,7 @@ from arash_control.training.scenario import load_scenario, scenario_names
 from arash_control.trajectories import load_trajectory
 from arash_driver import protocol as P
 from arash_driver.emulator_faults import hand_sidecar, write_hand_table
+from arash_driver.plant import ConsolePlant, PlantOptions
 from arash_dynamics.config import ConfigError, ConsoleConfig
 from arash_dynamics.model import ConsoleModel, WorkspaceError
 
@@ -467,10 +469,22 @@ def test_the_hand_draws_the_tip_to_its_target_with_the_force_it_logs(tmp_path, h
     assert error[0] < 1e-9 and travel > 3.9e-3
     assert error[-1] < 0.05 * travel, error[-1]  # drawn to the target
     assert np.linalg.norm(q[-1] - [0.02, 0.32, 0.008]) < 0.05 * np.linalg.norm([0.02, 0.02, 0.004])
+    # applied as J_P^T F: plant.py's ConsolePlant (the emulator's oracle) replays the run with
+    # the logged efforts and forces and stays on the logged state
+    oracle = ConsolePlant(
+        PlantOptions(viscous=False, coulomb=False, elasticity=False), initial_pose=pose
+    )
+    effort = np.array([[float(row[f"effort_{j}"]) for j in ("phi", "psi", "d")] for row in rows])
+    for k in range(ticks):
+        assert np.abs(oracle.q - q[k]).max() <= 1e-11, k
+        shifted = q[k] - [0.0, 0.0, GRIP]
+        oracle.step(effort[k], external=MODEL.jacobian(shifted)[:3].T @ force[k])
     exit_event = run.events()[-1]
-    magnitude = np.linalg.norm(force, axis=1)
-    assert exit_event["hand"]["ticks"] >= ticks
+    every = run.truth()  # one row per tick here (lock-step, no hold): the summary's ticks
+    magnitude = np.linalg.norm(hand_rows(every)[2], axis=1)
+    assert exit_event["hand"]["ticks"] == len(every) == exit_event["ticks"]
     assert exit_event["hand"]["max_n"] == pytest.approx(magnitude.max(), rel=1e-9)
+    assert exit_event["hand"]["rms_n"] == pytest.approx(np.sqrt(np.mean(magnitude**2)), rel=1e-9)
     assert "hand |F| max" in run.process.output()
 
 
@@ -508,6 +522,30 @@ def test_a_passive_hand_only_damps_and_a_held_mechanism_feels_no_hand(tmp_path, 
         jacobian = MODEL.jacobian(q[k] - [0.0, 0.0, GRIP])[:3]
         assert np.abs(force[k] + 5.0 * jacobian @ qd[k]).max() < 1e-12, k
     assert np.abs(force[first + 100 :]).max() > 1e-4  # it fell under gravity: the damper pushed
+
+
+def test_an_epoch_puts_hand_time_on_the_monotonic_clock(tmp_path, host_factory):
+    """Hand time = CLOCK_MONOTONIC - epoch: an epoch 60 s ago puts the hand past the end of a
+    1 s table from the first tick (the enabled-tick clock would start at its first row)."""
+    table = HAND0 + np.linspace(0.0, 1e-3, 1001)[:, None]
+    table_path = tmp_path / "epoch.npy"
+    write_hand_table(table_path, table, period=PERIOD, stiffness=100.0, damping=1.0, grip=GRIP)
+    epoch = time.monotonic_ns() - 60_000_000_000
+    args = (
+        "--quiet",
+        "--lockstep",
+        "--hand-table",
+        str(table_path),
+        "--hand-epoch-ns",
+        str(epoch),
+    )
+    with emulator(tmp_path, *args) as run:
+        host = host_factory(run.port)
+        host.send()
+        answer_lockstep(host, 50, flags_of=lambda s: P.FLAG_ENABLE)
+        assert run.stop() == 0
+    target = hand_rows(run.truth()[:50])[3]
+    assert np.abs(target - table[-1]).max() == 0.0
 
 
 def test_hand_options_are_checked_naming_them(tmp_path):

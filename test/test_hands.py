@@ -269,7 +269,7 @@ def test_the_configured_scenarios_load():
     tasks = load_scenario("tasks")
     assert tasks.trainer.path == tasks.trainee.path == "tasks"
     assert tasks.trainee.tremor_amplitude_um == 50.0
-    assert json.loads(json.dumps(tasks.to_mapping()))["authority"][1] == {"t": 15.0, "a": 0.5}
+    assert json.loads(json.dumps(tasks.as_dict()))["authority"][1] == {"t": 15.0, "a": 0.5}
 
 
 def test_a_scenario_file_of_the_same_schema(tmp_path):
@@ -384,6 +384,37 @@ def test_the_cli_writes_the_table_and_its_sidecar(tmp_path):
         timeout=120,
     )
     assert bad.returncode == 2 and "unknown scenario 'nope'" in bad.stderr
+
+
+def test_emulator_arguments_give_the_emulator_the_scenarios_hand(tmp_path):
+    """The launcher's entry: the table written, the options that load it back with the hand's
+    K, B and the configured grip and period (from the sidecar)."""
+    from arash_driver.emulator import EmulatorSettings, build_parser
+    from arash_driver.emulator_faults import load_hand
+
+    from arash_control.training.hands import emulator_arguments
+
+    scenario = load_scenario("follow_trainee")
+    out = tmp_path / "trainee_hand.npy"
+    arguments = emulator_arguments(scenario, "trainee", out, epoch_ns=123)
+    assert arguments == ["--hand-table", str(out), "--hand-epoch-ns", "123"]
+    parser = build_parser(EmulatorSettings.from_config(ConsoleConfig.load()))
+    hand = load_hand(parser.parse_args(arguments))
+    assert (hand.stiffness, hand.damping, hand.grip, hand.period, hand.epoch_ns) == (
+        scenario.trainee.stiffness,
+        scenario.trainee.damping,
+        GRIP,
+        PERIOD,
+        123,
+    )
+    assert hand.sources["stiffness"] == "trainee_hand.json"
+    assert np.array_equal(
+        hand.targets, build_table(scenario.trainee, scenario.duration, config=CONFIG, model=MODEL)
+    )
+    assert emulator_arguments(scenario, "trainer", tmp_path / "t.npy") == [
+        "--hand-table",
+        str(tmp_path / "t.npy"),
+    ]
 
 
 # ---------------------------------------------------------------------- the native hand

@@ -36,7 +36,7 @@ import math
 import sys
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
@@ -52,6 +52,9 @@ from arash_dynamics.config import (
 from arash_dynamics.model import ConsoleModel, WorkspaceError
 
 from ..trajectories import TrajectoryError, load_trajectory
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 #: The paths a hand can follow.
 PATHS: tuple[str, ...] = ("tracking", "tasks", "passive")
@@ -169,7 +172,7 @@ class HandSpec:
         except ConfigError as exc:
             raise ConfigError(f"{where}: {exc}") from None
 
-    def to_mapping(self) -> dict[str, Any]:
+    def as_dict(self) -> dict[str, Any]:
         """The fields as plain YAML/JSON values (the sidecar's and the bag metadata's)."""
         out = asdict(self)
         out["offset_um"] = list(self.offset_um)
@@ -500,6 +503,69 @@ def build_table(
     return table
 
 
+def write_table(
+    scenario: "Scenario",
+    role: str,
+    out: str | Path,
+    *,
+    spec: HandSpec | None = None,
+    duration: float | None = None,
+    period: float | None = None,
+    pose: Sequence[float] | None = None,
+    config: HandConfig | None = None,
+) -> tuple[Path, np.ndarray, HandSpec]:
+    """Build ``role``'s hand of ``scenario`` (or ``spec``) and write it to ``out`` (.npy) with
+    its sidecar (``arash_driver.emulator_faults.write_hand_table``). Returns the sidecar's path,
+    the table and the hand.
+
+    Raises:
+        ConfigError: a bad role, scenario value or configuration.
+        WorkspaceError: the path leaves the workspace.
+        arash_driver.emulator_faults.EmulatorError, OSError: the files cannot be written.
+    """
+    from arash_driver.emulator_faults import write_hand_table
+
+    config = config if config is not None else HandConfig.load()
+    spec = spec if spec is not None else scenario.hand(role)
+    duration = scenario.duration if duration is None else duration
+    period = config.table_period if period is None else period
+    pose = np.asarray(initial_pose() if pose is None else pose, dtype=float)
+    table = build_table(spec, duration, period, config=config, pose=pose)
+    sidecar = write_hand_table(
+        out,
+        table,
+        period=period,
+        stiffness=spec.stiffness,
+        damping=spec.damping,
+        grip=config.grip,
+        role=role,
+        scenario=scenario.name,
+        duration=float(duration),
+        initial_pose=pose.tolist(),
+        approach_time=config.approach_time,
+        hand=spec.as_dict(),
+    )
+    return sidecar, table, spec
+
+
+def emulator_arguments(
+    scenario: "Scenario", role: str, out: str | Path, *, epoch_ns: int = 0
+) -> list[str]:
+    """Write ``role``'s hand table of ``scenario`` to ``out`` and return the options that give
+    ``python -m arash_driver.emulator`` that hand (stiffness, damping, grip and period travel in
+    the sidecar). ``epoch_ns`` > 0: hand time on CLOCK_MONOTONIC from it (give both emulators
+    the same); 0: from each console's first enabled tick.
+
+    Raises:
+        as :func:`write_table`.
+    """
+    write_table(scenario, role, out)
+    arguments = ["--hand-table", str(out)]
+    if epoch_ns:
+        arguments += ["--hand-epoch-ns", str(int(epoch_ns))]
+    return arguments
+
+
 # ---------------------------------------------------------------------- command line
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -553,7 +619,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point. Exit codes: 0 written; 2 a bad option, scenario or configuration, or a path
     outside the workspace; 1 the files cannot be written."""
-    from arash_driver.emulator_faults import EmulatorError, write_hand_table
+    from arash_driver.emulator_faults import EmulatorError
 
     from .scenario import load_scenario
 
@@ -583,27 +649,22 @@ def main(args: Sequence[str] | None = None) -> int:
         duration = scenario.duration if options.duration is None else options.duration
         period = config.table_period if options.period is None else options.period
         pose = initial_pose() if options.initial_pose is None else np.array(options.initial_pose)
-        table = build_table(spec, duration, period, config=config, pose=pose)
+        out = Path(options.out)
+        # the table is built (and refused) before anything is written
+        sidecar, table, spec = write_table(
+            scenario,
+            options.role,
+            out,
+            spec=spec,
+            duration=duration,
+            period=period,
+            pose=pose,
+            config=config,
+        )
     except (ConfigError, WorkspaceError) as exc:
         parser.error(str(exc))
-    out = Path(options.out)
-    try:
-        sidecar = write_hand_table(
-            out,
-            table,
-            period=period,
-            stiffness=spec.stiffness,
-            damping=spec.damping,
-            grip=config.grip,
-            role=options.role,
-            scenario=scenario.name,
-            duration=float(duration),
-            initial_pose=pose.tolist(),
-            approach_time=config.approach_time,
-            hand=spec.to_mapping(),
-        )
     except (OSError, EmulatorError) as exc:
-        print(f"hands: cannot write {out}: {exc}", file=sys.stderr)
+        print(f"hands: cannot write {options.out}: {exc}", file=sys.stderr)
         return 1
     print(
         f"hands: wrote {out} ({len(table)} rows x 3, every {period} s, {duration} s) and {sidecar}: "

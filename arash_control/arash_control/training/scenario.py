@@ -60,13 +60,13 @@ class Scenario:
                 value = a
         return value
 
-    def to_mapping(self) -> dict[str, Any]:
+    def as_dict(self) -> dict[str, Any]:
         """The scenario as plain values (the session bag's metadata)."""
         return {
             "name": self.name,
             "duration": self.duration,
-            "trainer": self.trainer.to_mapping(),
-            "trainee": self.trainee.to_mapping(),
+            "trainer": self.trainer.as_dict(),
+            "trainee": self.trainee.as_dict(),
             "authority": [{"t": t, "a": a} for t, a in self.authority],
         }
 

@@ -31,6 +31,8 @@ authority:
     enabled: false
     deviation_start: 0.0005          # m of tip distance where a starts to rise
     deviation_full: 0.002            # m of tip distance where a reaches 1
+    force_start: 0.5                 # N of coupling force at the trainer's tip (the trainer resists) where a starts to rise
+    force_full: 2.0                  # N where a reaches 1: a trainer who grips firmly takes over
     period: 0.02                     # s between adjustments
 
 # ---------------------------------------------------------------- emulated operators' hands

@@ -12,7 +12,8 @@ controller). This node only
   ``/training/authority`` (std_msgs/Float64, the a in force in the trainer's core),
   ``/training/tip_distance`` (std_msgs/Float64, um), ``/training/trainer_force`` and
   ``/training/trainee_force`` (geometry_msgs/WrenchStamped, N, base frame: the coupling force
-  each console applies at its tip, J_v^-T tau_coupling: what each hand feels of the other);
+  each console applies at the hand's grip (``hands.grip`` back from the tip),
+  J_v^-T tau_coupling: what each hand feels of the other);
 * counts the peer-state age each core saw (the delay the coupling sees) for the summary.
 
 The records come from :meth:`CouplingNode.observe` (the training process's sample consumers).
@@ -39,6 +40,7 @@ from std_msgs.msg import Float64
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.ros_common import MODEL_QOS
 
+from .hands import HandConfig
 from .settings import CouplingSettings
 
 ROLES = ("trainer", "trainee")
@@ -95,10 +97,17 @@ def remote_parameter_target(node: Node, controller: str) -> AuthorityTarget:
     return apply
 
 
-def automatic_authority(distance_m: float, start_m: float, full_m: float) -> float:
-    """The automatic mode's authority for a tip distance: 0 below ``start_m``, 1 from
-    ``full_m``, linear between [m]."""
-    return float(np.clip((distance_m - start_m) / (full_m - start_m), 0.0, 1.0))
+def automatic_authority(distance_m: float, trainer_force_n: float, settings: Any) -> float:
+    """The automatic mode's authority (:class:`~.settings.AutomaticAuthority` ``settings``):
+    the larger of the tip distance's ramp [m] and the trainer's coupling force's ramp [N]."""
+
+    def ramp(x: float, lo: float, hi: float) -> float:
+        return float(np.clip((x - lo) / (hi - lo), 0.0, 1.0))
+
+    return max(
+        ramp(distance_m, settings.deviation_start, settings.deviation_full),
+        ramp(trainer_force_n, settings.force_start, settings.force_full),
+    )
 
 
 class _Latest:
@@ -141,6 +150,7 @@ class CouplingNode(Node):
         """
         super().__init__(node_name, namespace=namespace, **kwargs)
         self.settings = CouplingSettings.load()
+        self._grip = HandConfig.load().grip  # m: where the hand holds the instrument
         self._targets = dict(targets)
         self._model = model or ConsoleModel.load("identified")
         self._latest = {role: _Latest() for role in ROLES}
@@ -293,7 +303,7 @@ class CouplingNode(Node):
             self._next_step += 1
             self.set_parameters([Parameter("authority", value=authority)])
 
-    def _automatic(self, distance_m: float) -> None:
+    def _automatic(self, distance_m: float, trainer_force_n: float) -> None:
         auto = self.settings.automatic
         now = time.monotonic()
         if now - self._last_auto < auto.period:
@@ -301,7 +311,7 @@ class CouplingNode(Node):
         self._last_auto = now
         wanted = max(
             float(self.get_parameter("authority").value),
-            automatic_authority(distance_m, auto.deviation_start, auto.deviation_full),
+            automatic_authority(distance_m, trainer_force_n, auto),
         )
         if abs(wanted - self._sent) > 0.01:
             # The same rate as a full manual ramp: a takeover as fast as the trainer's own.
@@ -328,22 +338,26 @@ class CouplingNode(Node):
             self.get_logger().info("both consoles coupled: the scenario's clock starts")
         tips = {role: self._model.tip_position(values[1]) for role, values in snapshot.items()}
         distance = float(np.linalg.norm(tips["trainer"] - tips["trainee"]))
-        if self.get_parameter("automatic").value:
-            self._automatic(distance)
         authority = next((v[3] for v in snapshot.values() if not math.isnan(v[3])), self._sent)
         self._pub_authority.publish(Float64(data=float(authority)))
         self._pub_distance.publish(Float64(data=distance * 1e6))
+        forces: dict[str, float] = {}
         for role, (stamp_ns, q, tau, _) in snapshot.items():
             msg = WrenchStamped()
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
             msg.header.frame_id = "base"
-            jv = self._model.jacobian(q)[:3]
+            # At the hand's grip (hands.grip back from the tip, outside the RCM): at the tip itself
+            # J_v is singular whenever the tip is at the RCM (d = 0).
+            jv = self._model.jacobian(q - np.array([0.0, 0.0, self._grip]))[:3]
             try:
                 force = np.linalg.solve(jv.T, tau)  # J_v^T F = tau
             except np.linalg.LinAlgError:
-                continue  # at a singularity the tip force is not defined: skip this one
+                continue  # a singular grip Jacobian: no force defined for this one
             msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = (float(v) for v in force)
             self._pub_force[role].publish(msg)
+            forces[role] = float(np.linalg.norm(force))
+        if self.get_parameter("automatic").value:
+            self._automatic(distance, forces.get("trainer", 0.0))
 
     # ---------------------------------------------------------------- summary
     def peer_age_figures(self) -> dict[str, dict[str, float]]:

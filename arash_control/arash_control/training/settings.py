@@ -36,13 +36,16 @@ def _block(raw: Any, key: str, where: str) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class AutomaticAuthority:
-    """Online authority adjustment: the tip distance raises a (ref. 14 of the seed paper).
-
-    a_auto = clip((distance - deviation_start) / (deviation_full - deviation_start), 0, 1)."""
+    """Online authority adjustment (ref. 14 of the seed paper): the trainee's deviation (tip
+    distance) or the trainer's resistance (the coupling force at the trainer's tip) raises a:
+    a_auto = max(ramp(distance; deviation_start, deviation_full), ramp(|F|; force_start,
+    force_full)), ramp(x; lo, hi) = clip((x - lo) / (hi - lo), 0, 1)."""
 
     enabled: bool
     deviation_start: float  # m
     deviation_full: float  # m
+    force_start: float  # N
+    force_full: float  # N
     period: float  # s
 
 
@@ -94,6 +97,20 @@ class CouplingSettings:
             raise ConfigError(
                 f"{file.name}: authority.automatic.deviation_full ({full}) must exceed deviation_start ({start})"
             )
+        force_start = check_number(
+            automatic.get("force_start"),
+            f"{file.name}: authority.automatic.force_start",
+            nonnegative=True,
+        )
+        force_full = check_number(
+            automatic.get("force_full"),
+            f"{file.name}: authority.automatic.force_full",
+            positive=True,
+        )
+        if force_full <= force_start:
+            raise ConfigError(
+                f"{file.name}: authority.automatic.force_full ({force_full}) must exceed force_start ({force_start})"
+            )
         epsilon = vector(ff, "velocity_epsilon", f"{where}.feedforward")
         if np.any(epsilon <= 0):
             raise ConfigError(
@@ -125,6 +142,8 @@ class CouplingSettings:
                 enabled=bool(automatic.get("enabled", False)),
                 deviation_start=start,
                 deviation_full=full,
+                force_start=force_start,
+                force_full=force_full,
                 period=check_number(
                     automatic.get("period"),
                     f"{file.name}: authority.automatic.period",

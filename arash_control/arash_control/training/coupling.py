@@ -1,0 +1,426 @@
+"""The dual-user coupling law: the Python oracle of the native controller's mode ``couple``. No rclpy.
+
+Two consoles, the trainer's and the trainee's, each run this law in its own core at 1 kHz toward
+the other's latest measured state (the *peer*). With the authority ``a`` in [0, 1] (1: the trainer
+leads) and the weights ``w_trainer = 1 - a``, ``w_trainee = a``, console ``i`` with peer ``j``
+applies (SI units, joint order ``[phi, psi, d]``; efforts N m, N m, N)::
+
+    term_i  = clip(K (q_j - q_i) + B (qd_j - qd_i), -force_limit, +force_limit)   per joint
+    qd_v    = a qd_trainer + (1 - a) qd_trainee                                  (virtual instrument)
+    tau_i   = g(q_i) + losses(q_i, qd_v) + w_i * term_i
+    losses(q, v) = f_v Fv v + f_c Fc tanh(v / v_eps) + f_e Ke q
+
+Order of operations: the spring-damper term is clipped per joint first, then weighted (so the
+largest coupling effort on console ``i`` is ``w_i * force_limit``). ``K``, ``B``, ``force_limit``
+are diagonal (one number per joint) from ``config/training.yaml`` ``coupling``; ``Fv, Fc, Ke`` are
+the controller model's ``joint_losses`` (``config/mechanism.yaml``), ``f_v, f_c, f_e`` and
+``v_eps`` are the ``coupling.feedforward`` block's own (not ``control.yaml``'s). ``q_i, qd_i`` are
+console ``i``'s own sample (counts-quantised position, the driver's filtered velocity) and
+``q_j, qd_j`` the peer's latest sample, as old as the transport made it. The native controller
+clips the final ``tau_i`` to the rated efforts of ``config/console.yaml`` like every mode; this
+oracle does not (so that a test can see how far inside the limits the law stays).
+
+This is the dominance-factor scheme of dual-user shared control (Khademian and Hashtrudi-Zaad,
+"Dual-user teleoperation systems: new multilateral shared control architecture and kinesthetic
+performance measures", IEEE/ASME Trans. Mechatronics 17(5), 2012: the dominance factor ``alpha``
+weights what each user feels of the other), in the joint-space form of the seed paper's refs. 13
+and 14 (Motaharifar, Heidari, Taghirad et al.; ref. 14 adjusts the authority online). Here both
+consoles are drawn toward the virtual instrument ``x_v = a x_trainer + (1 - a) x_trainee``:
+``x_v - x_i = w_i (x_j - x_i)``, so (before the clip) ``w_i K (x_j - x_i) = K (x_v - x_i)``: each
+console is impedance-controlled toward the virtual instrument with the full ``K, B``; the trainer
+at ``a = 1`` feels nothing while the trainee is pulled along (docs/training.md, section coupling).
+
+:class:`AuthorityRamp` is the run-time change of ``a``: a linear ramp over
+``authority.ramp_time`` (no step in force). Errors: :class:`CouplingError` (a ValueError) names the
+bad input; configuration errors are :class:`~arash_dynamics.config.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from arash_dynamics.config import (
+    ConfigError,
+    check_number,
+    config_dir,
+    load_yaml,
+    number,
+    vector,
+)
+from arash_dynamics.model import ConsoleModel, joint_vector
+
+#: The two roles; ``w_trainer = 1 - a``, ``w_trainee = a``.
+ROLES: tuple[str, ...] = ("trainer", "trainee")
+
+
+class CouplingError(ValueError):
+    """A bad argument of the coupling law (role, authority, state, ramp time); says which."""
+
+
+def _section(raw: Mapping[str, Any], key: str, where: str) -> Mapping[str, Any]:
+    value = raw.get(key) if isinstance(raw, Mapping) else None
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{where}: missing section '{key}'")
+    return value
+
+
+@dataclass(frozen=True)
+class LossFeedForward:
+    """The coupling's joint-loss feed-forward factors (``coupling.feedforward``).
+
+    Attributes:
+        velocity_epsilon: ``v_eps`` of the smooth sign ``tanh(v / v_eps)`` [rad/s, rad/s, m/s], > 0.
+        viscous, coulomb, elasticity: ``f_v, f_c, f_e`` >= 0, factors on ``Fv, Fc, Ke``.
+    """
+
+    velocity_epsilon: np.ndarray
+    viscous: float
+    coulomb: float
+    elasticity: float
+
+
+@dataclass(frozen=True)
+class AutomaticAuthority:
+    """``authority.automatic`` (ref. 14's online adjustment; optional, run by the coupling node).
+
+    Attributes:
+        enabled: whether the coupling node adjusts ``a`` itself.
+        deviation_start, deviation_full: tip distance [m] where ``a`` starts to rise / reaches 1.
+        period: seconds between adjustments.
+    """
+
+    enabled: bool
+    deviation_start: float
+    deviation_full: float
+    period: float
+
+
+@dataclass(frozen=True)
+class CouplingConfig:
+    """Typed view of ``config/training.yaml``'s ``coupling`` and ``authority`` blocks.
+
+    Attributes:
+        stiffness: ``K`` [N m/rad, N m/rad, N/m], >= 0.
+        damping: ``B`` [N m s/rad, N m s/rad, N s/m], >= 0.
+        force_limit: bound of ``|K e + B e_dot|`` per joint [N m, N m, N], > 0.
+        peer_timeout: an older peer state drops the coupling term [s], > 0.
+        feedforward: :class:`LossFeedForward`.
+        authority_initial: ``a`` at start, in [0, 1].
+        ramp_time: duration of any change of ``a`` [s], >= 0 (0: a step).
+        automatic: :class:`AutomaticAuthority`.
+        source: the file read.
+    """
+
+    stiffness: np.ndarray
+    damping: np.ndarray
+    force_limit: np.ndarray
+    peer_timeout: float
+    feedforward: LossFeedForward
+    authority_initial: float
+    ramp_time: float
+    automatic: AutomaticAuthority
+    source: str
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "CouplingConfig":
+        """Read ``config/training.yaml`` (default: the one of :func:`config_dir`).
+
+        Raises:
+            ConfigError: the file is missing, or a key is missing or out of range (named as
+                ``<file>: coupling: field 'stiffness'`` and the like).
+        """
+        path = Path(path) if path is not None else config_dir() / "training.yaml"
+        raw = load_yaml(path)
+        return cls.from_mapping(raw, str(path))
+
+    @classmethod
+    def from_mapping(
+        cls, raw: Mapping[str, Any], source: str = "training.yaml"
+    ) -> "CouplingConfig":
+        """The same as :meth:`load` from an already parsed mapping (``source`` names it in errors).
+
+        Raises:
+            ConfigError: a key is missing or out of range (named).
+        """
+        coupling = _section(raw, "coupling", source)
+        cw = f"{source}: coupling"
+        ff = _section(coupling, "feedforward", cw)
+        fw = f"{cw}: feedforward"
+        eps = vector(ff, "velocity_epsilon", fw, nonnegative=True)
+        if np.any(eps <= 0):
+            raise ConfigError(f"{fw}: field 'velocity_epsilon' must be > 0, got {eps.tolist()}")
+        force_limit = vector(coupling, "force_limit", cw, nonnegative=True)
+        if np.any(force_limit <= 0):
+            raise ConfigError(f"{cw}: field 'force_limit' must be > 0, got {force_limit.tolist()}")
+        factors = {}
+        for key in ("viscous", "coulomb", "elasticity"):
+            factors[key] = check_number(ff.get(key), f"{fw}: field '{key}'", nonnegative=True)
+        authority = _section(raw, "authority", source)
+        aw = f"{source}: authority"
+        initial = number(authority, "initial", aw)
+        if not 0.0 <= initial <= 1.0:
+            raise ConfigError(f"{aw}: field 'initial' must be in [0, 1], got {initial!r}")
+        ramp_time = check_number(
+            authority.get("ramp_time"), f"{aw}: field 'ramp_time'", nonnegative=True
+        )
+        auto = _section(authority, "automatic", aw)
+        autow = f"{aw}: automatic"
+        enabled = auto.get("enabled")
+        if not isinstance(enabled, bool):
+            raise ConfigError(f"{autow}: field 'enabled' must be true or false, got {enabled!r}")
+        start = check_number(
+            auto.get("deviation_start"), f"{autow}: field 'deviation_start'", nonnegative=True
+        )
+        full = number(auto, "deviation_full", autow, positive=True)
+        if full <= start:
+            raise ConfigError(
+                f"{autow}: field 'deviation_full' ({full!r}) must be > deviation_start ({start!r})"
+            )
+        return cls(
+            stiffness=vector(coupling, "stiffness", cw, nonnegative=True),
+            damping=vector(coupling, "damping", cw, nonnegative=True),
+            force_limit=force_limit,
+            peer_timeout=number(coupling, "peer_timeout", cw, positive=True),
+            feedforward=LossFeedForward(velocity_epsilon=eps, **factors),
+            authority_initial=initial,
+            ramp_time=ramp_time,
+            automatic=AutomaticAuthority(
+                enabled=enabled,
+                deviation_start=start,
+                deviation_full=full,
+                period=number(auto, "period", autow, positive=True),
+            ),
+            source=source,
+        )
+
+
+# ---------------------------------------------------------------------- the law
+def check_authority(authority: float, what: str = "authority") -> float:
+    """``authority`` as a float in [0, 1].
+
+    Raises:
+        CouplingError: not a finite number in [0, 1] (the message gives the value).
+    """
+    a = check_number(authority, what, error=CouplingError)
+    if not 0.0 <= a <= 1.0:
+        raise CouplingError(f"{what} must be in [0, 1], got {authority!r}")
+    return a
+
+
+def weight(role: str, authority: float) -> float:
+    """The coupling weight of console ``role``: ``1 - a`` for the trainer, ``a`` for the trainee.
+
+    Raises:
+        CouplingError: unknown role or an authority outside [0, 1].
+    """
+    a = check_authority(authority)
+    if role == "trainer":
+        return 1.0 - a
+    if role == "trainee":
+        return a
+    raise CouplingError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
+
+
+def coupling_term(config: CouplingConfig, q, qd, q_peer, qd_peer) -> np.ndarray:
+    """``clip(K (q_peer - q) + B (qd_peer - qd), +-force_limit)`` per joint, before the weight.
+
+    Args:
+        config: the coupling gains.
+        q, qd: this console's position [rad, rad, m] and (filtered) velocity [rad/s, rad/s, m/s].
+        q_peer, qd_peer: the peer console's latest sample, the same units.
+
+    Returns:
+        (3,) effort [N m, N m, N], each entry within ``[-force_limit_k, +force_limit_k]``.
+
+    Raises:
+        CouplingError: an argument is not 3 finite numbers (named).
+    """
+    q, qd, q_peer, qd_peer = _states(q=q, qd=qd, q_peer=q_peer, qd_peer=qd_peer)
+    raw = config.stiffness * (q_peer - q) + config.damping * (qd_peer - qd)
+    return np.clip(raw, -config.force_limit, config.force_limit)
+
+
+def virtual_instrument(authority: float, q_trainer, qd_trainer, q_trainee, qd_trainee):
+    """The shared virtual instrument ``(q_v, qd_v) = a x_trainer + (1 - a) x_trainee``.
+
+    Returns:
+        ``(q_v, qd_v)``, two (3,) arrays [rad, rad, m] and [rad/s, rad/s, m/s].
+
+    Raises:
+        CouplingError: an authority outside [0, 1] or a state that is not 3 finite numbers.
+    """
+    a = check_authority(authority)
+    q_t, qd_t, q_s, qd_s = _states(
+        q_trainer=q_trainer, qd_trainer=qd_trainer, q_trainee=q_trainee, qd_trainee=qd_trainee
+    )
+    return a * q_t + (1.0 - a) * q_s, a * qd_t + (1.0 - a) * qd_s
+
+
+def loss_feedforward(model: ConsoleModel, feedforward: LossFeedForward, q, qd_v) -> np.ndarray:
+    """``f_v Fv qd_v + f_c Fc tanh(qd_v / v_eps) + f_e Ke q`` with ``model.joint_losses`` (3,).
+
+    The elasticity acts on the console's own ``q``, friction on the virtual instrument's velocity.
+
+    Raises:
+        CouplingError: ``q`` or ``qd_v`` is not 3 finite numbers.
+    """
+    q, qd_v = _states(q=q, qd_v=qd_v)
+    losses = model.joint_losses
+    return (
+        feedforward.viscous * losses.viscous * qd_v
+        + feedforward.coulomb * losses.coulomb * np.tanh(qd_v / feedforward.velocity_epsilon)
+        + feedforward.elasticity * losses.elasticity * q
+    )
+
+
+def coupling_effort(
+    config: CouplingConfig,
+    role: str,
+    authority: float,
+    model: ConsoleModel,
+    q,
+    qd,
+    q_peer,
+    qd_peer,
+    feedforward: bool = True,
+    *,
+    peer_age: float | None = None,
+) -> np.ndarray:
+    """The whole effort ``tau_i`` of console ``role`` (module docstring), before the rated clip.
+
+    ``tau_i = g(q) + losses(q, qd_v) + w_i * coupling_term(...)`` with ``g`` of ``model`` (the
+    controller's model, ``cad`` by default), ``qd_v`` the virtual instrument's velocity (the peer
+    is the trainee for the trainer and the other way round), ``losses`` only when
+    ``feedforward``. A stale peer (``peer_age`` > ``config.peer_timeout``; ``None`` = fresh), as
+    the native controller does: no coupling term and ``qd_v = qd`` (gravity and the losses of
+    the console's own state).
+
+    Args:
+        config: the coupling configuration.
+        role: ``"trainer"`` or ``"trainee"``.
+        authority: ``a`` in [0, 1].
+        model: the console's controller model (gravity, joint losses).
+        q, qd: this console's sample [rad, rad, m], [rad/s, rad/s, m/s] (filtered velocity).
+        q_peer, qd_peer: the peer console's latest sample, the same units.
+        feedforward: add the joint-loss feed-forward.
+        peer_age: how old the peer sample is [s] (>= 0), or None.
+
+    Returns:
+        (3,) effort [N m, N m, N].
+
+    Raises:
+        CouplingError: unknown role, authority outside [0, 1], a malformed state or peer age.
+    """
+    w = weight(role, authority)
+    a = float(authority)
+    q, qd, q_peer, qd_peer = _states(q=q, qd=qd, q_peer=q_peer, qd_peer=qd_peer)
+    stale = False
+    if peer_age is not None:
+        age = check_number(peer_age, "peer_age", nonnegative=True, error=CouplingError)
+        stale = age > config.peer_timeout
+    if stale:
+        term, qd_v = np.zeros(3), qd
+    else:
+        term = coupling_term(config, q, qd, q_peer, qd_peer)
+        own = a if role == "trainer" else 1.0 - a
+        qd_v = own * qd + (1.0 - own) * qd_peer
+    tau = model.gravity(q) + w * term
+    if feedforward:
+        tau = tau + loss_feedforward(model, config.feedforward, q, qd_v)
+    return tau
+
+
+def _states(**values) -> list[np.ndarray]:
+    out = []
+    for name, value in values.items():
+        try:
+            out.append(joint_vector(value, name))
+        except ValueError as exc:
+            raise CouplingError(str(exc)) from exc
+    return out
+
+
+# ---------------------------------------------------------------------- authority ramp
+class AuthorityRamp:
+    """The authority ``a`` with linear ramps: no step in force when it changes.
+
+    :meth:`set_target` starts a ramp from the current value to the target at the rate
+    ``|target - value| / ramp_time`` (so every change, however large, takes ``ramp_time``; a new
+    target mid-ramp starts a new ramp from where the value is). :meth:`advance` moves the value
+    by ``rate * dt`` toward the target and stops exactly on it. With the 1 kHz tick ``T`` the value
+    changes per tick by at most ``T / ramp_time`` (the whole range in ``ramp_time``).
+    A ``ramp_time`` of 0 sets the value at once.
+    """
+
+    def __init__(self, initial: float, ramp_time: float):
+        """
+        Args:
+            initial: ``a`` at start, in [0, 1].
+            ramp_time: default duration of a change [s], >= 0.
+
+        Raises:
+            CouplingError: ``initial`` outside [0, 1], or ``ramp_time`` negative or not finite.
+        """
+        self._value = check_authority(initial, "initial authority")
+        self.ramp_time = self._check_ramp_time(ramp_time)
+        self._target = self._value
+        self._rate = 0.0
+
+    @classmethod
+    def from_config(cls, config: CouplingConfig) -> "AuthorityRamp":
+        """The ramp at ``authority.initial`` with ``authority.ramp_time``."""
+        return cls(config.authority_initial, config.ramp_time)
+
+    @property
+    def value(self) -> float:
+        """The current authority ``a``."""
+        return self._value
+
+    @property
+    def target(self) -> float:
+        """Where the ramp is heading."""
+        return self._target
+
+    @property
+    def ramping(self) -> bool:
+        return self._value != self._target
+
+    def set_target(self, target: float, ramp_time: float | None = None) -> None:
+        """Ramp from the current value to ``target`` over ``ramp_time`` [s] (default: the
+        configured one).
+
+        Raises:
+            CouplingError: ``target`` outside [0, 1] (refused: the ramp is left as it was), or a
+                bad ``ramp_time``.
+        """
+        target = check_authority(target, "authority target")
+        duration = self.ramp_time if ramp_time is None else self._check_ramp_time(ramp_time)
+        self._target = target
+        if duration == 0.0:
+            self._value, self._rate = target, 0.0
+        else:
+            self._rate = abs(target - self._value) / duration
+
+    def advance(self, dt: float) -> float:
+        """Move ``dt`` seconds (>= 0) along the ramp; returns the new value.
+
+        Raises:
+            CouplingError: ``dt`` negative or not finite.
+        """
+        dt = check_number(dt, "dt", nonnegative=True, error=CouplingError)
+        step = self._rate * dt
+        if abs(self._target - self._value) <= step:
+            self._value = self._target
+        elif self._target > self._value:
+            self._value += step
+        else:
+            self._value -= step
+        return self._value
+
+    @staticmethod
+    def _check_ramp_time(ramp_time: float) -> float:
+        return check_number(ramp_time, "ramp_time", nonnegative=True, error=CouplingError)

@@ -579,7 +579,7 @@ class PairScenario:
     hold_time: float = 2.0
     amplitude: tuple[float, float, float] = (0.35, 0.35, 0.010)
     trainer_hand: Hand = Hand((0.5, 0.5, 150.0), (0.02, 0.02, 4.0), space="joint")
-    trainee_hand: Hand = Hand((0.02, 0.02, 5.0), (0.005, 0.005, 0.5), space="joint")
+    trainee_hand: Hand = Hand((0.02, 0.02, 5.0), (0.01, 0.01, 1.0), space="joint")
     controller_model: str = "cad"
     trainee_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
 

@@ -11,11 +11,12 @@ format_version: 1
 #   w_trainer = 1 - a, w_trainee = a, qd_v = a qd_trainer + (1 - a) qd_trainee
 # (the dominance-factor scheme: both consoles are drawn toward x_v = a x_trainer + (1 - a) x_trainee).
 coupling:
-  # Gains: stable to 10 extra ticks of peer delay at every a (docs/training.md, section stability:
-  # python -m arash_control.training.stability); d stiff enough that the trainee's tip follows
-  # within 100 um RMS at a = 1 (test/test_coupling_stability.py).
-  stiffness: [25.0, 20.0, 1200.0]    # K: N m/rad, N m/rad, N/m
-  damping: [0.5, 0.4, 6.0]           # B: N m s/rad, N m s/rad, N s/m (the velocity filter's lag bounds B)
+  # Gains (docs/training.md, section stability; python -m arash_control.training.stability):
+  # stable to 13 extra ticks of peer delay at a = 0.5 (any delay at a = 0 and 1), still to 8 with
+  # a quarter less viscous friction on the console than identified; d as stiff as that allows, so
+  # that the trainee's tip follows within 100 um RMS at a = 1 (test/test_coupling_stability.py).
+  stiffness: [25.0, 20.0, 1000.0]    # K: N m/rad, N m/rad, N/m
+  damping: [0.5, 0.4, 4.0]           # B: N m s/rad, N m s/rad, N s/m (the velocity filter's lag bounds B)
   force_limit: [0.3, 0.2, 2.5]       # |K e + B e_dot| bound per joint: N m, N m, N (+ max g + losses <= rated)
   peer_timeout: 0.02                 # s: an older peer state drops the coupling term (gravity only)
   feedforward:                       # joint losses compensated on qd_v (elasticity on q_i)

@@ -286,7 +286,8 @@ def test_two_emulated_consoles_coupled(config, case):
     # passive trainee's, its hand notwithstanding: the trainer's console follows the trainee's).
     amplitude = np.asarray(scenario.amplitude)
     if scenario.authority == 0.0:
-        assert np.all(np.ptp(result.q[0][moving], axis=0) < 0.1 * amplitude)
+        # (it gives way by about K_hand / (K_hand + K) of the target's travel: 0.13 on d)
+        assert np.all(np.ptp(result.q[0][moving], axis=0) < 0.25 * amplitude)
     else:
         assert np.all(np.ptp(result.q[1][moving], axis=0) > 0.5 * amplitude)
     # No fault: efforts inside the rated limits (the core would clip), speeds inside the guard.

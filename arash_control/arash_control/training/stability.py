@@ -152,6 +152,8 @@ class Options:
         gravity_mismatch: add the truth's gravity gradient to the plant and the controller
             model's (delayed) to the law: the emulator's ``identified`` truth against ``cad``.
         stiffness_scale, damping_scale: factors on the configured ``K``, ``B`` (what-ifs).
+        plant_viscous_scale: factor on the plant's viscous friction (what the physical damping
+            contributes; the feed-forward keeps the controller model's).
     """
 
     period: float = 0.001
@@ -160,6 +162,7 @@ class Options:
     gravity_mismatch: bool = False
     stiffness_scale: float = 1.0
     damping_scale: float = 1.0
+    plant_viscous_scale: float = 1.0
 
 
 @dataclass
@@ -281,7 +284,7 @@ def linear_console(
         raise StabilityError(str(exc)) from exc
     losses = truth.joint_losses
     mass = truth.mass_matrix(q0)
-    damping = np.diag(losses.viscous)
+    damping = np.diag(losses.viscous * options.plant_viscous_scale)
     stiffness = np.diag(losses.elasticity)
     if hand is not None:
         hand_k, hand_b = hand.joint_matrices(truth, q0)

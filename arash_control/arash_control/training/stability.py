@@ -30,6 +30,9 @@ the pair anywhere): :func:`spectral_radius` removes that invariant subspace (eig
 ``A s = s``) and returns the largest ``|lambda|`` of what is left; everything else, a neutral
 velocity mode included, counts.
 
+:func:`simulate_pair` is the nonlinear check beside it: two emulator plants
+(:class:`arash_driver.plant.ConsolePlant`) coupled through the oracle with the same timing.
+
 ``python -m arash_control.training.stability`` prints the table of docs/training.md.
 """
 

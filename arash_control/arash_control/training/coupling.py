@@ -23,8 +23,9 @@ oracle does not (so that a test can see how far inside the limits the law stays)
 This is the dominance-factor scheme of dual-user shared control (Khademian and Hashtrudi-Zaad,
 "Dual-user teleoperation systems: new multilateral shared control architecture and kinesthetic
 performance measures", IEEE/ASME Trans. Mechatronics 17(5), 2012: the dominance factor ``alpha``
-weights what each user feels of the other), in the joint-space form of the seed paper's refs. 13
-and 14 (Motaharifar, Heidari, Taghirad et al.; ref. 14 adjusts the authority online). Here both
+weights what each user feels of the other) for the training scheme of the seed paper's refs. 13
+(Heidari, Motaharifar, Taghirad, ICROM 2019) and 14 (Motaharifar, Taghirad, MSSP 135, 2020, which
+also adjusts the authority online), here in joint space between two identical consoles. Both
 consoles are drawn toward the virtual instrument ``x_v = a x_trainer + (1 - a) x_trainee``:
 ``x_v - x_i = w_i (x_j - x_i)``, so (before the clip) ``w_i K (x_j - x_i) = K (x_v - x_i)``: each
 console is impedance-controlled toward the virtual instrument with the full ``K, B``; the trainer

@@ -277,8 +277,8 @@ def test_two_coupled_consoles_follow_and_settle(model, name, authority, leader):
         assert np.all(np.abs(log["qd"][role]) < console.velocity_limit), name
     moving = tip_distance(model, log, 500, int(0.7 * seconds * 1000))
     if name.startswith(("trainer leads", "trainee leads")):
-        # the follower's tip stays on the leader's (a = 1 figure: <= 100 um RMS)
-        assert np.sqrt(np.mean(moving**2)) < 300e-6, name
+        # the follower's tip stays on the leader's within the figure (this loop is deterministic)
+        assert np.sqrt(np.mean(moving**2)) < 100e-6, name
     # No limit cycle: once the hand holds still, both consoles come to rest (the encoder's
     # quantisation leaves a hunting of a count or two) and their disagreement stays small.
     counts = console.calibration.joint_per_motor_rev / console.calibration.counts_per_motor_rev

@@ -138,3 +138,17 @@ scenarios:
     trainer: {path: tasks}
     trainee: {path: tasks}
     authority: [{t: 0.0, a: 1.0}, {t: 15.0, a: 0.5}]
+
+# ---------------------------------------------------------------- the session report
+# arash_control.training.report (ros_ws/training_report.sh); docs/training.md#the-session-report.
+report:
+  tremor_band: [8.0, 12.0]           # Hz: the tremor index band-passes the tip position here
+  filter_order: 4                    # Butterworth order of each filter edge (zero phase, FFT)
+  filter_settle: 0.5                 # s at each end of a recording left out of the tremor RMS
+  speed_cutoff: 3.0                  # Hz: the tip is low-passed here before its speed is taken
+  speed_threshold: 0.001             # m/s: "on task" while the low-passed tip moves faster
+  max_lag: 1.0                       # s: the trainee's lag behind the trainer is sought in +-max_lag
+  shape_spacing: 5.0e-6              # m: the trainer's path resampled by arc length for the
+                                     #    shape deviation (chord error <= spacing^2 / (8 radius))
+  shape_max_points: 20000            # the trainee points (evenly in time) the shape deviation uses
+  progress_period: 2.0               # s between progress lines on a long bag

@@ -17,11 +17,13 @@ recovery (:mod:`.mcap_scan`, :mod:`.bag_recovery`).
 from __future__ import annotations
 
 import importlib
+import json
+import math
 import os
 import subprocess
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import yaml
 from rosbags.interfaces import (
@@ -67,6 +69,7 @@ CUSTOM_DATA_KEYS = (
     "messages_written",  # YAML mapping topic -> count written
     "publisher_sequence_gaps",  # YAML mapping topic -> messages lost before the recorder
     "recovery_damage",  # YAML list: corrupted parts recover_bag skipped (only when there were)
+    "training",  # YAML mapping of a dual-user training session (TRAINING_KEYS; training bags only)
 )
 ARASH_FORMAT = "1"
 
@@ -188,3 +191,178 @@ def to_yaml(data: Any) -> str:
 def serialize_string(text: str) -> bytes:
     """CDR bytes of a ``std_msgs/msg/String``."""
     return bytes(TYPESTORE.serialize_cdr(TYPESTORE.types[STRING_TYPE](data=text), STRING_TYPE))
+
+
+# ------------------------------------------------------------------------- training sessions
+#: Custom-data key of a dual-user training session's metadata (a YAML mapping).
+TRAINING_KEY = "training"
+#: Where the two consoles' cores ran: one process (peer states through the rings), or two
+#: processes (peer states over DDS).
+TRAINING_ARRANGEMENTS = ("one_process", "two_process")
+#: The keys of the ``training`` mapping, in the order they are written.
+TRAINING_KEYS = (
+    "trainer",  # trainer ID (the recorder's trainer parameter)
+    "trainee",  # trainee ID (the recorder's trainee parameter)
+    "scenario",  # mapping: name, duration [s], hands, authority schedule, ...
+    "authority_schedule",  # [[t (s from the start), a], ...]: the authority a in [0, 1] set at t
+    "arrangement",  # one of TRAINING_ARRANGEMENTS
+    "coupling",  # mapping: the coupling block of config/training.yaml used
+    "namespaces",  # optional mapping {trainer: /trainer, trainee: /trainee}
+)
+DEFAULT_TRAINING_NAMESPACES = {"trainer": "/trainer", "trainee": "/trainee"}
+
+
+class TrainingMetadataError(BagError):
+    """A training session's metadata is malformed; the message names the field and the value."""
+
+
+def training_metadata(
+    value: str | Mapping[str, Any], *, trainer: str, trainee: str
+) -> dict[str, Any]:
+    """The checked ``training`` mapping of a session bag.
+
+    Args:
+        value: a JSON object (the recorder's ``training_metadata`` parameter) or a mapping, with
+            ``scenario``, ``authority_schedule``, ``arrangement``, ``coupling`` and optionally
+            ``trainer``, ``trainee``, ``namespaces``.
+        trainer, trainee: the session's names (the recorder's parameters). Names given in
+            ``value`` must equal them.
+
+    Returns:
+        A mapping with the keys of :data:`TRAINING_KEYS` (``namespaces`` filled with
+        :data:`DEFAULT_TRAINING_NAMESPACES` where not given).
+
+    Raises:
+        TrainingMetadataError: not JSON, not an object, a missing or unknown key, a name that
+            differs from the session's, a scenario without a name or with a bad duration, a
+            schedule that is not ``[[t, a], ...]`` with ``t >= 0`` non-decreasing and
+            ``0 <= a <= 1``, an unknown arrangement, a coupling that is not a mapping.
+    """
+    where = "training metadata"
+    if isinstance(value, str):
+        try:
+            value = json.loads(value)
+        except json.JSONDecodeError as exc:
+            raise TrainingMetadataError(f"{where} is not JSON: {exc}") from exc
+    if not isinstance(value, Mapping):
+        raise TrainingMetadataError(f"{where} must be a JSON object, got {type(value).__name__}")
+    unknown = sorted(set(value) - set(TRAINING_KEYS))
+    if unknown:
+        raise TrainingMetadataError(
+            f"{where}: unknown key(s) {unknown} (expected {list(TRAINING_KEYS)})"
+        )
+    for key in ("scenario", "authority_schedule", "arrangement", "coupling"):
+        if key not in value:
+            raise TrainingMetadataError(f"{where}: missing key {key!r}")
+    for key, name in (("trainer", trainer), ("trainee", trainee)):
+        if key in value and value[key] != name:
+            raise TrainingMetadataError(
+                f"{where}: {key} {value[key]!r} differs from the session's {key} {name!r}"
+            )
+    scenario = value["scenario"]
+    if not isinstance(scenario, Mapping) or not isinstance(scenario.get("name"), str):
+        raise TrainingMetadataError(
+            f"{where}: scenario must be a mapping with a string 'name', got {scenario!r}"
+        )
+    if "duration" in scenario and not _positive_number(scenario["duration"]):
+        raise TrainingMetadataError(
+            f"{where}: scenario duration must be a number of seconds > 0, "
+            f"got {scenario['duration']!r}"
+        )
+    schedule = _authority_schedule(value["authority_schedule"], f"{where}: authority_schedule")
+    if value["arrangement"] not in TRAINING_ARRANGEMENTS:
+        raise TrainingMetadataError(
+            f"{where}: arrangement must be one of {TRAINING_ARRANGEMENTS}, "
+            f"got {value['arrangement']!r}"
+        )
+    if not isinstance(value["coupling"], Mapping):
+        raise TrainingMetadataError(
+            f"{where}: coupling must be a mapping (config/training.yaml's coupling block), "
+            f"got {value['coupling']!r}"
+        )
+    namespaces = dict(DEFAULT_TRAINING_NAMESPACES)
+    given = value.get("namespaces", {})
+    if not isinstance(given, Mapping) or set(given) - set(namespaces):
+        raise TrainingMetadataError(
+            f"{where}: namespaces must map trainer/trainee to a namespace, got {given!r}"
+        )
+    for role, ns in given.items():
+        if not isinstance(ns, str) or not ns.strip("/"):
+            raise TrainingMetadataError(f"{where}: namespaces.{role} must be a name, got {ns!r}")
+        namespaces[role] = "/" + ns.strip("/")
+    return {
+        "trainer": trainer,
+        "trainee": trainee,
+        "scenario": _plain_data(scenario),
+        "authority_schedule": schedule,
+        "arrangement": value["arrangement"],
+        "coupling": _plain_data(value["coupling"]),
+        "namespaces": namespaces,
+    }
+
+
+def read_training_metadata(custom: Mapping[str, str]) -> dict[str, Any] | None:
+    """The ``training`` mapping of a bag's custom data; None when the bag has none.
+
+    Raises:
+        TrainingMetadataError: it is there but malformed.
+    """
+    text = custom.get(TRAINING_KEY)
+    if not text:
+        return None
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise TrainingMetadataError(f"the bag's training metadata is not YAML: {exc}") from exc
+    if not isinstance(value, Mapping):
+        raise TrainingMetadataError(
+            f"the bag's training metadata is not a mapping: {type(value).__name__}"
+        )
+    return training_metadata(
+        value,
+        trainer=str(value.get("trainer", custom.get("trainer", ""))),
+        trainee=str(value.get("trainee", custom.get("trainee", ""))),
+    )
+
+
+def _positive_number(value: Any) -> bool:
+    return (
+        not isinstance(value, bool)
+        and isinstance(value, (int, float))
+        and math.isfinite(value)
+        and value > 0
+    )
+
+
+def _authority_schedule(value: Any, where: str) -> list[list[float]]:
+    if not isinstance(value, (list, tuple)) or not value:
+        raise TrainingMetadataError(
+            f"{where} must be a non-empty list [[t, a], ...], got {value!r}"
+        )
+    out: list[list[float]] = []
+    for k, entry in enumerate(value):
+        ok = isinstance(entry, (list, tuple)) and len(entry) == 2
+        ok = ok and all(
+            not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x)
+            for x in entry
+        )
+        if not ok:
+            raise TrainingMetadataError(f"{where}[{k}] must be [t, a] (numbers), got {entry!r}")
+        t, a = float(entry[0]), float(entry[1])
+        if t < 0 or (out and t < out[-1][0]):
+            raise TrainingMetadataError(
+                f"{where}[{k}]: t = {t} s must be >= 0 and not before the previous entry"
+            )
+        if not 0.0 <= a <= 1.0:
+            raise TrainingMetadataError(f"{where}[{k}]: authority a = {a} is outside [0, 1]")
+        out.append([t, a])
+    return out
+
+
+def _plain_data(value: Any) -> Any:
+    """Mappings and sequences as dicts and lists (YAML- and JSON-safe)."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain_data(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain_data(v) for v in value]
+    return value

@@ -74,6 +74,7 @@ from .bag_metadata import (
     DEFAULT_STORAGE,
     STORAGE_CHOICES,
     STRING_TYPE,
+    TRAINING_KEY,
     TYPESTORE,
     BagError,
     BagWriteError,
@@ -83,6 +84,7 @@ from .bag_metadata import (
     session_folder_name,
     software_version,
     to_yaml,
+    training_metadata,
     utc_iso,
 )
 from .bag_writer import BagWriter
@@ -154,8 +156,15 @@ class BagRecorder(Node):
     folder; '' = a dated folder under ``sessions_dir``), ``sessions_dir``, ``trainee``,
     ``trainer``, ``note``, ``storage`` (mcap|sqlite3), ``console_namespace``, ``topics`` (list;
     empty = the defaults), ``queue_depth``, ``discovery_period`` [s], ``flush_period`` [s],
-    ``status_period`` [s], ``software_version``, ``test_fail_after_messages`` (test hook: -1 =
-    off). The node has no parameter services (set them at start-up) and no /rosout.
+    ``status_period`` [s], ``software_version``, ``training_metadata`` (a JSON object: a
+    dual-user training session's scenario, authority schedule, arrangement and coupling, stored
+    as the ``training`` custom data; '' = not a training session; see
+    :func:`~arash_control.session.bag_metadata.training_metadata`),
+    ``test_fail_after_messages`` (test hook: -1 = off). The node has no parameter services (set
+    them at start-up) and no /rosout.
+
+    Raises:
+        TrainingMetadataError: ``training_metadata`` is malformed (names the field).
     """
 
     def __init__(self, *, parameter_overrides: list[Parameter] | None = None):
@@ -187,6 +196,13 @@ class BagRecorder(Node):
         self._status_period = declare("status_period", 10.0).value
         self._software_version = declare("software_version", "").value
         self._fail_after = declare("test_fail_after_messages", -1).value
+        training_text = declare("training_metadata", "").value
+        # Checked before the bag exists: a malformed schedule must not leave an empty bag behind.
+        training = (
+            training_metadata(training_text, trainer=self._trainer, trainee=self._trainee)
+            if training_text
+            else None
+        )
         self._namespace = "/" + self._namespace.strip("/")
         requested = list(topics) if topics else list(DEFAULT_TOPICS)
         self.topics = [resolve_topic(t, self._namespace) for t in requested]
@@ -212,6 +228,8 @@ class BagRecorder(Node):
             "controller_config": "",
             "topics_requested": to_yaml(self.topics).strip(),
         }
+        if training is not None:
+            custom[TRAINING_KEY] = to_yaml(training).strip()
         self.writer = ThreadedBagWriter(
             BagWriter(
                 self.bag_path,
@@ -584,6 +602,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--trainee", help="trainee ID")
     parser.add_argument("--trainer", help="trainer ID")
     parser.add_argument("--note", help="free-text note")
+    parser.add_argument(
+        "--training-metadata",
+        metavar="JSON",
+        help="a dual-user training session's metadata (scenario, authority_schedule, "
+        "arrangement, coupling) as a JSON object",
+    )
     parser.add_argument("--storage", choices=STORAGE_CHOICES, help="storage plugin (default mcap)")
     parser.add_argument("--ns", help=f"console namespace (default {DEFAULT_NAMESPACE})")
     parser.add_argument("--queue-depth", type=int, help="subscription queue depth (default 1000)")
@@ -606,6 +630,7 @@ def _overrides(args: argparse.Namespace) -> list[Parameter]:
         "trainee": args.trainee,
         "trainer": args.trainer,
         "note": args.note,
+        "training_metadata": args.training_metadata,
         "storage": args.storage,
         "console_namespace": args.ns,
         "queue_depth": args.queue_depth,

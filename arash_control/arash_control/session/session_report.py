@@ -44,8 +44,8 @@ import yaml
 from arash_dynamics import JOINT_NAMES, ConsoleConfig, ConsoleModel
 
 from .bag_metadata import CONTROLLER_CONFIG_TOPIC, BagError
-from .bag_reader import BagInfo, bag_info, deserialize, iter_raw
-from .bag_recovery import BagCorruptError, check_bag
+from .bag_reader import BagInfo, RawMessage, bag_info, deserialize, iter_raw
+from .bag_recovery import BagCheck, BagCorruptError, check_bag
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 JOY = "sensor_msgs/msg/Joy"
@@ -160,99 +160,155 @@ def load_session(
     Raises:
         BagError: the bag cannot be read.
     """
-    bag = Path(bag)
     info = bag_info(bag)
     ns = console_namespace(info)
-    topic_of = {name: f"{ns.rstrip('/')}/{name}" for name in REPORT_TOPICS}
-    wanted = {t for t in topic_of.values() if t in info.topics}
-    data = SessionData(
-        bag=bag,
-        namespace=ns,
-        custom=info.custom_data,
-        topic_counts={t: s.count for t, s in info.topics.items()},
-    )
-    rows: dict[str, list] = {"measured": [], "setpoint": [], "command": [], "buttons": []}
-    bridge: list[tuple[int, int]] = []
+    return load_consoles(bag, [ns], info=info, settings=settings, progress=progress)[ns]
+
+
+#: Called for a message of ``other_topics`` in :func:`load_consoles`: (raw message, decoded).
+OtherHandler = Callable[[RawMessage, Any], None]
+
+
+def load_consoles(
+    bag: str | Path,
+    namespaces: Sequence[str],
+    *,
+    info: BagInfo | None = None,
+    settings: ReportSettings = ReportSettings(),
+    progress: Callable[[str], None] | None = None,
+    other_topics: Sequence[str] = (),
+    on_other: OtherHandler | None = None,
+) -> dict[str, SessionData]:
+    """Read the report's topics of several consoles (and ``other_topics``) in one pass.
+
+    Args:
+        namespaces: console namespaces, e.g. ``["/trainer", "/trainee"]``.
+        info: the bag's :func:`bag_info` when the caller has it already.
+        other_topics: further topics to read; each decoded message goes to ``on_other``
+            (undecodable ones are counted in the first console's ``skipped``).
+
+    Returns:
+        A :class:`SessionData` per namespace (the keys as given).
+
+    Raises:
+        BagError: the bag cannot be read.
+    """
+    bag = Path(bag)
+    info = info if info is not None else bag_info(bag)
+    readers = {ns: _ConsoleRows(bag, ns, info) for ns in namespaces}
+    route = {topic: reader for reader in readers.values() for topic in reader.kind_of}
+    others = {t for t in other_topics if t in info.topics}
+    wanted = {t for t in route if t in info.topics} | others
+    first = readers[namespaces[0]] if namespaces else None
     total = max(1, sum(info.topics[t].count for t in wanted))
     done = 0
     last_report = time.monotonic()
-    kind_of = {
-        topic_of["measured_js"]: "measured",
-        topic_of["setpoint_js"]: "setpoint",
-        topic_of["servo_jf"]: "command",
-    }
-
-    def skip(reason: str) -> None:
-        data.skipped[reason] = data.skipped.get(reason, 0) + 1
-
     for raw in iter_raw(bag, wanted):
         done += 1
         if progress is not None and time.monotonic() - last_report >= settings.progress_period_s:
             last_report = time.monotonic()
             progress(f"reading {bag.name}: {100.0 * done / total:.0f} % ({done}/{total} messages)")
+        reader = route.get(raw.topic)
         try:
             msg = deserialize(raw)
         except BagError:
-            skip(f"{raw.topic}: undecodable")
+            if reader is not None or first is not None:
+                (reader or first).skip(f"{raw.topic}: undecodable")
             continue
-        if raw.topic in kind_of and raw.msgtype == JOINT_STATE:
+        if reader is not None:
+            reader.add(raw, msg)
+        elif on_other is not None:
+            on_other(raw, msg)
+    if progress is not None:
+        progress(f"reading {bag.name}: 100 % ({done} messages)")
+    return {ns: reader.finish() for ns, reader in readers.items()}
+
+
+class _ConsoleRows:
+    """The rows of one console's topics while a bag is read (see :func:`load_consoles`)."""
+
+    def __init__(self, bag: Path, ns: str, info: BagInfo):
+        self.topic_of = {name: f"{ns.rstrip('/')}/{name}" for name in REPORT_TOPICS}
+        self.kind_of = {topic: name for name, topic in self.topic_of.items()}
+        self.data = SessionData(
+            bag=bag,
+            namespace=ns,
+            custom=info.custom_data,
+            topic_counts={t: s.count for t, s in info.topics.items()},
+        )
+        self.rows: dict[str, list] = {
+            "measured_js": [],
+            "setpoint_js": [],
+            "servo_jf": [],
+            "buttons": [],
+        }
+        self.bridge: list[tuple[int, int]] = []
+
+    def skip(self, reason: str) -> None:
+        self.data.skipped[reason] = self.data.skipped.get(reason, 0) + 1
+
+    def add(self, raw: RawMessage, msg: Any) -> None:
+        kind = self.kind_of[raw.topic]
+        data = self.data
+        if kind in ("measured_js", "setpoint_js", "servo_jf") and raw.msgtype == JOINT_STATE:
             fields = _joint_fields(msg)
             if fields is None:
-                skip(f"{raw.topic}: wrong names, lengths or non-finite values")
-                continue
-            rows[kind_of[raw.topic]].append((_stamp(msg, raw.timestamp), fields))
-            if kind_of[raw.topic] == "measured":
-                bridge.append((raw.timestamp, rows["measured"][-1][0]))
-        elif raw.topic == topic_of["buttons"] and raw.msgtype == JOY:
+                self.skip(f"{raw.topic}: wrong names, lengths or non-finite values")
+                return
+            self.rows[kind].append((_stamp(msg, raw.timestamp), fields))
+            if kind == "measured_js":
+                self.bridge.append((raw.timestamp, self.rows[kind][-1][0]))
+        elif kind == "buttons" and raw.msgtype == JOY:
             pressed = [int(b) != 0 for b in list(msg.buttons)[: len(BUTTON_NAMES)]]
             pressed += [False] * (len(BUTTON_NAMES) - len(pressed))
-            rows["buttons"].append((raw.timestamp, pressed))  # receive time: see the clock bridge
-        elif raw.topic == topic_of["operating_state"] and raw.msgtype == STRING:
+            self.rows["buttons"].append((raw.timestamp, pressed))  # receive time: clock bridge
+        elif kind == "operating_state" and raw.msgtype == STRING:
             data.states.append((raw.timestamp, str(msg.data)))
-        elif raw.topic == topic_of[CONTROLLER_CONFIG_TOPIC] and raw.msgtype == STRING:
+        elif kind == CONTROLLER_CONFIG_TOPIC and raw.msgtype == STRING:
             try:
                 config = yaml.safe_load(msg.data) or {}
             except yaml.YAMLError:
-                skip(f"{raw.topic}: not YAML")
-                continue
+                self.skip(f"{raw.topic}: not YAML")
+                return
             data.configs.append((raw.timestamp, config if isinstance(config, dict) else {}))
         else:
-            skip(f"{raw.topic}: unexpected type {raw.msgtype}")
-    if progress is not None:
-        progress(f"reading {bag.name}: 100 % ({done} messages)")
+            self.skip(f"{raw.topic}: unexpected type {raw.msgtype}")
 
-    def series(items: list, key: str) -> Series | None:
-        picked = [(t, f[key]) for t, f in items if key in f]
-        if not picked:
-            return None
-        picked.sort(key=lambda item: item[0])
-        return Series(
-            np.array([t for t, _ in picked], dtype=np.int64), np.array([v for _, v in picked])
-        )
+    def finish(self) -> SessionData:
+        data, rows, bridge = self.data, self.rows, self.bridge
 
-    if bridge:
-        bridge.sort()
-        data.clock_bridge = (
-            np.array([r for r, _ in bridge], dtype=np.int64),
-            np.array([s for _, s in bridge], dtype=np.int64),
-        )
-    data.position = series(rows["measured"], "position")
-    if data.position is not None:
-        with_velocity = [
-            (t, f) for t, f in rows["measured"] if "position" in f and "velocity" in f
-        ]
-        if len(with_velocity) == len(data.position):
-            data.velocity = series(with_velocity, "velocity")
-    data.measured_effort = series(rows["measured"], "effort")
-    data.setpoint = series(rows["setpoint"], "position")
-    data.command = series(rows["command"], "effort")
-    if rows["buttons"]:
-        rows["buttons"].sort(key=lambda item: item[0])
-        data.buttons = Series(
-            np.array([_on_sample_clock(data, t) for t, _ in rows["buttons"]], dtype=np.int64),
-            np.array([b for _, b in rows["buttons"]], dtype=float),
-        )
-    return data
+        def series(items: list, key: str) -> Series | None:
+            picked = [(t, f[key]) for t, f in items if key in f]
+            if not picked:
+                return None
+            picked.sort(key=lambda item: item[0])
+            return Series(
+                np.array([t for t, _ in picked], dtype=np.int64), np.array([v for _, v in picked])
+            )
+
+        if bridge:
+            bridge.sort()
+            data.clock_bridge = (
+                np.array([r for r, _ in bridge], dtype=np.int64),
+                np.array([s for _, s in bridge], dtype=np.int64),
+            )
+        data.position = series(rows["measured_js"], "position")
+        if data.position is not None:
+            with_velocity = [
+                (t, f) for t, f in rows["measured_js"] if "position" in f and "velocity" in f
+            ]
+            if len(with_velocity) == len(data.position):
+                data.velocity = series(with_velocity, "velocity")
+        data.measured_effort = series(rows["measured_js"], "effort")
+        data.setpoint = series(rows["setpoint_js"], "position")
+        data.command = series(rows["servo_jf"], "effort")
+        if rows["buttons"]:
+            rows["buttons"].sort(key=lambda item: item[0])
+            data.buttons = Series(
+                np.array([on_sample_clock(data, t) for t, _ in rows["buttons"]], dtype=np.int64),
+                np.array([b for _, b in rows["buttons"]], dtype=float),
+            )
+        return data
 
 
 # -------------------------------------------------------------------------------------- metrics
@@ -409,19 +465,21 @@ def compute_metrics(
     else:
         metrics["buttons"] = _button_use(data, t0)
     metrics["operating_states"] = [
-        {"t_s": (_on_sample_clock(data, t) - t0) / 1e9, "state": s} for t, s in data.states
+        {"t_s": (on_sample_clock(data, t) - t0) / 1e9, "state": s} for t, s in data.states
     ]
     metrics["controller_modes"] = _mode_changes(data, t0)
     return metrics, unavailable, arrays
 
 
-def _on_sample_clock(data: SessionData, receive_ns: int) -> int:
-    """A receive time [ns] as a time on the samples' clock: the stamp of the measured_js received
-    at that moment (interpolated; clamped to the first and last sample)."""
+def on_sample_clock(data: SessionData, receive_ns: Any) -> Any:
+    """A receive time [ns] (an int, or an array of them) as a time on the samples' clock: the
+    stamp of the measured_js received at that moment (interpolated; clamped to the first and
+    last sample)."""
     if data.clock_bridge is None:
         return receive_ns
     received, stamps = data.clock_bridge
-    return int(np.interp(receive_ns, received, stamps))
+    mapped = np.interp(receive_ns, received, stamps)
+    return int(mapped) if np.ndim(mapped) == 0 else mapped.astype(np.int64)
 
 
 def _session_start(data: SessionData) -> int:
@@ -430,7 +488,7 @@ def _session_start(data: SessionData) -> int:
     firsts = [
         s.t_ns[0] for s in (data.setpoint, data.command, data.buttons) if s is not None and len(s)
     ]
-    firsts += [_on_sample_clock(data, t) for t, _ in data.states[:1] + data.configs[:1]]
+    firsts += [on_sample_clock(data, t) for t, _ in data.states[:1] + data.configs[:1]]
     return int(min(firsts)) if firsts else 0
 
 
@@ -514,7 +572,7 @@ def _mode_changes(data: SessionData, t0: int) -> list[dict[str, Any]]:
         if key != last:
             out.append(
                 {
-                    "t_s": (_on_sample_clock(data, t) - t0) / 1e9,
+                    "t_s": (on_sample_clock(data, t) - t0) / 1e9,
                     "mode": key[0],
                     "control_law": key[1],
                     "trajectory": key[2],
@@ -525,6 +583,28 @@ def _mode_changes(data: SessionData, t0: int) -> list[dict[str, Any]]:
 
 
 # ---------------------------------------------------------------------------------------- plots
+def plot_writer(out: Path) -> tuple[Any, Callable[[Any, str], None], list[str]]:
+    """The reports' plotting set-up: ``(pyplot, save, written)``.
+
+    ``pyplot`` uses the Agg backend (no display); ``save(fig, name)`` lays the figure out, writes
+    ``out/name`` (PNG, 90 dpi), closes it and appends ``name`` to ``written``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written: list[str] = []
+
+    def save(fig: Any, name: str) -> None:
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=90)
+        plt.close(fig)
+        written.append(name)
+
+    return plt, save, written
+
+
 def make_plots(
     data: SessionData,
     metrics: dict[str, Any],
@@ -534,19 +614,7 @@ def make_plots(
     model: ConsoleModel,
 ) -> list[str]:
     """Write the PNG plots that the data allows; returns their file names."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    written: list[str] = []
-
-    def save(fig, name: str) -> None:
-        fig.tight_layout()
-        fig.savefig(out / name, dpi=90)
-        plt.close(fig)
-        written.append(name)
-
+    plt, save, written = plot_writer(out)
     t_events = _event_lines(data, metrics)
     if "tip" in arrays:
         tip = arrays["tip"] * 1e3
@@ -725,20 +793,11 @@ def write_report(
     """
     bag = Path(bag)
     out = Path(out) if out is not None else bag / "report"
-    bag_info(bag)  # first: not a bag, or an unrecovered one, is said as such
-    if progress is not None:
-        progress(f"checking {bag.name}")
-    check = check_bag(bag)
-    if not check.ok:
-        # Figures from damaged data would look like a trainee's: refuse, name the damage.
-        raise BagCorruptError(check)
+    check = check_storage(bag, progress)
     data = load_session(
         bag, settings=settings, progress=progress
     )  # first: a bad bag creates nothing
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ReportError(f"cannot create the report folder {out}: {exc.strerror or exc}") from exc
+    make_folder(out)
     model = ConsoleModel.load(settings.params)
     if progress is not None:
         progress("computing metrics")
@@ -757,24 +816,9 @@ def write_report(
         "start_time",
         "stop_reason",
     )
-    recovery_damage = yaml.safe_load(data.custom.get("recovery_damage", "")) or []
     content = {
         "bag": str(bag),
-        "integrity": {
-            "storage": check.storage,
-            "intact": True,
-            "checked": (
-                "chunk, data and summary CRCs"
-                if check.crc_checked
-                else "structure only (no CRCs in this bag)"
-            )
-            if check.storage == "mcap"
-            else "sqlite3 quick_check (no checksums of the data)",
-            "chunks": check.chunks,
-            "messages": check.messages,
-            # A bag rebuilt by recover_bag from damaged parts: what was skipped then.
-            "recovery_damage": recovery_damage,
-        },
+        "integrity": integrity_summary(check, data.custom),
         "session": {k: data.custom.get(k) for k in session_keys if k in data.custom},
         "topics": data.topic_counts,
         "missing_topics": missing,
@@ -784,16 +828,71 @@ def write_report(
         "plots": plots,
         "settings": asdict(settings),
     }
-    try:
-        (out / "report.json").write_text(
-            json.dumps(content, indent=2, default=_json_default) + "\n", encoding="utf-8"
-        )
-    except OSError as exc:
-        raise ReportError(f"cannot write {out / 'report.json'}: {exc.strerror or exc}") from exc
+    write_text(out / "report.json", json.dumps(content, indent=2, default=json_default) + "\n")
     return Report(out, content, plots)
 
 
-def _json_default(value: Any) -> Any:
+def check_storage(bag: Path, progress: Callable[[str], None] | None = None) -> BagCheck:
+    """Check a bag before a report: its metadata, then its storage file.
+
+    Raises:
+        BagError: not a bag, or one not closed cleanly (said as such).
+        BagCorruptError: the storage file is damaged (each damaged part named).
+    """
+    bag_info(bag)  # first: not a bag, or an unrecovered one, is said as such
+    if progress is not None:
+        progress(f"checking {bag.name}")
+    check = check_bag(bag)
+    if not check.ok:
+        # Figures from damaged data would look like a trainee's: refuse, name the damage.
+        raise BagCorruptError(check)
+    return check
+
+
+def integrity_summary(check: BagCheck, custom: dict[str, str]) -> dict[str, Any]:
+    """The ``integrity`` block of a report: what was checked, and what recovery skipped."""
+    return {
+        "storage": check.storage,
+        "intact": True,
+        "checked": (
+            "chunk, data and summary CRCs"
+            if check.crc_checked
+            else "structure only (no CRCs in this bag)"
+        )
+        if check.storage == "mcap"
+        else "sqlite3 quick_check (no checksums of the data)",
+        "chunks": check.chunks,
+        "messages": check.messages,
+        # A bag rebuilt by recover_bag from damaged parts: what was skipped then.
+        "recovery_damage": yaml.safe_load(custom.get("recovery_damage", "")) or [],
+    }
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write one report file.
+
+    Raises:
+        ReportError: it cannot be written (the OS reason).
+    """
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise ReportError(f"cannot write {path}: {exc.strerror or exc}") from exc
+
+
+def make_folder(out: Path) -> None:
+    """Create the report folder.
+
+    Raises:
+        ReportError: it cannot be created (the OS reason).
+    """
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ReportError(f"cannot create the report folder {out}: {exc.strerror or exc}") from exc
+
+
+def json_default(value: Any) -> Any:
     if isinstance(value, (np.floating, np.integer)):
         return value.item()
     if isinstance(value, np.ndarray):
@@ -842,19 +941,29 @@ def main(args: Sequence[str] | None = None) -> int:
     parser.add_argument("bag", help="bag folder")
     parser.add_argument("--out", help="output folder (default BAG/report)")
     cli = parser.parse_args(args)
+    return run_report_cli(
+        "report", lambda progress: write_report(cli.bag, cli.out, progress=progress), summary_text
+    )
+
+
+def run_report_cli(
+    prog: str, write: Callable[[Callable[[str], None]], Any], summary: Callable[[Any], str]
+) -> int:
+    """Run a report for a CLI: progress on stderr as ``prog: ...``, the summary on stdout.
+
+    Returns:
+        0 written; 1 the bag cannot be read or the report written; 3 the storage file is
+        damaged (the error names each damaged part; nothing written).
+    """
     try:
-        report = write_report(
-            cli.bag,
-            cli.out,
-            progress=lambda text: print(f"report: {text}", file=sys.stderr, flush=True),
-        )
+        report = write(lambda text: print(f"{prog}: {text}", file=sys.stderr, flush=True))
     except BagCorruptError as exc:
-        print(f"report: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 3
     except BagError as exc:
-        print(f"report: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 1
-    print(summary_text(report))
+    print(summary(report))
     return 0
 
 

@@ -104,7 +104,9 @@ def trainee_force(t):
 
 def float64_cdr(value: float) -> bytes:
     return bytes(
-        TS.serialize_cdr(TS.types["std_msgs/msg/Float64"](data=float(value)), "std_msgs/msg/Float64")
+        TS.serialize_cdr(
+            TS.types["std_msgs/msg/Float64"](data=float(value)), "std_msgs/msg/Float64"
+        )
     )
 
 
@@ -146,7 +148,9 @@ def build_training_bag(path, *, skip=(), samples: int = N) -> None:
     custom = {
         "trainee": "T-017",
         "trainer": "dr-a",
-        TRAINING_KEY: bagio.to_yaml(training_metadata(metadata(), trainer="dr-a", trainee="T-017")),
+        TRAINING_KEY: bagio.to_yaml(
+            training_metadata(metadata(), trainer="dr-a", trainee="T-017")
+        ),
     }
     with bagio.BagWriter(path, custom_data=custom) as bag:
         topics = []
@@ -203,7 +207,9 @@ def test_butterworth_gain_edges_and_centre():
     assert gain[:2] == pytest.approx([1 / math.sqrt(2)] * 2, rel=1e-12)  # -3 dB at the edges
     assert gain[2] == pytest.approx(1.0, abs=1e-15)
     assert gain[3] == pytest.approx(1 / math.sqrt(1 + 0.1**8), rel=1e-12)  # x = (100-96)/40
-    assert gain[4] < 1e-8 and gain[5] < 1e-4
+    for k in (4, 5):  # far from the band: |x|^-order
+        x = (f[k] ** 2 - 96.0) / (f[k] * 4.0)
+        assert gain[k] == pytest.approx(1 / math.sqrt(1 + x**8), rel=1e-12) and gain[k] < 1e-3
     low = mx.butterworth_gain(np.array([0.0, 3.0]), order=4, high=3.0)
     assert low == pytest.approx([1.0, 1 / math.sqrt(2)], rel=1e-12)
     with pytest.raises(mx.MetricsError, match="low < high"):
@@ -217,8 +223,10 @@ def test_zero_phase_band_pass_keeps_a_tremor_in_place_and_removes_a_slow_motion(
     out = mx.zero_phase_filter(
         slow + fast, FS, lambda f: mx.butterworth_gain(f, order=4, low=8.0, high=12.0)
     )
-    inner = slice(500, -500)
-    # Zero phase and unit gain at 10 Hz: the band signal is the tremor itself, sample by sample.
+    # Zero phase and unit gain at 10 Hz: the band signal is the tremor itself, sample by sample,
+    # 1 s away from the ends (the reflected extension is not the sine's continuation: 2 % of A
+    # remains 0.5 s from an end, 0.2 % at 1 s; the tremor RMS leaves out filter_settle).
+    inner = slice(1000, -1000)
     assert np.max(np.abs(out[inner] - fast[inner])) < 0.01 * A
 
 
@@ -268,13 +276,15 @@ def test_known_answers(known):
     assert dev["shape_deviation_max_um"] == pytest.approx(A * 1e6, rel=0.01)
 
     # The coupling node's tip distance (written from the analytic distance) against FK.
+    # The first, at t = 0, comes before the trainer's first sample (0.4 ms): no distance there.
     recorded = m["recorded_tip_distance_um"]
-    assert recorded["difference_max"] < 0.01 and recorded["samples"] == N // 10
+    assert recorded["difference_max"] < 0.01 and recorded["samples"] == N // 10 - 1
 
     # Authority: piecewise linear, so the trapezoids are exact; each sample holds for 10 ms.
     a = m["authority"]
     t_a = np.arange(0, N, 10) / FS
-    assert a["mean"] == pytest.approx((3.0 + 0.75 + 1.5 + 0.25) / t_a[-1], rel=1e-9)
+    # (rel 1e-6: receive times reach the samples' clock through float64 ns, ~0.1 us apart)
+    assert a["mean"] == pytest.approx((3.0 + 0.75 + 1.5 + 0.25) / t_a[-1], rel=1e-6)
     assert a["initial"] == 1.0 and a["final"] == 0.0
     assert a["trainer_led_s"] == pytest.approx(4.0, abs=0.011)  # a > 0.5 before 4 s
     assert a["trainee_led_s"] == pytest.approx(t_a[-1] - 7.0, abs=0.011)  # a < 0.5 after 7 s
@@ -287,7 +297,9 @@ def test_known_answers(known):
     # Forces: |F|^2 = 0.01 sin^2(pi t) + 0.04 (the trainer's is half).
     f = m["force_N"]
     mean_square = FORCE_AMPLITUDE**2 * np.mean(np.sin(math.pi * t_a) ** 2) + FORCE_OFFSET**2
-    assert f["trainee"]["max"] == pytest.approx(math.hypot(FORCE_AMPLITUDE, FORCE_OFFSET), rel=1e-4)
+    assert f["trainee"]["max"] == pytest.approx(
+        math.hypot(FORCE_AMPLITUDE, FORCE_OFFSET), rel=1e-4
+    )
     assert f["trainee"]["rms"] == pytest.approx(math.sqrt(mean_square), rel=2e-3)
     assert f["trainee"]["rms_z"] == pytest.approx(FORCE_OFFSET, rel=1e-12)
     assert f["trainer"]["rms"] == pytest.approx(f["trainee"]["rms"] / 2, rel=1e-9)
@@ -325,7 +337,8 @@ def test_cli_end_to_end(known, tmp_path):
     markdown = (out / "report.md").read_text()
     assert "tremor RMS [um]" in markdown and "![tip_paths](tip_paths.png)" in markdown
     assert "training_report: reading session: 100 %" in done.stderr
-    assert "trainee: tremor RMS 14.1" in done.stdout and summary_text(report) in done.stdout
+    assert "trainee: tremor RMS 14.1" in done.stdout
+    assert summary_text(report).splitlines()[1:] == done.stdout.splitlines()[1:]
 
 
 # ----------------------------------------------------------------------------- bad bags
@@ -356,7 +369,9 @@ def test_missing_optional_topics_are_said_and_the_rest_reported(tmp_path):
     assert "recorded_tip_distance_um" in unavailable
     assert "forces.png" not in report.plots and "tip_paths.png" in report.plots
     assert report.content["metrics"]["trainer"]["path_length_mm"] > 0
-    assert "missing topic `/training/trainer_force`" in (tmp_path / "out" / "report.md").read_text()
+    assert (
+        "missing topic `/training/trainer_force`" in (tmp_path / "out" / "report.md").read_text()
+    )
 
 
 def test_not_a_bag_is_a_clear_error(tmp_path):

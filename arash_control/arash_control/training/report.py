@@ -532,7 +532,7 @@ def make_training_plots(
                 ax.plot(t_f, force[:, k], lw=0.6, label=f"F{axis}")
             ax.set_ylabel("force [N]")
             peak = metrics["force_N"][role]["max"]
-            ax.set_title(f"Force felt by {names[role]} ({role}): max |F| {peak:.3f} N")
+            ax.set_title(f"Force felt by {names[role]}: max |F| {peak:.3f} N")
             ax.legend(fontsize=7, ncol=4)
         axes[-1, 0].set_xlabel("t [s]")
         save(fig, "forces.png")
@@ -548,7 +548,7 @@ def make_training_plots(
                 np.linalg.norm(tremor.band_signal, axis=1) * 1e6,
                 lw=0.6,
                 color=colors[role],
-                label=f"{names[role]}: RMS {tremor.rms * 1e6:.2f} um",
+                label=f"{names[role]}: RMS {tremor.rms * 1e6:.3f} um",
             )
         low, high = arrays["settings"].tremor_band_hz
         ax.set_title(f"Tip position band-passed to {low:g}-{high:g} Hz (|p_bp|)")
@@ -619,7 +619,9 @@ def make_training_plots(
 
 
 def _names(data: TrainingData) -> dict[str, str]:
-    return {role: data.custom.get(role) or role for role in ROLES}
+    return {
+        role: f"{data.custom[role]} ({role})" if data.custom.get(role) else role for role in ROLES
+    }
 
 
 # --------------------------------------------------------------------------------------- report
@@ -812,7 +814,7 @@ def summary_text(report: Report) -> str:
     for role in ("trainee", "trainer"):
         r = m[role]
         lines.append(
-            f"  {role}: tremor RMS {_fmt(r.get('tremor_rms_um'))} um, path "
+            f"  {role}: tremor RMS {_fmt(r.get('tremor_rms_um'), 3)} um, path "
             f"{_fmt(r.get('path_length_mm'), 1)} mm, time on task {_fmt(r.get('time_on_task_s'))} s"
         )
     dev = m.get("deviation", {})

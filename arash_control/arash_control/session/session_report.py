@@ -791,16 +791,10 @@ def write_report(
             record; the message names each damaged part); nothing is written.
         BagError: the bag cannot be read; ReportError: the output folder cannot be written.
     """
-    bag = Path(bag)
-    out = Path(out) if out is not None else bag / "report"
-    check = check_storage(bag, progress)
-    data = load_session(
-        bag, settings=settings, progress=progress
-    )  # first: a bad bag creates nothing
-    make_folder(out)
+    bag, out, check, data = open_report(
+        bag, out, lambda path: load_session(path, settings=settings, progress=progress), progress
+    )
     model = ConsoleModel.load(settings.params)
-    if progress is not None:
-        progress("computing metrics")
     metrics, unavailable, arrays = compute_metrics(data, model=model, settings=settings)
     expected = [f"{data.namespace.rstrip('/')}/{name}" for name in REPORT_TOPICS]
     missing = [t for t in expected if data.topic_counts.get(t, 0) == 0]
@@ -830,6 +824,30 @@ def write_report(
     }
     write_text(out / "report.json", json.dumps(content, indent=2, default=json_default) + "\n")
     return Report(out, content, plots)
+
+
+def open_report(
+    bag: str | Path,
+    out: str | Path | None,
+    load: Callable[[Path], Any],
+    progress: Callable[[str], None] | None = None,
+) -> tuple[Path, Path, BagCheck, Any]:
+    """The first steps of a report: check the bag (:func:`check_storage`), read it with
+    ``load(bag)``, then create the output folder (default ``BAG/report``), so that a bad bag
+    creates nothing. Returns ``(bag, out, check, data)``.
+
+    Raises:
+        BagError, BagCorruptError: from :func:`check_storage` or ``load``; ReportError: the
+            folder cannot be created.
+    """
+    bag = Path(bag)
+    out = Path(out) if out is not None else bag / "report"
+    check = check_storage(bag, progress)
+    data = load(bag)
+    make_folder(out)
+    if progress is not None:
+        progress("computing metrics")
+    return bag, out, check, data
 
 
 def check_storage(bag: Path, progress: Callable[[str], None] | None = None) -> BagCheck:

@@ -51,12 +51,11 @@ from ..session.session_report import (
     ReportSettings,
     SessionData,
     Series,
-    check_storage,
     integrity_summary,
     json_default,
     load_consoles,
-    make_folder,
     on_sample_clock,
+    open_report,
     plot_writer,
     run_report_cli,
     write_text,
@@ -642,16 +641,10 @@ def write_training_report(
         ConfigError: config/training.yaml's report block is malformed.
     """
     settings = settings or TrainingReportSettings.load()
-    bag = Path(bag)
-    out = Path(out) if out is not None else bag / "report"
-    check = check_storage(bag, progress)
-    data = load_training(
-        bag, settings=settings, progress=progress
-    )  # first: a bad bag creates nothing
-    make_folder(out)
+    bag, out, check, data = open_report(
+        bag, out, lambda path: load_training(path, settings=settings, progress=progress), progress
+    )
     model = ConsoleModel.load(settings.params)
-    if progress is not None:
-        progress("computing metrics")
     metrics, unavailable, arrays = compute_training_metrics(data, model=model, settings=settings)
     arrays["settings"] = settings
     if progress is not None:

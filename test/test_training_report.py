@@ -451,3 +451,18 @@ def test_recorder_writes_training_metadata_that_round_trips(tmp_path, ros_node):
     finally:
         plain.destroy_node()
     assert read_training_metadata(bagio.bag_info(tmp_path / "plain").custom_data) is None
+
+
+def test_the_report_imports_no_rclpy():
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-P",
+            "-c",
+            "import sys, arash_control.training.report; print('rclpy' in sys.modules)",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0 and done.stdout.strip() == "False", done.stderr

@@ -39,6 +39,7 @@ from arash_control.training.report import (
     write_training_report,
 )
 from arash_dynamics import ConsoleModel
+from arash_dynamics.config import ConfigError
 
 from support import REPO
 from test_session_report import joint_state_cdr
@@ -466,3 +467,39 @@ def test_the_report_imports_no_rclpy():
         timeout=120,
     )
     assert done.returncode == 0 and done.stdout.strip() == "False", done.stderr
+
+
+def test_report_settings_come_from_config_and_bad_values_are_named(tmp_path):
+    config = yaml.safe_load((REPO / "config" / "training.yaml").read_text())
+    assert SETTINGS.tremor_band_hz == tuple(config["report"]["tremor_band"])
+    assert SETTINGS.speed_threshold_m_s == config["report"]["speed_threshold"]
+    for field, value, message in [
+        ("tremor_band", [12.0, 8.0], "tremor_band must have low < high"),
+        ("filter_order", 2.5, "filter_order must be an integer >= 1"),
+        ("speed_threshold", -1.0, "speed_threshold must be > 0"),
+    ]:
+        broken = {**config, "report": {**config["report"], field: value}}
+        path = tmp_path / f"{field}.yaml"
+        path.write_text(yaml.safe_dump(broken))
+        with pytest.raises(ConfigError, match=message):
+            TrainingReportSettings.load(path)
+
+
+#: The recorded training session (``ros_ws/training.sh --record``; see docs/testing.md).
+FIXTURE = REPO / "test" / "data" / "bags" / "training_session"
+
+
+@pytest.mark.skipif(not FIXTURE.is_dir(), reason=f"no fixture bag {FIXTURE} recorded yet")
+def test_the_fixture_training_session_replays(tmp_path):
+    report = write_training_report(FIXTURE, tmp_path / "out")
+    m = report.content["metrics"]
+    assert sorted(report.plots) == sorted(PLOTS), report.content["unavailable"]
+    assert report.content["missing_topics"] == [] and report.content["training"] is not None
+    for role in ("trainer", "trainee"):
+        assert m[role]["samples"] > 100 and m[role]["path_length_mm"] >= 0
+        assert math.isfinite(m[role]["tremor_rms_um"])
+    assert 0.0 <= m["authority"]["min"] <= m["authority"]["max"] <= 1.0
+    # The coupling node's tip distance and the one computed here from the same joints agree
+    # to within what the peer state's delay moves the tips.
+    recorded = m["recorded_tip_distance_um"]
+    assert recorded["difference_rms"] <= recorded["rms"] + 1.0

@@ -169,19 +169,23 @@ class TrainingReportSettings:
         high = check_number(band[1], f"{where}.tremor_band[1]", positive=True)
         if not low < high:
             raise ConfigError(f"{where}.tremor_band must have low < high, got {band!r}")
-        order, max_points = number("filter_order", positive=True), number("shape_max_points")
-        for key, value in (("filter_order", order), ("shape_max_points", max_points)):
-            if value != int(value) or value < (1 if key == "filter_order" else 2):
-                raise ConfigError(f"{where}.{key} must be an integer >= 1 (2), got {value!r}")
+
+        def integer(key: str, lowest: int) -> int:
+            value = number(key)
+            if value != int(value) or value < lowest:
+                raise ConfigError(f"{where}.{key} must be an integer >= {lowest}, got {value!r}")
+            return int(value)
+
+        order, max_points = integer("filter_order", 1), integer("shape_max_points", 2)
         return cls(
             tremor_band_hz=(low, high),
-            filter_order=int(order),
+            filter_order=order,
             filter_settle_s=number("filter_settle", nonnegative=True),
             speed_cutoff_hz=number("speed_cutoff", positive=True),
             speed_threshold_m_s=number("speed_threshold", positive=True),
             max_lag_s=number("max_lag", positive=True),
             shape_spacing_m=number("shape_spacing", positive=True),
-            shape_max_points=int(max_points),
+            shape_max_points=max_points,
             progress_period_s=number("progress_period", nonnegative=True),
         )
 

@@ -52,7 +52,8 @@ TRAINER_OFFSET_NS = 400_000  # the trainer's board ticks 0.4 ms after the traine
 Q0 = np.array([0.0, 0.2, -0.012])
 R, TURNS, MOVE_START, MOVE_TIME = 2e-3, 2, 1.0, 8.0
 LAG, A, TREMOR_HZ = 0.15, 20e-6, 10.0
-SCHEDULE = [[0.0, 1.0], [3.0, 0.5], [7.0, 0.0]]
+ENABLED_S = {"trainee": 0.5, "trainer": 0.6}  # both enabled at 0.6 s: the schedule's t = 0
+SCHEDULE = [[0.0, 1.0], [2.4, 0.5], [6.4, 0.0]]  # so the ramps start at 3 s and 7 s
 RAMP_TIME = 1.0
 FORCE_AMPLITUDE, FORCE_OFFSET = 0.1, 0.2  # N: trainee F = [0.1 sin(pi t), 0, 0.2]
 COUPLING = {"stiffness": [25.0, 20.0, 400.0], "damping": [0.5, 0.4, 4.0]}
@@ -89,10 +90,10 @@ def trainee_tip(t):
 def authority(t):
     t = np.asarray(t)
     a = np.ones_like(t)
-    for (t_prev, a_prev), (t_set, a_set) in zip(SCHEDULE, SCHEDULE[1:]):
-        del t_prev
-        ramp = np.clip((t - t_set) / RAMP_TIME, 0.0, 1.0)
-        a = np.where(t >= t_set, a_prev + (a_set - a_prev) * ramp, a)
+    origin = max(ENABLED_S.values())
+    for (_, a_prev), (t_set, a_set) in zip(SCHEDULE, SCHEDULE[1:]):
+        ramp = np.clip((t - origin - t_set) / RAMP_TIME, 0.0, 1.0)
+        a = np.where(t >= origin + t_set, a_prev + (a_set - a_prev) * ramp, a)
     return a
 
 
@@ -158,6 +159,7 @@ def build_training_bag(path, *, skip=(), samples: int = N) -> None:
         for role in ("trainer", "trainee"):
             for name in ("measured_js", "setpoint_js", "servo_jf"):
                 topics.append((f"/{role}/{name}", "sensor_msgs/msg/JointState"))
+            topics.append((f"/{role}/operating_state", "std_msgs/msg/String"))
         topics += [
             ("/training/authority", "std_msgs/msg/Float64"),
             ("/training/tip_distance", "std_msgs/msg/Float64"),
@@ -175,8 +177,13 @@ def build_training_bag(path, *, skip=(), samples: int = N) -> None:
         a = authority(t)
         distance = np.linalg.norm(trainee_tip(t) - trainer_tip(t), axis=1) * 1e6
         force = trainee_force(t)
+        for role in ("trainer", "trainee"):
+            write(f"/{role}/operating_state", T0_NS, bagio.serialize_string("DISABLED"))
         for k in range(samples):
             ns = T0_NS + k * 1_000_000
+            for role, enabled in ENABLED_S.items():
+                if k == round(enabled * FS):  # latched: by receive time, like the driver's
+                    write(f"/{role}/operating_state", ns + 1000, bagio.serialize_string("ENABLED"))
             q_v = a[k] * q["trainer"][k] + (1 - a[k]) * q["trainee"][k]
             for role in ("trainer", "trainee"):
                 stamp = ns + offset[role]
@@ -289,8 +296,10 @@ def test_known_answers(known):
     assert a["initial"] == 1.0 and a["final"] == 0.0
     assert a["trainer_led_s"] == pytest.approx(4.0, abs=0.011)  # a > 0.5 before 4 s
     assert a["trainee_led_s"] == pytest.approx(t_a[-1] - 7.0, abs=0.011)  # a < 0.5 after 7 s
+    assert a["schedule_origin_s"] == pytest.approx(0.6, abs=1e-6)
     assert len(a["ramps"]) == 2
-    for ramp, (start, a0, a1) in zip(a["ramps"], [(3.0, 1.0, 0.5), (7.0, 0.5, 0.0)]):
+    for ramp, (step, a0, a1) in zip(a["ramps"], [(2.4, 1.0, 0.5), (6.4, 0.5, 0.0)]):
+        start = a["schedule_origin_s"] + step  # each ramp starts at its scheduled time
         assert ramp["start_s"] == pytest.approx(start, abs=1e-6)
         assert ramp["end_s"] == pytest.approx(start + RAMP_TIME, abs=1e-6)
         assert (ramp["from"], ramp["to"]) == pytest.approx((a0, a1))
@@ -390,13 +399,17 @@ def test_training_metadata_is_checked():
     good = metadata()
     checked = training_metadata(json.dumps(good), trainer="dr-a", trainee="T-017")
     assert checked["namespaces"] == {"trainer": "/trainer", "trainee": "/trainee"}
+    # What the launcher writes without a scenario (ros_ws/launch_training.py).
+    bare = {**good, "scenario": None, "trainer": "dr-a", "trainee": "T-017"}
+    assert training_metadata(json.dumps(bare), trainer="dr-a", trainee="T-017")["scenario"] is None
     bad = [
         ("{not json", "not JSON"),
         (json.dumps([1, 2]), "must be a JSON object"),
         (json.dumps({**good, "autority": 1}), "unknown key"),
         (json.dumps({k: v for k, v in good.items() if k != "coupling"}), "missing key 'coupling'"),
         (json.dumps({**good, "trainee": "T-018"}), "trainee 'T-018' differs"),
-        (json.dumps({**good, "scenario": {"duration": 3}}), "string 'name'"),
+        (json.dumps({**good, "scenario": {"name": 3}}), "'name' a string"),
+        (json.dumps({**good, "scenario": [1]}), "scenario must be None or a mapping"),
         (json.dumps({**good, "scenario": {"name": "x", "duration": -1}}), "duration"),
         (json.dumps({**good, "authority_schedule": [[0, 1], [2, 1.5]]}), r"\[1\]: authority"),
         (json.dumps({**good, "authority_schedule": [[3, 1], [2, 0]]}), "not before the previous"),

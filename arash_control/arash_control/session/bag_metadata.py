@@ -203,8 +203,8 @@ TRAINING_ARRANGEMENTS = ("one_process", "two_process")
 TRAINING_KEYS = (
     "trainer",  # trainer ID (the recorder's trainer parameter)
     "trainee",  # trainee ID (the recorder's trainee parameter)
-    "scenario",  # mapping: name, duration [s], hands, authority schedule, ...
-    "authority_schedule",  # [[t (s from the start), a], ...]: the authority a in [0, 1] set at t
+    "scenario",  # mapping (name, duration [s], hands, authority schedule, ...) or None
+    "authority_schedule",  # [[t, a], ...]: a in [0, 1] set at t [s] from the scenario's t = 0
     "arrangement",  # one of TRAINING_ARRANGEMENTS
     "coupling",  # mapping: the coupling block of config/training.yaml used
     "namespaces",  # optional mapping {trainer: /trainer, trainee: /trainee}
@@ -223,8 +223,9 @@ def training_metadata(
 
     Args:
         value: a JSON object (the recorder's ``training_metadata`` parameter) or a mapping, with
-            ``scenario``, ``authority_schedule``, ``arrangement``, ``coupling`` and optionally
-            ``trainer``, ``trainee``, ``namespaces``.
+            ``scenario`` (a mapping, or None when the session ran without a scenario),
+            ``authority_schedule``, ``arrangement``, ``coupling`` and optionally ``trainer``,
+            ``trainee``, ``namespaces``.
         trainer, trainee: the session's names (the recorder's parameters). Names given in
             ``value`` must equal them.
 
@@ -234,7 +235,8 @@ def training_metadata(
 
     Raises:
         TrainingMetadataError: not JSON, not an object, a missing or unknown key, a name that
-            differs from the session's, a scenario without a name or with a bad duration, a
+            differs from the session's, a scenario that is not a mapping (or None), whose
+            ``name`` is not a string or whose ``duration`` is not > 0, a
             schedule that is not ``[[t, a], ...]`` with ``t >= 0`` non-decreasing and
             ``0 <= a <= 1``, an unknown arrangement, a coupling that is not a mapping.
     """
@@ -260,11 +262,13 @@ def training_metadata(
                 f"{where}: {key} {value[key]!r} differs from the session's {key} {name!r}"
             )
     scenario = value["scenario"]
-    if not isinstance(scenario, Mapping) or not isinstance(scenario.get("name"), str):
+    if scenario is not None and (
+        not isinstance(scenario, Mapping) or not isinstance(scenario.get("name", ""), str)
+    ):
         raise TrainingMetadataError(
-            f"{where}: scenario must be a mapping with a string 'name', got {scenario!r}"
+            f"{where}: scenario must be None or a mapping (its 'name' a string), got {scenario!r}"
         )
-    if "duration" in scenario and not _positive_number(scenario["duration"]):
+    if scenario and "duration" in scenario and not _positive_number(scenario["duration"]):
         raise TrainingMetadataError(
             f"{where}: scenario duration must be a number of seconds > 0, "
             f"got {scenario['duration']!r}"
@@ -293,7 +297,7 @@ def training_metadata(
     return {
         "trainer": trainer,
         "trainee": trainee,
-        "scenario": _plain_data(scenario),
+        "scenario": None if scenario is None else _plain_data(scenario),
         "authority_schedule": schedule,
         "arrangement": value["arrangement"],
         "coupling": _plain_data(value["coupling"]),

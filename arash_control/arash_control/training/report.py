@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from arash_dynamics import ConsoleModel
+from arash_dynamics.operating_state import STATE_ENABLED
 from arash_dynamics.config import ConfigError, check_number, config_dir, load_yaml
 
 from ..session.bag_metadata import (
@@ -99,7 +100,8 @@ DEFINITIONS = {
     "authority": (
         "the authority a in force (1: the trainer leads, 0: the trainee leads): initial, final, "
         "min, max, time-weighted mean, time with a < 0.5 (trainee_led_s) and a > 0.5 "
-        "(trainer_led_s) [s], each ramp's start and end [s] at the topic's sample resolution"
+        "(trainer_led_s) [s], each ramp's start and end [s] at the topic's sample resolution; "
+        "the schedule's t = 0 (schedule_origin_s) is when both consoles were first ENABLED"
     ),
     "force_N": (
         "the force the coupling applied at each console's tip (what that hand felt from the "
@@ -338,7 +340,7 @@ def compute_training_metrics(
         )
         if metrics["tremor_ratio"] is None:
             unavailable["tremor_ratio"] = "the trainer's tremor RMS is 0"
-    scenario = (data.training or {}).get("scenario", {})
+    scenario = (data.training or {}).get("scenario") or {}
     if "duration" in scenario:
         metrics["scenario_duration_s"] = float(scenario["duration"])
     metrics["deviation"] = _deviation(tips, settings, unavailable, arrays)
@@ -364,6 +366,9 @@ def compute_training_metrics(
         a = data.authority.values[:, 0]
         arrays["authority"] = (t_a, a)
         metrics["authority"] = mx.authority_summary(t_a, a)
+        origin, source = _schedule_origin(data, t0)
+        metrics["authority"]["schedule_origin_s"] = origin
+        metrics["authority"]["schedule_origin"] = source
     forces: dict[str, Any] = {}
     for role in ROLES:
         series = data.forces.get(role)
@@ -376,6 +381,20 @@ def compute_training_metrics(
     if forces:
         metrics["force_N"] = forces
     return metrics, unavailable, arrays
+
+
+def _schedule_origin(data: TrainingData, t0: int) -> tuple[float, str]:
+    """Where the schedule's t = 0 lies [s from the first sample]: when the later of the two
+    consoles first said ENABLED (the coupling node starts the scenario's clock once both are
+    coupled), else the first sample."""
+    enabled = []
+    for console in data.consoles.values():
+        first = next((t for t, state in console.states if state == STATE_ENABLED), None)
+        if first is not None:
+            enabled.append((on_sample_clock(console, first) - t0) / 1e9)
+    if len(enabled) == len(data.consoles):
+        return float(max(enabled)), "both consoles ENABLED (operating_state)"
+    return 0.0, "the first sample (no ENABLED operating_state of both consoles in the bag)"
 
 
 def _console_metrics(
@@ -506,7 +525,8 @@ def make_training_plots(
         ax.plot(t_a, a, lw=1.0, label="a in force (ramped)")
         schedule = (data.training or {}).get("authority_schedule")
         if schedule:
-            ts = [s[0] for s in schedule] + [max(t_a[-1], schedule[-1][0])]
+            origin = metrics["authority"]["schedule_origin_s"]
+            ts = [origin + s[0] for s in schedule] + [max(t_a[-1], origin + schedule[-1][0])]
             ax.step(
                 ts,
                 [s[1] for s in schedule] + [schedule[-1][1]],
@@ -716,7 +736,7 @@ def report_markdown(content: dict[str, Any]) -> str:
         "",
     ]
     if training:
-        scenario = training.get("scenario", {})
+        scenario = training.get("scenario") or {}
         lines += [
             f"Scenario **{scenario.get('name', '-')}** (duration "
             f"{_fmt(scenario.get('duration'))} s), arrangement `{training.get('arrangement')}`, "
@@ -764,7 +784,8 @@ def report_markdown(content: dict[str, Any]) -> str:
             "",
             f"Initial {_fmt(a['initial'])}, final {_fmt(a['final'])}, time-weighted mean "
             f"{_fmt(a['mean'], 3)}; the trainee led (a < 0.5) {_fmt(a['trainee_led_s'])} s, the "
-            f"trainer (a > 0.5) {_fmt(a['trainer_led_s'])} s. Ramps: "
+            f"trainer (a > 0.5) {_fmt(a['trainer_led_s'])} s. The schedule's t = 0 at "
+            f"{_fmt(a['schedule_origin_s'])} s ({a['schedule_origin']}). Ramps: "
             + (
                 "; ".join(
                     f"{_fmt(r['from'])} -> {_fmt(r['to'])} from {_fmt(r['start_s'])} s to "

@@ -296,7 +296,9 @@ def test_known_answers(known):
     assert a["initial"] == 1.0 and a["final"] == 0.0
     assert a["trainer_led_s"] == pytest.approx(4.0, abs=0.011)  # a > 0.5 before 4 s
     assert a["trainee_led_s"] == pytest.approx(t_a[-1] - 7.0, abs=0.011)  # a < 0.5 after 7 s
+    # The schedule's clock (not in the bag) is found from the ramps it caused.
     assert a["schedule_origin_s"] == pytest.approx(0.6, abs=1e-6)
+    assert a["schedule_origin"] == "the start of 2 ramp(s) of the authority"
     assert len(a["ramps"]) == 2
     for ramp, (step, a0, a1) in zip(a["ramps"], [(2.4, 1.0, 0.5), (6.4, 0.5, 0.0)]):
         start = a["schedule_origin_s"] + step  # each ramp starts at its scheduled time

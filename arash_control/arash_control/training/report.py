@@ -37,7 +37,6 @@ from typing import Any
 import numpy as np
 
 from arash_dynamics import ConsoleModel
-from arash_dynamics.operating_state import STATE_ENABLED
 from arash_dynamics.config import ConfigError, check_number, config_dir, load_yaml
 
 from ..session.bag_metadata import (
@@ -101,7 +100,7 @@ DEFINITIONS = {
         "the authority a in force (1: the trainer leads, 0: the trainee leads): initial, final, "
         "min, max, time-weighted mean, time with a < 0.5 (trainee_led_s) and a > 0.5 "
         "(trainer_led_s) [s], each ramp's start and end [s] at the topic's sample resolution; "
-        "the schedule's t = 0 (schedule_origin_s) is when both consoles were first ENABLED"
+        "the schedule's t = 0 (schedule_origin_s) is aligned with the ramps it caused"
     ),
     "force_N": (
         "the force the coupling applied at each console's tip (what that hand felt from the "
@@ -366,7 +365,7 @@ def compute_training_metrics(
         a = data.authority.values[:, 0]
         arrays["authority"] = (t_a, a)
         metrics["authority"] = mx.authority_summary(t_a, a)
-        origin, source = _schedule_origin(data, t0)
+        origin, source = _schedule_origin(data, metrics["authority"]["ramps"])
         metrics["authority"]["schedule_origin_s"] = origin
         metrics["authority"]["schedule_origin"] = source
     forces: dict[str, Any] = {}
@@ -383,18 +382,21 @@ def compute_training_metrics(
     return metrics, unavailable, arrays
 
 
-def _schedule_origin(data: TrainingData, t0: int) -> tuple[float, str]:
-    """Where the schedule's t = 0 lies [s from the first sample]: when the later of the two
-    consoles first said ENABLED (the coupling node starts the scenario's clock once both are
-    coupled), else the first sample."""
-    enabled = []
-    for console in data.consoles.values():
-        first = next((t for t, state in console.states if state == STATE_ENABLED), None)
-        if first is not None:
-            enabled.append((on_sample_clock(console, first) - t0) / 1e9)
-    if len(enabled) == len(data.consoles):
-        return float(max(enabled)), "both consoles ENABLED (operating_state)"
-    return 0.0, "the first sample (no ENABLED operating_state of both consoles in the bag)"
+def _schedule_origin(data: TrainingData, ramps: list[dict[str, Any]]) -> tuple[float, str]:
+    """Where the schedule's t = 0 lies [s from the first sample].
+
+    The coupling node starts the scenario's clock once both consoles are coupled, which the bag
+    does not record (and the latched operating_state arrives when the recorder subscribes, not
+    when it changed); but each change of the schedule starts a ramp of the authority in force.
+    So: the median of (ramp start - scheduled time) over the schedule's changes and the ramps
+    seen, in order; 0 (the first sample) when there is no ramp or no schedule."""
+    schedule = (data.training or {}).get("authority_schedule") or []
+    changes = [t for (t, a), (_, a_prev) in zip(schedule[1:], schedule) if a != a_prev]
+    pairs = list(zip(changes, ramps))
+    if not pairs:
+        return 0.0, "the first sample (no ramp of the authority to align the schedule with)"
+    offsets = [ramp["start_s"] - t for t, ramp in pairs]
+    return float(np.median(offsets)), f"the start of {len(pairs)} ramp(s) of the authority"
 
 
 def _console_metrics(

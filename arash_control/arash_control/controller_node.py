@@ -222,7 +222,7 @@ class ControllerNode(Node):
                 "control_stream",
                 True,
                 "native loop: take the driver's control/measured_js (a writer no other reader "
-                "joins) instead of measured_js; the driver's control_stream must match",
+                "joins) beside measured_js, whichever copy of a sample comes first",
                 read_only=True,
             )
         )
@@ -349,9 +349,9 @@ class ControllerNode(Node):
         config = _native.dds.ControllerLoopConfig()
         config.node = self.handle.pointer
         config.context = self.context.handle.pointer
-        config.measured_topic = self._topic(
-            TOPIC_MEASURED_JS_CONTROL if self._control_stream else TOPIC_MEASURED_JS
-        )
+        config.measured_topic = self._topic(TOPIC_MEASURED_JS)
+        if self._control_stream:
+            config.control_topic = self._topic(TOPIC_MEASURED_JS_CONTROL)
         config.servo_topic = self._topic(TOPIC_SERVO_JF)
         config.setpoint_topic = self._topic(TOPIC_SETPOINT_JS)
         config.history = STREAM_PUBLISHER_QOS.depth

@@ -110,6 +110,7 @@ void dds(nb::module_& m) {
       .def_rw("node", &core::ControllerLoopConfig::node)
       .def_rw("context", &core::ControllerLoopConfig::context)
       .def_rw("measured_topic", &core::ControllerLoopConfig::measured_topic)
+      .def_rw("control_topic", &core::ControllerLoopConfig::control_topic)
       .def_rw("servo_topic", &core::ControllerLoopConfig::servo_topic)
       .def_rw("setpoint_topic", &core::ControllerLoopConfig::setpoint_topic)
       .def_rw("history", &core::ControllerLoopConfig::history)

@@ -17,7 +17,10 @@ ControllerLoop::ControllerLoop(std::unique_ptr<InCoreController> controller, con
                                                   dds::StreamQos{config.measured_depth, config.measured_reliable});
   servo_ = std::make_unique<dds::Publisher>(config.node, config.servo_topic, dds::StreamQos{config.history});
   setpoint_ = std::make_unique<dds::Publisher>(config.node, config.setpoint_topic, dds::StreamQos{config.history});
-  waiter_ = std::make_unique<dds::Waiter>(config.context, measured_.get());
+  if (!config.control_topic.empty())
+    control_ = std::make_unique<dds::Subscription>(config.node, config.control_topic,
+                                                   dds::StreamQos{config.measured_depth, config.measured_reliable});
+  waiter_ = std::make_unique<dds::Waiter>(config.context, measured_.get(), control_.get());
   buffer_.reserve(512);
 }
 
@@ -41,6 +44,7 @@ void ControllerLoop::close() {
   if (thread_.joinable()) thread_.join();
   running_.store(false);
   waiter_.reset();
+  control_.reset();
   setpoint_.reset();
   servo_.reset();
   measured_.reset();
@@ -134,6 +138,12 @@ void ControllerLoop::handle(const uint8_t* data, size_t size, int64_t received_n
     commanding_.store(false, std::memory_order_relaxed);
     return;
   }
+  if (has_latest_ && fields.stamp_ns == last_handled_stamp_) {
+    duplicates_.fetch_add(1, std::memory_order_relaxed);  // the other stream's copy: done already
+    return;
+  }
+  if (control_ && has_latest_ && fields.stamp_ns < last_handled_stamp_) return;  // older than one handled
+  last_handled_stamp_ = fields.stamp_ns;
   driver::Sample sample;
   sample.stamp_ns = fields.stamp_ns;
   sample.tick_time_ns = fields.stamp_ns;  // the samples' own clock (as the Python node steps)
@@ -186,9 +196,11 @@ void ControllerLoop::loop() {
     if (ready) {
       size_t size = 0;
       int64_t source_ns = 0, received_ns = 0;
-      while (!stop_.load() && measured_->take(buffer, size, source_ns, received_ns)) {
-        if (source_ns > 0 && received_ns > 0) measured_delay_.add_ns(received_ns - source_ns);
-        handle(buffer.data(), size, received_ns);
+      for (dds::Subscription* stream : {control_.get(), measured_.get()}) {
+        while (stream != nullptr && !stop_.load() && stream->take(buffer, size, source_ns, received_ns)) {
+          if (source_ns > 0 && received_ns > 0) measured_delay_.add_ns(received_ns - source_ns);
+          handle(buffer.data(), size, received_ns);
+        }
       }
     }
     driver::LogRecord record;

@@ -23,6 +23,10 @@ struct ControllerLoopConfig {
   uintptr_t node = 0;     // rcl_node_t* (rclpy: node.handle.pointer)
   uintptr_t context = 0;  // rcl_context_t*
   std::string measured_topic = "measured_js";
+  // The driver's control stream ("" = none): taken as well, whichever copy of a sample comes
+  // first is used (a joining reader that blocks the public writer then delays nothing), and a
+  // replay on measured_js alone still drives the controller.
+  std::string control_topic;
   std::string servo_topic = "servo_jf";
   std::string setpoint_topic = "setpoint_js";
   size_t history = 1000;      // publishers' depth (STREAM_PUBLISHER_QOS)
@@ -65,6 +69,7 @@ class ControllerLoop {
   uint64_t samples() const { return samples_.load(std::memory_order_relaxed); }
   uint64_t commands() const { return commands_.load(std::memory_order_relaxed); }
   uint64_t malformed() const { return malformed_.load(std::memory_order_relaxed); }
+  uint64_t duplicates() const { return duplicates_.load(std::memory_order_relaxed); }
   uint64_t reports_dropped() const { return reports_.dropped(); }
   int64_t last_stamp_ns() const { return last_stamp_ns_.load(std::memory_order_relaxed); }
   bool commanding() const { return commanding_.load(std::memory_order_relaxed); }
@@ -82,7 +87,9 @@ class ControllerLoop {
 
   std::unique_ptr<InCoreController> controller_;
   ControllerLoopConfig config_;
-  std::unique_ptr<dds::Subscription> measured_;
+  std::unique_ptr<dds::Subscription> measured_, control_;
+  int64_t last_handled_stamp_ = 0;  // a sample's second copy (the other stream) is skipped
+  std::atomic<uint64_t> duplicates_{0};
   std::unique_ptr<dds::Publisher> servo_, setpoint_;
   std::unique_ptr<dds::Waiter> waiter_;
   MpscRing<Request> requests_;

@@ -295,8 +295,9 @@ bool Subscription::take(std::vector<uint8_t>& buffer, size_t& size, int64_t& sou
 }
 
 // ------------------------------------------------------------------------------ Waiter
-Waiter::Waiter(uintptr_t context, Subscription* subscription)
+Waiter::Waiter(uintptr_t context, Subscription* subscription, Subscription* second)
     : subscription_(subscription),
+      second_(second),
       guard_(new rcl_guard_condition_t(rcl_get_zero_initialized_guard_condition())),
       wait_set_(new rcl_wait_set_t(rcl_get_zero_initialized_wait_set())) {
   auto* rcl_context = reinterpret_cast<rcl_context_t*>(context);
@@ -314,7 +315,8 @@ Waiter::Waiter(uintptr_t context, Subscription* subscription)
   }
   if (rcl_guard_condition_init(guard_, rcl_context, rcl_guard_condition_get_default_options()) != RCL_RET_OK)
     fail("guard condition");
-  if (rcl_wait_set_init(wait_set_, subscription_ != nullptr ? 1 : 0, 1, 0, 0, 0, 0, rcl_context,
+  const size_t subscriptions = (subscription_ != nullptr ? 1 : 0) + (second_ != nullptr ? 1 : 0);
+  if (rcl_wait_set_init(wait_set_, subscriptions, 1, 0, 0, 0, 0, rcl_context,
                         rcl_get_default_allocator()) != RCL_RET_OK)
     fail("wait set");
 }
@@ -340,9 +342,9 @@ bool Waiter::wait(double timeout_s) {
     rcl_reset_error();
     return false;
   }
-  if (subscription_ != nullptr && subscription_->handle() != nullptr &&
-      rcl_wait_set_add_subscription(wait_set_, subscription_->handle(), nullptr) != RCL_RET_OK)
-    rcl_reset_error();
+  for (Subscription* s : {subscription_, second_})
+    if (s != nullptr && s->handle() != nullptr && rcl_wait_set_add_subscription(wait_set_, s->handle(), nullptr) != RCL_RET_OK)
+      rcl_reset_error();
   if (rcl_wait_set_add_guard_condition(wait_set_, guard_, nullptr) != RCL_RET_OK) rcl_reset_error();
   const rcl_ret_t rc = rcl_wait(wait_set_, static_cast<int64_t>(timeout_s * 1e9));
   if (rc == RCL_RET_TIMEOUT) return false;
@@ -350,7 +352,9 @@ bool Waiter::wait(double timeout_s) {
     rcl_reset_error();
     return false;
   }
-  return subscription_ != nullptr && wait_set_->size_of_subscriptions > 0 && wait_set_->subscriptions[0] != nullptr;
+  for (size_t i = 0; i < wait_set_->size_of_subscriptions; ++i)
+    if (wait_set_->subscriptions[i] != nullptr) return true;
+  return false;
 }
 
 void Waiter::wake() {

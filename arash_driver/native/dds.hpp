@@ -103,11 +103,12 @@ class Subscription {
 // A wait set over one subscription (optional) and a guard condition that wake() triggers.
 class Waiter {
  public:
-  Waiter(uintptr_t context, Subscription* subscription);
+  // `second` (may be null): a second subscription in the same wait set.
+  Waiter(uintptr_t context, Subscription* subscription, Subscription* second = nullptr);
   ~Waiter();
   Waiter(const Waiter&) = delete;
   Waiter& operator=(const Waiter&) = delete;
-  // Blocks until a message may be ready, wake() was called or `timeout_s` passed; true if the
+  // Blocks until a message may be ready, wake() was called or `timeout_s` passed; true if a
   // subscription is ready.
   bool wait(double timeout_s);
   void wake();  // any thread
@@ -115,6 +116,7 @@ class Waiter {
 
  private:
   Subscription* subscription_;
+  Subscription* second_;
   rcl_guard_condition_s* guard_;
   rcl_wait_set_s* wait_set_;
 };

@@ -16,7 +16,7 @@ coupling:
   # Gains (docs/training.md, sections coupling and stability): chosen in closed loop on the
   # emulator's physics with the encoder's quantisation (test/test_native_coupling.py) and checked
   # by the linear model's delay margin (python -m arash_control.training.stability).
-  stiffness: [10.0, 10.0, 1000.0]   # K: N m/rad, N m/rad, N/m
+  stiffness: [10.0, 10.0, 1500.0]   # K: N m/rad, N m/rad, N/m
   damping: [0.1, 0.1, 6.0]           # B: N m s/rad, N m s/rad, N s/m (phi, psi: more damping pumps the encoder's quantisation noise)
   force_limit: [0.3, 0.2, 2.5]       # |K e + B e_dot| bound per joint: N m, N m, N (+ max g + losses <= rated)
   catch_up_speed: [0.5, 0.5, 0.02]   # rad/s, rad/s, m/s: a large disagreement closes this fast (engage, a peer back)
@@ -24,7 +24,7 @@ coupling:
   feedforward:                       # joint losses compensated on qd_v (elasticity on q_i)
     velocity_epsilon: [0.05, 0.05, 0.002]
     viscous: 0.5                     # < 1: a free leading console keeps half its own damping
-    coulomb: 1.0                     # the follower's whole Coulomb friction, fed forward on qd_v
+    coulomb: 1.0                     # the follower's Coulomb friction, fed forward on the peer's velocity x w (none on its own)
     elasticity: 1.0
 
 authority:

@@ -184,9 +184,9 @@ class TrainingLaunch:
     def _initial_authority(self) -> float:
         if self.args.authority is not None:
             return float(self.args.authority)
-        from arash_control.training.settings import CouplingSettings
+        from arash_control.training.coupling import CouplingConfig
 
-        return CouplingSettings.load().authority_initial
+        return CouplingConfig.load().authority_initial
 
     def _metadata(self) -> str:
         raw = yaml.safe_load((REPO / "config" / "training.yaml").read_text())

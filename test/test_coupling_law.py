@@ -134,7 +134,10 @@ def _expected_effort(config, model, role, a, q, qd, q_p, qd_p):
     losses, ff = model.joint_losses, config.feedforward
     feedforward = (
         ff.viscous * losses.viscous * qd_v
-        + ff.coulomb * losses.coulomb * np.tanh(qd_v / ff.velocity_epsilon)
+        + w
+        * ff.coulomb
+        * losses.coulomb
+        * np.tanh(qd_p / ff.velocity_epsilon)  # the peer's, weighted
         + ff.elasticity * losses.elasticity * q
     )
     return model.gravity(q) + feedforward + w * term

@@ -20,7 +20,7 @@ from std_msgs.msg import Float64
 
 from arash_control.training.coupling_node import CouplingNode, automatic_authority
 from arash_control.training.hands import HandConfig
-from arash_control.training.settings import CouplingSettings
+from arash_control.training.coupling import CouplingConfig
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.ros_common import MODEL_QOS
 
@@ -56,7 +56,7 @@ def spin_until(executor, condition, timeout=5.0) -> bool:
 
 
 def test_automatic_authority_ramps_on_deviation_and_on_the_trainers_force():
-    auto = CouplingSettings.load().automatic
+    auto = CouplingConfig.load().automatic
     assert automatic_authority(0.0, 0.0, auto) == 0.0
     middle = 0.5 * (auto.deviation_start + auto.deviation_full)
     assert automatic_authority(middle, 0.0, auto) == pytest.approx(0.5)
@@ -105,7 +105,7 @@ def test_authority_parameter_is_forwarded_and_checked(coupling):
     calls.clear()
     result = set_authority(0.35)
     assert result.successful
-    ramp = CouplingSettings.load().ramp_time
+    ramp = CouplingConfig.load().ramp_time
     assert sorted(calls) == [("trainee", 0.35, ramp), ("trainer", 0.35, ramp)]
     calls.clear()
     result = set_authority(1.5)

@@ -49,7 +49,7 @@ from arash_dynamics.model import ConsoleModel
 
 PERIOD = 0.001
 #: The delay margin docs/training.md and config/training.yaml claim [extra ticks of peer delay].
-CLAIMED_MARGIN = 10
+CLAIMED_MARGIN = 6  # extra ticks; two processes over DDS: p99 about 2.3 ms here
 #: Hands for the linear model: tip space, a firm trainer and a compliant trainee.
 TIP_HANDS = (Hand(300.0, 5.0), Hand(50.0, 1.0))
 #: A pose with the tip off the RCM (d = -10 mm), so that the tip-space hands reach phi and psi.

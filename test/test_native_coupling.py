@@ -13,7 +13,7 @@ import pytest
 
 from arash_control.native_controller import NativeController
 from arash_control.simulate import driver_velocity_filter
-from arash_control.training.settings import CouplingSettings
+from arash_control.training.coupling import CouplingConfig
 from arash_driver import _native
 from arash_driver.plant import PlantOptions, native_plant
 from arash_dynamics.config import ConsoleConfig
@@ -31,8 +31,8 @@ def model() -> ConsoleModel:
 
 
 @pytest.fixture(scope="module")
-def coupling() -> CouplingSettings:
-    return CouplingSettings.load()
+def coupling() -> CouplingConfig:
+    return CouplingConfig.load()
 
 
 def make(model, role: str, *, feedforward: bool = False) -> NativeController:
@@ -148,7 +148,7 @@ def test_bad_authority_is_refused_with_its_value(model, target, ramp):
     with pytest.raises(Exception, match="authority"):
         controller.set_authority(target, ramp)
     assert controller.native.authority_target == pytest.approx(
-        CouplingSettings.load().authority_initial
+        CouplingConfig.load().authority_initial
     )
 
 
@@ -287,3 +287,43 @@ def test_two_coupled_consoles_follow_and_settle(model, name, authority, leader):
     for role in ("trainer", "trainee"):
         late_speed = np.sqrt(np.mean(log["qd"][role][-1000:] ** 2, axis=0))
         assert np.all(late_speed < 0.01 * console.velocity_limit), (name, role, late_speed)
+
+
+# ----------------------------------------------------------------------------- the oracle
+@pytest.mark.parametrize("role", ["trainer", "trainee"])
+def test_native_couple_mode_agrees_with_the_oracle(model, coupling, role):
+    """Seeded states, a peer that jumps now and then (the anchor catches up) and an authority
+    ramp: the native effort equals arash_control.training.coupling's, sample by sample."""
+    from arash_control.training.coupling import Anchor, AuthorityRamp, coupling_effort
+
+    rng = np.random.default_rng(7)
+    controller = make(model, role, feedforward=True)
+    ramp = AuthorityRamp.from_config(coupling)
+    q = HOME + rng.normal(0, 0.01, 3) * [1, 1, 0.1]
+    anchor = Anchor(q, coupling.catch_up_speed)
+    peer = q.copy()
+    compared = 0
+    for k in range(600):
+        if k == 100:
+            controller.set_authority(0.3, 0.25)
+            ramp.set_target(0.3, 0.25)
+        q = q + rng.normal(0, 2e-4, 3) * [1, 1, 0.05]
+        qd = rng.normal(0, 0.02, 3) * [1, 1, 0.05]
+        peer = peer + (
+            rng.normal(0, 0.01, 3) * [1, 1, 0.05]
+            if k % 150 == 75
+            else rng.normal(0, 2e-4, 3) * [1, 1, 0.05]
+        )
+        peer_qd = rng.normal(0, 0.02, 3) * [1, 1, 0.05]
+        result = step(controller, k, q, qd, peer, peer_qd)
+        dt = 0.0 if k == 0 else 1e-3
+        authority = ramp.advance(dt)
+        r, rd = anchor.advance(peer, peer_qd, dt)
+        expected = coupling_effort(
+            coupling, role, authority, model, q, qd, peer, peer_qd, True, anchor=(r, rd)
+        )
+        assert result.authority == pytest.approx(authority, abs=1e-12)
+        if k * 1e-3 > controller.native_config.enable_fade_time + 1e-3:  # after the fade-in
+            np.testing.assert_allclose(result.effort, expected, atol=1e-9, err_msg=f"sample {k}")
+            compared += 1
+    assert compared > 500

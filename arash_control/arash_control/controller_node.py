@@ -96,7 +96,7 @@ from arash_driver import _native
 from .controller import ControllerError, ControllerSettings, Sample
 from .trajectories import TrajectorySample
 from .native_controller import ENGINES, InCoreController, Sender, make_controller
-from .training.settings import CouplingSettings
+from .training.coupling import CouplingConfig
 from arash_driver.run_log import ControllerLog
 
 #: Seconds between two log lines of the same reason.
@@ -159,7 +159,7 @@ class ControllerNode(Node):
                 read_only=True,
             )
         )
-        coupling = CouplingSettings.load() if coupling_role != "none" else None
+        coupling = CouplingConfig.load() if coupling_role != "none" else None
         declare(
             "authority",
             1.0 if coupling is None else coupling.authority_initial,

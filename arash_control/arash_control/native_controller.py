@@ -88,7 +88,7 @@ def native_mode(mode: str) -> Any:
 
 def native_coupling(role: str, losses: Any, coupling: Any = None) -> Any:
     """The native ``CouplingConfig`` of a console with ``role`` (:data:`ROLES`): the coupling
-    of :class:`arash_control.training.settings.CouplingSettings` (None: loaded from
+    of :class:`arash_control.training.coupling.CouplingConfig` (None: loaded from
     ``config/training.yaml``), its loss feed-forward scaled from the identified ``losses``.
 
     Raises:
@@ -97,9 +97,9 @@ def native_coupling(role: str, losses: Any, coupling: Any = None) -> Any:
     """
     if role not in ROLES:
         raise ControllerError(f"unknown coupling role {role!r}: use one of {', '.join(ROLES)}")
-    from .training.settings import CouplingSettings
+    from .training.coupling import CouplingConfig
 
-    c = CouplingSettings.load() if coupling is None else coupling
+    c = CouplingConfig.load() if coupling is None else coupling
     out = _control.CouplingConfig()
     out.role = getattr(_control.Role, role)
     out.stiffness = c.stiffness.tolist()
@@ -109,7 +109,16 @@ def native_coupling(role: str, losses: Any, coupling: Any = None) -> Any:
     out.peer_timeout = c.peer_timeout
     out.authority = c.authority_initial
     out.ramp_time = c.ramp_time
-    out.feedforward = native_feedforward(c.feedforward(losses))
+    f = c.feedforward
+    out.feedforward = native_feedforward(
+        JointLossFeedForward.from_losses(
+            losses,
+            velocity_epsilon=f.velocity_epsilon,
+            viscous=f.viscous,
+            coulomb=f.coulomb,
+            elasticity=f.elasticity,
+        )
+    )
     return out
 
 

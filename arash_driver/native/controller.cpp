@@ -555,8 +555,14 @@ Vec Controller::couple_effort(Activity& a, double dt, const Sample& sample) noex
   Vec tau{};
   for (int i = 0; i < 3; ++i) tau[i] = gravity_[i] + term[i];
   if (!feedforward_enabled_) return tau;
-  const Vec ff = loss_effort(c.feedforward, sample.q, qd_v);
-  for (int i = 0; i < 3; ++i) tau[i] += ff[i];
+  // Viscous on qd_v, elasticity on q; Coulomb only on the peer's velocity and weighted by w: on
+  // a console's own (filtered) velocity the smooth sign is a steep positive feedback around
+  // rest, which excited an 8-12 Hz oscillation of the leading console with its operator's hand.
+  const LossFeedForward& f = c.feedforward;
+  for (int i = 0; i < 3; ++i) {
+    tau[i] += f.viscous[i] * qd_v[i] + f.elasticity[i] * sample.q[i];
+    if (!stale) tau[i] += w * f.coulomb[i] * std::tanh(peer_qd_[i] / f.velocity_epsilon[i]);
+  }
   return tau;
 }
 

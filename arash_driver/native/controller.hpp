@@ -50,7 +50,7 @@ Vec loss_effort(const LossFeedForward& losses, const Vec& q, const Vec& qd);
 
 // Dual-user training (config/training.yaml `coupling`): which console this is, and the coupling
 // toward the peer console's latest measured state (docs/training.md):
-//   tau = g(q) + losses(q, qd_v) + w * clip(K (r - q) + B (rd - qd), +-force_limit)
+//   tau = g(q) + Fv qd_v + Ke q + w Fc tanh(qd_peer / eps) + w * clip(K (r - q) + B (rd - qd), +-force_limit)
 //   r: the anchor, the peer's q reached at no more than catch_up_speed (rd: its velocity,
 //   the peer's qd once caught up)
 //   w = 1 - a on the trainer, a on the trainee; qd_v = a qd_trainer + (1 - a) qd_trainee.
@@ -66,7 +66,7 @@ struct CouplingConfig {
   double peer_timeout = 0.02;  // s of sample time: an older peer state drops the coupling term
   double authority = 1.0;      // a at construction
   double ramp_time = 1.0;      // s: default ramp of an authority change
-  LossFeedForward feedforward; // on (q, qd_v), with the feed-forward switch of the other modes
+  LossFeedForward feedforward; // viscous on qd_v, elasticity on q, Coulomb on qd_peer x w (the feed-forward switch)
 };
 
 // Everything ControllerSettings (control.yaml), ConsoleConfig (console.yaml) and the model's

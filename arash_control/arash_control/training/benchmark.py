@@ -37,7 +37,11 @@ LAUNCHER = REPO / "ros_ws" / "launch_training.py"
 MAX_STALLED_FRACTION = 0.001
 #: case -> (scenario, arrangement, what the figure is)
 CASES: dict[str, tuple[str, str, str]] = {
-    "a1": ("follow_trainer", "one_process", "a = 1: the trainee's tip follows the trainer's (target <= 100 um RMS)"),
+    "a1": (
+        "follow_trainer",
+        "one_process",
+        "a = 1: the trainee's tip follows the trainer's (target <= 100 um RMS)",
+    ),
     "a0": ("follow_trainee", "one_process", "a = 0: the trainer's tip follows the trainee's"),
     "a1_two_process": ("follow_trainer", "two_process", "a = 1 over DDS, a process per console"),
 }
@@ -98,22 +102,30 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             if (a := ages.get(role))
         )
         transport = "; ".join(
-            f"{t['p50']:.0f} / {t['p99']:.0f} / {t['max']:.0f}" for t in row.get("dds_transport_us", {}).values()
+            f"{t['p50']:.0f} / {t['p99']:.0f} / {t['max']:.0f}"
+            for t in row.get("dds_transport_us", {}).values()
         )
         stalls = ", ".join(
-            "n/a" if s is None else f"{100 * s:.3f} %" for s in row["board_stalled_fraction"].values()
+            "n/a" if s is None else f"{100 * s:.3f} %"
+            for s in row["board_stalled_fraction"].values()
         )
         lines.append(
-            f"| {row['case']} | {'n/a' if not tip else f'{tip['rms']:.1f} / {tip['max']:.1f}'} | {age_text or 'n/a'} "
+            f"| {row['case']} | {'n/a' if not tip else f'{tip["rms"]:.1f} / {tip["max"]:.1f}'} | {age_text or 'n/a'} "
             f"| {transport or '-'} | {stalls} | {'valid' if row['valid'] else 'NOT VALID (board stalls > 0.1 %)'} |"
         )
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="benchmark_training.sh", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=30.0, help="run length per case (default 30)")
-    parser.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
+    parser = argparse.ArgumentParser(
+        prog="benchmark_training.sh", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument(
+        "--seconds", type=float, default=30.0, help="run length per case (default 30)"
+    )
+    parser.add_argument(
+        "--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}"
+    )
     parser.add_argument("--run-dir", type=Path, default=None)
     options = parser.parse_args(argv)
     cases = [c for c in options.cases.split(",") if c]
@@ -122,7 +134,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--cases: unknown {unknown}; use {', '.join(CASES)}")
     if not options.seconds > 5:
         parser.error("--seconds must be more than 5 (start-up and the hands' approach)")
-    root = (options.run_dir or REPO / "runs" / f"training_benchmark_{datetime.now():%Y-%m-%dT%H-%M-%S}").resolve()
+    root = (
+        options.run_dir or REPO / "runs" / f"training_benchmark_{datetime.now():%Y-%m-%dT%H-%M-%S}"
+    ).resolve()
     rows = []
     for name in cases:
         run_dir = root / name

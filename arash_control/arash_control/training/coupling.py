@@ -91,12 +91,16 @@ class AutomaticAuthority:
     Attributes:
         enabled: whether the coupling node adjusts ``a`` itself.
         deviation_start, deviation_full: tip distance [m] where ``a`` starts to rise / reaches 1.
+        force_start, force_full: the coupling force at the trainer's grip [N] where ``a`` starts
+            to rise / reaches 1 (a trainer who resists takes over).
         period: seconds between adjustments.
     """
 
     enabled: bool
     deviation_start: float
     deviation_full: float
+    force_start: float
+    force_full: float
     period: float
 
 
@@ -108,6 +112,8 @@ class CouplingConfig:
         stiffness: ``K`` [N m/rad, N m/rad, N/m], >= 0.
         damping: ``B`` [N m s/rad, N m s/rad, N s/m], >= 0.
         force_limit: bound of ``|K e + B e_dot|`` per joint [N m, N m, N], > 0.
+        catch_up_speed: the anchor's speed toward the peer [rad/s, rad/s, m/s], > 0
+            (:class:`Anchor`).
         peer_timeout: an older peer state drops the coupling term [s], > 0.
         feedforward: :class:`LossFeedForward`.
         authority_initial: ``a`` at start, in [0, 1].
@@ -119,6 +125,7 @@ class CouplingConfig:
     stiffness: np.ndarray
     damping: np.ndarray
     force_limit: np.ndarray
+    catch_up_speed: np.ndarray
     peer_timeout: float
     feedforward: LossFeedForward
     authority_initial: float
@@ -181,10 +188,22 @@ class CouplingConfig:
             raise ConfigError(
                 f"{autow}: field 'deviation_full' ({full!r}) must be > deviation_start ({start!r})"
             )
+        force_start = check_number(
+            auto.get("force_start"), f"{autow}: field 'force_start'", nonnegative=True
+        )
+        force_full = number(auto, "force_full", autow, positive=True)
+        if force_full <= force_start:
+            raise ConfigError(
+                f"{autow}: field 'force_full' ({force_full!r}) must be > force_start ({force_start!r})"
+            )
+        catch_up = vector(coupling, "catch_up_speed", cw, nonnegative=True)
+        if np.any(catch_up <= 0):
+            raise ConfigError(f"{cw}: field 'catch_up_speed' must be > 0, got {catch_up.tolist()}")
         return cls(
             stiffness=vector(coupling, "stiffness", cw, nonnegative=True),
             damping=vector(coupling, "damping", cw, nonnegative=True),
             force_limit=force_limit,
+            catch_up_speed=catch_up,
             peer_timeout=number(coupling, "peer_timeout", cw, positive=True),
             feedforward=LossFeedForward(velocity_epsilon=eps, **factors),
             authority_initial=initial,
@@ -193,6 +212,8 @@ class CouplingConfig:
                 enabled=enabled,
                 deviation_start=start,
                 deviation_full=full,
+                force_start=force_start,
+                force_full=force_full,
                 period=number(auto, "period", autow, positive=True),
             ),
             source=source,
@@ -261,21 +282,32 @@ def virtual_instrument(authority: float, q_trainer, qd_trainer, q_trainee, qd_tr
     return a * q_t + (1.0 - a) * q_s, a * qd_t + (1.0 - a) * qd_s
 
 
-def loss_feedforward(model: ConsoleModel, feedforward: LossFeedForward, q, qd_v) -> np.ndarray:
-    """``f_v Fv qd_v + f_c Fc tanh(qd_v / v_eps) + f_e Ke q`` with ``model.joint_losses`` (3,).
+def loss_feedforward(
+    model: ConsoleModel, feedforward: LossFeedForward, q, qd_v, qd_peer=None, weight: float = 0.0
+) -> np.ndarray:
+    """``f_v Fv qd_v + f_e Ke q + w f_c Fc tanh(qd_peer / v_eps)`` with ``model.joint_losses`` (3,).
 
-    The elasticity acts on the console's own ``q``, friction on the virtual instrument's velocity.
+    The elasticity acts on the console's own ``q``, viscous friction on the virtual
+    instrument's velocity, Coulomb friction only on the peer's velocity and weighted by the
+    console's coupling weight ``w`` (none without a peer): fed forward on the console's own
+    filtered velocity, the smooth sign is a steep positive feedback around rest (it excited an
+    8-12 Hz oscillation of the leading console with its operator's hand).
 
     Raises:
-        CouplingError: ``q`` or ``qd_v`` is not 3 finite numbers.
+        CouplingError: ``q``, ``qd_v`` or ``qd_peer`` is not 3 finite numbers.
     """
     q, qd_v = _states(q=q, qd_v=qd_v)
     losses = model.joint_losses
-    return (
+    out = (
         feedforward.viscous * losses.viscous * qd_v
-        + feedforward.coulomb * losses.coulomb * np.tanh(qd_v / feedforward.velocity_epsilon)
         + feedforward.elasticity * losses.elasticity * q
     )
+    if qd_peer is not None:
+        (qd_peer,) = _states(qd_peer=qd_peer)
+        out = out + weight * feedforward.coulomb * losses.coulomb * np.tanh(
+            qd_peer / feedforward.velocity_epsilon
+        )
+    return out
 
 
 def coupling_effort(
@@ -290,6 +322,7 @@ def coupling_effort(
     feedforward: bool = True,
     *,
     peer_age: float | None = None,
+    anchor: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The whole effort ``tau_i`` of console ``role`` (module docstring), before the rated clip.
 
@@ -309,6 +342,9 @@ def coupling_effort(
         q_peer, qd_peer: the peer console's latest sample, the same units.
         feedforward: add the joint-loss feed-forward.
         peer_age: how old the peer sample is [s] (>= 0), or None.
+        anchor: the spring's ``(r, rd)`` (:class:`Anchor`) in place of the peer's state in the
+            term (the native controller's; the virtual instrument keeps the peer's velocity);
+            None: the peer's state itself (a caught-up anchor).
 
     Returns:
         (3,) effort [N m, N m, N].
@@ -323,16 +359,44 @@ def coupling_effort(
     if peer_age is not None:
         age = check_number(peer_age, "peer_age", nonnegative=True, error=CouplingError)
         stale = age > config.peer_timeout
+    peer_velocity = None if stale else qd_peer
     if stale:
         term, qd_v = np.zeros(3), qd
     else:
-        term = coupling_term(config, q, qd, q_peer, qd_peer)
+        r, rd = (q_peer, qd_peer) if anchor is None else anchor
+        term = coupling_term(config, q, qd, r, rd)
         own = a if role == "trainer" else 1.0 - a
         qd_v = own * qd + (1.0 - own) * qd_peer
     tau = model.gravity(q) + w * term
     if feedforward:
-        tau = tau + loss_feedforward(model, config.feedforward, q, qd_v)
+        tau = tau + loss_feedforward(model, config.feedforward, q, qd_v, peer_velocity, w)
     return tau
+
+
+class Anchor:
+    """The coupling spring's anchor ``r`` (the native controller's): the peer's position reached
+    at no more than ``catch_up_speed`` per joint, so a large disagreement (engaging, a peer back
+    after a gap) closes at that speed instead of a yank. Its velocity ``rd`` is the peer's once
+    caught up, +-catch_up_speed while catching up, and 0 on a sample with ``dt = 0`` (entry).
+
+    Args:
+        q: this console's position when the coupling engages (the anchor starts there).
+        catch_up_speed: (3,) [rad/s, rad/s, m/s], > 0.
+    """
+
+    def __init__(self, q, catch_up_speed) -> None:
+        (self.r,) = _states(q=q)
+        self.speed = np.asarray(catch_up_speed, dtype=float)
+
+    def advance(self, q_peer, qd_peer, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Move toward the peer for ``dt`` s [>= 0]; returns ``(r, rd)``."""
+        q_peer, qd_peer = _states(q_peer=q_peer, qd_peer=qd_peer)
+        gap = q_peer - self.r
+        reach = self.speed * dt
+        caught = np.abs(gap) <= reach
+        self.r = np.where(caught, q_peer, self.r + np.sign(gap) * reach)
+        moving = np.sign(gap) * self.speed if dt > 0 else np.zeros(3)
+        return self.r.copy(), np.where(caught, qd_peer, moving)
 
 
 def _states(**values) -> list[np.ndarray]:

@@ -41,7 +41,7 @@ from arash_dynamics.model import ConsoleModel
 from arash_dynamics.ros_common import MODEL_QOS
 
 from .hands import HandConfig
-from .settings import CouplingSettings
+from .coupling import CouplingConfig
 
 ROLES = ("trainer", "trainee")
 TOPIC_AUTHORITY = "/training/authority"
@@ -98,7 +98,7 @@ def remote_parameter_target(node: Node, controller: str) -> AuthorityTarget:
 
 
 def automatic_authority(distance_m: float, trainer_force_n: float, settings: Any) -> float:
-    """The automatic mode's authority (:class:`~.settings.AutomaticAuthority` ``settings``):
+    """The automatic mode's authority (:class:`~.coupling.AutomaticAuthority` ``settings``):
     the larger of the tip distance's ramp [m] and the trainer's coupling force's ramp [N]."""
 
     def ramp(x: float, lo: float, hi: float) -> float:
@@ -149,7 +149,7 @@ class CouplingNode(Node):
             ConfigError: a malformed config/training.yaml.
         """
         super().__init__(node_name, namespace=namespace, **kwargs)
-        self.settings = CouplingSettings.load()
+        self.settings = CouplingConfig.load()
         self._grip = HandConfig.load().grip  # m: where the hand holds the instrument
         self._targets = dict(targets)
         self._model = model or ConsoleModel.load("identified")

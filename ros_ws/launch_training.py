@@ -144,8 +144,12 @@ class TrainingLaunch:
         from arash_control.training.scenario import load_scenario
 
         self.scenario = load_scenario(self.args.scenario)
+        steps = list(self.scenario.authority)
+        if steps and steps[0][0] == 0.0 and self.args.authority is None:
+            # the scenario's authority at t = 0 is the one both cores start with (no ramp)
+            self.args.authority = steps.pop(0)[1]
         if not self.schedule:
-            self.schedule = ",".join(f"{t:g}:{a:g}" for t, a in self.scenario.authority)
+            self.schedule = ",".join(f"{t:g}:{a:g}" for t, a in steps)
 
     def _hand_args(self, role: str) -> list[str]:
         """The emulator's hand options for ``role`` (a table built from the scenario)."""

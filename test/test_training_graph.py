@@ -1,10 +1,11 @@
-"""Dual-user training through its launcher: two emulated consoles over real UDP, their drivers
-and in-core controllers coupled (in one process, and in two processes over DDS), the coupling
-node, and the session bag of both, read back.
+"""Dual-user training through its launcher: two emulated consoles over real UDP with their
+operators' hands (scenarios of config/training.yaml), their drivers and in-core controllers
+coupled (in one process, and in two processes over DDS), the coupling node, and the session bag
+of both, read back with the session report's reader.
 
 Real time on a shared machine: the tests assert behaviour (who follows whom, no FAULT, the
-authority ramp, every topic there), with bounds a loaded machine keeps; the figures are the
-benchmark's (docs/results/training.md).
+authority ramp, every topic there) with bounds a loaded machine keeps; the figures are the
+benchmark's (ros_ws/benchmark_training.sh, docs/results/training.md).
 """
 
 from __future__ import annotations
@@ -20,6 +21,11 @@ import pytest
 from support import REPO
 
 from arash_control.session.bag_reader import deserialize, iter_raw
+from arash_control.training.report import (
+    TrainingReportSettings,
+    compute_training_metrics,
+    load_training,
+)
 from arash_dynamics.model import ConsoleModel
 
 LAUNCHER = REPO / "ros_ws" / "launch_training.py"
@@ -27,18 +33,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 ROLES = ("trainer", "trainee")
 
 
-def hand_push(role: str, force=(0.0, 0.15, 0.3), window="1:4") -> list[str]:
-    """Emulator options for a constant push of the hand of ``role`` [N] during ``window`` [s]."""
-    return [
-        f"--{role}-emulator-arg=--hand-force",
-        *(f"--{role}-emulator-arg={value}" for value in force),
-        f"--{role}-emulator-arg=--hand-force-window",
-        f"--{role}-emulator-arg={window}",
-    ]
-
-
-def run_training(run_dir: Path, *extra: str, seconds: float = 7.0) -> dict:
-    """Run the launcher to the end; the run's figures (training.json) and what the bag holds."""
+def run_training(run_dir: Path, *extra: str, seconds: float = 8.0) -> dict:
+    """Run the launcher to the end: the run's figures (training.json), the bag's metrics and the
+    operating states and authority it recorded."""
     cmd = [
         sys.executable,
         "-P",
@@ -50,103 +47,94 @@ def run_training(run_dir: Path, *extra: str, seconds: float = 7.0) -> dict:
         "--record",
         *extra,
     ]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     log = done.stdout + done.stderr
     assert done.returncode == 0, log[-4000:]
-    figures = json.loads((run_dir / "training.json").read_text())
-    return {"log": log, "figures": figures, "bag": read_bag(run_dir / "session_bag")}
-
-
-def read_bag(path: Path) -> dict[str, list]:
-    out: dict[str, list] = {}
-    for message in iter_raw(path):
-        msg = deserialize(message)
-        out.setdefault(message.topic, []).append(msg)
-    return out
-
-
-def stamps(messages) -> np.ndarray:
-    return np.array(
-        [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in messages]
+    bag = run_dir / "session_bag"
+    settings = TrainingReportSettings.load()
+    data = load_training(bag, settings=settings)
+    metrics, _, _ = compute_training_metrics(
+        data, model=ConsoleModel.load("identified"), settings=settings
     )
-
-
-def tips_aligned(bag: dict, model: ConsoleModel) -> tuple[np.ndarray, np.ndarray]:
-    """Both tips [m] at the trainer's measured_js stamps (the trainee's nearest sample), every
-    10th sample."""
-    trainer, trainee = bag["/trainer/measured_js"][::10], bag["/trainee/measured_js"]
-    t_r, t_e = stamps(trainer), stamps(trainee)
-    index = np.clip(np.searchsorted(t_e, t_r), 0, len(t_e) - 1)
-    tip_r = np.array([model.tip_position(np.array(m.position)) for m in trainer])
-    tip_e = np.array([model.tip_position(np.array(trainee[i].position)) for i in index])
-    return tip_r, tip_e
+    states = {
+        role: [deserialize(m).data for m in iter_raw(bag, [f"/{role}/operating_state"])]
+        for role in ROLES
+    }
+    return {
+        "log": log,
+        "figures": json.loads((run_dir / "training.json").read_text()),
+        "metrics": metrics,
+        "states": states,
+        "authority": data.authority.values[:, 0] if data.authority is not None else np.array([]),
+        "counts": data.topic_counts,
+    }
 
 
 def assert_no_fault(run: dict) -> None:
-    for role in ROLES:
-        states = [m.data for m in run["bag"].get(f"/{role}/operating_state", [])]
+    for role, states in run["states"].items():
         assert "ENABLED" in states, (role, states)
         assert "FAULT" not in states, (role, states, run["log"][-3000:])
 
 
-@pytest.fixture(scope="module")
-def model() -> ConsoleModel:
-    return ConsoleModel.load("identified")
-
-
-@pytest.mark.parametrize(
-    "authority, pushed, arrangement",
-    [
-        (1.0, "trainer", "one_process"),
-        (0.0, "trainee", "one_process"),
-        (1.0, "trainer", "two_process"),
-    ],
-)
-def test_the_led_console_follows_the_leader(tmp_path, model, authority, pushed, arrangement):
-    """a = 1: the trainer's hand moves its console and the trainee's follows; a = 0: the other
-    way round; the same across two processes over DDS."""
-    run = run_training(
-        tmp_path / "run",
-        "--authority",
-        str(authority),
-        "--arrangement",
-        arrangement,
-        *hand_push(pushed),
+def assert_follows(run: dict, leader: str, bound_um: float = 300.0) -> None:
+    """The other console's tip stays on the leader's: a small distance against the leader's path."""
+    deviation = run["metrics"]["deviation"]["tip_distance_um"]
+    path_mm = (
+        run["metrics"][leader]["path_length_m"] * 1e3
+        if "path_length_m" in run["metrics"][leader]
+        else None
     )
-    assert_no_fault(run)
-    tip_r, tip_e = tips_aligned(run["bag"], model)
-    leader = tip_r if pushed == "trainer" else tip_e
-    travel = np.max(np.linalg.norm(leader - leader[0], axis=1))
-    distance = np.linalg.norm(tip_r - tip_e, axis=1)
-    assert travel > 2e-3, f"the pushed console moved only {travel * 1e3:.2f} mm"
-    # following: the distance stays a small part of the travel
-    assert np.sqrt(np.mean(distance**2)) < 0.1 * travel, (travel, np.sqrt(np.mean(distance**2)))
-    # the topics for people are there, and the delay is reported
-    authority_values = [m.data for m in run["bag"]["/training/authority"]]
-    assert authority_values and np.allclose(authority_values, authority)
-    assert len(run["bag"]["/training/tip_distance"]) > 100
-    for role in ROLES:
-        assert len(run["bag"][f"/training/{role}_force"]) > 100
+    assert deviation["rms"] < bound_um, (deviation, path_mm)
+    assert path_mm is None or path_mm > 5.0, (
+        f"the leading hand moved its console only {path_mm} mm"
+    )
+
+
+def assert_topics(run: dict, arrangement: str) -> None:
+    for topic in (
+        "/training/authority",
+        "/training/tip_distance",
+        "/training/trainer_force",
+        "/training/trainee_force",
+    ):
+        assert run["counts"].get(topic, 0) > 100, (topic, run["counts"].get(topic))
     assert "the coupling saw the peer's state" in run["log"]
     if arrangement == "two_process":
         assert "from its publisher to this core's DDS thread" in run["log"]
 
 
-def test_authority_switched_in_motion_ramps_without_a_fault(tmp_path, model):
-    """1 -> 0 two seconds into a push: the authority the core applies ramps (no step), both
-    consoles stay enabled, and afterwards the trainer's console is the one that yields."""
+@pytest.mark.parametrize(
+    "scenario, leader, authority, arrangement",
+    [
+        ("follow_trainer", "trainer", 1.0, "one_process"),
+        ("follow_trainee", "trainee", 0.0, "one_process"),
+        ("shared", None, 0.5, "one_process"),
+        ("follow_trainer", "trainer", 1.0, "two_process"),
+    ],
+)
+def test_the_coupled_consoles_follow_the_leader(
+    tmp_path, scenario, leader, authority, arrangement
+):
+    """a = 1: the trainer's hand moves its console and the trainee's follows; a = 0 the other way
+    round; a = 0.5: both hands on the path, the consoles together; the same across two
+    processes over DDS."""
+    run = run_training(tmp_path / "run", "--scenario", scenario, "--arrangement", arrangement)
+    assert_no_fault(run)
+    assert_follows(run, leader or "trainer", bound_um=300.0 if leader else 500.0)
+    assert np.allclose(run["authority"], authority)
+    assert_topics(run, arrangement)
+
+
+def test_authority_switched_in_motion_ramps_without_a_fault(tmp_path):
+    """The hand-over scenario with its steps early (1 -> 0.5 at 3 s, -> 0 at 5 s): the authority
+    the core applies ramps (no step), both consoles stay enabled."""
     run = run_training(
-        tmp_path / "run",
-        "--authority",
-        "1.0",
-        "--schedule",
-        "2:0",
-        *hand_push("trainer", window="1:6"),
+        tmp_path / "run", "--scenario", "handover", "--schedule", "3:0.5,5:0", seconds=9.0
     )
     assert_no_fault(run)
-    values = np.array([m.data for m in run["bag"]["/training/authority"]])
+    values = run["authority"]
     assert values[0] == pytest.approx(1.0) and values[-1] == pytest.approx(0.0)
-    steps = np.abs(np.diff(values))
-    # /training/authority at 100 Hz; the ramp is config's ramp_time (1 s): at most ~0.01 a step
-    assert steps.max() < 0.05, steps.max()
-    assert np.sum((values > 0.05) & (values < 0.95)) >= 50  # seen in between: a ramp, not a step
+    # /training/authority at 100 Hz; the ramp is config's ramp_time (1 s): about 0.005 a step
+    assert np.max(np.abs(np.diff(values))) < 0.05
+    assert np.sum((values > 0.05) & (values < 0.45)) >= 20  # seen on the way: a ramp, not a step
+    assert_follows(run, "trainer", bound_um=800.0)

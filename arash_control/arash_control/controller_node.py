@@ -160,7 +160,7 @@ class ControllerNode(Node):
             )
         )
         coupling = CouplingConfig.load() if coupling_role != "none" else None
-        declare(
+        authority = declare(
             "authority",
             1.0 if coupling is None else coupling.authority_initial,
             "couple mode: the trainer's authority a in [0, 1] (1: the trainer leads), ramped",
@@ -256,6 +256,10 @@ class ControllerNode(Node):
         )
         if coupling_role != "none":
             choices["coupling_role"] = coupling_role
+            # the parameter's value (a params file may set it) is the one the core starts with
+            choices["coupling_authority"] = check_number(authority, "parameter authority")
+            if not 0.0 <= authority <= 1.0:
+                raise ConfigError(f"parameter authority must be in [0, 1], got {authority!r}")
         self.in_core = in_core is not None
         #: A :class:`~arash_control.run_log.ControllerLog` of every sample (main's --sample-log).
         self.controller_log: ControllerLog | None = None

@@ -86,7 +86,9 @@ def native_mode(mode: str) -> Any:
     return getattr(_control.Mode, mode)
 
 
-def native_coupling(role: str, losses: Any, coupling: Any = None) -> Any:
+def native_coupling(
+    role: str, losses: Any, coupling: Any = None, authority: float | None = None
+) -> Any:
     """The native ``CouplingConfig`` of a console with ``role`` (:data:`ROLES`): the coupling
     of :class:`arash_control.training.coupling.CouplingConfig` (None: loaded from
     ``config/training.yaml``), its loss feed-forward scaled from the identified ``losses``.
@@ -107,7 +109,7 @@ def native_coupling(role: str, losses: Any, coupling: Any = None) -> Any:
     out.force_limit = c.force_limit.tolist()
     out.catch_up_speed = c.catch_up_speed.tolist()
     out.peer_timeout = c.peer_timeout
-    out.authority = c.authority_initial
+    out.authority = c.authority_initial if authority is None else float(authority)
     out.ramp_time = c.ramp_time
     f = c.feedforward
     out.feedforward = native_feedforward(
@@ -269,6 +271,7 @@ def make_controller(engine: str = "native", **kwargs: Any) -> "NativeController 
     if engine == "native":
         return NativeController(**kwargs)
     if engine == "python":
+        kwargs.pop("coupling_authority", None)
         if kwargs.pop("coupling_role", "none") != "none":
             raise ControllerError(
                 "dual-user coupling runs only in the native controller (engine native)"
@@ -310,6 +313,7 @@ class NativeController:
         friction_feedforward: bool | None = None,
         report: Reporter | None = None,
         coupling_role: str = "none",
+        coupling_authority: float | None = None,
     ):
         self.settings = settings or ControllerSettings.load()
         self.console = console or ConsoleConfig.load()
@@ -350,7 +354,9 @@ class NativeController:
         self.native_config: NativeControllerConfig = native_config(s, self.console, model)
         self.coupling_role = coupling_role
         if coupling_role != "none" or initial_mode == "couple":
-            self.native_config.coupling = native_coupling(coupling_role, model.joint_losses)
+            self.native_config.coupling = native_coupling(
+                coupling_role, model.joint_losses, authority=coupling_authority
+            )
         self._native_model = native_model(model)
         self._checker = self._native_model.copy()  # check_mode's scratch model
         #: The native controller itself.

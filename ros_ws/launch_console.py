@@ -411,32 +411,42 @@ class ConsoleLaunch:
             )
 
     def _watch(self, sup: Supervisor, monitor) -> int:
-        args = self.args
-        started = time.monotonic()
-        next_progress = started
-        code = 0
-        while not self.stop_reason:
-            time.sleep(0.1)
-            for child in sup.dead_children():
-                sup.say(
-                    f"PROCESS DIED: {child.name} exited with code {child.exit_code}; see {child.log_path}"
-                )
-                if child.critical:
-                    self.request_stop(f"{child.name} died")
-                    code = 1
-            now = time.monotonic()
-            if now >= next_progress:
-                sup.say(monitor.progress_line(now - started, args.duration))
-                next_progress = now + 1.0
-            if args.duration is not None and now - started >= args.duration:
-                self.request_stop(f"duration {args.duration:g} s reached")
-        sup.say(f"stopping: {self.stop_reason}")
-        return code
+        return watch(
+            sup,
+            self,
+            lambda elapsed: monitor.progress_line(elapsed, self.args.duration),
+            self.args.duration,
+        )
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    launch = ConsoleLaunch(args)
+def watch(sup: Supervisor, launch, progress, duration: float | None) -> int:
+    """Until ``launch.stop_reason`` is set (a signal, the ``duration`` [s], a critical process
+    that died): every dead process reported, ``progress(elapsed)`` once a second. 1 if a
+    critical process died, else 0."""
+    started = time.monotonic()
+    next_progress = started
+    code = 0
+    while not launch.stop_reason:
+        time.sleep(0.1)
+        for child in sup.dead_children():
+            sup.say(
+                f"PROCESS DIED: {child.name} exited with code {child.exit_code}; see {child.log_path}"
+            )
+            if child.critical:
+                launch.request_stop(f"{child.name} died")
+                code = 1
+        now = time.monotonic()
+        if now >= next_progress:
+            sup.say(progress(now - started))
+            next_progress = now + 1.0
+        if duration is not None and now - started >= duration:
+            launch.request_stop(f"duration {duration:g} s reached")
+    sup.say(f"stopping: {launch.stop_reason}")
+    return code
+
+
+def run_launch(launch, args: argparse.Namespace) -> int:
+    """Stop ``launch`` on SIGINT/SIGTERM, write its options to ``launch.json``, run it."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _frame: launch.request_stop(signal.Signals(signum).name))
     (launch.run_dir / "launch.json").write_text(
@@ -445,6 +455,11 @@ def main(argv: list[str] | None = None) -> int:
         )
     )
     return launch.run()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_launch(ConsoleLaunch(args), args)
 
 
 if __name__ == "__main__":

@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
-import time
 from datetime import datetime
 from pathlib import Path
 
@@ -26,7 +24,7 @@ REPO = HERE.parent
 sys.path.insert(0, str(HERE))
 
 import yaml  # noqa: E402
-from launch_console import PYTHON, _free_udp_port, _parse_board, cpu_layout  # noqa: E402
+from launch_console import PYTHON, _free_udp_port, _parse_board, cpu_layout, run_launch, watch  # noqa: E402
 from supervisor import LaunchError, Supervisor  # noqa: E402
 
 ROLES = ("trainer", "trainee")
@@ -331,31 +329,14 @@ class TrainingLaunch:
                 sup.say(f"{role}: enable: {'ok' if ok else 'REFUSED'} {message}")
                 if not ok:
                     raise LaunchError(f"the {role}'s driver refused to enable: {message}")
-        started = time.monotonic()
-        next_progress = started
-        code = 0
-        while not self.stop_reason:
-            time.sleep(0.1)
-            for child in sup.dead_children():
-                sup.say(
-                    f"PROCESS DIED: {child.name} exited with code {child.exit_code}; see {child.log_path}"
-                )
-                if child.critical:
-                    self.request_stop(f"{child.name} died")
-                    code = 1
-            now = time.monotonic()
-            if now >= next_progress:
-                sup.say(
-                    "  |  ".join(
-                        f"{role}: {m.progress_line(now - started, args.seconds)}"
-                        for role, m in monitors.items()
-                    )
-                )
-                next_progress = now + 1.0
-            if args.seconds is not None and now - started >= args.seconds:
-                self.request_stop(f"{args.seconds:g} s reached")
-        sup.say(f"stopping: {self.stop_reason}")
-        return code
+        return watch(
+            sup,
+            self,
+            lambda elapsed: "  |  ".join(
+                f"{role}: {m.progress_line(elapsed, args.seconds)}" for role, m in monitors.items()
+            ),
+            args.seconds,
+        )
 
     def _summary(self, sup: Supervisor) -> None:
         figures: dict = {"run_dir": str(self.run_dir), "arrangement": self.args.arrangement}
@@ -378,15 +359,7 @@ class TrainingLaunch:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    launch = TrainingLaunch(args)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _frame: launch.request_stop(signal.Signals(signum).name))
-    (launch.run_dir / "launch.json").write_text(
-        json.dumps(
-            {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, indent=2
-        )
-    )
-    return launch.run()
+    return run_launch(TrainingLaunch(args), args)
 
 
 if __name__ == "__main__":

@@ -94,6 +94,24 @@ def _recorder(options: argparse.Namespace, namespace: str) -> BagRecorder:
     return BagRecorder(parameter_overrides=overrides)
 
 
+def build_console(namespace: str | None = None) -> tuple[DriverNode, ControllerNode]:
+    """A driver whose core hosts the controller, and the controller's face, in ``namespace``
+    (None: from the command line's remapping): the combined arrangement's pair of nodes."""
+    kwargs = {} if namespace is None else {"namespace": namespace}
+    driver = DriverNode(**kwargs)
+    controller = ControllerNode(
+        in_core=(
+            lambda request, check_only: driver.control(request, check_only=check_only),
+            lambda q, qd: driver.core is not None and driver.core.submit_follow(q, qd),
+        ),
+        **kwargs,
+    )
+    driver.attach_controller(controller.core.core_arguments)
+    driver.controller_report = controller.report_from_core
+    driver.add_sample_consumer("controller", controller.observe)
+    return driver, controller
+
+
 def main(args: list[str] | None = None) -> int:
     """Run driver and controller (and the recorder) in one process; 0 on a clean stop, 1 if
     start-up failed."""
@@ -101,16 +119,7 @@ def main(args: list[str] | None = None) -> int:
     options = build_parser().parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
     rclpy.init(args=argv)
     stop_on_hangup_and_quit()
-    driver = DriverNode()
-    controller = ControllerNode(
-        in_core=(
-            lambda request, check_only: driver.control(request, check_only=check_only),
-            lambda q, qd: driver.core is not None and driver.core.submit_follow(q, qd),
-        )
-    )
-    driver.attach_controller(controller.core.core_arguments)
-    driver.controller_report = controller.report_from_core
-    driver.add_sample_consumer("controller", controller.observe)
+    driver, controller = build_console()
     sample_log = SampleLog(options.sample_log) if options.sample_log else None
     if sample_log is not None:
         driver.add_sample_consumer(

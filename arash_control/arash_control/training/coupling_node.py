@@ -110,6 +110,46 @@ def automatic_authority(distance_m: float, trainer_force_n: float, settings: Any
     )
 
 
+class PeerAges:
+    """Histograms of the peer-state age each console's core coupled to (the ``peer_age``
+    column of its sample records), 10 us bins: the delay the coupling sees."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: dict[str, np.ndarray] = {}
+
+    def observe(self, role: str, batch: Any) -> None:
+        """A console's sample records (a ``_native.SampleBatch``), from its consumer thread."""
+        ages = np.asarray(batch.peer_age)
+        ages = ages[ages >= 0.0]
+        if not ages.size:
+            return
+        bins = np.minimum((ages / AGE_BIN_S).astype(np.int64), AGE_BINS - 1)
+        with self._lock:
+            counts = self._counts.setdefault(role, np.zeros(AGE_BINS, dtype=np.int64))
+            counts += np.bincount(bins, minlength=AGE_BINS)
+
+    def figures(self) -> dict[str, dict[str, float]]:
+        """Per role: p50/p99/max [ms] and the count of coupled samples."""
+        out = {}
+        with self._lock:
+            items = [(role, counts.copy()) for role, counts in self._counts.items()]
+        for role, counts in items:
+            total = int(counts.sum())
+            cumulative = np.cumsum(counts)
+
+            def quantile(fraction: float) -> float:
+                return float(np.searchsorted(cumulative, fraction * total) * AGE_BIN_S * 1e3)
+
+            out[role] = {
+                "p50_ms": quantile(0.5),
+                "p99_ms": quantile(0.99),
+                "max_ms": float(np.flatnonzero(counts)[-1] * AGE_BIN_S * 1e3),
+                "samples": total,
+            }
+        return out
+
+
 class _Latest:
     """The newest record of one console (written by its consumer thread, read by the timer)."""
 
@@ -120,7 +160,6 @@ class _Latest:
         self.coupling_effort = np.zeros(3)
         self.authority = math.nan
         self.coupled = False
-        self.ages = np.zeros(AGE_BINS, dtype=np.int64)
 
 
 class CouplingNode(Node):
@@ -154,6 +193,7 @@ class CouplingNode(Node):
         self._targets = dict(targets)
         self._model = model or ConsoleModel.load("identified")
         self._latest = {role: _Latest() for role in ROLES}
+        self.ages = PeerAges()
         self._schedule = sorted((float(t), float(a)) for t, a in schedule)
         self._next_step = 0
         self._epoch_ns = epoch_monotonic_ns  # None: set when both consoles are first coupled
@@ -205,17 +245,13 @@ class CouplingNode(Node):
         if not len(batch):
             return
         latest = self._latest[role]
-        ages = np.asarray(batch.peer_age)
-        ages = ages[ages >= 0.0]
-        bins = np.minimum((ages / AGE_BIN_S).astype(np.int64), AGE_BINS - 1)
+        self.ages.observe(role, batch)
         with latest.lock:
             latest.stamp_ns = int(batch.stamp_ns[-1])
             latest.position = np.array(batch.position[-1])
             latest.coupling_effort = np.array(batch.coupling_effort[-1])
             latest.authority = float(batch.authority[-1])
             latest.coupled = bool(batch.coupled[-1])
-            if bins.size:
-                latest.ages += np.bincount(bins, minlength=AGE_BINS)
 
     def observe_remote(self, role: str, namespace: str) -> None:
         """Take ``role``'s newest state over DDS (the console runs in another process): its
@@ -362,30 +398,19 @@ class CouplingNode(Node):
     # ---------------------------------------------------------------- summary
     def peer_age_figures(self) -> dict[str, dict[str, float]]:
         """Per role: p50/p99/max of the peer-state age its core coupled to [ms], and the count."""
-        out = {}
-        for role, latest in self._latest.items():
-            with latest.lock:
-                counts = latest.ages.copy()
-            total = int(counts.sum())
-            if total == 0:
-                continue
-            cumulative = np.cumsum(counts)
-
-            def quantile(fraction: float) -> float:
-                return float(np.searchsorted(cumulative, fraction * total) * AGE_BIN_S * 1e3)
-
-            out[role] = {
-                "p50_ms": quantile(0.5),
-                "p99_ms": quantile(0.99),
-                "max_ms": float(np.flatnonzero(counts)[-1] * AGE_BIN_S * 1e3),
-                "samples": total,
-            }
-        return out
+        return self.ages.figures()
 
     def summary(self) -> str:
-        parts = [
+        return peer_age_summary(self.peer_age_figures())
+
+
+def peer_age_summary(figures: dict[str, dict[str, float]]) -> str:
+    """One line of :meth:`PeerAges.figures`."""
+    return (
+        "; ".join(
             f"{role}: peer state age p50/p99/max {f['p50_ms']:.2f}/{f['p99_ms']:.2f}/{f['max_ms']:.2f} ms"
             f" over {f['samples']} samples"
-            for role, f in self.peer_age_figures().items()
-        ]
-        return "; ".join(parts) or "no coupled samples"
+            for role, f in figures.items()
+        )
+        or "no coupled samples"
+    )

@@ -31,8 +31,15 @@ from arash_driver import _native
 from arash_driver.driver_node import DriverNode, write_stats
 from arash_dynamics.ros_common import EXECUTOR_NAMES, make_executor, spin, stop_on_hangup_and_quit
 
+from ..console_node import build_console
 from ..controller_node import ControllerNode
-from .coupling_node import ROLES, CouplingNode, parameter_target, remote_parameter_target
+from .coupling_node import (
+    ROLES,
+    CouplingNode,
+    PeerAges,
+    parameter_target,
+    remote_parameter_target,
+)
 
 
 def parse_schedule(text: str) -> list[tuple[float, float]]:
@@ -56,18 +63,7 @@ def parse_schedule(text: str) -> list[tuple[float, float]]:
 
 def _console(role: str, mailboxes: dict | None) -> tuple[DriverNode, ControllerNode]:
     """One console as console_node builds it, in ``/<role>``, its core linked to the other's."""
-    namespace = f"/{role}"
-    driver = DriverNode(namespace=namespace)
-    controller = ControllerNode(
-        namespace=namespace,
-        in_core=(
-            lambda request, check_only: driver.control(request, check_only=check_only),
-            lambda q, qd: driver.core is not None and driver.core.submit_follow(q, qd),
-        ),
-    )
-    driver.attach_controller(controller.core.core_arguments)
-    driver.controller_report = controller.report_from_core
-    driver.add_sample_consumer("controller", controller.observe)
+    driver, controller = build_console(f"/{role}")
     if mailboxes is not None:
         peer = ROLES[1 - ROLES.index(role)]
         driver.set_peer_mailboxes(mailboxes[role], mailboxes[peer])
@@ -134,7 +130,13 @@ def main(args: list[str] | None = None) -> int:
     for role in local:
         drivers[role], controllers[role] = _console(role, mailboxes)
     coupling = None
-    if not options.no_coupling_node:
+    ages = PeerAges()  # without the coupling node here: this process's own figures
+    if options.no_coupling_node:
+        for role in local:
+            drivers[role].add_sample_consumer(
+                f"peer-age-{role}", functools.partial(ages.observe, role)
+            )
+    else:
         coupling = CouplingNode(targets={}, schedule=schedule, epoch_monotonic_ns=options.epoch_ns)
         for role in ROLES:
             if role in local:
@@ -179,7 +181,9 @@ def main(args: list[str] | None = None) -> int:
                     {
                         "arrangement": "one_process" if len(local) == 2 else "two_process",
                         "consoles": local,
-                        "peer_age": coupling.peer_age_figures() if coupling is not None else {},
+                        "peer_age": (
+                            coupling.peer_age_figures() if coupling is not None else ages.figures()
+                        ),
                         "peer_transport": {
                             role: driver.peer_transport() for role, driver in drivers.items()
                         },

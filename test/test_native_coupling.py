@@ -327,3 +327,20 @@ def test_native_couple_mode_agrees_with_the_oracle(model, coupling, role):
             np.testing.assert_allclose(result.effort, expected, atol=1e-9, err_msg=f"sample {k}")
             compared += 1
     assert compared > 500
+
+
+# ----------------------------------------------------------------------------- the mailbox
+def test_peer_mailbox_never_waits_for_its_writer():
+    """A write in progress (its writer preempted in the middle) makes a read return None at
+    once: a SCHED_FIFO core that waited would hold its CPU until the kernel's throttling let the
+    writer finish (a 0.95 s stall seen over DDS). A finished write reads back whole."""
+    box = _native.PeerMailbox()
+    assert box.read() is None
+    box.write(5, [1.0, 2.0, 3.0], [4.0, 5.0, 6.0])
+    version, stamp, position, velocity = box.read()
+    assert (stamp, position, velocity) == (5, [1.0, 2.0, 3.0], [4.0, 5.0, 6.0])
+    box._write_open(6, [7.0, 8.0, 9.0], [0.0, 0.0, 0.0])
+    assert box.read() is None  # returns, without waiting
+    box.write(7, [1.5, 2.5, 3.5], [0.0, 0.0, 0.0])
+    newer, stamp, position, _ = box.read()
+    assert newer > version and stamp == 7 and position == [1.5, 2.5, 3.5]

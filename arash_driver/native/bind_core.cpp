@@ -422,7 +422,15 @@ void core(nb::module_& m) {
         if (version == 0) return std::nullopt;
         return nb::make_tuple(version, state.stamp_ns, Vec{state.position[0], state.position[1], state.position[2]},
                               Vec{state.velocity[0], state.velocity[1], state.velocity[2]});
-      }, "(version, stamp_ns, position, velocity) of the newest state, or None before the first.");
+      }, "(version, stamp_ns, position, velocity) of the newest state; None before the first or while "
+         "a write is in progress (never waits)")
+      .def("_write_open", [](core::PeerMailbox& self, int64_t stamp_ns, const Vec& position, const Vec& velocity) {
+        core::PeerState state;
+        state.stamp_ns = stamp_ns;
+        set3(state.position, position);
+        set3(state.velocity, velocity);
+        self.write_open_for_test(state);
+      }, "stamp_ns"_a, "position"_a, "velocity"_a, "Test hook: a write left in progress.");
 
   nb::class_<core::Core>(m, "Core", "The console's real-time core: a thread that owns the 1 kHz path.")
       .def(nb::new_([](const core::CoreConfig& config) { return std::make_unique<core::Core>(config); }), "config"_a)

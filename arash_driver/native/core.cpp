@@ -102,8 +102,8 @@ int Core::add_sample_consumer(size_t capacity, bool before_command) {
   return static_cast<int>(sample_rings_.size()) - 1;
 }
 
-void PeerMailbox::write(const PeerState& state) noexcept {
-  const uint64_t start = sequence_.load(std::memory_order_relaxed);
+uint64_t PeerMailbox::store(const PeerState& state) noexcept {
+  const uint64_t start = sequence_.load(std::memory_order_relaxed) & ~uint64_t{1};
   sequence_.store(start + 1, std::memory_order_relaxed);  // odd: a write is in progress
   std::atomic_thread_fence(std::memory_order_release);
   stamp_ns_.store(state.stamp_ns, std::memory_order_relaxed);
@@ -111,22 +111,31 @@ void PeerMailbox::write(const PeerState& state) noexcept {
     values_[a].store(state.position[a], std::memory_order_relaxed);
     values_[3 + a].store(state.velocity[a], std::memory_order_relaxed);
   }
-  sequence_.store(start + 2, std::memory_order_release);
+  return start;
 }
 
+void PeerMailbox::write(const PeerState& state) noexcept {
+  sequence_.store(store(state) + 2, std::memory_order_release);  // even: done
+}
+
+void PeerMailbox::write_open_for_test(const PeerState& state) noexcept { store(state); }
+
 uint64_t PeerMailbox::read(PeerState& state) const noexcept {
-  for (;;) {
-    const uint64_t before = sequence_.load(std::memory_order_acquire);
-    if (before == 0) return 0;
-    if (before & 1u) continue;  // a write is in progress: it is a few stores long
-    state.stamp_ns = stamp_ns_.load(std::memory_order_relaxed);
-    for (int a = 0; a < 3; ++a) {
-      state.position[a] = values_[a].load(std::memory_order_relaxed);
-      state.velocity[a] = values_[3 + a].load(std::memory_order_relaxed);
-    }
-    std::atomic_thread_fence(std::memory_order_acquire);
-    if (sequence_.load(std::memory_order_relaxed) == before) return before / 2;
+  // Never spins: the writer may be a normal-priority thread preempted on this CPU by the
+  // SCHED_FIFO reader in the middle of a write, and a reader that waited for it would hold the
+  // CPU until the kernel's real-time throttling (0.95 s of every second) let the writer finish.
+  const uint64_t before = sequence_.load(std::memory_order_acquire);
+  if (before == 0 || (before & 1u)) return 0;  // none yet, or a write in progress
+  PeerState copy;
+  copy.stamp_ns = stamp_ns_.load(std::memory_order_relaxed);
+  for (int a = 0; a < 3; ++a) {
+    copy.position[a] = values_[a].load(std::memory_order_relaxed);
+    copy.velocity[a] = values_[3 + a].load(std::memory_order_relaxed);
   }
+  std::atomic_thread_fence(std::memory_order_acquire);
+  if (sequence_.load(std::memory_order_relaxed) != before) return 0;  // overwritten meanwhile
+  state = copy;
+  return before / 2;
 }
 
 void Core::set_peer_mailboxes(std::shared_ptr<PeerMailbox> out, std::shared_ptr<PeerMailbox> in) {

@@ -103,10 +103,15 @@ struct PeerState {
 class PeerMailbox {
  public:
   void write(const PeerState& state) noexcept;
-  // The newest state and its version (0: none written yet; it grows with every write).
+  // The newest state and its version (it grows with every write); 0, `state` untouched, when
+  // none was written yet or a write is in progress (the reader tries again at its next sample:
+  // it never waits for the writer).
   uint64_t read(PeerState& state) const noexcept;
+  // Test hook: a write that never ends (the state of a writer preempted in the middle).
+  void write_open_for_test(const PeerState& state) noexcept;
 
  private:
+  uint64_t store(const PeerState& state) noexcept;  // the fields, under an odd sequence; returns the even start
   std::atomic<uint64_t> sequence_{0};  // odd while a write is in progress
   std::atomic<int64_t> stamp_ns_{0};
   std::atomic<double> values_[6] = {};

@@ -48,15 +48,10 @@ class ControllerAdapter final : public InCoreController {
       return true;
     }
     if (!controller_.apply(value)) {
-      if (value.kind == control::RequestKind::SetMode && value.mode == control::Mode::Couple)
-        std::snprintf(message, size, "couple mode needs a coupling role (trainer or trainee): this console has none");
-      else if (value.kind == control::RequestKind::SetMode)
-        std::snprintf(message, size, "no trajectory accepted: set one first");
-      else if (value.kind == control::RequestKind::SetAuthority)
-        std::snprintf(message, size, "authority %g refused: it must be in [0, 1], with a ramp of 0..600 s (%g s asked)",
-                      value.authority, value.ramp_time);
-      else
-        std::snprintf(message, size, "request refused (non-finite value)");
+      // (couple without a role and a bad authority were refused by start_allowed)
+      std::snprintf(message, size, "%s", value.kind == control::RequestKind::SetMode
+                                             ? "no trajectory accepted: set one first"
+                                             : "request refused (non-finite value)");
       return false;
     }
     std::snprintf(message, size, "applied");

@@ -282,6 +282,11 @@ class ConsoleLaunch:
                             f"no operating_state from the driver in {args.ns} within {args.startup_timeout:.0f} s"
                         )
                     if args.enable:
+                        if args.arrangement == "separate":
+                            # Enabled before its controller answers, the console gets zero
+                            # current and sags until the controller is up (seen: a speed-guard
+                            # FAULT 0.44 s after an enable that came before the controller node).
+                            sup.wait_for_log("controller", " controller on ", args.startup_timeout)
                         ok, message = monitor.enable(timeout=10.0)
                         sup.say(f"enable: {'ok' if ok else 'REFUSED'} {message}")
                         if not ok:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime
 from pathlib import Path
 
@@ -324,8 +325,11 @@ class TrainingLaunch:
                     f"no operating_state from /{role}/driver within {args.startup_timeout:.0f} s"
                 )
         if not args.no_enable:
-            for role, monitor in monitors.items():
-                ok, message = monitor.enable(timeout=10.0)
+            # Both at once: each emulated hand's script starts at its console's enable.
+            with ThreadPoolExecutor(max_workers=len(monitors)) as pool:
+                replies = {role: pool.submit(m.enable, 10.0) for role, m in monitors.items()}
+            for role, reply in replies.items():
+                ok, message = reply.result()
                 sup.say(f"{role}: enable: {'ok' if ok else 'REFUSED'} {message}")
                 if not ok:
                     raise LaunchError(f"the {role}'s driver refused to enable: {message}")

@@ -93,19 +93,26 @@ std::string DriverDds::thread_setup_refusals() const {
   return refusals_;
 }
 
-void DriverDds::publish_loop() {
+template <typename Handle>
+void DriverDds::drain_ring(int ring, Handle&& handle) {
   set_up_thread();
   constexpr size_t kBatch = 64;
   std::vector<SampleRecord> records(kBatch);
   std::string buffer;
   buffer.reserve(512);
-  const char* frame = config_.frame_id.c_str();
   while (true) {
-    const size_t count = core_.take_samples(config_.sample_consumer, records.data(), kBatch, 0.05);
+    const size_t count = core_.take_samples(ring, records.data(), kBatch, 0.05);
     if (count == 0) {
       if (stop_.load()) return;
       continue;
     }
+    handle(records.data(), count, buffer);
+  }
+}
+
+void DriverDds::publish_loop() {
+  const char* frame = config_.frame_id.c_str();
+  drain_ring(config_.sample_consumer, [this, frame](const SampleRecord* records, size_t count, std::string& buffer) {
     for (size_t i = 0; i < count; ++i) {
       const SampleRecord& r = records[i];
       cdr::joint_state(buffer, r.sample.stamp_ns, frame, r.sample.position, r.sample.velocity, r.sample.effort);
@@ -121,7 +128,7 @@ void DriverDds::publish_loop() {
         }
       }
     }
-  }
+  });
 }
 
 void DriverDds::servo_loop() {
@@ -174,23 +181,13 @@ void DriverDds::peer_loop() {
 }
 
 void DriverDds::control_loop() {
-  set_up_thread();
-  constexpr size_t kBatch = 64;
-  std::vector<SampleRecord> records(kBatch);
-  std::string buffer;
-  buffer.reserve(512);
   const char* frame = config_.frame_id.c_str();
-  while (true) {
-    const size_t count = core_.take_samples(config_.control_consumer, records.data(), kBatch, 0.05);
-    if (count == 0) {
-      if (stop_.load()) return;
-      continue;
-    }
+  drain_ring(config_.control_consumer, [this, frame](const SampleRecord* records, size_t count, std::string& buffer) {
     // Only the newest counts for control: a backlog (this thread was late) is skipped.
     const SampleRecord& r = records[count - 1];
     cdr::joint_state(buffer, r.sample.stamp_ns, frame, r.sample.position, r.sample.velocity, r.sample.effort);
     control_->publish(buffer);
-  }
+  });
 }
 
 }  // namespace arash::core

@@ -77,6 +77,9 @@ class DriverDds {
   void servo_loop();
   void peer_loop();
   void control_loop();
+  // A thread's loop over one of the core's sample rings: handle(records, count, buffer) per batch.
+  template <typename Handle>
+  void drain_ring(int ring, Handle&& handle);
 
   Core& core_;
   DriverDdsConfig config_;

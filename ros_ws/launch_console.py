@@ -177,20 +177,33 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class ConsoleLaunch:
-    """The console's processes for one namespace, and the monitor that enables and watches them."""
+class Launch:
+    """What every launcher has: its options, its run folder (``--run-dir`` or
+    ``runs/<date>_<tag>``), the CPU layout, and the stop request its signal handlers set."""
 
-    def __init__(self, args: argparse.Namespace):
+    def __init__(self, args: argparse.Namespace, tag: str):
         self.args = args
         stamp = datetime.now().strftime("%Y-%m-%dT%H-%M-%S")
-        ns_tag = args.ns.strip("/").replace("/", "_") or "root"
-        self.run_dir = (args.run_dir or REPO / "runs" / f"{stamp}_{ns_tag}").resolve()
+        self.run_dir = (args.run_dir or REPO / "runs" / f"{stamp}_{tag}").resolve()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         # A plain attribute, not a threading.Event: request_stop runs in the SIGINT/SIGTERM
         # handler, and Event.set() there deadlocks when the signal lands while the main thread
         # holds the Event's lock inside wait() (seen: the launcher ignored a SIGINT for 60 s).
         self.stop_reason = ""
         self.host_cpus, self.side_cpus = cpu_layout(args.cpus)
+
+    def request_stop(self, reason: str) -> None:
+        """Stop the watch loop (within 0.1 s); the first reason wins. Safe in a signal handler:
+        it takes no lock."""
+        if not self.stop_reason:
+            self.stop_reason = reason
+
+
+class ConsoleLaunch(Launch):
+    """The console's processes for one namespace, and the monitor that enables and watches them."""
+
+    def __init__(self, args: argparse.Namespace):
+        super().__init__(args, args.ns.strip("/").replace("/", "_") or "root")
 
     # ------------------------------------------------------------------ commands
     def emulator_cmd(self, port: int) -> list[str]:
@@ -249,12 +262,6 @@ class ConsoleLaunch:
         return path
 
     # ------------------------------------------------------------------ run
-    def request_stop(self, reason: str) -> None:
-        """Stop the watch loop (within 0.1 s); the first reason wins. Safe in a signal handler:
-        it takes no lock."""
-        if not self.stop_reason:
-            self.stop_reason = reason
-
     def run(self) -> int:
         args = self.args
         with Supervisor(self.run_dir) as sup:

@@ -17,7 +17,6 @@ import argparse
 import json
 import sys
 from concurrent.futures import ThreadPoolExecutor
-from datetime import datetime
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -25,7 +24,14 @@ REPO = HERE.parent
 sys.path.insert(0, str(HERE))
 
 import yaml  # noqa: E402
-from launch_console import PYTHON, _free_udp_port, _parse_board, cpu_layout, run_launch, watch  # noqa: E402
+from launch_console import (  # noqa: E402
+    PYTHON,
+    Launch,
+    _free_udp_port,
+    _parse_board,
+    run_launch,
+    watch,
+)
 from supervisor import LaunchError, Supervisor  # noqa: E402
 
 ROLES = ("trainer", "trainee")
@@ -118,22 +124,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class TrainingLaunch:
+class TrainingLaunch(Launch):
     """The training session's processes and the monitors that enable and watch both consoles."""
 
     def __init__(self, args: argparse.Namespace):
-        self.args = args
-        stamp = datetime.now().strftime("%Y-%m-%dT%H-%M-%S")
-        self.run_dir = (args.run_dir or REPO / "runs" / f"{stamp}_training").resolve()
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.stop_reason = ""  # set from a signal handler: no lock (see launch_console.py)
-        self.host_cpus, self.side_cpus = cpu_layout(args.cpus)
+        super().__init__(args, "training")
         self.scenario = None
         self.schedule = args.schedule
-
-    def request_stop(self, reason: str) -> None:
-        if not self.stop_reason:
-            self.stop_reason = reason
 
     # ------------------------------------------------------------------ pieces
     def _scenario(self) -> None:

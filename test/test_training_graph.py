@@ -33,7 +33,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 ROLES = ("trainer", "trainee")
 
 
-def run_training(run_dir: Path, *extra: str, seconds: float = 6.0) -> dict:
+def run_training(run_dir: Path, *extra: str, seconds: float = 5.0) -> dict:
     """Run the launcher to the end: the run's figures (training.json), the bag's metrics and the
     operating states and authority it recorded."""
     cmd = [
@@ -129,7 +129,7 @@ def test_authority_switched_in_motion_ramps_without_a_fault(tmp_path):
     """The hand-over scenario with its steps early (1 -> 0.5 at 2.5 s, -> 0 at 4 s): the authority
     the core applies ramps (no step), both consoles stay enabled."""
     run = run_training(
-        tmp_path / "run", "--scenario", "handover", "--schedule", "2.5:0.5,4:0", seconds=7.0
+        tmp_path / "run", "--scenario", "handover", "--schedule", "2.5:0.5,4:0", seconds=6.0
     )
     assert_no_fault(run)
     values = run["authority"]

@@ -104,6 +104,23 @@ class AutomaticAuthority:
     period: float
 
 
+def _ramp_bounds(section: Mapping[str, Any], name: str, where: str) -> tuple[float, float]:
+    """``<name>_start`` (>= 0) and ``<name>_full`` (> start) of an automatic-authority ramp.
+
+    Raises:
+        ConfigError: missing, negative, or ``full`` not above ``start`` (named).
+    """
+    start = check_number(
+        section.get(f"{name}_start"), f"{where}: field '{name}_start'", nonnegative=True
+    )
+    full = number(section, f"{name}_full", where, positive=True)
+    if full <= start:
+        raise ConfigError(
+            f"{where}: field '{name}_full' ({full!r}) must be > {name}_start ({start!r})"
+        )
+    return start, full
+
+
 @dataclass(frozen=True)
 class CouplingConfig:
     """Typed view of ``config/training.yaml``'s ``coupling`` and ``authority`` blocks.
@@ -180,22 +197,8 @@ class CouplingConfig:
         enabled = auto.get("enabled")
         if not isinstance(enabled, bool):
             raise ConfigError(f"{autow}: field 'enabled' must be true or false, got {enabled!r}")
-        start = check_number(
-            auto.get("deviation_start"), f"{autow}: field 'deviation_start'", nonnegative=True
-        )
-        full = number(auto, "deviation_full", autow, positive=True)
-        if full <= start:
-            raise ConfigError(
-                f"{autow}: field 'deviation_full' ({full!r}) must be > deviation_start ({start!r})"
-            )
-        force_start = check_number(
-            auto.get("force_start"), f"{autow}: field 'force_start'", nonnegative=True
-        )
-        force_full = number(auto, "force_full", autow, positive=True)
-        if force_full <= force_start:
-            raise ConfigError(
-                f"{autow}: field 'force_full' ({force_full!r}) must be > force_start ({force_start!r})"
-            )
+        start, full = _ramp_bounds(auto, "deviation", autow)
+        force_start, force_full = _ramp_bounds(auto, "force", autow)
         catch_up = vector(coupling, "catch_up_speed", cw, nonnegative=True)
         if np.any(catch_up <= 0):
             raise ConfigError(f"{cw}: field 'catch_up_speed' must be > 0, got {catch_up.tolist()}")

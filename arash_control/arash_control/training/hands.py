@@ -626,19 +626,7 @@ def main(args: Sequence[str] | None = None) -> int:
     parser = _parser()
     options = parser.parse_args(args)
     overrides = {
-        key: getattr(options, key)
-        for key in (
-            "path",
-            "stiffness",
-            "damping",
-            "lag",
-            "offset_um",
-            "tremor_band",
-            "tremor_amplitude_um",
-            "skill",
-            "seed",
-        )
-        if getattr(options, key) is not None
+        key: getattr(options, key) for key in _HAND_KEYS if getattr(options, key) is not None
     }
     try:
         config = HandConfig.load()

@@ -109,7 +109,7 @@ def test_lockstep_exact_model_tracks_to_the_quantisation_floor(tmp_path):
         "--lockstep",
         "--enable",
         "--duration",
-        "25",
+        "12",  # s: the start-up move and two reversals of every joint (at 3.1 s and 9.4 s)
         "--no-dynamics",
         "--emulator-arg=--no-losses",
         "--emulator-arg=--hold-until-enabled",

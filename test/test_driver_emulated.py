@@ -476,7 +476,7 @@ def test_emulator_estop_and_encoder_fault(probe, tmp_path):
     # comes long after the e-stop (the test enables the console in between: ~1 s of wall time).
     with (
         emulator(
-            tmp_path, *LOCKSTEP_FAST, "--estop", "6:200", "--encoder-fault", "psi:600:601"
+            tmp_path, *LOCKSTEP_FAST, "--estop", "6:100", "--encoder-fault", "psi:250:251"
         ) as emu,
         managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver.log") as drv,
     ):

@@ -626,14 +626,17 @@ ALLOCATIONS = textwrap.dedent(r"""
         port = emulator.bind()
         emulator.start()
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.settimeout(5.0)
+        # A short timeout: after its last tick the emulator sends nothing more, and the loop
+        # looks at `finished` again (a long one made the test wait it out, 4 times).
+        sock.settimeout(0.2)
         seq = 1
         sock.sendto(P.encode_command(P.Command(seq, 0, (0, 0, 0), 0)), ("127.0.0.1", port))
-        while not emulator.finished:
+        deadline = time.monotonic() + 120.0
+        while not emulator.finished and time.monotonic() < deadline:
             try:
                 state = P.decode_state(sock.recv(2048))
             except socket.timeout:
-                break
+                continue
             seq += 1
             flags = P.FLAG_ENABLE if state.seq > 100 else 0
             sock.sendto(P.encode_command(P.Command(seq, state.seq, (300, -200, 100), flags)),

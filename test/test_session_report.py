@@ -86,11 +86,12 @@ def _pressed(t: float, intervals) -> int:
 
 
 def build_known_bag(
-    path, *, with_velocity: bool = True, storage: str = "mcap", topics=None
+    path, *, with_velocity: bool = True, storage: str = "mcap", topics=None, samples: int = N
 ) -> None:
-    """Write the known-answer bag (see the module docstring); ``topics`` limits what is written."""
+    """Write the known-answer bag (see the module docstring); ``topics`` limits what is written,
+    ``samples`` cuts it short (the known answers below hold only for the whole ``N``)."""
     keep = set(topics) if topics is not None else None
-    t = np.arange(N) / FS
+    t = np.arange(samples) / FS
     d, dd = tremor_d(t), tremor_dd(t)
     custom = {"trainee": "known-answers", "namespace": NS}
     with bagio.BagWriter(path, storage=storage, custom_data=custom) as bag:
@@ -117,7 +118,7 @@ def build_known_bag(
             bagio.serialize_string(bagio.to_yaml({"mode": "gravity", "control_law": "idc"})),
         )
         last_buttons = None
-        for k in range(N):
+        for k in range(samples):
             ns = T0_NS + k * 1_000_000
             tk = t[k]
             if k == 500:

@@ -61,6 +61,10 @@ controller:
   enable_fade_time: 0.01        # s: fade-in from zero when commanding starts (enable, after a bad sample)
   fallback_mode: hold           # where a refused start (e.g. from outside the workspace) goes
   max_sample_gap: 0.1           # s: a longer gap between samples restarts the mode from the console's state
+  # The encoders truncate toward -inf (shared/spec/console.md): a joint read as q lies in
+  # [q, q + 1 count). count_centre: the controller uses q + half a count (halves the worst
+  # quantisation error); count_edge: q as measured. measured_js itself is as the spec converts.
+  position_estimate: count_centre   # count_centre | count_edge
   loop_priority: 0              # SCHED_FIFO of the controller node's native loop and its DDS threads (0: normal; docs/design/realtime.md)
   move:                         # start-up move to a trajectory's start state (quintic)
     velocity_fraction: 0.25     # of the rated joint speed of config/console.yaml

@@ -71,7 +71,8 @@ def test_rosbags_and_an_independent_mcap_reader_agree(tmp_path, which):
         bag = _fixture_or_skip()
     else:
         bag = tmp_path / "written"
-        build_known_bag(bag)
+        # 2 s (6 000 samples and every latched topic): the pure-Python decoder is slow.
+        build_known_bag(bag, samples=2_000)
     info = bagio.bag_info(bag)
     ours = [(m.topic, m.timestamp, plain(bagio.deserialize(m))) for m in bagio.iter_raw(bag)]
     header, summary, theirs = _read_with_mcap(bag)
@@ -269,7 +270,9 @@ def test_controller_rebuilt_from_the_bag_reproduces_servo_jf_in_lock_step(tmp_pa
     samples = [s for s in sorted(measured) if first <= s <= last]
     ns = f"/replay_ctl_{os.getpid()}"
     params = tmp_path / "controller.yaml"
-    params.write_text(yaml.safe_dump({"/**": {"ros__parameters": _nested(recorded_config)}}))
+    # A bag recorded before the parameter existed: its controller took q at the count's edge.
+    replayed = {"position_estimate": "count_edge", **recorded_config}
+    params.write_text(yaml.safe_dump({"/**": {"ros__parameters": _nested(replayed)}}))
     answers: dict[int, np.ndarray] = {}
     node.create_subscription(
         JointState,

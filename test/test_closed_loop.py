@@ -66,11 +66,24 @@ def test_effort_of_sample_k_is_in_force_from_tick_k_plus_1(models, engine):
 
 
 def test_exact_model_without_friction_tracks_to_the_quantisation_floor():
-    """IDC, controller model = plant truth, no losses: < 12 um with counts and DAC quantised
-    (floor quantisation alone gives up to ~11 um), < 1 um with both off."""
+    """IDC, controller model = plant truth, no losses: with counts and DAC quantised the error
+    is the counts' (up to one count with the count's edge, half with its centre), < 1 um with
+    both off."""
     result, core = run_case(law="idc", gains="tuned", controller_params="identified", losses=False)
     peak, rms = result.tip_error(tracking_window(result))
-    assert peak < 12.0, f"max tip error {peak:.2f} um"
+    edge, _ = run_case(
+        law="idc",
+        gains="tuned",
+        controller_params="identified",
+        losses=False,
+        position_estimate="count_edge",
+    )
+    peak_edge, rms_edge = edge.tip_error(tracking_window(edge))
+    assert peak_edge < 12.0, f"max tip error {peak_edge:.2f} um at the count's edge"
+    # the truncating encoder: the centre of the count halves the worst error, and the mean
+    # error goes (RMS well under half)
+    assert peak < 0.7 * peak_edge, (peak, peak_edge)
+    assert rms < 0.4 * rms_edge, (rms, rms_edge)
     exact, _ = run_case(
         law="idc",
         gains="tuned",
@@ -82,7 +95,8 @@ def test_exact_model_without_friction_tracks_to_the_quantisation_floor():
     peak_exact, rms_exact = exact.tip_error(tracking_window(exact))
     assert peak_exact < 1.0, f"max tip error {peak_exact:.3f} um without quantisation"
     print(
-        f"exact model: {peak:.2f} um max, {rms:.2f} um rms quantised; {peak_exact:.3f} / {rms_exact:.3f} um unquantised"
+        f"exact model: {peak:.2f} um max, {rms:.2f} um rms quantised (count's edge: {peak_edge:.2f},"
+        f" {rms_edge:.2f}); {peak_exact:.3f} / {rms_exact:.3f} um unquantised"
     )
 
 
@@ -259,7 +273,9 @@ def test_nothing_runs_ahead_before_the_console_is_enabled(models, engine):
     assert np.isnan(result.effort_command[:enabled]).all()
     assert result.segment[enabled] == "move"
     # the move starts where the console is (its measured position at enable)
-    np.testing.assert_allclose(result.q_desired[enabled], result.q_measured[enabled], atol=1e-12)
+    np.testing.assert_allclose(
+        result.q_desired[enabled], result.q_measured[enabled] + core.position_offset, atol=1e-12
+    )
 
 
 def test_the_native_and_the_python_controller_close_the_same_loop():

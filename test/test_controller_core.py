@@ -177,12 +177,13 @@ def test_bad_requests_are_named(model, engine):
 def test_gravity_mode_is_the_models_gravity_after_the_fade_in(model, engine):
     core, _ = core_with(model, engine, mode="gravity")
     efforts = run(core, 0, 400)
+    rest = REST + core.position_offset  # the centre of the count (position_estimate)
     assert np.all(np.abs(efforts[0]) < 1e-12), "fade-in starts at zero"
-    np.testing.assert_allclose(efforts[-1], model.gravity(REST), atol=1e-12)
+    np.testing.assert_allclose(efforts[-1], model.gravity(rest), atol=1e-12)
     # the fade-in is monotonic (smoothstep) and over enable_fade_time (ticks of 1 ms)
     ticks = round(core.settings.enable_fade_time / 1e-3)
     d = np.array([e[2] for e in efforts[: ticks + 50]])
-    assert np.all(np.diff(d[:ticks]) >= 0) and d[ticks] == pytest.approx(model.gravity(REST)[2])
+    assert np.all(np.diff(d[:ticks]) >= 0) and d[ticks] == pytest.approx(model.gravity(rest)[2])
     assert abs(d[ticks // 2]) < abs(d[ticks]), "it is a fade, not a step"
     assert core.segment == "gravity" and core.setpoint is None
 
@@ -190,10 +191,12 @@ def test_gravity_mode_is_the_models_gravity_after_the_fade_in(model, engine):
 def test_hold_holds_the_entry_pose_and_pushes_back(model, engine):
     core, _ = core_with(model, engine, mode="hold")
     run(core, 0, 300)
-    assert core.setpoint.q.tolist() == REST.tolist()
+    np.testing.assert_allclose(core.setpoint.q, REST + core.position_offset, rtol=0, atol=1e-15)
     displaced = REST + [0.0, 0.0, 0.001]
     effort = core.step(at_rest(300, displaced))
-    assert effort[2] < model.gravity(displaced)[2], "a displacement along +d is pushed back"
+    assert effort[2] < model.gravity(displaced + core.position_offset)[2], (
+        "a displacement along +d is pushed back"
+    )
 
 
 def test_not_enabled_means_no_commands_and_no_progress(model, engine):
@@ -202,7 +205,7 @@ def test_not_enabled_means_no_commands_and_no_progress(model, engine):
     assert run(core, 50, 50, state="FAULT") == [None] * 50
     first = core.step(at_rest(100))
     assert first is not None and core.segment == "move"
-    np.testing.assert_allclose(core.setpoint.q, REST)
+    np.testing.assert_allclose(core.setpoint.q, REST + core.position_offset, rtol=0, atol=1e-15)
     assert np.all(np.abs(first) < 1e-12)
 
 

@@ -30,6 +30,7 @@ from std_msgs.msg import String  # noqa: E402
 
 from arash_control.controller import Sample  # noqa: E402
 from arash_dynamics import ConsoleModel  # noqa: E402
+from arash_dynamics.config import ConsoleConfig  # noqa: E402
 from arash_dynamics.ros_common import LATCHED_QOS, STREAM_QOS, make_joint_state, stamp_to_ns  # noqa: E402
 from support import REPO, echo_qos, managed, wait_for  # noqa: E402
 
@@ -45,6 +46,8 @@ STARTUP_TIMEOUT = 60.0
 MESSAGE_TIMEOUT = 20.0
 NS = "/arash"
 REST = np.array([0.0, math.radians(15.0), 0.0])
+#: The controller takes a joint at the centre of its encoder count (control.yaml position_estimate).
+COUNT_CENTRE = 0.5 * ConsoleConfig.load().calibration.joint_per_count
 MS = 1_000_000
 
 
@@ -179,7 +182,7 @@ def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(prob
             reply = probe.exchange(k)
         assert probe.stamps(probe.servo_jf) == [k * MS for k in range(1, 301)]
         assert list(reply.name) == ["phi", "psi", "d"] and not reply.position
-        np.testing.assert_allclose(reply.effort, model.gravity(REST), atol=1e-12)
+        np.testing.assert_allclose(reply.effort, model.gravity(REST + COUNT_CENTRE), atol=1e-12)
         assert probe.setpoint_js == [], "gravity mode has no setpoint"
 
         # invalid requests: rejected with a reason, nothing changes
@@ -203,7 +206,7 @@ def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(prob
         probe.exchange(301)
         probe.wait_setpoint(301)
         assert probe.stamps(probe.setpoint_js) == [301 * MS]
-        np.testing.assert_allclose(probe.setpoint_js[0].position, REST, atol=1e-12)
+        np.testing.assert_allclose(probe.setpoint_js[0].position, REST + COUNT_CENTRE, atol=1e-12)
         np.testing.assert_allclose(probe.setpoint_js[0].velocity, 0.0, atol=1e-12)
         for k in range(302, 321):
             probe.exchange(k)

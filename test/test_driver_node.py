@@ -548,14 +548,14 @@ def test_in_core_controller(probe, tmp_path):
             thread.join(10.0)
             node.destroy_node()
             rclpy.try_shutdown(context=context)
-    # after the 0.2 s fade-in: the model's gravity at the resting counts, on every STATE
-    expected = DRIVE.effort_to_dac(model.gravity(np.array(rest_counts(0)) * JPC))
+    # after the 0.2 s fade-in: the model's gravity at the centre of the resting counts
+    # (control.yaml position_estimate), on every STATE
+    rest = (np.array(rest_counts(0)) + 0.5) * JPC
+    expected = DRIVE.effort_to_dac(model.gravity(rest))
     steady = [(s, c) for s, c in commands[250:]]
     assert steady and all(c.dac == expected and c.state_seq == s for s, c in steady)
     assert [c.state_seq for _s, c in commands] == sorted({c.state_seq for _s, c in commands})
     assert stats["commands_sent"]["control"] >= len(commands) - 1 and stats["backlog_skipped"] == 0
     # servo_jf: the effort the controller asked for, stamped like the measured_js of its STATE
-    np.testing.assert_allclose(
-        servo[-1].effort, model.gravity(np.array(rest_counts(0)) * JPC), atol=1e-12
-    )
+    np.testing.assert_allclose(servo[-1].effort, model.gravity(rest), atol=1e-12)
     assert len(sent) > 300

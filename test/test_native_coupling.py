@@ -83,11 +83,13 @@ def test_weights_and_virtual_instrument(model, coupling, authority):
     expected_trainee = authority * np.clip(-spring, -coupling.force_limit, coupling.force_limit)
     np.testing.assert_allclose(results["trainer"].coupling_effort, expected_trainer, atol=1e-12)
     np.testing.assert_allclose(results["trainee"].coupling_effort, expected_trainee, atol=1e-12)
-    x_v = authority * q_r + (1 - authority) * q_e
+    # both positions are taken at the centre of their count (position_estimate)
+    offset = make(model, "trainer").position_offset
+    x_v = authority * q_r + (1 - authority) * q_e + offset
     for role in ("trainer", "trainee"):
         np.testing.assert_allclose(results[role].setpoint_q, x_v, atol=1e-15)
         # no feed-forward: the effort is gravity plus the coupling term
-        q = q_r if role == "trainer" else q_e
+        q = (q_r if role == "trainer" else q_e) + offset
         np.testing.assert_allclose(
             results[role].effort, model.gravity(q) + results[role].coupling_effort, atol=1e-9
         )
@@ -298,9 +300,10 @@ def test_native_couple_mode_agrees_with_the_oracle(model, coupling, role):
 
     rng = np.random.default_rng(7)
     controller = make(model, role, feedforward=True)
+    offset = controller.position_offset  # the core centres both positions in their count
     ramp = AuthorityRamp.from_config(coupling)
     q = HOME + rng.normal(0, 0.01, 3) * [1, 1, 0.1]
-    anchor = Anchor(q, coupling.catch_up_speed)
+    anchor = Anchor(q + offset, coupling.catch_up_speed)
     peer = q.copy()
     compared = 0
     for k in range(600):
@@ -318,9 +321,18 @@ def test_native_couple_mode_agrees_with_the_oracle(model, coupling, role):
         result = step(controller, k, q, qd, peer, peer_qd)
         dt = 0.0 if k == 0 else 1e-3
         authority = ramp.advance(dt)
-        r, rd = anchor.advance(peer, peer_qd, dt)
+        r, rd = anchor.advance(peer + offset, peer_qd, dt)
         expected = coupling_effort(
-            coupling, role, authority, model, q, qd, peer, peer_qd, True, anchor=(r, rd)
+            coupling,
+            role,
+            authority,
+            model,
+            q + offset,
+            qd,
+            peer + offset,
+            peer_qd,
+            True,
+            anchor=(r, rd),
         )
         assert result.authority == pytest.approx(authority, abs=1e-12)
         if k * 1e-3 > controller.native_config.enable_fade_time + 1e-3:  # after the fade-in

@@ -62,6 +62,8 @@ from .trajectories import (
 )
 
 MODES: tuple[str, ...] = ("disabled", "gravity", "hold", "track", "follow")
+#: ``controller.position_estimate`` of control.yaml: where in an encoder count the joint is taken.
+POSITION_ESTIMATES: tuple[str, ...] = ("count_centre", "count_edge")
 
 #: ``report(level, key, text)``: level ``info``/``warn``/``error``; ``key`` groups repeats (throttling).
 Reporter = Callable[[str, str, str], None]
@@ -118,6 +120,7 @@ class ControllerSettings:
     enable_fade_time: float
     fallback_mode: str
     max_sample_gap: float
+    position_estimate: str
     loop_priority: int
     move_velocity_fraction: float
     move_acceleration: np.ndarray
@@ -176,6 +179,7 @@ class ControllerSettings:
                 enable_fade_time=number(ctl, "enable_fade_time", cw, positive=True),
                 fallback_mode=_choice(ctl, "fallback_mode", ("disabled", "gravity", "hold"), cw),
                 max_sample_gap=number(ctl, "max_sample_gap", cw, positive=True),
+                position_estimate=_choice(ctl, "position_estimate", POSITION_ESTIMATES, cw),
                 loop_priority=integer(ctl, "loop_priority", cw, 0, 99),
                 move_velocity_fraction=number(
                     move, "velocity_fraction", f"{cw}.move", positive=True
@@ -323,6 +327,18 @@ class PreparedTrajectory:
     omega: float | None
     trajectory: Trajectory
     report: CheckReport
+
+
+def position_offset(settings: ControllerSettings, console: ConsoleConfig) -> np.ndarray:
+    """What the controller adds to every measured joint position [rad, rad, m] (3,): half an
+    encoder count (``console.yaml``'s calibration) for ``count_centre``, else zero.
+
+    The encoders truncate toward -inf, so a joint read as ``q`` lies in ``[q, q + 1 count)``;
+    its centre halves the worst quantisation error (and removes the mean one).
+    """
+    if settings.position_estimate == "count_centre":
+        return 0.5 * console.calibration.joint_per_count
+    return np.zeros(3)
 
 
 def full_losses(settings: ControllerSettings, losses) -> JointLossFeedForward:
@@ -590,6 +606,7 @@ class ControllerCore:
         self.velocity_limit = self.console.velocity_limit.copy()
         self.lower = model.workspace_lower.copy()
         self.upper = model.workspace_upper.copy()
+        self.position_offset = position_offset(s, self.console)
         losses = model.joint_losses
         self._losses_full = full_losses(s, losses)
         self._ff_config = s.joint_loss_feedforward(losses)
@@ -873,12 +890,20 @@ class ControllerCore:
             )
             return None
         gap = 0.0 if last is None else (stamp - last) * 1e-9
-        self._last_stamp = stamp
-        self._last_sample = sample
         # Trajectory time: the board's tick count where the sample has one (in-process driver),
         # else the stamp. They agree on a board; an emulator stall pauses only the former.
         clock = getattr(sample, "tick_time_ns", None)
         clock = stamp if clock is None else int(clock)
+        # From here on the centre of the count (position_estimate).
+        sample = Sample(
+            stamp,
+            np.asarray(position, dtype=float) + self.position_offset,
+            np.asarray(velocity, dtype=float),
+            sample.operating_state,
+        )
+        position = sample.position
+        self._last_stamp = stamp
+        self._last_sample = sample
         if self._epoch is None:
             self._epoch = clock
         last_clock, self._last_clock = self._last_clock, clock

@@ -26,6 +26,8 @@ Parameters (``ros2 param set /arash/controller mode track``):
   ``slotine_li``), ``gain_set`` ("" = the law's default), ``friction_feedforward`` (bool): all
   switchable at run time, bumpless; an invalid value or a trajectory beyond the limits is
   rejected with the reason in the ``SetParametersResult``;
+- ``position_estimate`` (read-only, default control.yaml's ``count_centre``): where in an
+  encoder count the controller takes the joint (``count_edge``: as measured);
 - ``model_params`` (``cad``, ``identified`` or a file; read-only), ``subscribe_measured``
   (read-only), ``controller_engine`` (read-only): ``native`` (default: the C++ controller,
   :mod:`arash_control.native_controller`) or ``python`` (the oracle, ControllerCore);
@@ -43,6 +45,7 @@ gain set ends the node with exit code 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import math
 import sys
@@ -93,7 +96,7 @@ from arash_dynamics.ros_common import (
 
 from arash_driver import _native
 
-from .controller import ControllerError, ControllerSettings, Sample
+from .controller import POSITION_ESTIMATES, ControllerError, ControllerSettings, Sample
 from .trajectories import TrajectorySample
 from .native_controller import ENGINES, InCoreController, Sender, make_controller
 from .training.coupling import CouplingConfig
@@ -194,6 +197,22 @@ class ControllerNode(Node):
             "controller model: cad, identified or a parameter file",
             read_only=True,
         )
+        position_estimate = str(
+            declare(
+                "position_estimate",
+                settings.position_estimate,
+                "where in an encoder count the joint is taken: count_centre (q + half a count; "
+                "the encoders truncate) | count_edge (q as measured)",
+                read_only=True,
+            )
+        )
+        if position_estimate not in POSITION_ESTIMATES:
+            raise ConfigError(
+                f"parameter position_estimate must be one of {', '.join(POSITION_ESTIMATES)}, "
+                f"got {position_estimate!r}"
+            )
+        settings = dataclasses.replace(settings, position_estimate=position_estimate)
+        self._settings = settings
         subscribe = declare(
             "subscribe_measured",
             True if subscribe_measured is None else bool(subscribe_measured),

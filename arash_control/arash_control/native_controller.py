@@ -46,6 +46,7 @@ from .controller import (
     TrajectoryRefused,
     full_losses,
     law_from_config,
+    position_offset,
     prepare_trajectory,
 )
 from .laws import ControlLaw, InverseDynamicsControl, JointLossFeedForward, SlotineLi
@@ -218,6 +219,7 @@ def native_config(
     config.effort_limit = console.effort_limit.tolist()
     config.velocity_limit = console.velocity_limit.tolist()
     config.lower = model.workspace_lower.tolist()
+    config.position_offset = position_offset(s, console).tolist()
     config.upper = model.workspace_upper.tolist()
     config.crossfade_time = s.crossfade_time
     config.enable_fade_time = s.enable_fade_time
@@ -327,6 +329,7 @@ class NativeController:
         self.velocity_limit = self.console.velocity_limit.copy()
         self.lower = model.workspace_lower.copy()
         self.upper = model.workspace_upper.copy()
+        self.position_offset = position_offset(s, self.console)
         self._losses_full = full_losses(s, model.joint_losses)
         self.law: ControlLaw = self.check_law(law or s.default_law, gain_set)
         self.feedforward_enabled = (

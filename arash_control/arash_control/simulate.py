@@ -31,6 +31,7 @@ import json
 import math
 import sys
 import time
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
@@ -41,7 +42,7 @@ from arash_driver.velocity import VelocityFilter
 from arash_driver.plant import ConsolePlant, PlantOptions
 from arash_dynamics.model import ConsoleModel
 
-from .controller import STATE_ENABLED, Sample
+from .controller import STATE_ENABLED, ControllerSettings, Sample
 from .laws import LAW_NAMES, gain_set_names
 from .native_controller import ENGINES, make_controller
 from .trajectories import TrajectorySample
@@ -306,11 +307,14 @@ def run_case(
     progress: Callable[[float], None] | None = None,
     timing: bool = False,
     engine: str = "native",
+    position_estimate: str | None = None,
 ) -> tuple[SimulationResult, Controller]:
     """One closed-loop run in track mode from the emulator's initial pose, with the controller
     of ``engine`` (``native``, or ``python`` for the oracle).
 
     ``duration`` default: the start-up move plus one period of the trajectory (or its length).
+    ``position_estimate``: control.yaml's entry of that name (default: the config's, and
+    ``count_edge`` without count quantisation, where positions are exact).
 
     Raises:
         SimulationError: the trajectory is refused, or an unknown engine.
@@ -327,9 +331,15 @@ def run_case(
         truth_params=truth_params,
     )
     plant = ConsolePlant(options)
+    settings = ControllerSettings.load()
+    if position_estimate is None and not count_quantisation:  # exact positions: nothing to centre
+        position_estimate = "count_edge"
+    if position_estimate is not None:
+        settings = dataclasses.replace(settings, position_estimate=position_estimate)
     core = make_controller(
         engine,
         model=model,
+        settings=settings,
         mode="track",
         law=law,
         gain_set=gains,

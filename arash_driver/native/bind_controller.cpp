@@ -280,6 +280,7 @@ void controller(nb::module_& m) {
       .def_rw("follow_margin", &ControllerConfig::follow_margin)
       .def_rw("check_effort_fraction", &ControllerConfig::check_effort_fraction)
       .def_rw("full_losses", &ControllerConfig::full_losses)
+      .def_rw("position_offset", &ControllerConfig::position_offset)
       .def_rw("track_feedforward", &ControllerConfig::track_feedforward)
       .def_rw("gravity_feedforward", &ControllerConfig::gravity_feedforward)
       .def_rw("coupling", &ControllerConfig::coupling);

@@ -277,7 +277,7 @@ bool Controller::set_follow_target(const Vec& q, const Vec& qd, int64_t received
 
 bool Controller::set_peer(const Vec& q, const Vec& qd, int64_t peer_stamp_ns) noexcept {
   if (!all_finite(q) || !all_finite(qd)) return false;
-  peer_q_ = q;
+  for (int i = 0; i < 3; ++i) peer_q_[i] = q[i] + config_.position_offset[i];
   peer_qd_ = qd;
   peer_stamp_ns_ = peer_stamp_ns;
   has_peer_ = true;
@@ -591,7 +591,7 @@ Vec Controller::activity_effort(Activity& a, double t, double dt, const Sample& 
   return tau;
 }
 
-StepResult Controller::step(const Sample& sample) noexcept {
+StepResult Controller::step(const Sample& measured) noexcept {
   StepResult result;
   auto finish = [this, &result]() -> StepResult {
     result.has_setpoint = has_setpoint_;
@@ -603,15 +603,17 @@ StepResult Controller::step(const Sample& sample) noexcept {
     result.peer_age = peer_age_;
     return result;
   };
-  if (!all_finite(sample.q) || !all_finite(sample.qd)) {
+  if (!all_finite(measured.q) || !all_finite(measured.qd)) {
     stop("non-finite or malformed measurement");
     char buffer[kReportTextSize];
     text::Text message(buffer, sizeof buffer);
-    message.append("measurement not usable (position ").append_repr(sample.q).append(", velocity ");
-    message.append_repr(sample.qd).append("): not commanding");
+    message.append("measurement not usable (position ").append_repr(measured.q).append(", velocity ");
+    message.append_repr(measured.qd).append("): not commanding");
     report(ReportLevel::Error, "bad_sample", message.c_str());
     return finish();
   }
+  Sample sample = measured;  // the centre of the count (config_.position_offset)
+  for (int i = 0; i < 3; ++i) sample.q[i] += config_.position_offset[i];
   if (has_last_stamp_ && sample.stamp_ns <= last_stamp_) {
     char buffer[kReportTextSize];
     text::Text message(buffer, sizeof buffer);

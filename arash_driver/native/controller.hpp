@@ -76,6 +76,9 @@ struct ControllerConfig {
   Vec effort_limit{};    // rated |effort| [N m, N m, N]: every command is clipped to it
   Vec velocity_limit{};  // rated |qd| [rad/s, rad/s, m/s]
   Vec lower{}, upper{};  // workspace [rad, rad, m]
+  // Added to every measured q (own and peer) before use: half an encoder count where the
+  // encoder truncates toward -inf (console.md), so that q is the centre of the count.
+  Vec position_offset{};
   double crossfade_time = 0.2;     // s
   double enable_fade_time = 0.01;  // s
   Mode fallback_mode = Mode::Hold; // where a refused start goes (disabled, gravity or hold)

@@ -11,6 +11,7 @@ The driver against the emulator of arash_driver.emulator: test_driver_emulated.p
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import threading
@@ -559,3 +560,59 @@ def test_in_core_controller(probe, tmp_path):
     # servo_jf: the effort the controller asked for, stamped like the measured_js of its STATE
     np.testing.assert_allclose(servo[-1].effort, model.gravity(rest), atol=1e-12)
     assert len(sent) > 300
+
+
+def _threads_named(prefix: str) -> dict[str, list[int]]:
+    """This process's threads whose name starts with ``prefix``: name -> thread ids."""
+    found: dict[str, list[int]] = {}
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            name = Path(f"/proc/self/task/{tid}/comm").read_text().strip()
+        except FileNotFoundError:  # the thread ended
+            continue
+        if name.startswith(prefix):
+            found.setdefault(name, []).append(int(tid))
+    return found
+
+
+def test_dds_priority_raises_the_control_path_never_the_publisher(tmp_path):
+    """``dds_priority``: servo_jf in and the control stream run at SCHED_FIFO; the publisher
+    thread (after a stall it works through a backlog for every reader, which at real-time
+    priority holds off the CPU's softirq thread: design/realtime.md) stays at normal scheduling."""
+    from arash_driver.driver_node import DriverNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    with board() as brd:
+        node = DriverNode(
+            context=context,
+            namespace=NS,
+            parameter_overrides=[
+                Parameter("board_port", value=brd.port),
+                Parameter("dds_priority", value=20),
+                Parameter("link_timeout", value=TEST_LINK_TIMEOUT),
+            ],
+        )
+        try:
+            assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+            names = ("arash-dds-pub", "arash-dds-servo", "arash-dds-ctl")
+            assert wait_for(lambda: set(names) <= set(_threads_named("arash-dds-")), 10), (
+                _threads_named("arash-dds-")
+            )
+            threads = _threads_named("arash-dds-")
+            refused = node._dds.thread_setup_refusals()
+            policies = {
+                name: [
+                    (os.sched_getscheduler(t), os.sched_getparam(t).sched_priority) for t in tids
+                ]
+                for name, tids in threads.items()
+            }
+        finally:
+            node.safe_stop()
+            node.destroy_node()
+            rclpy.try_shutdown(context=context)
+    assert policies["arash-dds-pub"] == [(os.SCHED_OTHER, 0)], policies
+    if refused:
+        pytest.skip(f"SCHED_FIFO not permitted here: {refused}")
+    for name in ("arash-dds-servo", "arash-dds-ctl"):
+        assert policies[name] == [(os.SCHED_FIFO, 20)], policies

@@ -406,7 +406,9 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "lock_memory": "mlockall(MCL_CURRENT) from the core thread",
     "native_dds": "measured_js (and an in-core controller's servo_jf, setpoint_js) published and servo_jf taken "
     "by native threads over rcl, without the GIL (false: by rclpy in Python threads)",
-    "dds_priority": "SCHED_FIFO priority of the native DDS threads and of Fast DDS's reception threads "
+    "dds_priority": "SCHED_FIFO priority of the control path's native DDS threads (servo_jf in, the "
+    "control stream, the peer; the publisher thread always runs at normal scheduling) and of Fast "
+    "DDS's reception threads "
     "(0: normal scheduling); below core_priority",
     "control_stream": "with native_dds and an external controller: measured_js also on control/measured_js, "
     "a writer of its own that no other reader joins (a joining reader blocks a writer)",

@@ -1,4 +1,5 @@
 #include "dds_bridge.hpp"
+#include <pthread.h>
 
 #include <cstdio>
 #include <cstring>
@@ -79,8 +80,9 @@ uint64_t DriverDds::publish_errors() const {
          (setpoint_out_ ? setpoint_out_->errors() : 0);
 }
 
-void DriverDds::set_up_thread() {
-  const std::string refused = rt::configure_this_thread(rt::ThreadSetup{config_.priority, -1, false});
+void DriverDds::set_up_thread(int priority, const char* name) {
+  pthread_setname_np(pthread_self(), name);
+  const std::string refused = rt::configure_this_thread(rt::ThreadSetup{priority, -1, false});
   if (!refused.empty()) {
     std::lock_guard<std::mutex> lock(refusals_mutex_);
     refusals_ = refused;
@@ -94,8 +96,8 @@ std::string DriverDds::thread_setup_refusals() const {
 }
 
 template <typename Handle>
-void DriverDds::drain_ring(int ring, Handle&& handle) {
-  set_up_thread();
+void DriverDds::drain_ring(int ring, int priority, const char* name, Handle&& handle) {
+  set_up_thread(priority, name);
   constexpr size_t kBatch = 64;
   std::vector<SampleRecord> records(kBatch);
   std::string buffer;
@@ -112,7 +114,7 @@ void DriverDds::drain_ring(int ring, Handle&& handle) {
 
 void DriverDds::publish_loop() {
   const char* frame = config_.frame_id.c_str();
-  drain_ring(config_.sample_consumer, [this, frame](const SampleRecord* records, size_t count, std::string& buffer) {
+  drain_ring(config_.sample_consumer, 0, "arash-dds-pub", [this, frame](const SampleRecord* records, size_t count, std::string& buffer) {
     for (size_t i = 0; i < count; ++i) {
       const SampleRecord& r = records[i];
       cdr::joint_state(buffer, r.sample.stamp_ns, frame, r.sample.position, r.sample.velocity, r.sample.effort);
@@ -132,7 +134,7 @@ void DriverDds::publish_loop() {
 }
 
 void DriverDds::servo_loop() {
-  set_up_thread();
+  set_up_thread(config_.priority, "arash-dds-servo");
   std::vector<uint8_t> buffer(1024);
   while (!stop_.load()) {
     if (!waiter_->wait(0.1)) continue;
@@ -156,7 +158,7 @@ void DriverDds::servo_loop() {
 }
 
 void DriverDds::peer_loop() {
-  set_up_thread();
+  set_up_thread(config_.priority, "arash-dds-peer");
   std::vector<uint8_t> buffer(1024);
   char error[96];
   while (!stop_.load()) {
@@ -182,7 +184,7 @@ void DriverDds::peer_loop() {
 
 void DriverDds::control_loop() {
   const char* frame = config_.frame_id.c_str();
-  drain_ring(config_.control_consumer, [this, frame](const SampleRecord* records, size_t count, std::string& buffer) {
+  drain_ring(config_.control_consumer, config_.priority, "arash-dds-ctl", [this, frame](const SampleRecord* records, size_t count, std::string& buffer) {
     // Only the newest counts for control: a backlog (this thread was late) is skipped.
     const SampleRecord& r = records[count - 1];
     cdr::joint_state(buffer, r.sample.stamp_ns, frame, r.sample.position, r.sample.velocity, r.sample.effort);

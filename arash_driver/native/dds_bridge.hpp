@@ -31,7 +31,11 @@ struct DriverDdsConfig {
   int sample_consumer = -1;    // the core's before_command sample ring
   bool subscribe_servo = true;      // false with an in-core controller
   bool publish_controller = false;  // the in-core controller's servo_jf and setpoint_js
-  int priority = 0;                 // SCHED_FIFO of both threads (0: normal)
+  // SCHED_FIFO of the control path's threads: servo_jf in, the control stream, the peer (0:
+  // normal). The publisher thread always runs at normal scheduling: after a stall it works
+  // through a backlog of samples for every reader, and at real-time priority that holds off
+  // the CPU's softirq thread, which the core's own sends then wait for (design/realtime.md).
+  int priority = 0;
   // Dual-user training across processes: the peer console's measured_js (e.g.
   // "/trainee/measured_js"; "" = none), newest sample only, BEST_EFFORT, written into
   // `peer_mailbox` (the core couples its controller to it).
@@ -79,7 +83,7 @@ class DriverDds {
   void control_loop();
   // A thread's loop over one of the core's sample rings: handle(records, count, buffer) per batch.
   template <typename Handle>
-  void drain_ring(int ring, Handle&& handle);
+  void drain_ring(int ring, int priority, const char* name, Handle&& handle);
 
   Core& core_;
   DriverDdsConfig config_;
@@ -97,7 +101,8 @@ class DriverDds {
   std::atomic<uint64_t> servo_taken_{0}, servo_rejected_{0}, effort_queue_full_{0};
   std::atomic<uint64_t> peer_taken_{0}, peer_rejected_{0};
   dds::Histogram servo_delay_, measured_delay_, peer_delay_;
-  void set_up_thread();
+  // Names the thread (`ps -L`, top -H: "arash-dds-*") and sets its scheduling.
+  void set_up_thread(int priority, const char* name);
   mutable std::mutex refusals_mutex_;
   std::string refusals_;
 };

@@ -384,3 +384,21 @@ def test_a_wall_clock_step_never_stretches_the_external_wait():
     assert _native.external_wait_budget_ns(wait, -25_000_000) == wait  # clock stepped back 25 ms
     assert _native.external_wait_budget_ns(wait, 3_000_000) == 0  # older than the wait
     assert _native.external_wait_budget_ns(0, -1) == 0
+
+
+def test_latency_histogram_figures_known_answer():
+    """The figures the benchmarks print from a core's 1 us histogram (last bin: >= 2 ms)."""
+    from arash_dynamics.percentiles import histogram_percentiles_us
+
+    histogram = [0] * 2001
+    histogram[30], histogram[600], histogram[2000] = 90, 9, 1
+    figures = histogram_percentiles_us(histogram)
+    assert figures == {
+        "p50": 30.0,
+        "p99": 600.0,
+        "max": 2000.0,
+        "n": 100,
+        "over_500us": 10,
+        "over_2ms": 1,
+    }
+    assert histogram_percentiles_us([0] * 2001) is None

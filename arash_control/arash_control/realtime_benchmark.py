@@ -186,7 +186,8 @@ def format_table(figures: dict[str, Any]) -> str:
     if latency:
         row(
             "core: STATE in -> COMMAND out p50 / p99 / max",
-            f"{latency['p50']:.0f} / {latency['p99']:.0f} / {latency['max']:.0f} us",
+            f"{latency['p50']:.0f} / {latency['p99']:.0f} / {latency['max']:.0f} us"
+            + (f" ({latency['over_500us']} over 500)" if latency.get("over_500us") else ""),
             f"target p99 <= {core['p99_us']:.0f}, max <= {core['max_us']:.0f} us",
         )
     if "bag_counts" in figures:

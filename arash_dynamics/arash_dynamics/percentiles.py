@@ -22,7 +22,8 @@ def percentiles(
 
 def histogram_percentiles_us(histogram: Sequence[int]) -> dict[str, float] | None:
     """p50/p99/max [us] of a native 1 us latency histogram (the last bin: 2 ms or more), with
-    the count ``n`` and ``over_2ms``; None when empty."""
+    the count ``n``, ``over_500us`` (the real-time core's bound) and ``over_2ms``; None when
+    empty."""
     counts = np.asarray(histogram, dtype=np.int64)
     total = int(counts.sum())
     if total == 0:
@@ -35,5 +36,6 @@ def histogram_percentiles_us(histogram: Sequence[int]) -> dict[str, float] | Non
         "p99": float(p99),
         "max": float(np.flatnonzero(counts)[-1]),
         "n": total,
+        "over_500us": int(counts[501:].sum()),
         "over_2ms": int(counts[-1]),
     }

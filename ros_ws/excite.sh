@@ -24,9 +24,10 @@ if ! [[ "$periods" =~ ^[1-9][0-9]*$ ]]; then
   echo "excite.sh: --periods must be a whole number >= 1, got '$periods'" >&2
   exit 2
 fi
-cd "$repo/ros_ws"   # not the repository root: it would shadow the installed packages
 # The period from the configuration (one source of truth), plus the start-up move (a few seconds).
-duration=$(python -P -c "
+# (Not from the repository root, which would shadow the installed packages; the launcher runs
+# from the caller's folder, so that relative paths in the options, e.g. --params, are the caller's.)
+duration=$(cd "$repo/ros_ws" && python -P -c "
 from arash_control.trajectories import load_trajectory
 print(4.0 + $periods * load_trajectory('excitation').period)")
 echo "excite: ${periods} period(s) of the excitation trajectory, ${duration} s enabled" >&2

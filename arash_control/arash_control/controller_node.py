@@ -144,7 +144,6 @@ class ControllerNode(Node):
         self.loop_priority = (
             settings.loop_priority if loop_priority is None else int(loop_priority)
         )
-        self._settings = settings
 
         def declare(name, default, description, **extra):
             return self.declare_parameter(

@@ -27,11 +27,11 @@ Command line (figures and an optional PNG plot)::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
 import time
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 

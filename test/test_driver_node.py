@@ -575,12 +575,21 @@ def _threads_named(prefix: str) -> dict[str, list[int]]:
     return found
 
 
-def test_dds_priority_raises_the_control_path_never_the_publisher(tmp_path):
-    """``dds_priority``: servo_jf in and the control stream run at SCHED_FIFO; the publisher
-    thread (after a stall it works through a backlog for every reader, which at real-time
-    priority holds off the CPU's softirq thread: design/realtime.md) stays at normal scheduling."""
+@pytest.mark.parametrize("controller", ["external", "in_core"])
+def test_dds_priority_raises_the_control_path_never_the_publisher(tmp_path, controller):
+    """``dds_priority``: servo_jf in, the control stream and Fast DDS's reception threads run at
+    SCHED_FIFO with an external controller; with the in-core controller there is no DDS control
+    path and all of them stay normal. The publisher thread (after a stall it works through a
+    backlog for every reader, which at real-time priority holds off the CPU's softirq thread:
+    design/realtime.md) is never raised."""
+    from arash_control.native_controller import InCoreController
     from arash_driver.driver_node import DriverNode
+    from arash_dynamics.model import ConsoleModel
+    from arash_dynamics.ros_common import DDS_THREAD_PREFIX
 
+    # raise_dds_threads raises every Fast DDS thread of the process: judge the node's own (new)
+    # ones, and put all of them back to normal scheduling afterwards (this is pytest's process).
+    before = {t for tids in _threads_named(DDS_THREAD_PREFIX).values() for t in tids}
     context = rclpy.Context()
     rclpy.init(context=context)
     with board() as brd:
@@ -594,16 +603,28 @@ def test_dds_priority_raises_the_control_path_never_the_publisher(tmp_path):
             ],
         )
         try:
+            if controller == "in_core":
+                in_core = InCoreController(
+                    send=lambda request, check: node.control(request, check_only=check),
+                    follow=lambda q, qd: node.core.submit_follow(q, qd),
+                    model=ConsoleModel.load("cad"),
+                    mode="gravity",
+                )
+                node.attach_controller(in_core.core_arguments)
+                names = {"arash-dds-pub"}
+            else:
+                names = {"arash-dds-pub", "arash-dds-servo", "arash-dds-ctl"}
             assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
-            names = ("arash-dds-pub", "arash-dds-servo", "arash-dds-ctl")
-            assert wait_for(lambda: set(names) <= set(_threads_named("arash-dds-")), 10), (
+            assert wait_for(lambda: names <= set(_threads_named("arash-dds-")), 10), (
                 _threads_named("arash-dds-")
             )
-            threads = _threads_named("arash-dds-")
+            threads = {**_threads_named("arash-dds-"), **_threads_named(DDS_THREAD_PREFIX)}
             refused = node._dds.thread_setup_refusals()
             policies = {
                 name: [
-                    (os.sched_getscheduler(t), os.sched_getparam(t).sched_priority) for t in tids
+                    (os.sched_getscheduler(t), os.sched_getparam(t).sched_priority)
+                    for t in tids
+                    if t not in before
                 ]
                 for name, tids in threads.items()
             }
@@ -611,8 +632,23 @@ def test_dds_priority_raises_the_control_path_never_the_publisher(tmp_path):
             node.safe_stop()
             node.destroy_node()
             rclpy.try_shutdown(context=context)
+            for tids in _threads_named(DDS_THREAD_PREFIX).values():
+                for t in tids:
+                    try:
+                        os.sched_setscheduler(t, os.SCHED_OTHER, os.sched_param(0))
+                    except OSError:  # ended meanwhile
+                        pass
+    fast_dds = [
+        p for name, ps in policies.items() if name.startswith(DDS_THREAD_PREFIX) for p in ps
+    ]
+    assert fast_dds, policies
     assert policies["arash-dds-pub"] == [(os.SCHED_OTHER, 0)], policies
+    if controller == "in_core":
+        assert set(policies) & {"arash-dds-servo", "arash-dds-ctl"} == set(), policies
+        assert set(fast_dds) == {(os.SCHED_OTHER, 0)}, policies
+        return
     if refused:
         pytest.skip(f"SCHED_FIFO not permitted here: {refused}")
     for name in ("arash-dds-servo", "arash-dds-ctl"):
         assert policies[name] == [(os.SCHED_FIFO, 20)], policies
+    assert set(fast_dds) == {(os.SCHED_FIFO, 20)}, policies

@@ -320,9 +320,13 @@ class DriverNode(LifecycleNode):
         core.start()
         if self._dds is not None:
             self._dds.start()
-            refused = raise_dds_threads(0 if settings.lockstep else settings.dds_priority)
-            if refused:
-                self.get_logger().warning(f"{refused}; running with what was granted")
+            # Fast DDS's reception threads carry a control path only with an external
+            # controller or a peer console; with the in-core controller alone they stay normal.
+            control_path = not core.has_controller or bool(settings.peer_topic)
+            if control_path and not settings.lockstep:
+                refused = raise_dds_threads(settings.dds_priority)
+                if refused:
+                    self.get_logger().warning(f"{refused}; running with what was granted")
         self._threads = [
             threading.Thread(
                 target=self._publish_loop,

@@ -286,11 +286,12 @@ DDS_THREAD_PREFIX = "dds."
 
 def raise_dds_threads(priority: int) -> str:
     """SCHED_FIFO ``priority`` for this process's Fast DDS threads, so that a 1 kHz message is
-    delivered to a real-time reader without waiting behind normal-priority work. Off by default
-    (``dds_priority``/``loop_priority`` 0): a real-time thread that sends keeps the CPU's
-    ``ksoftirqd`` from running, and then that CPU's other sends wait too (docs/design/
-    realtime.md). Threads the participant creates later keep normal scheduling. Returns "" when
-    granted (or priority 0), else the refusals (the caller logs them and runs on)."""
+    delivered to a real-time reader without waiting behind normal-priority work: for processes
+    on a DDS control path (the driver with an external controller or a peer, the controller's
+    native loop). They only deliver; a real-time thread that sends through a backlog would keep
+    the CPU's ``ksoftirqd`` from running (docs/design/realtime.md). Threads the participant
+    creates later keep normal scheduling. Returns "" when granted (or priority 0), else the
+    refusals (the caller logs them and runs on)."""
     if priority <= 0:
         return ""
     refused: list[str] = []

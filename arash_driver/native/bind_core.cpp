@@ -39,6 +39,14 @@ void set3(double* out, const Vec& values) {
   for (int i = 0; i < 3; ++i) out[i] = values[i];
 }
 
+core::PeerState peer_state(int64_t stamp_ns, const Vec& position, const Vec& velocity) {
+  core::PeerState state;
+  state.stamp_ns = stamp_ns;
+  set3(state.position, position);
+  set3(state.velocity, velocity);
+  return state;
+}
+
 #define VEC3_FIELD(cls, name) \
   def_prop_rw(#name, [](const cls& c) { return get3(c.name); }, [](cls& c, const Vec& v) { set3(c.name, v); })
 
@@ -410,11 +418,7 @@ void core(nb::module_& m) {
                                  "The newest measured state of one console for the other's coupling (lock-free).")
       .def(nb::new_([]() { return std::make_shared<core::PeerMailbox>(); }))
       .def("write", [](core::PeerMailbox& self, int64_t stamp_ns, const Vec& position, const Vec& velocity) {
-        core::PeerState state;
-        state.stamp_ns = stamp_ns;
-        set3(state.position, position);
-        set3(state.velocity, velocity);
-        self.write(state);
+        self.write(peer_state(stamp_ns, position, velocity));
       }, "stamp_ns"_a, "position"_a, "velocity"_a)
       .def("read", [](const core::PeerMailbox& self) -> std::optional<nb::tuple> {
         core::PeerState state;
@@ -425,11 +429,7 @@ void core(nb::module_& m) {
       }, "(version, stamp_ns, position, velocity) of the newest state; None before the first or while "
          "a write is in progress (never waits)")
       .def("_write_open", [](core::PeerMailbox& self, int64_t stamp_ns, const Vec& position, const Vec& velocity) {
-        core::PeerState state;
-        state.stamp_ns = stamp_ns;
-        set3(state.position, position);
-        set3(state.velocity, velocity);
-        self.write_open_for_test(state);
+        self.write_open_for_test(peer_state(stamp_ns, position, velocity));
       }, "stamp_ns"_a, "position"_a, "velocity"_a, "Test hook: a write left in progress.");
 
   nb::class_<core::Core>(m, "Core", "The console's real-time core: a thread that owns the 1 kHz path.")

@@ -53,3 +53,4 @@
     core_priority: 80
     core_cpu: -1
     lock_memory: true
+    slow_answer_threshold: 0.0005  # s: a core answer (STATE in to COMMAND out) slower than this is traced with its phases (stats.json "slow_answers")

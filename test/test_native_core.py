@@ -86,7 +86,12 @@ class RawBoard:
 
 @contextlib.contextmanager
 def running_core(
-    board: RawBoard, *, consumers: int = 1, before_command: bool = False, **params
+    board: RawBoard,
+    *,
+    consumers: int = 1,
+    before_command: bool = False,
+    slow_answer_capacity: int | None = None,
+    **params,
 ) -> Iterator[tuple]:
     settings = DriverSettings.from_parameters(
         {
@@ -97,7 +102,10 @@ def running_core(
             **params,
         }
     )
-    core = _native.Core(core_config(settings))
+    config = core_config(settings)
+    if slow_answer_capacity is not None:
+        config.slow_answer_capacity = slow_answer_capacity
+    core = _native.Core(config)
     rings = [
         core.add_sample_consumer(1 << 14, before_command=before_command) for _ in range(consumers)
     ]
@@ -190,6 +198,60 @@ def test_every_sample_reaches_every_consumer_in_order():
             seqs = np.concatenate([b.seq for b in take_all(core, ring, 500)])
             np.testing.assert_array_equal(seqs, np.arange(1, 501))
             assert core.samples_dropped(ring) == 0
+
+
+@pytest.mark.parametrize("capacity", [4096, 16])
+def test_slow_answers_are_traced_with_their_phases_in_order(capacity):
+    """With a threshold of 1 ns every answer is "slow": each is traced once, for the STATE it
+    answered, with its phases in the order the loop runs them; past the capacity the rest are
+    counted as dropped, not lost silently."""
+    board = RawBoard()
+    with running_core(board, slow_answer_threshold=1e-9, slow_answer_capacity=capacity) as (
+        core,
+        _rings,
+    ):
+        assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
+        board.wait_hello()
+        board.send(board.state_bytes())
+        assert wait_for(lambda: core.call(Kind.ENABLE, b"", 2.0)[0], 5.0)
+        answered: set[int] = set()
+        for _ in range(100):  # enabled: every STATE is answered (zero current, no controller)
+            board.send(board.state_bytes())
+            answered |= {c.state_seq for c in board.commands(0.003)}
+        answered |= {c.state_seq for c in board.commands(0.2)}
+    latency, _wake = core.latency_histograms()
+    traced = core.take_slow_answers()
+    answers = sum(latency)
+    assert answers >= 95
+    assert len(traced) == min(capacity, answers)
+    assert core.slow_answers_dropped == answers - len(traced)
+    seqs = [a["seq"] for a in traced]
+    assert seqs == sorted(set(seqs)) and set(seqs) <= answered
+    for answer in traced:
+        phases = [answer[k] for k in ("wake_us", "decoded_us", "computed_us", "sent_us")]
+        assert 0.0 <= phases[0] <= phases[1] <= phases[2] <= phases[3] < 1e6, answer
+        assert answer["batch"] >= 1 and answer["waited_us"] == 0.0
+        assert 0.0 <= answer["thread_cpu_us"] <= phases[3] - phases[0] + 1.0, answer
+        assert answer["involuntary_switches"] >= 0
+    assert traced[0]["previous_sent_us"] is None
+    assert all(a["previous_sent_us"] < 0 for a in traced[1:])  # the answer before, earlier
+
+
+def test_the_default_threshold_traces_what_the_histogram_counts_over_500_us():
+    """The default threshold (500 us, config/driver.yaml) traces exactly the answers the core's
+    latency histogram puts above 500 us (bin 500 holds 500.0-500.999 us). Usually none, on an
+    idle core; the count is compared, not assumed."""
+    board = RawBoard()
+    with running_core(board) as (core, _rings):
+        assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
+        board.wait_hello()
+        for _ in range(100):
+            board.send(board.state_bytes())
+            board.commands(0.002)
+        assert wait_for(lambda: core.stats()["states"] == 100, 5.0)
+    latency, _wake = core.latency_histograms()
+    traced = core.take_slow_answers()
+    assert sum(latency[501:]) <= len(traced) + core.slow_answers_dropped <= sum(latency[500:])
 
 
 # ------------------------------------------------------------------ answering while Python stalls
@@ -402,3 +464,41 @@ def test_latency_histogram_figures_known_answer():
         "over_2ms": 1,
     }
     assert histogram_percentiles_us([0] * 2001) is None
+
+
+def test_slow_answer_summary_known_answer():
+    """What the benchmark prints of the traced slow answers: wake-up against own work, and
+    which of them fell next to a stall of the emulated board (within 3 ticks)."""
+    from arash_control.realtime_benchmark import slow_answer_summary
+
+    def answer(seq, wake, sent, switches=0):
+        return {
+            "seq": seq,
+            "wake_us": wake,
+            "sent_us": sent,
+            "waited_us": 0.0,
+            "involuntary_switches": switches,
+        }
+
+    slow = {
+        "threshold_us": 500.0,
+        "dropped": 2,
+        "answers": [
+            answer(100, 900.0, 950.0),
+            answer(200, 100.0, 700.0, 1),
+            answer(300, 600.0, 640.0),
+        ],
+    }
+    summary = slow_answer_summary(slow, stall_seqs=[103, 296, 50])
+    assert summary == {
+        "threshold_us": 500.0,
+        "count": 3,
+        "dropped": 2,
+        "wake_us_median": 600.0,
+        "wake_us_max": 900.0,
+        "work_us_median": 50.0,
+        "work_us_max": 600.0,
+        "at_board_stall": 1,  # 100 (stall at 103); 296 is 4 ticks from 300
+        "preempted": 1,
+    }
+    assert slow_answer_summary(None, []) is None

@@ -32,6 +32,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .run_summary import SummaryError, summarise
 from .session.bag_reader import bag_info
 
@@ -86,6 +88,56 @@ def board_freshness(truth_path: Path) -> dict[str, Any]:
     }
 
 
+#: A slow answer "at a board stall" when the emulated board logged a stall this many ticks or
+#: fewer from the STATE it answered: the whole machine hiccuped, not the console alone.
+STALL_NEIGHBOURHOOD_TICKS = 3
+
+
+def _board_stall_seqs(run_dir: Path) -> list[int]:
+    path = run_dir / "emulator_events.jsonl"
+    seqs = []
+    for line in path.read_text().splitlines() if path.is_file() else []:
+        try:
+            event = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut by a crash
+        if event.get("event") == "stall" and "seq" in event:
+            seqs.append(int(event["seq"]))
+    return seqs
+
+
+def slow_answer_summary(
+    slow: dict[str, Any] | None, stall_seqs: list[int]
+) -> dict[str, Any] | None:
+    """Where the time of the core's slow answers went (the driver's ``stats.json``
+    ``slow_answers``): how many, the median and largest wake-up (kernel receive stamp -> the
+    loop awake) and own work (awake -> COMMAND sent) [us], and how many fell within
+    ``STALL_NEIGHBOURHOOD_TICKS`` of a stall of the emulated board. None without a trace."""
+    if slow is None:
+        return None
+    answers = slow.get("answers") or []
+    stalls = np.unique(np.asarray(stall_seqs, dtype=np.int64))
+    wake = np.array([a["wake_us"] for a in answers], dtype=float)
+    work = np.array([a["sent_us"] - a["wake_us"] - a["waited_us"] for a in answers], dtype=float)
+    at_stall = 0
+    for answer in answers:
+        index = np.searchsorted(stalls, answer["seq"] - STALL_NEIGHBOURHOOD_TICKS)
+        at_stall += bool(
+            index < stalls.size and stalls[index] <= answer["seq"] + STALL_NEIGHBOURHOOD_TICKS
+        )
+    return {
+        "threshold_us": slow.get("threshold_us"),
+        "count": len(answers),
+        "dropped": slow.get("dropped", 0),
+        "wake_us_median": float(np.median(wake)) if wake.size else None,
+        "wake_us_max": float(wake.max()) if wake.size else None,
+        "work_us_median": float(np.median(work)) if work.size else None,
+        "work_us_max": float(work.max()) if work.size else None,
+        "at_board_stall": at_stall,
+        "preempted": sum(1 for a in answers if a["involuntary_switches"] > 0),
+    }
+
+
 def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
     """The figures of one finished run folder (see the module docstring)."""
     exit_event = _exit_event(run_dir)
@@ -103,6 +155,9 @@ def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
         "emulator_ticks": exit_event.get("ticks"),
         "states_sent": exit_event.get("states_sent"),
         "core_latency_us": stats.get("command_latency_us"),
+        "core_wakeup_us": stats.get("wakeup_us"),
+        "core_awake_to_send_us": stats.get("awake_to_send_us"),
+        "slow_answers": slow_answer_summary(stats.get("slow_answers"), _board_stall_seqs(run_dir)),
     }
     board = board_freshness(run_dir / "truth.csv")
     figures["board_fresh_fraction"] = board["fresh_fraction"]
@@ -189,6 +244,28 @@ def format_table(figures: dict[str, Any]) -> str:
             f"{latency['p50']:.0f} / {latency['p99']:.0f} / {latency['max']:.0f} us"
             + (f" ({latency['over_500us']} over 500)" if latency.get("over_500us") else ""),
             f"target p99 <= {core['p99_us']:.0f}, max <= {core['max_us']:.0f} us",
+        )
+    for name, key in (
+        ("  of it the OS's wake-up (receive -> awake)", "core_wakeup_us"),
+        ("  of it the core's own work (awake -> out)", "core_awake_to_send_us"),
+    ):
+        part = figures.get(key)
+        if part:
+            row(
+                name,
+                f"{part['p50']:.0f} / {part['p99']:.0f} / {part['max']:.0f} us"
+                + (f" ({part['over_500us']} over 500)" if part.get("over_500us") else ""),
+            )
+    slow = figures.get("slow_answers")
+    if slow and slow["count"]:
+        row(
+            f"  answers over {slow['threshold_us']:.0f} us, traced",
+            f"{slow['count']}"
+            + (f" (+{slow['dropped']} not kept)" if slow["dropped"] else "")
+            + f": wake-up {slow['wake_us_median']:.0f} / {slow['wake_us_max']:.0f} us,"
+            f" work {slow['work_us_median']:.0f} / {slow['work_us_max']:.0f} us"
+            f" (median / max); {slow['at_board_stall']} at a board stall,"
+            f" {slow['preempted']} preempted",
         )
     if "bag_counts" in figures:
         row(

@@ -185,6 +185,8 @@ class DriverNode(LifecycleNode):
         #: The core's counters and latency histograms when it stopped (None before).
         self.final_stats: dict[str, Any] | None = None
         self.final_latency: tuple | None = None
+        # The core's slow answers (settings.slow_answer_threshold), each with its phases [us].
+        self.final_slow_answers: dict[str, Any] | None = None
         self._recent = {
             name: _RecentValues(_LATENCY_WINDOW)
             for name in ("receive_to_send", "wakeup", "receive_to_publish", "freshness")
@@ -489,7 +491,14 @@ class DriverNode(LifecycleNode):
         if core is not None:
             core.stop()  # the loop's last act: a COMMAND with ENABLE clear
             self.final_stats = core.stats()
-            self.final_latency = core.latency_histograms()
+            self.final_latency = (*core.latency_histograms(), core.awake_to_send_histogram())
+            self.final_slow_answers = {
+                "threshold_us": self._settings.slow_answer_threshold * 1e6
+                if self._settings
+                else None,
+                "dropped": core.slow_answers_dropped,
+                "answers": core.take_slow_answers(),
+            }
         if self._dds is not None:
             self._dds.close()  # its rcl entities live on this node: before rclpy destroys it
             if self.final_stats is not None:
@@ -797,6 +806,9 @@ def write_stats(path: str, node: DriverNode, extra: dict[str, Any] | None = None
     if node.final_latency is not None:
         out["command_latency_us"] = histogram_percentiles_us(node.final_latency[0])
         out["wakeup_us"] = histogram_percentiles_us(node.final_latency[1])
+        out["awake_to_send_us"] = histogram_percentiles_us(node.final_latency[2])
+    if node.final_slow_answers is not None:
+        out["slow_answers"] = node.final_slow_answers
     out.update(extra or {})
     with open(path, "w", encoding="utf-8") as handle:
         json.dump(out, handle, indent=2, default=str)

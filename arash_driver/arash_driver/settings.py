@@ -218,6 +218,7 @@ class DriverSettings:
     core_priority: int  # SCHED_FIFO priority of the real-time core thread, 0 = normal
     core_cpu: int  # CPU the core thread is pinned to, -1 = no pinning
     lock_memory: bool  # mlockall(MCL_CURRENT) from the core thread
+    slow_answer_threshold: float  # s: core answers slower than this are traced
     native_dds: bool  # measured_js/servo_jf by native rcl threads (False: rclpy)
     dds_priority: int  # SCHED_FIFO of those threads and Fast DDS's own, 0 = normal
     peer_topic: str  # dual-user training: the peer console's measured_js ("" = none)
@@ -335,6 +336,7 @@ class DriverSettings:
             core_priority=_as_int(merged, "core_priority", 0, 99),
             core_cpu=_as_int(merged, "core_cpu", -1, 4095),
             lock_memory=_as_bool(merged, "lock_memory"),
+            slow_answer_threshold=_as_number(merged, "slow_answer_threshold", positive=True),
             native_dds=_as_bool(merged, "native_dds"),
             dds_priority=_as_int(merged, "dds_priority", 0, 99),
             peer_topic=_as_topic(merged, "peer_topic"),
@@ -403,6 +405,7 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "log_throttle": "at most one log line per reason in this time [s]",
     "core_priority": "SCHED_FIFO priority of the real-time core thread (0: normal scheduling)",
     "core_cpu": "CPU the real-time core thread is pinned to (-1: any)",
+    "slow_answer_threshold": "a core answer (STATE in to COMMAND out) slower than this is traced with its phases [s]",
     "lock_memory": "mlockall(MCL_CURRENT) from the core thread",
     "native_dds": "measured_js (and an in-core controller's servo_jf, setpoint_js) published and servo_jf taken "
     "by native threads over rcl, without the GIL (false: by rclpy in Python threads)",
@@ -503,4 +506,5 @@ def core_config(
     config.cpu = int(settings.core_cpu)
     config.lock_memory = bool(settings.lock_memory)
     config.lockstep_wait = float(settings.lockstep_wait)
+    config.slow_answer_threshold = float(settings.slow_answer_threshold)
     return config

@@ -321,7 +321,9 @@ void core(nb::module_& m) {
       .def_prop_rw("lock_memory", [](const core::CoreConfig& c) { return c.thread.lock_memory; },
                    [](core::CoreConfig& c, bool v) { c.thread.lock_memory = v; })
       .def_rw("lockstep_wait", &core::CoreConfig::lockstep_wait)
-      .def_rw("housekeeping_period", &core::CoreConfig::housekeeping_period);
+      .def_rw("housekeeping_period", &core::CoreConfig::housekeeping_period)
+      .def_rw("slow_answer_threshold", &core::CoreConfig::slow_answer_threshold)
+      .def_rw("slow_answer_capacity", &core::CoreConfig::slow_answer_capacity);
 
   nb::class_<SampleBatch>(m, "SampleBatch", "Sample records taken from the core, as numpy columns.")
       .def("__len__", [](const SampleBatch& b) { return b.records.size(); })
@@ -519,7 +521,36 @@ void core(nb::module_& m) {
         std::vector<uint64_t> a, b;
         self.latency_histograms(a, b);
         return std::make_pair(a, b);
-      });
+      })
+      .def("awake_to_send_histogram", &core::Core::awake_to_send_histogram,
+           "The loop's own work per answer: awake -> COMMAND sent [1 us bins; the last: 2 ms or more].")
+      .def("take_slow_answers", [](core::Core& self) {
+        // Phases in microseconds from the kernel's receive stamp; the answer's own figures.
+        nb::list out;
+        core::SlowAnswer slow[256];
+        size_t count;
+        while ((count = self.take_slow_answers(slow, 256)) > 0) {
+          for (size_t i = 0; i < count; ++i) {
+            const core::SlowAnswer& a = slow[i];
+            const auto us = [&](int64_t t) { return static_cast<double>(t - a.receive_ns) * 1e-3; };
+            nb::dict d;
+            d["seq"] = a.seq;
+            d["batch"] = a.batch;
+            d["receive_ns"] = a.receive_ns;
+            d["wake_us"] = us(a.wake_ns);
+            d["decoded_us"] = us(a.decoded_ns);
+            d["computed_us"] = us(a.computed_ns);
+            d["sent_us"] = us(a.sent_ns);
+            d["waited_us"] = static_cast<double>(a.waited_ns) * 1e-3;
+            d["previous_sent_us"] = a.previous_sent_ns != 0 ? nb::object(nb::float_(us(a.previous_sent_ns))) : nb::none();
+            d["thread_cpu_us"] = static_cast<double>(a.thread_cpu_ns) * 1e-3;
+            d["involuntary_switches"] = a.involuntary_switches;
+            out.append(d);
+          }
+        }
+        return out;
+      }, "The slow answers traced since the last call (CoreConfig.slow_answer_threshold), each a dict of its phases.")
+      .def_prop_ro("slow_answers_dropped", &core::Core::slow_answers_dropped);
 }
 
 }  // namespace arash::bind

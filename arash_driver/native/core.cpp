@@ -6,6 +6,7 @@
 #include <poll.h>
 #include <signal.h>
 #include <sys/eventfd.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -35,6 +36,13 @@ void drain_fd(int fd) {
 
 int64_t seconds_to_ns(double seconds) { return static_cast<int64_t>(seconds * 1e9); }
 
+// Times the calling thread was preempted (getrusage's ru_nivcsw; no allocation).
+int64_t involuntary_switches() {
+  rusage usage{};
+  getrusage(RUSAGE_THREAD, &usage);
+  return usage.ru_nivcsw;
+}
+
 }  // namespace
 
 Core::Core(const CoreConfig& config, std::unique_ptr<InCoreController> controller)
@@ -46,11 +54,14 @@ Core::Core(const CoreConfig& config, std::unique_ptr<InCoreController> controlle
       efforts_(1024),
       follows_(256),
       events_(config.event_capacity),
+      slow_answers_(config.slow_answer_capacity),
       receive_to_send_us_(new std::atomic<uint64_t>[kLatencyBins]),
-      wakeup_us_(new std::atomic<uint64_t>[kLatencyBins]) {
+      wakeup_us_(new std::atomic<uint64_t>[kLatencyBins]),
+      awake_to_send_us_(new std::atomic<uint64_t>[kLatencyBins]) {
   for (int i = 0; i < kLatencyBins; ++i) {
     receive_to_send_us_[i].store(0);
     wakeup_us_[i].store(0);
+    awake_to_send_us_[i].store(0);
   }
   in_addr board{};
   if (inet_pton(AF_INET, config.board_host.c_str(), &board) != 1)
@@ -270,6 +281,24 @@ size_t Core::take_events(EventRecord* out, size_t max_count, double timeout_s) {
   return count;
 }
 
+int64_t Core::latency_bin(int64_t duration_ns) {
+  const int64_t us = duration_ns / 1000;
+  return us < 0 ? 0 : (us >= kLatencyBins - 1 ? kLatencyBins - 1 : us);
+}
+
+std::vector<uint64_t> Core::awake_to_send_histogram() const {
+  std::vector<uint64_t> counts(kLatencyBins);
+  for (int i = 0; i < kLatencyBins; ++i) counts[static_cast<size_t>(i)] = awake_to_send_us_[i].load(std::memory_order_relaxed);
+  return counts;
+}
+
+size_t Core::take_slow_answers(SlowAnswer* out, size_t max_count) {
+  std::lock_guard<std::mutex> lock(slow_answers_consumer_);
+  size_t count = 0;
+  while (count < max_count && slow_answers_.pop(out[count])) ++count;
+  return count;
+}
+
 uint64_t Core::samples_dropped(int consumer) const {
   if (consumer < 0 || consumer >= static_cast<int>(sample_rings_.size())) return 0;
   return sample_rings_[static_cast<size_t>(consumer)]->dropped();
@@ -446,6 +475,9 @@ void Core::loop() {
   using AllocationCounter = long (*)();
   const auto counter = reinterpret_cast<AllocationCounter>(dlsym(RTLD_DEFAULT, "arash_alloc_count"));
   const long allocations_at_start = counter != nullptr ? counter() : 0;
+  const int64_t slow_ns = seconds_to_ns(config_.slow_answer_threshold);
+  int64_t previous_sent_ns = 0;
+  int64_t involuntary_before = involuntary_switches();
 
   while (!stop_.load(std::memory_order_relaxed)) {
     int64_t now = rt::monotonic_ns();
@@ -455,6 +487,7 @@ void Core::loop() {
     const int timeout_ms = timeout_ns <= 0 ? 0 : static_cast<int>((timeout_ns + 999999) / 1000000);
     ::poll(fds, 2, timeout_ms);
     const int64_t wake_realtime = rt::realtime_ns();
+    const int64_t wake_cpu_ns = rt::thread_cpu_ns();
     now = rt::monotonic_ns();
     if (fds[1].revents & POLLIN) drain_fd(wake_fd_);
     handle_requests(now);
@@ -502,6 +535,7 @@ void Core::loop() {
         ++count;
       }
     }
+    const int64_t decoded_realtime = rt::realtime_ns();
     if (newest >= 0) {
       driver::Sample& sample = samples[newest];
       SampleRecord& record = records[newest];
@@ -559,6 +593,7 @@ void Core::loop() {
         controller_->step(sample, record.control);
         if (record.control.commanding) in_core = record.control.effort;
       }
+      const int64_t computed_realtime = rt::realtime_ns();
       driver::Outgoing out;
       if (logic_.answer(sample, in_core, lockstep_timeout, now, out)) {
         send(out, now);
@@ -567,14 +602,30 @@ void Core::loop() {
         record.command_state_seq = out.command.state_seq;
         for (int a = 0; a < 3; ++a) record.command_effort[a] = out.effort[a];
         // the core's own time: the wait for an external controller's answer is not the core's
-        const int64_t latency_us = (record.sent_ns - sample.receive_ns - waited_ns) / 1000;
-        const int64_t bin = latency_us < 0 ? 0 : (latency_us >= kLatencyBins - 1 ? kLatencyBins - 1 : latency_us);
-        receive_to_send_us_[bin].fetch_add(1, std::memory_order_relaxed);
+        receive_to_send_us_[latency_bin(record.sent_ns - sample.receive_ns - waited_ns)].fetch_add(
+            1, std::memory_order_relaxed);
+        awake_to_send_us_[latency_bin(record.sent_ns - wake_realtime - waited_ns)].fetch_add(
+            1, std::memory_order_relaxed);
+        if (record.sent_ns - sample.receive_ns - waited_ns > slow_ns) {
+          SlowAnswer slow;
+          slow.seq = sample.seq;
+          slow.batch = received;
+          slow.receive_ns = sample.receive_ns;
+          slow.wake_ns = wake_realtime;
+          slow.decoded_ns = decoded_realtime;
+          slow.computed_ns = computed_realtime;
+          slow.sent_ns = record.sent_ns;
+          slow.waited_ns = waited_ns;
+          slow.previous_sent_ns = previous_sent_ns;
+          slow.thread_cpu_ns = rt::thread_cpu_ns() - wake_cpu_ns;
+          slow.involuntary_switches = involuntary_switches() - involuntary_before;
+          slow_answers_.push(slow);  // full: dropped and counted
+        }
+        previous_sent_ns = record.sent_ns;
+        involuntary_before = involuntary_switches();
         if (deactivate_pending_) finish_deactivate(now, true);
       }
-      const int64_t wake_us = (wake_realtime - sample.receive_ns) / 1000;
-      const int64_t wake_bin = wake_us < 0 ? 0 : (wake_us >= kLatencyBins - 1 ? kLatencyBins - 1 : wake_us);
-      wakeup_us_[wake_bin].fetch_add(1, std::memory_order_relaxed);
+      wakeup_us_[latency_bin(wake_realtime - sample.receive_ns)].fetch_add(1, std::memory_order_relaxed);
     }
     // Consumers get every STATE in order, after the COMMAND went out.
     push_records(records, count, waited ? Rings::AfterCommand : Rings::All);

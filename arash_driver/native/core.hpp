@@ -33,6 +33,10 @@ struct CoreConfig {
   double lockstep_wait = 0.5;            // s (wall): wait for a commanding external controller
   double housekeeping_period = 0.02;     // s: hello and link-loss checks
   size_t event_capacity = 4096;
+  // An answer slower than this (STATE in to COMMAND out, the core's own time) is traced with
+  // its phases (SlowAnswer); the first slow_answer_capacity of a run are kept.
+  double slow_answer_threshold = 0.0005;  // s
+  size_t slow_answer_capacity = 4096;
 };
 
 // A request from Python; the reply says whether it was done and why not.
@@ -128,6 +132,23 @@ struct SampleRecord {
   ControlOutput control;
 };
 
+// The phases of one slow answer, for finding where its time went (CLOCK_REALTIME stamps [ns]):
+// the kernel's receive stamp of the STATE, the loop's wake-up, the STATE decoded (the whole
+// batch), the control law done, the COMMAND sent.
+struct SlowAnswer {
+  uint32_t seq = 0;
+  int32_t batch = 0;               // datagrams taken in that wake-up
+  int64_t receive_ns = 0;
+  int64_t wake_ns = 0;
+  int64_t decoded_ns = 0;
+  int64_t computed_ns = 0;
+  int64_t sent_ns = 0;
+  int64_t waited_ns = 0;           // the wait for an external controller (not the core's)
+  int64_t previous_sent_ns = 0;    // the answer before it (0: none)
+  int64_t thread_cpu_ns = 0;       // the loop thread's CPU time from wake-up to send
+  int64_t involuntary_switches = 0;  // preemptions of the loop thread since the answer before
+};
+
 enum class EventKind : uint8_t { Log = 0, StateChange, ControllerReport };
 
 struct EventRecord {
@@ -196,6 +217,12 @@ class Core {
   int64_t loop_allocations() const { return loop_allocations_.load(); }
   // Histograms of the loop's own timing [us buckets]: receive -> send, wake-up lateness.
   void latency_histograms(std::vector<uint64_t>& receive_to_send, std::vector<uint64_t>& wakeup) const;
+  // The loop's own work per answer [us buckets]: awake (poll returned) -> COMMAND sent, without
+  // the wait for an external controller; receive_to_send less the OS's wake-up.
+  std::vector<uint64_t> awake_to_send_histogram() const;
+  // The slow answers traced so far (consumer side; one consumer) and how many did not fit.
+  size_t take_slow_answers(SlowAnswer* out, size_t max_count);
+  uint64_t slow_answers_dropped() const { return slow_answers_.dropped(); }
 
  private:
   void loop();
@@ -227,6 +254,8 @@ class Core {
   MpscRing<EffortRecord> efforts_;
   MpscRing<FollowRecord> follows_;
   SpscRing<EventRecord> events_;
+  SpscRing<SlowAnswer> slow_answers_;
+  std::mutex slow_answers_consumer_;
   std::vector<std::unique_ptr<SpscRing<SampleRecord>>> sample_rings_;
   std::vector<int> sample_fds_;
   std::vector<char> sample_before_command_;   // per ring: fed before the wait (see add_sample_consumer)
@@ -258,8 +287,10 @@ class Core {
   mutable std::mutex fault_mutex_;
   char published_fault_[200] = {0};
   static constexpr int kLatencyBins = 2001;  // 0..1999 us by 1 us, 2000 = 2 ms or more
+  static int64_t latency_bin(int64_t duration_ns);  // a duration's bin (negative: 0)
   std::unique_ptr<std::atomic<uint64_t>[]> receive_to_send_us_;
   std::unique_ptr<std::atomic<uint64_t>[]> wakeup_us_;
+  std::unique_ptr<std::atomic<uint64_t>[]> awake_to_send_us_;
 };
 
 }  // namespace arash::core

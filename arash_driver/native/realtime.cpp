@@ -57,6 +57,7 @@ std::string configure_this_thread(const ThreadSetup& setup) {
 
 int64_t monotonic_ns() { return now_ns(CLOCK_MONOTONIC); }
 int64_t realtime_ns() { return now_ns(CLOCK_REALTIME); }
+int64_t thread_cpu_ns() { return now_ns(CLOCK_THREAD_CPUTIME_ID); }
 
 void sleep_until_ns(int64_t deadline_ns) {
   timespec ts{};

@@ -22,6 +22,8 @@ std::string configure_this_thread(const ThreadSetup& setup);
 // sim time) for stamps.
 int64_t monotonic_ns();
 int64_t realtime_ns();
+// CPU time the calling thread has run [ns] (CLOCK_THREAD_CPUTIME_ID).
+int64_t thread_cpu_ns();
 // Sleep until the CLOCK_MONOTONIC deadline (absolute, restarts on signals).
 void sleep_until_ns(int64_t deadline_ns);
 

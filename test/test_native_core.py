@@ -502,3 +502,16 @@ def test_slow_answer_summary_known_answer():
         "preempted": 1,
     }
     assert slow_answer_summary(None, []) is None
+
+
+def test_wakeup_probe_counts_every_datagram_it_stamps():
+    """The machine's floor under the core (ros_ws/benchmark_wakeup.sh): every datagram sent is
+    received and stamped once; a datagram per 1 ms for 0.3 s is about 300 (normal scheduling, no
+    pinning here: the figures are not judged, the accounting is)."""
+    result = _native.wakeup_probe(0.3, 0.001, -1, 0, -1, 0)
+    assert 250 <= result["sent"] <= 301
+    assert result["received"] == result["sent"]
+    assert sum(result["wakeup_us"]) == result["received"] and len(result["wakeup_us"]) == 2001
+    assert isinstance(result["refusals"], str)
+    with pytest.raises(ValueError, match="seconds and period must be > 0"):
+        _native.wakeup_probe(0.0, 0.001, -1, 0, -1, 0)

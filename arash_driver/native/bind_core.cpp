@@ -20,6 +20,7 @@
 #include "bindings.hpp"
 #include "cdr.hpp"
 #include "core.hpp"
+#include "wakeup_probe.hpp"
 #include "core_controller.hpp"
 #include "model.hpp"
 #include "driver.hpp"
@@ -551,6 +552,36 @@ void core(nb::module_& m) {
         return out;
       }, "The slow answers traced since the last call (CoreConfig.slow_answer_threshold), each a dict of its phases.")
       .def_prop_ro("slow_answers_dropped", &core::Core::slow_answers_dropped);
+
+  m.def(
+      "wakeup_probe",
+      [](double seconds, double period, int sender_cpu, int sender_priority, int receiver_cpu, int receiver_priority,
+         bool idle_poll_receiver, bool idle_poll_sender) {
+        if (!(seconds > 0) || !(period > 0)) throw nb::value_error("wakeup_probe: seconds and period must be > 0");
+        probe::WakeupProbeConfig config;
+        config.seconds = seconds;
+        config.period = period;
+        config.sender = {sender_priority, sender_cpu, false};
+        config.receiver = {receiver_priority, receiver_cpu, true};
+        config.idle_poll_receiver = idle_poll_receiver;
+        config.idle_poll_sender = idle_poll_sender;
+        probe::WakeupProbeResult result;
+        {
+          nb::gil_scoped_release release;
+          result = probe::run_wakeup_probe(config);
+        }
+        nb::dict out;
+        out["wakeup_us"] = result.wakeup_us;
+        out["sent"] = result.sent;
+        out["received"] = result.received;
+        out["sender_late"] = result.sender_late;
+        out["refusals"] = result.refusals;
+        return out;
+      },
+      "seconds"_a, "period"_a, "sender_cpu"_a, "sender_priority"_a, "receiver_cpu"_a, "receiver_priority"_a,
+      "idle_poll_receiver"_a = false, "idle_poll_sender"_a = false,
+      "The machine's floor under the core's wake-up: a datagram per period from a sender thread to a receiver "
+      "blocked in poll() on loopback, no console; returns the wake-up histogram (1 us bins, the last: >= 2 ms).");
 }
 
 }  // namespace arash::bind

@@ -67,4 +67,40 @@ void sleep_until_ns(int64_t deadline_ns) {
   }
 }
 
+std::string IdlePoller::start(int cpu) {
+  if (thread_.joinable()) return "";
+  stop_.store(false);
+  std::atomic<int> result{-1};
+  std::string refused;
+  thread_ = std::thread([this, cpu, &result, &refused] {
+    std::string local;
+    cpu_set_t set;
+    CPU_ZERO(&set);
+    CPU_SET(cpu, &set);
+    int rc = pthread_setaffinity_np(pthread_self(), sizeof set, &set);
+    if (rc != 0) append(local, "CPU affinity " + std::to_string(cpu) + " refused (" + std::strerror(rc) + ")");
+    sched_param param{};
+    rc = pthread_setschedparam(pthread_self(), SCHED_IDLE, &param);
+    if (rc != 0) append(local, std::string("SCHED_IDLE refused (") + std::strerror(rc) + ")");
+    refused = local;
+    result.store(local.empty() ? 0 : 1);
+    if (!local.empty()) return;  // spinning unpinned or at normal priority would steal CPU time
+    while (!stop_.load(std::memory_order_relaxed)) {
+#if defined(__x86_64__) || defined(__i386__)
+      __builtin_ia32_pause();
+#elif defined(__aarch64__)
+      asm volatile("yield");
+#endif
+    }
+  });
+  while (result.load() < 0) sleep_until_ns(monotonic_ns() + 100000);
+  if (result.load() != 0) thread_.join();
+  return refused;
+}
+
+void IdlePoller::stop() {
+  stop_.store(true);
+  if (thread_.joinable()) thread_.join();
+}
+
 }  // namespace arash::rt

@@ -3,8 +3,10 @@
 // fatal: a lab PC without rtprio limits still runs, with normal scheduling and a warning.
 #pragma once
 
+#include <atomic>
 #include <cstdint>
 #include <string>
+#include <thread>
 
 namespace arash::rt {
 
@@ -26,5 +28,26 @@ int64_t realtime_ns();
 int64_t thread_cpu_ns();
 // Sleep until the CLOCK_MONOTONIC deadline (absolute, restarts on signals).
 void sleep_until_ns(int64_t deadline_ns);
+
+// Keeps one CPU out of its idle state (HLT on a VM, C-states on a PC) with a thread at
+// SCHED_IDLE that spins there: any other thread takes the CPU from it at once. Used only by the
+// wake-up probe's experiment (--idle-poll): on this project's VM it helped for seconds and made
+// ten minutes worse (the host sees the CPUs busy), so the console does not use it
+// (docs/design/realtime.md). Stops in stop() or the destructor.
+class IdlePoller {
+ public:
+  IdlePoller() = default;
+  ~IdlePoller() { stop(); }
+  IdlePoller(const IdlePoller&) = delete;
+  IdlePoller& operator=(const IdlePoller&) = delete;
+  // Starts spinning on `cpu`; returns "" or what was refused (the CPU, SCHED_IDLE).
+  std::string start(int cpu);
+  void stop();
+  bool running() const { return thread_.joinable(); }
+
+ private:
+  std::atomic<bool> stop_{false};
+  std::thread thread_;
+};
 
 }  // namespace arash::rt

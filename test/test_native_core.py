@@ -471,13 +471,14 @@ def test_slow_answer_summary_known_answer():
     which of them fell next to a stall of the emulated board (within 3 ticks)."""
     from arash_control.realtime_benchmark import slow_answer_summary
 
-    def answer(seq, wake, sent, switches=0):
+    def answer(seq, wake, sent, switches=0, cpu=None):
         return {
             "seq": seq,
             "wake_us": wake,
             "sent_us": sent,
             "waited_us": 0.0,
             "involuntary_switches": switches,
+            "thread_cpu_us": sent - wake if cpu is None else cpu,
         }
 
     slow = {
@@ -487,19 +488,21 @@ def test_slow_answer_summary_known_answer():
             answer(100, 900.0, 950.0),
             answer(200, 100.0, 700.0, 1),
             answer(300, 600.0, 640.0),
+            answer(400, 10.0, 590.0, cpu=30.0),  # 550 us off the CPU, no switch: paused
         ],
     }
     summary = slow_answer_summary(slow, stall_seqs=[103, 296, 50])
     assert summary == {
         "threshold_us": 500.0,
-        "count": 3,
+        "count": 4,
         "dropped": 2,
-        "wake_us_median": 600.0,
+        "wake_us_median": 350.0,
         "wake_us_max": 900.0,
-        "work_us_median": 50.0,
+        "work_us_median": 315.0,
         "work_us_max": 600.0,
         "at_board_stall": 1,  # 100 (stall at 103); 296 is 4 ticks from 300
         "preempted": 1,
+        "paused_in_work": 1,
     }
     assert slow_answer_summary(None, []) is None
 

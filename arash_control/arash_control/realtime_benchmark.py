@@ -91,6 +91,9 @@ def board_freshness(truth_path: Path) -> dict[str, Any]:
 #: A slow answer "at a board stall" when the emulated board logged a stall this many ticks or
 #: fewer from the STATE it answered: the whole machine hiccuped, not the console alone.
 STALL_NEIGHBOURHOOD_TICKS = 3
+#: A slow answer "paused in its work" when its own work (awake -> sent) exceeded the loop
+#: thread's CPU time over it by more than this [us] without a context switch.
+PAUSE_US = 100.0
 
 
 def _board_stall_seqs(run_dir: Path) -> list[int]:
@@ -135,6 +138,15 @@ def slow_answer_summary(
         "work_us_max": float(work.max()) if work.size else None,
         "at_board_stall": at_stall,
         "preempted": sum(1 for a in answers if a["involuntary_switches"] > 0),
+        # own work far longer than the thread's CPU time with no context switch: the thread was
+        # off its CPU without the kernel switching away from it, i.e. the (virtual) CPU paused
+        "paused_in_work": int(
+            sum(
+                1
+                for a, w in zip(answers, work)
+                if a["involuntary_switches"] == 0 and w - a["thread_cpu_us"] > PAUSE_US
+            )
+        ),
     }
 
 
@@ -265,7 +277,7 @@ def format_table(figures: dict[str, Any]) -> str:
             + f": wake-up {slow['wake_us_median']:.0f} / {slow['wake_us_max']:.0f} us,"
             f" work {slow['work_us_median']:.0f} / {slow['work_us_max']:.0f} us"
             f" (median / max); {slow['at_board_stall']} at a board stall,"
-            f" {slow['preempted']} preempted",
+            f" {slow['preempted']} preempted, {slow.get('paused_in_work', 0)} paused in their work",
         )
     if "bag_counts" in figures:
         row(

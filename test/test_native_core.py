@@ -231,7 +231,13 @@ def test_slow_answers_are_traced_with_their_phases_in_order(capacity):
         phases = [answer[k] for k in ("wake_us", "decoded_us", "computed_us", "sent_us")]
         assert 0.0 <= phases[0] <= phases[1] <= phases[2] <= phases[3] < 1e6, answer
         assert answer["batch"] >= 1 and answer["waited_us"] == 0.0
-        assert 0.0 <= answer["thread_cpu_us"] <= phases[3] - phases[0] + 1.0, answer
+        # The CPU clock starts at poll's return (before the STATE when the loop was awake
+        # already) and is read a few microseconds after the sent stamp: CPU time within wall
+        # time plus that slack (a unit or a thread mix-up would be off by far more).
+        assert answer["poll_return_us"] <= phases[0], answer
+        assert 0.0 <= answer["thread_cpu_us"] <= phases[3] - answer["poll_return_us"] + 20.0, (
+            answer
+        )
         assert answer["involuntary_switches"] >= 0
     assert traced[0]["previous_sent_us"] is None
     assert all(a["previous_sent_us"] < 0 for a in traced[1:])  # the answer before, earlier

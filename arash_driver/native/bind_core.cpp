@@ -539,6 +539,7 @@ void core(nb::module_& m) {
             d["batch"] = a.batch;
             d["receive_ns"] = a.receive_ns;
             d["wake_us"] = us(a.wake_ns);
+            d["poll_return_us"] = us(a.poll_return_ns);
             d["decoded_us"] = us(a.decoded_ns);
             d["computed_us"] = us(a.computed_ns);
             d["sent_us"] = us(a.sent_ns);

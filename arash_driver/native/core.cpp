@@ -10,6 +10,7 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cstring>
 #include <stdexcept>
@@ -602,16 +603,20 @@ void Core::loop() {
         record.command_state_seq = out.command.state_seq;
         for (int a = 0; a < 3; ++a) record.command_effort[a] = out.effort[a];
         // the core's own time: the wait for an external controller's answer is not the core's
-        receive_to_send_us_[latency_bin(record.sent_ns - sample.receive_ns - waited_ns)].fetch_add(
+        const int64_t answer_ns = record.sent_ns - sample.receive_ns - waited_ns;
+        // The core's own work on this STATE starts when the loop is awake and the STATE is in:
+        // one that arrived while the loop was already awake (for a request) waited for nothing.
+        const int64_t awake_ns = std::max(wake_realtime, sample.receive_ns);
+        receive_to_send_us_[latency_bin(answer_ns)].fetch_add(1, std::memory_order_relaxed);
+        awake_to_send_us_[latency_bin(record.sent_ns - awake_ns - waited_ns)].fetch_add(
             1, std::memory_order_relaxed);
-        awake_to_send_us_[latency_bin(record.sent_ns - wake_realtime - waited_ns)].fetch_add(
-            1, std::memory_order_relaxed);
-        if (record.sent_ns - sample.receive_ns - waited_ns > slow_ns) {
+        if (answer_ns > slow_ns) {
           SlowAnswer slow;
           slow.seq = sample.seq;
           slow.batch = received;
           slow.receive_ns = sample.receive_ns;
-          slow.wake_ns = wake_realtime;
+          slow.wake_ns = awake_ns;
+          slow.poll_return_ns = wake_realtime;
           slow.decoded_ns = decoded_realtime;
           slow.computed_ns = computed_realtime;
           slow.sent_ns = record.sent_ns;

@@ -133,19 +133,21 @@ struct SampleRecord {
 };
 
 // The phases of one slow answer, for finding where its time went (CLOCK_REALTIME stamps [ns]):
-// the kernel's receive stamp of the STATE, the loop's wake-up, the STATE decoded (the whole
-// batch), the control law done, the COMMAND sent.
+// the kernel's receive stamp of the STATE, the loop awake for it (its wake-up; the receive
+// stamp itself when the STATE came in while the loop was already awake), the STATE decoded (the
+// whole batch), the control law done, the COMMAND sent.
 struct SlowAnswer {
   uint32_t seq = 0;
   int32_t batch = 0;               // datagrams taken in that wake-up
   int64_t receive_ns = 0;
   int64_t wake_ns = 0;
+  int64_t poll_return_ns = 0;      // the loop's poll() returned (before receive_ns: it was awake)
   int64_t decoded_ns = 0;
   int64_t computed_ns = 0;
   int64_t sent_ns = 0;
   int64_t waited_ns = 0;           // the wait for an external controller (not the core's)
   int64_t previous_sent_ns = 0;    // the answer before it (0: none)
-  int64_t thread_cpu_ns = 0;       // the loop thread's CPU time from wake-up to send
+  int64_t thread_cpu_ns = 0;       // the loop thread's CPU time from poll_return_ns to send
   int64_t involuntary_switches = 0;  // preemptions of the loop thread since the answer before
 };
 
@@ -217,8 +219,8 @@ class Core {
   int64_t loop_allocations() const { return loop_allocations_.load(); }
   // Histograms of the loop's own timing [us buckets]: receive -> send, wake-up lateness.
   void latency_histograms(std::vector<uint64_t>& receive_to_send, std::vector<uint64_t>& wakeup) const;
-  // The loop's own work per answer [us buckets]: awake (poll returned) -> COMMAND sent, without
-  // the wait for an external controller; receive_to_send less the OS's wake-up.
+  // The loop's own work per answer [us buckets]: awake for the STATE (poll returned, or the STATE
+  // arrived, whichever is later) -> COMMAND sent, without the wait for an external controller.
   std::vector<uint64_t> awake_to_send_histogram() const;
   // The slow answers traced so far (consumer side; one consumer) and how many did not fit.
   size_t take_slow_answers(SlowAnswer* out, size_t max_count);

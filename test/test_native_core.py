@@ -80,6 +80,15 @@ class RawBoard:
             self.in_force = command.seq
             self.status = P.STATUS_ENABLED if command.enable else 0
 
+    def stream(self, count: int, gap: float) -> list[P.Command]:
+        """``count`` STATEs, one at a time, each followed by the COMMANDs that arrive within
+        ``gap`` s; returns those COMMANDs."""
+        out = []
+        for _ in range(count):
+            self.send(self.state_bytes())
+            out += self.commands(gap)
+        return out
+
     def close(self) -> None:
         self.sock.close()
 
@@ -190,9 +199,7 @@ def test_every_sample_reaches_every_consumer_in_order():
     with running_core(board, consumers=2) as (core, rings):
         assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
         board.wait_hello()
-        for _ in range(500):
-            board.send(board.state_bytes())
-            board.commands(0.0005)
+        board.stream(500, 0.0005)
         assert wait_for(lambda: core.stats()["states"] == 500, 10.0)
         for ring in rings:
             seqs = np.concatenate([b.seq for b in take_all(core, ring, 500)])
@@ -214,11 +221,9 @@ def test_slow_answers_are_traced_with_their_phases_in_order(capacity):
         board.wait_hello()
         board.send(board.state_bytes())
         assert wait_for(lambda: core.call(Kind.ENABLE, b"", 2.0)[0], 5.0)
-        answered: set[int] = set()
-        for _ in range(100):  # enabled: every STATE is answered (zero current, no controller)
-            board.send(board.state_bytes())
-            answered |= {c.state_seq for c in board.commands(0.003)}
-        answered |= {c.state_seq for c in board.commands(0.2)}
+        # enabled: every STATE is answered (zero current, no controller)
+        commands = board.stream(100, 0.003) + board.commands(0.2)
+        answered = {c.state_seq for c in commands}
     latency, _wake = core.latency_histograms()
     traced = core.take_slow_answers()
     answers = sum(latency)
@@ -251,9 +256,7 @@ def test_the_default_threshold_traces_what_the_histogram_counts_over_500_us():
     with running_core(board) as (core, _rings):
         assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
         board.wait_hello()
-        for _ in range(100):
-            board.send(board.state_bytes())
-            board.commands(0.002)
+        board.stream(100, 0.002)
         assert wait_for(lambda: core.stats()["states"] == 100, 5.0)
     latency, _wake = core.latency_histograms()
     traced = core.take_slow_answers()

@@ -49,16 +49,24 @@ TARGETS = {
 MAX_STALLED_FRACTION = 0.001
 
 
-def _exit_event(run_dir: Path) -> dict[str, Any]:
-    path = run_dir / "emulator_events.jsonl"
-    for line in reversed(path.read_text().splitlines()):
+def _emulator_events(run_dir: Path) -> list[dict[str, Any]]:
+    """The emulator's event log, in order; a line cut by a crash is left out."""
+    events = []
+    for line in (run_dir / "emulator_events.jsonl").read_text().splitlines():
         try:
-            event = json.loads(line)
+            events.append(json.loads(line))
         except json.JSONDecodeError:
             continue
+    return events
+
+
+def _exit_event(run_dir: Path, events: list[dict[str, Any]]) -> dict[str, Any]:
+    for event in reversed(events):
         if event.get("event") == "exit":
             return event
-    raise SummaryError(f"{path} has no exit event: did the emulator end cleanly?")
+    raise SummaryError(
+        f"{run_dir / 'emulator_events.jsonl'} has no exit event: did the emulator end cleanly?"
+    )
 
 
 def board_freshness(truth_path: Path) -> dict[str, Any]:
@@ -94,19 +102,6 @@ STALL_NEIGHBOURHOOD_TICKS = 3
 #: A slow answer "paused in its work" when its own work (awake -> sent) exceeded the loop
 #: thread's CPU time over it by more than this [us] without a context switch.
 PAUSE_US = 100.0
-
-
-def _board_stall_seqs(run_dir: Path) -> list[int]:
-    path = run_dir / "emulator_events.jsonl"
-    seqs = []
-    for line in path.read_text().splitlines() if path.is_file() else []:
-        try:
-            event = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a line cut by a crash
-        if event.get("event") == "stall" and "seq" in event:
-            seqs.append(int(event["seq"]))
-    return seqs
 
 
 def slow_answer_summary(
@@ -152,7 +147,9 @@ def slow_answer_summary(
 
 def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
     """The figures of one finished run folder (see the module docstring)."""
-    exit_event = _exit_event(run_dir)
+    events = _emulator_events(run_dir)
+    exit_event = _exit_event(run_dir, events)
+    stall_seqs = [int(e["seq"]) for e in events if e.get("event") == "stall" and "seq" in e]
     stats = (
         json.loads((run_dir / "stats.json").read_text())
         if (run_dir / "stats.json").is_file()
@@ -169,7 +166,7 @@ def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
         "core_latency_us": stats.get("command_latency_us"),
         "core_wakeup_us": stats.get("wakeup_us"),
         "core_awake_to_send_us": stats.get("awake_to_send_us"),
-        "slow_answers": slow_answer_summary(stats.get("slow_answers"), _board_stall_seqs(run_dir)),
+        "slow_answers": slow_answer_summary(stats.get("slow_answers"), stall_seqs),
     }
     board = board_freshness(run_dir / "truth.csv")
     figures["board_fresh_fraction"] = board["fresh_fraction"]

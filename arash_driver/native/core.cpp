@@ -55,15 +55,7 @@ Core::Core(const CoreConfig& config, std::unique_ptr<InCoreController> controlle
       efforts_(1024),
       follows_(256),
       events_(config.event_capacity),
-      slow_answers_(config.slow_answer_capacity),
-      receive_to_send_us_(new std::atomic<uint64_t>[kLatencyBins]),
-      wakeup_us_(new std::atomic<uint64_t>[kLatencyBins]),
-      awake_to_send_us_(new std::atomic<uint64_t>[kLatencyBins]) {
-  for (int i = 0; i < kLatencyBins; ++i) {
-    receive_to_send_us_[i].store(0);
-    wakeup_us_[i].store(0);
-    awake_to_send_us_[i].store(0);
-  }
+      slow_answers_(config.slow_answer_capacity) {
   in_addr board{};
   if (inet_pton(AF_INET, config.board_host.c_str(), &board) != 1)
     throw std::runtime_error("board_host '" + config.board_host + "' is not a numeric IPv4 address");
@@ -282,16 +274,7 @@ size_t Core::take_events(EventRecord* out, size_t max_count, double timeout_s) {
   return count;
 }
 
-int64_t Core::latency_bin(int64_t duration_ns) {
-  const int64_t us = duration_ns / 1000;
-  return us < 0 ? 0 : (us >= kLatencyBins - 1 ? kLatencyBins - 1 : us);
-}
-
-std::vector<uint64_t> Core::awake_to_send_histogram() const {
-  std::vector<uint64_t> counts(kLatencyBins);
-  for (int i = 0; i < kLatencyBins; ++i) counts[static_cast<size_t>(i)] = awake_to_send_us_[i].load(std::memory_order_relaxed);
-  return counts;
-}
+std::vector<uint64_t> Core::awake_to_send_histogram() const { return awake_to_send_us_.snapshot(); }
 
 size_t Core::take_slow_answers(SlowAnswer* out, size_t max_count) {
   std::lock_guard<std::mutex> lock(slow_answers_consumer_);
@@ -306,12 +289,8 @@ uint64_t Core::samples_dropped(int consumer) const {
 }
 
 void Core::latency_histograms(std::vector<uint64_t>& receive_to_send, std::vector<uint64_t>& wakeup) const {
-  receive_to_send.resize(kLatencyBins);
-  wakeup.resize(kLatencyBins);
-  for (int i = 0; i < kLatencyBins; ++i) {
-    receive_to_send[static_cast<size_t>(i)] = receive_to_send_us_[i].load(std::memory_order_relaxed);
-    wakeup[static_cast<size_t>(i)] = wakeup_us_[i].load(std::memory_order_relaxed);
-  }
+  receive_to_send = receive_to_send_us_.snapshot();
+  wakeup = wakeup_us_.snapshot();
 }
 
 // ------------------------------------------------------------------ the loop
@@ -607,9 +586,8 @@ void Core::loop() {
         // The core's own work on this STATE starts when the loop is awake and the STATE is in:
         // one that arrived while the loop was already awake (for a request) waited for nothing.
         const int64_t awake_ns = std::max(wake_realtime, sample.receive_ns);
-        receive_to_send_us_[latency_bin(answer_ns)].fetch_add(1, std::memory_order_relaxed);
-        awake_to_send_us_[latency_bin(record.sent_ns - awake_ns - waited_ns)].fetch_add(
-            1, std::memory_order_relaxed);
+        receive_to_send_us_.add_ns(answer_ns);
+        awake_to_send_us_.add_ns(record.sent_ns - awake_ns - waited_ns);
         if (answer_ns > slow_ns) {
           SlowAnswer slow;
           slow.seq = sample.seq;
@@ -630,7 +608,7 @@ void Core::loop() {
         involuntary_before = involuntary_switches();
         if (deactivate_pending_) finish_deactivate(now, true);
       }
-      wakeup_us_[latency_bin(wake_realtime - sample.receive_ns)].fetch_add(1, std::memory_order_relaxed);
+      wakeup_us_.add_ns(wake_realtime - sample.receive_ns);
     }
     // Consumers get every STATE in order, after the COMMAND went out.
     push_records(records, count, waited ? Rings::AfterCommand : Rings::All);

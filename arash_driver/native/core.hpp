@@ -288,11 +288,7 @@ class Core {
   std::atomic<int64_t> loop_allocations_{-1};
   mutable std::mutex fault_mutex_;
   char published_fault_[200] = {0};
-  static constexpr int kLatencyBins = 2001;  // 0..1999 us by 1 us, 2000 = 2 ms or more
-  static int64_t latency_bin(int64_t duration_ns);  // a duration's bin (negative: 0)
-  std::unique_ptr<std::atomic<uint64_t>[]> receive_to_send_us_;
-  std::unique_ptr<std::atomic<uint64_t>[]> wakeup_us_;
-  std::unique_ptr<std::atomic<uint64_t>[]> awake_to_send_us_;
+  rt::LatencyHistogram receive_to_send_us_, wakeup_us_, awake_to_send_us_;
 };
 
 }  // namespace arash::core

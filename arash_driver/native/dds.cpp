@@ -175,21 +175,6 @@ bool decode_joint_state(const uint8_t* data, size_t size, unsigned required, Joi
   return true;
 }
 
-// ------------------------------------------------------------------------------ Histogram
-Histogram::Histogram() : bins_(kBins) {}
-
-void Histogram::add_ns(int64_t ns) {
-  const int64_t us = ns < 0 ? 0 : ns / 1000;
-  const size_t bin = static_cast<size_t>(us >= kBins - 1 ? kBins - 1 : us);
-  bins_[bin].store(bins_[bin].load(std::memory_order_relaxed) + 1, std::memory_order_relaxed);
-}
-
-std::vector<uint64_t> Histogram::snapshot() const {
-  std::vector<uint64_t> out(bins_.size());
-  for (size_t i = 0; i < bins_.size(); ++i) out[i] = bins_[i].load(std::memory_order_relaxed);
-  return out;
-}
-
 // ------------------------------------------------------------------------------ Publisher
 Publisher::Publisher(uintptr_t node, const std::string& topic, StreamQos qos)
     : node_(reinterpret_cast<rcl_node_t*>(node)), publisher_(new rcl_publisher_t(rcl_get_zero_initialized_publisher())) {

@@ -16,6 +16,8 @@
 #include <string>
 #include <vector>
 
+#include "realtime.hpp"
+
 struct rcl_node_s;
 struct rcl_context_s;
 struct rcl_publisher_s;
@@ -51,17 +53,7 @@ struct StreamQos {
   bool reliable = true;
 };
 
-// Latency histogram in 1 us bins (0..1999, the last bin: 2 ms or more), written by one thread.
-class Histogram {
- public:
-  static constexpr int kBins = 2001;
-  Histogram();
-  void add_ns(int64_t ns);
-  std::vector<uint64_t> snapshot() const;
-
- private:
-  std::vector<std::atomic<uint64_t>> bins_;
-};
+using Histogram = rt::LatencyHistogram;
 
 class Publisher {
  public:

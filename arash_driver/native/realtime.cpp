@@ -67,20 +67,29 @@ void sleep_until_ns(int64_t deadline_ns) {
   }
 }
 
+LatencyHistogram::LatencyHistogram() : bins_(kBins) {}
+
+void LatencyHistogram::add_ns(int64_t ns) {
+  const int64_t us = ns < 0 ? 0 : ns / 1000;
+  const size_t bin = static_cast<size_t>(us >= kBins - 1 ? kBins - 1 : us);
+  bins_[bin].store(bins_[bin].load(std::memory_order_relaxed) + 1, std::memory_order_relaxed);
+}
+
+std::vector<uint64_t> LatencyHistogram::snapshot() const {
+  std::vector<uint64_t> out(bins_.size());
+  for (size_t i = 0; i < bins_.size(); ++i) out[i] = bins_[i].load(std::memory_order_relaxed);
+  return out;
+}
+
 std::string IdlePoller::start(int cpu) {
   if (thread_.joinable()) return "";
   stop_.store(false);
   std::atomic<int> result{-1};
   std::string refused;
   thread_ = std::thread([this, cpu, &result, &refused] {
-    std::string local;
-    cpu_set_t set;
-    CPU_ZERO(&set);
-    CPU_SET(cpu, &set);
-    int rc = pthread_setaffinity_np(pthread_self(), sizeof set, &set);
-    if (rc != 0) append(local, "CPU affinity " + std::to_string(cpu) + " refused (" + std::strerror(rc) + ")");
+    std::string local = configure_this_thread({0, cpu, false});  // the CPU only
     sched_param param{};
-    rc = pthread_setschedparam(pthread_self(), SCHED_IDLE, &param);
+    const int rc = pthread_setschedparam(pthread_self(), SCHED_IDLE, &param);
     if (rc != 0) append(local, std::string("SCHED_IDLE refused (") + std::strerror(rc) + ")");
     refused = local;
     result.store(local.empty() ? 0 : 1);

@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <string>
 #include <thread>
+#include <vector>
 
 namespace arash::rt {
 
@@ -28,6 +29,19 @@ int64_t realtime_ns();
 int64_t thread_cpu_ns();
 // Sleep until the CLOCK_MONOTONIC deadline (absolute, restarts on signals).
 void sleep_until_ns(int64_t deadline_ns);
+
+// Latency histogram in 1 us bins (0..1999, the last bin: 2 ms or more; a negative duration
+// counts as 0), written by one thread, read by any (per bin atomically).
+class LatencyHistogram {
+ public:
+  static constexpr int kBins = 2001;
+  LatencyHistogram();
+  void add_ns(int64_t ns);
+  std::vector<uint64_t> snapshot() const;
+
+ private:
+  std::vector<std::atomic<uint64_t>> bins_;
+};
 
 // Keeps one CPU out of its idle state (HLT on a VM, C-states on a PC) with a thread at
 // SCHED_IDLE that spins there: any other thread takes the CPU from it at once. Used only by the

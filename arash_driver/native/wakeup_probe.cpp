@@ -16,8 +16,6 @@
 namespace arash::probe {
 namespace {
 
-constexpr int kBins = 2001;
-
 class Socket {
  public:
   Socket() : fd_(socket(AF_INET, SOCK_DGRAM, 0)) {
@@ -47,7 +45,7 @@ WakeupProbeResult run_wakeup_probe(const WakeupProbeConfig& config) {
   setsockopt(receiver_socket.fd(), SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
 
   WakeupProbeResult result;
-  result.wakeup_us.assign(kBins, 0);
+  rt::LatencyHistogram wakeup;
   std::mutex refusals_mutex;
   const auto note_refusals = [&](const char* who, const std::string& refused) {
     if (refused.empty()) return;
@@ -107,8 +105,7 @@ WakeupProbeResult run_wakeup_probe(const WakeupProbeConfig& config) {
           if (c->cmsg_level != SOL_SOCKET || c->cmsg_type != SO_TIMESTAMPNS) continue;
           timespec stamp;
           std::memcpy(&stamp, CMSG_DATA(c), sizeof stamp);
-          const int64_t us = (awake - (int64_t(stamp.tv_sec) * 1000000000 + stamp.tv_nsec)) / 1000;
-          ++result.wakeup_us[static_cast<size_t>(us < 0 ? 0 : (us >= kBins - 1 ? kBins - 1 : us))];
+          wakeup.add_ns(awake - (int64_t(stamp.tv_sec) * 1000000000 + stamp.tv_nsec));
         }
       }
     }
@@ -116,6 +113,7 @@ WakeupProbeResult run_wakeup_probe(const WakeupProbeConfig& config) {
   sender.join();
   receiver.join();
   result.sent = sent.load();
+  result.wakeup_us = wakeup.snapshot();
   return result;
 }
 

@@ -91,6 +91,13 @@ nanobind_add_module(_native NB_STATIC native/module.cpp ${_binding_sources})
 target_link_libraries(_native PRIVATE arash_native)
 target_compile_options(_native PRIVATE -Wall -Wno-unused-parameter)
 
+# The real-time benchmark's floor: a host with no ROS and no Python that answers each STATE at
+# once (tools/floor_host.cpp; the codec and thread set-up of the core, nothing else).
+add_executable(arash_floor_host tools/floor_host.cpp native/protocol.cpp native/realtime.cpp)
+target_include_directories(arash_floor_host PRIVATE native)
+target_link_libraries(arash_floor_host PRIVATE Threads::Threads)
+target_compile_options(arash_floor_host PRIVATE -Wall -Wextra)
+
 # Find Pinocchio's shared libraries at run time where the build found them (the pin wheel's
 # prefix inside the same virtual environment, or /opt/ros/jazzy).
 get_target_property(_pinocchio_location pinocchio::pinocchio_default IMPORTED_LOCATION_RELEASE)
@@ -102,11 +109,13 @@ endif()
 
 if(SKBUILD)
   install(TARGETS _native LIBRARY DESTINATION arash_driver)
+  install(TARGETS arash_floor_host RUNTIME DESTINATION "${SKBUILD_SCRIPTS_DIR}")  # .venv/bin
 else()
   find_package(ament_cmake REQUIRED)
   find_package(ament_cmake_python REQUIRED)
   ament_python_install_package(${PROJECT_NAME})
   install(TARGETS _native LIBRARY DESTINATION "${PYTHON_INSTALL_DIR}/${PROJECT_NAME}")
   install(PROGRAMS scripts/driver_node scripts/emulator DESTINATION lib/${PROJECT_NAME})
+  install(TARGETS arash_floor_host RUNTIME DESTINATION lib/${PROJECT_NAME})
   ament_package()
 endif()

@@ -36,13 +36,8 @@ emulator:
   log_flush_period: 0.1                          # s of wall time between flushes of the truth and event logs
   progress_period: 5.0                           # s of wall time between progress lines on stderr
   event_echo_period: 1.0                         # s: at most one stderr line per event name per period
-  # SCHED_FIFO priority of the emulator process (it stands in for the dedicated board; without it a
-  # loaded machine stalls its ticks). 0 = normal scheduling; needs the privilege (root or
-  # CAP_SYS_NICE), else a warning and normal scheduling. Above the driver's receive thread (50).
-  priority: 60
-  # CPU the emulator's native tick thread is pinned to; -1 = not pinned. Real-time figures need
-  # the tick thread on a CPU of its own (shared/spec/console.md): set it where one is free.
-  cpu: -1
+  # The tick thread's SCHED_FIFO priority and CPU (a CPU of its own: it stands in for the
+  # dedicated board) are the CPU plan's: config/realtime.yaml.
   # Real-time figures (freshness, latency, trips) hold only for runs in which the emulator stalled
   # on at most this fraction of its ticks (console.md: 0.1 %); the exit line flags runs above it.
   max_stalled_fraction: 0.001

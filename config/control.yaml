@@ -65,7 +65,6 @@ controller:
   # [q, q + 1 count). count_centre: the controller uses q + half a count (halves the worst
   # quantisation error); count_edge: q as measured. measured_js itself is as the spec converts.
   position_estimate: count_centre   # count_centre | count_edge
-  loop_priority: 50             # SCHED_FIFO of the controller node's native loop and its DDS threads (0: normal; docs/design/realtime.md)
   move:                         # start-up move to a trajectory's start state (quintic)
     velocity_fraction: 0.25     # of the rated joint speed of config/console.yaml
     acceleration: [2.0, 2.0, 0.1]   # rad/s^2, rad/s^2, m/s^2

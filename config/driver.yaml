@@ -6,6 +6,7 @@
 #   counts_per_motor_rev, joint_per_motor_rev, torque_constant, full_scale_current,
 #   dac_full_scale_code, effort_limit, velocity_limit   <- config/console.yaml
 #   joint_lower, joint_upper                            <- workspace of config/mechanism.yaml
+#   core_priority, dds_priority                         <- priorities of config/realtime.yaml
 # Limits may be set lower than those, never higher (the driver refuses to start).
 /**:
   ros__parameters:
@@ -28,7 +29,6 @@
     lockstep: false              # answer every STATE (pairs with the emulator's --lockstep)
     external_wait: 0.0005        # s (wall): real time, wait this long after a STATE for the external controller's effort computed from it
     native_dds: true             # measured_js out and servo_jf in by native threads over rcl (no GIL); false: rclpy
-    dds_priority: 60             # SCHED_FIFO of the control path's DDS threads (servo_jf in, control stream, peer) and of Fast DDS's own; the publisher thread always normal (0: all normal; docs/design/realtime.md)
     control_stream: true         # separate arrangement: measured_js also on control/measured_js, for the controller alone (docs/design/realtime.md)
     peer_topic: ""               # dual-user training across processes: the peer console's measured_js (e.g. /trainee/measured_js) the in-core coupling follows; "" = none
     lockstep_wait: 0.5           # s (wall): lock-step wait for a commanding controller's answer, then zero
@@ -45,12 +45,13 @@
     measured_js_history: 1000
     diagnostics_period: 1.0      # s between /diagnostics and periodic buttons messages
     log_throttle: 1.0            # s: at most one log line per reason in this time
-    # The real-time core thread (the whole 1 kHz path, no Python): SCHED_FIFO priority 1..99
-    # (0 = normal scheduling; 80: above any emulated board's tick thread, which may share its
-    # CPU in tests, and below the kernel's own migration threads), the CPU it is pinned to (-1 = none), and mlockall of the process's
-    # current memory. Without the privilege (root, CAP_SYS_NICE or an rtprio/memlock limit) the
-    # driver logs what was refused and runs with normal scheduling.
-    core_priority: 80
+    # The real-time core thread (the whole 1 kHz path, no Python) and the control path's DDS
+    # threads: their SCHED_FIFO priorities (core_priority, dds_priority) and CPUs are the CPU
+    # plan's, config/realtime.yaml (-p core_priority:=N, dds_priority:=N, core_cpu:=N override it
+    # for one run). core_cpu -1: where the plan puts the core (the first CPU) when the process
+    # placed itself at start, else not pinned. lock_memory: mlockall of the process's current
+    # memory. Without the privilege (root, CAP_SYS_NICE or an rtprio/memlock limit) the driver
+    # logs what was refused and runs with normal scheduling.
     core_cpu: -1
     lock_memory: true
     slow_answer_threshold: 0.0005  # s: a core answer (STATE in to COMMAND out) slower than this is traced with its phases (stats.json "slow_answers")

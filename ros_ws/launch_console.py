@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import socket
 import sys
@@ -56,17 +55,20 @@ def _parse_board(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def cpu_layout(mode: str) -> tuple[set[int] | None, set[int] | None]:
-    """CPUs for (the 1 kHz host processes, everything else: emulator, dynamics node, recorder).
+def placement_env(cpus: str, boards: list[tuple[str, int] | None]) -> dict[str, str]:
+    """The environment that tells each child how to place itself (the CPU plan,
+    ``config/realtime.yaml``, which every process applies to itself: the launcher pins
+    nothing). ``boards``: each console's board, None for an emulator started here. With
+    ``cpus`` none: no placement (``ARASH_CPUS``); the board is local when any console's is
+    (``ARASH_BOARD``), so a process that does not talk to the board (controller, dynamics node,
+    recorder) plans as the driver does."""
+    from arash_dynamics.placement import ENV_BOARD, ENV_CPUS, is_loopback
 
-    ``auto`` (default): with 2 or more CPUs, the last one for the side processes and the others
-    for the driver/controller, so the 1 kHz path does not share a core with the emulated board's
-    physics (on a real console the board is separate hardware). ``none``: no pinning.
-    """
-    available = sorted(os.sched_getaffinity(0))
-    if mode == "none" or len(available) < 2:
-        return None, None
-    return set(available[:-1]), {available[-1]}
+    local = any(board is None or is_loopback(board[0]) for board in boards)
+    env = {ENV_BOARD: "local" if local else "remote"}
+    if cpus == "none":
+        env[ENV_CPUS] = "none"
+    return env
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -138,8 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--cpus",
         choices=("auto", "none"),
         default="auto",
-        help="CPU pinning: auto = emulator, dynamics node and recorder on the last CPU, "
-        "the driver/controller on the others (default); none = no pinning",
+        help="auto (default): every process places itself where the CPU plan of "
+        "config/realtime.yaml says, as when started by hand (the emulated board on the last CPU, "
+        "the core on the first); none: no placement (ARASH_CPUS=none)",
     )
     parser.add_argument(
         "--no-dynamics", action="store_true", help="do not start the dynamics node"
@@ -179,9 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 class Launch:
     """What every launcher has: its options, its run folder (``--run-dir`` or
-    ``runs/<date>_<tag>``), the CPU layout, and the stop request its signal handlers set."""
+    ``runs/<date>_<tag>``), the environment that tells its children how to place themselves
+    (:func:`placement_env`), and the stop request its signal handlers set."""
 
-    def __init__(self, args: argparse.Namespace, tag: str):
+    def __init__(self, args: argparse.Namespace, tag: str, boards: list[tuple[str, int] | None]):
         self.args = args
         stamp = datetime.now().strftime("%Y-%m-%dT%H-%M-%S")
         self.run_dir = (args.run_dir or REPO / "runs" / f"{stamp}_{tag}").resolve()
@@ -190,7 +194,7 @@ class Launch:
         # handler, and Event.set() there deadlocks when the signal lands while the main thread
         # holds the Event's lock inside wait() (seen: the launcher ignored a SIGINT for 60 s).
         self.stop_reason = ""
-        self.host_cpus, self.side_cpus = cpu_layout(args.cpus)
+        self.child_env = placement_env(args.cpus, boards)
 
     def request_stop(self, reason: str) -> None:
         """Stop the watch loop (within 0.1 s); the first reason wins. Safe in a signal handler:
@@ -203,7 +207,7 @@ class ConsoleLaunch(Launch):
     """The console's processes for one namespace, and the monitor that enables and watches them."""
 
     def __init__(self, args: argparse.Namespace):
-        super().__init__(args, args.ns.strip("/").replace("/", "_") or "root")
+        super().__init__(args, args.ns.strip("/").replace("/", "_") or "root", [args.board])
 
     # ------------------------------------------------------------------ commands
     def emulator_cmd(self, port: int) -> list[str]:
@@ -224,9 +228,6 @@ class ConsoleLaunch(Launch):
 
     def driver_params(self, host: str, port: int) -> list[str]:
         params = [f"board_host:={host}", f"board_port:={port}"]
-        if self.host_cpus:
-            # the real-time core's thread on a host CPU of its own choosing (the first)
-            params.append(f"core_cpu:={min(self.host_cpus)}")
         if self.args.lockstep:
             params.append("lockstep:=true")
         return params + list(self.args.driver_param)
@@ -264,7 +265,7 @@ class ConsoleLaunch(Launch):
     # ------------------------------------------------------------------ run
     def run(self) -> int:
         args = self.args
-        with Supervisor(self.run_dir) as sup:
+        with Supervisor(self.run_dir, env=self.child_env) as sup:
             try:
                 self._start_all(sup)
                 from console_monitor import ConsoleMonitor  # rclpy only after the children are up
@@ -315,7 +316,7 @@ class ConsoleLaunch(Launch):
         args = self.args
         if args.board is None:
             port = _free_udp_port(args.emulator_port)
-            sup.start("emulator", self.emulator_cmd(port), cpus=self.side_cpus)
+            sup.start("emulator", self.emulator_cmd(port))
             sup.wait_for_log("emulator", "EMULATOR READY", args.startup_timeout)
             host = "127.0.0.1"
         else:
@@ -341,7 +342,6 @@ class ConsoleLaunch(Launch):
                     args.executor,
                     *ros_args,
                 ],
-                cpus=self.host_cpus,
             )
         else:
             sup.start(
@@ -356,7 +356,6 @@ class ConsoleLaunch(Launch):
                     str(self.run_dir / "stats.json"),
                     *ros_args,
                 ],
-                cpus=self.host_cpus,
             )
             # Lock-step is not real time: normal scheduling, as for the driver's core.
             priority = ["--priority", "0"] if args.lockstep else []
@@ -371,7 +370,6 @@ class ConsoleLaunch(Launch):
                     str(self.run_dir / "controller_log.csv"),
                     *ros_args,
                 ],
-                cpus=self.host_cpus,
             )
         if not args.no_dynamics:
             sup.start(
@@ -385,7 +383,6 @@ class ConsoleLaunch(Launch):
                     f"__ns:={args.ns}",
                 ],
                 critical=False,
-                cpus=self.side_cpus,
             )
         if args.echo:
             topic = f"{args.ns.rstrip('/')}/measured_js"
@@ -400,7 +397,6 @@ class ConsoleLaunch(Launch):
                     str(self.run_dir / "echo.yaml"),
                 ],
                 critical=False,
-                cpus=self.host_cpus,
             )
         for index in range(args.burners):
             sup.start(f"burner{index}", [PYTHON, "-c", BURNER], critical=False)
@@ -419,7 +415,6 @@ class ConsoleLaunch(Launch):
                     str(self.run_dir / "session_bag"),
                 ],
                 critical=False,
-                cpus=self.side_cpus,
             )
 
     def _watch(self, sup: Supervisor, monitor) -> int:

@@ -116,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--no-enable", action="store_true", help="do not enable the amplifiers")
     parser.add_argument(
-        "--cpus", choices=("auto", "none"), default="auto", help="CPU pinning as ros_ws/console.sh"
+        "--cpus", choices=("auto", "none"), default="auto", help="placement as ros_ws/console.sh"
     )
     parser.add_argument(
         "--startup-timeout", type=float, default=60.0, help="s for each process to come up"
@@ -128,7 +128,7 @@ class TrainingLaunch(Launch):
     """The training session's processes and the monitors that enable and watch both consoles."""
 
     def __init__(self, args: argparse.Namespace):
-        super().__init__(args, "training")
+        super().__init__(args, "training", [getattr(args, f"{role}_board") for role in ROLES])
         self.scenario = None
         self.schedule = args.schedule
 
@@ -163,8 +163,6 @@ class TrainingLaunch(Launch):
             if self.args.arrangement == "two_process":
                 peer = ROLES[1 - ROLES.index(role)]
                 driver["peer_topic"] = f"/{peer}/measured_js"
-            if self.host_cpus:
-                driver["core_cpu"] = min(self.host_cpus)
             controller = {
                 "mode": "couple",
                 "coupling_role": role,
@@ -210,7 +208,7 @@ class TrainingLaunch(Launch):
 
     # ------------------------------------------------------------------ run
     def run(self) -> int:
-        with Supervisor(self.run_dir) as sup:
+        with Supervisor(self.run_dir, env=self.child_env) as sup:
             try:
                 self._scenario()
                 self._start_all(sup)
@@ -259,7 +257,7 @@ class TrainingLaunch(Launch):
                 *self._hand_args(role),
                 *getattr(args, f"{role}_emulator_arg"),
             ]  # fmt: skip
-            sup.start(f"emulator_{role}", cmd, cpus=self.side_cpus)
+            sup.start(f"emulator_{role}", cmd)
             sup.wait_for_log(f"emulator_{role}", "EMULATOR READY", args.startup_timeout)
             boards[role] = ("127.0.0.1", port)
         params = self.write_params_file(boards)
@@ -272,19 +270,15 @@ class TrainingLaunch(Launch):
         ]
         ros_args = ["--ros-args", "--params-file", str(params)]
         if args.arrangement == "one_process":
-            sup.start(
-                "training", [*node, "--schedule", self.schedule, *ros_args], cpus=self.host_cpus
-            )
+            sup.start("training", [*node, "--schedule", self.schedule, *ros_args])
         else:
             sup.start(
                 "training_trainer",
                 [*node, "--consoles", "trainer", "--schedule", self.schedule, *ros_args],
-                cpus=self.host_cpus,
             )
             sup.start(
                 "training_trainee",
                 [*node, "--consoles", "trainee", "--no-coupling-node", *ros_args],
-                cpus=self.host_cpus,
             )
         if args.record:
             topics = [f"/{role}/{topic}" for role in ROLES for topic in CONSOLE_TOPICS]
@@ -309,7 +303,6 @@ class TrainingLaunch(Launch):
                     *TRAINING_TOPICS,
                 ],  # fmt: skip
                 critical=False,
-                cpus=self.side_cpus,
             )
 
     def _enable_and_watch(self, sup: Supervisor, monitors: dict) -> int:

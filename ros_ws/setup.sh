@@ -10,7 +10,7 @@ stamp="$venv/.arash-setup-stamp"
 # The stamp covers what the environment is built from, the native core's sources included.
 want="$(cat "$repo/ros_ws/requirements.txt" "$repo/ros_ws/setup.sh" "$repo"/arash_dynamics/setup.py \
   "$repo"/arash_control/setup.py "$repo"/arash_driver/pyproject.toml "$repo"/arash_driver/CMakeLists.txt \
-  $(find "$repo/arash_driver/native" -type f | LC_ALL=C sort) | sha256sum | cut -d' ' -f1)"
+  $(find "$repo/arash_driver/native" "$repo/arash_driver/tools" -type f | LC_ALL=C sort) | sha256sum | cut -d' ' -f1)"
 
 if [[ "${1:-}" != "--force" && -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
   exit 0
@@ -60,6 +60,10 @@ echo "setup: building and installing arash_driver with its native core (editable
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation --no-deps \
   -e "$repo/arash_driver" || {
   echo "setup: building arash_driver's native core failed; see the compiler messages above" >&2
+  exit 1
+}
+[[ -x "$venv/bin/arash_floor_host" ]] || {
+  echo "setup: the benchmark's floor host ($venv/bin/arash_floor_host) was not built; see the messages above" >&2
   exit 1
 }
 "$venv/bin/python" -c 'import rclpy, pinocchio, rosbags, arash_dynamics, arash_driver, arash_driver._native, arash_control' || {

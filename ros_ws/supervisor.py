@@ -19,15 +19,6 @@ from typing import Callable
 from arash_dynamics.processes import die_with_parent, stop_process_group
 
 
-def _child_setup(cpus: set[int] | None) -> Callable[[], None]:
-    def setup() -> None:
-        die_with_parent()
-        if cpus:
-            os.sched_setaffinity(0, cpus)  # inherited by every thread the child starts
-
-    return setup
-
-
 class LaunchError(RuntimeError):
     """A process could not be started, or it died while the console was running."""
 
@@ -85,10 +76,10 @@ class Supervisor:
         *,
         critical: bool = True,
         stop_timeout: float = 10.0,
-        cpus: set[int] | None = None,
     ) -> Child:
-        """Start ``cmd`` as child ``name``; stdout and stderr go to ``<run_dir>/<name>.log``;
-        ``cpus``: pin it (and its threads) to these CPUs.
+        """Start ``cmd`` as child ``name``; stdout and stderr go to ``<run_dir>/<name>.log``.
+        The child places itself on its CPUs (the CPU plan, ``config/realtime.yaml``): the
+        supervisor pins nothing, so a process gets the same place whoever starts it.
 
         Raises:
             LaunchError: the program cannot be started.
@@ -107,15 +98,14 @@ class Supervisor:
                 stderr=subprocess.STDOUT,
                 env=self.env,
                 start_new_session=True,  # Ctrl-C in the terminal reaches only the launcher
-                preexec_fn=_child_setup(cpus),
+                preexec_fn=die_with_parent,
             )
         except OSError as exc:
             child._log.close()
             raise LaunchError(f"cannot start {name} ({cmd[0]}): {exc}") from exc
         child.started_at = time.monotonic()
         self.children[name] = child
-        pinned = f", CPUs {sorted(cpus)}" if cpus else ""
-        self.say(f"started {name} (pid {child.proc.pid}{pinned}), log {log_path}")
+        self.say(f"started {name} (pid {child.proc.pid}), log {log_path}")
         return child
 
     def wait_for_log(self, name: str, text: str, timeout: float) -> str:

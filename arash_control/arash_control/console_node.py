@@ -32,8 +32,10 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 
-from arash_driver.driver_node import DriverNode, write_stats
+from arash_driver.driver_node import DriverNode, place_driver_process, write_stats
 from arash_driver.run_log import SampleLog
+from arash_dynamics import placement
+from arash_dynamics.config import ConfigError
 from arash_dynamics.ros_common import (
     EXECUTOR_NAMES,
     STREAM_PUBLISHER_QOS,
@@ -120,6 +122,12 @@ def main(args: list[str] | None = None) -> int:
     rclpy.init(args=argv)
     stop_on_hangup_and_quit()
     driver, controller = build_console()
+    try:
+        place_driver_process("console", driver)
+    except ConfigError as exc:
+        driver.get_logger().error(f"placement: {exc}")
+        rclpy.try_shutdown()
+        return 1
     sample_log = SampleLog(options.sample_log) if options.sample_log else None
     if sample_log is not None:
         driver.add_sample_consumer(
@@ -143,6 +151,7 @@ def main(args: list[str] | None = None) -> int:
             if driver.trigger_activate() != TransitionCallbackReturn.SUCCESS:
                 driver.get_logger().error("activate failed (see above)")
                 return 1
+            placement.report("console", say=driver.get_logger().info)
         executor.add_node(driver)
         executor.add_node(controller)
         if recorder is not None:

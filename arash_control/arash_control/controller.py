@@ -42,11 +42,11 @@ from arash_dynamics.config import (
     ConsoleConfig,
     JOINT_NAMES,
     config_dir,
-    integer,
     load_yaml,
     number,
     vector,
 )
+from arash_dynamics.realtime_plan import RealtimeConfig
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.operating_state import STATE_ENABLED
 
@@ -180,7 +180,7 @@ class ControllerSettings:
                 fallback_mode=_choice(ctl, "fallback_mode", ("disabled", "gravity", "hold"), cw),
                 max_sample_gap=number(ctl, "max_sample_gap", cw, positive=True),
                 position_estimate=_choice(ctl, "position_estimate", POSITION_ESTIMATES, cw),
-                loop_priority=integer(ctl, "loop_priority", cw, 0, 99),
+                loop_priority=RealtimeConfig.load().priorities.loop,  # the CPU plan's
                 move_velocity_fraction=number(
                     move, "velocity_fraction", f"{cw}.move", positive=True
                 ),

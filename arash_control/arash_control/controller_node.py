@@ -65,6 +65,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 
+from arash_dynamics import placement
 from arash_dynamics.config import ConfigError, check_number
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.ros_common import (
@@ -702,6 +703,12 @@ class ControllerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0, or 2 for a bad parameter or configuration)."""
+    # Before rclpy: every thread started later (DDS's, the native loop) inherits the CPUs.
+    try:
+        planned = placement.place_this_process("controller")
+    except ConfigError as exc:
+        print(f"controller_node: error: {exc}", file=sys.stderr)
+        return 2
     rclpy.init(args=args)
     parser = argparse.ArgumentParser(
         prog="controller_node", description="The console's controller over ROS 2."
@@ -737,7 +744,10 @@ def main(args: list[str] | None = None) -> int:
     executor = make_executor(options.executor)
     controller_log = ControllerLog(options.sample_log) if options.sample_log else None
     try:
-        node = ControllerNode(loop_priority=options.priority)  # None: the config's
+        priority = options.priority
+        if priority is None and planned is not None:
+            priority = planned.priority("loop")  # the plan's (0 where it cannot give one)
+        node = ControllerNode(loop_priority=priority)  # None: the config's
         node.controller_log = controller_log
         executor.add_node(node)
         # With the native loop the 1 kHz path is its thread (given --priority at start); the
@@ -749,6 +759,7 @@ def main(args: list[str] | None = None) -> int:
         )
         if refused:
             node.get_logger().warning(f"controller thread: {refused}; normal scheduling")
+        placement.report("controller", say=node.get_logger().info)
         # The start-up objects (rclpy, Pinocchio, numpy) out of the collector's way: a full
         # collection over them holds this thread for milliseconds, long enough for the
         # driver to find the effort too old.

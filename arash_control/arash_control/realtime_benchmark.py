@@ -1,10 +1,19 @@
 """The 1 kHz path judged the way the board sees it: a console run on the emulated board with the
 recorder, a ``ros2 topic echo``-like subscriber and optional CPU burners beside it.
 
-``ros_ws/benchmark_realtime.sh [--seconds 600] [--arrangement combined|separate] [--burners N]
-[--no-record] [--no-echo] [--run-dir DIR] [launcher options ...]``
+``ros_ws/benchmark_realtime.sh [--seconds 600] [--arrangement combined|separate|scripts[,...]]
+[--burners N] [--no-record] [--no-echo] [--no-floor] [--run-dir DIR] [launcher options ...]``
 
-The emulated board's tick thread runs on a CPU of its own at SCHED_FIFO (console.yaml), as a
+Arrangements: ``combined`` and ``separate`` through the launcher (``ros_ws/launch_console.py``);
+``scripts``: the README's per-node scripts (``emulator.sh``, ``driver_node.sh``,
+``controller_node.sh``, ``dynamics_node.sh``, ``record.sh``) each started through its own script
+in a session of its own, as terminals would, with nothing telling them where to go (each places
+itself by the CPU plan, ``config/realtime.yaml``). Several, comma-separated, run one after the
+other into sub-folders. Then the **floor**: the same emulated board answered by a compiled host
+with no ROS (``arash_floor_host``, ``arash_driver/tools/floor_host.cpp``, where the plan puts
+the core) for as long; the console's misses are printed as a multiple of the floor's.
+
+The emulated board's tick thread runs on a CPU of its own at SCHED_FIFO (the CPU plan), as a
 real board is separate hardware; its own stalls are counted and a run in which it stalled on
 more than 0.1 % of its ticks is flagged as not valid (console.md). Figures, from the run folder:
 
@@ -25,6 +34,7 @@ import argparse
 import csv
 import json
 import re
+import socket
 import subprocess
 import sys
 import time
@@ -44,6 +54,7 @@ TARGETS = {
     "combined": {"fresh_fraction": 0.999, "watchdog_trips": 0, "tip_error_max_um": 25.0},
     "combined+burners": {"fresh_fraction": 0.995, "watchdog_trips": 0},
     "separate": {"watchdog_trips": 0, "tip_error_max_um": 100.0},
+    "scripts": {"watchdog_trips": 0, "tip_error_max_um": 100.0},  # as separate (issue 21)
     "core": {"p99_us": 100.0, "max_us": 500.0},
 }
 MAX_STALLED_FRACTION = 0.001
@@ -302,44 +313,25 @@ def format_table(figures: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="benchmark_realtime.sh", description=__doc__.split("\n\n")[0]
-    )
-    parser.add_argument(
-        "--seconds",
-        type=float,
-        default=600.0,
-        help="tracking time after the start-up move (default 600)",
-    )
-    parser.add_argument("--arrangement", choices=("combined", "separate"), default="combined")
-    parser.add_argument(
-        "--burners", type=int, default=0, help="CPU-burning processes at normal priority"
-    )
-    parser.add_argument("--no-record", action="store_true", help="no session recorder")
-    parser.add_argument("--no-echo", action="store_true", help="no topic-echo subscriber")
-    parser.add_argument("--run-dir", type=Path, default=None)
-    options, launcher_args = parser.parse_known_args(argv)
-    if not options.seconds > 0 or options.burners < 0:
-        parser.error("--seconds must be > 0 and --burners >= 0")
-    run_dir = (
-        options.run_dir or REPO / "runs" / f"benchmark_{datetime.now():%Y-%m-%dT%H-%M-%S}"
-    ).resolve()
-    if run_dir.exists() and any(run_dir.iterdir()):
-        parser.error(
-            f"--run-dir {run_dir} is not empty: a benchmark needs a fresh folder (its bag, logs)"
-        )
-    run_dir.mkdir(parents=True, exist_ok=True)
+ARRANGEMENTS = ("combined", "separate", "scripts")
+#: s of enabled running beyond ``--seconds``: the start-up move and the fade-in (as before).
+STARTUP_S = 6.0
+BURNER = "while True: pass"
+
+
+def _launcher_cmd(
+    run_dir: Path, arrangement: str, options: argparse.Namespace, extra: list[str]
+) -> list[str]:
     cmd = [
         sys.executable,
         str(LAUNCHER),
         "--enable",
         "--duration",
-        str(options.seconds + 6.0),
+        str(options.seconds + STARTUP_S),
         "--run-dir",
         str(run_dir),
         "--arrangement",
-        options.arrangement,
+        arrangement,
         "--mode",
         "track",
         "--trajectory",
@@ -350,20 +342,351 @@ def main(argv: list[str] | None = None) -> int:
         "friction_feedforward:=true",
         "--burners",
         str(options.burners),
-        *launcher_args,
+        *extra,
     ]
     if not options.no_record:
         cmd.append("--record")
     if not options.no_echo:
         cmd.append("--echo")
-    print(f"benchmark: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
-    started = time.monotonic()
-    code = subprocess.call(cmd)
-    figures = collect(run_dir, arrangement=options.arrangement, burners=options.burners)
-    figures["launcher_exit_code"] = code
-    figures["wall_s"] = round(time.monotonic() - started, 1)
-    (run_dir / "benchmark.json").write_text(json.dumps(figures, indent=2, default=str))
-    print(format_table(figures))
+    return cmd
+
+
+def _say(text: str) -> None:
+    print(f"[benchmark] {text}", file=sys.stderr, flush=True)
+
+
+class _Terminals:
+    """Processes started as a user starts them in terminals: each through its own script, in a
+    session of its own (``setsid``), with the caller's environment and nothing that tells it
+    where to go; ended with SIGINT (Ctrl-C), then SIGTERM, then SIGKILL."""
+
+    def __init__(self, run_dir: Path):
+        self.run_dir = run_dir
+        self.processes: dict[str, tuple[subprocess.Popen, Any]] = {}
+
+    def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
+        from arash_dynamics.processes import die_with_parent
+
+        log = open(self.run_dir / f"{name}.log", "wb")
+        log.write(f"# {' '.join(cmd)}\n".encode())
+        log.flush()
+        process = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # setsid: its own session, as a terminal's
+            preexec_fn=die_with_parent,  # nothing outlives the benchmark
+        )
+        self.processes[name] = (process, log)
+        _say(f"started {name} (pid {process.pid}): {' '.join(cmd)}")
+        return process
+
+    def log_text(self, name: str) -> str:
+        return (self.run_dir / f"{name}.log").read_text(errors="replace")
+
+    def wait_for_log(self, name: str, text: str, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if text in self.log_text(name):
+                return True
+            if self.processes[name][0].poll() is not None:
+                return False
+            time.sleep(0.1)
+        return False
+
+    def dead(self) -> list[str]:
+        return [n for n, (p, _log) in self.processes.items() if p.poll() is not None]
+
+    def stop(self, order: list[str]) -> dict[str, int | None]:
+        from arash_dynamics.processes import stop_process_group
+
+        names = [n for n in order if n in self.processes]
+        names += [n for n in self.processes if n not in names]
+        codes = {}
+        for name in names:
+            process, log = self.processes[name]
+            codes[name] = stop_process_group(process, 10.0)
+            log.close()
+        return codes
+
+
+def run_scripts(run_dir: Path, options: argparse.Namespace) -> int:
+    """The README's per-node scripts as three (or more) terminals would run them: emulator,
+    driver, controller, dynamics node, recorder, an echo; enable, track ``--seconds`` (+ the
+    start-up), disable, Ctrl-C each. The run folder gets what the launcher's would (truth log,
+    events, sample logs, stats, bag, echo) for :func:`collect`. Returns 0, or 1 if a process
+    died or the console did not come up."""
+    sys.path.insert(0, str(REPO / "ros_ws"))
+    from console_monitor import ConsoleMonitor  # the launcher's light window: state, enable
+
+    scripts = REPO / "ros_ws"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    terminals = _Terminals(run_dir)
+    code = 1
+    try:
+        terminals.start(
+            "emulator",
+            [str(scripts / "emulator.sh"), "--port", str(port),
+             "--truth-log", str(run_dir / "truth.csv"),
+             "--event-log", str(run_dir / "emulator_events.jsonl")],
+        )  # fmt: skip
+        if not terminals.wait_for_log("emulator", "EMULATOR READY", 120):
+            raise RuntimeError("the emulator did not start; see emulator.log")
+        terminals.start(
+            "driver",
+            [str(scripts / "driver_node.sh"), "--board", f"127.0.0.1:{port}",
+             "--sample-log", str(run_dir / "sample_log.csv"),
+             "--stats-out", str(run_dir / "stats.json")],
+        )  # fmt: skip
+        terminals.start(
+            "controller",
+            [str(scripts / "controller_node.sh"), "--mode", "track", "--trajectory", "tracking",
+             "--gains", "tuned", "--feedforward",
+             "--sample-log", str(run_dir / "controller_log.csv")],
+        )  # fmt: skip
+        terminals.start("dynamics", [str(scripts / "dynamics_node.sh")])
+        if not options.no_record:
+            terminals.start(
+                "recorder",
+                [str(scripts / "record.sh"), "--ns", "/arash",
+                 "--output", str(run_dir / "session_bag")],
+            )  # fmt: skip
+        if not options.no_echo:  # `ros2 topic echo` in a fourth terminal: placed by nobody
+            terminals.start(
+                "echo",
+                [sys.executable, "-m", "arash_control.topic_echo", "/arash/measured_js",
+                 "--output", str(run_dir / "echo.yaml")],
+            )  # fmt: skip
+        for index in range(options.burners):
+            terminals.start(f"burner{index}", [sys.executable, "-c", BURNER])
+        with ConsoleMonitor("/arash", log=_say) as monitor:
+            if not monitor.wait_operating_state(
+                120, abandon=lambda: bool({"driver", "controller"} & set(terminals.dead()))
+            ):
+                raise RuntimeError("no operating_state from the driver; see driver.log")
+            # as the launcher does: enable once the controller answers
+            if not terminals.wait_for_log("controller", " controller on ", 120):
+                raise RuntimeError("the controller did not come up; see controller.log")
+            ok, message = monitor.enable(timeout=10.0)
+            _say(f"enable: {'ok' if ok else 'REFUSED'} {message}")
+            if not ok:
+                raise RuntimeError(f"the driver refused to enable: {message}")
+            started = time.monotonic()
+            duration = options.seconds + STARTUP_S
+            code = 0
+            while time.monotonic() - started < duration:
+                time.sleep(1.0)
+                _say(monitor.progress_line(time.monotonic() - started, duration))
+                died = {"driver", "controller", "emulator"} & set(terminals.dead())
+                if died:
+                    _say(f"PROCESS DIED: {sorted(died)}")
+                    code = 1
+                    break
+            ok, message = monitor.call_trigger("disable", timeout=3.0)
+            _say(f"disable: {'ok' if ok else 'failed'} {message}")
+            monitor.write_summary(run_dir / "monitor.json")
+    except RuntimeError as exc:
+        _say(f"ERROR: {exc}")
+    finally:
+        terminals.stop(["driver", "controller", "dynamics", "recorder", "echo", "emulator"])
+    return code
+
+
+def run_floor(run_dir: Path, seconds: float, burners: int) -> dict[str, Any]:
+    """The floor: the same emulated board (the emulator places itself as always) answered by
+    the compiled host with no ROS (``arash_floor_host``, where the plan puts the core) for
+    ``seconds``, with ``burners`` beside it. Returns its figures at the board.
+
+    Raises:
+        SummaryError: the floor host is not built or the run left no figures.
+    """
+    from arash_dynamics.placement import load_config, machine_cpus
+    from arash_dynamics.realtime_plan import plan
+
+    host = Path(sys.executable).parent / "arash_floor_host"
+    if not host.is_file():
+        raise SummaryError(f"{host} is missing: run ros_ws/setup.sh (it builds the floor host)")
+    config = load_config()
+    where = plan(machine_cpus(config), "floor_host", board_is_local=True,
+                 priorities=config.priorities)  # fmt: skip
+    run_dir.mkdir(parents=True, exist_ok=True)
+    terminals = _Terminals(run_dir)
+    try:
+        emulator = terminals.start(
+            "emulator",
+            [sys.executable, "-m", "arash_driver.emulator", "--port", "0", "--quiet",
+             "--duration", str(seconds), "--truth-log", str(run_dir / "truth.csv"),
+             "--event-log", str(run_dir / "emulator_events.jsonl")],
+        )  # fmt: skip
+        if not terminals.wait_for_log("emulator", "EMULATOR READY", 120):
+            raise SummaryError("the floor's emulator did not start; see floor/emulator.log")
+        port = re.search(r"EMULATOR READY port=(\d+)", terminals.log_text("emulator")).group(1)
+        for index in range(burners):
+            terminals.start(f"burner{index}", [sys.executable, "-c", BURNER])
+        terminals.start(
+            "floor_host",
+            [str(host), "--port", port, "--seconds", str(seconds + 30),
+             "--cpu", str(where.pinned_cpu("core")), "--priority", str(where.priority("core"))],
+        )  # fmt: skip
+        emulator.wait(seconds + 120)
+    finally:
+        terminals.stop(["floor_host", "emulator"])
+    events = _emulator_events(run_dir)
+    exit_event = _exit_event(run_dir, events)
+    board = board_freshness(run_dir / "truth.csv")
+    return {
+        "board_fresh_fraction": board["fresh_fraction"],
+        "board_enabled_ticks": board["enabled_ticks"],
+        "board_age_histogram": board["age_histogram"],
+        "watchdog_trips": exit_event.get("watchdog_trips"),
+        "emulator_stalled_fraction": exit_event.get("stalled_fraction"),
+        "emulator_ticks": exit_event.get("ticks"),
+        "host": f"CPU {where.pinned_cpu('core')}, SCHED_FIFO {where.priority('core')}",
+    }
+
+
+def _misses(figures: dict[str, Any]) -> int | None:
+    """Enabled ticks at the board whose COMMAND was not computed from the previous STATE."""
+    fresh, ticks = figures.get("board_fresh_fraction"), figures.get("board_enabled_ticks")
+    if fresh is None or not ticks:
+        return None
+    return int(round((1.0 - fresh) * ticks))
+
+
+def faults(run_dir: Path) -> int | None:
+    """FAULTs the driver counted (stats.json), None without its stats."""
+    path = run_dir / "stats.json"
+    if not path.is_file():
+        return None
+    driver = json.loads(path.read_text()).get("driver") or {}
+    return int(sum((driver.get("faults") or {}).values()))
+
+
+def format_comparison(results: dict[str, dict[str, Any]], floor: dict[str, Any] | None) -> str:
+    """One row per arrangement (and the floor): freshness at the board, misses and their
+    multiple of the floor's, trips, FAULTs, the board's stalls."""
+    lines = [
+        "arrangements side by side (judged at the board, the same way):",
+        f"  {'':<10} {'fresh':>9} {'misses':>8} {'x floor':>8} {'trips':>6} {'FAULTs':>7} "
+        f"{'stalled':>9}",
+    ]
+    floor_misses = _misses(floor) if floor else None
+    rows = list(results.items()) + ([("floor", floor)] if floor else [])
+    for name, f in rows:
+        fresh = f.get("board_fresh_fraction")
+        misses = _misses(f)
+        if name == "floor" or misses is None or floor_misses is None:
+            multiple = ""
+        elif floor_misses == 0:
+            multiple = "inf" if misses else "1"
+        else:
+            multiple = f"{misses / floor_misses:.1f}"
+        stalled = f.get("emulator_stalled_fraction")
+        lines.append(
+            f"  {name:<10} {'n/a' if fresh is None else f'{100 * fresh:.3f} %':>9} "
+            f"{'n/a' if misses is None else misses:>8} {multiple:>8} "
+            f"{str(f.get('watchdog_trips')):>6} {str(f.get('faults', '')):>7} "
+            f"{'n/a' if stalled is None else f'{100 * stalled:.3f} %':>9}"
+        )
+    if "scripts" in results and "separate" in results:
+        a, b = results["scripts"], results["separate"]
+        if a.get("board_fresh_fraction") is not None and b.get("board_fresh_fraction") is not None:
+            gap = 100 * (b["board_fresh_fraction"] - a["board_fresh_fraction"])
+            lines.append(
+                f"  scripts vs separate: {gap:+.3f} points below (target <= 0.5); board stalls "
+                f"{100 * (a.get('emulator_stalled_fraction') or 0):.3f} % vs "
+                f"{100 * (b.get('emulator_stalled_fraction') or 0):.3f} % (target: no more)"
+            )
+    if "separate" in results and "combined" in results:
+        sep, com = _misses(results["separate"]), _misses(results["combined"])
+        if sep is not None and com:
+            lines.append(f"  separate / combined misses: {sep / com:.1f} (target <= 3)")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="benchmark_realtime.sh", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument(
+        "--seconds",
+        type=float,
+        default=600.0,
+        help="tracking time after the start-up move (default 600)",
+    )
+    parser.add_argument(
+        "--arrangement",
+        default="combined",
+        help="combined (default), separate, scripts (the README's per-node scripts started as "
+        "in terminals), or several, comma-separated, run one after the other",
+    )
+    parser.add_argument(
+        "--burners", type=int, default=0, help="CPU-burning processes at normal priority"
+    )
+    parser.add_argument("--no-record", action="store_true", help="no session recorder")
+    parser.add_argument("--no-echo", action="store_true", help="no topic-echo subscriber")
+    parser.add_argument(
+        "--no-floor",
+        action="store_true",
+        help="do not run the compiled no-ROS host against the same board (the floor)",
+    )
+    parser.add_argument("--run-dir", type=Path, default=None)
+    options, launcher_args = parser.parse_known_args(argv)
+    arrangements = [a for a in options.arrangement.split(",") if a]
+    if not arrangements or any(a not in ARRANGEMENTS for a in arrangements):
+        parser.error(f"--arrangement: one or more of {', '.join(ARRANGEMENTS)}, comma-separated")
+    if not options.seconds > 0 or options.burners < 0:
+        parser.error("--seconds must be > 0 and --burners >= 0")
+    if "scripts" in arrangements and launcher_args:
+        parser.error(f"launcher options {launcher_args} do not apply to --arrangement scripts")
+    run_dir = (
+        options.run_dir or REPO / "runs" / f"benchmark_{datetime.now():%Y-%m-%dT%H-%M-%S}"
+    ).resolve()
+    if run_dir.exists() and any(run_dir.iterdir()):
+        parser.error(
+            f"--run-dir {run_dir} is not empty: a benchmark needs a fresh folder (its bag, logs)"
+        )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    code = 0
+    results: dict[str, dict[str, Any]] = {}
+    for arrangement in arrangements:
+        folder = run_dir if len(arrangements) == 1 else run_dir / arrangement
+        folder.mkdir(parents=True, exist_ok=True)
+        started = time.monotonic()
+        if arrangement == "scripts":
+            print(f"benchmark: per-node scripts into {folder}", file=sys.stderr, flush=True)
+            run_code = run_scripts(folder, options)
+        else:
+            cmd = _launcher_cmd(folder, arrangement, options, launcher_args)
+            print(f"benchmark: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
+            run_code = subprocess.call(cmd)
+        code = code or run_code
+        figures = collect(folder, arrangement=arrangement, burners=options.burners)
+        figures["faults"] = faults(folder)
+        figures["launcher_exit_code"] = run_code
+        figures["wall_s"] = round(time.monotonic() - started, 1)
+        (folder / "benchmark.json").write_text(json.dumps(figures, indent=2, default=str))
+        print(format_table(figures))
+        print(f"  run folder {folder}")
+        results[arrangement] = figures
+    floor = None
+    if not options.no_floor:
+        print("benchmark: the floor (compiled host, no ROS, same board)", file=sys.stderr)
+        floor = run_floor(run_dir / "floor", options.seconds + STARTUP_S, options.burners)
+        (run_dir / "floor" / "benchmark.json").write_text(json.dumps(floor, indent=2))
+        for figures in results.values():
+            misses, floor_misses = _misses(figures), _misses(floor)
+            figures["floor_fresh_fraction"] = floor["board_fresh_fraction"]
+            figures["misses_over_floor"] = (
+                misses / floor_misses if misses is not None and floor_misses else None
+            )
+    (run_dir / "comparison.json").write_text(
+        json.dumps({"arrangements": results, "floor": floor}, indent=2, default=str)
+    )
+    print(format_comparison(results, floor))
     print(f"  run folder {run_dir}")
     return code
 

@@ -48,7 +48,9 @@ from sensor_msgs.msg import JointState, Joy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from arash_dynamics import placement
 from arash_dynamics.config import ConfigError
+from arash_dynamics.realtime_plan import Placement
 from arash_dynamics.ros_common import (
     histogram_percentiles_us,
     raise_dds_threads,
@@ -192,8 +194,25 @@ class DriverNode(LifecycleNode):
             for name in ("receive_to_send", "wakeup", "receive_to_publish", "freshness")
         }
         self._rate_mark: tuple[float, int] = (time.monotonic(), 0)
+        #: This process's CPU plan (``use_placement``); None: the parameters alone.
+        self._placement: Placement | None = None
 
     # ------------------------------------------------------------------ public API
+    def use_placement(self, placement: Placement | None) -> None:
+        """Before configure: the core thread and the DDS threads run where ``placement`` (this
+        process's, :func:`arash_dynamics.placement.place_this_process`) says: the core on the
+        plan's CPU unless ``core_cpu`` names one, and at normal scheduling where the plan
+        cannot give real-time priority (the parameters' priorities otherwise)."""
+        if self._core is not None:
+            raise RuntimeError("use_placement must be called before configure")
+        self._placement = placement
+
+    def _planned(self, kind: str, priority: int) -> int:
+        """``priority`` for a thread kind, or 0 where the plan gives it normal scheduling."""
+        if self._placement is None or self._placement.thread(kind) is None:
+            return priority
+        return priority if self._placement.priority(kind) > 0 else 0
+
     @property
     def core(self) -> Any:
         """The native core (None before configure): ``stats()``, ``operating_state``, ..."""
@@ -271,6 +290,9 @@ class DriverNode(LifecycleNode):
         try:
             settings = DriverSettings.from_parameters(params)
             config = core_config(settings)
+            config.priority = self._planned("core", config.priority)
+            if settings.core_cpu < 0 and self._placement is not None:
+                config.cpu = self._placement.pinned_cpu("core")
             controller = (
                 self._controller_factory(settings)
                 if self._controller_factory is not None
@@ -326,7 +348,7 @@ class DriverNode(LifecycleNode):
             # controller or a peer console; with the in-core controller alone they stay normal.
             control_path = not core.has_controller or bool(settings.peer_topic)
             if control_path and not settings.lockstep:
-                refused = raise_dds_threads(settings.dds_priority)
+                refused = raise_dds_threads(self._planned("dds", settings.dds_priority))
                 if refused:
                     self.get_logger().warning(f"{refused}; running with what was granted")
         self._threads = [
@@ -364,17 +386,17 @@ class DriverNode(LifecycleNode):
 
     def _report_thread_setup(self, settings: DriverSettings) -> None:
         refused = self._core.thread_setup_refusals()  # known once start() returned
-        wanted = (
-            f"SCHED_FIFO {settings.core_priority}"
-            if settings.core_priority
-            else "normal scheduling"
-        )
+        priority = 0 if settings.lockstep else self._planned("core", settings.core_priority)
+        wanted = f"SCHED_FIFO {priority}" if priority else "normal scheduling"
         if refused:
             self.get_logger().warning(
                 f"real-time core thread: {refused}; running with what was granted"
             )
         else:
-            cpu = settings.core_cpu if settings.core_cpu >= 0 else "any"
+            cpu = settings.core_cpu
+            if cpu < 0 and self._placement is not None:
+                cpu = self._placement.pinned_cpu("core")
+            cpu = cpu if cpu >= 0 else "any"
             memory = "locked" if settings.lock_memory else "not locked"
             self.get_logger().info(f"real-time core thread: {wanted}, cpu {cpu}, memory {memory}")
         if (
@@ -407,7 +429,7 @@ class DriverNode(LifecycleNode):
             config.control_consumer = control_ring
         config.subscribe_servo = not core.has_controller
         config.publish_controller = core.has_controller
-        config.priority = 0 if settings.lockstep else settings.dds_priority
+        config.priority = 0 if settings.lockstep else self._planned("dds", settings.dds_priority)
         # Real time: a BEST_EFFORT reader skips a lost servo_jf instead of holding the next back
         # for a repair; lock-step answers every STATE, so every servo_jf must arrive.
         config.servo_reliable = settings.lockstep
@@ -814,6 +836,30 @@ def write_stats(path: str, node: DriverNode, extra: dict[str, Any] | None = None
         json.dump(out, handle, indent=2, default=str)
 
 
+def place_driver_process(role: str, node: DriverNode, *others: DriverNode) -> Placement | None:
+    """Place this process (``role``: driver, console, training) where the CPU plan says, with
+    the board local when any of the drivers' ``board_host`` is loopback, and hand the
+    placement to every driver (before configure). Call it in ``main``, never in a library:
+    it pins the whole process.
+
+    Raises:
+        ConfigError: config/realtime.yaml or the environment is malformed.
+    """
+    drivers = (node, *others)
+    hosts = [d.get_parameter("board_host").value for d in drivers]
+    local = [h for h in hosts if placement.is_loopback(h)]
+    planned = placement.place_this_process(
+        role,
+        board_host=local[0] if local else hosts[0],
+        lockstep=all(d.get_parameter("lockstep").value for d in drivers),
+        say=node.get_logger().info,
+        warn=node.get_logger().warning,
+    )
+    for driver in drivers:
+        driver.use_placement(planned)
+    return planned
+
+
 #: The receive path does not depend on the executor (it is native); the executor serves
 #: servo_jf, services and timers.
 DEFAULT_EXECUTOR = "events"
@@ -848,6 +894,7 @@ def main(args: list[str] | None = None) -> None:
     stop_on_hangup_and_quit()
     try:
         node = DriverNode()
+        place_driver_process("driver", node)
     except ConfigError as exc:
         rclpy.try_shutdown()
         raise SystemExit(f"driver_node: {exc}") from None
@@ -864,6 +911,7 @@ def main(args: list[str] | None = None) -> None:
                 raise SystemExit("driver_node: configure failed (see the log)")
             if node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
                 raise SystemExit("driver_node: activate failed (see the log)")
+            placement.report("driver", say=node.get_logger().info)
         executor.add_node(node)
         spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):

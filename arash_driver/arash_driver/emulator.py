@@ -4,8 +4,9 @@ tick thread of their own, and this thin Python face.
     python -m arash_driver.emulator [--port 7701] [--lockstep] [--cpu N] [...]   (ros_ws/emulator.sh)
 
 The tick loop is C++ (``native/emulator.cpp``, ``board.cpp``, ``plant.cpp``): one tick per 1 ms
-on absolute CLOCK_MONOTONIC deadlines, in a thread with SCHED_FIFO (``emulator.priority`` of
-console.yaml, ``--priority``), pinned with ``--cpu``, memory locked; it never takes the GIL. Each
+on absolute CLOCK_MONOTONIC deadlines, in a thread with SCHED_FIFO on a CPU of its own, where the
+CPU plan puts the board (``config/realtime.yaml``, :mod:`arash_dynamics.placement`; ``--priority``
+and ``--cpu`` override it), memory locked; it never takes the GIL. Each
 tick: scenario, latch the counts, board rules 1-7, STATE through the wire faults, integrate the
 plant. A tick late by ``resync_late`` x period or more is a stall: the world pauses (no physics
 for the missed time), the timeline resynchronises to now, ``tick_us`` jumps by the real time,
@@ -38,8 +39,10 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
+from arash_dynamics import placement
 from arash_dynamics.config import ConfigError, ConsoleConfig, MechanismConfig, number
 from arash_dynamics.model import ConsoleModel
+from arash_dynamics.realtime_plan import RealtimeConfig
 
 from . import _native
 from .emulator_faults import EmulatorError, Interval, Scenario, add_native_faults, build_scenario  # noqa: F401 - re-exported: public API
@@ -68,9 +71,8 @@ class EmulatorSettings:
     log_flush_period: float
     progress_period: float
     event_echo_period: float
-    priority: int
+    priority: int  # the board's tick thread: config/realtime.yaml's board_tick
     resync_late: float
-    cpu: int
     max_stalled_fraction: float
 
     @classmethod
@@ -104,11 +106,10 @@ class EmulatorSettings:
             log_flush_period=number(raw, "log_flush_period", where, positive=True),
             progress_period=number(raw, "progress_period", where, positive=True),
             event_echo_period=number(raw, "event_echo_period", where, positive=True),
-            priority=integer("priority", 0) if "priority" in raw else 0,
+            priority=RealtimeConfig.load().priorities.board_tick,
             resync_late=number(raw, "resync_late", where, positive=True)
             if "resync_late" in raw
             else 1.0,
-            cpu=integer("cpu", -1) if "cpu" in raw else -1,
             max_stalled_fraction=fraction,
         )
 
@@ -235,6 +236,7 @@ class _Face:
             note(
                 f"real-time set-up of the tick thread refused: {refused}; it runs with what was granted"
             )
+        placement.report("emulator", say=note)  # where the tick thread and the rest went
         last_flush = last_progress = time.monotonic()
         while not emulator.finished:
             time.sleep(_DRAIN_PERIOD)
@@ -491,18 +493,19 @@ def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
     parser.add_argument(
         "--priority",
         type=_ranged(int, 0, 99, "a SCHED_FIFO priority (0: normal scheduling)"),
-        default=settings.priority,
+        default=None,
         metavar="N",
         help="SCHED_FIFO priority of the native tick thread (it stands in for a dedicated "
-        "board); 0 = normal scheduling (default: config, %(default)s)",
+        f"board); 0 = normal scheduling (default: the CPU plan's, {settings.priority}, "
+        "config/realtime.yaml)",
     )
     parser.add_argument(
         "--cpu",
         type=_ranged(int, -1, 4095, "a CPU number (-1: not pinned)"),
-        default=settings.cpu,
+        default=None,
         metavar="N",
-        help="pin the native tick thread to this CPU; -1: not pinned (default: config, "
-        "%(default)s). Give it a CPU of its own for valid real-time figures",
+        help="pin the native tick thread to this CPU; -1: not pinned (default: the CPU plan's: "
+        "the last CPU, of its own, as a real board is separate hardware)",
     )
     return parser
 
@@ -545,6 +548,22 @@ def plant_options(args: argparse.Namespace, settings: EmulatorSettings) -> Plant
     )
 
 
+def _place(options: argparse.Namespace, settings: EmulatorSettings) -> None:
+    """Place this process where the CPU plan puts the board (its Python on the side CPUs, the
+    tick thread on the board's own CPU); ``--cpu`` / ``--priority`` left out take the plan's.
+
+    Raises:
+        ConfigError: config/realtime.yaml or the environment is malformed.
+    """
+    planned = placement.place_this_process("emulator", lockstep=options.lockstep, say=note)
+    if options.cpu is None:
+        options.cpu = planned.pinned_cpu("board_tick") if planned is not None else -1
+    if options.priority is None:
+        options.priority = (
+            planned.priority("board_tick") if planned is not None else settings.priority
+        )
+
+
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point (``python -m arash_driver.emulator``, ``ros_ws/emulator.sh``). Exit codes:
     0 after a signal or ``--duration``; 2 for bad options or configuration; 1 if the port
@@ -558,6 +577,11 @@ def main(args: Sequence[str] | None = None) -> int:
         return 2
     parser = build_parser(settings)
     options = parser.parse_args(args)
+    try:
+        _place(options, settings)
+    except ConfigError as exc:
+        print(f"emulator: configuration error: {exc}", file=sys.stderr)
+        return 2
     try:
         scenario = build_scenario(options, settings.period)
         hand = load_hand(options)

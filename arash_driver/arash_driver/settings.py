@@ -28,6 +28,7 @@ from arash_dynamics.config import (
     config_dir,
     load_yaml,
 )
+from arash_dynamics.realtime_plan import RealtimeConfig
 
 from . import _native
 from .calibration import DriveTrain
@@ -85,8 +86,8 @@ def default_parameters(
     path: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
     """Every driver parameter with its default: console calibration and rated limits from
-    ``console.yaml``, joint travel from the workspace of ``mechanism.yaml``, the rest (and any
-    override of those) from ``driver.yaml``.
+    ``console.yaml``, joint travel from the workspace of ``mechanism.yaml``, the real-time
+    priorities from ``realtime.yaml``, the rest (and any override of those) from ``driver.yaml``.
 
     Raises:
         ConfigError: a configuration file is missing or malformed.
@@ -102,6 +103,9 @@ def default_parameters(
     params["velocity_limit"] = [float(v) for v in console.velocity_limit]
     params["joint_lower"] = [float(v) for v in mechanism.workspace_lower]
     params["joint_upper"] = [float(v) for v in mechanism.workspace_upper]
+    priorities = RealtimeConfig.load().priorities  # the CPU plan's (config/realtime.yaml)
+    params["core_priority"] = priorities.core
+    params["dds_priority"] = priorities.dds
     params.update(load_parameters_file(path or driver_parameters_path()))
     return params
 
@@ -216,7 +220,7 @@ class DriverSettings:
     silence_disable: float  # s: a commanding controller silent this long -> DISABLED
     local_host: str  # address of the interface that reaches the board
     core_priority: int  # SCHED_FIFO priority of the real-time core thread, 0 = normal
-    core_cpu: int  # CPU the core thread is pinned to, -1 = no pinning
+    core_cpu: int  # CPU the core thread is pinned to, -1 = the CPU plan's (none without a plan)
     lock_memory: bool  # mlockall(MCL_CURRENT) from the core thread
     slow_answer_threshold: float  # s: core answers slower than this are traced
     native_dds: bool  # measured_js/servo_jf by native rcl threads (False: rclpy)
@@ -404,7 +408,8 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "diagnostics_period": "period of /diagnostics [s]",
     "log_throttle": "at most one log line per reason in this time [s]",
     "core_priority": "SCHED_FIFO priority of the real-time core thread (0: normal scheduling)",
-    "core_cpu": "CPU the real-time core thread is pinned to (-1: any)",
+    "core_cpu": "CPU the real-time core thread is pinned to (-1: the CPU plan's when the process "
+    "placed itself at start, else any)",
     "slow_answer_threshold": "a core answer (STATE in to COMMAND out) slower than this is traced with its phases [s]",
     "lock_memory": "mlockall(MCL_CURRENT) from the core thread",
     "native_dds": "measured_js (and an in-core controller's servo_jf, setpoint_js) published and servo_jf taken "

@@ -1,8 +1,8 @@
 """The machine's floor under the core's answer time, with no console running.
 
-A sender thread stands in for the board (its priority and CPU: ``emulator.priority`` of
-console.yaml, the launcher's side CPU) and sends one loopback datagram per period; a receiver
-thread stands in for the core (``core_priority`` of driver.yaml, the first CPU) and blocks in
+A sender thread stands in for the board (its priority and CPU: the CPU plan's board tick,
+``config/realtime.yaml``) and sends one loopback datagram per period; a receiver thread stands
+in for the core (the plan's core priority and CPU) and blocks in
 ``poll()``. What is printed is the same wake-up the core's figure contains (the kernel's receive
 stamp to ``poll`` returning), so the core's "STATE in -> COMMAND out" can be read against it: a
 machine whose bare wake-up exceeds 500 us cannot give the core a 500 us maximum.
@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from typing import Any
 
 from arash_dynamics.config import ConsoleConfig
 from arash_dynamics.percentiles import histogram_percentiles_us
+from arash_dynamics.placement import load_config, machine_cpus
+from arash_dynamics.realtime_plan import plan
 
 from . import _native
 from .emulator import EmulatorSettings
@@ -27,9 +28,11 @@ from .settings import DriverSettings
 
 
 def default_cpus() -> tuple[int, int]:
-    """(receiver, sender) CPUs as the launcher's ``--cpus auto`` places the core and the board."""
-    available = sorted(os.sched_getaffinity(0))
-    return available[0], available[-1]
+    """(receiver, sender) CPUs where the CPU plan places the core and the emulated board."""
+    cpus = machine_cpus(load_config())
+    core = plan(cpus, "console", board_is_local=True).pinned_cpu("core")
+    board = plan(cpus, "emulator", board_is_local=True).pinned_cpu("board_tick")
+    return core, board
 
 
 def run(

@@ -1,5 +1,7 @@
 #include "controller_loop.hpp"
 
+#include <pthread.h>
+
 #include <chrono>
 #include <cstdio>
 #include <cstring>
@@ -183,6 +185,7 @@ void ControllerLoop::handle(const uint8_t* data, size_t size, int64_t received_n
 }
 
 void ControllerLoop::loop() {
+  pthread_setname_np(pthread_self(), "arash-ctl-loop");  // for ps -L, top -H and the placement report
   {
     const std::string refused = rt::configure_this_thread(config_.thread);
     std::lock_guard<std::mutex> lock(refusals_mutex_);

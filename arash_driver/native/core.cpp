@@ -4,6 +4,7 @@
 #include <dlfcn.h>
 #include <netinet/in.h>
 #include <poll.h>
+#include <pthread.h>
 #include <signal.h>
 #include <sys/eventfd.h>
 #include <sys/resource.h>
@@ -435,6 +436,7 @@ void Core::drain_inputs(int64_t mono_ns) {
 }
 
 void Core::loop() {
+  pthread_setname_np(pthread_self(), "arash-core");  // for ps -L, top -H and the placement report
   const std::string refused = rt::configure_this_thread(config_.thread);
   {
     std::lock_guard<std::mutex> lock(refusals_mutex_);

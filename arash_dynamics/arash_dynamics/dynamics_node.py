@@ -46,6 +46,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .config import ConfigError
 from .model import ConsoleModel
+from .placement import place_this_process, report
 from .ros_common import (
     EXECUTOR_NAMES,
     make_executor,
@@ -245,6 +246,11 @@ class DynamicsNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0, or 2 for a bad parameter)."""
+    try:  # before rclpy: its threads inherit the CPUs
+        place_this_process("dynamics")
+    except ConfigError as exc:
+        print(f"dynamics_node: error: {exc}", file=sys.stderr)
+        return 2
     rclpy.init(args=args)
     parser = argparse.ArgumentParser(
         prog="dynamics_node", description="Serve the console's model over ROS 2."
@@ -263,6 +269,7 @@ def main(args: list[str] | None = None) -> int:
         node = DynamicsNode()
         executor = make_executor(options.executor)
         executor.add_node(node)
+        report("dynamics", say=node.get_logger().info)
         gc.collect()
         gc.freeze()  # start-up objects out of the collector's way: no long pauses later
         spin(executor, options.executor)

@@ -54,6 +54,8 @@ from rclpy.qos import (
 )
 from rclpy.task import Future
 
+from arash_dynamics import placement
+from arash_dynamics.config import ConfigError
 from arash_dynamics.ros_common import (
     DEFAULT_NAMESPACE,
     LATCHED_QOS,
@@ -648,12 +650,18 @@ def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros_ws/record.sh``; returns the exit code (0, 1 write error, 2 setup)."""
     argv = sys.argv if args is None else args
     cli = parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    try:  # before rclpy: its threads (and the writer's) inherit the CPUs
+        placement.place_this_process("recorder")
+    except ConfigError as exc:
+        print(f"record: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_SETUP
     rclpy.init(args=argv)
     node = None
     code = 0
     try:
         node = BagRecorder(parameter_overrides=_overrides(cli))
         node.start()
+        placement.report("recorder", say=node.get_logger().info)
         # A full garbage collection over everything imported (rclpy, rosbags, numpy) takes
         # 80-160 ms here: longer than a 1 kHz publisher's 100-sample history, so messages were
         # lost during it. Freezing the start-up objects leaves the collector only the new ones.

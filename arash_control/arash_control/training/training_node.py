@@ -28,7 +28,9 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import TransitionCallbackReturn
 
 from arash_driver import _native
-from arash_driver.driver_node import DriverNode, write_stats
+from arash_driver.driver_node import DriverNode, place_driver_process, write_stats
+from arash_dynamics import placement
+from arash_dynamics.config import ConfigError
 from arash_dynamics.ros_common import EXECUTOR_NAMES, make_executor, spin, stop_on_hangup_and_quit
 
 from ..console_node import build_console
@@ -129,6 +131,12 @@ def main(args: list[str] | None = None) -> int:
     controllers: dict[str, ControllerNode] = {}
     for role in local:
         drivers[role], controllers[role] = _console(role, mailboxes)
+    try:
+        place_driver_process("training", *drivers.values())
+    except ConfigError as exc:
+        print(f"training_node: placement: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
     coupling = None
     ages = PeerAges()  # without the coupling node here: this process's own figures
     if options.no_coupling_node:
@@ -155,6 +163,7 @@ def main(args: list[str] | None = None) -> int:
                     if step() != TransitionCallbackReturn.SUCCESS:
                         driver.get_logger().error(f"{role}: start-up failed (see above)")
                         return 1
+        placement.report("training", say=next(iter(drivers.values())).get_logger().info)
         for node in (*drivers.values(), *controllers.values(), coupling):
             if node is not None:
                 executor.add_node(node)

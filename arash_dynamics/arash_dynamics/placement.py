@@ -1,0 +1,326 @@
+"""A process places itself where the CPU plan says (:mod:`arash_dynamics.realtime_plan`), and
+says where it went.
+
+Every process of the console calls :func:`place_this_process` at the start of its ``main`` (before
+its real-time threads exist): it computes its own placement from ``config/realtime.yaml``, the
+machine's CPUs and whether the board is emulated on this host, pins every thread it has so far
+(threads started later inherit the CPUs of the thread that starts them), and keeps the placement
+for its real-time threads (the driver's core and DDS threads, the controller's loop, the
+emulator's tick thread), which configure themselves from it. Once those run,
+:func:`report` prints one line read back from ``/proc``: each thread's CPUs, policy and priority.
+
+Whether the board is emulated on this host (:func:`board_is_local`): ``ARASH_BOARD`` (local |
+remote) if set, else ``realtime.board`` of the configuration, else (``auto``) whether the board's
+host is a loopback address (the driver's ``board_host``; for a process that does not talk to the
+board, ``config/driver.yaml``'s).
+
+Only a process's ``main`` places it: a node built inside another program (a test) leaves that
+program where it is. No rclpy here.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import resource
+import socket
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable, Iterable
+
+from .config import ConfigError, config_dir, load_yaml
+from .realtime_plan import MAX_PRIORITY, Placement, RealtimeConfig, parse_cpus, plan
+
+__all__ = [
+    "ThreadInfo",
+    "board_is_local",
+    "current",
+    "machine_cpus",
+    "max_rt_priority",
+    "place_this_process",
+    "report",
+    "threads_of",
+]
+
+ENV_BOARD = "ARASH_BOARD"
+ENV_CPUS = "ARASH_CPUS"
+#: CAP_SYS_NICE's bit in /proc/<pid>/status CapEff.
+_CAP_SYS_NICE = 23
+
+_current: Placement | None = None
+
+
+def current() -> Placement | None:
+    """This process's placement, None if it did not place itself (e.g. a node inside a test)."""
+    return _current
+
+
+# ---------------------------------------------------------------------- inputs
+def _cgroup_cpuset() -> tuple[int, ...] | None:
+    """CPUs of this process's cgroup (v2 ``cpuset.cpus.effective``), None if unknown."""
+    try:
+        for line in Path("/proc/self/cgroup").read_text().splitlines():
+            hierarchy, _, path = line.partition("::")
+            if hierarchy == "0" and path:
+                text = Path("/sys/fs/cgroup") / path.lstrip("/") / "cpuset.cpus.effective"
+                return _cpu_list(text.read_text())
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def _cpu_list(text: str) -> tuple[int, ...] | None:
+    """``0-3,6`` -> (0, 1, 2, 3, 6); None for an empty list."""
+    cpus: set[int] = set()
+    for part in text.strip().split(","):
+        if not part:
+            continue
+        low, _, high = part.partition("-")
+        cpus.update(range(int(low), int(high or low) + 1))
+    return tuple(sorted(cpus)) or None
+
+
+def machine_cpus(config: RealtimeConfig) -> tuple[int, ...]:
+    """The CPUs the plan divides: the configuration's list, else the machine's (this process's
+    cgroup cpuset, else the online CPUs, else ``os.cpu_count()``), never this process's own
+    affinity, which a parent may have narrowed."""
+    if config.cpus:
+        return config.cpus
+    found = _cgroup_cpuset()
+    if found is None:
+        try:
+            found = _cpu_list(Path("/sys/devices/system/cpu/online").read_text())
+        except (OSError, ValueError):
+            found = None
+    return found or tuple(range(os.cpu_count() or 1))
+
+
+def max_rt_priority() -> int:
+    """The highest SCHED_FIFO priority this process may take: 98 with root or CAP_SYS_NICE,
+    else its RLIMIT_RTPRIO (0: none)."""
+    if os.geteuid() == 0:
+        return MAX_PRIORITY
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("CapEff:") and int(line.split()[1], 16) >> _CAP_SYS_NICE & 1:
+                return MAX_PRIORITY
+    except (OSError, ValueError):
+        pass
+    soft, _hard = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    return MAX_PRIORITY if soft == resource.RLIM_INFINITY else min(int(soft), MAX_PRIORITY)
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or a name) is this machine's loopback. A name that does not
+    resolve counts as loopback: the safe side (the plan then keeps the board's CPU free)."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        pass
+    try:
+        infos = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
+    except OSError:
+        return True
+    return all(ipaddress.ip_address(info[4][0]).is_loopback for info in infos)
+
+
+def _configured_board_host() -> str:
+    """``board_host`` of ``config/driver.yaml`` (the board this installation talks to)."""
+    try:
+        raw = load_yaml(config_dir() / "driver.yaml")
+        for entry in raw.values():
+            host = entry.get("ros__parameters", {}).get("board_host")
+            if isinstance(host, str):
+                return host
+    except (ConfigError, AttributeError):
+        pass
+    return "127.0.0.1"
+
+
+def board_is_local(config: RealtimeConfig, board_host: str | None = None) -> bool:
+    """Whether the board is emulated on this host (see the module docstring).
+
+    Raises:
+        ConfigError: ``ARASH_BOARD`` is neither local nor remote.
+    """
+    given = os.environ.get(ENV_BOARD, "").strip()
+    if given:
+        if given not in ("local", "remote"):
+            raise ConfigError(f"${ENV_BOARD} must be local or remote, got {given!r}")
+        return given == "local"
+    if config.board != "auto":
+        return config.board == "local"
+    return is_loopback(board_host if board_host is not None else _configured_board_host())
+
+
+def load_config() -> RealtimeConfig:
+    """``config/realtime.yaml`` with ``ARASH_CPUS`` applied.
+
+    Raises:
+        ConfigError: a malformed file or variable.
+    """
+    config = RealtimeConfig.load()
+    given = os.environ.get(ENV_CPUS, "").strip()
+    if given:
+        config = replace(config, cpus=parse_cpus(given, f"${ENV_CPUS}"))
+    return config
+
+
+# ---------------------------------------------------------------------- applying
+def _set_all_threads(cpus: Iterable[int]) -> str:
+    """Pin every thread of this process to ``cpus``; "" or what was refused."""
+    wanted = set(cpus)
+    refused = []
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), wanted)
+        except ProcessLookupError:  # the thread ended meanwhile
+            continue
+        except OSError as exc:
+            refused.append(f"thread {tid}: {exc.strerror}")
+    return "; ".join(refused)
+
+
+def place_this_process(
+    role: str,
+    *,
+    board_host: str | None = None,
+    lockstep: bool = False,
+    say: Callable[[str], None] | None = None,
+    warn: Callable[[str], None] | None = None,
+) -> Placement | None:
+    """Compute this process's placement and pin its threads; keep it for :func:`current`.
+
+    ``say`` (default: a line on stderr) gets one line with the plan; ``warn`` (default ``say``)
+    one with what could not be honoured and the safe choice taken, if anything. Returns None with ``cpus: none`` (no
+    placement: the kernel places every thread).
+
+    Where the planned CPUs are not this process's to take (a narrower affinity given by its
+    parent, ``taskset``), it stays on the CPUs it has and runs every thread at normal scheduling:
+    it cannot know which real-time threads it would share them with.
+
+    Raises:
+        ConfigError: ``config/realtime.yaml`` or the environment is malformed.
+    """
+    global _current
+    say = say or (lambda text: print(text, file=sys.stderr, flush=True))
+    warn = warn or say
+    config = load_config()
+    if config.placement_off:
+        say(f"placement: {role}: none ({config.source} cpus: none or ${ENV_CPUS}=none)")
+        _current = None
+        return None
+    cpus = machine_cpus(config)
+    placement = plan(
+        cpus,
+        role,
+        board_is_local=board_is_local(config, board_host),
+        priorities=config.priorities,
+        max_priority=max_rt_priority(),
+        lockstep=lockstep,
+    )
+    notes = list(placement.notes)
+    allowed = set(os.sched_getaffinity(0))
+    wanted = set(placement.cpus).union(*(t.cpus for t in placement.threads))
+    if not wanted <= allowed:
+        notes.append(
+            f"CPU(s) {sorted(wanted - allowed)} of the plan are not this process's "
+            f"(allowed {sorted(allowed)}): it stays there, every thread at normal scheduling"
+        )
+        placement = replace(
+            placement,
+            cpus=frozenset(allowed),
+            threads=tuple(
+                replace(t, cpus=frozenset(allowed), priority=0) for t in placement.threads
+            ),
+        )
+    else:
+        refused = _set_all_threads(placement.cpus)
+        if refused:
+            notes.append(f"CPU affinity refused ({refused})")
+    placement = replace(placement, notes=tuple(notes))
+    _current = placement
+    say(f"placement plan: {placement.describe()}")
+    if notes:
+        warn(f"placement: cannot honour the plan: {' | '.join(notes)}")
+    return placement
+
+
+# ---------------------------------------------------------------------- reading back
+_POLICIES = {os.SCHED_OTHER: "normal", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
+for _name in ("SCHED_BATCH", "SCHED_IDLE"):
+    if hasattr(os, _name):
+        _POLICIES[getattr(os, _name)] = _name
+
+
+@dataclass(frozen=True)
+class ThreadInfo:
+    """One thread as the kernel has it."""
+
+    tid: int
+    name: str
+    cpus: frozenset[int]
+    policy: str  # normal, SCHED_FIFO, ...
+    priority: int
+
+
+def threads_of(pid: int | str = "self") -> list[ThreadInfo]:
+    """Every thread of process ``pid``: name, CPU affinity, policy and priority (from /proc and
+    the scheduler). Threads that end while being read are left out."""
+    found = []
+    base = Path(f"/proc/{pid}/task")
+    for entry in sorted(base.iterdir(), key=lambda p: int(p.name)):
+        tid = int(entry.name)
+        try:
+            name = (entry / "comm").read_text().strip()
+            cpus = frozenset(os.sched_getaffinity(tid))
+            policy = os.sched_getscheduler(tid)
+            priority = os.sched_getparam(tid).sched_priority
+        except OSError:
+            continue
+        found.append(ThreadInfo(tid, name, cpus, _POLICIES.get(policy, str(policy)), priority))
+    return found
+
+
+def describe_threads(threads: Iterable[ThreadInfo]) -> str:
+    """Threads grouped by (CPUs, policy, priority), the real-time groups with their names."""
+    groups: dict[tuple[tuple[int, ...], str, int], list[str]] = {}
+    for thread in threads:
+        key = (tuple(sorted(thread.cpus)), thread.policy, thread.priority)
+        groups.setdefault(key, []).append(thread.name)
+    parts = []
+    for (cpus, policy, priority), names in sorted(
+        groups.items(), key=lambda item: (-item[0][2], item[0][0])
+    ):
+        where = f"CPU {cpus[0]}" if len(cpus) == 1 else f"CPUs {_ranges(cpus)}"
+        how = f"{policy} {priority}" if priority else policy
+        if priority:
+            distinct = sorted(set(names))
+            label = ", ".join(
+                n if names.count(n) == 1 else f"{n} x{names.count(n)}" for n in distinct
+            )
+        else:
+            label = f"{len(names)} thread(s)"
+        parts.append(f"{label}: {where} {how}")
+    return "; ".join(parts)
+
+
+def _ranges(cpus: tuple[int, ...]) -> str:
+    out, start = [], None
+    for index, cpu in enumerate(cpus):
+        if start is None:
+            start = cpu
+        if index + 1 == len(cpus) or cpus[index + 1] != cpu + 1:
+            out.append(str(start) if start == cpu else f"{start}-{cpu}")
+            start = None
+    return ",".join(out)
+
+
+def report(role: str, say: Callable[[str], None] | None = None) -> str:
+    """One line: where this process's threads are, read back from /proc; passed to ``say``
+    (default: stderr) and returned."""
+    say = say or (lambda text: print(text, file=sys.stderr, flush=True))
+    line = f"placement: {role} (pid {os.getpid()}): {describe_threads(threads_of())}"
+    say(line)
+    return line

@@ -1,0 +1,266 @@
+"""The CPU and priority plan (arash_dynamics.realtime_plan): given the machine's CPUs, whether
+the board is emulated here and a set of processes, who goes where. Pure, table-driven; the
+placement read back from real processes is test_placement.py's."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+
+import pytest
+
+from arash_dynamics import placement
+from arash_dynamics.config import ConfigError
+from arash_dynamics.realtime_plan import (
+    ROLES,
+    Priorities,
+    RealtimeConfig,
+    layout,
+    parse_cpus,
+    plan,
+)
+
+HOST_ROLES = ("driver", "console", "training", "controller", "floor_host")
+
+
+def _where(cpus, role, local, **kw):
+    """(process CPUs, {thread kind: (CPUs, priority)}) of one role, as plain values."""
+    p = plan(cpus, role, board_is_local=local, **kw)
+    return (
+        sorted(p.cpus),
+        {t.kind: (sorted(t.cpus), t.priority) for t in p.threads},
+    )
+
+
+# (machine CPUs, board local?, role) -> (process CPUs, real-time threads)
+TABLE = [
+    # 2 CPUs, an emulator here: the board's CPU 1, the console on CPU 0 (the core, its DDS
+    # threads and the controller's loop take turns there); the side processes below the board.
+    ((0, 1), True, "emulator", ([1], {"board_tick": ([1], 60)})),
+    ((0, 1), True, "driver", ([0], {"core": ([0], 80), "dds": ([0], 60)})),
+    ((0, 1), True, "console", ([0], {"core": ([0], 80), "dds": ([0], 60)})),
+    ((0, 1), True, "training", ([0], {"core": ([0], 80), "dds": ([0], 60)})),
+    ((0, 1), True, "controller", ([0], {"loop": ([0], 50)})),
+    ((0, 1), True, "floor_host", ([0], {"core": ([0], 80)})),
+    ((0, 1), True, "dynamics", ([1], {})),
+    ((0, 1), True, "recorder", ([1], {})),
+    # 2 CPUs, a real board elsewhere: both CPUs the host's, the core's CPU its own.
+    ((0, 1), False, "driver", ([1], {"core": ([0], 80), "dds": ([1], 60)})),
+    ((0, 1), False, "controller", ([1], {"loop": ([1], 50)})),
+    ((0, 1), False, "dynamics", ([1], {})),
+    ((0, 1), False, "recorder", ([1], {})),
+    # 4 CPUs, an emulator here: board 3 alone, core 0 alone, everything else on 1-2.
+    ((0, 1, 2, 3), True, "emulator", ([1, 2], {"board_tick": ([3], 60)})),
+    ((0, 1, 2, 3), True, "driver", ([1, 2], {"core": ([0], 80), "dds": ([1, 2], 60)})),
+    ((0, 1, 2, 3), True, "controller", ([1, 2], {"loop": ([1, 2], 50)})),
+    ((0, 1, 2, 3), True, "recorder", ([1, 2], {})),
+    # 8 CPUs (a lab PC), a real board: core 0 alone, the rest 1-7.
+    ((*range(8),), False, "console", ([*range(1, 8)], {"core": ([0], 80), "dds": ([*range(1, 8)], 60)})),
+    ((*range(8),), False, "dynamics", ([*range(1, 8)], {})),
+    # A cpuset that is not 0..n-1: the same rules over the CPUs given.
+    ((2, 5, 7), True, "emulator", ([5], {"board_tick": ([7], 60)})),
+    ((2, 5, 7), True, "driver", ([5], {"core": ([2], 80), "dds": ([5], 60)})),
+    # 1 CPU, a real board: everything there, at the planned priorities.
+    ((0,), False, "driver", ([0], {"core": ([0], 80), "dds": ([0], 60)})),
+    # 1 CPU, an emulator here: the board's tick thread at normal scheduling (it cannot have a
+    # CPU of its own, and at SCHED_FIFO it would share the core's).
+    ((0,), True, "emulator", ([0], {"board_tick": ([0], 0)})),
+    ((0,), True, "driver", ([0], {"core": ([0], 80), "dds": ([0], 60)})),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("cpus", "local", "role", "expected"), TABLE)
+def test_who_goes_where(cpus, local, role, expected):
+    assert _where(cpus, role, local) == expected
+
+
+def test_one_cpu_with_a_local_board_says_so_and_takes_the_safe_choice():
+    emulator = plan((0,), "emulator", board_is_local=True)
+    driver = plan((0,), "driver", board_is_local=True)
+    assert any("cannot have a CPU of its own" in note for note in emulator.notes)
+    assert any("tick thread at normal scheduling" in note for note in emulator.notes)
+    assert any("cannot have a CPU of its own" in note for note in driver.notes)
+    # nothing to say where the plan is honoured
+    assert plan((0, 1), "emulator", board_is_local=True).notes == ()
+    assert plan((0,), "driver", board_is_local=False).notes == ()
+
+
+@pytest.mark.parametrize(
+    ("max_priority", "expected"),
+    [
+        (98, {"core": 80, "dds": 60}),
+        (70, {"core": 0, "dds": 60}),
+        (55, {"core": 0, "dds": 0}),
+        (0, {"core": 0, "dds": 0}),
+    ],
+)
+def test_a_priority_the_process_may_not_take_is_normal_scheduling_with_a_note(
+    max_priority, expected
+):
+    p = plan((0, 1), "driver", board_is_local=True, max_priority=max_priority)
+    assert {t.kind: t.priority for t in p.threads} == expected
+    refused = [kind for kind, priority in expected.items() if priority == 0]
+    assert len(p.notes) == len(refused)
+    for kind, note in zip(refused, p.notes):
+        assert note.startswith(f"{kind} thread at normal scheduling")
+
+
+def test_lockstep_is_not_real_time_every_thread_normal_the_cpus_as_planned():
+    for role in ROLES:
+        real = plan((0, 1), role, board_is_local=True)
+        step = plan((0, 1), role, board_is_local=True, lockstep=True)
+        assert step.cpus == real.cpus
+        assert [t.cpus for t in step.threads] == [t.cpus for t in real.threads]
+        assert all(t.priority == 0 for t in step.threads)
+        assert step.notes == real.notes
+
+
+def test_priorities_come_from_the_configuration():
+    p = plan((0, 1), "driver", board_is_local=True, priorities=Priorities(core=70, dds=40))
+    assert (p.priority("core"), p.priority("dds")) == (70, 40)
+    assert (
+        plan((0, 1), "controller", board_is_local=True, priorities=Priorities(loop=0)).priority(
+            "loop"
+        )
+        == 0
+    )
+
+
+@pytest.mark.parametrize(
+    ("cpus", "local"), [(tuple(range(n)), local) for n in range(1, 17) for local in (True, False)]
+)
+def test_invariants_on_every_machine_size(cpus, local):
+    placements = {role: plan(cpus, role, board_is_local=local) for role in ROLES}
+    split = layout(cpus, local)
+    used = set()
+    for p in placements.values():
+        used |= set(p.cpus)
+        for t in p.threads:
+            used |= set(t.cpus)
+            assert t.cpus and t.cpus <= set(cpus)
+        assert p.cpus and p.cpus <= set(cpus)
+    # every process agrees where the core is, whoever plans first
+    cores = {p.pinned_cpu("core") for r, p in placements.items() if p.thread("core")}
+    assert cores == {min(cpus)}
+    host_rt = {
+        cpu
+        for role in HOST_ROLES
+        for t in placements[role].threads
+        if t.priority
+        for cpu in t.cpus
+    }
+    board = placements["emulator"].thread("board_tick")
+    if len(cpus) >= 2 and local:
+        # the board's CPU: its tick thread at real time, no real-time thread of the host, no
+        # host process at all
+        assert board.cpus == {max(cpus)} and board.priority > 0
+        assert max(cpus) not in host_rt
+        for role in HOST_ROLES:
+            assert max(cpus) not in placements[role].cpus
+    if local and len(cpus) == 1:
+        assert board.priority == 0  # no real-time thread shares a CPU with the other side's
+    host = [c for c in cpus if c != split.board]
+    if len(host) >= 2:
+        # the core's CPU is the core's alone (the floor host stands where the core would be)
+        for role, p in placements.items():
+            if role == "floor_host":
+                continue
+            assert min(cpus) not in p.cpus, role
+            for t in p.threads:
+                assert t.kind == "core" or min(cpus) not in t.cpus, (role, t)
+    if not local:
+        assert used == set(cpus)  # a board elsewhere leaves every CPU to the host
+
+
+def test_the_plan_is_the_same_in_any_order():
+    """Each process plans alone: what the others planned before it changes nothing."""
+    cpus = (0, 1, 2)
+    alone = {role: plan(cpus, role, board_is_local=True) for role in ROLES}
+    for order in itertools.islice(itertools.permutations(ROLES), 0, None, 997):
+        assert {role: plan(cpus, role, board_is_local=True) for role in order} == alone
+
+
+def test_unknown_role_and_no_cpu_are_refused():
+    with pytest.raises(ValueError, match="unknown role"):
+        plan((0, 1), "viewer", board_is_local=True)
+    with pytest.raises(ValueError, match="at least one CPU"):
+        plan((), "driver", board_is_local=True)
+
+
+# ---------------------------------------------------------------------- configuration
+def test_the_shipped_configuration_loads():
+    config = RealtimeConfig.load()
+    assert config.cpus is None and config.board == "auto"
+    assert config.priorities == Priorities(core=80, dds=60, loop=50, board_tick=60)
+
+
+@pytest.mark.parametrize(
+    ("raw", "message"),
+    [
+        ({"cpus": "some"}, "cpus must be auto, none or a list"),
+        ({"cpus": [0, -1]}, "cpus must be auto, none or a list"),
+        ({"board": "nearby"}, "board must be one of"),
+        ({"priorities": {"core": 99}}, r"core must be in 0\.\.98"),
+        ({"priorities": {"core": True}}, "core must be an integer"),
+        ({"priorities": {"dds": 80}}, r"dds \(80\) must be below core \(80\)"),
+        ({"priorities": {"board_tick": 85}}, "board_tick .* must be below core"),
+        ({"priorities": {"softirq": 10}}, "unknown key"),
+    ],
+)
+def test_a_malformed_configuration_is_refused_naming_the_key(raw, message):
+    with pytest.raises(ConfigError, match=message):
+        RealtimeConfig.from_mapping(raw, "realtime.yaml")
+
+
+def test_cpu_lists():
+    assert parse_cpus("auto", "x") is None
+    assert parse_cpus("none", "x") == ()
+    assert parse_cpus([3, 1, 1], "x") == (1, 3)
+    assert parse_cpus("0,2", "x") == (0, 2)
+
+
+# ---------------------------------------------------------------------- where the board is
+@pytest.mark.parametrize(
+    ("host", "local"),
+    [("127.0.0.1", True), ("127.0.1.1", True), ("::1", True), ("localhost", True),
+     ("192.168.1.10", False), ("10.0.0.2", False)],
+)  # fmt: skip
+def test_a_loopback_board_host_means_an_emulator_here(host, local, monkeypatch):
+    monkeypatch.delenv(placement.ENV_BOARD, raising=False)
+    assert placement.board_is_local(RealtimeConfig(), host) is local
+
+
+def test_the_environment_and_the_configuration_override_the_address(monkeypatch):
+    monkeypatch.setenv(placement.ENV_BOARD, "remote")
+    assert placement.board_is_local(RealtimeConfig(), "127.0.0.1") is False
+    monkeypatch.setenv(placement.ENV_BOARD, "local")
+    assert placement.board_is_local(RealtimeConfig(), "192.168.1.10") is True
+    monkeypatch.setenv(placement.ENV_BOARD, "maybe")
+    with pytest.raises(ConfigError, match="ARASH_BOARD"):
+        placement.board_is_local(RealtimeConfig())
+    monkeypatch.delenv(placement.ENV_BOARD)
+    assert placement.board_is_local(RealtimeConfig(board="remote"), "127.0.0.1") is False
+    # a process that does not talk to the board: config/driver.yaml's board_host (loopback)
+    assert placement.board_is_local(RealtimeConfig()) is True
+
+
+def test_the_machines_cpus_do_not_depend_on_an_inherited_affinity():
+    """A parent that narrowed the affinity (taskset, a placed process) must not change the
+    plan: every process plans over the same CPUs."""
+    everyone = placement.machine_cpus(RealtimeConfig())
+    assert set(everyone) >= set(os.sched_getaffinity(0))
+    narrowed = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from arash_dynamics import placement, realtime_plan as r;"
+            "print(list(placement.machine_cpus(r.RealtimeConfig())))",
+        ],
+        preexec_fn=lambda: os.sched_setaffinity(0, {min(everyone)}),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert narrowed.stdout.strip() == str(list(everyone))

@@ -36,16 +36,16 @@ def _where(cpus, role, local, **kw):
 
 # (machine CPUs, board local?, role) -> (process CPUs, real-time threads)
 TABLE = [
-    # 2 CPUs, an emulator here: the board's CPU 1, the console on CPU 0 (the core, its DDS
-    # threads and the controller's loop take turns there); the side processes below the board.
-    ((0, 1), True, "emulator", ([1], {"board_tick": ([1], 60)})),
+    # 2 CPUs, an emulator here: the board's CPU 1 holds its tick thread alone; everything else
+    # on CPU 0 (the core, its DDS threads and the controller's loop take turns there).
+    ((0, 1), True, "emulator", ([0], {"board_tick": ([1], 60)})),
     ((0, 1), True, "driver", ([0], {"core": ([0], 80), "dds": ([0], 60)})),
     ((0, 1), True, "console", ([0], {"core": ([0], 80), "dds": ([0], 60)})),
     ((0, 1), True, "training", ([0], {"core": ([0], 80), "dds": ([0], 60)})),
     ((0, 1), True, "controller", ([0], {"loop": ([0], 50)})),
     ((0, 1), True, "floor_host", ([0], {"core": ([0], 80)})),
-    ((0, 1), True, "dynamics", ([1], {})),
-    ((0, 1), True, "recorder", ([1], {})),
+    ((0, 1), True, "dynamics", ([0], {})),
+    ((0, 1), True, "recorder", ([0], {})),
     # 2 CPUs, a real board elsewhere: both CPUs the host's, the core's CPU its own.
     ((0, 1), False, "driver", ([1], {"core": ([0], 80), "dds": ([1], 60)})),
     ((0, 1), False, "controller", ([1], {"loop": ([1], 50)})),
@@ -132,7 +132,12 @@ def test_priorities_come_from_the_configuration():
     ("cpus", "local"), [(tuple(range(n)), local) for n in range(1, 17) for local in (True, False)]
 )
 def test_invariants_on_every_machine_size(cpus, local):
-    placements = {role: plan(cpus, role, board_is_local=local) for role in ROLES}
+    # (an emulator always plans for a board here: with a board elsewhere there is none)
+    placements = {
+        role: plan(cpus, role, board_is_local=local)
+        for role in ROLES
+        if local or role != "emulator"
+    }
     split = layout(cpus, local)
     used = set()
     for p in placements.values():
@@ -151,14 +156,13 @@ def test_invariants_on_every_machine_size(cpus, local):
         if t.priority
         for cpu in t.cpus
     }
-    board = placements["emulator"].thread("board_tick")
+    board = placements["emulator"].thread("board_tick") if local else None
     if len(cpus) >= 2 and local:
-        # the board's CPU: its tick thread at real time, no real-time thread of the host, no
-        # host process at all
+        # the board's CPU: its tick thread at real time and nothing else of any process
         assert board.cpus == {max(cpus)} and board.priority > 0
         assert max(cpus) not in host_rt
-        for role in HOST_ROLES:
-            assert max(cpus) not in placements[role].cpus
+        for role, p in placements.items():
+            assert max(cpus) not in p.cpus, role
     if local and len(cpus) == 1:
         assert board.priority == 0  # no real-time thread shares a CPU with the other side's
     host = [c for c in cpus if c != split.board]

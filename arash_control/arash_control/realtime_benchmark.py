@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib
 import json
 import re
 import socket
@@ -156,11 +157,25 @@ def slow_answer_summary(
     }
 
 
+def stall_figures(stall_ms: list[float]) -> dict[str, Any]:
+    """The board's longest stall [ms] and how many lasted the driver's ``link_timeout`` or more:
+    a "link lost" FAULT at such a stall is the board's, not the console's (the emulated world
+    paused, no STATE was sent)."""
+    from arash_driver.settings import default_parameters
+
+    link_timeout_ms = 1e3 * float(default_parameters()["link_timeout"])
+    return {
+        "emulator_longest_stall_ms": max(stall_ms) if stall_ms else 0.0,
+        "emulator_stalls_over_link_timeout": sum(1 for ms in stall_ms if ms >= link_timeout_ms),
+    }
+
+
 def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
     """The figures of one finished run folder (see the module docstring)."""
     events = _emulator_events(run_dir)
     exit_event = _exit_event(run_dir, events)
     stall_seqs = [int(e["seq"]) for e in events if e.get("event") == "stall" and "seq" in e]
+    stall_ms = [float(e["missed_ms"]) for e in events if e.get("event") == "stall"]
     stats = (
         json.loads((run_dir / "stats.json").read_text())
         if (run_dir / "stats.json").is_file()
@@ -173,6 +188,7 @@ def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
         "watchdog_trips": exit_event.get("watchdog_trips"),
         "emulator_stalled_fraction": exit_event.get("stalled_fraction"),
         "emulator_ticks": exit_event.get("ticks"),
+        **stall_figures(stall_ms),
         "states_sent": exit_event.get("states_sent"),
         "core_latency_us": stats.get("command_latency_us"),
         "core_wakeup_us": stats.get("wakeup_us"),
@@ -305,7 +321,14 @@ def format_table(figures: dict[str, Any]) -> str:
         "emulated board stalled",
         "n/a"
         if stalled is None
-        else f"{100 * stalled:.4f} % of {figures['emulator_ticks']} ticks",
+        else f"{100 * stalled:.4f} % of {figures['emulator_ticks']} ticks, longest "
+        f"{figures.get('emulator_longest_stall_ms', 0.0):.1f} ms"
+        + (
+            f" ({figures['emulator_stalls_over_link_timeout']} as long as the link timeout:"
+            " a link-lost FAULT there is the board's)"
+            if figures.get("emulator_stalls_over_link_timeout")
+            else ""
+        ),
         "valid (<= 0.1 %)"
         if figures["valid"]
         else "NOT VALID: the board stalled on more than 0.1 % of its ticks",
@@ -417,8 +440,10 @@ def run_scripts(run_dir: Path, options: argparse.Namespace) -> int:
     start-up), disable, Ctrl-C each. The run folder gets what the launcher's would (truth log,
     events, sample logs, stats, bag, echo) for :func:`collect`. Returns 0, or 1 if a process
     died or the console did not come up."""
+    # The launcher's light window on the console (state, enable, disable): a file of the source
+    # tree's ros_ws/, as the launcher and the per-node scripts this runs are, not a package.
     sys.path.insert(0, str(REPO / "ros_ws"))
-    from console_monitor import ConsoleMonitor  # the launcher's light window: state, enable
+    ConsoleMonitor = importlib.import_module("console_monitor").ConsoleMonitor
 
     scripts = REPO / "ros_ws"
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
@@ -537,7 +562,9 @@ def run_floor(run_dir: Path, seconds: float, burners: int) -> dict[str, Any]:
     events = _emulator_events(run_dir)
     exit_event = _exit_event(run_dir, events)
     board = board_freshness(run_dir / "truth.csv")
+    stall_ms = [float(e["missed_ms"]) for e in events if e.get("event") == "stall"]
     return {
+        **stall_figures(stall_ms),
         "board_fresh_fraction": board["fresh_fraction"],
         "board_enabled_ticks": board["enabled_ticks"],
         "board_age_histogram": board["age_histogram"],
@@ -571,7 +598,7 @@ def format_comparison(results: dict[str, dict[str, Any]], floor: dict[str, Any] 
     lines = [
         "arrangements side by side (judged at the board, the same way):",
         f"  {'':<10} {'fresh':>9} {'misses':>8} {'x floor':>8} {'trips':>6} {'FAULTs':>7} "
-        f"{'stalled':>9}",
+        f"{'stalled':>9} {'longest':>9}",
     ]
     floor_misses = _misses(floor) if floor else None
     rows = list(results.items()) + ([("floor", floor)] if floor else [])
@@ -589,7 +616,8 @@ def format_comparison(results: dict[str, dict[str, Any]], floor: dict[str, Any] 
             f"  {name:<10} {'n/a' if fresh is None else f'{100 * fresh:.3f} %':>9} "
             f"{'n/a' if misses is None else misses:>8} {multiple:>8} "
             f"{str(f.get('watchdog_trips')):>6} {str(f.get('faults', '')):>7} "
-            f"{'n/a' if stalled is None else f'{100 * stalled:.3f} %':>9}"
+            f"{'n/a' if stalled is None else f'{100 * stalled:.3f} %':>9} "
+            f"{f.get('emulator_longest_stall_ms', 0.0):>6.1f} ms"
         )
     if "scripts" in results and "separate" in results:
         a, b = results["scripts"], results["separate"]

@@ -14,13 +14,15 @@ The layout (``docs/design/realtime.md``, "The CPU plan"), over the machine's CPU
   leaves every CPU to the host.
 * **core**: the first host CPU, c[0], holds the console's real-time core thread (SCHED_FIFO
   ``core``) and, with two host CPUs or more, nothing else of the console.
-* **general**: the other host CPUs hold every other thread of the console's processes (Python,
-  the DDS threads at SCHED_FIFO ``dds``, the controller's loop at ``loop``). With one host CPU
-  (2 CPUs and a local board), that is c[0] too: the core, the DDS threads and the loop take turns
-  on it (they are one chain: STATE -> sample -> loop -> effort -> COMMAND, tens of microseconds
-  each).
-* **side** (the emulator's Python, the dynamics node, the recorder: normal scheduling, nothing on
-  the 1 kHz path): the general CPUs, or with one host CPU the board's CPU (below its tick thread).
+* **general**: the other host CPUs hold every other thread of every process (Python, the DDS
+  threads at SCHED_FIFO ``dds``, the controller's loop at ``loop``, the emulator's Python, the
+  dynamics node, the recorder). With one host CPU (2 CPUs and a local board) that is c[0] too:
+  the core, the DDS threads and the loop take turns on it (they are one chain: STATE -> sample
+  -> loop -> effort -> COMMAND, tens of microseconds each). Nothing but the tick thread goes on
+  the board's CPU: on this kernel (``preempt=none``) and VM, a normal task's kernel work (page
+  faults, file writes, freeing memory) holds a waking real-time thread off its CPU, and the
+  board's ticks stalled more with the recorder and the dynamics node beside them
+  (docs/design/realtime.md, issue 26).
 
 Where the plan cannot be honoured it says so in :attr:`Placement.notes` and takes the safe choice:
 with one CPU and a local board, the board's tick thread runs at normal scheduling (it would share
@@ -62,8 +64,6 @@ ROLES: Mapping[str, tuple[str, ...]] = {
 }
 #: Roles whose threads are the board's, the rest are the host's.
 BOARD_ROLES = ("emulator",)
-#: Roles that stay off the 1 kHz path (the "side" CPUs).
-SIDE_ROLES = ("emulator", "dynamics", "recorder")
 BOARD_CHOICES = ("auto", "local", "remote")
 #: The highest priority a configuration may give (99 is the kernel's migration threads').
 MAX_PRIORITY = 98
@@ -231,12 +231,11 @@ class Layout:
     board: int | None  # the board's CPU; None: no CPU of its own (remote board, or 1 CPU)
     core: int
     general: tuple[int, ...]
-    side: tuple[int, ...]
     notes: tuple[str, ...]
 
 
 def layout(cpus: Sequence[int], board_is_local: bool) -> Layout:
-    """Divide ``cpus`` into the board's, the core's, the general and the side CPUs.
+    """Divide ``cpus`` into the board's, the core's and the general CPUs.
 
     Raises:
         ValueError: no CPU.
@@ -255,13 +254,8 @@ def layout(cpus: Sequence[int], board_is_local: bool) -> Layout:
                 f"1 CPU ({ordered[0]}): the emulated board cannot have a CPU of its own and "
                 "shares it with the console"
             )
-    core = host[0]
     general = host[1:] if len(host) >= 2 else host
-    if len(host) >= 2:
-        side = general
-    else:
-        side = (board,) if board is not None else host
-    return Layout(board=board, core=core, general=general, side=side, notes=tuple(notes))
+    return Layout(board=board, core=host[0], general=general, notes=tuple(notes))
 
 
 def plan(
@@ -294,14 +288,8 @@ def plan(
     local = board_is_local or role in BOARD_ROLES
     split = layout(cpus, local)
     notes = list(split.notes)
-    process: tuple[int, ...]
     threads: list[ThreadPlacement] = []
-    if role in SIDE_ROLES:
-        process = split.side
-    elif role == "floor_host":
-        process = (split.core,)
-    else:
-        process = split.general
+    process = (split.core,) if role == "floor_host" else split.general
     for kind in ROLES[role]:
         where: tuple[int, ...]
         priority = priorities.of(kind)

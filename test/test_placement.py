@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -129,3 +132,79 @@ def test_placement_none_leaves_the_kernel_to_place_everything(tmp_path):
         assert "placement: emulator: none" in process.output()
     finally:
         process.stop()
+
+
+def test_without_the_right_to_real_time_priority_it_says_so_and_runs_normal(tmp_path):
+    """No CAP_SYS_NICE and RLIMIT_RTPRIO 0: one line saying what cannot be honoured, and the
+    tick thread on its CPU at normal scheduling (not a refused call the process ignores)."""
+    cmd = [
+        "setpriv", "--inh-caps", "-sys_nice", "--bounding-set", "-sys_nice", "--",
+        "prlimit", "--rtprio=0", "--",
+        *_command("emulator", _free_port(), tmp_path),
+    ]  # fmt: skip
+    process = ManagedProcess(cmd, tmp_path / "emulator.log")
+    try:
+        assert wait_for(
+            lambda: "placement: emulator (pid" in process.output() or not process.alive(),
+            timeout=120,
+            poll=0.2,
+        ), process.output()
+        out = process.output()
+        notes = [line for line in out.splitlines() if "cannot honour the plan" in line]
+        assert len(notes) == 1 and "SCHED_FIFO 60 not permitted" in notes[0], out
+        expected = plan(machine_cpus(load_config()), "emulator", board_is_local=True)
+        tick = [t for t in threads_of(process.pid) if t.name == "arash-emu-tick"]
+        assert tick and (tick[0].cpus, tick[0].policy) == (
+            expected.thread("board_tick").cpus,
+            "normal",
+        ), tick
+    finally:
+        process.stop()
+
+
+def test_a_narrower_affinity_than_the_plan_is_kept_with_normal_scheduling(tmp_path):
+    """Started under ``taskset`` on a CPU the plan does not give it: it says so, stays there,
+    and runs every thread at normal scheduling (it cannot know what it would share)."""
+    expected = plan(machine_cpus(load_config()), "emulator", board_is_local=True)
+    others = set(os.sched_getaffinity(0)) - expected.thread("board_tick").cpus
+    if not others:
+        pytest.skip("one CPU: no CPU outside the board's")
+    other = min(others)
+    cmd = ["taskset", "-c", str(other), *_command("emulator", _free_port(), tmp_path)]
+    process = ManagedProcess(cmd, tmp_path / "emulator.log")
+    try:
+        assert wait_for(
+            lambda: "placement: emulator (pid" in process.output() or not process.alive(),
+            timeout=120,
+            poll=0.2,
+        ), process.output()
+        assert "not this process's" in process.output()
+        for thread in threads_of(process.pid):
+            assert (thread.cpus, thread.policy) == (frozenset({other}), "normal"), thread
+    finally:
+        process.stop()
+
+
+@pytest.mark.skipif(shutil.which("strace") is None, reason="needs strace")
+def test_a_real_time_thread_locks_memory_before_it_takes_its_priority(tmp_path):
+    """mlockall faults in the whole process (about 100 ms of kernel time here): at SCHED_FIFO
+    that time is taken from every real-time thread of equal or lower priority on the CPU (an
+    emulator starting beside a running one held the running board off its CPU for 96 ms). The
+    order of the system calls of the thread that locks, from strace: the lock, then the
+    priority. (rt::configure_this_thread serves the core, the loop and the tick thread.)"""
+    trace = tmp_path / "strace.txt"
+    subprocess.run(
+        ["strace", "-f", "-e", "trace=mlockall,sched_setscheduler", "-o", str(trace),
+         sys.executable, "-m", "arash_driver.emulator", "--port", "0", "--quiet",
+         "--duration", "0.2"],
+        check=True, capture_output=True, timeout=120,
+    )  # fmt: skip
+    calls = [line.split(None, 1) for line in trace.read_text().splitlines()]
+    locking = [tid for tid, call in calls if call.startswith("mlockall(")]
+    assert len(locking) == 1, trace.read_text()
+    order = [
+        "lock" if call.startswith("mlockall(") else "fifo"
+        for tid, call in calls
+        if tid == locking[0] and (call.startswith("mlockall(") or "SCHED_FIFO" in call)
+    ]
+    assert order == ["lock", "fifo"], trace.read_text()

@@ -40,17 +40,21 @@ std::string configure_this_thread(const ThreadSetup& setup) {
     const int rc = pthread_setaffinity_np(pthread_self(), sizeof set, &set);
     if (rc != 0) append(refused, "CPU affinity " + std::to_string(setup.cpu) + " refused (" + std::strerror(rc) + ")");
   }
-  if (setup.priority > 0) {
-    sched_param param{};
-    param.sched_priority = setup.priority;
-    const int rc = pthread_setschedparam(pthread_self(), SCHED_FIFO, &param);
-    if (rc != 0) append(refused, "SCHED_FIFO " + std::to_string(setup.priority) + " refused (" + std::strerror(rc) + ")");
-  }
+  // Memory first, at normal scheduling: mlockall faults in the whole (Python) process, about
+  // 100 ms of kernel time here, and at SCHED_FIFO that time is taken from every real-time
+  // thread of equal or lower priority on the CPU (seen: an emulator starting beside a running
+  // one held the running board's tick thread off its CPU for 96 ms; issue 26).
   if (setup.lock_memory) {
     // MCL_CURRENT only: MCL_FUTURE would make every later allocation of the whole (Python)
     // process fail once the memlock limit is reached.
     if (mlockall(MCL_CURRENT) != 0) append(refused, std::string("mlockall refused (") + std::strerror(errno) + ")");
     prefault_stack();
+  }
+  if (setup.priority > 0) {
+    sched_param param{};
+    param.sched_priority = setup.priority;
+    const int rc = pthread_setschedparam(pthread_self(), SCHED_FIFO, &param);
+    if (rc != 0) append(refused, "SCHED_FIFO " + std::to_string(setup.priority) + " refused (" + std::strerror(rc) + ")");
   }
   return refused;
 }

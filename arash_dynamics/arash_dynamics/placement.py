@@ -97,10 +97,8 @@ def machine_cpus(config: RealtimeConfig) -> tuple[int, ...]:
 
 
 def max_rt_priority() -> int:
-    """The highest SCHED_FIFO priority this process may take: 98 with root or CAP_SYS_NICE,
-    else its RLIMIT_RTPRIO (0: none)."""
-    if os.geteuid() == 0:
-        return MAX_PRIORITY
+    """The highest SCHED_FIFO priority this process may take: 98 with CAP_SYS_NICE (root has
+    it unless it was dropped), else its RLIMIT_RTPRIO (0: none)."""
     try:
         for line in Path("/proc/self/status").read_text().splitlines():
             if line.startswith("CapEff:") and int(line.split()[1], 16) >> _CAP_SYS_NICE & 1:

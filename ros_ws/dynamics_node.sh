@@ -3,12 +3,13 @@
 # Usage: ros_ws/dynamics_node.sh [--ns /arash] [--params cad|identified|FILE] [--rate HZ] [--frame-id ID]
 #   --rate 0 publishes once per measured_js sample (from the subscription callback).
 # Any arguments after `--` are passed on after --ros-args (e.g. -- --log-level debug).
+# It places itself where config/realtime.yaml's CPU plan says and logs where it went.
 set -euo pipefail
 "$(dirname "$0")/setup.sh"
 # shellcheck source=ros_ws/env.sh
 source "$(dirname "$0")/env.sh"
 
-usage() { sed -n '2,5p' "$0" | sed 's/^# \{0,1\}//' >&2; }
+usage() { sed -n '2,6p' "$0" | sed 's/^# \{0,1\}//' >&2; }
 ns="/arash"
 ros_args=()
 while [[ $# -gt 0 ]]; do

@@ -3,6 +3,8 @@
 #   ros_ws/emulator.sh --port 7701 --lockstep --truth-log /tmp/truth.csv --event-log /tmp/events.jsonl
 # It prints "EMULATOR READY port=<port> mode=<realtime|lockstep>" on stdout once the socket is bound;
 # SIGINT/SIGTERM/SIGHUP/SIGQUIT end it cleanly (exit code 0). --help lists the options.
+# It places itself where config/realtime.yaml's CPU plan puts the board (its tick thread alone on
+# the last CPU) and prints where it went ("placement: ...").
 # Interpreter: $ARASH_PYTHON, else .venv/bin/python (built by ros_ws/setup.sh if missing), else python3.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

@@ -4,6 +4,7 @@
 #                         [--storage mcap|sqlite3] [--ns /arash] [--sessions-dir DIR] [TOPIC ...]
 # Default output: <repo>/sessions/<UTC date-time>_<trainee>/ (ARASH_SESSIONS_DIR overrides).
 # Stop with Ctrl-C (SIGINT) or SIGTERM; after a kill, ros_ws/recover_bag.sh DIR.
+# It places itself where config/realtime.yaml's CPU plan says and logs where it went.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$repo/ros_ws/setup.sh"

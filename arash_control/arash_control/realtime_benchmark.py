@@ -662,7 +662,13 @@ def main(argv: list[str] | None = None) -> int:
         help="do not run the compiled no-ROS host against the same board (the floor)",
     )
     parser.add_argument("--run-dir", type=Path, default=None)
+    # The scripts arrangement runs in a process of its own, as the launcher's do: its rclpy
+    # window must not share a process with the figures of earlier runs (seen: a segfault in
+    # rclpy's start-up after collect() had read a bag and drawn the plots).
+    parser.add_argument("--scripts-into", type=Path, default=None, help=argparse.SUPPRESS)
     options, launcher_args = parser.parse_known_args(argv)
+    if options.scripts_into is not None:
+        return run_scripts(options.scripts_into, options)
     arrangements = [a for a in options.arrangement.split(",") if a]
     if not arrangements or any(a not in ARRANGEMENTS for a in arrangements):
         parser.error(f"--arrangement: one or more of {', '.join(ARRANGEMENTS)}, comma-separated")
@@ -686,7 +692,11 @@ def main(argv: list[str] | None = None) -> int:
         started = time.monotonic()
         if arrangement == "scripts":
             print(f"benchmark: per-node scripts into {folder}", file=sys.stderr, flush=True)
-            run_code = run_scripts(folder, options)
+            cmd = [sys.executable, "-m", "arash_control.realtime_benchmark",
+                   "--scripts-into", str(folder), "--seconds", str(options.seconds),
+                   "--burners", str(options.burners)]  # fmt: skip
+            cmd += ["--no-record"] * options.no_record + ["--no-echo"] * options.no_echo
+            run_code = subprocess.call(cmd)
         else:
             cmd = _launcher_cmd(folder, arrangement, options, launcher_args)
             print(f"benchmark: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)

@@ -18,6 +18,7 @@ import yaml
 from arash_control import bagio
 from arash_control.session.tools.bag_benchmark import load_topics
 
+from mcap_doctor import doctor
 from support import ManagedProcess, managed, wait_for
 
 pytestmark = pytest.mark.ros
@@ -111,8 +112,11 @@ def test_three_1khz_topics_every_message_in_the_bag(tmp_path):
             f"{topic}: {len(numbers[topic])} of {count}"
         )
     info = bagio.bag_info(bag)
-    assert info.version == 8 and info.storage == "mcap" and info.ros_distro == "jazzy"
+    assert info.version == 9 and info.storage == "mcap" and info.ros_distro == "jazzy"
     assert info.message_count == 3 * count
+    # What mcap doctor says of it: nothing (log times in order, each definition once).
+    diagnosis = doctor(next(bag.glob("*.mcap")), strict=True)
+    assert diagnosis.errors == [] and diagnosis.warnings == []
     assert info.custom_data["trainee"] == "T-17" and info.custom_data["trainer"] == "dr. who"
     assert info.custom_data["note"] == "load test" and info.custom_data["namespace"] == ns
     assert info.custom_data["software_version"] not in ("", "unknown")

@@ -98,18 +98,23 @@ def test_rosbags_and_an_independent_mcap_reader_agree(tmp_path, which):
         } <= set(offered[0])
     assert counts == {t: s.count for t, s in info.topics.items()}
     assert summary.statistics.message_count == info.message_count
-    # metadata.yaml as Jazzy's rosbag2 reads it: version 8, QoS as a YAML string, type hashes.
+    # metadata.yaml as Jazzy's rosbag2 reads it: version 9 (the fixture, written before: 8, the
+    # QoS as a YAML string), type hashes.
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    version = 8 if which == "fixture" else 9
     assert (
-        meta["version"] == 8
+        meta["version"] == version
         and meta["storage_identifier"] == "mcap"
         and meta["ros_distro"] == "jazzy"
     )
     for entry in meta["topics_with_message_count"]:
         topic = entry["topic_metadata"]
-        assert isinstance(topic["offered_qos_profiles"], str)
+        assert isinstance(topic["offered_qos_profiles"], str if version == 8 else list)
         assert topic["type_description_hash"] == bagio.TYPESTORE.hash_rihs01(topic["type"])
     assert isinstance(meta["custom_data"], dict)
+    if which == "written_here":
+        for _, _, _, schema, channel in theirs:
+            assert channel.metadata["topic_type_hash"] == bagio.TYPESTORE.hash_rihs01(schema.name)
 
 
 def test_fixture_is_a_console_session():

@@ -34,6 +34,8 @@ T0_NS = 1_800_000_000_000_000_000
 #   close: the same, closed cleanly; threaded: ThreadedBagWriter, flushes only when rosbags
 #   closes a 1 MiB chunk (deterministic, by size); flushed: BagWriter, flush every PER_CHUNK
 #   messages, until a write fails. limit > 0: RLIMIT_FSIZE in bytes. Prints a JSON line.
+#   The messages come in log-time order, so no reorder window (0): a flush puts every message
+#   written before it on disk, which these tests count (the window: test_bag_validation.py).
 WRITER = r"""
 import json, os, resource, signal, sys
 from arash_control import bagio
@@ -47,7 +49,7 @@ def message(i):
     return ("/t/b" if i % 3 == 0 else "/t/a"), t0 + i * 1_000_000, bagio.serialize_string(f"{i:06d} " + "x" * size)
 
 if mode == "threaded":
-    writer = bagio.ThreadedBagWriter(bagio.BagWriter(bag, storage=storage, flush_period=3600.0)).start()
+    writer = bagio.ThreadedBagWriter(bagio.BagWriter(bag, storage=storage, flush_period=3600.0, reorder_window=0.0)).start()
     writer.add_topic("/t/a", "std_msgs/msg/String")
     writer.add_topic("/t/b", "std_msgs/msg/String")
     for i in range(count):
@@ -56,7 +58,7 @@ if mode == "threaded":
     print(json.dumps({"error": str(error) if error else None, "written": error.written if error else None,
                       "stats": writer.stats.written}))
     sys.exit(0)
-writer = bagio.BagWriter(bag, storage=storage, flush_period=3600.0, custom_data={"trainee": "T-1"}).open()
+writer = bagio.BagWriter(bag, storage=storage, flush_period=3600.0, reorder_window=0.0, custom_data={"trainee": "T-1"}).open()
 writer.add_topic("/t/a", "std_msgs/msg/String")
 writer.add_topic("/t/b", "std_msgs/msg/String")
 error = None
@@ -194,7 +196,7 @@ def test_bags_carry_crcs_and_stay_readable(bags):
     check = bagio.check_bag(root / "complete")
     assert check.ok and check.crc_checked and check.chunks == 6 and check.messages == N_MESSAGES
     info = bagio.bag_info(root / "complete")
-    assert info.message_count == N_MESSAGES and info.version == 8 and info.ros_distro == "jazzy"
+    assert info.message_count == N_MESSAGES and info.version == 9 and info.ros_distro == "jazzy"
 
 
 def test_every_single_bit_flip_of_a_complete_bag_is_found_and_placed(bags):

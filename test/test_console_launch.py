@@ -19,7 +19,9 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
+from mcap_doctor import doctor
 from support import REPO
 
 from arash_control import bagio
@@ -191,7 +193,15 @@ def test_lockstep_session_bag_holds_every_state_of_the_core(tmp_path):
         m.timestamp
         for m in bagio.iter_raw(run_dir / "session_bag", topics=["/arash_rec/measured_js"])
     ]
-    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    # Logged at the sample's stamp, unless it reached the writer later than its reorder window
+    # (then at the newest time written, counted in log_time_raised).
+    raised = yaml.safe_load(info.custom_data.get("log_time_raised", "{}")) or {}
+    assert stamps == sorted(stamps)
+    assert len(set(stamps)) >= len(stamps) - raised.get("/arash_rec/measured_js", 0)
+    # The core's batches and the DDS topics interleaved in log-time order, each definition
+    # once: mcap doctor finds nothing (before: 16 635 backward log times, 14 duplicates).
+    diagnosis = doctor(next((run_dir / "session_bag").glob("*.mcap")), strict=True)
+    assert diagnosis.errors == [] and diagnosis.warnings == []
 
 
 def test_lockstep_separate_arrangement_controls_every_state(tmp_path):

@@ -1,8 +1,8 @@
 """What a session bag is: format, storage, custom data, errors, QoS and CDR helpers. No rclpy.
 
 The console's bags are rosbag2 folders that ``ros2 bag`` (ROS 2 Jazzy) reads on a lab machine:
-``metadata.yaml`` in rosbag2 format version 8 (Jazzy's; rosbags' newer version 9 changes the
-QoS field, which Jazzy's yaml-cpp reader cannot parse), one storage file, **mcap** by default (the
+``metadata.yaml`` in rosbag2 format version 9 (what Jazzy's rosbag2 writes: the QoS profiles as a
+YAML list with named policies), one storage file, **mcap** by default (the
 Jazzy default; rosbags' own default is sqlite3), sqlite3 on request, message definitions and
 type hashes from the Jazzy typestore of ``rosbags`` (:data:`TYPESTORE`). Messages are stored as
 the CDR bytes that came off the wire (no deserialisation on the recording path).
@@ -38,13 +38,20 @@ from rosbags.typesys import Stores, get_typestore
 
 #: Message definitions and type hashes of ROS 2 Jazzy (what a lab machine's ``ros2 bag`` expects).
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-#: rosbag2 metadata version written (Jazzy's rosbag2_storage writes and understands 8).
-BAG_FORMAT_VERSION = 8
+#: rosbag2 metadata version written: Jazzy's rosbag2_storage writes 9 (``BagMetadata::version``)
+#: and reads 1..9.
+BAG_FORMAT_VERSION = 9
+#: mcap channel metadata key of the type hash (RIHS01_...), as rosbag2 Jazzy's mcap plugin writes.
+TOPIC_TYPE_HASH_KEY = "topic_type_hash"
 ROS_DISTRO = "jazzy"
 STORAGE_CHOICES = ("mcap", "sqlite3")
 DEFAULT_STORAGE = "mcap"
-#: Longest time written data may stay in memory (s): what a SIGKILL can lose.
+#: Longest time written data may stay in memory (s) once out of the reorder window.
 DEFAULT_FLUSH_PERIOD = 0.5
+#: How long (s of log time) the writer holds a message so that older ones arriving later (the
+#: core's batches, a stalled callback) are written before it: the file stays in log-time order.
+#: A SIGKILL loses at most the newest DEFAULT_FLUSH_PERIOD + DEFAULT_REORDER_WINDOW.
+DEFAULT_REORDER_WINDOW = 0.25
 #: Sidecar file in the bag folder while a bag is open (custom data for recovery); removed on close.
 SIDECAR_NAME = "arash_session.yaml"
 #: Topic (relative to the console namespace) of the controller's configuration, std_msgs/String YAML.
@@ -68,6 +75,7 @@ CUSTOM_DATA_KEYS = (
     "messages_received",  # YAML mapping topic -> count handed to the writer
     "messages_written",  # YAML mapping topic -> count written
     "publisher_sequence_gaps",  # YAML mapping topic -> messages lost before the recorder
+    "log_time_raised",  # YAML mapping topic -> messages logged later than their time (only when any)
     "recovery_damage",  # YAML list: corrupted parts recover_bag skipped (only when there were)
     "training",  # YAML mapping of a dual-user training session (TRAINING_KEYS; training bags only)
 )

@@ -18,6 +18,7 @@ import shutil
 import sqlite3
 import time
 from collections.abc import Callable, Sequence
+from typing import Any
 from contextlib import suppress
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +35,15 @@ from rosbags.interfaces import (
 
 from .bag_metadata import SIDECAR_NAME, BagError, to_yaml, utc_iso
 from .bag_writer import BagWriter
-from .mcap_scan import Damage, McapScan, check_finished_mcap, mapped_file, scan_mcap_bytes
+from .mcap_scan import (
+    Damage,
+    Definitions,
+    McapScan,
+    check_finished_mcap,
+    definitions_from_sidecar,
+    mapped_file,
+    scan_mcap_bytes,
+)
 
 
 @dataclass(frozen=True)
@@ -154,16 +163,17 @@ def _storage_file(path: Path) -> tuple[Path, str]:
 
 
 def _scan_mcap(
-    file: Path, *, finished: bool = False
+    file: Path, *, finished: bool = False, copies: Definitions | None = None
 ) -> tuple[list[tuple[str, str, str, int, bytes]], McapScan, bool]:
     """Messages of the intact chunks of an mcap file: (topic, type, qos_yaml, time, data), the
     scan (damage), and whether CRCs were checked. ``finished``: the file has a footer (a
-    complete bag being rebuilt), else it is what a kill or a write error left."""
+    complete bag being rebuilt), else it is what a kill or a write error left; ``copies``: the
+    sidecar's copy of the definitions (an unfinished file)."""
     with mapped_file(file) as buf:
         if finished:
             scan, crc_checked = check_finished_mcap(buf, len(buf))
         else:
-            scan = scan_mcap_bytes(buf, len(buf), finished=False)
+            scan = scan_mcap_bytes(buf, len(buf), finished=False, copies=copies)
             crc_checked = scan.chunk_count > scan.unchecked_chunks
     messages: list[tuple[str, str, str, int, bytes]] = []
     orphans = 0
@@ -221,16 +231,21 @@ def _parse_qos_yaml(text: str) -> list[Qos]:
     if not text:
         return []
     out = []
+
+    def policy(kind: Any, value: Any) -> Any:
+        # rosbag2 <= 8 writes the policies as numbers, 9 (Jazzy) by name ("keep_last", ...).
+        return kind[value.upper()] if isinstance(value, str) else kind(int(value))
+
     for item in yaml.safe_load(text) or []:
         out.append(
             Qos(
-                history=QosHistory(int(item["history"])),
+                history=policy(QosHistory, item["history"]),
                 depth=int(item["depth"]),
-                reliability=QosReliability(int(item["reliability"])),
-                durability=QosDurability(int(item["durability"])),
+                reliability=policy(QosReliability, item["reliability"]),
+                durability=policy(QosDurability, item["durability"]),
                 deadline=QosTime(**item["deadline"]),
                 lifespan=QosTime(**item["lifespan"]),
-                liveliness=QosLiveliness(int(item["liveliness"])),
+                liveliness=policy(QosLiveliness, item["liveliness"]),
                 liveliness_lease_duration=QosTime(**item["liveliness_lease_duration"]),
                 avoid_ros_namespace_conventions=bool(item["avoid_ros_namespace_conventions"]),
             )
@@ -268,6 +283,7 @@ def recover_bag(
     file, storage = _storage_file(path)
     meta = path / "metadata.yaml"
     custom: dict[str, str] = {}
+    copies: Definitions | None = None
     if meta.exists():
         check = check_bag(path)
         if check.ok:
@@ -284,18 +300,15 @@ def recover_bag(
         sidecar = path / SIDECAR_NAME
         if sidecar.is_file():
             with suppress(yaml.YAMLError, OSError, AttributeError, TypeError):
-                custom = {
-                    str(k): str(v)
-                    for k, v in (yaml.safe_load(sidecar.read_text(encoding="utf-8")) or {})
-                    .get("custom_data", {})
-                    .items()
-                }
+                content = yaml.safe_load(sidecar.read_text(encoding="utf-8")) or {}
+                custom = {str(k): str(v) for k, v in content.get("custom_data", {}).items()}
+                copies = definitions_from_sidecar(content.get("definitions"))
         origin = "an interrupted recording"
     say(f"reading {file.name} ({file.stat().st_size} bytes, {storage})")
     damage: tuple[Damage, ...] = ()
     crc_checked = False
     if storage == "mcap":
-        messages, scan, crc_checked = _scan_mcap(file, finished=meta.exists())
+        messages, scan, crc_checked = _scan_mcap(file, finished=meta.exists(), copies=copies)
         damage = tuple(scan.damage)
     else:
         messages, _ = _scan_sqlite(file)

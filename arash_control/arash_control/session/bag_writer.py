@@ -12,11 +12,20 @@ finds.
 Damage: the mcap files carry chunk, data-section and summary CRCs and per-topic sequence numbers
 (:class:`_CheckedMcapWriter`; rosbags writes zeros), which
 :mod:`~arash_control.session.mcap_scan` checks.
+
+Order: messages reach the file in log-time order (what ``mcap doctor`` and rosbag2 expect). The
+1 kHz streams of the core arrive in batches stamped at the sample, the DDS topics at their receive
+time, so :class:`BagWriter` holds each message for ``reorder_window`` seconds of log time and
+writes the held ones oldest first; one that arrives later than that (a consumer stalled longer)
+is logged at the newest time already written (its header keeps its stamp) and counted in
+:attr:`BagWriter.log_time_raised`.
 """
 
 from __future__ import annotations
 
 import errno
+import heapq
+import itertools
 import math
 import os
 import re
@@ -31,15 +40,18 @@ from io import BytesIO
 from pathlib import Path
 from typing import Any
 
-from rosbags.interfaces import Connection, Qos
+from rosbags.interfaces import Connection, MessageDefinitionFormat, Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
 from rosbags.rosbag2.storage_mcap import (
+    Channel,
     McapWriter,
     PendingChunk,
+    Schema,
     write_channel,
     write_record,
     write_schema,
+    write_string,
     write_uint16,
     write_uint32,
     write_uint64,
@@ -48,10 +60,12 @@ from rosbags.rosbag2.storage_mcap import (
 from .bag_metadata import (
     BAG_FORMAT_VERSION,
     DEFAULT_FLUSH_PERIOD,
+    DEFAULT_REORDER_WINDOW,
     DEFAULT_STORAGE,
     ROS_DISTRO,
     SIDECAR_NAME,
     STORAGE_CHOICES,
+    TOPIC_TYPE_HASH_KEY,
     TYPESTORE,
     BagError,
     BagWriteError,
@@ -97,8 +111,12 @@ class _CheckedMcapWriter(McapWriter):
     rosbags 0.11 writes CRCs of 0 (none) and sequence numbers of 0. This one writes the chunk
     CRC (CRC-32 of the uncompressed chunk records), the data-section and summary CRCs, a
     sequence number per channel (1, 2, ...: a gap tells how many messages a damaged chunk took
-    with it), and every schema and channel record also outside the chunks (a damaged first
-    chunk then does not take the topics of all later chunks with it). Each chunk is flushed to
+    with it), and every schema and channel record once in the data section, outside the chunks
+    (rosbags writes them into the pending chunk; a damaged first chunk would then take the
+    topics of all later chunks with it). Their copies for recovery are in the summary (a
+    complete file) and in the sidecar (:attr:`definitions`, while recording), not repeated in
+    the data section, which ``mcap doctor`` counts as duplicates. Channels carry rosbag2
+    Jazzy's metadata: ``offered_qos_profiles`` and ``topic_type_hash``. Each chunk is flushed to
     the file as soon as it is written; :attr:`kept` counts its messages only after that.
     The file layout stays rosbag2's (ros2msg schemas, cdr channels, ``rosbag2`` metadata record),
     so ``ros2 bag`` and rosbags read it as before.
@@ -113,13 +131,56 @@ class _CheckedMcapWriter(McapWriter):
         self.kept: dict[int, int] = {}
 
     def add_msgtype(self, connection: Connection) -> None:
-        super().add_msgtype(connection)
-        write_schema(self.bio, self.schemas[-1])
+        # rosbags' add_msgtype without its copy in the pending chunk.
+        encoding = (
+            "ros2msg" if connection.msgdef.format == MessageDefinitionFormat.MSG else "ros2idl"
+        )
+        schema = Schema(
+            len(self.schemas) + 1, connection.msgtype, encoding, connection.msgdef.data
+        )
+        self.schemas.append(schema)
+        write_schema(self.bio, schema)
 
     def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
-        super().add_connection(connection, offered_qos_profiles)
+        # rosbags' add_connection with rosbag2 Jazzy's metadata and no copy in the pending chunk.
+        metadata = BytesIO()
+        for key, value in (
+            ("offered_qos_profiles", offered_qos_profiles),
+            (TOPIC_TYPE_HASH_KEY, connection.digest),
+        ):
+            write_string(metadata, key)
+            write_string(metadata, value)
+        channel = Channel(
+            connection.id,
+            connection.msgtype,
+            connection.topic,
+            connection.ext.serialization_format,  # type: ignore[union-attr]
+            metadata.getvalue(),
+        )
+        self.channels.append(channel)
+        self.channel_stats[connection.id] = 0
         self.kept[connection.id] = 0
-        write_channel(self.bio, self.channels[-1], self.schemas)
+        write_channel(self.bio, channel, self.schemas)
+
+    def definitions(self) -> list[dict[str, Any]]:
+        """The schema and channel of every channel, as the sidecar keeps them for recovery."""
+        schemas = {schema.id: schema for schema in self.schemas}
+        out = []
+        for channel in self.channels:
+            schema = next(s for s in schemas.values() if s.name == channel.schema)
+            out.append(
+                {
+                    "channel_id": channel.id,
+                    "topic": channel.topic,
+                    "message_encoding": channel.message_encoding,
+                    "metadata": _metadata_map(channel.metadata),
+                    "schema_id": schema.id,
+                    "schema_name": schema.name,
+                    "schema_encoding": schema.encoding,
+                    "schema_data": schema.data,
+                }
+            )
+        return out
 
     def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
         # rosbags' McapWriter.write with a sequence number instead of 0.
@@ -197,7 +258,7 @@ class _CheckedMcapWriter(McapWriter):
             OSError: a write failed.
         """
         crcs = self.bio
-        super().close(version, metadata)
+        super().close(version, _jazzy_metadata_text(metadata))
         with self.path.open("r+b") as stream:
             size = stream.seek(0, os.SEEK_END)
             stream.seek(size - 37)
@@ -212,6 +273,26 @@ class _CheckedMcapWriter(McapWriter):
             stream.write(struct.pack("<I", zlib.crc32(summary)))
             stream.flush()
             os.fsync(stream.fileno())
+
+
+def _metadata_map(raw: bytes) -> dict[str, str]:
+    """The key/value pairs of an mcap channel's metadata bytes (rosbags' encoding, no length)."""
+    out: dict[str, str] = {}
+    at = 0
+    while at < len(raw):
+        pair = []
+        for _ in range(2):
+            size = struct.unpack_from("<I", raw, at)[0]
+            pair.append(raw[at + 4 : at + 4 + size].decode())
+            at += 4 + size
+        out[pair[0]] = pair[1]
+    return out
+
+
+def _jazzy_metadata_text(text: str) -> str:
+    """rosbags' rosbag2 metadata YAML with Jazzy's distro and an empty custom data as ``{}``."""
+    text = re.sub(r"(?m)^(\s*ros_distro:) rosbags$", rf"\1 {ROS_DISTRO}", text)
+    return re.sub(r"(?m)^(\s*custom_data:) null$", r"\1 {}", text)
 
 
 class _Rosbag2Writer(Writer):
@@ -231,7 +312,11 @@ class BagWriter:
         path: the bag folder to create (must not exist; its parent is created).
         storage: ``"mcap"`` (default) or ``"sqlite3"``.
         custom_data: initial session metadata (string values).
-        flush_period: longest time [s] written messages may stay in memory (> 0).
+        flush_period: longest time [s] written messages may stay in memory (> 0) once they
+            leave the reorder window.
+        reorder_window: how long [s of log time] a message is held so that later-arriving older
+            ones can be written before it (>= 0; 0: in arrival order, times raised as needed).
+            A SIGKILL can lose up to ``flush_period + reorder_window`` of the newest data.
 
     Raises:
         BagError: bad storage name, the folder exists, or it cannot be created (the OS reason).
@@ -244,6 +329,7 @@ class BagWriter:
         storage: str = DEFAULT_STORAGE,
         custom_data: Mapping[str, str] | None = None,
         flush_period: float = DEFAULT_FLUSH_PERIOD,
+        reorder_window: float = DEFAULT_REORDER_WINDOW,
     ):
         if storage not in STORAGE_CHOICES:
             raise BagError(f"storage must be one of {STORAGE_CHOICES}, got {storage!r}")
@@ -251,9 +337,24 @@ class BagWriter:
             raise BagError(
                 f"flush_period must be a positive number of seconds, got {flush_period!r}"
             )
+        if not (reorder_window >= 0 and math.isfinite(reorder_window)):
+            raise BagError(
+                f"reorder_window must be a non-negative number of seconds, got {reorder_window!r}"
+            )
         self.path = Path(path)
         self.storage = storage
         self.flush_period = float(flush_period)
+        self._window_ns = int(round(reorder_window * 1e9))
+        # Messages held for the reorder window: (log time, arrival, topic, data), a min-heap.
+        self._held: list[tuple[int, int, str, bytes | memoryview]] = []
+        self._arrival = itertools.count()
+        self._held_per_topic: dict[str, int] = {}
+        self._newest_ns: int | None = None  # newest log time handed in
+        self._written_ns = 0  # newest log time handed to the storage
+        self._newest_at_flush: int | None = None
+        #: Per topic: messages that arrived after the reorder window and were logged at the
+        #: newest time already written instead of their own (their header keeps the stamp).
+        self.log_time_raised: dict[str, int] = {}
         self._custom: dict[str, str] = {}
         for key, value in (custom_data or {}).items():
             self.set_custom_data(key, value)
@@ -350,6 +451,12 @@ class BagWriter:
                 written=sum(self.counts.values()),
                 cause=self.storage_error,
             )
+        if self.storage_error is None:
+            try:
+                self._release(None)
+            except OSError as exc:
+                self.storage_error = exc
+                return self.close()
         self._writer = None
         if self.storage_error is not None:
             # sqlite3: what the failed transaction held is not in the database; the metadata
@@ -359,6 +466,8 @@ class BagWriter:
             for topic, connection in self._connections.items():
                 writer.counts[connection.id] = self.counts[topic]
             self.pending = dict.fromkeys(self.pending, 0)
+        if any(self.log_time_raised.values()):
+            self._custom["log_time_raised"] = to_yaml(dict(self.log_time_raised)).strip()
         for key, value in self._custom.items():
             writer.set_custom_data(key, value)
         storage = writer.storage
@@ -388,6 +497,11 @@ class BagWriter:
             # valid-looking chunk after garbage, so nothing more is written.
             if self.storage_error is None:
                 with suppress(Exception):  # abort is the last resort: it must not raise
+                    self._writer = writer
+                    try:
+                        self._release(None)
+                    finally:
+                        self._writer = None
                     self._flush_storage(writer)
                     if self.storage == "sqlite3":
                         self._promote_pending()
@@ -440,34 +554,70 @@ class BagWriter:
         self._connections[topic] = connection
         self.counts[topic] = 0
         self.pending[topic] = 0
+        self.log_time_raised[topic] = 0
+        if self.storage == "mcap":
+            # Recovery's copy of the definitions, on disk before any message of the topic.
+            try:
+                self._write_sidecar()
+            except OSError as exc:
+                raise BagError(
+                    f"cannot write in the bag folder {self.path}: {exc.strerror or exc}"
+                ) from exc
 
     def write(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
-        """Write one serialized (CDR) message with its receive time [ns]; flush if due.
+        """Hand over one serialized (CDR) message with its log time [ns]; it reaches the
+        storage in log-time order once it is ``reorder_window`` older than the newest one
+        (module docstring); flush if due.
 
         Raises:
             BagError: topic not declared, bag not open.
             OSError: the storage write failed (disk full, I/O error); nothing is retried.
         """
-        writer = self._require_open()
-        connection = self._connections.get(topic)
-        if connection is None:
+        self._require_open()
+        if topic not in self._connections:
             raise BagError(f"topic {topic} was not added to the bag {self.path}")
         if self.storage_error is not None:
             raise OSError(
                 self.storage_error.errno, f"the bag storage failed before: {self.storage_error}"
             )
-        try:
-            writer.write(connection, int(timestamp_ns), data)
-        except sqlite3.OperationalError as exc:  # sqlite reports ENOSPC/EIO as OperationalError
-            self.storage_error = OSError(errno.EIO, f"sqlite3: {exc}")
-            raise self.storage_error from exc
-        except OSError as exc:  # mcap: a chunk rosbags closed at 1 MiB failed to reach the file
-            self.storage_error = exc
-            raise
+        stamp = int(timestamp_ns)
+        heapq.heappush(self._held, (stamp, next(self._arrival), topic, data))
+        self._held_per_topic[topic] = self._held_per_topic.get(topic, 0) + 1
         self.pending[topic] += 1
-        if self.storage == "mcap" and len(writer.storage.chunks) != self._chunks_seen:
-            self._sync_mcap_counts(writer.storage)  # rosbags closed a chunk at 1 MiB
+        if self._newest_ns is None or stamp > self._newest_ns:
+            self._newest_ns = stamp
+        self._release(self._newest_ns - self._window_ns)
         self.maybe_flush()
+
+    @property
+    def held(self) -> int:
+        """Messages in the reorder window (handed over, not yet given to the storage)."""
+        return len(self._held)
+
+    def _release(self, up_to_ns: int | None) -> None:
+        """Give the storage every held message with a log time <= ``up_to_ns`` (None: all),
+        oldest first; a log time below one already written is raised to it (counted)."""
+        writer = self._require_open()
+        held = self._held
+        while held and (up_to_ns is None or held[0][0] <= up_to_ns):
+            stamp, _, topic, data = heapq.heappop(held)
+            self._held_per_topic[topic] -= 1
+            if stamp < self._written_ns:
+                stamp = self._written_ns
+                self.log_time_raised[topic] += 1
+            try:
+                writer.write(self._connections[topic], stamp, data)
+            except sqlite3.OperationalError as exc:  # sqlite reports ENOSPC/EIO this way
+                self.storage_error = OSError(errno.EIO, f"sqlite3: {exc}")
+                raise self.storage_error from exc
+            except (
+                OSError
+            ) as exc:  # mcap: a chunk rosbags closed at 1 MiB failed to reach the file
+                self.storage_error = exc
+                raise
+            self._written_ns = stamp
+            if self.storage == "mcap" and len(writer.storage.chunks) != self._chunks_seen:
+                self._sync_mcap_counts(writer.storage)  # rosbags closed a chunk at 1 MiB
 
     def maybe_flush(self, now: float | None = None) -> bool:
         """Flush if ``flush_period`` has passed since the last flush; True if it flushed."""
@@ -481,8 +631,8 @@ class BagWriter:
         return max(0.0, self.flush_period - (time.monotonic() - self._last_flush))
 
     def flush(self) -> None:
-        """Put everything written so far on disk (mcap: chunk closed, written and fsync'd;
-        sqlite3: committed); then it counts in :attr:`counts`.
+        """Put everything out of the reorder window on disk (mcap: chunk closed, written and
+        fsync'd; sqlite3: committed); then it counts in :attr:`counts`.
 
         Raises:
             OSError: the write failed (:attr:`storage_error` is set, the messages since the last
@@ -495,6 +645,11 @@ class BagWriter:
                 self.storage_error.errno, f"the bag storage failed before: {self.storage_error}"
             )
         try:
+            # A quiet stretch (nothing newer for a whole flush period) must not keep the last
+            # messages in memory: nothing is left to reorder them against.
+            if self._newest_ns == self._newest_at_flush:
+                self._release(None)
+            self._newest_at_flush = self._newest_ns
             self._flush_storage(writer)
         except OSError as exc:
             self.storage_error = exc
@@ -535,9 +690,12 @@ class BagWriter:
             raise BagError("unsupported rosbags storage writer: cannot flush (pin rosbags 0.11)")
 
     def _promote_pending(self) -> None:
+        # sqlite3 after a commit: everything given to the storage is in the file; what the reorder
+        # window still holds is not.
         for topic, count in self.pending.items():
-            self.counts[topic] += count
-            self.pending[topic] = 0
+            held = self._held_per_topic.get(topic, 0)
+            self.counts[topic] += count - held
+            self.pending[topic] = held
 
     def _sync_mcap_counts(self, storage: Any) -> None:
         # The mcap storage counts per channel what reached the file (chunk by chunk).
@@ -557,7 +715,10 @@ class BagWriter:
             self._write_sidecar()
 
     def _write_sidecar(self) -> None:
-        content = {"storage": self.storage, "custom_data": dict(self._custom)}
+        content: dict[str, Any] = {"storage": self.storage, "custom_data": dict(self._custom)}
+        storage = self._writer.storage if self._writer is not None else None
+        if isinstance(storage, _CheckedMcapWriter):
+            content["definitions"] = storage.definitions()
         tmp = self.path / (SIDECAR_NAME + ".tmp")
         tmp.write_text(to_yaml(content), encoding="utf-8")
         tmp.replace(self.path / SIDECAR_NAME)
@@ -571,9 +732,7 @@ def _patch_metadata(path: Path) -> None:
     ``custom_data`` becomes ``{}`` rather than null.
     """
     meta = path / "metadata.yaml"
-    text = meta.read_text(encoding="utf-8")
-    text = re.sub(r"(?m)^(\s*ros_distro:) rosbags$", rf"\1 {ROS_DISTRO}", text)
-    text = re.sub(r"(?m)^(\s*custom_data:) null$", r"\1 {}", text)
+    text = _jazzy_metadata_text(meta.read_text(encoding="utf-8"))
     tmp = meta.with_suffix(".yaml.tmp")
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(meta)

@@ -314,11 +314,73 @@ def _resync(buf: Any, start: int, size: int, *, finished: bool) -> int | None:
         at = chunk_at + 1
 
 
-def scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> McapScan:
+@dataclass(frozen=True)
+class Definitions:
+    """A trusted copy of a file's schema and channel records (as :class:`McapScan` holds them):
+    from the sidecar of a recording (what the writer wrote, a separate file) or from the CRC-checked
+    summary of a finished file. ``source`` names it in a damage report."""
+
+    source: str
+    schemas: dict[int, tuple[str, str, bytes]]
+    channels: dict[int, tuple[str, int, str, dict[str, str]]]
+
+
+def definitions_from_sidecar(entries: Any) -> Definitions | None:
+    """The ``definitions`` list of a recording's sidecar (``BagWriter``), or None if unusable."""
+    if not isinstance(entries, list) or not entries:
+        return None
+    schemas: dict[int, tuple[str, str, bytes]] = {}
+    channels: dict[int, tuple[str, int, str, dict[str, str]]] = {}
+    try:
+        for entry in entries:
+            sid = int(entry["schema_id"])
+            schemas[sid] = (
+                str(entry["schema_name"]),
+                str(entry["schema_encoding"]),
+                str(entry["schema_data"]).encode(),
+            )
+            channels[int(entry["channel_id"])] = (
+                str(entry["topic"]),
+                sid,
+                str(entry["message_encoding"]),
+                {str(k): str(v) for k, v in dict(entry["metadata"]).items()},
+            )
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return None
+    return Definitions("the recording's sidecar", schemas, channels)
+
+
+def _summary_definitions(buf: Any, start: int, end: int) -> Definitions | None:
+    """The schema and channel records of a summary section ``buf[start:end]`` (None if it does
+    not parse)."""
+    schemas: dict[int, tuple[str, str, bytes]] = {}
+    channels: dict[int, tuple[str, int, str, dict[str, str]]] = {}
+    pos = start
+    try:
+        while pos < end:
+            op, rend = _record_bounds(buf, pos, end)
+            if op == 0x03:
+                sid, schema = _parse_schema(buf, pos + 9, rend)
+                schemas[sid] = schema
+            elif op == 0x04:
+                cid, channel = _parse_channel(buf, pos + 9, rend)
+                channels[cid] = channel
+            pos = rend
+    except _Damaged:
+        return None
+    return Definitions("the summary (CRC-checked)", schemas, channels)
+
+
+def scan_mcap_bytes(
+    buf: Any, size: int, *, finished: bool, copies: Definitions | None = None
+) -> McapScan:
     """Every intact record of an mcap data section ``buf[0:size]``, and every damaged stretch.
 
     Damage that runs to ``size`` counts as truncation unless ``finished`` (a complete file: its
     data section must end in DataEnd). After damage it resynchronises on the next intact chunk.
+    ``copies``: a trusted copy of the schema and channel records (this writer writes each once,
+    outside the chunks): a record that disagrees with its copy is damage and the copy is used; a
+    definition lost in a damaged stretch is taken from the copy.
     """
     scan = McapScan()
     # Where each schema/channel record outside the chunks is: a CRC-checked copy in a chunk that
@@ -355,18 +417,28 @@ def scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> McapScan:
                     raise _Damaged(
                         f"the file header's profile is {profile!r}, not 'ros2'", end=end
                     )
-            elif op == 0x03:
-                sid, schema = _parse_schema(buf, pos + 9, end)
-                if scan.schemas.get(sid, schema) != schema:
-                    raise _Damaged(f"schema {sid} is defined twice, differently", end=end)
-                outside[(0x03, sid)] = (pos, end)
-                scan.schemas[sid] = schema
-            elif op == 0x04:
-                cid, channel = _parse_channel(buf, pos + 9, end)
-                if scan.channels.get(cid, channel) != channel:
-                    raise _Damaged(f"channel {cid} is defined twice, differently", end=end)
-                outside[(0x04, cid)] = (pos, end)
-                scan.channels[cid] = channel
+            elif op in (0x03, 0x04):
+                name = "schema" if op == 0x03 else "channel"
+                key, value = (_parse_schema if op == 0x03 else _parse_channel)(buf, pos + 9, end)
+                known = scan.schemas if op == 0x03 else scan.channels
+                copy = None
+                if copies is not None:
+                    copy = (copies.schemas if op == 0x03 else copies.channels).get(key)
+                if copy is not None and copy != value:
+                    scan.damage.append(
+                        Damage(
+                            pos,
+                            end,
+                            f"{name} record {key} disagrees with its copy in {copies.source}: "  # type: ignore[union-attr]
+                            "corrupted (the copy is used)",
+                            lost=0,
+                        )
+                    )
+                    value = copy
+                if known.get(key, value) != value:
+                    raise _Damaged(f"{name} {key} is defined twice, differently", end=end)
+                outside[(op, key)] = (pos, end)
+                known[key] = value  # type: ignore[assignment]
             elif op == 0x06:
                 scan.chunk_count += 1
                 owner, expected_index = scan.chunk_count, None
@@ -478,6 +550,12 @@ def scan_mcap_bytes(buf: Any, size: int, *, finished: bool) -> McapScan:
             else:
                 owner, expected_index = chunk_number, None
             pos = nxt
+    if copies is not None:
+        # Definitions whose records were in a damaged stretch.
+        for key, value in copies.schemas.items():
+            scan.schemas.setdefault(key, value)
+        for key, value in copies.channels.items():
+            scan.channels.setdefault(key, value)
     scan.damage.sort(key=lambda d: d.start)
     if finished and scan.data_end is None and not any(d.end >= size for d in scan.damage):
         scan.damage.append(Damage(size, size, "the data section ends without a DataEnd record"))
@@ -568,9 +646,13 @@ def check_finished_mcap(buf: Any, size: int) -> tuple[McapScan, bool]:
     if footer:
         summary_start = _u64(buf, size - 28)
         footer = 8 + 13 <= summary_start <= size - 37
+    copies = None
     if footer:
         limit = summary_start
-    scan = scan_mcap_bytes(buf, limit, finished=True)
+        summary_crc = _u32(buf, size - 12)
+        if summary_crc and _crc(buf, summary_start, size - 12) == summary_crc:
+            copies = _summary_definitions(buf, summary_start, size - 37)
+    scan = scan_mcap_bytes(buf, limit, finished=True, copies=copies)
     crc_checked = scan.chunk_count > scan.unchecked_chunks
     if not footer:
         scan.damage.append(

@@ -1,27 +1,63 @@
 <?xml version="1.0"?>
 <!-- GENERATED from config/mechanism.yaml by `python -m arash_dynamics.urdf`: do not edit by hand.
      Parameter set: cad (nominal, from the CAD model).
-     world is z-up; arash_base is the paper's base frame XYZ (X up), world_to_arash_base = Ry(-pi/2).
+     world and base_link are z-up; arash_base is the paper's base frame XYZ (X up), base_link_to_arash_base = Ry(-pi/2).
      The parallelogram loops are opened: coupler_a/coupler_b turn by -psi (mimic joints).
-     All pivots sit on the phi axis at the RCM (axial offsets drop out of the dynamics). -->
+     All pivots sit on the phi axis at the RCM (axial offsets drop out of the dynamics).
+     Visuals: simple shapes from the spec's lengths and the centres of mass; no mass. -->
 <robot name="arash_asist">
+  <material name="frame_grey"><color rgba="0.55 0.57 0.6 1.0"/></material>
+  <material name="link_blue"><color rgba="0.2 0.4 0.75 1.0"/></material>
+  <material name="coupler_orange"><color rgba="0.9 0.55 0.15 1.0"/></material>
+  <material name="weight_dark"><color rgba="0.25 0.25 0.28 1.0"/></material>
+  <material name="instrument_steel"><color rgba="0.85 0.85 0.88 1.0"/></material>
+  <material name="rcm_red"><color rgba="0.85 0.1 0.1 1.0"/></material>
   <link name="world"/>
-  <link name="arash_base"/>
-  <link name="mechanism_base"/>
+  <link name="base_link"/>
+  <link name="arash_base">
+    <visual>
+      <origin xyz="-0.005 0.0 0.0" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.01 0.16 0.16"/></geometry>
+      <material name="frame_grey"/>
+    </visual>
+  </link>
+  <link name="mechanism_base">
+    <visual>
+      <origin xyz="0.0 0.0 0.003" rpy="0.0 0.0 0.0"/>
+      <geometry><cylinder radius="0.02" length="0.006"/></geometry>
+      <material name="frame_grey"/>
+    </visual>
+  </link>
   <link name="yoke">
     <inertial>
       <origin xyz="-0.00043869877 0.0 0.1069991" rpy="0 0 0"/>
       <mass value="0.26543241"/>
       <inertia ixx="0.00013368658" ixy="1.2784493e-07" ixz="-0.00012611901" iyy="0.00117659" iyz="7.4614746e-09" izz="0.0011491634"/>
     </inertial>
+    <visual>
+      <origin xyz="0.0 0.0 0.119" rpy="0.0 0.0 0.0"/>
+      <geometry><cylinder radius="0.004" length="0.22599999999999998"/></geometry>
+      <material name="frame_grey"/>
+    </visual>
   </link>
-  <link name="rcm"/>
+  <link name="rcm">
+    <visual>
+      <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0"/>
+      <geometry><sphere radius="0.003"/></geometry>
+      <material name="rcm_red"/>
+    </visual>
+  </link>
   <link name="parallelogram_link">
     <inertial>
       <origin xyz="0.019065226 0.0 -0.013909607" rpy="0 0 0"/>
       <mass value="0.03108984"/>
       <inertia ixx="1.5868697e-05" ixy="-0.0" ixz="9.0687898e-06" iyy="3.388e-05" iyz="-0.0" izz="1.8441303e-05"/>
     </inertial>
+    <visual>
+      <origin xyz="0.035 0.0 0.0" rpy="0.0 -0.0 0.0"/>
+      <geometry><box size="0.07 0.008 0.008"/></geometry>
+      <material name="link_blue"/>
+    </visual>
   </link>
   <link name="counterweight_arm">
     <inertial>
@@ -29,6 +65,16 @@
       <mass value="0.73163251"/>
       <inertia ixx="0.00078532905" ixy="-2.7852846e-07" ixz="1.9563811e-05" iyy="0.00021881" iyz="-4.6793288e-09" izz="0.00078669095"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.0393 0.0 0.0" rpy="0.0 -3.141592653589793 0.0"/>
+      <geometry><box size="0.0786 0.008 0.008"/></geometry>
+      <material name="weight_dark"/>
+    </visual>
+    <visual>
+      <origin xyz="-0.0786 0.0 0.0" rpy="1.5707963267948966 0.0 0.0"/>
+      <geometry><cylinder radius="0.018" length="0.03"/></geometry>
+      <material name="weight_dark"/>
+    </visual>
   </link>
   <link name="parallelogram_link_2">
     <inertial>
@@ -36,6 +82,11 @@
       <mass value="0.03049235"/>
       <inertia ixx="2.4802024e-05" ixy="-0.0" ixz="1.4997048e-05" iyy="3.369e-05" iyz="-0.0" izz="1.3797976e-05"/>
     </inertial>
+    <visual>
+      <origin xyz="0.046490678 0.0 0.009641954" rpy="0.0 -0.20449632882282504 0.0"/>
+      <geometry><box size="0.09496000037569081 0.008 0.008"/></geometry>
+      <material name="link_blue"/>
+    </visual>
   </link>
   <link name="tool_holder">
     <inertial>
@@ -43,6 +94,11 @@
       <mass value="0.1729787"/>
       <inertia ixx="0.00013145415" ixy="-8.2434719e-07" ixz="8.7520656e-05" iyy="0.00025152" iyz="-4.1853502e-08" izz="0.00014287585"/>
     </inertial>
+    <visual>
+      <origin xyz="0.0 0.0 0.0" rpy="0.0 0.8726646259971648 0.0"/>
+      <geometry><box size="0.016 0.016 0.04"/></geometry>
+      <material name="link_blue"/>
+    </visual>
   </link>
   <link name="coupler_a">
     <inertial>
@@ -50,6 +106,11 @@
       <mass value="0.03682429"/>
       <inertia ixx="1.0965377e-05" ixy="-0.0" ixz="-9.1110086e-06" iyy="8.556e-05" iyz="-0.0" izz="9.3834623e-05"/>
     </inertial>
+    <visual>
+      <origin xyz="0.0 0.0 0.081071094" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.008 0.008 0.162142188"/></geometry>
+      <material name="coupler_orange"/>
+    </visual>
   </link>
   <link name="coupler_b">
     <inertial>
@@ -57,6 +118,11 @@
       <mass value="0.02445166"/>
       <inertia ixx="8.7285456e-06" ixy="-0.0" ixz="-3.6261833e-06" iyy="3.252e-05" iyz="-0.0" izz="3.9941454e-05"/>
     </inertial>
+    <visual>
+      <origin xyz="0.0 0.0 0.052857474" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.008 0.008 0.105714948"/></geometry>
+      <material name="coupler_orange"/>
+    </visual>
   </link>
   <link name="insertion_carriage">
     <inertial>
@@ -64,10 +130,30 @@
       <mass value="0.06922699"/>
       <inertia ixx="5.0630849e-05" ixy="1.4797611e-08" ixz="-1.6999753e-05" iyy="6.194e-05" iyz="1.676397e-08" izz="1.5999151e-05"/>
     </inertial>
+    <visual>
+      <origin xyz="0.0 0.0 0.0" rpy="0.0 0.8726646259971648 0.0"/>
+      <geometry><box size="0.02 0.012 0.03"/></geometry>
+      <material name="link_blue"/>
+    </visual>
+    <visual>
+      <origin xyz="-0.08225671108990365 0.0 -0.01028460175498463" rpy="0.0 0.8726646259971648 0.0"/>
+      <geometry><cylinder radius="0.00045" length="0.032"/></geometry>
+      <material name="instrument_steel"/>
+    </visual>
+    <visual>
+      <origin xyz="-0.1328156443357562 0.0 -0.05270858399429623" rpy="0.0 0.8726646259971648 0.0"/>
+      <geometry><cylinder radius="0.006" length="0.1"/></geometry>
+      <material name="instrument_steel"/>
+    </visual>
   </link>
   <link name="instrument_tip"/>
-  <joint name="world_to_arash_base" type="fixed">
+  <joint name="world_to_base_link" type="fixed">
     <parent link="world"/>
+    <child link="base_link"/>
+    <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0"/>
+  </joint>
+  <joint name="base_link_to_arash_base" type="fixed">
+    <parent link="base_link"/>
     <child link="arash_base"/>
     <origin xyz="0.0 0.0 0.0" rpy="0.0 -1.5707963267948966 0.0"/>
   </joint>

@@ -245,3 +245,16 @@ def _resolve(mechanism_raw: dict, params_raw: dict) -> tuple[list[dict], float]:
         ]
         return bodies, float(params_raw.get("psi0", parent_psi0))
     return list(params_raw["bodies"]), float(params_raw["psi0"])
+
+
+def spec_tip_pose(q, mechanism_yaml: Path = MECHANISM_YAML) -> tuple[np.ndarray, np.ndarray]:
+    """The instrument tip in the base frame B, straight from the spec (eqs. 1-4): position
+    ``Ry(theta) (d u) + l1234 [s_theta, 0, c_theta]`` [m] and orientation
+    ``Ry(theta) Rz(phi) Ry(psi + alpha)``, with ``u`` the last column of the latter in M."""
+    geometry = yaml.safe_load(mechanism_yaml.read_text(encoding="utf-8"))["geometry"]
+    theta, alpha = geometry["theta"], geometry["alpha"]
+    l1234 = geometry["l1"] + geometry["l2"] + geometry["l3"] + geometry["l4"]
+    phi, psi, d = (float(v) for v in q)
+    in_m = rz(phi) @ ry(psi + alpha)
+    position = ry(theta) @ (d * in_m @ _EZ) + l1234 * np.array([np.sin(theta), 0.0, np.cos(theta)])
+    return position, ry(theta) @ in_m

@@ -32,6 +32,7 @@ setup(
             "bag_player = arash_control.session.bag_player:main",
             "session_report = arash_control.session.session_report:main",
             "recover_bag = arash_control.session.bag_recovery:main_recover",
+            "foxglove_bridge = arash_control.foxglove_bridge:main",
         ],
     },
 )

@@ -27,6 +27,7 @@ setup(
             "dynamics_node = arash_dynamics.dynamics_node:main",
             "validation_report = arash_dynamics.validation:main",
             "generate_urdf = arash_dynamics.urdf:main",
+            "state_publisher = arash_dynamics.state_publisher_node:main",
         ],
     },
 )

@@ -21,6 +21,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- pip: rosbags (0.11, pinned in ros_ws/requirements.txt; the session bags: arash_control.session)
        is not declared as an exec_depend: no rosdep key for it is relied on here. -->
+  <!-- pip: foxglove-sdk (ros_ws/foxglove.sh, arash_control.foxglove_bridge; imported as foxglove):
+       no rosdep key (ros-jazzy-foxglove-bridge is the C++ bridge, not this SDK). -->
 
   <test_depend>python3-pytest</test_depend>
 

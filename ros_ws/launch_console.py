@@ -33,7 +33,17 @@ import yaml  # noqa: E402
 from supervisor import LaunchError, Supervisor  # noqa: E402
 
 PYTHON = sys.executable
-STOP_ORDER = ["console", "driver", "controller", "dynamics", "recorder", "echo", "emulator"]
+STOP_ORDER = [
+    "console",
+    "driver",
+    "controller",
+    "dynamics",
+    "state_publisher",
+    "foxglove",
+    "recorder",
+    "echo",
+    "emulator",
+]
 BURNER = "while True: pass"
 
 
@@ -143,6 +153,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--no-dynamics", action="store_true", help="do not start the dynamics node"
+    )
+    parser.add_argument(
+        "--visualise",
+        action="store_true",
+        help="also start the state publisher: robot_description, /tf_static, /tf (RViz, "
+        "Foxglove; docs/visualisation.md)",
+    )
+    parser.add_argument(
+        "--foxglove",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="also serve the console to Foxglove on ws://127.0.0.1:PORT (implies --visualise)",
     )
     parser.add_argument(
         "--record", action="store_true", help="record a session bag into the run folder"
@@ -383,6 +406,35 @@ class ConsoleLaunch(Launch):
                     "--ros-args",
                     "-r",
                     f"__ns:={args.ns}",
+                ],
+                critical=False,
+                cpus=self.side_cpus,
+            )
+        if args.visualise or args.foxglove is not None:
+            sup.start(
+                "state_publisher",
+                [
+                    PYTHON,
+                    "-m",
+                    "arash_dynamics.state_publisher_node",
+                    "--ros-args",
+                    "-r",
+                    f"__ns:={args.ns}",
+                ],
+                critical=False,
+                cpus=self.side_cpus,
+            )
+        if args.foxglove is not None:
+            sup.start(
+                "foxglove",
+                [
+                    PYTHON,
+                    "-m",
+                    "arash_control.foxglove_bridge",
+                    "--port",
+                    str(args.foxglove),
+                    "--ns",
+                    args.ns,
                 ],
                 critical=False,
                 cpus=self.side_cpus,

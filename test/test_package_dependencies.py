@@ -38,6 +38,7 @@ ROSDEP_KEYS = {
     "mcap": "mcap",
     "mcap_ros2": "mcap-ros2-support",
     "nanobind": "python3-nanobind-dev",
+    "foxglove": "foxglove-sdk",
 }
 #: package.xml tags whose dependencies are there when the code runs.
 RUN_TAGS = ("depend", "exec_depend")

@@ -2,9 +2,9 @@
 
 ``python -m arash_dynamics.state_publisher_node --ros-args [-r __ns:=/arash]
 [-p publish_rate:=50.0] [-p frame_prefix:=] [-p urdf_file:=]`` (entry point
-``state_publisher``; launcher ``ros_ws/state_publisher.sh``; ``console.sh`` starts it unless
-``--no-state-publisher``). What ``robot_state_publisher`` (C++, not available here) does, from
-the same URDF, in Python (:class:`~arash_dynamics.urdf_tree.UrdfTree`):
+``state_publisher``; ``ros_ws/console.sh --visualise`` starts it beside the console). What
+``robot_state_publisher`` (C++, not available here) does, from the same URDF, in Python
+(:class:`~arash_dynamics.urdf_tree.UrdfTree`):
 
 - ``robot_description`` (``std_msgs/String``, in the node's namespace, reliable, transient local,
   depth 1): the URDF text of ``urdf_file`` (default: ``config/arash.urdf``), once;

@@ -1,16 +1,21 @@
 #!/usr/bin/env bash
 # Build the project's environment: a virtual environment at .venv/ in the repository root with the
-# pinned packages of ros_ws/requirements.txt and the three arash_* packages installed editable.
+# pinned packages of ros_ws/requirements.txt, the interface packages of interfaces/ (crtk_msgs,
+# tf2_msgs: built with rosidl from the wheels) and the three arash_* packages installed editable.
 # Idempotent: it does nothing when .venv is up to date with requirements.txt (a stamp file says so).
 # Usage: ros_ws/setup.sh [--force]
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="$repo/.venv"
 stamp="$venv/.arash-setup-stamp"
-# The stamp covers what the environment is built from, the native core's sources included.
+# The interface packages: each is built by CMake (rosidl) through scikit-build-core.
+interface_packages=(crtk_msgs tf2_msgs)
+# The stamp covers what the environment is built from, the native core's and the interface
+# packages' sources included (their build folders are not sources).
 want="$(cat "$repo/ros_ws/requirements.txt" "$repo/ros_ws/setup.sh" "$repo"/arash_dynamics/setup.py \
   "$repo"/arash_control/setup.py "$repo"/arash_driver/pyproject.toml "$repo"/arash_driver/CMakeLists.txt \
-  $(find "$repo/arash_driver/native" -type f | LC_ALL=C sort) | sha256sum | cut -d' ' -f1)"
+  $(find "$repo/arash_driver/native" -type f | LC_ALL=C sort) \
+  $(find "$repo/interfaces" -path '*/build' -prune -o -type f -print | LC_ALL=C sort) | sha256sum | cut -d' ' -f1)"
 
 if [[ "${1:-}" != "--force" && -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
   exit 0
@@ -62,7 +67,19 @@ echo "setup: building and installing arash_driver with its native core (editable
   echo "setup: building arash_driver's native core failed; see the compiler messages above" >&2
   exit 1
 }
-"$venv/bin/python" -c 'import rclpy, pinocchio, rosbags, arash_dynamics, arash_driver, arash_driver._native, arash_control' || {
+# rosidl generates each interface package's C type support and Python package from its
+# definitions (the C++ ones are left out here: interfaces/cmake/ros_wheels.cmake); the wheel
+# installs them into the venv's prefix beside the ROS 2 wheels. Rebuilt incrementally in
+# interfaces/<pkg>/build/ (about 2 minutes each the first time).
+for package in "${interface_packages[@]}"; do
+  echo "setup: building and installing the interface package $package (rosidl)" >&2
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation --no-deps \
+    "$repo/interfaces/$package" || {
+    echo "setup: building the interface package $package failed; see the messages above" >&2
+    exit 1
+  }
+done
+"$venv/bin/python" -c 'import rclpy, pinocchio, rosbags, arash_dynamics, arash_driver, arash_driver._native, arash_control, crtk_msgs.msg, tf2_msgs.msg' || {
   echo "setup: the environment does not import; see the messages above" >&2
   exit 1
 }

@@ -52,8 +52,17 @@ if [[ $reuse == 0 || ! -x "$venv/bin/python" ]]; then
   "$python" -m venv "$venv"
   echo "colcon_check: installing colcon, the ament wheels and ros_ws/requirements.txt into $venv" >&2
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
-    -r "$repo/ros_ws/requirements-colcon.txt" -r "$repo/ros_ws/requirements.txt" ||
-    fail "pip install into the fresh venv"
+    -r "$repo/ros_ws/requirements.txt" || fail "pip install -r ros_ws/requirements.txt"
+  # Second, so that its pins win (setuptools: see the file).
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
+    -r "$repo/ros_ws/requirements-colcon.txt" || fail "pip install -r ros_ws/requirements-colcon.txt"
+  # A lab's ROS install has tf2_msgs (and a dVRK workspace crtk_msgs); here they are built into
+  # the venv the way ros_ws/setup.sh builds them (interfaces/README.md), from the fresh clone.
+  for package in crtk_msgs tf2_msgs; do
+    echo "colcon_check: building the interface package $package into $venv (rosidl)" >&2
+    "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation \
+      --no-deps "$work/ws/src/arash-console/interfaces/$package" || fail "building $package"
+  done
 fi
 venv_done=$(date +%s)
 
@@ -65,7 +74,10 @@ export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 cd "$work/ws"
 echo "colcon_check: colcon build --symlink-install in $work/ws" >&2
 build_start=$(date +%s)
+# The interface packages come from the install above, as from /opt/ros/jazzy on a lab machine
+# (interfaces/README.md: skip ours where ROS has them).
 colcon build --symlink-install --event-handlers console_cohesion+ \
+  --packages-skip crtk_msgs tf2_msgs \
   --cmake-args -DPython_EXECUTABLE="$venv/bin/python" > "$work/colcon_build.log" 2>&1 || {
   tail -40 "$work/colcon_build.log" >&2
   fail "colcon build (log: $work/colcon_build.log; --keep keeps it)"

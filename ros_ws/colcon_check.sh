@@ -74,10 +74,11 @@ export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 cd "$work/ws"
 echo "colcon_check: colcon build --symlink-install in $work/ws" >&2
 build_start=$(date +%s)
-# The interface packages come from the install above, as from /opt/ros/jazzy on a lab machine
-# (interfaces/README.md: skip ours where ROS has them).
+# The interface packages come from the install above, as from /opt/ros/jazzy on a lab machine:
+# ours are ignored (--packages-ignore: as if not in the workspace, so that the dependency is the
+# underlay's; --packages-skip would still resolve it to the workspace's unbuilt copy and fail).
 colcon build --symlink-install --event-handlers console_cohesion+ \
-  --packages-skip crtk_msgs tf2_msgs \
+  --packages-ignore crtk_msgs tf2_msgs \
   --cmake-args -DPython_EXECUTABLE="$venv/bin/python" > "$work/colcon_build.log" 2>&1 || {
   tail -40 "$work/colcon_build.log" >&2
   fail "colcon build (log: $work/colcon_build.log; --keep keeps it)"

@@ -17,6 +17,7 @@ import pytest
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
+from tf2_msgs.msg import TFMessage
 
 from arash_control import bagio
 from foxglove_client import FoxgloveClient
@@ -42,8 +43,9 @@ node = Node("fox_load")
 qos = qos_with_depth(STREAM_QOS, 1000)
 topics = [f"{ns}/measured_js", f"{ns}/setpoint_js", f"{ns}/servo_jf"]
 pubs = [node.create_publisher(JointState, t, qos) for t in topics]
-latched = node.create_publisher(String, f"{ns}/robot_description", LATCHED_QOS)
-latched.publish(String(data="<robot name='latched'/>"))
+if len(sys.argv) < 4:  # argv[3] "nolatched": the state publisher owns robot_description
+    latched = node.create_publisher(String, f"{ns}/robot_description", LATCHED_QOS)
+    latched.publish(String(data="<robot name='latched'/>"))
 print("READY", flush=True)
 signal.sigwait({signal.SIGUSR1})
 def one(i):
@@ -165,3 +167,61 @@ def test_bad_arguments_and_a_port_in_use_exit_2(tmp_path):
         )
         assert wait_for(lambda: not process.alive(), 90), process.output()
         assert process.stop() == 2 and "cannot serve" in process.output()
+
+
+def test_the_console_for_the_3d_panel_robot_description_and_tf(bridge, tmp_path):
+    """What Foxglove's 3D panel needs: the URDF on robot_description and the frames on /tf and
+    /tf_static, from the state publisher, through the bridge to a late client."""
+    process, url = bridge
+    states = ManagedProcess(
+        [
+            sys.executable,
+            "-P",
+            "-m",
+            "arash_dynamics.state_publisher_node",
+            "--ros-args",
+            "-r",
+            f"__ns:={NS}",
+        ],
+        tmp_path / "state_publisher.log",
+    )
+    publisher = ManagedProcess(
+        [sys.executable, "-P", "-c", PUBLISHER, NS, "60000", "nolatched"],
+        tmp_path / "publisher.log",
+    )
+    topics = [f"{NS}/robot_description", "/tf_static", "/tf"]
+    client = None
+    try:
+        assert wait_for(lambda: "READY" in publisher.output(), 60), publisher.output()
+        publisher.signal(signal.SIGUSR1)  # measured_js at 1 kHz (stopped below): /tf follows
+        client = FoxgloveClient(url)
+        assert client.wait_for(lambda: set(topics) <= set(client.channels), 60), (
+            client.channels.keys(),
+            states.output(),
+            process.output(),
+        )
+        assert client.channels["/tf"]["schemaName"] == "tf2_msgs/msg/TFMessage"
+        client.subscribe(*topics)
+        assert client.wait_for(lambda: all(client.messages.get(t) for t in topics), 30), (
+            {t: len(client.messages.get(t, [])) for t in topics},
+            process.output(),
+        )
+    finally:
+        if client is not None:
+            client.close()
+        publisher.signal(signal.SIGUSR1)
+        publisher.stop()
+        states.stop()
+    description = deserialize_message(client.messages[topics[0]][-1].payload, String).data
+    assert description == (REPO / "config" / "arash.urdf").read_text(encoding="utf-8")
+    static = deserialize_message(client.messages["/tf_static"][-1].payload, TFMessage)
+    assert {t.child_frame_id for t in static.transforms} >= {"base_link", "instrument_tip"}
+    moving = deserialize_message(client.messages["/tf"][-1].payload, TFMessage)
+    assert {t.child_frame_id for t in moving.transforms} == {
+        "yoke",
+        "parallelogram_link",
+        "coupler_a",
+        "coupler_b",
+        "insertion_carriage",
+    }
+    assert process.stop() == 0

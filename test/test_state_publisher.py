@@ -119,7 +119,8 @@ def start_publisher(tmp_path, ns: str, *params: str) -> ManagedProcess:
 @pytest.mark.parametrize("prefix", ["", "arash2/"])
 def test_the_tip_frame_from_tf_is_the_forward_kinematics_of_its_sample(tmp_path, listener, prefix):
     ns, probe = listener
-    process = start_publisher(tmp_path, ns, "publish_rate:=100.0", f"frame_prefix:={prefix}")
+    params = ["publish_rate:=100.0"] + ([f"frame_prefix:={prefix}"] if prefix else [])
+    process = start_publisher(tmp_path, ns, *params)
     try:
         assert wait_for(lambda: probe.description and probe.static, 60), process.output()
         # robot_description: the URDF of config/, and Pinocchio builds a model from it.
@@ -168,6 +169,7 @@ def test_the_tip_frame_from_tf_is_the_forward_kinematics_of_its_sample(tmp_path,
         position, rotation = spec_tip_pose(samples[stamp])
         worst = max(worst, float(np.abs(tip[:3, 3] - R_WORLD_B @ position).max()))
         np.testing.assert_allclose(tip[:3, :3], R_WORLD_B @ rotation, atol=1e-9)
+    print(f"tip from /tf against the spec's FK: worst {worst:.2e} m over {len(tf)} /tf")
     assert worst < 1e-6, f"tip from /tf off the spec's forward kinematics by {worst * 1e6:.3f} um"
     # Each /tf is one sample (the newest when the timer ran), never the same twice.
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)

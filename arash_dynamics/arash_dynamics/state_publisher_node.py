@@ -44,7 +44,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
-from .config import ConfigError, config_dir
+from .config import JOINT_NAMES, ConfigError, config_dir
 from .ros_common import (
     DEFAULT_NAMESPACE,
     EXECUTOR_NAMES,
@@ -55,6 +55,7 @@ from .ros_common import (
     parse_joint_state,
     shut_down_under_us,
     spin,
+    stamp_to_ns,
 )
 from .urdf_tree import Joint, UrdfError, UrdfTree, quaternion_xyzw
 
@@ -184,14 +185,15 @@ class StatePublisherNode(Node):
         if msg is None:
             return
         try:
-            stamp_ns, q, _, _ = parse_joint_state(msg)
+            q = parse_joint_state(msg)["position"]
         except JointStateError:
             self.skipped += 1
             return
+        stamp_ns = stamp_to_ns(msg.header.stamp)
         if stamp_ns == self._last_stamp_ns:
             return
         self._last_stamp_ns = stamp_ns
-        positions = dict(zip(("phi", "psi", "d"), (float(v) for v in q)))
+        positions = dict(zip(JOINT_NAMES, (float(v) for v in q)))
         self._tf_pub.publish(
             TFMessage(
                 transforms=[

@@ -30,6 +30,9 @@ def _ns(tag: str) -> str:
     return f"/playtest_{tag}_{os.getpid()}"
 
 
+UNINSTALLED_TYPE = "statistics_msgs/msg/MetricsMessage"
+
+
 def build_bag(path, ns: str, *, garbage: int = 0, uninstalled: int = 0) -> list[int]:
     """A bag whose receive order differs from its header order: every pair of measured_js
     samples arrives swapped. Returns the header stamps in receive order."""
@@ -67,15 +70,25 @@ def build_bag(path, ns: str, *, garbage: int = 0, uninstalled: int = 0) -> list[
         for i in range(garbage):
             bag.write(f"{ns}/measured_js", base + N * 1_000_000 + i, good[: len(good) // 2])
         if uninstalled:
-            bag.add_topic(f"{ns}/tf", "tf2_msgs/msg/TFMessage", [bagio.make_qos()])
-            empty_tf = bytes(
+            # A Jazzy type that no wheel here installs (tf2_msgs was one until setup built it).
+            types = bagio.TYPESTORE.types
+            bag.add_topic(f"{ns}/metrics", UNINSTALLED_TYPE, [bagio.make_qos()])
+            zero = types["builtin_interfaces/msg/Time"](sec=0, nanosec=0)
+            empty = bytes(
                 bagio.TYPESTORE.serialize_cdr(
-                    bagio.TYPESTORE.types["tf2_msgs/msg/TFMessage"](transforms=[]),
-                    "tf2_msgs/msg/TFMessage",
+                    types[UNINSTALLED_TYPE](
+                        measurement_source_name="",
+                        metrics_source="",
+                        unit="",
+                        window_start=zero,
+                        window_stop=zero,
+                        statistics=[],
+                    ),
+                    UNINSTALLED_TYPE,
                 )
             )
             for i in range(uninstalled):
-                bag.write(f"{ns}/tf", base + i * 1_000_000, empty_tf)
+                bag.write(f"{ns}/metrics", base + i * 1_000_000, empty)
     return stamps
 
 
@@ -113,7 +126,7 @@ def test_order_remap_and_topic_filter(tmp_path, ros_node, order):
             "0.2",
             "--topics",
             f"{ns}/measured_js",
-            f"{ns}/tf",
+            f"{ns}/metrics",
             "--remap",
             f"{ns}/measured_js:={ns}/replayed_js",
             "--wait-subscribers",
@@ -138,7 +151,7 @@ def test_order_remap_and_topic_filter(tmp_path, ros_node, order):
     assert f"{ns}/measured_js: {N}" in out
     assert "skipped 8 messages that could not be decoded" in out
     assert f"{ns}/measured_js: not a valid sensor_msgs/msg/JointState: 5" in out
-    assert f"{ns}/tf: type tf2_msgs/msg/TFMessage not installed: 3" in out
+    assert f"{ns}/metrics: type {UNINSTALLED_TYPE} not installed: 3" in out
 
 
 @pytest.mark.ros

@@ -46,8 +46,9 @@ TOPIC_TYPE_HASH_KEY = "topic_type_hash"
 ROS_DISTRO = "jazzy"
 STORAGE_CHOICES = ("mcap", "sqlite3")
 DEFAULT_STORAGE = "mcap"
-#: Longest time written data may stay in memory (s) once out of the reorder window.
-DEFAULT_FLUSH_PERIOD = 0.5
+#: Longest time written data may stay in memory (s) once out of the reorder window (0.25 s: with
+#: the window, a kill loses at most the 0.5 s it lost before the window).
+DEFAULT_FLUSH_PERIOD = 0.25
 #: How long (s of log time) the writer holds a message so that older ones arriving later (the
 #: core's batches, a stalled callback) are written before it: the file stays in log-time order.
 #: A SIGKILL loses at most the newest DEFAULT_FLUSH_PERIOD + DEFAULT_REORDER_WINDOW.

@@ -21,7 +21,8 @@
   core received is in the bag, in order, whatever DDS or this process's scheduling did; the
   bag's ``core_stream`` custom data says so and gives the counts.
 - SIGINT/SIGTERM close the bag (``metadata.yaml`` written); after SIGKILL at most
-  ``flush_period`` (0.5 s) is lost and ``ros_ws/recover_bag.sh DIR`` rebuilds the bag. A write
+  ``flush_period`` + the writer's reorder window (0.25 + 0.25 s) is lost and
+  ``ros_ws/recover_bag.sh DIR`` rebuilds the bag. A write
   error (disk full) stops the recorder with exit code 1 and a message; what was written is kept.
 
 Prints ``RECORDER READY bag=<folder>`` on stdout once the bag is open.

@@ -61,6 +61,8 @@ ROLES: Mapping[str, tuple[str, ...]] = {
     "floor_host": ("core",),  # the benchmark's compiled host with no ROS, where the core would be
     "dynamics": (),
     "recorder": (),
+    "state_publisher": (),  # robot_description and /tf (docs/visualisation.md)
+    "foxglove": (),  # the Foxglove bridge
 }
 #: Roles whose threads are the board's, the rest are the host's.
 BOARD_ROLES = ("emulator",)

@@ -17,6 +17,10 @@ want="$(cat "$repo/ros_ws/requirements.txt" "$repo/ros_ws/setup.sh" "$repo"/aras
   $(find "$repo/arash_driver/native" "$repo/arash_driver/tools" -type f | LC_ALL=C sort) \
   $(find "$repo/interfaces" -path '*/build' -prune -o -type f -print | LC_ALL=C sort) | sha256sum | cut -d' ' -f1)"
 
+# One set-up at a time: scripts that tests start call this too, and two builds of one package
+# into one venv at once break each other. The lock is released when this script exits.
+exec 9>"$repo/.setup.lock"
+flock 9
 if [[ "${1:-}" != "--force" && -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
   exit 0
 fi

@@ -54,3 +54,15 @@
     core_cpu: -1
     lock_memory: true
     slow_answer_threshold: 0.0005  # s: a core answer (STATE in to COMMAND out) slower than this is traced with its phases (stats.json "slow_answers")
+    # The CRTK face (docs/crtk.md). A CRTK client's servo_jf (no names) or servo_cf is taken by
+    # arrival, not by its stamp: it stands for crtk_command_timeout after it arrived (a Python
+    # client at 200 Hz sends every 5 ms), when its stamp lies within crtk_stamp_window of the
+    # newest sample's.
+    crtk_command_timeout: 0.1    # s (lock-step: 100 ticks)
+    crtk_stamp_window: 1.0       # s
+    crtk_rate: 250.0             # Hz: measured_cp, measured_cv, measured_cf from the newest sample (0: none)
+    model_params: "cad"          # the model of measured_cp/cv/cf and servo_cf/cp: cad, identified or a file
+    # move_jp/move_cp (carried out by the controller's follow mode): done, not busy, with the
+    # joints within this of the goal and at rest; a move not done within the timeout ends.
+    crtk_move_tolerance: [0.002, 0.002, 0.0002]   # rad, rad, m
+    crtk_move_timeout: 10.0      # s

@@ -16,7 +16,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from std_msgs.msg import String
+from crtk_msgs.msg import OperatingState
 from std_srvs.srv import Trigger
 
 from arash_dynamics.ros_common import (
@@ -43,7 +43,9 @@ class ConsoleMonitor:
         self.node = Node("launch_monitor", namespace=self.namespace, context=self._context)
         self._executor = SingleThreadedExecutor(context=self._context)
         self._executor.add_node(self.node)
-        self.node.create_subscription(String, TOPIC_OPERATING_STATE, self._on_state, LATCHED_QOS)
+        self.node.create_subscription(
+            OperatingState, TOPIC_OPERATING_STATE, self._on_state, LATCHED_QOS
+        )
         self.node.create_subscription(
             DiagnosticArray, TOPIC_DIAGNOSTICS, self._on_diagnostics, MODEL_QOS
         )
@@ -78,11 +80,11 @@ class ConsoleMonitor:
             rclpy.try_shutdown(context=self._context)
 
     # ------------------------------------------------------------------ callbacks
-    def _on_state(self, msg: String) -> None:
-        if msg.data != self.operating_state:
-            self._say(f"operating_state: {msg.data}")
-            self.state_history.append((time.time(), msg.data))
-        self.operating_state = msg.data
+    def _on_state(self, msg: OperatingState) -> None:
+        if msg.state != self.operating_state:
+            self._say(f"operating_state: {msg.state}")
+            self.state_history.append((time.time(), msg.state))
+        self.operating_state = msg.state
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         prefix = self.namespace.strip("/")

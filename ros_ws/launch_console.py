@@ -383,6 +383,9 @@ class ConsoleLaunch(Launch):
                     "--ros-args",
                     "-r",
                     f"__ns:={args.ns}",
+                    # the driver's CRTK face publishes measured_cp (docs/crtk.md)
+                    "-p",
+                    "publish_measured_cp:=false",
                 ],
                 critical=False,
                 cpus=self.side_cpus,

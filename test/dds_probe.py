@@ -16,7 +16,7 @@ import time
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from crtk_msgs.msg import OperatingState
 
 from arash_dynamics.ros_common import (
     LATCHED_QOS,
@@ -45,8 +45,8 @@ def main() -> int:
         STREAM_QOS,
     )
     measured = node.create_publisher(JointState, f"{options.ns}/measured_js", STREAM_PUBLISHER_QOS)
-    state = node.create_publisher(String, f"{options.ns}/operating_state", LATCHED_QOS)
-    state.publish(String(data="ENABLED"))
+    state = node.create_publisher(OperatingState, f"{options.ns}/operating_state", LATCHED_QOS)
+    state.publish(OperatingState(state="ENABLED"))
     deadline = time.monotonic() + options.connect_timeout
     while (
         measured.get_subscription_count() == 0

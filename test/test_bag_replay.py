@@ -131,7 +131,7 @@ def test_fixture_is_a_console_session():
     assert size < 2_000_000
     config = yaml.safe_load(info.custom_data["controller_config"])
     assert config["mode"] == "track" and config["trajectory"] == "tracking"
-    states = [bagio.deserialize(m).data for m in bagio.iter_raw(bag, [f"{NS}/operating_state"])]
+    states = [bagio.deserialize(m).state for m in bagio.iter_raw(bag, [f"{NS}/operating_state"])]
     assert "ENABLED" in states
 
 
@@ -247,7 +247,7 @@ def test_controller_rebuilt_from_the_bag_reproduces_servo_jf_in_lock_step(tmp_pa
     a time (publish one measured_js, wait for its servo_jf), compare with the recorded servo_jf."""
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import String
+    from crtk_msgs.msg import OperatingState
 
     from arash_dynamics.ros_common import LATCHED_QOS, STREAM_QOS, make_joint_state
 
@@ -283,7 +283,7 @@ def test_controller_rebuilt_from_the_bag_reproduces_servo_jf_in_lock_step(tmp_pa
         QoSProfile(depth=1000),
     )
     publish_measured = node.create_publisher(JointState, f"{ns}/measured_js", STREAM_QOS)
-    publish_state = node.create_publisher(String, f"{ns}/operating_state", LATCHED_QOS)
+    publish_state = node.create_publisher(OperatingState, f"{ns}/operating_state", LATCHED_QOS)
     controller = ManagedProcess(
         module_cmd(
             "arash_control.controller_node",
@@ -307,7 +307,7 @@ def test_controller_rebuilt_from_the_bag_reproduces_servo_jf_in_lock_step(tmp_pa
             60,
             spin=spin,
         ), log(controller)
-        publish_state.publish(String(data="ENABLED"))
+        publish_state.publish(OperatingState(state="ENABLED"))
         assert wait_for(lambda: "console ENABLED" in log(controller), 30, spin=spin), log(
             controller
         )

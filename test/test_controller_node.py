@@ -26,7 +26,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter, parameter_value_to_python  # noqa: E402
 from rclpy.qos import ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
+from crtk_msgs.msg import OperatingState  # noqa: E402
 
 from arash_control.controller import Sample  # noqa: E402
 from arash_dynamics import ConsoleModel  # noqa: E402
@@ -103,7 +103,7 @@ class Probe:
             JointState, f"{NS}/setpoint_js", self.setpoint_js.append, STREAM_QOS
         )
         self.measured = node.create_publisher(JointState, f"{NS}/measured_js", STREAM_QOS)
-        self.state = node.create_publisher(String, f"{NS}/operating_state", LATCHED_QOS)
+        self.state = node.create_publisher(OperatingState, f"{NS}/operating_state", LATCHED_QOS)
         self.servo_jp = node.create_publisher(JointState, f"{NS}/servo_jp", STREAM_QOS)
         self.set_client = node.create_client(SetParameters, f"{NS}/controller/set_parameters")
         self.get_client = node.create_client(GetParameters, f"{NS}/controller/get_parameters")
@@ -174,7 +174,7 @@ def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(prob
     model = ConsoleModel.load("cad")
     with managed(node_cmd("-p", "mode:=gravity"), tmp_path / "controller.log") as process:
         probe.connect()
-        probe.state.publish(String(data="ENABLED"))
+        probe.state.publish(OperatingState(state="ENABLED"))
         wait_log(probe, process, "console ENABLED")
 
         # gravity: one servo_jf per sample, same stamp; after the 0.2 s fade the model's g(q)
@@ -237,13 +237,13 @@ def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(prob
         np.testing.assert_allclose(probe.wait_setpoint(699).position, target, atol=1e-4)
 
         # not enabled: nothing is commanded
-        probe.state.publish(String(data="DISABLED"))
+        probe.state.publish(OperatingState(state="DISABLED"))
         wait_log(probe, process, "console DISABLED")
         probe.measured.publish(make_joint_state(700 * MS, position=REST, velocity=[0, 0, 0]))
         wait_log(
             probe, process, "console DISABLED: not commanding"
         )  # sample 700 seen, not commanded
-        probe.state.publish(String(data="ENABLED"))
+        probe.state.publish(OperatingState(state="ENABLED"))
         wait_log(probe, process, "console ENABLED (was DISABLED)")
         probe.exchange(701)
         assert 700 * MS not in probe.stamps(probe.servo_jf)

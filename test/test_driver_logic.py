@@ -1792,6 +1792,7 @@ class NewRuleOracle(driver_oracle.DriverCore):
             "backlog_skipped": 0,  # the core loop's counters, not the logic's
             "external_waits": 0,
             "external_wait_timeouts": 0,
+            "crtk_efforts": 0,  # the random streams send no CRTK effort (test_crtk.py does)
             "external_reused": self.external_reused,
             "faults": dict(s.faults),
             "freshness": dict(freshness),

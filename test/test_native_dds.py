@@ -56,6 +56,8 @@ def random_joint_state(rng: np.random.Generator) -> JointState:
         names = names + ["phi"]
     elif kind < 0.18:
         names[1] = names[0]
+    elif kind < 0.26:
+        names = []  # as CRTK clients send commands
     msg.name = [str(n) for n in names]
     for field in FIELDS:
         length = int(rng.choice([0, 3, 3, 3, 3, 2, 4]))
@@ -68,16 +70,21 @@ def random_joint_state(rng: np.random.Generator) -> JointState:
     return msg
 
 
-def test_native_decoder_agrees_with_parse_joint_state():
+@pytest.mark.parametrize("allow_unnamed", [False, True])
+def test_native_decoder_agrees_with_parse_joint_state(allow_unnamed):
+    """The native decoder and parse_joint_state agree on 3000 random messages, with and without
+    CRTK's unnamed commands allowed (servo_jf allows them)."""
     rng = np.random.default_rng(20261216)
-    verdicts = {"ok": 0, "refused": 0}
+    verdicts = {"ok": 0, "refused": 0, "unnamed": 0}
     for _ in range(3000):
         msg = random_joint_state(rng)
         required = tuple(f for f in FIELDS if rng.random() < 0.4)
         flags = sum(FLAGS[f] for f in required)
-        ok, error, fields = _native.dds.decode_joint_state(serialize_message(msg), flags)
+        ok, error, fields = _native.dds.decode_joint_state(
+            serialize_message(msg), flags, allow_unnamed
+        )
         try:
-            expected = parse_joint_state(msg, require=required)
+            expected = parse_joint_state(msg, require=required, allow_unnamed=allow_unnamed)
         except JointStateError as exc:
             verdicts["refused"] += 1
             assert not ok, f"native accepted what parse_joint_state refused ({exc}): {msg}"
@@ -86,12 +93,15 @@ def test_native_decoder_agrees_with_parse_joint_state():
             continue
         verdicts["ok"] += 1
         assert ok, f"native refused ({error}) what parse_joint_state accepted: {msg}"
+        assert fields["named"] == bool(msg.name)
+        verdicts["unnamed"] += not msg.name
         assert fields["stamp_ns"] == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
         for name in FIELDS:
             assert (name in fields) == (name in expected), name
             if name in expected:
                 np.testing.assert_array_equal(fields[name], expected[name])
-    assert min(verdicts.values()) > 300, verdicts  # both branches exercised
+    assert min(verdicts["ok"], verdicts["refused"]) > 300, verdicts  # both branches exercised
+    assert (verdicts["unnamed"] > 50) == allow_unnamed, verdicts
 
 
 def test_native_decoder_refuses_undecodable_bytes():

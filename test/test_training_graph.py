@@ -57,7 +57,7 @@ def run_training(run_dir: Path, *extra: str, seconds: float = 5.0) -> dict:
         data, model=ConsoleModel.load("identified"), settings=settings
     )
     states = {
-        role: [deserialize(m).data for m in iter_raw(bag, [f"/{role}/operating_state"])]
+        role: [deserialize(m).state for m in iter_raw(bag, [f"/{role}/operating_state"])]
         for role in ROLES
     }
     return {

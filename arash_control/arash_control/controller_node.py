@@ -8,10 +8,10 @@ with names ``phi, psi, d`` unless said otherwise:
 
 - subscribes ``measured_js`` (``STREAM_QOS``; position and velocity required), unless the node is
   built with ``subscribe_measured=False`` (in-process use: call :meth:`ControllerNode.on_sample`);
-- subscribes ``operating_state`` (``std_msgs/String``, ``LATCHED_QOS``): the controller commands
-  only while it reads ``ENABLED``;
-- subscribes ``servo_jp`` (``STREAM_QOS``; position, optional velocity): the stream ``follow``
-  tracks;
+- subscribes ``operating_state`` (``crtk_msgs/OperatingState``, ``LATCHED_QOS``): the
+  controller commands only while its ``state`` reads ``ENABLED``;
+- subscribes ``servo_jp`` (``STREAM_QOS``; position, optional velocity; without names, as a
+  CRTK client sends it, in ``phi, psi, d`` order): the stream ``follow`` tracks;
 - publishes ``servo_jf`` (``STREAM_PUBLISHER_QOS``): effort [N m, N m, N], ``header.stamp`` = the stamp of
   the ``measured_js`` it was computed from; one per sample while commanding, none otherwise;
 - publishes ``setpoint_js`` (``STREAM_PUBLISHER_QOS``): desired position and velocity, ``header.stamp`` =
@@ -62,7 +62,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from crtk_msgs.msg import OperatingState
 
 
 from arash_dynamics.config import ConfigError, check_number
@@ -320,7 +320,7 @@ class ControllerNode(Node):
                 JointState, self._topic(TOPIC_SETPOINT_JS), STREAM_PUBLISHER_QOS
             )
         self.create_subscription(
-            String,
+            OperatingState,
             self._topic(TOPIC_OPERATING_STATE),
             self._on_operating_state,
             LATCHED_QOS,
@@ -566,16 +566,17 @@ class ControllerNode(Node):
             )
         )
 
-    def _on_operating_state(self, msg: String) -> None:
+    def _on_operating_state(self, msg: OperatingState) -> None:
+        state = msg.state
         if self.loop is not None:
-            self.loop.set_operating_state(msg.data)
-        if msg.data != self._operating_state:
-            self.get_logger().info(f"console {msg.data} (was {self._operating_state})")
-        self._operating_state = msg.data
+            self.loop.set_operating_state(state)
+        if state != self._operating_state:
+            self.get_logger().info(f"console {state} (was {self._operating_state})")
+        self._operating_state = state
 
     def _on_servo_jp(self, msg: JointState) -> None:
         try:
-            fields = parse_joint_state(msg, require=("position",))
+            fields = parse_joint_state(msg, require=("position",), allow_unnamed=True)
             with self._lock:
                 self.core.set_follow_target(
                     fields["position"], fields.get("velocity"), self._last_stamp_ns

@@ -20,9 +20,11 @@ node only configures it and talks to it through its rings:
 
 Topics (relative to the namespace): ``measured_js`` (JointState, STREAM_PUBLISHER_QOS with a
 history of ``measured_js_history``), ``servo_jf`` (in: JointState, efforts only, STREAM_QOS),
-``operating_state`` (String, LATCHED_QOS), ``buttons`` (Joy, buttons = [handle, pedal],
-EVENT_QOS), ``/diagnostics``. Services: ``enable``, ``disable``, ``reset_fault``
-(std_srvs/Trigger).
+``operating_state`` (crtk_msgs/OperatingState, LATCHED_QOS), ``buttons`` (Joy, buttons =
+[handle, pedal], EVENT_QOS), ``/diagnostics``. Services: ``enable``, ``disable``, ``reset_fault``
+(std_srvs/Trigger). The CRTK face (:mod:`arash_driver.crtk_face`, docs/crtk.md):
+``operating_state``, ``state_command``, ``measured_cp``/``cv``/``cf``, ``servo_cf``; a
+``servo_jf`` without names is a CRTK effort, taken by arrival.
 """
 
 from __future__ import annotations
@@ -45,24 +47,22 @@ from rclpy.service import Service
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState, Joy
-from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from arash_dynamics.config import ConfigError
+from arash_dynamics.crtk import interval_statistics
 from arash_dynamics.ros_common import (
     histogram_percentiles_us,
     raise_dds_threads,
     hand_over_gil_often,
     EVENT_QOS,
     EXECUTOR_NAMES,
-    LATCHED_QOS,
     STREAM_PUBLISHER_QOS,
     STREAM_QOS,
     TOPIC_BUTTONS,
     TOPIC_DIAGNOSTICS,
     TOPIC_MEASURED_JS,
     TOPIC_MEASURED_JS_CONTROL,
-    TOPIC_OPERATING_STATE,
     TOPIC_SERVO_JF,
     TOPIC_SETPOINT_JS,
     JointStateError,
@@ -76,6 +76,7 @@ from arash_dynamics.ros_common import (
 )
 
 from . import _native
+from .crtk_face import CrtkFace
 from .protocol import BUTTON_HANDLE, BUTTON_PEDAL
 from .run_log import SampleLog
 from .settings import (
@@ -86,6 +87,8 @@ from .settings import (
     default_parameters,
 )
 
+#: period_statistics (dVRK): the core's own period and compute-time figures, at diagnostics_period.
+TOPIC_PERIOD_STATISTICS = "period_statistics"
 #: Sample records a ring holds: 65 s at 1 kHz, longer than any Python stall worth surviving.
 SAMPLE_RING_CAPACITY = 1 << 16
 _BATCH = 1024  # records taken from a ring at once
@@ -176,8 +179,9 @@ class DriverNode(LifecycleNode):
         self._stop = threading.Event()
         self._last_buttons: int | None = None
         self._latest: dict[str, Any] = {}
-        self._pub_measured = self._pub_state = self._pub_buttons = self._pub_diag = None
+        self._pub_measured = self._pub_buttons = self._pub_diag = self._pub_period = None
         self._pub_servo = self._pub_setpoint = None
+        self._crtk: CrtkFace | None = None
         self._entities: list[Any] = []
         self._dds: Any = None  # _native.dds.DriverDds with native_dds
         # efforts the native servo_jf thread could not queue (reported)
@@ -189,7 +193,7 @@ class DriverNode(LifecycleNode):
         self.final_slow_answers: dict[str, Any] | None = None
         self._recent = {
             name: _RecentValues(_LATENCY_WINDOW)
-            for name in ("receive_to_send", "wakeup", "receive_to_publish", "freshness")
+            for name in ("receive_to_send", "wakeup", "receive_to_publish", "freshness", "period")
         }
         self._rate_mark: tuple[float, int] = (time.monotonic(), 0)
 
@@ -311,6 +315,13 @@ class DriverNode(LifecycleNode):
             (name, fn, core.add_sample_consumer(SAMPLE_RING_CAPACITY))
             for name, fn in self._consumers
         ]
+        crtk_ring = core.add_sample_consumer(SAMPLE_RING_CAPACITY) if settings.crtk_rate else -1
+        try:
+            self._crtk = CrtkFace(self, core, settings, crtk_ring)
+        except ConfigError as exc:  # the model of model_params
+            self.get_logger().error(f"configure failed: model_params: {exc}")
+            self._close()
+            return TransitionCallbackReturn.FAILURE
         self._create_ros_entities(settings)
         if settings.native_dds:
             try:
@@ -320,6 +331,7 @@ class DriverNode(LifecycleNode):
                 self._close()
                 return TransitionCallbackReturn.FAILURE
         core.start()
+        self._crtk.start()
         if self._dds is not None:
             self._dds.start()
             # Fast DDS's reception threads carry a control path only with an external
@@ -419,13 +431,14 @@ class DriverNode(LifecycleNode):
         self._pub_measured = (
             None if native else self.create_publisher(JointState, TOPIC_MEASURED_JS, stream)
         )
-        self._pub_state = self.create_publisher(String, TOPIC_OPERATING_STATE, LATCHED_QOS)
         self._pub_buttons = self.create_publisher(Joy, TOPIC_BUTTONS, EVENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        self._pub_period = self.create_publisher(DiagnosticStatus, TOPIC_PERIOD_STATISTICS, 10)
         self._entities = [entity for entity in (self._pub_measured,) if entity is not None] + [
-            self._pub_state,
+            *self._crtk.entities,
             self._pub_buttons,
             self._pub_diag,
+            self._pub_period,
             self.create_service(Trigger, "enable", self._on_enable),
             self.create_service(Trigger, "disable", self._on_disable),
             self.create_service(Trigger, "reset_fault", self._on_reset_fault),
@@ -509,6 +522,8 @@ class DriverNode(LifecycleNode):
                 }
             self._dds = None
         self._stop.set()
+        if self._crtk is not None:
+            self._crtk.stop()
         for thread in self._threads:
             if thread is not threading.current_thread():
                 thread.join(2.0)  # what was received is still published
@@ -516,8 +531,9 @@ class DriverNode(LifecycleNode):
         for entity in self._entities:
             self._destroy_entity(entity)
         self._entities = []
-        self._pub_measured = self._pub_state = self._pub_buttons = self._pub_diag = None
+        self._pub_measured = self._pub_buttons = self._pub_diag = self._pub_period = None
         self._pub_servo = self._pub_setpoint = None
+        self._crtk = None
         self._core = None
 
     def _destroy_entity(self, entity: Any) -> None:
@@ -568,6 +584,8 @@ class DriverNode(LifecycleNode):
         sent = batch.sent_ns
         answered = sent > 0
         self._recent["receive_to_send"].extend((sent[answered] - receive[answered]) * 1e-3)
+        if len(receive) > 1:  # the core's period: between successive STATEs' receive times
+            self._recent["period"].extend(np.diff(receive) * 1e-3)
         self._recent["wakeup"].extend((batch.wake_ns - receive) * 1e-3)
         self._recent["receive_to_publish"].extend((published_ns - receive) * 1e-3)
         freshness = batch.freshness
@@ -613,8 +631,9 @@ class DriverNode(LifecycleNode):
                 continue
             for kind, level, text in events:
                 if kind == "state":
-                    if self._pub_state is not None and self.context.ok():
-                        self._pub_state.publish(String(data=level))
+                    face = self._crtk
+                    if face is not None:
+                        face.on_core_state(level)
                 elif kind == "controller" and self.controller_report is not None:
                     self.controller_report(level, text)
                 else:
@@ -647,11 +666,16 @@ class DriverNode(LifecycleNode):
         if core is None:
             return
         try:
-            effort, error = parse_joint_state(msg, require=("effort",))["effort"], ""
+            effort = parse_joint_state(msg, require=("effort",), allow_unnamed=True)["effort"]
+            error = ""
         except JointStateError as exc:
             effort, error = np.zeros(3), str(exc)
+        # No names: a CRTK client's effort, taken by arrival (docs/crtk.md).
         if not core.submit_effort(
-            stamp_to_ns(msg.header.stamp), tuple(float(v) for v in effort), error
+            stamp_to_ns(msg.header.stamp),
+            tuple(float(v) for v in effort),
+            error,
+            by_arrival=not msg.name,
         ):
             self.get_logger().error(
                 "servo_jf: the core's effort queue is full; effort dropped",
@@ -725,8 +749,13 @@ class DriverNode(LifecycleNode):
             "external_reused",
             "external_waits",
             "external_wait_timeouts",
+            "crtk_efforts",
         ):
             values.append((key, str(stats[key])))
+        face = self._crtk
+        if face is not None:
+            values.append(("crtk_servo_cf_moments_dropped", str(face.moments_dropped)))
+            values.append(("crtk_servo_cf_rejected", str(face.wrenches_rejected)))
         dds = self._dds
         if dds is not None:
             dds_stats = dds.stats()
@@ -794,6 +823,21 @@ class DriverNode(LifecycleNode):
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self._pub_diag.publish(array)
+        # period_statistics (the dVRK's figures, by the names of cisst_msgs/IntervalStatistics)
+        figures = interval_statistics(
+            self._recent["period"].values() * 1e-6,
+            self._recent["receive_to_send"].values() * 1e-6,
+            settings.period,
+        )
+        period_status = DiagnosticStatus(
+            level=bytes([0]),
+            name=f"{namespace}/period_statistics",
+            message="s; the core's STATE period and compute time over the last "
+            f"{int(figures['number_of_samples'])} samples",
+            hardware_id=status.hardware_id,
+            values=[KeyValue(key=key, value=f"{value:.9g}") for key, value in figures.items()],
+        )
+        self._pub_period.publish(period_status)
         latest = self._latest
         if latest and core.link_up:
             self._publish_buttons(latest["stamp_ns"], latest["buttons"])

@@ -223,6 +223,12 @@ class DriverSettings:
     dds_priority: int  # SCHED_FIFO of those threads and Fast DDS's own, 0 = normal
     peer_topic: str  # dual-user training: the peer console's measured_js ("" = none)
     control_stream: bool  # measured_js also on control/measured_js for an external controller
+    crtk_command_timeout: float  # s: a CRTK effort (no names, by arrival) is used this long
+    crtk_stamp_window: float  # s: a CRTK effort's stamp within this of the newest sample's
+    crtk_rate: float  # Hz: measured_cp, measured_cv, measured_cf (0: not published)
+    model_params: str  # the CRTK face's model (FK, Jacobian, gravity): cad, identified, a file
+    crtk_move_tolerance: np.ndarray  # rad, rad, m: a move is done within this of its goal
+    crtk_move_timeout: float  # s: a move not done by then ends (not busy)
 
     @property
     def command_timeout_ticks(self) -> int:
@@ -341,6 +347,12 @@ class DriverSettings:
             dds_priority=_as_int(merged, "dds_priority", 0, 99),
             peer_topic=_as_topic(merged, "peer_topic"),
             control_stream=_as_bool(merged, "control_stream"),
+            crtk_command_timeout=_as_number(merged, "crtk_command_timeout", positive=True),
+            crtk_stamp_window=_as_number(merged, "crtk_stamp_window", positive=True),
+            crtk_rate=_as_number(merged, "crtk_rate", nonnegative=True),
+            model_params=str(merged["model_params"]),
+            crtk_move_tolerance=_as_vector(merged, "crtk_move_tolerance", positive=True),
+            crtk_move_timeout=_as_number(merged, "crtk_move_timeout", positive=True),
         )
         if settings.peer_topic and not settings.native_dds:
             raise DriverCoreError(
@@ -357,6 +369,16 @@ class DriverSettings:
             raise DriverCoreError(
                 f"parameter velocity_filter_frequency {settings.velocity_filter_frequency.tolist()} Hz must be below the "
                 f"Nyquist frequency {nyquist:g} Hz of the period {settings.period} s"
+            )
+        if settings.crtk_command_timeout > settings.silence_disable:
+            raise DriverCoreError(
+                f"parameter crtk_command_timeout ({settings.crtk_command_timeout} s) must not exceed "
+                f"silence_disable ({settings.silence_disable} s)"
+            )
+        if settings.crtk_rate > 0.5 / settings.period:
+            raise DriverCoreError(
+                f"parameter crtk_rate {settings.crtk_rate} Hz must be at most half the sample rate "
+                f"{1.0 / settings.period:g} Hz (it publishes the newest sample)"
             )
         if settings.stamp_history <= settings.max_command_age:
             raise DriverCoreError(
@@ -417,6 +439,16 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "a writer of its own that no other reader joins (a joining reader blocks a writer)",
     "peer_topic": "dual-user training across processes: the peer console's measured_js, which the in-core "
     "coupling follows (empty: none)",
+    "crtk_command_timeout": "a CRTK effort (servo_jf without names, servo_cf) is used this long after it "
+    "arrived (lock-step: ticks), then zero current [s]; at most silence_disable",
+    "crtk_stamp_window": "a CRTK effort is taken when its stamp lies within this of the newest measured_js "
+    "stamp (else dropped, counted) [s]",
+    "crtk_rate": "rate of measured_cp, measured_cv and measured_cf, from the newest sample (0: none) [Hz]",
+    "crtk_move_tolerance": "move_jp/move_cp are done (not busy) with the joints within this of the goal "
+    "[rad, rad, m] and at rest",
+    "crtk_move_timeout": "a move_jp/move_cp not done within this ends, logged (not busy) [s]",
+    "model_params": "the model the CRTK face computes with (forward kinematics, Jacobian, gravity, losses): "
+    "cad, identified or a parameter file",
 }
 
 
@@ -493,6 +525,8 @@ def core_config(
     if settings.lockstep:
         driver.link_timeout = float(settings.lockstep_link_timeout)
     driver.external_wait = float(settings.external_wait)
+    driver.crtk_command_timeout = float(settings.crtk_command_timeout)
+    driver.crtk_stamp_window = float(settings.crtk_stamp_window)
     driver.board_name = f"{settings.board_host}:{settings.board_port}"
     config = _native.CoreConfig()
     config.driver = driver

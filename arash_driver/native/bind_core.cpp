@@ -98,6 +98,7 @@ nb::dict stats_dict(driver::Stats& s) {
   d["external_reused"] = s.external_reused.get();
   d["external_waits"] = s.external_waits.get();
   d["external_wait_timeouts"] = s.external_wait_timeouts.get();
+  d["crtk_efforts"] = s.crtk_efforts.get();
   nb::dict faults;
   for (int k = 0; k < driver::kFaultReasons; ++k)
     if (s.faults[k].get()) faults[driver::fault_name(static_cast<driver::Fault>(k))] = s.faults[k].get();
@@ -211,6 +212,8 @@ void core(nb::module_& m) {
       .def_rw("silence_disable", &DriverConfig::silence_disable)
       .def_rw("lockstep", &DriverConfig::lockstep)
       .def_rw("external_wait", &DriverConfig::external_wait)
+      .def_rw("crtk_command_timeout", &DriverConfig::crtk_command_timeout)
+      .def_rw("crtk_stamp_window", &DriverConfig::crtk_stamp_window)
       .def_rw("velocity_filter_damping", &DriverConfig::velocity_filter_damping)
       .def_rw("clock_window", &DriverConfig::clock_window)
       .def_rw("stamp_history", &DriverConfig::stamp_history)
@@ -249,10 +252,11 @@ void core(nb::module_& m) {
            },
            "data"_a, "from_board"_a, "receive_ns"_a, "mono_ns"_a, "source"_a = "")
       .def("offer_effort",
-           [](DriverLogic& self, int64_t stamp_ns, const Vec& effort, const std::string& error, int64_t mono_ns) {
-             self.offer_effort(stamp_ns, effort.data(), error.empty() ? nullptr : error.c_str(), mono_ns);
+           [](DriverLogic& self, int64_t stamp_ns, const Vec& effort, const std::string& error, int64_t mono_ns,
+              bool by_arrival) {
+             self.offer_effort(stamp_ns, effort.data(), error.empty() ? nullptr : error.c_str(), mono_ns, by_arrival);
            },
-           "stamp_ns"_a, "effort"_a, "error"_a, "mono_ns"_a)
+           "stamp_ns"_a, "effort"_a, "error"_a, "mono_ns"_a, "by_arrival"_a = false)
       .def("answer",
            [](DriverLogic& self, uint32_t seq, std::optional<Vec> in_core, bool lockstep_timeout, int64_t mono_ns) -> nb::object {
              if (!self.has_latest() || self.latest().seq != seq) throw nb::value_error("answer: seq is not the latest sample's");
@@ -466,13 +470,16 @@ void core(nb::module_& m) {
         }
         return std::make_pair(reply.ok, std::string(reply.message));
       }, "kind"_a, "payload"_a = nb::bytes("", 0), "timeout_s"_a = 2.0)
-      .def("submit_effort", [](core::Core& self, int64_t stamp_ns, const Vec& effort, const std::string& error) {
+      .def("submit_effort", [](core::Core& self, int64_t stamp_ns, const Vec& effort, const std::string& error,
+                               bool by_arrival) {
         core::EffortRecord record;
         record.stamp_ns = stamp_ns;
         set3(record.effort, effort);
         std::snprintf(record.error, sizeof record.error, "%s", error.c_str());
+        record.by_arrival = by_arrival;
         return self.submit_effort(record);
-      }, "stamp_ns"_a, "effort"_a, "error"_a = "")
+      }, "stamp_ns"_a, "effort"_a, "error"_a = "", "by_arrival"_a = false,
+      "An external effort into the core's ring; by_arrival: a CRTK effort (no names), taken by arrival.")
       .def("submit_follow", [](core::Core& self, const Vec& position, const Vec& velocity) {
         core::FollowRecord record;
         set3(record.position, position);

@@ -42,19 +42,21 @@ nb::dict histograms(const std::pair<const char*, const dds::Histogram*>* items, 
 void dds(nb::module_& m) {
   nb::module_ d = m.def_submodule("dds", "The 1 kHz topics over rcl from native threads (no GIL).");
 
-  d.def("decode_joint_state", [](const nb::bytes& data, unsigned required) {
+  d.def("decode_joint_state", [](const nb::bytes& data, unsigned required, bool allow_unnamed) {
     dds::JointStateFields fields;
     char error[240] = {0};
     const bool ok = dds::decode_joint_state(reinterpret_cast<const uint8_t*>(data.c_str()), data.size(), required,
-                                            fields, error, sizeof error);
+                                            fields, error, sizeof error, allow_unnamed);
     if (!ok) return nb::make_tuple(false, std::string(error), nb::none());
     nb::dict out;
     out["stamp_ns"] = fields.stamp_ns;
     if (fields.has_position) out["position"] = Vec{fields.position[0], fields.position[1], fields.position[2]};
     if (fields.has_velocity) out["velocity"] = Vec{fields.velocity[0], fields.velocity[1], fields.velocity[2]};
     if (fields.has_effort) out["effort"] = Vec{fields.effort[0], fields.effort[1], fields.effort[2]};
+    out["named"] = fields.named;
     return nb::make_tuple(true, std::string(), out);
-  }, "data"_a, "required"_a, "Decode and validate a CDR sensor_msgs/JointState: (ok, error, fields).");
+  }, "data"_a, "required"_a, "allow_unnamed"_a = false,
+  "Decode and validate a CDR sensor_msgs/JointState: (ok, error, fields); allow_unnamed: as servo_jf does.");
   d.attr("POSITION") = static_cast<unsigned>(dds::kPosition);
   d.attr("VELOCITY") = static_cast<unsigned>(dds::kVelocity);
   d.attr("EFFORT") = static_cast<unsigned>(dds::kEffort);

@@ -427,7 +427,8 @@ void Core::handle_requests(int64_t mono_ns) {
 void Core::drain_inputs(int64_t mono_ns) {
   EffortRecord effort;
   while (efforts_.pop(effort))
-    logic_.offer_effort(effort.stamp_ns, effort.effort, effort.error[0] ? effort.error : nullptr, mono_ns);
+    logic_.offer_effort(effort.stamp_ns, effort.effort, effort.error[0] ? effort.error : nullptr, mono_ns,
+                        effort.by_arrival);
   FollowRecord follow;
   while (follows_.pop(follow)) {
     if (controller_ != nullptr) controller_->follow(follow, logic_.has_latest() ? logic_.latest().stamp_ns : 0);

@@ -69,6 +69,7 @@ struct EffortRecord {
   int64_t stamp_ns = 0;
   double effort[3] = {0, 0, 0};
   char error[96] = {0};  // non-empty: the message was rejected (reason)
+  bool by_arrival = false;  // a CRTK effort (no names, the client's stamp): taken by arrival
 };
 
 struct FollowRecord {

@@ -95,7 +95,7 @@ void format_values(const double* values, uint32_t count, char* out, size_t size)
 }  // namespace
 
 bool decode_joint_state(const uint8_t* data, size_t size, unsigned required, JointStateFields& out, char* error,
-                        size_t error_size) {
+                        size_t error_size, bool allow_unnamed) {
   Reader reader(data, size);
   auto malformed = [&](const char* what) {
     std::snprintf(error, error_size, "undecodable JointState (%s)", what);
@@ -129,6 +129,11 @@ bool decode_joint_state(const uint8_t* data, size_t size, unsigned required, Joi
     }
   }
   if (used < sizeof listed) std::snprintf(listed + used, sizeof listed - used, "]");
+  out.named = names != 0;
+  if (names == 0 && allow_unnamed) {
+    names_ok = true;
+    for (int j = 0; j < 3; ++j) order[j] = j;
+  }
   if (!names_ok) {
     std::snprintf(error, error_size, "names must be ['phi', 'psi', 'd'], got %s", listed);
     return false;

@@ -34,14 +34,16 @@ struct JointStateFields {
   double position[3] = {0, 0, 0};
   double velocity[3] = {0, 0, 0};
   double effort[3] = {0, 0, 0};
+  bool named = true;  // false: no names (CRTK), the entries in [phi, psi, d] order
 };
 
 enum Field : unsigned { kPosition = 1u, kVelocity = 2u, kEffort = 4u };
 
 // Decode a CDR (little-endian) sensor_msgs/JointState and validate it; false with the reason
-// (parse_joint_state's wording) in `error`.
+// (parse_joint_state's wording) in `error`. allow_unnamed: a message without names (as CRTK
+// clients send commands) has its entries in [phi, psi, d] order (out.named false).
 bool decode_joint_state(const uint8_t* data, size_t size, unsigned required, JointStateFields& out, char* error,
-                        size_t error_size);
+                        size_t error_size, bool allow_unnamed = false);
 
 // The QoS of the project's stream topics (ros_common.STREAM_QOS with a history of `depth`):
 // KEEP_LAST, RELIABLE, VOLATILE. A control path's reader takes BEST_EFFORT (reliable = false;

@@ -145,12 +145,14 @@ void DriverDds::servo_loop() {
       if (source_ns > 0 && received_ns > 0) servo_delay_.add_ns(received_ns - source_ns);
       dds::JointStateFields fields;
       EffortRecord record;
-      if (!dds::decode_joint_state(buffer.data(), size, dds::kEffort, fields, record.error, sizeof record.error)) {
+      if (!dds::decode_joint_state(buffer.data(), size, dds::kEffort, fields, record.error, sizeof record.error,
+                                   /*allow_unnamed=*/true)) {
         servo_rejected_.fetch_add(1, std::memory_order_relaxed);
         for (double& value : record.effort) value = 0.0;
       } else {
         std::memcpy(record.effort, fields.effort, sizeof record.effort);
       }
+      record.by_arrival = !fields.named;  // a CRTK client's effort: no names
       record.stamp_ns = fields.stamp_ns;
       if (!core_.submit_effort(record)) effort_queue_full_.fetch_add(1, std::memory_order_relaxed);
     }

@@ -47,6 +47,7 @@ const char* drop_name(Drop reason) {
     case Drop::Superseded: return "superseded";
     case Drop::WhileInactive: return "servo_while_inactive";
     case Drop::DatagramWhileInactive: return "datagram_while_inactive";
+    case Drop::CrtkStamp: return "crtk_stamp";
     case Drop::Count: break;
   }
   return "unknown";
@@ -77,6 +78,7 @@ DriverLogic::DriverLogic(const DriverConfig& config)
       sent_(kSentHistory) {
   std::snprintf(board_name_, sizeof board_name_, "%s", config.board_name);
   command_timeout_ticks_ = ticks_of(config.command_timeout, config.period);
+  crtk_command_timeout_ticks_ = ticks_of(config.crtk_command_timeout, config.period);
   enable_timeout_ticks_ = ticks_of(config.enable_timeout, config.period);
   silence_disable_ticks_ = ticks_of(config.silence_disable, config.period);
   period_ns_ = std::llround(config.period * 1e9);
@@ -456,7 +458,8 @@ void DriverLogic::note_controller(int64_t mono_ns) {
   silence_pending_ = false;
 }
 
-void DriverLogic::offer_effort(int64_t stamp_ns, const double effort[3], const char* error, int64_t mono_ns) {
+void DriverLogic::offer_effort(int64_t stamp_ns, const double effort[3], const char* error, int64_t mono_ns,
+                               bool by_arrival) {
   if (!active_) {
     stats_.commands_dropped[static_cast<int>(Drop::WhileInactive)].add();
     return;
@@ -476,7 +479,31 @@ void DriverLogic::offer_effort(int64_t stamp_ns, const double effort[3], const c
   }
   // Lock-step: any well-formed effort means a controller is commanding, even one dropped below
   // (late, duplicate): the driver then waits for its answers, which paces the board to it.
-  if (config_.lockstep) note_controller(mono_ns);
+  if (config_.lockstep && !by_arrival) note_controller(mono_ns);
+  if (by_arrival) {
+    // CRTK: the stamp is the client's clock, naming no STATE; the effort stands for the newest
+    // STATE at its arrival and ages from then (external_usable).
+    const double skew = has_latest_ ? static_cast<double>(stamp_ns - latest_.stamp_ns) * 1e-9 : 0.0;
+    if (!has_latest_ || (!config_.lockstep && std::fabs(skew) > config_.crtk_stamp_window)) {
+      stats_.commands_dropped[static_cast<int>(Drop::CrtkStamp)].add();
+      log(Level::Warn, "crtk_stamp", mono_ns,
+          has_latest_ ? "dropped a CRTK effort (servo_jf without names / servo_cf): its stamp is %.3f s from the "
+                        "newest measured_js stamp (crtk_stamp_window %.3f s)"
+                      : "dropped a CRTK effort (servo_jf without names / servo_cf): no measurement yet (%.3f s, "
+                        "crtk_stamp_window %.3f s)",
+          skew, config_.crtk_stamp_window);
+      return;
+    }
+    external_valid_ = true;
+    external_by_arrival_ = true;
+    crtk_fresh_ = true;
+    external_seq_ = latest_.seq;
+    for (int i = 0; i < 3; ++i) external_effort_[i] = effort[i];
+    stats_.crtk_efforts.add();
+    note_controller(mono_ns);
+    force_zero_ = false;
+    return;
+  }
   uint32_t seq = 0;
   if (!seq_of_stamp(stamp_ns, seq)) {
     stats_.commands_dropped[static_cast<int>(Drop::UnknownStamp)].add();
@@ -507,6 +534,7 @@ void DriverLogic::offer_effort(int64_t stamp_ns, const double effort[3], const c
     return;
   }
   external_valid_ = true;
+  external_by_arrival_ = false;
   external_seq_ = seq;
   for (int i = 0; i < 3; ++i) external_effort_[i] = effort[i];
   note_controller(mono_ns);
@@ -515,6 +543,12 @@ void DriverLogic::offer_effort(int64_t stamp_ns, const double effort[3], const c
 
 bool DriverLogic::external_usable(uint32_t seq, int64_t mono_ns) const {
   if (!external_valid_ || !has_command_) return false;
+  if (external_by_arrival_) {
+    // Aged by arrival, not in samples: a CRTK client commands at its own rate (200 Hz is 5
+    // samples between efforts).
+    if (config_.lockstep) return ticks_since_command_ <= crtk_command_timeout_ticks_;
+    return static_cast<double>(mono_ns - last_command_mono_) <= config_.crtk_command_timeout * 1e9;
+  }
   const int64_t age = proto::seq_packets_between(seq, external_seq_);
   if (age < 0 || age > config_.max_command_age) return false;
   if (config_.lockstep) return ticks_since_command_ <= command_timeout_ticks_;
@@ -524,6 +558,12 @@ bool DriverLogic::external_usable(uint32_t seq, int64_t mono_ns) const {
 bool DriverLogic::awaiting_external(uint32_t seq, int64_t mono_ns) const {
   if (!has_command_ || !can_answer(seq)) return false;
   if (external_valid_ && external_seq_ == seq) return false;  // its answer is here
+  if (external_by_arrival()) {
+    // Real time: a CRTK client answers no STATE in particular, it is never waited for. Lock-step:
+    // the board is paced to a client that commands (wall time), one STATE per CRTK effort.
+    return config_.lockstep && !crtk_fresh_ &&
+           static_cast<double>(mono_ns - last_command_mono_) <= config_.crtk_command_timeout * 1e9;
+  }
   if (force_zero_) return false;  // a rejected effort: its answer is zero current
   if (config_.lockstep) return ticks_since_command_ <= command_timeout_ticks_;
   // Real time: only a controller that commands the amplifiers now is worth waiting for.
@@ -568,6 +608,7 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
     safe_effort(external_effort_, mono_ns, safe);
     if (external_sent_for_ == external_seq_) stats_.external_reused.add();
     external_sent_for_ = external_seq_;
+    crtk_fresh_ = false;
     mark_answered(seq, mono_ns);
     build(external_seq_, safe, CommandKind::Control, mono_ns, false, out);
     return true;
@@ -579,9 +620,16 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
       silence_pending_ = true;
       silence_since_mono_ = mono_ns;
       silence_since_ticks_ = ticks_since_command_;
-      log(Level::Warn, "command_timeout", mono_ns,
-          "command timeout: no usable servo_jf within %.1f ms (max_command_age %d samples) while enabled: zero current",
-          config_.command_timeout * 1e3, config_.max_command_age);
+      if (external_by_arrival_)
+        log(Level::Warn, "command_timeout", mono_ns,
+            "command timeout: no CRTK effort (servo_jf without names, servo_cf) within crtk_command_timeout %.1f ms "
+            "while enabled: zero current",
+            config_.crtk_command_timeout * 1e3);
+      else
+        log(Level::Warn, "command_timeout", mono_ns,
+            "command timeout: no usable servo_jf within %.1f ms (max_command_age %d samples) while enabled: zero "
+            "current",
+            config_.command_timeout * 1e3, config_.max_command_age);
     }
     if (has_command_) stats_.timeout_ticks.add();
     // Lock-step counts the silence in ticks, as command_timeout: a loaded machine's wall time

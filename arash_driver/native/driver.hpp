@@ -37,7 +37,7 @@ constexpr int kCommandKinds = 8;
 const char* command_kind_name(CommandKind kind);
 
 enum class Drop : uint8_t {
-  Invalid = 0, UnknownStamp, TooOld, Duplicate, Superseded, WhileInactive, DatagramWhileInactive, Count
+  Invalid = 0, UnknownStamp, TooOld, Duplicate, Superseded, WhileInactive, DatagramWhileInactive, CrtkStamp, Count
 };
 constexpr int kDropReasons = static_cast<int>(Drop::Count);
 const char* drop_name(Drop reason);
@@ -68,6 +68,14 @@ struct DriverConfig {
   // effort computed from it before answering with the newest one (0: answer at once). The
   // COMMAND must still reach the board before its next tick.
   double external_wait = 0.0;
+  // A CRTK effort (servo_jf without names, servo_cf): no stamp names its STATE, so it is taken by
+  // arrival and used for crtk_command_timeout [s] after it arrived (lock-step: as many ticks),
+  // when its stamp lies within crtk_stamp_window [s] of the newest sample's (real time; in
+  // lock-step the samples' stamps are the board's tick time, not a client's clock). Lock-step
+  // paces the board to a CRTK client that commands: each STATE waits (lockstep_wait) for a new
+  // CRTK effort while the last one arrived within crtk_command_timeout of wall time.
+  double crtk_command_timeout = 0.1;
+  double crtk_stamp_window = 1.0;
   double velocity_filter_frequency[3] = {50, 50, 50};  // Hz
   double velocity_filter_damping = 0.7071067811865476;
   double clock_window = 1.0;        // s of board time
@@ -125,6 +133,7 @@ struct Stats {
   Counter external_reused;   // STATEs answered with an external effort already sent once
   Counter external_waits;    // real time: STATEs whose answer waited for the external effort
   Counter external_wait_timeouts;  // ... and it did not come within external_wait
+  Counter crtk_efforts;      // CRTK efforts (by arrival) taken
   Counter faults[kFaultReasons];
   Counter freshness[kFreshnessBins];  // host view: STATE.seq - state_seq of the COMMAND in force
 };
@@ -175,8 +184,13 @@ class DriverLogic {
   // An external controller's effort [N m, N m, N] computed from the measurement stamped
   // stamp_ns (error != nullptr, or non-finite values: rejected, zero current from the next
   // STATE). Kept as the newest external effort when it is valid, known, young enough and
-  // newer than the one kept.
-  void offer_effort(int64_t stamp_ns, const double effort[3], const char* error, int64_t mono_ns);
+  // newer than the one kept. by_arrival (a CRTK client: no names, its own clock's stamp): valid
+  // and stamped within crtk_stamp_window of the newest sample, it is kept whatever the effort
+  // kept (newest wins) and used for crtk_command_timeout after it arrived.
+  void offer_effort(int64_t stamp_ns, const double effort[3], const char* error, int64_t mono_ns,
+                    bool by_arrival = false);
+  // The effort kept is a CRTK one (by arrival).
+  bool external_by_arrival() const { return external_valid_ && external_by_arrival_; }
   // The seq of the newest external effort kept (0: none).
   uint32_t external_seq() const { return external_valid_ ? external_seq_ : 0; }
   // A commanding external controller is expected to answer STATE seq: in lock-step, and in
@@ -237,6 +251,7 @@ class DriverLogic {
   ClockMapper clock_;
   VelocityFilter velocity_filter_;
   int command_timeout_ticks_ = 10;
+  int crtk_command_timeout_ticks_ = 100;
   int enable_timeout_ticks_ = 50;
   int64_t period_ns_ = 1000000;
 
@@ -283,6 +298,8 @@ class DriverLogic {
   int64_t silence_disable_ticks_ = 1000;
   bool force_zero_ = false;
   bool external_valid_ = false;
+  bool external_by_arrival_ = false;  // the effort kept came by arrival (CRTK)
+  bool crtk_fresh_ = false;           // ... and no STATE was answered with it yet
   uint32_t external_seq_ = 0;
   double external_effort_[3] = {0, 0, 0};
   uint32_t external_sent_for_ = 0;  // the external effort's seq last sent

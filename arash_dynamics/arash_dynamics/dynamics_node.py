@@ -14,7 +14,9 @@ and publishes, for the latest valid sample, with ``MODEL_QOS``:
   ``frame_id``, columns phi, psi, d), row-major, layout dims ``rows``/``cols`` with sizes and
   strides; C uses the sample's velocity (zero when the sample has none);
 - ``measured_cp`` (``geometry_msgs/PoseStamped``): tip pose in ``frame_id`` (default
-  ``arash_base``, the paper's base frame, X up), header stamp = the measured_js stamp.
+  ``arash_base``, the paper's base frame, X up), header stamp = the measured_js stamp; only
+  with ``publish_measured_cp`` (default true; the console launcher sets it false: the driver's
+  CRTK face publishes measured_cp from the core's samples, docs/crtk.md).
 
 ``rate_hz`` > 0 publishes from a timer at that rate when a new sample arrived since the last
 publication; ``rate_hz`` = 0 publishes from the subscription callback, once per sample.
@@ -128,6 +130,19 @@ class DynamicsNode(Node):
                 dynamic_typing=True,
             ),
         ).value
+        self.publish_measured_cp = self.declare_parameter(
+            "publish_measured_cp",
+            True,
+            ParameterDescriptor(
+                description="publish measured_cp (false beside a driver, whose CRTK face "
+                "publishes it from the core's samples)",
+                read_only=True,
+            ),
+        ).value
+        if not isinstance(self.publish_measured_cp, bool):
+            raise ConfigError(
+                f"parameter publish_measured_cp must be true or false, got {self.publish_measured_cp!r}"
+            )
         self.frame_id = str(
             self.declare_parameter(
                 "frame_id",
@@ -163,8 +178,10 @@ class DynamicsNode(Node):
         self._jacobian_pub = self.create_publisher(
             Float64MultiArray, self._topic(TOPIC_JACOBIAN), MODEL_QOS
         )
-        self._pose_pub = self.create_publisher(
-            PoseStamped, self._topic(TOPIC_MEASURED_CP), MODEL_QOS
+        self._pose_pub = (
+            self.create_publisher(PoseStamped, self._topic(TOPIC_MEASURED_CP), MODEL_QOS)
+            if self.publish_measured_cp
+            else None
         )
 
         self.samples_received = 0
@@ -222,6 +239,9 @@ class DynamicsNode(Node):
         self._mass_pub.publish(matrix_message(mass))
         self._coriolis_pub.publish(matrix_message(coriolis))
         self._jacobian_pub.publish(matrix_message(jacobian))
+        self.samples_published += 1
+        if self._pose_pub is None:
+            return
         pose = PoseStamped()
         pose.header.stamp = ns_to_stamp(stamp_ns)
         pose.header.frame_id = self.frame_id
@@ -233,7 +253,6 @@ class DynamicsNode(Node):
             pin.Quaternion(rotation).coeffs().tolist()
         )
         self._pose_pub.publish(pose)
-        self.samples_published += 1
 
     def summary(self) -> str:
         """The counts, one line."""

@@ -181,12 +181,14 @@ def make_joint_state(
 
 
 def parse_joint_state(
-    msg: JointState, require: tuple[str, ...] = ("position",)
+    msg: JointState, require: tuple[str, ...] = ("position",), *, allow_unnamed: bool = False
 ) -> dict[str, np.ndarray]:
     """Validate a JointState of the console and return its fields in ``[phi, psi, d]`` order.
 
     Names may come in any order but must be exactly ``phi, psi, d``; every field in ``require``
-    must have three finite entries; other non-empty fields must too.
+    must have three finite entries; other non-empty fields must too. ``allow_unnamed``: a message
+    without names (as CRTK clients send their commands) has its entries in ``[phi, psi, d]``
+    order.
 
     Returns:
         ``{"position": (3,), "velocity": (3,), "effort": (3,)}`` for the fields present.
@@ -195,6 +197,8 @@ def parse_joint_state(
         JointStateError: wrong or duplicate names, wrong lengths, missing field, NaN or inf.
     """
     names = list(msg.name)
+    if allow_unnamed and not names:
+        names = list(JOINT_NAMES)
     if sorted(names) != sorted(JOINT_NAMES) or len(names) != len(JOINT_NAMES):
         raise JointStateError(f"names must be {list(JOINT_NAMES)}, got {names}")
     order = [names.index(joint) for joint in JOINT_NAMES]

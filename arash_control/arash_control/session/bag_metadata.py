@@ -36,8 +36,33 @@ from rosbags.interfaces import (
 )
 from rosbags.typesys import Stores, get_typestore
 
-#: Message definitions and type hashes of ROS 2 Jazzy (what a lab machine's ``ros2 bag`` expects).
+#: Message definitions and type hashes of ROS 2 Jazzy (what a lab machine's ``ros2 bag`` expects),
+#: with the installed interface packages that are not part of it (crtk_msgs: operating_state).
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+#: Interface packages whose installed ``.msg`` files are added to :data:`TYPESTORE`.
+EXTRA_INTERFACE_PACKAGES = ("crtk_msgs",)
+
+
+def _register_installed_interfaces(store, packages=EXTRA_INTERFACE_PACKAGES) -> None:
+    """Add the messages of ``packages`` (their installed ``share/<pkg>/msg/*.msg``, found
+    through the ament index) to ``store``; a package that is not installed is left out."""
+    from pathlib import Path
+
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+    from rosbags.typesys import get_types_from_msg
+
+    types = {}
+    for package in packages:
+        try:
+            share = Path(get_package_share_directory(package))
+        except (PackageNotFoundError, ValueError):
+            continue
+        for path in sorted((share / "msg").glob("*.msg")):
+            types.update(get_types_from_msg(path.read_text(), f"{package}/msg/{path.stem}"))
+    store.register(types)
+
+
+_register_installed_interfaces(TYPESTORE)
 #: rosbag2 metadata version written (Jazzy's rosbag2_storage writes and understands 8).
 BAG_FORMAT_VERSION = 8
 ROS_DISTRO = "jazzy"

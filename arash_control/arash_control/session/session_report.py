@@ -6,7 +6,7 @@ What it reads (topics in the session's console namespace, from the bag's custom 
 by name): ``measured_js`` (tip from the joint positions with :class:`arash_dynamics.ConsoleModel`,
 tip velocity ``Jv(q) qd`` from the recorded velocity, or by differences when there is none),
 ``setpoint_js`` (the desired tip), ``servo_jf`` (the commanded effort), ``buttons``
-(``sensor_msgs/Joy``, buttons = [handle, pedal]; by receive time), ``operating_state`` (std_msgs/String) and
+(``sensor_msgs/Joy``, buttons = [handle, pedal]; by receive time), ``operating_state`` (crtk_msgs/OperatingState; std_msgs/String in older bags) and
 ``controller_config`` (the controller's parameters: mode changes; these, the buttons and the
 operating state are placed on the samples' clock through the receive times of measured_js, which matters when the
 console ran lock-step). A bag without some of them
@@ -50,6 +50,7 @@ from .bag_recovery import BagCheck, BagCorruptError, check_bag
 JOINT_STATE = "sensor_msgs/msg/JointState"
 JOY = "sensor_msgs/msg/Joy"
 STRING = "std_msgs/msg/String"
+OPERATING_STATE = "crtk_msgs/msg/OperatingState"
 BUTTON_NAMES = ("handle", "pedal")
 #: Console topics the report uses (relative to the namespace).
 REPORT_TOPICS = (
@@ -262,8 +263,10 @@ class _ConsoleRows:
             pressed = [int(b) != 0 for b in list(msg.buttons)[: len(BUTTON_NAMES)]]
             pressed += [False] * (len(BUTTON_NAMES) - len(pressed))
             self.rows["buttons"].append((raw.timestamp, pressed))  # receive time: clock bridge
-        elif kind == "operating_state" and raw.msgtype == STRING:
+        elif kind == "operating_state" and raw.msgtype == STRING:  # bags before crtk_msgs
             data.states.append((raw.timestamp, str(msg.data)))
+        elif kind == "operating_state" and raw.msgtype == OPERATING_STATE:
+            data.states.append((raw.timestamp, str(msg.state)))
         elif kind == CONTROLLER_CONFIG_TOPIC and raw.msgtype == STRING:
             try:
                 config = yaml.safe_load(msg.data) or {}

@@ -293,6 +293,13 @@ def test_lockstep_paces_the_board_to_a_commanding_crtk_client():
     assert not feed.logic.awaiting_external(sample["seq"], feed.mono)
     out = feed.answer(sample)
     assert out["dac"][0] == console_md_dac([0.2, 0, 0])[0]
+    # an effort that came before its STATE answers it, named by it: the lock-step board waits
+    # for the answer to this very STATE
+    offer_by_arrival(feed, (0.3, 0.0, 0.0), sample["stamp_ns"])
+    sample = feed.state()
+    assert not feed.logic.awaiting_external(sample["seq"], feed.mono)
+    out = feed.answer(sample)
+    assert (out["state_seq"], out["dac"][0]) == (sample["seq"], console_md_dac([0.3, 0, 0])[0])
     sample = feed.state()
     feed.mono += 200 * MS  # the client went quiet (wall time)
     assert not feed.logic.awaiting_external(sample["seq"], feed.mono)

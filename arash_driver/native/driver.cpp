@@ -610,7 +610,10 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
     external_sent_for_ = external_seq_;
     crtk_fresh_ = false;
     mark_answered(seq, mono_ns);
-    build(external_seq_, safe, CommandKind::Control, mono_ns, false, out);
+    // A CRTK effort names no STATE: it goes out for the newest one at its arrival, except in
+    // lock-step, where the board waits for the answer to this very STATE (one effort, one STATE).
+    build(external_by_arrival_ && config_.lockstep ? seq : external_seq_, safe, CommandKind::Control, mono_ns,
+          false, out);
     return true;
   }
   if (op_state_ == OperatingState::Enabled) {

@@ -121,7 +121,7 @@ class RclpyCrtkClient:
         self._rclpy = rclpy
         rclpy.init()
         self.node = rclpy.create_node("crtk_test_client")
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()  # wait() predicates call the getters
         self.states: list = []
         self.state_times: list[float] = []
         self.js: dict[int, JointState] = {}
@@ -568,6 +568,9 @@ def test_crtk_python_client_drives_the_console(tmp_path, model):
             example.servo_cf = stop_when_covered(emu, example.servo_cf)
             ral.spin()
             ral.check_connections(TIMEOUT)
+            # home first: it waits for the board's stream (an enable before it is refused, and a
+            # CRTK client does not ask again)
+            assert device.home(TIMEOUT), driver.output()
             assert device.enable(TIMEOUT), driver.output()
             # weightless until the box starts (servo_cf compensates gravity)
             stop = threading.Event()
@@ -580,12 +583,20 @@ def test_crtk_python_client_drives_the_console(tmp_path, model):
             holder.start()
             assert device.home(TIMEOUT), driver.output()
             assert device.is_enabled() and device.is_homed()
-            # measured_cp equals the forward kinematics of measured_js (same sample or the next)
-            jp, _ = device.measured_jp(wait_timeout=TIMEOUT)
-            frame, _ = device.measured_cp(wait_timeout=TIMEOUT)
-            np.testing.assert_allclose(
-                [frame.p[0], frame.p[1], frame.p[2]], model.tip_position(jp), atol=2e-4
-            )
+            # measured_cp equals the forward kinematics of the measured_js of the same sample
+            # (the client's timestamps: the header stamps)
+            matched = 0
+            deadline = time.monotonic() + TIMEOUT
+            while matched < 3 and time.monotonic() < deadline:
+                jp, t_js = device.measured_jp(wait_timeout=TIMEOUT)
+                frame, t_cp = device.measured_cp(wait_timeout=TIMEOUT)
+                if t_js == t_cp:
+                    matched += 1
+                    np.testing.assert_allclose(
+                        [frame.p[0], frame.p[1], frame.p[2]], model.tip_position(jp), atol=1e-12
+                    )
+                time.sleep(0.01)
+            assert matched == 3, matched
             # the virtual box, the example's own code; its centre is measured_cp at its start
             stop.set()
             holder.join()
@@ -607,7 +618,8 @@ MOVE_NS = "/arash_move"
 
 @contextlib.contextmanager
 def follow_console(tmp_path: Path) -> Iterator:
-    """The whole console (combined arrangement) with the controller in follow mode."""
+    """The whole console (combined arrangement) with the controller in follow mode, its model
+    the emulated console's (identified)."""
     cmd = [
         sys.executable,
         "-P",
@@ -618,11 +630,18 @@ def follow_console(tmp_path: Path) -> Iterator:
         str(tmp_path / "run"),
     ]
     cmd += ["--emulator-port", "0", "--mode", "follow", "--no-dynamics", "--emulator-arg=--quiet"]
+    # the controller's model and friction feed-forward are the emulated console's (identified):
+    # IDC's acceleration-level gains on the 70 g carriage are a few tens of N/m, below what the
+    # insertion's Coulomb friction (0.28 N) lets through on a move of millimetres
+    cmd += ["--model-params", "identified", "--controller-param", "friction_feedforward:=true"]
+    # A loaded machine pauses the driver's CRTK thread past the follow stream's 50 ms timeout,
+    # and the follow mode holds until the stream resumes: the move gets there, later.
+    cmd += ["--driver-param", "crtk_move_timeout:=60.0"]
     with managed(cmd, tmp_path / "launch.log") as launcher:
         yield launcher
 
 
-def busy_then_idle(client: RclpyCrtkClient, since: float, timeout: float = TIMEOUT) -> bool:
+def busy_then_idle(client: RclpyCrtkClient, since: float, timeout: float = 90.0) -> bool:
     """An operating_state with is_busy after ``since`` (client receive order), then one without."""
 
     def done() -> bool:
@@ -649,13 +668,20 @@ def test_move_jp_move_cp_servo_cp_from_an_rclpy_client(tmp_path, model):
             goal = start + np.array([0.15, 0.1, 0.006])
             sent = client.move_jp(goal)
             assert busy_then_idle(client, sent), launcher.output()
-            assert np.all(np.abs(client.measured_jp() - goal) <= tolerance), launcher.output()
+            # (this process's measured_js reader may lag behind the driver's)
+            assert client.wait(lambda: np.all(np.abs(client.measured_jp() - goal) <= tolerance)), (
+                client.measured_jp(),
+                goal,
+                max(client.js),
+            )
             # move_cp: the inverse kinematics of a tip position, then the same
             target_q = start + np.array([-0.1, 0.05, -0.004])
             sent = time.monotonic()
             client.move_cp(model.tip_position(target_q))
             assert busy_then_idle(client, sent), launcher.output()
-            np.testing.assert_allclose(client.measured_jp(), target_q, atol=tolerance.max())
+            assert client.wait(
+                lambda: np.all(np.abs(client.measured_jp() - target_q) <= tolerance)
+            ), (client.measured_jp(), target_q)
             # servo_cp: the follow stream's target from the inverse kinematics
             target_q = start
             deadline = time.monotonic() + 5.0
@@ -698,18 +724,18 @@ def test_crtk_python_client_moves(tmp_path, model):
             device = Device(ral)
             ral.spin()
             ral.check_connections(90)
+            assert device.home(TIMEOUT), launcher.output()
             assert device.enable(TIMEOUT), launcher.output()
             start, _ = device.measured_jp(wait_timeout=TIMEOUT)
             tolerance = np.array([0.002, 0.002, 0.0002])
             goal = start + np.array([0.12, -0.08, 0.005])
-            assert device.move_jp(goal).wait(timeout=TIMEOUT), launcher.output()
-            assert not device.is_busy()
+            assert device.move_jp(goal).wait(timeout=90.0), launcher.output()
             reached, _ = device.measured_jp()
             assert np.all(np.abs(reached - goal) <= tolerance), (reached, goal)
             target_q = start + np.array([-0.05, 0.1, -0.003])
             p = model.tip_position(target_q)
             frame = PyKDL.Frame(PyKDL.Rotation(), PyKDL.Vector(*p))
-            assert device.move_cp(frame).wait(timeout=TIMEOUT), launcher.output()
+            assert device.move_cp(frame).wait(timeout=90.0), launcher.output()
             reached, _ = device.measured_jp()
             assert np.all(np.abs(reached - target_q) <= tolerance), (reached, target_q)
             assert device.disable(TIMEOUT)

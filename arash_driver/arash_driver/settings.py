@@ -370,11 +370,6 @@ class DriverSettings:
                 f"parameter velocity_filter_frequency {settings.velocity_filter_frequency.tolist()} Hz must be below the "
                 f"Nyquist frequency {nyquist:g} Hz of the period {settings.period} s"
             )
-        if settings.crtk_command_timeout > settings.silence_disable:
-            raise DriverCoreError(
-                f"parameter crtk_command_timeout ({settings.crtk_command_timeout} s) must not exceed "
-                f"silence_disable ({settings.silence_disable} s)"
-            )
         if settings.crtk_rate > 0.5 / settings.period:
             raise DriverCoreError(
                 f"parameter crtk_rate {settings.crtk_rate} Hz must be at most half the sample rate "
@@ -440,7 +435,7 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "peer_topic": "dual-user training across processes: the peer console's measured_js, which the in-core "
     "coupling follows (empty: none)",
     "crtk_command_timeout": "a CRTK effort (servo_jf without names, servo_cf) is used this long after it "
-    "arrived (lock-step: ticks), then zero current [s]; at most silence_disable",
+    "arrived (lock-step: ticks), then zero current [s]",
     "crtk_stamp_window": "a CRTK effort is taken when its stamp lies within this of the newest measured_js "
     "stamp (else dropped, counted) [s]",
     "crtk_rate": "rate of measured_cp, measured_cv and measured_cf, from the newest sample (0: none) [Hz]",

@@ -14,7 +14,7 @@ interface_packages=(crtk_msgs tf2_msgs)
 # packages' sources included (their build folders are not sources).
 want="$(cat "$repo/ros_ws/requirements.txt" "$repo/ros_ws/setup.sh" "$repo"/arash_dynamics/setup.py \
   "$repo"/arash_control/setup.py "$repo"/arash_driver/pyproject.toml "$repo"/arash_driver/CMakeLists.txt \
-  $(find "$repo/arash_driver/native" -type f | LC_ALL=C sort) \
+  $(find "$repo/arash_driver/native" "$repo/arash_driver/tools" -type f | LC_ALL=C sort) \
   $(find "$repo/interfaces" -path '*/build' -prune -o -type f -print | LC_ALL=C sort) | sha256sum | cut -d' ' -f1)"
 
 if [[ "${1:-}" != "--force" && -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
@@ -65,6 +65,10 @@ echo "setup: building and installing arash_driver with its native core (editable
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation --no-deps \
   -e "$repo/arash_driver" || {
   echo "setup: building arash_driver's native core failed; see the compiler messages above" >&2
+  exit 1
+}
+[[ -x "$venv/bin/arash_floor_host" ]] || {
+  echo "setup: the benchmark's floor host ($venv/bin/arash_floor_host) was not built; see the messages above" >&2
   exit 1
 }
 # rosidl generates each interface package's C type support and Python package from its

@@ -136,7 +136,11 @@ def test_fixture_is_a_console_session():
     assert size < 2_000_000
     config = yaml.safe_load(info.custom_data["controller_config"])
     assert config["mode"] == "track" and config["trajectory"] == "tracking"
-    states = [bagio.deserialize(m).state for m in bagio.iter_raw(bag, [f"{NS}/operating_state"])]
+    # the committed fixture predates crtk_msgs: its operating_state is a std_msgs/String
+    states = [
+        getattr(msg, "state", None) or msg.data
+        for msg in (bagio.deserialize(m) for m in bagio.iter_raw(bag, [f"{NS}/operating_state"]))
+    ]
     assert "ENABLED" in states
 
 

@@ -44,6 +44,19 @@ friction_feedforward:
   viscous: 1.0
   coulomb: 1.0
   elasticity: 1.0
+  # The Coulomb level learned at each reversal of the desired velocity (hold, track, follow; not
+  # gravity or couple; docs/control.md "Coulomb adaptation"). Across a reversal the feed-forward's
+  # sign flips and a Coulomb error dFc of the model becomes a step of 2 dFc that the integral
+  # must take up; `window` s later the integral's change is read as that step, `gain` of it moves
+  # from the integral into the feed-forward's Fc (bumpless: the effort is the same before and
+  # after), and the next reversal flips it with the sign instead of waiting for the integral.
+  coulomb_adaptation:
+    enabled: true
+    window: 0.5        # s after the reversal (the stick-slip transient is over by 0.35 s)
+    gain: 1.0          # share of the estimate taken per reversal, in (0, 2)
+    limit: 0.5         # |learned correction| <= 0.5 Fc of the model
+    slope_span: 0.1    # s: the integral's trend over the window's end, taken back to the reversal
+    sign_speed: 3.0    # |qd_d| >= 3 velocity_epsilon is a sign (tanh(3) = 99.5 %)
   # In gravity mode (no desired state) the feed-forward acts on the measured state: the cable
   # elasticity fully, a fraction of the Coulomb friction (on the filtered velocity, with a wider
   # smooth sign), no viscous term (that would be positive velocity feedback).

@@ -50,7 +50,14 @@ from arash_dynamics.config import (
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.operating_state import STATE_ENABLED
 
-from .laws import LAW_NAMES, ControlConfigError, ControlLaw, JointLossFeedForward, make_law
+from .laws import (
+    LAW_NAMES,
+    ControlConfigError,
+    ControlLaw,
+    CoulombAdaptation,
+    JointLossFeedForward,
+    make_law,
+)
 from .trajectories import (
     Sequence,
     Trajectory,
@@ -116,6 +123,7 @@ class ControllerSettings:
     feedforward_enabled: bool
     feedforward: Mapping[str, Any]
     gravity_feedforward: Mapping[str, Any]
+    coulomb_adaptation: CoulombAdaptation
     crossfade_time: float
     enable_fade_time: float
     fallback_mode: str
@@ -155,6 +163,9 @@ class ControllerSettings:
                 make_law(law, None, laws_config=laws)  # every default gain set must load
             ff = _section(raw, "friction_feedforward", where)
             gravity_ff = _section(ff, "gravity_mode", f"{where}: friction_feedforward")
+            adaptation = CoulombAdaptation.from_config(
+                ff.get("coulomb_adaptation"), f"{where}: friction_feedforward.coulomb_adaptation"
+            )
             ctl = _section(raw, "controller", where)
             cw = f"{where}: controller"
             move = _section(ctl, "move", cw)
@@ -175,6 +186,7 @@ class ControllerSettings:
                 feedforward_enabled=enabled,
                 feedforward=ff,
                 gravity_feedforward=gravity_ff,
+                coulomb_adaptation=adaptation,
                 crossfade_time=number(ctl, "crossfade_time", cw, positive=True),
                 enable_fade_time=number(ctl, "enable_fade_time", cw, positive=True),
                 fallback_mode=_choice(ctl, "fallback_mode", ("disabled", "gravity", "hold"), cw),
@@ -422,6 +434,16 @@ class _Activity:
         self.integral = np.zeros(3)
         self.setpoint: TrajectorySample | None = None
         self.segment = self.name  # what the reference is playing (e.g. "move", "tracking", "hold")
+        # Coulomb adaptation, per joint: the desired velocity's last sign (0: none yet) and the
+        # integral's effort at its last sample; the window after a reversal (start, that effort).
+        self.reversal_sign = np.zeros(3)
+        self.reversal_effort = np.zeros(3)
+        self.window_open = [False, False, False]
+        self.window_start = np.zeros(3)
+        self.window_effort = np.zeros(3)
+        self.slope_open = [False, False, False]  # the window's last slope_span s: its start
+        self.slope_start = np.zeros(3)
+        self.slope_effort = np.zeros(3)
 
     def reference(self, t: float, sample) -> TrajectorySample | None:
         raise NotImplementedError
@@ -437,9 +459,62 @@ class _Activity:
                 -law.integral_limit,
                 law.integral_limit,
             )
-        tau = law.effort(M, C, g, sample.position, sample.velocity, ref, self.integral)
         ff = self.core._feedforward
-        return tau if ff is None else tau + ff.effort(ref.q, ref.qd)
+        if ff is not None and self.core._adapts.any():
+            self._adapt_coulomb(t, ref, M, ff.velocity_epsilon)
+        tau = law.effort(M, C, g, sample.position, sample.velocity, ref, self.integral)
+        if ff is None:
+            return tau
+        smooth_sign = np.tanh(ref.qd / ff.velocity_epsilon)
+        return tau + ff.effort(ref.q, ref.qd) + self.core.coulomb_correction * smooth_sign
+
+    def _adapt_coulomb(self, t: float, ref: TrajectorySample, M, epsilon: np.ndarray) -> None:
+        """Learn the Coulomb mismatch from the integral at reversals (ControllerCore docstring)."""
+        core = self.core
+        law = self.law
+        settings = core.settings.coulomb_adaptation
+        alone = core._active is self  # no cross-fade: a transfer is exactly bumpless
+        u_int = law.integral_effort(M, self.integral)
+        for j in range(3):
+            if not (core._adapts[j] and law.ki[j] > 0):
+                continue
+            threshold = settings.sign_speed * epsilon[j]
+            v = ref.qd[j]
+            sign = 1.0 if v >= threshold else (-1.0 if v <= -threshold else 0.0)
+            if sign == 0.0:
+                self.window_open[j] = False  # back inside the band: not one clean reversal
+                continue
+            if self.reversal_sign[j] != 0.0 and sign != self.reversal_sign[j]:
+                self.window_open[j] = True
+                self.slope_open[j] = False
+                self.window_start[j] = t
+                self.window_effort[j] = self.reversal_effort[j]
+            elif self.window_open[j] and t - self.window_start[j] >= settings.window:
+                self.window_open[j] = False
+                if alone and self.slope_open[j] and t > self.slope_start[j]:
+                    # The integral's line over the window's end, back at the reversal, less its
+                    # value there: the step (a slow term's trend is not read as the step).
+                    slope = (u_int[j] - self.slope_effort[j]) / (t - self.slope_start[j])
+                    at_reversal = u_int[j] - slope * (t - self.window_start[j])
+                    moved = core._learn_coulomb(j, sign, at_reversal - self.window_effort[j])
+                    change = np.zeros(3)
+                    change[j] = -sign * moved
+                    self.integral = np.clip(
+                        self.integral + law.integral_change(M, change),
+                        -law.integral_limit,
+                        law.integral_limit,
+                    )
+                    u_int = law.integral_effort(M, self.integral)
+            elif (
+                self.window_open[j]
+                and not self.slope_open[j]
+                and t - self.window_start[j] >= settings.window - settings.slope_span
+            ):
+                self.slope_open[j] = True
+                self.slope_start[j] = t
+                self.slope_effort[j] = u_int[j]
+            self.reversal_sign[j] = sign
+            self.reversal_effort[j] = u_int[j]
 
 
 class _Gravity(_Activity):
@@ -611,6 +686,13 @@ class ControllerCore:
         self._losses_full = full_losses(s, losses)
         self._ff_config = s.joint_loss_feedforward(losses)
         self._gravity_ff_config = s.joint_loss_feedforward(losses, gravity_mode=True)
+        # The learned Coulomb correction [N m, N m, N], added to the track feed-forward's Fc.
+        self.coulomb_correction = np.zeros(3)
+        adaptation = s.coulomb_adaptation
+        self._coulomb_limit = adaptation.limit * self._ff_config.coulomb
+        self._adapts = (
+            self._ff_config.coulomb > 0 if adaptation.enabled else np.zeros(3, dtype=bool)
+        )
         self._follow_omega = 2.0 * math.pi * s.follow_frequency
         self._follow_speed = s.follow_velocity_fraction * self.velocity_limit
         self._follow_acc = s.follow_acceleration
@@ -664,6 +746,25 @@ class ControllerCore:
     def _validate_mode(mode: str) -> None:
         if mode not in MODES:
             raise ControllerError(f"unknown mode {mode!r}: use one of {', '.join(MODES)}")
+
+    def _learn_coulomb(self, joint: int, sign: float, integral_change: float) -> float:
+        """Take ``gain`` of the Coulomb mismatch that the integral's change over a reversal's
+        window shows (``sign`` of the desired velocity after it); returns the change of the
+        correction (after the limit) [N m or N]."""
+        settings = self.settings.coulomb_adaptation
+        old = self.coulomb_correction[joint]
+        limit = self._coulomb_limit[joint]
+        new = min(max(old + settings.gain * sign * integral_change / 2.0, -limit), limit)
+        self.coulomb_correction[joint] = new
+        unit = "N" if joint == 2 else "N m"
+        base = self._ff_config.coulomb[joint]
+        self._report(
+            "info",
+            "coulomb_learned",
+            f"Coulomb friction of {JOINT_NAMES[joint]}: {base + new:.4g} {unit} "
+            f"({100.0 * new / base:+.1f} % of the model's) after a reversal",
+        )
+        return new - old
 
     def _apply_feedforward_choice(self) -> None:
         self._feedforward = self._ff_config if self.feedforward_enabled else None

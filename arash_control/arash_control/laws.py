@@ -66,6 +66,12 @@ class ControlLaw(Protocol):
     ) -> np.ndarray:
         """Joint effort (3,) for the measured state and the desired one."""
 
+    def integral_effort(self, M: np.ndarray, integral: np.ndarray) -> np.ndarray:
+        """The part of :meth:`effort` that the integral ``z`` gives (3,)."""
+
+    def integral_change(self, M: np.ndarray, effort: np.ndarray) -> np.ndarray:
+        """The change of ``z`` that changes :meth:`integral_effort` by ``effort``."""
+
 
 @dataclass(frozen=True)
 class InverseDynamicsControl:
@@ -82,6 +88,15 @@ class InverseDynamicsControl:
         e = ref.q - q
         e_dot = ref.qd - qd
         return M @ (ref.qdd + self.kv * e_dot + self.kp * e + self.ki * integral) + C @ qd + g
+
+    def integral_effort(self, M: np.ndarray, integral: np.ndarray) -> np.ndarray:
+        """The integral's part of the effort, ``M (Ki z)`` (3,)."""
+        return M @ (self.ki * integral)
+
+    def integral_change(self, M: np.ndarray, effort: np.ndarray) -> np.ndarray:
+        """The change of ``z`` whose :meth:`integral_effort` is ``effort`` (0 where ``Ki = 0``)."""
+        scaled = np.linalg.solve(M, effort)
+        return np.divide(scaled, self.ki, out=np.zeros(3), where=self.ki > 0)
 
 
 @dataclass(frozen=True)
@@ -102,6 +117,14 @@ class SlotineLi:
         qdd_r = ref.qdd - self.lam * e_dot
         s = e_dot + self.lam * e
         return M @ qdd_r + C @ qd_r + g - self.kd * s + self.ki * integral
+
+    def integral_effort(self, M: np.ndarray, integral: np.ndarray) -> np.ndarray:
+        """The integral's part of the effort, ``Ki z`` (3,)."""
+        return self.ki * integral
+
+    def integral_change(self, M: np.ndarray, effort: np.ndarray) -> np.ndarray:
+        """The change of ``z`` whose :meth:`integral_effort` is ``effort`` (0 where ``Ki = 0``)."""
+        return np.divide(effort, self.ki, out=np.zeros(3), where=self.ki > 0)
 
 
 @dataclass(frozen=True)
@@ -157,6 +180,69 @@ class JointLossFeedForward:
             self.viscous * qd
             + self.coulomb * np.tanh(qd / self.velocity_epsilon)
             + self.elasticity * q
+        )
+
+
+@dataclass(frozen=True)
+class CoulombAdaptation:
+    """The Coulomb level learned at reversals (``friction_feedforward.coulomb_adaptation`` of
+    ``config/control.yaml``; the rule is in :mod:`arash_control.controller`).
+
+    Attributes:
+        enabled: learn at all (with the feed-forward on, on the joints with ``Fc > 0`` and
+            ``Ki > 0``).
+        window: s after a reversal of the desired velocity over which the integral's change is
+            read as the Coulomb mismatch.
+        gain: the share of that estimate taken per reversal, in (0, 2) (1: all of it at once).
+        limit: bound on the learned correction, a fraction of the model's ``Fc`` (>= 0).
+        slope_span: s at the window's end over which the integral's trend is measured (its
+            line, taken back to the reversal, gives the step); in (0, window).
+        sign_speed: ``|qd_d|`` above ``sign_speed * velocity_epsilon`` is a sign (the
+            feed-forward's smooth sign has switched: ``tanh(3)`` = 99.5 %); > 0.
+    """
+
+    enabled: bool
+    window: float
+    gain: float
+    limit: float
+    slope_span: float
+    sign_speed: float
+
+    @classmethod
+    def from_config(cls, entry: Mapping[str, Any], where: str) -> "CoulombAdaptation":
+        """Raises: ControlConfigError naming the bad key."""
+        if not isinstance(entry, Mapping):
+            raise ControlConfigError(f"{where} must be a mapping")
+        enabled = entry.get("enabled")
+        if not isinstance(enabled, bool):
+            raise ControlConfigError(f"{where}: 'enabled' must be true or false, got {enabled!r}")
+
+        def positive(key: str, upper: float = math.inf, *, zero: bool = False) -> float:
+            value = entry.get(key)
+            ok = (
+                isinstance(value, (int, float))
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+                and (value >= 0 if zero else value > 0)
+                and value < upper
+            )
+            if not ok:
+                bound = ">= 0" if zero else "> 0"
+                raise ControlConfigError(
+                    f"{where}: '{key}' must be a number {bound}"
+                    + (f" and < {upper:g}" if math.isfinite(upper) else "")
+                    + f", got {value!r}"
+                )
+            return float(value)
+
+        window = positive("window")
+        return cls(
+            enabled=enabled,
+            window=window,
+            gain=positive("gain", 2.0),
+            limit=positive("limit", zero=True),
+            slope_span=positive("slope_span", window),
+            sign_speed=positive("sign_speed"),
         )
 
 

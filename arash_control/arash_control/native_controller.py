@@ -241,6 +241,14 @@ def native_config(
     config.gravity_feedforward = native_feedforward(
         s.joint_loss_feedforward(losses, gravity_mode=True)
     )
+    adaptation = _control.CoulombAdaptationConfig()
+    adaptation.enabled = s.coulomb_adaptation.enabled
+    adaptation.window = s.coulomb_adaptation.window
+    adaptation.gain = s.coulomb_adaptation.gain
+    adaptation.limit = s.coulomb_adaptation.limit
+    adaptation.slope_span = s.coulomb_adaptation.slope_span
+    adaptation.sign_speed = s.coulomb_adaptation.sign_speed
+    config.coulomb_adaptation = adaptation
     return config
 
 
@@ -401,6 +409,11 @@ class NativeController:
     def saturations(self) -> int:
         """Cycles whose effort was clipped to the rated limits."""
         return self.native.saturations
+
+    @property
+    def coulomb_correction(self) -> np.ndarray:
+        """The Coulomb correction learned at reversals (3,) [N m, N m, N]."""
+        return np.asarray(self.native.coulomb_correction)
 
     @property
     def setpoint(self) -> TrajectorySample | None:

@@ -150,6 +150,14 @@ void controller(nb::module_& m) {
       .def("effort", [](const LossFeedForward& f, const Vec& q, const Vec& qd) { return to_array(loss_effort(f, q, qd)); },
            "q"_a, "qd"_a);
 
+  nb::class_<CoulombAdaptationConfig>(c, "CoulombAdaptationConfig",
+                                      "The Coulomb level learned at reversals (control.yaml coulomb_adaptation).")
+      .def(nb::init<>())
+      .def_rw("enabled", &CoulombAdaptationConfig::enabled).def_rw("window", &CoulombAdaptationConfig::window)
+      .def_rw("gain", &CoulombAdaptationConfig::gain).def_rw("limit", &CoulombAdaptationConfig::limit)
+      .def_rw("slope_span", &CoulombAdaptationConfig::slope_span)
+      .def_rw("sign_speed", &CoulombAdaptationConfig::sign_speed);
+
   nb::class_<Sinusoid>(c, "Sinusoid", "offset + amplitude sin(omega t + phase) per joint.")
       .def("__init__", [](Sinusoid* s, const Vec& amplitude, const Vec& omega, const Vec& phase, const Vec& offset,
                           double duration) {
@@ -283,6 +291,7 @@ void controller(nb::module_& m) {
       .def_rw("position_offset", &ControllerConfig::position_offset)
       .def_rw("track_feedforward", &ControllerConfig::track_feedforward)
       .def_rw("gravity_feedforward", &ControllerConfig::gravity_feedforward)
+      .def_rw("coulomb_adaptation", &ControllerConfig::coulomb_adaptation)
       .def_rw("coupling", &ControllerConfig::coupling);
 
   nb::class_<Sample>(c, "Sample", "One measurement: stamps [ns], q, qd, the driver's operating state.")
@@ -422,6 +431,7 @@ void controller(nb::module_& m) {
       .def_prop_ro("saturations", &Controller::saturations)
       .def_prop_ro("reports_dropped", &Controller::reports_dropped)
       .def_prop_ro("blend_depth", &Controller::blend_depth)
+      .def_prop_ro("coulomb_correction", [](const Controller& self) { return to_array(self.coulomb_correction()); })
       .def_prop_ro("last_sample", [](const Controller& self) -> std::optional<Sample> {
         Sample s;
         if (self.last_sample(s)) return s;

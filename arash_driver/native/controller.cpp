@@ -1,5 +1,6 @@
 #include "controller.hpp"
 
+#include <Eigen/LU>
 #include <cmath>
 #include <cstring>
 
@@ -65,6 +66,25 @@ Vec law_effort(const Gains& gains, const Mat3& mass, const Mat3& coriolis, const
   const Vec m_term = matvec(mass, qdd_r);
   const Vec c_term = matvec(coriolis, qd_r);
   for (int i = 0; i < 3; ++i) out[i] = m_term[i] + c_term[i] + gravity[i] - gains.kd[i] * s[i] + gains.ki[i] * integral[i];
+  return out;
+}
+
+// The integral's part of law_effort: IDC M (Ki z), Slotine-Li Ki z (Python's integral_effort).
+Vec integral_effort(const Gains& gains, const Mat3& mass, const Vec& integral) {
+  Vec scaled{};
+  for (int i = 0; i < 3; ++i) scaled[i] = gains.ki[i] * integral[i];
+  return gains.law == Law::Idc ? matvec(mass, scaled) : scaled;
+}
+
+// The change of z whose integral effort is `effort` (0 where Ki = 0; Python's integral_change).
+Vec integral_change(const Gains& gains, const Mat3& mass, const Vec& effort) {
+  Vec scaled = effort;
+  if (gains.law == Law::Idc) {
+    const Vec3 solved = mass.partialPivLu().solve(to_eigen(effort));
+    for (int i = 0; i < 3; ++i) scaled[i] = solved[i];
+  }
+  Vec out{};
+  for (int i = 0; i < 3; ++i) out[i] = gains.ki[i] > 0.0 ? scaled[i] / gains.ki[i] : 0.0;
   return out;
 }
 
@@ -213,6 +233,11 @@ Controller::Controller(const Model& model, const ControllerConfig& config, Mode 
     follow_upper_[i] = config_.upper[i] - config_.follow_margin[i];
   }
   authority_ = authority_target_ = clip(config_.coupling.authority, 0.0, 1.0);
+  for (int i = 0; i < 3; ++i) {
+    coulomb_limit_[i] = config_.coulomb_adaptation.limit * config_.track_feedforward.coulomb[i];
+    adapts_[i] = config_.coulomb_adaptation.enabled && config_.track_feedforward.coulomb[i] > 0.0;
+    any_adapts_ = any_adapts_ || adapts_[i];
+  }
   if (trajectory != nullptr) {
     trajectory_ = *trajectory;
     has_trajectory_ = true;
@@ -566,6 +591,67 @@ Vec Controller::couple_effort(Activity& a, double dt, const Sample& sample) noex
   return tau;
 }
 
+double Controller::learn_coulomb(int joint, double sign, double change) noexcept {
+  const CoulombAdaptationConfig& c = config_.coulomb_adaptation;
+  const double old = coulomb_correction_[joint];
+  const double limit = coulomb_limit_[joint];
+  const double updated = std::min(std::max(old + c.gain * sign * change / 2.0, -limit), limit);
+  coulomb_correction_[joint] = updated;
+  const double base = config_.track_feedforward.coulomb[joint];
+  char buffer[kReportTextSize];
+  text::Text message(buffer, sizeof buffer);
+  message.appendf("Coulomb friction of %s: %.4g %s (%+.1f %% of the model's) after a reversal", kJointNames[joint],
+                  base + updated, effort_unit(joint), 100.0 * updated / base);
+  report(ReportLevel::Info, "coulomb_learned", message.c_str());
+  return updated - old;
+}
+
+// Python's _Activity._adapt_coulomb: a reversal of the desired velocity opens a window; at its
+// end the integral's change is 2 x the Coulomb mismatch, and what learn_coulomb takes of it
+// leaves the integral (the effort is the same before and after: no cross-fade may be running).
+void Controller::adapt_coulomb(Activity& a, double t, const Point& ref) noexcept {
+  const CoulombAdaptationConfig& c = config_.coulomb_adaptation;
+  const bool alone = levels_ == 0;
+  Vec u_int = integral_effort(a.gains, mass_, a.integral);
+  for (int j = 0; j < 3; ++j) {
+    if (!(adapts_[j] && a.gains.ki[j] > 0.0)) continue;
+    const double threshold = c.sign_speed * config_.track_feedforward.velocity_epsilon[j];
+    const double v = ref.qd[j];
+    const double sign = v >= threshold ? 1.0 : (v <= -threshold ? -1.0 : 0.0);
+    if (sign == 0.0) {
+      a.window_open[j] = false;  // back inside the band: not one clean reversal
+      continue;
+    }
+    if (a.reversal_sign[j] != 0.0 && sign != a.reversal_sign[j]) {
+      a.window_open[j] = true;
+      a.slope_open[j] = false;
+      a.window_start[j] = t;
+      a.window_effort[j] = a.reversal_effort[j];
+    } else if (a.window_open[j] && t - a.window_start[j] >= c.window) {
+      a.window_open[j] = false;
+      if (alone && a.slope_open[j] && t > a.slope_start[j]) {
+        // The integral's line over the window's end, back at the reversal, less its value
+        // there: the step (a slow term's trend is not read as the step).
+        const double slope = (u_int[j] - a.slope_effort[j]) / (t - a.slope_start[j]);
+        const double at_reversal = u_int[j] - slope * (t - a.window_start[j]);
+        const double moved = learn_coulomb(j, sign, at_reversal - a.window_effort[j]);
+        Vec change{};
+        change[j] = -sign * moved;
+        const Vec dz = integral_change(a.gains, mass_, change);
+        for (int i = 0; i < 3; ++i)
+          a.integral[i] = clip(a.integral[i] + dz[i], -a.gains.integral_limit[i], a.gains.integral_limit[i]);
+        u_int = integral_effort(a.gains, mass_, a.integral);
+      }
+    } else if (a.window_open[j] && !a.slope_open[j] && t - a.window_start[j] >= c.window - c.slope_span) {
+      a.slope_open[j] = true;
+      a.slope_start[j] = t;
+      a.slope_effort[j] = u_int[j];
+    }
+    a.reversal_sign[j] = sign;
+    a.reversal_effort[j] = u_int[j];
+  }
+}
+
 Vec Controller::activity_effort(Activity& a, double t, double dt, const Sample& sample) noexcept {
   if (a.kind == ActivityKind::Couple) return couple_effort(a, dt, sample);
   if (a.kind == ActivityKind::Gravity) {
@@ -584,10 +670,13 @@ Vec Controller::activity_effort(Activity& a, double t, double dt, const Sample& 
       a.integral[i] = clip(a.integral[i] + (ref.q[i] - sample.q[i]) * dt, -a.gains.integral_limit[i],
                            a.gains.integral_limit[i]);
   }
+  if (feedforward_enabled_ && any_adapts_) adapt_coulomb(a, t, ref);
   Vec tau = law_effort(a.gains, mass_, coriolis_, gravity_, sample.q, sample.qd, ref, a.integral);
   if (!feedforward_enabled_) return tau;
-  const Vec ff = loss_effort(config_.track_feedforward, ref.q, ref.qd);
+  const LossFeedForward& f = config_.track_feedforward;
+  const Vec ff = loss_effort(f, ref.q, ref.qd);
   for (int i = 0; i < 3; ++i) tau[i] = tau[i] + ff[i];
+  for (int i = 0; i < 3; ++i) tau[i] = tau[i] + coulomb_correction_[i] * std::tanh(ref.qd[i] / f.velocity_epsilon[i]);
   return tau;
 }
 

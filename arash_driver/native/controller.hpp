@@ -48,6 +48,20 @@ struct LossFeedForward {
 };
 Vec loss_effort(const LossFeedForward& losses, const Vec& q, const Vec& qd);
 
+// The Coulomb level learned at reversals of the desired velocity (Python's CoulombAdaptation,
+// friction_feedforward.coulomb_adaptation of control.yaml): in hold, track and follow, with the
+// feed-forward on, on the joints with Fc > 0 (track_feedforward) and Ki > 0. `window` s after a
+// reversal the integral's change is read as 2 x the Coulomb mismatch; `gain` of it moves from
+// the integral into the feed-forward's Fc (bumpless), within +-limit x Fc.
+struct CoulombAdaptationConfig {
+  bool enabled = false;
+  double window = 0.5;      // s
+  double gain = 1.0;        // in (0, 2)
+  double limit = 0.5;       // fraction of Fc
+  double slope_span = 0.1;  // s at the window's end: the integral's trend, taken back to the reversal
+  double sign_speed = 3.0;  // |qd_d| >= sign_speed * velocity_epsilon is a sign
+};
+
 // Dual-user training (config/training.yaml `coupling`): which console this is, and the coupling
 // toward the peer console's latest measured state (docs/training.md):
 //   tau = g(q) + Fv qd_v + Ke q + w Fc tanh(qd_peer / eps) + w * clip(K (r - q) + B (rd - qd), +-force_limit)
@@ -97,6 +111,7 @@ struct ControllerConfig {
   LossFeedForward full_losses;          // the identified losses (move check)
   LossFeedForward track_feedforward;    // on the desired state (hold, track, follow)
   LossFeedForward gravity_feedforward;  // on the measured state (gravity mode)
+  CoulombAdaptationConfig coulomb_adaptation;
   CouplingConfig coupling;
 };
 
@@ -233,6 +248,8 @@ class Controller {
   // The last sample step() used (finite, newer than the one before); false before any.
   bool last_sample(Sample& sample) const noexcept;
   int blend_depth() const noexcept { return has_active_ ? levels_ : 0; }
+  // The learned Coulomb correction [N m, N m, N] added to the track feed-forward's Fc.
+  const Vec& coulomb_correction() const noexcept { return coulomb_correction_; }
 
  private:
   enum class ActivityKind : uint8_t { Gravity, Planned, Follow, Couple };
@@ -241,6 +258,13 @@ class Controller {
     ActivityKind kind = ActivityKind::Gravity;
     Gains gains;  // the law is bound at entry (the feed-forward is read at each cycle)
     Vec integral{};
+    // Coulomb adaptation per joint: the desired velocity's last sign (0: none yet) and the
+    // integral's effort at that sample; the window after a reversal (open, start, that effort).
+    Vec reversal_sign{}, reversal_effort{};
+    bool window_open[3] = {false, false, false};
+    Vec window_start{}, window_effort{};
+    bool slope_open[3] = {false, false, false};  // the window's last slope_span s: its start
+    Vec slope_start{}, slope_effort{};
     bool has_setpoint = false;
     Point setpoint;
     SegmentCode segment = SegmentCode::None;
@@ -271,6 +295,8 @@ class Controller {
   Point reference(Activity& activity, double t, const Sample& sample) noexcept;
   Point follow_reference(Activity& activity, double t, const Sample& sample) noexcept;
   Vec couple_effort(Activity& activity, double dt, const Sample& sample) noexcept;
+  void adapt_coulomb(Activity& activity, double t, const Point& ref) noexcept;
+  double learn_coulomb(int joint, double sign, double integral_change) noexcept;
   void advance_authority(double dt) noexcept;
 
   Model model_;
@@ -283,6 +309,11 @@ class Controller {
   // Derived as ControllerCore.__init__ derives them.
   double follow_omega_ = 0.0;
   Vec follow_speed_{}, follow_lower_{}, follow_upper_{};
+  // Coulomb adaptation: the learned correction, its bound, the joints that learn.
+  Vec coulomb_correction_{};
+  Vec coulomb_limit_{};
+  bool adapts_[3] = {false, false, false};
+  bool any_adapts_ = false;
 
   Mode mode_;
   Gains gains_;

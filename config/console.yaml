@@ -30,6 +30,13 @@ emulator:
   end_stop_stiffness: [50.0, 50.0, 5000.0]       # N m/rad, N m/rad, N/m
   end_stop_damping: [0.5, 0.5, 50.0]             # N m s/rad, N m s/rad, N s/m
   truth_params: identified                       # rigid-body truth of the emulated mechanism
+  # A console that is not its model (emulator --perturb SEED, simulate --robustness): the truth's
+  # body masses (inertias with them) and its joint losses (viscous, Coulomb, elasticity, per
+  # joint), each times a seeded factor uniform in 1 +- the fraction (issue 22's ranges; the
+  # identification fixture's truth uses 0.10 and 0.25).
+  perturbation:
+    mass_fraction: 0.08
+    loss_fraction: 0.20
   watchdog_ticks: 20                             # board: trip on the 20th tick without a new COMMAND
   host: 127.0.0.1                                # UDP listen address of the emulated board
   lockstep_timeout: 2.0                          # s of wall time a lock-step tick waits for its answer

@@ -95,6 +95,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="extra argument for the emulator (repeatable), e.g. --emulator-arg=--no-friction",
     )
     parser.add_argument(
+        "--perturb",
+        type=int,
+        default=None,
+        metavar="SEED",
+        help="emulate a console that is not its model (masses and joint losses drawn with this "
+        "seed, emulator.perturbation of console.yaml); its truth is written to the run folder "
+        "as perturbed_truth.yaml",
+    )
+    parser.add_argument(
         "--lockstep",
         action="store_true",
         help="lock-step emulator and driver (deterministic, not real time)",
@@ -220,6 +229,13 @@ class ConsoleLaunch(Launch):
         ]
         if self.args.lockstep:
             cmd.append("--lockstep")
+        if self.args.perturb is not None:
+            cmd += [
+                "--perturb",
+                str(self.args.perturb),
+                "--truth-output",
+                str(self.run_dir / "perturbed_truth.yaml"),
+            ]
         return cmd + list(self.args.emulator_arg)
 
     def driver_params(self, host: str, port: int) -> list[str]:
@@ -470,7 +486,10 @@ def run_launch(launch, args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.perturb is not None and (args.board is not None or args.perturb < 0):
+        parser.error("--perturb SEED (an integer >= 0) is for the emulated console, not --board")
     return run_launch(ConsoleLaunch(args), args)
 
 

@@ -37,7 +37,8 @@ from arash_dynamics.config import JOINT_NAMES, ParameterSet, save_parameter_set
 from arash_dynamics.identification import perturbed_parameter_set
 from arash_dynamics.model import ConsoleModel
 
-from .native_controller import make_controller
+from .controller import ControllerSettings
+from .native_controller import NativeController, make_controller
 from .session.bag_metadata import TYPESTORE, BagError, make_qos, serialize_string, utc_iso
 from .session.bag_writer import BagWriter
 from .simulate import ClosedLoop, SimulationError, SimulationResult, tracking_seconds
@@ -64,7 +65,17 @@ def truth_set(seed: int) -> ParameterSet:
     return perturbed_parameter_set(base.params, base.joint_losses, seed, name=f"truth_seed{seed}")
 
 
-def run_session(
+def run_session(truth: ParameterSet, **kwargs) -> SimulationResult:
+    """Closed loop on a plant whose truth is ``truth`` (its losses included); the keyword
+    arguments are :func:`run_console`'s.
+
+    Raises:
+        SimulationError: the trajectory is refused.
+    """
+    return run_console(truth, **kwargs)[0]
+
+
+def run_console(
     truth: ParameterSet,
     *,
     trajectory: str = "excitation",
@@ -74,10 +85,12 @@ def run_session(
     law: str = "idc",
     gains: str = "tuned",
     feedforward: bool = True,
-) -> SimulationResult:
-    """Closed loop on a plant whose truth is ``truth`` (its losses included).
+    settings: ControllerSettings | None = None,
+) -> tuple[SimulationResult, NativeController]:
+    """:func:`run_session` and the controller it ran (e.g. for its learned Coulomb correction).
 
     ``seconds`` default: the start-up move, one period of the trajectory and 0.25 s.
+    ``settings``: the controller's ``control.yaml`` (default: load it).
 
     Raises:
         SimulationError: the trajectory is refused.
@@ -93,6 +106,7 @@ def run_session(
     core = make_controller(
         "native",
         model=ConsoleModel.load(controller_params),
+        settings=settings,
         mode="track",
         law=law,
         gain_set=gains,
@@ -103,7 +117,7 @@ def run_session(
     default_seconds = tracking_seconds(core, trajectory)
     if seconds is None:
         seconds = default_seconds
-    return ClosedLoop(controller=core, plant=plant).run(seconds)
+    return ClosedLoop(controller=core, plant=plant).run(seconds), core
 
 
 def joint_state_cdr(stamp_ns: int, position=None, velocity=None, effort=None) -> bytes:

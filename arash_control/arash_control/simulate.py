@@ -22,6 +22,7 @@ Command line (figures and an optional PNG plot)::
     python -m arash_control.simulate --law idc --gains tuned --feedforward --duration 15 --plot out.png
     python -m arash_control.simulate --table        # tip errors per law, gain set, feed-forward
     python -m arash_control.simulate --engine python  # the same with the Python oracle
+    python -m arash_control.simulate --robustness   # perturbed consoles: arash_control.robustness
 """
 
 from __future__ import annotations
@@ -367,6 +368,11 @@ def _progress(label: str) -> Callable[[float], None]:
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--robustness" in argv:  # the robustness table has its own options (its module)
+        from .robustness import main as robustness_main
+
+        return robustness_main([a for a in argv if a != "--robustness"])
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--law", default="idc", choices=LAW_NAMES)
     parser.add_argument(
@@ -398,6 +404,11 @@ def main(argv=None) -> int:
         "--table",
         action="store_true",
         help="tip errors of every law x gain set x feed-forward on tracking (cad controller, identified plant with losses)",
+    )
+    parser.add_argument(
+        "--robustness",
+        action="store_true",
+        help="the table on seeded perturbed consoles (its options: --robustness --help)",
     )
     parser.add_argument(
         "--engine",

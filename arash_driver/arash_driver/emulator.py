@@ -38,14 +38,20 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-from arash_dynamics.config import ConfigError, ConsoleConfig, MechanismConfig, number
+from arash_dynamics.config import (
+    ConfigError,
+    ConsoleConfig,
+    MechanismConfig,
+    number,
+    save_parameter_set,
+)
 from arash_dynamics.model import ConsoleModel
 
 from . import _native
 from .emulator_faults import EmulatorError, Interval, Scenario, add_native_faults, build_scenario  # noqa: F401 - re-exported: public API
 from .emulator_faults import HandTable, add_hand_arguments, add_native_hand, load_hand
 from .emulator_logs import TRUTH_LOG_COLUMNS, EventLog, TruthLog, note  # noqa: F401 - re-exported: public API
-from .plant import PlantError, PlantOptions, native_plant
+from .plant import Perturbation, PlantError, PlantOptions, native_plant
 
 _MIN_SUBSTEPS = 10
 #: Wall-time period of the Python drain loop [s]: the rings hold > 60 s, so this is only latency.
@@ -410,6 +416,21 @@ def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
         default=settings.truth_params,
         help="rigid-body truth: identified, cad or a parameter file (default %(default)s)",
     )
+    phys.add_argument(
+        "--perturb",
+        type=_ranged(int, 0, 2**31 - 1, "a seed (integer >= 0)"),
+        default=None,
+        metavar="SEED",
+        help="a console that is not its model: the truth of --params with its masses and joint "
+        "losses drawn from emulator.perturbation of console.yaml with this seed (logged as the "
+        "'perturbation' event)",
+    )
+    phys.add_argument(
+        "--truth-output",
+        default=None,
+        metavar="FILE.yaml",
+        help="write the truth the plant runs (e.g. the perturbed one) as a parameter file",
+    )
     phys.add_argument("--no-viscous", action="store_true")
     phys.add_argument("--no-coulomb", action="store_true")
     phys.add_argument("--no-elasticity", action="store_true")
@@ -563,6 +584,11 @@ def main(args: Sequence[str] | None = None) -> int:
         hand = load_hand(options)
         plant_opts = plant_options(options, settings)
         model = ConsoleModel.load(plant_opts.truth_params, mechanism=mechanism)
+        perturbation = None
+        if options.perturb is not None:
+            model, perturbation = Perturbation.from_config(console).truth(options.perturb, model)
+        if options.truth_output:
+            save_parameter_set(model.params, options.truth_output)
         plant = native_plant(
             plant_opts,
             initial_pose=options.initial_pose,
@@ -614,10 +640,12 @@ def main(args: Sequence[str] | None = None) -> int:
         previous = {sig: signal.signal(sig, face.on_signal) for sig in _STOP_SIGNALS}
         try:
             print(f"EMULATOR READY port={port} mode={mode}", flush=True)
+            if perturbation is not None:
+                events.write("perturbation", perturbation)
             if not options.quiet:
                 q = plant.q
                 note(
-                    f"listening on {options.host}:{port}, mode {mode}, truth {plant_opts.truth_params}, "
+                    f"listening on {options.host}:{port}, mode {mode}, truth {model.params.name}, "
                     f"pose {q.tolist()}, encoder scale {plant_opts.encoder_scale}; native tick thread "
                     + (
                         f"SCHED_FIFO {options.priority}"
@@ -634,6 +662,19 @@ def main(args: Sequence[str] | None = None) -> int:
                     note(
                         "truth's joint losses scaled: "
                         + ", ".join(f"{k} {list(v)}" for k, v in scales.items())
+                    )
+                if perturbation is not None:
+                    factors = perturbation["loss_factors"]
+                    note(
+                        f"perturbed console, seed {perturbation['seed']} (masses x U(1 +- "
+                        f"{perturbation['mass_fraction']:g}), losses x U(1 +- "
+                        f"{perturbation['loss_fraction']:g})): mass factors "
+                        + ", ".join(f"{v:.3f}" for v in perturbation["mass_factors"].values())
+                        + "; loss factors (phi, psi, d) "
+                        + ", ".join(
+                            f"{term} " + "/".join(f"{v:.3f}" for v in values)
+                            for term, values in factors.items()
+                        )
                     )
                 if options.no_dac_quantisation:
                     note(

@@ -161,6 +161,95 @@ class EndStops:
         return q - np.clip(q, self.lower, self.upper)
 
 
+@dataclass(frozen=True)
+class Perturbation:
+    """A console that is not its model: ``emulator.perturbation`` of ``console.yaml``.
+
+    Each body's mass (its inertia with it) times a seeded factor uniform in
+    ``1 +- mass_fraction``, each joint-loss coefficient (viscous, Coulomb, elasticity per joint)
+    times one in ``1 +- loss_fraction``: the truth files of identification
+    (:func:`arash_dynamics.identification.perturbed_parameter_set`), with these ranges.
+    """
+
+    mass_fraction: float
+    loss_fraction: float
+
+    def __post_init__(self) -> None:
+        for name in ("mass_fraction", "loss_fraction"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and 0 <= value < 1):
+                raise PlantError(f"Perturbation.{name} must be a number in [0, 1), got {value!r}")
+
+    @classmethod
+    def from_config(cls, console: ConsoleConfig | None = None) -> "Perturbation":
+        """``emulator.perturbation`` of ``console.yaml``.
+
+        Raises:
+            ConfigError: the block or a fraction is missing or malformed.
+        """
+        from arash_dynamics.config import ConfigError, number
+
+        console = console if console is not None else ConsoleConfig.load()
+        where = f"{console.source}: emulator.perturbation"
+        entry = console.emulator.get("perturbation")
+        if not isinstance(entry, dict):
+            raise ConfigError(f"{where} must be a mapping with mass_fraction and loss_fraction")
+        try:
+            return cls(
+                mass_fraction=number(entry, "mass_fraction", where),
+                loss_fraction=number(entry, "loss_fraction", where),
+            )
+        except PlantError as exc:
+            raise ConfigError(f"{where}: {exc}") from exc
+
+    def truth(self, seed: int, base: ConsoleModel) -> tuple[ConsoleModel, dict]:
+        """The console of ``seed`` drawn around ``base`` (its parameters and joint losses), and a
+        record of what was drawn (ranges, factors, the resulting masses and losses) for logs.
+
+        Raises:
+            PlantError: a seed that is not an integer >= 0.
+        """
+        from arash_dynamics.identification import perturbation_factors, perturbed_parameter_set
+        from arash_dynamics.urdf import generate_urdf
+
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise PlantError(f"perturbation seed must be an integer >= 0, got {seed!r}")
+        seed = int(seed)
+        params = perturbed_parameter_set(
+            base.params,
+            base.joint_losses,
+            seed,
+            mass_fraction=self.mass_fraction,
+            loss_fraction=self.loss_fraction,
+            name=f"{base.params.name}_perturbed_seed{seed}",
+        )
+        masses, losses = perturbation_factors(
+            len(base.params.bodies),
+            seed,
+            mass_fraction=self.mass_fraction,
+            loss_fraction=self.loss_fraction,
+        )
+        mechanism = base.mechanism
+        model = ConsoleModel(mechanism, params, generate_urdf(mechanism, params))
+        truth_losses = model.joint_losses
+        record = {
+            "seed": seed,
+            "base": base.params.name,
+            "mass_fraction": self.mass_fraction,
+            "loss_fraction": self.loss_fraction,
+            "mass_factors": {b.name: float(f) for b, f in zip(base.params.bodies, masses)},
+            "loss_factors": {
+                term: losses[row].tolist()
+                for row, term in enumerate(("viscous", "coulomb", "elasticity"))
+            },
+            "joint_losses": {
+                term: getattr(truth_losses, term).tolist()
+                for term in ("viscous", "coulomb", "elasticity")
+            },
+        }
+        return model, record
+
+
 def initial_pose_from_config(console: ConsoleConfig) -> np.ndarray:
     """``emulator.initial_pose`` of ``console.yaml`` [rad, rad, m].
 

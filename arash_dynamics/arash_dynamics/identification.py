@@ -1200,6 +1200,18 @@ def _constrained(
 
 
 # ---------------------------------------------------------------------------------- truths
+def perturbation_factors(
+    bodies: int, seed: int, *, mass_fraction: float, loss_fraction: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The factors :func:`perturbed_parameter_set` draws for ``seed``: one per body's mass
+    (``bodies``,) uniform in ``1 +- mass_fraction``, then (3, 3) for the joint losses uniform in
+    ``1 +- loss_fraction`` (rows viscous, Coulomb, elasticity; columns phi, psi, d)."""
+    rng = np.random.default_rng(seed)
+    masses = rng.uniform(1.0 - mass_fraction, 1.0 + mass_fraction, bodies)
+    losses = rng.uniform(1.0 - loss_fraction, 1.0 + loss_fraction, (3, 3))
+    return masses, losses
+
+
 def perturbed_parameter_set(
     params: ParameterSet,
     losses: JointLosses,
@@ -1214,8 +1226,9 @@ def perturbed_parameter_set(
     same shape made denser), every joint-loss coefficient times one in ``1 +- loss_fraction``.
     The result carries its losses (``ParameterSet.losses``): written with ``save_parameter_set``
     it is a truth file for the emulator's ``--params``."""
-    rng = np.random.default_rng(seed)
-    factors = rng.uniform(1.0 - mass_fraction, 1.0 + mass_fraction, len(params.bodies))
+    factors, scale = perturbation_factors(
+        len(params.bodies), seed, mass_fraction=mass_fraction, loss_fraction=loss_fraction
+    )
     bodies = tuple(
         Body(
             name=b.name,
@@ -1230,7 +1243,6 @@ def perturbed_parameter_set(
         )
         for b, f in zip(params.bodies, factors)
     )
-    scale = rng.uniform(1.0 - loss_fraction, 1.0 + loss_fraction, (3, 3))
     perturbed = JointLosses(
         viscous=losses.viscous * scale[0],
         coulomb=losses.coulomb * scale[1],

@@ -298,3 +298,83 @@ def test_the_native_and_the_python_controller_close_the_same_loop():
     assert native.segment == python.segment
     np.testing.assert_allclose(native.effort_command, python.effort_command, rtol=0, atol=1e-9)
     np.testing.assert_allclose(native.q_true, python.q_true, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [6, 8])
+def test_a_console_that_is_not_its_model_keeps_the_micrometres_at_reversals(seed):
+    """Issue 22: consoles drawn by emulator.perturbation (masses within 8 %, joint losses within
+    20 %); seed 8's Coulomb friction is 12 % under the model's on psi and d, seed 6's 20 % under
+    on psi and 19 % over on d. IDC tuned with the feed-forward, nominal model, one period of
+    tracking after the start-up move (both reversals of d). Without the Coulomb adaptation (today's
+    controller) every reversal of d costs 45-57 um; with it the tip stays within the issue's
+    25 um max and 5 um RMS, and what it learned is the console's Coulomb error (within 5 % of the
+    model's Fc on psi, 2 % on d)."""
+    from arash_control.robustness import console, tracking_figures
+
+    truth, drawn = console(seed)
+    limit = 25.0
+    fixed = tracking_figures(truth, ("idc", "tuned", False), seconds=PERIOD_S + 0.5)
+    adaptive = tracking_figures(truth, ("idc", "tuned", True), seconds=PERIOD_S + 0.5)
+    print(f"seed {seed}: fixed {fixed}; adaptive {adaptive}")
+    assert fixed.reversal_max_um > 1.6 * limit, "this console must be a hard one for today's law"
+    assert adaptive.seconds >= PERIOD_S
+    assert adaptive.max_um <= limit and adaptive.reversal_max_um <= limit, adaptive
+    assert adaptive.rms_um <= 5.0, adaptive
+    nominal = ConsoleModel.load("cad").joint_losses.coulomb
+    error = np.array(drawn["joint_losses"]["coulomb"]) - nominal
+    off = np.abs(np.array(adaptive.learned) - error)[1:] / nominal[1:]
+    # psi's estimate is biased by about -2 % (its coarse encoder, 0.63 mrad per count), d's < 1 %
+    assert np.all(off <= [0.05, 0.02]), f"learned {adaptive.learned}, the console's error {error}"
+
+
+class _Watch:
+    """A controller wrapper that keeps its Coulomb correction after every step."""
+
+    def __init__(self, core):
+        self.core = core
+        self.corrections: list[np.ndarray] = []
+
+    @property
+    def setpoint(self):
+        return self.core.setpoint
+
+    @property
+    def segment(self):
+        return self.core.segment
+
+    def step(self, sample):
+        effort = self.core.step(sample)
+        self.corrections.append(np.array(self.core.coulomb_correction, dtype=float))
+        return effort
+
+
+def test_a_learned_coulomb_correction_moves_out_of_the_integral_without_a_bump(engine):
+    """At the sample where the adaptation takes the integral's share into the feed-forward (0.03 N
+    on d for console seed 8) the effort does not step: the tick-to-tick change there is that of
+    the samples around it, not the 0.03-0.07 N that moving it without the integral would give."""
+    from arash_control.robustness import console
+    from arash_driver.plant import native_plant
+    from arash_control.simulate import PlantWithModel
+
+    truth, _ = console(8)
+    core = make_controller(
+        engine,
+        model=ConsoleModel.load("cad"),
+        mode="track",
+        law="idc",
+        gain_set="tuned",
+        friction_feedforward=True,
+    )
+    watch = _Watch(core)
+    plant = PlantWithModel(native_plant(PlantOptions(), model=truth), truth)
+    result = ClosedLoop(controller=watch, plant=plant).run(1.6)  # the move's reversal: 0.67 s
+    corrections = np.array(watch.corrections)
+    (changed,) = np.nonzero(np.diff(corrections[:, 2]) != 0)
+    assert len(changed) >= 1, "the move's reversal of d must be learned"
+    k = int(changed[0]) + 1  # the sample whose step learned
+    moved = np.abs(corrections[k] - corrections[k - 1])
+    assert moved[2] > 0.02, moved
+    steps = np.abs(np.diff(result.effort_command, axis=0))
+    around = np.max(steps[k - 20 : k + 20], axis=0)
+    print(f"learned at t = {k * 1e-3:.3f} s: moved {moved}, step {steps[k - 1]}, around {around}")
+    assert np.all(steps[k - 1] <= np.maximum(around, 1e-12)) and steps[k - 1][2] < 2e-3

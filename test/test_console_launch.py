@@ -136,6 +136,47 @@ def test_lockstep_exact_model_tracks_to_the_quantisation_floor(tmp_path):
         assert not _alive(pid)
 
 
+def test_lockstep_perturbed_console_keeps_the_micrometres_through_reversals(tmp_path):
+    """Issue 22 over the whole chain (emulator process, UDP, the driver's core with the in-core
+    controller; lock-step, so deterministic on a loaded machine): console seed 8 of
+    emulator.perturbation (Coulomb friction 12 % under the model's on psi and d: today's law
+    loses 57 um at the reversals), IDC tuned with the feed-forward and the nominal model. The
+    start-up move's reversal is learned; through d's first reversal on the trajectory (3.1 s
+    into it, emulated) the tip stays within the issue's 25 um; the drawn console is in the run
+    folder."""
+    run_dir = tmp_path / "perturbed"
+    run_dir.mkdir()
+    _run(
+        run_dir,
+        "--lockstep",
+        "--enable",
+        "--duration",
+        "25",  # s of wall time; lock-step on a loaded machine runs 0.3-1 emulated s per s
+        "--no-dynamics",
+        "--perturb",
+        "8",
+        "--emulator-arg=--hold-until-enabled",
+        "--emulator-arg=--quiet",
+        "--mode",
+        "track",
+        "--trajectory",
+        "tracking",
+        "--controller-param",
+        "gain_set:=tuned",
+        "--controller-param",
+        "friction_feedforward:=true",
+        timeout=300,
+        ns="/arash_pt",
+    )
+    summary = summarise(run_dir, plots=False)
+    assert summary["tracked_duration_s"] > 3.7, summary  # past d's reversal and its transient
+    assert summary["tip_error_um"]["max"] <= 25.0, summary["tip_error_um"]
+    truth = (run_dir / "perturbed_truth.yaml").read_text()
+    assert "identified_perturbed_seed8" in truth
+    events = (run_dir / "emulator_events.jsonl").read_text()
+    assert '"event":"perturbation","seed":8' in events
+
+
 def _exit_event(run_dir: Path) -> dict:
     events = [
         json.loads(line)

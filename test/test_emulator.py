@@ -550,6 +550,61 @@ def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory
             plant.step(np.zeros(3), external=external)
 
 
+def test_a_perturbed_console_is_seeded_logged_written_and_is_the_plants_truth(
+    tmp_path, host_factory
+):
+    """--perturb SEED: the truth is emulator.perturbation's draw for that seed around --params
+    (identification's truth files: masses within 8 %, losses within 20 %), logged as the
+    'perturbation' event (the factors drawn, each inside its range), written by --truth-output
+    (the same file for the same seed), and the plant the board runs: the truth log equals an
+    in-process native plant on that truth to the last bit, and differs from the unperturbed one.
+    The host drives an effort pattern with the amplifiers on (lock-step, 300 ticks)."""
+    from arash_driver.plant import Perturbation
+    from arash_dynamics.identification import perturbation_factors
+    from arash_dynamics.model import ConsoleModel
+
+    def dac(state):
+        return (2000, -3000 if state.seq % 200 < 100 else 3000, 1500)
+
+    runs = []
+    for name in ("first", "again"):
+        written = tmp_path / f"{name}_truth.yaml"
+        args = ("--quiet", "--lockstep", "--duration", "0.3", "--perturb", "8")
+        with emulator(tmp_path, *args, "--truth-output", str(written), name=name) as run:
+            host = host_factory(run.port)
+            host.send()
+            answer_lockstep(host, 300, flags_of=lambda s: P.FLAG_ENABLE, dac_of=dac)
+            assert wait_for(lambda: not run.process.alive(), 20), "--duration must end the run"
+        runs.append((run, written))
+    (first, first_file), (again, again_file) = runs
+    assert first_file.read_text() == again_file.read_text()
+    (event,) = [e for e in first.events() if e["event"] == "perturbation"]
+    base = ConsoleModel.load("identified")
+    masses, losses = perturbation_factors(
+        len(base.params.bodies), 8, mass_fraction=0.08, loss_fraction=0.20
+    )
+    assert (event["seed"], event["mass_fraction"], event["loss_fraction"]) == (8, 0.08, 0.20)
+    assert list(event["mass_factors"].values()) == masses.tolist()
+    assert event["loss_factors"]["coulomb"] == losses[1].tolist()
+    assert np.all(np.abs(masses - 1) <= 0.08) and np.all(np.abs(losses - 1) <= 0.20)
+    truth, record = Perturbation.from_config().truth(8, base)
+    assert record == {k: v for k, v in event.items() if k != "event"}
+    loaded = ConsoleModel.load(str(first_file))
+    np.testing.assert_array_equal(loaded.params.masses(), truth.params.masses())
+    assert loaded.joint_losses.coulomb.tolist() == truth.joint_losses.coulomb.tolist()
+    perturbed, nominal = native_plant(PlantOptions(), model=truth), native_plant(PlantOptions())
+    moved_apart = 0.0
+    truth_rows = first.truth()
+    for tick, row in enumerate(truth_rows):
+        assert row_q(row).tolist() == perturbed.q.tolist(), tick
+        moved_apart = max(moved_apart, float(np.abs(perturbed.q - nominal.q).max()))
+        effort = np.array([float(row[f"effort_{j}"]) for j in ("phi", "psi", "d")])
+        for plant in (perturbed, nominal):
+            plant.step(effort)
+    assert any(float(row["effort_d"]) != 0.0 for row in truth_rows), "the host must drive it"
+    assert moved_apart > 1e-5, "the perturbed console must move differently"
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

@@ -267,3 +267,48 @@ def test_bad_law_choices_are_named(laws_config):
         make_law("idc", None, laws_config=bad)
     with pytest.raises(ControlConfigError, match="gain_sets is missing"):
         make_law("slotine_li", None, laws_config={})
+
+
+def test_coulomb_adaptation_config_is_checked_naming_the_key():
+    """control.yaml's friction_feedforward.coulomb_adaptation: what ships, and each bad value
+    refused with its key (gain outside (0, 2): the per-reversal learning would not converge)."""
+    import yaml
+
+    from arash_control.laws import CoulombAdaptation
+    from arash_dynamics.config import config_dir
+
+    raw = yaml.safe_load((config_dir() / "control.yaml").read_text())
+    entry = raw["friction_feedforward"]["coulomb_adaptation"]
+    shipped = CoulombAdaptation.from_config(entry, "here")
+    assert shipped == CoulombAdaptation(
+        enabled=True, window=0.5, gain=1.0, limit=0.5, slope_span=0.1, sign_speed=3.0
+    )
+    for key, value, pattern in (
+        ("enabled", "yes", "'enabled' must be true or false"),
+        ("window", 0.0, "'window' must be a number > 0"),
+        ("gain", 2.0, "'gain' must be a number > 0 and < 2"),
+        ("gain", -0.1, "'gain'"),
+        ("limit", -0.5, "'limit' must be a number >= 0"),
+        ("slope_span", 0.5, "'slope_span' must be a number > 0 and < 0.5"),
+        ("sign_speed", float("nan"), "'sign_speed'"),
+        ("window", None, "'window'"),
+    ):
+        bad = dict(entry, **{key: value})
+        with pytest.raises(ControlConfigError, match=pattern):
+            CoulombAdaptation.from_config(bad, "here")
+    with pytest.raises(ControlConfigError, match="must be a mapping"):
+        CoulombAdaptation.from_config(None, "here")
+
+
+def test_integral_change_is_the_inverse_of_integral_effort(model, laws_config):
+    """What the Coulomb adaptation moves out of the integral: the change of z whose effort is a
+    given vector, for both laws (IDC through M, Slotine-Li direct); a joint with Ki = 0 has none."""
+    q = np.array([0.3, 0.6, 0.004])
+    M, _C, _g = model.dynamics_terms(q, np.zeros(3))
+    effort = np.array([0.01, -0.02, 0.05])
+    for law in ("idc", "slotine_li"):
+        tuned = make_law(law, "tuned", laws_config=laws_config)
+        change = tuned.integral_change(M, effort)
+        np.testing.assert_allclose(tuned.integral_effort(M, change), effort, rtol=1e-12)
+        paper = make_law(law, "paper", laws_config=laws_config)
+        assert not paper.integral_change(M, effort).any()

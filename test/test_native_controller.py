@@ -34,9 +34,9 @@ from arash_control.controller import (
     Sample,
 )
 from arash_control.native_controller import NativeController
-from arash_control.simulate import ClosedLoop
+from arash_control.simulate import ClosedLoop, PlantWithModel
 from arash_control.trajectories import Sinusoid
-from arash_driver.plant import ConsolePlant, PlantOptions
+from arash_driver.plant import ConsolePlant, Perturbation, PlantOptions, native_plant
 from arash_dynamics import ConsoleModel
 
 TOL = 1e-9
@@ -124,6 +124,11 @@ class Twin:
             assert diff <= TOL, (
                 f"{where}: setpoint differs by {diff:.3g}: native {n.setpoint} oracle {o.setpoint}"
             )
+        learned = float(np.max(np.abs(n.coulomb_correction - o.coulomb_correction)))
+        assert learned <= TOL, (
+            f"{where}: Coulomb correction native {n.coulomb_correction} "
+            f"oracle {o.coulomb_correction}"
+        )
         expected = [(level, key, normalised(text)) for level, key, text in self.oracle_reports]
         assert self.native_reports == expected, f"{where}: reports differ"
         self.report_keys.update(key for _, key, _ in expected)
@@ -525,3 +530,28 @@ def test_a_long_refusal_is_reported_cut_at_240_characters(model):
     native = [r for r in twin.native_reports if r[1] == "refused"]
     assert native == [(level, key, text[: REPORT_TEXT_LIMIT - 3] + "...")]
     assert twin.native.mode == twin.oracle.mode == "hold"
+
+
+def test_coulomb_adaptation_on_a_perturbed_console_agrees(model):
+    """Console seed 8 of emulator.perturbation (its Coulomb friction 12 % under the model's on
+    psi and d): reversals of the start-up move and of tracking open windows and the integral's
+    change is learned, the same reports and corrections on both, sample by sample; a law switch
+    0.36 s after a reversal ends the old activity's window inside the cross-fade (no transfer:
+    it is not alone), and the new law (Slotine-Li, a new track activity: its own start-up move
+    back to the trajectory's start) learns at its reversals."""
+    truth, _drawn = Perturbation.from_config().truth(8, ConsoleModel.load("identified"))
+    twin = Twin(model, mode="track", law="idc", gain_set="tuned", friction_feedforward=True)
+    plant = PlantWithModel(native_plant(PlantOptions(), model=truth), truth)
+    loop = ClosedLoop(controller=twin, plant=plant)
+    loop.run(4.5)  # the move's reversal (0.67 s) is learned; tracking's (4.14 s) is in its window
+    assert twin.report_keys["coulomb_learned"] == 2, twin.summary()
+    learned = twin.oracle.coulomb_correction.copy()
+    assert learned[2] < -0.02 and learned[1] < 0.0, learned  # d and psi lose 12 %
+    twin.request("set_law", "slotine_li", "tuned")  # the old window ends at 4.64 s, mid-fade
+    loop.run(0.5)
+    assert twin.report_keys["coulomb_learned"] == 2, "a fading activity must not transfer"
+    np.testing.assert_array_equal(twin.oracle.coulomb_correction, learned)
+    loop.run(6.5)  # Slotine-Li's move back to the start and its reversals: its own windows
+    print(twin.summary())
+    assert twin.report_keys["coulomb_learned"] >= 4, twin.summary()
+    assert twin.worst_effort <= TOL

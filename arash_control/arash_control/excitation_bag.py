@@ -41,22 +41,17 @@ from .controller import ControllerSettings
 from .native_controller import NativeController, make_controller
 from .session.bag_metadata import TYPESTORE, BagError, make_qos, serialize_string, utc_iso
 from .session.bag_writer import BagWriter
-from .simulate import ClosedLoop, SimulationError, SimulationResult, tracking_seconds
+from .simulate import (
+    ClosedLoop,
+    PlantWithModel,
+    SimulationError,
+    SimulationResult,
+    tracking_seconds,
+)
 
 #: First stamp of a generated bag [ns] (fixed: the same arguments give the same bag).
 T0_NS = 1_800_000_000_000_000_000
 NAMESPACE = "/arash"
-
-
-class _PlantWithModel:
-    """The native plant with the ``model`` attribute :class:`ClosedLoop` reads for tip errors."""
-
-    def __init__(self, plant, model: ConsoleModel):
-        self._plant = plant
-        self.model = model
-
-    def __getattr__(self, name: str):
-        return getattr(self._plant, name)
 
 
 def truth_set(seed: int) -> ParameterSet:
@@ -100,7 +95,7 @@ def run_console(
 
     mechanism = MechanismConfig.load()
     truth_model = ConsoleModel(mechanism, truth, generate_urdf(mechanism, truth))
-    plant = _PlantWithModel(
+    plant = PlantWithModel(
         native_plant(PlantOptions(), model=truth_model, mechanism=mechanism), truth_model
     )
     core = make_controller(

@@ -115,6 +115,18 @@ class SimulationResult:
         return float(values.max()), float(np.sqrt(np.mean(values * values)))
 
 
+class PlantWithModel:
+    """A plant (e.g. the native one, ``arash_driver.plant.native_plant``) with the ``model``
+    attribute :class:`ClosedLoop` reads for tip errors (its truth)."""
+
+    def __init__(self, plant, model: ConsoleModel):
+        self._plant = plant
+        self.model = model
+
+    def __getattr__(self, name: str):
+        return getattr(self._plant, name)
+
+
 class ClosedLoop:
     """A controller core in closed loop with a plant (module docstring).
 

@@ -132,6 +132,7 @@ class Figures:
     seconds: float
     saturations: int
     reversal_max_um: float  #: the largest tip error within 0.5 s after a reversal of d
+    band_um: float  #: RMS of the tip error's 8-12 Hz part (the hand's band) [um]
     learned: tuple[float, float, float]
 
     def as_mapping(self) -> dict:
@@ -172,8 +173,22 @@ def tracking_figures(
         seconds=float(mask.sum() * 1e-3),
         saturations=int(core.saturations),
         reversal_max_um=reversal_peak(result, mask),
+        band_um=band_rms(result.tip_error_um[mask], 1e-3, 8.0, 12.0),
         learned=tuple(float(v) for v in core.coulomb_correction),
     )
+
+
+def band_rms(values: np.ndarray, period: float, low: float, high: float) -> float:
+    """RMS of the part of ``values`` (sampled every ``period`` s) between ``low`` and ``high``
+    Hz (FFT, mean removed; Parseval)."""
+    x = np.asarray(values, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size < 2:
+        return 0.0
+    spectrum = np.fft.rfft(x - x.mean())
+    freq = np.fft.rfftfreq(x.size, period)
+    band = (freq >= low) & (freq <= high)
+    return float(np.sqrt(2.0 * np.sum(np.abs(spectrum[band]) ** 2)) / x.size)
 
 
 def reversal_peak(result, mask: np.ndarray, after: float = 0.5) -> float:
@@ -333,9 +348,10 @@ def format_tables(report: dict, headline: Case = HEADLINE) -> str:
     )
     lines.append("")
     lines.append(
-        "| case | model | worst max | median max | worst RMS | within | unperturbed max / RMS |"
+        "| case | model | worst max | median max | worst RMS | within | worst 8-12 Hz RMS "
+        "| unperturbed max / RMS |"
     )
-    lines.append("|---|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|---|")
     for model in models:
         for case in cases:
             rows = [r for r in runs if r["case"] == case and r["model"] == model]
@@ -347,14 +363,16 @@ def format_tables(report: dict, headline: Case = HEADLINE) -> str:
                 maxima = np.array([r["max_um"] for r in pert])
                 rms = np.array([r["rms_um"] for r in pert])
                 within = int(np.sum((maxima <= TARGET_MAX_UM) & (rms <= TARGET_RMS_UM)))
+                band = max(r.get("band_um", float("nan")) for r in pert)
                 cells = [
                     f"{maxima.max():.1f}",
                     f"{np.median(maxima):.1f}",
                     f"{rms.max():.2f}",
                     f"{within}/{len(pert)}",
+                    f"{band:.3f}",
                 ]
             else:
-                cells = ["-", "-", "-", "-"]
+                cells = ["-", "-", "-", "-", "-"]
             cells.append(f"{base[0]['max_um']:.1f} / {base[0]['rms_um']:.2f}" if base else "-")
             lines.append(f"| {case} | {model} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
 import sys
 import tempfile
 import time
@@ -216,6 +217,8 @@ def identify_console(truth: ConsoleModel, out: Path, seed: int) -> Path:
     from .identify import session_samples
 
     bag = out / f"excitation_seed{seed}"
+    if bag.is_dir() and (bag / "metadata.yaml").is_file():
+        shutil.rmtree(bag)  # this tool's own bag of an earlier run into the same folder
     write_session_bag(run_session(truth.params), bag, note=f"robustness, console seed {seed}")
     settings = IdentificationSettings.load()
     result = identify(session_samples(bag, settings), settings=settings)

@@ -24,6 +24,14 @@ effort builds up), ``disabled`` fades out to zero and then stops commanding.
 The console must be ``ENABLED`` (its operating state) for the core to command: before that
 nothing runs ahead (a trajectory starts when the console becomes enabled, from where it is).
 
+Coulomb adaptation (``friction_feedforward.coulomb_adaptation``; docs/control.md): in the law's
+activities (hold, track, follow) with the feed-forward on, a reversal of the desired velocity of
+a joint with ``Fc > 0`` and ``Ki > 0`` opens a window; at its end the integral's effort, its
+line over the last ``slope_span`` s taken back to the reversal, has stepped by twice the Coulomb
+mismatch, and ``gain`` of that moves from the integral into :attr:`ControllerCore.coulomb_correction`
+(added to the feed-forward's ``Fc``) so that the effort does not change (only while no
+cross-fade runs). The correction belongs to the console: it outlives activities.
+
 Every effort is clipped to the rated limits of ``config/console.yaml``.
 Errors: :class:`ControllerError` (bad request), :class:`TrajectoryRefused` (limits).
 """

@@ -23,6 +23,10 @@ N s/m, ``Ki`` N m/(rad s) and N/(m s) (effort level).
   ``joint_losses`` of ``config/mechanism.yaml`` (a smooth sign: the ``tanh`` reaches 76 % of
   ``Fc`` at ``qd = v_eps``).
 
+* :class:`CoulombAdaptation`: the settings of the Coulomb level learned at reversals (the rule
+  is :mod:`arash_control.controller`'s); the laws' ``integral_effort`` / ``integral_change`` are
+  what it reads and moves.
+
 Gains live in ``config/control.yaml`` (``laws.<law>.gain_sets``); :func:`make_law` builds a law
 from a named set. Raises :class:`ControlConfigError` naming the bad entry.
 """

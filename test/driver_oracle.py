@@ -229,7 +229,7 @@ class VelocityFilter:
 class SeqVerdict(NamedTuple):
     """How a STATE's seq relates to those before it."""
 
-    kind: str  # "new" (a measurement), "duplicate", "reordered" (late: dropped), "resync"
+    kind: str  # "new" (a measurement), "duplicate", "reordered" (late: dropped), "jump", "resync"
     lost: int  # seqs skipped by this one (new), or -1 when a late one fills a gap
 
 
@@ -240,8 +240,11 @@ class SequenceTracker:
     * duplicate: a seq already seen (within ``window``);
     * reordered: older than the newest, not seen before (it arrives late: dropped, and it is
       taken back out of the lost count);
-    * after ``resync_after`` consecutive seqs older than ``window`` (a rebooted board starting
-      again at 1), the tracker restarts from the newest of them ("resync").
+    * jump: more than ``window`` ahead of the newest (a CRC-valid glitch, or a stream that
+      jumped): dropped, nothing counted lost (issue 26: seq +2^31-1 counted 2^31-2 lost);
+    * after ``resync_after`` consecutive seqs outside the window, older than it (a rebooted
+      board starting again at 1) or ahead of it, the tracker restarts from the newest of them
+      ("resync").
 
     Only "new" and "resync" STATEs may become measurements.
     """
@@ -283,11 +286,19 @@ class SequenceTracker:
             self._remember(seq)
             return SeqVerdict("new", 0)
         ahead = seq_packets_between(seq, self.newest)
-        if ahead > 0:
+        if 0 < ahead <= self.window:
             self._out_of_window = 0
             self.newest = seq
             self._remember(seq)
             return SeqVerdict("new", ahead - 1)
+        if ahead > self.window:
+            self._out_of_window += 1
+            if self._out_of_window >= self.resync_after:
+                self.reset()
+                self.newest = self._first = seq
+                self._remember(seq)
+                return SeqVerdict("resync", 0)
+            return SeqVerdict("jump", 0)
         if seq in self._seen:
             self._out_of_window = 0
             return SeqVerdict("duplicate", 0)
@@ -320,7 +331,9 @@ class ClockMapper:
     clock) the offset is taken from the first sample and kept, so stamp differences equal tick
     differences exactly.
 
-    A tick that goes backwards (a rebooted board) restarts the mapping.
+    A tick that goes backwards (a rebooted board, the wrap 2^64-1 -> 0) restarts the mapping,
+    and so does a stamp that would not fit the native int64 nanoseconds (fixed mode after a
+    jump of centuries); the +1 ns of strictness stops at 2^63 - 1 (issue 26).
     """
 
     def __init__(self, *, window: float = 1.0, fixed: bool = False):
@@ -358,8 +371,13 @@ class ClockMapper:
             while self._candidates[0][0] < tick_us - self.window_us:
                 self._candidates.popleft()
         stamp = tick_us * 1000 + self._candidates[0][1]
+        if not -(1 << 63) <= stamp < (1 << 63):  # not a time: start again from this sample
+            self.reset()
+            self.restarts += 1
+            self._candidates.append((tick_us, offset))
+            stamp = receive_ns
         if self._last_stamp is not None and stamp <= self._last_stamp:
-            stamp = self._last_stamp + 1
+            stamp = min(self._last_stamp + 1, (1 << 63) - 1)
         self._last_tick = tick_us
         self._last_stamp = stamp
         return stamp
@@ -376,6 +394,7 @@ class LinkStats:
     duplicated: int = 0
     reordered: int = 0  # STATEs that came late (dropped)
     resyncs: int = 0
+    seq_jumps: int = 0  # STATEs more than the window ahead of the newest (dropped)
     invalid: Counter = field(default_factory=Counter)  # reason -> count (protocol.REASONS)
     foreign: int = 0  # datagrams from another address or port than the board's
     board_rx_errors: int = 0  # sum of the STATEs' rx_errors
@@ -634,6 +653,17 @@ class DriverCore:
                 "warn",
                 "reordered",
                 f"dropped a late STATE seq {state.seq} (newest {self.tracker.newest})",
+                mono_ns,
+            )
+            return None
+        if verdict.kind == "jump":
+            stats.seq_jumps += 1
+            self._log(
+                "warn",
+                "seq_jump",
+                f"dropped STATE seq {state.seq}: more than {self.tracker.window} ahead of the "
+                f"newest ({self.tracker.newest}), not counted lost ({self.tracker.resync_after} "
+                "in a row restart the stream)",
                 mono_ns,
             )
             return None

@@ -404,12 +404,17 @@ def test_sequence_resync_after_board_reboot():
 
 def test_sequence_window_boundary():
     """A late seq up to 1024 (the native window) behind the newest is reordered and taken off
-    lost; one further behind is out of the window (it stays lost; 8 in a row would resync)."""
+    lost; one further behind is out of the window (it stays lost; 8 in a row would resync).
+    Ahead likewise: up to 1024 ahead is new (1023 lost at most), further is a jump, dropped and
+    counted in seq_jumps, not in lost (test_state_extremes.py; docs/driver.md). (The old test
+    reached 2000 in one step of 1998 lost: that is a jump now, so it gets there in two.)"""
     feed = Feed()
-    assert classify(feed, [1, 2000]) == ["new", "new"] and feed.stats()["lost"] == 1998
-    assert classify(feed, [2000 - 1024]) == ["reordered"] and feed.stats()["lost"] == 1997
-    assert classify(feed, [2000 - 1025]) == ["reordered"] and feed.stats()["lost"] == 1997
+    assert classify(feed, [1, 1000, 2000]) == ["new"] * 3 and feed.stats()["lost"] == 1997
+    assert classify(feed, [2000 - 1024]) == ["reordered"] and feed.stats()["lost"] == 1996
+    assert classify(feed, [2000 - 1025]) == ["reordered"] and feed.stats()["lost"] == 1996
     assert classify(feed, [2000 - 1024]) == ["duplicate"]
+    assert classify(feed, [2000 + 1025]) == ["other"] and feed.stats()["seq_jumps"] == 1
+    assert classify(feed, [2000 + 1024]) == ["new"] and feed.stats()["lost"] == 1996 + 1023
 
 
 def test_duplicate_after_many_late_seqs_is_a_duplicate():
@@ -1772,6 +1777,7 @@ class NewRuleOracle(driver_oracle.DriverCore):
             "duplicated": s.duplicated,
             "reordered": s.reordered,
             "resyncs": s.resyncs,
+            "seq_jumps": s.seq_jumps,
             "foreign": s.foreign,
             "board_rx_errors": s.board_rx_errors,
             "invalid": dict(s.invalid),

@@ -603,22 +603,42 @@ class DriverNode(LifecycleNode):
                 )
 
     def _event_loop(self) -> None:
-        """The core's log lines and operating-state changes."""
+        """The core's log lines and operating-state changes. Nothing one event does ends this
+        thread: without it no operating-state change reaches ROS (it is logged, and the loop
+        goes on)."""
         core = self._core
         while True:
-            events = core.take_events(256, _POLL)
+            try:
+                events = core.take_events(256, _POLL)
+            except Exception as exc:  # noqa: BLE001 - the events must keep flowing
+                self._event_failed("take_events", exc)
+                self._stop.wait(_POLL)  # not a busy loop should it fail again at once
+                continue
             if not events:
                 if self._stop.is_set() and not core.running:
                     return
                 continue
             for kind, level, text in events:
-                if kind == "state":
-                    if self._pub_state is not None and self.context.ok():
-                        self._pub_state.publish(String(data=level))
-                elif kind == "controller" and self.controller_report is not None:
-                    self.controller_report(level, text)
-                else:
-                    self._log(level, text)
+                try:
+                    self._on_event(kind, level, text)
+                except Exception as exc:  # noqa: BLE001 - one event's failure is not the next one's
+                    if not self.context.ok():
+                        return
+                    self._event_failed(kind, exc)
+
+    def _on_event(self, kind: str, level: str, text: str) -> None:
+        if kind == "state":
+            if self._pub_state is not None and self.context.ok():
+                self._pub_state.publish(String(data=level))
+        elif kind == "controller" and self.controller_report is not None:
+            self.controller_report(level, text)
+        else:
+            self._log(level, text)
+
+    def _event_failed(self, what: str, exc: Exception) -> None:
+        self.get_logger().error(
+            f"core event ({what}): {type(exc).__name__}: {exc}", throttle_duration_sec=1.0
+        )
 
     def _log(self, level: str, text: str) -> None:
         # one call site per severity: rclpy refuses a severity change at one call site

@@ -21,6 +21,7 @@
 #include "bindings.hpp"
 #include "controller.hpp"
 #include "model.hpp"
+#include "text.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -32,8 +33,8 @@ using namespace arash::control;
 using Array3 = Eigen::Vector3d;
 
 template <size_t N>
-std::string get_text(const char (&buffer)[N]) {
-  return std::string(buffer, strnlen(buffer, N));
+nb::str get_text(const char (&buffer)[N]) {
+  return utf8_str(buffer, strnlen(buffer, N));
 }
 
 template <size_t N>
@@ -356,7 +357,7 @@ void controller(nb::module_& m) {
       .def_static("stop", [](const std::string& reason) {
         Request r;
         r.kind = RequestKind::Stop;
-        std::strncpy(r.reason, reason.c_str(), kReasonSize);  // cut at 64 characters
+        text::copy_truncated(r.reason, kReasonSize, reason.c_str());  // cut at 64 bytes, on a character
         return r;
       }, "reason"_a)
       .def_ro("kind", &Request::kind);
@@ -367,7 +368,7 @@ void controller(nb::module_& m) {
           std::vector<char> error(kErrorSize);
           Point state = make_point(q, qd, kZero);
           const bool ok = plan_track(model, config, trajectory, state, plan, error.data(), error.size());
-          return ok ? nb::make_tuple(plan, nb::none()) : nb::make_tuple(nb::none(), std::string(error.data()));
+          return ok ? nb::make_tuple(plan, nb::none()) : nb::make_tuple(nb::none(), utf8_str(error.data()));
         }, "model"_a, "config"_a, "trajectory"_a, "q"_a, "qd"_a,
         "The start-up move from (q, qd) to the trajectory and its checks: (Plan, None) or (None, reason).");
 
@@ -397,10 +398,10 @@ void controller(nb::module_& m) {
         return std::nullopt;
       })
       .def("pop_reports", [](Controller& self) {
-        std::vector<std::tuple<std::string, std::string, std::string>> out;
+        nb::list out;
         Report report;
         while (self.pop_report(report))
-          out.emplace_back(report_level_name(report.level), get_text(report.key), get_text(report.text));
+          out.append(nb::make_tuple(report_level_name(report.level), get_text(report.key), get_text(report.text)));
         return out;
       }, "Every waiting report as (level, key, text), oldest first.")
       .def_prop_ro("mode", &Controller::mode)
@@ -412,7 +413,7 @@ void controller(nb::module_& m) {
       })
       .def_prop_ro("config", &Controller::config)
       .def_prop_ro("commanding", &Controller::commanding)
-      .def_prop_ro("status", [](const Controller& self) { return std::string(self.status()); })
+      .def_prop_ro("status", [](const Controller& self) { return utf8_str(self.status()); })
       .def_prop_ro("setpoint", [](const Controller& self) -> std::optional<nb::tuple> {
         if (!self.has_setpoint()) return std::nullopt;
         return point_tuple(self.setpoint());

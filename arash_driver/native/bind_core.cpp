@@ -24,6 +24,7 @@
 #include "core_controller.hpp"
 #include "model.hpp"
 #include "driver.hpp"
+#include "text.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -63,6 +64,7 @@ nb::dict stats_dict(driver::Stats& s) {
   d["resyncs"] = s.resyncs.get();
   d["foreign"] = s.foreign.get();
   d["board_rx_errors"] = s.board_rx_errors.get();
+  d["seq_jumps"] = s.seq_jumps.get();
   nb::dict invalid;
   for (int r = 1; r < protocol::kReasonCount; ++r)
     if (s.invalid[r].get()) invalid[protocol::reason_name(static_cast<protocol::Reason>(r))] = s.invalid[r].get();
@@ -111,7 +113,7 @@ nb::dict stats_dict(driver::Stats& s) {
 
 nb::tuple log_tuple(const driver::LogRecord& r) {
   static const char* kLevels[4] = {"debug", "info", "warn", "error"};
-  return nb::make_tuple(kLevels[static_cast<int>(r.level) & 3], std::string(r.key), std::string(r.text));
+  return nb::make_tuple(kLevels[static_cast<int>(r.level) & 3], utf8_str(r.key), utf8_str(r.text));
 }
 
 // A Python copy of one driver::Sample (tests of the logic).
@@ -215,8 +217,8 @@ void core(nb::module_& m) {
       .def_rw("clock_window", &DriverConfig::clock_window)
       .def_rw("stamp_history", &DriverConfig::stamp_history)
       .def_rw("log_throttle", &DriverConfig::log_throttle)
-      .def_prop_rw("board_name", [](const DriverConfig& c) { return std::string(c.board_name); },
-                   [](DriverConfig& c, const std::string& v) { std::snprintf(c.board_name, sizeof c.board_name, "%s", v.c_str()); });
+      .def_prop_rw("board_name", [](const DriverConfig& c) { return utf8_str(c.board_name); },
+                   [](DriverConfig& c, const std::string& v) { text::copy_truncated(c.board_name, sizeof c.board_name, v.c_str()); });
 
   nb::class_<driver::VelocityFilter>(m, "VelocityFilter", "The driver's velocity observer (alpha-beta, 3 axes).")
       .def("__init__", [](driver::VelocityFilter* self, const Vec& frequency, double damping, double period) {
@@ -279,13 +281,13 @@ void core(nb::module_& m) {
            "mono_ns"_a)
       .def("request_enable", [](DriverLogic& self, int64_t now) {
         char message[240]; const bool ok = self.request_enable(now, message, sizeof message);
-        return std::make_pair(ok, std::string(message)); }, "mono_ns"_a)
+        return nb::make_tuple(ok, utf8_str(message)); }, "mono_ns"_a)
       .def("request_disable", [](DriverLogic& self, int64_t now) {
         char message[240]; const bool ok = self.request_disable(now, message, sizeof message);
-        return std::make_pair(ok, std::string(message)); }, "mono_ns"_a)
+        return nb::make_tuple(ok, utf8_str(message)); }, "mono_ns"_a)
       .def("request_reset_fault", [](DriverLogic& self, int64_t now) {
         char message[240]; const bool ok = self.request_reset_fault(now, message, sizeof message);
-        return std::make_pair(ok, std::string(message)); }, "mono_ns"_a)
+        return nb::make_tuple(ok, utf8_str(message)); }, "mono_ns"_a)
       .def("link_up", &DriverLogic::link_up, "mono_ns"_a)
       .def("take_state_change", [](DriverLogic& self) -> nb::object {
         OperatingState state;
@@ -300,7 +302,7 @@ void core(nb::module_& m) {
       })
       .def("stats", [](DriverLogic& self) { return stats_dict(self.stats()); })
       .def_prop_ro("operating_state", [](const DriverLogic& self) { return std::string(operating_state_name(self.op_state())); })
-      .def_prop_ro("fault_reason", [](const DriverLogic& self) { return std::string(self.fault_reason()); })
+      .def_prop_ro("fault_reason", [](const DriverLogic& self) { return utf8_str(self.fault_reason()); })
       .def_prop_ro("board_status", &DriverLogic::board_status)
       .def_prop_ro("active", &DriverLogic::active)
       .def_prop_ro("external_seq", &DriverLogic::external_seq)
@@ -456,7 +458,7 @@ void core(nb::module_& m) {
       .def_prop_ro("has_controller", &core::Core::has_controller)
       .def("set_peer_mailboxes", &core::Core::set_peer_mailboxes, "out"_a.none(), "in_"_a.none(),
            "Dual-user training, before start(): write each sample's state into `out`, couple to `in_`.")
-      .def("thread_setup_refusals", &core::Core::thread_setup_refusals)
+      .def("thread_setup_refusals", [](const core::Core& self) { return utf8_str(self.thread_setup_refusals()); })
       .def("call", [](core::Core& self, core::RequestKind kind, const nb::bytes& payload, double timeout_s) {
         std::string copy(payload.c_str(), payload.size());
         core::Reply reply;
@@ -464,7 +466,7 @@ void core(nb::module_& m) {
           nb::gil_scoped_release release;
           reply = self.call(kind, reinterpret_cast<const uint8_t*>(copy.data()), copy.size(), timeout_s);
         }
-        return std::make_pair(reply.ok, std::string(reply.message));
+        return nb::make_tuple(reply.ok, utf8_str(reply.message));
       }, "kind"_a, "payload"_a = nb::bytes("", 0), "timeout_s"_a = 2.0)
       .def("submit_effort", [](core::Core& self, int64_t stamp_ns, const Vec& effort, const std::string& error) {
         core::EffortRecord record;
@@ -517,7 +519,7 @@ void core(nb::module_& m) {
       .def_prop_ro("operating_state", [](const core::Core& self) { return std::string(operating_state_name(self.op_state())); })
       .def_prop_ro("board_status", &core::Core::board_status)
       .def_prop_ro("link_up", &core::Core::link_up)
-      .def_prop_ro("fault_reason", &core::Core::fault_reason)
+      .def_prop_ro("fault_reason", [](const core::Core& self) { return utf8_str(self.fault_reason()); })
       .def("latency_histograms", [](const core::Core& self) {
         std::vector<uint64_t> a, b;
         self.latency_histograms(a, b);

@@ -47,7 +47,7 @@ void dds(nb::module_& m) {
     char error[240] = {0};
     const bool ok = dds::decode_joint_state(reinterpret_cast<const uint8_t*>(data.c_str()), data.size(), required,
                                             fields, error, sizeof error);
-    if (!ok) return nb::make_tuple(false, std::string(error), nb::none());
+    if (!ok) return nb::make_tuple(false, utf8_str(error), nb::none());
     nb::dict out;
     out["stamp_ns"] = fields.stamp_ns;
     if (fields.has_position) out["position"] = Vec{fields.position[0], fields.position[1], fields.position[2]};
@@ -55,6 +55,7 @@ void dds(nb::module_& m) {
     if (fields.has_effort) out["effort"] = Vec{fields.effort[0], fields.effort[1], fields.effort[2]};
     return nb::make_tuple(true, std::string(), out);
   }, "data"_a, "required"_a, "Decode and validate a CDR sensor_msgs/JointState: (ok, error, fields).");
+  d.attr("MAX_MESSAGE_BYTES") = dds::kMaxMessageBytes;
   d.attr("POSITION") = static_cast<unsigned>(dds::kPosition);
   d.attr("VELOCITY") = static_cast<unsigned>(dds::kVelocity);
   d.attr("EFFORT") = static_cast<unsigned>(dds::kEffort);
@@ -85,7 +86,7 @@ void dds(nb::module_& m) {
            }),
            "core"_a, "config"_a, nb::keep_alive<1, 2>())
       .def("start", &core::DriverDds::start, nb::call_guard<nb::gil_scoped_release>())
-      .def("thread_setup_refusals", &core::DriverDds::thread_setup_refusals)
+      .def("thread_setup_refusals", [](const core::DriverDds& self) { return utf8_str(self.thread_setup_refusals()); })
       .def("close", &core::DriverDds::close, nb::call_guard<nb::gil_scoped_release>())
       .def("stats", [](const core::DriverDds& self) {
         nb::dict out;
@@ -96,6 +97,8 @@ void dds(nb::module_& m) {
         out["effort_queue_full"] = self.effort_queue_full();
         out["peer_taken"] = self.peer_taken();
         out["peer_rejected"] = self.peer_rejected();
+        out["servo_oversized"] = self.servo_oversized();
+        out["peer_oversized"] = self.peer_oversized();
         return out;
       })
       .def("histograms", [](const core::DriverDds& self) {
@@ -155,7 +158,7 @@ void dds(nb::module_& m) {
           const char* level = record.level == driver::Level::Error  ? "error"
                               : record.level == driver::Level::Warn ? "warn"
                                                                     : "info";
-          out.append(nb::make_tuple(level, std::string(record.key), std::string(record.text)));
+          out.append(nb::make_tuple(level, utf8_str(record.key), utf8_str(record.text)));
         }
         return out;
       })
@@ -177,6 +180,7 @@ void dds(nb::module_& m) {
         out["samples"] = self.samples();
         out["commands"] = self.commands();
         out["malformed"] = self.malformed();
+        out["oversized"] = self.oversized();
         out["reports_dropped"] = self.reports_dropped();
         out["steps_dropped"] = self.steps_dropped();
         out["last_stamp_ns"] = self.last_stamp_ns();
@@ -189,7 +193,7 @@ void dds(nb::module_& m) {
                                                                        {"answer_time", &self.answer_time()}};
         return histograms(items, 2);
       })
-      .def("thread_setup_refusals", &core::ControllerLoop::thread_setup_refusals);
+      .def("thread_setup_refusals", [](const core::ControllerLoop& self) { return utf8_str(self.thread_setup_refusals()); });
 }
 
 }  // namespace arash::bind

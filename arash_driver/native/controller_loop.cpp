@@ -3,11 +3,11 @@
 #include <chrono>
 #include <cstdio>
 #include <cstring>
-#include <vector>
 
 #include "cdr.hpp"
 #include "controller.hpp"
 #include "realtime.hpp"
+#include "text.hpp"
 
 namespace arash::core {
 
@@ -44,12 +44,18 @@ void ControllerLoop::close() {
   if (thread_.joinable()) thread_.join();
   running_.store(false);
   waiter_.reset();
+  oversized_at_close_ = oversized();
   control_.reset();
   setpoint_.reset();
   servo_.reset();
   measured_.reset();
   closed_ = true;
   reply_ready_.notify_all();
+}
+
+uint64_t ControllerLoop::oversized() const {
+  if (closed_ || !measured_) return oversized_at_close_;
+  return measured_->oversized() + (control_ ? control_->oversized() : 0);
 }
 
 std::string ControllerLoop::thread_setup_refusals() const {
@@ -94,8 +100,8 @@ void ControllerLoop::report(driver::Level level, const char* key, const char* te
   driver::LogRecord record;
   record.mono_ns = rt::monotonic_ns();
   record.level = level;
-  std::snprintf(record.key, sizeof record.key, "%s", key);
-  std::snprintf(record.text, sizeof record.text, "%s", text);
+  text::copy_truncated(record.key, sizeof record.key, key);
+  text::copy_truncated(record.text, sizeof record.text, text);
   reports_.push(record);
 }
 
@@ -115,27 +121,32 @@ void ControllerLoop::handle_requests() {
   while (follows_.pop(follow)) controller_->follow(follow, has_latest_ ? latest_.stamp_ns : 0);
 }
 
+void ControllerLoop::refuse(const char* error) {
+  const uint64_t count = malformed_.fetch_add(1, std::memory_order_relaxed) + 1;
+  Request stop;
+  stop.kind = RequestKind::Controller;
+  control::Request value;
+  value.kind = control::RequestKind::Stop;
+  // The topic's own name, as the Python node words it (test_controller_node.py reads the log).
+  const std::string& topic = config_.measured_topic;
+  const char* name = topic.c_str() + (topic.rfind('/') == std::string::npos ? 0 : topic.rfind('/') + 1);
+  std::snprintf(value.reason, sizeof value.reason, "malformed %s", name);
+  text::make_valid_utf8(value.reason);
+  std::memcpy(stop.payload, &value, sizeof value);
+  char ignored[64];
+  controller_->apply(stop, nullptr, ignored, sizeof ignored);
+  char text[232];
+  std::snprintf(text, sizeof text, "malformed %s (%llu so far): %s; not commanding", name,
+                static_cast<unsigned long long>(count), error);
+  report(driver::Level::Error, "bad_measured_js", text);
+  commanding_.store(false, std::memory_order_relaxed);
+}
+
 void ControllerLoop::handle(const uint8_t* data, size_t size, int64_t received_ns) {
   dds::JointStateFields fields;
   char error[200];
   if (!dds::decode_joint_state(data, size, dds::kPosition | dds::kVelocity, fields, error, sizeof error)) {
-    const uint64_t count = malformed_.fetch_add(1, std::memory_order_relaxed) + 1;
-    Request stop;
-    stop.kind = RequestKind::Controller;
-    control::Request value;
-    value.kind = control::RequestKind::Stop;
-    // The topic's own name, as the Python node words it (test_controller_node.py reads the log).
-    const std::string& topic = config_.measured_topic;
-    const char* name = topic.c_str() + (topic.rfind('/') == std::string::npos ? 0 : topic.rfind('/') + 1);
-    std::snprintf(value.reason, sizeof value.reason, "malformed %s", name);
-    std::memcpy(stop.payload, &value, sizeof value);
-    char ignored[64];
-    controller_->apply(stop, nullptr, ignored, sizeof ignored);
-    char text[232];
-    std::snprintf(text, sizeof text, "malformed %s (%llu so far): %s; not commanding", name,
-                  static_cast<unsigned long long>(count), error);
-    report(driver::Level::Error, "bad_measured_js", text);
-    commanding_.store(false, std::memory_order_relaxed);
+    refuse(error);
     return;
   }
   if (has_latest_ && fields.stamp_ns == last_handled_stamp_) {
@@ -189,17 +200,27 @@ void ControllerLoop::loop() {
     refusals_ = refused;
   }
   setup_done_.store(true);
-  std::vector<uint8_t> buffer(1024);
+  using Taken = dds::Subscription::Taken;
   while (!stop_.load()) {
     const bool ready = waiter_->wait(0.1);
     handle_requests();
     if (ready) {
+      const uint8_t* data = nullptr;
       size_t size = 0;
       int64_t source_ns = 0, received_ns = 0;
       for (dds::Subscription* stream : {control_.get(), measured_.get()}) {
-        while (stream != nullptr && !stop_.load() && stream->take(buffer, size, source_ns, received_ns)) {
+        Taken taken;
+        while (stream != nullptr && !stop_.load() &&
+               (taken = stream->take(data, size, source_ns, received_ns)) != Taken::None) {
+          if (taken == Taken::Oversized) {
+            char error[96];
+            std::snprintf(error, sizeof error, "a message of %zu bytes, over the %zu-byte limit", size,
+                          dds::kMaxMessageBytes);
+            refuse(error);
+            continue;
+          }
           if (source_ns > 0 && received_ns > 0) measured_delay_.add_ns(received_ns - source_ns);
-          handle(buffer.data(), size, received_ns);
+          handle(data, size, received_ns);
         }
       }
     }

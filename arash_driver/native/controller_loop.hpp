@@ -68,7 +68,8 @@ class ControllerLoop {
 
   uint64_t samples() const { return samples_.load(std::memory_order_relaxed); }
   uint64_t commands() const { return commands_.load(std::memory_order_relaxed); }
-  uint64_t malformed() const { return malformed_.load(std::memory_order_relaxed); }
+  uint64_t malformed() const { return malformed_.load(std::memory_order_relaxed); }  // oversized ones included
+  uint64_t oversized() const;  // measured_js over dds::kMaxMessageBytes, dropped unread
   uint64_t duplicates() const { return duplicates_.load(std::memory_order_relaxed); }
   uint64_t reports_dropped() const { return reports_.dropped(); }
   int64_t last_stamp_ns() const { return last_stamp_ns_.load(std::memory_order_relaxed); }
@@ -83,6 +84,8 @@ class ControllerLoop {
   void loop();
   void handle_requests();
   void handle(const uint8_t* data, size_t size, int64_t received_ns);
+  // A measured_js that is not a console's state: the controller stops, counted and reported.
+  void refuse(const char* error);
   void report(driver::Level level, const char* key, const char* text);
 
   std::unique_ptr<InCoreController> controller_;
@@ -111,6 +114,7 @@ class ControllerLoop {
   bool has_latest_ = false;
   std::atomic<OperatingState> op_state_{OperatingState::Disabled};
   std::atomic<uint64_t> samples_{0}, commands_{0}, malformed_{0};
+  uint64_t oversized_at_close_ = 0;
   std::atomic<int64_t> last_stamp_ns_{0};
   std::atomic<bool> commanding_{false};
   std::atomic<uint8_t> segment_{0};

@@ -7,12 +7,14 @@
 #include <rcl/rcl.h>
 #include <rcl/subscription.h>
 #include <rcl/wait.h>
-#include <rcutils/types/uint8_array.h>
+#include <rcutils/allocator.h>
+#include <rmw/serialized_message.h>
 #include <rosidl_runtime_c/message_type_support_struct.h>
 #include <sensor_msgs/msg/joint_state.h>
 
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <stdexcept>
 
@@ -38,142 +40,7 @@ const rosidl_message_type_support_t* joint_state_type() {
   return ROSIDL_GET_MSG_TYPE_SUPPORT(sensor_msgs, msg, JointState);
 }
 
-// Little-endian CDR reader; alignment counts from after the 4-byte encapsulation.
-class Reader {
- public:
-  Reader(const uint8_t* data, size_t size) : data_(data), size_(size) {}
-  bool align(size_t boundary) {
-    const size_t offset = at_ - 4;
-    at_ += (boundary - offset % boundary) % boundary;
-    return at_ <= size_;
-  }
-  bool u32(uint32_t& value) {
-    if (!align(4) || at_ + 4 > size_) return false;
-    value = 0;
-    for (int i = 0; i < 4; ++i) value |= static_cast<uint32_t>(data_[at_ + i]) << (8 * i);
-    at_ += 4;
-    return true;
-  }
-  bool f64(double& value) {
-    if (!align(8) || at_ + 8 > size_) return false;
-    uint64_t bits = 0;
-    for (int i = 0; i < 8; ++i) bits |= static_cast<uint64_t>(data_[at_ + i]) << (8 * i);
-    std::memcpy(&value, &bits, sizeof value);
-    at_ += 8;
-    return true;
-  }
-  // A string's bytes (without the terminating NUL) as a view.
-  bool string(const char*& text, size_t& length) {
-    uint32_t with_nul = 0;
-    if (!u32(with_nul) || with_nul == 0 || at_ + with_nul > size_) return false;
-    text = reinterpret_cast<const char*>(data_ + at_);
-    length = with_nul - 1;
-    at_ += with_nul;
-    return true;
-  }
-  bool skip_encapsulation() {
-    if (size_ < 4 || data_[0] != 0x00 || data_[1] != 0x01) return false;  // CDR_LE only
-    at_ = 4;
-    return true;
-  }
-
- private:
-  const uint8_t* data_;
-  size_t size_;
-  size_t at_ = 0;
-};
-
-constexpr const char* kJoints[3] = {"phi", "psi", "d"};
-
-void format_values(const double* values, uint32_t count, char* out, size_t size) {
-  size_t used = static_cast<size_t>(std::snprintf(out, size, "["));
-  for (uint32_t i = 0; i < count && used < size; ++i)
-    used += static_cast<size_t>(std::snprintf(out + used, size - used, "%s%.6g", i ? ", " : "", values[i]));
-  if (used < size) std::snprintf(out + used, size - used, "]");
-}
-
 }  // namespace
-
-bool decode_joint_state(const uint8_t* data, size_t size, unsigned required, JointStateFields& out, char* error,
-                        size_t error_size) {
-  Reader reader(data, size);
-  auto malformed = [&](const char* what) {
-    std::snprintf(error, error_size, "undecodable JointState (%s)", what);
-    return false;
-  };
-  if (!reader.skip_encapsulation()) return malformed("not little-endian CDR");
-  uint32_t sec = 0, nanosec = 0;
-  if (!reader.u32(sec) || !reader.u32(nanosec)) return malformed("stamp");
-  out.stamp_ns = static_cast<int64_t>(static_cast<int32_t>(sec)) * 1000000000LL + nanosec;
-  const char* text = nullptr;
-  size_t length = 0;
-  if (!reader.string(text, length)) return malformed("frame_id");
-  uint32_t names = 0;
-  if (!reader.u32(names) || names > 64) return malformed("name");
-  int order[3] = {-1, -1, -1};  // order[joint] = index of that joint's entries
-  bool names_ok = names == 3;
-  char listed[160];
-  size_t used = static_cast<size_t>(std::snprintf(listed, sizeof listed, "["));
-  for (uint32_t i = 0; i < names; ++i) {
-    if (!reader.string(text, length)) return malformed("name");
-    if (used < sizeof listed)
-      used += static_cast<size_t>(std::snprintf(listed + used, sizeof listed - used, "%s'%.*s'", i ? ", " : "",
-                                                static_cast<int>(length), text));
-    int joint = -1;
-    for (int j = 0; j < 3; ++j)
-      if (length == std::strlen(kJoints[j]) && std::memcmp(text, kJoints[j], length) == 0) joint = j;
-    if (joint < 0 || order[joint] >= 0) {
-      names_ok = false;
-    } else {
-      order[joint] = static_cast<int>(i);
-    }
-  }
-  if (used < sizeof listed) std::snprintf(listed + used, sizeof listed - used, "]");
-  if (!names_ok) {
-    std::snprintf(error, error_size, "names must be ['phi', 'psi', 'd'], got %s", listed);
-    return false;
-  }
-  struct Target {
-    const char* name;
-    unsigned flag;
-    double* values;
-    bool* present;
-  } targets[3] = {{"position", kPosition, out.position, &out.has_position},
-                  {"velocity", kVelocity, out.velocity, &out.has_velocity},
-                  {"effort", kEffort, out.effort, &out.has_effort}};
-  for (const Target& target : targets) {
-    uint32_t count = 0;
-    if (!reader.u32(count) || count > 64) return malformed(target.name);
-    double values[64];
-    for (uint32_t i = 0; i < count; ++i)
-      if (!reader.f64(values[i])) return malformed(target.name);
-    *target.present = false;
-    if (count == 0) {
-      if (required & target.flag) {
-        std::snprintf(error, error_size, "%s is required and empty", target.name);
-        return false;
-      }
-      continue;
-    }
-    if (count != 3) {
-      std::snprintf(error, error_size, "%s has %u entries, expected 3", target.name, count);
-      return false;
-    }
-    double ordered[3];
-    for (int j = 0; j < 3; ++j) ordered[j] = values[order[j]];
-    for (int j = 0; j < 3; ++j) {
-      if (!std::isfinite(ordered[j])) {
-        char shown[96];
-        format_values(ordered, 3, shown, sizeof shown);
-        std::snprintf(error, error_size, "%s has a non-finite entry: %s", target.name, shown);
-        return false;
-      }
-    }
-    std::memcpy(target.values, ordered, sizeof ordered);
-    *target.present = true;
-  }
-  return true;
-}
 
 // ------------------------------------------------------------------------------ Publisher
 Publisher::Publisher(uintptr_t node, const std::string& topic, StreamQos qos)
@@ -222,18 +89,70 @@ bool Publisher::publish(const std::string& cdr) {
 }
 
 // ------------------------------------------------------------------------------ Subscription
-Subscription::Subscription(uintptr_t node, const std::string& topic, StreamQos qos)
+namespace {
+
+// The reader buffer's allocator: malloc/realloc/free (rcutils' default), but a growth past the
+// Growth limit is refused (nullptr), so rmw's take fails with RMW_RET_BAD_ALLOC for that one
+// message (Fast DDS has already taken it from the reader) and the buffer stays as it was.
+void* growth_allocate(size_t size, void* state) {
+  auto* growth = static_cast<Subscription::Growth*>(state);
+  if (size > growth->limit) {
+    growth->refused = true;
+    growth->requested = size;
+    return nullptr;
+  }
+  return std::malloc(size);
+}
+void growth_deallocate(void* pointer, void*) { std::free(pointer); }
+void* growth_reallocate(void* pointer, size_t size, void* state) {
+  auto* growth = static_cast<Subscription::Growth*>(state);
+  if (size > growth->limit) {
+    growth->refused = true;
+    growth->requested = size;
+    return nullptr;
+  }
+  return std::realloc(pointer, size);
+}
+void* growth_zero_allocate(size_t count, size_t size, void* state) {
+  auto* growth = static_cast<Subscription::Growth*>(state);
+  if (size != 0 && count > growth->limit / size) {
+    growth->refused = true;
+    growth->requested = count * size;
+    return nullptr;
+  }
+  return std::calloc(count, size);
+}
+
+}  // namespace
+
+Subscription::Subscription(uintptr_t node, const std::string& topic, StreamQos qos, size_t max_message_bytes)
     : node_(reinterpret_cast<rcl_node_t*>(node)),
-      subscription_(new rcl_subscription_t(rcl_get_zero_initialized_subscription())) {
+      subscription_(new rcl_subscription_t(rcl_get_zero_initialized_subscription())),
+      message_(rmw_get_zero_initialized_serialized_message()) {
+  growth_.limit = max_message_bytes < 64 ? 64 : max_message_bytes;
   if (node_ == nullptr || !rcl_node_is_valid(node_)) {
     delete subscription_;
     throw std::runtime_error("subscription " + topic + ": the node is not valid");
   }
+  rcutils_allocator_t allocator = rcutils_get_zero_initialized_allocator();
+  allocator.allocate = growth_allocate;
+  allocator.deallocate = growth_deallocate;
+  allocator.reallocate = growth_reallocate;
+  allocator.zero_allocate = growth_zero_allocate;
+  allocator.state = &growth_;
+  const size_t initial = kInitialMessageBytes < growth_.limit ? kInitialMessageBytes : growth_.limit;
+  if (rmw_serialized_message_init(&message_, initial, &allocator) != RMW_RET_OK) {
+    rcl_reset_error();
+    delete subscription_;
+    throw std::runtime_error("subscription " + topic + ": no memory for its buffer");
+  }
   rcl_subscription_options_t options = rcl_subscription_get_default_options();
   options.qos = stream_profile(qos);
   if (rcl_subscription_init(subscription_, node_, joint_state_type(), topic.c_str(), &options) != RCL_RET_OK) {
+    const std::string reason = rcl_reason();
     delete subscription_;
-    throw std::runtime_error("subscription " + topic + ": " + rcl_reason());
+    if (rmw_serialized_message_fini(&message_) != RMW_RET_OK) rcl_reset_error();
+    throw std::runtime_error("subscription " + topic + ": " + reason);
   }
 }
 
@@ -244,39 +163,32 @@ void Subscription::close() {
   if (rcl_subscription_fini(subscription_, node_) != RCL_RET_OK) rcl_reset_error();
   delete subscription_;
   subscription_ = nullptr;
+  if (rmw_serialized_message_fini(&message_) != RMW_RET_OK) rcl_reset_error();
 }
 
-bool Subscription::take(std::vector<uint8_t>& buffer, size_t& size, int64_t& source_ns, int64_t& received_ns) {
-  if (subscription_ == nullptr) return false;
-  if (buffer.size() < 1024) buffer.resize(1024);
-  rcl_serialized_message_t message = rmw_get_zero_initialized_serialized_message();
-  message.buffer = buffer.data();
-  message.buffer_length = 0;
-  message.buffer_capacity = buffer.size();
-  // rmw grows a too-small buffer with this allocator; then the bytes are copied back below.
-  message.allocator = rcutils_get_default_allocator();
+Subscription::Taken Subscription::take(const uint8_t*& data, size_t& size, int64_t& source_ns, int64_t& received_ns) {
+  if (subscription_ == nullptr) return Taken::None;
+  message_.buffer_length = 0;
+  growth_.refused = false;
   rmw_message_info_t info = rmw_get_zero_initialized_message_info();
-  const rcl_ret_t rc = rcl_take_serialized_message(subscription_, &message, &info, nullptr);
-  if (rc == RCL_RET_SUBSCRIPTION_TAKE_FAILED) {
-    if (message.buffer != buffer.data()) message.allocator.deallocate(message.buffer, message.allocator.state);
-    return false;
-  }
+  const rcl_ret_t rc = rcl_take_serialized_message(subscription_, &message_, &info, nullptr);
+  if (rc == RCL_RET_SUBSCRIPTION_TAKE_FAILED) return Taken::None;
   if (rc != RCL_RET_OK) {
     rcl_reset_error();
+    if (growth_.refused) {  // larger than the limit: taken out of DDS, dropped unread
+      oversized_.fetch_add(1, std::memory_order_relaxed);
+      data = nullptr;
+      size = growth_.requested;
+      return Taken::Oversized;
+    }
     take_errors_.fetch_add(1, std::memory_order_relaxed);
-    if (message.buffer != buffer.data()) message.allocator.deallocate(message.buffer, message.allocator.state);
-    return false;
+    return Taken::None;
   }
-  if (message.buffer != buffer.data()) {  // grown by rmw: keep the larger buffer from now on
-    std::vector<uint8_t> larger(message.buffer, message.buffer + message.buffer_length);
-    larger.resize(message.buffer_capacity);
-    message.allocator.deallocate(message.buffer, message.allocator.state);
-    buffer.swap(larger);
-  }
-  size = message.buffer_length;
+  data = message_.buffer;
+  size = message_.buffer_length;
   source_ns = info.source_timestamp;
   received_ns = info.received_timestamp;
-  return true;
+  return Taken::Message;
 }
 
 // ------------------------------------------------------------------------------ Waiter

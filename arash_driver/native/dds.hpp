@@ -2,8 +2,7 @@
 // sensor_msgs/JointState, created on an rclpy node (its rcl_node_t, from node.handle.pointer)
 // and used from native threads that never take the GIL. Messages travel pre-serialised (CDR,
 // cdr.hpp) both ways, so no rosidl message is built; a received JointState is decoded and
-// validated here as arash_dynamics.ros_common.parse_joint_state validates it (names exactly
-// phi, psi, d in any order; each present field three finite entries; required fields present).
+// validated (cdr_decode.hpp) as arash_dynamics.ros_common.parse_joint_state validates it.
 //
 // Thread rules: the entities are created and finalised on the caller's thread (the node's
 // Python thread, before rclpy destroys the node); publish() and take() may be called from one
@@ -14,8 +13,10 @@
 #include <cstddef>
 #include <cstdint>
 #include <string>
-#include <vector>
 
+#include <rcl/types.h>
+
+#include "cdr_decode.hpp"
 #include "realtime.hpp"
 
 struct rcl_node_s;
@@ -27,21 +28,14 @@ struct rcl_wait_set_s;
 
 namespace arash::dds {
 
-// A decoded, validated JointState in [phi, psi, d] order.
-struct JointStateFields {
-  int64_t stamp_ns = 0;
-  bool has_position = false, has_velocity = false, has_effort = false;
-  double position[3] = {0, 0, 0};
-  double velocity[3] = {0, 0, 0};
-  double effort[3] = {0, 0, 0};
-};
-
-enum Field : unsigned { kPosition = 1u, kVelocity = 2u, kEffort = 4u };
-
-// Decode a CDR (little-endian) sensor_msgs/JointState and validate it; false with the reason
-// (parse_joint_state's wording) in `error`.
-bool decode_joint_state(const uint8_t* data, size_t size, unsigned required, JointStateFields& out, char* error,
-                        size_t error_size);
+// The largest serialised JointState a reader takes [bytes of CDR, encapsulation included]: one
+// UDP datagram's worth (an RTPS message unfragmented), some 300 times a console's JointState
+// (about 200 bytes with a short frame_id). A larger message is taken out of DDS and dropped
+// unread, counted in Subscription::oversized(); its bytes are never copied.
+constexpr size_t kMaxMessageBytes = 64 * 1024;
+// What a reader's buffer holds before its first larger message (allocated at construction, off
+// the real-time threads); it grows once per new largest size, up to kMaxMessageBytes.
+constexpr size_t kInitialMessageBytes = 4096;
 
 // The QoS of the project's stream topics (ros_common.STREAM_QOS with a history of `depth`):
 // KEEP_LAST, RELIABLE, VOLATILE. A control path's reader takes BEST_EFFORT (reliable = false;
@@ -76,20 +70,42 @@ class Publisher {
 
 class Subscription {
  public:
-  Subscription(uintptr_t node, const std::string& topic, StreamQos qos);
+  // Throws std::runtime_error naming the topic and rcl's reason (also when the first buffer
+  // cannot be allocated).
+  Subscription(uintptr_t node, const std::string& topic, StreamQos qos, size_t max_message_bytes = kMaxMessageBytes);
   ~Subscription();
   Subscription(const Subscription&) = delete;
   Subscription& operator=(const Subscription&) = delete;
-  // One message if there is one: its CDR in `buffer` (size in `size`), and its DDS times.
-  bool take(std::vector<uint8_t>& buffer, size_t& size, int64_t& source_ns, int64_t& received_ns);
+  enum class Taken : uint8_t {
+    None,       // nothing to take (or rcl failed: take_errors())
+    Message,    // a view of its CDR in `data`, `size` (valid until the next take() or close(); one
+                // thread takes), its DDS times in source_ns, received_ns
+    Oversized,  // a message over max_message_bytes, taken out of DDS and dropped unread; its size
+                // in `size`; counted in oversized()
+  };
+  Taken take(const uint8_t*& data, size_t& size, int64_t& source_ns, int64_t& received_ns);
   void close();
   rcl_subscription_s* handle() { return subscription_; }
   uint64_t take_errors() const { return take_errors_.load(std::memory_order_relaxed); }
+  uint64_t oversized() const { return oversized_.load(std::memory_order_relaxed); }
+  size_t capacity() const { return message_.buffer_capacity; }  // the buffer's size now [bytes]
+
+  // The state of the buffer's allocator (rcutils): rmw grows the buffer with it
+  // (rmw_serialized_message_resize), which refuses past `limit`.
+  struct Growth {
+    size_t limit = kMaxMessageBytes;
+    bool refused = false;  // the last reallocation was past the limit
+    size_t requested = 0;  // ... of this size [bytes]
+  };
 
  private:
   rcl_node_s* node_;
   rcl_subscription_s* subscription_;
-  std::atomic<uint64_t> take_errors_{0};
+  Growth growth_;
+  // Owned: initialised with the bounded allocator, grown by rmw in place of the old block
+  // (realloc), finalised with it. Never a view of memory another owner frees.
+  rcl_serialized_message_t message_;
+  std::atomic<uint64_t> take_errors_{0}, oversized_{0};
 };
 
 // A wait set over one subscription (optional) and a guard condition that wake() triggers.

@@ -61,16 +61,24 @@ void DriverDds::close() {
   if (control_thread_.joinable()) control_thread_.join();
   control_.reset();
   peer_waiter_.reset();
+  if (peer_in_) peer_oversized_at_close_ = peer_in_->oversized();
   peer_in_.reset();
   published_at_close_ = measured_published();
   errors_at_close_ = publish_errors();
   waiter_.reset();
+  if (servo_in_) servo_oversized_at_close_ = servo_in_->oversized();
   servo_in_.reset();
   setpoint_out_.reset();
   servo_out_.reset();
   measured_.reset();
   closed_ = true;
 }
+
+uint64_t DriverDds::servo_oversized() const {
+  return servo_in_ ? servo_in_->oversized() : servo_oversized_at_close_;
+}
+
+uint64_t DriverDds::peer_oversized() const { return peer_in_ ? peer_in_->oversized() : peer_oversized_at_close_; }
 
 uint64_t DriverDds::measured_published() const { return measured_ ? measured_->published() : published_at_close_; }
 
@@ -135,17 +143,28 @@ void DriverDds::publish_loop() {
 
 void DriverDds::servo_loop() {
   set_up_thread(config_.priority, "arash-dds-servo");
-  std::vector<uint8_t> buffer(1024);
+  using Taken = dds::Subscription::Taken;
   while (!stop_.load()) {
     if (!waiter_->wait(0.1)) continue;
+    const uint8_t* data = nullptr;
     size_t size = 0;
     int64_t source_ns = 0, received_ns = 0;
-    while (!stop_.load() && servo_in_->take(buffer, size, source_ns, received_ns)) {
-      servo_taken_.fetch_add(1, std::memory_order_relaxed);
-      if (source_ns > 0 && received_ns > 0) servo_delay_.add_ns(received_ns - source_ns);
+    Taken taken;
+    while (!stop_.load() && (taken = servo_in_->take(data, size, source_ns, received_ns)) != Taken::None) {
       dds::JointStateFields fields;
       EffortRecord record;
-      if (!dds::decode_joint_state(buffer.data(), size, dds::kEffort, fields, record.error, sizeof record.error)) {
+      bool valid = false;
+      if (taken == Taken::Oversized) {
+        // A malformed servo_jf like any other: rejected, counted, zero current (its stamp is
+        // unknown: it was never read).
+        std::snprintf(record.error, sizeof record.error, "servo_jf of %zu bytes is over the %zu-byte limit",
+                      size, dds::kMaxMessageBytes);
+      } else {
+        servo_taken_.fetch_add(1, std::memory_order_relaxed);
+        if (source_ns > 0 && received_ns > 0) servo_delay_.add_ns(received_ns - source_ns);
+        valid = dds::decode_joint_state(data, size, dds::kEffort, fields, record.error, sizeof record.error);
+      }
+      if (!valid) {
         servo_rejected_.fetch_add(1, std::memory_order_relaxed);
         for (double& value : record.effort) value = 0.0;
       } else {
@@ -159,17 +178,23 @@ void DriverDds::servo_loop() {
 
 void DriverDds::peer_loop() {
   set_up_thread(config_.priority, "arash-dds-peer");
-  std::vector<uint8_t> buffer(1024);
+  using Taken = dds::Subscription::Taken;
   char error[96];
   while (!stop_.load()) {
     if (!peer_waiter_->wait(0.1)) continue;
+    const uint8_t* data = nullptr;
     size_t size = 0;
     int64_t source_ns = 0, received_ns = 0;
-    while (!stop_.load() && peer_in_->take(buffer, size, source_ns, received_ns)) {
+    Taken taken;
+    while (!stop_.load() && (taken = peer_in_->take(data, size, source_ns, received_ns)) != Taken::None) {
+      if (taken == Taken::Oversized) {
+        peer_rejected_.fetch_add(1, std::memory_order_relaxed);  // not a console's state: ignored
+        continue;
+      }
       peer_taken_.fetch_add(1, std::memory_order_relaxed);
       if (source_ns > 0 && received_ns > 0) peer_delay_.add_ns(received_ns - source_ns);
       dds::JointStateFields fields;
-      if (!dds::decode_joint_state(buffer.data(), size, dds::kPosition | dds::kVelocity, fields, error, sizeof error)) {
+      if (!dds::decode_joint_state(data, size, dds::kPosition | dds::kVelocity, fields, error, sizeof error)) {
         peer_rejected_.fetch_add(1, std::memory_order_relaxed);  // not a console's state: ignored
         continue;
       }

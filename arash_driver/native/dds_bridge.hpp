@@ -68,6 +68,9 @@ class DriverDds {
   uint64_t effort_queue_full() const { return effort_queue_full_.load(std::memory_order_relaxed); }
   uint64_t peer_taken() const { return peer_taken_.load(std::memory_order_relaxed); }
   uint64_t peer_rejected() const { return peer_rejected_.load(std::memory_order_relaxed); }
+  // Messages over dds::kMaxMessageBytes, dropped unread (each also counted rejected).
+  uint64_t servo_oversized() const;
+  uint64_t peer_oversized() const;
   // The peer's measured_js: DDS source -> received [us bins] (the transport's share of the
   // delay the coupling sees).
   const dds::Histogram& peer_delay() const { return peer_delay_; }
@@ -98,6 +101,7 @@ class DriverDds {
   std::atomic<int> threads_set_up_{0};
   bool closed_ = false;
   uint64_t published_at_close_ = 0, errors_at_close_ = 0;
+  uint64_t servo_oversized_at_close_ = 0, peer_oversized_at_close_ = 0;
   std::atomic<uint64_t> servo_taken_{0}, servo_rejected_{0}, effort_queue_full_{0};
   std::atomic<uint64_t> peer_taken_{0}, peer_rejected_{0};
   dds::Histogram servo_delay_, measured_delay_, peer_delay_;

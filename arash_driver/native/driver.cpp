@@ -5,6 +5,8 @@
 #include <cstdio>
 #include <cstring>
 
+#include "text.hpp"
+
 namespace arash::driver {
 
 namespace proto = arash::protocol;
@@ -21,6 +23,7 @@ int ticks_of(double seconds, double period) {
 void copy_text(char* out, size_t size, const char* text) {
   if (size == 0) return;
   std::snprintf(out, size, "%s", text);
+  text::make_valid_utf8(out);  // a cut never splits a character
 }
 }  // namespace
 
@@ -119,6 +122,7 @@ void DriverLogic::log(Level level, const char* key, int64_t mono_ns, const char*
   if (skipped > 0 && used >= 0 && static_cast<size_t>(used) < sizeof record.text)
     std::snprintf(record.text + used, sizeof record.text - static_cast<size_t>(used),
                   " (%llu more since the last report)", static_cast<unsigned long long>(skipped));
+  text::make_valid_utf8(record.text);  // it crosses into Python as a str
 }
 
 bool DriverLogic::pop_log(LogRecord& record) {
@@ -151,6 +155,7 @@ void DriverLogic::fault(Fault reason, int64_t mono_ns, const char* format, ...) 
   va_start(args, format);
   std::vsnprintf(fault_reason_, sizeof fault_reason_, format, args);
   va_end(args);
+  text::make_valid_utf8(fault_reason_);
   set_state(OperatingState::Fault);
   char key[24];
   std::snprintf(key, sizeof key, "fault:%s", fault_name(reason));
@@ -218,6 +223,13 @@ bool DriverLogic::on_datagram(const uint8_t* data, size_t size, bool from_board,
       if (verdict.lost < 0) stats_.lost.sub();  // it had been counted as lost
       log(Level::Warn, "reordered", mono_ns, "dropped a late STATE seq %u (newest %u)", state.seq, tracker_.newest());
       return false;
+    case SequenceTracker::Kind::Jump:
+      stats_.seq_jumps.add();
+      log(Level::Warn, "seq_jump", mono_ns,
+          "dropped STATE seq %u: more than %d ahead of the newest (%u), not counted lost (%d in a row restart "
+          "the stream)",
+          state.seq, tracker_.window(), tracker_.newest(), tracker_.resync_after());
+      return false;
     case SequenceTracker::Kind::Resync:
       stats_.resyncs.add();
       clock_.reset();
@@ -226,7 +238,9 @@ bool DriverLogic::on_datagram(const uint8_t* data, size_t size, bool from_board,
       std::fill(stamp_seqs_.begin(), stamp_seqs_.end(), 0u);
       external_valid_ = false;
       has_answered_ = false;
-      log(Level::Warn, "resync", mono_ns, "STATE seq restarted at %u: a rebooted board? stream restarted", state.seq);
+      log(Level::Warn, "resync", mono_ns,
+          "STATE seq restarted at %u (%d in a row outside the window): a rebooted board? stream restarted",
+          state.seq, tracker_.resync_after());
       break;
     case SequenceTracker::Kind::New:
       lost = verdict.lost;

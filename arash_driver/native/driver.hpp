@@ -113,6 +113,7 @@ constexpr int kFreshnessBins = 64;  // 0..62 exact, 63 = 63 or more
 
 struct Stats {
   Counter datagrams, states, lost, duplicated, reordered, resyncs, foreign, board_rx_errors;
+  Counter seq_jumps;  // STATEs more than the sequence window ahead of the newest: dropped
   Counter invalid[protocol::kReasonCount];  // by protocol::Reason (index 0 unused)
   Counter invalid_seq0;
   Counter watchdog_trips, estop_presses, encoder_faults;

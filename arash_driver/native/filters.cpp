@@ -1,6 +1,8 @@
 #include "filters.hpp"
 
 #include <algorithm>
+#include <climits>
+#include <cstdint>
 
 namespace arash::driver {
 
@@ -97,11 +99,21 @@ SequenceTracker::Verdict SequenceTracker::classify(uint32_t seq) {
     return {Kind::New, 0};
   }
   const int64_t ahead = protocol::seq_packets_between(seq, newest_);
-  if (ahead > 0) {
+  if (ahead > 0 && ahead <= window_) {
     out_of_window_ = 0;
     newest_ = seq;
     remember(seq);
     return {Kind::New, ahead - 1};
+  }
+  if (ahead > window_) {  // a glitch, or a stream that jumped: 8 in a row restart it there
+    if (++out_of_window_ >= resync_after_) {
+      reset();
+      has_newest_ = true;
+      newest_ = first_ = seq;
+      remember(seq);
+      return {Kind::Resync, 0};
+    }
+    return {Kind::Jump, 0};
   }
   if (-ahead <= window_) {
     out_of_window_ = 0;
@@ -125,44 +137,76 @@ SequenceTracker::Verdict SequenceTracker::classify(uint32_t seq) {
 }
 
 // ---------------------------------------------------------------- clock mapping
+namespace {
+constexpr __int128 kInt64Max = INT64_MAX;
+constexpr __int128 kInt64Min = INT64_MIN;
+int64_t saturate(__int128 value) {
+  return static_cast<int64_t>(value > kInt64Max ? kInt64Max : (value < kInt64Min ? kInt64Min : value));
+}
+}  // namespace
+
 ClockMapper::ClockMapper(double window_s, bool fixed, int capacity)
-    : window_us_(static_cast<int64_t>(std::llround(window_s * 1e6))), fixed_(fixed),
-      candidates_(static_cast<size_t>(std::max(2, capacity))) {}
+    : window_us_(0), fixed_(fixed), candidates_(static_cast<size_t>(std::max(2, capacity))) {
+  // Any window from the settings, finite or not, is a count of microseconds (<= 2^62).
+  const double us = window_s * 1e6;
+  window_us_ = !(us > 0.0) ? 0 : (us >= 4.6e18 ? (uint64_t{1} << 62) : static_cast<uint64_t>(std::llround(us)));
+}
 
 void ClockMapper::reset() {
   head_ = count_ = 0;
   has_last_ = false;
 }
 
-int64_t ClockMapper::map(uint64_t tick_us_unsigned, int64_t receive_ns) {
-  const int64_t tick_us = static_cast<int64_t>(tick_us_unsigned);
-  if (has_last_ && tick_us < last_tick_) {
-    reset();
-    ++restarts_;
-  }
+void ClockMapper::restart() {
+  reset();
+  ++restarts_;
+}
+
+__int128 ClockMapper::offset_difference(const Candidate& a, const Candidate& b) {
+  return (static_cast<__int128>(a.receive_ns) - b.receive_ns) -
+         (static_cast<__int128>(a.tick_us) - static_cast<__int128>(b.tick_us)) * 1000;
+}
+
+int64_t ClockMapper::offset_ns() const {
+  if (count_ == 0) return 0;
+  const Candidate& head = candidates_[head_];
+  return saturate(static_cast<__int128>(head.receive_ns) - static_cast<__int128>(head.tick_us) * 1000);
+}
+
+int64_t ClockMapper::map(uint64_t tick_us, int64_t receive_ns) {
+  if (has_last_ && tick_us < last_tick_) restart();  // back (the wrap 2^64-1 -> 0 included)
   const int capacity = static_cast<int>(candidates_.size());
-  const int64_t offset = receive_ns - tick_us * 1000;
+  const Candidate sample{tick_us, receive_ns};
   if (!fixed_ || count_ == 0) {
     // Keep the candidates' offsets increasing: a new, smaller offset makes the larger ones
     // after it useless (they would never be the window's minimum again).
-    while (count_ > 0 && candidates_[(head_ + count_ - 1) % capacity].offset >= offset) --count_;
+    while (count_ > 0 && offset_difference(candidates_[(head_ + count_ - 1) % capacity], sample) >= 0) --count_;
     if (count_ == capacity) {  // full (a window of more ticks than the capacity): drop the oldest
       head_ = (head_ + 1) % capacity;
       --count_;
     }
-    candidates_[(head_ + count_) % capacity] = {tick_us, offset};
+    candidates_[(head_ + count_) % capacity] = sample;
     ++count_;
-    while (candidates_[head_].tick_us < tick_us - window_us_) {
+    // Older than the window: out (ticks never decrease within a mapping, so tick - head's
+    // tick is >= 0; the new sample itself is never out, so the loop ends).
+    while (count_ > 1 && tick_us - candidates_[head_].tick_us > window_us_) {
       head_ = (head_ + 1) % capacity;
       --count_;
     }
   }
-  int64_t stamp = tick_us * 1000 + candidates_[head_].offset;
-  if (has_last_ && stamp <= last_stamp_) stamp = last_stamp_ + 1;
+  const Candidate& head = candidates_[head_];
+  __int128 stamp = static_cast<__int128>(head.receive_ns) + static_cast<__int128>(tick_us - head.tick_us) * 1000;
+  if (stamp > kInt64Max || stamp < kInt64Min) {  // not a time: start again from this sample
+    restart();
+    candidates_[0] = sample;
+    count_ = 1;
+    stamp = receive_ns;
+  }
+  if (has_last_ && stamp <= last_stamp_) stamp = last_stamp_ == INT64_MAX ? INT64_MAX : last_stamp_ + 1;
   has_last_ = true;
   last_tick_ = tick_us;
-  last_stamp_ = stamp;
-  return stamp;
+  last_stamp_ = static_cast<int64_t>(stamp);
+  return last_stamp_;
 }
 
 }  // namespace arash::driver

@@ -11,29 +11,31 @@ from __future__ import annotations
 import struct
 from collections.abc import Sequence
 
-ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR_LE, options 0
+CDR_LE = b"\x00\x01\x00\x00"  # the encapsulation, options 0
+CDR_BE = b"\x00\x00\x00\x00"
 
 
 class CdrWriter:
     """Appends CDR primitives with their alignment (counted after the encapsulation)."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, big_endian: bool = False) -> None:
         self.body = bytearray()
+        self.order = ">" if big_endian else "<"
 
     def align(self, boundary: int) -> None:
         self.body += b"\x00" * ((-len(self.body)) % boundary)
 
     def u32(self, value: int) -> None:
         self.align(4)
-        self.body += struct.pack("<I", value & 0xFFFFFFFF)
+        self.body += struct.pack(self.order + "I", value & 0xFFFFFFFF)
 
     def i32(self, value: int) -> None:
         self.align(4)
-        self.body += struct.pack("<i", value)
+        self.body += struct.pack(self.order + "i", value)
 
     def f64(self, value: float) -> None:
         self.align(8)
-        self.body += struct.pack("<d", value)
+        self.body += struct.pack(self.order + "d", value)
 
     def string(self, text: bytes, *, nul: bool = True, length: int | None = None) -> None:
         """``text`` as a CDR string: its length with the NUL (or ``length`` as given), its bytes,
@@ -48,7 +50,7 @@ class CdrWriter:
             self.f64(value)
 
     def message(self) -> bytes:
-        return ENCAPSULATION + bytes(self.body)
+        return (CDR_BE if self.order == ">" else CDR_LE) + bytes(self.body)
 
 
 def joint_state_cdr(
@@ -62,9 +64,10 @@ def joint_state_cdr(
     effort: Sequence[float] = (),
     frame_nul: bool = True,
     name_nul: Sequence[bool] | None = None,
+    big_endian: bool = False,
 ) -> bytes:
     """A JointState's CDR from raw field values (bytes for the strings)."""
-    w = CdrWriter()
+    w = CdrWriter(big_endian=big_endian)
     w.i32(sec)
     w.u32(nanosec)
     w.string(frame_id, nul=frame_nul)

@@ -652,3 +652,64 @@ def test_dds_priority_raises_the_control_path_never_the_publisher(tmp_path, cont
     for name in ("arash-dds-servo", "arash-dds-ctl"):
         assert policies[name] == [(os.SCHED_FIFO, 20)], policies
     assert set(fast_dds) == {(os.SCHED_FIFO, 20)}, policies
+
+
+def test_every_rings_drops_are_reported(tmp_path, monkeypatch):
+    """Issue 26, item 9: a sample consumer that falls a whole ring behind (a stalled recorder)
+    loses samples, and that is counted per ring, by its reader's name, in /diagnostics
+    (``samples_dropped_<name>``) and in stats.json (``driver.samples_dropped``); before, only
+    ring 0's drops were reported anywhere. The count is exact: what the consumer got plus what
+    its ring dropped is every STATE taken. (The rings are made small for the test: 64 samples
+    instead of 65 s of them; real time, as lock-step waits for room instead of dropping.)"""
+    import json
+
+    from arash_driver import driver_node
+    from arash_driver.driver_node import DriverNode, write_stats
+
+    monkeypatch.setattr(driver_node, "SAMPLE_RING_CAPACITY", 64)
+    release = threading.Event()
+    received: list[int] = []
+
+    def stalled_recorder(batch) -> None:
+        release.wait(60.0)
+        received.append(len(batch))
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    with board(lockstep=False) as brd:
+        node = DriverNode(
+            context=context,
+            namespace=NS,
+            parameter_overrides=[
+                Parameter("board_port", value=brd.port),
+                Parameter("link_timeout", value=TEST_LINK_TIMEOUT),
+            ],
+        )
+        node.add_sample_consumer("recorder", stalled_recorder)
+        try:
+            assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+            assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+            brd.start()
+            assert wait_for(lambda: node.core.stats()["states"] > 500, 60)
+            stalled = node.ring_drops()
+            _level, _message, values = node.diagnostics()
+            shown = dict(values)
+            assert stalled["recorder"] > 0, stalled
+            assert int(shown["samples_dropped_recorder"]) >= stalled["recorder"]
+            assert {"publisher", "python_publisher", "control_stream", "recorder"} <= set(stalled)
+            assert "events_dropped" in shown
+            release.set()
+        finally:
+            release.set()
+            node.safe_stop()  # the consumer thread drains its ring before it ends
+            node.destroy_node()
+            rclpy.try_shutdown(context=context)
+    write_stats(str(tmp_path / "stats.json"), node)
+    written = json.loads((tmp_path / "stats.json").read_text())["driver"]
+    dropped = written["samples_dropped"]["recorder"]
+    assert dropped >= stalled["recorder"]
+    assert sum(received) + dropped == written["states"], (
+        sum(received),
+        dropped,
+        written["states"],
+    )

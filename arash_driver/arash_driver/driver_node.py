@@ -172,6 +172,8 @@ class DriverNode(LifecycleNode):
         #: ``callback(level, text)`` for the in-core controller's reports (default: this node's log).
         self.controller_report: Callable[[str, str], None] | None = None
         self._consumers: list[tuple[str, SampleConsumer]] = []
+        self._rings: dict[str, int] = {}  # reader -> the core's sample ring (after configure)
+        self._drops_reported: dict[str, int] = {}  # reader -> drops already logged
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._last_buttons: int | None = None
@@ -246,6 +248,15 @@ class DriverNode(LifecycleNode):
             raise RuntimeError("add_sample_consumer must be called before configure")
         self._consumers.append((name, consumer))
 
+    def ring_drops(self) -> dict[str, int]:
+        """Samples each of the core's rings dropped because its reader fell a whole ring behind,
+        by reader: ``publisher`` (measured_js), ``python_publisher``, ``control_stream`` and each
+        :meth:`add_sample_consumer` by its name (a recorder, the sample log, a controller)."""
+        core = self._core
+        if core is None:
+            return {}
+        return {name: int(core.samples_dropped(ring)) for name, ring in self._rings.items()}
+
     def control(
         self, request: Any, *, check_only: bool = False, timeout: float = _CALL_TIMEOUT
     ) -> tuple[bool, str]:
@@ -311,6 +322,14 @@ class DriverNode(LifecycleNode):
             (name, fn, core.add_sample_consumer(SAMPLE_RING_CAPACITY))
             for name, fn in self._consumers
         ]
+        # Every ring by what reads it: its drops are reported (diagnostics, stats.json).
+        self._rings = {"publisher": publisher_ring}
+        if python_ring != publisher_ring:
+            self._rings["python_publisher"] = python_ring
+        if control_ring >= 0:
+            self._rings["control_stream"] = control_ring
+        for name, _fn, ring in consumer_rings:
+            self._rings[name] = ring
         self._create_ros_entities(settings)
         if settings.native_dds:
             try:
@@ -491,6 +510,8 @@ class DriverNode(LifecycleNode):
         if core is not None:
             core.stop()  # the loop's last act: a COMMAND with ENABLE clear
             self.final_stats = core.stats()
+            self.final_stats["samples_dropped"] = self.ring_drops()
+            self.final_stats["events_dropped"] = core.events_dropped()
             self.final_latency = (*core.latency_histograms(), core.awake_to_send_histogram())
             self.final_slow_answers = {
                 "threshold_us": self._settings.slow_answer_threshold * 1e6
@@ -781,6 +802,16 @@ class DriverNode(LifecycleNode):
             values.append(("freshness_over_3_fraction", f"{np.mean(fresh > 3):.4f}"))
         values.append(("freshness_histogram", str(dict(sorted(stats["freshness"].items())))))
         values.append(("samples_dropped_for_publishing", str(core.samples_dropped(0))))
+        drops = self.ring_drops()
+        values += [(f"samples_dropped_{name}", str(count)) for name, count in drops.items()]
+        for name, count in drops.items():
+            if count > self._drops_reported.get(name, 0):
+                self._drops_reported[name] = count
+                self.get_logger().warning(
+                    f"sample ring {name}: {count} sample(s) dropped so far (its reader fell a "
+                    "whole ring behind)"
+                )
+        values.append(("events_dropped", str(core.events_dropped())))
         if core.operating_state == "FAULT":
             return 2, f"FAULT: {core.fault_reason}", values
         if not core.link_up:

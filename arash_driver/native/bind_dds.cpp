@@ -42,11 +42,12 @@ nb::dict histograms(const std::pair<const char*, const dds::Histogram*>* items, 
 void dds(nb::module_& m) {
   nb::module_ d = m.def_submodule("dds", "The 1 kHz topics over rcl from native threads (no GIL).");
 
-  d.def("decode_joint_state", [](const nb::bytes& data, unsigned required) {
+  d.def("decode_joint_state", [](const nb::bytes& data, unsigned required, size_t error_size) {
     dds::JointStateFields fields;
-    char error[240] = {0};
+    char error[1024] = {0};
+    error_size = error_size < 1 ? 1 : (error_size > sizeof error ? sizeof error : error_size);
     const bool ok = dds::decode_joint_state(reinterpret_cast<const uint8_t*>(data.c_str()), data.size(), required,
-                                            fields, error, sizeof error);
+                                            fields, error, error_size);
     if (!ok) return nb::make_tuple(false, utf8_str(error), nb::none());
     nb::dict out;
     out["stamp_ns"] = fields.stamp_ns;
@@ -54,7 +55,9 @@ void dds(nb::module_& m) {
     if (fields.has_velocity) out["velocity"] = Vec{fields.velocity[0], fields.velocity[1], fields.velocity[2]};
     if (fields.has_effort) out["effort"] = Vec{fields.effort[0], fields.effort[1], fields.effort[2]};
     return nb::make_tuple(true, std::string(), out);
-  }, "data"_a, "required"_a, "Decode and validate a CDR sensor_msgs/JointState: (ok, error, fields).");
+  }, "data"_a, "required"_a, "error_size"_a = 240,
+     "Decode and validate a CDR sensor_msgs/JointState: (ok, error, fields); the error in a buffer of "
+     "error_size bytes (the readers' own are 96 to 200).");
   d.attr("MAX_MESSAGE_BYTES") = dds::kMaxMessageBytes;
   d.attr("POSITION") = static_cast<unsigned>(dds::kPosition);
   d.attr("VELOCITY") = static_cast<unsigned>(dds::kVelocity);

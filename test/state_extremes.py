@@ -123,8 +123,8 @@ def check_sample(
     sample: dict, previous: dict | None, lost_before: int, lost_after: int
 ) -> str | None:
     """The reason the measurement breaks a rule, or None."""
-    for field in ("position", "velocity", "effort"):
-        if not all(math.isfinite(v) for v in sample[field]):
+    for field in ("position", "velocity", "effort", "command_effort", "requested_effort"):
+        if field in sample and not all(math.isfinite(v) for v in sample[field]):
             return f"non-finite {field}: {sample[field]}"
     if not isinstance(sample["stamp_ns"], int):
         return f"stamp_ns {sample['stamp_ns']!r}"
@@ -197,12 +197,31 @@ def run_logic(seed: int, count: int) -> dict:
     }
 
 
-def run_core(seed: int, count: int) -> dict:
+def in_core_controller(mode: str) -> tuple:
+    """The native controller's construction values (the combined arrangement's), ``mode``."""
+    from arash_control.native_controller import InCoreController
+    from arash_dynamics.model import ConsoleModel
+
+    controller = InCoreController(
+        send=lambda request, check: (False, "not running"),
+        follow=lambda q, qd: False,
+        model=ConsoleModel.load("cad"),
+        mode=mode,
+    )
+    return controller.core_arguments()
+
+
+def run_core(seed: int, count: int, controller_mode: str | None = None) -> dict:
     rng = random.Random(seed)
     board = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     board.bind(("127.0.0.1", 0))
     board.settimeout(30.0)
-    core = _native.Core(core_config(settings_for(board.getsockname()[1])))
+    config = core_config(settings_for(board.getsockname()[1]))
+    core = (
+        _native.Core(config)
+        if controller_mode is None
+        else _native.Core(config, *in_core_controller(controller_mode))
+    )
     ring = core.add_sample_consumer(1 << 16)
     core.start()
     previous, samples, checked = None, 0, 0
@@ -250,6 +269,9 @@ def run_core(seed: int, count: int) -> dict:
                     "position": [float(v) for v in batch.position[i]],
                     "velocity": [float(v) for v in batch.velocity[i]],
                     "effort": [float(v) for v in batch.effort[i]],
+                    # what the core sent and what its controller asked for: finite too
+                    "command_effort": [float(v) for v in batch.command_effort[i]],
+                    "requested_effort": [float(v) for v in batch.requested_effort[i]],
                 }
                 reason = check_sample(sample, previous, 0, 0)
                 if reason:
@@ -277,8 +299,13 @@ def run_core(seed: int, count: int) -> dict:
 
 
 def main() -> None:
+    """``MODE SEED COUNT``: MODE ``logic``, ``core``, or ``core:<controller mode>`` (the core
+    with its in-core controller in that mode, e.g. ``core:gravity``, ``core:track``)."""
     mode, seed, count = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-    result = (run_logic if mode == "logic" else run_core)(seed, count)
+    if mode == "logic":
+        result = run_logic(seed, count)
+    else:
+        result = run_core(seed, count, mode.split(":", 1)[1] if ":" in mode else None)
     print(json.dumps({"finished": count, **result}), flush=True)
 
 

@@ -67,9 +67,12 @@ def test_driver_logic_takes_any_state_stream(seed):
     assert result["samples"] > 1000 and result["answers"] > 500  # the stream was exercised
 
 
-def test_core_over_udp_takes_any_state_stream():
-    result = run_worker("core", SEEDS[0], 3000)
-    print(f"core: {result}")
+@pytest.mark.parametrize("mode", ["core", "core:gravity", "core:track"])
+def test_core_over_udp_takes_any_state_stream(mode):
+    """The real core over UDP, alone and with its in-core controller (which then steps on every
+    extreme sample: its time is the samples' tick time)."""
+    result = run_worker(mode, SEEDS[0], 3000)
+    print(f"{mode}: {result}")
     assert result["datagrams"] == 3000
     assert result["checked"] > 300
 

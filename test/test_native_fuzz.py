@@ -283,6 +283,18 @@ def test_a_refusal_is_whole_characters_at_any_size(names, size):
     assert ("\ufffd" in error) == (not well_formed and size > 60), error
 
 
+def test_no_name_breaks_the_binding():
+    """Names of two-byte characters behind 0 to 3 ASCII bytes, 1 to 119 characters long: the
+    old reader cut its list of names at 159 bytes with snprintf, in the middle of a character
+    for 83 of these 476 messages, and the binding raised UnicodeDecodeError."""
+    for prefix in range(4):
+        for count in range(1, 120):
+            name = b"x" * prefix + "é".encode() * count
+            data = joint_state_cdr(names=(name, b"psi", b"d"), effort=(0.0, 0.0, 0.0))
+            ok, error, _ = _native.dds.decode_joint_state(data, 0)
+            assert not ok and error.startswith("names must be") and "\ufffd" not in error, error
+
+
 def _is_utf8(data: bytes) -> bool:
     try:
         data.decode("utf-8")

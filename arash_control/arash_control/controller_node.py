@@ -402,8 +402,13 @@ class ControllerNode(Node):
     def _poll_loop(self) -> None:
         """Counters, reports and controller-log rows of the native loop (the 10 Hz timer)."""
         loop = self.loop
-        for level, key, text in loop.take_reports():
-            self._report(level, key, text)
+        try:
+            for level, key, text in loop.take_reports():
+                self._report(level, key, text)
+        except Exception as exc:  # noqa: BLE001 - one bad report must not end the node's timer
+            self.get_logger().error(
+                f"native loop report: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0
+            )
         if self.controller_log is not None:
             for (
                 stamp,

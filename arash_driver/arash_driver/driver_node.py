@@ -177,6 +177,8 @@ class DriverNode(LifecycleNode):
         #: ``callback(level, text)`` for the in-core controller's reports (default: this node's log).
         self.controller_report: Callable[[str, str], None] | None = None
         self._consumers: list[tuple[str, SampleConsumer]] = []
+        self._rings: dict[str, int] = {}  # reader -> the core's sample ring (after configure)
+        self._drops_reported: dict[str, int] = {}  # reader -> drops already logged
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._last_buttons: int | None = None
@@ -269,6 +271,15 @@ class DriverNode(LifecycleNode):
             raise RuntimeError("add_sample_consumer must be called before configure")
         self._consumers.append((name, consumer))
 
+    def ring_drops(self) -> dict[str, int]:
+        """Samples each of the core's rings dropped because its reader fell a whole ring behind,
+        by reader: ``publisher`` (measured_js), ``python_publisher``, ``control_stream`` and each
+        :meth:`add_sample_consumer` by its name (a recorder, the sample log, a controller)."""
+        core = self._core
+        if core is None:
+            return {}
+        return {name: int(core.samples_dropped(ring)) for name, ring in self._rings.items()}
+
     def control(
         self, request: Any, *, check_only: bool = False, timeout: float = _CALL_TIMEOUT
     ) -> tuple[bool, str]:
@@ -344,6 +355,16 @@ class DriverNode(LifecycleNode):
             self.get_logger().error(f"configure failed: model_params: {exc}")
             self._close()
             return TransitionCallbackReturn.FAILURE
+        # Every ring by what reads it: its drops are reported (diagnostics, stats.json).
+        self._rings = {"publisher": publisher_ring}
+        if python_ring != publisher_ring:
+            self._rings["python_publisher"] = python_ring
+        if control_ring >= 0:
+            self._rings["control_stream"] = control_ring
+        for name, _fn, ring in consumer_rings:
+            self._rings[name] = ring
+        if crtk_ring >= 0:
+            self._rings["crtk"] = crtk_ring
         self._create_ros_entities(settings)
         if settings.native_dds:
             try:
@@ -526,6 +547,8 @@ class DriverNode(LifecycleNode):
         if core is not None:
             core.stop()  # the loop's last act: a COMMAND with ENABLE clear
             self.final_stats = core.stats()
+            self.final_stats["samples_dropped"] = self.ring_drops()
+            self.final_stats["events_dropped"] = core.events_dropped()
             self.final_latency = (*core.latency_histograms(), core.awake_to_send_histogram())
             self.final_slow_answers = {
                 "threshold_us": self._settings.slow_answer_threshold * 1e6
@@ -643,23 +666,43 @@ class DriverNode(LifecycleNode):
                 )
 
     def _event_loop(self) -> None:
-        """The core's log lines and operating-state changes."""
+        """The core's log lines and operating-state changes. Nothing one event does ends this
+        thread: without it no operating-state change reaches ROS (it is logged, and the loop
+        goes on)."""
         core = self._core
         while True:
-            events = core.take_events(256, _POLL)
+            try:
+                events = core.take_events(256, _POLL)
+            except Exception as exc:  # noqa: BLE001 - the events must keep flowing
+                self._event_failed("take_events", exc)
+                self._stop.wait(_POLL)  # not a busy loop should it fail again at once
+                continue
             if not events:
                 if self._stop.is_set() and not core.running:
                     return
                 continue
             for kind, level, text in events:
-                if kind == "state":
-                    face = self._crtk
-                    if face is not None:
-                        face.on_core_state(level)
-                elif kind == "controller" and self.controller_report is not None:
-                    self.controller_report(level, text)
-                else:
-                    self._log(level, text)
+                try:
+                    self._on_event(kind, level, text)
+                except Exception as exc:  # noqa: BLE001 - one event's failure is not the next one's
+                    if not self.context.ok():
+                        return
+                    self._event_failed(kind, exc)
+
+    def _on_event(self, kind: str, level: str, text: str) -> None:
+        if kind == "state":
+            face = self._crtk
+            if face is not None:
+                face.on_core_state(level)
+        elif kind == "controller" and self.controller_report is not None:
+            self.controller_report(level, text)
+        else:
+            self._log(level, text)
+
+    def _event_failed(self, what: str, exc: Exception) -> None:
+        self.get_logger().error(
+            f"core event ({what}): {type(exc).__name__}: {exc}", throttle_duration_sec=1.0
+        )
 
     def _log(self, level: str, text: str) -> None:
         # one call site per severity: rclpy refuses a severity change at one call site
@@ -812,6 +855,16 @@ class DriverNode(LifecycleNode):
             values.append(("freshness_over_3_fraction", f"{np.mean(fresh > 3):.4f}"))
         values.append(("freshness_histogram", str(dict(sorted(stats["freshness"].items())))))
         values.append(("samples_dropped_for_publishing", str(core.samples_dropped(0))))
+        drops = self.ring_drops()
+        values += [(f"samples_dropped_{name}", str(count)) for name, count in drops.items()]
+        for name, count in drops.items():
+            if count > self._drops_reported.get(name, 0):
+                self._drops_reported[name] = count
+                self.get_logger().warning(
+                    f"sample ring {name}: {count} sample(s) dropped so far (its reader fell a "
+                    "whole ring behind)"
+                )
+        values.append(("events_dropped", str(core.events_dropped())))
         if core.operating_state == "FAULT":
             return 2, f"FAULT: {core.fault_reason}", values
         if not core.link_up:

@@ -61,6 +61,11 @@ controller:
   enable_fade_time: 0.01        # s: fade-in from zero when commanding starts (enable, after a bad sample)
   fallback_mode: hold           # where a refused start (e.g. from outside the workspace) goes
   max_sample_gap: 0.1           # s: a longer gap between samples restarts the mode from the console's state
+  # s: a measured_js stamped more than this after this host's clock (on arrival) is from the
+  # future: dropped, counted and logged, never the newest stamp (one +1 h stamp would make the
+  # controller skip every later sample). Two hosts: their clocks must agree within it. Off in
+  # lock-step (the node's parameter lockstep): a lock-step board's time runs ahead of the wall.
+  future_stamp_tolerance: 0.005
   # The encoders truncate toward -inf (shared/spec/console.md): a joint read as q lies in
   # [q, q + 1 count). count_centre: the controller uses q + half a count (halves the worst
   # quantisation error); count_edge: q as measured. measured_js itself is as the spec converts.

@@ -25,6 +25,11 @@
     keepalive_period: 0.1        # s: hello/keepalive period (10 Hz) while nobody commands and disabled
     enable_timeout: 0.05         # s (lock-step: 50 ticks): the board must show its amplifiers on after enable
     silence_disable: 1.0         # s (lock-step: ticks): a controller that commanded and went silent this long -> DISABLED (enable again)
+    # Two hosts on one board (protocol.md rule 7 and transport; docs/driver.md, "two drivers"):
+    # while no host holds it the board sends STATEs to the most recent COMMAND's source.
+    contention_window: 1.0       # s: a STATE stream that has flowed this long is this driver's
+    reclaim_after: 0.02          # s (< link_timeout): such a stream paused this long while not enabled -> a keepalive takes it back
+    contention_backoff: 2.0      # s: a younger stream lost while not enabled (another host's board): a hello this often, enable refused
     lockstep: false              # answer every STATE (pairs with the emulator's --lockstep)
     external_wait: 0.0005        # s (wall): real time, wait this long after a STATE for the external controller's effort computed from it
     native_dds: true             # measured_js out and servo_jf in by native threads over rcl (no GIL); false: rclpy

@@ -7,10 +7,13 @@ format_version: 1
 
 # ---------------------------------------------------------------- coupling (in each console's core)
 # Console i with peer j (the other console's latest measured state):
-#   tau_i = g(q_i) + losses(q_i, qd_v) + w_i * clip(K (r_i - q_i) + B (rd_i - qd_i), +-force_limit)
+#   tau_i = g(q_i) + f_v Fv (1 - w_i) qd_i + f_e Ke q_i
+#           + w_i * clip(K (r_i - q_i) + B (rd_i - qd_i) + f_v Fv qd_j + f_c Fc tanh(qd_j / v_eps), +-force_limit)
 #   r_i: the anchor, q_j reached at no more than catch_up_speed (rd_i its velocity: qd_j once
 #   caught up); in steady following r_i = q_j
-#   w_trainer = 1 - a, w_trainee = a, qd_v = a qd_trainer + (1 - a) qd_trainee
+#   w_trainer = 1 - a, w_trainee = a (the viscous terms together: f_v Fv qd_v,
+#   qd_v = a qd_trainer + (1 - a) qd_trainee). All the peer drives is inside the clip: whatever a
+#   peer says, it moves console i's effort by at most w_i * force_limit per joint.
 # (the dominance-factor scheme: both consoles are drawn toward x_v = a x_trainer + (1 - a) x_trainee).
 coupling:
   # Gains (docs/training.md, sections coupling and stability): chosen in closed loop on the
@@ -18,9 +21,14 @@ coupling:
   # by the linear model's delay margin (python -m arash_control.training.stability).
   stiffness: [10.0, 10.0, 1500.0]   # K: N m/rad, N m/rad, N/m
   damping: [0.1, 0.1, 6.0]           # B: N m s/rad, N m s/rad, N s/m (phi, psi: more damping pumps the encoder's quantisation noise)
-  force_limit: [0.3, 0.2, 2.5]       # |K e + B e_dot| bound per joint: N m, N m, N (+ max g + losses <= rated)
+  force_limit: [0.3, 0.2, 2.5]       # bound of all the peer drives (spring-damper + feed-forward on qd_j) per joint: N m, N m, N (+ max g + own losses <= rated)
   catch_up_speed: [0.5, 0.5, 0.02]   # rad/s, rad/s, m/s: a large disagreement closes this fast (engage, a peer back)
   peer_timeout: 0.02                 # s: an older peer state drops the coupling term (gravity only)
+  # s: a peer state stamped more than this after this console's sample is from the future and
+  # rejected (counted, reported), as are non-finite ones and speeds beyond console.yaml's rated
+  # velocity: a future stamp would keep a silent peer "fresh". On two hosts: their clocks'
+  # disagreement must stay below it (the other console may also tick up to one period later).
+  peer_future_tolerance: 0.005
   feedforward:                       # joint losses compensated on qd_v (elasticity on q_i)
     velocity_epsilon: [0.05, 0.05, 0.002]
     viscous: 0.5                     # < 1: a free leading console keeps half its own damping

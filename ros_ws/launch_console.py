@@ -239,6 +239,8 @@ class ConsoleLaunch(Launch):
             params.append(f"model_params:={self.args.model_params}")
         if self.args.lockstep:  # every sample must be answered: no best-effort skip
             params.append("measured_best_effort:=false")
+            # the stamps are the lock-step board's time, ahead of the wall clock: none is "future"
+            params.append("lockstep:=true")
         return params + list(self.args.controller_param)
 
     def write_params_file(self, driver: list[str], controller: list[str]) -> Path:

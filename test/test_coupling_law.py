@@ -21,9 +21,11 @@ from arash_control.training.coupling import (
     CouplingError,
     coupling_effort,
     coupling_term,
+    peer_problem,
     virtual_instrument,
     weight,
 )
+from arash_dynamics.config import ConsoleConfig
 from arash_dynamics.config import ConfigError, config_dir
 from arash_dynamics.model import ConsoleModel
 
@@ -54,6 +56,7 @@ def test_config_is_the_file(config):
     assert config.damping.tolist() == coupling["damping"]
     assert config.force_limit.tolist() == coupling["force_limit"]
     assert config.peer_timeout == coupling["peer_timeout"]
+    assert config.peer_future_tolerance == coupling["peer_future_tolerance"]
     ff = coupling["feedforward"]
     assert config.feedforward.velocity_epsilon.tolist() == ff["velocity_epsilon"]
     assert (config.feedforward.viscous, config.feedforward.coulomb) == (
@@ -72,6 +75,7 @@ def test_config_is_the_file(config):
         (("coupling", "damping"), [1.0, -2.0, 3.0], "damping"),
         (("coupling", "force_limit"), [0.3, 0.0, 3.0], "force_limit"),
         (("coupling", "peer_timeout"), 0.0, "peer_timeout"),
+        (("coupling", "peer_future_tolerance"), -0.001, "peer_future_tolerance"),
         (("coupling", "feedforward", "viscous"), -1.0, "viscous"),
         (("coupling", "feedforward", "velocity_epsilon"), [0.05, 0.0, 0.002], "velocity_epsilon"),
         (("authority", "initial"), 1.5, "initial"),
@@ -124,23 +128,120 @@ def test_weights():
 
 
 def _expected_effort(config, model, role, a, q, qd, q_p, qd_p):
-    """The law written out again from its definition (docs/training.md)."""
+    """The law written out again from its definition (docs/training.md): everything the peer's
+    state drives (spring-damper, viscous and Coulomb feed-forward on its velocity) in one clip,
+    weighted; the console's own share of the viscous term and the elasticity outside it."""
+    w = 1.0 - a if role == "trainer" else a
+    losses, ff = model.joint_losses, config.feedforward
+    driven = (
+        config.stiffness * (q_p - q)
+        + config.damping * (qd_p - qd)
+        + ff.viscous * losses.viscous * qd_p
+        + ff.coulomb * losses.coulomb * np.tanh(qd_p / ff.velocity_epsilon)
+    )
+    coupling = w * np.minimum(np.maximum(driven, -config.force_limit), config.force_limit)
+    own = ff.viscous * losses.viscous * (1.0 - w) * qd + ff.elasticity * losses.elasticity * q
+    return model.gravity(q) + own + coupling
+
+
+def _old_effort(config, model, role, a, q, qd, q_p, qd_p):
+    """The law before issue 26 (only the spring-damper clipped), to show the new tests fail on it."""
     spring = config.stiffness * (q_p - q) + config.damping * (qd_p - qd)
     term = np.minimum(np.maximum(spring, -config.force_limit), config.force_limit)
-    if role == "trainer":
-        w, qd_v = 1.0 - a, a * qd + (1.0 - a) * qd_p
-    else:
-        w, qd_v = a, a * qd_p + (1.0 - a) * qd
+    w = 1.0 - a if role == "trainer" else a
+    qd_v = (1.0 - w) * qd + w * qd_p
     losses, ff = model.joint_losses, config.feedforward
     feedforward = (
         ff.viscous * losses.viscous * qd_v
-        + w
-        * ff.coulomb
-        * losses.coulomb
-        * np.tanh(qd_p / ff.velocity_epsilon)  # the peer's, weighted
+        + w * ff.coulomb * losses.coulomb * np.tanh(qd_p / ff.velocity_epsilon)
         + ff.elasticity * losses.elasticity * q
     )
     return model.gravity(q) + feedforward + w * term
+
+
+def _rogue_peers(rng: np.random.Generator, q, count: int):
+    """Peer states a console could report at the edge of its ratings, and worse: positions far
+    off, velocities up to the rated speed (all accepted by peer_problem) and beyond it."""
+    limit = ConsoleConfig.load().velocity_limit
+    for k in range(count):
+        q_p = q + rng.uniform(-1.0, 1.0, 3) * np.array([0.5, 0.5, 0.02])
+        scale = 1.0 if k % 3 else 100.0  # a third beyond any console's speed
+        qd_p = rng.choice([-1.0, 1.0], 3) * rng.uniform(0.5, 1.0, 3) * limit * scale
+        yield q_p, qd_p
+
+
+def test_equal_to_the_old_law_inside_the_clip(config, model):
+    """Inside the clip the bound changes nothing: the same effort as the law before issue 26
+    (so every stability figure of the linear region stands)."""
+    rng = np.random.default_rng(11)
+    for role in ("trainer", "trainee"):
+        for a in (0.0, 0.3, 0.5, 1.0):
+            for _ in range(20):
+                q, qd = _random_state(rng)
+                q_p = q + rng.normal(0.0, 1.0, 3) * np.array([1e-3, 1e-3, 1e-5])
+                qd_p = qd + rng.normal(0.0, 1.0, 3) * np.array([1e-2, 1e-2, 1e-4])
+                np.testing.assert_allclose(
+                    coupling_effort(config, role, a, model, q, qd, q_p, qd_p),
+                    _old_effort(config, model, role, a, q, qd, q_p, qd_p),
+                    atol=1e-12,
+                )
+
+
+@pytest.mark.parametrize("role", ["trainer", "trainee"])
+@pytest.mark.parametrize("a", [0.0, 0.5, 1.0])
+def test_whatever_the_peer_says_it_moves_the_effort_by_at_most_w_force_limit(
+    config, model, role, a
+):
+    """Issue 26 item 4: every term the peer's state drives is inside the clip. With the
+    feed-forward on and rogue peers (far off, at and beyond the rated speed), the effort minus
+    what the console's own state gives (gravity, its own share of the viscous term, the
+    elasticity: the effort against a stale peer with the same own state and weight) stays
+    within w * force_limit per joint. The law before issue 26 fails this (its feed-forward on
+    the peer's velocity was unbounded)."""
+    rng = np.random.default_rng(5)
+    w = weight(role, a)
+    losses, ff = model.joint_losses, config.feedforward
+    old_worst = 0.0
+    for _ in range(30):
+        q, qd = _random_state(rng)
+        own = (
+            model.gravity(q)
+            + ff.viscous * losses.viscous * (1.0 - w) * qd
+            + ff.elasticity * losses.elasticity * q
+        )
+        for q_p, qd_p in _rogue_peers(rng, q, 6):
+            got = coupling_effort(config, role, a, model, q, qd, q_p, qd_p)
+            assert np.all(np.abs(got - own) <= w * config.force_limit + 1e-12), (q_p, qd_p)
+            np.testing.assert_allclose(
+                got, _expected_effort(config, model, role, a, q, qd, q_p, qd_p), atol=1e-12
+            )
+            old = _old_effort(config, model, role, a, q, qd, q_p, qd_p)
+            old_worst = max(old_worst, float(np.max(np.abs(old - own) / config.force_limit)))
+    if w > 0:
+        assert old_worst > 1.5 * w  # the old law: far beyond the bound
+
+
+def test_peer_problem_names_states_no_console_can_be_in(config):
+    """The oracle of the native control::peer_problem: non-finite, beyond the rated speed on
+    any joint, stamped more than peer_future_tolerance after the sample (peer_age < -tol)."""
+    limit = ConsoleConfig.load().velocity_limit
+    q = np.array([0.0, 0.3, 0.0])
+    ok = np.array([0.5, -0.5, 0.05])
+    assert peer_problem(config, q, ok, 0.003, limit) is None
+    assert peer_problem(config, q, limit, 0.0, limit) is None  # at the limit: a console's
+    assert peer_problem(config, q, ok, -0.5 * config.peer_future_tolerance, limit) is None
+    assert peer_problem(config, [0.0, math.nan, 0.0], ok, 0.0, limit) == "non_finite"
+    assert peer_problem(config, q, [0.0, 0.0, math.inf], 0.0, limit) == "non_finite"
+    for joint in range(3):
+        fast = ok.copy()
+        fast[joint] = -1.0001 * limit[joint]
+        assert peer_problem(config, q, fast, 0.0, limit) == "speed"
+    assert peer_problem(config, q, ok, -2.0 * config.peer_future_tolerance, limit) == "future"
+    assert peer_problem(config, q, ok, -60.0, limit) == "future"
+    with pytest.raises(CouplingError, match="future"):
+        coupling_effort(
+            config, "trainee", 1.0, ConsoleModel.load("cad"), q, ok, q, ok, peer_age=-60.0
+        )
 
 
 @pytest.mark.parametrize("role", ["trainer", "trainee"])

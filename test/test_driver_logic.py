@@ -898,28 +898,41 @@ def test_stamp_to_seq_and_command_drops():
     )
 
 
-def test_rejected_command_gives_zero_current_from_the_next_state():
-    """New rule: a rejected effort (error, non-finite) drops the kept one and the next STATE is
-    answered with zero current (the old driver answered at once, for the STATE it named)."""
+def test_an_invalid_servo_jf_never_replaces_or_invalidates_the_kept_effort():
+    """Issue 26 item 6: a rejected servo_jf (error, non-finite) is counted and logged and
+    changes nothing else: the valid effort kept stays in use while usable (max_command_age,
+    command_timeout), a flood of them beside a real controller does not zero its current, and
+    without a valid effort the answer is zero current as before. (Until issue 26 each one
+    dropped the kept effort and zeroed the next answer: 86 % of the ticks under a flood.)"""
     feed = Feed()
     feed.enable()
     feed.offer([0.3, 0.0, 0.0])
     _sample, out = feed.step()
     assert out["kind"] == "control"
-    feed.offer(ZERO, error="effort has a non-finite entry")
+    kept = feed.logic.external_seq
+    for k in range(50):  # a flood between two STATEs
+        feed.offer(ZERO, error="names must be ['phi', 'psi', 'd'], got ['x', 'psi', 'd']")
+        feed.offer([float("nan") if k % 2 else float("inf"), 0.0, 0.0])
+    assert feed.logic.external_seq == kept
     sample, out = feed.step()
-    assert (
-        out["kind"] == "zero_rejected" and out["dac"] == ZERO and out["state_seq"] == sample["seq"]
-    )
-    assert feed.logic.external_seq == 0  # the kept effort is gone: no control after
-    _sample, out = feed.step()
-    assert out["kind"] == "zero"
-    feed.offer([float("inf"), 0, 0])
-    assert feed.step()[1]["kind"] == "zero_rejected"
-    feed.offer([0.0, float("nan"), 0.0])
-    assert feed.step()[1]["kind"] == "zero_rejected"
-    assert feed.stats()["commands_dropped"] == {"invalid": 3}
-    assert any("rejected servo_jf" in text for text in feed.texts())
+    assert out["kind"] == "control" and out["state_seq"] == kept
+    assert out["dac"][0] == console_md_dac([0.3, 0, 0])[0]
+    assert feed.stats()["commands_dropped"] == {"invalid": 100}
+    texts = [t for t in feed.texts() if "rejected servo_jf" in t]
+    # one line per log_throttle (the flood's count in it), not one per message
+    assert 1 <= len(texts) <= 2, texts
+    assert "stays in use" in texts[0]
+    # the valid controller goes on commanding through the flood, STATE after STATE
+    for _ in range(20):
+        feed.offer([0.2, 0.0, 0.0])
+        feed.offer(ZERO, error="names must be ['phi', 'psi', 'd'], got ['x', 'psi', 'd']")
+        _sample, out = feed.step()
+        assert out["kind"] == "control" and out["dac"][0] == console_md_dac([0.2, 0, 0])[0]
+    # without a valid effort (the controller stopped; only the flood) it times out as usual
+    for _ in range(feed.settings.max_command_age + 1):
+        feed.offer([float("nan"), 0, 0])
+        _sample, out = feed.step()
+    assert out["kind"] == "zero" and out["dac"] == ZERO
     # three entries is the binding's type: a wrong length never reaches the logic (the node
     # turns it into an error string)
     with pytest.raises(TypeError):
@@ -1045,6 +1058,99 @@ def test_hello_before_the_first_state_and_link_loss():
     assert any("link restored" in text for text in feed.texts())
     assert feed.logic.request_reset_fault(feed.mono)[0]
     assert feed.stats()["faults"] == {"link": 1}
+
+
+# ------------------------------------------------------------------ two hosts on one board (rule 7)
+def _pause(feed: Feed, ms: int, step_ms: int = 20) -> list[dict]:
+    """No STATE for ``ms`` ms; the loop's housekeeping every ``step_ms`` (core.cpp: 20 ms)."""
+    sent = []
+    for _ in range(ms // step_ms):
+        feed.mono += step_ms * MS
+        feed.wall += step_ms * MS
+        out = feed.logic.housekeeping(feed.mono)
+        if out is not None:
+            sent.append(out)
+            feed.last_cmd_seq = out["seq"]
+    return sent
+
+
+def test_an_established_stream_that_pauses_while_disabled_is_reclaimed():
+    """Issue 26 item 8, the first driver's side: while no host holds the board (rule 7), another
+    host's hello takes the STATE destination (protocol.md, transport). A stream of this
+    driver's that has flowed for contention_window and pauses for reclaim_after while it is
+    not enabled is taken back with a keepalive (ENABLE clear), one per reclaim_after, before
+    link_timeout: no FAULT, the STATEs come back. While enabled (the holder) nothing is sent:
+    no other host's COMMAND is taken then."""
+    feed = Feed()
+    for _ in range(1100):  # > contention_window of STATEs
+        feed.step()
+    sent = _pause(feed, 80)
+    assert [out["kind"] for out in sent] == ["keepalive"] * 4  # at 20, 40, 60, 80 ms
+    assert all(out["flags"] == 0 and out["dac"] == ZERO for out in sent)
+    # at most one COMMAND per STATE: the first names the newest STATE if it was unanswered
+    assert [out["state_seq"] for out in sent[1:]] == [0, 0, 0]
+    assert sent[0]["state_seq"] in (0, feed.latest["seq"])
+    assert feed.stats()["reclaims"] == 4 and feed.logic.operating_state == "DISABLED"
+    assert any("take it back" in text for text in feed.texts())
+    feed.step(seq=feed.seq + 80)  # the STATEs are back (80 went to the other host)
+    assert feed.logic.operating_state == "DISABLED" and feed.stats()["faults"] == {}
+    # the holder reclaims nothing: while enabled no other host's COMMAND takes the board
+    feed.enable()
+    assert _pause(feed, 60) == []
+    # a pause beyond link_timeout while disabled still FAULTs, naming the likely cause
+    feed.logic.request_disable(feed.mono)
+    feed.step()
+    _pause(feed, 200)
+    assert feed.logic.operating_state == "FAULT"
+    assert "another host may have taken the board" in feed.logic.fault_reason
+
+
+def test_a_young_stream_another_host_takes_back_backs_off_without_a_fault():
+    """Issue 26 item 8, the second driver's side: its hello took the STATEs of a board another
+    host was using (the stream does not begin at seq 1), and they stopped again within
+    contention_window while it was not enabled: that host has the board. No FAULT (nothing was
+    commanded), one log line, a hello every contention_backoff instead of every
+    keepalive_period, and enable refused with the reason until a stream has flowed for
+    contention_window."""
+    feed = Feed()
+    feed.seq = 54_321  # the board has been streaming to another host
+    for _ in range(30):
+        feed.step()
+    hellos = _pause(feed, 140)
+    assert feed.logic.operating_state == "DISABLED" and feed.stats()["faults"] == {}
+    assert feed.logic.contended and feed.stats()["contention_backoffs"] == 1
+    assert any("another host is using it" in text for text in feed.texts())
+    hellos += _pause(feed, 5000)
+    assert [h["kind"] for h in hellos] == ["hello"] * 2  # every 2 s, not 10 Hz (50)
+    feed.step(seq=feed.seq + 5000)
+    ok, message = feed.logic.request_enable(feed.mono)
+    assert not ok and "another host is using the board" in message, message
+    for _ in range(1000):  # a stream of contention_window: the board is this driver's again
+        feed.step()
+    assert not feed.logic.contended
+    assert feed.logic.request_enable(feed.mono)[0]
+
+
+def test_a_fresh_boards_first_stream_lost_is_a_link_fault():
+    """The same loss on a board's very first STATEs (seq 1: no host before this one) is no
+    contention: FAULT (link lost), hellos at keepalive_period, as ever."""
+    feed = Feed()
+    for _ in range(30):
+        feed.step()
+    hellos = _pause(feed, 400)
+    assert feed.logic.operating_state == "FAULT" and "link lost" in feed.logic.fault_reason
+    assert not feed.logic.contended and feed.stats()["contention_backoffs"] == 0
+    assert len(hellos) == 3
+
+
+def test_lockstep_knows_no_contention():
+    """Lock-step is one host on a board that waits for it: no reclaim, no back-off."""
+    feed = Feed(lockstep=True, lockstep_link_timeout=0.1)
+    feed.seq = 1000
+    for _ in range(1100):
+        feed.step()
+    assert all(out["kind"] == "hello" for out in _pause(feed, 300))
+    assert feed.logic.operating_state == "FAULT" and feed.stats()["reclaims"] == 0
 
 
 def test_lockstep_link_counts_from_the_last_answer():
@@ -1515,10 +1621,12 @@ def test_lockstep_judges_the_link_by_lockstep_link_timeout():
     assert not feed.logic.link_up(feed.mono + 5_100_000_000)
 
 
-def test_lockstep_rejected_effort_is_an_answer_not_awaited():
-    """Regression (native/driver.cpp): a rejected effort (error, non-finite) for the awaited
-    STATE is the controller's answer (zero current); awaiting_external stayed True, so the loop
-    waited lockstep_wait for every rejected effort before sending the zero."""
+def test_lockstep_an_invalid_effort_is_no_answer():
+    """Issue 26 item 6, in lock-step: an invalid servo_jf names no STATE and may come from
+    anyone, so it does not end the wait for the commanding controller's answer (until issue 26
+    it did, with zero current: a flood zeroed the current beside the real controller). A
+    controller that only sends invalid efforts is no longer awaited after command_timeout
+    ticks (it commands nothing), so it costs at most that many waits."""
     feed = Feed(lockstep=True)
     feed.enable()
     sample = feed.state(advance=False)
@@ -1527,11 +1635,22 @@ def test_lockstep_rejected_effort_is_an_answer_not_awaited():
     sample = feed.state(advance=False)
     assert feed.logic.awaiting_external(sample["seq"], feed.mono)
     feed.offer([float("nan"), 0, 0], sample)
+    feed.offer(ZERO, sample, error="names must be ['phi', 'psi', 'd'], got ['x', 'psi', 'd']")
+    assert feed.logic.awaiting_external(sample["seq"], feed.mono)
+    feed.offer([0.2, 0, 0], sample)  # the real answer
     assert not feed.logic.awaiting_external(sample["seq"], feed.mono)
     out = feed.answer(sample)
-    assert out["kind"] == "zero_rejected" and out["state_seq"] == sample["seq"]
-    # and the next STATE is awaited again
-    assert feed.logic.awaiting_external(feed.state(advance=False)["seq"], feed.mono)
+    assert out["kind"] == "control" and out["state_seq"] == sample["seq"]
+    assert out["dac"][0] == console_md_dac([0.2, 0, 0])[0]
+    # only invalid efforts from now on: awaited for command_timeout ticks, then not
+    waited = 0
+    for _ in range(3 * feed.settings.command_timeout_ticks):
+        sample = feed.state(advance=False)
+        feed.offer([float("nan"), 0, 0], sample)
+        awaiting = feed.logic.awaiting_external(sample["seq"], feed.mono)
+        waited += awaiting
+        feed.answer(sample, lockstep_timeout=awaiting)
+    assert waited == feed.settings.command_timeout_ticks
 
 
 def test_reactivation_answers_a_restarted_board():
@@ -1584,7 +1703,13 @@ class NewRuleOracle(driver_oracle.DriverCore):
     * request_enable forgets a silence that began before it;
     * a resync or an activation forgets the answered seqs (the old oracle kept them: after a
       board reboot it never answered again; the native logic had the same bug on activation);
-    * a servo_jf whose age at the next STATE it can answer exceeds max_command_age is too old.
+    * a servo_jf whose age at the next STATE it can answer exceeds max_command_age is too old;
+    * an invalid servo_jf is counted and changes nothing (issue 26: it never replaces or
+      invalidates the effort kept; the old oracle zeroed the next answer);
+    * two hosts on one board (issue 26, protocol.md rule 7 and transport; DriverConfig's
+      contention_window, reclaim_after, contention_backoff): an established stream that pauses
+      while not enabled is reclaimed with a keepalive; a young one lost while not enabled backs
+      off (no FAULT, slow hellos, enable refused until a stream lasts contention_window).
     """
 
     def __init__(self, settings: DriverSettings, rated: tuple[int, int, int]):
@@ -1596,6 +1721,12 @@ class NewRuleOracle(driver_oracle.DriverCore):
         self._external: tuple[int, np.ndarray] | None = None
         self._external_sent_for: int | None = None
         self._silence_since: int | None = None
+        self.reclaims = 0
+        self.contention_backoffs = 0
+        self._stream_start: int | None = None  # mono_ns of the current stream's first STATE
+        self._stream_first_seq = 0
+        self._contended = False
+        self._last_reclaim: int | None = None
 
     def _forget_answered(self) -> None:
         self._answered.clear()
@@ -1608,6 +1739,10 @@ class NewRuleOracle(driver_oracle.DriverCore):
         if starting:
             self._external = None
             self._forget_answered()
+            self._stream_start = None
+
+    def _ns(self, seconds: float) -> int:
+        return round(seconds * 1e9)
 
     def on_datagram(self, data, from_board, receive_ns, mono_ns):
         resyncs = self.stats.resyncs
@@ -1615,7 +1750,67 @@ class NewRuleOracle(driver_oracle.DriverCore):
         if self.stats.resyncs != resyncs:
             self._external = None
             self._forget_answered()
+        if sample is not None:
+            if self._stream_start is None:
+                self._stream_start = mono_ns
+                self._stream_first_seq = sample.seq
+            elif self._contended and mono_ns - self._stream_start >= self._ns(
+                self.settings.contention_window
+            ):
+                self._contended = False
         return sample
+
+    def housekeeping(self, mono_ns):
+        if not self.active:
+            return None
+        s = self.settings
+        rule7 = not s.lockstep
+        enabled = self.operating_state == driver_oracle.STATE_ENABLED
+        reference = self._link_reference()
+        if reference is not None and not self.link_up(mono_ns) and not self._link_lost:
+            self._link_lost = True
+            young = (
+                self._stream_start is not None
+                and self._last_state_mono - self._stream_start < self._ns(s.contention_window)
+                and self._stream_first_seq != 1
+            )
+            self._stream_start = None
+            if rule7 and young and not enabled:
+                self._contended = True
+                self.contention_backoffs += 1
+            elif not (rule7 and self._contended and not enabled):
+                hint = "; another host may have taken the board" if rule7 and not enabled else ""
+                self._fault(
+                    "link",
+                    f"link lost: no STATE for {(mono_ns - reference) / 1e6:.0f} ms (link_timeout "
+                    f"{s.link_timeout * 1e3:.0f} ms){hint}",
+                    mono_ns,
+                )
+        if self.link_up(mono_ns):
+            established = self._stream_start is not None and self._last_state_mono - (
+                self._stream_start
+            ) >= self._ns(s.contention_window)
+            reclaim = self._ns(s.reclaim_after)
+            if (
+                rule7
+                and established
+                and not enabled
+                and mono_ns - self._last_state_mono >= reclaim
+                and (self._last_reclaim is None or mono_ns - self._last_reclaim >= reclaim)
+            ):
+                self._last_reclaim = mono_ns
+                self.reclaims += 1
+                seq = (
+                    self.latest.seq
+                    if self.latest is not None and self._can_answer(self.latest.seq)
+                    else 0
+                )
+                return self._build(seq, self._zero, "keepalive", mono_ns)
+            return None
+        period = s.contention_backoff if rule7 and self._contended else s.keepalive_period
+        if self._last_send_mono is None or mono_ns - self._last_send_mono >= period * 1e9:
+            return self._build(0, self._zero, "hello", mono_ns, hello=True)
+        return None
 
     def _dac_within_limits(self, effort):
         codes = list(super()._dac_within_limits(effort))
@@ -1626,6 +1821,18 @@ class NewRuleOracle(driver_oracle.DriverCore):
         return tuple(codes)
 
     def request_enable(self, mono_ns):
+        if (
+            self.active
+            and self.operating_state != driver_oracle.STATE_FAULT
+            and self.link_up(mono_ns)
+            and self._contended
+            and not self.settings.lockstep
+        ):
+            return False, (
+                f"another host is using the board {self.settings.board_host}:{self.settings.board_port} "
+                "(its STATEs went elsewhere soon after they began): enable once STATEs have flowed "
+                f"for {self.settings.contention_window:.1f} s (contention_window)"
+            )
         was = self.operating_state
         ok, message = super().request_enable(mono_ns)
         if ok and was != driver_oracle.STATE_ENABLED:
@@ -1638,9 +1845,7 @@ class NewRuleOracle(driver_oracle.DriverCore):
             self.stats.commands_dropped["servo_while_inactive"] += 1
             return
         if error or not all(math.isfinite(e) for e in effort):
-            self.stats.commands_dropped["invalid"] += 1
-            self._force_zero = True
-            self._external = None
+            self.stats.commands_dropped["invalid"] += 1  # and nothing else (issue 26)
             return
         if self.settings.lockstep:
             self._note_controller(mono_ns)
@@ -1664,7 +1869,6 @@ class NewRuleOracle(driver_oracle.DriverCore):
         self._external = (seq, np.array(effort, dtype=float))
         self._note_controller(mono_ns)
         self._silence_since = None
-        self._force_zero = False
 
     def _external_usable(self, seq, mono_ns):
         if self._external is None or self._last_command_mono is None:
@@ -1680,8 +1884,6 @@ class NewRuleOracle(driver_oracle.DriverCore):
         if self._last_command_mono is None or not self._can_answer(seq):
             return False
         if self._external is not None and self._external[0] == seq:
-            return False
-        if self._force_zero:
             return False
         if self.settings.lockstep:
             return self._ticks_since_command <= self.settings.command_timeout_ticks
@@ -1700,9 +1902,6 @@ class NewRuleOracle(driver_oracle.DriverCore):
         seq = sample.seq
         if not self._can_answer(seq):
             return None
-        if self._force_zero:
-            self._force_zero = False
-            return self._send(seq, seq, self._zero, "zero_rejected", mono_ns)
         if in_core is not None:
             if not all(math.isfinite(e) for e in in_core):
                 self.stats.commands_dropped["invalid"] += 1
@@ -1793,6 +1992,8 @@ class NewRuleOracle(driver_oracle.DriverCore):
             "external_waits": 0,
             "external_wait_timeouts": 0,
             "external_reused": self.external_reused,
+            "reclaims": self.reclaims,
+            "contention_backoffs": self.contention_backoffs,
             "faults": dict(s.faults),
             "freshness": dict(freshness),
         }
@@ -2041,7 +2242,11 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
         if 700 <= tick % 1500 < 725:  # no COMMAND reaches the board: watchdog
             board.inbox.clear()
         data = board.tick(reboot=tick == ticks // 2)
-        outage = 1200 <= tick % 2500 < 1200 + 250 + (seed % 100)  # no STATE reaches the host: link
+        # no STATE reaches the host: link lost (long enough for the hellos that follow); every
+        # other cycle a second, short one soon after: a young stream lost (rule 7's contention)
+        outage = 1200 <= tick % 2500 < 1200 + 400 + (seed % 100) or (
+            (tick // 2500) % 2 == 1 and 1950 <= tick % 2500 < 2100
+        )
         if not outage and rng.random() >= 0.03:  # lost
             due = tick + (rng.randint(1, 6) if rng.random() < 0.03 else 0)  # reordered
             in_flight.append((due, corrupt(rng, data) if rng.random() < 0.02 else data, True))
@@ -2066,7 +2271,8 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
                 recent = (recent + [sample_oracle])[-12:]
         # ---- the controller's mode: idle, in-core, external (some lag), external that breaks
         if mode_left <= 0:
-            mode = rng.choice(("idle", "incore", "external", "external", "lagging", "broken"))
+            modes = ("idle", "incore", "external", "external", "lagging", "broken")
+            mode = "incore" if tick == 0 else rng.choice(modes)  # every stream has each source
             mode_left, lag = rng.randint(30, 600), rng.randint(0, 5)
         mode_left -= 1
         # ---- answer the newest STATE of the batch (the core loop's rule)
@@ -2089,7 +2295,7 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
             in_core = None
             if mode == "incore" and rng.random() < 0.95:
                 in_core = tuple(rng.uniform(-1.3, 1.3) * limit for limit in settings.effort_limit)
-                if rng.random() < 0.03:
+                if rng.random() < 0.06:  # (since issue 26 the only source of zero_rejected)
                     in_core = (float("nan"), 0.0, 0.0)
                     rejected_or_broken += 1
             out_native = native.answer(newest_native["seq"], in_core, timed_out, mono)
@@ -2121,7 +2327,12 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
                 oracle.offer_effort(recent[-3].stamp_ns, effort, "", mono)
         # ---- requests, housekeeping, lifecycle
         request = None
-        if rng.random() < 0.03:
+        phase = tick % 2500
+        if (tick // 2500) % 2 == 1 and (1150 <= phase < 1300 or 1900 <= phase < 2100):
+            # disabled (and left so) when an established stream pauses (rule 7's reclaim) and
+            # when the young one after it is lost (rule 7's contention)
+            request = "request_disable" if phase in (1150, 1900) else None
+        elif rng.random() < 0.03:
             request = {"FAULT": "request_reset_fault", "DISABLED": "request_enable"}.get(
                 oracle.operating_state
             )
@@ -2203,6 +2414,9 @@ def test_native_logic_matches_the_oracle_on_random_streams(case, seed):
         stats["commands_sent"]
     )
     assert {"invalid", "unknown_stamp", "too_old", "duplicate"} <= set(stats["commands_dropped"])
+    if not params.get("lockstep"):  # two hosts on one board: both sides of rule 7's inference
+        assert stats["reclaims"] > 0
+        assert stats["contention_backoffs"] > 0 or case != "realtime"
     assert {"estop", "encoder_fault", "link", "speed", "watchdog"} <= set(stats["faults"])
     assert sum(stats["effort_clamped"]) > 0 and sum(stats["joint_guard"]) > 0
     assert len(stats["freshness"]) >= 3

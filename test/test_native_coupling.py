@@ -8,6 +8,8 @@ driver's velocity filter, with the peer state one tick late as in one process.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -18,6 +20,7 @@ from arash_driver import _native
 from arash_driver.plant import PlantOptions, native_plant
 from arash_dynamics.config import ConsoleConfig
 from arash_dynamics.model import ConsoleModel
+from support import wait_for
 
 ENABLED = _native.control.OperatingState.ENABLED
 PERIOD_NS = 1_000_000
@@ -356,3 +359,220 @@ def test_peer_mailbox_never_waits_for_its_writer():
     box.write(7, [1.5, 2.5, 3.5], [0.0, 0.0, 0.0])
     newer, stamp, position, _ = box.read()
     assert newer > version and stamp == 7 and position == [1.5, 2.5, 3.5]
+
+
+# ----------------------------------------------------------------------------- rogue peers
+def _rogue_stream(rng: np.random.Generator, limit: np.ndarray):
+    """What the peer says at each tick k: ``(kind, offset of q from this console's, qd, stamp
+    offset in ticks)``. Plausible ones (small offsets, slow; far off at the rated speed) and
+    ones no console can be in (beyond the rated speed, non-finite, stamped in the future), the
+    invalid ones on isolated ticks so that the last valid peer stays fresh."""
+    for k in range(900):
+        if k % 7 == 3:
+            kind = ("speed", "nan", "future", "far_future")[(k // 7) % 4]
+            qd = rng.normal(0, 0.02, 3) * [1, 1, 0.05]
+            if kind == "speed":
+                qd = qd.copy()
+                qd[k % 3] = 100.0 * limit[k % 3]
+            if kind == "nan":
+                qd = np.array([0.0, math.nan, 0.0])
+            ahead = {"future": 12, "far_future": 60_000}.get(kind, 0)  # ticks (12 ms > 5 ms)
+            yield kind, np.zeros(3), qd, ahead
+        elif 300 <= k < 600:  # plausible but rogue: far off, at the rated speed
+            sign = rng.choice([-1.0, 1.0], 3)
+            yield "rogue", sign * np.array([0.3, 0.3, 0.02]), sign * limit, 0
+        else:
+            yield "plain", rng.normal(0, 2e-4, 3) * [1, 1, 0.05], rng.normal(0, 0.02, 3), 0
+
+
+@pytest.mark.parametrize("role", ["trainer", "trainee"])
+def test_rogue_peers_agree_with_the_oracle_and_never_pass_w_force_limit(model, coupling, role):
+    """Issue 26 items 4 and 5 on the native law, sample by sample against the oracle: every
+    peer state the oracle's peer_problem refuses (beyond the rated speed, NaN, stamped more
+    than peer_future_tolerance after the sample) is refused and counted by reason and the last
+    valid one stays in use; plausible rogues (far off, at the rated speed) give the oracle's
+    effort, and the coupling effort never exceeds w * force_limit. (Before issue 26 the native
+    law used every finite peer, future stamps as fresh, and its feed-forward on the peer's
+    velocity had no bound.)"""
+    from arash_control.training.coupling import Anchor, coupling_effort, peer_problem, weight
+
+    limit = ConsoleConfig.load().velocity_limit
+    a = 0.5
+    w = weight(role, a)
+    rng = np.random.default_rng(13)
+    controller = make(model, role, feedforward=True)
+    controller.set_authority(a, 0.0)
+    offset = controller.position_offset
+    anchor = None  # starts where the console is at its first sample (no force on entry)
+    used = None  # (q, qd, stamp) of the peer state in use
+    expected_rejections = {"non_finite": 0, "speed": 0, "future": 0}
+    compared = 0
+    for k, (kind, dq, peer_qd, ahead) in enumerate(_rogue_stream(rng, limit)):
+        q = HOME + rng.normal(0, 2e-4, 3) * [1, 1, 0.05]
+        qd = rng.normal(0, 0.02, 3) * [1, 1, 0.05]
+        if anchor is None:
+            anchor = Anchor(q + offset, coupling.catch_up_speed)
+        stamp = (k + 1) * PERIOD_NS
+        peer_q, peer_stamp = q + dq, stamp + ahead * PERIOD_NS
+        problem = peer_problem(coupling, peer_q, peer_qd, (stamp - peer_stamp) * 1e-9, limit)
+        accepted = controller.native.set_peer(peer_q.tolist(), peer_qd.tolist(), peer_stamp)
+        assert accepted == (problem not in ("non_finite", "speed")), (k, kind)
+        if problem is None:
+            used = (peer_q, peer_qd, peer_stamp)
+        else:
+            expected_rejections[problem] += 1
+        result = controller.native.step_values(stamp, stamp, q, qd, ENABLED)
+        assert result.peer_rejected == expected_rejections, k
+        r, rd = anchor.advance(used[0] + offset, used[1], 0.0 if k == 0 else 1e-3)
+        expected = coupling_effort(
+            coupling,
+            role,
+            a,
+            model,
+            q + offset,
+            qd,
+            used[0] + offset,
+            used[1],
+            True,
+            peer_age=(stamp - used[2]) * 1e-9,
+            anchor=(r, rd),
+        )
+        assert np.all(np.abs(result.coupling_effort) <= w * coupling.force_limit + 1e-12), k
+        if k * 1e-3 > controller.native_config.enable_fade_time + 1e-3:  # after the fade-in
+            np.testing.assert_allclose(result.effort, expected, atol=1e-9, err_msg=f"{k} {kind}")
+            compared += 1
+    assert compared > 800 and min(expected_rejections.values()) > 20
+    reports = [text for _, key, text in controller.native.pop_reports() if key == "peer_rejected"]
+    # at most one report per second of sample time (0.9 s here), with the count
+    assert len(reports) == 1 and "rejected" in reports[0], reports
+
+
+def test_a_peer_stamped_in_the_future_does_not_keep_the_coupling_on(model, coupling):
+    """Issue 26 item 5: one peer state stamped +60 s, then silence: before issue 26 its age read
+    0 (a peer 'after' the sample is fresh) and the coupling stayed on, pulling the console
+    onto the frozen peer for 60 s. Now it is refused; the last valid state ages and the
+    coupling goes off after peer_timeout, as for any silent peer."""
+    controller = make(model, "trainee", feedforward=True)
+    peer = HOME + np.array([0.0, 0.0, 0.002])
+    settle(controller, HOME, ZERO, peer, ZERO)  # coupled, the anchor on the peer
+    k = 400
+    controller.set_peer(peer + [0.0, 0.0, 0.01], ZERO, k * PERIOD_NS + 60 * 10**9)
+    timeout_ticks = int(round(coupling.peer_timeout * 1000))
+    for k in range(400, 400 + timeout_ticks + 5):
+        result = step(controller, k, HOME, ZERO)
+    assert np.allclose(result.coupling_effort, 0.0) and result.peer_age > coupling.peer_timeout
+    assert result.peer_rejected["future"] == 1
+    keys = [key for _, key, _ in controller.native.pop_reports()]
+    assert "peer_rejected" in keys and "peer_stale" in keys
+
+
+# ----------------------------------------------------------------------------- a real core
+def test_a_rogue_peer_cannot_push_a_real_core_beyond_force_limit():
+    """Issue 26 items 4 and 5 in the driver's real-time core (its thread, real UDP to a board
+    the test steps STATE by STATE, the in-core couple controller, the peer mailbox the DDS
+    thread or the other core writes): a rogue writes into the trainer's peer mailbox at
+    a = 0.5. Verdicts at the board, from every COMMAND's DAC codes, by counts:
+
+    1. the issue's rogue: the trainer's own position and stamp with qd_d = 2 m/s (until issue
+       26: 5 N on d against a bound of 1.25 N): refused, so no coupling at all;
+    2. a plausible rogue at the rated speed, far off: the coupling saturates at
+       w * force_limit (until issue 26 the feed-forward added w (f_v Fv qd + f_c Fc) on top);
+    3. the same, stamped +60 s: refused; the last valid state goes stale, the coupling off.
+    """
+    from arash_control.native_controller import InCoreController
+    from arash_driver.settings import DriverSettings, core_config
+    from arash_driver import protocol as P
+    from test_native_core import DRIVE, RawBoard, take_all
+
+    kind = _native.RequestKind
+    limit = ConsoleConfig.load().velocity_limit
+    a = 0.5
+    controller = InCoreController(
+        send=lambda *_: (True, ""),
+        follow=lambda *_: True,
+        model=ConsoleModel.load("cad"),
+        mode="couple",
+        coupling_role="trainer",
+        coupling_authority=a,
+        friction_feedforward=True,
+    )
+    config = CouplingConfig.load()
+    board = RawBoard()
+    # clock_window: this board is stepped slower than real time, and a sliding window would
+    # move the stamps' offset (one sample's stamp jumping, the rogue's then reading stale)
+    settings = DriverSettings.from_parameters(
+        {
+            "board_port": board.port,
+            "link_timeout": 5.0,
+            "core_priority": 0,
+            "lock_memory": False,
+            "clock_window": 60.0,
+        }
+    )
+    core = _native.Core(core_config(settings), *controller.core_arguments())
+    mailbox = _native.PeerMailbox()
+    core.set_peer_mailboxes(None, mailbox)
+    ring = core.add_sample_consumer(1 << 14)
+    core.start()
+    try:
+        assert core.call(kind.ACTIVATE, b"", 2.0)[0]
+        board.wait_hello()
+        board.send(board.state_bytes())
+        assert wait_for(lambda: core.call(kind.ENABLE, b"", 2.0)[0], 5.0)
+        board.commands(0.05)
+
+        def tick(rogue) -> tuple[np.ndarray, object]:
+            """One STATE (the core reads the mailbox, steps, answers); then the rogue writes
+            its state for the next one from this sample (as a rogue on the topic would)."""
+            board.send(board.state_bytes())
+            answer = None
+            board.sock.settimeout(5.0)  # lock-step by hand: wait for this STATE's answer
+            while answer is None:
+                command = P.decode_command(board.sock.recvfrom(2048)[0])
+                board.in_force = command.seq
+                board.status = P.STATUS_ENABLED if command.enable else 0
+                answer = command if command.state_seq == board.seq else None
+            (batch,) = take_all(core, ring, 1, 2.0)
+            stamp, q = int(batch.stamp_ns[-1]), np.asarray(batch.position[-1])
+            if rogue is not None:
+                mailbox.write(*rogue(stamp, q))
+            return np.asarray(DRIVE.dac_to_effort(answer.dac)), batch
+
+        # the console's own effort at rest (the board's counts do not move): gravity and
+        # elasticity, after the fade-in; no peer yet
+        own = None
+        for _ in range(40):
+            own, batch = tick(None)
+        w = 1.0 - a
+        quantum = np.asarray(DRIVE.effort_per_code)
+
+        # 1. the issue's rogue: refused (speed), no coupling
+        rejected = 0
+        for _ in range(200):
+            effort, batch = tick(lambda s, q: (s, q, [0.0, 0.0, 2.0]))
+            assert np.all(np.abs(effort - own) <= quantum), effort
+            rejected = int(batch.peer_rejected[-1])
+        assert rejected >= 199
+        # 2. plausible, at the rated speed, far off: saturated at w * force_limit
+        far = np.array([0.3, 0.3, 0.02])
+        peak, coupled = np.zeros(3), 0
+        for _ in range(1500):  # the anchor catches up at catch_up_speed (0.6 s on psi)
+            effort, batch = tick(lambda s, q: (s, q + far, limit))
+            peak = np.maximum(peak, np.abs(effort - own))
+            assert np.all(np.abs(effort - own) <= w * config.force_limit + quantum), effort
+            coupled += bool(np.any(np.asarray(batch.coupling_effort[-1]) != 0.0))
+        np.testing.assert_allclose(peak, w * config.force_limit, atol=2 * quantum.max())
+        # (the first tick has no valid peer yet: the rogue writes after each sample)
+        assert coupled == 1499 and float(batch.peer_age[-1]) < config.peer_timeout
+        # 3. stamped +60 s: refused, the last valid one goes stale, the coupling off
+        for _ in range(100):
+            effort, batch = tick(lambda s, q: (s + 60 * 10**9, q + far, limit))
+        assert float(batch.peer_age[-1]) > config.peer_timeout
+        assert np.allclose(np.asarray(batch.coupling_effort[-1]), 0.0)
+        assert np.all(np.abs(effort - own) <= quantum), effort
+        assert int(batch.peer_rejected[-1]) >= rejected + 99
+        events = core.take_events(256, 0.1)
+        assert any("peer state rejected" in text for _kind, _key, text in events), events
+    finally:
+        core.stop()
+        board.close()

@@ -120,6 +120,7 @@ class ControllerSettings:
     enable_fade_time: float
     fallback_mode: str
     max_sample_gap: float
+    future_stamp_tolerance: float
     position_estimate: str
     loop_priority: int
     move_velocity_fraction: float
@@ -179,6 +180,7 @@ class ControllerSettings:
                 enable_fade_time=number(ctl, "enable_fade_time", cw, positive=True),
                 fallback_mode=_choice(ctl, "fallback_mode", ("disabled", "gravity", "hold"), cw),
                 max_sample_gap=number(ctl, "max_sample_gap", cw, positive=True),
+                future_stamp_tolerance=number(ctl, "future_stamp_tolerance", cw, positive=True),
                 position_estimate=_choice(ctl, "position_estimate", POSITION_ESTIMATES, cw),
                 loop_priority=integer(ctl, "loop_priority", cw, 0, 99),
                 move_velocity_fraction=number(

@@ -253,6 +253,26 @@ class ControllerNode(Node):
                 read_only=True,
             )
         )
+        self._future_tolerance = check_number(
+            declare(
+                "future_stamp_tolerance",
+                settings.future_stamp_tolerance,
+                "a measured_js stamped more than this after this host's clock is from the future: "
+                "dropped, counted, logged, never the newest stamp [s]",
+                read_only=True,
+            ),
+            "parameter future_stamp_tolerance",
+            positive=True,
+        )
+        self._lockstep = bool(
+            declare(
+                "lockstep",
+                False,
+                "the samples come from a lock-step board (the driver's lockstep): their stamps are "
+                "its emulated time, ahead of the wall clock, so none is judged from the future",
+                read_only=True,
+            )
+        )
         if subscribe_measured is not None and bool(subscribe) != bool(subscribe_measured):
             self.get_logger().warning(
                 f"subscribe_measured:={subscribe} overridden by the constructor: {subscribe_measured}"
@@ -308,6 +328,7 @@ class ControllerNode(Node):
         self.samples = 0
         self.commands = 0
         self.skipped = 0
+        self.future_stamps = 0  # measured_js stamped from the future (dropped)
         self.step_durations: deque[float] = deque(maxlen=TIMING_WINDOW)
         control = MutuallyExclusiveCallbackGroup()  # the 1 kHz path, apart from parameter services
         if engine == "native loop":
@@ -379,6 +400,8 @@ class ControllerNode(Node):
         config.history = STREAM_PUBLISHER_QOS.depth
         config.measured_depth = 1  # the newest sample only, as the executor path subscribes
         config.measured_reliable = not self._measured_best_effort
+        config.future_tolerance = self._future_tolerance
+        config.lockstep = self._lockstep
         config.priority = self.loop_priority
         loop = _native.dds.ControllerLoop(config, *self.core.core_arguments())
         loop.keep_steps(True)
@@ -426,10 +449,11 @@ class ControllerNode(Node):
                     self.core.segment_name(segment),
                 )
         stats = loop.stats()
-        self.samples, self.commands, self.skipped = (
+        self.samples, self.commands, self.skipped, self.future_stamps = (
             stats["samples"],
             stats["commands"],
             stats["malformed"],
+            stats["future_stamps"],
         )
         self._last_stamp_ns = stats["last_stamp_ns"]
         self.core.commanding = stats["commanding"]
@@ -557,13 +581,24 @@ class ControllerNode(Node):
             )
             self._flush_log()
             return
-        self.on_sample(
-            Sample(
-                stamp_to_ns(msg.header.stamp),
-                fields["position"],
-                fields["velocity"],
-                self._operating_state,
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        now_ns = time.time_ns()
+        if not self._lockstep and _native.control.stamp_from_future(
+            stamp_ns, now_ns, self._future_tolerance
+        ):
+            # the native loop's rule (control::stamp_from_future): never the newest stamp
+            self.future_stamps += 1
+            self._report(
+                "warn",
+                "future_stamp",
+                f"{TOPIC_MEASURED_JS} stamped {(stamp_ns - now_ns) * 1e-9:.6g} s after this host's "
+                f"clock (future_stamp_tolerance {self._future_tolerance:g} s): dropped, never the "
+                f"newest stamp ({self.future_stamps} so far)",
             )
+            self._flush_log()
+            return
+        self.on_sample(
+            Sample(stamp_ns, fields["position"], fields["velocity"], self._operating_state)
         )
 
     def _on_operating_state(self, msg: String) -> None:
@@ -680,13 +715,17 @@ class ControllerNode(Node):
     def summary(self) -> str:
         if self.loop is not None:  # the newest counts, not the last timer's
             stats = self.loop.stats()
-            self.samples, self.commands, self.skipped = (
+            self.samples, self.commands, self.skipped, self.future_stamps = (
                 stats["samples"],
                 stats["commands"],
                 stats["malformed"],
+                stats["future_stamps"],
             )
         timing = self.timing()
-        text = f"{self.samples} samples, {self.commands} commands, {self.skipped} malformed measured_js, {self.core.saturations} saturated"
+        text = (
+            f"{self.samples} samples, {self.commands} commands, {self.skipped} malformed measured_js, "
+            f"{self.future_stamps} stamped from the future, {self.core.saturations} saturated"
+        )
         if timing is not None:
             text += f"; on_sample median {timing[0] * 1e6:.0f} us, p99 {timing[1] * 1e6:.0f} us"
         if self.loop is not None:

@@ -110,6 +110,7 @@ def native_coupling(
     out.force_limit = c.force_limit.tolist()
     out.catch_up_speed = c.catch_up_speed.tolist()
     out.peer_timeout = c.peer_timeout
+    out.future_tolerance = c.peer_future_tolerance
     out.authority = c.authority_initial if authority is None else float(authority)
     out.ramp_time = c.ramp_time
     f = c.feedforward

@@ -725,6 +725,8 @@ class DriverNode(LifecycleNode):
             "external_reused",
             "external_waits",
             "external_wait_timeouts",
+            "reclaims",
+            "contention_backoffs",
         ):
             values.append((key, str(stats[key])))
         dds = self._dds

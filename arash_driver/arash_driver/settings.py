@@ -214,6 +214,9 @@ class DriverSettings:
     diagnostics_period: float  # s
     log_throttle: float  # s
     silence_disable: float  # s: a commanding controller silent this long -> DISABLED
+    contention_window: float  # s: a STATE stream this old is this driver's (two hosts, rule 7)
+    reclaim_after: float  # s: such a stream paused this long while not enabled: reclaim it
+    contention_backoff: float  # s between hellos after another host took a young stream
     local_host: str  # address of the interface that reaches the board
     core_priority: int  # SCHED_FIFO priority of the real-time core thread, 0 = normal
     core_cpu: int  # CPU the core thread is pinned to, -1 = no pinning
@@ -332,6 +335,9 @@ class DriverSettings:
             diagnostics_period=_as_number(merged, "diagnostics_period", positive=True),
             log_throttle=_as_number(merged, "log_throttle", nonnegative=True),
             silence_disable=_as_number(merged, "silence_disable", positive=True),
+            contention_window=_as_number(merged, "contention_window", positive=True),
+            reclaim_after=_as_number(merged, "reclaim_after", positive=True),
+            contention_backoff=_as_number(merged, "contention_backoff", positive=True),
             local_host=_as_host(merged, "local_host"),
             core_priority=_as_int(merged, "core_priority", 0, 99),
             core_cpu=_as_int(merged, "core_cpu", -1, 4095),
@@ -345,6 +351,12 @@ class DriverSettings:
         if settings.peer_topic and not settings.native_dds:
             raise DriverCoreError(
                 f"parameter peer_topic {settings.peer_topic!r} needs native_dds true (the peer's state is taken natively)"
+            )
+        # A stream must be reclaimed before its link is judged lost (that FAULTs).
+        if settings.reclaim_after >= settings.link_timeout:
+            raise DriverCoreError(
+                f"parameter reclaim_after {settings.reclaim_after} s must be below link_timeout "
+                f"{settings.link_timeout} s: a paused stream is reclaimed before the link is lost"
             )
         # The COMMAND sent after the wait must still reach the board before its next tick.
         if settings.external_wait > 0.8 * settings.period:
@@ -386,6 +398,12 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "command_timeout": "an external effort older than this is not used: zero current [s] (lock-step: ticks)",
     "max_command_age": "an external effort computed from a STATE older than this is not used [samples]",
     "silence_disable": "a controller that commanded and went silent this long (lock-step: as many ticks): DISABLED [s]",
+    "contention_window": "a STATE stream that has flowed this long is this driver's: another host's COMMAND "
+    "taking it (no holder: protocol.md rule 7) is reclaimed, and a younger one lost makes this driver back off [s]",
+    "reclaim_after": "a stream of this driver's paused this long while not enabled: a keepalive takes the "
+    "board's STATE destination back (below link_timeout) [s]",
+    "contention_backoff": "after another host took a young stream: a hello this often, and enable refused "
+    "until STATEs flow for contention_window [s]",
     "link_timeout": "no STATE for this long: FAULT [s]",
     "lockstep_link_timeout": "lock-step: no STATE for this long (wall time): FAULT; the lock-step board waits "
     "for the host, so a pause of the host is not a link loss [s]",
@@ -482,6 +500,9 @@ def core_config(
         "keepalive_period",
         "enable_timeout",
         "silence_disable",
+        "contention_window",
+        "reclaim_after",
+        "contention_backoff",
         "velocity_filter_damping",
         "clock_window",
         "log_throttle",

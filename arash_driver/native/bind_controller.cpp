@@ -47,6 +47,13 @@ void set_text(char (&buffer)[N], const std::string& value, const char* what) {
 Array3 to_array(const Vec& v) { return Array3(v[0], v[1], v[2]); }
 Vec to_vec(const Array3& v) { return Vec{v[0], v[1], v[2]}; }
 
+// {reason: count} of the peer states refused (every reason, zeros included).
+nb::dict peer_rejections(const uint64_t* counts) {
+  nb::dict out;
+  for (int k = 1; k < kPeerProblems; ++k) out[peer_problem_name(static_cast<PeerProblem>(k))] = counts[k];
+  return out;
+}
+
 nb::tuple point_tuple(const Point& p) { return nb::make_tuple(to_array(p.q), to_array(p.qd), to_array(p.qdd)); }
 
 Point make_point(const Vec& q, const Vec& qd, const Vec& qdd) {
@@ -256,6 +263,7 @@ void controller(nb::module_& m) {
       .def_rw("stiffness", &CouplingConfig::stiffness).def_rw("damping", &CouplingConfig::damping)
       .def_rw("force_limit", &CouplingConfig::force_limit).def_rw("peer_timeout", &CouplingConfig::peer_timeout)
       .def_rw("catch_up_speed", &CouplingConfig::catch_up_speed)
+      .def_rw("future_tolerance", &CouplingConfig::future_tolerance)
       .def_rw("authority", &CouplingConfig::authority).def_rw("ramp_time", &CouplingConfig::ramp_time)
       .def_rw("feedforward", &CouplingConfig::feedforward);
 
@@ -303,7 +311,9 @@ void controller(nb::module_& m) {
       .def_prop_ro("segment_name", [](const StepResult& r) { return get_text(r.segment_name); })
       .def_ro("authority", &StepResult::authority)
       .def_prop_ro("coupling_effort", [](const StepResult& r) { return to_array(r.coupling_effort); })
-      .def_ro("peer_age", &StepResult::peer_age);
+      .def_ro("peer_age", &StepResult::peer_age)
+      .def_prop_ro("peer_rejected", [](const StepResult& r) { return peer_rejections(r.peer_rejected); },
+                   "Peer states refused so far, by reason (peer_problem_name): {reason: count}.");
 
   nb::class_<Report>(c, "Report", "A report: level, key (groups repeats), text (at most 240 characters).")
       .def_ro("level", &Report::level)
@@ -371,6 +381,17 @@ void controller(nb::module_& m) {
         }, "model"_a, "config"_a, "trajectory"_a, "q"_a, "qd"_a,
         "The start-up move from (q, qd) to the trajectory and its checks: (Plan, None) or (None, reason).");
 
+  c.def("stamp_from_future", &stamp_from_future, "stamp_ns"_a, "reference_ns"_a, "tolerance"_a,
+        "True when stamp_ns lies more than tolerance s after reference_ns (a stamp from the future).");
+  c.def("peer_problem",
+        [](const Array3& q, const Array3& qd, int64_t stamp_ns, int64_t reference_ns, const Array3& velocity_limit,
+           double future_tolerance) {
+          return std::string(peer_problem_name(
+              peer_problem(to_vec(q), to_vec(qd), stamp_ns, reference_ns, to_vec(velocity_limit), future_tolerance)));
+        },
+        "q"_a, "qd"_a, "stamp_ns"_a, "reference_ns"_a, "velocity_limit"_a, "future_tolerance"_a,
+        "Why a peer state is not one a console can be in: 'none', 'non_finite', 'speed' or 'future'.");
+
   nb::class_<Controller>(c, "Controller", "The controller of the 1 kHz path (see controller.hpp).")
       .def(nb::init<const Model&, const ControllerConfig&, Mode, const Gains&, bool, const TrajectorySpec*>(),
            "model"_a, "config"_a, "mode"_a, "gains"_a, "feedforward_enabled"_a, "trajectory"_a.none())
@@ -380,6 +401,7 @@ void controller(nb::module_& m) {
       .def("set_feedforward", &Controller::set_feedforward, "enabled"_a)
       .def("set_follow_target", &Controller::set_follow_target, "q"_a, "qd"_a, "received_ns"_a)
       .def("set_peer", &Controller::set_peer, "q"_a, "qd"_a, "peer_stamp_ns"_a)
+      .def_prop_ro("peer_rejected", [](const Controller& self) { return peer_rejections(self.peer_rejected()); })
       .def("set_authority", &Controller::set_authority, "target"_a, "ramp_time"_a = -1.0)
       .def_prop_ro("authority", &Controller::authority)
       .def_prop_ro("authority_target", &Controller::authority_target)

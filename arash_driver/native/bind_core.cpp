@@ -98,6 +98,8 @@ nb::dict stats_dict(driver::Stats& s) {
   d["external_reused"] = s.external_reused.get();
   d["external_waits"] = s.external_waits.get();
   d["external_wait_timeouts"] = s.external_wait_timeouts.get();
+  d["reclaims"] = s.reclaims.get();
+  d["contention_backoffs"] = s.contention_backoffs.get();
   nb::dict faults;
   for (int k = 0; k < driver::kFaultReasons; ++k)
     if (s.faults[k].get()) faults[driver::fault_name(static_cast<driver::Fault>(k))] = s.faults[k].get();
@@ -209,6 +211,9 @@ void core(nb::module_& m) {
       .def_rw("keepalive_period", &DriverConfig::keepalive_period)
       .def_rw("enable_timeout", &DriverConfig::enable_timeout)
       .def_rw("silence_disable", &DriverConfig::silence_disable)
+      .def_rw("contention_window", &DriverConfig::contention_window)
+      .def_rw("reclaim_after", &DriverConfig::reclaim_after)
+      .def_rw("contention_backoff", &DriverConfig::contention_backoff)
       .def_rw("lockstep", &DriverConfig::lockstep)
       .def_rw("external_wait", &DriverConfig::external_wait)
       .def_rw("velocity_filter_damping", &DriverConfig::velocity_filter_damping)
@@ -287,6 +292,7 @@ void core(nb::module_& m) {
         char message[240]; const bool ok = self.request_reset_fault(now, message, sizeof message);
         return std::make_pair(ok, std::string(message)); }, "mono_ns"_a)
       .def("link_up", &DriverLogic::link_up, "mono_ns"_a)
+      .def_prop_ro("contended", &DriverLogic::contended)
       .def("take_state_change", [](DriverLogic& self) -> nb::object {
         OperatingState state;
         if (!self.take_state_change(state)) return nb::none();
@@ -357,6 +363,7 @@ void core(nb::module_& m) {
       .def_prop_ro("authority", [](const SampleBatch& b) { return column<double>(b, [](const core::SampleRecord& r) { return r.control.authority; }); }, nb::rv_policy::move)
       .def_prop_ro("coupling_effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.coupling_effort; }); }, nb::rv_policy::move)
       .def_prop_ro("peer_age", [](const SampleBatch& b) { return column<double>(b, [](const core::SampleRecord& r) { return r.control.peer_age; }); }, nb::rv_policy::move)
+      .def_prop_ro("peer_rejected", [](const SampleBatch& b) { return column<uint64_t>(b, [](const core::SampleRecord& r) { return r.control.peer_rejected; }); }, nb::rv_policy::move)
       // Pre-serialised sensor_msgs/JointState (CDR) for Publisher.publish(bytes) and bags.
       .def("measured_js_cdr", [](const SampleBatch& b, const std::string& frame_id) {
         nb::list out;

@@ -96,6 +96,7 @@ void dds(nb::module_& m) {
         out["effort_queue_full"] = self.effort_queue_full();
         out["peer_taken"] = self.peer_taken();
         out["peer_rejected"] = self.peer_rejected();
+        out["peer_implausible"] = self.peer_implausible();
         return out;
       })
       .def("histograms", [](const core::DriverDds& self) {
@@ -116,6 +117,8 @@ void dds(nb::module_& m) {
       .def_rw("history", &core::ControllerLoopConfig::history)
       .def_rw("measured_depth", &core::ControllerLoopConfig::measured_depth)
       .def_rw("measured_reliable", &core::ControllerLoopConfig::measured_reliable)
+      .def_rw("future_tolerance", &core::ControllerLoopConfig::future_tolerance)
+      .def_rw("lockstep", &core::ControllerLoopConfig::lockstep)
       .def_prop_rw("priority", [](const core::ControllerLoopConfig& c) { return c.thread.priority; },
                    [](core::ControllerLoopConfig& c, int value) { c.thread.priority = value; })
       .def_prop_rw("cpu", [](const core::ControllerLoopConfig& c) { return c.thread.cpu; },
@@ -177,6 +180,9 @@ void dds(nb::module_& m) {
         out["samples"] = self.samples();
         out["commands"] = self.commands();
         out["malformed"] = self.malformed();
+        out["duplicates"] = self.duplicates();
+        out["older"] = self.older();
+        out["future_stamps"] = self.future_stamps();
         out["reports_dropped"] = self.reports_dropped();
         out["steps_dropped"] = self.steps_dropped();
         out["last_stamp_ns"] = self.last_stamp_ns();

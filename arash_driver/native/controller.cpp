@@ -125,6 +125,37 @@ const char* report_level_name(ReportLevel level) {
   return "info";
 }
 
+const char* peer_problem_name(PeerProblem problem) {
+  switch (problem) {
+    case PeerProblem::None: return "none";
+    case PeerProblem::NonFinite: return "non_finite";
+    case PeerProblem::Speed: return "speed";
+    case PeerProblem::Future: return "future";
+    case PeerProblem::Count: break;
+  }
+  return "none";
+}
+
+double stamp_difference_s(int64_t stamp_ns, int64_t reference_ns) noexcept {
+  // In 128 bits: exact for any two int64 stamps (the difference of two may not fit in 64).
+  const __int128 difference = static_cast<__int128>(stamp_ns) - static_cast<__int128>(reference_ns);
+  return static_cast<double>(difference) * 1e-9;
+}
+
+bool stamp_from_future(int64_t stamp_ns, int64_t reference_ns, double tolerance) noexcept {
+  if (stamp_ns <= reference_ns) return false;
+  return stamp_difference_s(stamp_ns, reference_ns) > tolerance;
+}
+
+PeerProblem peer_problem(const Vec& q, const Vec& qd, int64_t stamp_ns, int64_t reference_ns,
+                         const Vec& velocity_limit, double future_tolerance) noexcept {
+  if (!all_finite(q) || !all_finite(qd)) return PeerProblem::NonFinite;
+  for (int i = 0; i < 3; ++i)
+    if (!(std::fabs(qd[i]) <= velocity_limit[i])) return PeerProblem::Speed;
+  if (stamp_from_future(stamp_ns, reference_ns, future_tolerance)) return PeerProblem::Future;
+  return PeerProblem::None;
+}
+
 Vec loss_effort(const LossFeedForward& losses, const Vec& q, const Vec& qd) {
   Vec out{};
   for (int i = 0; i < 3; ++i)
@@ -276,12 +307,63 @@ bool Controller::set_follow_target(const Vec& q, const Vec& qd, int64_t received
 }
 
 bool Controller::set_peer(const Vec& q, const Vec& qd, int64_t peer_stamp_ns) noexcept {
-  if (!all_finite(q) || !all_finite(qd)) return false;
-  for (int i = 0; i < 3; ++i) peer_q_[i] = q[i] + config_.position_offset[i];
-  peer_qd_ = qd;
-  peer_stamp_ns_ = peer_stamp_ns;
-  has_peer_ = true;
+  // What needs no sample now; the stamp is checked against the next sample (take_pending_peer).
+  const PeerProblem problem =
+      peer_problem(q, qd, peer_stamp_ns, peer_stamp_ns, config_.velocity_limit, config_.coupling.future_tolerance);
+  if (problem != PeerProblem::None) {
+    reject_peer(problem, q, qd, peer_stamp_ns, has_last_stamp_ ? last_stamp_ : peer_stamp_ns);
+    return false;
+  }
+  pending_q_ = q;
+  pending_qd_ = qd;
+  pending_stamp_ns_ = peer_stamp_ns;
+  has_pending_peer_ = true;
   return true;
+}
+
+void Controller::take_pending_peer(const Sample& sample) noexcept {
+  if (!has_pending_peer_) return;
+  has_pending_peer_ = false;
+  const PeerProblem problem = peer_problem(pending_q_, pending_qd_, pending_stamp_ns_, sample.stamp_ns,
+                                           config_.velocity_limit, config_.coupling.future_tolerance);
+  if (problem != PeerProblem::None) {
+    // Never the peer in use: a future stamp would keep a silent peer fresh (peer_age 0).
+    reject_peer(problem, pending_q_, pending_qd_, pending_stamp_ns_, sample.stamp_ns);
+    return;
+  }
+  for (int i = 0; i < 3; ++i) peer_q_[i] = pending_q_[i] + config_.position_offset[i];
+  peer_qd_ = pending_qd_;
+  peer_stamp_ns_ = pending_stamp_ns_;
+  has_peer_ = true;
+}
+
+void Controller::reject_peer(PeerProblem problem, const Vec& q, const Vec& qd, int64_t stamp_ns,
+                             int64_t reference_ns) noexcept {
+  ++peer_rejected_[static_cast<int>(problem)];
+  // At most one report per second of sample time (a flood must not fill the report ring).
+  constexpr int64_t kReportPeriodNs = 1000000000;
+  if (has_peer_report_ && reference_ns >= peer_report_ns_ && reference_ns - peer_report_ns_ < kReportPeriodNs) {
+    ++peer_unreported_;
+    return;
+  }
+  uint64_t total = 0;
+  for (uint64_t n : peer_rejected_) total += n;
+  char buffer[kReportTextSize];
+  text::Text message(buffer, sizeof buffer);
+  message.append("couple: peer state rejected (").append(peer_problem_name(problem)).append("): ");
+  if (problem == PeerProblem::Future) {
+    message.appendf("stamped %.6g s after this console's sample (tolerance %.3g s)",
+                    stamp_difference_s(stamp_ns, reference_ns), config_.coupling.future_tolerance);
+  } else {
+    message.append("q ").append_rounded(q, 4).append(", qd ").append_rounded(qd, 4);
+    if (problem == PeerProblem::Speed) message.append(" beyond the rated speed ").append_repr(config_.velocity_limit);
+  }
+  message.appendf("; %llu rejected (%llu unreported); the last valid one stays in use",
+                  static_cast<unsigned long long>(total), static_cast<unsigned long long>(peer_unreported_));
+  report(ReportLevel::Warn, "peer_rejected", message.c_str());
+  has_peer_report_ = true;
+  peer_report_ns_ = reference_ns;
+  peer_unreported_ = 0;
 }
 
 bool Controller::set_authority(double target, double ramp_time) noexcept {
@@ -518,6 +600,7 @@ Vec Controller::couple_effort(Activity& a, double dt, const Sample& sample) noex
     peer_stale_reported_ = false;
     report(ReportLevel::Info, "peer_resumed", "couple: the peer console's state is fresh again: coupling on");
   }
+  const LossFeedForward& f = c.feedforward;
   Vec term{}, q_v = sample.q, qd_v = sample.qd;
   if (stale) {
     a.holding = true;  // the anchor restarts from this console's own state when the peer is back
@@ -540,8 +623,13 @@ Vec Controller::couple_effort(Activity& a, double dt, const Sample& sample) noex
         // (no motion on the entry sample, dt = 0: no damping push either)
         anchor_velocity = dt > 0.0 ? (gap > 0.0 ? c.catch_up_speed[i] : -c.catch_up_speed[i]) : 0.0;
       }
-      const double spring = c.stiffness[i] * (a.r[i] - sample.q[i]) + c.damping[i] * (anchor_velocity - sample.qd[i]);
-      term[i] = w * clip(spring, -c.force_limit[i], c.force_limit[i]);
+      // Everything the peer's state drives, in one clip: the spring-damper toward the anchor and
+      // the follower's friction fed forward on the peer's velocity (viscous and Coulomb). So
+      // whatever a peer says, this console's effort moves by at most w * force_limit.
+      double driven = c.stiffness[i] * (a.r[i] - sample.q[i]) + c.damping[i] * (anchor_velocity - sample.qd[i]);
+      if (feedforward_enabled_)
+        driven += f.viscous[i] * peer_qd_[i] + f.coulomb[i] * std::tanh(peer_qd_[i] / f.velocity_epsilon[i]);
+      term[i] = w * clip(driven, -c.force_limit[i], c.force_limit[i]);
       // The virtual instrument x_v = a x_trainer + (1 - a) x_trainee.
       q_v[i] = own * sample.q[i] + (1.0 - own) * peer_q_[i];
       qd_v[i] = own * sample.qd[i] + (1.0 - own) * peer_qd_[i];
@@ -555,14 +643,12 @@ Vec Controller::couple_effort(Activity& a, double dt, const Sample& sample) noex
   Vec tau{};
   for (int i = 0; i < 3; ++i) tau[i] = gravity_[i] + term[i];
   if (!feedforward_enabled_) return tau;
-  // Viscous on qd_v, elasticity on q; Coulomb only on the peer's velocity and weighted by w: on
-  // a console's own (filtered) velocity the smooth sign is a steep positive feedback around
-  // rest, which excited an 8-12 Hz oscillation of the leading console with its operator's hand.
-  const LossFeedForward& f = c.feedforward;
-  for (int i = 0; i < 3; ++i) {
-    tau[i] += f.viscous[i] * qd_v[i] + f.elasticity[i] * sample.q[i];
-    if (!stale) tau[i] += w * f.coulomb[i] * std::tanh(peer_qd_[i] / f.velocity_epsilon[i]);
-  }
+  // Viscous friction on qd_v: its own share (1 - w) qd here, the peer's w qd_peer inside the
+  // clip above; elasticity on q. Coulomb only on the peer's velocity (inside the clip): on a
+  // console's own (filtered) velocity the smooth sign is a steep positive feedback around rest,
+  // which excited an 8-12 Hz oscillation of the leading console with its operator's hand.
+  const double own_share = stale ? 1.0 : 1.0 - w;
+  for (int i = 0; i < 3; ++i) tau[i] += f.viscous[i] * own_share * sample.qd[i] + f.elasticity[i] * sample.q[i];
   return tau;
 }
 
@@ -601,6 +687,7 @@ StepResult Controller::step(const Sample& measured) noexcept {
     result.authority = authority_;
     result.coupling_effort = coupling_effort_;
     result.peer_age = peer_age_;
+    std::memcpy(result.peer_rejected, peer_rejected_, sizeof result.peer_rejected);
     return result;
   };
   if (!all_finite(measured.q) || !all_finite(measured.qd)) {
@@ -627,6 +714,7 @@ StepResult Controller::step(const Sample& measured) noexcept {
   has_last_stamp_ = true;
   last_sample_ = sample;
   has_last_sample_ = true;
+  take_pending_peer(sample);  // aged against this sample's stamp
   // Trajectory time: the board's tick count (the caller passes the stamp where there is none).
   const int64_t clock = sample.tick_time_ns;
   if (!has_epoch_) {

@@ -50,10 +50,12 @@ Vec loss_effort(const LossFeedForward& losses, const Vec& q, const Vec& qd);
 
 // Dual-user training (config/training.yaml `coupling`): which console this is, and the coupling
 // toward the peer console's latest measured state (docs/training.md):
-//   tau = g(q) + Fv qd_v + Ke q + w Fc tanh(qd_peer / eps) + w * clip(K (r - q) + B (rd - qd), +-force_limit)
+//   tau = g(q) + (1 - w) Fv qd + Ke q
+//         + w * clip(K (r - q) + B (rd - qd) + Fv qd_peer + Fc tanh(qd_peer / eps), +-force_limit)
 //   r: the anchor, the peer's q reached at no more than catch_up_speed (rd: its velocity,
 //   the peer's qd once caught up)
-//   w = 1 - a on the trainer, a on the trainee; qd_v = a qd_trainer + (1 - a) qd_trainee.
+//   w = 1 - a on the trainer, a on the trainee. Everything the peer's state drives is inside the
+//   clip: whatever a peer says, it moves this console's effort by at most w * force_limit.
 enum class Role : uint8_t { None, Trainer, Trainee };
 const char* role_name(Role role);  // "none", "trainer", "trainee"
 
@@ -64,10 +66,33 @@ struct CouplingConfig {
   Vec force_limit{};           // |K e + B e_dot| bound [N m, N m, N]
   Vec catch_up_speed{};        // the anchor's speed limit toward the peer [rad/s, rad/s, m/s]
   double peer_timeout = 0.02;  // s of sample time: an older peer state drops the coupling term
+  // s: a peer state stamped more than this after the sample it is aged against is from the
+  // future (peer_problem): not a state of a console, rejected
+  double future_tolerance = 0.005;
   double authority = 1.0;      // a at construction
   double ramp_time = 1.0;      // s: default ramp of an authority change
-  LossFeedForward feedforward; // viscous on qd_v, elasticity on q, Coulomb on qd_peer x w (the feed-forward switch)
+  LossFeedForward feedforward; // viscous on (1 - w) qd and w qd_peer, elasticity on q, Coulomb on qd_peer x w
 };
+
+// A stamp from the future: stamp_ns lies more than `tolerance` s after reference_ns (any two
+// int64 stamps, without overflow). Wherever a stamp ages something (the peer's age, the
+// controller loop's newest stamp) such a stamp is invalid: it would look fresh for as long as
+// it stays ahead. NaN tolerance: never.
+bool stamp_from_future(int64_t stamp_ns, int64_t reference_ns, double tolerance) noexcept;
+// (stamp_ns - reference_ns) in seconds, exact for any two int64 stamps (for messages).
+double stamp_difference_s(int64_t stamp_ns, int64_t reference_ns) noexcept;
+
+// Why a peer console's state is not one a console can be in (docs/training.md, "the peer"):
+// a non-finite entry, a speed beyond the console's rated velocity_limit on some joint (the
+// driver's speed guard turns a console off there), or a stamp more than future_tolerance after
+// the reference (the sample it is aged against): a future stamp would keep a silent peer fresh.
+enum class PeerProblem : uint8_t { None = 0, NonFinite, Speed, Future, Count };
+constexpr int kPeerProblems = static_cast<int>(PeerProblem::Count);
+const char* peer_problem_name(PeerProblem problem);  // "none", "non_finite", "speed", "future"
+// The one rule, used by the controller (aged against its sample) and by the driver's DDS thread
+// before the mailbox (aged against the wall clock: an invalid state never replaces a valid one).
+PeerProblem peer_problem(const Vec& q, const Vec& qd, int64_t stamp_ns, int64_t reference_ns,
+                         const Vec& velocity_limit, double future_tolerance) noexcept;
 
 // Everything ControllerSettings (control.yaml), ConsoleConfig (console.yaml) and the model's
 // workspace (mechanism.yaml) give the step. Derived values (follow speed, clamped targets, the
@@ -116,11 +141,13 @@ struct StepResult {
   Point setpoint;           // desired state of the sample (Python's ControllerCore.setpoint)
   SegmentCode segment = SegmentCode::None;
   char segment_name[kNameSize] = {};  // Python's ControllerCore.segment after the step
-  // Couple mode: the authority in force and the weighted coupling term in `effort` (zero in
-  // other modes); peer_age: sample time since the peer state used [s] (-1: none).
+  // Couple mode: the authority in force and the weighted coupling effort in `effort` (all the
+  // peer's state drives, zero in other modes); peer_age: sample time since the peer state used
+  // [s] (-1: none); peer_rejected: peer states refused so far (peer_problem), by reason.
   double authority = 1.0;
   Vec coupling_effort{};
   double peer_age = -1.0;
+  uint64_t peer_rejected[kPeerProblems] = {};
 };
 
 enum class ReportLevel : uint8_t { Info, Warn, Error };
@@ -197,8 +224,12 @@ class Controller {
   void set_feedforward(bool enabled) noexcept;
   bool set_follow_target(const Vec& q, const Vec& qd, int64_t received_ns) noexcept;
   // The peer console's latest measured state, stamped with its sample time (the same clock as
-  // Sample::stamp_ns); false (ignored) for a non-finite state.
+  // Sample::stamp_ns). It is checked (peer_problem) at the next step, against that sample's
+  // stamp: an invalid one is counted, reported (at most once per second of sample time with
+  // the count) and dropped, and the valid peer state kept before it stays in use. False (and
+  // counted) at once for a non-finite state or one beyond the rated speed.
   bool set_peer(const Vec& q, const Vec& qd, int64_t peer_stamp_ns) noexcept;
+  const uint64_t* peer_rejected() const noexcept { return peer_rejected_; }
   // A linear ramp of the authority from its value now to `target` over `ramp_time` s (< 0: the
   // configured one; 0: a step). False, changing nothing, for a target outside [0, 1] or a
   // non-finite or too long ramp (> 600 s).
@@ -271,6 +302,9 @@ class Controller {
   Point reference(Activity& activity, double t, const Sample& sample) noexcept;
   Point follow_reference(Activity& activity, double t, const Sample& sample) noexcept;
   Vec couple_effort(Activity& activity, double dt, const Sample& sample) noexcept;
+  // The pending peer state against this sample: adopted, or rejected (counted, reported).
+  void take_pending_peer(const Sample& sample) noexcept;
+  void reject_peer(PeerProblem problem, const Vec& q, const Vec& qd, int64_t stamp_ns, int64_t reference_ns) noexcept;
   void advance_authority(double dt) noexcept;
 
   Model model_;
@@ -296,6 +330,13 @@ class Controller {
   bool has_peer_ = false;
   Vec peer_q_{}, peer_qd_{};
   int64_t peer_stamp_ns_ = 0;
+  bool has_pending_peer_ = false;  // set_peer's, checked against the next sample
+  Vec pending_q_{}, pending_qd_{};
+  int64_t pending_stamp_ns_ = 0;
+  uint64_t peer_rejected_[kPeerProblems] = {};
+  bool has_peer_report_ = false;   // the rejection report's throttle (sample time)
+  int64_t peer_report_ns_ = 0;
+  uint64_t peer_unreported_ = 0;
   double authority_ = 1.0, authority_target_ = 1.0, authority_rate_ = 0.0;  // rate: per s
   bool peer_stale_reported_ = false;
   Vec coupling_effort_{};

@@ -138,11 +138,39 @@ void ControllerLoop::handle(const uint8_t* data, size_t size, int64_t received_n
     commanding_.store(false, std::memory_order_relaxed);
     return;
   }
+  // A stamp from the future is never a sample: as the newest stamp it would make every later
+  // (true) sample look old and be dropped, silently, for as long as it stays ahead.
+  constexpr int64_t kReportPeriodNs = 1000000000;
+  if (!config_.lockstep) {
+    const int64_t now = received_ns > 0 ? received_ns : rt::realtime_ns();
+    if (control::stamp_from_future(fields.stamp_ns, now, config_.future_tolerance)) {
+      const uint64_t count = future_stamps_.fetch_add(1, std::memory_order_relaxed) + 1;
+      const int64_t mono = rt::monotonic_ns();
+      if (future_report_ns_ != 0 && mono - future_report_ns_ < kReportPeriodNs) {
+        ++future_unreported_;
+        return;
+      }
+      char text[232];
+      std::snprintf(text, sizeof text,
+                    "measured_js stamped %.6g s after this host's clock (future_stamp_tolerance %.3g s): dropped, "
+                    "never the newest stamp (%llu so far, %llu unreported)",
+                    control::stamp_difference_s(fields.stamp_ns, now), config_.future_tolerance,
+                    static_cast<unsigned long long>(count), static_cast<unsigned long long>(future_unreported_));
+      report(driver::Level::Warn, "future_stamp", text);
+      future_report_ns_ = mono;
+      future_unreported_ = 0;
+      return;
+    }
+  }
   if (has_latest_ && fields.stamp_ns == last_handled_stamp_) {
     duplicates_.fetch_add(1, std::memory_order_relaxed);  // the other stream's copy: done already
     return;
   }
-  if (control_ && has_latest_ && fields.stamp_ns < last_handled_stamp_) return;  // older than one handled
+  if (control_ && has_latest_ && fields.stamp_ns < last_handled_stamp_) {
+    // Older than one handled: the other stream's late copy (normal), or a stale publisher.
+    older_.fetch_add(1, std::memory_order_relaxed);
+    return;
+  }
   last_handled_stamp_ = fields.stamp_ns;
   driver::Sample sample;
   sample.stamp_ns = fields.stamp_ns;

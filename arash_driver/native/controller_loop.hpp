@@ -32,6 +32,12 @@ struct ControllerLoopConfig {
   size_t history = 1000;      // publishers' depth (STREAM_PUBLISHER_QOS)
   size_t measured_depth = 1;  // the newest sample only: a late controller drops the backlog
   bool measured_reliable = false;  // BEST_EFFORT: no wait for a repair (dds.hpp, StreamQos)
+  // A sample stamped more than this after this host's clock on arrival [s] is from the future
+  // (control::stamp_from_future): dropped, counted, reported, never the newest stamp.
+  double future_tolerance = 0.005;
+  // Lock-step: the stamps are the lock-step board's time, which runs ahead of the wall clock
+  // whenever the loop is faster than real time: no stamp is judged "from the future" then.
+  bool lockstep = false;
   rt::ThreadSetup thread{0, -1, false};
 };
 
@@ -70,6 +76,9 @@ class ControllerLoop {
   uint64_t commands() const { return commands_.load(std::memory_order_relaxed); }
   uint64_t malformed() const { return malformed_.load(std::memory_order_relaxed); }
   uint64_t duplicates() const { return duplicates_.load(std::memory_order_relaxed); }
+  // Samples stamped from the future (dropped) and those older than the newest handled (dropped).
+  uint64_t future_stamps() const { return future_stamps_.load(std::memory_order_relaxed); }
+  uint64_t older() const { return older_.load(std::memory_order_relaxed); }
   uint64_t reports_dropped() const { return reports_.dropped(); }
   int64_t last_stamp_ns() const { return last_stamp_ns_.load(std::memory_order_relaxed); }
   bool commanding() const { return commanding_.load(std::memory_order_relaxed); }
@@ -90,6 +99,11 @@ class ControllerLoop {
   std::unique_ptr<dds::Subscription> measured_, control_;
   int64_t last_handled_stamp_ = 0;  // a sample's second copy (the other stream) is skipped
   std::atomic<uint64_t> duplicates_{0};
+  std::atomic<uint64_t> future_stamps_{0}, older_{0};
+  // Throttle of the future-stamp report (monotonic ns of the last one, and how many were not
+  // reported since).
+  int64_t future_report_ns_ = 0;
+  uint64_t future_unreported_ = 0;
   std::unique_ptr<dds::Publisher> servo_, setpoint_;
   std::unique_ptr<dds::Waiter> waiter_;
   MpscRing<Request> requests_;

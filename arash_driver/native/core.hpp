@@ -93,6 +93,7 @@ struct ControlOutput {
   double authority = 1.0;
   double coupling_effort[3] = {0, 0, 0};
   double peer_age = -1.0;
+  uint64_t peer_rejected = 0;  // peer states the controller refused so far (control::peer_problem)
 };
 
 // The newest measured state of one console, for the other console's coupling: one writer (that
@@ -168,6 +169,10 @@ class InCoreController {
   virtual bool apply(const Request& request, const driver::Sample* latest, char* message, size_t size) = 0;
   virtual void follow(const FollowRecord& target, int64_t received_ns) = 0;
   virtual void peer(const PeerState& state) = 0;
+  // Why `state` is not a console's state (control::peer_problem with this controller's limits,
+  // aged against reference_ns): its name, or nullptr for a valid one. Any thread (it reads the
+  // fixed configuration only).
+  virtual const char* peer_problem(const PeerState& state, int64_t reference_ns) const = 0;
   virtual bool pop_report(driver::LogRecord& record) = 0;
 };
 
@@ -196,6 +201,11 @@ class Core {
   // Dual-user training (before start()): the core writes each sample's state into `out` and
   // hands the newest state of `in` to its controller before each step (either may be null).
   void set_peer_mailboxes(std::shared_ptr<PeerMailbox> out, std::shared_ptr<PeerMailbox> in);
+  // The in-core controller's rule for a peer state (any thread): the problem's name, nullptr for
+  // a valid state (and always without a controller).
+  const char* peer_problem(const PeerState& state, int64_t reference_ns) const {
+    return controller_ != nullptr ? controller_->peer_problem(state, reference_ns) : nullptr;
+  }
 
   // ---- Python side (any thread)
   // Sends a request and waits for its reply (the caller releases the GIL around it).

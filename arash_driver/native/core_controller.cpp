@@ -36,6 +36,8 @@ class ControllerAdapter final : public InCoreController {
     out.authority = result.authority;
     out.peer_age = result.peer_age;
     for (int i = 0; i < 3; ++i) out.coupling_effort[i] = result.coupling_effort[i];
+    out.peer_rejected = 0;
+    for (uint64_t n : result.peer_rejected) out.peer_rejected += n;
   }
 
   bool apply(const Request& request, const driver::Sample* latest, char* message, size_t size) override {
@@ -68,6 +70,15 @@ class ControllerAdapter final : public InCoreController {
     control::Vec q{state.position[0], state.position[1], state.position[2]};
     control::Vec qd{state.velocity[0], state.velocity[1], state.velocity[2]};
     controller_.set_peer(q, qd, state.stamp_ns);
+  }
+
+  const char* peer_problem(const PeerState& state, int64_t reference_ns) const override {
+    const control::Vec q{state.position[0], state.position[1], state.position[2]};
+    const control::Vec qd{state.velocity[0], state.velocity[1], state.velocity[2]};
+    const control::ControllerConfig& config = controller_.config();  // fixed after construction
+    const control::PeerProblem problem = control::peer_problem(q, qd, state.stamp_ns, reference_ns,
+                                                               config.velocity_limit, config.coupling.future_tolerance);
+    return problem == control::PeerProblem::None ? nullptr : control::peer_problem_name(problem);
   }
 
   bool pop_report(driver::LogRecord& record) override {

@@ -177,6 +177,13 @@ void DriverDds::peer_loop() {
       state.stamp_ns = fields.stamp_ns;
       std::memcpy(state.position, fields.position, sizeof state.position);
       std::memcpy(state.velocity, fields.velocity, sizeof state.velocity);
+      // The controller's own rule, aged against this host's clock: a state no console can be in
+      // (non-finite, beyond the rated speed, stamped in the future) never replaces a valid one in
+      // the mailbox (the controller checks again against its sample, and reports).
+      if (core_.peer_problem(state, rt::realtime_ns()) != nullptr) {
+        peer_implausible_.fetch_add(1, std::memory_order_relaxed);
+        continue;
+      }
       config_.peer_mailbox->write(state);
     }
   }

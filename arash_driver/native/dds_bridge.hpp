@@ -68,6 +68,8 @@ class DriverDds {
   uint64_t effort_queue_full() const { return effort_queue_full_.load(std::memory_order_relaxed); }
   uint64_t peer_taken() const { return peer_taken_.load(std::memory_order_relaxed); }
   uint64_t peer_rejected() const { return peer_rejected_.load(std::memory_order_relaxed); }
+  // Well-formed peer states no console can be in (Core::peer_problem), kept out of the mailbox.
+  uint64_t peer_implausible() const { return peer_implausible_.load(std::memory_order_relaxed); }
   // The peer's measured_js: DDS source -> received [us bins] (the transport's share of the
   // delay the coupling sees).
   const dds::Histogram& peer_delay() const { return peer_delay_; }
@@ -99,7 +101,7 @@ class DriverDds {
   bool closed_ = false;
   uint64_t published_at_close_ = 0, errors_at_close_ = 0;
   std::atomic<uint64_t> servo_taken_{0}, servo_rejected_{0}, effort_queue_full_{0};
-  std::atomic<uint64_t> peer_taken_{0}, peer_rejected_{0};
+  std::atomic<uint64_t> peer_taken_{0}, peer_rejected_{0}, peer_implausible_{0};
   dds::Histogram servo_delay_, measured_delay_, peer_delay_;
   // Names the thread (`ps -L`, top -H: "arash-dds-*") and sets its scheduling.
   void set_up_thread(int priority, const char* name);

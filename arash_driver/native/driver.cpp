@@ -13,6 +13,8 @@ namespace {
 constexpr const char* kJointNames[3] = {"phi", "psi", "d"};
 constexpr int kSentHistory = 4096;  // COMMANDs remembered (by cmd_seq), ~4 s at 1 kHz
 
+int64_t seconds_ns(double seconds) { return std::llround(seconds * 1e9); }
+
 int ticks_of(double seconds, double period) {
   const long ticks = std::lround(seconds / period);
   return ticks < 1 ? 1 : static_cast<int>(ticks);
@@ -169,6 +171,7 @@ void DriverLogic::set_active(bool active, int64_t mono_ns) {
     has_last_state_ = false;
     has_last_answer_ = false;
     link_lost_ = false;
+    has_stream_ = false;
     has_latest_ = false;
     external_valid_ = false;
     has_answered_ = false;  // a new stream: its seqs may start anywhere (a restarted board)
@@ -243,6 +246,21 @@ bool DriverLogic::on_datagram(const uint8_t* data, size_t size, bool from_board,
     link_lost_ = false;
     log(Level::Info, "link", mono_ns, "link restored: STATE seq %u", state.seq);
   }
+  if (!has_stream_) {
+    has_stream_ = true;
+    stream_start_mono_ = mono_ns;
+    stream_first_seq_ = state.seq;
+  } else if (contended_ && mono_ns - stream_start_mono_ >= seconds_ns(config_.contention_window)) {
+    contended_ = false;
+    log(Level::Info, "contention", mono_ns,
+        "STATEs have flowed for %.1f s: the board %s answers this driver again; enable allowed",
+        config_.contention_window, board_name_);
+  }
+  if (state.rx_errors > 0)
+    log(Level::Warn, "board_rx_errors", mono_ns,
+        "the board counted %u invalid or foreign datagrams before STATE %u (another host sending it COMMANDs "
+        "while this one holds it? protocol.md rule 7)",
+        static_cast<unsigned>(state.rx_errors), state.seq);
   has_last_state_ = true;
   last_state_mono_ = mono_ns;
   const bool anchoring = !clock_.anchored();
@@ -456,34 +474,31 @@ void DriverLogic::note_controller(int64_t mono_ns) {
   silence_pending_ = false;
 }
 
-void DriverLogic::offer_effort(int64_t stamp_ns, const double effort[3], const char* error, int64_t mono_ns) {
-  if (!active_) {
-    stats_.commands_dropped[static_cast<int>(Drop::WhileInactive)].add();
-    return;
-  }
+bool DriverLogic::reject_invalid_effort(const double effort[3], const char* error, int64_t mono_ns) {
   char why[96] = {0};
   if (error != nullptr && error[0] != 0) {
     copy_text(why, sizeof why, error);
   } else if (!(std::isfinite(effort[0]) && std::isfinite(effort[1]) && std::isfinite(effort[2]))) {
     std::snprintf(why, sizeof why, "effort has a non-finite entry: [%g, %g, %g]", effort[0], effort[1], effort[2]);
   }
-  if (why[0] != 0) {
-    stats_.commands_dropped[static_cast<int>(Drop::Invalid)].add();
-    log(Level::Warn, "invalid_command", mono_ns, "rejected servo_jf: %s; zero current", why);
-    force_zero_ = true;
-    external_valid_ = false;
-    return;
-  }
-  // Lock-step: any well-formed effort means a controller is commanding, even one dropped below
-  // (late, duplicate): the driver then waits for its answers, which paces the board to it.
-  if (config_.lockstep) note_controller(mono_ns);
-  uint32_t seq = 0;
-  if (!seq_of_stamp(stamp_ns, seq)) {
-    stats_.commands_dropped[static_cast<int>(Drop::UnknownStamp)].add();
-    log(Level::Warn, "unknown_stamp", mono_ns, "dropped servo_jf: stamp %lld is not one of the last %d measured_js stamps",
-        static_cast<long long>(stamp_ns), config_.stamp_history);
-    return;
-  }
+  if (why[0] == 0) return false;
+  // Counted and logged (one line per log_throttle, with how many since), and nothing else: an
+  // invalid message names no STATE and may come from anyone on the domain, so it never replaces
+  // or invalidates the newest valid effort (a flood beside a real controller must not zero its
+  // current); with no valid effort kept the answer is zero current anyway.
+  stats_.commands_dropped[static_cast<int>(Drop::Invalid)].add();
+  const unsigned long long total = stats_.commands_dropped[static_cast<int>(Drop::Invalid)].get();
+  if (external_valid_)
+    log(Level::Warn, "invalid_command", mono_ns,
+        "rejected servo_jf: %s; the valid effort for STATE %u stays in use (%llu invalid so far)", why, external_seq_,
+        total);
+  else
+    log(Level::Warn, "invalid_command", mono_ns, "rejected servo_jf: %s; no valid effort: zero current (%llu invalid so far)",
+        why, total);
+  return true;
+}
+
+bool DriverLogic::keep_external(uint32_t seq, const double effort[3], int64_t mono_ns) {
   if (has_latest_) {
     // Its age when it can first be sent: at the newest STATE if that is still unanswered
     // (lock-step waits for it), else at the next one.
@@ -492,25 +507,45 @@ void DriverLogic::offer_effort(int64_t stamp_ns, const double effort[3], const c
       stats_.commands_dropped[static_cast<int>(Drop::TooOld)].add();
       log(Level::Warn, "too_old", mono_ns, "dropped servo_jf for STATE %u: %lld samples old > max_command_age %d", seq,
           static_cast<long long>(age), config_.max_command_age);
-      return;
+      return false;
     }
   }
   if (external_valid_ && seq == external_seq_) {
     stats_.commands_dropped[static_cast<int>(Drop::Duplicate)].add();
     log(Level::Warn, "duplicate_command", mono_ns, "dropped servo_jf: an effort for STATE %u was already taken", seq);
-    return;
+    return false;
   }
   if (external_valid_ && !proto::seq_newer(seq, external_seq_)) {
     stats_.commands_dropped[static_cast<int>(Drop::Superseded)].add();
     log(Level::Warn, "superseded", mono_ns, "dropped servo_jf for STATE %u: the effort kept (STATE %u) is newer", seq,
         external_seq_);
-    return;
+    return false;
   }
   external_valid_ = true;
   external_seq_ = seq;
   for (int i = 0; i < 3; ++i) external_effort_[i] = effort[i];
   note_controller(mono_ns);
-  force_zero_ = false;
+  return true;
+}
+
+void DriverLogic::offer_effort(int64_t stamp_ns, const double effort[3], const char* error, int64_t mono_ns) {
+  if (!active_) {
+    stats_.commands_dropped[static_cast<int>(Drop::WhileInactive)].add();
+    return;
+  }
+  if (reject_invalid_effort(effort, error, mono_ns)) return;
+  // Lock-step: any well-formed effort means a controller is commanding, even one dropped below
+  // (late, duplicate): the driver then waits for its answers, which paces the board to it.
+  if (config_.lockstep) note_controller(mono_ns);
+  // The stamp-matched path: the stamp names the measured_js (so the STATE) it was computed from.
+  uint32_t seq = 0;
+  if (!seq_of_stamp(stamp_ns, seq)) {
+    stats_.commands_dropped[static_cast<int>(Drop::UnknownStamp)].add();
+    log(Level::Warn, "unknown_stamp", mono_ns, "dropped servo_jf: stamp %lld is not one of the last %d measured_js stamps",
+        static_cast<long long>(stamp_ns), config_.stamp_history);
+    return;
+  }
+  keep_external(seq, effort, mono_ns);
 }
 
 bool DriverLogic::external_usable(uint32_t seq, int64_t mono_ns) const {
@@ -524,7 +559,6 @@ bool DriverLogic::external_usable(uint32_t seq, int64_t mono_ns) const {
 bool DriverLogic::awaiting_external(uint32_t seq, int64_t mono_ns) const {
   if (!has_command_ || !can_answer(seq)) return false;
   if (external_valid_ && external_seq_ == seq) return false;  // its answer is here
-  if (force_zero_) return false;  // a rejected effort: its answer is zero current
   if (config_.lockstep) return ticks_since_command_ <= command_timeout_ticks_;
   // Real time: only a controller that commands the amplifiers now is worth waiting for.
   return config_.external_wait > 0.0 && op_state_ == OperatingState::Enabled &&
@@ -536,12 +570,6 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
   static const double kZero[3] = {0.0, 0.0, 0.0};
   const uint32_t seq = sample.seq;
   if (!can_answer(seq)) return false;
-  if (force_zero_) {
-    force_zero_ = false;
-    mark_answered(seq, mono_ns);
-    build(seq, kZero, CommandKind::ZeroRejected, mono_ns, false, out);
-    return true;
-  }
   if (in_core_effort != nullptr) {
     if (!(std::isfinite(in_core_effort[0]) && std::isfinite(in_core_effort[1]) && std::isfinite(in_core_effort[2]))) {
       stats_.commands_dropped[static_cast<int>(Drop::Invalid)].add();
@@ -633,14 +661,56 @@ bool DriverLogic::link_up(int64_t mono_ns) const {
 bool DriverLogic::housekeeping(int64_t mono_ns, Outgoing& out) {
   static const double kZero[3] = {0.0, 0.0, 0.0};
   if (!active_) return false;
+  const bool rule7 = !config_.lockstep;  // lock-step is one host, and its board waits for it
   const int64_t reference = link_reference();
   if (reference != INT64_MIN && !link_up(mono_ns) && !link_lost_) {
     link_lost_ = true;
-    fault(Fault::Link, mono_ns, "link lost: no STATE for %.0f ms (link_timeout %.0f ms)",
-          static_cast<double>(mono_ns - reference) / 1e6, config_.link_timeout * 1e3);
+    const int64_t lasted = last_state_mono_ - stream_start_mono_;
+    // (A stream that began with the board's first STATE had no host before it.)
+    const bool young = has_stream_ && lasted < seconds_ns(config_.contention_window) && stream_first_seq_ != 1;
+    has_stream_ = false;
+    if (rule7 && young && op_state_ != OperatingState::Enabled) {
+      // Not this driver's board: another host had it first and took its STATEs back (or the
+      // board paused in this stream's first moments). Back off rather than fight over the STATE
+      // destination; never enabled on this stream, there is nothing to FAULT.
+      contended_ = true;
+      stats_.contention_backoffs.add();
+      log(Level::Warn, "contention", mono_ns,
+          "the board %s stopped sending STATEs %.0f ms after they began, while this driver was not enabled: "
+          "another host is using it (protocol.md: STATEs go to the most recent COMMAND's source); backing off: "
+          "a hello every %.1f s, enable refused until STATEs flow for %.1f s",
+          board_name_, static_cast<double>(lasted) / 1e6, config_.contention_backoff, config_.contention_window);
+    } else if (!(rule7 && contended_ && op_state_ != OperatingState::Enabled)) {
+      fault(Fault::Link, mono_ns, "link lost: no STATE for %.0f ms (link_timeout %.0f ms)%s",
+            static_cast<double>(mono_ns - reference) / 1e6, config_.link_timeout * 1e3,
+            rule7 && op_state_ != OperatingState::Enabled ? "; another host may have taken the board" : "");
+    }
   }
-  if (link_up(mono_ns)) return false;
-  if (!has_last_send_ || static_cast<double>(mono_ns - last_send_mono_) >= config_.keepalive_period * 1e9) {
+  if (link_up(mono_ns)) {
+    // This driver's stream paused while it does not hold the board: another host's COMMAND may
+    // have taken the STATE destination (no holder: rule 7 does not stop it). Take it back.
+    const bool established =
+        has_stream_ && last_state_mono_ - stream_start_mono_ >= seconds_ns(config_.contention_window);
+    const int64_t reclaim_ns = seconds_ns(config_.reclaim_after);
+    if (rule7 && established && op_state_ != OperatingState::Enabled && mono_ns - last_state_mono_ >= reclaim_ns &&
+        (!has_last_reclaim_ || mono_ns - last_reclaim_mono_ >= reclaim_ns)) {
+      has_last_reclaim_ = true;
+      last_reclaim_mono_ = mono_ns;
+      stats_.reclaims.add();
+      log(Level::Warn, "reclaim", mono_ns,
+          "no STATE for %.0f ms while not enabled: another host's COMMAND may have taken the board's STATE "
+          "destination; a keepalive to take it back",
+          static_cast<double>(mono_ns - last_state_mono_) / 1e6);
+      // At most one COMMAND per STATE: it answers the newest STATE if that is unanswered.
+      const uint32_t seq = has_latest_ && can_answer(latest_.seq) ? latest_.seq : 0;
+      if (seq != 0) mark_answered(seq, mono_ns);
+      build(seq, kZero, CommandKind::Keepalive, mono_ns, false, out);
+      return true;
+    }
+    return false;
+  }
+  const double period = rule7 && contended_ ? config_.contention_backoff : config_.keepalive_period;
+  if (!has_last_send_ || static_cast<double>(mono_ns - last_send_mono_) >= period * 1e9) {
     build(0, kZero, CommandKind::Hello, mono_ns, true, out);
     return true;
   }
@@ -677,6 +747,13 @@ bool DriverLogic::request_enable(int64_t mono_ns, char* message, size_t size) {
                   "no STATE from the board %s within link_timeout: not connected (the board is off or "
                   "unreachable, or another host holds it: protocol.md rule 7, one host at a time)",
                   board_name_);
+    return false;
+  }
+  if (contended_ && !config_.lockstep) {
+    std::snprintf(message, size,
+                  "another host is using the board %s (its STATEs went elsewhere soon after they began): "
+                  "enable once STATEs have flowed for %.1f s (contention_window)",
+                  board_name_, config_.contention_window);
     return false;
   }
   if (status_ & proto::kStatusEstop) {

@@ -63,6 +63,19 @@ struct DriverConfig {
   double keepalive_period = 0.1;    // s
   double enable_timeout = 0.05;     // s (counted in STATEs)
   double silence_disable = 1.0;     // s after a commanding controller went silent: DISABLED
+  // Two hosts on one board while neither holds it (protocol.md, transport and rule 7: STATEs go
+  // to the source of the most recent valid COMMAND). Real time only (lock-step is one host):
+  //  - a STATE stream that has flowed for at least contention_window is this driver's; when it
+  //    pauses for reclaim_after while not enabled, one keepalive per reclaim_after takes the
+  //    STATE destination back (another host's hello took it);
+  //  - a younger stream that ends (link_timeout) while not enabled, and did not begin with the
+  //    board's first STATE (seq 1: a board that had sent none had no other host), was taken by
+  //    a host that had the board first: no FAULT, a hello every contention_backoff instead of
+  //    every keepalive_period, and enable refused until a stream has flowed for
+  //    contention_window.
+  double contention_window = 1.0;   // s
+  double reclaim_after = 0.02;      // s
+  double contention_backoff = 2.0;  // s
   bool lockstep = false;
   // s (real time): after a STATE, how long to wait for the commanding external controller's
   // effort computed from it before answering with the newest one (0: answer at once). The
@@ -126,6 +139,8 @@ struct Stats {
   Counter external_waits;    // real time: STATEs whose answer waited for the external effort
   Counter external_wait_timeouts;  // ... and it did not come within external_wait
   Counter faults[kFaultReasons];
+  Counter reclaims;              // keepalives that took the STATE destination back (see DriverConfig)
+  Counter contention_backoffs;   // young streams lost while not enabled: another host's board
   Counter freshness[kFreshnessBins];  // host view: STATE.seq - state_seq of the COMMAND in force
 };
 
@@ -173,9 +188,10 @@ class DriverLogic {
                    int64_t mono_ns, Sample& sample);
 
   // An external controller's effort [N m, N m, N] computed from the measurement stamped
-  // stamp_ns (error != nullptr, or non-finite values: rejected, zero current from the next
-  // STATE). Kept as the newest external effort when it is valid, known, young enough and
-  // newer than the one kept.
+  // stamp_ns (the stamp-matched path: servo_jf's header.stamp is a measured_js stamp). Kept as
+  // the newest external effort when it is valid, its stamp known, young enough and newer than
+  // the one kept (keep_external). An invalid one (error != nullptr, or non-finite values) is
+  // counted and logged, and changes nothing: it never replaces or invalidates the effort kept.
   void offer_effort(int64_t stamp_ns, const double effort[3], const char* error, int64_t mono_ns);
   // The seq of the newest external effort kept (0: none).
   uint32_t external_seq() const { return external_valid_ ? external_seq_ : 0; }
@@ -202,6 +218,8 @@ class DriverLogic {
   bool request_reset_fault(int64_t mono_ns, char* message, size_t size);
 
   bool link_up(int64_t mono_ns) const;
+  // Another host took this driver's young STATE stream: backing off (see DriverConfig).
+  bool contended() const { return contended_; }
   // The operating state if it changed since the last call.
   bool take_state_change(OperatingState& state);
   bool pop_log(LogRecord& record);
@@ -225,6 +243,11 @@ class DriverLogic {
              Outgoing& out);
   void safe_effort(const double requested[3], int64_t mono_ns, double out[3]);
   bool seq_of_stamp(int64_t stamp_ns, uint32_t& seq) const;
+  // The steps of every external effort path, whatever names its STATE: an invalid effort is
+  // rejected (true: counted, logged, nothing else changes); a valid one for STATE `seq` is kept
+  // if young enough and newer than the one kept (true), else dropped and counted.
+  bool reject_invalid_effort(const double effort[3], const char* error, int64_t mono_ns);
+  bool keep_external(uint32_t seq, const double effort[3], int64_t mono_ns);
   bool external_usable(uint32_t seq, int64_t mono_ns) const;
   void note_controller(int64_t mono_ns);
   int64_t link_reference() const;
@@ -269,6 +292,13 @@ class DriverLogic {
   bool has_answered_ = false;
   uint32_t newest_answered_ = 0;
   bool link_lost_ = false;
+  // The current STATE stream (since the first STATE after activation or a link loss).
+  bool has_stream_ = false;
+  int64_t stream_start_mono_ = 0;
+  uint32_t stream_first_seq_ = 0;
+  bool contended_ = false;
+  bool has_last_reclaim_ = false;
+  int64_t last_reclaim_mono_ = 0;
   bool flags_dirty_ = false;
   bool reset_pulse_ = false;
   bool enable_confirmed_ = false;
@@ -281,7 +311,6 @@ class DriverLogic {
   int64_t silence_since_mono_ = 0;
   int64_t silence_since_ticks_ = 0;   // lock-step: ticks_since_command_ when it began
   int64_t silence_disable_ticks_ = 1000;
-  bool force_zero_ = false;
   bool external_valid_ = false;
   uint32_t external_seq_ = 0;
   double external_effort_[3] = {0, 0, 0};

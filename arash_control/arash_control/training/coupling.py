@@ -5,18 +5,23 @@ the other's latest measured state (the *peer*). With the authority ``a`` in [0, 
 leads) and the weights ``w_trainer = 1 - a``, ``w_trainee = a``, console ``i`` with peer ``j``
 applies (SI units, joint order ``[phi, psi, d]``; efforts N m, N m, N)::
 
-    term_i  = clip(K (q_j - q_i) + B (qd_j - qd_i), -force_limit, +force_limit)   per joint
-    qd_v    = a qd_trainer + (1 - a) qd_trainee                                  (virtual instrument)
-    tau_i   = g(q_i) + losses(q_i, qd_v) + w_i * term_i
-    losses(q, v) = f_v Fv v + f_c Fc tanh(v / v_eps) + f_e Ke q
+    driven_i = K (q_j - q_i) + B (qd_j - qd_i) + f_v Fv qd_j + f_c Fc tanh(qd_j / v_eps)
+    tau_i    = g(q_i) + f_v Fv (1 - w_i) qd_i + f_e Ke q_i + w_i * clip(driven_i, +-force_limit)
 
-Order of operations: the spring-damper term is clipped per joint first, then weighted (so the
-largest coupling effort on console ``i`` is ``w_i * force_limit``). ``K``, ``B``, ``force_limit``
+``driven_i`` is everything the peer's state drives, per unit weight: the spring-damper toward it
+and the follower's friction fed forward on its velocity (viscous and Coulomb). Order of
+operations: clipped per joint first, then weighted, so whatever the peer says the largest
+coupling effort on console ``i`` is ``w_i * force_limit``. With the feed-forward off,
+``driven_i`` is the spring-damper alone and the own-velocity and elasticity terms are absent.
+The viscous terms together are ``f_v Fv qd_v`` on the virtual instrument's velocity
+``qd_v = a qd_trainer + (1 - a) qd_trainee``. ``K``, ``B``, ``force_limit``
 are diagonal (one number per joint) from ``config/training.yaml`` ``coupling``; ``Fv, Fc, Ke`` are
 the controller model's ``joint_losses`` (``config/mechanism.yaml``), ``f_v, f_c, f_e`` and
 ``v_eps`` are the ``coupling.feedforward`` block's own (not ``control.yaml``'s). ``q_i, qd_i`` are
 console ``i``'s own sample (counts-quantised position, the driver's filtered velocity) and
-``q_j, qd_j`` the peer's latest sample, as old as the transport made it. The native controller
+``q_j, qd_j`` the peer's latest sample, as old as the transport made it; a peer state no console
+can be in (:func:`peer_problem`: non-finite, beyond the rated speed, stamped in the future) is
+never used: the native controller keeps the last valid one. The native controller
 clips the final ``tau_i`` to the rated efforts of ``config/console.yaml`` like every mode; this
 oracle does not (so that a test can see how far inside the limits the law stays).
 
@@ -132,6 +137,8 @@ class CouplingConfig:
         catch_up_speed: the anchor's speed toward the peer [rad/s, rad/s, m/s], > 0
             (:class:`Anchor`).
         peer_timeout: an older peer state drops the coupling term [s], > 0.
+        peer_future_tolerance: a peer state stamped more than this after the console's sample is
+            from the future and rejected (:func:`peer_problem`) [s], > 0.
         feedforward: :class:`LossFeedForward`.
         authority_initial: ``a`` at start, in [0, 1].
         ramp_time: duration of any change of ``a`` [s], >= 0 (0: a step).
@@ -144,6 +151,7 @@ class CouplingConfig:
     force_limit: np.ndarray
     catch_up_speed: np.ndarray
     peer_timeout: float
+    peer_future_tolerance: float
     feedforward: LossFeedForward
     authority_initial: float
     ramp_time: float
@@ -208,6 +216,7 @@ class CouplingConfig:
             force_limit=force_limit,
             catch_up_speed=catch_up,
             peer_timeout=number(coupling, "peer_timeout", cw, positive=True),
+            peer_future_tolerance=number(coupling, "peer_future_tolerance", cw, positive=True),
             feedforward=LossFeedForward(velocity_epsilon=eps, **factors),
             authority_initial=initial,
             ramp_time=ramp_time,
@@ -250,13 +259,18 @@ def weight(role: str, authority: float) -> float:
     raise CouplingError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
 
 
-def coupling_term(config: CouplingConfig, q, qd, q_peer, qd_peer) -> np.ndarray:
-    """``clip(K (q_peer - q) + B (qd_peer - qd), +-force_limit)`` per joint, before the weight.
+def coupling_term(
+    config: CouplingConfig, q, qd, q_peer, qd_peer, peer_feedforward=None
+) -> np.ndarray:
+    """``clip(K (q_peer - q) + B (qd_peer - qd) + peer_feedforward, +-force_limit)`` per joint,
+    before the weight.
 
     Args:
         config: the coupling gains.
         q, qd: this console's position [rad, rad, m] and (filtered) velocity [rad/s, rad/s, m/s].
-        q_peer, qd_peer: the peer console's latest sample, the same units.
+        q_peer, qd_peer: the peer console's latest sample (or the anchor), the same units.
+        peer_feedforward: the feed-forward the peer's velocity drives (:func:`peer_feedforward`)
+            [N m, N m, N], inside the clip; None: none.
 
     Returns:
         (3,) effort [N m, N m, N], each entry within ``[-force_limit_k, +force_limit_k]``.
@@ -266,7 +280,54 @@ def coupling_term(config: CouplingConfig, q, qd, q_peer, qd_peer) -> np.ndarray:
     """
     q, qd, q_peer, qd_peer = _states(q=q, qd=qd, q_peer=q_peer, qd_peer=qd_peer)
     raw = config.stiffness * (q_peer - q) + config.damping * (qd_peer - qd)
+    if peer_feedforward is not None:
+        (driven,) = _states(peer_feedforward=peer_feedforward)
+        raw = raw + driven
     return np.clip(raw, -config.force_limit, config.force_limit)
+
+
+def peer_feedforward(model: ConsoleModel, feedforward: LossFeedForward, qd_peer) -> np.ndarray:
+    """``f_v Fv qd_peer + f_c Fc tanh(qd_peer / v_eps)`` (3,): the follower's friction fed forward
+    on the peer's velocity, per unit weight (it goes inside the clip of :func:`coupling_term`).
+
+    Raises:
+        CouplingError: ``qd_peer`` is not 3 finite numbers.
+    """
+    (qd_peer,) = _states(qd_peer=qd_peer)
+    losses = model.joint_losses
+    return feedforward.viscous * losses.viscous * qd_peer + (
+        feedforward.coulomb * losses.coulomb * np.tanh(qd_peer / feedforward.velocity_epsilon)
+    )
+
+
+#: Why a peer state is not a console's (:func:`peer_problem`), as the native controller names it.
+PEER_PROBLEMS: tuple[str, ...] = ("non_finite", "speed", "future")
+
+
+def peer_problem(config: CouplingConfig, q_peer, qd_peer, peer_age: float, velocity_limit):
+    """Why the peer state is not one a console can be in, or None (the native ``peer_problem``).
+
+    In this order: ``"non_finite"`` (an entry of ``q_peer`` or ``qd_peer`` is not finite),
+    ``"speed"`` (``|qd_peer_k| > velocity_limit_k`` on some joint: the driver's speed guard turns
+    a console off there), ``"future"`` (``peer_age < -peer_future_tolerance``: stamped after the
+    console's own sample by more than the tolerance; a future stamp would keep a silent peer
+    fresh for as long as it is ahead).
+
+    Args:
+        config: the coupling configuration (its ``peer_future_tolerance``).
+        q_peer, qd_peer: the peer's state [rad, rad, m], [rad/s, rad/s, m/s] (any values).
+        peer_age: this console's sample stamp minus the peer's [s].
+        velocity_limit: (3,) the console's rated speed [rad/s, rad/s, m/s] (console.yaml).
+    """
+    q_peer = np.asarray(q_peer, dtype=float)
+    qd_peer = np.asarray(qd_peer, dtype=float)
+    if not (np.all(np.isfinite(q_peer)) and np.all(np.isfinite(qd_peer))):
+        return "non_finite"
+    if not np.all(np.abs(qd_peer) <= np.asarray(velocity_limit, dtype=float)):
+        return "speed"
+    if peer_age < -config.peer_future_tolerance:
+        return "future"
+    return None
 
 
 def virtual_instrument(authority: float, q_trainer, qd_trainer, q_trainee, qd_trainee):
@@ -329,12 +390,11 @@ def coupling_effort(
 ) -> np.ndarray:
     """The whole effort ``tau_i`` of console ``role`` (module docstring), before the rated clip.
 
-    ``tau_i = g(q) + losses(q, qd_v) + w_i * coupling_term(...)`` with ``g`` of ``model`` (the
-    controller's model, ``cad`` by default), ``qd_v`` the virtual instrument's velocity (the peer
-    is the trainee for the trainer and the other way round), ``losses`` only when
-    ``feedforward``. A stale peer (``peer_age`` > ``config.peer_timeout``; ``None`` = fresh), as
-    the native controller does: no coupling term and ``qd_v = qd`` (gravity and the losses of
-    the console's own state).
+    ``tau_i = g(q) + f_v Fv (1 - w_i) qd + f_e Ke q + w_i * coupling_term(..., peer_feedforward)``
+    with ``g`` of ``model`` (the controller's model, ``cad`` by default); the feed-forward terms
+    only when ``feedforward``. A stale peer (``peer_age`` > ``config.peer_timeout``; ``None`` =
+    fresh), as the native controller does: no coupling term and the losses of the console's own
+    state (``f_v Fv qd + f_e Ke q``, no Coulomb term).
 
     Args:
         config: the coupling configuration.
@@ -344,7 +404,8 @@ def coupling_effort(
         q, qd: this console's sample [rad, rad, m], [rad/s, rad/s, m/s] (filtered velocity).
         q_peer, qd_peer: the peer console's latest sample, the same units.
         feedforward: add the joint-loss feed-forward.
-        peer_age: how old the peer sample is [s] (>= 0), or None.
+        peer_age: how old the peer sample is [s] (>= -peer_future_tolerance: a peer stamped a
+            little after this sample is fresh), or None.
         anchor: the spring's ``(r, rd)`` (:class:`Anchor`) in place of the peer's state in the
             term (the native controller's; the virtual instrument keeps the peer's velocity);
             None: the peer's state itself (a caught-up anchor).
@@ -353,26 +414,30 @@ def coupling_effort(
         (3,) effort [N m, N m, N].
 
     Raises:
-        CouplingError: unknown role, authority outside [0, 1], a malformed state or peer age.
+        CouplingError: unknown role, authority outside [0, 1], a malformed state or peer age
+            (one from the future beyond ``peer_future_tolerance``: such a peer is never used).
     """
     w = weight(role, authority)
-    a = float(authority)
     q, qd, q_peer, qd_peer = _states(q=q, qd=qd, q_peer=q_peer, qd_peer=qd_peer)
     stale = False
     if peer_age is not None:
-        age = check_number(peer_age, "peer_age", nonnegative=True, error=CouplingError)
+        age = check_number(peer_age, "peer_age", error=CouplingError)
+        if age < -config.peer_future_tolerance:
+            raise CouplingError(
+                f"peer_age {age!r} s: a peer state from the future (tolerance "
+                f"{config.peer_future_tolerance} s) is never used"
+            )
         stale = age > config.peer_timeout
-    peer_velocity = None if stale else qd_peer
     if stale:
-        term, qd_v = np.zeros(3), qd
+        term, own_share = np.zeros(3), 1.0
     else:
         r, rd = (q_peer, qd_peer) if anchor is None else anchor
-        term = coupling_term(config, q, qd, r, rd)
-        own = a if role == "trainer" else 1.0 - a
-        qd_v = own * qd + (1.0 - own) * qd_peer
+        driven = peer_feedforward(model, config.feedforward, qd_peer) if feedforward else None
+        term = coupling_term(config, q, qd, r, rd, driven)
+        own_share = 1.0 - w
     tau = model.gravity(q) + w * term
     if feedforward:
-        tau = tau + loss_feedforward(model, config.feedforward, q, qd_v, peer_velocity, w)
+        tau = tau + loss_feedforward(model, config.feedforward, q, own_share * qd)
     return tau
 
 

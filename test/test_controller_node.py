@@ -13,6 +13,7 @@ import math
 import os
 import signal
 import sys
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -258,6 +259,40 @@ def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(prob
         and "on_sample median" in output
     )
     print([line for line in output.splitlines() if "controller_node:" in line])
+
+
+@pytest.mark.parametrize("native_loop", [True, False], ids=["native_loop", "executor"])
+def test_a_sample_stamped_in_the_future_is_dropped_and_never_the_newest(
+    probe, tmp_path, native_loop
+):
+    """Issue 26 item 5: one measured_js stamped an hour after this host's clock made the native
+    loop drop every later sample, silently (no log, no counter): the driver then zeroed the
+    current and disabled after silence_disable. Now it is dropped, counted and logged, and the
+    samples after it are answered, each with its own servo_jf (by counts: a sample is sent once
+    the previous one's answer is in)."""
+    args = ["-p", "mode:=gravity", "-p", f"native_loop:={str(native_loop).lower()}"]
+    with managed(node_cmd(*args), tmp_path / "controller.log") as process:
+        probe.connect()
+        probe.state.publish(String(data="ENABLED"))
+        wait_log(probe, process, "console ENABLED")
+        base = time.time_ns() // MS - 60_000  # stamps [ms] of a minute ago: the past
+        for k in range(base, base + 50):
+            probe.exchange(k)
+        future = time.time_ns() + 3600 * 10**9
+        probe.measured.publish(make_joint_state(future, position=REST, velocity=[0.0, 0.0, 0.0]))
+        wait_log(probe, process, "after this host's clock")
+        for k in range(base + 50, base + 100):  # before issue 26: no servo_jf for any of these
+            probe.exchange(k)
+        assert future not in probe.stamps(probe.servo_jf)
+        process.signal(signal.SIGINT)
+        assert probe.wait(lambda: not process.alive(), MESSAGE_TIMEOUT)
+        code = process.stop()
+    output = process.log_path.read_text()
+    assert code == 0, output
+    assert (
+        "100 samples, 100 commands, 0 malformed measured_js, 1 stamped from the future" in output
+    )
+    assert output.count("after this host's clock") == 1
 
 
 def test_launcher_refused_trajectory_at_start_up_stays_in_hold(probe, tmp_path):

@@ -12,13 +12,17 @@ import contextlib
 import io
 import json
 import re
+import signal
 import socket
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
 import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -469,6 +473,98 @@ def test_emulator_watchdog_on_sigkill_and_sigstop_and_restart(probe, tmp_path):
             assert wait_for(lambda: emu.event("disabled", trip["seq"] + 1) is not None, 20)
             output = drv.output()
     assert "FAULT: board watchdog tripped" in output
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _probes(*namespaces: str) -> Iterator[list[Probe]]:
+    """One Probe per driver namespace, in one context spun in a thread."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    probes = [Probe(context, f"probe_{k}", ns=ns) for k, ns in enumerate(namespaces)]
+    executor = SingleThreadedExecutor(context=context)
+    for instance in probes:
+        executor.add_node(instance.node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        yield probes
+    finally:
+        executor.shutdown(timeout_sec=10.0)
+        thread.join(10.0)
+        for instance in probes:
+            instance.node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_a_second_driver_waits_while_the_first_keeps_the_board(tmp_path):
+    """Issue 26 item 8: two real drivers on one real (emulated, real-time) board. While A holds
+    the board (rule 7) B's hellos are dropped and its enable refused. When A disables, no rule
+    of the spec prefers A: B's next hello takes the STATE destination. Before issue 26 both
+    then FAULTed on link loss and pulled the destination back and forth every 100 ms, and
+    neither could enable again. Now A (its stream is established) takes its STATEs back with a
+    keepalive and stays connected, DISABLED, no FAULT, and enables again; B (a young stream
+    lost) backs off with a log line, no FAULT, its enable refused. Once A exits, B's next
+    back-off hello keeps the board and B enables. Verdicts from the board's event log (who
+    held it, in order) and the drivers' states, not from timing."""
+    port_a, port_b = _free_port(), _free_port()
+    source_a, source_b = f"127.0.0.1:{port_a}", f"127.0.0.1:{port_b}"
+
+    def holders() -> list[str]:
+        return [e["source"] for e in emu.events() if e["event"] == "holder_acquired"]
+
+    with (
+        emulator(tmp_path, "--quiet") as emu,
+        _probes("/drv_a", "/drv_b") as (probe_a, probe_b),
+        contextlib.ExitStack() as stack,
+    ):
+        a = stack.enter_context(
+            managed(driver_cmd(emu.port, f"local_port:={port_a}", ns="/drv_a"), tmp_path / "a.log")
+        )
+        assert wait_for(lambda: probe_a.call("enable").success, 60, poll=0.3), a.output()
+        assert wait_for(lambda: holders() == [source_a], 30), emu.events()[-5:]
+        b = managed(driver_cmd(emu.port, f"local_port:={port_b}", ns="/drv_b"), tmp_path / "b.log")
+        b = stack.enter_context(b)
+        # 1. A holds the board: B's hellos are dropped (rule 7), its enable refused
+        assert wait_for(
+            lambda: (
+                sum(
+                    1
+                    for e in emu.events()
+                    if e["event"] == "foreign_command" and e["source"] == source_b
+                )
+                >= 3
+            ),
+            60,
+        ), b.output()
+        refused = probe_b.call("enable")
+        assert not refused.success and "another host holds it" in refused.message
+        # 2. A disables: B's hello takes the STATEs, A takes them back, B backs off
+        assert probe_a.call("disable").success
+        assert wait_for(lambda: "another host is using it" in b.output(), 60), b.output()
+        assert wait_for(lambda: probe_a.diag_int("reclaims") >= 1, 30)
+        assert probe_a.state() == "DISABLED" and probe_b.state() == "DISABLED"
+        refused = probe_b.call("enable")
+        assert not refused.success and "another host" in refused.message, refused.message
+        # ... and A, the first, enables again at once and holds the board
+        assert wait_for(lambda: probe_a.call("enable").success, 20, poll=0.3), a.output()
+        assert wait_for(lambda: holders() == [source_a, source_a], 30), holders()
+        assert probe_a.call("disable").success
+        # 3. A exits: B's next back-off hello gets STATEs that stay; B enables
+        a.signal(signal.SIGINT)
+        assert wait_for(lambda: not a.alive(), 30)
+        assert wait_for(lambda: probe_b.call("enable").success, 60, poll=0.5), b.output()
+        assert wait_for(lambda: holders() == [source_a, source_a, source_b], 30), holders()
+        assert probe_b.call("disable").success
+        output_a, output_b = a.output(), b.output()
+    assert "FAULT:" not in output_a, output_a[-3000:]
+    assert "FAULT:" not in output_b, output_b[-3000:]
+    assert "a keepalive to take it back" in output_a
 
 
 def test_emulator_estop_and_encoder_fault(probe, tmp_path):

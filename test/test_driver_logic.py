@@ -1791,10 +1791,11 @@ class NewRuleOracle(driver_oracle.DriverCore):
                 self._stream_start
             ) >= self._ns(s.contention_window)
             reclaim = self._ns(s.reclaim_after)
+            holding = enabled and self._enable_confirmed
             if (
                 rule7
                 and established
-                and not enabled
+                and not holding
                 and mono_ns - self._last_state_mono >= reclaim
                 and (self._last_reclaim is None or mono_ns - self._last_reclaim >= reclaim)
             ):
@@ -1805,7 +1806,8 @@ class NewRuleOracle(driver_oracle.DriverCore):
                     if self.latest is not None and self._can_answer(self.latest.seq)
                     else 0
                 )
-                return self._build(seq, self._zero, "keepalive", mono_ns)
+                kind = "zero" if enabled else "keepalive"
+                return self._build(seq, self._zero, kind, mono_ns)
             return None
         period = s.contention_backoff if rule7 and self._contended else s.keepalive_period
         if self._last_send_mono is None or mono_ns - self._last_send_mono >= period * 1e9:

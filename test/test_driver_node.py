@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 from pathlib import Path
@@ -193,7 +194,9 @@ def test_services_enable_disable_reset_and_board_latches(probe, tmp_path):
 
 def test_servo_jf_commands_clamp_bad_input_and_timeout(probe, tmp_path):
     """servo_jf -> COMMAND (DAC from console.md, state_seq = the STATE of the stamp), effort
-    clamp, a bad servo_jf gives zero current and a log line, silence gives zero current."""
+    clamp, a controller that only sends bad servo_jf gives zero current (they are no answer:
+    the kept effort ages out, lock-step stops waiting for it) and a log line, silence gives zero
+    current."""
     request = {"effort": [0.1, -0.2, 1.0], "bad": False}
 
     def respond(msg: JointState) -> JointState | None:
@@ -233,8 +236,8 @@ def test_servo_jf_commands_clamp_bad_input_and_timeout(probe, tmp_path):
         assert (
             clamped[2] == pytest.approx(-5.0, abs=DRIVE.effort_per_code[2]) and clamped[2] >= -5.0
         )
-        # a bad servo_jf: zero current at once, and a log line (commands already in flight may
-        # still arrive first)
+        # only bad servo_jf from now on: zero current within a few STATEs (the kept effort is
+        # used while usable), and a log line (commands already in flight may still arrive first)
         request["bad"] = True
         mark = len(brd.commands)
         assert wait_for(lambda: len(brd.commands_after(mark)) > 60, 20)
@@ -257,6 +260,82 @@ def test_servo_jf_commands_clamp_bad_input_and_timeout(probe, tmp_path):
     # the effort in force during each tick is in measured_js (the clamped set-point, in N m / N)
     efforts = [list(m.effort) for m in probe.measured_snapshot()]
     assert any(e[0] == pytest.approx(0.5, abs=1e-3) for e in efforts)
+
+
+#: A rogue on the domain (a process of its own, so that the test's responder keeps its GIL):
+#: servo_jf with wrong joint names as fast as it can, a line on stdout every 500.
+SERVO_FLOOD = """
+import sys, rclpy
+from sensor_msgs.msg import JointState
+from arash_dynamics.ros_common import STREAM_QOS
+rclpy.init()
+node = rclpy.create_node("servo_flood")
+pub = node.create_publisher(JointState, sys.argv[1], STREAM_QOS)
+msg = JointState(name=["x", "psi", "d"], effort=[0.0, 0.0, 0.0])
+count = 0
+while True:
+    msg.header.stamp = node.get_clock().now().to_msg()
+    pub.publish(msg)
+    count += 1
+    if count % 500 == 0:
+        print(f"FLOOD {count}", flush=True)
+"""
+
+
+def _flooded(process) -> int:
+    lines = [line for line in process.output().splitlines() if line.startswith("FLOOD ")]
+    return int(lines[-1].split()[1]) if lines else 0
+
+
+def test_a_flood_of_malformed_servo_jf_does_not_zero_the_real_controllers_current(probe, tmp_path):
+    """Issue 26 item 6 over real DDS: a controller (the test's responder, answering each
+    measured_js it takes) commands; a rogue process floods servo_jf with wrong names. Until
+    issue 26 each malformed one dropped the kept effort and zeroed the next answer (86 % of the
+    enabled ticks beside the real controller). Lock-step, so the verdicts are counts at the
+    board: every COMMAND in the flood carries the controller's effort, except those the
+    driver's lock-step wait gave up on (counted, lockstep_timeouts); no zero_rejected; the
+    flood is counted (dropped_invalid) and logged a line per log_throttle, not per message."""
+    valid = [0.1, -0.2, 1.0]
+    probe.responder = lambda msg: make_joint_state(stamp_to_ns(msg.header.stamp), effort=valid)
+    expected = DRIVE.effort_to_dac(valid)
+    with (
+        board(lockstep=True) as brd,
+        managed(driver_cmd(brd.port, "lockstep:=true"), tmp_path / "driver.log") as proc,
+    ):
+        brd.start()
+        probe.subscribe_measured()
+        enable(probe, brd)
+        assert wait_for(lambda: sum(c.dac == expected for _s, c in brd.commands) > 100, 60)
+        flood_cmd = [sys.executable, "-c", SERVO_FLOOD, f"{NS}/servo_jf"]
+        with managed(flood_cmd, tmp_path / "flood.log") as flood:
+            assert wait_for(lambda: _flooded(flood) >= 1000, 60), flood.output()
+            assert probe.wait_diagnostics_after_now()
+            timeouts_before = probe.diag_int("lockstep_timeouts")
+            mark, flooded = len(brd.commands), _flooded(flood)
+            assert wait_for(
+                lambda: (
+                    len(brd.commands_after(mark)) >= 1000 and _flooded(flood) >= flooded + 2000
+                ),
+                120,
+            ), flood.output()
+            during = brd.commands_after(mark)
+            flooded = _flooded(flood) - flooded
+        assert probe.wait_diagnostics_after_now()
+        timeouts = probe.diag_int("lockstep_timeouts") - timeouts_before
+        invalid = probe.diag_int("dropped_invalid")
+        zero_rejected = probe.diag("sent_zero_rejected")
+        output = proc.output()
+    enabled = [c for _s, c in during if c.enable]
+    zeros = [c for c in enabled if c.dac == (0, 0, 0)]
+    assert len(enabled) == len(during) >= 1000
+    assert zero_rejected is None, f"{zero_rejected} COMMANDs zeroed by the flood"
+    assert len(zeros) <= timeouts, (len(zeros), timeouts)
+    assert all(c.dac == expected for c in enabled if c.dac != (0, 0, 0))
+    assert timeouts <= 0.05 * len(enabled), timeouts
+    assert invalid >= flooded // 2, (invalid, flooded)  # (BEST_EFFORT: DDS may drop some)
+    lines = output.count("rejected servo_jf")
+    assert 1 <= lines <= invalid // 100, (lines, invalid)
+    assert "stays in use" in output
 
 
 def test_realtime_keepalive_zero_current_and_command_timeout(probe, tmp_path):

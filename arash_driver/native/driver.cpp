@@ -692,7 +692,10 @@ bool DriverLogic::housekeeping(int64_t mono_ns, Outgoing& out) {
     const bool established =
         has_stream_ && last_state_mono_ - stream_start_mono_ >= seconds_ns(config_.contention_window);
     const int64_t reclaim_ns = seconds_ns(config_.reclaim_after);
-    if (rule7 && established && op_state_ != OperatingState::Enabled && mono_ns - last_state_mono_ >= reclaim_ns &&
+    // Not holding: DISABLED, FAULT, or enabled but the board has not yet shown its amplifiers
+    // on (another host's hello may land between the enable and its first COMMAND).
+    const bool holding = op_state_ == OperatingState::Enabled && enable_confirmed_;
+    if (rule7 && established && !holding && mono_ns - last_state_mono_ >= reclaim_ns &&
         (!has_last_reclaim_ || mono_ns - last_reclaim_mono_ >= reclaim_ns)) {
       has_last_reclaim_ = true;
       last_reclaim_mono_ = mono_ns;
@@ -704,7 +707,9 @@ bool DriverLogic::housekeeping(int64_t mono_ns, Outgoing& out) {
       // At most one COMMAND per STATE: it answers the newest STATE if that is unanswered.
       const uint32_t seq = has_latest_ && can_answer(latest_.seq) ? latest_.seq : 0;
       if (seq != 0) mark_answered(seq, mono_ns);
-      build(seq, kZero, CommandKind::Keepalive, mono_ns, false, out);
+      // (enabled, unconfirmed: zero current with ENABLE, the enable's own COMMAND)
+      build(seq, kZero, op_state_ == OperatingState::Enabled ? CommandKind::Zero : CommandKind::Keepalive, mono_ns,
+            false, out);
       return true;
     }
     return false;

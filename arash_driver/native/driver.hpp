@@ -66,8 +66,9 @@ struct DriverConfig {
   // Two hosts on one board while neither holds it (protocol.md, transport and rule 7: STATEs go
   // to the source of the most recent valid COMMAND). Real time only (lock-step is one host):
   //  - a STATE stream that has flowed for at least contention_window is this driver's; when it
-  //    pauses for reclaim_after while not enabled, one keepalive per reclaim_after takes the
-  //    STATE destination back (another host's hello took it);
+  //    pauses for reclaim_after while this driver does not hold the board (not enabled, or
+  //    enabled before the board showed its amplifiers on), one keepalive per reclaim_after
+  //    takes the STATE destination back (another host's hello took it);
   //  - a younger stream that ends (link_timeout) while not enabled, and did not begin with the
   //    board's first STATE (seq 1: a board that had sent none had no other host), was taken by
   //    a host that had the board first: no FAULT, a hello every contention_backoff instead of

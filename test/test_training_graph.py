@@ -138,3 +138,71 @@ def test_authority_switched_in_motion_ramps_without_a_fault(tmp_path):
     assert np.max(np.abs(np.diff(values))) < 0.05
     assert np.sum((values > 0.05) & (values < 0.45)) >= 20  # seen on the way: a ramp, not a step
     assert_follows(run, "trainer", bound_um=800.0)
+
+
+#: A rogue on the trainee's topic, as the review of issue 26 tried: every trainer sample it takes
+#: comes back on /trainee/measured_js with the trainer's own position and stamp and
+#: velocity [0, 0, 2] m/s (twenty times the rated speed of d). A line on stdout every 200.
+ROGUE_PEER = """
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import JointState
+from arash_dynamics.ros_common import STREAM_QOS, qos_with_depth
+rclpy.init()
+node = rclpy.create_node("rogue_peer")
+pub = node.create_publisher(JointState, "/trainee/measured_js", STREAM_QOS)
+sent = [0]
+def echo(msg):
+    msg.velocity = [0.0, 0.0, 2.0]
+    pub.publish(msg)
+    sent[0] += 1
+    if sent[0] % 200 == 0:
+        print(f"ROGUE {sent[0]}", flush=True)
+node.create_subscription(JointState, "/trainer/measured_js", echo, qos_with_depth(STREAM_QOS, 1))
+executor = SingleThreadedExecutor()
+executor.add_node(node)
+executor.spin()
+"""
+
+
+def test_a_rogue_peer_over_dds_cannot_push_the_trainer_beyond_force_limit(tmp_path):
+    """Issue 26 item 4 as the review reproduced it, two processes over DDS at a = 0.5: a rogue
+    publishing the trainer's own position and stamp with qd_d = 2 m/s on /trainee/measured_js
+    pushed the trainer's d axis to 5 N (the bound of the coupling is w force_limit = 1.25 N)
+    and tripped its speed guard. Now the trainer's DDS thread keeps every such state out of the
+    mailbox (peer_problem: beyond the rated speed), the real trainee's states couple as before,
+    and at the trainer's board (its emulator's truth log, every tick enabled) the d effort stays
+    within the coupling's bound plus what the console's own state asks for."""
+    from arash_control.training.coupling import CouplingConfig, weight
+    from arash_dynamics.config import ConsoleConfig
+    from support import managed
+
+    with managed([sys.executable, "-c", ROGUE_PEER], tmp_path / "rogue.log") as rogue:
+        run = run_training(
+            tmp_path / "run", "--arrangement", "two_process", "--authority", "0.5", seconds=6.0
+        )
+        lines = [line for line in rogue.output().splitlines() if line.startswith("ROGUE ")]
+    sent = int(lines[-1].split()[1]) if lines else 0
+    assert sent >= 1000, run["log"][-2000:]
+    assert_no_fault(run)
+    stats = json.loads((tmp_path / "run" / "trainer_stats.json").read_text())
+    assert stats["driver"]["native_dds"]["peer_implausible"] >= sent // 2, stats["driver"][
+        "native_dds"
+    ]
+    # the trainer's board: every enabled tick's d effort within w force_limit + its own terms
+    rows = np.genfromtxt(tmp_path / "run" / "trainer_truth.csv", delimiter=",", names=True)
+    enabled = rows[(rows["status"].astype(int) & 1) == 1]
+    assert len(enabled) > 2000
+    model, coupling = ConsoleModel.load("identified"), CouplingConfig.load()
+    losses, ff = model.joint_losses, coupling.feedforward
+    own = np.array(
+        [
+            model.gravity(q)[2] + ff.elasticity * losses.elasticity[2] * q[2]
+            for q in np.stack([enabled["q_phi"], enabled["q_psi"], enabled["q_d"]], axis=1)
+        ]
+    )
+    w = weight("trainer", 0.5)
+    # (+ its own share of the viscous term at the rated speed, and DAC rounding)
+    slack = ff.viscous * losses.viscous[2] * (1 - w) * ConsoleConfig.load().velocity_limit[2]
+    excess = np.abs(enabled["effort_d"] - own) - (w * coupling.force_limit[2] + slack + 0.01)
+    assert np.max(excess) <= 0.0, f"the trainer's d effort passed the bound by {np.max(excess)} N"

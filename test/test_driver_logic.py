@@ -1621,6 +1621,26 @@ def test_lockstep_judges_the_link_by_lockstep_link_timeout():
     assert not feed.logic.link_up(feed.mono + 5_100_000_000)
 
 
+def test_a_servo_jf_stamped_in_the_future_names_no_state():
+    """Issue 26 item 5, the stamp-matched servo_jf path: a stamp must equal one of the last
+    stamp_history measured_js stamps, so one from the future names no STATE: dropped
+    (unknown_stamp), the effort kept and the newest stamps unchanged (nothing in the driver is
+    aged by a servo_jf's stamp)."""
+    feed = Feed()
+    feed.enable()
+    feed.offer([0.3, 0.0, 0.0])
+    kept = feed.logic.external_seq
+    for ahead_s in (0.001, 60.0, 3600.0):
+        stamp = feed.latest["stamp_ns"] + round(ahead_s * 1e9)
+        feed.logic.offer_effort(stamp, (0.1, 0.0, 0.0), "", feed.mono)
+    assert feed.logic.external_seq == kept
+    assert feed.stats()["commands_dropped"] == {"unknown_stamp": 3}
+    _sample, out = feed.step()
+    assert out["kind"] == "control" and out["dac"][0] == console_md_dac([0.3, 0, 0])[0]
+    feed.offer([0.2, 0.0, 0.0])  # the next true one is taken as usual
+    assert feed.step()[1]["dac"][0] == console_md_dac([0.2, 0, 0])[0]
+
+
 def test_lockstep_an_invalid_effort_is_no_answer():
     """Issue 26 item 6, in lock-step: an invalid servo_jf names no STATE and may come from
     anyone, so it does not end the wait for the commanding controller's answer (until issue 26

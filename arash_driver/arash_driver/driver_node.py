@@ -584,7 +584,12 @@ class DriverNode(LifecycleNode):
         for index in changes:
             self._publish_buttons(int(stamps[index]), int(buttons[index]))
         self._last_buttons = int(buttons[-1])
-        self._latest = {"stamp_ns": int(stamps[-1]), "buttons": int(buttons[-1])}
+        self._latest = {
+            "stamp_ns": int(stamps[-1]),
+            "buttons": int(buttons[-1]),
+            # the in-core coupling's refused peer states so far (0 without one)
+            "peer_rejected": int(batch.peer_rejected[-1]),
+        }
 
     def _consumer_loop(self, ring: int, consumer: SampleConsumer, name: str) -> None:
         core = self._core
@@ -763,6 +768,8 @@ class DriverNode(LifecycleNode):
             values.append(("freshness_over_3_fraction", f"{np.mean(fresh > 3):.4f}"))
         values.append(("freshness_histogram", str(dict(sorted(stats["freshness"].items())))))
         values.append(("samples_dropped_for_publishing", str(core.samples_dropped(0))))
+        if core.has_controller:  # dual-user training: peer states the coupling refused
+            values.append(("coupling_peer_rejected", str(self._latest.get("peer_rejected", 0))))
         if core.operating_state == "FAULT":
             return 2, f"FAULT: {core.fault_reason}", values
         if not core.link_up:

@@ -658,63 +658,70 @@ bool DriverLogic::link_up(int64_t mono_ns) const {
   return reference != INT64_MIN && static_cast<double>(mono_ns - reference) <= config_.link_timeout * 1e9;
 }
 
+void DriverLogic::on_link_lost(int64_t mono_ns, int64_t reference) {
+  link_lost_ = true;
+  const bool rule7 = !config_.lockstep;  // lock-step is one host, and its board waits for it
+  const int64_t lasted = last_state_mono_ - stream_start_mono_;
+  // (A stream that began with the board's first STATE had no host before it.)
+  const bool young = has_stream_ && lasted < seconds_ns(config_.contention_window) && stream_first_seq_ != 1;
+  has_stream_ = false;
+  const bool enabled = op_state_ == OperatingState::Enabled;
+  if (rule7 && young && !enabled) {
+    // Not this driver's board: another host had it first and took its STATEs back (or the
+    // board paused in this stream's first moments). Back off rather than fight over the STATE
+    // destination; never enabled on this stream, there is nothing to FAULT.
+    contended_ = true;
+    stats_.contention_backoffs.add();
+    log(Level::Warn, "contention", mono_ns,
+        "the board %s stopped sending STATEs %.0f ms after they began, while this driver was not enabled: "
+        "another host is using it (protocol.md: STATEs go to the most recent COMMAND's source); backing off: "
+        "a hello every %.1f s, enable refused until STATEs flow for %.1f s",
+        board_name_, static_cast<double>(lasted) / 1e6, config_.contention_backoff, config_.contention_window);
+    return;
+  }
+  if (rule7 && contended_ && !enabled) return;  // backing off already: the other host's board
+  fault(Fault::Link, mono_ns, "link lost: no STATE for %.0f ms (link_timeout %.0f ms)%s",
+        static_cast<double>(mono_ns - reference) / 1e6, config_.link_timeout * 1e3,
+        rule7 && !enabled ? "; another host may have taken the board" : "");
+}
+
+bool DriverLogic::reclaim_stream(int64_t mono_ns, Outgoing& out) {
+  static const double kZero[3] = {0.0, 0.0, 0.0};
+  // This driver's stream paused while it does not hold the board (DISABLED, FAULT, or enabled
+  // before the board showed its amplifiers on: another host's hello may land between the
+  // enable and its first COMMAND): that host's COMMAND may have taken the STATE destination
+  // (no holder: rule 7 does not stop it). Take it back.
+  if (config_.lockstep) return false;
+  const bool established =
+      has_stream_ && last_state_mono_ - stream_start_mono_ >= seconds_ns(config_.contention_window);
+  const bool holding = op_state_ == OperatingState::Enabled && enable_confirmed_;
+  const int64_t reclaim_ns = seconds_ns(config_.reclaim_after);
+  if (!established || holding || mono_ns - last_state_mono_ < reclaim_ns ||
+      (has_last_reclaim_ && mono_ns - last_reclaim_mono_ < reclaim_ns))
+    return false;
+  has_last_reclaim_ = true;
+  last_reclaim_mono_ = mono_ns;
+  stats_.reclaims.add();
+  log(Level::Warn, "reclaim", mono_ns,
+      "no STATE for %.0f ms while not holding the board: another host's COMMAND may have taken its STATE "
+      "destination; a keepalive to take it back",
+      static_cast<double>(mono_ns - last_state_mono_) / 1e6);
+  // At most one COMMAND per STATE: it answers the newest STATE if that is unanswered.
+  const uint32_t seq = has_latest_ && can_answer(latest_.seq) ? latest_.seq : 0;
+  if (seq != 0) mark_answered(seq, mono_ns);
+  // (enabled, unconfirmed: zero current with ENABLE, what the enable sends anyway)
+  build(seq, kZero, op_state_ == OperatingState::Enabled ? CommandKind::Zero : CommandKind::Keepalive, mono_ns, false,
+        out);
+  return true;
+}
+
 bool DriverLogic::housekeeping(int64_t mono_ns, Outgoing& out) {
   static const double kZero[3] = {0.0, 0.0, 0.0};
   if (!active_) return false;
-  const bool rule7 = !config_.lockstep;  // lock-step is one host, and its board waits for it
   const int64_t reference = link_reference();
-  if (reference != INT64_MIN && !link_up(mono_ns) && !link_lost_) {
-    link_lost_ = true;
-    const int64_t lasted = last_state_mono_ - stream_start_mono_;
-    // (A stream that began with the board's first STATE had no host before it.)
-    const bool young = has_stream_ && lasted < seconds_ns(config_.contention_window) && stream_first_seq_ != 1;
-    has_stream_ = false;
-    if (rule7 && young && op_state_ != OperatingState::Enabled) {
-      // Not this driver's board: another host had it first and took its STATEs back (or the
-      // board paused in this stream's first moments). Back off rather than fight over the STATE
-      // destination; never enabled on this stream, there is nothing to FAULT.
-      contended_ = true;
-      stats_.contention_backoffs.add();
-      log(Level::Warn, "contention", mono_ns,
-          "the board %s stopped sending STATEs %.0f ms after they began, while this driver was not enabled: "
-          "another host is using it (protocol.md: STATEs go to the most recent COMMAND's source); backing off: "
-          "a hello every %.1f s, enable refused until STATEs flow for %.1f s",
-          board_name_, static_cast<double>(lasted) / 1e6, config_.contention_backoff, config_.contention_window);
-    } else if (!(rule7 && contended_ && op_state_ != OperatingState::Enabled)) {
-      fault(Fault::Link, mono_ns, "link lost: no STATE for %.0f ms (link_timeout %.0f ms)%s",
-            static_cast<double>(mono_ns - reference) / 1e6, config_.link_timeout * 1e3,
-            rule7 && op_state_ != OperatingState::Enabled ? "; another host may have taken the board" : "");
-    }
-  }
-  if (link_up(mono_ns)) {
-    // This driver's stream paused while it does not hold the board: another host's COMMAND may
-    // have taken the STATE destination (no holder: rule 7 does not stop it). Take it back.
-    const bool established =
-        has_stream_ && last_state_mono_ - stream_start_mono_ >= seconds_ns(config_.contention_window);
-    const int64_t reclaim_ns = seconds_ns(config_.reclaim_after);
-    // Not holding: DISABLED, FAULT, or enabled but the board has not yet shown its amplifiers
-    // on (another host's hello may land between the enable and its first COMMAND).
-    const bool holding = op_state_ == OperatingState::Enabled && enable_confirmed_;
-    if (rule7 && established && !holding && mono_ns - last_state_mono_ >= reclaim_ns &&
-        (!has_last_reclaim_ || mono_ns - last_reclaim_mono_ >= reclaim_ns)) {
-      has_last_reclaim_ = true;
-      last_reclaim_mono_ = mono_ns;
-      stats_.reclaims.add();
-      log(Level::Warn, "reclaim", mono_ns,
-          "no STATE for %.0f ms while not enabled: another host's COMMAND may have taken the board's STATE "
-          "destination; a keepalive to take it back",
-          static_cast<double>(mono_ns - last_state_mono_) / 1e6);
-      // At most one COMMAND per STATE: it answers the newest STATE if that is unanswered.
-      const uint32_t seq = has_latest_ && can_answer(latest_.seq) ? latest_.seq : 0;
-      if (seq != 0) mark_answered(seq, mono_ns);
-      // (enabled, unconfirmed: zero current with ENABLE, the enable's own COMMAND)
-      build(seq, kZero, op_state_ == OperatingState::Enabled ? CommandKind::Zero : CommandKind::Keepalive, mono_ns,
-            false, out);
-      return true;
-    }
-    return false;
-  }
-  const double period = rule7 && contended_ ? config_.contention_backoff : config_.keepalive_period;
+  if (reference != INT64_MIN && !link_up(mono_ns) && !link_lost_) on_link_lost(mono_ns, reference);
+  if (link_up(mono_ns)) return reclaim_stream(mono_ns, out);
+  const double period = !config_.lockstep && contended_ ? config_.contention_backoff : config_.keepalive_period;
   if (!has_last_send_ || static_cast<double>(mono_ns - last_send_mono_) >= period * 1e9) {
     build(0, kZero, CommandKind::Hello, mono_ns, true, out);
     return true;

@@ -252,6 +252,10 @@ class DriverLogic {
   bool external_usable(uint32_t seq, int64_t mono_ns) const;
   void note_controller(int64_t mono_ns);
   int64_t link_reference() const;
+  // Two hosts on one board (DriverConfig, contention_window): the link lost (contention back-off
+  // or FAULT), and the keepalive that takes a paused established stream back.
+  void on_link_lost(int64_t mono_ns, int64_t reference);
+  bool reclaim_stream(int64_t mono_ns, Outgoing& out);
   void mark_answered(uint32_t seq, int64_t mono_ns);
 
   DriverConfig config_;

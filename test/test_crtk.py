@@ -246,8 +246,11 @@ def test_crtk_effort_goes_through_the_safety_path():
     np.testing.assert_allclose(out["effort"], [0.5, -0.5, 5.0], atol=3e-3)
     assert np.all(np.abs(out["effort"]) <= [0.5, 0.5, 5.0])
     assert feed.stats()["effort_clamped"] == [1, 1, 1]
+    # an invalid one is counted and changes nothing (issue 26 item 6): the clamped effort stays
     offer_by_arrival(feed, (math.nan, 0.0, 0.0), feed.latest["stamp_ns"])
-    assert kinds_of([feed.step()[1]]) == ["zero_rejected"]
+    _sample, out = feed.step()
+    np.testing.assert_allclose(out["effort"], [0.5, -0.5, 5.0], atol=3e-3)
+    assert feed.stats()["commands_dropped"] == {"invalid": 1}
     ok, _ = feed.logic.request_disable(feed.mono)
     assert ok
     offer_by_arrival(feed, (0.1, 0.0, 0.0), feed.latest["stamp_ns"])

@@ -33,7 +33,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
+from crtk_msgs.msg import OperatingState  # noqa: E402
 
 from arash_driver import _native  # noqa: E402
 from arash_dynamics.ros_common import LATCHED_QOS, STREAM_QOS, make_joint_state  # noqa: E402
@@ -146,7 +146,7 @@ class Publisher:
 
         self.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
         self.node.create_subscription(
-            String, f"{NS}/operating_state", lambda m: self.states.append(m.data), LATCHED_QOS
+            OperatingState, f"{NS}/operating_state", lambda m: self.states.append(m.state), LATCHED_QOS
         )
 
     def diag_int(self, key: str) -> int:
@@ -266,11 +266,11 @@ def test_controller_native_loop_measured_js_of_any_size_and_content(tmp_path):
         lambda m: answers.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec),
         STREAM_QOS,
     )
-    state = sender.node.create_publisher(String, f"{NS}/operating_state", LATCHED_QOS)
+    state = sender.node.create_publisher(OperatingState, f"{NS}/operating_state", LATCHED_QOS)
     try:
         with managed(node_cmd("-p", "mode:=gravity"), tmp_path / "controller.log") as node:
             sender.wait_reader()
-            state.publish(String(data="ENABLED"))
+            state.publish(OperatingState(state="ENABLED"))
             assert sender.wait(lambda: "console ENABLED" in node.output()), node.output()
             for k, data in enumerate(messages, start=1):
                 sender.publisher.publish(data)

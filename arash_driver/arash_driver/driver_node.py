@@ -647,7 +647,12 @@ class DriverNode(LifecycleNode):
         for index in changes:
             self._publish_buttons(int(stamps[index]), int(buttons[index]))
         self._last_buttons = int(buttons[-1])
-        self._latest = {"stamp_ns": int(stamps[-1]), "buttons": int(buttons[-1])}
+        self._latest = {
+            "stamp_ns": int(stamps[-1]),
+            "buttons": int(buttons[-1]),
+            # the in-core coupling's refused peer states so far (0 without one)
+            "peer_rejected": int(batch.peer_rejected[-1]),
+        }
 
     def _consumer_loop(self, ring: int, consumer: SampleConsumer, name: str) -> None:
         core = self._core
@@ -815,6 +820,8 @@ class DriverNode(LifecycleNode):
             "external_waits",
             "external_wait_timeouts",
             "crtk_efforts",
+            "reclaims",
+            "contention_backoffs",
         ):
             values.append((key, str(stats[key])))
         face = self._crtk
@@ -865,6 +872,8 @@ class DriverNode(LifecycleNode):
                     "whole ring behind)"
                 )
         values.append(("events_dropped", str(core.events_dropped())))
+        if core.has_controller:  # dual-user training: peer states the coupling refused
+            values.append(("coupling_peer_rejected", str(self._latest.get("peer_rejected", 0))))
         if core.operating_state == "FAULT":
             return 2, f"FAULT: {core.fault_reason}", values
         if not core.link_up:

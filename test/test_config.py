@@ -406,3 +406,138 @@ def test_console_calibration_matches_the_spec():
     # One count: 0.628 mrad on phi/psi, 1.53 um on d (console.md).
     np.testing.assert_allclose(cal.joint_per_count, [6.283e-4, 6.283e-4, 1.534e-6], rtol=1e-3)
     np.testing.assert_allclose(cal.motor_torque_per_effort[:2], [0.2, 0.2])  # tau / n, n = 5
+
+
+# ------------------------------------------------ console.yaml against the spec (issue 26, item 7)
+SPEC_DIR = REPO / "docs" / "spec"
+
+
+def _console_raw() -> dict:
+    return yaml.safe_load((CONFIG / "console.yaml").read_text(encoding="utf-8"))
+
+
+@pytest.mark.parametrize(
+    "mutate, key",
+    [
+        # the rated DAC cap on d became about 50 N
+        (lambda raw: raw["limits"].update(effort=[5.0, 5.0, 50.0]), "limits.effort"),
+        (lambda raw: raw["limits"].update(velocity=[35.0, 3.49, 0.1]), "limits.velocity"),
+        # "5 N" became about 50 N at the board
+        (
+            lambda raw: raw["calibration"].update(full_scale_current=[0.4, 0.4, 0.2]),
+            "calibration.full_scale_current",
+        ),
+        # an encoder scale in the file: the guards saw a quarter of every angle and speed
+        (
+            lambda raw: raw["calibration"].update(counts_per_motor_rev=[8000, 8000, 8192]),
+            "calibration.counts_per_motor_rev",
+        ),
+        (
+            lambda raw: raw["calibration"]["joint_per_motor_rev"].__setitem__(2, 0.0015),
+            "calibration.joint_per_motor_rev",
+        ),
+        (
+            lambda raw: raw["calibration"].update(dac_full_scale_code=16000),
+            "calibration.dac_full_scale_code",
+        ),
+    ],
+)
+def test_console_yaml_that_would_blind_a_guard_or_raise_the_force_is_refused(
+    mutate, key, tmp_path
+):
+    raw = _console_raw()
+    mutate(raw)
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")) as refused:
+        ConsoleConfig.load(write_yaml(tmp_path / "console.yaml", raw))
+    assert "docs/spec/" in str(refused.value)
+
+
+def test_console_yaml_limits_may_be_lowered_and_the_torque_constant_is_an_assumption(tmp_path):
+    """Lower ratings load; a torque constant other than the spec's assumption loads too, and the
+    rated DAC cap then never passes the spec's rated current (console.md's formula written out)."""
+    from arash_driver.settings import rated_dac_limit
+
+    raw = _console_raw()
+    raw["limits"].update(effort=[0.2, 0.2, 2.0], velocity=[1.0, 1.0, 0.05])
+    lowered = ConsoleConfig.load(write_yaml(tmp_path / "lowered.yaml", raw))
+    assert lowered.effort_limit.tolist() == [0.2, 0.2, 2.0]
+    raw = _console_raw()
+    raw["calibration"]["torque_constant"] = [0.0255 / 2, 0.0255 * 2, 0.0190 / 3]
+    weak = ConsoleConfig.load(write_yaml(tmp_path / "weak.yaml", raw))
+    # console.md: current = (tau / n or f lead / 2 pi) / k_t, dac = 32767 current / full scale
+    spec_cap = np.floor(
+        32767
+        * np.array(
+            [
+                0.5 / 5 / 0.0255 / 4.0,
+                0.5 / 5 / 0.0255 / 4.0,
+                5 * 0.00314159 / (2 * np.pi) / 0.0190 / 2.0,
+            ]
+        )
+        + 1e-9
+    )
+    own_cap = np.floor(
+        32767
+        * np.array(
+            [
+                0.5 / 5 / (0.0255 / 2) / 4.0,
+                0.5 / 5 / (0.0255 * 2) / 4.0,
+                5 * 0.00314159 / (2 * np.pi) / (0.0190 / 3) / 2.0,
+            ]
+        )
+        + 1e-9
+    )
+    own_cap = np.minimum(own_cap, 32767)
+    cap = rated_dac_limit(weak)
+    assert list(cap) == np.minimum(spec_cap, own_cap).astype(int).tolist()
+    assert cap[0] == spec_cap[0] < own_cap[0] and cap[1] == own_cap[1] < spec_cap[1]
+
+
+def test_the_spec_module_is_the_spec():
+    """arash_dynamics.console_spec against the text of console.md and protocol.md."""
+    import math
+    import re
+
+    from arash_dynamics import console_spec as spec
+
+    console = (SPEC_DIR / "console.md").read_text(encoding="utf-8")
+    protocol = (SPEC_DIR / "protocol.md").read_text(encoding="utf-8")
+    rows = {
+        axis: [cell.strip() for cell in line.split("|")[1:-1]]
+        for line in console.splitlines()
+        for axis in ("phi", "psi", "d")
+        if line.startswith(f"| {axis} ")
+    }
+    for i, axis in enumerate(("phi", "psi", "d")):
+        motor, encoder, transmission, kt, full_scale = rows[axis][1:]
+        counts = int(re.search(r"\((\d+) counts/rev x4\)", encoder).group(1)) if i == 0 else None
+        cpt = int(re.search(r"(\d+) CPT", encoder).group(1))
+        assert spec.COUNTS_PER_MOTOR_REV[i] == 4 * cpt and (counts is None or counts == 4 * cpt)
+        assert spec.TORQUE_CONSTANT[i] == float(re.match(r"([\d.]+) N m/A", kt).group(1))
+        assert spec.FULL_SCALE_CURRENT[i] == float(re.match(r"([\d.]+) A", full_scale).group(1))
+        if axis == "d":
+            lead_mm = float(re.search(r"([\d.]+) mm of d per motor rev", transmission).group(1))
+            assert spec.JOINT_PER_MOTOR_REV[i] == pytest.approx(lead_mm / 1000, rel=1e-12)
+        else:
+            assert float(re.match(r"n = (\d+)", transmission).group(1)) == spec.GEAR_RATIO
+            assert spec.JOINT_PER_MOTOR_REV[i] == 2 * math.pi / spec.GEAR_RATIO
+    rated = re.search(
+        r"\|tau_phi\|, \|tau_psi\| <= ([\d.]+) N m, \|f_d\| <= ([\d.]+) N",
+        " ".join(console.split()),
+    )
+    assert spec.RATED_EFFORT == (float(rated.group(1)),) * 2 + (float(rated.group(2)),)
+    speed = re.search(
+        r"joint speed <= (\d+) deg/s \(phi, psi\), (\d+) mm/s \(d\)", " ".join(console.split())
+    )
+    assert spec.RATED_VELOCITY == pytest.approx(
+        (math.radians(float(speed.group(1))),) * 2 + (float(speed.group(2)) / 1000,), rel=1e-15
+    )
+    flat = " ".join(protocol.split())
+    assert (
+        "over UDP at 1 kHz" in flat and "Every 1000 us tick" in flat and spec.TICK_PERIOD == 1e-3
+    )
+    assert f"on the {spec.WATCHDOG_TICKS}th consecutive tick without a new valid COMMAND" in flat
+    assert "10 per second" in flat and spec.KEEPALIVE_PERIOD == 1 / 10
+    assert f"-{spec.DAC_FULL_SCALE_CODE}..{spec.DAC_FULL_SCALE_CODE} = -full scale" in flat
+    # and console.yaml, as it is, passes (it is the spec's)
+    assert ConsoleConfig.load().effort_limit.tolist() == list(spec.RATED_EFFORT)

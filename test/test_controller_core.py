@@ -20,7 +20,7 @@ from arash_control.controller import (
     TrajectoryRefused,
     check_trajectory,
 )
-from arash_control.laws import ControlConfigError
+from arash_control.laws import ControlConfigError, JointLossFeedForward
 from arash_control.native_controller import ENGINES, make_controller
 from arash_control.trajectories import Sinusoid
 from arash_dynamics import ConsoleModel
@@ -307,6 +307,44 @@ def test_control_config_errors_name_the_entry(tmp_path):
         ControllerSettings.load(broken)
     settings = dataclasses.replace(ControllerSettings.load(), crossfade_time=0.05)
     assert settings.crossfade_time == 0.05
+
+
+@pytest.mark.parametrize(
+    "old, new, named",
+    [
+        # issue 26 item 7: more than the whole rating, or more than the identified loss
+        ("velocity_fraction: 0.25", "velocity_fraction: 2.5", "move.velocity_fraction"),
+        ("velocity_fraction: 0.5 ", "velocity_fraction: 5.0 ", "follow.velocity_fraction"),
+        ("velocity_fraction: 1.0", "velocity_fraction: 1.5", "trajectory_check.velocity_fraction"),
+        ("effort_fraction: 0.8", "effort_fraction: 8.0", "trajectory_check.effort_fraction"),
+    ],
+)
+def test_control_config_beyond_the_rating_is_refused(tmp_path, old, new, named):
+    from arash_dynamics.config import config_dir
+
+    text = (config_dir() / "control.yaml").read_text()
+    assert text.count(old) == 1, old
+    broken = tmp_path / "control.yaml"
+    broken.write_text(text.replace(old, new))
+    with pytest.raises(ControlConfigError, match=named):
+        ControllerSettings.load(broken)
+
+
+def test_a_feed_forward_of_more_than_the_identified_loss_is_refused(model, tmp_path):
+    """The same rule (arash_dynamics.config.check_loss_factor) as the coupling's feed-forward."""
+    from arash_dynamics.config import config_dir
+
+    text = (config_dir() / "control.yaml").read_text()
+    assert text.count("  viscous: 1.0\n") == 1
+    broken = tmp_path / "control.yaml"
+    broken.write_text(text.replace("  viscous: 1.0\n", "  viscous: 500.0\n"))
+    settings = ControllerSettings.load(broken)
+    with pytest.raises(ControlConfigError, match="viscous.*at most 1"):
+        settings.joint_loss_feedforward(model.joint_losses)
+    with pytest.raises(ControlConfigError, match="coulomb.*at most 1"):
+        JointLossFeedForward.from_losses(
+            model.joint_losses, velocity_epsilon=[1, 1, 1], coulomb=1.01
+        )
 
 
 def test_trajectory_time_counts_board_ticks_where_the_sample_has_them(model, engine):

@@ -294,6 +294,55 @@ def test_bad_parameters_end_the_node_with_a_clear_error(tmp_path, ros_args, mess
     assert code == 2 and message in output, output
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "file, old, new, ros_args, message",
+    [
+        # issue 26 item 7: training force_limit x100, a viscous feed-forward of 500
+        (
+            "training.yaml",
+            "force_limit: [0.3, 0.2, 2.5]",
+            "force_limit: [30.0, 20.0, 250.0]",
+            ("-p", "coupling_role:=trainer"),
+            "field 'force_limit' [30.0, 20.0, 250.0] exceeds",
+        ),
+        (
+            "training.yaml",
+            "viscous: 0.5 ",
+            "viscous: 500.0 ",
+            ("-p", "coupling_role:=trainee"),
+            "field 'viscous' must be at most 1",
+        ),
+        (
+            "control.yaml",
+            "  viscous: 1.0\n",
+            "  viscous: 500.0\n",
+            (),
+            "feed-forward factor viscous must be at most 1",
+        ),
+    ],
+)
+def test_a_config_past_the_rating_ends_the_node_naming_the_key(
+    tmp_path, file, old, new, ros_args, message
+):
+    """A real controller process refuses to start with such a file (ARASH_CONFIG_DIR)."""
+    import shutil
+
+    from arash_dynamics.config import config_dir
+
+    folder = tmp_path / "config"
+    shutil.copytree(config_dir(), folder)
+    text = (folder / file).read_text()
+    assert text.count(old) == 1, old
+    (folder / file).write_text(text.replace(old, new))
+    env = {"ARASH_CONFIG_DIR": str(folder)}
+    with managed(node_cmd(*ros_args), tmp_path / "bad.log", env=env) as process:
+        assert wait_for(lambda: not process.alive(), STARTUP_TIMEOUT)
+        code = process.stop()
+    output = process.log_path.read_text()
+    assert code == 2 and message in output, output
+
+
 def test_in_process_on_sample_publishes_and_returns_the_effort(probe):
     from arash_control.controller_node import ControllerNode
 

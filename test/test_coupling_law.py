@@ -77,6 +77,12 @@ def test_config_is_the_file(config):
         (("authority", "initial"), 1.5, "initial"),
         (("authority", "ramp_time"), "slow", "ramp_time"),
         (("authority", "automatic", "deviation_full"), 0.0001, "deviation_full"),
+        # issue 26 item 7: past the console's rating, negative damping, a peer never stale
+        (("coupling", "force_limit"), [30.0, 20.0, 250.0], "force_limit.*rated"),
+        (("coupling", "force_limit"), [0.3, 0.2, 5.01], "force_limit.*rated"),
+        (("coupling", "feedforward", "viscous"), 500.0, "viscous.*at most 1"),
+        (("coupling", "feedforward", "coulomb"), 1.5, "coulomb.*at most 1"),
+        (("coupling", "peer_timeout"), 1e9, "peer_timeout.*watchdog"),
     ],
 )
 def test_config_errors_name_the_key(tmp_path, path, value, named):

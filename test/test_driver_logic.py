@@ -207,11 +207,85 @@ def test_limits_may_be_lowered_never_raised():
         ({"torque_constant": [0.0255, 0.0255, 0.00125]}, "torque_constant.*console.yaml"),
         ({"counts_per_motor_rev": [2000, 2000, 4096]}, "counts_per_motor_rev"),
         ({"dac_full_scale_code": 16000}, "dac_full_scale_code"),
+        # issue 26 item 7: values that blind a guard are refused, naming the key
+        ({"period": 0.004}, "parameter period"),  # the speed guard saw a quarter of the speed
+        ({"velocity_filter_frequency": [0.01, 0.01, 0.01]}, "velocity_filter_frequency"),
+        ({"velocity_filter_damping": 50.0}, "velocity_filter_damping"),
+        ({"command_timeout": 1e9}, "parameter command_timeout"),
+        ({"max_command_age": 1000}, "parameter max_command_age"),
+        ({"silence_disable": 1e9}, "parameter silence_disable"),
+        ({"link_timeout": 1e9}, "parameter link_timeout"),
+        ({"lockstep_link_timeout": 1e9}, "parameter lockstep_link_timeout"),
+        ({"enable_timeout": 1e9}, "parameter enable_timeout"),
+        ({"keepalive_period": 1e9}, "parameter keepalive_period"),
+        ({"lockstep_wait": 1e9}, "parameter lockstep_wait"),
+        ({"clock_window": 1e9}, "parameter clock_window"),
+        ({"diagnostics_period": 1e9}, "parameter diagnostics_period"),
+        ({"log_throttle": 1e9}, "parameter log_throttle"),
+        ({"stamp_history": 1 << 20}, "parameter stamp_history"),  # 2.08 ms per lookup
+        ({"measured_js_history": 1 << 20}, "parameter measured_js_history"),
+        ({"encoder_scale": 1 << 16}, "parameter encoder_scale"),
+        ({"local_host": "0.0.0.0"}, "parameter local_host.*unspecified"),
+        ({"board_host": "0.0.0.0"}, "parameter board_host.*unspecified"),
+        ({"board_host": "255.255.255.255"}, "parameter board_host.*broadcast"),
+        ({"board_host": "239.1.2.3"}, "parameter board_host.*multicast"),
+        ({"local_host": "224.0.0.1"}, "parameter local_host.*multicast"),
+        # the emulator's pairing is on loopback only: on a real board (TEST-NET-1 here) it is refused
+        ({"encoder_scale": 4, "board_host": "192.0.2.1"}, "parameter encoder_scale.*loopback"),
     ],
 )
 def test_bad_parameters_are_named(params, word):
     with pytest.raises(DriverCoreError, match=word):
         _native.DriverLogic(core_config(DriverSettings.from_parameters(params)).driver)
+
+
+def test_the_guards_bounds_hold_at_their_edges():
+    """Every bound of settings.UPPER_BOUNDS and the velocity observer's lag: the bound itself
+    passes, just past it is refused (so the table is what is enforced), and the defaults pass."""
+    from arash_driver.settings import UPPER_BOUNDS, WATCHDOG_TIME, velocity_filter_lag
+
+    assert WATCHDOG_TIME == 0.020  # protocol.md rule 4: 20 ticks of 1 ms
+    defaults = DriverSettings.from_parameters()
+    for key, (bound, _why) in UPPER_BOUNDS.items():
+        assert getattr(defaults, key) <= bound, key
+        integer = isinstance(getattr(defaults, key), int)
+        DriverSettings.from_parameters({key: int(bound) if integer else float(bound)})
+        past = int(bound) + 1 if integer else float(bound) * (1 + 1e-6)
+        with pytest.raises(DriverCoreError, match=f"parameter {key} "):
+            DriverSettings.from_parameters({key: past})
+    # the lag 2 zeta / omega_n of the tracking observer: 4.5 ms at 50 Hz, 0.707
+    assert velocity_filter_lag([50.0], 0.7071067811865476)[0] == pytest.approx(
+        2 * 0.7071067811865476 / (2 * math.pi * 50.0)
+    )
+    edge = 2 * 0.7071067811865476 / (2 * math.pi * WATCHDOG_TIME)  # Hz: lag = watchdog time
+    DriverSettings.from_parameters({"velocity_filter_frequency": [edge * 1.001] * 3})
+    with pytest.raises(DriverCoreError, match="velocity_filter_frequency"):
+        DriverSettings.from_parameters({"velocity_filter_frequency": [50.0, edge * 0.999, 50.0]})
+
+
+def test_the_emulators_encoder_scale_pairing_is_kept_on_loopback():
+    settings = DriverSettings.from_parameters({"encoder_scale": 4, "board_host": "localhost"})
+    assert core_config(settings).driver.counts_per_motor_rev == [8000.0, 8000.0, 8192.0]
+
+
+def _local_broadcast_addresses() -> list[str]:
+    """The directed broadcast addresses of this host's interfaces (``ip -4 -o addr``)."""
+    import shutil
+    import subprocess
+
+    if shutil.which("ip") is None:
+        return []
+    out = subprocess.run(["ip", "-4", "-o", "addr"], capture_output=True, text=True).stdout
+    return [line.split(" brd ")[1].split()[0] for line in out.splitlines() if " brd " in line]
+
+
+def test_a_directed_broadcast_board_host_is_refused():
+    """The kernel knows a subnet's broadcast address (connect() without SO_BROADCAST: EACCES)."""
+    addresses = _local_broadcast_addresses()
+    if not addresses:
+        pytest.skip("no interface with a broadcast address on this machine")
+    with pytest.raises(DriverCoreError, match="board_host.*broadcast address of a local network"):
+        core_config(DriverSettings.from_parameters({"board_host": addresses[0]}))
 
 
 def test_operating_state_names_match_ros_common():
@@ -991,7 +1065,7 @@ def test_keepalive_zero_and_command_timeout_cadence():
     assert feed.stats()["command_timeouts"] == 1 and feed.stats()["timeout_ticks"] == 17
     assert any("command timeout" in text for text in feed.texts())
     # with a larger max_command_age the time limit ends it: 10 ms = 10 STATEs
-    feed = Feed(command_timeout=0.01, max_command_age=50)
+    feed = Feed(command_timeout=0.01, max_command_age=20)  # at most the watchdog's 20
     feed.enable()
     feed.offer([0.1, 0, 0])
     answers = kinds_of(feed.step()[1] for _ in range(20))
@@ -1214,7 +1288,7 @@ def test_logs_are_throttled_per_key():
 
 # ------------------------------------------------------------------ issue 10's answering rule
 def test_newest_external_effort_is_resent_while_at_most_max_command_age_old():
-    feed = Feed(max_command_age=3, command_timeout=0.05)
+    feed = Feed(max_command_age=3, command_timeout=0.02)
     feed.enable()
     a = feed.latest
     feed.offer([0.1, 0, 0], a)
@@ -1246,7 +1320,7 @@ def test_newest_external_effort_is_resent_while_at_most_max_command_age_old():
 
 
 def test_too_old_external_effort_gives_zero_and_one_timeout_per_episode():
-    feed = Feed(max_command_age=2, command_timeout=1.0)
+    feed = Feed(max_command_age=2, command_timeout=0.02)  # 20 STATEs: the age ends it first
     feed.enable()
     for episode in range(1, 4):
         feed.offer([0.1, 0, 0])

@@ -580,6 +580,21 @@ def test_emulator_sh_passes_arguments_through(tmp_path):
         assert process.stop() == 0
 
 
+@pytest.mark.parametrize(
+    "key, value",
+    [("period", 0.004), ("watchdog_ticks", 200)],  # the board's tick and watchdog: protocol.md
+)
+def test_an_emulator_off_the_boards_tick_or_watchdog_is_refused(key, value):
+    import dataclasses
+
+    from arash_dynamics.config import ConfigError
+
+    console = ConsoleConfig.load()
+    emulator = dict(console.emulator, **{key: value})
+    with pytest.raises(ConfigError, match=f"'{key}'.*protocol.md"):
+        EmulatorSettings.from_config(dataclasses.replace(console, emulator=emulator))
+
+
 def test_command_line_maps_to_plant_options_and_scenario_ticks():
     """No process: the flags' meaning (--no-friction, --no-losses, ...) and time -> tick."""
     settings = EmulatorSettings.from_config(ConsoleConfig.load())

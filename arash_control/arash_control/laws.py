@@ -29,13 +29,12 @@ from a named set. Raises :class:`ControlConfigError` naming the bad entry.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Protocol
 
 import numpy as np
 
-from arash_dynamics.config import ConfigError, JointLosses, vector
+from arash_dynamics.config import ConfigError, JointLosses, check_loss_factor, vector
 
 from .trajectories import TrajectorySample
 
@@ -129,7 +128,8 @@ class JointLossFeedForward:
         """Scale the identified losses; ``velocity_epsilon`` (3,) > 0 [rad/s, rad/s, m/s].
 
         Raises:
-            ControlConfigError: a non-positive epsilon or a negative/non-finite factor.
+            ControlConfigError: a non-positive epsilon, or a factor outside [0, 1]
+                (:func:`arash_dynamics.config.check_loss_factor`).
         """
         eps = np.asarray(velocity_epsilon, dtype=float)
         if eps.shape != (3,) or not np.all(np.isfinite(eps)) or np.any(eps <= 0):
@@ -141,10 +141,7 @@ class JointLossFeedForward:
             ("coulomb", coulomb),
             ("elasticity", elasticity),
         ):
-            if not (math.isfinite(factor) and factor >= 0):
-                raise ControlConfigError(
-                    f"feed-forward factor {label} must be a number >= 0, got {factor!r}"
-                )
+            check_loss_factor(factor, f"feed-forward factor {label}", error=ControlConfigError)
         return cls(
             viscous=losses.viscous * viscous,
             coulomb=losses.coulomb * coulomb,

@@ -48,7 +48,7 @@ from sensor_msgs.msg import JointState, Joy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from arash_dynamics.config import ConfigError
+from arash_dynamics.config import ConfigError, ConsoleConfig
 from arash_dynamics.ros_common import (
     histogram_percentiles_us,
     raise_dds_threads,
@@ -84,6 +84,7 @@ from .settings import (
     DriverSettings,
     core_config,
     default_parameters,
+    spec_notes,
 )
 
 #: Sample records a ring holds: 65 s at 1 kHz, longer than any Python stall worth surviving.
@@ -359,6 +360,13 @@ class DriverNode(LifecycleNode):
             f"lockstep={settings.lockstep}, encoder_scale={settings.encoder_scale}, "
             f"in-core controller={'yes' if core.has_controller else 'no'}"
         )
+        if settings.encoder_scale != 1:
+            self.get_logger().warning(
+                f"encoder_scale {settings.encoder_scale}: counts_per_motor_rev x {settings.encoder_scale}, "
+                "for an emulator started with the same --encoder-scale only (allowed on loopback)"
+            )
+        for note in spec_notes(ConsoleConfig.load()):
+            self.get_logger().warning(note)
         self._report_thread_setup(settings)
         return TransitionCallbackReturn.SUCCESS
 

@@ -38,6 +38,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
+from arash_dynamics import console_spec
 from arash_dynamics.config import ConfigError, ConsoleConfig, MechanismConfig, number
 from arash_dynamics.model import ConsoleModel
 
@@ -93,13 +94,26 @@ class EmulatorSettings:
             if "max_stalled_fraction" in raw
             else 0.001
         )
+        # The emulator stands for the board: its tick and its watchdog are protocol.md's.
+        period = number(raw, "period", where, positive=True)
+        if not math.isclose(period, console_spec.TICK_PERIOD, rel_tol=1e-9):
+            raise ConfigError(
+                f"{where}: 'period' {period!r} s differs from the board's tick {console_spec.TICK_PERIOD} s "
+                "of docs/spec/protocol.md"
+            )
+        watchdog = integer("watchdog_ticks", 1)
+        if watchdog != console_spec.WATCHDOG_TICKS:
+            raise ConfigError(
+                f"{where}: 'watchdog_ticks' {watchdog} differs from the board's "
+                f"{console_spec.WATCHDOG_TICKS} of docs/spec/protocol.md (rule 4)"
+            )
         return cls(
             host=str(raw.get("host", "127.0.0.1")),
             port=port,
-            period=number(raw, "period", where, positive=True),
+            period=period,
             substeps=integer("substeps", _MIN_SUBSTEPS),
             truth_params=str(raw.get("truth_params", "identified")),
-            watchdog_ticks=integer("watchdog_ticks", 1),
+            watchdog_ticks=watchdog,
             lockstep_timeout=number(raw, "lockstep_timeout", where, positive=True),
             log_flush_period=number(raw, "log_flush_period", where, positive=True),
             progress_period=number(raw, "progress_period", where, positive=True),

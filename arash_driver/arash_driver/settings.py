@@ -9,6 +9,9 @@ never raised. :func:`core_config` turns validated settings into the native core'
 
 from __future__ import annotations
 
+import errno
+import ipaddress
+import math
 import os
 import socket
 from dataclasses import dataclass
@@ -29,11 +32,15 @@ from arash_dynamics.config import (
     load_yaml,
 )
 
+from arash_dynamics import console_spec as spec
+
 from . import _native
 from .calibration import DriveTrain
 
 __all__ = [
     "CALIBRATION_KEYS",
+    "MAX_ENCODER_SCALE",
+    "UPPER_BOUNDS",
     "PARAMETER_DESCRIPTIONS",
     "DriverCoreError",
     "DriverSettings",
@@ -43,6 +50,8 @@ __all__ = [
     "load_parameters_file",
     "rated_dac_limit",
     "resolve_board",
+    "spec_notes",
+    "velocity_filter_lag",
 ]
 
 
@@ -57,6 +66,40 @@ CALIBRATION_KEYS = (
     "torque_constant",
     "full_scale_current",
 )
+
+
+#: The board's watchdog time (protocol.md rule 4: 20 ticks of 1 ms): the host holds no guard's
+#: decision longer than the board itself would hold a set-point.
+WATCHDOG_TIME = spec.WATCHDOG_TICKS * spec.TICK_PERIOD
+
+#: Upper bounds of the driver's time and size parameters, each with the reason: past it the
+#: guard the parameter sets is blind (a timeout of 1e9 s never fires) or a tick's work grows
+#: without bound (docs/driver.md, "Which values are refused"). key -> (bound, why).
+UPPER_BOUNDS: dict[str, tuple[float, str]] = {
+    "command_timeout": (
+        WATCHDOG_TIME,
+        "an effort is re-sent at most as long as the board's watchdog holds one (protocol.md rule 4)",
+    ),
+    "max_command_age": (
+        spec.WATCHDOG_TICKS,
+        "an effort computed from an older STATE is older than the board's watchdog time",
+    ),
+    "keepalive_period": (spec.KEEPALIVE_PERIOD, "protocol.md: hellos 10 per second"),
+    "link_timeout": (10.0, "a board that stopped streaming is a FAULT within seconds"),
+    "lockstep_link_timeout": (60.0, "a lock-step board that stopped is a FAULT within a minute"),
+    "enable_timeout": (1.0, "the board shows its amplifiers on at its next tick"),
+    "silence_disable": (10.0, "a silent controller's amplifiers go off within seconds"),
+    "lockstep_wait": (2.0, "the lock-step board itself gives up after 2 s (console.yaml)"),
+    "clock_window": (10.0, "the clock mapping follows drift, and its window is kept in memory"),
+    "stamp_history": (1024, "one second of ticks; every servo_jf looks its stamp up in it"),
+    "measured_js_history": (100_000, "messages the publisher preallocates and keeps"),
+    "diagnostics_period": (10.0, "a FAULT reaches /diagnostics within seconds"),
+    "log_throttle": (60.0, "a repeated fault is logged at least once a minute"),
+}
+
+#: encoder_scale pairs with the emulator's --encoder-scale, which only an emulator has: K > 1 on
+#: a real board would show the guards 1/K of every true position and speed.
+MAX_ENCODER_SCALE = 64
 
 
 def driver_parameters_path() -> Path:
@@ -265,7 +308,7 @@ class DriverSettings:
         merged.update(params or {})
         _refuse_calibration_overrides(merged, console)
         host = _as_host(merged, "board_host")
-        scale = _as_int(merged, "encoder_scale", 1, 1 << 16)
+        scale = _as_int(merged, "encoder_scale", 1, MAX_ENCODER_SCALE)
         code = _as_int(merged, "dac_full_scale_code", 1, 32767)
         calibration = Calibration(
             counts_per_motor_rev=_as_vector(merged, "counts_per_motor_rev", positive=True) * scale,
@@ -275,15 +318,9 @@ class DriverSettings:
             dac_full_scale_code=code,
         )
         effort = _as_vector(merged, "effort_limit", nonnegative=True)
-        if np.any(effort > console.effort_limit):
-            raise DriverCoreError(
-                f"parameter effort_limit {effort.tolist()} exceeds the rated {console.effort_limit.tolist()} of {console.source}"
-            )
+        console.check_effort(effort, "parameter effort_limit", error=DriverCoreError)
         velocity = _as_vector(merged, "velocity_limit", positive=True)
-        if np.any(velocity > console.velocity_limit):
-            raise DriverCoreError(
-                f"parameter velocity_limit {velocity.tolist()} exceeds the rated {console.velocity_limit.tolist()} of {console.source}"
-            )
+        console.check_velocity(velocity, "parameter velocity_limit", error=DriverCoreError)
         lower = _as_vector(merged, "joint_lower")
         upper = _as_vector(merged, "joint_upper")
         if (
@@ -342,6 +379,7 @@ class DriverSettings:
             peer_topic=_as_topic(merged, "peer_topic"),
             control_stream=_as_bool(merged, "control_stream"),
         )
+        _check_guard_settings(settings)
         if settings.peer_topic and not settings.native_dds:
             raise DriverCoreError(
                 f"parameter peer_topic {settings.peer_topic!r} needs native_dds true (the peer's state is taken natively)"
@@ -352,17 +390,49 @@ class DriverSettings:
                 f"parameter external_wait {settings.external_wait} s must be at most 80 % of the period "
                 f"{settings.period} s: the COMMAND must reach the board before its next tick"
             )
-        nyquist = 0.5 / settings.period
-        if np.any(settings.velocity_filter_frequency >= nyquist):
-            raise DriverCoreError(
-                f"parameter velocity_filter_frequency {settings.velocity_filter_frequency.tolist()} Hz must be below the "
-                f"Nyquist frequency {nyquist:g} Hz of the period {settings.period} s"
-            )
         if settings.stamp_history <= settings.max_command_age:
             raise DriverCoreError(
                 f"parameter stamp_history ({settings.stamp_history}) must exceed max_command_age ({settings.max_command_age})"
             )
         return settings
+
+
+def velocity_filter_lag(frequency: Any, damping: float) -> np.ndarray:
+    """s: the constant lag ``2 zeta / omega_n`` of the velocity observer (a tracking observer of
+    2nd order lags a ramp by that much; 4.0 ms at 50 Hz, 0.707), per joint."""
+    return 2.0 * damping / (2.0 * math.pi * np.asarray(frequency, dtype=float))
+
+
+def _check_guard_settings(settings: DriverSettings) -> None:
+    """The bounds that keep every guard seeing: the tick of protocol.md, the velocity observer
+    within the watchdog time, and :data:`UPPER_BOUNDS`.
+
+    Raises:
+        DriverCoreError: naming the parameter, its bound and why.
+    """
+    if not math.isclose(settings.period, spec.TICK_PERIOD, rel_tol=1e-9):
+        raise DriverCoreError(
+            f"parameter period {settings.period} s differs from the board's tick {spec.TICK_PERIOD} s of "
+            "docs/spec/protocol.md: every rate, the velocity and so the speed guard would be off by the ratio"
+        )
+    nyquist = 0.5 / settings.period
+    if np.any(settings.velocity_filter_frequency >= nyquist):
+        raise DriverCoreError(
+            f"parameter velocity_filter_frequency {settings.velocity_filter_frequency.tolist()} Hz must be below the "
+            f"Nyquist frequency {nyquist:g} Hz of the period {settings.period} s"
+        )
+    lag = velocity_filter_lag(settings.velocity_filter_frequency, settings.velocity_filter_damping)
+    if np.any(lag > WATCHDOG_TIME):
+        raise DriverCoreError(
+            f"parameters velocity_filter_frequency {settings.velocity_filter_frequency.tolist()} Hz / "
+            f"velocity_filter_damping {settings.velocity_filter_damping}: the velocity lags by "
+            f"{np.max(lag) * 1e3:.1f} ms, more than the board's watchdog time {WATCHDOG_TIME * 1e3:g} ms: "
+            "the speed guard would see a runaway too late (lag = 2 damping / (2 pi frequency))"
+        )
+    for key, (bound, why) in UPPER_BOUNDS.items():
+        value = getattr(settings, key)
+        if value > bound:
+            raise DriverCoreError(f"parameter {key} {value!r} exceeds {bound:g}: {why}")
 
 
 #: What each parameter means, for ``ros2 param describe`` (units; vectors are [phi, psi, d]).
@@ -421,20 +491,78 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
 
 
 def rated_dac_limit(console: ConsoleConfig | None = None) -> tuple[int, int, int]:
-    """DAC codes of the rated efforts with the calibration of ``console.yaml`` (not of any
-    parameter): the cap the core applies to every code it sends, whatever the parameters say."""
+    """The cap the core applies to every code it sends, whatever the parameters say: the DAC
+    codes of the rated efforts with the calibration of ``console.yaml`` (not of any parameter),
+    and never more than the codes of the spec's rated efforts with the spec's own calibration
+    (:func:`arash_dynamics.console_spec.rated_dac_codes`): a torque constant in console.yaml
+    below the spec's assumption cannot make the board pass more current than the spec rates."""
     console = console or ConsoleConfig.load()
     per_code = DriveTrain(console.calibration).effort_per_code
     codes = np.floor(np.asarray(console.effort_limit, dtype=float) / per_code + 1e-9)
     codes = np.minimum(codes, console.calibration.dac_full_scale_code)
+    codes = np.minimum(codes, spec.rated_dac_codes())
     return (int(codes[0]), int(codes[1]), int(codes[2]))
 
 
+def spec_notes(console: ConsoleConfig) -> list[str]:
+    """What of console.yaml differs from the spec where the spec allows it (the torque constants,
+    an assumption of console.md), and what bounds it: lines for the driver's log."""
+    notes = []
+    given = np.asarray(console.calibration.torque_constant, dtype=float)
+    if not np.allclose(given, spec.TORQUE_CONSTANT, rtol=1e-9, atol=0.0):
+        notes.append(
+            f"{console.source}: torque_constant {given.tolist()} differs from the assumption "
+            f"{list(spec.TORQUE_CONSTANT)} N m/A of docs/spec/console.md; the rated DAC cap is "
+            f"{list(rated_dac_limit(console))} (the spec's calibration caps it at "
+            f"{spec.rated_dac_codes().tolist()})"
+        )
+    return notes
+
+
+def _refuse_any_broadcast_multicast(key: str, host: str, address: str) -> None:
+    ip = ipaddress.IPv4Address(address)
+    if ip.is_unspecified:
+        what = (
+            "the unspecified address (every interface: the security model binds the one that reaches the board)"
+            if key == "local_host"
+            else "the unspecified address"
+        )
+    elif ip == ipaddress.IPv4Address("255.255.255.255"):
+        what = "the broadcast address"
+    elif ip.is_multicast:
+        what = "a multicast address"
+    else:
+        return
+    raise DriverCoreError(
+        f"parameter {key} {host!r} ({address}) is {what}: the driver talks to one board on one "
+        "interface (docs/spec/protocol.md: the host pins the board's address)"
+    )
+
+
+def _refuse_directed_broadcast(host: str, address: str, port: int) -> None:
+    """The kernel knows a subnet's broadcast address: a UDP ``connect`` to it without
+    SO_BROADCAST fails with EACCES (no datagram is sent)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.connect((address, port))
+        except OSError as exc:
+            if exc.errno == errno.EACCES:
+                raise DriverCoreError(
+                    f"parameter board_host {host!r} ({address}) is a broadcast address of a local "
+                    "network: the driver talks to one board (docs/spec/protocol.md: the host pins the "
+                    "board's address)"
+                ) from None
+            # an unreachable network is the socket's business at configure time, not this check's
+
+
 def resolve_board(settings: DriverSettings) -> tuple[str, str]:
-    """``(board IPv4, local IPv4)``: the board's address resolved, and the local one.
+    """``(board IPv4, local IPv4)``: the board's address resolved, and the local one; neither
+    the unspecified, a broadcast nor a multicast address, and an ``encoder_scale`` other than 1
+    only with a board on the loopback interface (the emulator's ``--encoder-scale`` pairing: no
+    real board is there).
 
     Raises:
-        DriverCoreError: a host that does not resolve to an IPv4 address.
+        DriverCoreError: a host that does not resolve to an IPv4 address, or one of the above.
     """
     addresses = []
     for key in ("board_host", "local_host"):
@@ -445,7 +573,17 @@ def resolve_board(settings: DriverSettings) -> tuple[str, str]:
             raise DriverCoreError(
                 f"parameter {key} {host!r} does not resolve to an IPv4 address: {exc}"
             ) from exc
-        addresses.append(infos[0][4][0])
+        address = infos[0][4][0]
+        _refuse_any_broadcast_multicast(key, host, address)
+        addresses.append(address)
+    _refuse_directed_broadcast(settings.board_host, addresses[0], settings.board_port)
+    if settings.encoder_scale != 1 and not ipaddress.IPv4Address(addresses[0]).is_loopback:
+        raise DriverCoreError(
+            f"parameter encoder_scale {settings.encoder_scale} needs the board on this host's loopback "
+            f"interface (board_host {settings.board_host!r} is {addresses[0]}): it pairs with the "
+            "emulator's --encoder-scale; on a real board it would show the guards 1/"
+            f"{settings.encoder_scale} of every position and speed"
+        )
     return addresses[0], addresses[1]
 
 

@@ -183,6 +183,46 @@ def check_vector(
     return out
 
 
+def check_at_most(
+    values: Any,
+    bound: Any,
+    what: str,
+    bound_name: str,
+    *,
+    error: type[Exception] = ConfigError,
+) -> None:
+    """``values`` (a number or a vector) at most ``bound`` entry by entry: a limit may be
+    lowered, never raised. ``bound_name`` says where the bound comes from.
+
+    Raises:
+        error: an entry above its bound (the message gives both).
+    """
+    given = np.atleast_1d(np.asarray(values, dtype=float))
+    limit = np.atleast_1d(np.asarray(bound, dtype=float))
+    if np.any(given > limit * (1.0 + 1e-12)):
+        raise error(
+            f"{what} {given.tolist() if given.size > 1 else given[0]} exceeds "
+            f"{limit.tolist() if limit.size > 1 else limit[0]} of {bound_name}"
+        )
+
+
+def check_loss_factor(value: Any, what: str, *, error: type[Exception] = ConfigError) -> float:
+    """A joint-loss feed-forward factor: a number in [0, 1]. Above 1 the feed-forward puts in
+    more than the identified loss takes out: on a measured or shared velocity (gravity mode,
+    the coupling) that is negative damping, a runaway the speed guard can only end with a FAULT.
+
+    Raises:
+        error: not a finite number, or outside [0, 1].
+    """
+    factor = check_number(value, what, nonnegative=True, error=error)
+    if factor > 1.0:
+        raise error(
+            f"{what} must be at most 1 (the whole identified loss), got {value!r}: "
+            "more is negative damping"
+        )
+    return factor
+
+
 def number(mapping: Mapping[str, Any], key: str, where: str, *, positive: bool = False) -> float:
     """A finite float field of a mapping, optionally > 0."""
     return check_number(_field(mapping, key, where), f"{where}: field '{key}'", positive=positive)
@@ -542,6 +582,40 @@ class Calibration:
         return current_per_code * self.torque_constant / self.motor_torque_per_effort
 
 
+_SPEC = "docs/spec/console.md"
+
+
+def _check_against_the_spec(
+    calibration: Calibration, effort: np.ndarray, velocity: np.ndarray, where: str
+) -> None:
+    """console.yaml against the spec's own numbers (:mod:`arash_dynamics.console_spec`): the
+    rated limits may be lowered, never raised; the calibration the spec fixes by part number
+    must be the spec's (a wrong one lets a "5 N" become 50 N at the board, or shows the guards
+    a quarter of the true speed). The torque constants, an assumption of the spec, may differ:
+    the rated DAC cap bounds the current by the spec's calibration all the same.
+
+    Raises:
+        ConfigError: naming the file, the key and the spec's value.
+    """
+    from . import console_spec as spec
+
+    check_at_most(effort, spec.RATED_EFFORT, f"{where}: limits.effort", f"{_SPEC} (rated)")
+    check_at_most(velocity, spec.RATED_VELOCITY, f"{where}: limits.velocity", f"{_SPEC} (rated)")
+    for key, value in spec.FIXED_CALIBRATION.items():
+        given = getattr(calibration, key)
+        if not np.allclose(given, value, rtol=1e-9, atol=0.0):
+            raise ConfigError(
+                f"{where}: calibration.{key} {given.tolist()} differs from {list(value)} of {_SPEC}: "
+                "the spec fixes it (encoders, gear ratio, capstan, amplifier scaling); a console "
+                "built otherwise needs the spec changed first"
+            )
+    if calibration.dac_full_scale_code != spec.DAC_FULL_SCALE_CODE:
+        raise ConfigError(
+            f"{where}: calibration.dac_full_scale_code {calibration.dac_full_scale_code} differs "
+            f"from {spec.DAC_FULL_SCALE_CODE} of docs/spec/protocol.md (COMMAND dac: full scale)"
+        )
+
+
 @dataclass(frozen=True)
 class ConsoleConfig:
     """Typed view of ``console.yaml``: calibration, rated limits, emulator settings (raw)."""
@@ -551,6 +625,28 @@ class ConsoleConfig:
     velocity_limit: np.ndarray
     emulator: Mapping[str, Any]
     source: str
+
+    def check_effort(
+        self, values: Any, what: str, *, error: type[Exception] = ConfigError
+    ) -> None:
+        """An effort bound (a clamp, a coupling's force limit) at most the rated effort of this
+        file [N m, N m, N]: the one rule every such bound of the driver, the controller and
+        the training goes through.
+
+        Raises:
+            error: an entry above the rating (named with ``what``).
+        """
+        check_at_most(values, self.effort_limit, what, f"{self.source} (rated)", error=error)
+
+    def check_velocity(
+        self, values: Any, what: str, *, error: type[Exception] = ConfigError
+    ) -> None:
+        """A speed bound at most the rated joint speed of this file [rad/s, rad/s, m/s].
+
+        Raises:
+            error: an entry above the rating (named with ``what``).
+        """
+        check_at_most(values, self.velocity_limit, what, f"{self.source} (rated)", error=error)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str] | None = None) -> "ConsoleConfig":
@@ -588,6 +684,7 @@ class ConsoleConfig:
         lw = f"{where}: limits"
         effort = vector(limits, "effort", lw, nonnegative=True)
         velocity = vector(limits, "velocity", lw, nonnegative=True)
+        _check_against_the_spec(calibration, effort, velocity, where)
         emulator = raw.get("emulator", {})
         if not isinstance(emulator, Mapping):
             raise ConfigError(f"{where}: emulator must be a mapping")

@@ -44,8 +44,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from arash_dynamics import console_spec
 from arash_dynamics.config import (
     ConfigError,
+    ConsoleConfig,
+    check_loss_factor,
     check_number,
     config_dir,
     load_yaml,
@@ -121,6 +124,23 @@ def _ramp_bounds(section: Mapping[str, Any], name: str, where: str) -> tuple[flo
     return start, full
 
 
+def _peer_timeout(coupling: Mapping[str, Any], where: str) -> float:
+    """``peer_timeout`` (> 0), at most the board's watchdog time (protocol.md rule 4): a peer state
+    older than that is followed no longer than the board holds a set-point.
+
+    Raises:
+        ConfigError: named.
+    """
+    value = number(coupling, "peer_timeout", where, positive=True)
+    bound = console_spec.WATCHDOG_TICKS * console_spec.TICK_PERIOD
+    if value > bound * (1 + 1e-12):
+        raise ConfigError(
+            f"{where}: field 'peer_timeout' {value!r} s exceeds the board's watchdog time {bound:g} s "
+            "(docs/spec/protocol.md rule 4): a silent peer would go on pulling"
+        )
+    return value
+
+
 @dataclass(frozen=True)
 class CouplingConfig:
     """Typed view of ``config/training.yaml``'s ``coupling`` and ``authority`` blocks.
@@ -164,9 +184,17 @@ class CouplingConfig:
 
     @classmethod
     def from_mapping(
-        cls, raw: Mapping[str, Any], source: str = "training.yaml"
+        cls,
+        raw: Mapping[str, Any],
+        source: str = "training.yaml",
+        *,
+        console: ConsoleConfig | None = None,
     ) -> "CouplingConfig":
         """The same as :meth:`load` from an already parsed mapping (``source`` names it in errors).
+        ``force_limit`` is checked against the rated effort of ``console`` (default:
+        ``config/console.yaml``), the feed-forward factors by
+        :func:`~arash_dynamics.config.check_loss_factor`, ``peer_timeout`` against the board's
+        watchdog time (the peer's state is as stale as an effort the driver would not use).
 
         Raises:
             ConfigError: a key is missing or out of range (named).
@@ -181,9 +209,11 @@ class CouplingConfig:
         force_limit = vector(coupling, "force_limit", cw, nonnegative=True)
         if np.any(force_limit <= 0):
             raise ConfigError(f"{cw}: field 'force_limit' must be > 0, got {force_limit.tolist()}")
+        # the same rule as the driver's effort_limit: never above the console's rating
+        (console or ConsoleConfig.load()).check_effort(force_limit, f"{cw}: field 'force_limit'")
         factors = {}
         for key in ("viscous", "coulomb", "elasticity"):
-            factors[key] = check_number(ff.get(key), f"{fw}: field '{key}'", nonnegative=True)
+            factors[key] = check_loss_factor(ff.get(key), f"{fw}: field '{key}'")
         authority = _section(raw, "authority", source)
         aw = f"{source}: authority"
         initial = number(authority, "initial", aw)
@@ -207,7 +237,7 @@ class CouplingConfig:
             damping=vector(coupling, "damping", cw, nonnegative=True),
             force_limit=force_limit,
             catch_up_speed=catch_up,
-            peer_timeout=number(coupling, "peer_timeout", cw, positive=True),
+            peer_timeout=_peer_timeout(coupling, cw),
             feedforward=LossFeedForward(velocity_epsilon=eps, **factors),
             authority_initial=initial,
             ramp_time=ramp_time,

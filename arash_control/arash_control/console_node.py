@@ -40,7 +40,7 @@ from arash_dynamics.ros_common import (
     make_executor,
     qos_with_depth,
     spin,
-    stop_on_hangup_and_quit,
+    install_stop_signals,
 )
 
 from .controller_node import ControllerNode
@@ -117,8 +117,8 @@ def main(args: list[str] | None = None) -> int:
     start-up failed."""
     argv = sys.argv if args is None else args
     options = build_parser().parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    stop_signals = install_stop_signals()  # before rclpy.init: its handlers chain to these
     rclpy.init(args=argv)
-    stop_on_hangup_and_quit()
     driver, controller = build_console()
     sample_log = SampleLog(options.sample_log) if options.sample_log else None
     if sample_log is not None:
@@ -157,8 +157,10 @@ def main(args: list[str] | None = None) -> int:
         driver.get_logger().error(f"recorder: {exc}")
         return 1
     finally:
-        # Torque off first, whatever happened above; then the core stops and the consumer
-        # threads finish (everything received is published, logged, recorded).
+        # Torque off first, whatever happened above (and no second signal cuts it short);
+        # then the core stops and the consumer threads finish (everything received is
+        # published, logged, recorded).
+        stop_signals.shield()
         driver.safe_stop()
         controller.get_logger().info(controller.summary())
         if recorder is not None:
@@ -181,11 +183,14 @@ def main(args: list[str] | None = None) -> int:
                 }
             )
             write_stats(str(options.stats_out), driver, extra)
+        if stop_signals.summary():
+            driver.get_logger().warning(stop_signals.summary())
         executor.shutdown(timeout_sec=1.0)
         for node in (recorder, controller, driver):
             if node is not None:
                 node.destroy_node()
         rclpy.try_shutdown()
+        stop_signals.ignore_until_exit()
     return 0
 
 

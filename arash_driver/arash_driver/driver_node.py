@@ -72,7 +72,7 @@ from arash_dynamics.ros_common import (
     qos_with_depth,
     spin,
     stamp_to_ns,
-    stop_on_hangup_and_quit,
+    install_stop_signals,
 )
 
 from . import _native
@@ -829,6 +829,7 @@ DEFAULT_EXECUTOR = "events"
 
 def main(args: list[str] | None = None) -> None:
     """Run the driver (``--executor`` picks the rclpy executor)."""
+    stop_signals = install_stop_signals()  # before rclpy.init: its handlers chain to these
     rclpy.init(args=args)
     parser = argparse.ArgumentParser(prog="driver_node", description=__doc__.split("\n")[0])
     parser.add_argument(
@@ -853,7 +854,6 @@ def main(args: list[str] | None = None) -> None:
         rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:]
     )
     hand_over_gil_often()  # the executor takes a servo_jf sooner when the publisher is busy
-    stop_on_hangup_and_quit()
     try:
         node = DriverNode()
     except ConfigError as exc:
@@ -877,13 +877,17 @@ def main(args: list[str] | None = None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        stop_signals.shield()  # a second signal must not cut the safe stop short
         node.safe_stop()
         if sample_log is not None:
             sample_log.close()
         if options.stats_out:
             write_stats(options.stats_out, node)
+        if stop_signals.summary():
+            node.get_logger().warning(stop_signals.summary())
         node.destroy_node()
         rclpy.try_shutdown()
+        stop_signals.ignore_until_exit()
 
 
 if __name__ == "__main__":

@@ -329,17 +329,79 @@ def hand_over_gil_often() -> None:
     sys.setswitchinterval(GIL_SWITCH_INTERVAL)
 
 
-def stop_on_hangup_and_quit() -> None:
-    """SIGHUP and SIGQUIT stop the process the way SIGINT does (KeyboardInterrupt in the main
-    thread, so ``main``'s ``finally`` turns the amplifiers off): by default Python dies on them
-    at once and only the board's watchdog would cut the current, 20 ms later. (rclpy handles
-    SIGINT and SIGTERM itself.)"""
+#: The signals that stop a process owning motors the way Ctrl-C does.
+STOP_SIGNALS: tuple[signal.Signals, ...] = (
+    signal.SIGINT,
+    signal.SIGTERM,
+    signal.SIGHUP,
+    signal.SIGQUIT,
+)
 
-    def interrupt(signum: int, _frame: Any) -> None:
-        raise KeyboardInterrupt(signal.Signals(signum).name)
 
-    for sig in (signal.SIGHUP, signal.SIGQUIT):
-        signal.signal(sig, interrupt)
+class StopSignals:
+    """The first of :data:`STOP_SIGNALS` stops the process (KeyboardInterrupt in the main thread,
+    so ``main``'s ``finally`` runs the safe stop); every later one is counted and does nothing
+    else, so that no second signal (a supervisor's SIGTERM after its SIGINT, a storm of SIGHUP)
+    can cut the safe stop short: the amplifiers-off COMMAND, the stats file, the bag.
+
+    Without this, a second SIGINT raised KeyboardInterrupt inside the driver's ``safe_stop``
+    (in ``_dds.close()``: ``terminate called without an active exception``, abort), and by default
+    Python dies on SIGHUP and SIGQUIT at once. Use :func:`install_stop_signals`.
+    """
+
+    def __init__(self) -> None:
+        #: The name of the signal that started the stop (None: none yet).
+        self.first: str | None = None
+        #: Signals received after it, by name (counted in the handler; a storm stays bounded).
+        self.later: Counter[str] = Counter()
+
+    def handle(self, signum: int, _frame: Any) -> None:
+        """The Python-level handler (it runs in the main thread, between bytecodes)."""
+        if self.first is not None:
+            self.later[signal.Signals(signum).name] += 1
+            return
+        self.first = signal.Signals(signum).name
+        raise KeyboardInterrupt(self.first)
+
+    def shield(self) -> None:
+        """From now on no signal interrupts: the stop has begun, whatever began it (an exception,
+        the end of the run). Call first thing in ``main``'s ``finally``."""
+        if self.first is None:
+            self.first = "(none: the run ended)"
+
+    def ignore_until_exit(self) -> None:
+        """Ignore the stop signals for the rest of the process (call last in ``main``): rclpy's
+        shutdown puts its saved handlers back (SIGTERM's default kills), and the interpreter's
+        finalisation restores the default of every Python handler, which would end a clean stop
+        with a signal's exit status (129 for SIGHUP)."""
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
+
+    def summary(self) -> str | None:
+        """A line about the signals that came during the stop, or None."""
+        if not self.later:
+            return None
+        names = ", ".join(f"{count} {name}" for name, count in sorted(self.later.items()))
+        return f"stop began with {self.first}; ignored during the safe stop: {names}"
+
+
+def install_stop_signals() -> StopSignals:
+    """Install :class:`StopSignals` for :data:`STOP_SIGNALS`. Call it before ``rclpy.init``:
+    rclpy's own SIGINT and SIGTERM handlers (they wake the executor and shut the context down)
+    then chain to this one.
+
+    Raises:
+        RuntimeError: rclpy's signal handlers are installed already (they would be replaced, and
+            the executor would not wake on a signal).
+    """
+    from rclpy.signals import SignalHandlerOptions, get_current_signal_handlers_options
+
+    if get_current_signal_handlers_options() != SignalHandlerOptions.NO:
+        raise RuntimeError("install_stop_signals() must come before rclpy.init()")
+    signals = StopSignals()
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signals.handle)
+    return signals
 
 
 # ---------------------------------------------------------------------- executors

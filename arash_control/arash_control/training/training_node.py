@@ -29,7 +29,7 @@ from rclpy.lifecycle import TransitionCallbackReturn
 
 from arash_driver import _native
 from arash_driver.driver_node import DriverNode, write_stats
-from arash_dynamics.ros_common import EXECUTOR_NAMES, make_executor, spin, stop_on_hangup_and_quit
+from arash_dynamics.ros_common import EXECUTOR_NAMES, install_stop_signals, make_executor, spin
 
 from ..console_node import build_console
 from ..controller_node import ControllerNode
@@ -121,8 +121,8 @@ def main(args: list[str] | None = None) -> int:
     local = [role for role in ROLES if role in options.consoles.split(",")]
     if not local:
         parser.error(f"--consoles must name trainer and/or trainee, got {options.consoles!r}")
+    stop_signals = install_stop_signals()  # before rclpy.init: its handlers chain to these
     rclpy.init(args=argv)
-    stop_on_hangup_and_quit()
     # Both here: the cores are linked directly; one here: its driver takes the peer over DDS.
     mailboxes = {role: _native.PeerMailbox() for role in ROLES} if len(local) == 2 else None
     drivers: dict[str, DriverNode] = {}
@@ -164,7 +164,9 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        # Torque off on both consoles first, whatever happened above.
+        # Torque off on both consoles first, whatever happened above (and no second signal
+        # cuts it short).
+        stop_signals.shield()
         for driver in drivers.values():
             driver.safe_stop()
         if coupling is not None:
@@ -192,11 +194,14 @@ def main(args: list[str] | None = None) -> int:
                     indent=1,
                 )
             )
+        if stop_signals.summary():
+            print(f"training_node: {stop_signals.summary()}", file=sys.stderr, flush=True)
         executor.shutdown(timeout_sec=1.0)
         for node in (coupling, *controllers.values(), *drivers.values()):
             if node is not None:
                 node.destroy_node()
         rclpy.try_shutdown()
+        stop_signals.ignore_until_exit()
     return 0
 
 

@@ -1,0 +1,226 @@
+"""Issue 26 item 11: no second signal cuts the safe stop short, in every process that owns motors.
+
+Real processes (the driver node; the console node, driver and in-core controller in one
+process; the training node, two consoles in one process) against real scripted boards over UDP
+(test/fixtures/scripted_board.py, lock-step). After the amplifiers are on, the first signal
+starts the stop and a storm of further signals (every 5 ms: SIGTERM and SIGINT after a SIGINT,
+as a supervisor escalates; or SIGHUP from the first) goes on until the process has exited. The
+verdicts are what the board saw and what the process left, not times: the last COMMAND at each
+board clears ENABLE with zero current (the driver sent it, the watchdog did not trip), the exit
+code is 0, the stats file is complete JSON, and the log says how many signals the stop ignored
+(so the storm really landed during it).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+
+import pytest
+import yaml
+from std_srvs.srv import Trigger
+
+from fixtures.driver import TEST_LINK_TIMEOUT, driver_cmd
+from fixtures.scripted_board import board, enable
+from support import managed, python_module_cmd, wait_for
+
+pytestmark = [
+    pytest.mark.ros,
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        "ROS_DOMAIN_ID" not in os.environ,
+        reason="DDS tests run through ros_ws/test.sh (own ROS_DOMAIN_ID)",
+    ),
+]
+
+STORM_INTERVAL = 0.005  # s between the signals of a storm (the reproduction's 5 ms)
+
+
+class Storm:
+    """Sends ``signals`` in turn to ``pid`` every STORM_INTERVAL until the process is gone."""
+
+    def __init__(self, pid: int, signals: tuple[signal.Signals, ...]):
+        self.pid = pid
+        self.signals = signals
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.wait(STORM_INTERVAL):
+            try:
+                os.kill(self.pid, self.signals[self.sent % len(self.signals)])
+            except ProcessLookupError:
+                return
+            self.sent += 1
+
+    def __enter__(self) -> "Storm":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+
+def with_options(cmd: list[str], *options: str) -> list[str]:
+    """``cmd`` with ``options`` put before its ``--ros-args``."""
+    at = cmd.index("--ros-args")
+    return cmd[:at] + list(options) + cmd[at:]
+
+
+def stop_in_a_storm(proc, first: signal.Signals, storm: tuple[signal.Signals, ...]) -> int:
+    """The first signal, then the storm until the process exited; the number of storm signals."""
+    proc.proc.send_signal(first)
+    with Storm(proc.pid, storm) as sent:
+        assert wait_for(lambda: not proc.alive(), 60), proc.output()
+    return sent.sent
+
+
+def check_the_stop(brd, mark: int, proc, stats_path, storm_sent: int) -> dict:
+    """The board's last COMMAND clears ENABLE, exit 0, the stats file is whole, and the log
+    counted signals ignored during the safe stop. Returns the stats."""
+    output = proc.output()
+    after = brd.commands_after(mark)
+    assert after, output
+    last = after[-1][1]
+    assert not last.enable and last.dac == (0, 0, 0), (last, output)
+    assert not brd.tripped and not brd.watchdog_trip_ticks, (
+        "the watchdog, not the driver, stopped it"
+    )
+    assert proc.proc.returncode == 0, output
+    for sign in ("Fatal Python error", "terminate called", "Traceback"):
+        assert sign not in output, output
+    assert storm_sent > 0
+    assert "ignored during the safe stop" in output, output
+    return json.loads(stats_path.read_text())
+
+
+@pytest.mark.parametrize(
+    "first, storm",
+    [
+        # a supervisor's escalation, over and over: SIGTERM (and SIGINT) during the SIGINT stop
+        (signal.SIGINT, (signal.SIGTERM, signal.SIGINT)),
+        # repeated SIGHUP every 5 ms (exit 129, no stats file, before)
+        (signal.SIGHUP, (signal.SIGHUP,)),
+    ],
+    ids=["sigint-then-sigterm", "sighup"],
+)
+def test_a_signal_storm_never_cuts_the_drivers_safe_stop_short(probe, tmp_path, first, storm):
+    stats_path = tmp_path / "stats.json"
+    with board(lockstep=True) as brd:
+        cmd = with_options(driver_cmd(brd.port, "lockstep:=true"), "--stats-out", str(stats_path))
+        with managed(cmd, tmp_path / "driver.log") as proc:
+            brd.start()
+            enable(probe, brd)
+            mark = len(brd.commands)
+            sent = stop_in_a_storm(proc, first, storm)
+            assert wait_for(lambda: not brd.enabled, 5)
+            stats = check_the_stop(brd, mark, proc, stats_path, sent)
+    assert stats["driver"]["commands_sent"]
+
+
+def test_a_signal_storm_never_cuts_the_console_nodes_safe_stop_short(probe, tmp_path):
+    """The combined arrangement: driver and in-core controller (gravity) in one process."""
+    stats_path = tmp_path / "stats.json"
+    with board(lockstep=True) as brd:
+        params = tmp_path / "params.yaml"
+        params.write_text(
+            yaml.safe_dump(
+                {
+                    "/arash/driver": {
+                        "ros__parameters": {
+                            "board_port": brd.port,
+                            "lockstep": True,
+                            "link_timeout": TEST_LINK_TIMEOUT,
+                        }
+                    },
+                    "/arash/controller": {"ros__parameters": {"mode": "gravity"}},
+                }
+            )
+        )
+        cmd = python_module_cmd(
+            "arash_control.console_node",
+            "--stats-out",
+            str(stats_path),
+            "--ros-args",
+            "-r",
+            "__ns:=/arash",
+            "--params-file",
+            str(params),
+        )
+        with managed(cmd, tmp_path / "console.log") as proc:
+            brd.start()
+            enable(probe, brd, timeout=60.0)
+            mark = len(brd.commands)
+            sent = stop_in_a_storm(proc, signal.SIGINT, (signal.SIGTERM, signal.SIGINT))
+            assert wait_for(lambda: not brd.enabled, 5)
+            stats = check_the_stop(brd, mark, proc, stats_path, sent)
+    assert stats["driver"]["commands_sent"].get("control", 0) > 0  # the in-core controller ran
+
+
+def test_a_signal_storm_never_cuts_the_training_nodes_safe_stop_short(probe, tmp_path):
+    """Two consoles in one process (cores linked): both boards see ENABLE clear last."""
+    stats_dir = tmp_path / "stats"
+    roles = ("trainer", "trainee")
+    with board(lockstep=True) as trainer, board(lockstep=True) as trainee:
+        boards = dict(zip(roles, (trainer, trainee)))
+        content = {}
+        for role, brd in boards.items():
+            content[f"/{role}/driver"] = {
+                "ros__parameters": {
+                    "board_port": brd.port,
+                    "lockstep": True,
+                    "link_timeout": TEST_LINK_TIMEOUT,
+                }
+            }
+            content[f"/{role}/controller"] = {
+                "ros__parameters": {"mode": "couple", "coupling_role": role}
+            }
+        params = tmp_path / "params.yaml"
+        params.write_text(yaml.safe_dump(content))
+        cmd = python_module_cmd(
+            "arash_control.training.training_node",
+            "--stats-dir",
+            str(stats_dir),
+            "--ros-args",
+            "--params-file",
+            str(params),
+        )
+        clients = {role: probe.node.create_client(Trigger, f"/{role}/enable") for role in roles}
+
+        def call_enable(role: str) -> bool:
+            client = clients[role]
+            if not client.wait_for_service(timeout_sec=1.0):
+                return False
+            future = client.call_async(Trigger.Request())
+            if not wait_for(future.done, 5.0):
+                client.remove_pending_request(future)
+                return False
+            return future.result().success
+
+        with managed(cmd, tmp_path / "training.log") as proc:
+            for role, brd in boards.items():
+                brd.start()
+            for role, brd in boards.items():
+                assert wait_for(lambda: call_enable(role), 60, poll=0.2), proc.output()
+                assert wait_for(lambda: brd.enabled, 20), proc.output()
+            marks = {role: len(brd.commands) for role, brd in boards.items()}
+            proc.proc.send_signal(signal.SIGINT)
+            with Storm(proc.pid, (signal.SIGTERM, signal.SIGINT)) as storm:
+                assert wait_for(lambda: not proc.alive(), 60), proc.output()
+            for role, brd in boards.items():
+                assert wait_for(lambda: not brd.enabled, 5), role
+            for role, brd in boards.items():
+                after = brd.commands_after(marks[role])
+                assert after and not after[-1][1].enable and after[-1][1].dac == (0, 0, 0), role
+                assert not brd.tripped and not brd.watchdog_trip_ticks, role
+            output = proc.output()
+    assert proc.proc.returncode == 0, output
+    for sign in ("Fatal Python error", "terminate called", "Traceback"):
+        assert sign not in output, output
+    assert storm.sent > 0 and "ignored during the safe stop" in output, output
+    for role in roles:
+        assert json.loads((stats_dir / f"{role}_stats.json").read_text())["driver"]

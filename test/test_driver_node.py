@@ -14,7 +14,6 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import threading
 import time
 from pathlib import Path
 
@@ -32,6 +31,7 @@ from arash_driver.protocol import State, encode_state
 from arash_dynamics.ros_common import make_joint_state, stamp_to_ns
 from fixtures.driver import DRIVE, JPC, NS, TEST_LINK_TIMEOUT, driver_cmd
 from fixtures.probe import DEEP_QOS, wait_state
+from fixtures.ros_node import Spinner
 from fixtures.scripted_board import Board, board, enable, rest_counts, seq_counts, seq_of_position
 from support import managed, wait_for
 
@@ -475,23 +475,65 @@ def test_buttons_on_change(probe, tmp_path):
             )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
-    "param, words",
+    "params, words",
     [
-        ("effort_limit:=[1.0, 0.5, 5.0]", ("effort_limit", "exceeds the rated")),
+        (("effort_limit:=[1.0, 0.5, 5.0]",), ("parameter effort_limit", "exceeds", "rated")),
         # issue 11: a calibration override raised the force (5 N asked, 76 N on the d axis)
         (
-            "torque_constant:=[0.0255, 0.0255, 0.00125]",
+            ("torque_constant:=[0.0255, 0.0255, 0.00125]",),
             ("torque_constant", "the calibration is the console's"),
+        ),
+        # issue 26 item 7: parameters that blind a guard
+        (("period:=0.004",), ("parameter period", "protocol.md")),
+        (("velocity_filter_frequency:=[0.01, 0.01, 0.01]",), ("velocity_filter_frequency",)),
+        (("link_timeout:=1000000000.0",), ("parameter link_timeout",)),
+        (("stamp_history:=1048576",), ("parameter stamp_history",)),
+        (("local_host:=0.0.0.0",), ("parameter local_host", "unspecified")),
+        (("board_host:=255.255.255.255",), ("parameter board_host", "broadcast")),
+        (("encoder_scale:=4", "board_host:=192.0.2.1"), ("parameter encoder_scale", "loopback")),
+    ],
+)
+def test_bad_parameter_refuses_to_start(tmp_path, params, words):
+    """A real driver process refuses to configure (exit code 1), naming the parameter."""
+    with managed(driver_cmd(7701, *params), tmp_path / "driver.log") as proc:
+        assert wait_for(lambda: not proc.alive(), 60)
+        output = proc.output()
+    assert proc.proc.returncode == 1, output
+    assert all(word in output for word in words), output
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "old, new, key",
+    [
+        ("effort: [0.5, 0.5, 5.0]", "effort: [5.0, 5.0, 50.0]", "limits.effort"),
+        (
+            "full_scale_current: [4.0, 4.0, 2.0]",
+            "full_scale_current: [0.4, 0.4, 0.2]",
+            "calibration.full_scale_current",
         ),
     ],
 )
-def test_bad_parameter_refuses_to_start(tmp_path, param, words):
-    with managed(driver_cmd(7701, param), tmp_path / "driver.log") as proc:
+def test_a_console_yaml_past_the_spec_refuses_to_start(tmp_path, old, new, key):
+    """issue 26 item 7: console.yaml raised past console.md's rating, or a calibration that
+    lets "5 N" become 50 N at the board: the real driver process exits, naming the key."""
+    import shutil
+
+    from arash_dynamics.config import config_dir
+
+    folder = tmp_path / "config"
+    shutil.copytree(config_dir(), folder)
+    text = (folder / "console.yaml").read_text()
+    assert text.count(old) == 1, old
+    (folder / "console.yaml").write_text(text.replace(old, new))
+    env = {"ARASH_CONFIG_DIR": str(folder)}
+    with managed(driver_cmd(7701), tmp_path / "driver.log", env=env) as proc:
         assert wait_for(lambda: not proc.alive(), 60)
         output = proc.output()
-    assert proc.proc.returncode != 0
-    assert all(word in output for word in words), output
+    assert proc.proc.returncode == 1, output
+    assert key in output and "docs/spec/console.md" in output, output
 
 
 def test_in_core_controller(probe, tmp_path):
@@ -526,14 +568,14 @@ def test_in_core_controller(probe, tmp_path):
         )
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        thread = threading.Thread(target=executor.spin, daemon=True)
+        spinner = Spinner(executor)
         servo: list[JointState] = []
         probe.node.create_subscription(JointState, f"{NS}/servo_jf", servo.append, DEEP_QOS)
         try:
             node.attach_controller(controller.core_arguments)
             assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
             assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
-            thread.start()
+            spinner.start()
             brd.start()
             enable(probe, brd)
             mark = len(brd.commands)
@@ -545,10 +587,11 @@ def test_in_core_controller(probe, tmp_path):
             stats = node.core.stats()
         finally:
             node.safe_stop()
-            executor.shutdown(timeout_sec=10.0)
-            thread.join(10.0)
-            node.destroy_node()
-            rclpy.try_shutdown(context=context)
+            try:
+                spinner.stop()
+            finally:
+                node.destroy_node()
+                rclpy.try_shutdown(context=context)
     # after the 0.2 s fade-in: the model's gravity at the centre of the resting counts
     # (control.yaml position_estimate), on every STATE
     rest = (np.array(rest_counts(0)) + 0.5) * JPC

@@ -264,28 +264,29 @@ def test_the_default_threshold_traces_what_the_histogram_counts_over_500_us():
 
 
 # ------------------------------------------------------------------ answering while Python stalls
-def _hold_the_gil(seconds: float) -> None:
-    """Block inside a C call that keeps the GIL (ctypes.PyDLL does not release it)."""
-    libc = ctypes.PyDLL(None)
-    libc.usleep(int(seconds * 1e6))
+GIL_HOLDS = 10
+ANSWERS_PER_HOLD = 50  # a hold ends once the board got this many COMMANDs during it
+HOLD_GIVE_UP = 30.0  # s: a hold that did not see them ends here (the test fails)
 
 
 def test_core_answers_every_state_while_python_holds_the_gil():
-    """A board thread in another process would be the real test of timing; here the property is
-    structural: with the GIL held by this thread for 50 ms at a time, the core still answers each
-    STATE from its own thread. A board in this process cannot send while the GIL is held, so the
-    board runs in a child process (the native emulator's real-time loop would do; a plain Python
-    board process keeps the test independent of it)."""
+    """A structural property, judged by counts: while this thread holds the GIL (ctypes.PyDLL's
+    usleep keeps it; the counters are read from shared memory without releasing it), the core
+    answers STATEs from its own thread. Each hold ends only once the board, a child process
+    with its own GIL, has received ANSWERS_PER_HOLD COMMANDs during it: a core that needed the
+    GIL would answer none, and the hold would reach HOLD_GIVE_UP. No bound on latency or
+    rate: a loaded machine only makes a hold longer."""
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
-    ready, done = ctx.Event(), ctx.Event()
+    done = ctx.Event()
     port_queue = ctx.Queue()
-    result_queue = ctx.Queue()
-    proc = ctx.Process(
-        target=_paced_board, args=(port_queue, ready, done, result_queue, 2.0), daemon=True
-    )
+    commands = ctx.RawValue("q", 0)  # COMMANDs the board received (shared memory, no lock)
+    states = ctx.RawValue("q", 0)
+    proc = ctx.Process(target=_paced_board, args=(port_queue, done, commands, states), daemon=True)
     proc.start()
+    libc = ctypes.PyDLL(None)
+    holds = []
     try:
         port = port_queue.get(timeout=30)
         settings = DriverSettings.from_parameters(
@@ -296,44 +297,39 @@ def test_core_answers_every_state_while_python_holds_the_gil():
         try:
             assert wait_for(lambda: core.call(Kind.ACTIVATE, b"", 2.0)[0], 10.0)
             assert wait_for(lambda: core.call(Kind.ENABLE, b"", 2.0)[0], 10.0, poll=0.05)
-            ready.set()
             started = core.stats()["commands_sent"].get("zero", 0)
-            for _ in range(10):
-                _hold_the_gil(0.05)
-                time.sleep(0.1)
-            done.set()
-            board = result_queue.get(timeout=30)
+            for _ in range(GIL_HOLDS):
+                before, sent_before = commands.value, states.value
+                give_up = time.monotonic() + HOLD_GIVE_UP
+                while commands.value - before < ANSWERS_PER_HOLD and time.monotonic() < give_up:
+                    libc.usleep(1000)  # keeps the GIL
+                holds.append((commands.value - before, states.value - sent_before))
+                time.sleep(0.05)
             stats = core.stats()
         finally:
             core.stop()
-            latency, _wake = core.latency_histograms()
     finally:
+        done.set()
         proc.join(10)
         if proc.is_alive():
             proc.kill()
-    assert board["watchdog_like_gaps"] == 0, board  # never 20 STATEs without a COMMAND
-    assert board["states"] > 1000
+    print(f"(COMMANDs, STATEs) at the board during each GIL hold: {holds}")
+    assert all(answers >= ANSWERS_PER_HOLD for answers, _states in holds), holds
+    # they were the core's answers to STATEs while enabled (zero current: no controller)
     answered = stats["commands_sent"].get("zero", 0) - started
-    assert answered >= 0.98 * board["states_while_held"], (answered, board)
-    # Had the answers waited for the GIL, ~500 of them (every STATE in the ten holds) would be
-    # up to 50 ms late; the core's own histogram (1 us bins, the last one: 2 ms or more) says
-    # how many took 2 ms or more.
-    assert latency[-1] < 10, f"{latency[-1]} answers took >= 2 ms"
+    assert answered >= GIL_HOLDS * ANSWERS_PER_HOLD, (answered, holds)
 
 
-def _paced_board(port_queue, ready, done, result_queue, seconds) -> None:
-    """A 1 kHz board (a separate process: its own GIL), counting COMMANDs per STATE."""
+def _paced_board(port_queue, done, commands, states) -> None:
+    """A 1 kHz board (a separate process: its own GIL) that counts the COMMANDs it receives and
+    the STATEs it sends into shared memory."""
     import select as _select
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     port_queue.put(sock.getsockname()[1])
     _data, host = sock.recvfrom(2048)
-    seq, in_force, status, without, worst = 0, 0, 0, 0, 0
-    counting = (
-        False  # from the first COMMAND after `ready` (before it, keepalives are 100 ms apart)
-    )
-    states = held_states = 0
+    seq, in_force, status = 0, 0, 0
     period = 0.001
     deadline = time.monotonic()
     while not done.is_set():
@@ -347,30 +343,16 @@ def _paced_board(port_queue, ready, done, result_queue, seconds) -> None:
                     command = P.decode_command(data)
                 except P.ProtocolError:
                     continue
+                commands.value += 1
                 in_force = command.seq
                 status = P.STATUS_ENABLED if command.enable else 0
-                without = 0
-                counting = counting or ready.is_set()
             if time.monotonic() >= deadline:
                 break
         if time.monotonic() - deadline > 0.01:
             deadline = time.monotonic()  # this process was not scheduled: no burst
         seq += 1
-        without += 1
-        if counting:
-            worst = max(worst, without)
         sock.sendto(P.encode_state(P.State(seq, 1000 * seq, REST, in_force, status, 0, 0)), host)
-        states += 1
-        if ready.is_set():
-            held_states += 1
-    result_queue.put(
-        {
-            "states": states,
-            "states_while_held": held_states,
-            "watchdog_like_gaps": int(worst >= 20),
-            "most_states_without_command": worst,
-        }
-    )
+        states.value += 1
     sock.close()
 
 

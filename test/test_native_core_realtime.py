@@ -81,7 +81,13 @@ SCENARIO = textwrap.dedent(r"""
     core.start()
     assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
     assert wait(lambda: core.call(Kind.ENABLE, b"", 2.0)[0])
-    time.sleep(0.5)
+
+    def run_states(count):
+        # count STATEs, not seconds: a loaded machine runs each phase as long as it needs
+        mark = core.stats()["states"]
+        assert wait(lambda: core.stats()["states"] >= mark + count, 120.0), (mark, count)
+
+    run_states(500)
     steps = [control.Request.set_mode(native_mode("track")),
              control.Request.set_gains(native_gains(face.check_law("slotine_li", "tuned"))),
              control.Request.set_trajectory(native_trajectory(face.prepare_trajectory("excitation"))),
@@ -95,14 +101,14 @@ SCENARIO = textwrap.dedent(r"""
         replies.append(core.control(request, True, 2.0))
         for _ in range(20):
             core.submit_follow((0.01, 0.27, 0.001), (0.0, 0.0, 0.0))
-        time.sleep(0.3)
+        run_states(300)
         core.take_samples(ring, 1 << 16, 0.0)
     core.call(Kind.DISABLE, b"", 2.0)
-    board.estop = True; time.sleep(0.2); board.estop = False; time.sleep(0.1)
+    board.estop = True; run_states(200); board.estop = False; run_states(100)
     core.call(Kind.RESET_FAULT, b"", 2.0)
     core.call(Kind.DEACTIVATE, b"", 2.0)
     core.call(Kind.ACTIVATE, b"", 2.0)
-    time.sleep(0.2)
+    run_states(200)
     out["in_core"] = {"allocations": core.loop_allocations, "states": core.stats()["states"],
                       "control": core.stats()["commands_sent"].get("control", 0), "replies": replies}
     core.stop(); board.stop = True; board.join()
@@ -114,9 +120,10 @@ SCENARIO = textwrap.dedent(r"""
     core.start()
     assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
     assert wait(lambda: core.call(Kind.ENABLE, b"", 2.0)[0])
-    end = time.monotonic() + 2.0
+    start = core.stats()["states"]
+    give_up = time.monotonic() + 120.0
     k = 0
-    while time.monotonic() < end:
+    while core.stats()["states"] < start + 2000 and time.monotonic() < give_up:  # STATEs, not seconds
         batch = core.take_samples(ring, 1024, 0.01)
         if len(batch):
             k += 1

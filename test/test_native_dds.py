@@ -3,18 +3,16 @@ controller_loop.cpp).
 
 - The native JointState decoder against rclpy's serializer and parse_joint_state (the oracle):
   seeded random messages, valid and malformed, give the same verdict, reason and values.
-- The controller node's native loop over real DDS answers every measured_js while Python in its
-  process holds the GIL for 50 ms at a time (the rclpy-executor path answers none of those:
-  the test shows the difference, so it can fail).
+- The controller node's native loop over real DDS answers measured_js while Python in its
+  process holds the GIL (the rclpy-executor path answers none meanwhile: the test shows the
+  difference, so it can fail); each hold ends on a count of answers or samples, not a time.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
-import threading
 import time
 
 import numpy as np
@@ -30,6 +28,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from arash_driver import _native  # noqa: E402
 from arash_dynamics.ros_common import JointStateError, parse_joint_state  # noqa: E402
+from fixtures.ros_node import Spinner  # noqa: E402
 from support import REPO, managed, wait_for  # noqa: E402
 
 NAMES = ("phi", "psi", "d")
@@ -103,25 +102,40 @@ def test_native_decoder_refuses_undecodable_bytes():
 
 # ------------------------------------------------------------------------------ over DDS
 NS = "/gilprobe"
-HOLDS = 12  # GIL holds of HOLD_S each, one every 150 ms
-HOLD_S = 0.05
-EDGE_NS = 5_000_000  # the first and last 5 ms of a hold are not counted (thread hand-over)
+HOLDS = 5  # GIL holds, each ended by a count (below), not by a time
+ANSWERS_PER_HOLD = (
+    20  # native loop: a hold ends once this many samples sent during it got an answer
+)
+SAMPLES_PER_HOLD = 300  # rclpy path: a hold ends once the probe has sent this many samples
+HOLD_GIVE_UP = 30.0  # s: a hold that reached neither count ends here (a failure of the test)
 
 
-def hold_the_gil(seconds: float) -> None:
-    """Pure-Python work: with one other Python thread wanting it, CPython hands the GIL over
-    every switch interval, so a sole thread in a tight loop keeps it; set a long interval."""
-    end = time.perf_counter() + seconds
+def hold_the_gil_until(done, give_up_s: float) -> bool:
+    """Pure-Python work until ``done()`` (itself pure Python: it reads the probe's shared counters,
+    which releases nothing) or ``give_up_s``. With a switch interval longer than the hold, a sole
+    thread in a tight loop keeps the GIL: no other Python thread of this process runs meanwhile.
+    Returns whether ``done()`` ended it."""
+    end = time.perf_counter() + give_up_s
     while time.perf_counter() < end:
-        pass
+        if done():
+            return True
+    return False
 
 
-def answered_inside_holds(engine_params: list, tmp_path) -> tuple[float, int, float]:
-    """(fraction of the samples sent inside the GIL holds that got a servo_jf, how many such
-    samples, fraction answered overall)."""
+def answers_during_holds(engine_params: list, tmp_path) -> list[tuple[int, int, bool]]:
+    """Per GIL hold: (answers received for samples sent during the hold, samples sent during
+    it, whether the hold ended by its count). A hold of the native loop ends after
+    ANSWERS_PER_HOLD answers, one of the rclpy path after SAMPLES_PER_HOLD samples sent: the
+    verdict is counts, whatever the machine's speed."""
     from arash_control.controller_node import ControllerNode
 
+    import dds_probe  # test/dds_probe.py (test/ is on sys.path: conftest.py)
+
+    native = not engine_params
     tmp_path.mkdir(parents=True, exist_ok=True)
+    counters_path = str(tmp_path / "counters")
+    dds_probe.Counters.create(counters_path)
+    counters = dds_probe.Counters(counters_path)
     context = Context()
     rclpy.init(context=context)
     node = ControllerNode(
@@ -131,9 +145,8 @@ def answered_inside_holds(engine_params: list, tmp_path) -> tuple[float, int, fl
     )
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    holds: list[tuple[int, int]] = []
+    spinner = Spinner(executor).start()
+    holds: list[tuple[int, int, bool]] = []
     old_interval = sys.getswitchinterval()
     try:
         cmd = [
@@ -142,37 +155,42 @@ def answered_inside_holds(engine_params: list, tmp_path) -> tuple[float, int, fl
             str(REPO / "test" / "dds_probe.py"),
             "--ns",
             NS,
-            "--samples",
-            "2500",
+            "--counters",
+            counters_path,
         ]
         with managed(cmd, tmp_path / "probe.log") as probe:
             assert wait_for(lambda: '"ready"' in probe.output(), 60.0), probe.output()
-            time.sleep(0.3)  # the probe is publishing now
-            sys.setswitchinterval(1.0)  # the executor thread must not take the GIL mid-hold
+            # the loop answers (this process is not holding the GIL yet)
+            counters.set("mark", 0)
+            assert wait_for(lambda: counters.get("answered") >= 10, 60.0), probe.output()
+            sys.setswitchinterval(HOLD_GIVE_UP + 10.0)  # no hand-over of the GIL mid-hold
             for _ in range(HOLDS):
-                start = time.time_ns()
-                hold_the_gil(HOLD_S)
-                holds.append((start, time.time_ns()))
-                time.sleep(0.1)
+                first = counters.get("sent") + 1  # samples published from now on
+                counters.set("mark", first)
+                before = counters.get("answered")
+                if native:
+                    done = lambda: counters.get("answered") - before >= ANSWERS_PER_HOLD  # noqa: E731
+                else:
+                    done = lambda: counters.get("sent") - first >= SAMPLES_PER_HOLD  # noqa: E731
+                ended = hold_the_gil_until(done, HOLD_GIVE_UP)
+                holds.append(
+                    (counters.get("answered") - before, counters.get("sent") - first, ended)
+                )
+                sys.setswitchinterval(old_interval)
+                time.sleep(0.1)  # the executor catches up between holds
+                sys.setswitchinterval(HOLD_GIVE_UP + 10.0)
             sys.setswitchinterval(old_interval)
-            assert wait_for(lambda: '"sent"' in probe.output() or not probe.alive(), 60.0), (
-                probe.output()
-            )
-            line = [text for text in probe.output().splitlines() if text.startswith('{"sent"')]
-            assert line, probe.output()
-            result = json.loads(line[0])
+            counters.set("stop", 1)
+            assert wait_for(lambda: not probe.alive(), 60.0), probe.output()
     finally:
         sys.setswitchinterval(old_interval)
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-    sent = np.array(result["sent"], dtype=np.int64)
-    answered = set(result["answered"])
-    inside = np.zeros(sent.size, dtype=bool)
-    for start, end in holds:
-        inside |= (sent >= start + EDGE_NS) & (sent <= end - EDGE_NS)
-    got = np.array([int(s) in answered for s in sent])
-    return float(got[inside].mean()), int(inside.sum()), float(got.mean())
+        counters.close()
+        try:
+            spinner.stop()
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown(context=context)
+    return holds
 
 
 @pytest.mark.ros
@@ -181,16 +199,21 @@ def answered_inside_holds(engine_params: list, tmp_path) -> tuple[float, int, fl
     reason="DDS tests run through ros_ws/test.sh (own ROS_DOMAIN_ID)",
 )
 def test_the_native_loop_answers_while_python_holds_the_gil(tmp_path):
-    native_inside, count, native_all = answered_inside_holds([], tmp_path / "native")
-    executor_inside, _, executor_all = answered_inside_holds(
-        [Parameter("native_loop", value=False)], tmp_path / "rclpy"
-    )
+    """While a thread of the controller's process holds the GIL, the native loop goes on
+    answering (every hold ends on ANSWERS_PER_HOLD answers to samples sent during it), and the
+    rclpy executor's path answers none (SAMPLES_PER_HOLD samples sent, no answer): the test
+    tells the two apart by counts, so it fails if the native loop needed the GIL, on a machine
+    of any speed."""
+    native = answers_during_holds([], tmp_path / "native")
+    executor = answers_during_holds([Parameter("native_loop", value=False)], tmp_path / "rclpy")
     print(
-        f"answered inside {HOLDS} GIL holds of {HOLD_S * 1e3:.0f} ms ({count} samples): native loop "
-        f"{native_inside:.1%}, rclpy executor {executor_inside:.1%}; overall {native_all:.1%} / {executor_all:.1%}"
+        f"per GIL hold (answers, samples sent, ended by its count): native {native}, rclpy {executor}"
     )
-    assert count > HOLDS * 20
-    assert executor_inside < 0.5, (
+    # rclpy: with the GIL held nothing is computed; at most one answer to a sample from before
+    # the hold may be counted (the probe read the previous mark just before it moved)
+    assert all(ended and answers <= 1 for answers, _sent, ended in executor), (
         "the rclpy path answered through the GIL holds: the test would not show a difference"
     )
-    assert native_inside >= 0.8
+    assert all(ended and answers >= ANSWERS_PER_HOLD for answers, _sent, ended in native), (
+        "the native loop stopped answering while Python held the GIL"
+    )

@@ -1,9 +1,16 @@
 #!/usr/bin/env bash
 # The lint gate, then the whole test suite (sets up .venv first if needed). Extra arguments go to pytest,
 # e.g. ros_ws/test.sh -k protocol -x
+#   ros_ws/test.sh --fast [pytest args]   the fast tier: every test not marked `slow` (the pure and
+#                                         lock-step ones), under 2 minutes; the full suite is the CI gate
 # Each run gets its own ROS_DOMAIN_ID and localhost-only discovery, so parallel runs on one
 # machine do not talk to each other.
 set -euo pipefail
+tier=()
+if [[ "${1:-}" == "--fast" ]]; then
+  shift
+  tier=(-m "not slow")
+fi
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$repo/ros_ws/setup.sh"
 # shellcheck source=ros_ws/env.sh
@@ -22,7 +29,7 @@ if ! ruff check --quiet . || ! ruff format --check --quiet .; then
   exit 1
 fi
 set +e
-python -m pytest test "$@"
+python -m pytest test ${tier[@]+"${tier[@]}"} "$@"
 status=$?
 set -e
 if [[ $status -eq 5 ]]; then

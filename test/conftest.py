@@ -21,4 +21,7 @@ def pytest_configure(config):
     config.addinivalue_line(
         "markers", "ros: uses real DDS (rclpy) with the run's own ROS_DOMAIN_ID"
     )
-    config.addinivalue_line("markers", "slow: takes more than a few seconds")
+    config.addinivalue_line(
+        "markers",
+        "slow: real time, real processes or more than a few seconds; left out of ros_ws/test.sh --fast",
+    )

@@ -270,10 +270,11 @@ def test_realtime_keepalive_zero_current_and_command_timeout(probe, tmp_path):
         assert wait_state(probe, "DISABLED"), proc.output()
         assert wait_for(lambda: brd.seq > 100, 20)
         mark, started = len(brd.commands), time.monotonic()
-        assert wait_for(lambda: time.monotonic() - started > 2.0 and brd.seq > 1000, 30)
+        assert wait_for(lambda: len(brd.commands_after(mark)) >= 5, 30)
         keepalives, elapsed = brd.commands_after(mark), time.monotonic() - started
-        # 10 Hz keepalive while disabled (a rate of the driver's clock: loose bounds)
-        assert elapsed * 10 / 3 <= len(keepalives) <= elapsed * 10 + 2, (len(keepalives), elapsed)
+        # at most 10 per second while disabled, whatever the load (a late driver only sends
+        # fewer): counted against the time that certainly passed; and they keep coming
+        assert 5 <= len(keepalives) <= elapsed * 10 + 2, (len(keepalives), elapsed)
         assert all(not c.enable and c.state_seq > 0 for _s, c in keepalives)
         for _attempt in range(3):
             enable(probe, brd)

@@ -24,6 +24,7 @@ import sys
 import time
 from datetime import datetime
 from pathlib import Path
+from typing import Callable
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -167,6 +168,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="stop after this many seconds of enabled running",
+    )
+    parser.add_argument(
+        "--states",
+        type=int,
+        default=None,
+        metavar="N",
+        help="stop once the driver has taken N STATEs (its /diagnostics): a lock-step run's "
+        "length in board ticks, whatever the machine's speed",
     )
     parser.add_argument(
         "--run-dir", type=Path, default=None, help="run folder (default runs/<date>_<ns>)"
@@ -428,13 +437,24 @@ class ConsoleLaunch(Launch):
             self,
             lambda elapsed: monitor.progress_line(elapsed, self.args.duration),
             self.args.duration,
+            states=self.args.states,
+            states_taken=lambda: int(monitor.diagnostics.get("states", 0) or 0),
         )
 
 
-def watch(sup: Supervisor, launch, progress, duration: float | None) -> int:
-    """Until ``launch.stop_reason`` is set (a signal, the ``duration`` [s], a critical process
-    that died): every dead process reported, ``progress(elapsed)`` once a second. 1 if a
-    critical process died, else 0."""
+def watch(
+    sup: Supervisor,
+    launch,
+    progress,
+    duration: float | None,
+    *,
+    states: int | None = None,
+    states_taken: Callable[[], int] = lambda: 0,
+) -> int:
+    """Until ``launch.stop_reason`` is set (a signal, the ``duration`` [s], ``states`` STATEs
+    taken by the driver as ``states_taken()`` reports them, a critical process that died): every
+    dead process reported, ``progress(elapsed)`` once a second. 1 if a critical process died,
+    else 0."""
     started = time.monotonic()
     next_progress = started
     code = 0
@@ -453,6 +473,8 @@ def watch(sup: Supervisor, launch, progress, duration: float | None) -> int:
             next_progress = now + 1.0
         if duration is not None and now - started >= duration:
             launch.request_stop(f"duration {duration:g} s reached")
+        if states is not None and states_taken() >= states:
+            launch.request_stop(f"{states} STATEs taken")
     sup.say(f"stopping: {launch.stop_reason}")
     return code
 

@@ -94,6 +94,7 @@ def _stamp_ns(msg) -> int:
 
 @pytest.mark.ros
 @pytest.mark.parametrize("order", ["header", "receive"])
+@pytest.mark.slow
 def test_order_remap_and_topic_filter(tmp_path, ros_node, order):
     node, executor = ros_node
     ns = _ns(order)
@@ -142,6 +143,7 @@ def test_order_remap_and_topic_filter(tmp_path, ros_node, order):
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_latched_topics_stay_latched_and_loop_repeats(tmp_path, ros_node):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
@@ -196,6 +198,7 @@ def test_latched_topics_stay_latched_and_loop_repeats(tmp_path, ros_node):
     assert "skipped 0 messages" in out
 
 
+@pytest.mark.slow
 def test_bad_arguments_are_clear_errors(tmp_path):
     bag = tmp_path / "bag"
     build_bag(bag, "/p")

@@ -78,6 +78,7 @@ def publisher_cmd(ns: str, *, count: int, topics: int = 3, rate: float = 1000.0)
     )
 
 
+@pytest.mark.slow
 def test_three_1khz_topics_every_message_in_the_bag(tmp_path):
     ns = unique_ns("load")
     bag = tmp_path / "load"
@@ -128,6 +129,7 @@ def test_three_1khz_topics_every_message_in_the_bag(tmp_path):
     assert "received 3000, written 3000" in log(recorder)
 
 
+@pytest.mark.slow
 def test_qos_follows_the_publishers_and_is_rechecked(tmp_path, ros_node):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
@@ -213,6 +215,7 @@ def test_qos_follows_the_publishers_and_is_rechecked(tmp_path, ros_node):
     )
 
 
+@pytest.mark.slow
 def test_controller_configuration_in_custom_data_and_on_its_topic(tmp_path, ros_node):
     import rclpy
     from rclpy.node import Node
@@ -269,6 +272,7 @@ def test_controller_configuration_in_custom_data_and_on_its_topic(tmp_path, ros_
     assert info.topics[f"{ns}/controller_config"].msgtype == "std_msgs/msg/String"
 
 
+@pytest.mark.slow
 def test_sigterm_closes_the_bag(tmp_path):
     ns = unique_ns("term")
     bag = tmp_path / "term"
@@ -284,6 +288,7 @@ def test_sigterm_closes_the_bag(tmp_path):
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@pytest.mark.slow
 def test_sigkill_loses_at_most_the_last_second_and_recovers(tmp_path, storage):
     ns = unique_ns(f"kill_{storage}")
     bag = tmp_path / "killed"
@@ -329,6 +334,7 @@ def test_sigkill_loses_at_most_the_last_second_and_recovers(tmp_path, storage):
     assert (bag / f"killed.{'mcap' if storage == 'mcap' else 'db3'}.orig").is_file()
 
 
+@pytest.mark.slow
 def test_unwritable_output_is_a_clear_error(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
@@ -353,6 +359,7 @@ def test_unwritable_output_is_a_clear_error(tmp_path):
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+@pytest.mark.slow
 def test_read_only_folder_is_a_clear_error(tmp_path):
     folder = tmp_path / "ro"
     folder.mkdir()
@@ -365,6 +372,7 @@ def test_read_only_folder_is_a_clear_error(tmp_path):
     assert process.proc.returncode == 2 and "permission denied" in log(process).lower()
 
 
+@pytest.mark.slow
 def test_injected_disk_full_stops_the_recorder_and_keeps_what_was_written(tmp_path):
     ns = unique_ns("enospc")
     bag = tmp_path / "full"
@@ -384,6 +392,7 @@ def test_injected_disk_full_stops_the_recorder_and_keeps_what_was_written(tmp_pa
     assert sorted(numbers_per_topic(bag, topics)[topics[0]]) == list(range(700))
 
 
+@pytest.mark.slow
 def test_real_write_error_file_size_limit_then_recover(tmp_path):
     """A real failing write without root: RLIMIT_FSIZE makes write(2) fail with EFBIG (CPython
     ignores SIGXFSZ), as a full disk makes it fail with ENOSPC."""

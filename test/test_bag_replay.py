@@ -66,6 +66,7 @@ def _fixture_or_skip() -> Path:
 
 
 @pytest.mark.parametrize("which", ["fixture", "written_here"])
+@pytest.mark.slow
 def test_rosbags_and_an_independent_mcap_reader_agree(tmp_path, which):
     if which == "fixture":
         bag = _fixture_or_skip()
@@ -329,6 +330,7 @@ def test_controller_rebuilt_from_the_bag_reproduces_servo_jf_in_lock_step(tmp_pa
     assert math.isfinite(worst)
 
 
+@pytest.mark.slow
 def test_report_of_the_fixture(tmp_path):
     from arash_control.session.session_report import write_report
 

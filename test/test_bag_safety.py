@@ -166,6 +166,7 @@ def in_chunk(number: int) -> set[int]:
 
 
 # ------------------------------------------------------------------------------------ item 8
+@pytest.mark.slow
 def test_bags_carry_crcs_and_stay_readable(bags):
     root, _, complete, _ = bags
     with complete.open("rb") as stream:
@@ -197,6 +198,7 @@ def test_bags_carry_crcs_and_stay_readable(bags):
     assert info.message_count == N_MESSAGES and info.version == 8 and info.ros_distro == "jazzy"
 
 
+@pytest.mark.slow
 def test_every_single_bit_flip_of_a_complete_bag_is_found_and_placed(bags):
     root, _, complete, ranges = bags
     rng = random.Random(20261216)
@@ -222,6 +224,7 @@ def test_every_single_bit_flip_of_a_complete_bag_is_found_and_placed(bags):
     assert in_chunks >= 40  # most of the file is chunks: the test exercised them
 
 
+@pytest.mark.slow
 def test_report_refuses_a_damaged_bag_naming_the_chunk_and_recovery_rebuilds_it(bags, capsys):
     root, _, complete, ranges = bags
     folder = root / "complete_bad_chunk3"
@@ -253,6 +256,7 @@ def test_report_refuses_a_damaged_bag_naming_the_chunk_and_recovery_rebuilds_it(
 
 
 # ------------------------------------------------------------------------------------ item 7
+@pytest.mark.slow
 def test_recovery_resynchronises_after_each_random_flip_of_a_killed_bag(bags):
     root, killed, _, ranges = bags
     rng = random.Random(7)
@@ -326,6 +330,7 @@ def test_a_torn_last_chunk_is_truncation_and_exits_0(bags, capsys):
     assert numbers(folder) == list(range(5 * PER_CHUNK))
 
 
+@pytest.mark.slow
 def test_bursts_of_garbage_never_cost_an_untouched_chunk(bags):
     """Seeded bursts (1 byte to 9 kB of random bytes or zeros, some with the file cut short
     after them) over the killed bag: recovery raises nothing but BagError, invents nothing,
@@ -357,6 +362,7 @@ def test_bursts_of_garbage_never_cost_an_untouched_chunk(bags):
 
 
 # ------------------------------------------------------------------------------------ item 9
+@pytest.mark.slow
 def test_disk_full_counts_only_what_reached_the_file_mcap(tmp_path):
     """ThreadedBagWriter (the recorder's) with 10 kB messages: rosbags closes a chunk at 1 MiB,
     about every 100 messages; the file-size limit falls in the middle of chunk 3."""
@@ -387,6 +393,7 @@ def test_disk_full_counts_only_what_reached_the_file_mcap(tmp_path):
     assert bagio.bag_info(bag).message_count == report.messages
 
 
+@pytest.mark.slow
 def test_disk_full_sqlite_metadata_and_counts_match_the_rows(tmp_path):
     bag = tmp_path / "full"
     # 10 kB messages, a commit every 100 (1 MB): the limit falls inside the third transaction.
@@ -406,6 +413,7 @@ def test_disk_full_sqlite_metadata_and_counts_match_the_rows(tmp_path):
         assert bagio.recover_bag(bag).messages == rows
 
 
+@pytest.mark.slow
 def test_recovery_on_a_full_disk_leaves_nothing_behind(bags, tmp_path):
     root, killed, _, _ = bags
     folder = tmp_path / "killed"

@@ -593,6 +593,7 @@ class _ScriptedHost:
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3, 4])
+@pytest.mark.slow
 def test_native_board_equals_the_python_board_on_random_scripts(seed):
     """Two (then restarted) hosts with valid, invalid, stale and foreign COMMANDs, silences that
     trip the watchdog, e-stops and encoder faults: the native board sends the same STATE bytes to

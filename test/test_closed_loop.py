@@ -50,6 +50,7 @@ def tracking_window(result):
     return mask
 
 
+@pytest.mark.slow
 def test_effort_of_sample_k_is_in_force_from_tick_k_plus_1(models, engine):
     core = make_controller(engine, model=models["cad"], mode="gravity")
     plant = ConsolePlant(PlantOptions())
@@ -65,6 +66,7 @@ def test_effort_of_sample_k_is_in_force_from_tick_k_plus_1(models, engine):
     assert np.all(np.abs(commanded[0]) < 1e-9)
 
 
+@pytest.mark.slow
 def test_exact_model_without_friction_tracks_to_the_quantisation_floor():
     """IDC, controller model = plant truth, no losses: with counts and DAC quantised the error
     is the counts' (up to one count with the count's edge, half with its centre), < 1 um with
@@ -100,6 +102,7 @@ def test_exact_model_without_friction_tracks_to_the_quantisation_floor():
     )
 
 
+@pytest.mark.slow
 def test_paper_gains_leave_the_d_axis_unstable_without_friction():
     """Kv_d = 0.125 against Kp_d = 325 with ~1.5 ms of delay (plus the velocity filter's lag):
     the d loop has negative damping (Kv - Kp * delay < 0); only the end stops bound it."""
@@ -130,6 +133,7 @@ CASES = [
 
 
 @pytest.mark.parametrize("law, gains, feedforward", CASES)
+@pytest.mark.slow
 def test_cad_model_on_identified_console_with_friction_regression(law, gains, feedforward):
     result, core = run_case(law=law, gains=gains, feedforward=feedforward)
     peak, rms = result.tip_error(tracking_window(result))
@@ -169,6 +173,7 @@ def mode_sequence_steps(models, crossfade_time, engine):
     return steps, core
 
 
+@pytest.mark.slow
 def test_mode_switches_are_bumpless(models, engine):
     steps, core = mode_sequence_steps(models, crossfade_time=0.2, engine=engine)
     # The first entry starts commanding from zero (the console just enabled): a short fade-in over
@@ -190,6 +195,7 @@ def test_mode_switches_are_bumpless(models, engine):
     assert max(float((step / BUMP_BOUND).max()) for step in instant.values()) > 10.0
 
 
+@pytest.mark.slow
 def test_a_trajectory_beyond_the_limits_is_refused_and_the_console_holds(models, engine):
     reports = []
     core = make_controller(
@@ -227,6 +233,7 @@ def test_a_start_outside_the_workspace_falls_back_to_hold(models, engine):
     assert "move" not in result.segment
 
 
+@pytest.mark.slow
 def test_nan_and_stale_measurements_stop_commanding_and_resume_smoothly(models, engine):
     # Tuned gains: the paper's (Kp_d M_d ~ 22 N/m) cannot overcome the d axis' Coulomb friction
     # (0.28 N) within a millimetre, so with them the error after the restart is wherever the
@@ -260,6 +267,7 @@ def test_nan_and_stale_measurements_stop_commanding_and_resume_smoothly(models, 
     assert np.nanmax(tip_error) < 300.0
 
 
+@pytest.mark.slow
 def test_nothing_runs_ahead_before_the_console_is_enabled(models, engine):
     core = make_controller(engine, model=models["cad"], mode="track")
     plant = ConsolePlant(PlantOptions())
@@ -278,6 +286,7 @@ def test_nothing_runs_ahead_before_the_console_is_enabled(models, engine):
     )
 
 
+@pytest.mark.slow
 def test_the_native_and_the_python_controller_close_the_same_loop():
     """Each engine closing its own loop (no quantisation, so a last-bit difference cannot flip a
     DAC code or an encoder count and grow): the same efforts and states to 1e-9 over the move and

@@ -108,8 +108,8 @@ def test_lockstep_exact_model_tracks_to_the_quantisation_floor(tmp_path):
         run_dir,
         "--lockstep",
         "--enable",
-        "--duration",
-        "12",  # s: the start-up move and two reversals of every joint (at 3.1 s and 9.4 s)
+        "--states",  # 12 s of board time, however long the machine takes for them
+        "12000",  # the start-up move and two reversals of every joint (at 3.1 s and 9.4 s)
         "--no-dynamics",
         "--emulator-arg=--no-losses",
         "--emulator-arg=--hold-until-enabled",
@@ -155,8 +155,8 @@ def test_lockstep_session_bag_holds_every_state_of_the_core(tmp_path):
         run_dir,
         "--lockstep",
         "--enable",
-        "--duration",
-        "6",
+        "--states",  # board ticks, not seconds: lock-step runs as fast as the machine allows
+        "6000",
         "--no-dynamics",
         "--record",
         "--emulator-arg=--quiet",
@@ -207,8 +207,8 @@ def test_lockstep_separate_arrangement_controls_every_state(tmp_path):
         "--arrangement",
         "separate",
         "--enable",
-        "--duration",
-        "12",
+        "--states",  # board ticks, not seconds (a count of STATEs, whatever the load)
+        "12000",
         "--no-dynamics",
         "--emulator-arg=--quiet",
         "--mode",

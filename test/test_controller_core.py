@@ -81,6 +81,7 @@ def test_tracking_check_report_matches_the_analytic_peaks(model, engine):
     assert np.all(report.peak_effort < 0.8 * core.effort_limit)
 
 
+@pytest.mark.slow
 def test_every_named_trajectory_but_validation_is_accepted(model, engine):
     core, _ = core_with(model, engine)
     for name in ("tracking", "cross_validation", "excitation"):
@@ -274,6 +275,7 @@ def test_follow_tracks_the_stream_and_holds_when_it_goes_stale(model, engine):
     assert any(key == "follow_resumed" for _, key, _ in reports)
 
 
+@pytest.mark.slow
 def test_follow_clamps_targets_into_the_workspace(model, engine):
     core, _ = core_with(model, engine, mode="follow")
     for k in range(6000):
@@ -347,6 +349,7 @@ def test_a_feed_forward_of_more_than_the_identified_loss_is_refused(model, tmp_p
         )
 
 
+@pytest.mark.slow
 def test_trajectory_time_counts_board_ticks_where_the_sample_has_them(model, engine):
     """A driver sample's tick_time_ns drives the trajectory: across an emulator stall (stamp
     jumps, world and tick count paused) the setpoint moves one tick, as if nothing happened; a

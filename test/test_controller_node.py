@@ -170,6 +170,7 @@ def wait_log(probe, process, text: str) -> None:
     )
 
 
+@pytest.mark.slow
 def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(probe, tmp_path):
     model = ConsoleModel.load("cad")
     with managed(node_cmd("-p", "mode:=gravity"), tmp_path / "controller.log") as process:
@@ -260,6 +261,7 @@ def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(prob
     print([line for line in output.splitlines() if "controller_node:" in line])
 
 
+@pytest.mark.slow
 def test_launcher_refused_trajectory_at_start_up_stays_in_hold(probe, tmp_path):
     cmd = [
         str(REPO / "ros_ws" / "controller_node.sh"),
@@ -286,6 +288,7 @@ def test_launcher_refused_trajectory_at_start_up_stays_in_hold(probe, tmp_path):
         (("-p", "model_params:=cda"), "unknown parameter set 'cda'"),
     ],
 )
+@pytest.mark.slow
 def test_bad_parameters_end_the_node_with_a_clear_error(tmp_path, ros_args, message):
     with managed(node_cmd(*ros_args), tmp_path / "bad.log") as process:
         assert wait_for(lambda: not process.alive(), STARTUP_TIMEOUT)
@@ -343,6 +346,7 @@ def test_a_config_past_the_rating_ends_the_node_naming_the_key(
     assert code == 2 and message in output, output
 
 
+@pytest.mark.slow
 def test_in_process_on_sample_publishes_and_returns_the_effort(probe):
     from arash_control.controller_node import ControllerNode
 

@@ -114,6 +114,7 @@ def test_authority_parameter_is_forwarded_and_checked(coupling):
     assert coupling_node.get_parameter("authority").value == pytest.approx(0.35)
 
 
+@pytest.mark.slow
 def test_topics_for_people_from_the_cores_records(coupling):
     node, executor, coupling_node, _ = coupling
     model = ConsoleModel.load("identified")

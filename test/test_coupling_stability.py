@@ -101,6 +101,7 @@ def test_filter_gains_are_the_drivers(config):
 # ---------------------------------------------------------------------- the linear model
 @pytest.mark.parametrize("a", [0.0, 0.5, 1.0])
 @pytest.mark.parametrize("with_hands", [False, True], ids=["free", "hands"])
+@pytest.mark.slow
 def test_configured_gains_are_stable(config, models, a, with_hands):
     kwargs = dict(models)
     if with_hands:
@@ -122,12 +123,14 @@ def test_free_consoles_have_only_the_common_shift_as_equilibrium(config, models)
     assert np.abs(eigenvalues(held)[0]) < 1.0
 
 
+@pytest.mark.slow
 def test_delay_margin(config, models):
     margin = max_stable_delay(config, 0.5, max_delay=CLAIMED_MARGIN + 1, **models)
     print(f"delay margin at a = 0.5: {margin} extra ticks")
     assert margin >= CLAIMED_MARGIN
 
 
+@pytest.mark.slow
 def test_a_stiff_coupling_with_a_long_delay_is_unstable(config, models):
     rho = spectral_radius(config, 0.5, 20, options=Options(stiffness_scale=10.0), **models)
     print(f"10 x K, 20 ticks: rho = {rho:.5f}")
@@ -228,6 +231,7 @@ def _rate(signal: np.ndarray, start: int, window: int = 50) -> float:
     return float(np.polyfit(ticks, np.log(env), 1)[0])
 
 
+@pytest.mark.slow
 def test_time_domain_grows_as_the_model_says(config, models):
     stiff = dataclasses.replace(_linear_config(config), stiffness=config.stiffness * 10.0)
     rho = spectral_radius(stiff, 0.5, 20, **models)
@@ -237,6 +241,7 @@ def test_time_domain_grows_as_the_model_says(config, models):
     assert rate == pytest.approx(np.log(rho), rel=0.05)
 
 
+@pytest.mark.slow
 def test_time_domain_decays_as_the_model_says(config, models):
     linear = _linear_config(config)
     rho = spectral_radius(linear, 0.5, 5, **models)

@@ -29,7 +29,7 @@ from fixtures.driver import DRIVE, JPC, TEST_LINK_TIMEOUT, WATCHDOG_TICKS, drive
 from fixtures.probe import Probe, wait_state
 from support import managed, python_module_cmd, wait_for
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.slow]  # real processes, real time
 LOCKSTEP_HISTORY = 50_000  # measured_js the driver keeps in lock-step tests: 10 s at 5 kHz
 
 

@@ -239,6 +239,7 @@ def test_bad_parameters_are_named(params, word):
         _native.DriverLogic(core_config(DriverSettings.from_parameters(params)).driver)
 
 
+@pytest.mark.slow
 def test_the_guards_bounds_hold_at_their_edges():
     """Every bound of settings.UPPER_BOUNDS and the velocity observer's lag: the bound itself
     passes, just past it is refused (so the table is what is enforced), and the defaults pass."""
@@ -2251,6 +2252,7 @@ DIFFERENTIAL_CASES = {
 
 @pytest.mark.parametrize("case", sorted(DIFFERENTIAL_CASES))
 @pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.slow
 def test_native_logic_matches_the_oracle_on_random_streams(case, seed):
     params, ticks = DIFFERENTIAL_CASES[case]
     stats, board = run_differential(

@@ -35,7 +35,7 @@ from fixtures.ros_node import Spinner
 from fixtures.scripted_board import Board, board, enable, rest_counts, seq_counts, seq_of_position
 from support import managed, wait_for
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.slow]  # real processes, real time
 
 
 # ------------------------------------------------------------------ the driver against the scripted board
@@ -476,7 +476,6 @@ def test_buttons_on_change(probe, tmp_path):
             )
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize(
     "params, words",
     [
@@ -505,7 +504,6 @@ def test_bad_parameter_refuses_to_start(tmp_path, params, words):
     assert all(word in output for word in words), output
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize(
     "old, new, key",
     [

@@ -474,6 +474,7 @@ def test_validation_torques_peak_where_the_paper_figure_does():
     np.testing.assert_allclose(peak, [0.6194, 0.2027, 0.6343], atol=5e-4)
 
 
+@pytest.mark.slow
 def test_validation_report_writes_csv_png_and_summary(tmp_path):
     out = tmp_path / "report"
     assert validation.main(["--out", str(out), "--samples", "41"]) == 0

@@ -189,6 +189,7 @@ def check_outputs(
     )
 
 
+@pytest.mark.slow
 def test_node_serves_the_model_skips_malformed_samples_and_ends_on_sigint(probe_factory, tmp_path):
     """Default namespace (/arash), rate_hz 0 (every sample), parameter set cad."""
     model = ConsoleModel.load("cad")
@@ -262,6 +263,7 @@ def test_node_serves_the_model_skips_malformed_samples_and_ends_on_sigint(probe_
     assert "Traceback" not in output
 
 
+@pytest.mark.slow
 def test_launcher_with_namespace_parameter_set_and_rate(probe_factory, tmp_path):
     """ros_ws/dynamics_node.sh --ns /console_b --params identified --rate 50: at most one output per
     sample, in order, and the latest sample is always served."""
@@ -314,6 +316,7 @@ def test_launcher_with_namespace_parameter_set_and_rate(probe_factory, tmp_path)
     )
 
 
+@pytest.mark.slow
 def test_root_namespace_falls_back_to_arash(probe_factory, tmp_path):
     """An explicit __ns:=/ (e.g. from a launch file without namespace) still serves /arash/..."""
     model = ConsoleModel.load("cad")
@@ -340,6 +343,7 @@ def test_root_namespace_falls_back_to_arash(probe_factory, tmp_path):
         (["-p", "rate_hz:=fast"], "parameter rate_hz must be a number >= 0"),
     ],
 )
+@pytest.mark.slow
 def test_bad_parameters_end_the_node_with_a_clear_error(tmp_path, ros_args, message):
     log = tmp_path / "dynamics_node.log"
     with managed(

@@ -196,6 +196,7 @@ def answer_lockstep(
 
 
 # ---------------------------------------------------------------------- real-time mode
+@pytest.mark.slow
 def test_ready_nothing_before_the_first_command_then_one_state_per_tick(tmp_path, host_factory):
     with emulator(tmp_path, "--quiet") as run:
         assert run.mode == "realtime" and run.port > 0
@@ -225,6 +226,7 @@ def test_ready_nothing_before_the_first_command_then_one_state_per_tick(tmp_path
     assert_truth_matches_states(truth, states)
 
 
+@pytest.mark.slow
 def test_watchdog_trips_on_the_20th_tick_after_the_last_command_realtime(tmp_path, host_factory):
     with emulator(tmp_path, "--quiet") as run:
         host = host_factory(run.port)
@@ -252,6 +254,7 @@ def test_watchdog_trips_on_the_20th_tick_after_the_last_command_realtime(tmp_pat
     assert [e["seq"] for e in logged] == [t.seq for t in trips]
 
 
+@pytest.mark.slow
 def test_wire_faults_are_what_the_host_sees(tmp_path, host_factory):
     args = (
         "--quiet",
@@ -300,6 +303,7 @@ def test_wire_faults_are_what_the_host_sees(tmp_path, host_factory):
     assert len(logged("state_reordered") - reordered) <= len(corrupted_seen)
 
 
+@pytest.mark.slow
 def test_delay_holds_every_state_back(tmp_path, host_factory):
     with emulator(tmp_path, "--quiet", "--delay-ms", "150") as run:
         host = host_factory(run.port)
@@ -311,6 +315,7 @@ def test_delay_holds_every_state_back(tmp_path, host_factory):
     assert [s.seq for s in states] == list(range(1, 301))
 
 
+@pytest.mark.slow
 def test_a_stall_pauses_the_world_without_a_burst(tmp_path, host_factory):
     with emulator(tmp_path, "--quiet") as run:
         host = host_factory(run.port)
@@ -339,6 +344,7 @@ def test_a_stall_pauses_the_world_without_a_burst(tmp_path, host_factory):
     assert following.tick_us - after.tick_us == 1000 or any(e["seq"] == after.seq for e in stalls)
 
 
+@pytest.mark.slow
 def test_rx_errors_and_a_restarted_host_on_a_new_port(tmp_path, host_factory):
     with emulator(tmp_path, "--quiet") as run:
         first = host_factory(run.port)
@@ -369,6 +375,7 @@ def test_rx_errors_and_a_restarted_host_on_a_new_port(tmp_path, host_factory):
 @pytest.mark.parametrize(
     "stop_signal", [signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT], ids=lambda s: s.name
 )
+@pytest.mark.slow
 def test_sigterm_sighup_sigquit_also_exit_cleanly_with_flushed_logs(
     tmp_path, host_factory, stop_signal
 ):
@@ -404,6 +411,7 @@ def lockstep_session(tmp_path: Path, host_factory, name: str, count: int = 300):
     return run, states
 
 
+@pytest.mark.slow
 def test_lockstep_answers_exactly_and_is_deterministic(tmp_path, host_factory):
     run, states = lockstep_session(tmp_path, host_factory, "first")
     assert [s.seq for s in states] == list(range(1, 301))
@@ -428,6 +436,7 @@ def test_lockstep_answers_exactly_and_is_deterministic(tmp_path, host_factory):
     assert [s.counts for s in states] == [s.counts for s in states_again]
 
 
+@pytest.mark.slow
 def test_lockstep_watchdog_trips_after_20_timeouts(tmp_path, host_factory):
     with emulator(tmp_path, "--quiet", "--lockstep", "--lockstep-timeout", "0.05") as run:
         host = host_factory(run.port)
@@ -451,6 +460,7 @@ def test_lockstep_watchdog_trips_after_20_timeouts(tmp_path, host_factory):
     assert [s for s in timeouts if s < trip.seq] == list(range(applied, trip.seq))
 
 
+@pytest.mark.slow
 def test_estop_press_release_needs_reset_and_enable(tmp_path, host_factory):
     reset_sent_for = []
 
@@ -490,6 +500,7 @@ def test_estop_press_release_needs_reset_and_enable(tmp_path, host_factory):
     assert all(float(rows[s.seq]["effort_phi"]) > 0.0 for s in states if s.enabled and s.seq > 1)
 
 
+@pytest.mark.slow
 def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory):
     """Encoder fault, buttons, hand force, encoder scale; amplifiers off. The truth log equals an
     in-process run of the native plant with the same hand force to the last bit, and plant.py's
@@ -561,6 +572,7 @@ def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory
         (("--button-schedule", "knee:1:2"), "--button-schedule"),
     ],
 )
+@pytest.mark.slow
 def test_bad_options_are_refused_naming_them(tmp_path, args, message):
     with managed(
         python_module_cmd("arash_driver.emulator", "--port", "0", *args), tmp_path / "bad.log"
@@ -570,6 +582,7 @@ def test_bad_options_are_refused_naming_them(tmp_path, args, message):
         assert message in process.output() and "EMULATOR READY" not in process.output()
 
 
+@pytest.mark.slow
 def test_emulator_sh_passes_arguments_through(tmp_path):
     script = Path(__file__).resolve().parents[1] / "ros_ws" / "emulator.sh"
     with managed(
@@ -647,6 +660,7 @@ def test_command_line_maps_to_plant_options_and_scenario_ticks():
     assert scenario.force_at(0).tolist() == [1.0, 2.0, 3.0]
 
 
+@pytest.mark.slow
 def test_priority_and_cpu_are_checked_and_a_used_port_exits_1(tmp_path):
     for args, message in (
         (("--cpu", "4096"), "--cpu"),
@@ -671,6 +685,7 @@ def test_priority_and_cpu_are_checked_and_a_used_port_exits_1(tmp_path):
 
 
 # ---------------------------------------------------------------------- rule 7 over UDP
+@pytest.mark.slow
 def test_rule7_a_second_host_cannot_drive_the_motors_until_the_holder_disables(
     tmp_path, host_factory
 ):
@@ -741,6 +756,7 @@ def test_rule7_a_second_host_cannot_drive_the_motors_until_the_holder_disables(
 
 
 # ---------------------------------------------------------------------- freshness at the board
+@pytest.mark.slow
 def test_freshness_counted_at_the_board_is_what_the_host_sent(tmp_path, host_factory):
     """Lock-step: the host answers every STATE with state_seq = its seq, except that it skips a
     few (the tick runs after the lock-step timeout with the older COMMAND still in force). The
@@ -789,6 +805,7 @@ def test_freshness_counted_at_the_board_is_what_the_host_sent(tmp_path, host_fac
 
 
 # ---------------------------------------------------------------------- stall accounting
+@pytest.mark.slow
 def test_stalls_are_counted_and_a_run_above_the_threshold_is_flagged(tmp_path, host_factory):
     """A 0.2 s SIGSTOP in a short run: the exit event's stall totals equal the stall events, the
     stalled fraction is stalls / ticks, and the exit line on stderr flags the run (at least one
@@ -815,6 +832,7 @@ def test_stalls_are_counted_and_a_run_above_the_threshold_is_flagged(tmp_path, h
     assert "STALLS ABOVE 0.1 %: real-time figures of this run are not valid" in summary[0]
 
 
+@pytest.mark.slow
 def test_lockstep_exit_line_says_there_are_no_real_time_figures(tmp_path, host_factory):
     run, _states = lockstep_session(tmp_path, host_factory, "summary", count=50)
     summary = [line for line in run.process.output().splitlines() if "emulator: summary:" in line]

@@ -106,6 +106,7 @@ def test_lag_shifts_the_path_by_exactly_lag_times_one_minus_skill():
         assert np.abs(odd[k] - expected).max() < 1e-12, k
 
 
+@pytest.mark.slow
 def test_tremor_spectrum_peaks_in_its_band_at_the_set_amplitude():
     spec = HandSpec(
         stiffness=300.0,
@@ -175,6 +176,7 @@ def test_the_approach_starts_at_the_initial_pose_and_is_continuous():
 
 
 @pytest.mark.parametrize("path", ["tracking", "tasks"])
+@pytest.mark.slow
 def test_the_paths_stay_in_the_workspace(path):
     trainer = build_table(plain(path), 30.0, config=CONFIG, model=MODEL)
     for point in trainer[::10]:
@@ -189,6 +191,7 @@ def test_the_paths_stay_in_the_workspace(path):
     assert np.linalg.norm(impaired - lagged, axis=1).max() <= bound
 
 
+@pytest.mark.slow
 def test_the_tasks_reach_hold_and_circle_as_configured():
     table = build_table(plain("tasks"), 30.0, config=CONFIG, model=MODEL)
     t = APPROACH
@@ -340,6 +343,7 @@ def test_an_unknown_scenario_name_lists_the_known_ones():
 
 
 # ---------------------------------------------------------------------- the command line
+@pytest.mark.slow
 def test_the_cli_writes_the_table_and_its_sidecar(tmp_path):
     out = tmp_path / "trainee.npy"
     done = subprocess.run(
@@ -386,6 +390,7 @@ def test_the_cli_writes_the_table_and_its_sidecar(tmp_path):
     assert bad.returncode == 2 and "unknown scenario 'nope'" in bad.stderr
 
 
+@pytest.mark.slow
 def test_emulator_arguments_give_the_emulator_the_scenarios_hand(tmp_path):
     """The launcher's entry: the table written, the options that load it back with the hand's
     K, B and the configured grip and period (from the sidecar)."""
@@ -453,6 +458,7 @@ def hand_rows(rows: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     )
 
 
+@pytest.mark.slow
 def test_the_hand_draws_the_tip_to_its_target_with_the_force_it_logs(tmp_path, host_factory):
     """Lock-step, no joint losses, the host compensating gravity: the tip follows a target that
     moves 4 mm in 0.5 s and then holds; every logged force is K (x_t - x) + B (xd_t - J qd)
@@ -519,6 +525,7 @@ def test_the_hand_draws_the_tip_to_its_target_with_the_force_it_logs(tmp_path, h
     assert "hand |F| max" in run.process.output()
 
 
+@pytest.mark.slow
 def test_a_passive_hand_only_damps_and_a_held_mechanism_feels_no_hand(tmp_path, host_factory):
     """K = 0: the force is -B J qd. With --hold-until-enabled the hand does not act (force 0)
     until the amplifiers are enabled."""
@@ -555,6 +562,7 @@ def test_a_passive_hand_only_damps_and_a_held_mechanism_feels_no_hand(tmp_path, 
     assert np.abs(force[first + 100 :]).max() > 1e-4  # it fell under gravity: the damper pushed
 
 
+@pytest.mark.slow
 def test_an_epoch_puts_hand_time_on_the_monotonic_clock(tmp_path, host_factory):
     """Hand time = CLOCK_MONOTONIC - epoch: an epoch 60 s ago puts the hand past the end of a
     1 s table from the first tick (the enabled-tick clock would start at its first row)."""
@@ -579,6 +587,7 @@ def test_an_epoch_puts_hand_time_on_the_monotonic_clock(tmp_path, host_factory):
     assert np.abs(target - table[-1]).max() == 0.0
 
 
+@pytest.mark.slow
 def test_hand_options_are_checked_naming_them(tmp_path):
     bad_table = tmp_path / "bad.npy"
     np.save(bad_table, np.zeros((4, 2)))
@@ -652,6 +661,7 @@ ALLOCATIONS = textwrap.dedent(r"""
 """)
 
 
+@pytest.mark.slow
 def test_the_tick_loop_with_a_hand_never_allocates(tmp_path):
     shim = build_shim(tmp_path)
     script = tmp_path / "hand_allocations.py"

@@ -235,6 +235,7 @@ def torque_rel_rms(model_a, losses_a, model_b, losses_b, trajectory: str) -> np.
     return np.sqrt(np.mean((a - b) ** 2, axis=0) / np.mean(a**2, axis=0))
 
 
+@pytest.mark.slow
 def test_filtered_noise_free_session(cad, base, settings):
     """Through the filter (exact positions at 1 kHz): losses within 1e-3, the torques of the
     cross-validation trajectory within 1e-4 relative RMS."""
@@ -252,6 +253,7 @@ def test_filtered_noise_free_session(cad, base, settings):
     )
 
 
+@pytest.mark.slow
 def test_noisy_session_within_bounds(cad, base, settings):
     """Encoder-quantised positions and 1 % (of the rated effort) white noise on the efforts:
     every nonzero loss within 3 %, torques of the cross-validation trajectory within 1 %, the
@@ -283,6 +285,7 @@ def test_noisy_session_within_bounds(cad, base, settings):
     assert min(fit.fit_percent) > 95.0
 
 
+@pytest.mark.slow
 def test_outliers_are_rejected(cad, base, settings):
     """Spikes on 1 % of the rows: rejected, the losses stay within 1e-3 of a clean fit."""
     truth, losses = perturbed_truth(10, cad)

@@ -63,6 +63,7 @@ def identified_file(tmp_path_factory) -> Path:
 
 
 # ------------------------------------------------------------------------------ the fixture
+@pytest.mark.slow
 def test_fixture_bag_is_small_and_reproducible(tmp_path):
     """The fixture is what the generator writes today (regenerate with
     ros_ws/make_excitation_bag.sh when the controller or the plant changes on purpose)."""
@@ -83,6 +84,7 @@ def test_fixture_bag_is_small_and_reproducible(tmp_path):
     assert np.array_equal(loss_vector(on_disk.joint_losses), loss_vector(truth.losses))
 
 
+@pytest.mark.slow
 def test_identify_script_turns_the_fixture_into_a_loadable_file(identified_file):
     """The issue's figures on the fixture's perturbed console (masses +-10 %, losses +-25 %): the
     identified file reproduces the truth's torques on the validation trajectories within 5 %
@@ -115,6 +117,7 @@ def test_identify_script_turns_the_fixture_into_a_loadable_file(identified_file)
     assert np.all(np.sqrt(np.mean((a - c) ** 2, axis=0) / np.mean(a**2, axis=0)) > 0.05)
 
 
+@pytest.mark.slow
 def test_validate_on_a_second_bag(tmp_path, capsys):
     truth = truth_set(1)
     cv = tmp_path / "cv"
@@ -128,6 +131,7 @@ def test_validate_on_a_second_bag(tmp_path, capsys):
     assert figures["relative_residual"] < 0.02
 
 
+@pytest.mark.slow
 def test_window_and_enabled_run(settings):
     session = read_session(FIXTURE)
     # sample 0: nothing in force yet; sample 1: the first effort, faded in from zero (DAC code 0)
@@ -162,6 +166,7 @@ def _copy_measured(
     return path
 
 
+@pytest.mark.slow
 def test_bad_bags_raise_clear_errors(tmp_path, settings):
     # wrong topics
     wrong = tmp_path / "wrong"
@@ -280,6 +285,7 @@ def test_truth_file_losses_reach_the_plant():
     assert np.allclose(plant.loss_torque(q, qd), expected, rtol=1e-15, atol=0)
 
 
+@pytest.mark.slow
 def test_emulator_scale_options():
     settings = emulator.EmulatorSettings.from_config(ConsoleConfig.load())
     parser = emulator.build_parser(settings)
@@ -323,6 +329,7 @@ def test_emulator_scale_options():
     assert proc.returncode == 2 and "--elasticity-scale" in proc.stderr
 
 
+@pytest.mark.slow
 def test_controller_takes_the_files_losses(identified_file):
     """The controller's feed-forward uses the identified file's joint losses."""
     from arash_control.native_controller import NativeController, native_config
@@ -338,6 +345,7 @@ def test_controller_takes_the_files_losses(identified_file):
     assert NativeController is not None
 
 
+@pytest.mark.slow
 def test_report_plots(tmp_path, capsys):
     out = tmp_path / "ident.yaml"
     assert (
@@ -365,6 +373,7 @@ def test_excitation_condition_cli(capsys):
     assert out[2].startswith("validation: trajectory 'validation' refused")
 
 
+@pytest.mark.slow
 def test_demo_model_params_needs_a_file(tmp_path):
     proc = subprocess.run(
         [
@@ -381,6 +390,7 @@ def test_demo_model_params_needs_a_file(tmp_path):
     assert proc.returncode == 2 and "--model-params: no file" in proc.stderr
 
 
+@pytest.mark.slow
 def test_identification_benchmark_smoke(tmp_path, capsys):
     """The whole chain in process, short closed loops (the README's figures use 600 s)."""
     from arash_control.identification_benchmark import main as benchmark_main
@@ -408,6 +418,7 @@ def test_identification_benchmark_smoke(tmp_path, capsys):
     assert ConsoleModel.load(str(tmp_path / "identified.yaml")).params.losses is not None
 
 
+@pytest.mark.slow
 def test_excitation_design():
     from arash_control.excitation_design import DesignSettings, ExcitationDesigner
     from arash_dynamics.identification import excitation_condition

@@ -202,6 +202,7 @@ def loop_for(twin: Twin, **kwargs) -> ClosedLoop:
 
 
 @pytest.mark.parametrize("drive", ["oracle", "native"])
+@pytest.mark.slow
 def test_mode_tour_with_switches_mid_run_agrees(model, drive):
     """Every mode, law and trajectory switch mid-run (cross-fades, nested ones), the Fourier
     series, feed-forward on/off, follow with a stream that goes stale and resumes, disabled's
@@ -260,6 +261,7 @@ def test_mode_tour_with_switches_mid_run_agrees(model, drive):
     assert {"follow_stale", "follow_resumed"} <= set(twin.report_keys)
 
 
+@pytest.mark.slow
 def test_every_gain_set_with_and_without_feedforward_in_every_law_mode(model):
     twin = Twin(model, mode="track", law="idc", gain_set="paper")
     stream = Stream(twin, ConsolePlant(PlantOptions()).q + [0.03, 0.02, -0.001])
@@ -285,6 +287,7 @@ def test_every_gain_set_with_and_without_feedforward_in_every_law_mode(model):
     assert twin.commanded > 0.95 * twin.steps
 
 
+@pytest.mark.slow
 def test_bad_stale_gapped_and_disabled_samples_agree(model):
     """NaN samples, stamps that are not newer, a gap over max_sample_gap, DISABLED and FAULT
     periods, an emulator stall (stamp jumps, tick time does not), in hold and track."""
@@ -336,6 +339,7 @@ def test_bad_stale_gapped_and_disabled_samples_agree(model):
     assert {"bad_sample", "stale_sample", "gap", "not_enabled"} <= set(twin.report_keys)
 
 
+@pytest.mark.slow
 def test_follow_without_any_stream_holds_and_reports_it_missing(model):
     twin = Twin(model, mode="follow", law="slotine_li", gain_set="tuned")
     loop_for(twin).run(0.4)
@@ -343,6 +347,7 @@ def test_follow_without_any_stream_holds_and_reports_it_missing(model):
     assert twin.report_keys["follow_stale"] == 1
 
 
+@pytest.mark.slow
 def test_refused_start_up_moves_fall_back_alike(model):
     # 1. from outside the workspace: refused at the first enabled sample, fallback hold (tuned
     #    gains hold it there; with the paper's it sags back inside and track is then allowed)
@@ -382,6 +387,7 @@ def test_refused_start_up_moves_fall_back_alike(model):
     print(twin.summary())
 
 
+@pytest.mark.slow
 def test_a_trajectory_that_ends_stops_and_holds_alike(model):
     short = Sinusoid(
         amplitude=[0.1, 0.05, 0.002],
@@ -402,6 +408,7 @@ def test_a_trajectory_that_ends_stops_and_holds_alike(model):
     assert twin.segments["short"] > 1000 and twin.segments["stop then hold"] > 500
 
 
+@pytest.mark.slow
 def test_nested_cross_fades_agree_up_to_the_native_depth(model):
     """Python nests fades without bound; the native controller keeps 16 at once: a new request
     every sample within one cross-fade agrees up to there; past it the oldest fade ends early

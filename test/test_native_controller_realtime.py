@@ -90,6 +90,7 @@ SCENARIO = textwrap.dedent(r"""
 """)
 
 
+@pytest.mark.slow
 def test_step_and_setters_never_allocate(tmp_path):
     shim = build_shim(tmp_path)
     script = tmp_path / "scenario.py"

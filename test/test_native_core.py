@@ -269,6 +269,7 @@ ANSWERS_PER_HOLD = 50  # a hold ends once the board got this many COMMANDs durin
 HOLD_GIVE_UP = 30.0  # s: a hold that did not see them ends here (the test fails)
 
 
+@pytest.mark.slow
 def test_core_answers_every_state_while_python_holds_the_gil():
     """A structural property, judged by counts: while this thread holds the GIL (ctypes.PyDLL's
     usleep keeps it; the counters are read from shared memory without releasing it), the core
@@ -359,34 +360,53 @@ def _paced_board(port_queue, done, commands, states) -> None:
 # ------------------------------------------------------------------ an external controller
 def test_external_controller_that_pauses_or_starts_late_takes_over_again():
     """servo_jf stand-in: efforts submitted for recent stamps. Silent past command_timeout ->
-    zero current (one timeout episode); a fresh effort -> control again (no lock-out)."""
+    zero current (one timeout episode); a fresh effort -> control again (no lock-out).
+
+    Stepped one STATE at a time, each followed by its one answer (the core answers every STATE
+    while enabled), so that an answer is never taken for the next STATE's. command_timeout is
+    wall time: a fresh effort is within it unless this process was descheduled for 20 ms between
+    submitting it and sending the next STATE, so the verdicts ask for control at least once in
+    40 steps and exactly the expected code whenever it is there, not on a given step."""
     board = RawBoard()
-    with running_core(board, command_timeout=0.01) as (core, (ring,)):
+    with running_core(board, command_timeout=0.02) as (core, (ring,)):
         assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
         board.wait_hello()
         board.send(board.state_bytes())
         assert wait_for(lambda: core.call(Kind.ENABLE, b"", 2.0)[0], 5.0)
+        board.commands(0.05)  # the answers of the enable handshake
 
-        def step(effort=None) -> list[P.Command]:
+        def step(effort=None) -> tuple[int, P.Command]:
+            """(the seq of the STATE sent, its answer)."""
             board.send(board.state_bytes())
-            batch = take_all(core, ring, 1, 2.0)
+            sent = board.seq
+            batch = take_all(core, ring, 1, 5.0)
             if effort is not None and batch:
                 core.submit_effort(int(batch[-1].stamp_ns[-1]), effort, "")
-            return board.commands(0.003)
+            board.sock.settimeout(5.0)
+            while True:  # its answer: the first COMMAND that names this STATE or the one before
+                command = P.decode_command(board.sock.recvfrom(2048)[0])
+                board.in_force = command.seq
+                board.status = P.STATUS_ENABLED if command.enable else 0
+                if command.state_seq >= sent - 1:
+                    return sent, command
 
         expected = DRIVE.effort_to_dac([0.1, -0.1, 1.0])
-        for _ in range(40):  # the controller starts late: zero current first
-            commands = step()
-        assert commands and all(c.dac == (0, 0, 0) and c.enable for c in commands)
-        got = [c for _ in range(40) for c in step((0.1, -0.1, 1.0))]
-        assert got[-1].dac == expected
-        # its effort goes out with the STATE after the one it was computed from
-        assert got[-1].state_seq == board.seq - 1
-        time.sleep(0.05)  # the controller pauses (> command_timeout)
-        paused = [c for _ in range(20) for c in step()]
-        assert paused[-1].dac == (0, 0, 0)
-        resumed = [c for _ in range(40) for c in step((0.1, -0.1, 1.0))]
-        assert resumed[-1].dac == expected  # takes over again
+        late = [step() for _ in range(40)]  # the controller starts late: zero current first
+        assert all(c.dac == (0, 0, 0) and c.enable for _s, c in late)
+
+        def takes_over() -> None:
+            answers = [step((0.1, -0.1, 1.0)) for _ in range(40)]
+            controlled = [(sent, c) for sent, c in answers if c.dac != (0, 0, 0)]
+            assert controlled, "the controller's efforts never reached the board"
+            assert all(c.dac == expected for _s, c in controlled)
+            # its effort goes out with the STATE after the one it was computed from
+            assert all(c.state_seq == sent - 1 for sent, c in controlled)
+
+        takes_over()
+        time.sleep(0.05)  # the controller pauses (> command_timeout: load only makes it longer)
+        paused = [step() for _ in range(20)]
+        assert all(c.dac == (0, 0, 0) for _s, c in paused)
+        takes_over()  # takes over again
         stats = core.stats()
         assert stats["command_timeouts"] >= 1 and stats["commands_dropped"].get("too_old", 0) == 0
 

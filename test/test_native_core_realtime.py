@@ -17,6 +17,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from alloc_shim import build_shim
 
 SCENARIO = textwrap.dedent(r"""
@@ -146,6 +148,7 @@ SCENARIO = textwrap.dedent(r"""
 """)
 
 
+@pytest.mark.slow
 def test_the_core_loop_never_allocates_after_its_set_up(tmp_path):
     shim = build_shim(tmp_path)
     script = tmp_path / "scenario.py"

@@ -268,6 +268,7 @@ def tip_distance(model, log, start: int, stop: int | None = None) -> np.ndarray:
         ("hand-over in motion (1 -> 0)", lambda t: 1.0 if t < 2.0 else 0.0, "trainer"),
     ],
 )
+@pytest.mark.slow
 def test_two_coupled_consoles_follow_and_settle(model, name, authority, leader):
     seconds = 6.0
     log = coupled_run(model, seconds=seconds, authority=authority, leader=leader)
@@ -293,6 +294,7 @@ def test_two_coupled_consoles_follow_and_settle(model, name, authority, leader):
 
 # ----------------------------------------------------------------------------- the oracle
 @pytest.mark.parametrize("role", ["trainer", "trainee"])
+@pytest.mark.slow
 def test_native_couple_mode_agrees_with_the_oracle(model, coupling, role):
     """Seeded states, a peer that jumps now and then (the anchor catches up) and an authority
     ramp: the native effort equals arash_control.training.coupling's, sample by sample."""

@@ -67,6 +67,7 @@ def random_joint_state(rng: np.random.Generator) -> JointState:
     return msg
 
 
+@pytest.mark.slow
 def test_native_decoder_agrees_with_parse_joint_state():
     rng = np.random.default_rng(20261216)
     verdicts = {"ok": 0, "refused": 0}
@@ -198,6 +199,7 @@ def answers_during_holds(engine_params: list, tmp_path) -> list[tuple[int, int, 
     "ROS_DOMAIN_ID" not in os.environ,
     reason="DDS tests run through ros_ws/test.sh (own ROS_DOMAIN_ID)",
 )
+@pytest.mark.slow
 def test_the_native_loop_answers_while_python_holds_the_gil(tmp_path):
     """While a thread of the controller's process holds the GIL, the native loop goes on
     answering (every hold ends on ANSWERS_PER_HOLD answers to samples sent during it), and the

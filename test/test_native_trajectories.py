@@ -98,6 +98,7 @@ def test_a_fourier_series_of_eight_harmonics_sums_as_numpy_and_nine_are_refused(
         )
 
 
+@pytest.mark.slow
 def test_quintic_coefficients_boundaries_and_derivatives_match_python():
     for _ in range(50):
         q0, q1 = RNG.normal(size=3), RNG.normal(size=3)
@@ -200,6 +201,7 @@ def test_stop_and_hold_brakes_and_holds_as_python():
         )
 
 
+@pytest.mark.slow
 def test_plan_track_is_pythons_move_then_trajectory_and_refuses_alike(model):
     core = ControllerCore(model=model, mode="disabled")
     config = native_config(core.settings, core.console, model)

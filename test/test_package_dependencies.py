@@ -87,6 +87,7 @@ def undeclared(package_root: Path) -> dict[str, str]:
 
 
 @pytest.mark.parametrize("package", PACKAGES)
+@pytest.mark.slow
 def test_package_xml_declares_every_import(package: str) -> None:
     root = REPO / package
     missing = undeclared(root)
@@ -98,6 +99,7 @@ def test_package_xml_declares_every_import(package: str) -> None:
     assert not missing, f"{package}/package.xml does not declare: {detail}"
 
 
+@pytest.mark.slow
 def test_the_scan_sees_the_imports() -> None:
     # Not vacuous: what arash_control is known to import is found, and nothing of the stdlib.
     imports = imported_modules(REPO / "arash_control" / "arash_control", "arash_control")

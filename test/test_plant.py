@@ -128,6 +128,7 @@ def test_loss_terms_switch_off_separately(truth, kind):
 
 
 # ---------------------------------------------------------------------- statics, stick-slip
+@pytest.mark.slow
 def test_amplifiers_off_it_settles_in_the_coulomb_band_predicted_statically(truth, spec, kind):
     """From the default pose (0, 15 deg, 0) with zero effort: psi and d slide until gravity plus
     elasticity lie inside the Coulomb band, computed here from the spec's gravity; phi (no
@@ -166,6 +167,7 @@ def test_amplifiers_off_it_settles_in_the_coulomb_band_predicted_statically(trut
     assert np.all(STOPS.penetration(q) == 0.0)
 
 
+@pytest.mark.slow
 def test_phi_swings_as_a_damped_pendulum_to_zero(truth, spec, kind):
     """phi = 0.3 rad, amplifiers off: phi oscillates about 0 with the damped period and decay of
     ``M_phiphi phi'' + Fv phi' + k phi = 0`` (k = dg_phi/dphi from the spec's gravity)."""
@@ -188,6 +190,7 @@ def test_phi_swings_as_a_damped_pendulum_to_zero(truth, spec, kind):
     assert abs(phi[-1]) < 1e-3
 
 
+@pytest.mark.slow
 def test_coulomb_sticks_exactly_below_breakaway_and_slips_above(truth, spec, kind):
     """At a pose inside the band, an effort that keeps ``|g + Ke q - tau| <= Fc`` leaves psi and
     d exactly where they are (bit for bit); 5 % past the breakaway they move."""
@@ -220,6 +223,7 @@ def test_coulomb_sticks_exactly_below_breakaway_and_slips_above(truth, spec, kin
             assert plant.qd[1] == 0.0 and plant.qd[2] == 0.0
 
 
+@pytest.mark.slow
 def test_gravity_applied_as_effort_holds_within_one_count(truth, kind):
     """Quantisation, friction and elasticity off, the identified gravity of the measured pose
     applied every tick: the counts stay within one of where they started for 1 s. The nominal
@@ -238,6 +242,7 @@ def test_gravity_applied_as_effort_holds_within_one_count(truth, kind):
 
 
 # ---------------------------------------------------------------------- energy
+@pytest.mark.slow
 def test_energy_decreases_monotonically_with_friction(truth, kind):
     """Amplifiers off, no external force, all losses: the energy never rises from one tick to
     the next, also while phi bounces off its end stop (the stop spring's energy counts)."""
@@ -250,6 +255,7 @@ def test_energy_decreases_monotonically_with_friction(truth, kind):
     assert energy[-1] < energy[0] - 0.05
 
 
+@pytest.mark.slow
 def test_energy_is_conserved_without_losses(truth, kind):
     """Friction off, cables on (a conservative spring), end stops off: the energy stays within
     1e-5 J of its start over 5 s while ~0.4 J is exchanged; the error is the integrator's
@@ -279,6 +285,7 @@ def test_energy_is_conserved_without_losses(truth, kind):
 
 
 # ---------------------------------------------------------------------- end stops
+@pytest.mark.slow
 def test_end_stops_push_back(truth, spec, kind):
     """psi pushed up with 0.3 N m and d down with 3 N: each rests past its stop by what the
     stop spring must hold, within the Coulomb band; without end stops they go on; with the
@@ -460,6 +467,7 @@ DIFFERENTIAL_CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(DIFFERENTIAL_CASES))
+@pytest.mark.slow
 def test_native_plant_follows_the_python_plant(truth, case):
     """Same effort sequence (or the same controller in the loop), same hand force: the native
     plant's state stays within Q_TOLERANCE / QD_TOLERANCE of plant.py's every tick, its counts

@@ -214,6 +214,7 @@ def _check_decode(data: bytes) -> None:
 
 @settings(max_examples=600, deadline=None)
 @given(st.binary(min_size=0, max_size=64))
+@pytest.mark.slow
 def test_random_bytes_only_raise_protocol_error(data):
     _check_decode(data)
 
@@ -238,6 +239,7 @@ VALID = [bytes.fromhex(v["hex"]) for v in VECTORS["valid"]]
     st.integers(0, 10_000),
     st.binary(min_size=1, max_size=8),
 )
+@pytest.mark.slow
 def test_mutated_valid_datagrams(data, mutation, where, extra):
     mutated = bytearray(data)
     if mutation == "flip":
@@ -341,6 +343,7 @@ def test_native_codec_rejects_every_invalid_vector_with_its_reason(vector):
 
 @settings(max_examples=2000, deadline=None)
 @given(st.binary(min_size=0, max_size=64))
+@pytest.mark.slow
 def test_native_and_python_codecs_agree_on_any_bytes(data):
     """The Python codec is the oracle of the native one: same verdict, same fields."""
     for native_decode, python_decode in (
@@ -358,6 +361,7 @@ def test_native_and_python_codecs_agree_on_any_bytes(data):
 
 @settings(max_examples=500, deadline=None)
 @given(st.integers(1, U32 - 1), st.integers(1, U32 - 1))
+@pytest.mark.slow
 def test_native_seq_arithmetic_matches_python(a, b):
     assert NATIVE.seq_next(a) == seq_next(a)
     assert NATIVE.seq_newer(a, b) == seq_newer(a, b)

@@ -163,6 +163,7 @@ def known_report(tmp_path_factory):
     return report, lines
 
 
+@pytest.mark.slow
 def test_known_answers(known_report):
     report, _ = known_report
     m = report.content["metrics"]
@@ -209,6 +210,7 @@ def test_known_answers(known_report):
     assert report.content["unavailable"] == {}
 
 
+@pytest.mark.slow
 def test_report_files_and_progress(known_report):
     report, lines = known_report
     on_disk = json.loads((report.out / "report.json").read_text())
@@ -231,6 +233,7 @@ def test_report_files_and_progress(known_report):
     assert "tremor index" in text and "handle: 2 presses" in text
 
 
+@pytest.mark.slow
 def test_velocity_from_differences_when_missing(tmp_path):
     bag = tmp_path / "novel"
     build_known_bag(bag, with_velocity=False, topics=["measured_js"])
@@ -241,6 +244,7 @@ def test_velocity_from_differences_when_missing(tmp_path):
     assert m["tremor_index"] == pytest.approx(tremor_power / (SPEED**2 + tremor_power), rel=0.03)
 
 
+@pytest.mark.slow
 def test_bag_without_some_topics_says_what_is_missing(tmp_path):
     bag = tmp_path / "partial"
     build_known_bag(bag, topics=["measured_js", "operating_state"], storage="sqlite3")
@@ -256,6 +260,7 @@ def test_bag_without_some_topics_says_what_is_missing(tmp_path):
     assert "missing topics" in summary_text(report)
 
 
+@pytest.mark.slow
 def test_cli_prints_missing_and_fails_cleanly_on_a_non_bag(tmp_path):
     bag = tmp_path / "cli"
     build_known_bag(bag, topics=["measured_js"])

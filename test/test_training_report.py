@@ -239,6 +239,7 @@ def test_zero_phase_band_pass_keeps_a_tremor_in_place_and_removes_a_slow_motion(
 
 
 # ------------------------------------------------------------------------- known answers
+@pytest.mark.slow
 def test_known_answers(known):
     _, report, _ = known
     m = report.content["metrics"]
@@ -318,6 +319,7 @@ def test_known_answers(known):
     assert report.content["missing_topics"] == [] and report.content["unavailable"] == {}
 
 
+@pytest.mark.slow
 def test_metadata_reaches_the_report(known):
     bag, report, lines = known
     training = report.content["training"]
@@ -329,6 +331,7 @@ def test_metadata_reaches_the_report(known):
     assert lines[-1] == "plotting" and any("reading session: 100 %" in x for x in lines)
 
 
+@pytest.mark.slow
 def test_cli_end_to_end(known, tmp_path):
     bag, report, _ = known
     out = tmp_path / "cli"
@@ -355,6 +358,7 @@ def test_cli_end_to_end(known, tmp_path):
 
 # ----------------------------------------------------------------------------- bad bags
 @pytest.mark.parametrize("missing", ["/trainee/measured_js", "/training/authority"])
+@pytest.mark.slow
 def test_a_missing_required_topic_is_named(tmp_path, missing):
     bag = tmp_path / "partial"
     build_training_bag(bag, skip={missing}, samples=2000)
@@ -370,6 +374,7 @@ def test_a_missing_required_topic_is_named(tmp_path, missing):
     assert done.returncode == 1 and missing in done.stderr, done.stderr
 
 
+@pytest.mark.slow
 def test_missing_optional_topics_are_said_and_the_rest_reported(tmp_path):
     bag = tmp_path / "noforces"
     skip = {"/training/trainer_force", "/training/trainee_force", "/training/tip_distance"}
@@ -386,6 +391,7 @@ def test_missing_optional_topics_are_said_and_the_rest_reported(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_not_a_bag_is_a_clear_error(tmp_path):
     done = subprocess.run(
         [sys.executable, "-P", "-m", "arash_control.training.report", str(tmp_path / "none")],
@@ -469,6 +475,7 @@ def test_recorder_writes_training_metadata_that_round_trips(tmp_path, ros_node):
     assert read_training_metadata(bagio.bag_info(tmp_path / "plain").custom_data) is None
 
 
+@pytest.mark.slow
 def test_the_report_imports_no_rclpy():
     done = subprocess.run(
         [
@@ -505,6 +512,7 @@ FIXTURE = REPO / "test" / "data" / "bags" / "training_session"
 
 
 @pytest.mark.skipif(not FIXTURE.is_dir(), reason=f"no fixture bag {FIXTURE} recorded yet")
+@pytest.mark.slow
 def test_the_fixture_training_session_replays(tmp_path):
     report = write_training_report(FIXTURE, tmp_path / "out")
     m = report.content["metrics"]

@@ -22,6 +22,14 @@ from arash_dynamics import ConsoleModel, MechanismConfig
 RNG = np.random.default_rng(7)
 
 
+@pytest.fixture(autouse=True)
+def _seeded_rng():
+    """Every test draws from RNG seeded afresh: its inputs do not depend on which tests ran
+    before it (a tier of the suite, -k, a single test give the same inputs)."""
+    global RNG
+    RNG = np.random.default_rng(7)
+
+
 @pytest.fixture(scope="module")
 def model():
     return ConsoleModel.load("identified")

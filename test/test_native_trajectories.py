@@ -38,6 +38,14 @@ TOL = 1e-12
 RNG = np.random.default_rng(11)
 
 
+@pytest.fixture(autouse=True)
+def _seeded_rng():
+    """Every test draws from RNG seeded afresh: its inputs do not depend on which tests ran
+    before it (a tier of the suite, -k, a single test give the same inputs)."""
+    global RNG
+    RNG = np.random.default_rng(11)
+
+
 @pytest.fixture(scope="module")
 def model():
     return ConsoleModel.load("cad")

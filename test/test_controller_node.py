@@ -171,6 +171,7 @@ def wait_log(probe, process, text: str) -> None:
     )
 
 
+@pytest.mark.slow
 def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(probe, tmp_path):
     model = ConsoleModel.load("cad")
     with managed(node_cmd("-p", "mode:=gravity"), tmp_path / "controller.log") as process:
@@ -273,7 +274,7 @@ def test_a_sample_stamped_in_the_future_is_dropped_and_never_the_newest(
     args = ["-p", "mode:=gravity", "-p", f"native_loop:={str(native_loop).lower()}"]
     with managed(node_cmd(*args), tmp_path / "controller.log") as process:
         probe.connect()
-        probe.state.publish(String(data="ENABLED"))
+        probe.state.publish(OperatingState(state="ENABLED"))
         wait_log(probe, process, "console ENABLED")
         base = time.time_ns() // MS - 60_000  # stamps [ms] of a minute ago: the past
         for k in range(base, base + 50):
@@ -295,6 +296,7 @@ def test_a_sample_stamped_in_the_future_is_dropped_and_never_the_newest(
     assert output.count("after this host's clock") == 1
 
 
+@pytest.mark.slow
 def test_launcher_refused_trajectory_at_start_up_stays_in_hold(probe, tmp_path):
     cmd = [
         str(REPO / "ros_ws" / "controller_node.sh"),
@@ -321,6 +323,7 @@ def test_launcher_refused_trajectory_at_start_up_stays_in_hold(probe, tmp_path):
         (("-p", "model_params:=cda"), "unknown parameter set 'cda'"),
     ],
 )
+@pytest.mark.slow
 def test_bad_parameters_end_the_node_with_a_clear_error(tmp_path, ros_args, message):
     with managed(node_cmd(*ros_args), tmp_path / "bad.log") as process:
         assert wait_for(lambda: not process.alive(), STARTUP_TIMEOUT)
@@ -329,6 +332,56 @@ def test_bad_parameters_end_the_node_with_a_clear_error(tmp_path, ros_args, mess
     assert code == 2 and message in output, output
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "file, old, new, ros_args, message",
+    [
+        # issue 26 item 7: training force_limit x100, a viscous feed-forward of 500
+        (
+            "training.yaml",
+            "force_limit: [0.3, 0.2, 2.5]",
+            "force_limit: [30.0, 20.0, 250.0]",
+            ("-p", "coupling_role:=trainer"),
+            "field 'force_limit' [30.0, 20.0, 250.0] exceeds",
+        ),
+        (
+            "training.yaml",
+            "viscous: 0.5 ",
+            "viscous: 500.0 ",
+            ("-p", "coupling_role:=trainee"),
+            "field 'viscous' must be at most 1",
+        ),
+        (
+            "control.yaml",
+            "  viscous: 1.0\n",
+            "  viscous: 500.0\n",
+            (),
+            "feed-forward factor viscous must be at most 1",
+        ),
+    ],
+)
+def test_a_config_past_the_rating_ends_the_node_naming_the_key(
+    tmp_path, file, old, new, ros_args, message
+):
+    """A real controller process refuses to start with such a file (ARASH_CONFIG_DIR)."""
+    import shutil
+
+    from arash_dynamics.config import config_dir
+
+    folder = tmp_path / "config"
+    shutil.copytree(config_dir(), folder)
+    text = (folder / file).read_text()
+    assert text.count(old) == 1, old
+    (folder / file).write_text(text.replace(old, new))
+    env = {"ARASH_CONFIG_DIR": str(folder)}
+    with managed(node_cmd(*ros_args), tmp_path / "bad.log", env=env) as process:
+        assert wait_for(lambda: not process.alive(), STARTUP_TIMEOUT)
+        code = process.stop()
+    output = process.log_path.read_text()
+    assert code == 2 and message in output, output
+
+
+@pytest.mark.slow
 def test_in_process_on_sample_publishes_and_returns_the_effort(probe):
     from arash_control.controller_node import ControllerNode
 

@@ -146,7 +146,10 @@ class Publisher:
 
         self.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
         self.node.create_subscription(
-            OperatingState, f"{NS}/operating_state", lambda m: self.states.append(m.state), LATCHED_QOS
+            OperatingState,
+            f"{NS}/operating_state",
+            lambda m: self.states.append(m.state),
+            LATCHED_QOS,
         )
 
     def diag_int(self, key: str) -> int:

@@ -271,6 +271,7 @@ def tip_distance(model, log, start: int, stop: int | None = None) -> np.ndarray:
         ("hand-over in motion (1 -> 0)", lambda t: 1.0 if t < 2.0 else 0.0, "trainer"),
     ],
 )
+@pytest.mark.slow
 def test_two_coupled_consoles_follow_and_settle(model, name, authority, leader):
     seconds = 6.0
     log = coupled_run(model, seconds=seconds, authority=authority, leader=leader)
@@ -296,6 +297,7 @@ def test_two_coupled_consoles_follow_and_settle(model, name, authority, leader):
 
 # ----------------------------------------------------------------------------- the oracle
 @pytest.mark.parametrize("role", ["trainer", "trainee"])
+@pytest.mark.slow
 def test_native_couple_mode_agrees_with_the_oracle(model, coupling, role):
     """Seeded states, a peer that jumps now and then (the anchor catches up) and an authority
     ramp: the native effort equals arash_control.training.coupling's, sample by sample."""
@@ -506,7 +508,7 @@ def test_a_rogue_peer_cannot_push_a_real_core_beyond_force_limit():
             "link_timeout": 5.0,
             "core_priority": 0,
             "lock_memory": False,
-            "clock_window": 60.0,
+            "clock_window": 10.0,  # the bound (driver.md); the test is shorter
         }
     )
     core = _native.Core(core_config(settings), *controller.core_arguments())

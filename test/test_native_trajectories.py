@@ -38,6 +38,14 @@ TOL = 1e-12
 RNG = np.random.default_rng(11)
 
 
+@pytest.fixture(autouse=True)
+def _seeded_rng():
+    """Every test draws from RNG seeded afresh: its inputs do not depend on which tests ran
+    before it (a tier of the suite, -k, a single test give the same inputs)."""
+    global RNG
+    RNG = np.random.default_rng(11)
+
+
 @pytest.fixture(scope="module")
 def model():
     return ConsoleModel.load("cad")
@@ -98,6 +106,7 @@ def test_a_fourier_series_of_eight_harmonics_sums_as_numpy_and_nine_are_refused(
         )
 
 
+@pytest.mark.slow
 def test_quintic_coefficients_boundaries_and_derivatives_match_python():
     for _ in range(50):
         q0, q1 = RNG.normal(size=3), RNG.normal(size=3)
@@ -200,6 +209,7 @@ def test_stop_and_hold_brakes_and_holds_as_python():
         )
 
 
+@pytest.mark.slow
 def test_plan_track_is_pythons_move_then_trajectory_and_refuses_alike(model):
     core = ControllerCore(model=model, mode="disabled")
     config = native_config(core.settings, core.console, model)

@@ -50,7 +50,7 @@ from sensor_msgs.msg import JointState, Joy
 from std_srvs.srv import Trigger
 
 from arash_dynamics import placement
-from arash_dynamics.config import ConfigError
+from arash_dynamics.config import ConfigError, ConsoleConfig
 from arash_dynamics.crtk import interval_statistics
 from arash_dynamics.realtime_plan import Placement
 from arash_dynamics.ros_common import (
@@ -74,7 +74,7 @@ from arash_dynamics.ros_common import (
     qos_with_depth,
     spin,
     stamp_to_ns,
-    stop_on_hangup_and_quit,
+    install_stop_signals,
 )
 
 from . import _native
@@ -87,6 +87,7 @@ from .settings import (
     DriverSettings,
     core_config,
     default_parameters,
+    spec_notes,
 )
 
 #: period_statistics (dVRK): the core's own period and compute-time figures, at diagnostics_period.
@@ -414,6 +415,13 @@ class DriverNode(LifecycleNode):
             f"lockstep={settings.lockstep}, encoder_scale={settings.encoder_scale}, "
             f"in-core controller={'yes' if core.has_controller else 'no'}"
         )
+        if settings.encoder_scale != 1:
+            self.get_logger().warning(
+                f"encoder_scale {settings.encoder_scale}: counts_per_motor_rev x {settings.encoder_scale}, "
+                "for an emulator started with the same --encoder-scale only (allowed on loopback)"
+            )
+        for note in spec_notes(ConsoleConfig.load()):
+            self.get_logger().warning(note)
         self._report_thread_setup(settings)
         return TransitionCallbackReturn.SUCCESS
 
@@ -973,6 +981,7 @@ DEFAULT_EXECUTOR = "events"
 
 def main(args: list[str] | None = None) -> None:
     """Run the driver (``--executor`` picks the rclpy executor)."""
+    stop_signals = install_stop_signals()  # before rclpy.init: its handlers chain to these
     rclpy.init(args=args)
     parser = argparse.ArgumentParser(prog="driver_node", description=__doc__.split("\n")[0])
     parser.add_argument(
@@ -997,7 +1006,6 @@ def main(args: list[str] | None = None) -> None:
         rclpy.utilities.remove_ros_args(args if args is not None else sys.argv)[1:]
     )
     hand_over_gil_often()  # the executor takes a servo_jf sooner when the publisher is busy
-    stop_on_hangup_and_quit()
     try:
         node = DriverNode()
         place_driver_process("driver", node)
@@ -1023,13 +1031,17 @@ def main(args: list[str] | None = None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        stop_signals.shield()  # a second signal must not cut the safe stop short
         node.safe_stop()
         if sample_log is not None:
             sample_log.close()
         if options.stats_out:
             write_stats(options.stats_out, node)
+        if stop_signals.summary():
+            node.get_logger().warning(stop_signals.summary())
         node.destroy_node()
         rclpy.try_shutdown()
+        stop_signals.ignore_until_exit()
 
 
 if __name__ == "__main__":

@@ -162,7 +162,10 @@ class TrainingLaunch(Launch):
             driver = {"board_host": host, "board_port": port}
             if self.args.arrangement == "two_process":
                 peer = ROLES[1 - ROLES.index(role)]
-                driver["peer_topic"] = f"/{peer}/measured_js"
+                # the peer's control stream: its newest state, from a real-time thread
+                driver["peer_topic"] = (
+                    f"/{peer}/control/measured_js"  # ros_common.TOPIC_MEASURED_JS_CONTROL
+                )
             controller = {
                 "mode": "couple",
                 "coupling_role": role,

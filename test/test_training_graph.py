@@ -97,7 +97,9 @@ def assert_topics(run: dict, arrangement: str) -> None:
         "/training/trainer_force",
         "/training/trainee_force",
     ):
-        assert run["counts"].get(topic, 0) > 100, (topic, run["counts"].get(topic))
+        # published at 100 Hz by a Python timer: how many in 5 s depends on this machine's
+        # load (15 to 60 Hz here beside two consoles), so the verdict is that they are there
+        assert run["counts"].get(topic, 0) >= 20, (topic, run["counts"].get(topic))
     assert "the coupling saw the peer's state" in run["log"]
     if arrangement == "two_process":
         assert "from its publisher to this core's DDS thread" in run["log"]
@@ -141,7 +143,7 @@ def test_authority_switched_in_motion_ramps_without_a_fault(tmp_path):
 
 
 #: A rogue on the trainee's topic, as the review of issue 26 tried: every trainer sample it takes
-#: comes back on /trainee/measured_js with the trainer's own position and stamp and
+#: comes back on /trainee/control/measured_js (the topic the trainer couples to) with the trainer's own position and stamp and
 #: velocity [0, 0, 2] m/s (twenty times the rated speed of d). A line on stdout every 200.
 ROGUE_PEER = """
 import rclpy
@@ -150,7 +152,7 @@ from sensor_msgs.msg import JointState
 from arash_dynamics.ros_common import STREAM_QOS, qos_with_depth
 rclpy.init()
 node = rclpy.create_node("rogue_peer")
-pub = node.create_publisher(JointState, "/trainee/measured_js", STREAM_QOS)
+pub = node.create_publisher(JointState, "/trainee/control/measured_js", STREAM_QOS)
 sent = [0]
 def echo(msg):
     msg.velocity = [0.0, 0.0, 2.0]

@@ -96,6 +96,11 @@ TOPIC_PERIOD_STATISTICS = "period_statistics"
 SAMPLE_RING_CAPACITY = 1 << 16
 _BATCH = 1024  # records taken from a ring at once
 _POLL = 0.05  # s: how long a consumer thread waits for records (sees a stop)
+#: s: a Python consumer with nothing on the 1 kHz path (buttons, figures, sample consumers) lets
+#: records gather this long after a short batch: one wake-up and one GIL hand-over per 10 ms
+#: instead of per STATE. Per-STATE wake-ups of three such threads in each of two training
+#: processes took a CPU's worth on this machine, and the peer's state aged past peer_timeout.
+_COALESCE = 0.01
 _CALL_TIMEOUT = 2.0  # s: a request the core does not answer in this time fails
 _LATENCY_WINDOW = 4096  # recent samples kept for the latency and freshness percentiles
 COMMAND_KINDS = (
@@ -340,9 +345,14 @@ class DriverNode(LifecycleNode):
             if settings.native_dds
             else publisher_ring
         )
+        # The control stream (control/measured_js: newest sample only, a thread at dds_priority):
+        # for an external controller, and for a peer console in another process, which couples
+        # to it. measured_js itself is every sample for every reader, at normal scheduling: on a
+        # busy CPU its backlog grew to 0.9 s and the peer's state aged past peer_timeout.
         control_ring = (
             core.add_sample_consumer(SAMPLE_RING_CAPACITY, before_command=True)
-            if settings.native_dds and settings.control_stream and not core.has_controller
+            if settings.native_dds
+            and ((settings.control_stream and not core.has_controller) or settings.peer_topic)
             else -1
         )
         consumer_rings = [
@@ -618,6 +628,9 @@ class DriverNode(LifecycleNode):
                 self.get_logger().error(
                     f"measured_js publish: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0
                 )
+            # measured_js from Python (no native DDS) is a control path: no waiting for more
+            if self._pub_measured is None and count < _BATCH:
+                self._stop.wait(_COALESCE)
 
     def _publish_batch(self, batch: Any) -> None:
         if not self.context.ok():
@@ -677,6 +690,8 @@ class DriverNode(LifecycleNode):
                     f"sample consumer {name}: {type(exc).__name__}: {exc}",
                     throttle_duration_sec=1.0,
                 )
+            if len(batch) < _BATCH:
+                self._stop.wait(_COALESCE)
 
     def _event_loop(self) -> None:
         """The core's log lines and operating-state changes. Nothing one event does ends this

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -162,6 +163,35 @@ class _Latest:
         self.coupled = False
 
 
+class RemoteObserver:
+    """JointState subscriptions (newest only, BEST_EFFORT) on a node of their own, spun by an
+    executor in a thread of their own; :meth:`close` ends both (Jazzy: executor shutdown, then
+    the node)."""
+
+    def __init__(
+        self, context: Any, name: str, callbacks: dict[str, Callable[[JointState], None]]
+    ) -> None:
+        self.node = Node(name, context=context, start_parameter_services=False)
+        newest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        for topic, callback in callbacks.items():
+            self.node.create_subscription(JointState, topic, callback, newest)
+        self._executor = SingleThreadedExecutor(context=context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, name=f"{name}-spin", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self._executor.spin()
+        except ExternalShutdownException:  # the context shut down: nothing more to take
+            pass
+
+    def close(self) -> None:
+        self._executor.shutdown(timeout_sec=1.0)
+        self._thread.join(timeout=2.0)
+        self.node.destroy_node()
+
+
 class CouplingNode(Node):
     """``/training/coupling``: authority, scenario schedule, topics for people (module docstring)."""
 
@@ -231,7 +261,8 @@ class CouplingNode(Node):
             for role in ROLES
         }
         self._timer = self.create_timer(1.0 / rate, self._on_timer)
-        self._remote: dict[str, dict[str, Any]] = {}
+        self._remote: dict[str, RemoteObserver] = {}
+        self._mailboxes: dict[str, Any] = {}  # role -> _native.PeerMailbox (observe_remote)
         # The controllers start with the configured authority (their own parameters).
         self._sent = float(self.get_parameter("authority").value)
 
@@ -253,12 +284,21 @@ class CouplingNode(Node):
             latest.authority = float(batch.authority[-1])
             latest.coupled = bool(batch.coupled[-1])
 
-    def observe_remote(self, role: str, namespace: str) -> None:
-        """Take ``role``'s newest state over DDS (the console runs in another process): its
-        ``measured_js`` (position) and ``setpoint_js`` (the coupling effort in its effort field;
-        no authority or peer age: those are counted in that process)."""
+    def observe_remote(self, role: str, namespace: str, mailbox: Any = None) -> None:
+        """Take ``role``'s newest state (the console runs in another process): its position
+        from ``mailbox`` (a ``_native.PeerMailbox`` the local driver's native DDS thread writes
+        the peer's control stream into) or, without one, from its ``measured_js``; its
+        ``setpoint_js`` (the coupling effort in its effort field). No authority or peer age:
+        those are counted in that process.
+
+        These are 1 kHz topics: the subscriptions have a node and an executor thread of their
+        own (:class:`RemoteObserver`), so a message wakes a wait set of its own and not this
+        process's executor, whose wait set holds every node's entities; and with a mailbox the
+        position costs no Python per message. Both taken by this executor held its 100 Hz
+        timer to about 9 Hz on this machine."""
         latest = self._latest[role]
-        newest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        if mailbox is not None:
+            self._mailboxes[role] = mailbox
 
         def on_measured(msg: JointState) -> None:
             if len(msg.position) == 3:
@@ -274,14 +314,29 @@ class CouplingNode(Node):
                 if latest.coupled:
                     latest.coupling_effort = np.array(msg.effort)
 
-        self._remote[role] = {
-            "measured": self.create_subscription(
-                JointState, f"{namespace}/measured_js", on_measured, newest
-            ),
-            "setpoint": self.create_subscription(
-                JointState, f"{namespace}/setpoint_js", on_setpoint, newest
-            ),
-        }
+        callbacks = {f"{namespace}/setpoint_js": on_setpoint}
+        if mailbox is None:
+            callbacks[f"{namespace}/measured_js"] = on_measured
+        self._remote[role] = RemoteObserver(
+            self.context, f"{self.get_name()}_{role}_observer", callbacks
+        )
+
+    def _read_mailboxes(self) -> None:
+        for role, mailbox in self._mailboxes.items():
+            newest = mailbox.read()
+            if newest is None:
+                continue
+            _version, stamp_ns, position, _velocity = newest
+            latest = self._latest[role]
+            with latest.lock:
+                latest.position = np.array(position)
+                latest.stamp_ns = int(stamp_ns)
+
+    def destroy_node(self) -> None:
+        for observer in self._remote.values():
+            observer.close()
+        self._remote.clear()
+        super().destroy_node()
 
     # ---------------------------------------------------------------- authority
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
@@ -356,6 +411,7 @@ class CouplingNode(Node):
     # ---------------------------------------------------------------- topics
     def _on_timer(self) -> None:
         self._play_schedule()
+        self._read_mailboxes()
         snapshot = {}
         coupled = []
         for role, latest in self._latest.items():

@@ -131,6 +131,12 @@ def main(args: list[str] | None = None) -> int:
     controllers: dict[str, ControllerNode] = {}
     for role in local:
         drivers[role], controllers[role] = _console(role, mailboxes)
+    # One here: its driver's native DDS thread writes the peer's state (its control stream) into
+    # this mailbox, and the coupling node reads the remote console's position from it too.
+    remote_mailbox = None
+    if mailboxes is None:
+        remote_mailbox = _native.PeerMailbox()
+        drivers[local[0]].set_peer_mailboxes(None, remote_mailbox)
     try:
         place_driver_process("training", *drivers.values())
     except ConfigError as exc:
@@ -154,7 +160,7 @@ def main(args: list[str] | None = None) -> int:
                 )
             else:
                 coupling.add_target(role, remote_parameter_target(coupling, f"/{role}/controller"))
-                coupling.observe_remote(role, f"/{role}")
+                coupling.observe_remote(role, f"/{role}", remote_mailbox)
     executor = make_executor(options.executor)
     try:
         for role, driver in drivers.items():

@@ -75,27 +75,56 @@ foreach(_library rcl rcutils rmw rosidl_runtime_c sensor_msgs__rosidl_typesuppor
 endforeach()
 message(STATUS "arash_driver: rcl from ${_rcl_prefix}")
 
-# The core without Python: a static library the extension (and any C++ test) links.
-# Every native/*.cpp but the binding (module.cpp, bind_*.cpp) belongs to the library.
-file(GLOB _native_sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/native/*.cpp")
-file(GLOB _binding_sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/native/bind_*.cpp")
-list(REMOVE_ITEM _native_sources "${CMAKE_CURRENT_SOURCE_DIR}/native/module.cpp" ${_binding_sources})
-add_library(arash_native STATIC ${_native_sources})
-target_include_directories(arash_native PUBLIC native)
-target_include_directories(arash_native SYSTEM PUBLIC ${_ros_include_dirs})
-target_link_libraries(arash_native PUBLIC pinocchio::pinocchio Threads::Threads ${CMAKE_DL_LIBS} ${_ros_libraries})
-set_target_properties(arash_native PROPERTIES POSITION_INDEPENDENT_CODE ON)
-target_compile_options(arash_native PRIVATE -Wall -Wextra -Wno-unused-parameter)
+# The native core in layers (native/README.md), one static library each, linked into the one
+# nanobind module. Includes are written from native/ ("rt/ring.hpp"); a layer links only the
+# layers below it, so the real-time core (rt, protocol, driver, control) and the emulator are
+# built without rcl: only arash_native_ros includes and links it.
+function(arash_native_layer name)
+  file(GLOB _sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/native/${name}/*.cpp")
+  add_library(arash_native_${name} STATIC ${_sources})
+  target_include_directories(arash_native_${name} PUBLIC native)
+  set_target_properties(arash_native_${name} PROPERTIES POSITION_INDEPENDENT_CODE ON)
+  target_compile_options(arash_native_${name} PRIVATE -Wall -Wextra -Wno-unused-parameter)
+endfunction()
+arash_native_layer(rt)
+target_link_libraries(arash_native_rt PUBLIC Threads::Threads)
+arash_native_layer(protocol)
+target_link_libraries(arash_native_protocol PUBLIC arash_native_rt)
+arash_native_layer(driver)
+target_link_libraries(arash_native_driver PUBLIC arash_native_protocol arash_native_rt ${CMAKE_DL_LIBS})
+arash_native_layer(control)
+target_link_libraries(arash_native_control PUBLIC arash_native_driver pinocchio::pinocchio ${CMAKE_DL_LIBS})
+arash_native_layer(emulator)
+target_link_libraries(arash_native_emulator PUBLIC arash_native_control arash_native_driver)
+arash_native_layer(ros)
+target_include_directories(arash_native_ros SYSTEM PUBLIC ${_ros_include_dirs})
+target_link_libraries(arash_native_ros PUBLIC arash_native_control arash_native_driver ${_ros_libraries})
 
-nanobind_add_module(_native NB_STATIC native/module.cpp ${_binding_sources})
-target_link_libraries(_native PRIVATE arash_native)
+file(GLOB _binding_sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/native/bindings/*.cpp")
+nanobind_add_module(_native NB_STATIC ${_binding_sources})
+target_link_libraries(_native PRIVATE arash_native_ros arash_native_emulator arash_native_control)
 target_compile_options(_native PRIVATE -Wall -Wno-unused-parameter)
+
+# The layering, checked on every build: no library below ros/ may reference an rcl, rmw, rcutils
+# or rosidl symbol (nm lists what each object file needs; cmake/check_no_ros_symbols.cmake).
+set(_rcl_free_layers rt protocol driver control emulator)
+set(_rcl_free_archives "")
+foreach(_layer IN LISTS _rcl_free_layers)
+  list(APPEND _rcl_free_archives "$<TARGET_FILE:arash_native_${_layer}>")
+endforeach()
+add_custom_target(arash_native_no_rcl ALL
+  COMMAND "${CMAKE_COMMAND}" "-DNM=${CMAKE_NM}" "-DARCHIVES=${_rcl_free_archives}"
+          -P "${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_no_ros_symbols.cmake"
+  COMMAND_EXPAND_LISTS VERBATIM)
+foreach(_layer IN LISTS _rcl_free_layers)
+  add_dependencies(arash_native_no_rcl arash_native_${_layer})
+endforeach()
+add_dependencies(_native arash_native_no_rcl)
 
 # The real-time benchmark's floor: a host with no ROS and no Python that answers each STATE at
 # once (tools/floor_host.cpp; the codec and thread set-up of the core, nothing else).
-add_executable(arash_floor_host tools/floor_host.cpp native/protocol.cpp native/realtime.cpp)
-target_include_directories(arash_floor_host PRIVATE native)
-target_link_libraries(arash_floor_host PRIVATE Threads::Threads)
+add_executable(arash_floor_host tools/floor_host.cpp)
+target_link_libraries(arash_floor_host PRIVATE arash_native_protocol arash_native_rt)
 target_compile_options(arash_floor_host PRIVATE -Wall -Wextra)
 
 # Find Pinocchio's shared libraries at run time where the build found them (the pin wheel's

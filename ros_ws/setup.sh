@@ -14,7 +14,7 @@ interface_packages=(crtk_msgs tf2_msgs)
 # packages' sources included (their build folders are not sources).
 want="$(cat "$repo/ros_ws/requirements.txt" "$repo/ros_ws/setup.sh" "$repo"/arash_dynamics/setup.py \
   "$repo"/arash_control/setup.py "$repo"/arash_driver/pyproject.toml "$repo"/arash_driver/CMakeLists.txt \
-  $(find "$repo/arash_driver/native" "$repo/arash_driver/tools" -type f | LC_ALL=C sort) \
+  $(find "$repo/arash_driver/native" "$repo/arash_driver/tools" "$repo/arash_driver/cmake" -type f | LC_ALL=C sort) \
   $(find "$repo/interfaces" -path '*/build' -prune -o -type f -print | LC_ALL=C sort) | sha256sum | cut -d' ' -f1)"
 
 # One set-up at a time: scripts that tests start call this too, and two builds of one package

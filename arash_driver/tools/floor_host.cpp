@@ -21,8 +21,8 @@
 #include <cstring>
 #include <string>
 
-#include "protocol.hpp"
-#include "realtime.hpp"
+#include "protocol/protocol.hpp"
+#include "rt/realtime.hpp"
 
 namespace proto = arash::protocol;
 

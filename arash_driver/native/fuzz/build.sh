@@ -18,7 +18,7 @@ if [[ -z "$clang" ]]; then
 fi
 mkdir -p "$out/corpus"
 "$clang" -std=c++17 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined \
-  -I"$native" "$here/fuzz_decoders.cpp" "$native/cdr_decode.cpp" "$native/protocol.cpp" "$native/text.cpp" \
+  -I"$native" "$here/fuzz_decoders.cpp" "$native/protocol/cdr_decode.cpp" "$native/protocol/protocol.cpp" "$native/rt/text.cpp" \
   -o "$out/fuzz_decoders"
 echo "fuzz/build.sh: built $out/fuzz_decoders" >&2
 [[ "${1:-}" == "run" ]] || exit 0

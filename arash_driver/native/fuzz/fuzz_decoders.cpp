@@ -15,9 +15,9 @@
 #include <cstdlib>
 #include <cstring>
 
-#include "cdr_decode.hpp"
-#include "protocol.hpp"
-#include "text.hpp"
+#include "protocol/cdr_decode.hpp"
+#include "protocol/protocol.hpp"
+#include "rt/text.hpp"
 
 namespace {
 

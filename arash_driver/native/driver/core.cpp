@@ -1,0 +1,645 @@
+#include "driver/core.hpp"
+
+#include <arpa/inet.h>
+#include <dlfcn.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <pthread.h>
+#include <signal.h>
+#include <sys/eventfd.h>
+#include <sys/resource.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cstring>
+#include <stdexcept>
+
+namespace arash::core {
+
+namespace {
+
+constexpr int kBatch = 64;         // datagrams taken from the socket at once
+constexpr size_t kDatagramBytes = 256;
+constexpr double kDeactivateWait = 0.02;  // s: let the next STATE be answered with ENABLE clear
+
+int make_eventfd() {
+  const int fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+  if (fd < 0) throw std::runtime_error(std::string("eventfd failed: ") + std::strerror(errno));
+  return fd;
+}
+
+void drain_fd(int fd) {
+  uint64_t value;
+  while (read(fd, &value, sizeof value) == static_cast<ssize_t>(sizeof value)) {
+  }
+}
+
+int64_t seconds_to_ns(double seconds) { return static_cast<int64_t>(seconds * 1e9); }
+
+// Times the calling thread was preempted (getrusage's ru_nivcsw; no allocation).
+int64_t involuntary_switches() {
+  rusage usage{};
+  getrusage(RUSAGE_THREAD, &usage);
+  return usage.ru_nivcsw;
+}
+
+}  // namespace
+
+Core::Core(const CoreConfig& config, std::unique_ptr<InCoreController> controller)
+    : config_(config),
+      logic_(config.driver),
+      controller_(std::move(controller)),
+      requests_(64),
+      replies_(64),
+      efforts_(1024),
+      follows_(256),
+      events_(config.event_capacity),
+      slow_answers_(config.slow_answer_capacity) {
+  in_addr board{};
+  if (inet_pton(AF_INET, config.board_host.c_str(), &board) != 1)
+    throw std::runtime_error("board_host '" + config.board_host + "' is not a numeric IPv4 address");
+  board_ip_ = board.s_addr;
+  board_port_ = htons(static_cast<uint16_t>(config.board_port));
+  in_addr local{};
+  if (inet_pton(AF_INET, config.local_host.c_str(), &local) != 1)
+    throw std::runtime_error("local_host '" + config.local_host + "' is not a numeric IPv4 address");
+
+  socket_ = ::socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+  if (socket_ < 0) throw std::runtime_error(std::string("socket failed: ") + std::strerror(errno));
+  const int buffer = 1 << 20;
+  setsockopt(socket_, SOL_SOCKET, SO_RCVBUF, &buffer, sizeof buffer);
+  const int on = 1;
+  setsockopt(socket_, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_addr = local;
+  address.sin_port = htons(static_cast<uint16_t>(config.local_port));
+  if (bind(socket_, reinterpret_cast<sockaddr*>(&address), sizeof address) != 0) {
+    const int error = errno;
+    ::close(socket_);
+    socket_ = -1;
+    throw std::runtime_error("cannot bind UDP " + config.local_host + ":" + std::to_string(config.local_port) + ": " +
+                             std::strerror(error));
+  }
+  socklen_t length = sizeof address;
+  getsockname(socket_, reinterpret_cast<sockaddr*>(&address), &length);
+  local_port_ = ntohs(address.sin_port);
+  wake_fd_ = make_eventfd();
+  reply_fd_ = make_eventfd();
+  event_fd_ = make_eventfd();
+}
+
+Core::~Core() {
+  stop();
+  for (int fd : sample_fds_) ::close(fd);
+  for (int fd : {wake_fd_, reply_fd_, event_fd_, socket_})
+    if (fd >= 0) ::close(fd);
+}
+
+int Core::add_sample_consumer(size_t capacity, bool before_command) {
+  if (running_.load()) throw std::runtime_error("add_sample_consumer must be called before start()");
+  sample_rings_.push_back(std::make_unique<SpscRing<SampleRecord>>(capacity));
+  sample_before_command_.push_back(before_command ? 1 : 0);
+  sample_fds_.push_back(make_eventfd());
+  sample_consumers_.push_back(std::make_unique<std::mutex>());
+  return static_cast<int>(sample_rings_.size()) - 1;
+}
+
+uint64_t PeerMailbox::store(const PeerState& state) noexcept {
+  const uint64_t start = sequence_.load(std::memory_order_relaxed) & ~uint64_t{1};
+  sequence_.store(start + 1, std::memory_order_relaxed);  // odd: a write is in progress
+  std::atomic_thread_fence(std::memory_order_release);
+  stamp_ns_.store(state.stamp_ns, std::memory_order_relaxed);
+  for (int a = 0; a < 3; ++a) {
+    values_[a].store(state.position[a], std::memory_order_relaxed);
+    values_[3 + a].store(state.velocity[a], std::memory_order_relaxed);
+  }
+  return start;
+}
+
+void PeerMailbox::write(const PeerState& state) noexcept {
+  sequence_.store(store(state) + 2, std::memory_order_release);  // even: done
+}
+
+void PeerMailbox::write_open_for_test(const PeerState& state) noexcept { store(state); }
+
+uint64_t PeerMailbox::read(PeerState& state) const noexcept {
+  // Never spins: the writer may be a normal-priority thread preempted on this CPU by the
+  // SCHED_FIFO reader in the middle of a write, and a reader that waited for it would hold the
+  // CPU until the kernel's real-time throttling (0.95 s of every second) let the writer finish.
+  const uint64_t before = sequence_.load(std::memory_order_acquire);
+  if (before == 0 || (before & 1u)) return 0;  // none yet, or a write in progress
+  PeerState copy;
+  copy.stamp_ns = stamp_ns_.load(std::memory_order_relaxed);
+  for (int a = 0; a < 3; ++a) {
+    copy.position[a] = values_[a].load(std::memory_order_relaxed);
+    copy.velocity[a] = values_[3 + a].load(std::memory_order_relaxed);
+  }
+  std::atomic_thread_fence(std::memory_order_acquire);
+  if (sequence_.load(std::memory_order_relaxed) != before) return 0;  // overwritten meanwhile
+  state = copy;
+  return before / 2;
+}
+
+void Core::set_peer_mailboxes(std::shared_ptr<PeerMailbox> out, std::shared_ptr<PeerMailbox> in) {
+  if (running_.load()) throw std::runtime_error("set_peer_mailboxes must be called before start()");
+  peer_out_ = std::move(out);
+  peer_in_ = std::move(in);
+}
+
+void Core::start() {
+  if (running_.load()) return;
+  stop_.store(false);
+  running_.store(true);
+  // The loop thread blocks every signal: handlers run in Python's main thread.
+  sigset_t all, previous;
+  sigfillset(&all);
+  pthread_sigmask(SIG_BLOCK, &all, &previous);
+  thread_ = std::thread([this] { loop(); });
+  pthread_sigmask(SIG_SETMASK, &previous, nullptr);
+  // Back once the loop applied its thread set-up, so that its refusals are known (bounded:
+  // mlockall of a large process takes a while).
+  const int64_t give_up = rt::monotonic_ns() + 5000000000LL;
+  while (!setup_done_.load() && running_.load() && rt::monotonic_ns() < give_up)
+    rt::sleep_until_ns(rt::monotonic_ns() + 1000000);
+}
+
+void Core::stop() {
+  if (!thread_.joinable()) return;
+  stop_.store(true);
+  wake(wake_fd_);
+  thread_.join();
+  running_.store(false);
+}
+
+std::string Core::thread_setup_refusals() const {
+  std::lock_guard<std::mutex> lock(refusals_mutex_);
+  return refusals_;
+}
+
+std::string Core::fault_reason() const {
+  std::lock_guard<std::mutex> lock(fault_mutex_);
+  return published_fault_;
+}
+
+void Core::wake(int fd) {
+  const uint64_t one = 1;
+  ssize_t ignored = write(fd, &one, sizeof one);
+  (void)ignored;
+}
+
+bool Core::wait_fd(int fd, double timeout_s) {
+  pollfd entry{fd, POLLIN, 0};
+  const int timeout_ms = timeout_s <= 0 ? 0 : static_cast<int>(timeout_s * 1000.0 + 0.999);
+  const int rc = ::poll(&entry, 1, timeout_ms);
+  if (rc > 0) drain_fd(fd);
+  return rc > 0;
+}
+
+// ------------------------------------------------------------------ Python side
+bool make_request(uint64_t id, RequestKind kind, const uint8_t* payload, size_t size, Request& request,
+                  Reply& reply) {
+  request.id = id;
+  request.kind = kind;
+  if (size > sizeof request.payload) {
+    std::snprintf(reply.message, sizeof reply.message, "request payload of %zu bytes is too large", size);
+    return false;
+  }
+  if (size > 0) std::memcpy(request.payload, payload, size);
+  return true;
+}
+
+Reply Core::call(RequestKind kind, const uint8_t* payload, size_t size, double timeout_s) {
+  std::lock_guard<std::mutex> lock(call_mutex_);
+  Reply reply;
+  if (!running_.load()) {
+    std::snprintf(reply.message, sizeof reply.message, "the real-time core is not running");
+    return reply;
+  }
+  Request request;
+  if (!make_request(next_request_id_++, kind, payload, size, request, reply)) return reply;
+  if (!requests_.push(request)) {
+    std::snprintf(reply.message, sizeof reply.message, "the real-time core's request queue is full");
+    return reply;
+  }
+  wake(wake_fd_);
+  const int64_t deadline = rt::monotonic_ns() + seconds_to_ns(timeout_s);
+  while (true) {
+    Reply candidate;
+    while (replies_.pop(candidate)) {
+      if (candidate.id == request.id) return candidate;  // earlier ids: callers that gave up
+    }
+    const int64_t left = deadline - rt::monotonic_ns();
+    if (left <= 0 || !running_.load()) break;
+    wait_fd(reply_fd_, static_cast<double>(left) / 1e9);
+  }
+  std::snprintf(reply.message, sizeof reply.message, "the real-time core did not answer within %.1f s", timeout_s);
+  return reply;
+}
+
+bool Core::submit_effort(const EffortRecord& record) {
+  const bool ok = efforts_.push(record);
+  if (ok) wake(wake_fd_);
+  return ok;
+}
+
+bool Core::submit_follow(const FollowRecord& record) {
+  const bool ok = follows_.push(record);
+  if (ok) wake(wake_fd_);
+  return ok;
+}
+
+size_t Core::take_samples(int consumer, SampleRecord* out, size_t max_count, double timeout_s) {
+  if (consumer < 0 || consumer >= static_cast<int>(sample_rings_.size())) return 0;
+  std::lock_guard<std::mutex> lock(*sample_consumers_[static_cast<size_t>(consumer)]);
+  auto& ring = *sample_rings_[static_cast<size_t>(consumer)];
+  size_t count = 0;
+  while (count < max_count && ring.pop(out[count])) ++count;
+  if (count == 0 && timeout_s > 0) {
+    wait_fd(sample_fds_[static_cast<size_t>(consumer)], timeout_s);
+    while (count < max_count && ring.pop(out[count])) ++count;
+  }
+  return count;
+}
+
+size_t Core::take_events(EventRecord* out, size_t max_count, double timeout_s) {
+  std::lock_guard<std::mutex> lock(events_consumer_);
+  size_t count = 0;
+  while (count < max_count && events_.pop(out[count])) ++count;
+  if (count == 0 && timeout_s > 0) {
+    wait_fd(event_fd_, timeout_s);
+    while (count < max_count && events_.pop(out[count])) ++count;
+  }
+  return count;
+}
+
+std::vector<uint64_t> Core::awake_to_send_histogram() const { return awake_to_send_us_.snapshot(); }
+
+size_t Core::take_slow_answers(SlowAnswer* out, size_t max_count) {
+  std::lock_guard<std::mutex> lock(slow_answers_consumer_);
+  size_t count = 0;
+  while (count < max_count && slow_answers_.pop(out[count])) ++count;
+  return count;
+}
+
+uint64_t Core::samples_dropped(int consumer) const {
+  if (consumer < 0 || consumer >= static_cast<int>(sample_rings_.size())) return 0;
+  return sample_rings_[static_cast<size_t>(consumer)]->dropped();
+}
+
+void Core::latency_histograms(std::vector<uint64_t>& receive_to_send, std::vector<uint64_t>& wakeup) const {
+  receive_to_send = receive_to_send_us_.snapshot();
+  wakeup = wakeup_us_.snapshot();
+}
+
+// ------------------------------------------------------------------ the loop
+void Core::push_event(const EventRecord& record) {
+  while (config_.driver.lockstep && events_.full() && !stop_.load(std::memory_order_relaxed)) {
+    wake(event_fd_);
+    rt::sleep_until_ns(rt::monotonic_ns() + 200000);
+  }
+  if (events_.push(record)) wake(event_fd_);
+}
+
+void Core::publish_events() {
+  EventRecord record;
+  OperatingState state;
+  if (logic_.take_state_change(state)) {
+    record.kind = EventKind::StateChange;
+    record.op_state = state;
+    push_event(record);
+  }
+  record.kind = EventKind::Log;
+  while (logic_.pop_log(record.log)) push_event(record);
+  if (controller_ != nullptr) {
+    record.kind = EventKind::ControllerReport;
+    while (controller_->pop_report(record.log)) push_event(record);
+  }
+  published_state_.store(logic_.op_state(), std::memory_order_relaxed);
+  published_status_.store(logic_.board_status(), std::memory_order_relaxed);
+  const char* reason = logic_.fault_reason();
+  if (std::strncmp(reason, published_fault_, sizeof published_fault_) != 0) {
+    std::lock_guard<std::mutex> lock(fault_mutex_);
+    std::snprintf(published_fault_, sizeof published_fault_, "%s", reason);
+  }
+}
+
+void Core::push_records(const SampleRecord* records, int count, Rings rings) {
+  const bool lockstep = config_.driver.lockstep;
+  for (size_t c = 0; c < sample_rings_.size(); ++c) {
+    if (rings != Rings::All && (sample_before_command_[c] != 0) != (rings == Rings::BeforeCommand)) continue;
+    auto& ring = *sample_rings_[c];
+    bool pushed = false;
+    for (int i = 0; i < count; ++i) {
+      // Lock-step has no deadline and promises every sample to every consumer: wait for room
+      // (the board waits for us). In real time a full ring drops the record (counted).
+      while (lockstep && ring.full() && !stop_.load(std::memory_order_relaxed)) {
+        wake(sample_fds_[c]);
+        rt::sleep_until_ns(rt::monotonic_ns() + 200000);
+      }
+      pushed |= ring.push(records[i]);
+    }
+    if (pushed) wake(sample_fds_[c]);
+  }
+}
+
+void Core::send(const driver::Outgoing& out, int64_t mono_ns) {
+  sockaddr_in board{};
+  board.sin_family = AF_INET;
+  board.sin_addr.s_addr = board_ip_;
+  board.sin_port = board_port_;
+  if (sendto(socket_, out.bytes, sizeof out.bytes, 0, reinterpret_cast<sockaddr*>(&board), sizeof board) < 0)
+    logic_.note_send_error(mono_ns, errno);
+}
+
+void Core::finish_deactivate(int64_t mono_ns, bool answered) {
+  if (!answered) {
+    driver::Outgoing out;
+    if (logic_.stop_command(mono_ns, out)) send(out, mono_ns);
+  }
+  logic_.set_active(false, mono_ns);
+  deactivate_pending_ = false;
+  Reply reply;
+  reply.id = deactivate_request_;
+  reply.ok = true;
+  std::snprintf(reply.message, sizeof reply.message, "inactive: amplifiers off, streaming stopped");
+  if (replies_.push(reply)) wake(reply_fd_);
+}
+
+void Core::handle_requests(int64_t mono_ns) {
+  Request request;
+  while (requests_.pop(request)) {
+    Reply reply;
+    reply.id = request.id;
+    switch (request.kind) {
+      case RequestKind::Enable:
+        reply.ok = logic_.request_enable(mono_ns, reply.message, sizeof reply.message);
+        break;
+      case RequestKind::Disable:
+        reply.ok = logic_.request_disable(mono_ns, reply.message, sizeof reply.message);
+        break;
+      case RequestKind::ResetFault:
+        reply.ok = logic_.request_reset_fault(mono_ns, reply.message, sizeof reply.message);
+        break;
+      case RequestKind::Activate:
+        logic_.set_active(true, mono_ns);
+        reply.ok = true;
+        std::snprintf(reply.message, sizeof reply.message, "active: streaming");
+        break;
+      case RequestKind::Deactivate: {
+        char ignored[8];
+        logic_.request_disable(mono_ns, ignored, sizeof ignored);
+        if (!logic_.active()) {
+          reply.ok = true;
+          std::snprintf(reply.message, sizeof reply.message, "already inactive");
+          break;
+        }
+        deactivate_request_ = request.id;
+        if (logic_.has_latest() && !logic_.can_answer(logic_.latest().seq) && logic_.link_up(mono_ns)) {
+          // Let the loop answer the next STATE with ENABLE clear, so that the last COMMAND
+          // still answers exactly one STATE; bounded: a dead link must not hold it up.
+          deactivate_pending_ = true;
+          deactivate_deadline_ = mono_ns + seconds_to_ns(kDeactivateWait);
+        } else {
+          finish_deactivate(mono_ns, false);
+        }
+        continue;  // replied by finish_deactivate
+      }
+      case RequestKind::Stop:
+        stop_.store(true);
+        reply.ok = true;
+        std::snprintf(reply.message, sizeof reply.message, "stopping");
+        break;
+      default:
+        if (controller_ == nullptr) {
+          std::snprintf(reply.message, sizeof reply.message, "no in-core controller in this process");
+        } else {
+          reply.ok = controller_->apply(request, logic_.has_latest() ? &logic_.latest() : nullptr, reply.message,
+                                        sizeof reply.message);
+        }
+        break;
+    }
+    if (replies_.push(reply)) wake(reply_fd_);
+  }
+}
+
+void Core::drain_inputs(int64_t mono_ns) {
+  EffortRecord effort;
+  while (efforts_.pop(effort))
+    logic_.offer_effort(effort.stamp_ns, effort.effort, effort.error[0] ? effort.error : nullptr, mono_ns,
+                        effort.by_arrival);
+  FollowRecord follow;
+  while (follows_.pop(follow)) {
+    if (controller_ != nullptr) controller_->follow(follow, logic_.has_latest() ? logic_.latest().stamp_ns : 0);
+  }
+}
+
+void Core::loop() {
+  pthread_setname_np(pthread_self(), "arash-core");  // for ps -L, top -H and the placement report
+  const std::string refused = rt::configure_this_thread(config_.thread);
+  {
+    std::lock_guard<std::mutex> lock(refusals_mutex_);
+    refusals_ = refused;
+  }
+  setup_done_.store(true);
+  // Everything the loop touches is allocated here, before the first STATE.
+  mmsghdr messages[kBatch];
+  iovec vectors[kBatch];
+  sockaddr_in sources[kBatch];
+  alignas(8) uint8_t buffers[kBatch][kDatagramBytes];
+  alignas(8) uint8_t controls[kBatch][CMSG_SPACE(sizeof(timespec))];
+  driver::Sample samples[kBatch];
+  SampleRecord records[kBatch];
+  const int64_t housekeeping_ns = seconds_to_ns(config_.housekeeping_period);
+  int64_t next_housekeeping = rt::monotonic_ns();
+  // Test hook: the allocation counter of a preloaded shim (none in production: a null pointer).
+  using AllocationCounter = long (*)();
+  const auto counter = reinterpret_cast<AllocationCounter>(dlsym(RTLD_DEFAULT, "arash_alloc_count"));
+  const long allocations_at_start = counter != nullptr ? counter() : 0;
+  const int64_t slow_ns = seconds_to_ns(config_.slow_answer_threshold);
+  int64_t previous_sent_ns = 0;
+  int64_t involuntary_before = involuntary_switches();
+
+  while (!stop_.load(std::memory_order_relaxed)) {
+    int64_t now = rt::monotonic_ns();
+    int64_t timeout_ns = next_housekeeping - now;
+    if (deactivate_pending_ && deactivate_deadline_ - now < timeout_ns) timeout_ns = deactivate_deadline_ - now;
+    pollfd fds[2] = {{socket_, POLLIN, 0}, {wake_fd_, POLLIN, 0}};
+    const int timeout_ms = timeout_ns <= 0 ? 0 : static_cast<int>((timeout_ns + 999999) / 1000000);
+    ::poll(fds, 2, timeout_ms);
+    const int64_t wake_realtime = rt::realtime_ns();
+    const int64_t wake_cpu_ns = rt::thread_cpu_ns();
+    now = rt::monotonic_ns();
+    if (fds[1].revents & POLLIN) drain_fd(wake_fd_);
+    handle_requests(now);
+    drain_inputs(now);
+
+    // ---- every datagram queued: tracked and recorded; only the newest STATE is answered
+    for (int i = 0; i < kBatch; ++i) {
+      vectors[i] = {buffers[i], kDatagramBytes};
+      std::memset(&messages[i], 0, sizeof messages[i]);
+      messages[i].msg_hdr.msg_name = &sources[i];
+      messages[i].msg_hdr.msg_namelen = sizeof sources[i];
+      messages[i].msg_hdr.msg_iov = &vectors[i];
+      messages[i].msg_hdr.msg_iovlen = 1;
+      messages[i].msg_hdr.msg_control = controls[i];
+      messages[i].msg_hdr.msg_controllen = sizeof controls[i];
+    }
+    const int received = recvmmsg(socket_, messages, kBatch, MSG_DONTWAIT, nullptr);
+    int count = 0;
+    int newest = -1;
+    bool waited = false;   // the batch went to the before_command rings already
+    for (int i = 0; i < received; ++i) {
+      int64_t receive_ns = wake_realtime;
+      for (cmsghdr* c = CMSG_FIRSTHDR(&messages[i].msg_hdr); c != nullptr; c = CMSG_NXTHDR(&messages[i].msg_hdr, c)) {
+        if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SO_TIMESTAMPNS) {
+          timespec stamp;
+          std::memcpy(&stamp, CMSG_DATA(c), sizeof stamp);
+          receive_ns = int64_t(stamp.tv_sec) * 1000000000 + stamp.tv_nsec;
+        }
+      }
+      const bool from_board = sources[i].sin_addr.s_addr == board_ip_ && sources[i].sin_port == board_port_;
+      char source[64] = {0};
+      if (!from_board) {
+        char ip[INET_ADDRSTRLEN] = {0};
+        inet_ntop(AF_INET, &sources[i].sin_addr, ip, sizeof ip);
+        std::snprintf(source, sizeof source, "%s:%u", ip, ntohs(sources[i].sin_port));
+      }
+      if (logic_.on_datagram(buffers[i], messages[i].msg_len, from_board, source, receive_ns, now, samples[count])) {
+        SampleRecord& record = records[count];
+        record = SampleRecord{};
+        record.sample = samples[count];
+        record.wake_ns = wake_realtime;
+        // A new STATE is newer than every one before it (a resync restarts the stream): the
+        // last one taken is the newest.
+        newest = count;
+        ++count;
+      }
+    }
+    const int64_t decoded_realtime = rt::realtime_ns();
+    if (newest >= 0) {
+      driver::Sample& sample = samples[newest];
+      SampleRecord& record = records[newest];
+      for (int i = 0; i < newest; ++i) logic_.stats().backlog_skipped.add();
+      bool lockstep_timeout = false;
+      int64_t waited_ns = 0;
+      if (controller_ == nullptr && logic_.awaiting_external(sample.seq, now)) {
+        // Wait (bounded) for the commanding controller's answer to this STATE. It computes it
+        // from this very sample: hand the batch to the publisher first. Lock-step waits up to
+        // lockstep_wait, then zero current; real time until external_wait after the STATE
+        // arrived, then the newest effort as usual (the COMMAND still beats the next tick).
+        push_records(records, count, Rings::BeforeCommand);
+        waited = true;
+        const int64_t wait_start = now;
+        const int64_t give_up =
+            config_.driver.lockstep
+                ? now + seconds_to_ns(config_.lockstep_wait)
+                : now + driver::external_wait_budget_ns(seconds_to_ns(config_.driver.external_wait),
+                                                        rt::realtime_ns() - sample.receive_ns);
+        while (logic_.awaiting_external(sample.seq, rt::monotonic_ns()) && !stop_.load()) {
+          const int64_t left = give_up - rt::monotonic_ns();
+          if (left <= 0) {
+            if (config_.driver.lockstep) lockstep_timeout = true;
+            else logic_.stats().external_wait_timeouts.add();
+            break;
+          }
+          wait_fd(wake_fd_, static_cast<double>(left) / 1e9);
+          const int64_t t = rt::monotonic_ns();
+          handle_requests(t);
+          drain_inputs(t);
+        }
+        now = rt::monotonic_ns();
+        waited_ns = now - wait_start;
+        if (!config_.driver.lockstep) logic_.stats().external_waits.add();
+      }
+      const double* in_core = nullptr;
+      if (peer_out_ != nullptr) {
+        PeerState own;
+        own.stamp_ns = sample.stamp_ns;
+        for (int a = 0; a < 3; ++a) {
+          own.position[a] = sample.position[a];
+          own.velocity[a] = sample.velocity[a];
+        }
+        peer_out_->write(own);
+      }
+      if (peer_in_ != nullptr && controller_ != nullptr) {
+        PeerState peer;
+        const uint64_t version = peer_in_->read(peer);
+        if (version != 0 && version != peer_version_) {
+          peer_version_ = version;
+          controller_->peer(peer);
+        }
+      }
+      if (controller_ != nullptr) {
+        controller_->step(sample, record.control);
+        if (record.control.commanding) in_core = record.control.effort;
+      }
+      const int64_t computed_realtime = rt::realtime_ns();
+      driver::Outgoing out;
+      if (logic_.answer(sample, in_core, lockstep_timeout, now, out)) {
+        send(out, now);
+        record.sent_ns = rt::realtime_ns();
+        record.command_kind = out.kind;
+        record.command_state_seq = out.command.state_seq;
+        for (int a = 0; a < 3; ++a) record.command_effort[a] = out.effort[a];
+        // the core's own time: the wait for an external controller's answer is not the core's
+        const int64_t answer_ns = record.sent_ns - sample.receive_ns - waited_ns;
+        // The core's own work on this STATE starts when the loop is awake and the STATE is in:
+        // one that arrived while the loop was already awake (for a request) waited for nothing.
+        const int64_t awake_ns = std::max(wake_realtime, sample.receive_ns);
+        receive_to_send_us_.add_ns(answer_ns);
+        awake_to_send_us_.add_ns(record.sent_ns - awake_ns - waited_ns);
+        if (answer_ns > slow_ns) {
+          SlowAnswer slow;
+          slow.seq = sample.seq;
+          slow.batch = received;
+          slow.receive_ns = sample.receive_ns;
+          slow.wake_ns = awake_ns;
+          slow.poll_return_ns = wake_realtime;
+          slow.decoded_ns = decoded_realtime;
+          slow.computed_ns = computed_realtime;
+          slow.sent_ns = record.sent_ns;
+          slow.waited_ns = waited_ns;
+          slow.previous_sent_ns = previous_sent_ns;
+          slow.thread_cpu_ns = rt::thread_cpu_ns() - wake_cpu_ns;
+          slow.involuntary_switches = involuntary_switches() - involuntary_before;
+          slow_answers_.push(slow);  // full: dropped and counted
+        }
+        previous_sent_ns = record.sent_ns;
+        involuntary_before = involuntary_switches();
+        if (deactivate_pending_) finish_deactivate(now, true);
+      }
+      wakeup_us_.add_ns(wake_realtime - sample.receive_ns);
+    }
+    // Consumers get every STATE in order, after the COMMAND went out.
+    push_records(records, count, waited ? Rings::AfterCommand : Rings::All);
+    now = rt::monotonic_ns();
+    if (deactivate_pending_ && now >= deactivate_deadline_) finish_deactivate(now, false);
+    if (now >= next_housekeeping) {
+      driver::Outgoing out;
+      if (logic_.housekeeping(now, out)) send(out, now);
+      next_housekeeping = now + housekeeping_ns;
+    }
+    published_link_up_.store(logic_.link_up(now), std::memory_order_relaxed);
+    publish_events();
+    if (counter != nullptr) loop_allocations_.store(counter() - allocations_at_start, std::memory_order_relaxed);
+  }
+  // Amplifiers off, whatever ended the loop.
+  driver::Outgoing out;
+  const int64_t now = rt::monotonic_ns();
+  if (logic_.stop_command(now, out)) send(out, now);
+  publish_events();
+  Reply reply;
+  Request request;
+  while (requests_.pop(request)) {  // callers still waiting get an answer
+    reply.id = request.id;
+    std::snprintf(reply.message, sizeof reply.message, "the real-time core stopped");
+    replies_.push(reply);
+  }
+  wake(reply_fd_);
+  running_.store(false);
+}
+
+}  // namespace arash::core

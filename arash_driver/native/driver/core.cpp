@@ -45,6 +45,20 @@ int64_t involuntary_switches() {
   return usage.ru_nivcsw;
 }
 
+// The kernel's receive stamp of a datagram (SO_TIMESTAMPNS, CLOCK_REALTIME [ns]); `fallback_ns`
+// when the message carries none.
+int64_t kernel_receive_ns(msghdr& header, int64_t fallback_ns) {
+  int64_t receive_ns = fallback_ns;
+  for (cmsghdr* c = CMSG_FIRSTHDR(&header); c != nullptr; c = CMSG_NXTHDR(&header, c)) {
+    if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SO_TIMESTAMPNS) {
+      timespec stamp;
+      std::memcpy(&stamp, CMSG_DATA(c), sizeof stamp);
+      receive_ns = int64_t(stamp.tv_sec) * 1000000000 + stamp.tv_nsec;
+    }
+  }
+  return receive_ns;
+}
+
 }  // namespace
 
 Core::Core(const CoreConfig& config, std::unique_ptr<InCoreController> controller)
@@ -152,6 +166,7 @@ void Core::set_peer_mailboxes(std::shared_ptr<PeerMailbox> out, std::shared_ptr<
 void Core::start() {
   if (running_.load()) return;
   stop_.store(false);
+  setup_done_.store(false);  // refusals_ is the new loop thread's until it has set itself up
   running_.store(true);
   // The loop thread blocks every signal: handlers run in Python's main thread.
   sigset_t all, previous;
@@ -175,14 +190,11 @@ void Core::stop() {
 }
 
 std::string Core::thread_setup_refusals() const {
-  std::lock_guard<std::mutex> lock(refusals_mutex_);
-  return refusals_;
+  // Written once by the loop thread before setup_done_; "" until then (as before the set-up).
+  return setup_done_.load() ? refusals_ : std::string();
 }
 
-std::string Core::fault_reason() const {
-  std::lock_guard<std::mutex> lock(fault_mutex_);
-  return published_fault_;
-}
+std::string Core::fault_reason() const { return published_fault_.read(); }
 
 void Core::wake(int fd) {
   const uint64_t one = 1;
@@ -294,7 +306,7 @@ void Core::latency_histograms(std::vector<uint64_t>& receive_to_send, std::vecto
   wakeup = wakeup_us_.snapshot();
 }
 
-// ------------------------------------------------------------------ the loop
+// ------------------------------------------------------------------ the loop's pieces
 void Core::push_event(const EventRecord& record) {
   while (config_.driver.lockstep && events_.full() && !stop_.load(std::memory_order_relaxed)) {
     wake(event_fd_);
@@ -319,11 +331,7 @@ void Core::publish_events() {
   }
   published_state_.store(logic_.op_state(), std::memory_order_relaxed);
   published_status_.store(logic_.board_status(), std::memory_order_relaxed);
-  const char* reason = logic_.fault_reason();
-  if (std::strncmp(reason, published_fault_, sizeof published_fault_) != 0) {
-    std::lock_guard<std::mutex> lock(fault_mutex_);
-    std::snprintf(published_fault_, sizeof published_fault_, "%s", reason);
-  }
+  published_fault_.write(logic_.fault_reason());  // stores only a changed text; never waits
 }
 
 void Core::push_records(const SampleRecord* records, int count, Rings rings) {
@@ -436,15 +444,10 @@ void Core::drain_inputs(int64_t mono_ns) {
   }
 }
 
-void Core::loop() {
-  pthread_setname_np(pthread_self(), "arash-core");  // for ps -L, top -H and the placement report
-  const std::string refused = rt::configure_this_thread(config_.thread);
-  {
-    std::lock_guard<std::mutex> lock(refusals_mutex_);
-    refusals_ = refused;
-  }
-  setup_done_.store(true);
-  // Everything the loop touches is allocated here, before the first STATE.
+// ------------------------------------------------------------------ the loop
+// One wake-up's datagrams, their samples and records: on the loop thread's stack, set up before
+// the first STATE (the loop allocates nothing).
+struct Core::Batch {
   mmsghdr messages[kBatch];
   iovec vectors[kBatch];
   sockaddr_in sources[kBatch];
@@ -452,188 +455,241 @@ void Core::loop() {
   alignas(8) uint8_t controls[kBatch][CMSG_SPACE(sizeof(timespec))];
   driver::Sample samples[kBatch];
   SampleRecord records[kBatch];
-  const int64_t housekeeping_ns = seconds_to_ns(config_.housekeeping_period);
-  int64_t next_housekeeping = rt::monotonic_ns();
-  // Test hook: the allocation counter of a preloaded shim (none in production: a null pointer).
-  using AllocationCounter = long (*)();
-  const auto counter = reinterpret_cast<AllocationCounter>(dlsym(RTLD_DEFAULT, "arash_alloc_count"));
-  const long allocations_at_start = counter != nullptr ? counter() : 0;
-  const int64_t slow_ns = seconds_to_ns(config_.slow_answer_threshold);
-  int64_t previous_sent_ns = 0;
-  int64_t involuntary_before = involuntary_switches();
+  int received = 0;   // datagrams taken
+  int count = 0;      // valid STATEs among them (samples, records)
+  int newest = -1;    // the STATE to answer (-1: none)
+  bool waited = false;  // the batch went to the before_command rings already
+  int64_t decoded_realtime_ns = 0;
+};
 
+void Core::loop() {
+  begin_loop();
+  Batch batch;
   while (!stop_.load(std::memory_order_relaxed)) {
-    int64_t now = rt::monotonic_ns();
-    int64_t timeout_ns = next_housekeeping - now;
-    if (deactivate_pending_ && deactivate_deadline_ - now < timeout_ns) timeout_ns = deactivate_deadline_ - now;
-    pollfd fds[2] = {{socket_, POLLIN, 0}, {wake_fd_, POLLIN, 0}};
-    const int timeout_ms = timeout_ns <= 0 ? 0 : static_cast<int>((timeout_ns + 999999) / 1000000);
-    ::poll(fds, 2, timeout_ms);
-    const int64_t wake_realtime = rt::realtime_ns();
-    const int64_t wake_cpu_ns = rt::thread_cpu_ns();
-    now = rt::monotonic_ns();
-    if (fds[1].revents & POLLIN) drain_fd(wake_fd_);
-    handle_requests(now);
-    drain_inputs(now);
-
-    // ---- every datagram queued: tracked and recorded; only the newest STATE is answered
-    for (int i = 0; i < kBatch; ++i) {
-      vectors[i] = {buffers[i], kDatagramBytes};
-      std::memset(&messages[i], 0, sizeof messages[i]);
-      messages[i].msg_hdr.msg_name = &sources[i];
-      messages[i].msg_hdr.msg_namelen = sizeof sources[i];
-      messages[i].msg_hdr.msg_iov = &vectors[i];
-      messages[i].msg_hdr.msg_iovlen = 1;
-      messages[i].msg_hdr.msg_control = controls[i];
-      messages[i].msg_hdr.msg_controllen = sizeof controls[i];
-    }
-    const int received = recvmmsg(socket_, messages, kBatch, MSG_DONTWAIT, nullptr);
-    int count = 0;
-    int newest = -1;
-    bool waited = false;   // the batch went to the before_command rings already
-    for (int i = 0; i < received; ++i) {
-      int64_t receive_ns = wake_realtime;
-      for (cmsghdr* c = CMSG_FIRSTHDR(&messages[i].msg_hdr); c != nullptr; c = CMSG_NXTHDR(&messages[i].msg_hdr, c)) {
-        if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SO_TIMESTAMPNS) {
-          timespec stamp;
-          std::memcpy(&stamp, CMSG_DATA(c), sizeof stamp);
-          receive_ns = int64_t(stamp.tv_sec) * 1000000000 + stamp.tv_nsec;
-        }
-      }
-      const bool from_board = sources[i].sin_addr.s_addr == board_ip_ && sources[i].sin_port == board_port_;
-      char source[64] = {0};
-      if (!from_board) {
-        char ip[INET_ADDRSTRLEN] = {0};
-        inet_ntop(AF_INET, &sources[i].sin_addr, ip, sizeof ip);
-        std::snprintf(source, sizeof source, "%s:%u", ip, ntohs(sources[i].sin_port));
-      }
-      if (logic_.on_datagram(buffers[i], messages[i].msg_len, from_board, source, receive_ns, now, samples[count])) {
-        SampleRecord& record = records[count];
-        record = SampleRecord{};
-        record.sample = samples[count];
-        record.wake_ns = wake_realtime;
-        // A new STATE is newer than every one before it (a resync restarts the stream): the
-        // last one taken is the newest.
-        newest = count;
-        ++count;
-      }
-    }
-    const int64_t decoded_realtime = rt::realtime_ns();
-    if (newest >= 0) {
-      driver::Sample& sample = samples[newest];
-      SampleRecord& record = records[newest];
-      for (int i = 0; i < newest; ++i) logic_.stats().backlog_skipped.add();
-      bool lockstep_timeout = false;
-      int64_t waited_ns = 0;
-      if (controller_ == nullptr && logic_.awaiting_external(sample.seq, now)) {
-        // Wait (bounded) for the commanding controller's answer to this STATE. It computes it
-        // from this very sample: hand the batch to the publisher first. Lock-step waits up to
-        // lockstep_wait, then zero current; real time until external_wait after the STATE
-        // arrived, then the newest effort as usual (the COMMAND still beats the next tick).
-        push_records(records, count, Rings::BeforeCommand);
-        waited = true;
-        const int64_t wait_start = now;
-        const int64_t give_up =
-            config_.driver.lockstep
-                ? now + seconds_to_ns(config_.lockstep_wait)
-                : now + driver::external_wait_budget_ns(seconds_to_ns(config_.driver.external_wait),
-                                                        rt::realtime_ns() - sample.receive_ns);
-        while (logic_.awaiting_external(sample.seq, rt::monotonic_ns()) && !stop_.load()) {
-          const int64_t left = give_up - rt::monotonic_ns();
-          if (left <= 0) {
-            if (config_.driver.lockstep) lockstep_timeout = true;
-            else logic_.stats().external_wait_timeouts.add();
-            break;
-          }
-          wait_fd(wake_fd_, static_cast<double>(left) / 1e9);
-          const int64_t t = rt::monotonic_ns();
-          handle_requests(t);
-          drain_inputs(t);
-        }
-        now = rt::monotonic_ns();
-        waited_ns = now - wait_start;
-        if (!config_.driver.lockstep) logic_.stats().external_waits.add();
-      }
-      const double* in_core = nullptr;
-      if (peer_out_ != nullptr) {
-        PeerState own;
-        own.stamp_ns = sample.stamp_ns;
-        for (int a = 0; a < 3; ++a) {
-          own.position[a] = sample.position[a];
-          own.velocity[a] = sample.velocity[a];
-        }
-        peer_out_->write(own);
-      }
-      if (peer_in_ != nullptr && controller_ != nullptr) {
-        PeerState peer;
-        const uint64_t version = peer_in_->read(peer);
-        if (version != 0 && version != peer_version_) {
-          peer_version_ = version;
-          controller_->peer(peer);
-        }
-      }
-      if (controller_ != nullptr) {
-        controller_->step(sample, record.control);
-        if (record.control.commanding) in_core = record.control.effort;
-      }
-      const int64_t computed_realtime = rt::realtime_ns();
-      driver::Outgoing out;
-      if (logic_.answer(sample, in_core, lockstep_timeout, now, out)) {
-        send(out, now);
-        record.sent_ns = rt::realtime_ns();
-        record.command_kind = out.kind;
-        record.command_state_seq = out.command.state_seq;
-        for (int a = 0; a < 3; ++a) record.command_effort[a] = out.effort[a];
-        // the core's own time: the wait for an external controller's answer is not the core's
-        const int64_t answer_ns = record.sent_ns - sample.receive_ns - waited_ns;
-        // The core's own work on this STATE starts when the loop is awake and the STATE is in:
-        // one that arrived while the loop was already awake (for a request) waited for nothing.
-        const int64_t awake_ns = std::max(wake_realtime, sample.receive_ns);
-        receive_to_send_us_.add_ns(answer_ns);
-        awake_to_send_us_.add_ns(record.sent_ns - awake_ns - waited_ns);
-        if (answer_ns > slow_ns) {
-          SlowAnswer slow;
-          slow.seq = sample.seq;
-          slow.batch = received;
-          slow.receive_ns = sample.receive_ns;
-          slow.wake_ns = awake_ns;
-          slow.poll_return_ns = wake_realtime;
-          slow.decoded_ns = decoded_realtime;
-          slow.computed_ns = computed_realtime;
-          slow.sent_ns = record.sent_ns;
-          slow.waited_ns = waited_ns;
-          slow.previous_sent_ns = previous_sent_ns;
-          slow.thread_cpu_ns = rt::thread_cpu_ns() - wake_cpu_ns;
-          slow.involuntary_switches = involuntary_switches() - involuntary_before;
-          slow_answers_.push(slow);  // full: dropped and counted
-        }
-        previous_sent_ns = record.sent_ns;
-        involuntary_before = involuntary_switches();
-        if (deactivate_pending_) finish_deactivate(now, true);
-      }
-      wakeup_us_.add_ns(wake_realtime - sample.receive_ns);
-    }
+    const Wake wake = await_work();
+    receive(batch, wake);
+    if (batch.newest >= 0) answer_newest(batch, wake);
     // Consumers get every STATE in order, after the COMMAND went out.
-    push_records(records, count, waited ? Rings::AfterCommand : Rings::All);
-    now = rt::monotonic_ns();
-    if (deactivate_pending_ && now >= deactivate_deadline_) finish_deactivate(now, false);
-    if (now >= next_housekeeping) {
-      driver::Outgoing out;
-      if (logic_.housekeeping(now, out)) send(out, now);
-      next_housekeeping = now + housekeeping_ns;
-    }
-    published_link_up_.store(logic_.link_up(now), std::memory_order_relaxed);
-    publish_events();
-    if (counter != nullptr) loop_allocations_.store(counter() - allocations_at_start, std::memory_order_relaxed);
+    push_records(batch.records, batch.count, batch.waited ? Rings::AfterCommand : Rings::All);
+    end_cycle();
   }
-  // Amplifiers off, whatever ended the loop.
+  end_loop();
+}
+
+void Core::begin_loop() {
+  pthread_setname_np(pthread_self(), "arash-core");  // for ps -L, top -H and the placement report
+  refusals_ = rt::configure_this_thread(config_.thread);
+  setup_done_.store(true);  // seq_cst: publishes refusals_ to thread_setup_refusals()
+  housekeeping_ns_ = seconds_to_ns(config_.housekeeping_period);
+  next_housekeeping_ = rt::monotonic_ns();
+  // Test hook: the allocation counter of a preloaded shim (none in production: a null pointer).
+  allocation_counter_ = reinterpret_cast<AllocationCounter>(dlsym(RTLD_DEFAULT, "arash_alloc_count"));
+  allocations_at_start_ = allocation_counter_ != nullptr ? allocation_counter_() : 0;
+  trace_.slow_ns = seconds_to_ns(config_.slow_answer_threshold);
+  trace_.previous_sent_ns = 0;
+  trace_.involuntary_before = involuntary_switches();
+}
+
+// Sleeps until a datagram, a request, the housekeeping time or the deactivation deadline; then
+// applies the requests and inputs that came meanwhile.
+Core::Wake Core::await_work() {
+  const int64_t before = rt::monotonic_ns();
+  int64_t timeout_ns = next_housekeeping_ - before;
+  if (deactivate_pending_ && deactivate_deadline_ - before < timeout_ns) timeout_ns = deactivate_deadline_ - before;
+  pollfd fds[2] = {{socket_, POLLIN, 0}, {wake_fd_, POLLIN, 0}};
+  const int timeout_ms = timeout_ns <= 0 ? 0 : static_cast<int>((timeout_ns + 999999) / 1000000);
+  ::poll(fds, 2, timeout_ms);
+  Wake wake;
+  wake.realtime_ns = rt::realtime_ns();
+  wake.cpu_ns = rt::thread_cpu_ns();
+  wake.mono_ns = rt::monotonic_ns();
+  if (fds[1].revents & POLLIN) drain_fd(wake_fd_);
+  handle_requests(wake.mono_ns);
+  drain_inputs(wake.mono_ns);
+  return wake;
+}
+
+// Every datagram queued: tracked and recorded; the newest valid STATE is the one to answer.
+void Core::receive(Batch& batch, const Wake& wake) {
+  for (int i = 0; i < kBatch; ++i) {
+    batch.vectors[i] = {batch.buffers[i], kDatagramBytes};
+    std::memset(&batch.messages[i], 0, sizeof batch.messages[i]);
+    msghdr& header = batch.messages[i].msg_hdr;
+    header.msg_name = &batch.sources[i];
+    header.msg_namelen = sizeof batch.sources[i];
+    header.msg_iov = &batch.vectors[i];
+    header.msg_iovlen = 1;
+    header.msg_control = batch.controls[i];
+    header.msg_controllen = sizeof batch.controls[i];
+  }
+  batch.received = recvmmsg(socket_, batch.messages, kBatch, MSG_DONTWAIT, nullptr);
+  batch.count = 0;
+  batch.newest = -1;
+  batch.waited = false;
+  for (int i = 0; i < batch.received; ++i) {
+    const int64_t receive_ns = kernel_receive_ns(batch.messages[i].msg_hdr, wake.realtime_ns);
+    const sockaddr_in& from = batch.sources[i];
+    const bool from_board = from.sin_addr.s_addr == board_ip_ && from.sin_port == board_port_;
+    char source[64] = {0};
+    if (!from_board) {
+      char ip[INET_ADDRSTRLEN] = {0};
+      inet_ntop(AF_INET, &from.sin_addr, ip, sizeof ip);
+      std::snprintf(source, sizeof source, "%s:%u", ip, ntohs(from.sin_port));
+    }
+    driver::Sample& sample = batch.samples[batch.count];
+    if (logic_.on_datagram(batch.buffers[i], batch.messages[i].msg_len, from_board, source, receive_ns, wake.mono_ns,
+                           sample)) {
+      SampleRecord& record = batch.records[batch.count];
+      record = SampleRecord{};
+      record.sample = sample;
+      record.wake_ns = wake.realtime_ns;
+      // A new STATE is newer than every one before it (a resync restarts the stream): the
+      // last one taken is the newest.
+      batch.newest = batch.count;
+      ++batch.count;
+    }
+  }
+  batch.decoded_realtime_ns = rt::realtime_ns();
+}
+
+// Decide and send: the COMMAND for the newest STATE (the external controller's answer, awaited,
+// or the in-core controller's step), through the driver's safety path, onto the socket.
+void Core::answer_newest(Batch& batch, const Wake& wake) {
+  const driver::Sample& sample = batch.samples[batch.newest];
+  SampleRecord& record = batch.records[batch.newest];
+  for (int i = 0; i < batch.newest; ++i) logic_.stats().backlog_skipped.add();
+  int64_t now = wake.mono_ns;
+  const ExternalWait external = await_external(batch, sample, now);
+  exchange_peer_states(sample);
+  const double* in_core = nullptr;
+  if (controller_ != nullptr) {
+    controller_->step(sample, record.control);
+    if (record.control.commanding) in_core = record.control.effort;
+  }
+  const int64_t computed_realtime_ns = rt::realtime_ns();
+  driver::Outgoing out;
+  if (logic_.answer(sample, in_core, external.lockstep_timeout, now, out)) {
+    send(out, now);
+    record.sent_ns = rt::realtime_ns();
+    record.command_kind = out.kind;
+    record.command_state_seq = out.command.state_seq;
+    for (int a = 0; a < 3; ++a) record.command_effort[a] = out.effort[a];
+    trace_answer(batch, wake, sample, record.sent_ns, computed_realtime_ns, external.waited_ns);
+    if (deactivate_pending_) finish_deactivate(now, true);
+  }
+  wakeup_us_.add_ns(wake.realtime_ns - sample.receive_ns);
+}
+
+// Waits (bounded) for the commanding external controller's answer to this STATE, when there is
+// one. It computes it from this very sample: the batch goes to the publisher first. Lock-step
+// waits up to lockstep_wait, then zero current; real time until external_wait after the STATE
+// arrived, then the newest effort as usual (the COMMAND still beats the next tick). `now` is
+// the monotonic time after the wait.
+Core::ExternalWait Core::await_external(Batch& batch, const driver::Sample& sample, int64_t& now) {
+  ExternalWait external;
+  if (controller_ != nullptr || !logic_.awaiting_external(sample.seq, now)) return external;
+  push_records(batch.records, batch.count, Rings::BeforeCommand);
+  batch.waited = true;
+  const int64_t wait_start = now;
+  const int64_t give_up = config_.driver.lockstep
+                              ? now + seconds_to_ns(config_.lockstep_wait)
+                              : now + driver::external_wait_budget_ns(seconds_to_ns(config_.driver.external_wait),
+                                                                      rt::realtime_ns() - sample.receive_ns);
+  while (logic_.awaiting_external(sample.seq, rt::monotonic_ns()) && !stop_.load()) {
+    const int64_t left = give_up - rt::monotonic_ns();
+    if (left <= 0) {
+      if (config_.driver.lockstep)
+        external.lockstep_timeout = true;
+      else
+        logic_.stats().external_wait_timeouts.add();
+      break;
+    }
+    wait_fd(wake_fd_, static_cast<double>(left) / 1e9);
+    const int64_t t = rt::monotonic_ns();
+    handle_requests(t);
+    drain_inputs(t);
+  }
+  now = rt::monotonic_ns();
+  external.waited_ns = now - wait_start;
+  if (!config_.driver.lockstep) logic_.stats().external_waits.add();
+  return external;
+}
+
+// Dual-user training: this console's state out, the other console's newest state in.
+void Core::exchange_peer_states(const driver::Sample& sample) {
+  if (peer_out_ != nullptr) {
+    PeerState own;
+    own.stamp_ns = sample.stamp_ns;
+    for (int a = 0; a < 3; ++a) {
+      own.position[a] = sample.position[a];
+      own.velocity[a] = sample.velocity[a];
+    }
+    peer_out_->write(own);
+  }
+  if (peer_in_ != nullptr && controller_ != nullptr) {
+    PeerState peer;
+    const uint64_t version = peer_in_->read(peer);
+    if (version != 0 && version != peer_version_) {
+      peer_version_ = version;
+      controller_->peer(peer);
+    }
+  }
+}
+
+// Beside the path: the answer's timing into the histograms, and its phases when it was slow.
+void Core::trace_answer(const Batch& batch, const Wake& wake, const driver::Sample& sample, int64_t sent_ns,
+                        int64_t computed_realtime_ns, int64_t waited_ns) {
+  // the core's own time: the wait for an external controller's answer is not the core's
+  const int64_t answer_ns = sent_ns - sample.receive_ns - waited_ns;
+  // The core's own work on this STATE starts when the loop is awake and the STATE is in:
+  // one that arrived while the loop was already awake (for a request) waited for nothing.
+  const int64_t awake_ns = std::max(wake.realtime_ns, sample.receive_ns);
+  receive_to_send_us_.add_ns(answer_ns);
+  awake_to_send_us_.add_ns(sent_ns - awake_ns - waited_ns);
+  if (answer_ns > trace_.slow_ns) {
+    SlowAnswer slow;
+    slow.seq = sample.seq;
+    slow.batch = batch.received;
+    slow.receive_ns = sample.receive_ns;
+    slow.wake_ns = awake_ns;
+    slow.poll_return_ns = wake.realtime_ns;
+    slow.decoded_ns = batch.decoded_realtime_ns;
+    slow.computed_ns = computed_realtime_ns;
+    slow.sent_ns = sent_ns;
+    slow.waited_ns = waited_ns;
+    slow.previous_sent_ns = trace_.previous_sent_ns;
+    slow.thread_cpu_ns = rt::thread_cpu_ns() - wake.cpu_ns;
+    slow.involuntary_switches = involuntary_switches() - trace_.involuntary_before;
+    slow_answers_.push(slow);  // full: dropped and counted
+  }
+  trace_.previous_sent_ns = sent_ns;
+  trace_.involuntary_before = involuntary_switches();
+}
+
+// After the answer: the deactivation deadline, hello and link-loss checks, what Python reads.
+void Core::end_cycle() {
+  const int64_t now = rt::monotonic_ns();
+  if (deactivate_pending_ && now >= deactivate_deadline_) finish_deactivate(now, false);
+  if (now >= next_housekeeping_) {
+    driver::Outgoing out;
+    if (logic_.housekeeping(now, out)) send(out, now);
+    next_housekeeping_ = now + housekeeping_ns_;
+  }
+  published_link_up_.store(logic_.link_up(now), std::memory_order_relaxed);
+  publish_events();
+  if (allocation_counter_ != nullptr)
+    loop_allocations_.store(allocation_counter_() - allocations_at_start_, std::memory_order_relaxed);
+}
+
+// Amplifiers off, whatever ended the loop; callers still waiting get an answer.
+void Core::end_loop() {
   driver::Outgoing out;
   const int64_t now = rt::monotonic_ns();
   if (logic_.stop_command(now, out)) send(out, now);
   publish_events();
   Reply reply;
   Request request;
-  while (requests_.pop(request)) {  // callers still waiting get an answer
+  while (requests_.pop(request)) {
     reply.id = request.id;
     std::snprintf(reply.message, sizeof reply.message, "the real-time core stopped");
     replies_.push(reply);

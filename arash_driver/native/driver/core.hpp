@@ -20,6 +20,7 @@
 #include "driver/driver.hpp"
 #include "rt/realtime.hpp"
 #include "rt/ring.hpp"
+#include "rt/seqlock_text.hpp"
 
 namespace arash::core {
 
@@ -238,7 +239,28 @@ class Core {
   uint64_t slow_answers_dropped() const { return slow_answers_.dropped(); }
 
  private:
+  // The loop (core.cpp): receive, decide, send; tracing beside it. Loop thread only.
+  struct Batch;  // one wake-up's datagrams, samples and records
+  struct Wake {  // when the loop woke up
+    int64_t mono_ns = 0;
+    int64_t realtime_ns = 0;
+    int64_t cpu_ns = 0;  // the loop thread's CPU time
+  };
+  struct ExternalWait {  // the wait for an external controller's answer (none: all zero)
+    bool lockstep_timeout = false;
+    int64_t waited_ns = 0;
+  };
   void loop();
+  void begin_loop();
+  Wake await_work();
+  void receive(Batch& batch, const Wake& wake);
+  void answer_newest(Batch& batch, const Wake& wake);
+  ExternalWait await_external(Batch& batch, const driver::Sample& sample, int64_t& now);
+  void exchange_peer_states(const driver::Sample& sample);
+  void trace_answer(const Batch& batch, const Wake& wake, const driver::Sample& sample, int64_t sent_ns,
+                    int64_t computed_realtime_ns, int64_t waited_ns);
+  void end_cycle();
+  void end_loop();
   void handle_requests(int64_t mono_ns);
   void drain_inputs(int64_t mono_ns);
   void send(const driver::Outgoing& out, int64_t mono_ns);
@@ -284,8 +306,19 @@ class Core {
   std::atomic<bool> running_{false};
   std::atomic<bool> stop_{false};
   std::atomic<bool> setup_done_{false};
-  mutable std::mutex refusals_mutex_;
-  std::string refusals_;
+  std::string refusals_;  // written by the loop thread before setup_done_ (release), read after it
+
+  // the loop's own state (loop thread only)
+  int64_t housekeeping_ns_ = 0;
+  int64_t next_housekeeping_ = 0;
+  using AllocationCounter = long (*)();
+  AllocationCounter allocation_counter_ = nullptr;  // test hook (a preloaded shim's counter)
+  long allocations_at_start_ = 0;
+  struct AnswerTrace {  // what trace_answer keeps between answers
+    int64_t slow_ns = 0;  // the slow-answer threshold
+    int64_t previous_sent_ns = 0;
+    int64_t involuntary_before = 0;
+  } trace_;
 
   // deactivation hand-shake (loop thread only)
   bool deactivate_pending_ = false;
@@ -297,8 +330,7 @@ class Core {
   std::atomic<uint16_t> published_status_{0};
   std::atomic<bool> published_link_up_{false};
   std::atomic<int64_t> loop_allocations_{-1};
-  mutable std::mutex fault_mutex_;
-  char published_fault_[200] = {0};
+  rt::SeqlockText<200> published_fault_;  // the loop writes, Python reads: no lock on either side
   rt::LatencyHistogram receive_to_send_us_, wakeup_us_, awake_to_send_us_;
 };
 

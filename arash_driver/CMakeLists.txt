@@ -127,6 +127,15 @@ add_executable(arash_floor_host tools/floor_host.cpp)
 target_link_libraries(arash_floor_host PRIVATE arash_native_protocol arash_native_rt)
 target_compile_options(arash_floor_host PRIVATE -Wall -Wextra)
 
+# The C++ unit tests of the pure parts (native/test/; test/native/test_native_units.py runs
+# them): linked against the real-time layers alone, without rcl, so a reference to ROS there
+# would fail the link.
+file(GLOB _unit_sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/native/test/*.cpp")
+add_executable(arash_native_units ${_unit_sources})
+target_link_libraries(arash_native_units PRIVATE arash_native_control arash_native_driver arash_native_protocol
+                                                 arash_native_rt)
+target_compile_options(arash_native_units PRIVATE -Wall -Wextra -Wno-unused-parameter)
+
 # Find Pinocchio's shared libraries at run time where the build found them (the pin wheel's
 # prefix inside the same virtual environment, or /opt/ros/jazzy).
 get_target_property(_pinocchio_location pinocchio::pinocchio_default IMPORTED_LOCATION_RELEASE)
@@ -134,17 +143,18 @@ if(_pinocchio_location)
   get_filename_component(_pinocchio_libdir "${_pinocchio_location}" DIRECTORY)
   set_target_properties(_native PROPERTIES INSTALL_RPATH "${_pinocchio_libdir};${_rcl_prefix}/lib"
                                            BUILD_WITH_INSTALL_RPATH OFF)
+  set_target_properties(arash_native_units PROPERTIES INSTALL_RPATH "${_pinocchio_libdir}" BUILD_WITH_INSTALL_RPATH OFF)
 endif()
 
 if(SKBUILD)
   install(TARGETS _native LIBRARY DESTINATION arash_driver)
-  install(TARGETS arash_floor_host RUNTIME DESTINATION "${SKBUILD_SCRIPTS_DIR}")  # .venv/bin
+  install(TARGETS arash_floor_host arash_native_units RUNTIME DESTINATION "${SKBUILD_SCRIPTS_DIR}")  # .venv/bin
 else()
   find_package(ament_cmake REQUIRED)
   find_package(ament_cmake_python REQUIRED)
   ament_python_install_package(${PROJECT_NAME})
   install(TARGETS _native LIBRARY DESTINATION "${PYTHON_INSTALL_DIR}/${PROJECT_NAME}")
   install(PROGRAMS scripts/driver_node scripts/emulator DESTINATION lib/${PROJECT_NAME})
-  install(TARGETS arash_floor_host RUNTIME DESTINATION lib/${PROJECT_NAME})
+  install(TARGETS arash_floor_host arash_native_units RUNTIME DESTINATION lib/${PROJECT_NAME})
   ament_package()
 endif()

@@ -28,6 +28,13 @@ if ! ruff check --quiet . || ! ruff format --check --quiet .; then
   echo "test.sh: lint failed (above). Fix it with: source ros_ws/env.sh && ruff format . && ruff check --fix ." >&2
   exit 1
 fi
+# The C++ format gate (.clang-format): arash_driver's native sources and tools as clang-format
+# (pinned in requirements.in) writes them.
+mapfile -t cxx_sources < <(find arash_driver/native arash_driver/tools -name '*.cpp' -o -name '*.hpp' | LC_ALL=C sort)
+if ! clang-format --dry-run --Werror "${cxx_sources[@]}"; then
+  echo "test.sh: C++ format check failed (above). Fix it with: source ros_ws/env.sh && find arash_driver/native arash_driver/tools -name '*.cpp' -o -name '*.hpp' | xargs clang-format -i" >&2
+  exit 1
+fi
 # The whole test folder unless the arguments name files or folders of their own.
 targets=(test)
 for arg in "$@"; do

@@ -37,14 +37,25 @@ int main(int argc, char** argv) {
   double seconds = 1e9;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string key = argv[i];
-    if (key == "--host") host = argv[i + 1];
-    else if (key == "--port") port = std::atoi(argv[i + 1]);
-    else if (key == "--seconds") seconds = std::atof(argv[i + 1]);
-    else if (key == "--cpu") cpu = std::atoi(argv[i + 1]);
-    else if (key == "--priority") priority = std::atoi(argv[i + 1]);
-    else { std::fprintf(stderr, "arash_floor_host: unknown option %s\n", argv[i]); return 2; }
+    if (key == "--host")
+      host = argv[i + 1];
+    else if (key == "--port")
+      port = std::atoi(argv[i + 1]);
+    else if (key == "--seconds")
+      seconds = std::atof(argv[i + 1]);
+    else if (key == "--cpu")
+      cpu = std::atoi(argv[i + 1]);
+    else if (key == "--priority")
+      priority = std::atoi(argv[i + 1]);
+    else {
+      std::fprintf(stderr, "arash_floor_host: unknown option %s\n", argv[i]);
+      return 2;
+    }
   }
-  if (port <= 0 || port > 65535) { std::fprintf(stderr, "arash_floor_host: --port PORT is required\n"); return 2; }
+  if (port <= 0 || port > 65535) {
+    std::fprintf(stderr, "arash_floor_host: --port PORT is required\n");
+    return 2;
+  }
   std::signal(SIGINT, on_signal);
   std::signal(SIGTERM, on_signal);
   const std::string refused = arash::rt::configure_this_thread({priority, cpu, true});
@@ -77,7 +88,10 @@ int main(int argc, char** argv) {
     const ssize_t size = recv(sock, in, sizeof in, MSG_DONTWAIT);
     if (size <= 0) continue;
     proto::State state;
-    if (proto::decode_state(in, static_cast<size_t>(size), state) != proto::Reason::Ok) { ++invalid; continue; }
+    if (proto::decode_state(in, static_cast<size_t>(size), state) != proto::Reason::Ok) {
+      ++invalid;
+      continue;
+    }
     last_ns = arash::rt::monotonic_ns();
     ++states;
     const bool tripped = (state.status & proto::kStatusWatchdog) != 0;

@@ -4,11 +4,11 @@
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/array.h>
 #include <nanobind/stl/optional.h>
-#include <nanobind/stl/unique_ptr.h>
 #include <nanobind/stl/pair.h>
 #include <nanobind/stl/shared_ptr.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
+#include <nanobind/stl/unique_ptr.h>
 #include <nanobind/stl/vector.h>
 
 #include <array>
@@ -18,13 +18,13 @@
 #include <vector>
 
 #include "bindings/bindings.hpp"
-#include "protocol/cdr.hpp"
-#include "driver/core.hpp"
-#include "rt/wakeup_probe.hpp"
 #include "control/core_controller.hpp"
 #include "control/model.hpp"
+#include "driver/core.hpp"
 #include "driver/driver.hpp"
+#include "protocol/cdr.hpp"
 #include "rt/text.hpp"
+#include "rt/wakeup_probe.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -75,11 +75,13 @@ nb::dict stats_dict(driver::Stats& s) {
   d["encoder_faults"] = s.encoder_faults.get();
   nb::dict sent;
   for (int k = 1; k < driver::kCommandKinds; ++k)
-    if (s.commands_sent[k].get()) sent[driver::command_kind_name(static_cast<driver::CommandKind>(k))] = s.commands_sent[k].get();
+    if (s.commands_sent[k].get())
+      sent[driver::command_kind_name(static_cast<driver::CommandKind>(k))] = s.commands_sent[k].get();
   d["commands_sent"] = sent;
   nb::dict dropped;
   for (int k = 0; k < driver::kDropReasons; ++k)
-    if (s.commands_dropped[k].get()) dropped[driver::drop_name(static_cast<driver::Drop>(k))] = s.commands_dropped[k].get();
+    if (s.commands_dropped[k].get())
+      dropped[driver::drop_name(static_cast<driver::Drop>(k))] = s.commands_dropped[k].get();
   d["commands_dropped"] = dropped;
   d["send_errors"] = s.send_errors.get();
   nb::list clamped, guard, cap;
@@ -184,23 +186,31 @@ nb::ndarray<nb::numpy, double> column3(const SampleBatch& batch, F get) {
 void core(nb::module_& m) {
   nb::class_<DriverConfig>(m, "DriverConfig", "Settings of the driver logic (SI units; see config/driver.yaml).")
       .def(nb::init<>())
-      .def_prop_rw("counts_per_motor_rev", [](const DriverConfig& c) { return get3(c.calibration.counts_per_motor_rev); },
-                   [](DriverConfig& c, const Vec& v) { set3(c.calibration.counts_per_motor_rev, v); })
-      .def_prop_rw("joint_per_motor_rev", [](const DriverConfig& c) { return get3(c.calibration.joint_per_motor_rev); },
-                   [](DriverConfig& c, const Vec& v) { set3(c.calibration.joint_per_motor_rev, v); })
-      .def_prop_rw("torque_constant", [](const DriverConfig& c) { return get3(c.calibration.torque_constant); },
-                   [](DriverConfig& c, const Vec& v) { set3(c.calibration.torque_constant, v); })
-      .def_prop_rw("full_scale_current", [](const DriverConfig& c) { return get3(c.calibration.full_scale_current); },
-                   [](DriverConfig& c, const Vec& v) { set3(c.calibration.full_scale_current, v); })
-      .def_prop_rw("dac_full_scale_code", [](const DriverConfig& c) { return c.calibration.dac_full_scale_code; },
-                   [](DriverConfig& c, int32_t v) { c.calibration.dac_full_scale_code = v; })
-      .def_prop_rw("rated_dac_limit",
-                   [](const DriverConfig& c) { return std::make_tuple(c.rated_dac_limit[0], c.rated_dac_limit[1], c.rated_dac_limit[2]); },
-                   [](DriverConfig& c, std::tuple<int32_t, int32_t, int32_t> v) {
-                     c.rated_dac_limit[0] = std::get<0>(v);
-                     c.rated_dac_limit[1] = std::get<1>(v);
-                     c.rated_dac_limit[2] = std::get<2>(v);
-                   })
+      .def_prop_rw(
+          "counts_per_motor_rev", [](const DriverConfig& c) { return get3(c.calibration.counts_per_motor_rev); },
+          [](DriverConfig& c, const Vec& v) { set3(c.calibration.counts_per_motor_rev, v); })
+      .def_prop_rw(
+          "joint_per_motor_rev", [](const DriverConfig& c) { return get3(c.calibration.joint_per_motor_rev); },
+          [](DriverConfig& c, const Vec& v) { set3(c.calibration.joint_per_motor_rev, v); })
+      .def_prop_rw(
+          "torque_constant", [](const DriverConfig& c) { return get3(c.calibration.torque_constant); },
+          [](DriverConfig& c, const Vec& v) { set3(c.calibration.torque_constant, v); })
+      .def_prop_rw(
+          "full_scale_current", [](const DriverConfig& c) { return get3(c.calibration.full_scale_current); },
+          [](DriverConfig& c, const Vec& v) { set3(c.calibration.full_scale_current, v); })
+      .def_prop_rw(
+          "dac_full_scale_code", [](const DriverConfig& c) { return c.calibration.dac_full_scale_code; },
+          [](DriverConfig& c, int32_t v) { c.calibration.dac_full_scale_code = v; })
+      .def_prop_rw(
+          "rated_dac_limit",
+          [](const DriverConfig& c) {
+            return std::make_tuple(c.rated_dac_limit[0], c.rated_dac_limit[1], c.rated_dac_limit[2]);
+          },
+          [](DriverConfig& c, std::tuple<int32_t, int32_t, int32_t> v) {
+            c.rated_dac_limit[0] = std::get<0>(v);
+            c.rated_dac_limit[1] = std::get<1>(v);
+            c.rated_dac_limit[2] = std::get<2>(v);
+          })
       .VEC3_FIELD(DriverConfig, effort_limit)
       .VEC3_FIELD(DriverConfig, velocity_limit)
       .VEC3_FIELD(DriverConfig, joint_lower)
@@ -225,99 +235,139 @@ void core(nb::module_& m) {
       .def_rw("clock_window", &DriverConfig::clock_window)
       .def_rw("stamp_history", &DriverConfig::stamp_history)
       .def_rw("log_throttle", &DriverConfig::log_throttle)
-      .def_prop_rw("board_name", [](const DriverConfig& c) { return utf8_str(c.board_name); },
-                   [](DriverConfig& c, const std::string& v) { text::copy_truncated(c.board_name, sizeof c.board_name, v.c_str()); });
+      .def_prop_rw(
+          "board_name", [](const DriverConfig& c) { return utf8_str(c.board_name); },
+          [](DriverConfig& c, const std::string& v) {
+            text::copy_truncated(c.board_name, sizeof c.board_name, v.c_str());
+          });
 
   nb::class_<driver::VelocityFilter>(m, "VelocityFilter", "The driver's velocity observer (alpha-beta, 3 axes).")
-      .def("__init__", [](driver::VelocityFilter* self, const Vec& frequency, double damping, double period) {
-        new (self) driver::VelocityFilter(frequency.data(), damping, period);
-      }, "frequency_hz"_a, "damping"_a, "nominal_period"_a)
-      .def("gains", [](const driver::VelocityFilter& self, int axis, double dt) {
-        double alpha, beta;
-        self.gains(axis, dt, alpha, beta);
-        return std::make_pair(alpha, beta);
-      }, "axis"_a, "dt"_a)
+      .def(
+          "__init__",
+          [](driver::VelocityFilter* self, const Vec& frequency, double damping, double period) {
+            new (self) driver::VelocityFilter(frequency.data(), damping, period);
+          },
+          "frequency_hz"_a, "damping"_a, "nominal_period"_a)
+      .def(
+          "gains",
+          [](const driver::VelocityFilter& self, int axis, double dt) {
+            double alpha, beta;
+            self.gains(axis, dt, alpha, beta);
+            return std::make_pair(alpha, beta);
+          },
+          "axis"_a, "dt"_a)
       .def("reset", &driver::VelocityFilter::reset)
       .def_prop_ro("initialised", &driver::VelocityFilter::initialised)
-      .def("update", [](driver::VelocityFilter& self, const Vec& position, double dt) {
-        double velocity[3];
-        self.update(position.data(), dt, velocity);
-        return get3(velocity);
-      }, "position"_a, "dt"_a);
+      .def(
+          "update",
+          [](driver::VelocityFilter& self, const Vec& position, double dt) {
+            double velocity[3];
+            self.update(position.data(), dt, velocity);
+            return get3(velocity);
+          },
+          "position"_a, "dt"_a);
 
   nb::class_<DriverLogic>(m, "DriverLogic",
                           "The driver's decisions without sockets or clock (times passed in): for tests.")
       .def(nb::init<const DriverConfig&>(), "config"_a)
       .def("set_active", &DriverLogic::set_active, "active"_a, "mono_ns"_a)
-      .def("on_datagram",
-           [](DriverLogic& self, const nb::bytes& data, bool from_board, int64_t receive_ns, int64_t mono_ns,
-              const std::string& source) -> nb::object {
-             auto [ptr, size] = view(data);
-             driver::Sample sample;
-             if (!self.on_datagram(ptr, size, from_board, source.c_str(), receive_ns, mono_ns, sample)) return nb::none();
-             return sample_dict(sample);
-           },
-           "data"_a, "from_board"_a, "receive_ns"_a, "mono_ns"_a, "source"_a = "")
-      .def("offer_effort",
-           [](DriverLogic& self, int64_t stamp_ns, const Vec& effort, const std::string& error, int64_t mono_ns,
-              bool by_arrival) {
-             self.offer_effort(stamp_ns, effort.data(), error.empty() ? nullptr : error.c_str(), mono_ns, by_arrival);
-           },
-           "stamp_ns"_a, "effort"_a, "error"_a, "mono_ns"_a, "by_arrival"_a = false)
-      .def("answer",
-           [](DriverLogic& self, uint32_t seq, std::optional<Vec> in_core, bool lockstep_timeout, int64_t mono_ns) -> nb::object {
-             if (!self.has_latest() || self.latest().seq != seq) throw nb::value_error("answer: seq is not the latest sample's");
-             driver::Outgoing out;
-             if (!self.answer(self.latest(), in_core ? in_core->data() : nullptr, lockstep_timeout, mono_ns, out))
-               return nb::none();
-             return outgoing_dict(out);
-           },
-           "seq"_a, "in_core_effort"_a.none(), "lockstep_timeout"_a, "mono_ns"_a)
+      .def(
+          "on_datagram",
+          [](DriverLogic& self, const nb::bytes& data, bool from_board, int64_t receive_ns, int64_t mono_ns,
+             const std::string& source) -> nb::object {
+            auto [ptr, size] = view(data);
+            driver::Sample sample;
+            if (!self.on_datagram(ptr, size, from_board, source.c_str(), receive_ns, mono_ns, sample))
+              return nb::none();
+            return sample_dict(sample);
+          },
+          "data"_a, "from_board"_a, "receive_ns"_a, "mono_ns"_a, "source"_a = "")
+      .def(
+          "offer_effort",
+          [](DriverLogic& self, int64_t stamp_ns, const Vec& effort, const std::string& error, int64_t mono_ns,
+             bool by_arrival) {
+            self.offer_effort(stamp_ns, effort.data(), error.empty() ? nullptr : error.c_str(), mono_ns, by_arrival);
+          },
+          "stamp_ns"_a, "effort"_a, "error"_a, "mono_ns"_a, "by_arrival"_a = false)
+      .def(
+          "answer",
+          [](DriverLogic& self, uint32_t seq, std::optional<Vec> in_core, bool lockstep_timeout,
+             int64_t mono_ns) -> nb::object {
+            if (!self.has_latest() || self.latest().seq != seq)
+              throw nb::value_error("answer: seq is not the latest sample's");
+            driver::Outgoing out;
+            if (!self.answer(self.latest(), in_core ? in_core->data() : nullptr, lockstep_timeout, mono_ns, out))
+              return nb::none();
+            return outgoing_dict(out);
+          },
+          "seq"_a, "in_core_effort"_a.none(), "lockstep_timeout"_a, "mono_ns"_a)
       .def("awaiting_external", &DriverLogic::awaiting_external, "seq"_a, "mono_ns"_a)
-      .def("housekeeping",
-           [](DriverLogic& self, int64_t mono_ns) -> nb::object {
-             driver::Outgoing out;
-             if (!self.housekeeping(mono_ns, out)) return nb::none();
-             return outgoing_dict(out);
-           },
-           "mono_ns"_a)
-      .def("stop_command",
-           [](DriverLogic& self, int64_t mono_ns) -> nb::object {
-             driver::Outgoing out;
-             if (!self.stop_command(mono_ns, out)) return nb::none();
-             return outgoing_dict(out);
-           },
-           "mono_ns"_a)
-      .def("request_enable", [](DriverLogic& self, int64_t now) {
-        char message[240]; const bool ok = self.request_enable(now, message, sizeof message);
-        return nb::make_tuple(ok, utf8_str(message)); }, "mono_ns"_a)
-      .def("request_disable", [](DriverLogic& self, int64_t now) {
-        char message[240]; const bool ok = self.request_disable(now, message, sizeof message);
-        return nb::make_tuple(ok, utf8_str(message)); }, "mono_ns"_a)
-      .def("request_reset_fault", [](DriverLogic& self, int64_t now) {
-        char message[240]; const bool ok = self.request_reset_fault(now, message, sizeof message);
-        return nb::make_tuple(ok, utf8_str(message)); }, "mono_ns"_a)
+      .def(
+          "housekeeping",
+          [](DriverLogic& self, int64_t mono_ns) -> nb::object {
+            driver::Outgoing out;
+            if (!self.housekeeping(mono_ns, out)) return nb::none();
+            return outgoing_dict(out);
+          },
+          "mono_ns"_a)
+      .def(
+          "stop_command",
+          [](DriverLogic& self, int64_t mono_ns) -> nb::object {
+            driver::Outgoing out;
+            if (!self.stop_command(mono_ns, out)) return nb::none();
+            return outgoing_dict(out);
+          },
+          "mono_ns"_a)
+      .def(
+          "request_enable",
+          [](DriverLogic& self, int64_t now) {
+            char message[240];
+            const bool ok = self.request_enable(now, message, sizeof message);
+            return nb::make_tuple(ok, utf8_str(message));
+          },
+          "mono_ns"_a)
+      .def(
+          "request_disable",
+          [](DriverLogic& self, int64_t now) {
+            char message[240];
+            const bool ok = self.request_disable(now, message, sizeof message);
+            return nb::make_tuple(ok, utf8_str(message));
+          },
+          "mono_ns"_a)
+      .def(
+          "request_reset_fault",
+          [](DriverLogic& self, int64_t now) {
+            char message[240];
+            const bool ok = self.request_reset_fault(now, message, sizeof message);
+            return nb::make_tuple(ok, utf8_str(message));
+          },
+          "mono_ns"_a)
       .def("link_up", &DriverLogic::link_up, "mono_ns"_a)
       .def_prop_ro("contended", &DriverLogic::contended)
-      .def("take_state_change", [](DriverLogic& self) -> nb::object {
-        OperatingState state;
-        if (!self.take_state_change(state)) return nb::none();
-        return nb::str(operating_state_name(state));
-      })
-      .def("drain_logs", [](DriverLogic& self) {
-        nb::list out;
-        driver::LogRecord record;
-        while (self.pop_log(record)) out.append(log_tuple(record));
-        return out;
-      })
+      .def("take_state_change",
+           [](DriverLogic& self) -> nb::object {
+             OperatingState state;
+             if (!self.take_state_change(state)) return nb::none();
+             return nb::str(operating_state_name(state));
+           })
+      .def("drain_logs",
+           [](DriverLogic& self) {
+             nb::list out;
+             driver::LogRecord record;
+             while (self.pop_log(record)) out.append(log_tuple(record));
+             return out;
+           })
       .def("stats", [](DriverLogic& self) { return stats_dict(self.stats()); })
-      .def_prop_ro("operating_state", [](const DriverLogic& self) { return std::string(operating_state_name(self.op_state())); })
+      .def_prop_ro("operating_state",
+                   [](const DriverLogic& self) { return std::string(operating_state_name(self.op_state())); })
       .def_prop_ro("fault_reason", [](const DriverLogic& self) { return utf8_str(self.fault_reason()); })
       .def_prop_ro("board_status", &DriverLogic::board_status)
       .def_prop_ro("active", &DriverLogic::active)
       .def_prop_ro("external_seq", &DriverLogic::external_seq)
-      .def("effort_to_dac", [](const DriverLogic& self, int axis, double effort) { return self.drive_train().effort_to_dac(axis, effort); })
-      .def("effort_per_code", [](const DriverLogic& self, int axis) { return self.drive_train().effort_per_code(axis); });
+      .def("effort_to_dac", [](const DriverLogic& self, int axis,
+                               double effort) { return self.drive_train().effort_to_dac(axis, effort); })
+      .def("effort_per_code",
+           [](const DriverLogic& self, int axis) { return self.drive_train().effort_per_code(axis); });
 
   // ---------------------------------------------------------------- the real-time core
   nb::class_<core::CoreConfig>(m, "CoreConfig")
@@ -327,12 +377,15 @@ void core(nb::module_& m) {
       .def_rw("board_port", &core::CoreConfig::board_port)
       .def_rw("local_host", &core::CoreConfig::local_host)
       .def_rw("local_port", &core::CoreConfig::local_port)
-      .def_prop_rw("priority", [](const core::CoreConfig& c) { return c.thread.priority; },
-                   [](core::CoreConfig& c, int v) { c.thread.priority = v; })
-      .def_prop_rw("cpu", [](const core::CoreConfig& c) { return c.thread.cpu; },
-                   [](core::CoreConfig& c, int v) { c.thread.cpu = v; })
-      .def_prop_rw("lock_memory", [](const core::CoreConfig& c) { return c.thread.lock_memory; },
-                   [](core::CoreConfig& c, bool v) { c.thread.lock_memory = v; })
+      .def_prop_rw(
+          "priority", [](const core::CoreConfig& c) { return c.thread.priority; },
+          [](core::CoreConfig& c, int v) { c.thread.priority = v; })
+      .def_prop_rw(
+          "cpu", [](const core::CoreConfig& c) { return c.thread.cpu; },
+          [](core::CoreConfig& c, int v) { c.thread.cpu = v; })
+      .def_prop_rw(
+          "lock_memory", [](const core::CoreConfig& c) { return c.thread.lock_memory; },
+          [](core::CoreConfig& c, bool v) { c.thread.lock_memory = v; })
       .def_rw("lockstep_wait", &core::CoreConfig::lockstep_wait)
       .def_rw("housekeeping_period", &core::CoreConfig::housekeeping_period)
       .def_rw("slow_answer_threshold", &core::CoreConfig::slow_answer_threshold)
@@ -340,60 +393,210 @@ void core(nb::module_& m) {
 
   nb::class_<SampleBatch>(m, "SampleBatch", "Sample records taken from the core, as numpy columns.")
       .def("__len__", [](const SampleBatch& b) { return b.records.size(); })
-      .def_prop_ro("seq", [](const SampleBatch& b) { return column<uint32_t>(b, [](const core::SampleRecord& r) { return r.sample.seq; }); }, nb::rv_policy::move)
-      .def_prop_ro("stamp_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.stamp_ns; }); }, nb::rv_policy::move)
-      .def_prop_ro("tick_us", [](const SampleBatch& b) { return column<uint64_t>(b, [](const core::SampleRecord& r) { return r.sample.tick_us; }); }, nb::rv_policy::move)
-      .def_prop_ro("tick_time_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.tick_time_ns; }); }, nb::rv_policy::move)
-      .def_prop_ro("receive_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.receive_ns; }); }, nb::rv_policy::move)
-      .def_prop_ro("wake_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.wake_ns; }); }, nb::rv_policy::move)
-      .def_prop_ro("sent_ns", [](const SampleBatch& b) { return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sent_ns; }); }, nb::rv_policy::move)
-      .def_prop_ro("freshness", [](const SampleBatch& b) { return column<int32_t>(b, [](const core::SampleRecord& r) { return r.sample.freshness; }); }, nb::rv_policy::move)
-      .def_prop_ro("op_state", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return static_cast<uint8_t>(r.sample.op_state); }); }, nb::rv_policy::move)
-      .def_prop_ro("status", [](const SampleBatch& b) { return column<uint16_t>(b, [](const core::SampleRecord& r) { return r.sample.status; }); }, nb::rv_policy::move)
-      .def_prop_ro("buttons", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.sample.buttons; }); }, nb::rv_policy::move)
-      .def_prop_ro("command_kind", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return static_cast<uint8_t>(r.command_kind); }); }, nb::rv_policy::move)
-      .def_prop_ro("command_state_seq", [](const SampleBatch& b) { return column<uint32_t>(b, [](const core::SampleRecord& r) { return r.command_state_seq; }); }, nb::rv_policy::move)
-      .def_prop_ro("commanding", [](const SampleBatch& b) { return column<bool>(b, [](const core::SampleRecord& r) { return r.control.commanding; }); }, nb::rv_policy::move)
-      .def_prop_ro("has_setpoint", [](const SampleBatch& b) { return column<bool>(b, [](const core::SampleRecord& r) { return r.control.has_setpoint; }); }, nb::rv_policy::move)
-      .def_prop_ro("segment", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.control.segment; }); }, nb::rv_policy::move)
-      .def_prop_ro("mode", [](const SampleBatch& b) { return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.control.mode; }); }, nb::rv_policy::move)
-      .def_prop_ro("position", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.sample.position; }); }, nb::rv_policy::move)
-      .def_prop_ro("velocity", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.sample.velocity; }); }, nb::rv_policy::move)
-      .def_prop_ro("effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.sample.effort; }); }, nb::rv_policy::move)
-      .def_prop_ro("command_effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.command_effort; }); }, nb::rv_policy::move)
-      .def_prop_ro("requested_effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.effort; }); }, nb::rv_policy::move)
-      .def_prop_ro("setpoint_position", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_position; }); }, nb::rv_policy::move)
-      .def_prop_ro("setpoint_velocity", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_velocity; }); }, nb::rv_policy::move)
-      .def_prop_ro("setpoint_acceleration", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_acceleration; }); }, nb::rv_policy::move)
-      .def_prop_ro("coupled", [](const SampleBatch& b) { return column<bool>(b, [](const core::SampleRecord& r) { return r.control.coupled; }); }, nb::rv_policy::move)
-      .def_prop_ro("authority", [](const SampleBatch& b) { return column<double>(b, [](const core::SampleRecord& r) { return r.control.authority; }); }, nb::rv_policy::move)
-      .def_prop_ro("coupling_effort", [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.coupling_effort; }); }, nb::rv_policy::move)
-      .def_prop_ro("peer_age", [](const SampleBatch& b) { return column<double>(b, [](const core::SampleRecord& r) { return r.control.peer_age; }); }, nb::rv_policy::move)
-      .def_prop_ro("peer_rejected", [](const SampleBatch& b) { return column<uint64_t>(b, [](const core::SampleRecord& r) { return r.control.peer_rejected; }); }, nb::rv_policy::move)
+      .def_prop_ro(
+          "seq",
+          [](const SampleBatch& b) {
+            return column<uint32_t>(b, [](const core::SampleRecord& r) { return r.sample.seq; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "stamp_ns",
+          [](const SampleBatch& b) {
+            return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.stamp_ns; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "tick_us",
+          [](const SampleBatch& b) {
+            return column<uint64_t>(b, [](const core::SampleRecord& r) { return r.sample.tick_us; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "tick_time_ns",
+          [](const SampleBatch& b) {
+            return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.tick_time_ns; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "receive_ns",
+          [](const SampleBatch& b) {
+            return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sample.receive_ns; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "wake_ns",
+          [](const SampleBatch& b) {
+            return column<int64_t>(b, [](const core::SampleRecord& r) { return r.wake_ns; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "sent_ns",
+          [](const SampleBatch& b) {
+            return column<int64_t>(b, [](const core::SampleRecord& r) { return r.sent_ns; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "freshness",
+          [](const SampleBatch& b) {
+            return column<int32_t>(b, [](const core::SampleRecord& r) { return r.sample.freshness; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "op_state",
+          [](const SampleBatch& b) {
+            return column<uint8_t>(b,
+                                   [](const core::SampleRecord& r) { return static_cast<uint8_t>(r.sample.op_state); });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "status",
+          [](const SampleBatch& b) {
+            return column<uint16_t>(b, [](const core::SampleRecord& r) { return r.sample.status; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "buttons",
+          [](const SampleBatch& b) {
+            return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.sample.buttons; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "command_kind",
+          [](const SampleBatch& b) {
+            return column<uint8_t>(b, [](const core::SampleRecord& r) { return static_cast<uint8_t>(r.command_kind); });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "command_state_seq",
+          [](const SampleBatch& b) {
+            return column<uint32_t>(b, [](const core::SampleRecord& r) { return r.command_state_seq; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "commanding",
+          [](const SampleBatch& b) {
+            return column<bool>(b, [](const core::SampleRecord& r) { return r.control.commanding; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "has_setpoint",
+          [](const SampleBatch& b) {
+            return column<bool>(b, [](const core::SampleRecord& r) { return r.control.has_setpoint; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "segment",
+          [](const SampleBatch& b) {
+            return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.control.segment; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "mode",
+          [](const SampleBatch& b) {
+            return column<uint8_t>(b, [](const core::SampleRecord& r) { return r.control.mode; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "position",
+          [](const SampleBatch& b) {
+            return column3(b, [](const core::SampleRecord& r) { return r.sample.position; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "velocity",
+          [](const SampleBatch& b) {
+            return column3(b, [](const core::SampleRecord& r) { return r.sample.velocity; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "effort",
+          [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.sample.effort; }); },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "command_effort",
+          [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.command_effort; }); },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "requested_effort",
+          [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.control.effort; }); },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "setpoint_position",
+          [](const SampleBatch& b) {
+            return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_position; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "setpoint_velocity",
+          [](const SampleBatch& b) {
+            return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_velocity; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "setpoint_acceleration",
+          [](const SampleBatch& b) {
+            return column3(b, [](const core::SampleRecord& r) { return r.control.setpoint_acceleration; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "coupled",
+          [](const SampleBatch& b) {
+            return column<bool>(b, [](const core::SampleRecord& r) { return r.control.coupled; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "authority",
+          [](const SampleBatch& b) {
+            return column<double>(b, [](const core::SampleRecord& r) { return r.control.authority; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "coupling_effort",
+          [](const SampleBatch& b) {
+            return column3(b, [](const core::SampleRecord& r) { return r.control.coupling_effort; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "peer_age",
+          [](const SampleBatch& b) {
+            return column<double>(b, [](const core::SampleRecord& r) { return r.control.peer_age; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "peer_rejected",
+          [](const SampleBatch& b) {
+            return column<uint64_t>(b, [](const core::SampleRecord& r) { return r.control.peer_rejected; });
+          },
+          nb::rv_policy::move)
       // Pre-serialised sensor_msgs/JointState (CDR) for Publisher.publish(bytes) and bags.
-      .def("measured_js_cdr", [](const SampleBatch& b, const std::string& frame_id) {
-        nb::list out;
-        std::string buffer;
-        for (const auto& r : b.records) {
-          cdr::joint_state(buffer, r.sample.stamp_ns, frame_id.c_str(), r.sample.position, r.sample.velocity, r.sample.effort);
-          out.append(to_bytes(buffer.data(), buffer.size()));
-        }
-        return out;
-      }, "frame_id"_a = "")
+      .def(
+          "measured_js_cdr",
+          [](const SampleBatch& b, const std::string& frame_id) {
+            nb::list out;
+            std::string buffer;
+            for (const auto& r : b.records) {
+              cdr::joint_state(buffer, r.sample.stamp_ns, frame_id.c_str(), r.sample.position, r.sample.velocity,
+                               r.sample.effort);
+              out.append(to_bytes(buffer.data(), buffer.size()));
+            }
+            return out;
+          },
+          "frame_id"_a = "")
       // servo_jf of the in-core controller (None where it did not command): the effort it asked for.
-      .def("servo_jf_cdr", [](const SampleBatch& b) {
-        nb::list out;
-        std::string buffer;
-        for (const auto& r : b.records) {
-          if (!r.control.commanding) {
-            out.append(nb::none());
-            continue;
-          }
-          cdr::joint_state(buffer, r.sample.stamp_ns, "", nullptr, nullptr, r.control.effort);
-          out.append(to_bytes(buffer.data(), buffer.size()));
-        }
-        return out;
-      })
+      .def("servo_jf_cdr",
+           [](const SampleBatch& b) {
+             nb::list out;
+             std::string buffer;
+             for (const auto& r : b.records) {
+               if (!r.control.commanding) {
+                 out.append(nb::none());
+                 continue;
+               }
+               cdr::joint_state(buffer, r.sample.stamp_ns, "", nullptr, nullptr, r.control.effort);
+               out.append(to_bytes(buffer.data(), buffer.size()));
+             }
+             return out;
+           })
       .def("setpoint_js_cdr", [](const SampleBatch& b) {
         nb::list out;
         std::string buffer;
@@ -414,13 +617,16 @@ void core(nb::module_& m) {
         "How long the core may still wait for an external answer [ns]: wait less the STATE's age "
         "clamped to [0, wait] (a wall-clock step never stretches the wait).");
 
-  m.def("joint_state_cdr", [](int64_t stamp_ns, const std::string& frame_id, std::optional<Vec> position,
-                              std::optional<Vec> velocity, std::optional<Vec> effort) {
-    std::string buffer;
-    cdr::joint_state(buffer, stamp_ns, frame_id.c_str(), position ? position->data() : nullptr,
-                     velocity ? velocity->data() : nullptr, effort ? effort->data() : nullptr);
-    return to_bytes(buffer.data(), buffer.size());
-  }, "stamp_ns"_a, "frame_id"_a, "position"_a.none(), "velocity"_a.none(), "effort"_a.none());
+  m.def(
+      "joint_state_cdr",
+      [](int64_t stamp_ns, const std::string& frame_id, std::optional<Vec> position, std::optional<Vec> velocity,
+         std::optional<Vec> effort) {
+        std::string buffer;
+        cdr::joint_state(buffer, stamp_ns, frame_id.c_str(), position ? position->data() : nullptr,
+                         velocity ? velocity->data() : nullptr, effort ? effort->data() : nullptr);
+        return to_bytes(buffer.data(), buffer.size());
+      },
+      "stamp_ns"_a, "frame_id"_a, "position"_a.none(), "velocity"_a.none(), "effort"_a.none());
 
   nb::enum_<core::RequestKind>(m, "RequestKind")
       .value("ENABLE", core::RequestKind::Enable)
@@ -431,22 +637,31 @@ void core(nb::module_& m) {
       .value("STOP", core::RequestKind::Stop);
 
   nb::class_<core::PeerMailbox>(m, "PeerMailbox",
-                                 "The newest measured state of one console for the other's coupling (lock-free).")
+                                "The newest measured state of one console for the other's coupling (lock-free).")
       .def(nb::new_([]() { return std::make_shared<core::PeerMailbox>(); }))
-      .def("write", [](core::PeerMailbox& self, int64_t stamp_ns, const Vec& position, const Vec& velocity) {
-        self.write(peer_state(stamp_ns, position, velocity));
-      }, "stamp_ns"_a, "position"_a, "velocity"_a)
-      .def("read", [](const core::PeerMailbox& self) -> std::optional<nb::tuple> {
-        core::PeerState state;
-        const uint64_t version = self.read(state);
-        if (version == 0) return std::nullopt;
-        return nb::make_tuple(version, state.stamp_ns, Vec{state.position[0], state.position[1], state.position[2]},
-                              Vec{state.velocity[0], state.velocity[1], state.velocity[2]});
-      }, "(version, stamp_ns, position, velocity) of the newest state; None before the first or while "
-         "a write is in progress (never waits)")
-      .def("_write_open", [](core::PeerMailbox& self, int64_t stamp_ns, const Vec& position, const Vec& velocity) {
-        self.write_open_for_test(peer_state(stamp_ns, position, velocity));
-      }, "stamp_ns"_a, "position"_a, "velocity"_a, "Test hook: a write left in progress.");
+      .def(
+          "write",
+          [](core::PeerMailbox& self, int64_t stamp_ns, const Vec& position, const Vec& velocity) {
+            self.write(peer_state(stamp_ns, position, velocity));
+          },
+          "stamp_ns"_a, "position"_a, "velocity"_a)
+      .def(
+          "read",
+          [](const core::PeerMailbox& self) -> std::optional<nb::tuple> {
+            core::PeerState state;
+            const uint64_t version = self.read(state);
+            if (version == 0) return std::nullopt;
+            return nb::make_tuple(version, state.stamp_ns, Vec{state.position[0], state.position[1], state.position[2]},
+                                  Vec{state.velocity[0], state.velocity[1], state.velocity[2]});
+          },
+          "(version, stamp_ns, position, velocity) of the newest state; None before the first or while "
+          "a write is in progress (never waits)")
+      .def(
+          "_write_open",
+          [](core::PeerMailbox& self, int64_t stamp_ns, const Vec& position, const Vec& velocity) {
+            self.write_open_for_test(peer_state(stamp_ns, position, velocity));
+          },
+          "stamp_ns"_a, "position"_a, "velocity"_a, "Test hook: a write left in progress.");
 
   nb::class_<core::Core>(m, "Core", "The console's real-time core: a thread that owns the 1 kHz path.")
       .def(nb::new_([](const core::CoreConfig& config) { return std::make_unique<core::Core>(config); }), "config"_a)
@@ -470,104 +685,124 @@ void core(nb::module_& m) {
       .def("set_peer_mailboxes", &core::Core::set_peer_mailboxes, "out"_a.none(), "in_"_a.none(),
            "Dual-user training, before start(): write each sample's state into `out`, couple to `in_`.")
       .def("thread_setup_refusals", [](const core::Core& self) { return utf8_str(self.thread_setup_refusals()); })
-      .def("call", [](core::Core& self, core::RequestKind kind, const nb::bytes& payload, double timeout_s) {
-        std::string copy(payload.c_str(), payload.size());
-        core::Reply reply;
-        {
-          nb::gil_scoped_release release;
-          reply = self.call(kind, reinterpret_cast<const uint8_t*>(copy.data()), copy.size(), timeout_s);
-        }
-        return nb::make_tuple(reply.ok, utf8_str(reply.message));
-      }, "kind"_a, "payload"_a = nb::bytes("", 0), "timeout_s"_a = 2.0)
-      .def("submit_effort", [](core::Core& self, int64_t stamp_ns, const Vec& effort, const std::string& error,
-                               bool by_arrival) {
-        core::EffortRecord record;
-        record.stamp_ns = stamp_ns;
-        set3(record.effort, effort);
-        std::snprintf(record.error, sizeof record.error, "%s", error.c_str());
-        record.by_arrival = by_arrival;
-        return self.submit_effort(record);
-      }, "stamp_ns"_a, "effort"_a, "error"_a = "", "by_arrival"_a = false,
-      "An external effort into the core's ring; by_arrival: a CRTK effort (no names), taken by arrival.")
-      .def("submit_follow", [](core::Core& self, const Vec& position, const Vec& velocity) {
-        core::FollowRecord record;
-        set3(record.position, position);
-        set3(record.velocity, velocity);
-        return self.submit_follow(record);
-      }, "position"_a, "velocity"_a)
-      .def("take_samples", [](core::Core& self, int consumer, size_t max_count, double timeout_s) {
-        auto batch = std::make_unique<SampleBatch>();
-        batch->records.resize(max_count);
-        size_t count;
-        {
-          nb::gil_scoped_release release;
-          count = self.take_samples(consumer, batch->records.data(), max_count, timeout_s);
-        }
-        batch->records.resize(count);
-        return batch;
-      }, "consumer"_a, "max_count"_a = 1024, "timeout_s"_a = 0.05)
-      .def("take_events", [](core::Core& self, size_t max_count, double timeout_s) {
-        std::vector<core::EventRecord> records(max_count);
-        size_t count;
-        {
-          nb::gil_scoped_release release;
-          count = self.take_events(records.data(), max_count, timeout_s);
-        }
-        nb::list out;
-        for (size_t i = 0; i < count; ++i) {
-          const auto& r = records[i];
-          if (r.kind == core::EventKind::StateChange) {
-            out.append(nb::make_tuple("state", std::string(operating_state_name(r.op_state)), ""));
-          } else {
-            nb::tuple log = log_tuple(r.log);
-            out.append(nb::make_tuple(r.kind == core::EventKind::Log ? "log" : "controller", log[0], log[2]));
-          }
-        }
-        return out;
-      }, "max_count"_a = 256, "timeout_s"_a = 0.05)
+      .def(
+          "call",
+          [](core::Core& self, core::RequestKind kind, const nb::bytes& payload, double timeout_s) {
+            std::string copy(payload.c_str(), payload.size());
+            core::Reply reply;
+            {
+              nb::gil_scoped_release release;
+              reply = self.call(kind, reinterpret_cast<const uint8_t*>(copy.data()), copy.size(), timeout_s);
+            }
+            return nb::make_tuple(reply.ok, utf8_str(reply.message));
+          },
+          "kind"_a, "payload"_a = nb::bytes("", 0), "timeout_s"_a = 2.0)
+      .def(
+          "submit_effort",
+          [](core::Core& self, int64_t stamp_ns, const Vec& effort, const std::string& error, bool by_arrival) {
+            core::EffortRecord record;
+            record.stamp_ns = stamp_ns;
+            set3(record.effort, effort);
+            std::snprintf(record.error, sizeof record.error, "%s", error.c_str());
+            record.by_arrival = by_arrival;
+            return self.submit_effort(record);
+          },
+          "stamp_ns"_a, "effort"_a, "error"_a = "", "by_arrival"_a = false,
+          "An external effort into the core's ring; by_arrival: a CRTK effort (no names), taken by arrival.")
+      .def(
+          "submit_follow",
+          [](core::Core& self, const Vec& position, const Vec& velocity) {
+            core::FollowRecord record;
+            set3(record.position, position);
+            set3(record.velocity, velocity);
+            return self.submit_follow(record);
+          },
+          "position"_a, "velocity"_a)
+      .def(
+          "take_samples",
+          [](core::Core& self, int consumer, size_t max_count, double timeout_s) {
+            auto batch = std::make_unique<SampleBatch>();
+            batch->records.resize(max_count);
+            size_t count;
+            {
+              nb::gil_scoped_release release;
+              count = self.take_samples(consumer, batch->records.data(), max_count, timeout_s);
+            }
+            batch->records.resize(count);
+            return batch;
+          },
+          "consumer"_a, "max_count"_a = 1024, "timeout_s"_a = 0.05)
+      .def(
+          "take_events",
+          [](core::Core& self, size_t max_count, double timeout_s) {
+            std::vector<core::EventRecord> records(max_count);
+            size_t count;
+            {
+              nb::gil_scoped_release release;
+              count = self.take_events(records.data(), max_count, timeout_s);
+            }
+            nb::list out;
+            for (size_t i = 0; i < count; ++i) {
+              const auto& r = records[i];
+              if (r.kind == core::EventKind::StateChange) {
+                out.append(nb::make_tuple("state", std::string(operating_state_name(r.op_state)), ""));
+              } else {
+                nb::tuple log = log_tuple(r.log);
+                out.append(nb::make_tuple(r.kind == core::EventKind::Log ? "log" : "controller", log[0], log[2]));
+              }
+            }
+            return out;
+          },
+          "max_count"_a = 256, "timeout_s"_a = 0.05)
       .def("samples_dropped", &core::Core::samples_dropped, "consumer"_a)
       .def_prop_ro("loop_allocations", &core::Core::loop_allocations,
                    "heap allocations of the loop thread after its set-up (test shim; -1 without it)")
       .def("events_dropped", &core::Core::events_dropped)
       .def("stats", [](core::Core& self) { return stats_dict(self.stats()); })
-      .def_prop_ro("operating_state", [](const core::Core& self) { return std::string(operating_state_name(self.op_state())); })
+      .def_prop_ro("operating_state",
+                   [](const core::Core& self) { return std::string(operating_state_name(self.op_state())); })
       .def_prop_ro("board_status", &core::Core::board_status)
       .def_prop_ro("link_up", &core::Core::link_up)
       .def_prop_ro("fault_reason", [](const core::Core& self) { return utf8_str(self.fault_reason()); })
-      .def("latency_histograms", [](const core::Core& self) {
-        std::vector<uint64_t> a, b;
-        self.latency_histograms(a, b);
-        return std::make_pair(a, b);
-      })
+      .def("latency_histograms",
+           [](const core::Core& self) {
+             std::vector<uint64_t> a, b;
+             self.latency_histograms(a, b);
+             return std::make_pair(a, b);
+           })
       .def("awake_to_send_histogram", &core::Core::awake_to_send_histogram,
            "The loop's own work per answer: awake -> COMMAND sent [1 us bins; the last: 2 ms or more].")
-      .def("take_slow_answers", [](core::Core& self) {
-        // Phases in microseconds from the kernel's receive stamp; the answer's own figures.
-        nb::list out;
-        core::SlowAnswer slow[256];
-        size_t count;
-        while ((count = self.take_slow_answers(slow, 256)) > 0) {
-          for (size_t i = 0; i < count; ++i) {
-            const core::SlowAnswer& a = slow[i];
-            const auto us = [&](int64_t t) { return static_cast<double>(t - a.receive_ns) * 1e-3; };
-            nb::dict d;
-            d["seq"] = a.seq;
-            d["batch"] = a.batch;
-            d["receive_ns"] = a.receive_ns;
-            d["wake_us"] = us(a.wake_ns);
-            d["poll_return_us"] = us(a.poll_return_ns);
-            d["decoded_us"] = us(a.decoded_ns);
-            d["computed_us"] = us(a.computed_ns);
-            d["sent_us"] = us(a.sent_ns);
-            d["waited_us"] = static_cast<double>(a.waited_ns) * 1e-3;
-            d["previous_sent_us"] = a.previous_sent_ns != 0 ? nb::object(nb::float_(us(a.previous_sent_ns))) : nb::none();
-            d["thread_cpu_us"] = static_cast<double>(a.thread_cpu_ns) * 1e-3;
-            d["involuntary_switches"] = a.involuntary_switches;
-            out.append(d);
-          }
-        }
-        return out;
-      }, "The slow answers traced since the last call (CoreConfig.slow_answer_threshold), each a dict of its phases.")
+      .def(
+          "take_slow_answers",
+          [](core::Core& self) {
+            // Phases in microseconds from the kernel's receive stamp; the answer's own figures.
+            nb::list out;
+            core::SlowAnswer slow[256];
+            size_t count;
+            while ((count = self.take_slow_answers(slow, 256)) > 0) {
+              for (size_t i = 0; i < count; ++i) {
+                const core::SlowAnswer& a = slow[i];
+                const auto us = [&](int64_t t) { return static_cast<double>(t - a.receive_ns) * 1e-3; };
+                nb::dict d;
+                d["seq"] = a.seq;
+                d["batch"] = a.batch;
+                d["receive_ns"] = a.receive_ns;
+                d["wake_us"] = us(a.wake_ns);
+                d["poll_return_us"] = us(a.poll_return_ns);
+                d["decoded_us"] = us(a.decoded_ns);
+                d["computed_us"] = us(a.computed_ns);
+                d["sent_us"] = us(a.sent_ns);
+                d["waited_us"] = static_cast<double>(a.waited_ns) * 1e-3;
+                d["previous_sent_us"] =
+                    a.previous_sent_ns != 0 ? nb::object(nb::float_(us(a.previous_sent_ns))) : nb::none();
+                d["thread_cpu_us"] = static_cast<double>(a.thread_cpu_ns) * 1e-3;
+                d["involuntary_switches"] = a.involuntary_switches;
+                out.append(d);
+              }
+            }
+            return out;
+          },
+          "The slow answers traced since the last call (CoreConfig.slow_answer_threshold), each a dict of its phases.")
       .def_prop_ro("slow_answers_dropped", &core::Core::slow_answers_dropped);
 
   m.def(

@@ -30,8 +30,7 @@ inline nanobind::str utf8_str(const std::string& text) { return utf8_str(text.da
 // samples (the real-time core, the controller node's native loop): applied, or only checked,
 // with the GIL released while it waits for the reply. (ok, message).
 template <class Runner>
-nanobind::tuple control_request(Runner& runner, const control::Request& request, bool check_only,
-                                             double timeout_s) {
+nanobind::tuple control_request(Runner& runner, const control::Request& request, bool check_only, double timeout_s) {
   uint8_t payload[sizeof(control::Request)];
   std::memcpy(payload, &request, sizeof request);
   core::Reply reply;

@@ -30,11 +30,13 @@ void bind_protocol(nb::module_& m) {
       .def(nb::init<>())
       .def_rw("seq", &proto::State::seq)
       .def_rw("tick_us", &proto::State::tick_us)
-      .def_prop_rw("counts",
-                   [](const proto::State& s) { return std::make_tuple(s.counts[0], s.counts[1], s.counts[2]); },
-                   [](proto::State& s, std::tuple<int32_t, int32_t, int32_t> c) {
-                     s.counts[0] = std::get<0>(c); s.counts[1] = std::get<1>(c); s.counts[2] = std::get<2>(c);
-                   })
+      .def_prop_rw(
+          "counts", [](const proto::State& s) { return std::make_tuple(s.counts[0], s.counts[1], s.counts[2]); },
+          [](proto::State& s, std::tuple<int32_t, int32_t, int32_t> c) {
+            s.counts[0] = std::get<0>(c);
+            s.counts[1] = std::get<1>(c);
+            s.counts[2] = std::get<2>(c);
+          })
       .def_rw("cmd_seq", &proto::State::cmd_seq)
       .def_rw("status", &proto::State::status)
       .def_rw("buttons", &proto::State::buttons)
@@ -43,13 +45,18 @@ void bind_protocol(nb::module_& m) {
       .def(nb::init<>())
       .def_rw("seq", &proto::Command::seq)
       .def_rw("state_seq", &proto::Command::state_seq)
-      .def_prop_rw("dac",
-                   [](const proto::Command& c) { return std::make_tuple(c.dac[0], c.dac[1], c.dac[2]); },
-                   [](proto::Command& c, std::tuple<int16_t, int16_t, int16_t> d) {
-                     c.dac[0] = std::get<0>(d); c.dac[1] = std::get<1>(d); c.dac[2] = std::get<2>(d);
-                   })
+      .def_prop_rw(
+          "dac", [](const proto::Command& c) { return std::make_tuple(c.dac[0], c.dac[1], c.dac[2]); },
+          [](proto::Command& c, std::tuple<int16_t, int16_t, int16_t> d) {
+            c.dac[0] = std::get<0>(d);
+            c.dac[1] = std::get<1>(d);
+            c.dac[2] = std::get<2>(d);
+          })
       .def_rw("flags", &proto::Command::flags);
-  p.def("crc32", [](const nb::bytes& data) { auto [ptr, size] = view(data); return proto::crc32(ptr, size); });
+  p.def("crc32", [](const nb::bytes& data) {
+    auto [ptr, size] = view(data);
+    return proto::crc32(ptr, size);
+  });
   p.def("encode_state", [](const proto::State& s) {
     uint8_t out[proto::kStateSize];
     proto::encode_state(s, out);
@@ -89,15 +96,18 @@ void bind_model(nb::module_& m) {
     }
   });
   nb::class_<arash::Model>(m, "Model", "Pinocchio model of the console (expanded tree, q_tree = G q).")
-      .def(nb::init<const std::string&, double, const std::string&, const std::string&>(), "urdf_xml"_a,
-           "gravity"_a, "tip_frame"_a, "base_frame"_a)
+      .def(nb::init<const std::string&, double, const std::string&, const std::string&>(), "urdf_xml"_a, "gravity"_a,
+           "tip_frame"_a, "base_frame"_a)
       .def("copy", [](const arash::Model& self) { return arash::Model(self); })
-      .def("dynamics_terms", [](arash::Model& self, const arash::Vec3& q, const arash::Vec3& qd) {
-        arash::Mat3 mass, coriolis;
-        arash::Vec3 gravity;
-        self.dynamics_terms(q, qd, mass, coriolis, gravity);
-        return std::make_tuple(mass, coriolis, gravity);
-      }, "q"_a, "qd"_a)
+      .def(
+          "dynamics_terms",
+          [](arash::Model& self, const arash::Vec3& q, const arash::Vec3& qd) {
+            arash::Mat3 mass, coriolis;
+            arash::Vec3 gravity;
+            self.dynamics_terms(q, qd, mass, coriolis, gravity);
+            return std::make_tuple(mass, coriolis, gravity);
+          },
+          "q"_a, "qd"_a)
       .def("mass_matrix", &arash::Model::mass_matrix, "q"_a)
       .def("gravity", &arash::Model::gravity, "q"_a)
       .def("nonlinear_effects", &arash::Model::nonlinear_effects, "q"_a, "qd"_a)

@@ -65,7 +65,8 @@ Vec law_effort(const Gains& gains, const Mat3& mass, const Mat3& coriolis, const
   }
   const Vec m_term = matvec(mass, qdd_r);
   const Vec c_term = matvec(coriolis, qd_r);
-  for (int i = 0; i < 3; ++i) out[i] = m_term[i] + c_term[i] + gravity[i] - gains.kd[i] * s[i] + gains.ki[i] * integral[i];
+  for (int i = 0; i < 3; ++i)
+    out[i] = m_term[i] + c_term[i] + gravity[i] - gains.kd[i] * s[i] + gains.ki[i] * integral[i];
   return out;
 }
 
@@ -167,8 +168,8 @@ bool stamp_from_future(int64_t stamp_ns, int64_t reference_ns, double tolerance)
   return stamp_difference_s(stamp_ns, reference_ns) > tolerance;
 }
 
-PeerProblem peer_problem(const Vec& q, const Vec& qd, int64_t stamp_ns, int64_t reference_ns,
-                         const Vec& velocity_limit, double future_tolerance) noexcept {
+PeerProblem peer_problem(const Vec& q, const Vec& qd, int64_t stamp_ns, int64_t reference_ns, const Vec& velocity_limit,
+                         double future_tolerance) noexcept {
   if (!all_finite(q) || !all_finite(qd)) return PeerProblem::NonFinite;
   for (int i = 0; i < 3; ++i)
     if (!(std::fabs(qd[i]) <= velocity_limit[i])) return PeerProblem::Speed;
@@ -232,7 +233,8 @@ bool plan_track(Model& model, const ControllerConfig& config, const TrajectorySp
   char problems_buffer[kErrorSize];
   text::Text problems(problems_buffer, sizeof problems_buffer);
   bool any_problem = false;
-  first_violation(positions, times, count, config.lower, config.upper, "position", position_unit, problems, any_problem);
+  first_violation(positions, times, count, config.lower, config.upper, "position", position_unit, problems,
+                  any_problem);
   first_violation(speeds, times, count, speed_low, config.velocity_limit, "speed", speed_unit, problems, any_problem);
   first_violation(efforts, times, count, effort_low, effort_limit, "effort", effort_unit, problems, any_problem);
   if (any_problem) {
@@ -254,7 +256,11 @@ bool plan_track(Model& model, const ControllerConfig& config, const TrajectorySp
 
 Controller::Controller(const Model& model, const ControllerConfig& config, Mode mode, const Gains& gains,
                        bool feedforward_enabled, const TrajectorySpec* trajectory)
-    : model_(model), config_(config), mode_(mode), gains_(gains), feedforward_enabled_(feedforward_enabled),
+    : model_(model),
+      config_(config),
+      mode_(mode),
+      gains_(gains),
+      feedforward_enabled_(feedforward_enabled),
       reports_(kReportCapacity) {
   if (config_.fallback_mode == Mode::Track) config_.fallback_mode = Mode::Hold;  // a fallback must not be refusable
   follow_omega_ = 2.0 * kPi * config_.follow_frequency;
@@ -523,7 +529,8 @@ void Controller::push_blend(const Activity* entering, double t, double duration)
       if (t - blends_[k].t0 >= blends_[k].duration) keep = k;
     if (keep == 0) {
       keep = 1;
-      report(ReportLevel::Warn, "blend_depth", "more cross-fades at once than the controller keeps: the oldest ended early");
+      report(ReportLevel::Warn, "blend_depth",
+             "more cross-fades at once than the controller keeps: the oldest ended early");
     }
     base_present_ = blends_[keep].present;
     if (base_present_) slots_[0] = slots_[keep];
@@ -753,8 +760,8 @@ Vec Controller::activity_effort(Activity& a, double t, double dt, const Sample& 
   a.has_setpoint = true;
   if (dt > 0.0 && any_nonzero(a.gains.ki)) {
     for (int i = 0; i < 3; ++i)
-      a.integral[i] = clip(a.integral[i] + (ref.q[i] - sample.q[i]) * dt, -a.gains.integral_limit[i],
-                           a.gains.integral_limit[i]);
+      a.integral[i] =
+          clip(a.integral[i] + (ref.q[i] - sample.q[i]) * dt, -a.gains.integral_limit[i], a.gains.integral_limit[i]);
   }
   if (feedforward_enabled_ && any_adapts_) adapt_coulomb(a, t, ref);
   Vec tau = law_effort(a.gains, mass_, coriolis_, gravity_, sample.q, sample.qd, ref, a.integral);

@@ -19,9 +19,9 @@
 #include <type_traits>
 
 #include "control/model.hpp"
+#include "control/trajectory.hpp"
 #include "driver/operating_state.hpp"
 #include "rt/ring.hpp"
-#include "control/trajectory.hpp"
 
 namespace arash::control {
 
@@ -83,9 +83,9 @@ struct CouplingConfig {
   // s: a peer state stamped more than this after the sample it is aged against is from the
   // future (peer_problem): not a state of a console, rejected
   double future_tolerance = 0.005;
-  double authority = 1.0;      // a at construction
-  double ramp_time = 1.0;      // s: default ramp of an authority change
-  LossFeedForward feedforward; // viscous on (1 - w) qd and w qd_peer, elasticity on q, Coulomb on qd_peer x w
+  double authority = 1.0;       // a at construction
+  double ramp_time = 1.0;       // s: default ramp of an authority change
+  LossFeedForward feedforward;  // viscous on (1 - w) qd and w qd_peer, elasticity on q, Coulomb on qd_peer x w
 };
 
 // A stamp from the future: stamp_ns lies more than `tolerance` s after reference_ns (any two
@@ -105,8 +105,8 @@ constexpr int kPeerProblems = static_cast<int>(PeerProblem::Count);
 const char* peer_problem_name(PeerProblem problem);  // "none", "non_finite", "speed", "future"
 // The one rule, used by the controller (aged against its sample) and by the driver's DDS thread
 // before the mailbox (aged against the wall clock: an invalid state never replaces a valid one).
-PeerProblem peer_problem(const Vec& q, const Vec& qd, int64_t stamp_ns, int64_t reference_ns,
-                         const Vec& velocity_limit, double future_tolerance) noexcept;
+PeerProblem peer_problem(const Vec& q, const Vec& qd, int64_t stamp_ns, int64_t reference_ns, const Vec& velocity_limit,
+                         double future_tolerance) noexcept;
 
 // Everything ControllerSettings (control.yaml), ConsoleConfig (console.yaml) and the model's
 // workspace (mechanism.yaml) give the step. Derived values (follow speed, clamped targets, the
@@ -118,10 +118,10 @@ struct ControllerConfig {
   // Added to every measured q (own and peer) before use: half an encoder count where the
   // encoder truncates toward -inf (console.md), so that q is the centre of the count.
   Vec position_offset{};
-  double crossfade_time = 0.2;     // s
-  double enable_fade_time = 0.01;  // s
-  Mode fallback_mode = Mode::Hold; // where a refused start goes (disabled, gravity or hold)
-  double max_sample_gap = 0.1;     // s of the samples' clock
+  double crossfade_time = 0.2;      // s
+  double enable_fade_time = 0.01;   // s
+  Mode fallback_mode = Mode::Hold;  // where a refused start goes (disabled, gravity or hold)
+  double max_sample_gap = 0.1;      // s of the samples' clock
   double move_velocity_fraction = 0.25;
   Vec move_acceleration{};
   double move_min_duration = 1.0;
@@ -132,7 +132,7 @@ struct ControllerConfig {
   double follow_velocity_fraction = 0.5;
   Vec follow_acceleration{};
   Vec follow_margin{};
-  double check_effort_fraction = 0.8;  // start-up move check: of effort_limit
+  double check_effort_fraction = 0.8;   // start-up move check: of effort_limit
   LossFeedForward full_losses;          // the identified losses (move check)
   LossFeedForward track_feedforward;    // on the desired state (hold, track, follow)
   LossFeedForward gravity_feedforward;  // on the measured state (gravity mode)
@@ -153,7 +153,7 @@ struct StepResult {
   bool commanding = false;  // effort valid (Python: step() returned an effort, not None)
   Vec effort{};             // clipped [N m, N m, N]
   bool has_setpoint = false;
-  Point setpoint;           // desired state of the sample (Python's ControllerCore.setpoint)
+  Point setpoint;  // desired state of the sample (Python's ControllerCore.setpoint)
   SegmentCode segment = SegmentCode::None;
   char segment_name[kNameSize] = {};  // Python's ControllerCore.segment after the step
   // Couple mode: the authority in force and the weighted coupling effort in `effort` (all the
@@ -179,19 +179,27 @@ struct Report {
 
 // One request for the controller, as one value (a request ring carries these; the core applies
 // them between samples with Controller::apply). Only the fields of `kind` are read.
-enum class RequestKind : uint8_t { SetMode, SetGains, SetTrajectory, SetFeedforward, SetFollowTarget, Stop, SetAuthority };
+enum class RequestKind : uint8_t {
+  SetMode,
+  SetGains,
+  SetTrajectory,
+  SetFeedforward,
+  SetFollowTarget,
+  Stop,
+  SetAuthority
+};
 constexpr size_t kReasonSize = 64;
 struct Request {
   RequestKind kind = RequestKind::Stop;
-  Mode mode = Mode::Disabled;          // SetMode
-  Gains gains;                         // SetGains
-  TrajectorySpec trajectory;           // SetTrajectory
-  bool feedforward_enabled = false;    // SetFeedforward
-  Vec follow_q{}, follow_qd{};         // SetFollowTarget
+  Mode mode = Mode::Disabled;        // SetMode
+  Gains gains;                       // SetGains
+  TrajectorySpec trajectory;         // SetTrajectory
+  bool feedforward_enabled = false;  // SetFeedforward
+  Vec follow_q{}, follow_qd{};       // SetFollowTarget
   int64_t follow_received_ns = 0;
-  char reason[kReasonSize] = {};       // Stop
-  double authority = 1.0;              // SetAuthority: target in [0, 1]
-  double ramp_time = -1.0;             // SetAuthority: s (< 0: the configured ramp_time)
+  char reason[kReasonSize] = {};  // Stop
+  double authority = 1.0;         // SetAuthority: target in [0, 1]
+  double ramp_time = -1.0;        // SetAuthority: s (< 0: the configured ramp_time)
 };
 
 constexpr size_t kStatusSize = 128;
@@ -365,7 +373,7 @@ class Controller {
   Vec pending_q_{}, pending_qd_{};
   int64_t pending_stamp_ns_ = 0;
   uint64_t peer_rejected_[kPeerProblems] = {};
-  bool has_peer_report_ = false;   // the rejection report's throttle (sample time)
+  bool has_peer_report_ = false;  // the rejection report's throttle (sample time)
   int64_t peer_report_ns_ = 0;
   uint64_t peer_unreported_ = 0;
   double authority_ = 1.0, authority_target_ = 1.0, authority_rate_ = 0.0;  // rate: per s

@@ -51,9 +51,9 @@ class ControllerAdapter final : public InCoreController {
     }
     if (!controller_.apply(value)) {
       // (couple without a role and a bad authority were refused by start_allowed)
-      std::snprintf(message, size, "%s", value.kind == control::RequestKind::SetMode
-                                             ? "no trajectory accepted: set one first"
-                                             : "request refused (non-finite value)");
+      std::snprintf(message, size, "%s",
+                    value.kind == control::RequestKind::SetMode ? "no trajectory accepted: set one first"
+                                                                : "request refused (non-finite value)");
       return false;
     }
     std::snprintf(message, size, "applied");
@@ -127,7 +127,8 @@ class ControllerAdapter final : public InCoreController {
       state.qd[i] = latest->velocity[i];
       state.qdd[i] = 0.0;
     }
-    if (control::plan_track(checker_, controller_.config(), *trajectory, state, plan_, error_, sizeof error_)) return true;
+    if (control::plan_track(checker_, controller_.config(), *trajectory, state, plan_, error_, sizeof error_))
+      return true;
     std::snprintf(message, size, "%s", error_);
     return false;
   }

@@ -1,5 +1,6 @@
 #include "control/model.hpp"
 
+#include <map>
 #include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/energy.hpp>
 #include <pinocchio/algorithm/frames.hpp>
@@ -10,15 +11,15 @@
 #include <pinocchio/multibody/model.hpp>
 #include <pinocchio/parsers/urdf.hpp>
 
-#include <map>
-
 namespace arash {
 
 namespace {
 // Tree joint -> (console joint, sign): the couplers turn by -psi (q_tree = G q).
-const std::map<std::string, std::pair<int, double>> kTreeMap = {
-    {"phi", {0, 1.0}}, {"psi", {1, 1.0}}, {"coupler_a_joint", {1, -1.0}},
-    {"coupler_b_joint", {1, -1.0}}, {"d", {2, 1.0}}};
+const std::map<std::string, std::pair<int, double>> kTreeMap = {{"phi", {0, 1.0}},
+                                                                {"psi", {1, 1.0}},
+                                                                {"coupler_a_joint", {1, -1.0}},
+                                                                {"coupler_b_joint", {1, -1.0}},
+                                                                {"d", {2, 1.0}}};
 }  // namespace
 
 struct Model::Impl {
@@ -34,9 +35,17 @@ struct Model::Impl {
 
   Impl() = default;
   Impl(const Impl& other)
-      : model(other.model), data(other.model), G(other.G), GT(other.GT), tree_by_G(other.tree_by_G),
-        qt(other.qt), vt(other.vt), at(other.at), jacobian(other.jacobian),
-        base_from_world(other.base_from_world), tip(other.tip) {}
+      : model(other.model),
+        data(other.model),
+        G(other.G),
+        GT(other.GT),
+        tree_by_G(other.tree_by_G),
+        qt(other.qt),
+        vt(other.vt),
+        at(other.at),
+        jacobian(other.jacobian),
+        base_from_world(other.base_from_world),
+        tip(other.tip) {}
 
   void tree_state(const Vec3& q) { qt.noalias() = G * q; }
   void tree_state(const Vec3& q, const Vec3& qd) {
@@ -51,8 +60,7 @@ struct Model::Impl {
   }
 };
 
-Model::Model(const std::string& urdf_xml, double gravity, const std::string& tip_frame,
-             const std::string& base_frame)
+Model::Model(const std::string& urdf_xml, double gravity, const std::string& tip_frame, const std::string& base_frame)
     : impl_(std::make_unique<Impl>()) {
   Impl& m = *impl_;
   try {

@@ -24,8 +24,7 @@ class Model {
   // urdf_xml: the URDF text; gravity: |g| [m/s^2] along -z of the URDF's world frame;
   // tip_frame, base_frame: frame names (Cartesian results are in base_frame).
   // Throws ModelError for a URDF that does not parse or lacks a joint or frame.
-  Model(const std::string& urdf_xml, double gravity, const std::string& tip_frame,
-        const std::string& base_frame);
+  Model(const std::string& urdf_xml, double gravity, const std::string& tip_frame, const std::string& base_frame);
   Model(const Model& other);
   Model& operator=(const Model&) = delete;
   ~Model();

@@ -248,7 +248,8 @@ bool plan_move(const Point& start, const Point& target, const Vec& velocity_limi
     const Point& state = *states[k];
     bool exceeds = false;
     for (int i = 0; i < 3; ++i)
-      exceeds = exceeds || std::fabs(state.qd[i]) > velocity_limit[i] || std::fabs(state.qdd[i]) > acceleration_limit[i];
+      exceeds =
+          exceeds || std::fabs(state.qd[i]) > velocity_limit[i] || std::fabs(state.qdd[i]) > acceleration_limit[i];
     if (exceeds) {
       reason.append("the move's ").append(labels[k]).append(" state already exceeds the limits: qd=");
       reason.append_rounded(state.qd, 6).append(", qdd=").append_rounded(state.qdd, 6);

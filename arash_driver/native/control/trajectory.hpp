@@ -90,9 +90,9 @@ enum class TrajectoryKind : uint8_t { Sinusoid, Fourier };
 struct TrajectorySpec {
   TrajectoryKind kind = TrajectoryKind::Sinusoid;
   char name[kNameSize] = {};
-  Sinusoid sinusoid;       // kind == Sinusoid
-  FourierSeries fourier;   // kind == Fourier
-  double period = kInf;    // common period (informative: what the check sampled)
+  Sinusoid sinusoid;      // kind == Sinusoid
+  FourierSeries fourier;  // kind == Fourier
+  double period = kInf;   // common period (informative: what the check sampled)
   double duration() const;
 };
 Point sample(const TrajectorySpec& trajectory, double t);
@@ -105,8 +105,8 @@ struct Segment {
   double duration = kInf;
   Sinusoid sinusoid;
   FourierSeries fourier;
-  Quintic quintic;   // Quintic, and the braking part of StopAndHold
-  Vec hold{};        // Hold, and the pose StopAndHold holds
+  Quintic quintic;  // Quintic, and the braking part of StopAndHold
+  Vec hold{};       // Hold, and the pose StopAndHold holds
 };
 Segment quintic_segment(const Quintic& move, SegmentCode code);
 Segment hold_segment(const Vec& q, SegmentCode code);
@@ -134,8 +134,7 @@ Plan hold_plan(const StopAndHold& plan);  // Python's stop_and_hold Sequence: "s
 // The quickest quintic (on a 10 % grid of durations) from `start` to `target` within the speed
 // and acceleration limits (Python's plan_move, 200 samples, 60 durations). False with Python's
 // TrajectoryError text in `error` when none satisfies them.
-bool plan_move(const Point& start, const Point& target, const Vec& velocity_limit,
-               const Vec& acceleration_limit, double min_duration, Quintic& out, char* error,
-               size_t error_size);
+bool plan_move(const Point& start, const Point& target, const Vec& velocity_limit, const Vec& acceleration_limit,
+               double min_duration, Quintic& out, char* error, size_t error_size);
 
 }  // namespace arash::control

@@ -20,7 +20,7 @@ namespace arash::core {
 
 namespace {
 
-constexpr int kBatch = 64;         // datagrams taken from the socket at once
+constexpr int kBatch = 64;  // datagrams taken from the socket at once
 constexpr size_t kDatagramBytes = 256;
 constexpr double kDeactivateWait = 0.02;  // s: let the next STATE be answered with ENABLE clear
 
@@ -211,8 +211,7 @@ bool Core::wait_fd(int fd, double timeout_s) {
 }
 
 // ------------------------------------------------------------------ Python side
-bool make_request(uint64_t id, RequestKind kind, const uint8_t* payload, size_t size, Request& request,
-                  Reply& reply) {
+bool make_request(uint64_t id, RequestKind kind, const uint8_t* payload, size_t size, Request& request, Reply& reply) {
   request.id = id;
   request.kind = kind;
   if (size > sizeof request.payload) {
@@ -382,12 +381,8 @@ void Core::handle_requests(int64_t mono_ns) {
     Reply reply;
     reply.id = request.id;
     switch (request.kind) {
-      case RequestKind::Enable:
-        reply.ok = logic_.request_enable(mono_ns, reply.message, sizeof reply.message);
-        break;
-      case RequestKind::Disable:
-        reply.ok = logic_.request_disable(mono_ns, reply.message, sizeof reply.message);
-        break;
+      case RequestKind::Enable: reply.ok = logic_.request_enable(mono_ns, reply.message, sizeof reply.message); break;
+      case RequestKind::Disable: reply.ok = logic_.request_disable(mono_ns, reply.message, sizeof reply.message); break;
       case RequestKind::ResetFault:
         reply.ok = logic_.request_reset_fault(mono_ns, reply.message, sizeof reply.message);
         break;
@@ -455,9 +450,9 @@ struct Core::Batch {
   alignas(8) uint8_t controls[kBatch][CMSG_SPACE(sizeof(timespec))];
   driver::Sample samples[kBatch];
   SampleRecord records[kBatch];
-  int received = 0;   // datagrams taken
-  int count = 0;      // valid STATEs among them (samples, records)
-  int newest = -1;    // the STATE to answer (-1: none)
+  int received = 0;     // datagrams taken
+  int count = 0;        // valid STATEs among them (samples, records)
+  int newest = -1;      // the STATE to answer (-1: none)
   bool waited = false;  // the batch went to the before_command rings already
   int64_t decoded_realtime_ns = 0;
 };

@@ -42,7 +42,12 @@ struct CoreConfig {
 
 // A request from Python; the reply says whether it was done and why not.
 enum class RequestKind : uint8_t {
-  Enable = 0, Disable, ResetFault, Activate, Deactivate, Stop,
+  Enable = 0,
+  Disable,
+  ResetFault,
+  Activate,
+  Deactivate,
+  Stop,
   Controller,       // payload: a control::Request, applied between samples
   ControllerCheck,  // payload: a control::Request, checked (not applied)
 };
@@ -63,13 +68,12 @@ struct Reply {
 
 // Fills `request` (id, kind, payload) for Core::call and ControllerLoop::call; false, with the
 // reason in `reply`, when the payload does not fit.
-bool make_request(uint64_t id, RequestKind kind, const uint8_t* payload, size_t size, Request& request,
-                  Reply& reply);
+bool make_request(uint64_t id, RequestKind kind, const uint8_t* payload, size_t size, Request& request, Reply& reply);
 
 struct EffortRecord {
   int64_t stamp_ns = 0;
   double effort[3] = {0, 0, 0};
-  char error[96] = {0};  // non-empty: the message was rejected (reason)
+  char error[96] = {0};     // non-empty: the message was rejected (reason)
   bool by_arrival = false;  // a CRTK effort (no names, the client's stamp): taken by arrival
 };
 
@@ -119,7 +123,7 @@ class PeerMailbox {
 
  private:
   uint64_t store(const PeerState& state) noexcept;  // the fields, under an odd sequence; returns the even start
-  std::atomic<uint64_t> sequence_{0};  // odd while a write is in progress
+  std::atomic<uint64_t> sequence_{0};               // odd while a write is in progress
   std::atomic<int64_t> stamp_ns_{0};
   std::atomic<double> values_[6] = {};
 };
@@ -130,8 +134,8 @@ struct SampleRecord {
   driver::CommandKind command_kind = driver::CommandKind::None;  // None: not answered
   uint32_t command_state_seq = 0;
   double command_effort[3] = {0, 0, 0};  // what the board applies for that COMMAND
-  int64_t wake_ns = 0;   // CLOCK_REALTIME when the loop took the datagram
-  int64_t sent_ns = 0;   // CLOCK_REALTIME right after the COMMAND's sendto (0: none)
+  int64_t wake_ns = 0;                   // CLOCK_REALTIME when the loop took the datagram
+  int64_t sent_ns = 0;                   // CLOCK_REALTIME right after the COMMAND's sendto (0: none)
   ControlOutput control;
 };
 
@@ -141,16 +145,16 @@ struct SampleRecord {
 // whole batch), the control law done, the COMMAND sent.
 struct SlowAnswer {
   uint32_t seq = 0;
-  int32_t batch = 0;               // datagrams taken in that wake-up
+  int32_t batch = 0;  // datagrams taken in that wake-up
   int64_t receive_ns = 0;
   int64_t wake_ns = 0;
-  int64_t poll_return_ns = 0;      // the loop's poll() returned (before receive_ns: it was awake)
+  int64_t poll_return_ns = 0;  // the loop's poll() returned (before receive_ns: it was awake)
   int64_t decoded_ns = 0;
   int64_t computed_ns = 0;
   int64_t sent_ns = 0;
-  int64_t waited_ns = 0;           // the wait for an external controller (not the core's)
-  int64_t previous_sent_ns = 0;    // the answer before it (0: none)
-  int64_t thread_cpu_ns = 0;       // the loop thread's CPU time from poll_return_ns to send
+  int64_t waited_ns = 0;             // the wait for an external controller (not the core's)
+  int64_t previous_sent_ns = 0;      // the answer before it (0: none)
+  int64_t thread_cpu_ns = 0;         // the loop thread's CPU time from poll_return_ns to send
   int64_t involuntary_switches = 0;  // preemptions of the loop thread since the answer before
 };
 
@@ -280,7 +284,7 @@ class Core {
   uint64_t peer_version_ = 0;
   int socket_ = -1;
   int local_port_ = 0;
-  uint32_t board_ip_ = 0;  // network order
+  uint32_t board_ip_ = 0;    // network order
   uint16_t board_port_ = 0;  // network order
 
   // rings and their wake-ups (eventfds)
@@ -293,11 +297,11 @@ class Core {
   std::mutex slow_answers_consumer_;
   std::vector<std::unique_ptr<SpscRing<SampleRecord>>> sample_rings_;
   std::vector<int> sample_fds_;
-  std::vector<char> sample_before_command_;   // per ring: fed before the wait (see add_sample_consumer)
-  int wake_fd_ = -1;    // Python -> loop
-  int reply_fd_ = -1;   // loop -> Python (replies)
-  int event_fd_ = -1;   // loop -> Python (events)
-  std::mutex call_mutex_;   // one request in flight (Python side only)
+  std::vector<char> sample_before_command_;  // per ring: fed before the wait (see add_sample_consumer)
+  int wake_fd_ = -1;                         // Python -> loop
+  int reply_fd_ = -1;                        // loop -> Python (replies)
+  int event_fd_ = -1;                        // loop -> Python (events)
+  std::mutex call_mutex_;                    // one request in flight (Python side only)
   std::mutex events_consumer_;
   std::vector<std::unique_ptr<std::mutex>> sample_consumers_;
   uint64_t next_request_id_ = 1;
@@ -314,7 +318,7 @@ class Core {
   using AllocationCounter = long (*)();
   AllocationCounter allocation_counter_ = nullptr;  // test hook (a preloaded shim's counter)
   long allocations_at_start_ = 0;
-  struct AnswerTrace {  // what trace_answer keeps between answers
+  struct AnswerTrace {    // what trace_answer keeps between answers
     int64_t slow_ns = 0;  // the slow-answer threshold
     int64_t previous_sent_ns = 0;
     int64_t involuntary_before = 0;

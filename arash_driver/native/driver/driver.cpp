@@ -188,8 +188,8 @@ void DriverLogic::set_active(bool active, int64_t mono_ns) {
 }
 
 // ------------------------------------------------------------------ STATEs
-bool DriverLogic::on_datagram(const uint8_t* data, size_t size, bool from_board, const char* source,
-                              int64_t receive_ns, int64_t mono_ns, Sample& sample) {
+bool DriverLogic::on_datagram(const uint8_t* data, size_t size, bool from_board, const char* source, int64_t receive_ns,
+                              int64_t mono_ns, Sample& sample) {
   stats_.datagrams.add();
   if (!from_board) {
     stats_.foreign.add();
@@ -244,8 +244,8 @@ bool DriverLogic::on_datagram(const uint8_t* data, size_t size, bool from_board,
       external_valid_ = false;
       has_answered_ = false;
       log(Level::Warn, "resync", mono_ns,
-          "STATE seq restarted at %u (%d in a row outside the window): a rebooted board? stream restarted",
-          state.seq, tracker_.resync_after());
+          "STATE seq restarted at %u (%d in a row outside the window): a rebooted board? stream restarted", state.seq,
+          tracker_.resync_after());
       break;
     case SequenceTracker::Kind::New:
       lost = verdict.lost;
@@ -328,8 +328,8 @@ void DriverLogic::effort_in_force(const proto::State& state, int64_t mono_ns, Sa
   if (!(state.status & proto::kStatusEnabled) || state.cmd_seq == 0) return;
   if (record == nullptr) {
     log(Level::Warn, "unknown_cmd", mono_ns,
-        "STATE seq %u names COMMAND %u, not one of this driver's: effort in force unknown, reported as 0",
-        state.seq, state.cmd_seq);
+        "STATE seq %u names COMMAND %u, not one of this driver's: effort in force unknown, reported as 0", state.seq,
+        state.cmd_seq);
     return;
   }
   for (int i = 0; i < 3; ++i) sample.effort[i] = record->effort[i];
@@ -377,9 +377,7 @@ void DriverLogic::on_status(const proto::State& state, const double velocity[3],
 }
 
 // ------------------------------------------------------------------ commands
-bool DriverLogic::can_answer(uint32_t seq) const {
-  return !has_answered_ || proto::seq_newer(seq, newest_answered_);
-}
+bool DriverLogic::can_answer(uint32_t seq) const { return !has_answered_ || proto::seq_newer(seq, newest_answered_); }
 
 void DriverLogic::mark_answered(uint32_t seq, int64_t mono_ns) {
   if (!has_answered_ || proto::seq_newer(seq, newest_answered_)) newest_answered_ = seq;
@@ -509,8 +507,8 @@ bool DriverLogic::reject_invalid_effort(const double effort[3], const char* erro
         "rejected servo_jf: %s; the valid effort for STATE %u stays in use (%llu invalid so far)", why, external_seq_,
         total);
   else
-    log(Level::Warn, "invalid_command", mono_ns, "rejected servo_jf: %s; no valid effort: zero current (%llu invalid so far)",
-        why, total);
+    log(Level::Warn, "invalid_command", mono_ns,
+        "rejected servo_jf: %s; no valid effort: zero current (%llu invalid so far)", why, total);
   return true;
 }
 
@@ -563,8 +561,9 @@ void DriverLogic::offer_effort(int64_t stamp_ns, const double effort[3], const c
   uint32_t seq = 0;
   if (!seq_of_stamp(stamp_ns, seq)) {
     stats_.commands_dropped[static_cast<int>(Drop::UnknownStamp)].add();
-    log(Level::Warn, "unknown_stamp", mono_ns, "dropped servo_jf: stamp %lld is not one of the last %d measured_js stamps",
-        static_cast<long long>(stamp_ns), config_.stamp_history);
+    log(Level::Warn, "unknown_stamp", mono_ns,
+        "dropped servo_jf: stamp %lld is not one of the last %d measured_js stamps", static_cast<long long>(stamp_ns),
+        config_.stamp_history);
     return;
   }
   keep_external(seq, effort, mono_ns);
@@ -630,7 +629,8 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
   if (in_core_effort != nullptr) {
     if (!(std::isfinite(in_core_effort[0]) && std::isfinite(in_core_effort[1]) && std::isfinite(in_core_effort[2]))) {
       stats_.commands_dropped[static_cast<int>(Drop::Invalid)].add();
-      log(Level::Error, "invalid_command:core", mono_ns, "rejected the in-core controller's effort (non-finite); zero current");
+      log(Level::Error, "invalid_command:core", mono_ns,
+          "rejected the in-core controller's effort (non-finite); zero current");
       mark_answered(seq, mono_ns);
       build(seq, kZero, CommandKind::ZeroRejected, mono_ns, false, out);
       return true;
@@ -643,7 +643,8 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
   }
   if (lockstep_timeout) {
     stats_.lockstep_timeouts.add();
-    log(Level::Warn, "lockstep_timeout", mono_ns, "lock-step: no controller answer for STATE %u in time: zero current", seq);
+    log(Level::Warn, "lockstep_timeout", mono_ns, "lock-step: no controller answer for STATE %u in time: zero current",
+        seq);
     mark_answered(seq, mono_ns);
     build(seq, kZero, CommandKind::ZeroLockstep, mono_ns, false, out);
     return true;
@@ -657,8 +658,8 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
     mark_answered(seq, mono_ns);
     // A CRTK effort names no STATE: it goes out for the newest one at its arrival, except in
     // lock-step, where the board waits for the answer to this very STATE (one effort, one STATE).
-    build(external_by_arrival_ && config_.lockstep ? seq : external_seq_, safe, CommandKind::Control, mono_ns,
-          false, out);
+    build(external_by_arrival_ && config_.lockstep ? seq : external_seq_, safe, CommandKind::Control, mono_ns, false,
+          out);
     return true;
   }
   if (op_state_ == OperatingState::Enabled) {
@@ -691,7 +692,8 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
       set_state(OperatingState::Disabled);
       log(Level::Warn, "silence_disable", mono_ns,
           "DISABLED: the controller has been silent for %.3f s (silence_disable): amplifiers off; call enable to "
-          "turn them on again", config_.silence_disable);
+          "turn them on again",
+          config_.silence_disable);
       mark_answered(seq, mono_ns);
       build(seq, kZero, CommandKind::Keepalive, mono_ns, false, out);
       return true;
@@ -854,7 +856,8 @@ bool DriverLogic::request_enable(int64_t mono_ns, char* message, size_t size) {
   controller_was_active_ = false;
   silence_pending_ = false;
   set_state(OperatingState::Enabled);
-  log(Level::Info, "enable", mono_ns, "enabled on request: amplifiers on (RESET_FAULT+ENABLE until the board confirms)");
+  log(Level::Info, "enable", mono_ns,
+      "enabled on request: amplifiers on (RESET_FAULT+ENABLE until the board confirms)");
   copy_text(message, size, "enabled: amplifiers on");
   return true;
 }

@@ -37,32 +37,38 @@ constexpr int kCommandKinds = 8;
 const char* command_kind_name(CommandKind kind);
 
 enum class Drop : uint8_t {
-  Invalid = 0, UnknownStamp, TooOld, Duplicate, Superseded, WhileInactive, DatagramWhileInactive, CrtkStamp, Count
+  Invalid = 0,
+  UnknownStamp,
+  TooOld,
+  Duplicate,
+  Superseded,
+  WhileInactive,
+  DatagramWhileInactive,
+  CrtkStamp,
+  Count
 };
 constexpr int kDropReasons = static_cast<int>(Drop::Count);
 const char* drop_name(Drop reason);
 
-enum class Fault : uint8_t {
-  Estop = 0, EncoderFault, Watchdog, AmplifiersOff, EnableTimeout, Speed, Link, Count
-};
+enum class Fault : uint8_t { Estop = 0, EncoderFault, Watchdog, AmplifiersOff, EnableTimeout, Speed, Link, Count };
 constexpr int kFaultReasons = static_cast<int>(Fault::Count);
 const char* fault_name(Fault reason);
 
 struct DriverConfig {
-  Calibration calibration;          // counts_per_motor_rev with the encoder scale applied
+  Calibration calibration;                 // counts_per_motor_rev with the encoder scale applied
   int32_t rated_dac_limit[3] = {0, 0, 0};  // |code| cap from console.yaml's rating and calibration
-  double effort_limit[3] = {0, 0, 0};     // N m, N m, N (clamp)
-  double velocity_limit[3] = {0, 0, 0};   // rad/s, rad/s, m/s (speed guard)
+  double effort_limit[3] = {0, 0, 0};      // N m, N m, N (clamp)
+  double velocity_limit[3] = {0, 0, 0};    // rad/s, rad/s, m/s (speed guard)
   double joint_lower[3] = {0, 0, 0};
   double joint_upper[3] = {0, 0, 0};
   double guard_margin[3] = {0, 0, 0};
-  double period = 0.001;            // s, the board's tick
-  double command_timeout = 0.010;   // s (lock-step: ticks)
-  int max_command_age = 3;          // samples
-  double link_timeout = 0.1;        // s
-  double keepalive_period = 0.1;    // s
-  double enable_timeout = 0.05;     // s (counted in STATEs)
-  double silence_disable = 1.0;     // s after a commanding controller went silent: DISABLED
+  double period = 0.001;           // s, the board's tick
+  double command_timeout = 0.010;  // s (lock-step: ticks)
+  int max_command_age = 3;         // samples
+  double link_timeout = 0.1;       // s
+  double keepalive_period = 0.1;   // s
+  double enable_timeout = 0.05;    // s (counted in STATEs)
+  double silence_disable = 1.0;    // s after a commanding controller went silent: DISABLED
   // Two hosts on one board while neither holds it (protocol.md, transport and rule 7: STATEs go
   // to the source of the most recent valid COMMAND). Real time only (lock-step is one host):
   //  - a STATE stream that has flowed for at least contention_window is this driver's; when it
@@ -92,23 +98,23 @@ struct DriverConfig {
   double crtk_stamp_window = 1.0;
   double velocity_filter_frequency[3] = {50, 50, 50};  // Hz
   double velocity_filter_damping = 0.7071067811865476;
-  double clock_window = 1.0;        // s of board time
-  int stamp_history = 256;          // recent stamps kept for external effort stamp -> seq
-  double log_throttle = 1.0;        // s per log key
-  char board_name[64] = "board";    // "host:port" of the board, for log lines
+  double clock_window = 1.0;      // s of board time
+  int stamp_history = 256;        // recent stamps kept for external effort stamp -> seq
+  double log_throttle = 1.0;      // s per log key
+  char board_name[64] = "board";  // "host:port" of the board, for log lines
 };
 
 // One valid new STATE as a measurement.
 struct Sample {
   uint32_t seq = 0;
-  int64_t stamp_ns = 0;       // the tick in ROS time (clock mapping)
+  int64_t stamp_ns = 0;  // the tick in ROS time (clock mapping)
   uint64_t tick_us = 0;
-  int64_t tick_time_ns = 0;   // board ticks since the stream's first sample, one period each
-  int64_t receive_ns = 0;     // kernel receive time (CLOCK_REALTIME)
+  int64_t tick_time_ns = 0;  // board ticks since the stream's first sample, one period each
+  int64_t receive_ns = 0;    // kernel receive time (CLOCK_REALTIME)
   double position[3] = {0, 0, 0};
   double velocity[3] = {0, 0, 0};
   double effort[3] = {0, 0, 0};  // in force during this tick (named by cmd_seq; 0 when off)
-  int32_t freshness = -1;     // seq - state_seq of the COMMAND in force (-1: none of ours)
+  int32_t freshness = -1;        // seq - state_seq of the COMMAND in force (-1: none of ours)
   OperatingState op_state = OperatingState::Disabled;
   uint16_t status = 0;
   uint8_t buttons = 0;
@@ -135,7 +141,7 @@ constexpr int kFreshnessBins = 64;  // 0..62 exact, 63 = 63 or more
 
 struct Stats {
   Counter datagrams, states, lost, duplicated, reordered, resyncs, foreign, board_rx_errors;
-  Counter seq_jumps;  // STATEs more than the sequence window ahead of the newest: dropped
+  Counter seq_jumps;                        // STATEs more than the sequence window ahead of the newest: dropped
   Counter invalid[protocol::kReasonCount];  // by protocol::Reason (index 0 unused)
   Counter invalid_seq0;
   Counter watchdog_trips, estop_presses, encoder_faults;
@@ -144,14 +150,14 @@ struct Stats {
   Counter send_errors;
   Counter effort_clamped[3], joint_guard[3], rated_cap[3];
   Counter speed_guard_trips, command_timeouts, timeout_ticks, lockstep_timeouts, silence_disables;
-  Counter backlog_skipped;   // new STATEs not answered: a newer one was in the same batch
-  Counter external_reused;   // STATEs answered with an external effort already sent once
-  Counter external_waits;    // real time: STATEs whose answer waited for the external effort
+  Counter backlog_skipped;         // new STATEs not answered: a newer one was in the same batch
+  Counter external_reused;         // STATEs answered with an external effort already sent once
+  Counter external_waits;          // real time: STATEs whose answer waited for the external effort
   Counter external_wait_timeouts;  // ... and it did not come within external_wait
-  Counter crtk_efforts;      // CRTK efforts (by arrival) taken
+  Counter crtk_efforts;            // CRTK efforts (by arrival) taken
   Counter faults[kFaultReasons];
-  Counter reclaims;              // keepalives that took the STATE destination back (see DriverConfig)
-  Counter contention_backoffs;   // young streams lost while not enabled: another host's board
+  Counter reclaims;                   // keepalives that took the STATE destination back (see DriverConfig)
+  Counter contention_backoffs;        // young streams lost while not enabled: another host's board
   Counter freshness[kFreshnessBins];  // host view: STATE.seq - state_seq of the COMMAND in force
 };
 
@@ -221,8 +227,8 @@ class DriverLogic {
   // effort for it, nullptr when it does not command) or the external effort, else zero or
   // keepalive. `lockstep_timeout`: the commanding controller did not answer in time.
   // False when nothing is sent for it.
-  bool answer(const Sample& sample, const double* in_core_effort, bool lockstep_timeout,
-              int64_t mono_ns, Outgoing& out);
+  bool answer(const Sample& sample, const double* in_core_effort, bool lockstep_timeout, int64_t mono_ns,
+              Outgoing& out);
   // From a timer (>= 10 Hz): link-loss FAULT, hello while there is no stream.
   bool housekeeping(int64_t mono_ns, Outgoing& out);
   // Amplifiers off now: DISABLED (FAULT stays) and a COMMAND with ENABLE clear for the newest
@@ -256,8 +262,7 @@ class DriverLogic {
   void fault(Fault reason, int64_t mono_ns, const char* format, ...) __attribute__((format(printf, 4, 5)));
   void on_status(const protocol::State& state, const double velocity[3], int64_t mono_ns);
   void effort_in_force(const protocol::State& state, int64_t mono_ns, Sample& sample);
-  void build(uint32_t state_seq, const double effort[3], CommandKind kind, int64_t mono_ns, bool hello,
-             Outgoing& out);
+  void build(uint32_t state_seq, const double effort[3], CommandKind kind, int64_t mono_ns, bool hello, Outgoing& out);
   void safe_effort(const double requested[3], int64_t mono_ns, double out[3]);
   bool seq_of_stamp(int64_t stamp_ns, uint32_t& seq) const;
   // The steps of every external effort path, whatever names its STATE: an invalid effort is
@@ -326,13 +331,13 @@ class DriverLogic {
   bool reset_pulse_ = false;
   bool enable_confirmed_ = false;
   int enable_ticks_ = 0;
-  bool has_command_ = false;      // an external effort was ever accepted
+  bool has_command_ = false;  // an external effort was ever accepted
   int64_t last_command_mono_ = 0;
   int64_t ticks_since_command_ = 0;
   bool controller_was_active_ = false;
   bool silence_pending_ = false;  // a command timeout began; silence_disable counts from it
   int64_t silence_since_mono_ = 0;
-  int64_t silence_since_ticks_ = 0;   // lock-step: ticks_since_command_ when it began
+  int64_t silence_since_ticks_ = 0;  // lock-step: ticks_since_command_ when it began
   int64_t silence_disable_ticks_ = 1000;
   bool external_valid_ = false;
   bool external_by_arrival_ = false;  // the effort kept came by arrival (CRTK)

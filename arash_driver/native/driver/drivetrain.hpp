@@ -12,8 +12,8 @@ namespace arash {
 struct Calibration {
   double counts_per_motor_rev[3] = {2000, 2000, 2048};  // already multiplied by any encoder scale
   double joint_per_motor_rev[3] = {0, 0, 0};            // rad (phi, psi), m (d)
-  double torque_constant[3] = {0, 0, 0};                 // N m/A, motor side
-  double full_scale_current[3] = {0, 0, 0};              // A at the full-scale code
+  double torque_constant[3] = {0, 0, 0};                // N m/A, motor side
+  double full_scale_current[3] = {0, 0, 0};             // A at the full-scale code
   int32_t dac_full_scale_code = 32767;
 };
 

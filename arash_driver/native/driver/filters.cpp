@@ -77,7 +77,8 @@ size_t slots_for(int window) {  // a power of two >= window + 2
 }  // namespace
 
 SequenceTracker::SequenceTracker(int window, int resync_after)
-    : window_(std::max(1, window)), resync_after_(std::max(1, resync_after)),
+    : window_(std::max(1, window)),
+      resync_after_(std::max(1, resync_after)),
       remembered_(slots_for(std::max(1, window)), 0u) {}
 
 void SequenceTracker::reset() {

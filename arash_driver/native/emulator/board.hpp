@@ -43,14 +43,14 @@ struct Address {
 
 // The events of board.py (names in event_name()), plus rule 7's.
 enum class BoardEventKind : uint8_t {
-  FirstCommand,       // source, cmd_seq
-  NewSource,          // source, cmd_seq, other = previous source
-  StaleCommand,       // cmd_seq, other_seq = last accepted seq
-  RxError,            // reason = protocol::Reason
-  Enabled,            // cmd_seq
-  Disabled,           // cmd_seq, reason = DisableReason
-  WatchdogTrip,       // value = ticks since command, other_seq = last cmd_seq
-  ResetFault,         // cmd_seq, reason = kClearedWatchdog | kClearedEstop
+  FirstCommand,  // source, cmd_seq
+  NewSource,     // source, cmd_seq, other = previous source
+  StaleCommand,  // cmd_seq, other_seq = last accepted seq
+  RxError,       // reason = protocol::Reason
+  Enabled,       // cmd_seq
+  Disabled,      // cmd_seq, reason = DisableReason
+  WatchdogTrip,  // value = ticks since command, other_seq = last cmd_seq
+  ResetFault,    // cmd_seq, reason = kClearedWatchdog | kClearedEstop
   EstopPressed,
   EstopReleased,
   EncoderFaultStart,  // value = axis
@@ -70,8 +70,8 @@ constexpr uint8_t kClearedEstop = 1u << 1;
 struct BoardEvent {
   BoardEventKind kind = BoardEventKind::FirstCommand;
   uint8_t reason = 0;
-  uint32_t seq = 0;        // the last STATE sent, or the STATE of the tick that decided it
-  uint64_t tick_us = 0;    // board clock of the last tick
+  uint32_t seq = 0;      // the last STATE sent, or the STATE of the tick that decided it
+  uint64_t tick_us = 0;  // board clock of the last tick
   uint32_t cmd_seq = 0;
   uint32_t other_seq = 0;
   int32_t value = 0;
@@ -94,12 +94,12 @@ struct BoardCounters {
   uint64_t commands_applied = 0;  // = ticks in which a new COMMAND was put in force
   uint64_t stale_dropped = 0;
   uint64_t ignored_while_tripped = 0;
-  uint64_t rx_errors = 0;  // invalid datagrams + foreign COMMANDs (rule 7)
+  uint64_t rx_errors = 0;                                  // invalid datagrams + foreign COMMANDs (rule 7)
   uint64_t rx_error_reasons[protocol::kReasonCount] = {};  // by protocol::Reason (Ok unused)
   uint64_t foreign_dropped = 0;
   uint64_t states_sent = 0;
   uint64_t watchdog_trips = 0;
-  uint64_t holders = 0;    // times a host took the board (rule 7)
+  uint64_t holders = 0;  // times a host took the board (rule 7)
   // For each STATE sent: seq - state_seq of the COMMAND in force (bins 1..kAgeBins-1, the last
   // one also everything older), or none / invalid (see the header comment).
   uint64_t state_age[kAgeBins] = {};
@@ -161,29 +161,29 @@ class Board {
   int watchdog_ticks_;
   BoardEventSink* sink_;
   BoardCounters counters_{};
-  bool has_source_ = false;        // source of the last valid COMMAND
+  bool has_source_ = false;  // source of the last valid COMMAND
   Address source_{};
-  bool has_last_seq_ = false;      // last accepted seq (false: forgotten)
+  bool has_last_seq_ = false;  // last accepted seq (false: forgotten)
   uint32_t last_seq_ = 0;
-  bool has_destination_ = false;   // where STATEs go
+  bool has_destination_ = false;  // where STATEs go
   Address destination_{};
-  bool has_holder_ = false;        // rule 7: the host that has the amplifiers on
+  bool has_holder_ = false;  // rule 7: the host that has the amplifiers on
   Address holder_{};
-  bool has_pending_ = false;       // newest accepted COMMAND since the last tick
+  bool has_pending_ = false;  // newest accepted COMMAND since the last tick
   protocol::Command pending_{};
   Address pending_source_{};
-  bool has_in_force_ = false;      // set-points in force
+  bool has_in_force_ = false;  // set-points in force
   protocol::Command in_force_{};
   bool enabled_ = false;
   bool tripped_ = false;
   bool estop_pressed_ = false;
-  bool estop_latched_ = false;     // pressed at some time, not yet reset
+  bool estop_latched_ = false;  // pressed at some time, not yet reset
   int ticks_since_command_ = 0;
-  uint32_t rx_errors_ = 0;         // since the previous STATE
+  uint32_t rx_errors_ = 0;  // since the previous STATE
   int fault_axis_ = -1;
   bool fault_count_latched_ = false;
   int32_t fault_count_ = 0;
-  uint32_t seq_ = 0;               // last STATE seq sent (0: none yet)
+  uint32_t seq_ = 0;  // last STATE seq sent (0: none yet)
   uint64_t tick_us_ = 0;
   protocol::State last_state_{};
 };

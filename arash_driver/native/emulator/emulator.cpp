@@ -341,8 +341,10 @@ bool Emulator::tick(uint64_t tick_us) {
   const int64_t tick = static_cast<int64_t>(tick_index_);
   const Scenario& scenario = options_.scenario;
   const bool pressed = scenario.estop_pressed(tick);
-  if (pressed && !board_.estop_pressed()) board_.press_estop();
-  else if (!pressed && board_.estop_pressed()) board_.release_estop();
+  if (pressed && !board_.estop_pressed())
+    board_.press_estop();
+  else if (!pressed && board_.estop_pressed())
+    board_.release_estop();
   board_.set_encoder_fault(scenario.encoder_fault_axis(tick));
   const uint8_t buttons = scenario.button_bits(tick);
   const Vec3 q = plant_.q(), qd = plant_.qd();

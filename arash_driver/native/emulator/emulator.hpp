@@ -66,11 +66,11 @@ struct Scenario {
 // resting on the instrument.
 struct Hand {
   bool on = false;
-  double stiffness = 0.0;         // K [N/m], isotropic
-  double damping = 0.0;           // B [N s/m], isotropic
-  double grip = 0.0;              // [m] from the tip back along the instrument (0: the tip)
-  std::vector<Vec3> targets;      // target tip positions [m, base frame], one per sample period
-  double sample_period_s = 0.001; // [s] between rows
+  double stiffness = 0.0;          // K [N/m], isotropic
+  double damping = 0.0;            // B [N s/m], isotropic
+  double grip = 0.0;               // [m] from the tip back along the instrument (0: the tip)
+  std::vector<Vec3> targets;       // target tip positions [m, base frame], one per sample period
+  double sample_period_s = 0.001;  // [s] between rows
   // > 0: hand time t = CLOCK_MONOTONIC now - epoch_ns (two emulators given one epoch share one
   // clock); else t = (ticks since the amplifiers were first enabled) x period.
   int64_t epoch_ns = 0;
@@ -85,27 +85,27 @@ struct Hand {
 struct WireOptions {
   double loss = 0.0;
   double duplicate = 0.0;
-  double reorder = 0.0;    // hold a STATE back, send it right after the next one sent
-  double corrupt = 0.0;    // flip one random bit in bytes 8..39 (the host rejects it by crc)
+  double reorder = 0.0;  // hold a STATE back, send it right after the next one sent
+  double corrupt = 0.0;  // flip one random bit in bytes 8..39 (the host rejects it by crc)
   uint64_t seed = 0;
   double delay_s = 0.0;
 };
 
 struct EmulatorOptions {
   std::string host = "127.0.0.1";
-  int port = 0;                      // 0: any free port
-  double period_s = 0.001;           // the tick (physics: dt of each step)
-  int64_t period_ns = 1000000;       // the same, for the timeline (round(period_s * 1e9))
+  int port = 0;                 // 0: any free port
+  double period_s = 0.001;      // the tick (physics: dt of each step)
+  int64_t period_ns = 1000000;  // the same, for the timeline (round(period_s * 1e9))
   int watchdog_ticks = 20;
-  double resync_late = 1.0;          // fraction of a period that makes a late tick a stall
+  double resync_late = 1.0;  // fraction of a period that makes a late tick a stall
   bool lockstep = false;
   double lockstep_timeout_s = 2.0;
-  int64_t max_ticks = -1;            // < 0: run until stopped
-  rt::ThreadSetup thread{};          // SCHED_FIFO priority, CPU, mlockall of the tick thread
+  int64_t max_ticks = -1;    // < 0: run until stopped
+  rt::ThreadSetup thread{};  // SCHED_FIFO priority, CPU, mlockall of the tick thread
   WireOptions wire{};
   Scenario scenario{};
   Hand hand{};
-  bool truth_rows = false;           // push a TruthRow per STATE (only when a truth log is kept)
+  bool truth_rows = false;                // push a TruthRow per STATE (only when a truth log is kept)
   size_t truth_ring_capacity = 1u << 16;  // 65 s of Python stalls at 1 kHz
   size_t event_ring_capacity = 1u << 16;
 };
@@ -138,16 +138,16 @@ enum class EmulatorEventKind : uint8_t {
   StateDuplicated,
   StateReordered,
   StateCorrupted,
-  SendError,        // error (errno), destination
-  Released,         // --hold-until-enabled: the amplifiers were enabled
+  SendError,  // error (errno), destination
+  Released,   // --hold-until-enabled: the amplifiers were enabled
 };
 
 struct EmulatorEvent {
   EmulatorEventKind kind = EmulatorEventKind::Board;
-  BoardEvent board{};      // kind == Board
-  uint64_t tick_index = 0; // ticks run when it happened
-  uint32_t seq = 0;        // emulator events: the last STATE sent
-  uint64_t tick_us = 0;    // emulator events: board clock of the last tick
+  BoardEvent board{};       // kind == Board
+  uint64_t tick_index = 0;  // ticks run when it happened
+  uint32_t seq = 0;         // emulator events: the last STATE sent
+  uint64_t tick_us = 0;     // emulator events: board clock of the last tick
   uint32_t state_seq = 0;
   double missed_ms = 0.0;
   int64_t missed_ticks = 0;
@@ -176,22 +176,22 @@ enum class EndReason : uint8_t { Running, Stopped, Duration, Error };
 struct EmulatorStats {
   uint64_t ticks = 0;
   uint64_t stalls = 0;
-  uint64_t missed_ticks = 0;        // whole periods lost in stalls
+  uint64_t missed_ticks = 0;  // whole periods lost in stalls
   uint64_t lockstep_timeouts = 0;
   uint64_t send_errors = 0;
   uint64_t datagrams_sent = 0;
   uint64_t outbox_overflows = 0;    // delayed STATEs sent at once because the outbox was full
   uint64_t truth_rows_dropped = 0;  // the rings were full (Python did not drain them)
   uint64_t events_dropped = 0;
-  uint64_t hand_ticks = 0;          // ticks the hand acted on the plant
-  double hand_force_max = 0.0;      // max |F| of the hand [N]
-  double hand_force_sum_sq = 0.0;   // sum of |F|^2 over hand_ticks [N^2]
+  uint64_t hand_ticks = 0;         // ticks the hand acted on the plant
+  double hand_force_max = 0.0;     // max |F| of the hand [N]
+  double hand_force_sum_sq = 0.0;  // sum of |F|^2 over hand_ticks [N^2]
   // Heap allocations of the tick thread after its set-up, counted by a preloaded test shim
   // (test/alloc_shim.py); -1 without one.
   long loop_allocations = -1;
   BoardCounters board{};
   EndReason end = EndReason::Running;
-  std::string failure;              // EndReason::Error: what failed
+  std::string failure;  // EndReason::Error: what failed
 };
 
 // What the Python face shows while the loop runs (relaxed atomics: a progress line, not a record).
@@ -272,13 +272,13 @@ class Emulator : private BoardEventSink {
   Board board_;
   SpscRing<TruthRow> truth_;
   SpscRing<EmulatorEvent> events_;
-  std::unique_ptr<Datagram[]> outbox_;   // FIFO of delayed datagrams (release times ascend)
+  std::unique_ptr<Datagram[]> outbox_;  // FIFO of delayed datagrams (release times ascend)
   size_t outbox_capacity_ = 0;
   size_t outbox_head_ = 0;
   size_t outbox_size_ = 0;
-  bool held_valid_ = false;              // the STATE held back by a reordering
+  bool held_valid_ = false;  // the STATE held back by a reordering
   Datagram held_{};
-  uint64_t rng_[4] = {0, 0, 0, 0};       // xoshiro256** state
+  uint64_t rng_[4] = {0, 0, 0, 0};  // xoshiro256** state
   int socket_ = -1;
   int stop_fd_ = -1;
   std::thread thread_;
@@ -297,9 +297,9 @@ class Emulator : private BoardEventSink {
   std::string setup_refused_;
   uint64_t tick_index_ = 0;
   uint64_t last_tick_us_ = 0;
-  bool held_at_rest_ = false;            // hold_until_enabled, still holding
-  int64_t hand_start_tick_ = -1;         // first tick with the amplifiers enabled (hand time 0)
-  bool answered_ = false;                // lock-step: the answer to the last STATE arrived
+  bool held_at_rest_ = false;     // hold_until_enabled, still holding
+  int64_t hand_start_tick_ = -1;  // first tick with the amplifiers enabled (hand time 0)
+  bool answered_ = false;         // lock-step: the answer to the last STATE arrived
   bool wire_active_ = false;
   int64_t delay_ns_ = 0;
   EmulatorStats stats_{};

@@ -46,8 +46,8 @@ std::string text(const Vec3& v) {
 
 }  // namespace
 
-Plant::Plant(const Model& truth, const PlantParams& params, const PlantOptions& options,
-             const Calibration& calibration, const Vec3& initial_pose)
+Plant::Plant(const Model& truth, const PlantParams& params, const PlantOptions& options, const Calibration& calibration,
+             const Vec3& initial_pose)
     : model_(truth),
       params_(params),
       options_(options),
@@ -80,8 +80,7 @@ void Plant::reset(const Vec3& q, const Vec3& qd, double time) {
 }
 
 bool Plant::step(const Vec3& effort, double dt, const Vec3* external) {
-  if (!finite(effort) || (external != nullptr && !finite(*external)) || !std::isfinite(dt) || !(dt > 0.0))
-    return false;
+  if (!finite(effort) || (external != nullptr && !finite(*external)) || !std::isfinite(dt) || !(dt > 0.0)) return false;
   Vec3 tau = effort;
   if (external != nullptr) tau = effort + *external;
   const double h = dt / options_.substeps;

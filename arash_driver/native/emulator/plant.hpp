@@ -16,8 +16,8 @@
 
 #include <stdexcept>
 
-#include "driver/drivetrain.hpp"
 #include "control/model.hpp"
+#include "driver/drivetrain.hpp"
 
 namespace arash::emu {
 
@@ -103,8 +103,8 @@ class Plant {
   Model model_;
   PlantParams params_;
   PlantOptions options_;
-  DriveTrain drive_train_;  // the console's (host view)
-  DriveTrain encoder_;      // the emulated encoder: encoder_scale x the resolution
+  DriveTrain drive_train_;               // the console's (host view)
+  DriveTrain encoder_;                   // the emulated encoder: encoder_scale x the resolution
   Vec3 viscous_, coulomb_, elasticity_;  // the modelled terms (zero where switched off)
   int friction_joints_[3] = {0, 0, 0};
   int friction_count_ = 0;

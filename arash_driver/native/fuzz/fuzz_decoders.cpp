@@ -52,7 +52,7 @@ void joint_state(const uint8_t* data, size_t size) {
       const bool ok = dds::decode_joint_state(data, size, required, fields, error, error_size);
       if (!ok) {
         const size_t length = strnlen(error, error_size);
-        check(length < error_size);  // NUL-terminated inside its buffer
+        check(length < error_size);        // NUL-terminated inside its buffer
         check(error[error_size] == 0x55);  // nothing written past it
         check(arash::text::is_valid_utf8(error, length));
         continue;

@@ -6,15 +6,20 @@
 #include <cstdio>
 #include <cstring>
 
-#include "protocol/cdr.hpp"
 #include "control/controller.hpp"
+#include "protocol/cdr.hpp"
 #include "rt/realtime.hpp"
 #include "rt/text.hpp"
 
 namespace arash::core {
 
 ControllerLoop::ControllerLoop(std::unique_ptr<InCoreController> controller, const ControllerLoopConfig& config)
-    : controller_(std::move(controller)), config_(config), requests_(64), follows_(256), reports_(1024), steps_(1 << 16) {
+    : controller_(std::move(controller)),
+      config_(config),
+      requests_(64),
+      follows_(256),
+      reports_(1024),
+      steps_(1 << 16) {
   measured_ = std::make_unique<dds::Subscription>(config.node, config.measured_topic,
                                                   dds::StreamQos{config.measured_depth, config.measured_reliable});
   servo_ = std::make_unique<dds::Publisher>(config.node, config.servo_topic, dds::StreamQos{config.history});
@@ -84,9 +89,8 @@ Reply ControllerLoop::call(RequestKind kind, const uint8_t* payload, size_t size
   }
   waiter_->wake();
   std::unique_lock<std::mutex> lock(reply_mutex_);
-  const bool answered = reply_ready_.wait_for(lock, std::chrono::duration<double>(timeout_s), [&] {
-    return reply_.id == request.id || !running_.load();
-  });
+  const bool answered = reply_ready_.wait_for(lock, std::chrono::duration<double>(timeout_s),
+                                              [&] { return reply_.id == request.id || !running_.load(); });
   if (answered && reply_.id == request.id) return reply_;
   std::snprintf(reply.message, sizeof reply.message, "the controller loop did not answer within %.1f s", timeout_s);
   return reply;

@@ -29,8 +29,8 @@ struct ControllerLoopConfig {
   std::string control_topic;
   std::string servo_topic = "servo_jf";
   std::string setpoint_topic = "setpoint_js";
-  size_t history = 1000;      // publishers' depth (STREAM_PUBLISHER_QOS)
-  size_t measured_depth = 1;  // the newest sample only: a late controller drops the backlog
+  size_t history = 1000;           // publishers' depth (STREAM_PUBLISHER_QOS)
+  size_t measured_depth = 1;       // the newest sample only: a late controller drops the backlog
   bool measured_reliable = false;  // BEST_EFFORT: no wait for a repair (dds.hpp, StreamQos)
   // A sample stamped more than this after this host's clock on arrival [s] is from the future
   // (control::stamp_from_future): dropped, counted, reported, never the newest stamp.

@@ -44,7 +44,8 @@ const rosidl_message_type_support_t* joint_state_type() {
 
 // ------------------------------------------------------------------------------ Publisher
 Publisher::Publisher(uintptr_t node, const std::string& topic, StreamQos qos)
-    : node_(reinterpret_cast<rcl_node_t*>(node)), publisher_(new rcl_publisher_t(rcl_get_zero_initialized_publisher())) {
+    : node_(reinterpret_cast<rcl_node_t*>(node)),
+      publisher_(new rcl_publisher_t(rcl_get_zero_initialized_publisher())) {
   if (node_ == nullptr || !rcl_node_is_valid(node_)) {
     delete publisher_;
     throw std::runtime_error("publisher " + topic + ": the node is not valid");
@@ -213,8 +214,8 @@ Waiter::Waiter(uintptr_t context, Subscription* subscription, Subscription* seco
   if (rcl_guard_condition_init(guard_, rcl_context, rcl_guard_condition_get_default_options()) != RCL_RET_OK)
     fail("guard condition");
   const size_t subscriptions = (subscription_ != nullptr ? 1 : 0) + (second_ != nullptr ? 1 : 0);
-  if (rcl_wait_set_init(wait_set_, subscriptions, 1, 0, 0, 0, 0, rcl_context,
-                        rcl_get_default_allocator()) != RCL_RET_OK)
+  if (rcl_wait_set_init(wait_set_, subscriptions, 1, 0, 0, 0, 0, rcl_context, rcl_get_default_allocator()) !=
+      RCL_RET_OK)
     fail("wait set");
 }
 
@@ -240,7 +241,8 @@ bool Waiter::wait(double timeout_s) {
     return false;
   }
   for (Subscription* s : {subscription_, second_})
-    if (s != nullptr && s->handle() != nullptr && rcl_wait_set_add_subscription(wait_set_, s->handle(), nullptr) != RCL_RET_OK)
+    if (s != nullptr && s->handle() != nullptr &&
+        rcl_wait_set_add_subscription(wait_set_, s->handle(), nullptr) != RCL_RET_OK)
       rcl_reset_error();
   if (rcl_wait_set_add_guard_condition(wait_set_, guard_, nullptr) != RCL_RET_OK) rcl_reset_error();
   const rcl_ret_t rc = rcl_wait(wait_set_, static_cast<int64_t>(timeout_s * 1e9));

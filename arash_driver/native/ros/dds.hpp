@@ -9,12 +9,12 @@
 // other thread each (rmw publishers and subscriptions are thread-safe per entity).
 #pragma once
 
+#include <rcl/types.h>
+
 #include <atomic>
 #include <cstddef>
 #include <cstdint>
 #include <string>
-
-#include <rcl/types.h>
 
 #include "protocol/cdr_decode.hpp"
 #include "rt/realtime.hpp"

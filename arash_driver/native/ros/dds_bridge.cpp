@@ -1,4 +1,5 @@
 #include "ros/dds_bridge.hpp"
+
 #include <pthread.h>
 
 #include <cstdio>
@@ -19,11 +20,12 @@ DriverDds::DriverDds(Core& core, const DriverDdsConfig& config) : core_(core), c
   }
   if (config.subscribe_servo) {
     servo_in_ = std::make_unique<dds::Subscription>(config.node, config.servo_topic,
-                                                   dds::StreamQos{config.servo_depth, config.servo_reliable});
+                                                    dds::StreamQos{config.servo_depth, config.servo_reliable});
     waiter_ = std::make_unique<dds::Waiter>(config.context, servo_in_.get());
   }
   if (!config.control_topic.empty()) {
-    if (config.control_consumer < 0) throw std::runtime_error("control_topic " + config.control_topic + " needs a sample ring");
+    if (config.control_consumer < 0)
+      throw std::runtime_error("control_topic " + config.control_topic + " needs a sample ring");
     control_ = std::make_unique<dds::Publisher>(config.node, config.control_topic, dds::StreamQos{100});
   }
   if (!config.peer_topic.empty()) {
@@ -74,9 +76,7 @@ void DriverDds::close() {
   closed_ = true;
 }
 
-uint64_t DriverDds::servo_oversized() const {
-  return servo_in_ ? servo_in_->oversized() : servo_oversized_at_close_;
-}
+uint64_t DriverDds::servo_oversized() const { return servo_in_ ? servo_in_->oversized() : servo_oversized_at_close_; }
 
 uint64_t DriverDds::peer_oversized() const { return peer_in_ ? peer_in_->oversized() : peer_oversized_at_close_; }
 
@@ -122,23 +122,25 @@ void DriverDds::drain_ring(int ring, int priority, const char* name, Handle&& ha
 
 void DriverDds::publish_loop() {
   const char* frame = config_.frame_id.c_str();
-  drain_ring(config_.sample_consumer, 0, "arash-dds-pub", [this, frame](const SampleRecord* records, size_t count, std::string& buffer) {
-    for (size_t i = 0; i < count; ++i) {
-      const SampleRecord& r = records[i];
-      cdr::joint_state(buffer, r.sample.stamp_ns, frame, r.sample.position, r.sample.velocity, r.sample.effort);
-      measured_->publish(buffer);
-      measured_delay_.add_ns(rt::realtime_ns() - r.sample.receive_ns);
-      if (servo_out_ && r.control.commanding) {
-        cdr::joint_state(buffer, r.sample.stamp_ns, "", nullptr, nullptr, r.control.effort);
-        servo_out_->publish(buffer);
-        if (r.control.has_setpoint) {
-          cdr::joint_state(buffer, r.sample.stamp_ns, "", r.control.setpoint_position, r.control.setpoint_velocity,
-                           r.control.coupled ? r.control.coupling_effort : nullptr);
-          setpoint_out_->publish(buffer);
+  drain_ring(
+      config_.sample_consumer, 0, "arash-dds-pub",
+      [this, frame](const SampleRecord* records, size_t count, std::string& buffer) {
+        for (size_t i = 0; i < count; ++i) {
+          const SampleRecord& r = records[i];
+          cdr::joint_state(buffer, r.sample.stamp_ns, frame, r.sample.position, r.sample.velocity, r.sample.effort);
+          measured_->publish(buffer);
+          measured_delay_.add_ns(rt::realtime_ns() - r.sample.receive_ns);
+          if (servo_out_ && r.control.commanding) {
+            cdr::joint_state(buffer, r.sample.stamp_ns, "", nullptr, nullptr, r.control.effort);
+            servo_out_->publish(buffer);
+            if (r.control.has_setpoint) {
+              cdr::joint_state(buffer, r.sample.stamp_ns, "", r.control.setpoint_position, r.control.setpoint_velocity,
+                               r.control.coupled ? r.control.coupling_effort : nullptr);
+              setpoint_out_->publish(buffer);
+            }
+          }
         }
-      }
-    }
-  });
+      });
 }
 
 void DriverDds::servo_loop() {
@@ -157,13 +159,13 @@ void DriverDds::servo_loop() {
       if (taken == Taken::Oversized) {
         // A malformed servo_jf like any other: rejected, counted, zero current (its stamp is
         // unknown: it was never read).
-        std::snprintf(record.error, sizeof record.error, "servo_jf of %zu bytes is over the %zu-byte limit",
-                      size, dds::kMaxMessageBytes);
+        std::snprintf(record.error, sizeof record.error, "servo_jf of %zu bytes is over the %zu-byte limit", size,
+                      dds::kMaxMessageBytes);
       } else {
         servo_taken_.fetch_add(1, std::memory_order_relaxed);
         if (source_ns > 0 && received_ns > 0) servo_delay_.add_ns(received_ns - source_ns);
         valid = dds::decode_joint_state(data, size, dds::kEffort, fields, record.error, sizeof record.error,
-                                          /*allow_unnamed=*/true);
+                                        /*allow_unnamed=*/true);
       }
       if (!valid) {
         servo_rejected_.fetch_add(1, std::memory_order_relaxed);
@@ -218,12 +220,14 @@ void DriverDds::peer_loop() {
 
 void DriverDds::control_loop() {
   const char* frame = config_.frame_id.c_str();
-  drain_ring(config_.control_consumer, config_.priority, "arash-dds-ctl", [this, frame](const SampleRecord* records, size_t count, std::string& buffer) {
-    // Only the newest counts for control: a backlog (this thread was late) is skipped.
-    const SampleRecord& r = records[count - 1];
-    cdr::joint_state(buffer, r.sample.stamp_ns, frame, r.sample.position, r.sample.velocity, r.sample.effort);
-    control_->publish(buffer);
-  });
+  drain_ring(config_.control_consumer, config_.priority, "arash-dds-ctl",
+             [this, frame](const SampleRecord* records, size_t count, std::string& buffer) {
+               // Only the newest counts for control: a backlog (this thread was late) is skipped.
+               const SampleRecord& r = records[count - 1];
+               cdr::joint_state(buffer, r.sample.stamp_ns, frame, r.sample.position, r.sample.velocity,
+                                r.sample.effort);
+               control_->publish(buffer);
+             });
 }
 
 }  // namespace arash::core

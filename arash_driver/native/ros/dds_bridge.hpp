@@ -25,10 +25,10 @@ struct DriverDdsConfig {
   std::string servo_topic = "servo_jf";
   std::string setpoint_topic = "setpoint_js";
   std::string frame_id;
-  size_t history = 1000;       // publishers' KEEP_LAST depth (STREAM_PUBLISHER_QOS)
-  size_t servo_depth = 100;    // servo_jf subscription depth (STREAM_QOS)
-  bool servo_reliable = false;  // servo_jf reader: BEST_EFFORT (dds.hpp, StreamQos)
-  int sample_consumer = -1;    // the core's before_command sample ring
+  size_t history = 1000;            // publishers' KEEP_LAST depth (STREAM_PUBLISHER_QOS)
+  size_t servo_depth = 100;         // servo_jf subscription depth (STREAM_QOS)
+  bool servo_reliable = false;      // servo_jf reader: BEST_EFFORT (dds.hpp, StreamQos)
+  int sample_consumer = -1;         // the core's before_command sample ring
   bool subscribe_servo = true;      // false with an in-core controller
   bool publish_controller = false;  // the in-core controller's servo_jf and setpoint_js
   // SCHED_FIFO of the control path's threads: servo_jf in, the control stream, the peer (0:

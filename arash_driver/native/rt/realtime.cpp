@@ -54,7 +54,8 @@ std::string configure_this_thread(const ThreadSetup& setup) {
     sched_param param{};
     param.sched_priority = setup.priority;
     const int rc = pthread_setschedparam(pthread_self(), SCHED_FIFO, &param);
-    if (rc != 0) append(refused, "SCHED_FIFO " + std::to_string(setup.priority) + " refused (" + std::strerror(rc) + ")");
+    if (rc != 0)
+      append(refused, "SCHED_FIFO " + std::to_string(setup.priority) + " refused (" + std::strerror(rc) + ")");
   }
   return refused;
 }

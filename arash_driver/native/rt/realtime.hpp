@@ -12,8 +12,8 @@
 namespace arash::rt {
 
 struct ThreadSetup {
-  int priority = 0;  // SCHED_FIFO priority 1..99; 0 = normal scheduling
-  int cpu = -1;      // pin to this CPU; -1 = no pinning
+  int priority = 0;         // SCHED_FIFO priority 1..99; 0 = normal scheduling
+  int cpu = -1;             // pin to this CPU; -1 = no pinning
   bool lock_memory = true;  // mlockall(MCL_CURRENT) and a pre-faulted stack
 };
 

@@ -56,9 +56,7 @@ class SpscRing {
   }
 
   // Producer side: no room for another record (a lock-step producer waits instead of dropping).
-  bool full() const {
-    return head_.load(std::memory_order_relaxed) - tail_.load(std::memory_order_acquire) > mask_;
-  }
+  bool full() const { return head_.load(std::memory_order_relaxed) - tail_.load(std::memory_order_acquire) > mask_; }
 
   // Records waiting (a snapshot; exact only from the consumer's thread).
   size_t size() const {

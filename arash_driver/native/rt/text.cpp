@@ -46,8 +46,7 @@ Text& Text::append(const char* text, size_t length) {
   const size_t keep_end = capacity_ - 1 > kEllipsisLength ? capacity_ - 1 - kEllipsisLength : 0;
   if (length_ < keep_end) {
     size_t keep = keep_end - length_;
-    for (int back = 0; back < 3 && keep > 0 && (static_cast<unsigned char>(text[keep]) & 0xC0) == 0x80; ++back)
-      --keep;
+    for (int back = 0; back < 3 && keep > 0 && (static_cast<unsigned char>(text[keep]) & 0xC0) == 0x80; ++back) --keep;
     std::memcpy(buffer_ + length_, text, keep);
     length_ += keep;
   } else {
@@ -92,7 +91,8 @@ Text& Text::appendf(const char* format, ...) {
   const int written = std::vsnprintf(scratch, sizeof scratch, format, args);
   va_end(args);
   if (written < 0) return *this;
-  const size_t length = static_cast<size_t>(written) < sizeof scratch ? static_cast<size_t>(written) : sizeof scratch - 1;
+  const size_t length =
+      static_cast<size_t>(written) < sizeof scratch ? static_cast<size_t>(written) : sizeof scratch - 1;
   return append(scratch, length);
 }
 
@@ -128,7 +128,8 @@ Text& Text::append_repr(double value) {
       out[n++] = '.';
       for (size_t i = 1; i < ndigits; ++i) out[n++] = digits[i];
     }
-    n += static_cast<size_t>(std::snprintf(out + n, sizeof out - n, "e%c%02d", exponent < 0 ? '-' : '+', std::abs(exponent)));
+    n += static_cast<size_t>(
+        std::snprintf(out + n, sizeof out - n, "e%c%02d", exponent < 0 ? '-' : '+', std::abs(exponent)));
   } else if (decpt <= 0) {
     out[n++] = '0';
     out[n++] = '.';

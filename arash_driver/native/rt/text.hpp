@@ -1,8 +1,8 @@
 // Fixed-buffer text for reports and refusal reasons on the 1 kHz path: no allocation, no
 // exceptions, no locale. Every text is valid UTF-8 (it crosses into Python as a str): a cut
 // never splits a character, bytes from the wire go in through append_utf8, and a buffer
-// another function filled (snprintf) is repaired with make_valid_utf8. The numbers are written as the Python controller writes them (its
-// texts are the oracle): `repr` of a float (shortest round trip, Python's layout), printf-style
+// another function filled (snprintf) is repaired with make_valid_utf8. The numbers are written as the Python controller
+// writes them (its texts are the oracle): `repr` of a float (shortest round trip, Python's layout), printf-style
 // "%.6g"/"%.3f" (what Python's format specs give), lists as "[a, b, c]".
 #pragma once
 

@@ -15,9 +15,9 @@ namespace arash::probe {
 
 struct WakeupProbeConfig {
   double seconds = 10.0;
-  double period = 0.001;       // s between datagrams
-  rt::ThreadSetup sender;      // the board's stand-in
-  rt::ThreadSetup receiver;    // the core's stand-in
+  double period = 0.001;            // s between datagrams
+  rt::ThreadSetup sender;           // the board's stand-in
+  rt::ThreadSetup receiver;         // the core's stand-in
   bool idle_poll_receiver = false;  // rt::IdlePoller on the receiver's CPU (needs its cpu)
   bool idle_poll_sender = false;    // and on the sender's
 };
@@ -26,8 +26,8 @@ struct WakeupProbeResult {
   std::vector<uint64_t> wakeup_us;  // 1 us bins, the last: 2 ms or more
   uint64_t sent = 0;
   uint64_t received = 0;
-  uint64_t sender_late = 0;         // periods the sender itself woke more than a period late
-  std::string refusals;             // what the thread set-up was refused ("" = all granted)
+  uint64_t sender_late = 0;  // periods the sender itself woke more than a period late
+  std::string refusals;      // what the thread set-up was refused ("" = all granted)
 };
 
 // Runs the probe (blocks for `seconds`). Throws std::runtime_error when a socket cannot be

@@ -46,33 +46,33 @@ inline std::string show(double value) {
 
 #define ARASH_CHECK_JOIN2(a, b) a##b
 #define ARASH_CHECK_JOIN(a, b) ARASH_CHECK_JOIN2(a, b)
-#define TEST(name)                                                                              \
-  static void name();                                                                           \
+#define TEST(name)                                                                         \
+  static void name();                                                                      \
   static const ::arash::check::Registrar ARASH_CHECK_JOIN(registrar_, name)(#name, &name); \
   static void name()
 
-#define CHECK(condition)                                                \
-  do {                                                                  \
+#define CHECK(condition)                                                    \
+  do {                                                                      \
     if (!(condition)) ::arash::check::fail(__FILE__, __LINE__, #condition); \
   } while (0)
 
 // |actual - expected| <= tolerance (both printed on failure; NaN fails).
-#define CHECK_NEAR(actual, expected, tolerance)                                                          \
-  do {                                                                                                   \
-    const double arash_actual_ = (actual), arash_expected_ = (expected);                                 \
-    if (!(std::fabs(arash_actual_ - arash_expected_) <= (tolerance)))                                    \
-      ::arash::check::fail(__FILE__, __LINE__,                                                           \
+#define CHECK_NEAR(actual, expected, tolerance)                                                               \
+  do {                                                                                                        \
+    const double arash_actual_ = (actual), arash_expected_ = (expected);                                      \
+    if (!(std::fabs(arash_actual_ - arash_expected_) <= (tolerance)))                                         \
+      ::arash::check::fail(__FILE__, __LINE__,                                                                \
                            std::string(#actual " = ") + ::arash::check::show(arash_actual_) + ", expected " + \
-                               ::arash::check::show(arash_expected_) + " within " #tolerance);           \
+                               ::arash::check::show(arash_expected_) + " within " #tolerance);                \
   } while (0)
 
-#define CHECK_EQ(actual, expected)                                                                     \
-  do {                                                                                                 \
-    const auto arash_actual_ = (actual);                                                               \
-    const auto arash_expected_ = (expected);                                                           \
-    if (!(arash_actual_ == arash_expected_))                                                           \
-      ::arash::check::fail(__FILE__, __LINE__,                                                         \
-                           std::string(#actual " == " #expected ": ") +                                \
-                               std::to_string(static_cast<long long>(arash_actual_)) + " != " +        \
-                               std::to_string(static_cast<long long>(arash_expected_)));               \
+#define CHECK_EQ(actual, expected)                                                                \
+  do {                                                                                            \
+    const auto arash_actual_ = (actual);                                                          \
+    const auto arash_expected_ = (expected);                                                      \
+    if (!(arash_actual_ == arash_expected_))                                                      \
+      ::arash::check::fail(__FILE__, __LINE__,                                                    \
+                           std::string(#actual " == " #expected ": ") +                           \
+                               std::to_string(static_cast<long long>(arash_actual_)) +            \
+                               " != " + std::to_string(static_cast<long long>(arash_expected_))); \
   } while (0)

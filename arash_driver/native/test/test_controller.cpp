@@ -24,11 +24,17 @@ std::string arm_urdf() {
          std::to_string(kMass) +
          "\"/><inertia ixx=\"0\" ixy=\"0\" ixz=\"0\" iyy=\"0\" iyz=\"0\" izz=\"0\"/></inertial></link>"
          "<joint name=\"phi\" type=\"revolute\"><parent link=\"base\"/><child link=\"yaw\"/>"
-         "<axis xyz=\"0 0 1\"/>" + limit + "</joint>"
+         "<axis xyz=\"0 0 1\"/>" +
+         limit +
+         "</joint>"
          "<joint name=\"psi\" type=\"revolute\"><parent link=\"yaw\"/><child link=\"pitch\"/>"
-         "<axis xyz=\"0 1 0\"/>" + limit + "</joint>"
+         "<axis xyz=\"0 1 0\"/>" +
+         limit +
+         "</joint>"
          "<joint name=\"d\" type=\"prismatic\"><parent link=\"pitch\"/><child link=\"tip\"/>"
-         "<origin xyz=\"" + std::to_string(kRadius) + " 0 0\"/><axis xyz=\"1 0 0\"/>" + limit + "</joint>"
+         "<origin xyz=\"" +
+         std::to_string(kRadius) + " 0 0\"/><axis xyz=\"1 0 0\"/>" + limit +
+         "</joint>"
          "</robot>";
 }
 

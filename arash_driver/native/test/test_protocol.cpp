@@ -18,7 +18,8 @@ using namespace arash::protocol;
 
 std::vector<uint8_t> from_hex(const std::string& hex) {
   std::vector<uint8_t> bytes;
-  for (size_t i = 0; i + 1 < hex.size(); i += 2) bytes.push_back(static_cast<uint8_t>(std::stoul(hex.substr(i, 2), nullptr, 16)));
+  for (size_t i = 0; i + 1 < hex.size(); i += 2)
+    bytes.push_back(static_cast<uint8_t>(std::stoul(hex.substr(i, 2), nullptr, 16)));
   return bytes;
 }
 
@@ -113,7 +114,9 @@ TEST(protocol_spec_vectors) {
         State ignored;
         reason = decode_state(bytes.data(), bytes.size(), ignored);
       }
-      if (why != reason_name(reason)) arash::check::fail(__FILE__, __LINE__, "invalid " + hex + ": " + reason_name(reason) + ", the spec says " + why);
+      if (why != reason_name(reason))
+        arash::check::fail(__FILE__, __LINE__,
+                           "invalid " + hex + ": " + reason_name(reason) + ", the spec says " + why);
       ++invalid;
     } else {
       arash::check::fail(__FILE__, __LINE__, "unknown vector line: " + line);

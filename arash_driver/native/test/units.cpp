@@ -4,13 +4,14 @@
 //   arash_native_units [--vectors FILE] [CASE ...]   (or --list: the cases' names)
 // --vectors: the spec's protocol vectors as text lines (test_native_units.py writes them from
 // docs/spec/protocol_vectors.json); CASE: run only the cases so named.
+#include "test/units.hpp"
+
 #include <cstring>
 #include <exception>
 #include <string>
 #include <vector>
 
 #include "test/check.hpp"
-#include "test/units.hpp"
 
 namespace arash::check {
 std::string& vectors_path() {

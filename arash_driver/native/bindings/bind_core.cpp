@@ -54,7 +54,7 @@ core::PeerState peer_state(int64_t stamp_ns, const Vec& position, const Vec& vel
 
 nb::bytes to_bytes(const void* data, size_t size) { return nb::bytes(static_cast<const char*>(data), size); }
 
-nb::dict stats_dict(driver::Stats& s) {
+nb::dict stats_dict(const driver::Stats& s) {
   nb::dict d;
   d["datagrams"] = s.datagrams.get();
   d["states"] = s.states.get();
@@ -357,7 +357,7 @@ void core(nb::module_& m) {
              while (self.pop_log(record)) out.append(log_tuple(record));
              return out;
            })
-      .def("stats", [](DriverLogic& self) { return stats_dict(self.stats()); })
+      .def("stats", [](const DriverLogic& self) { return stats_dict(self.stats()); })
       .def_prop_ro("operating_state",
                    [](const DriverLogic& self) { return std::string(operating_state_name(self.op_state())); })
       .def_prop_ro("fault_reason", [](const DriverLogic& self) { return utf8_str(self.fault_reason()); })
@@ -758,7 +758,7 @@ void core(nb::module_& m) {
       .def_prop_ro("loop_allocations", &core::Core::loop_allocations,
                    "heap allocations of the loop thread after its set-up (test shim; -1 without it)")
       .def("events_dropped", &core::Core::events_dropped)
-      .def("stats", [](core::Core& self) { return stats_dict(self.stats()); })
+      .def("stats", [](const core::Core& self) { return stats_dict(self.stats()); })
       .def_prop_ro("operating_state",
                    [](const core::Core& self) { return std::string(operating_state_name(self.op_state())); })
       .def_prop_ro("board_status", &core::Core::board_status)

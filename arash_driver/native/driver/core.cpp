@@ -24,10 +24,16 @@ constexpr int kBatch = 64;  // datagrams taken from the socket at once
 constexpr size_t kDatagramBytes = 256;
 constexpr double kDeactivateWait = 0.02;  // s: let the next STATE be answered with ENABLE clear
 
-int make_eventfd() {
-  const int fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
-  if (fd < 0) throw std::runtime_error(std::string("eventfd failed: ") + std::strerror(errno));
+rt::UniqueFd make_eventfd() {
+  rt::UniqueFd fd(eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC));
+  if (!fd.valid()) throw std::runtime_error(std::string("eventfd failed: ") + std::strerror(errno));
   return fd;
+}
+
+// setsockopt(level, name) = value, or std::runtime_error naming the option.
+void set_socket_option(int fd, int level, int name, int value, const char* what) {
+  if (setsockopt(fd, level, name, &value, sizeof value) != 0)
+    throw std::runtime_error(std::string("setsockopt(") + what + ") failed: " + std::strerror(errno));
 }
 
 void drain_fd(int fd) {
@@ -80,37 +86,30 @@ Core::Core(const CoreConfig& config, std::unique_ptr<InCoreController> controlle
   if (inet_pton(AF_INET, config.local_host.c_str(), &local) != 1)
     throw std::runtime_error("local_host '" + config.local_host + "' is not a numeric IPv4 address");
 
-  socket_ = ::socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC, 0);
-  if (socket_ < 0) throw std::runtime_error(std::string("socket failed: ") + std::strerror(errno));
-  const int buffer = 1 << 20;
-  setsockopt(socket_, SOL_SOCKET, SO_RCVBUF, &buffer, sizeof buffer);
-  const int on = 1;
-  setsockopt(socket_, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
+  // Every descriptor is owned (rt::UniqueFd): one opened before a throw below is closed.
+  socket_.reset(::socket(AF_INET, SOCK_DGRAM | SOCK_CLOEXEC, 0));
+  if (!socket_.valid()) throw std::runtime_error(std::string("socket failed: ") + std::strerror(errno));
+  set_socket_option(socket_.get(), SOL_SOCKET, SO_RCVBUF, 1 << 20, "SO_RCVBUF");
+  set_socket_option(socket_.get(), SOL_SOCKET, SO_TIMESTAMPNS, 1, "SO_TIMESTAMPNS");
   sockaddr_in address{};
   address.sin_family = AF_INET;
   address.sin_addr = local;
   address.sin_port = htons(static_cast<uint16_t>(config.local_port));
-  if (bind(socket_, reinterpret_cast<sockaddr*>(&address), sizeof address) != 0) {
+  if (bind(socket_.get(), reinterpret_cast<sockaddr*>(&address), sizeof address) != 0) {
     const int error = errno;
-    ::close(socket_);
-    socket_ = -1;
     throw std::runtime_error("cannot bind UDP " + config.local_host + ":" + std::to_string(config.local_port) + ": " +
                              std::strerror(error));
   }
   socklen_t length = sizeof address;
-  getsockname(socket_, reinterpret_cast<sockaddr*>(&address), &length);
+  if (getsockname(socket_.get(), reinterpret_cast<sockaddr*>(&address), &length) != 0)
+    throw std::runtime_error(std::string("getsockname failed: ") + std::strerror(errno));
   local_port_ = ntohs(address.sin_port);
   wake_fd_ = make_eventfd();
   reply_fd_ = make_eventfd();
   event_fd_ = make_eventfd();
 }
 
-Core::~Core() {
-  stop();
-  for (int fd : sample_fds_) ::close(fd);
-  for (int fd : {wake_fd_, reply_fd_, event_fd_, socket_})
-    if (fd >= 0) ::close(fd);
-}
+Core::~Core() { stop(); }  // the descriptors close with their owners, after the loop ended
 
 int Core::add_sample_consumer(size_t capacity, bool before_command) {
   if (running_.load()) throw std::runtime_error("add_sample_consumer must be called before start()");
@@ -184,7 +183,7 @@ void Core::start() {
 void Core::stop() {
   if (!thread_.joinable()) return;
   stop_.store(true);
-  wake(wake_fd_);
+  wake(wake_fd_.get());
   thread_.join();
   running_.store(false);
 }
@@ -235,7 +234,7 @@ Reply Core::call(RequestKind kind, const uint8_t* payload, size_t size, double t
     std::snprintf(reply.message, sizeof reply.message, "the real-time core's request queue is full");
     return reply;
   }
-  wake(wake_fd_);
+  wake(wake_fd_.get());
   const int64_t deadline = rt::monotonic_ns() + seconds_to_ns(timeout_s);
   while (true) {
     Reply candidate;
@@ -244,7 +243,7 @@ Reply Core::call(RequestKind kind, const uint8_t* payload, size_t size, double t
     }
     const int64_t left = deadline - rt::monotonic_ns();
     if (left <= 0 || !running_.load()) break;
-    wait_fd(reply_fd_, static_cast<double>(left) / 1e9);
+    wait_fd(reply_fd_.get(), static_cast<double>(left) / 1e9);
   }
   std::snprintf(reply.message, sizeof reply.message, "the real-time core did not answer within %.1f s", timeout_s);
   return reply;
@@ -252,13 +251,13 @@ Reply Core::call(RequestKind kind, const uint8_t* payload, size_t size, double t
 
 bool Core::submit_effort(const EffortRecord& record) {
   const bool ok = efforts_.push(record);
-  if (ok) wake(wake_fd_);
+  if (ok) wake(wake_fd_.get());
   return ok;
 }
 
 bool Core::submit_follow(const FollowRecord& record) {
   const bool ok = follows_.push(record);
-  if (ok) wake(wake_fd_);
+  if (ok) wake(wake_fd_.get());
   return ok;
 }
 
@@ -269,7 +268,7 @@ size_t Core::take_samples(int consumer, SampleRecord* out, size_t max_count, dou
   size_t count = 0;
   while (count < max_count && ring.pop(out[count])) ++count;
   if (count == 0 && timeout_s > 0) {
-    wait_fd(sample_fds_[static_cast<size_t>(consumer)], timeout_s);
+    wait_fd(sample_fds_[static_cast<size_t>(consumer)].get(), timeout_s);
     while (count < max_count && ring.pop(out[count])) ++count;
   }
   return count;
@@ -280,7 +279,7 @@ size_t Core::take_events(EventRecord* out, size_t max_count, double timeout_s) {
   size_t count = 0;
   while (count < max_count && events_.pop(out[count])) ++count;
   if (count == 0 && timeout_s > 0) {
-    wait_fd(event_fd_, timeout_s);
+    wait_fd(event_fd_.get(), timeout_s);
     while (count < max_count && events_.pop(out[count])) ++count;
   }
   return count;
@@ -308,10 +307,10 @@ void Core::latency_histograms(std::vector<uint64_t>& receive_to_send, std::vecto
 // ------------------------------------------------------------------ the loop's pieces
 void Core::push_event(const EventRecord& record) {
   while (config_.driver.lockstep && events_.full() && !stop_.load(std::memory_order_relaxed)) {
-    wake(event_fd_);
+    wake(event_fd_.get());
     rt::sleep_until_ns(rt::monotonic_ns() + 200000);
   }
-  if (events_.push(record)) wake(event_fd_);
+  if (events_.push(record)) wake(event_fd_.get());
 }
 
 void Core::publish_events() {
@@ -343,12 +342,12 @@ void Core::push_records(const SampleRecord* records, int count, Rings rings) {
       // Lock-step has no deadline and promises every sample to every consumer: wait for room
       // (the board waits for us). In real time a full ring drops the record (counted).
       while (lockstep && ring.full() && !stop_.load(std::memory_order_relaxed)) {
-        wake(sample_fds_[c]);
+        wake(sample_fds_[c].get());
         rt::sleep_until_ns(rt::monotonic_ns() + 200000);
       }
       pushed |= ring.push(records[i]);
     }
-    if (pushed) wake(sample_fds_[c]);
+    if (pushed) wake(sample_fds_[c].get());
   }
 }
 
@@ -357,7 +356,7 @@ void Core::send(const driver::Outgoing& out, int64_t mono_ns) {
   board.sin_family = AF_INET;
   board.sin_addr.s_addr = board_ip_;
   board.sin_port = board_port_;
-  if (sendto(socket_, out.bytes, sizeof out.bytes, 0, reinterpret_cast<sockaddr*>(&board), sizeof board) < 0)
+  if (sendto(socket_.get(), out.bytes, sizeof out.bytes, 0, reinterpret_cast<sockaddr*>(&board), sizeof board) < 0)
     logic_.note_send_error(mono_ns, errno);
 }
 
@@ -372,7 +371,7 @@ void Core::finish_deactivate(int64_t mono_ns, bool answered) {
   reply.id = deactivate_request_;
   reply.ok = true;
   std::snprintf(reply.message, sizeof reply.message, "inactive: amplifiers off, streaming stopped");
-  if (replies_.push(reply)) wake(reply_fd_);
+  if (replies_.push(reply)) wake(reply_fd_.get());
 }
 
 void Core::handle_requests(int64_t mono_ns) {
@@ -424,7 +423,7 @@ void Core::handle_requests(int64_t mono_ns) {
         }
         break;
     }
-    if (replies_.push(reply)) wake(reply_fd_);
+    if (replies_.push(reply)) wake(reply_fd_.get());
   }
 }
 
@@ -491,14 +490,14 @@ Core::Wake Core::await_work() {
   const int64_t before = rt::monotonic_ns();
   int64_t timeout_ns = next_housekeeping_ - before;
   if (deactivate_pending_ && deactivate_deadline_ - before < timeout_ns) timeout_ns = deactivate_deadline_ - before;
-  pollfd fds[2] = {{socket_, POLLIN, 0}, {wake_fd_, POLLIN, 0}};
+  pollfd fds[2] = {{socket_.get(), POLLIN, 0}, {wake_fd_.get(), POLLIN, 0}};
   const int timeout_ms = timeout_ns <= 0 ? 0 : static_cast<int>((timeout_ns + 999999) / 1000000);
   ::poll(fds, 2, timeout_ms);
   Wake wake;
   wake.realtime_ns = rt::realtime_ns();
   wake.cpu_ns = rt::thread_cpu_ns();
   wake.mono_ns = rt::monotonic_ns();
-  if (fds[1].revents & POLLIN) drain_fd(wake_fd_);
+  if (fds[1].revents & POLLIN) drain_fd(wake_fd_.get());
   handle_requests(wake.mono_ns);
   drain_inputs(wake.mono_ns);
   return wake;
@@ -517,7 +516,7 @@ void Core::receive(Batch& batch, const Wake& wake) {
     header.msg_control = batch.controls[i];
     header.msg_controllen = sizeof batch.controls[i];
   }
-  batch.received = recvmmsg(socket_, batch.messages, kBatch, MSG_DONTWAIT, nullptr);
+  batch.received = recvmmsg(socket_.get(), batch.messages, kBatch, MSG_DONTWAIT, nullptr);
   batch.count = 0;
   batch.newest = -1;
   batch.waited = false;
@@ -599,7 +598,7 @@ Core::ExternalWait Core::await_external(Batch& batch, const driver::Sample& samp
         logic_.stats().external_wait_timeouts.add();
       break;
     }
-    wait_fd(wake_fd_, static_cast<double>(left) / 1e9);
+    wait_fd(wake_fd_.get(), static_cast<double>(left) / 1e9);
     const int64_t t = rt::monotonic_ns();
     handle_requests(t);
     drain_inputs(t);
@@ -689,7 +688,7 @@ void Core::end_loop() {
     std::snprintf(reply.message, sizeof reply.message, "the real-time core stopped");
     replies_.push(reply);
   }
-  wake(reply_fd_);
+  wake(reply_fd_.get());
   running_.store(false);
 }
 

@@ -21,6 +21,7 @@
 #include "rt/realtime.hpp"
 #include "rt/ring.hpp"
 #include "rt/seqlock_text.hpp"
+#include "rt/unique_fd.hpp"
 
 namespace arash::core {
 
@@ -224,7 +225,8 @@ class Core {
   uint64_t samples_dropped(int consumer) const;
   uint64_t events_dropped() const { return events_.dropped(); }
 
-  driver::Stats& stats() { return logic_.stats(); }
+  // The driver's counters, read-only (each an atomic the loop writes).
+  const driver::Stats& stats() const { return logic_.stats(); }
   // Latest view for diagnostics (written by the loop, read racily but per-field atomically).
   OperatingState op_state() const { return published_state_.load(); }
   uint16_t board_status() const { return published_status_.load(); }
@@ -282,7 +284,7 @@ class Core {
   std::unique_ptr<InCoreController> controller_;
   std::shared_ptr<PeerMailbox> peer_out_, peer_in_;
   uint64_t peer_version_ = 0;
-  int socket_ = -1;
+  rt::UniqueFd socket_;
   int local_port_ = 0;
   uint32_t board_ip_ = 0;    // network order
   uint16_t board_port_ = 0;  // network order
@@ -296,11 +298,11 @@ class Core {
   SpscRing<SlowAnswer> slow_answers_;
   std::mutex slow_answers_consumer_;
   std::vector<std::unique_ptr<SpscRing<SampleRecord>>> sample_rings_;
-  std::vector<int> sample_fds_;
+  std::vector<rt::UniqueFd> sample_fds_;
   std::vector<char> sample_before_command_;  // per ring: fed before the wait (see add_sample_consumer)
-  int wake_fd_ = -1;                         // Python -> loop
-  int reply_fd_ = -1;                        // loop -> Python (replies)
-  int event_fd_ = -1;                        // loop -> Python (events)
+  rt::UniqueFd wake_fd_;                     // Python -> loop
+  rt::UniqueFd reply_fd_;                    // loop -> Python (replies)
+  rt::UniqueFd event_fd_;                    // loop -> Python (events)
   std::mutex call_mutex_;                    // one request in flight (Python side only)
   std::mutex events_consumer_;
   std::vector<std::unique_ptr<std::mutex>> sample_consumers_;

@@ -187,7 +187,8 @@ class DriverLogic {
 
   const DriverConfig& config() const { return config_; }
   const DriveTrain& drive_train() const { return drive_train_; }
-  Stats& stats() { return stats_; }
+  Stats& stats() { return stats_; }  // the owner's (the core's loop counts into it)
+  const Stats& stats() const { return stats_; }
   OperatingState op_state() const { return op_state_; }
   const char* fault_reason() const { return fault_reason_; }
   uint16_t board_status() const { return status_; }

@@ -18,6 +18,8 @@
 #include <cstring>
 #include <stdexcept>
 
+#include "rt/unique_fd.hpp"
+
 namespace arash::emu {
 
 namespace proto = arash::protocol;
@@ -176,16 +178,16 @@ int Emulator::bind() {
   sockaddr_in address = *reinterpret_cast<sockaddr_in*>(found->ai_addr);
   freeaddrinfo(found);
   address.sin_port = htons(static_cast<uint16_t>(options_.port));
-  const int fd = socket(AF_INET, SOCK_DGRAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
-  if (fd < 0) throw BindError(std::string("socket: ") + std::strerror(errno));
-  if (::bind(fd, reinterpret_cast<sockaddr*>(&address), sizeof address) != 0) {
+  rt::UniqueFd fd(socket(AF_INET, SOCK_DGRAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0));  // closed on any throw below
+  if (!fd.valid()) throw BindError(std::string("socket: ") + std::strerror(errno));
+  if (::bind(fd.get(), reinterpret_cast<sockaddr*>(&address), sizeof address) != 0) {
     const int error = errno;
-    close(fd);
     throw BindError("[Errno " + std::to_string(error) + "] " + std::strerror(error));
   }
   socklen_t length = sizeof address;
-  getsockname(fd, reinterpret_cast<sockaddr*>(&address), &length);
-  socket_ = fd;
+  if (getsockname(fd.get(), reinterpret_cast<sockaddr*>(&address), &length) != 0)
+    throw BindError(std::string("getsockname: ") + std::strerror(errno));
+  socket_ = fd.release();
   return ntohs(address.sin_port);
 }
 

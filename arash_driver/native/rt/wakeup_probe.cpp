@@ -40,9 +40,11 @@ WakeupProbeResult run_wakeup_probe(const WakeupProbeConfig& config) {
   if (bind(receiver_socket.fd(), reinterpret_cast<sockaddr*>(&address), sizeof address) != 0)
     throw std::runtime_error(std::string("wake-up probe: bind 127.0.0.1: ") + std::strerror(errno));
   socklen_t length = sizeof address;
-  getsockname(receiver_socket.fd(), reinterpret_cast<sockaddr*>(&address), &length);
+  if (getsockname(receiver_socket.fd(), reinterpret_cast<sockaddr*>(&address), &length) != 0)
+    throw std::runtime_error(std::string("wake-up probe: getsockname: ") + std::strerror(errno));
   const int on = 1;
-  setsockopt(receiver_socket.fd(), SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
+  if (setsockopt(receiver_socket.fd(), SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on) != 0)
+    throw std::runtime_error(std::string("wake-up probe: setsockopt(SO_TIMESTAMPNS): ") + std::strerror(errno));
 
   WakeupProbeResult result;
   rt::LatencyHistogram wakeup;

@@ -7,7 +7,7 @@
   <maintainer email="arash-console@example.org">arash-console developers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- Every package the Python code imports (test/test_package_dependencies.py checks it). -->
+  <!-- Every package the Python code imports (test/integration/test_package_dependencies.py checks it). -->
   <exec_depend>arash_dynamics</exec_depend>
   <exec_depend>arash_driver</exec_depend>
   <exec_depend>rclpy</exec_depend>

@@ -13,7 +13,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
     ],
     # Run-time dependencies are package.xml's (rosdep keys; rosbags is pip-only, pinned in
-    # ros_ws/requirements.txt), checked against the imports by test/test_package_dependencies.py.
+    # ros_ws/requirements.txt), checked against the imports by test/integration/test_package_dependencies.py.
     # Not repeated here: console scripts that setuptools writes with pkg_resources check
     # install_requires at start-up, so a missing pip distribution would stop every entry point
     # (controller_node too), not only the code that imports it.

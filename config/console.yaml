@@ -1,4 +1,4 @@
-# Console drive train calibration, rated limits, and the emulated console (shared/spec/console.md).
+# Console drive train calibration, rated limits, and the emulated console (docs/spec/console.md).
 # SI units. Axis order: [phi, psi, d]. The torque constants and the capstan are assumptions of the
 # spec (the paper gives motor families and ratios, not windings): put a real console's datasheet
 # values here.

@@ -79,7 +79,7 @@ controller:
   # controller skip every later sample). Two hosts: their clocks must agree within it. Off in
   # lock-step (the node's parameter lockstep): a lock-step board's time runs ahead of the wall.
   future_stamp_tolerance: 0.005
-  # The encoders truncate toward -inf (shared/spec/console.md): a joint read as q lies in
+  # The encoders truncate toward -inf (docs/spec/console.md): a joint read as q lies in
   # [q, q + 1 count). count_centre: the controller uses q + half a count (halves the worst
   # quantisation error); count_edge: q as measured. measured_js itself is as the spec converts.
   position_estimate: count_centre   # count_centre | count_edge

@@ -1,6 +1,6 @@
 # ARASH:ASiST mechanism: geometry, workspace, rigid-body parameter sets, joint losses.
 #
-# The single source of truth for every number of the mechanism (shared/spec/mechanism.md,
+# The single source of truth for every number of the mechanism (docs/spec/mechanism.md,
 # paper Table II). SI units: m, rad, kg, kg m^2, N m, N. Joint order everywhere: [phi, psi, d].
 # config/arash.urdf is generated from this file (python -m arash_dynamics.urdf); a test checks
 # that the committed URDF matches it.

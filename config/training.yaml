@@ -17,7 +17,7 @@ format_version: 1
 # (the dominance-factor scheme: both consoles are drawn toward x_v = a x_trainer + (1 - a) x_trainee).
 coupling:
   # Gains (docs/training.md, sections coupling and stability): chosen in closed loop on the
-  # emulator's physics with the encoder's quantisation (test/test_native_coupling.py) and checked
+  # emulator's physics with the encoder's quantisation (test/native/test_native_coupling.py) and checked
   # by the linear model's delay margin (python -m arash_control.training.stability).
   stiffness: [10.0, 10.0, 1500.0]   # K: N m/rad, N m/rad, N/m
   damping: [0.1, 0.1, 6.0]           # B: N m s/rad, N m s/rad, N s/m (phi, psi: more damping pumps the encoder's quantisation noise)

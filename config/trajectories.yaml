@@ -1,4 +1,4 @@
-# Reference trajectories of the papers (shared/spec/mechanism.md, "Reference trajectories").
+# Reference trajectories of the papers (docs/spec/mechanism.md, "Reference trajectories").
 # SI units; joint order [phi, psi, d].
 # kind: sinusoid  ->  q_i(t) = offset_i + amplitude_i * sin(omega_i * t + phase_i)
 # kind: fourier   ->  q_i(t) = q0_i + sum_l (a_il/(l wf)) sin(l wf t) - (b_il/(l wf)) cos(l wf t),

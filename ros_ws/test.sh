@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The lint gate, then the whole test suite (sets up .venv first if needed). Extra arguments go to pytest,
-# e.g. ros_ws/test.sh -k protocol -x, or ros_ws/test.sh test/test_protocol.py (then only those files)
+# e.g. ros_ws/test.sh -k protocol -x, or ros_ws/test.sh test/native/test_protocol.py (then only those files)
 #   ros_ws/test.sh --fast [pytest args]   the fast tier: every test not marked `slow` (the pure and
 #                                         lock-step ones), under 2 minutes; the full suite is the CI gate
 # Each run gets its own ROS_DOMAIN_ID and localhost-only discovery, so parallel runs on one

@@ -6,7 +6,7 @@ the rated limits. No rclpy.
 
     python -m arash_control.excitation_design [--seed 1] [--candidates 300] [--iterations 600]
 
-Form (shared/spec/mechanism.md, "Excitation for identification"):
+Form (docs/spec/mechanism.md, "Excitation for identification"):
 ``q_i(t) = q0_i + sum_l (a_il/(l wf)) sin(l wf t) - (b_il/(l wf)) cos(l wf t)``, period and
 harmonics and joint limits from the ``excitation`` entry of ``config/trajectories.yaml``.
 

@@ -1,9 +1,9 @@
-"""The console board's behaviour (shared/spec/protocol.md, "Board behaviour" 1-7) as a library.
+"""The console board's behaviour (docs/spec/protocol.md, "Board behaviour" 1-7) as a library.
 
 No sockets, no clock, no rclpy: the emulator feeds datagrams to :meth:`Board.receive` and calls
 :meth:`Board.tick` once per 1 ms tick with the latched encoder counts; the board answers with the
 STATE to send and where to send it. Everything the rules decide is here, so that
-``test/test_board.py`` can test each rule without a network. The emulator runs the native port of
+``test/native/test_board.py`` can test each rule without a network. The emulator runs the native port of
 this class (``native/board.cpp``); this one is its independent oracle in the tests (each rule test
 runs against both, and a randomized differential test compares them byte for byte) and a library
 for in-process simulations.

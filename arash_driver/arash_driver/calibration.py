@@ -1,4 +1,4 @@
-"""Drive-train conversions of shared/spec/console.md: encoder counts <-> joints, effort <-> DAC.
+"""Drive-train conversions of docs/spec/console.md: encoder counts <-> joints, effort <-> DAC.
 
 The numbers come from ``config/console.yaml`` (:class:`arash_dynamics.ConsoleConfig`). No rclpy.
 """

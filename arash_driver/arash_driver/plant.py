@@ -1,8 +1,8 @@
 """Physics of the emulated console: rigid bodies, joint losses, end stops, encoders, DAC. No rclpy.
 
 The plant integrates ``M(q) qdd + C(q, qd) qd + g(q) + tau_loss = tau_applied + tau_external``
-with ``tau_loss = Fv qd + Fc sign(qd) + Ke q`` (shared/spec/mechanism.md, joint losses) and, past
-the mechanical end stops, a spring-damper (shared/spec/console.md). The rigid-body truth is a
+with ``tau_loss = Fv qd + Fc sign(qd) + Ke q`` (docs/spec/mechanism.md, joint losses) and, past
+the mechanical end stops, a spring-damper (docs/spec/console.md). The rigid-body truth is a
 :class:`~arash_dynamics.model.ConsoleModel` (by default the ``identified`` set: the controllers'
 nominal model is ``cad``, so the emulator is not a mirror of the controller).
 

@@ -1,4 +1,4 @@
-"""Codec of the console board's UDP protocol, version 1 (shared/spec/protocol.md). No rclpy.
+"""Codec of the console board's UDP protocol, version 1 (docs/spec/protocol.md). No rclpy.
 
 Two packet types share an 8-byte header (magic ``0x5241``, version 1, type, seq):
 

@@ -2,7 +2,7 @@
 
 The filter itself is the native core's (``arash_driver._native.VelocityFilter``, the one the
 1 kHz path runs); this wrapper checks the arguments and speaks numpy. The filter's analysis
-(poles, lag, noise gain) is in README section driver; ``test/driver_oracle.py`` holds the
+(poles, lag, noise gain) is in README section driver; ``test/oracles/driver_oracle.py`` holds the
 independent Python implementation the tests compare it with.
 """
 

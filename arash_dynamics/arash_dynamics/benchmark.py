@@ -4,7 +4,7 @@
 ``ros_ws/benchmark_dynamics.sh``) times, one call at a time over a seeded set of workspace
 states, ``dynamics_terms`` (M + C + g), ``inverse_dynamics``, ``forward_kinematics_and_jacobian``
 and ``forward_dynamics`` of :class:`ConsoleModel`, and the same operations of the independent
-test implementation ``test/spec_dynamics.py`` (imported by path), with the speed ratio. It prints
+test implementation ``test/oracles/spec_dynamics.py`` (imported by path), with the speed ratio. It prints
 the median and the 90th percentile per call in microseconds, net of the timer's own overhead, and
 the targets of issue 2. Timing on a loaded machine is pessimistic: compare medians.
 """
@@ -153,7 +153,7 @@ def run(
             states,
             min(rounds, reference_calls),
             overhead,
-            "reference (test/spec_dynamics.py)",
+            "reference (test/oracles/spec_dynamics.py)",
         )
     return results
 
@@ -182,7 +182,7 @@ def format_table(results: dict) -> str:
     lines.append(
         "median, p90: over all calls; best: the least disturbed round's median; target: met by the median"
     )
-    lines.append("ratio = reference (test/spec_dynamics.py) median / model median")
+    lines.append("ratio = reference (test/oracles/spec_dynamics.py) median / model median")
     return "\n".join(lines)
 
 
@@ -216,7 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--reference",
         type=Path,
         default=None,
-        help="path of spec_dynamics.py (default: test/spec_dynamics.py of the source tree)",
+        help="path of spec_dynamics.py (default: test/oracles/spec_dynamics.py of the source tree)",
     )
     parser.add_argument(
         "--no-reference", action="store_true", help="do not time the reference implementation"
@@ -235,7 +235,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         reference = reference_path(args.reference)
         if reference is None:
             print(
-                "benchmark: test/spec_dynamics.py not found: reference not timed (use --reference PATH)",
+                "benchmark: test/oracles/spec_dynamics.py not found: reference not timed (use --reference PATH)",
                 file=sys.stderr,
             )
     results = run(

@@ -17,7 +17,7 @@ import yaml
 
 JOINT_NAMES: tuple[str, str, str] = ("phi", "psi", "d")
 
-#: Body names in the authors' numbering 0..7 (shared/spec/mechanism.md, body table).
+#: Body names in the authors' numbering 0..7 (docs/spec/mechanism.md, body table).
 BODY_NAMES: tuple[str, ...] = (
     "counterweight_arm",
     "yoke",

@@ -4,7 +4,7 @@ independent bounds every configuration is checked against. No rclpy.
 ``config/console.yaml`` is where the software reads the console's calibration and ratings; this
 module is not a second copy of that file but the spec's own values, the ones a configuration
 may not exceed (ratings) or contradict (the calibration the spec fixes by part number). A test
-(test/test_config.py) reads console.md and protocol.md and checks every number here against
+(test/unit/test_config.py) reads console.md and protocol.md and checks every number here against
 their text, so the transcription cannot drift from the spec.
 
 Which calibration values the spec fixes and which it only assumes (console.md: "The torque

@@ -1,6 +1,6 @@
 """Dynamic identification of the console from recorded sessions. No rclpy.
 
-The model identified (shared/spec/mechanism.md, eq. 11 and "Joint friction and cable elasticity")::
+The model identified (docs/spec/mechanism.md, eq. 11 and "Joint friction and cable elasticity")::
 
     tau = Y(q, qd, qdd) theta  +  Fv qd + Fc sign(qd) + Ke q
 

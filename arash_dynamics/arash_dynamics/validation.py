@@ -4,7 +4,7 @@
 (also ``ros_ws/validation_report.sh``) samples the ``validation`` trajectory of
 ``config/trajectories.yaml`` (a sinusoid, t in [0, duration]; q, qd, qdd analytic), computes the
 joint torques with :meth:`ConsoleModel.inverse_dynamics` (RNEA on Pinocchio) and with the
-independent implementation of eqs. 12a-12c in ``test/spec_dynamics.py`` (imported by path), and
+independent implementation of eqs. 12a-12c in ``test/oracles/spec_dynamics.py`` (imported by path), and
 writes per parameter set:
 
 - ``validation_torques_<set>.csv``: t, q, qd, qdd, the model's tau and the reference's tau,
@@ -43,7 +43,9 @@ CSV_COLUMNS = (
     + list(TORQUE_NAMES)
     + [f"ref_{n}" for n in TORQUE_NAMES]
 )
-_SOURCE_TREE_REFERENCE = Path(__file__).resolve().parents[2] / "test" / "spec_dynamics.py"
+_SOURCE_TREE_REFERENCE = (
+    Path(__file__).resolve().parents[2] / "test" / "oracles" / "spec_dynamics.py"
+)
 
 
 @dataclass(frozen=True)
@@ -101,7 +103,7 @@ def load_validation_trajectory(
 
 def reference_path(path: str | os.PathLike[str] | None = None) -> Path | None:
     """The independent implementation's file: ``path`` if given, else the source tree's
-    ``test/spec_dynamics.py`` (None when that does not exist, e.g. in a colcon install).
+    ``test/oracles/spec_dynamics.py`` (None when that does not exist, e.g. in a colcon install).
 
     Raises:
         ConfigError: an explicitly given ``path`` does not exist.
@@ -298,7 +300,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--reference",
         type=Path,
         default=None,
-        help="path of spec_dynamics.py (default: test/spec_dynamics.py of the source tree)",
+        help="path of spec_dynamics.py (default: test/oracles/spec_dynamics.py of the source tree)",
     )
     parser.add_argument("--no-plot", action="store_true", help="write CSV and JSON only")
     args = parser.parse_args(argv)
@@ -308,7 +310,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         trajectory = load_validation_trajectory(args.trajectories)
         path = reference_path(args.reference)
         if path is None:
-            raise ConfigError("test/spec_dynamics.py not found: give its path with --reference")
+            raise ConfigError(
+                "test/oracles/spec_dynamics.py not found: give its path with --reference"
+            )
         reference = load_reference(path)
         console = ConsoleConfig.load()
         args.out.mkdir(parents=True, exist_ok=True)

@@ -18,7 +18,7 @@ import yaml
 from arash_control import bagio
 from arash_control.session.tools.bag_benchmark import load_topics
 
-from mcap_doctor import doctor
+from fixtures.mcap_doctor import doctor
 from support import ManagedProcess, managed, wait_for
 
 pytestmark = pytest.mark.ros
@@ -314,7 +314,7 @@ def test_sigkill_loses_at_most_the_last_second_and_recovers(tmp_path, storage):
     with pytest.raises(bagio.BagError, match="recover_bag"):
         bagio.bag_info(bag)
     done = ManagedProcess(
-        [str(Path(__file__).resolve().parents[1] / "ros_ws" / "recover_bag.sh"), str(bag)],
+        [str(Path(__file__).resolve().parents[2] / "ros_ws" / "recover_bag.sh"), str(bag)],
         tmp_path / "recover.log",
     )
     assert wait_for(lambda: not done.alive(), 120)

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from mcap_doctor import doctor
+from fixtures.mcap_doctor import doctor
 from support import REPO
 
 from arash_control import bagio

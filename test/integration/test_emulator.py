@@ -639,7 +639,7 @@ def test_bad_options_are_refused_naming_them(tmp_path, args, message):
 
 @pytest.mark.slow
 def test_emulator_sh_passes_arguments_through(tmp_path):
-    script = Path(__file__).resolve().parents[1] / "ros_ws" / "emulator.sh"
+    script = Path(__file__).resolve().parents[2] / "ros_ws" / "emulator.sh"
     with managed(
         [str(script), "--port", "0", "--lockstep", "--quiet"], tmp_path / "sh.log"
     ) as process:

@@ -22,7 +22,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import yaml
-from alloc_shim import build_shim
+from fixtures.alloc_shim import build_shim
 from support import python_module_cmd
 from test_emulator import RawHost, answer_lockstep, emulator
 

@@ -30,7 +30,7 @@ from arash_dynamics.identification import (
     model_torques,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DATA = REPO / "test" / "data"
 FIXTURE = DATA / "bags" / "excitation_seed1"
 TRUTH = DATA / "excitation_truth_seed1.yaml"

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("arash_control", "arash_driver", "arash_dynamics")
 
 #: Import name -> rosdep key, where the two differ or the name is not a ROS package's.

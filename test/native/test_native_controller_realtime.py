@@ -1,6 +1,6 @@
 """Real-time rules of the native controller: no heap allocation in step() or the setters.
 
-A counting malloc (test/alloc_shim.py, preloaded with LD_PRELOAD into a fresh interpreter)
+A counting malloc (test/fixtures/alloc_shim.py, preloaded with LD_PRELOAD into a fresh interpreter)
 counts the calling thread's malloc/calloc/realloc/memalign calls. The native probes
 (_allocations_during_steps/_requests) read that counter around C++ loops that run step() and
 the setters with no Python in between, over every path: entering each mode (the start-up move
@@ -18,7 +18,7 @@ import sys
 import textwrap
 
 import pytest
-from alloc_shim import build_shim
+from fixtures.alloc_shim import build_shim
 
 SCENARIO = textwrap.dedent(r"""
     import json, math

@@ -1,6 +1,6 @@
 """Real-time rules of the core's loop thread: no heap allocation after its set-up.
 
-A fresh interpreter with the counting malloc preloaded (test/alloc_shim.py) runs two cores over
+A fresh interpreter with the counting malloc preloaded (test/fixtures/alloc_shim.py) runs two cores over
 real UDP against a raw board in a thread of that process: one with the in-core controller
 (enable, track with the start-up move, law, trajectory, feed-forward and mode changes, follow
 targets, disable, fault and reset), one answering external efforts (fresh, stale, rejected,
@@ -19,7 +19,7 @@ import textwrap
 
 import pytest
 
-from alloc_shim import build_shim
+from fixtures.alloc_shim import build_shim
 
 SCENARIO = textwrap.dedent(r"""
     import json, math, socket, threading, time

@@ -30,7 +30,7 @@ from sensor_msgs.msg import JointState
 from arash_driver import _native
 from arash_driver import protocol as P
 from arash_dynamics.ros_common import JointStateError, parse_joint_state
-from joint_state_cdr import joint_state_cdr
+from fixtures.joint_state_cdr import joint_state_cdr
 from support import SPEC
 
 SEED = 20261221

@@ -1,6 +1,6 @@
 """The emulated console's physics (arash_driver.plant), checked against independent computations.
 
-The independent side is test/spec_dynamics.py (eqs. 12a-12c written from the spec's body table,
+The independent side is test/oracles/spec_dynamics.py (eqs. 12a-12c written from the spec's body table,
 no Pinocchio) and closed-form physics: static friction bands, the damped pendulum, energy.
 """
 
@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from spec_dynamics import SpecDynamics
+from oracles.spec_dynamics import SpecDynamics
 
 from arash_driver.plant import ConsolePlant, EndStops, PlantError, PlantOptions, native_plant
 from arash_dynamics.config import ConsoleConfig, MechanismConfig

@@ -1,4 +1,4 @@
-"""Tests of the protocol v1 codec (arash_driver.protocol) against shared/spec/protocol.md.
+"""Tests of the protocol v1 codec (arash_driver.protocol) against docs/spec/protocol.md.
 
 The vectors of docs/spec/protocol_vectors.json, an independent bitwise CRC-32/ISO-HDLC and
 struct layout written here from the spec tables, modulo-2^32 seq arithmetic, and hypothesis

@@ -1,6 +1,6 @@
 """Every STATE field at its extremes through the real native core (issue 26, item 2).
 
-A seeded property test: test/state_extremes.py draws streams whose seq, tick_us, counts,
+A seeded property test: test/fixtures/state_extremes.py draws streams whose seq, tick_us, counts,
 cmd_seq, status, buttons and rx_errors jump to 0, 1, 2^31 +- 1, 2^32 - 1, 2^63 +- 1, 2^64 - 1,
 random values and jumps either way, and drives them through ``_native.DriverLogic`` and through
 ``_native.Core`` over real UDP, one datagram at a time (the next once the core has counted the
@@ -28,7 +28,9 @@ from arash_driver.protocol import State, encode_state
 from arash_driver.settings import DriverSettings, core_config
 from support import REPO
 
-WORKER = REPO / "test" / "state_extremes.py"
+WORKER = REPO / "test" / "fixtures" / "state_extremes.py"
+#: A child imports this module (test/native/) and support (test/).
+CHILD_PATH = os.pathsep.join(str(path) for path in (REPO / "test" / "native", REPO / "test"))
 #: Only a hang guard: a healthy worker takes a few seconds; the verdict is the count it reached.
 HANG_GUARD_S = 120.0
 SEEDS = (20261221, 7, 11)
@@ -36,7 +38,7 @@ SEEDS = (20261221, 7, 11)
 
 def run_worker(mode: str, seed: int, count: int) -> dict:
     """The worker's final line; fails with its last progress if it stopped or broke a rule."""
-    env = {**os.environ, "PYTHONPATH": str(REPO / "test")}
+    env = {**os.environ, "PYTHONPATH": CHILD_PATH}
     try:
         done = subprocess.run(
             [sys.executable, "-P", str(WORKER), mode, str(seed), str(count)],
@@ -95,7 +97,7 @@ def feed(logic, seq: int, tick_us: int, receive_ns: int, mono_ns: int = 10**12):
 
 def run_in_child(code: str) -> str:
     """``code`` in its own interpreter (a hang there is a child that never ends, not this run)."""
-    env = {**os.environ, "PYTHONPATH": str(REPO / "test")}
+    env = {**os.environ, "PYTHONPATH": CHILD_PATH}
     try:
         done = subprocess.run(
             [sys.executable, "-P", "-c", code],

@@ -2,7 +2,7 @@
 
 Until the real-time core moved into C++ (arash_driver/native/driver.cpp, issue 10) this was the
 driver. It stays, unchanged in its decisions except where the native core's answering rule
-differs (documented in test_driver_logic.py), so that the tests can compare the two
+differs (documented in test/native/test_driver_commands.py), so that the tests can compare the two
 implementations of every rule on the 1 kHz path. Nothing in the packages imports it.
 
 Units: SI everywhere (rad, m, s, N m, N); times in integer nanoseconds (``*_ns``) or

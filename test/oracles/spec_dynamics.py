@@ -1,6 +1,6 @@
 """Independent reference implementation of the console's rigid-body dynamics (test side only).
 
-Written straight from ``shared/spec/mechanism.md`` ("The eight rigid bodies", eqs. 12a-12c of the
+Written straight from ``docs/spec/mechanism.md`` ("The eight rigid bodies", eqs. 12a-12c of the
 paper), to check the Pinocchio model of ``arash_dynamics.model`` against something that shares
 none of its code: it reads the raw YAML of ``config/mechanism.yaml`` itself (no
 ``arash_dynamics.config``), builds every body's pose from the spec's body table, writes the
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 MECHANISM_YAML = REPO / "config" / "mechanism.yaml"
 
 _EZ = np.array([0.0, 0.0, 1.0])

@@ -5,10 +5,10 @@ CRTK Python client itself (collaborative-robotics/crtk_python_client, unchanged)
 The CRTK client is not part of this repository (no code of another project is committed): set
 ``CRTK_PYTHON_CLIENT`` to a clone of it (the folder holding ``src/crtk`` and ``scripts/``), e.g.
 ``git clone https://github.com/collaborative-robotics/crtk_python_client /tmp/crtk_python_client``
-and ``CRTK_PYTHON_CLIENT=/tmp/crtk_python_client ros_ws/test.sh test/test_crtk_console.py``.
+and ``CRTK_PYTHON_CLIENT=/tmp/crtk_python_client ros_ws/test.sh test/ros/test_crtk_console.py``.
 Without it that test is skipped and the rclpy client's tests make the same calls. The client
 imports PyKDL (orocos KDL's Python binding), which has no wheel for CPython 3.12 and is not
-available here: where ``import PyKDL`` fails, ``test/pykdl_standin/PyKDL.py`` stands in for it
+available here: where ``import PyKDL`` fails, ``test/fixtures/pykdl_standin/PyKDL.py`` stands in for it
 (the members the client uses: Frame, Vector, Rotation.Quaternion and GetQuaternion, indexing).
 
 The virtual box of the CRTK haptic example (``scripts/crtk_haptic_example.py``, ``run_box``:
@@ -536,7 +536,7 @@ def crtk_module():
     try:
         import PyKDL  # noqa: F401
     except ImportError:
-        sys.path.insert(0, str(Path(__file__).parent / "pykdl_standin"))
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fixtures" / "pykdl_standin"))
     sys.path.insert(0, str(root / "src"))
     os.environ.setdefault("ROS_VERSION", "2")
     import crtk
@@ -619,7 +619,7 @@ def test_crtk_python_client_drives_the_console(tmp_path, model):
 
 
 # ------------------------------------------------------------------ moves (the follow mode)
-LAUNCHER = Path(__file__).resolve().parents[1] / "ros_ws" / "launch_console.py"
+LAUNCHER = Path(__file__).resolve().parents[2] / "ros_ws" / "launch_console.py"
 MOVE_NS = "/arash_move"
 
 

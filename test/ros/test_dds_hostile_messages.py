@@ -39,7 +39,7 @@ from arash_driver import _native  # noqa: E402
 from arash_dynamics.ros_common import LATCHED_QOS, STREAM_QOS, make_joint_state  # noqa: E402
 from fixtures.driver import NS, driver_cmd  # noqa: E402
 from fixtures.probe import wait_state  # noqa: E402
-from joint_state_cdr import joint_state_cdr  # noqa: E402
+from fixtures.joint_state_cdr import joint_state_cdr  # noqa: E402
 from support import managed, wait_for  # noqa: E402
 
 pytestmark = [

@@ -701,7 +701,7 @@ def test_emulator_servo_jf_clamp_guard_bad_input_timeout(probe, tmp_path):
     assert all(np.all(effort(r) == 0) for r in rows("silent", skip=WATCHDOG_TICKS // 2 + 2))
     # The watchdog stays fed. A rejected effort is no usable command either, so silence_disable
     # (1000 ticks) counts from the bad phase; lock-step may run past it before this process has
-    # seen its 200 samples, and then the driver disables (tested in test_driver_logic).
+    # seen its 200 samples, and then the driver disables (tested in test/native/test_driver_commands.py).
     assert all(r["status"] & protocol.STATUS_ENABLED for r in (rows("bad") + rows("silent"))[:900])
     assert "rejected servo_jf: names must be" in output
     assert "joint-limit guard" in output and "clamped to the limits" in output

@@ -20,7 +20,7 @@ from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
 from arash_control import bagio
-from foxglove_client import FoxgloveClient
+from fixtures.foxglove_client import FoxgloveClient
 from support import REPO, ManagedProcess, wait_for
 
 NS = f"/fox_{os.getpid()}"

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 INTERFACES = REPO / "interfaces"
 
 #: RIHS01 of upstream crtk_msgs 1.3.0 (collaborative-robotics/crtk_msgs, commit 14b04fc),

@@ -140,7 +140,7 @@ def answers_during_holds(engine_params: list, tmp_path) -> list[tuple[int, int, 
     verdict is counts, whatever the machine's speed."""
     from arash_control.controller_node import ControllerNode
 
-    import dds_probe  # test/dds_probe.py (test/ is on sys.path: conftest.py)
+    from fixtures import dds_probe
 
     native = not engine_params
     tmp_path.mkdir(parents=True, exist_ok=True)
@@ -163,7 +163,7 @@ def answers_during_holds(engine_params: list, tmp_path) -> list[tuple[int, int, 
         cmd = [
             sys.executable,
             "-P",
-            str(REPO / "test" / "dds_probe.py"),
+            str(REPO / "test" / "fixtures" / "dds_probe.py"),
             "--ns",
             NS,
             "--counters",

@@ -24,7 +24,7 @@ from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
 from arash_dynamics.ros_common import STREAM_QOS, make_joint_state, qos_with_depth, stamp_to_ns
-from spec_dynamics import ry, spec_tip_pose
+from oracles.spec_dynamics import ry, spec_tip_pose
 from support import REPO, ManagedProcess, python_module_cmd, wait_for
 
 URDF = REPO / "config" / "arash.urdf"

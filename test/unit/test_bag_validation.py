@@ -20,7 +20,7 @@ from mcap.records import Channel, DataEnd, Schema
 from mcap.stream_reader import StreamReader
 
 from arash_control import bagio
-from mcap_doctor import doctor
+from fixtures.mcap_doctor import doctor
 
 T0_NS = 1_800_000_000_000_000_000
 CORE_TOPICS = ("/arash/measured_js", "/arash/servo_jf", "/arash/setpoint_js")

@@ -23,7 +23,7 @@ from arash_dynamics import (
 )
 from arash_dynamics.config import BODY_NAMES
 from arash_dynamics.urdf import generate_urdf
-from spec_dynamics import SpecDynamics
+from oracles.spec_dynamics import SpecDynamics
 from support import REPO
 
 CONFIG = REPO / "config"

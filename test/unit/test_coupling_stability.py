@@ -23,7 +23,7 @@ from collections import deque
 import numpy as np
 import pytest
 
-import driver_oracle  # test/driver_oracle.py: the independent Python velocity filter
+from oracles import driver_oracle  # the independent Python velocity filter
 from arash_control.training.coupling import (
     CouplingConfig,
     coupling_term,

@@ -6,7 +6,7 @@ the forward kinematics by finite differences, never the Jacobian) for ``servo_cf
 ``tau = Jv^T f``; the forward kinematics for the inverse kinematics; the tool axis through the
 RCM (mechanism.md: the tip lies on it, ``p = rcm + d u``) for the orientation of
 ``measured_cp``; Pinocchio's own quaternion for the rotation-to-quaternion conversion; and the
-driver's DAC codes from console.md's formula (test_driver_logic) for the safety path.
+driver's DAC codes from console.md's formula (fixtures/driver_logic.py) for the safety path.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from arash_dynamics.crtk import (
 )
 from arash_dynamics.model import ConsoleModel, WorkspaceError
 
-from test_driver_logic import Feed, console_md_dac, kinds_of  # test/ is on sys.path
+from fixtures.driver_logic import Feed, console_md_dac, kinds_of
 
 MS = 1_000_000
 

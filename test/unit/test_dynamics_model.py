@@ -1,4 +1,4 @@
-"""Dynamics of ConsoleModel: against the independent eqs. 12a-12c (test/spec_dynamics.py), against
+"""Dynamics of ConsoleModel: against the independent eqs. 12a-12c (test/oracles/spec_dynamics.py), against
 physical identities, against the paper's validation trajectory (regression fixtures), and what a
 true mimic-joint Pinocchio model gets right and wrong.
 """
@@ -15,7 +15,7 @@ import pytest
 
 from arash_dynamics import ConsoleModel, ModelInputError
 from arash_dynamics import benchmark, validation
-from spec_dynamics import SpecDynamics
+from oracles.spec_dynamics import SpecDynamics
 from support import DATA, REPO
 
 SETS = ("cad", "identified")
@@ -521,6 +521,6 @@ def test_benchmark_runs_and_prints_every_operation(capsys):
     table = capsys.readouterr().out
     for name in benchmark.TARGETS_US:
         assert name in table
-    assert (REPO / "test" / "spec_dynamics.py").is_file()
+    assert (REPO / "test" / "oracles" / "spec_dynamics.py").is_file()
     line = next(row for row in table.splitlines() if row.startswith("dynamics_terms"))
     assert re.search(r"\d+x$", line), line  # the reference was timed: the ratio column is filled

@@ -34,7 +34,7 @@ from arash_dynamics.identification import (
 )
 from arash_dynamics.urdf import generate_urdf
 from arash_control.trajectories import load_trajectory
-from spec_dynamics import SpecDynamics
+from oracles.spec_dynamics import SpecDynamics
 
 PERIOD = 0.001
 #: Encoder resolution of console.yaml: 2 pi / 5 / 2000 rad (phi, psi), 3.14159 mm / 2048 (d).
@@ -90,7 +90,7 @@ def loss_vector(losses: JointLosses) -> np.ndarray:
 @pytest.mark.parametrize("name", ["cad", "identified"])
 def test_regressor_times_parameters_is_inverse_dynamics(name, settings):
     """Y(q, qd, qdd) theta == tau for seeded random states: the model's RNEA and the independent
-    implementation of the paper's equations (test/spec_dynamics.py)."""
+    implementation of the paper's equations (test/oracles/spec_dynamics.py)."""
     model = ConsoleModel.load(name)
     reg = ClosedChainRegressor(model)
     theta = reg.standard_parameters(model.params)

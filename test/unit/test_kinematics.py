@@ -1,6 +1,6 @@
 """Kinematics of ConsoleModel against the paper's equations written out here (eqs. 3-6).
 
-The equations are typed in from the paper (Sec. III) and shared/spec/mechanism.md, with the
+The equations are typed in from the paper (Sec. III) and docs/spec/mechanism.md, with the
 geometry of config/mechanism.yaml; nothing here calls Pinocchio.
 """
 

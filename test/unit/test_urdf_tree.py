@@ -11,7 +11,7 @@ import pinocchio as pin
 import pytest
 
 from arash_dynamics.urdf_tree import UrdfError, UrdfTree, quaternion_xyzw
-from spec_dynamics import spec_tip_pose
+from oracles.spec_dynamics import spec_tip_pose
 from support import REPO
 
 URDF = REPO / "config" / "arash.urdf"

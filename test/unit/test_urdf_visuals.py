@@ -21,7 +21,7 @@ from arash_dynamics.urdf import (
     TIP_FRAME,
     WORLD_FRAME,
 )
-from spec_dynamics import spec_tip_pose
+from oracles.spec_dynamics import spec_tip_pose
 from support import REPO
 
 URDF = REPO / "config" / "arash.urdf"

@@ -1,31 +1,32 @@
-"""The native controller (C++, ``arash_driver._native.control``) behind ControllerCore's interface.
+"""The console's controller: the native one (C++, ``arash_driver._native.control``).
 
 :class:`NativeController` is what the console runs: every rule of the 1 kHz path (modes,
 cross-fades, the start-up move and its check, fallback, follow, laws, feed-forward, clipping)
-is the C++ ``arash::control::Controller`` (``arash_driver/native/controller.hpp``).
-:class:`~arash_control.controller.ControllerCore` stays as the independent oracle of the tests
-and as the non-real-time part both share: loading gain sets and checking whole trajectories
-(:func:`~arash_control.controller.prepare_trajectory`, about 0.1 s per trajectory).
+is the C++ ``arash::control::Controller`` (``arash_driver/native/controller.hpp``), stepped from
+Python (the simulation, the executor path of the node); :class:`InCoreController` is the same
+controller inside the driver's real-time core or the node's native loop, behind the same request
+interface. What they share with the configuration is :mod:`arash_control.controller_config`:
+the settings, gain sets and whole-trajectory checks (Python, not real-time, about 0.1 s per
+trajectory). The Python oracle of the 1 kHz rules, which no node imports, is
+:class:`arash_control.reference.controller.ControllerCore`.
 
 What this module adds is conversion: the configuration (``control.yaml``, ``console.yaml``,
 the model's workspace and losses) into a native :class:`ControllerConfig`, a law into native
-:class:`Gains`, a :class:`~arash_control.controller.PreparedTrajectory` into a native
+:class:`Gains`, a :class:`~arash_control.controller_config.PreparedTrajectory` into a native
 :class:`TrajectorySpec`, and reports from the native ring to the ``report(level, key, text)``
 callback. The native values are plain copies that the real-time core's binding also takes
 (:func:`native_config`, :func:`native_gains`, :func:`native_trajectory`, :func:`native_model`;
 requests as :data:`NativeRequest` values, which the wrapper applies with ``Controller.apply`` as
 the core does between samples).
 
-Benchmark (native step vs the Python core, per mode)::
+Benchmark (native step vs the Python oracle, per mode)::
 
-    python -m arash_control.native_controller --benchmark [--samples 5000]
+    python -m arash_control.controller_benchmark [--samples 5000]
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 
@@ -33,12 +34,10 @@ from arash_driver._native import Model as NativeModel
 from arash_driver._native import control as _control
 from arash_dynamics.config import ConsoleConfig
 from arash_dynamics.model import ConsoleModel
-from arash_dynamics.percentiles import percentiles
 from arash_dynamics.urdf import BASE_FRAME, TIP_FRAME
 
-from .controller import (
+from .controller_config import (
     MODES,
-    ControllerCore,
     ControllerError,
     ControllerSettings,
     PreparedTrajectory,
@@ -67,7 +66,7 @@ _OPERATING_STATES = {
 }
 
 
-#: The native controller's modes: the oracle's (:data:`~arash_control.controller.MODES`) and
+#: The native controller's modes: the oracle's (:data:`~arash_control.controller_config.MODES`) and
 #: ``couple``, dual-user training's coupling to the peer console (docs/training.md), which only
 #: the native controller has (its oracle is :mod:`arash_control.training.coupling`).
 NATIVE_MODES: tuple[str, ...] = MODES + ("couple",)
@@ -147,7 +146,7 @@ def native_feedforward(feedforward: JointLossFeedForward) -> NativeLossFeedForwa
 
 
 def native_gains(law: ControlLaw) -> NativeGains:
-    """A native copy of a law with its gain set (from :func:`~arash_control.controller.law_from_config`).
+    """A native copy of a law with its gain set (from :func:`~arash_control.controller_config.law_from_config`).
 
     Raises:
         ControllerError: a law the native controller does not have.
@@ -268,32 +267,9 @@ def follow_vectors(position, velocity) -> tuple[np.ndarray, np.ndarray]:
     return q, v
 
 
-#: Controller implementations that :func:`make_controller` builds: ``native`` (what the console
-#: runs) and ``python`` (ControllerCore, the oracle).
-ENGINES: tuple[str, ...] = ("native", "python")
-
-
-def make_controller(engine: str = "native", **kwargs: Any) -> "NativeController | ControllerCore":
-    """A controller of ``engine`` (:data:`ENGINES`) built with ControllerCore's keyword arguments.
-
-    Raises:
-        ControllerError: unknown engine (and what the constructors raise).
-    """
-    if engine == "native":
-        return NativeController(**kwargs)
-    if engine == "python":
-        kwargs.pop("coupling_authority", None)
-        if kwargs.pop("coupling_role", "none") != "none":
-            raise ControllerError(
-                "dual-user coupling runs only in the native controller (engine native)"
-            )
-        return ControllerCore(**kwargs)
-    raise ControllerError(f"unknown controller engine {engine!r}: use one of {', '.join(ENGINES)}")
-
-
 class NativeController:
     """ControllerCore's interface (``step``, requests, ``setpoint``, ``segment``, ``status``, ...)
-    on the native controller. Construction as :class:`~arash_control.controller.ControllerCore`.
+    on the native controller. Construction as :class:`~arash_control.reference.controller.ControllerCore`.
 
     Not thread-safe: one caller at a time (the node holds its lock). :meth:`prepare_trajectory`
     may run on another thread (own model copy), as with ControllerCore.
@@ -743,127 +719,3 @@ class InCoreController:
 
     def stop(self, reason: str) -> None:
         self._request(_control.Request.stop(reason[:63]))
-
-
-# -------------------------------------------------------------------------------- benchmark
-def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
-    """Step times per mode: the native step alone (timed in C++), the wrapper's step from Python,
-    and the Python ControllerCore's step, on the same samples recorded from a closed loop on the
-    emulator's plant. Returns one row per case with p50/p99/max [us]."""
-    import time
-
-    from arash_driver.plant import ConsolePlant, PlantOptions
-
-    from .controller import Sample
-    from .simulate import ClosedLoop
-
-    model = ConsoleModel.load("cad")
-    cases = [
-        ("gravity", dict(mode="gravity", friction_feedforward=True)),
-        (
-            "hold idc/tuned",
-            dict(mode="hold", law="idc", gain_set="tuned", friction_feedforward=True),
-        ),
-        (
-            "track idc/tuned ff",
-            dict(mode="track", law="idc", gain_set="tuned", friction_feedforward=True),
-        ),
-        (
-            "track slotine_li/tuned ff",
-            dict(mode="track", law="slotine_li", gain_set="tuned", friction_feedforward=True),
-        ),
-        ("follow idc/tuned", dict(mode="follow", law="idc", gain_set="tuned")),
-    ]
-    rows = []
-    for label, kwargs in cases:
-        recorded: list[Sample] = []
-
-        def keep(k: int, sample: Sample) -> Sample:
-            recorded.append(sample)
-            return sample
-
-        def fresh(cls):
-            core = cls(model=model, **kwargs)
-            if kwargs["mode"] == "follow":
-                # A target received at the run's end is fresh for the whole run (age < 0).
-                core.set_follow_target(follow_goal, None, samples * 1_000_000)
-            return core
-
-        plant = ConsolePlant(PlantOptions())
-        follow_goal = plant.q + np.array([0.05, -0.02, 0.002])
-        ClosedLoop(controller=fresh(NativeController), plant=plant, sample_hook=keep).run(
-            samples * 1e-3
-        )
-        natives = [
-            NativeSample(
-                s.stamp_ns,
-                s.stamp_ns,
-                s.position.tolist(),
-                s.velocity.tolist(),
-                operating_state_code(s.operating_state),
-            )
-            for s in recorded
-        ]
-        native_ns = _control._time_steps(fresh(NativeController).native, natives)
-        wrapper, python = fresh(NativeController), fresh(ControllerCore)
-        wrapper_ns, python_ns = [], []
-        for sample in recorded:
-            started = time.perf_counter_ns()
-            wrapper.step(sample)
-            wrapper_ns.append(time.perf_counter_ns() - started)
-            started = time.perf_counter_ns()
-            python.step(sample)
-            python_ns.append(time.perf_counter_ns() - started)
-        rows.append(
-            {
-                "case": label,
-                "samples": len(recorded),
-                "native_entry_us": native_ns[0] * 1e-3,
-                "native": percentiles(native_ns[1:], scale=1e-3),
-                "wrapper": percentiles(wrapper_ns, scale=1e-3),
-                "python": percentiles(python_ns, scale=1e-3),
-            }
-        )
-    return rows
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="native_controller", description=__doc__.split("\n\n")[0]
-    )
-    parser.add_argument(
-        "--benchmark", action="store_true", help="time the native and the Python step per mode"
-    )
-    parser.add_argument("--samples", type=int, default=5000, help="samples per mode (1 ms each)")
-    args = parser.parse_args(argv)
-    if not args.benchmark:
-        parser.print_help()
-        return 0
-    if args.samples < 100:
-        parser.error("--samples must be at least 100")
-    rows = benchmark(args.samples)
-    print(
-        "step time [us]: native = C++ step() timed inside C++ (entry = the first sample, which enters the mode: "
-        "for track the start-up move is planned and checked there; p50/p99/max over the others); wrapper = "
-        "NativeController.step called from Python; python = ControllerCore.step (the oracle)"
-    )
-    print(
-        "| case | samples | native entry | native p50 | p99 | max | wrapper p50 | p99 | max | python p50 | p99 | max |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for row in rows:
-        cells = [
-            f"{row[k][q]:.1f}"
-            for k in ("native", "wrapper", "python")
-            for q in ("p50", "p99", "max")
-        ]
-        print(
-            f"| {row['case']} | {row['samples']} | {row['native_entry_us']:.1f} | "
-            + " | ".join(cells)
-            + " |"
-        )
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -29,9 +29,9 @@ Parameters (``ros2 param set /arash/controller mode track``):
 - ``position_estimate`` (read-only, default control.yaml's ``count_centre``): where in an
   encoder count the controller takes the joint (``count_edge``: as measured);
 - ``model_params`` (``cad``, ``identified`` or a file; read-only), ``subscribe_measured``
-  (read-only), ``controller_engine`` (read-only): ``native`` (default: the C++ controller,
-  :mod:`arash_control.native_controller`) or ``python`` (the oracle, ControllerCore);
-  ``native_loop`` (read-only, default true): with the native engine, measured_js is taken,
+  (read-only); the controller is always the native one (:mod:`arash_control.controller`: its
+  Python oracle cannot be switched on here);
+  ``native_loop`` (read-only, default true): measured_js is taken,
   stepped and answered with servo_jf/setpoint_js by a native thread over rcl
   (``_native.dds.ControllerLoop``) that never takes the GIL; false: by the rclpy executor;
   ``measured_best_effort`` (read-only, default true): that thread's measured_js reader is
@@ -97,9 +97,9 @@ from arash_dynamics.ros_common import (
 
 from arash_driver import _native
 
-from .controller import POSITION_ESTIMATES, ControllerError, ControllerSettings, Sample
+from .controller_config import POSITION_ESTIMATES, ControllerError, ControllerSettings, Sample
 from .trajectories import TrajectorySample
-from .native_controller import ENGINES, InCoreController, Sender, make_controller
+from .controller import InCoreController, NativeController, Sender
 from .training.coupling import CouplingConfig
 from arash_driver.run_log import ControllerLog
 
@@ -129,7 +129,7 @@ class ControllerNode(Node):
             node_name: the node's name; other keyword arguments go to ``rclpy.node.Node``.
             in_core: ``(send, follow)``: the controller runs inside the driver's real-time core
                 (console_node): this node only checks and forwards requests
-                (:class:`~arash_control.native_controller.InCoreController`); the driver
+                (:class:`~arash_control.controller.InCoreController`); the driver
                 publishes servo_jf and setpoint_js. ``send`` is ``DriverNode.control``,
                 ``follow`` the core's ``submit_follow``.
             loop_priority: SCHED_FIFO priority of the native loop's thread (0: normal; None:
@@ -219,20 +219,12 @@ class ControllerNode(Node):
             "subscribe measured_js (false: in-process on_sample)",
             read_only=True,
         )
-        engine = str(
-            declare(
-                "controller_engine",
-                "native",
-                " | ".join(ENGINES) + " (python: the oracle)",
-                read_only=True,
-            )
-        )
         native_loop = bool(
             declare(
                 "native_loop",
                 True,
                 "measured_js -> servo_jf in a native thread (rcl, no GIL); "
-                "false: in the rclpy executor (needs controller_engine native)",
+                "false: in the rclpy executor",
                 read_only=True,
             )
         )
@@ -308,13 +300,14 @@ class ControllerNode(Node):
             engine = "in-core (native)"
             subscribe = False
             self.core = InCoreController(send=in_core[0], follow=in_core[1], **choices)
-        elif native_loop and bool(subscribe) and engine == "native":
+        elif native_loop and bool(subscribe):
             engine = "native loop"
             self.core = InCoreController(
                 send=self._loop_control, follow=self._loop_follow, **choices
             )
         else:
-            self.core = make_controller(engine, **choices)
+            engine = "native"
+            self.core = NativeController(**choices)
         if self.core.mode != mode:  # refused at start-up: the parameter tells the mode it runs
             self.set_parameters([Parameter("mode", value=self.core.mode)])
 

@@ -37,8 +37,8 @@ from arash_dynamics.config import JOINT_NAMES, ParameterSet, save_parameter_set
 from arash_dynamics.identification import perturbed_parameter_set
 from arash_dynamics.model import ConsoleModel
 
-from .controller import ControllerSettings
-from .native_controller import NativeController, make_controller
+from .controller import NativeController
+from .controller_config import ControllerSettings
 from .session.bag_metadata import TYPESTORE, BagError, make_qos, serialize_string, utc_iso
 from .session.bag_writer import BagWriter
 from .simulate import (
@@ -98,8 +98,7 @@ def run_console(
     plant = PlantWithModel(
         native_plant(PlantOptions(), model=truth_model, mechanism=mechanism), truth_model
     )
-    core = make_controller(
-        "native",
+    core = NativeController(
         model=ConsoleModel.load(controller_params),
         settings=settings,
         mode="track",

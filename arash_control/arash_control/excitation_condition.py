@@ -21,7 +21,7 @@ from arash_dynamics.config import JOINT_NAMES, ConsoleConfig
 from arash_dynamics.identification import IdentificationSettings, excitation_condition
 from arash_dynamics.model import ConsoleModel
 
-from .controller import (
+from .controller_config import (
     ControllerError,
     ControllerSettings,
     TrajectoryRefused,

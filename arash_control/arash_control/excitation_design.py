@@ -47,7 +47,7 @@ from arash_dynamics.identification import (
 )
 from arash_dynamics.model import ConsoleModel
 
-from .controller import ControllerSettings, TrajectoryRefused, check_trajectory, full_losses
+from .controller_config import ControllerSettings, TrajectoryRefused, check_trajectory, full_losses
 from .trajectories import FourierSeries, load_trajectory, load_trajectory_config
 
 

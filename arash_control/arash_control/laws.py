@@ -24,11 +24,18 @@ N s/m, ``Ki`` N m/(rad s) and N/(m s) (effort level).
   ``Fc`` at ``qd = v_eps``).
 
 * :class:`CoulombAdaptation`: the settings of the Coulomb level learned at reversals (the rule
-  is :mod:`arash_control.controller`'s); the laws' ``integral_effort`` / ``integral_change`` are
+  is the native controller's; its oracle :mod:`arash_control.reference.controller`'s); the laws' ``integral_effort`` / ``integral_change`` are
   what it reads and moves.
 
 Gains live in ``config/control.yaml`` (``laws.<law>.gain_sets``); :func:`make_law` builds a law
 from a named set. Raises :class:`ControlConfigError` naming the bad entry.
+
+What runs and what is the oracle: the console's controller (:mod:`arash_control.controller`)
+converts these gain sets into the native controller's (``native_gains``), and the whole-trajectory
+check (:mod:`arash_control.controller_config`) evaluates the feed-forward's :meth:`effort`. The
+laws' own ``effort``, ``integral_effort`` and ``integral_change`` are evaluated only by the Python
+oracle (:mod:`arash_control.reference.controller`) and the tests: the native laws are
+arash_driver/native/controller.cpp's. They stay on the gain sets they read (a few lines each).
 """
 
 from __future__ import annotations
@@ -188,7 +195,7 @@ class JointLossFeedForward:
 @dataclass(frozen=True)
 class CoulombAdaptation:
     """The Coulomb level learned at reversals (``friction_feedforward.coulomb_adaptation`` of
-    ``config/control.yaml``; the rule is in :mod:`arash_control.controller`).
+    ``config/control.yaml``; the rule is the native controller's; its oracle is :mod:`arash_control.reference.controller`).
 
     Attributes:
         enabled: learn at all (with the feed-forward on, on the joints with ``Fc > 0`` and

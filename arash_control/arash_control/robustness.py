@@ -39,7 +39,7 @@ import numpy as np
 from arash_driver.plant import Perturbation
 from arash_dynamics.model import ConsoleModel
 
-from .controller import ControllerSettings
+from .controller_config import ControllerSettings
 
 #: What a case is: (law, gain set, Coulomb adaptation on).
 Case = tuple[str, str, bool]

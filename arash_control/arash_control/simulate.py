@@ -1,9 +1,9 @@
 """Deterministic in-process closed loop: emulated plant + board timing + controller.
 
 No sockets, no rclpy, no wall clock: tick ``k`` is at ``t_k = k * period``. The controller is the
-native one (:class:`~arash_control.native_controller.NativeController`, what the console runs)
+native one (:class:`~arash_control.controller.NativeController`, what the console runs)
 unless ``engine="python"`` (``--engine python``) picks the Python oracle
-(:class:`~arash_control.controller.ControllerCore`); :class:`ClosedLoop` takes either.
+(:class:`~arash_control.reference.controller.ControllerCore`); :class:`ClosedLoop` takes either.
 
 * Sensing: at tick ``k`` the sample is the plant's encoder reading at ``t_k``
   (``ConsolePlant.measured_position()``) and the velocity of the driver's own filter
@@ -40,12 +40,15 @@ import numpy as np
 
 from arash_driver.settings import default_parameters
 from arash_driver.velocity import VelocityFilter
-from arash_driver.plant import ConsolePlant, PlantOptions
+from arash_driver.reference.plant import ConsolePlant
+from arash_driver.plant import PlantOptions
 from arash_dynamics.model import ConsoleModel
 
-from .controller import STATE_ENABLED, ControllerSettings, Sample
+from arash_dynamics.operating_state import STATE_ENABLED
+
+from .controller_config import ControllerSettings, Sample
 from .laws import LAW_NAMES, gain_set_names
-from .native_controller import ENGINES, make_controller
+from .reference.engines import ENGINES, make_controller
 from .trajectories import TrajectorySample
 
 
@@ -429,7 +432,7 @@ def main(argv=None) -> int:
         help="controller: native (default, what the console runs) or python (the oracle)",
     )
     args = parser.parse_args(argv)
-    from .controller import ControllerSettings
+    from .controller_config import ControllerSettings
 
     if args.table:
         laws_config = ControllerSettings.load().laws

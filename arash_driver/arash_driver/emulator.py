@@ -23,7 +23,7 @@ fraction and flags a run whose real-time figures are not valid (above
 The scenario and the wire faults are built in :mod:`arash_driver.emulator_faults`, the log
 writers are in :mod:`arash_driver.emulator_logs` (their public names are re-exported here).
 
-The Python :class:`~arash_driver.board.Board` and :class:`~arash_driver.plant.ConsolePlant` are
+The Python :class:`~arash_driver.reference.board.Board` and :class:`~arash_driver.reference.plant.ConsolePlant` are
 not used here: they are the tests' independent oracles and libraries for in-process simulation.
 """
 

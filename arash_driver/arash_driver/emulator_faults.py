@@ -33,7 +33,7 @@ import numpy as np
 
 from arash_dynamics.config import ConfigError, check_number, config_dir, load_yaml
 
-from .board import AXES
+from arash_dynamics.config import JOINT_NAMES as AXES
 from .protocol import BUTTON_HANDLE, BUTTON_PEDAL
 
 if TYPE_CHECKING:

@@ -18,10 +18,11 @@ import numpy as np
 import pytest
 from support import DATA
 
-from arash_control.controller import ControllerSettings, Sample, TrajectoryRefused
-from arash_control.native_controller import ENGINES, make_controller
+from arash_control.controller_config import ControllerSettings, Sample, TrajectoryRefused
+from arash_control.reference.engines import ENGINES, make_controller
 from arash_control.simulate import ClosedLoop, run_case
-from arash_driver.plant import ConsolePlant, PlantOptions
+from arash_driver.reference.plant import ConsolePlant
+from arash_driver.plant import PlantOptions
 from arash_dynamics import ConsoleModel
 
 FIXTURE = DATA / "closed_loop_figures.json"

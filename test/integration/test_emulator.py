@@ -27,7 +27,8 @@ from arash_driver import protocol as P
 from arash_driver.emulator import EmulatorSettings, build_parser, plant_options
 from arash_driver.emulator_faults import Interval, build_scenario
 from arash_driver.emulator_logs import TRUTH_LOG_COLUMNS
-from arash_driver.plant import ConsolePlant, PlantOptions, native_plant
+from arash_driver.reference.plant import ConsolePlant
+from arash_driver.plant import PlantOptions, native_plant
 from arash_dynamics.config import ConsoleConfig
 
 READY = re.compile(r"^EMULATOR READY port=(\d+) mode=(realtime|lockstep)$", re.M)

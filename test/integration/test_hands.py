@@ -39,7 +39,8 @@ from arash_control.training.scenario import load_scenario, scenario_names
 from arash_control.trajectories import load_trajectory
 from arash_driver import protocol as P
 from arash_driver.emulator_faults import hand_sidecar, write_hand_table
-from arash_driver.plant import ConsolePlant, PlantOptions
+from arash_driver.reference.plant import ConsolePlant
+from arash_driver.plant import PlantOptions
 from arash_dynamics.config import ConfigError, ConsoleConfig
 from arash_dynamics.model import ConsoleModel, WorkspaceError
 

@@ -21,7 +21,8 @@ from arash_control.identify import (
 )
 from arash_control.trajectories import load_trajectory
 from arash_driver import emulator
-from arash_driver.plant import ConsolePlant, PlantOptions, native_plant
+from arash_driver.reference.plant import ConsolePlant
+from arash_driver.plant import PlantOptions, native_plant
 from arash_dynamics import ConsoleModel
 from arash_dynamics.config import ConsoleConfig
 from arash_dynamics.identification import (
@@ -332,8 +333,8 @@ def test_emulator_scale_options():
 @pytest.mark.slow
 def test_controller_takes_the_files_losses(identified_file):
     """The controller's feed-forward uses the identified file's joint losses."""
-    from arash_control.native_controller import NativeController, native_config
-    from arash_control.controller import ControllerSettings
+    from arash_control.controller import NativeController, native_config
+    from arash_control.controller_config import ControllerSettings
 
     model = ConsoleModel.load(params=str(identified_file))
     config = native_config(ControllerSettings.load(), ConsoleConfig.load(), model)

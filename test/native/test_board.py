@@ -1,5 +1,5 @@
 """The board's rules (docs/spec/protocol.md, "Board behaviour" 1-7), each run against both
-boards: arash_driver.board.Board (Python, the oracle) and the native board of the emulator
+boards: arash_driver.reference.board.Board (Python, the oracle) and the native board of the emulator
 (native/board.cpp, through test/fixtures/board_adapter.py), plus a randomized differential test that
 compares the two STATE byte for STATE byte and event for event.
 
@@ -18,7 +18,7 @@ from fixtures.board_adapter import NativeBoard
 from support import SPEC
 
 from arash_driver import protocol as P
-from arash_driver.board import Board, BoardCounters, BoardError
+from arash_driver.reference.board import Board, BoardCounters, BoardError
 
 HOST_A = ("127.0.0.1", 40001)
 HOST_B = ("127.0.0.1", 40002)  # same machine, another port: a restarted host

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from arash_control.controller import (
+from arash_control.controller_config import (
     MODES,
     ControllerError,
     ControllerSettings,
@@ -21,7 +21,7 @@ from arash_control.controller import (
     check_trajectory,
 )
 from arash_control.laws import ControlConfigError, JointLossFeedForward
-from arash_control.native_controller import ENGINES, make_controller
+from arash_control.reference.engines import ENGINES, make_controller
 from arash_control.trajectories import Sinusoid
 from arash_dynamics import ConsoleModel
 

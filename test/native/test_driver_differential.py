@@ -1,15 +1,13 @@
 """A seeded randomized differential test: the native driver logic (``_native.DriverLogic``)
 against the Python oracle (test/oracles/driver_oracle.py's DriverCore with issue 10's
-answering rule, :class:`NewRuleOracle` below) on the same random streams of a board as
+answering rule, its ``NewRuleOracle``) on the same random streams of a board as
 protocol.md describes it, with invalid, stale and foreign datagrams, reboots and faults.
 """
 
 from __future__ import annotations
 
-import math
 import random
 import zlib
-from collections import Counter
 
 import numpy as np
 import pytest
@@ -29,10 +27,6 @@ from arash_driver.protocol import (
     encode_state,
     seq_newer,
     seq_next,
-    seq_packets_between,
-)
-from arash_driver.settings import (
-    DriverSettings,
 )
 
 from oracles import driver_oracle  # test/oracles/driver_oracle.py
@@ -40,320 +34,6 @@ from fixtures.driver_logic import U32, MS, BOARD, FOREIGN, driver_config
 
 
 # ------------------------------------------------------------------ differential: native vs oracle
-class NewRuleOracle(driver_oracle.DriverCore):
-    """The Python DriverCore with issue 10's answering rule, written from native/driver.hpp's
-    contract (not from driver.cpp). Everything else (tracking, clock, filter, effort in force,
-    status latches, state machine, safety path, DAC codes, hello, link) is the oracle's own.
-
-    What differs from the old oracle, on purpose:
-    * offer_effort keeps the newest valid external effort (no COMMAND by itself); answer()
-      answers a STATE with in-core effort, else the kept effort while usable, else zero/keepalive;
-    * the rated DAC cap, silence_disable and external_reused (new in issue 10);
-    * awaiting_external in real time with external_wait (the separate arrangement);
-    * lock-step counts silence_disable in ticks (``_silence_since`` is then a tick count);
-    * request_enable forgets a silence that began before it;
-    * a resync or an activation forgets the answered seqs (the old oracle kept them: after a
-      board reboot it never answered again; the native logic had the same bug on activation);
-    * a servo_jf whose age at the next STATE it can answer exceeds max_command_age is too old;
-    * an invalid servo_jf is counted and changes nothing (issue 26: it never replaces or
-      invalidates the effort kept; the old oracle zeroed the next answer);
-    * two hosts on one board (issue 26, protocol.md rule 7 and transport; DriverConfig's
-      contention_window, reclaim_after, contention_backoff): an established stream that pauses
-      while not enabled is reclaimed with a keepalive; a young one lost while not enabled backs
-      off (no FAULT, slow hellos, enable refused until a stream lasts contention_window).
-    """
-
-    def __init__(self, settings: DriverSettings, rated: tuple[int, int, int]):
-        super().__init__(settings, board_address=BOARD)
-        self.rated = np.asarray(rated)
-        self.rated_cap = [0, 0, 0]
-        self.silence_disables = 0
-        self.external_reused = 0
-        self._external: tuple[int, np.ndarray] | None = None
-        self._external_sent_for: int | None = None
-        self._silence_since: int | None = None
-        self.reclaims = 0
-        self.contention_backoffs = 0
-        self._stream_start: int | None = None  # mono_ns of the current stream's first STATE
-        self._stream_first_seq = 0
-        self._contended = False
-        self._last_reclaim: int | None = None
-
-    def _forget_answered(self) -> None:
-        self._answered.clear()
-        self._answered_order.clear()
-        self._newest_answered = None
-
-    def set_active(self, active: bool, mono_ns: int) -> None:
-        starting = active and not self.active
-        super().set_active(active)
-        if starting:
-            self._external = None
-            self._forget_answered()
-            self._stream_start = None
-
-    def _ns(self, seconds: float) -> int:
-        return round(seconds * 1e9)
-
-    def on_datagram(self, data, from_board, receive_ns, mono_ns):
-        resyncs = self.stats.resyncs
-        sample = super().on_datagram(data, BOARD if from_board else FOREIGN, receive_ns, mono_ns)
-        if self.stats.resyncs != resyncs:
-            self._external = None
-            self._forget_answered()
-        if sample is not None:
-            if self._stream_start is None:
-                self._stream_start = mono_ns
-                self._stream_first_seq = sample.seq
-            elif self._contended and mono_ns - self._stream_start >= self._ns(
-                self.settings.contention_window
-            ):
-                self._contended = False
-        return sample
-
-    def housekeeping(self, mono_ns):
-        if not self.active:
-            return None
-        s = self.settings
-        rule7 = not s.lockstep
-        enabled = self.operating_state == driver_oracle.STATE_ENABLED
-        reference = self._link_reference()
-        if reference is not None and not self.link_up(mono_ns) and not self._link_lost:
-            self._link_lost = True
-            young = (
-                self._stream_start is not None
-                and self._last_state_mono - self._stream_start < self._ns(s.contention_window)
-                and self._stream_first_seq != 1
-            )
-            self._stream_start = None
-            if rule7 and young and not enabled:
-                self._contended = True
-                self.contention_backoffs += 1
-            elif not (rule7 and self._contended and not enabled):
-                hint = "; another host may have taken the board" if rule7 and not enabled else ""
-                self._fault(
-                    "link",
-                    f"link lost: no STATE for {(mono_ns - reference) / 1e6:.0f} ms (link_timeout "
-                    f"{s.link_timeout * 1e3:.0f} ms){hint}",
-                    mono_ns,
-                )
-        if self.link_up(mono_ns):
-            established = self._stream_start is not None and self._last_state_mono - (
-                self._stream_start
-            ) >= self._ns(s.contention_window)
-            reclaim = self._ns(s.reclaim_after)
-            holding = enabled and self._enable_confirmed
-            if (
-                rule7
-                and established
-                and not holding
-                and mono_ns - self._last_state_mono >= reclaim
-                and (self._last_reclaim is None or mono_ns - self._last_reclaim >= reclaim)
-            ):
-                self._last_reclaim = mono_ns
-                self.reclaims += 1
-                seq = (
-                    self.latest.seq
-                    if self.latest is not None and self._can_answer(self.latest.seq)
-                    else 0
-                )
-                kind = "zero" if enabled else "keepalive"
-                return self._build(seq, self._zero, kind, mono_ns)
-            return None
-        period = s.contention_backoff if rule7 and self._contended else s.keepalive_period
-        if self._last_send_mono is None or mono_ns - self._last_send_mono >= period * 1e9:
-            return self._build(0, self._zero, "hello", mono_ns, hello=True)
-        return None
-
-    def _dac_within_limits(self, effort):
-        codes = list(super()._dac_within_limits(effort))
-        for i, code in enumerate(codes):
-            if abs(code) > self.rated[i]:
-                self.rated_cap[i] += 1
-                codes[i] = int(math.copysign(self.rated[i], code))
-        return tuple(codes)
-
-    def request_enable(self, mono_ns):
-        if (
-            self.active
-            and self.operating_state != driver_oracle.STATE_FAULT
-            and self.link_up(mono_ns)
-            and self._contended
-            and not self.settings.lockstep
-        ):
-            return False, (
-                f"another host is using the board {self.settings.board_host}:{self.settings.board_port} "
-                "(its STATEs went elsewhere soon after they began): enable once STATEs have flowed "
-                f"for {self.settings.contention_window:.1f} s (contention_window)"
-            )
-        was = self.operating_state
-        ok, message = super().request_enable(mono_ns)
-        if ok and was != driver_oracle.STATE_ENABLED:
-            self._controller_was_active = False
-            self._silence_since = None
-        return ok, message
-
-    def offer_effort(self, stamp_ns, effort, error, mono_ns):
-        if not self.active:
-            self.stats.commands_dropped["servo_while_inactive"] += 1
-            return
-        if error or not all(math.isfinite(e) for e in effort):
-            self.stats.commands_dropped["invalid"] += 1  # and nothing else (issue 26)
-            return
-        if self.settings.lockstep:
-            self._note_controller(mono_ns)
-        seq = self._stamps.get(stamp_ns)
-        if seq is None:
-            self.stats.commands_dropped["unknown_stamp"] += 1
-            return
-        if self.latest is not None:
-            age = seq_packets_between(self.latest.seq, seq) + (
-                0 if self._can_answer(self.latest.seq) else 1
-            )
-            if age > self.settings.max_command_age:
-                self.stats.commands_dropped["too_old"] += 1
-                return
-        if self._external is not None and seq == self._external[0]:
-            self.stats.commands_dropped["duplicate"] += 1
-            return
-        if self._external is not None and not seq_newer(seq, self._external[0]):
-            self.stats.commands_dropped["superseded"] += 1
-            return
-        self._external = (seq, np.array(effort, dtype=float))
-        self._note_controller(mono_ns)
-        self._silence_since = None
-
-    def _external_usable(self, seq, mono_ns):
-        if self._external is None or self._last_command_mono is None:
-            return False
-        age = seq_packets_between(seq, self._external[0])
-        if age < 0 or age > self.settings.max_command_age:
-            return False
-        if self.settings.lockstep:
-            return self._ticks_since_command <= self.settings.command_timeout_ticks
-        return mono_ns - self._last_command_mono <= self.settings.command_timeout * 1e9
-
-    def awaiting_external(self, seq, mono_ns):
-        if self._last_command_mono is None or not self._can_answer(seq):
-            return False
-        if self._external is not None and self._external[0] == seq:
-            return False
-        if self.settings.lockstep:
-            return self._ticks_since_command <= self.settings.command_timeout_ticks
-        # real time (external_wait): only a controller commanding the amplifiers now
-        return (
-            self.settings.external_wait > 0
-            and self.operating_state == driver_oracle.STATE_ENABLED
-            and mono_ns - self._last_command_mono <= self.settings.command_timeout * 1e9
-        )
-
-    def _send(self, seq, state_seq, effort, kind, mono_ns):
-        self._mark_answered(seq)
-        return self._build(state_seq, effort, kind, mono_ns)
-
-    def answer(self, sample, in_core, lockstep_timeout, mono_ns):
-        seq = sample.seq
-        if not self._can_answer(seq):
-            return None
-        if in_core is not None:
-            if not all(math.isfinite(e) for e in in_core):
-                self.stats.commands_dropped["invalid"] += 1
-                return self._send(seq, seq, self._zero, "zero_rejected", mono_ns)
-            return self._send(
-                seq,
-                seq,
-                self._safe_effort(np.array(in_core, dtype=float), mono_ns),
-                "control",
-                mono_ns,
-            )
-        if lockstep_timeout:
-            self.stats.lockstep_timeouts += 1
-            return self._send(seq, seq, self._zero, "zero_lockstep", mono_ns)
-        if self._external_usable(seq, mono_ns):
-            effort = self._safe_effort(self._external[1], mono_ns)
-            if self._external_sent_for == self._external[0]:
-                self.external_reused += 1
-            self._external_sent_for = self._external[0]
-            return self._send(seq, self._external[0], effort, "control", mono_ns)
-        if self.operating_state == driver_oracle.STATE_ENABLED:
-            if self._controller_was_active:
-                self._controller_was_active = False
-                self.stats.command_timeouts += 1
-                self._silence_since = (
-                    self._ticks_since_command if self.settings.lockstep else mono_ns
-                )
-            if self._last_command_mono is not None:
-                self.stats.timeout_ticks += 1
-            if self.settings.lockstep:
-                silent_long_enough = (
-                    self._silence_since is not None
-                    and self._ticks_since_command - self._silence_since
-                    >= self.settings.silence_disable_ticks
-                )
-            else:
-                silent_long_enough = (
-                    self._silence_since is not None
-                    and mono_ns - self._silence_since >= self.settings.silence_disable * 1e9
-                )
-            if silent_long_enough:
-                self._silence_since = None
-                self.silence_disables += 1
-                self._set_state(driver_oracle.STATE_DISABLED)
-                return self._send(seq, seq, self._zero, "keepalive", mono_ns)
-            return self._send(seq, seq, self._zero, "zero", mono_ns)
-        self._controller_was_active = False
-        self._silence_since = None
-        due = (
-            self._last_send_mono is None
-            or mono_ns - self._last_send_mono >= self.settings.keepalive_period * 1e9
-        )
-        if self.settings.lockstep or self._flags_dirty or due:
-            return self._send(seq, seq, self._zero, "keepalive", mono_ns)
-        return None
-
-    def stats_dict(self) -> dict:
-        """The counters in the native stats() layout (freshness in its 64 bins)."""
-        s = self.stats
-        freshness = Counter()
-        for k, n in s.freshness.items():
-            freshness[min(max(k, 0), 63)] += n
-        return {
-            "datagrams": s.datagrams,
-            "states": s.states,
-            "lost": s.lost,
-            "duplicated": s.duplicated,
-            "reordered": s.reordered,
-            "resyncs": s.resyncs,
-            "seq_jumps": s.seq_jumps,
-            "foreign": s.foreign,
-            "board_rx_errors": s.board_rx_errors,
-            "invalid": dict(s.invalid),
-            "watchdog_trips": s.watchdog_trips,
-            "estop_presses": s.estop_presses,
-            "encoder_faults": s.encoder_faults,
-            "commands_sent": dict(s.commands_sent),
-            "commands_dropped": dict(s.commands_dropped),
-            "send_errors": s.send_errors,
-            "effort_clamped": list(s.effort_clamped),
-            "joint_guard": list(s.joint_guard),
-            "rated_cap": list(self.rated_cap),
-            "speed_guard_trips": s.speed_guard_trips,
-            "command_timeouts": s.command_timeouts,
-            "timeout_ticks": s.timeout_ticks,
-            "lockstep_timeouts": s.lockstep_timeouts,
-            "silence_disables": self.silence_disables,
-            "backlog_skipped": 0,  # the core loop's counters, not the logic's
-            "external_waits": 0,
-            "external_wait_timeouts": 0,
-            "crtk_efforts": 0,  # the random streams send no CRTK effort (test_crtk.py does)
-            "external_reused": self.external_reused,
-            "reclaims": self.reclaims,
-            "contention_backoffs": self.contention_backoffs,
-            "faults": dict(s.faults),
-            "freshness": dict(freshness),
-        }
-
-
 class RandomBoard:
     """A board as protocol.md describes it (watchdog, e-stop latch, amplifier enable, cmd_seq),
     driven by the commands the driver sends, with random events: e-stop presses, encoder faults,
@@ -558,7 +238,9 @@ def run_differential(seed: int, ticks: int, params: dict) -> tuple[dict, RandomB
     rng = random.Random(seed)
     settings, config = driver_config(params)
     native = _native.DriverLogic(config)
-    oracle = NewRuleOracle(settings, tuple(config.rated_dac_limit))
+    oracle = driver_oracle.NewRuleOracle(
+        settings, tuple(config.rated_dac_limit), board_address=BOARD, foreign_address=FOREIGN
+    )
     jpc = DriveTrain(settings.calibration).joint_per_count
     board = RandomBoard(rng, jpc, settings.joint_lower, settings.joint_upper)
     lockstep = settings.lockstep

@@ -1,6 +1,6 @@
 """The native controller (C++) against the Python ControllerCore, its oracle.
 
-Both are fed the same samples (closed loops on the emulator's plant, arash_driver.plant.ConsolePlant,
+Both are fed the same samples (closed loops on the emulator's plant, arash_driver.reference.plant.ConsolePlant,
 driven by one of the two) and the same requests between samples. After every sample and request
 they must agree: effort (or no effort), setpoint (q, qd, qdd), segment, mode, status, commanding,
 saturation count, and the reports (level, key, text).
@@ -26,17 +26,18 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from arash_control.controller import (
-    ControllerCore,
+from arash_control.reference.controller import ControllerCore
+from arash_control.controller_config import (
     ControllerError,
     ControllerSettings,
     PreparedTrajectory,
     Sample,
 )
-from arash_control.native_controller import NativeController
+from arash_control.controller import NativeController
 from arash_control.simulate import ClosedLoop, PlantWithModel
 from arash_control.trajectories import Sinusoid
-from arash_driver.plant import ConsolePlant, Perturbation, PlantOptions, native_plant
+from arash_driver.reference.plant import ConsolePlant
+from arash_driver.plant import Perturbation, PlantOptions, native_plant
 from arash_dynamics import ConsoleModel
 
 TOL = 1e-9

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from arash_control.native_controller import NativeController
+from arash_control.controller import NativeController
 from arash_control.simulate import driver_velocity_filter
 from arash_control.training.coupling import CouplingConfig
 from arash_driver import _native
@@ -301,7 +301,7 @@ def test_two_coupled_consoles_follow_and_settle(model, name, authority, leader):
 def test_native_couple_mode_agrees_with_the_oracle(model, coupling, role):
     """Seeded states, a peer that jumps now and then (the anchor catches up) and an authority
     ramp: the native effort equals arash_control.training.coupling's, sample by sample."""
-    from arash_control.training.coupling import Anchor, AuthorityRamp, coupling_effort
+    from arash_control.reference.coupling import Anchor, AuthorityRamp, coupling_effort
 
     rng = np.random.default_rng(7)
     controller = make(model, role, feedforward=True)
@@ -396,7 +396,7 @@ def test_rogue_peers_agree_with_the_oracle_and_never_pass_w_force_limit(model, c
     effort, and the coupling effort never exceeds w * force_limit. (Before issue 26 the native
     law used every finite peer, future stamps as fresh, and its feed-forward on the peer's
     velocity had no bound.)"""
-    from arash_control.training.coupling import Anchor, coupling_effort, peer_problem, weight
+    from arash_control.reference.coupling import Anchor, coupling_effort, peer_problem, weight
 
     limit = ConsoleConfig.load().velocity_limit
     a = 0.5
@@ -481,7 +481,7 @@ def test_a_rogue_peer_cannot_push_a_real_core_beyond_force_limit():
        w * force_limit (until issue 26 the feed-forward added w (f_v Fv qd + f_c Fc) on top);
     3. the same, stamped +60 s: refused; the last valid state goes stale, the coupling off.
     """
-    from arash_control.native_controller import InCoreController
+    from arash_control.controller import InCoreController
     from arash_driver.settings import DriverSettings, core_config
     from arash_driver import protocol as P
     from test_native_core import DRIVE, RawBoard, take_all

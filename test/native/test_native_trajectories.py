@@ -14,8 +14,9 @@ import math
 import numpy as np
 import pytest
 
-from arash_control.controller import ControllerCore, TrajectoryRefused
-from arash_control.native_controller import (
+from arash_control.controller_config import TrajectoryRefused
+from arash_control.reference.controller import ControllerCore
+from arash_control.controller import (
     NativeController,
     native_config,
     native_model,
@@ -52,7 +53,7 @@ def model():
 
 
 def spec_of(name, omega=None):
-    from arash_control.controller import PreparedTrajectory
+    from arash_control.controller_config import PreparedTrajectory
 
     traj = load_trajectory(name, omega=omega)
     return traj, native_trajectory(
@@ -263,7 +264,7 @@ def test_plan_track_is_pythons_move_then_trajectory_and_refuses_alike(model):
 
 
 def test_a_trajectory_that_ends_gets_stop_then_hold(model):
-    from arash_control.controller import PreparedTrajectory
+    from arash_control.controller_config import PreparedTrajectory
     from arash_control.trajectories import Sinusoid
 
     core = ControllerCore(model=model, mode="disabled")

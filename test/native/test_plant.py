@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 from oracles.spec_dynamics import SpecDynamics
 
-from arash_driver.plant import ConsolePlant, EndStops, PlantError, PlantOptions, native_plant
+from arash_driver.reference.plant import ConsolePlant
+
+from arash_driver.plant import EndStops, PlantError, PlantOptions, native_plant
 from arash_dynamics.config import ConsoleConfig, MechanismConfig
 from arash_dynamics.model import ConsoleModel
 

@@ -175,7 +175,8 @@ def test_a_rogue_peer_over_dds_cannot_push_the_trainer_beyond_force_limit(tmp_pa
     mailbox (peer_problem: beyond the rated speed), the real trainee's states couple as before,
     and at the trainer's board (its emulator's truth log, every tick enabled) the d effort stays
     within the coupling's bound plus what the console's own state asks for."""
-    from arash_control.training.coupling import CouplingConfig, weight
+    from arash_control.training.coupling import CouplingConfig
+    from arash_control.reference.coupling import weight
     from arash_dynamics.config import ConsoleConfig
     from support import managed
 

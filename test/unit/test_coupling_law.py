@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import yaml
 
-from arash_control.training.coupling import (
+from arash_control.training.coupling import CouplingConfig, CouplingError
+
+from arash_control.reference.coupling import (
     AuthorityRamp,
-    CouplingConfig,
-    CouplingError,
     coupling_effort,
     coupling_term,
     peer_problem,

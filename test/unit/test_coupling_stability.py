@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 
 from oracles import driver_oracle  # the independent Python velocity filter
-from arash_control.training.coupling import (
-    CouplingConfig,
+from arash_control.training.coupling import CouplingConfig
+from arash_control.reference.coupling import (
     coupling_term,
     loss_feedforward,
     virtual_instrument,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from arash_control.controller import ControllerSettings
+from arash_control.controller_config import ControllerSettings
 from arash_control.laws import (
     ControlConfigError,
     InverseDynamicsControl,

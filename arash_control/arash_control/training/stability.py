@@ -31,7 +31,7 @@ the pair anywhere): :func:`spectral_radius` removes that invariant subspace (eig
 velocity mode included, counts.
 
 :func:`simulate_pair` is the nonlinear check beside it: two emulator plants
-(:class:`arash_driver.plant.ConsolePlant`) coupled through the oracle with the same timing.
+(:class:`arash_driver.reference.plant.ConsolePlant`) coupled through the oracle with the same timing.
 
 ``python -m arash_control.training.stability`` prints the table of docs/training.md.
 """
@@ -615,7 +615,7 @@ def simulate_pair(
     *,
     period: float = 0.001,
 ) -> PairResult:
-    """Two :class:`arash_driver.plant.ConsolePlant` (the emulator's physics: identified truth,
+    """Two :class:`arash_driver.reference.plant.ConsolePlant` (the emulator's physics: identified truth,
     friction, elasticity, end stops, counts, DAC) coupled at 1 kHz through
     :func:`~arash_control.training.coupling.coupling_effort`, each with the driver's velocity
     filter, one tick of computation delay (the effort from sample ``k`` is in force during tick
@@ -625,11 +625,12 @@ def simulate_pair(
     Raises:
         StabilityError: a negative delay. ConfigError: malformed configuration.
     """
-    from arash_driver.plant import ConsolePlant, PlantOptions
+    from arash_driver.reference.plant import ConsolePlant
+    from arash_driver.plant import PlantOptions
 
     from ..simulate import driver_velocity_filter
 
-    from .coupling import AuthorityRamp, coupling_effort
+    from ..reference.coupling import AuthorityRamp, coupling_effort
 
     if scenario.delay < 0:
         raise StabilityError(f"delay must be >= 0 ticks, got {scenario.delay!r}")

@@ -1,12 +1,15 @@
-"""The console board's behaviour (docs/spec/protocol.md, "Board behaviour" 1-7) as a library.
+"""ORACLE: the Python twin of the native board (arash_driver/native/board.cpp), the console
+board's behaviour (docs/spec/protocol.md, "Board behaviour" 1-7) as a library.
 
-No sockets, no clock, no rclpy: the emulator feeds datagrams to :meth:`Board.receive` and calls
+The emulator runs the native board; no production code imports this module (the emulator's
+options take the axis names from :data:`arash_dynamics.config.JOINT_NAMES`).
+
+No sockets, no clock, no rclpy: a host (the tests) feeds datagrams to :meth:`Board.receive` and calls
 :meth:`Board.tick` once per 1 ms tick with the latched encoder counts; the board answers with the
 STATE to send and where to send it. Everything the rules decide is here, so that
 ``test/native/test_board.py`` can test each rule without a network. The emulator runs the native port of
 this class (``native/board.cpp``); this one is its independent oracle in the tests (each rule test
-runs against both, and a randomized differential test compares them byte for byte) and a library
-for in-process simulations.
+runs against both, and a randomized differential test compares them byte for byte).
 
 Decisions where protocol.md leaves room (stated in the README too):
 
@@ -36,7 +39,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from .protocol import (
+from ..protocol import (
     DAC_MAX,
     STATUS_ENABLED,
     STATUS_ENCODER_FAULT,

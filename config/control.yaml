@@ -1,6 +1,6 @@
 # Controllers of the console (arash_control): gains, mode defaults, joint-loss feed-forward,
 # start-up moves and the limits of the trajectory checks. SI units; axis order [phi, psi, d].
-# Read by arash_control.controller_config.ControllerSettings.load (the node's parameters override the
+# Read by arash_control.control.controller_config.ControllerSettings.load (the node's parameters override the
 # defaults named here).
 
 format_version: 1

@@ -9,4 +9,4 @@ repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$repo/ros_ws/setup.sh"
 # shellcheck source=ros_ws/env.sh
 source "$repo/ros_ws/env.sh"
-exec python -m arash_control.realtime_benchmark "$@"
+exec python -m arash_control.tools.realtime_benchmark "$@"

@@ -52,7 +52,7 @@ run_once() {  # run_once DIR [launcher options...]
     "$@" "${passthrough[@]}"
   local status=$?
   set -e
-  python -m arash_control.run_summary "$dir" || { echo "demo: no summary (see the logs in $dir)" >&2; return 1; }
+  python -m arash_control.tools.run_summary "$dir" || { echo "demo: no summary (see the logs in $dir)" >&2; return 1; }
   echo "demo: plots $dir/tracking.png $dir/tip_error.png $dir/control_effort.png" >&2
   return $status
 }

@@ -28,7 +28,7 @@ fi
 # (Not from the repository root, which would shadow the installed packages; the launcher runs
 # from the caller's folder, so that relative paths in the options, e.g. --params, are the caller's.)
 duration=$(cd "$repo/ros_ws" && python -P -c "
-from arash_control.trajectories import load_trajectory
+from arash_control.control.trajectories import load_trajectory
 print(4.0 + $periods * load_trajectory('excitation').period)")
 echo "excite: ${periods} period(s) of the excitation trajectory, ${duration} s enabled" >&2
 exec python "$repo/ros_ws/launch_console.py" --enable --duration "$duration" --record \

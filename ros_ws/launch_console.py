@@ -471,7 +471,7 @@ class ConsoleLaunch(Launch):
                 [
                     PYTHON,
                     "-m",
-                    "arash_control.topic_echo",
+                    "arash_control.tools.topic_echo",
                     topic,
                     "--output",
                     str(self.run_dir / "echo.yaml"),

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate the fixture excitation bag test/data/bags/excitation_seed1 and its truth file
 # test/data/excitation_truth_seed1.yaml: an in-process emulated session (deterministic, ~1 s;
-# python -m arash_control.excitation_bag --help for the options, e.g. another --seed).
+# python -m arash_control.identification.excitation_bag --help for the options, e.g. another --seed).
 # Usage: ros_ws/make_excitation_bag.sh [--seed N] [--out DIR]     (default 1, test/data)
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -21,7 +21,7 @@ done
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
 cd "$repo/ros_ws"   # not the repository root: it would shadow the installed packages
-python -P -m arash_control.excitation_bag --output "$tmp/excitation_seed$seed" --seed "$seed" \
+python -P -m arash_control.identification.excitation_bag --output "$tmp/excitation_seed$seed" --seed "$seed" \
     --truth-output "$tmp/excitation_truth_seed$seed.yaml"
 mkdir -p "$out/bags"
 rm -rf "$out/bags/excitation_seed$seed"

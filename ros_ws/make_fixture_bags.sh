@@ -39,7 +39,7 @@ import rclpy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from arash_control import bagio
+from arash_control.session.bag_reader import bag_info
 from arash_control.session.tools.bag_benchmark import Processes, call_trigger
 from arash_dynamics.ros_common import STREAM_QOS
 
@@ -106,7 +106,7 @@ with Processes(work) as processes:
                 say(f"{name} exited with {processes.stop(name)}")
         say(f"recorder exited with {processes.stop('recorder', 120.0)}")
 if code == 0:
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     say(f"recorded {info.message_count} messages, {info.duration_ns / 1e9:.2f} s: "
         + ", ".join(f"{t} {s.count}" for t, s in sorted(info.topics.items())))
     if info.topics.get(f"{NS}/servo_jf") is None:

@@ -29,7 +29,7 @@ Parameters (``ros2 param set /arash/controller mode track``):
 - ``position_estimate`` (read-only, default control.yaml's ``count_centre``): where in an
   encoder count the controller takes the joint (``count_edge``: as measured);
 - ``model_params`` (``cad``, ``identified`` or a file; read-only), ``subscribe_measured``
-  (read-only); the controller is always the native one (:mod:`arash_control.controller`: its
+  (read-only); the controller is always the native one (:mod:`arash_control.control.controller`: its
   Python oracle cannot be switched on here);
   ``native_loop`` (read-only, default true): measured_js is taken,
   stepped and answered with servo_jf/setpoint_js by a native thread over rcl
@@ -97,9 +97,14 @@ from arash_dynamics.ros_common import (
 
 from arash_driver import _native
 
-from .controller_config import POSITION_ESTIMATES, ControllerError, ControllerSettings, Sample
-from .trajectories import TrajectorySample
-from .controller import InCoreController, NativeController, Sender
+from .control.controller_config import (
+    POSITION_ESTIMATES,
+    ControllerError,
+    ControllerSettings,
+    Sample,
+)
+from .control.trajectories import TrajectorySample
+from .control.controller import InCoreController, NativeController, Sender
 from .training.coupling import CouplingConfig
 from arash_driver.run_log import ControllerLog
 
@@ -129,7 +134,7 @@ class ControllerNode(Node):
             node_name: the node's name; other keyword arguments go to ``rclpy.node.Node``.
             in_core: ``(send, follow)``: the controller runs inside the driver's real-time core
                 (console_node): this node only checks and forwards requests
-                (:class:`~arash_control.controller.InCoreController`); the driver
+                (:class:`~arash_control.control.controller.InCoreController`); the driver
                 publishes servo_jf and setpoint_js. ``send`` is ``DriverNode.control``,
                 ``follow`` the core's ``submit_follow``.
             loop_priority: SCHED_FIFO priority of the native loop's thread (0: normal; None:

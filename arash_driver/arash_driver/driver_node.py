@@ -243,7 +243,7 @@ class DriverNode(LifecycleNode):
         """Run a controller inside the core (the combined arrangement): at configure,
         ``factory(settings)`` returns the in-core controller's construction values ``(model,
         controller_config, mode, gains, feedforward, trajectory_or_None)`` (native values, see
-        ``arash_control.controller``); its efforts go through the same safety path as a
+        ``arash_control.control.controller``); its efforts go through the same safety path as a
         ``servo_jf`` and the node publishes its ``servo_jf`` and ``setpoint_js``. The node then
         does not subscribe to ``servo_jf``."""
         if self._core is not None:

@@ -190,7 +190,7 @@ CONTROLLER_COLUMNS = (
 class ControllerLog(_BackgroundCsv):
     """The separate arrangement's controller side of the sample log (:data:`CONTROLLER_COLUMNS`):
     one row per sample the controller node computed from, keyed by the sample's stamp; the
-    driver's sample log maps stamps to STATE seqs and :mod:`arash_control.run_summary` joins
+    driver's sample log maps stamps to STATE seqs and :mod:`arash_control.tools.run_summary` joins
     the two."""
 
     columns = CONTROLLER_COLUMNS

@@ -1295,7 +1295,7 @@ def excitation_condition(
     weights: np.ndarray | None = None,
 ) -> float:
     """Condition number of the base regressor (with the loss columns) stacked over one period of
-    ``trajectory`` (an ``arash_control.trajectories`` object with ``sample_many`` and ``period``),
+    ``trajectory`` (an ``arash_control.control.trajectories`` object with ``sample_many`` and ``period``),
     rows weighted by ``weights`` (default: 1 / the rated efforts), columns normalised."""
     settings = settings if settings is not None else IdentificationSettings.load()
     model = model if model is not None else ConsoleModel.load(settings.prior)

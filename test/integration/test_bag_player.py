@@ -11,7 +11,9 @@ import signal
 import numpy as np
 import pytest
 
-from arash_control import bagio
+from arash_control.session.bag_metadata import TYPESTORE, make_qos, serialize_string
+from arash_control.session.bag_reader import header_stamp_ns, ordered_messages
+from arash_control.session.bag_writer import BagWriter
 from arash_control.session.bag_player import (
     PlayerError,
     parse_remaps,
@@ -40,17 +42,15 @@ def build_bag(path, ns: str, *, garbage: int = 0, uninstalled: int = 0) -> list[
     receive_order = []
     for k in range(0, N, 2):
         receive_order += [k + 1, k]
-    with bagio.BagWriter(path) as bag:
-        bag.add_topic(
-            f"{ns}/measured_js", "sensor_msgs/msg/JointState", [bagio.make_qos(depth=1000)]
-        )
-        bag.add_topic(f"{ns}/other", "sensor_msgs/msg/JointState", [bagio.make_qos(depth=1000)])
+    with BagWriter(path) as bag:
+        bag.add_topic(f"{ns}/measured_js", "sensor_msgs/msg/JointState", [make_qos(depth=1000)])
+        bag.add_topic(f"{ns}/other", "sensor_msgs/msg/JointState", [make_qos(depth=1000)])
         bag.add_topic(
             f"{ns}/operating_state",
             "std_msgs/msg/String",
-            [bagio.make_qos(transient_local=True, depth=1)],
+            [make_qos(transient_local=True, depth=1)],
         )
-        bag.write(f"{ns}/operating_state", base, bagio.serialize_string("ENABLED"))
+        bag.write(f"{ns}/operating_state", base, serialize_string("ENABLED"))
         stamps = []
         for slot, k in enumerate(receive_order):
             stamp = base + k * 1_000_000
@@ -71,11 +71,11 @@ def build_bag(path, ns: str, *, garbage: int = 0, uninstalled: int = 0) -> list[
             bag.write(f"{ns}/measured_js", base + N * 1_000_000 + i, good[: len(good) // 2])
         if uninstalled:
             # A Jazzy type that no wheel here installs (tf2_msgs was one until setup built it).
-            types = bagio.TYPESTORE.types
-            bag.add_topic(f"{ns}/metrics", UNINSTALLED_TYPE, [bagio.make_qos()])
+            types = TYPESTORE.types
+            bag.add_topic(f"{ns}/metrics", UNINSTALLED_TYPE, [make_qos()])
             zero = types["builtin_interfaces/msg/Time"](sec=0, nanosec=0)
             empty = bytes(
-                bagio.TYPESTORE.serialize_cdr(
+                TYPESTORE.serialize_cdr(
                     types[UNINSTALLED_TYPE](
                         measurement_source_name="",
                         metrics_source="",
@@ -241,13 +241,11 @@ def test_library_pieces():
         parse_remaps(["a:="])
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
-    latched = playback_qos([bagio.make_qos(transient_local=True, depth=1)])
+    latched = playback_qos([make_qos(transient_local=True, depth=1)])
     assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL and latched.depth == 1
-    best_effort = playback_qos([bagio.make_qos(reliable=False)])
+    best_effort = playback_qos([make_qos(reliable=False)])
     assert best_effort.reliability == ReliabilityPolicy.BEST_EFFORT
-    mixed = playback_qos(
-        [bagio.make_qos(reliable=False), bagio.make_qos(reliable=True, transient_local=True)]
-    )
+    mixed = playback_qos([make_qos(reliable=False), make_qos(reliable=True, transient_local=True)])
     assert (
         mixed.reliability == ReliabilityPolicy.RELIABLE
         and mixed.durability == DurabilityPolicy.VOLATILE
@@ -261,16 +259,11 @@ def test_library_pieces():
 def test_header_order_with_a_reorder_window(tmp_path):
     bag = tmp_path / "bag"
     stamps = build_bag(bag, "/w")
-    got = [
-        m.order_time
-        for m in bagio.ordered_messages(bag, order="header", topics=["/w/measured_js"])
-    ]
+    got = [m.order_time for m in ordered_messages(bag, order="header", topics=["/w/measured_js"])]
     assert got == sorted(stamps)
     got = [
-        bagio.header_stamp_ns(m.msgtype, m.data)
-        for m in bagio.ordered_messages(bag, order="receive", topics=["/w/measured_js"])
+        header_stamp_ns(m.msgtype, m.data)
+        for m in ordered_messages(bag, order="receive", topics=["/w/measured_js"])
     ]
     assert got == stamps
-    assert np.all(
-        np.diff([m.timestamp for m in bagio.ordered_messages(bag, order="receive")]) >= 0
-    )
+    assert np.all(np.diff([m.timestamp for m in ordered_messages(bag, order="receive")]) >= 0)

@@ -15,7 +15,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from arash_control import bagio
+from arash_control.session.bag_metadata import BagError, SIDECAR_NAME
+from arash_control.session.bag_reader import bag_info, deserialize, header_stamp_ns, iter_raw
+from arash_control.session.bag_recovery import recover_bag
+from rosbags.interfaces import QosDurability, QosReliability
 from arash_control.session.tools.bag_benchmark import load_topics
 
 from fixtures.mcap_doctor import doctor
@@ -51,8 +54,8 @@ def start_recorder(
 
 def numbers_per_topic(bag: Path, topics) -> dict[str, list[int]]:
     out: dict[str, list[int]] = {t: [] for t in topics}
-    for msg in bagio.iter_raw(bag, topics):
-        out[msg.topic].append(int(bagio.deserialize(msg).position[0]))
+    for msg in iter_raw(bag, topics):
+        out[msg.topic].append(int(deserialize(msg).position[0]))
     return out
 
 
@@ -112,7 +115,7 @@ def test_three_1khz_topics_every_message_in_the_bag(tmp_path):
         assert sorted(numbers[topic]) == list(range(count)), (
             f"{topic}: {len(numbers[topic])} of {count}"
         )
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     assert info.version == 9 and info.storage == "mcap" and info.ros_distro == "jazzy"
     assert info.message_count == 3 * count
     # What mcap doctor says of it: nothing (log times in order, each definition once).
@@ -128,8 +131,8 @@ def test_three_1khz_topics_every_message_in_the_bag(tmp_path):
     assert yaml.safe_load(info.custom_data["messages_written"]) == {t: count for t in topics}
     assert yaml.safe_load(info.custom_data["publisher_sequence_gaps"]) in ({}, None)
     qos = info.topics[topics[0]].qos_profiles
-    assert len(qos) == 1 and qos[0].reliability == bagio.QosReliability.RELIABLE
-    assert not (bag / bagio.SIDECAR_NAME).exists()
+    assert len(qos) == 1 and qos[0].reliability == QosReliability.RELIABLE
+    assert not (bag / SIDECAR_NAME).exists()
     assert "received 3000, written 3000" in log(recorder)
 
 
@@ -206,17 +209,14 @@ def test_qos_follows_the_publishers_and_is_rechecked(tmp_path, ros_node):
     finally:
         assert recorder.stop() == 0, log(recorder)
     texts: dict[str, list[str]] = {}
-    for msg in bagio.iter_raw(bag):
-        texts.setdefault(msg.topic, []).append(bagio.deserialize(msg).data)
+    for msg in iter_raw(bag):
+        texts.setdefault(msg.topic, []).append(deserialize(msg).data)
     assert texts[f"{ns}/latched"] == ["published before the recorder started"]
     assert "reliable 1" in texts[f"{ns}/mixed"] and "best effort" in texts[f"{ns}/mixed"]
     assert "reliable 2" in texts[f"{ns}/mixed"] and "late" in texts[f"{ns}/late"]
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     assert info.storage == "sqlite3"
-    assert (
-        info.topics[f"{ns}/latched"].qos_profiles[0].durability
-        == bagio.QosDurability.TRANSIENT_LOCAL
-    )
+    assert info.topics[f"{ns}/latched"].qos_profiles[0].durability == QosDurability.TRANSIENT_LOCAL
 
 
 @pytest.mark.slow
@@ -259,7 +259,7 @@ def test_controller_configuration_in_custom_data_and_on_its_topic(tmp_path, ros_
         executor.remove_node(controller)
         controller.destroy_node()
     assert rclpy.ok()
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     first = yaml.safe_load(info.custom_data["controller_config"])
     assert first["mode"] == "gravity" and first["gains.kp"] == [500.0, 750.0, 325.0]
     assert (
@@ -268,8 +268,7 @@ def test_controller_configuration_in_custom_data_and_on_its_topic(tmp_path, ros_
         and first["model_params"] == "cad"
     )
     configs = [
-        yaml.safe_load(bagio.deserialize(m).data)
-        for m in bagio.iter_raw(bag, [f"{ns}/controller_config"])
+        yaml.safe_load(deserialize(m).data) for m in iter_raw(bag, [f"{ns}/controller_config"])
     ]
     assert [c["mode"] for c in configs] == ["gravity", "track"]
     assert configs[1]["gains.kp"] == [500.0, 750.0, 325.0]
@@ -287,7 +286,7 @@ def test_sigterm_closes_the_bag(tmp_path):
     recorder.signal(signal.SIGTERM)
     assert wait_for(lambda: not recorder.alive(), 30)
     assert recorder.stop() == 0, log(recorder)
-    assert (bag / "metadata.yaml").is_file() and not (bag / bagio.SIDECAR_NAME).exists()
+    assert (bag / "metadata.yaml").is_file() and not (bag / SIDECAR_NAME).exists()
     assert sorted(numbers_per_topic(bag, topics)[topics[0]]) == list(range(500))
 
 
@@ -310,21 +309,21 @@ def test_sigkill_loses_at_most_the_last_second_and_recovers(tmp_path, storage):
         assert wait_for(lambda: not recorder.alive(), 10)
     recorder.stop()
     assert not (bag / "metadata.yaml").exists()
-    assert (bag / bagio.SIDECAR_NAME).exists()
-    with pytest.raises(bagio.BagError, match="recover_bag"):
-        bagio.bag_info(bag)
+    assert (bag / SIDECAR_NAME).exists()
+    with pytest.raises(BagError, match="recover_bag"):
+        bag_info(bag)
     done = ManagedProcess(
         [str(Path(__file__).resolve().parents[2] / "ros_ws" / "recover_bag.sh"), str(bag)],
         tmp_path / "recover.log",
     )
     assert wait_for(lambda: not done.alive(), 120)
     assert done.stop() == 0, log(done)
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     assert info.storage == storage and info.custom_data["namespace"] == ns
     assert "recovered by recover_bag" in info.custom_data["stop_reason"]
     newest = {}
-    for msg in bagio.iter_raw(bag, topics):
-        stamp = bagio.header_stamp_ns(msg.msgtype, msg.data)
+    for msg in iter_raw(bag, topics):
+        stamp = header_stamp_ns(msg.msgtype, msg.data)
         newest[msg.topic] = max(newest.get(msg.topic, 0), stamp)
     numbers = numbers_per_topic(bag, topics)
     for topic in topics:
@@ -390,7 +389,7 @@ def test_injected_disk_full_stops_the_recorder_and_keeps_what_was_written(tmp_pa
     out = log(recorder)
     assert "record: error: writing the bag" in out and "(ENOSPC)" in out and "injected" in out
     assert "the 700 messages written before are kept" in out
-    info = bagio.bag_info(bag)  # finished cleanly: the disk was not really full
+    info = bag_info(bag)  # finished cleanly: the disk was not really full
     assert info.message_count == 700
     assert "ENOSPC" in info.custom_data["stop_reason"]
     assert sorted(numbers_per_topic(bag, topics)[topics[0]]) == list(range(700))
@@ -421,7 +420,7 @@ def test_real_write_error_file_size_limit_then_recover(tmp_path):
     assert "(EFBIG): File too large" in out and "recording stopped" in out, out
     if not (bag / "metadata.yaml").exists():
         assert "recover_bag.sh" in out
-        report = bagio.recover_bag(bag)
+        report = recover_bag(bag)
         assert report.messages > 0
     numbers = numbers_per_topic(bag, topics)
     total = sum(len(v) for v in numbers.values())

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import yaml
 
-from arash_control import bagio
+from arash_control.session.bag_metadata import CONTROLLER_CONFIG_TOPIC, TYPESTORE
+from arash_control.session.bag_reader import bag_info, deserialize, iter_raw
 from arash_dynamics import ConsoleModel
 
 from support import DATA, ManagedProcess, wait_for
@@ -35,7 +36,7 @@ def plain(value):
     if isinstance(value, (list, tuple)):
         return [plain(v) for v in value]
     if hasattr(value, "__msgtype__"):  # rosbags: the fields of its type (not its constants)
-        names = [name for name, _ in bagio.TYPESTORE.fielddefs[value.__msgtype__][1]]
+        names = [name for name, _ in TYPESTORE.fielddefs[value.__msgtype__][1]]
     else:  # mcap_ros2's dynamic classes
         names = list(type(value).__slots__)
     return {name: plain(getattr(value, name)) for name in names}
@@ -74,8 +75,8 @@ def test_rosbags_and_an_independent_mcap_reader_agree(tmp_path, which):
         bag = tmp_path / "written"
         # 2 s (6 000 samples and every latched topic): the pure-Python decoder is slow.
         build_known_bag(bag, samples=2_000)
-    info = bagio.bag_info(bag)
-    ours = [(m.topic, m.timestamp, plain(bagio.deserialize(m))) for m in bagio.iter_raw(bag)]
+    info = bag_info(bag)
+    ours = [(m.topic, m.timestamp, plain(deserialize(m))) for m in iter_raw(bag)]
     header, summary, theirs = _read_with_mcap(bag)
     assert header.profile == "ros2"
     assert len(ours) == len(theirs) == info.message_count > 0
@@ -88,7 +89,7 @@ def test_rosbags_and_an_independent_mcap_reader_agree(tmp_path, which):
         counts[topic] = counts.get(topic, 0) + 1
         msgtype = info.topics[topic].msgtype
         assert schema.name == msgtype and schema.encoding == "ros2msg"
-        assert schema.data.decode() == bagio.TYPESTORE.generate_msgdef(msgtype, ros_version=2)[0]
+        assert schema.data.decode() == TYPESTORE.generate_msgdef(msgtype, ros_version=2)[0]
         assert channel.message_encoding == "cdr"
         offered = yaml.safe_load(channel.metadata["offered_qos_profiles"])
         assert isinstance(offered, list) and {
@@ -111,16 +112,16 @@ def test_rosbags_and_an_independent_mcap_reader_agree(tmp_path, which):
     for entry in meta["topics_with_message_count"]:
         topic = entry["topic_metadata"]
         assert isinstance(topic["offered_qos_profiles"], str if version == 8 else list)
-        assert topic["type_description_hash"] == bagio.TYPESTORE.hash_rihs01(topic["type"])
+        assert topic["type_description_hash"] == TYPESTORE.hash_rihs01(topic["type"])
     assert isinstance(meta["custom_data"], dict)
     if which == "written_here":
         for _, _, _, schema, channel in theirs:
-            assert channel.metadata["topic_type_hash"] == bagio.TYPESTORE.hash_rihs01(schema.name)
+            assert channel.metadata["topic_type_hash"] == TYPESTORE.hash_rihs01(schema.name)
 
 
 def test_fixture_is_a_console_session():
     bag = _fixture_or_skip()
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     for name in (
         "measured_js",
         "setpoint_js",
@@ -140,15 +141,15 @@ def test_fixture_is_a_console_session():
     # the committed fixture predates crtk_msgs: its operating_state is a std_msgs/String
     states = [
         getattr(msg, "state", None) or msg.data
-        for msg in (bagio.deserialize(m) for m in bagio.iter_raw(bag, [f"{NS}/operating_state"]))
+        for msg in (deserialize(m) for m in iter_raw(bag, [f"{NS}/operating_state"]))
     ]
     assert "ENABLED" in states
 
 
 def _bag_joint_states(bag: Path, topic: str) -> dict[int, dict[str, np.ndarray]]:
     out = {}
-    for raw in bagio.iter_raw(bag, [topic]):
-        msg = bagio.deserialize(raw)
+    for raw in iter_raw(bag, [topic]):
+        msg = deserialize(raw)
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         out[stamp] = {
             "position": np.asarray(msg.position),
@@ -263,10 +264,10 @@ def test_controller_rebuilt_from_the_bag_reproduces_servo_jf_in_lock_step(tmp_pa
 
     bag = _fixture_or_skip()
     node, executor = ros_node
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     configs = [
-        yaml.safe_load(bagio.deserialize(m).data)
-        for m in bagio.iter_raw(bag, [f"{NS}/{bagio.CONTROLLER_CONFIG_TOPIC}"])
+        yaml.safe_load(deserialize(m).data)
+        for m in iter_raw(bag, [f"{NS}/{CONTROLLER_CONFIG_TOPIC}"])
     ]
     recorded_config = yaml.safe_load(info.custom_data["controller_config"])
     assert configs and configs[0] == recorded_config

@@ -1,6 +1,6 @@
 """Bags that survive damage: chunk CRCs, recovery that resynchronises, counts of what is on disk.
 
-Every bag here is written by the real writer (:class:`bagio.BagWriter` / ``ThreadedBagWriter``),
+Every bag here is written by the real writer (:class:`BagWriter` / ``ThreadedBagWriter``),
 in a subprocess where the test needs a real SIGKILL or a real failing ``write(2)``
 (``RLIMIT_FSIZE``: EFBIG, as a full disk gives ENOSPC; no root needed). Flips are real single-bit
 flips of the storage file, at positions from a seeded generator, and every flip is checked.
@@ -21,7 +21,14 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from arash_control import bagio
+from arash_control.session.bag_metadata import BagError, SIDECAR_NAME
+from arash_control.session.bag_reader import bag_info, deserialize, iter_raw
+from arash_control.session.bag_recovery import (
+    BagCorruptError,
+    check_bag,
+    main_recover,
+    recover_bag,
+)
 from arash_control.session.session_report import main as report_main
 from arash_control.session.session_report import write_report
 
@@ -38,7 +45,11 @@ T0_NS = 1_800_000_000_000_000_000
 #   written before it on disk, which these tests count (the window: test_bag_validation.py).
 WRITER = r"""
 import json, os, resource, signal, sys
-from arash_control import bagio
+from arash_control.session.bag_metadata import BagError, BagWriteError, SIDECAR_NAME, serialize_string
+from arash_control.session.bag_reader import bag_info, deserialize, iter_raw
+from arash_control.session.bag_recovery import BagCorruptError, check_bag, main_recover, recover_bag
+from arash_control.session.bag_writer import BagWriter
+from arash_control.session.threaded_writer import ThreadedBagWriter
 bag, storage, mode, limit = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 size = int(sys.argv[5]) if len(sys.argv) > 5 else 0
 count, per_chunk, t0 = int(sys.argv[6]) if len(sys.argv) > 6 else 600, 100, 1_800_000_000_000_000_000
@@ -46,10 +57,10 @@ if limit:
     resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
 def message(i):
-    return ("/t/b" if i % 3 == 0 else "/t/a"), t0 + i * 1_000_000, bagio.serialize_string(f"{i:06d} " + "x" * size)
+    return ("/t/b" if i % 3 == 0 else "/t/a"), t0 + i * 1_000_000, serialize_string(f"{i:06d} " + "x" * size)
 
 if mode == "threaded":
-    writer = bagio.ThreadedBagWriter(bagio.BagWriter(bag, storage=storage, flush_period=3600.0, reorder_window=0.0)).start()
+    writer = ThreadedBagWriter(BagWriter(bag, storage=storage, flush_period=3600.0, reorder_window=0.0)).start()
     writer.add_topic("/t/a", "std_msgs/msg/String")
     writer.add_topic("/t/b", "std_msgs/msg/String")
     for i in range(count):
@@ -58,7 +69,7 @@ if mode == "threaded":
     print(json.dumps({"error": str(error) if error else None, "written": error.written if error else None,
                       "stats": writer.stats.written}))
     sys.exit(0)
-writer = bagio.BagWriter(bag, storage=storage, flush_period=3600.0, reorder_window=0.0, custom_data={"trainee": "T-1"}).open()
+writer = BagWriter(bag, storage=storage, flush_period=3600.0, reorder_window=0.0, custom_data={"trainee": "T-1"}).open()
 writer.add_topic("/t/a", "std_msgs/msg/String")
 writer.add_topic("/t/b", "std_msgs/msg/String")
 error = None
@@ -74,7 +85,7 @@ if mode == "kill":
 close_error = None
 try:
     writer.close()
-except bagio.BagWriteError as exc:
+except BagWriteError as exc:
     close_error = exc
 print(json.dumps({"error": str(error) if error else None, "close_error": str(close_error) if close_error else None,
                   "counts": writer.counts}))
@@ -127,7 +138,7 @@ def chunk_ranges(mcap_file: Path) -> list[tuple[int, int]]:
 
 def numbers(bag: Path) -> list[int]:
     """The message numbers (0..N-1) in a bag, read with rosbags' Reader (what report/play use)."""
-    return sorted(int(bagio.deserialize(m).data.split()[0]) for m in bagio.iter_raw(bag))
+    return sorted(int(deserialize(m).data.split()[0]) for m in iter_raw(bag))
 
 
 def flip(src: Path, dst_folder: Path, bit: int, *, extra: tuple[Path, ...] = ()) -> Path:
@@ -194,9 +205,9 @@ def test_bags_carry_crcs_and_stay_readable(bags):
         assert int.from_bytes(raw[start + 33 : start + 37], "little") != 0
     assert int.from_bytes(raw[-12:-8], "little") != 0
     assert numbers(root / "complete") == list(range(N_MESSAGES))  # rosbags' Reader
-    check = bagio.check_bag(root / "complete")
+    check = check_bag(root / "complete")
     assert check.ok and check.crc_checked and check.chunks == 6 and check.messages == N_MESSAGES
-    info = bagio.bag_info(root / "complete")
+    info = bag_info(root / "complete")
     assert info.message_count == N_MESSAGES and info.version == 9 and info.ros_distro == "jazzy"
 
 
@@ -211,7 +222,7 @@ def test_every_single_bit_flip_of_a_complete_bag_is_found_and_placed(bags):
         offset = bit // 8
         folder = root / f"complete_flip{k}"
         flip(complete, folder, bit, extra=(root / "complete" / "metadata.yaml",))
-        check = bagio.check_bag(folder)
+        check = check_bag(folder)
         assert not check.ok, f"flip of bit {bit} (byte {offset}) not detected"
         where = [d for d in check.damage if d.start <= offset < d.end]
         assert where, (
@@ -233,15 +244,15 @@ def test_report_refuses_a_damaged_bag_naming_the_chunk_and_recovery_rebuilds_it(
     middle = (ranges[2][0] + ranges[2][1]) // 2
     flip(complete, folder, 8 * middle + 3, extra=(root / "complete" / "metadata.yaml",))
     # The flip changes a message's text but not its length: it still decodes (what went unseen).
-    with pytest.raises(bagio.BagError, match=r"chunk 3 at bytes") as caught:
+    with pytest.raises(BagError, match=r"chunk 3 at bytes") as caught:
         write_report(folder, root / "report_bad")
-    assert isinstance(caught.value, bagio.BagCorruptError)
+    assert isinstance(caught.value, BagCorruptError)
     assert "100 message(s) lost" in str(caught.value) and "recover_bag.sh" in str(caught.value)
     assert not (root / "report_bad").exists()
     assert report_main([str(folder), "--out", str(root / "report_bad")]) == 3
     assert "chunk 3 at bytes" in capsys.readouterr().err
     # A complete bag that checks damaged can be rebuilt from its intact chunks.
-    assert bagio.main_recover([str(folder)]) == 3
+    assert main_recover([str(folder)]) == 3
     out = capsys.readouterr().out
     assert (
         "CORRUPT: chunk 3 at bytes" in out
@@ -269,7 +280,7 @@ def test_recovery_resynchronises_after_each_random_flip_of_a_killed_bag(bags):
         offset = bit // 8
         folder = root / f"killed_flip{k}"
         flip(killed, folder, bit)
-        report = bagio.recover_bag(folder)
+        report = recover_bag(folder)
         got = set(numbers(folder))
         assert len(got) >= N_MESSAGES - PER_CHUNK, (
             f"flip {k} (byte {offset}): more than one chunk lost"
@@ -305,7 +316,7 @@ def test_a_flipped_opcode_in_chunk_2_is_corruption_not_truncation(bags, capsys, 
     root, killed, _, ranges = bags
     folder = root / f"killed_opcode{bit}"
     flip(killed, folder, 8 * ranges[1][0] + bit)
-    assert bagio.main_recover([str(folder)]) == 3
+    assert main_recover([str(folder)]) == 3
     out = capsys.readouterr().out
     # Named chunk 2 (its body checks); its message index records say how many it held.
     assert (
@@ -322,7 +333,7 @@ def test_a_torn_last_chunk_is_truncation_and_exits_0(bags, capsys):
     folder.mkdir()
     # What a kill in the middle of writing chunk 6 leaves: the file ends inside that chunk.
     (folder / "killed.mcap").write_bytes(killed.read_bytes()[: (ranges[5][0] + ranges[5][1]) // 2])
-    assert bagio.main_recover([str(folder)]) == 0
+    assert main_recover([str(folder)]) == 0
     out = capsys.readouterr().out
     assert (
         "CORRUPT" not in out
@@ -350,8 +361,8 @@ def test_bursts_of_garbage_never_cost_an_untouched_chunk(bags):
         folder.mkdir()
         (folder / killed.name).write_bytes(bytes(damaged[:cut]))
         try:
-            report = bagio.recover_bag(folder)
-        except bagio.BagError as exc:
+            report = recover_bag(folder)
+        except BagError as exc:
             assert "no complete message" in str(exc), exc
             continue
         got = set(numbers(folder))
@@ -380,7 +391,7 @@ def test_disk_full_counts_only_what_reached_the_file_mcap(tmp_path):
         and "recover_bag.sh" in result["error"]
     )
     assert not (bag / "metadata.yaml").exists()
-    report = bagio.recover_bag(bag)
+    report = recover_bag(bag)
     assert report.messages == result["written"] == sum(result["stats"].values())
     assert f"the {report.messages} messages written before are kept" in result["error"]
     assert report.truncated and not report.corrupt
@@ -390,9 +401,9 @@ def test_disk_full_counts_only_what_reached_the_file_mcap(tmp_path):
             make_reader(stream).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
         )[1]
     assert numbers(bag) == list(range((second.message_end_time - T0_NS) // 1_000_000 + 1))
-    sidecar = bag / bagio.SIDECAR_NAME
+    sidecar = bag / SIDECAR_NAME
     assert not sidecar.exists()  # recovery removed it; the recovered bag says what was kept
-    assert bagio.bag_info(bag).message_count == report.messages
+    assert bag_info(bag).message_count == report.messages
 
 
 @pytest.mark.slow
@@ -409,10 +420,10 @@ def test_disk_full_sqlite_metadata_and_counts_match_the_rows(tmp_path):
         rows = conn.execute("SELECT COUNT(*) FROM messages").fetchone()[0]
     assert rows == sum(result["counts"].values()) and rows % PER_CHUNK == 0 and rows > 0
     if (bag / "metadata.yaml").exists():
-        assert bagio.bag_info(bag).message_count == rows
-        assert {t: s.count for t, s in bagio.bag_info(bag).topics.items()} == result["counts"]
+        assert bag_info(bag).message_count == rows
+        assert {t: s.count for t, s in bag_info(bag).topics.items()} == result["counts"]
     else:
-        assert bagio.recover_bag(bag).messages == rows
+        assert recover_bag(bag).messages == rows
 
 
 @pytest.mark.slow
@@ -430,7 +441,7 @@ def test_recovery_on_a_full_disk_leaves_nothing_behind(bags, tmp_path):
             "-P",
             "-c",
             "import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]),) * 2); "
-            "from arash_control import bagio; sys.exit(bagio.main_recover(sys.argv[2:]))",
+            "from arash_control.session.bag_recovery import main_recover; sys.exit(main_recover(sys.argv[2:]))",
             str(limit),
             str(folder),
         ],

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 from support import DATA
 
-from arash_control.controller_config import ControllerSettings, Sample, TrajectoryRefused
+from arash_control.control.controller_config import ControllerSettings, Sample, TrajectoryRefused
 from arash_control.reference.engines import ENGINES, make_controller
-from arash_control.simulate import ClosedLoop, run_case
+from arash_control.tools.simulate import ClosedLoop, run_case
 from arash_driver.reference.plant import ConsolePlant
 from arash_driver.plant import PlantOptions
 from arash_dynamics import ConsoleModel
@@ -319,7 +319,7 @@ def test_a_console_that_is_not_its_model_keeps_the_micrometres_at_reversals(seed
     controller) every reversal of d costs 45-57 um; with it the tip stays within the issue's
     25 um max and 5 um RMS, and what it learned is the console's Coulomb error (within 5 % of the
     model's Fc on psi, 2 % on d)."""
-    from arash_control.robustness import console, tracking_figures
+    from arash_control.tools.robustness import console, tracking_figures
 
     truth, drawn = console(seed)
     limit = 25.0
@@ -362,9 +362,9 @@ def test_a_learned_coulomb_correction_moves_out_of_the_integral_without_a_bump(e
     """At the sample where the adaptation takes the integral's share into the feed-forward (0.03 N
     on d for console seed 8) the effort does not step: the tick-to-tick change there is that of
     the samples around it, not the 0.03-0.07 N that moving it without the integral would give."""
-    from arash_control.robustness import console
+    from arash_control.tools.robustness import console
     from arash_driver.plant import native_plant
-    from arash_control.simulate import PlantWithModel
+    from arash_control.tools.simulate import PlantWithModel
 
     truth, _ = console(8)
     core = make_controller(

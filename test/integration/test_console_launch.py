@@ -24,8 +24,8 @@ import yaml
 from fixtures.mcap_doctor import doctor
 from support import REPO
 
-from arash_control import bagio
-from arash_control.run_summary import summarise
+from arash_control.session.bag_reader import bag_info, iter_raw
+from arash_control.tools.run_summary import summarise
 
 LAUNCHER = REPO / "ros_ws" / "launch_console.py"
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -214,7 +214,7 @@ def test_lockstep_session_bag_holds_every_state_of_the_core(tmp_path):
     )
     stats = json.loads((run_dir / "stats.json").read_text())
     states = stats["driver"]["states"]
-    info = bagio.bag_info(run_dir / "session_bag")
+    info = bag_info(run_dir / "session_bag")
     assert states > 2000
     assert (
         info.topics["/arash_rec/measured_js"].count == states == stats["recorder"]["core_samples"]
@@ -231,8 +231,7 @@ def test_lockstep_session_bag_holds_every_state_of_the_core(tmp_path):
     assert "/arash_rec/operating_state" in info.topics  # the other topics: through DDS
     assert "core_stream" in info.custom_data
     stamps = [
-        m.timestamp
-        for m in bagio.iter_raw(run_dir / "session_bag", topics=["/arash_rec/measured_js"])
+        m.timestamp for m in iter_raw(run_dir / "session_bag", topics=["/arash_rec/measured_js"])
     ]
     # Logged at the sample's stamp, unless it reached the writer later than its reorder window
     # (then at the newest time written, counted in log_time_raised).

@@ -36,7 +36,7 @@ from arash_control.training.hands import (
     minimum_jerk,
 )
 from arash_control.training.scenario import load_scenario, scenario_names
-from arash_control.trajectories import load_trajectory
+from arash_control.control.trajectories import load_trajectory
 from arash_driver import protocol as P
 from arash_driver.emulator_faults import hand_sidecar, write_hand_table
 from arash_driver.reference.plant import ConsolePlant

@@ -1,4 +1,4 @@
-"""Identification from session bags (arash_control.identify, ros_ws/identify.sh), the fixture
+"""Identification from session bags (arash_control.identification.identify, ros_ws/identify.sh), the fixture
 excitation bag, and the emulator's perturbed truths (loss scales, truth files with losses)."""
 
 from __future__ import annotations
@@ -11,15 +11,23 @@ import numpy as np
 import pytest
 import yaml
 
-from arash_control import bagio
-from arash_control.excitation_bag import joint_state_cdr, run_session, truth_set, write_session_bag
-from arash_control.identify import (
+from arash_control.session.bag_metadata import make_qos, serialize_string
+from arash_control.session.bag_reader import bag_info, deserialize, iter_raw
+from arash_control.session.bag_recovery import check_bag
+from arash_control.session.bag_writer import BagWriter
+from arash_control.identification.excitation_bag import (
+    joint_state_cdr,
+    run_session,
+    truth_set,
+    write_session_bag,
+)
+from arash_control.identification.identify import (
     enabled_window,
     main as identify_main,
     read_session,
     session_samples,
 )
-from arash_control.trajectories import load_trajectory
+from arash_control.control.trajectories import load_trajectory
 from arash_driver import emulator
 from arash_driver.reference.plant import ConsolePlant
 from arash_driver.plant import PlantOptions, native_plant
@@ -70,15 +78,15 @@ def test_fixture_bag_is_small_and_reproducible(tmp_path):
     ros_ws/make_excitation_bag.sh when the controller or the plant changes on purpose)."""
     size = sum(f.stat().st_size for f in FIXTURE.rglob("*") if f.is_file())
     assert size < 3_200_000
-    info = bagio.bag_info(FIXTURE)
+    info = bag_info(FIXTURE)
     assert info.topics[f"{NS}/measured_js"].count == 16750
-    check = bagio.check_bag(FIXTURE)  # written with chunk CRCs, as every bag now is
+    check = check_bag(FIXTURE)  # written with chunk CRCs, as every bag now is
     assert check.crc_checked and not check.damage
     truth = truth_set(1)
     fresh = tmp_path / "fresh"
     write_session_bag(run_session(truth), fresh, note="test")
-    old = [m.data for m in bagio.iter_raw(FIXTURE, [f"{NS}/measured_js"])]
-    new = [m.data for m in bagio.iter_raw(fresh, [f"{NS}/measured_js"])]
+    old = [m.data for m in iter_raw(FIXTURE, [f"{NS}/measured_js"])]
+    new = [m.data for m in iter_raw(fresh, [f"{NS}/measured_js"])]
     assert len(old) == len(new) and old == new
     on_disk = ConsoleModel.load(str(TRUTH))
     assert np.array_equal(on_disk.params.masses(), truth.masses())
@@ -155,14 +163,14 @@ def _copy_measured(
 ) -> Path:
     """A bag holding the fixture's measured_js, filtered (``keep(k)``) or rewritten."""
     path = tmp_path / name
-    with bagio.BagWriter(path) as bag:
-        bag.add_topic(topic, msgtype, [bagio.make_qos()])
-        for k, raw in enumerate(bagio.iter_raw(FIXTURE, [f"{NS}/measured_js"])):
+    with BagWriter(path) as bag:
+        bag.add_topic(topic, msgtype, [make_qos()])
+        for k, raw in enumerate(iter_raw(FIXTURE, [f"{NS}/measured_js"])):
             if keep is not None and not keep(k):
                 continue
             data = raw.data
             if transform is not None:
-                data = transform(k, bagio.deserialize(raw), raw.timestamp)
+                data = transform(k, deserialize(raw), raw.timestamp)
             bag.write(topic, raw.timestamp, data)
     return path
 
@@ -171,17 +179,17 @@ def _copy_measured(
 def test_bad_bags_raise_clear_errors(tmp_path, settings):
     # wrong topics
     wrong = tmp_path / "wrong"
-    with bagio.BagWriter(wrong) as bag:
-        bag.add_topic(f"{NS}/operating_state", "std_msgs/msg/String", [bagio.make_qos()])
-        bag.write(f"{NS}/operating_state", 1, bagio.serialize_string("ENABLED"))
+    with BagWriter(wrong) as bag:
+        bag.add_topic(f"{NS}/operating_state", "std_msgs/msg/String", [make_qos()])
+        bag.write(f"{NS}/operating_state", 1, serialize_string("ENABLED"))
     with pytest.raises(
         IdentificationError, match=r"no measured_js topic .*the bag has: /arash/operating_state"
     ):
         read_session(wrong)
     typed = tmp_path / "typed"
-    with bagio.BagWriter(typed) as bag:
-        bag.add_topic(f"{NS}/measured_js", "std_msgs/msg/String", [bagio.make_qos()])
-        bag.write(f"{NS}/measured_js", 1, bagio.serialize_string("x"))
+    with BagWriter(typed) as bag:
+        bag.add_topic(f"{NS}/measured_js", "std_msgs/msg/String", [make_qos()])
+        bag.write(f"{NS}/measured_js", 1, serialize_string("x"))
     with pytest.raises(
         IdentificationError, match="is a std_msgs/msg/String, not a sensor_msgs/msg/JointState"
     ):
@@ -215,8 +223,8 @@ def test_bad_bags_raise_clear_errors(tmp_path, settings):
     ):
         session_samples(short_gappy, settings, split_at_gaps=True)
     # no excitation: the console holding its first pose, efforts as recorded
-    first = next(bagio.iter_raw(FIXTURE, [f"{NS}/measured_js"]))
-    q0 = np.array(bagio.deserialize(first).position)
+    first = next(iter_raw(FIXTURE, [f"{NS}/measured_js"]))
+    q0 = np.array(deserialize(first).position)
 
     def still(k, msg, stamp):
         ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -333,8 +341,8 @@ def test_emulator_scale_options():
 @pytest.mark.slow
 def test_controller_takes_the_files_losses(identified_file):
     """The controller's feed-forward uses the identified file's joint losses."""
-    from arash_control.controller import NativeController, native_config
-    from arash_control.controller_config import ControllerSettings
+    from arash_control.control.controller import NativeController, native_config
+    from arash_control.control.controller_config import ControllerSettings
 
     model = ConsoleModel.load(params=str(identified_file))
     config = native_config(ControllerSettings.load(), ConsoleConfig.load(), model)
@@ -364,7 +372,7 @@ def test_report_plots(tmp_path, capsys):
 
 
 def test_excitation_condition_cli(capsys):
-    from arash_control.excitation_condition import main as condition_main
+    from arash_control.identification.excitation_condition import main as condition_main
 
     assert condition_main(["excitation", "tracking", "validation"]) == 1  # validation is refused
     out = capsys.readouterr().out.splitlines()
@@ -394,7 +402,7 @@ def test_demo_model_params_needs_a_file(tmp_path):
 @pytest.mark.slow
 def test_identification_benchmark_smoke(tmp_path, capsys):
     """The whole chain in process, short closed loops (the README's figures use 600 s)."""
-    from arash_control.identification_benchmark import main as benchmark_main
+    from arash_control.identification.benchmark import main as benchmark_main
 
     assert benchmark_main(["--seed", "2", "--seconds", "3", "--out", str(tmp_path)]) == 0
     figures = yaml.safe_load((tmp_path / "benchmark.json").read_text())
@@ -421,7 +429,7 @@ def test_identification_benchmark_smoke(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_excitation_design():
-    from arash_control.excitation_design import DesignSettings, ExcitationDesigner
+    from arash_control.identification.excitation_design import DesignSettings, ExcitationDesigner
     from arash_dynamics.identification import excitation_condition
 
     designer = ExcitationDesigner()

@@ -17,12 +17,13 @@ import sys
 import numpy as np
 import pytest
 
-from arash_control import bagio
+from arash_control.session.bag_metadata import TYPESTORE, make_qos, serialize_string, to_yaml
+from arash_control.session.bag_writer import BagWriter
 from arash_control.session.session_report import ReportSettings, summary_text, write_report
 
 from support import REPO
 
-TS = bagio.TYPESTORE
+TS = TYPESTORE
 NS = "/arash"
 FS = 1000.0
 N = 10_000
@@ -94,11 +95,11 @@ def build_known_bag(
     t = np.arange(samples) / FS
     d, dd = tremor_d(t), tremor_dd(t)
     custom = {"trainee": "known-answers", "namespace": NS}
-    with bagio.BagWriter(path, storage=storage, custom_data=custom) as bag:
+    with BagWriter(path, storage=storage, custom_data=custom) as bag:
 
         def add(name, msgtype, latched=False):
             if keep is None or name in keep:
-                bag.add_topic(f"{NS}/{name}", msgtype, [bagio.make_qos(transient_local=latched)])
+                bag.add_topic(f"{NS}/{name}", msgtype, [make_qos(transient_local=latched)])
 
         add("measured_js", "sensor_msgs/msg/JointState")
         add("setpoint_js", "sensor_msgs/msg/JointState")
@@ -111,26 +112,24 @@ def build_known_bag(
             if bag.has_topic(f"{NS}/{name}"):
                 bag.write(f"{NS}/{name}", ns, data)
 
-        write("operating_state", T0_NS, bagio.serialize_string("DISABLED"))
+        write("operating_state", T0_NS, serialize_string("DISABLED"))
         write(
             "controller_config",
             T0_NS,
-            bagio.serialize_string(bagio.to_yaml({"mode": "gravity", "control_law": "idc"})),
+            serialize_string(to_yaml({"mode": "gravity", "control_law": "idc"})),
         )
         last_buttons = None
         for k in range(samples):
             ns = T0_NS + k * 1_000_000
             tk = t[k]
             if k == 500:
-                write("operating_state", ns, bagio.serialize_string("ENABLED"))
+                write("operating_state", ns, serialize_string("ENABLED"))
             if k == 1000:
                 write(
                     "controller_config",
                     ns,
-                    bagio.serialize_string(
-                        bagio.to_yaml(
-                            {"mode": "track", "control_law": "idc", "trajectory": "tracking"}
-                        )
+                    serialize_string(
+                        to_yaml({"mode": "track", "control_law": "idc", "trajectory": "tracking"})
                     ),
                 )
             q = (PHI0, PSI0, d[k])

@@ -23,7 +23,9 @@ import numpy as np
 import pytest
 import yaml
 
-from arash_control import bagio
+from arash_control.session.bag_metadata import TYPESTORE, make_qos, serialize_string, to_yaml
+from arash_control.session.bag_reader import bag_info
+from arash_control.session.bag_writer import BagWriter
 from arash_control.session.bag_metadata import (
     TRAINING_KEY,
     TrainingMetadataError,
@@ -44,7 +46,7 @@ from arash_dynamics.config import ConfigError
 from support import REPO
 from test_session_report import joint_state_cdr
 
-TS = bagio.TYPESTORE
+TS = TYPESTORE
 FS = 1000.0
 N = 10_000
 T0_NS = 1_800_000_000_000_000_000
@@ -150,11 +152,9 @@ def build_training_bag(path, *, skip=(), samples: int = N) -> None:
     custom = {
         "trainee": "T-017",
         "trainer": "dr-a",
-        TRAINING_KEY: bagio.to_yaml(
-            training_metadata(metadata(), trainer="dr-a", trainee="T-017")
-        ),
+        TRAINING_KEY: to_yaml(training_metadata(metadata(), trainer="dr-a", trainee="T-017")),
     }
-    with bagio.BagWriter(path, custom_data=custom) as bag:
+    with BagWriter(path, custom_data=custom) as bag:
         topics = []
         for role in ("trainer", "trainee"):
             for name in ("measured_js", "setpoint_js", "servo_jf"):
@@ -168,7 +168,7 @@ def build_training_bag(path, *, skip=(), samples: int = N) -> None:
         ]
         for topic, msgtype in topics:
             if topic not in skip:
-                bag.add_topic(topic, msgtype, [bagio.make_qos()])
+                bag.add_topic(topic, msgtype, [make_qos()])
 
         def write(topic, receive_ns, data):
             if topic not in skip:
@@ -178,12 +178,12 @@ def build_training_bag(path, *, skip=(), samples: int = N) -> None:
         distance = np.linalg.norm(trainee_tip(t) - trainer_tip(t), axis=1) * 1e6
         force = trainee_force(t)
         for role in ("trainer", "trainee"):
-            write(f"/{role}/operating_state", T0_NS, bagio.serialize_string("DISABLED"))
+            write(f"/{role}/operating_state", T0_NS, serialize_string("DISABLED"))
         for k in range(samples):
             ns = T0_NS + k * 1_000_000
             for role, enabled in ENABLED_S.items():
                 if k == round(enabled * FS):  # latched: by receive time, like the driver's
-                    write(f"/{role}/operating_state", ns + 1000, bagio.serialize_string("ENABLED"))
+                    write(f"/{role}/operating_state", ns + 1000, serialize_string("ENABLED"))
             q_v = a[k] * q["trainer"][k] + (1 - a[k]) * q["trainee"][k]
             for role in ("trainer", "trainee"):
                 stamp = ns + offset[role]
@@ -455,7 +455,7 @@ def test_recorder_writes_training_metadata_that_round_trips(tmp_path, ros_node):
         assert node.stop("test") is None
     finally:
         node.destroy_node()
-    info = bagio.bag_info(tmp_path / "bag")
+    info = bag_info(tmp_path / "bag")
     assert info.custom_data["trainee"] == "T-017" and info.custom_data["trainer"] == "dr-a"
     back = read_training_metadata(info.custom_data)
     assert back == {**given, "trainer": "dr-a", "trainee": "T-017"}
@@ -472,7 +472,7 @@ def test_recorder_writes_training_metadata_that_round_trips(tmp_path, ros_node):
         assert plain.stop("test") is None
     finally:
         plain.destroy_node()
-    assert read_training_metadata(bagio.bag_info(tmp_path / "plain").custom_data) is None
+    assert read_training_metadata(bag_info(tmp_path / "plain").custom_data) is None
 
 
 @pytest.mark.slow

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from arash_control.controller_config import (
+from arash_control.control.controller_config import (
     MODES,
     ControllerError,
     ControllerSettings,
@@ -20,9 +20,9 @@ from arash_control.controller_config import (
     TrajectoryRefused,
     check_trajectory,
 )
-from arash_control.laws import ControlConfigError, JointLossFeedForward
+from arash_control.control.laws import ControlConfigError, JointLossFeedForward
 from arash_control.reference.engines import ENGINES, make_controller
-from arash_control.trajectories import Sinusoid
+from arash_control.control.trajectories import Sinusoid
 from arash_dynamics import ConsoleModel
 
 MS = 1_000_000

@@ -27,15 +27,15 @@ import numpy as np
 import pytest
 
 from arash_control.reference.controller import ControllerCore
-from arash_control.controller_config import (
+from arash_control.control.controller_config import (
     ControllerError,
     ControllerSettings,
     PreparedTrajectory,
     Sample,
 )
-from arash_control.controller import NativeController
-from arash_control.simulate import ClosedLoop, PlantWithModel
-from arash_control.trajectories import Sinusoid
+from arash_control.control.controller import NativeController
+from arash_control.tools.simulate import ClosedLoop, PlantWithModel
+from arash_control.control.trajectories import Sinusoid
 from arash_driver.reference.plant import ConsolePlant
 from arash_driver.plant import Perturbation, PlantOptions, native_plant
 from arash_dynamics import ConsoleModel

@@ -24,7 +24,7 @@ SCENARIO = textwrap.dedent(r"""
     import json, math
     import numpy as np
     from arash_dynamics import ConsoleModel
-    from arash_control.controller import (NativeController, NativeSample, native_gains, native_trajectory,
+    from arash_control.control.controller import (NativeController, NativeSample, native_gains, native_trajectory,
                                                  native_mode, operating_state_code)
     from arash_driver._native import control
 
@@ -118,7 +118,7 @@ def test_step_and_setters_never_allocate(tmp_path):
 
 
 def test_the_probe_says_when_no_counter_is_loaded():
-    from arash_control.controller import NativeController
+    from arash_control.control.controller import NativeController
     from arash_driver._native import control
     from arash_dynamics import ConsoleModel
 

@@ -480,7 +480,7 @@ def test_latency_histogram_figures_known_answer():
 def test_slow_answer_summary_known_answer():
     """What the benchmark prints of the traced slow answers: wake-up against own work, and
     which of them fell next to a stall of the emulated board (within 3 ticks)."""
-    from arash_control.realtime_benchmark import slow_answer_summary
+    from arash_control.tools.realtime_benchmark import slow_answer_summary
 
     def answer(seq, wake, sent, switches=0, cpu=None):
         return {

@@ -26,7 +26,7 @@ SCENARIO = textwrap.dedent(r"""
     import numpy as np
     from arash_driver import _native, protocol as P
     from arash_driver.settings import DriverSettings, core_config
-    from arash_control.controller import InCoreController, native_mode, native_gains, native_trajectory
+    from arash_control.control.controller import InCoreController, native_mode, native_gains, native_trajectory
     from arash_driver._native import control
     from arash_dynamics import ConsoleModel
 

@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from arash_control.controller import NativeController
-from arash_control.simulate import driver_velocity_filter
+from arash_control.control.controller import NativeController
+from arash_control.tools.simulate import driver_velocity_filter
 from arash_control.training.coupling import CouplingConfig
 from arash_driver import _native
 from arash_driver.plant import PlantOptions, native_plant
@@ -481,7 +481,7 @@ def test_a_rogue_peer_cannot_push_a_real_core_beyond_force_limit():
        w * force_limit (until issue 26 the feed-forward added w (f_v Fv qd + f_c Fc) on top);
     3. the same, stamped +60 s: refused; the last valid state goes stale, the coupling off.
     """
-    from arash_control.controller import InCoreController
+    from arash_control.control.controller import InCoreController
     from arash_driver.settings import DriverSettings, core_config
     from arash_driver import protocol as P
     from test_native_core import DRIVE, RawBoard, take_all

@@ -1,5 +1,5 @@
 """Native trajectory primitives (arash_driver/native/trajectory.*) against the Python ones
-(arash_control.trajectories, the oracle) and against their own analytic derivatives.
+(arash_control.control.trajectories, the oracle) and against their own analytic derivatives.
 
 Tolerances: against Python, TOL = 1e-12 (rad, m and rates: the same formulas in IEEE double; numpy's
 SIMD sin/cos and summation may differ from glibc's by an ulp); finite differences: central, h = 1e-5 s,
@@ -14,15 +14,15 @@ import math
 import numpy as np
 import pytest
 
-from arash_control.controller_config import TrajectoryRefused
+from arash_control.control.controller_config import TrajectoryRefused
 from arash_control.reference.controller import ControllerCore
-from arash_control.controller import (
+from arash_control.control.controller import (
     NativeController,
     native_config,
     native_model,
     native_trajectory,
 )
-from arash_control.trajectories import (
+from arash_control.control.trajectories import (
     TRAJECTORY_NAMES,
     FourierSeries,
     Quintic,
@@ -53,7 +53,7 @@ def model():
 
 
 def spec_of(name, omega=None):
-    from arash_control.controller_config import PreparedTrajectory
+    from arash_control.control.controller_config import PreparedTrajectory
 
     traj = load_trajectory(name, omega=omega)
     return traj, native_trajectory(
@@ -264,8 +264,8 @@ def test_plan_track_is_pythons_move_then_trajectory_and_refuses_alike(model):
 
 
 def test_a_trajectory_that_ends_gets_stop_then_hold(model):
-    from arash_control.controller_config import PreparedTrajectory
-    from arash_control.trajectories import Sinusoid
+    from arash_control.control.controller_config import PreparedTrajectory
+    from arash_control.control.trajectories import Sinusoid
 
     core = ControllerCore(model=model, mode="disabled")
     short = Sinusoid(

@@ -29,7 +29,7 @@ from rclpy.qos import ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from crtk_msgs.msg import OperatingState  # noqa: E402
 
-from arash_control.controller_config import Sample  # noqa: E402
+from arash_control.control.controller_config import Sample  # noqa: E402
 from arash_dynamics import ConsoleModel  # noqa: E402
 from arash_dynamics.config import ConsoleConfig  # noqa: E402
 from arash_dynamics.ros_common import LATCHED_QOS, STREAM_QOS, make_joint_state, stamp_to_ns  # noqa: E402

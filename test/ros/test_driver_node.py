@@ -622,7 +622,7 @@ def test_in_core_controller(probe, tmp_path):
     controller (gravity mode) for every STATE; the board gets g(q) of the model through the DAC
     for each STATE, computed from that STATE; the driver publishes the controller's servo_jf
     and does not subscribe to servo_jf."""
-    from arash_control.controller import InCoreController
+    from arash_control.control.controller import InCoreController
     from arash_driver.driver_node import DriverNode
     from arash_dynamics.model import ConsoleModel
 
@@ -706,7 +706,7 @@ def test_dds_priority_raises_the_control_path_never_the_publisher(tmp_path, cont
     path and all of them stay normal. The publisher thread (after a stall it works through a
     backlog for every reader, which at real-time priority holds off the CPU's softirq thread:
     design/realtime.md) is never raised."""
-    from arash_control.controller import InCoreController
+    from arash_control.control.controller import InCoreController
     from arash_driver.driver_node import DriverNode
     from arash_dynamics.model import ConsoleModel
     from arash_dynamics.ros_common import DDS_THREAD_PREFIX

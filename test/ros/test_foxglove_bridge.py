@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
-from arash_control import bagio
+from arash_control.session.bag_metadata import TYPESTORE
 from fixtures.foxglove_client import FoxgloveClient
 from support import REPO, ManagedProcess, wait_for
 
@@ -103,7 +103,7 @@ def test_three_1khz_topics_reach_a_websocket_client_every_message(bridge, tmp_pa
             assert channel["schemaEncoding"] == "ros2msg"
             assert (
                 channel["schema"]
-                == bagio.TYPESTORE.generate_msgdef("sensor_msgs/msg/JointState", ros_version=2)[0]
+                == TYPESTORE.generate_msgdef("sensor_msgs/msg/JointState", ros_version=2)[0]
             )
         client.subscribe(*topics)
         client.pump(1.0)  # the subscription reaches the server before the first message

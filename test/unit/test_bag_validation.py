@@ -19,7 +19,11 @@ from mcap.reader import make_reader
 from mcap.records import Channel, DataEnd, Schema
 from mcap.stream_reader import StreamReader
 
-from arash_control import bagio
+from arash_control.session.bag_metadata import STRING_TYPE, TYPESTORE, make_qos, serialize_string
+from arash_control.session.bag_reader import bag_info, deserialize, iter_raw
+from arash_control.session.bag_recovery import recover_bag
+from arash_control.session.bag_writer import BagWriter
+from arash_control.session.threaded_writer import ThreadedBagWriter
 from fixtures.mcap_doctor import doctor
 
 T0_NS = 1_800_000_000_000_000_000
@@ -64,24 +68,24 @@ RMW_NAMES = {
 
 def record_like_the_console(
     path: Path, *, batches: int = 60, per_batch: int = 20, batch_delay_ms: int = 35, **options
-) -> bagio.ThreadedBagWriter:
+) -> ThreadedBagWriter:
     """What the in-process recorder does: every ``per_batch`` ms the core's batch arrives
     ``batch_delay_ms`` after its newest sample and is submitted topic by topic, each message
     stamped at its sample; the DDS topics arrive in between at their receive times."""
-    writer = bagio.ThreadedBagWriter(bagio.BagWriter(path, **options)).start()
+    writer = ThreadedBagWriter(BagWriter(path, **options)).start()
     for topic in CORE_TOPICS + DDS_TOPICS:
         latched = topic.endswith("operating_state")
-        writer.add_topic(topic, bagio.STRING_TYPE, [bagio.make_qos(transient_local=latched)])
+        writer.add_topic(topic, STRING_TYPE, [make_qos(transient_local=latched)])
     sample = 0
     for batch in range(batches):
         stamps = [T0_NS + (batch * per_batch + i) * 1_000_000 for i in range(per_batch)]
         arrival = stamps[-1] + batch_delay_ms * 1_000_000
         # DDS messages received while the batch was on its way (newer than its samples).
         for k, topic in enumerate(DDS_TOPICS):
-            writer.submit(topic, arrival - (k + 1) * 3_000_000, bagio.serialize_string("dds"))
+            writer.submit(topic, arrival - (k + 1) * 3_000_000, serialize_string("dds"))
         for topic in CORE_TOPICS:
             for i, stamp in enumerate(stamps):
-                writer.submit(topic, stamp, bagio.serialize_string(f"{sample + i}"))
+                writer.submit(topic, stamp, serialize_string(f"{sample + i}"))
         sample += per_batch
     return writer
 
@@ -111,10 +115,10 @@ def test_a_console_shaped_recording_passes_mcap_doctor_in_strict_order(tmp_path)
     assert diagnosis.errors == [] and diagnosis.warnings == []
     assert writer.bag.log_time_raised == dict.fromkeys(CORE_TOPICS + DDS_TOPICS, 0)
     # Every message there, each core message at its sample's stamp (rosbags' reader).
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     assert info.message_count == 60 * (3 * 20 + 2)
     for topic in CORE_TOPICS:
-        got = [(m.timestamp, bagio.deserialize(m).data) for m in bagio.iter_raw(bag, [topic])]
+        got = [(m.timestamp, deserialize(m).data) for m in iter_raw(bag, [topic])]
         assert got == [(T0_NS + k * 1_000_000, str(k)) for k in range(1200)]
     # In the file in log-time order (the mcap library, chunk CRCs checked).
     with mcap_file.open("rb") as stream:
@@ -127,13 +131,11 @@ def test_a_console_shaped_recording_passes_mcap_doctor_in_strict_order(tmp_path)
     assert times == sorted(times) and len(times) == info.message_count
     channels, schemas = channels_and_schemas(mcap_file)
     assert sorted(c.topic for c in channels) == sorted(CORE_TOPICS + DDS_TOPICS)
-    assert [s.name for s in schemas] == [bagio.STRING_TYPE]
+    assert [s.name for s in schemas] == [STRING_TYPE]
     # rosbag2 Jazzy's channel metadata: the QoS as version 9 names them, the type hash.
     for channel in channels:
         assert set(channel.metadata) == {"offered_qos_profiles", "topic_type_hash"}
-        assert channel.metadata["topic_type_hash"] == bagio.TYPESTORE.hash_rihs01(
-            bagio.STRING_TYPE
-        )
+        assert channel.metadata["topic_type_hash"] == TYPESTORE.hash_rihs01(STRING_TYPE)
         (qos,) = yaml.safe_load(channel.metadata["offered_qos_profiles"])
         assert set(qos) == JAZZY_QOS_KEYS
         for policy, names in RMW_NAMES.items():
@@ -157,17 +159,14 @@ def test_the_old_writer_order_is_what_doctor_flags(tmp_path):
 
     plain = tmp_path / "rosbags_plain"
     with Writer(plain, version=9, storage_plugin=StoragePlugin.MCAP) as raw:
-        conns = {
-            t: raw.add_connection(t, bagio.STRING_TYPE, typestore=bagio.TYPESTORE)
-            for t in CORE_TOPICS
-        }
+        conns = {t: raw.add_connection(t, STRING_TYPE, typestore=TYPESTORE) for t in CORE_TOPICS}
         for batch in range(3):
             for topic in CORE_TOPICS:
                 for i in range(20):
                     raw.write(
                         conns[topic],
                         T0_NS + (batch * 20 + i) * 1_000_000,
-                        bagio.serialize_string("x"),
+                        serialize_string("x"),
                     )
     found = doctor(plain / "rosbags_plain.mcap")
     # Per batch, servo_jf and setpoint_js went back to its first sample: 19 of their 20 samples
@@ -178,17 +177,17 @@ def test_the_old_writer_order_is_what_doctor_flags(tmp_path):
 
 def test_a_message_later_than_the_window_is_logged_at_the_newest_time_and_counted(tmp_path):
     bag = tmp_path / "late"
-    with bagio.BagWriter(bag, reorder_window=0.1) as writer:
-        writer.add_topic("/a", bagio.STRING_TYPE)
-        writer.add_topic("/b", bagio.STRING_TYPE)
+    with BagWriter(bag, reorder_window=0.1) as writer:
+        writer.add_topic("/a", STRING_TYPE)
+        writer.add_topic("/b", STRING_TYPE)
         for k in range(500):  # 0.5 s at 1 kHz
-            writer.write("/a", T0_NS + k * 1_000_000, bagio.serialize_string(f"a{k}"))
-        writer.write("/b", T0_NS + 50_000_000, bagio.serialize_string("late by 0.45 s"))
-        writer.write("/b", T0_NS + 450_000_000, bagio.serialize_string("in the window"))
+            writer.write("/a", T0_NS + k * 1_000_000, serialize_string(f"a{k}"))
+        writer.write("/b", T0_NS + 50_000_000, serialize_string("late by 0.45 s"))
+        writer.write("/b", T0_NS + 450_000_000, serialize_string("in the window"))
     assert writer.log_time_raised == {"/a": 0, "/b": 1}
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     assert yaml.safe_load(info.custom_data["log_time_raised"]) == {"/a": 0, "/b": 1}
-    got = {bagio.deserialize(m).data: m.timestamp for m in bagio.iter_raw(bag, ["/b"])}
+    got = {deserialize(m).data: m.timestamp for m in iter_raw(bag, ["/b"])}
     # Raised to the newest time written when it arrived: /a's sample 399 (500 - 1 - 100 ms).
     assert got == {"late by 0.45 s": T0_NS + 399_000_000, "in the window": T0_NS + 450_000_000}
     diagnosis = doctor(bag / "late.mcap", strict=True)
@@ -207,7 +206,7 @@ def test_metadata_is_jazzys_version_9_in_the_yaml_and_in_the_file(tmp_path):
         assert set(topic) == JAZZY_TOPIC_KEYS
         (qos,) = topic["offered_qos_profiles"]
         assert set(qos) == JAZZY_QOS_KEYS and qos["reliability"] == "reliable"
-        assert topic["type_description_hash"] == bagio.TYPESTORE.hash_rihs01(topic["type"])
+        assert topic["type_description_hash"] == TYPESTORE.hash_rihs01(topic["type"])
     # The copy rosbag2's mcap plugin reads first: the 'rosbag2' metadata record.
     with (bag / "meta.mcap").open("rb") as stream:
         (record,) = [m for m in make_reader(stream).iter_metadata() if m.name == "rosbag2"]
@@ -220,11 +219,11 @@ def test_recovery_takes_a_damaged_definition_from_the_sidecar(tmp_path):
     """Each definition is once in the data section (outside the chunks): its copy for a killed
     recording is the sidecar. A flipped byte in a channel's topic is named and repaired."""
     bag = tmp_path / "killed"
-    writer = bagio.BagWriter(bag, reorder_window=0.0).open()
+    writer = BagWriter(bag, reorder_window=0.0).open()
     for topic in CORE_TOPICS:
-        writer.add_topic(topic, bagio.STRING_TYPE)
+        writer.add_topic(topic, STRING_TYPE)
     for k in range(300):
-        writer.write(CORE_TOPICS[k % 3], T0_NS + k * 1_000_000, bagio.serialize_string(str(k)))
+        writer.write(CORE_TOPICS[k % 3], T0_NS + k * 1_000_000, serialize_string(str(k)))
         if k % 100 == 99:
             writer.flush()
     writer.abort()  # what a kill leaves: no summary, no metadata.yaml, the sidecar
@@ -234,12 +233,12 @@ def test_recovery_takes_a_damaged_definition_from_the_sidecar(tmp_path):
     assert 0 < at < data.find(b"\x06")  # outside the chunks, before the first
     data[at + 8] ^= 0x01  # "/arash/s" + "e" -> "d"
     mcap_file.write_bytes(bytes(data))
-    report = bagio.recover_bag(bag)
+    report = recover_bag(bag)
     assert [d.describe() for d in report.corrupt] and all(
         "disagrees with its copy in the recording's sidecar" in d.describe()
         for d in report.corrupt
     )
-    info = bagio.bag_info(bag)
+    info = bag_info(bag)
     assert {t: s.count for t, s in info.topics.items()} == dict.fromkeys(CORE_TOPICS, 100)
     diagnosis = doctor(bag / "killed.mcap", strict=True)
     assert diagnosis.errors == [] and diagnosis.warnings == []
@@ -250,9 +249,9 @@ def test_a_quiet_recording_still_reaches_the_disk(tmp_path, storage):
     """A message followed by nothing newer is not held for ever: after a whole flush period
     with nothing newer it is written (what a SIGKILL then keeps)."""
     bag = tmp_path / f"quiet_{storage}"
-    writer = bagio.BagWriter(bag, storage=storage, reorder_window=10.0).open()
-    writer.add_topic("/a", bagio.STRING_TYPE)
-    writer.write("/a", T0_NS, bagio.serialize_string("only one"))
+    writer = BagWriter(bag, storage=storage, reorder_window=10.0).open()
+    writer.add_topic("/a", STRING_TYPE)
+    writer.write("/a", T0_NS, serialize_string("only one"))
     writer.flush()
     assert writer.held == 1 and writer.counts["/a"] == 0  # newest changed since the last flush
     writer.flush()

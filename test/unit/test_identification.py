@@ -33,7 +33,7 @@ from arash_dynamics.identification import (
     write_parameter_file,
 )
 from arash_dynamics.urdf import generate_urdf
-from arash_control.trajectories import load_trajectory
+from arash_control.control.trajectories import load_trajectory
 from oracles.spec_dynamics import SpecDynamics
 
 PERIOD = 0.001

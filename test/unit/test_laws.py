@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from arash_control.controller_config import ControllerSettings
-from arash_control.laws import (
+from arash_control.control.controller_config import ControllerSettings
+from arash_control.control.laws import (
     ControlConfigError,
     InverseDynamicsControl,
     JointLossFeedForward,
@@ -16,7 +16,7 @@ from arash_control.laws import (
     gain_set_names,
     make_law,
 )
-from arash_control.trajectories import TrajectorySample
+from arash_control.control.trajectories import TrajectorySample
 from arash_dynamics import ConsoleModel, MechanismConfig
 
 RNG = np.random.default_rng(7)
@@ -282,7 +282,7 @@ def test_coulomb_adaptation_config_is_checked_naming_the_key():
     refused with its key (gain outside (0, 2): the per-reversal learning would not converge)."""
     import yaml
 
-    from arash_control.laws import CoulombAdaptation
+    from arash_control.control.laws import CoulombAdaptation
     from arash_dynamics.config import config_dir
 
     raw = yaml.safe_load((config_dir() / "control.yaml").read_text())

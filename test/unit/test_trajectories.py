@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from arash_control.trajectories import (
+from arash_control.control.trajectories import (
     TRAJECTORY_NAMES,
     FourierSeries,
     Hold,

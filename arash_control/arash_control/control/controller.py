@@ -5,14 +5,14 @@ cross-fades, the start-up move and its check, fallback, follow, laws, feed-forwa
 is the C++ ``arash::control::Controller`` (``arash_driver/native/controller.hpp``), stepped from
 Python (the simulation, the executor path of the node); :class:`InCoreController` is the same
 controller inside the driver's real-time core or the node's native loop, behind the same request
-interface. What they share with the configuration is :mod:`arash_control.controller_config`:
+interface. What they share with the configuration is :mod:`arash_control.control.controller_config`:
 the settings, gain sets and whole-trajectory checks (Python, not real-time, about 0.1 s per
 trajectory). The Python oracle of the 1 kHz rules, which no node imports, is
 :class:`arash_control.reference.controller.ControllerCore`.
 
 What this module adds is conversion: the configuration (``control.yaml``, ``console.yaml``,
 the model's workspace and losses) into a native :class:`ControllerConfig`, a law into native
-:class:`Gains`, a :class:`~arash_control.controller_config.PreparedTrajectory` into a native
+:class:`Gains`, a :class:`~arash_control.control.controller_config.PreparedTrajectory` into a native
 :class:`TrajectorySpec`, and reports from the native ring to the ``report(level, key, text)``
 callback. The native values are plain copies that the real-time core's binding also takes
 (:func:`native_config`, :func:`native_gains`, :func:`native_trajectory`, :func:`native_model`;
@@ -21,7 +21,7 @@ the core does between samples).
 
 Benchmark (native step vs the Python oracle, per mode)::
 
-    python -m arash_control.controller_benchmark [--samples 5000]
+    python -m arash_control.tools.controller_benchmark [--samples 5000]
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ _OPERATING_STATES = {
 }
 
 
-#: The native controller's modes: the oracle's (:data:`~arash_control.controller_config.MODES`) and
+#: The native controller's modes: the oracle's (:data:`~arash_control.control.controller_config.MODES`) and
 #: ``couple``, dual-user training's coupling to the peer console (docs/training.md), which only
 #: the native controller has (its oracle is :mod:`arash_control.training.coupling`).
 NATIVE_MODES: tuple[str, ...] = MODES + ("couple",)
@@ -99,7 +99,7 @@ def native_coupling(
     """
     if role not in ROLES:
         raise ControllerError(f"unknown coupling role {role!r}: use one of {', '.join(ROLES)}")
-    from .training.coupling import CouplingConfig
+    from ..training.coupling import CouplingConfig
 
     c = CouplingConfig.load() if coupling is None else coupling
     out = _control.CouplingConfig()
@@ -146,7 +146,7 @@ def native_feedforward(feedforward: JointLossFeedForward) -> NativeLossFeedForwa
 
 
 def native_gains(law: ControlLaw) -> NativeGains:
-    """A native copy of a law with its gain set (from :func:`~arash_control.controller_config.law_from_config`).
+    """A native copy of a law with its gain set (from :func:`~arash_control.control.controller_config.law_from_config`).
 
     Raises:
         ControllerError: a law the native controller does not have.

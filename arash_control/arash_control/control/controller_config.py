@@ -8,7 +8,7 @@ the joint-loss feed-forward (:func:`full_losses`), the encoder's position offset
 (:func:`position_offset`) and whole trajectories checked against the limits
 (:func:`check_trajectory`, :func:`prepare_trajectory`, about 0.1 s per trajectory).
 
-The controller that runs is the native one (:mod:`arash_control.controller`); these are the
+The controller that runs is the native one (:mod:`arash_control.control.controller`); these are the
 values it is built from. The Python oracle of its 1 kHz rules is
 :mod:`arash_control.reference.controller`.
 """

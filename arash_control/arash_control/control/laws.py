@@ -2,7 +2,7 @@
 
 Both laws take the model terms ``(M, C, g)`` at the measured state (one
 :meth:`arash_dynamics.ConsoleModel.dynamics_terms` call per cycle), the measured ``q, qd`` and the
-desired :class:`~arash_control.trajectories.TrajectorySample` ``(q_d, qd_d, qdd_d)``; efforts in
+desired :class:`~arash_control.control.trajectories.TrajectorySample` ``(q_d, qd_d, qdd_d)``; efforts in
 N m (phi, psi) and N (d).
 
 * :class:`InverseDynamicsControl`, the paper's eq. 13 with ``e = q_d - q``::
@@ -30,9 +30,9 @@ N s/m, ``Ki`` N m/(rad s) and N/(m s) (effort level).
 Gains live in ``config/control.yaml`` (``laws.<law>.gain_sets``); :func:`make_law` builds a law
 from a named set. Raises :class:`ControlConfigError` naming the bad entry.
 
-What runs and what is the oracle: the console's controller (:mod:`arash_control.controller`)
+What runs and what is the oracle: the console's controller (:mod:`arash_control.control.controller`)
 converts these gain sets into the native controller's (``native_gains``), and the whole-trajectory
-check (:mod:`arash_control.controller_config`) evaluates the feed-forward's :meth:`effort`. The
+check (:mod:`arash_control.control.controller_config`) evaluates the feed-forward's :meth:`effort`. The
 laws' own ``effort``, ``integral_effort`` and ``integral_change`` are evaluated only by the Python
 oracle (:mod:`arash_control.reference.controller`) and the tests: the native laws are
 arash_driver/native/controller.cpp's. They stay on the gain sets they read (a few lines each).

@@ -1,14 +1,14 @@
 """The whole chain, record -> identify -> control, on a perturbed emulated console. No rclpy.
 
 In-process and deterministic (the emulator's native plant and the native controller with the
-board's timing, :mod:`arash_control.simulate`): a seeded truth (``identified`` with masses
+board's timing, :mod:`arash_control.tools.simulate`): a seeded truth (``identified`` with masses
 +-10 % and joint losses +-25 %), an excitation session written as a bag, ``identify`` on that
 bag, then the paper's tracking trajectory for ``--seconds`` against the same truth with the
 nominal model (``cad`` and the published losses) and with the identified file, in one run.
 
 ::
 
-    python -m arash_control.identification_benchmark [--seed 1] [--seconds 600] [--out DIR]
+    python -m arash_control.identification.benchmark [--seed 1] [--seconds 600] [--out DIR]
 
 Prints the figures of issue 13 (torque relative RMS of the identified set against the truth on
 the validation trajectories, the error of each loss coefficient, the closed-loop tip errors)
@@ -38,7 +38,7 @@ from arash_dynamics.model import ConsoleModel
 
 from .excitation_bag import run_session, truth_set, write_session_bag
 from .identify import session_samples
-from .trajectories import load_trajectory
+from ..control.trajectories import load_trajectory
 
 LOSS_TERMS = ("viscous", "coulomb", "elasticity")
 
@@ -77,7 +77,7 @@ def tracking_error(truth, controller_params: str, seconds: float) -> dict[str, f
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m arash_control.identification_benchmark",
+        prog="python -m arash_control.identification.benchmark",
         description=__doc__.split("\n\n")[0],
     )
     parser.add_argument("--seed", type=int, default=1)

@@ -13,7 +13,7 @@ with ``--all-topics``, ``setpoint_js`` and ``servo_jf``. The truth is written be
 
 ::
 
-    python -m arash_control.excitation_bag --output DIR [--seed 1] [--trajectory excitation]
+    python -m arash_control.identification.excitation_bag --output DIR [--seed 1] [--trajectory excitation]
         [--truth-output FILE.yaml] [--seconds S] [--all-topics]
 
 ``ros_ws/make_excitation_bag.sh`` regenerates the fixture ``test/data/bags/excitation_seed1``.
@@ -37,11 +37,11 @@ from arash_dynamics.config import JOINT_NAMES, ParameterSet, save_parameter_set
 from arash_dynamics.identification import perturbed_parameter_set
 from arash_dynamics.model import ConsoleModel
 
-from .controller import NativeController
-from .controller_config import ControllerSettings
-from .session.bag_metadata import TYPESTORE, BagError, make_qos, serialize_string, utc_iso
-from .session.bag_writer import BagWriter
-from .simulate import (
+from ..control.controller import NativeController
+from ..control.controller_config import ControllerSettings
+from ..session.bag_metadata import TYPESTORE, BagError, make_qos, serialize_string, utc_iso
+from ..session.bag_writer import BagWriter
+from ..tools.simulate import (
     ClosedLoop,
     PlantWithModel,
     SimulationError,
@@ -204,7 +204,8 @@ def write_session_bag(
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m arash_control.excitation_bag", description=__doc__.split("\n\n")[0]
+        prog="python -m arash_control.identification.excitation_bag",
+        description=__doc__.split("\n\n")[0],
     )
     parser.add_argument(
         "--output", required=True, type=Path, metavar="DIR", help="bag folder to create"
@@ -242,7 +243,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.truth_output is not None:
             save_parameter_set(truth, args.truth_output)
         note = (
-            f"in-process emulated session (arash_control.excitation_bag): trajectory {args.trajectory}, "
+            f"in-process emulated session (arash_control.identification.excitation_bag): trajectory {args.trajectory}, "
             f"truth {truth.name}: {truth.description}"
         )
         written = write_session_bag(result, args.output, note=note, all_topics=args.all_topics)

@@ -2,7 +2,7 @@
 
 ::
 
-    python -m arash_control.excitation_condition [TRAJECTORY ...] [--params cad]
+    python -m arash_control.identification.excitation_condition [TRAJECTORY ...] [--params cad]
 
 For each named trajectory of ``config/trajectories.yaml`` (default: excitation, tracking,
 cross_validation): the condition number of the base + joint-loss regressor stacked over one
@@ -21,7 +21,7 @@ from arash_dynamics.config import JOINT_NAMES, ConsoleConfig
 from arash_dynamics.identification import IdentificationSettings, excitation_condition
 from arash_dynamics.model import ConsoleModel
 
-from .controller_config import (
+from ..control.controller_config import (
     ControllerError,
     ControllerSettings,
     TrajectoryRefused,
@@ -32,7 +32,8 @@ from .controller_config import (
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m arash_control.excitation_condition", description=__doc__.split("\n\n")[0]
+        prog="python -m arash_control.identification.excitation_condition",
+        description=__doc__.split("\n\n")[0],
     )
     parser.add_argument(
         "trajectories", nargs="*", default=["excitation", "tracking", "cross_validation"]

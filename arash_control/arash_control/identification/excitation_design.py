@@ -4,7 +4,7 @@ the rated limits. No rclpy.
 
 ::
 
-    python -m arash_control.excitation_design [--seed 1] [--candidates 300] [--iterations 600]
+    python -m arash_control.identification.excitation_design [--seed 1] [--candidates 300] [--iterations 600]
 
 Form (docs/spec/mechanism.md, "Excitation for identification"):
 ``q_i(t) = q0_i + sum_l (a_il/(l wf)) sin(l wf t) - (b_il/(l wf)) cos(l wf t)``, period and
@@ -47,8 +47,13 @@ from arash_dynamics.identification import (
 )
 from arash_dynamics.model import ConsoleModel
 
-from .controller_config import ControllerSettings, TrajectoryRefused, check_trajectory, full_losses
-from .trajectories import FourierSeries, load_trajectory, load_trajectory_config
+from ..control.controller_config import (
+    ControllerSettings,
+    TrajectoryRefused,
+    check_trajectory,
+    full_losses,
+)
+from ..control.trajectories import FourierSeries, load_trajectory, load_trajectory_config
 
 
 @dataclass(frozen=True)
@@ -180,7 +185,8 @@ def trajectory_entry(traj: FourierSeries, period: float) -> dict:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m arash_control.excitation_design", description=__doc__.split("\n\n")[0]
+        prog="python -m arash_control.identification.excitation_design",
+        description=__doc__.split("\n\n")[0],
     )
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--candidates", type=int, default=300)

@@ -41,8 +41,8 @@ from arash_dynamics.identification import (
 )
 from arash_dynamics.model import ConsoleModel
 
-from .session.bag_metadata import BagError
-from .session.bag_reader import bag_info, deserialize, ordered_messages
+from ..session.bag_metadata import BagError
+from ..session.bag_reader import bag_info, deserialize, ordered_messages
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 MEASURED_TOPIC = "measured_js"
@@ -371,7 +371,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(describe(result, validation))
     if args.report is not None:
-        from .identification_report import write_report
+        from .report import write_report
 
         write_report(result, data, checks, args.report)
         print(f"report: {args.report}")

@@ -1,6 +1,6 @@
 """ORACLE: the Python twin of the native controller's 1 kHz rules (arash_driver/native/controller.cpp).
 
-Not what the console runs (that is :mod:`arash_control.controller`, the native controller) and
+Not what the console runs (that is :mod:`arash_control.control.controller`, the native controller) and
 imported by no node: the tests compare the native controller with it sample by sample
 (test/native/test_controller_core.py, test_native_controller.py, test_native_trajectories.py),
 and the closed-loop tools may run it beside the native one (:mod:`arash_control.reference.engines`).
@@ -56,10 +56,10 @@ from arash_dynamics.config import (
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.operating_state import STATE_ENABLED
 
-from ..laws import (
+from ..control.laws import (
     ControlLaw,
 )
-from ..trajectories import (
+from ..control.trajectories import (
     Sequence,
     Trajectory,
     TrajectoryError,
@@ -68,7 +68,7 @@ from ..trajectories import (
     stop_and_hold,
 )
 
-from ..controller_config import (
+from ..control.controller_config import (
     MODES,
     ControllerError,
     ControllerSettings,

@@ -1,7 +1,7 @@
 """ORACLE selection: the native controller or its Python twin, for tests and offline tools.
 
 :func:`make_controller` builds the controller the console runs (``native``,
-:class:`~arash_control.controller.NativeController`) or the Python oracle of its 1 kHz rules
+:class:`~arash_control.control.controller.NativeController`) or the Python oracle of its 1 kHz rules
 (``python``, :class:`~arash_control.reference.controller.ControllerCore`) from the same keyword
 arguments, so that a closed loop (``simulate``, the tests) can run either. No node imports this
 module: a running console cannot switch the oracle on.
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..controller import NativeController
-from ..controller_config import ControllerError
+from ..control.controller import NativeController
+from ..control.controller_config import ControllerError
 from .controller import ControllerCore
 
 #: Controller implementations that :func:`make_controller` builds: ``native`` (what the console

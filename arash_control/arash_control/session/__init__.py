@@ -3,7 +3,7 @@
 Imports nothing from the controller, the laws or the trajectories; only the recorder and the
 player need rclpy.
 
-Bag library (no rclpy; :mod:`arash_control.bagio` re-exports its public names):
+Bag library (no rclpy; import each name from the module that defines it):
 
 - :mod:`.bag_metadata`: the bag format, storage choices, the session's custom-data keys, the
   errors, QoS and CDR helpers;

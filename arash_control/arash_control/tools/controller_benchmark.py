@@ -1,7 +1,7 @@
 """Step times of the native controller against its Python oracle, per mode.
 
-``python -m arash_control.controller_benchmark [--samples 5000]``: the native step alone (timed in
-C++), the wrapper's step from Python (:class:`~arash_control.controller.NativeController`) and the
+``python -m arash_control.tools.controller_benchmark [--samples 5000]``: the native step alone (timed in
+C++), the wrapper's step from Python (:class:`~arash_control.control.controller.NativeController`) and the
 oracle's (:class:`~arash_control.reference.controller.ControllerCore`) on the same samples,
 recorded from a closed loop on the emulator's plant. Prints a table of p50/p99/max [us].
 """
@@ -17,8 +17,8 @@ import numpy as np
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.percentiles import percentiles
 
-from .controller import NativeController, NativeSample, _control, operating_state_code
-from .reference.controller import ControllerCore
+from ..control.controller import NativeController, NativeSample, _control, operating_state_code
+from ..reference.controller import ControllerCore
 
 
 def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
@@ -31,7 +31,7 @@ def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
 
     from arash_driver.plant import PlantOptions
 
-    from .controller_config import Sample
+    from ..control.controller_config import Sample
     from .simulate import ClosedLoop
 
     model = ConsoleModel.load("cad")
@@ -106,7 +106,8 @@ def benchmark(samples: int = 5000) -> list[dict[str, Any]]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m arash_control.controller_benchmark", description=__doc__.split("\n\n")[0]
+        prog="python -m arash_control.tools.controller_benchmark",
+        description=__doc__.split("\n\n")[0],
     )
     parser.add_argument("--samples", type=int, default=5000, help="samples per mode (1 ms each)")
     args = parser.parse_args(argv)

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from .run_summary import SummaryError, summarise
-from .session.bag_reader import bag_info
+from ..session.bag_reader import bag_info
 
 REPO = Path(__file__).resolve().parents[2]
 LAUNCHER = REPO / "ros_ws" / "launch_console.py"
@@ -482,7 +482,7 @@ def run_scripts(run_dir: Path, options: argparse.Namespace) -> int:
         if not options.no_echo:  # `ros2 topic echo` in a fourth terminal: placed by nobody
             terminals.start(
                 "echo",
-                [sys.executable, "-m", "arash_control.topic_echo", "/arash/measured_js",
+                [sys.executable, "-m", "arash_control.tools.topic_echo", "/arash/measured_js",
                  "--output", str(run_dir / "echo.yaml")],
             )  # fmt: skip
         for index in range(options.burners):
@@ -692,7 +692,7 @@ def main(argv: list[str] | None = None) -> int:
         started = time.monotonic()
         if arrangement == "scripts":
             print(f"benchmark: per-node scripts into {folder}", file=sys.stderr, flush=True)
-            cmd = [sys.executable, "-m", "arash_control.realtime_benchmark",
+            cmd = [sys.executable, "-m", "arash_control.tools.realtime_benchmark",
                    "--scripts-into", str(folder), "--seconds", str(options.seconds),
                    "--burners", str(options.burners)]  # fmt: skip
             cmd += ["--no-record"] * options.no_record + ["--no-echo"] * options.no_echo

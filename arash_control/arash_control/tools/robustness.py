@@ -1,6 +1,6 @@
 """Tracking on consoles that are not their model: the robustness table (issue 22). No rclpy.
 
-In-process and deterministic (:mod:`arash_control.simulate`'s closed loop: the emulator's native
+In-process and deterministic (:mod:`arash_control.tools.simulate`'s closed loop: the emulator's native
 plant, the native controller, the board's timing, the driver's velocity filter). Each console is
 a seeded perturbation of the emulator's truth (``identified``) with the ranges of
 ``emulator.perturbation`` in ``config/console.yaml`` (masses within 8 %, every joint-loss
@@ -11,11 +11,11 @@ On each console the paper's ``tracking`` trajectory runs for ``seconds`` after t
 move, for every case (law, gain set, with or without the Coulomb adaptation of
 ``control.yaml``), with the joint-loss feed-forward on, once with the nominal model (``cad``)
 and once with the model identified on that console (an excitation session on it with the
-nominal controller, :mod:`arash_control.excitation_bag`, then :func:`identify`).
+nominal controller, :mod:`arash_control.identification.excitation_bag`, then :func:`identify`).
 
 ::
 
-    python -m arash_control.simulate --robustness [--seeds 1-10] [--seconds 60] [--no-identified]
+    python -m arash_control.tools.simulate --robustness [--seeds 1-10] [--seconds 60] [--no-identified]
         [--cases idc/tuned,idc/tuned/fixed,...] [--json FILE] [--out DIR]
 
 Prints Markdown tables (per console for the headline case, then worst and median per case) and
@@ -39,7 +39,7 @@ import numpy as np
 from arash_driver.plant import Perturbation
 from arash_dynamics.model import ConsoleModel
 
-from .controller_config import ControllerSettings
+from ..control.controller_config import ControllerSettings
 
 #: What a case is: (law, gain set, Coulomb adaptation on).
 Case = tuple[str, str, bool]
@@ -152,7 +152,7 @@ def tracking_figures(
     Raises:
         SimulationError: the trajectory is refused.
     """
-    from .excitation_bag import run_console
+    from ..identification.excitation_bag import run_console
 
     law, gains, adaptive = case
     settings = settings_for(adaptive)
@@ -213,8 +213,8 @@ def identify_console(truth: ConsoleModel, out: Path, seed: int) -> Path:
     from arash_dynamics.identification import IdentificationSettings, identify
     from arash_dynamics.identification import write_parameter_file
 
-    from .excitation_bag import run_session, write_session_bag
-    from .identify import session_samples
+    from ..identification.excitation_bag import run_session, write_session_bag
+    from ..identification.identify import session_samples
 
     bag = out / f"excitation_seed{seed}"
     if bag.is_dir() and (bag / "metadata.yaml").is_file():
@@ -386,7 +386,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import argparse
     import json
 
-    parser = argparse.ArgumentParser(prog="python -m arash_control.simulate --robustness")
+    parser = argparse.ArgumentParser(prog="python -m arash_control.tools.simulate --robustness")
     parser.add_argument("--seeds", default="0-10", help="consoles (0: unperturbed; default 0-10)")
     parser.add_argument("--seconds", type=float, default=60.0, help="s of tracking (default 60)")
     parser.add_argument("--no-identified", action="store_true", help="nominal model only")

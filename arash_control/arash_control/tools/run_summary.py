@@ -1,6 +1,6 @@
 """Summary of a console run: tip error, deadlines, latency; plots like the paper's Figs. 8-10.
 
-``python -m arash_control.run_summary RUN_DIR`` reads what the launcher left in the run folder:
+``python -m arash_control.tools.run_summary RUN_DIR`` reads what the launcher left in the run folder:
 
 * ``sample_log.csv`` (the in-process controller's per-sample log, :mod:`arash_control.run_log`),
 * ``truth.csv`` (the emulator's ground truth, one row per STATE, same ``seq``),

@@ -1,7 +1,7 @@
 """Deterministic in-process closed loop: emulated plant + board timing + controller.
 
 No sockets, no rclpy, no wall clock: tick ``k`` is at ``t_k = k * period``. The controller is the
-native one (:class:`~arash_control.controller.NativeController`, what the console runs)
+native one (:class:`~arash_control.control.controller.NativeController`, what the console runs)
 unless ``engine="python"`` (``--engine python``) picks the Python oracle
 (:class:`~arash_control.reference.controller.ControllerCore`); :class:`ClosedLoop` takes either.
 
@@ -19,10 +19,10 @@ unless ``engine="python"`` (``--engine python``) picks the Python oracle
 
 Command line (figures and an optional PNG plot)::
 
-    python -m arash_control.simulate --law idc --gains tuned --feedforward --duration 15 --plot out.png
-    python -m arash_control.simulate --table        # tip errors per law, gain set, feed-forward
-    python -m arash_control.simulate --engine python  # the same with the Python oracle
-    python -m arash_control.simulate --robustness   # perturbed consoles: arash_control.robustness
+    python -m arash_control.tools.simulate --law idc --gains tuned --feedforward --duration 15 --plot out.png
+    python -m arash_control.tools.simulate --table        # tip errors per law, gain set, feed-forward
+    python -m arash_control.tools.simulate --engine python  # the same with the Python oracle
+    python -m arash_control.tools.simulate --robustness   # perturbed consoles: arash_control.tools.robustness
 """
 
 from __future__ import annotations
@@ -46,10 +46,10 @@ from arash_dynamics.model import ConsoleModel
 
 from arash_dynamics.operating_state import STATE_ENABLED
 
-from .controller_config import ControllerSettings, Sample
-from .laws import LAW_NAMES, gain_set_names
-from .reference.engines import ENGINES, make_controller
-from .trajectories import TrajectorySample
+from ..control.controller_config import ControllerSettings, Sample
+from ..control.laws import LAW_NAMES, gain_set_names
+from ..reference.engines import ENGINES, make_controller
+from ..control.trajectories import TrajectorySample
 
 
 class SimulationError(ValueError):
@@ -432,7 +432,7 @@ def main(argv=None) -> int:
         help="controller: native (default, what the console runs) or python (the oracle)",
     )
     args = parser.parse_args(argv)
-    from .controller_config import ControllerSettings
+    from ..control.controller_config import ControllerSettings
 
     if args.table:
         laws_config = ControllerSettings.load().laws

@@ -1,6 +1,6 @@
 """A stand-in for ``ros2 topic echo`` (the ros2 CLI is not installed here): the same load.
 
-``python -m arash_control.topic_echo TOPIC [--output FILE] [--quiet]``
+``python -m arash_control.tools.topic_echo TOPIC [--output FILE] [--quiet]``
 
 Subscribes to ``TOPIC`` once a publisher exists, with the QoS ``ros2 topic echo`` picks
 (``sensor_data`` adapted to the publishers: :func:`arash_dynamics.ros_common.echo_qos`), and
@@ -21,7 +21,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from arash_dynamics.ros_common import echo_qos
 
-from .session.bag_metadata import ros_message_class
+from ..session.bag_metadata import ros_message_class
 
 
 def message_to_yaml(msg: Any, indent: int = 0) -> str:

@@ -51,7 +51,7 @@ from arash_dynamics.config import (
 )
 from arash_dynamics.model import ConsoleModel, WorkspaceError
 
-from ..trajectories import TrajectoryError, load_trajectory
+from ..control.trajectories import TrajectoryError, load_trajectory
 
 if TYPE_CHECKING:
     from .scenario import Scenario

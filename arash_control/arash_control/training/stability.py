@@ -628,7 +628,7 @@ def simulate_pair(
     from arash_driver.reference.plant import ConsolePlant
     from arash_driver.plant import PlantOptions
 
-    from ..simulate import driver_velocity_filter
+    from ..tools.simulate import driver_velocity_filter
 
     from ..reference.coupling import AuthorityRamp, coupling_effort
 

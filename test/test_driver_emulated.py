@@ -380,6 +380,14 @@ def test_emulator_wire_faults_counted_and_never_measured(probe, tmp_path, faults
         # a status with the link down was built after the last STATE: its counters are final
         assert wait_for(lambda: probe.diag("link_up") == "False", 10)
         diag = dict(probe.diagnostics)
+        # measured_js's publisher (normal scheduling) may still be working through its backlog
+        # on a loaded machine: wait for the last measured STATE's message, by its counts
+        truth_now = emu.truth()
+        last_seq = wire_expectation(truth_now, emu.events())[0][-1]
+        last_counts = truth_counts(truth_now[last_seq])
+        assert wait_for(
+            lambda: (m := probe.measured_snapshot()) and message_counts(m[-1]) == last_counts, 60
+        ), (len(probe.measured_snapshot()), last_seq)
         messages = probe.measured_snapshot()
         output = drv.output()
         drv.stop()

@@ -566,13 +566,21 @@ def test_a_rogue_peer_cannot_push_a_real_core_beyond_force_limit():
         np.testing.assert_allclose(peak, w * config.force_limit, atol=2 * quantum.max())
         # (the first tick has no valid peer yet: the rogue writes after each sample)
         assert coupled == 1499 and float(batch.peer_age[-1]) < config.peer_timeout
-        # 3. stamped +60 s: refused, the last valid one goes stale, the coupling off
-        for _ in range(100):
+        # 3. stamped +60 s: refused, the last valid one goes stale, the coupling off. How many
+        # ticks that takes depends on this board's pace: stepped faster than real time, the
+        # stamps follow the receive times (a new minimum offset each STATE), slower, the ticks
+        # (1 ms each); either way the age passes peer_timeout within peer_timeout / 1 ms ticks
+        # or that much wall time, so the verdict is that it does, within a bound of ticks.
+        future = 0
+        while future < 5000:
             effort, batch = tick(lambda s, q: (s + 60 * 10**9, q + far, limit))
-        assert float(batch.peer_age[-1]) > config.peer_timeout
+            future += 1
+            if float(batch.peer_age[-1]) > config.peer_timeout:
+                break
+        assert float(batch.peer_age[-1]) > config.peer_timeout, future
         assert np.allclose(np.asarray(batch.coupling_effort[-1]), 0.0)
         assert np.all(np.abs(effort - own) <= quantum), effort
-        assert int(batch.peer_rejected[-1]) >= rejected + 99
+        assert int(batch.peer_rejected[-1]) >= rejected + future - 1
         events = core.take_events(256, 0.1)
         assert any("peer state rejected" in text for _kind, _key, text in events), events
     finally:

@@ -1,0 +1,360 @@
+"""A task's scores from a recorded session. No rclpy.
+
+The tip path is the model's forward kinematics of ``<ns>/measured_js``; the tissue force at each
+sample is the oracle's (:func:`~arash_control.eye.forces.render`) at the measured ``(q, qd)``,
+so a session recorded before phase 2 (no ``eye/tissue_wrench`` topic) scores the same way.
+Definitions (docs/eye.md#scores), over the task window ``[t_s, t_e]``:
+
+- ``t_s``: the first sample with the tip in the eye (inside the globe, past the port, or in the
+  retina), else the first sample;
+- ``t_e``: when the task is complete (navigation: the last target touched; anti-tremor: the hold
+  reached; peel: the path's end zone reached after its start zone), else the last sample;
+- ``completion`` in [0, 1]: navigation, the fraction of targets touched in order (target ``k``
+  is touched at the first sample after target ``k-1``'s with ``|p - target_k| <= radius``);
+  anti-tremor, the longest run of samples within ``radius`` of the target divided by ``hold``
+  (capped at 1); peel, 1 once the end zone (``radius`` about the last waypoint) is reached after
+  the start zone (about the first), else the farthest arc length along the path (the
+  waypoints' polyline) reached within the corridor (``radius``) after the start zone, over the
+  path's length; for peel the tip is projected radially onto the retina's sphere first, so
+  that how deep it presses does not move it along the path;
+- ``time_s = t_e - t_s``; ``path_length_m``: the sum of ``|p[k+1] - p[k]|`` in the window;
+- ``retina_contacts``: the number of contact episodes (runs of samples with penetration > 0)
+  that begin in the window (one already running at ``t_s`` counts);
+- ``peak_force_n``: the largest ``|F_tissue|``; ``integrated_force_ns``: ``int |F_tissue| dt``
+  (trapezoids) over the window;
+- ``out_of_band_s``: the time (each sample holding until the next) with ``|F_tissue|`` outside
+  the task's ``force_band``, over the window (peel: from the start zone on);
+- ``tremor_m``: the RMS of the tip position band-passed to the tremor band (the training
+  metrics' :func:`~arash_control.training.metrics.tremor`, ``tremor_settle`` left out at both
+  ends) over the window; NaN when the window is shorter than ``2 tremor_settle``;
+- ``score = 100 completion exp(-sum_i x_i / scale_i)`` over the task's ``scales`` (a NaN metric
+  adds nothing).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from arash_dynamics.model import ConsoleModel
+
+from ..session.bag_metadata import BagError, read_training_metadata
+from ..session.bag_reader import bag_info
+from ..session.session_report import console_namespace, load_consoles
+from ..training.metrics import MetricsError, distance_to_path, path_length, tremor
+from .config import EyeConfig, ScoringConfig, TaskConfig, TasksConfig
+from .forces import render
+from .geometry import tip_geometry_many
+
+#: Custom-data key of a session bag naming its task (the task's name, a string). Phase 2's
+#: recorder writes it (``--task``); until then a bag without it is not a task session.
+EYE_TASK_KEY = "eye_task"
+
+
+class ScoringError(ValueError):
+    """A session cannot be scored; the message names the input and why."""
+
+
+@dataclass(frozen=True)
+class TipSamples:
+    """A console's tip over a session: times [s] (n,), tip [m] (n, 3), tissue force [N] (n, 3),
+    penetration [m] (n,), in the eye (n,) bool: inside the globe or in the retina."""
+
+    t: np.ndarray
+    tip: np.ndarray
+    tissue_force: np.ndarray
+    penetration: np.ndarray
+    inside: np.ndarray
+
+
+@dataclass(frozen=True)
+class TaskScore:
+    """The scores of one console in one task session (module docstring; SI units)."""
+
+    task: str
+    completion: float
+    time_s: float
+    path_length_m: float
+    retina_contacts: int
+    peak_force_n: float
+    integrated_force_ns: float
+    out_of_band_s: float
+    tremor_m: float
+    score: float
+    t_start_s: float  #: t_s, from the first sample
+    t_end_s: float  #: t_e, from the first sample
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready (NaN as None)."""
+        return {
+            k: (None if isinstance(v, float) and math.isnan(v) else v)
+            for k, v in asdict(self).items()
+        }
+
+
+def tip_samples(
+    model: ConsoleModel,
+    eye: EyeConfig,
+    task: TaskConfig,
+    t: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+) -> TipSamples:
+    """The tip and the oracle's tissue force at each joint sample (times ``t`` [s] (n,),
+    ``q``, ``qd`` (n, 3)).
+
+    Raises:
+        ScoringError: shapes disagree, fewer than 2 samples, or times not increasing.
+    """
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float)
+    qd = np.asarray(qd, dtype=float)
+    if q.shape != (len(t), 3) or qd.shape != (len(t), 3):
+        raise ScoringError(f"q and qd must be ({len(t)}, 3), got {q.shape} and {qd.shape}")
+    if len(t) < 2 or np.any(np.diff(t) <= 0):
+        raise ScoringError("need at least 2 samples with strictly increasing times")
+    tip = np.empty((len(t), 3))
+    force = np.empty((len(t), 3))
+    for k in range(len(t)):
+        forces = render(model, eye, task.fixtures, q[k], qd[k])
+        tip[k] = forces.tip
+        force[k] = forces.tissue_wrench[:3]
+    geometry = tip_geometry_many(eye, tip)
+    inside = (geometry["wall_distance"] > 0.0) | (geometry["penetration"] > 0.0)
+    return TipSamples(t, tip, force, geometry["penetration"], inside)
+
+
+def _contacts(in_contact: np.ndarray) -> int:
+    if len(in_contact) == 0:
+        return 0
+    rising = np.count_nonzero(in_contact[1:] & ~in_contact[:-1])
+    return int(rising + (1 if in_contact[0] else 0))
+
+
+def _held_time(t: np.ndarray, mask: np.ndarray) -> float:
+    """Time [s] of the samples in ``mask``, each holding until the next sample (the last: 0)."""
+    dt = np.append(np.diff(t), 0.0)
+    return float(np.sum(dt[mask]))
+
+
+def _navigation(task: TaskConfig, t: np.ndarray, tip: np.ndarray) -> tuple[float, int | None]:
+    touched = 0
+    end = None
+    for k in range(len(t)):
+        if touched < len(task.targets) and (
+            np.linalg.norm(tip[k] - task.targets[touched]) <= task.radius
+        ):
+            touched += 1
+            if touched == len(task.targets):
+                end = k
+                break
+    return touched / len(task.targets), end
+
+
+def _anti_tremor(task: TaskConfig, t: np.ndarray, tip: np.ndarray) -> tuple[float, int | None]:
+    assert task.hold is not None  # the loader requires it for anti_tremor
+    inside = np.linalg.norm(tip - task.targets[0], axis=1) <= task.radius
+    longest = 0.0
+    run_start = None
+    for k in range(len(t)):
+        if not inside[k]:
+            run_start = None
+            continue
+        if run_start is None:
+            run_start = k
+        held = t[k] - t[run_start]
+        longest = max(longest, held)
+        if held >= task.hold:
+            return 1.0, k
+    return min(1.0, longest / task.hold), None
+
+
+def _peel(
+    eye: EyeConfig, task: TaskConfig, t: np.ndarray, tip: np.ndarray
+) -> tuple[float, int | None, int | None]:
+    """``(completion, end index, start-zone index)``; the tip projected radially onto the
+    retina's sphere, so that how deep it presses does not move it along the path."""
+    offset = tip - eye.centre
+    tip = eye.centre + eye.radius * offset / np.linalg.norm(offset, axis=1)[:, None]
+    near_start = np.flatnonzero(np.linalg.norm(tip - task.targets[0], axis=1) <= task.radius)
+    if len(near_start) == 0:
+        return 0.0, None, None
+    begin = int(near_start[0])
+    after = tip[begin:]
+    at_end = np.flatnonzero(np.linalg.norm(after - task.targets[-1], axis=1) <= task.radius)
+    if len(at_end):
+        return 1.0, begin + int(at_end[0]), begin
+    # the farthest arc length reached within the corridor
+    path = task.targets
+    cumulative = path_length(path)
+    within = distance_to_path(after, path) <= task.radius
+    best = 0.0
+    for point in after[within]:
+        for j in range(len(path) - 1):
+            step = path[j + 1] - path[j]
+            along = float(np.clip(np.dot(point - path[j], step) / np.dot(step, step), 0.0, 1.0))
+            if np.linalg.norm(path[j] + along * step - point) <= task.radius:
+                best = max(best, cumulative[j] + along * math.sqrt(float(np.dot(step, step))))
+    return best / cumulative[-1], None, begin
+
+
+def score_task(
+    eye: EyeConfig, task: TaskConfig, scoring: ScoringConfig, samples: TipSamples
+) -> TaskScore:
+    """The scores of ``samples`` in ``task`` (module docstring)."""
+    t, tip = samples.t, samples.tip
+    inside = np.flatnonzero(samples.inside)
+    start = int(inside[0]) if len(inside) else 0
+    band_start = start
+    rel_t, rel_tip = t[start:], tip[start:]
+    if task.name == "navigation":
+        completion, end = _navigation(task, rel_t, rel_tip)
+    elif task.name == "anti_tremor":
+        completion, end = _anti_tremor(task, rel_t, rel_tip)
+    else:
+        completion, end, zone = _peel(eye, task, rel_t, rel_tip)
+        band_start = start + zone if zone is not None else len(t)  # no zone: no band window
+    stop = start + end if end is not None else len(t) - 1
+    window = slice(start, stop + 1)
+    tw, pw = t[window], tip[window]
+    force = np.linalg.norm(samples.tissue_force[window], axis=1)
+    lo, hi = task.force_band
+    outside = (force < lo) | (force > hi)
+    outside &= np.arange(start, stop + 1) >= band_start
+    try:
+        tremor_m = (
+            tremor(
+                tw,
+                pw,
+                band=scoring.tremor_band,
+                order=scoring.tremor_filter_order,
+                settle=scoring.tremor_settle,
+            ).rms
+            if len(tw) >= 2
+            else math.nan
+        )
+    except MetricsError:
+        tremor_m = math.nan
+    metrics = {
+        "time_s": float(tw[-1] - tw[0]),
+        "path_length_m": float(path_length(pw)[-1]),
+        "retina_contacts": _contacts(samples.penetration[window] > 0.0),
+        "peak_force_n": float(np.max(force)) if len(force) else 0.0,
+        "integrated_force_ns": float(np.trapezoid(force, tw)) if len(tw) >= 2 else 0.0,
+        "out_of_band_s": _held_time(tw, outside),
+        "tremor_m": float(tremor_m),
+    }
+    penalty = sum(
+        metrics[name] / scale
+        for name, scale in task.scales.items()
+        if not math.isnan(metrics[name])
+    )
+    return TaskScore(
+        task=task.name,
+        completion=float(completion),
+        score=100.0 * float(completion) * math.exp(-penalty),
+        t_start_s=float(t[start] - t[0]),
+        t_end_s=float(t[stop] - t[0]),
+        **metrics,
+    )
+
+
+# ------------------------------------------------------------------------------ from a bag
+@dataclass(frozen=True)
+class ConsoleScore:
+    """One console's score in a session bag: its role (trainer or trainee), who operated it."""
+
+    role: str
+    person: str
+    namespace: str
+    score: TaskScore
+
+
+@dataclass(frozen=True)
+class SessionScores:
+    """The scores of a task session bag."""
+
+    bag: Path
+    start_ns: int
+    task: str
+    trainee: str
+    trainer: str
+    consoles: tuple[ConsoleScore, ...]
+
+
+def session_task(custom: dict[str, str]) -> str | None:
+    """The task a bag's custom data names (:data:`EYE_TASK_KEY`), None for no task session.
+
+    Raises:
+        ScoringError: the value is not a task name.
+    """
+    text = custom.get(EYE_TASK_KEY)
+    if not text:
+        return None
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScoringError(f"custom data {EYE_TASK_KEY} is not YAML: {exc}") from exc
+    if isinstance(value, dict):
+        value = value.get("name")
+    if not isinstance(value, str) or not value:
+        raise ScoringError(f"custom data {EYE_TASK_KEY} must name a task, got {text!r}")
+    return value
+
+
+def score_bag(
+    bag: str | Path, *, model: ConsoleModel, eye: EyeConfig, tasks: TasksConfig
+) -> SessionScores | None:
+    """Score every console of a task session bag; None when the bag names no task.
+
+    A training bag (custom data ``training``) scores its trainer's and trainee's consoles (its
+    namespaces), a one-console bag its console as the trainee's (``trainee`` of the custom data).
+
+    Raises:
+        BagError: the bag cannot be read.
+        ScoringError: an unknown task, or a console with fewer than 2 samples.
+    """
+    bag = Path(bag)
+    info = bag_info(bag)
+    name = session_task(info.custom_data)
+    if name is None:
+        return None
+    if name not in tasks.tasks:
+        raise ScoringError(f"{bag}: unknown task {name!r} (config: {list(tasks.tasks)})")
+    task = tasks.tasks[name]
+    training = read_training_metadata(info.custom_data)
+    trainee = info.custom_data.get("trainee", "")
+    trainer = info.custom_data.get("trainer", "")
+    if training is not None:
+        trainee, trainer = training["trainee"] or trainee, training["trainer"] or trainer
+        roles = {role: training["namespaces"][role] for role in ("trainer", "trainee")}
+        people = {"trainer": trainer, "trainee": trainee}
+    else:
+        roles = {"trainee": console_namespace(info)}
+        people = {"trainee": trainee}
+    data = load_consoles(bag, list(roles.values()), info=info)
+    consoles = []
+    for role, namespace in roles.items():
+        console = data[namespace]
+        if console.position is None or len(console.position) < 2:
+            raise ScoringError(f"{bag}: {namespace}/measured_js has fewer than 2 samples")
+        t = (console.position.t_ns - console.position.t_ns[0]) * 1e-9
+        q = console.position.values
+        if console.velocity is not None and len(console.velocity) == len(console.position):
+            qd = console.velocity.values
+        else:
+            qd = np.gradient(q, t, axis=0)
+        keep = np.concatenate([[True], np.diff(t) > 0])  # drop repeated stamps
+        samples = tip_samples(model, eye, task, t[keep], q[keep], qd[keep])
+        consoles.append(
+            ConsoleScore(
+                role, people[role], namespace, score_task(eye, task, tasks.scoring, samples)
+            )
+        )
+    if not consoles:
+        raise BagError(f"{bag}: no console to score")
+    return SessionScores(bag, info.start_ns, name, trainee, trainer, tuple(consoles))

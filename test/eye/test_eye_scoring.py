@@ -8,6 +8,7 @@ indentation), not from the scoring code.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import replace
 
@@ -21,6 +22,7 @@ EYE = EyeConfig.load()
 TASKS = TasksConfig.load(EYE)
 MODEL = ConsoleModel.load("cad")
 FS = 1000.0
+PEEL_SPEED = 0.0005  # m/s: the spec's fastest peeling speed (0.1-0.5 mm/s)
 
 
 def joints_of(tip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -159,10 +161,15 @@ def _peel_end_time(depth: float, speed: float, arc_radius: float) -> float:
     return (math.radians(60.0) - dphi) * arc_radius / speed
 
 
+@functools.cache
+def _in_band_peel():
+    return score("peel", _peel_path(0.0002, PEEL_SPEED)[0])
+
+
 def test_peel_in_band_scores_its_time_force_and_no_out_of_band():
-    depth, speed = 0.0002, 0.0003  # 10 mN at 50 N/m, 0.3 mm/s
-    tip, arc_radius = _peel_path(depth, speed)
-    got = score("peel", tip)
+    depth, speed = 0.0002, PEEL_SPEED  # 10 mN at 50 N/m
+    _, arc_radius = _peel_path(depth, speed)
+    got = _in_band_peel()
     assert got.completion == 1.0
     assert got.time_s == pytest.approx(_peel_end_time(depth, speed, arc_radius), abs=2.0 / FS)
     assert got.peak_force_n == pytest.approx(EYE.retina_stiffness * depth, rel=1e-3)
@@ -174,16 +181,16 @@ def test_peel_in_band_scores_its_time_force_and_no_out_of_band():
 
 
 def test_peel_too_deep_is_out_of_band_the_whole_time():
-    depth, speed = 0.0004, 0.0003  # 20 mN: above the 15 mN band
+    depth, speed = 0.0004, PEEL_SPEED  # 20 mN: above the 15 mN band
     tip, _ = _peel_path(depth, speed)
     got = score("peel", tip)
     assert got.out_of_band_s == pytest.approx(got.time_s, abs=1.5 / FS)
-    in_band = score("peel", _peel_path(0.0002, speed)[0])
+    in_band = _in_band_peel()
     assert got.score < in_band.score
 
 
 def test_peel_stopped_halfway_scores_the_arc_reached():
-    depth, speed = 0.0002, 0.0003
+    depth, speed = 0.0002, PEEL_SPEED
     tip, _ = _peel_path(depth, speed)
     half = tip[: len(tip) // 2 + 1]  # to azimuth 0: the middle waypoint
     task = TASKS.task("peel")

@@ -45,7 +45,7 @@ from arash_dynamics.model import ConsoleModel
 from ..session.bag_metadata import BagError, read_training_metadata
 from ..session.bag_reader import bag_info
 from ..session.session_report import console_namespace, load_consoles
-from ..training.metrics import MetricsError, distance_to_path, path_length, tremor
+from ..training.metrics import MetricsError, path_length, tremor
 from .config import EyeConfig, ScoringConfig, TaskConfig, TasksConfig
 from .forces import render
 from .geometry import tip_geometry_many
@@ -188,17 +188,17 @@ def _peel(
     at_end = np.flatnonzero(np.linalg.norm(after - task.targets[-1], axis=1) <= task.radius)
     if len(at_end):
         return 1.0, begin + int(at_end[0]), begin
-    # the farthest arc length reached within the corridor
+    # the farthest arc length reached within the corridor, segment by segment
     path = task.targets
     cumulative = path_length(path)
-    within = distance_to_path(after, path) <= task.radius
     best = 0.0
-    for point in after[within]:
-        for j in range(len(path) - 1):
-            step = path[j + 1] - path[j]
-            along = float(np.clip(np.dot(point - path[j], step) / np.dot(step, step), 0.0, 1.0))
-            if np.linalg.norm(path[j] + along * step - point) <= task.radius:
-                best = max(best, cumulative[j] + along * math.sqrt(float(np.dot(step, step))))
+    for j in range(len(path) - 1):
+        step = path[j + 1] - path[j]
+        length2 = float(np.dot(step, step))
+        along = np.clip((after - path[j]) @ step / length2, 0.0, 1.0)
+        near = np.linalg.norm(path[j] + along[:, None] * step - after, axis=1) <= task.radius
+        if np.any(near):
+            best = max(best, float(cumulative[j] + np.max(along[near]) * math.sqrt(length2)))
     return best / cumulative[-1], None, begin
 
 

@@ -200,3 +200,29 @@ def test_peel_stopped_halfway_scores_the_arc_reached():
     # 100 x completion
     bare = replace(task, scales={})
     assert score("peel", half, task=bare).score == pytest.approx(100.0 * got.completion)
+
+
+def test_peel_counts_out_of_band_only_from_its_start_zone():
+    # Approach 1 mm above the retina along a 2 mm tangent to above the first waypoint, descend
+    # to 0.2 mm into the retina, then peel. The start zone (the tip projected onto the retina
+    # within `radius` of the waypoint) is entered 11 mm x tan(gamma) before the waypoint's
+    # normal, gamma = 2 asin(radius / 2R); from there the force is out of band (0 < 5 mN) until
+    # the indentation reaches 5 mN / k (less the damping's b v).
+    task = TASKS.task("peel")
+    R, radius, k, b = EYE.radius, task.radius, EYE.retina_stiffness, EYE.retina_damping
+    u0 = (task.targets[0] - EYE.centre) / R
+    posterior = -EYE.anterior_axis
+    tangent = posterior - np.dot(posterior, u0) * u0
+    tangent /= np.linalg.norm(tangent)
+    above = EYE.centre + (R - 0.001) * u0
+    start = above + 0.002 * tangent
+    pressed = EYE.centre + (R + 0.0002) * u0
+    approach = polyline(np.array([start, above, pressed]), PEEL_SPEED)
+    peel_tip, _ = _peel_path(0.0002, PEEL_SPEED)
+    got = score("peel", np.vstack([approach, peel_tip[1:]]))
+    gamma = 2 * math.asin(radius / (2 * R))
+    in_zone_approach = (R - 0.001) * math.tan(gamma)
+    descent = 0.001 + (task.force_band[0] - b * PEEL_SPEED) / k
+    expected = (in_zone_approach + descent) / PEEL_SPEED
+    assert got.out_of_band_s == pytest.approx(expected, abs=3.0 / FS)
+    assert got.completion == 1.0

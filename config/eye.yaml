@@ -55,15 +55,17 @@ lens:
 # Virtual fixtures: forces the console renders (not tissue forces), each on or off per task
 # (config/tasks.yaml). Stiff springs at the tip, along the region's normal.
 fixtures:
-  stiffness: 2000.0                # N/m at the tip. Chosen: with render.force_clip 2 N the tip stops within 1 mm of the boundary; below the coupling's 1500-5000 N/m band's unstable side at 1 kHz (2 b / T = 17 kN/m for the d axis' 8.6 N s/m)
-  damping: 2.0                     # N s/m, only while inside the region, only against the inward speed
-  no_fly_margin: 0.0005            # m above the retina (chosen: half a mm, about twice the retina's thickness)
+  # N/m at the tip. Chosen: the tip stops within 1 mm of a region's boundary at the 2 N clip;
+  # below the 17 kN/m that a 1 kHz wall on the d axis' 8.6 N s/m stays passive at (2 b / T).
+  stiffness: 2000.0
+  damping: 2.0                     # N s/m, only inside the region; unilateral like the tissue: max(0, k e + b e_dot)
+  no_fly_margin: 0.0005            # m above the retina (chosen: the retina's greatest thickness, spec 0.1-0.5 mm)
 
 # ------------------------------------------------------------------------------------ rendering
 render:
   # Rendered force = force_gain x tissue force (force magnification: the spec's retina forces,
-  # mostly below 7.5 mN, are below what a hand feels). Chosen: 100 renders the peel band's
-  # 10-20 mN as 1-2 N and the retina at 5000 N/m, below the 17 kN/m of 2 b / T.
+  # mostly below 7.5 mN, are below what a hand feels). Chosen: 100 renders 10 mN as 1 N (the
+  # peel band's 5-15 mN as 0.5-1.5 N) and the retina at 5000 N/m, below the 17 kN/m of 2 b / T.
   force_gain: 100.0
   # N: the norm of the rendered force (tissue x gain + fixtures) is clipped here; the joint
   # efforts J^T F still pass the console's rated limits (console.yaml 0.5 N m, 0.5 N m, 5 N) and

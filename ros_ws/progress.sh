@@ -5,7 +5,8 @@
 #                           [--rebuild DIR]
 # Default index: config/eye.yaml's index.path under $ARASH_SESSIONS_DIR (default <repo>/sessions);
 # --rebuild DIR re-scores every bag under DIR (the bags are the source of truth).
-# Exit codes: 0 printed; 1 the index or a bag unreadable; 2 config malformed; 3 no session of T.
+# Exit codes: 0 printed; 1 the index or a bag unreadable; 2 config malformed; 3 no index, or no
+# session of the trainee in it.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$repo/ros_ws/setup.sh"

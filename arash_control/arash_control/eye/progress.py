@@ -8,7 +8,7 @@ session) and, under it, the trainer's mean over the trainer's sessions of that t
 reference; ``--plot`` draws the score over the sessions (matplotlib, if the venv has it).
 
 Exit codes: 0 printed; 1 the index or a bag cannot be read; 2 the config is malformed;
-3 the trainee has no session in the index.
+3 no index, or the trainee has no session in it.
 """
 
 from __future__ import annotations
@@ -100,6 +100,7 @@ def plot_progress(db: sqlite3.Connection, trainee: str, out: Path) -> str | None
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        from matplotlib.ticker import MaxNLocator
     except ImportError:
         return "matplotlib is not installed in this environment: no plot"
     record = trainee_record(db, trainee)
@@ -117,6 +118,11 @@ def plot_progress(db: sqlite3.Connection, trainee: str, out: Path) -> str | None
                 "s--",
                 label="trainer (same session)",
             )
+        for trainer in sorted({r.trainer for r, _ in sessions if r.trainer}):
+            reference = trainer_reference(db, trainer, task)
+            if reference is not None:
+                ax.axhline(reference, color="0.5", lw=0.8, ls=":", label=f"{trainer}'s mean")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_title(f"task {task}")
         ax.set_xlabel("session")
         ax.set_ylabel("score")
@@ -157,6 +163,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"progress: {exc}", file=sys.stderr)
         return 2
     path = args.index if args.index is not None else default_index_path(eye)
+    if not path.exists() and args.rebuild is None and not args.add:
+        print(f"progress: no session index at {path} (--rebuild DIR builds it from the bags)")
+        return 3
     try:
         db = connect(path)
         try:

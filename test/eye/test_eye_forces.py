@@ -317,3 +317,13 @@ def test_a_target_off_the_retina_is_refused(tmp_path):
     )
     with pytest.raises(EyeConfigError, match=r"tasks\.peel\.scales\.speed"):
         TasksConfig.load(EYE, path)
+
+
+def test_outside_the_eye_and_at_the_port_nothing_is_rendered():
+    # withdrawn through the port (d > 0), at the port (d = 0), at the centre (d = -12 mm)
+    for d in (0.005, 0.0, -0.012):
+        q = [0.0, math.radians(15.0), d]
+        out = render(MODEL, EYE, ALL_ON, q, [0.1, -0.1, 0.01])
+        np.testing.assert_array_equal(out.tissue_wrench, np.zeros(6))
+        np.testing.assert_array_equal(out.rendered_wrench, np.zeros(6))
+        np.testing.assert_array_equal(out.joint_effort, np.zeros(3))

@@ -84,6 +84,16 @@ def rcm_position(mechanism: MechanismConfig) -> np.ndarray:
     return geo.l1234 * np.array([math.sin(geo.theta), 0.0, math.cos(geo.theta)])
 
 
+def _load(path: Path) -> Any:
+    """The YAML at ``path``; its loading errors as :class:`EyeConfigError`."""
+    try:
+        return load_yaml(path)
+    except EyeConfigError:
+        raise
+    except ConfigError as exc:
+        raise EyeConfigError(str(exc)) from exc
+
+
 @dataclass(frozen=True)
 class EyeConfig:
     """Typed view of ``config/eye.yaml`` (units in the file's comments; base frame)."""
@@ -135,12 +145,7 @@ class EyeConfig:
             ConfigError: from ``mechanism.yaml``.
         """
         path = Path(path) if path is not None else config_dir() / "eye.yaml"
-        try:
-            raw = load_yaml(path)
-        except EyeConfigError:
-            raise
-        except ConfigError as exc:
-            raise EyeConfigError(str(exc)) from exc
+        raw = _load(path)
         where = str(path)
         mechanism = mechanism if mechanism is not None else MechanismConfig.load()
         port = rcm_position(mechanism)
@@ -267,12 +272,7 @@ class TasksConfig:
                 retina's cap), a band with ``lo > hi``, an anti-tremor task without ``hold``.
         """
         path = Path(path) if path is not None else config_dir() / "tasks.yaml"
-        try:
-            raw = load_yaml(path)
-        except EyeConfigError:
-            raise
-        except ConfigError as exc:
-            raise EyeConfigError(str(exc)) from exc
+        raw = _load(path)
         where = str(path)
         band = _get(raw, "scoring.tremor_band", where)
         band = check_vector(

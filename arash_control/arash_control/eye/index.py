@@ -24,21 +24,11 @@ from arash_dynamics.config import config_dir
 from arash_dynamics.model import ConsoleModel
 
 from ..session.bag_metadata import BagError
-from .config import EyeConfig, TasksConfig
+from .config import SCORED_METRICS, EyeConfig, TasksConfig
 from .scoring import ScoringError, SessionScores, score_bag
 
 SCHEMA_VERSION = "1"
-METRIC_COLUMNS = (
-    "completion",
-    "score",
-    "time_s",
-    "path_length_m",
-    "retina_contacts",
-    "peak_force_n",
-    "integrated_force_ns",
-    "out_of_band_s",
-    "tremor_m",
-)
+METRIC_COLUMNS = ("completion", "score", *SCORED_METRICS)  # one column per scored metric
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS scores (

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from arash_control import bagio
+from arash_control.session.bag_metadata import TYPESTORE, to_yaml
+from arash_control.session.bag_writer import BagWriter
 from arash_control.eye import progress
 from arash_control.eye.config import EyeConfig, TasksConfig
 from arash_control.eye.index import (
@@ -33,7 +34,7 @@ from arash_control.session.bag_metadata import training_metadata
 from arash_dynamics.config import config_dir
 from arash_dynamics.model import ConsoleModel
 
-TS = bagio.TYPESTORE
+TS = TYPESTORE
 FS = 1000.0
 SECONDS = 2.6
 HOLD = 2.0
@@ -78,7 +79,7 @@ def _hold_joints(tasks: TasksConfig, amplitude: float) -> tuple[np.ndarray, np.n
 
 
 def _write_bag(path: Path, start_ns: int, consoles: dict, custom: dict) -> None:
-    with bagio.BagWriter(path, custom_data=custom) as bag:
+    with BagWriter(path, custom_data=custom) as bag:
         for ns in consoles:
             bag.add_topic(f"{ns}/measured_js", "sensor_msgs/msg/JointState")
         for k in range(int(SECONDS * FS)):
@@ -98,7 +99,7 @@ def _training_custom(task: str | None) -> dict:
         trainer="dr-a",
         trainee="T-017",
     )
-    custom = {"trainer": "dr-a", "trainee": "T-017", "training": bagio.to_yaml(meta)}
+    custom = {"trainer": "dr-a", "trainee": "T-017", "training": to_yaml(meta)}
     if task:
         custom[EYE_TASK_KEY] = task
     return custom

@@ -1,6 +1,6 @@
 # Controllers of the console (arash_control): gains, mode defaults, joint-loss feed-forward,
 # start-up moves and the limits of the trajectory checks. SI units; axis order [phi, psi, d].
-# Read by arash_control.controller.ControllerSettings.load (the node's parameters override the
+# Read by arash_control.control.controller_config.ControllerSettings.load (the node's parameters override the
 # defaults named here).
 
 format_version: 1
@@ -79,7 +79,7 @@ controller:
   # controller skip every later sample). Two hosts: their clocks must agree within it. Off in
   # lock-step (the node's parameter lockstep): a lock-step board's time runs ahead of the wall.
   future_stamp_tolerance: 0.005
-  # The encoders truncate toward -inf (shared/spec/console.md): a joint read as q lies in
+  # The encoders truncate toward -inf (docs/spec/console.md): a joint read as q lies in
   # [q, q + 1 count). count_centre: the controller uses q + half a count (halves the worst
   # quantisation error); count_edge: q as measured. measured_js itself is as the spec converts.
   position_estimate: count_centre   # count_centre | count_edge

@@ -565,10 +565,13 @@ void Core::answer_newest(Batch& batch, const Wake& wake) {
   if (logic_.answer(sample, in_core, external.lockstep_timeout, now, out)) {
     send(out, now);
     record.sent_ns = rt::realtime_ns();
+    // A slow answer's CPU time ends at the send (read only for a slow one: a system call).
+    const bool slow = record.sent_ns - sample.receive_ns - external.waited_ns > trace_.slow_ns;
+    const int64_t sent_cpu_ns = slow ? rt::thread_cpu_ns() : 0;
     record.command_kind = out.kind;
     record.command_state_seq = out.command.state_seq;
     for (int a = 0; a < 3; ++a) record.command_effort[a] = out.effort[a];
-    trace_answer(batch, wake, sample, record.sent_ns, computed_realtime_ns, external.waited_ns);
+    trace_answer(batch, wake, sample, record.sent_ns, sent_cpu_ns, computed_realtime_ns, external.waited_ns);
     if (deactivate_pending_) finish_deactivate(now, true);
   }
   wakeup_us_.add_ns(wake.realtime_ns - sample.receive_ns);
@@ -632,7 +635,7 @@ void Core::exchange_peer_states(const driver::Sample& sample) {
 
 // Beside the path: the answer's timing into the histograms, and its phases when it was slow.
 void Core::trace_answer(const Batch& batch, const Wake& wake, const driver::Sample& sample, int64_t sent_ns,
-                        int64_t computed_realtime_ns, int64_t waited_ns) {
+                        int64_t sent_cpu_ns, int64_t computed_realtime_ns, int64_t waited_ns) {
   // the core's own time: the wait for an external controller's answer is not the core's
   const int64_t answer_ns = sent_ns - sample.receive_ns - waited_ns;
   // The core's own work on this STATE starts when the loop is awake and the STATE is in:
@@ -652,7 +655,7 @@ void Core::trace_answer(const Batch& batch, const Wake& wake, const driver::Samp
     slow.sent_ns = sent_ns;
     slow.waited_ns = waited_ns;
     slow.previous_sent_ns = trace_.previous_sent_ns;
-    slow.thread_cpu_ns = rt::thread_cpu_ns() - wake.cpu_ns;
+    slow.thread_cpu_ns = sent_cpu_ns - wake.cpu_ns;
     slow.involuntary_switches = involuntary_switches() - trace_.involuntary_before;
     slow_answers_.push(slow);  // full: dropped and counted
   }

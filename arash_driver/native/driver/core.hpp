@@ -264,7 +264,7 @@ class Core {
   ExternalWait await_external(Batch& batch, const driver::Sample& sample, int64_t& now);
   void exchange_peer_states(const driver::Sample& sample);
   void trace_answer(const Batch& batch, const Wake& wake, const driver::Sample& sample, int64_t sent_ns,
-                    int64_t computed_realtime_ns, int64_t waited_ns);
+                    int64_t sent_cpu_ns, int64_t computed_realtime_ns, int64_t waited_ns);
   void end_cycle();
   void end_loop();
   void handle_requests(int64_t mono_ns);

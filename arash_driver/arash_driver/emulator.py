@@ -3,7 +3,7 @@ tick thread of their own, and this thin Python face.
 
     python -m arash_driver.emulator [--port 7701] [--lockstep] [--cpu N] [...]   (ros_ws/emulator.sh)
 
-The tick loop is C++ (``native/emulator.cpp``, ``board.cpp``, ``plant.cpp``): one tick per 1 ms
+The tick loop is C++ (``native/emulator/emulator.cpp``, ``board.cpp``, ``plant.cpp``): one tick per 1 ms
 on absolute CLOCK_MONOTONIC deadlines, in a thread with SCHED_FIFO on a CPU of its own, where the
 CPU plan puts the board (``config/realtime.yaml``, :mod:`arash_dynamics.placement`; ``--priority``
 and ``--cpu`` override it), memory locked; it never takes the GIL. Each

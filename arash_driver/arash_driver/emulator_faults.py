@@ -1,6 +1,6 @@
 """Fault injection of the emulated console: what the emulator does to the console and to the wire.
 
-Two kinds, both carried out by the native tick thread (``native/emulator.cpp``) and configured
+Two kinds, both carried out by the native tick thread (``native/emulator/emulator.cpp``) and configured
 here from the command line of ``python -m arash_driver.emulator``:
 
 - the scenario, in emulated time (:class:`Scenario` of :class:`Interval` windows in ticks, from

@@ -1,6 +1,6 @@
 """The emulator's log writers: the truth CSV, the event JSONL, and lines on stderr.
 
-The native tick thread (``native/emulator.cpp``) fills two rings, truth rows and events; the
+The native tick thread (``native/emulator/emulator.cpp``) fills two rings, truth rows and events; the
 Python face of ``arash_driver.emulator`` drains them into these writers:
 
 - :class:`TruthLog`: ``--truth-log FILE.csv``, one row per STATE the board sent, columns

@@ -1,7 +1,7 @@
 """The emulated console's physics as the emulator runs it: the native plant and its options.
 
 :func:`native_plant` builds the native plant (``arash_driver._native.emulator.Plant``,
-native/plant.cpp) from the configuration: :class:`PlantOptions` (which losses, end stops,
+native/emulator/plant.cpp) from the configuration: :class:`PlantOptions` (which losses, end stops,
 quantisation, sub-steps, the truth's parameter set and loss scales), :class:`EndStops`
 (``mechanism.yaml``'s workspace and ``console.yaml``'s stop spring), a :class:`Perturbation`
 (a console that is not its model). The physics (the equations, the integration) is described

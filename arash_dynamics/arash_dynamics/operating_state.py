@@ -1,7 +1,7 @@
 """The console's operating states (CRTK names), one home for every package and test.
 
 The driver publishes them in ``operating_state`` (``crtk_msgs/OperatingState``.state); the native core's
-``OperatingState`` (``arash_driver/native/operating_state.hpp``) has the same names. No rclpy
+``OperatingState`` (``arash_driver/native/driver/operating_state.hpp``) has the same names. No rclpy
 here, so the library cores (the controller, the simulation) may import it.
 """
 

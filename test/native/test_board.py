@@ -1,6 +1,6 @@
 """The board's rules (docs/spec/protocol.md, "Board behaviour" 1-7), each run against both
 boards: arash_driver.reference.board.Board (Python, the oracle) and the native board of the emulator
-(native/board.cpp, through test/fixtures/board_adapter.py), plus a randomized differential test that
+(native/emulator/board.cpp, through test/fixtures/board_adapter.py), plus a randomized differential test that
 compares the two STATE byte for STATE byte and event for event.
 
 No network here: datagrams are bytes built with the project's codec (and the invalid vectors of

@@ -396,7 +396,7 @@ def test_too_old_external_effort_gives_zero_and_one_timeout_per_episode():
 
 
 def test_controller_exactly_max_command_age_behind_is_too_old_not_a_timeout_per_state():
-    """Regression (native/driver.cpp): an effort for a STATE max_command_age behind the newest,
+    """Regression (native/driver/driver.cpp): an effort for a STATE max_command_age behind the newest,
     which was already answered, can never be sent (the next STATE makes it one older). It was
     kept anyway and re-armed the command timeout at every offer: command_timeouts counted every
     STATE and silence_disable never came, for a controller whose efforts were never used."""
@@ -706,7 +706,7 @@ def test_lockstep_an_invalid_effort_is_no_answer():
 
 
 def test_reactivation_answers_a_restarted_board():
-    """Regression (native/driver.cpp): activation starts a new stream, but the newest answered
+    """Regression (native/driver/driver.cpp): activation starts a new stream, but the newest answered
     seq of the old one was kept; a board (or emulator) restarted meanwhile, whose seqs start
     again at 1, was never answered: no keepalive, and enable timed out."""
     feed = Feed()
@@ -725,7 +725,7 @@ def test_reactivation_answers_a_restarted_board():
 
 
 def test_stamp_of_a_resynced_stream_is_unknown():
-    """Regression (native/driver.cpp): a resync cleared the stamps but kept their seqs, so a
+    """Regression (native/driver/driver.cpp): a resync cleared the stamps but kept their seqs, so a
     servo_jf with stamp 0 (an unset header stamp) matched a seq of the old stream and was kept
     as the external effort."""
     feed = Feed()

@@ -106,7 +106,7 @@ def test_sequence_window_boundary():
 
 
 def test_duplicate_after_many_late_seqs_is_a_duplicate():
-    """Regression (native/filters.cpp): "seen" meant "among the last 1024 seqs remembered", and
+    """Regression (native/driver/filters.cpp): "seen" meant "among the last 1024 seqs remembered", and
     late arrivals are remembered too; after 500 late ones, seqs still inside the window had been
     pushed out, so a duplicate of one counted as a late one taken off lost: lost went below
     zero and the unsigned counter wrapped to 2^64 - 1. (The oracle's tracker has the same flaw:

@@ -1,7 +1,7 @@
 """A seeded fuzz run of the native decoders through the real binding, against their independent
-twins (issue 26, item 5): the STATE and COMMAND codec (native/protocol.cpp) against the Python
+twins (issue 26, item 5): the STATE and COMMAND codec (native/protocol/protocol.cpp) against the Python
 codec (arash_driver/protocol.py, the spec's oracle), and the CDR JointState reader
-(native/cdr_decode.cpp) against rclpy's deserializer (rmw_fastrtps's Fast CDR, the rosidl
+(native/protocol/cdr_decode.cpp) against rclpy's deserializer (rmw_fastrtps's Fast CDR, the rosidl
 message, rclpy's str of it) followed by parse_joint_state.
 
 The inputs are the spec's vectors and random valid messages, mutated: bit flips, bytes set to

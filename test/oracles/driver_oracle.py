@@ -1,6 +1,6 @@
 """The driver's per-STATE logic in plain Python: the independent oracle of the native core.
 
-Until the real-time core moved into C++ (arash_driver/native/driver.cpp, issue 10) this was the
+Until the real-time core moved into C++ (arash_driver/native/driver/driver.cpp, issue 10) this was the
 driver. :class:`DriverCore` stays with its decisions of then; :class:`NewRuleOracle` (at the end)
 is DriverCore with the native core's answering rule and the rules that came after it (issue 10's,
 issue 26's two hosts on one board; documented in test/native/test_driver_commands.py): that is
@@ -1226,7 +1226,7 @@ class DriverCore:
 
 # ------------------------------------------------------------------ the answering rule of issue 10
 class NewRuleOracle(DriverCore):
-    """The Python DriverCore with issue 10's answering rule, written from native/driver.hpp's
+    """The Python DriverCore with issue 10's answering rule, written from native/driver/driver.hpp's
     contract (not from driver.cpp). Everything else (tracking, clock, filter, effort in force,
     status latches, state machine, safety path, DAC codes, hello, link) is the oracle's own.
 

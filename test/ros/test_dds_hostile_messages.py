@@ -1,4 +1,4 @@
-"""Hostile JointStates on the three native DDS readers (arash_driver/native/dds.cpp), sent by real
+"""Hostile JointStates on the three native DDS readers (arash_driver/native/ros/dds.cpp), sent by real
 rclpy publishers over real DDS (issue 26, items 1 and 3):
 
 - every size from an empty frame_id to past the readers' limit (``_native.dds.MAX_MESSAGE_BYTES``,

@@ -1,4 +1,4 @@
-"""The 1 kHz topics over rcl from native threads (arash_driver/native/dds.cpp, dds_bridge.cpp,
+"""The 1 kHz topics over rcl from native threads (arash_driver/native/ros/dds.cpp, dds_bridge.cpp,
 controller_loop.cpp).
 
 - The native JointState decoder against rclpy's serializer and parse_joint_state (the oracle):

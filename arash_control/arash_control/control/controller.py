@@ -2,7 +2,7 @@
 
 :class:`NativeController` is what the console runs: every rule of the 1 kHz path (modes,
 cross-fades, the start-up move and its check, fallback, follow, laws, feed-forward, clipping)
-is the C++ ``arash::control::Controller`` (``arash_driver/native/controller.hpp``), stepped from
+is the C++ ``arash::control::Controller`` (``arash_driver/native/control/controller.hpp``), stepped from
 Python (the simulation, the executor path of the node); :class:`InCoreController` is the same
 controller inside the driver's real-time core or the node's native loop, behind the same request
 interface. What they share with the configuration is :mod:`arash_control.control.controller_config`:

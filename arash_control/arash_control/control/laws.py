@@ -35,7 +35,7 @@ converts these gain sets into the native controller's (``native_gains``), and th
 check (:mod:`arash_control.control.controller_config`) evaluates the feed-forward's :meth:`effort`. The
 laws' own ``effort``, ``integral_effort`` and ``integral_change`` are evaluated only by the Python
 oracle (:mod:`arash_control.reference.controller`) and the tests: the native laws are
-arash_driver/native/controller.cpp's. They stay on the gain sets they read (a few lines each).
+arash_driver/native/control/controller.cpp's. They stay on the gain sets they read (a few lines each).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""ORACLE: the Python twin of the native controller's 1 kHz rules (arash_driver/native/controller.cpp).
+"""ORACLE: the Python twin of the native controller's 1 kHz rules (arash_driver/native/control/controller.cpp).
 
 Not what the console runs (that is :mod:`arash_control.control.controller`, the native controller) and
 imported by no node: the tests compare the native controller with it sample by sample

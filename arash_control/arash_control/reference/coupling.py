@@ -1,5 +1,5 @@
 """ORACLE: the dual-user coupling law, the Python twin of the native controller's mode ``couple``
-(arash_driver/native/controller.cpp). No node imports it; its configuration is
+(arash_driver/native/control/controller.cpp). No node imports it; its configuration is
 :class:`arash_control.training.coupling.CouplingConfig`. No rclpy.
 
 Two consoles, the trainer's and the trainee's, each run this law in its own core at 1 kHz toward

@@ -3,7 +3,7 @@
 :class:`CouplingConfig` holds the gains ``K``, ``B``, the clip ``force_limit``, the peer's
 timeout, the feed-forward block and the authority's ramp and automatic schedule, checked against
 the spec's rating; :func:`check_authority` checks an authority ``a`` in [0, 1]. The law itself
-runs in the native controller (mode ``couple``, arash_driver/native/controller.cpp); its Python
+runs in the native controller (mode ``couple``, arash_driver/native/control/controller.cpp); its Python
 oracle, with the law written out, is :mod:`arash_control.reference.coupling`.
 Errors: :class:`CouplingError` (a ValueError) names the bad input; configuration errors are
 :class:`~arash_dynamics.config.ConfigError` naming the key.

@@ -1,4 +1,4 @@
-"""ORACLE: the Python twin of the native board (arash_driver/native/board.cpp), the console
+"""ORACLE: the Python twin of the native board (arash_driver/native/emulator/board.cpp), the console
 board's behaviour (docs/spec/protocol.md, "Board behaviour" 1-7) as a library.
 
 The emulator runs the native board; no production code imports this module (the emulator's
@@ -8,7 +8,7 @@ No sockets, no clock, no rclpy: a host (the tests) feeds datagrams to :meth:`Boa
 :meth:`Board.tick` once per 1 ms tick with the latched encoder counts; the board answers with the
 STATE to send and where to send it. Everything the rules decide is here, so that
 ``test/native/test_board.py`` can test each rule without a network. The emulator runs the native port of
-this class (``native/board.cpp``); this one is its independent oracle in the tests (each rule test
+this class (``native/emulator/board.cpp``); this one is its independent oracle in the tests (each rule test
 runs against both, and a randomized differential test compares them byte for byte).
 
 Decisions where protocol.md leaves room (stated in the README too):

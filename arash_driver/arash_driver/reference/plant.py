@@ -1,4 +1,4 @@
-"""ORACLE: the Python twin of the native plant (arash_driver/native/plant.cpp, what the emulator
+"""ORACLE: the Python twin of the native plant (arash_driver/native/emulator/plant.cpp, what the emulator
 runs; :func:`arash_driver.plant.native_plant` builds it). Run by the closed-loop tools and the
 tests beside the native one.
 

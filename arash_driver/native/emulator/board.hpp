@@ -1,4 +1,4 @@
-// The console board's behaviour, shared/spec/protocol.md "Board behaviour" rules 1-7, for the
+// The console board's behaviour, docs/spec/protocol.md "Board behaviour" rules 1-7, for the
 // native emulated board. A port of arash_driver/board.py (which stays as the tests' independent
 // oracle: test_board.py runs every rule against both and a randomized differential test compares
 // them STATE byte for STATE byte and event for event). No sockets, no clock, no allocation, no

@@ -1,4 +1,4 @@
-// Codec of the console board's UDP protocol, version 1 (docs: shared/spec/protocol.md).
+// Codec of the console board's UDP protocol, version 1 (docs: docs/spec/protocol.md).
 // No allocation, no exceptions: safe on the 1 kHz path. Little-endian on the wire.
 #pragma once
 

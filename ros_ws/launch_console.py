@@ -213,6 +213,15 @@ def build_parser() -> argparse.ArgumentParser:
         "length in board ticks, whatever the machine's speed",
     )
     parser.add_argument(
+        "--commanded",
+        type=int,
+        default=None,
+        metavar="N",
+        help="stop once the driver has sent N COMMANDs with a controller's effort (its "
+        "/diagnostics sent_control): a lock-step run's length counted from when the controller "
+        "commands, however late a separate controller starts",
+    )
+    parser.add_argument(
         "--run-dir", type=Path, default=None, help="run folder (default runs/<date>_<ns>)"
     )
     parser.add_argument(
@@ -505,6 +514,8 @@ class ConsoleLaunch(Launch):
             self.args.duration,
             states=self.args.states,
             states_taken=lambda: int(monitor.diagnostics.get("states", 0) or 0),
+            commanded=self.args.commanded,
+            commanded_sent=lambda: int(monitor.diagnostics.get("sent_control", 0) or 0),
         )
 
 
@@ -516,11 +527,14 @@ def watch(
     *,
     states: int | None = None,
     states_taken: Callable[[], int] = lambda: 0,
+    commanded: int | None = None,
+    commanded_sent: Callable[[], int] = lambda: 0,
 ) -> int:
     """Until ``launch.stop_reason`` is set (a signal, the ``duration`` [s], ``states`` STATEs
-    taken by the driver as ``states_taken()`` reports them, a critical process that died): every
-    dead process reported, ``progress(elapsed)`` once a second. 1 if a critical process died,
-    else 0."""
+    taken by the driver as ``states_taken()`` reports them, ``commanded`` COMMANDs with a
+    controller's effort as ``commanded_sent()`` reports them, a critical process that died):
+    every dead process reported, ``progress(elapsed)`` once a second. 1 if a critical process
+    died, else 0."""
     started = time.monotonic()
     next_progress = started
     code = 0
@@ -541,6 +555,8 @@ def watch(
             launch.request_stop(f"duration {duration:g} s reached")
         if states is not None and states_taken() >= states:
             launch.request_stop(f"{states} STATEs taken")
+        if commanded is not None and commanded_sent() >= commanded:
+            launch.request_stop(f"{commanded} COMMANDs with the controller's effort sent")
     sup.say(f"stopping: {launch.stop_reason}")
     return code
 

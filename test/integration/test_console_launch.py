@@ -257,8 +257,11 @@ def test_lockstep_separate_arrangement_controls_every_state(tmp_path):
         "--arrangement",
         "separate",
         "--enable",
-        "--states",  # board ticks, not seconds (a count of STATEs, whatever the load)
-        "12000",
+        # counted from the controller's first effort: before it, the lock-step board runs as
+        # fast as the driver answers zero, so a count of all STATEs raced the controller's start
+        # (fewer than 3000 commanded of 12000 when it started late)
+        "--commanded",
+        "6000",
         "--no-dynamics",
         "--emulator-arg=--quiet",
         "--mode",

@@ -110,8 +110,12 @@ def test_lockstep_exact_model_tracks_to_the_quantisation_floor(tmp_path):
         run_dir,
         "--lockstep",
         "--enable",
-        "--states",  # 12 s of board time, however long the machine takes for them
-        "12000",  # the start-up move and two reversals of every joint (at 3.1 s and 9.4 s)
+        # 12 s of commanded board time, however long the machine takes for them and however
+        # late the enable comes (a count of all STATEs raced it: before the enable the lock-step
+        # board runs as fast as the driver answers); the start-up move and two reversals of
+        # every joint (at 3.1 s and 9.4 s)
+        "--commanded",
+        "12000",
         "--no-dynamics",
         "--emulator-arg=--no-losses",
         "--emulator-arg=--hold-until-enabled",
@@ -152,8 +156,8 @@ def test_lockstep_perturbed_console_keeps_the_micrometres_through_reversals(tmp_
         run_dir,
         "--lockstep",
         "--enable",
-        "--duration",
-        "25",  # s of wall time; lock-step on a loaded machine runs 0.3-1 emulated s per s
+        "--commanded",  # 9 s of commanded board time (was 25 s of wall time: a machine's speed)
+        "9000",
         "--no-dynamics",
         "--perturb",
         "8",

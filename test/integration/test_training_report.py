@@ -140,8 +140,12 @@ def metadata() -> dict:
     }
 
 
-def build_training_bag(path, *, skip=(), samples: int = N) -> None:
-    """Write the known-answer session (module docstring); topics in ``skip`` are left out."""
+def build_training_bag(
+    path, *, skip=(), samples: int = N, disabled_s: dict[str, float] | None = None
+) -> None:
+    """Write the known-answer session (module docstring); topics in ``skip`` are left out; a
+    console of ``disabled_s`` says DISABLED at that time [s]."""
+    disabled_s = disabled_s or {}
     t = np.arange(samples) / FS
     t_trainer = t + TRAINER_OFFSET_NS / 1e9
     q = {
@@ -184,6 +188,8 @@ def build_training_bag(path, *, skip=(), samples: int = N) -> None:
             for role, enabled in ENABLED_S.items():
                 if k == round(enabled * FS):  # latched: by receive time, like the driver's
                     write(f"/{role}/operating_state", ns + 1000, serialize_string("ENABLED"))
+                if k == round(disabled_s.get(role, -1.0) * FS):
+                    write(f"/{role}/operating_state", ns + 1000, serialize_string("DISABLED"))
             q_v = a[k] * q["trainer"][k] + (1 - a[k]) * q["trainee"][k]
             for role in ("trainer", "trainee"):
                 stamp = ns + offset[role]
@@ -271,12 +277,17 @@ def test_known_answers(known):
     assert m["scenario_duration_s"] == SCENARIO["duration"]
 
     # Time-aligned distance: the lag's chord (in the circle's plane) and the tremor (normal to
-    # it) add in quadrature.
+    # it) add in quadrature; counted while both consoles are ENABLED (from 0.6 s).
     t = np.arange(N) / FS
     chord = np.linalg.norm(trainer_tip(t - LAG) - trainer_tip(t), axis=1)
     distance = np.sqrt(chord**2 + tremor(t) ** 2) * 1e6
-    assert dev["tip_distance_um"]["rms"] == pytest.approx(np.sqrt(np.mean(distance**2)), rel=1e-3)
-    assert dev["tip_distance_um"]["max"] == pytest.approx(np.max(distance), rel=1e-3)
+    coupled = t >= max(ENABLED_S.values())
+    assert dev["coupled_s"] == pytest.approx(t[-1] - max(ENABLED_S.values()), abs=2e-3)
+    assert dev["tip_distance_um"]["samples"] == pytest.approx(np.sum(coupled), abs=2)
+    assert dev["tip_distance_um"]["rms"] == pytest.approx(
+        np.sqrt(np.mean(distance[coupled] ** 2)), rel=1e-3
+    )
+    assert dev["tip_distance_um"]["max"] == pytest.approx(np.max(distance[coupled]), rel=1e-3)
     assert dev["lag_s"] == pytest.approx(LAG, abs=1e-3)
     assert dev["rms_at_lag_um"] == pytest.approx(A / math.sqrt(2) * 1e6, rel=0.02)
     # Shape: every trainee point is |A sin| off the trainer's circle along its normal; the mean
@@ -285,9 +296,11 @@ def test_known_answers(known):
     assert dev["shape_deviation_max_um"] == pytest.approx(A * 1e6, rel=0.01)
 
     # The coupling node's tip distance (written from the analytic distance) against FK.
-    # The first, at t = 0, comes before the trainer's first sample (0.4 ms): no distance there.
+    # Compared while both consoles are ENABLED: from 0.6 s (the one at 0.6 s itself on the
+    # edge, the ENABLED received a microsecond after it).
     recorded = m["recorded_tip_distance_um"]
-    assert recorded["difference_max"] < 0.01 and recorded["samples"] == N // 10 - 1
+    assert recorded["difference_max"] < 0.01
+    assert abs(recorded["samples"] - (N // 10 - round(max(ENABLED_S.values()) * 100))) <= 1
 
     # Authority: piecewise linear, so the trapezoids are exact; each sample holds for 10 ms.
     a = m["authority"]
@@ -320,6 +333,25 @@ def test_known_answers(known):
 
 
 @pytest.mark.slow
+def test_the_deviation_counts_only_while_both_consoles_are_enabled(tmp_path):
+    """After a console is disabled the coupling no longer holds the two together (its hand goes
+    on, gravity takes its instrument): the deviation is that of the span both were ENABLED."""
+    build_training_bag(tmp_path / "session", samples=6000, disabled_s={"trainee": 4.0})
+    report = write_training_report(tmp_path / "session", tmp_path / "out")
+    dev = report.content["metrics"]["deviation"]
+    t = np.arange(6000) / FS
+    chord = np.linalg.norm(trainer_tip(t - LAG) - trainer_tip(t), axis=1)
+    distance = np.sqrt(chord**2 + tremor(t) ** 2) * 1e6
+    coupled = (t >= max(ENABLED_S.values())) & (t <= 4.0)
+    assert dev["coupled_s"] == pytest.approx(4.0 - max(ENABLED_S.values()), abs=2e-3)
+    assert dev["tip_distance_um"]["rms"] == pytest.approx(
+        np.sqrt(np.mean(distance[coupled] ** 2)), rel=2e-3
+    )
+    assert dev["tip_distance_um"]["max"] == pytest.approx(np.max(distance[coupled]), rel=2e-3)
+    # the whole recording would say otherwise: the chord grows as the circle speeds up
+    assert np.sqrt(np.mean(distance**2)) > 1.2 * dev["tip_distance_um"]["rms"]
+
+
 def test_metadata_reaches_the_report(known):
     bag, report, lines = known
     training = report.content["training"]

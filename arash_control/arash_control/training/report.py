@@ -342,7 +342,17 @@ def compute_training_metrics(
     scenario = (data.training or {}).get("scenario") or {}
     if "duration" in scenario:
         metrics["scenario_duration_s"] = float(scenario["duration"])
-    metrics["deviation"] = _deviation(tips, settings, unavailable, arrays)
+    coupled = _coupled_spans(data, t0)
+    if coupled == []:
+        metrics["deviation"] = {}
+        for key in ("tip_distance_um", "lag_s", "shape_deviation_um"):
+            unavailable[key] = "the two consoles were never ENABLED at the same time"
+    else:
+        metrics["deviation"] = _deviation(_within(tips, coupled), settings, unavailable, arrays)
+    if coupled:
+        metrics["deviation"]["coupled_s"] = float(
+            sum(min(end, metrics["duration_s"]) - max(start, 0.0) for start, end in coupled)
+        )
     if data.tip_distance is not None and "distance_t" in arrays:
         t_rec = (data.tip_distance.t_ns - t0) / 1e9
         computed = np.interp(t_rec, arrays["distance_t"], arrays["distance"] * 1e6)
@@ -442,6 +452,58 @@ def _console_metrics(
     return out
 
 
+def _enabled_spans(console: SessionData, t0: int) -> list[tuple[float, float]] | None:
+    """The console's ENABLED intervals [s from ``t0``, on the samples' clock] from the
+    operating_state it recorded (receive times mapped onto the samples' clock); an interval
+    still open at the end runs to infinity. None when the bag holds no operating_state."""
+    if not console.states:
+        return None
+    spans: list[tuple[float, float]] = []
+    start: float | None = None
+    for received, state in sorted(console.states):
+        t_s = (on_sample_clock(console, received) - t0) / 1e9
+        if state == "ENABLED" and start is None:
+            start = t_s
+        elif state != "ENABLED" and start is not None:
+            spans.append((start, t_s))
+            start = None
+    if start is not None:
+        spans.append((start, math.inf))
+    return spans
+
+
+def _coupled_spans(data: TrainingData, t0: int) -> list[tuple[float, float]] | None:
+    """Where both consoles were ENABLED [s from ``t0``]: the only time the coupling holds them
+    together (after the launcher disables them, the hands go on and gravity takes the
+    instruments apart). None when a console recorded no operating_state (older bags: the
+    whole recording counts)."""
+    per_role = [_enabled_spans(data.consoles[role], t0) for role in ROLES]
+    if any(spans is None for spans in per_role):
+        return None
+    first, second = per_role
+    return [
+        (max(a0, b0), min(a1, b1))
+        for a0, a1 in first
+        for b0, b1 in second
+        if max(a0, b0) < min(a1, b1)
+    ]
+
+
+def _within(
+    tips: dict[str, tuple[np.ndarray, np.ndarray]], spans: list[tuple[float, float]] | None
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The tip samples inside ``spans`` (all of them for None)."""
+    if spans is None:
+        return tips
+    out = {}
+    for role, (t, tip) in tips.items():
+        inside = np.zeros(len(t), dtype=bool)
+        for start, end in spans:
+            inside |= (t >= start) & (t <= end)
+        out[role] = (t[inside], tip[inside])
+    return out
+
+
 def _deviation(
     tips: dict[str, tuple[np.ndarray, np.ndarray]],
     settings: TrainingReportSettings,
@@ -450,6 +512,10 @@ def _deviation(
 ) -> dict[str, Any]:
     (t_e, tip_e), (t_r, tip_r) = tips["trainee"], tips["trainer"]
     out: dict[str, Any] = {}
+    if min(len(t_e), len(t_r)) < 2:
+        for key in ("tip_distance_um", "lag_s", "shape_deviation_um"):
+            unavailable[key] = "fewer than 2 samples of a console while both were ENABLED"
+        return out
     try:
         t_d, distance = mx.tip_distance(t_e, tip_e, t_r, tip_r)
     except mx.MetricsError as exc:

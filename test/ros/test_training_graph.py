@@ -146,6 +146,9 @@ def test_authority_switched_in_motion_ramps_without_a_fault(tmp_path):
 #: comes back on /trainee/control/measured_js (the topic the trainer couples to) with the trainer's own position and stamp and
 #: velocity [0, 0, 2] m/s (twenty times the rated speed of d). A line on stdout every 200.
 ROGUE_PEER = """
+from arash_dynamics import placement
+# on this host's CPUs like any host process: the emulated boards' CPU stands for their hardware
+placement.place_this_process("dynamics", board_host="127.0.0.1")
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
@@ -186,7 +189,9 @@ def test_a_rogue_peer_over_dds_cannot_push_the_trainer_beyond_force_limit(tmp_pa
         )
         lines = [line for line in rogue.output().splitlines() if line.startswith("ROGUE ")]
     sent = int(lines[-1].split()[1]) if lines else 0
-    assert sent >= 1000, run["log"][-2000:]
+    # how many a Python echo manages depends on the machine's load (600 to 5000 in 6 s here):
+    # the verdict needs enough of them, at the board, not a rate
+    assert sent >= 200, run["log"][-2000:]
     assert_no_fault(run)
     stats = json.loads((tmp_path / "run" / "trainer_stats.json").read_text())
     assert stats["driver"]["native_dds"]["peer_implausible"] >= sent // 2, stats["driver"][

@@ -31,7 +31,7 @@ import gc
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -70,6 +70,7 @@ class TopicStats:
     forwarded: int = 0
     sequence_gaps: int = 0  # messages lost before the bridge (one publisher: exact)
     latched_resent: int = 0
+    subscriptions: int = 0  # client subscriptions to the channel
 
 
 class FoxgloveRelay(ServerListener):
@@ -79,7 +80,9 @@ class FoxgloveRelay(ServerListener):
     (the server calls :meth:`on_subscribe` on its own thread).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, say: Callable[[str], None] | None = None) -> None:
+        """``say`` gets a line for each client subscription (the server's thread)."""
+        self._say = say
         self._channels: dict[str, Channel] = {}
         self._latched: dict[str, tuple[bytes, int] | None] = {}
         self._by_id: dict[int, str] = {}
@@ -123,6 +126,10 @@ class FoxgloveRelay(ServerListener):
         topic = self._by_id.get(channel.id)
         with self._lock:
             latched = self._latched.get(topic) if topic is not None else None
+            if topic is not None:
+                self.stats[topic].subscriptions += 1
+        if topic is not None and self._say is not None:
+            self._say(f"a client subscribed to {topic}")
         if latched is not None:
             self._channels[topic].log(latched[0], log_time=latched[1])  # type: ignore[index]
             self.stats[topic].latched_resent += 1  # type: ignore[index]
@@ -280,7 +287,7 @@ def main(args: list[str] | None = None) -> int:
         return 2
     rclpy.init(args=argv)
     options = parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
-    relay = FoxgloveRelay()
+    relay = FoxgloveRelay(say=rclpy.logging.get_logger("foxglove_bridge").info)
     try:
         server = foxglove.start_server(
             name="arash-console",

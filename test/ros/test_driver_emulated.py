@@ -363,9 +363,12 @@ def test_emulator_wire_faults_counted_and_never_measured(probe, tmp_path, faults
     measured_js (stamps strictly increasing, positions equal to the truth at the right seq). A
     foreign sender is ignored and counted."""
     foreign = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    # every measured sample must reach this Python reader, which a loaded machine (load 11 with
+    # three compilers beside it) left more than the default history's 1 s behind: keep more
+    history = f"measured_js_history:={LOCKSTEP_HISTORY}"
     with (
         emulator(tmp_path, *faults, *MOTION) as emu,
-        managed(driver_cmd(emu.port), tmp_path / "driver.log") as drv,
+        managed(driver_cmd(emu.port, history), tmp_path / "driver.log") as drv,
     ):
         probe.subscribe_measured()
         assert wait_for(lambda: emu.event("first_command") is not None, 30)

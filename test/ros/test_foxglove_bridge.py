@@ -48,6 +48,12 @@ if len(sys.argv) < 4:  # argv[3] "nolatched": the state publisher owns robot_des
     latched.publish(String(data="<robot name='latched'/>"))
 print("READY", flush=True)
 signal.sigwait({signal.SIGUSR1})
+# the bridge's readers are created on discovery; on a loaded machine one may not be matched yet
+# when the client has its channel (seen: 0 of 3000 on one topic at load 11): wait for all
+deadline = time.monotonic() + 60.0
+while min(p.get_subscription_count() for p in pubs) < 1 and time.monotonic() < deadline:
+    time.sleep(0.05)
+print("MATCHED", [p.get_subscription_count() for p in pubs], flush=True)
 def one(i):
     now = time.time_ns()
     for k, p in enumerate(pubs):
@@ -106,7 +112,10 @@ def test_three_1khz_topics_reach_a_websocket_client_every_message(bridge, tmp_pa
                 == TYPESTORE.generate_msgdef("sensor_msgs/msg/JointState", ros_version=2)[0]
             )
         client.subscribe(*topics)
-        client.pump(1.0)  # the subscription reaches the server before the first message
+        # every subscription has reached the server (its log says) before the first message
+        assert client.wait_for(
+            lambda: all(f"a client subscribed to {t}" in process.output() for t in topics), 30
+        ), process.output()
         publisher.signal(signal.SIGUSR1)
         assert client.wait_for(
             lambda: all(len(client.messages.get(t, [])) >= COUNT for t in topics), 120

@@ -66,6 +66,9 @@ def run_training(run_dir: Path, *extra: str, seconds: float = 5.0) -> dict:
         "metrics": metrics,
         "states": states,
         "authority": data.authority.values[:, 0] if data.authority is not None else np.array([]),
+        "authority_t": (data.authority.t_ns * 1e-9)
+        if data.authority is not None
+        else np.array([]),
         "counts": data.topic_counts,
     }
 
@@ -134,11 +137,14 @@ def test_authority_switched_in_motion_ramps_without_a_fault(tmp_path):
         tmp_path / "run", "--scenario", "handover", "--schedule", "2.5:0.5,4:0", seconds=6.0
     )
     assert_no_fault(run)
-    values = run["authority"]
+    values, times = run["authority"], run["authority_t"]
     assert values[0] == pytest.approx(1.0) and values[-1] == pytest.approx(0.0)
-    # /training/authority at 100 Hz; the ramp is config's ramp_time (1 s): about 0.005 a step
-    assert np.max(np.abs(np.diff(values))) < 0.05
-    assert np.sum((values > 0.05) & (values < 0.45)) >= 20  # seen on the way: a ramp, not a step
+    # /training/authority comes from a Python timer (100 Hz asked, 15 to 60 Hz here under
+    # load): judge the ramp by time, not by samples. A step of 0.5 would pass in one sample;
+    # the ramp (config's ramp_time, 1 s from 0.5 to 0) spends most of a second in between.
+    assert np.max(np.abs(np.diff(values))) < 0.25
+    inside = (values > 0.05) & (values < 0.45)
+    assert inside.any() and times[inside][-1] - times[inside][0] > 0.5, (times[inside], values)
     assert_follows(run, "trainer", bound_um=800.0)
 
 

@@ -68,6 +68,7 @@
     crtk_stamp_window: 1.0       # s
     crtk_rate: 250.0             # Hz: measured_cp, measured_cv, measured_cf from the newest sample (0: none)
     model_params: "cad"          # the model of measured_cp/cv/cf and servo_cf/cp: cad, identified or a file
+    eye_task: ""                 # the virtual eye (docs/eye.md): a task of config/tasks.yaml rendered in the core (its fixtures on or off), "" = off
     # move_jp/move_cp (carried out by the controller's follow mode): done, not busy, with the
     # joints within this of the goal and at rest; a move not done within the timeout ends.
     crtk_move_tolerance: [0.002, 0.002, 0.0002]   # rad, rad, m

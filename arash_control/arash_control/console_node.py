@@ -141,7 +141,10 @@ def main(args: list[str] | None = None) -> int:
         if options.record_output is not None:
             recorder = _recorder(options, namespace if namespace != "/" else "/arash")
             history = driver.get_parameter("measured_js_history").value
-            recorder.attach_core_stream(qos_with_depth(STREAM_PUBLISHER_QOS, history))
+            recorder.attach_core_stream(
+                qos_with_depth(STREAM_PUBLISHER_QOS, history),
+                eye=bool(driver.get_parameter("eye_task").value),
+            )
             driver.add_sample_consumer("recorder", recorder.record_batch)
             recorder.start()
         if driver.get_parameter("autostart").value:

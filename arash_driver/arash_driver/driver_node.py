@@ -46,6 +46,7 @@ from rclpy.publisher import Publisher
 from rclpy.service import Service
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
+from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState, Joy
 from std_srvs.srv import Trigger
 
@@ -67,6 +68,9 @@ from arash_dynamics.ros_common import (
     TOPIC_MEASURED_JS_CONTROL,
     TOPIC_SERVO_JF,
     TOPIC_SETPOINT_JS,
+    TOPIC_RENDERED_WRENCH,
+    TOPIC_TISSUE_WRENCH,
+    EYE_FRAME,
     JointStateError,
     make_executor,
     ns_to_stamp,
@@ -191,6 +195,7 @@ class DriverNode(LifecycleNode):
         self._latest: dict[str, Any] = {}
         self._pub_measured = self._pub_buttons = self._pub_diag = self._pub_period = None
         self._pub_servo = self._pub_setpoint = None
+        self._pub_tissue = self._pub_rendered = None  # the eye's, rclpy path (no native DDS)
         self._crtk: CrtkFace | None = None
         self._entities: list[Any] = []
         self._dds: Any = None  # _native.dds.DriverDds with native_dds
@@ -333,6 +338,12 @@ class DriverNode(LifecycleNode):
             self._peer_mailboxes = (None, _native.PeerMailbox())
         if self._peer_mailboxes is not None:
             core.set_peer_mailboxes(*self._peer_mailboxes)
+        if settings.eye_task:
+            try:
+                self._attach_eye(core, settings)
+            except (ConfigError, ValueError) as exc:  # EyeConfigError is a ConfigError
+                self.get_logger().error(f"configure failed: eye_task {settings.eye_task!r}: {exc}")
+                return TransitionCallbackReturn.FAILURE
         self._settings = settings
         self._core = core
         self._stop.clear()
@@ -435,6 +446,24 @@ class DriverNode(LifecycleNode):
         self._report_thread_setup(settings)
         return TransitionCallbackReturn.SUCCESS
 
+    def _attach_eye(self, core: Any, settings: DriverSettings) -> None:
+        """The virtual eye of task ``settings.eye_task`` rendered in the core (docs/eye.md).
+
+        The eye's config reader is arash_control's (``arash_control.eye``, the one reader of
+        eye.yaml and tasks.yaml), imported only when an eye is asked for.
+
+        Raises:
+            ConfigError: the task is unknown, or eye.yaml / tasks.yaml / the model malformed.
+            ValueError: the core refuses the settings.
+        """
+        from arash_control.eye.native import renderer_arguments
+
+        core.set_renderer(*renderer_arguments(settings.eye_task, settings.model_params))
+        self.get_logger().info(
+            f"virtual eye: task {settings.eye_task!r} rendered in the core; "
+            f"{TOPIC_TISSUE_WRENCH} and {TOPIC_RENDERED_WRENCH} every tick"
+        )
+
     def _report_thread_setup(self, settings: DriverSettings) -> None:
         refused = self._core.thread_setup_refusals()  # known once start() returned
         priority = 0 if settings.lockstep else self._planned("core", settings.core_priority)
@@ -478,6 +507,10 @@ class DriverNode(LifecycleNode):
         if control_ring >= 0:
             config.control_topic = TOPIC_MEASURED_JS_CONTROL
             config.control_consumer = control_ring
+        config.publish_eye = core.has_renderer
+        config.tissue_wrench_topic = TOPIC_TISSUE_WRENCH
+        config.rendered_wrench_topic = TOPIC_RENDERED_WRENCH
+        config.eye_frame_id = EYE_FRAME
         config.subscribe_servo = not core.has_controller
         config.publish_controller = core.has_controller
         config.priority = 0 if settings.lockstep else self._planned("dds", settings.dds_priority)
@@ -495,7 +528,16 @@ class DriverNode(LifecycleNode):
         self._pub_buttons = self.create_publisher(Joy, TOPIC_BUTTONS, EVENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
         self._pub_period = self.create_publisher(DiagnosticStatus, TOPIC_PERIOD_STATISTICS, 10)
-        self._entities = [entity for entity in (self._pub_measured,) if entity is not None] + [
+        if self._core.has_renderer and not native:  # native: the DDS thread publishes them
+            self._pub_tissue = self.create_publisher(WrenchStamped, TOPIC_TISSUE_WRENCH, stream)
+            self._pub_rendered = self.create_publisher(
+                WrenchStamped, TOPIC_RENDERED_WRENCH, stream
+            )
+        self._entities = [
+            entity
+            for entity in (self._pub_measured, self._pub_tissue, self._pub_rendered)
+            if entity is not None
+        ] + [
             *self._crtk.entities,
             self._pub_buttons,
             self._pub_diag,
@@ -640,6 +682,13 @@ class DriverNode(LifecycleNode):
             for data in batch.measured_js_cdr():
                 publisher.publish(data)
         published_ns = time.time_ns()
+        if self._pub_tissue is not None:
+            for data in batch.eye_wrench_cdr("tissue", EYE_FRAME):
+                if data is not None:
+                    self._pub_tissue.publish(data)
+            for data in batch.eye_wrench_cdr("rendered", EYE_FRAME):
+                if data is not None:
+                    self._pub_rendered.publish(data)
         if self._pub_servo is not None:
             for servo, setpoint in zip(batch.servo_jf_cdr(), batch.setpoint_js_cdr()):
                 if servo is not None:

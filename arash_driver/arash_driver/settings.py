@@ -221,6 +221,15 @@ def _as_topic(params: Mapping[str, Any], key: str) -> str:
     return value
 
 
+def _as_eye_task(params: Mapping[str, Any], key: str) -> str:
+    """A task's name or empty (that it is one of config/tasks.yaml is checked at configure,
+    where the eye is loaded)."""
+    value = params[key]
+    if not isinstance(value, str) or any(c.isspace() for c in value):
+        raise DriverCoreError(f"parameter {key} must be a task name or empty, got {value!r}")
+    return value
+
+
 def _as_bool(params: Mapping[str, Any], key: str) -> bool:
     value = params[key]
     if not isinstance(value, bool):
@@ -277,6 +286,7 @@ class DriverSettings:
     crtk_stamp_window: float  # s: a CRTK effort's stamp within this of the newest sample's
     crtk_rate: float  # Hz: measured_cp, measured_cv, measured_cf (0: not published)
     model_params: str  # the CRTK face's model (FK, Jacobian, gravity): cad, identified, a file
+    eye_task: str  # the virtual eye: a task of config/tasks.yaml rendered in the core ("" = off)
     crtk_move_tolerance: np.ndarray  # rad, rad, m: a move is done within this of its goal
     crtk_move_timeout: float  # s: a move not done by then ends (not busy)
 
@@ -398,6 +408,7 @@ class DriverSettings:
             crtk_stamp_window=_as_number(merged, "crtk_stamp_window", positive=True),
             crtk_rate=_as_number(merged, "crtk_rate", nonnegative=True),
             model_params=str(merged["model_params"]),
+            eye_task=_as_eye_task(merged, "eye_task"),
             crtk_move_tolerance=_as_vector(merged, "crtk_move_tolerance", positive=True),
             crtk_move_timeout=_as_number(merged, "crtk_move_timeout", positive=True),
         )
@@ -535,6 +546,9 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "crtk_move_tolerance": "move_jp/move_cp are done (not busy) with the joints within this of the goal "
     "[rad, rad, m] and at rest",
     "crtk_move_timeout": "a move_jp/move_cp not done within this ends, logged (not busy) [s]",
+    "eye_task": "the virtual eye (docs/eye.md): the task of config/tasks.yaml whose fixtures the core renders with "
+    "the retina's contact, every tick, its efforts added to the controller's before the safety path; "
+    "eye/tissue_wrench and eye/rendered_wrench published (empty: off, the console as without an eye)",
     "model_params": "the model the CRTK face computes with (forward kinematics, Jacobian, gravity, losses): "
     "cad, identified or a parameter file",
 }

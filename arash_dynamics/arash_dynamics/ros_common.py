@@ -106,6 +106,11 @@ TOPIC_MASS_MATRIX = "mass_matrix"
 TOPIC_CORIOLIS_MATRIX = "coriolis_matrix"
 TOPIC_JACOBIAN = "jacobian"
 TOPIC_DIAGNOSTICS = "/diagnostics"
+#: The virtual eye (docs/eye.md): the tissue force a tool would feel (unscaled) and the force the
+#: console renders, geometry_msgs/WrenchStamped at the tool tip in EYE_FRAME, every tick.
+TOPIC_TISSUE_WRENCH = "eye/tissue_wrench"
+TOPIC_RENDERED_WRENCH = "eye/rendered_wrench"
+EYE_FRAME = "base"
 
 
 def echo_qos(node, topic: str):

@@ -4,7 +4,8 @@
 [--storage mcap|sqlite3] [--ns /arash] [--sessions-dir DIR] [TOPIC ...]``
 
 - Topics: the console's (``<ns>/measured_js``, ``setpoint_js``, ``servo_jf``, ``measured_cp``,
-  ``gravity_js``, ``operating_state``, ``buttons``) and ``/diagnostics`` by default; explicit
+  ``gravity_js``, ``operating_state``, ``buttons``, the virtual eye's ``eye/tissue_wrench`` and
+  ``eye/rendered_wrench``) and ``/diagnostics`` by default; explicit
   topics replace them (relative names are taken in the console namespace). Topics are
   discovered every ``discovery_period`` s, so publishers may start after the recorder.
 - QoS as ``ros2 bag record`` chooses it: reliable if every publisher is, transient-local if every
@@ -16,7 +17,8 @@
   custom data and, on every change seen on ``/parameter_events``, onto
   ``<ns>/controller_config`` (``std_msgs/String``, YAML) in the bag.
 - In the console process (``console_node --record``) the 1 kHz streams (``measured_js``,
-  ``servo_jf``, ``setpoint_js``) come straight from the real-time core's sample ring instead
+  ``servo_jf``, ``setpoint_js``, and the eye's wrenches when it renders one) come straight from
+  the real-time core's sample ring instead
   (:meth:`BagRecorder.attach_core_stream`, :meth:`BagRecorder.record_batch`): every STATE the
   core received is in the bag, in order, whatever DDS or this process's scheduling did; the
   bag's ``core_stream`` custom data says so and gives the counts.
@@ -66,8 +68,11 @@ from arash_dynamics.ros_common import (
     TOPIC_MEASURED_CP,
     TOPIC_MEASURED_JS,
     TOPIC_OPERATING_STATE,
+    TOPIC_RENDERED_WRENCH,
     TOPIC_SERVO_JF,
     TOPIC_SETPOINT_JS,
+    TOPIC_TISSUE_WRENCH,
+    EYE_FRAME,
 )
 
 from .bag_metadata import (
@@ -95,7 +100,10 @@ from .threaded_writer import ThreadedBagWriter
 
 #: The core's streams a recorder in the console process takes from the sample ring.
 CORE_STREAM_TOPICS = (TOPIC_MEASURED_JS, TOPIC_SERVO_JF, TOPIC_SETPOINT_JS)
+#: ... and the virtual eye's, when the core renders one (topic -> which wrench of the batch).
+CORE_EYE_TOPICS = {TOPIC_TISSUE_WRENCH: "tissue", TOPIC_RENDERED_WRENCH: "rendered"}
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
+WRENCH_STAMPED_TYPE = "geometry_msgs/msg/WrenchStamped"
 
 #: The console topics recorded by default (relative to the console namespace), + /diagnostics.
 DEFAULT_TOPICS = (
@@ -106,6 +114,8 @@ DEFAULT_TOPICS = (
     TOPIC_GRAVITY_JS,
     TOPIC_OPERATING_STATE,
     TOPIC_BUTTONS,
+    TOPIC_TISSUE_WRENCH,
+    TOPIC_RENDERED_WRENCH,
     TOPIC_DIAGNOSTICS,
 )
 CONTROLLER_NODE = "controller"
@@ -277,14 +287,17 @@ class BagRecorder(Node):
         self.core_samples = 0
         self._core_qos: Any = None
 
-    def attach_core_stream(self, qos: Any) -> None:
+    def attach_core_stream(self, qos: Any, *, eye: bool = False) -> None:
         """Before :meth:`start`: ``measured_js``, ``servo_jf`` and ``setpoint_js`` of this
-        console come from :meth:`record_batch` (the core's sample ring) instead of DDS.
+        console (and with ``eye`` the virtual eye's ``eye/tissue_wrench`` and
+        ``eye/rendered_wrench``) come from :meth:`record_batch` (the core's sample ring)
+        instead of DDS.
 
         Args:
             qos: the rclpy QoSProfile their publishers offer (for the bag's metadata).
+            eye: the core renders the virtual eye.
         """
-        for name in CORE_STREAM_TOPICS:
+        for name in CORE_STREAM_TOPICS + (tuple(CORE_EYE_TOPICS) if eye else ()):
             topic = resolve_topic(name, self._namespace)
             self.core_topics[name] = topic
             self.core_counts[topic] = 0
@@ -300,11 +313,14 @@ class BagRecorder(Node):
         stamps = batch.stamp_ns.tolist()
         counts = self.core_counts
         submit = self.writer.submit
-        streams = (
+        streams = [
             (self.core_topics[TOPIC_MEASURED_JS], batch.measured_js_cdr()),
             (self.core_topics[TOPIC_SERVO_JF], batch.servo_jf_cdr()),
             (self.core_topics[TOPIC_SETPOINT_JS], batch.setpoint_js_cdr()),
-        )
+        ]
+        for name, which in CORE_EYE_TOPICS.items():
+            if name in self.core_topics:
+                streams.append((self.core_topics[name], batch.eye_wrench_cdr(which, EYE_FRAME)))
         for topic, messages in streams:
             written = 0
             for stamp, data in zip(stamps, messages):
@@ -323,9 +339,10 @@ class BagRecorder(Node):
         self.writer.start()
         if self.core_topics:
             qos = [qos_from_profile(self._core_qos)]
-            for topic in self.core_topics.values():
+            for name, topic in self.core_topics.items():
                 self._declared_topics.add(topic)
-                self.writer.add_topic(topic, JOINT_STATE_TYPE, qos)
+                kind = WRENCH_STAMPED_TYPE if name in CORE_EYE_TOPICS else JOINT_STATE_TYPE
+                self.writer.add_topic(topic, kind, qos)
             self.writer.set_custom_data(
                 "core_stream",
                 to_yaml(

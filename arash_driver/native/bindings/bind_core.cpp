@@ -19,6 +19,7 @@
 
 #include "bindings/bindings.hpp"
 #include "control/core_controller.hpp"
+#include "control/eye_render.hpp"
 #include "control/model.hpp"
 #include "driver/core.hpp"
 #include "driver/driver.hpp"
@@ -597,6 +598,56 @@ void core(nb::module_& m) {
              }
              return out;
            })
+      // The virtual eye (zeros and False without a renderer): SI units, base frame, at the tip.
+      .def_prop_ro(
+          "eye_rendered",
+          [](const SampleBatch& b) {
+            return column<bool>(b, [](const core::SampleRecord& r) { return r.eye.rendered; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "eye_clipped",
+          [](const SampleBatch& b) {
+            return column<bool>(b, [](const core::SampleRecord& r) { return r.eye.clipped; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "tissue_force",
+          [](const SampleBatch& b) {
+            return column3(b, [](const core::SampleRecord& r) { return r.eye.tissue_force; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "rendered_force",
+          [](const SampleBatch& b) {
+            return column3(b, [](const core::SampleRecord& r) { return r.eye.rendered_force; });
+          },
+          nb::rv_policy::move)
+      .def_prop_ro(
+          "eye_effort",
+          [](const SampleBatch& b) { return column3(b, [](const core::SampleRecord& r) { return r.eye.effort; }); },
+          nb::rv_policy::move)
+      // Pre-serialised geometry_msgs/WrenchStamped of the eye (None where it was not rendered):
+      // `which` "tissue" (eye/tissue_wrench) or "rendered" (eye/rendered_wrench).
+      .def(
+          "eye_wrench_cdr",
+          [](const SampleBatch& b, const std::string& which, const std::string& frame_id) {
+            const bool tissue = which == "tissue";
+            if (!tissue && which != "rendered") throw nb::value_error("which must be 'tissue' or 'rendered'");
+            nb::list out;
+            std::string buffer;
+            for (const auto& r : b.records) {
+              if (!r.eye.rendered) {
+                out.append(nb::none());
+                continue;
+              }
+              cdr::wrench_stamped(buffer, r.sample.stamp_ns, frame_id.c_str(),
+                                  tissue ? r.eye.tissue_force : r.eye.rendered_force, nullptr);
+              out.append(to_bytes(buffer.data(), buffer.size()));
+            }
+            return out;
+          },
+          "which"_a, "frame_id"_a = "base")
       .def("setpoint_js_cdr", [](const SampleBatch& b) {
         nb::list out;
         std::string buffer;
@@ -682,6 +733,15 @@ void core(nb::module_& m) {
       .def_prop_ro("running", &core::Core::running)
       .def_prop_ro("local_port", &core::Core::local_port)
       .def_prop_ro("has_controller", &core::Core::has_controller)
+      .def(
+          "set_renderer",
+          [](core::Core& self, const Model& model, const control::EyeSettings& settings) {
+            self.set_renderer(core::make_in_core_renderer(model, settings));
+          },
+          "model"_a, "settings"_a,
+          "The virtual eye, before start(): rendered every answered STATE, its efforts added to the "
+          "commanding controller's before the safety path (ValueError: settings it cannot render).")
+      .def_prop_ro("has_renderer", &core::Core::has_renderer)
       .def("set_peer_mailboxes", &core::Core::set_peer_mailboxes, "out"_a.none(), "in_"_a.none(),
            "Dual-user training, before start(): write each sample's state into `out`, couple to `in_`.")
       .def("thread_setup_refusals", [](const core::Core& self) { return utf8_str(self.thread_setup_refusals()); })

@@ -46,4 +46,5 @@ void core(nanobind::module_& m);        // bind_core.cpp: the console's real-tim
 void controller(nanobind::module_& m);  // bind_controller.cpp: the control laws and modes
 void emulator(nanobind::module_& m);    // bind_emulator.cpp: the emulated board and plant
 void dds(nanobind::module_& m);         // bind_dds.cpp: the 1 kHz topics over rcl, without Python
+void eye(nanobind::module_& m);         // bind_eye.cpp: the virtual eye's rendering
 }  // namespace arash::bind

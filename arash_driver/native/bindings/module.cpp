@@ -131,4 +131,5 @@ NB_MODULE(_native, m) {
   arash::bind::controller(m);
   arash::bind::emulator(m);
   arash::bind::dds(m);
+  arash::bind::eye(m);
 }

@@ -166,6 +166,20 @@ Vec3 Model::tip_force_torque(const Vec3& q, const Vec3& force) {
   return out;
 }
 
+void Model::tip_kinematics(const Vec3& q, Vec3& position, Mat3& jacobian) {
+  Impl& m = *impl_;
+  m.tree_state(q);
+  m.jacobian.setZero();
+  // (runs the forward kinematics of the joints, then the tip frame's Jacobian)
+  pinocchio::computeFrameJacobian(m.model, m.data, m.qt, m.tip, pinocchio::LOCAL_WORLD_ALIGNED, m.jacobian);
+  const auto& placement = pinocchio::updateFramePlacement(m.model, m.data, m.tip);
+  position.noalias() = m.base_from_world * placement.translation();
+  // d p_world / d q_tree G = d p_world / d q; rotated into the base frame (fixed-size: no heap).
+  Mat3 world;
+  world.noalias() = m.jacobian.topRows<3>().lazyProduct(m.G);
+  jacobian.noalias() = m.base_from_world * world;
+}
+
 double Model::potential_energy(const Vec3& q) {
   Impl& m = *impl_;
   m.tree_state(q);

@@ -41,6 +41,9 @@ class Model {
   // given in the base frame.
   Vec3 tip_position(const Vec3& q);
   Vec3 tip_force_torque(const Vec3& q, const Vec3& force);
+  // Tip position [m] and the linear Jacobian J_v(q) = d p / d q (3 x 3, base frame) in one
+  // pass: the tip's velocity is J_v qd and a tip force F maps to the joints as J_v^T F.
+  void tip_kinematics(const Vec3& q, Vec3& position, Mat3& jacobian);
   double potential_energy(const Vec3& q);
 
   int tree_dofs() const;

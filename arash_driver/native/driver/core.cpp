@@ -162,6 +162,11 @@ void Core::set_peer_mailboxes(std::shared_ptr<PeerMailbox> out, std::shared_ptr<
   peer_in_ = std::move(in);
 }
 
+void Core::set_renderer(std::unique_ptr<InCoreRenderer> renderer) {
+  if (running_.load()) throw std::runtime_error("set_renderer must be called before start()");
+  renderer_ = std::move(renderer);
+}
+
 void Core::start() {
   if (running_.load()) return;
   stop_.store(false);
@@ -553,6 +558,13 @@ void Core::answer_newest(Batch& batch, const Wake& wake) {
   SampleRecord& record = batch.records[batch.newest];
   for (int i = 0; i < batch.newest; ++i) logic_.stats().backlog_skipped.add();
   int64_t now = wake.mono_ns;
+  // The virtual eye, from this STATE's measured joints alone: rendered before the wait for an
+  // external controller, so that the records published first (before_command) carry it too.
+  const double* added = nullptr;
+  if (renderer_ != nullptr) {
+    renderer_->render(sample, record.eye);
+    added = record.eye.effort;
+  }
   const ExternalWait external = await_external(batch, sample, now);
   exchange_peer_states(sample);
   const double* in_core = nullptr;
@@ -560,9 +572,10 @@ void Core::answer_newest(Batch& batch, const Wake& wake) {
     controller_->step(sample, record.control);
     if (record.control.commanding) in_core = record.control.effort;
   }
+  // The eye's efforts ride on the commanding controller's, through the one safety path.
   const int64_t computed_realtime_ns = rt::realtime_ns();
   driver::Outgoing out;
-  if (logic_.answer(sample, in_core, external.lockstep_timeout, now, out)) {
+  if (logic_.answer(sample, in_core, external.lockstep_timeout, now, out, added)) {
     send(out, now);
     record.sent_ns = rt::realtime_ns();
     // A slow answer's CPU time ends at the send (read only for a slow one: a system call).

@@ -129,6 +129,24 @@ class PeerMailbox {
   std::atomic<double> values_[6] = {};
 };
 
+// The virtual eye's rendering for a sample (docs/eye.md, "Rendering in the core"): SI units,
+// base frame, at the tool tip; all false/zero without a renderer.
+struct EyeRecord {
+  bool rendered = false;                 // the renderer ran for this sample
+  bool clipped = false;                  // the rendered force's norm reached render.force_clip
+  double tissue_force[3] = {0, 0, 0};    // N: what the retina puts on the tool, unscaled
+  double rendered_force[3] = {0, 0, 0};  // N: clip(force_gain tissue + fixtures)
+  double effort[3] = {0, 0, 0};          // N m, N m, N: J_v^T rendered_force, added before the safety path
+};
+
+// The virtual eye as the loop sees it (implemented in control/eye_render.cpp over the model):
+// once per answered STATE, from its measured joints. No allocation, no lock, no exception.
+class InCoreRenderer {
+ public:
+  virtual ~InCoreRenderer() = default;
+  virtual void render(const driver::Sample& sample, EyeRecord& out) = 0;
+};
+
 // One valid STATE, with how it was answered: what every Python consumer gets.
 struct SampleRecord {
   driver::Sample sample;
@@ -138,6 +156,7 @@ struct SampleRecord {
   int64_t wake_ns = 0;                   // CLOCK_REALTIME when the loop took the datagram
   int64_t sent_ns = 0;                   // CLOCK_REALTIME right after the COMMAND's sendto (0: none)
   ControlOutput control;
+  EyeRecord eye;
 };
 
 // The phases of one slow answer, for finding where its time went (CLOCK_REALTIME stamps [ns]):
@@ -205,6 +224,10 @@ class Core {
   // Refusals of the thread set-up ("" = all granted), known when start() returns.
   std::string thread_setup_refusals() const;
   bool has_controller() const { return controller_ != nullptr; }
+  // The virtual eye (before start()): rendered for every answered STATE, its efforts added to
+  // the commanding controller's (in-core or external) before the driver's safety path.
+  void set_renderer(std::unique_ptr<InCoreRenderer> renderer);
+  bool has_renderer() const { return renderer_ != nullptr; }
   // Dual-user training (before start()): the core writes each sample's state into `out` and
   // hands the newest state of `in` to its controller before each step (either may be null).
   void set_peer_mailboxes(std::shared_ptr<PeerMailbox> out, std::shared_ptr<PeerMailbox> in);
@@ -282,6 +305,7 @@ class Core {
   CoreConfig config_;
   driver::DriverLogic logic_;
   std::unique_ptr<InCoreController> controller_;
+  std::unique_ptr<InCoreRenderer> renderer_;
   std::shared_ptr<PeerMailbox> peer_out_, peer_in_;
   uint64_t peer_version_ = 0;
   rt::UniqueFd socket_;

@@ -622,21 +622,27 @@ bool DriverLogic::awaiting_external(uint32_t seq, int64_t mono_ns) const {
 }
 
 bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, bool lockstep_timeout, int64_t mono_ns,
-                         Outgoing& out) {
+                         Outgoing& out, const double* added_effort) {
   static const double kZero[3] = {0.0, 0.0, 0.0};
   const uint32_t seq = sample.seq;
   if (!can_answer(seq)) return false;
+  const bool added_finite =
+      added_effort == nullptr ||
+      (std::isfinite(added_effort[0]) && std::isfinite(added_effort[1]) && std::isfinite(added_effort[2]));
   if (in_core_effort != nullptr) {
-    if (!(std::isfinite(in_core_effort[0]) && std::isfinite(in_core_effort[1]) && std::isfinite(in_core_effort[2]))) {
+    if (!(std::isfinite(in_core_effort[0]) && std::isfinite(in_core_effort[1]) && std::isfinite(in_core_effort[2])) ||
+        !added_finite) {
       stats_.commands_dropped[static_cast<int>(Drop::Invalid)].add();
       log(Level::Error, "invalid_command:core", mono_ns,
-          "rejected the in-core controller's effort (non-finite); zero current");
+          "rejected the in-core controller's effort (or the eye's added to it: non-finite); zero current");
       mark_answered(seq, mono_ns);
       build(seq, kZero, CommandKind::ZeroRejected, mono_ns, false, out);
       return true;
     }
+    double requested[3];
+    for (int i = 0; i < 3; ++i) requested[i] = in_core_effort[i] + (added_effort ? added_effort[i] : 0.0);
     double safe[3];
-    safe_effort(in_core_effort, mono_ns, safe);
+    safe_effort(requested, mono_ns, safe);
     mark_answered(seq, mono_ns);
     build(seq, safe, CommandKind::Control, mono_ns, false, out);
     return true;
@@ -650,8 +656,17 @@ bool DriverLogic::answer(const Sample& sample, const double* in_core_effort, boo
     return true;
   }
   if (external_usable(seq, mono_ns)) {
+    if (!added_finite) {
+      stats_.commands_dropped[static_cast<int>(Drop::Invalid)].add();
+      log(Level::Error, "invalid_command:eye", mono_ns, "rejected the eye's effort (non-finite); zero current");
+      mark_answered(seq, mono_ns);
+      build(seq, kZero, CommandKind::ZeroRejected, mono_ns, false, out);
+      return true;
+    }
+    double requested[3];
+    for (int i = 0; i < 3; ++i) requested[i] = external_effort_[i] + (added_effort ? added_effort[i] : 0.0);
     double safe[3];
-    safe_effort(external_effort_, mono_ns, safe);
+    safe_effort(requested, mono_ns, safe);
     if (external_sent_for_ == external_seq_) stats_.external_reused.add();
     external_sent_for_ = external_seq_;
     crtk_fresh_ = false;

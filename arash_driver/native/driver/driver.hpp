@@ -227,9 +227,12 @@ class DriverLogic {
   // The COMMAND answering STATE `sample`: with `in_core_effort` (the in-core controller's
   // effort for it, nullptr when it does not command) or the external effort, else zero or
   // keepalive. `lockstep_timeout`: the commanding controller did not answer in time.
+  // `added_effort` (nullptr: none; the virtual eye's J^T F) is added to the controller's effort,
+  // in-core or external, before the safety path: the limits and guards bound the sum. It rides
+  // on a commanding controller only: zero current stays zero (nobody commands, a timeout).
   // False when nothing is sent for it.
-  bool answer(const Sample& sample, const double* in_core_effort, bool lockstep_timeout, int64_t mono_ns,
-              Outgoing& out);
+  bool answer(const Sample& sample, const double* in_core_effort, bool lockstep_timeout, int64_t mono_ns, Outgoing& out,
+              const double* added_effort = nullptr);
   // From a timer (>= 10 Hz): link-loss FAULT, hello while there is no stream.
   bool housekeeping(int64_t mono_ns, Outgoing& out);
   // Amplifiers off now: DISABLED (FAULT stays) and a COMMAND with ENABLE clear for the newest

@@ -53,11 +53,8 @@ class Writer {
   std::string& out_;
 };
 
-// JointState with names [phi, psi, d]; a null array is an empty field.
-inline void joint_state(std::string& out, int64_t stamp_ns, const char* frame_id, const double* position,
-                        const double* velocity, const double* effort) {
-  static const char* kNames[3] = {"phi", "psi", "d"};
-  Writer w(out);
+// builtin_interfaces/Time of a stamp [ns] (nanosec in [0, 1e9)).
+inline void time(Writer& w, int64_t stamp_ns) {
   int64_t sec = stamp_ns / 1000000000;
   int64_t nanosec = stamp_ns % 1000000000;
   if (nanosec < 0) {
@@ -66,6 +63,25 @@ inline void joint_state(std::string& out, int64_t stamp_ns, const char* frame_id
   }
   w.i32(static_cast<int32_t>(sec));
   w.u32(static_cast<uint32_t>(nanosec));
+}
+
+// geometry_msgs/WrenchStamped: force [N] and torque [N m] (null: zero) in frame_id.
+inline void wrench_stamped(std::string& out, int64_t stamp_ns, const char* frame_id, const double* force,
+                           const double* torque) {
+  static const double kZero[3] = {0.0, 0.0, 0.0};
+  Writer w(out);
+  time(w, stamp_ns);
+  w.string(frame_id);
+  for (int i = 0; i < 3; ++i) w.f64((force ? force : kZero)[i]);
+  for (int i = 0; i < 3; ++i) w.f64((torque ? torque : kZero)[i]);
+}
+
+// JointState with names [phi, psi, d]; a null array is an empty field.
+inline void joint_state(std::string& out, int64_t stamp_ns, const char* frame_id, const double* position,
+                        const double* velocity, const double* effort) {
+  static const char* kNames[3] = {"phi", "psi", "d"};
+  Writer w(out);
+  time(w, stamp_ns);
   w.string(frame_id);
   w.u32(3);
   for (const char* name : kNames) w.string(name);

@@ -1,5 +1,6 @@
 #include "ros/dds.hpp"
 
+#include <geometry_msgs/msg/wrench_stamped.h>
 #include <rcl/error_handling.h>
 #include <rcl/guard_condition.h>
 #include <rcl/node.h>
@@ -40,10 +41,15 @@ const rosidl_message_type_support_t* joint_state_type() {
   return ROSIDL_GET_MSG_TYPE_SUPPORT(sensor_msgs, msg, JointState);
 }
 
+const rosidl_message_type_support_t* message_type(MessageType type) {
+  return type == MessageType::WrenchStamped ? ROSIDL_GET_MSG_TYPE_SUPPORT(geometry_msgs, msg, WrenchStamped)
+                                            : joint_state_type();
+}
+
 }  // namespace
 
 // ------------------------------------------------------------------------------ Publisher
-Publisher::Publisher(uintptr_t node, const std::string& topic, StreamQos qos)
+Publisher::Publisher(uintptr_t node, const std::string& topic, StreamQos qos, MessageType type)
     : node_(reinterpret_cast<rcl_node_t*>(node)),
       publisher_(new rcl_publisher_t(rcl_get_zero_initialized_publisher())) {
   if (node_ == nullptr || !rcl_node_is_valid(node_)) {
@@ -52,7 +58,7 @@ Publisher::Publisher(uintptr_t node, const std::string& topic, StreamQos qos)
   }
   rcl_publisher_options_t options = rcl_publisher_get_default_options();
   options.qos = stream_profile(qos);
-  if (rcl_publisher_init(publisher_, node_, joint_state_type(), topic.c_str(), &options) != RCL_RET_OK) {
+  if (rcl_publisher_init(publisher_, node_, message_type(type), topic.c_str(), &options) != RCL_RET_OK) {
     delete publisher_;
     throw std::runtime_error("publisher " + topic + ": " + rcl_reason());
   }

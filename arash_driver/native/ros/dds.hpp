@@ -49,10 +49,13 @@ struct StreamQos {
 
 using Histogram = rt::LatencyHistogram;
 
+// The message type a Publisher writes (its CDR comes pre-serialised: protocol/cdr.hpp).
+enum class MessageType : uint8_t { JointState = 0, WrenchStamped };
+
 class Publisher {
  public:
   // Throws std::runtime_error naming the topic and rcl's reason.
-  Publisher(uintptr_t node, const std::string& topic, StreamQos qos);
+  Publisher(uintptr_t node, const std::string& topic, StreamQos qos, MessageType type = MessageType::JointState);
   ~Publisher();
   Publisher(const Publisher&) = delete;
   Publisher& operator=(const Publisher&) = delete;

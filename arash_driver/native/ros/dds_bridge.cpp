@@ -18,6 +18,12 @@ DriverDds::DriverDds(Core& core, const DriverDdsConfig& config) : core_(core), c
     servo_out_ = std::make_unique<dds::Publisher>(config.node, config.servo_topic, history);
     setpoint_out_ = std::make_unique<dds::Publisher>(config.node, config.setpoint_topic, history);
   }
+  if (config.publish_eye) {
+    tissue_out_ = std::make_unique<dds::Publisher>(config.node, config.tissue_wrench_topic, history,
+                                                   dds::MessageType::WrenchStamped);
+    rendered_out_ = std::make_unique<dds::Publisher>(config.node, config.rendered_wrench_topic, history,
+                                                     dds::MessageType::WrenchStamped);
+  }
   if (config.subscribe_servo) {
     servo_in_ = std::make_unique<dds::Subscription>(config.node, config.servo_topic,
                                                     dds::StreamQos{config.servo_depth, config.servo_reliable});
@@ -72,6 +78,8 @@ void DriverDds::close() {
   servo_in_.reset();
   setpoint_out_.reset();
   servo_out_.reset();
+  rendered_out_.reset();
+  tissue_out_.reset();
   measured_.reset();
   closed_ = true;
 }
@@ -85,7 +93,8 @@ uint64_t DriverDds::measured_published() const { return measured_ ? measured_->p
 uint64_t DriverDds::publish_errors() const {
   if (closed_) return errors_at_close_;
   return (measured_ ? measured_->errors() : 0) + (servo_out_ ? servo_out_->errors() : 0) +
-         (setpoint_out_ ? setpoint_out_->errors() : 0);
+         (setpoint_out_ ? setpoint_out_->errors() : 0) + (tissue_out_ ? tissue_out_->errors() : 0) +
+         (rendered_out_ ? rendered_out_->errors() : 0);
 }
 
 void DriverDds::set_up_thread(int priority, const char* name) {
@@ -138,6 +147,13 @@ void DriverDds::publish_loop() {
                                r.control.coupled ? r.control.coupling_effort : nullptr);
               setpoint_out_->publish(buffer);
             }
+          }
+          if (tissue_out_ && r.eye.rendered) {
+            const char* eye_frame = config_.eye_frame_id.c_str();
+            cdr::wrench_stamped(buffer, r.sample.stamp_ns, eye_frame, r.eye.tissue_force, nullptr);
+            tissue_out_->publish(buffer);
+            cdr::wrench_stamped(buffer, r.sample.stamp_ns, eye_frame, r.eye.rendered_force, nullptr);
+            rendered_out_->publish(buffer);
           }
         }
       });

@@ -24,6 +24,12 @@ struct DriverDdsConfig {
   std::string measured_topic = "measured_js";
   std::string servo_topic = "servo_jf";
   std::string setpoint_topic = "setpoint_js";
+  // The virtual eye (a core with a renderer): eye/tissue_wrench and eye/rendered_wrench
+  // (geometry_msgs/WrenchStamped, frame eye_frame_id, at the tool tip), every rendered sample.
+  bool publish_eye = false;
+  std::string tissue_wrench_topic = "eye/tissue_wrench";
+  std::string rendered_wrench_topic = "eye/rendered_wrench";
+  std::string eye_frame_id = "base";
   std::string frame_id;
   size_t history = 1000;            // publishers' KEEP_LAST depth (STREAM_PUBLISHER_QOS)
   size_t servo_depth = 100;         // servo_jf subscription depth (STREAM_QOS)
@@ -92,7 +98,7 @@ class DriverDds {
 
   Core& core_;
   DriverDdsConfig config_;
-  std::unique_ptr<dds::Publisher> measured_, servo_out_, setpoint_out_;
+  std::unique_ptr<dds::Publisher> measured_, servo_out_, setpoint_out_, tissue_out_, rendered_out_;
   std::unique_ptr<dds::Subscription> servo_in_;
   std::unique_ptr<dds::Waiter> waiter_;
   std::unique_ptr<dds::Subscription> peer_in_;

@@ -1,0 +1,105 @@
+"""The virtual eye's rendering cost per tick in the native core (issue 24's target: <= 5 us).
+
+``python -m arash_control.tools.eye_benchmark [--samples 20000] [--task navigation]``: the native
+renderer (``arash_driver/native/control/eye_render.cpp``: forward kinematics, Jacobian, tissue
+and fixture forces, clip, J^T F) timed in C++ around each call, on states whose tips lie
+everywhere in the eye (inside, in the retina, in the lens, in the margin) with random joint
+velocities. Prints p50/p99/max/mean [ns] of the native call, and for reference the Python
+oracle's (``arash_control.eye.forces.render``) on the first 2000 states.
+
+A figure taken on a machine shared with other work carries that load; re-measure on a quiet one
+with the same command (``nice -n 10`` when others must not be slowed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from typing import Any, Sequence
+
+import numpy as np
+
+from arash_dynamics.model import ConsoleModel
+from arash_dynamics.percentiles import percentiles
+
+from ..control.controller import native_model
+from ..eye.config import EyeConfig, TasksConfig
+from ..eye.forces import render
+from ..eye.native import eye_settings
+
+
+def states(model: ConsoleModel, eye: EyeConfig, count: int, seed: int = 0):
+    """``count`` joint states (q, qd) with tips spread over the globe and the lens."""
+    rng = np.random.default_rng(seed)
+    q, qd = [], []
+    for k in range(count):
+        centre, radius = (
+            (eye.lens_centre, 1.2 * eye.lens_radius)
+            if k % 4 == 0
+            else (eye.centre, eye.radius + 6e-4)
+        )
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        p = centre + radius * rng.uniform(0.0, 1.0) ** (1 / 3) * direction
+        q.append(list(model.inverse_kinematics(p, check_workspace=False)))
+        qd.append(list(rng.normal(size=3) * np.array([0.5, 0.5, 0.02])))
+    return q, qd
+
+
+def benchmark(samples: int = 20000, task: str = "anti_tremor") -> dict[str, Any]:
+    """Per-call times [ns] of the native renderer and of the Python oracle, and the share of
+    states that rendered a force."""
+    model = ConsoleModel.load("cad")
+    eye = EyeConfig.load(mechanism=model.mechanism)
+    fixtures = TasksConfig.load(eye).task(task).fixtures
+    from arash_driver import _native
+
+    renderer = _native.eye.EyeRenderer(native_model(model), eye_settings(eye, fixtures))
+    q, qd = states(model, eye, samples)
+    renderer._time_renders(q[:1000], qd[:1000])  # warm the caches
+    native = np.asarray(renderer._time_renders(q, qd), dtype=float)
+    with_force = sum(np.linalg.norm(renderer.render(a, b)["rendered"]) > 0 for a, b in zip(q, qd))
+    oracle = []
+    for a, b in zip(q[:2000], qd[:2000]):
+        start = time.perf_counter_ns()
+        render(model, eye, fixtures, a, b)
+        oracle.append(time.perf_counter_ns() - start)
+    return {
+        "task": task,
+        "samples": samples,
+        "with_force": int(with_force),
+        "native_ns": native,
+        "oracle_ns": np.asarray(oracle, dtype=float),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--samples", type=int, default=20000)
+    parser.add_argument("--task", default="anti_tremor", help="whose fixtures (default: both on)")
+    args = parser.parse_args(argv)
+    result = benchmark(args.samples, args.task)
+    print(
+        f"eye rendering, task {result['task']} fixtures, {result['samples']} states "
+        f"({result['with_force']} with a force)"
+    )
+    print(f"{'':24s} {'p50':>9s} {'p99':>9s} {'max':>9s} {'mean':>9s}  [ns]")
+    for label, values in (
+        ("native render (C++)", result["native_ns"]),
+        ("Python oracle", result["oracle_ns"]),
+    ):
+        figures = percentiles(values)
+        print(
+            f"{label:24s} {figures['p50']:9.0f} {figures['p99']:9.0f} {figures['max']:9.0f} "
+            f"{values.mean():9.0f}"
+        )
+    p99 = percentiles(result["native_ns"])["p99"]
+    verdict = "within" if p99 <= 5000 else "ABOVE"
+    print(f"native p99 {p99 / 1000:.2f} us: {verdict} the 5 us target per tick")
+    return 0 if math.isfinite(p99) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,84 @@
+"""The virtual eye through the console's launcher: ``--driver-param eye_task:=...`` switches the
+core's rendering on, and the session bag carries ``eye/tissue_wrench`` and
+``eye/rendered_wrench`` (geometry_msgs/WrenchStamped, frame base), one per answered STATE in the
+combined arrangement (from the core's ring). Real processes, real UDP, real DDS, lock-step.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from arash_control.session.bag_reader import bag_info, iter_raw
+from rclpy.serialization import deserialize_message
+from geometry_msgs.msg import WrenchStamped
+from support import REPO
+
+LAUNCHER = REPO / "ros_ws" / "launch_console.py"
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def _run(run_dir: Path, *extra: str, ns: str, timeout: float) -> str:
+    cmd = [sys.executable, "-P", str(LAUNCHER), "--ns", ns, "--run-dir", str(run_dir)]
+    cmd += ["--emulator-port", "0", *extra]
+    log_path = run_dir.parent / f"{run_dir.name}_launch.log"
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            code = proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+            raise
+    text = log_path.read_text(errors="replace")
+    assert code == 0, text[-4000:]
+    return text
+
+
+@pytest.mark.parametrize("task", ["", "anti_tremor"])
+def test_a_recorded_session_carries_the_eye_wrenches_when_a_task_is_set(tmp_path, task):
+    run_dir = tmp_path / f"eye_{task or 'off'}"
+    run_dir.mkdir()
+    ns = f"/arash_eye_{task or 'off'}"
+    _run(
+        run_dir,
+        "--lockstep",
+        "--enable",
+        "--states",
+        "3000",
+        "--no-dynamics",
+        "--record",
+        "--emulator-arg=--quiet",
+        "--mode",
+        "gravity",
+        *(["--driver-param", f"eye_task:={task}"] if task else []),
+        timeout=240,
+        ns=ns,
+    )
+    stats = json.loads((run_dir / "stats.json").read_text())
+    info = bag_info(run_dir / "session_bag")
+    topics = (f"{ns}/eye/tissue_wrench", f"{ns}/eye/rendered_wrench")
+    if not task:  # off: the console as before, no eye topic anywhere
+        assert not any(t in info.topics for t in topics), sorted(info.topics)
+        return
+    states = stats["driver"]["states"]
+    measured = info.topics[f"{ns}/measured_js"].count
+    assert states > 2000 and measured == states
+    for topic in topics:
+        assert info.topics[topic].msgtype == "geometry_msgs/msg/WrenchStamped"
+        # every STATE in lock-step is answered, so rendered: one wrench per measured_js
+        assert info.topics[topic].count == measured, (topic, info.topics[topic].count, measured)
+    first = next(iter_raw(run_dir / "session_bag", topics=[topics[1]]))
+    message = deserialize_message(first.data, WrenchStamped)
+    assert message.header.frame_id == "base"
+    assert np.isfinite(
+        [message.wrench.force.x, message.wrench.force.y, message.wrench.force.z]
+    ).all()
+    driver_log = (run_dir / "console.log").read_text(errors="replace")
+    assert "virtual eye: task 'anti_tremor'" in driver_log

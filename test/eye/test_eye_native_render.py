@@ -1,0 +1,269 @@
+"""The native rendering of the virtual eye (arash_driver/native/control/eye_render.cpp) against
+its oracle, the Python law (arash_control.eye.forces.render), and against an independent
+derivation.
+
+Oracle: both are fed the same seeded random joint states, placed by the model's inverse
+kinematics at tips inside the globe, beyond the retina, 1 nm either side of the wall, in the lens, in the
+no-fly margin and outside the retina's cap, with random joint velocities; every fixture
+combination. Tolerance: 1e-9 (absolute, in N, N m, m) plus 1e-9 relative. Both run Pinocchio on
+the same URDF, so they agree to rounding; the tolerance leaves room only for that.
+
+Independent: the tip from the spec's closed form (mechanism.md eqs. 1-4) and its velocity by
+central differences of it; the Jacobian transpose by virtual work (tau . qd = F . v_tip) and per
+joint (tau_i = F . dp/dq_i); the sphere's distance and normal from the spherical coordinates the
+test placed the tip at.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from arash_control.eye.config import EyeConfig, EyeConfigError, Fixtures, TasksConfig
+from arash_control.eye.forces import render
+from arash_control.eye.native import eye_settings, task_settings
+from arash_control.control.controller import native_model
+from arash_driver import _native
+from arash_dynamics.config import MechanismConfig
+from arash_dynamics.model import ConsoleModel
+
+MECH = MechanismConfig.load()
+EYE = EyeConfig.load(mechanism=MECH)
+MODEL = ConsoleModel.load("cad", mechanism=MECH)
+NATIVE_MODEL = native_model(MODEL)
+FIXTURES = [Fixtures(lens=a, no_fly=b) for a in (False, True) for b in (False, True)]
+ATOL = 1e-9
+RTOL = 1e-9
+
+
+def _ry(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def spec_tip(q) -> np.ndarray:
+    """mechanism.md eqs. 1-4: p = Ry(theta) (d u) + l1234 [s_theta, 0, c_theta]."""
+    geo = MECH.geometry
+    phi, psi, d = q
+    u = _rz(phi) @ _ry(psi + geo.alpha) @ np.array([0.0, 0.0, 1.0])
+    return _ry(geo.theta) @ (d * u) + geo.l1234 * np.array(
+        [math.sin(geo.theta), 0.0, math.cos(geo.theta)]
+    )
+
+
+def basis(axis: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (columns) whose third axis is ``axis`` (Gram-Schmidt on Y)."""
+    seed = np.array([0.0, 1.0, 0.0])
+    x = seed - np.dot(seed, axis) * axis
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(axis, x), axis])
+
+
+def point_about(centre: np.ndarray, axis: np.ndarray, rho: float, polar: float, azimuth: float):
+    direction = basis(axis) @ np.array(
+        [math.sin(polar) * math.cos(azimuth), math.sin(polar) * math.sin(azimuth), math.cos(polar)]
+    )
+    return centre + rho * direction
+
+
+def joints_at(p: np.ndarray) -> np.ndarray:
+    return MODEL.inverse_kinematics(p, check_workspace=False)
+
+
+def states(seed: int, count: int = 30) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """``count`` states of each kind: (kind, q, qd), tips placed in the eye as named."""
+    rng = np.random.default_rng(seed)
+    R, m = EYE.radius, EYE.no_fly_margin
+    posterior = -EYE.anterior_axis
+    cap = EYE.retina_cap_half_angle
+    out = []
+    for _ in range(count):
+        polar_in = rng.uniform(0.0, 0.9 * cap)  # over the retina, off its edge
+        az = rng.uniform(-math.pi, math.pi)
+        kinds = {
+            "inside": (EYE.centre, posterior, rng.uniform(0.001, R - 1.5 * m), polar_in),
+            "retina": (EYE.centre, posterior, R + rng.uniform(1e-6, 6e-4), polar_in),
+            # 1 nm either side of the wall: the contact's onset is a step of the damping term
+            # (b delta_dot at delta = 0+), so a state exactly on it would test the rounding of r
+            "wall": (EYE.centre, posterior, R + rng.choice([-1e-9, 1e-9]), polar_in),
+            "margin": (EYE.centre, posterior, R - rng.uniform(0.0, m), polar_in),
+            "off_cap": (
+                EYE.centre,
+                posterior,
+                R + rng.uniform(0.0, 5e-4),
+                rng.uniform(1.1 * cap, 0.5 * math.pi + cap * 0.6),
+            ),
+            "lens": (
+                EYE.lens_centre,
+                EYE.anterior_axis,
+                rng.uniform(0.0, 1.2 * EYE.lens_radius),
+                rng.uniform(0.0, math.pi),
+            ),
+        }
+        for kind, (centre, axis, rho, polar) in kinds.items():
+            q = joints_at(point_about(centre, axis, rho, polar, az))
+            # slow and fast (the damping's sign flips the unilateral branch at k delta / b)
+            scale = 10.0 ** rng.uniform(-4, 0)
+            qd = rng.normal(size=3) * np.array([1.0, 1.0, 0.05]) * scale
+            out.append((kind, q, qd))
+    return out
+
+
+def renderer(fixtures: Fixtures, eye: EyeConfig = EYE):
+    return _native.eye.EyeRenderer(NATIVE_MODEL, eye_settings(eye, fixtures))
+
+
+def close(a, b) -> bool:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return bool(np.all(np.abs(a - b) <= ATOL + RTOL * np.abs(b)))
+
+
+# ------------------------------------------------------------------------------ the oracle
+@pytest.mark.parametrize("fixtures", FIXTURES, ids=lambda f: f"lens={f.lens},no_fly={f.no_fly}")
+@pytest.mark.parametrize("seed", range(3))
+def test_native_rendering_matches_the_oracle(seed, fixtures):
+    native = renderer(fixtures)
+    kinds_with_force = set()
+    clipped = 0
+    for kind, q, qd in states(seed):
+        expected = render(MODEL, EYE, fixtures, q, qd)
+        got = native.render(q, qd)
+        where = f"{kind} q={q.tolist()} qd={qd.tolist()}"
+        assert close(got["tip"], expected.tip), where
+        assert close(got["tip_velocity"], expected.tip_velocity), where
+        assert close(got["tissue"], expected.tissue_wrench[:3]), where
+        assert close(got["fixture"], expected.fixture_force), where
+        assert close(got["rendered"], expected.rendered_wrench[:3]), where
+        assert close(got["effort"], expected.joint_effort), where
+        assert got["clipped"] == expected.clipped, where
+        g = expected.geometry
+        assert close(got["penetration"], g.penetration) and got["over_retina"] == g.over_retina
+        assert close(got["lens_distance"], g.lens_distance), where
+        if np.linalg.norm(expected.rendered_wrench) > 0:
+            kinds_with_force.add(kind)
+        clipped += expected.clipped
+    # the states did reach every branch they were placed for
+    assert "retina" in kinds_with_force
+    assert ("lens" in kinds_with_force) == fixtures.lens
+    assert ("margin" in kinds_with_force) == fixtures.no_fly
+    assert "inside" not in kinds_with_force and "off_cap" not in kinds_with_force
+    assert clipped > 0
+
+
+def test_the_task_settings_switch_the_fixtures_of_tasks_yaml():
+    tasks = TasksConfig.load(EYE)
+    for name, task in tasks.tasks.items():
+        settings = task_settings(name, eye=EYE, tasks=tasks)
+        assert (settings.lens, settings.no_fly) == (task.fixtures.lens, task.fixtures.no_fly)
+        assert settings.force_gain == EYE.force_gain and settings.radius == EYE.radius
+    with pytest.raises(EyeConfigError, match="unknown task"):
+        task_settings("juggling", eye=EYE, tasks=tasks)
+
+
+def test_settings_the_core_cannot_render_are_refused_naming_them():
+    settings = eye_settings(EYE, Fixtures())
+    settings.anterior_axis = [1.0, 1.0, 0.0]
+    assert "anterior_axis" in _native.eye.settings_problem(settings)
+    with pytest.raises(ValueError, match="anterior_axis"):
+        _native.eye.EyeRenderer(NATIVE_MODEL, settings)
+    settings = eye_settings(EYE, Fixtures())
+    settings.force_clip = float("nan")
+    with pytest.raises(ValueError, match="force_clip"):
+        _native.eye.EyeRenderer(NATIVE_MODEL, settings)
+
+
+# ------------------------------------------------------------------- independent derivation
+@pytest.mark.parametrize("seed", range(3))
+def test_joint_efforts_by_virtual_work_with_the_spec_closed_form(seed):
+    native = renderer(Fixtures(lens=True, no_fly=True))
+    h = 1e-7
+    checked = 0
+    for kind, q, qd in states(seed, 10):
+        got = native.render(q, qd)
+        force, tau = np.asarray(got["rendered"]), np.asarray(got["effort"])
+        v = (spec_tip(q + h * qd) - spec_tip(q - h * qd)) / (2 * h)
+        np.testing.assert_allclose(got["tip"], spec_tip(q), atol=1e-12)
+        np.testing.assert_allclose(got["tip_velocity"], v, atol=1e-8 * max(1.0, np.abs(v).max()))
+        # virtual work: the power at the joints is the power at the tip
+        assert float(tau @ qd) == pytest.approx(float(force @ v), abs=1e-8)
+        for i in range(3):
+            e = np.zeros(3)
+            e[i] = h
+            dp = (spec_tip(q + e) - spec_tip(q - e)) / (2 * h)
+            assert tau[i] == pytest.approx(float(force @ dp), abs=1e-8), (kind, i)
+        checked += np.linalg.norm(force) > 0
+    assert checked >= 10
+
+
+def test_sphere_distance_and_normal_in_closed_form():
+    native = renderer(Fixtures(lens=False, no_fly=False))
+    rng = np.random.default_rng(11)
+    posterior = -EYE.anterior_axis
+    for _ in range(60):
+        rho = rng.uniform(0.002, 0.0125)
+        polar = rng.uniform(0.0, math.pi)
+        azimuth = rng.uniform(-math.pi, math.pi)
+        p = point_about(EYE.centre, posterior, rho, polar, azimuth)
+        got = native.render(joints_at(p), np.zeros(3))
+        assert got["r"] == pytest.approx(rho, abs=1e-12)
+        assert got["wall_distance"] == pytest.approx(EYE.radius - rho, abs=1e-12)
+        np.testing.assert_allclose(got["normal"], (p - EYE.centre) / rho, atol=1e-9)
+        assert got["over_retina"] == (polar <= EYE.retina_cap_half_angle)
+        over = polar <= EYE.retina_cap_half_angle
+        assert got["penetration"] == pytest.approx(
+            max(0.0, rho - EYE.radius) if over else 0.0, abs=1e-12
+        )
+        # at rest the tissue force is k delta along the inward normal
+        expected = -EYE.retina_stiffness * got["penetration"] * (p - EYE.centre) / rho
+        np.testing.assert_allclose(got["tissue"], expected, atol=1e-12)
+
+
+def test_rendering_allocates_nothing(tmp_path):
+    """The renderer's own loop under the counting malloc (test/fixtures/alloc_shim.py)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    from fixtures.alloc_shim import build_shim
+
+    script = tmp_path / "renders.py"
+    script.write_text(
+        textwrap.dedent(
+            """
+            import json, numpy as np
+            from arash_control.eye.config import EyeConfig, Fixtures
+            from arash_control.eye.native import eye_settings
+            from arash_control.control.controller import native_model
+            from arash_driver import _native
+            from arash_dynamics.model import ConsoleModel
+            model = ConsoleModel.load("cad")
+            eye = EyeConfig.load(mechanism=model.mechanism)
+            r = _native.eye.EyeRenderer(native_model(model), eye_settings(eye, Fixtures(True, True)))
+            rng = np.random.default_rng(1)
+            q = [list(model.inverse_kinematics(eye.centre + rng.uniform(-0.013, 0.013, 3) * [1, 0.3, 1],
+                                               check_workspace=False)) for _ in range(200)]
+            qd = [list(rng.normal(size=3) * 0.05) for _ in range(200)]
+            print(json.dumps([r._allocations_during_renders(q, qd, False),
+                              r._allocations_during_renders(q, qd, True)]))
+            """
+        )
+    )
+    shim = build_shim(tmp_path)
+    done = subprocess.run(
+        [sys.executable, str(script)],
+        env={**os.environ, "LD_PRELOAD": str(shim)},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    renders, probe_check = json.loads(done.stdout.strip().splitlines()[-1])
+    assert renders == 0 and probe_check >= 1

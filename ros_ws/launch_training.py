@@ -45,15 +45,7 @@ TRAINING_TOPICS = (
     "/training/trainer_force",
     "/training/trainee_force",
 )
-CONSOLE_TOPICS = (
-    "measured_js",
-    "servo_jf",
-    "setpoint_js",
-    "operating_state",
-    "buttons",
-    "eye/tissue_wrench",
-    "eye/rendered_wrench",
-)
+CONSOLE_TOPICS = ("measured_js", "servo_jf", "setpoint_js", "operating_state", "buttons")
 
 
 def _authority(text: str) -> float:

@@ -82,3 +82,37 @@ def test_a_recorded_session_carries_the_eye_wrenches_when_a_task_is_set(tmp_path
     ).all()
     driver_log = (run_dir / "console.log").read_text(errors="replace")
     assert "virtual eye: task 'anti_tremor'" in driver_log
+
+
+def test_the_separate_arrangement_publishes_the_eye_wrenches_over_dds(tmp_path):
+    """Driver and controller as two processes: the driver's native DDS thread publishes the
+    wrenches beside measured_js; the recorder (a process of its own) takes them over DDS, and
+    the eye's efforts ride on the external controller's servo_jf."""
+    run_dir = tmp_path / "eye_separate"
+    run_dir.mkdir()
+    ns = "/arash_eye_sep"
+    _run(
+        run_dir,
+        "--lockstep",
+        "--arrangement",
+        "separate",
+        "--enable",
+        "--commanded",
+        "3000",
+        "--no-dynamics",
+        "--record",
+        "--emulator-arg=--quiet",
+        "--mode",
+        "gravity",
+        "--driver-param",
+        "eye_task:=navigation",
+        timeout=300,
+        ns=ns,
+    )
+    info = bag_info(run_dir / "session_bag")
+    measured = info.topics[f"{ns}/measured_js"].count
+    for topic in (f"{ns}/eye/tissue_wrench", f"{ns}/eye/rendered_wrench"):
+        assert info.topics[topic].msgtype == "geometry_msgs/msg/WrenchStamped"
+        # the recorder may join after the first samples; each wrench goes with a measured_js
+        assert 0.9 * measured <= info.topics[topic].count <= measured + 1, (topic, measured)
+    assert "virtual eye: task 'navigation'" in (run_dir / "driver.log").read_text(errors="replace")

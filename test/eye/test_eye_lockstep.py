@@ -166,8 +166,8 @@ def test_pushing_into_the_retina_feels_gain_times_stiffness_times_penetration(ga
     )  # the hand pushes as hard as it is pushed back
     # equilibrium: the hand's force is k delta within 5 %
     expected = k * delta[settled]
-    ratio = felt[settled] / expected
-    assert np.all(np.abs(ratio - 1.0) <= 0.05), (ratio.min(), ratio.max())
+    off = np.abs(felt[settled] - expected) - 0.05 * expected
+    assert np.all(off <= 0.0), (off.max(), expected.min())
     # no chatter: the settled force is steady (its spread below 1 % of its mean)
     assert np.ptp(felt[settled]) <= 0.01 * felt[settled].mean(), np.ptp(felt[settled])
     # penetration bounded by the hand: its spring fully stretched to the target (2 mm) against

@@ -4,8 +4,8 @@ A fresh interpreter with the counting malloc preloaded (test/fixtures/alloc_shim
 real UDP against a raw board in a thread of that process: one with the in-core controller
 (enable, track with the start-up move, law, trajectory, feed-forward and mode changes, follow
 targets, disable, fault and reset), one answering external efforts (fresh, stale, rejected,
-unknown stamps, a pause past the command timeout). The loop thread's own counter, read by the
-loop itself (``Core.loop_allocations``), must stay at zero. Board and Python threads allocate as
+unknown stamps, a pause past the command timeout), both rendering the virtual eye. The loop
+thread's own counter, read by the loop itself (``Core.loop_allocations``), must stay at zero. Board and Python threads allocate as
 they like: the counter is per thread.
 """
 
@@ -29,6 +29,7 @@ SCENARIO = textwrap.dedent(r"""
     from arash_control.control.controller import InCoreController, native_mode, native_gains, native_trajectory
     from arash_driver._native import control
     from arash_dynamics import ConsoleModel
+    from arash_control.eye.native import renderer_arguments
 
     Kind = _native.RequestKind
 
@@ -79,6 +80,7 @@ SCENARIO = textwrap.dedent(r"""
     face = InCoreController(send=lambda r, c: (True, ""), follow=lambda q, qd: True, model=model, mode="hold",
                             law="idc", gain_set="tuned", friction_feedforward=True)
     core = _native.Core(config, *face.core_arguments())
+    core.set_renderer(*renderer_arguments("anti_tremor"))  # the virtual eye on the loop too
     ring = core.add_sample_consumer(1 << 16)
     core.start()
     assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
@@ -112,12 +114,14 @@ SCENARIO = textwrap.dedent(r"""
     core.call(Kind.ACTIVATE, b"", 2.0)
     run_states(200)
     out["in_core"] = {"allocations": core.loop_allocations, "states": core.stats()["states"],
+                      "renderer": core.has_renderer,
                       "control": core.stats()["commands_sent"].get("control", 0), "replies": replies}
     core.stop(); board.stop = True; board.join()
 
     # ---- external efforts
     board = Board(); board.start()
     core = _native.Core(core_config(settings(board.port)))
+    core.set_renderer(*renderer_arguments("anti_tremor"))
     ring = core.add_sample_consumer(1 << 16)
     core.start()
     assert core.call(Kind.ACTIVATE, b"", 2.0)[0]
@@ -141,6 +145,7 @@ SCENARIO = textwrap.dedent(r"""
             else:
                 core.submit_effort(int(batch.stamp_ns[0]), (0.05, -0.05, 0.5 + 1e-3 * k), "")
     out["external"] = {"allocations": core.loop_allocations, "states": core.stats()["states"],
+                       "renderer": core.has_renderer,
                        "control": core.stats()["commands_sent"].get("control", 0),
                        "timeouts": core.stats()["command_timeouts"], "dropped": core.stats()["commands_dropped"]}
     core.stop(); board.stop = True; board.join()
@@ -165,6 +170,7 @@ def test_the_core_loop_never_allocates_after_its_set_up(tmp_path):
     assert all(ok for ok, _message in in_core["replies"]), in_core["replies"]
     assert external["control"] > 500 and external["timeouts"] >= 1, external
     assert {"invalid", "unknown_stamp"} <= set(external["dropped"]), external
+    assert in_core["renderer"] and external["renderer"]  # the eye rendered on both loops
     assert in_core["allocations"] == 0 and external["allocations"] == 0, outcome
 
 

@@ -1,8 +1,9 @@
 """The virtual eye's force law: the oracle of the native rendering. Pure numpy, no rclpy.
 
-Phase 2 renders this law in the native core at 1 kHz; this module is its Python twin, the oracle
-the native rendering is tested against (one rule, two implementations: this one is the reference,
-not a second production path). Everything is a pure function of ``(q, qd, config)`` in SI units,
+Phase 2 renders this law in the native core at 1 kHz (``arash_driver/native/control/
+eye_render.cpp``, every answered STATE); this module is its Python twin, the oracle the native
+rendering is tested against (test/eye/test_eye_native_render.py; one rule, two implementations:
+this one is the reference, not a second production path; scoring uses it on recorded states). Everything is a pure function of ``(q, qd, config)`` in SI units,
 base frame, at the tool tip (docs/eye.md#the-force-law):
 
 - tip ``p`` and velocity ``v = Jv qd`` from the model's forward kinematics and Jacobian;

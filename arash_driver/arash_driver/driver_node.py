@@ -33,6 +33,7 @@ import argparse
 import json
 import sys
 import threading
+import traceback
 import time
 from typing import Any, Callable
 
@@ -312,6 +313,15 @@ class DriverNode(LifecycleNode):
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            return self._configure()
+        except Exception as exc:  # noqa: BLE001 - rclpy's lifecycle would swallow it unsaid
+            self.get_logger().error(
+                f"configure failed: {type(exc).__name__}: {exc}\n{traceback.format_exc()}"
+            )
+            return TransitionCallbackReturn.FAILURE
+
+    def _configure(self) -> TransitionCallbackReturn:
         params = {name: self.get_parameter(name).value for name in default_parameters()}
         try:
             settings = DriverSettings.from_parameters(params)

@@ -140,9 +140,15 @@ def test_authority_switched_in_motion_ramps_without_a_fault(tmp_path):
     values, times = run["authority"], run["authority_t"]
     assert values[0] == pytest.approx(1.0) and values[-1] == pytest.approx(0.0)
     # /training/authority comes from a Python timer (100 Hz asked, 15 to 60 Hz here under
-    # load): judge the ramp by time, not by samples. A step of 0.5 would pass in one sample;
-    # the ramp (config's ramp_time, 1 s from 0.5 to 0) spends most of a second in between.
-    assert np.max(np.abs(np.diff(values))) < 0.25
+    # load, with pauses of 0.5 s): judge the ramp by time, not by samples. A step of 0.5 passes
+    # in one sample period (a slope of 7 to 50 /s); the ramp (config's ramp_time: 0.5 in 1 s)
+    # has a slope of 0.5 /s and spends most of a second in between.
+    from arash_control.training.coupling import CouplingConfig
+
+    ramp_slope = 0.5 / CouplingConfig.load().ramp_time
+    dt, da = np.diff(times), np.abs(np.diff(values))
+    spaced = dt >= 0.02  # reception times closer than that say more about jitter than slope
+    assert np.max(da[spaced] / dt[spaced]) < 2.0 * ramp_slope, (times, values)
     inside = (values > 0.05) & (values < 0.45)
     assert inside.any() and times[inside][-1] - times[inside][0] > 0.5, (times[inside], values)
     assert_follows(run, "trainer", bound_um=800.0)

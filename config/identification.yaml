@@ -1,4 +1,4 @@
-# Dynamic identification from session bags (arash_dynamics.identification, ros_ws/identify.sh).
+# Dynamic identification from session bags (arash_control.identification, ros_ws/identify.sh).
 # SI units; joint order [phi, psi, d]. Read by IdentificationSettings.load; every number of the
 # identification lives here.
 

@@ -126,7 +126,7 @@ class Perturbation:
     Each body's mass (its inertia with it) times a seeded factor uniform in
     ``1 +- mass_fraction``, each joint-loss coefficient (viscous, Coulomb, elasticity per joint)
     times one in ``1 +- loss_fraction``: the truth files of identification
-    (:func:`arash_dynamics.identification.perturbed_parameter_set`), with these ranges.
+    (:func:`arash_dynamics.truths.perturbed_parameter_set`), with these ranges.
     """
 
     mass_fraction: float
@@ -167,7 +167,7 @@ class Perturbation:
         Raises:
             PlantError: a seed that is not an integer >= 0.
         """
-        from arash_dynamics.identification import perturbation_factors, perturbed_parameter_set
+        from arash_dynamics.truths import perturbation_factors, perturbed_parameter_set
         from arash_dynamics.urdf import generate_urdf
 
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:

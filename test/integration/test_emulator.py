@@ -572,7 +572,7 @@ def test_a_perturbed_console_is_seeded_logged_written_and_is_the_plants_truth(
     in-process native plant on that truth to the last bit, and differs from the unperturbed one.
     The host drives an effort pattern with the amplifiers on (lock-step, 300 ticks)."""
     from arash_driver.plant import Perturbation
-    from arash_dynamics.identification import perturbation_factors
+    from arash_dynamics.truths import perturbation_factors
     from arash_dynamics.model import ConsoleModel
 
     def dac(state):

@@ -33,11 +33,8 @@ from arash_driver.reference.plant import ConsolePlant
 from arash_driver.plant import PlantOptions, native_plant
 from arash_dynamics import ConsoleModel
 from arash_dynamics.config import ConsoleConfig
-from arash_dynamics.identification import (
-    IdentificationError,
-    IdentificationSettings,
-    model_torques,
-)
+from arash_control.identification.settings import IdentificationError, IdentificationSettings
+from arash_control.identification.validation import model_torques
 
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO / "test" / "data"
@@ -430,7 +427,7 @@ def test_identification_benchmark_smoke(tmp_path, capsys):
 @pytest.mark.slow
 def test_excitation_design():
     from arash_control.identification.excitation_design import DesignSettings, ExcitationDesigner
-    from arash_dynamics.identification import excitation_condition
+    from arash_control.identification.validation import excitation_condition
 
     designer = ExcitationDesigner()
     configured = load_trajectory("excitation")

@@ -1,4 +1,4 @@
-"""Dynamic identification (arash_dynamics.identification): regressor, base parameters, least
+"""Dynamic identification (arash_control.identification): regressor, base parameters, least
 squares, consistency, the parameter file. No DDS."""
 
 from __future__ import annotations
@@ -12,26 +12,22 @@ import yaml
 
 from arash_dynamics import ConsoleModel
 from arash_dynamics.config import BODY_NAMES, JointLosses, MechanismConfig, ParameterSet
-from arash_dynamics.identification import (
+from arash_control.identification.consistency import consistent_parameters
+from arash_control.identification.least_squares import identify
+from arash_control.identification.parameter_file import write_parameter_file
+from arash_control.identification.regressor import (
     ClosedChainRegressor,
-    IdentificationError,
-    IdentificationSettings,
     base_parameters,
     body_consistency,
     body_from_standard_parameters,
     body_standard_parameters,
-    consistent_parameters,
-    exact_samples,
-    excitation_condition,
-    identify,
-    model_torques,
     pivoted_qr,
-    prepare_session,
     random_states,
     transform_body_parameters,
-    validate,
-    write_parameter_file,
 )
+from arash_control.identification.samples import exact_samples, prepare_session
+from arash_control.identification.settings import IdentificationError, IdentificationSettings
+from arash_control.identification.validation import excitation_condition, model_torques, validate
 from arash_dynamics.urdf import generate_urdf
 from arash_control.control.trajectories import load_trajectory
 from oracles.spec_dynamics import SpecDynamics
@@ -444,7 +440,7 @@ def test_published_set_expressed_in_the_cad_frames(regressor, base, cad, setting
 
 
 def test_fill_short_gaps():
-    from arash_dynamics.identification import fill_short_gaps
+    from arash_control.identification.samples import fill_short_gaps
 
     t = np.arange(0.0, 1.0, PERIOD)
     q = np.column_stack([t, 2 * t, -t])

@@ -28,14 +28,12 @@ from typing import Sequence
 import numpy as np
 
 from arash_dynamics.config import JOINT_NAMES, save_parameter_set
-from arash_dynamics.identification import (
-    IdentificationSettings,
-    identify,
-    model_torques,
-    write_parameter_file,
-)
 from arash_dynamics.model import ConsoleModel
 
+from .least_squares import identify
+from .parameter_file import write_parameter_file
+from .settings import IdentificationSettings
+from .validation import model_torques
 from .excitation_bag import run_session, truth_set, write_session_bag
 from .identify import session_samples
 from ..control.trajectories import load_trajectory

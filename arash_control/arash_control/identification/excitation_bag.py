@@ -3,7 +3,7 @@
 The console (native controller in track mode, IDC ``tuned`` with the joint-loss feed-forward,
 its model ``cad``) runs the ``excitation`` trajectory on the emulator's native plant, whose truth
 is a seeded perturbation of the ``identified`` set (masses +-10 %, joint losses +-25 %:
-:func:`arash_dynamics.identification.perturbed_parameter_set`), with the board's timing (the
+:func:`arash_dynamics.truths.perturbed_parameter_set`), with the board's timing (the
 effort computed from sample k in force during tick k+1), the encoder's floor quantisation and
 the DAC. The bag holds what the console's recorder writes for these topics, one message per
 tick: ``<ns>/measured_js`` (position from the counts, the driver's filtered velocity, the effort
@@ -34,7 +34,7 @@ import numpy as np
 
 from arash_driver.plant import PlantOptions, native_plant
 from arash_dynamics.config import JOINT_NAMES, ParameterSet, save_parameter_set
-from arash_dynamics.identification import perturbed_parameter_set
+from arash_dynamics.truths import perturbed_parameter_set
 from arash_dynamics.model import ConsoleModel
 
 from ..control.controller import NativeController

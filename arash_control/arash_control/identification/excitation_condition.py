@@ -6,7 +6,7 @@
 
 For each named trajectory of ``config/trajectories.yaml`` (default: excitation, tracking,
 cross_validation): the condition number of the base + joint-loss regressor stacked over one
-period (:func:`arash_dynamics.identification.excitation_condition`: rows weighted by the rated
+period (:func:`.validation.excitation_condition`: rows weighted by the rated
 efforts, columns normalised), and the controller's own acceptance check (workspace, rated speed,
 80 % of the rated effort with the joint losses) with the peaks as fractions of the limits.
 """
@@ -18,9 +18,10 @@ import sys
 from typing import Sequence
 
 from arash_dynamics.config import JOINT_NAMES, ConsoleConfig
-from arash_dynamics.identification import IdentificationSettings, excitation_condition
 from arash_dynamics.model import ConsoleModel
 
+from .settings import IdentificationSettings
+from .validation import excitation_condition
 from ..control.controller_config import (
     ControllerError,
     ControllerSettings,

@@ -16,8 +16,8 @@ harmonics and joint limits from the ``excitation`` entry of ``config/trajectorie
 * Each joint is scaled and offset to span its limits less ``margin`` (5 %) of the range on each
   side.
 * Cost: the condition number of the base + joint-loss regressor stacked over one period
-  (:func:`arash_dynamics.identification.excitation_condition`'s weighting: rows by 1 / the rated
-  efforts, columns normalised).
+  (:func:`.validation.excitation_condition`'s weighting: rows by 1 / the rated efforts, columns
+  normalised).
 * Feasible: peak speed at most ``speed_fraction`` of the rated speed and peak effort (inverse
   dynamics + the published losses) at most ``effort_fraction`` of the rated effort; the result is
   then checked by the controller's own acceptance check.
@@ -39,14 +39,11 @@ import numpy as np
 import yaml
 
 from arash_dynamics.config import JOINT_NAMES, ConsoleConfig
-from arash_dynamics.identification import (
-    ClosedChainRegressor,
-    IdentificationSettings,
-    base_parameters,
-    model_torques,
-)
 from arash_dynamics.model import ConsoleModel
 
+from .regressor import ClosedChainRegressor, base_parameters
+from .settings import IdentificationSettings
+from .validation import model_torques
 from ..control.controller_config import (
     ControllerSettings,
     TrajectoryRefused,

@@ -8,7 +8,7 @@ Reads ``<ns>/measured_js`` of each bag (``sensor_msgs/JointState``: position fro
 effort = the effort in force during that tick, stamp = the tick's time; the combined console
 records it from the real-time core, every STATE), keeps by default the longest unbroken run of
 samples with the amplifiers on (any effort != 0; ``--window`` picks seconds instead), and hands
-them to :mod:`arash_dynamics.identification` (filter, regressor, least squares, consistency).
+them to the estimator (:mod:`.samples`, :mod:`.regressor`, :mod:`.least_squares`, :mod:`.consistency`).
 It writes the parameter file that ``ConsoleModel.load(params=FILE)`` and the controller's
 ``model_params:=FILE`` take, and prints the figures. Exit codes: 0 done; 2 bad input (the
 message names the bag and the problem: no ``measured_js``, too short, gaps, no excitation, ...).
@@ -27,20 +27,13 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from arash_dynamics.config import JOINT_NAMES, ConfigError
-from arash_dynamics.identification import (
-    Fit,
-    IdentificationError,
-    IdentificationResult,
-    IdentificationSettings,
-    SessionSamples,
-    fill_short_gaps,
-    identify,
-    prepare_session,
-    validate,
-    write_parameter_file,
-)
 from arash_dynamics.model import ConsoleModel
 
+from .least_squares import Fit, IdentificationResult, identify
+from .parameter_file import write_parameter_file
+from .samples import SessionSamples, fill_short_gaps, prepare_session
+from .settings import IdentificationError, IdentificationSettings
+from .validation import validate
 from ..session.bag_metadata import BagError
 from ..session.bag_reader import bag_info, deserialize, ordered_messages
 

@@ -22,14 +22,12 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from arash_dynamics.config import JOINT_NAMES
-from arash_dynamics.identification import (
-    ClosedChainRegressor,
-    IdentificationResult,
-    SessionSamples,
-    predict,
-    validate,
-)
 from arash_dynamics.model import ConsoleModel
+
+from .least_squares import IdentificationResult
+from .regressor import ClosedChainRegressor
+from .samples import SessionSamples
+from .validation import predict, validate
 
 UNITS = ("N m", "N m", "N")
 

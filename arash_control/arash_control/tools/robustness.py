@@ -210,11 +210,11 @@ def identify_console(truth: ConsoleModel, out: Path, seed: int) -> Path:
     Raises:
         IdentificationError, BagError: as identification does.
     """
-    from arash_dynamics.identification import IdentificationSettings, identify
-    from arash_dynamics.identification import write_parameter_file
-
     from ..identification.excitation_bag import run_session, write_session_bag
     from ..identification.identify import session_samples
+    from ..identification.least_squares import identify
+    from ..identification.parameter_file import write_parameter_file
+    from ..identification.settings import IdentificationSettings
 
     bag = out / f"excitation_seed{seed}"
     if bag.is_dir() and (bag / "metadata.yaml").is_file():

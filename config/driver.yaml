@@ -33,7 +33,6 @@
     contention_backoff: 2.0      # s: a younger stream lost while not enabled (another host's board): a hello this often, enable refused
     lockstep: false              # answer every STATE (pairs with the emulator's --lockstep)
     external_wait: 0.0005        # s (wall): real time, wait this long after a STATE for the external controller's effort computed from it
-    native_dds: true             # measured_js out and servo_jf in by native threads over rcl (no GIL); false: rclpy
     control_stream: true         # separate arrangement: measured_js also on control/measured_js, for the controller alone (docs/design/realtime.md)
     peer_topic: ""               # dual-user training across processes: the peer console's measured_js (e.g. /trainee/measured_js) the in-core coupling follows; "" = none
     lockstep_wait: 0.5           # s (wall): lock-step wait for a commanding controller's answer, then zero

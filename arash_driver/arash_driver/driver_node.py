@@ -46,7 +46,7 @@ from rclpy.publisher import Publisher
 from rclpy.service import Service
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
-from sensor_msgs.msg import JointState, Joy
+from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
 from arash_dynamics import placement
@@ -59,7 +59,6 @@ from arash_dynamics.ros_common import (
     hand_over_gil_often,
     EVENT_QOS,
     EXECUTOR_NAMES,
-    STREAM_PUBLISHER_QOS,
     STREAM_QOS,
     TOPIC_BUTTONS,
     TOPIC_DIAGNOSTICS,
@@ -67,13 +66,9 @@ from arash_dynamics.ros_common import (
     TOPIC_MEASURED_JS_CONTROL,
     TOPIC_SERVO_JF,
     TOPIC_SETPOINT_JS,
-    JointStateError,
     make_executor,
     ns_to_stamp,
-    parse_joint_state,
-    qos_with_depth,
     spin,
-    stamp_to_ns,
     install_stop_signals,
 )
 
@@ -189,11 +184,10 @@ class DriverNode(LifecycleNode):
         self._stop = threading.Event()
         self._last_buttons: int | None = None
         self._latest: dict[str, Any] = {}
-        self._pub_measured = self._pub_buttons = self._pub_diag = self._pub_period = None
-        self._pub_servo = self._pub_setpoint = None
+        self._pub_buttons = self._pub_diag = self._pub_period = None
         self._crtk: CrtkFace | None = None
         self._entities: list[Any] = []
-        self._dds: Any = None  # _native.dds.DriverDds with native_dds
+        self._dds: Any = None  # _native.dds.DriverDds, after configure
         # efforts the native servo_jf thread could not queue (reported)
         self._effort_queue_full = 0
         #: The core's counters and latency histograms when it stopped (None before).
@@ -338,21 +332,16 @@ class DriverNode(LifecycleNode):
         self._stop.clear()
         # before_command: an external controller computes from what this publishes
         publisher_ring = core.add_sample_consumer(SAMPLE_RING_CAPACITY, before_command=True)
-        # With native DDS the publisher ring is the native thread's; Python's publish loop (buttons,
-        # latency figures) takes a ring of its own, after the COMMAND.
-        python_ring = (
-            core.add_sample_consumer(SAMPLE_RING_CAPACITY)
-            if settings.native_dds
-            else publisher_ring
-        )
+        # The publisher ring is the native DDS thread's; Python's publish loop (buttons, latency
+        # figures) takes a ring of its own, after the COMMAND.
+        python_ring = core.add_sample_consumer(SAMPLE_RING_CAPACITY)
         # The control stream (control/measured_js: newest sample only, a thread at dds_priority):
         # for an external controller, and for a peer console in another process, which couples
         # to it. measured_js itself is every sample for every reader, at normal scheduling: on a
         # busy CPU its backlog grew to 0.9 s and the peer's state aged past peer_timeout.
         control_ring = (
             core.add_sample_consumer(SAMPLE_RING_CAPACITY, before_command=True)
-            if settings.native_dds
-            and ((settings.control_stream and not core.has_controller) or settings.peer_topic)
+            if (settings.control_stream and not core.has_controller) or settings.peer_topic
             else -1
         )
         consumer_rings = [
@@ -367,9 +356,7 @@ class DriverNode(LifecycleNode):
             self._close()
             return TransitionCallbackReturn.FAILURE
         # Every ring by what reads it: its drops are reported (diagnostics, stats.json).
-        self._rings = {"publisher": publisher_ring}
-        if python_ring != publisher_ring:
-            self._rings["python_publisher"] = python_ring
+        self._rings = {"publisher": publisher_ring, "python_publisher": python_ring}
         if control_ring >= 0:
             self._rings["control_stream"] = control_ring
         for name, _fn, ring in consumer_rings:
@@ -377,24 +364,22 @@ class DriverNode(LifecycleNode):
         if crtk_ring >= 0:
             self._rings["crtk"] = crtk_ring
         self._create_ros_entities(settings)
-        if settings.native_dds:
-            try:
-                self._dds = self._native_dds(core, settings, publisher_ring, control_ring)
-            except RuntimeError as exc:  # rcl refused an entity: nothing runs yet
-                self.get_logger().error(f"configure failed: native DDS: {exc}")
-                self._close()
-                return TransitionCallbackReturn.FAILURE
+        try:
+            self._dds = self._native_dds(core, settings, publisher_ring, control_ring)
+        except RuntimeError as exc:  # rcl refused an entity: nothing runs yet
+            self.get_logger().error(f"configure failed: native DDS: {exc}")
+            self._close()
+            return TransitionCallbackReturn.FAILURE
         core.start()
         self._crtk.start()
-        if self._dds is not None:
-            self._dds.start()
-            # Fast DDS's reception threads carry a control path only with an external
-            # controller or a peer console; with the in-core controller alone they stay normal.
-            control_path = not core.has_controller or bool(settings.peer_topic)
-            if control_path and not settings.lockstep:
-                refused = raise_dds_threads(self._planned("dds", settings.dds_priority))
-                if refused:
-                    self.get_logger().warning(f"{refused}; running with what was granted")
+        self._dds.start()
+        # Fast DDS's reception threads carry a control path only with an external
+        # controller or a peer console; with the in-core controller alone they stay normal.
+        control_path = not core.has_controller or bool(settings.peer_topic)
+        if control_path and not settings.lockstep:
+            refused = raise_dds_threads(self._planned("dds", settings.dds_priority))
+            if refused:
+                self.get_logger().warning(f"{refused}; running with what was granted")
         self._threads = [
             threading.Thread(
                 target=self._publish_loop,
@@ -462,7 +447,7 @@ class DriverNode(LifecycleNode):
         self, core: Any, settings: DriverSettings, ring: int, control_ring: int = -1
     ) -> Any:
         """The native measured_js publisher (and servo_jf subscriber, or the in-core
-        controller's publishers) on this node's rcl handle: the topics and QoS of the rclpy path."""
+        controller's publishers) on this node's rcl handle, the QoS of ``arash_driver.qos``."""
         config = _native.dds.DriverDdsConfig()
         config.node = self.handle.pointer
         config.context = self.context.handle.pointer
@@ -487,15 +472,11 @@ class DriverNode(LifecycleNode):
         return _native.dds.DriverDds(core, config)
 
     def _create_ros_entities(self, settings: DriverSettings) -> None:
-        stream = qos_with_depth(STREAM_PUBLISHER_QOS, settings.measured_js_history)
-        native = settings.native_dds  # then the native threads own the three 1 kHz topics
-        self._pub_measured = (
-            None if native else self.create_publisher(JointState, TOPIC_MEASURED_JS, stream)
-        )
+        # The native DDS threads own the three 1 kHz topics (measured_js, servo_jf, setpoint_js).
         self._pub_buttons = self.create_publisher(Joy, TOPIC_BUTTONS, EVENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
         self._pub_period = self.create_publisher(DiagnosticStatus, TOPIC_PERIOD_STATISTICS, 10)
-        self._entities = [entity for entity in (self._pub_measured,) if entity is not None] + [
+        self._entities = [
             *self._crtk.entities,
             self._pub_buttons,
             self._pub_diag,
@@ -506,16 +487,6 @@ class DriverNode(LifecycleNode):
         ]
         if self._core.has_controller:
             self.get_logger().info(f"in-core controller: not subscribing to {TOPIC_SERVO_JF}")
-            if native:
-                return
-            # The in-core controller's own commands, for monitoring and bags.
-            self._pub_servo = self.create_publisher(JointState, TOPIC_SERVO_JF, stream)
-            self._pub_setpoint = self.create_publisher(JointState, TOPIC_SETPOINT_JS, stream)
-            self._entities += [self._pub_servo, self._pub_setpoint]
-        elif not native:
-            self._entities.append(
-                self.create_subscription(JointState, TOPIC_SERVO_JF, self._on_servo_jf, STREAM_QOS)
-            )
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         ok, message = self.request(_native.RequestKind.ACTIVATE)
@@ -594,8 +565,7 @@ class DriverNode(LifecycleNode):
         for entity in self._entities:
             self._destroy_entity(entity)
         self._entities = []
-        self._pub_measured = self._pub_buttons = self._pub_diag = self._pub_period = None
-        self._pub_servo = self._pub_setpoint = None
+        self._pub_buttons = self._pub_diag = self._pub_period = None
         self._crtk = None
         self._core = None
 
@@ -611,7 +581,8 @@ class DriverNode(LifecycleNode):
 
     # ------------------------------------------------------------------ consumer threads
     def _publish_loop(self, ring: int) -> None:
-        """measured_js (and the in-core controller's topics) and buttons, in STATE order."""
+        """Buttons and the latency figures, in STATE order (the native DDS threads publish the
+        1 kHz topics)."""
         core = self._core
         while True:
             batch = core.take_samples(ring, _BATCH, _POLL)
@@ -626,26 +597,15 @@ class DriverNode(LifecycleNode):
                 if not self.context.ok():
                     return
                 self.get_logger().error(
-                    f"measured_js publish: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0
+                    f"buttons publish: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0
                 )
-            # measured_js from Python (no native DDS) is a control path: no waiting for more
-            if self._pub_measured is None and count < _BATCH:
+            if count < _BATCH:  # no control path here (the native threads publish): coalesce
                 self._stop.wait(_COALESCE)
 
     def _publish_batch(self, batch: Any) -> None:
         if not self.context.ok():
             return
-        publisher = self._pub_measured
-        if publisher is not None:  # None: the native thread publishes measured_js
-            for data in batch.measured_js_cdr():
-                publisher.publish(data)
         published_ns = time.time_ns()
-        if self._pub_servo is not None:
-            for servo, setpoint in zip(batch.servo_jf_cdr(), batch.setpoint_js_cdr()):
-                if servo is not None:
-                    self._pub_servo.publish(servo)
-                if setpoint is not None:
-                    self._pub_setpoint.publish(setpoint)
         receive = batch.receive_ns
         sent = batch.sent_ns
         answered = sent > 0
@@ -754,27 +714,6 @@ class DriverNode(LifecycleNode):
         publisher.publish(msg)
 
     # ------------------------------------------------------------------ executor callbacks
-    def _on_servo_jf(self, msg: JointState) -> None:
-        core = self._core
-        if core is None:
-            return
-        try:
-            effort = parse_joint_state(msg, require=("effort",), allow_unnamed=True)["effort"]
-            error = ""
-        except JointStateError as exc:
-            effort, error = np.zeros(3), str(exc)
-        # No names: a CRTK client's effort, taken by arrival (docs/crtk.md).
-        if not core.submit_effort(
-            stamp_to_ns(msg.header.stamp),
-            tuple(float(v) for v in effort),
-            error,
-            by_arrival=not msg.name,
-        ):
-            self.get_logger().error(
-                "servo_jf: the core's effort queue is full; effort dropped",
-                throttle_duration_sec=1.0,
-            )
-
     def _service(self, kind: Any, response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = self.request(kind)
         return response

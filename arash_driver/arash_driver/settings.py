@@ -269,7 +269,6 @@ class DriverSettings:
     core_cpu: int  # CPU the core thread is pinned to, -1 = the CPU plan's (none without a plan)
     lock_memory: bool  # mlockall(MCL_CURRENT) from the core thread
     slow_answer_threshold: float  # s: core answers slower than this are traced
-    native_dds: bool  # measured_js/servo_jf by native rcl threads (False: rclpy)
     dds_priority: int  # SCHED_FIFO of those threads and Fast DDS's own, 0 = normal
     peer_topic: str  # dual-user training: the peer console's measured_js ("" = none)
     control_stream: bool  # measured_js also on control/measured_js for an external controller
@@ -390,7 +389,6 @@ class DriverSettings:
             core_cpu=_as_int(merged, "core_cpu", -1, 4095),
             lock_memory=_as_bool(merged, "lock_memory"),
             slow_answer_threshold=_as_number(merged, "slow_answer_threshold", positive=True),
-            native_dds=_as_bool(merged, "native_dds"),
             dds_priority=_as_int(merged, "dds_priority", 0, 99),
             peer_topic=_as_topic(merged, "peer_topic"),
             control_stream=_as_bool(merged, "control_stream"),
@@ -402,10 +400,6 @@ class DriverSettings:
             crtk_move_timeout=_as_number(merged, "crtk_move_timeout", positive=True),
         )
         _check_guard_settings(settings)
-        if settings.peer_topic and not settings.native_dds:
-            raise DriverCoreError(
-                f"parameter peer_topic {settings.peer_topic!r} needs native_dds true (the peer's state is taken natively)"
-            )
         # A stream must be reclaimed before its link is judged lost (that FAULTs).
         if settings.reclaim_after >= settings.link_timeout:
             raise DriverCoreError(
@@ -517,13 +511,11 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "placed itself at start, else any)",
     "slow_answer_threshold": "a core answer (STATE in to COMMAND out) slower than this is traced with its phases [s]",
     "lock_memory": "mlockall(MCL_CURRENT) from the core thread",
-    "native_dds": "measured_js (and an in-core controller's servo_jf, setpoint_js) published and servo_jf taken "
-    "by native threads over rcl, without the GIL (false: by rclpy in Python threads)",
     "dds_priority": "SCHED_FIFO priority of the control path's native DDS threads (servo_jf in, the "
     "control stream, the peer; the publisher thread always runs at normal scheduling) and of Fast "
     "DDS's reception threads "
     "(0: normal scheduling); below core_priority",
-    "control_stream": "with native_dds and an external controller: measured_js also on control/measured_js, "
+    "control_stream": "with an external controller: measured_js also on control/measured_js, "
     "a writer of its own that no other reader joins (a joining reader blocks a writer)",
     "peer_topic": "dual-user training across processes: the peer console's measured_js, which the in-core "
     "coupling follows (empty: none)",

@@ -11,55 +11,24 @@ they like: the counter is per thread.
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
-import sys
 import textwrap
 
 import pytest
 
-from fixtures.alloc_shim import build_shim
+from fixtures.alloc_shim import build_shim, run_preloaded
 
 SCENARIO = textwrap.dedent(r"""
-    import json, math, socket, threading, time
+    import json, math, time
     import numpy as np
     from arash_driver import _native, protocol as P
     from arash_driver.settings import DriverSettings, core_config
     from arash_control.control.controller import InCoreController, native_mode, native_gains, native_trajectory
     from arash_driver._native import control
     from arash_dynamics import ConsoleModel
+    from fixtures.raw_board import RawBoard as Board
 
     Kind = _native.RequestKind
-
-    class Board(threading.Thread):
-        # 1 kHz-ish STATEs to whoever sent the last COMMAND, counts of a resting console
-        def __init__(self):
-            super().__init__(daemon=True)
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.sock.bind(("127.0.0.1", 0))
-            self.sock.settimeout(0.0005)
-            self.port = self.sock.getsockname()[1]
-            self.stop = False
-            self.status = 0
-            self.estop = False
-        def run(self):
-            host, seq, in_force = None, 0, 0
-            while not self.stop:
-                try:
-                    data, host = self.sock.recvfrom(256)
-                    command = P.decode_command(data)
-                    in_force = command.seq
-                    self.status = P.STATUS_ENABLED if command.enable and not self.estop else 0
-                except (socket.timeout, P.ProtocolError):
-                    pass
-                if host is None:
-                    continue
-                seq += 1
-                status = self.status | (P.STATUS_ESTOP if self.estop else 0)
-                counts = (int(300 * math.sin(seq * 1e-3)), 400, -300)
-                self.sock.sendto(P.encode_state(P.State(seq, 1000 * seq, counts, in_force, status, 0, 0)), host)
-                time.sleep(0.0008)
 
     def settings(port):
         return DriverSettings.from_parameters({"board_port": port, "link_timeout": 5.0, "core_priority": 0,
@@ -150,15 +119,7 @@ SCENARIO = textwrap.dedent(r"""
 
 @pytest.mark.slow
 def test_the_core_loop_never_allocates_after_its_set_up(tmp_path):
-    shim = build_shim(tmp_path)
-    script = tmp_path / "scenario.py"
-    script.write_text(SCENARIO)
-    env = {**os.environ, "LD_PRELOAD": str(shim)}
-    done = subprocess.run(
-        [sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300
-    )
-    assert done.returncode == 0, done.stderr[-4000:]
-    outcome = json.loads(done.stdout.strip().splitlines()[-1])
+    outcome = run_preloaded(build_shim(tmp_path), SCENARIO, tmp_path)
     print(outcome)
     in_core, external = outcome["in_core"], outcome["external"]
     assert in_core["states"] > 1500 and in_core["control"] > 1000, in_core

@@ -1529,6 +1529,10 @@ class NewRuleOracle(DriverCore):
             "commands_sent": dict(s.commands_sent),
             "commands_dropped": dict(s.commands_dropped),
             "send_errors": s.send_errors,
+            # the core loop's system calls, not the logic's (test_native_core_syscall_errors.py)
+            "poll_errors": 0,
+            "recv_errors": 0,
+            "eventfd_errors": 0,
             "effort_clamped": list(s.effort_clamped),
             "joint_guard": list(s.joint_guard),
             "rated_cap": list(self.rated_cap),

@@ -84,6 +84,9 @@ nb::dict stats_dict(const driver::Stats& s) {
       dropped[driver::drop_name(static_cast<driver::Drop>(k))] = s.commands_dropped[k].get();
   d["commands_dropped"] = dropped;
   d["send_errors"] = s.send_errors.get();
+  d["poll_errors"] = s.poll_errors.get();
+  d["recv_errors"] = s.recv_errors.get();
+  d["eventfd_errors"] = s.eventfd_errors.get();
   nb::list clamped, guard, cap;
   for (int i = 0; i < 3; ++i) {
     clamped.append(s.effort_clamped[i].get());

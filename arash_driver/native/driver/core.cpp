@@ -36,10 +36,20 @@ void set_socket_option(int fd, int level, int name, int value, const char* what)
     throw std::runtime_error(std::string("setsockopt(") + what + ") failed: " + std::strerror(errno));
 }
 
-void drain_fd(int fd) {
+// Reads an eventfd until it is empty. False (errno set) on a failure other than EAGAIN (empty)
+// or EINTR (the next poll finds it readable again).
+bool drain_fd(int fd) {
   uint64_t value;
   while (read(fd, &value, sizeof value) == static_cast<ssize_t>(sizeof value)) {
   }
+  return errno == EAGAIN || errno == EINTR;
+}
+
+// Posts one wake-up to an eventfd. False (errno set) on a failure; EAGAIN (the counter at its
+// maximum) leaves the fd readable, so its reader wakes anyway: not one.
+bool post_fd(int fd) {
+  const uint64_t one = 1;
+  return write(fd, &one, sizeof one) == static_cast<ssize_t>(sizeof one) || errno == EAGAIN;
 }
 
 int64_t seconds_to_ns(double seconds) { return static_cast<int64_t>(seconds * 1e9); }
@@ -47,8 +57,8 @@ int64_t seconds_to_ns(double seconds) { return static_cast<int64_t>(seconds * 1e
 // Times the calling thread was preempted (getrusage's ru_nivcsw; no allocation).
 int64_t involuntary_switches() {
   rusage usage{};
-  getrusage(RUSAGE_THREAD, &usage);
-  return usage.ru_nivcsw;
+  // Fails only on a bad argument (EINVAL, EFAULT); the trace then reads 0.
+  return getrusage(RUSAGE_THREAD, &usage) == 0 ? usage.ru_nivcsw : 0;
 }
 
 // The kernel's receive stamp of a datagram (SO_TIMESTAMPNS, CLOCK_REALTIME [ns]); `fallback_ns`
@@ -183,7 +193,9 @@ void Core::start() {
 void Core::stop() {
   if (!thread_.joinable()) return;
   stop_.store(true);
-  wake(wake_fd_.get());
+  // Python's thread: a failed post (errno) only delays the stop to the loop's next wake-up
+  // (a STATE, the housekeeping period).
+  (void)post_fd(wake_fd_.get());
   thread_.join();
   running_.store(false);
 }
@@ -196,17 +208,28 @@ std::string Core::thread_setup_refusals() const {
 std::string Core::fault_reason() const { return published_fault_.read(); }
 
 void Core::wake(int fd) {
-  const uint64_t one = 1;
-  ssize_t ignored = write(fd, &one, sizeof one);
-  (void)ignored;
+  if (post_fd(fd)) return;
+  const int error = errno;
+  logic_.note_io_error(driver::IoCall::EventFd, rt::monotonic_ns(), error);
 }
 
-bool Core::wait_fd(int fd, double timeout_s) {
+Core::Wait Core::wait_fd(int fd, double timeout_s) {
   pollfd entry{fd, POLLIN, 0};
   const int timeout_ms = timeout_s <= 0 ? 0 : static_cast<int>(timeout_s * 1000.0 + 0.999);
   const int rc = ::poll(&entry, 1, timeout_ms);
-  if (rc > 0) drain_fd(fd);
-  return rc > 0;
+  if (rc < 0) return errno == EINTR ? Wait::TimedOut : Wait::PollFailed;
+  if (rc == 0) return Wait::TimedOut;
+  if (entry.revents & POLLNVAL) {
+    errno = EBADF;
+    return Wait::PollFailed;
+  }
+  return drain_fd(fd) ? Wait::Ready : Wait::ReadFailed;
+}
+
+void Core::note_wait(Wait result, int64_t mono_ns) {
+  const int error = errno;
+  if (result == Wait::PollFailed) logic_.note_io_error(driver::IoCall::Poll, mono_ns, error);
+  if (result == Wait::ReadFailed) logic_.note_io_error(driver::IoCall::EventFd, mono_ns, error);
 }
 
 // ------------------------------------------------------------------ Python side
@@ -234,7 +257,9 @@ Reply Core::call(RequestKind kind, const uint8_t* payload, size_t size, double t
     std::snprintf(reply.message, sizeof reply.message, "the real-time core's request queue is full");
     return reply;
   }
-  wake(wake_fd_.get());
+  // Python's thread: a failed post (errno) only delays the request to the loop's next wake-up;
+  // a failed wait below ends at the deadline.
+  (void)post_fd(wake_fd_.get());
   const int64_t deadline = rt::monotonic_ns() + seconds_to_ns(timeout_s);
   while (true) {
     Reply candidate;
@@ -251,13 +276,13 @@ Reply Core::call(RequestKind kind, const uint8_t* payload, size_t size, double t
 
 bool Core::submit_effort(const EffortRecord& record) {
   const bool ok = efforts_.push(record);
-  if (ok) wake(wake_fd_.get());
+  if (ok) (void)post_fd(wake_fd_.get());  // not the loop's thread: as in call()
   return ok;
 }
 
 bool Core::submit_follow(const FollowRecord& record) {
   const bool ok = follows_.push(record);
-  if (ok) wake(wake_fd_.get());
+  if (ok) (void)post_fd(wake_fd_.get());  // not the loop's thread: as in call()
   return ok;
 }
 
@@ -492,12 +517,16 @@ Core::Wake Core::await_work() {
   if (deactivate_pending_ && deactivate_deadline_ - before < timeout_ns) timeout_ns = deactivate_deadline_ - before;
   pollfd fds[2] = {{socket_.get(), POLLIN, 0}, {wake_fd_.get(), POLLIN, 0}};
   const int timeout_ms = timeout_ns <= 0 ? 0 : static_cast<int>((timeout_ns + 999999) / 1000000);
-  ::poll(fds, 2, timeout_ms);
+  const int ready = ::poll(fds, 2, timeout_ms);
+  const int poll_error = ready < 0 ? errno : ((fds[0].revents | fds[1].revents) & POLLNVAL) ? EBADF : 0;
   Wake wake;
   wake.realtime_ns = rt::realtime_ns();
   wake.cpu_ns = rt::thread_cpu_ns();
   wake.mono_ns = rt::monotonic_ns();
-  if (fds[1].revents & POLLIN) drain_fd(wake_fd_.get());
+  // A failed poll goes on as a timeout would: the socket is read without waiting below.
+  if (poll_error != 0 && poll_error != EINTR) logic_.note_io_error(driver::IoCall::Poll, wake.mono_ns, poll_error);
+  if ((fds[1].revents & POLLIN) && !drain_fd(wake_fd_.get()))
+    logic_.note_io_error(driver::IoCall::EventFd, wake.mono_ns, errno);
   handle_requests(wake.mono_ns);
   drain_inputs(wake.mono_ns);
   return wake;
@@ -517,6 +546,13 @@ void Core::receive(Batch& batch, const Wake& wake) {
     header.msg_controllen = sizeof batch.controls[i];
   }
   batch.received = recvmmsg(socket_.get(), batch.messages, kBatch, MSG_DONTWAIT, nullptr);
+  if (batch.received < 0) {
+    // EAGAIN: nothing queued (woken for a request or the housekeeping); EINTR: as nothing.
+    const int error = errno;
+    if (error != EAGAIN && error != EWOULDBLOCK && error != EINTR)
+      logic_.note_io_error(driver::IoCall::Receive, wake.mono_ns, error);
+    batch.received = 0;
+  }
   batch.count = 0;
   batch.newest = -1;
   batch.waited = false;
@@ -601,8 +637,9 @@ Core::ExternalWait Core::await_external(Batch& batch, const driver::Sample& samp
         logic_.stats().external_wait_timeouts.add();
       break;
     }
-    wait_fd(wake_fd_.get(), static_cast<double>(left) / 1e9);
+    const Wait result = wait_fd(wake_fd_.get(), static_cast<double>(left) / 1e9);
     const int64_t t = rt::monotonic_ns();
+    note_wait(result, t);
     handle_requests(t);
     drain_inputs(t);
   }

@@ -276,8 +276,13 @@ class Core {
   void publish_events();
   void push_event(const EventRecord& record);
   void finish_deactivate(int64_t mono_ns, bool answered);
+  // Posts a wake-up to an eventfd from the loop's thread (a failure counted, logged).
   void wake(int fd);
-  static bool wait_fd(int fd, double timeout_s);
+  // poll(2) on one eventfd for up to timeout_s, then drains it; errno set on a failure. Any
+  // thread; the loop's passes the result to note_wait (counted, logged).
+  enum class Wait : uint8_t { Ready, TimedOut, PollFailed, ReadFailed };
+  static Wait wait_fd(int fd, double timeout_s);
+  void note_wait(Wait result, int64_t mono_ns);
 
   CoreConfig config_;
   driver::DriverLogic logic_;

@@ -815,6 +815,23 @@ void DriverLogic::note_send_error(int64_t mono_ns, int error_number) {
   log(Level::Error, "send", mono_ns, "sending a COMMAND failed: %s", std::strerror(error_number));
 }
 
+void DriverLogic::note_io_error(IoCall call, int64_t mono_ns, int error_number) {
+  switch (call) {
+    case IoCall::Poll:
+      stats_.poll_errors.add();
+      log(Level::Error, "poll", mono_ns, "waiting for STATEs (poll) failed: %s", std::strerror(error_number));
+      break;
+    case IoCall::Receive:
+      stats_.recv_errors.add();
+      log(Level::Error, "recv", mono_ns, "receiving STATEs (recvmmsg) failed: %s", std::strerror(error_number));
+      break;
+    case IoCall::EventFd:
+      stats_.eventfd_errors.add();
+      log(Level::Error, "eventfd", mono_ns, "the core's wake-up eventfd failed: %s", std::strerror(error_number));
+      break;
+  }
+}
+
 bool DriverLogic::request_enable(int64_t mono_ns, char* message, size_t size) {
   if (!active_) {
     copy_text(message, size, "driver is not active (lifecycle)");

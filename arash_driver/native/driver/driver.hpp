@@ -148,6 +148,9 @@ struct Stats {
   Counter commands_sent[kCommandKinds];
   Counter commands_dropped[kDropReasons];
   Counter send_errors;
+  // The real-time loop's other system calls that failed (each logged, throttled): poll on the
+  // board socket and the wake-up eventfd, recvmmsg of STATEs, the eventfds' reads and writes.
+  Counter poll_errors, recv_errors, eventfd_errors;
   Counter effort_clamped[3], joint_guard[3], rated_cap[3];
   Counter speed_guard_trips, command_timeouts, timeout_ticks, lockstep_timeouts, silence_disables;
   Counter backlog_skipped;         // new STATEs not answered: a newer one was in the same batch
@@ -162,6 +165,9 @@ struct Stats {
 };
 
 enum class Level : uint8_t { Debug = 0, Info, Warn, Error };
+
+// The real-time loop's system calls besides sendto, for DriverLogic::note_io_error.
+enum class IoCall : uint8_t { Poll, Receive, EventFd };
 
 // A log line for Python (throttled per key in the core).
 struct LogRecord {
@@ -249,6 +255,9 @@ class DriverLogic {
   bool pop_log(LogRecord& record);
   // A COMMAND that could not be sent (the loop's sendto failed).
   void note_send_error(int64_t mono_ns, int error_number);
+  // Another system call of the real-time loop that failed: counted and logged; the loop goes
+  // on (a lost STATE is the link watchdog's to judge, as any other).
+  void note_io_error(IoCall call, int64_t mono_ns, int error_number);
 
  private:
   struct SentRecord {

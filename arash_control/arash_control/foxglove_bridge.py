@@ -27,7 +27,6 @@ the publisher's sequence numbers, counted per topic (``stats``, printed at exit)
 from __future__ import annotations
 
 import argparse
-import gc
 import sys
 import threading
 import time
@@ -40,7 +39,6 @@ import rclpy
 from foxglove import Channel, Schema
 from foxglove.websocket import ChannelView, Client, ServerListener
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 
@@ -49,9 +47,7 @@ from arash_dynamics.config import ConfigError
 from arash_dynamics.ros_common import (
     DEFAULT_NAMESPACE,
     EXECUTOR_NAMES,
-    make_executor,
-    shut_down_under_us,
-    spin,
+    spin_node,
 )
 
 from .session.bag_metadata import TYPESTORE, ros_message_class
@@ -293,31 +289,24 @@ def main(args: list[str] | None = None) -> int:
         print(f"foxglove.sh: error: cannot serve on {options.host}:{options.port}: {exc}")
         rclpy.try_shutdown()
         return 2
-    node = None
     try:
-        node = FoxgloveBridge(
-            relay,
-            topics=options.topics,
-            parameter_overrides=[rclpy.parameter.Parameter("console_namespace", value=options.ns)],
+        return spin_node(
+            "foxglove_bridge",
+            lambda: FoxgloveBridge(
+                relay,
+                topics=options.topics,
+                parameter_overrides=[
+                    rclpy.parameter.Parameter("console_namespace", value=options.ns)
+                ],
+            ),
+            options.executor,
+            on_start=lambda _node: print(
+                f"FOXGLOVE READY ws://{options.host}:{server.port} (foxglove.sdk.v1)", flush=True
+            ),
         )
-        print(f"FOXGLOVE READY ws://{options.host}:{server.port} (foxglove.sdk.v1)", flush=True)
-        executor = make_executor(options.executor)
-        executor.add_node(node)
-        gc.collect()
-        gc.freeze()
-        spin(executor, options.executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        if not shut_down_under_us(node):
-            raise
     finally:
-        if node is not None:
-            print(f"foxglove_bridge: {node.summary()}", flush=True)
-            node.destroy_node()
         server.stop()
         rclpy.try_shutdown()
-    return 0
 
 
 if __name__ == "__main__":

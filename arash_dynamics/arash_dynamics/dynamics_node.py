@@ -31,29 +31,21 @@ warning; the counts are logged at shutdown.
 
 from __future__ import annotations
 
-import argparse
-import gc
 import math
 import sys
 
 import numpy as np
 import pinocchio as pin
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .config import ConfigError
 from .model import ConsoleModel
-from .placement import place_this_process, report
+from .placement import report
 from .ros_common import (
-    EXECUTOR_NAMES,
-    make_executor,
-    shut_down_under_us,
-    spin,
     DEFAULT_NAMESPACE,
     MODEL_QOS,
     STREAM_QOS,
@@ -67,6 +59,7 @@ from .ros_common import (
     make_joint_state,
     ns_to_stamp,
     parse_joint_state,
+    run_node,
     stamp_to_ns,
 )
 from .urdf import BASE_FRAME
@@ -265,47 +258,14 @@ class DynamicsNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0, or 2 for a bad parameter)."""
-    try:  # before rclpy: its threads inherit the CPUs
-        place_this_process("dynamics")
-    except ConfigError as exc:
-        print(f"dynamics_node: error: {exc}", file=sys.stderr)
-        return 2
-    rclpy.init(args=args)
-    parser = argparse.ArgumentParser(
-        prog="dynamics_node", description="Serve the console's model over ROS 2."
+    return run_node(
+        "dynamics_node",
+        "Serve the console's model over ROS 2.",
+        "dynamics",
+        DynamicsNode,
+        args,
+        on_start=lambda node: report("dynamics", say=node.get_logger().info),
     )
-    parser.add_argument(
-        "--executor",
-        choices=EXECUTOR_NAMES,
-        default="events",
-        help="rclpy executor (default events: a 1 kHz measured_js costs ~10x less Python time "
-        "than with the wait-set executors; README)",
-    )
-    options = parser.parse_args(rclpy.utilities.remove_ros_args(args)[1:])
-    node = None
-    code = 0
-    try:
-        node = DynamicsNode()
-        executor = make_executor(options.executor)
-        executor.add_node(node)
-        report("dynamics", say=node.get_logger().info)
-        gc.collect()
-        gc.freeze()  # start-up objects out of the collector's way: no long pauses later
-        spin(executor, options.executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        if not shut_down_under_us(node):
-            raise
-    except ConfigError as exc:
-        print(f"dynamics_node: error: {exc}", file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            print(f"dynamics_node: {node.summary()}", flush=True)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
 
 
 if __name__ == "__main__":

@@ -6,6 +6,8 @@ library core (kinematics, dynamics, control laws, protocol, emulator physics) do
 
 from __future__ import annotations
 
+import argparse
+import gc
 import math
 import os
 import signal
@@ -17,7 +19,11 @@ from typing import Any, Callable
 import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
-from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import (
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    SingleThreadedExecutor,
+)
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -27,9 +33,10 @@ from rclpy.qos import (
 )
 from sensor_msgs.msg import JointState
 
-from .config import JOINT_NAMES
+from .config import JOINT_NAMES, ConfigError
 from .operating_state import STATE_DISABLED, STATE_ENABLED, STATE_FAULT  # noqa: F401 (re-exported)
 from .percentiles import histogram_percentiles_us  # noqa: F401 (re-exported)
+from .placement import place_this_process
 
 #: 1 kHz streams (measured_js, servo_jf, setpoint_js, ...): reliable so that a recorder loses
 #: nothing, volatile (a late subscriber wants the next sample, not old ones), and a queue deep
@@ -446,3 +453,86 @@ def spin(executor: Any, name: str) -> None:
             executor.spin_once(timeout_sec=0.1)
     else:
         executor.spin()
+
+
+def run_node(
+    prog: str,
+    description: str,
+    role: str,
+    make_node: Callable[[], Any],
+    args: list[str] | None = None,
+    *,
+    on_start: Callable[[Any], None] | None = None,
+) -> int:
+    """The ``main`` of a node that spins one executor until shutdown; its exit code.
+
+    The process is placed for ``role`` (config/realtime.yaml) before rclpy starts (its threads
+    inherit the CPUs), rclpy is initialised, ``--executor`` picks the executor, then
+    :func:`spin_node`, then the context is shut down.
+
+    Returns:
+        0, or 2 after a ``ConfigError`` (a bad parameter or configuration file), printed as
+        ``prog: error: ...`` on stderr.
+    """
+    try:  # before rclpy: its threads inherit the CPUs
+        place_this_process(role)
+    except ConfigError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    rclpy.init(args=args)
+    try:
+        parser = argparse.ArgumentParser(prog=prog, description=description)
+        parser.add_argument(
+            "--executor",
+            choices=EXECUTOR_NAMES,
+            default="events",
+            help="rclpy executor (default events: a 1 kHz measured_js costs ~10x less Python time "
+            "than with the wait-set executors; README)",
+        )
+        options = parser.parse_args(rclpy.utilities.remove_ros_args(args)[1:])
+        return spin_node(prog, make_node, options.executor, on_start=on_start)
+    finally:
+        rclpy.try_shutdown()  # the signal handler may have shut it down already
+
+
+def spin_node(
+    prog: str,
+    make_node: Callable[[], Any],
+    executor_name: str,
+    *,
+    on_start: Callable[[Any], None] | None = None,
+) -> int:
+    """Make the node, call ``on_start(node)``, spin it on the executor ``executor_name`` until
+    shutdown; then print its ``summary()`` and destroy it, whatever ended the spin. The
+    caller initialised rclpy and shuts it down.
+
+    Jazzy's shutdown idiom (ros2/demos): KeyboardInterrupt and ExternalShutdownException end
+    the spin quietly, and so does an RCLError raised by the shutdown itself
+    (:func:`shut_down_under_us`); any other error propagates.
+
+    Returns:
+        0, or 2 after a ``ConfigError`` (printed as ``prog: error: ...`` on stderr).
+    """
+    node = None
+    try:
+        node = make_node()
+        if on_start is not None:
+            on_start(node)
+        executor = make_executor(executor_name)
+        executor.add_node(node)
+        gc.collect()
+        gc.freeze()  # start-up objects out of the collector's way: no long pauses later
+        spin(executor, executor_name)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RuntimeError:
+        if not shut_down_under_us(node):
+            raise
+    except ConfigError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            print(f"{prog}: {node.summary()}", flush=True)
+            node.destroy_node()
+    return 0

@@ -28,8 +28,6 @@ publish timer with one ``take`` per tick. A sample that fails to parse is skippe
 
 from __future__ import annotations
 
-import argparse
-import gc
 import math
 import sys
 from typing import Any
@@ -37,7 +35,6 @@ from typing import Any
 import rclpy
 from geometry_msgs.msg import TransformStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -45,17 +42,13 @@ from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
 from .config import JOINT_NAMES, ConfigError, config_dir
-from .placement import place_this_process
 from .ros_common import (
     DEFAULT_NAMESPACE,
-    EXECUTOR_NAMES,
     TOPIC_MEASURED_JS,
     JointStateError,
-    make_executor,
     ns_to_stamp,
     parse_joint_state,
-    shut_down_under_us,
-    spin,
+    run_node,
     stamp_to_ns,
 )
 from .urdf_tree import Joint, UrdfError, UrdfTree, quaternion_xyzw
@@ -215,41 +208,13 @@ class StatePublisherNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0, or 2 for a bad parameter)."""
-    try:  # before rclpy: its threads inherit the CPUs
-        place_this_process("state_publisher")
-    except ConfigError as exc:
-        print(f"state_publisher: error: {exc}", file=sys.stderr)
-        return 2
-    rclpy.init(args=args)
-    parser = argparse.ArgumentParser(
-        prog="state_publisher",
-        description="Publish the console's robot_description, /tf_static and /tf.",
+    return run_node(
+        "state_publisher",
+        "Publish the console's robot_description, /tf_static and /tf.",
+        "state_publisher",
+        StatePublisherNode,
+        args,
     )
-    parser.add_argument("--executor", choices=EXECUTOR_NAMES, default="events")
-    options = parser.parse_args(rclpy.utilities.remove_ros_args(args)[1:])
-    node = None
-    code = 0
-    try:
-        node = StatePublisherNode()
-        executor = make_executor(options.executor)
-        executor.add_node(node)
-        gc.collect()
-        gc.freeze()
-        spin(executor, options.executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        if not shut_down_under_us(node):
-            raise
-    except ConfigError as exc:
-        print(f"state_publisher: error: {exc}", file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            print(f"state_publisher: {node.summary()}", flush=True)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
 
 
 if __name__ == "__main__":

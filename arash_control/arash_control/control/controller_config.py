@@ -203,21 +203,19 @@ class ControllerSettings:
         except ConfigError as exc:
             raise ControlConfigError(str(exc)) from exc
         # A fraction "of the rated" speed or effort is at most the whole rating.
-        for label, fraction in (
-            ("move.velocity_fraction", settings.move_velocity_fraction),
-            ("follow.velocity_fraction", settings.follow_velocity_fraction),
+        for label, fraction, rating in (
+            ("controller.move.velocity_fraction", settings.move_velocity_fraction, "rated speed"),
+            (
+                "controller.follow.velocity_fraction",
+                settings.follow_velocity_fraction,
+                "rated speed",
+            ),
+            ("trajectory_check.velocity_fraction", settings.check_velocity_fraction, "rating"),
+            ("trajectory_check.effort_fraction", settings.check_effort_fraction, "rating"),
         ):
             if fraction > 1.0:
                 raise ControlConfigError(
-                    f"{where}: controller.{label} {fraction!r} must be at most 1 (of the rated speed)"
-                )
-        for label, fraction in (
-            ("velocity_fraction", settings.check_velocity_fraction),
-            ("effort_fraction", settings.check_effort_fraction),
-        ):
-            if fraction > 1.0:
-                raise ControlConfigError(
-                    f"{where}: trajectory_check.{label} {fraction!r} must be at most 1 (of the rating)"
+                    f"{where}: {label} {fraction!r} must be at most 1 (of the {rating})"
                 )
         for label, values in (
             ("move.acceleration", settings.move_acceleration),

@@ -284,29 +284,19 @@ class CouplingNode(Node):
             latest.authority = float(batch.authority[-1])
             latest.coupled = bool(batch.coupled[-1])
 
-    def observe_remote(self, role: str, namespace: str, mailbox: Any = None) -> None:
+    def observe_remote(self, role: str, namespace: str, mailbox: Any) -> None:
         """Take ``role``'s newest state (the console runs in another process): its position
         from ``mailbox`` (a ``_native.PeerMailbox`` the local driver's native DDS thread writes
-        the peer's control stream into) or, without one, from its ``measured_js``; its
-        ``setpoint_js`` (the coupling effort in its effort field). No authority or peer age:
-        those are counted in that process.
+        the peer's control stream into), its ``setpoint_js`` (the coupling effort in its effort
+        field). No authority or peer age: those are counted in that process.
 
-        These are 1 kHz topics: the subscriptions have a node and an executor thread of their
-        own (:class:`RemoteObserver`), so a message wakes a wait set of its own and not this
-        process's executor, whose wait set holds every node's entities; and with a mailbox the
-        position costs no Python per message. Both taken by this executor held its 100 Hz
-        timer to about 9 Hz on this machine."""
+        ``setpoint_js`` is a 1 kHz topic: its subscription has a node and an executor thread of
+        its own (:class:`RemoteObserver`), so a message wakes a wait set of its own and not this
+        process's executor, whose wait set holds every node's entities; the position, from the
+        mailbox, costs no Python per message. Both taken by this executor held its 100 Hz timer
+        to about 9 Hz on this machine."""
         latest = self._latest[role]
-        if mailbox is not None:
-            self._mailboxes[role] = mailbox
-
-        def on_measured(msg: JointState) -> None:
-            if len(msg.position) == 3:
-                with latest.lock:
-                    latest.position = np.array(msg.position)
-                    latest.stamp_ns = (
-                        msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-                    )
+        self._mailboxes[role] = mailbox
 
         def on_setpoint(msg: JointState) -> None:
             with latest.lock:
@@ -314,11 +304,10 @@ class CouplingNode(Node):
                 if latest.coupled:
                     latest.coupling_effort = np.array(msg.effort)
 
-        callbacks = {f"{namespace}/setpoint_js": on_setpoint}
-        if mailbox is None:
-            callbacks[f"{namespace}/measured_js"] = on_measured
         self._remote[role] = RemoteObserver(
-            self.context, f"{self.get_name()}_{role}_observer", callbacks
+            self.context,
+            f"{self.get_name()}_{role}_observer",
+            {f"{namespace}/setpoint_js": on_setpoint},
         )
 
     def _read_mailboxes(self) -> None:

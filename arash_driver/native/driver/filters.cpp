@@ -92,11 +92,22 @@ bool SequenceTracker::seen(uint32_t seq) const { return remembered_[seq & (remem
 
 void SequenceTracker::remember(uint32_t seq) { remembered_[seq & (remembered_.size() - 1)] = seq; }
 
+void SequenceTracker::start_at(uint32_t seq) {
+  has_newest_ = true;
+  newest_ = first_ = seq;
+  remember(seq);
+}
+
+SequenceTracker::Verdict SequenceTracker::outside_window(uint32_t seq, Kind otherwise) {
+  if (++out_of_window_ < resync_after_) return {otherwise, 0};
+  reset();
+  start_at(seq);
+  return {Kind::Resync, 0};
+}
+
 SequenceTracker::Verdict SequenceTracker::classify(uint32_t seq) {
   if (!has_newest_) {
-    has_newest_ = true;
-    newest_ = first_ = seq;
-    remember(seq);
+    start_at(seq);
     return {Kind::New, 0};
   }
   const int64_t ahead = protocol::seq_packets_between(seq, newest_);
@@ -106,16 +117,7 @@ SequenceTracker::Verdict SequenceTracker::classify(uint32_t seq) {
     remember(seq);
     return {Kind::New, ahead - 1};
   }
-  if (ahead > window_) {  // a glitch, or a stream that jumped: 8 in a row restart it there
-    if (++out_of_window_ >= resync_after_) {
-      reset();
-      has_newest_ = true;
-      newest_ = first_ = seq;
-      remember(seq);
-      return {Kind::Resync, 0};
-    }
-    return {Kind::Jump, 0};
-  }
+  if (ahead > window_) return outside_window(seq, Kind::Jump);  // a glitch, or a stream that jumped
   if (-ahead <= window_) {
     out_of_window_ = 0;
     // Seen: by seq, not among the last `window` arrivals (late arrivals pushed seqs still within
@@ -127,14 +129,7 @@ SequenceTracker::Verdict SequenceTracker::classify(uint32_t seq) {
     const bool filled = protocol::seq_newer(seq, first_);
     return {Kind::Reordered, filled ? -1 : 0};
   }
-  if (++out_of_window_ >= resync_after_) {
-    reset();
-    has_newest_ = true;
-    newest_ = first_ = seq;
-    remember(seq);
-    return {Kind::Resync, 0};
-  }
-  return {Kind::Reordered, 0};
+  return outside_window(seq, Kind::Reordered);  // far behind: a rebooted board, or a glitch
 }
 
 // ---------------------------------------------------------------- clock mapping

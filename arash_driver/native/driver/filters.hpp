@@ -62,6 +62,10 @@ class SequenceTracker {
  private:
   bool seen(uint32_t seq) const;
   void remember(uint32_t seq);
+  void start_at(uint32_t seq);  // the stream's first seq, or the one it restarts at
+  // A seq outside the window (ahead of it or behind it): the `resync_after`-th in a row
+  // restarts the stream there (Resync), any before it is dropped as `otherwise`.
+  Verdict outside_window(uint32_t seq, Kind otherwise);
 
   int window_;
   int resync_after_;

@@ -43,6 +43,7 @@ from arash_dynamics.ros_common import (
     qos_with_depth,
     spin,
     install_stop_signals,
+    log_line,
 )
 
 from .controller_node import ControllerNode
@@ -171,11 +172,11 @@ def main(args: list[str] | None = None) -> int:
         # published, logged, recorded).
         stop_signals.shield()
         driver.safe_stop()
-        controller.get_logger().info(controller.summary())
+        log_line(controller, "info", controller.summary())
         if recorder is not None:
             error = recorder.stop("console stopped")
             if error is not None:
-                driver.get_logger().error(f"recorder: {error}")
+                log_line(driver, "error", f"recorder: {error}")
             print(recorder.summary(), flush=True)
         if sample_log is not None:
             sample_log.close()
@@ -193,7 +194,7 @@ def main(args: list[str] | None = None) -> int:
             )
             write_stats(str(options.stats_out), driver, extra)
         if stop_signals.summary():
-            driver.get_logger().warning(stop_signals.summary())
+            log_line(driver, "warning", stop_signals.summary())
         executor.shutdown(timeout_sec=1.0)
         for node in (recorder, controller, driver):
             if node is not None:

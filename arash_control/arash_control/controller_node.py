@@ -88,6 +88,7 @@ from arash_dynamics.ros_common import (
     TOPIC_SETPOINT_JS,
     JointStateError,
     ThrottledLog,
+    log_line,
     make_joint_state,
     parse_joint_state,
     qos_with_depth,
@@ -496,15 +497,8 @@ class ControllerNode(Node):
         self._throttle.log(level, key, text, time.monotonic_ns())
 
     def _flush_log(self) -> None:
-        logger = self.get_logger()
         for level, text in self._throttle.drain():
-            # one call site per severity: rclpy refuses a severity change at one call site
-            if level == "error":
-                logger.error(text)
-            elif level == "warn":
-                logger.warning(text)
-            else:
-                logger.info(text)
+            log_line(self, level if level in ("error", "warn") else "info", text)
 
     # ---------------------------------------------------------------- the control path
     def on_sample(self, sample) -> np.ndarray | None:

@@ -70,6 +70,7 @@ from arash_dynamics.ros_common import (
     ns_to_stamp,
     spin,
     install_stop_signals,
+    log_line,
 )
 
 from . import _native
@@ -693,16 +694,7 @@ class DriverNode(LifecycleNode):
         )
 
     def _log(self, level: str, text: str) -> None:
-        # one call site per severity: rclpy refuses a severity change at one call site
-        logger = self.get_logger()
-        if level == "error":
-            logger.error(text)
-        elif level == "warn":
-            logger.warning(text)
-        elif level == "info":
-            logger.info(text)
-        else:
-            logger.debug(text)
+        log_line(self, level, text)  # the safe stop's lines come after a SIGINT's shutdown
 
     def _publish_buttons(self, stamp_ns: int, buttons: int) -> None:
         publisher = self._pub_buttons

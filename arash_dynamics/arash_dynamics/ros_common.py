@@ -13,6 +13,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections import Counter
 from typing import Any, Callable
 
@@ -228,6 +229,44 @@ def parse_joint_state(
 
 
 # ---------------------------------------------------------------------- logging
+_CONSOLE_LEVELS = {
+    "debug": "DEBUG",
+    "info": "INFO",
+    "warn": "WARN",
+    "warning": "WARN",
+    "error": "ERROR",
+}
+
+
+def log_line(node: Any, level: str, text: str) -> None:
+    """Log ``text`` at ``level`` (``debug``, ``info``, ``warn`` or ``warning``, ``error``; any
+    other is ``info``) as ``node``, from any thread, also once the context is shut down.
+
+    While the context is up: ``node``'s logger (console and /rosout). Once it is down (rclpy's
+    signal handler shuts it down at the first SIGINT, before ``KeyboardInterrupt`` reaches
+    ``main``, so the whole safe stop runs after it): stderr, in the console's format, without
+    the debug lines. The logger would also publish to /rosout through a publisher the shutdown
+    invalidated, and rcl then adds "Failed to publish log message to rosout: publisher's
+    context is invalid" to a clean stop.
+    """
+    if not node.context.ok():
+        console_level = _CONSOLE_LEVELS.get(level, "INFO")
+        if console_level != "DEBUG":
+            name = node.get_logger().name
+            print(f"[{console_level}] [{time.time():.9f}] [{name}]: {text}", file=sys.stderr)
+        return
+    logger = node.get_logger()
+    # one call site per severity: rclpy refuses a severity change at one call site
+    if level == "error":
+        logger.error(text)
+    elif level in ("warn", "warning"):
+        logger.warning(text)
+    elif level == "debug":
+        logger.debug(text)
+    else:
+        logger.info(text)
+
+
 class ThrottledLog:
     """Per-key log throttle: at most one message per key every ``period`` s (counting the rest)."""
 

@@ -122,36 +122,41 @@ def test_a_signal_storm_never_cuts_the_drivers_safe_stop_short(probe, tmp_path, 
     assert stats["driver"]["commands_sent"]
 
 
+def console_cmd(brd, tmp_path, stats_path) -> list[str]:
+    """The combined arrangement against ``brd``: driver and in-core controller (gravity) in one
+    process, lock-step, its stats into ``stats_path``."""
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        yaml.safe_dump(
+            {
+                "/arash/driver": {
+                    "ros__parameters": {
+                        "board_port": brd.port,
+                        "lockstep": True,
+                        "link_timeout": TEST_LINK_TIMEOUT,
+                    }
+                },
+                "/arash/controller": {"ros__parameters": {"mode": "gravity"}},
+            }
+        )
+    )
+    return python_module_cmd(
+        "arash_control.console_node",
+        "--stats-out",
+        str(stats_path),
+        "--ros-args",
+        "-r",
+        "__ns:=/arash",
+        "--params-file",
+        str(params),
+    )
+
+
 def test_a_signal_storm_never_cuts_the_console_nodes_safe_stop_short(probe, tmp_path):
     """The combined arrangement: driver and in-core controller (gravity) in one process."""
     stats_path = tmp_path / "stats.json"
     with board(lockstep=True) as brd:
-        params = tmp_path / "params.yaml"
-        params.write_text(
-            yaml.safe_dump(
-                {
-                    "/arash/driver": {
-                        "ros__parameters": {
-                            "board_port": brd.port,
-                            "lockstep": True,
-                            "link_timeout": TEST_LINK_TIMEOUT,
-                        }
-                    },
-                    "/arash/controller": {"ros__parameters": {"mode": "gravity"}},
-                }
-            )
-        )
-        cmd = python_module_cmd(
-            "arash_control.console_node",
-            "--stats-out",
-            str(stats_path),
-            "--ros-args",
-            "-r",
-            "__ns:=/arash",
-            "--params-file",
-            str(params),
-        )
-        with managed(cmd, tmp_path / "console.log") as proc:
+        with managed(console_cmd(brd, tmp_path, stats_path), tmp_path / "console.log") as proc:
             brd.start()
             enable(probe, brd, timeout=60.0)
             mark = len(brd.commands)
@@ -159,6 +164,26 @@ def test_a_signal_storm_never_cuts_the_console_nodes_safe_stop_short(probe, tmp_
             assert wait_for(lambda: not brd.enabled, 5)
             stats = check_the_stop(brd, mark, proc, stats_path, sent)
     assert stats["driver"]["commands_sent"].get("control", 0) > 0  # the in-core controller ran
+
+
+def test_one_sigint_stops_the_console_node_without_an_alarming_line(probe, tmp_path):
+    """A clean stop (one SIGINT, as Ctrl-C) logs nothing alarming: rclpy's signal handler shuts
+    the context down before main's ``finally`` runs, and a line logged through a node's logger
+    then also went to /rosout through an invalid publisher ("Failed to publish log message to
+    rosout: publisher's context is invalid")."""
+    stats_path = tmp_path / "stats.json"
+    with board(lockstep=True) as brd:
+        with managed(console_cmd(brd, tmp_path, stats_path), tmp_path / "console.log") as proc:
+            brd.start()
+            enable(probe, brd, timeout=60.0)
+            proc.proc.send_signal(signal.SIGINT)
+            assert wait_for(lambda: not proc.alive(), 60), proc.output()
+            assert wait_for(lambda: not brd.enabled, 5)
+            output = proc.output()
+    assert proc.proc.returncode == 0, output
+    assert "commands" in output and "samples" in output, output  # the summary is still there
+    for sign in ("Failed to publish", "context is invalid", "[ERROR]", "[WARN]", "Traceback"):
+        assert sign not in output, (sign, output)
 
 
 def test_a_signal_storm_never_cuts_the_training_nodes_safe_stop_short(probe, tmp_path):

@@ -31,7 +31,13 @@ from arash_driver import _native
 from arash_driver.driver_node import DriverNode, place_driver_process, write_stats
 from arash_dynamics import placement
 from arash_dynamics.config import ConfigError
-from arash_dynamics.ros_common import EXECUTOR_NAMES, install_stop_signals, make_executor, spin
+from arash_dynamics.ros_common import (
+    EXECUTOR_NAMES,
+    install_stop_signals,
+    log_line,
+    make_executor,
+    spin,
+)
 
 from ..console_node import build_console
 from ..controller_node import ControllerNode
@@ -185,9 +191,9 @@ def main(args: list[str] | None = None) -> int:
         for driver in drivers.values():
             driver.safe_stop()
         if coupling is not None:
-            coupling.get_logger().info(coupling.summary())
+            log_line(coupling, "info", coupling.summary())
         for role, controller in controllers.items():
-            controller.get_logger().info(f"{role}: {controller.summary()}")
+            log_line(controller, "info", f"{role}: {controller.summary()}")
         if options.stats_dir is not None:
             options.stats_dir.mkdir(parents=True, exist_ok=True)
             for role, driver in drivers.items():

@@ -66,6 +66,9 @@ from arash_dynamics.ros_common import (
     TOPIC_MEASURED_JS_CONTROL,
     TOPIC_SERVO_JF,
     TOPIC_SETPOINT_JS,
+    TOPIC_RENDERED_WRENCH,
+    TOPIC_TISSUE_WRENCH,
+    EYE_FRAME,
     make_executor,
     ns_to_stamp,
     spin,
@@ -328,6 +331,12 @@ class DriverNode(LifecycleNode):
             self._peer_mailboxes = (None, _native.PeerMailbox())
         if self._peer_mailboxes is not None:
             core.set_peer_mailboxes(*self._peer_mailboxes)
+        if settings.eye_task:
+            try:
+                self._attach_eye(core, settings)
+            except (ConfigError, ValueError) as exc:  # EyeConfigError is a ConfigError
+                self.get_logger().error(f"configure failed: eye_task {settings.eye_task!r}: {exc}")
+                return TransitionCallbackReturn.FAILURE
         self._settings = settings
         self._core = core
         self._stop.clear()
@@ -421,6 +430,24 @@ class DriverNode(LifecycleNode):
         self._report_thread_setup(settings)
         return TransitionCallbackReturn.SUCCESS
 
+    def _attach_eye(self, core: Any, settings: DriverSettings) -> None:
+        """The virtual eye of task ``settings.eye_task`` rendered in the core (docs/eye.md).
+
+        The eye's config reader is arash_control's (``arash_control.eye``, the one reader of
+        eye.yaml and tasks.yaml), imported only when an eye is asked for.
+
+        Raises:
+            ConfigError: the task is unknown, or eye.yaml / tasks.yaml / the model malformed.
+            ValueError: the core refuses the settings.
+        """
+        from arash_control.eye.native import renderer_arguments
+
+        core.set_renderer(*renderer_arguments(settings.eye_task, settings.model_params))
+        self.get_logger().info(
+            f"virtual eye: task {settings.eye_task!r} rendered in the core; "
+            f"{TOPIC_TISSUE_WRENCH} and {TOPIC_RENDERED_WRENCH} every tick"
+        )
+
     def _report_thread_setup(self, settings: DriverSettings) -> None:
         refused = self._core.thread_setup_refusals()  # known once start() returned
         priority = 0 if settings.lockstep else self._planned("core", settings.core_priority)
@@ -464,6 +491,10 @@ class DriverNode(LifecycleNode):
         if control_ring >= 0:
             config.control_topic = TOPIC_MEASURED_JS_CONTROL
             config.control_consumer = control_ring
+        config.publish_eye = core.has_renderer
+        config.tissue_wrench_topic = TOPIC_TISSUE_WRENCH
+        config.rendered_wrench_topic = TOPIC_RENDERED_WRENCH
+        config.eye_frame_id = EYE_FRAME
         config.subscribe_servo = not core.has_controller
         config.publish_controller = core.has_controller
         config.priority = 0 if settings.lockstep else self._planned("dds", settings.dds_priority)

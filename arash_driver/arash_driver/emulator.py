@@ -493,13 +493,26 @@ def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
     wire.add_argument(
         "--delay-ms", type=_nonnegative_float, default=0.0, help="wall-time delay of every STATE"
     )
-    scen = parser.add_argument_group("scenario (emulated time, seconds)")
-    scen.add_argument("--estop", action="append", default=[], metavar="PRESS_S[:RELEASE_S]")
+    scen = parser.add_argument_group(
+        "scenario (emulated time, seconds)",
+        "A + before a time counts it from the enable tick, the first tick on which the amplifiers "
+        "were enabled (--encoder-fault psi:+1:+1.5: from 1 s to 1.5 s of board time after it), "
+        "whatever the ratio of wall to emulated time; such a window is not active before the "
+        "tick after the enable tick. "
+        "Both ends of a window are relative or neither.",
+    )
+    scen.add_argument(
+        "--estop",
+        action="append",
+        default=[],
+        metavar="[+]PRESS_S[:[+]RELEASE_S]",
+        help="the e-stop pressed (no release: to the end of the run); repeatable",
+    )
     scen.add_argument(
         "--encoder-fault",
         action="append",
         default=[],
-        metavar="AXIS:START_S[:END_S]",
+        metavar="AXIS:[+]START_S[:[+]END_S]",
         help="stuck channel: the axis's count freezes, status bit 3 (AXIS phi, psi, d or 0..2)",
     )
     scen.add_argument(
@@ -510,14 +523,17 @@ def build_parser(settings: EmulatorSettings) -> argparse.ArgumentParser:
         default=None,
         help="force at the tip [N], base frame (X up)",
     )
-    scen.add_argument("--hand-force-window", default=None, metavar="START_S:END_S")
+    scen.add_argument("--hand-force-window", default=None, metavar="[+]START_S[:[+]END_S]")
     scen.add_argument(
         "--hold-until-enabled",
         action="store_true",
         help="hold the mechanism at rest (no physics) until the amplifiers are first enabled",
     )
     scen.add_argument(
-        "--button-schedule", default="", metavar="SPEC", help='e.g. "handle:1.0:2.0,pedal:3.0:3.5"'
+        "--button-schedule",
+        default="",
+        metavar="SPEC",
+        help='NAME:[+]START_S:[+]END_S,... e.g. "handle:1.0:2.0,pedal:+0.5:+1"',
     )
     add_hand_arguments(parser)
     logs = parser.add_argument_group("logs")

@@ -15,7 +15,11 @@ here from the command line of ``python -m arash_driver.emulator``:
   themselves are built by ``arash_control.training.hands``).
 
 :func:`add_native_faults` and :func:`add_native_hand` hand them to the native ``EmulatorOptions``. Times on the command line
-are seconds; a window starts at the first tick at or after its start time. Malformed values raise
+are seconds; a window starts at the first tick at or after its start time. A ``+`` before a time
+makes it count from the enable tick, the first tick on which the amplifiers were enabled
+(``--encoder-fault psi:+1:+1.5``: from 1 s to 1.5 s of board time after it), whatever the ratio of
+wall to emulated time; a relative window is not active before that tick is known (on it and
+before it), and both ends of a window are relative or neither. Malformed values raise
 :class:`EmulatorError` naming the option.
 """
 
@@ -49,18 +53,33 @@ class EmulatorError(ValueError):
 # ---------------------------------------------------------------------- scenario (emulated time)
 @dataclass(frozen=True)
 class Interval:
-    """Ticks ``[start, end)`` of emulated time (``end`` None: to the end of the run)."""
+    """Ticks ``[start, end)`` of emulated time (``end`` None: to the end of the run); with
+    ``relative``, both count from the enable tick (the first tick on which the amplifiers were
+    enabled)."""
 
     start: int
     end: int | None = None
+    relative: bool = False
 
-    def contains(self, tick: int) -> bool:
+    def contains(self, tick: int, enabled_tick: int | None = None) -> bool:
+        """Whether ``tick`` is in the window, ``enabled_tick`` the enable tick (None: no enable
+        yet). A relative window is not active on the enable tick or before it: the scenario acts
+        at the start of a tick, before the board applies the COMMAND that enables it (the oracle
+        of ``Interval::contains`` in native/emulator/emulator.hpp)."""
+        if self.relative:
+            if enabled_tick is None or tick <= enabled_tick:
+                return False
+            tick -= enabled_tick
         return self.start <= tick and (self.end is None or tick < self.end)
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """What happens to the console at given emulated times (converted to tick numbers)."""
+    """What happens to the console at given emulated times (converted to tick numbers).
+
+    The native tick thread runs it (``Scenario`` of native/emulator/emulator.hpp); these methods
+    are its Python oracle for the tests. ``enabled_tick``: the enable tick (None: no enable yet),
+    which relative windows count from."""
 
     estops: tuple[Interval, ...] = ()
     encoder_faults: tuple[tuple[int, Interval], ...] = ()
@@ -68,50 +87,68 @@ class Scenario:
     hand_force: np.ndarray | None = None
     hand_force_window: Interval = Interval(0)
 
-    def estop_pressed(self, tick: int) -> bool:
-        return any(window.contains(tick) for window in self.estops)
+    def estop_pressed(self, tick: int, enabled_tick: int | None = None) -> bool:
+        return any(window.contains(tick, enabled_tick) for window in self.estops)
 
-    def encoder_fault_axis(self, tick: int) -> int | None:
+    def encoder_fault_axis(self, tick: int, enabled_tick: int | None = None) -> int | None:
         axis = None
         for index, window in self.encoder_faults:
-            if window.contains(tick):
+            if window.contains(tick, enabled_tick):
                 axis = index
         return axis
 
-    def button_bits(self, tick: int) -> int:
+    def button_bits(self, tick: int, enabled_tick: int | None = None) -> int:
         bits = 0
         for bit, window in self.buttons:
-            if window.contains(tick):
+            if window.contains(tick, enabled_tick):
                 bits |= bit
         return bits
 
-    def force_at(self, tick: int) -> np.ndarray | None:
-        if self.hand_force is None or not self.hand_force_window.contains(tick):
+    def force_at(self, tick: int, enabled_tick: int | None = None) -> np.ndarray | None:
+        if self.hand_force is None or not self.hand_force_window.contains(tick, enabled_tick):
             return None
         return self.hand_force
 
 
-def _seconds(text: str, option: str) -> float:
+def _seconds(text: str, option: str) -> tuple[float, bool]:
+    """``[+]SECONDS`` -> (seconds, relative to the enable tick)."""
+    relative = text.startswith("+")
+    body = text[1:] if relative else text
     try:
-        value = float(text)
+        if body.startswith("+"):  # float() would take a second sign
+            raise ValueError(body)
+        value = float(body)
     except ValueError:
-        raise EmulatorError(f"{option}: {text!r} is not a time in seconds") from None
+        raise EmulatorError(f"{option}: {text!r} is not a time in seconds ([+]S)") from None
     if not math.isfinite(value) or value < 0.0:
         raise EmulatorError(f"{option}: time {text!r} must be finite and >= 0 s")
-    return value
+    return value, relative
 
 
-def _window(text: str, option: str, period: float, *, need_start: bool = True) -> Interval:
-    """``START[:END]`` [s] -> ticks (the first tick at or after each time)."""
+def _window(text: str, option: str, period: float) -> Interval:
+    """``[+]START[:[+]END]`` [s] -> ticks (the first tick at or after each time); ``+``: from the
+    enable tick, on both ends or neither.
+
+    Raises:
+        EmulatorError: malformed, an end not after its start, or only one end relative.
+    """
     parts = text.split(":")
-    if len(parts) not in (1, 2) or (need_start and not parts[0]):
-        raise EmulatorError(f"{option}: {text!r} must be START_S[:END_S]")
-    start = _seconds(parts[0], option)
-    end = _seconds(parts[1], option) if len(parts) == 2 and parts[1] else None
+    if len(parts) not in (1, 2) or not parts[0]:
+        raise EmulatorError(f"{option}: {text!r} must be [+]START_S[:[+]END_S]")
+    start, start_relative = _seconds(parts[0], option)
+    end, end_relative = (
+        _seconds(parts[1], option) if len(parts) == 2 and parts[1] else (None, start_relative)
+    )
+    if start_relative != end_relative:
+        which = "end" if end_relative else "start"
+        raise EmulatorError(
+            f"{option}: only the {which} of {text!r} counts from the enable (+): "
+            "write +START_S:+END_S (both from the first enable) or neither"
+        )
     if end is not None and end <= start:
         raise EmulatorError(f"{option}: end {end} s must be after start {start} s in {text!r}")
     to_tick = lambda s: int(math.ceil(s / period - 1e-9))  # noqa: E731
-    return Interval(to_tick(start), None if end is None else to_tick(end))
+    return Interval(to_tick(start), None if end is None else to_tick(end), start_relative)
 
 
 def build_scenario(args: argparse.Namespace, period: float) -> Scenario:
@@ -129,7 +166,7 @@ def build_scenario(args: argparse.Namespace, period: float) -> Scenario:
                 f"--encoder-fault: axis {axis!r} in {text!r} must be one of {list(AXES)} or 0..2"
             )
         if not window:
-            raise EmulatorError(f"--encoder-fault: {text!r} must be AXIS:START_S[:END_S]")
+            raise EmulatorError(f"--encoder-fault: {text!r} must be AXIS:[+]START_S[:[+]END_S]")
         faults.append(
             (
                 AXES.index(axis) if axis in AXES else int(axis),
@@ -142,7 +179,7 @@ def build_scenario(args: argparse.Namespace, period: float) -> Scenario:
             name, _, window = item.strip().partition(":")
             if name not in _BUTTON_BITS or not window:
                 raise EmulatorError(
-                    f"--button-schedule: {item!r} must be NAME:START_S:END_S with NAME in {sorted(_BUTTON_BITS)}"
+                    f"--button-schedule: {item!r} must be NAME:[+]START_S:[+]END_S with NAME in {sorted(_BUTTON_BITS)}"
                 )
             buttons.append((_BUTTON_BITS[name], _window(window, "--button-schedule", period)))
     force = None
@@ -165,7 +202,8 @@ def add_native_faults(
     options: "_native.emulator.EmulatorOptions", args: argparse.Namespace, scenario: Scenario
 ) -> None:
     """Set the wire faults of the command line and the scenario's windows on ``options``
-    (``arash_driver._native.emulator.EmulatorOptions``; an open end is -1)."""
+    (``arash_driver._native.emulator.EmulatorOptions``; an open end is -1, ``relative``: from the
+    enable tick)."""
     options.loss, options.duplicate, options.reorder, options.corrupt = (
         args.loss,
         args.duplicate,
@@ -179,14 +217,14 @@ def add_native_faults(
         return -1 if window.end is None else window.end
 
     for window in scenario.estops:
-        options.add_estop(window.start, end(window))
+        options.add_estop(window.start, end(window), window.relative)
     for axis, window in scenario.encoder_faults:
-        options.add_encoder_fault(axis, window.start, end(window))
+        options.add_encoder_fault(axis, window.start, end(window), window.relative)
     for bit, window in scenario.buttons:
-        options.add_button(bit, window.start, end(window))
+        options.add_button(bit, window.start, end(window), window.relative)
     if scenario.hand_force is not None:
         window = scenario.hand_force_window
-        options.set_hand_force(scenario.hand_force, window.start, end(window))
+        options.set_hand_force(scenario.hand_force, window.start, end(window), window.relative)
 
 
 # ---------------------------------------------------------------------- the operator's hand

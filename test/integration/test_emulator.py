@@ -25,7 +25,7 @@ from support import ManagedProcess, managed, python_module_cmd, wait_for
 
 from arash_driver import protocol as P
 from arash_driver.emulator import EmulatorSettings, build_parser, plant_options
-from arash_driver.emulator_faults import Interval, build_scenario
+from arash_driver.emulator_faults import EmulatorError, Interval, build_scenario
 from arash_driver.emulator_logs import TRUTH_LOG_COLUMNS
 from arash_driver.reference.plant import ConsolePlant
 from arash_driver.plant import PlantOptions, native_plant
@@ -562,6 +562,93 @@ def test_scenario_matches_the_plant_library_tick_for_tick(tmp_path, host_factory
             plant.step(np.zeros(3), external=external)
 
 
+@pytest.mark.slow
+def test_relative_scenario_windows_count_from_the_first_enable_tick(tmp_path, host_factory):
+    """'+' windows (--estop, --encoder-fault, --button-schedule, --hand-force-window) count from
+    the first tick on which the amplifiers were enabled. The host enables only from tick 120 on,
+    so the windows' times from the start of the run pass with nothing; the encoder fault starts
+    exactly 50 ticks after the enable tick in the event log and in the STATEs; the e-stop at
+    +0.15 s disables and a re-enable does not move the origin (a window at +0.25 s still counts
+    from the first); STATEs, events and the plant (the hand force, replayed in an in-process
+    native plant to the last bit) are the Python Scenario's prediction tick for tick, and an
+    absolute window of the same run keeps its ticks."""
+    period = 1e-3
+    args = (
+        "--lockstep",
+        "--encoder-fault",
+        "psi:+0.05:+0.1",
+        "--encoder-fault",
+        "d:+0.25:+0.26",
+        "--estop",
+        "+0.15:+0.16",
+        "--button-schedule",
+        "handle:+0.01:+0.02,pedal:0.03:0.06",
+        "--hand-force",
+        "-3",
+        "1",
+        "0.5",
+        "--hand-force-window",
+        "+0.02:+0.08",
+    )
+    settings = EmulatorSettings.from_config(ConsoleConfig.load())
+    assert settings.period == period
+    scenario = build_scenario(build_parser(settings).parse_args(list(args)), period)
+    first_enabled: list[int] = []
+
+    def flags_of(state: P.State) -> int:
+        tick = state.tick_us // 1000
+        if state.enabled and not first_enabled:
+            first_enabled.append(tick)
+        if tick < 119:
+            return 0
+        if first_enabled and tick == first_enabled[0] + 200:
+            return ENABLE | RESET  # after the e-stop's release
+        return ENABLE
+
+    with emulator(tmp_path, "--quiet", *args) as run:
+        host = host_factory(run.port)
+        host.send()
+        states = answer_lockstep(host, 450, flags_of)
+        assert run.stop() == 0
+    events = run.events()
+
+    def ticks_of(name: str) -> list[int]:
+        return [round(e["t"] / period) for e in events if e["event"] == name]
+
+    enabled = ticks_of("enabled")
+    assert len(enabled) == 2, enabled  # the first enable, the re-enable after the e-stop
+    origin = enabled[0]
+    assert origin == 120 and first_enabled == [origin]  # the answer to STATE 119 applies at 120
+    assert ticks_of("encoder_fault_start") == [origin + 50, origin + 250]
+    assert ticks_of("encoder_fault_end") == [origin + 100, origin + 260]
+    assert ticks_of("estop_pressed") == [origin + 150]
+    assert ticks_of("estop_released") == [origin + 160]
+    assert origin + 160 < enabled[1] < origin + 250
+    for state in states:
+        tick = state.tick_us // 1000
+        axis = scenario.encoder_fault_axis(tick, origin)
+        assert state.encoder_fault == (axis is not None), tick
+        assert state.buttons == scenario.button_bits(tick, origin), tick
+        assert state.estop == scenario.estop_pressed(tick, origin), tick
+        # before the enable the oracle is the same without it: no relative window is active
+        if tick <= origin:
+            assert scenario.button_bits(tick, None) == scenario.button_bits(tick, origin)
+    assert sum(1 for s in states if s.buttons & P.BUTTON_PEDAL) == 30  # absolute: ticks 30..59
+    assert [s.tick_us // 1000 for s in states if s.buttons & P.BUTTON_HANDLE] == list(
+        range(origin + 10, origin + 20)
+    )
+    plant = native_plant(PlantOptions())
+    force = np.array([-3.0, 1.0, 0.5])
+    pushed = 0
+    for tick, row in enumerate(run.truth()):
+        assert row_q(row).tolist() == plant.q.tolist(), tick
+        effort = np.array([float(row[f"effort_{j}"]) for j in ("phi", "psi", "d")])
+        on = scenario.force_at(tick, origin) is not None
+        pushed += on
+        plant.step(effort, external=plant.tip_force_torque(force) if on else None)
+    assert pushed == 60
+
+
 def test_a_perturbed_console_is_seeded_logged_written_and_is_the_plants_truth(
     tmp_path, host_factory
 ):
@@ -624,6 +711,7 @@ def test_a_perturbed_console_is_seeded_logged_written_and_is_the_plants_truth(
         (("--initial-pose", "0", "2", "0"), "end stops"),
         (("--estop", "soon"), "--estop"),
         (("--encoder-fault", "theta:1"), "--encoder-fault"),
+        (("--encoder-fault", "psi:1:+2"), "--encoder-fault"),
         (("--params", "no_such_set"), "no_such_set"),
         (("--button-schedule", "knee:1:2"), "--button-schedule"),
     ],
@@ -714,6 +802,82 @@ def test_command_line_maps_to_plant_options_and_scenario_ticks():
         and scenario.estop_pressed(10**9)
     )
     assert scenario.force_at(0).tolist() == [1.0, 2.0, 3.0]
+
+
+def test_relative_scenario_times_parse_from_the_enable_tick():
+    """No process: a '+' time counts from the enable tick (both ends of a window, or the start
+    of an open one); the Python Scenario (the native one's oracle) holds a relative window
+    inactive before any enable and on the enable tick itself, and an absolute one regardless."""
+    settings = EmulatorSettings.from_config(ConsoleConfig.load())
+    parser = build_parser(settings)
+    scenario = build_scenario(
+        parser.parse_args(
+            [
+                "--estop",
+                "+2",
+                "--estop",
+                "0.5:1",
+                "--encoder-fault",
+                "psi:+1:+1.5",
+                "--button-schedule",
+                "handle:+0.01:+0.02,pedal:0.03:0.04",
+                "--hand-force",
+                "1",
+                "2",
+                "3",
+                "--hand-force-window",
+                "+0:+0.5",
+            ]
+        ),
+        settings.period,
+    )
+    assert scenario.estops == (Interval(2000, None, True), Interval(500, 1000))
+    assert scenario.encoder_faults == ((1, Interval(1000, 1500, True)),)
+    assert scenario.buttons == (
+        (P.BUTTON_HANDLE, Interval(10, 20, True)),
+        (P.BUTTON_PEDAL, Interval(30, 40)),
+    )
+    assert scenario.hand_force_window == Interval(0, 500, True)
+    assert all(scenario.encoder_fault_axis(t) is None for t in (0, 1000, 1200, 10**9))
+    assert scenario.button_bits(35) == P.BUTTON_PEDAL and scenario.button_bits(15) == 0
+    enabled = 7000
+    assert [
+        scenario.encoder_fault_axis(enabled + n, enabled) for n in (999, 1000, 1499, 1500)
+    ] == [
+        None,
+        1,
+        1,
+        None,
+    ]
+    assert scenario.estop_pressed(700) and scenario.estop_pressed(700, 5)  # absolute
+    assert not scenario.estop_pressed(enabled + 1999, enabled)
+    assert scenario.estop_pressed(enabled + 2000, enabled) and scenario.estop_pressed(
+        10**9, enabled
+    )
+    # +0: the scenario acts before the board applies the enabling COMMAND, so from the next tick
+    assert scenario.force_at(enabled, enabled) is None
+    assert scenario.force_at(enabled + 1, enabled) is not None
+    assert scenario.force_at(enabled + 500, enabled) is None
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--encoder-fault", "psi:1:+2"), "--encoder-fault: only the end of '1:+2'"),
+        (("--estop", "+1:2"), "--estop: only the start of '+1:2'"),
+        (("--button-schedule", "handle:1:+2"), "--button-schedule: only the end"),
+        (("--hand-force", "1", "2", "3", "--hand-force-window", "0.5:+1"), "--hand-force-window"),
+        (("--estop", "++1"), "--estop: '++1' is not a time"),
+        (("--estop", "+"), "--estop: '+' is not a time"),
+        (("--encoder-fault", "psi:+-1"), "--encoder-fault: time '+-1' must be finite and >= 0"),
+        (("--encoder-fault", "d:+2:+1"), "--encoder-fault: end 1.0 s must be after start 2.0 s"),
+    ],
+)
+def test_bad_relative_scenario_times_are_refused_naming_the_option(args, message):
+    settings = EmulatorSettings.from_config(ConsoleConfig.load())
+    with pytest.raises(EmulatorError) as info:
+        build_scenario(build_parser(settings).parse_args(list(args)), settings.period)
+    assert message in str(info.value)
 
 
 @pytest.mark.slow

@@ -576,36 +576,55 @@ def test_a_second_driver_waits_while_the_first_keeps_the_board(tmp_path):
 
 
 def test_emulator_estop_and_encoder_fault(probe, tmp_path):
-    # Emulated time: lock-step with the native core runs at tens of kHz, so the encoder fault
-    # comes long after the e-stop (the test enables the console in between: ~1 s of wall time).
-    with (
-        emulator(
-            tmp_path, *LOCKSTEP_FAST, "--estop", "6:100", "--encoder-fault", "psi:250:251"
-        ) as emu,
-        managed(driver_cmd(emu.port, "lockstep:=true"), tmp_path / "driver.log") as drv,
-    ):
-        assert wait_for(lambda: emu.event("estop_pressed") is not None, 60)
-        assert wait_state(probe, "FAULT", 30), drv.output()
-        if emu.event("estop_released") is None:
-            response = probe.call("reset_fault")
-            assert not response.success and "pressed" in response.message
-        assert wait_for(lambda: emu.event("estop_released") is not None, 180)
-        released = emu.event("estop_released")
-        assert wait_for(lambda: probe.call("reset_fault").success, 20, poll=0.3)
-        enabled = enable_emulated(probe, emu, released["seq"])
-        reset = emu.event("reset_fault", released["seq"])
-        assert reset is not None and "estop" in reset["cleared"] and reset["seq"] <= enabled["seq"]
-        assert emu.event("encoder_fault_start") is None, (
-            "the encoder fault came before the console was enabled"
-        )
-        assert wait_for(lambda: emu.event("encoder_fault_start") is not None, 180)
-        assert wait_state(probe, "FAULT", 30)
-        # the driver turned the amplifiers off (the board does not on an encoder fault)
-        assert wait_for(
-            lambda: emu.event("disabled", emu.event("encoder_fault_start")["seq"]) is not None, 20
-        )
-        assert wait_for(lambda: emu.event("encoder_fault_end") is not None, 120)
-        assert wait_for(lambda: probe.call("reset_fault").success, 20, poll=0.3)
+    """Lock-step: the e-stop (pressed from 1 s to 8 s of emulated time) puts the driver in FAULT
+    and is not reset while pressed, then is after the release; the console enables; the encoder
+    fault comes 1 s of board time after the first enable (a relative window: whatever the ratio
+    of wall to emulated time, never before the enable), the driver goes FAULT and turns the
+    amplifiers off, and resets once the fault ends (+1.5 s). The driver starts first, so that
+    the probe has discovered it (seconds of wall time) before the board's time begins."""
+    port = _free_port()
+    with managed(driver_cmd(port, "lockstep:=true"), tmp_path / "driver.log") as drv:
+        assert wait_for(lambda: probe.state() is not None, 60), drv.output()
+        assert probe.clients["reset_fault"].wait_for_service(timeout_sec=60)
+        with emulator(
+            tmp_path,
+            *LOCKSTEP_FAST,
+            "--port",
+            str(port),
+            "--estop",
+            "1:8",
+            "--encoder-fault",
+            "psi:+1:+1.5",
+        ) as emu:
+            assert wait_for(lambda: emu.event("estop_pressed") is not None, 60), drv.output()
+            assert wait_for(
+                lambda: probe.state() == "FAULT" and "e-stop pressed" in drv.output(), 30
+            ), drv.output()
+            # (lock-step runs at 1-5 kHz: the 7 s of the press are 1.5-7 s of wall time, so
+            # the release may still come first on a loaded machine; then this is skipped)
+            if emu.event("estop_released") is None:
+                response = probe.call("reset_fault")
+                assert not response.success and "pressed" in response.message
+            assert wait_for(lambda: emu.event("estop_released") is not None, 60)
+            released = emu.event("estop_released")
+            assert emu.event("encoder_fault_start") is None, "a relative fault before any enable"
+            assert wait_for(lambda: probe.call("reset_fault").success, 20, poll=0.3)
+            enabled = enable_emulated(probe, emu, released["seq"])
+            reset = emu.event("reset_fault", released["seq"])
+            assert reset is not None and "estop" in reset["cleared"]
+            assert reset["seq"] <= enabled["seq"]
+            assert wait_for(lambda: emu.event("encoder_fault_start") is not None, 60)
+            fault = emu.event("encoder_fault_start")
+            # exactly 1 s (1000 ticks) of board time after the enable tick, the first enable
+            assert emu.event("enabled") == enabled
+            assert round((fault["t"] - enabled["t"]) * 1000) == 1000
+            assert fault["seq"] > enabled["seq"]
+            assert wait_state(probe, "FAULT", 30)
+            # the driver turned the amplifiers off (the board does not on an encoder fault)
+            assert wait_for(lambda: emu.event("disabled", fault["seq"]) is not None, 20)
+            assert wait_for(lambda: emu.event("encoder_fault_end") is not None, 60)
+            assert round((emu.event("encoder_fault_end")["t"] - enabled["t"]) * 1000) == 1500
+            assert wait_for(lambda: probe.call("reset_fault").success, 20, poll=0.3)
         output = drv.output()
     assert "FAULT: e-stop pressed" in output and "FAULT: encoder fault" in output
 

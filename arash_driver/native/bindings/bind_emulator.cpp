@@ -451,31 +451,35 @@ void bind_loop(nb::module_& m) {
       .def_prop_rw(
           "hold_until_enabled", [](const Options& o) { return o.scenario.hold_until_enabled; },
           [](Options& o, bool hold) { o.scenario.hold_until_enabled = hold; })
+      // Scenario windows [start_tick, end_tick) (-1: open); relative: counted from the enable
+      // tick, the first tick on which the amplifiers were enabled (emulator.hpp, Interval).
       .def(
           "add_estop",
-          [](Options& o, int64_t start, int64_t end) { o.scenario.estops.push_back(emu::Interval{start, end}); },
-          "start_tick"_a, "end_tick"_a = -1)
+          [](Options& o, int64_t start, int64_t end, bool relative) {
+            o.scenario.estops.push_back(emu::Interval{start, end, relative});
+          },
+          "start_tick"_a, "end_tick"_a = -1, "relative"_a = false)
       .def(
           "add_encoder_fault",
-          [](Options& o, int axis, int64_t start, int64_t end) {
+          [](Options& o, int axis, int64_t start, int64_t end, bool relative) {
             if (axis < 0 || axis > 2) throw nb::value_error("encoder fault axis must be 0..2");
-            o.scenario.encoder_faults.emplace_back(axis, emu::Interval{start, end});
+            o.scenario.encoder_faults.emplace_back(axis, emu::Interval{start, end, relative});
           },
-          "axis"_a, "start_tick"_a, "end_tick"_a = -1)
+          "axis"_a, "start_tick"_a, "end_tick"_a = -1, "relative"_a = false)
       .def(
           "add_button",
-          [](Options& o, int bit, int64_t start, int64_t end) {
-            o.scenario.buttons.emplace_back(static_cast<uint8_t>(bit), emu::Interval{start, end});
+          [](Options& o, int bit, int64_t start, int64_t end, bool relative) {
+            o.scenario.buttons.emplace_back(static_cast<uint8_t>(bit), emu::Interval{start, end, relative});
           },
-          "bit"_a, "start_tick"_a, "end_tick"_a = -1)
+          "bit"_a, "start_tick"_a, "end_tick"_a = -1, "relative"_a = false)
       .def(
           "set_hand_force",
-          [](Options& o, const Vec3& force, int64_t start, int64_t end) {
+          [](Options& o, const Vec3& force, int64_t start, int64_t end, bool relative) {
             o.scenario.hand_force_on = true;
             o.scenario.hand_force = force;
-            o.scenario.hand_force_window = emu::Interval{start, end};
+            o.scenario.hand_force_window = emu::Interval{start, end, relative};
           },
-          "force"_a, "start_tick"_a = 0, "end_tick"_a = -1)
+          "force"_a, "start_tick"_a = 0, "end_tick"_a = -1, "relative"_a = false)
       .def(
           "set_hand",
           [](Options& o, double stiffness, double damping,

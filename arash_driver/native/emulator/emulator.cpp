@@ -25,23 +25,23 @@ namespace arash::emu {
 namespace proto = arash::protocol;
 
 // ---------------------------------------------------------------------- scenario, histogram
-bool Scenario::estop_pressed(int64_t tick) const {
+bool Scenario::estop_pressed(int64_t tick, int64_t enabled_tick) const {
   for (const Interval& window : estops)
-    if (window.contains(tick)) return true;
+    if (window.contains(tick, enabled_tick)) return true;
   return false;
 }
 
-int Scenario::encoder_fault_axis(int64_t tick) const {
+int Scenario::encoder_fault_axis(int64_t tick, int64_t enabled_tick) const {
   int axis = -1;
   for (const auto& [index, window] : encoder_faults)
-    if (window.contains(tick)) axis = index;
+    if (window.contains(tick, enabled_tick)) axis = index;
   return axis;
 }
 
-uint8_t Scenario::button_bits(int64_t tick) const {
+uint8_t Scenario::button_bits(int64_t tick, int64_t enabled_tick) const {
   uint8_t bits = 0;
   for (const auto& [bit, window] : buttons)
-    if (window.contains(tick)) bits |= bit;
+    if (window.contains(tick, enabled_tick)) bits |= bit;
   return bits;
 }
 
@@ -342,13 +342,14 @@ bool Emulator::tick(uint64_t tick_us) {
   last_tick_us_ = tick_us;
   const int64_t tick = static_cast<int64_t>(tick_index_);
   const Scenario& scenario = options_.scenario;
-  const bool pressed = scenario.estop_pressed(tick);
+  // (before the board's tick: a relative window starts at the earliest the tick after the enable)
+  const bool pressed = scenario.estop_pressed(tick, enabled_tick_);
   if (pressed && !board_.estop_pressed())
     board_.press_estop();
   else if (!pressed && board_.estop_pressed())
     board_.release_estop();
-  board_.set_encoder_fault(scenario.encoder_fault_axis(tick));
-  const uint8_t buttons = scenario.button_bits(tick);
+  board_.set_encoder_fault(scenario.encoder_fault_axis(tick, enabled_tick_));
+  const uint8_t buttons = scenario.button_bits(tick, enabled_tick_);
   const Vec3 q = plant_.q(), qd = plant_.qd();
   int32_t counts[3];
   plant_.counts(counts);
@@ -358,6 +359,7 @@ bool Emulator::tick(uint64_t tick_us) {
   int32_t dac[3];
   board_.applied_dac(dac);
   const Vec3 effort = plant_.applied_effort(Vec3(dac[0], dac[1], dac[2]));
+  if (enabled_tick_ < 0 && board_.enabled()) enabled_tick_ = tick;
   if (held_at_rest_ && board_.enabled()) {
     held_at_rest_ = false;
     EmulatorEvent event;
@@ -393,7 +395,7 @@ bool Emulator::tick(uint64_t tick_us) {
   }
   if (!held_at_rest_) {
     bool ok;
-    const bool constant = scenario.hand_force_on && scenario.hand_force_window.contains(tick);
+    const bool constant = scenario.hand_force_on && scenario.hand_force_window.contains(tick, enabled_tick_);
     if (constant || options_.hand.on) {
       Vec3 external = Vec3::Zero();
       if (constant) external += plant_.tip_force_torque(scenario.hand_force);
@@ -425,12 +427,11 @@ bool Emulator::tick(uint64_t tick_us) {
 
 void Emulator::hand_force(int64_t tick, Vec3& force, Vec3& target) {
   const Hand& hand = options_.hand;
-  if (hand_start_tick_ < 0 && board_.enabled()) hand_start_tick_ = tick;
   double t;
   if (hand.epoch_ns > 0)
     t = static_cast<double>(rt::monotonic_ns() - hand.epoch_ns) * 1e-9;
   else
-    t = hand_start_tick_ < 0 ? -1.0 : static_cast<double>(tick - hand_start_tick_) * options_.period_s;
+    t = enabled_tick_ < 0 ? -1.0 : static_cast<double>(tick - enabled_tick_) * options_.period_s;
   Vec3 target_velocity;
   hand.target(t, target, target_velocity);
   if (held_at_rest_) {  // the mechanism is held: the hand does not act on it yet

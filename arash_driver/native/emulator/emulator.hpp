@@ -36,13 +36,26 @@
 
 namespace arash::emu {
 
-// Ticks [start, end) of emulated time; end < 0: to the end of the run.
+// Ticks [start, end) of emulated time; end < 0: to the end of the run. relative: both count from
+// the enable tick (the first tick on which the amplifiers were enabled), so a scenario can say
+// "1 s after the console is enabled" whatever the ratio of wall to emulated time.
 struct Interval {
   int64_t start = 0;
   int64_t end = -1;
-  bool contains(int64_t tick) const { return start <= tick && (end < 0 || tick < end); }
+  bool relative = false;
+  // enabled_tick: the enable tick, -1 while there was none. A relative window is not active on
+  // the enable tick or before it: the scenario acts at the start of a tick, before the board
+  // applies the COMMAND that enables it (emulator_faults.Interval.contains is the oracle).
+  bool contains(int64_t tick, int64_t enabled_tick) const {
+    if (relative) {
+      if (enabled_tick < 0 || tick <= enabled_tick) return false;
+      tick -= enabled_tick;
+    }
+    return start <= tick && (end < 0 || tick < end);
+  }
 };
 
+// The scenario's windows, each of the given tick with enabled_tick the enable tick (-1: none yet).
 struct Scenario {
   std::vector<Interval> estops;
   std::vector<std::pair<int, Interval>> encoder_faults;  // axis 0..2 (the last window that holds wins)
@@ -53,9 +66,9 @@ struct Scenario {
   // Hold the mechanism at rest (no physics) until the amplifiers are first enabled.
   bool hold_until_enabled = false;
 
-  bool estop_pressed(int64_t tick) const;
-  int encoder_fault_axis(int64_t tick) const;  // -1: none
-  uint8_t button_bits(int64_t tick) const;
+  bool estop_pressed(int64_t tick, int64_t enabled_tick) const;
+  int encoder_fault_axis(int64_t tick, int64_t enabled_tick) const;  // -1: none
+  uint8_t button_bits(int64_t tick, int64_t enabled_tick) const;
 };
 
 // The operator's hand: a spring-damper between the instrument, where the hand holds it (`grip` m
@@ -298,7 +311,9 @@ class Emulator : private BoardEventSink {
   uint64_t tick_index_ = 0;
   uint64_t last_tick_us_ = 0;
   bool held_at_rest_ = false;     // hold_until_enabled, still holding
-  int64_t hand_start_tick_ = -1;  // first tick with the amplifiers enabled (hand time 0)
+  // The enable tick: the first with the amplifiers enabled (-1: none yet), the origin of the
+  // scenario's relative windows and of hand time.
+  int64_t enabled_tick_ = -1;
   bool answered_ = false;         // lock-step: the answer to the last STATE arrived
   bool wire_active_ = false;
   int64_t delay_ns_ = 0;

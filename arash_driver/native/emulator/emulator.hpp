@@ -310,11 +310,11 @@ class Emulator : private BoardEventSink {
   std::string setup_refused_;
   uint64_t tick_index_ = 0;
   uint64_t last_tick_us_ = 0;
-  bool held_at_rest_ = false;     // hold_until_enabled, still holding
+  bool held_at_rest_ = false;  // hold_until_enabled, still holding
   // The enable tick: the first with the amplifiers enabled (-1: none yet), the origin of the
   // scenario's relative windows and of hand time.
   int64_t enabled_tick_ = -1;
-  bool answered_ = false;         // lock-step: the answer to the last STATE arrived
+  bool answered_ = false;  // lock-step: the answer to the last STATE arrived
   bool wire_active_ = false;
   int64_t delay_ns_ = 0;
   EmulatorStats stats_{};

@@ -52,3 +52,30 @@ tasks:
     # 20 mN. Chosen: 5-15 mN (0.1-0.3 mm of indentation at retina.stiffness 50 N/m).
     force_band: [0.005, 0.015]
     scales: {time_s: 60.0, out_of_band_s: 5.0, peak_force_n: 0.03, tremor_m: 2.0e-5}
+
+# The emulated hands doing each task (arash_control.eye.task_hands; docs/eye.md#the-emulated-hands),
+# so that every task runs without people. A task's nominal tip path: the insertion (a
+# minimum-jerk move in joint space from the emulator's initial pose, the tip at the port, to the
+# task's first point, training.yaml's hands.approach_time long), then minimum-jerk legs in the
+# base frame. The role's hand of training.yaml (stiffness, damping, grip, and its impairments
+# lag, offset, tremor scaled by 1 - skill) plays it, with the grip below. All chosen: paced like
+# a careful surgeon (a few mm/s inside the eye), short enough for a lock-step test.
+hands:
+  # The grip of every (non-passive) hand doing a task, instead of training.yaml's relaxed 300 N/m:
+  # a surgeon's precision grip, co-contracted. Chosen: it holds the tip where the hand aims to
+  # about Fc_d / K = 0.28 N / 3000 N/m = 0.09 mm against the d axis' Coulomb friction (the targets'
+  # radii are 0.1-0.3 mm); at 300 N/m the trainer's tip missed every navigation target by
+  # 0.5-1.9 mm in lock-step. Damping: about 0.3 of critical on the d axis with its 8.6 N s/m.
+  stiffness: 3000.0                # N/m
+  damping: 10.0                    # N s/m
+  navigation:
+    move_time: 1.5                 # s per leg from target to target (5.3 mm apart: 6.6 mm/s peak)
+    dwell: 0.5                     # s at each target
+  anti_tremor:
+    hold_margin: 1.0               # s held beyond the task's `hold` (the hold starts once inside the radius)
+  peel:
+    above: 0.001                   # m above the first waypoint, where the insertion ends, and lifted back to
+    depth: 0.0002                  # m into the retina along the path: 10 mN at retina.stiffness 50 N/m, the band's middle
+    press_time: 1.0                # s to press in (and to lift out at the end)
+    move_time: 2.0                 # s per leg along the path (~1.6 mm: ~1.5 mm/s peak)
+    dwell: 0.3                     # s pressed before moving off, and at the end zone

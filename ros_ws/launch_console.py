@@ -124,8 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--arrangement", choices=("combined", "separate"), default="combined")
     parser.add_argument(
         "--mode",
-        default="track",
-        help="controller mode at start (disabled, gravity, hold, track, follow)",
+        default=None,
+        help="controller mode at start (disabled, gravity, hold, track, follow; default track, "
+        "gravity with --task: the hand moves the instrument)",
     )
     parser.add_argument(
         "--trajectory", default="tracking", help="trajectory for mode track (default tracking)"
@@ -224,10 +225,123 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--run-dir", type=Path, default=None, help="run folder (default runs/<date>_<ns>)"
     )
+    add_task_arguments(parser, hands="the emulated hand")
+    parser.add_argument(
+        "--hand",
+        choices=("trainer", "trainee"),
+        default="trainee",
+        help="with --task: whose hand of config/training.yaml does the task (default trainee, "
+        "with its impairments; trainer: none)",
+    )
+    parser.add_argument("--trainee", default=None, help="the trainee's name or ID (bag metadata)")
+    parser.add_argument("--trainer", default=None, help="the trainer's name or ID (bag metadata)")
     parser.add_argument(
         "--startup-timeout", type=float, default=60.0, help="s to wait for each process to come up"
     )
     return parser
+
+
+def _skill(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"--skill must be in [0, 1], got {text}")
+    return value
+
+
+def add_task_arguments(parser: argparse.ArgumentParser, *, hands: str) -> None:
+    """``--task``, ``--skill``, ``--index``: a task session on the virtual eye (docs/eye.md)."""
+    parser.add_argument(
+        "--task",
+        default=None,
+        metavar="NAME",
+        help=f"a task of config/tasks.yaml (navigation, anti_tremor, peel): {hands} do it, the "
+        "driver renders the eye (eye_task), the bag names it and goes into the session index",
+    )
+    parser.add_argument(
+        "--skill",
+        type=_skill,
+        default=None,
+        metavar="S",
+        help="with --task: the trainee's hand's skill in [0, 1] (lag, offset, tremor scaled by "
+        "1 - S; default config/training.yaml's)",
+    )
+    parser.add_argument(
+        "--index",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="with --task --record: the session index the bag's scores go into (default "
+        "config/eye.yaml's index.path under $ARASH_SESSIONS_DIR)",
+    )
+
+
+class EyeTask:
+    """A launcher's task on the virtual eye (``--task``): the task of config/tasks.yaml, the
+    emulated hands' tables, the recorder's ``eye_task`` metadata, the session index afterwards.
+    """
+
+    def __init__(self, name: str, run_dir: Path):
+        from arash_control.eye.config import EyeConfig, TasksConfig
+
+        self.eye = EyeConfig.load()
+        self.tasks = TasksConfig.load(self.eye)
+        self.task = self.tasks.task(name)  # EyeConfigError names the known tasks
+        self.name = name
+        self.run_dir = run_dir
+        self.hands: dict[str, dict] = {}
+        self.duration = 0.0
+
+    def hand_arguments(self, role: str, spec, *, duration: float | None = None) -> list[str]:
+        """Write ``role``'s table doing the task (``<run-dir>/<role>_hand.npy``); the emulator's
+        options."""
+        from arash_control.eye.task_hands import hand_metadata, write_task_hand
+
+        out = self.run_dir / f"{role}_hand.npy"
+        _sidecar, path = write_task_hand(
+            self.eye, self.tasks, self.name, role, out, spec=spec, duration=duration
+        )
+        self.hands[role] = hand_metadata(role, spec)
+        self.duration = max(self.duration, path.duration)
+        return ["--hand-table", str(out)]
+
+    def metadata(self) -> str:
+        """The recorder's ``eye_task`` (JSON)."""
+        from arash_control.eye.scoring import task_metadata
+
+        return json.dumps(task_metadata(self.task, self.hands))
+
+    def index(self, bag: Path, index_path: Path | None, say: Callable[[str], None]) -> bool:
+        """Score the recorded ``bag`` and write its rows into the session index; False (said)
+        when it cannot be."""
+        from arash_control.eye.index import connect, default_index_path, write_session
+        from arash_control.eye.scoring import ScoringError, score_bag
+        from arash_control.session.bag_metadata import BagError
+        from arash_dynamics.model import ConsoleModel
+
+        path = index_path if index_path is not None else default_index_path(self.eye)
+        try:
+            session = score_bag(
+                bag, model=ConsoleModel.load("cad"), eye=self.eye, tasks=self.tasks
+            )
+            if session is None:
+                raise ScoringError(f"{bag} names no task")
+            db = connect(path)
+            try:
+                write_session(db, session)
+            finally:
+                db.close()
+        except (BagError, ScoringError) as exc:
+            say(f"task {self.name}: NOT INDEXED: {exc}")
+            return False
+        for console in session.consoles:
+            s = console.score
+            say(
+                f"task {self.name}: {console.role} ({console.person}) score {s.score:.1f}, "
+                f"completion {s.completion:.2f}, time {s.time_s:.2f} s, path "
+                f"{s.path_length_m * 1e3:.1f} mm, contacts {s.retina_contacts}"
+            )
+        say(f"task {self.name}: indexed in {path}")
+        return True
 
 
 class Launch:
@@ -258,6 +372,9 @@ class ConsoleLaunch(Launch):
 
     def __init__(self, args: argparse.Namespace):
         super().__init__(args, args.ns.strip("/").replace("/", "_") or "root", [args.board])
+        self.eye_task = EyeTask(args.task, self.run_dir) if args.task else None
+        if args.mode is None:
+            args.mode = "gravity" if self.eye_task is not None else "track"
 
     # ------------------------------------------------------------------ commands
     def emulator_cmd(self, port: int) -> list[str]:
@@ -281,16 +398,33 @@ class ConsoleLaunch(Launch):
                 "--truth-output",
                 str(self.run_dir / "perturbed_truth.yaml"),
             ]
+        if self.eye_task is not None:
+            from arash_control.eye.task_hands import task_hand
+
+            skill = self.args.skill if self.args.hand == "trainee" else None
+            spec = task_hand(self.args.hand, skill=skill)
+            # the console at rest at the port until enabled: the hand starts there with it
+            cmd += ["--hold-until-enabled", *self.eye_task.hand_arguments(self.args.hand, spec)]
         return cmd + list(self.args.emulator_arg)
 
     def driver_params(self, host: str, port: int) -> list[str]:
         params = [f"board_host:={host}", f"board_port:={port}"]
         if self.args.lockstep:
             params.append("lockstep:=true")
+        if self.eye_task is not None:
+            # the eye rendered in the core for this task (the parameter comes with eye-render;
+            # a node that does not declare it ignores it)
+            params.append(f"eye_task:={self.eye_task.name}")
         return params + list(self.args.driver_param)
 
     def controller_params(self) -> list[str]:
         params = [f"mode:={self.args.mode}", f"trajectory:={self.args.trajectory}"]
+        if self.eye_task is not None and self.args.mode == "gravity":
+            # the hand moves the instrument: gravity and the joint losses compensated with the
+            # identified model, as in training
+            params.append("friction_feedforward:=true")
+            if not self.args.model_params:
+                params.append("model_params:=identified")
         if self.args.control_law:
             params.append(f"control_law:={self.args.control_law}")
         if self.args.model_params:
@@ -368,8 +502,25 @@ class ConsoleLaunch(Launch):
                 code = 1
             finally:
                 sup.stop_all(STOP_ORDER)
+        self._index(sup)
         sup.say(f"run folder: {self.run_dir}")
         return code
+
+    def _index(self, sup: Supervisor) -> None:
+        """A recorded task session's scores into the session index."""
+        bag = self.run_dir / "session_bag"
+        if self.eye_task is not None and self.args.record and (bag / "metadata.yaml").exists():
+            self.eye_task.index(bag, self.args.index, sup.say)
+
+    def _recorder_metadata(self) -> list[str]:
+        """The recorder's session options: the names, the task."""
+        out = []
+        for option in ("trainee", "trainer"):
+            if getattr(self.args, option) is not None:
+                out += [f"--{option}", getattr(self.args, option)]
+        if self.eye_task is not None:
+            out += ["--eye-task", self.eye_task.metadata()]
+        return out
 
     def _start_all(self, sup: Supervisor) -> None:
         args = self.args
@@ -385,7 +536,11 @@ class ConsoleLaunch(Launch):
         )
         ros_args = ["--ros-args", "-r", f"__ns:={args.ns}", "--params-file", str(params_file)]
         if args.arrangement == "combined":
-            record = ["--record-output", str(self.run_dir / "session_bag")] if args.record else []
+            record = (
+                ["--record-output", str(self.run_dir / "session_bag"), *self._recorder_metadata()]
+                if args.record
+                else []
+            )
             sup.start(
                 "console",
                 [
@@ -502,6 +657,7 @@ class ConsoleLaunch(Launch):
                     args.ns,
                     "--output",
                     str(self.run_dir / "session_bag"),
+                    *self._recorder_metadata(),
                 ],
                 critical=False,
             )

@@ -26,9 +26,11 @@ sys.path.insert(0, str(HERE))
 import yaml  # noqa: E402
 from launch_console import (  # noqa: E402
     PYTHON,
+    EyeTask,
     Launch,
     _free_udp_port,
     _parse_board,
+    add_task_arguments,
     run_launch,
     watch,
 )
@@ -46,6 +48,8 @@ TRAINING_TOPICS = (
     "/training/trainee_force",
 )
 CONSOLE_TOPICS = ("measured_js", "servo_jf", "setpoint_js", "operating_state", "buttons")
+#: A task session's too: the virtual eye's wrenches (bag_recorder.EYE_TASK_TOPICS).
+EYE_TOPICS = ("eye/tissue_wrench", "eye/rendered_wrench")
 
 
 def _authority(text: str) -> float:
@@ -121,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--startup-timeout", type=float, default=60.0, help="s for each process to come up"
     )
+    add_task_arguments(parser, hands="both emulated hands (the scenario's, else training.yaml's)")
     return parser
 
 
@@ -131,6 +136,7 @@ class TrainingLaunch(Launch):
         super().__init__(args, "training", [getattr(args, f"{role}_board") for role in ROLES])
         self.scenario = None
         self.schedule = args.schedule
+        self.eye_task = EyeTask(args.task, self.run_dir) if args.task else None
 
     # ------------------------------------------------------------------ pieces
     def _scenario(self) -> None:
@@ -148,7 +154,17 @@ class TrainingLaunch(Launch):
             self.schedule = ",".join(f"{t:g}:{a:g}" for t, a in steps)
 
     def _hand_args(self, role: str) -> list[str]:
-        """The emulator's hand options for ``role`` (a table built from the scenario)."""
+        """The emulator's hand options for ``role``: a table built from the scenario; with
+        ``--task`` the role's hand (the scenario's, else training.yaml's, ``--skill`` for the
+        trainee's) doing the task, unless it is passive (stiffness 0: it rests)."""
+        if self.eye_task is not None:
+            from arash_control.eye.task_hands import task_hand
+
+            base = None if self.scenario is None else self.scenario.hand(role)
+            skill = self.args.skill if role == "trainee" else None
+            spec = task_hand(role, skill=skill, hand=base)
+            if spec.stiffness > 0.0:
+                return self.eye_task.hand_arguments(role, spec)
         if self.scenario is None:
             return []
         from arash_control.training.hands import emulator_arguments
@@ -174,6 +190,10 @@ class TrainingLaunch(Launch):
             }
             if self.args.authority is not None:
                 controller["authority"] = self.args.authority
+            if self.eye_task is not None:
+                # both consoles render the same eye (the parameter comes with eye-render; a
+                # node that does not declare it ignores it)
+                driver["eye_task"] = self.eye_task.name
             content[f"/{role}/driver"] = {"ros__parameters": driver}
             content[f"/{role}/controller"] = {"ros__parameters": controller}
         if self.args.authority is not None:
@@ -237,6 +257,9 @@ class TrainingLaunch(Launch):
                 code = 1
             finally:
                 sup.stop_all(STOP_ORDER)
+        bag = self.run_dir / "session_bag"
+        if self.eye_task is not None and self.args.record and (bag / "metadata.yaml").exists():
+            self.eye_task.index(bag, self.args.index, sup.say)
         self._summary(sup)
         sup.say(f"run folder: {self.run_dir}")
         return code
@@ -284,7 +307,9 @@ class TrainingLaunch(Launch):
                 [*node, "--consoles", "trainee", "--no-coupling-node", *ros_args],
             )
         if args.record:
-            topics = [f"/{role}/{topic}" for role in ROLES for topic in CONSOLE_TOPICS]
+            console_topics = CONSOLE_TOPICS + (EYE_TOPICS if self.eye_task is not None else ())
+            topics = [f"/{role}/{topic}" for role in ROLES for topic in console_topics]
+            task = [] if self.eye_task is None else ["--eye-task", self.eye_task.metadata()]
             sup.start(
                 "recorder",
                 [
@@ -302,6 +327,7 @@ class TrainingLaunch(Launch):
                     args.trainer,
                     "--training-metadata",
                     self._metadata(),
+                    *task,
                     *topics,
                     *TRAINING_TOPICS,
                 ],  # fmt: skip

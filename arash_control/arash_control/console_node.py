@@ -1,7 +1,8 @@
 """Driver and controller in one process: the controller runs inside the real-time core.
 
 ``python -m arash_control.console_node [--sample-log F.csv] [--stats-out F.json]
-[--record-output DIR [--trainee ID] [--trainer ID] [--note TEXT] [--storage mcap|sqlite3]]
+[--record-output DIR [--trainee ID] [--trainer ID] [--note TEXT] [--storage mcap|sqlite3]
+[--eye-task JSON]]
 [--executor single] --ros-args -r __ns:=/arash --params-file P.yaml`` (entry point
 ``console_node``; ``ros_ws/console.sh`` starts it and writes ``P.yaml`` keyed by
 ``/arash/driver`` and ``/arash/controller``: a ``-p`` override cannot name a node inside a
@@ -77,6 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--storage", choices=STORAGE_CHOICES, default=None, help="bag storage (default mcap)"
     )
+    parser.add_argument(
+        "--eye-task",
+        default=None,
+        metavar="JSON",
+        help="a task session on the virtual eye (bag metadata eye_task; docs/eye.md): the bag "
+        "also records the eye's wrenches",
+    )
     return parser
 
 
@@ -89,6 +97,7 @@ def _recorder(options: argparse.Namespace, namespace: str) -> BagRecorder:
         "note": options.note,
         "storage": options.storage,
         "software_version": software_version(),
+        "eye_task": options.eye_task,
     }
     overrides = [
         Parameter(name, value=value) for name, value in values.items() if value is not None

@@ -34,7 +34,7 @@ Definitions (docs/eye.md#scores), over the task window ``[t_s, t_e]``:
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -42,17 +42,18 @@ import numpy as np
 import yaml
 from arash_dynamics.model import ConsoleModel
 
-from ..session.bag_metadata import BagError, read_training_metadata
+from ..session.bag_metadata import (
+    EYE_TASK_KEY,
+    BagError,
+    eye_task_metadata,
+    read_training_metadata,
+)
 from ..session.bag_reader import bag_info
 from ..session.session_report import console_namespace, load_consoles
 from ..training.metrics import MetricsError, path_length, tremor
 from .config import EyeConfig, ScoringConfig, TaskConfig, TasksConfig
 from .forces import render
 from .geometry import tip_geometry_many
-
-#: Custom-data key of a session bag naming its task (the task's name, a string). Phase 2's
-#: recorder writes it (``--task``); until then a bag without it is not a task session.
-EYE_TASK_KEY = "eye_task"
 
 
 class ScoringError(ValueError):
@@ -286,11 +287,13 @@ class SessionScores:
     consoles: tuple[ConsoleScore, ...]
 
 
-def session_task(custom: dict[str, str]) -> str | None:
-    """The task a bag's custom data names (:data:`EYE_TASK_KEY`), None for no task session.
+def session_task_metadata(custom: dict[str, str]) -> dict[str, Any] | None:
+    """The task session's ``eye_task`` mapping of a bag's custom data
+    (:func:`~arash_control.session.bag_metadata.eye_task_metadata`; a plain task name is
+    ``{"name": name}``), None for no task session.
 
     Raises:
-        ScoringError: the value is not a task name.
+        ScoringError: the value is malformed or names no task.
     """
     text = custom.get(EYE_TASK_KEY)
     if not text:
@@ -299,17 +302,71 @@ def session_task(custom: dict[str, str]) -> str | None:
         value = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ScoringError(f"custom data {EYE_TASK_KEY} is not YAML: {exc}") from exc
-    if isinstance(value, dict):
-        value = value.get("name")
-    if not isinstance(value, str) or not value:
-        raise ScoringError(f"custom data {EYE_TASK_KEY} must name a task, got {text!r}")
-    return value
+    if isinstance(value, str):
+        value = {"name": value}
+    try:
+        return eye_task_metadata(value if isinstance(value, dict) else {"name": value})
+    except BagError as exc:
+        raise ScoringError(f"custom data {EYE_TASK_KEY}: {exc}") from exc
+
+
+def session_task(custom: dict[str, str]) -> str | None:
+    """The task a bag's custom data names (:data:`EYE_TASK_KEY`), None for no task session.
+
+    Raises:
+        ScoringError: the value is not a task name.
+    """
+    value = session_task_metadata(custom)
+    return None if value is None else value["name"]
+
+
+def task_metadata(task: TaskConfig, hands: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The ``eye_task`` custom data of a session doing ``task``: its name, what scoring needs
+    of it (targets [m, base frame], radius [m], hold [s], force_band [N]) and the emulated
+    ``hands`` (role -> spec) that did it. A JSON object for the recorder's ``eye_task``."""
+    return {
+        "name": task.name,
+        "targets": task.targets.tolist(),
+        "radius": task.radius,
+        "hold": task.hold,
+        "force_band": list(task.force_band),
+        "hands": dict(hands or {}),
+    }
+
+
+def recorded_task(task: TaskConfig, recorded: dict[str, Any]) -> TaskConfig:
+    """``task`` (config/tasks.yaml's) with what the bag recorded of it (targets, radius, hold,
+    force_band): the bag is the source of truth, so a later change of tasks.yaml does not change
+    an old session's score. The scales and fixtures stay the config's.
+
+    Raises:
+        ScoringError: the recorded targets are not (n, 3), or a value not a number.
+    """
+    changes: dict[str, Any] = {}
+    try:
+        if recorded.get("targets") is not None:
+            targets = np.asarray(recorded["targets"], dtype=float)
+            if targets.ndim != 2 or targets.shape[1] != 3:
+                raise ScoringError(f"recorded targets must be (n, 3), got {targets.shape}")
+            changes["targets"] = targets
+        if recorded.get("radius") is not None:
+            changes["radius"] = float(recorded["radius"])
+        if recorded.get("hold") is not None:
+            changes["hold"] = float(recorded["hold"])
+        if recorded.get("force_band") is not None:
+            lo, hi = (float(x) for x in recorded["force_band"])
+            changes["force_band"] = (lo, hi)
+    except (TypeError, ValueError) as exc:
+        raise ScoringError(f"the recorded task {task.name!r} is malformed: {exc}") from exc
+    return replace(task, **changes) if changes else task
 
 
 def score_bag(
     bag: str | Path, *, model: ConsoleModel, eye: EyeConfig, tasks: TasksConfig
 ) -> SessionScores | None:
-    """Score every console of a task session bag; None when the bag names no task.
+    """Score every console of a task session bag; None when the bag names no task. The task's
+    targets, radius, hold and force band are the bag's where it recorded them
+    (:func:`recorded_task`), else config/tasks.yaml's.
 
     A training bag (custom data ``training``) scores its trainer's and trainee's consoles (its
     namespaces), a one-console bag its console as the trainee's (``trainee`` of the custom data).
@@ -320,12 +377,13 @@ def score_bag(
     """
     bag = Path(bag)
     info = bag_info(bag)
-    name = session_task(info.custom_data)
-    if name is None:
+    recorded = session_task_metadata(info.custom_data)
+    if recorded is None:
         return None
+    name = recorded["name"]
     if name not in tasks.tasks:
         raise ScoringError(f"{bag}: unknown task {name!r} (config: {list(tasks.tasks)})")
-    task = tasks.tasks[name]
+    task = recorded_task(tasks.tasks[name], recorded)
     training = read_training_metadata(info.custom_data)
     trainee = info.custom_data.get("trainee", "")
     trainer = info.custom_data.get("trainer", "")
@@ -358,3 +416,30 @@ def score_bag(
     if not consoles:
         raise BagError(f"{bag}: no console to score")
     return SessionScores(bag, info.start_ns, name, trainee, trainer, tuple(consoles))
+
+
+def report_task(
+    bag: str | Path, *, model: ConsoleModel, eye: EyeConfig | None = None
+) -> dict[str, Any] | None:
+    """The ``task`` block of a session report's ``report.json`` (docs/eye.md#scores): the task's
+    name and, per console role, who operated it, its namespace and its scores
+    (:meth:`TaskScore.as_dict`); None when the bag is not a task session.
+
+    Raises:
+        BagError: the bag cannot be read.
+        ScoringError: the task is unknown or a console cannot be scored.
+        EyeConfigError: config/eye.yaml or config/tasks.yaml is malformed.
+    """
+    if session_task_metadata(bag_info(Path(bag)).custom_data) is None:
+        return None
+    eye = eye if eye is not None else EyeConfig.load()
+    session = score_bag(bag, model=model, eye=eye, tasks=TasksConfig.load(eye))
+    if session is None:
+        return None
+    return {
+        "name": session.task,
+        "consoles": {
+            c.role: {"person": c.person, "namespace": c.namespace, **c.score.as_dict()}
+            for c in session.consoles
+        },
+    }

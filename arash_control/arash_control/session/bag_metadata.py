@@ -104,6 +104,7 @@ CUSTOM_DATA_KEYS = (
     "log_time_raised",  # YAML mapping topic -> messages logged later than their time (only when any)
     "recovery_damage",  # YAML list: corrupted parts recover_bag skipped (only when there were)
     "training",  # YAML mapping of a dual-user training session (TRAINING_KEYS; training bags only)
+    "eye_task",  # YAML mapping of a task session on the virtual eye (EYE_TASK_KEYS; task bags only)
 )
 ARASH_FORMAT = "1"
 
@@ -361,6 +362,58 @@ def read_training_metadata(custom: Mapping[str, str]) -> dict[str, Any] | None:
         trainer=str(value.get("trainer", custom.get("trainer", ""))),
         trainee=str(value.get("trainee", custom.get("trainee", ""))),
     )
+
+
+# ------------------------------------------------------------------------- eye task sessions
+#: Custom-data key of a task session on the virtual eye (docs/eye.md#the-session-index): a YAML
+#: mapping; ``arash_control.eye.scoring.score_bag`` scores the bag with it.
+EYE_TASK_KEY = "eye_task"
+#: The keys of the ``eye_task`` mapping: the task's name (its key in config/tasks.yaml), what
+#: scoring needs of it as recorded (targets [m, base frame], radius [m], hold [s] or None,
+#: force_band [N]) and the emulated hands that did it (role -> hand spec; empty: people).
+EYE_TASK_KEYS = ("name", "targets", "radius", "hold", "force_band", "hands")
+
+
+def eye_task_metadata(value: str | Mapping[str, Any]) -> dict[str, Any]:
+    """The checked ``eye_task`` mapping of a session bag.
+
+    Args:
+        value: a JSON object (the recorder's ``eye_task`` parameter) or a mapping with
+            :data:`EYE_TASK_KEYS` (``name`` required, ``hands`` optional).
+
+    Raises:
+        BagError: not JSON, not an object, an unknown key, a name that is not a non-empty
+            string, targets that are not a list of [x, y, z] numbers.
+    """
+    where = "eye task metadata"
+    if isinstance(value, str):
+        try:
+            value = json.loads(value)
+        except json.JSONDecodeError as exc:
+            raise BagError(f"{where} is not JSON: {exc}") from exc
+    if not isinstance(value, Mapping):
+        raise BagError(f"{where} must be a JSON object, got {type(value).__name__}")
+    unknown = sorted(set(value) - set(EYE_TASK_KEYS))
+    if unknown:
+        raise BagError(f"{where}: unknown key(s) {unknown} (expected {list(EYE_TASK_KEYS)})")
+    name = value.get("name")
+    if not isinstance(name, str) or not name:
+        raise BagError(f"{where}: name must be a task's name, got {name!r}")
+    targets = value.get("targets")
+    if targets is not None and not (
+        isinstance(targets, (list, tuple))
+        and targets
+        and all(
+            isinstance(p, (list, tuple)) and len(p) == 3 and all(_finite_number(x) for x in p)
+            for p in targets
+        )
+    ):
+        raise BagError(f"{where}: targets must be a list of [x, y, z] [m], got {targets!r}")
+    return {key: _plain_data(value[key]) for key in EYE_TASK_KEYS if key in value}
+
+
+def _finite_number(value: Any) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
 
 
 def _positive_number(value: Any) -> bool:

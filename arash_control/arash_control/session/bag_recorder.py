@@ -75,12 +75,14 @@ from .bag_metadata import (
     CONTROLLER_CONFIG_TOPIC,
     DEFAULT_FLUSH_PERIOD,
     DEFAULT_STORAGE,
+    EYE_TASK_KEY,
     STORAGE_CHOICES,
     STRING_TYPE,
     TRAINING_KEY,
     TYPESTORE,
     BagError,
     BagWriteError,
+    eye_task_metadata,
     qos_from_profile,
     ros_message_class,
     serialize_string,
@@ -108,6 +110,9 @@ DEFAULT_TOPICS = (
     TOPIC_BUTTONS,
     TOPIC_DIAGNOSTICS,
 )
+#: The virtual eye's wrenches (relative to the console namespace; published by the core when
+#: the driver's ``eye_task`` parameter names a task, docs/eye.md), recorded in a task session.
+EYE_TASK_TOPICS = ("eye/tissue_wrench", "eye/rendered_wrench")
 CONTROLLER_NODE = "controller"
 #: Most messages taken from one subscription per callback (fairness between topics).
 DRAIN_BATCH = 256
@@ -162,12 +167,15 @@ class BagRecorder(Node):
     ``status_period`` [s], ``software_version``, ``training_metadata`` (a JSON object: a
     dual-user training session's scenario, authority schedule, arrangement and coupling, stored
     as the ``training`` custom data; '' = not a training session; see
-    :func:`~arash_control.session.bag_metadata.training_metadata`),
+    :func:`~arash_control.session.bag_metadata.training_metadata`), ``eye_task`` (a JSON
+    object: the task on the virtual eye, stored as the ``eye_task`` custom data; '' = not a task
+    session; see :func:`~arash_control.session.bag_metadata.eye_task_metadata`),
     ``test_fail_after_messages`` (test hook: -1 = off). The node has no parameter services (set
     them at start-up) and no /rosout.
 
     Raises:
         TrainingMetadataError: ``training_metadata`` is malformed (names the field).
+        BagError: ``eye_task`` is malformed (names the field).
     """
 
     def __init__(self, *, parameter_overrides: list[Parameter] | None = None):
@@ -200,6 +208,8 @@ class BagRecorder(Node):
         self._software_version = declare("software_version", "").value
         self._fail_after = declare("test_fail_after_messages", -1).value
         training_text = declare("training_metadata", "").value
+        eye_task_text = declare("eye_task", "").value
+        eye_task = eye_task_metadata(eye_task_text) if eye_task_text else None
         # Checked before the bag exists: a malformed schedule must not leave an empty bag behind.
         training = (
             training_metadata(training_text, trainer=self._trainer, trainee=self._trainee)
@@ -207,7 +217,9 @@ class BagRecorder(Node):
             else None
         )
         self._namespace = "/" + self._namespace.strip("/")
-        requested = list(topics) if topics else list(DEFAULT_TOPICS)
+        # a task session's bag also holds the eye's wrenches (the defaults' namespace)
+        defaults = [*DEFAULT_TOPICS, *(EYE_TASK_TOPICS if eye_task is not None else ())]
+        requested = list(topics) if topics else defaults
         self.topics = [resolve_topic(t, self._namespace) for t in requested]
         self.config_topic = resolve_topic(CONTROLLER_CONFIG_TOPIC, self._namespace)
         self.controller_name = resolve_topic(CONTROLLER_NODE, self._namespace)
@@ -233,6 +245,8 @@ class BagRecorder(Node):
         }
         if training is not None:
             custom[TRAINING_KEY] = to_yaml(training).strip()
+        if eye_task is not None:
+            custom[EYE_TASK_KEY] = to_yaml(eye_task).strip()
         self.writer = ThreadedBagWriter(
             BagWriter(
                 self.bag_path,
@@ -611,6 +625,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help="a dual-user training session's metadata (scenario, authority_schedule, "
         "arrangement, coupling) as a JSON object",
     )
+    parser.add_argument(
+        "--eye-task",
+        metavar="JSON",
+        help="a task session on the virtual eye: the task's name, targets, radius, hold, "
+        "force_band and hands as a JSON object (docs/eye.md)",
+    )
     parser.add_argument("--storage", choices=STORAGE_CHOICES, help="storage plugin (default mcap)")
     parser.add_argument("--ns", help=f"console namespace (default {DEFAULT_NAMESPACE})")
     parser.add_argument("--queue-depth", type=int, help="subscription queue depth (default 1000)")
@@ -634,6 +654,7 @@ def _overrides(args: argparse.Namespace) -> list[Parameter]:
         "trainer": args.trainer,
         "note": args.note,
         "training_metadata": args.training_metadata,
+        "eye_task": args.eye_task,
         "storage": args.storage,
         "console_namespace": args.ns,
         "queue_depth": args.queue_depth,

@@ -813,10 +813,12 @@ def write_report(
         "start_time",
         "stop_reason",
     )
+    task = task_block(bag, model, unavailable)
     content = {
         "bag": str(bag),
         "integrity": integrity_summary(check, data.custom),
         "session": {k: data.custom.get(k) for k in session_keys if k in data.custom},
+        **({"task": task} if task is not None else {}),
         "topics": data.topic_counts,
         "missing_topics": missing,
         "metrics": metrics,
@@ -851,6 +853,22 @@ def open_report(
     if progress is not None:
         progress("computing metrics")
     return bag, out, check, data
+
+
+def task_block(bag: Path, model: ConsoleModel, unavailable: dict[str, str]) -> dict | None:
+    """The report's ``task`` key of a task session bag (custom data ``eye_task``): its scores
+    from :func:`arash_control.eye.scoring.report_task`; None for another bag. A task that
+    cannot be scored leaves the rest of the report as it is: the reason goes into
+    ``unavailable['task']``."""
+    from arash_dynamics.config import ConfigError
+
+    from ..eye.scoring import ScoringError, report_task
+
+    try:
+        return report_task(bag, model=model)
+    except (ScoringError, ConfigError, BagError) as exc:
+        unavailable["task"] = str(exc)
+        return None
 
 
 def check_storage(bag: Path, progress: Callable[[str], None] | None = None) -> BagCheck:

@@ -36,7 +36,7 @@ import math
 import sys
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -461,6 +461,7 @@ def build_table(
     config: HandConfig | None = None,
     model: ConsoleModel | None = None,
     pose: Sequence[float] | None = None,
+    joint_path: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> np.ndarray:
     """The hand's target table: positions [m, base frame] (N x 3) of the instrument's grip point
     (``hands.grip`` m back from the tip) at ``k period`` s, ``k = 0 .. round(duration / period)``.
@@ -478,6 +479,9 @@ def build_table(
         model: for forward and inverse kinematics (default: the ``cad`` model; kinematics do not
             depend on the parameter set).
         pose: the emulator's initial pose [rad, rad, m] (default: ``emulator.initial_pose``).
+        joint_path: the nominal joint path [rad, rad, m] (N, 3) at times [s] (N,), approach
+            included, instead of ``spec.path`` (a task of the virtual eye:
+            :mod:`arash_control.eye.task_hands`); it must start at ``pose``.
 
     Raises:
         ConfigError: a bad duration, period or configuration.
@@ -494,10 +498,14 @@ def build_table(
     )
     rows = int(round(duration / period)) + 1
     times = np.arange(rows) * period
-    paths = _Paths(config, model, pose)
-    check_path_in_workspace(model, paths(spec.path, times), period, f"the {spec.path} path")
+    if joint_path is None:
+        paths = _Paths(config, model, pose)
+        path, what = (lambda t: paths(spec.path, t)), f"the {spec.path} path"
+    else:
+        path, what = joint_path, "the task's path"
+    check_path_in_workspace(model, path(times), period, what)
     lagged = np.maximum(times - spec.effective_lag, 0.0)
-    table = grip_point(model, paths(spec.path, lagged), config.grip)
+    table = grip_point(model, path(lagged), config.grip)
     ramp = minimum_jerk(times / config.approach_time)[:, None]
     table += ramp * (spec.effective_offset + tremor(spec, times, config.tremor_components))
     return table
@@ -513,10 +521,13 @@ def write_table(
     period: float | None = None,
     pose: Sequence[float] | None = None,
     config: HandConfig | None = None,
+    joint_path: Callable[[np.ndarray], np.ndarray] | None = None,
+    meta: Mapping[str, Any] | None = None,
 ) -> tuple[Path, np.ndarray, HandSpec]:
     """Build ``role``'s hand of ``scenario`` (or ``spec``) and write it to ``out`` (.npy) with
     its sidecar (``arash_driver.emulator_faults.write_hand_table``). Returns the sidecar's path,
-    the table and the hand.
+    the table and the hand. ``joint_path``: as :func:`build_table`; ``meta``: more sidecar
+    fields (a task's name).
 
     Raises:
         ConfigError: a bad role, scenario value or configuration.
@@ -530,7 +541,7 @@ def write_table(
     duration = scenario.duration if duration is None else duration
     period = config.table_period if period is None else period
     pose = np.asarray(initial_pose() if pose is None else pose, dtype=float)
-    table = build_table(spec, duration, period, config=config, pose=pose)
+    table = build_table(spec, duration, period, config=config, pose=pose, joint_path=joint_path)
     sidecar = write_hand_table(
         out,
         table,
@@ -544,6 +555,7 @@ def write_table(
         initial_pose=pose.tolist(),
         approach_time=config.approach_time,
         hand=spec.as_dict(),
+        **dict(meta or {}),
     )
     return sidecar, table, spec
 

@@ -58,6 +58,7 @@ from ..session.session_report import (
     open_report,
     plot_writer,
     run_report_cli,
+    task_block,
     write_text,
 )
 from . import metrics as mx
@@ -750,6 +751,7 @@ def write_training_report(
     skipped = dict(data.skipped)
     for role, console in data.consoles.items():
         skipped.update(console.skipped)
+    task = task_block(bag, model, unavailable)
     content = {
         "bag": str(bag),
         "integrity": integrity_summary(check, data.custom),
@@ -766,6 +768,7 @@ def write_training_report(
             if k in data.custom
         },
         "training": data.training,
+        **({"task": task} if task is not None else {}),
         "topics": data.topic_counts,
         "missing_topics": [t for t in expected if data.topic_counts.get(t, 0) == 0],
         "metrics": metrics,

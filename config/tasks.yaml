@@ -62,12 +62,14 @@ tasks:
 # a careful surgeon (a few mm/s inside the eye), short enough for a lock-step test.
 hands:
   # The grip of every (non-passive) hand doing a task, instead of training.yaml's relaxed 300 N/m:
-  # a surgeon's precision grip, co-contracted. Chosen: it holds the tip where the hand aims to
-  # about Fc_d / K = 0.28 N / 3000 N/m = 0.09 mm against the d axis' Coulomb friction (the targets'
-  # radii are 0.1-0.3 mm); at 300 N/m the trainer's tip missed every navigation target by
-  # 0.5-1.9 mm in lock-step. Damping: about 0.3 of critical on the d axis with its 8.6 N s/m.
-  stiffness: 3000.0                # N/m
-  damping: 10.0                    # N s/m
+  # a co-contracted precision grip. The emulated hand sees nothing (it plays a table; a surgeon
+  # corrects by eye), so its stiffness stands in for the correction: the console's friction moves
+  # the tip from where the hand aims by about Fc_d / K along the instrument (the d axis' 0.28 N
+  # Coulomb friction). Chosen from lock-step runs of the trainer's hand: at 300 N/m it missed every
+  # navigation target by 0.5-1.9 mm; at 3000 N/m it held the anti-tremor target 54 um off (the
+  # radius is 100 um); at 8000 N/m 31 um, with no oscillation (tremor index 0.4 um).
+  stiffness: 8000.0                # N/m
+  damping: 20.0                    # N s/m
   navigation:
     move_time: 1.5                 # s per leg from target to target (5.3 mm apart: 6.6 mm/s peak)
     dwell: 0.5                     # s at each target

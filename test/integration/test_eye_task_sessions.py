@@ -8,8 +8,8 @@ verdict "the emulated trainer scores better than the emulated impaired trainee o
 and the trainee's score rises with its skill" is by the numbers. The training run is real time:
 it checks only what holds whatever the load (both consoles scored from the bag and indexed).
 
-Each task's three consoles (the trainer's hand, the trainee's at skill 0 and 0.5) run at once,
-in their own namespaces: about 60-90 s per task on a loaded 2-core machine.
+Each task's three consoles (the trainer's hand, the trainee's at skill 0.9 and 0.5) run at once,
+in their own namespaces: about 45-85 s per task on a loaded 2-core machine.
 """
 
 from __future__ import annotations
@@ -43,8 +43,9 @@ TRAINING = REPO / "ros_ws" / "launch_training.py"
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 EYE = EyeConfig.load()
 TASKS = TasksConfig.load(EYE)
-#: The hands of each task's runs: (name, role, skill); the trainee's default lag is 0.2 s at 0.
-HANDS = (("trainer", "trainer", None), ("skill0", "trainee", 0.0), ("skill5", "trainee", 0.5))
+#: The hands of each task's runs: (name, role, skill): the trainer's (no impairment), the
+#: trainee's at its default skill 0.5 and at 0.9.
+HANDS = (("trainer", "trainer", None), ("skill9", "trainee", 0.9), ("skill5", "trainee", 0.5))
 
 
 def _run(cmd: list[str], log: Path, timeout: float) -> int:
@@ -59,8 +60,9 @@ def _run(cmd: list[str], log: Path, timeout: float) -> int:
 
 
 def _commanded(task: str) -> int:
-    """Ticks from the enable: the task's path, the trainee's lag at skill 0, 0.5 s to spare."""
-    return int(round((task_path(EYE, TASKS.task(task)).duration + 0.2 + 0.5) * 1000))
+    """Ticks from the enable: the task's path, the trainee's lag at skill 0.5 (0.1 s), 0.5 s
+    to spare."""
+    return int(round((task_path(EYE, TASKS.task(task)).duration + 0.1 + 0.5) * 1000))
 
 
 def _console(tmp: Path, task: str, name: str, role: str, skill: float | None) -> dict:
@@ -104,18 +106,18 @@ def sessions(tmp_path_factory):
 
 @pytest.mark.parametrize("task", ["navigation", "anti_tremor", "peel"])
 def test_the_trainer_outscores_the_impaired_trainee_whose_score_rises_with_skill(sessions, task):
-    """The issue's target, by the numbers: score(trainer) > score(trainee, 0.5) >
-    score(trainee, 0), each from the session's bag (lock-step: the same on any machine); the
-    trainer's hand completes the task (it is the reference), and the trainee's tremor index
-    falls with its skill (tremor is what the skill scales)."""
+    """The issue's target, by the numbers: score(trainer) > score(trainee, 0.9) >
+    score(trainee, 0.5), each from the session's bag (lock-step: the same on any machine); the
+    trainer's hand completes the task (it is the reference), and the tremor index rises as the
+    skill falls (tremor is one of what the skill scales)."""
     _, out = sessions
     runs = out[task]
     scores = {name: runs[name]["row"].metrics["score"] for name in runs}
     tremor = {name: runs[name]["row"].metrics["tremor_m"] for name in runs}
     print(task, {k: round(v, 2) for k, v in scores.items()}, tremor)
     assert runs["trainer"]["row"].metrics["completion"] == 1.0
-    assert scores["trainer"] > scores["skill5"] > scores["skill0"]
-    assert tremor["trainer"] < tremor["skill5"] < tremor["skill0"]
+    assert scores["trainer"] > scores["skill9"] > scores["skill5"]
+    assert tremor["trainer"] < tremor["skill9"] < tremor["skill5"]
 
 
 @pytest.mark.parametrize("task", ["navigation", "peel"])
@@ -147,9 +149,13 @@ def test_a_console_task_session_names_its_task_reports_and_indexes_it(sessions, 
         assert scores[metric] == pytest.approx(row.metrics[metric], rel=1e-12), metric
     assert f"task {task}: trainee ({run['person']}) score {row.metrics['score']:.1f}" in run["log"]
     if task == "peel":
-        # the hand presses into the retina: the tissue force in the band most of the time
+        # the hands press into the retina; the trainer's reaches the band, the trainee's offset
+        # (about 0.1 mm out along the instrument at skill 0.5) keeps it shallower, longer out
         lo, hi = TASKS.task("peel").force_band
-        assert scores["retina_contacts"] >= 1 and lo < scores["peak_force_n"] < 2 * hi
+        trainer = out[task]["trainer"]["row"].metrics
+        assert scores["retina_contacts"] >= 1 and 0.0 < scores["peak_force_n"] < 2 * hi
+        assert lo < trainer["peak_force_n"] < 2 * hi
+        assert trainer["out_of_band_s"] < scores["out_of_band_s"]
     else:
         assert scores["retina_contacts"] == 0 and scores["peak_force_n"] == 0.0
 

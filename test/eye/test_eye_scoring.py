@@ -226,3 +226,24 @@ def test_peel_counts_out_of_band_only_from_its_start_zone():
     expected = (in_zone_approach + descent) / PEEL_SPEED
     assert got.out_of_band_s == pytest.approx(expected, abs=3.0 / FS)
     assert got.completion == 1.0
+
+
+# ----------------------------------------------------------------------- the task window's start
+@pytest.mark.parametrize("rest", [0.2, 1.7])
+def test_a_tip_resting_at_the_port_is_not_in_the_eye_yet(rest):
+    """The port lies on the globe, so a tip held there (the emulator's initial pose, d = 0,
+    until the enable) is at the wall to rounding (2e-17 m inside): the window starts when the
+    tip goes in, however long it rested first (seen: a lock-step session's time_s grew by the
+    2.5 s its console waited for the enable)."""
+    task = TASKS.task("anti_tremor")
+    port = MODEL.tip_position([0.0, math.radians(15.0), 0.0])
+    inward = polyline(np.vstack([port, task.targets[0]]), 0.01)
+    tip = np.vstack(
+        [np.tile(port, (int(rest * FS), 1)), inward, np.tile(task.targets[0], (6000, 1))]
+    )
+    got = score("anti_tremor", tip)
+    assert got.completion == 1.0
+    assert got.t_start_s == pytest.approx(rest, abs=1.5 / FS)
+    # inward at 10 mm/s to `radius` short of the target, then the hold
+    expected = (len(inward) - 1) / FS - task.radius / 0.01 + task.hold
+    assert got.time_s == pytest.approx(expected, abs=2.0 / FS)

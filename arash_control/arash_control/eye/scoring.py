@@ -5,8 +5,8 @@ sample is the oracle's (:func:`~arash_control.eye.forces.render`) at the measure
 so a session recorded before phase 2 (no ``eye/tissue_wrench`` topic) scores the same way.
 Definitions (docs/eye.md#scores), over the task window ``[t_s, t_e]``:
 
-- ``t_s``: the first sample with the tip in the eye (inside the globe, past the port, or in the
-  retina), else the first sample;
+- ``t_s``: the first sample with the tip in the eye (more than :data:`IN_EYE_DEPTH` inside the
+  globe, past the port, or in the retina), else the first sample;
 - ``t_e``: when the task is complete (navigation: the last target touched; anti-tremor: the hold
   reached; peel: the path's end zone reached after its start zone), else the last sample;
 - ``completion`` in [0, 1]: navigation, the fraction of targets touched in order (target ``k``
@@ -56,6 +56,12 @@ from .forces import render
 from .geometry import tip_geometry_many
 
 
+#: [m] inside the globe beyond which the tip is in the eye (the task window's start). The port
+#: lies on the globe, so a tip resting there (the emulator's initial pose until the enable) is at
+#: the wall to rounding (2e-17 m inside): 1 um is far above that and below every task's scale.
+IN_EYE_DEPTH = 1e-6
+
+
 class ScoringError(ValueError):
     """A session cannot be scored; the message names the input and why."""
 
@@ -63,7 +69,8 @@ class ScoringError(ValueError):
 @dataclass(frozen=True)
 class TipSamples:
     """A console's tip over a session: times [s] (n,), tip [m] (n, 3), tissue force [N] (n, 3),
-    penetration [m] (n,), in the eye (n,) bool: inside the globe or in the retina."""
+    penetration [m] (n,), in the eye (n,) bool: more than :data:`IN_EYE_DEPTH` inside the globe,
+    or in the retina."""
 
     t: np.ndarray
     tip: np.ndarray
@@ -125,7 +132,7 @@ def tip_samples(
         tip[k] = forces.tip
         force[k] = forces.tissue_wrench[:3]
     geometry = tip_geometry_many(eye, tip)
-    inside = (geometry["wall_distance"] > 0.0) | (geometry["penetration"] > 0.0)
+    inside = (geometry["wall_distance"] > IN_EYE_DEPTH) | (geometry["penetration"] > 0.0)
     return TipSamples(t, tip, force, geometry["penetration"], inside)
 
 

@@ -79,6 +79,13 @@ def build_parser() -> argparse.ArgumentParser:
             help=f"extra argument for the {role}'s emulator (repeatable)",
         )
     parser.add_argument(
+        "--emulator-port",
+        type=int,
+        default=7711,
+        help="UDP port of the first emulator (the next one above it; default 7711, a free one "
+        "if taken; 0: free ones the kernel chooses, for runs side by side)",
+    )
+    parser.add_argument(
         "--arrangement",
         choices=("one_process", "two_process"),
         default="one_process",
@@ -267,7 +274,7 @@ class TrainingLaunch(Launch):
     def _start_all(self, sup: Supervisor) -> None:
         args = self.args
         boards: dict[str, tuple[str, int]] = {}
-        preferred = 7711
+        preferred = args.emulator_port
         for role in ROLES:
             board = getattr(args, f"{role}_board")
             if board is not None:

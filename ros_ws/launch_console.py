@@ -412,8 +412,7 @@ class ConsoleLaunch(Launch):
         if self.args.lockstep:
             params.append("lockstep:=true")
         if self.eye_task is not None:
-            # the eye rendered in the core for this task (the parameter comes with eye-render;
-            # a node that does not declare it ignores it)
+            # the eye rendered in the core for this task (its fixtures, docs/eye.md)
             params.append(f"eye_task:={self.eye_task.name}")
         return params + list(self.args.driver_param)
 

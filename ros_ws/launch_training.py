@@ -48,7 +48,8 @@ TRAINING_TOPICS = (
     "/training/trainee_force",
 )
 CONSOLE_TOPICS = ("measured_js", "servo_jf", "setpoint_js", "operating_state", "buttons")
-#: A task session's too: the virtual eye's wrenches (bag_recorder.EYE_TASK_TOPICS).
+#: A task session's too: the virtual eye's wrenches (ros_common.TOPIC_TISSUE_WRENCH,
+#: TOPIC_RENDERED_WRENCH), which each console's core renders for the task.
 EYE_TOPICS = ("eye/tissue_wrench", "eye/rendered_wrench")
 
 
@@ -198,8 +199,7 @@ class TrainingLaunch(Launch):
             if self.args.authority is not None:
                 controller["authority"] = self.args.authority
             if self.eye_task is not None:
-                # both consoles render the same eye (the parameter comes with eye-render; a
-                # node that does not declare it ignores it)
+                # both consoles render the same eye, each its own contact (docs/eye.md)
                 driver["eye_task"] = self.eye_task.name
             content[f"/{role}/driver"] = {"ros__parameters": driver}
             content[f"/{role}/controller"] = {"ros__parameters": controller}

@@ -77,7 +77,8 @@ hands:
     hold_margin: 1.0               # s held beyond the task's `hold` (the hold starts once inside the radius)
   peel:
     above: 0.001                   # m above the first waypoint, where the insertion ends, and lifted back to
-    depth: 0.0002                  # m into the retina along the path: 10 mN at retina.stiffness 50 N/m, the band's middle
+    depth: 0.0002                  # m the tip rests in the retina along the path: 10 mN at retina.stiffness 50 N/m, the band's
+                                   # middle (the hand aims deeper, depth (1 + g k / K) = 0.325 mm, against the rendered retina)
     press_time: 1.0                # s to press in (and to lift out at the end)
     move_time: 2.0                 # s per leg along the path (~1.6 mm: ~1.5 mm/s peak)
     dwell: 0.3                     # s pressed before moving off, and at the end zone

@@ -18,7 +18,7 @@ from arash_control.eye.scoring import (
     session_task_metadata,
     task_metadata,
 )
-from arash_control.eye.task_hands import load_hand_fields, task_hand, task_path
+from arash_control.eye.task_hands import load_grip, load_hand_fields, task_hand, task_path
 from arash_control.session.bag_metadata import (
     CUSTOM_DATA_KEYS,
     EYE_TASK_KEY,
@@ -54,10 +54,10 @@ def test_a_task_path_starts_at_rest_at_the_port_and_stays_in_the_eye(name):
     steps = np.linalg.norm(np.diff(tips, axis=0), axis=1)
     assert steps.max() < 0.25e-3  # < 25 mm/s (the insertion: 20 mm in 2 s): no jump anywhere
     # independent geometry: after the insertion (from the port, on the globe) inside the
-    # sphere (peel: at most its depth into the wall), always outside the lens sphere
+    # sphere (peel: at most its aimed depth, 0.325 mm, into the wall), always outside the lens
     inside = tips[t[::10] > HandConfig.load().approach_time]
     centre_distance = np.linalg.norm(inside - EYE.centre, axis=1)
-    assert np.all(centre_distance < EYE.radius + 0.25e-3)
+    assert np.all(centre_distance < EYE.radius + 0.35e-3)
     lens = EYE.centre + (EYE.radius - EYE.lens_depth) * EYE.anterior_axis
     assert np.all(np.linalg.norm(tips - lens, axis=1) > EYE.lens_radius)
     if name == "peel":
@@ -85,24 +85,29 @@ def test_the_nominal_path_dwells_on_every_target_in_order(name):
 
 
 def test_the_peel_path_keeps_its_depth_along_the_waypoints():
-    """Between the press and the lift the tip is ``depth`` into the retina (a constant tissue
-    force k depth in the band) and passes within 1 um of every waypoint's radial projection."""
+    """Between the press and the lift the hand aims a constant depth into the retina, where the
+    rendered retina (g k) and the hand's grip (K) balance with the tip ``depth`` in: the aim is
+    ``depth (1 + g k / K)`` (force balance K (aim - depth) = g k depth, solved here), the tissue
+    force k depth inside the band; the aim passes within 1 um of every waypoint's radial
+    projection."""
     task = TASKS.task("peel")
     fields = load_hand_fields("peel")
     path = task_path(EYE, task)
+    grip, _ = load_grip()
+    rendered = EYE.force_gain * EYE.retina_stiffness
+    aim = fields["depth"] + rendered * fields["depth"] / grip
+    assert grip * (aim - fields["depth"]) == pytest.approx(rendered * fields["depth"], rel=1e-12)
     legs = path.legs
     begin = path.approach_time + legs[0].duration
     end = path.duration - legs[-1].duration
     t = np.linspace(begin, end, 2000)
     tips = np.array([MODEL.tip_position(row) for row in path(t)])
     depth = np.linalg.norm(tips - EYE.centre, axis=1) - EYE.radius
-    assert np.allclose(depth, fields["depth"], atol=1e-9)
+    assert np.allclose(depth, aim, atol=1e-9)
     lo, hi = task.force_band
     assert lo < EYE.retina_stiffness * fields["depth"] < hi
     for waypoint in task.targets:
-        pressed = (
-            EYE.centre + (EYE.radius + fields["depth"]) * (waypoint - EYE.centre) / EYE.radius
-        )
+        pressed = EYE.centre + (EYE.radius + aim) * (waypoint - EYE.centre) / EYE.radius
         assert np.min(np.linalg.norm(tips - pressed, axis=1)) < 1e-6
 
 

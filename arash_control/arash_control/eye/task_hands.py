@@ -12,9 +12,10 @@ A task's **nominal tip path** (``config/tasks.yaml`` ``hands:``; docs/eye.md#the
 
    - navigation: at each target in turn (``move_time`` per leg), ``dwell`` at each;
    - anti_tremor: the target held for ``hold + hold_margin``;
-   - peel: from ``above`` the first waypoint pressed ``depth`` into the retina (``press_time``),
+   - peel: from ``above`` the first waypoint pressed into the retina (``press_time``) for the tip
+     to rest ``depth`` in against the rendered retina (:func:`aim_depth`),
      ``dwell``, along the path's polyline (``move_time`` per leg) with every point moved
-     radially to the sphere of radius ``R + depth`` (a constant indentation: the tissue force
+     radially to the sphere of the aimed depth (a constant indentation: the tissue force
      in the band's middle), ``dwell``, lifted back ``above`` the last waypoint.
 
 The joint path is the model's closed-form inverse kinematics of the tip path. The role's hand
@@ -111,9 +112,26 @@ def load_grip(path: str | Path | None = None) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def task_legs(eye: EyeConfig, task: TaskConfig, fields: Mapping[str, float]) -> list[Leg]:
+def aim_depth(eye: EyeConfig, depth: float, grip_stiffness: float | None) -> float:
+    """[m] how deep into the retina the hand aims for the tip to rest ``depth`` in: the core
+    renders the retina at ``force_gain x stiffness`` against the hand's spring, so the hand aims
+    deeper by what that force stretches its grip, ``depth g k / K``. None: no rendering (the
+    tip goes where the hand aims)."""
+    if grip_stiffness is None:
+        return depth
+    return depth * (1.0 + eye.force_gain * eye.retina_stiffness / grip_stiffness)
+
+
+def task_legs(
+    eye: EyeConfig,
+    task: TaskConfig,
+    fields: Mapping[str, float],
+    *,
+    grip_stiffness: float | None = None,
+) -> list[Leg]:
     """The legs after the insertion (module docstring); the first starts at the task's first
-    point (:func:`first_point`)."""
+    point. ``grip_stiffness`` [N/m]: of the hand against the rendered retina (peel,
+    :func:`aim_depth`); None: no rendering."""
     legs: list[Leg] = []
 
     def dwell(point: np.ndarray, duration: float) -> None:
@@ -129,7 +147,7 @@ def task_legs(eye: EyeConfig, task: TaskConfig, fields: Mapping[str, float]) -> 
         assert task.hold is not None  # the loader requires it
         dwell(task.targets[0], task.hold + fields["hold_margin"])
     else:
-        pressed = eye.radius + fields["depth"]
+        pressed = eye.radius + aim_depth(eye, fields["depth"], grip_stiffness)
         path = [_on_sphere(eye, w, pressed) for w in task.targets]
         first, last = (
             _on_sphere(eye, w, eye.radius - fields["above"]) for w in (path[0], path[-1])
@@ -162,13 +180,14 @@ class TaskPath:
         pose: np.ndarray,
         approach_time: float,
         fields: Mapping[str, float],
+        grip_stiffness: float | None = None,
     ):
         self.eye = eye
         self.task = task
         self.model = model
         self.pose = np.asarray(pose, dtype=float)
         self.approach_time = float(approach_time)
-        self.legs = task_legs(eye, task, fields)
+        self.legs = task_legs(eye, task, fields, grip_stiffness=grip_stiffness)
         self.ends = np.cumsum([leg.duration for leg in self.legs])
         self.q_first = model.inverse_kinematics(self.legs[0].start)
 
@@ -218,7 +237,8 @@ def task_path(
     tasks_path: str | Path | None = None,
 ) -> TaskPath:
     """The nominal path of ``task`` (defaults: the ``cad`` model, ``config/training.yaml``'s
-    hands, ``emulator.initial_pose``, ``config/tasks.yaml``'s ``hands:``).
+    hands, ``emulator.initial_pose``, ``config/tasks.yaml``'s ``hands:``), for a hand with the
+    task grip (:func:`load_grip`) against the core's rendering (peel: :func:`aim_depth`).
 
     Raises:
         EyeConfigError: a malformed ``hands:`` entry.
@@ -231,6 +251,7 @@ def task_path(
         pose=initial_pose() if pose is None else np.asarray(pose, dtype=float),
         approach_time=hands.approach_time,
         fields=load_hand_fields(task.name, tasks_path),
+        grip_stiffness=load_grip(tasks_path)[0],
     )
 
 

@@ -136,8 +136,8 @@ def test_a_lock_step_task_session_is_repeatable(sessions):
 
 @pytest.mark.parametrize("task", ["navigation", "peel"])
 def test_a_console_task_session_names_its_task_reports_and_indexes_it(sessions, task):
-    """One console with the trainee's emulated hand: the driver got eye_task, the bag's custom
-    data names the task with tasks.yaml's targets and the hand that did it, the session report's
+    """One console with the trainee's emulated hand: the driver got eye_task and rendered the
+    eye (both wrenches in the bag, one per sample), the bag's custom data names the task with tasks.yaml's targets and the hand that did it, the session report's
     report.json has the task key (score_bag's scores), the index row holds the same scores, and
     progress.sh prints the session for the trainee."""
     tmp, out = sessions
@@ -145,7 +145,12 @@ def test_a_console_task_session_names_its_task_reports_and_indexes_it(sessions, 
     params = yaml.safe_load((run["run_dir"] / "params.yaml").read_text())
     (driver,) = [v["ros__parameters"] for k, v in params.items() if k.endswith("/driver")]
     assert driver["eye_task"] == task
-    custom = bag_info(run["bag"]).custom_data
+    info = bag_info(run["bag"])
+    custom = info.custom_data
+    # the core rendered the eye: both wrenches of every sample, from the core's ring
+    ns = f"/eye_{task}_skill5"
+    for wrench in ("eye/tissue_wrench", "eye/rendered_wrench"):
+        assert info.topics[f"{ns}/{wrench}"].count == info.topics[f"{ns}/measured_js"].count
     recorded = yaml.safe_load(custom[EYE_TASK_KEY])
     assert recorded["name"] == task
     assert np.allclose(recorded["targets"], TASKS.task(task).targets, rtol=0, atol=1e-15)
@@ -205,7 +210,10 @@ def test_a_training_task_session_scores_and_indexes_both_consoles(tmp_path):
     params = yaml.safe_load((run_dir / "params.yaml").read_text())
     assert params["/trainer/driver"]["ros__parameters"]["eye_task"] == "anti_tremor"
     assert params["/trainee/driver"]["ros__parameters"]["eye_task"] == "anti_tremor"
-    custom = bag_info(run_dir / "session_bag").custom_data
+    info = bag_info(run_dir / "session_bag")
+    custom = info.custom_data
+    for role in ("trainer", "trainee"):  # each console renders the eye (recorded over DDS)
+        assert info.topics[f"/{role}/eye/tissue_wrench"].count > 1000
     recorded = yaml.safe_load(custom[EYE_TASK_KEY])
     assert recorded["name"] == "anti_tremor" and "training" in custom
     assert recorded["hands"]["trainee"]["skill"] == 0.25

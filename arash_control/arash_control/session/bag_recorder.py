@@ -80,12 +80,14 @@ from .bag_metadata import (
     CONTROLLER_CONFIG_TOPIC,
     DEFAULT_FLUSH_PERIOD,
     DEFAULT_STORAGE,
+    EYE_TASK_KEY,
     STORAGE_CHOICES,
     STRING_TYPE,
     TRAINING_KEY,
     TYPESTORE,
     BagError,
     BagWriteError,
+    eye_task_metadata,
     qos_from_profile,
     ros_message_class,
     serialize_string,
@@ -172,12 +174,15 @@ class BagRecorder(Node):
     ``status_period`` [s], ``software_version``, ``training_metadata`` (a JSON object: a
     dual-user training session's scenario, authority schedule, arrangement and coupling, stored
     as the ``training`` custom data; '' = not a training session; see
-    :func:`~arash_control.session.bag_metadata.training_metadata`),
+    :func:`~arash_control.session.bag_metadata.training_metadata`), ``eye_task`` (a JSON
+    object: the task on the virtual eye, stored as the ``eye_task`` custom data; '' = not a task
+    session; see :func:`~arash_control.session.bag_metadata.eye_task_metadata`),
     ``test_fail_after_messages`` (test hook: -1 = off). The node has no parameter services (set
     them at start-up) and no /rosout.
 
     Raises:
         TrainingMetadataError: ``training_metadata`` is malformed (names the field).
+        BagError: ``eye_task`` is malformed (names the field).
     """
 
     def __init__(self, *, parameter_overrides: list[Parameter] | None = None):
@@ -210,6 +215,8 @@ class BagRecorder(Node):
         self._software_version = declare("software_version", "").value
         self._fail_after = declare("test_fail_after_messages", -1).value
         training_text = declare("training_metadata", "").value
+        eye_task_text = declare("eye_task", "").value
+        eye_task = eye_task_metadata(eye_task_text) if eye_task_text else None
         # Checked before the bag exists: a malformed schedule must not leave an empty bag behind.
         training = (
             training_metadata(training_text, trainer=self._trainer, trainee=self._trainee)
@@ -243,6 +250,8 @@ class BagRecorder(Node):
         }
         if training is not None:
             custom[TRAINING_KEY] = to_yaml(training).strip()
+        if eye_task is not None:
+            custom[EYE_TASK_KEY] = to_yaml(eye_task).strip()
         self.writer = ThreadedBagWriter(
             BagWriter(
                 self.bag_path,
@@ -628,6 +637,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help="a dual-user training session's metadata (scenario, authority_schedule, "
         "arrangement, coupling) as a JSON object",
     )
+    parser.add_argument(
+        "--eye-task",
+        metavar="JSON",
+        help="a task session on the virtual eye: the task's name, targets, radius, hold, "
+        "force_band and hands as a JSON object (docs/eye.md)",
+    )
     parser.add_argument("--storage", choices=STORAGE_CHOICES, help="storage plugin (default mcap)")
     parser.add_argument("--ns", help=f"console namespace (default {DEFAULT_NAMESPACE})")
     parser.add_argument("--queue-depth", type=int, help="subscription queue depth (default 1000)")
@@ -651,6 +666,7 @@ def _overrides(args: argparse.Namespace) -> list[Parameter]:
         "trainer": args.trainer,
         "note": args.note,
         "training_metadata": args.training_metadata,
+        "eye_task": args.eye_task,
         "storage": args.storage,
         "console_namespace": args.ns,
         "queue_depth": args.queue_depth,

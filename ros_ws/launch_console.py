@@ -281,7 +281,7 @@ class EyeTask:
     """
 
     def __init__(self, name: str, run_dir: Path):
-        from arash_control.eye.config import EyeConfig, TasksConfig
+        from arash_dynamics.eye_config import EyeConfig, TasksConfig
 
         self.eye = EyeConfig.load()
         self.tasks = TasksConfig.load(self.eye)

@@ -443,14 +443,14 @@ class DriverNode(LifecycleNode):
     def _attach_eye(self, core: Any, settings: DriverSettings) -> None:
         """The virtual eye of task ``settings.eye_task`` rendered in the core (docs/eye.md).
 
-        The eye's config reader is arash_control's (``arash_control.eye``, the one reader of
-        eye.yaml and tasks.yaml), imported only when an eye is asked for.
+        eye.yaml and tasks.yaml are read by :mod:`arash_dynamics.eye_config` (their one reader),
+        through :mod:`.eye_settings`.
 
         Raises:
             ConfigError: the task is unknown, or eye.yaml / tasks.yaml / the model malformed.
             ValueError: the core refuses the settings.
         """
-        from arash_control.eye.native import renderer_arguments
+        from .eye_settings import renderer_arguments  # Pinocchio's import only when asked for
 
         core.set_renderer(*renderer_arguments(settings.eye_task, settings.model_params))
         self.get_logger().info(

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from arash_control.eye.config import EyeConfig, EyeConfigError, Fixtures, TasksConfig
+from arash_dynamics.eye_config import EyeConfig, EyeConfigError, Fixtures, TasksConfig
 from arash_control.eye.forces import clip_norm, render
 from arash_control.eye.geometry import tip_geometry, tip_geometry_many
 from arash_dynamics.config import MechanismConfig, config_dir, load_yaml

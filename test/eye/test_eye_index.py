@@ -20,7 +20,7 @@ import pytest
 from arash_control.session.bag_metadata import TYPESTORE, to_yaml
 from arash_control.session.bag_writer import BagWriter
 from arash_control.eye import progress
-from arash_control.eye.config import EyeConfig, TasksConfig
+from arash_dynamics.eye_config import EyeConfig, TasksConfig
 from arash_control.eye.index import (
     METRIC_COLUMNS,
     SessionIndexError,

@@ -21,9 +21,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from arash_control.control.controller import InCoreController, native_model
-from arash_control.eye.config import EyeConfig, Fixtures
-from arash_control.eye.native import eye_settings
+from arash_control.control.controller import InCoreController
+from arash_driver.native_model import native_model
+from arash_dynamics.eye_config import EyeConfig, Fixtures
+from arash_driver.eye_settings import eye_settings
 from arash_control.training.hands import initial_pose, minimum_jerk
 from arash_driver import _native
 from arash_driver.plant import PlantOptions, native_plant

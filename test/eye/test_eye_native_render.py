@@ -20,10 +20,10 @@ import math
 
 import numpy as np
 import pytest
-from arash_control.eye.config import EyeConfig, EyeConfigError, Fixtures, TasksConfig
+from arash_dynamics.eye_config import EyeConfig, EyeConfigError, Fixtures, TasksConfig
 from arash_control.eye.forces import render
-from arash_control.eye.native import eye_settings, task_settings
-from arash_control.control.controller import native_model
+from arash_driver.eye_settings import eye_settings, task_settings
+from arash_driver.native_model import native_model
 from arash_driver import _native
 from arash_dynamics.config import MechanismConfig
 from arash_dynamics.model import ConsoleModel
@@ -239,9 +239,9 @@ def test_rendering_allocates_nothing(tmp_path):
         textwrap.dedent(
             """
             import json, numpy as np
-            from arash_control.eye.config import EyeConfig, Fixtures
-            from arash_control.eye.native import eye_settings
-            from arash_control.control.controller import native_model
+            from arash_dynamics.eye_config import EyeConfig, Fixtures
+            from arash_driver.eye_settings import eye_settings
+            from arash_driver.native_model import native_model
             from arash_driver import _native
             from arash_dynamics.model import ConsoleModel
             model = ConsoleModel.load("cad")

@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from arash_control.eye.config import EyeConfig, TasksConfig, eye_point
+from arash_dynamics.eye_config import EyeConfig, TasksConfig, eye_point
 from arash_control.eye.scoring import score_task, tip_samples
 from arash_dynamics.model import ConsoleModel
 

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from arash_control.eye.config import EyeConfig, EyeConfigError, TasksConfig
+from arash_dynamics.eye_config import EyeConfig, EyeConfigError, TasksConfig
 from arash_control.eye.scoring import (
     ScoringError,
     recorded_task,

@@ -30,7 +30,7 @@ import yaml
 from support import REPO
 
 from arash_control.eye import progress
-from arash_control.eye.config import EyeConfig, TasksConfig
+from arash_dynamics.eye_config import EyeConfig, TasksConfig
 from arash_control.eye.index import connect, rows
 from arash_control.eye.task_hands import load_grip, task_path
 from arash_control.session.bag_metadata import EYE_TASK_KEY

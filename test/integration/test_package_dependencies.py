@@ -24,6 +24,9 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("arash_control", "arash_driver", "arash_dynamics")
+#: The layers, lowest first: a package imports only the packages below it (the model and the
+#: config readers; the driver and its native core; control, sessions, training, the eye).
+LAYERS = ("arash_dynamics", "arash_driver", "arash_control")
 
 #: Import name -> rosdep key, where the two differ or the name is not a ROS package's.
 ROSDEP_KEYS = {
@@ -98,6 +101,16 @@ def test_package_xml_declares_every_import(package: str) -> None:
         for module, key in sorted(missing.items())
     )
     assert not missing, f"{package}/package.xml does not declare: {detail}"
+
+
+@pytest.mark.parametrize("package", LAYERS)
+def test_a_package_imports_no_package_above_it(package: str) -> None:
+    """arash_dynamics imports neither of the others, arash_driver not arash_control (lazy imports
+    count: a cycle at run time is a cycle), so each installs and runs with only those below."""
+    above = set(LAYERS[LAYERS.index(package) + 1 :])
+    imports = imported_modules(REPO / package / package, package)
+    wrong = {name: sorted(imports[name]) for name in above & set(imports)}
+    assert not wrong, f"{package} imports packages above it: {wrong}"
 
 
 @pytest.mark.slow

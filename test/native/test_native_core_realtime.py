@@ -26,7 +26,7 @@ SCENARIO = textwrap.dedent(r"""
     from arash_control.control.controller import InCoreController, native_mode, native_gains, native_trajectory
     from arash_driver._native import control
     from arash_dynamics import ConsoleModel
-    from arash_control.eye.native import renderer_arguments
+    from arash_driver.eye_settings import renderer_arguments
     from fixtures.raw_board import RawBoard as Board
 
     Kind = _native.RequestKind

@@ -19,9 +19,9 @@ from arash_control.reference.controller import ControllerCore
 from arash_control.control.controller import (
     NativeController,
     native_config,
-    native_model,
     native_trajectory,
 )
+from arash_driver.native_model import native_model
 from arash_control.control.trajectories import (
     TRAJECTORY_NAMES,
     FourierSeries,

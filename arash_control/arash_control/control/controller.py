@@ -15,7 +15,8 @@ the model's workspace and losses) into a native :class:`ControllerConfig`, a law
 :class:`Gains`, a :class:`~arash_control.control.controller_config.PreparedTrajectory` into a native
 :class:`TrajectorySpec`, and reports from the native ring to the ``report(level, key, text)``
 callback. The native values are plain copies that the real-time core's binding also takes
-(:func:`native_config`, :func:`native_gains`, :func:`native_trajectory`, :func:`native_model`;
+(:func:`native_config`, :func:`native_gains`, :func:`native_trajectory`; the model from
+:func:`arash_driver.native_model.native_model`;
 requests as :data:`NativeRequest` values, which the wrapper applies with ``Controller.apply`` as
 the core does between samples).
 
@@ -30,11 +31,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from arash_driver._native import Model as NativeModel
 from arash_driver._native import control as _control
+from arash_driver.native_model import native_model
 from arash_dynamics.config import ConsoleConfig
 from arash_dynamics.model import ConsoleModel
-from arash_dynamics.urdf import BASE_FRAME, TIP_FRAME
 
 from .controller_config import (
     MODES,
@@ -128,11 +128,6 @@ def native_coupling(
 def operating_state_code(state: str) -> Any:
     """The native ``OperatingState`` of the driver's state name (anything else: ``UNKNOWN``)."""
     return _OPERATING_STATES.get(state, _control.OperatingState.UNKNOWN)
-
-
-def native_model(model: ConsoleModel) -> NativeModel:
-    """The C++ Pinocchio model of the same URDF and gravity as ``model``."""
-    return NativeModel(model.urdf_xml, float(model.mechanism.gravity), TIP_FRAME, BASE_FRAME)
 
 
 def native_feedforward(feedforward: JointLossFeedForward) -> NativeLossFeedForward:

@@ -1,6 +1,7 @@
 """The virtual eye the console trains on (issue 24, phase 1). No rclpy.
 
-- :mod:`.config`: ``config/eye.yaml`` and ``config/tasks.yaml`` as typed, checked views;
+- :mod:`arash_dynamics.eye_config`: ``config/eye.yaml`` and ``config/tasks.yaml`` as typed,
+  checked views (in arash_dynamics, so the driver reads them without arash_control);
 - :mod:`.geometry`: the globe, the retina, the lens in the base frame (signed distance, normal,
   penetration, regions);
 - :mod:`.forces`: the tissue force law, the virtual fixtures, the rendered force and its joint

@@ -17,7 +17,7 @@ import numpy as np
 from arash_dynamics.config import config_dir
 from arash_dynamics.model import ConsoleModel
 
-from .config import EyeConfig, TasksConfig
+from arash_dynamics.eye_config import EyeConfig, TasksConfig
 
 
 def draw(out: Path) -> Path:

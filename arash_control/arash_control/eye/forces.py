@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from arash_dynamics.model import ConsoleModel, joint_vector
 
-from .config import EyeConfig, Fixtures
+from arash_dynamics.eye_config import EyeConfig, Fixtures
 from .geometry import TipGeometry, tip_geometry
 
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import EyeConfig
+from arash_dynamics.eye_config import EyeConfig
 
 #: Below this distance [m] from a centre a normal is undefined and the fallback is used.
 _CENTRE_EPSILON = 1e-12

@@ -24,7 +24,7 @@ from arash_dynamics.config import config_dir
 from arash_dynamics.model import ConsoleModel
 
 from ..session.bag_metadata import BagError
-from .config import SCORED_METRICS, EyeConfig, TasksConfig
+from arash_dynamics.eye_config import SCORED_METRICS, EyeConfig, TasksConfig
 from .scoring import ScoringError, SessionScores, score_bag
 
 SCHEMA_VERSION = "1"

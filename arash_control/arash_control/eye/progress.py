@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from arash_dynamics.model import ConsoleModel
 
-        from .config import EyeConfig, TasksConfig
+        from arash_dynamics.eye_config import EyeConfig, TasksConfig
 
         eye = EyeConfig.load()
         tasks = TasksConfig.load(eye)

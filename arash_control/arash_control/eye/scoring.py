@@ -51,7 +51,7 @@ from ..session.bag_metadata import (
 from ..session.bag_reader import bag_info
 from ..session.session_report import console_namespace, load_consoles
 from ..training.metrics import MetricsError, path_length, tremor
-from .config import EyeConfig, ScoringConfig, TaskConfig, TasksConfig
+from arash_dynamics.eye_config import EyeConfig, ScoringConfig, TaskConfig, TasksConfig
 from .forces import render
 from .geometry import tip_geometry_many
 

@@ -23,7 +23,7 @@ of ``config/training.yaml`` plays it (:func:`arash_control.training.hands.build_
 point, the stiffness and damping, the impairments lag, offset and tremor scaled by
 ``1 - skill``).
 
-Raises :class:`~arash_control.eye.config.EyeConfigError` for a malformed ``hands:`` block
+Raises :class:`~arash_dynamics.eye_config.EyeConfigError` for a malformed ``hands:`` block
 (naming the key) and :class:`~arash_dynamics.model.WorkspaceError` for a path outside the
 workspace.
 """
@@ -46,7 +46,7 @@ from ..training.hands import (
     minimum_jerk,
     write_table,
 )
-from .config import EyeConfig, EyeConfigError, TaskConfig, TasksConfig
+from arash_dynamics.eye_config import EyeConfig, EyeConfigError, TaskConfig, TasksConfig
 
 #: The fields of each task's entry in ``tasks.yaml`` ``hands:``.
 HAND_FIELDS: Mapping[str, tuple[str, ...]] = {

@@ -24,10 +24,10 @@ import numpy as np
 from arash_dynamics.model import ConsoleModel
 from arash_dynamics.percentiles import percentiles
 
-from ..control.controller import native_model
-from ..eye.config import EyeConfig, TasksConfig
+from arash_driver.native_model import native_model
+from arash_dynamics.eye_config import EyeConfig, TasksConfig
 from ..eye.forces import render
-from ..eye.native import eye_settings
+from arash_driver.eye_settings import eye_settings
 
 
 def states(model: ConsoleModel, eye: EyeConfig, count: int, seed: int = 0):

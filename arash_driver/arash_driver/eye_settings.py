@@ -2,20 +2,23 @@
 ``EyeSettings``, and the renderer's construction values. No rclpy.
 
 The core renders the eye's force law every tick (``arash_driver/native/control/eye_render.cpp``,
-docs/eye.md#rendering-in-the-core); :mod:`.forces` is its Python twin, the oracle it is tested
-against. This module is the one path from the config files to the core: the driver calls
-:func:`renderer_arguments` at configure when its ``eye_task`` parameter names a task.
+docs/eye.md#rendering-in-the-core); :mod:`arash_control.eye.forces` is its Python twin, the
+oracle it is tested against. This module is the one path from the config files to the core: the
+driver calls :func:`renderer_arguments` at configure when its ``eye_task`` parameter names a
+task. The config reader is :mod:`arash_dynamics.eye_config`, so the driver imports nothing of
+arash_control.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from arash_driver import _native
 from arash_dynamics.config import MechanismConfig
+from arash_dynamics.eye_config import EyeConfig, EyeConfigError, Fixtures, TasksConfig
 from arash_dynamics.model import ConsoleModel
 
-from .config import EyeConfig, EyeConfigError, Fixtures, TasksConfig
+from . import _native
+from .native_model import native_model
 
 
 def eye_settings(eye: EyeConfig, fixtures: Fixtures) -> Any:
@@ -67,8 +70,6 @@ def renderer_arguments(task: str, model_params: str = "cad") -> tuple[Any, Any]:
         EyeConfigError: no such task, or the eye's config malformed.
         ConfigError: the model's files.
     """
-    from ..control.controller import native_model
-
     model = ConsoleModel.load(model_params)
     eye = EyeConfig.load(mechanism=model.mechanism)
     return native_model(model), task_settings(task, eye=eye)

@@ -352,6 +352,7 @@ def test_the_deviation_counts_only_while_both_consoles_are_enabled(tmp_path):
     assert np.sqrt(np.mean(distance**2)) > 1.2 * dev["tip_distance_um"]["rms"]
 
 
+@pytest.mark.slow
 def test_metadata_reaches_the_report(known):
     bag, report, lines = known
     training = report.content["training"]

@@ -540,6 +540,7 @@ def test_a_long_refusal_is_reported_cut_at_240_characters(model):
     assert twin.native.mode == twin.oracle.mode == "hold"
 
 
+@pytest.mark.slow
 def test_coulomb_adaptation_on_a_perturbed_console_agrees(model):
     """Console seed 8 of emulator.perturbation (its Coulomb friction 12 % under the model's on
     psi and d): reversals of the start-up move and of tracking open windows and the integral's

@@ -262,6 +262,7 @@ def test_node_commands_every_sample_switches_modes_and_refuses_with_reasons(prob
     print([line for line in output.splitlines() if "controller_node:" in line])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("native_loop", [True, False], ids=["native_loop", "executor"])
 def test_a_sample_stamped_in_the_future_is_dropped_and_never_the_newest(
     probe, tmp_path, native_loop

@@ -183,6 +183,7 @@ def silent_board():
         sock.close()
 
 
+@pytest.mark.slow
 def test_driver_servo_jf_of_any_size_and_content(silent_board, tmp_path):
     """Lock-step: the servo_jf reader is reliable, so every message arrives and is counted."""
     messages = hostile_messages(effort=(0.1, 0.2, 0.3))
@@ -217,6 +218,7 @@ def test_driver_servo_jf_of_any_size_and_content(silent_board, tmp_path):
         sender.close()
 
 
+@pytest.mark.slow
 def test_driver_peer_topic_of_any_size_and_content(silent_board, tmp_path):
     """The peer reader keeps the newest message only (BEST_EFFORT, depth 1): what it takes is
     not exact, so each message is sent until the reader has counted one more (taken or
@@ -253,6 +255,7 @@ def test_driver_peer_topic_of_any_size_and_content(silent_board, tmp_path):
         sender.close()
 
 
+@pytest.mark.slow
 def test_controller_native_loop_measured_js_of_any_size_and_content(tmp_path):
     """The controller node's native loop: after each hostile measured_js a valid one is still
     answered with a servo_jf; the exit summary counts the refused ones (the reader keeps the
@@ -301,6 +304,7 @@ def test_controller_native_loop_measured_js_of_any_size_and_content(tmp_path):
         sender.close()
 
 
+@pytest.mark.slow
 def test_driver_events_survive_a_rejection_cut_mid_character(probe, tmp_path):
     """A joint name of 60 two-byte characters: the rejection text is cut in the middle of one.
     Before the fix that text crossed the binding as invalid UTF-8, ``take_events`` raised

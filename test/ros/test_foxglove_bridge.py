@@ -86,6 +86,7 @@ def bridge(tmp_path):
         process.stop()
 
 
+@pytest.mark.slow
 def test_three_1khz_topics_reach_a_websocket_client_every_message(bridge, tmp_path):
     process, url = bridge
     publisher = ManagedProcess(
@@ -141,6 +142,7 @@ def test_three_1khz_topics_reach_a_websocket_client_every_message(bridge, tmp_pa
         assert f"{topic} {COUNT}" in summary, summary
 
 
+@pytest.mark.slow
 def test_a_latched_topic_reaches_a_client_that_comes_later(bridge, tmp_path):
     process, url = bridge
     publisher = ManagedProcess(
@@ -166,6 +168,7 @@ def test_a_latched_topic_reaches_a_client_that_comes_later(bridge, tmp_path):
     assert process.stop() == 0
 
 
+@pytest.mark.slow
 def test_bad_arguments_and_a_port_in_use_exit_2(tmp_path):
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
@@ -178,6 +181,7 @@ def test_bad_arguments_and_a_port_in_use_exit_2(tmp_path):
         assert process.stop() == 2 and "cannot serve" in process.output()
 
 
+@pytest.mark.slow
 def test_the_console_for_the_3d_panel_robot_description_and_tf(bridge, tmp_path):
     """What Foxglove's 3D panel needs: the URDF on robot_description and the frames on /tf and
     /tf_static, from the state publisher, through the bridge to a late client."""

@@ -116,6 +116,7 @@ def start_publisher(tmp_path, ns: str, *params: str) -> ManagedProcess:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("prefix", ["", "arash2/"])
 def test_the_tip_frame_from_tf_is_the_forward_kinematics_of_its_sample(tmp_path, listener, prefix):
     ns, probe = listener
@@ -176,6 +177,7 @@ def test_the_tip_frame_from_tf_is_the_forward_kinematics_of_its_sample(tmp_path,
     assert f"{len(tf)} /tf messages published" in process.output()
 
 
+@pytest.mark.slow
 def test_bad_parameters_exit_2(tmp_path):
     for param, text in (
         ("publish_rate:=0.0", "publish_rate"),

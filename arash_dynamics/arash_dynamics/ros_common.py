@@ -252,9 +252,12 @@ def log_line(node: Any, level: str, text: str) -> None:
     ``main``, so the whole safe stop runs after it): stderr, in the console's format, without
     the debug lines. The logger would also publish to /rosout through a publisher the shutdown
     invalidated, and rcl then adds "Failed to publish log message to rosout: publisher's
-    context is invalid" to a clean stop.
+    context is invalid" to a clean stop. Stderr too from the moment a stop signal reached
+    :class:`StopSignals`: rclpy shuts the context down from its own thread, so a line of the safe
+    stop (the driver's event thread logs the disable) could pass ``context.ok()`` and reach rcl
+    as the context went down.
     """
-    if not node.context.ok():
+    if _stop_signalled or not node.context.ok():
         console_level = _CONSOLE_LEVELS.get(level, "INFO")
         if console_level != "DEBUG":
             name = node.get_logger().name
@@ -384,6 +387,10 @@ def hand_over_gil_often() -> None:
     sys.setswitchinterval(GIL_SWITCH_INTERVAL)
 
 
+#: Set by the first stop signal (:meth:`StopSignals.handle`): from then on :func:`log_line`
+#: writes stderr, since rclpy is shutting the context down concurrently.
+_stop_signalled = False
+
 #: The signals that stop a process owning motors the way Ctrl-C does.
 STOP_SIGNALS: tuple[signal.Signals, ...] = (
     signal.SIGINT,
@@ -415,6 +422,8 @@ class StopSignals:
         if self.first is not None:
             self.later[signal.Signals(signum).name] += 1
             return
+        global _stop_signalled
+        _stop_signalled = True
         self.first = signal.Signals(signum).name
         raise KeyboardInterrupt(self.first)
 

@@ -48,7 +48,7 @@ import numpy as np
 from .run_summary import SummaryError, summarise
 from ..session.bag_reader import bag_info
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]  # <repo>/arash_control/arash_control/tools/
 LAUNCHER = REPO / "ros_ws" / "launch_console.py"
 #: Issue 10's targets (printed beside the figures; a benchmark, not a test, judges them).
 TARGETS = {
@@ -702,6 +702,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"benchmark: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
             run_code = subprocess.call(cmd)
         code = code or run_code
+        if not (folder / "emulator_events.jsonl").exists():
+            print(
+                f"benchmark: the {arrangement} run left no emulator event log in {folder} "
+                f"(exit code {run_code}): no figures; its output is above",
+                file=sys.stderr,
+            )
+            code = code or 1
+            continue
         figures = collect(folder, arrangement=arrangement, burners=options.burners)
         figures["faults"] = faults(folder)
         figures["launcher_exit_code"] = run_code

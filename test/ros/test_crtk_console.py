@@ -572,16 +572,26 @@ def test_crtk_python_client_drives_the_console(tmp_path, model):
             # servo_cf then raises BoxDone; the example's duration is wall time, the window
             # emulated time)
             example.samples = 10**9
-            example.servo_cf = stop_when_covered(emu, example.servo_cf)
+            # the weightless holder below commands until the box's first wrench: in lock-step a
+            # client that stops commanding lets the board run free (thousands of ticks a second),
+            # and the hand, which starts 1 s of board time after the enable, moved the tip before
+            # the box took its centre (the box then rendered nothing)
+            stop = threading.Event()
+            box_servo_cf = stop_when_covered(emu, example.servo_cf)
+
+            def first_box_wrench_stops_the_holder(wrench) -> None:
+                stop.set()
+                box_servo_cf(wrench)
+
+            example.servo_cf = first_box_wrench_stops_the_holder
             ral.spin()
             ral.check_connections(TIMEOUT)
             # home first: it waits for the board's stream (an enable before it is refused, and a
             # CRTK client does not ask again)
             assert device.home(TIMEOUT), driver.output()
             assert device.enable(TIMEOUT), driver.output()
-            # weightless until the box starts (servo_cf compensates gravity)
-            stop = threading.Event()
 
+            # weightless until the box starts (servo_cf compensates gravity)
             def weightless() -> None:
                 while not stop.wait(0.01):
                     device.servo_cf(np.zeros(6))
@@ -591,26 +601,36 @@ def test_crtk_python_client_drives_the_console(tmp_path, model):
             assert device.home(TIMEOUT), driver.output()
             assert device.is_enabled() and device.is_homed()
             # measured_cp equals the forward kinematics of the measured_js of the same sample
-            # (the client's timestamps: the header stamps)
-            matched = 0
+            # (the client's timestamps: the header stamps). Matched by stamp against the
+            # measured_js read before: in lock-step paced to this client, a sample's measured_cp
+            # leaves with its COMMAND, after the client's next effort, so the newest measured_cp
+            # is one sample behind the newest measured_js whenever the client reads both.
+            seen_js: dict[float, np.ndarray] = {}
+            checked: set[float] = set()
             deadline = time.monotonic() + TIMEOUT
-            while matched < 3 and time.monotonic() < deadline:
+            while len(checked) < 3 and time.monotonic() < deadline:
                 jp, t_js = device.measured_jp(wait_timeout=TIMEOUT)
+                seen_js[t_js] = np.asarray(jp)
                 frame, t_cp = device.measured_cp(wait_timeout=TIMEOUT)
-                if t_js == t_cp:
-                    matched += 1
+                if t_cp in seen_js and t_cp not in checked:
+                    checked.add(t_cp)
                     np.testing.assert_allclose(
-                        [frame.p[0], frame.p[1], frame.p[2]], model.tip_position(jp), atol=1e-12
+                        [frame.p[0], frame.p[1], frame.p[2]],
+                        model.tip_position(seen_js[t_cp]),
+                        atol=1e-12,
                     )
                 time.sleep(0.01)
-            assert matched == 3, matched
+            assert len(checked) == 3, (len(checked), len(seen_js))
             # the virtual box, the example's own code; its centre is measured_cp at its start
-            stop.set()
-            holder.join()
+            # (the holder still commanding, so the board has not moved on since)
             center_frame, _ = device.measured_cp()
             center = np.array([center_frame.p[0], center_frame.p[1], center_frame.p[2]])
-            with contextlib.suppress(BoxDone):
-                example.run_box()
+            try:
+                with contextlib.suppress(BoxDone):
+                    example.run_box()
+            finally:
+                stop.set()
+                holder.join()
             figures = check_box_force(emu, model, center)
             print(f"virtual box, CRTK client: {figures}")
             assert device.disable(TIMEOUT), driver.output()

@@ -65,12 +65,26 @@ fixtures:
 render:
   # Rendered force = force_gain x tissue force (force magnification: the spec's retina forces,
   # mostly below 7.5 mN, are below what a hand feels). Chosen: 100 renders 10 mN as 1 N (the
-  # peel band's 5-15 mN as 0.5-1.5 N) and the retina at 5000 N/m, below the 17 kN/m of 2 b / T.
+  # peel band's 5-15 mN as 0.5-1.5 N) and the retina at 5000 N/m, below the 17 kN/m of 2 b / T
+  # and, with prediction_horizon below, stable at twice it too (docs/eye.md "Stability").
   force_gain: 100.0
   # N: the norm of the rendered force (tissue x gain + fixtures) is clipped here; the joint
   # efforts J^T F still pass the console's rated limits (console.yaml 0.5 N m, 0.5 N m, 5 N) and
   # guards. Chosen: 2 N leaves the d axis 3 N of its 5 N for gravity and the controller.
   force_clip: 2.0
+  # s: the retina is rendered at the penetration predicted this far ahead, delta + ahead, ahead
+  # Newton's quadratic through the last three STATEs' distances from the centre (gain x
+  # max(0, k (delta + ahead) + b delta_dot), only while delta > 0; the logged tissue force stays
+  # the measured law). Why: the board applies a COMMAND computed from STATE k from tick k + 1 and
+  # holds it one tick (protocol.md), 1.5 T = 1.5 ms of delay, under which the wall's stiffness K
+  # acts as a negative damping K x 1.5 T that limit-cycles the contact at twice force_gain
+  # (docs/eye.md "Stability"; Diolaiti et al. 2006's bound K < B / (T/2 + t_d)). Chosen: 1 ms,
+  # to where the tip is when the COMMAND takes force; in a 1-DOF sweep of 0.75-1.5 ms (linear and
+  # quadratic) the most robust at twice the gain (+-8 % mass, +-20 % viscous loss): the full
+  # 1.5 ms through the second difference amplifies the counts' quantisation past the no-chatter
+  # verdict. At rest ahead = 0, so the static force stays gain k delta. 0 renders the measured
+  # penetration (the law before issue 24's stabilisation); at most 0.01 s.
+  prediction_horizon: 0.001
 
 # ------------------------------------------------------------------------------ session index
 index:

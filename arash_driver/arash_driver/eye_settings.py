@@ -41,6 +41,7 @@ def eye_settings(eye: EyeConfig, fixtures: Fixtures) -> Any:
     out.no_fly_margin = float(eye.no_fly_margin)
     out.force_gain = float(eye.force_gain)
     out.force_clip = float(eye.force_clip)
+    out.prediction_horizon = float(eye.prediction_horizon)
     out.lens = bool(fixtures.lens)
     out.no_fly = bool(fixtures.no_fly)
     problem = _native.eye.settings_problem(out)

@@ -26,6 +26,9 @@ from arash_dynamics.config import (
 #: Tolerance of the unit vectors' norm and of globe.centre against the port [-, m].
 UNIT_TOLERANCE = 1e-9
 CENTRE_TOLERANCE = 1e-6
+#: The longest render.prediction_horizon [s] accepted: ten ticks; a first-order prediction
+#: further ahead than the contact's own period (about 30 ms) is no compensation of a delay.
+MAX_PREDICTION_HORIZON = 0.01
 TASK_NAMES = ("navigation", "anti_tremor", "peel")
 #: The metrics a task's ``scales`` may name (scoring.TaskScore's fields).
 SCORED_METRICS = (
@@ -115,6 +118,7 @@ class EyeConfig:
     no_fly_margin: float  #: [m]
     force_gain: float  #: render.force_gain [-]
     force_clip: float  #: render.force_clip [N]
+    prediction_horizon: float  #: render.prediction_horizon [s]
     index_path: str  #: index.path (relative: to the sessions folder)
     source: str
 
@@ -141,7 +145,8 @@ class EyeConfig:
         Raises:
             EyeConfigError: missing file or key, a value out of range, a direction that is not a
                 unit vector, ``globe.centre`` not ``port + port_to_centre * insertion.direction``
-                (within 1 um), the port outside the retina's reach or the lens off the globe.
+                (within 1 um), the port outside the retina's reach, the lens off the globe, or
+                ``render.prediction_horizon`` outside [0, :data:`MAX_PREDICTION_HORIZON`] s.
             ConfigError: from ``mechanism.yaml``.
         """
         path = Path(path) if path is not None else config_dir() / "eye.yaml"
@@ -170,6 +175,12 @@ class EyeConfig:
                 f"{where}: lens.depth + lens.radius ({lens_depth + lens_radius} m) reach beyond "
                 f"the globe's diameter {2.0 * radius} m"
             )
+        horizon = _number(raw, "render.prediction_horizon", where, nonnegative=True)
+        if horizon > MAX_PREDICTION_HORIZON:
+            raise EyeConfigError(
+                f"{where}: render.prediction_horizon must be <= {MAX_PREDICTION_HORIZON} s, "
+                f"got {horizon!r}"
+            )
         index_path = _get(raw, "index.path", where)
         if not isinstance(index_path, str) or not index_path:
             raise EyeConfigError(f"{where}: index.path must be a file name, got {index_path!r}")
@@ -191,6 +202,7 @@ class EyeConfig:
             no_fly_margin=_number(raw, "fixtures.no_fly_margin", where, positive=True),
             force_gain=_number(raw, "render.force_gain", where, positive=True),
             force_clip=_number(raw, "render.force_clip", where, positive=True),
+            prediction_horizon=horizon,
             index_path=index_path,
             source=where,
         )

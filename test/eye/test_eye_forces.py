@@ -220,6 +220,26 @@ def test_damping_opposes_penetration_and_the_retina_never_pulls():
     push_out = np.linalg.norm(render(MODEL, EYE, ALL_OFF, q, -qd_in).tissue_wrench[:3])
     assert push_in == pytest.approx(k * depth + b * 0.001, rel=1e-6)
     assert push_out == pytest.approx(k * depth - b * 0.001, rel=1e-6)
+    # rendered: the same law at the penetration predicted h ahead through the two STATEs
+    # before, 1 and 2 ms earlier at the same rate (the logged tissue force is the measured law)
+    g, h = float(RAW_EYE["render"]["force_gain"]), float(RAW_EYE["render"]["prediction_horizon"])
+    r = float(np.linalg.norm(p - EYE.centre))
+    for sign in (1.0, -1.0):
+        rate = sign * 0.001
+        before = [(r - rate * 1e-3, 1_000_000), (r - rate * 2e-3, 0)]
+        out = render(MODEL, EYE, ALL_OFF, q, sign * qd_in, 2_000_000, before)
+        assert out.radial_rate == pytest.approx(rate, rel=1e-6)
+        assert out.radial_acceleration == pytest.approx(0.0, abs=1e-6)
+        assert out.predicted_penetration == pytest.approx(depth + h * rate, rel=1e-6)
+        assert np.linalg.norm(out.rendered_wrench[:3]) == pytest.approx(
+            g * (k * (depth + h * rate) + b * rate), rel=1e-6
+        )
+        assert np.linalg.norm(out.tissue_wrench[:3]) == pytest.approx(k * depth + b * rate)
+    # no STATE before, or one more than 10 ms earlier: no prediction
+    for before in ([], [(r - 1e-6, -20_000_000)], [(r - 1e-6, 2_000_000)]):
+        out = render(MODEL, EYE, ALL_OFF, q, qd_in, 2_000_000, before)
+        assert out.radial_rate == 0.0
+        assert out.predicted_penetration == out.geometry.penetration
     # withdrawn fast (b v > k delta): zero, not a pull
     fast_out = render(MODEL, EYE, ALL_OFF, q, -qd_in * (2 * k * depth / (b * 0.001)))
     np.testing.assert_array_equal(fast_out.tissue_wrench, np.zeros(6))
@@ -291,6 +311,9 @@ def _write(tmp_path: Path, name: str, data: dict) -> Path:
         (lambda d: d["render"].update(force_gain=-1.0), "render.force_gain"),
         (lambda d: d["globe"].update(radius="12 mm"), "globe.radius"),
         (lambda d: d["retina"].update(cap_half_angle=2.5), "retina.cap_half_angle"),
+        (lambda d: d["render"].pop("prediction_horizon"), "render.prediction_horizon"),
+        (lambda d: d["render"].update(prediction_horizon=0.05), "render.prediction_horizon"),
+        (lambda d: d["render"].update(prediction_horizon=-1e-3), "render.prediction_horizon"),
     ],
 )
 def test_a_bad_eye_config_names_the_key(tmp_path, edit, key):

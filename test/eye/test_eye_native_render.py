@@ -17,6 +17,7 @@ test placed the tip at.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -138,6 +139,8 @@ def test_native_rendering_matches_the_oracle(seed, fixtures):
         assert close(got["tip"], expected.tip), where
         assert close(got["tip_velocity"], expected.tip_velocity), where
         assert close(got["tissue"], expected.tissue_wrench[:3]), where
+        assert close(got["retina"], expected.retina_force), where
+        assert close(got["predicted"], expected.predicted_penetration), where
         assert close(got["fixture"], expected.fixture_force), where
         assert close(got["rendered"], expected.rendered_wrench[:3]), where
         assert close(got["effort"], expected.joint_effort), where
@@ -154,6 +157,106 @@ def test_native_rendering_matches_the_oracle(seed, fixtures):
     assert ("margin" in kinds_with_force) == fixtures.no_fly
     assert "inside" not in kinds_with_force and "off_cap" not in kinds_with_force
     assert clipped > 0
+
+
+def test_a_contact_sequence_matches_the_oracle_tick_by_tick():
+    """A seeded sequence of STATEs through the retina's wall: the tip oscillating along the
+    normal at 66 Hz, 150 um peak to peak about the wall (the uncompensated contact's limit
+    cycle at twice the gain), plus seeded noise, joint velocities from the sequence's own tip speed; one STATE
+    lost (a 2 ms step: the prediction across it) and one 20 ms gap (beyond 10 ms: the history
+    starts again). The native renderer keeps its previous STATEs, the oracle is handed them. The same tolerance as
+    above (1e-9 absolute + 1e-9 relative: rounding only)."""
+    fixtures = Fixtures(lens=True, no_fly=False)
+    native = renderer(fixtures)
+    rng = np.random.default_rng(24)
+    normal = EYE.insertion_direction  # the push's direction: over the retina's cap
+    ticks = np.arange(240)
+    ticks[120:] += 1  # a lost STATE
+    ticks[200:] += 19  # a gap of 20 ms
+    t = ticks * 0.001
+    omega = 2 * math.pi * 66.0
+    depth = 25e-6 + 75e-6 * np.sin(omega * t) + rng.normal(0.0, 2e-6, t.size)
+    speed = 75e-6 * omega * np.cos(omega * t)
+    previous: list[tuple[float, int]] = []
+    entered = predicted = 0
+    for k, (depth_k, speed_k) in enumerate(zip(depth, speed)):
+        q = joints_at(EYE.centre + (EYE.radius + depth_k) * normal)
+        qd = np.linalg.lstsq(MODEL.jacobian(q)[:3], speed_k * normal, rcond=None)[0]
+        time_ns = int(ticks[k]) * 1_000_000
+        expected = render(MODEL, EYE, fixtures, q, qd, time_ns, previous)
+        got = native.render(q, qd, time_ns)
+        for key, value in (
+            ("tissue", expected.tissue_wrench[:3]),
+            ("retina", expected.retina_force),
+            ("radial_rate", expected.radial_rate),
+            ("radial_acceleration", expected.radial_acceleration),
+            ("predicted", expected.predicted_penetration),
+            ("rendered", expected.rendered_wrench[:3]),
+            ("effort", expected.joint_effort),
+        ):
+            assert close(got[key], value), (key, k, depth_k, speed_k)
+        # no history at the start and after the long gap; linear one STATE after either
+        assert (expected.radial_rate == 0.0) == (k in (0, 200)), k
+        assert (expected.radial_acceleration == 0.0) == (k in (0, 1, 200, 201)), k
+        previous = [(expected.geometry.r, time_ns)] + previous[:1]
+        entered += expected.geometry.penetration > 0
+        predicted += expected.predicted_penetration != expected.geometry.penetration
+    assert 0 < entered < t.size  # it crossed the wall both ways
+    assert predicted > 0.4 * entered
+
+
+def test_the_retina_is_rendered_at_the_predicted_penetration():
+    """In closed form, by the settings alone: after two STATEs of a motion at a radial rate
+    (and acceleration a), the rendered retina is ``gain max(0, k (delta + ahead) + b
+    delta_dot)`` along the inward normal, ``ahead = rate h + a h^2 / 2`` (Newton's quadratic
+    continues a quadratic motion exactly); at rest (the same STATE three times) it is the
+    tissue force exactly; alone (no previous STATE) and with h = 0 it is the tissue force
+    whatever the velocity."""
+    fixtures = Fixtures(lens=False, no_fly=False)
+    native = renderer(fixtures)
+    h, T = EYE.prediction_horizon, 1e-3
+    assert h == pytest.approx(1e-3)  # eye.yaml's figure: one tick
+    k, b, g = EYE.retina_stiffness, EYE.retina_damping, EYE.force_gain
+    outward = EYE.insertion_direction
+    depth = 1e-4
+    point = EYE.centre + (EYE.radius + depth) * outward
+    q = joints_at(point)
+    jv = MODEL.jacobian(q)[:3]
+    for rate, accel in ((0.0, 0.0), (0.01, 0.0), (-0.01, 0.0), (-0.5, 0.0), (0.01, 20.0)):
+        qd = np.linalg.lstsq(jv, rate * outward, rcond=None)[0]
+        native.reset()
+        # the distances of a motion at `rate` with `accel` ending at `depth`
+        for n, back in ((1, 2), (2, 1)):
+            t = -back * T
+            offset = rate * t + 0.5 * accel * t * t
+            native.render(joints_at(point + offset * outward), qd, n * 1_000_000)
+        got = native.render(q, qd, 3_000_000)
+        # the backward difference of that motion is rate - a T / 2, the second one a; Newton's
+        # quadratic continues a quadratic motion exactly: ahead = rate h + a h^2 / 2
+        assert got["radial_rate"] == pytest.approx(rate - 0.5 * accel * T, rel=1e-5, abs=1e-9)
+        assert got["radial_acceleration"] == pytest.approx(accel, rel=1e-3, abs=1e-4)
+        ahead = rate * h + 0.5 * accel * h * h
+        assert got["predicted"] == pytest.approx(depth + ahead, rel=1e-6, abs=1e-12)
+        magnitude = max(0.0, k * (depth + ahead) + b * rate)
+        np.testing.assert_allclose(got["retina"], -magnitude * outward, rtol=1e-5, atol=1e-12)
+        np.testing.assert_allclose(
+            got["rendered"], -g * magnitude * outward, rtol=1e-5, atol=1e-12
+        )
+        tissue = max(0.0, k * depth + b * rate)
+        np.testing.assert_allclose(got["tissue"], -tissue * outward, rtol=1e-7, atol=1e-12)
+        alone = native.render(q, qd)
+        assert alone["radial_rate"] == 0.0 and list(alone["retina"]) == list(alone["tissue"])
+    native.reset()
+    for n in range(3):
+        at_rest = native.render(q, np.zeros(3), n * 1_000_000)
+    assert at_rest["predicted"] == at_rest["penetration"]
+    assert list(at_rest["retina"]) == list(at_rest["tissue"])  # at rest: exactly the law
+    unpredicted = renderer(fixtures, replace(EYE, prediction_horizon=0.0))
+    for n, (kind, q, qd) in enumerate(states(5, 10)):
+        got = unpredicted.render(q, qd, n * 1_000_000)
+        assert list(got["retina"]) == list(got["tissue"]), kind
+        if not got["clipped"]:
+            assert close(got["rendered"], EYE.force_gain * np.asarray(got["tissue"])), kind
 
 
 def test_the_task_settings_switch_the_fixtures_of_tasks_yaml():
@@ -176,6 +279,12 @@ def test_settings_the_core_cannot_render_are_refused_naming_them():
     settings.force_clip = float("nan")
     with pytest.raises(ValueError, match="force_clip"):
         _native.eye.EyeRenderer(NATIVE_MODEL, settings)
+    for horizon in (-1e-4, 0.011, float("nan")):
+        settings = eye_settings(EYE, Fixtures())
+        settings.prediction_horizon = horizon
+        assert "prediction_horizon" in _native.eye.settings_problem(settings)
+    settings = eye_settings(EYE, Fixtures())
+    assert settings.prediction_horizon == EYE.prediction_horizon
 
 
 # ------------------------------------------------------------------- independent derivation

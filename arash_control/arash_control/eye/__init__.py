@@ -9,7 +9,9 @@
 - :mod:`.scoring`: a task's scores from a tip path and the tissue forces, and from a session bag;
 - :mod:`.index`: the session index (SQLite), written from bags and rebuilt from them;
 - :mod:`.progress`: a trainee's record over sessions (text table, plot); ``ros_ws/progress.sh``.
-- :mod:`.task_hands`: the emulated hands doing each task (phase 2: ``--task`` of the launchers).
+- :mod:`.task_hands`: the emulated hands doing each task (phase 2: ``--task`` of the launchers);
+- :mod:`.contact`: the retina contact in closed loop, lock-step, and its settled figures (the
+  stability verdict's and the contact benchmark's harness).
 
 docs/eye.md has the frame, the law, the tasks and the score definitions.
 """

@@ -1,4 +1,5 @@
-"""The virtual eye's rendering cost per tick in the native core (issue 24's target: <= 5 us).
+"""The virtual eye's rendering cost per tick in the native core (issue 24's target: <= 5 us),
+and (``--contact``) the retina contact's settled figures in closed loop.
 
 ``python -m arash_control.tools.eye_benchmark [--samples 20000] [--task navigation]``: the native
 renderer (``arash_driver/native/control/eye_render.cpp``: forward kinematics, Jacobian, tissue
@@ -7,8 +8,16 @@ everywhere in the eye (inside, in the retina, in the lens, in the margin) with r
 velocities. Prints p50/p99/max/mean [ns] of the native call, and for reference the Python
 oracle's (``arash_control.eye.forces.render``) on the first 2000 states.
 
-A figure taken on a machine shared with other work carries that load; re-measure on a quiet one
-with the same command (``nice -n 10`` when others must not be slowed).
+``python -m arash_control.tools.eye_benchmark --contact [--gains 1,2] [--horizons 0,0.0015]``:
+the lock-step push into the retina (``arash_control.eye.contact``: the emulator and the core
+answering STATE by STATE, the emulated hand 2 mm beyond the retina) at each force-gain factor
+and prediction horizon [s] (default: eye.yaml's alone), and per run the settled force's error
+against ``force_gain k delta`` (the truth), its spread, and its spectrum's largest peak above
+the hand's band (20 Hz) as a fraction of the static force. Counts and truth only: the figures
+are the same on any machine; there is no timing in them.
+
+A timing figure taken on a machine shared with other work carries that load; re-measure on a
+quiet one with the same command (``nice -n 10`` when others must not be slowed).
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ from arash_dynamics.percentiles import percentiles
 
 from arash_driver.native_model import native_model
 from arash_dynamics.eye_config import EyeConfig, TasksConfig
+from ..eye.contact import HAND_BAND_HZ, ContactFigures, retina_push
 from ..eye.forces import render
 from arash_driver.eye_settings import eye_settings
 
@@ -75,11 +85,80 @@ def benchmark(samples: int = 20000, task: str = "anti_tremor") -> dict[str, Any]
     }
 
 
+def _floats(text: str) -> list[float]:
+    """``"1,2"`` -> ``[1.0, 2.0]`` (argparse's type).
+
+    Raises:
+        argparse.ArgumentTypeError: not a comma-separated list of finite numbers.
+    """
+    try:
+        values = [float(part) for part in text.split(",") if part.strip()]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from exc
+    if not values or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"not a list of finite numbers: {text!r}")
+    return values
+
+
+def contact(gains: Sequence[float], horizons: Sequence[float | None]) -> list[ContactFigures]:
+    """The settled retina contact's figures at every (gain factor, horizon [s] or None for
+    eye.yaml's), lock-step (:func:`arash_control.eye.contact.retina_push`).
+
+    Raises:
+        LockstepError: a run could not be made.
+        EyeConfigError: a horizon the core refuses.
+    """
+    model = ConsoleModel.load("identified")  # the plant's truth: gravity compensated exactly
+    eye = EyeConfig.load(mechanism=model.mechanism)
+    out = []
+    for horizon in horizons:
+        for gain in gains:
+            figures, _, _ = retina_push(gain, horizon, model=model, eye=eye)
+            out.append(figures)
+    return out
+
+
+def print_contact(rows: Sequence[ContactFigures]) -> None:
+    """The contact figures as a table."""
+    print(
+        "retina contact, lock-step (the hand 2 mm beyond the retina); settled: the last 0.5 s; "
+        f"spectrum above {HAND_BAND_HZ:g} Hz"
+    )
+    print(
+        f"{'gain':>5s} {'K [N/m]':>8s} {'h [ms]':>6s} {'force [N]':>9s} {'error':>7s} "
+        f"{'spread':>7s} {'peak > band':>12s} {'at [Hz]':>7s} {'of force':>8s} "
+        f"{'depth pk [um]':>13s} {'max/bound':>9s}"
+    )
+    for f in rows:
+        print(
+            f"{f.gain_factor:5.2g} {f.stiffness:8.0f} {f.prediction_horizon * 1e3:6.2f} "
+            f"{f.static_force:9.4f} {f.force_error * 100:6.2f}% {f.spread * 100:6.2f}% "
+            f"{f.peak_amplitude * 1e3:9.3f} mN {f.peak_frequency:7.1f} "
+            f"{f.peak_fraction * 100:7.3f}% {f.penetration_peak * 1e6:13.3f} "
+            f"{f.max_penetration / f.penetration_bound:9.3f}"
+        )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--samples", type=int, default=20000)
     parser.add_argument("--task", default="anti_tremor", help="whose fixtures (default: both on)")
+    parser.add_argument(
+        "--contact", action="store_true", help="the retina contact in lock-step, not the cost"
+    )
+    parser.add_argument(
+        "--gains", type=_floats, default=[1.0, 2.0], help="force-gain factors (--contact)"
+    )
+    parser.add_argument(
+        "--horizons",
+        type=_floats,
+        default=None,
+        help="prediction horizons [s] (--contact; default eye.yaml's)",
+    )
     args = parser.parse_args(argv)
+    if args.contact:
+        print_contact(contact(args.gains, args.horizons or [None]))
+        return 0
     result = benchmark(args.samples, args.task)
     print(
         f"eye rendering, task {result['task']} fixtures, {result['samples']} states "

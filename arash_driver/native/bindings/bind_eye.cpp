@@ -5,11 +5,13 @@
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
 #include <nanobind/stl/array.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 #include <time.h>
 
 #include <array>
+#include <optional>
 #include <vector>
 
 #include "bindings/bindings.hpp"
@@ -48,6 +50,7 @@ nb::dict forces_dict(const EyeForces& f) {
   d["tip"] = f.tip;
   d["tip_velocity"] = f.tip_velocity;
   d["tissue"] = f.tissue;
+  d["retina"] = f.retina;
   d["fixture"] = f.fixture;
   d["rendered"] = f.rendered;
   d["effort"] = f.effort;
@@ -57,6 +60,9 @@ nb::dict forces_dict(const EyeForces& f) {
   d["normal"] = f.normal;
   d["over_retina"] = f.over_retina;
   d["penetration"] = f.penetration;
+  d["radial_rate"] = f.radial_rate;
+  d["radial_acceleration"] = f.radial_acceleration;
+  d["predicted"] = f.predicted;
   d["lens_distance"] = f.lens_distance;
   d["lens_normal"] = f.lens_normal;
   return d;
@@ -85,6 +91,7 @@ void eye(nb::module_& m) {
       .def_rw("no_fly_margin", &EyeSettings::no_fly_margin)
       .def_rw("force_gain", &EyeSettings::force_gain)
       .def_rw("force_clip", &EyeSettings::force_clip)
+      .def_rw("prediction_horizon", &EyeSettings::prediction_horizon)
       .def_rw("lens", &EyeSettings::lens)
       .def_rw("no_fly", &EyeSettings::no_fly);
   e.def(
@@ -100,12 +107,16 @@ void eye(nb::module_& m) {
       .def_prop_ro("settings", &EyeRenderer::settings)
       .def(
           "render",
-          [](EyeRenderer& self, const Vec& q, const Vec& qd) {
+          [](EyeRenderer& self, const Vec& q, const Vec& qd, std::optional<int64_t> time_ns) {
             EyeForces forces;
-            self.render(vec3(q), vec3(qd), forces);
+            if (!time_ns) self.reset();  // one state alone: no previous STATE, no prediction
+            self.render(vec3(q), vec3(qd), time_ns.value_or(0), forces);
             return forces_dict(forces);
           },
-          "q"_a, "qd"_a, "The rendering of (q, qd): a dict of tip, tissue, fixture, rendered, effort, geometry.")
+          "q"_a, "qd"_a, "time_ns"_a = nb::none(),
+          "The rendering of (q, qd) (a dict of tip, the forces, effort, geometry); with time_ns [ns], "
+          "one STATE of a sequence (the prediction from the two calls before).")
+      .def("reset", &EyeRenderer::reset, "Forget the previous STATE.")
       .def(
           "_time_renders",
           [](EyeRenderer& self, const std::vector<Vec>& q, const std::vector<Vec>& qd) {
@@ -121,7 +132,7 @@ void eye(nb::module_& m) {
               nb::gil_scoped_release release;
               for (size_t k = 0; k < qs.size(); ++k) {
                 const int64_t start = monotonic_ns();
-                self.render(qs[k], qds[k], forces);
+                self.render(qs[k], qds[k], static_cast<int64_t>(k) * 1000000, forces);
                 durations[k] = monotonic_ns() - start;
               }
             }
@@ -142,7 +153,8 @@ void eye(nb::module_& m) {
             }
             EyeForces forces;
             const long before = counter();
-            for (size_t k = 0; k < qs.size(); ++k) self.render(qs[k], qds[k], forces);
+            for (size_t k = 0; k < qs.size(); ++k)
+              self.render(qs[k], qds[k], static_cast<int64_t>(k) * 1000000, forces);
             if (self_test) {
               volatile double* probe = new double[16];  // the probe's own check: one it must see
               probe[0] = 1.0;

@@ -41,7 +41,7 @@ EYE = EyeConfig.load(mechanism=MODEL.mechanism)
 LENS_HOLD_S = 5.0
 #: No chatter: the felt force's largest spectral amplitude above HAND_BAND_HZ (20 Hz) is below
 #: this fraction of the static force. Measured (eye_benchmark --contact, docs/eye.md "Stability"):
-#: 0.08 % at the gain, 0.17 % at twice it; the measured law at twice the gain (h = 0) 23 %.
+#: 0.064 % at the gain, 0.18 % at twice it; the measured law at twice the gain (h = 0) 23 %.
 CHATTER_FRACTION = 0.005
 
 

@@ -63,18 +63,23 @@ def hand_table(model: ConsoleModel, target: np.ndarray, hold: float = HOLD_S) ->
     return np.ascontiguousarray(start + s * (np.asarray(target, float) - start))
 
 
-def run_lockstep(settings: Any, table: np.ndarray, model: ConsoleModel) -> dict[str, Any]:
+def run_lockstep(
+    settings: Any, table: np.ndarray, model: ConsoleModel, viscous_scale: float = 1.0
+) -> dict[str, Any]:
     """One lock-step run: the core (gravity mode by ``model``, the eye when ``settings`` is a
-    native ``EyeSettings``, none when ``None``) against the emulator whose hand plays ``table``.
+    native ``EyeSettings``, none when ``None``) against the emulator whose hand plays ``table``
+    (the d axis' viscous loss times ``viscous_scale``: a console that is not its model).
 
-    Returns the truth rows after the amplifiers came on (``q`` [rad, rad, m], ``hand_force``
-    [N]) and the core's sample records (``eye_rendered``, ``rendered_force`` [N]), the core's
+    Returns the truth rows of the table's ticks, from the one the amplifiers came on (``q``
+    [rad, rad, m], ``hand_force`` [N]: the same ticks whatever the enable hand-shake took, so
+    the same figures every run) and the core's sample records (``eye_rendered``, ``rendered_force`` [N]), the core's
     ``stats`` and the ``last_batch`` of samples.
 
     Raises:
-        LockstepError: the core did not activate or enable, or a lock-step tick timed out.
+        LockstepError: the core did not activate or enable, a lock-step tick timed out, or the
+            run ended before the table did.
     """
-    ticks = table.shape[0] + 400  # the enable hand-shake and a little slack
+    ticks = table.shape[0] + 1000  # the enable hand-shake and slack
     options = _native.emulator.EmulatorOptions()
     options.port = 0
     options.lockstep = True
@@ -83,7 +88,12 @@ def run_lockstep(settings: Any, table: np.ndarray, model: ConsoleModel) -> dict[
     options.hold_until_enabled = True
     options.set_hand(HAND_STIFFNESS, HAND_DAMPING, table, PERIOD, 0, 0.0)
     plant = native_plant(
-        PlantOptions(coulomb=False, elasticity=False, truth_params="identified"),
+        PlantOptions(
+            coulomb=False,
+            elasticity=False,
+            truth_params="identified",
+            viscous_scale=(1.0, 1.0, viscous_scale),
+        ),
         initial_pose=initial_pose(),
         model=model,
     )
@@ -137,13 +147,18 @@ def run_lockstep(settings: Any, table: np.ndarray, model: ConsoleModel) -> dict[
     rows = np.array(truth, dtype=float)
     enabled = rows[:, 20].astype(int) & 1 != 0  # STATUS_ENABLED
     first = int(np.argmax(enabled))
+    if not enabled.any() or rows.shape[0] - first < table.shape[0]:
+        raise LockstepError(
+            f"the run ended {table.shape[0] - (rows.shape[0] - first)} ticks early"
+        )
+    rows = rows[first : first + table.shape[0]]
     timeouts = emulator.stats()["lockstep_timeouts"], core.stats()["lockstep_timeouts"]
     if timeouts != (0, 0):
         raise LockstepError(f"lock-step timeouts (emulator, core): {timeouts}")
     samples = [b for b in batches if len(b)]
     return {
-        "q": rows[first:, 3:6],
-        "hand_force": rows[first:, 23:26],
+        "q": rows[:, 3:6],
+        "hand_force": rows[:, 23:26],
         "eye_rendered": np.concatenate([b.eye_rendered for b in samples]),
         "rendered_force": np.concatenate([b.rendered_force for b in samples]),
         "stats": core.stats(),
@@ -183,6 +198,7 @@ class ContactFigures:
     """A settled retina contact's figures (the last ``SETTLED_S`` of the hold)."""
 
     gain_factor: float  #: force_gain over eye.yaml's [-]
+    viscous_scale: float  #: the d axis' viscous loss over the identified one [-]
     prediction_horizon: float  #: [s]
     stiffness: float  #: force_gain k [N/m] at the tip
     static_force: float  #: mean force the hand feels [N]
@@ -198,7 +214,11 @@ class ContactFigures:
 
 
 def contact_figures(
-    out: dict[str, Any], model: ConsoleModel, eye: EyeConfig, gain_factor: float = 1.0
+    out: dict[str, Any],
+    model: ConsoleModel,
+    eye: EyeConfig,
+    gain_factor: float = 1.0,
+    viscous_scale: float = 1.0,
 ) -> ContactFigures:
     """The figures of a settled push (``out`` from :func:`run_lockstep` with ``eye`` rendered,
     the hand's table from :func:`retina_target`)."""
@@ -214,6 +234,7 @@ def contact_figures(
     _, depth_amplitude = amplitude_spectrum(delta[settled], PERIOD)
     return ContactFigures(
         gain_factor=gain_factor,
+        viscous_scale=viscous_scale,
         prediction_horizon=eye.prediction_horizon,
         stiffness=stiffness,
         static_force=static,
@@ -236,10 +257,12 @@ def retina_push(
     *,
     model: ConsoleModel,
     eye: EyeConfig,
+    viscous_scale: float = 1.0,
 ) -> tuple[ContactFigures, dict[str, Any], EyeConfig]:
     """The hand pushed ``PUSH_DEPTH`` beyond the retina with the eye rendered at ``gain_factor``
     x eye.yaml's force_gain (and ``prediction_horizon`` [s] instead of eye.yaml's when given),
-    the lens fixture on: ``(figures, the run, the eye rendered)``.
+    the lens fixture on, the plant's d-axis viscous loss times ``viscous_scale``:
+    ``(figures, the run, the eye rendered)``.
 
     Raises:
         LockstepError: the run could not be made.
@@ -249,5 +272,6 @@ def retina_push(
     if prediction_horizon is not None:
         rendered = replace(rendered, prediction_horizon=prediction_horizon)
     settings = eye_settings(rendered, Fixtures(lens=True, no_fly=False))
-    out = run_lockstep(settings, hand_table(model, retina_target(eye)), model)
-    return contact_figures(out, model, rendered, gain_factor), out, rendered
+    out = run_lockstep(settings, hand_table(model, retina_target(eye)), model, viscous_scale)
+    figures = contact_figures(out, model, rendered, gain_factor, viscous_scale)
+    return figures, out, rendered

@@ -8,10 +8,12 @@ everywhere in the eye (inside, in the retina, in the lens, in the margin) with r
 velocities. Prints p50/p99/max/mean [ns] of the native call, and for reference the Python
 oracle's (``arash_control.eye.forces.render``) on the first 2000 states.
 
-``python -m arash_control.tools.eye_benchmark --contact [--gains 1,2] [--horizons 0,0.0015]``:
+``python -m arash_control.tools.eye_benchmark --contact [--gains 1,2] [--horizons 0,0.001]
+[--viscous-scales 0.8,1,1.2]``:
 the lock-step push into the retina (``arash_control.eye.contact``: the emulator and the core
 answering STATE by STATE, the emulated hand 2 mm beyond the retina) at each force-gain factor
-and prediction horizon [s] (default: eye.yaml's alone), and per run the settled force's error
+and prediction horizon [s] (default: eye.yaml's alone) and scale of the plant's d-axis
+viscous loss (default 1: the identified console), and per run the settled force's error
 against ``force_gain k delta`` (the truth), its spread, and its spectrum's largest peak above
 the hand's band (20 Hz) as a fraction of the static force. Counts and truth only: the figures
 are the same on any machine; there is no timing in them.
@@ -100,9 +102,14 @@ def _floats(text: str) -> list[float]:
     return values
 
 
-def contact(gains: Sequence[float], horizons: Sequence[float | None]) -> list[ContactFigures]:
-    """The settled retina contact's figures at every (gain factor, horizon [s] or None for
-    eye.yaml's), lock-step (:func:`arash_control.eye.contact.retina_push`).
+def contact(
+    gains: Sequence[float],
+    horizons: Sequence[float | None],
+    viscous_scales: Sequence[float] = (1.0,),
+) -> list[ContactFigures]:
+    """The settled retina contact's figures at every (viscous scale of the plant's d axis,
+    horizon [s] or None for eye.yaml's, gain factor), lock-step
+    (:func:`arash_control.eye.contact.retina_push`).
 
     Raises:
         LockstepError: a run could not be made.
@@ -111,10 +118,13 @@ def contact(gains: Sequence[float], horizons: Sequence[float | None]) -> list[Co
     model = ConsoleModel.load("identified")  # the plant's truth: gravity compensated exactly
     eye = EyeConfig.load(mechanism=model.mechanism)
     out = []
-    for horizon in horizons:
-        for gain in gains:
-            figures, _, _ = retina_push(gain, horizon, model=model, eye=eye)
-            out.append(figures)
+    for scale in viscous_scales:
+        for horizon in horizons:
+            for gain in gains:
+                figures, _, _ = retina_push(
+                    gain, horizon, model=model, eye=eye, viscous_scale=scale
+                )
+                out.append(figures)
     return out
 
 
@@ -125,14 +135,16 @@ def print_contact(rows: Sequence[ContactFigures]) -> None:
         f"spectrum above {HAND_BAND_HZ:g} Hz"
     )
     print(
-        f"{'gain':>5s} {'K [N/m]':>8s} {'h [ms]':>6s} {'force [N]':>9s} {'error':>7s} "
+        f"{'loss':>5s} {'gain':>5s} {'K [N/m]':>8s} {'h [ms]':>6s} {'force [N]':>9s} {'error':>7s} "
         f"{'spread':>7s} {'peak > band':>12s} {'at [Hz]':>7s} {'of force':>8s} "
         f"{'depth pk [um]':>13s} {'max/bound':>9s}"
     )
     for f in rows:
+        # a contact that leaves the retina has no meaningful ratio
+        error = f"{f.force_error * 100:6.2f}%" if f.force_error < 10.0 else "    off"
         print(
-            f"{f.gain_factor:5.2g} {f.stiffness:8.0f} {f.prediction_horizon * 1e3:6.2f} "
-            f"{f.static_force:9.4f} {f.force_error * 100:6.2f}% {f.spread * 100:6.2f}% "
+            f"{f.viscous_scale:5.2g} {f.gain_factor:5.2g} {f.stiffness:8.0f} {f.prediction_horizon * 1e3:6.2f} "
+            f"{f.static_force:9.4f} {error} {f.spread * 100:6.2f}% "
             f"{f.peak_amplitude * 1e3:9.3f} mN {f.peak_frequency:7.1f} "
             f"{f.peak_fraction * 100:7.3f}% {f.penetration_peak * 1e6:13.3f} "
             f"{f.max_penetration / f.penetration_bound:9.3f}"
@@ -155,9 +167,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=None,
         help="prediction horizons [s] (--contact; default eye.yaml's)",
     )
+    parser.add_argument(
+        "--viscous-scales",
+        type=_floats,
+        default=[1.0],
+        help="the plant's d-axis viscous loss over the identified one (--contact)",
+    )
     args = parser.parse_args(argv)
     if args.contact:
-        print_contact(contact(args.gains, args.horizons or [None]))
+        print_contact(contact(args.gains, args.horizons or [None], args.viscous_scales))
         return 0
     result = benchmark(args.samples, args.task)
     print(

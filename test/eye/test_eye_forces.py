@@ -19,6 +19,7 @@ from arash_control.eye.forces import clip_norm, render
 from arash_control.eye.geometry import tip_geometry, tip_geometry_many
 from arash_dynamics.config import MechanismConfig, config_dir, load_yaml
 from arash_dynamics.model import ConsoleModel
+from oracles.spec_dynamics import spec_tip_pose
 
 MECH = MechanismConfig.load()
 EYE = EyeConfig.load(mechanism=MECH)
@@ -28,24 +29,9 @@ ALL_ON = Fixtures(lens=True, no_fly=True)
 ALL_OFF = Fixtures(lens=False, no_fly=False)
 
 
-def _ry(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _rz(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def spec_tip(q) -> np.ndarray:
-    """mechanism.md eqs. 1-4: p = Ry(theta) (d u) + l1234 [s_theta, 0, c_theta]."""
-    geo = MECH.geometry
-    phi, psi, d = q
-    u = _rz(phi) @ _ry(psi + geo.alpha) @ np.array([0.0, 0.0, 1.0])
-    return _ry(geo.theta) @ (d * u) + geo.l1234 * np.array(
-        [math.sin(geo.theta), 0.0, math.cos(geo.theta)]
-    )
+    """The tip position of mechanism.md eqs. 1-4: the suite's oracle (oracles.spec_dynamics)."""
+    return spec_tip_pose(q)[0]
 
 
 def spec_velocity(q, qd, h: float = 1e-6) -> np.ndarray:

@@ -28,6 +28,7 @@ from arash_driver.native_model import native_model
 from arash_driver import _native
 from arash_dynamics.config import MechanismConfig
 from arash_dynamics.model import ConsoleModel
+from oracles.spec_dynamics import spec_tip_pose
 
 MECH = MechanismConfig.load()
 EYE = EyeConfig.load(mechanism=MECH)
@@ -38,24 +39,9 @@ ATOL = 1e-9
 RTOL = 1e-9
 
 
-def _ry(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _rz(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def spec_tip(q) -> np.ndarray:
-    """mechanism.md eqs. 1-4: p = Ry(theta) (d u) + l1234 [s_theta, 0, c_theta]."""
-    geo = MECH.geometry
-    phi, psi, d = q
-    u = _rz(phi) @ _ry(psi + geo.alpha) @ np.array([0.0, 0.0, 1.0])
-    return _ry(geo.theta) @ (d * u) + geo.l1234 * np.array(
-        [math.sin(geo.theta), 0.0, math.cos(geo.theta)]
-    )
+    """The tip position of mechanism.md eqs. 1-4: the suite's oracle (oracles.spec_dynamics)."""
+    return spec_tip_pose(q)[0]
 
 
 def basis(axis: np.ndarray) -> np.ndarray:

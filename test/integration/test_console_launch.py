@@ -202,8 +202,11 @@ def test_lockstep_session_bag_holds_every_state_of_the_core(tmp_path):
         run_dir,
         "--lockstep",
         "--enable",
-        "--states",  # board ticks, not seconds: lock-step runs as fast as the machine allows
-        "6000",
+        # COMMANDs with the controller's effort, not board ticks or seconds: the enable comes at
+        # a wall time, and lock-step runs as fast as the machine allows (a CI run ended 6000
+        # ticks with 471 of them enabled)
+        "--commanded",
+        "3000",
         "--no-dynamics",
         "--record",
         "--emulator-arg=--quiet",

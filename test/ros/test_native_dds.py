@@ -174,7 +174,12 @@ def answers_during_holds(engine_params: list, tmp_path) -> list[tuple[int, int, 
             # the loop answers (this process is not holding the GIL yet)
             counters.set("mark", 0)
             assert wait_for(lambda: counters.get("answered") >= 10, 60.0), probe.output()
-            sys.setswitchinterval(HOLD_GIVE_UP + 10.0)  # no hand-over of the GIL mid-hold
+            # No hand-over of the GIL mid-hold. Set once for all holds: a thread already waiting
+            # for the GIL keeps the interval it read when it began to wait, so restoring the
+            # short one between holds let the executor take one slice at the next hold's start
+            # (a CI run counted 2 answers in a hold). Between holds this thread sleeps, which
+            # releases the GIL whatever the interval.
+            sys.setswitchinterval(HOLD_GIVE_UP + 10.0)
             for _ in range(HOLDS):
                 first = counters.get("sent") + 1  # samples published from now on
                 counters.set("mark", first)
@@ -187,9 +192,7 @@ def answers_during_holds(engine_params: list, tmp_path) -> list[tuple[int, int, 
                 holds.append(
                     (counters.get("answered") - before, counters.get("sent") - first, ended)
                 )
-                sys.setswitchinterval(old_interval)
                 time.sleep(0.1)  # the executor catches up between holds
-                sys.setswitchinterval(HOLD_GIVE_UP + 10.0)
             sys.setswitchinterval(old_interval)
             counters.set("stop", 1)
             assert wait_for(lambda: not probe.alive(), 60.0), probe.output()

@@ -19,6 +19,12 @@ realtime:
   # board: remote). ARASH_BOARD=local|remote overrides it for one process (the launchers set it
   # for their children).
   board: auto
+  # An affinity narrower than the plan, inherited from the parent. respect: it is the user's
+  # taskset; the process stays there, every thread at normal scheduling, and says so. replace:
+  # the parent narrowed only itself and the process takes its plan all the same (the test suite
+  # keeps its own threads off the board's CPU and sets ARASH_INHERITED_AFFINITY=replace for its
+  # children). The environment variable ARASH_INHERITED_AFFINITY overrides it for one process.
+  inherited_affinity: respect
   # SCHED_FIFO priorities (1..98; 0 = normal scheduling). The driver's core_priority and
   # dds_priority, the controller's --priority and the emulator's --priority default to these and
   # override them for one process.

@@ -1,5 +1,6 @@
 """pytest configuration: make test/support.py importable, register markers."""
 
+import os
 import sys
 from pathlib import Path
 
@@ -17,7 +18,20 @@ from fixtures.probe import probe  # noqa: E402,F401
 from fixtures.ros_node import ros_node  # noqa: E402,F401
 
 
+def _keep_the_suite_off_the_boards_cpu() -> None:
+    """The test process (its probes, clients and scripted boards) on the plan's general CPUs, as
+    a `tool`: an emulator's tick thread started by a test has the board's CPU to itself, as it
+    does under the launchers (sharing it, the suite's emulators stalled on 6-27 % of their ticks,
+    against 0.001-0.07 % in the benchmark). Its children still take their own plan: the
+    narrowed affinity they inherit is the suite's, not a user's taskset."""
+    from arash_dynamics.placement import ENV_INHERITED, place_this_process
+
+    os.environ[ENV_INHERITED] = "replace"
+    place_this_process("tool", say=lambda text: print(f"test suite: {text}", file=sys.stderr))
+
+
 def pytest_configure(config):
+    _keep_the_suite_off_the_boards_cpu()
     config.addinivalue_line(
         "markers", "ros: uses real DDS (rclpy) with the run's own ROS_DOMAIN_ID"
     )

@@ -16,10 +16,19 @@ board, ``config/driver.yaml``'s).
 
 Only a process's ``main`` places it: a node built inside another program (a test) leaves that
 program where it is. No rclpy here.
+
+An affinity narrower than the plan, inherited from the parent, is the user's ``taskset`` and is
+kept (``realtime.inherited_affinity: respect``), unless the parent says it narrowed only itself
+(``replace``, or ``ARASH_INHERITED_AFFINITY=replace`` in the environment: the test suite keeps
+its own threads off the board's CPU this way, and its children still take their plan).
+
+``python -m arash_dynamics.placement [--role tool] -- COMMAND ...`` places itself and then
+executes COMMAND there (a ``ros2 topic echo`` or a monitor kept off the board's CPU).
 """
 
 from __future__ import annotations
 
+import argparse
 import ipaddress
 import os
 import resource
@@ -30,9 +39,20 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from .config import ConfigError, config_dir, load_yaml
-from .realtime_plan import MAX_PRIORITY, Placement, RealtimeConfig, parse_cpus, plan
+from .realtime_plan import (
+    INHERITED_AFFINITY_CHOICES,
+    MAX_PRIORITY,
+    ROLES,
+    Placement,
+    RealtimeConfig,
+    parse_cpus,
+    plan,
+)
 
 __all__ = [
+    "ENV_BOARD",
+    "ENV_CPUS",
+    "ENV_INHERITED",
     "ThreadInfo",
     "board_is_local",
     "current",
@@ -45,6 +65,7 @@ __all__ = [
 
 ENV_BOARD = "ARASH_BOARD"
 ENV_CPUS = "ARASH_CPUS"
+ENV_INHERITED = "ARASH_INHERITED_AFFINITY"
 #: CAP_SYS_NICE's bit in /proc/<pid>/status CapEff.
 _CAP_SYS_NICE = 23
 
@@ -153,7 +174,7 @@ def board_is_local(config: RealtimeConfig, board_host: str | None = None) -> boo
 
 
 def load_config() -> RealtimeConfig:
-    """``config/realtime.yaml`` with ``ARASH_CPUS`` applied.
+    """``config/realtime.yaml`` with ``ARASH_CPUS`` and ``ARASH_INHERITED_AFFINITY`` applied.
 
     Raises:
         ConfigError: a malformed file or variable.
@@ -162,6 +183,14 @@ def load_config() -> RealtimeConfig:
     given = os.environ.get(ENV_CPUS, "").strip()
     if given:
         config = replace(config, cpus=parse_cpus(given, f"${ENV_CPUS}"))
+    inherited = os.environ.get(ENV_INHERITED, "").strip()
+    if inherited:
+        if inherited not in INHERITED_AFFINITY_CHOICES:
+            raise ConfigError(
+                f"${ENV_INHERITED} must be one of {list(INHERITED_AFFINITY_CHOICES)}, "
+                f"got {inherited!r}"
+            )
+        config = replace(config, inherited_affinity=inherited)
     return config
 
 
@@ -196,7 +225,8 @@ def place_this_process(
 
     Where the planned CPUs are not this process's to take (a narrower affinity given by its
     parent, ``taskset``), it stays on the CPUs it has and runs every thread at normal scheduling:
-    it cannot know which real-time threads it would share them with.
+    it cannot know which real-time threads it would share them with; with ``inherited_affinity``
+    ``replace`` it takes the plan's CPUs all the same.
 
     Raises:
         ConfigError: ``config/realtime.yaml`` or the environment is malformed.
@@ -221,7 +251,7 @@ def place_this_process(
     notes = list(placement.notes)
     allowed = set(os.sched_getaffinity(0))
     wanted = set(placement.cpus).union(*(t.cpus for t in placement.threads))
-    if not wanted <= allowed:
+    if not wanted <= allowed and config.inherited_affinity == "respect":
         notes.append(
             f"CPU(s) {sorted(wanted - allowed)} of the plan are not this process's "
             f"(allowed {sorted(allowed)}): it stays there, every thread at normal scheduling"
@@ -322,3 +352,39 @@ def report(role: str, say: Callable[[str], None] | None = None) -> str:
     line = f"placement: {role} (pid {os.getpid()}): {describe_threads(threads_of())}"
     say(line)
     return line
+
+
+# ---------------------------------------------------------------------- command line
+def main(argv: list[str] | None = None) -> int:
+    """Place this process as ``--role`` (default ``tool``: the general CPUs, nothing real-time),
+    then execute the command there; its threads and children inherit the CPUs. Returns 2 for a
+    malformed ``config/realtime.yaml`` or environment (named on stderr), 127 for a command that
+    cannot be run."""
+    parser = argparse.ArgumentParser(
+        prog="python -m arash_dynamics.placement",
+        description="Run a command where the CPU plan puts a role (default: tool, the general "
+        "CPUs, off the board's and the core's), e.g. -- ros2 topic echo /arash/measured_js",
+    )
+    parser.add_argument("--role", default="tool", choices=sorted(r for r in ROLES if not ROLES[r]))
+    parser.add_argument("--quiet", action="store_true", help="no line with the plan")
+    parser.add_argument("command", nargs=argparse.REMAINDER, help="-- COMMAND [ARGS ...]")
+    options = parser.parse_args(argv)
+    command = options.command[1:] if options.command[:1] == ["--"] else options.command
+    if not command:
+        parser.error("no command given (after --)")
+    quiet = (lambda _text: None) if options.quiet else None
+    try:
+        place_this_process(options.role, say=quiet, warn=lambda text: print(text, file=sys.stderr))
+    except ConfigError as exc:
+        print(f"placement: {exc}", file=sys.stderr)
+        return 2
+    try:
+        os.execvp(command[0], command)
+    except OSError as exc:
+        print(f"placement: cannot run {command[0]!r}: {exc.strerror}", file=sys.stderr)
+        return 127
+    return 0  # not reached: execvp replaces this process
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -40,6 +40,7 @@ from .config import ConfigError, config_dir, load_yaml
 
 __all__ = [
     "BOARD_CHOICES",
+    "INHERITED_AFFINITY_CHOICES",
     "ROLES",
     "Placement",
     "Priorities",
@@ -63,10 +64,15 @@ ROLES: Mapping[str, tuple[str, ...]] = {
     "recorder": (),
     "state_publisher": (),  # robot_description and /tf (docs/visualisation.md)
     "foxglove": (),  # the Foxglove bridge
+    # Anything else of the console's machine that should stay off the board's CPU: a test
+    # runner, a monitor, `ros2 topic echo` through `python -m arash_dynamics.placement`.
+    "tool": (),
 }
 #: Roles whose threads are the board's, the rest are the host's.
 BOARD_ROLES = ("emulator",)
 BOARD_CHOICES = ("auto", "local", "remote")
+#: What a process does with an affinity narrower than its plan, inherited from its parent.
+INHERITED_AFFINITY_CHOICES = ("respect", "replace")
 #: The highest priority a configuration may give (99 is the kernel's migration threads').
 MAX_PRIORITY = 98
 
@@ -89,10 +95,13 @@ class RealtimeConfig:
     """The ``realtime:`` section of ``config/realtime.yaml``.
 
     ``cpus``: None = auto (the machine's), () = no placement ("none"), else the CPUs to divide.
+    ``inherited_affinity``: respect (a narrower affinity from the parent is the user's
+    ``taskset``: stay there) or replace (the parent narrowed only itself: take the plan).
     """
 
     cpus: tuple[int, ...] | None = None
     board: str = "auto"
+    inherited_affinity: str = "respect"
     priorities: Priorities = field(default_factory=Priorities)
     source: str = "<defaults>"
 
@@ -122,6 +131,12 @@ class RealtimeConfig:
         board = raw.get("board", "auto")
         if board not in BOARD_CHOICES:
             raise ConfigError(f"{where}.board must be one of {list(BOARD_CHOICES)}, got {board!r}")
+        inherited = raw.get("inherited_affinity", "respect")
+        if inherited not in INHERITED_AFFINITY_CHOICES:
+            raise ConfigError(
+                f"{where}.inherited_affinity must be one of {list(INHERITED_AFFINITY_CHOICES)}, "
+                f"got {inherited!r}"
+            )
         given = raw.get("priorities", {})
         if not isinstance(given, Mapping):
             raise ConfigError(f"{where}.priorities must be a mapping")
@@ -148,7 +163,13 @@ class RealtimeConfig:
                         f"{where}.priorities.{key} ({priorities.of(key)}) must be below core "
                         f"({priorities.core})"
                     )
-        return cls(cpus=cpus, board=str(board), priorities=priorities, source=source)
+        return cls(
+            cpus=cpus,
+            board=str(board),
+            inherited_affinity=str(inherited),
+            priorities=priorities,
+            source=source,
+        )
 
 
 def parse_cpus(value: Any, what: str) -> tuple[int, ...] | None:

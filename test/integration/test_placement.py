@@ -17,7 +17,14 @@ import pytest
 
 from support import REPO, ManagedProcess, wait_for
 
-from arash_dynamics.placement import ENV_BOARD, ENV_CPUS, load_config, machine_cpus, threads_of
+from arash_dynamics.placement import (
+    ENV_BOARD,
+    ENV_CPUS,
+    ENV_INHERITED,
+    load_config,
+    machine_cpus,
+    threads_of,
+)
 from arash_dynamics.realtime_plan import plan
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -87,6 +94,7 @@ ORDERS = [
 def test_per_node_scripts_started_by_hand_go_where_the_plan_says(tmp_path, order, monkeypatch):
     for key in (ENV_BOARD, ENV_CPUS):  # a terminal's environment: nothing says where to go
         monkeypatch.delenv(key, raising=False)
+    # ENV_INHERITED=replace stays (conftest): a terminal's shell has every CPU, the suite only one
     port = _free_port()
     started: dict[str, ManagedProcess] = {}
     try:
@@ -162,9 +170,10 @@ def test_without_the_right_to_real_time_priority_it_says_so_and_runs_normal(tmp_
         process.stop()
 
 
-def test_a_narrower_affinity_than_the_plan_is_kept_with_normal_scheduling(tmp_path):
+def test_a_narrower_affinity_than_the_plan_is_kept_with_normal_scheduling(tmp_path, monkeypatch):
     """Started under ``taskset`` on a CPU the plan does not give it: it says so, stays there,
     and runs every thread at normal scheduling (it cannot know what it would share)."""
+    monkeypatch.delenv(ENV_INHERITED, raising=False)  # the suite's own: a user's taskset here
     expected = plan(machine_cpus(load_config()), "emulator", board_is_local=True)
     others = set(os.sched_getaffinity(0)) - expected.thread("board_tick").cpus
     if not others:

@@ -197,6 +197,7 @@ def test_unknown_role_and_no_cpu_are_refused():
 def test_the_shipped_configuration_loads():
     config = RealtimeConfig.load()
     assert config.cpus is None and config.board == "auto"
+    assert config.inherited_affinity == "respect"  # a user's taskset is kept
     assert config.priorities == Priorities(core=80, dds=60, loop=50, board_tick=60)
 
 
@@ -206,6 +207,7 @@ def test_the_shipped_configuration_loads():
         ({"cpus": "some"}, "cpus must be auto, none or a list"),
         ({"cpus": [0, -1]}, "cpus must be auto, none or a list"),
         ({"board": "nearby"}, "board must be one of"),
+        ({"inherited_affinity": "ignore"}, "inherited_affinity must be one of"),
         ({"priorities": {"core": 99}}, r"core must be in 0\.\.98"),
         ({"priorities": {"core": True}}, "core must be an integer"),
         ({"priorities": {"dds": 80}}, r"dds \(80\) must be below core \(80\)"),
@@ -268,3 +270,52 @@ def test_the_machines_cpus_do_not_depend_on_an_inherited_affinity():
         check=True,
     )
     assert narrowed.stdout.strip() == str(list(everyone))
+
+
+def _placed_affinity(
+    inherited: str | None, narrowed_to: int, *command: str
+) -> subprocess.CompletedProcess:
+    """``python -m arash_dynamics.placement`` as a child whose parent narrowed its affinity to
+    one CPU, running a command that prints its own affinity."""
+    env = {k: v for k, v in os.environ.items() if k != placement.ENV_INHERITED}
+    if inherited is not None:
+        env[placement.ENV_INHERITED] = inherited
+    return subprocess.run(
+        [sys.executable, "-m", "arash_dynamics.placement", *command],
+        preexec_fn=lambda: os.sched_setaffinity(0, {narrowed_to}),
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
+
+
+PRINT_AFFINITY = ("--", sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))")
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPUs")
+def test_an_inherited_affinity_is_kept_unless_the_parent_says_replace():
+    """A tool placed under a parent's one-CPU affinity that is not the plan's: kept and said
+    (respect, a user's taskset), or replaced by the plan (the test suite narrows only itself).
+    The command runs where the placement put the process."""
+    config = placement.load_config()
+    expected = plan(placement.machine_cpus(config), "tool", board_is_local=True)
+    outside = max(placement.machine_cpus(config))  # the board's CPU: not the tool's
+    assert outside not in expected.cpus
+    kept = _placed_affinity(None, outside, *PRINT_AFFINITY)
+    assert kept.returncode == 0, kept.stderr
+    assert kept.stdout.strip() == str([outside])
+    assert "not this process's" in kept.stderr
+    replaced = _placed_affinity("replace", outside, *PRINT_AFFINITY)
+    assert replaced.returncode == 0, replaced.stderr
+    assert replaced.stdout.strip() == str(sorted(expected.cpus))
+    assert "cannot honour" not in replaced.stderr
+
+
+def test_the_placement_command_names_what_is_wrong():
+    bad = _placed_affinity("sometimes", 0, *PRINT_AFFINITY)
+    assert bad.returncode == 2 and "ARASH_INHERITED_AFFINITY must be one of" in bad.stderr
+    missing = _placed_affinity(None, 0, "--", "/nonexistent/echo")
+    assert missing.returncode == 127 and "cannot run '/nonexistent/echo'" in missing.stderr
+    empty = _placed_affinity(None, 0)
+    assert empty.returncode == 2 and "no command given" in empty.stderr

@@ -359,6 +359,14 @@ class Launch:
         # holds the Event's lock inside wait() (seen: the launcher ignored a SIGINT for 60 s).
         self.stop_reason = ""
         self.child_env = placement_env(args.cpus, boards)
+        # The launcher's own threads (its monitors' DDS) off the board's CPU, as any host tool
+        from arash_dynamics.placement import place_as_tool
+
+        self.child_env.update(
+            place_as_tool(
+                self.child_env, say=lambda text: print(f"[launch] {text}", file=sys.stderr)
+            )
+        )
 
     def request_stop(self, reason: str) -> None:
         """Stop the watch loop (within 0.1 s); the first reason wins. Safe in a signal handler:
@@ -684,12 +692,17 @@ def watch(
     states_taken: Callable[[], int] = lambda: 0,
     commanded: int | None = None,
     commanded_sent: Callable[[], int] = lambda: 0,
+    hold: Callable[[], str] = lambda: "",
+    hold_limit: float = 60.0,
 ) -> int:
     """Until ``launch.stop_reason`` is set (a signal, the ``duration`` [s], ``states`` STATEs
     taken by the driver as ``states_taken()`` reports them, ``commanded`` COMMANDs with a
     controller's effort as ``commanded_sent()`` reports them, a critical process that died):
     every dead process reported, ``progress(elapsed)`` once a second. 1 if a critical process
-    died, else 0."""
+    died, else 0.
+
+    ``hold()`` names what the run still waits for ("" for nothing): the ``duration`` does not
+    end the run before it comes, for at most ``hold_limit`` s more (then it ends, saying so)."""
     started = time.monotonic()
     next_progress = started
     code = 0
@@ -707,7 +720,13 @@ def watch(
             sup.say(progress(now - started))
             next_progress = now + 1.0
         if duration is not None and now - started >= duration:
-            launch.request_stop(f"duration {duration:g} s reached")
+            waiting = hold()
+            if not waiting:
+                launch.request_stop(f"duration {duration:g} s reached")
+            elif now - started >= duration + hold_limit:
+                launch.request_stop(
+                    f"duration {duration:g} s reached and {hold_limit:g} s more without {waiting}"
+                )
         if states is not None and states_taken() >= states:
             launch.request_stop(f"{states} STATEs taken")
         if commanded is not None and commanded_sent() >= commanded:

@@ -118,7 +118,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--trainee", default="trainee", help="the trainee's name or ID (bag metadata)"
     )
     parser.add_argument(
-        "--seconds", type=float, default=None, help="stop after this many seconds enabled"
+        "--seconds",
+        type=float,
+        default=None,
+        help="stop after this many seconds enabled, not before an authority schedule has played "
+        "(its last step in force; at most 60 s more)",
     )
     parser.add_argument(
         "--record", action="store_true", help="record one session bag of both consoles"
@@ -366,7 +370,19 @@ class TrainingLaunch(Launch):
                 f"{role}: {m.progress_line(elapsed, args.seconds)}" for role, m in monitors.items()
             ),
             args.seconds,
+            hold=lambda: self._schedule_pending(sup),
         )
+
+    def _schedule_pending(self, sup: Supervisor) -> str:
+        """What --seconds still waits for: the authority schedule played to its last step (the
+        scenario's clock starts when both consoles are coupled, which a loaded machine delays),
+        "" once it has or without a schedule."""
+        from arash_control.training.coupling_node import SCHEDULE_PLAYED
+
+        if not self.schedule or self.args.no_enable:
+            return ""
+        node = "training" if self.args.arrangement == "one_process" else "training_trainer"
+        return "" if sup.log_contains(node, SCHEDULE_PLAYED) else "the authority schedule played"
 
     def _summary(self, sup: Supervisor) -> None:
         figures: dict = {"run_dir": str(self.run_dir), "arrangement": self.args.arrangement}

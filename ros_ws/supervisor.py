@@ -129,6 +129,13 @@ class Supervisor:
             f"{name} did not print '{text}' within {timeout:.0f} s; see {child.log_path}"
         )
 
+    def log_contains(self, name: str, text: str) -> bool:
+        """Whether the child's log holds ``text`` now (False for a child not started)."""
+        child = self.children.get(name)
+        if child is None or not child.log_path.exists():
+            return False
+        return text in child.log_path.read_text(errors="replace")
+
     def dead_children(self) -> list[Child]:
         """Children that have exited since the last call (each reported once)."""
         dead = []

@@ -24,10 +24,11 @@ def _keep_the_suite_off_the_boards_cpu() -> None:
     does under the launchers (sharing it, the suite's emulators stalled on 6-27 % of their ticks,
     against 0.001-0.07 % in the benchmark). Its children still take their own plan: the
     narrowed affinity they inherit is the suite's, not a user's taskset."""
-    from arash_dynamics.placement import ENV_INHERITED, place_this_process
+    from arash_dynamics.placement import place_as_tool
 
-    os.environ[ENV_INHERITED] = "replace"
-    place_this_process("tool", say=lambda text: print(f"test suite: {text}", file=sys.stderr))
+    os.environ.update(
+        place_as_tool(say=lambda text: print(f"test suite: {text}", file=sys.stderr))
+    )
 
 
 def pytest_configure(config):

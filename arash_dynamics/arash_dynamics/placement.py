@@ -36,7 +36,7 @@ import socket
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Mapping
 
 from .config import ConfigError, config_dir, load_yaml
 from .realtime_plan import (
@@ -58,6 +58,7 @@ __all__ = [
     "current",
     "machine_cpus",
     "max_rt_priority",
+    "place_as_tool",
     "place_this_process",
     "report",
     "threads_of",
@@ -273,6 +274,38 @@ def place_this_process(
     if notes:
         warn(f"placement: cannot honour the plan: {' | '.join(notes)}")
     return placement
+
+
+def place_as_tool(
+    overrides: Mapping[str, str] | None = None,
+    *,
+    say: Callable[[str], None] | None = None,
+) -> dict[str, str]:
+    """Place this process as a ``tool`` (the plan's general CPUs, off the board's CPU) and
+    return what its children's environment needs: ``ARASH_INHERITED_AFFINITY=replace`` when
+    this process narrowed only itself (the CPUs it had covered the plan), so that they take
+    their own plan; nothing when it was already held narrower (a user's ``taskset``: the
+    children keep it too) or placement is off. For the processes that start the console's
+    (the launchers, the test suite). ``overrides``: environment values (``ARASH_BOARD``,
+    ``ARASH_CPUS``) this process plans with, as its children will.
+
+    Raises:
+        ConfigError: ``config/realtime.yaml`` or the environment is malformed.
+    """
+    saved = {key: os.environ.get(key) for key in (overrides or {})}
+    os.environ.update(overrides or {})
+    try:
+        before = set(os.sched_getaffinity(0))
+        placed = place_this_process("tool", say=say)
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+    if placed is None or not placed.cpus <= before or placed.notes:
+        return {}
+    return {ENV_INHERITED: "replace"} if set(placed.cpus) != before else {}
 
 
 # ---------------------------------------------------------------------- reading back

@@ -139,18 +139,23 @@ def test_authority_switched_in_motion_ramps_without_a_fault(tmp_path):
     assert_no_fault(run)
     values, times = run["authority"], run["authority_t"]
     assert values[0] == pytest.approx(1.0) and values[-1] == pytest.approx(0.0)
-    # /training/authority comes from a Python timer (100 Hz asked, 15 to 60 Hz here under
-    # load, with pauses of 0.5 s): judge the ramp by time, not by samples. A step of 0.5 passes
-    # in one sample period (a slope of 7 to 50 /s); the ramp (config's ramp_time: 0.5 in 1 s)
-    # has a slope of 0.5 /s and spends most of a second in between.
+    # /training/authority comes from a Python timer (100 Hz asked; 2 to 60 Hz seen, beside two
+    # consoles on a loaded machine) and its times are the bag's reception times, up to about
+    # 0.1 s off the core's (a slope between two receptions 20 ms apart once read 1.14 /s for a
+    # ramp of 0.5 /s): judge no slope or duration, but what tells a ramp from a step by far.
+    # A step of 0.5 changes the value by 0.5 between two messages and leaves nothing but 1,
+    # 0.5 and 0; the ramp (config's ramp_time: 0.5 in 1 s) changes it by 0.5 /s x (0.2 s + the
+    # reception skew) between two messages received within 0.2 s (half a step needs 0.3 s of
+    # skew) and passes through values in between. The ramp's shape on the tick clock is
+    # test_native_coupling.py's.
     from arash_control.training.coupling import CouplingConfig
 
-    ramp_slope = 0.5 / CouplingConfig.load().ramp_time
+    ramp_time = CouplingConfig.load().ramp_time
     dt, da = np.diff(times), np.abs(np.diff(values))
-    spaced = dt >= 0.02  # reception times closer than that say more about jitter than slope
-    assert np.max(da[spaced] / dt[spaced]) < 2.0 * ramp_slope, (times, values)
-    inside = (values > 0.05) & (values < 0.45)
-    assert inside.any() and times[inside][-1] - times[inside][0] > 0.5, (times[inside], values)
+    close = dt < 0.2
+    assert np.all(da[close] <= 0.5 * (0.2 + 0.3) / ramp_time), (times, values)
+    between = np.min(np.abs(values[:, None] - np.array([0.0, 0.5, 1.0])[None, :]), axis=1) > 0.02
+    assert between.any(), values  # one message, whichever, caught a ramp on its way
     assert_follows(run, "trainer", bound_um=800.0)
 
 

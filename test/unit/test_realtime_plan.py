@@ -5,6 +5,7 @@ placement read back from real processes is test_placement.py's."""
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import subprocess
 import sys
@@ -293,7 +294,7 @@ def _placed_affinity(
 PRINT_AFFINITY = ("--", sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))")
 
 
-@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPUs")
+@pytest.mark.skipif(len(placement.machine_cpus(RealtimeConfig())) < 2, reason="needs 2 CPUs")
 def test_an_inherited_affinity_is_kept_unless_the_parent_says_replace():
     """A tool placed under a parent's one-CPU affinity that is not the plan's: kept and said
     (respect, a user's taskset), or replaced by the plan (the test suite narrows only itself).
@@ -319,3 +320,35 @@ def test_the_placement_command_names_what_is_wrong():
     assert missing.returncode == 127 and "cannot run '/nonexistent/echo'" in missing.stderr
     empty = _placed_affinity(None, 0)
     assert empty.returncode == 2 and "no command given" in empty.stderr
+
+
+def _place_as_tool_in_a_child(cpus: set[int]) -> tuple[dict, list[int]]:
+    """place_as_tool in a fresh process started on ``cpus`` (no ARASH_INHERITED_AFFINITY):
+    what it hands its children, and where it went."""
+    env = {k: v for k, v in os.environ.items() if k != placement.ENV_INHERITED}
+    done = subprocess.run(
+        [sys.executable, "-c",
+         "import json, os; from arash_dynamics.placement import place_as_tool;"
+         "e = place_as_tool(say=lambda _t: None);"
+         "print(json.dumps([e, sorted(os.sched_getaffinity(0))]))"],
+        preexec_fn=lambda: os.sched_setaffinity(0, cpus),
+        capture_output=True, text=True, env=env, timeout=60, check=True,
+    )  # fmt: skip
+    env_for_children, where = json.loads(done.stdout)
+    return env_for_children, where
+
+
+@pytest.mark.skipif(len(placement.machine_cpus(RealtimeConfig())) < 2, reason="needs 2 CPUs")
+def test_a_launcher_placed_as_a_tool_tells_its_children_to_take_their_plan():
+    """A launcher (or the suite) with every CPU narrows only itself: its children are told to
+    replace the affinity they inherit. Held on the board's CPU by a user's taskset, it stays
+    there and tells them nothing: they keep the user's choice too."""
+    config = placement.load_config()
+    everyone = set(placement.machine_cpus(config))
+    tool = plan(sorted(everyone), "tool", board_is_local=True)
+    assert _place_as_tool_in_a_child(everyone) == (
+        {placement.ENV_INHERITED: "replace"},
+        sorted(tool.cpus),
+    )
+    board_cpu = max(everyone)
+    assert _place_as_tool_in_a_child({board_cpu}) == ({}, [board_cpu])

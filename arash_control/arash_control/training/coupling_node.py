@@ -46,6 +46,8 @@ from .coupling import CouplingConfig
 
 ROLES = ("trainer", "trainee")
 TOPIC_AUTHORITY = "/training/authority"
+#: Logged once the core applies the schedule's last step (the training launcher waits for it).
+SCHEDULE_PLAYED = "authority schedule played"
 TOPIC_TIP_DISTANCE = "/training/tip_distance"
 TOPIC_FORCE = "/training/{role}_force"
 #: Peer-state age histogram: 10 us bins up to 100 ms (the last bin: 100 ms or more).
@@ -226,6 +228,7 @@ class CouplingNode(Node):
         self.ages = PeerAges()
         self._schedule = sorted((float(t), float(a)) for t, a in schedule)
         self._next_step = 0
+        self._schedule_played = not self._schedule  # its last step reached in the core
         self._epoch_ns = epoch_monotonic_ns  # None: set when both consoles are first coupled
         self._sent = math.nan
         self._last_auto = 0.0
@@ -374,6 +377,15 @@ class CouplingNode(Node):
         self.authority_log.append((since, authority))
         self.get_logger().info(f"authority -> {authority:.3f} (ramp {ramp:.2f} s)")
 
+    def _note_schedule_played(self, applied: float) -> None:
+        """Once, when the core applies the schedule's last authority (its ramp done): the line
+        the training launcher waits for before its ``--seconds`` may end the run."""
+        if self._schedule_played or self._next_step < len(self._schedule):
+            return
+        if abs(applied - self._schedule[-1][1]) <= 1e-9:
+            self._schedule_played = True
+            self.get_logger().info(f"{SCHEDULE_PLAYED}: authority {applied:.3f} in force")
+
     def _play_schedule(self) -> None:
         if self._epoch_ns is None:
             return
@@ -421,6 +433,7 @@ class CouplingNode(Node):
         distance = float(np.linalg.norm(tips["trainer"] - tips["trainee"]))
         authority = next((v[3] for v in snapshot.values() if not math.isnan(v[3])), self._sent)
         self._pub_authority.publish(Float64(data=float(authority)))
+        self._note_schedule_played(authority)
         self._pub_distance.publish(Float64(data=distance * 1e6))
         forces: dict[str, float] = {}
         for role, (stamp_ns, q, tau, _) in snapshot.items():

@@ -172,6 +172,29 @@ def _fresh_fraction(counters: dict[str, Any]) -> float | None:
     return counters["state_age"].get(1, 0) / sent if sent else None
 
 
+def cpu_times(cpu: int, stat: str = "/proc/stat") -> tuple[int, int] | None:
+    """(steal, total) jiffies of CPU ``cpu`` from ``/proc/stat``; None if unknown (no such
+    CPU, no steal column: not a VM kernel, or not Linux)."""
+    try:
+        with open(stat, encoding="ascii") as handle:
+            for line in handle:
+                name, *values = line.split()
+                if name == f"cpu{cpu}" and len(values) >= 8:
+                    counts = [int(v) for v in values[:8]]  # user .. steal (guest is in user)
+                    return counts[7], sum(counts)
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def steal_fraction(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of the CPU's time the hypervisor ran something else (steal) between two
+    :func:`cpu_times` readings; None if unknown."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1])
+
+
 class _Face:
     """The Python side of one run: drains the native rings into the logs, progress on stderr."""
 
@@ -193,6 +216,8 @@ class _Face:
         self.quiet = quiet
         self.stop_signal: int | None = None
         self._period = settings.period
+        self.board_cpu = -1  # the tick thread's CPU (-1: not pinned, steal not measured)
+        self._cpu_at_start: tuple[int, int] | None = None
 
     def on_signal(self, signum: int, _frame: object) -> None:
         """SIGINT/SIGTERM/SIGHUP/SIGQUIT: end the run (the tick thread stops within a tick)."""
@@ -247,6 +272,8 @@ class _Face:
     def run(self) -> None:
         """Start the tick thread and serve it until it finishes (signal, --duration, failure)."""
         emulator = self.emulator
+        if self.board_cpu >= 0:
+            self._cpu_at_start = cpu_times(self.board_cpu)
         emulator.start()
         while not emulator.started and not emulator.finished:
             time.sleep(0.001)
@@ -319,6 +346,12 @@ class _Face:
             "outbox_overflows": stats["outbox_overflows"],
             # The emulated hand (--hand-table): ticks it acted, max and RMS of |F| [N].
             "hand": stats["hand"] if self.hand else None,
+            # In a VM: the share of the board's CPU the hypervisor gave to others (steal); a
+            # stall in it is the host machine's, not this machine's load
+            "board_cpu": self.board_cpu,
+            "board_cpu_steal_fraction": steal_fraction(
+                self._cpu_at_start, cpu_times(self.board_cpu) if self.board_cpu >= 0 else None
+            ),
         }
         return fields
 
@@ -341,6 +374,9 @@ class _Face:
                 f", hand |F| max {hand['max_n']:.3f} N RMS {hand['rms_n']:.3f} N "
                 f"over {hand['ticks']} ticks"
             )
+        steal = fields.get("board_cpu_steal_fraction")
+        if steal is not None and mode != "lockstep":
+            line += f", steal on the board's CPU {100.0 * steal:.2f} % (the hypervisor's)"
         if mode == "lockstep":
             return line + " (lock-step: no real-time figures)"
         if fraction > self.settings.max_stalled_fraction:
@@ -690,6 +726,7 @@ def main(args: Sequence[str] | None = None) -> int:
             quiet=options.quiet,
             hand=hand is not None,
         )
+        face.board_cpu = options.cpu if options.cpu is not None else -1
         previous = {sig: signal.signal(sig, face.on_signal) for sig in _STOP_SIGNALS}
         try:
             print(f"EMULATOR READY port={port} mode={mode}", flush=True)

@@ -24,7 +24,13 @@ import pytest
 from support import ManagedProcess, managed, python_module_cmd, wait_for
 
 from arash_driver import protocol as P
-from arash_driver.emulator import EmulatorSettings, build_parser, plant_options
+from arash_driver.emulator import (
+    EmulatorSettings,
+    build_parser,
+    cpu_times,
+    plant_options,
+    steal_fraction,
+)
 from arash_driver.emulator_faults import EmulatorError, Interval, build_scenario
 from arash_driver.emulator_logs import TRUTH_LOG_COLUMNS
 from arash_driver.reference.plant import ConsolePlant
@@ -1050,6 +1056,23 @@ def test_stalls_are_counted_and_a_run_above_the_threshold_is_flagged(tmp_path, h
     summary = [line for line in run.process.output().splitlines() if "emulator: summary:" in line]
     assert len(summary) == 1 and f"{exit_event['stalls']} stalls" in summary[0]
     assert "STALLS ABOVE 0.1 %: real-time figures of this run are not valid" in summary[0]
+    # the hypervisor's share of the board's CPU, beside the stalls (this machine is a VM)
+    if exit_event["board_cpu"] >= 0 and cpu_times(exit_event["board_cpu"]) is not None:
+        assert 0.0 <= exit_event["board_cpu_steal_fraction"] <= 1.0, exit_event
+        assert "steal on the board's CPU" in summary[0]
+
+
+def test_steal_is_read_from_proc_stat_for_one_cpu(tmp_path):
+    """cpu_times reads the named CPU's line (user .. steal), steal_fraction the share of the
+    steal column in the time between two readings."""
+    stat = tmp_path / "stat"
+    stat.write_text(
+        "cpu  10 0 10 100 0 0 0 5 0 0\ncpu0 1 2 3 4 5 6 7 8 9 10\ncpu1 100 0 50 800 0 0 0 50 0 0\n"
+    )
+    assert cpu_times(0, str(stat)) == (8, 36) and cpu_times(1, str(stat)) == (50, 1000)
+    assert cpu_times(2, str(stat)) is None and cpu_times(0, str(tmp_path / "none")) is None
+    assert steal_fraction((50, 1000), (80, 1100)) == pytest.approx(0.3)
+    assert steal_fraction((50, 1000), (50, 1000)) is None and steal_fraction(None, (1, 2)) is None
 
 
 @pytest.mark.slow

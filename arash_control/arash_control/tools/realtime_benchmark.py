@@ -188,6 +188,7 @@ def collect(run_dir: Path, *, arrangement: str, burners: int) -> dict[str, Any]:
         "watchdog_trips": exit_event.get("watchdog_trips"),
         "emulator_stalled_fraction": exit_event.get("stalled_fraction"),
         "emulator_ticks": exit_event.get("ticks"),
+        "board_cpu_steal_fraction": exit_event.get("board_cpu_steal_fraction"),
         **stall_figures(stall_ms),
         "states_sent": exit_event.get("states_sent"),
         "core_latency_us": stats.get("command_latency_us"),
@@ -327,6 +328,11 @@ def format_table(figures: dict[str, Any]) -> str:
             f" ({figures['emulator_stalls_over_link_timeout']} as long as the link timeout:"
             " a link-lost FAULT there is the board's)"
             if figures.get("emulator_stalls_over_link_timeout")
+            else ""
+        )
+        + (
+            f"; the hypervisor's steal on its CPU {100 * figures['board_cpu_steal_fraction']:.2f} %"
+            if figures.get("board_cpu_steal_fraction") is not None
             else ""
         ),
         "valid (<= 0.1 %)"
@@ -571,6 +577,7 @@ def run_floor(run_dir: Path, seconds: float, burners: int) -> dict[str, Any]:
         "watchdog_trips": exit_event.get("watchdog_trips"),
         "emulator_stalled_fraction": exit_event.get("stalled_fraction"),
         "emulator_ticks": exit_event.get("ticks"),
+        "board_cpu_steal_fraction": exit_event.get("board_cpu_steal_fraction"),
         "host": f"CPU {where.pinned_cpu('core')}, SCHED_FIFO {where.priority('core')}",
     }
 

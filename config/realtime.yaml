@@ -25,6 +25,13 @@ realtime:
   # keeps its own threads off the board's CPU and sets ARASH_INHERITED_AFFINITY=replace for its
   # children). The environment variable ARASH_INHERITED_AFFINITY overrides it for one process.
   inherited_affinity: respect
+  # The wake-up latency from idle [us] that a process with real-time threads (emulator, driver,
+  # console, training, controller; not in lock-step) asks of the kernel while it runs, through
+  # PM QoS (/dev/cpu_dma_latency, as cyclictest does); null: no request. 0: an idle CPU polls
+  # instead of halting. On this VM a halted vCPU woke late enough to stall an emulator alone
+  # on 5-16 % of its ticks; with 0, on 0.1-0.4 % (docs/design/realtime.md, "Waking from idle").
+  # The price: idle CPUs run at 100 % while the console runs. Needs root (else said, and run without).
+  idle_latency_us: 0
   # SCHED_FIFO priorities (1..98; 0 = normal scheduling). The driver's core_priority and
   # dds_priority, the controller's --priority and the emulator's --priority default to these and
   # override them for one process.

@@ -33,6 +33,7 @@ import ipaddress
 import os
 import resource
 import socket
+import struct
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -58,8 +59,10 @@ __all__ = [
     "current",
     "machine_cpus",
     "max_rt_priority",
+    "hold_idle_latency",
     "place_as_tool",
     "place_this_process",
+    "release_idle_latency",
     "report",
     "threads_of",
 ]
@@ -71,6 +74,10 @@ ENV_INHERITED = "ARASH_INHERITED_AFFINITY"
 _CAP_SYS_NICE = 23
 
 _current: Placement | None = None
+#: The PM QoS request's file, held open while this process runs (the kernel drops the request
+#: when it is closed, also when the process dies).
+_idle_latency_request: int | None = None
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
 
 
 def current() -> Placement | None:
@@ -196,6 +203,38 @@ def load_config() -> RealtimeConfig:
 
 
 # ---------------------------------------------------------------------- applying
+def hold_idle_latency(latency_us: int, path: str = CPU_DMA_LATENCY) -> str:
+    """Ask the kernel to wake every CPU from idle within ``latency_us`` while this process runs
+    (PM QoS through ``/dev/cpu_dma_latency``, as cyclictest does): with 0 an idle CPU polls
+    instead of halting. In this VM a halted vCPU woke late enough to stall the emulated board
+    on 5-16 % of its ticks; polling, 0.1-0.4 % (docs/design/realtime.md, "Waking from idle").
+    Idle CPUs then run at 100 %: the price of wake-ups in microseconds. Once per process; ""
+    or what was refused."""
+    global _idle_latency_request
+    if _idle_latency_request is not None:
+        return ""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+    except OSError as exc:
+        return f"idle latency of {latency_us} us not requested ({path}: {exc.strerror})"
+    try:
+        os.write(fd, struct.pack("=i", latency_us))
+    except OSError as exc:
+        os.close(fd)
+        return f"idle latency of {latency_us} us not requested ({path}: {exc.strerror})"
+    _idle_latency_request = fd
+    return ""
+
+
+def release_idle_latency() -> None:
+    """Drop this process's idle-latency request (closing its file; the kernel drops it too
+    when the process ends)."""
+    global _idle_latency_request
+    if _idle_latency_request is not None:
+        os.close(_idle_latency_request)
+        _idle_latency_request = None
+
+
 def _set_all_threads(cpus: Iterable[int]) -> str:
     """Pin every thread of this process to ``cpus``; "" or what was refused."""
     wanted = set(cpus)
@@ -268,9 +307,18 @@ def place_this_process(
         refused = _set_all_threads(placement.cpus)
         if refused:
             notes.append(f"CPU affinity refused ({refused})")
+    if config.idle_latency_us is not None and not lockstep and placement.threads:
+        refused = hold_idle_latency(config.idle_latency_us)
+        if refused:
+            notes.append(refused)
     placement = replace(placement, notes=tuple(notes))
     _current = placement
-    say(f"placement plan: {placement.describe()}")
+    held = (
+        f"; wake-up from idle within {config.idle_latency_us} us (PM QoS)"
+        if _idle_latency_request is not None
+        else ""
+    )
+    say(f"placement plan: {placement.describe()}{held}")
     if notes:
         warn(f"placement: cannot honour the plan: {' | '.join(notes)}")
     return placement

@@ -97,11 +97,14 @@ class RealtimeConfig:
     ``cpus``: None = auto (the machine's), () = no placement ("none"), else the CPUs to divide.
     ``inherited_affinity``: respect (a narrower affinity from the parent is the user's
     ``taskset``: stay there) or replace (the parent narrowed only itself: take the plan).
+    ``idle_latency_us``: the wake-up latency from idle [us] a process with real-time threads
+    asks of the kernel while it runs (PM QoS, ``/dev/cpu_dma_latency``); None: no request.
     """
 
     cpus: tuple[int, ...] | None = None
     board: str = "auto"
     inherited_affinity: str = "respect"
+    idle_latency_us: int | None = 0
     priorities: Priorities = field(default_factory=Priorities)
     source: str = "<defaults>"
 
@@ -163,10 +166,16 @@ class RealtimeConfig:
                         f"{where}.priorities.{key} ({priorities.of(key)}) must be below core "
                         f"({priorities.core})"
                     )
+        idle = raw.get("idle_latency_us", 0)
+        if idle is not None and (isinstance(idle, bool) or not isinstance(idle, int) or idle < 0):
+            raise ConfigError(
+                f"{where}.idle_latency_us must be an integer >= 0 (us) or null, got {idle!r}"
+            )
         return cls(
             cpus=cpus,
             board=str(board),
             inherited_affinity=str(inherited),
+            idle_latency_us=idle,
             priorities=priorities,
             source=source,
         )

@@ -18,6 +18,7 @@ import pytest
 from support import REPO, ManagedProcess, wait_for
 
 from arash_dynamics.placement import (
+    CPU_DMA_LATENCY,
     ENV_BOARD,
     ENV_CPUS,
     ENV_INHERITED,
@@ -83,6 +84,17 @@ def _check(role: str, pid: int) -> list[str]:
     return wrong
 
 
+def _holds_file(pid: int, path: str) -> bool:
+    """Whether process ``pid`` has ``path`` open (/proc/pid/fd)."""
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            if os.readlink(fd) == path:
+                return True
+        except OSError:
+            continue
+    return False
+
+
 ORDERS = [
     ("emulator", "driver", "controller", "dynamics", "recorder"),
     ("recorder", "dynamics", "controller", "driver", "emulator"),
@@ -116,6 +128,12 @@ def test_per_node_scripts_started_by_hand_go_where_the_plan_says(tmp_path, order
         # and each said so itself, in one line
         for role, process in started.items():
             assert f"placement plan: {role}:" in process.output(), role
+        # a process with real-time threads holds the idle-latency request while it runs (as
+        # root, this machine's test user); the others do not
+        if os.access(CPU_DMA_LATENCY, os.W_OK):
+            for role, process in started.items():
+                holds = _holds_file(process.pid, CPU_DMA_LATENCY)
+                assert holds == bool(NAMED[role]), (role, holds)
     finally:
         for role in ("driver", "controller", "dynamics", "recorder", "emulator"):
             if role in started:

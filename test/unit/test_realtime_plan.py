@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import struct
 import os
 import subprocess
 import sys
@@ -199,6 +200,8 @@ def test_the_shipped_configuration_loads():
     config = RealtimeConfig.load()
     assert config.cpus is None and config.board == "auto"
     assert config.inherited_affinity == "respect"  # a user's taskset is kept
+    assert config.idle_latency_us == 0  # idle CPUs poll while a real-time process runs
+    assert RealtimeConfig.from_mapping({"idle_latency_us": None}, "x").idle_latency_us is None
     assert config.priorities == Priorities(core=80, dds=60, loop=50, board_tick=60)
 
 
@@ -209,6 +212,8 @@ def test_the_shipped_configuration_loads():
         ({"cpus": [0, -1]}, "cpus must be auto, none or a list"),
         ({"board": "nearby"}, "board must be one of"),
         ({"inherited_affinity": "ignore"}, "inherited_affinity must be one of"),
+        ({"idle_latency_us": -1}, r"idle_latency_us must be an integer >= 0"),
+        ({"idle_latency_us": 0.5}, r"idle_latency_us must be an integer >= 0"),
         ({"priorities": {"core": 99}}, r"core must be in 0\.\.98"),
         ({"priorities": {"core": True}}, "core must be an integer"),
         ({"priorities": {"dds": 80}}, r"dds \(80\) must be below core \(80\)"),
@@ -352,3 +357,18 @@ def test_a_launcher_placed_as_a_tool_tells_its_children_to_take_their_plan():
     )
     board_cpu = max(everyone)
     assert _place_as_tool_in_a_child({board_cpu}) == ({}, [board_cpu])
+
+
+def test_the_idle_latency_request_is_a_32_bit_value_held_until_released(tmp_path):
+    """What the kernel's PM QoS file takes (a native 32-bit integer, us), written once and
+    held; a file that cannot be opened is said, not raised."""
+    target = tmp_path / "cpu_dma_latency"
+    target.write_bytes(b"")
+    try:
+        assert placement.hold_idle_latency(7, str(target)) == ""
+        assert placement.hold_idle_latency(9, str(target)) == ""  # once per process
+        assert target.read_bytes() == struct.pack("=i", 7)
+    finally:
+        placement.release_idle_latency()
+    refused = placement.hold_idle_latency(0, str(tmp_path / "absent" / "file"))
+    assert "idle latency of 0 us not requested" in refused and "No such file" in refused

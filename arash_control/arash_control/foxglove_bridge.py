@@ -81,7 +81,6 @@ class FoxgloveRelay(ServerListener):
         self._say = say
         self._channels: dict[str, Channel] = {}
         self._latched: dict[str, tuple[bytes, int] | None] = {}
-        self._by_id: dict[int, str] = {}
         self._lock = threading.Lock()
         self.stats: dict[str, TopicStats] = {}
 
@@ -102,7 +101,6 @@ class FoxgloveRelay(ServerListener):
                 message_encoding="cdr",
             )
             self._channels[topic] = channel
-            self._by_id[channel.id()] = topic
             self.stats[topic] = TopicStats()
             if latched:
                 self._latched[topic] = None
@@ -119,8 +117,10 @@ class FoxgloveRelay(ServerListener):
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
         # A latched value for a late subscriber (the others get it again, as harmless as a
         # transient-local publisher's history replayed to a new reader).
-        topic = self._by_id.get(channel.id)
+        # By the view's topic, not by an id noted after Channel() returned: the channel is
+        # advertised from inside Channel(), and a quick client may subscribe before it returns.
         with self._lock:
+            topic = channel.topic if channel.topic in self._channels else None
             latched = self._latched.get(topic) if topic is not None else None
             if topic is not None:
                 self.stats[topic].subscriptions += 1

@@ -87,6 +87,16 @@ def bridge(tmp_path):
 
 
 @pytest.mark.slow
+def subscribe_once_forwarded(client: FoxgloveClient, bridge_process, topics: list[str]) -> None:
+    """Subscribe once the bridge has logged each channel made. The SDK advertises a channel
+    before its server can take a subscription to it: a client that subscribed at once was told
+    "unknown channel" in a suite run, and that subscription was lost."""
+    assert wait_for(
+        lambda: all(f"forwarding {t} " in bridge_process.output() for t in topics), 30
+    ), bridge_process.output()
+    client.subscribe(*topics)
+
+
 def test_three_1khz_topics_reach_a_websocket_client_every_message(bridge, tmp_path):
     process, url = bridge
     publisher = ManagedProcess(
@@ -112,7 +122,7 @@ def test_three_1khz_topics_reach_a_websocket_client_every_message(bridge, tmp_pa
                 channel["schema"]
                 == TYPESTORE.generate_msgdef("sensor_msgs/msg/JointState", ros_version=2)[0]
             )
-        client.subscribe(*topics)
+        subscribe_once_forwarded(client, process, topics)
         # every subscription has reached the server (its log says) before the first message
         assert client.wait_for(
             lambda: all(f"a client subscribed to {t}" in process.output() for t in topics), 30
@@ -214,7 +224,7 @@ def test_the_console_for_the_3d_panel_robot_description_and_tf(bridge, tmp_path)
             process.output(),
         )
         assert client.channels["/tf"]["schemaName"] == "tf2_msgs/msg/TFMessage"
-        client.subscribe(*topics)
+        subscribe_once_forwarded(client, process, topics)
         assert client.wait_for(lambda: all(client.messages.get(t) for t in topics), 30), (
             {t: len(client.messages.get(t, [])) for t in topics},
             process.output(),

@@ -43,7 +43,6 @@ from .config import ConfigError, config_dir, load_yaml
 from .realtime_plan import (
     INHERITED_AFFINITY_CHOICES,
     MAX_PRIORITY,
-    ROLES,
     Placement,
     RealtimeConfig,
     parse_cpus,
@@ -51,15 +50,16 @@ from .realtime_plan import (
 )
 
 __all__ = [
+    "CPU_DMA_LATENCY",
     "ENV_BOARD",
     "ENV_CPUS",
     "ENV_INHERITED",
     "ThreadInfo",
     "board_is_local",
     "current",
+    "hold_idle_latency",
     "machine_cpus",
     "max_rt_priority",
-    "hold_idle_latency",
     "place_as_tool",
     "place_this_process",
     "release_idle_latency",
@@ -334,8 +334,9 @@ def place_as_tool(
     this process narrowed only itself (the CPUs it had covered the plan), so that they take
     their own plan; nothing when it was already held narrower (a user's ``taskset``: the
     children keep it too) or placement is off. For the processes that start the console's
-    (the launchers, the test suite). ``overrides``: environment values (``ARASH_BOARD``,
-    ``ARASH_CPUS``) this process plans with, as its children will.
+    processes (the launchers, the test suite, the command line below). ``overrides``:
+    environment values (``ARASH_BOARD``, ``ARASH_CPUS``) this process plans with, as its
+    children will.
 
     Raises:
         ConfigError: ``config/realtime.yaml`` or the environment is malformed.
@@ -437,25 +438,25 @@ def report(role: str, say: Callable[[str], None] | None = None) -> str:
 
 # ---------------------------------------------------------------------- command line
 def main(argv: list[str] | None = None) -> int:
-    """Place this process as ``--role`` (default ``tool``: the general CPUs, nothing real-time),
-    then execute the command there; its threads and children inherit the CPUs. Returns 2 for a
-    malformed ``config/realtime.yaml`` or environment (named on stderr), 127 for a command that
-    cannot be run."""
+    """Place this process as a ``tool`` (the general CPUs, nothing real-time), then execute the
+    command there: its threads inherit the CPUs, and processes of the console it starts still
+    take their own plan (:func:`place_as_tool`). Returns 2 for a malformed
+    ``config/realtime.yaml`` or environment (named on stderr), 127 for a command that cannot
+    be run."""
     parser = argparse.ArgumentParser(
         prog="python -m arash_dynamics.placement",
-        description="Run a command where the CPU plan puts a role (default: tool, the general "
-        "CPUs, off the board's and the core's), e.g. -- ros2 topic echo /arash/measured_js",
+        description="Run a command where the CPU plan puts a tool (the general CPUs, off the "
+        "board's), e.g. -- ros2 topic echo /arash/measured_js",
     )
-    parser.add_argument("--role", default="tool", choices=sorted(r for r in ROLES if not ROLES[r]))
     parser.add_argument("--quiet", action="store_true", help="no line with the plan")
     parser.add_argument("command", nargs=argparse.REMAINDER, help="-- COMMAND [ARGS ...]")
     options = parser.parse_args(argv)
     command = options.command[1:] if options.command[:1] == ["--"] else options.command
     if not command:
         parser.error("no command given (after --)")
-    quiet = (lambda _text: None) if options.quiet else None
+    say = (lambda _text: None) if options.quiet else None
     try:
-        place_this_process(options.role, say=quiet, warn=lambda text: print(text, file=sys.stderr))
+        os.environ.update(place_as_tool(say=say))
     except ConfigError as exc:
         print(f"placement: {exc}", file=sys.stderr)
         return 2

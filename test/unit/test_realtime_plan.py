@@ -318,6 +318,21 @@ def test_an_inherited_affinity_is_kept_unless_the_parent_says_replace():
     assert "cannot honour" not in replaced.stderr
 
 
+def test_the_placement_command_lets_a_console_it_starts_take_its_plan():
+    """A command run as a tool from a shell with every CPU (a launcher, say) is told that the
+    narrowed affinity it inherits is not a user's taskset."""
+    everyone = set(placement.machine_cpus(RealtimeConfig()))
+    env = {k: v for k, v in os.environ.items() if k != placement.ENV_INHERITED}
+    done = subprocess.run(
+        [sys.executable, "-m", "arash_dynamics.placement", "--quiet", "--", sys.executable,
+         "-c", f"import os; print(os.environ.get({placement.ENV_INHERITED!r}))"],
+        preexec_fn=lambda: os.sched_setaffinity(0, everyone),
+        capture_output=True, text=True, env=env, timeout=60, check=True,
+    )  # fmt: skip
+    expected = "replace" if len(everyone) > 1 else "None"
+    assert done.stdout.strip() == expected, done.stderr
+
+
 def test_the_placement_command_names_what_is_wrong():
     bad = _placed_affinity("sometimes", 0, *PRINT_AFFINITY)
     assert bad.returncode == 2 and "ARASH_INHERITED_AFFINITY must be one of" in bad.stderr

@@ -97,7 +97,11 @@ def console(
     hand = write_box_hand(tmp_path / "hand.npy", model, hand_wait)
     args = ["--params", "cad", "--no-coulomb", "--no-elasticity", "--hold-until-enabled"]
     args += ["--initial-pose", *(str(v) for v in INITIAL_POSE), "--hand-table", str(hand)]
-    params = ["model_params:=cad"]
+    # The commanding client is this test process's Python thread, which a busy machine pauses:
+    # a fresh-clone run beside two CPU burners went 1 s without a CRTK effort and the driver
+    # disabled (silence_disable, tested in test_driver_node.py). The CRTK calls are what is
+    # judged here: the longest silence the driver allows.
+    params = ["model_params:=cad", "silence_disable:=10.0"]
     if lockstep:
         args.append("--lockstep")
         params.append("lockstep:=true")

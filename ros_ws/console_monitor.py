@@ -17,6 +17,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from crtk_msgs.msg import OperatingState
+from lifecycle_msgs.msg import State
+from lifecycle_msgs.srv import GetState
 from std_srvs.srv import Trigger
 
 from arash_dynamics.ros_common import (
@@ -53,6 +55,7 @@ class ConsoleMonitor:
             name: self.node.create_client(Trigger, name)
             for name in ("enable", "disable", "reset_fault")
         }
+        self._lifecycle = self.node.create_client(GetState, "driver/get_state")
         # The executor spins in its own thread; the launcher's loop only reads what it stored
         # (a spin_once from that loop was seen to block for a minute in a long test run).
         self._spinner = threading.Thread(target=self._spin, name="launch-monitor", daemon=True)
@@ -109,6 +112,26 @@ class ConsoleMonitor:
         while self.operating_state is None and time.monotonic() < deadline and not abandon():
             time.sleep(0.05)
         return self.operating_state is not None
+
+    def wait_active(self, timeout: float, *, abandon: Callable[[], bool] = lambda: False) -> bool:
+        """Wait until the driver's lifecycle state is active (streaming: an enable is taken at
+        once); False after ``timeout`` s or once ``abandon()`` is true. Two consoles enabled
+        together then start their boards' hands together: a trainee's driver that became active
+        1.2 s after the trainer's took its enable 1.3 s later on a loaded machine."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not abandon():
+            if self._lifecycle.wait_for_service(timeout_sec=0.5):
+                future = self._lifecycle.call_async(GetState.Request())
+                answered = threading.Event()
+                future.add_done_callback(lambda _future: answered.set())
+                answered.wait(2.0)
+                if (
+                    future.done()
+                    and future.result().current_state.id == State.PRIMARY_STATE_ACTIVE
+                ):
+                    return True
+            time.sleep(0.1)
+        return False
 
     def enable(self, timeout: float) -> tuple[bool, str]:
         """Call ``enable`` until the driver accepts (the link may still be coming up)."""

@@ -355,7 +355,15 @@ class TrainingLaunch(Launch):
                     f"no operating_state from /{role}/driver within {args.startup_timeout:.0f} s"
                 )
         if not args.no_enable:
-            # Both at once: each emulated hand's script starts at its console's enable.
+            # Both at once, once both drivers are active (each takes its enable at once): each
+            # emulated hand's script starts at its console's enable.
+            for role, monitor in monitors.items():
+                if not monitor.wait_active(
+                    args.startup_timeout, abandon=lambda: bool(sup.dead_children())
+                ):
+                    raise LaunchError(
+                        f"/{role}/driver not active within {args.startup_timeout:.0f} s"
+                    )
             with ThreadPoolExecutor(max_workers=len(monitors)) as pool:
                 replies = {role: pool.submit(m.enable, 10.0) for role, m in monitors.items()}
             for role, reply in replies.items():

@@ -522,12 +522,32 @@ def test_a_second_driver_waits_while_the_first_keeps_the_board(tmp_path):
     keepalive and stays connected, DISABLED, no FAULT, and enables again; B (a young stream
     lost) backs off with a log line, no FAULT, its enable refused. Once A exits, B's next
     back-off hello keeps the board and B enables. Verdicts from the board's event log (who
-    held it, in order) and the drivers' states, not from timing."""
+    held it, in order) and the drivers' states, not from timing.
+
+    One thing here is the machine's, not the console's: a pause of A's CPU of 20 ms or more
+    (this machine is a VM; CI's runner lost A for that long once, B's first STATE then read
+    "watchdog tripped") trips the board's watchdog, which releases A as rule 7 says. The board's
+    event log shows it; then A must have FAULTed for it, is reset, enables again, and the count
+    of B's dropped hellos starts over; at most twice (a rare pause, not a pattern)."""
     port_a, port_b = _free_port(), _free_port()
     source_a, source_b = f"127.0.0.1:{port_a}", f"127.0.0.1:{port_b}"
+    watchdog_fault = "FAULT: board watchdog tripped"
 
     def holders() -> list[str]:
         return [e["source"] for e in emu.events() if e["event"] == "holder_acquired"]
+
+    def trips() -> int:
+        return sum(1 for e in emu.events() if e["event"] == "watchdog_trip")
+
+    def dropped_from_b(since: int) -> int:
+        return sum(
+            1
+            for e in emu.events()[since:]
+            if e["event"] == "foreign_command" and e["source"] == source_b
+        )
+
+    def reset_if_faulted(probe: Probe) -> bool:
+        return probe.state() != "FAULT" or probe.call("reset_fault").success
 
     with (
         emulator(tmp_path, "--quiet") as emu,
@@ -539,42 +559,53 @@ def test_a_second_driver_waits_while_the_first_keeps_the_board(tmp_path):
         )
         assert wait_for(lambda: probe_a.call("enable").success, 60, poll=0.3), a.output()
         assert wait_for(lambda: holders() == [source_a], 30), emu.events()[-5:]
+        since, pauses = len(emu.events()), trips()
         b = managed(driver_cmd(emu.port, f"local_port:={port_b}", ns="/drv_b"), tmp_path / "b.log")
         b = stack.enter_context(b)
         # 1. A holds the board: B's hellos are dropped (rule 7), its enable refused
-        assert wait_for(
-            lambda: (
-                sum(
-                    1
-                    for e in emu.events()
-                    if e["event"] == "foreign_command" and e["source"] == source_b
-                )
-                >= 3
-            ),
-            60,
-        ), b.output()
+        while True:
+            held = wait_for(lambda: dropped_from_b(since) >= 3 or trips() > pauses, 60)
+            if trips() == pauses:
+                break
+            pauses = trips()
+            assert pauses <= 2, f"{pauses} watchdog trips while A held the board: " + a.output()
+            assert wait_for(lambda: watchdog_fault in a.output(), 10), a.output()
+            assert wait_for(lambda: probe_a.call("reset_fault").success, 20, poll=0.3)
+            assert wait_for(lambda: probe_a.call("enable").success, 20, poll=0.3), a.output()
+            assert wait_for(lambda: holders()[-1:] == [source_a], 30), emu.events()[-5:]
+            since = len(emu.events())
+        assert held, "\n".join([a.output()[-3000:], str(emu.events()[-10:]), b.output()[-3000:]])
         refused = probe_b.call("enable")
         assert not refused.success and "another host holds it" in refused.message
         # 2. A disables: B's hello takes the STATEs, A takes them back, B backs off
+        mark_b, reclaims = len(b.output()), probe_a.diag_int("reclaims")
         assert probe_a.call("disable").success
-        assert wait_for(lambda: "another host is using it" in b.output(), 60), b.output()
-        assert wait_for(lambda: probe_a.diag_int("reclaims") >= 1, 30)
-        assert probe_a.state() == "DISABLED" and probe_b.state() == "DISABLED"
+        assert wait_for(lambda: "another host is using it" in b.output()[mark_b:], 60), b.output()
+        assert wait_for(lambda: probe_a.diag_int("reclaims") > reclaims, 30)
+        # (B saw the tripped board of a pause: its FAULT is the board's, reset once it is heard)
+        assert probe_a.state() == "DISABLED"
+        assert probe_b.state() == "DISABLED" or (pauses and probe_b.state() == "FAULT")
         refused = probe_b.call("enable")
         assert not refused.success and "another host" in refused.message, refused.message
         # ... and A, the first, enables again at once and holds the board
+        held_before = len(holders())
         assert wait_for(lambda: probe_a.call("enable").success, 20, poll=0.3), a.output()
-        assert wait_for(lambda: holders() == [source_a, source_a], 30), holders()
+        assert wait_for(lambda: holders()[held_before:] == [source_a], 30), holders()
+        assert trips() == pauses, "the board tripped while A enabled again: " + a.output()
         assert probe_a.call("disable").success
         # 3. A exits: B's next back-off hello gets STATEs that stay; B enables
         a.signal(signal.SIGINT)
         assert wait_for(lambda: not a.alive(), 30)
-        assert wait_for(lambda: probe_b.call("enable").success, 60, poll=0.5), b.output()
-        assert wait_for(lambda: holders() == [source_a, source_a, source_b], 30), holders()
+        held_before = len(holders())
+        assert wait_for(
+            lambda: reset_if_faulted(probe_b) and probe_b.call("enable").success, 60, poll=0.5
+        ), b.output()
+        assert wait_for(lambda: holders()[held_before:] == [source_b], 30), holders()
         assert probe_b.call("disable").success
         output_a, output_b = a.output(), b.output()
-    assert "FAULT:" not in output_a, output_a[-3000:]
-    assert "FAULT:" not in output_b, output_b[-3000:]
+    for output in (output_a, output_b):
+        faults = [line for line in output.splitlines() if "FAULT:" in line]
+        assert all(pauses and watchdog_fault in line for line in faults), output[-3000:]
     assert "a keepalive to take it back" in output_a
 
 

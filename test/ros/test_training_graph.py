@@ -11,6 +11,7 @@ benchmark's (ros_ws/benchmark_training.sh, docs/results/training.md).
 from __future__ import annotations
 
 import json
+import warnings
 import subprocess
 import sys
 from pathlib import Path
@@ -33,9 +34,46 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 ROLES = ("trainer", "trainee")
 
 
+# The driver's FAULT reasons (its stats' `faults`) that a pause of the machine explains: the
+# host not heard for 20 ticks (the board's watchdog) or the board not heard for the link timeout.
+MACHINE_PAUSE_FAULTS = frozenset({"watchdog", "link"})
+
+
+class MachinePauseWarning(UserWarning):
+    """A training run FAULTed only for reasons a pause of the machine explains and was run again."""
+
+
+def console_faults(run_dir: Path) -> dict[str, dict[str, int]]:
+    """Each console's FAULTs by reason, from its driver's stats file (written at exit)."""
+    faults = {}
+    for role in ROLES:
+        path = run_dir / f"{role}_stats.json"
+        if path.exists():
+            faults[role] = json.loads(path.read_text())["driver"]["faults"]
+    return {role: reasons for role, reasons in faults.items() if reasons}
+
+
 def run_training(run_dir: Path, *extra: str, seconds: float = 5.0) -> dict:
     """Run the launcher to the end: the run's figures (training.json), the bag's metrics and the
-    operating states and authority it recorded."""
+    operating states and authority it recorded (``dir``: the run directory used).
+
+    This machine is a VM: once in a while its host CPU is not run for 20 ms or more (CI's
+    runner: a trainer FAULTed before it was ever seen ENABLED), and the board's watchdog does
+    what the spec says. A run whose only FAULTs are such (MACHINE_PAUSE_FAULTS) is run once
+    more in a new directory, with a MachinePauseWarning in the suite's summary; any other
+    FAULT, or a second such run, is the verdict of the test."""
+    run = _run_training_once(run_dir, *extra, seconds=seconds)
+    faults = console_faults(run_dir)
+    if faults and all(set(reasons) <= MACHINE_PAUSE_FAULTS for reasons in faults.values()):
+        warnings.warn(
+            MachinePauseWarning(f"{run_dir}: FAULTs a machine pause explains, {faults}: run again")
+        )
+        again = run_dir.with_name(run_dir.name + "_again")
+        run = _run_training_once(again, *extra, seconds=seconds)
+    return run
+
+
+def _run_training_once(run_dir: Path, *extra: str, seconds: float) -> dict:
     cmd = [
         sys.executable,
         "-P",
@@ -61,7 +99,9 @@ def run_training(run_dir: Path, *extra: str, seconds: float = 5.0) -> dict:
         for role in ROLES
     }
     return {
+        "dir": run_dir,
         "log": log,
+        "faults": console_faults(run_dir),
         "figures": json.loads((run_dir / "training.json").read_text()),
         "metrics": metrics,
         "states": states,
@@ -74,9 +114,23 @@ def run_training(run_dir: Path, *extra: str, seconds: float = 5.0) -> dict:
 
 
 def assert_no_fault(run: dict) -> None:
+    # the reasons first: a state list alone does not say why a console faulted
+    reasons = [
+        line
+        for path in sorted(run["dir"].glob("*.log"))
+        for line in path.read_text(errors="replace").splitlines()
+        if "FAULT" in line or "refused" in line
+    ]
     for role, states in run["states"].items():
-        assert "ENABLED" in states, (role, states)
-        assert "FAULT" not in states, (role, states, run["log"][-3000:])
+        assert "ENABLED" in states, (
+            role,
+            states,
+            run["faults"],
+            reasons[-20:],
+            run["log"][-2000:],
+        )
+        assert "FAULT" not in states, (role, states, run["faults"], reasons[-20:])
+    assert not run["faults"], (run["faults"], reasons[-20:])
 
 
 def assert_follows(run: dict, leader: str, bound_um: float = 300.0) -> None:
@@ -210,12 +264,12 @@ def test_a_rogue_peer_over_dds_cannot_push_the_trainer_beyond_force_limit(tmp_pa
     # the verdict needs enough of them, at the board, not a rate
     assert sent >= 200, run["log"][-2000:]
     assert_no_fault(run)
-    stats = json.loads((tmp_path / "run" / "trainer_stats.json").read_text())
+    stats = json.loads((run["dir"] / "trainer_stats.json").read_text())
     assert stats["driver"]["native_dds"]["peer_implausible"] >= sent // 2, stats["driver"][
         "native_dds"
     ]
     # the trainer's board: every enabled tick's d effort within w force_limit + its own terms
-    rows = np.genfromtxt(tmp_path / "run" / "trainer_truth.csv", delimiter=",", names=True)
+    rows = np.genfromtxt(run["dir"] / "trainer_truth.csv", delimiter=",", names=True)
     enabled = rows[(rows["status"].astype(int) & 1) == 1]
     assert len(enabled) > 2000
     model, coupling = ConsoleModel.load("identified"), CouplingConfig.load()

@@ -26,6 +26,7 @@ from arash_dynamics.ros_common import (
     MODEL_QOS,
     TOPIC_DIAGNOSTICS,
     TOPIC_OPERATING_STATE,
+    call_service,
     call_trigger,
 )
 
@@ -120,16 +121,9 @@ class ConsoleMonitor:
         1.2 s after the trainer's took its enable 1.3 s later on a loaded machine."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and not abandon():
-            if self._lifecycle.wait_for_service(timeout_sec=0.5):
-                future = self._lifecycle.call_async(GetState.Request())
-                answered = threading.Event()
-                future.add_done_callback(lambda _future: answered.set())
-                answered.wait(2.0)
-                if (
-                    future.done()
-                    and future.result().current_state.id == State.PRIMARY_STATE_ACTIVE
-                ):
-                    return True
+            answer = call_service(self._lifecycle, GetState.Request(), 2.0)
+            if answer is not None and answer.current_state.id == State.PRIMARY_STATE_ACTIVE:
+                return True
             time.sleep(0.1)
         return False
 

@@ -3,6 +3,8 @@
 # e.g. ros_ws/test.sh -k protocol -x, or ros_ws/test.sh test/native/test_protocol.py (then only those files)
 #   ros_ws/test.sh --fast [pytest args]   the fast tier: every test not marked `slow` (the pure and
 #                                         lock-step ones), under 2 minutes; the full suite is the CI gate
+#   ARASH_TEST_WORKERS=1 ros_ws/test.sh   one process (default: the `realtime` tests alone after the
+#                                         others, one worker per CPU)
 # Each run gets its own ROS_DOMAIN_ID and localhost-only discovery, so parallel runs on one
 # machine do not talk to each other.
 set -euo pipefail
@@ -43,14 +45,43 @@ for arg in "$@"; do
     break
   fi
 done
-set +e
-python -m pytest ${targets[@]+"${targets[@]}"} ${tier[@]+"${tier[@]}"} "$@"
-status=$?
-set -e
-if [[ $status -eq 5 ]]; then
+# Two phases (issue 26: the suite's length): every test not marked `realtime` first, one pytest
+# worker per CPU (pytest-xdist, a test file per worker at a time, each worker in a DDS domain of
+# its own: test/conftest.py), then the `realtime` ones in one process, placed off the board's CPU,
+# with nothing of the suite beside them. ARASH_TEST_WORKERS=1 runs it all in one process.
+workers="${ARASH_TEST_WORKERS:-$(nproc)}"
+only="${tier[1]:-}"  # the tier's marker expression, "" for the full suite
+if (( workers > 1 )); then
+  phases=("not realtime" "realtime")
+else
+  phases=("")
+fi
+final=0
+collected=0
+for phase in "${phases[@]}"; do
+  expression="$phase"
+  [[ -n "$only" ]] && expression="${expression:+$expression and }$only"
+  marker=()
+  [[ -n "$expression" ]] && marker=(-m "$expression")
+  parallel=()
+  if [[ "$phase" == "not realtime" ]]; then
+    parallel=(-n "$workers" --dist loadfile)
+  fi
+  echo "test.sh: phase '${phase:-all}'${parallel[*]:+ (${parallel[*]})}" >&2
+  set +e
+  python -m pytest ${targets[@]+"${targets[@]}"} ${marker[@]+"${marker[@]}"} ${parallel[@]+"${parallel[@]}"} "$@"
+  status=$?
+  set -e
+  if [[ $status -eq 5 ]]; then
+    continue  # this phase selected nothing (a -k filter, a file of the other kind)
+  fi
+  collected=1
+  [[ $status -ne 0 ]] && final=$status
+done
+if [[ $collected -eq 0 ]]; then
   # pytest: no tests were collected (e.g. a -k filter that matches nothing). Not a failure of the
   # code, but say so loudly.
   echo "test.sh: pytest collected no tests (exit code 5); treating as success" >&2
   exit 0
 fi
-exit $status
+exit $final

@@ -31,12 +31,81 @@ def _keep_the_suite_off_the_boards_cpu() -> None:
     )
 
 
+#: The modules whose verdicts need the machine to themselves (marked `realtime` here, one list,
+#: so that what runs two at a time is decided in one place): a real-time emulated or scripted
+#: board whose host must answer within the 20-tick watchdog, DDS at 1 kHz counted, the GIL held
+#: against a clock, or what the CPU plan placed. Everything else (pure, lock-step, bags, DDS
+#: without a clock) runs in test.sh's parallel phase.
+REALTIME_MODULES = frozenset(
+    {
+        "eye/test_eye_console.py",  # the eye in a real-time console, over DDS
+        "integration/test_bag_player.py",  # a player's rate over DDS
+        "integration/test_bag_recorder.py",  # three 1 kHz topics, every message
+        "integration/test_bag_replay.py",  # bags replayed into the nodes over DDS
+        "integration/test_bag_safety.py",  # the recorder killed under a 1 kHz stream
+        "integration/test_console_launch.py",  # the launcher, real time too
+        "integration/test_emulator.py",  # the real-time board's watchdog and clock
+        "integration/test_placement.py",  # where the plan put each thread
+        "native/test_native_controller_realtime.py",
+        "native/test_native_core.py",  # the core over UDP, the GIL held
+        "native/test_native_core_realtime.py",
+        "native/test_native_core_syscall_errors.py",  # a core answering a board in real time
+        "ros/test_controller_node.py",
+        "ros/test_coupling_node.py",
+        "ros/test_crtk_console.py",
+        "ros/test_dds_hostile_messages.py",
+        "ros/test_driver_emulated.py",
+        "ros/test_driver_node.py",
+        "ros/test_dynamics_node.py",
+        "ros/test_foxglove_bridge.py",
+        "ros/test_log_line.py",
+        "ros/test_native_dds.py",
+        "ros/test_state_publisher.py",
+        "ros/test_stop_signals.py",
+        "ros/test_training_graph.py",
+    }
+)
+_TEST_ROOT = Path(__file__).resolve().parent
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = Path(str(item.fspath)).resolve().relative_to(_TEST_ROOT).as_posix()
+        if module in REALTIME_MODULES:
+            item.add_marker("realtime")
+
+
+def _worker_index() -> int | None:
+    """This process's index among pytest-xdist's workers (gw0: 0), None outside them."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    return int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else None
+
+
+def _a_domain_of_its_own(index: int) -> None:
+    """A worker of the parallel phase talks DDS in a domain of its own (1..101, as test.sh picks
+    them): two workers' drivers, probes and topics of the same names must not meet."""
+    base = int(os.environ.get("ROS_DOMAIN_ID", "1") or "1")
+    os.environ["ROS_DOMAIN_ID"] = str((base - 1 + 50 * (index + 1)) % 101 + 1)
+
+
 def pytest_configure(config):
-    _keep_the_suite_off_the_boards_cpu()
+    index = _worker_index()
+    if index is not None:
+        _a_domain_of_its_own(index)
+    elif not getattr(config.option, "numprocesses", None):
+        _keep_the_suite_off_the_boards_cpu()
+    # (else pytest-xdist's controller: test.sh's parallel phase runs no `realtime` test, so its
+    # workers share both CPUs, the board's too; what they start takes its own plan as ever)
     config.addinivalue_line(
         "markers", "ros: uses real DDS (rclpy) with the run's own ROS_DOMAIN_ID"
     )
     config.addinivalue_line(
         "markers",
         "slow: real time, real processes or more than a few seconds; left out of ros_ws/test.sh --fast",
+    )
+    config.addinivalue_line(
+        "markers",
+        "realtime: a verdict that needs the board's CPU and the host's to itself (a real-time "
+        "emulated or scripted board, DDS timing, a GIL hold): ros_ws/test.sh runs these alone, "
+        "after the others ran two at a time",
     )

@@ -301,25 +301,32 @@ class ThrottledLog:
 
 
 # ---------------------------------------------------------------------- services
-def call_trigger(client: Any, timeout: float, *, node: Any = None) -> tuple[bool, str]:
-    """Call a ``std_srvs/Trigger`` client (``enable``, ``disable``, ``reset_fault``):
-    ``(success, message)``, or ``(False, why)`` when the service is not there or does not answer
-    within ``timeout`` [s]. With ``node``, spins it while waiting (a node nobody else spins);
-    without, waits for the executor that spins the client's node."""
-    from std_srvs.srv import Trigger
-
+def call_service(client: Any, request: Any, timeout: float, *, node: Any = None) -> Any | None:
+    """Call a service client with ``request``: its response, or None when the service is not
+    there or does not answer within ``timeout`` [s] each (waiting for it, then for the answer).
+    With ``node``, spins it while waiting (a node nobody else spins); without, waits for the
+    executor that spins the client's node."""
     if not client.wait_for_service(timeout_sec=timeout):
-        return False, f"service {client.srv_name} not available"
-    future = client.call_async(Trigger.Request())
+        return None
+    future = client.call_async(request)
     if node is not None:
         rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
     else:
         answered = threading.Event()
         future.add_done_callback(lambda _future: answered.set())
         answered.wait(timeout)
-    if not future.done():
-        return False, f"{client.srv_name} did not answer within {timeout:.0f} s"
-    result = future.result()
+    return future.result() if future.done() else None
+
+
+def call_trigger(client: Any, timeout: float, *, node: Any = None) -> tuple[bool, str]:
+    """Call a ``std_srvs/Trigger`` client (``enable``, ``disable``, ``reset_fault``):
+    ``(success, message)``, or ``(False, why)`` when the service is not there or does not answer
+    within ``timeout`` [s] (:func:`call_service`)."""
+    from std_srvs.srv import Trigger
+
+    result = call_service(client, Trigger.Request(), timeout, node=node)
+    if result is None:
+        return False, f"{client.srv_name} not available or no answer within {timeout:.0f} s"
     return bool(result.success), result.message
 
 

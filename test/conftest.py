@@ -50,17 +50,12 @@ REALTIME_MODULES = frozenset(
         "native/test_native_core.py",  # the core over UDP, the GIL held
         "native/test_native_core_realtime.py",
         "native/test_native_core_syscall_errors.py",  # a core answering a board in real time
-        "ros/test_controller_node.py",
-        "ros/test_coupling_node.py",
         "ros/test_crtk_console.py",
         "ros/test_dds_hostile_messages.py",
         "ros/test_driver_emulated.py",
         "ros/test_driver_node.py",
-        "ros/test_dynamics_node.py",
         "ros/test_foxglove_bridge.py",
-        "ros/test_log_line.py",
         "ros/test_native_dds.py",
-        "ros/test_state_publisher.py",
         "ros/test_stop_signals.py",
         "ros/test_training_graph.py",
     }

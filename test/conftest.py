@@ -41,9 +41,7 @@ REALTIME_MODULES = frozenset(
         "eye/test_eye_console.py",  # the eye in a real-time console, over DDS
         "integration/test_bag_player.py",  # a player's rate over DDS
         "integration/test_bag_recorder.py",  # three 1 kHz topics, every message
-        "integration/test_bag_replay.py",  # bags replayed into the nodes over DDS
         "integration/test_bag_safety.py",  # the recorder killed under a 1 kHz stream
-        "integration/test_console_launch.py",  # the launcher, real time too
         "integration/test_emulator.py",  # the real-time board's watchdog and clock
         "integration/test_placement.py",  # where the plan put each thread
         "native/test_native_controller_realtime.py",

@@ -111,6 +111,10 @@ class Probe:
         assert self.wait(
             lambda: self.set_client.service_is_ready() and self.get_client.service_is_ready()
         )
+        # each publisher of this probe is matched on its own, the node's graph entry seen or not
+        # (a servo_jp published before it matched is lost: follow then never moved, in the
+        # parallel phase of the suite)
+        assert self.wait(lambda: self.servo_jp.get_subscription_count() == 1)
         if subscribe_measured:
             assert self.wait(lambda: self.measured.get_subscription_count() == 1)
 

@@ -63,8 +63,11 @@ _TEST_ROOT = Path(__file__).resolve().parent
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        module = Path(str(item.fspath)).resolve().relative_to(_TEST_ROOT).as_posix()
-        if module in REALTIME_MODULES:
+        path = Path(str(item.fspath)).resolve()
+        if (
+            path.is_relative_to(_TEST_ROOT)
+            and path.relative_to(_TEST_ROOT).as_posix() in REALTIME_MODULES
+        ):
             item.add_marker("realtime")
 
 

@@ -11,9 +11,9 @@ benchmark's (ros_ws/benchmark_training.sh, docs/results/training.md).
 from __future__ import annotations
 
 import json
-import warnings
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -63,7 +63,7 @@ def run_training(run_dir: Path, *extra: str, seconds: float = 5.0) -> dict:
     more in a new directory, with a MachinePauseWarning in the suite's summary; any other
     FAULT, or a second such run, is the verdict of the test."""
     run = _run_training_once(run_dir, *extra, seconds=seconds)
-    faults = console_faults(run_dir)
+    faults = run["faults"]
     if faults and all(set(reasons) <= MACHINE_PAUSE_FAULTS for reasons in faults.values()):
         warnings.warn(
             MachinePauseWarning(f"{run_dir}: FAULTs a machine pause explains, {faults}: run again")

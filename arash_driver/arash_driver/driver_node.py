@@ -559,6 +559,15 @@ class DriverNode(LifecycleNode):
         self.safe_stop()
         return TransitionCallbackReturn.SUCCESS
 
+    def destroy_node(self) -> None:
+        """Node.destroy_node, then the lifecycle state machine, which holds the rcl node and
+        its five services. rclpy's LifecycleNode leaves the machine to the garbage collector,
+        which may finalise it after the context is shut down: once, in the suite's process, a
+        collection long after an in-process driver's test did so holding the GIL and waited for
+        ever inside Fast DDS (unregister_timer), the whole suite with it."""
+        super().destroy_node()
+        self._state_machine.destroy_when_not_in_use()
+
     def safe_stop(self) -> None:
         """Zero torque and amplifiers off, then stop the core and close; safe at any time and
         more than once (``main``'s ``finally`` calls it). The core itself also sends an

@@ -676,6 +676,11 @@ def test_in_core_controller(probe, tmp_path):
             finally:
                 node.destroy_node()
                 rclpy.try_shutdown(context=context)
+    # destroy_node took the lifecycle state machine (its rcl node and services) with it, not the
+    # garbage collector later, after the context's shutdown: the node leaves the graph now
+    assert wait_for(
+        lambda: ("driver", NS) not in probe.node.get_node_names_and_namespaces(), 20
+    ), probe.node.get_node_names_and_namespaces()
     # after the 0.2 s fade-in: the model's gravity at the centre of the resting counts
     # (control.yaml position_estimate), on every STATE
     rest = (np.array(rest_counts(0)) + 0.5) * JPC

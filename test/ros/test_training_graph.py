@@ -155,8 +155,9 @@ def assert_topics(run: dict, arrangement: str) -> None:
         "/training/trainee_force",
     ):
         # published at 100 Hz by a Python timer: how many in 5 s depends on this machine's
-        # load (15 to 60 Hz here beside two consoles), so the verdict is that they are there
-        assert run["counts"].get(topic, 0) >= 20, (topic, run["counts"].get(topic))
+        # load (15 to 60 Hz here beside two consoles; 14 messages in a whole run once, a rerun
+        # after a machine pause), so the verdict is that they are there, as a stream
+        assert run["counts"].get(topic, 0) >= 3, (topic, run["counts"].get(topic))
     assert "the coupling saw the peer's state" in run["log"]
     if arrangement == "two_process":
         assert "from its publisher to this core's DDS thread" in run["log"]

@@ -295,8 +295,11 @@ class TrainingLaunch(Launch):
                 *getattr(args, f"{role}_emulator_arg"),
             ]  # fmt: skip
             sup.start(f"emulator_{role}", cmd)
-            sup.wait_for_log(f"emulator_{role}", "EMULATOR READY", args.startup_timeout)
             boards[role] = ("127.0.0.1", port)
+        # both boards start at once (each its 1-3 s of imports and model), then both are waited for
+        for role in ROLES:
+            if getattr(args, f"{role}_board") is None:
+                sup.wait_for_log(f"emulator_{role}", "EMULATOR READY", args.startup_timeout)
         params = self.write_params_file(boards)
         node = [
             PYTHON,

@@ -3,8 +3,8 @@
 # e.g. ros_ws/test.sh -k protocol -x, or ros_ws/test.sh test/native/test_protocol.py (then only those files)
 #   ros_ws/test.sh --fast [pytest args]   the fast tier: every test not marked `slow` (the pure and
 #                                         lock-step ones), under 2 minutes; the full suite is the CI gate
-#   ARASH_TEST_WORKERS=1 ros_ws/test.sh   one process (default: the `realtime` tests alone after the
-#                                         others, one worker per CPU)
+#   ARASH_TEST_WORKERS=1 ros_ws/test.sh   one process (default: the `realtime` tests in one process
+#                                         beside the others, one worker per CPU: below)
 # Each run gets its own ROS_DOMAIN_ID and localhost-only discovery, so parallel runs on one
 # machine do not talk to each other.
 set -euo pipefail
@@ -45,38 +45,89 @@ for arg in "$@"; do
     break
   fi
 done
-# Two phases (issue 26: the suite's length): every test not marked `realtime` first, one pytest
-# worker per CPU (pytest-xdist, a test file per worker at a time, each worker in a DDS domain of
-# its own: test/conftest.py), then the `realtime` ones in one process, placed off the board's CPU,
-# with nothing of the suite beside them. ARASH_TEST_WORKERS=1 runs it all in one process.
+# Two phases at once (issue 26: the suite's length): every test not marked `realtime` in the
+# background, one pytest worker per CPU (pytest-xdist, a test file per worker at a time, each
+# worker in a DDS domain of its own: test/conftest.py) and without the right to real-time
+# priority (no CAP_SYS_NICE, RLIMIT_RTPRIO 0: to the `realtime` tests it is load of normal
+# priority, as two CPU burners are); beside it the `realtime` ones in one process, placed off the
+# board's CPU, whose real-time threads are then the only ones on the machine.
+#   ARASH_TEST_WORKERS=1   one process, everything in it
+#   ARASH_TEST_PHASES=one-after-the-other   the parallel phase first, then the realtime one alone
 workers="${ARASH_TEST_WORKERS:-$(nproc)}"
 only="${tier[1]:-}"  # the tier's marker expression, "" for the full suite
-if (( workers > 1 )); then
-  phases=("not realtime" "realtime")
+expression_for() {  # the phase's marker expression combined with the tier's
+  local phase="$1"
+  local expression="$phase"
+  [[ -n "$only" ]] && expression="${expression:+$expression and }$only"
+  printf '%s' "$expression"
+}
+run_phase() {  # run_phase PHASE [prefix command...]: pytest for one phase, its exit status
+  local phase="$1"
+  shift
+  local expression
+  expression="$(expression_for "$phase")"
+  local marker=()
+  [[ -n "$expression" ]] && marker=(-m "$expression")
+  local parallel=()
+  [[ "$phase" == "not realtime" ]] && parallel=(-n "$workers" --dist loadfile)
+  "$@" python -m pytest ${targets[@]+"${targets[@]}"} ${marker[@]+"${marker[@]}"} \
+    ${parallel[@]+"${parallel[@]}"} "${pytest_args[@]+"${pytest_args[@]}"}"
+}
+# The parallel phase without the right to real-time priority: a process with CAP_SYS_NICE (root)
+# loses it with setpriv, any other is held to RLIMIT_RTPRIO 0 by prlimit. The realtime phase's
+# normal threads (its probes in Python, which read 1 kHz topics) ahead of the parallel phase's:
+# nice -10 where the right to it is there, else the parallel phase at nice 10.
+no_realtime=(prlimit --rtprio=0 --)
+ahead=()
+if (( ($(awk '/^CapEff:/ {print "0x" $2}' /proc/self/status) >> 23) & 1 )); then
+  no_realtime=(setpriv --inh-caps -sys_nice --bounding-set -sys_nice -- "${no_realtime[@]}")
+  ahead=(nice -n -10)
 else
-  phases=("")
+  no_realtime=(nice -n 10 "${no_realtime[@]}")
+fi
+pytest_args=("$@")
+statuses=()
+if (( workers <= 1 )); then
+  echo "test.sh: one process (ARASH_TEST_WORKERS=$workers)" >&2
+  set +e
+  run_phase ""
+  statuses+=($?)
+  set -e
+elif [[ "${ARASH_TEST_PHASES:-at-once}" == "one-after-the-other" ]]; then
+  for phase in "not realtime" "realtime"; do
+    echo "test.sh: phase '$phase'" >&2
+    set +e
+    if [[ "$phase" == "not realtime" ]]; then run_phase "$phase" "${no_realtime[@]}"; else run_phase "$phase"; fi
+    statuses+=($?)
+    set -e
+  done
+else
+  parallel_log="$(mktemp -t arash-parallel-phase.XXXXXX.log)"
+  echo "test.sh: phase 'not realtime' (-n $workers --dist loadfile, no real-time priority) in the background: its output at the end, meanwhile in $parallel_log" >&2
+  # its own process group (job control), so that a Ctrl-C or a TERM reaches it through the trap
+  set -m
+  run_phase "not realtime" "${no_realtime[@]}" >"$parallel_log" 2>&1 &
+  parallel_pid=$!
+  set +m
+  trap 'kill -INT -- "-$parallel_pid" 2>/dev/null || true' INT TERM
+  echo "test.sh: phase 'realtime' (one process${ahead[*]:+, ${ahead[*]}}) beside it" >&2
+  set +e
+  run_phase "realtime" ${ahead[@]+"${ahead[@]}"}
+  statuses+=($?)
+  wait "$parallel_pid"
+  parallel_status=$?
+  set -e
+  trap - INT TERM
+  echo "test.sh: ---- phase 'not realtime' (exit $parallel_status) ----" >&2
+  cat "$parallel_log"
+  statuses=("$parallel_status" "${statuses[@]}")
 fi
 final=0
 collected=0
-for phase in "${phases[@]}"; do
-  expression="$phase"
-  [[ -n "$only" ]] && expression="${expression:+$expression and }$only"
-  marker=()
-  [[ -n "$expression" ]] && marker=(-m "$expression")
-  parallel=()
-  if [[ "$phase" == "not realtime" ]]; then
-    parallel=(-n "$workers" --dist loadfile)
-  fi
-  echo "test.sh: phase '${phase:-all}'${parallel[*]:+ (${parallel[*]})}" >&2
-  set +e
-  python -m pytest ${targets[@]+"${targets[@]}"} ${marker[@]+"${marker[@]}"} ${parallel[@]+"${parallel[@]}"} "$@"
-  status=$?
-  set -e
-  if [[ $status -eq 5 ]]; then
-    continue  # this phase selected nothing (a -k filter, a file of the other kind)
-  fi
+for status in "${statuses[@]}"; do
+  [[ $status -eq 5 ]] && continue  # that phase selected nothing (a -k filter, a file of the other kind)
   collected=1
-  [[ $status -ne 0 ]] && final=$status
+  [[ $status -ne 0 && $final -eq 0 ]] && final=$status
 done
 if [[ $collected -eq 0 ]]; then
   # pytest: no tests were collected (e.g. a -k filter that matches nothing). Not a failure of the

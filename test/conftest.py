@@ -4,6 +4,8 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 # `python -m pytest` from the repository root puts the root on sys.path, where the project folders
@@ -31,12 +33,14 @@ def _keep_the_suite_off_the_boards_cpu() -> None:
     )
 
 
-#: The modules whose verdicts need the machine to themselves (marked `realtime` here, one list,
-#: so that what runs two at a time is decided in one place): a real-time emulated or scripted
-#: board whose host must answer within the 20-tick watchdog, DDS at 1 kHz counted, the GIL held
-#: against a clock, or what the CPU plan placed. Everything else (pure, lock-step, bags, DDS
-#: without a clock) runs in test.sh's parallel phase.
-REALTIME_MODULES = frozenset(
+#: What needs the machine to itself (marked `realtime` here, one list, so that what runs beside
+#: the parallel phase is decided in one place): a module ("dir/test_x.py") or one test of it, all
+#: its parameters ("dir/test_x.py::test_name"). A real-time emulated or scripted board whose host
+#: must answer within the 20-tick watchdog, DDS at 1 kHz counted, the GIL held against a clock,
+#: what the CPU plan placed, or a real-time priority the test reads back. Everything else (pure,
+#: lock-step, bags, DDS without a clock) runs in test.sh's parallel phase, without the right to
+#: real-time priority.
+REALTIME = frozenset(
     {
         "eye/test_eye_console.py",  # the eye in a real-time console, over DDS
         "integration/test_bag_player.py",  # a player's rate over DDS
@@ -48,10 +52,26 @@ REALTIME_MODULES = frozenset(
         "native/test_native_core.py",  # the core over UDP, the GIL held
         "native/test_native_core_realtime.py",
         "native/test_native_core_syscall_errors.py",  # a core answering a board in real time
-        "ros/test_crtk_console.py",
+        # the CRTK client against a real-time console (the virtual box is lock-step)
+        "ros/test_crtk_console.py::test_crtk_calls_from_an_rclpy_client",
+        "ros/test_crtk_console.py::test_crtk_python_client_drives_the_console",
+        "ros/test_crtk_console.py::test_move_jp_move_cp_servo_cp_from_an_rclpy_client",
+        "ros/test_crtk_console.py::test_crtk_python_client_moves",
         "ros/test_dds_hostile_messages.py",
-        "ros/test_driver_emulated.py",
-        "ros/test_driver_node.py",
+        # the driver against a real-time emulator, or a lock-step one that waits 50 ms at most
+        "ros/test_driver_emulated.py::test_emulator_wire_faults_counted_and_never_measured",
+        "ros/test_driver_emulated.py::test_emulator_watchdog_on_sigkill_and_sigstop_and_restart",
+        "ros/test_driver_emulated.py::test_a_second_driver_waits_while_the_first_keeps_the_board",
+        "ros/test_driver_emulated.py::test_emulator_estop_and_encoder_fault",
+        "ros/test_driver_emulated.py::test_a_second_driver_on_the_same_board_is_refused_and_disturbs_nothing",
+        # the driver against a paced scripted board, or its threads' real-time priorities read back
+        "ros/test_driver_node.py::test_realtime_keepalive_zero_current_and_command_timeout",
+        "ros/test_driver_node.py::test_a_controller_that_dies_leaves_the_amplifiers_off_after_silence_disable",
+        "ros/test_driver_node.py::test_dds_priority_raises_the_control_path_never_the_publisher",
+        "ros/test_driver_node.py::test_every_rings_drops_are_reported",
+        # lock-step, but its bound (every zero a lock-step timeout) needs a responder that keeps
+        # up: starved beside the parallel phase, late answers zeroed 761 ticks against 139
+        "ros/test_driver_node.py::test_a_flood_of_malformed_servo_jf_does_not_zero_the_real_controllers_current",
         "ros/test_foxglove_bridge.py",
         "ros/test_native_dds.py",
         "ros/test_stop_signals.py",
@@ -61,14 +81,35 @@ REALTIME_MODULES = frozenset(
 _TEST_ROOT = Path(__file__).resolve().parent
 
 
+def _realtime_keys(item) -> tuple[str, str] | None:
+    """The item's module and module::test as REALTIME spells them, None outside test/."""
+    path = Path(str(item.fspath)).resolve()
+    if not path.is_relative_to(_TEST_ROOT):
+        return None
+    module = path.relative_to(_TEST_ROOT).as_posix()
+    name = getattr(item, "originalname", None) or item.name.split("[", 1)[0]
+    return module, f"{module}::{name}"
+
+
 def pytest_collection_modifyitems(config, items):
+    module_objects = {}
     for item in items:
-        path = Path(str(item.fspath)).resolve()
-        if (
-            path.is_relative_to(_TEST_ROOT)
-            and path.relative_to(_TEST_ROOT).as_posix() in REALTIME_MODULES
-        ):
+        keys = _realtime_keys(item)
+        if keys is None:
+            continue
+        module_objects.setdefault(keys[0], getattr(item, "module", None))
+        if REALTIME.intersection(keys):
             item.add_marker("realtime")
+    # a misspelt test name would silently move that test into the parallel phase
+    stale = sorted(
+        entry
+        for entry in REALTIME
+        if "::" in entry
+        and entry.split("::")[0] in module_objects
+        and not hasattr(module_objects[entry.split("::")[0]], entry.split("::")[1])
+    )
+    if stale:
+        raise pytest.UsageError(f"test/conftest.py REALTIME names no test of its module: {stale}")
 
 
 def _worker_index() -> int | None:

@@ -98,3 +98,23 @@ def wait_for(
         if spin is None:
             time.sleep(poll)
     return predicate()
+
+
+def wait_while_progressing(
+    predicate: Callable[[], bool],
+    progress: Callable[[], int],
+    stall: float,
+    poll: float = 0.05,
+) -> bool:
+    """Poll ``predicate`` until true, for as long as ``progress()`` (a count: messages taken, say)
+    keeps growing: False only once it has not grown for ``stall`` s. A loaded machine makes a
+    reader slower, never stop; a fixed timeout would judge its speed."""
+    last, since = progress(), time.monotonic()
+    while not predicate():
+        now_count = progress()
+        if now_count != last:
+            last, since = now_count, time.monotonic()
+        elif time.monotonic() - since > stall:
+            return predicate()
+        time.sleep(poll)
+    return True

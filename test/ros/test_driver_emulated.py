@@ -31,7 +31,7 @@ from arash_driver.protocol import State, encode_state
 from arash_dynamics.ros_common import make_joint_state, stamp_to_ns
 from fixtures.driver import DRIVE, JPC, TEST_LINK_TIMEOUT, WATCHDOG_TICKS, driver_cmd
 from fixtures.probe import Probe, wait_state
-from support import managed, python_module_cmd, wait_for
+from support import managed, python_module_cmd, wait_for, wait_while_progressing
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]  # real processes, real time
 LOCKSTEP_HISTORY = 50_000  # measured_js the driver keeps in lock-step tests: 10 s at 5 kHz
@@ -379,17 +379,25 @@ def test_emulator_wire_faults_counted_and_never_measured(probe, tmp_path, faults
             )
         assert wait_for(lambda: len(probe.measured_snapshot()) > 3000, 180), drv.output()
         emu.process.stop()  # the driver then sees no more STATEs
-        assert wait_for(lambda: probe.state() == "FAULT", 20)  # link lost
+        # link lost; the probe takes it beside its backlog of measured_js (thousands on a loaded
+        # machine): judged by its progress through them, not by a clock
+        taken = lambda: len(probe.measured_snapshot())  # noqa: E731
+        assert wait_while_progressing(lambda: probe.state() == "FAULT", taken, 20), (
+            probe.states,
+            taken(),
+        )
         # a status with the link down was built after the last STATE: its counters are final
-        assert wait_for(lambda: probe.diag("link_up") == "False", 10)
+        assert wait_while_progressing(lambda: probe.diag("link_up") == "False", taken, 10)
         diag = dict(probe.diagnostics)
         # measured_js's publisher (normal scheduling) may still be working through its backlog
         # on a loaded machine: wait for the last measured STATE's message, by its counts
         truth_now = emu.truth()
         last_seq = wire_expectation(truth_now, emu.events())[0][-1]
         last_counts = truth_counts(truth_now[last_seq])
-        assert wait_for(
-            lambda: (m := probe.measured_snapshot()) and message_counts(m[-1]) == last_counts, 60
+        assert wait_while_progressing(
+            lambda: (m := probe.measured_snapshot()) and message_counts(m[-1]) == last_counts,
+            taken,
+            30,
         ), (len(probe.measured_snapshot()), last_seq)
         messages = probe.measured_snapshot()
         output = drv.output()

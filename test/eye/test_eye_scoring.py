@@ -25,8 +25,21 @@ FS = 1000.0
 PEEL_SPEED = 0.0005  # m/s: the spec's fastest peeling speed (0.1-0.5 mm/s)
 
 
+#: The inverse kinematics of each tip point already seen (by its bytes): the paths hold still for
+#: seconds and share their segments (the peel arc is scored four times), and the closed form is a
+#: pure function of the point, so each distinct point is solved once.
+_JOINTS: dict[bytes, np.ndarray] = {}
+
+
+def _joints_at(p: np.ndarray) -> np.ndarray:
+    key = p.tobytes()
+    if key not in _JOINTS:
+        _JOINTS[key] = MODEL.inverse_kinematics(p)
+    return _JOINTS[key]
+
+
 def joints_of(tip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    q = np.array([MODEL.inverse_kinematics(p) for p in tip])
+    q = np.array([_joints_at(p) for p in np.asarray(tip, dtype=float)])
     return q, np.gradient(q, 1.0 / FS, axis=0)
 
 
@@ -138,15 +151,18 @@ def test_anti_tremor_broken_by_a_tremor_wider_than_the_sphere():
 
 
 # ------------------------------------------------------------------------------------ peel
+@functools.cache
 def _peel_path(depth: float, speed: float) -> tuple[np.ndarray, float]:
     """The tip indented ``depth`` into the retina along the peel arc (polar 15 deg, azimuth
-    -30 deg to +30 deg): ``(tip, arc radius)``."""
+    -30 deg to +30 deg): ``(tip, arc radius)``; built once (read-only: the tests share it)."""
     polar = math.radians(15.0)
     arc_radius = (EYE.radius + depth) * math.sin(polar)
     span = math.radians(60.0)
     n = int(round(arc_radius * span / speed * FS))
     azimuth = math.radians(-30.0) + span * np.arange(n + 1) / n
-    return np.array([eye_point(EYE, polar, a, -depth) for a in azimuth]), arc_radius
+    tip = np.array([eye_point(EYE, polar, a, -depth) for a in azimuth])
+    tip.flags.writeable = False
+    return tip, arc_radius
 
 
 def _peel_end_time(depth: float, speed: float, arc_radius: float) -> float:

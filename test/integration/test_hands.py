@@ -10,6 +10,7 @@ and turned back into joint vectors by the model's inverse kinematics. No timing 
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -60,6 +61,15 @@ PER_CODE = CALIBRATION.effort_per_dac_code
 def plain(path: str = "tracking", **fields) -> HandSpec:
     """A hand without impairments (skill 0 so that any impairment given is felt in full)."""
     return HandSpec(stiffness=300.0, damping=3.0, path=path, skill=0.0, **fields)
+
+
+@functools.cache
+def shared_table(spec: HandSpec, duration: float) -> np.ndarray:
+    """``build_table(spec, duration)`` of the module's config and model, built once for the
+    tests that read the same table (read-only)."""
+    table = build_table(spec, duration, config=CONFIG, model=MODEL)
+    table.flags.writeable = False
+    return table
 
 
 def hand_point(q, grip: float = GRIP) -> np.ndarray:
@@ -179,7 +189,7 @@ def test_the_approach_starts_at_the_initial_pose_and_is_continuous():
 @pytest.mark.parametrize("path", ["tracking", "tasks"])
 @pytest.mark.slow
 def test_the_paths_stay_in_the_workspace(path):
-    trainer = build_table(plain(path), 30.0, config=CONFIG, model=MODEL)
+    trainer = shared_table(plain(path), 30.0)
     for point in trainer[::10]:
         q = joints_of(point)
         assert MODEL.in_workspace(q, -1e-9), (point, q)
@@ -194,26 +204,27 @@ def test_the_paths_stay_in_the_workspace(path):
 
 @pytest.mark.slow
 def test_the_tasks_reach_hold_and_circle_as_configured():
-    table = build_table(plain("tasks"), 30.0, config=CONFIG, model=MODEL)
+    table = shared_table(plain("tasks"), 30.0)
     t = APPROACH
     q = POSE
     for segment in CONFIG.tasks:
         k0, k1 = int(round(t / PERIOD)), int(round((t + segment.duration) / PERIOD))
         rows = table[k0 : k1 + 1]
-        joints = np.array([joints_of(row) for row in rows])
         assert np.linalg.norm(rows[0] - hand_point(q)) < 1e-12
         if segment.kind == "reach":
             goal = np.array(segment.to)
             assert np.linalg.norm(rows[-1] - hand_point(goal)) < 1e-12
             # minimum jerk in joint space: halfway in time, halfway in every joint
-            assert np.allclose(joints[len(rows) // 2], q + 0.5 * (goal - q), atol=1e-9)
+            assert np.allclose(joints_of(rows[len(rows) // 2]), q + 0.5 * (goal - q), atol=1e-9)
             q = goal
         elif segment.kind == "hold":
             assert np.abs(rows - hand_point(q)).max() < 1e-15
         else:
             axis = hand_point([*segment.axis, 0.0], grip=-1.0) - RCM  # unit: d - grip = 1 m
             directions = (rows - RCM) / np.linalg.norm(rows - RCM, axis=1)[:, None]
-            assert np.ptp(joints[:, 2]) < 1e-12  # at one depth
+            # at one depth: joints_of's d (grip - |p - rcm|) of every row
+            depth = GRIP - np.array([float(np.linalg.norm(row - RCM)) for row in rows])
+            assert np.ptp(depth) < 1e-12
             assert np.ptp(directions @ axis) < 1e-12  # on a cone about the axis: a circle
             assert np.linalg.norm(rows[len(rows) // 2] - rows[0]) > 5e-3  # it went round
             assert np.linalg.norm(rows[-1] - rows[0]) < 1e-12  # one full turn
@@ -345,7 +356,7 @@ def test_an_unknown_scenario_name_lists_the_known_ones():
 
 # ---------------------------------------------------------------------- the command line
 @pytest.mark.slow
-def test_the_cli_writes_the_table_and_its_sidecar(tmp_path):
+def test_the_cli_writes_the_table_and_its_sidecar(tmp_path, capsys):
     out = tmp_path / "trainee.npy"
     done = subprocess.run(
         python_module_cmd(
@@ -374,21 +385,13 @@ def test_the_cli_writes_the_table_and_its_sidecar(tmp_path):
     assert sidecar["role"] == "trainee" and sidecar["scenario"] == "shared"
     spec = replace(load_scenario("shared").trainee, skill=0.8)
     assert np.array_equal(table, build_table(spec, 5.0, config=CONFIG, model=MODEL))
-    bad = subprocess.run(
-        python_module_cmd(
-            "arash_control.training.hands",
-            "--role",
-            "trainer",
-            "--scenario",
-            "nope",
-            "--out",
-            str(out),
-        ),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert bad.returncode == 2 and "unknown scenario 'nope'" in bad.stderr
+    # a bad scenario: refused by the entry point the command runs (here: no process needed)
+    from arash_control.training import hands
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as refused:
+        hands.main(["--role", "trainer", "--scenario", "nope", "--out", str(out)])
+    assert refused.value.code == 2 and "unknown scenario 'nope'" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -605,14 +608,38 @@ def test_hand_options_are_checked_naming_them(tmp_path):
         (("--hand-table", str(good), "--hand-period", "0"), "--hand-period"),
         (("--hand-table", str(good), "--hand-grip", "-0.1"), "--hand-grip"),
     ]
-    for args, message in cases:
-        done = subprocess.run(
-            python_module_cmd("arash_driver.emulator", "--port", "0", *args),
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-        assert done.returncode == 2 and message in done.stderr, (args, done.stderr)
+    # Every case through the emulator's entry point in one child process (main() places the
+    # process it runs in, so not in this one): its exit code and what it wrote to stderr.
+    done = subprocess.run(
+        [sys.executable, "-c", CHECK_OPTIONS, json.dumps([["--port", "0", *a] for a, _ in cases])],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    results = json.loads(done.stdout.strip().splitlines()[-1])
+    assert len(results) == len(cases)
+    for (args, message), (code, stderr) in zip(cases, results):
+        assert code == 2 and message in stderr, (args, code, stderr)
+
+
+#: Runs ``arash_driver.emulator.main`` on each argument list of argv[1] (JSON) and prints, as
+#: JSON, each run's exit code (its return value or SystemExit's) and its stderr.
+CHECK_OPTIONS = textwrap.dedent(r"""
+    import contextlib, io, json, sys
+    from arash_driver.emulator import main
+
+    results = []
+    for args in json.loads(sys.argv[1]):
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            try:
+                code = main(args)
+            except SystemExit as exc:
+                code = exc.code
+        results.append([code, err.getvalue()])
+    print(json.dumps(results))
+""")
 
 
 ALLOCATIONS = textwrap.dedent(r"""

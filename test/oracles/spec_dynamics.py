@@ -247,13 +247,30 @@ def _resolve(mechanism_raw: dict, params_raw: dict) -> tuple[list[dict], float]:
     return list(params_raw["bodies"]), float(params_raw["psi0"])
 
 
+_TIP_GEOMETRY: dict[tuple[Path, int, int], tuple[float, float, float]] = {}
+
+
+def _tip_geometry(mechanism_yaml: Path) -> tuple[float, float, float]:
+    """``(theta, alpha, l1 + l2 + l3 + l4)`` of ``mechanism_yaml``'s geometry, parsed once per
+    version of the file (its modification time and size): the tests call :func:`spec_tip_pose`
+    thousands of times, and the YAML parse (10 ms) was nearly all of each call."""
+    stat = mechanism_yaml.stat()
+    key = (mechanism_yaml, stat.st_mtime_ns, stat.st_size)
+    if key not in _TIP_GEOMETRY:
+        geometry = yaml.safe_load(mechanism_yaml.read_text(encoding="utf-8"))["geometry"]
+        _TIP_GEOMETRY[key] = (
+            geometry["theta"],
+            geometry["alpha"],
+            geometry["l1"] + geometry["l2"] + geometry["l3"] + geometry["l4"],
+        )
+    return _TIP_GEOMETRY[key]
+
+
 def spec_tip_pose(q, mechanism_yaml: Path = MECHANISM_YAML) -> tuple[np.ndarray, np.ndarray]:
     """The instrument tip in the base frame B, straight from the spec (eqs. 1-4): position
     ``Ry(theta) (d u) + l1234 [s_theta, 0, c_theta]`` [m] and orientation
     ``Ry(theta) Rz(phi) Ry(psi + alpha)``, with ``u`` the last column of the latter in M."""
-    geometry = yaml.safe_load(mechanism_yaml.read_text(encoding="utf-8"))["geometry"]
-    theta, alpha = geometry["theta"], geometry["alpha"]
-    l1234 = geometry["l1"] + geometry["l2"] + geometry["l3"] + geometry["l4"]
+    theta, alpha, l1234 = _tip_geometry(Path(mechanism_yaml))
     phi, psi, d = (float(v) for v in q)
     in_m = rz(phi) @ ry(psi + alpha)
     position = ry(theta) @ (d * in_m @ _EZ) + l1234 * np.array([np.sin(theta), 0.0, np.cos(theta)])

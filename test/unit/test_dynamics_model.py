@@ -5,6 +5,7 @@ true mimic-joint Pinocchio model gets right and wrong.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -32,6 +33,13 @@ TOL_C_ABS = 1e-13  # N m s (|C| up to ~3e-2 at these speeds)
 TOL_G_ABS = 1e-13  # N m, N (|g| up to ~0.4)
 
 
+@functools.cache
+def loaded(params: str) -> ConsoleModel:
+    """One model per parameter set for the tests that only read it (their calls keep no state
+    that another test sees: the bad-input ones raise before Pinocchio runs)."""
+    return ConsoleModel.load(params)
+
+
 @pytest.fixture(scope="module", params=SETS)
 def pair(request):
     """(ConsoleModel, SpecDynamics) of one parameter set."""
@@ -41,7 +49,7 @@ def pair(request):
 @pytest.fixture(scope="module")
 def states():
     """200 random states (q in the workspace, qd, qdd), seeded."""
-    model = ConsoleModel.load("cad")
+    model = loaded("cad")
     rng = np.random.default_rng(SEED)
     q = rng.uniform(model.workspace_lower, model.workspace_upper, size=(N_STATES, 3))
     qd = rng.uniform(-1.0, 1.0, size=(N_STATES, 3)) * QD_SCALE
@@ -77,7 +85,7 @@ def test_separate_calls_equal_dynamics_terms(pair, states):
 def test_the_parameter_sets_really_differ(states):
     """Guards the comparison above: cad and identified must give different torques."""
     q, qd, qdd = (s[0] for s in states)
-    cad, identified = ConsoleModel.load("cad"), ConsoleModel.load("identified")
+    cad, identified = loaded("cad"), loaded("identified")
     assert np.abs(cad.gravity(q) - identified.gravity(q)).max() > 1e-2
     assert (
         np.abs(cad.inverse_dynamics(q, qd, qdd) - identified.inverse_dynamics(q, qd, qdd)).max()
@@ -263,7 +271,7 @@ GOOD = np.array([0.1, 0.2, 0.003])
     ],
 )
 def test_dynamics_reject_bad_input_naming_it(call, argument, case):
-    model = ConsoleModel.load("cad")
+    model = loaded("cad")
     names = {
         "mass_matrix": ["q"],
         "gravity": ["q"],

@@ -4,10 +4,10 @@ placement read back from real processes is test_placement.py's."""
 
 from __future__ import annotations
 
-import itertools
 import json
 import struct
 import os
+import random
 import subprocess
 import sys
 
@@ -184,7 +184,15 @@ def test_the_plan_is_the_same_in_any_order():
     """Each process plans alone: what the others planned before it changes nothing."""
     cpus = (0, 1, 2)
     alone = {role: plan(cpus, role, board_is_local=True) for role in ROLES}
-    for order in itertools.islice(itertools.permutations(ROLES), 0, None, 997):
+    # Every rotation of the roles, each reversed too, and seeded shuffles: every role first and
+    # last, and a spread of the 11! orders between (stepping through all 40 million of them to
+    # take every 997th cost seconds for nothing more).
+    roles = list(ROLES)
+    orders = [roles[k:] + roles[:k] for k in range(len(roles))]
+    orders += [order[::-1] for order in orders]
+    rng = random.Random(26)
+    orders += [rng.sample(roles, len(roles)) for _ in range(200)]
+    for order in orders:
         assert {role: plan(cpus, role, board_is_local=True) for role in order} == alone
 
 
@@ -333,13 +341,54 @@ def test_the_placement_command_lets_a_console_it_starts_take_its_plan():
     assert done.stdout.strip() == expected, done.stderr
 
 
+#: Runs the placement command's entry point (``placement.main``) on each case of argv[1] (JSON:
+#: ``[ARASH_INHERITED_AFFINITY or null, [args]]``) in this one process, and prints, as JSON, each
+#: run's exit code (its return value or SystemExit's) and its stderr. A case that places the
+#: process goes last: the ones before it see the affinity the parent gave.
+REFUSALS = """
+import contextlib, io, json, os, sys
+from arash_dynamics import placement
+
+results = []
+for inherited, args in json.loads(sys.argv[1]):
+    os.environ.pop(placement.ENV_INHERITED, None)
+    if inherited is not None:
+        os.environ[placement.ENV_INHERITED] = inherited
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        try:
+            code = placement.main(args)
+        except SystemExit as exc:
+            code = exc.code
+    results.append([code, err.getvalue()])
+print(json.dumps(results))
+"""
+
+
 def test_the_placement_command_names_what_is_wrong():
-    bad = _placed_affinity("sometimes", 0, *PRINT_AFFINITY)
-    assert bad.returncode == 2 and "ARASH_INHERITED_AFFINITY must be one of" in bad.stderr
-    missing = _placed_affinity(None, 0, "--", "/nonexistent/echo")
-    assert missing.returncode == 127 and "cannot run '/nonexistent/echo'" in missing.stderr
-    empty = _placed_affinity(None, 0)
-    assert empty.returncode == 2 and "no command given" in empty.stderr
+    """A malformed environment, no command, a command that cannot run: each named, with its
+    exit code (the three through the command's entry point in one child process)."""
+    cases = [
+        ("sometimes", list(PRINT_AFFINITY)),
+        (None, []),
+        (None, ["--", "/nonexistent/echo"]),
+    ]
+    env = {k: v for k, v in os.environ.items() if k != placement.ENV_INHERITED}
+    done = subprocess.run(
+        [sys.executable, "-c", REFUSALS, json.dumps(cases)],
+        preexec_fn=lambda: os.sched_setaffinity(0, {0}),
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    (bad, bad_err), (empty, empty_err), (missing, missing_err) = json.loads(
+        done.stdout.strip().splitlines()[-1]
+    )
+    assert bad == 2 and "ARASH_INHERITED_AFFINITY must be one of" in bad_err
+    assert empty == 2 and "no command given" in empty_err
+    assert missing == 127 and "cannot run '/nonexistent/echo'" in missing_err
 
 
 def _place_as_tool_in_a_child(cpus: set[int]) -> tuple[dict, list[int]]:

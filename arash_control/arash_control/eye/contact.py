@@ -30,6 +30,7 @@ from arash_driver.eye_settings import eye_settings
 from arash_driver.native_model import native_model
 from arash_driver.plant import PlantOptions, native_plant
 from arash_driver.settings import DriverSettings, core_config
+from arash_dynamics.config import ConsoleConfig
 from arash_dynamics.eye_config import EyeConfig, Fixtures
 from arash_dynamics.model import ConsoleModel
 
@@ -63,6 +64,25 @@ def hand_table(model: ConsoleModel, target: np.ndarray, hold: float = HOLD_S) ->
     return np.ascontiguousarray(start + s * (np.asarray(target, float) - start))
 
 
+#: Sample records per take_samples call: the binding allocates (and zeroes) room for as many as
+#: asked on every call, and a lock-step wait returns a few dozen, so a small batch, repeated
+#: while it comes back full, takes the same records without megabytes cleared per call.
+SAMPLE_BATCH = 256
+#: s between two drains of the rings while a run goes (the core posts a wake-up per sample; the
+#: rings hold 65 536 records, seconds of lock-step ticks).
+POLL_S = 0.005
+
+
+def _take_samples(core: Any, ring: int, batches: list, timeout_s: float) -> None:
+    """Append to ``batches`` what the core's sample ring ``ring`` holds (waiting up to
+    ``timeout_s`` for the first record), in batches of :data:`SAMPLE_BATCH`."""
+    batch = core.take_samples(ring, SAMPLE_BATCH, timeout_s)
+    batches.append(batch)
+    while len(batch) == SAMPLE_BATCH:
+        batch = core.take_samples(ring, SAMPLE_BATCH, 0.0)
+        batches.append(batch)
+
+
 def run_lockstep(
     settings: Any, table: np.ndarray, model: ConsoleModel, viscous_scale: float = 1.0
 ) -> dict[str, Any]:
@@ -80,6 +100,7 @@ def run_lockstep(
             run ended before the table did.
     """
     ticks = table.shape[0] + 1000  # the enable hand-shake and slack
+    console = ConsoleConfig.load()  # once for the plant, the driver's settings and the controller
     options = _native.emulator.EmulatorOptions()
     options.port = 0
     options.lockstep = True
@@ -96,6 +117,7 @@ def run_lockstep(
         ),
         initial_pose=initial_pose(),
         model=model,
+        console=console,
     )
     emulator = _native.emulator.Emulator(options, plant)
     port = emulator.bind()
@@ -106,7 +128,8 @@ def run_lockstep(
             "core_priority": 0,
             "lock_memory": False,
             "link_timeout": 5.0,
-        }
+        },
+        console=console,
     )
     controller = InCoreController(
         send=lambda *_: (True, ""),
@@ -114,8 +137,9 @@ def run_lockstep(
         model=model,
         mode="gravity",
         friction_feedforward=False,
+        console=console,
     )
-    core = _native.Core(core_config(driver), *controller.core_arguments())
+    core = _native.Core(core_config(driver, console=console), *controller.core_arguments())
     if settings is not None:
         core.set_renderer(native_model(model), settings)
     ring = core.add_sample_consumer(1 << 16)
@@ -136,14 +160,15 @@ def run_lockstep(
             if time.monotonic() > deadline:
                 raise LockstepError("the lock-step run did not finish in 600 s")
             truth += emulator.pop_truth(4096)
-            batches.append(core.take_samples(ring, 4096, 0.05))
+            _take_samples(core, ring, batches, 0.05)
+            time.sleep(POLL_S)  # let records gather: one wake-up per few dozen ticks, not each
         emulator.join()
         truth += emulator.pop_truth(1 << 16)
     finally:
         emulator.request_stop()
         emulator.join()
         core.stop()
-    batches.append(core.take_samples(ring, 1 << 16, 0.0))
+    _take_samples(core, ring, batches, 0.0)
     rows = np.array(truth, dtype=float)
     enabled = rows[:, 20].astype(int) & 1 != 0  # STATUS_ENABLED
     first = int(np.argmax(enabled))

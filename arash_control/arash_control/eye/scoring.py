@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 import yaml
-from arash_dynamics.model import ConsoleModel
+from arash_dynamics.model import ConsoleModel, joint_vector
 
 from ..session.bag_metadata import (
     EYE_TASK_KEY,
@@ -52,14 +52,19 @@ from ..session.bag_reader import bag_info
 from ..session.session_report import console_namespace, load_consoles
 from ..training.metrics import MetricsError, path_length, tremor
 from arash_dynamics.eye_config import EyeConfig, ScoringConfig, TaskConfig, TasksConfig
-from .forces import render
-from .geometry import tip_geometry_many
+from .forces import tissue_force
+from .geometry import tip_geometry, tip_geometry_many
 
 
 #: [m] inside the globe beyond which the tip is in the eye (the task window's start). The port
 #: lies on the globe, so a tip resting there (the emulator's initial pose until the enable) is at
 #: the wall to rounding (2e-17 m inside): 1 um is far above that and below every task's scale.
 IN_EYE_DEPTH = 1e-6
+#: [m], [rad]: how far inside the wall, and off the retina's cap, a sample may lie by the batch
+#: geometry (:func:`tip_geometry_many`) and still get the oracle's force one by one
+#: (:func:`tip_samples`): the batch and the single geometry differ by rounding (1e-16 m).
+_CONTACT_MARGIN_M = 1e-9
+_CONTACT_MARGIN_RAD = 1e-9
 
 
 class ScoringError(ValueError):
@@ -125,13 +130,32 @@ def tip_samples(
         raise ScoringError(f"q and qd must be ({len(t)}, 3), got {q.shape} and {qd.shape}")
     if len(t) < 2 or np.any(np.diff(t) <= 0):
         raise ScoringError("need at least 2 samples with strictly increasing times")
-    tip = np.empty((len(t), 3))
-    force = np.empty((len(t), 3))
-    for k in range(len(t)):
-        forces = render(model, eye, task.fixtures, q[k], qd[k])
-        tip[k] = forces.tip
-        force[k] = forces.tissue_wrench[:3]
+    if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+        for k in range(len(t)):  # the first malformed sample's error, as render raises it
+            joint_vector(qd[k], "qd")
+            model.forward_kinematics(q[k])
+    # The oracle's tissue force is zero off the retina (penetration 0): render() one by one only
+    # the samples the batch geometry puts at the wall or beyond over the retina's cap (with a
+    # margin far above its rounding), each exactly as render() does; the tip and the linear
+    # Jacobian from the one call render() makes, once per distinct joint vector (a console at
+    # rest reads the same encoder counts for seconds): the same figures, bit for bit.
+    q = np.ascontiguousarray(q)
+    rows = q.view(np.dtype((np.void, q.dtype.itemsize * 3))).ravel()  # each row's bytes
+    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+    tip_of = np.empty((len(first), 3))
+    linear_of = np.empty((len(first), 3, 3))
+    for j, k in enumerate(first):
+        tip_of[j], _, jacobian = model.forward_kinematics_and_jacobian(q[k])
+        linear_of[j] = jacobian[:3]
+    tip, linear = tip_of[inverse.ravel()], linear_of[inverse.ravel()]
     geometry = tip_geometry_many(eye, tip)
+    force = np.zeros((len(t), 3))
+    near = (geometry["r"] > eye.radius - _CONTACT_MARGIN_M) & (
+        geometry["retina_angle"] <= eye.retina_cap_half_angle + _CONTACT_MARGIN_RAD
+    )
+    for k in np.flatnonzero(near):
+        v = linear[k] @ joint_vector(qd[k], "qd")
+        force[k] = tissue_force(eye, tip_geometry(eye, tip[k]), v)
     inside = (geometry["wall_distance"] > IN_EYE_DEPTH) | (geometry["penetration"] > 0.0)
     return TipSamples(t, tip, force, geometry["penetration"], inside)
 

@@ -85,9 +85,13 @@ def test_rosbags_and_an_independent_mcap_reader_agree(tmp_path, which):
     for mine, other in zip(sorted(ours, key=key), sorted((t[:3] for t in theirs), key=key)):
         assert mine == other
     counts = {}
+    channels = {}  # id -> (schema, channel): the checks below are of a channel, not a message
     for topic, _, _, schema, channel in theirs:
         counts[topic] = counts.get(topic, 0) + 1
-        msgtype = info.topics[topic].msgtype
+        channels.setdefault(channel.id, (schema, channel))
+    assert {channel.topic for _, channel in channels.values()} == set(info.topics)
+    for schema, channel in channels.values():
+        msgtype = info.topics[channel.topic].msgtype
         assert schema.name == msgtype and schema.encoding == "ros2msg"
         assert schema.data.decode() == TYPESTORE.generate_msgdef(msgtype, ros_version=2)[0]
         assert channel.message_encoding == "cdr"
@@ -115,7 +119,7 @@ def test_rosbags_and_an_independent_mcap_reader_agree(tmp_path, which):
         assert topic["type_description_hash"] == TYPESTORE.hash_rihs01(topic["type"])
     assert isinstance(meta["custom_data"], dict)
     if which == "written_here":
-        for _, _, _, schema, channel in theirs:
+        for schema, channel in channels.values():
             assert channel.metadata["topic_type_hash"] == TYPESTORE.hash_rihs01(schema.name)
 
 
@@ -159,11 +163,18 @@ def _bag_joint_states(bag: Path, topic: str) -> dict[int, dict[str, np.ndarray]]
     return out
 
 
+#: Samples published to the dynamics node before their answers: below the depth of its
+#: publishers (MODEL_QOS, 10) and of the subscriptions on both sides (100).
+IN_FLIGHT = 8
+
+
 @pytest.mark.ros
 @pytest.mark.slow
 def test_replayed_measured_js_into_the_dynamics_node_gives_the_library(tmp_path, ros_node):
-    """The bag's measured_js into the real dynamics node (every sample), in lock-step: publish
-    one sample, wait for its gravity_js and measured_cp, compare with the library, next."""
+    """The bag's measured_js into the real dynamics node (every sample, in order), answered
+    sample by sample: its gravity_js and measured_cp, compared with the library. A few samples
+    are in flight at a time (fewer than the node's publishers keep, so none can be dropped): one
+    at a time, the test and the node spent most of their CPU waking up for each other."""
     from geometry_msgs.msg import PoseStamped
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
@@ -204,11 +215,17 @@ def test_replayed_measured_js_into_the_dynamics_node_gives_the_library(tmp_path,
         assert wait_for(lambda: publish.get_subscription_count() >= 1, 60, spin=spin), log(
             dynamics
         )
-        for key in sorted(measured):
-            sample = measured[key]
-            publish.publish(
-                make_joint_state(key, sample["position"], sample["velocity"], sample["effort"])
-            )
+        keys = sorted(measured)
+        sent = 0
+        for answered, key in enumerate(keys):
+            while sent < min(len(keys), answered + IN_FLIGHT):
+                sample = measured[keys[sent]]
+                publish.publish(
+                    make_joint_state(
+                        keys[sent], sample["position"], sample["velocity"], sample["effort"]
+                    )
+                )
+                sent += 1
             assert wait_for(lambda: key in gravity and key in poses, 20, spin=spin), (
                 f"no answer for {key}: {log(dynamics)}"
             )

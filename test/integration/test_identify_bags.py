@@ -3,6 +3,7 @@ excitation bag, and the emulator's perturbed truths (loss scales, truth files wi
 
 from __future__ import annotations
 
+import itertools
 import subprocess
 import sys
 from pathlib import Path
@@ -17,6 +18,7 @@ from arash_control.session.bag_recovery import check_bag
 from arash_control.session.bag_writer import BagWriter
 from arash_control.identification.excitation_bag import (
     joint_state_cdr,
+    rosbags_joint_state_cdr,
     run_session,
     truth_set,
     write_session_bag,
@@ -53,11 +55,26 @@ def settings():
 
 
 @pytest.fixture(scope="module")
-def identified_file(tmp_path_factory) -> Path:
-    """The fixture bag through the launcher script, as a user runs it."""
-    out = tmp_path_factory.mktemp("ident") / "identified.yaml"
+def identified(tmp_path_factory) -> dict:
+    """The fixture bag through the launcher script, as a user runs it, once for the tests below:
+    validated on a second bag (the same console on the cross-validation trajectory) and with its
+    report. Returns the paths (``file``, ``cv``, ``report``) and the script's ``stdout``."""
+    root = tmp_path_factory.mktemp("ident")
+    out, cv, report = root / "identified.yaml", root / "cv", root / "report"
+    write_session_bag(
+        run_session(truth_set(1), trajectory="cross_validation", omega=0.5), cv, note="cv"
+    )
     proc = subprocess.run(
-        [str(REPO / "ros_ws" / "identify.sh"), str(FIXTURE), "--output", str(out)],
+        [
+            str(REPO / "ros_ws" / "identify.sh"),
+            str(FIXTURE),
+            "--output",
+            str(out),
+            "--validate",
+            str(cv),
+            "--report",
+            str(report),
+        ],
         capture_output=True,
         text=True,
         timeout=300,
@@ -65,10 +82,23 @@ def identified_file(tmp_path_factory) -> Path:
     )
     assert proc.returncode == 0, proc.stderr + proc.stdout
     assert "identified 16 base parameters + 9 joint losses" in proc.stdout
-    return out
+    return {"file": out, "cv": cv, "report": report, "stdout": proc.stdout}
+
+
+@pytest.fixture(scope="module")
+def identified_file(identified) -> Path:
+    return identified["file"]
 
 
 # ------------------------------------------------------------------------------ the fixture
+def test_joint_states_are_laid_out_as_rosbags_serializes_them():
+    rng = np.random.default_rng(0)
+    for lengths in itertools.product((None, 0, 1, 3), repeat=3):
+        arrays = [None if n is None else rng.normal(size=n) for n in lengths]
+        for ns in (0, 1, 1_800_000_000_123_456_789):
+            assert joint_state_cdr(ns, *arrays) == rosbags_joint_state_cdr(ns, *arrays), lengths
+
+
 @pytest.mark.slow
 def test_fixture_bag_is_small_and_reproducible(tmp_path):
     """The fixture is what the generator writes today (regenerate with
@@ -124,17 +154,13 @@ def test_identify_script_turns_the_fixture_into_a_loadable_file(identified_file)
 
 
 @pytest.mark.slow
-def test_validate_on_a_second_bag(tmp_path, capsys):
-    truth = truth_set(1)
-    cv = tmp_path / "cv"
-    write_session_bag(run_session(truth, trajectory="cross_validation", omega=0.5), cv, note="cv")
-    out = tmp_path / "x.yaml"
-    assert identify_main([str(FIXTURE), "--output", str(out), "--validate", str(cv)]) == 0
-    printed = capsys.readouterr().out
-    assert f"validation on {cv}" in printed
-    figures = yaml.safe_load(out.read_text())["identification"]["validation"][str(cv)]
-    assert min(figures["fit_percent"].values()) > 98.0
-    assert figures["relative_residual"] < 0.02
+def test_validate_on_a_second_bag(identified):
+    cv = identified["cv"]
+    assert f"validation on {cv}" in identified["stdout"]
+    figures = yaml.safe_load(identified["file"].read_text())["identification"]["validation"]
+    assert list(figures) == [str(cv)]
+    assert min(figures[str(cv)]["fit_percent"].values()) > 98.0
+    assert figures[str(cv)]["relative_residual"] < 0.02
 
 
 @pytest.mark.slow
@@ -352,16 +378,19 @@ def test_controller_takes_the_files_losses(identified_file):
 
 
 @pytest.mark.slow
-def test_report_plots(tmp_path, capsys):
-    out = tmp_path / "ident.yaml"
-    assert (
-        identify_main([str(FIXTURE), "--output", str(out), "--report", str(tmp_path / "report")])
-        == 0
-    )
-    report = tmp_path / "report"
-    for name in ("torques.png", "residual_spectrum.png", "parameters.png", "report.json"):
+def test_report_plots(identified):
+    report = identified["report"]
+    assert f"report: {report}" in identified["stdout"]
+    for name in (
+        "torques.png",
+        "validation_0.png",
+        "residual_spectrum.png",
+        "parameters.png",
+        "report.json",
+    ):
         assert (report / name).stat().st_size > 1000, name
     figures = yaml.safe_load((report / "report.json").read_text())
+    assert list(figures["validation"]) == [str(identified["cv"])]
     assert len(figures["base_parameters"]) == 16
     entry = next(iter(figures["base_parameters"].values()))
     assert set(entry) == {"identified", "std", "cad set", "identified set"}

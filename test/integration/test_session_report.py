@@ -9,17 +9,27 @@ Every expected figure below is computed from these definitions, not from the rep
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
+import struct
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from arash_control.session.bag_metadata import TYPESTORE, make_qos, serialize_string, to_yaml
 from arash_control.session.bag_writer import BagWriter
-from arash_control.session.session_report import ReportSettings, summary_text, write_report
+from arash_control.session.session_report import (
+    ReportSettings,
+    compute_metrics,
+    load_session,
+    main,
+    summary_text,
+    write_report,
+)
+
+from arash_dynamics import ConsoleModel
 
 from support import REPO
 
@@ -45,9 +55,11 @@ def _header(ns: int):
     return TS.types["std_msgs/msg/Header"](stamp=_time(ns), frame_id="")
 
 
-def joint_state_cdr(
+def rosbags_joint_state_cdr(
     ns: int, position=None, velocity=None, effort=None, names=("phi", "psi", "d")
 ) -> bytes:
+    """A sensor_msgs/JointState (empty frame_id) serialized by rosbags."""
+
     def arr(values):
         return np.asarray(values if values is not None else [], dtype=np.float64)
 
@@ -59,6 +71,33 @@ def joint_state_cdr(
         effort=arr(effort),
     )
     return bytes(TS.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+
+
+_CDR_LE = b"\x00\x01\x00\x00"  # the encapsulation: XCDR1, little-endian
+_U32 = struct.Struct("<I")
+
+
+def joint_state_cdr(
+    ns: int, position=None, velocity=None, effort=None, names=("phi", "psi", "d")
+) -> bytes:
+    """:func:`rosbags_joint_state_cdr`'s bytes, put together here: the bags of these tests
+    hold a JointState per sample and topic, and rosbags' generic serializer was most of what
+    writing them cost. Byte for byte rosbags' (test_hand_made_joint_states_are_rosbags)."""
+    body = bytearray(struct.pack("<iII", ns // 1_000_000_000, ns % 1_000_000_000, 1))
+    body += b"\x00\x00\x00\x00"  # the frame_id "": its NUL, padding to 4
+    body += _U32.pack(len(names))
+    for name in names:
+        body += b"\x00" * (-len(body) % 4)
+        text = name.encode() + b"\x00"
+        body += _U32.pack(len(text)) + text
+    for values in (position, velocity, effort):
+        values = np.asarray(values if values is not None else [], dtype="<f8")
+        body += b"\x00" * (-len(body) % 4)
+        body += _U32.pack(len(values))
+        if len(values):
+            body += b"\x00" * (-len(body) % 8)
+            body += values.tobytes()
+    return _CDR_LE + bytes(body)
 
 
 def joy_cdr(ns: int, buttons) -> bytes:
@@ -150,6 +189,23 @@ def build_known_bag(
                 last_buttons = buttons
 
 
+def test_hand_made_joint_states_are_rosbags():
+    rng = np.random.default_rng(0)
+    for names in [
+        ("phi", "psi", "d"),
+        ("d", "phi", "psi"),
+        ("d",),
+        (),
+        ("a", "bb", "ccc", "dddd"),
+    ]:
+        for lengths in itertools.product((None, 0, 1, 3), repeat=3):
+            arrays = [None if n is None else rng.normal(size=n) for n in lengths]
+            for ns in (0, 1, T0_NS + 123_456_789):
+                assert joint_state_cdr(ns, *arrays, names=names) == rosbags_joint_state_cdr(
+                    ns, *arrays, names=names
+                ), (names, lengths, ns)
+
+
 @pytest.fixture(scope="module")
 def known_report(tmp_path_factory):
     root = tmp_path_factory.mktemp("report")
@@ -236,7 +292,8 @@ def test_report_files_and_progress(known_report):
 def test_velocity_from_differences_when_missing(tmp_path):
     bag = tmp_path / "novel"
     build_known_bag(bag, with_velocity=False, topics=["measured_js"])
-    m = write_report(bag, tmp_path / "out").content["metrics"]
+    # The metrics as write_report computes them (its plots and files are judged above).
+    m, _, _ = compute_metrics(load_session(bag), model=ConsoleModel.load("cad"))
     assert "differences" in m["tip_velocity_source"]
     assert m["tip_speed_m_s"]["mean"] == pytest.approx(SPEED, rel=2e-3)
     tremor_power = (2 * math.pi * TREMOR_HZ * TREMOR_AMPLITUDE) ** 2 / 2
@@ -246,7 +303,11 @@ def test_velocity_from_differences_when_missing(tmp_path):
 @pytest.mark.slow
 def test_bag_without_some_topics_says_what_is_missing(tmp_path):
     bag = tmp_path / "partial"
-    build_known_bag(bag, topics=["measured_js", "operating_state"], storage="sqlite3")
+    # 2 s: what is judged is which topics are missing and what could not be computed (not the
+    # known answers), the same for any length that gives a tremor window.
+    build_known_bag(
+        bag, topics=["measured_js", "operating_state"], storage="sqlite3", samples=2_000
+    )
     report = write_report(bag, tmp_path / "out")
     content = report.content
     assert set(content["missing_topics"]) == {
@@ -260,26 +321,18 @@ def test_bag_without_some_topics_says_what_is_missing(tmp_path):
 
 
 @pytest.mark.slow
-def test_cli_prints_missing_and_fails_cleanly_on_a_non_bag(tmp_path):
+def test_cli_prints_missing_and_fails_cleanly_on_a_non_bag(tmp_path, capsys):
     bag = tmp_path / "cli"
-    build_known_bag(bag, topics=["measured_js"])
+    # 3 s: the script's output and exit codes are judged, not the figures (those: above).
+    build_known_bag(bag, topics=["measured_js"], samples=3_000)
     done = subprocess.run(
         [str(REPO / "ros_ws" / "report.sh"), str(bag)], capture_output=True, text=True, timeout=300
     )
     assert done.returncode == 0, done.stderr
     assert "missing topics" in done.stdout and (bag / "report" / "report.json").is_file()
     assert "report: reading cli: 100 %" in done.stderr
-    bad = subprocess.run(
-        # -P: the repository root (the working directory) must not shadow the installed packages.
-        [
-            sys.executable,
-            "-P",
-            "-m",
-            "arash_control.session.session_report",
-            str(tmp_path / "nothing"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert bad.returncode == 1 and "is not a bag folder" in bad.stderr
+    # The same entry point on a folder that is not a bag (in this process: the exit code is
+    # what main returns, as the script's run above shows for 0).
+    assert main([str(tmp_path / "nothing")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("report: error: ") and "is not a bag folder" in err

@@ -18,6 +18,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,6 +27,7 @@ import yaml
 from arash_control.session.bag_metadata import TYPESTORE, make_qos, serialize_string, to_yaml
 from arash_control.session.bag_reader import bag_info
 from arash_control.session.bag_writer import BagWriter
+from arash_control.session.session_report import Report
 from arash_control.session.bag_metadata import (
     TRAINING_KEY,
     TrainingMetadataError,
@@ -37,6 +39,8 @@ from arash_control.training.report import (
     PLOTS,
     TrainingReportError,
     TrainingReportSettings,
+    compute_training_metrics,
+    load_training,
     summary_text,
     write_training_report,
 )
@@ -204,14 +208,32 @@ def build_training_bag(
                 write("/training/trainer_force", ns + 5000, wrench_cdr(ns, -0.5 * force[k]))
 
 
+CLI_PREFIX = "training_report: "
+
+
 @pytest.fixture(scope="module")
 def known(tmp_path_factory):
+    """The known-answer session's report, made once, as a user makes it: through
+    ``ros_ws/training_report.sh`` (which calls :func:`write_training_report`). Its report.json is
+    what the known answers are read from, its progress lines (stderr) and summary (stdout) what
+    the CLI is judged by. Returns ``(bag, report, progress lines, completed process)``."""
     root = tmp_path_factory.mktemp("training")
     bag = root / "session"
     build_training_bag(bag)
-    lines: list[str] = []
-    report = write_training_report(bag, root / "out", progress=lines.append)
-    return bag, report, lines
+    out = root / "out"
+    done = subprocess.run(
+        [str(REPO / "ros_ws" / "training_report.sh"), str(bag), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    content = json.loads((out / "report.json").read_text())
+    report = Report(out, content, content["plots"])
+    lines = [
+        line[len(CLI_PREFIX) :] for line in done.stderr.splitlines() if line.startswith(CLI_PREFIX)
+    ]
+    return bag, report, lines, done
 
 
 # ------------------------------------------------------------------------------ the filters
@@ -247,7 +269,7 @@ def test_zero_phase_band_pass_keeps_a_tremor_in_place_and_removes_a_slow_motion(
 # ------------------------------------------------------------------------- known answers
 @pytest.mark.slow
 def test_known_answers(known):
-    _, report, _ = known
+    _, report, _, _ = known
     m = report.content["metrics"]
     te, tr, dev = m["trainee"], m["trainer"], m["deviation"]
     assert m["duration_s"] == pytest.approx((N - 1) / FS + TRAINER_OFFSET_NS / 1e9, abs=1e-9)
@@ -337,8 +359,10 @@ def test_the_deviation_counts_only_while_both_consoles_are_enabled(tmp_path):
     """After a console is disabled the coupling no longer holds the two together (its hand goes
     on, gravity takes its instrument): the deviation is that of the span both were ENABLED."""
     build_training_bag(tmp_path / "session", samples=6000, disabled_s={"trainee": 4.0})
-    report = write_training_report(tmp_path / "session", tmp_path / "out")
-    dev = report.content["metrics"]["deviation"]
+    # The metrics as write_training_report computes them (its plots and files: above).
+    data = load_training(tmp_path / "session", settings=SETTINGS)
+    metrics, _, _ = compute_training_metrics(data, model=MODEL, settings=SETTINGS)
+    dev = metrics["deviation"]
     t = np.arange(6000) / FS
     chord = np.linalg.norm(trainer_tip(t - LAG) - trainer_tip(t), axis=1)
     distance = np.sqrt(chord**2 + tremor(t) ** 2) * 1e6
@@ -354,7 +378,7 @@ def test_the_deviation_counts_only_while_both_consoles_are_enabled(tmp_path):
 
 @pytest.mark.slow
 def test_metadata_reaches_the_report(known):
-    bag, report, lines = known
+    bag, report, lines, _ = known
     training = report.content["training"]
     assert training["scenario"] == SCENARIO and training["authority_schedule"] == SCHEDULE
     assert training["arrangement"] == "one_process" and training["coupling"] == COUPLING
@@ -365,46 +389,79 @@ def test_metadata_reaches_the_report(known):
 
 
 @pytest.mark.slow
-def test_cli_end_to_end(known, tmp_path):
-    bag, report, _ = known
-    out = tmp_path / "cli"
-    done = subprocess.run(
-        [str(REPO / "ros_ws" / "training_report.sh"), str(bag), "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert done.returncode == 0, done.stderr
+def test_cli_end_to_end(known):
+    """What the script wrote beside report.json (the known answers are read from it) and what
+    it printed."""
+    _, report, _, done = known
+    out = report.out
     for name in PLOTS:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
-    content = json.loads((out / "report.json").read_text())
-    assert sorted(content["plots"]) == sorted(PLOTS)
-    assert content["metrics"]["deviation"]["lag_s"] == pytest.approx(
-        report.content["metrics"]["deviation"]["lag_s"]
-    )
+    assert sorted(report.content["plots"]) == sorted(PLOTS)
     markdown = (out / "report.md").read_text()
     assert "tremor RMS [um]" in markdown and "![tip_paths](tip_paths.png)" in markdown
     assert "training_report: reading session: 100 %" in done.stderr
     assert "trainee: tremor RMS 14.1" in done.stdout
+    # The summary printed is the one report.json gives.
     assert summary_text(report).splitlines()[1:] == done.stdout.splitlines()[1:]
+    assert done.stdout.splitlines()[0].startswith(f"report in {out}: report.md, report.json")
 
 
 # ----------------------------------------------------------------------------- bad bags
-@pytest.mark.parametrize("missing", ["/trainee/measured_js", "/training/authority"])
+REQUIRED = ["/trainee/measured_js", "/training/authority"]
+
+
+@pytest.fixture(scope="module")
+def partial_bags(tmp_path_factory) -> dict[str, Path]:
+    """A short session without each required topic (the report refuses it before reading a
+    message), by the topic left out."""
+    root = tmp_path_factory.mktemp("partial")
+    bags = {}
+    for k, missing in enumerate(REQUIRED):
+        bags[missing] = root / f"partial{k}"
+        build_training_bag(bags[missing], skip={missing}, samples=300)
+    return bags
+
+
+@pytest.mark.parametrize("missing", REQUIRED)
 @pytest.mark.slow
-def test_a_missing_required_topic_is_named(tmp_path, missing):
-    bag = tmp_path / "partial"
-    build_training_bag(bag, skip={missing}, samples=2000)
+def test_a_missing_required_topic_is_named(tmp_path, partial_bags, missing):
     with pytest.raises(TrainingReportError, match=f"has no topic {missing}"):
-        write_training_report(bag, tmp_path / "out")
+        write_training_report(partial_bags[missing], tmp_path / "out")
     assert not (tmp_path / "out").exists()  # a bad bag creates nothing
+
+
+#: The CLI's entry point on each argument in turn, in one process (one start-up for them all):
+#: prints per argument its exit code and stderr, then whether rclpy was ever imported.
+_CLI_ON_EACH = """
+import contextlib, io, json, sys
+from arash_control.training.report import main
+runs = []
+for argument in sys.argv[1:]:
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = main([argument])
+    runs.append([code, err.getvalue()])
+print(json.dumps({"runs": runs, "rclpy": "rclpy" in sys.modules}))
+"""
+
+
+@pytest.mark.slow
+def test_the_cli_names_what_is_wrong_and_the_report_imports_no_rclpy(tmp_path, partial_bags):
+    """Exit code 1 and the reason on stderr for a bag without a required topic and for a
+    folder that is not a bag; nothing of the report (imported, run on them) imports rclpy."""
+    arguments = [str(partial_bags[m]) for m in REQUIRED] + [str(tmp_path / "none")]
     done = subprocess.run(
-        [sys.executable, "-P", "-m", "arash_control.training.report", str(bag)],
+        [sys.executable, "-P", "-c", _CLI_ON_EACH, *arguments],
         capture_output=True,
         text=True,
         timeout=120,
     )
-    assert done.returncode == 1 and missing in done.stderr, done.stderr
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout.splitlines()[-1])
+    assert len(result["runs"]) == len(arguments)
+    for (code, err), expected in zip(result["runs"], [*REQUIRED, "is not a bag folder"]):
+        assert code == 1 and "training_report: error: " in err and expected in err, err
+    assert result["rclpy"] is False
 
 
 @pytest.mark.slow
@@ -422,17 +479,6 @@ def test_missing_optional_topics_are_said_and_the_rest_reported(tmp_path):
     assert (
         "missing topic `/training/trainer_force`" in (tmp_path / "out" / "report.md").read_text()
     )
-
-
-@pytest.mark.slow
-def test_not_a_bag_is_a_clear_error(tmp_path):
-    done = subprocess.run(
-        [sys.executable, "-P", "-m", "arash_control.training.report", str(tmp_path / "none")],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert done.returncode == 1 and "is not a bag folder" in done.stderr
 
 
 # ------------------------------------------------------------------------------- metadata
@@ -506,22 +552,6 @@ def test_recorder_writes_training_metadata_that_round_trips(tmp_path, ros_node):
     finally:
         plain.destroy_node()
     assert read_training_metadata(bag_info(tmp_path / "plain").custom_data) is None
-
-
-@pytest.mark.slow
-def test_the_report_imports_no_rclpy():
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-P",
-            "-c",
-            "import sys, arash_control.training.report; print('rclpy' in sys.modules)",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert done.returncode == 0 and done.stdout.strip() == "False", done.stderr
 
 
 def test_report_settings_come_from_config_and_bad_values_are_named(tmp_path):

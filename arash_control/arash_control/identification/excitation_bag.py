@@ -24,6 +24,7 @@ A real console records the same session with
 from __future__ import annotations
 
 import argparse
+import struct
 import sys
 import time
 from dataclasses import dataclass
@@ -114,8 +115,42 @@ def run_console(
     return ClosedLoop(controller=core, plant=plant).run(seconds), core
 
 
+def _names_cdr() -> bytes:
+    """The part of the JointState CDR after the stamp up to the arrays: the empty frame_id
+    (length 1, its NUL, padding) and the three joint names (count, then length, bytes, NUL)."""
+    body = bytearray(b"\x01\x00\x00\x00\x00\x00\x00\x00")
+    body += struct.pack("<I", len(JOINT_NAMES))
+    for name in JOINT_NAMES:
+        body += b"\x00" * (-(8 + len(body)) % 4)
+        text = name.encode() + b"\x00"
+        body += struct.pack("<I", len(text)) + text
+    return bytes(body)
+
+
+_CDR_LE = b"\x00\x01\x00\x00"  # the encapsulation: XCDR1, little-endian
+_NAMES_CDR = _names_cdr()
+
+
 def joint_state_cdr(stamp_ns: int, position=None, velocity=None, effort=None) -> bytes:
-    """A ``sensor_msgs/JointState`` of the three joints as CDR (the recorder stores CDR)."""
+    """A ``sensor_msgs/JointState`` of the three joints as CDR (the recorder stores CDR).
+
+    Laid out here, little-endian XCDR1 (a bag holds one per tick, and rosbags' generic
+    serializer was most of what writing one cost): byte for byte what
+    :func:`rosbags_joint_state_cdr` gives (test_identify_bags checks it)."""
+    body = bytearray(struct.pack("<iI", stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000))
+    body += _NAMES_CDR
+    for values in (position, velocity, effort):
+        values = np.asarray(values if values is not None else [], dtype="<f8").reshape(-1)
+        body += b"\x00" * (-len(body) % 4)
+        body += struct.pack("<I", len(values))
+        if len(values):
+            body += b"\x00" * (-len(body) % 8)
+            body += values.tobytes()
+    return _CDR_LE + bytes(body)
+
+
+def rosbags_joint_state_cdr(stamp_ns: int, position=None, velocity=None, effort=None) -> bytes:
+    """:func:`joint_state_cdr` by rosbags' serializer (the reference it is checked against)."""
     ts = TYPESTORE
 
     def arr(values) -> np.ndarray:

@@ -35,7 +35,7 @@ from .samples import SessionSamples, fill_short_gaps, prepare_session
 from .settings import IdentificationError, IdentificationSettings
 from .validation import validate
 from ..session.bag_metadata import BagError
-from ..session.bag_reader import bag_info, deserialize, ordered_messages
+from ..session.bag_reader import bag_info, deserialize, joint_state_from_cdr, ordered_messages
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 MEASURED_TOPIC = "measured_js"
@@ -110,22 +110,26 @@ def read_session(path: str | Path, *, topic: str | None = None) -> RecordedSessi
     efforts: list[list[float]] = []
     try:
         for k, raw in enumerate(ordered_messages(path, order="header", topics=[name])):
-            msg = deserialize(raw)
-            names = list(msg.name)
+            fields = joint_state_from_cdr(raw.data)  # None: not the usual bytes, decode them
+            if fields is None:
+                msg = deserialize(raw)
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                fields = (stamp, list(msg.name), msg.position, msg.velocity, msg.effort)
+            stamp, names, position, _, effort = fields
             try:
                 index = [names.index(joint) for joint in JOINT_NAMES]
             except ValueError as exc:
                 raise IdentificationError(
                     f"{path}: {name} message {k} names {names}, not the joints {list(JOINT_NAMES)}"
                 ) from exc
-            if len(msg.position) != len(names) or len(msg.effort) != len(names):
+            if len(position) != len(names) or len(effort) != len(names):
                 raise IdentificationError(
-                    f"{path}: {name} message {k} has {len(msg.position)} positions and {len(msg.effort)} efforts "
+                    f"{path}: {name} message {k} has {len(position)} positions and {len(effort)} efforts "
                     f"for {len(names)} joints (identification needs both)"
                 )
-            stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-            positions.append([float(msg.position[i]) for i in index])
-            efforts.append([float(msg.effort[i]) for i in index])
+            stamps.append(stamp)
+            positions.append([float(position[i]) for i in index])
+            efforts.append([float(effort[i]) for i in index])
     except BagError as exc:
         raise IdentificationError(str(exc)) from exc
     stamp_array = np.array(stamps, dtype=np.int64)

@@ -7,6 +7,7 @@ to recover it first (:mod:`~arash_control.session.bag_recovery`).
 
 from __future__ import annotations
 
+import functools
 import heapq
 import os
 import sqlite3
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import numpy as np
 import yaml
 from rosbags.interfaces import ConnectionExtRosbag2, Qos
 from rosbags.rosbag2 import Reader
@@ -169,6 +171,7 @@ def deserialize(message: RawMessage | OrderedMessage) -> Any:
         ) from exc
 
 
+@functools.cache
 def has_header(msgtype: str) -> bool:
     """True if the type's first field is a ``std_msgs/msg/Header`` called ``header``."""
     fields = TYPESTORE.fielddefs.get(msgtype)
@@ -189,6 +192,57 @@ def header_stamp_ns(msgtype: str, data: bytes) -> int | None:
     little = data[1] & 0x01
     sec, nanosec = struct.unpack_from("<iI" if little else ">iI", data, 4)
     return sec * 1_000_000_000 + nanosec
+
+
+_STAMP_AND_LENGTH = struct.Struct("<iII")  # header.stamp (sec, nanosec), frame_id's length
+_UINT32 = struct.Struct("<I")
+
+
+def joint_state_from_cdr(
+    data: bytes,
+) -> tuple[int, list[str], np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(header stamp [ns], names, position, velocity, effort)`` of a ``sensor_msgs/JointState``
+    read straight from its CDR bytes, in the message's own order; None for anything but the
+    usual encoding (little-endian XCDR1, strings with their NUL, the arrays within the bytes),
+    which the caller decodes with :func:`deserialize` instead (and which then raises if it is
+    malformed). The same values as :func:`deserialize`'s: a session's ``measured_js`` is one
+    message per sample, and rosbags' generic decoding was most of what reading it cost.
+
+    CDR (OMG DDS-XTypes 1.3, 7.4.3): a string is its u32 length counting the NUL, then its
+    bytes; a sequence its u32 count, then its elements; each primitive aligned to its size,
+    counted from the end of the 4-byte encapsulation.
+    """
+    if len(data) < 16 or data[0] != 0 or data[1] != 1:
+        return None
+    try:
+        sec, nanosec, length = _STAMP_AND_LENGTH.unpack_from(data, 4)
+        pos = 16 + length  # past the frame_id
+        if length == 0 or data[pos - 1] != 0:
+            return None
+        data[16 : pos - 1].decode()  # not kept; bytes that are not UTF-8: rosbags refuses them
+        pos += -(pos - 4) % 4
+        (count,) = _UINT32.unpack_from(data, pos)
+        pos += 4
+        names = []
+        for _ in range(count):
+            pos += -(pos - 4) % 4
+            (length,) = _UINT32.unpack_from(data, pos)
+            if length == 0 or data[pos + 3 + length] != 0:
+                return None
+            names.append(data[pos + 4 : pos + 3 + length].decode())
+            pos += 4 + length
+        arrays = []
+        for _ in range(3):  # position, velocity, effort
+            pos += -(pos - 4) % 4
+            (count,) = _UINT32.unpack_from(data, pos)
+            pos += 4
+            if count:
+                pos += -(pos - 4) % 8
+            arrays.append(np.frombuffer(data, "<f8", count, pos))
+            pos += 8 * count
+    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
+        return None
+    return sec * 1_000_000_000 + nanosec, names, arrays[0], arrays[1], arrays[2]
 
 
 def ordered_messages(

@@ -269,23 +269,65 @@ def resample_by_arc_length(path: np.ndarray, spacing: float, max_points: int) ->
     return interpolate(cumulative[keep], np.asarray(path)[keep], s)
 
 
-def distance_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """Distance [m] from each of ``points`` (m, 3) to the nearest point of the polyline ``path``
-    (n, 3) (its segments; a single point when n = 1)."""
-    points = np.asarray(points, dtype=float)
-    path = np.asarray(path, dtype=float)
-    if len(path) == 1:
-        return np.linalg.norm(points - path[0], axis=1)
-    start, step = path[:-1], np.diff(path, axis=0)
-    length2 = np.maximum(np.sum(step**2, axis=1), 1e-300)
+def _squared_distance_to_segments(
+    points: np.ndarray, start: np.ndarray, step: np.ndarray, length2: np.ndarray
+) -> np.ndarray:
+    """Squared distance [m^2] from each of ``points`` (m, 3) to the nearest of the segments
+    ``start + [0, 1] step`` (``length2``: their squared lengths, > 0)."""
     out = np.empty(len(points))
     chunk = max(1, 2_000_000 // len(start))  # bounds the (chunk, segments, 3) temporaries
     for first in range(0, len(points), chunk):
         p = points[first : first + chunk, None, :]
         along = np.clip(np.sum((p - start) * step, axis=2) / length2, 0.0, 1.0)
         nearest = start + along[..., None] * step
-        out[first : first + chunk] = np.sqrt(np.min(np.sum((p - nearest) ** 2, axis=2), axis=1))
+        out[first : first + chunk] = np.min(np.sum((p - nearest) ** 2, axis=2), axis=1)
     return out
+
+
+def distance_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance [m] from each of ``points`` (m, 3) to the nearest point of the polyline ``path``
+    (n, 3) (its segments; a single point when n = 1).
+
+    Exact, without trying every segment for every point: the segments are taken in blocks of
+    about sqrt(n) consecutive ones, each inside a ball (centre c, radius r: its vertices' mean
+    and their largest distance from it). The nearest point of a block is at least
+    ``|p - c| - r`` from ``p`` and at most ``|p - c| + r``, so only the blocks whose lower
+    bound is within the smallest upper bound can hold the nearest segment; their segments are
+    measured one by one (a path of 5 000 segments: some tens of segments per point, not
+    5 000)."""
+    points = np.asarray(points, dtype=float)
+    path = np.asarray(path, dtype=float)
+    if len(path) == 1:
+        return np.linalg.norm(points - path[0], axis=1)
+    start, step = path[:-1], np.diff(path, axis=0)
+    length2 = np.maximum(np.sum(step**2, axis=1), 1e-300)
+    segments = len(start)
+    size = max(16, math.isqrt(segments))
+    if len(points) == 0 or segments <= 2 * size:
+        return np.sqrt(_squared_distance_to_segments(points, start, step, length2))
+    blocks = range(0, segments, size)
+    centre = np.array([path[k : k + size + 1].mean(axis=0) for k in blocks])
+    radius = np.array(
+        [
+            np.max(np.linalg.norm(path[k : k + size + 1] - c, axis=1))
+            for k, c in zip(blocks, centre)
+        ]
+    )
+    to_centre = np.sqrt(np.sum((points[:, None, :] - centre) ** 2, axis=2))  # (m, blocks)
+    bound = np.min(to_centre + radius, axis=1)
+    # Rounding may not drop the block that holds the nearest segment: a margin far above it.
+    scale = np.max(np.abs(path)) + np.max(np.abs(points))
+    candidate = to_centre - radius <= (bound + 1e-9 * scale)[:, None]
+    out = np.full(len(points), np.inf)
+    for b, k in enumerate(blocks):
+        which = np.flatnonzero(candidate[:, b])
+        if len(which):
+            piece = slice(k, k + size)
+            near = _squared_distance_to_segments(
+                points[which], start[piece], step[piece], length2[piece]
+            )
+            out[which] = np.minimum(out[which], near)
+    return np.sqrt(out)
 
 
 def shape_deviation(

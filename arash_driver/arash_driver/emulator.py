@@ -59,6 +59,10 @@ from .plant import Perturbation, PlantError, PlantOptions, native_plant
 _MIN_SUBSTEPS = 10
 #: Wall-time period of the Python drain loop [s]: the rings hold > 60 s, so this is only latency.
 _DRAIN_PERIOD = 0.01
+#: The same in lock-step, where no one waits on the logs' latency: each wake-up of this loop
+#: costs CPU (about 0.8 % of one at 100 Hz here), and a lock-step run is as long as the machine
+#: makes it.
+_LOCKSTEP_DRAIN_PERIOD = 0.05
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
 
 
@@ -207,9 +211,11 @@ class _Face:
         events: EventLog,
         quiet: bool,
         hand: bool = False,
+        drain_period: float = _DRAIN_PERIOD,
     ):
         self.emulator = emulator
         self.hand = hand
+        self.drain_period = drain_period
         self.settings = settings
         self.truth_log = truth_log
         self.events = events
@@ -285,7 +291,7 @@ class _Face:
         placement.report("emulator", say=note)  # where the tick thread and the rest went
         last_flush = last_progress = time.monotonic()
         while not emulator.finished:
-            time.sleep(_DRAIN_PERIOD)
+            time.sleep(self.drain_period)
             self.drain()
             now = time.monotonic()
             if now - last_flush >= self.settings.log_flush_period:
@@ -725,6 +731,7 @@ def main(args: Sequence[str] | None = None) -> int:
             events=events,
             quiet=options.quiet,
             hand=hand is not None,
+            drain_period=_LOCKSTEP_DRAIN_PERIOD if options.lockstep else _DRAIN_PERIOD,
         )
         face.board_cpu = options.cpu if options.cpu is not None else -1
         previous = {sig: signal.signal(sig, face.on_signal) for sig in _STOP_SIGNALS}

@@ -17,6 +17,10 @@ import yaml
 
 JOINT_NAMES: tuple[str, str, str] = ("phi", "psi", "d")
 
+#: PyYAML's safe loader on libyaml's parser when PyYAML has it (the same data: the constructor
+#: is the same Python one; about ten times faster, and every process reads several files).
+YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 #: Body names in the authors' numbering 0..7 (docs/spec/mechanism.md, body table).
 BODY_NAMES: tuple[str, ...] = (
     "counterweight_arm",
@@ -88,7 +92,7 @@ def load_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
     except OSError as exc:
         raise ConfigError(f"cannot read {path}: {exc.strerror or exc}") from exc
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=YAML_LOADER)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path} is not valid YAML: {exc}") from exc
     if not isinstance(data, dict):

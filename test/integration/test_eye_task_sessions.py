@@ -75,6 +75,11 @@ def _console(tmp: Path, task: str, name: str, role: str, skill: float | None) ->
         "--task", task, "--hand", role, "--trainee", f"T-{name}", "--trainer", "dr-a",
         "--index", str(tmp / "index.sqlite"),
         *(["--skill", str(skill)] if skill is not None else []),
+        # No CRTK measured_cp/cv/cf: nothing here reads them, and at crtk_rate (250 Hz of wall
+        # time, whatever the lock-step board's pace) they were the console's largest Python
+        # cost: their thread, and the recorder's executor woken for each (about a fifth of a
+        # run's CPU). The scores are of measured_js, from the core's ring.
+        "--driver-param", "crtk_rate:=0.0",
     ]  # fmt: skip
     code = _run(cmd, tmp / f"{task}_{name}.log", timeout=400)
     log = (tmp / f"{task}_{name}.log").read_text(errors="replace")

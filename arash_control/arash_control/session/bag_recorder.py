@@ -321,7 +321,7 @@ class BagRecorder(Node):
         thread (the driver's consumer thread for this recorder)."""
         stamps = batch.stamp_ns.tolist()
         counts = self.core_counts
-        submit = self.writer.submit
+        submit_many = self.writer.submit_many
         streams = [
             (self.core_topics[TOPIC_MEASURED_JS], batch.measured_js_cdr()),
             (self.core_topics[TOPIC_SERVO_JF], batch.servo_jf_cdr()),
@@ -331,11 +331,13 @@ class BagRecorder(Node):
             if name in self.core_topics:
                 streams.append((self.core_topics[name], batch.eye_wrench_cdr(which, EYE_FRAME)))
         for topic, messages in streams:
-            written = 0
-            for stamp, data in zip(stamps, messages):
-                if data is not None and submit(topic, stamp, data):
-                    written += 1
-            counts[topic] += written
+            # one queue item per topic and batch (the writer's cost was per message)
+            if None in messages:
+                kept = [(stamp, data) for stamp, data in zip(stamps, messages) if data is not None]
+                times, messages = [s for s, _ in kept], [d for _, d in kept]
+            else:
+                times = stamps
+            counts[topic] += submit_many(topic, times, messages)
         self.core_samples += len(stamps)
 
     # ------------------------------------------------------------------ start / stop

@@ -105,6 +105,12 @@ class _CrcFile:
         self._raw.close()
 
 
+#: An mcap Message record's opcode, length, channel id, sequence, log and publish time
+#: (little-endian, no padding), and the length of its fields before the data.
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIELDS = 2 + 4 + 8 + 8
+
+
 class _CheckedMcapWriter(McapWriter):
     """rosbags' mcap writer, with what makes damage detectable and recovery resynchronisable.
 
@@ -183,24 +189,32 @@ class _CheckedMcapWriter(McapWriter):
         return out
 
     def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
-        # rosbags' McapWriter.write with a sequence number instead of 0.
+        # rosbags' McapWriter.write with a sequence number instead of 0, the record's header
+        # packed at once (the same bytes as rosbags' field by field: a bag holds a message per
+        # sample and topic, and this runs for each).
         cid = connection.id
         sequence = self.sequences.get(cid, 0) + 1
         self.sequences[cid] = sequence
-        self.message_start_time = min(timestamp, self.message_start_time)
-        self.message_end_time = max(timestamp, self.message_end_time)
+        if timestamp < self.message_start_time:
+            self.message_start_time = timestamp
+        if timestamp > self.message_end_time:
+            self.message_end_time = timestamp
         self.channel_stats[cid] += 1
-        self.chunk.message_start_time = min(timestamp, self.chunk.message_start_time)
-        self.chunk.message_end_time = max(timestamp, self.chunk.message_end_time)
-        self.chunk.msgs[cid].append((timestamp, self.chunk.bio.tell()))
-        rec = BytesIO()
-        write_uint16(rec, cid)
-        write_uint32(rec, sequence & 0xFFFFFFFF)
-        write_uint64(rec, timestamp)
-        write_uint64(rec, timestamp)
-        rec.write(data)
-        write_record(self.chunk.bio, 0x05, rec)
-        if self.chunk.bio.tell() > 2**20:
+        chunk = self.chunk
+        if timestamp < chunk.message_start_time:
+            chunk.message_start_time = timestamp
+        if timestamp > chunk.message_end_time:
+            chunk.message_end_time = timestamp
+        bio = chunk.bio
+        chunk.msgs[cid].append((timestamp, bio.tell()))
+        size = len(data) if isinstance(data, bytes) else memoryview(data).nbytes
+        bio.write(
+            _MESSAGE_RECORD.pack(
+                0x05, _MESSAGE_FIELDS + size, cid, sequence & 0xFFFFFFFF, timestamp, timestamp
+            )
+        )
+        bio.write(data)
+        if bio.tell() > 2**20:
             self.close_chunk()
 
     def close_chunk(self) -> None:
@@ -225,9 +239,8 @@ class _CheckedMcapWriter(McapWriter):
             rec = BytesIO()
             write_uint16(rec, cid)
             write_uint32(rec, len(msgs) * 16)
-            for ts, offset in msgs:
-                write_uint64(rec, ts)
-                write_uint64(rec, offset)
+            # (log time, offset) per message, as rosbags writes them one uint64 at a time
+            rec.write(struct.pack(f"<{2 * len(msgs)}Q", *itertools.chain.from_iterable(msgs)))
             write_record(self.bio, 0x07, rec)
         rec = BytesIO()
         write_uint64(rec, self.chunk.message_start_time)
@@ -589,6 +602,42 @@ class BagWriter:
         self._release(self._newest_ns - self._window_ns)
         self.maybe_flush()
 
+    def write_many(
+        self, topic: str, timestamps_ns: Sequence[int], data: Sequence[bytes | memoryview]
+    ) -> None:
+        """:meth:`write` of several messages of one topic, in order, the reorder window applied
+        once after them all (what :meth:`write` one by one writes, in the same order, unless it
+        would have raised a log time: then in log-time order), then a flush if due.
+
+        Raises:
+            BagError: topic not declared, bag not open, lengths differ.
+            OSError: the storage write failed (disk full, I/O error); nothing is retried.
+        """
+        self._require_open()
+        if topic not in self._connections:
+            raise BagError(f"topic {topic} was not added to the bag {self.path}")
+        if len(timestamps_ns) != len(data):
+            raise BagError(f"{len(timestamps_ns)} log times for {len(data)} messages on {topic}")
+        if self.storage_error is not None:
+            raise OSError(
+                self.storage_error.errno, f"the bag storage failed before: {self.storage_error}"
+            )
+        if not data:
+            return
+        held, arrival, push = self._held, self._arrival, heapq.heappush
+        newest = self._newest_ns
+        for stamp, message in zip(timestamps_ns, data):
+            stamp = int(stamp)
+            push(held, (stamp, next(arrival), topic, message))
+            if newest is None or stamp > newest:
+                newest = stamp
+        count = len(data)
+        self._held_per_topic[topic] = self._held_per_topic.get(topic, 0) + count
+        self.pending[topic] += count
+        self._newest_ns = newest
+        self._release(newest - self._window_ns)
+        self.maybe_flush()
+
     @property
     def held(self) -> int:
         """Messages in the reorder window (handed over, not yet given to the storage)."""
@@ -599,14 +648,19 @@ class BagWriter:
         oldest first; a log time below one already written is raised to it (counted)."""
         writer = self._require_open()
         held = self._held
+        if not held or (up_to_ns is not None and held[0][0] > up_to_ns):
+            return
+        pop, per_topic, connections = heapq.heappop, self._held_per_topic, self._connections
+        write = writer.write
+        mcap = self.storage == "mcap"
         while held and (up_to_ns is None or held[0][0] <= up_to_ns):
-            stamp, _, topic, data = heapq.heappop(held)
-            self._held_per_topic[topic] -= 1
+            stamp, _, topic, data = pop(held)
+            per_topic[topic] -= 1
             if stamp < self._written_ns:
                 stamp = self._written_ns
                 self.log_time_raised[topic] += 1
             try:
-                writer.write(self._connections[topic], stamp, data)
+                write(connections[topic], stamp, data)
             except sqlite3.OperationalError as exc:  # sqlite reports ENOSPC/EIO this way
                 self.storage_error = OSError(errno.EIO, f"sqlite3: {exc}")
                 raise self.storage_error from exc
@@ -616,7 +670,7 @@ class BagWriter:
                 self.storage_error = exc
                 raise
             self._written_ns = stamp
-            if self.storage == "mcap" and len(writer.storage.chunks) != self._chunks_seen:
+            if mcap and len(writer.storage.chunks) != self._chunks_seen:
                 self._sync_mcap_counts(writer.storage)  # rosbags closed a chunk at 1 MiB
 
     def maybe_flush(self, now: float | None = None) -> bool:

@@ -126,6 +126,22 @@ class ThreadedBagWriter:
         self._queue.put(("msg", topic, timestamp_ns, data))
         return True
 
+    def submit_many(
+        self, topic: str, timestamps_ns: Sequence[int], data: Sequence[bytes | memoryview]
+    ) -> int:
+        """Queue several messages of one topic (one queue item: :meth:`BagWriter.write_many`);
+        how many were accepted (0, counted as refused, after an error or close). The same
+        thread rule as :meth:`submit`."""
+        count = len(data)
+        if not self._accepting:
+            self.stats.refused += count
+            return 0
+        if count:
+            submitted = self.stats.submitted
+            submitted[topic] = submitted.get(topic, 0) + count
+            self._queue.put(("msgs", topic, timestamps_ns, data))
+        return count
+
     def queue_size(self) -> int:
         return self._queue.qsize()
 
@@ -198,6 +214,15 @@ class ThreadedBagWriter:
             self.bag.write(topic, timestamp_ns, data)
             self._written_total += 1
             # Replaced, not updated: other threads read it; a message counts once on disk.
+            self.stats.written = dict(self.bag.counts)
+        elif kind == "msgs":
+            _, topic, stamps, data = item
+            if self._fail_after is not None:  # the test hook counts message by message
+                for stamp, message in zip(stamps, data):
+                    self._handle(("msg", topic, stamp, message))
+                return
+            self.bag.write_many(topic, stamps, data)
+            self._written_total += len(data)
             self.stats.written = dict(self.bag.counts)
         elif kind == "topic":
             _, topic, msgtype, qos = item

@@ -22,6 +22,14 @@ if [[ -z "${ROS_DOMAIN_ID:-}" ]]; then
   export ROS_DOMAIN_ID=$(( ($$ % 101) + 1 ))
 fi
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# The suite starts hundreds of Python processes: with PYTHONDONTWRITEBYTECODE (set in this
+# machine's environment) each compiled the project's modules again, 0.4 s of CPU a start. The
+# bytecode goes to .venv/pycache instead, never beside the sources.
+unset PYTHONDONTWRITEBYTECODE
+export PYTHONPYCACHEPREFIX="$repo/.venv/pycache"
+# One BLAS thread a process: two pytest workers on two CPUs, each numpy call split over two
+# threads that then wait for each other (one lstsq: 0.17 s of CPU against 0.0065 s).
+export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1
 export ROS_LOG_DIR="${ROS_LOG_DIR:-$(mktemp -d -t arash-roslog.XXXXXX)}"
 echo "test.sh: ROS_DOMAIN_ID=$ROS_DOMAIN_ID, discovery LOCALHOST, logs in $ROS_LOG_DIR" >&2
 cd "$repo"

@@ -18,11 +18,11 @@ from arash_control.session.bag_recovery import check_bag
 from arash_control.session.bag_writer import BagWriter
 from arash_control.identification.excitation_bag import (
     joint_state_cdr,
-    rosbags_joint_state_cdr,
     run_session,
     truth_set,
     write_session_bag,
 )
+from oracles.rosbags_cdr import rosbags_joint_state_cdr
 from arash_control.identification.identify import (
     enabled_window,
     main as identify_main,

@@ -12,7 +12,6 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import struct
 import subprocess
 
 import numpy as np
@@ -31,6 +30,8 @@ from arash_control.session.session_report import (
 
 from arash_dynamics import ConsoleModel
 
+from arash_control.identification.excitation_bag import joint_state_cdr
+from oracles.rosbags_cdr import rosbags_joint_state_cdr
 from support import REPO
 
 TS = TYPESTORE
@@ -53,51 +54,6 @@ def _time(ns: int):
 
 def _header(ns: int):
     return TS.types["std_msgs/msg/Header"](stamp=_time(ns), frame_id="")
-
-
-def rosbags_joint_state_cdr(
-    ns: int, position=None, velocity=None, effort=None, names=("phi", "psi", "d")
-) -> bytes:
-    """A sensor_msgs/JointState (empty frame_id) serialized by rosbags."""
-
-    def arr(values):
-        return np.asarray(values if values is not None else [], dtype=np.float64)
-
-    msg = TS.types["sensor_msgs/msg/JointState"](
-        header=_header(ns),
-        name=list(names),
-        position=arr(position),
-        velocity=arr(velocity),
-        effort=arr(effort),
-    )
-    return bytes(TS.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
-
-
-_CDR_LE = b"\x00\x01\x00\x00"  # the encapsulation: XCDR1, little-endian
-_U32 = struct.Struct("<I")
-
-
-def joint_state_cdr(
-    ns: int, position=None, velocity=None, effort=None, names=("phi", "psi", "d")
-) -> bytes:
-    """:func:`rosbags_joint_state_cdr`'s bytes, put together here: the bags of these tests
-    hold a JointState per sample and topic, and rosbags' generic serializer was most of what
-    writing them cost. Byte for byte rosbags' (test_hand_made_joint_states_are_rosbags)."""
-    body = bytearray(struct.pack("<iII", ns // 1_000_000_000, ns % 1_000_000_000, 1))
-    body += b"\x00\x00\x00\x00"  # the frame_id "": its NUL, padding to 4
-    body += _U32.pack(len(names))
-    for name in names:
-        body += b"\x00" * (-len(body) % 4)
-        text = name.encode() + b"\x00"
-        body += _U32.pack(len(text)) + text
-    for values in (position, velocity, effort):
-        values = np.asarray(values if values is not None else [], dtype="<f8")
-        body += b"\x00" * (-len(body) % 4)
-        body += _U32.pack(len(values))
-        if len(values):
-            body += b"\x00" * (-len(body) % 8)
-            body += values.tobytes()
-    return _CDR_LE + bytes(body)
 
 
 def joy_cdr(ns: int, buttons) -> bytes:

@@ -40,7 +40,7 @@ from arash_dynamics.model import ConsoleModel
 
 from ..control.controller import NativeController
 from ..control.controller_config import ControllerSettings
-from ..session.bag_metadata import TYPESTORE, BagError, make_qos, serialize_string, utc_iso
+from ..session.bag_metadata import BagError, make_qos, serialize_string, utc_iso
 from ..session.bag_writer import BagWriter
 from ..tools.simulate import (
     ClosedLoop,
@@ -115,12 +115,12 @@ def run_console(
     return ClosedLoop(controller=core, plant=plant).run(seconds), core
 
 
-def _names_cdr() -> bytes:
+def _names_cdr(names: tuple[str, ...]) -> bytes:
     """The part of the JointState CDR after the stamp up to the arrays: the empty frame_id
-    (length 1, its NUL, padding) and the three joint names (count, then length, bytes, NUL)."""
+    (length 1, its NUL, padding) and the joint names (count, then length, bytes, NUL)."""
     body = bytearray(b"\x01\x00\x00\x00\x00\x00\x00\x00")
-    body += struct.pack("<I", len(JOINT_NAMES))
-    for name in JOINT_NAMES:
+    body += struct.pack("<I", len(names))
+    for name in names:
         body += b"\x00" * (-(8 + len(body)) % 4)
         text = name.encode() + b"\x00"
         body += struct.pack("<I", len(text)) + text
@@ -128,17 +128,21 @@ def _names_cdr() -> bytes:
 
 
 _CDR_LE = b"\x00\x01\x00\x00"  # the encapsulation: XCDR1, little-endian
-_NAMES_CDR = _names_cdr()
+_NAMES_CDR = _names_cdr(tuple(JOINT_NAMES))
 
 
-def joint_state_cdr(stamp_ns: int, position=None, velocity=None, effort=None) -> bytes:
-    """A ``sensor_msgs/JointState`` of the three joints as CDR (the recorder stores CDR).
+def joint_state_cdr(
+    stamp_ns: int, position=None, velocity=None, effort=None, names=tuple(JOINT_NAMES)
+) -> bytes:
+    """A ``sensor_msgs/JointState`` (empty frame_id; the three joints unless ``names`` says
+    otherwise) as CDR (the recorder stores CDR).
 
     Laid out here, little-endian XCDR1 (a bag holds one per tick, and rosbags' generic
     serializer was most of what writing one cost): byte for byte what
-    :func:`rosbags_joint_state_cdr` gives (test_identify_bags checks it)."""
+    rosbags' serializer gives (test/oracles/rosbags_cdr.py, the oracle test_identify_bags and
+    test_session_report check it against)."""
     body = bytearray(struct.pack("<iI", stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000))
-    body += _NAMES_CDR
+    body += _NAMES_CDR if tuple(names) == tuple(JOINT_NAMES) else _names_cdr(tuple(names))
     for values in (position, velocity, effort):
         values = np.asarray(values if values is not None else [], dtype="<f8").reshape(-1)
         body += b"\x00" * (-len(body) % 4)
@@ -147,26 +151,6 @@ def joint_state_cdr(stamp_ns: int, position=None, velocity=None, effort=None) ->
             body += b"\x00" * (-len(body) % 8)
             body += values.tobytes()
     return _CDR_LE + bytes(body)
-
-
-def rosbags_joint_state_cdr(stamp_ns: int, position=None, velocity=None, effort=None) -> bytes:
-    """:func:`joint_state_cdr` by rosbags' serializer (the reference it is checked against)."""
-    ts = TYPESTORE
-
-    def arr(values) -> np.ndarray:
-        return np.asarray(values if values is not None else [], dtype=np.float64)
-
-    stamp = ts.types["builtin_interfaces/msg/Time"](
-        sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000
-    )
-    msg = ts.types["sensor_msgs/msg/JointState"](
-        header=ts.types["std_msgs/msg/Header"](stamp=stamp, frame_id=""),
-        name=list(JOINT_NAMES),
-        position=arr(position),
-        velocity=arr(velocity),
-        effort=arr(effort),
-    )
-    return bytes(ts.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
 
 
 @dataclass(frozen=True)

@@ -91,9 +91,11 @@ class ConsoleMonitor:
         self.operating_state = msg.state
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        prefix = self.namespace.strip("/")
+        # this console's driver exactly: a prefix would take /eye_peel_trainer2's for
+        # /eye_peel_trainer's (two consoles in one domain, as the eye task sessions run them)
+        name = f"{self.namespace.strip('/')}/driver".strip("/")
         for status in msg.status:
-            if status.name.strip("/").startswith(prefix):
+            if status.name.strip("/") == name:
                 self.diagnostics_count += 1
                 self.diagnostics = {kv.key: kv.value for kv in status.values}
                 self.diagnostics["_level"] = str(

@@ -49,3 +49,19 @@ def test_a_hold_that_never_comes_ends_at_its_limit_saying_so():
     assert watch(sup, launch, lambda _t: "", 0.0, hold=lambda: "the schedule", hold_limit=0.3) == 0
     assert launch.stop_reason == "duration 0 s reached and 0.3 s more without the schedule"
     assert sup.lines[-1] == f"stopping: {launch.stop_reason}"
+
+
+def test_the_monitor_takes_its_own_drivers_diagnostics_not_a_longer_namespaces():
+    """Two consoles in one domain (the eye task sessions run three at once): the monitor of
+    /eye_peel_trainer must not take /eye_peel_trainer2's driver status for its own."""
+    from console_monitor import ConsoleMonitor
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    def status(name: str, value: str) -> DiagnosticStatus:
+        return DiagnosticStatus(name=name, values=[KeyValue(key="states", value=value)])
+
+    with ConsoleMonitor("/eye_peel_trainer", log=lambda _line: None) as monitor:
+        monitor._on_diagnostics(DiagnosticArray(status=[status("/eye_peel_trainer2/driver", "7")]))
+        assert monitor.diagnostics_count == 0 and monitor.diagnostics == {}
+        monitor._on_diagnostics(DiagnosticArray(status=[status("/eye_peel_trainer/driver", "9")]))
+        assert monitor.diagnostics_count == 1 and monitor.diagnostics["states"] == "9"

@@ -46,7 +46,11 @@ REALTIME = frozenset(
         "integration/test_bag_player.py",  # a player's rate over DDS
         "integration/test_bag_recorder.py",  # three 1 kHz topics, every message
         "integration/test_bag_safety.py",  # the recorder killed under a 1 kHz stream
+        # the console launcher enabled in real time
+        "integration/test_console_launch.py::test_realtime_run_starts_tracks_and_stops_cleanly",
         "integration/test_emulator.py",  # the real-time board's watchdog and clock
+        # the training launcher runs in real time (the one-console sessions are lock-step)
+        "integration/test_eye_task_sessions.py::test_a_training_task_session_scores_and_indexes_both_consoles",
         "integration/test_placement.py",  # where the plan put each thread
         "native/test_native_controller_realtime.py",
         "native/test_native_core.py",  # the core over UDP, the GIL held

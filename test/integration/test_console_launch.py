@@ -309,7 +309,6 @@ def _rows(path: Path) -> int:
         return 0
 
 
-@pytest.mark.realtime  # enabled in real time
 def test_realtime_run_starts_tracks_and_stops_cleanly(tmp_path):
     """A few seconds in real time: the graph comes up, commands, stops on SIGINT, nothing left."""
     run_dir = tmp_path / "realtime"

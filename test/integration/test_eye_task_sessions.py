@@ -194,7 +194,6 @@ def test_progress_shows_the_launcher_indexed_sessions(sessions, capsys):
         assert task in text and f"{score:.1f}" in text
 
 
-@pytest.mark.realtime  # the training launcher runs in real time
 def test_a_training_task_session_scores_and_indexes_both_consoles(tmp_path):
     """ros_ws/training.sh --task anti_tremor --seconds S --record: both emulated hands do the
     task (the trainer's, the trainee's with its impairments), both drivers got eye_task, the bag

@@ -44,11 +44,13 @@ class RandomBoard:
         self.rng = rng
         self.seq = U32 - rng.randint(300, 1500)  # wraps 2^32-1 -> 1 early in the run
         self.tick_us = rng.randint(10**6, 10**9)
-        self.lower = np.floor(lower / jpc).astype(int)
-        self.upper = np.ceil(upper / jpc).astype(int)
-        self.counts = np.zeros(3, dtype=int)
-        self.target = np.zeros(3, dtype=int)
-        self.max_step = np.array([3, 3, 40])  # counts per tick, below the speed limit
+        # (plain ints: the board steps every tick, where numpy's per-call cost on three numbers
+        # was most of its time)
+        self.lower = [int(v) for v in np.floor(lower / jpc)]
+        self.upper = [int(v) for v in np.ceil(upper / jpc)]
+        self.counts = [0, 0, 0]
+        self.target = [0, 0, 0]
+        self.max_step = (3, 3, 40)  # counts per tick, below the speed limit
         self.cmd_seq = 0
         self.last_accepted = 0
         self.enabled = False
@@ -106,17 +108,16 @@ class RandomBoard:
         self.encoder_fault = max(0, self.encoder_fault - 1)
         # motion: toward a random target (sometimes past the joint guards), rarely a jump
         if rng.random() < 0.004:
-            self.target = np.array(
-                [
-                    rng.choice(
-                        (rng.randint(lo, hi), lo + rng.randint(-20, 30), hi + rng.randint(-30, 20))
-                    )
-                    for lo, hi in zip(self.lower, self.upper)
-                ]
-            )
-        self.counts = self.counts + np.clip(
-            self.target - self.counts, -self.max_step, self.max_step
-        )
+            self.target = [
+                rng.choice(
+                    (rng.randint(lo, hi), lo + rng.randint(-20, 30), hi + rng.randint(-30, 20))
+                )
+                for lo, hi in zip(self.lower, self.upper)
+            ]
+        self.counts = [
+            c + min(step, max(-step, t - c))
+            for c, t, step in zip(self.counts, self.target, self.max_step)
+        ]
         if rng.random() < 0.0015:
             self.counts[rng.randrange(3)] += rng.choice((-1, 1)) * 400  # speed guard
         # the board's clock and seq
@@ -146,7 +147,7 @@ class RandomBoard:
             State(
                 self.seq,
                 self.tick_us,
-                tuple(int(c) for c in self.counts),
+                tuple(self.counts),
                 self.cmd_seq,
                 status,
                 rng.randrange(4),
@@ -200,9 +201,14 @@ def assert_same_sample(native: dict | None, oracle, where: str) -> None:
     # bit-identical, the largest difference is 7e-14 (rad/s or m/s), 4e-12 relative where
     # |v| > 1e-3. The tolerance (1e-9 relative + 1e-12) is far below one count per tick
     # (0.63 rad/s, 1.5 mm/s) and below anything a guard decision could hinge on.
-    np.testing.assert_allclose(
-        native["velocity"], oracle.velocity, rtol=1e-9, atol=1e-12, err_msg=where
-    )
+    # (assert_allclose's own test, in plain floats first: numpy's is most of a sample's cost)
+    if len(native["velocity"]) != 3 or not all(
+        abs(n - o) <= 1e-12 + 1e-9 * abs(o)
+        for n, o in zip(native["velocity"], oracle.velocity.tolist())
+    ):
+        np.testing.assert_allclose(
+            native["velocity"], oracle.velocity, rtol=1e-9, atol=1e-12, err_msg=where
+        )
     assert (native["operating_state"], native["status"], native["buttons"]) == (
         oracle.operating_state,
         oracle.status,

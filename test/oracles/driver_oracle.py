@@ -1271,6 +1271,17 @@ class NewRuleOracle(DriverCore):
         self._stream_first_seq = 0
         self._contended = False
         self._last_reclaim: int | None = None
+        # stats.freshness in the native stats()' 64 bins, kept as it is counted (stats_dict runs
+        # after every call of the differential test: binning the raw counter each time was most
+        # of the oracle's cost once reboots had spread its keys)
+        self._freshness_bins: Counter = Counter()
+
+    def _effort_in_force(self, state, mono_ns):
+        record = self._sent.get(state.cmd_seq) if state.cmd_seq else None
+        if record is not None and record.state_seq:
+            freshness = seq_packets_between(state.seq, record.state_seq)
+            self._freshness_bins[min(max(freshness, 0), 63)] += 1
+        return super()._effort_in_force(state, mono_ns)
 
     def _forget_answered(self) -> None:
         self._answered.clear()
@@ -1509,9 +1520,6 @@ class NewRuleOracle(DriverCore):
     def stats_dict(self) -> dict:
         """The counters in the native stats() layout (freshness in its 64 bins)."""
         s = self.stats
-        freshness = Counter()
-        for k, n in s.freshness.items():
-            freshness[min(max(k, 0), 63)] += n
         return {
             "datagrams": s.datagrams,
             "states": s.states,
@@ -1549,5 +1557,5 @@ class NewRuleOracle(DriverCore):
             "reclaims": self.reclaims,
             "contention_backoffs": self.contention_backoffs,
             "faults": dict(s.faults),
-            "freshness": dict(freshness),
+            "freshness": dict(self._freshness_bins),
         }

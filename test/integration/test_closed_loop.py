@@ -1,10 +1,12 @@
 """Closed loop, deterministic and in-process: emulated plant + board timing + controller.
 
-Real parts: the emulator's physics (arash_driver.plant, identified truth with friction and
-elasticity unless switched off), the driver's velocity filter, the controller on the Pinocchio
-model: the native one (what the console runs; run_case's default) and, where a test builds the
-controller itself, also the Python ControllerCore (the oracle; fixture ``engine``). Figures of the CAD-vs-identified runs are a regression fixture
-(test/data/closed_loop_figures.json); regenerate it with ARASH_UPDATE_FIXTURES=1.
+Real parts: the emulator's physics (arash_driver.plant's native plant, identified truth with
+friction and elasticity unless switched off; test_plant.py holds it to its Python oracle
+ConsolePlant), the driver's velocity filter, the controller on the Pinocchio model: the native
+one (what the console runs; run_case's default) and, where a test builds the controller itself,
+also the Python ControllerCore (the oracle; fixture ``engine``). Figures of the CAD-vs-identified
+runs are a regression fixture (test/data/closed_loop_figures.json); regenerate it with
+ARASH_UPDATE_FIXTURES=1.
 """
 
 from __future__ import annotations
@@ -20,9 +22,8 @@ from support import DATA
 
 from arash_control.control.controller_config import ControllerSettings, Sample, TrajectoryRefused
 from arash_control.reference.engines import ENGINES, make_controller
-from arash_control.tools.simulate import ClosedLoop, run_case
-from arash_driver.reference.plant import ConsolePlant
-from arash_driver.plant import PlantOptions
+from arash_control.tools.simulate import ClosedLoop, PlantWithModel, run_case
+from arash_driver.plant import PlantOptions, native_plant
 from arash_dynamics import ConsoleModel
 
 FIXTURE = DATA / "closed_loop_figures.json"
@@ -37,6 +38,12 @@ BUMP_BOUND = np.array([0.01, 0.01, 0.01])
 @pytest.fixture(scope="module")
 def models():
     return {name: ConsoleModel.load(name) for name in ("cad", "identified")}
+
+
+def emulated(models, options: PlantOptions = PlantOptions(), **kwargs) -> PlantWithModel:
+    """The emulated console (the emulator's native plant) on the identified truth."""
+    truth = models["identified"]
+    return PlantWithModel(native_plant(options, model=truth, **kwargs), truth)
 
 
 @pytest.fixture(params=ENGINES)
@@ -54,7 +61,7 @@ def tracking_window(result):
 @pytest.mark.slow
 def test_effort_of_sample_k_is_in_force_from_tick_k_plus_1(models, engine):
     core = make_controller(engine, model=models["cad"], mode="gravity")
-    plant = ConsolePlant(PlantOptions())
+    plant = emulated(models)
     result = ClosedLoop(controller=core, plant=plant).run(0.05)
     commanded = result.effort_command
     assert np.isfinite(commanded).all()
@@ -157,7 +164,7 @@ def mode_sequence_steps(models, crossfade_time, engine):
     core = make_controller(
         engine, model=models["cad"], settings=settings, mode="gravity", friction_feedforward=True
     )
-    loop = ClosedLoop(controller=core, plant=ConsolePlant(PlantOptions()))
+    loop = ClosedLoop(controller=core, plant=emulated(models))
     steps = {}
     for mode, duration in (
         ("gravity", 1.0),
@@ -182,9 +189,7 @@ def test_mode_switches_are_bumpless(models, engine):
     # times the effort it reaches; every later switch is a cross-fade bounded by BUMP_BOUND.
     first = steps.pop("0:gravity")
     ticks = round(core.settings.enable_fade_time / 1e-3)
-    reached = (
-        np.abs(core.model.gravity(ConsolePlant(PlantOptions()).q)) + 0.3
-    )  # gravity + feed-forward
+    reached = np.abs(core.model.gravity(emulated(models).q)) + 0.3  # gravity + feed-forward
     assert np.all(first <= 1.5 * reached / ticks), f"fade-in step {first}"
     for name, step in steps.items():
         assert np.all(step <= BUMP_BOUND), (
@@ -209,7 +214,7 @@ def test_a_trajectory_beyond_the_limits_is_refused_and_the_console_holds(models,
     assert core.mode == "hold" and core.trajectory is None
     assert "speed of phi" in core.trajectory_error and "effort" in core.trajectory_error
     assert any(level == "error" and "refused" in text for level, text in reports)
-    plant = ConsolePlant(PlantOptions())
+    plant = emulated(models)
     start_tip = plant.model.tip_position(plant.q)
     ClosedLoop(controller=core, plant=plant).run(1.0)
     assert np.linalg.norm(plant.model.tip_position(plant.q) - start_tip) < 100e-6
@@ -225,9 +230,7 @@ def test_a_start_outside_the_workspace_falls_back_to_hold(models, engine):
         mode="track",
         report=lambda level, key, text: reports.append(text),
     )
-    plant = ConsolePlant(
-        PlantOptions(), initial_pose=[0.0, math.radians(62.0), 0.0]
-    )  # psi past 60 deg
+    plant = emulated(models, initial_pose=[0.0, math.radians(62.0), 0.0])  # psi past 60 deg
     result = ClosedLoop(controller=core, plant=plant).run(0.5)
     assert core.mode == "hold"
     assert any("outside the workspace" in text for text in reports)
@@ -242,7 +245,7 @@ def test_nan_and_stale_measurements_stop_commanding_and_resume_smoothly(models, 
     core = make_controller(
         engine, model=models["cad"], mode="hold", friction_feedforward=True, gain_set="tuned"
     )
-    plant = ConsolePlant(PlantOptions())
+    plant = emulated(models)
 
     def corrupt(k, sample):
         if 1500 <= k < 1510:
@@ -271,7 +274,7 @@ def test_nan_and_stale_measurements_stop_commanding_and_resume_smoothly(models, 
 @pytest.mark.slow
 def test_nothing_runs_ahead_before_the_console_is_enabled(models, engine):
     core = make_controller(engine, model=models["cad"], mode="track")
-    plant = ConsolePlant(PlantOptions())
+    plant = emulated(models)
     loop = ClosedLoop(
         controller=core,
         plant=plant,
@@ -363,8 +366,6 @@ def test_a_learned_coulomb_correction_moves_out_of_the_integral_without_a_bump(e
     on d for console seed 8) the effort does not step: the tick-to-tick change there is that of
     the samples around it, not the 0.03-0.07 N that moving it without the integral would give."""
     from arash_control.tools.robustness import console
-    from arash_driver.plant import native_plant
-    from arash_control.tools.simulate import PlantWithModel
 
     truth, _ = console(8)
     core = make_controller(

@@ -1,7 +1,7 @@
 """The native controller (C++) against the Python ControllerCore, its oracle.
 
-Both are fed the same samples (closed loops on the emulator's plant, arash_driver.reference.plant.ConsolePlant,
-driven by one of the two) and the same requests between samples. After every sample and request
+Both are fed the same samples (closed loops on the emulator's plant, arash_driver.plant's native
+one, driven by one of the two) and the same requests between samples. After every sample and request
 they must agree: effort (or no effort), setpoint (q, qd, qdd), segment, mode, status, commanding,
 saturation count, and the reports (level, key, text).
 
@@ -36,7 +36,6 @@ from arash_control.control.controller_config import (
 from arash_control.control.controller import NativeController
 from arash_control.tools.simulate import ClosedLoop, PlantWithModel
 from arash_control.control.trajectories import Sinusoid
-from arash_driver.reference.plant import ConsolePlant
 from arash_driver.plant import Perturbation, PlantOptions, native_plant
 from arash_dynamics import ConsoleModel
 
@@ -56,6 +55,33 @@ def normalised(text: str) -> str:
     are cut at 240 characters."""
     text = re.sub(r"np\.float64\(([^()]*)\)", r"\1", text)
     return text if len(text) <= REPORT_TEXT_LIMIT else text[: REPORT_TEXT_LIMIT - 3] + "..."
+
+
+def largest_difference(pairs) -> float:
+    """max |a - b| over the entries of the pairs of arrays (of one shape each), in plain floats
+    (numpy's per-call cost on arrays of three was most of a comparison); NaN if any is NaN."""
+    worst = 0.0
+    for a, b in pairs:
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        assert a.shape == b.shape, (a, b)
+        for x, y in zip(a.ravel().tolist(), b.ravel().tolist()):
+            d = abs(x - y)
+            if d != d:
+                return d
+            if d > worst:
+                worst = d
+    return worst
+
+
+class Where:
+    """Where a comparison runs, for its assertion messages: formatted only when one fails (the
+    follow stream's requests come every sample, their arguments arrays)."""
+
+    def __init__(self, text: str, *args):
+        self.text, self.args = text, args
+
+    def __str__(self) -> str:
+        return self.text.format(*self.args)
 
 
 class Twin:
@@ -96,7 +122,7 @@ class Twin:
     def segment(self):
         return self._driver.segment
 
-    def compare(self, where: str) -> None:
+    def compare(self, where: str | Where) -> None:
         o, n = self.oracle, self.native
         for name in (
             "mode",
@@ -112,24 +138,21 @@ class Twin:
             )
         assert (n.law.name, n.law.gain_set) == (o.law.name, o.law.gain_set), where
         assert (n.trajectory is None) == (o.trajectory is None), where
-        if o.setpoint is None or n.setpoint is None:
-            assert o.setpoint is None and n.setpoint is None, (
-                f"{where}: setpoint {n.setpoint} vs oracle {o.setpoint}"
+        n_setpoint, o_setpoint = n.setpoint, o.setpoint
+        if o_setpoint is None or n_setpoint is None:
+            assert o_setpoint is None and n_setpoint is None, (
+                f"{where}: setpoint {n_setpoint} vs oracle {o_setpoint}"
             )
         else:
-            diff = max(
-                float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
-                for a, b in zip(n.setpoint, o.setpoint)
-            )
+            assert len(n_setpoint) == len(o_setpoint), where
+            diff = largest_difference(zip(n_setpoint, o_setpoint))
             self.worst_setpoint = max(self.worst_setpoint, diff)
             assert diff <= TOL, (
-                f"{where}: setpoint differs by {diff:.3g}: native {n.setpoint} oracle {o.setpoint}"
+                f"{where}: setpoint differs by {diff:.3g}: native {n_setpoint} oracle {o_setpoint}"
             )
-        learned = float(np.max(np.abs(n.coulomb_correction - o.coulomb_correction)))
-        assert learned <= TOL, (
-            f"{where}: Coulomb correction native {n.coulomb_correction} "
-            f"oracle {o.coulomb_correction}"
-        )
+        n_learned, o_learned = n.coulomb_correction, o.coulomb_correction
+        learned = largest_difference([(n_learned, o_learned)])
+        assert learned <= TOL, f"{where}: Coulomb correction native {n_learned} oracle {o_learned}"
         expected = [(level, key, normalised(text)) for level, key, text in self.oracle_reports]
         assert self.native_reports == expected, f"{where}: reports differ"
         self.report_keys.update(key for _, key, _ in expected)
@@ -150,7 +173,7 @@ class Twin:
             f"{method}{args}: oracle {outcomes[0]} native {outcomes[1]}"
         )
         assert (outcomes[0] is not None) == refused, f"{method}{args}: {outcomes[0]}"
-        self.compare(f"after {method}{args}")
+        self.compare(Where("after {}{}", method, args))
         return outcomes[0]
 
     def set_trajectory(self, name: str, omega: float | None = None) -> None:
@@ -160,10 +183,10 @@ class Twin:
     def step(self, sample):
         expected = self.oracle.step(sample)
         got = self.native.step(sample)
-        where = f"sample {self.steps} (stamp {sample.stamp_ns})"
+        where = Where("sample {} (stamp {})", self.steps, sample.stamp_ns)
         assert (got is None) == (expected is None), f"{where}: native {got} oracle {expected}"
         if expected is not None:
-            diff = float(np.max(np.abs(got - expected)))
+            diff = largest_difference([(got, expected)])
             self.worst_effort = max(self.worst_effort, diff)
             assert diff <= TOL, (
                 f"{where}: effort differs by {diff:.3g}: native {got} oracle {expected}"
@@ -199,10 +222,17 @@ class Stream:
         return sample
 
 
+def emulated(options: PlantOptions = PlantOptions(), **kwargs) -> PlantWithModel:
+    """The emulated console: the emulator's native plant (test_plant.py holds it to its Python
+    oracle ConsolePlant; which of the two plays the console does not matter here)."""
+    truth = ConsoleModel.load(options.truth_params)
+    return PlantWithModel(native_plant(options, model=truth, **kwargs), truth)
+
+
 def loop_for(twin: Twin, **kwargs) -> ClosedLoop:
     return ClosedLoop(
         controller=twin,
-        plant=ConsolePlant(kwargs.pop("options", PlantOptions()), **kwargs.pop("plant", {})),
+        plant=emulated(kwargs.pop("options", PlantOptions()), **kwargs.pop("plant", {})),
         **kwargs,
     )
 
@@ -216,7 +246,7 @@ def test_mode_tour_with_switches_mid_run_agrees(model, drive):
     twin = Twin(
         model, drive=drive, mode="gravity", law="idc", gain_set="tuned", friction_feedforward=True
     )
-    stream = Stream(twin, ConsolePlant(PlantOptions()).q + [0.05, -0.03, 0.002])
+    stream = Stream(twin, emulated().q + [0.05, -0.03, 0.002])
     # CAD truth: gravity mode then holds the console roughly still (with the identified masses
     # it falls, and the move to the trajectory is rightly refused by both).
     loop = loop_for(twin, sample_hook=stream, options=PlantOptions(truth_params="cad"))
@@ -270,7 +300,7 @@ def test_mode_tour_with_switches_mid_run_agrees(model, drive):
 @pytest.mark.slow
 def test_every_gain_set_with_and_without_feedforward_in_every_law_mode(model):
     twin = Twin(model, mode="track", law="idc", gain_set="paper")
-    stream = Stream(twin, ConsolePlant(PlantOptions()).q + [0.03, 0.02, -0.001])
+    stream = Stream(twin, emulated().q + [0.03, 0.02, -0.001])
     loop = loop_for(twin, sample_hook=stream)
     loop.run(1.2)
     combos = [
@@ -436,7 +466,7 @@ def test_nested_cross_fades_agree_up_to_the_native_depth(model):
         report=lambda *r: reports.append(r[1]),
     )
     reports: list[str] = []
-    native_loop = ClosedLoop(controller=native, plant=ConsolePlant(PlantOptions()))
+    native_loop = ClosedLoop(controller=native, plant=emulated())
     native_loop.run(0.3)
     for i in range(40):
         native.set_law("idc", sets[i % 3])

@@ -5,13 +5,17 @@ native one (:class:`~arash_control.control.controller.NativeController`, what th
 unless ``engine="python"`` (``--engine python``) picks the Python oracle
 (:class:`~arash_control.reference.controller.ControllerCore`); :class:`ClosedLoop` takes either.
 
+* Plant: the emulator's physics, the native plant (``arash_driver.plant.native_plant``; in
+  :func:`run_case`) or any plant with its methods, e.g. its Python oracle
+  ``arash_driver.reference.plant.ConsolePlant`` (an order of magnitude slower, the same to
+  1e-11).
 * Sensing: at tick ``k`` the sample is the plant's encoder reading at ``t_k``
-  (``ConsolePlant.measured_position()``) and the velocity of the driver's own filter
+  (``measured_position()``) and the velocity of the driver's own filter
   (``arash_driver.velocity.VelocityFilter``, with the driver's configured frequency and
   damping unless given).
 * Actuation: the effort computed from sample ``k`` is in force from tick ``k+1`` for one tick
   (one full tick of delay, as on the board), DAC-quantised and saturated by the plant
-  (``ConsolePlant.realised_effort``, i.e. ``applied_effort(effort_to_dac(effort))``; without
+  (``realised_effort``, i.e. ``applied_effort(effort_to_dac(effort))``; without
   DAC quantisation only saturated). A tick the controller does not command (None) applies zero
   effort (amplifiers off, as the driver does when nobody commands).
 * Metric: the tip error ``|p(q_true) - p(q_desired)|`` [um] (console.md), with ``p`` the tip
@@ -41,7 +45,7 @@ import numpy as np
 from arash_driver.settings import default_parameters
 from arash_driver.velocity import VelocityFilter
 from arash_driver.reference.plant import ConsolePlant
-from arash_driver.plant import PlantOptions
+from arash_driver.plant import PlantOptions, native_plant
 from arash_dynamics.model import ConsoleModel
 
 from arash_dynamics.operating_state import STATE_ENABLED
@@ -325,8 +329,8 @@ def run_case(
     engine: str = "native",
     position_estimate: str | None = None,
 ) -> tuple[SimulationResult, Controller]:
-    """One closed-loop run in track mode from the emulator's initial pose, with the controller
-    of ``engine`` (``native``, or ``python`` for the oracle).
+    """One closed-loop run in track mode from the emulator's initial pose on the emulator's
+    native plant, with the controller of ``engine`` (``native``, or ``python`` for the oracle).
 
     ``duration`` default: the start-up move plus one period of the trajectory (or its length).
     ``position_estimate``: control.yaml's entry of that name (default: the config's, and
@@ -346,7 +350,8 @@ def run_case(
         dac_quantisation=dac_quantisation,
         truth_params=truth_params,
     )
-    plant = ConsolePlant(options)
+    truth = ConsoleModel.load(truth_params)
+    plant = PlantWithModel(native_plant(options, model=truth), truth)
     settings = ControllerSettings.load()
     if position_estimate is None and not count_quantisation:  # exact positions: nothing to centre
         position_estimate = "count_edge"

@@ -8,7 +8,7 @@ Three layers (docs/training.md, section stability):
 * the model against a time-domain simulation of the same linear system written independently
   (RK4 for the bodies, the driver oracle's velocity filter, the coupling oracle for the law, a
   queue for the delay): the same growth and decay rates;
-* a nonlinear run of two emulator plants (ConsolePlant: friction, counts, DAC) coupled through
+* a nonlinear run of two emulator plants (the native plant: friction, counts, DAC) coupled through
   the oracle with the filtered velocity and 1-3 ticks of delay, the trainer's hand on a moving
   target (joint space) and the trainee's passive: no limit cycle after the target stops, no
   effort past the rated limits, no speed past the driver's guard, and at a = 1 the trainee's tip
@@ -66,6 +66,48 @@ def models() -> dict[str, ConsoleModel]:
     return {"truth": ConsoleModel.load("identified"), "model": ConsoleModel.load("cad")}
 
 
+@pytest.fixture(scope="module")
+def linear(models) -> dict:
+    """coupled_system's defaults, read from config/ once (it reads the driver's filter gains and
+    the emulator's pose for every system it builds when not given them): the two models,
+    FilterGains.from_driver_config, emulator.initial_pose."""
+    pose = np.array(ConsoleConfig.load().emulator["initial_pose"], dtype=float)
+    return {**models, "filter_gains": FilterGains.from_driver_config(PERIOD), "pose": pose}
+
+
+def _openblas_threads():
+    """numpy's OpenBLAS ``(get_num_threads, set_num_threads)`` (ctypes), None where not found."""
+    import ctypes
+    from pathlib import Path
+
+    libs = Path(np.__file__).resolve().parent.parent / "numpy.libs"
+    for path in sorted(libs.glob("lib*openblas*.so*")):
+        lib = ctypes.CDLL(str(path))
+        for prefix, suffix in (("scipy_openblas", "64_"), ("openblas", "64_"), ("openblas", "")):
+            get, set_ = f"{prefix}_get_num_threads{suffix}", f"{prefix}_set_num_threads{suffix}"
+            if hasattr(lib, get) and hasattr(lib, set_):
+                return getattr(lib, get), getattr(lib, set_)
+    return None
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_blas_thread():
+    """The linear model's SVDs and eigenvalues (N = 30..270) on one OpenBLAS thread: on this
+    2-CPU machine a second thread spinning beside the suite's other work made them 20-70 times
+    dearer in CPU (0.9 s of CPU for one SVD of 270 x 270 against 13 ms on one thread)."""
+    threads = _openblas_threads()
+    if threads is None:
+        yield
+        return
+    get, set_ = threads
+    before = get()
+    set_(1)
+    try:
+        yield
+    finally:
+        set_(before)
+
+
 # ---------------------------------------------------------------------- the filter
 def test_filter_gains_are_the_drivers(config):
     """The model's observer gains equal the driver oracle's, and the recursion the model runs
@@ -102,8 +144,8 @@ def test_filter_gains_are_the_drivers(config):
 @pytest.mark.parametrize("a", [0.0, 0.5, 1.0])
 @pytest.mark.parametrize("with_hands", [False, True], ids=["free", "hands"])
 @pytest.mark.slow
-def test_configured_gains_are_stable(config, models, a, with_hands):
-    kwargs = dict(models)
+def test_configured_gains_are_stable(config, linear, a, with_hands):
+    kwargs = dict(linear)
     if with_hands:
         kwargs.update(hands=TIP_HANDS, pose=HAND_POSE)
     radii = [spectral_radius(config, a, n, **kwargs) for n in range(CLAIMED_MARGIN + 1)]
@@ -114,37 +156,37 @@ def test_configured_gains_are_stable(config, models, a, with_hands):
     assert max(radii) < 1.0
 
 
-def test_free_consoles_have_only_the_common_shift_as_equilibrium(config, models):
+def test_free_consoles_have_only_the_common_shift_as_equilibrium(config, linear):
     """Free: nothing holds the pair anywhere (3 directions of equilibria, removed from the
     spectral radius); with the hands at a pose off the RCM, nothing is left to remove."""
-    assert equilibrium_subspace(coupled_system(config, 0.5, 2, **models)).shape[1] == 3
-    held = coupled_system(config, 0.5, 2, hands=TIP_HANDS, pose=HAND_POSE, **models)
+    assert equilibrium_subspace(coupled_system(config, 0.5, 2, **linear)).shape[1] == 3
+    held = coupled_system(config, 0.5, 2, **{**linear, "hands": TIP_HANDS, "pose": HAND_POSE})
     assert equilibrium_subspace(held).shape[1] == 0
     assert np.abs(eigenvalues(held)[0]) < 1.0
 
 
 @pytest.mark.slow
-def test_delay_margin(config, models):
-    margin = max_stable_delay(config, 0.5, max_delay=CLAIMED_MARGIN + 1, **models)
+def test_delay_margin(config, linear):
+    margin = max_stable_delay(config, 0.5, max_delay=CLAIMED_MARGIN + 1, **linear)
     print(f"delay margin at a = 0.5: {margin} extra ticks")
     assert margin >= CLAIMED_MARGIN
 
 
 @pytest.mark.slow
-def test_a_stiff_coupling_with_a_long_delay_is_unstable(config, models):
-    rho = spectral_radius(config, 0.5, 20, options=Options(stiffness_scale=10.0), **models)
+def test_a_stiff_coupling_with_a_long_delay_is_unstable(config, linear):
+    rho = spectral_radius(config, 0.5, 20, options=Options(stiffness_scale=10.0), **linear)
     print(f"10 x K, 20 ticks: rho = {rho:.5f}")
     assert rho > 1.0
 
 
-def test_the_leaders_own_damping_matters(config, models):
+def test_the_leaders_own_damping_matters(config, linear):
     """With the viscous feed-forward at 1 the leader's own damping is cancelled: the free leader
     has a neutral velocity mode (rho = 1 to rounding), the reason the configured factor is < 1."""
     full = dataclasses.replace(
         config, feedforward=dataclasses.replace(config.feedforward, viscous=1.0)
     )
-    assert spectral_radius(full, 1.0, 1, **models) > 1.0 - 1e-7
-    assert spectral_radius(config, 1.0, 1, **models) < 1.0 - 1e-4
+    assert spectral_radius(full, 1.0, 1, **linear) > 1.0 - 1e-7
+    assert spectral_radius(config, 1.0, 1, **linear) < 1.0 - 1e-4
 
 
 # ---------------------------------------------------------------------- time-domain cross-check
@@ -159,9 +201,11 @@ def _linear_config(config: CouplingConfig) -> CouplingConfig:
 
 def _time_domain(config, models, authority, delay, ticks, *, seed=0):
     """The linear system simulated on its own: each body ``M xdd = -Fv xd - Ke x + u`` by RK4
-    (20 sub-steps a tick, the effort held), the driver oracle's filter, the coupling oracle's
-    term and feed-forward (no gravity: taken as compensated, as in the model), the effort of
-    sample k in force during tick k + 1, the peer's sample ``delay`` ticks late.
+    (20 sub-steps a tick, the effort held; RK4 is linear in ``(x, xd, u)`` here, so the tick's 20
+    sub-steps are applied as the one map they make, built by pushing the unit vectors through
+    them), the driver oracle's filter, the coupling oracle's term and feed-forward (no gravity:
+    taken as compensated, as in the model), the effort of sample k in force during tick k + 1,
+    the peer's sample ``delay`` ticks late.
     Returns the per-tick norm of (velocities, disagreement)."""
     truth, model = models["truth"], models["model"]
     pose = np.array(ConsoleConfig.load().emulator["initial_pose"], dtype=float)
@@ -186,11 +230,20 @@ def _time_domain(config, models, authority, delay, ticks, *, seed=0):
     sent = [deque(maxlen=delay + 1), deque(maxlen=delay + 1)]
     roles = ("trainer", "trainee")
 
-    def accel(xc, vc, uc):
-        return minv @ (uc - losses.viscous * vc - losses.elasticity * xc)
+    def accel(xc, vc, uc):  # columns (3, m)
+        return minv @ (uc - losses.viscous[:, None] * vc - losses.elasticity[:, None] * xc)
 
-    out = np.empty(ticks)
     h = PERIOD / 20
+    xc, vc, uc = np.eye(9)[0:3], np.eye(9)[3:6], np.eye(9)[6:9]
+    for _ in range(20):
+        k1x, k1v = vc, accel(xc, vc, uc)
+        k2x, k2v = vc + h / 2 * k1v, accel(xc + h / 2 * k1x, vc + h / 2 * k1v, uc)
+        k3x, k3v = vc + h / 2 * k2v, accel(xc + h / 2 * k2x, vc + h / 2 * k2v, uc)
+        k4x, k4v = vc + h * k3v, accel(xc + h * k3x, vc + h * k3v, uc)
+        xc = xc + h / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+        vc = vc + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+    tick_map = np.vstack([xc, vc])  # (x, xd) after the tick of (x, xd, u) before it: (6, 9)
+    out = np.empty(ticks)
     for k in range(ticks):
         samples = []
         for c in (0, 1):
@@ -208,15 +261,8 @@ def _time_domain(config, models, authority, delay, ticks, *, seed=0):
             ff = loss_feedforward(model, config.feedforward, y, qd_v)
             new_u.append(weight(roles[c], authority) * term + ff)
         for c in (0, 1):
-            xc, vc = x[c], v[c]
-            for _ in range(20):
-                k1x, k1v = vc, accel(xc, vc, u[c])
-                k2x, k2v = vc + h / 2 * k1v, accel(xc + h / 2 * k1x, vc + h / 2 * k1v, u[c])
-                k3x, k3v = vc + h / 2 * k2v, accel(xc + h / 2 * k2x, vc + h / 2 * k2v, u[c])
-                k4x, k4v = vc + h * k3v, accel(xc + h * k3x, vc + h * k3v, u[c])
-                xc = xc + h / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
-                vc = vc + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
-            x[c], v[c] = xc, vc
+            z = tick_map @ np.concatenate([x[c], v[c], u[c]])
+            x[c], v[c] = z[0:3], z[3:6]
         u = new_u
         out[k] = np.linalg.norm(np.concatenate([v[0], v[1], (x[1] - x[0]) * 100.0]))
     return out
@@ -232,9 +278,9 @@ def _rate(signal: np.ndarray, start: int, window: int = 50) -> float:
 
 
 @pytest.mark.slow
-def test_time_domain_grows_as_the_model_says(config, models):
+def test_time_domain_grows_as_the_model_says(config, models, linear):
     stiff = dataclasses.replace(_linear_config(config), stiffness=config.stiffness * 10.0)
-    rho = spectral_radius(stiff, 0.5, 20, **models)
+    rho = spectral_radius(stiff, 0.5, 20, **linear)
     norm = _time_domain(stiff, models, 0.5, 20, 700)
     rate = _rate(norm, 300)
     print(f"unstable: ln(rho) = {np.log(rho):.5f}/tick, simulated {rate:.5f}/tick")
@@ -242,10 +288,10 @@ def test_time_domain_grows_as_the_model_says(config, models):
 
 
 @pytest.mark.slow
-def test_time_domain_decays_as_the_model_says(config, models):
-    linear = _linear_config(config)
-    rho = spectral_radius(linear, 0.5, 5, **models)
-    norm = _time_domain(linear, models, 0.5, 5, 2000, seed=1)
+def test_time_domain_decays_as_the_model_says(config, models, linear):
+    linear_law = _linear_config(config)
+    rho = spectral_radius(linear_law, 0.5, 5, **linear)
+    norm = _time_domain(linear_law, models, 0.5, 5, 2000, seed=1)
     rate = _rate(norm, 1000)
     print(f"stable: ln(rho) = {np.log(rho):.5f}/tick, simulated {rate:.5f}/tick")
     assert rate < 0.0

@@ -31,7 +31,8 @@ the pair anywhere): :func:`spectral_radius` removes that invariant subspace (eig
 velocity mode included, counts.
 
 :func:`simulate_pair` is the nonlinear check beside it: two emulator plants
-(:class:`arash_driver.reference.plant.ConsolePlant`) coupled through the oracle with the same timing.
+(the emulator's native plant, :func:`arash_driver.plant.native_plant`) coupled through the oracle
+with the same timing.
 
 ``python -m arash_control.training.stability`` prints the table of docs/training.md.
 """
@@ -492,6 +493,22 @@ def spectral_radius(*args, **kwargs) -> float:
     return float(np.abs(eigenvalues(system)[0]))
 
 
+def _load_defaults_once(kwargs: dict) -> None:
+    """What :func:`coupled_system` would read from ``config/`` for every system (the models, the
+    driver's filter gains, the emulator's pose), put into ``kwargs`` once for a series."""
+    from arash_dynamics.config import ConsoleConfig
+
+    kwargs.setdefault("truth", ConsoleModel.load("identified"))
+    kwargs.setdefault("model", ConsoleModel.load("cad"))
+    if kwargs.get("filter_gains") is None:
+        period = kwargs.get("options", Options()).period
+        kwargs["filter_gains"] = FilterGains.from_driver_config(period)
+    if kwargs.get("pose") is None:
+        kwargs["pose"] = vector(
+            ConsoleConfig.load().emulator, "initial_pose", "console.yaml: emulator"
+        )
+
+
 def max_stable_delay(
     config: CouplingConfig | None = None,
     authority: float = 1.0,
@@ -506,8 +523,7 @@ def max_stable_delay(
         as :func:`coupled_system`.
     """
     config = config if config is not None else CouplingConfig.load()
-    kwargs.setdefault("truth", ConsoleModel.load("identified"))
-    kwargs.setdefault("model", ConsoleModel.load("cad"))
+    _load_defaults_once(kwargs)
     for n in range(max_delay + 1):
         if spectral_radius(config, authority, n, **kwargs) >= 1.0:
             return n - 1
@@ -524,8 +540,7 @@ def table(
 ) -> list[dict]:
     """Rows ``{authority, rho: {delay: value}, max_stable_delay}`` for the printed table."""
     config = config if config is not None else CouplingConfig.load()
-    kwargs.setdefault("truth", ConsoleModel.load("identified"))
-    kwargs.setdefault("model", ConsoleModel.load("cad"))
+    _load_defaults_once(kwargs)
     rows = []
     for a in authorities:
         rho = {n: spectral_radius(config, a, n, **kwargs) for n in delays}
@@ -615,8 +630,9 @@ def simulate_pair(
     *,
     period: float = 0.001,
 ) -> PairResult:
-    """Two :class:`arash_driver.reference.plant.ConsolePlant` (the emulator's physics: identified truth,
-    friction, elasticity, end stops, counts, DAC) coupled at 1 kHz through
+    """Two emulated consoles (the emulator's physics, its native plant
+    :func:`arash_driver.plant.native_plant`: identified truth, friction, elasticity, end stops,
+    counts, DAC) coupled at 1 kHz through
     :func:`~arash_control.training.coupling.coupling_effort`, each with the driver's velocity
     filter, one tick of computation delay (the effort from sample ``k`` is in force during tick
     ``k + 1``) and ``scenario.delay`` ticks of peer transport; the authority through an
@@ -625,8 +641,7 @@ def simulate_pair(
     Raises:
         StabilityError: a negative delay. ConfigError: malformed configuration.
     """
-    from arash_driver.reference.plant import ConsolePlant
-    from arash_driver.plant import PlantOptions
+    from arash_driver.plant import PlantOptions, native_plant
 
     from ..tools.simulate import driver_velocity_filter
 
@@ -636,7 +651,9 @@ def simulate_pair(
         raise StabilityError(f"delay must be >= 0 ticks, got {scenario.delay!r}")
     config = config if config is not None else CouplingConfig.load()
     model = ConsoleModel.load(scenario.controller_model)
-    plants = [ConsolePlant(PlantOptions()) for _ in range(2)]
+    options = PlantOptions()
+    truth = ConsoleModel.load(options.truth_params)
+    plants = [native_plant(options, model=truth) for _ in range(2)]
     q0 = plants[0].q
     plants[1].reset(q0 + np.asarray(scenario.trainee_offset, float))
     filters = [driver_velocity_filter(period) for _ in range(2)]

@@ -486,16 +486,13 @@ def test_native_plant_follows_the_python_plant(truth, case):
         for plant in (python, native):
             external = None if force is None else plant.tip_force_torque(force)
             plant.step(effort_of(tick, plant), external=external)
-        assert np.abs(native.q - python.q).max() <= Q_TOLERANCE, (case, tick, native.q, python.q)
-        assert np.abs(native.qd - python.qd).max() <= QD_TOLERANCE, (
-            case,
-            tick,
-            native.qd,
-            python.qd,
-        )
+        nq, pq, nqd, pqd = native.q, python.q, native.qd, python.qd
+        assert np.abs(nq - pq).max() <= Q_TOLERANCE, (case, tick, nq, pq)
+        assert np.abs(nqd - pqd).max() <= QD_TOLERANCE, (case, tick, nqd, pqd)
         assert native.counts() == python.counts(), (case, tick)
-        np.testing.assert_array_equal(native.qd == 0.0, python.qd == 0.0)
-        stuck_ticks += int(np.any(python.qd == 0.0))
+        stuck = (pqd == 0.0).tolist()
+        assert (nqd == 0.0).tolist() == stuck, (case, tick, nqd, pqd)
+        stuck_ticks += any(stuck)
     assert native.time == pytest.approx(python.time)
     np.testing.assert_allclose(
         native.measured_position(), python.measured_position(), rtol=0, atol=Q_TOLERANCE

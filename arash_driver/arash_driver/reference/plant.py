@@ -54,20 +54,6 @@ _PGS_SWEEPS = 8
 _PGS_TOLERANCE = 1e-15
 
 
-def _inverse_symmetric_3x3(a: list[list[float]]) -> list[list[float]]:
-    """Inverse of a symmetric positive definite 3x3 matrix (cofactors; lists of floats)."""
-    c00 = a[1][1] * a[2][2] - a[1][2] * a[2][1]
-    c01 = a[1][2] * a[2][0] - a[1][0] * a[2][2]
-    c02 = a[1][0] * a[2][1] - a[1][1] * a[2][0]
-    inv_det = 1.0 / (a[0][0] * c00 + a[0][1] * c01 + a[0][2] * c02)
-    c11 = a[0][0] * a[2][2] - a[0][2] * a[2][0]
-    c12 = a[0][1] * a[2][0] - a[0][0] * a[2][1]
-    c22 = a[0][0] * a[1][1] - a[0][1] * a[1][0]
-    i00, i01, i02 = c00 * inv_det, c01 * inv_det, c02 * inv_det
-    i11, i12, i22 = c11 * inv_det, c12 * inv_det, c22 * inv_det
-    return [[i00, i01, i02], [i01, i11, i12], [i02, i12, i22]]
-
-
 class ConsolePlant:
     """The emulated mechanism with its drive train: integrate, sense, actuate.
 
@@ -159,6 +145,12 @@ class ConsolePlant:
             for a in range(3)
             for b in range(a, 3)
         )
+        # ... and the same as indices into the row-major flat tree matrix (one subscript a term).
+        size = len(self._tree_rows)
+        self._mass_flat = tuple(
+            (a, b, tuple((i * size + j, coefficient) for i, j, coefficient in terms))
+            for a, b, terms in self._mass_terms
+        )
         pose = initial_pose_from_config(console) if initial_pose is None else initial_pose
         self._q = np.zeros(3)
         self._qd = np.zeros(3)
@@ -232,15 +224,14 @@ class ConsolePlant:
         model, data, rows = self._pin_model, self._pin_data, self._tree_rows
         qt = np.array([sign * q[joint] for joint, sign in rows])
         vt = np.array([sign * qd[joint] for joint, sign in rows])
-        tree = pin.crba(
-            model, data, qt
-        ).tolist()  # read as tree[min(i, j)][max(i, j)]: the upper triangle
+        # flat, row-major: read at min(i, j) * size + max(i, j), the upper triangle
+        tree = pin.crba(model, data, qt).ravel().tolist()
         tree_bias = pin.nonLinearEffects(model, data, qt, vt).tolist()
         mass = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
-        for a, b, terms in self._mass_terms:
+        for a, b, terms in self._mass_flat:
             value = 0.0
-            for i, j, coefficient in terms:
-                value += coefficient * tree[i][j]
+            for index, coefficient in terms:
+                value += coefficient * tree[index]
             mass[a][b] = mass[b][a] = value
         bias = [0.0, 0.0, 0.0]
         for i, (joint, sign) in enumerate(rows):
@@ -250,36 +241,57 @@ class ConsolePlant:
     def _substep(self, qs: list[float], vs: list[float], tau: list[float], h: float):
         """One semi-implicit Euler sub-step (module docstring) on lists ``q``, ``qd``. Scalar
         Python on purpose: for 3x3 problems it is several times faster than numpy's per-call
-        overhead."""
+        overhead; written out per joint (the loops and lists of three cost a third of a step)."""
         m, bias = self._mass_and_bias(qs, vs)
-        damping = list(self._viscous_list)
-        elasticity = self._elasticity_list
-        force = [tau[i] - bias[i] - elasticity[i] * qs[i] for i in range(3)]
+        q0, q1, q2 = qs
+        v0, v1, v2 = vs
+        d0, d1, d2 = self._viscous_list  # the implicit damping, the end stops' added below
+        e0, e1, e2 = self._elasticity_list
+        f0 = tau[0] - bias[0] - e0 * q0
+        f1 = tau[1] - bias[1] - e1 * q1
+        f2 = tau[2] - bias[2] - e2 * q2
         if self.options.end_stops:
-            for i in range(3):
-                past = (
-                    qs[i] - self._stop_upper[i]
-                    if qs[i] > self._stop_upper[i]
-                    else (qs[i] - self._stop_lower[i] if qs[i] < self._stop_lower[i] else 0.0)
-                )
+            upper, lower = self._stop_upper, self._stop_lower
+            stiffness, damping = self._stop_stiffness, self._stop_damping
+            if q0 > upper[0] or q0 < lower[0]:
+                past = q0 - upper[0] if q0 > upper[0] else q0 - lower[0]
                 if past != 0.0:
-                    damping[i] += self._stop_damping[i]
-                    force[i] -= self._stop_stiffness[i] * past
-        a = [row[:] for row in m]
-        for i in range(3):
-            a[i][i] += h * damping[i]
-        w = _inverse_symmetric_3x3(a)
-        rhs = [
-            m[i][0] * vs[0] + m[i][1] * vs[1] + m[i][2] * vs[2] + h * force[i] for i in range(3)
+                    d0 += damping[0]
+                    f0 -= stiffness[0] * past
+            if q1 > upper[1] or q1 < lower[1]:
+                past = q1 - upper[1] if q1 > upper[1] else q1 - lower[1]
+                if past != 0.0:
+                    d1 += damping[1]
+                    f1 -= stiffness[1] * past
+            if q2 > upper[2] or q2 < lower[2]:
+                past = q2 - upper[2] if q2 > upper[2] else q2 - lower[2]
+                if past != 0.0:
+                    d2 += damping[2]
+                    f2 -= stiffness[2] * past
+        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
+        # A = M + h D (symmetric) and W = A^-1 by cofactors
+        a00, a11, a22 = m00 + h * d0, m11 + h * d1, m22 + h * d2
+        c00 = a11 * a22 - m12 * m21
+        c01 = m12 * m20 - m10 * a22
+        c02 = m10 * m21 - a11 * m20
+        inv_det = 1.0 / (a00 * c00 + m01 * c01 + m02 * c02)
+        c11 = a00 * a22 - m02 * m20
+        c12 = m01 * m20 - a00 * m21
+        c22 = a00 * a11 - m01 * m10
+        w00, w01, w02 = c00 * inv_det, c01 * inv_det, c02 * inv_det
+        w11, w12, w22 = c11 * inv_det, c12 * inv_det, c22 * inv_det
+        r0 = m00 * v0 + m01 * v1 + m02 * v2 + h * f0
+        r1 = m10 * v0 + m11 * v1 + m12 * v2 + h * f1
+        r2 = m20 * v0 + m21 * v1 + m22 * v2 + h * f2
+        velocity = [
+            w00 * r0 + w01 * r1 + w02 * r2,
+            w01 * r0 + w11 * r1 + w12 * r2,
+            w02 * r0 + w12 * r1 + w22 * r2,
         ]
-        velocity = [w[i][0] * rhs[0] + w[i][1] * rhs[1] + w[i][2] * rhs[2] for i in range(3)]
         if self._friction_joints:
+            w = [[w00, w01, w02], [w01, w11, w12], [w02, w12, w22]]
             velocity = self._friction_impulse(velocity, w, h)
-        return [
-            qs[0] + h * velocity[0],
-            qs[1] + h * velocity[1],
-            qs[2] + h * velocity[2],
-        ], velocity
+        return [q0 + h * velocity[0], q1 + h * velocity[1], q2 + h * velocity[2]], velocity
 
     def _friction_impulse(self, v: list[float], W: list[list[float]], h: float) -> list[float]:
         """Velocity after the Coulomb impulse: ``v = v_free + W lambda``, ``|lambda_i| <= Fc_i h``.
@@ -287,19 +299,29 @@ class ConsolePlant:
         ``v`` is the free velocity (modified in place and returned), ``W = A^-1``.
         """
         joints = self._friction_joints
-        bound = [self._coulomb_list[i] * h for i in range(3)]
+        coulomb = self._coulomb_list
+        bound = [coulomb[0] * h, coulomb[1] * h, coulomb[2] * h]
         lam = [0.0, 0.0, 0.0]
+        w0, w1, w2 = W
         for _ in range(_PGS_SWEEPS):
             largest = 0.0
             for i in joints:
-                new = min(bound[i], max(-bound[i], lam[i] - v[i] / W[i][i]))
-                change = new - lam[i]
+                limit, before = bound[i], lam[i]
+                new = before - v[i] / W[i][i]
+                # min(limit, max(-limit, new)) as the builtins pick (a NaN gives -limit)
+                if not new > -limit:
+                    new = -limit
+                if not new < limit:
+                    new = limit
+                change = new - before
                 if change != 0.0:
                     lam[i] = new
-                    v[0] += W[0][i] * change
-                    v[1] += W[1][i] * change
-                    v[2] += W[2][i] * change
-                    largest = max(largest, abs(change))
+                    v[0] += w0[i] * change
+                    v[1] += w1[i] * change
+                    v[2] += w2[i] * change
+                    size = abs(change)
+                    if size > largest:
+                        largest = size
             if largest <= _PGS_TOLERANCE:
                 break
         # Exact solve on the sticking joints (impulse inside its bound): their velocity is 0.

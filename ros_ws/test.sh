@@ -61,7 +61,8 @@ done
 # board's CPU, whose real-time threads are then the only ones on the machine.
 #   ARASH_TEST_WORKERS=1   one process, everything in it
 #   ARASH_TEST_PHASES=one-after-the-other   the parallel phase first, then the realtime one alone
-workers="${ARASH_TEST_WORKERS:-$(nproc)}"
+# (nproc without the OMP_ variables: it would answer OMP_NUM_THREADS, set to 1 above)
+workers="${ARASH_TEST_WORKERS:-$(env -u OMP_NUM_THREADS -u OMP_THREAD_LIMIT nproc)}"
 only="${tier[1]:-}"  # the tier's marker expression, "" for the full suite
 expression_for() {  # the phase's marker expression combined with the tier's
   local phase="$1"

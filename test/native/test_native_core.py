@@ -245,7 +245,11 @@ def test_slow_answers_are_traced_with_their_phases_in_order(capacity):
         )
         assert answer["involuntary_switches"] >= 0
     assert traced[0]["previous_sent_us"] is None
-    assert all(a["previous_sent_us"] < 0 for a in traced[1:])  # the answer before, earlier
+    # the answer before was sent before this one (not before this STATE arrived: on a loaded
+    # machine the next STATE is in while the core still works on the one before)
+    assert all(a["previous_sent_us"] < a["sent_us"] for a in traced[1:]), [
+        (a["previous_sent_us"], a["sent_us"]) for a in traced[1:6]
+    ]
 
 
 def test_the_default_threshold_traces_what_the_histogram_counts_over_500_us():

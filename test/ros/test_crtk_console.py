@@ -455,14 +455,15 @@ def test_crtk_calls_from_an_rclpy_client(tmp_path, model, rclpy_client):
                 return taken
 
             # servo_cf: the effort in force is g(q) + Jv(q)^T f, q the newest sample the driver's
-            # CRTK thread had seen (at 250 Hz; later on a loaded machine): one of the last 300 ms
+            # CRTK thread had seen (at 250 Hz; later on a loaded machine, where it was more than
+            # 300 ms behind beside the parallel phase and two burners): one of the last 2 s
             taken = commanding(lambda: client.servo_cf([*force, 0.0, 0.0, 0.0]), 1.0)
             with client.lock:
                 history = dict(client.js)
             matched = 0
             for js in taken:
                 stamp = js.header.stamp.sec * 10**9 + js.header.stamp.nanosec
-                before = [m.position for k, m in history.items() if 0 <= stamp - k <= 3 * 10**8]
+                before = [m.position for k, m in history.items() if 0 <= stamp - k <= 2 * 10**9]
                 matched += any(
                     np.all(
                         np.abs(

@@ -3,8 +3,8 @@
 # e.g. ros_ws/test.sh -k protocol -x, or ros_ws/test.sh test/native/test_protocol.py (then only those files)
 #   ros_ws/test.sh --fast [pytest args]   the fast tier: every test not marked `slow` (the pure and
 #                                         lock-step ones), under 2 minutes; the full suite is the CI gate
-#   ARASH_TEST_WORKERS=1 ros_ws/test.sh   one process (default: the `realtime` tests in one process
-#                                         beside the others, one worker per CPU: below)
+#   ARASH_TEST_WORKERS=1 ros_ws/test.sh   one process (default: the others one worker per CPU,
+#                                         then the `realtime` tests alone: below)
 # Each run gets its own ROS_DOMAIN_ID and localhost-only discovery, so parallel runs on one
 # machine do not talk to each other.
 set -euo pipefail
@@ -53,14 +53,13 @@ for arg in "$@"; do
     break
   fi
 done
-# Two phases at once (issue 26: the suite's length): every test not marked `realtime` in the
-# background, one pytest worker per CPU (pytest-xdist, a test file per worker at a time, each
-# worker in a DDS domain of its own: test/conftest.py) and without the right to real-time
-# priority (no CAP_SYS_NICE, RLIMIT_RTPRIO 0: to the `realtime` tests it is load of normal
-# priority, as two CPU burners are); beside it the `realtime` ones in one process, placed off the
-# board's CPU, whose real-time threads are then the only ones on the machine.
+# Two phases (issue 26: the suite's length): every test not marked `realtime`, one pytest worker
+# per CPU (pytest-xdist, a test file per worker at a time, each worker in a DDS domain of its
+# own: test/conftest.py) and without the right to real-time priority (no CAP_SYS_NICE,
+# RLIMIT_RTPRIO 0); then the `realtime` ones alone in one process, placed off the board's CPU.
 #   ARASH_TEST_WORKERS=1   one process, everything in it
-#   ARASH_TEST_PHASES=one-after-the-other   the parallel phase first, then the realtime one alone
+#   ARASH_TEST_PHASES=at-once   the realtime phase beside the parallel one (at nice -10): faster,
+#     but its verdicts then depend on the parallel phase's load (docs/testing.md)
 # (nproc without the OMP_ variables: it would answer OMP_NUM_THREADS, set to 1 above)
 workers="${ARASH_TEST_WORKERS:-$(env -u OMP_NUM_THREADS -u OMP_THREAD_LIMIT nproc)}"
 only="${tier[1]:-}"  # the tier's marker expression, "" for the full suite
@@ -102,7 +101,7 @@ if (( workers <= 1 )); then
   run_phase ""
   statuses+=($?)
   set -e
-elif [[ "${ARASH_TEST_PHASES:-at-once}" == "one-after-the-other" ]]; then
+elif [[ "${ARASH_TEST_PHASES:-one-after-the-other}" != "at-once" ]]; then
   for phase in "not realtime" "realtime"; do
     echo "test.sh: phase '$phase'" >&2
     set +e

@@ -9,6 +9,8 @@ the spec's forward kinematics of the ``measured_js`` sample with the same stamp 
 
 from __future__ import annotations
 
+import time
+
 import math
 import os
 import threading
@@ -132,13 +134,19 @@ def test_the_tip_frame_from_tf_is_the_forward_kinematics_of_its_sample(tmp_path,
         rng = np.random.default_rng(17)
         samples = {}
         stamp0 = 1_800_000_000_000_000_000
-        for k, q in enumerate(random_joints(rng, 1500)):
-            stamp = stamp0 + k * 1_000_000
-            samples[stamp] = q
-            probe.measured.publish(make_joint_state(stamp, position=tuple(q)))
-            if k % 50 == 49:
-                # Give the publisher's 100 Hz timer a chance to take some of them.
-                wait_for(lambda: False, 0.02)
+        # At least 1500 samples, and more until ten /tf came back: on a loaded machine the
+        # probe's /tf subscription may match the publisher after the first 1500 were taken
+        # (its /tf of them then lost, volatile): a count, not a clock, ends the stream.
+        deadline = time.monotonic() + 60.0
+        k = 0
+        while k < 1500 or (len(probe.tf) < 10 and time.monotonic() < deadline):
+            for q in random_joints(rng, 50):
+                stamp = stamp0 + k * 1_000_000
+                samples[stamp] = q
+                probe.measured.publish(make_joint_state(stamp, position=tuple(q)))
+                k += 1
+            # Give the publisher's 100 Hz timer a chance to take some of them.
+            wait_for(lambda: False, 0.02)
         assert wait_for(lambda: len(probe.tf) >= 10, 30), process.output()
         wait_for(lambda: False, 0.3)
     finally:

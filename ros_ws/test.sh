@@ -86,12 +86,13 @@ run_phase() {  # run_phase PHASE [prefix command...]: pytest for one phase, its 
 # normal threads (its probes in Python, which read 1 kHz topics) ahead of the parallel phase's:
 # nice -10 where the right to it is there, else the parallel phase at nice 10.
 no_realtime=(prlimit --rtprio=0 --)
-ahead=()
+ahead=()   # at once: the realtime phase's prefix
+behind=()  # at once: the parallel phase's, before no_realtime
 if (( ($(awk '/^CapEff:/ {print "0x" $2}' /proc/self/status) >> 23) & 1 )); then
   no_realtime=(setpriv --inh-caps -sys_nice --bounding-set -sys_nice -- "${no_realtime[@]}")
   ahead=(nice -n -10)
 else
-  no_realtime=(nice -n 10 "${no_realtime[@]}")
+  behind=(nice -n 10)
 fi
 pytest_args=("$@")
 statuses=()
@@ -114,7 +115,7 @@ else
   echo "test.sh: phase 'not realtime' (-n $workers --dist loadfile, no real-time priority) in the background: its output at the end, meanwhile in $parallel_log" >&2
   # its own process group (job control), so that a Ctrl-C or a TERM reaches it through the trap
   set -m
-  run_phase "not realtime" "${no_realtime[@]}" >"$parallel_log" 2>&1 &
+  run_phase "not realtime" ${behind[@]+"${behind[@]}"} "${no_realtime[@]}" >"$parallel_log" 2>&1 &
   parallel_pid=$!
   set +m
   trap 'kill -INT -- "-$parallel_pid" 2>/dev/null || true' INT TERM

@@ -172,6 +172,7 @@ def main(args: list[str] | None = None) -> int:
         # The 1 kHz path needs no Python; this only keeps the faces' own pauses short.
         gc.collect()
         gc.freeze()
+        stop_signals.interrupt = False  # from here a signal ends the spin by the shutdown alone
         spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -182,7 +183,10 @@ def main(args: list[str] | None = None) -> int:
         # Torque off first, whatever happened above (and no second signal cuts it short);
         # then the core stops and the consumer threads finish (everything received is
         # published, logged, recorded).
-        stop_signals.shield()
+        try:
+            stop_signals.shield()
+        except KeyboardInterrupt:  # the first signal, landing as the stop began: it is the stop
+            pass
         driver.safe_stop()
         log_line(controller, "info", controller.summary())
         if recorder is not None:
@@ -205,13 +209,13 @@ def main(args: list[str] | None = None) -> int:
                 }
             )
             write_stats(str(options.stats_out), driver, extra)
-        if stop_signals.summary():
-            log_line(driver, "warning", stop_signals.summary())
         executor.shutdown(timeout_sec=1.0)
         for node in (recorder, controller, driver):
             if node is not None:
                 node.destroy_node()
         rclpy.try_shutdown()
+        if stop_signals.summary():  # last: the signals that came during the shutdown count too
+            log_line(driver, "warning", stop_signals.summary())
         stop_signals.ignore_until_exit()
     return 0
 

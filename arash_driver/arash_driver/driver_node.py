@@ -1026,20 +1026,24 @@ def main(args: list[str] | None = None) -> None:
                 raise SystemExit("driver_node: activate failed (see the log)")
             placement.report("driver", say=node.get_logger().info)
         executor.add_node(node)
+        stop_signals.interrupt = False  # from here a signal ends the spin by the shutdown alone
         spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        stop_signals.shield()  # a second signal must not cut the safe stop short
+        try:
+            stop_signals.shield()  # a second signal must not cut the safe stop short
+        except KeyboardInterrupt:  # the first signal, landing as the stop began: it is the stop
+            pass
         node.safe_stop()
         if sample_log is not None:
             sample_log.close()
         if options.stats_out:
             write_stats(options.stats_out, node)
-        if stop_signals.summary():
-            node.get_logger().warning(stop_signals.summary())
         node.destroy_node()
         rclpy.try_shutdown()
+        if stop_signals.summary():  # last: the signals that came during the shutdown count too
+            log_line(node, "warning", stop_signals.summary())
         stop_signals.ignore_until_exit()
 
 

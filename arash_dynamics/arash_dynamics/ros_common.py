@@ -416,27 +416,47 @@ class StopSignals:
     Without this, a second SIGINT raised KeyboardInterrupt inside the driver's ``safe_stop``
     (in ``_dds.close()``: ``terminate called without an active exception``, abort), and by default
     Python dies on SIGHUP and SIGQUIT at once. Use :func:`install_stop_signals`.
+
+    The first signal shuts the rclpy context down from a thread of its own (``shutdown``), as
+    rclpy's own SIGINT handler does, which ends the spin. It raises KeyboardInterrupt only
+    while :attr:`interrupt` is true (start-up: nothing moves yet, and the start-up code stops
+    where it is); ``main`` clears it as the spin begins, because Python runs the handler between
+    any two bytecodes of the running node, also inside a ``__del__`` (rclpy's
+    ``Future.__del__``, seen under load), where the exception is printed as "Exception ignored"
+    with a traceback and dropped: a SIGHUP's stop was lost with it.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, shutdown: Callable[[], None] = rclpy.try_shutdown) -> None:
         #: The name of the signal that started the stop (None: none yet).
         self.first: str | None = None
         #: Signals received after it, by name (counted in the handler; a storm stays bounded).
         self.later: Counter[str] = Counter()
+        self._shutdown = shutdown
+        #: Whether the first signal raises KeyboardInterrupt (True until the spin begins).
+        self.interrupt = True
 
     def handle(self, signum: int, _frame: Any) -> None:
-        """The Python-level handler (it runs in the main thread, between bytecodes)."""
+        """The Python-level handler (it runs in the main thread, between bytecodes).
+
+        Raises:
+            KeyboardInterrupt: at the first signal, while :attr:`interrupt` is true.
+        """
         if self.first is not None:
             self.later[signal.Signals(signum).name] += 1
             return
         global _stop_signalled
         _stop_signalled = True
         self.first = signal.Signals(signum).name
-        raise KeyboardInterrupt(self.first)
+        # not here: the main thread may hold the context's lock at this bytecode
+        threading.Thread(target=self._shutdown, name="arash-stop-signal", daemon=True).start()
+        if self.interrupt:
+            raise KeyboardInterrupt(self.first)
 
     def shield(self) -> None:
         """From now on no signal interrupts: the stop has begun, whatever began it (an exception,
-        the end of the run). Call first thing in ``main``'s ``finally``."""
+        the end of the run). Call first thing in ``main``'s ``finally``, inside a
+        ``try: ... except KeyboardInterrupt: pass``: a first signal whose handler runs as this
+        call begins raises there once (never again), and must not skip the safe stop after it."""
         if self.first is None:
             self.first = "(none: the run ended)"
 
@@ -507,12 +527,25 @@ def shut_down_under_us(node: Any) -> bool:
 
 def spin(executor: Any, name: str) -> None:
     """Spin until shutdown. This rclpy's EventsExecutor.spin() runs no timers (spin_once does),
-    and its callbacks cannot take MessageInfo: with it, loop on spin_once."""
-    if name == "events":
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    else:
-        executor.spin()
+    and its callbacks cannot take MessageInfo: with it, loop on spin_once.
+
+    Returns when the context is shut down, also when the shutdown itself made the executor
+    fail: rclpy's SIGINT handler shuts the context down from its own thread, and the executor
+    building its next wait set meanwhile raises RCLError ("the given context is not valid")
+    before KeyboardInterrupt reaches the main thread (seen in a signal storm, exit 1).
+
+    Raises:
+        RuntimeError: an rclpy error while the context is still up (a real error).
+    """
+    try:
+        if name == "events":
+            while rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
+        else:
+            executor.spin()
+    except RuntimeError:
+        if executor.context.ok():
+            raise
 
 
 def run_node(

@@ -59,7 +59,7 @@ def test_after_a_stop_signal_lines_go_to_stderr_not_rosout(monkeypatch, capfd):
         assert wait_for(
             lambda: log_line(talker, "info", "running") or "running" in seen, 30, poll=0.2
         )
-        signals = StopSignals()
+        signals = StopSignals(shutdown=lambda: None)  # the window before the context goes down
         with pytest.raises(KeyboardInterrupt):
             signals.handle(signal.SIGINT, None)
         assert context.ok()  # the race's window: the context is still up

@@ -49,12 +49,16 @@ class Storm:
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
-        while not self._stop.wait(STORM_INTERVAL):
+        # the first at once: a storm that began a tick late could miss a quick stop altogether
+        # (the CI's driver stopped before this thread's first wait of 5 ms had ended)
+        while True:
             try:
                 os.kill(self.pid, self.signals[self.sent % len(self.signals)])
             except ProcessLookupError:
                 return
             self.sent += 1
+            if self._stop.wait(STORM_INTERVAL):
+                return
 
     def __enter__(self) -> "Storm":
         self._thread.start()

@@ -181,13 +181,17 @@ def main(args: list[str] | None = None) -> int:
                 executor.add_node(node)
         gc.collect()
         gc.freeze()  # the 1 kHz paths need no Python; this keeps the faces' pauses short
+        stop_signals.interrupt = False  # from here a signal ends the spin by the shutdown alone
         spin(executor, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         # Torque off on both consoles first, whatever happened above (and no second signal
         # cuts it short).
-        stop_signals.shield()
+        try:
+            stop_signals.shield()
+        except KeyboardInterrupt:  # the first signal, landing as the stop began: it is the stop
+            pass
         for driver in drivers.values():
             driver.safe_stop()
         if coupling is not None:
@@ -215,13 +219,13 @@ def main(args: list[str] | None = None) -> int:
                     indent=1,
                 )
             )
-        if stop_signals.summary():
-            print(f"training_node: {stop_signals.summary()}", file=sys.stderr, flush=True)
         executor.shutdown(timeout_sec=1.0)
         for node in (coupling, *controllers.values(), *drivers.values()):
             if node is not None:
                 node.destroy_node()
         rclpy.try_shutdown()
+        if stop_signals.summary():  # last: the signals that came during the shutdown count too
+            print(f"training_node: {stop_signals.summary()}", file=sys.stderr, flush=True)
         stop_signals.ignore_until_exit()
     return 0
 

@@ -27,6 +27,7 @@ machine's load.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import importlib.util
 import math
@@ -460,21 +461,24 @@ def test_crtk_calls_from_an_rclpy_client(tmp_path, model, rclpy_client):
             taken = commanding(lambda: client.servo_cf([*force, 0.0, 0.0, 0.0]), 1.0)
             with client.lock:
                 history = dict(client.js)
+            window_ns = 2 * 10**9
+            stamps = [js.header.stamp.sec * 10**9 + js.header.stamp.nanosec for js in taken]
+            # the effort each sample of the window would have given, once per sample (a model
+            # call per pair of samples took 60 s of this test's CPU once the driver lagged)
+            keys = sorted(k for k in history if min(stamps) - window_ns <= k <= max(stamps))
+            predicted = np.array(
+                [
+                    model.gravity(history[k].position)
+                    + model.jacobian(history[k].position)[:3].T @ force
+                    for k in keys
+                ]
+            ).reshape(-1, 3)
             matched = 0
-            for js in taken:
-                stamp = js.header.stamp.sec * 10**9 + js.header.stamp.nanosec
-                before = [m.position for k, m in history.items() if 0 <= stamp - k <= 2 * 10**9]
-                matched += any(
-                    np.all(
-                        np.abs(
-                            np.asarray(js.effort)
-                            - model.gravity(q)
-                            - model.jacobian(q)[:3].T @ force
-                        )
-                        <= resolution
-                    )
-                    for q in before
-                )
+            for js, stamp in zip(taken, stamps):
+                lo = bisect.bisect_left(keys, stamp - window_ns)
+                hi = bisect.bisect_right(keys, stamp)
+                close = np.abs(np.asarray(js.effort) - predicted[lo:hi]) <= resolution
+                matched += bool(np.any(np.all(close, axis=1)))
             assert matched >= 1, (matched, len(taken))
             # servo_jf without names, stamped with this client's clock: taken by arrival
             effort = model.gravity(client.measured_jp()) + np.array([0.0, 0.0, 0.2])

@@ -16,7 +16,8 @@ from __future__ import annotations
 import json
 import os
 import signal
-import threading
+import subprocess
+import sys
 
 import pytest
 import yaml
@@ -37,36 +38,73 @@ pytestmark = [
 
 STORM_INTERVAL = 0.005  # s between the signals of a storm (the reproduction's 5 ms)
 
+#: The storm, a process of its own: as a thread of this test process it waited for the GIL
+#: beside the scripted board and the probe's executor, and in two fresh-clone runs none of its
+#: signals landed between the driver's first signal and its exit. It sends the first signal
+#: itself, then the storm, and prints the time of every signal sent (JSON) when the target is
+#: gone.
+STORM_PROGRAM = """
+import json, os, signal, sys, time
+pid, first, storm, interval = int(sys.argv[1]), sys.argv[2], sys.argv[3].split(","), float(sys.argv[4])
+sent = []
+try:
+    os.kill(pid, signal.Signals[first])
+    sent.append((first, time.time()))
+    while True:
+        time.sleep(interval)
+        name = storm[(len(sent) - 1) % len(storm)]
+        os.kill(pid, signal.Signals[name])
+        sent.append((name, time.time()))
+except ProcessLookupError:
+    pass
+print(json.dumps(sent))
+"""
+
 
 class Storm:
-    """Sends ``signals`` in turn to ``pid`` every STORM_INTERVAL until the process is gone."""
+    """``first`` to ``pid``, then ``signals`` in turn every STORM_INTERVAL until the process is
+    gone (reaped), from a process of its own. ``sent``: the storm's signals after the first,
+    ``times``: (name, time.time()) of every signal sent, the first included."""
 
-    def __init__(self, pid: int, signals: tuple[signal.Signals, ...]):
-        self.pid = pid
-        self.signals = signals
-        self.sent = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
+    def __init__(self, pid: int, first: signal.Signals, signals: tuple[signal.Signals, ...]):
+        self._proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                STORM_PROGRAM,
+                str(pid),
+                first.name,
+                ",".join(sig.name for sig in signals),
+                str(STORM_INTERVAL),
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        self.times: list[tuple[str, float]] = []
 
-    def _run(self) -> None:
-        # the first at once: a storm that began a tick late could miss a quick stop altogether
-        # (the CI's driver stopped before this thread's first wait of 5 ms had ended)
-        while True:
-            try:
-                os.kill(self.pid, self.signals[self.sent % len(self.signals)])
-            except ProcessLookupError:
-                return
-            self.sent += 1
-            if self._stop.wait(STORM_INTERVAL):
-                return
+    @property
+    def sent(self) -> int:
+        return max(len(self.times) - 1, 0)
 
     def __enter__(self) -> "Storm":
-        self._thread.start()
         return self
 
     def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
+        try:
+            out, _ = self._proc.communicate(timeout=10.0)
+            self.times = [tuple(item) for item in json.loads(out)]
+        except (subprocess.TimeoutExpired, ValueError):
+            self._proc.kill()
+            self._proc.wait()
+
+    def describe(self) -> str:
+        """When the storm's signals went, for a failed verdict (compare the log's times)."""
+        if not self.times:
+            return "the storm sent nothing"
+        return (
+            f"first {self.times[0][0]} at {self.times[0][1]:.6f}; {self.sent} more, "
+            f"{self.times[1][1] if self.sent else 0:.6f} to {self.times[-1][1]:.6f}"
+        )
 
 
 def with_options(cmd: list[str], *options: str) -> list[str]:
@@ -75,15 +113,14 @@ def with_options(cmd: list[str], *options: str) -> list[str]:
     return cmd[:at] + list(options) + cmd[at:]
 
 
-def stop_in_a_storm(proc, first: signal.Signals, storm: tuple[signal.Signals, ...]) -> int:
-    """The first signal, then the storm until the process exited; the number of storm signals."""
-    proc.proc.send_signal(first)
-    with Storm(proc.pid, storm) as sent:
+def stop_in_a_storm(proc, first: signal.Signals, storm: tuple[signal.Signals, ...]) -> Storm:
+    """The first signal, then the storm until the process exited; the storm, once it ended."""
+    with Storm(proc.pid, first, storm) as sent:
         assert wait_for(lambda: not proc.alive(), 60), proc.output()
-    return sent.sent
+    return sent
 
 
-def check_the_stop(brd, mark: int, proc, stats_path, storm_sent: int) -> dict:
+def check_the_stop(brd, mark: int, proc, stats_path, storm: Storm) -> dict:
     """The board's last COMMAND clears ENABLE, exit 0, the stats file is whole, and the log
     counted signals ignored during the safe stop. Returns the stats."""
     output = proc.output()
@@ -97,8 +134,8 @@ def check_the_stop(brd, mark: int, proc, stats_path, storm_sent: int) -> dict:
     assert proc.proc.returncode == 0, output
     for sign in ("Fatal Python error", "terminate called", "Traceback"):
         assert sign not in output, output
-    assert storm_sent > 0
-    assert "ignored during the safe stop" in output, output
+    assert storm.sent > 0, storm.describe()
+    assert "ignored during the safe stop" in output, (storm.describe(), output)
     return json.loads(stats_path.read_text())
 
 
@@ -120,9 +157,9 @@ def test_a_signal_storm_never_cuts_the_drivers_safe_stop_short(probe, tmp_path, 
             brd.start()
             enable(probe, brd)
             mark = len(brd.commands)
-            sent = stop_in_a_storm(proc, first, storm)
+            storm = stop_in_a_storm(proc, first, storm)
             assert wait_for(lambda: not brd.enabled, 5)
-            stats = check_the_stop(brd, mark, proc, stats_path, sent)
+            stats = check_the_stop(brd, mark, proc, stats_path, storm)
     assert stats["driver"]["commands_sent"]
 
 
@@ -164,9 +201,9 @@ def test_a_signal_storm_never_cuts_the_console_nodes_safe_stop_short(probe, tmp_
             brd.start()
             enable(probe, brd, timeout=60.0)
             mark = len(brd.commands)
-            sent = stop_in_a_storm(proc, signal.SIGINT, (signal.SIGTERM, signal.SIGINT))
+            storm = stop_in_a_storm(proc, signal.SIGINT, (signal.SIGTERM, signal.SIGINT))
             assert wait_for(lambda: not brd.enabled, 5)
-            stats = check_the_stop(brd, mark, proc, stats_path, sent)
+            stats = check_the_stop(brd, mark, proc, stats_path, storm)
     assert stats["driver"]["commands_sent"].get("control", 0) > 0  # the in-core controller ran
 
 
@@ -237,9 +274,7 @@ def test_a_signal_storm_never_cuts_the_training_nodes_safe_stop_short(probe, tmp
                 assert wait_for(lambda: call_enable(role), 60, poll=0.2), proc.output()
                 assert wait_for(lambda: brd.enabled, 20), proc.output()
             marks = {role: len(brd.commands) for role, brd in boards.items()}
-            proc.proc.send_signal(signal.SIGINT)
-            with Storm(proc.pid, (signal.SIGTERM, signal.SIGINT)) as storm:
-                assert wait_for(lambda: not proc.alive(), 60), proc.output()
+            storm = stop_in_a_storm(proc, signal.SIGINT, (signal.SIGTERM, signal.SIGINT))
             for role, brd in boards.items():
                 assert wait_for(lambda: not brd.enabled, 5), role
             for role, brd in boards.items():
@@ -250,6 +285,7 @@ def test_a_signal_storm_never_cuts_the_training_nodes_safe_stop_short(probe, tmp
     assert proc.proc.returncode == 0, output
     for sign in ("Fatal Python error", "terminate called", "Traceback"):
         assert sign not in output, output
-    assert storm.sent > 0 and "ignored during the safe stop" in output, output
+    assert storm.sent > 0, storm.describe()
+    assert "ignored during the safe stop" in output, (storm.describe(), output)
     for role in roles:
         assert json.loads((stats_dir / f"{role}_stats.json").read_text())["driver"]

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import threading
-import time
 
 import pytest
 from arash_dynamics.ros_common import StopSignals, spin
@@ -93,84 +92,60 @@ def test_an_rclpy_error_while_the_context_is_up_propagates():
         rclpy.try_shutdown(context=context)
 
 
+def spin_until_a_sighup(interrupt: bool) -> tuple[StopSignals, bool]:
+    """A node spins on a fresh context; its timer's first tick calls the stop handler (with
+    ``interrupt`` as given) for a SIGHUP, and drops the KeyboardInterrupt if one is raised, as a
+    ``__del__`` does. Returns the handler and whether it raised; fails if only a 30 s guard
+    (a shutdown of its own) ended the spin."""
+    import signal
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    signals = StopSignals(shutdown=context.try_shutdown)
+    signals.interrupt = interrupt
+    node = Node("stop_signal_in_a_spin", context=context)
+    raised = []
+
+    def signal_once():
+        if signals.first is None:
+            try:
+                signals.handle(signal.SIGHUP, None)
+            except KeyboardInterrupt:
+                raised.append(True)  # "Exception ignored in: <function Future.__del__>"
+
+    node.create_timer(0.01, signal_once)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    guarded = threading.Event()
+    guard = threading.Timer(30.0, lambda: (guarded.set(), context.try_shutdown()))
+    guard.start()
+    try:
+        spin(executor, "single")
+        assert not guarded.is_set(), "only the guard ended the spin"
+        assert signals.first == "SIGHUP"
+        return signals, bool(raised)
+    finally:
+        guard.cancel()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
 def test_a_first_signal_whose_keyboardinterrupt_is_dropped_still_ends_the_spin():
     """Python runs a signal's handler between any two bytecodes, also inside a ``__del__``
     (rclpy's Future.__del__, seen under load), which prints "Exception ignored" and drops the
     KeyboardInterrupt; for a SIGHUP, which rclpy does not handle, nothing else would end the
     spin. The first signal also shuts the context down: the spin returns. (Start-up mode, where
     the handler still raises: the worst case.)"""
-    import signal
-
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    signals = StopSignals(shutdown=context.try_shutdown)
-    node = Node("stop_signal_dropped", context=context)
-    handled = []
-
-    def signal_inside_a_del():
-        if handled:
-            return
-        handled.append(True)
-        try:
-            signals.handle(signal.SIGHUP, None)
-        except KeyboardInterrupt:
-            pass  # what "Exception ignored in: <function Future.__del__>" amounts to
-
-    node.create_timer(0.01, signal_inside_a_del)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    # a bound, should the spin not end: fail, not hang
-    guard = threading.Timer(30.0, context.try_shutdown)
-    guard.start()
-    try:
-        started = time.monotonic()
-        spin(executor, "single")
-        assert handled and signals.first == "SIGHUP"
-        assert time.monotonic() - started < 30.0, "only the guard ended the spin"
-    finally:
-        guard.cancel()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+    _, raised = spin_until_a_sighup(interrupt=True)
+    assert raised
 
 
 def test_while_spinning_the_first_signal_raises_nothing_and_ends_the_spin():
     """From the spin on (``interrupt`` cleared) the handler raises nothing, so no traceback of a
     dropped KeyboardInterrupt, and the shutdown alone ends the spin."""
-    import signal
-
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    signals = StopSignals(shutdown=context.try_shutdown)
-    signals.interrupt = False
-    node = Node("stop_signal_spinning", context=context)
-    raised = []
-
-    def signal_now():
-        if signals.first is None:
-            try:
-                signals.handle(signal.SIGHUP, None)
-            except KeyboardInterrupt:
-                raised.append(True)
-
-    node.create_timer(0.01, signal_now)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    guard = threading.Timer(30.0, context.try_shutdown)
-    guard.start()
-    try:
-        started = time.monotonic()
-        spin(executor, "single")
-        assert signals.first == "SIGHUP" and not raised
-        assert time.monotonic() - started < 30.0, "only the guard ended the spin"
-    finally:
-        guard.cancel()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+    _, raised = spin_until_a_sighup(interrupt=False)
+    assert not raised

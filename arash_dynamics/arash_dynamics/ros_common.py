@@ -521,7 +521,8 @@ def shut_down_under_us(node: Any) -> bool:
     """Whether a RuntimeError (rclpy's RCLError) just caught in a node's main is the shutdown:
     a SIGINT shuts the context down from the signal handler, and a take or publish in flight
     then fails inside rclpy (ros/joint_state_publisher#117) before KeyboardInterrupt arrives.
-    False while the context is up (a real error: re-raise it) or before the node exists."""
+    False while the context is up (a real error: re-raise it) or before the node exists.
+    ``node``: a node or an executor (anything with the ``context`` it runs in)."""
     return node is not None and not node.context.ok()
 
 
@@ -544,7 +545,7 @@ def spin(executor: Any, name: str) -> None:
         else:
             executor.spin()
     except RuntimeError:
-        if executor.context.ok():
+        if not shut_down_under_us(executor):
             raise
 
 

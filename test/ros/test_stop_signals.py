@@ -38,11 +38,11 @@ pytestmark = [
 
 STORM_INTERVAL = 0.005  # s between the signals of a storm (the reproduction's 5 ms)
 
-#: The storm, a process of its own: as a thread of this test process it waited for the GIL
-#: beside the scripted board and the probe's executor, and in two fresh-clone runs none of its
-#: signals landed between the driver's first signal and its exit. It sends the first signal
-#: itself, then the storm, and prints the time of every signal sent (JSON) when the target is
-#: gone.
+#: The storm, a process of its own. As a thread of this test process it shared CPU 0 and the
+#: GIL with the scripted board, the probe's executor and whatever earlier tests of the phase
+#: left, and in two fresh-clone realtime phases the driver counted none of its 56-64 signals
+#: (never in 40 runs of this module alone). It sends the first signal itself, then the storm,
+#: and prints the time of every signal sent (JSON) once the target is gone.
 STORM_PROGRAM = """
 import json, os, signal, sys, time
 pid, first, storm, interval = int(sys.argv[1]), sys.argv[2], sys.argv[3].split(","), float(sys.argv[4])
@@ -115,9 +115,9 @@ def with_options(cmd: list[str], *options: str) -> list[str]:
 
 def stop_in_a_storm(proc, first: signal.Signals, storm: tuple[signal.Signals, ...]) -> Storm:
     """The first signal, then the storm until the process exited; the storm, once it ended."""
-    with Storm(proc.pid, first, storm) as sent:
+    with Storm(proc.pid, first, storm) as run:
         assert wait_for(lambda: not proc.alive(), 60), proc.output()
-    return sent
+    return run
 
 
 def check_the_stop(brd, mark: int, proc, stats_path, storm: Storm) -> dict:
@@ -157,9 +157,9 @@ def test_a_signal_storm_never_cuts_the_drivers_safe_stop_short(probe, tmp_path, 
             brd.start()
             enable(probe, brd)
             mark = len(brd.commands)
-            storm = stop_in_a_storm(proc, first, storm)
+            storm_run = stop_in_a_storm(proc, first, storm)
             assert wait_for(lambda: not brd.enabled, 5)
-            stats = check_the_stop(brd, mark, proc, stats_path, storm)
+            stats = check_the_stop(brd, mark, proc, stats_path, storm_run)
     assert stats["driver"]["commands_sent"]
 
 

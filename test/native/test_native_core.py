@@ -66,11 +66,17 @@ class RawBoard:
         for data in datagrams:
             self.sock.sendto(data, self.host)
 
-    def commands(self, timeout: float = 0.2) -> list[P.Command]:
-        """Every COMMAND that arrives within ``timeout`` s of the last one."""
+    def commands(self, timeout: float = 0.2, limit: float = 10.0) -> list[P.Command]:
+        """Every COMMAND that arrives within ``timeout`` s of the last one.
+
+        Raises:
+            AssertionError: they kept coming for ``limit`` s (a core sending its 10 Hz hellos
+                would otherwise keep this loop going for ever when ``timeout`` >= 0.1 s).
+        """
         out = []
         self.sock.settimeout(timeout)
-        while True:
+        deadline = time.monotonic() + limit
+        while time.monotonic() < deadline:
             try:
                 data, _ = self.sock.recvfrom(2048)
             except socket.timeout:
@@ -79,6 +85,7 @@ class RawBoard:
             out.append(command)
             self.in_force = command.seq
             self.status = P.STATUS_ENABLED if command.enable else 0
+        raise AssertionError(f"COMMANDs kept coming for {limit} s; the last {out[-3:]}")
 
     def stream(self, count: int, gap: float) -> list[P.Command]:
         """``count`` STATEs, one at a time, each followed by the COMMANDs that arrive within
@@ -386,13 +393,26 @@ def test_external_controller_that_pauses_or_starts_late_takes_over_again():
             batch = take_all(core, ring, 1, 5.0)
             if effort is not None and batch:
                 core.submit_effort(int(batch[-1].stamp_ns[-1]), effort, "")
-            board.sock.settimeout(5.0)
-            while True:  # its answer: the first COMMAND that names this STATE or the one before
-                command = P.decode_command(board.sock.recvfrom(2048)[0])
+            # its answer: the first COMMAND that names this STATE or the one before, within 5 s
+            # in all (a core back to its 10 Hz hellos answers every recv: this hung a fresh
+            # clone's realtime phase beside two burners for 16 minutes)
+            deadline = time.monotonic() + 5.0
+            seen = []
+            while time.monotonic() < deadline:
+                board.sock.settimeout(max(deadline - time.monotonic(), 0.001))
+                try:
+                    command = P.decode_command(board.sock.recvfrom(2048)[0])
+                except TimeoutError:
+                    break
                 board.in_force = command.seq
                 board.status = P.STATUS_ENABLED if command.enable else 0
                 if command.state_seq >= sent - 1:
                     return sent, command
+                seen.append(command)
+            raise AssertionError(
+                f"no answer to STATE {sent} in 5 s; {len(seen)} other COMMANDs, the last "
+                f"{seen[-3:]}; core stats {core.stats()}"
+            )
 
         expected = DRIVE.effort_to_dac([0.1, -0.1, 1.0])
         late = [step() for _ in range(40)]  # the controller starts late: zero current first

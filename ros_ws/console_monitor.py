@@ -107,14 +107,23 @@ class ConsoleMonitor:
 
     # ------------------------------------------------------------------ use
     def wait_operating_state(
-        self, timeout: float, *, abandon: Callable[[], bool] = lambda: False
+        self,
+        timeout: float,
+        *,
+        abandon: Callable[[], bool] = lambda: False,
+        state: str | None = None,
     ) -> bool:
-        """Wait for the driver's first operating_state; False after ``timeout`` s or as soon as
-        ``abandon()`` is true (e.g. a process died during start-up)."""
+        """Wait for the driver's first operating_state (``state``: until it is that one); False
+        after ``timeout`` s or as soon as ``abandon()`` is true (e.g. a process died during
+        start-up)."""
+
+        def reached() -> bool:
+            return self.operating_state is not None and state in (None, self.operating_state)
+
         deadline = time.monotonic() + timeout
-        while self.operating_state is None and time.monotonic() < deadline and not abandon():
+        while not reached() and time.monotonic() < deadline and not abandon():
             time.sleep(0.05)
-        return self.operating_state is not None
+        return reached()
 
     def wait_active(self, timeout: float, *, abandon: Callable[[], bool] = lambda: False) -> bool:
         """Wait until the driver's lifecycle state is active (streaming: an enable is taken at

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -149,6 +150,7 @@ class TrainingLaunch(Launch):
         self.scenario = None
         self.schedule = args.schedule
         self.eye_task = EyeTask(args.task, self.run_dir) if args.task else None
+        self.hand_roles: list[str] = []  # the emulators started with a hand (on SIGUSR1)
 
     # ------------------------------------------------------------------ pieces
     def _scenario(self) -> None:
@@ -168,7 +170,12 @@ class TrainingLaunch(Launch):
     def _hand_args(self, role: str) -> list[str]:
         """The emulator's hand options for ``role``: a table built from the scenario; with
         ``--task`` the role's hand (the scenario's, else training.yaml's, ``--skill`` for the
-        trainee's) doing the task, unless it is passive (stiffness 0: it rests)."""
+        trainee's) doing the task, unless it is passive (stiffness 0: it rests). Either hand
+        starts on SIGUSR1 (:meth:`_start_hands`), not at its own console's enable: the two
+        consoles' enables are apart by what the machine's load makes of them (0.05 s, once
+        0.58 s), and two hands on one path played that far apart were what the shared
+        scenario's deviation measured."""
+        arguments: list[str] = []
         if self.eye_task is not None:
             from arash_control.eye.task_hands import task_hand
 
@@ -176,12 +183,14 @@ class TrainingLaunch(Launch):
             skill = self.args.skill if role == "trainee" else None
             spec = task_hand(role, skill=skill, hand=base)
             if spec.stiffness > 0.0:
-                return self.eye_task.hand_arguments(role, spec)
-        if self.scenario is None:
-            return []
-        from arash_control.training.hands import emulator_arguments
+                arguments = self.eye_task.hand_arguments(role, spec)
+        if not arguments and self.scenario is not None:
+            from arash_control.training.hands import emulator_arguments
 
-        return emulator_arguments(self.scenario, role, self.run_dir / f"{role}_hand.npy")
+            arguments = emulator_arguments(self.scenario, role, self.run_dir / f"{role}_hand.npy")
+        if not arguments or self.args.no_enable:
+            return arguments  # (--no-enable: each hand from its console's enable, whenever)
+        return [*arguments, "--hand-start-on-signal"]
 
     def write_params_file(self, boards: dict[str, tuple[str, int]]) -> Path:
         content = {}
@@ -286,12 +295,15 @@ class TrainingLaunch(Launch):
                 continue
             port = _free_udp_port(preferred)
             preferred = port + 1
+            hand = self._hand_args(role)
+            if hand:
+                self.hand_roles.append(role)
             cmd = [
                 PYTHON, "-m", "arash_driver.emulator", "--port", str(port),
                 "--truth-log", str(self.run_dir / f"{role}_truth.csv"),
                 "--event-log", str(self.run_dir / f"{role}_emulator_events.jsonl"),
                 "--hold-until-enabled",
-                *self._hand_args(role),
+                *hand,
                 *getattr(args, f"{role}_emulator_arg"),
             ]  # fmt: skip
             sup.start(f"emulator_{role}", cmd)
@@ -374,6 +386,7 @@ class TrainingLaunch(Launch):
                 sup.say(f"{role}: enable: {'ok' if ok else 'REFUSED'} {message}")
                 if not ok:
                     raise LaunchError(f"the {role}'s driver refused to enable: {message}")
+            self._start_hands(sup, monitors)
         return watch(
             sup,
             self,
@@ -382,6 +395,27 @@ class TrainingLaunch(Launch):
             ),
             args.seconds,
             hold=lambda: self._schedule_pending(sup),
+        )
+
+    def _start_hands(self, sup: Supervisor, monitors: dict) -> None:
+        """Start both emulated hands together (SIGUSR1 to each emulator with a hand) once both
+        consoles are ENABLED, or after ``--startup-timeout`` with what there is (said)."""
+        hands = self.hand_roles
+        if not hands:
+            return
+        late = [
+            role
+            for role in hands
+            if not monitors[role].wait_operating_state(
+                self.args.startup_timeout,
+                abandon=lambda: bool(sup.dead_children()),
+                state="ENABLED",
+            )
+        ]
+        started = [role for role in hands if sup.signal(f"emulator_{role}", signal.SIGUSR1)]
+        sup.say(
+            f"hands started together: {', '.join(started) or 'none'}"
+            + (f" (not seen ENABLED: {', '.join(late)})" if late else "")
         )
 
     def _schedule_pending(self, sup: Supervisor) -> str:

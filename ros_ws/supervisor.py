@@ -129,6 +129,14 @@ class Supervisor:
             f"{name} did not print '{text}' within {timeout:.0f} s; see {child.log_path}"
         )
 
+    def signal(self, name: str, signum: int) -> bool:
+        """Send ``signum`` to child ``name``; False (nothing sent) if it is not running."""
+        child = self.children.get(name)
+        if child is None or not child.alive():
+            return False
+        child.proc.send_signal(signum)
+        return True
+
     def log_contains(self, name: str, text: str) -> bool:
         """Whether the child's log holds ``text`` now (False for a child not started)."""
         child = self.children.get(name)

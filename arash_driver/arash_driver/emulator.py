@@ -735,6 +735,11 @@ def main(args: Sequence[str] | None = None) -> int:
         )
         face.board_cpu = options.cpu if options.cpu is not None else -1
         previous = {sig: signal.signal(sig, face.on_signal) for sig in _STOP_SIGNALS}
+        if hand is not None and hand.start_on_signal:
+            # before READY: SIGUSR1's default action would end the process
+            previous[signal.SIGUSR1] = signal.signal(
+                signal.SIGUSR1, lambda _signum, _frame: emulator.start_hand()
+            )
         try:
             print(f"EMULATOR READY port={port} mode={mode}", flush=True)
             if perturbation is not None:

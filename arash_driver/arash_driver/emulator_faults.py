@@ -290,7 +290,8 @@ def write_hand_table(
 @dataclass(frozen=True)
 class HandTable:
     """The hand one emulator plays: targets (N x 3) [m], period [s], K [N/m], B [N s/m], grip
-    [m], epoch [ns] (0: hand time from the first enabled tick), and where each value came from."""
+    [m], its clock (``epoch_ns`` > 0: CLOCK_MONOTONIC - epoch; ``start_on_signal``: from the tick
+    after SIGUSR1; else from the first enabled tick), and where each value came from."""
 
     path: Path
     targets: np.ndarray
@@ -300,10 +301,17 @@ class HandTable:
     grip: float
     epoch_ns: int
     sources: Mapping[str, str]
+    start_on_signal: bool = False
 
     def describe(self) -> str:
         """One line for stderr: the table and its parameters."""
-        clock = f"epoch {self.epoch_ns} ns" if self.epoch_ns else "from the first enabled tick"
+        clock = (
+            f"epoch {self.epoch_ns} ns"
+            if self.epoch_ns
+            else "from the tick after SIGUSR1"
+            if self.start_on_signal
+            else "from the first enabled tick"
+        )
         return (
             f"hand {self.path.name}: {len(self.targets)} rows every {self.period} s "
             f"({(len(self.targets) - 1) * self.period:.3f} s), K {self.stiffness} N/m "
@@ -374,6 +382,13 @@ def add_hand_arguments(parser: argparse.ArgumentParser) -> None:
         help="hand time = CLOCK_MONOTONIC - NS (give two emulators one epoch: one clock for both "
         "hands); 0 (default): from the first tick with the amplifiers enabled",
     )
+    group.add_argument(
+        "--hand-start-on-signal",
+        action="store_true",
+        help="hand time from the tick after the process gets SIGUSR1 (the first row at rest "
+        "until then): one signal to two emulators starts both hands together, whenever each "
+        "console was enabled (ros_ws/launch_training.py does so once both are enabled)",
+    )
 
 
 def load_hand(args: argparse.Namespace) -> HandTable | None:
@@ -396,6 +411,8 @@ def load_hand(args: argparse.Namespace) -> HandTable | None:
         extra = [name for name, value in given.items() if value is not None]
         if args.hand_epoch_ns:
             extra.append("--hand-epoch-ns")
+        if args.hand_start_on_signal:
+            extra.append("--hand-start-on-signal")
         if extra:
             raise EmulatorError(f"{', '.join(extra)} needs --hand-table FILE.npy")
         return None
@@ -454,6 +471,8 @@ def load_hand(args: argparse.Namespace) -> HandTable | None:
     grip, grip_from = value("grip", "--hand-grip", ("grip",), nonnegative=True)
     if args.hand_epoch_ns < 0:
         raise EmulatorError(f"--hand-epoch-ns: {args.hand_epoch_ns} must be >= 0 (0: none)")
+    if args.hand_epoch_ns and args.hand_start_on_signal:
+        raise EmulatorError("--hand-epoch-ns and --hand-start-on-signal: one hand clock, not both")
     targets = np.ascontiguousarray(table, dtype=np.float64)
     targets.setflags(write=False)
     return HandTable(
@@ -464,6 +483,7 @@ def load_hand(args: argparse.Namespace) -> HandTable | None:
         damping=damping,
         grip=grip,
         epoch_ns=int(args.hand_epoch_ns),
+        start_on_signal=bool(args.hand_start_on_signal),
         sources={
             "period": period_from,
             "stiffness": stiffness_from,
@@ -476,5 +496,11 @@ def load_hand(args: argparse.Namespace) -> HandTable | None:
 def add_native_hand(options: "_native.emulator.EmulatorOptions", hand: HandTable) -> None:
     """Give ``options`` (``arash_driver._native.emulator.EmulatorOptions``) the hand."""
     options.set_hand(
-        hand.stiffness, hand.damping, hand.targets, hand.period, hand.epoch_ns, hand.grip
+        hand.stiffness,
+        hand.damping,
+        hand.targets,
+        hand.period,
+        hand.epoch_ns,
+        hand.grip,
+        start_on_request=hand.start_on_signal,
     )

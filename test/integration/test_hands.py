@@ -14,6 +14,7 @@ import functools
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -592,6 +593,42 @@ def test_an_epoch_puts_hand_time_on_the_monotonic_clock(tmp_path, host_factory):
 
 
 @pytest.mark.slow
+def test_sigusr1_starts_hand_time_whenever_the_console_was_enabled(tmp_path, host_factory):
+    """--hand-start-on-signal: enabled from the first tick, the hand holds the table's first row
+    until SIGUSR1; from the tick its ``hand_started`` event names, row k of the table is the
+    target k ticks later (lock-step: exact). The training launcher's two hands start so, together."""
+    table = HAND0 + np.linspace(0.0, 2e-3, 201)[:, None]
+    table_path = tmp_path / "signal.npy"
+    write_hand_table(table_path, table, period=PERIOD, stiffness=100.0, damping=1.0, grip=GRIP)
+    args = ("--quiet", "--lockstep", "--hand-table", str(table_path), "--hand-start-on-signal")
+    with emulator(tmp_path, *args) as run:
+        host = host_factory(run.port)
+        host.send()
+        enabled = lambda s: P.FLAG_ENABLE  # noqa: E731
+        answer_lockstep(host, 80, flags_of=enabled)
+        run.process.signal(signal.SIGUSR1)
+        # the handler runs in the emulator's main thread: answer until its event is logged
+        deadline = time.monotonic() + 30.0
+        while not any(e["event"] == "hand_started" for e in run.events()):
+            assert time.monotonic() < deadline, "no hand_started event 30 s after SIGUSR1"
+            answer_lockstep(host, 10, flags_of=enabled)
+        answer_lockstep(host, 150, flags_of=enabled)
+        assert run.stop() == 0
+    (started,) = [e for e in run.events() if e["event"] == "hand_started"]
+    rows = run.truth()
+    ticks = np.array([round(float(row["t"]) / PERIOD) for row in rows])
+    target = hand_rows(rows)[3]
+    start = round(started["t"] / PERIOD)
+    assert start >= 80, started  # not before the signal, though enabled from the first tick
+    before = ticks < start
+    assert before.sum() >= 80 and np.abs(target[before] - table[0]).max() == 0.0
+    after = (ticks >= start) & (ticks < start + len(table))
+    assert after.sum() >= 150
+    expected = table[ticks[after] - start]
+    assert np.abs(target[after] - expected).max() < 1e-12
+
+
+@pytest.mark.slow
 def test_hand_options_are_checked_naming_them(tmp_path):
     bad_table = tmp_path / "bad.npy"
     np.save(bad_table, np.zeros((4, 2)))
@@ -607,6 +644,11 @@ def test_hand_options_are_checked_naming_them(tmp_path):
         (("--hand-table", str(good), "--hand-damping", "-1"), "--hand-damping"),
         (("--hand-table", str(good), "--hand-period", "0"), "--hand-period"),
         (("--hand-table", str(good), "--hand-grip", "-0.1"), "--hand-grip"),
+        (("--hand-start-on-signal",), "--hand-start-on-signal needs --hand-table"),
+        (
+            ("--hand-table", str(good), "--hand-epoch-ns", "5", "--hand-start-on-signal"),
+            "one hand clock, not both",
+        ),
     ]
     # Every case through the emulator's entry point in one child process (main() places the
     # process it runs in, so not in this one): its exit code and what it wrote to stderr.

@@ -159,6 +159,9 @@ def assert_topics(run: dict, arrangement: str) -> None:
         # after a machine pause), so the verdict is that they are there, as a stream
         assert run["counts"].get(topic, 0) >= 3, (topic, run["counts"].get(topic))
     assert "the coupling saw the peer's state" in run["log"]
+    # one SIGUSR1 to both emulators once both consoles are ENABLED: the hands play the path
+    # together, however far apart the enables (0.58 s once: the deviation then 594 um RMS)
+    assert "hands started together: trainer, trainee" in run["log"], run["log"][-2000:]
     if arrangement == "two_process":
         assert "from its publisher to this core's DDS thread" in run["log"]
 

@@ -213,6 +213,7 @@ std::pair<std::string, nb::dict> emulator_event(const emu::Emulator& emulator, c
       name = "released";
       fields["reason"] = "amplifiers enabled (--hold-until-enabled)";
       break;
+    case K::HandStarted: name = "hand_started"; break;
   }
   return {name, fields};
 }
@@ -484,7 +485,7 @@ void bind_loop(nb::module_& m) {
           "set_hand",
           [](Options& o, double stiffness, double damping,
              nb::ndarray<const double, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu> targets, double sample_period_s,
-             int64_t epoch_ns, double grip) {
+             int64_t epoch_ns, double grip, bool start_on_request) {
             if (!(std::isfinite(stiffness) && stiffness >= 0.0))
               throw nb::value_error("hand stiffness must be a finite number >= 0 N/m");
             if (!(std::isfinite(damping) && damping >= 0.0))
@@ -493,6 +494,8 @@ void bind_loop(nb::module_& m) {
               throw nb::value_error("hand table period must be a finite time > 0 s");
             if (targets.shape(0) == 0) throw nb::value_error("hand table must have at least one row");
             if (epoch_ns < 0) throw nb::value_error("hand epoch must be >= 0 ns (0: none)");
+            if (epoch_ns > 0 && start_on_request)
+              throw nb::value_error("a hand clock is an epoch or started on request, not both");
             if (!(std::isfinite(grip) && grip >= 0.0))
               throw nb::value_error("hand grip must be a finite distance >= 0 m");
             emu::Hand hand;
@@ -502,6 +505,7 @@ void bind_loop(nb::module_& m) {
             hand.damping = damping;
             hand.sample_period_s = sample_period_s;
             hand.epoch_ns = epoch_ns;
+            hand.start_on_request = start_on_request;
             const size_t rows = targets.shape(0);
             const double* data = targets.data();
             hand.targets.reserve(rows);
@@ -514,10 +518,12 @@ void bind_loop(nb::module_& m) {
             o.hand = std::move(hand);
           },
           "stiffness"_a, "damping"_a, "targets"_a, "sample_period_s"_a, "epoch_ns"_a = 0, "grip"_a = 0.0,
+          "start_on_request"_a = false,
           "The operator's hand: K [N/m], B [N s/m], an N x 3 table of targets [m, base frame] of the "
           "instrument's point grip m back from the tip (0: the tip) every sample_period_s; "
-          "epoch_ns > 0: hand time from CLOCK_MONOTONIC - epoch_ns, else from the first enabled "
-          "tick. ValueError for a bad value.")
+          "epoch_ns > 0: hand time from CLOCK_MONOTONIC - epoch_ns; start_on_request: from the first "
+          "tick after Emulator.start_hand(); else from the first enabled tick. ValueError for a bad "
+          "value.")
       .def_prop_ro("hand_on", [](const Options& o) { return o.hand.on; })
       .def_prop_ro("hand_rows", [](const Options& o) { return o.hand.targets.size(); });
 
@@ -528,6 +534,8 @@ void bind_loop(nb::module_& m) {
       .def_prop_ro("started", &emu::Emulator::started)
       .def_prop_ro("setup_refused", &emu::Emulator::setup_refused)
       .def("request_stop", &emu::Emulator::request_stop)
+      .def("start_hand", &emu::Emulator::start_hand,
+           "Hand time starts on the next tick (a hand set with start_on_request; once).")
       .def_prop_ro("finished", &emu::Emulator::finished)
       .def("join", &emu::Emulator::join, nb::call_guard<nb::gil_scoped_release>())
       .def(

@@ -138,6 +138,8 @@ Emulator::Emulator(const EmulatorOptions& options, const Plant& plant)
       throw std::invalid_argument("hand table period must be a finite time > 0 s");
     if (hand.targets.empty()) throw std::invalid_argument("hand table must have at least one row");
     if (hand.epoch_ns < 0) throw std::invalid_argument("hand epoch must be >= 0 ns (0: none)");
+    if (hand.epoch_ns > 0 && hand.start_on_request)
+      throw std::invalid_argument("a hand clock is an epoch or started on request, not both");
     for (size_t i = 0; i < hand.targets.size(); ++i)
       if (!hand.targets[i].allFinite())
         throw std::invalid_argument("hand table row " + std::to_string(i) + " is not finite");
@@ -428,10 +430,19 @@ bool Emulator::tick(uint64_t tick_us) {
 void Emulator::hand_force(int64_t tick, Vec3& force, Vec3& target) {
   const Hand& hand = options_.hand;
   double t;
-  if (hand.epoch_ns > 0)
+  if (hand.epoch_ns > 0) {
     t = static_cast<double>(rt::monotonic_ns() - hand.epoch_ns) * 1e-9;
-  else
+  } else if (hand.start_on_request) {
+    if (hand_start_tick_ < 0 && hand_start_requested_.load(std::memory_order_acquire)) {
+      hand_start_tick_ = tick;
+      EmulatorEvent event;
+      event.kind = EmulatorEventKind::HandStarted;
+      emulator_event(event);
+    }
+    t = hand_start_tick_ < 0 ? -1.0 : static_cast<double>(tick - hand_start_tick_) * options_.period_s;
+  } else {
     t = enabled_tick_ < 0 ? -1.0 : static_cast<double>(tick - enabled_tick_) * options_.period_s;
+  }
   Vec3 target_velocity;
   hand.target(t, target, target_velocity);
   if (held_at_rest_) {  // the mechanism is held: the hand does not act on it yet

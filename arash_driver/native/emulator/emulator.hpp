@@ -87,6 +87,10 @@ struct Hand {
   // > 0: hand time t = CLOCK_MONOTONIC now - epoch_ns (two emulators given one epoch share one
   // clock); else t = (ticks since the amplifiers were first enabled) x period.
   int64_t epoch_ns = 0;
+  // true (epoch_ns 0): hand time t = (ticks since the first tick after Emulator::start_hand())
+  // x period, t < 0 until then: two emulators started by one caller at once play their tables
+  // together, whenever each console was enabled (the training launcher's shared scenarios).
+  bool start_on_request = false;
 
   // Target position [m] and velocity [m/s] at hand time t [s]: linear between rows (velocity:
   // the row difference / sample period, from t = 0); before t = 0 and from the last row on it
@@ -151,8 +155,9 @@ enum class EmulatorEventKind : uint8_t {
   StateDuplicated,
   StateReordered,
   StateCorrupted,
-  SendError,  // error (errno), destination
-  Released,   // --hold-until-enabled: the amplifiers were enabled
+  SendError,    // error (errno), destination
+  Released,     // --hold-until-enabled: the amplifiers were enabled
+  HandStarted,  // Hand::start_on_request: the first tick of hand time
 };
 
 struct EmulatorEvent {
@@ -235,6 +240,9 @@ class Emulator : private BoardEventSink {
   // What the real-time set-up refused ("" = all granted); valid once started().
   std::string setup_refused() const;
   void request_stop();
+  // Hand::start_on_request: hand time starts on the tick thread's next tick (any thread, once;
+  // later calls change nothing).
+  void start_hand() { hand_start_requested_.store(true, std::memory_order_release); }
   bool finished() const { return finished_.load(std::memory_order_acquire); }
   void join();
 
@@ -305,6 +313,7 @@ class Emulator : private BoardEventSink {
   }
 
   std::atomic<bool> stop_{false};
+  std::atomic<bool> hand_start_requested_{false};
   std::atomic<bool> started_{false};
   std::atomic<bool> finished_{false};
   std::string setup_refused_;
@@ -314,7 +323,8 @@ class Emulator : private BoardEventSink {
   // The enable tick: the first with the amplifiers enabled (-1: none yet), the origin of the
   // scenario's relative windows and of hand time.
   int64_t enabled_tick_ = -1;
-  bool answered_ = false;  // lock-step: the answer to the last STATE arrived
+  int64_t hand_start_tick_ = -1;  // Hand::start_on_request: the first tick of hand time
+  bool answered_ = false;         // lock-step: the answer to the last STATE arrived
   bool wire_active_ = false;
   int64_t delay_ns_ = 0;
   EmulatorStats stats_{};

@@ -43,7 +43,6 @@ def _keep_the_suite_off_the_boards_cpu() -> None:
 REALTIME = frozenset(
     {
         "eye/test_eye_console.py",  # the eye in a real-time console, over DDS
-        "integration/test_bag_player.py",  # a player's rate over DDS
         "integration/test_bag_recorder.py",  # three 1 kHz topics, every message
         "integration/test_bag_safety.py",  # the recorder killed under a 1 kHz stream
         # the console launcher enabled in real time
@@ -76,7 +75,9 @@ REALTIME = frozenset(
         # lock-step, but its bound (every zero a lock-step timeout) needs a responder that keeps
         # up: starved beside the parallel phase, late answers zeroed 761 ticks against 139
         "ros/test_driver_node.py::test_a_flood_of_malformed_servo_jf_does_not_zero_the_real_controllers_current",
-        "ros/test_foxglove_bridge.py",
+        # three 1 kHz topics, every message, through the bridge to a websocket client (the
+        # latched and 3D-panel tests judge content only, as test_bag_player.py's do)
+        "ros/test_foxglove_bridge.py::test_three_1khz_topics_reach_a_websocket_client_every_message",
         "ros/test_native_dds.py",
         "ros/test_stop_signals.py",
         "ros/test_training_graph.py",
@@ -129,10 +130,22 @@ def _a_domain_of_its_own(index: int) -> None:
     os.environ["ROS_DOMAIN_ID"] = str((base - 1 + 50 * (index + 1)) % 101 + 1)
 
 
+def _leave_the_placement_to_the_kernel() -> None:
+    """A worker's children (consoles, emulators, drivers it starts) pin nothing
+    (``ARASH_CPUS=none``): the parallel phase judges no placement and no real-time figure, and
+    with the plan each child put everything but the board's tick thread on the general CPU, so
+    two workers' lock-step consoles shared one CPU while the board's idled (a lock-step console
+    test 5.5 s alone, 19 s in the parallel phase)."""
+    from arash_dynamics.placement import ENV_CPUS
+
+    os.environ[ENV_CPUS] = "none"
+
+
 def pytest_configure(config):
     index = _worker_index()
     if index is not None:
         _a_domain_of_its_own(index)
+        _leave_the_placement_to_the_kernel()
     elif not getattr(config.option, "numprocesses", None):
         _keep_the_suite_off_the_boards_cpu()
     # (else pytest-xdist's controller: test.sh's parallel phase runs no `realtime` test, so its

@@ -313,10 +313,10 @@ def test_a_flood_of_malformed_servo_jf_does_not_zero_the_real_controllers_curren
             assert probe.wait_diagnostics_after_now()
             timeouts_before = probe.diag_int("lockstep_timeouts")
             mark, flooded = len(brd.commands), _flooded(flood)
+            # 300 COMMANDs (was 1000: 15-30 s of the realtime phase, the responder starved by
+            # the flood), each flooded over by several malformed messages
             assert wait_for(
-                lambda: (
-                    len(brd.commands_after(mark)) >= 1000 and _flooded(flood) >= flooded + 2000
-                ),
+                lambda: len(brd.commands_after(mark)) >= 300 and _flooded(flood) >= flooded + 2000,
                 120,
             ), flood.output()
             during = brd.commands_after(mark)
@@ -328,7 +328,7 @@ def test_a_flood_of_malformed_servo_jf_does_not_zero_the_real_controllers_curren
         output = proc.output()
     enabled = [c for _s, c in during if c.enable]
     zeros = [c for c in enabled if c.dac == (0, 0, 0)]
-    assert len(enabled) == len(during) >= 1000
+    assert len(enabled) == len(during) >= 300
     assert zero_rejected is None, f"{zero_rejected} COMMANDs zeroed by the flood"
     assert len(zeros) <= timeouts, (len(zeros), timeouts)
     assert all(c.dac == expected for c in enabled if c.dac != (0, 0, 0))

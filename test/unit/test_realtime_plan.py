@@ -27,6 +27,13 @@ from arash_dynamics.realtime_plan import (
 HOST_ROLES = ("driver", "console", "training", "controller", "floor_host")
 
 
+@pytest.fixture(autouse=True)
+def _the_plan_of_this_machine(monkeypatch):
+    """These tests place real processes by the plan and read back where they went: not under
+    the ``ARASH_CPUS=none`` the parallel phase's workers give what they start (test/conftest.py)."""
+    monkeypatch.delenv(placement.ENV_CPUS, raising=False)
+
+
 def _where(cpus, role, local, **kw):
     """(process CPUs, {thread kind: (CPUs, priority)}) of one role, as plain values."""
     p = plan(cpus, role, board_is_local=local, **kw)

@@ -62,8 +62,27 @@ done
 #     but its verdicts then depend on the parallel phase's load (docs/testing.md)
 # (nproc without the OMP_ variables: it would answer OMP_NUM_THREADS, set to 1 above)
 workers="${ARASH_TEST_WORKERS:-$(env -u OMP_NUM_THREADS -u OMP_THREAD_LIMIT nproc)}"
+# A marker expression of the caller's (-m EXPR, -mEXPR) joins the phase's and the tier's, not
+# replaces them: pytest keeps only the last -m, and the realtime tests then ran in the parallel
+# phase too.
+pytest_args=()
+caller_marker=""
+marker_next=0
+for arg in "$@"; do
+  if (( marker_next )); then
+    caller_marker="$arg"
+    marker_next=0
+  elif [[ "$arg" == "-m" ]]; then
+    marker_next=1
+  elif [[ "$arg" == -m?* ]]; then
+    caller_marker="${arg#-m}"
+  else
+    pytest_args+=("$arg")
+  fi
+done
 only="${tier[1]:-}"  # the tier's marker expression, "" for the full suite
-expression_for() {  # the phase's marker expression combined with the tier's
+[[ -n "$caller_marker" ]] && only="${only:+$only and }($caller_marker)"
+expression_for() {  # the phase's marker expression combined with the tier's and the caller's
   local phase="$1"
   local expression="$phase"
   [[ -n "$only" ]] && expression="${expression:+$expression and }$only"
@@ -94,7 +113,6 @@ if (( ($(awk '/^CapEff:/ {print "0x" $2}' /proc/self/status) >> 23) & 1 )); then
 else
   behind=(nice -n 10)
 fi
-pytest_args=("$@")
 statuses=()
 if (( workers <= 1 )); then
   echo "test.sh: one process (ARASH_TEST_WORKERS=$workers)" >&2

@@ -220,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="stop once the driver has sent N COMMANDs with a controller's effort (its "
         "/diagnostics sent_control): a lock-step run's length counted from when the controller "
-        "commands, however late a separate controller starts",
+        "commands, however late a separate controller starts (a FAULT first: exit 1)",
     )
     parser.add_argument(
         "--run-dir", type=Path, default=None, help="run folder (default runs/<date>_<ns>)"
@@ -679,6 +679,7 @@ class ConsoleLaunch(Launch):
             states_taken=lambda: int(monitor.diagnostics.get("states", 0) or 0),
             commanded=self.args.commanded,
             commanded_sent=lambda: int(monitor.diagnostics.get("sent_control", 0) or 0),
+            faulted=lambda: monitor.operating_state == "FAULT",
         )
 
 
@@ -692,14 +693,17 @@ def watch(
     states_taken: Callable[[], int] = lambda: 0,
     commanded: int | None = None,
     commanded_sent: Callable[[], int] = lambda: 0,
+    faulted: Callable[[], bool] = lambda: False,
     hold: Callable[[], str] = lambda: "",
     hold_limit: float = 60.0,
 ) -> int:
     """Until ``launch.stop_reason`` is set (a signal, the ``duration`` [s], ``states`` STATEs
     taken by the driver as ``states_taken()`` reports them, ``commanded`` COMMANDs with a
-    controller's effort as ``commanded_sent()`` reports them, a critical process that died):
+    controller's effort as ``commanded_sent()`` reports them, a critical process that died, or
+    in a counted run, ``states`` or ``commanded``, the console FAULTed as ``faulted()`` says):
     every dead process reported, ``progress(elapsed)`` once a second. 1 if a critical process
-    died, else 0.
+    died or a counted run FAULTed, else 0. (A FAULT stops the count for good: nobody resets it
+    in a scripted run, which waited until its caller's timeout.)
 
     ``hold()`` names what the run still waits for ("" for nothing): the ``duration`` does not
     end the run before it comes, for at most ``hold_limit`` s more (then it ends, saying so)."""
@@ -731,6 +735,11 @@ def watch(
             launch.request_stop(f"{states} STATEs taken")
         if commanded is not None and commanded_sent() >= commanded:
             launch.request_stop(f"{commanded} COMMANDs with the controller's effort sent")
+        if (states is not None or commanded is not None) and faulted():
+            launch.request_stop(
+                "the console FAULTed before the count was reached (its driver's log says why)"
+            )
+            code = 1
     sup.say(f"stopping: {launch.stop_reason}")
     return code
 

@@ -209,6 +209,7 @@ def test_lockstep_session_bag_holds_every_state_of_the_core(tmp_path):
         "3000",
         "--no-dynamics",
         "--record",
+        "--emulator-arg=--hold-until-enabled",  # (the free console falls before the enable)
         "--emulator-arg=--quiet",
         "--mode",
         "track",
@@ -270,6 +271,10 @@ def test_lockstep_separate_arrangement_controls_every_state(tmp_path):
         "--commanded",
         "6000",
         "--no-dynamics",
+        # held at rest until the enable: before it the lock-step board runs as fast as the
+        # driver answers, and the free console fell under gravity for 3.4 s of board time once
+        # (its d axis at 0.104 m/s when the amplifiers came on: a speed-guard FAULT)
+        "--emulator-arg=--hold-until-enabled",
         "--emulator-arg=--quiet",
         "--mode",
         "track",
@@ -342,6 +347,40 @@ def test_realtime_run_starts_tracks_and_stops_cleanly(tmp_path):
     assert len(commanded) > 100, "the controller never commanded"
     stats = json.loads((run_dir / "stats.json").read_text())
     assert stats["driver"]["states"] > 1000
+
+
+def test_a_counted_lockstep_run_that_faults_ends_with_code_1(tmp_path):
+    """--commanded N with a console that FAULTs first (an encoder fault 0.2 s of board time
+    after the enable): the count can never be reached, so the launcher stops at once with exit
+    code 1 and says why, rather than waiting for its caller's timeout (300 s in this suite once,
+    for a speed-guard FAULT)."""
+    run_dir = tmp_path / "faults"
+    run_dir.mkdir()
+    proc = _launch(
+        run_dir,
+        "--lockstep",
+        "--enable",
+        "--commanded",
+        "100000",
+        "--no-dynamics",
+        "--emulator-arg=--hold-until-enabled",
+        "--emulator-arg=--encoder-fault=psi:+0.2:+100",
+        "--emulator-arg=--quiet",
+        "--mode",
+        "hold",
+        ns="/arash_cf",
+    )
+    try:
+        code = _wait(proc, 120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    log = _launch_log(run_dir)
+    assert code == 1, log
+    assert "the console FAULTed before the count was reached" in log, log
+    assert "FAULT: encoder fault" in (run_dir / "console.log").read_text(errors="replace")
+    for name, pid in _child_pids(run_dir).items():
+        assert not _alive(pid), f"{name} (pid {pid}) survived"
 
 
 def test_a_dying_process_brings_the_console_down(tmp_path):

@@ -399,7 +399,8 @@ class TrainingLaunch(Launch):
 
     def _start_hands(self, sup: Supervisor, monitors: dict) -> None:
         """Start both emulated hands together (SIGUSR1 to each emulator with a hand) once both
-        consoles are ENABLED, or after ``--startup-timeout`` with what there is (said)."""
+        consoles are ENABLED, or with what there is (said) once one FAULTed, a process died or
+        ``--startup-timeout`` passed."""
         hands = self.hand_roles
         if not hands:
             return
@@ -408,7 +409,9 @@ class TrainingLaunch(Launch):
             for role in hands
             if not monitors[role].wait_operating_state(
                 self.args.startup_timeout,
-                abandon=lambda: bool(sup.dead_children()),
+                abandon=lambda m=monitors[role]: (
+                    bool(sup.dead_children()) or m.operating_state == "FAULT"
+                ),
                 state="ENABLED",
             )
         ]

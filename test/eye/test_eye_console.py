@@ -16,12 +16,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 from arash_control.session.bag_reader import bag_info, iter_raw
+from arash_dynamics.ros_common import stamp_to_ns
 from rclpy.serialization import deserialize_message
 from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
 from support import REPO
 
 LAUNCHER = REPO / "ros_ws" / "launch_console.py"
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def _stamps(bag: Path, topic: str, msgtype) -> list[int]:
+    """The header stamps [ns] of ``topic``'s messages in the bag, in the bag's order."""
+    return [
+        stamp_to_ns(deserialize_message(raw.data, msgtype).header.stamp)
+        for raw in iter_raw(bag, topics=[topic])
+    ]
 
 
 def _run(run_dir: Path, *extra: str, ns: str, timeout: float) -> str:
@@ -54,6 +64,9 @@ def test_a_recorded_session_carries_the_eye_wrenches_when_a_task_is_set(tmp_path
         "3000",
         "--no-dynamics",
         "--record",
+        # held at rest until the enable (lock-step runs free before it and the console falls;
+        # a counted run that FAULTs at its enable ends with exit 1)
+        "--emulator-arg=--hold-until-enabled",
         "--emulator-arg=--quiet",
         "--mode",
         "gravity",
@@ -101,6 +114,7 @@ def test_the_separate_arrangement_publishes_the_eye_wrenches_over_dds(tmp_path):
         "3000",
         "--no-dynamics",
         "--record",
+        "--emulator-arg=--hold-until-enabled",  # (the free console falls before the enable)
         "--emulator-arg=--quiet",
         "--mode",
         "gravity",
@@ -110,9 +124,16 @@ def test_the_separate_arrangement_publishes_the_eye_wrenches_over_dds(tmp_path):
         ns=ns,
     )
     info = bag_info(run_dir / "session_bag")
-    measured = info.topics[f"{ns}/measured_js"].count
+    bag = run_dir / "session_bag"
+    measured = _stamps(bag, f"{ns}/measured_js", JointState)
     for topic in (f"{ns}/eye/tissue_wrench", f"{ns}/eye/rendered_wrench"):
         assert info.topics[topic].msgtype == "geometry_msgs/msg/WrenchStamped"
-        # the recorder may join after the first samples; each wrench goes with a measured_js
-        assert 0.9 * measured <= info.topics[topic].count <= measured + 1, (topic, measured)
+        # each wrench goes with a measured_js (its stamp); the recorder matches each topic's
+        # publisher in its own time, and lock-step runs thousands of STATEs a second before
+        # the controller commands (677 of 4 806 samples before the first wrench once), so
+        # the count is judged over the span both topics were recorded in, not the whole bag
+        wrenches = _stamps(bag, topic, WrenchStamped)
+        assert wrenches and set(wrenches) <= set(measured), topic
+        span = [t for t in measured if wrenches[0] <= t <= wrenches[-1]]
+        assert len(span) > 1000 and len(wrenches) >= 0.9 * len(span), (topic, len(span))
     assert "virtual eye: task 'navigation'" in (run_dir / "driver.log").read_text(errors="replace")

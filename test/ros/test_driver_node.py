@@ -309,8 +309,15 @@ def test_a_flood_of_malformed_servo_jf_does_not_zero_the_real_controllers_curren
         assert wait_for(lambda: sum(c.dac == expected for _s, c in brd.commands) > 100, 60)
         flood_cmd = [sys.executable, "-c", SERVO_FLOOD, f"{NS}/servo_jf"]
         with managed(flood_cmd, tmp_path / "flood.log") as flood:
-            assert wait_for(lambda: _flooded(flood) >= 1000, 60), flood.output()
-            assert probe.wait_diagnostics_after_now()
+            # the window opens once the driver takes the flood: a best-effort publisher's first
+            # messages go nowhere until discovery matches it (23 000 of them once, the whole
+            # window: the driver counted none)
+            assert wait_for(
+                lambda: (
+                    probe.wait_diagnostics_after_now() and probe.diag_int("dropped_invalid") > 0
+                ),
+                60,
+            ), flood.output()
             timeouts_before = probe.diag_int("lockstep_timeouts")
             mark, flooded = len(brd.commands), _flooded(flood)
             # 300 COMMANDs (was 1000: 15-30 s of the realtime phase, the responder starved by

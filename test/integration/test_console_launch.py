@@ -70,15 +70,19 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _run(run_dir: Path, *extra: str, ns: str, timeout: float) -> None:
-    """Launch, wait for the launcher to end (killed if it outlives ``timeout``), require exit 0."""
+def _exit_code(run_dir: Path, *extra: str, ns: str, timeout: float) -> int:
+    """Launch, wait for the launcher to end (killed if it outlives ``timeout``): its exit code."""
     proc = _launch(run_dir, *extra, ns=ns)
     try:
-        code = _wait(proc, timeout)
+        return _wait(proc, timeout)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert code == 0, _launch_log(run_dir)
+
+
+def _run(run_dir: Path, *extra: str, ns: str, timeout: float) -> None:
+    """Launch, wait for the launcher to end (killed if it outlives ``timeout``), require exit 0."""
+    assert _exit_code(run_dir, *extra, ns=ns, timeout=timeout) == 0, _launch_log(run_dir)
 
 
 def _wait(proc: subprocess.Popen, timeout: float) -> int:
@@ -356,7 +360,7 @@ def test_a_counted_lockstep_run_that_faults_ends_with_code_1(tmp_path):
     for a speed-guard FAULT)."""
     run_dir = tmp_path / "faults"
     run_dir.mkdir()
-    proc = _launch(
+    code = _exit_code(
         run_dir,
         "--lockstep",
         "--enable",
@@ -369,12 +373,8 @@ def test_a_counted_lockstep_run_that_faults_ends_with_code_1(tmp_path):
         "--mode",
         "hold",
         ns="/arash_cf",
+        timeout=120,
     )
-    try:
-        code = _wait(proc, 120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
     log = _launch_log(run_dir)
     assert code == 1, log
     assert "the console FAULTed before the count was reached" in log, log

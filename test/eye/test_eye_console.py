@@ -133,7 +133,9 @@ def test_the_separate_arrangement_publishes_the_eye_wrenches_over_dds(tmp_path):
         # the controller commands (677 of 4 806 samples before the first wrench once), so
         # the count is judged over the span both topics were recorded in, not the whole bag
         wrenches = _stamps(bag, topic, WrenchStamped)
-        assert wrenches and set(wrenches) <= set(measured), topic
+        # (the recorder stops between topics too: a last wrench may outlive its measured_js)
+        within = [t for t in wrenches if t <= measured[-1]]
+        assert len(wrenches) - len(within) <= 1 and set(within) <= set(measured), topic
         span = [t for t in measured if wrenches[0] <= t <= wrenches[-1]]
         assert len(span) > 1000 and len(wrenches) >= 0.9 * len(span), (topic, len(span))
     assert "virtual eye: task 'navigation'" in (run_dir / "driver.log").read_text(errors="replace")

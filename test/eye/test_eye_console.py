@@ -133,9 +133,10 @@ def test_the_separate_arrangement_publishes_the_eye_wrenches_over_dds(tmp_path):
         # the controller commands (677 of 4 806 samples before the first wrench once), so
         # the count is judged over the span both topics were recorded in, not the whole bag
         wrenches = _stamps(bag, topic, WrenchStamped)
-        # (the recorder stops between topics too: a last wrench may outlive its measured_js)
-        within = [t for t in wrenches if t <= measured[-1]]
-        assert len(wrenches) - len(within) <= 1 and set(within) <= set(measured), topic
+        # (over DDS the recorder may miss a sample of either topic, and it stops between
+        # topics: most wrenches, not all, carry a recorded measured_js's stamp)
+        matched = set(wrenches) & set(measured)
+        assert wrenches and len(matched) >= 0.9 * len(wrenches), (topic, len(matched))
         span = [t for t in measured if wrenches[0] <= t <= wrenches[-1]]
         assert len(span) > 1000 and len(wrenches) >= 0.9 * len(span), (topic, len(span))
     assert "virtual eye: task 'navigation'" in (run_dir / "driver.log").read_text(errors="replace")
